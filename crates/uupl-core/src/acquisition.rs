@@ -1,0 +1,203 @@
+//! Information-gain acquisition (paper Sec. III-C, Eq. 15-18; Houlsby et al. 2011).
+//!
+//! For a candidate pair with unified moments `dmu = mu_a - mu_b` and
+//! `g = Var'_a + Var'_b - 2 Cov'_ab`, and the answer's probit scale `u`,
+//!
+//! `IG = h(Phi(dmu / sqrt(u^2 + g))) - sqrt(c) exp(-dmu^2 / (c + 2 g)) / sqrt(c + 2 g)`,
+//! `c = pi ln(2) u^2`,
+//!
+//! in bits (`h` is the binary entropy). The first term is the exact entropy of the
+//! predictive answer; the second is Houlsby's approximation of the expected entropy given
+//! `f` (it uses `h(Phi(x)) ~ exp(-x^2 / (pi ln 2))`).
+
+use std::f64::consts::{LN_2, PI};
+
+use crate::error::{check_positive, Result};
+use crate::levels::{Level, UncertaintyLevels};
+use crate::normal;
+
+/// The information gain (bits) of a pair with mean gap `dmu`, gap variance `g >= 0` and
+/// answer scale `u > 0` (Eq. 15-18).
+///
+/// ```
+/// use uupl_core::acquisition::information_gain;
+/// // a pair the model knows nothing about is worth more than a pair it has pinned down
+/// assert!(information_gain(0.0, 4.0, 0.5) > information_gain(0.0, 0.01, 0.5));
+/// // identical options teach nothing
+/// assert!(information_gain(0.0, 0.0, 0.5).abs() < 1e-12);
+/// ```
+#[must_use]
+pub fn information_gain(dmu: f64, g: f64, u: f64) -> f64 {
+    let g = g.max(0.0);
+    let first = normal::binary_entropy_bits(normal::cdf(dmu / (u * u + g).sqrt()));
+    let c = PI * LN_2 * u * u;
+    let second = c.sqrt() * (-dmu * dmu / (c + 2.0 * g)).exp() / (c + 2.0 * g).sqrt();
+    first - second
+}
+
+/// Which `u` enters the information gain. The level of the next answer is unknown when
+/// the query is chosen, so this is a modelling choice.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
+pub enum AcquisitionScale {
+    /// The (lower) median of the `u` of the answers given so far; `u_2` before any answer.
+    /// The default.
+    MedianOfAnswers,
+    /// The `u` of one level.
+    Level(Level),
+    /// A fixed value.
+    Fixed(f64),
+}
+
+impl Default for AcquisitionScale {
+    fn default() -> Self {
+        AcquisitionScale::MedianOfAnswers
+    }
+}
+
+impl AcquisitionScale {
+    pub(crate) fn validate(&self) -> Result<()> {
+        match self {
+            AcquisitionScale::Fixed(u) => check_positive("acquisition u", *u),
+            _ => Ok(()),
+        }
+    }
+
+    /// The `u` this choice gives for answers at `answered` levels.
+    #[must_use]
+    pub fn resolve(
+        &self,
+        levels: &UncertaintyLevels,
+        answered: impl Iterator<Item = Level>,
+    ) -> f64 {
+        match *self {
+            AcquisitionScale::Fixed(u) => u,
+            AcquisitionScale::Level(l) => levels.u(l),
+            AcquisitionScale::MedianOfAnswers => {
+                let mut us: Vec<f64> = answered.map(|l| levels.u(l)).collect();
+                if us.is_empty() {
+                    return levels.u(Level::Confident);
+                }
+                us.sort_by(f64::total_cmp);
+                us[(us.len() - 1) / 2]
+            }
+        }
+    }
+}
+
+/// Settings of [`crate::PreferenceModel::next_query`]'s search over a box.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct QueryOptions {
+    /// Random pairs evaluated in the global screening.
+    pub screening_pairs: usize,
+    /// Best screened pairs refined locally.
+    pub refine_starts: usize,
+    /// Pattern-search sweeps per refined start.
+    pub refine_sweeps: usize,
+}
+
+/// Default number of screened pairs.
+pub const DEFAULT_SCREENING_PAIRS: usize = 2048;
+/// Default number of refined starts.
+pub const DEFAULT_REFINE_STARTS: usize = 6;
+/// Default pattern-search sweeps per start.
+pub const DEFAULT_REFINE_SWEEPS: usize = 40;
+
+impl Default for QueryOptions {
+    fn default() -> Self {
+        Self {
+            screening_pairs: DEFAULT_SCREENING_PAIRS,
+            refine_starts: DEFAULT_REFINE_STARTS,
+            refine_sweeps: DEFAULT_REFINE_SWEEPS,
+        }
+    }
+}
+
+impl QueryOptions {
+    pub(crate) fn validate(&self) -> Result<()> {
+        if self.screening_pairs == 0 {
+            return Err(crate::UuplError::InvalidParameter {
+                name: "screening_pairs",
+                reason: "must be at least 1".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Standard normal sample by Box-Muller.
+    fn gauss(rng: &mut ChaCha8Rng) -> f64 {
+        let u1: f64 = rng.random_range(f64::EPSILON..1.0);
+        let u2: f64 = rng.random();
+        (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos()
+    }
+
+    /// Monte Carlo mutual information between the answer and the latent gap:
+    /// H(E p) - E H(p), p = Phi(delta / u), delta ~ N(dmu, g).
+    fn mc_mutual_information(dmu: f64, g: f64, u: f64, n: usize, rng: &mut ChaCha8Rng) -> f64 {
+        let mut mean_p = 0.0;
+        let mut mean_h = 0.0;
+        for _ in 0..n {
+            let p = normal::cdf((dmu + g.sqrt() * gauss(rng)) / u);
+            mean_p += p;
+            mean_h += normal::binary_entropy_bits(p);
+        }
+        normal::binary_entropy_bits(mean_p / n as f64) - mean_h / n as f64
+    }
+
+    #[test]
+    fn ig_matches_monte_carlo_mutual_information() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut worst: f64 = 0.0;
+        for _ in 0..40 {
+            let dmu = rng.random_range(-2.0..2.0);
+            let g = rng.random_range(0.0..3.0);
+            let u = rng.random_range(0.05..2.0);
+            let mc = mc_mutual_information(dmu, g, u, 200_000, &mut rng);
+            let ig = information_gain(dmu, g, u);
+            worst = worst.max((mc - ig).abs());
+        }
+        // Houlsby's approximation of E[h(Phi)] is good to about 1e-2 bits; MC noise ~ 2e-3.
+        assert!(worst < 0.02, "largest |IG - MC| = {worst}");
+    }
+
+    #[test]
+    fn ig_properties() {
+        for &u in &[0.1, 0.7, 3.0] {
+            // symmetric in the sign of dmu; zero at g = 0, dmu = 0; at g = 0 otherwise only
+            // the approximation error of Houlsby's second term remains; rises with g
+            assert!((information_gain(0.4, 1.0, u) - information_gain(-0.4, 1.0, u)).abs() < 1e-15);
+            assert!(information_gain(0.0, 0.0, u).abs() < 1e-15);
+            assert!(information_gain(0.3, 0.0, u).abs() < 0.02);
+            let mut last = -1.0;
+            for k in 0..30 {
+                let v = information_gain(0.2, 0.1 * k as f64, u);
+                assert!(v >= last - 1e-15);
+                last = v;
+            }
+            assert!(information_gain(0.0, 100.0, u) <= 1.0);
+        }
+    }
+
+    #[test]
+    fn median_scale() {
+        let lv = UncertaintyLevels::new([4.0, 3.0, 2.0, 1.0]).unwrap();
+        let m = AcquisitionScale::MedianOfAnswers;
+        assert_eq!(m.resolve(&lv, std::iter::empty()), 3.0);
+        let ans = [Level::VeryConfident, Level::VeryUncertain, Level::Uncertain];
+        assert_eq!(m.resolve(&lv, ans.into_iter()), 2.0);
+        assert_eq!(
+            AcquisitionScale::Level(Level::Uncertain).resolve(&lv, ans.into_iter()),
+            2.0
+        );
+        assert!(AcquisitionScale::Fixed(-1.0).validate().is_err());
+    }
+}

@@ -1,0 +1,306 @@
+//! The Laplace posterior (paper Sec. III-C, Eq. 7-11; Rasmussen & Williams Alg. 3.1/3.2).
+//!
+//! With `N` comparisons `c = (i, j, u_c)` over `M` unique points, `A` is the `N x M`
+//! difference matrix (`A[c,i] = 1/u_c`, `A[c,j] = -1/u_c`), `z = A f`, and the
+//! log-posterior is `sum_c ln Phi(z_c) - f^T K^{-1} f / 2`.
+//!
+//! At the mode `f = K A^T r(z)`, so the mode lies in the range of `K A^T`. Writing
+//! `f = K A^T alpha` turns the problem into an `N`-dimensional one with the kernel in
+//! comparison space `C = A K A^T`:
+//!
+//! `Psi(alpha) = sum_c ln Phi((C alpha)_c) - alpha^T C alpha / 2`,
+//!
+//! which is concave and needs neither `K^{-1}` nor jitter (repeated points simply share
+//! an index). Newton's step, with `D = diag(r (z + r))`, `S = D^{1/2}`,
+//! `B = I + S C S = L L^T` (eigenvalues `>= 1`, so Cholesky always succeeds), and
+//! `beta = D z + r`, is
+//!
+//! `alpha_new = (I + D C)^{-1} beta = beta - S B^{-1} S C beta`,
+//!
+//! damped by a backtracking line search on `Psi`. Its fixed point is exactly
+//! `alpha = r(C alpha)`, so the residual `max_c |alpha_c - r_c|` measures convergence.
+//!
+//! Prediction at `x`: mean `k_x^T A^T alpha`; covariance
+//! `k(x, y) - v_x^T v_y` with `v_x = L^{-1} S A k_x` (R&W Eq. 3.24, the standard Laplace
+//! covariance; the paper's Eq. 11 as printed is not, see the project notes).
+
+use faer::Mat;
+
+use crate::error::{Result, UuplError};
+use crate::linalg;
+use crate::normal;
+
+/// Default convergence tolerance on `max |alpha - r|`.
+pub const DEFAULT_TOLERANCE: f64 = 1e-10;
+/// Default cap on Newton iterations.
+pub const DEFAULT_MAX_ITERATIONS: usize = 100;
+
+/// Newton settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct NewtonOptions {
+    /// Stop when `max_c |alpha_c - r_c| <= tolerance` ([`DEFAULT_TOLERANCE`]).
+    pub tolerance: f64,
+    /// Give up (with [`UuplError::NotConverged`]) after this many iterations
+    /// ([`DEFAULT_MAX_ITERATIONS`]).
+    pub max_iterations: usize,
+}
+
+impl Default for NewtonOptions {
+    fn default() -> Self {
+        Self {
+            tolerance: DEFAULT_TOLERANCE,
+            max_iterations: DEFAULT_MAX_ITERATIONS,
+        }
+    }
+}
+
+impl NewtonOptions {
+    pub(crate) fn validate(&self) -> Result<()> {
+        crate::error::check_positive("tolerance", self.tolerance)?;
+        if self.max_iterations == 0 {
+            return Err(UuplError::InvalidParameter {
+                name: "max_iterations",
+                reason: "must be at least 1".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// What a fit did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FitReport {
+    /// Newton iterations taken (0 if the start already satisfied the tolerance).
+    pub iterations: usize,
+    /// Final residual `max_c |alpha_c - r_c|`.
+    pub residual: f64,
+    /// Log of the unnormalised posterior at the mode, `Psi`.
+    pub log_posterior: f64,
+    /// Line-search step halvings over all iterations.
+    pub step_halvings: usize,
+    /// Whether the tolerance was met.
+    pub converged: bool,
+}
+
+/// The Laplace approximation at a fixed `alpha` in comparison space.
+#[derive(Debug, Clone)]
+pub(crate) struct LaplaceState {
+    /// `alpha` (equal to `r` at the mode).
+    pub alpha: Vec<f64>,
+    /// `S = D^{1/2}` at `alpha`.
+    pub s: Vec<f64>,
+    /// Lower Cholesky factor of `B = I + S C S`.
+    pub l: Mat<f64>,
+    /// Report of the fit that produced `alpha`.
+    pub report: FitReport,
+}
+
+fn psi(z: &[f64], alpha: &[f64]) -> f64 {
+    z.iter()
+        .zip(alpha)
+        .map(|(&zc, &ac)| normal::log_cdf(zc) - 0.5 * ac * zc)
+        .sum()
+}
+
+fn residual(z: &[f64], alpha: &[f64]) -> f64 {
+    z.iter()
+        .zip(alpha)
+        .map(|(&zc, &ac)| (ac - normal::inv_mills(zc)).abs())
+        .fold(0.0, f64::max)
+}
+
+/// `B = I + S C S` and its Cholesky factor.
+fn factor_b(c: &Mat<f64>, s: &[f64]) -> Result<Mat<f64>> {
+    let n = s.len();
+    let b = Mat::from_fn(n, n, |i, j| {
+        s[i] * c[(i, j)] * s[j] + if i == j { 1.0 } else { 0.0 }
+    });
+    linalg::cholesky_lower(&b)
+}
+
+/// Curvature factor `S = sqrt(D)` at `z`.
+fn sqrt_curvature(z: &[f64]) -> Vec<f64> {
+    z.iter()
+        .map(|&zc| normal::inv_mills_and_curvature(zc).1.sqrt())
+        .collect()
+}
+
+/// Runs Newton from `alpha0` on the comparison-space kernel `c`; returns the state at the
+/// mode. On non-convergence returns the last iterate's state with `converged = false`.
+pub(crate) fn fit(c: &Mat<f64>, alpha0: Vec<f64>, opts: &NewtonOptions) -> Result<LaplaceState> {
+    let n = alpha0.len();
+    debug_assert_eq!(c.nrows(), n);
+    let mut alpha = alpha0;
+    let mut z = vec![0.0; n];
+    linalg::matvec(c.as_ref(), &alpha, &mut z);
+    let mut obj = psi(&z, &alpha);
+    let mut iterations = 0;
+    let mut halvings = 0;
+    let mut res = residual(&z, &alpha);
+    let mut cdelta = vec![0.0; n];
+    let mut z_try = vec![0.0; n];
+    let mut alpha_try = vec![0.0; n];
+    while res > opts.tolerance && iterations < opts.max_iterations {
+        iterations += 1;
+        let mut r = vec![0.0; n];
+        let mut d = vec![0.0; n];
+        for k in 0..n {
+            (r[k], d[k]) = normal::inv_mills_and_curvature(z[k]);
+        }
+        let s: Vec<f64> = d.iter().map(|v| v.sqrt()).collect();
+        let l = factor_b(c, &s)?;
+        let beta: Vec<f64> = (0..n).map(|k| d[k] * z[k] + r[k]).collect();
+        let mut t = vec![0.0; n];
+        linalg::matvec(c.as_ref(), &beta, &mut t);
+        for k in 0..n {
+            t[k] *= s[k];
+        }
+        linalg::solve_llt_vec(l.as_ref(), &mut t);
+        let delta: Vec<f64> = (0..n).map(|k| beta[k] - s[k] * t[k] - alpha[k]).collect();
+        linalg::matvec(c.as_ref(), &delta, &mut cdelta);
+        // directional derivative of Psi along delta: (r - alpha) . (C delta) >= 0
+        let slope: f64 = (0..n).map(|k| (r[k] - alpha[k]) * cdelta[k]).sum();
+        let slack = 8.0 * f64::EPSILON * (obj.abs() + 1.0);
+        let mut step = 1.0;
+        loop {
+            for k in 0..n {
+                alpha_try[k] = alpha[k] + step * delta[k];
+                z_try[k] = z[k] + step * cdelta[k];
+            }
+            let obj_try = psi(&z_try, &alpha_try);
+            if obj_try >= obj + 1e-4 * step * slope - slack || step < 1e-12 {
+                break;
+            }
+            step *= 0.5;
+            halvings += 1;
+        }
+        std::mem::swap(&mut alpha, &mut alpha_try);
+        // recompute z from alpha to keep rounding from accumulating
+        linalg::matvec(c.as_ref(), &alpha, &mut z);
+        obj = psi(&z, &alpha);
+        res = residual(&z, &alpha);
+    }
+    let s = sqrt_curvature(&z);
+    let l = factor_b(c, &s)?;
+    let report = FitReport {
+        iterations,
+        residual: res,
+        log_posterior: psi(&z, &alpha),
+        step_halvings: halvings,
+        converged: res <= opts.tolerance,
+    };
+    Ok(LaplaceState {
+        alpha,
+        s,
+        l,
+        report,
+    })
+}
+
+/// Rebuilds the state at a given `alpha` without iterating (used after deserialization).
+pub(crate) fn state_at(
+    c: &Mat<f64>,
+    alpha: Vec<f64>,
+    opts: &NewtonOptions,
+) -> Result<LaplaceState> {
+    let n = alpha.len();
+    let mut z = vec![0.0; n];
+    linalg::matvec(c.as_ref(), &alpha, &mut z);
+    let res = residual(&z, &alpha);
+    let s = sqrt_curvature(&z);
+    let l = factor_b(c, &s)?;
+    let report = FitReport {
+        iterations: 0,
+        residual: res,
+        log_posterior: psi(&z, &alpha),
+        step_halvings: 0,
+        converged: res <= opts.tolerance,
+    };
+    Ok(LaplaceState {
+        alpha,
+        s,
+        l,
+        report,
+    })
+}
+
+/// Log-likelihood `sum_c ln Phi((f_i - f_j) / u_c)` of latent values `f` at the unique
+/// points, its gradient `A^T r` and its Hessian `-A^T D A` (row-major `M x M`), for
+/// comparisons `(winner, loser, u)`.
+///
+/// The solver works in comparison space and never forms these; they are exposed for
+/// checks and for methods built on the same likelihood (e.g. evidence maximisation).
+pub fn log_likelihood_derivatives(
+    f: &[f64],
+    comparisons: &[(usize, usize, f64)],
+) -> (f64, Vec<f64>, Vec<f64>) {
+    let m = f.len();
+    let mut value = 0.0;
+    let mut grad = vec![0.0; m];
+    let mut hess = vec![0.0; m * m];
+    for &(i, j, u) in comparisons {
+        let z = (f[i] - f[j]) / u;
+        let (r, d) = normal::inv_mills_and_curvature(z);
+        value += normal::log_cdf(z);
+        grad[i] += r / u;
+        grad[j] -= r / u;
+        let h = d / (u * u);
+        hess[i * m + i] -= h;
+        hess[j * m + j] -= h;
+        hess[i * m + j] += h;
+        hess[j * m + i] += h;
+    }
+    (value, grad, hess)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn likelihood_derivatives_match_finite_differences() {
+        // comparison 2 has z = -40: an answer that contradicts f strongly
+        let f = [0.3, -0.2, 1.1, -2.9];
+        let comps = [
+            (0, 1, 0.5),
+            (1, 2, 2.0),
+            (1, 2, 0.1),
+            (0, 3, 0.7),
+            (3, 2, 0.1),
+        ];
+        let (_, g, h) = log_likelihood_derivatives(&f, &comps);
+        let z_min = comps
+            .iter()
+            .map(|&(i, j, u)| (f[i] - f[j]) / u)
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            z_min <= -40.0,
+            "test must reach the far tail, z_min = {z_min}"
+        );
+        let m = f.len();
+        for k in 0..m {
+            let eps = 1e-6;
+            let mut fp = f;
+            let mut fm = f;
+            fp[k] += eps;
+            fm[k] -= eps;
+            let (vp, gp, _) = log_likelihood_derivatives(&fp, &comps);
+            let (vm, gm, _) = log_likelihood_derivatives(&fm, &comps);
+            let fd = (vp - vm) / (2.0 * eps);
+            assert!(
+                (fd - g[k]).abs() < 1e-6 * (1.0 + g[k].abs()),
+                "grad {k}: {fd} vs {}",
+                g[k]
+            );
+            for l in 0..m {
+                let fdh = (gp[l] - gm[l]) / (2.0 * eps);
+                assert!(
+                    (fdh - h[l * m + k]).abs() < 1e-5 * (1.0 + h[l * m + k].abs()),
+                    "hess {l},{k}: {fdh} vs {}",
+                    h[l * m + k]
+                );
+            }
+        }
+    }
+}

@@ -1,0 +1,65 @@
+//! # uupl-core
+//!
+//! Uncertainty-unified preference learning (UUPL, RSS 2025): a Gaussian-process reward
+//! model learned from pairwise comparisons that carry the person's confidence.
+//!
+//! | piece | paper | here |
+//! |---|---|---|
+//! | confidence levels and probit scales `Phi((f_w - f_l) / u_l)` | Eq. 1, 5 | [`Level`], [`UncertaintyLevels`] |
+//! | level design from the `Delta f_Lap(u)` curve | Sec. III-C, Fig. 4 | [`LevelDesign`], [`GapCurve`] |
+//! | user calibration | Algorithm 1 | [`calibrate()`] |
+//! | RBF kernel (isotropic or ARD) | Sec. III-B | [`Rbf`], [`Kernel`] |
+//! | Laplace posterior (Newton, stable `N x N` form) | Eq. 7-11 | [`PreferenceModel`], [`laplace`] |
+//! | uncertainty-weighted GMM | Eq. 12-14 | [`GmmScaling`] |
+//! | information-gain queries | Eq. 15-18 | [`acquisition`], [`PreferenceModel::next_query`] |
+//!
+//! The controller loop a robot would run:
+//!
+//! ```
+//! use uupl_core::{Level, PreferenceModel, Points, Rbf, UncertaintyLevels};
+//!
+//! let kernel = Rbf::from_gamma(0.5)?;
+//! let mut model = PreferenceModel::new(kernel.clone(), UncertaintyLevels::design(&kernel)?);
+//! let bounds = [(-5.0, 5.0), (-5.0, 5.0)];
+//! let reward = |x: &[f64]| -(x[0] - 1.0).powi(2) - x[1].powi(2); // the person's taste
+//! for step in 0..10 {
+//!     let (a, b) = model.next_query(&bounds, step)?;
+//!     let (ra, rb) = (reward(&a), reward(&b));
+//!     let level = if (ra - rb).abs() > 5.0 { Level::VeryConfident } else { Level::Uncertain };
+//!     let (winner, loser) = if ra >= rb { (&a, &b) } else { (&b, &a) };
+//!     model.add(winner, loser, level)?;
+//! }
+//! let p = model.predict(Points::new(&[1.0, 0.0, -4.0, 4.0], 2)?)?;
+//! assert!(p.mean[0] > p.mean[1]);
+//! # Ok::<(), uupl_core::UuplError>(())
+//! ```
+//!
+//! Numerics: `ln Phi` and the inverse Mills ratio are computed stably far into the left
+//! tail ([`normal`]); the posterior never inverts the kernel matrix and needs no jitter,
+//! even when a point is compared many times; the only dense factorisation is the Cholesky
+//! of `B = I + S A K A^T S`, whose eigenvalues are at least 1.
+#![warn(missing_docs)]
+
+pub mod acquisition;
+pub mod calibrate;
+mod error;
+pub mod gmm;
+pub mod kernel;
+pub mod laplace;
+pub mod levels;
+mod linalg;
+mod model;
+pub mod normal;
+mod points;
+
+pub use acquisition::{information_gain, AcquisitionScale, QueryOptions};
+pub use calibrate::{calibrate, Calibration, CalibrationReport};
+pub use error::{Result, UuplError};
+pub use gmm::GmmScaling;
+pub use kernel::{Kernel, Rbf, RbfScales};
+pub use laplace::{FitReport, NewtonOptions};
+pub use levels::{delta_f_lap, Branch, GapCurve, Level, LevelDesign, UncertaintyLevels};
+pub use model::{Comparison, PairPrediction, Prediction, PreferenceModel};
+#[cfg(feature = "serde")]
+pub use model::{MODEL_FORMAT, MODEL_VERSION};
+pub use points::Points;

@@ -1,0 +1,70 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use faer::Mat;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use uupl_core::{Kernel, Level, Points, PreferenceModel, Rbf, UncertaintyLevels};
+
+pub fn rng(seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed)
+}
+
+/// A random model in `d` dimensions with `n` comparisons drawn among `pool` points (so
+/// points repeat), returning the model and the raw comparison list.
+pub fn random_model(
+    seed: u64,
+    d: usize,
+    n: usize,
+    pool: usize,
+    levels: UncertaintyLevels,
+    gamma: f64,
+) -> (PreferenceModel, Vec<(Vec<f64>, Vec<f64>, Level)>) {
+    let mut r = rng(seed);
+    let pts: Vec<Vec<f64>> = (0..pool)
+        .map(|_| (0..d).map(|_| r.random_range(-2.0..2.0)).collect())
+        .collect();
+    let mut comps = Vec::new();
+    while comps.len() < n {
+        let i = r.random_range(0..pool);
+        let j = r.random_range(0..pool);
+        if i == j {
+            continue;
+        }
+        let l = Level::from_number(r.random_range(1..=4)).unwrap();
+        comps.push((pts[i].clone(), pts[j].clone(), l));
+    }
+    let mut m = PreferenceModel::new(Rbf::from_gamma(gamma).unwrap(), levels);
+    for (a, b, l) in &comps {
+        m.add(a, b, *l).unwrap();
+    }
+    (m, comps)
+}
+
+/// Dense textbook Laplace quantities on the unique points: `K`, `A`, `W`.
+pub struct Dense {
+    pub k: Mat<f64>,
+    pub a: Mat<f64>,
+}
+
+pub fn dense(m: &PreferenceModel) -> Dense {
+    let pts = m.points();
+    let mm = pts.len();
+    let k = Mat::from_fn(mm, mm, |i, j| m.kernel().eval(pts.row(i), pts.row(j)));
+    let comps = m.comparisons();
+    let mut a = Mat::zeros(comps.len(), mm);
+    for (c, comp) in comps.iter().enumerate() {
+        let u = m.levels().u(comp.level);
+        a[(c, comp.winner)] += 1.0 / u;
+        a[(c, comp.loser)] -= 1.0 / u;
+    }
+    Dense { k, a }
+}
+
+pub fn points(rows: &[Vec<f64>]) -> Vec<f64> {
+    rows.iter().flatten().copied().collect()
+}
+
+pub fn pts<'a>(flat: &'a [f64], d: usize) -> Points<'a> {
+    Points::new(flat, d).unwrap()
+}

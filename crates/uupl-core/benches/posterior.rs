@@ -1,1 +1,115 @@
-fn main() {}
+//! Criterion benches for the speed targets (2-core machine):
+//! fit N=100 <= 1 ms, fit N=1000 <= 300 ms, add+refit at N=100 <= 0.5 ms,
+//! mean + unified variance on the 101x101 grid at N=50 <= 10 ms, next_query 2-D N=50 <= 30 ms.
+
+use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use uupl_core::{Level, Points, PreferenceModel, Rbf, UncertaintyLevels};
+
+fn truth(x: &[f64]) -> f64 {
+    (0.5 * x[0]).sin() + (0.3 * x[1]).cos() + 0.1 * x[0] * x[1]
+}
+
+fn level_of(gap: f64) -> Level {
+    match gap.abs() {
+        g if g > 1.0 => Level::VeryConfident,
+        g if g > 0.5 => Level::Confident,
+        g if g > 0.15 => Level::Uncertain,
+        _ => Level::VeryUncertain,
+    }
+}
+
+/// The simulated answer to the query `(a, b)`: winner, loser, level.
+fn answer(a: &[f64], b: &[f64]) -> (Vec<f64>, Vec<f64>, Level) {
+    let gap = truth(a) - truth(b);
+    let (w, l) = if gap >= 0.0 { (a, b) } else { (b, a) };
+    (w.to_vec(), l.to_vec(), level_of(gap))
+}
+
+/// `n` answers of a smooth 2-D reward on `[-5, 5]^2` (winner first), with levels from the gap.
+fn answers(n: usize, seed: u64) -> (Vec<f64>, Vec<f64>, Vec<Level>) {
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    let (mut w, mut l, mut lv) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..n {
+        let a = [r.random_range(-5.0..5.0), r.random_range(-5.0..5.0)];
+        let b = [r.random_range(-5.0..5.0), r.random_range(-5.0..5.0)];
+        let (x, y, level) = answer(&a, &b);
+        w.extend(x);
+        l.extend(y);
+        lv.push(level);
+    }
+    (w, l, lv)
+}
+
+/// The default level design for `gamma = 0.5`, computed once (the design itself is not
+/// part of a fit).
+fn levels() -> UncertaintyLevels {
+    static LEVELS: std::sync::OnceLock<UncertaintyLevels> = std::sync::OnceLock::new();
+    *LEVELS.get_or_init(|| UncertaintyLevels::design(&Rbf::from_gamma(0.5).unwrap()).unwrap())
+}
+
+fn empty_model() -> PreferenceModel {
+    PreferenceModel::new(Rbf::from_gamma(0.5).unwrap(), levels())
+}
+
+fn fitted(n: usize) -> PreferenceModel {
+    let (w, l, lv) = answers(n, 1);
+    let mut m = empty_model();
+    m.add_many(
+        Points::new(&w, 2).unwrap(),
+        Points::new(&l, 2).unwrap(),
+        &lv,
+    )
+    .unwrap();
+    m
+}
+
+fn benches(c: &mut Criterion) {
+    for n in [100usize, 1000] {
+        let (w, l, lv) = answers(n, 1);
+        c.bench_function(&format!("fit_from_scratch_n{n}_2d"), |b| {
+            b.iter(|| {
+                let mut m = empty_model();
+                m.add_many(
+                    Points::new(&w, 2).unwrap(),
+                    Points::new(&l, 2).unwrap(),
+                    &lv,
+                )
+                .unwrap()
+            })
+        });
+    }
+    // the realistic step of a controller loop: the answer to the query the model asks next
+    let base = fitted(99);
+    let (qa, qb) = base.next_query(&[(-5.0, 5.0), (-5.0, 5.0)], 3).unwrap();
+    let (w, l, lv) = answer(&qa, &qb);
+    c.bench_function("add_one_and_refit_at_n100", |b| {
+        b.iter_batched(
+            || base.clone(),
+            |mut m| m.add(&w, &l, lv).unwrap(),
+            BatchSize::SmallInput,
+        )
+    });
+    let m50 = fitted(50);
+    let grid: Vec<f64> = (0..101)
+        .flat_map(|i| (0..101).flat_map(move |j| [-5.0 + 0.1 * i as f64, -5.0 + 0.1 * j as f64]))
+        .collect();
+    c.bench_function("predict_grid_101x101_n50", |b| {
+        b.iter(|| {
+            let p = m50.predict(Points::new(&grid, 2).unwrap()).unwrap();
+            p.unified_variance()
+        })
+    });
+    let bounds = [(-5.0, 5.0), (-5.0, 5.0)];
+    c.bench_function("next_query_2d_n50", |b| {
+        b.iter(|| m50.next_query(&bounds, 7).unwrap())
+    });
+}
+
+criterion_group! {
+    name = posterior;
+    config = Criterion::default().sample_size(20).warm_up_time(std::time::Duration::from_millis(500)).measurement_time(std::time::Duration::from_secs(2));
+    targets = benches
+}
+criterion_main!(posterior);

@@ -37,23 +37,18 @@ pub fn information_gain(dmu: f64, g: f64, u: f64) -> f64 {
 
 /// Which `u` enters the information gain. The level of the next answer is unknown when
 /// the query is chosen, so this is a modelling choice.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
 pub enum AcquisitionScale {
     /// The (lower) median of the `u` of the answers given so far; `u_2` before any answer.
     /// The default.
+    #[default]
     MedianOfAnswers,
     /// The `u` of one level.
     Level(Level),
     /// A fixed value.
     Fixed(f64),
-}
-
-impl Default for AcquisitionScale {
-    fn default() -> Self {
-        AcquisitionScale::MedianOfAnswers
-    }
 }
 
 impl AcquisitionScale {

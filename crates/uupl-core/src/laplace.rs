@@ -113,10 +113,18 @@ fn residual(z: &[f64], alpha: &[f64]) -> f64 {
 /// `B = I + S C S` and its Cholesky factor.
 fn factor_b(c: &Mat<f64>, s: &[f64]) -> Result<Mat<f64>> {
     let n = s.len();
-    let b = Mat::from_fn(n, n, |i, j| {
-        s[i] * c[(i, j)] * s[j] + if i == j { 1.0 } else { 0.0 }
-    });
-    linalg::cholesky_lower(&b)
+    let mut b = Mat::zeros(n, n);
+    for j in 0..n {
+        let sj = s[j];
+        // only the lower triangle is read by the factorisation
+        let (cj, bj) = (&c.col_as_slice(j)[j..], &mut b.col_as_slice_mut(j)[j..]);
+        for ((bij, cij), si) in bj.iter_mut().zip(cj).zip(&s[j..]) {
+            *bij = si * cij * sj;
+        }
+        bj[0] += 1.0;
+    }
+    linalg::cholesky_lower_in_place(&mut b)?;
+    Ok(b)
 }
 
 /// Curvature factor `S = sqrt(D)` at `z`.
@@ -134,30 +142,40 @@ pub(crate) fn fit(c: &Mat<f64>, alpha0: Vec<f64>, opts: &NewtonOptions) -> Resul
     let mut alpha = alpha0;
     let mut z = vec![0.0; n];
     linalg::matvec(c.as_ref(), &alpha, &mut z);
-    let mut obj = psi(&z, &alpha);
-    let mut iterations = 0;
-    let mut halvings = 0;
-    let mut res = residual(&z, &alpha);
-    let mut cdelta = vec![0.0; n];
-    let mut z_try = vec![0.0; n];
-    let mut alpha_try = vec![0.0; n];
-    while res > opts.tolerance && iterations < opts.max_iterations {
-        iterations += 1;
-        let mut r = vec![0.0; n];
-        let mut d = vec![0.0; n];
+    let (mut r, mut d) = (vec![0.0; n], vec![0.0; n]);
+    let curvature = |z: &[f64], r: &mut [f64], d: &mut [f64]| {
         for k in 0..n {
             (r[k], d[k]) = normal::inv_mills_and_curvature(z[k]);
         }
+    };
+    let max_abs_diff = |a: &[f64], b: &[f64]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max)
+    };
+    curvature(&z, &mut r, &mut d);
+    let mut obj = psi(&z, &alpha);
+    let mut res = max_abs_diff(&alpha, &r);
+    let (mut iterations, mut halvings) = (0, 0);
+    let (mut beta, mut t, mut delta, mut cdelta) =
+        (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    let (mut z_try, mut alpha_try) = (vec![0.0; n], vec![0.0; n]);
+    while res > opts.tolerance && iterations < opts.max_iterations {
+        iterations += 1;
         let s: Vec<f64> = d.iter().map(|v| v.sqrt()).collect();
         let l = factor_b(c, &s)?;
-        let beta: Vec<f64> = (0..n).map(|k| d[k] * z[k] + r[k]).collect();
-        let mut t = vec![0.0; n];
+        for k in 0..n {
+            beta[k] = d[k] * z[k] + r[k];
+        }
         linalg::matvec(c.as_ref(), &beta, &mut t);
         for k in 0..n {
             t[k] *= s[k];
         }
-        linalg::solve_llt_vec(l.as_ref(), &mut t);
-        let delta: Vec<f64> = (0..n).map(|k| beta[k] - s[k] * t[k] - alpha[k]).collect();
+        linalg::solve_llt_vec(&l, &mut t);
+        for k in 0..n {
+            delta[k] = beta[k] - s[k] * t[k] - alpha[k];
+        }
         linalg::matvec(c.as_ref(), &delta, &mut cdelta);
         // directional derivative of Psi along delta: (r - alpha) . (C delta) >= 0
         let slope: f64 = (0..n).map(|k| (r[k] - alpha[k]) * cdelta[k]).sum();
@@ -170,19 +188,23 @@ pub(crate) fn fit(c: &Mat<f64>, alpha0: Vec<f64>, opts: &NewtonOptions) -> Resul
             }
             let obj_try = psi(&z_try, &alpha_try);
             if obj_try >= obj + 1e-4 * step * slope - slack || step < 1e-12 {
+                obj = obj_try;
                 break;
             }
             step *= 0.5;
             halvings += 1;
         }
         std::mem::swap(&mut alpha, &mut alpha_try);
-        // recompute z from alpha to keep rounding from accumulating
-        linalg::matvec(c.as_ref(), &alpha, &mut z);
-        obj = psi(&z, &alpha);
-        res = residual(&z, &alpha);
+        std::mem::swap(&mut z, &mut z_try);
+        curvature(&z, &mut r, &mut d);
+        res = max_abs_diff(&alpha, &r);
     }
-    let s = sqrt_curvature(&z);
+    // the state at the mode, from z recomputed without accumulated updates
+    linalg::matvec(c.as_ref(), &alpha, &mut z);
+    curvature(&z, &mut r, &mut d);
+    let s: Vec<f64> = d.iter().map(|v| v.sqrt()).collect();
     let l = factor_b(c, &s)?;
+    let res = max_abs_diff(&alpha, &r);
     let report = FitReport {
         iterations,
         residual: res,

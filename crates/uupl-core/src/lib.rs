@@ -39,6 +39,8 @@
 //! even when a point is compared many times; the only dense factorisation is the Cholesky
 //! of `B = I + S A K A^T S`, whose eigenvalues are at least 1.
 #![warn(missing_docs)]
+// Index loops mirror the formulas (C[k, j], u_l, q_l) and are clearer than zipped iterators.
+#![allow(clippy::needless_range_loop)]
 
 pub mod acquisition;
 pub mod calibrate;

@@ -1,47 +1,79 @@
-//! The only module that talks to faer: dense Cholesky and triangular solves.
+//! The only module that talks to faer's factorisations: dense Cholesky and triangular
+//! solves.
 
-use faer::linalg::triangular_solve::{
-    solve_lower_triangular_in_place, solve_upper_triangular_in_place,
-};
-use faer::{Mat, MatMut, MatRef, Par, Side};
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::llt::factor::{cholesky_in_place, cholesky_in_place_scratch};
+use faer::linalg::triangular_solve::solve_lower_triangular_in_place;
+use faer::{Mat, MatMut, MatRef, Par};
 
 use crate::error::{Result, UuplError};
 
-/// Lower Cholesky factor `L` of a symmetric positive definite `b` (`b = L L^T`).
-pub(crate) fn cholesky_lower(b: &Mat<f64>) -> Result<Mat<f64>> {
-    b.llt(Side::Lower)
-        .map(|llt| llt.L().to_owned())
-        .map_err(|e| UuplError::Numerical {
-            what: "Cholesky factorisation",
-            reason: format!("{e:?}"),
-        })
+/// Matrices at least this large are factored on all threads (measured on 2 cores: the
+/// parallel factorisation is slower below about this size).
+const PARALLEL_FROM: usize = 800;
+
+/// Overwrites the lower triangle of the symmetric positive definite `b` with its Cholesky
+/// factor `L` (`b = L L^T`); the strict upper triangle is left as it was and never read.
+pub(crate) fn cholesky_lower_in_place(b: &mut Mat<f64>) -> Result<()> {
+    let n = b.nrows();
+    let par = if n >= PARALLEL_FROM {
+        faer::get_global_parallelism()
+    } else {
+        Par::Seq
+    };
+    let req = cholesky_in_place_scratch::<f64>(n, par, Default::default());
+    let mut buf = MemBuffer::new(req);
+    let stack = MemStack::new(&mut buf);
+    cholesky_in_place(
+        b.as_mut(),
+        Default::default(),
+        par,
+        stack,
+        Default::default(),
+    )
+    .map(|_| ())
+    .map_err(|e| UuplError::Numerical {
+        what: "Cholesky factorisation",
+        reason: format!("{e:?}"),
+    })
 }
 
-/// Solves `L X = rhs` in place.
+/// Solves `L X = rhs` in place (reads only the lower triangle of `l`).
 pub(crate) fn solve_lower(l: MatRef<'_, f64>, rhs: MatMut<'_, f64>, par: Par) {
     solve_lower_triangular_in_place(l, rhs, par);
 }
 
-/// Solves `L L^T x = rhs` in place for one vector.
-pub(crate) fn solve_llt_vec(l: MatRef<'_, f64>, rhs: &mut [f64]) {
-    let n = rhs.len();
-    let mut m = MatMut::from_column_major_slice_mut(rhs, n, 1);
-    solve_lower_triangular_in_place(l, m.as_mut(), Par::Seq);
-    solve_upper_triangular_in_place(l.transpose(), m.as_mut(), Par::Seq);
+/// Solves `L L^T x = rhs` in place for one vector (plain substitution over contiguous
+/// columns of `L`: for a single right-hand side this is several times faster than the
+/// blocked general solver).
+pub(crate) fn solve_llt_vec(l: &Mat<f64>, x: &mut [f64]) {
+    let n = x.len();
+    // forward: L y = b, column oriented
+    for j in 0..n {
+        let col = &l.col_as_slice(j)[j..];
+        x[j] /= col[0];
+        let xj = x[j];
+        for (xi, lij) in x[j + 1..].iter_mut().zip(&col[1..]) {
+            *xi -= lij * xj;
+        }
+    }
+    // backward: L^T x = y, row i of L^T is column i of L
+    for i in (0..n).rev() {
+        let col = &l.col_as_slice(i)[i..];
+        let dot: f64 = x[i + 1..].iter().zip(&col[1..]).map(|(a, b)| a * b).sum();
+        x[i] = (x[i] - dot) / col[0];
+    }
 }
 
 /// `y = C x` for a square matrix stored by faer.
 pub(crate) fn matvec(c: MatRef<'_, f64>, x: &[f64], y: &mut [f64]) {
-    let n = x.len();
     y.iter_mut().for_each(|v| *v = 0.0);
-    for j in 0..n {
-        let xj = x[j];
+    for (j, &xj) in x.iter().enumerate() {
         if xj == 0.0 {
             continue;
         }
-        let col = c.col(j);
-        for (i, yi) in y.iter_mut().enumerate() {
-            *yi += col[i] * xj;
+        for (yi, cij) in y.iter_mut().zip(c.col(j).iter()) {
+            *yi += cij * xj;
         }
     }
 }

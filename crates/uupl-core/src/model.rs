@@ -297,8 +297,7 @@ impl<K: Kernel> PreferenceModel<K> {
         }
         self.recompute_gmm_mass();
         self.extend_c(old_n);
-        let mut warm = self.state.take().map(|s| s.alpha).unwrap_or_default();
-        warm.resize(self.comparisons.len(), 0.0);
+        let warm = self.warm_start(old_n);
         self.refit(warm)
     }
 
@@ -334,6 +333,18 @@ impl<K: Kernel> PreferenceModel<K> {
         scale.validate()?;
         self.acquisition = scale;
         Ok(())
+    }
+
+    /// Starting point after comparisons `old_n..` were added: the previous mode for the old
+    /// ones and 0 for each new one. (Starting a new one at `r(z)` of the predicted gap, or
+    /// at the exact maximiser of `Psi` along its coordinate, was measured: no fewer Newton
+    /// iterations.)
+    fn warm_start(&mut self, old_n: usize) -> Vec<f64> {
+        let mut alpha = self.state.take().map(|s| s.alpha).unwrap_or_default();
+        alpha.truncate(old_n);
+        let n = self.comparisons.len();
+        alpha.resize(n, 0.0);
+        alpha
     }
 
     fn check_dim(&self, what: &'static str, got: usize) -> Result<usize> {
@@ -401,35 +412,43 @@ impl<K: Kernel> PreferenceModel<K> {
         self.gmm_mass = mass;
     }
 
-    /// Entry `C[a, b]` computed in one canonical order so that it is bitwise symmetric and
-    /// identical however the model was built.
-    fn c_entry(&self, a: usize, b: usize) -> f64 {
-        let (p, q) = (&self.comparisons[a.min(b)], &self.comparisons[a.max(b)]);
-        let x = |i: usize| self.store.get(i);
-        let k = |i: usize, j: usize| self.kernel.eval(x(i), x(j));
-        let num = (k(p.winner, q.winner) - k(p.winner, q.loser))
-            - (k(p.loser, q.winner) - k(p.loser, q.loser));
-        num / (self.levels.u(p.level) * self.levels.u(q.level))
-    }
-
     /// Rebuilds `C` keeping the block of the first `from` comparisons.
+    ///
+    /// Entry `C[a, b]` (`a >= b`) is computed in one canonical order so that `C` is bitwise
+    /// symmetric and identical however the model was built (incrementally or from a file).
     fn extend_c(&mut self, from: usize) {
         let n = self.comparisons.len();
         let from = from.min(self.c.nrows());
-        let rows: Vec<Vec<f64>> =
-            map_range(from, n, |k| (0..=k).map(|j| self.c_entry(k, j)).collect());
-        let old = std::mem::replace(&mut self.c, Mat::zeros(n, n));
+        let ends: Vec<(&[f64], &[f64], f64)> = self
+            .comparisons
+            .iter()
+            .map(|c| {
+                (
+                    self.store.get(c.winner),
+                    self.store.get(c.loser),
+                    self.levels.u(c.level),
+                )
+            })
+            .collect();
+        let kernel = &self.kernel;
+        let entry = |a: usize, b: usize| {
+            let ((pw, pl, pu), (qw, ql, qu)) = (ends[b], ends[a]);
+            let num = (kernel.eval(pw, qw) - kernel.eval(pw, ql))
+                - (kernel.eval(pl, qw) - kernel.eval(pl, ql));
+            num / (pu * qu)
+        };
+        let rows: Vec<Vec<f64>> = map_range(from, n, |k| (0..=k).map(|j| entry(k, j)).collect());
+        let mut c = Mat::zeros(n, n);
         for j in 0..from {
-            for i in 0..from {
-                self.c[(i, j)] = old[(i, j)];
-            }
+            c.col_as_slice_mut(j)[..from].copy_from_slice(&self.c.col_as_slice(j)[..from]);
         }
         for (k, row) in (from..n).zip(rows) {
             for (j, v) in row.into_iter().enumerate() {
-                self.c[(k, j)] = v;
-                self.c[(j, k)] = v;
+                c[(k, j)] = v;
+                c[(j, k)] = v;
             }
         }
+        self.c = c;
     }
 
     // ----- prediction ----------------------------------------------------------------

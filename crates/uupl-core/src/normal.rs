@@ -94,10 +94,11 @@ pub fn gaussian_norm(dim: usize, s: f64) -> f64 {
 }
 
 #[cfg(test)]
+#[allow(clippy::excessive_precision, clippy::approx_constant)]
 mod tests {
     use super::*;
 
-    /// (z, ln Phi(z), r(z), D(z)) from mpmath at 50 digits.
+    /// (z, ln Phi(z), r(z), D(z)) from mpmath at 50 digits, written to 17 significant digits.
     const REFERENCE: &[(f64, f64, f64, f64)] = &[
         (
             -40.0,

@@ -117,11 +117,7 @@ impl PointStore {
     }
 
     pub fn len(&self) -> usize {
-        if self.dim == 0 {
-            0
-        } else {
-            self.coords.len() / self.dim
-        }
+        self.coords.len().checked_div(self.dim).unwrap_or(0)
     }
 
     pub fn get(&self, i: usize) -> &[f64] {

@@ -10,6 +10,9 @@ pub fn rng(seed: u64) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(seed)
 }
 
+/// One answer: winner, loser, level.
+pub type Answer = (Vec<f64>, Vec<f64>, Level);
+
 /// A random model in `d` dimensions with `n` comparisons drawn among `pool` points (so
 /// points repeat), returning the model and the raw comparison list.
 pub fn random_model(
@@ -19,7 +22,7 @@ pub fn random_model(
     pool: usize,
     levels: UncertaintyLevels,
     gamma: f64,
-) -> (PreferenceModel, Vec<(Vec<f64>, Vec<f64>, Level)>) {
+) -> (PreferenceModel, Vec<Answer>) {
     let mut r = rng(seed);
     let pts: Vec<Vec<f64>> = (0..pool)
         .map(|_| (0..d).map(|_| r.random_range(-2.0..2.0)).collect())

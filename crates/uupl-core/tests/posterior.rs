@@ -282,7 +282,7 @@ fn nineteen_degrees_seventeen_times() {
         if t == 19 {
             continue;
         }
-        let level = if (t as i32 - 19).abs() > 4 {
+        let level = if (t - 19i32).abs() > 4 {
             Level::VeryConfident
         } else {
             Level::Uncertain

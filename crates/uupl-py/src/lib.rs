@@ -1,1 +1,31 @@
+//! `uupl._uupl`: the private native module behind the `uupl` Python package.
+//!
+//! Binding files mirror the core modules; every method converts its numpy arguments
+//! (`convert`), calls the core with the GIL released, and converts back. Errors become
+//! `uupl.errors` exceptions in one place (`errors`).
 
+mod convert;
+mod errors;
+mod kernel;
+mod levels;
+mod model;
+mod sim;
+
+use pyo3::prelude::*;
+
+#[pymodule]
+fn _uupl(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<kernel::PyRbf>()?;
+    m.add_class::<levels::PyLevels>()?;
+    m.add_class::<levels::PyGmm>()?;
+    m.add_class::<model::PyModel>()?;
+    m.add_function(wrap_pyfunction!(levels::calibrate, m)?)?;
+    m.add_function(wrap_pyfunction!(levels::delta_f_lap, m)?)?;
+    m.add("MODEL_FORMAT_VERSION", uupl_core::MODEL_VERSION)?;
+    let s = PyModule::new(m.py(), "sim")?;
+    s.add_class::<sim::PyTabletop>()?;
+    s.add_class::<sim::PyPerson>()?;
+    s.add_function(wrap_pyfunction!(sim::pearson, &s)?)?;
+    m.add_submodule(&s)?;
+    Ok(())
+}

@@ -1,1 +1,14 @@
-pub fn placeholder() {}
+//! # uupl-sim
+//!
+//! Simulated people and simulation tasks for [`uupl_core`]: the tabletop importance task
+//! of the paper's Simulation 2, a simulated person who answers with a choice and a
+//! confidence level, and the accuracy metric (Pearson's r on a grid).
+#![warn(missing_docs)]
+
+pub mod metrics;
+pub mod person;
+pub mod task;
+
+pub use metrics::pearson;
+pub use person::{Answer, SimulatedPerson, DEFAULT_LEVEL_CUTS};
+pub use task::{Tabletop, Task};

@@ -1,0 +1,126 @@
+//! numpy in, numpy out: every shape and dtype check of the bindings.
+
+use numpy::{PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
+use pyo3::prelude::*;
+use pyo3::types::PyString;
+
+use crate::errors::{invalid, type_error};
+
+/// Any array-like of real numbers as a contiguous `f64` array (copy only when needed).
+/// Strings, booleans, complex and object arrays are a `TypeError` naming `name`.
+fn as_f64<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<(Vec<usize>, Vec<f64>)> {
+    let py = obj.py();
+    if obj.is_instance_of::<PyString>() {
+        return Err(type_error(format!(
+            "{name} must be an array of numbers, got a string"
+        )));
+    }
+    let np = py.import("numpy")?;
+    let arr = np
+        .call_method1("asarray", (obj,))
+        .map_err(|e| type_error(format!("{name} must be an array of numbers: {e}")))?;
+    let kind: String = arr.getattr("dtype")?.getattr("kind")?.extract()?;
+    if !matches!(kind.as_str(), "i" | "u" | "f") {
+        return Err(type_error(format!(
+            "{name} must be an array of real numbers, got dtype {}",
+            arr.getattr("dtype")?
+        )));
+    }
+    let arr = np.call_method1("ascontiguousarray", (arr, "float64"))?;
+    let arr = arr
+        .cast_into::<PyArrayDyn<f64>>()
+        .map_err(|e| type_error(format!("{name}: {e}")))?;
+    let ro = arr.readonly();
+    let shape = ro.shape().to_vec();
+    let data = ro
+        .as_slice()
+        .map_err(|e| type_error(format!("{name}: {e}")))?
+        .to_vec();
+    Ok((shape, data))
+}
+
+/// A batch of points `(n, d)`; a 1-D array of length `n` counts as `n` points of dimension
+/// 1 (only when the model's dimension is 1 or not yet known).
+pub fn points(
+    name: &str,
+    obj: &Bound<'_, PyAny>,
+    dim: Option<usize>,
+) -> PyResult<(Vec<f64>, usize)> {
+    let (shape, data) = as_f64(name, obj)?;
+    match shape.as_slice() {
+        [_, d] => Ok((data, *d)),
+        [_] if dim.is_none_or(|d| d == 1) => Ok((data, 1)),
+        [n] => Err(invalid(format!(
+            "{name} must have shape (n, {}), got a 1-D array of length {n}",
+            dim.unwrap_or(1)
+        ))),
+        s => Err(invalid(format!(
+            "{name} must be a 2-D array of shape (n, d), got shape {s:?}"
+        ))),
+    }
+}
+
+/// One point `(d,)`.
+pub fn point(name: &str, obj: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
+    let (shape, data) = as_f64(name, obj)?;
+    match shape.as_slice() {
+        [_] => Ok(data),
+        [] => Ok(data), // a scalar is a point of dimension 1
+        s => Err(invalid(format!(
+            "{name} must be a 1-D array (one point), got shape {s:?}"
+        ))),
+    }
+}
+
+/// A 1-D array of numbers.
+pub fn vector(name: &str, obj: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
+    let (shape, data) = as_f64(name, obj)?;
+    match shape.as_slice() {
+        [_] => Ok(data),
+        s => Err(invalid(format!(
+            "{name} must be a 1-D array, got shape {s:?}"
+        ))),
+    }
+}
+
+/// Integer-valued numbers (levels): `2.0` is fine, `2.5` is not.
+pub fn integers(name: &str, obj: &Bound<'_, PyAny>) -> PyResult<Vec<i64>> {
+    vector(name, obj)?
+        .into_iter()
+        .enumerate()
+        .map(|(i, v)| {
+            if v.fract() == 0.0 && v.abs() < 1e15 {
+                Ok(v as i64)
+            } else {
+                Err(invalid(format!("{name}[{i}] = {v} is not an integer")))
+            }
+        })
+        .collect()
+}
+
+/// Box bounds `(d, 2)`.
+pub fn bounds(obj: &Bound<'_, PyAny>) -> PyResult<Vec<(f64, f64)>> {
+    let (shape, data) = as_f64("bounds", obj)?;
+    match shape.as_slice() {
+        [_, 2] => Ok(data.chunks(2).map(|c| (c[0], c[1])).collect()),
+        [2] => Ok(vec![(data[0], data[1])]),
+        s => Err(invalid(format!(
+            "bounds must have shape (d, 2) (one (lo, hi) row per dimension), got shape {s:?}"
+        ))),
+    }
+}
+
+/// `Vec` to a 1-D numpy array.
+pub fn array1<'py>(py: Python<'py>, v: Vec<f64>) -> Bound<'py, PyArray1<f64>> {
+    PyArray1::from_vec(py, v)
+}
+
+/// Row-major `Vec` to an `(n, d)` numpy array.
+pub fn array2<'py>(
+    py: Python<'py>,
+    v: Vec<f64>,
+    n: usize,
+    d: usize,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    PyArray1::from_vec(py, v).reshape([n, d])
+}

@@ -1,0 +1,259 @@
+//! `uupl.UncertaintyLevels`, `uupl.GmmScaling`, `uupl.calibrate`, `uupl.delta_f_lap`.
+
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use uupl_core::{Level, LevelDesign, UncertaintyLevels};
+
+use crate::convert;
+use crate::errors::{invalid, OrPy};
+use crate::kernel::PyRbf;
+
+/// Parses a level number.
+pub fn level(n: i64) -> PyResult<Level> {
+    Level::from_number(n).py()
+}
+
+fn design(
+    branch: &str,
+    fractions: Option<Vec<f64>>,
+    reference_sq_dist: f64,
+) -> PyResult<LevelDesign> {
+    let mut d = LevelDesign::by_name(branch)
+        .py()?
+        .with_reference_sq_dist(reference_sq_dist);
+    if let Some(f) = fractions {
+        let f: [f64; 4] = f.try_into().map_err(|f: Vec<f64>| {
+            invalid(format!("fractions must have 4 entries, got {}", f.len()))
+        })?;
+        d = d.with_fractions(f);
+    }
+    d.validate().py()?;
+    Ok(d)
+}
+
+/// Uncertainty factors ``u_1 .. u_4`` of the four confidence levels (1 very confident ..
+/// 4 very uncertain): the likelihood of an answer is ``Phi((f_winner - f_loser) / u_l)``.
+///
+/// Parameters
+/// ----------
+/// u : array_like of 4 positive floats
+///
+/// Examples
+/// --------
+/// >>> import uupl
+/// >>> levels = uupl.UncertaintyLevels.design(uupl.RBF(gamma=0.5))
+/// >>> bool(levels.u[0] > levels.u[3])   # rising branch: u shrinks with the level
+/// True
+#[pyclass(name = "UncertaintyLevels", module = "uupl", frozen, from_py_object)]
+#[derive(Clone)]
+pub struct PyLevels {
+    pub inner: UncertaintyLevels,
+    report: Option<uupl_core::CalibrationReport>,
+}
+
+impl PyLevels {
+    pub fn wrap(inner: UncertaintyLevels) -> Self {
+        Self {
+            inner,
+            report: None,
+        }
+    }
+}
+
+#[pymethods]
+impl PyLevels {
+    #[new]
+    fn new(u: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let v = convert::vector("u", u)?;
+        let a: [f64; 4] = v.try_into().map_err(|v: Vec<f64>| {
+            invalid(format!(
+                "u must have 4 entries (levels 1..4), got {}",
+                v.len()
+            ))
+        })?;
+        Ok(Self::wrap(UncertaintyLevels::new(a).py()?))
+    }
+
+    /// Designs the levels from the ``Delta f_Lap(u)`` curve of a reference pair.
+    ///
+    /// Parameters
+    /// ----------
+    /// kernel : RBF
+    /// branch : {"rising", "decreasing"}, default "rising"
+    ///     "rising" is the design of the authors' code (uncertain answers are near-ties);
+    ///     "decreasing" is the paper's printed design (uncertain answers carry little).
+    /// fractions : sequence of 4 floats, optional
+    ///     Fractions of the peak gap, ``1 >= q1 > q2 > q3 > q4 > 0``. Defaults
+    ///     ``(1, 2/3, 1/3, 0.05)`` rising, ``(1, 2/3, 1/3, 1e-3)`` decreasing.
+    /// reference_sq_dist : float, default 2.0
+    ///     Squared distance of the reference pair.
+    #[staticmethod]
+    #[pyo3(signature = (kernel, branch="rising", fractions=None, reference_sq_dist=2.0))]
+    fn design(
+        kernel: &PyRbf,
+        branch: &str,
+        fractions: Option<Vec<f64>>,
+        reference_sq_dist: f64,
+    ) -> PyResult<Self> {
+        Ok(Self::wrap(
+            design(branch, fractions, reference_sq_dist)?
+                .levels(&kernel.inner)
+                .py()?,
+        ))
+    }
+
+    /// The same ``u`` for every level (``sqrt(2)`` reproduces BoTorch's PairwiseGP).
+    #[staticmethod]
+    fn constant(u: f64) -> PyResult<Self> {
+        Ok(Self::wrap(UncertaintyLevels::constant(u).py()?))
+    }
+
+    /// ``u_1 .. u_4`` as an array of shape (4,).
+    #[getter]
+    fn u<'py>(&self, py: Python<'py>) -> Bound<'py, numpy::PyArray1<f64>> {
+        convert::array1(py, self.inner.as_array().to_vec())
+    }
+
+    /// What calibration found and adjusted (a dict), or ``None`` for levels that were not
+    /// calibrated.
+    #[getter]
+    fn report<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let Some(r) = &self.report else {
+            return Ok(None);
+        };
+        let dict = PyDict::new(py);
+        dict.set_item("counts", r.counts.to_vec())?;
+        dict.set_item("mean_gaps", r.mean_gaps.to_vec())?;
+        dict.set_item("raw_fractions", r.raw_fractions.to_vec())?;
+        dict.set_item("fractions", r.fractions.to_vec())?;
+        dict.set_item("kept_default", r.kept_default.to_vec())?;
+        let pooled: Vec<Vec<u8>> = r
+            .pooled
+            .iter()
+            .map(|g| g.iter().map(|l| l.number()).collect())
+            .collect();
+        dict.set_item("pooled", pooled)?;
+        dict.set_item("adjustments", r.adjustments.clone())?;
+        Ok(Some(dict))
+    }
+
+    fn __repr__(&self) -> String {
+        format!("UncertaintyLevels({:?})", self.inner.as_array())
+    }
+
+    fn __eq__(&self, other: &Self) -> bool {
+        self.inner == other.inner
+    }
+}
+
+/// Uncertainty-weighted GMM scaling of the predictive variance:
+/// ``G(x) = 1 + sum_i sum_k w(l_i) N(x; x_i^k, width^2 I)`` and ``Var' = Var / G^2``.
+///
+/// Parameters
+/// ----------
+/// weights : sequence of 4 floats, default (1.0, 0.8, 0.5, 0.3)
+///     ``w_1 > w_2 > w_3 > w_4 > 0``.
+/// width : float, default 0.63
+#[pyclass(name = "GmmScaling", module = "uupl", frozen, from_py_object)]
+#[derive(Clone)]
+pub struct PyGmm {
+    pub inner: uupl_core::GmmScaling,
+}
+
+#[pymethods]
+impl PyGmm {
+    #[new]
+    #[pyo3(signature = (weights=None, width=uupl_core::gmm::DEFAULT_GMM_WIDTH))]
+    fn new(weights: Option<&Bound<'_, PyAny>>, width: f64) -> PyResult<Self> {
+        let w = match weights {
+            None => uupl_core::gmm::DEFAULT_GMM_WEIGHTS,
+            Some(w) => convert::vector("weights", w)?
+                .try_into()
+                .map_err(|v: Vec<f64>| {
+                    invalid(format!("weights must have 4 entries, got {}", v.len()))
+                })?,
+        };
+        Ok(Self {
+            inner: uupl_core::GmmScaling::new(w, width).py()?,
+        })
+    }
+
+    /// ``w_1 .. w_4``.
+    #[getter]
+    fn weights<'py>(&self, py: Python<'py>) -> Bound<'py, numpy::PyArray1<f64>> {
+        convert::array1(py, self.inner.weights().to_vec())
+    }
+
+    /// Component width ``s``.
+    #[getter]
+    fn width(&self) -> f64 {
+        self.inner.width()
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "GmmScaling(weights={:?}, width={})",
+            self.inner.weights(),
+            self.inner.width()
+        )
+    }
+}
+
+/// User calibration (paper Algorithm 1).
+///
+/// Parameters
+/// ----------
+/// gaps : array_like (n,)
+///     ``|f_calib(x1) - f_calib(x2)|`` of each calibration pair.
+/// levels : array_like of int (n,)
+///     The level (1..4) the person chose for each pair.
+/// f_range : float
+///     ``max f_calib - min f_calib``.
+/// kernel : RBF
+///     The kernel of the model the levels are for.
+/// branch : {"rising", "decreasing"}, default "rising"
+/// defaults : UncertaintyLevels, optional
+///     Scales an unused level keeps (default: the design for ``kernel``).
+///
+/// Returns
+/// -------
+/// UncertaintyLevels
+///     With ``.report``: counts, mean gaps, fractions, which levels kept their default,
+///     pooled levels and a list of adjustments.
+#[pyfunction]
+#[pyo3(signature = (gaps, levels, f_range, kernel, branch="rising", defaults=None))]
+pub fn calibrate(
+    py: Python<'_>,
+    gaps: &Bound<'_, PyAny>,
+    levels: &Bound<'_, PyAny>,
+    f_range: f64,
+    kernel: &PyRbf,
+    branch: &str,
+    defaults: Option<&PyLevels>,
+) -> PyResult<PyLevels> {
+    let g = convert::vector("gaps", gaps)?;
+    let lv: Vec<Level> = convert::integers("levels", levels)?
+        .into_iter()
+        .map(level)
+        .collect::<PyResult<_>>()?;
+    let d = design(branch, None, uupl_core::levels::REFERENCE_SQ_DIST)?;
+    let defaults = match defaults {
+        Some(l) => l.inner,
+        None => d.levels(&kernel.inner).py()?,
+    };
+    let cal = py
+        .detach(|| uupl_core::calibrate(&g, &lv, f_range, &d, &kernel.inner, &defaults))
+        .py()?;
+    Ok(PyLevels {
+        inner: cal.levels,
+        report: Some(cal.report),
+    })
+}
+
+/// The MAP gap ``Delta f_Lap(u)`` of one comparison between two points with kernel
+/// correlation ``k12`` under prior variance ``variance`` (paper Fig. 4).
+#[pyfunction]
+#[pyo3(signature = (u, k12, variance=1.0))]
+pub fn delta_f_lap(u: f64, k12: f64, variance: f64) -> PyResult<f64> {
+    uupl_core::delta_f_lap(u, k12, variance).py()
+}

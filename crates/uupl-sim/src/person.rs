@@ -1,0 +1,119 @@
+//! A simulated person who answers queries with a choice and a confidence level.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use uupl_core::{normal, Level, Result, UuplError};
+
+/// Default cuts on `|R(a) - R(b)| / range` between levels 1 | 2 | 3 | 4.
+pub const DEFAULT_LEVEL_CUTS: [f64; 3] = [0.25, 0.12, 0.04];
+
+/// One answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Answer {
+    /// Whether the first option was preferred.
+    pub first_wins: bool,
+    /// The confidence level.
+    pub level: Level,
+}
+
+/// A person with reward `R` who picks the better option (or, with noise, picks the first
+/// with probability `Phi((R(a) - R(b)) / sigma)`, Eq. 1) and a level from the size of the
+/// gap relative to the reward's range: level 1 when `gap / range >= cuts[0]`, 2 when
+/// `>= cuts[1]`, 3 when `>= cuts[2]`, else 4.
+#[derive(Debug, Clone)]
+pub struct SimulatedPerson {
+    range: f64,
+    cuts: [f64; 3],
+    noise: Option<f64>,
+    rng: ChaCha8Rng,
+}
+
+impl SimulatedPerson {
+    /// A deterministic person for a reward with range `range`.
+    pub fn new(range: f64, cuts: [f64; 3], seed: u64) -> Result<Self> {
+        if !(range.is_finite() && range > 0.0) {
+            return Err(UuplError::NonPositive {
+                name: "range",
+                value: range,
+            });
+        }
+        if !(cuts[0] <= 1.0 && cuts[0] > cuts[1] && cuts[1] > cuts[2] && cuts[2] > 0.0) {
+            return Err(UuplError::InvalidParameter {
+                name: "cuts",
+                reason: format!("need 1 >= c1 > c2 > c3 > 0, got {cuts:?}"),
+            });
+        }
+        Ok(Self {
+            range,
+            cuts,
+            noise: None,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        })
+    }
+
+    /// Makes the choice noisy: probit with `sigma = noise * range` (`noise > 0`).
+    pub fn with_noise(mut self, noise: f64) -> Result<Self> {
+        if !(noise.is_finite() && noise > 0.0) {
+            return Err(UuplError::NonPositive {
+                name: "noise",
+                value: noise,
+            });
+        }
+        self.noise = Some(noise);
+        Ok(self)
+    }
+
+    /// The level this person gives a gap of `|gap|`.
+    #[must_use]
+    pub fn level_for(&self, gap: f64) -> Level {
+        let f = gap.abs() / self.range;
+        if f >= self.cuts[0] {
+            Level::VeryConfident
+        } else if f >= self.cuts[1] {
+            Level::Confident
+        } else if f >= self.cuts[2] {
+            Level::Uncertain
+        } else {
+            Level::VeryUncertain
+        }
+    }
+
+    /// Answers the query with rewards `ra` (first option) and `rb`.
+    pub fn answer(&mut self, ra: f64, rb: f64) -> Answer {
+        let gap = ra - rb;
+        let first_wins = match self.noise {
+            None => gap >= 0.0,
+            Some(n) => self.rng.random::<f64>() < normal::cdf(gap / (n * self.range)),
+        };
+        Answer {
+            first_wins,
+            level: self.level_for(gap),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn levels_follow_cuts_and_noise_flips_close_calls() {
+        let mut p = SimulatedPerson::new(2.0, DEFAULT_LEVEL_CUTS, 0).unwrap();
+        assert_eq!(p.level_for(0.6), Level::VeryConfident);
+        assert_eq!(p.level_for(-0.3), Level::Confident);
+        assert_eq!(p.level_for(0.1), Level::Uncertain);
+        assert_eq!(p.level_for(0.01), Level::VeryUncertain);
+        assert!(p.answer(1.0, 0.0).first_wins && !p.answer(0.0, 1.0).first_wins);
+        let mut noisy = SimulatedPerson::new(1.0, DEFAULT_LEVEL_CUTS, 1)
+            .unwrap()
+            .with_noise(0.05)
+            .unwrap();
+        let wins = (0..20_000)
+            .filter(|_| noisy.answer(0.05, 0.0).first_wins)
+            .count() as f64
+            / 20_000.0;
+        assert!((wins - normal::cdf(1.0)).abs() < 0.01, "{wins}");
+        assert!(SimulatedPerson::new(0.0, DEFAULT_LEVEL_CUTS, 0).is_err());
+        assert!(SimulatedPerson::new(1.0, [0.1, 0.2, 0.3], 0).is_err());
+    }
+}

@@ -1,0 +1,97 @@
+"""The ``uupl`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    import uupl
+    from uupl import sim
+    from uupl.plotting import reward_maps
+
+    task = sim.Tabletop()
+    kernel = uupl.RBF(gamma=args.gamma)
+    levels = uupl.UncertaintyLevels.design(kernel, branch=args.design)
+    model = uupl.PreferenceModel(kernel, levels=levels,
+                                 gmm=None if args.no_gmm else uupl.GmmScaling())
+    person = sim.SimulatedPerson(task.reward_range, noise=args.noise, seed=args.seed)
+    grid = task.grid()
+    truth = task.reward(grid)
+    bounds = task.bounds
+    accuracy = 0.0
+    start = time.perf_counter()
+    bar = tqdm(range(1, args.queries + 1), desc="tabletop", unit="query",
+               file=sys.stderr, disable=args.quiet)
+    for q in bar:
+        xa, xb = model.next_query(bounds, seed=args.seed * 1_000_003 + q)
+        first_wins, level = person.answer(float(task.reward(xa[None])[0]),
+                                          float(task.reward(xb[None])[0]))
+        winner, loser = (xa, xb) if first_wins else (xb, xa)
+        model.add(winner, loser, level=level)
+        accuracy = sim.pearson(model.predict_mean(grid), truth)
+        bar.set_postfix(query=q, r=f"{accuracy:.4f}")
+    bar.close()
+    elapsed = time.perf_counter() - start
+    mean, var = model.predict(grid)
+    shape = task.grid_shape
+    out = reward_maps(args.out, truth.reshape(shape), mean.reshape(shape),
+                      np.sqrt(var).reshape(shape), extent=(-5.0, 5.0, -5.0, 5.0),
+                      points=model.points,
+                      title=f"tabletop, {args.queries} queries, Pearson r = {accuracy:.4f}")
+    print(f"final accuracy (Pearson r on the 101 x 101 grid): {accuracy:.4f}")
+    print(f"{args.queries} queries in {elapsed:.2f} s; figure written to {out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``uupl``."""
+    parser = argparse.ArgumentParser(prog="uupl", description=__doc__)
+    parser.add_argument("--version", action="store_true", help="print the version and exit")
+    sub = parser.add_subparsers(dest="command")
+    demo = sub.add_parser(
+        "demo",
+        help="a simulated person answers actively chosen queries on the tabletop task",
+        description="A simulated person answers actively chosen queries on the tabletop "
+        "task (the paper's Simulation 2); prints the accuracy and writes a PNG of the "
+        "true and learned reward maps and the unified standard deviation.",
+    )
+    demo.add_argument("--queries", type=int, default=50, help="number of queries (50)")
+    demo.add_argument("--seed", type=int, default=0, help="random seed (0)")
+    demo.add_argument("--out", default="uupl-demo.png", help="PNG to write (uupl-demo.png)")
+    demo.add_argument("--gamma", type=float, default=0.5, help="RBF gamma (0.5)")
+    demo.add_argument("--design", choices=["rising", "decreasing"], default="rising",
+                      help="level design (rising: the authors' code; decreasing: the paper)")
+    demo.add_argument("--noise", type=float, default=None,
+                      help="probit choice noise as a fraction of the reward range (none)")
+    demo.add_argument("--no-gmm", action="store_true", help="switch the GMM scaling off")
+    demo.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``uupl`` command."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.version:
+        from importlib.metadata import version
+
+        print(version("uupl"))
+        return 0
+    if args.command == "demo":
+        if args.queries < 1:
+            parser.error("--queries must be at least 1")
+        return _demo(args)
+    parser.print_help()
+    return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -9,10 +9,6 @@
 
 from __future__ import annotations
 
-from uupl._uupl import sim as _sim
-
-Tabletop = _sim.Tabletop
-SimulatedPerson = _sim.SimulatedPerson
-pearson = _sim.pearson
+from uupl._uupl import SimulatedPerson, Tabletop, pearson
 
 __all__ = ["SimulatedPerson", "Tabletop", "pearson"]

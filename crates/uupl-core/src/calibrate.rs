@@ -78,10 +78,11 @@ pub fn calibrate<K: Kernel>(
     defaults: &UncertaintyLevels,
 ) -> Result<Calibration> {
     if gaps.len() != levels.len() {
-        return Err(UuplError::DimensionMismatch {
+        return Err(UuplError::LengthMismatch {
             what: "levels",
-            expected: gaps.len(),
             got: levels.len(),
+            other: "gaps",
+            expected: gaps.len(),
         });
     }
     check_finite("gaps", gaps)?;

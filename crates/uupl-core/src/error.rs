@@ -30,6 +30,18 @@ pub enum UuplError {
         /// Length that was given.
         got: usize,
     },
+    /// Two batch arguments disagree in their number of rows.
+    #[error("{what} has {got} rows but {other} has {expected}")]
+    LengthMismatch {
+        /// Which argument.
+        what: &'static str,
+        /// Its number of rows.
+        got: usize,
+        /// The argument it must match.
+        other: &'static str,
+        /// That argument's number of rows.
+        expected: usize,
+    },
     /// A confidence level outside `1..=4`.
     #[error(
         "confidence level must be 1, 2, 3 or 4 (very confident .. very uncertain), got {level}"

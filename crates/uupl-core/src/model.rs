@@ -261,17 +261,19 @@ impl<K: Kernel> PreferenceModel<K> {
     ) -> Result<FitReport> {
         let n = levels.len();
         if winners.len() != n {
-            return Err(UuplError::DimensionMismatch {
-                what: "winners (rows)",
-                expected: n,
+            return Err(UuplError::LengthMismatch {
+                what: "winners",
                 got: winners.len(),
+                other: "levels",
+                expected: n,
             });
         }
         if losers.len() != n {
-            return Err(UuplError::DimensionMismatch {
-                what: "losers (rows)",
-                expected: n,
+            return Err(UuplError::LengthMismatch {
+                what: "losers",
                 got: losers.len(),
+                other: "levels",
+                expected: n,
             });
         }
         if n == 0 {
@@ -634,10 +636,11 @@ impl<K: Kernel> PreferenceModel<K> {
     /// Information gain (bits, Eq. 15-18, unified moments) of each pair `(a_i, b_i)`.
     pub fn information_gain(&self, a: Points<'_>, b: Points<'_>) -> Result<Vec<f64>> {
         if a.len() != b.len() {
-            return Err(UuplError::DimensionMismatch {
-                what: "xb (rows)",
-                expected: a.len(),
+            return Err(UuplError::LengthMismatch {
+                what: "XB",
                 got: b.len(),
+                other: "XA",
+                expected: a.len(),
             });
         }
         if a.dim() != b.dim() {

@@ -127,10 +127,10 @@ impl PyLevels {
         dict.set_item("raw_fractions", r.raw_fractions.to_vec())?;
         dict.set_item("fractions", r.fractions.to_vec())?;
         dict.set_item("kept_default", r.kept_default.to_vec())?;
-        let pooled: Vec<Vec<u8>> = r
+        let pooled: Vec<Vec<u32>> = r
             .pooled
             .iter()
-            .map(|g| g.iter().map(|l| l.number()).collect())
+            .map(|g| g.iter().map(|l| u32::from(l.number())).collect())
             .collect();
         dict.set_item("pooled", pooled)?;
         dict.set_item("adjustments", r.adjustments.clone())?;

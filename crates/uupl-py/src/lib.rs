@@ -22,10 +22,9 @@ fn _uupl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(levels::calibrate, m)?)?;
     m.add_function(wrap_pyfunction!(levels::delta_f_lap, m)?)?;
     m.add("MODEL_FORMAT_VERSION", uupl_core::MODEL_VERSION)?;
-    let s = PyModule::new(m.py(), "sim")?;
-    s.add_class::<sim::PyTabletop>()?;
-    s.add_class::<sim::PyPerson>()?;
-    s.add_function(wrap_pyfunction!(sim::pearson, &s)?)?;
-    m.add_submodule(&s)?;
+    // re-exported by uupl.sim
+    m.add_class::<sim::PyTabletop>()?;
+    m.add_class::<sim::PyPerson>()?;
+    m.add_function(wrap_pyfunction!(sim::pearson, m)?)?;
     Ok(())
 }

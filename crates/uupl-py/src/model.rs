@@ -67,6 +67,11 @@ impl PyModel {
     }
 }
 
+/// `(mean (n,), cov (n, n))`.
+type MeanCov<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>);
+/// `(xa (d,), xb (d,))`.
+type PointPair<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>);
+
 fn mean_var<'py>(py: Python<'py>, mean: Vec<f64>, var: Vec<f64>) -> Bound<'py, PyTuple> {
     PyTuple::new(
         py,
@@ -198,7 +203,7 @@ impl PyModel {
         py: Python<'py>,
         X: &Bound<'py, PyAny>,
         unified: bool,
-    ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
+    ) -> PyResult<MeanCov<'py>> {
         let (x, d) = self.pts("X", X)?;
         let n = x.len() / d;
         let m = &self.inner;
@@ -216,7 +221,7 @@ impl PyModel {
         xa: &Bound<'py, PyAny>,
         xb: &Bound<'py, PyAny>,
         unified: bool,
-    ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
+    ) -> PyResult<MeanCov<'py>> {
         let (a, b) = (convert::point("xa", xa)?, convert::point("xb", xb)?);
         let m = &self.inner;
         let p = py.detach(|| m.predict_pair(&a, &b, unified)).py()?;
@@ -273,7 +278,7 @@ impl PyModel {
         bounds: Option<&Bound<'py, PyAny>>,
         seed: u64,
         candidates: Option<(Bound<'py, PyAny>, Bound<'py, PyAny>)>,
-    ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>)> {
+    ) -> PyResult<PointPair<'py>> {
         let m = &self.inner;
         let (a, b) = match (bounds, candidates) {
             (Some(bd), None) => {

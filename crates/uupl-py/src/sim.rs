@@ -8,7 +8,7 @@ use crate::errors::{invalid, OrPy};
 
 /// Simulation 2, tabletop importance: three weighted 2-D Gaussian hills on ``[-5, 5]^2``;
 /// accuracy on the 101 x 101 grid of step 0.1.
-#[pyclass(name = "Tabletop", module = "uupl.sim", frozen)]
+#[pyclass(name = "Tabletop", module = "uupl", frozen)]
 pub struct PyTabletop;
 
 #[pymethods]
@@ -72,7 +72,7 @@ impl PyTabletop {
 /// A simulated person: picks the better option (or, with ``noise``, the first with
 /// probability ``Phi(gap / (noise * range))``) and a level from ``|gap| / range`` with
 /// ``cuts`` between levels 1 | 2 | 3 | 4.
-#[pyclass(name = "SimulatedPerson", module = "uupl.sim")]
+#[pyclass(name = "SimulatedPerson", module = "uupl")]
 pub struct PyPerson {
     inner: SimulatedPerson,
 }

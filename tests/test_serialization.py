@@ -1,0 +1,48 @@
+"""Versioned JSON and pickle round trips."""
+
+from __future__ import annotations
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+
+import uupl
+
+
+def test_json_round_trip_is_exact(trained: uupl.PreferenceModel) -> None:
+    s = trained.to_json()
+    back = uupl.PreferenceModel.from_json(s)
+    assert back.to_json() == s
+    X = np.random.default_rng(0).uniform(-3, 3, size=(50, 2))
+    for a, b in zip(trained.predict(X), back.predict(X)):
+        np.testing.assert_array_equal(a, b)
+    assert json.loads(s)["version"] == uupl.MODEL_FORMAT_VERSION
+
+
+def test_pickle_round_trip(trained: uupl.PreferenceModel) -> None:
+    back = pickle.loads(pickle.dumps(trained))
+    assert back.to_json() == trained.to_json()
+    np.testing.assert_array_equal(back.latent_mode, trained.latent_mode)
+
+
+def test_unknown_version_and_corrupt_files(trained: uupl.PreferenceModel) -> None:
+    d = json.loads(trained.to_json())
+    d["version"] = 99
+    with pytest.raises(uupl.FormatVersionError, match="version 99"):
+        uupl.PreferenceModel.from_json(json.dumps(d))
+    with pytest.raises(uupl.FormatError):
+        uupl.PreferenceModel.from_json("{not json")
+    d = json.loads(trained.to_json())
+    d["comparisons"][0][2] = 5
+    with pytest.raises(ValueError):
+        uupl.PreferenceModel.from_json(json.dumps(d))
+    d = json.loads(trained.to_json())
+    d["points"][0][0] = None
+    with pytest.raises(ValueError):
+        uupl.PreferenceModel.from_json(json.dumps(d))
+    d = json.loads(trained.to_json())
+    d["alpha"] = d["alpha"][:-1]
+    with pytest.raises(ValueError, match="alpha"):
+        uupl.PreferenceModel.from_json(json.dumps(d))

@@ -5,6 +5,19 @@ from typing import Any, final
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+__all__ = [
+    "GmmScaling",
+    "MODEL_FORMAT_VERSION",
+    "PreferenceModel",
+    "RBF",
+    "SimulatedPerson",
+    "Tabletop",
+    "UncertaintyLevels",
+    "calibrate",
+    "delta_f_lap",
+    "pearson",
+]
+
 MODEL_FORMAT_VERSION: int
 
 _F = NDArray[np.float64]

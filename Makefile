@@ -22,6 +22,7 @@ lint:  ## rustfmt, clippy (warnings are errors), rustdoc warnings, ruff
 	cargo clippy --workspace --all-targets -- -D warnings
 	RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps -q
 	$(PYTHON) -m ruff check python tests benchmarks
+	$(PYTHON) -m mypy
 
 test-rust:  ## Rust unit, integration and doc tests (uupl-core, uupl-sim)
 	cargo test

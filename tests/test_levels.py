@@ -19,7 +19,7 @@ def test_designs_order_gaps(kernel: uupl.RBF) -> None:
     for branch in ("rising", "decreasing"):
         u = uupl.UncertaintyLevels.design(kernel, branch=branch).u
         gaps = [uupl.delta_f_lap(x, k12) for x in u]
-        assert all(a > b for a, b in zip(gaps, gaps[1:])), (branch, gaps)
+        assert all(a > b for a, b in zip(gaps, gaps[1:], strict=False)), (branch, gaps)
     rising = uupl.UncertaintyLevels.design(kernel).u
     assert np.all(np.diff(rising) < 0)
     decreasing = uupl.UncertaintyLevels.design(kernel, branch="decreasing").u

@@ -86,7 +86,7 @@ def test_order_invariance(trained: uupl.PreferenceModel, kernel: uupl.RBF) -> No
     rev = uupl.PreferenceModel(kernel)
     rev.add_many(P[C[::-1, 0]], P[C[::-1, 1]], C[::-1, 2])
     X = np.random.default_rng(2).uniform(-3, 3, size=(20, 2))
-    for a, b in zip(trained.predict(X), rev.predict(X)):
+    for a, b in zip(trained.predict(X), rev.predict(X), strict=True):
         np.testing.assert_allclose(a, b, atol=1e-10)
 
 

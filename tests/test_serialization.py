@@ -16,7 +16,7 @@ def test_json_round_trip_is_exact(trained: uupl.PreferenceModel) -> None:
     back = uupl.PreferenceModel.from_json(s)
     assert back.to_json() == s
     X = np.random.default_rng(0).uniform(-3, 3, size=(50, 2))
-    for a, b in zip(trained.predict(X), back.predict(X)):
+    for a, b in zip(trained.predict(X), back.predict(X), strict=True):
         np.testing.assert_array_equal(a, b)
     assert json.loads(s)["version"] == uupl.MODEL_FORMAT_VERSION
 

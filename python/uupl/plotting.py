@@ -29,7 +29,7 @@ def reward_maps(
     fig, axes = plt.subplots(1, 3, figsize=(13.5, 4.2), constrained_layout=True)
     panels = [("true reward", truth, "viridis"), ("learned mean", mean, "viridis"),
               ("unified std", std, "magma")]
-    for ax, (name, values, cmap) in zip(axes, panels):
+    for ax, (name, values, cmap) in zip(axes, panels, strict=True):
         im = ax.imshow(values.T, origin="lower", extent=extent, cmap=cmap, aspect="equal")
         ax.set_title(name)
         ax.set_xlabel("x")

@@ -160,8 +160,9 @@ mod tests {
             let ig = information_gain(dmu, g, u);
             worst = worst.max((mc - ig).abs());
         }
-        // Houlsby's approximation of E[h(Phi)] is good to about 1e-2 bits; MC noise ~ 2e-3.
-        assert!(worst < 0.02, "largest |IG - MC| = {worst}");
+        // measured: 0.0028 bits; MC standard error <= 0.5 / sqrt(2e5) ~ 1.1e-3 bits
+        eprintln!("largest |IG - MC| over 40 random pairs: {worst:.4} bits");
+        assert!(worst < 0.01, "largest |IG - MC| = {worst}");
     }
 
     #[test]

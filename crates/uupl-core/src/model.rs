@@ -185,7 +185,7 @@ impl<K: Kernel> PreferenceModel<K> {
 
     /// The unique points, in order of first appearance (winner before loser).
     pub fn points(&self) -> Points<'_> {
-        Points::new(&self.store.coords, self.store.dim.max(1)).expect("stored points are valid")
+        Points::trusted(&self.store.coords, self.store.dim.max(1))
     }
 
     /// The answered comparisons.

@@ -48,6 +48,11 @@ impl<'a> Points<'a> {
         Ok(Self { data, dim })
     }
 
+    /// Wraps data the crate has already checked (stored unique points).
+    pub(crate) fn trusted(data: &'a [f64], dim: usize) -> Self {
+        Self { data, dim }
+    }
+
     /// One point (its dimension is its length).
     pub fn single(what: &'static str, point: &'a [f64]) -> Result<Self> {
         Self::named(what, point, point.len().max(1)).and_then(|p| {

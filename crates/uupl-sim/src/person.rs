@@ -20,6 +20,16 @@ pub struct Answer {
 /// with probability `Phi((R(a) - R(b)) / sigma)`, Eq. 1) and a level from the size of the
 /// gap relative to the reward's range: level 1 when `gap / range >= cuts[0]`, 2 when
 /// `>= cuts[1]`, 3 when `>= cuts[2]`, else 4.
+///
+/// ```
+/// use uupl_core::Level;
+/// use uupl_sim::{SimulatedPerson, DEFAULT_LEVEL_CUTS};
+/// let mut person = SimulatedPerson::new(1.0, DEFAULT_LEVEL_CUTS, 0)?;
+/// let answer = person.answer(0.2, 0.5); // the second option is much better
+/// assert!(!answer.first_wins);
+/// assert_eq!(answer.level, Level::VeryConfident);
+/// # Ok::<(), uupl_core::UuplError>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct SimulatedPerson {
     range: f64,

@@ -47,6 +47,24 @@ seconds. The marginal predictions uupl returns correspond to a batch of ``q = 1`
 posteriors, ``posterior(X.unsqueeze(-2))``, which needs no jitter; that is the call
 compared in the table. The joint call is timed once, in normal mode only, for reference.
 
+Two BoTorch details matter for the agreement check:
+
+* ``PairwiseProbitLikelihood`` clamps ``z = (f_w - f_l) / sqrt(2)`` to ``[-3, 3]``
+  (``_zlim = 3``) in its gradient and Hessian, so once the MAP has a comparison with
+  ``|z| > 3`` BoTorch solves a slightly different problem than the exact probit. That
+  does not happen at ``N <= 100`` here, but it does at ``N = 1000`` (latent modes differ
+  by ~3e-2); normal mode shows it and refits BoTorch with the clamp removed (a
+  likelihood subclass with ``_zlim = inf``), after which the modes agree to ~1e-6. The
+  rest is BoTorch's: at ``N = 1000`` (2000 points) the kernel matrix is singular to
+  working precision (condition ~1e20) and PairwiseGP's Newton steps go through its
+  (jittered) Cholesky factor; the residual of the mode equation ``f = K grad log p``
+  is ~1e-13 at uupl's mode and ~1e-6 at BoTorch's.
+* With 2 threads, torch 2.x's batched ``torch.linalg.solve`` (MKL) fails for matrices
+  of about 160 x 160 and larger ("Intel oneMKL ERROR: Parameter 6 was incorrect on
+  entry to DLASWP") and does not return, and PairwiseGP's ``q = 1`` batch posterior
+  uses exactly that. The timed prediction (``N = 50``, 100 points) is below the limit;
+  the agreement predictions (up to 200 points) run with one thread.
+
 Another process may be using the CPU, so the numbers are indicative only.
 
 Usage
@@ -72,8 +90,9 @@ import platform
 import sys
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -138,6 +157,7 @@ def grid(n: int = 101) -> np.ndarray:
 class Timing:
     best: float
     runs: int
+    last: Any = None
 
 
 def best_of(
@@ -145,18 +165,19 @@ def best_of(
     repeats: int,
     budget: float,
     setup: Callable[[], Any] | None = None,
+    min_runs: int = 1,
 ) -> Timing:
     """Best wall time of ``fn(setup())`` over at most ``repeats`` runs; stops early once
-    ``budget`` seconds of timed work have been spent (at least one run always happens).
-    ``setup`` runs outside the timed region."""
-    best, spent, runs = float("inf"), 0.0, 0
-    while runs < repeats and (runs == 0 or spent < budget):
+    ``budget`` seconds of timed work have been spent, after at least ``min_runs`` runs.
+    ``setup`` runs outside the timed region. ``Timing.last`` is the last return value."""
+    best, spent, runs, last = float("inf"), 0.0, 0, None
+    while runs < repeats and (runs < min_runs or spent < budget):
         arg = setup() if setup is not None else None
         t0 = time.perf_counter()
-        fn(arg)
+        last = fn(arg)
         dt = time.perf_counter() - t0
         best, spent, runs = min(best, dt), spent + dt, runs + 1
-    return Timing(best, runs)
+    return Timing(best, runs, last)
 
 
 @dataclass
@@ -243,17 +264,19 @@ def bench_uupl(res: Results, levels: uupl.UncertaintyLevels, reps: int, budget: 
 # ---------------------------------------------------------------------------
 
 
-def import_botorch() -> tuple[Any, Any, Any, Any] | None:
-    """``(torch, PairwiseGP, RBFKernel, ScaleKernel)``, or ``None`` if not installed."""
+def import_botorch() -> tuple[Any, Any, Any, Any, Any] | None:
+    """``(torch, PairwiseGP, PairwiseProbitLikelihood, RBFKernel, ScaleKernel)``, or
+    ``None`` if BoTorch is not installed."""
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # torch.jit deprecation noise on import
             import torch
             from botorch.models import PairwiseGP
+            from botorch.models.likelihoods.pairwise import PairwiseProbitLikelihood
             from gpytorch.kernels import RBFKernel, ScaleKernel
     except ImportError:
         return None
-    return torch, PairwiseGP, RBFKernel, ScaleKernel
+    return torch, PairwiseGP, PairwiseProbitLikelihood, RBFKernel, ScaleKernel
 
 
 class BoTorchSide:
@@ -262,10 +285,18 @@ class BoTorchSide:
     def __init__(self) -> None:
         mods = import_botorch()
         assert mods is not None
-        self.torch, self.PairwiseGP, self.RBFKernel, self.ScaleKernel = mods
+        self.torch, self.PairwiseGP, probit, self.RBFKernel, self.ScaleKernel = mods
         self.torch.set_default_dtype(self.torch.float64)
         self.torch.set_num_threads(2)
-        np.random.seed(SEED)  # PairwiseGP's fsolve start uses the global NumPy RNG
+        # PairwiseGP's fsolve start point is drawn from the global NumPy RNG
+        np.random.seed(SEED)  # noqa: NPY002
+
+        class UnclampedProbit(probit):  # type: ignore[misc, valid-type]
+            """BoTorch's probit without its clamp of ``z`` to ``[-3, 3]``."""
+
+            _zlim = float("inf")
+
+        self.UnclampedProbit = UnclampedProbit
 
     def covar_module(self) -> Any:
         """``k(x, x') = exp(-|x - x'|^2 / 2)`` = uupl's ``RBF(gamma=0.5)``, frozen."""
@@ -283,16 +314,29 @@ class BoTorchSide:
         comps = self.torch.tensor(np.ascontiguousarray(m.comparisons[:, :2]), dtype=self.torch.long)
         return points, comps
 
-    def fit(self, points: Any, comps: Any) -> Any:
-        return self.PairwiseGP(points, comps, covar_module=self.covar_module())
+    def fit(self, points: Any, comps: Any, clamp: bool = True) -> Any:
+        """PairwiseGP with the frozen kernel; its constructor computes the Laplace MAP.
+        ``clamp=False`` removes the likelihood's clamp of ``z`` (diagnostic only)."""
+        likelihood = None if clamp else self.UnclampedProbit()
+        return self.PairwiseGP(
+            points, comps, likelihood=likelihood, covar_module=self.covar_module()
+        )
 
-    def predict(self, model: Any, X: Any, joint: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    def predict(
+        self, model: Any, X: Any, joint: bool = False, threads: int = 2
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Marginal latent mean and variance at the rows of ``X``: a batch of ``q = 1``
-        posteriors, or (``joint=True``) the joint posterior over all rows."""
-        with self.torch.no_grad():
-            post = model.posterior(X if joint else X.unsqueeze(-2))
-            mean = post.mean.reshape(-1).numpy()
-            var = post.variance.reshape(-1).numpy()
+        posteriors, or (``joint=True``) the joint posterior over all rows. ``threads=1``
+        avoids the batched-solve failure described in the module docstring."""
+        old = self.torch.get_num_threads()
+        self.torch.set_num_threads(threads)
+        try:
+            with self.torch.no_grad():
+                post = model.posterior(X if joint else X.unsqueeze(-2))
+                mean = post.mean.reshape(-1).numpy()
+                var = post.variance.reshape(-1).numpy()
+        finally:
+            self.torch.set_num_threads(old)
         return mean, var
 
 
@@ -302,14 +346,29 @@ def bench_botorch(
     levels: uupl.UncertaintyLevels,
     reps: int,
     budget: float,
-    joint: bool,
+    min_runs: int,
+    extra: bool,
 ) -> None:
+    """Times PairwiseGP; ``extra`` adds the joint grid posterior and the z-clamp check."""
     torch = bt.torch
     for n in N_FIT:
-        points, comps = bt.data(uupl_model(levels, n))
-        t = best_of(lambda _, p=points, c=comps: bt.fit(p, c), reps, budget)
+        m = uupl_model(levels, n)
+        points, comps = bt.data(m)
+        t = best_of(lambda _, p=points, c=comps: bt.fit(p, c), reps, budget, min_runs=min_runs)
         r = res.row(f"fit N={n}")
         r.botorch_s, r.botorch_runs = t.best, t.runs
+        if extra and n > max(N_AGREE):
+            # BoTorch clamps z to [-3, 3]; at this N the MAP has larger |z| (docstring)
+            f = m.latent_mode
+            z = np.abs(f[m.comparisons[:, 0]] - f[m.comparisons[:, 1]]) / U_BOTORCH
+            res.agreement[f"max |z| at the uupl mode, N={n}"] = float(z.max())
+            res.agreement[f"latent mode, N={n} (BoTorch z clamp)"] = float(
+                np.abs(t.last.utility.detach().numpy() - f).max()
+            )
+            unclamped = bt.fit(points, comps, clamp=False)
+            res.agreement[f"latent mode, N={n} (clamp removed)"] = float(
+                np.abs(unclamped.utility.detach().numpy() - f).max()
+            )
 
     # add one: the same new points and indices uupl assigns (it appends unseen points)
     W, Lo, _ = make_comparisons(N_ADD + 1)
@@ -333,12 +392,12 @@ def bench_botorch(
 
     X = torch.tensor(grid())
     bm50 = bt.fit(*bt.data(uupl_model(levels, N_PREDICT)))
-    t = best_of(lambda _: bt.predict(bm50, X), reps, budget)
+    t = best_of(lambda _: bt.predict(bm50, X), reps, budget, min_runs=min_runs)
     r = res.row(f"predict 101x101, N={N_PREDICT}")
     r.botorch_s, r.botorch_runs = t.best, t.runs
     r.note = "BoTorch: posterior(X[:, None, :]), q=1 batch"
 
-    if joint:
+    if extra:
         m50 = uupl_model(levels, N_PREDICT)
         mean_u, var_u = m50.predict(grid(), unified=False)
         t0 = time.perf_counter()
@@ -365,7 +424,7 @@ def check_agreement(res: Results, bt: BoTorchSide, levels: uupl.UncertaintyLevel
             np.abs(bm.utility.detach().numpy() - m.latent_mode).max()
         )
         mean_u, var_u = m.predict(X, unified=False)
-        mean_b, var_b = bt.predict(bm, Xt)
+        mean_b, var_b = bt.predict(bm, Xt, threads=1)
         res.agreement[f"grid mean, N={n}"] = float(np.abs(mean_b - mean_u).max())
         res.agreement[f"grid variance, N={n}"] = float(np.abs(var_b - var_u).max())
 
@@ -407,7 +466,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", metavar="PATH", help="write the results as JSON to PATH")
     args = ap.parse_args(argv)
 
-    reps, budget = (3, 0.5) if args.quick else (10, 4.0)
+    reps, budget, min_runs = (3, 0.5, 1) if args.quick else (10, 4.0, 2)
     levels = uupl.UncertaintyLevels.constant(U_BOTORCH)
     res = Results()
     res.meta = {
@@ -454,7 +513,7 @@ def main(argv: list[str] | None = None) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # BoTorch/GPyTorch deprecation and jitter notes
             bt = BoTorchSide()
-            bench_botorch(res, bt, levels, reps, budget, joint=not args.quick)
+            bench_botorch(res, bt, levels, reps, budget, min_runs, extra=not args.quick)
             check_agreement(res, bt, levels)
     else:
         print(

@@ -39,7 +39,10 @@ pub const DEFAULT_MAX_ITERATIONS: usize = 100;
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct NewtonOptions {
-    /// Stop when `max_c |alpha_c - r_c| <= tolerance` ([`DEFAULT_TOLERANCE`]).
+    /// Stop when `max_c |alpha_c - r_c| <= tolerance` ([`DEFAULT_TOLERANCE`]). The mode
+    /// equation `f = K A^T r` then holds to `tolerance` times the largest absolute row sum
+    /// of `K A^T` (Newton converges quadratically, so the last step usually lands far
+    /// below the tolerance).
     pub tolerance: f64,
     /// Give up (with [`UuplError::NotConverged`]) after this many iterations
     /// ([`DEFAULT_MAX_ITERATIONS`]).

@@ -8,9 +8,10 @@ use faer::{Mat, MatMut, MatRef, Par};
 
 use crate::error::{Result, UuplError};
 
-/// Matrices at least this large are factored on all threads (measured on 2 cores: the
-/// parallel factorisation is slower below about this size).
-const PARALLEL_FROM: usize = 800;
+/// Matrices at least this large are factored on all threads. Measured on 2 cores inside
+/// the Newton loop: with the parallel factorisation from N = 800 up, the N = 1000 fit took
+/// 294 ms; sequential, 150 ms. In isolation it pays off only from a few thousand.
+const PARALLEL_FROM: usize = 2500;
 
 /// Overwrites the lower triangle of the symmetric positive definite `b` with its Cholesky
 /// factor `L` (`b = L L^T`); the strict upper triangle is left as it was and never read.

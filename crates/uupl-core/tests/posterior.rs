@@ -433,3 +433,55 @@ fn far_tail_answers_converge() {
     assert!(rep.converged && rep.residual <= 1e-10);
     assert!(m.latent_mode().unwrap().iter().all(|v| v.is_finite()));
 }
+
+/// Numerically hard inputs: near-duplicate points, a nearly singular kernel (tiny gamma:
+/// K is almost all ones), an almost diagonal one (huge gamma), the same answer many
+/// times, and extreme scales. The fit must converge and stay finite and stationary.
+#[test]
+fn hard_numerics_stay_finite_and_stationary() {
+    let cases: Vec<(f64, [f64; 4], Vec<(Vec<f64>, Vec<f64>, Level)>)> = vec![
+        // near-duplicates 1e-13 apart, both compared with a third point
+        (0.5, [0.3, 0.6, 1.2, 2.5], vec![
+            (vec![0.0, 0.0], vec![1.0, 1.0], Level::VeryConfident),
+            (vec![1e-13, 0.0], vec![1.0, 1.0], Level::Confident),
+            (vec![1.0, 1.0], vec![1e-13, 0.0], Level::VeryUncertain),
+        ]),
+        // gamma 1e-10: every kernel entry ~ 1, K is numerically rank one
+        (1e-10, [0.3, 0.6, 1.2, 2.5], (0..10).map(|i| (vec![i as f64], vec![i as f64 + 0.5], Level::Confident)).collect()),
+        // gamma 1e6: K ~ identity
+        (1e6, [0.3, 0.6, 1.2, 2.5], (0..10).map(|i| (vec![i as f64], vec![i as f64 + 0.5], Level::Uncertain)).collect()),
+        // the same answer 60 times
+        (0.5, [0.3, 0.6, 1.2, 2.5], (0..60).map(|_| (vec![0.0], vec![1.0], Level::VeryConfident)).collect()),
+        // extreme scales: 1e-6 and 1e6
+        (0.5, [1e-6, 1e-3, 1e3, 1e6], (0..12).map(|i| (vec![0.3 * i as f64], vec![0.3 * i as f64 + 0.1], Level::from_number(1 + i % 4).unwrap())).collect()),
+    ];
+    for (ci, (gamma, u, answers)) in cases.into_iter().enumerate() {
+        let k = Rbf::from_gamma(gamma).unwrap();
+        let mut m = PreferenceModel::new(k, UncertaintyLevels::new(u).unwrap());
+        for (a, b, l) in &answers {
+            let rep = m.add(a, b, *l).unwrap_or_else(|e| panic!("case {ci}: {e}"));
+            assert!(rep.converged, "case {ci}");
+        }
+        let f = m.latent_mode().unwrap();
+        assert!(f.iter().all(|v| v.is_finite()), "case {ci}: {f:?}");
+        // stationarity f = K A^T r, checked densely; the solver's guarantee is
+        // max |alpha - r| <= tolerance, so the f-space error is bounded by the tolerance
+        // times the largest absolute row sum of K A^T (60 identical answers add up)
+        let dn = dense(&m);
+        let fm = Mat::from_fn(f.len(), 1, |i, _| f[i]);
+        let z = &dn.a * &fm;
+        let r = Mat::from_fn(z.nrows(), 1, |c, _| normal::inv_mills(z[(c, 0)]));
+        let kat = &dn.k * dn.a.transpose();
+        let rhs = &kat * &r;
+        let norm = (0..kat.nrows()).map(|i| (0..kat.ncols()).map(|j| kat[(i, j)].abs()).sum::<f64>()).fold(0.0, f64::max);
+        let bound = m.newton().tolerance * norm + 1e-12 * (1.0 + norm);
+        for i in 0..f.len() {
+            assert!((f[i] - rhs[(i, 0)]).abs() <= bound, "case {ci}: f {} vs {} (bound {bound:e})", f[i], rhs[(i, 0)]);
+        }
+        let d = m.dim().unwrap();
+        let x: Vec<f64> = (0..5 * d).map(|i| 0.37 * i as f64).collect();
+        let p = m.predict(Points::new(&x, d).unwrap()).unwrap();
+        assert!(p.mean.iter().chain(&p.variance).all(|v| v.is_finite()), "case {ci}");
+        assert!(p.variance.iter().all(|&v| v >= 0.0 && v <= 1.0 + 1e-12), "case {ci}: {:?}", p.variance);
+    }
+}

@@ -441,19 +441,53 @@ fn far_tail_answers_converge() {
 fn hard_numerics_stay_finite_and_stationary() {
     let cases: Vec<(f64, [f64; 4], Vec<(Vec<f64>, Vec<f64>, Level)>)> = vec![
         // near-duplicates 1e-13 apart, both compared with a third point
-        (0.5, [0.3, 0.6, 1.2, 2.5], vec![
-            (vec![0.0, 0.0], vec![1.0, 1.0], Level::VeryConfident),
-            (vec![1e-13, 0.0], vec![1.0, 1.0], Level::Confident),
-            (vec![1.0, 1.0], vec![1e-13, 0.0], Level::VeryUncertain),
-        ]),
+        (
+            0.5,
+            [0.3, 0.6, 1.2, 2.5],
+            vec![
+                (vec![0.0, 0.0], vec![1.0, 1.0], Level::VeryConfident),
+                (vec![1e-13, 0.0], vec![1.0, 1.0], Level::Confident),
+                (vec![1.0, 1.0], vec![1e-13, 0.0], Level::VeryUncertain),
+            ],
+        ),
         // gamma 1e-10: every kernel entry ~ 1, K is numerically rank one
-        (1e-10, [0.3, 0.6, 1.2, 2.5], (0..10).map(|i| (vec![i as f64], vec![i as f64 + 0.5], Level::Confident)).collect()),
+        (
+            1e-10,
+            [0.3, 0.6, 1.2, 2.5],
+            (0..10)
+                .map(|i| (vec![i as f64], vec![i as f64 + 0.5], Level::Confident))
+                .collect(),
+        ),
         // gamma 1e6: K ~ identity
-        (1e6, [0.3, 0.6, 1.2, 2.5], (0..10).map(|i| (vec![i as f64], vec![i as f64 + 0.5], Level::Uncertain)).collect()),
+        (
+            1e6,
+            [0.3, 0.6, 1.2, 2.5],
+            (0..10)
+                .map(|i| (vec![i as f64], vec![i as f64 + 0.5], Level::Uncertain))
+                .collect(),
+        ),
         // the same answer 60 times
-        (0.5, [0.3, 0.6, 1.2, 2.5], (0..60).map(|_| (vec![0.0], vec![1.0], Level::VeryConfident)).collect()),
+        (
+            0.5,
+            [0.3, 0.6, 1.2, 2.5],
+            (0..60)
+                .map(|_| (vec![0.0], vec![1.0], Level::VeryConfident))
+                .collect(),
+        ),
         // extreme scales: 1e-6 and 1e6
-        (0.5, [1e-6, 1e-3, 1e3, 1e6], (0..12).map(|i| (vec![0.3 * i as f64], vec![0.3 * i as f64 + 0.1], Level::from_number(1 + i % 4).unwrap())).collect()),
+        (
+            0.5,
+            [1e-6, 1e-3, 1e3, 1e6],
+            (0..12)
+                .map(|i| {
+                    (
+                        vec![0.3 * i as f64],
+                        vec![0.3 * i as f64 + 0.1],
+                        Level::from_number(1 + i % 4).unwrap(),
+                    )
+                })
+                .collect(),
+        ),
     ];
     for (ci, (gamma, u, answers)) in cases.into_iter().enumerate() {
         let k = Rbf::from_gamma(gamma).unwrap();
@@ -473,15 +507,29 @@ fn hard_numerics_stay_finite_and_stationary() {
         let r = Mat::from_fn(z.nrows(), 1, |c, _| normal::inv_mills(z[(c, 0)]));
         let kat = &dn.k * dn.a.transpose();
         let rhs = &kat * &r;
-        let norm = (0..kat.nrows()).map(|i| (0..kat.ncols()).map(|j| kat[(i, j)].abs()).sum::<f64>()).fold(0.0, f64::max);
+        let norm = (0..kat.nrows())
+            .map(|i| (0..kat.ncols()).map(|j| kat[(i, j)].abs()).sum::<f64>())
+            .fold(0.0, f64::max);
         let bound = m.newton().tolerance * norm + 1e-12 * (1.0 + norm);
         for i in 0..f.len() {
-            assert!((f[i] - rhs[(i, 0)]).abs() <= bound, "case {ci}: f {} vs {} (bound {bound:e})", f[i], rhs[(i, 0)]);
+            assert!(
+                (f[i] - rhs[(i, 0)]).abs() <= bound,
+                "case {ci}: f {} vs {} (bound {bound:e})",
+                f[i],
+                rhs[(i, 0)]
+            );
         }
         let d = m.dim().unwrap();
         let x: Vec<f64> = (0..5 * d).map(|i| 0.37 * i as f64).collect();
         let p = m.predict(Points::new(&x, d).unwrap()).unwrap();
-        assert!(p.mean.iter().chain(&p.variance).all(|v| v.is_finite()), "case {ci}");
-        assert!(p.variance.iter().all(|&v| v >= 0.0 && v <= 1.0 + 1e-12), "case {ci}: {:?}", p.variance);
+        assert!(
+            p.mean.iter().chain(&p.variance).all(|v| v.is_finite()),
+            "case {ci}"
+        );
+        assert!(
+            p.variance.iter().all(|&v| v >= 0.0 && v <= 1.0 + 1e-12),
+            "case {ci}: {:?}",
+            p.variance
+        );
     }
 }

@@ -439,7 +439,7 @@ fn far_tail_answers_converge() {
 /// times, and extreme scales. The fit must converge and stay finite and stationary.
 #[test]
 fn hard_numerics_stay_finite_and_stationary() {
-    let cases: Vec<(f64, [f64; 4], Vec<(Vec<f64>, Vec<f64>, Level)>)> = vec![
+    let cases: Vec<(f64, [f64; 4], Vec<Answer>)> = vec![
         // near-duplicates 1e-13 apart, both compared with a third point
         (
             0.5,
@@ -527,7 +527,7 @@ fn hard_numerics_stay_finite_and_stationary() {
             "case {ci}"
         );
         assert!(
-            p.variance.iter().all(|&v| v >= 0.0 && v <= 1.0 + 1e-12),
+            p.variance.iter().all(|v| (0.0..=1.0 + 1e-12).contains(v)),
             "case {ci}: {:?}",
             p.variance
         );

@@ -174,6 +174,85 @@ impl Kernel for Rbf {
     }
 }
 
+/// A kernel pinned to zero at a reference point `x0` (Biyik et al. 2024):
+/// `k_0(x, y) = k(x, y) - k(x, x0) k(y, x0) / k(x0, x0)`.
+///
+/// The GP under `k_0` is the GP under `k` conditioned on `f(x0) = 0`, which removes the
+/// shift invariance of preference data; the prior variance is 0 at `x0`. The level design
+/// ([`Kernel::correlation_at`], [`Kernel::variance`]) uses the unpinned kernel.
+///
+/// ```
+/// use uupl_core::{Kernel, Pinned, Rbf};
+/// let k = Pinned::new(Rbf::from_gamma(0.5)?, vec![0.0, 0.0])?;
+/// assert_eq!(k.eval(&[0.0, 0.0], &[0.0, 0.0]), 0.0);
+/// assert!(k.eval(&[3.0, 3.0], &[3.0, 3.0]) > 0.99);
+/// # Ok::<(), uupl_core::UuplError>(())
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct Pinned<K> {
+    inner: K,
+    x0: Vec<f64>,
+}
+
+impl<K: Kernel> Pinned<K> {
+    /// Pins `inner` at `x0` (finite, of the kernel's dimension if it fixes one).
+    pub fn new(inner: K, x0: Vec<f64>) -> Result<Self> {
+        let k = Self { inner, x0 };
+        k.validate()?;
+        Ok(k)
+    }
+
+    /// The reference point.
+    #[must_use]
+    pub fn x0(&self) -> &[f64] {
+        &self.x0
+    }
+
+    /// The unpinned kernel.
+    #[must_use]
+    pub fn inner(&self) -> &K {
+        &self.inner
+    }
+}
+
+impl<K: Kernel> Kernel for Pinned<K> {
+    fn eval(&self, a: &[f64], b: &[f64]) -> f64 {
+        let k00 = self.inner.eval(&self.x0, &self.x0);
+        self.inner.eval(a, b) - self.inner.eval(a, &self.x0) * self.inner.eval(b, &self.x0) / k00
+    }
+
+    fn variance(&self) -> f64 {
+        self.inner.variance()
+    }
+
+    fn dim(&self) -> Option<usize> {
+        Some(self.x0.len())
+    }
+
+    fn correlation_at(&self, sq_dist: f64) -> f64 {
+        self.inner.correlation_at(sq_dist)
+    }
+
+    fn validate(&self) -> Result<()> {
+        self.inner.validate()?;
+        if self.x0.is_empty() {
+            return Err(UuplError::Empty { what: "x0" });
+        }
+        check_finite("x0", &self.x0)?;
+        if let Some(d) = self.inner.dim() {
+            if d != self.x0.len() {
+                return Err(UuplError::DimensionMismatch {
+                    what: "x0",
+                    expected: d,
+                    got: self.x0.len(),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Contract every kernel must satisfy; call it from each kernel's tests.
 #[cfg(test)]
 pub(crate) fn check_kernel_contract<K: Kernel>(k: &K, d: usize) {
@@ -183,14 +262,14 @@ pub(crate) fn check_kernel_contract<K: Kernel>(k: &K, d: usize) {
         .map(|_| (0..d).map(|_| rng.random_range(-2.0..2.0)).collect())
         .collect();
     for a in &pts {
-        assert_eq!(
-            k.eval(a, a),
-            k.variance(),
-            "k(x, x) must equal the variance"
+        assert!(
+            k.eval(a, a) <= k.variance() * (1.0 + 1e-15),
+            "k(x, x) is at most the variance"
         );
         for b in &pts {
             assert_eq!(k.eval(a, b).to_bits(), k.eval(b, a).to_bits(), "symmetry");
-            assert!(k.eval(a, b) <= k.variance() * (1.0 + 1e-15));
+            // Cauchy-Schwarz
+            assert!(k.eval(a, b).powi(2) <= k.eval(a, a) * k.eval(b, b) * (1.0 + 1e-12) + 1e-300);
         }
     }
     // positive semi-definite: Cholesky of K + tiny ridge succeeds, smallest pivot >= 0
@@ -220,6 +299,25 @@ mod tests {
             4,
         );
         check_kernel_contract(&Rbf::ard_from_lengthscales(&[0.5, 2.0, 1.0]).unwrap(), 3);
+    }
+
+    #[test]
+    fn stationary_rbf_has_constant_variance() {
+        let k = Rbf::from_gamma(0.7).unwrap().with_variance(2.5).unwrap();
+        for x in [[0.0, 0.0], [1.0, -3.0], [10.0, 4.0]] {
+            assert_eq!(k.eval(&x, &x), 2.5);
+        }
+    }
+
+    #[test]
+    fn pinned_contract_and_zero_at_x0() {
+        let k = Pinned::new(Rbf::from_gamma(0.5).unwrap(), vec![0.5, -0.5]).unwrap();
+        check_kernel_contract(&k, 2);
+        assert_eq!(k.eval(&[0.5, -0.5], &[0.5, -0.5]), 0.0);
+        assert!(k.eval(&[0.5, -0.5], &[1.0, 2.0]).abs() < 1e-16);
+        assert!(Pinned::new(Rbf::from_gamma(0.5).unwrap(), vec![]).is_err());
+        assert!(Pinned::new(Rbf::from_gamma(0.5).unwrap(), vec![f64::NAN]).is_err());
+        assert!(Pinned::new(Rbf::ard_from_gammas(&[1.0, 1.0]).unwrap(), vec![0.0]).is_err());
     }
 
     #[test]

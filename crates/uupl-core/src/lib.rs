@@ -58,7 +58,7 @@ pub use acquisition::{information_gain, AcquisitionScale, QueryOptions};
 pub use calibrate::{calibrate, Calibration, CalibrationReport};
 pub use error::{Result, UuplError};
 pub use gmm::GmmScaling;
-pub use kernel::{Kernel, Rbf, RbfScales};
+pub use kernel::{Kernel, Pinned, Rbf, RbfScales};
 pub use laplace::{FitReport, NewtonOptions};
 pub use levels::{delta_f_lap, Branch, GapCurve, Level, LevelDesign, UncertaintyLevels};
 pub use model::{Comparison, PairPrediction, Prediction, PreferenceModel};

@@ -7,8 +7,10 @@
 
 pub mod metrics;
 pub mod person;
+pub mod study;
 pub mod task;
 
 pub use metrics::pearson;
 pub use person::{Answer, SimulatedPerson, DEFAULT_LEVEL_CUTS};
-pub use task::{Tabletop, Task};
+pub use study::{run_trial, settings, Method, PersonConfig, TaskSettings, Trial};
+pub use task::{Driving, Tabletop, Task, Thermal};

@@ -4,6 +4,10 @@ use std::f64::consts::PI;
 
 /// A simulated task: a ground-truth reward on a box of features.
 pub trait Task: Send + Sync {
+    /// Short name (`"thermal"`, `"tabletop"`, `"driving"`).
+    fn name(&self) -> &'static str;
+    /// Number of queries of the paper's study.
+    fn queries(&self) -> usize;
     /// Feature dimension.
     fn dim(&self) -> usize;
     /// `(lo, hi)` per dimension.
@@ -50,6 +54,14 @@ fn gaussian2(x: &[f64], m: [f64; 2], s: [[f64; 2]; 2]) -> f64 {
 }
 
 impl Task for Tabletop {
+    fn name(&self) -> &'static str {
+        "tabletop"
+    }
+
+    fn queries(&self) -> usize {
+        50
+    }
+
     fn dim(&self) -> usize {
         2
     }
@@ -68,6 +80,133 @@ impl Task for Tabletop {
                 (0..101).flat_map(move |j| [-5.0 + 0.1 * i as f64, -5.0 + 0.1 * j as f64])
             })
             .collect()
+    }
+}
+
+/// Simulation 1, thermal comfort: room temperature in `[10, 26]` C with three preferred
+/// temperatures of different strength (the paper describes it in words only; this is the
+/// project's design):
+///
+/// `R(t) = 0.7 b(t; 16, 1.3) + 1.0 b(t; 20.5, 1.2) + 0.5 b(t; 24.5, 0.9)`,
+/// `b(t; m, s) = exp(-(t - m)^2 / (2 s^2))`
+///
+/// — sleeping (16 C), working (20.5 C, the global optimum) and cooking (24.5 C).
+/// Accuracy on the grid of step 0.01 C (1601 points).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Thermal;
+
+/// Sleeping, working, cooking: (height, centre, width).
+pub const THERMAL_OPTIMA: [(f64, f64, f64); 3] =
+    [(0.7, 16.0, 1.3), (1.0, 20.5, 1.2), (0.5, 24.5, 0.9)];
+
+fn bump(t: f64, m: f64, s: f64) -> f64 {
+    (-(t - m) * (t - m) / (2.0 * s * s)).exp()
+}
+
+impl Task for Thermal {
+    fn name(&self) -> &'static str {
+        "thermal"
+    }
+
+    fn queries(&self) -> usize {
+        50
+    }
+
+    fn dim(&self) -> usize {
+        1
+    }
+
+    fn bounds(&self) -> Vec<(f64, f64)> {
+        vec![(10.0, 26.0)]
+    }
+
+    fn reward(&self, x: &[f64]) -> f64 {
+        THERMAL_OPTIMA
+            .iter()
+            .map(|&(h, m, s)| h * bump(x[0], m, s))
+            .sum()
+    }
+
+    fn grid(&self) -> Vec<f64> {
+        (0..=1600).map(|i| 10.0 + 0.01 * i as f64).collect()
+    }
+}
+
+/// Simulation 3, driving choice: features in `[0, 5]^4` — distance to the front car `d`,
+/// speed `v`, heading angle `h` and distance to the lane centre `c` (scaled units; the
+/// paper describes the task in words only, this is the project's design). The reward is a
+/// sum of four non-trivial 1-D terms:
+///
+/// * `g_d(d) = 1 - exp(-1.2 d) - 0.06 d` — keep a gap, but do not fall far behind;
+/// * `g_v(v) = exp(-(v - 3)^2 / 1.28)` — a preferred speed;
+/// * `g_h(h) = 1 / (1 + h^2) + 0.25 exp(-(h - 3)^2 / 0.5)` — straight, with a secondary
+///   bump for a lane-change angle;
+/// * `g_c(c) = exp(-(c - 0.8)^2 / 1.5) - 0.05 c` — stay near the centre, slightly off it;
+///
+/// `R = 1.0 g_d + 0.8 g_v + 0.6 g_h + 0.7 g_c`. Accuracy on the 21^4 grid of step 0.25
+/// (194,481 points).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Driving;
+
+impl Driving {
+    /// The four 1-D terms `(g_d, g_v, g_h, g_c)` at `x`.
+    #[must_use]
+    pub fn terms(x: &[f64]) -> [f64; 4] {
+        let (d, v, h, c) = (x[0], x[1], x[2], x[3]);
+        [
+            1.0 - (-1.2 * d).exp() - 0.06 * d,
+            (-(v - 3.0) * (v - 3.0) / 1.28).exp(),
+            1.0 / (1.0 + h * h) + 0.25 * (-(h - 3.0) * (h - 3.0) / 0.5).exp(),
+            (-(c - 0.8) * (c - 0.8) / 1.5).exp() - 0.05 * c,
+        ]
+    }
+}
+
+impl Task for Driving {
+    fn name(&self) -> &'static str {
+        "driving"
+    }
+
+    fn queries(&self) -> usize {
+        100
+    }
+
+    fn dim(&self) -> usize {
+        4
+    }
+
+    fn bounds(&self) -> Vec<(f64, f64)> {
+        vec![(0.0, 5.0); 4]
+    }
+
+    fn reward(&self, x: &[f64]) -> f64 {
+        let t = Self::terms(x);
+        1.0 * t[0] + 0.8 * t[1] + 0.6 * t[2] + 0.7 * t[3]
+    }
+
+    fn grid(&self) -> Vec<f64> {
+        let axis: Vec<f64> = (0..21).map(|i| 0.25 * i as f64).collect();
+        let mut g = Vec::with_capacity(21usize.pow(4) * 4);
+        for &a in &axis {
+            for &b in &axis {
+                for &c in &axis {
+                    for &d in &axis {
+                        g.extend([a, b, c, d]);
+                    }
+                }
+            }
+        }
+        g
+    }
+}
+
+/// The task named `name` (`thermal`, `tabletop`, `driving`).
+pub fn by_name(name: &str) -> Option<Box<dyn Task>> {
+    match name {
+        "thermal" => Some(Box::new(Thermal)),
+        "tabletop" => Some(Box::new(Tabletop)),
+        "driving" => Some(Box::new(Driving)),
+        _ => None,
     }
 }
 
@@ -93,5 +232,58 @@ mod tests {
         assert!(Tabletop.reward(&[2.0, 2.0]) > Tabletop.reward(&[-4.5, -4.5]));
         assert_eq!(Tabletop.grid().len(), 2 * 101 * 101);
         assert!(Tabletop.reward_range() > 0.4 && Tabletop.reward_range() < 0.7);
+    }
+
+    /// Local maxima of a sampled 1-D function.
+    fn local_maxima(v: &[f64]) -> Vec<usize> {
+        (1..v.len() - 1)
+            .filter(|&i| v[i] > v[i - 1] && v[i] > v[i + 1])
+            .collect()
+    }
+
+    #[test]
+    fn thermal_has_three_optima_of_different_heights() {
+        let g = Thermal.grid();
+        let r: Vec<f64> = g.iter().map(|&t| Thermal.reward(&[t])).collect();
+        let peaks = local_maxima(&r);
+        assert_eq!(
+            peaks.len(),
+            3,
+            "peaks at {:?}",
+            peaks.iter().map(|&i| g[i]).collect::<Vec<_>>()
+        );
+        let heights: Vec<f64> = peaks.iter().map(|&i| r[i]).collect();
+        assert!(
+            heights[1] > heights[0] && heights[0] > heights[2],
+            "{heights:?}"
+        );
+        assert!((g[peaks[1]] - 20.5).abs() < 0.2);
+    }
+
+    #[test]
+    fn driving_terms_are_non_trivial_and_grid_is_21_to_the_4() {
+        let axis: Vec<f64> = (0..=500).map(|i| 0.01 * i as f64).collect();
+        for k in 0..4 {
+            let v: Vec<f64> = axis
+                .iter()
+                .map(|&a| {
+                    let mut x = [0.0; 4];
+                    x[k] = a;
+                    Driving::terms(&x)[k]
+                })
+                .collect();
+            let (lo, hi) = v
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                    (a.min(x), b.max(x))
+                });
+            assert!(hi - lo > 0.3, "term {k} is nearly flat");
+            // none of the terms is monotone over the whole range
+            let rises = v.windows(2).any(|w| w[1] > w[0]);
+            let falls = v.windows(2).any(|w| w[1] < w[0]);
+            assert!(rises && falls, "term {k} is monotone");
+        }
+        assert_eq!(Driving.grid().len(), 4 * 194_481);
+        assert!(by_name("driving").is_some() && by_name("nope").is_none());
     }
 }

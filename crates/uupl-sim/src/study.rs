@@ -1,0 +1,304 @@
+//! One trial of an active preference-learning study: a method asks, a simulated person
+//! answers, and the accuracy (Pearson r of the posterior mean against the ground truth on
+//! the task's grid) is recorded as it goes.
+//!
+//! This is the engine of the simulation study; the baselines that need their own
+//! posterior (Chu & Ghahramani's evidence fit, Benavoli & Azzimonti's truncated Gaussian)
+//! are not here yet.
+
+use uupl_core::{
+    Branch, GmmScaling, Kernel, LevelDesign, Pinned, Points, PreferenceModel, Rbf, Result,
+    UncertaintyLevels,
+};
+
+use crate::metrics::pearson;
+use crate::person::{SimulatedPerson, DEFAULT_LEVEL_CUTS};
+use crate::task::Task;
+
+/// The one hyperparameter setting of a task, shared by every method that has the
+/// parameter (nothing is tuned per seed).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TaskSettings {
+    /// RBF `gamma`.
+    pub gamma: f64,
+    /// GMM component width `s`.
+    pub gmm_width: f64,
+}
+
+/// The documented settings: thermal `gamma = 0.2` (lengthscale 1.6 C) and width 0.8 C;
+/// tabletop `gamma = 0.5`, width 0.63 (the prototype of the project notes); driving
+/// `gamma = 0.3`, width 0.63.
+#[must_use]
+pub fn settings(task: &dyn Task) -> TaskSettings {
+    match task.name() {
+        "thermal" => TaskSettings {
+            gamma: 0.2,
+            gmm_width: 0.8,
+        },
+        "driving" => TaskSettings {
+            gamma: 0.3,
+            gmm_width: 0.63,
+        },
+        _ => TaskSettings {
+            gamma: 0.5,
+            gmm_width: 0.63,
+        },
+    }
+}
+
+/// A method of the study.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Method {
+    /// UUPL: confidence-scaled likelihood, uncertainty-weighted GMM, IG queries; levels by
+    /// the given design branch.
+    Uupl(Branch),
+    /// Ablation: UUPL without the GMM scaling.
+    UuplNoGmm,
+    /// Ablation: UUPL without the human uncertainty model (every level gets `u_1`).
+    UuplNoUncertainty,
+    /// Ablation: without both.
+    UuplNoBoth,
+    /// Baseline 3, Biyik et al. 2024: kernel pinned to zero at the box centre, IG queries,
+    /// no human uncertainty (every level `u_1`), no GMM.
+    Biyik,
+}
+
+impl Method {
+    /// Short name for tables.
+    #[must_use]
+    pub fn name(&self) -> &'static str {
+        match self {
+            Method::Uupl(Branch::Rising) => "UUPL",
+            Method::Uupl(Branch::Decreasing) => "UUPL (printed design)",
+            Method::UuplNoGmm => "UUPL w/o GMM",
+            Method::UuplNoUncertainty => "UUPL w/o human uncertainty",
+            Method::UuplNoBoth => "UUPL w/o both",
+            Method::Biyik => "Baseline 3 (Biyik 2024)",
+        }
+    }
+}
+
+/// How the simulated person answers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PersonConfig {
+    /// Level cuts on `|gap| / range`.
+    pub cuts: [f64; 3],
+    /// Probit choice noise as a fraction of the range (`None`: deterministic).
+    pub noise: Option<f64>,
+}
+
+impl Default for PersonConfig {
+    fn default() -> Self {
+        Self {
+            cuts: DEFAULT_LEVEL_CUTS,
+            noise: None,
+        }
+    }
+}
+
+/// Accuracy after a number of answers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trial {
+    /// `(answers so far, Pearson r)` at each evaluation.
+    pub accuracy: Vec<(usize, f64)>,
+}
+
+impl Trial {
+    /// The last recorded accuracy.
+    #[must_use]
+    pub fn final_accuracy(&self) -> f64 {
+        self.accuracy.last().map_or(0.0, |a| a.1)
+    }
+
+    /// The first number of answers at which the accuracy reached `r`, if it did.
+    #[must_use]
+    pub fn answers_to_reach(&self, r: f64) -> Option<usize> {
+        self.accuracy.iter().find(|a| a.1 >= r).map(|a| a.0)
+    }
+}
+
+/// Runs one trial of `method` on `task`: `queries` answers, accuracy on `grid` (points of
+/// the task's dimension, row by row) every `eval_every` answers and after the last one.
+/// Deterministic for a given `seed`.
+pub fn run_trial(
+    task: &dyn Task,
+    method: Method,
+    person: PersonConfig,
+    queries: usize,
+    eval_every: usize,
+    grid: &[f64],
+    seed: u64,
+) -> Result<Trial> {
+    let s = settings(task);
+    let kernel = Rbf::from_gamma(s.gamma)?;
+    let design = match method {
+        Method::Uupl(b) => match b {
+            Branch::Rising => LevelDesign::rising(),
+            Branch::Decreasing => LevelDesign::paper_decreasing(),
+        },
+        _ => LevelDesign::rising(),
+    };
+    let designed = design.levels(&kernel)?;
+    let flat = UncertaintyLevels::constant(designed.as_array()[0])?;
+    let gmm = Some(GmmScaling::new(
+        uupl_core::gmm::DEFAULT_GMM_WEIGHTS,
+        s.gmm_width,
+    )?);
+    match method {
+        Method::Uupl(_) => drive(
+            task,
+            PreferenceModel::new(kernel, designed).with_gmm(gmm),
+            person,
+            queries,
+            eval_every,
+            grid,
+            seed,
+        ),
+        Method::UuplNoGmm => drive(
+            task,
+            PreferenceModel::new(kernel, designed).with_gmm(None),
+            person,
+            queries,
+            eval_every,
+            grid,
+            seed,
+        ),
+        Method::UuplNoUncertainty => drive(
+            task,
+            PreferenceModel::new(kernel, flat).with_gmm(gmm),
+            person,
+            queries,
+            eval_every,
+            grid,
+            seed,
+        ),
+        Method::UuplNoBoth => drive(
+            task,
+            PreferenceModel::new(kernel, flat).with_gmm(None),
+            person,
+            queries,
+            eval_every,
+            grid,
+            seed,
+        ),
+        Method::Biyik => {
+            let centre: Vec<f64> = task
+                .bounds()
+                .iter()
+                .map(|&(lo, hi)| 0.5 * (lo + hi))
+                .collect();
+            let pinned = Pinned::new(kernel, centre)?;
+            drive(
+                task,
+                PreferenceModel::new(pinned, flat).with_gmm(None),
+                person,
+                queries,
+                eval_every,
+                grid,
+                seed,
+            )
+        }
+    }
+}
+
+fn drive<K: Kernel>(
+    task: &dyn Task,
+    mut model: PreferenceModel<K>,
+    person: PersonConfig,
+    queries: usize,
+    eval_every: usize,
+    grid: &[f64],
+    seed: u64,
+) -> Result<Trial> {
+    let d = task.dim();
+    let truth: Vec<f64> = grid.chunks(d).map(|x| task.reward(x)).collect();
+    let mut p = SimulatedPerson::new(task.reward_range(), person.cuts, seed)?;
+    if let Some(n) = person.noise {
+        p = p.with_noise(n)?;
+    }
+    let bounds = task.bounds();
+    let mut accuracy = Vec::new();
+    let every = eval_every.max(1);
+    for q in 1..=queries {
+        let (a, b) = model.next_query(
+            &bounds,
+            seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                .wrapping_add(q as u64),
+        )?;
+        let ans = p.answer(task.reward(&a), task.reward(&b));
+        let (w, l) = if ans.first_wins { (&a, &b) } else { (&b, &a) };
+        model.add(w, l, ans.level)?;
+        if q % every == 0 || q == queries {
+            let mean = model.predict_mean(Points::new(grid, d)?)?;
+            accuracy.push((q, pearson(&mean, &truth)?));
+        }
+    }
+    Ok(Trial { accuracy })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::task::{Tabletop, Thermal};
+
+    #[test]
+    fn trials_are_deterministic_and_learn() {
+        let grid = Tabletop.grid();
+        let t1 = run_trial(
+            &Tabletop,
+            Method::Uupl(Branch::Rising),
+            PersonConfig::default(),
+            30,
+            10,
+            &grid,
+            4,
+        )
+        .unwrap();
+        let t2 = run_trial(
+            &Tabletop,
+            Method::Uupl(Branch::Rising),
+            PersonConfig::default(),
+            30,
+            10,
+            &grid,
+            4,
+        )
+        .unwrap();
+        assert_eq!(t1, t2);
+        assert_eq!(
+            t1.accuracy.iter().map(|a| a.0).collect::<Vec<_>>(),
+            vec![10, 20, 30]
+        );
+        assert!(t1.final_accuracy() > 0.7, "{:?}", t1.accuracy);
+        assert!(t1.answers_to_reach(0.5).is_some());
+    }
+
+    #[test]
+    fn every_method_runs_on_thermal() {
+        let grid = Thermal.grid();
+        for m in [
+            Method::Uupl(Branch::Rising),
+            Method::Uupl(Branch::Decreasing),
+            Method::UuplNoGmm,
+            Method::UuplNoUncertainty,
+            Method::UuplNoBoth,
+            Method::Biyik,
+        ] {
+            let t = run_trial(
+                &Thermal,
+                m,
+                PersonConfig {
+                    noise: Some(0.05),
+                    ..Default::default()
+                },
+                15,
+                5,
+                &grid,
+                1,
+            )
+            .unwrap();
+            assert_eq!(t.accuracy.len(), 3, "{}", m.name());
+            assert!(t.accuracy.iter().all(|a| a.1.is_finite()));
+        }
+    }
+}

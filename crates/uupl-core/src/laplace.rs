@@ -329,3 +329,54 @@ mod tests {
         }
     }
 }
+
+/// Laplace approximation of the log marginal likelihood (R&W Eq. 3.32) in comparison
+/// space: `ln Z ~ Psi(alpha) - ln|B| / 2`, with `|B| = |I + S C S| = |I + K W|`.
+pub(crate) fn log_evidence(state: &LaplaceState) -> f64 {
+    let n = state.alpha.len();
+    let logdet: f64 = (0..n).map(|i| state.l[(i, i)].ln()).sum();
+    state.report.log_posterior - logdet
+}
+
+/// `d ln Z / d theta` for a hyperparameter `theta` with `dC = dC/dtheta` (R&W Sec. 5.5.1,
+/// moved to comparison space). At the mode `Psi` is stationary in `alpha`, so its total
+/// derivative is the explicit one, `(r - alpha/2)^T dC alpha`; `ln|I + D C|` changes
+/// through `dC` and through `D(z)` with `dz = (I + C D)^{-1} dC alpha` (implicit
+/// differentiation of `alpha = r(C alpha)`).
+pub(crate) fn log_evidence_derivative(c: &Mat<f64>, state: &LaplaceState, dc: &Mat<f64>) -> f64 {
+    let n = state.alpha.len();
+    let alpha = &state.alpha;
+    let s = &state.s;
+    let mut z = vec![0.0; n];
+    linalg::matvec(c.as_ref(), alpha, &mut z);
+    let mut w = vec![0.0; n];
+    linalg::matvec(dc.as_ref(), alpha, &mut w);
+    let mut g_psi = 0.0;
+    let mut dprime = vec![0.0; n];
+    for k in 0..n {
+        let (r, d) = normal::inv_mills_and_curvature(z[k]);
+        g_psi += (r - 0.5 * alpha[k]) * w[k];
+        dprime[k] = -d * (z[k] + r) + r * (1.0 - d);
+    }
+    // P = S B^{-1} S
+    let mut linv = Mat::<f64>::identity(n, n);
+    linalg::solve_lower(state.l.as_ref(), linv.as_mut(), faer::Par::Seq);
+    let binv = linv.transpose() * &linv;
+    let p = Mat::from_fn(n, n, |i, j| s[i] * binv[(i, j)] * s[j]);
+    let tr_p_dc: f64 = (0..n)
+        .map(|i| (0..n).map(|j| p[(i, j)] * dc[(j, i)]).sum::<f64>())
+        .sum();
+    // diag(C - C P C) and dz = w - C P w
+    let pc = &p * c;
+    let pw: Vec<f64> = (0..n)
+        .map(|i| (0..n).map(|j| p[(i, j)] * w[j]).sum())
+        .collect();
+    let mut cpw = vec![0.0; n];
+    linalg::matvec(c.as_ref(), &pw, &mut cpw);
+    let mut implicit = 0.0;
+    for k in 0..n {
+        let cm_kk = c[(k, k)] - (0..n).map(|j| c[(k, j)] * pc[(j, k)]).sum::<f64>();
+        implicit += dprime[k] * (w[k] - cpw[k]) * cm_kk;
+    }
+    g_psi - 0.5 * (tr_p_dc + implicit)
+}

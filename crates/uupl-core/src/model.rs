@@ -792,6 +792,84 @@ fn map_blocks<I: Sync, T: Send>(items: &[I], f: impl Fn(&[I]) -> Vec<T> + Sync) 
     items.chunks(BLOCK).flat_map(f).collect()
 }
 
+impl<K: Kernel> PreferenceModel<K> {
+    /// Replaces kernel and levels (e.g. during evidence maximisation) and refits, warm
+    /// started from the current mode.
+    pub fn set_hyperparameters(
+        &mut self,
+        kernel: K,
+        levels: UncertaintyLevels,
+    ) -> Result<FitReport> {
+        kernel.validate()?;
+        levels.validate()?;
+        if let (Some(d), Some(k)) = (self.dim(), kernel.dim()) {
+            if d != k {
+                return Err(UuplError::DimensionMismatch {
+                    what: "kernel",
+                    expected: d,
+                    got: k,
+                });
+            }
+        }
+        self.kernel = kernel;
+        self.levels = levels;
+        self.extend_c(0);
+        let warm = self
+            .state
+            .take()
+            .map(|s| s.alpha)
+            .unwrap_or_else(|| vec![0.0; self.len()]);
+        self.refit(warm)
+    }
+
+    /// The Laplace approximation of the log marginal likelihood of the answers,
+    /// `ln p(D | theta) ~ Psi(f_hat) - ln|I + K W| / 2` (0 before any answer).
+    pub fn log_evidence(&self) -> Result<f64> {
+        self.ensure_fitted()?;
+        Ok(self.state.as_ref().map_or(0.0, laplace::log_evidence))
+    }
+}
+
+impl PreferenceModel<Rbf> {
+    /// Gradient of [`log_evidence`](Self::log_evidence) with respect to `ln gamma` of an
+    /// isotropic RBF kernel and to `ln s`, a common factor on all four scales `u_l`
+    /// (Chu & Ghahramani's noise level: `u = sqrt(2) sigma`).
+    pub fn log_evidence_gradient(&self) -> Result<[f64; 2]> {
+        self.ensure_fitted()?;
+        let Some(state) = &self.state else {
+            return Ok([0.0, 0.0]);
+        };
+        let gamma = match self.kernel.scales() {
+            crate::RbfScales::Isotropic(g) => *g,
+            crate::RbfScales::Ard(_) => {
+                return Err(UuplError::InvalidParameter {
+                    name: "kernel",
+                    reason: "the evidence gradient is implemented for isotropic RBF kernels".into(),
+                })
+            }
+        };
+        let n = self.comparisons.len();
+        let x = |i: usize| self.store.get(i);
+        // d k / d ln gamma = -gamma |x - y|^2 k
+        let dk = |a: usize, b: usize| {
+            let (p, q) = (x(a), x(b));
+            let d2: f64 = p.iter().zip(q).map(|(u, v)| (u - v) * (u - v)).sum();
+            -gamma * d2 * self.kernel.eval(p, q)
+        };
+        let dc_gamma = Mat::from_fn(n, n, |a, b| {
+            let (p, q) = (&self.comparisons[a], &self.comparisons[b]);
+            let num = (dk(p.winner, q.winner) - dk(p.winner, q.loser))
+                - (dk(p.loser, q.winner) - dk(p.loser, q.loser));
+            num / (self.levels.u(p.level) * self.levels.u(q.level))
+        });
+        let dc_scale = Mat::from_fn(n, n, |a, b| -2.0 * self.c[(a, b)]);
+        Ok([
+            laplace::log_evidence_derivative(&self.c, state, &dc_gamma),
+            laplace::log_evidence_derivative(&self.c, state, &dc_scale),
+        ])
+    }
+}
+
 #[cfg(feature = "serde")]
 mod file {
     use super::*;

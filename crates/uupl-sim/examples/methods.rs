@@ -17,6 +17,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Method::UuplNoUncertainty,
         Method::UuplNoBoth,
         Method::Biyik,
+        Method::ChuGhahramani,
     ];
     for task in &tasks {
         let grid: Vec<f64> = if task.name() == "driving" {

@@ -2,9 +2,8 @@
 //! answers, and the accuracy (Pearson r of the posterior mean against the ground truth on
 //! the task's grid) is recorded as it goes.
 //!
-//! This is the engine of the simulation study; the baselines that need their own
-//! posterior (Chu & Ghahramani's evidence fit, Benavoli & Azzimonti's truncated Gaussian)
-//! are not here yet.
+//! This is the engine of the simulation study. Benavoli & Azzimonti's truncated-Gaussian
+//! baseline is not here yet.
 
 use uupl_core::{
     Branch, GmmScaling, Kernel, LevelDesign, Pinned, Points, PreferenceModel, Rbf, Result,
@@ -61,6 +60,10 @@ pub enum Method {
     /// Baseline 3, Biyik et al. 2024: kernel pinned to zero at the box centre, IG queries,
     /// no human uncertainty (every level `u_1`), no GMM.
     Biyik,
+    /// Baseline 1, Chu & Ghahramani 2005: probit GP with Laplace, kernel width and noise
+    /// (`u = sqrt(2) sigma` for every answer) by maximising the Laplace evidence after
+    /// each answer; random query pairs; no GMM.
+    ChuGhahramani,
 }
 
 impl Method {
@@ -74,6 +77,7 @@ impl Method {
             Method::UuplNoUncertainty => "UUPL w/o human uncertainty",
             Method::UuplNoBoth => "UUPL w/o both",
             Method::Biyik => "Baseline 3 (Biyik 2024)",
+            Method::ChuGhahramani => "Baseline 1 (Chu 2005)",
         }
     }
 }
@@ -94,6 +98,63 @@ impl Default for PersonConfig {
             noise: None,
         }
     }
+}
+
+/// Bounds on `ln gamma` and `ln s` during evidence maximisation (relative to the start).
+const EVIDENCE_LOG_RANGE: f64 = 4.0;
+
+/// Maximises the Laplace evidence over `ln gamma` and a common `ln` scale of the `u`s by
+/// gradient ascent with an adaptive step (at most `evaluations` refits), within
+/// `EVIDENCE_LOG_RANGE` of `start`. Returns the number of refits.
+pub fn maximise_evidence(
+    model: &mut PreferenceModel<Rbf>,
+    start: (f64, f64),
+    evaluations: usize,
+) -> Result<usize> {
+    let gamma0 = match model.kernel().scales() {
+        uupl_core::RbfScales::Isotropic(g) => *g,
+        uupl_core::RbfScales::Ard(_) => return Ok(0),
+    };
+    let u0 = model.levels().as_array();
+    let (mut lg, mut ls) = (gamma0.ln(), 0.0);
+    let clamp = |v: f64, c: f64| v.clamp(c - EVIDENCE_LOG_RANGE, c + EVIDENCE_LOG_RANGE);
+    let mut best = model.log_evidence()?;
+    let mut grad = model.log_evidence_gradient()?;
+    let mut step = 0.5;
+    let mut used = 0;
+    while used < evaluations {
+        let norm = (grad[0] * grad[0] + grad[1] * grad[1]).sqrt();
+        if norm < 1e-6 {
+            break;
+        }
+        let (tg, ts) = (
+            clamp(lg + step * grad[0] / norm, start.0),
+            clamp(ls + step * grad[1] / norm, start.1),
+        );
+        let mut trial = model.clone();
+        let u = u0.map(|u| u * ts.exp());
+        used += 1;
+        let ok = trial
+            .set_hyperparameters(Rbf::from_gamma(tg.exp())?, UncertaintyLevels::new(u)?)
+            .is_ok();
+        let e = if ok {
+            trial.log_evidence()?
+        } else {
+            f64::NEG_INFINITY
+        };
+        if e > best {
+            (lg, ls, best) = (tg, ts, e);
+            *model = trial;
+            grad = model.log_evidence_gradient()?;
+            step *= 1.5;
+        } else {
+            step *= 0.4;
+            if step < 1e-3 {
+                break;
+            }
+        }
+    }
+    Ok(used)
 }
 
 /// Accuracy after a number of answers.
@@ -198,7 +259,56 @@ pub fn run_trial(
                 seed,
             )
         }
+        Method::ChuGhahramani => {
+            chu_ghahramani(task, kernel, flat, person, queries, eval_every, grid, seed)
+        }
     }
+}
+
+/// Baseline 1: random pairs, evidence-fitted hyperparameters.
+#[allow(clippy::too_many_arguments)]
+fn chu_ghahramani(
+    task: &dyn Task,
+    kernel: Rbf,
+    levels: UncertaintyLevels,
+    person: PersonConfig,
+    queries: usize,
+    eval_every: usize,
+    grid: &[f64],
+    seed: u64,
+) -> Result<Trial> {
+    use rand::{Rng, SeedableRng};
+    let d = task.dim();
+    let truth: Vec<f64> = grid.chunks(d).map(|x| task.reward(x)).collect();
+    let mut p = SimulatedPerson::new(task.reward_range(), person.cuts, seed)?;
+    if let Some(n) = person.noise {
+        p = p.with_noise(n)?;
+    }
+    let start = (kernel.gammas(1)[0].ln(), 0.0);
+    let mut model = PreferenceModel::new(kernel, levels).with_gmm(None);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xC0FF_EE00);
+    let bounds = task.bounds();
+    let mut accuracy = Vec::new();
+    let every = eval_every.max(1);
+    for q in 1..=queries {
+        let a: Vec<f64> = bounds
+            .iter()
+            .map(|&(lo, hi)| rng.random_range(lo..hi))
+            .collect();
+        let b: Vec<f64> = bounds
+            .iter()
+            .map(|&(lo, hi)| rng.random_range(lo..hi))
+            .collect();
+        let ans = p.answer(task.reward(&a), task.reward(&b));
+        let (w, l) = if ans.first_wins { (&a, &b) } else { (&b, &a) };
+        model.add(w, l, ans.level)?;
+        maximise_evidence(&mut model, start, 8)?;
+        if q % every == 0 || q == queries {
+            let mean = model.predict_mean(Points::new(grid, d)?)?;
+            accuracy.push((q, pearson(&mean, &truth)?));
+        }
+    }
+    Ok(Trial { accuracy })
 }
 
 fn drive<K: Kernel>(
@@ -271,6 +381,30 @@ mod tests {
         );
         assert!(t1.final_accuracy() > 0.7, "{:?}", t1.accuracy);
         assert!(t1.answers_to_reach(0.5).is_some());
+    }
+
+    #[test]
+    fn evidence_maximisation_increases_the_evidence() {
+        let k = Rbf::from_gamma(0.5).unwrap();
+        let mut m =
+            PreferenceModel::new(k, UncertaintyLevels::constant(1.0).unwrap()).with_gmm(None);
+        let mut p = SimulatedPerson::new(Tabletop.reward_range(), DEFAULT_LEVEL_CUTS, 0).unwrap();
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        for _ in 0..30 {
+            let a = [rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0)];
+            let b = [rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0)];
+            let ans = p.answer(Tabletop.reward(&a), Tabletop.reward(&b));
+            let (w, l) = if ans.first_wins { (a, b) } else { (b, a) };
+            m.add(&w, &l, ans.level).unwrap();
+        }
+        let before = m.log_evidence().unwrap();
+        let used = maximise_evidence(&mut m, (0.5f64.ln(), 0.0), 30).unwrap();
+        let after = m.log_evidence().unwrap();
+        assert!(used > 0 && after > before, "{before} -> {after}");
+        // a local maximum within the box: the gradient is small or points out of the box
+        let g = m.log_evidence_gradient().unwrap();
+        assert!(g.iter().all(|v| v.is_finite()));
     }
 
     #[test]

@@ -279,57 +279,6 @@ pub fn log_likelihood_derivatives(
     (value, grad, hess)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn likelihood_derivatives_match_finite_differences() {
-        // comparison 2 has z = -40: an answer that contradicts f strongly
-        let f = [0.3, -0.2, 1.1, -2.9];
-        let comps = [
-            (0, 1, 0.5),
-            (1, 2, 2.0),
-            (1, 2, 0.1),
-            (0, 3, 0.7),
-            (3, 2, 0.1),
-        ];
-        let (_, g, h) = log_likelihood_derivatives(&f, &comps);
-        let z_min = comps
-            .iter()
-            .map(|&(i, j, u)| (f[i] - f[j]) / u)
-            .fold(f64::INFINITY, f64::min);
-        assert!(
-            z_min <= -40.0,
-            "test must reach the far tail, z_min = {z_min}"
-        );
-        let m = f.len();
-        for k in 0..m {
-            let eps = 1e-6;
-            let mut fp = f;
-            let mut fm = f;
-            fp[k] += eps;
-            fm[k] -= eps;
-            let (vp, gp, _) = log_likelihood_derivatives(&fp, &comps);
-            let (vm, gm, _) = log_likelihood_derivatives(&fm, &comps);
-            let fd = (vp - vm) / (2.0 * eps);
-            assert!(
-                (fd - g[k]).abs() < 1e-6 * (1.0 + g[k].abs()),
-                "grad {k}: {fd} vs {}",
-                g[k]
-            );
-            for l in 0..m {
-                let fdh = (gp[l] - gm[l]) / (2.0 * eps);
-                assert!(
-                    (fdh - h[l * m + k]).abs() < 1e-5 * (1.0 + h[l * m + k].abs()),
-                    "hess {l},{k}: {fdh} vs {}",
-                    h[l * m + k]
-                );
-            }
-        }
-    }
-}
-
 /// Laplace approximation of the log marginal likelihood (R&W Eq. 3.32) in comparison
 /// space: `ln Z ~ Psi(alpha) - ln|B| / 2`, with `|B| = |I + S C S| = |I + K W|`.
 pub(crate) fn log_evidence(state: &LaplaceState) -> f64 {
@@ -379,4 +328,55 @@ pub(crate) fn log_evidence_derivative(c: &Mat<f64>, state: &LaplaceState, dc: &M
         implicit += dprime[k] * (w[k] - cpw[k]) * cm_kk;
     }
     g_psi - 0.5 * (tr_p_dc + implicit)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn likelihood_derivatives_match_finite_differences() {
+        // comparison 2 has z = -40: an answer that contradicts f strongly
+        let f = [0.3, -0.2, 1.1, -2.9];
+        let comps = [
+            (0, 1, 0.5),
+            (1, 2, 2.0),
+            (1, 2, 0.1),
+            (0, 3, 0.7),
+            (3, 2, 0.1),
+        ];
+        let (_, g, h) = log_likelihood_derivatives(&f, &comps);
+        let z_min = comps
+            .iter()
+            .map(|&(i, j, u)| (f[i] - f[j]) / u)
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            z_min <= -40.0,
+            "test must reach the far tail, z_min = {z_min}"
+        );
+        let m = f.len();
+        for k in 0..m {
+            let eps = 1e-6;
+            let mut fp = f;
+            let mut fm = f;
+            fp[k] += eps;
+            fm[k] -= eps;
+            let (vp, gp, _) = log_likelihood_derivatives(&fp, &comps);
+            let (vm, gm, _) = log_likelihood_derivatives(&fm, &comps);
+            let fd = (vp - vm) / (2.0 * eps);
+            assert!(
+                (fd - g[k]).abs() < 1e-6 * (1.0 + g[k].abs()),
+                "grad {k}: {fd} vs {}",
+                g[k]
+            );
+            for l in 0..m {
+                let fdh = (gp[l] - gm[l]) / (2.0 * eps);
+                assert!(
+                    (fdh - h[l * m + k]).abs() < 1e-5 * (1.0 + h[l * m + k].abs()),
+                    "hess {l},{k}: {fdh} vs {}",
+                    h[l * m + k]
+                );
+            }
+        }
+    }
 }

@@ -43,6 +43,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod acquisition;
+pub mod baselines;
 pub mod calibrate;
 mod error;
 pub mod gmm;

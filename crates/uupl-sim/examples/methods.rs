@@ -18,6 +18,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Method::UuplNoBoth,
         Method::Biyik,
         Method::ChuGhahramani,
+        Method::Benavoli,
     ];
     for task in &tasks {
         let grid: Vec<f64> = if task.name() == "driving" {

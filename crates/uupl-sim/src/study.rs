@@ -2,9 +2,9 @@
 //! answers, and the accuracy (Pearson r of the posterior mean against the ground truth on
 //! the task's grid) is recorded as it goes.
 //!
-//! This is the engine of the simulation study. Benavoli & Azzimonti's truncated-Gaussian
-//! baseline is not here yet.
+//! This is the engine of the simulation study.
 
+use uupl_core::baselines::{ExactPreferenceModel, DEFAULT_BURN_IN, DEFAULT_SAMPLES};
 use uupl_core::{
     Branch, GmmScaling, Kernel, LevelDesign, Pinned, Points, PreferenceModel, Rbf, Result,
     UncertaintyLevels,
@@ -64,6 +64,11 @@ pub enum Method {
     /// (`u = sqrt(2) sigma` for every answer) by maximising the Laplace evidence after
     /// each answer; random query pairs; no GMM.
     ChuGhahramani,
+    /// Baseline 2, Benavoli & Azzimonti 2024: noise-free likelihood, truncated-Gaussian
+    /// posterior sampled by LinESS (1000 samples after 200), mean prediction; random
+    /// query pairs. An answer that contradicts earlier ones (possible only with a noisy
+    /// person) leaves the polytope empty and is dropped.
+    Benavoli,
 }
 
 impl Method {
@@ -78,6 +83,7 @@ impl Method {
             Method::UuplNoBoth => "UUPL w/o both",
             Method::Biyik => "Baseline 3 (Biyik 2024)",
             Method::ChuGhahramani => "Baseline 1 (Chu 2005)",
+            Method::Benavoli => "Baseline 2 (Benavoli 2024)",
         }
     }
 }
@@ -262,7 +268,62 @@ pub fn run_trial(
         Method::ChuGhahramani => {
             chu_ghahramani(task, kernel, flat, person, queries, eval_every, grid, seed)
         }
+        Method::Benavoli => benavoli(task, kernel, person, queries, eval_every, grid, seed),
     }
+}
+
+/// Random pairs `(a, b)` in the box.
+fn random_pair(bounds: &[(f64, f64)], rng: &mut rand_chacha::ChaCha8Rng) -> (Vec<f64>, Vec<f64>) {
+    use rand::Rng;
+    let a = bounds
+        .iter()
+        .map(|&(lo, hi)| rng.random_range(lo..hi))
+        .collect();
+    let b = bounds
+        .iter()
+        .map(|&(lo, hi)| rng.random_range(lo..hi))
+        .collect();
+    (a, b)
+}
+
+/// Baseline 2: random pairs, LinESS on the truncated Gaussian.
+fn benavoli(
+    task: &dyn Task,
+    kernel: Rbf,
+    person: PersonConfig,
+    queries: usize,
+    eval_every: usize,
+    grid: &[f64],
+    seed: u64,
+) -> Result<Trial> {
+    use rand::SeedableRng;
+    let d = task.dim();
+    let truth: Vec<f64> = grid.chunks(d).map(|x| task.reward(x)).collect();
+    let mut p = SimulatedPerson::new(task.reward_range(), person.cuts, seed)?;
+    if let Some(n) = person.noise {
+        p = p.with_noise(n)?;
+    }
+    let mut model = ExactPreferenceModel::new(kernel, DEFAULT_SAMPLES, DEFAULT_BURN_IN);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xBE7A_7011);
+    let bounds = task.bounds();
+    let mut accuracy = Vec::new();
+    let every = eval_every.max(1);
+    for q in 1..=queries {
+        let (a, b) = random_pair(&bounds, &mut rng);
+        let ans = p.answer(task.reward(&a), task.reward(&b));
+        let (w, l) = if ans.first_wins { (&a, &b) } else { (&b, &a) };
+        let before = model.clone();
+        model.add(w, l)?;
+        if q % every == 0 || q == queries {
+            if model.fit(seed.wrapping_add(q as u64)).is_err() {
+                model = before;
+                model.fit(seed.wrapping_add(q as u64))?;
+            }
+            let mean = model.predict_mean(Points::new(grid, d)?)?;
+            accuracy.push((q, pearson(&mean, &truth)?));
+        }
+    }
+    Ok(Trial { accuracy })
 }
 
 /// Baseline 1: random pairs, evidence-fitted hyperparameters.
@@ -277,7 +338,7 @@ fn chu_ghahramani(
     grid: &[f64],
     seed: u64,
 ) -> Result<Trial> {
-    use rand::{Rng, SeedableRng};
+    use rand::SeedableRng;
     let d = task.dim();
     let truth: Vec<f64> = grid.chunks(d).map(|x| task.reward(x)).collect();
     let mut p = SimulatedPerson::new(task.reward_range(), person.cuts, seed)?;
@@ -291,14 +352,7 @@ fn chu_ghahramani(
     let mut accuracy = Vec::new();
     let every = eval_every.max(1);
     for q in 1..=queries {
-        let a: Vec<f64> = bounds
-            .iter()
-            .map(|&(lo, hi)| rng.random_range(lo..hi))
-            .collect();
-        let b: Vec<f64> = bounds
-            .iter()
-            .map(|&(lo, hi)| rng.random_range(lo..hi))
-            .collect();
+        let (a, b) = random_pair(&bounds, &mut rng);
         let ans = p.answer(task.reward(&a), task.reward(&b));
         let (w, l) = if ans.first_wins { (&a, &b) } else { (&b, &a) };
         model.add(w, l, ans.level)?;
@@ -417,6 +471,8 @@ mod tests {
             Method::UuplNoUncertainty,
             Method::UuplNoBoth,
             Method::Biyik,
+            Method::ChuGhahramani,
+            Method::Benavoli,
         ] {
             let t = run_trial(
                 &Thermal,

@@ -107,3 +107,159 @@ pub fn pearson(a: &Bound<'_, PyAny>, b: &Bound<'_, PyAny>) -> PyResult<f64> {
     let (x, y) = (convert::vector("a", a)?, convert::vector("b", b)?);
     uupl_sim::pearson(&x, &y).py()
 }
+
+fn task(name: &str) -> PyResult<Box<dyn Task>> {
+    uupl_sim::task_by_name(name).ok_or_else(|| {
+        invalid(format!(
+            "unknown task {name:?} (use \"thermal\", \"tabletop\" or \"driving\")"
+        ))
+    })
+}
+
+/// A simulation task by name: ``"thermal"`` (Sim 1, 1-D), ``"tabletop"`` (Sim 2, 2-D) or
+/// ``"driving"`` (Sim 3, 4-D); formulas in the Rust docs of ``uupl_sim::task``.
+#[pyclass(name = "SimTask", module = "uupl", frozen)]
+pub struct PySimTask {
+    inner: Box<dyn Task>,
+}
+
+#[pymethods]
+impl PySimTask {
+    #[new]
+    fn new(name: &str) -> PyResult<Self> {
+        Ok(Self { inner: task(name)? })
+    }
+
+    /// Task name.
+    #[getter]
+    fn name(&self) -> &'static str {
+        self.inner.name()
+    }
+
+    /// Feature dimension.
+    #[getter]
+    fn dim(&self) -> usize {
+        self.inner.dim()
+    }
+
+    /// Number of queries of the paper's study.
+    #[getter]
+    fn queries(&self) -> usize {
+        self.inner.queries()
+    }
+
+    /// Ground-truth reward at the rows of ``X`` (n, dim).
+    #[allow(non_snake_case)]
+    fn reward<'py>(
+        &self,
+        py: Python<'py>,
+        X: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, numpy::PyArray1<f64>>> {
+        let d = self.inner.dim();
+        let (x, dx) = convert::points("X", X, Some(d))?;
+        if dx != d {
+            return Err(invalid(format!("X must have {d} columns, got {dx}")));
+        }
+        uupl_core::Points::named("X", &x, d).py()?;
+        Ok(convert::array1(
+            py,
+            x.chunks(d).map(|p| self.inner.reward(p)).collect(),
+        ))
+    }
+
+    /// Box bounds (dim, 2).
+    #[getter]
+    fn bounds<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, numpy::PyArray2<f64>>> {
+        let b = self.inner.bounds();
+        convert::array2(
+            py,
+            b.iter().flat_map(|&(a, c)| [a, c]).collect(),
+            b.len(),
+            2,
+        )
+    }
+
+    /// The evaluation grid (n, dim).
+    fn grid<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, numpy::PyArray2<f64>>> {
+        let g = self.inner.grid();
+        let d = self.inner.dim();
+        convert::array2(py, g.clone(), g.len() / d, d)
+    }
+
+    /// ``max R - min R`` on the grid.
+    #[getter]
+    fn reward_range(&self) -> f64 {
+        self.inner.reward_range()
+    }
+}
+
+/// `(answers (k,), r (trials, k))`.
+type Curves<'py> = (
+    Bound<'py, numpy::PyArray1<f64>>,
+    Bound<'py, numpy::PyArray2<f64>>,
+);
+
+/// Runs ``trials`` trials of ``method`` on ``task`` in parallel (GIL released).
+///
+/// Parameters
+/// ----------
+/// task : {"thermal", "tabletop", "driving"}
+/// method : str
+///     ``uupl``, ``uupl-printed``, ``uupl-no-gmm``, ``uupl-no-uncertainty``,
+///     ``uupl-no-both``, ``biyik`` (Baseline 3), ``chu`` (Baseline 1), ``benavoli``
+///     (Baseline 2).
+/// trials : int
+/// queries : int, optional
+///     Default: the paper's (50, 50, 100).
+/// eval_every : int
+///     Accuracy after every ``eval_every`` answers (and after the last).
+/// seed : int
+///     Trial ``t`` uses seed ``seed + t``.
+/// noise : float, optional
+///     Probit choice noise of the simulated person (fraction of the reward range).
+/// grid_step : int
+///     Evaluate on every ``grid_step``-th grid value per axis (1: the full grid).
+///
+/// Returns
+/// -------
+/// (answers, r) : ndarray (k,), ndarray (trials, k)
+#[pyfunction]
+#[pyo3(signature = (task, method, trials=6, queries=None, eval_every=5, seed=0, noise=None, grid_step=1))]
+#[allow(clippy::too_many_arguments)]
+pub fn run_trials<'py>(
+    py: Python<'py>,
+    task: &str,
+    method: &str,
+    trials: usize,
+    queries: Option<usize>,
+    eval_every: usize,
+    seed: u64,
+    noise: Option<f64>,
+    grid_step: usize,
+) -> PyResult<Curves<'py>> {
+    let t = self::task(task)?;
+    let m = uupl_sim::Method::by_key(method)
+        .ok_or_else(|| invalid(format!("unknown method {method:?}")))?;
+    if trials == 0 {
+        return Err(invalid("trials must be at least 1".into()));
+    }
+    let q = queries.unwrap_or(t.queries());
+    let grid = t.grid_every(grid_step);
+    let person = uupl_sim::PersonConfig {
+        noise,
+        ..Default::default()
+    };
+    let out = py
+        .detach(|| uupl_sim::run_trials(t.as_ref(), m, person, q, eval_every, &grid, trials, seed))
+        .py()?;
+    let answers: Vec<f64> = out[0].accuracy.iter().map(|a| a.0 as f64).collect();
+    let k = answers.len();
+    let r: Vec<f64> = out
+        .iter()
+        .flat_map(|tr| tr.accuracy.iter().map(|a| a.1))
+        .collect();
+    Ok((
+        convert::array1(py, answers),
+        convert::array2(py, r, trials, k)?,
+    ))
+}

@@ -72,6 +72,39 @@ pub enum Method {
 }
 
 impl Method {
+    /// Every method, in table order.
+    pub const ALL: [Method; 8] = [
+        Method::Uupl(Branch::Rising),
+        Method::Uupl(Branch::Decreasing),
+        Method::ChuGhahramani,
+        Method::Benavoli,
+        Method::Biyik,
+        Method::UuplNoGmm,
+        Method::UuplNoUncertainty,
+        Method::UuplNoBoth,
+    ];
+
+    /// Identifier used on the command line and in result files.
+    #[must_use]
+    pub fn key(&self) -> &'static str {
+        match self {
+            Method::Uupl(Branch::Rising) => "uupl",
+            Method::Uupl(Branch::Decreasing) => "uupl-printed",
+            Method::UuplNoGmm => "uupl-no-gmm",
+            Method::UuplNoUncertainty => "uupl-no-uncertainty",
+            Method::UuplNoBoth => "uupl-no-both",
+            Method::Biyik => "biyik",
+            Method::ChuGhahramani => "chu",
+            Method::Benavoli => "benavoli",
+        }
+    }
+
+    /// The method with [`key`](Self::key) `key`.
+    #[must_use]
+    pub fn by_key(key: &str) -> Option<Method> {
+        Self::ALL.into_iter().find(|m| m.key() == key)
+    }
+
     /// Short name for tables.
     #[must_use]
     pub fn name(&self) -> &'static str {
@@ -182,6 +215,36 @@ impl Trial {
     pub fn answers_to_reach(&self, r: f64) -> Option<usize> {
         self.accuracy.iter().find(|a| a.1 >= r).map(|a| a.0)
     }
+}
+
+/// Runs `trials` independent trials (seeds `seed, seed + 1, ...`) in parallel; see
+/// [`run_trial`].
+#[allow(clippy::too_many_arguments)]
+pub fn run_trials(
+    task: &dyn Task,
+    method: Method,
+    person: PersonConfig,
+    queries: usize,
+    eval_every: usize,
+    grid: &[f64],
+    trials: usize,
+    seed: u64,
+) -> Result<Vec<Trial>> {
+    use rayon::prelude::*;
+    (0..trials as u64)
+        .into_par_iter()
+        .map(|t| {
+            run_trial(
+                task,
+                method,
+                person,
+                queries,
+                eval_every,
+                grid,
+                seed.wrapping_add(t),
+            )
+        })
+        .collect()
 }
 
 /// Runs one trial of `method` on `task`: `queries` answers, accuracy on `grid` (points of
@@ -459,6 +522,39 @@ mod tests {
         // a local maximum within the box: the gradient is small or points out of the box
         let g = m.log_evidence_gradient().unwrap();
         assert!(g.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn method_keys_round_trip_and_parallel_trials_match_serial_ones() {
+        for m in Method::ALL {
+            assert_eq!(Method::by_key(m.key()), Some(m));
+        }
+        assert_eq!(Method::by_key("nope"), None);
+        let grid = Thermal.grid();
+        let par = run_trials(
+            &Thermal,
+            Method::Biyik,
+            PersonConfig::default(),
+            8,
+            4,
+            &grid,
+            3,
+            10,
+        )
+        .unwrap();
+        for (t, p) in par.iter().enumerate() {
+            let serial = run_trial(
+                &Thermal,
+                Method::Biyik,
+                PersonConfig::default(),
+                8,
+                4,
+                &grid,
+                10 + t as u64,
+            )
+            .unwrap();
+            assert_eq!(&serial, p);
+        }
     }
 
     #[test]

@@ -14,8 +14,35 @@ pub trait Task: Send + Sync {
     fn bounds(&self) -> Vec<(f64, f64)>;
     /// The ground-truth reward `R(x)`.
     fn reward(&self, x: &[f64]) -> f64;
-    /// The evaluation grid, row by row (`n * dim` values).
-    fn grid(&self) -> Vec<f64>;
+    /// The values of the evaluation grid along each axis.
+    fn grid_axes(&self) -> Vec<Vec<f64>>;
+    /// The evaluation grid, row by row (`n * dim` values): the product of the axes, the
+    /// first axis outermost.
+    fn grid(&self) -> Vec<f64> {
+        self.grid_every(1)
+    }
+    /// The sub-grid of every `step`-th value along each axis (`step = 1`: the grid).
+    fn grid_every(&self, step: usize) -> Vec<f64> {
+        let axes: Vec<Vec<f64>> = self
+            .grid_axes()
+            .into_iter()
+            .map(|a| a.into_iter().step_by(step.max(1)).collect())
+            .collect();
+        let mut out: Vec<Vec<f64>> = vec![Vec::new()];
+        for axis in &axes {
+            out = out
+                .iter()
+                .flat_map(|p| {
+                    axis.iter().map(move |&v| {
+                        let mut q = p.clone();
+                        q.push(v);
+                        q
+                    })
+                })
+                .collect();
+        }
+        out.into_iter().flatten().collect()
+    }
     /// `max R - min R` over the grid.
     fn reward_range(&self) -> f64 {
         let d = self.dim();
@@ -74,12 +101,9 @@ impl Task for Tabletop {
         HILLS.iter().map(|&(m, s, w)| w * gaussian2(x, m, s)).sum()
     }
 
-    fn grid(&self) -> Vec<f64> {
-        (0..101)
-            .flat_map(|i| {
-                (0..101).flat_map(move |j| [-5.0 + 0.1 * i as f64, -5.0 + 0.1 * j as f64])
-            })
-            .collect()
+    fn grid_axes(&self) -> Vec<Vec<f64>> {
+        let axis: Vec<f64> = (0..101).map(|i| -5.0 + 0.1 * i as f64).collect();
+        vec![axis.clone(), axis]
     }
 }
 
@@ -127,8 +151,8 @@ impl Task for Thermal {
             .sum()
     }
 
-    fn grid(&self) -> Vec<f64> {
-        (0..=1600).map(|i| 10.0 + 0.01 * i as f64).collect()
+    fn grid_axes(&self) -> Vec<Vec<f64>> {
+        vec![(0..=1600).map(|i| 10.0 + 0.01 * i as f64).collect()]
     }
 }
 
@@ -184,19 +208,8 @@ impl Task for Driving {
         1.0 * t[0] + 0.8 * t[1] + 0.6 * t[2] + 0.7 * t[3]
     }
 
-    fn grid(&self) -> Vec<f64> {
-        let axis: Vec<f64> = (0..21).map(|i| 0.25 * i as f64).collect();
-        let mut g = Vec::with_capacity(21usize.pow(4) * 4);
-        for &a in &axis {
-            for &b in &axis {
-                for &c in &axis {
-                    for &d in &axis {
-                        g.extend([a, b, c, d]);
-                    }
-                }
-            }
-        }
-        g
+    fn grid_axes(&self) -> Vec<Vec<f64>> {
+        vec![(0..21).map(|i| 0.25 * i as f64).collect(); 4]
     }
 }
 
@@ -284,6 +297,8 @@ mod tests {
             assert!(rises && falls, "term {k} is monotone");
         }
         assert_eq!(Driving.grid().len(), 4 * 194_481);
+        assert_eq!(Driving.grid_every(2).len(), 4 * 11usize.pow(4));
+        assert_eq!(&Tabletop.grid()[..4], &[-5.0, -5.0, -5.0, -4.9]);
         assert!(by_name("driving").is_some() && by_name("nope").is_none());
     }
 }

@@ -10,12 +10,14 @@ __all__ = [
     "MODEL_FORMAT_VERSION",
     "PreferenceModel",
     "RBF",
+    "SimTask",
     "SimulatedPerson",
     "Tabletop",
     "UncertaintyLevels",
     "calibrate",
     "delta_f_lap",
     "pearson",
+    "run_trials",
 ]
 
 MODEL_FORMAT_VERSION: int
@@ -153,3 +155,30 @@ class SimulatedPerson:
     def level_for(self, gap: float) -> int: ...
 
 def pearson(a: ArrayLike, b: ArrayLike) -> float: ...
+
+@final
+class SimTask:
+    def __new__(cls, name: str) -> SimTask: ...
+    @property
+    def name(self) -> str: ...
+    @property
+    def dim(self) -> int: ...
+    @property
+    def queries(self) -> int: ...
+    def reward(self, X: ArrayLike) -> _F: ...
+    @property
+    def bounds(self) -> _F: ...
+    def grid(self) -> _F: ...
+    @property
+    def reward_range(self) -> float: ...
+
+def run_trials(
+    task: str,
+    method: str,
+    trials: int = 6,
+    queries: int | None = None,
+    eval_every: int = 5,
+    seed: int = 0,
+    noise: float | None = None,
+    grid_step: int = 1,
+) -> tuple[_F, _F]: ...

@@ -73,6 +73,22 @@ def build_parser() -> argparse.ArgumentParser:
                       help="probit choice noise as a fraction of the reward range (none)")
     demo.add_argument("--no-gmm", action="store_true", help="switch the GMM scaling off")
     demo.add_argument("--quiet", action="store_true", help="no progress bar")
+    rep = sub.add_parser(
+        "reproduce",
+        help="the simulation study: every method on the three tasks, tables and figures",
+        description="Runs the paper's simulation study (Sec. IV-A/B) and writes Table I, "
+        "answers-to-r=0.7, a JSON of every accuracy and PNG accuracy curves.",
+    )
+    rep.add_argument("--out", default="results", help="output folder (results)")
+    rep.add_argument("--seed", type=int, default=0, help="seed of the first trial (0)")
+    rep.add_argument("--trials", type=int, default=6, help="trials per method and task (6)")
+    rep.add_argument("--eval-every", type=int, default=5,
+                     help="record the accuracy every this many answers (5)")
+    rep.add_argument("--noise", type=float, default=None,
+                     help="probit choice noise of the simulated people (none)")
+    rep.add_argument("--quick", action="store_true",
+                     help="2 trials, fewer answers; fails if a baseline beats UUPL")
+    rep.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
 
@@ -89,6 +105,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.queries < 1:
             parser.error("--queries must be at least 1")
         return _demo(args)
+    if args.command == "reproduce":
+        if args.trials < 2 or args.eval_every < 1:
+            parser.error("--trials must be at least 2 and --eval-every at least 1")
+        from uupl.reproduce import main as reproduce
+
+        return reproduce(args)
     parser.print_help()
     return 2
 

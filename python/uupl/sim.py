@@ -5,10 +5,16 @@
 >>> person = sim.SimulatedPerson(task.reward_range, seed=0)
 >>> person.answer(1.0, 0.0)
 (True, 1)
+>>> sim.Task("driving").dim
+4
+>>> answers, r = sim.run_trials("thermal", "uupl", trials=2, queries=10, eval_every=5)
+>>> r.shape
+(2, 2)
 """
 
 from __future__ import annotations
 
-from uupl._uupl import SimulatedPerson, Tabletop, pearson
+from uupl._uupl import SimTask as Task
+from uupl._uupl import SimulatedPerson, Tabletop, pearson, run_trials
 
-__all__ = ["SimulatedPerson", "Tabletop", "pearson"]
+__all__ = ["SimulatedPerson", "Tabletop", "Task", "pearson", "run_trials"]

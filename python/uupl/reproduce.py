@@ -1,0 +1,199 @@
+"""``uupl reproduce``: the simulation study of the paper (Sec. IV-A, IV-B).
+
+Runs every method on the three simulation tasks and the ablations on the tabletop task,
+then writes Table I (Markdown and CSV: final accuracy, mean +- std over trials), the
+number of answers each method needed to reach r = 0.7, a JSON file with every recorded
+accuracy, and PNG figures of the accuracy curves. Trials run in parallel in Rust.
+
+Accuracy is Pearson's r between the posterior mean and the ground truth on the task's
+grid (thermal: 1601 points; tabletop: 101 x 101; driving: the 11^4 sub-grid of step 0.5
+of the 21^4 grid, to keep the run short), recorded every ``eval_every`` answers.
+
+``--quick`` runs 2 trials with fewer answers and checks that UUPL's mean final accuracy is
+at least each baseline's on every task; the command fails if it is not.
+
+Not yet here (later work of the simulation-study issue): the calibration evaluation
+(Fig. 8b), the variance figure (Fig. 5) and the learned-function figures (Appendix B).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+TASKS = ("thermal", "tabletop", "driving")
+MAIN = ("uupl", "uupl-printed", "chu", "benavoli", "biyik")
+ABLATION = ("uupl", "uupl-no-gmm", "uupl-no-uncertainty", "uupl-no-both")
+BASELINES = ("chu", "benavoli", "biyik")
+NAMES = {
+    "uupl": "UUPL",
+    "uupl-printed": "UUPL (printed level design)",
+    "chu": "Baseline 1 (Chu & Ghahramani 2005)",
+    "benavoli": "Baseline 2 (Benavoli & Azzimonti 2024)",
+    "biyik": "Baseline 3 (Biyik et al. 2024)",
+    "uupl-no-gmm": "UUPL w/o GMM",
+    "uupl-no-uncertainty": "UUPL w/o human uncertainty",
+    "uupl-no-both": "UUPL w/o both",
+}
+PAPER = {  # Table I of the paper (6 trials)
+    "uupl": (0.9949, 0.9653, 0.8764),
+    "biyik": (0.9087, 0.7659, 0.7254),
+    "benavoli": (0.8523, 0.7997, 0.4733),
+    "chu": (0.8260, 0.2830, 0.4018),
+}
+QUICK_QUERIES = {"thermal": 20, "tabletop": 25, "driving": 30}
+FULL_QUERIES = {"thermal": 50, "tabletop": 50, "driving": 100}
+
+
+def _run(args: argparse.Namespace) -> dict[str, Any]:
+    from tqdm import tqdm
+
+    from uupl._uupl import run_trials
+
+    jobs = [(t, m) for t in TASKS for m in MAIN]
+    jobs += [("tabletop", m) for m in ABLATION if m != "uupl"]
+    queries = QUICK_QUERIES if args.quick else FULL_QUERIES
+    trials = 2 if args.quick else args.trials
+    results: dict[str, Any] = {"seed": args.seed, "trials": trials, "quick": args.quick,
+                               "noise": args.noise, "runs": []}
+    bar = tqdm(jobs, unit="job", file=sys.stderr, disable=args.quiet)
+    for task, method in bar:
+        bar.set_description(f"{task}: {method} x{trials}")
+        start = time.perf_counter()
+        answers, r = run_trials(task, method, trials=trials, queries=queries[task],
+                                eval_every=args.eval_every, seed=args.seed, noise=args.noise,
+                                grid_step=2 if task == "driving" else 1)
+        results["runs"].append({
+            "task": task, "method": method, "answers": answers.astype(int).tolist(),
+            "r": r.tolist(), "seconds": time.perf_counter() - start,
+        })
+    return results
+
+
+def _runs(results: dict[str, Any]) -> dict[tuple[str, str], dict[str, Any]]:
+    return {(x["task"], x["method"]): x for x in results["runs"]}
+
+
+def _reach(answers: list[int], r: list[float], level: float = 0.7) -> int | None:
+    for a, v in zip(answers, r, strict=True):
+        if v >= level:
+            return a
+    return None
+
+
+def table_rows(results: dict[str, Any]) -> list[dict[str, Any]]:
+    """One row per method: final accuracy mean/std per task, answers to reach r = 0.7."""
+    runs = _runs(results)
+    rows = []
+    for method in MAIN:
+        row: dict[str, Any] = {"method": NAMES[method], "key": method}
+        for i, task in enumerate(TASKS):
+            run = runs[(task, method)]
+            final = np.array(run["r"])[:, -1]
+            row[f"{task}_mean"] = float(final.mean())
+            row[f"{task}_std"] = float(final.std(ddof=1)) if len(final) > 1 else 0.0
+            mean_curve = np.array(run["r"]).mean(axis=0)
+            row[f"{task}_reach_0.7"] = _reach(run["answers"], mean_curve.tolist())
+            row[f"{task}_paper"] = PAPER.get(method, (None, None, None))[i]
+        rows.append(row)
+    return rows
+
+
+def _write_tables(results: dict[str, Any], out: Path) -> str:
+    rows = table_rows(results)
+    header = "| method | " + " | ".join(f"Sim {i + 1} {t}" for i, t in enumerate(TASKS))
+    header += " | paper (Sim 1 / 2 / 3) |"
+    lines = [header, "|---" * 5 + "|"]
+    for row in rows:
+        cells = [f"{row[f'{t}_mean']:.4f} +- {row[f'{t}_std']:.4f}" for t in TASKS]
+        known = row[f"{TASKS[0]}_paper"] is not None
+        paper = " / ".join(f"{row[f'{t}_paper']:.4f}" for t in TASKS) if known else "-"
+        lines.append(f"| {row['method']} | " + " | ".join(cells) + f" | {paper} |")
+    lines += ["", "Answers needed for the mean accuracy to reach r = 0.7 "
+              f"(recorded every {results.get('eval_every', 5)} answers; - = never):", "",
+              "| method | " + " | ".join(TASKS) + " |", "|---" * 4 + "|"]
+    for row in rows:
+        reach = [str(row[f"{t}_reach_0.7"] or "-") for t in TASKS]
+        lines.append(f"| {row['method']} | " + " | ".join(reach) + " |")
+    text = "\n".join(lines) + "\n"
+    (out / "table1.md").write_text(text)
+    with (out / "table1.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+        w.writeheader()
+        w.writerows(rows)
+    return text
+
+
+def _plot_curves(results: dict[str, Any], out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = _runs(results)
+    written = []
+    for name, tasks, methods in (("accuracy_curves.png", TASKS, MAIN),
+                                 ("ablation.png", ("tabletop",), ABLATION)):
+        fig, axes = plt.subplots(1, len(tasks), figsize=(5.2 * len(tasks), 4.0),
+                                 constrained_layout=True, squeeze=False)
+        for ax, task in zip(axes[0], tasks, strict=True):
+            for method in methods:
+                run = runs[(task, method)]
+                a = np.array(run["answers"])
+                r = np.array(run["r"])
+                m, s = r.mean(axis=0), r.std(axis=0)
+                ax.plot(a, m, label=NAMES[method])
+                ax.fill_between(a, m - s, m + s, alpha=0.2)
+            ax.axhline(0.7, color="grey", lw=0.6, ls="--")
+            ax.set_title(task)
+            ax.set_xlabel("answers")
+            ax.set_ylabel("Pearson r")
+            ax.set_ylim(-0.2, 1.02)
+        axes[0][-1].legend(fontsize=7, loc="lower right")
+        path = out / name
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def ordering_violations(results: dict[str, Any]) -> list[str]:
+    """Where a baseline's mean final accuracy beats UUPL's."""
+    rows = {row["key"]: row for row in table_rows(results)}
+    bad = []
+    for task in TASKS:
+        for b in BASELINES:
+            if rows[b][f"{task}_mean"] > rows["uupl"][f"{task}_mean"]:
+                bad.append(f"{task}: {NAMES[b]} {rows[b][f'{task}_mean']:.4f} > "
+                           f"UUPL {rows['uupl'][f'{task}_mean']:.4f}")
+    return bad
+
+
+def main(args: argparse.Namespace) -> int:
+    """Runs the study and writes everything to ``args.out``."""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    results = _run(args)
+    results["eval_every"] = args.eval_every
+    results["wall_seconds"] = time.perf_counter() - start
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    text = _write_tables(results, out)
+    figures = _plot_curves(results, out)
+    print(text)
+    print(f"wall time {results['wall_seconds']:.1f} s; wrote {out / 'results.json'}, "
+          f"{out / 'table1.md'}, {out / 'table1.csv'}, " + ", ".join(str(p) for p in figures))
+    bad = ordering_violations(results)
+    if bad:
+        print("ordering check FAILED (a baseline beat UUPL):\n  " + "\n  ".join(bad))
+        return 1 if args.quick else 0
+    print("ordering check passed: UUPL's mean final accuracy is at least every baseline's "
+          "on every task")
+    return 0

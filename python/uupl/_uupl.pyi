@@ -18,6 +18,7 @@ __all__ = [
     "delta_f_lap",
     "pearson",
     "run_trials",
+    "variance_study",
 ]
 
 MODEL_FORMAT_VERSION: int
@@ -182,3 +183,4 @@ def run_trials(
     noise: float | None = None,
     grid_step: int = 1,
 ) -> tuple[_F, _F]: ...
+def variance_study() -> tuple[_F, list[tuple[str, str, _F, _F]]]: ...

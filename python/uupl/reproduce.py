@@ -12,8 +12,11 @@ of the 21^4 grid, to keep the run short), recorded every ``eval_every`` answers.
 ``--quick`` runs 2 trials with fewer answers and checks that UUPL's mean final accuracy is
 at least each baseline's on every task; the command fails if it is not.
 
+It also draws the variance figure (Fig. 5, ``variance.png``): 19 C compared with every
+other integer temperature, mean +- 1.96 std of each method.
+
 Not yet here (later work of the simulation-study issue): the calibration evaluation
-(Fig. 8b), the variance figure (Fig. 5) and the learned-function figures (Appendix B).
+(Fig. 8b) and the learned-function figures (Appendix B).
 """
 
 from __future__ import annotations
@@ -164,6 +167,33 @@ def _plot_curves(results: dict[str, Any], out: Path) -> list[Path]:
     return written
 
 
+def _plot_variance(out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from uupl._uupl import SimTask, variance_study
+
+    grid, curves = variance_study()
+    truth = SimTask("thermal").reward(grid[:, None])
+    fig, axes = plt.subplots(1, len(curves), figsize=(4.2 * len(curves), 3.6),
+                             constrained_layout=True, sharey=False)
+    for ax, (_, name, mean, std) in zip(axes, curves, strict=True):
+        ax.fill_between(grid, mean - 1.96 * std, mean + 1.96 * std, alpha=0.25)
+        ax.plot(grid, mean, label="mean")
+        scaled = (truth - truth.mean()) / truth.std() * mean.std() + mean.mean()
+        ax.plot(grid, scaled, "k--", lw=0.8, label="ground truth (scaled)")
+        ax.axvline(19.0, color="grey", lw=0.6)
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("temperature (C)")
+    axes[0].legend(fontsize=7)
+    path = out / "variance.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def ordering_violations(results: dict[str, Any]) -> list[str]:
     """Where a baseline's mean final accuracy beats UUPL's."""
     rows = {row["key"]: row for row in table_rows(results)}
@@ -186,7 +216,7 @@ def main(args: argparse.Namespace) -> int:
     results["wall_seconds"] = time.perf_counter() - start
     (out / "results.json").write_text(json.dumps(results, indent=1))
     text = _write_tables(results, out)
-    figures = _plot_curves(results, out)
+    figures = _plot_curves(results, out) + [_plot_variance(out)]
     print(text)
     print(f"wall time {results['wall_seconds']:.1f} s; wrote {out / 'results.json'}, "
           f"{out / 'table1.md'}, {out / 'table1.csv'}, " + ", ".join(str(p) for p in figures))

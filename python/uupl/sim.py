@@ -15,6 +15,6 @@
 from __future__ import annotations
 
 from uupl._uupl import SimTask as Task
-from uupl._uupl import SimulatedPerson, Tabletop, pearson, run_trials
+from uupl._uupl import SimulatedPerson, Tabletop, pearson, run_trials, variance_study
 
-__all__ = ["SimulatedPerson", "Tabletop", "Task", "pearson", "run_trials"]
+__all__ = ["SimulatedPerson", "Tabletop", "Task", "pearson", "run_trials", "variance_study"]

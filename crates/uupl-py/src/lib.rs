@@ -28,5 +28,6 @@ fn _uupl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(sim::pearson, m)?)?;
     m.add_class::<sim::PySimTask>()?;
     m.add_function(wrap_pyfunction!(sim::run_trials, m)?)?;
+    m.add_function(wrap_pyfunction!(sim::variance_study, m)?)?;
     Ok(())
 }

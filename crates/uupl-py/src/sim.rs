@@ -263,3 +263,37 @@ pub fn run_trials<'py>(
         convert::array2(py, r, trials, k)?,
     ))
 }
+
+/// The variance figure's data (paper Fig. 5): 19 C compared with every other integer
+/// temperature 10..26 on the thermal task.
+///
+/// Returns
+/// -------
+/// (grid, curves) : ndarray (321,), list of (key, name, mean, std)
+#[pyfunction]
+#[allow(clippy::type_complexity)]
+pub fn variance_study<'py>(
+    py: Python<'py>,
+) -> PyResult<(
+    Bound<'py, numpy::PyArray1<f64>>,
+    Vec<(
+        &'static str,
+        &'static str,
+        Bound<'py, numpy::PyArray1<f64>>,
+        Bound<'py, numpy::PyArray1<f64>>,
+    )>,
+)> {
+    let (grid, curves) = py.detach(uupl_sim::variance_study).py()?;
+    let out = curves
+        .into_iter()
+        .map(|c| {
+            (
+                c.method.key(),
+                c.method.name(),
+                convert::array1(py, c.mean),
+                convert::array1(py, c.std),
+            )
+        })
+        .collect();
+    Ok((convert::array1(py, grid), out))
+}

@@ -12,5 +12,8 @@ pub mod task;
 
 pub use metrics::pearson;
 pub use person::{Answer, SimulatedPerson, DEFAULT_LEVEL_CUTS};
-pub use study::{run_trial, run_trials, settings, Method, PersonConfig, TaskSettings, Trial};
+pub use study::{
+    run_trial, run_trials, settings, variance_study, Method, PersonConfig, TaskSettings, Trial,
+    VarianceCurve,
+};
 pub use task::{by_name as task_by_name, Driving, Tabletop, Task, Thermal};

@@ -463,6 +463,82 @@ fn drive<K: Kernel>(
     Ok(Trial { accuracy })
 }
 
+/// Predictive mean and standard deviation of one method on a 1-D grid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VarianceCurve {
+    /// The method.
+    pub method: Method,
+    /// Posterior mean on the grid.
+    pub mean: Vec<f64>,
+    /// Posterior standard deviation (UUPL: the unified one) on the grid.
+    pub std: Vec<f64>,
+}
+
+/// The variance figure (paper Fig. 5): on the thermal task, 19 C is compared with every
+/// other integer temperature 10..26 (16 answers from the deterministic simulated person);
+/// returns the grid `10, 10.05, ..., 26` and each method's mean and standard deviation.
+/// Baselines 1 and 2 use the same answers (no queries are chosen here); Baseline 1's
+/// hyperparameters are fitted by the evidence; Baseline 3 is pinned at the box centre.
+pub fn variance_study() -> Result<(Vec<f64>, Vec<VarianceCurve>)> {
+    let task = crate::task::Thermal;
+    let s = settings(&task);
+    let kernel = Rbf::from_gamma(s.gamma)?;
+    let designed = LevelDesign::rising().levels(&kernel)?;
+    let flat = UncertaintyLevels::constant(designed.as_array()[0])?;
+    let mut person = SimulatedPerson::new(task.reward_range(), DEFAULT_LEVEL_CUTS, 0)?;
+    let answers: Vec<(f64, f64, uupl_core::Level)> = (10..=26)
+        .filter(|&t| t != 19)
+        .map(|t| {
+            let ans = person.answer(task.reward(&[19.0]), task.reward(&[t as f64]));
+            if ans.first_wins {
+                (19.0, t as f64, ans.level)
+            } else {
+                (t as f64, 19.0, ans.level)
+            }
+        })
+        .collect();
+    let grid: Vec<f64> = (0..=320).map(|i| 10.0 + 0.05 * i as f64).collect();
+    let pts = Points::new(&grid, 1)?;
+    let mut curves = Vec::new();
+    let mut push = |method: Method, mean: Vec<f64>, var: Vec<f64>| {
+        curves.push(VarianceCurve {
+            method,
+            mean,
+            std: var.iter().map(|v| v.max(0.0).sqrt()).collect(),
+        });
+    };
+    let gmm = Some(GmmScaling::new(
+        uupl_core::gmm::DEFAULT_GMM_WEIGHTS,
+        s.gmm_width,
+    )?);
+    let mut uupl = PreferenceModel::new(kernel.clone(), designed).with_gmm(gmm);
+    let mut chu = PreferenceModel::new(kernel.clone(), flat).with_gmm(None);
+    let mut biyik =
+        PreferenceModel::new(Pinned::new(kernel.clone(), vec![18.0])?, flat).with_gmm(None);
+    let mut exact = ExactPreferenceModel::new(kernel.clone(), 4 * DEFAULT_SAMPLES, DEFAULT_BURN_IN);
+    for &(w, l, level) in &answers {
+        uupl.add(&[w], &[l], level)?;
+        chu.add(&[w], &[l], level)?;
+        biyik.add(&[w], &[l], level)?;
+        exact.add(&[w], &[l])?;
+    }
+    maximise_evidence(&mut chu, (s.gamma.ln(), 0.0), 40)?;
+    exact.fit(0)?;
+    let p = uupl.predict(pts)?;
+    push(
+        Method::Uupl(Branch::Rising),
+        p.mean.clone(),
+        p.unified_variance(),
+    );
+    let p = chu.predict(pts)?;
+    push(Method::ChuGhahramani, p.mean, p.variance);
+    let (m, v) = exact.predict(pts)?;
+    push(Method::Benavoli, m, v);
+    let p = biyik.predict(pts)?;
+    push(Method::Biyik, p.mean, p.variance);
+    Ok((grid, curves))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -555,6 +631,38 @@ mod tests {
             .unwrap();
             assert_eq!(&serial, p);
         }
+    }
+
+    #[test]
+    fn variance_study_shrinks_uupl_variance_most_at_19() {
+        let (grid, curves) = variance_study().unwrap();
+        assert_eq!(curves.len(), 4);
+        let i19 = grid.iter().position(|&t| (t - 19.0).abs() < 1e-9).unwrap();
+        let uupl = &curves[0];
+        let argmin = (0..grid.len())
+            .min_by(|&a, &b| uupl.std[a].total_cmp(&uupl.std[b]))
+            .unwrap();
+        assert!(
+            (grid[argmin] - 19.0).abs() <= 0.1,
+            "UUPL's smallest std is at {}",
+            grid[argmin]
+        );
+        for t in (10..=26).filter(|&t| t != 19) {
+            let i = grid
+                .iter()
+                .position(|&g| (g - t as f64).abs() < 1e-9)
+                .unwrap();
+            assert!(
+                uupl.std[i19] < uupl.std[i],
+                "std(19) must be below std({t})"
+            );
+        }
+        // Biyik's pinned kernel has zero variance at its reference point 18 C
+        let i18 = grid.iter().position(|&t| (t - 18.0).abs() < 1e-9).unwrap();
+        assert!(curves[3].std[i18] < 1e-6);
+        assert!(curves
+            .iter()
+            .all(|c| c.mean.iter().chain(&c.std).all(|v| v.is_finite())));
     }
 
     #[test]

@@ -110,6 +110,10 @@ pub struct ExactPreferenceModel<K: Kernel> {
     weights: Vec<f64>,
     /// Sample mean of `f` at the unique points.
     f_mean: Vec<f64>,
+    /// Cholesky factor of the (jittered) kernel matrix of the unique points.
+    chol: Mat<f64>,
+    /// Sample covariance of the whitened samples `x` (`f = L x`).
+    x_cov: Mat<f64>,
 }
 
 impl<K: Kernel> ExactPreferenceModel<K> {
@@ -124,6 +128,8 @@ impl<K: Kernel> ExactPreferenceModel<K> {
             burn_in,
             weights: Vec::new(),
             f_mean: Vec::new(),
+            chol: Mat::zeros(0, 0),
+            x_cov: Mat::zeros(0, 0),
         }
     }
 
@@ -212,12 +218,24 @@ impl<K: Kernel> ExactPreferenceModel<K> {
         self.f_mean = (0..m)
             .map(|i| (0..=i).map(|j| l[(i, j)] * xbar[j]).sum())
             .collect();
-        let mut w = xbar;
+        let mut w = xbar.clone();
         for i in (0..m).rev() {
             let s: f64 = (i + 1..m).map(|j| l[(j, i)] * w[j]).sum();
             w[i] = (w[i] - s) / l[(i, i)];
         }
         self.weights = w;
+        let denom = (draws.len() as f64 - 1.0).max(1.0);
+        let mut cov = Mat::<f64>::zeros(m, m);
+        for d in &draws {
+            for j in 0..m {
+                let dj = d[j] - xbar[j];
+                for i in 0..m {
+                    cov[(i, j)] += (d[i] - xbar[i]) * dj / denom;
+                }
+            }
+        }
+        self.x_cov = cov;
+        self.chol = l;
         Ok(())
     }
 
@@ -255,6 +273,32 @@ impl<K: Kernel> ExactPreferenceModel<K> {
             reason: "no point satisfies every comparison (the answers contradict each other)"
                 .into(),
         })
+    }
+
+    /// Posterior mean and variance at each point of `x` from the samples:
+    /// `Var f(x) = k(x, x) - b^T b + b^T Cov(x_samples) b`, `b = L^{-1} k_x`.
+    pub fn predict(&self, x: Points<'_>) -> Result<(Vec<f64>, Vec<f64>)> {
+        let mean = self.predict_mean(x)?;
+        let m = self.store.len();
+        let var = (0..x.len())
+            .map(|r| {
+                let p = x.row(r);
+                let prior = self.kernel.eval(p, p);
+                if self.weights.is_empty() {
+                    return prior;
+                }
+                let mut b = Mat::from_fn(m, 1, |i, _| self.kernel.eval(p, self.store.get(i)));
+                linalg::solve_lower(self.chol.as_ref(), b.as_mut(), Par::Seq);
+                let btb: f64 = (0..m).map(|i| b[(i, 0)] * b[(i, 0)]).sum();
+                let quad: f64 = (0..m)
+                    .map(|i| {
+                        b[(i, 0)] * (0..m).map(|j| self.x_cov[(i, j)] * b[(j, 0)]).sum::<f64>()
+                    })
+                    .sum();
+                (prior - btb + quad).max(0.0)
+            })
+            .collect();
+        Ok((mean, var))
     }
 
     /// Posterior mean at each point of `x` (the prior mean 0 before any answer).
@@ -330,6 +374,52 @@ mod tests {
                 "coordinate {i}: LinESS {} vs rejection {}",
                 mean[i],
                 rmean[i]
+            );
+        }
+    }
+
+    /// Mean and variance of f(x0) under f(x0) > f(x1), against rejection sampling.
+    #[test]
+    fn predictive_moments_match_rejection_sampling() {
+        let k = Rbf::from_gamma(0.5).unwrap();
+        let mut m = ExactPreferenceModel::new(k.clone(), 40_000, 500);
+        m.add(&[0.0], &[1.2]).unwrap();
+        m.fit(5).unwrap();
+        let probe = [0.0, 1.2, 0.6, 6.0];
+        let (mean, var) = m.predict(Points::new(&probe, 1).unwrap()).unwrap();
+        // rejection sampling of (f(0), f(1.2), f(0.6), f(6)) from the prior
+        let pts = [[0.0], [1.2], [0.6], [6.0]];
+        let kmat = Mat::from_fn(4, 4, |i, j| {
+            k.eval(&pts[i], &pts[j]) + if i == j { 1e-10 } else { 0.0 }
+        });
+        let mut l = kmat.clone();
+        linalg::cholesky_lower_in_place(&mut l).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let (mut s1, mut s2, mut n) = ([0.0; 4], [0.0; 4], 0.0);
+        while n < 60_000.0 {
+            let z: Vec<f64> = (0..4).map(|_| gauss(&mut rng)).collect();
+            let f: Vec<f64> = (0..4)
+                .map(|i| (0..=i).map(|j| l[(i, j)] * z[j]).sum())
+                .collect();
+            if f[0] > f[1] {
+                n += 1.0;
+                for i in 0..4 {
+                    s1[i] += f[i];
+                    s2[i] += f[i] * f[i];
+                }
+            }
+        }
+        for i in 0..4 {
+            let (rm, rv) = (s1[i] / n, s2[i] / n - (s1[i] / n).powi(2));
+            assert!(
+                (mean[i] - rm).abs() < 0.03,
+                "point {i}: mean {} vs {rm}",
+                mean[i]
+            );
+            assert!(
+                (var[i] - rv).abs() < 0.03,
+                "point {i}: var {} vs {rv}",
+                var[i]
             );
         }
     }

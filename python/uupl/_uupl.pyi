@@ -7,6 +7,7 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "GmmScaling",
+    "calibration_study",
     "MODEL_FORMAT_VERSION",
     "PreferenceModel",
     "RBF",
@@ -184,3 +185,9 @@ def run_trials(
     grid_step: int = 1,
 ) -> tuple[_F, _F]: ...
 def variance_study() -> tuple[_F, list[tuple[str, str, _F, _F]]]: ...
+def calibration_study(
+    cuts: list[tuple[float, float, float]] | list[list[float]] | None = None,
+    trials: int = 3,
+    queries: int = 20,
+    seed: int = 0,
+) -> list[dict[str, Any]]: ...

@@ -15,8 +15,12 @@ at least each baseline's on every task; the command fails if it is not.
 It also draws the variance figure (Fig. 5, ``variance.png``): 19 C compared with every
 other integer temperature, mean +- 1.96 std of each method.
 
-Not yet here (later work of the simulation-study issue): the calibration evaluation
-(Fig. 8b) and the learned-function figures (Appendix B).
+And the calibration evaluation (Fig. 8b, ``calibration.png`` and ``calibration.md``):
+simulated participants with their own interpretations of the levels calibrate on 50
+thermal pairs, then learn another function with NU / UU / CU.
+
+Not yet here (later work of the simulation-study issue): the learned-function figures
+(Appendix B).
 """
 
 from __future__ import annotations
@@ -194,6 +198,35 @@ def _plot_variance(out: Path) -> Path:
     return path
 
 
+def _calibration(out: Path, quick: bool, seed: int) -> tuple[Path, str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from uupl._uupl import calibration_study
+
+    res = calibration_study(trials=1 if quick else 3, queries=20, seed=seed)
+    data = {k: [float(np.mean(r[k])) for r in res] for k in ("nu", "uu", "cu")}
+    fig, ax = plt.subplots(figsize=(4.6, 3.8), constrained_layout=True)
+    ax.boxplot([data["nu"], data["uu"], data["cu"]])
+    ax.set_xticks([1, 2, 3], ["NU", "UU", "CU"])
+    ax.set_ylabel("Pearson r after 20 answers")
+    ax.set_title(f"calibration study, {len(res)} simulated participants", fontsize=9)
+    path = out / "calibration.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    lines = ["| participant cuts | NU | UU | CU | calibrated u |", "|---|---|---|---|---|"]
+    for r, nu, uu, cu in zip(res, data["nu"], data["uu"], data["cu"], strict=True):
+        u = ", ".join(f"{v:.3g}" for v in r["calibrated_u"])
+        lines.append(f"| {r['cuts']} | {nu:.4f} | {uu:.4f} | {cu:.4f} | {u} |")
+    lines.append(f"| mean | {np.mean(data['nu']):.4f} | {np.mean(data['uu']):.4f} | "
+                 f"{np.mean(data['cu']):.4f} | |")
+    text = "\n".join(lines) + "\n"
+    (out / "calibration.md").write_text(text)
+    return path, text
+
+
 def ordering_violations(results: dict[str, Any]) -> list[str]:
     """Where a baseline's mean final accuracy beats UUPL's."""
     rows = {row["key"]: row for row in table_rows(results)}
@@ -217,7 +250,10 @@ def main(args: argparse.Namespace) -> int:
     (out / "results.json").write_text(json.dumps(results, indent=1))
     text = _write_tables(results, out)
     figures = _plot_curves(results, out) + [_plot_variance(out)]
+    cal_png, cal_text = _calibration(out, args.quick, args.seed)
+    figures.append(cal_png)
     print(text)
+    print("Calibration study (final accuracy, mean over trials):\n\n" + cal_text)
     print(f"wall time {results['wall_seconds']:.1f} s; wrote {out / 'results.json'}, "
           f"{out / 'table1.md'}, {out / 'table1.csv'}, " + ", ".join(str(p) for p in figures))
     bad = ordering_violations(results)

@@ -15,6 +15,21 @@
 from __future__ import annotations
 
 from uupl._uupl import SimTask as Task
-from uupl._uupl import SimulatedPerson, Tabletop, pearson, run_trials, variance_study
+from uupl._uupl import (
+    SimulatedPerson,
+    Tabletop,
+    calibration_study,
+    pearson,
+    run_trials,
+    variance_study,
+)
 
-__all__ = ["SimulatedPerson", "Tabletop", "Task", "pearson", "run_trials", "variance_study"]
+__all__ = [
+    "SimulatedPerson",
+    "Tabletop",
+    "Task",
+    "calibration_study",
+    "pearson",
+    "run_trials",
+    "variance_study",
+]

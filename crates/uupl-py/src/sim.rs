@@ -297,3 +297,44 @@ pub fn variance_study<'py>(
         .collect();
     Ok((convert::array1(py, grid), out))
 }
+
+/// The calibration evaluation with simulated participants (paper Fig. 8b).
+///
+/// Each participant (``cuts`` on ``|gap| / range`` between levels) calibrates on 50 pairs
+/// of the thermal function, then learns a different function from ``queries`` answers,
+/// ``trials`` times with NU (no uncertainty), UU (uncalibrated) and CU (calibrated).
+///
+/// Returns
+/// -------
+/// list of dict
+///     ``cuts``, ``calibrated_u``, ``nu``, ``uu``, ``cu`` (final accuracy per trial).
+#[pyfunction]
+#[pyo3(signature = (cuts=None, trials=3, queries=20, seed=0))]
+pub fn calibration_study<'py>(
+    py: Python<'py>,
+    cuts: Option<Vec<[f64; 3]>>,
+    trials: usize,
+    queries: usize,
+    seed: u64,
+) -> PyResult<Vec<Bound<'py, pyo3::types::PyDict>>> {
+    let cuts = cuts.unwrap_or_else(|| uupl_sim::PARTICIPANT_CUTS.to_vec());
+    if trials == 0 || queries == 0 || cuts.is_empty() {
+        return Err(invalid(
+            "cuts, trials and queries must be non-empty / at least 1".into(),
+        ));
+    }
+    let res = py
+        .detach(|| uupl_sim::calibration_study(&cuts, trials, queries, seed))
+        .py()?;
+    res.into_iter()
+        .map(|r| {
+            let d = pyo3::types::PyDict::new(py);
+            d.set_item("cuts", r.cuts.to_vec())?;
+            d.set_item("calibrated_u", r.calibrated.to_vec())?;
+            d.set_item("nu", r.nu)?;
+            d.set_item("uu", r.uu)?;
+            d.set_item("cu", r.cu)?;
+            Ok(d)
+        })
+        .collect()
+}

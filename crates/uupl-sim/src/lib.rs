@@ -13,7 +13,7 @@ pub mod task;
 pub use metrics::pearson;
 pub use person::{Answer, SimulatedPerson, DEFAULT_LEVEL_CUTS};
 pub use study::{
-    run_trial, run_trials, settings, variance_study, Method, PersonConfig, TaskSettings, Trial,
-    VarianceCurve,
+    calibration_study, run_trial, run_trials, settings, variance_study, Method, ParticipantResult,
+    PersonConfig, TaskSettings, Trial, VarianceCurve, PARTICIPANT_CUTS,
 };
-pub use task::{by_name as task_by_name, Driving, Tabletop, Task, Thermal};
+pub use task::{by_name as task_by_name, Driving, Tabletop, Task, Thermal, ThermalEval};

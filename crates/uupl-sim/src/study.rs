@@ -539,6 +539,134 @@ pub fn variance_study() -> Result<(Vec<f64>, Vec<VarianceCurve>)> {
     Ok((grid, curves))
 }
 
+/// One simulated participant of the calibration study.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParticipantResult {
+    /// The participant's cuts on `|gap| / range` between levels 1 | 2 | 3 | 4.
+    pub cuts: [f64; 3],
+    /// Calibrated `u_1..u_4`.
+    pub calibrated: [f64; 4],
+    /// Final accuracy of each trial: no uncertainty (NU, Baseline 3), uncalibrated
+    /// uncertainty (UU, UUPL with the designed levels), calibrated uncertainty (CU).
+    pub nu: Vec<f64>,
+    /// See [`ParticipantResult::nu`].
+    pub uu: Vec<f64>,
+    /// See [`ParticipantResult::nu`].
+    pub cu: Vec<f64>,
+}
+
+/// The participants of the calibration study: from nearly always "very confident" over
+/// the default to cautious.
+pub const PARTICIPANT_CUTS: [[f64; 3]; 8] = [
+    [0.02, 0.01, 0.005],
+    [0.08, 0.04, 0.01],
+    [0.15, 0.08, 0.03],
+    [0.25, 0.12, 0.04],
+    [0.35, 0.2, 0.08],
+    [0.5, 0.3, 0.1],
+    [0.6, 0.45, 0.25],
+    [0.8, 0.6, 0.4],
+];
+
+/// The calibration evaluation (paper Sec. IV-C, Fig. 8b) with simulated participants:
+/// each calibrates on 50 random pairs of the thermal function (Algorithm 1), then learns
+/// [`ThermalEval`](crate::task::ThermalEval) from `queries` actively chosen answers,
+/// `trials` times per method (NU, UU, CU).
+pub fn calibration_study(
+    cuts: &[[f64; 3]],
+    trials: usize,
+    queries: usize,
+    seed: u64,
+) -> Result<Vec<ParticipantResult>> {
+    use rand::{Rng, SeedableRng};
+    use rayon::prelude::*;
+    let calib_task = crate::task::Thermal;
+    let eval_task = crate::task::ThermalEval;
+    let s = settings(&calib_task);
+    let kernel = Rbf::from_gamma(s.gamma)?;
+    let design = LevelDesign::rising();
+    let designed = design.levels(&kernel)?;
+    let flat = UncertaintyLevels::constant(designed.as_array()[0])?;
+    let gmm = Some(GmmScaling::new(
+        uupl_core::gmm::DEFAULT_GMM_WEIGHTS,
+        s.gmm_width,
+    )?);
+    let grid = eval_task.grid();
+    let range = calib_task.reward_range();
+    cuts.par_iter()
+        .enumerate()
+        .map(|(pi, &c)| {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+                seed ^ (pi as u64 + 1).wrapping_mul(0x5851_F42D),
+            );
+            let person = SimulatedPerson::new(range, c, seed)?;
+            let (mut gaps, mut levels) = (Vec::new(), Vec::new());
+            for _ in 0..50 {
+                let (a, b): (f64, f64) =
+                    (rng.random_range(10.0..26.0), rng.random_range(10.0..26.0));
+                let gap = (calib_task.reward(&[a]) - calib_task.reward(&[b])).abs();
+                gaps.push(gap);
+                levels.push(person.level_for(gap));
+            }
+            let cal = uupl_core::calibrate(&gaps, &levels, range, &design, &kernel, &designed)?;
+            let cfg = PersonConfig {
+                cuts: c,
+                noise: None,
+            };
+            let mut nu = Vec::new();
+            let mut uu = Vec::new();
+            let mut cu = Vec::new();
+            for t in 0..trials as u64 {
+                let sd = seed.wrapping_add(100 * pi as u64 + t);
+                let pinned = Pinned::new(kernel.clone(), vec![18.0])?;
+                nu.push(
+                    drive(
+                        &eval_task,
+                        PreferenceModel::new(pinned, flat).with_gmm(None),
+                        cfg,
+                        queries,
+                        queries,
+                        &grid,
+                        sd,
+                    )?
+                    .final_accuracy(),
+                );
+                uu.push(
+                    drive(
+                        &eval_task,
+                        PreferenceModel::new(kernel.clone(), designed).with_gmm(gmm),
+                        cfg,
+                        queries,
+                        queries,
+                        &grid,
+                        sd,
+                    )?
+                    .final_accuracy(),
+                );
+                cu.push(
+                    drive(
+                        &eval_task,
+                        PreferenceModel::new(kernel.clone(), cal.levels).with_gmm(gmm),
+                        cfg,
+                        queries,
+                        queries,
+                        &grid,
+                        sd,
+                    )?
+                    .final_accuracy(),
+                );
+            }
+            Ok(ParticipantResult {
+                cuts: c,
+                calibrated: cal.levels.as_array(),
+                nu,
+                uu,
+                cu,
+            })
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -663,6 +791,18 @@ mod tests {
         assert!(curves
             .iter()
             .all(|c| c.mean.iter().chain(&c.std).all(|v| v.is_finite())));
+    }
+
+    #[test]
+    fn calibration_study_runs_and_calibrates_per_participant() {
+        let res = calibration_study(&PARTICIPANT_CUTS[..3], 1, 10, 0).unwrap();
+        assert_eq!(res.len(), 3);
+        for r in &res {
+            assert_eq!((r.nu.len(), r.uu.len(), r.cu.len()), (1, 1, 1));
+            assert!(r.nu.iter().chain(&r.uu).chain(&r.cu).all(|v| v.is_finite()));
+        }
+        // different interpretations give different calibrated scales
+        assert_ne!(res[0].calibrated, res[2].calibrated);
     }
 
     #[test]

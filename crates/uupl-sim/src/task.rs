@@ -213,12 +213,45 @@ impl Task for Driving {
     }
 }
 
-/// The task named `name` (`thermal`, `tabletop`, `driving`).
+/// The evaluation function of the calibration study (a temperature preference other than
+/// [`Thermal`]'s, on the same range): `R(t) = 0.8 b(t; 13, 1.5) + 0.4 b(t; 18, 1.0) +
+/// 1.0 b(t; 23, 1.6)`; 20 queries.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ThermalEval;
+
+impl Task for ThermalEval {
+    fn name(&self) -> &'static str {
+        "thermal-eval"
+    }
+
+    fn queries(&self) -> usize {
+        20
+    }
+
+    fn dim(&self) -> usize {
+        1
+    }
+
+    fn bounds(&self) -> Vec<(f64, f64)> {
+        vec![(10.0, 26.0)]
+    }
+
+    fn reward(&self, x: &[f64]) -> f64 {
+        0.8 * bump(x[0], 13.0, 1.5) + 0.4 * bump(x[0], 18.0, 1.0) + 1.0 * bump(x[0], 23.0, 1.6)
+    }
+
+    fn grid_axes(&self) -> Vec<Vec<f64>> {
+        Thermal.grid_axes()
+    }
+}
+
+/// The task named `name` (`thermal`, `tabletop`, `driving`, `thermal-eval`).
 pub fn by_name(name: &str) -> Option<Box<dyn Task>> {
     match name {
         "thermal" => Some(Box::new(Thermal)),
         "tabletop" => Some(Box::new(Tabletop)),
         "driving" => Some(Box::new(Driving)),
+        "thermal-eval" => Some(Box::new(ThermalEval)),
         _ => None,
     }
 }

@@ -17,6 +17,7 @@ __all__ = [
     "UncertaintyLevels",
     "calibrate",
     "delta_f_lap",
+    "learned_function",
     "pearson",
     "run_trials",
     "variance_study",
@@ -191,3 +192,6 @@ def calibration_study(
     queries: int = 20,
     seed: int = 0,
 ) -> list[dict[str, Any]]: ...
+def learned_function(
+    task: str, method: str, X: ArrayLike, queries: int | None = None, seed: int = 0
+) -> _F: ...

@@ -19,8 +19,10 @@ And the calibration evaluation (Fig. 8b, ``calibration.png`` and ``calibration.m
 simulated participants with their own interpretations of the levels calibrate on 50
 thermal pairs, then learn another function with NU / UU / CU.
 
-Not yet here (later work of the simulation-study issue): the learned-function figures
-(Appendix B).
+And the learned functions of one trial of every method (Appendix B,
+``learned_functions.png``): thermal curves, tabletop maps, and driving as 1-D slices
+through the centre of the box; each mean is standardised to the ground truth's mean and
+spread, since preferences fix a reward only up to such a transformation.
 """
 
 from __future__ import annotations
@@ -55,6 +57,7 @@ PAPER = {  # Table I of the paper (6 trials)
     "benavoli": (0.8523, 0.7997, 0.4733),
     "chu": (0.8260, 0.2830, 0.4018),
 }
+NOISE = 0.05  # probit choice noise of the "noisy person" rows, as a fraction of the range
 QUICK_QUERIES = {"thermal": 20, "tabletop": 25, "driving": 30}
 FULL_QUERIES = {"thermal": 50, "tabletop": 50, "driving": 100}
 
@@ -64,22 +67,26 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
 
     from uupl._uupl import run_trials
 
-    jobs = [(t, m) for t in TASKS for m in MAIN]
-    jobs += [("tabletop", m) for m in ABLATION if m != "uupl"]
+    jobs = [(t, m, args.noise) for t in TASKS for m in MAIN]
+    jobs += [("tabletop", m, args.noise) for m in ABLATION if m != "uupl"]
+    if args.noise is None:
+        jobs += [(t, m, NOISE) for t in TASKS for m in ("uupl", "uupl-printed")]
     queries = QUICK_QUERIES if args.quick else FULL_QUERIES
     trials = 2 if args.quick else args.trials
     results: dict[str, Any] = {"seed": args.seed, "trials": trials, "quick": args.quick,
-                               "noise": args.noise, "runs": []}
+                               "noise": args.noise, "runs": [], "noisy_runs": []}
     bar = tqdm(jobs, unit="job", file=sys.stderr, disable=args.quiet)
-    for task, method in bar:
-        bar.set_description(f"{task}: {method} x{trials}")
+    for task, method, noise in bar:
+        noisy = noise is not None and args.noise is None
+        bar.set_description(f"{task}: {method}{' (noisy)' if noisy else ''} x{trials}")
         start = time.perf_counter()
         answers, r = run_trials(task, method, trials=trials, queries=queries[task],
-                                eval_every=args.eval_every, seed=args.seed, noise=args.noise,
+                                eval_every=args.eval_every, seed=args.seed, noise=noise,
                                 grid_step=2 if task == "driving" else 1)
-        results["runs"].append({
-            "task": task, "method": method, "answers": answers.astype(int).tolist(),
-            "r": r.tolist(), "seconds": time.perf_counter() - start,
+        results["noisy_runs" if noisy else "runs"].append({
+            "task": task, "method": method, "noise": noise,
+            "answers": answers.astype(int).tolist(), "r": r.tolist(),
+            "seconds": time.perf_counter() - start,
         })
     return results
 
@@ -129,6 +136,16 @@ def _write_tables(results: dict[str, Any], out: Path) -> str:
     for row in rows:
         reach = [str(row[f"{t}_reach_0.7"] or "-") for t in TASKS]
         lines.append(f"| {row['method']} | " + " | ".join(reach) + " |")
+    noisy = results.get("noisy_runs", [])
+    if noisy:
+        lines += ["", f"UUPL with a noisy person (probit choice noise {NOISE:g} of the "
+                  "reward range; levels still from the true gap):", "",
+                  "| method | " + " | ".join(TASKS) + " |", "|---" * 4 + "|"]
+        by = {(x["task"], x["method"]): np.array(x["r"])[:, -1] for x in noisy}
+        for method in ("uupl", "uupl-printed"):
+            cells = [f"{by[(t, method)].mean():.4f} +- {by[(t, method)].std(ddof=1):.4f}"
+                     for t in TASKS]
+            lines.append(f"| {NAMES[method]} | " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"
     (out / "table1.md").write_text(text)
     with (out / "table1.csv").open("w", newline="") as f:
@@ -227,6 +244,72 @@ def _calibration(out: Path, quick: bool, seed: int) -> tuple[Path, str]:
     return path, text
 
 
+def _standardise(values: np.ndarray, like: np.ndarray) -> np.ndarray:
+    spread = values.std()
+    z = (values - values.mean()) / spread if spread > 0 else values * 0.0
+    return np.asarray(z * like.std() + like.mean())
+
+
+def _plot_learned(out: Path, seed: int, quick: bool) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from uupl._uupl import SimTask, learned_function
+
+    queries = QUICK_QUERIES if quick else FULL_QUERIES
+    fig = plt.figure(figsize=(3.2 * len(MAIN), 9.5), constrained_layout=True)
+    grid_spec = fig.add_gridspec(3, len(MAIN))
+    # thermal: one panel with all curves
+    task = SimTask("thermal")
+    t = np.linspace(10, 26, 401)[:, None]
+    truth = task.reward(t)
+    ax = fig.add_subplot(grid_spec[0, :])
+    ax.plot(t[:, 0], truth, "k--", lw=1.2, label="ground truth")
+    for m in MAIN:
+        mean = learned_function("thermal", m, t, queries=queries["thermal"], seed=seed)
+        ax.plot(t[:, 0], _standardise(mean, truth), label=NAMES[m])
+    ax.set_title("thermal (Sim 1)")
+    ax.set_xlabel("temperature (C)")
+    ax.legend(fontsize=7, ncol=3)
+    # tabletop: a map per method
+    task = SimTask("tabletop")
+    g = np.linspace(-5, 5, 61)
+    X = np.array([[a, b] for a in g for b in g])
+    truth = task.reward(X)
+    for i, m in enumerate(MAIN):
+        mean = learned_function("tabletop", m, X, queries=queries["tabletop"], seed=seed)
+        ax = fig.add_subplot(grid_spec[1, i])
+        ax.imshow(_standardise(mean, truth).reshape(61, 61).T, origin="lower",
+                  extent=(-5, 5, -5, 5), cmap="viridis", vmin=truth.min(), vmax=truth.max())
+        ax.set_title(NAMES[m], fontsize=7)
+    # driving: slices through the centre of the box, one panel per feature
+    task = SimTask("driving")
+    s = np.linspace(0, 5, 51)
+    names = ("distance to front car", "speed", "heading angle", "distance to lane centre")
+    slices = []
+    for k in range(4):
+        Xk = np.full((51, 4), 2.5)
+        Xk[:, k] = s
+        slices.append(Xk)
+    X = np.vstack(slices)
+    truth = task.reward(X)
+    means = {m: _standardise(learned_function("driving", m, X, queries=queries["driving"],
+                                              seed=seed), truth) for m in MAIN}
+    for k in range(min(4, len(MAIN))):
+        ax = fig.add_subplot(grid_spec[2, k])
+        rows = slice(51 * k, 51 * (k + 1))
+        ax.plot(s, truth[rows], "k--", lw=1.2)
+        for m in MAIN:
+            ax.plot(s, means[m][rows], lw=1.0)
+        ax.set_title(f"driving: {names[k]}", fontsize=8)
+    path = out / "learned_functions.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def ordering_violations(results: dict[str, Any]) -> list[str]:
     """Where a baseline's mean final accuracy beats UUPL's."""
     rows = {row["key"]: row for row in table_rows(results)}
@@ -249,7 +332,8 @@ def main(args: argparse.Namespace) -> int:
     results["wall_seconds"] = time.perf_counter() - start
     (out / "results.json").write_text(json.dumps(results, indent=1))
     text = _write_tables(results, out)
-    figures = _plot_curves(results, out) + [_plot_variance(out)]
+    figures = _plot_curves(results, out) + [_plot_variance(out),
+                                            _plot_learned(out, args.seed, args.quick)]
     cal_png, cal_text = _calibration(out, args.quick, args.seed)
     figures.append(cal_png)
     print(text)

@@ -30,5 +30,6 @@ fn _uupl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(sim::run_trials, m)?)?;
     m.add_function(wrap_pyfunction!(sim::variance_study, m)?)?;
     m.add_function(wrap_pyfunction!(sim::calibration_study, m)?)?;
+    m.add_function(wrap_pyfunction!(sim::learned_function, m)?)?;
     Ok(())
 }

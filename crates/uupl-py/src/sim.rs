@@ -338,3 +338,42 @@ pub fn calibration_study<'py>(
         })
         .collect()
 }
+
+/// The posterior mean at the rows of ``X`` after one trial of ``method`` on ``task``
+/// (for the learned-function figures, paper Appendix B).
+#[pyfunction]
+#[pyo3(signature = (task, method, X, queries=None, seed=0))]
+#[allow(non_snake_case)]
+pub fn learned_function<'py>(
+    py: Python<'py>,
+    task: &str,
+    method: &str,
+    X: &Bound<'py, PyAny>,
+    queries: Option<usize>,
+    seed: u64,
+) -> PyResult<Bound<'py, numpy::PyArray1<f64>>> {
+    let t = self::task(task)?;
+    let m = uupl_sim::Method::by_key(method)
+        .ok_or_else(|| invalid(format!("unknown method {method:?}")))?;
+    let d = t.dim();
+    let (x, dx) = convert::points("X", X, Some(d))?;
+    if dx != d {
+        return Err(invalid(format!("X must have {d} columns, got {dx}")));
+    }
+    uupl_core::Points::named("X", &x, d).py()?;
+    let q = queries.unwrap_or(t.queries());
+    let trial = py
+        .detach(|| {
+            uupl_sim::run_trial(
+                t.as_ref(),
+                m,
+                uupl_sim::PersonConfig::default(),
+                q,
+                q,
+                &x,
+                seed,
+            )
+        })
+        .py()?;
+    Ok(convert::array1(py, trial.final_mean))
+}

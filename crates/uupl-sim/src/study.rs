@@ -201,6 +201,8 @@ pub fn maximise_evidence(
 pub struct Trial {
     /// `(answers so far, Pearson r)` at each evaluation.
     pub accuracy: Vec<(usize, f64)>,
+    /// The posterior mean on the evaluation grid after the last answer.
+    pub final_mean: Vec<f64>,
 }
 
 impl Trial {
@@ -370,6 +372,7 @@ fn benavoli(
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xBE7A_7011);
     let bounds = task.bounds();
     let mut accuracy = Vec::new();
+    let mut final_mean = Vec::new();
     let every = eval_every.max(1);
     for q in 1..=queries {
         let (a, b) = random_pair(&bounds, &mut rng);
@@ -384,9 +387,13 @@ fn benavoli(
             }
             let mean = model.predict_mean(Points::new(grid, d)?)?;
             accuracy.push((q, pearson(&mean, &truth)?));
+            final_mean = mean;
         }
     }
-    Ok(Trial { accuracy })
+    Ok(Trial {
+        accuracy,
+        final_mean,
+    })
 }
 
 /// Baseline 1: random pairs, evidence-fitted hyperparameters.
@@ -413,6 +420,7 @@ fn chu_ghahramani(
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xC0FF_EE00);
     let bounds = task.bounds();
     let mut accuracy = Vec::new();
+    let mut final_mean = Vec::new();
     let every = eval_every.max(1);
     for q in 1..=queries {
         let (a, b) = random_pair(&bounds, &mut rng);
@@ -423,9 +431,13 @@ fn chu_ghahramani(
         if q % every == 0 || q == queries {
             let mean = model.predict_mean(Points::new(grid, d)?)?;
             accuracy.push((q, pearson(&mean, &truth)?));
+            final_mean = mean;
         }
     }
-    Ok(Trial { accuracy })
+    Ok(Trial {
+        accuracy,
+        final_mean,
+    })
 }
 
 fn drive<K: Kernel>(
@@ -445,6 +457,7 @@ fn drive<K: Kernel>(
     }
     let bounds = task.bounds();
     let mut accuracy = Vec::new();
+    let mut final_mean = Vec::new();
     let every = eval_every.max(1);
     for q in 1..=queries {
         let (a, b) = model.next_query(
@@ -458,9 +471,13 @@ fn drive<K: Kernel>(
         if q % every == 0 || q == queries {
             let mean = model.predict_mean(Points::new(grid, d)?)?;
             accuracy.push((q, pearson(&mean, &truth)?));
+            final_mean = mean;
         }
     }
-    Ok(Trial { accuracy })
+    Ok(Trial {
+        accuracy,
+        final_mean,
+    })
 }
 
 /// Predictive mean and standard deviation of one method on a 1-D grid.

@@ -18,7 +18,7 @@ def test_quick_study_writes_tables_and_figures(tmp_path: Path,
     assert "ordering check passed" in text
     for name in ("table1.md", "table1.csv", "results.json", "accuracy_curves.png",
                  "ablation.png", "variance.png", "calibration.png", "calibration.md",
-                 "learned_functions.png"):
+                 "learned_functions.png", "tasks.png"):
         assert (out / name).stat().st_size > 0, name
     results = json.loads((out / "results.json").read_text())
     keys = {(r["task"], r["method"]) for r in results["runs"]}

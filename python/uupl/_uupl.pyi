@@ -182,7 +182,7 @@ def run_trials(
     queries: int | None = None,
     eval_every: int = 5,
     seed: int = 0,
-    noise: float | None = None,
+    noise: float | ArrayLike | None = None,
     grid_step: int = 1,
 ) -> tuple[_F, _F]: ...
 def variance_study() -> tuple[_F, list[tuple[str, str, _F, _F]]]: ...

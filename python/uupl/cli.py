@@ -82,8 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", default="results", help="output folder (results)")
     rep.add_argument("--seed", type=int, default=0, help="seed of the first trial (0)")
     rep.add_argument("--trials", type=int, default=6, help="trials per method and task (6)")
-    rep.add_argument("--eval-every", type=int, default=5,
-                     help="record the accuracy every this many answers (5)")
+    rep.add_argument("--eval-every", type=int, default=1,
+                     help="record the accuracy every this many answers (1; Baseline 2 >= 5)")
     rep.add_argument("--noise", type=float, default=None,
                      help="probit choice noise of the simulated people (none)")
     rep.add_argument("--quick", action="store_true",

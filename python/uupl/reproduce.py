@@ -7,7 +7,9 @@ accuracy, and PNG figures of the accuracy curves. Trials run in parallel in Rust
 
 Accuracy is Pearson's r between the posterior mean and the ground truth on the task's
 grid (thermal: 1601 points; tabletop: 101 x 101; driving: the 11^4 sub-grid of step 0.5
-of the 21^4 grid, to keep the run short), recorded every ``eval_every`` answers.
+of the 21^4 grid, to keep the run short), recorded after every ``eval_every`` answers
+(default: every answer; Baseline 2, whose posterior is resampled at each evaluation, at
+least every 5).
 
 ``--quick`` runs 2 trials with fewer answers and checks that UUPL's mean final accuracy is
 at least each baseline's on every task; the command fails if it is not.
@@ -57,7 +59,9 @@ PAPER = {  # Table I of the paper (6 trials)
     "benavoli": (0.8523, 0.7997, 0.4733),
     "chu": (0.8260, 0.2830, 0.4018),
 }
-NOISE = 0.05  # probit choice noise of the "noisy person" rows, as a fraction of the range
+# the "noisy person" rows: the person's own probit scale per level (Eq. 1), as fractions
+# of the reward range, from very confident to very uncertain
+NOISE = (0.02, 0.04, 0.06, 0.08)
 QUICK_QUERIES = {"thermal": 20, "tabletop": 25, "driving": 30}
 FULL_QUERIES = {"thermal": 50, "tabletop": 50, "driving": 100}
 
@@ -81,7 +85,8 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
         bar.set_description(f"{task}: {method}{' (noisy)' if noisy else ''} x{trials}")
         start = time.perf_counter()
         answers, r = run_trials(task, method, trials=trials, queries=queries[task],
-                                eval_every=args.eval_every, seed=args.seed, noise=noise,
+                                eval_every=_every(method, args.eval_every), seed=args.seed,
+                                noise=noise,
                                 grid_step=2 if task == "driving" else 1)
         results["noisy_runs" if noisy else "runs"].append({
             "task": task, "method": method, "noise": noise,
@@ -89,6 +94,11 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
             "seconds": time.perf_counter() - start,
         })
     return results
+
+
+def _every(method: str, every: int) -> int:
+    """Baseline 2 resamples its posterior at each evaluation: at most every 5 answers."""
+    return max(every, 5) if method == "benavoli" else every
 
 
 def _runs(results: dict[str, Any]) -> dict[tuple[str, str], dict[str, Any]]:
@@ -131,15 +141,24 @@ def _write_tables(results: dict[str, Any], out: Path) -> str:
         paper = " / ".join(f"{row[f'{t}_paper']:.4f}" for t in TASKS) if known else "-"
         lines.append(f"| {row['method']} | " + " | ".join(cells) + f" | {paper} |")
     lines += ["", "Answers needed for the mean accuracy to reach r = 0.7 "
-              f"(recorded every {results.get('eval_every', 5)} answers; - = never):", "",
+              f"(recorded every {results.get('eval_every', 1)} answer(s), Baseline 2 every "
+              f"{_every('benavoli', results.get('eval_every', 1))}; - = never):", "",
               "| method | " + " | ".join(TASKS) + " |", "|---" * 4 + "|"]
     for row in rows:
         reach = [str(row[f"{t}_reach_0.7"] or "-") for t in TASKS]
         lines.append(f"| {row['method']} | " + " | ".join(reach) + " |")
+    runs = _runs(results)
+    lines += ["", "Ablations on the tabletop task (final accuracy):", "",
+              "| method | tabletop |", "|---|---|"]
+    for method in ABLATION:
+        final = np.array(runs[("tabletop", method)]["r"])[:, -1]
+        sd = final.std(ddof=1) if len(final) > 1 else 0.0
+        lines.append(f"| {NAMES[method]} | {final.mean():.4f} +- {sd:.4f} |")
     noisy = results.get("noisy_runs", [])
     if noisy:
-        lines += ["", f"UUPL with a noisy person (probit choice noise {NOISE:g} of the "
-                  "reward range; levels still from the true gap):", "",
+        lines += ["", "UUPL with a noisy person (probit choice with the person's own scale "
+                  f"per level, {', '.join(f'{n:g}' for n in NOISE)} of the reward range "
+                  "for levels 1..4):", "",
                   "| method | " + " | ".join(TASKS) + " |", "|---" * 4 + "|"]
         by = {(x["task"], x["method"]): np.array(x["r"])[:, -1] for x in noisy}
         for method in ("uupl", "uupl-printed"):
@@ -186,6 +205,40 @@ def _plot_curves(results: dict[str, Any], out: Path) -> list[Path]:
         plt.close(fig)
         written.append(path)
     return written
+
+
+def _plot_tasks(out: Path) -> Path:
+    """The three ground truths (also in the docs)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from uupl._uupl import SimTask
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8), constrained_layout=True)
+    t = np.linspace(10, 26, 401)
+    axes[0].plot(t, SimTask("thermal").reward(t[:, None]))
+    axes[0].set_title("Sim 1 thermal comfort: R(t)")
+    axes[0].set_xlabel("temperature (C)")
+    g = np.linspace(-5, 5, 101)
+    tab = SimTask("tabletop").reward(np.array([[a, b] for a in g for b in g]))
+    im = axes[1].imshow(tab.reshape(101, 101).T, origin="lower", extent=(-5, 5, -5, 5))
+    fig.colorbar(im, ax=axes[1], shrink=0.85)
+    axes[1].set_title("Sim 2 tabletop importance")
+    s = np.linspace(0, 5, 101)
+    drv = SimTask("driving")
+    for k, name in enumerate(("distance to front car", "speed", "heading angle",
+                              "distance to lane centre")):
+        X = np.full((101, 4), 2.5)
+        X[:, k] = s
+        axes[2].plot(s, drv.reward(X), label=name)
+    axes[2].set_title("Sim 3 driving: slices through (2.5, 2.5, 2.5, 2.5)")
+    axes[2].legend(fontsize=7)
+    path = out / "tasks.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def _plot_variance(out: Path) -> Path:
@@ -332,7 +385,7 @@ def main(args: argparse.Namespace) -> int:
     results["wall_seconds"] = time.perf_counter() - start
     (out / "results.json").write_text(json.dumps(results, indent=1))
     text = _write_tables(results, out)
-    figures = _plot_curves(results, out) + [_plot_variance(out),
+    figures = _plot_curves(results, out) + [_plot_tasks(out), _plot_variance(out),
                                             _plot_learned(out, args.seed, args.quick)]
     cal_png, cal_text = _calibration(out, args.quick, args.seed)
     figures.append(cal_png)

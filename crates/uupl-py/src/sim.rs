@@ -215,8 +215,9 @@ type Curves<'py> = (
 ///     Accuracy after every ``eval_every`` answers (and after the last).
 /// seed : int
 ///     Trial ``t`` uses seed ``seed + t``.
-/// noise : float, optional
-///     Probit choice noise of the simulated person (fraction of the reward range).
+/// noise : float or sequence of 4 floats, optional
+///     Probit choice noise of the simulated person as a fraction of the reward range:
+///     one value, or the person's own value per level (Eq. 1).
 /// grid_step : int
 ///     Evaluate on every ``grid_step``-th grid value per axis (1: the full grid).
 ///
@@ -234,7 +235,7 @@ pub fn run_trials<'py>(
     queries: Option<usize>,
     eval_every: usize,
     seed: u64,
-    noise: Option<f64>,
+    noise: Option<&Bound<'py, PyAny>>,
     grid_step: usize,
 ) -> PyResult<Curves<'py>> {
     let t = self::task(task)?;
@@ -245,10 +246,21 @@ pub fn run_trials<'py>(
     }
     let q = queries.unwrap_or(t.queries());
     let grid = t.grid_every(grid_step);
-    let person = uupl_sim::PersonConfig {
-        noise,
-        ..Default::default()
-    };
+    let mut person = uupl_sim::PersonConfig::default();
+    if let Some(n) = noise {
+        if let Ok(v) = n.extract::<f64>() {
+            person.noise = Some(v);
+        } else {
+            let v = convert::vector("noise", n)?;
+            let a: [f64; 4] = v.try_into().map_err(|v: Vec<f64>| {
+                invalid(format!(
+                    "noise must be a number or 4 numbers (one per level), got {}",
+                    v.len()
+                ))
+            })?;
+            person.level_noise = Some(a);
+        }
+    }
     let out = py
         .detach(|| uupl_sim::run_trials(t.as_ref(), m, person, q, eval_every, &grid, trials, seed))
         .py()?;

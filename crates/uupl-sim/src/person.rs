@@ -17,7 +17,8 @@ pub struct Answer {
 }
 
 /// A person with reward `R` who picks the better option (or, with noise, picks the first
-/// with probability `Phi((R(a) - R(b)) / sigma)`, Eq. 1) and a level from the size of the
+/// with probability `Phi((R(a) - R(b)) / sigma_l)`, Eq. 1, with a scale per level) and a
+/// level from the size of the
 /// gap relative to the reward's range: level 1 when `gap / range >= cuts[0]`, 2 when
 /// `>= cuts[1]`, 3 when `>= cuts[2]`, else 4.
 ///
@@ -34,7 +35,8 @@ pub struct Answer {
 pub struct SimulatedPerson {
     range: f64,
     cuts: [f64; 3],
-    noise: Option<f64>,
+    /// Probit noise per level (as fractions of the range), `None`: deterministic.
+    noise: Option<[f64; 4]>,
     rng: ChaCha8Rng,
 }
 
@@ -62,12 +64,21 @@ impl SimulatedPerson {
     }
 
     /// Makes the choice noisy: probit with `sigma = noise * range` (`noise > 0`).
-    pub fn with_noise(mut self, noise: f64) -> Result<Self> {
-        if !(noise.is_finite() && noise > 0.0) {
-            return Err(UuplError::NonPositive {
-                name: "noise",
-                value: noise,
-            });
+    pub fn with_noise(self, noise: f64) -> Result<Self> {
+        self.with_level_noise([noise; 4])
+    }
+
+    /// Makes the choice noisy with the person's own true scale per level (Eq. 1): the
+    /// level `l` is picked from the gap, then the first option wins with probability
+    /// `Phi(gap / (noise[l] * range))`.
+    pub fn with_level_noise(mut self, noise: [f64; 4]) -> Result<Self> {
+        for &n in &noise {
+            if !(n.is_finite() && n > 0.0) {
+                return Err(UuplError::NonPositive {
+                    name: "noise",
+                    value: n,
+                });
+            }
         }
         self.noise = Some(noise);
         Ok(self)
@@ -91,14 +102,14 @@ impl SimulatedPerson {
     /// Answers the query with rewards `ra` (first option) and `rb`.
     pub fn answer(&mut self, ra: f64, rb: f64) -> Answer {
         let gap = ra - rb;
+        let level = self.level_for(gap);
         let first_wins = match self.noise {
             None => gap >= 0.0,
-            Some(n) => self.rng.random::<f64>() < normal::cdf(gap / (n * self.range)),
+            Some(n) => {
+                self.rng.random::<f64>() < normal::cdf(gap / (n[level.index()] * self.range))
+            }
         };
-        Answer {
-            first_wins,
-            level: self.level_for(gap),
-        }
+        Answer { first_wins, level }
     }
 }
 
@@ -124,6 +135,22 @@ mod tests {
             / 20_000.0;
         assert!((wins - normal::cdf(1.0)).abs() < 0.01, "{wins}");
         assert!(SimulatedPerson::new(0.0, DEFAULT_LEVEL_CUTS, 0).is_err());
+        // the person's own scale per level: a level-1 gap of 0.3 with sigma 0.01 never
+        // flips; a level-4 gap of 0.01 with sigma 0.05 flips with probability Phi(-0.2)
+        let mut own = SimulatedPerson::new(1.0, DEFAULT_LEVEL_CUTS, 2)
+            .unwrap()
+            .with_level_noise([0.01, 0.02, 0.03, 0.05])
+            .unwrap();
+        assert!((0..2000).all(|_| own.answer(0.3, 0.0).first_wins));
+        let flips = (0..20_000)
+            .filter(|_| !own.answer(0.01, 0.0).first_wins)
+            .count() as f64
+            / 20_000.0;
+        assert!((flips - normal::cdf(-0.2)).abs() < 0.01, "{flips}");
+        assert!(SimulatedPerson::new(1.0, DEFAULT_LEVEL_CUTS, 0)
+            .unwrap()
+            .with_level_noise([0.1, 0.1, 0.0, 0.1])
+            .is_err());
         assert!(SimulatedPerson::new(1.0, [0.1, 0.2, 0.3], 0).is_err());
     }
 }

@@ -128,6 +128,8 @@ pub struct PersonConfig {
     pub cuts: [f64; 3],
     /// Probit choice noise as a fraction of the range (`None`: deterministic).
     pub noise: Option<f64>,
+    /// The person's own noise per level, as fractions of the range (overrides `noise`).
+    pub level_noise: Option<[f64; 4]>,
 }
 
 impl Default for PersonConfig {
@@ -135,6 +137,7 @@ impl Default for PersonConfig {
         Self {
             cuts: DEFAULT_LEVEL_CUTS,
             noise: None,
+            level_noise: None,
         }
     }
 }
@@ -365,8 +368,8 @@ fn benavoli(
     let d = task.dim();
     let truth: Vec<f64> = grid.chunks(d).map(|x| task.reward(x)).collect();
     let mut p = SimulatedPerson::new(task.reward_range(), person.cuts, seed)?;
-    if let Some(n) = person.noise {
-        p = p.with_noise(n)?;
+    if let Some(n) = person.level_noise.or(person.noise.map(|n| [n; 4])) {
+        p = p.with_level_noise(n)?;
     }
     let mut model = ExactPreferenceModel::new(kernel, DEFAULT_SAMPLES, DEFAULT_BURN_IN);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xBE7A_7011);
@@ -412,8 +415,8 @@ fn chu_ghahramani(
     let d = task.dim();
     let truth: Vec<f64> = grid.chunks(d).map(|x| task.reward(x)).collect();
     let mut p = SimulatedPerson::new(task.reward_range(), person.cuts, seed)?;
-    if let Some(n) = person.noise {
-        p = p.with_noise(n)?;
+    if let Some(n) = person.level_noise.or(person.noise.map(|n| [n; 4])) {
+        p = p.with_level_noise(n)?;
     }
     let start = (kernel.gammas(1)[0].ln(), 0.0);
     let mut model = PreferenceModel::new(kernel, levels).with_gmm(None);
@@ -452,8 +455,8 @@ fn drive<K: Kernel>(
     let d = task.dim();
     let truth: Vec<f64> = grid.chunks(d).map(|x| task.reward(x)).collect();
     let mut p = SimulatedPerson::new(task.reward_range(), person.cuts, seed)?;
-    if let Some(n) = person.noise {
-        p = p.with_noise(n)?;
+    if let Some(n) = person.level_noise.or(person.noise.map(|n| [n; 4])) {
+        p = p.with_level_noise(n)?;
     }
     let bounds = task.bounds();
     let mut accuracy = Vec::new();
@@ -628,7 +631,7 @@ pub fn calibration_study(
             let cal = uupl_core::calibrate(&gaps, &levels, range, &design, &kernel, &designed)?;
             let cfg = PersonConfig {
                 cuts: c,
-                noise: None,
+                ..Default::default()
             };
             let mut nu = Vec::new();
             let mut uu = Vec::new();

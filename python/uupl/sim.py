@@ -10,6 +10,8 @@
 >>> answers, r = sim.run_trials("thermal", "uupl", trials=2, queries=10, eval_every=5)
 >>> r.shape
 (2, 2)
+>>> "benavoli" in sim.METHODS
+True
 """
 
 from __future__ import annotations
@@ -25,7 +27,20 @@ from uupl._uupl import (
     variance_study,
 )
 
+#: Method keys accepted by :func:`run_trials` and :func:`learned_function`.
+METHODS = (
+    "uupl",  # UUPL, rising-branch levels (default)
+    "uupl-printed",  # UUPL with the paper's printed (decreasing-branch) level design
+    "chu",  # Baseline 1, Chu & Ghahramani 2005 (evidence-fitted, random pairs)
+    "benavoli",  # Baseline 2, Benavoli & Azzimonti 2024 (exact likelihood, LinESS)
+    "biyik",  # Baseline 3, Biyik et al. 2024 (pinned kernel, IG, no uncertainty)
+    "uupl-no-gmm",
+    "uupl-no-uncertainty",
+    "uupl-no-both",
+)
+
 __all__ = [
+    "METHODS",
     "SimulatedPerson",
     "Tabletop",
     "Task",

@@ -272,13 +272,18 @@ pub fn run_trial(
     grid: &[f64],
     seed: u64,
 ) -> Result<Trial> {
+    let run = Run {
+        task,
+        person,
+        queries,
+        eval_every,
+        grid,
+        seed,
+    };
     let s = settings(task);
     let kernel = Rbf::from_gamma(s.gamma)?;
     let design = match method {
-        Method::Uupl(b) => match b {
-            Branch::Rising => LevelDesign::rising(),
-            Branch::Decreasing => LevelDesign::paper_decreasing(),
-        },
+        Method::Uupl(Branch::Decreasing) => LevelDesign::paper_decreasing(),
         _ => LevelDesign::rising(),
     };
     let designed = design.levels(&kernel)?;
@@ -287,43 +292,7 @@ pub fn run_trial(
         uupl_core::gmm::DEFAULT_GMM_WEIGHTS,
         s.gmm_width,
     )?);
-    match method {
-        Method::Uupl(_) => drive(
-            task,
-            PreferenceModel::new(kernel, designed).with_gmm(gmm),
-            person,
-            queries,
-            eval_every,
-            grid,
-            seed,
-        ),
-        Method::UuplNoGmm => drive(
-            task,
-            PreferenceModel::new(kernel, designed).with_gmm(None),
-            person,
-            queries,
-            eval_every,
-            grid,
-            seed,
-        ),
-        Method::UuplNoUncertainty => drive(
-            task,
-            PreferenceModel::new(kernel, flat).with_gmm(gmm),
-            person,
-            queries,
-            eval_every,
-            grid,
-            seed,
-        ),
-        Method::UuplNoBoth => drive(
-            task,
-            PreferenceModel::new(kernel, flat).with_gmm(None),
-            person,
-            queries,
-            eval_every,
-            grid,
-            seed,
-        ),
+    let (levels, gmm) = match method {
         Method::Biyik => {
             let centre: Vec<f64> = task
                 .bounds()
@@ -331,20 +300,103 @@ pub fn run_trial(
                 .map(|&(lo, hi)| 0.5 * (lo + hi))
                 .collect();
             let pinned = Pinned::new(kernel, centre)?;
-            drive(
-                task,
-                PreferenceModel::new(pinned, flat).with_gmm(None),
-                person,
-                queries,
-                eval_every,
-                grid,
-                seed,
-            )
+            return drive(&run, PreferenceModel::new(pinned, flat).with_gmm(None));
         }
-        Method::ChuGhahramani => {
-            chu_ghahramani(task, kernel, flat, person, queries, eval_every, grid, seed)
+        Method::ChuGhahramani => return chu_ghahramani(&run, kernel, flat),
+        Method::Benavoli => return benavoli(&run, kernel),
+        Method::Uupl(_) => (designed, gmm),
+        Method::UuplNoGmm => (designed, None),
+        Method::UuplNoUncertainty => (flat, gmm),
+        Method::UuplNoBoth => (flat, None),
+    };
+    drive(&run, PreferenceModel::new(kernel, levels).with_gmm(gmm))
+}
+
+/// What one trial runs on.
+struct Run<'a> {
+    task: &'a dyn Task,
+    person: PersonConfig,
+    queries: usize,
+    eval_every: usize,
+    grid: &'a [f64],
+    seed: u64,
+}
+
+impl Run<'_> {
+    /// The simulated person of this trial.
+    fn person(&self) -> Result<SimulatedPerson> {
+        let p = SimulatedPerson::new(self.task.reward_range(), self.person.cuts, self.seed)?;
+        match self
+            .person
+            .level_noise
+            .or(self.person.noise.map(|n| [n; 4]))
+        {
+            Some(n) => p.with_level_noise(n),
+            None => Ok(p),
         }
-        Method::Benavoli => benavoli(task, kernel, person, queries, eval_every, grid, seed),
+    }
+
+    /// Asks the person about `(a, b)`: winner, loser, level.
+    fn ask(
+        &self,
+        person: &mut SimulatedPerson,
+        a: Vec<f64>,
+        b: Vec<f64>,
+    ) -> (Vec<f64>, Vec<f64>, uupl_core::Level) {
+        let ans = person.answer(self.task.reward(&a), self.task.reward(&b));
+        if ans.first_wins {
+            (a, b, ans.level)
+        } else {
+            (b, a, ans.level)
+        }
+    }
+
+    fn recorder(&self) -> Recorder {
+        let truth = self
+            .grid
+            .chunks(self.task.dim())
+            .map(|x| self.task.reward(x))
+            .collect();
+        Recorder {
+            truth,
+            every: self.eval_every.max(1),
+            queries: self.queries,
+            accuracy: Vec::new(),
+            final_mean: Vec::new(),
+        }
+    }
+
+    fn grid(&self) -> Result<Points<'_>> {
+        Points::new(self.grid, self.task.dim())
+    }
+}
+
+/// Records the accuracy every few answers and after the last.
+struct Recorder {
+    truth: Vec<f64>,
+    every: usize,
+    queries: usize,
+    accuracy: Vec<(usize, f64)>,
+    final_mean: Vec<f64>,
+}
+
+impl Recorder {
+    /// Whether answer `q` is evaluated.
+    fn due(&self, q: usize) -> bool {
+        q % self.every == 0 || q == self.queries
+    }
+
+    fn record(&mut self, q: usize, mean: Vec<f64>) -> Result<()> {
+        self.accuracy.push((q, pearson(&mean, &self.truth)?));
+        self.final_mean = mean;
+        Ok(())
+    }
+
+    fn finish(self) -> Trial {
+        Trial {
+            accuracy: self.accuracy,
+            final_mean: self.final_mean,
+        }
     }
 }
 
@@ -363,132 +415,69 @@ fn random_pair(bounds: &[(f64, f64)], rng: &mut rand_chacha::ChaCha8Rng) -> (Vec
 }
 
 /// Baseline 2: random pairs, LinESS on the truncated Gaussian.
-fn benavoli(
-    task: &dyn Task,
-    kernel: Rbf,
-    person: PersonConfig,
-    queries: usize,
-    eval_every: usize,
-    grid: &[f64],
-    seed: u64,
-) -> Result<Trial> {
+fn benavoli(run: &Run<'_>, kernel: Rbf) -> Result<Trial> {
     use rand::SeedableRng;
-    let d = task.dim();
-    let truth: Vec<f64> = grid.chunks(d).map(|x| task.reward(x)).collect();
-    let mut p = SimulatedPerson::new(task.reward_range(), person.cuts, seed)?;
-    if let Some(n) = person.level_noise.or(person.noise.map(|n| [n; 4])) {
-        p = p.with_level_noise(n)?;
-    }
+    let mut person = run.person()?;
+    let mut rec = run.recorder();
     let mut model = ExactPreferenceModel::new(kernel, DEFAULT_SAMPLES, DEFAULT_BURN_IN);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xBE7A_7011);
-    let bounds = task.bounds();
-    let mut accuracy = Vec::new();
-    let mut final_mean = Vec::new();
-    let every = eval_every.max(1);
-    for q in 1..=queries {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(run.seed ^ 0xBE7A_7011);
+    let bounds = run.task.bounds();
+    for q in 1..=run.queries {
         let (a, b) = random_pair(&bounds, &mut rng);
-        let ans = p.answer(task.reward(&a), task.reward(&b));
-        let (w, l) = if ans.first_wins { (&a, &b) } else { (&b, &a) };
+        let (w, l, _) = run.ask(&mut person, a, b);
         let before = model.clone();
-        model.add(w, l)?;
-        if q % every == 0 || q == queries {
-            if model.fit(seed.wrapping_add(q as u64)).is_err() {
+        model.add(&w, &l)?;
+        if rec.due(q) {
+            if model.fit(run.seed.wrapping_add(q as u64)).is_err() {
                 model = before;
-                model.fit(seed.wrapping_add(q as u64))?;
+                model.fit(run.seed.wrapping_add(q as u64))?;
             }
-            let mean = model.predict_mean(Points::new(grid, d)?)?;
-            accuracy.push((q, pearson(&mean, &truth)?));
-            final_mean = mean;
+            rec.record(q, model.predict_mean(run.grid()?)?)?;
         }
     }
-    Ok(Trial {
-        accuracy,
-        final_mean,
-    })
+    Ok(rec.finish())
 }
 
 /// Baseline 1: random pairs, evidence-fitted hyperparameters.
-#[allow(clippy::too_many_arguments)]
-fn chu_ghahramani(
-    task: &dyn Task,
-    kernel: Rbf,
-    levels: UncertaintyLevels,
-    person: PersonConfig,
-    queries: usize,
-    eval_every: usize,
-    grid: &[f64],
-    seed: u64,
-) -> Result<Trial> {
+fn chu_ghahramani(run: &Run<'_>, kernel: Rbf, levels: UncertaintyLevels) -> Result<Trial> {
     use rand::SeedableRng;
-    let d = task.dim();
-    let truth: Vec<f64> = grid.chunks(d).map(|x| task.reward(x)).collect();
-    let mut p = SimulatedPerson::new(task.reward_range(), person.cuts, seed)?;
-    if let Some(n) = person.level_noise.or(person.noise.map(|n| [n; 4])) {
-        p = p.with_level_noise(n)?;
-    }
+    let mut person = run.person()?;
+    let mut rec = run.recorder();
     let start = (kernel.gammas(1)[0].ln(), 0.0);
     let mut model = PreferenceModel::new(kernel, levels).with_gmm(None);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xC0FF_EE00);
-    let bounds = task.bounds();
-    let mut accuracy = Vec::new();
-    let mut final_mean = Vec::new();
-    let every = eval_every.max(1);
-    for q in 1..=queries {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(run.seed ^ 0xC0FF_EE00);
+    let bounds = run.task.bounds();
+    for q in 1..=run.queries {
         let (a, b) = random_pair(&bounds, &mut rng);
-        let ans = p.answer(task.reward(&a), task.reward(&b));
-        let (w, l) = if ans.first_wins { (&a, &b) } else { (&b, &a) };
-        model.add(w, l, ans.level)?;
+        let (w, l, level) = run.ask(&mut person, a, b);
+        model.add(&w, &l, level)?;
         maximise_evidence(&mut model, start, 8)?;
-        if q % every == 0 || q == queries {
-            let mean = model.predict_mean(Points::new(grid, d)?)?;
-            accuracy.push((q, pearson(&mean, &truth)?));
-            final_mean = mean;
+        if rec.due(q) {
+            rec.record(q, model.predict_mean(run.grid()?)?)?;
         }
     }
-    Ok(Trial {
-        accuracy,
-        final_mean,
-    })
+    Ok(rec.finish())
 }
 
-fn drive<K: Kernel>(
-    task: &dyn Task,
-    mut model: PreferenceModel<K>,
-    person: PersonConfig,
-    queries: usize,
-    eval_every: usize,
-    grid: &[f64],
-    seed: u64,
-) -> Result<Trial> {
-    let d = task.dim();
-    let truth: Vec<f64> = grid.chunks(d).map(|x| task.reward(x)).collect();
-    let mut p = SimulatedPerson::new(task.reward_range(), person.cuts, seed)?;
-    if let Some(n) = person.level_noise.or(person.noise.map(|n| [n; 4])) {
-        p = p.with_level_noise(n)?;
-    }
-    let bounds = task.bounds();
-    let mut accuracy = Vec::new();
-    let mut final_mean = Vec::new();
-    let every = eval_every.max(1);
-    for q in 1..=queries {
+/// UUPL and Baseline 3: information-gain queries in the box.
+fn drive<K: Kernel>(run: &Run<'_>, mut model: PreferenceModel<K>) -> Result<Trial> {
+    let mut person = run.person()?;
+    let mut rec = run.recorder();
+    let bounds = run.task.bounds();
+    for q in 1..=run.queries {
         let (a, b) = model.next_query(
             &bounds,
-            seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            run.seed
+                .wrapping_mul(0x9E37_79B9_7F4A_7C15)
                 .wrapping_add(q as u64),
         )?;
-        let ans = p.answer(task.reward(&a), task.reward(&b));
-        let (w, l) = if ans.first_wins { (&a, &b) } else { (&b, &a) };
-        model.add(w, l, ans.level)?;
-        if q % every == 0 || q == queries {
-            let mean = model.predict_mean(Points::new(grid, d)?)?;
-            accuracy.push((q, pearson(&mean, &truth)?));
-            final_mean = mean;
+        let (w, l, level) = run.ask(&mut person, a, b);
+        model.add(&w, &l, level)?;
+        if rec.due(q) {
+            rec.record(q, model.predict_mean(run.grid()?)?)?;
         }
     }
-    Ok(Trial {
-        accuracy,
-        final_mean,
-    })
+    Ok(rec.finish())
 }
 
 /// Predictive mean and standard deviation of one method on a 1-D grid.
@@ -645,41 +634,30 @@ pub fn calibration_study(
             let mut uu = Vec::new();
             let mut cu = Vec::new();
             for t in 0..trials as u64 {
-                let sd = seed.wrapping_add(100 * pi as u64 + t);
+                let run = Run {
+                    task: &eval_task,
+                    person: cfg,
+                    queries,
+                    eval_every: queries,
+                    grid: &grid,
+                    seed: seed.wrapping_add(100 * pi as u64 + t),
+                };
                 let pinned = Pinned::new(kernel.clone(), vec![18.0])?;
                 nu.push(
-                    drive(
-                        &eval_task,
-                        PreferenceModel::new(pinned, flat).with_gmm(None),
-                        cfg,
-                        queries,
-                        queries,
-                        &grid,
-                        sd,
-                    )?
-                    .final_accuracy(),
+                    drive(&run, PreferenceModel::new(pinned, flat).with_gmm(None))?
+                        .final_accuracy(),
                 );
                 uu.push(
                     drive(
-                        &eval_task,
+                        &run,
                         PreferenceModel::new(kernel.clone(), designed).with_gmm(gmm),
-                        cfg,
-                        queries,
-                        queries,
-                        &grid,
-                        sd,
                     )?
                     .final_accuracy(),
                 );
                 cu.push(
                     drive(
-                        &eval_task,
+                        &run,
                         PreferenceModel::new(kernel.clone(), cal.levels).with_gmm(gmm),
-                        cfg,
-                        queries,
-                        queries,
-                        &grid,
-                        sd,
                     )?
                     .final_accuracy(),
                 );

@@ -19,13 +19,18 @@ from __future__ import annotations
 from uupl._uupl import SimTask as Task
 from uupl._uupl import (
     SimulatedPerson,
-    Tabletop,
     calibration_study,
     learned_function,
     pearson,
     run_trials,
     variance_study,
 )
+
+
+def Tabletop() -> Task:  # noqa: N802 - reads like the class it stands for
+    """Simulation 2, tabletop importance: ``Task("tabletop")``."""
+    return Task("tabletop")
+
 
 #: Method keys accepted by :func:`run_trials` and :func:`learned_function`.
 METHODS = (

@@ -23,7 +23,6 @@ fn _uupl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(levels::delta_f_lap, m)?)?;
     m.add("MODEL_FORMAT_VERSION", uupl_core::MODEL_VERSION)?;
     // re-exported by uupl.sim
-    m.add_class::<sim::PyTabletop>()?;
     m.add_class::<sim::PyPerson>()?;
     m.add_function(wrap_pyfunction!(sim::pearson, m)?)?;
     m.add_class::<sim::PySimTask>()?;

@@ -1,73 +1,10 @@
 //! `uupl.sim`: the tabletop task, the simulated person and the accuracy metric.
 
 use pyo3::prelude::*;
-use uupl_sim::{SimulatedPerson, Tabletop, Task};
+use uupl_sim::{SimulatedPerson, Task};
 
 use crate::convert;
 use crate::errors::{invalid, OrPy};
-
-/// Simulation 2, tabletop importance: three weighted 2-D Gaussian hills on ``[-5, 5]^2``;
-/// accuracy on the 101 x 101 grid of step 0.1.
-#[pyclass(name = "Tabletop", module = "uupl", frozen)]
-pub struct PyTabletop;
-
-#[pymethods]
-impl PyTabletop {
-    #[new]
-    fn new() -> Self {
-        Self
-    }
-
-    /// Ground-truth reward at the rows of ``X`` (n, 2).
-    #[allow(non_snake_case)]
-    fn reward<'py>(
-        &self,
-        py: Python<'py>,
-        X: &Bound<'py, PyAny>,
-    ) -> PyResult<Bound<'py, numpy::PyArray1<f64>>> {
-        let (x, d) = convert::points("X", X, Some(2))?;
-        if d != 2 {
-            return Err(invalid(format!("X must have 2 columns, got {d}")));
-        }
-        uupl_core::Points::named("X", &x, 2).py()?;
-        Ok(convert::array1(
-            py,
-            x.chunks(2).map(|p| Tabletop.reward(p)).collect(),
-        ))
-    }
-
-    /// ``[[-5, 5], [-5, 5]]``.
-    #[getter]
-    fn bounds<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, numpy::PyArray2<f64>>> {
-        convert::array2(
-            py,
-            Tabletop
-                .bounds()
-                .iter()
-                .flat_map(|&(a, b)| [a, b])
-                .collect(),
-            2,
-            2,
-        )
-    }
-
-    /// The evaluation grid (10201, 2); row ``101 i + j`` is ``(-5 + 0.1 i, -5 + 0.1 j)``.
-    fn grid<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, numpy::PyArray2<f64>>> {
-        convert::array2(py, Tabletop.grid(), 101 * 101, 2)
-    }
-
-    /// ``(101, 101)``.
-    #[getter]
-    fn grid_shape(&self) -> (usize, usize) {
-        (101, 101)
-    }
-
-    /// ``max R - min R`` on the grid.
-    #[getter]
-    fn reward_range(&self) -> f64 {
-        Tabletop.reward_range()
-    }
-}
 
 /// A simulated person: picks the better option (or, with ``noise``, the first with
 /// probability ``Phi(gap / (noise * range))``) and a level from ``|gap| / range`` with
@@ -179,7 +116,13 @@ impl PySimTask {
         )
     }
 
-    /// The evaluation grid (n, dim).
+    /// Number of grid values along each axis, e.g. ``(101, 101)`` for tabletop.
+    #[getter]
+    fn grid_shape<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, pyo3::types::PyTuple>> {
+        pyo3::types::PyTuple::new(py, self.inner.grid_axes().iter().map(Vec::len))
+    }
+
+    /// The evaluation grid (n, dim); the first axis is outermost.
     fn grid<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, numpy::PyArray2<f64>>> {
         let g = self.inner.grid();
         let d = self.inner.dim();

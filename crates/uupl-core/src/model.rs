@@ -814,12 +814,7 @@ impl<K: Kernel> PreferenceModel<K> {
         self.kernel = kernel;
         self.levels = levels;
         self.extend_c(0);
-        let warm = self
-            .state
-            .take()
-            .map(|s| s.alpha)
-            .unwrap_or_else(|| vec![0.0; self.len()]);
-        self.refit(warm)
+        self.fit()
     }
 
     /// The Laplace approximation of the log marginal likelihood of the answers,

@@ -4,22 +4,12 @@
 //!
 //! Driving is evaluated on an 11^4 sub-grid here to keep it quick.
 
-use uupl_core::Branch;
 use uupl_sim::{run_trial, Driving, Method, PersonConfig, Tabletop, Task, Thermal};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let trials: u64 = std::env::args().nth(1).map_or(Ok(3), |s| s.parse())?;
     let tasks: Vec<Box<dyn Task>> = vec![Box::new(Thermal), Box::new(Tabletop), Box::new(Driving)];
-    let methods = [
-        Method::Uupl(Branch::Rising),
-        Method::Uupl(Branch::Decreasing),
-        Method::UuplNoGmm,
-        Method::UuplNoUncertainty,
-        Method::UuplNoBoth,
-        Method::Biyik,
-        Method::ChuGhahramani,
-        Method::Benavoli,
-    ];
+    let methods = Method::ALL;
     for task in &tasks {
         let grid: Vec<f64> = if task.name() == "driving" {
             task.grid()

@@ -681,26 +681,19 @@ mod tests {
     #[test]
     fn trials_are_deterministic_and_learn() {
         let grid = Tabletop.grid();
-        let t1 = run_trial(
-            &Tabletop,
-            Method::Uupl(Branch::Rising),
-            PersonConfig::default(),
-            30,
-            10,
-            &grid,
-            4,
-        )
-        .unwrap();
-        let t2 = run_trial(
-            &Tabletop,
-            Method::Uupl(Branch::Rising),
-            PersonConfig::default(),
-            30,
-            10,
-            &grid,
-            4,
-        )
-        .unwrap();
+        let trial = || {
+            run_trial(
+                &Tabletop,
+                Method::Uupl(Branch::Rising),
+                PersonConfig::default(),
+                30,
+                10,
+                &grid,
+                4,
+            )
+            .unwrap()
+        };
+        let (t1, t2) = (trial(), trial());
         assert_eq!(t1, t2);
         assert_eq!(
             t1.accuracy.iter().map(|a| a.0).collect::<Vec<_>>(),
@@ -814,16 +807,7 @@ mod tests {
     #[test]
     fn every_method_runs_on_thermal() {
         let grid = Thermal.grid();
-        for m in [
-            Method::Uupl(Branch::Rising),
-            Method::Uupl(Branch::Decreasing),
-            Method::UuplNoGmm,
-            Method::UuplNoUncertainty,
-            Method::UuplNoBoth,
-            Method::Biyik,
-            Method::ChuGhahramani,
-            Method::Benavoli,
-        ] {
+        for m in Method::ALL {
             let t = run_trial(
                 &Thermal,
                 m,

@@ -19,6 +19,7 @@ from uupl import errors, sim
 from uupl._uupl import (
     MODEL_FORMAT_VERSION,
     RBF,
+    AdaptiveStop,
     GmmScaling,
     PreferenceModel,
     UncertaintyLevels,
@@ -37,6 +38,7 @@ from uupl.errors import (
 __all__ = [
     "MODEL_FORMAT_VERSION",
     "RBF",
+    "AdaptiveStop",
     "FormatError",
     "FormatVersionError",
     "GmmScaling",

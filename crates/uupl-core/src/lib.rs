@@ -12,6 +12,7 @@
 //! | Laplace posterior (Newton, stable `N x N` form) | Eq. 7-11 | [`PreferenceModel`], [`laplace`] |
 //! | uncertainty-weighted GMM | Eq. 12-14 | [`GmmScaling`] |
 //! | information-gain queries | Eq. 15-18 | [`acquisition`], [`PreferenceModel::next_query`] |
+//! | adaptive query count (variance drop) | Sec. IV-C | [`AdaptiveStop`] |
 //!
 //! The controller loop a robot would run:
 //!
@@ -54,6 +55,7 @@ mod linalg;
 mod model;
 pub mod normal;
 mod points;
+pub mod stopping;
 
 pub use acquisition::{information_gain, AcquisitionScale, QueryOptions};
 pub use calibrate::{calibrate, Calibration, CalibrationReport};
@@ -66,3 +68,4 @@ pub use model::{Comparison, PairPrediction, Prediction, PreferenceModel};
 #[cfg(feature = "serde")]
 pub use model::{MODEL_FORMAT, MODEL_VERSION};
 pub use points::Points;
+pub use stopping::AdaptiveStop;

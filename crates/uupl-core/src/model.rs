@@ -12,7 +12,7 @@ use crate::laplace::{self, FitReport, LaplaceState, NewtonOptions};
 use crate::levels::{Level, UncertaintyLevels};
 use crate::linalg;
 use crate::normal::gaussian_norm;
-use crate::points::{same_point, PointStore, Points};
+use crate::points::{check_bounds, same_point, PointStore, Points};
 
 /// Points per block in batched prediction (each block is one triangular solve).
 const BLOCK: usize = 256;
@@ -669,15 +669,8 @@ impl<K: Kernel> PreferenceModel<K> {
     /// information gain: `screening_pairs` random pairs, then a pattern search from the
     /// best `refine_starts` of them. Deterministic for a given `seed`.
     pub fn next_query(&self, bounds: &[(f64, f64)], seed: u64) -> Result<(Vec<f64>, Vec<f64>)> {
+        check_bounds(bounds)?;
         let d = bounds.len();
-        if d == 0 {
-            return Err(UuplError::Empty { what: "bounds" });
-        }
-        for (dim, &(lo, hi)) in bounds.iter().enumerate() {
-            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-                return Err(UuplError::InvalidBounds { dim, lo, hi });
-            }
-        }
         if let Some(expected) = self.dim().or(self.kernel.dim()) {
             if expected != d {
                 return Err(UuplError::DimensionMismatch {

@@ -4,6 +4,19 @@ use std::collections::HashMap;
 
 use crate::error::{check_finite, Result, UuplError};
 
+/// Checks a box: at least one dimension, each `(lo, hi)` finite with `lo < hi`.
+pub(crate) fn check_bounds(bounds: &[(f64, f64)]) -> Result<()> {
+    if bounds.is_empty() {
+        return Err(UuplError::Empty { what: "bounds" });
+    }
+    for (dim, &(lo, hi)) in bounds.iter().enumerate() {
+        if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+            return Err(UuplError::InvalidBounds { dim, lo, hi });
+        }
+    }
+    Ok(())
+}
+
 /// A borrowed batch of `n` points of dimension `dim`, stored row by row.
 ///
 /// ```

@@ -10,6 +10,7 @@ mod kernel;
 mod levels;
 mod model;
 mod sim;
+mod stopping;
 
 use pyo3::prelude::*;
 
@@ -19,6 +20,7 @@ fn _uupl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<levels::PyLevels>()?;
     m.add_class::<levels::PyGmm>()?;
     m.add_class::<model::PyModel>()?;
+    m.add_class::<stopping::PyAdaptiveStop>()?;
     m.add_function(wrap_pyfunction!(levels::calibrate, m)?)?;
     m.add_function(wrap_pyfunction!(levels::delta_f_lap, m)?)?;
     m.add("MODEL_FORMAT_VERSION", uupl_core::MODEL_VERSION)?;

@@ -65,6 +65,20 @@ impl PyModel {
         Points::named(name, &data, d).py()?;
         Ok((data, d))
     }
+
+    /// Points argument checked against this model's dimension (for other bindings).
+    pub(crate) fn points_arg(
+        &self,
+        name: &'static str,
+        obj: &Bound<'_, PyAny>,
+    ) -> PyResult<(Vec<f64>, usize)> {
+        self.pts(name, obj)
+    }
+
+    /// The core model.
+    pub(crate) fn core(&self) -> &PreferenceModel<Rbf> {
+        &self.inner
+    }
 }
 
 /// `(mean (n,), cov (n, n))`.

@@ -1,0 +1,123 @@
+//! `uupl.AdaptiveStop`: the paper's adaptive query count.
+
+use numpy::PyArray2;
+use pyo3::prelude::*;
+use uupl_core::{AdaptiveStop, Points};
+
+use crate::convert;
+use crate::errors::OrPy;
+use crate::model::PyModel;
+
+/// The adaptive query rule (paper Sec. IV-C): ``initial`` answers, then ``batch`` more
+/// while the relative drop of the mean unified variance over probe points,
+/// ``1 - mean Var'(x) / mean k(x, x)``, is below ``threshold``; at most ``max_queries``.
+///
+/// Examples
+/// --------
+/// >>> import uupl
+/// >>> rule = uupl.AdaptiveStop(initial=20, batch=5, threshold=0.5, max_queries=60)
+/// >>> m = uupl.PreferenceModel(uupl.RBF(gamma=0.5))
+/// >>> probe = uupl.AdaptiveStop.probe_box([[-5.0, 5.0]], n=128, seed=0)
+/// >>> rule.variance_drop(m, probe)
+/// 0.0
+/// >>> rule.should_ask_more(20, 0.3), rule.should_ask_more(20, 0.6), rule.should_ask_more(22, 0.9)
+/// (True, False, True)
+#[pyclass(name = "AdaptiveStop", module = "uupl", frozen)]
+#[derive(Clone)]
+pub struct PyAdaptiveStop {
+    inner: AdaptiveStop,
+}
+
+#[pymethods]
+impl PyAdaptiveStop {
+    #[new]
+    #[pyo3(signature = (initial=20, batch=5, threshold=uupl_core::stopping::DEFAULT_VARIANCE_DROP, max_queries=100))]
+    fn new(initial: usize, batch: usize, threshold: f64, max_queries: usize) -> PyResult<Self> {
+        Ok(Self {
+            inner: AdaptiveStop::new(initial, batch, threshold, max_queries).py()?,
+        })
+    }
+
+    /// Answers before the first check.
+    #[getter]
+    fn initial(&self) -> usize {
+        self.inner.initial()
+    }
+
+    /// Answers per extra round.
+    #[getter]
+    fn batch(&self) -> usize {
+        self.inner.batch()
+    }
+
+    /// Relative variance drop at which querying stops.
+    #[getter]
+    fn threshold(&self) -> f64 {
+        self.inner.threshold()
+    }
+
+    /// Hard cap on the number of answers.
+    #[getter]
+    fn max_queries(&self) -> usize {
+        self.inner.max_queries()
+    }
+
+    /// ``n`` probe points uniform in the box ``bounds`` ((d, 2) rows of ``[lo, hi]``),
+    /// deterministic for ``seed``; returns an ``(n, d)`` array.
+    #[staticmethod]
+    #[pyo3(signature = (bounds, n=512, seed=0))]
+    fn probe_box<'py>(
+        py: Python<'py>,
+        bounds: &Bound<'py, PyAny>,
+        n: usize,
+        seed: u64,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let b = convert::bounds(bounds)?;
+        let d = b.len();
+        let data = AdaptiveStop::probe_box(&b, n, seed).py()?;
+        convert::array2(py, data, n, d.max(1))
+    }
+
+    /// Relative drop of the mean unified variance of ``model`` over the rows of
+    /// ``points`` from the prior (0.0 for a model without answers).
+    fn variance_drop(
+        &self,
+        py: Python<'_>,
+        model: &PyModel,
+        points: &Bound<'_, PyAny>,
+    ) -> PyResult<f64> {
+        let (x, d) = model.points_arg("points", points)?;
+        let rule = self.inner;
+        let m = model.core();
+        py.detach(|| rule.variance_drop(m, Points::named("points", &x, d)?))
+            .py()
+    }
+
+    /// Mean unified variance of ``model`` over the rows of ``points``.
+    #[staticmethod]
+    fn mean_unified_variance(
+        py: Python<'_>,
+        model: &PyModel,
+        points: &Bound<'_, PyAny>,
+    ) -> PyResult<f64> {
+        let (x, d) = model.points_arg("points", points)?;
+        let m = model.core();
+        py.detach(|| AdaptiveStop::mean_unified_variance(m, Points::named("points", &x, d)?))
+            .py()
+    }
+
+    /// Whether to ask another query after ``n_answers`` answers at variance drop ``drop``.
+    fn should_ask_more(&self, n_answers: usize, drop: f64) -> bool {
+        self.inner.should_ask_more(n_answers, drop)
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "AdaptiveStop(initial={}, batch={}, threshold={}, max_queries={})",
+            self.inner.initial(),
+            self.inner.batch(),
+            self.inner.threshold(),
+            self.inner.max_queries()
+        )
+    }
+}

@@ -170,7 +170,7 @@ impl AdaptiveStop {
     ) -> Result<f64> {
         let now = Self::mean_unified_variance(model, probe)?;
         let prior = Self::prior_variance(model, probe);
-        if !(prior > 0.0) {
+        if prior.is_nan() || prior <= 0.0 {
             return Err(UuplError::Numerical {
                 what: "variance drop",
                 reason: format!("prior variance over the probe points is {prior}"),
@@ -194,7 +194,7 @@ impl AdaptiveStop {
             return true;
         }
         // NaN never stops early: it counts as "not yet dropped".
-        !(drop >= self.threshold)
+        drop.is_nan() || drop < self.threshold
     }
 }
 

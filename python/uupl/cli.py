@@ -89,6 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--quick", action="store_true",
                      help="2 trials, fewer answers; fails if a baseline beats UUPL")
     rep.add_argument("--quiet", action="store_true", help="no progress bar")
+    from uupl.elicit.cli import add_commands
+
+    add_commands(sub)  # serve, elicit, sessions, export
     return parser
 
 
@@ -111,6 +114,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         from uupl.reproduce import main as reproduce
 
         return reproduce(args)
+    if getattr(args, "run", None) is not None:
+        return int(args.run(args))
     parser.print_help()
     return 2
 

@@ -1,0 +1,563 @@
+"""One elicitation session, shared by the web app and the terminal: calibration wizard
+(Algorithm 1) -> learning with :class:`uupl.PreferenceModel` -> stopping -> outputs.
+
+A session moves through the phases ``calibration-choice`` (calibrate, reuse an earlier
+calibration of the same participant, or skip), ``calibration`` (``calibration_pairs``
+pairs of the calibration function, whose values the person treats as their own reward),
+``learning`` (queries chosen by information gain, answered with a choice and a level
+1..4) and ``done`` (model JSON, CSV of every answer, PNG of the learned function and the
+best item or point written to ``<data>/sessions/<id>/``).
+
+Everything a session does is reconstructed from the database: the model from its newest
+snapshot (restored bit for bit) plus the answers after it, a query from its stored row,
+and the next query from the stored seed and the query's index. So a process killed at
+any point resumes with the same pending query, and the queries after it are the ones the
+uninterrupted session would have asked.
+
+The calibration function is the thermal task's reward (paper Sec. IV-C), shown as scores
+``100 (f - min f) / (max f - min f)`` rounded to one decimal; the calibration uses the
+shown scores, with ``f_range = 100``, and the session task's kernel and level design.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+import uupl
+from uupl.elicit import outputs
+from uupl.elicit.errors import (
+    AlreadyAnsweredError,
+    BadRequestError,
+    ElicitError,
+    InvalidAnswerError,
+    QueryNotAskedError,
+    UnknownSessionError,
+    WrongPhaseError,
+)
+from uupl.elicit.store import Store, check_participant_id, check_session_id, now
+from uupl.elicit.tasks import ElicitTask, from_spec
+
+#: The four confidence levels, 1 (very confident) .. 4 (very uncertain).
+LEVEL_NAMES = {1: "very confident", 2: "confident", 3: "uncertain", 4: "very uncertain"}
+#: Calibration choices: ask the person, calibrate, reuse an earlier one, skip.
+CALIBRATION_MODES = ("ask", "run", "reuse", "skip")
+#: The scores shown in the calibration wizard run from 0 to this.
+SCORE_RANGE = 100.0
+#: Domain of the calibration function (the thermal task's temperatures).
+CALIBRATION_BOUNDS = (10.0, 26.0)
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """How a session runs; stored with it and never changed afterwards."""
+
+    #: Fixed number of answers (ignored with ``adaptive``).
+    queries: int = 20
+    #: Stop by the paper's variance-drop rule (:class:`uupl.AdaptiveStop`) instead.
+    adaptive: bool = False
+    initial: int = 20
+    batch: int = 5
+    #: Variance-drop threshold; ``None`` takes :class:`uupl.AdaptiveStop`'s default.
+    threshold: float | None = None
+    max_queries: int = 100
+    calibration: str = "ask"
+    calibration_pairs: int = 50
+    #: Level design branch, ``"rising"`` (default) or ``"decreasing"`` (the paper's).
+    design: str = "rising"
+    gmm: bool = True
+
+    def __post_init__(self) -> None:
+        if self.calibration not in CALIBRATION_MODES:
+            raise ElicitError(f"calibration must be one of {CALIBRATION_MODES}, "
+                              f"got {self.calibration!r}")
+        if self.design not in ("rising", "decreasing"):
+            raise ElicitError(f"design must be 'rising' or 'decreasing', got {self.design!r}")
+        if not 1 <= self.calibration_pairs <= 1000:
+            raise ElicitError(f"calibration_pairs must be in 1..1000, got "
+                              f"{self.calibration_pairs}")
+        if not self.adaptive and not 1 <= self.queries <= 10_000:
+            raise ElicitError(f"queries must be in 1..10000, got {self.queries}")
+        if self.adaptive:
+            self.stop_rule()  # the native rule validates its own parameters
+
+    def stop_rule(self) -> uupl.AdaptiveStop | None:
+        """The adaptive rule, or ``None`` for a fixed number of answers."""
+        if not self.adaptive:
+            return None
+        if self.threshold is None:
+            return uupl.AdaptiveStop(initial=self.initial, batch=self.batch,
+                                     max_queries=self.max_queries)
+        return uupl.AdaptiveStop(initial=self.initial, batch=self.batch,
+                                 threshold=self.threshold, max_queries=self.max_queries)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The configuration as JSON-ready data."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SessionConfig:
+        """The configuration stored by :meth:`to_dict`."""
+        return cls(**d)
+
+
+def derived_seed(seed: int, stream: int, index: int) -> int:
+    """A 32-bit seed for item ``index`` of ``stream`` (0 calibration, 1 queries, 2 probes)."""
+    return int(np.random.SeedSequence([seed, stream, index]).generate_state(1)[0])
+
+
+class CalibrationFunction:
+    """The calibration function ``f_calib``: the thermal task's reward, shown as scores."""
+
+    def __init__(self) -> None:
+        self.task = uupl.sim.Task("thermal")
+        values = self.task.reward(self.task.grid())
+        self.f_min = float(values.min())
+        self.f_max = float(values.max())
+
+    def score(self, x: float) -> float:
+        """The score shown for temperature ``x``: ``100 (f - min) / range``, one decimal."""
+        f = float(self.task.reward(np.array([[x]]))[0])
+        return round(SCORE_RANGE * (f - self.f_min) / (self.f_max - self.f_min), 1)
+
+    def pair(self, seed: int, index: int) -> tuple[float, float]:
+        """The ``index``-th calibration pair of a session, uniform on the domain."""
+        rng = np.random.default_rng(derived_seed(seed, 0, index))
+        lo, hi = CALIBRATION_BOUNDS
+        while True:
+            xa, xb = (float(v) for v in rng.uniform(lo, hi, 2))
+            if self.score(xa) != self.score(xb):
+                return xa, xb
+
+
+_CALIBRATION: CalibrationFunction | None = None
+
+
+def calibration_function() -> CalibrationFunction:
+    """The (shared) calibration function."""
+    global _CALIBRATION
+    if _CALIBRATION is None:
+        _CALIBRATION = CalibrationFunction()
+    return _CALIBRATION
+
+
+def check_level(level: object) -> int:
+    """``level`` if it is an integer 1..4, else :class:`InvalidAnswerError`."""
+    if isinstance(level, bool) or not isinstance(level, int) or not 1 <= level <= 4:
+        raise InvalidAnswerError(
+            f"level must be an integer 1 (very confident) .. 4 (very uncertain), got {level!r}")
+    return level
+
+
+def check_index(index: object, what: str) -> int:
+    """``index`` if it is a non-negative integer, else :class:`BadRequestError`."""
+    if isinstance(index, bool) or not isinstance(index, int) or index < 0:
+        raise BadRequestError(f"{what} must be a non-negative integer, got {index!r}")
+    return index
+
+
+class ElicitationSession:
+    """A session of one participant; every method is safe to call from several threads."""
+
+    def __init__(self, store: Store, session_id: str) -> None:
+        self.store = store
+        self.id = check_session_id(session_id)
+        self.lock = threading.RLock()
+        row = store.session(self.id)
+        self.participant = str(row["participant_id"])
+        self.task: ElicitTask = from_spec(json.loads(row["task_json"]))
+        self.config = SessionConfig.from_dict(json.loads(row["config_json"]))
+        self.seed = int(row["seed"])
+        self._row = row
+        self._model: uupl.PreferenceModel | None = None
+        self._model_answers = -1
+        self._probes: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ reading
+    def _refresh(self) -> None:
+        self._row = self.store.session(self.id)
+
+    @property
+    def phase(self) -> str:
+        """The phase the database holds for this session."""
+        return str(self._row["phase"])
+
+    def levels(self) -> uupl.UncertaintyLevels | None:
+        """The session's uncertainty levels once calibration is settled."""
+        if self._row["levels_json"] is None:
+            return None
+        return uupl.UncertaintyLevels(json.loads(self._row["levels_json"]))
+
+    def model(self) -> uupl.PreferenceModel:
+        """The model after every stored answer (newest snapshot + answers after it)."""
+        answered = [q for q in self.store.queries(self.id) if q["choice"] is not None]
+        if self._model is not None and self._model_answers == len(answered):
+            return self._model
+        levels = self.levels()
+        if levels is None:
+            levels = self.task.designed_levels(self.config.design)
+        snap = self.store.latest_snapshot(self.id, len(answered))
+        if snap is not None:
+            start, text = snap
+            model = uupl.PreferenceModel.from_json(text)
+        else:
+            start, model = 0, self.task.new_model(levels, gmm=self.config.gmm)
+        for k in range(start, len(answered)):
+            self._add(model, answered[k])
+            self.store.add_snapshot(self.id, k + 1, model.to_json())
+        self._model, self._model_answers = model, len(answered)
+        return model
+
+    @staticmethod
+    def _add(model: uupl.PreferenceModel, q: Any) -> None:
+        za = np.array(json.loads(q["za_json"]), dtype=np.float64)
+        zb = np.array(json.loads(q["zb_json"]), dtype=np.float64)
+        winner, loser = (za, zb) if q["choice"] == "a" else (zb, za)
+        try:
+            model.add(winner, loser, level=int(q["level"]))
+        except uupl.NotConvergedError:
+            model.fit(max_iterations=10_000)  # the answer is kept; Newton continues
+
+    def state(self) -> dict[str, Any]:
+        """Everything a front end shows: phase, pending pair or query, counts, result."""
+        with self.lock:
+            self._refresh()
+            return self._state()
+
+    def _state(self) -> dict[str, Any]:
+        phase = self.phase
+        queries = self.store.queries(self.id)
+        answered = sum(q["choice"] is not None for q in queries)
+        pairs = self.store.calibration_pairs(self.id)
+        rule = self.config.stop_rule()
+        out: dict[str, Any] = {
+            "session": self.id,
+            "participant": self.participant,
+            "phase": phase,
+            "task": self.task.public(),
+            "answers": answered,
+            "stop": ({"rule": "adaptive", "initial": rule.initial, "batch": rule.batch,
+                      "threshold": rule.threshold, "max_queries": rule.max_queries}
+                     if rule is not None else {"rule": "fixed", "queries": self.config.queries}),
+            "calibration": {
+                "mode": self._row["calibration_mode"],
+                "total": self.config.calibration_pairs,
+                "answered": sum(p["level"] is not None for p in pairs),
+                "source": self._row["calibration_source"],
+                "levels": (json.loads(self._row["levels_json"])
+                           if self._row["levels_json"] else None),
+                "reuse_available": None,
+            },
+            "pending": None,
+            "levels": LEVEL_NAMES,
+        }
+        if phase == "calibration-choice":
+            earlier = self.store.latest_calibration(self.participant, exclude=self.id)
+            out["calibration"]["reuse_available"] = earlier[0] if earlier else None
+        elif phase == "calibration":
+            p = next((p for p in pairs if p["level"] is None), None)
+            if p is not None:
+                out["pending"] = {"kind": "calibration", "index": int(p["idx"]),
+                                  "score_a": float(p["score_a"]), "score_b": float(p["score_b"])}
+        elif phase == "learning":
+            q = next((q for q in queries if q["choice"] is None), None)
+            if q is not None:
+                za, zb = json.loads(q["za_json"]), json.loads(q["zb_json"])
+                out["pending"] = {"kind": "query", "index": int(q["idx"]),
+                                  "a": self.task.option(za, q["item_a"]),
+                                  "b": self.task.option(zb, q["item_b"])}
+        elif phase == "done":
+            out["result"] = json.loads(self._row["result_json"])
+            out["files"] = list(outputs.FILES)
+        return out
+
+    # ------------------------------------------------------------------ calibration
+    def choose_calibration(self, mode: object) -> dict[str, Any]:
+        """Settles the calibration choice: ``"run"``, ``"reuse"`` or ``"skip"``."""
+        if mode not in ("run", "reuse", "skip"):
+            raise BadRequestError(f"mode must be 'run', 'reuse' or 'skip', got {mode!r}")
+        with self.lock:
+            self._refresh()
+            if self.phase != "calibration-choice":
+                raise WrongPhaseError(f"session {self.id} is in phase {self.phase!r}; the "
+                                      "calibration choice was already made")
+            self._begin(str(mode))
+            return self._state()
+
+    def _begin(self, mode: str) -> None:
+        """Starts calibration, reuses an earlier one, or skips it (``mode``)."""
+        if mode == "run":
+            self.store.update_session(self.id, phase="calibration", calibration_mode="run")
+            self._refresh()
+            self._ensure_calibration_pair()
+        elif mode == "reuse":
+            earlier = self.store.latest_calibration(self.participant, exclude=self.id)
+            if earlier is None:
+                raise WrongPhaseError(f"participant {self.participant!r} has no earlier "
+                                      "calibration to reuse")
+            source, gaps, levels = earlier
+            self._start_learning("reuse", source, gaps, levels)
+        else:
+            self._start_learning("skip", None, [], [])
+
+    def _ensure_calibration_pair(self) -> None:
+        pairs = self.store.calibration_pairs(self.id)
+        if any(p["level"] is None for p in pairs):
+            return
+        if len(pairs) >= self.config.calibration_pairs:
+            self._finish_calibration()
+            return
+        f = calibration_function()
+        xa, xb = f.pair(self.seed, len(pairs))
+        self.store.add_calibration_pair(self.id, len(pairs), xa, xb, f.score(xa), f.score(xb))
+
+    def answer_calibration(self, index: object, level: object) -> dict[str, Any]:
+        """Records the level chosen for calibration pair ``index`` (committed first)."""
+        index = check_index(index, "index")
+        level = check_level(level)
+        with self.lock:
+            self._refresh()
+            if self.phase != "calibration":
+                raise WrongPhaseError(f"session {self.id} is in phase {self.phase!r}, not "
+                                      "calibrating")
+            with self.store.transaction() as c:
+                p = c.execute("SELECT level FROM calibration_pairs WHERE session_id = ? AND "
+                              "idx = ?", (self.id, index)).fetchone()
+                if p is None:
+                    raise QueryNotAskedError(f"calibration pair {index} was not shown in "
+                                             f"session {self.id}")
+                if p["level"] is not None:
+                    raise AlreadyAnsweredError(f"calibration pair {index} of session {self.id} "
+                                               "already has an answer")
+                c.execute("UPDATE calibration_pairs SET level = ?, answered_at = ? WHERE "
+                          "session_id = ? AND idx = ?", (level, now(), self.id, index))
+            self._ensure_calibration_pair()
+            self._refresh()
+            return self._state()
+
+    def finish_calibration(self) -> dict[str, Any]:
+        """Ends the calibration wizard early (at least one pair must be answered)."""
+        with self.lock:
+            self._refresh()
+            if self.phase != "calibration":
+                raise WrongPhaseError(f"session {self.id} is in phase {self.phase!r}, not "
+                                      "calibrating")
+            if not any(p["level"] is not None for p in self.store.calibration_pairs(self.id)):
+                raise WrongPhaseError("answer at least one calibration pair before finishing")
+            self._finish_calibration()
+            self._refresh()
+            return self._state()
+
+    def _finish_calibration(self) -> None:
+        pairs = [p for p in self.store.calibration_pairs(self.id) if p["level"] is not None]
+        self._start_learning("run", self.id, [float(p["gap"]) for p in pairs],
+                             [int(p["level"]) for p in pairs])
+
+    def _start_learning(self, mode: str, source: str | None, gaps: list[float],
+                        levels: list[int]) -> None:
+        report: dict[str, Any] | None = None
+        if gaps:
+            try:
+                cal = uupl.calibrate(gaps, levels, SCORE_RANGE, kernel=self.task.kernel(),
+                                     branch=self.config.design)
+                u, report = cal.u, cal.report
+            except uupl.UuplError as e:  # e.g. every gap zero: fall back, and say so
+                u = self.task.designed_levels(self.config.design).u
+                report = {"error": str(e), "used": "the designed levels"}
+        else:
+            u = self.task.designed_levels(self.config.design).u
+        self.store.update_session(
+            self.id, phase="learning", calibration_mode=mode, calibration_source=source,
+            levels_json=json.dumps([float(v) for v in u]),
+            calibration_report_json=None if report is None else json.dumps(report))
+        self._refresh()
+        self._model, self._model_answers = None, -1
+        self._advance()
+
+    # ------------------------------------------------------------------ learning
+    def answer(self, index: object, choice: object, level: object) -> dict[str, Any]:
+        """Records the answer to query ``index``: ``choice`` ``"a"`` or ``"b"`` (the
+        preferred option) and ``level`` 1..4. The answer is committed before this returns;
+        anything invalid raises and changes nothing."""
+        index = check_index(index, "query")
+        if not isinstance(choice, str) or choice.lower() not in ("a", "b"):
+            raise InvalidAnswerError(f"choice must be 'a' or 'b', got {choice!r}")
+        choice = choice.lower()
+        level = check_level(level)
+        with self.lock:
+            self._refresh()
+            if self.phase != "learning":
+                raise WrongPhaseError(f"session {self.id} is in phase {self.phase!r}, not "
+                                      "asking queries")
+            model = self.model()
+            with self.store.transaction() as c:
+                q = c.execute("SELECT * FROM queries WHERE session_id = ? AND idx = ?",
+                              (self.id, index)).fetchone()
+                if q is None:
+                    raise QueryNotAskedError(f"query {index} was not asked in session "
+                                             f"{self.id}")
+                if q["choice"] is not None:
+                    raise AlreadyAnsweredError(f"query {index} of session {self.id} already "
+                                               "has an answer")
+                c.execute("UPDATE queries SET choice = ?, level = ?, answered_at = ? WHERE "
+                          "session_id = ? AND idx = ?", (choice, level, now(), self.id, index))
+            answered = dict(q)
+            answered.update(choice=choice, level=level)
+            self._add(model, answered)
+            self._model_answers += 1
+            self.store.add_snapshot(self.id, self._model_answers, model.to_json())
+            self._advance()
+            return self._state()
+
+    def _advance(self) -> None:
+        """Stops or makes sure the next query is stored (idempotent)."""
+        if self.phase != "learning":
+            return
+        model = self.model()
+        n = self._model_answers
+        if self._should_stop(model, n):
+            self._finish(model)
+            return
+        if not any(q["idx"] == n for q in self.store.queries(self.id)):
+            seed = derived_seed(self.seed, 1, n)
+            p = self.task.propose(model, seed)
+            self.store.add_query(self.id, n, seed, [float(v) for v in p.za],
+                                 [float(v) for v in p.zb], p.item_a, p.item_b)
+
+    def _should_stop(self, model: uupl.PreferenceModel, n: int) -> bool:
+        rule = self.config.stop_rule()
+        if rule is None:
+            return n >= self.config.queries
+        if n == 0:
+            return False
+        if self._probes is None:
+            self._probes = self.task.probes(derived_seed(self.seed, 2, 0))
+        drop = rule.variance_drop(model, self._probes)
+        self.store.set_variance_drop(self.id, n - 1, drop)
+        return not rule.should_ask_more(n, drop)
+
+    def _finish(self, model: uupl.PreferenceModel) -> None:
+        result = self.result(model)
+        outputs.write_outputs(self.store, self.id, self.task, model, result)
+        self.store.update_session(self.id, phase="done", finished_at=now(),
+                                  result_json=json.dumps(result))
+        self._refresh()
+
+    def result(self, model: uupl.PreferenceModel) -> dict[str, Any]:
+        """The summary written at the end: best item or point, levels, counts."""
+        report = self._row["calibration_report_json"]
+        return {
+            "session": self.id,
+            "participant": self.participant,
+            "task": self.task.name,
+            "answers": len(model.comparisons),
+            "best": self.task.best(model, seed=derived_seed(self.seed, 2, 1)),
+            "levels": json.loads(self._row["levels_json"]),
+            "calibration": {"mode": self._row["calibration_mode"],
+                            "source": self._row["calibration_source"],
+                            "report": None if report is None else json.loads(report)},
+            "model_coordinates": self.task.spec()["model_coordinates"],
+            "bounds": {"lo": list(self.task.lo), "hi": list(self.task.hi)},
+        }
+
+    # ------------------------------------------------------------------ views
+    def learned_map(self) -> dict[str, Any]:
+        """The current learned function for display: a curve (1-D), a heat map (2-D) or
+        the items ranked by mean, each with the unified standard deviation."""
+        with self.lock:
+            self._refresh()
+            model = self.model()
+            points = self.task.to_raw(model.points).tolist() if len(model) else []
+            if self.task.kind == "items":
+                mean, var = model.predict(self.task.item_matrix())
+                order = np.argsort(-mean, kind="stable")[:15]
+                return {"kind": "items", "answers": self._model_answers,
+                        "names": [self.task.items[k].name for k in order],
+                        "items": order.tolist(), "mean": mean[order].tolist(),
+                        "std": np.sqrt(np.maximum(var[order], 0.0)).tolist()}
+            g = self.task.grid()
+            if g is None:
+                return {"kind": "none", "answers": self._model_answers}
+            Z, shape = g
+            mean, var = model.predict(Z)
+            raw = self.task.to_raw(Z)
+            out: dict[str, Any] = {
+                "kind": "curve" if len(shape) == 1 else "heatmap", "shape": list(shape),
+                "answers": self._model_answers, "lo": list(self.task.lo),
+                "hi": list(self.task.hi), "mean": _finite(mean),
+                "std": _finite(np.sqrt(np.maximum(var, 0.0))), "points": points}
+            if len(shape) == 1:
+                out["x"] = raw[:, 0].tolist()
+            return out
+
+
+def _finite(v: np.ndarray) -> list[float]:
+    return [float(x) if math.isfinite(float(x)) else 0.0 for x in v]
+
+
+class SessionManager:
+    """Creates and caches the sessions of one data folder, one lock per session."""
+
+    def __init__(self, store: Store, task: ElicitTask, config: SessionConfig,
+                 seed: int = 0) -> None:
+        self.store = store
+        self.task = task
+        self.config = config
+        self.seed = seed
+        self._sessions: dict[str, ElicitationSession] = {}
+        self._lock = threading.Lock()
+
+    def get(self, session_id: object) -> ElicitationSession:
+        """The session ``session_id`` (:class:`UnknownSessionError` if there is none)."""
+        sid = check_session_id(session_id)
+        with self._lock:
+            s = self._sessions.get(sid)
+            if s is None:
+                s = ElicitationSession(self.store, sid)  # raises if unknown
+                self._sessions[sid] = s
+        with s.lock:  # finish whatever a killed process left half done
+            s._refresh()
+            if s.phase == "calibration":
+                s._ensure_calibration_pair()
+            s._advance()
+        return s
+
+    def start(self, participant: object, resume: bool = True) -> ElicitationSession:
+        """The participant's unfinished session on this task (``resume``), or a new one."""
+        pid = check_participant_id(participant)
+        spec = self.task.spec()
+        with self._lock:
+            sid = self.store.open_session(pid, spec) if resume else None
+            if sid is None:
+                mode = self.config.calibration
+                if mode == "reuse" and self.store.latest_calibration(pid) is None:
+                    raise WrongPhaseError(f"participant {pid!r} has no earlier calibration "
+                                          "to reuse")
+                sid = self.store.create_session(pid, spec, self.config.to_dict(), self.seed,
+                                                "calibration-choice", None)
+                s = ElicitationSession(self.store, sid)
+                self._sessions[sid] = s
+                if mode != "ask":
+                    with s.lock:
+                        s._begin(mode)
+        return self.get(sid)
+
+
+__all__ = [
+    "CALIBRATION_MODES",
+    "LEVEL_NAMES",
+    "SCORE_RANGE",
+    "CalibrationFunction",
+    "ElicitationSession",
+    "SessionConfig",
+    "SessionManager",
+    "UnknownSessionError",
+    "calibration_function",
+    "check_level",
+    "derived_seed",
+]

@@ -1,0 +1,538 @@
+"""What a person is asked about: the built-in tasks, a box of features, or a CSV of items.
+
+* ``thermal`` — the paper's Simulation 1 domain, a room temperature in ``[10, 26]`` C;
+* ``tabletop`` — Simulation 2's table, points in ``[-5, 5]^2`` drawn on a table picture;
+* a box of feature bounds (``--bounds 0:1,10:50``);
+* a CSV of candidate items: one row per item, a header, numeric feature columns, and
+  optionally a ``name`` column and an ``image`` column (a path relative to the CSV's
+  folder; the image is shown beside the item).
+
+The built-in tasks use the simulation study's settings (RBF ``gamma`` 0.4 / 0.3, GMM width
+0.8 / 0.63, ``uupl_sim::settings``) in their own units. A user's box or items are mapped
+linearly to ``[0, 10]`` per feature before they reach the model (``z = 10 (x - lo) /
+(hi - lo)``), so one setting — the tabletop one, ``gamma`` 0.3 and GMM width 0.63 on a
+table 10 wide — fits every scale; the saved model works in these ``z`` units and the
+session's ``result.json`` records the map.
+
+>>> task = builtin("thermal")
+>>> task.dim, task.feature_names
+(1, ('temperature',))
+>>> box = from_bounds("0:1,100:200", names="speed,price")
+>>> box.to_model([[0.5, 200.0]]).tolist()
+[[5.0, 10.0]]
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+import uupl
+from uupl.elicit.errors import ElicitError, NotFoundError, TaskFileError
+
+#: Width of the box every user-defined feature is mapped to before it reaches the model.
+USER_SCALE = 10.0
+#: RBF ``gamma`` and GMM width used for user-defined tasks (the tabletop setting).
+USER_GAMMA = 0.3
+USER_GMM_WIDTH = 0.63
+#: At most this many candidate pairs are screened per query among items (a fixed,
+#: seeded subset of all pairs when there are more).
+MAX_PAIRS = 20_000
+#: Column names (case-insensitive) that name an item or its image rather than a feature.
+NAME_COLUMNS = ("name", "id", "label", "item")
+IMAGE_COLUMNS = ("image", "image_path", "picture", "photo")
+#: Image files an item may point to, with the content type they are served as.
+IMAGE_TYPES = {
+    ".png": "image/png",
+    ".jpg": "image/jpeg",
+    ".jpeg": "image/jpeg",
+    ".gif": "image/gif",
+    ".webp": "image/webp",
+}
+
+_BUILTIN: dict[str, dict[str, Any]] = {
+    "thermal": {
+        "feature_names": ("temperature",),
+        "units": ("°C",),
+        "lo": (10.0,),
+        "hi": (26.0,),
+        "gamma": 0.4,
+        "gmm_width": 0.8,
+    },
+    "tabletop": {
+        "feature_names": ("x", "y"),
+        "units": ("", ""),
+        "lo": (-5.0, -5.0),
+        "hi": (5.0, 5.0),
+        "gamma": 0.3,
+        "gmm_width": 0.63,
+    },
+}
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Item:
+    """One candidate item of a CSV task."""
+
+    name: str
+    features: tuple[float, ...]
+    #: Image path relative to the task's folder, or ``None``.
+    image: str | None = None
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """A query to show: both options in model coordinates and, for items, their rows."""
+
+    za: F64
+    zb: F64
+    item_a: int | None = None
+    item_b: int | None = None
+
+
+@dataclass
+class ElicitTask:
+    """A task of the elicitation app; build it with :func:`builtin`, :func:`from_bounds`,
+    :func:`load_items` or :func:`from_args`, store it with :meth:`spec`."""
+
+    kind: str
+    name: str
+    feature_names: tuple[str, ...]
+    units: tuple[str, ...]
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+    gamma: float
+    gmm_width: float
+    items: tuple[Item, ...] = ()
+    folder: str | None = None
+    source_sha256: str | None = None
+    #: A picture drawn under the points of a 2-D task (absolute path), e.g. a photo of
+    #: the table.
+    background: str | None = None
+    _pairs: tuple[NDArray[np.int64], NDArray[np.int64]] | None = field(
+        default=None, repr=False, compare=False
+    )
+
+    # ---------------------------------------------------------------- geometry
+    @property
+    def dim(self) -> int:
+        """Number of features."""
+        return len(self.feature_names)
+
+    @property
+    def scaled(self) -> bool:
+        """Whether the model sees ``z = 10 (x - lo) / (hi - lo)`` instead of ``x``."""
+        return self.kind in ("box", "items")
+
+    @property
+    def model_bounds(self) -> F64:
+        """The ``(d, 2)`` box of the model's inputs."""
+        if self.scaled:
+            return np.array([[0.0, USER_SCALE]] * self.dim)
+        return np.column_stack([self.lo, self.hi]).astype(np.float64)
+
+    def _span(self) -> F64:
+        span = np.asarray(self.hi, dtype=np.float64) - np.asarray(self.lo, dtype=np.float64)
+        return np.where(span > 0, span, 1.0)
+
+    def to_model(self, X: ArrayLike) -> F64:
+        """Raw features ``(n, d)`` to the model's coordinates."""
+        x = np.atleast_2d(np.asarray(X, dtype=np.float64))
+        if not self.scaled:
+            return x
+        z: F64 = USER_SCALE * (x - np.asarray(self.lo)) / self._span()
+        return z
+
+    def to_raw(self, Z: ArrayLike) -> F64:
+        """The model's coordinates ``(n, d)`` back to raw features."""
+        z = np.atleast_2d(np.asarray(Z, dtype=np.float64))
+        if not self.scaled:
+            return z
+        return np.asarray(self.lo) + z / USER_SCALE * self._span()
+
+    # ---------------------------------------------------------------- the model
+    def kernel(self) -> uupl.RBF:
+        """The task's RBF kernel (model coordinates)."""
+        return uupl.RBF(gamma=self.gamma)
+
+    def gmm(self) -> uupl.GmmScaling:
+        """The task's uncertainty-weighted GMM (default weights, the task's width)."""
+        return uupl.GmmScaling(width=self.gmm_width)
+
+    def designed_levels(self, branch: str = "rising") -> uupl.UncertaintyLevels:
+        """The uncalibrated levels: the level design for this task's kernel."""
+        return uupl.UncertaintyLevels.design(self.kernel(), branch=branch)
+
+    def new_model(self, levels: uupl.UncertaintyLevels, gmm: bool = True) -> uupl.PreferenceModel:
+        """An empty :class:`uupl.PreferenceModel` for this task."""
+        return uupl.PreferenceModel(self.kernel(), levels=levels,
+                                    gmm=self.gmm() if gmm else None)
+
+    def item_matrix(self) -> F64:
+        """Every item's features in model coordinates, ``(n_items, d)``."""
+        return self.to_model(np.array([it.features for it in self.items], dtype=np.float64))
+
+    def candidate_pairs(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """Index pairs ``(i, j)`` of distinct items screened for each query.
+
+        Every pair with different features when there are at most :data:`MAX_PAIRS`, else a
+        fixed subset drawn with seed 0 (the same for every query and every session).
+        """
+        if self._pairs is None:
+            Z = self.item_matrix()
+            i, j = np.triu_indices(len(Z), k=1)
+            keep = np.any(Z[i] != Z[j], axis=1)
+            i, j = i[keep], j[keep]
+            if len(i) > MAX_PAIRS:
+                pick = np.sort(np.random.default_rng(0).choice(len(i), MAX_PAIRS, replace=False))
+                i, j = i[pick], j[pick]
+            if len(i) == 0:
+                raise ElicitError("the items need at least two with different features")
+            self._pairs = (i.astype(np.int64), j.astype(np.int64))
+        return self._pairs
+
+    def propose(self, model: uupl.PreferenceModel, seed: int) -> Proposal:
+        """The next query: the model's most informative pair (in the box, or among items)."""
+        if self.kind == "items":
+            i, j = self.candidate_pairs()
+            Z = self.item_matrix()
+            k = model.best_candidate(Z[i], Z[j])
+            return Proposal(Z[i[k]], Z[j[k]], int(i[k]), int(j[k]))
+        za, zb = model.next_query(self.model_bounds, seed=seed)
+        return Proposal(za, zb)
+
+    def probes(self, seed: int) -> F64:
+        """Probe points of the adaptive stopping rule (model coordinates)."""
+        if self.kind == "items":
+            return self.item_matrix()
+        return uupl.AdaptiveStop.probe_box(self.model_bounds, n=512, seed=seed)
+
+    def grid(self, fine: bool = False) -> tuple[F64, tuple[int, ...]] | None:
+        """A grid over the box in model coordinates and its shape (``None`` above 2-D and
+        for items): 201 / 41 x 41 points, or 801 / 101 x 101 when ``fine``."""
+        if self.kind == "items" or self.dim > 2:
+            return None
+        b = self.model_bounds
+        n = (801 if fine else 201) if self.dim == 1 else (101 if fine else 41)
+        axes = [np.linspace(lo, hi, n) for lo, hi in b]
+        if self.dim == 1:
+            return axes[0][:, None], (n,)
+        gx, gy = np.meshgrid(axes[0], axes[1], indexing="ij")
+        return np.column_stack([gx.ravel(), gy.ravel()]), (n, n)
+
+    def best(self, model: uupl.PreferenceModel, seed: int = 0) -> dict[str, Any]:
+        """The best item or point under the learned mean, with its mean and unified std."""
+        if self.kind == "items":
+            Z = self.item_matrix()
+        else:
+            g = self.grid(fine=True)
+            Z = g[0] if g is not None else uupl.AdaptiveStop.probe_box(
+                self.model_bounds, n=4096, seed=seed)
+            if len(model) > 0:
+                Z = np.vstack([Z, model.points])
+        mean, var = model.predict(Z)
+        k = int(np.argmax(mean))
+        out: dict[str, Any] = {
+            "features": dict(zip(self.feature_names, self.to_raw(Z[k])[0].tolist(),
+                                 strict=True)),
+            "mean": float(mean[k]),
+            "std": float(math.sqrt(max(float(var[k]), 0.0))),
+            "label": self.describe(Z[k], k if self.kind == "items" else None),
+        }
+        if self.kind == "items":
+            out["item"] = k
+            out["name"] = self.items[k].name
+        return out
+
+    # ---------------------------------------------------------------- display
+    def describe(self, z: ArrayLike, item: int | None = None) -> str:
+        """A one-line text of an option (model coordinates in, raw values out)."""
+        x = self.to_raw(z)[0]
+        parts = []
+        for name, unit, v in zip(self.feature_names, self.units, x, strict=True):
+            parts.append(f"{name} {_fmt(float(v))}{(' ' + unit) if unit else ''}")
+        text = ", ".join(parts)
+        if item is not None:
+            text = f"{self.items[item].name}: {text}"
+        return text
+
+    def option(self, z: ArrayLike, item: int | None) -> dict[str, Any]:
+        """What the page shows of one option."""
+        x = self.to_raw(z)[0]
+        out: dict[str, Any] = {"x": x.tolist(), "label": self.describe(z, item)}
+        if item is not None:
+            it = self.items[item]
+            out.update(item=item, name=it.name, image=it.image is not None)
+        return out
+
+    def public(self) -> dict[str, Any]:
+        """The task as the page needs it (no file system paths)."""
+        return {
+            "kind": self.kind,
+            "name": self.name,
+            "dim": self.dim,
+            "feature_names": list(self.feature_names),
+            "units": list(self.units),
+            "lo": list(self.lo),
+            "hi": list(self.hi),
+            "n_items": len(self.items),
+            "images": any(it.image for it in self.items),
+            "background": self.background is not None,
+        }
+
+    def image_path(self, item: int) -> tuple[Path, str]:
+        """The image file of item ``item`` and its content type; only files inside the
+        task's folder (after resolving links) are returned."""
+        if not (0 <= item < len(self.items)) or self.items[item].image is None:
+            raise NotFoundError(f"item {item} has no image")
+        assert self.folder is not None
+        folder = Path(self.folder).resolve()
+        path = (folder / str(self.items[item].image)).resolve()
+        if not path.is_relative_to(folder) or not path.is_file():
+            raise NotFoundError(f"item {item}'s image is not a file inside the task folder")
+        ctype = IMAGE_TYPES.get(path.suffix.lower())
+        if ctype is None:
+            raise NotFoundError(f"item {item}'s image is not a png, jpeg, gif or webp file")
+        return path, ctype
+
+    def background_path(self) -> tuple[Path, str]:
+        """The task's background picture and its content type."""
+        if self.background is None:
+            raise NotFoundError(f"task {self.name!r} has no background picture")
+        path = Path(self.background)
+        ctype = IMAGE_TYPES.get(path.suffix.lower())
+        if ctype is None or not path.is_file():
+            raise NotFoundError(f"the background picture {path.name!r} is missing")
+        return path, ctype
+
+    def with_background(self, path: str | Path) -> ElicitTask:
+        """This 2-D task with a picture (png, jpeg, gif, webp) under its points."""
+        p = Path(path).resolve()
+        if self.dim != 2 or self.kind == "items":
+            raise ElicitError("a background picture needs a 2-D task (tabletop or a 2-D box)")
+        if not p.is_file() or p.suffix.lower() not in IMAGE_TYPES:
+            raise ElicitError(f"background {str(path)!r} is not a png, jpeg, gif or webp file")
+        self.background = str(p)
+        return self
+
+    # ---------------------------------------------------------------- storage
+    def spec(self) -> dict[str, Any]:
+        """A JSON-ready description, stored with each session (:func:`from_spec`)."""
+        return {
+            "kind": self.kind,
+            "name": self.name,
+            "feature_names": list(self.feature_names),
+            "units": list(self.units),
+            "lo": list(self.lo),
+            "hi": list(self.hi),
+            "gamma": self.gamma,
+            "gmm_width": self.gmm_width,
+            "items": [{"name": it.name, "features": list(it.features), "image": it.image}
+                      for it in self.items],
+            "folder": self.folder,
+            "source_sha256": self.source_sha256,
+            "background": self.background,
+            "model_coordinates": (
+                f"z = {USER_SCALE:g} (x - lo) / (hi - lo) per feature" if self.scaled
+                else "the features themselves"),
+        }
+
+
+def from_spec(spec: dict[str, Any]) -> ElicitTask:
+    """The task a session stored with :meth:`ElicitTask.spec`."""
+    return ElicitTask(
+        kind=str(spec["kind"]),
+        name=str(spec["name"]),
+        feature_names=tuple(spec["feature_names"]),
+        units=tuple(spec["units"]),
+        lo=tuple(float(v) for v in spec["lo"]),
+        hi=tuple(float(v) for v in spec["hi"]),
+        gamma=float(spec["gamma"]),
+        gmm_width=float(spec["gmm_width"]),
+        items=tuple(Item(str(it["name"]), tuple(float(v) for v in it["features"]),
+                         it.get("image")) for it in spec.get("items", [])),
+        folder=spec.get("folder"),
+        source_sha256=spec.get("source_sha256"),
+        background=spec.get("background"),
+    )
+
+
+def builtin(name: str) -> ElicitTask:
+    """The built-in task ``"thermal"`` (1-D) or ``"tabletop"`` (2-D)."""
+    if name not in _BUILTIN:
+        raise ElicitError(f"unknown task {name!r}; built-in tasks are {sorted(_BUILTIN)}")
+    b = _BUILTIN[name]
+    return ElicitTask(kind=name, name=name, feature_names=b["feature_names"], units=b["units"],
+                      lo=b["lo"], hi=b["hi"], gamma=b["gamma"], gmm_width=b["gmm_width"])
+
+
+def from_bounds(text: str, names: str | None = None, gamma: float | None = None) -> ElicitTask:
+    """A box task from ``"lo:hi,lo:hi,..."`` and optional comma-separated feature names."""
+    lo: list[float] = []
+    hi: list[float] = []
+    for k, part in enumerate(text.split(","), start=1):
+        bits = part.split(":")
+        try:
+            if len(bits) != 2:
+                raise ValueError
+            a, b = float(bits[0]), float(bits[1])
+        except ValueError:
+            raise ElicitError(f"--bounds: feature {k} is {part!r}, expected lo:hi") from None
+        if not (math.isfinite(a) and math.isfinite(b) and a < b):
+            raise ElicitError(f"--bounds: feature {k} needs finite lo < hi, got {part!r}")
+        lo.append(a)
+        hi.append(b)
+    feature_names = _names(names, len(lo))
+    return ElicitTask(kind="box", name="box", feature_names=feature_names,
+                      units=("",) * len(lo), lo=tuple(lo), hi=tuple(hi),
+                      gamma=USER_GAMMA if gamma is None else gamma, gmm_width=USER_GMM_WIDTH)
+
+
+def _names(names: str | None, d: int) -> tuple[str, ...]:
+    if names is None:
+        return tuple(f"x{k + 1}" for k in range(d))
+    out = tuple(n.strip() for n in names.split(","))
+    if len(out) != d or any(not n for n in out):
+        raise ElicitError(f"--names: expected {d} non-empty comma-separated names, got {names!r}")
+    return out
+
+
+def load_items(path: str | Path, features: Sequence[str] | None = None,
+               gamma: float | None = None) -> ElicitTask:
+    """A task of candidate items from a CSV file.
+
+    The first line is the header. Feature columns are ``features`` if given, else every
+    column except a name column (``name``, ``id``, ``label``, ``item``) and an image column
+    (``image``, ``image_path``, ``picture``, ``photo``); every feature value must be a
+    finite number. An image is a path relative to the CSV's folder that stays inside it.
+    Any problem raises :class:`TaskFileError` naming the file, line and column.
+    """
+    p = Path(path)
+    shown = str(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as e:
+        raise TaskFileError(shown, 0, None, f"cannot read the file ({e.strerror})") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = raw[: e.start].count(b"\n") + 1
+        raise TaskFileError(shown, line, None, "not UTF-8 text") from None
+    reader = csv.reader(text.splitlines(keepends=True))
+    try:
+        header = next(reader)
+    except StopIteration:
+        raise TaskFileError(shown, 1, None, "the file is empty; expected a header row") from None
+    except csv.Error as e:
+        raise TaskFileError(shown, reader.line_num, None, str(e)) from None
+    header = [h.strip() for h in header]
+    seen: dict[str, int] = {}
+    for k, h in enumerate(header, start=1):
+        if not h:
+            raise TaskFileError(shown, 1, k, "empty column name in the header")
+        if h.lower() in seen:
+            raise TaskFileError(shown, 1, f"{k} ({h})",
+                                f"duplicate column name (also column {seen[h.lower()]})")
+        seen[h.lower()] = k
+    lower = [h.lower() for h in header]
+    name_col = next((k for k, h in enumerate(lower) if h in NAME_COLUMNS), None)
+    image_col = next((k for k, h in enumerate(lower) if h in IMAGE_COLUMNS), None)
+    if features is not None:
+        feat_cols = []
+        for f in features:
+            if f.lower() not in seen:
+                raise TaskFileError(shown, 1, None,
+                                    f"no column named {f!r} (columns: {', '.join(header)})")
+            feat_cols.append(seen[f.lower()] - 1)
+    else:
+        feat_cols = [k for k in range(len(header)) if k not in (name_col, image_col)]
+    if not feat_cols:
+        raise TaskFileError(shown, 1, None, "no feature column (every column is a name or image)")
+    folder = p.resolve().parent
+    items: list[Item] = []
+    try:
+        for row in reader:
+            line = reader.line_num
+            if not row or all(not c.strip() for c in row):
+                continue
+            if len(row) != len(header):
+                raise TaskFileError(shown, line, None,
+                                    f"expected {len(header)} fields, found {len(row)}")
+            vals = []
+            for k in feat_cols:
+                cell = row[k].strip()
+                try:
+                    v = float(cell)
+                except ValueError:
+                    v = math.nan
+                if not math.isfinite(v):
+                    raise TaskFileError(shown, line, f"{k + 1} ({header[k]})",
+                                        f"{cell!r} is not a finite number")
+                vals.append(v)
+            image = None
+            if image_col is not None and row[image_col].strip():
+                image = _check_image(shown, line, f"{image_col + 1} ({header[image_col]})",
+                                     folder, row[image_col].strip())
+            name = row[name_col].strip() if name_col is not None else f"item {len(items) + 1}"
+            items.append(Item(name or f"item {len(items) + 1}", tuple(vals), image))
+    except csv.Error as e:
+        raise TaskFileError(shown, reader.line_num, None, str(e)) from None
+    if len(items) < 2:
+        raise TaskFileError(shown, reader.line_num, None,
+                            f"needs at least 2 items, found {len(items)}")
+    X = np.array([it.features for it in items])
+    task = ElicitTask(
+        kind="items", name=p.stem, feature_names=tuple(header[k] for k in feat_cols),
+        units=("",) * len(feat_cols), lo=tuple(X.min(axis=0).tolist()),
+        hi=tuple(X.max(axis=0).tolist()), gamma=USER_GAMMA if gamma is None else gamma,
+        gmm_width=USER_GMM_WIDTH, items=tuple(items), folder=str(folder),
+        source_sha256=hashlib.sha256(raw).hexdigest(),
+    )
+    task.candidate_pairs()  # fails here, naming the problem, if no pair differs
+    return task
+
+
+def _check_image(shown: str, line: int, column: str, folder: Path, rel: str) -> str:
+    candidate = Path(rel)
+    if candidate.is_absolute() or ".." in candidate.parts:
+        raise TaskFileError(shown, line, column,
+                            f"image {rel!r} must be a relative path inside the CSV's folder")
+    resolved = (folder / candidate).resolve()
+    if not resolved.is_relative_to(folder):
+        raise TaskFileError(shown, line, column, f"image {rel!r} leads outside the CSV's folder")
+    if not resolved.is_file():
+        raise TaskFileError(shown, line, column, f"image {rel!r} is not a file")
+    if resolved.suffix.lower() not in IMAGE_TYPES:
+        raise TaskFileError(shown, line, column,
+                            f"image {rel!r} is not a png, jpeg, gif or webp file")
+    return candidate.as_posix()
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.4g}" if abs(v) >= 1e4 or (v != 0 and abs(v) < 1e-2) else f"{v:.2f}"
+
+
+__all__ = [
+    "IMAGE_TYPES",
+    "MAX_PAIRS",
+    "USER_GAMMA",
+    "USER_GMM_WIDTH",
+    "USER_SCALE",
+    "ElicitTask",
+    "Item",
+    "Proposal",
+    "builtin",
+    "from_bounds",
+    "from_spec",
+    "load_items",
+]

@@ -1,0 +1,208 @@
+"""``uupl elicit``: the same session in a terminal (e.g. on a lab machine over ssh).
+
+It reads lines and prints plain text (no curses), so it works through ssh, ``script``,
+tmux or a test's pseudo-terminal. ``q`` (or end of input) leaves; every answer is
+already stored, and the same command resumes where the session stopped.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+from typing import Any, TextIO
+
+import numpy as np
+
+from uupl.elicit.errors import ElicitError
+from uupl.elicit.session import LEVEL_NAMES, ElicitationSession, SessionManager
+
+_RAMP = " .:-=+*#%@"
+_LEVELS_LINE = "  ".join(f"{k} {v}" for k, v in LEVEL_NAMES.items())
+
+
+class _QuitError(Exception):
+    """The person typed ``q`` or closed the input."""
+
+
+class Terminal:
+    """Drives one :class:`ElicitationSession` from a text stream."""
+
+    def __init__(self, session: ElicitationSession, inp: TextIO, out: TextIO) -> None:
+        self.s = session
+        self.inp = inp
+        self.out = out
+
+    def say(self, text: str = "") -> None:
+        """Prints a line."""
+        self.out.write(text + "\n")
+        self.out.flush()
+
+    def ask(self, prompt: str) -> str:
+        """Prompts and reads one line (lower-cased, stripped); ``q`` or EOF quits."""
+        self.out.write(prompt)
+        self.out.flush()
+        line = self.inp.readline()
+        if not line:
+            raise _QuitError
+        text = line.strip().lower()
+        if text in ("q", "quit", "exit"):
+            raise _QuitError
+        return text
+
+    def run(self) -> int:
+        """Runs the session to its end (or until the person quits); returns 0."""
+        st = self.s.state()
+        self.say(f"session {st['session']} (participant {st['participant']}, task "
+                 f"{st['task']['name']}). Every answer is saved at once; type q to leave, "
+                 "and run the same command to continue.")
+        try:
+            while True:
+                st = self.s.state()
+                try:
+                    if st["phase"] == "calibration-choice":
+                        self._choice(st)
+                    elif st["phase"] == "calibration":
+                        self._calibration(st)
+                    elif st["phase"] == "learning":
+                        self._query(st)
+                    else:
+                        self._done(st)
+                        return 0
+                except ElicitError as e:
+                    self.say(f"! {e}")
+        except _QuitError:
+            st = self.s.state()
+            self.say(f"\nleft session {st['session']} after {st['answers']} answers; run the "
+                     "same command to continue.")
+            return 0
+
+    # ------------------------------------------------------------------ phases
+    def _choice(self, st: dict[str, Any]) -> None:
+        self.say("\nCalibration: you will see two options with a score each. Treat the scores "
+                 "as how much you like each option, and say how sure you would be.")
+        src = st["calibration"]["reuse_available"]
+        opts = f"[c] calibrate now ({st['calibration']['total']} pairs)"
+        if src:
+            opts += f"  [r] reuse your calibration from session {src}"
+        opts += "  [s] skip calibration"
+        a = self.ask(opts + "\n> ")
+        modes = {"c": "run", "s": "skip"} | ({"r": "reuse"} if src else {})
+        if a not in modes:
+            self.say(f"! type one of {', '.join(modes)}")
+            return
+        self.s.choose_calibration(modes[a])
+
+    def _calibration(self, st: dict[str, Any]) -> None:
+        p = st["pending"]
+        cal = st["calibration"]
+        self.say(f"\nCalibration pair {cal['answered'] + 1} of {cal['total']}")
+        for lab, v in (("A", p["score_a"]), ("B", p["score_b"])):
+            self.say(f"  Option {lab}: score {v:5.1f}  {'#' * round(v / 4)}")
+        self.say("Treat the scores as how much you like each option (you prefer the higher "
+                 "one). How sure would you be?")
+        extra = "  f finish calibration" if cal["answered"] else ""
+        a = self.ask(f"{_LEVELS_LINE}  ({extra.strip() + ', ' if extra else ''}q quit)\n> ")
+        if a == "f" and cal["answered"]:
+            self.s.finish_calibration()
+        elif a in ("1", "2", "3", "4"):
+            self.s.answer_calibration(p["index"], int(a))
+        else:
+            self.say("! type a level 1-4")
+
+    def _query(self, st: dict[str, Any]) -> None:
+        p = st["pending"]
+        stop = st["stop"]
+        of = (f"of {stop['queries']}" if stop["rule"] == "fixed"
+              else f"adaptive: {stop['initial']} or more, at most {stop['max_queries']}")
+        self.say(f"\nQuery {p['index'] + 1} · {st['answers']} answers so far ({of})")
+        for lab in ("a", "b"):
+            o = p[lab]
+            line = f"  {lab.upper()}: {o['label']}"
+            if o.get("image"):
+                img = self.s.task.items[o["item"]].image
+                line += f"   [image: {img}]"
+            self.say(line)
+        if st["task"]["dim"] == 2 and st["task"]["kind"] != "items":
+            self.say(self._table(p["a"]["x"], p["b"]["x"]))
+        a = self.ask("Which do you prefer, and how sure are you? Type a or b and a level 1-4, "
+                     "e.g. a2 (" + _LEVELS_LINE + "; m map, q quit)\n> ")
+        if a == "m":
+            self.say(self._map())
+            return
+        m = re.fullmatch(r"([ab])\s*([1-4])?", a)
+        if m is None:
+            self.say("! type a or b, then a level 1-4 (e.g. b3)")
+            return
+        level = m.group(2)
+        if level is None:
+            level = self.ask(f"How sure? {_LEVELS_LINE}\n> ")
+            if level not in ("1", "2", "3", "4"):
+                self.say("! the level is a number 1-4; the query is asked again")
+                return
+        self.s.answer(p["index"], m.group(1), int(level))
+
+    def _done(self, st: dict[str, Any]) -> None:
+        best = st["result"]["best"]
+        folder = self.s.store.session_dir(self.s.id)
+        self.say(f"\nDone: {st['answers']} answers. Best "
+                 f"{'item' if st['task']['kind'] == 'items' else 'point'}: {best['label']} "
+                 f"(learned reward {best['mean']:.3g} +- {best['std']:.3g}).")
+        self.say(f"Written to {folder}: {', '.join(st['files'])}")
+
+    # ------------------------------------------------------------------ pictures
+    def _table(self, a: list[float], b: list[float], w: int = 41, h: int = 15) -> str:
+        lo, hi = self.s.task.lo, self.s.task.hi
+        grid = [["." for _ in range(w)] for _ in range(h)]
+        for lab, pt in (("A", a), ("B", b)):
+            i = round((pt[0] - lo[0]) / (hi[0] - lo[0]) * (w - 1))
+            j = round((pt[1] - lo[1]) / (hi[1] - lo[1]) * (h - 1))
+            grid[h - 1 - j][i] = lab
+        return "\n".join("    |" + "".join(r) + "|" for r in grid)
+
+    def _map(self) -> str:
+        m: dict[str, Any] = self.s.learned_map()
+        if m["kind"] == "items":
+            return "\n".join(f"  {str(n)[:30]:30s} {mu:8.3f} +- {sd:.3f}"
+                             for n, mu, sd in zip(m["names"], m["mean"], m["std"], strict=True))
+        if m["kind"] == "curve":
+            mean = np.array(m["mean"])[:: max(1, len(m["mean"]) // 60)]
+            std = np.array(m["std"])[:: max(1, len(m["std"]) // 60)]
+            return (f"  learned mean  |{_ramp(mean)}|\n  unified std   |{_ramp(std)}|\n"
+                    f"                 {m['lo'][0]:<10g}{'':>{max(0, len(mean) - 20)}}"
+                    f"{m['hi'][0]:>10g}")
+        if m["kind"] == "heatmap":
+            n = m["shape"][0]
+            mean = np.array(m["mean"]).reshape(n, n)[::2, ::2]
+            std = np.array(m["std"]).reshape(n, n)[::2, ::2]
+            rows = [f"  {_ramp(mean[:, j])}   {_ramp(std[:, j])}"
+                    for j in range(mean.shape[1] - 1, -1, -1)]
+            pad = " " * (int(mean.shape[0]) - 9)
+            return f"  learned mean{pad}unified std\n" + "\n".join(rows)
+        return "  (no picture for more than two features)"
+
+
+def _ramp(v: np.ndarray) -> str:
+    lo, hi = float(np.min(v)), float(np.max(v))
+    t = (v - lo) / (hi - lo) if hi > lo else np.zeros_like(v)
+    return "".join(_RAMP[min(len(_RAMP) - 1, int(x * len(_RAMP)))] for x in t)
+
+
+def run_terminal(manager: SessionManager, participant: str | None = None,
+                 session_id: str | None = None, new: bool = False,
+                 inp: TextIO | None = None, out: TextIO | None = None) -> int:
+    """Runs a terminal session: resumes ``session_id``, or the participant's unfinished
+    session on the manager's task, or starts one (``new`` always starts one)."""
+    inp = sys.stdin if inp is None else inp
+    out = sys.stdout if out is None else out
+    if session_id is not None:
+        s = manager.get(session_id)
+    else:
+        if participant is None:
+            out.write("participant id: ")
+            out.flush()
+            participant = inp.readline().strip()
+        s = manager.start(participant, resume=not new)
+    return Terminal(s, inp, out).run()
+
+
+__all__ = ["Terminal", "run_terminal"]

@@ -39,9 +39,9 @@ def answers_csv(store: Store, session_id: str, task: ElicitTask) -> str:
     for q in store.queries(session_id):
         if q["choice"] is None:
             continue
-        xa = task.to_raw(json.loads(q["za_json"]))[0].tolist()
-        xb = task.to_raw(json.loads(q["zb_json"]))[0].tolist()
         ia, ib = q["item_a"], q["item_b"]
+        xa = task.raw_option(json.loads(q["za_json"]), ia)
+        xb = task.raw_option(json.loads(q["zb_json"]), ib)
         w.writerow([session_id, q["idx"], q["shown_at"], q["answered_at"], q["choice"],
                     q["level"], _LEVELS[int(q["level"])], *[repr(v) for v in xa],
                     *[repr(v) for v in xb], "" if ia is None else ia, "" if ib is None else ib,

@@ -243,7 +243,8 @@ class ElicitTask:
         mean, var = model.predict(Z)
         k = int(np.argmax(mean))
         out: dict[str, Any] = {
-            "features": dict(zip(self.feature_names, self.to_raw(Z[k])[0].tolist(),
+            "features": dict(zip(self.feature_names,
+                                 self.raw_option(Z[k], k if self.kind == "items" else None),
                                  strict=True)),
             "mean": float(mean[k]),
             "std": float(math.sqrt(max(float(var[k]), 0.0))),
@@ -257,7 +258,7 @@ class ElicitTask:
     # ---------------------------------------------------------------- display
     def describe(self, z: ArrayLike, item: int | None = None) -> str:
         """A one-line text of an option (model coordinates in, raw values out)."""
-        x = self.to_raw(z)[0]
+        x = self.raw_option(z, item)
         parts = []
         for name, unit, v in zip(self.feature_names, self.units, x, strict=True):
             parts.append(f"{name} {_fmt(float(v))}{(' ' + unit) if unit else ''}")
@@ -266,10 +267,15 @@ class ElicitTask:
             text = f"{self.items[item].name}: {text}"
         return text
 
+    def raw_option(self, z: ArrayLike, item: int | None) -> list[float]:
+        """An option's raw features: the item's own values, or the point mapped back."""
+        if item is not None:
+            return list(self.items[item].features)
+        return [float(v) for v in self.to_raw(z)[0]]
+
     def option(self, z: ArrayLike, item: int | None) -> dict[str, Any]:
         """What the page shows of one option."""
-        x = self.to_raw(z)[0]
-        out: dict[str, Any] = {"x": x.tolist(), "label": self.describe(z, item)}
+        out: dict[str, Any] = {"x": self.raw_option(z, item), "label": self.describe(z, item)}
         if item is not None:
             it = self.items[item]
             out.update(item=item, name=it.name, image=it.image is not None)

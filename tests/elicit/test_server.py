@@ -1,0 +1,291 @@
+"""The web API: the happy path, every bad input (4xx JSON, nothing changed), path
+traversal, and two participants at once."""
+
+from __future__ import annotations
+
+import json
+import threading
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from uupl.elicit import SessionConfig, tasks
+
+
+def to_learning(client: Any, participant: str = "p1", mode: str = "skip") -> dict[str, Any]:
+    status, st = client.post("/api/sessions", {"participant": participant})
+    assert status == 200 and st["phase"] == "calibration-choice", st
+    status, st = client.post(f"/api/sessions/{st['session']}/calibration", {"mode": mode})
+    assert status == 200, st
+    return st  # type: ignore[no-any-return]
+
+
+def test_page_and_config_are_served(serve: Any) -> None:
+    client = serve()
+    status, body, ctype = client.raw("GET", "/")
+    assert status == 200 and ctype.startswith("text/html")
+    assert b"<script>" in body and b"://" not in body  # self-contained: no CDN, no outside URL
+    assert (resources.files("uupl.elicit") / "static" / "index.html").is_file()
+    status, cfg = client.get("/api/config")
+    assert status == 200
+    assert cfg["task"]["name"] == "tabletop" and cfg["task"]["dim"] == 2
+    assert cfg["levels"]["1"] == "very confident" and cfg["levels"]["4"] == "very uncertain"
+
+
+def test_session_flow_over_http(serve: Any, person: Any, data_dir: Path) -> None:
+    client = serve()
+    st = to_learning(client, mode="run")
+    sid = st["session"]
+    assert st["phase"] == "calibration" and st["pending"]["kind"] == "calibration"
+    while st["phase"] == "calibration":
+        p = st["pending"]
+        status, st = client.post(f"/api/sessions/{sid}/calibration/answers", {
+            "index": p["index"], "level": person.calibration_level(p["score_a"], p["score_b"])})
+        assert status == 200, st
+    assert st["calibration"]["answered"] == 3 and len(st["calibration"]["levels"]) == 4
+    task = tasks.builtin("tabletop")
+    while st["phase"] == "learning":
+        q = st["pending"]
+        choice, level = person.choose(task, q["a"]["x"], q["b"]["x"])
+        status, st = client.post(f"/api/sessions/{sid}/answers",
+                                 {"query": q["index"], "choice": choice, "level": level})
+        assert status == 200, st
+        status, m = client.get(f"/api/sessions/{sid}/map")
+        assert status == 200 and m["kind"] == "heatmap" and m["answers"] == st["answers"]
+    assert st["phase"] == "done" and st["answers"] == 6
+    best = st["result"]["best"]["features"]
+    assert set(best) == {"x", "y"}
+    for name in st["files"]:
+        status, body, ctype = client.raw("GET", f"/api/sessions/{sid}/files/{name}")
+        assert status == 200 and body, name
+    status, body, _ = client.raw("GET", f"/api/sessions/{sid}/files/learned.png")
+    assert body[:8] == b"\x89PNG\r\n\x1a\n"
+    model = json.loads(client.raw("GET", f"/api/sessions/{sid}/files/model.json")[1])
+    assert model["format"] == "uupl-model" and len(model["comparisons"]) == 6
+
+
+def expect_error(client: Any, method: str, path: str, body: Any, status: int,
+                 code: str, rows: Any) -> str:
+    """Sends a bad request; checks the status, the JSON error and that nothing changed."""
+    before = rows()
+    got, data = client.call(method, path, body)
+    assert got == status, (path, body, data)
+    assert data["error"]["code"] == code, data
+    assert data["error"]["message"]
+    assert rows() == before, "a rejected request changed the database"
+    return str(data["error"]["message"])
+
+
+def test_bad_answers_get_4xx_and_change_nothing(serve: Any, rows: Any) -> None:
+    client = serve()
+    st = to_learning(client)
+    sid, q = st["session"], st["pending"]["index"]
+    ans = f"/api/sessions/{sid}/answers"
+    msg = expect_error(client, "POST", "/api/sessions/nobody-1/answers",
+                       {"query": 0, "choice": "a", "level": 1}, 404, "unknown_session", rows)
+    assert "nobody-1" in msg
+    for level in (0, 5, -1, 2.5, "2", True, None):
+        msg = expect_error(client, "POST", ans, {"query": q, "choice": "a", "level": level},
+                           400, "invalid_answer", rows)
+        assert "level" in msg
+    for choice in ("c", "", 1, None, ["a"]):
+        expect_error(client, "POST", ans, {"query": q, "choice": choice, "level": 2}, 400,
+                     "invalid_answer", rows)
+    for query in (-1, "0", None, 1.0):
+        expect_error(client, "POST", ans, {"query": query, "choice": "a", "level": 2}, 400,
+                     "bad_request", rows)
+    msg = expect_error(client, "POST", ans, {"query": q + 1, "choice": "a", "level": 2}, 409,
+                       "query_not_asked", rows)
+    assert f"query {q + 1}" in msg
+    expect_error(client, "POST", ans, {"query": 999, "choice": "b", "level": 2}, 409,
+                 "query_not_asked", rows)
+    status, st2 = client.post(ans, {"query": q, "choice": "a", "level": 2})
+    assert status == 200 and st2["answers"] == 1
+    msg = expect_error(client, "POST", ans, {"query": q, "choice": "b", "level": 1}, 409,
+                       "already_answered", rows)
+    assert "already" in msg
+    # the first answer stands
+    status, st3 = client.get(f"/api/sessions/{sid}")
+    assert st3["answers"] == 1 and st3["pending"]["index"] == q + 1
+
+
+def test_malformed_requests(serve: Any, rows: Any) -> None:
+    client = serve()
+    st = to_learning(client)
+    sid = st["session"]
+    before = rows()
+    for data in (b"{not json", b"[1, 2]", b"\xff\xfe", b'"a"'):
+        status, raw, ctype = client.raw("POST", f"/api/sessions/{sid}/answers", data)
+        assert status == 400 and ctype == "application/json", raw
+        assert json.loads(raw)["error"]["code"] == "bad_request"
+    status, raw, _ = client.raw("POST", f"/api/sessions/{sid}/answers", b"x" * 70_000)
+    assert status == 400 and b"larger" in raw
+    assert rows() == before
+    expect_error(client, "POST", "/api/sessions", {"participant": "../etc"}, 400,
+                 "bad_request", rows)
+    expect_error(client, "POST", "/api/sessions", {"participant": ""}, 400, "bad_request", rows)
+    expect_error(client, "POST", "/api/sessions", {}, 400, "bad_request", rows)
+    expect_error(client, "POST", "/api/sessions", {"participant": "p", "resume": "no"}, 400,
+                 "bad_request", rows)
+    expect_error(client, "GET", "/api/nothing", None, 404, "not_found", rows)
+    expect_error(client, "POST", f"/api/sessions/{sid}/nothing", {}, 404, "not_found", rows)
+
+
+def test_wrong_phase_and_calibration_errors(serve: Any, rows: Any) -> None:
+    client = serve()
+    status, st = client.post("/api/sessions", {"participant": "p2"})
+    sid = st["session"]
+    base = f"/api/sessions/{sid}"
+    expect_error(client, "POST", base + "/answers", {"query": 0, "choice": "a", "level": 1},
+                 409, "wrong_phase", rows)
+    expect_error(client, "POST", base + "/calibration/answers", {"index": 0, "level": 1}, 409,
+                 "wrong_phase", rows)
+    expect_error(client, "POST", base + "/calibration", {"mode": "reuse"}, 409, "wrong_phase",
+                 rows)  # p2 has never calibrated
+    expect_error(client, "POST", base + "/calibration", {"mode": "maybe"}, 400, "bad_request",
+                 rows)
+    status, st = client.post(base + "/calibration", {"mode": "run"})
+    assert status == 200 and st["phase"] == "calibration"
+    expect_error(client, "POST", base + "/calibration", {"mode": "skip"}, 409, "wrong_phase",
+                 rows)
+    expect_error(client, "POST", base + "/calibration/finish", {}, 409, "wrong_phase", rows)
+    k = st["pending"]["index"]
+    for level in (0, 5, "1"):
+        expect_error(client, "POST", base + "/calibration/answers", {"index": k, "level": level},
+                     400, "invalid_answer", rows)
+    expect_error(client, "POST", base + "/calibration/answers", {"index": k + 1, "level": 1},
+                 409, "query_not_asked", rows)
+    status, st = client.post(base + "/calibration/answers", {"index": k, "level": 2})
+    assert status == 200
+    expect_error(client, "POST", base + "/calibration/answers", {"index": k, "level": 2}, 409,
+                 "already_answered", rows)
+    status, st = client.post(base + "/calibration/finish", {})
+    assert status == 200 and st["phase"] == "learning"
+    assert st["calibration"]["answered"] == 1 and st["calibration"]["source"] == sid
+
+
+def test_session_ids_cannot_leave_the_data_folder(serve: Any, rows: Any) -> None:
+    client = serve()
+    st = to_learning(client)
+    sid = st["session"]
+    for bad in ("..", "..%2F..%2Fetc%2Fpasswd", "%2e%2e", "p1-1%2F..%2F..", "p1-1%00",
+                ".%2Fp1-1", "p1-1.json", "%2Fetc%2Fpasswd"):
+        got, data = client.get(f"/api/sessions/{bad}")
+        assert got == 404 and data["error"]["code"] == "unknown_session", (bad, data)
+    for bad in ("..%2F..%2Fuupl.sqlite3", "..", "%2e%2e%2fuupl.sqlite3", "model.json%00"):
+        got, data = client.get(f"/api/sessions/{sid}/files/{bad}")
+        assert got == 404, (bad, data)
+    got, data = client.get(f"/api/sessions/{sid}/files/model.json")
+    assert got == 404 and "not finished" in data["error"]["message"]
+    status, raw, _ = client.raw("GET", "/../../etc/passwd")
+    assert status == 404
+    status, raw, _ = client.raw("GET", "/static/..%2F..%2Fstore.py")
+    assert status == 404
+
+
+def write_items(folder: Path, images: bool = True) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    png = b"\x89PNG\r\n\x1a\n" + b"\x00" * 16
+    rows = ["name,price,size,image"]
+    for k in range(6):
+        img = f"img/{k}.png" if images else ""
+        if images:
+            (folder / "img").mkdir(exist_ok=True)
+            (folder / "img" / f"{k}.png").write_bytes(png + bytes([k]))
+        rows.append(f"chair {k},{10 + 7 * k},{(k * 3) % 5},{img}")
+    path = folder / "items.csv"
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+def test_item_images_only_from_the_task_folder(serve: Any, tmp_path: Path, rows: Any) -> None:
+    csv_path = write_items(tmp_path / "task")
+    (tmp_path / "secret.png").write_bytes(b"\x89PNG\r\n\x1a\nSECRET")
+    task = tasks.load_items(csv_path)
+    client = serve(task, SessionConfig(queries=3, calibration="skip"))
+    status, st = client.post("/api/sessions", {"participant": "p9"})
+    assert st["phase"] == "learning"
+    sid, q = st["session"], st["pending"]
+    assert q["a"]["image"] and q["a"]["name"].startswith("chair")
+    status, body, ctype = client.raw("GET", f"/api/sessions/{sid}/items/{q['a']['item']}/image")
+    assert status == 200 and ctype == "image/png"
+    assert body == (csv_path.parent / "img" / f"{q['a']['item']}.png").read_bytes()
+    for bad in ("99", "-1", "..", "..%2F..%2Fsecret.png", "0%2F..%2F..%2Fsecret.png", "x"):
+        status, raw, _ = client.raw("GET", f"/api/sessions/{sid}/items/{bad}/image")
+        assert status == 404 and b"SECRET" not in raw, bad
+    # a file swapped for a link to outside the folder after loading is refused too
+    link = csv_path.parent / "img" / "0.png"
+    link.unlink()
+    link.symlink_to(tmp_path / "secret.png")
+    status, raw, _ = client.raw("GET", f"/api/sessions/{sid}/items/0/image")
+    assert status == 404 and b"SECRET" not in raw
+
+
+def test_two_participants_at_once_never_mix(serve: Any, person: Any, data_dir: Path) -> None:
+    client = serve(config=SessionConfig(queries=8, calibration="skip"))
+    task = tasks.builtin("tabletop")
+    sent: dict[str, list[tuple[int, str, int]]] = {"alice": [], "bob": []}
+    errors: list[str] = []
+    barrier = threading.Barrier(2)
+
+    def participant(name: str) -> None:
+        try:
+            status, st = client.post("/api/sessions", {"participant": name})
+            barrier.wait()
+            while st["phase"] == "learning":
+                q = st["pending"]
+                choice, level = person.choose(task, q["a"]["x"], q["b"]["x"])
+                if name == "bob":  # bob likes the opposite, always level 3
+                    choice, level = ("b" if choice == "a" else "a"), 3
+                status, st = client.post(f"/api/sessions/{st['session']}/answers",
+                                         {"query": q["index"], "choice": choice, "level": level})
+                if status != 200:
+                    errors.append(f"{name}: {st}")
+                    return
+                sent[name].append((q["index"], choice, level))
+        except Exception as e:  # noqa: BLE001 - reported below
+            errors.append(f"{name}: {e!r}")
+
+    threads = [threading.Thread(target=participant, args=(n,)) for n in sent]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    assert not errors, errors
+    import sqlite3
+
+    c = sqlite3.connect(data_dir / "uupl.sqlite3")
+    for name, answers in sent.items():
+        got = c.execute("SELECT q.idx, q.choice, q.level FROM queries q JOIN sessions s ON "
+                        "s.id = q.session_id WHERE s.participant_id = ? AND q.choice IS NOT "
+                        "NULL ORDER BY q.idx", (name,)).fetchall()
+        assert got == answers and len(got) == 8, name
+        n_snap = c.execute("SELECT COUNT(*) FROM snapshots s JOIN sessions t ON t.id = "
+                           "s.session_id WHERE t.participant_id = ?", (name,)).fetchone()[0]
+        assert n_snap == 8
+    assert {lv for _, _, lv in sent["bob"]} == {3}
+    c.close()
+    # their learned functions differ: bob's best point is not alice's
+    best = {n: client.get(f"/api/sessions/{n}-1")[1]["result"]["best"]["features"]
+            for n in sent}
+    assert best["alice"] != best["bob"]
+    assert abs(best["alice"]["x"] - 2.0) + abs(best["alice"]["y"] - 2.0) < 3.0
+
+
+def test_reuse_calibration_of_an_earlier_session(serve: Any, person: Any) -> None:
+    client = serve(config=SessionConfig(queries=2, calibration_pairs=4))
+    st = to_learning(client, "carol", mode="run")
+    while st["phase"] == "calibration":
+        p = st["pending"]
+        st = client.post(f"/api/sessions/{st['session']}/calibration/answers", {
+            "index": p["index"], "level": person.calibration_level(p["score_a"], p["score_b"])})[1]
+    first = st["calibration"]["levels"]
+    status, st2 = client.post("/api/sessions", {"participant": "carol", "resume": False})
+    assert st2["session"] == "carol-2"
+    assert st2["calibration"]["reuse_available"] == "carol-1"
+    status, st2 = client.post("/api/sessions/carol-2/calibration", {"mode": "reuse"})
+    assert status == 200 and st2["phase"] == "learning"
+    assert st2["calibration"]["source"] == "carol-1" and st2["calibration"]["levels"] == first
+    # resuming the participant returns the newest unfinished session
+    status, st3 = client.post("/api/sessions", {"participant": "carol"})
+    assert st3["session"] == "carol-2"

@@ -1,0 +1,210 @@
+"""The shared session logic: calibration (Algorithm 1 through ``uupl.calibrate``), resume
+after a crash at any point with the same queries, stopping rules, outputs."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import uupl
+from uupl.elicit import SessionConfig, SessionManager, Store, outputs, tasks
+from uupl.elicit.errors import UnknownSessionError, WrongPhaseError
+from uupl.elicit.session import calibration_function, derived_seed
+
+
+def answer_all(s: Any, person: Any, limit: int = 10_000) -> list[dict[str, Any]]:
+    """Answers calibration pairs and queries until done (or ``limit`` queries)."""
+    shown = []
+    st = s.state()
+    while st["phase"] in ("calibration", "learning"):
+        p = st["pending"]
+        if st["phase"] == "calibration":
+            st = s.answer_calibration(p["index"],
+                                      person.calibration_level(p["score_a"], p["score_b"]))
+            continue
+        if len(shown) >= limit:
+            break
+        shown.append(p)
+        st = s.answer(p["index"], *person.choose(s.task, p["a"]["x"], p["b"]["x"]))
+    return shown
+
+
+def manager(data: Path, task: str = "tabletop", **config: Any) -> SessionManager:
+    cfg = {"queries": 8, "calibration_pairs": 5} | config
+    return SessionManager(Store(data), tasks.builtin(task), SessionConfig(**cfg), seed=7)
+
+
+def test_calibration_uses_uupl_calibrate_on_the_shown_scores(data_dir: Path,
+                                                              person: Any) -> None:
+    m = manager(data_dir, task="thermal")
+    s = m.start("p1")
+    s.choose_calibration("run")
+    answer_all(s, person, limit=0)
+    st = s.state()
+    assert st["phase"] == "learning" and st["calibration"]["answered"] == 5
+    pairs = Store(data_dir).calibration_pairs(s.id)
+    gaps = [p["gap"] for p in pairs]
+    levels = [p["level"] for p in pairs]
+    assert gaps == pytest.approx([abs(p["score_a"] - p["score_b"]) for p in pairs])
+    f = calibration_function()
+    for p in pairs:  # the stored scores are the calibration function at the stored points
+        assert p["score_a"] == f.score(p["xa"]) and 0.0 <= p["score_a"] <= 100.0
+    expected = uupl.calibrate(gaps, levels, 100.0, kernel=s.task.kernel())
+    assert st["calibration"]["levels"] == expected.u.tolist()
+    assert s.model().levels.u.tolist() == expected.u.tolist()
+    assert json.loads(Store(data_dir).session(s.id)["calibration_report_json"])["counts"] == [
+        levels.count(k) for k in (1, 2, 3, 4)]
+
+
+def test_skip_uses_the_designed_levels_and_reuse_recalibrates_for_the_new_task(
+        data_dir: Path, person: Any) -> None:
+    thermal = manager(data_dir, task="thermal", calibration="run")
+    s1 = thermal.start("p1")
+    answer_all(s1, person, limit=0)
+    skip = manager(data_dir, task="tabletop", calibration="skip").start("p2")
+    assert skip.model().levels == tasks.builtin("tabletop").designed_levels()
+    s2 = manager(data_dir, task="tabletop", calibration="reuse").start("p1")
+    st = s2.state()
+    assert st["calibration"]["mode"] == "reuse" and st["calibration"]["source"] == s1.id
+    pairs = Store(data_dir).calibration_pairs(s1.id)
+    again = uupl.calibrate([p["gap"] for p in pairs], [p["level"] for p in pairs], 100.0,
+                           kernel=s2.task.kernel())
+    assert st["calibration"]["levels"] == again.u.tolist()  # the tabletop kernel's scales
+    assert st["calibration"]["levels"] != s1.state()["calibration"]["levels"]
+    with pytest.raises(WrongPhaseError, match="no earlier calibration"):
+        manager(data_dir, calibration="reuse").start("nobody")
+
+
+def test_a_restarted_process_asks_the_same_queries(tmp_path: Path, person: Any) -> None:
+    """Crash after 3 answers (a fresh manager on the same folder = a restarted process):
+    the pending query is the stored one, and every later query is the one the
+    uninterrupted session asked."""
+    whole = manager(tmp_path / "a").start("p1")
+    whole.choose_calibration("skip")
+    asked = answer_all(whole, person)
+    assert len(asked) == 8
+
+    first = manager(tmp_path / "b").start("p1")
+    first.choose_calibration("skip")
+    before = answer_all(first, person, limit=3)
+    pending = first.state()["pending"]
+    restarted = manager(tmp_path / "b").get(first.id)
+    assert restarted is not first
+    assert restarted.state()["pending"] == pending
+    after = answer_all(restarted, person)
+    assert before + after == asked
+    assert restarted.state()["result"] == whole.state()["result"] | {"session": first.id}
+
+
+def test_resume_after_a_crash_between_answer_and_snapshot(tmp_path: Path,
+                                                          person: Any) -> None:
+    ref = manager(tmp_path / "ref").start("p1")
+    ref.choose_calibration("skip")
+    asked = answer_all(ref, person)
+
+    s = manager(tmp_path / "crash").start("p1")
+    s.choose_calibration("skip")
+    answer_all(s, person, limit=4)
+    # as if the process died after committing answer 4, before its snapshot and the next
+    # query were written
+    c = sqlite3.connect(tmp_path / "crash" / "uupl.sqlite3")
+    c.execute("DELETE FROM snapshots WHERE n_answers = 4")
+    c.execute("DELETE FROM queries WHERE idx = 4")
+    c.commit()
+    c.close()
+    resumed = manager(tmp_path / "crash").get(s.id)
+    assert resumed.state()["pending"] == asked[4]
+    assert Store(tmp_path / "crash").snapshot_count(s.id) == 4
+    assert answer_all(resumed, person) == asked[4:]
+
+
+def test_snapshots_restore_the_model_bit_for_bit(data_dir: Path, person: Any) -> None:
+    s = manager(data_dir, queries=5).start("p1")
+    s.choose_calibration("skip")
+    answer_all(s, person)
+    store = Store(data_dir)
+    assert store.snapshot_count(s.id) == 5
+    n, text = store.latest_snapshot(s.id, 99) or (0, "")
+    assert n == 5
+    saved = (store.session_dir(s.id) / "model.json").read_text()
+    assert saved == text
+    assert uupl.PreferenceModel.from_json(text).to_json() == text
+    qs = [q for q in store.queries(s.id) if q["choice"]]
+    rebuilt = s.task.new_model(s.levels() or s.task.designed_levels())
+    for q in qs:
+        za, zb = np.array(json.loads(q["za_json"])), np.array(json.loads(q["zb_json"]))
+        w, lo = (za, zb) if q["choice"] == "a" else (zb, za)
+        rebuilt.add(w, lo, level=q["level"])
+    np.testing.assert_allclose(rebuilt.latent_mode, uupl.PreferenceModel.from_json(
+        text).latent_mode, atol=1e-8)
+
+
+def test_outputs_at_the_end(data_dir: Path, person: Any) -> None:
+    s = manager(data_dir, queries=6, calibration="run", calibration_pairs=3).start("p1")
+    answer_all(s, person)
+    st = s.state()
+    folder = Store(data_dir).session_dir(s.id)
+    assert sorted(p.name for p in folder.iterdir()) == sorted(outputs.FILES)
+    lines = (folder / "answers.csv").read_text().splitlines()
+    assert len(lines) == 7 and lines[0].startswith("session,query,shown_at,answered_at,choice")
+    assert len((folder / "calibration.csv").read_text().splitlines()) == 4
+    assert (folder / "learned.png").read_bytes()[:4] == b"\x89PNG"
+    result = json.loads((folder / "result.json").read_text())
+    assert result == st["result"]
+    best = result["best"]["features"]
+    assert abs(best["x"] - 2.0) < 3.0 and abs(best["y"] - 2.0) < 3.0  # near the liked spot
+    assert uupl.PreferenceModel.from_json((folder / "model.json").read_text()).dim == 2
+
+
+def test_adaptive_stopping_uses_the_native_rule(data_dir: Path, person: Any) -> None:
+    rule = uupl.AdaptiveStop(initial=4, batch=2, threshold=0.99, max_queries=12)
+    s = manager(data_dir, adaptive=True, initial=4, batch=2, threshold=0.99,
+                max_queries=12, calibration="skip").start("p1")
+    answer_all(s, person)
+    st = s.state()
+    assert st["phase"] == "done" and st["stop"]["rule"] == "adaptive"
+    qs = [q for q in Store(data_dir).queries(s.id) if q["choice"]]
+    drops = [q["variance_drop"] for q in qs]
+    assert all(d is not None for d in drops)
+    n = len(qs)
+    # the session stopped exactly where the native rule says stop, and not before
+    assert not rule.should_ask_more(n, drops[-1])
+    assert all(rule.should_ask_more(k + 1, d) for k, d in enumerate(drops[:-1]))
+    assert 4 <= n <= 12
+    probes = s.task.probes(derived_seed(7, 2, 0))
+    assert rule.variance_drop(s.model(), probes) == pytest.approx(drops[-1])
+
+
+def test_items_task_asks_among_the_candidates(tmp_path: Path, person: Any) -> None:
+    path = tmp_path / "items.csv"
+    path.write_text("name,speed,price\n" + "".join(
+        f"car {k},{k * 10},{(k * 37) % 100}\n" for k in range(12)))
+    task = tasks.load_items(path)
+    m = SessionManager(Store(tmp_path / "d"), task, SessionConfig(queries=6, calibration="skip"))
+    s = m.start("p1")
+    seen = []
+    st = s.state()
+    while st["phase"] == "learning":
+        q = st["pending"]
+        a, b = task.items[q["a"]["item"]], task.items[q["b"]["item"]]
+        assert q["a"]["x"] == list(a.features) and q["b"]["x"] == list(b.features)
+        seen.append((q["a"]["item"], q["b"]["item"]))
+        # this person wants speed
+        st = s.answer(q["index"], "a" if a.features[0] > b.features[0] else "b", 2)
+    assert len(seen) == 6 and all(i != j for i, j in seen)
+    best = st["result"]["best"]
+    assert best["name"] in {it.name for it in task.items}
+    assert best["features"]["speed"] >= 60
+    assert s.learned_map()["kind"] == "items"
+
+
+def test_unknown_sessions(data_dir: Path) -> None:
+    m = manager(data_dir)
+    for bad in ("nobody-1", "../x-1", "p1", "", "a/b-1"):
+        with pytest.raises(UnknownSessionError):
+            m.get(bad)

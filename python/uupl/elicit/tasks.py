@@ -434,7 +434,7 @@ def load_items(path: str | Path, features: Sequence[str] | None = None,
     except UnicodeDecodeError as e:
         line = raw[: e.start].count(b"\n") + 1
         raise TaskFileError(shown, line, None, "not UTF-8 text") from None
-    reader = csv.reader(text.splitlines(keepends=True))
+    reader = csv.reader(text.splitlines(keepends=True), strict=True)
     try:
         header = next(reader)
     except StopIteration:

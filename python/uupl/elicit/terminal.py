@@ -174,15 +174,18 @@ class Terminal:
             n = m["shape"][0]
             mean = np.array(m["mean"]).reshape(n, n)[::2, ::2]
             std = np.array(m["std"]).reshape(n, n)[::2, ::2]
-            rows = [f"  {_ramp(mean[:, j])}   {_ramp(std[:, j])}"
+            scale = (float(mean.min()), float(mean.max())), (float(std.min()), float(std.max()))
+            rows = [f"  {_ramp(mean[:, j], *scale[0])}   {_ramp(std[:, j], *scale[1])}"
                     for j in range(mean.shape[1] - 1, -1, -1)]
             pad = " " * (int(mean.shape[0]) - 9)
             return f"  learned mean{pad}unified std\n" + "\n".join(rows)
         return "  (no picture for more than two features)"
 
 
-def _ramp(v: np.ndarray) -> str:
-    lo, hi = float(np.min(v)), float(np.max(v))
+def _ramp(v: np.ndarray, lo: float | None = None, hi: float | None = None) -> str:
+    """Characters from light to dark for ``v`` on the scale ``[lo, hi]`` (default: its own)."""
+    lo = float(np.min(v)) if lo is None else lo
+    hi = float(np.max(v)) if hi is None else hi
     t = (v - lo) / (hi - lo) if hi > lo else np.zeros_like(v)
     return "".join(_RAMP[min(len(_RAMP) - 1, int(x * len(_RAMP)))] for x in t)
 

@@ -1,0 +1,178 @@
+"""End to end in headless Chromium (Debian's ``chromium``, driven by Playwright for Python
+at ``/usr/bin/chromium``; no browser download): calibrate, answer ten queries by clicking,
+kill the server, start it again, finish with the keyboard; every answer is in the
+database and the resumed query is the one that was pending.
+
+Set ``UUPL_DOCS_SCREENSHOT=1`` to also write the screenshot to ``docs/elicit.png`` (the
+README's picture).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+CHROMIUM = Path(os.environ.get("UUPL_CHROMIUM", "/usr/bin/chromium"))
+DOCS = Path(__file__).resolve().parents[2] / "docs"
+
+
+def need_browser() -> Any:
+    """Playwright's sync API, or skip (fail under CI, where `.ci/run` installs both)."""
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        sync_playwright = None
+    if sync_playwright is None or not CHROMIUM.is_file():
+        why = f"needs playwright (pip) and {CHROMIUM} (apt-get install chromium)"
+        if os.environ.get("CI"):
+            pytest.fail(why)
+        pytest.skip(why)
+    return sync_playwright
+
+
+class Server:
+    """``uupl serve`` as a child process (so it can be killed for real)."""
+
+    def __init__(self, args: list[str]) -> None:
+        self.proc = subprocess.Popen([sys.executable, "-m", "uupl", "serve", *args],
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     text=True, start_new_session=True)
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline()
+        m = re.search(r"(http://127\.0\.0\.1:(\d+)/)", line)
+        if m is None:
+            self.kill()
+            raise AssertionError(f"uupl serve printed {line!r}")
+        self.url, self.port = m.group(1), int(m.group(2))
+
+    def kill(self) -> None:
+        os.killpg(self.proc.pid, signal.SIGKILL)
+        self.proc.wait(10)
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+
+
+def choose(a: list[float], b: list[float]) -> tuple[str, int]:
+    """The participant likes the table's corner near (2, 2)."""
+    da = (a[0] - 2) ** 2 + (a[1] - 2) ** 2
+    db = (b[0] - 2) ** 2 + (b[1] - 2) ** 2
+    gap = abs(da - db)
+    return ("a" if da < db else "b"), (1 if gap > 30 else 2 if gap > 10 else 3 if gap > 3 else 4)
+
+
+def pending(page: Any) -> tuple[int, list[float], list[float]]:
+    q = page.locator("#query")
+    return (int(q.get_attribute("data-index")), json.loads(q.get_attribute("data-a")),
+            json.loads(q.get_attribute("data-b")))
+
+
+def wait_answers(page: Any, n: int) -> None:
+    page.wait_for_function(
+        f"document.getElementById('count').dataset.answers === '{n}'", timeout=30_000)
+
+
+def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
+    sync_playwright = need_browser()
+    data = tmp_path / "data"
+    args = ["--task", "tabletop", "--data", str(data), "--calibration-pairs", "4",
+            "--queries", "14", "--seed", "3"]
+    server = Server([*args, "--port", "0"])
+    clicked: list[tuple[int, str, int]] = []
+    shot = tmp_path / "elicit.png"
+    start = time.monotonic()
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True,
+                                        args=["--no-sandbox", "--disable-gpu"])
+            page = browser.new_page(viewport={"width": 1000, "height": 1180})
+            page_errors: list[str] = []
+            page.on("pageerror", lambda e: page_errors.append(str(e)))
+            page.goto(server.url)
+            page.fill("#participant", "e2e-01")
+            page.click("#start-btn")
+            page.wait_for_selector("#calchoice:not(.hidden)")
+            assert page.is_hidden("#cal-reuse")  # a new participant has nothing to reuse
+            page.click("#cal-run")
+            for k in range(4):
+                page.wait_for_selector(f"#calib[data-index='{k}']:not(.hidden)")
+                a = float(page.inner_text("#score-a"))
+                b = float(page.inner_text("#score-b"))
+                gap = abs(a - b)
+                level = 1 if gap > 50 else 2 if gap > 25 else 3 if gap > 8 else 4
+                page.click(f"#cal-levels button[data-level='{level}']")
+            page.wait_for_selector("#query:not(.hidden)")
+            assert "session e2e-01-1" in page.inner_text("#meta")
+            for k in range(10):
+                idx, a, b = pending(page)
+                assert idx == k
+                choice, level = choose(a, b)
+                page.click(f"#levels button[data-level='{level}']")
+                page.click(f"#choose-{choice}")
+                wait_answers(page, k + 1)
+                clicked.append((idx, choice, level))
+            page.wait_for_function("document.getElementById('map').dataset.answers === '10'")
+            page.screenshot(path=str(shot), full_page=True)
+            before_kill = pending(page)
+
+            server.kill()
+            # an answer while the server is down is not acknowledged: the page says so
+            page.click("#levels button[data-level='2']")
+            page.click("#choose-a")
+            page.wait_for_selector("#error:not(.hidden)")
+            assert page.inner_text("#count").startswith("answers: 10 ")
+
+            server = Server([*args, "--port", str(server.port)])
+            page.reload()
+            page.wait_for_selector("#query:not(.hidden)")
+            assert pending(page) == before_kill  # the resumed query is the pending one
+            assert page.is_hidden("#error")
+            for k in range(10, 14):  # the rest with the keyboard shortcuts
+                idx, a, b = pending(page)
+                assert idx == k
+                choice, level = choose(a, b)
+                page.keyboard.press(str(level))
+                page.keyboard.press(choice if k % 2 == 0
+                                    else {"a": "ArrowLeft", "b": "ArrowRight"}[choice])
+                if k < 13:
+                    wait_answers(page, k + 1)
+                clicked.append((idx, choice, level))
+            page.wait_for_selector("#done:not(.hidden)")
+            assert "14 answers recorded" in page.inner_text("#done-text")
+            links = page.locator("#files a").all_inner_texts()
+            assert "model.json" in links and "answers.csv" in links
+            assert not page_errors, page_errors
+            browser.close()
+    finally:
+        server.kill()
+    elapsed = time.monotonic() - start
+
+    c = sqlite3.connect(data / "uupl.sqlite3")
+    stored = c.execute("SELECT idx, choice, level FROM queries WHERE session_id = 'e2e-01-1' "
+                       "AND choice IS NOT NULL ORDER BY idx").fetchall()
+    resumed = c.execute("SELECT za_json, zb_json, shown_at FROM queries WHERE session_id = "
+                        "'e2e-01-1' AND idx = 10").fetchone()
+    n_cal = c.execute("SELECT COUNT(*) FROM calibration_pairs WHERE session_id = 'e2e-01-1' "
+                      "AND level IS NOT NULL").fetchone()[0]
+    n_rows = c.execute("SELECT COUNT(*) FROM queries WHERE session_id = 'e2e-01-1'"
+                       ).fetchone()[0]
+    phase = c.execute("SELECT phase FROM sessions WHERE id = 'e2e-01-1'").fetchone()[0]
+    c.close()
+    assert stored == clicked  # every click, in order, nothing else
+    assert (json.loads(resumed[0]), json.loads(resumed[1])) == (before_kill[1], before_kill[2])
+    assert n_cal == 4 and n_rows == 14 and phase == "done"
+    assert (data / "sessions" / "e2e-01-1" / "learned.png").is_file()
+    assert shot.read_bytes()[:4] == b"\x89PNG"
+    if os.environ.get("UUPL_DOCS_SCREENSHOT"):
+        shutil.copy(shot, DOCS / "elicit.png")
+    assert elapsed < 120, f"the browser test took {elapsed:.0f} s"

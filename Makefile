@@ -1,15 +1,18 @@
 # One command per task; .ci/run calls `make test`, the README's second command.
 PYTHON ?= python3
 PIP := $(PYTHON) -m pip
-PY_DEPS := maturin numpy matplotlib tqdm pytest ruff mypy
+PY_DEPS := maturin numpy matplotlib tqdm pytest ruff mypy playwright
 
-.PHONY: help deps install demo test test-rust test-python lint fmt doc bench clean
+.PHONY: help deps browser install demo test test-rust test-python lint fmt doc bench clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
 
 deps:  ## install the Python packages the build and tests need
 	$(PIP) install -q $(PY_DEPS)
+
+browser:  ## Debian's chromium for the browser test (apt-get; Playwright drives /usr/bin/chromium)
+	bash .ci/install-browser
 
 install: deps  ## build the extension (release) and install the uupl package
 	$(PIP) install -q --no-build-isolation .
@@ -27,7 +30,7 @@ lint:  ## rustfmt, clippy (warnings are errors), rustdoc warnings, ruff
 test-rust:  ## Rust unit, integration and doc tests (uupl-core, uupl-sim)
 	cargo test
 
-test-python: install  ## the Python tests, the package's doctests, and stubtest on the native module
+test-python: install browser  ## the Python tests, the package's doctests, and stubtest on the native module
 	cd tests && $(PYTHON) -m pytest -q -p no:cacheprovider .
 	cd /tmp && $(PYTHON) -m pytest -q -p no:cacheprovider --doctest-modules --pyargs uupl
 	cd /tmp && $(PYTHON) -m mypy.stubtest uupl._uupl

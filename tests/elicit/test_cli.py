@@ -1,0 +1,107 @@
+"""``uupl sessions``, ``uupl export`` and the usage errors of ``serve`` / ``elicit``."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from uupl import cli
+
+
+def run_terminal_session(data: Path, participant: str, answers: str,
+                         monkeypatch: pytest.MonkeyPatch, *extra: str) -> int:
+    monkeypatch.setattr("sys.stdin", io.StringIO(answers))
+    return cli.main(["elicit", "--task", "thermal", "--data", str(data), "--participant",
+                     participant, "--calibration", "skip", *extra])
+
+
+def test_sessions_and_export(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                             capsys: pytest.CaptureFixture[str]) -> None:
+    data = tmp_path / "data"
+    assert run_terminal_session(data, "p1", "a1\nb2\na3\n", monkeypatch, "--queries", "3") == 0
+    assert run_terminal_session(data, "p2", "b4\n", monkeypatch, "--queries", "3") == 0
+    capsys.readouterr()
+    assert cli.main(["sessions", "--data", str(data)]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[0].split()[:4] == ["session", "participant", "task", "phase"]
+    assert table[1].split()[:4] == ["p1-1", "p1", "thermal", "done"]
+    assert table[2].split()[:4] == ["p2-1", "p2", "thermal", "learning"]
+    assert cli.main(["sessions", "--data", str(data), "--participant", "p2", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [(r["id"], r["answers"]) for r in rows] == [("p2-1", 1)]
+
+    out = tmp_path / "export"
+    assert cli.main(["export", "p1-1", "--data", str(data), "--out", str(out)]) == 0
+    assert "p1-1-answers.csv" in capsys.readouterr().out
+    answers = list(csv.DictReader((out / "p1-1-answers.csv").open()))
+    assert [(a["choice"], a["level"], a["level_name"]) for a in answers] == [
+        ("a", "1", "very confident"), ("b", "2", "confident"), ("a", "3", "uncertain")]
+    assert all(a["answered_at"] >= a["shown_at"] for a in answers)
+    assert all(10.0 <= float(a["a_temperature"]) <= 26.0 for a in answers)
+    rec = json.loads((out / "p1-1.json").read_text())
+    assert rec["id"] == "p1-1" and rec["phase"] == "done" and len(rec["queries"]) == 3
+    assert rec["model"]["format"] == "uupl-model" and rec["snapshots"] == 3
+    assert rec["result"]["best"]["features"]["temperature"] >= 10.0
+    # an unfinished session exports what it has, pending query included
+    assert cli.main(["export", "p2-1", "--data", str(data), "--out", str(out),
+                     "--format", "json"]) == 0
+    rec2 = json.loads((out / "p2-1.json").read_text())
+    assert [q["choice"] for q in rec2["queries"]] == ["b", None]
+    assert not (out / "p2-1-answers.csv").exists()
+
+
+@pytest.mark.parametrize("argv", [
+    ["export", "nobody-1"],
+    ["export", "../../etc/passwd"],
+    ["sessions"],
+])
+def test_export_and_sessions_errors(tmp_path: Path, argv: list[str],
+                                    capsys: pytest.CaptureFixture[str],
+                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    data = tmp_path / ("data" if argv[0] == "export" else "empty")
+    if argv[0] == "export":
+        assert run_terminal_session(data, "p1", "", monkeypatch) == 0
+        capsys.readouterr()
+    assert cli.main([*argv, "--data", str(data)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("uupl: error: ")
+    assert ("no session" in err) if argv[0] == "export" else ("no session database" in err)
+
+
+def test_serve_and_elicit_report_bad_task_files(tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "items.csv"
+    bad.write_text("a,b\n1,2\n3,oops\n")
+    for cmd in ("serve", "elicit"):
+        assert cli.main([cmd, "--items", str(bad), "--data", str(tmp_path / "d")]) == 2
+        err = capsys.readouterr().err
+        assert f"{bad}, line 3, column 2 (b): 'oops' is not a finite number" in err
+    assert cli.main(["serve", "--bounds", "1:0", "--data", str(tmp_path / "d")]) == 2
+    assert "lo < hi" in capsys.readouterr().err
+    assert cli.main(["serve", "--queries", "0", "--data", str(tmp_path / "d")]) == 2
+    assert "queries must be" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main(["serve", "--task", "thermal", "--bounds", "0:1"])
+
+
+def test_serve_binds_and_prints_the_url(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    from uupl.elicit import server as server_mod
+
+    seen: dict[str, Any] = {}
+
+    def fake_forever(self: Any) -> None:
+        seen["address"] = self.server_address
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(server_mod.ElicitServer, "serve_forever", fake_forever)
+    assert cli.main(["serve", "--port", "0", "--data", str(tmp_path / "d")]) == 0
+    out = capsys.readouterr().out
+    host, port = seen["address"]
+    assert host == "127.0.0.1" and port > 0
+    assert f"uupl serve: http://127.0.0.1:{port}/" in out and "every answer is saved" in out

@@ -289,3 +289,29 @@ def test_reuse_calibration_of_an_earlier_session(serve: Any, person: Any) -> Non
     # resuming the participant returns the newest unfinished session
     status, st3 = client.post("/api/sessions", {"participant": "carol"})
     assert st3["session"] == "carol-2"
+
+
+def test_the_same_query_answered_twice_at_once_is_stored_once(serve: Any, rows: Any) -> None:
+    client = serve()
+    st = to_learning(client, "dave")
+    sid, q = st["session"], st["pending"]["index"]
+    results: list[tuple[int, Any]] = []
+    barrier = threading.Barrier(4)
+
+    def send(choice: str) -> None:
+        barrier.wait()
+        results.append(client.post(f"/api/sessions/{sid}/answers",
+                                   {"query": q, "choice": choice, "level": 2}))
+
+    threads = [threading.Thread(target=send, args=(c,)) for c in "abab"]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    statuses = sorted(s for s, _ in results)
+    assert statuses == [200, 409, 409, 409], results
+    assert {b["error"]["code"] for s, b in results if s == 409} == {"already_answered"}
+    winner = next(b for s, b in results if s == 200)
+    assert winner["answers"] == 1
+    answered = [r for r in rows()["queries"] if r[8] is not None]
+    assert len(answered) == 1

@@ -208,3 +208,17 @@ def test_unknown_sessions(data_dir: Path) -> None:
     for bad in ("nobody-1", "../x-1", "p1", "", "a/b-1"):
         with pytest.raises(UnknownSessionError):
             m.get(bad)
+
+
+def test_a_restart_during_calibration_shows_the_same_pair(data_dir: Path,
+                                                          person: Any) -> None:
+    s = manager(data_dir, calibration="run").start("p1")
+    p0 = s.state()["pending"]
+    s.answer_calibration(p0["index"], 2)
+    pending = s.state()["pending"]
+    assert pending["index"] == 1
+    again = manager(data_dir, calibration="run").start("p1")  # resumes the unfinished one
+    assert again.id == s.id and again is not s
+    assert again.state()["pending"] == pending
+    answer_all(again, person, limit=0)
+    assert [p["level"] is not None for p in Store(data_dir).calibration_pairs(s.id)] == [True] * 5

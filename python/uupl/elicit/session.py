@@ -418,16 +418,18 @@ class ElicitationSession:
         """Stops or makes sure the next query is stored (idempotent)."""
         if self.phase != "learning":
             return
+        queries = self.store.queries(self.id)
+        n = sum(q["choice"] is not None for q in queries)
+        if any(q["idx"] == n for q in queries):
+            return  # pending: stored after the stopping rule said "ask more"
         model = self.model()
-        n = self._model_answers
         if self._should_stop(model, n):
             self._finish(model)
             return
-        if not any(q["idx"] == n for q in self.store.queries(self.id)):
-            seed = derived_seed(self.seed, 1, n)
-            p = self.task.propose(model, seed)
-            self.store.add_query(self.id, n, seed, [float(v) for v in p.za],
-                                 [float(v) for v in p.zb], p.item_a, p.item_b)
+        seed = derived_seed(self.seed, 1, n)
+        p = self.task.propose(model, seed)
+        self.store.add_query(self.id, n, seed, [float(v) for v in p.za],
+                             [float(v) for v in p.zb], p.item_a, p.item_b)
 
     def _should_stop(self, model: uupl.PreferenceModel, n: int) -> bool:
         rule = self.config.stop_rule()

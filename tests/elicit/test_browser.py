@@ -1,5 +1,6 @@
 """End to end in headless Chromium (Debian's ``chromium``, driven by Playwright for Python
-at ``/usr/bin/chromium``; no browser download): calibrate, answer ten queries by clicking,
+at ``/usr/bin/chromium``; no browser download): calibrate (four pairs, then "finish
+calibration now"), answer ten queries by clicking,
 kill the server, start it again, finish with the keyboard; every answer is in the
 database and the resumed query is the one that was pending.
 
@@ -85,7 +86,7 @@ def wait_answers(page: Any, n: int) -> None:
 def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
     sync_playwright = need_browser()
     data = tmp_path / "data"
-    args = ["--task", "tabletop", "--data", str(data), "--calibration-pairs", "4",
+    args = ["--task", "tabletop", "--data", str(data), "--calibration-pairs", "5",
             "--queries", "14", "--seed", "3"]
     server = Server([*args, "--port", "0"])
     clicked: list[tuple[int, str, int]] = []
@@ -111,6 +112,9 @@ def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
                 gap = abs(a - b)
                 level = 1 if gap > 50 else 2 if gap > 25 else 3 if gap > 8 else 4
                 page.click(f"#cal-levels button[data-level='{level}']")
+            page.wait_for_selector("#calib[data-index='4']:not(.hidden)")
+            assert page.inner_text("#cal-k") == "5 of 5"
+            page.click("#cal-finish")  # four answers are enough: end the wizard early
             page.wait_for_selector("#query:not(.hidden)")
             assert "session e2e-01-1" in page.inner_text("#meta")
             for k in range(10):

@@ -9,6 +9,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from uupl.elicit import SessionConfig, tasks
 
 
@@ -315,3 +317,29 @@ def test_the_same_query_answered_twice_at_once_is_stored_once(serve: Any, rows: 
     assert winner["answers"] == 1
     answered = [r for r in rows()["queries"] if r[8] is not None]
     assert len(answered) == 1
+
+
+def test_requests_another_site_could_forge_are_refused(serve: Any, rows: Any) -> None:
+    client = serve()
+    st = to_learning(client, "erin")
+    sid, q = st["session"], st["pending"]["index"]
+    body = json.dumps({"query": q, "choice": "a", "level": 1}).encode()
+    before = rows()
+    for ctype in ("text/plain", "application/x-www-form-urlencoded", ""):
+        status, raw, _ = client.raw("POST", f"/api/sessions/{sid}/answers", body, ctype=ctype)
+        assert status == 415, (ctype, raw)
+        assert json.loads(raw)["error"]["code"] == "unsupported_media_type"
+    import urllib.error
+    import urllib.request
+
+    req = urllib.request.Request(client.base + f"/api/sessions/{sid}", method="GET",
+                                 headers={"Host": "evil.example:8000"})
+    with pytest.raises(urllib.error.HTTPError) as info:
+        urllib.request.urlopen(req, timeout=10)
+    assert info.value.code == 403
+    assert json.loads(info.value.read())["error"]["code"] == "forbidden_host"
+    assert rows() == before
+    for host in ("localhost:1234", "127.0.0.1", "[::1]:80"):
+        req = urllib.request.Request(client.base + "/api/config", headers={"Host": host})
+        with urllib.request.urlopen(req, timeout=10) as r:
+            assert r.status == 200, host

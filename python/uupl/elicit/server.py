@@ -37,6 +37,22 @@ from uupl.elicit.session import LEVEL_NAMES, SessionManager
 
 #: Largest request body accepted.
 MAX_BODY = 64 * 1024
+#: Host names of the loopback interface.
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
+class UnsupportedMediaError(ElicitError):
+    """A POST whose body is not declared as JSON."""
+
+    status = 415
+    code = "unsupported_media_type"
+
+
+class ForbiddenHostError(ElicitError):
+    """A request naming another host than the loopback address the server is bound to."""
+
+    status = 403
+    code = "forbidden_host"
 _FILE_TYPES = {".json": "application/json", ".csv": "text/csv; charset=utf-8",
                ".png": "image/png"}
 
@@ -116,8 +132,27 @@ class Handler(BaseHTTPRequestHandler):
         path = urlsplit(self.path).path
         return [unquote(p) for p in path.split("/") if p]
 
+    def _check_origin(self, method: str) -> None:
+        """Refuses what a web page of another site could send: a POST that is not JSON
+        (only JSON needs the CORS preflight this server never grants) and, on a loopback
+        address, a Host header naming another machine (DNS rebinding)."""
+        if method == "POST":
+            ctype = (self.headers.get("Content-Type") or "").split(";")[0].strip().lower()
+            if ctype != "application/json":
+                raise UnsupportedMediaError(
+                    f"POST bodies must be sent as application/json, got {ctype or 'none'!r}")
+        bound = str(self.server.server_address[0])
+        if bound in LOOPBACK:
+            host = (self.headers.get("Host") or "").strip().lower()
+            name = host.rsplit("]", 1)[0].lstrip("[") if host.startswith("[") else (
+                host.rsplit(":", 1)[0] if host.count(":") == 1 else host)
+            if name not in LOOPBACK:
+                raise ForbiddenHostError(f"this server answers requests for {bound} only, "
+                                         f"not for host {host!r}")
+
     def _dispatch(self, method: str) -> None:
         try:
+            self._check_origin(method)
             body = self._body() if method == "POST" else {}
             self._route(method, self._parts(), body)
         except ElicitError as e:

@@ -21,6 +21,7 @@ shown scores, with ``f_range = 100``, and the session task's kernel and level de
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import threading
@@ -135,15 +136,10 @@ class CalibrationFunction:
                 return xa, xb
 
 
-_CALIBRATION: CalibrationFunction | None = None
-
-
+@functools.cache
 def calibration_function() -> CalibrationFunction:
     """The (shared) calibration function."""
-    global _CALIBRATION
-    if _CALIBRATION is None:
-        _CALIBRATION = CalibrationFunction()
-    return _CALIBRATION
+    return CalibrationFunction()
 
 
 def check_level(level: object) -> int:
@@ -177,6 +173,16 @@ class ElicitationSession:
         self._model: uupl.PreferenceModel | None = None
         self._model_answers = -1
         self._probes: np.ndarray | None = None
+
+    def recover(self) -> None:
+        """Finishes whatever a killed process left half done: stores the pending
+        calibration pair or query (the same one the process would have stored), or the
+        outputs of a session whose last answer is in but not its end."""
+        with self.lock:
+            self._refresh()
+            if self.phase == "calibration":
+                self._ensure_calibration_pair()
+            self._advance()
 
     # ------------------------------------------------------------------ reading
     def _refresh(self) -> None:
@@ -522,11 +528,7 @@ class SessionManager:
             if s is None:
                 s = ElicitationSession(self.store, sid)  # raises if unknown
                 self._sessions[sid] = s
-        with s.lock:  # finish whatever a killed process left half done
-            s._refresh()
-            if s.phase == "calibration":
-                s._ensure_calibration_pair()
-            s._advance()
+        s.recover()
         return s
 
     def start(self, participant: object, resume: bool = True) -> ElicitationSession:
@@ -545,8 +547,7 @@ class SessionManager:
                 s = ElicitationSession(self.store, sid)
                 self._sessions[sid] = s
                 if mode != "ask":
-                    with s.lock:
-                        s._begin(mode)
+                    s.choose_calibration(mode)
         return self.get(sid)
 
 

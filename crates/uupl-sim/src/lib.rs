@@ -7,6 +7,7 @@
 
 pub mod metrics;
 pub mod person;
+pub mod robot;
 pub mod study;
 pub mod task;
 

@@ -585,6 +585,29 @@ pub const PARTICIPANT_CUTS: [[f64; 3]; 8] = [
     [0.8, 0.6, 0.4],
 ];
 
+/// Algorithm 1 for a simulated participant with level `cuts`, as in the paper's user
+/// studies: 50 random pairs of the thermal function (the calibration function), the
+/// participant's level for each gap, then [`uupl_core::calibrate`] against the rising
+/// design of the thermal kernel. Deterministic for a `seed`.
+pub fn calibrate_participant(cuts: [f64; 3], seed: u64) -> Result<uupl_core::Calibration> {
+    use rand::{Rng, SeedableRng};
+    let task = crate::task::Thermal;
+    let kernel = Rbf::from_gamma(settings(&task).gamma)?;
+    let design = LevelDesign::rising();
+    let designed = design.levels(&kernel)?;
+    let range = task.reward_range();
+    let person = SimulatedPerson::new(range, cuts, seed)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let (mut gaps, mut levels) = (Vec::new(), Vec::new());
+    for _ in 0..50 {
+        let (a, b): (f64, f64) = (rng.random_range(10.0..26.0), rng.random_range(10.0..26.0));
+        let gap = (task.reward(&[a]) - task.reward(&[b])).abs();
+        gaps.push(gap);
+        levels.push(person.level_for(gap));
+    }
+    uupl_core::calibrate(&gaps, &levels, range, &design, &kernel, &designed)
+}
+
 /// The calibration evaluation (paper Sec. IV-C, Fig. 8b) with simulated participants:
 /// each calibrates on 50 random pairs of the thermal function (Algorithm 1), then learns
 /// [`ThermalEval`](crate::task::ThermalEval) from `queries` actively chosen answers,
@@ -595,7 +618,6 @@ pub fn calibration_study(
     queries: usize,
     seed: u64,
 ) -> Result<Vec<ParticipantResult>> {
-    use rand::{Rng, SeedableRng};
     use rayon::prelude::*;
     let calib_task = crate::task::Thermal;
     let eval_task = crate::task::ThermalEval;
@@ -609,23 +631,10 @@ pub fn calibration_study(
         s.gmm_width,
     )?);
     let grid = eval_task.grid();
-    let range = calib_task.reward_range();
     cuts.par_iter()
         .enumerate()
         .map(|(pi, &c)| {
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
-                seed ^ (pi as u64 + 1).wrapping_mul(0x5851_F42D),
-            );
-            let person = SimulatedPerson::new(range, c, seed)?;
-            let (mut gaps, mut levels) = (Vec::new(), Vec::new());
-            for _ in 0..50 {
-                let (a, b): (f64, f64) =
-                    (rng.random_range(10.0..26.0), rng.random_range(10.0..26.0));
-                let gap = (calib_task.reward(&[a]) - calib_task.reward(&[b])).abs();
-                gaps.push(gap);
-                levels.push(person.level_for(gap));
-            }
-            let cal = uupl_core::calibrate(&gaps, &levels, range, &design, &kernel, &designed)?;
+            let cal = calibrate_participant(c, seed ^ (pi as u64 + 1).wrapping_mul(0x5851_F42D))?;
             let cfg = PersonConfig {
                 cuts: c,
                 ..Default::default()

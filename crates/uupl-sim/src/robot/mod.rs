@@ -1,0 +1,280 @@
+//! The paper's two robot experiments (Sec. IV-C) in simulation.
+//!
+//! - [`delivery`]: the tabletop delivery (Kinova Gen 3 carrying a cup): A* over the learned
+//!   importance map ([`astar`]), speed scaled down where the unified variance is high, and
+//!   the regret against the path planned on the true map.
+//! - [`apple`]: the apple pick-and-place (Stretch 2) in a rapier3d scene: trajectories from
+//!   three parameters, rollouts that measure time, contact impulses with the plants, the
+//!   clearance from the rack (parry3d distance), tipping and getting stuck; preference
+//!   learning over the three parameters with the paper's adaptive query rule.
+//!
+//! Both learn with the conditions of the user studies ([`Condition`]) through one loop,
+//! [`learn`], that works with any reward function of the features.
+
+pub mod apple;
+pub mod astar;
+pub mod delivery;
+
+use uupl_core::{
+    AdaptiveStop, GmmScaling, Kernel, LevelDesign, Pinned, Points, PreferenceModel, Rbf,
+    UncertaintyLevels, UuplError,
+};
+
+use crate::person::SimulatedPerson;
+use crate::study::calibrate_participant;
+
+/// What can go wrong in the robot tasks.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RobotError {
+    /// A grid with no cells.
+    #[error("the grid has no cells ({nx} x {ny})")]
+    EmptyGrid {
+        /// Columns.
+        nx: usize,
+        /// Rows.
+        ny: usize,
+    },
+    /// A box whose bounds are not finite or not increasing.
+    #[error("bounds of axis {axis} must be finite with lo < hi, got ({lo}, {hi})")]
+    InvalidBounds {
+        /// The axis.
+        axis: usize,
+        /// Lower bound.
+        lo: f64,
+        /// Upper bound.
+        hi: f64,
+    },
+    /// An array of the wrong length.
+    #[error("{what} has {got} values, expected {expected}")]
+    Shape {
+        /// Which array.
+        what: &'static str,
+        /// Expected length.
+        expected: usize,
+        /// Actual length.
+        got: usize,
+    },
+    /// A NaN or negative value where a cost or number is needed.
+    #[error("{what}[{index}] = {value} is not allowed (NaN or negative)")]
+    BadValue {
+        /// Which array.
+        what: &'static str,
+        /// Position of the value.
+        index: usize,
+        /// The value.
+        value: f64,
+    },
+    /// A start or goal outside the map.
+    #[error("{what} ({x}, {y}) is outside the map {bounds:?}")]
+    OutsideMap {
+        /// `start` or `goal`.
+        what: &'static str,
+        /// x.
+        x: f64,
+        /// y.
+        y: f64,
+        /// The map's box.
+        bounds: [(f64, f64); 2],
+    },
+    /// A start or goal on an obstacle.
+    #[error("{what} lies on an obstacle cell {cell:?}")]
+    Blocked {
+        /// `start` or `goal`.
+        what: &'static str,
+        /// The cell.
+        cell: (usize, usize),
+    },
+    /// No path exists.
+    #[error("the goal cell {goal:?} cannot be reached from the start cell {start:?}")]
+    Unreachable {
+        /// Start cell.
+        start: (usize, usize),
+        /// Goal cell.
+        goal: (usize, usize),
+    },
+    /// Two consecutive path cells that are not neighbours.
+    #[error("cells {a:?} and {b:?} are not neighbours on the grid")]
+    NotNeighbours {
+        /// First cell.
+        a: (usize, usize),
+        /// Second cell.
+        b: (usize, usize),
+    },
+    /// A parameter out of its range.
+    #[error("invalid {name}: {reason}")]
+    Parameter {
+        /// Which parameter.
+        name: &'static str,
+        /// Why.
+        reason: String,
+    },
+    /// An error of the preference model.
+    #[error(transparent)]
+    Model(#[from] UuplError),
+}
+
+/// The three conditions of the paper's user studies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Condition {
+    /// No uncertainty (NU): Bıyık et al.'s method (Baseline 3: kernel pinned at the box
+    /// centre, information-gain queries, one likelihood scale, no GMM).
+    Nu,
+    /// Uncalibrated uncertainty (UU): UUPL with the designed levels.
+    Uu,
+    /// Calibrated uncertainty (CU): UUPL with the person's levels from Algorithm 1.
+    Cu,
+}
+
+impl Condition {
+    /// All three, in the paper's order.
+    pub const ALL: [Condition; 3] = [Condition::Nu, Condition::Uu, Condition::Cu];
+
+    /// `nu`, `uu` or `cu`.
+    #[must_use]
+    pub fn key(&self) -> &'static str {
+        match self {
+            Condition::Nu => "nu",
+            Condition::Uu => "uu",
+            Condition::Cu => "cu",
+        }
+    }
+
+    /// The condition with this key.
+    #[must_use]
+    pub fn by_key(key: &str) -> Option<Condition> {
+        Self::ALL.into_iter().find(|c| c.key() == key)
+    }
+}
+
+/// How many answers to ask.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Stopping {
+    /// Exactly this many.
+    Fixed(usize),
+    /// The paper's adaptive rule.
+    Adaptive(AdaptiveStop),
+}
+
+/// A simulated learning session.
+#[derive(Clone, Copy)]
+pub struct Session<'a> {
+    /// The condition.
+    pub condition: Condition,
+    /// The person's level cuts (see [`SimulatedPerson`]).
+    pub cuts: [f64; 3],
+    /// The person's reward of a feature vector.
+    pub reward: &'a (dyn Fn(&[f64]) -> f64 + Sync),
+    /// Range of the reward (for the person's levels).
+    pub reward_range: f64,
+    /// The feature box.
+    pub bounds: &'a [(f64, f64)],
+    /// RBF `gamma` of the model.
+    pub gamma: f64,
+    /// GMM component width (UU, CU).
+    pub gmm_width: f64,
+    /// When to stop.
+    pub stopping: Stopping,
+    /// Seed of the queries and the person.
+    pub seed: u64,
+}
+
+/// What a session learned, evaluated at given points.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Learned {
+    /// Posterior mean at the evaluation points.
+    pub mean: Vec<f64>,
+    /// Unified standard deviation at the evaluation points (raw for NU, which has no GMM).
+    pub std: Vec<f64>,
+    /// Prior standard deviation `sqrt(k(x, x))` at the evaluation points.
+    pub prior_std: Vec<f64>,
+    /// Answers asked.
+    pub answers: usize,
+    /// Relative drop of the mean unified variance over the probe points at the end.
+    pub variance_drop: f64,
+    /// The compared pairs `(winner, loser, level 1..4)`.
+    pub comparisons: Vec<(Vec<f64>, Vec<f64>, u8)>,
+}
+
+impl Session<'_> {
+    /// Runs the session and evaluates the model at `eval` (points of the box's dimension,
+    /// row-major). Deterministic for a seed.
+    pub fn run(&self, eval: &[f64]) -> Result<Learned, RobotError> {
+        let kernel = Rbf::from_gamma(self.gamma)?;
+        let designed = LevelDesign::rising().levels(&kernel)?;
+        let flat = UncertaintyLevels::constant(designed.as_array()[0])?;
+        let gmm = Some(GmmScaling::new(
+            uupl_core::gmm::DEFAULT_GMM_WEIGHTS,
+            self.gmm_width,
+        )?);
+        match self.condition {
+            Condition::Nu => {
+                let centre: Vec<f64> = self.bounds.iter().map(|&(a, b)| 0.5 * (a + b)).collect();
+                let pinned = Pinned::new(kernel, centre)?;
+                self.drive(PreferenceModel::new(pinned, flat).with_gmm(None), eval)
+            }
+            Condition::Uu => self.drive(PreferenceModel::new(kernel, designed).with_gmm(gmm), eval),
+            Condition::Cu => {
+                let cal = calibrate_participant(self.cuts, self.seed ^ 0xCA11_B8A7E)?;
+                self.drive(PreferenceModel::new(kernel, cal.levels).with_gmm(gmm), eval)
+            }
+        }
+    }
+
+    fn drive<K: Kernel>(
+        &self,
+        mut model: PreferenceModel<K>,
+        eval: &[f64],
+    ) -> Result<Learned, RobotError> {
+        let d = self.bounds.len();
+        let eval_pts = Points::named("eval", eval, d)?;
+        let mut person = SimulatedPerson::new(self.reward_range, self.cuts, self.seed)?;
+        let probe = AdaptiveStop::probe_box(self.bounds, 512, self.seed ^ 0x9B0B)?;
+        let probe = Points::new(&probe, d)?;
+        let (rule, cap) = match self.stopping {
+            Stopping::Fixed(n) => (None, n),
+            Stopping::Adaptive(r) => (Some(r), r.max_queries()),
+        };
+        let measure = rule.unwrap_or_default();
+        let mut drop = 0.0;
+        let mut comparisons = Vec::new();
+        for q in 0..cap {
+            if let Some(r) = rule {
+                if !r.should_ask_more(q, drop) {
+                    break;
+                }
+            }
+            let (a, b) = model.next_query(
+                self.bounds,
+                self.seed
+                    .wrapping_mul(0x2545_F491_4F6C_DD1D)
+                    .wrapping_add(q as u64),
+            )?;
+            let ans = person.answer((self.reward)(&a), (self.reward)(&b));
+            let (w, l) = if ans.first_wins { (a, b) } else { (b, a) };
+            model.add(&w, &l, ans.level)?;
+            comparisons.push((w, l, ans.level.number()));
+            if rule.is_some() {
+                drop = measure.variance_drop(&model, probe)?;
+            }
+        }
+        if rule.is_none() {
+            drop = measure.variance_drop(&model, probe)?;
+        }
+        let p = model.predict(eval_pts)?;
+        let prior_std = (0..eval_pts.len())
+            .map(|i| model.kernel().eval(eval_pts.row(i), eval_pts.row(i)).sqrt())
+            .collect();
+        Ok(Learned {
+            std: p
+                .unified_variance()
+                .iter()
+                .map(|v| v.max(0.0).sqrt())
+                .collect(),
+            mean: p.mean,
+            prior_std,
+            answers: model.len(),
+            variance_drop: drop,
+            comparisons,
+        })
+    }
+}

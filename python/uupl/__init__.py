@@ -15,7 +15,7 @@ Unification: A Case Study for Preference Learning" (RSS 2025). The maths runs in
 
 from __future__ import annotations
 
-from uupl import errors, sim
+from uupl import elicit, errors, robot, sim
 from uupl._uupl import (
     MODEL_FORMAT_VERSION,
     RBF,
@@ -50,6 +50,8 @@ __all__ = [
     "UuplError",
     "calibrate",
     "delta_f_lap",
+    "elicit",
     "errors",
+    "robot",
     "sim",
 ]

@@ -6,6 +6,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "apple_rollout",
+    "apple_scene",
+    "apple_study",
+    "astar",
+    "delivery_trial",
+    "speed_map",
     "AdaptiveStop",
     "GmmScaling",
     "calibration_study",
@@ -205,3 +211,36 @@ def calibration_study(
 def learned_function(
     task: str, method: str, X: ArrayLike, queries: int | None = None, seed: int = 0
 ) -> _F: ...
+
+# uupl.robot
+def astar(
+    cost: ArrayLike,
+    bounds: ArrayLike,
+    start: ArrayLike,
+    goal: ArrayLike,
+    length_weight: float = 1.0,
+    importance_weight: float = 10.0,
+) -> tuple[_F, float]: ...
+def speed_map(
+    std: ArrayLike, prior_std: ArrayLike, min: float = 0.05, normal: float = 0.2
+) -> _F: ...
+def delivery_trial(
+    learner: str = "cu",
+    queries: int = 20,
+    seed: int = 0,
+    cuts: tuple[float, float, float] | list[float] = ...,
+) -> dict[str, Any]: ...
+def apple_rollout(route: float, clearance: float, speed: float) -> dict[str, Any]: ...
+def apple_scene(
+    route: float = 1.0, clearance: float = 0.3, speed: float = 0.3
+) -> dict[str, Any]: ...
+def apple_study(
+    conditions: list[str] = ...,
+    trials: int = 3,
+    queries: int = 20,
+    threshold: float = ...,
+    max_queries: int = 60,
+    grid_side: int = 6,
+    seed: int = 0,
+    cuts: tuple[float, float, float] | list[float] = ...,
+) -> list[dict[str, Any]]: ...

@@ -92,6 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
     from uupl.elicit.cli import add_commands
 
     add_commands(sub)  # serve, elicit, sessions, export
+    from uupl.robot import add_commands as add_robot_commands
+
+    add_robot_commands(sub)  # robot tabletop, robot apple
     return parser
 
 

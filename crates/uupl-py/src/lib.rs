@@ -9,6 +9,7 @@ mod errors;
 mod kernel;
 mod levels;
 mod model;
+mod robot;
 mod sim;
 mod stopping;
 
@@ -32,5 +33,12 @@ fn _uupl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(sim::variance_study, m)?)?;
     m.add_function(wrap_pyfunction!(sim::calibration_study, m)?)?;
     m.add_function(wrap_pyfunction!(sim::learned_function, m)?)?;
+    // re-exported by uupl.robot
+    m.add_function(wrap_pyfunction!(robot::astar, m)?)?;
+    m.add_function(wrap_pyfunction!(robot::speed_map, m)?)?;
+    m.add_function(wrap_pyfunction!(robot::delivery_trial, m)?)?;
+    m.add_function(wrap_pyfunction!(robot::apple_rollout, m)?)?;
+    m.add_function(wrap_pyfunction!(robot::apple_scene, m)?)?;
+    m.add_function(wrap_pyfunction!(robot::apple_study, m)?)?;
     Ok(())
 }

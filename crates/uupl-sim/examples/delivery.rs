@@ -22,7 +22,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut regrets = Vec::new();
         let mut durations = Vec::new();
         for seed in seeds.clone() {
-            let (d, _) = delivery_trial(learner, DELIVERY_CUTS, 20, seed)?;
+            let d = delivery_trial(learner, DELIVERY_CUTS, 20, seed)?.delivery;
             regrets.push(d.regret);
             durations.push(d.duration);
         }

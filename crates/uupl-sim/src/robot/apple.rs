@@ -131,7 +131,7 @@ impl Trajectory {
         let cross = Point2::new(self.route * DETOUR_X, PLANT_Y);
         let leg1 = vec![p(START), cross, p(PICK)];
         let pass_y = RACK[1] + RACK_HALF[1] + BASE_HALF[1] + self.clearance;
-        let margin = RACK_HALF[0] + BASE_HALF[0] + 0.35;
+        let margin = RACK_HALF[0] + BASE_HALF[0] + 0.6;
         let leg2 = vec![
             p(PICK),
             Point2::new(RACK[0] + margin, pass_y),
@@ -755,10 +755,15 @@ mod tests {
         .distance;
         assert!((got - f64::from(d)).abs() < 1e-4, "{got} vs {d}");
         assert!((got - 0.3).abs() < 1e-4, "{got}");
-        // During a pass the smallest clearance is the commanded one (the controller
-        // tracks the line to within a few centimetres).
-        let o = rollout(&Trajectory::new(1.0, 0.3, 0.25).unwrap());
-        assert!((o.rack_clearance - 0.3).abs() < 0.05, "{o:?}");
+        // During a run the smallest clearance is at most the commanded one and close to
+        // it (the controller cuts the corners of the route by a few centimetres).
+        for c in [0.1, 0.3, 0.8] {
+            let o = rollout(&Trajectory::new(1.0, c, 0.25).unwrap());
+            assert!(
+                o.rack_clearance <= c + 1e-3 && o.rack_clearance > 0.85 * c,
+                "{c} {o:?}"
+            );
+        }
     }
 
     #[test]

@@ -214,6 +214,17 @@ pub enum Learner {
     Method(Method),
 }
 
+/// A delivery trial's result.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DeliveryTrial {
+    /// The planned delivery.
+    pub delivery: Delivery,
+    /// The learned importance map (posterior mean on the 101 x 101 grid, x-major).
+    pub mean: Vec<f64>,
+    /// The session details (conditions only; the study's methods report their mean).
+    pub learned: Option<Learned>,
+}
+
 /// One delivery trial: a simulated person with `cuts` answers `queries` questions about
 /// the tabletop map, the learner plans. Deterministic for a seed.
 pub fn delivery_trial(
@@ -221,7 +232,7 @@ pub fn delivery_trial(
     cuts: [f64; 3],
     queries: usize,
     seed: u64,
-) -> Result<(Delivery, Option<Learned>), RobotError> {
+) -> Result<DeliveryTrial, RobotError> {
     let task = Tabletop;
     let grid = task.grid();
     let start = Point2::new(DEFAULT_START[0], DEFAULT_START[1]);
@@ -252,7 +263,11 @@ pub fn delivery_trial(
                 weights,
                 SpeedMap::default(),
             )?;
-            Ok((d, Some(learned)))
+            Ok(DeliveryTrial {
+                delivery: d,
+                mean: learned.mean.clone(),
+                learned: Some(learned),
+            })
         }
         Learner::Method(m) => {
             let person = PersonConfig {
@@ -268,7 +283,11 @@ pub fn delivery_trial(
                 weights,
                 SpeedMap::default(),
             )?;
-            Ok((d, None))
+            Ok(DeliveryTrial {
+                delivery: d,
+                mean: trial.final_mean,
+                learned: None,
+            })
         }
     }
 }
@@ -359,10 +378,10 @@ mod tests {
     fn delivery_trials_are_deterministic_and_learn() {
         let run =
             || delivery_trial(Learner::Condition(Condition::Cu), DELIVERY_CUTS, 20, 1).unwrap();
-        let (a, la) = run();
-        let (b, _) = run();
-        assert_eq!(a, b);
-        let la = la.unwrap();
+        let (ta, tb) = (run(), run());
+        assert_eq!(ta, tb);
+        let a = ta.delivery;
+        let la = ta.learned.unwrap();
         assert_eq!(la.answers, 20);
         // Speeds follow the unified std along the path and stay in bounds.
         assert!(a.speed.iter().all(|v| (0.05..=0.2).contains(v)));

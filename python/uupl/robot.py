@@ -1,0 +1,234 @@
+"""The paper's robot experiments (Sec. IV-C) in simulation; the physics and planning run in Rust.
+
+- Tabletop delivery: :func:`delivery_trial` learns the importance map from a simulated
+  person, plans the cup's path with :func:`astar` and scales the speed with
+  :func:`speed_map`; the regret is priced on the true map.
+- Apple pick-and-place: :func:`apple_rollout` drives a Stretch-like base through a rapier3d
+  scene along a trajectory ``(route, clearance, speed)``; :func:`apple_study` learns the
+  person's reward over those parameters with the fixed 20 answers and the adaptive rule.
+
+>>> import numpy as np
+>>> from uupl import robot
+>>> cost = np.zeros((3, 5)); cost[:2, 2] = np.inf        # a wall with a gap at the top
+>>> points, c = robot.astar(cost, [[0, 5], [0, 3]], start=[0.5, 0.5], goal=[4.5, 0.5])
+>>> bool(points[:, 1].max() > 2.0)                         # it goes through the gap
+True
+>>> robot.speed_map([0.0, 0.5, 2.0], [1.0, 1.0, 1.0]).round(3).tolist()
+[0.2, 0.125, 0.05]
+>>> out = robot.apple_rollout(route=1.0, clearance=0.3, speed=0.3)
+>>> out["stuck"], out["rack_tipped"]
+(False, False)
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uupl._uupl import (
+    apple_rollout,
+    apple_scene,
+    apple_study,
+    astar,
+    delivery_trial,
+    speed_map,
+)
+
+__all__ = [
+    "CONDITIONS",
+    "add_commands",
+    "apple_rollout",
+    "apple_scene",
+    "apple_study",
+    "astar",
+    "delivery_trial",
+    "plot_apple",
+    "plot_delivery",
+    "speed_map",
+]
+
+#: The user-study conditions: no uncertainty, uncalibrated, calibrated.
+CONDITIONS = ("nu", "uu", "cu")
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_delivery(result: dict[str, Any], path: str | Path, title: str = "") -> Path:
+    """Writes a PNG of a :func:`delivery_trial` result: the learned importance map, the
+    planned path coloured by speed, and the path planned on the true map."""
+    plt = _pyplot()
+    from uupl import sim
+
+    task = sim.Tabletop()
+    truth = task.reward(task.grid()).reshape(task.grid_shape)
+    fig, axes = plt.subplots(1, 2, figsize=(11.5, 4.8), constrained_layout=True)
+    ext = (-5.0, 5.0, -5.0, 5.0)
+    for ax, (name, values) in zip(axes, [("learned importance", result["mean"]),
+                                         ("true importance", truth)], strict=True):
+        im = ax.imshow(np.asarray(values).T, origin="lower", extent=ext, cmap="viridis")
+        fig.colorbar(im, ax=ax, shrink=0.85)
+        ax.set_title(name)
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+        opt = result["optimal"]
+        ax.plot(opt[:, 0], opt[:, 1], "w--", lw=1.6, label="optimal (true map)")
+    path_xy = result["path"]
+    sc = axes[0].scatter(path_xy[:, 0], path_xy[:, 1], c=result["speed"], cmap="coolwarm_r",
+                         s=9, vmin=0.05, vmax=0.2, label="planned (colour: speed)")
+    axes[1].plot(path_xy[:, 0], path_xy[:, 1], color="orange", lw=1.6, label="planned")
+    fig.colorbar(sc, ax=axes[0], shrink=0.85, label="speed (m/s)", location="left")
+    for ax in axes:
+        ax.legend(loc="lower right", fontsize=7)
+    fig.suptitle(title or f"tabletop delivery, regret {result['regret']:.3f}")
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def plot_apple(trajectory: dict[str, Any], path: str | Path, title: str = "") -> Path:
+    """Writes a PNG top view of the apple scene with the trajectory ``(route, clearance,
+    speed)`` given as a dict with those keys (e.g. an :func:`apple_rollout` result)."""
+    plt = _pyplot()
+    from matplotlib.patches import Circle, Polygon, Rectangle
+
+    scene = apple_scene(trajectory["route"], trajectory["clearance"], trajectory["speed"])
+    fig, ax = plt.subplots(figsize=(7.5, 5.5), constrained_layout=True)
+    for p in scene["plants"]:
+        ax.add_patch(Circle(tuple(p), scene["plant_radius"], color="forestgreen", alpha=0.6))
+    ax.add_patch(Polygon(scene["rack"], closed=True, color="saddlebrown", label="rack"))
+    place = scene["place"]
+    ax.add_patch(Rectangle((place[0] - 0.865, place[1] - 0.4), 0.6, 0.8, color="tan",
+                           label="table"))
+    for k, leg in enumerate(scene["legs"]):
+        ax.plot(leg[:, 0], leg[:, 1], "m--", lw=1.5, label="trajectory" if k == 0 else None)
+    hx, hy = scene["base_half"]
+    for name, pt, marker, colour in [("start", scene["start"], "*", "blue"),
+                                     ("apple", scene["pick"], "*", "gold"),
+                                     ("place", scene["place"], "*", "red")]:
+        ax.plot(pt[0], pt[1], marker, ms=16, color=colour, label=name)
+    ax.add_patch(Rectangle((scene["start"][0] - hx, scene["start"][1] - hy), 2 * hx, 2 * hy,
+                           fill=False, color="blue", label="robot footprint"))
+    ax.set_aspect("equal")
+    ax.set_xlim(-3.8, 3.0)
+    ax.set_ylim(-0.5, 4.0)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(loc="lower left", fontsize=7)
+    ax.set_title(title or (f"route {trajectory['route']:.2f}, clearance "
+                           f"{trajectory['clearance']:.2f} m, speed {trajectory['speed']:.2f} m/s"))
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def _tabletop(args: argparse.Namespace) -> int:
+    learners = list(CONDITIONS) + ["chu", "benavoli"]
+    if args.learner not in learners:
+        raise SystemExit(f"uupl robot tabletop: unknown learner {args.learner!r}")
+    rows = []
+    shown: dict[str, Any] | None = None
+    for learner in learners:
+        regrets = []
+        for t in range(args.trials):
+            r = delivery_trial(learner, queries=args.queries, seed=args.seed + t)
+            regrets.append(float(r["regret"]))
+            if learner == args.learner and t == 0:
+                shown = r
+        rows.append((learner, float(np.mean(regrets)), regrets))
+    print(f"tabletop delivery, {args.queries} answers, {args.trials} trials, seeds "
+          f"{args.seed}..{args.seed + args.trials - 1}")
+    print("learner   mean regret   per trial")
+    for learner, mean, regrets in rows:
+        print(f"{learner:<9} {mean:>11.3f}   {' '.join(f'{r:.2f}' for r in regrets)}")
+    assert shown is not None
+    out = plot_delivery(shown, args.out, title=(
+        f"{args.learner.upper()}, {args.queries} answers, seed {args.seed}: regret "
+        f"{shown['regret']:.3f} (true cost {shown['true_cost']:.2f} vs optimal "
+        f"{shown['optimal_cost']:.2f})"))
+    print(f"{args.learner}: regret {shown['regret']:.3f}, duration {shown['duration']:.1f} s; "
+          f"figure written to {out}")
+    return 0
+
+
+def _apple(args: argparse.Namespace) -> int:
+    trials = 1 if args.quick else args.trials
+    side = 4 if args.quick else args.grid
+    runs = apple_study(trials=trials, queries=args.queries, grid_side=side, seed=args.seed,
+                       max_queries=args.max_queries)
+    print(f"apple pick-and-place, {trials} trial(s) per condition, true reward on a "
+          f"{side}^3 grid")
+    print("condition  rule      answers  accuracy  regret  best (route, clearance m, speed m/s)"
+          "  time s  impulse N s  rack m  tipped  stuck")
+    chosen: dict[str, Any] | None = None
+    for r in runs:
+        rule = "adaptive" if r["adaptive"] else "fixed"
+        print(f"{r['condition']:<10} {rule:<9} {r['answers']:>7}  {r['accuracy']:>8.3f}  "
+              f"{r['regret']:>6.3f}  ({r['route']:.2f}, {r['clearance']:.2f}, {r['speed']:.2f})"
+              f"  {r['time']:>25.1f}  {r['plant_impulse']:>11.1f}  {r['rack_clearance']:>6.2f}"
+              f"  {r['rack_tipped']!s:>6}  {r['stuck']!s:>5}")
+        if r["condition"] == "cu" and r["adaptive"] and chosen is None:
+            chosen = r
+    assert chosen is not None
+    out = plot_apple(chosen, args.out, title=(
+        f"CU, adaptive: {chosen['answers']} answers; best route {chosen['route']:.2f}, "
+        f"clearance {chosen['clearance']:.2f} m, speed {chosen['speed']:.2f} m/s"))
+    print(f"learned best (CU, adaptive): {chosen['time']:.1f} s, plant impulse "
+          f"{chosen['plant_impulse']:.1f} N s, rack clearance {chosen['rack_clearance']:.2f} m, "
+          f"tipped {chosen['rack_tipped']}, stuck {chosen['stuck']}; "
+          f"{chosen['answers']} queries asked; figure written to {out}")
+    return 0
+
+
+def add_commands(sub: Any) -> None:
+    """Registers ``uupl robot tabletop`` and ``uupl robot apple``."""
+    robot = sub.add_parser("robot", help="the robot experiments in simulation",
+                           description="The paper's robot experiments (Sec. IV-C).")
+    rsub = robot.add_subparsers(dest="robot_task", required=True)
+    tab = rsub.add_parser("tabletop", help="tabletop delivery: A* on the learned map",
+                          description="Learns the tabletop importance map from a simulated "
+                          "person (NU, UU, CU and two baselines), plans the cup's path with "
+                          "A*, slows down where the unified std is high, prints the regret "
+                          "and writes a PNG.")
+    tab.add_argument("--learner", default="cu", help="learner drawn in the PNG (cu)")
+    tab.add_argument("--queries", type=int, default=20, help="answers per trial (20)")
+    tab.add_argument("--trials", type=int, default=3, help="trials per learner (3)")
+    tab.add_argument("--seed", type=int, default=0, help="seed of the first trial (0)")
+    tab.add_argument("--out", default="uupl-tabletop.png", help="PNG (uupl-tabletop.png)")
+    tab.set_defaults(run=_checked(_tabletop))
+    app = rsub.add_parser("apple", help="apple pick-and-place in rapier",
+                          description="Learns the person's reward over (route, clearance, "
+                          "speed) of the Stretch trajectory from rapier rollouts, with 20 "
+                          "answers and with the adaptive rule, for NU, UU and CU; prints the "
+                          "learned best trajectory's outcome and writes a PNG top view.")
+    app.add_argument("--queries", type=int, default=20, help="answers before the rule (20)")
+    app.add_argument("--max-queries", type=int, default=60, help="cap of the rule (60)")
+    app.add_argument("--trials", type=int, default=3, help="trials per condition (3)")
+    app.add_argument("--grid", type=int, default=6, help="grid points per axis (6)")
+    app.add_argument("--seed", type=int, default=0, help="seed (0)")
+    app.add_argument("--quick", action="store_true", help="1 trial, 4^3 grid")
+    app.add_argument("--out", default="uupl-apple.png", help="PNG (uupl-apple.png)")
+    app.set_defaults(run=_checked(_apple))
+
+
+def _checked(fn: Any) -> Any:
+    def run(args: argparse.Namespace) -> int:
+        for name in ("queries", "trials"):
+            if getattr(args, name) < 1:
+                print(f"uupl robot: --{name} must be at least 1", file=sys.stderr)
+                return 2
+        return int(fn(args))
+
+    return run

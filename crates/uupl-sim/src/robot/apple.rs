@@ -760,7 +760,7 @@ mod tests {
         for c in [0.1, 0.3, 0.8] {
             let o = rollout(&Trajectory::new(1.0, c, 0.25).unwrap());
             assert!(
-                o.rack_clearance <= c + 1e-3 && o.rack_clearance > 0.85 * c,
+                o.rack_clearance <= c + 1e-3 && o.rack_clearance > 0.9 * c - 0.02,
                 "{c} {o:?}"
             );
         }

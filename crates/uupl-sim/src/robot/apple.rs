@@ -521,11 +521,11 @@ pub fn rollout(traj: &Trajectory) -> Outcome {
 /// pushing the plants, without getting stuck, and without coming near or tipping the rack;
 /// and they dislike a robot driving faster than 0.35 m/s.
 ///
-/// `R = -time / 30 - min(impulse / 40, 2) - 0.9 * max(0, 0.25 - clearance) / 0.25
-///      - 3 stuck - 3 tipped - 10 * max(0, speed - 0.35)^2 / 0.15^2 * 0.1`
+/// `R = -time / 30 - min(impulse / 40, 2) - 0.9 max(0, 0.25 - clearance) / 0.25
+///      - 3 stuck - 3 tipped - (max(0, speed - 0.35) / 0.15)^2`
 ///
-/// (the last term is `-1` at 0.5 m/s). Terms are in the same units as the time term: 30 s
-/// of extra driving is worth one unit.
+/// (time in s, impulse in N s, clearance in m, speed in m/s; the speed term is `-1` at
+/// 0.5 m/s). 30 s of extra driving is worth one unit.
 #[must_use]
 pub fn person_reward(traj: &Trajectory, o: &Outcome) -> f64 {
     let over = (traj.speed - 0.35).max(0.0) / 0.15;

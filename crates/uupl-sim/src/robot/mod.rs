@@ -9,7 +9,7 @@
 //!   learning over the three parameters with the paper's adaptive query rule.
 //!
 //! Both learn with the conditions of the user studies ([`Condition`]) through one loop,
-//! [`learn`], that works with any reward function of the features.
+//! [`Session`], that works with any reward function of the features.
 
 pub mod apple;
 pub mod astar;

@@ -587,7 +587,7 @@ pub const PARTICIPANT_CUTS: [[f64; 3]; 8] = [
 
 /// Algorithm 1 for a simulated participant with level `cuts`, as in the paper's user
 /// studies: 50 random pairs of the thermal function (the calibration function), the
-/// participant's level for each gap, then [`uupl_core::calibrate`] against the rising
+/// participant's level for each gap, then [`uupl_core::calibrate()`] against the rising
 /// design of the thermal kernel. Deterministic for a `seed`.
 pub fn calibrate_participant(cuts: [f64; 3], seed: u64) -> Result<uupl_core::Calibration> {
     use rand::{Rng, SeedableRng};

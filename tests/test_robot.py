@@ -126,6 +126,31 @@ def test_apple_study_and_the_cli(tmp_path: object, capsys: pytest.CaptureFixture
     assert out.stat().st_size > 10_000
     assert "queries asked" in capsys.readouterr().out
     out2 = Path(str(tmp_path)) / "tab.png"
-    assert main(["robot", "tabletop", "--trials", "1", "--out", str(out2)]) == 0
+    js = Path(str(tmp_path)) / "tab.json"
+    assert main(["robot", "tabletop", "--quick", "--out", str(out2), "--json", str(js)]) == 0
     assert out2.stat().st_size > 10_000
     assert main(["robot", "tabletop", "--queries", "0"]) == 2
+    assert main(["robot", "tabletop", "--learner", "nobody"]) == 2
+    import json
+
+    rows = json.loads(js.read_text())
+    assert len(rows) == 2 * 5 and {r["learner"] for r in rows} >= {"nu", "uu", "cu"}
+
+
+def test_studies_over_participants() -> None:
+    people = [robot.PARTICIPANT_CUTS[0], robot.PARTICIPANT_CUTS[-1]]
+    rows = robot.delivery_study(learners=["cu"], participants=people, trials=2)
+    assert [(r["participant"], r["seed"]) for r in rows] == [(0, 0), (0, 1), (1, 1000), (1, 1001)]
+    again = robot.delivery_study(learners=["cu"], participants=people, trials=2)
+    assert [r["regret"] for r in rows] == [r["regret"] for r in again]
+    with pytest.raises(ValueError, match="at least one"):
+        robot.delivery_study(participants=[])
+    with pytest.raises(ValueError, match="need 1 >= c1 > c2 > c3 > 0"):
+        robot.delivery_study(participants=[[0.1, 0.2, 0.3]])
+    # The most cautious participant answers with less confidence, so the unified
+    # variance drops less and the adaptive rule asks at least as many questions.
+    runs = robot.apple_study(conditions=["cu"], trials=1, grid_side=3, participants=people,
+                             max_queries=40)
+    asked = {r["participant"]: r["answers"] for r in runs if r["adaptive"]}
+    drop = {r["participant"]: r["variance_drop"] for r in runs if not r["adaptive"]}
+    assert drop[1] < drop[0] and asked[1] >= asked[0]

@@ -6,6 +6,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "APPLE_VARIANCE_DROP",
+    "PARTICIPANT_CUTS",
+    "delivery_study",
     "apple_rollout",
     "apple_scene",
     "apple_study",
@@ -242,5 +245,15 @@ def apple_study(
     max_queries: int = 60,
     grid_side: int = 6,
     seed: int = 0,
-    cuts: tuple[float, float, float] | list[float] = ...,
+    participants: list[list[float]] | list[tuple[float, float, float]] | None = None,
 ) -> list[dict[str, Any]]: ...
+def delivery_study(
+    learners: list[str] = ...,
+    participants: list[list[float]] | list[tuple[float, float, float]] | None = None,
+    queries: int = 20,
+    trials: int = 3,
+    seed: int = 0,
+) -> list[dict[str, Any]]: ...
+
+PARTICIPANT_CUTS: list[list[float]]
+APPLE_VARIANCE_DROP: float

@@ -30,21 +30,27 @@ from typing import Any
 import numpy as np
 
 from uupl._uupl import (
+    APPLE_VARIANCE_DROP,
+    PARTICIPANT_CUTS,
     apple_rollout,
     apple_scene,
     apple_study,
     astar,
+    delivery_study,
     delivery_trial,
     speed_map,
 )
 
 __all__ = [
+    "APPLE_VARIANCE_DROP",
     "CONDITIONS",
+    "PARTICIPANT_CUTS",
     "add_commands",
     "apple_rollout",
     "apple_scene",
     "apple_study",
     "astar",
+    "delivery_study",
     "delivery_trial",
     "plot_apple",
     "plot_delivery",
@@ -134,61 +140,86 @@ def plot_apple(trajectory: dict[str, Any], path: str | Path, title: str = "") ->
     return out
 
 
+def _participants(args: argparse.Namespace) -> list[list[float]]:
+    people = [list(c) for c in PARTICIPANT_CUTS]
+    return [people[0], people[-1]] if args.quick else people
+
+
+def _write_json(path: str | None, rows: list[dict[str, Any]]) -> None:
+    if path:
+        import json
+
+        def plain(v: Any) -> Any:
+            return v.tolist() if isinstance(v, np.ndarray) else v
+
+        Path(path).write_text(json.dumps([{k: plain(v) for k, v in r.items()} for r in rows],
+                                         indent=1))
+        print(f"every session written to {path}")
+
+
 def _tabletop(args: argparse.Namespace) -> int:
     learners = list(CONDITIONS) + ["chu", "benavoli"]
     if args.learner not in learners:
-        raise SystemExit(f"uupl robot tabletop: unknown learner {args.learner!r}")
-    rows = []
-    shown: dict[str, Any] | None = None
+        print(f"uupl robot tabletop: unknown learner {args.learner!r}; use one of "
+              f"{', '.join(learners)}", file=sys.stderr)
+        return 2
+    people = _participants(args)
+    trials = 1 if args.quick else args.trials
+    rows = delivery_study(learners=learners, participants=people, queries=args.queries,
+                          trials=trials, seed=args.seed)
+    print(f"tabletop delivery: {len(people)} simulated participants x {trials} trial(s), "
+          f"{args.queries} answers each")
+    print("learner    mean regret  median  share < 2  mean duration s")
     for learner in learners:
-        regrets = []
-        for t in range(args.trials):
-            r = delivery_trial(learner, queries=args.queries, seed=args.seed + t)
-            regrets.append(float(r["regret"]))
-            if learner == args.learner and t == 0:
-                shown = r
-        rows.append((learner, float(np.mean(regrets)), regrets))
-    print(f"tabletop delivery, {args.queries} answers, {args.trials} trials, seeds "
-          f"{args.seed}..{args.seed + args.trials - 1}")
-    print("learner   mean regret   per trial")
-    for learner, mean, regrets in rows:
-        print(f"{learner:<9} {mean:>11.3f}   {' '.join(f'{r:.2f}' for r in regrets)}")
-    assert shown is not None
+        reg = np.array([r["regret"] for r in rows if r["learner"] == learner])
+        dur = np.array([r["duration"] for r in rows if r["learner"] == learner])
+        print(f"{learner:<10} {reg.mean():>11.3f}  {np.median(reg):>6.3f}  "
+              f"{(reg < 2.0).mean():>9.2f}  {dur.mean():>15.1f}")
+    _write_json(args.json, rows)
+    shown = delivery_trial(args.learner, queries=args.queries, seed=args.seed)
     out = plot_delivery(shown, args.out, title=(
         f"{args.learner.upper()}, {args.queries} answers, seed {args.seed}: regret "
         f"{shown['regret']:.3f} (true cost {shown['true_cost']:.2f} vs optimal "
         f"{shown['optimal_cost']:.2f})"))
-    print(f"{args.learner}: regret {shown['regret']:.3f}, duration {shown['duration']:.1f} s; "
-          f"figure written to {out}")
+    print(f"{args.learner} (default person, seed {args.seed}): regret {shown['regret']:.3f}, "
+          f"duration {shown['duration']:.1f} s; figure written to {out}")
     return 0
 
 
 def _apple(args: argparse.Namespace) -> int:
+    people = _participants(args)
     trials = 1 if args.quick else args.trials
     side = 4 if args.quick else args.grid
-    runs = apple_study(trials=trials, queries=args.queries, grid_side=side, seed=args.seed,
-                       max_queries=args.max_queries)
-    print(f"apple pick-and-place, {trials} trial(s) per condition, true reward on a "
-          f"{side}^3 grid")
-    print("condition  rule      answers  accuracy  regret  best (route, clearance m, speed m/s)"
-          "  time s  impulse N s  rack m  tipped  stuck")
-    chosen: dict[str, Any] | None = None
-    for r in runs:
-        rule = "adaptive" if r["adaptive"] else "fixed"
-        print(f"{r['condition']:<10} {rule:<9} {r['answers']:>7}  {r['accuracy']:>8.3f}  "
-              f"{r['regret']:>6.3f}  ({r['route']:.2f}, {r['clearance']:.2f}, {r['speed']:.2f})"
-              f"  {r['time']:>25.1f}  {r['plant_impulse']:>11.1f}  {r['rack_clearance']:>6.2f}"
-              f"  {r['rack_tipped']!s:>6}  {r['stuck']!s:>5}")
-        if r["condition"] == "cu" and r["adaptive"] and chosen is None:
-            chosen = r
-    assert chosen is not None
+    rows = apple_study(trials=trials, queries=args.queries, grid_side=side, seed=args.seed,
+                       max_queries=args.max_queries, participants=people,
+                       threshold=args.threshold)
+    print(f"apple pick-and-place: {len(people)} simulated participants x {trials} trial(s) "
+          f"per condition and rule; true reward on a {side}^3 grid")
+    print("condition  rule      answers (per participant)          accuracy  regret  "
+          "tipped  stuck")
+    for cond in CONDITIONS:
+        for adaptive in (False, True):
+            sel = [r for r in rows if r["condition"] == cond and r["adaptive"] == adaptive]
+            answers = [r["answers"] for r in sel]
+            print(f"{cond:<10} {'adaptive' if adaptive else 'fixed':<9} "
+                  f"{np.mean(answers):>6.1f} ({' '.join(str(a) for a in answers):<24})  "
+                  f"{np.mean([r['accuracy'] for r in sel]):>8.3f}  "
+                  f"{np.mean([r['regret'] for r in sel]):>6.3f}  "
+                  f"{sum(r['rack_tipped'] for r in sel):>6}  {sum(r['stuck'] for r in sel):>5}")
+    _write_json(args.json, rows)
+    cautious = len(people) - 1
+    chosen = next(r for r in rows if r["condition"] == "cu" and r["adaptive"]
+                  and r["participant"] == cautious)
     out = plot_apple(chosen, args.out, title=(
-        f"CU, adaptive: {chosen['answers']} answers; best route {chosen['route']:.2f}, "
-        f"clearance {chosen['clearance']:.2f} m, speed {chosen['speed']:.2f} m/s"))
-    print(f"learned best (CU, adaptive): {chosen['time']:.1f} s, plant impulse "
+        f"CU, adaptive, most cautious participant: {chosen['answers']} answers; route "
+        f"{chosen['route']:.2f}, clearance {chosen['clearance']:.2f} m, speed "
+        f"{chosen['speed']:.2f} m/s"))
+    print(f"learned best trajectory (CU, adaptive rule, most cautious participant): route "
+          f"{chosen['route']:.2f}, clearance {chosen['clearance']:.2f} m, speed "
+          f"{chosen['speed']:.2f} m/s -> {chosen['time']:.1f} s, plant impulse "
           f"{chosen['plant_impulse']:.1f} N s, rack clearance {chosen['rack_clearance']:.2f} m, "
-          f"tipped {chosen['rack_tipped']}, stuck {chosen['stuck']}; "
-          f"{chosen['answers']} queries asked; figure written to {out}")
+          f"tipped {chosen['rack_tipped']}, stuck {chosen['stuck']}; {chosen['answers']} "
+          f"queries asked; figure written to {out}")
     return 0
 
 
@@ -198,27 +229,36 @@ def add_commands(sub: Any) -> None:
                            description="The paper's robot experiments (Sec. IV-C).")
     rsub = robot.add_subparsers(dest="robot_task", required=True)
     tab = rsub.add_parser("tabletop", help="tabletop delivery: A* on the learned map",
-                          description="Learns the tabletop importance map from a simulated "
-                          "person (NU, UU, CU and two baselines), plans the cup's path with "
-                          "A*, slows down where the unified std is high, prints the regret "
-                          "and writes a PNG.")
+                          description="Learns the tabletop importance map from the eight "
+                          "simulated participants (NU, UU, CU and two baselines), plans the "
+                          "cup's path with A*, slows down where the unified std is high, "
+                          "prints the regret and writes a PNG.")
     tab.add_argument("--learner", default="cu", help="learner drawn in the PNG (cu)")
     tab.add_argument("--queries", type=int, default=20, help="answers per trial (20)")
-    tab.add_argument("--trials", type=int, default=3, help="trials per learner (3)")
+    tab.add_argument("--trials", type=int, default=3,
+                     help="trials per participant and learner (3)")
+    tab.add_argument("--quick", action="store_true", help="2 participants, 1 trial")
+    tab.add_argument("--json", default=None, help="write every session to this JSON file")
     tab.add_argument("--seed", type=int, default=0, help="seed of the first trial (0)")
     tab.add_argument("--out", default="uupl-tabletop.png", help="PNG (uupl-tabletop.png)")
     tab.set_defaults(run=_checked(_tabletop))
     app = rsub.add_parser("apple", help="apple pick-and-place in rapier",
                           description="Learns the person's reward over (route, clearance, "
-                          "speed) of the Stretch trajectory from rapier rollouts, with 20 "
-                          "answers and with the adaptive rule, for NU, UU and CU; prints the "
-                          "learned best trajectory's outcome and writes a PNG top view.")
+                          "speed) of the Stretch trajectory from rapier rollouts for the eight "
+                          "simulated participants, with 20 answers and with the adaptive rule, "
+                          "for NU, UU and CU; prints the answers asked and the learned best "
+                          "trajectory's outcome and writes a PNG top view.")
     app.add_argument("--queries", type=int, default=20, help="answers before the rule (20)")
     app.add_argument("--max-queries", type=int, default=60, help="cap of the rule (60)")
-    app.add_argument("--trials", type=int, default=3, help="trials per condition (3)")
+    app.add_argument("--trials", type=int, default=1,
+                     help="trials per participant, condition and rule (1)")
     app.add_argument("--grid", type=int, default=6, help="grid points per axis (6)")
+    app.add_argument("--threshold", type=float, default=APPLE_VARIANCE_DROP,
+                     help=f"variance drop at which the adaptive rule stops "
+                     f"({APPLE_VARIANCE_DROP})")
     app.add_argument("--seed", type=int, default=0, help="seed (0)")
-    app.add_argument("--quick", action="store_true", help="1 trial, 4^3 grid")
+    app.add_argument("--quick", action="store_true", help="2 participants, 1 trial, 4^3 grid")
+    app.add_argument("--json", default=None, help="write every session to this JSON file")
     app.add_argument("--out", default="uupl-apple.png", help="PNG (uupl-apple.png)")
     app.set_defaults(run=_checked(_apple))
 

@@ -40,5 +40,14 @@ fn _uupl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(robot::apple_rollout, m)?)?;
     m.add_function(wrap_pyfunction!(robot::apple_scene, m)?)?;
     m.add_function(wrap_pyfunction!(robot::apple_study, m)?)?;
+    m.add_function(wrap_pyfunction!(robot::delivery_study, m)?)?;
+    m.add(
+        "APPLE_VARIANCE_DROP",
+        uupl_sim::robot::apple::APPLE_VARIANCE_DROP,
+    )?;
+    m.add(
+        "PARTICIPANT_CUTS",
+        uupl_sim::PARTICIPANT_CUTS.map(|c| c.to_vec()).to_vec(),
+    )?;
     Ok(())
 }

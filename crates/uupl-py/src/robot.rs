@@ -6,7 +6,7 @@ use pyo3::types::PyDict;
 use uupl_sim::robot::apple::{self, Outcome, Trajectory, TruthTable};
 use uupl_sim::robot::astar::{CostGrid, CostWeights, GridPath};
 use uupl_sim::robot::delivery::{self, Learner, SpeedMap};
-use uupl_sim::robot::{Condition, RobotError, Stopping};
+use uupl_sim::robot::{Condition, RobotError};
 
 use crate::convert;
 use crate::errors::{invalid, to_py};
@@ -137,14 +137,7 @@ pub fn delivery_trial<'py>(
     seed: u64,
     cuts: [f64; 3],
 ) -> PyResult<Bound<'py, PyDict>> {
-    let l = match Condition::by_key(learner) {
-        Some(c) => Learner::Condition(c),
-        None => Learner::Method(uupl_sim::Method::by_key(learner).ok_or_else(|| {
-            invalid(format!(
-                "unknown learner {learner:?}; use 'nu', 'uu', 'cu' or a key of uupl.sim.METHODS"
-            ))
-        })?),
-    };
+    let l = self::learner(learner)?;
     if queries == 0 {
         return Err(invalid("queries must be at least 1".into()));
     }
@@ -244,14 +237,84 @@ pub fn apple_scene<'py>(
     Ok(d)
 }
 
-/// The apple learning study: for each condition (``'nu'``, ``'uu'``, ``'cu'``) and each
-/// stopping mode (fixed ``queries`` answers, and the adaptive rule with ``threshold``
-/// up to ``max_queries``), ``trials`` simulated sessions against the true reward on a
-/// ``grid_side``^3 grid of the feature box. Returns a list of dicts (condition,
-/// adaptive, seed, answers, variance_drop, accuracy, regret, reward, optimum, and the
-/// best trajectory's outcome).
+fn participants_arg(participants: Option<Vec<[f64; 3]>>) -> PyResult<Vec<[f64; 3]>> {
+    let p = participants.unwrap_or_else(|| vec![uupl_sim::DEFAULT_LEVEL_CUTS]);
+    if p.is_empty() {
+        return Err(invalid(
+            "participants must name at least one person's cuts".into(),
+        ));
+    }
+    Ok(p)
+}
+
+fn learner(key: &str) -> PyResult<Learner> {
+    match Condition::by_key(key) {
+        Some(c) => Ok(Learner::Condition(c)),
+        None => uupl_sim::Method::by_key(key)
+            .map(Learner::Method)
+            .ok_or_else(|| {
+                invalid(format!(
+                    "unknown learner {key:?}; use 'nu', 'uu', 'cu' or a key of uupl.sim.METHODS"
+                ))
+            }),
+    }
+}
+
+fn learner_key(l: Learner) -> &'static str {
+    match l {
+        Learner::Condition(c) => c.key(),
+        Learner::Method(m) => m.key(),
+    }
+}
+
+/// The tabletop delivery study with simulated participants: each participant (level
+/// ``cuts``; default: one default person) and learner, ``trials`` sessions of ``queries``
+/// answers, in parallel. Returns a list of dicts (participant, cuts, learner, seed,
+/// regret, duration).
 #[pyfunction]
-#[pyo3(signature = (conditions=vec!["nu".to_string(), "uu".to_string(), "cu".to_string()], trials=3, queries=20, threshold=apple::APPLE_VARIANCE_DROP, max_queries=60, grid_side=6, seed=0, cuts=uupl_sim::DEFAULT_LEVEL_CUTS))]
+#[pyo3(signature = (learners=vec!["nu".to_string(), "uu".to_string(), "cu".to_string()], participants=None, queries=20, trials=3, seed=0))]
+pub fn delivery_study<'py>(
+    py: Python<'py>,
+    learners: Vec<String>,
+    participants: Option<Vec<[f64; 3]>>,
+    queries: usize,
+    trials: usize,
+    seed: u64,
+) -> PyResult<Vec<Bound<'py, PyDict>>> {
+    let ls: Vec<Learner> = learners
+        .iter()
+        .map(|k| learner(k))
+        .collect::<PyResult<_>>()?;
+    let people = participants_arg(participants)?;
+    if trials == 0 || queries == 0 {
+        return Err(invalid("trials and queries must be at least 1".into()));
+    }
+    let rows = py
+        .detach(|| delivery::delivery_study(&people, &ls, queries, trials, seed))
+        .pyr()?;
+    rows.into_iter()
+        .map(|r| {
+            let d = PyDict::new(py);
+            d.set_item("participant", r.participant)?;
+            d.set_item("cuts", people[r.participant].to_vec())?;
+            d.set_item("learner", learner_key(r.learner))?;
+            d.set_item("seed", r.seed)?;
+            d.set_item("regret", r.regret)?;
+            d.set_item("duration", r.duration)?;
+            Ok(d)
+        })
+        .collect()
+}
+
+/// The apple learning study (paper user study 3) with simulated participants: for each
+/// participant (level ``cuts``; default: one default person), condition (``'nu'``,
+/// ``'uu'``, ``'cu'``) and stopping mode (fixed ``queries`` answers, and the adaptive rule
+/// with ``threshold`` up to ``max_queries``), ``trials`` sessions against the true reward
+/// on a ``grid_side``^3 grid of the feature box. Returns a list of dicts (participant,
+/// cuts, condition, adaptive, seed, answers, variance_drop, accuracy, regret,
+/// true_reward, optimum, and the best trajectory's outcome).
+#[pyfunction]
+#[pyo3(signature = (conditions=vec!["nu".to_string(), "uu".to_string(), "cu".to_string()], trials=3, queries=20, threshold=apple::APPLE_VARIANCE_DROP, max_queries=60, grid_side=6, seed=0, participants=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn apple_study<'py>(
     py: Python<'py>,
@@ -262,46 +325,32 @@ pub fn apple_study<'py>(
     max_queries: usize,
     grid_side: usize,
     seed: u64,
-    cuts: [f64; 3],
+    participants: Option<Vec<[f64; 3]>>,
 ) -> PyResult<Vec<Bound<'py, PyDict>>> {
     let conds: Vec<Condition> = conditions
         .iter()
         .map(|c| condition(c))
         .collect::<PyResult<_>>()?;
+    let people = participants_arg(participants)?;
     if trials == 0 || queries == 0 {
         return Err(invalid("trials and queries must be at least 1".into()));
     }
     let rule = uupl_core::AdaptiveStop::new(queries, 5, threshold, max_queries).map_err(to_py)?;
-    let runs = py
+    let rows = py
         .detach(|| -> Result<_, RobotError> {
-            use rayon::prelude::*;
             let truth = TruthTable::compute(grid_side)?;
-            let mut jobs = Vec::new();
-            for &c in &conds {
-                for adaptive in [false, true] {
-                    for t in 0..trials as u64 {
-                        jobs.push((c, adaptive, seed.wrapping_add(t)));
-                    }
-                }
-            }
-            jobs.par_iter()
-                .map(|&(c, adaptive, s)| {
-                    let stop = if adaptive {
-                        Stopping::Adaptive(rule)
-                    } else {
-                        Stopping::Fixed(queries)
-                    };
-                    apple::apple_trial(&truth, c, cuts, stop, s).map(|r| (c, adaptive, s, r))
-                })
-                .collect::<Result<Vec<_>, _>>()
+            apple::apple_study(&truth, &people, &conds, rule, trials, seed)
         })
         .pyr()?;
-    runs.into_iter()
-        .map(|(c, adaptive, s, r)| {
+    rows.into_iter()
+        .map(|row| {
+            let r = &row.trial;
             let d = outcome_dict(py, &r.best, &r.outcome)?;
-            d.set_item("condition", c.key())?;
-            d.set_item("adaptive", adaptive)?;
-            d.set_item("seed", s)?;
+            d.set_item("participant", row.participant)?;
+            d.set_item("cuts", people[row.participant].to_vec())?;
+            d.set_item("condition", row.condition.key())?;
+            d.set_item("adaptive", row.adaptive)?;
+            d.set_item("seed", row.seed)?;
             d.set_item("answers", r.answers)?;
             d.set_item("variance_drop", r.variance_drop)?;
             d.set_item("accuracy", r.accuracy)?;

@@ -698,6 +698,63 @@ pub fn apple_trial(
     })
 }
 
+/// One row of [`apple_study`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct AppleStudyRow {
+    /// Index of the participant in the `participants` list.
+    pub participant: usize,
+    /// The condition.
+    pub condition: super::Condition,
+    /// Whether the adaptive rule was used (else the fixed count).
+    pub adaptive: bool,
+    /// Seed of the session.
+    pub seed: u64,
+    /// What the session learned.
+    pub trial: AppleTrial,
+}
+
+/// The paper's user study 3 with simulated participants: every participant (level cuts),
+/// condition and stopping mode (`Stopping::Fixed(rule.initial())` and the adaptive
+/// `rule`), `trials` sessions each, in parallel. Session seeds are
+/// `seed + 1000 * participant + trial`, so each participant meets the same queries
+/// under both rules.
+pub fn apple_study(
+    truth: &TruthTable,
+    participants: &[[f64; 3]],
+    conditions: &[super::Condition],
+    rule: uupl_core::AdaptiveStop,
+    trials: usize,
+    seed: u64,
+) -> Result<Vec<AppleStudyRow>, RobotError> {
+    use rayon::prelude::*;
+    let mut jobs = Vec::new();
+    for (p, _) in participants.iter().enumerate() {
+        for &c in conditions {
+            for adaptive in [false, true] {
+                for t in 0..trials as u64 {
+                    jobs.push((p, c, adaptive, seed.wrapping_add(1000 * p as u64 + t)));
+                }
+            }
+        }
+    }
+    jobs.par_iter()
+        .map(|&(p, condition, adaptive, s)| {
+            let stop = if adaptive {
+                super::Stopping::Adaptive(rule)
+            } else {
+                super::Stopping::Fixed(rule.initial())
+            };
+            Ok(AppleStudyRow {
+                participant: p,
+                condition,
+                adaptive,
+                seed: s,
+                trial: apple_trial(truth, condition, participants[p], stop, s)?,
+            })
+        })
+        .collect()
+}
+
 /// RBF `gamma` of the apple model (features scaled to `[0, 1]`; lengthscale 0.5).
 pub const APPLE_GAMMA: f64 = 2.0;
 /// GMM width of the apple model (scaled features).

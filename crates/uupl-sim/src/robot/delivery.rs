@@ -292,6 +292,53 @@ pub fn delivery_trial(
     }
 }
 
+/// One row of [`delivery_study`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct DeliveryStudyRow {
+    /// Index of the participant.
+    pub participant: usize,
+    /// The learner.
+    pub learner: Learner,
+    /// Seed of the session.
+    pub seed: u64,
+    /// Regret of the planned path.
+    pub regret: f64,
+    /// Traversal time at the uncertainty-scaled speed.
+    pub duration: f64,
+}
+
+/// The paper's user study 2 with simulated participants: every participant, learner and
+/// trial (`queries` answers each), in parallel; seeds `seed + 1000 * participant + trial`.
+pub fn delivery_study(
+    participants: &[[f64; 3]],
+    learners: &[Learner],
+    queries: usize,
+    trials: usize,
+    seed: u64,
+) -> Result<Vec<DeliveryStudyRow>, RobotError> {
+    use rayon::prelude::*;
+    let mut jobs = Vec::new();
+    for p in 0..participants.len() {
+        for &l in learners {
+            for t in 0..trials as u64 {
+                jobs.push((p, l, seed.wrapping_add(1000 * p as u64 + t)));
+            }
+        }
+    }
+    jobs.par_iter()
+        .map(|&(p, learner, s)| {
+            let d = delivery_trial(learner, participants[p], queries, s)?.delivery;
+            Ok(DeliveryStudyRow {
+                participant: p,
+                learner,
+                seed: s,
+                regret: d.regret,
+                duration: d.duration,
+            })
+        })
+        .collect()
+}
+
 /// Default person of the delivery study.
 pub const DELIVERY_CUTS: [f64; 3] = DEFAULT_LEVEL_CUTS;
 

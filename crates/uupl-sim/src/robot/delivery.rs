@@ -1,8 +1,8 @@
 //! Tabletop delivery (paper Sec. IV-C, Kinova task): carry a cup across the table
 //! avoiding what the person considers important, slower where the model is unsure.
 //!
-//! - Map: the tabletop task's box `[-5, 5]^2` on its 101 x 101 grid; each grid point is
-//!   the centre of an A* cell (cell size 0.1).
+//! - Map: the tabletop task's box `[-5, 5]^2` (a 1 m x 1 m table, [`METRES_PER_UNIT`])
+//!   on its 101 x 101 grid; each grid point is the centre of an A* cell (cell size 0.1).
 //! - Importance: the learned posterior mean, min-max normalised to `[0, 1]` over the grid
 //!   (the GP's reward is only defined up to an affine map, so the true map is normalised
 //!   the same way for evaluation).
@@ -22,6 +22,8 @@ use crate::task::{Tabletop, Task};
 
 /// Grid points per axis of the tabletop map.
 pub const MAP_SIDE: usize = 101;
+/// Size of one map unit: the task's `[-5, 5]^2` box is a 1 m x 1 m table.
+pub const METRES_PER_UNIT: f64 = 0.1;
 /// Default start of the cup (left edge of the table).
 pub const DEFAULT_START: [f64; 2] = [-4.5, -4.5];
 /// Default goal (the opposite corner).
@@ -136,7 +138,7 @@ pub struct Delivery {
     pub path: GridPath,
     /// Speed at each path point.
     pub speed: Vec<f64>,
-    /// Time to traverse the path at those speeds (map units per second).
+    /// Time to traverse the path at those speeds (s; one map unit is [`METRES_PER_UNIT`]).
     pub duration: f64,
     /// The path planned on the true map.
     pub optimal: GridPath,
@@ -190,7 +192,7 @@ pub fn plan_delivery(
         .points
         .windows(2)
         .zip(speeds.windows(2))
-        .map(|(p, v)| (p[1] - p[0]).norm() * 2.0 / (v[0] + v[1]))
+        .map(|(p, v)| METRES_PER_UNIT * (p[1] - p[0]).norm() * 2.0 / (v[0] + v[1]))
         .sum();
     let true_cost = truth.path_cost(&path.cells, weights)?;
     let optimal_cost = optimal.cost;

@@ -1,40 +1,73 @@
-//! Tabletop delivery: learn the importance map from 20 answers of a simulated person
-//! under each user-study condition, plan the cup's path with A*, slow down where the model
-//! is unsure, and report the regret against the path planned on the true map.
+//! Tabletop delivery: the loop a Kinova controller would run — ask the person about two
+//! spots on the table, update the importance model, and after 20 answers plan the cup's
+//! path with A* on the learned map, slowing down where the model is unsure. Then the same
+//! study for every condition, priced on the true map.
 //!
 //! `cargo run --release -p uupl-sim --example delivery`
 
-use uupl_sim::robot::delivery::{delivery_trial, Learner, DELIVERY_CUTS};
+use nalgebra::Point2;
+use uupl_core::{Level, Points, PreferenceModel, Rbf, UncertaintyLevels};
+use uupl_sim::robot::astar::CostWeights;
+use uupl_sim::robot::delivery::{
+    delivery_study, map_grid, Learner, SpeedMap, DEFAULT_GOAL, DEFAULT_START, METRES_PER_UNIT,
+};
 use uupl_sim::robot::Condition;
-use uupl_sim::Method;
+use uupl_sim::{Method, Tabletop, Task, PARTICIPANT_CUTS};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let seeds = 0..6u64;
-    let mut learners: Vec<(String, Learner)> = Condition::ALL
-        .iter()
-        .map(|&c| (c.key().to_uppercase(), Learner::Condition(c)))
-        .collect();
-    for m in [Method::ChuGhahramani, Method::Benavoli] {
-        learners.push((m.name().to_string(), Learner::Method(m)));
+    // 1. The controller loop with a person (here: the tabletop ground truth).
+    let kernel = Rbf::from_gamma(0.3)?;
+    let mut model = PreferenceModel::new(kernel.clone(), UncertaintyLevels::design(&kernel)?);
+    let bounds = Tabletop.bounds();
+    for q in 0..20 {
+        let (a, b) = model.next_query(&bounds, q)?; // query
+        let (ra, rb) = (Tabletop.reward(&a), Tabletop.reward(&b)); // answer
+        let level = match (ra - rb).abs() / Tabletop.reward_range() {
+            g if g > 0.25 => Level::VeryConfident,
+            g if g > 0.12 => Level::Confident,
+            g if g > 0.04 => Level::Uncertain,
+            _ => Level::VeryUncertain,
+        };
+        let (w, l) = if ra >= rb { (a, b) } else { (b, a) };
+        model.add(&w, &l, level)?; // update
     }
-    println!("learner | mean regret | mean duration (s) | regrets");
-    for (name, learner) in learners {
-        let mut regrets = Vec::new();
-        let mut durations = Vec::new();
-        for seed in seeds.clone() {
-            let d = delivery_trial(learner, DELIVERY_CUTS, 20, seed)?.delivery;
-            regrets.push(d.regret);
-            durations.push(d.duration);
-        }
-        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    // 2. Plan on the learned map and scale the speed by the unified std.
+    let grid = Tabletop.grid();
+    let p = model.predict(Points::new(&grid, 2)?)?;
+    let path = map_grid(&p.mean)?.plan(
+        Point2::new(DEFAULT_START[0], DEFAULT_START[1]),
+        Point2::new(DEFAULT_GOAL[0], DEFAULT_GOAL[1]),
+        CostWeights::default(),
+    )?;
+    let speed = SpeedMap::default();
+    let std: Vec<f64> = p.unified_variance().iter().map(|v| v.sqrt()).collect();
+    let at = |(i, j): (usize, usize)| i * 101 + j;
+    let v: Vec<f64> = path
+        .cells
+        .iter()
+        .map(|&c| speed.speed(std[at(c)], 1.0))
+        .collect();
+    let length: f64 = path.points.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
+    println!(
+        "planned {} cells, {:.2} m, speed {:.3}..{:.3} m/s",
+        path.cells.len(),
+        length * METRES_PER_UNIT,
+        v.iter().copied().fold(f64::INFINITY, f64::min),
+        v.iter().copied().fold(0.0, f64::max)
+    );
+    // 3. The study: eight simulated participants, three trials each.
+    let mut learners: Vec<Learner> = Condition::ALL.map(Learner::Condition).to_vec();
+    learners.push(Learner::Method(Method::ChuGhahramani));
+    let rows = delivery_study(&PARTICIPANT_CUTS, &learners, 20, 3, 0)?;
+    for l in learners {
+        let r: Vec<f64> = rows
+            .iter()
+            .filter(|r| r.learner == l)
+            .map(|r| r.regret)
+            .collect();
         println!(
-            "{name} | {:.2} | {:.1} | {:?}",
-            mean(&regrets),
-            mean(&durations),
-            regrets
-                .iter()
-                .map(|r| (r * 100.0).round() / 100.0)
-                .collect::<Vec<_>>()
+            "{l:?}: mean regret {:.2}",
+            r.iter().sum::<f64>() / r.len() as f64
         );
     }
     Ok(())

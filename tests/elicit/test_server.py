@@ -4,14 +4,19 @@ traversal, and two participants at once."""
 from __future__ import annotations
 
 import json
+import math
+import re
+import socket
 import threading
+import time
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from uupl.elicit import SessionConfig, tasks
+from uupl.elicit import ElicitationSession, SessionConfig, tasks
+from uupl.elicit.server import Handler
 
 
 def to_learning(client: Any, participant: str = "p1", mode: str = "skip") -> dict[str, Any]:
@@ -122,6 +127,9 @@ def test_malformed_requests(serve: Any, rows: Any) -> None:
         assert json.loads(raw)["error"]["code"] == "bad_request"
     status, raw, _ = client.raw("POST", f"/api/sessions/{sid}/answers", b"x" * 70_000)
     assert status == 400 and b"larger" in raw
+    for deep in (b"[" * 30_000, b'{"a":' * 30_000):  # deeper than Python's recursion limit
+        status, raw, _ = client.raw("POST", f"/api/sessions/{sid}/answers", deep)
+        assert status == 400 and json.loads(raw)["error"]["code"] == "bad_request", raw
     assert rows() == before
     expect_error(client, "POST", "/api/sessions", {"participant": "../etc"}, 400,
                  "bad_request", rows)
@@ -319,6 +327,41 @@ def test_the_same_query_answered_twice_at_once_is_stored_once(serve: Any, rows: 
     assert len(answered) == 1
 
 
+def exchange(client: Any, data: bytes, timeout: float = 5.0) -> bytes:
+    """Sends raw bytes on one connection; everything the server sends until it closes it
+    (or until ``timeout`` passes without a byte)."""
+    port = int(client.base.rsplit(":", 1)[1])
+    with socket.create_connection(("127.0.0.1", port), timeout=timeout) as sock:
+        sock.sendall(data)
+        got = b""
+        try:
+            while chunk := sock.recv(65536):
+                got += chunk
+        except TimeoutError:
+            pass
+    return got
+
+
+def request(method: str, path: str, body: bytes = b"", **headers: str) -> bytes:
+    """One raw HTTP/1.1 request (header names with ``_`` for ``-``; ``Host`` 127.0.0.1
+    unless given)."""
+    lines = [f"{method} {path} HTTP/1.1"]
+    lines += [f"{k.replace('_', '-')}: {v}" for k, v in ({"Host": "127.0.0.1"} | headers).items()]
+    if body and "Transfer_Encoding" not in headers:
+        lines.append(f"Content-Length: {len(body)}")
+    return ("\r\n".join(lines) + "\r\n\r\n").encode() + body
+
+
+def assert_not_smuggled(client: Any, outer: bytes, status: int, rows: Any) -> None:
+    """One response (``status``), the connection closed, and nothing stored: the body of
+    ``outer`` was never read as a request of its own."""
+    before = rows()
+    got = exchange(client, outer)
+    assert got.count(b"HTTP/1.1 ") == 1, got
+    assert got.startswith(f"HTTP/1.1 {status} ".encode()), got
+    assert b"\r\nConnection: close\r\n" in got, got
+    assert rows() == before, "the smuggled request was executed"
+
 def test_requests_another_site_could_forge_are_refused(serve: Any, rows: Any) -> None:
     client = serve()
     st = to_learning(client, "erin")
@@ -343,3 +386,85 @@ def test_requests_another_site_could_forge_are_refused(serve: Any, rows: Any) ->
         req = urllib.request.Request(client.base + "/api/config", headers={"Host": host})
         with urllib.request.urlopen(req, timeout=10) as r:
             assert r.status == 200, host
+    # a text/plain POST (no preflight) whose body is a whole JSON request: refused, and
+    # the body is not read as the next request of a kept-alive connection
+    path = f"/api/sessions/{sid}/answers"
+    inner = request("POST", path, body, Content_Type="application/json")
+    assert_not_smuggled(client, request("POST", path, inner, Content_Type="text/plain"), 415,
+                        rows)
+
+
+def test_no_request_hides_in_the_body_of_another(serve: Any, rows: Any) -> None:
+    """After any error (the body unread) or a request with a body it does not read, the
+    server closes the connection; a chunked body is refused (411)."""
+    client = serve()
+    st = to_learning(client, "fred")
+    sid, q = st["session"], st["pending"]["index"]
+    path = f"/api/sessions/{sid}/answers"
+    inner = request("POST", path, json.dumps({"query": q, "choice": "a", "level": 1}).encode(),
+                    Content_Type="application/json")
+    for outer, status in (
+            (request("POST", path, inner, Content_Type="application/json"), 400),
+            (request("GET", f"/api/sessions/{sid}", inner, Host="evil.example"), 403),
+            (request("POST", path, inner, Content_Type="application/json",
+                     Transfer_Encoding="chunked"), 411),
+            (request("POST", f"/api/sessions/{sid}/calibration/finish", inner,
+                     Content_Type="application/json", Transfer_Encoding="chunked"), 411)):
+        assert_not_smuggled(client, outer, status, rows)
+    # a body a GET does not need is read and dropped: the next request on the connection
+    # is the one after it
+    before = rows()
+    got = exchange(client, request("GET", "/api/config", inner)
+                   + request("GET", "/api/config", Connection="close"))
+    assert re.findall(rb"HTTP/1\.1 (\d+) ", got) == [b"200", b"200"], got
+    assert rows() == before
+
+
+def test_other_methods_and_broken_requests_get_json_errors(serve: Any, rows: Any) -> None:
+    client = serve()
+    before = rows()
+    for method in ("PUT", "DELETE", "PATCH", "OPTIONS"):
+        status, raw, ctype = client.raw(method, "/api/sessions", b"{}")
+        assert status == 405 and ctype == "application/json", (method, raw)
+        assert json.loads(raw)["error"]["code"] == "method_not_allowed"
+    status, raw, ctype = client.raw("BREW", "/api/config")
+    assert status == 501 and ctype == "application/json"
+    assert json.loads(raw)["error"]["code"] == "not_implemented"
+    many = {f"X_{k}": "1" for k in range(101)}  # more header lines than the stdlib reads
+    got = exchange(client, request("GET", "/api/config", **many))
+    head, _, body = got.partition(b"\r\n\r\n")
+    assert head.startswith(b"HTTP/1.1 431 ") and b"application/json" in head, got
+    assert json.loads(body)["error"]["code"] == "request_header_fields_too_large"
+    assert rows() == before
+
+
+def test_a_response_with_nan_is_an_error_not_invalid_json(serve: Any,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    client = serve()
+    sid = to_learning(client, "gina")["session"]
+    monkeypatch.setattr(ElicitationSession, "state", lambda self: {"mean": math.nan})
+
+    def strict(name: str) -> None:
+        raise AssertionError(f"{name} in a JSON response")
+
+    status, raw, _ = client.raw("GET", f"/api/sessions/{sid}")
+    assert status == 500 and json.loads(raw, parse_constant=strict)["error"]["code"] == "internal"
+
+
+def test_a_silent_client_cannot_hold_a_thread(serve: Any, monkeypatch: pytest.MonkeyPatch,
+                                             rows: Any) -> None:
+    """A body shorter than its Content-Length, or no request at all: the server gives up
+    after its timeout (408 or a closed connection) instead of waiting for ever."""
+    monkeypatch.setattr(Handler, "timeout", 0.5)
+    client = serve()
+    sid = to_learning(client, "hank")["session"]
+    before = rows()
+    t0 = time.monotonic()
+    got = exchange(client, request("POST", f"/api/sessions/{sid}/answers", b"{}",
+                                   Content_Type="application/json").replace(
+        b"Content-Length: 2", b"Content-Length: 100"))
+    assert got.startswith(b"HTTP/1.1 408 "), got
+    assert json.loads(got.partition(b"\r\n\r\n")[2])["error"]["code"] == "request_timeout"
+    assert exchange(client, b"") == b""  # a connection that never sends a request
+    assert time.monotonic() - t0 < 4.0
+    assert rows() == before

@@ -1,7 +1,7 @@
 """``uupl serve``: the web app (standard library ``http.server``, one page, a JSON API).
 
 Routes (all JSON unless noted; errors are ``{"error": {"code", "message"}}`` with a 4xx
-status and change nothing):
+status, change nothing and close the connection; other methods get 405):
 
 * ``GET /`` — the page (``static/index.html``, self-contained: no CDN, no build step);
 * ``GET /api/config`` — the server's task and settings;
@@ -18,7 +18,10 @@ status and change nothing):
 * ``GET /api/sessions/<id>/files/<name>`` — an output file of a finished session.
 
 Each request runs in its own thread; each session has its own lock, so participants
-never wait for each other's model updates (the heavy calls release the GIL).
+never wait for each other's model updates (the heavy calls release the GIL). A connection
+silent for :data:`REQUEST_TIMEOUT` seconds is dropped. Every body is read whole (chunked
+ones are refused), and the connection is closed after any error, so no request can hide
+in the body of another.
 """
 
 from __future__ import annotations
@@ -39,6 +42,9 @@ from uupl.elicit.session import LEVEL_NAMES, SessionManager
 MAX_BODY = 64 * 1024
 #: Host names of the loopback interface.
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
+#: Seconds a connection may stay silent (mid-request or between requests) before the
+#: server drops it, so a client that never finishes its body cannot hold a thread.
+REQUEST_TIMEOUT = 30.0
 
 
 class UnsupportedMediaError(ElicitError):
@@ -53,6 +59,29 @@ class ForbiddenHostError(ElicitError):
 
     status = 403
     code = "forbidden_host"
+
+
+class LengthRequiredError(ElicitError):
+    """A body sent in chunks (``Transfer-Encoding``): only ``Content-Length`` bodies are read."""
+
+    status = 411
+    code = "length_required"
+
+
+class MethodNotAllowedError(ElicitError):
+    """A method other than GET, HEAD and POST."""
+
+    status = 405
+    code = "method_not_allowed"
+
+
+class RequestTimeoutError(ElicitError):
+    """The client stopped sending before its body was complete."""
+
+    status = 408
+    code = "request_timeout"
+
+
 _FILE_TYPES = {".json": "application/json", ".csv": "text/csv; charset=utf-8",
                ".png": "image/png"}
 
@@ -87,6 +116,7 @@ class Handler(BaseHTTPRequestHandler):
 
     server: ElicitServer
     protocol_version = "HTTP/1.1"
+    timeout = REQUEST_TIMEOUT
 
     def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - stdlib name
         """Access log on stderr unless the server is quiet."""
@@ -94,35 +124,70 @@ class Handler(BaseHTTPRequestHandler):
             sys.stderr.write(f"{self.address_string()} - {format % args}\n")
 
     # ------------------------------------------------------------------ plumbing
-    def _send(self, status: int, body: bytes, ctype: str) -> None:
+    def _send(self, status: int, body: bytes, ctype: str, close: bool = False) -> None:
         self.send_response(status)
         self.send_header("Content-Type", ctype)
         self.send_header("Content-Length", str(len(body)))
         self.send_header("Cache-Control", "no-store")
         self.send_header("X-Content-Type-Options", "nosniff")
+        if status == 405:
+            self.send_header("Allow", "GET, HEAD, POST")
+        if close:
+            self.send_header("Connection", "close")  # also ends this connection's loop
         self.end_headers()
         if self.command != "HEAD":
             self.wfile.write(body)
 
-    def _json(self, data: Any, status: int = 200) -> None:
-        self._send(status, json.dumps(data).encode(), "application/json")
+    def _json(self, data: Any, status: int = 200, close: bool = False) -> None:
+        try:
+            text = json.dumps(data, allow_nan=False)
+        except ValueError as e:  # NaN or infinity: a bug here, never invalid JSON out
+            self._error(500, "internal", f"the response is not valid JSON ({e})")
+            return
+        self._send(status, text.encode(), "application/json", close)
 
     def _error(self, status: int, code: str, message: str) -> None:
-        self._json({"error": {"code": code, "message": message}}, status)
+        """An error response; the connection is closed after it, so no unread part of the
+        request is ever taken for the next one."""
+        self._json({"error": {"code": code, "message": message}}, status, close=True)
 
-    def _body(self) -> dict[str, Any]:
+    def send_error(self, code: int, message: str | None = None,
+                   explain: str | None = None) -> None:
+        """The standard library's own refusals (an unknown method, a malformed request
+        line, headers too long) as JSON errors too."""
+        phrase = self.responses.get(code, ("Error", ""))[0]
+        self._error(code, phrase.lower().replace(" ", "_"), message or phrase)
+
+    def _read_body(self) -> bytes:
+        """The whole body of any request (read even where it is not used, so it is never
+        taken for the next request); refuses chunked bodies."""
+        if self.headers.get("Transfer-Encoding") is not None:
+            raise LengthRequiredError("chunked request bodies are not accepted; send "
+                                      "Content-Length")
         try:
             n = int(self.headers.get("Content-Length") or 0)
         except ValueError:
             raise BadRequestError("Content-Length is not a number") from None
+        if n < 0:
+            raise BadRequestError(f"Content-Length is negative ({n})")
         if n > MAX_BODY:
             raise BadRequestError(f"request body of {n} bytes is larger than {MAX_BODY}")
-        raw = self.rfile.read(n) if n > 0 else b""
+        try:
+            raw = self.rfile.read(n) if n > 0 else b""
+        except TimeoutError:
+            raise RequestTimeoutError("the request body did not arrive within "
+                                      f"{self.timeout:g} s") from None
+        if len(raw) < n:
+            raise BadRequestError(f"the request body ended after {len(raw)} of {n} bytes")
+        return raw
+
+    @staticmethod
+    def _body(raw: bytes) -> dict[str, Any]:
         if not raw:
             return {}
         try:
             data = json.loads(raw)
-        except (ValueError, UnicodeDecodeError):
+        except (ValueError, UnicodeDecodeError, RecursionError):
             raise BadRequestError("request body is not valid JSON") from None
         if not isinstance(data, dict):
             raise BadRequestError("request body must be a JSON object")
@@ -152,8 +217,12 @@ class Handler(BaseHTTPRequestHandler):
 
     def _dispatch(self, method: str) -> None:
         try:
+            raw = self._read_body()
+            if method not in ("GET", "POST"):
+                raise MethodNotAllowedError(f"{method} is not allowed; this server answers "
+                                            "GET, HEAD and POST")
             self._check_origin(method)
-            body = self._body() if method == "POST" else {}
+            body = self._body(raw) if method == "POST" else {}
             self._route(method, self._parts(), body)
         except ElicitError as e:
             self._error(e.status, e.code, str(e))
@@ -173,6 +242,12 @@ class Handler(BaseHTTPRequestHandler):
     def do_POST(self) -> None:  # noqa: N802 - stdlib name
         """POST requests."""
         self._dispatch("POST")
+
+    def _refuse(self) -> None:
+        """Methods of HTTP this server has no use for: a JSON 405."""
+        self._dispatch(self.command)
+
+    do_PUT = do_DELETE = do_PATCH = do_OPTIONS = _refuse  # noqa: N815 - stdlib names
 
     # ------------------------------------------------------------------ routes
     def _route(self, method: str, parts: list[str], body: dict[str, Any]) -> None:

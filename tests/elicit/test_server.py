@@ -98,7 +98,7 @@ def test_bad_answers_get_4xx_and_change_nothing(serve: Any, rows: Any) -> None:
     for choice in ("c", "", 1, None, ["a"]):
         expect_error(client, "POST", ans, {"query": q, "choice": choice, "level": 2}, 400,
                      "invalid_answer", rows)
-    for query in (-1, "0", None, 1.0):
+    for query in (-1, "0", None, 1.0, 2**31, 2**64, -(2**64)):  # 2**64: too big for SQLite
         expect_error(client, "POST", ans, {"query": query, "choice": "a", "level": 2}, 400,
                      "bad_request", rows)
     msg = expect_error(client, "POST", ans, {"query": q + 1, "choice": "a", "level": 2}, 409,
@@ -165,6 +165,8 @@ def test_wrong_phase_and_calibration_errors(serve: Any, rows: Any) -> None:
                      400, "invalid_answer", rows)
     expect_error(client, "POST", base + "/calibration/answers", {"index": k + 1, "level": 1},
                  409, "query_not_asked", rows)
+    expect_error(client, "POST", base + "/calibration/answers", {"index": 2**64, "level": 1},
+                 400, "bad_request", rows)
     status, st = client.post(base + "/calibration/answers", {"index": k, "level": 2})
     assert status == 200
     expect_error(client, "POST", base + "/calibration/answers", {"index": k, "level": 2}, 409,

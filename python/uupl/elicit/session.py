@@ -52,6 +52,9 @@ CALIBRATION_MODES = ("ask", "run", "reuse", "skip")
 SCORE_RANGE = 100.0
 #: Domain of the calibration function (the thermal task's temperatures).
 CALIBRATION_BOUNDS = (10.0, 26.0)
+#: Largest query or calibration pair index a request may name: far beyond any session,
+#: and well inside what SQLite binds (a larger integer would overflow there).
+MAX_INDEX = 2**31 - 1
 
 
 @dataclass(frozen=True)
@@ -151,9 +154,9 @@ def check_level(level: object) -> int:
 
 
 def check_index(index: object, what: str) -> int:
-    """``index`` if it is a non-negative integer, else :class:`BadRequestError`."""
-    if isinstance(index, bool) or not isinstance(index, int) or index < 0:
-        raise BadRequestError(f"{what} must be a non-negative integer, got {index!r}")
+    """``index`` if it is an integer 0..:data:`MAX_INDEX`, else :class:`BadRequestError`."""
+    if isinstance(index, bool) or not isinstance(index, int) or not 0 <= index <= MAX_INDEX:
+        raise BadRequestError(f"{what} must be an integer 0..{MAX_INDEX}, got {index!r}")
     return index
 
 

@@ -195,6 +195,23 @@ def test_session_ids_cannot_leave_the_data_folder(serve: Any, rows: Any) -> None
     assert status == 404
 
 
+def test_an_answer_stored_before_a_failure_is_acknowledged(serve: Any, data_dir: Path) -> None:
+    """The answer is committed, then the session's end fails: 200 with a warning (not an
+    error for a stored answer), later requests still work, and the session ends once
+    the cause is gone."""
+    client = serve(config=SessionConfig(queries=1, calibration="skip"))
+    status, st = client.post("/api/sessions", {"participant": "ivy"})
+    sid, q = st["session"], st["pending"]["index"]
+    (data_dir / "sessions").write_text("not a folder")
+    status, st = client.post(f"/api/sessions/{sid}/answers",
+                             {"query": q, "choice": "a", "level": 2})
+    assert status == 200 and st["answers"] == 1 and "every answer is saved" in st["warning"]
+    status, st = client.get(f"/api/sessions/{sid}")
+    assert status == 200 and st["answers"] == 1 and st["warning"]
+    (data_dir / "sessions").unlink()
+    status, st = client.get(f"/api/sessions/{sid}")
+    assert status == 200 and st["phase"] == "done" and st["warning"] is None
+
 def write_items(folder: Path, images: bool = True) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     png = b"\x89PNG\r\n\x1a\n" + b"\x00" * 16

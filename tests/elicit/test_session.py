@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import sqlite3
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -12,7 +14,8 @@ import numpy as np
 import pytest
 
 import uupl
-from uupl.elicit import SessionConfig, SessionManager, Store, outputs, tasks
+from uupl.elicit import ElicitationSession, SessionConfig, SessionManager, Store, outputs, tasks
+from uupl.elicit import store as store_module
 from uupl.elicit.errors import UnknownSessionError, WrongPhaseError
 from uupl.elicit.session import calibration_function, derived_seed
 
@@ -222,3 +225,85 @@ def test_a_restart_during_calibration_shows_the_same_pair(data_dir: Path,
     assert again.state()["pending"] == pending
     answer_all(again, person, limit=0)
     assert [p["level"] is not None for p in Store(data_dir).calibration_pairs(s.id)] == [True] * 5
+
+
+def test_an_answer_is_reported_stored_when_the_end_of_the_session_fails(data_dir: Path,
+                                                                      person: Any) -> None:
+    """The last answer is committed, then writing the outputs fails (``<data>/sessions``
+    is a file): the caller hears the answer is stored, with a warning; the session stays
+    readable after a restart, and finishes once the cause is gone."""
+    s = manager(data_dir, queries=3, calibration="skip").start("p1")
+    answer_all(s, person, limit=2)
+    (data_dir / "sessions").write_text("not a folder")
+    p = s.state()["pending"]
+    st = s.answer(p["index"], *person.choose(s.task, p["a"]["x"], p["b"]["x"]))
+    assert st["answers"] == 3 and st["phase"] == "learning" and st["pending"] is None
+    assert "every answer is saved" in st["warning"] and "NotADirectoryError" in st["warning"]
+    assert len([q for q in Store(data_dir).queries(s.id) if q["choice"]]) == 3
+    again = manager(data_dir).get(s.id)  # a restarted process: recover() fails again
+    assert again.state()["answers"] == 3 and again.state()["warning"]
+    (data_dir / "sessions").unlink()
+    st = manager(data_dir).get(s.id).state()
+    assert st["phase"] == "done" and st["warning"] is None and st["result"]["answers"] == 3
+
+
+def test_an_answer_the_model_cannot_take_yet_is_kept(tmp_path: Path, person: Any,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """Newton fails on the model update after an answer: the answer stays stored and
+    acknowledged (with a warning), every later request still works, and once the update
+    succeeds the session asks exactly the queries of an uninterrupted one."""
+    asked = answer_all(manager(tmp_path / "ref", calibration="skip").start("p1"), person)
+    s = manager(tmp_path / "d", calibration="skip").start("p1")
+    answer_all(s, person, limit=3)
+
+    def not_converged(model: uupl.PreferenceModel, q: Any) -> None:
+        raise uupl.NotConvergedError("Newton's method hit its iteration cap")
+
+    monkeypatch.setattr(ElicitationSession, "_add", staticmethod(not_converged))
+    p = s.state()["pending"]
+    st = s.answer(p["index"], *person.choose(s.task, p["a"]["x"], p["b"]["x"]))
+    assert st["answers"] == 4 and st["pending"] is None and "NotConvergedError" in st["warning"]
+    assert manager(tmp_path / "d").get(s.id).state()["answers"] == 4
+    monkeypatch.undo()
+    resumed = manager(tmp_path / "d").get(s.id)
+    assert resumed.state()["warning"] is None and resumed.state()["pending"] == asked[4]
+    assert answer_all(resumed, person) == asked[4:]
+
+
+@pytest.mark.parametrize(("mode", "phase"), [("skip", "learning"), ("run", "calibration")])
+def test_a_crash_right_after_creating_a_session_still_makes_the_calibration_choice(
+        data_dir: Path, mode: str, phase: str) -> None:
+    m = manager(data_dir, calibration=mode)
+    # the process died after inserting the session, before making the configured choice
+    sid = Store(data_dir).create_session("p1", m.task.spec(), m.config.to_dict(), 7,
+                                         "calibration-choice", None)
+    st = manager(data_dir, calibration=mode).get(sid).state()
+    assert st["phase"] == phase and st["calibration"]["mode"] == mode
+    assert st["pending"] is not None
+    assert manager(data_dir, calibration=mode).start("p1").id == sid
+
+
+def test_two_processes_starting_one_participant_get_one_session(
+        data_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    real = store_module.check_participant_id
+
+    def slow(participant: object) -> str:  # widens the gap between looking and creating
+        time.sleep(0.2)
+        return real(participant)
+
+    monkeypatch.setattr(store_module, "check_participant_id", slow)
+    managers = [manager(data_dir, calibration="skip") for _ in range(2)]  # own locks each
+    barrier = threading.Barrier(2)
+    ids: list[str] = []
+
+    def start(m: SessionManager) -> None:
+        barrier.wait()
+        ids.append(m.start("p1").id)
+
+    threads = [threading.Thread(target=start, args=(m,)) for m in managers]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert ids == ["p1-1", "p1-1"]
+    assert [r["id"] for r in Store(data_dir).sessions()] == ["p1-1"]

@@ -170,3 +170,18 @@ def test_terminal_quit_and_end_of_input(tmp_path: Path) -> None:
     assert t.wait() == 0
     done = subprocess.run(cmd, input="a1\na1\n", capture_output=True, text=True, timeout=60)
     assert done.returncode == 0 and "Done: 3 answers" in done.stdout, done.stdout
+
+
+def test_terminal_says_the_answer_is_saved_when_the_end_fails(tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "sessions").write_text("not a folder")  # the outputs cannot be written
+    cmd = [sys.executable, "-m", "uupl", "elicit", "--task", "thermal", "--data", str(data),
+           "--participant", "p3", "--calibration", "skip", "--queries", "1"]
+    failed = subprocess.run(cmd, input="a1\n", capture_output=True, text=True, timeout=60)
+    assert failed.returncode == 1, failed.stdout + failed.stderr
+    assert "every answer is saved" in failed.stdout and "Traceback" not in failed.stderr
+    assert "run the same command to try again" in failed.stdout
+    (data / "sessions").unlink()
+    done = subprocess.run(cmd, input="", capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and "Done: 1 answers" in done.stdout, done.stdout

@@ -176,16 +176,37 @@ class ElicitationSession:
         self._model: uupl.PreferenceModel | None = None
         self._model_answers = -1
         self._probes: np.ndarray | None = None
+        #: Why what follows the stored answers could not be done, until it is.
+        self._warning: str | None = None
 
     def recover(self) -> None:
-        """Finishes whatever a killed process left half done: stores the pending
-        calibration pair or query (the same one the process would have stored), or the
-        outputs of a session whose last answer is in but not its end."""
+        """Finishes whatever a killed process or a failed step left half done: applies the
+        configured calibration choice (``--calibration run|reuse|skip``) of a session
+        created just before a crash, stores the pending calibration pair or query (the
+        same one the process would have stored), or the outputs of a session whose last
+        answer is in but not its end. A failure loses no answer: it becomes the state's
+        ``warning`` and the next call tries again."""
         with self.lock:
             self._refresh()
+            self._continue()
+
+    def _continue(self) -> None:
+        """Everything that follows from the stored records (see :meth:`recover`); never
+        raises, so an answer already committed is reported as stored."""
+        try:
+            if self.phase == "calibration-choice" and self.config.calibration != "ask":
+                self._begin(self.config.calibration)
             if self.phase == "calibration":
                 self._ensure_calibration_pair()
             self._advance()
+        except Exception as e:  # noqa: BLE001 - the records stand; say so, retry later
+            self._model, self._model_answers = None, -1
+            self._warning = ("every answer is saved, but what comes next could not be "
+                             f"prepared ({type(e).__name__}: {e}); it is tried again on the "
+                             "next request")
+        else:
+            self._warning = None
+        self._refresh()
 
     # ------------------------------------------------------------------ reading
     def _refresh(self) -> None:
@@ -203,19 +224,24 @@ class ElicitationSession:
         return uupl.UncertaintyLevels(json.loads(self._row["levels_json"]))
 
     def model(self) -> uupl.PreferenceModel:
-        """The model after every stored answer (newest snapshot + answers after it)."""
+        """The model after every stored answer: the one in memory or the newest snapshot,
+        plus the answers after it (each snapshotted as it is added)."""
         answered = [q for q in self.store.queries(self.id) if q["choice"] is not None]
         if self._model is not None and self._model_answers == len(answered):
             return self._model
-        levels = self.levels()
-        if levels is None:
-            levels = self.task.designed_levels(self.config.design)
-        snap = self.store.latest_snapshot(self.id, len(answered))
-        if snap is not None:
-            start, text = snap
-            model = uupl.PreferenceModel.from_json(text)
+        if self._model is not None and self._model_answers < len(answered):
+            start, model = self._model_answers, self._model
         else:
-            start, model = 0, self.task.new_model(levels, gmm=self.config.gmm)
+            levels = self.levels()
+            if levels is None:
+                levels = self.task.designed_levels(self.config.design)
+            snap = self.store.latest_snapshot(self.id, len(answered))
+            if snap is not None:
+                start, text = snap
+                model = uupl.PreferenceModel.from_json(text)
+            else:
+                start, model = 0, self.task.new_model(levels, gmm=self.config.gmm)
+        self._model = None  # until it holds every answer again
         for k in range(start, len(answered)):
             self._add(model, answered[k])
             self.store.add_snapshot(self.id, k + 1, model.to_json())
@@ -233,7 +259,8 @@ class ElicitationSession:
             model.fit(max_iterations=10_000)  # the answer is kept; Newton continues
 
     def state(self) -> dict[str, Any]:
-        """Everything a front end shows: phase, pending pair or query, counts, result."""
+        """Everything a front end shows: phase, pending pair or query, counts, result, and a
+        ``warning`` while what follows the stored answers cannot be prepared."""
         with self.lock:
             self._refresh()
             return self._state()
@@ -264,6 +291,7 @@ class ElicitationSession:
             },
             "pending": None,
             "levels": LEVEL_NAMES,
+            "warning": self._warning,
         }
         if phase == "calibration-choice":
             earlier = self.store.latest_calibration(self.participant, exclude=self.id)
@@ -296,14 +324,15 @@ class ElicitationSession:
                 raise WrongPhaseError(f"session {self.id} is in phase {self.phase!r}; the "
                                       "calibration choice was already made")
             self._begin(str(mode))
+            self._continue()
             return self._state()
 
     def _begin(self, mode: str) -> None:
-        """Starts calibration, reuses an earlier one, or skips it (``mode``)."""
+        """Commits the calibration choice ``mode``: start the wizard, reuse an earlier
+        calibration, or skip it (what follows is :meth:`_continue`'s)."""
         if mode == "run":
             self.store.update_session(self.id, phase="calibration", calibration_mode="run")
             self._refresh()
-            self._ensure_calibration_pair()
         elif mode == "reuse":
             earlier = self.store.latest_calibration(self.participant, exclude=self.id)
             if earlier is None:
@@ -345,8 +374,7 @@ class ElicitationSession:
                                                "already has an answer")
                 c.execute("UPDATE calibration_pairs SET level = ?, answered_at = ? WHERE "
                           "session_id = ? AND idx = ?", (level, now(), self.id, index))
-            self._ensure_calibration_pair()
-            self._refresh()
+            self._continue()
             return self._state()
 
     def finish_calibration(self) -> dict[str, Any]:
@@ -359,7 +387,7 @@ class ElicitationSession:
             if not any(p["level"] is not None for p in self.store.calibration_pairs(self.id)):
                 raise WrongPhaseError("answer at least one calibration pair before finishing")
             self._finish_calibration()
-            self._refresh()
+            self._continue()
             return self._state()
 
     def _finish_calibration(self) -> None:
@@ -386,13 +414,13 @@ class ElicitationSession:
             calibration_report_json=None if report is None else json.dumps(report))
         self._refresh()
         self._model, self._model_answers = None, -1
-        self._advance()
 
     # ------------------------------------------------------------------ learning
     def answer(self, index: object, choice: object, level: object) -> dict[str, Any]:
         """Records the answer to query ``index``: ``choice`` ``"a"`` or ``"b"`` (the
-        preferred option) and ``level`` 1..4. The answer is committed before this returns;
-        anything invalid raises and changes nothing."""
+        preferred option) and ``level`` 1..4. Anything invalid raises and changes nothing;
+        a valid answer is committed first, and reported as stored even if updating the
+        model or choosing the next query then fails (the state's ``warning`` says so)."""
         index = check_index(index, "query")
         if not isinstance(choice, str) or choice.lower() not in ("a", "b"):
             raise InvalidAnswerError(f"choice must be 'a' or 'b', got {choice!r}")
@@ -403,7 +431,6 @@ class ElicitationSession:
             if self.phase != "learning":
                 raise WrongPhaseError(f"session {self.id} is in phase {self.phase!r}, not "
                                       "asking queries")
-            model = self.model()
             with self.store.transaction() as c:
                 q = c.execute("SELECT * FROM queries WHERE session_id = ? AND idx = ?",
                               (self.id, index)).fetchone()
@@ -415,12 +442,7 @@ class ElicitationSession:
                                                "has an answer")
                 c.execute("UPDATE queries SET choice = ?, level = ?, answered_at = ? WHERE "
                           "session_id = ? AND idx = ?", (choice, level, now(), self.id, index))
-            answered = dict(q)
-            answered.update(choice=choice, level=level)
-            self._add(model, answered)
-            self._model_answers += 1
-            self.store.add_snapshot(self.id, self._model_answers, model.to_json())
-            self._advance()
+            self._continue()  # the model and its snapshot, then the next query or the end
             return self._state()
 
     def _advance(self) -> None:
@@ -535,23 +557,20 @@ class SessionManager:
         return s
 
     def start(self, participant: object, resume: bool = True) -> ElicitationSession:
-        """The participant's unfinished session on this task (``resume``), or a new one."""
+        """The participant's unfinished session on this task (``resume``), or a new one;
+        two processes starting the same participant at once get the same session."""
         pid = check_participant_id(participant)
         spec = self.task.spec()
         with self._lock:
             sid = self.store.open_session(pid, spec) if resume else None
             if sid is None:
-                mode = self.config.calibration
-                if mode == "reuse" and self.store.latest_calibration(pid) is None:
+                if (self.config.calibration == "reuse"
+                        and self.store.latest_calibration(pid) is None):
                     raise WrongPhaseError(f"participant {pid!r} has no earlier calibration "
                                           "to reuse")
                 sid = self.store.create_session(pid, spec, self.config.to_dict(), self.seed,
-                                                "calibration-choice", None)
-                s = ElicitationSession(self.store, sid)
-                self._sessions[sid] = s
-                if mode != "ask":
-                    s.choose_calibration(mode)
-        return self.get(sid)
+                                                "calibration-choice", None, resume=resume)
+        return self.get(sid)  # recover() makes the configured calibration choice
 
 
 __all__ = [

@@ -165,10 +165,15 @@ class Store:
     # ------------------------------------------------------------------ sessions
     def create_session(self, participant: str, task_spec: dict[str, Any],
                        config: dict[str, Any], seed: int, phase: str,
-                       calibration_mode: str | None) -> str:
-        """Inserts a participant (if new) and a session; returns the session id."""
+                       calibration_mode: str | None, resume: bool = False) -> str:
+        """Inserts a participant (if new) and a session; returns the session id. With
+        ``resume``, returns the participant's unfinished session on the same task instead
+        if there is one, looked up in the same transaction: two processes starting the
+        same participant at once get one session."""
         check_participant_id(participant)
         with self.transaction() as c:
+            if resume and (sid := _unfinished(c, participant, task_spec)) is not None:
+                return sid
             c.execute("INSERT OR IGNORE INTO participants (id, created_at) VALUES (?, ?)",
                       (participant, now()))
             n = c.execute("SELECT COUNT(*) FROM sessions WHERE participant_id = ?",
@@ -217,13 +222,7 @@ class Store:
         """The participant's newest unfinished session on the same task, if any."""
         check_participant_id(participant)
         with self.connect() as c:
-            rows = c.execute(
-                "SELECT id, task_json FROM sessions WHERE participant_id = ? AND phase != 'done'"
-                " ORDER BY created_at DESC, id DESC", (participant,)).fetchall()
-        for r in rows:
-            if json.loads(r["task_json"]) == task_spec:
-                return str(r["id"])
-        return None
+            return _unfinished(c, participant, task_spec)
 
     def update_session(self, session_id: str, **fields: Any) -> None:
         """Sets columns of a session row (names are this module's, never user input)."""
@@ -308,6 +307,16 @@ class Store:
         with self.connect() as c:
             return int(c.execute("SELECT COUNT(*) FROM snapshots WHERE session_id = ?",
                                  (session_id,)).fetchone()[0])
+
+
+def _unfinished(c: sqlite3.Connection, participant: str, task_spec: dict[str, Any]) -> str | None:
+    rows = c.execute(
+        "SELECT id, task_json FROM sessions WHERE participant_id = ? AND phase != 'done'"
+        " ORDER BY created_at DESC, id DESC", (participant,)).fetchall()
+    for r in rows:
+        if json.loads(r["task_json"]) == task_spec:
+            return str(r["id"])
+    return None
 
 
 __all__ = ["DB_NAME", "Store", "check_participant_id", "check_session_id", "now"]

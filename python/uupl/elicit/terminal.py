@@ -50,7 +50,9 @@ class Terminal:
         return text
 
     def run(self) -> int:
-        """Runs the session to its end (or until the person quits); returns 0."""
+        """Runs the session to its end (or until the person quits); returns 0, or 1 when
+        what comes next cannot be prepared (every answer is saved; the same command tries
+        again)."""
         st = self.s.state()
         self.say(f"session {st['session']} (participant {st['participant']}, task "
                  f"{st['task']['name']}). Every answer is saved at once; type q to leave, "
@@ -58,6 +60,11 @@ class Terminal:
         try:
             while True:
                 st = self.s.state()
+                if st["warning"]:
+                    self.say(f"! {st['warning']}")
+                    if st["pending"] is None and st["phase"] in ("calibration", "learning"):
+                        self.say("run the same command to try again.")
+                        return 1
                 try:
                     if st["phase"] == "calibration-choice":
                         self._choice(st)

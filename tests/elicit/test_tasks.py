@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from uupl.elicit import tasks
+from uupl.elicit import SessionConfig, SessionManager, Store, tasks
 from uupl.elicit.errors import ElicitError, NotFoundError, TaskFileError
 
 
@@ -36,6 +37,13 @@ def test_box_maps_to_the_model_box_and_back() -> None:
             tasks.from_bounds(bad)
     with pytest.raises(ElicitError, match="expected 2"):
         tasks.from_bounds("0:1,0:1", names="only")
+
+
+def test_boxes_and_items_wider_than_a_float_holds() -> None:
+    with pytest.raises(ElicitError, match=r"feature 2 is '-1e308:1e308', wider than a float"):
+        tasks.from_bounds("0:1,-1e308:1e308")
+    wide = tasks.from_bounds("0:1e308")  # hi - lo is finite: the map to [0, 10] stays finite
+    np.testing.assert_array_equal(wide.to_model([[0.0], [5e307], [1e308]]), [[0], [5], [10]])
 
 
 def write(tmp_path: Path, text: str, name: str = "items.csv") -> Path:
@@ -79,6 +87,7 @@ def test_items_load_with_names_images_and_features(tmp_path: Path) -> None:
     ("a,image\n1,/etc/passwd\n2,\n", 2, "2 (image)", "relative path inside"),
     ("a,image\n1,missing.png\n2,\n", 2, "2 (image)", "not a file"),
     ("a,b\n1,1\n1,1\n", 0, None, "different features"),
+    ("a,b\n1,-1e308\n2,1e308\n", 3, "2 (b)", "wider than a float holds"),
 ])
 def test_malformed_csv_names_file_line_and_column(tmp_path: Path, text: str, line: int,
                                                   column: str | int | None,
@@ -130,3 +139,12 @@ def test_background_needs_a_2d_task(tmp_path: Path) -> None:
         tasks.builtin("thermal").with_background(pic)
     with pytest.raises(ElicitError, match="not a png"):
         tasks.builtin("tabletop").with_background(tmp_path / "none.png")
+
+
+def test_items_near_the_largest_float_map_to_finite_model_inputs(tmp_path: Path) -> None:
+    t = tasks.load_items(write(tmp_path, "a,b\n0,1\n1e308,2\n5e307,3\n"))
+    np.testing.assert_array_equal(t.item_matrix(), [[0, 0], [10, 5], [5, 10]])
+    m = SessionManager(Store(tmp_path / "data"), t, SessionConfig(queries=2, calibration="skip"))
+    st = m.start("p1").state()
+    assert st["pending"]["kind"] == "query"
+    json.dumps(st, allow_nan=False)  # what the server sends: no NaN or infinity

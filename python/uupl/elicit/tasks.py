@@ -150,7 +150,7 @@ class ElicitTask:
         x = np.atleast_2d(np.asarray(X, dtype=np.float64))
         if not self.scaled:
             return x
-        z: F64 = USER_SCALE * (x - np.asarray(self.lo)) / self._span()
+        z: F64 = (x - np.asarray(self.lo)) / self._span() * USER_SCALE  # no overflow near 1e308
         return z
 
     def to_raw(self, Z: ArrayLike) -> F64:
@@ -396,6 +396,9 @@ def from_bounds(text: str, names: str | None = None, gamma: float | None = None)
             raise ElicitError(f"--bounds: feature {k} is {part!r}, expected lo:hi") from None
         if not (math.isfinite(a) and math.isfinite(b) and a < b):
             raise ElicitError(f"--bounds: feature {k} needs finite lo < hi, got {part!r}")
+        if not math.isfinite(b - a):
+            raise ElicitError(f"--bounds: feature {k} is {part!r}, wider than a float holds "
+                              "(hi - lo overflows); rescale it")
         lo.append(a)
         hi.append(b)
     feature_names = _names(names, len(lo))
@@ -466,6 +469,7 @@ def load_items(path: str | Path, features: Sequence[str] | None = None,
         raise TaskFileError(shown, 1, None, "no feature column (every column is a name or image)")
     folder = p.resolve().parent
     items: list[Item] = []
+    lines: list[int] = []
     try:
         for row in reader:
             line = reader.line_num
@@ -491,16 +495,23 @@ def load_items(path: str | Path, features: Sequence[str] | None = None,
                                      folder, row[image_col].strip())
             name = row[name_col].strip() if name_col is not None else f"item {len(items) + 1}"
             items.append(Item(name or f"item {len(items) + 1}", tuple(vals), image))
+            lines.append(line)
     except csv.Error as e:
         raise TaskFileError(shown, reader.line_num, None, str(e)) from None
     if len(items) < 2:
         raise TaskFileError(shown, reader.line_num, None,
                             f"needs at least 2 items, found {len(items)}")
     X = np.array([it.features for it in items])
+    lo, hi = X.min(axis=0).tolist(), X.max(axis=0).tolist()
+    for j, k in enumerate(feat_cols):
+        if not math.isfinite(hi[j] - lo[j]):
+            raise TaskFileError(shown, lines[int(np.argmax(X[:, j]))], f"{k + 1} ({header[k]})",
+                                f"the values run from {lo[j]:g} to {hi[j]:g}, wider than a "
+                                "float holds (max - min overflows); rescale the column")
     task = ElicitTask(
         kind="items", name=p.stem, feature_names=tuple(header[k] for k in feat_cols),
-        units=("",) * len(feat_cols), lo=tuple(X.min(axis=0).tolist()),
-        hi=tuple(X.max(axis=0).tolist()), gamma=USER_GAMMA if gamma is None else gamma,
+        units=("",) * len(feat_cols), lo=tuple(lo), hi=tuple(hi),
+        gamma=USER_GAMMA if gamma is None else gamma,
         gmm_width=USER_GMM_WIDTH, items=tuple(items), folder=str(folder),
         source_sha256=hashlib.sha256(raw).hexdigest(),
     )

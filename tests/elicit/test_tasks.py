@@ -88,6 +88,9 @@ def test_items_load_with_names_images_and_features(tmp_path: Path) -> None:
     ("a,image\n1,missing.png\n2,\n", 2, "2 (image)", "not a file"),
     ("a,b\n1,1\n1,1\n", 0, None, "different features"),
     ("a,b\n1,-1e308\n2,1e308\n", 3, "2 (b)", "wider than a float holds"),
+    ("a,b\n1,2\n1_000,4\n", 3, "1 (a)", "'1_000' is not a finite number"),
+    ("a,b\n1,2\n\u0661\u0662,4\n", 3, "1 (a)", "is not a finite number"),  # Arabic-Indic 12
+    ("a,image,photo\n1,,\n2,,\n", 1, "3 (photo)", "a second image column (also column 2)"),
 ])
 def test_malformed_csv_names_file_line_and_column(tmp_path: Path, text: str, line: int,
                                                   column: str | int | None,
@@ -148,3 +151,23 @@ def test_items_near_the_largest_float_map_to_finite_model_inputs(tmp_path: Path)
     st = m.start("p1").state()
     assert st["pending"]["kind"] == "query"
     json.dumps(st, allow_nan=False)  # what the server sends: no NaN or infinity
+
+
+def test_every_name_column_is_set_aside(tmp_path: Path) -> None:
+    t = tasks.load_items(write(tmp_path, "id,Name,price,label\n7,mug,+1.5e1,x\n8,cup,.5,y\n"))
+    assert t.feature_names == ("price",)
+    assert [it.name for it in t.items] == ["mug", "cup"]  # "name" before "id" and "label"
+    assert [it.features for it in t.items] == [(15.0,), (0.5,)]
+    assert tasks.load_items(write(tmp_path, "id,price\n7,1\n8,2\n")).items[0].name == "7"
+    assert tasks.load_items(write(tmp_path, "name,id,price\nmug,7,1\ncup,8,2\n"),
+                            features=["id", "price"]).feature_names == ("id", "price")
+
+
+def test_features_and_bounds_are_read_strictly(tmp_path: Path) -> None:
+    p = write(tmp_path, "name,price,size\nmug,1,2\ncup,3,4\n")
+    for twice in (["price", "price"], ["price", "size", "Price"]):
+        with pytest.raises(ElicitError, match="--features: column 'price' is named twice"):
+            tasks.load_items(p, features=twice)
+    with pytest.raises(ElicitError, match="feature 1 needs finite lo < hi"):
+        tasks.from_bounds("1_0:20")
+    assert tasks.from_bounds("-1.5e1:5.,.5:1E1").lo == (-15.0, 0.5)

@@ -27,6 +27,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,6 +50,9 @@ MAX_PAIRS = 20_000
 #: Column names (case-insensitive) that name an item or its image rather than a feature.
 NAME_COLUMNS = ("name", "id", "label", "item")
 IMAGE_COLUMNS = ("image", "image_path", "picture", "photo")
+#: How a feature value or a bound is written: decimal digits with an optional sign, point
+#: and exponent (``float`` alone would also take ``1_000``, ``nan`` or other scripts' digits).
+NUMBER_RE = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
 #: Image files an item may point to, with the content type they are served as.
 IMAGE_TYPES = {
     ".png": "image/png",
@@ -388,12 +392,9 @@ def from_bounds(text: str, names: str | None = None, gamma: float | None = None)
     hi: list[float] = []
     for k, part in enumerate(text.split(","), start=1):
         bits = part.split(":")
-        try:
-            if len(bits) != 2:
-                raise ValueError
-            a, b = float(bits[0]), float(bits[1])
-        except ValueError:
-            raise ElicitError(f"--bounds: feature {k} is {part!r}, expected lo:hi") from None
+        if len(bits) != 2:
+            raise ElicitError(f"--bounds: feature {k} is {part!r}, expected lo:hi")
+        a, b = _number(bits[0]), _number(bits[1])
         if not (math.isfinite(a) and math.isfinite(b) and a < b):
             raise ElicitError(f"--bounds: feature {k} needs finite lo < hi, got {part!r}")
         if not math.isfinite(b - a):
@@ -420,11 +421,13 @@ def load_items(path: str | Path, features: Sequence[str] | None = None,
                gamma: float | None = None) -> ElicitTask:
     """A task of candidate items from a CSV file.
 
-    The first line is the header. Feature columns are ``features`` if given, else every
-    column except a name column (``name``, ``id``, ``label``, ``item``) and an image column
-    (``image``, ``image_path``, ``picture``, ``photo``); every feature value must be a
-    finite number. An image is a path relative to the CSV's folder that stays inside it.
-    Any problem raises :class:`TaskFileError` naming the file, line and column.
+    The first line is the header. Feature columns are ``features`` if given (each once),
+    else every column except the name columns (``name``, ``id``, ``label``, ``item``; the
+    first of these in this order names the item) and the image column (``image``,
+    ``image_path``, ``picture``, ``photo``; at most one); every feature value must be a
+    finite number in decimal notation (:data:`NUMBER_RE`). An image is a path relative to
+    the CSV's folder that stays inside it. Any problem raises :class:`TaskFileError`
+    naming the file, line and column.
     """
     p = Path(path)
     shown = str(path)
@@ -454,17 +457,26 @@ def load_items(path: str | Path, features: Sequence[str] | None = None,
                                 f"duplicate column name (also column {seen[h.lower()]})")
         seen[h.lower()] = k
     lower = [h.lower() for h in header]
-    name_col = next((k for k, h in enumerate(lower) if h in NAME_COLUMNS), None)
-    image_col = next((k for k, h in enumerate(lower) if h in IMAGE_COLUMNS), None)
+    name_cols = [k for k, h in enumerate(lower) if h in NAME_COLUMNS]
+    image_cols = [k for k, h in enumerate(lower) if h in IMAGE_COLUMNS]
+    if len(image_cols) > 1:
+        k = image_cols[1]
+        raise TaskFileError(shown, 1, f"{k + 1} ({header[k]})", "a second image column (also "
+                            f"column {image_cols[0] + 1}); keep one")
+    name_col = min(name_cols, key=lambda k: NAME_COLUMNS.index(lower[k]), default=None)
+    image_col = image_cols[0] if image_cols else None
     if features is not None:
         feat_cols = []
         for f in features:
             if f.lower() not in seen:
                 raise TaskFileError(shown, 1, None,
                                     f"no column named {f!r} (columns: {', '.join(header)})")
-            feat_cols.append(seen[f.lower()] - 1)
+            k = seen[f.lower()] - 1
+            if k in feat_cols:
+                raise ElicitError(f"--features: column {header[k]!r} is named twice")
+            feat_cols.append(k)
     else:
-        feat_cols = [k for k in range(len(header)) if k not in (name_col, image_col)]
+        feat_cols = [k for k in range(len(header)) if k not in (*name_cols, *image_cols)]
     if not feat_cols:
         raise TaskFileError(shown, 1, None, "no feature column (every column is a name or image)")
     folder = p.resolve().parent
@@ -481,10 +493,7 @@ def load_items(path: str | Path, features: Sequence[str] | None = None,
             vals = []
             for k in feat_cols:
                 cell = row[k].strip()
-                try:
-                    v = float(cell)
-                except ValueError:
-                    v = math.nan
+                v = _number(cell)
                 if not math.isfinite(v):
                     raise TaskFileError(shown, line, f"{k + 1} ({header[k]})",
                                         f"{cell!r} is not a finite number")
@@ -535,6 +544,12 @@ def _check_image(shown: str, line: int, column: str, folder: Path, rel: str) -> 
     return candidate.as_posix()
 
 
+def _number(text: str) -> float:
+    """``text`` as a float if it is a number as :data:`NUMBER_RE` writes it, else NaN."""
+    t = text.strip()
+    return float(t) if NUMBER_RE.fullmatch(t) else math.nan
+
+
 def _fmt(v: float) -> str:
     return f"{v:.4g}" if abs(v) >= 1e4 or (v != 0 and abs(v) < 1e-2) else f"{v:.2f}"
 
@@ -542,6 +557,7 @@ def _fmt(v: float) -> str:
 __all__ = [
     "IMAGE_TYPES",
     "MAX_PAIRS",
+    "NUMBER_RE",
     "USER_GAMMA",
     "USER_GMM_WIDTH",
     "USER_SCALE",

@@ -12,11 +12,12 @@ import time
 from importlib import resources
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 import pytest
 
-from uupl.elicit import ElicitationSession, SessionConfig, tasks
-from uupl.elicit.server import Handler
+from uupl.elicit import ElicitationSession, SessionConfig, SessionManager, Store, tasks
+from uupl.elicit.server import Handler, is_loopback, make_server, serve_forever
 
 
 def to_learning(client: Any, participant: str = "p1", mode: str = "skip") -> dict[str, Any]:
@@ -346,11 +347,11 @@ def test_the_same_query_answered_twice_at_once_is_stored_once(serve: Any, rows: 
     assert len(answered) == 1
 
 
-def exchange(client: Any, data: bytes, timeout: float = 5.0) -> bytes:
-    """Sends raw bytes on one connection; everything the server sends until it closes it
-    (or until ``timeout`` passes without a byte)."""
-    port = int(client.base.rsplit(":", 1)[1])
-    with socket.create_connection(("127.0.0.1", port), timeout=timeout) as sock:
+def exchange(base: str, data: bytes, timeout: float = 5.0) -> bytes:
+    """Sends raw bytes on one connection to the server at URL ``base``; everything it sends
+    back until it closes the connection (or until ``timeout`` passes without a byte)."""
+    url = urlsplit(base)
+    with socket.create_connection((url.hostname, url.port), timeout=timeout) as sock:
         sock.sendall(data)
         got = b""
         try:
@@ -375,7 +376,7 @@ def assert_not_smuggled(client: Any, outer: bytes, status: int, rows: Any) -> No
     """One response (``status``), the connection closed, and nothing stored: the body of
     ``outer`` was never read as a request of its own."""
     before = rows()
-    got = exchange(client, outer)
+    got = exchange(client.base, outer)
     assert got.count(b"HTTP/1.1 ") == 1, got
     assert got.startswith(f"HTTP/1.1 {status} ".encode()), got
     assert b"\r\nConnection: close\r\n" in got, got
@@ -433,7 +434,7 @@ def test_no_request_hides_in_the_body_of_another(serve: Any, rows: Any) -> None:
     # a body a GET does not need is read and dropped: the next request on the connection
     # is the one after it
     before = rows()
-    got = exchange(client, request("GET", "/api/config", inner)
+    got = exchange(client.base, request("GET", "/api/config", inner)
                    + request("GET", "/api/config", Connection="close"))
     assert re.findall(rb"HTTP/1\.1 (\d+) ", got) == [b"200", b"200"], got
     assert rows() == before
@@ -450,7 +451,7 @@ def test_other_methods_and_broken_requests_get_json_errors(serve: Any, rows: Any
     assert status == 501 and ctype == "application/json"
     assert json.loads(raw)["error"]["code"] == "not_implemented"
     many = {f"X_{k}": "1" for k in range(101)}  # more header lines than the stdlib reads
-    got = exchange(client, request("GET", "/api/config", **many))
+    got = exchange(client.base, request("GET", "/api/config", **many))
     head, _, body = got.partition(b"\r\n\r\n")
     assert head.startswith(b"HTTP/1.1 431 ") and b"application/json" in head, got
     assert json.loads(body)["error"]["code"] == "request_header_fields_too_large"
@@ -479,11 +480,48 @@ def test_a_silent_client_cannot_hold_a_thread(serve: Any, monkeypatch: pytest.Mo
     sid = to_learning(client, "hank")["session"]
     before = rows()
     t0 = time.monotonic()
-    got = exchange(client, request("POST", f"/api/sessions/{sid}/answers", b"{}",
+    got = exchange(client.base, request("POST", f"/api/sessions/{sid}/answers", b"{}",
                                    Content_Type="application/json").replace(
         b"Content-Length: 2", b"Content-Length: 100"))
     assert got.startswith(b"HTTP/1.1 408 "), got
     assert json.loads(got.partition(b"\r\n\r\n")[2])["error"]["code"] == "request_timeout"
-    assert exchange(client, b"") == b""  # a connection that never sends a request
+    assert exchange(client.base, b"") == b""  # a connection that never sends a request
     assert time.monotonic() - t0 < 4.0
     assert rows() == before
+
+
+@pytest.mark.parametrize("address", ["127.0.0.2", "::1"])
+def test_every_loopback_address_checks_the_host_header(data_dir: Path, address: str) -> None:
+    manager = SessionManager(Store(data_dir), tasks.builtin("thermal"), SessionConfig())
+    try:
+        server = make_server(manager, host=address, port=0)
+    except OSError as e:
+        pytest.skip(f"cannot bind {address}: {e}")
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        port = server.server_address[1]
+        for host, status in (("evil.example", 403), (f"evil.example:{port}", 403),
+                             ("localhost", 200), (server.url.split("/")[2], 200)):
+            got = exchange(server.url, request("GET", "/api/config", Host=host,
+                                                        Connection="close"))
+            assert got.startswith(f"HTTP/1.1 {status} ".encode()), (host, got)
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+def test_listening_beyond_loopback_prints_a_warning(data_dir: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    assert all(map(is_loopback, ("127.0.0.1", "127.0.0.2", "::1", "localhost", "LOCALHOST")))
+    assert not any(map(is_loopback, ("0.0.0.0", "::", "192.168.1.5", "evil.example", "")))
+    manager = SessionManager(Store(data_dir), tasks.builtin("thermal"), SessionConfig())
+    for address, warned in (("127.0.0.1", False), ("0.0.0.0", True)):
+        server = make_server(manager, port=0)
+        # as if bound to ``address`` (a test does not listen on every interface)
+        server.server_address = (address, server.server_address[1])
+        t = threading.Thread(target=serve_forever, args=(server,))
+        t.start()
+        server.shutdown()
+        t.join(10)
+        err = capsys.readouterr().err
+        assert ("warning: listening on 0.0.0.0" in err and "no authentication" in err) == warned

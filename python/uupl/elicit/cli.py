@@ -74,7 +74,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
         "database in --data before it is acknowledged; a restarted server resumes each "
         "session with the same pending query.")
     _session_options(serve)
-    serve.add_argument("--host", default="127.0.0.1", help="address to bind (127.0.0.1)")
+    serve.add_argument("--host", default="127.0.0.1",
+                       help="address to bind (127.0.0.1); the API has no authentication, so "
+                       "any other than loopback lets everyone who reaches it in")
     serve.add_argument("--port", type=int, default=8000, help="port (8000; 0 picks one)")
     serve.add_argument("--no-map", action="store_true",
                        help="do not show the learned function to participants")

@@ -26,7 +26,9 @@ in the body of another.
 
 from __future__ import annotations
 
+import ipaddress
 import json
+import socket
 import sys
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
@@ -40,8 +42,6 @@ from uupl.elicit.session import LEVEL_NAMES, SessionManager
 
 #: Largest request body accepted.
 MAX_BODY = 64 * 1024
-#: Host names of the loopback interface.
-LOOPBACK = ("127.0.0.1", "localhost", "::1")
 #: Seconds a connection may stay silent (mid-request or between requests) before the
 #: server drops it, so a client that never finishes its body cannot hold a thread.
 REQUEST_TIMEOUT = 30.0
@@ -86,6 +86,17 @@ _FILE_TYPES = {".json": "application/json", ".csv": "text/csv; charset=utf-8",
                ".png": "image/png"}
 
 
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (an IP address, or the name ``localhost``) is on the loopback
+    interface: ``127.0.0.0/8`` or ``::1``."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def page() -> bytes:
     """The single page of the app, from the installed package."""
     return (resources.files("uupl.elicit") / "static" / "index.html").read_bytes()
@@ -99,6 +110,8 @@ class ElicitServer(ThreadingHTTPServer):
 
     def __init__(self, address: tuple[str, int], manager: SessionManager,
                  show_map: bool = True, quiet: bool = True) -> None:
+        if ":" in address[0]:
+            self.address_family = socket.AF_INET6
         super().__init__(address, Handler)
         self.manager = manager
         self.show_map = show_map
@@ -108,7 +121,8 @@ class ElicitServer(ThreadingHTTPServer):
     def url(self) -> str:
         """The address to open in a browser."""
         host, port = self.server_address[:2]
-        return f"http://{host!s}:{port}/"
+        host = str(host)
+        return f"http://[{host}]:{port}/" if ":" in host else f"http://{host}:{port}/"
 
 
 class Handler(BaseHTTPRequestHandler):
@@ -207,11 +221,11 @@ class Handler(BaseHTTPRequestHandler):
                 raise UnsupportedMediaError(
                     f"POST bodies must be sent as application/json, got {ctype or 'none'!r}")
         bound = str(self.server.server_address[0])
-        if bound in LOOPBACK:
+        if is_loopback(bound):
             host = (self.headers.get("Host") or "").strip().lower()
             name = host.rsplit("]", 1)[0].lstrip("[") if host.startswith("[") else (
                 host.rsplit(":", 1)[0] if host.count(":") == 1 else host)
-            if name not in LOOPBACK:
+            if not is_loopback(name):
                 raise ForbiddenHostError(f"this server answers requests for {bound} only, "
                                          f"not for host {host!r}")
 
@@ -317,9 +331,15 @@ def make_server(manager: SessionManager, host: str = "127.0.0.1", port: int = 80
 
 
 def serve_forever(server: ElicitServer) -> int:
-    """Prints the URL and serves until interrupted."""
+    """Prints the URL (and a warning on stderr unless bound to loopback) and serves until
+    interrupted."""
     print(f"uupl serve: {server.url}  (data: {server.manager.store.path}; Ctrl-C stops, "
           "sessions resume)", flush=True)
+    host = str(server.server_address[0])
+    if not is_loopback(host):
+        print(f"uupl serve: warning: listening on {host}, not a loopback address. The API "
+              "has no authentication: anyone who can reach this port can start sessions "
+              "and read or answer every participant's.", file=sys.stderr, flush=True)
     try:
         server.serve_forever()
     except KeyboardInterrupt:
@@ -329,4 +349,5 @@ def serve_forever(server: ElicitServer) -> int:
     return 0
 
 
-__all__ = ["MAX_BODY", "ElicitServer", "Handler", "make_server", "page", "serve_forever"]
+__all__ = ["MAX_BODY", "REQUEST_TIMEOUT", "ElicitServer", "Handler", "is_loopback",
+           "make_server", "page", "serve_forever"]

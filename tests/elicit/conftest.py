@@ -46,8 +46,9 @@ class Client:
         return self.call("POST", path, {} if body is None else body)
 
 
-def running(manager: SessionManager) -> tuple[ElicitServer, threading.Thread]:
-    server = make_server(manager, port=0)
+def running(manager: SessionManager,
+            show_map: bool = True) -> tuple[ElicitServer, threading.Thread]:
+    server = make_server(manager, port=0, show_map=show_map)
     t = threading.Thread(target=server.serve_forever, daemon=True)
     t.start()
     return server, t
@@ -64,11 +65,11 @@ def serve(data_dir: Path) -> Iterator[Any]:
     servers: list[ElicitServer] = []
 
     def start(task: tasks.ElicitTask | None = None, config: SessionConfig | None = None,
-              seed: int = 0) -> Client:
+              seed: int = 0, show_map: bool = True) -> Client:
         manager = SessionManager(Store(data_dir), task or tasks.builtin("tabletop"),
                                  config or SessionConfig(queries=6, calibration_pairs=3),
                                  seed=seed)
-        server, _ = running(manager)
+        server, _ = running(manager, show_map=show_map)
         servers.append(server)
         return Client(server.url)
 

@@ -72,6 +72,14 @@ def test_session_flow_over_http(serve: Any, person: Any, data_dir: Path) -> None
     assert model["format"] == "uupl-model" and len(model["comparisons"]) == 6
 
 
+def test_no_map_hides_the_map_from_the_api_too(serve: Any, rows: Any) -> None:
+    client = serve(show_map=False)
+    st = to_learning(client)
+    assert client.get("/api/config")[1]["show_map"] is False
+    msg = expect_error(client, "GET", f"/api/sessions/{st['session']}/map", None, 403,
+                       "map_hidden", rows)
+    assert "--no-map" in msg
+
 def expect_error(client: Any, method: str, path: str, body: Any, status: int,
                  code: str, rows: Any) -> str:
     """Sends a bad request; checks the status, the JSON error and that nothing changed."""

@@ -12,7 +12,8 @@ status, change nothing and close the connection; other methods get 405):
 * ``POST /api/sessions/<id>/calibration/answers`` ``{"index": k, "level": 1..4}``;
 * ``POST /api/sessions/<id>/calibration/finish`` — end the wizard early;
 * ``POST /api/sessions/<id>/answers`` ``{"query": k, "choice": "a" | "b", "level": 1..4}``;
-* ``GET /api/sessions/<id>/map`` — the learned function for display;
+* ``GET /api/sessions/<id>/map`` — the learned function for display (403 with
+  ``--no-map``);
 * ``GET /api/sessions/<id>/items/<k>/image`` — an item's image (only from the task folder);
 * ``GET /api/sessions/<id>/background`` — the 2-D task's table picture, if one was given;
 * ``GET /api/sessions/<id>/files/<name>`` — an output file of a finished session.
@@ -59,6 +60,13 @@ class ForbiddenHostError(ElicitError):
 
     status = 403
     code = "forbidden_host"
+
+
+class MapHiddenError(ElicitError):
+    """The learned map of a server started with ``--no-map``."""
+
+    status = 403
+    code = "map_hidden"
 
 
 class LengthRequiredError(ElicitError):
@@ -291,6 +299,9 @@ class Handler(BaseHTTPRequestHandler):
             if rest == []:
                 self._json(s.state())
             elif rest == ["map"]:
+                if not self.server.show_map:
+                    raise MapHiddenError("this server does not show the learned function "
+                                         "(started with --no-map)")
                 self._json(s.learned_map())
             elif len(rest) == 3 and rest[0] == "items" and rest[2] == "image":
                 try:

@@ -4,8 +4,10 @@ calibration now"), answer ten queries by clicking,
 kill the server, start it again, finish with the keyboard; every answer is in the
 database and the resumed query is the one that was pending.
 
-Set ``UUPL_DOCS_SCREENSHOT=1`` to also write the screenshot to ``docs/elicit.png`` (the
-README's picture).
+Without Playwright or Chromium the test is skipped, unless ``UUPL_REQUIRE_BROWSER=1`` (what
+``make test-python`` sets, so ``.ci/run`` never passes without it) or ``CI`` is set: then
+it fails. Set ``UUPL_DOCS_SCREENSHOT=1`` to also write the screenshot to
+``docs/elicit.png`` (the README's picture).
 """
 
 from __future__ import annotations
@@ -28,16 +30,21 @@ CHROMIUM = Path(os.environ.get("UUPL_CHROMIUM", "/usr/bin/chromium"))
 DOCS = Path(__file__).resolve().parents[2] / "docs"
 
 
+def browser_required() -> bool:
+    """Whether a missing browser fails the test instead of skipping it."""
+    return os.environ.get("UUPL_REQUIRE_BROWSER") == "1" or bool(os.environ.get("CI"))
+
+
 def need_browser() -> Any:
-    """Playwright's sync API, or skip (fail under CI, where `.ci/run` installs both)."""
+    """Playwright's sync API, or skip (fail when :func:`browser_required`)."""
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:
         sync_playwright = None
     if sync_playwright is None or not CHROMIUM.is_file():
         why = f"needs playwright (pip) and {CHROMIUM} (apt-get install chromium)"
-        if os.environ.get("CI"):
-            pytest.fail(why)
+        if browser_required():
+            pytest.fail(why + " (UUPL_REQUIRE_BROWSER=1 or CI is set)")
         pytest.skip(why)
     return sync_playwright
 
@@ -180,3 +187,23 @@ def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
     if os.environ.get("UUPL_DOCS_SCREENSHOT"):
         shutil.copy(shot, DOCS / "elicit.png")
     assert elapsed < 120, f"the browser test took {elapsed:.0f} s"
+
+
+@pytest.mark.parametrize(("env", "outcome"), [
+    ({}, pytest.skip.Exception),
+    ({"UUPL_REQUIRE_BROWSER": "0"}, pytest.skip.Exception),
+    ({"UUPL_REQUIRE_BROWSER": "1"}, pytest.fail.Exception),
+    ({"CI": "true"}, pytest.fail.Exception),
+])
+def test_a_missing_browser_fails_when_it_is_required(monkeypatch: pytest.MonkeyPatch,
+                                                     tmp_path: Path, env: dict[str, str],
+                                                     outcome: type[BaseException]) -> None:
+    monkeypatch.delenv("UUPL_REQUIRE_BROWSER", raising=False)
+    monkeypatch.delenv("CI", raising=False)
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    monkeypatch.setitem(globals(), "CHROMIUM", tmp_path / "no-chromium")
+    with pytest.raises((pytest.skip.Exception, pytest.fail.Exception),
+                       match="needs playwright") as info:
+        need_browser()
+    assert info.type is outcome

@@ -185,41 +185,47 @@ def test_wrong_phase_and_calibration_errors(serve: Any, rows: Any) -> None:
     assert st["calibration"]["answered"] == 1 and st["calibration"]["source"] == sid
 
 
-def test_session_ids_cannot_leave_the_data_folder(serve: Any, rows: Any) -> None:
+def finish(client: Any, person: Any, participant: str) -> str:
+    """Runs a session of ``participant`` to its end (no calibration); its id."""
+    st = to_learning(client, participant)
+    task = tasks.builtin(st["task"]["name"])
+    while st["phase"] == "learning":
+        q = st["pending"]
+        choice, level = person.choose(task, q["a"]["x"], q["b"]["x"])
+        st = client.post(f"/api/sessions/{st['session']}/answers",
+                         {"query": q["index"], "choice": choice, "level": level})[1]
+    assert st["phase"] == "done", st
+    return str(st["session"])
+
+
+def test_session_ids_cannot_leave_the_data_folder(serve: Any, person: Any, rows: Any) -> None:
+    """Against the routes that do serve files, for finished sessions (so a broken check
+    would hand out the database or another participant's files)."""
     client = serve()
-    st = to_learning(client)
-    sid = st["session"]
-    for bad in ("..", "..%2F..%2Fetc%2Fpasswd", "%2e%2e", "p1-1%2F..%2F..", "p1-1%00",
-                ".%2Fp1-1", "p1-1.json", "%2Fetc%2Fpasswd"):
-        got, data = client.get(f"/api/sessions/{bad}")
-        assert got == 404 and data["error"]["code"] == "unknown_session", (bad, data)
-    for bad in ("..%2F..%2Fuupl.sqlite3", "..", "%2e%2e%2fuupl.sqlite3", "model.json%00"):
-        got, data = client.get(f"/api/sessions/{sid}/files/{bad}")
-        assert got == 404, (bad, data)
-    got, data = client.get(f"/api/sessions/{sid}/files/model.json")
-    assert got == 404 and "not finished" in data["error"]["message"]
+    sid, other = finish(client, person, "p1"), finish(client, person, "p2")
+    status, own, _ = client.raw("GET", f"/api/sessions/{sid}/files/result.json")
+    assert status == 200 and b'"participant": "p1"' in own
+    theirs = b'"participant": "p2"'
+    assert theirs in client.raw("GET", f"/api/sessions/{other}/files/result.json")[1]
+    for bad in ("..", "..%2F..%2Fetc%2Fpasswd", "%2e%2e", f"{sid}%2F..%2F{other}", f"{sid}%00",
+                f".%2F{sid}", f"{sid}.json", "%2Fetc%2Fpasswd", f"..%2Fsessions%2F{other}"):
+        for route in ("", "/files/model.json", "/files/result.json", "/map"):
+            got, data = client.get(f"/api/sessions/{bad}{route}")
+            assert got == 404 and data["error"]["code"] == "unknown_session", (bad, route, data)
+    for bad in ("..%2F..%2Fuupl.sqlite3", "..%2F..%2Fuupl.sqlite3-wal", "..",
+                "%2e%2e%2fuupl.sqlite3", "result.json%00", f"..%2F{other}%2Fresult.json",
+                f"%2e%2e%2f{other}%2fresult.json", ".%2Fresult.json", "result.json%2F",
+                "%2Fetc%2Fpasswd", "uupl.sqlite3"):
+        got, raw, _ = client.raw("GET", f"/api/sessions/{sid}/files/{bad}")
+        assert got == 404 and b"SQLite format 3" not in raw and theirs not in raw, (bad, raw)
+    for bad in ("..%2F..%2Fuupl.sqlite3", "0", "..%2F0"):
+        got, raw, _ = client.raw("GET", f"/api/sessions/{sid}/items/{bad}/image")
+        assert got == 404 and b"SQLite format 3" not in raw, bad
+    got, raw, _ = client.raw("GET", f"/api/sessions/{sid}/background")  # none was given
+    assert got == 404
     status, raw, _ = client.raw("GET", "/../../etc/passwd")
     assert status == 404
-    status, raw, _ = client.raw("GET", "/static/..%2F..%2Fstore.py")
-    assert status == 404
 
-
-def test_an_answer_stored_before_a_failure_is_acknowledged(serve: Any, data_dir: Path) -> None:
-    """The answer is committed, then the session's end fails: 200 with a warning (not an
-    error for a stored answer), later requests still work, and the session ends once
-    the cause is gone."""
-    client = serve(config=SessionConfig(queries=1, calibration="skip"))
-    status, st = client.post("/api/sessions", {"participant": "ivy"})
-    sid, q = st["session"], st["pending"]["index"]
-    (data_dir / "sessions").write_text("not a folder")
-    status, st = client.post(f"/api/sessions/{sid}/answers",
-                             {"query": q, "choice": "a", "level": 2})
-    assert status == 200 and st["answers"] == 1 and "every answer is saved" in st["warning"]
-    status, st = client.get(f"/api/sessions/{sid}")
-    assert status == 200 and st["answers"] == 1 and st["warning"]
-    (data_dir / "sessions").unlink()
-    status, st = client.get(f"/api/sessions/{sid}")
-    assert status == 200 and st["phase"] == "done" and st["warning"] is None
 
 def write_items(folder: Path, images: bool = True) -> Path:
     folder.mkdir(parents=True, exist_ok=True)

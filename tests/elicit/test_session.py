@@ -138,13 +138,26 @@ def test_snapshots_restore_the_model_bit_for_bit(data_dir: Path, person: Any) ->
     assert saved == text
     assert uupl.PreferenceModel.from_json(text).to_json() == text
     qs = [q for q in store.queries(s.id) if q["choice"]]
-    rebuilt = s.task.new_model(s.levels() or s.task.designed_levels())
-    for q in qs:
+
+    def add(model: uupl.PreferenceModel, q: Any) -> None:
         za, zb = np.array(json.loads(q["za_json"])), np.array(json.loads(q["zb_json"]))
         w, lo = (za, zb) if q["choice"] == "a" else (zb, za)
-        rebuilt.add(w, lo, level=q["level"])
-    np.testing.assert_allclose(rebuilt.latent_mode, uupl.PreferenceModel.from_json(
-        text).latent_mode, atol=1e-8)
+        model.add(w, lo, level=q["level"])
+
+    # restored from any snapshot and fed the answers after it, the model is the
+    # uninterrupted one, bit for bit (as is one rebuilt from no snapshot at all)
+    for k in range(5):
+        snap = store.latest_snapshot(s.id, k)
+        if snap is None:
+            model = s.task.new_model(s.levels() or s.task.designed_levels())
+        else:
+            assert snap[0] == k
+            model = uupl.PreferenceModel.from_json(snap[1])
+        for q in qs[k:]:
+            add(model, q)
+        assert model.to_json() == text, f"restored from snapshot {k}"
+        np.testing.assert_array_equal(model.latent_mode,
+                                      uupl.PreferenceModel.from_json(text).latent_mode)
 
 
 def test_outputs_at_the_end(data_dir: Path, person: Any) -> None:
@@ -164,9 +177,14 @@ def test_outputs_at_the_end(data_dir: Path, person: Any) -> None:
     assert uupl.PreferenceModel.from_json((folder / "model.json").read_text()).dim == 2
 
 
-def test_adaptive_stopping_uses_the_native_rule(data_dir: Path, person: Any) -> None:
-    rule = uupl.AdaptiveStop(initial=4, batch=2, threshold=0.99, max_queries=12)
-    s = manager(data_dir, adaptive=True, initial=4, batch=2, threshold=0.99,
+@pytest.mark.parametrize(("threshold", "stop"), [(0.99, "at the cap"), (0.3, "by the drop")])
+def test_adaptive_stopping_uses_the_native_rule(data_dir: Path, person: Any, threshold: float,
+                                                stop: str) -> None:
+    """With 0.99 the drop never gets there (it stays below 0.45): the cap stops the
+    session. With 0.3 it passes the threshold at a batch boundary after the first check,
+    so the batch path, not the first check or the cap, ends the session."""
+    rule = uupl.AdaptiveStop(initial=4, batch=2, threshold=threshold, max_queries=12)
+    s = manager(data_dir, adaptive=True, initial=4, batch=2, threshold=threshold,
                 max_queries=12, calibration="skip").start("p1")
     answer_all(s, person)
     st = s.state()
@@ -178,7 +196,11 @@ def test_adaptive_stopping_uses_the_native_rule(data_dir: Path, person: Any) -> 
     # the session stopped exactly where the native rule says stop, and not before
     assert not rule.should_ask_more(n, drops[-1])
     assert all(rule.should_ask_more(k + 1, d) for k, d in enumerate(drops[:-1]))
-    assert 4 <= n <= 12
+    assert n in (4, 6, 8, 10, 12)  # the first check, a batch boundary or the cap
+    if stop == "at the cap":
+        assert n == 12 and drops[-1] < threshold
+    else:
+        assert 4 < n < 12 and drops[-1] >= threshold
     probes = s.task.probes(derived_seed(7, 2, 0))
     assert rule.variance_drop(s.model(), probes) == pytest.approx(drops[-1])
 

@@ -31,7 +31,7 @@ test-rust:  ## Rust unit, integration and doc tests (uupl-core, uupl-sim)
 	cargo test
 
 test-python: install browser  ## the Python tests, the package's doctests, and stubtest on the native module
-	cd tests && $(PYTHON) -m pytest -q -p no:cacheprovider .
+	cd tests && UUPL_REQUIRE_BROWSER=1 $(PYTHON) -m pytest -q -p no:cacheprovider .
 	cd /tmp && $(PYTHON) -m pytest -q -p no:cacheprovider --doctest-modules --pyargs uupl
 	cd /tmp && $(PYTHON) -m mypy.stubtest uupl._uupl
 

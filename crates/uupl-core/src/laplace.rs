@@ -39,10 +39,17 @@ pub const DEFAULT_MAX_ITERATIONS: usize = 100;
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct NewtonOptions {
-    /// Stop when `max_c |alpha_c - r_c| <= tolerance` ([`DEFAULT_TOLERANCE`]). The mode
-    /// equation `f = K A^T r` then holds to `tolerance` times the largest absolute row sum
-    /// of `K A^T` (Newton converges quadratically, so the last step usually lands far
-    /// below the tolerance).
+    /// Stop when `max_c |alpha_c - r_c| <= tolerance * max(1, max_c |alpha_c|)`
+    /// ([`DEFAULT_TOLERANCE`]). The mode equation `f = K A^T r` then holds to that bound
+    /// times the largest absolute row sum of `K A^T` (Newton converges quadratically, so
+    /// the last step usually lands far below it). The scale keeps the test attainable in
+    /// floating point when very sharp scales `u_l` make some `alpha_c` large.
+    ///
+    /// Newton also stops when the residual has stagnated (it fell by less than half in an
+    /// iteration) below the rounding floor `4 eps ||C||_inf max(1, max |alpha|)` of
+    /// `z = C alpha`, and a residual below that floor counts as converged: sharp scales
+    /// and contradicting answers about the same pair make `C` so large that no `alpha` in
+    /// floating point meets an absolute `1e-10`.
     pub tolerance: f64,
     /// Give up (with [`UuplError::NotConverged`]) after this many iterations
     /// ([`DEFAULT_MAX_ITERATIONS`]).
@@ -82,7 +89,8 @@ pub struct FitReport {
     pub log_posterior: f64,
     /// Line-search step halvings over all iterations.
     pub step_halvings: usize,
-    /// Whether the tolerance was met.
+    /// Whether the tolerance was met (or the residual stagnated at the rounding floor,
+    /// see [`NewtonOptions::tolerance`]).
     pub converged: bool,
 }
 
@@ -104,6 +112,18 @@ fn psi(z: &[f64], alpha: &[f64]) -> f64 {
         .zip(alpha)
         .map(|(&zc, &ac)| normal::log_cdf(zc) - 0.5 * ac * zc)
         .sum()
+}
+
+/// `max(1, max_c |alpha_c|)`: the scale of the convergence test.
+fn alpha_scale(alpha: &[f64]) -> f64 {
+    alpha.iter().fold(1.0, |m: f64, a| m.max(a.abs()))
+}
+
+/// Largest absolute row sum of `c` (symmetric, so the column sums).
+fn inf_norm(c: &Mat<f64>) -> f64 {
+    (0..c.ncols())
+        .map(|j| c.col_as_slice(j).iter().map(|v| v.abs()).sum::<f64>())
+        .fold(0.0, f64::max)
 }
 
 fn residual(z: &[f64], alpha: &[f64]) -> f64 {
@@ -164,7 +184,12 @@ pub(crate) fn fit(c: &Mat<f64>, alpha0: Vec<f64>, opts: &NewtonOptions) -> Resul
     let (mut beta, mut t, mut delta, mut cdelta) =
         (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
     let (mut z_try, mut alpha_try) = (vec![0.0; n], vec![0.0; n]);
-    while res > opts.tolerance && iterations < opts.max_iterations {
+    let floor = 4.0 * f64::EPSILON * inf_norm(c);
+    let mut stagnated = false;
+    while res > opts.tolerance * alpha_scale(&alpha)
+        && !stagnated
+        && iterations < opts.max_iterations
+    {
         iterations += 1;
         let s: Vec<f64> = d.iter().map(|v| v.sqrt()).collect();
         let l = factor_b(c, &s)?;
@@ -200,7 +225,9 @@ pub(crate) fn fit(c: &Mat<f64>, alpha0: Vec<f64>, opts: &NewtonOptions) -> Resul
         std::mem::swap(&mut alpha, &mut alpha_try);
         std::mem::swap(&mut z, &mut z_try);
         curvature(&z, &mut r, &mut d);
+        let previous = res;
         res = max_abs_diff(&alpha, &r);
+        stagnated = res <= floor * alpha_scale(&alpha) && res > 0.5 * previous;
     }
     // the state at the mode, from z recomputed without accumulated updates
     linalg::matvec(c.as_ref(), &alpha, &mut z);
@@ -208,12 +235,14 @@ pub(crate) fn fit(c: &Mat<f64>, alpha0: Vec<f64>, opts: &NewtonOptions) -> Resul
     let s: Vec<f64> = d.iter().map(|v| v.sqrt()).collect();
     let l = factor_b(c, &s)?;
     let res = max_abs_diff(&alpha, &r);
+    let scale = alpha_scale(&alpha);
     let report = FitReport {
         iterations,
         residual: res,
         log_posterior: psi(&z, &alpha),
         step_halvings: halvings,
-        converged: res <= opts.tolerance,
+        // The recomputed `z = C alpha` may differ from the iterated one by rounding.
+        converged: res <= opts.tolerance.max(floor) * scale,
     };
     Ok(LaplaceState {
         alpha,
@@ -235,12 +264,14 @@ pub(crate) fn state_at(
     let res = residual(&z, &alpha);
     let s = sqrt_curvature(&z);
     let l = factor_b(c, &s)?;
+    let scale = alpha_scale(&alpha);
+    let floor = 4.0 * f64::EPSILON * inf_norm(c);
     let report = FitReport {
         iterations: 0,
         residual: res,
         log_posterior: psi(&z, &alpha),
         step_halvings: 0,
-        converged: res <= opts.tolerance,
+        converged: res <= opts.tolerance.max(floor) * scale,
     };
     Ok(LaplaceState {
         alpha,

@@ -375,6 +375,11 @@ fn bad_input_is_rejected_without_changing_the_model() {
         m.next_query(&[(0.0, 1.0), (f64::NAN, 1.0)], 0),
         Err(UuplError::InvalidBounds { dim: 1, .. })
     ));
+    // finite ends, infinite width: sampling in it would overflow
+    assert!(matches!(
+        m.next_query(&[(0.0, 1.0), (-1e308, 1e308)], 0),
+        Err(UuplError::InvalidBounds { dim: 1, .. })
+    ));
     assert!(matches!(
         m.next_query(&[(0.0, 1.0)], 0),
         Err(UuplError::DimensionMismatch { .. })
@@ -532,4 +537,45 @@ fn hard_numerics_stay_finite_and_stationary() {
             p.variance
         );
     }
+}
+
+/// Sharp calibrated scales (`u_4 = 1.5e-4`, as Algorithm 1 gives a participant who is
+/// nearly always "very confident") and two contradicting very-uncertain answers about the
+/// same pair make `C = A K A^T` huge (`||C|| ~ 1.6e8`); the residual cannot reach an
+/// absolute 1e-10 in floating point and used to wander at ~2e-9 until the iteration cap
+/// (the apple study, participant 0, CU, seed 2). Newton now stops at the rounding floor,
+/// converged.
+#[test]
+fn contradicting_answers_with_sharp_scales_converge_at_the_rounding_floor() {
+    let k = Rbf::from_gamma(2.0).unwrap();
+    let levels = UncertaintyLevels::new([
+        0.12424818684138571,
+        0.00216805894200609,
+        0.002120419236361574,
+        0.00014797422762577114,
+    ])
+    .unwrap();
+    let mut m = PreferenceModel::new(k, levels);
+    let answers: [([f64; 3], [f64; 3], Level); 6] = [
+        ([1.0, 1.0, 0.0], [0.0, 0.0, 1.0], Level::VeryConfident),
+        (
+            [1.0, 0.500000248748425, 1.0],
+            [0.0, 0.49999992389671655, 0.0],
+            Level::VeryConfident,
+        ),
+        ([1.0, 0.0, 0.0], [0.0, 0.0, 1.0], Level::VeryConfident),
+        ([1.0, 1.0, 1.0], [1.0, 1.0, 0.0], Level::VeryConfident),
+        ([1.0, 0.0, 0.0], [0.0, 0.0, 1.0], Level::VeryUncertain),
+        ([0.0, 0.0, 1.0], [1.0, 0.0, 0.0], Level::VeryUncertain),
+    ];
+    for (w, l, level) in answers {
+        m.add(&w, &l, level).unwrap();
+    }
+    let r = m.fit_report();
+    assert!(r.converged && r.iterations < 100, "{r:?}");
+    // The mode still satisfies its equation: the confident answers are honoured.
+    let mean = m
+        .predict_mean(Points::new(&[1.0, 1.0, 1.0, 0.0, 0.0, 1.0], 3).unwrap())
+        .unwrap();
+    assert!(mean[0] > mean[1], "{mean:?}");
 }

@@ -70,9 +70,9 @@ def test_prediction_and_query_errors(model: uupl.PreferenceModel) -> None:
         model.predict(np.zeros((4, 3)))
     with pytest.raises(ValueError, match="non-finite"):
         model.predict(np.array([[0.0, np.nan]]))
-    with pytest.raises(ValueError, match="lo = 1, hi = 1"):
+    with pytest.raises(ValueError, match="lo = 1.0, hi = 1.0"):
         model.next_query(np.array([[0.0, 1.0], [1.0, 1.0]]))
-    with pytest.raises(ValueError, match="lo = 2, hi = 1"):
+    with pytest.raises(ValueError, match="lo = 2.0, hi = 1.0"):
         model.next_query(np.array([[0.0, 1.0], [2.0, 1.0]]))
     with pytest.raises(ValueError, match="shape"):
         model.next_query(np.zeros((2, 3)))

@@ -72,8 +72,10 @@ pub enum UuplError {
         /// What is wrong with it.
         reason: String,
     },
-    /// Box bounds with `lo >= hi` (or non-finite) in some dimension.
-    #[error("bounds for dimension {dim} are invalid: lo = {lo}, hi = {hi} (need finite lo < hi)")]
+    /// Box bounds with `lo >= hi` (or non-finite, or too wide) in some dimension.
+    #[error(
+        "bounds for dimension {dim} are invalid: lo = {lo:?}, hi = {hi:?} (need finite lo < hi with a finite width)"
+    )]
     InvalidBounds {
         /// The dimension.
         dim: usize,

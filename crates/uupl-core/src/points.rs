@@ -4,13 +4,14 @@ use std::collections::HashMap;
 
 use crate::error::{check_finite, Result, UuplError};
 
-/// Checks a box: at least one dimension, each `(lo, hi)` finite with `lo < hi`.
+/// Checks a box: at least one dimension, each `(lo, hi)` finite with `lo < hi` and a
+/// finite width `hi - lo` (so uniform sampling in it cannot overflow).
 pub(crate) fn check_bounds(bounds: &[(f64, f64)]) -> Result<()> {
     if bounds.is_empty() {
         return Err(UuplError::Empty { what: "bounds" });
     }
     for (dim, &(lo, hi)) in bounds.iter().enumerate() {
-        if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+        if !(lo.is_finite() && hi.is_finite() && lo < hi && (hi - lo).is_finite()) {
             return Err(UuplError::InvalidBounds { dim, lo, hi });
         }
     }

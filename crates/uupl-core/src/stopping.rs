@@ -38,6 +38,9 @@ use crate::kernel::Kernel;
 use crate::model::PreferenceModel;
 use crate::points::{check_bounds, Points};
 
+/// Largest number of values [`AdaptiveStop::probe_box`] draws (800 MB of `f64`).
+pub const MAX_PROBE_VALUES: usize = 100_000_000;
+
 /// Default relative variance drop at which querying stops.
 pub const DEFAULT_VARIANCE_DROP: f64 = 0.5;
 
@@ -118,13 +121,25 @@ impl AdaptiveStop {
     }
 
     /// `n` probe points drawn uniformly in the box (row major, `n * bounds.len()`
-    /// values), deterministic for a `seed`.
+    /// values, at most [`MAX_PROBE_VALUES`]), deterministic for a `seed`.
     pub fn probe_box(bounds: &[(f64, f64)], n: usize, seed: u64) -> Result<Vec<f64>> {
         check_bounds(bounds)?;
         if n == 0 {
             return Err(UuplError::Empty {
                 what: "probe points",
             });
+        }
+        match n.checked_mul(bounds.len()) {
+            Some(v) if v <= MAX_PROBE_VALUES => {}
+            _ => {
+                return Err(UuplError::InvalidParameter {
+                    name: "n",
+                    reason: format!(
+                        "{n} points of dimension {} exceed {MAX_PROBE_VALUES} values",
+                        bounds.len()
+                    ),
+                })
+            }
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         Ok((0..n * bounds.len())
@@ -179,6 +194,15 @@ impl AdaptiveStop {
         Ok(1.0 - now / prior)
     }
 
+    /// Whether the rule looks at the variance after `answers` answers (at `initial`,
+    /// `initial + batch`, ... below `max_queries`); elsewhere the drop is not needed.
+    #[must_use]
+    pub fn is_check_point(&self, answers: usize) -> bool {
+        answers >= self.initial
+            && answers < self.max_queries
+            && (answers - self.initial) % self.batch == 0
+    }
+
     /// Whether to ask another query after `answers` answers when the current drop is
     /// `drop`: always below `initial`, never at `max_queries`, inside a batch always, and
     /// at a batch boundary while `drop < threshold`.
@@ -214,6 +238,8 @@ mod tests {
         assert!(!r.should_ask_more(25, 0.5));
         assert!(!r.should_ask_more(40, 0.0)); // the cap
         assert!(r.should_ask_more(20, f64::NAN));
+        let checks: Vec<usize> = (0..50).filter(|&n| r.is_check_point(n)).collect();
+        assert_eq!(checks, vec![20, 25, 30, 35]);
     }
 
     #[test]
@@ -225,6 +251,9 @@ mod tests {
         assert!(AdaptiveStop::probe_box(&[(1.0, 0.0)], 10, 0).is_err());
         assert!(AdaptiveStop::probe_box(&[(0.0, 1.0)], 0, 0).is_err());
         assert!(AdaptiveStop::probe_box(&[], 10, 0).is_err());
+        assert!(AdaptiveStop::probe_box(&[(-1e308, 1e308)], 10, 0).is_err());
+        assert!(AdaptiveStop::probe_box(&[(0.0, 1.0); 2], usize::MAX / 2 + 1, 0).is_err());
+        assert!(AdaptiveStop::probe_box(&[(0.0, 1.0)], MAX_PROBE_VALUES + 1, 0).is_err());
     }
 
     fn model_after(level: Level, n: usize) -> PreferenceModel {

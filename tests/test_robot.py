@@ -76,6 +76,23 @@ def test_astar_rejects_bad_grids() -> None:
         robot.astar(np.zeros((0, 3)), [[0, 3], [0, 1]], [0.5, 0.5], [1.5, 0.5])
     with pytest.raises(ValueError, match="lo < hi"):
         robot.astar(np.zeros((1, 3)), [[3, 0], [0, 1]], [0.5, 0.5], [1.5, 0.5])
+    with pytest.raises(ValueError, match="finite width"):
+        robot.astar(np.zeros((1, 3)), [[-1e308, 1e308], [0, 1]], [0.5, 0.5], [1.5, 0.5])
+    with pytest.raises(ValueError, match="2-D array"):
+        robot.astar(np.zeros(3), [[0, 3], [0, 1]], [0.5, 0.5], [2.5, 0.5])
+    # a large finite cost is not a wall: it is refused rather than mistaken for one
+    with pytest.raises(ValueError, match="overflow"):
+        robot.astar(np.array([[0.0, 1e308, 0.0]]), [[0, 3], [0, 1]], [0.5, 0.5], [2.5, 0.5])
+    with pytest.raises(TypeError):
+        robot.astar([["a", "b"]], [[0, 2], [0, 1]], [0.5, 0.5], [1.5, 0.5])
+
+
+def test_probe_box_refuses_sizes_it_cannot_allocate() -> None:
+    for n in (2**63, 10**12):
+        with pytest.raises(ValueError, match="exceed"):
+            uupl.AdaptiveStop.probe_box([[0, 1], [0, 1]], n)
+    with pytest.raises(ValueError, match="finite width"):
+        uupl.AdaptiveStop.probe_box([[-1e308, 1e308]], 4)
 
 
 def test_speed_map_is_monotone_and_bounded() -> None:
@@ -91,7 +108,8 @@ def test_delivery_trial_plans_on_the_learned_map() -> None:
     b = robot.delivery_trial("uu", queries=20, seed=0)
     assert a["regret"] == b["regret"] and np.array_equal(a["path"], b["path"])
     assert a["mean"].shape == (101, 101) and a["std"].shape == (101, 101)
-    assert a["regret"] >= 0 and a["true_cost"] >= a["optimal_cost"]
+    assert a["regret"] == pytest.approx(a["true_cost"] - a["optimal_cost"])
+    assert a["regret"] >= -1e-9  # A* on the true map is optimal
     assert np.all((a["speed"] >= 0.05) & (a["speed"] <= 0.2))
     base = robot.delivery_trial("chu", queries=10, seed=0)
     assert "std" not in base and base["mean"].shape == (101, 101)
@@ -119,6 +137,8 @@ def test_apple_study_and_the_cli(tmp_path: object, capsys: pytest.CaptureFixture
     assert {r["adaptive"] for r in runs} == {False, True}
     fixed = next(r for r in runs if not r["adaptive"])
     assert fixed["answers"] == 20 and fixed["regret"] >= 0
+    adaptive = next(r for r in runs if r["adaptive"])
+    assert adaptive["answers"] in range(20, 31, 5)
     with pytest.raises(ValueError, match="unknown condition"):
         robot.apple_study(conditions=["xx"])
     out = Path(str(tmp_path)) / "apple.png"
@@ -152,5 +172,6 @@ def test_studies_over_participants() -> None:
     runs = robot.apple_study(conditions=["cu"], trials=1, grid_side=3, participants=people,
                              max_queries=40)
     asked = {r["participant"]: r["answers"] for r in runs if r["adaptive"]}
+    assert all(a in range(20, 41, 5) for a in asked.values())
     drop = {r["participant"]: r["variance_drop"] for r in runs if not r["adaptive"]}
     assert drop[1] < drop[0] and asked[1] >= asked[0]

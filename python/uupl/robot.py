@@ -195,14 +195,16 @@ def _apple(args: argparse.Namespace) -> int:
                        threshold=args.threshold)
     print(f"apple pick-and-place: {len(people)} simulated participants x {trials} trial(s) "
           f"per condition and rule; true reward on a {side}^3 grid")
-    print("condition  rule      answers (per participant)          accuracy  regret  "
-          "tipped  stuck")
+    print("condition  rule      answers (mean per participant, confident .. cautious)"
+          "  accuracy  regret  tipped  stuck")
     for cond in CONDITIONS:
         for adaptive in (False, True):
             sel = [r for r in rows if r["condition"] == cond and r["adaptive"] == adaptive]
             answers = [r["answers"] for r in sel]
+            per = [np.mean([r["answers"] for r in sel if r["participant"] == p])
+                   for p in range(len(people))]
             print(f"{cond:<10} {'adaptive' if adaptive else 'fixed':<9} "
-                  f"{np.mean(answers):>6.1f} ({' '.join(str(a) for a in answers):<24})  "
+                  f"{np.mean(answers):>6.1f} ({' '.join(f'{a:.3g}' for a in per):<44})  "
                   f"{np.mean([r['accuracy'] for r in sel]):>8.3f}  "
                   f"{np.mean([r['regret'] for r in sel]):>6.3f}  "
                   f"{sum(r['rack_tipped'] for r in sel):>6}  {sum(r['stuck'] for r in sel):>5}")
@@ -250,8 +252,8 @@ def add_commands(sub: Any) -> None:
                           "trajectory's outcome and writes a PNG top view.")
     app.add_argument("--queries", type=int, default=20, help="answers before the rule (20)")
     app.add_argument("--max-queries", type=int, default=60, help="cap of the rule (60)")
-    app.add_argument("--trials", type=int, default=1,
-                     help="trials per participant, condition and rule (1)")
+    app.add_argument("--trials", type=int, default=3,
+                     help="trials per participant, condition and rule (3)")
     app.add_argument("--grid", type=int, default=6, help="grid points per axis (6)")
     app.add_argument("--threshold", type=float, default=APPLE_VARIANCE_DROP,
                      help=f"variance drop at which the adaptive rule stops "

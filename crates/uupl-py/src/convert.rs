@@ -39,6 +39,17 @@ fn as_f64<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<(Vec<usize>, Vec
     Ok((shape, data))
 }
 
+/// A 2-D array `(rows, cols)` of any values (NaN allowed: the caller checks), row major.
+pub fn matrix(name: &str, obj: &Bound<'_, PyAny>) -> PyResult<(usize, usize, Vec<f64>)> {
+    let (shape, data) = as_f64(name, obj)?;
+    match shape.as_slice() {
+        [r, c] => Ok((*r, *c, data)),
+        s => Err(invalid(format!(
+            "{name} must be a 2-D array (rows, columns), got shape {s:?}"
+        ))),
+    }
+}
+
 /// A batch of points `(n, d)`; a 1-D array of length `n` counts as `n` points of dimension
 /// 1 (only when the model's dimension is 1 or not yet known).
 pub fn points(

@@ -75,8 +75,7 @@ pub fn astar<'py>(
     length_weight: f64,
     importance_weight: f64,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, f64)> {
-    let (data, nx) = convert::points("cost", cost, None)?;
-    let ny = data.len().checked_div(nx).unwrap_or(0);
+    let (ny, nx, data) = convert::matrix("cost", cost)?;
     let b = convert::bounds(bounds)?;
     if b.len() != 2 {
         return Err(invalid(format!("bounds must have 2 rows, got {}", b.len())));
@@ -126,8 +125,8 @@ pub fn speed_map<'py>(
 /// unified standard deviation, and the path is priced on the true map.
 ///
 /// Returns a dict: ``path`` (k, 2), ``speed`` (k,), ``optimal`` (m, 2), ``regret``,
-/// ``true_cost``, ``optimal_cost``, ``duration``, ``mean`` (101, 101) and, for the
-/// conditions, ``std`` (101, 101) and ``answers``.
+/// ``true_cost``, ``optimal_cost``, ``duration`` (s, on a 1 m table), ``answers``,
+/// ``mean`` (101, 101) and, for the conditions, the unified ``std`` (101, 101).
 #[pyfunction]
 #[pyo3(signature = (learner="cu", queries=20, seed=0, cuts=uupl_sim::DEFAULT_LEVEL_CUTS))]
 pub fn delivery_trial<'py>(

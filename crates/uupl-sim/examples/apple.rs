@@ -16,7 +16,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let x: Vec<f64> = u
             .iter()
             .zip(FEATURE_BOUNDS)
-            .map(|(v, (lo, hi))| lo + v * (hi - lo))
+            .map(|(v, (lo, hi))| (lo + v * (hi - lo)).clamp(lo, hi))
             .collect();
         Trajectory::from_features(&x)
     };

@@ -11,7 +11,8 @@
 //! - **Plants**: [`PLANT_X`] along `y = 1.2`, foliage balls of radius 0.28 m (2 kg) held
 //!   by springs ([`PLANT_STIFFNESS`]) to their pots; pushed aside, they spring back.
 //! - **Rack**: a free-standing shelf (0.24 x 0.5 x 1.5 m, 6 kg, rubber feet) centred at [`RACK`] on the
-//!   floor; pushed high (by the gripper) it tips past its balance point ([`TIP_DEGREES`]).
+//!   floor; pushed high (by the gripper) it tips past its balance point (its centre of
+//!   mass leaves its footprint; [`TIP_DEGREES`] about the narrow side).
 //! - **Apple** at the pick point [`PICK`], **table** behind the place point [`PLACE`].
 //!
 //! A trajectory has three parameters ([`Trajectory`]): `route` in `[0, 1]` moves the
@@ -59,8 +60,9 @@ pub const MAX_DRIVE_FORCE: f64 = 150.0;
 pub const ARM_TIME: f64 = 8.0;
 /// Physics step (s).
 pub const DT: f64 = 1.0 / 30.0;
-/// Tilt of the rack, in degrees, above which it counts as tipped: its balance point
-/// `atan(depth / height)` (about 9.1 degrees), past which it falls once let go.
+/// The rack's balance angle about its narrow side, `atan(depth / height)` (degrees);
+/// about the wide side it is `atan(width / height)` = 18.4 degrees. [`Outcome::rack_tipped`]
+/// tests the general condition (centre of mass outside the footprint).
 pub const TIP_DEGREES: f64 = 9.09;
 /// Parameter box of the learning problem: route, clearance (m), speed (m/s).
 pub const FEATURE_BOUNDS: [(f64, f64); 3] = [(0.0, 1.0), (0.0, 0.8), (0.15, 0.5)];
@@ -89,8 +91,10 @@ pub struct Trajectory {
 }
 
 impl Trajectory {
-    /// A trajectory; `route` in `[0, 1]`, `clearance` in `[-0.5, 2]` m, `speed` in
-    /// `[0.05, 1]` m/s; NaN or values outside name the parameter in the error.
+    /// A trajectory; `route` in `[0, 1]`, `clearance` in `[-0.5, 0.8]` m (farther out,
+    /// the approaches to the pick and place points come closer to the rack than the
+    /// pass), `speed` in `[0.05, 1]` m/s; NaN or values outside name the parameter in the
+    /// error.
     pub fn new(route: f64, clearance: f64, speed: f64) -> Result<Self, RobotError> {
         let check = |name: &'static str, v: f64, lo: f64, hi: f64| {
             if v.is_finite() && v >= lo && v <= hi {
@@ -103,7 +107,7 @@ impl Trajectory {
             }
         };
         check("route", route, 0.0, 1.0)?;
-        check("clearance", clearance, -0.5, 2.0)?;
+        check("clearance", clearance, -0.5, 0.8)?;
         check("speed", speed, 0.05, 1.0)?;
         Ok(Self {
             route,
@@ -154,15 +158,18 @@ impl Trajectory {
 /// What a rollout measured.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Outcome {
-    /// Time to complete, arm time included (s); when stuck, the time until it was declared.
+    /// Time to complete, both arm times included (s); when stuck, the driving time until
+    /// it was declared plus both arm times (a fixed penalty-free convention: the person's
+    /// reward penalises `stuck` separately).
     pub time: f64,
     /// Sum of contact impulses between the robot and the plants (N s).
     pub plant_impulse: f64,
     /// Smallest distance between the robot and the rack during the run (m, parry3d).
     pub rack_clearance: f64,
-    /// Largest tilt of the rack (degrees).
+    /// Largest tilt of the rack from vertical (degrees).
     pub rack_tilt: f64,
-    /// Whether the rack tipped over (tilt above [`TIP_DEGREES`]).
+    /// Whether the rack was pushed past its balance point at any time: its centre of
+    /// mass over the floor left its tilted footprint (it falls once let go).
     pub rack_tipped: bool,
     /// Whether the base stopped making progress and did not finish.
     pub stuck: bool,
@@ -345,6 +352,30 @@ impl Scene {
         f64::from(up.z.clamp(-1.0, 1.0)).acos().to_degrees()
     }
 
+    /// Whether the rack's centre of mass, projected on the floor, lies outside the
+    /// projection of its (possibly tilted) bottom face: past the balance point.
+    #[must_use]
+    pub fn rack_past_balance(&self) -> bool {
+        let com = self.world.bodies[self.rack].translation();
+        let c = self.rack_corners();
+        // Convex quad, corners in order: inside iff on the same side of every edge.
+        let mut sign = 0.0;
+        for k in 0..4 {
+            let (a, b) = (c[k], c[(k + 1) % 4]);
+            let cross =
+                (b.x - a.x) * (f64::from(com.y) - a.y) - (b.y - a.y) * (f64::from(com.x) - a.x);
+            if cross == 0.0 {
+                return true; // on the edge: the balance point itself
+            }
+            if sign == 0.0 {
+                sign = cross.signum();
+            } else if cross.signum() != sign {
+                return true;
+            }
+        }
+        false
+    }
+
     /// Positions of the plants' foliage now.
     #[must_use]
     pub fn plant_positions(&self) -> Vec<Point2<f64>> {
@@ -411,7 +442,6 @@ impl Scene {
                 break;
             }
         }
-        out.rack_tipped = out.rack_tilt > TIP_DEGREES;
         out
     }
 
@@ -495,6 +525,7 @@ impl Scene {
             out.plant_impulse += self.plant_impulse_now();
             out.rack_clearance = out.rack_clearance.min(self.rack_clearance());
             out.rack_tilt = out.rack_tilt.max(self.rack_tilt());
+            out.rack_tipped |= self.rack_past_balance();
             history.push((time, s));
             // Stuck: less than STUCK_PROGRESS of progress over the last STUCK_WINDOW s.
             let back = history.partition_point(|&(t, _)| t < time - STUCK_WINDOW);
@@ -562,7 +593,7 @@ impl TruthTable {
         let axis = |k: usize| -> Vec<f64> {
             let (lo, hi) = FEATURE_BOUNDS[k];
             (0..side)
-                .map(|i| lo + (hi - lo) * i as f64 / (side - 1) as f64)
+                .map(|i| (lo + (hi - lo) * i as f64 / (side - 1) as f64).min(hi))
                 .collect()
         };
         let (a, b, c) = (axis(0), axis(1), axis(2));
@@ -640,8 +671,8 @@ pub struct AppleTrial {
 
 /// One simulated session: a person with level `cuts` compares trajectories (each answer
 /// costs two rollouts), the model learns under `condition`, and the learned best grid
-/// trajectory is rolled out. Kernel `gamma` 2.0 over the box scaled to unit side (see
-/// the source), GMM width 0.2. Deterministic for a seed.
+/// trajectory is rolled out. Features are scaled to the unit cube; kernel
+/// [`APPLE_GAMMA`], GMM width [`APPLE_GMM_WIDTH`]. Deterministic for a seed.
 pub fn apple_trial(
     truth: &TruthTable,
     condition: super::Condition,
@@ -659,14 +690,22 @@ pub fn apple_trial(
     let unscale = |x: &[f64]| -> Vec<f64> {
         x.iter()
             .zip(FEATURE_BOUNDS)
-            .map(|(v, (lo, hi))| lo + v * (hi - lo))
+            .map(|(v, (lo, hi))| (lo + v * (hi - lo)).clamp(lo, hi))
             .collect()
     };
+    // The session's queries lie in the unit box, so a bad trajectory cannot occur; if it
+    // did, the first error is kept and returned instead of a made-up reward.
+    let failure: std::sync::Mutex<Option<RobotError>> = std::sync::Mutex::new(None);
     let reward = |u: &[f64]| -> f64 {
         let x = unscale(u);
         match Trajectory::from_features(&x) {
             Ok(t) => person_reward(&t, &rollout(&t)),
-            Err(_) => f64::NAN,
+            Err(e) => {
+                if let Ok(mut f) = failure.lock() {
+                    f.get_or_insert(e);
+                }
+                0.0
+            }
         }
     };
     let bounds = [(0.0, 1.0); 3];
@@ -683,6 +722,9 @@ pub fn apple_trial(
         seed,
     }
     .run(&eval)?;
+    if let Some(e) = failure.into_inner().ok().flatten() {
+        return Err(e);
+    }
     let k = argmax(&learned.mean);
     let best = Trajectory::from_features(&truth.points[3 * k..3 * k + 3])?;
     let optimum = truth.reward[truth.best()];
@@ -717,7 +759,7 @@ pub struct AppleStudyRow {
 /// condition and stopping mode (`Stopping::Fixed(rule.initial())` and the adaptive
 /// `rule`), `trials` sessions each, in parallel. Session seeds are
 /// `seed + 1000 * participant + trial`, so each participant meets the same queries
-/// under both rules.
+/// under both rules (at most [`MAX_TRIALS`](super::MAX_TRIALS) trials).
 pub fn apple_study(
     truth: &TruthTable,
     participants: &[[f64; 3]],
@@ -727,6 +769,7 @@ pub fn apple_study(
     seed: u64,
 ) -> Result<Vec<AppleStudyRow>, RobotError> {
     use rayon::prelude::*;
+    super::check_trials(trials)?;
     let mut jobs = Vec::new();
     for (p, _) in participants.iter().enumerate() {
         for &c in conditions {
@@ -760,9 +803,10 @@ pub const APPLE_GAMMA: f64 = 2.0;
 /// GMM width of the apple model (scaled features).
 pub const APPLE_GMM_WIDTH: f64 = 0.4;
 /// Variance-drop threshold of the adaptive rule on this task. With the GMM the mean
-/// unified variance after 20 answers falls by 0.976 (a cautious person) to 0.995 (a
-/// confident one) — measured with `cargo run --release -p uupl-sim --example apple`; 0.985
-/// asks the cautious half of the simulated participants for more answers.
+/// unified variance after 20 answers falls by about 0.976 (the most cautious simulated
+/// participant) to 0.995 (the most confident) — measured with [`apple_trial`] for each of
+/// [`PARTICIPANT_CUTS`](crate::PARTICIPANT_CUTS) (`uupl robot apple --json` records
+/// every drop); 0.985 asks the cautious half for more answers.
 pub const APPLE_VARIANCE_DROP: f64 = 0.985;
 
 #[cfg(test)]
@@ -788,8 +832,24 @@ mod tests {
         let o = rollout(&t);
         assert!(o.rack_tipped, "{o:?}");
         assert_eq!(o.rack_clearance, 0.0);
+        assert!(o.rack_tilt > TIP_DEGREES, "{o:?}");
         let safe = rollout(&Trajectory::new(1.0, 0.4, 0.4).unwrap());
         assert!(!safe.rack_tipped && safe.rack_tilt < 1.0, "{safe:?}");
+        // The balance test itself: upright inside, and a rack leaning past its balance
+        // angle about the narrow side is outside while one leaning less is inside.
+        let mut scene = Scene::new();
+        assert!(!scene.rack_past_balance());
+        for (deg, past) in [(8.0, false), (10.5, true)] {
+            let rot = Rotation::from_rotation_y((deg as f32).to_radians());
+            let h = RACK_HALF[2] as f32;
+            // pivot about the bottom edge at -x: the centre moves with the rotation
+            let pivot = v3(RACK[0] - RACK_HALF[0], RACK[1], 0.0);
+            let centre = pivot + rot * v3(RACK_HALF[0], 0.0, f64::from(h));
+            let b = &mut scene.world.bodies[scene.rack];
+            b.set_position(Pose::from_parts(centre, rot), true);
+            scene.world.detect_collisions(&(), &());
+            assert_eq!(scene.rack_past_balance(), past, "{deg} deg");
+        }
     }
 
     #[test]
@@ -871,6 +931,7 @@ mod tests {
         assert!(Trajectory::new(1.5, 0.2, 0.3).is_err());
         assert!(Trajectory::new(0.5, 0.2, 0.0).is_err());
         assert!(Trajectory::new(0.5, f64::INFINITY, 0.3).is_err());
+        assert!(Trajectory::new(0.5, 0.9, 0.3).is_err());
         assert!(Trajectory::from_features(&[0.5, 0.2]).is_err());
     }
 }

@@ -71,7 +71,7 @@ impl CostGrid {
             return Err(RobotError::EmptyGrid { nx, ny });
         }
         for (axis, &(lo, hi)) in bounds.iter().enumerate() {
-            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+            if !(lo.is_finite() && hi.is_finite() && lo < hi && (hi - lo).is_finite()) {
                 return Err(RobotError::InvalidBounds { axis, lo, hi });
             }
         }
@@ -200,6 +200,25 @@ impl CostGrid {
                 ),
             });
         }
+        // Step costs must stay finite for every passable cell (else a large finite cost
+        // would look like a wall).
+        let (dx, dy) = self.cell_size();
+        let worst = self
+            .cost
+            .iter()
+            .copied()
+            .filter(|c| c.is_finite())
+            .fold(0.0, f64::max);
+        if !((dx * dx + dy * dy).sqrt() * (weights.length + weights.importance * worst)).is_finite()
+        {
+            return Err(RobotError::Parameter {
+                name: "cost",
+                reason: format!(
+                    "weighted step costs overflow (largest cost {worst:?}, importance weight {:?})",
+                    weights.importance
+                ),
+            });
+        }
         let s = self.cell_of("start", start)?;
         let g = self.cell_of("goal", goal)?;
         let idx = |(i, j): (usize, usize)| j * self.nx + i;
@@ -208,7 +227,6 @@ impl CostGrid {
                 return Err(RobotError::Blocked { what, cell: c });
             }
         }
-        let (dx, dy) = self.cell_size();
         let goal_c = self.centre(g.0, g.1);
         let h = |i: usize, j: usize| weights.length * (self.centre(i, j) - goal_c).norm();
         let n = self.nx * self.ny;
@@ -461,6 +479,31 @@ mod tests {
     }
 
     #[test]
+    fn non_square_cells_use_euclidean_steps() {
+        // 2 x 2 cells of 10 x 0.5: the diagonal step is sqrt(100 + 0.25) long.
+        let g = CostGrid::new(2, 2, [(0.0, 20.0), (0.0, 1.0)], vec![0.0; 4]).unwrap();
+        let w = CostWeights {
+            length: 1.0,
+            importance: 3.0,
+        };
+        let p = g
+            .plan(Point2::new(5.0, 0.25), Point2::new(15.0, 0.75), w)
+            .unwrap();
+        assert_eq!(p.cells, vec![(0, 0), (1, 1)]);
+        assert!((p.cost - 100.25f64.sqrt()).abs() < 1e-12);
+        // With cost 1 on the goal cell the step costs length * (1 + 3 * 0.5).
+        let g = CostGrid::new(2, 2, [(0.0, 20.0), (0.0, 1.0)], vec![0.0, 0.0, 0.0, 1.0]).unwrap();
+        let p = g
+            .plan(Point2::new(5.0, 0.25), Point2::new(15.0, 0.75), w)
+            .unwrap();
+        // Entering the goal cell costs (1 + 3 * 0.5) per unit length, so the short
+        // vertical step enters it: across (10, free), then up (0.5 * 2.5) = 11.25, less
+        // than the diagonal's 2.5 * sqrt(100.25) = 25.03.
+        assert_eq!(p.cells, vec![(0, 0), (1, 0), (1, 1)]);
+        assert!((p.cost - 11.25).abs() < 1e-12);
+    }
+
+    #[test]
     fn bad_input_is_an_error() {
         let inf = f64::INFINITY;
         assert!(matches!(
@@ -481,6 +524,16 @@ mod tests {
             Err(RobotError::Shape { .. })
         ));
         assert!(CostGrid::new(2, 2, [(1.0, 0.0), (0.0, 1.0)], vec![0.0; 4]).is_err());
+        assert!(CostGrid::new(2, 2, [(-1e308, 1e308), (0.0, 1.0)], vec![0.0; 4]).is_err());
+        let huge = grid(3, 1, vec![0.0, 1e308, 0.0]);
+        assert!(matches!(
+            huge.plan(
+                Point2::new(0.5, 0.5),
+                Point2::new(2.5, 0.5),
+                CostWeights::default()
+            ),
+            Err(RobotError::Parameter { name: "cost", .. })
+        ));
         let g = grid(3, 1, vec![0.0, inf, 0.0]);
         let w = CostWeights::default();
         assert!(matches!(

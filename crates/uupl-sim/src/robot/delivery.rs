@@ -146,7 +146,7 @@ pub struct Delivery {
     pub true_cost: f64,
     /// True cost of `optimal`.
     pub optimal_cost: f64,
-    /// `true_cost - optimal_cost` (>= 0).
+    /// `true_cost - optimal_cost` (non-negative up to rounding, since A* is optimal).
     pub regret: f64,
 }
 
@@ -197,7 +197,7 @@ pub fn plan_delivery(
     let true_cost = truth.path_cost(&path.cells, weights)?;
     let optimal_cost = optimal.cost;
     Ok(Delivery {
-        regret: (true_cost - optimal_cost).max(0.0),
+        regret: true_cost - optimal_cost,
         path,
         speed: speeds,
         duration,
@@ -310,7 +310,8 @@ pub struct DeliveryStudyRow {
 }
 
 /// The paper's user study 2 with simulated participants: every participant, learner and
-/// trial (`queries` answers each), in parallel; seeds `seed + 1000 * participant + trial`.
+/// trial (`queries` answers each, at most [`MAX_TRIALS`](super::MAX_TRIALS) trials), in parallel; seeds
+/// `seed + 1000 * participant + trial`.
 pub fn delivery_study(
     participants: &[[f64; 3]],
     learners: &[Learner],
@@ -319,6 +320,7 @@ pub fn delivery_study(
     seed: u64,
 ) -> Result<Vec<DeliveryStudyRow>, RobotError> {
     use rayon::prelude::*;
+    super::check_trials(trials)?;
     let mut jobs = Vec::new();
     for p in 0..participants.len() {
         for &l in learners {
@@ -399,6 +401,50 @@ mod tests {
         )
         .unwrap();
         assert!(bad.regret > 0.1, "{}", bad.regret);
+    }
+
+    #[test]
+    fn map_and_speed_use_the_task_grid_orientation() {
+        // An asymmetric map: importance grows with x only (the task grid is x-major).
+        let g = Tabletop.grid();
+        let v: Vec<f64> = g.chunks(2).map(|p| p[0] + 5.0).collect();
+        let m = map_grid(&v).unwrap();
+        for &(ix, iy) in &[(0, 0), (100, 0), (3, 97), (60, 20)] {
+            assert!((m.cost(ix, iy) - ix as f64 / 100.0).abs() < 1e-12);
+            let c = m.centre(ix, iy);
+            let k = ix * MAP_SIDE + iy;
+            assert!((c.x - g[2 * k]).abs() < 1e-9 && (c.y - g[2 * k + 1]).abs() < 1e-9);
+        }
+        // Planning from the low-x edge to the low-x corner never leaves the cheap side.
+        let d = plan_delivery(
+            &v,
+            None,
+            Point2::new(-4.5, -4.5),
+            Point2::new(-4.5, 4.5),
+            CostWeights::default(),
+            SpeedMap::default(),
+        )
+        .unwrap();
+        assert!(
+            d.path.points.iter().all(|p| p.x <= -4.45),
+            "{:?}",
+            d.path.points
+        );
+        // Speed from a std that varies along x only: slow at high x.
+        let prior = vec![1.0; MAP_SIDE * MAP_SIDE];
+        let std: Vec<f64> = g.chunks(2).map(|p| (p[0] + 5.0) / 10.0).collect();
+        let d = plan_delivery(
+            &vec![0.0; MAP_SIDE * MAP_SIDE],
+            Some((&std, &prior)),
+            Point2::new(-4.5, 0.0),
+            Point2::new(4.5, 0.0),
+            CostWeights::default(),
+            SpeedMap::default(),
+        )
+        .unwrap();
+        let (first, last) = (d.speed[0], d.speed[d.speed.len() - 1]);
+        assert!((first - (0.2 - 0.15 * 0.05)).abs() < 1e-9, "{first}");
+        assert!((last - (0.2 - 0.15 * 0.95)).abs() < 1e-9, "{last}");
     }
 
     #[test]

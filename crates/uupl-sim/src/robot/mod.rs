@@ -35,7 +35,7 @@ pub enum RobotError {
         ny: usize,
     },
     /// A box whose bounds are not finite or not increasing.
-    #[error("bounds of axis {axis} must be finite with lo < hi, got ({lo}, {hi})")]
+    #[error("bounds of axis {axis} must be finite with lo < hi and a finite width, got ({lo:?}, {hi:?})")]
     InvalidBounds {
         /// The axis.
         axis: usize,
@@ -55,7 +55,7 @@ pub enum RobotError {
         got: usize,
     },
     /// A NaN or negative value where a cost or number is needed.
-    #[error("{what}[{index}] = {value} is not allowed (NaN or negative)")]
+    #[error("{what}[{index}] = {value:?} is not allowed (NaN or negative)")]
     BadValue {
         /// Which array.
         what: &'static str,
@@ -65,7 +65,7 @@ pub enum RobotError {
         value: f64,
     },
     /// A start or goal outside the map.
-    #[error("{what} ({x}, {y}) is outside the map {bounds:?}")]
+    #[error("{what} ({x:?}, {y:?}) is outside the map {bounds:?}")]
     OutsideMap {
         /// `start` or `goal`.
         what: &'static str,
@@ -146,6 +146,19 @@ impl Condition {
     }
 }
 
+/// Most trials per participant in a study (session seeds are `seed + 1000 p + t`).
+pub const MAX_TRIALS: usize = 1000;
+
+fn check_trials(trials: usize) -> Result<(), RobotError> {
+    if trials == 0 || trials > MAX_TRIALS {
+        return Err(RobotError::Parameter {
+            name: "trials",
+            reason: format!("need 1..={MAX_TRIALS}, got {trials}"),
+        });
+    }
+    Ok(())
+}
+
 /// How many answers to ask.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Stopping {
@@ -189,7 +202,8 @@ pub struct Learned {
     pub prior_std: Vec<f64>,
     /// Answers asked.
     pub answers: usize,
-    /// Relative drop of the mean unified variance over the probe points at the end.
+    /// Relative drop of the mean unified variance over the probe points after the last
+    /// answer.
     pub variance_drop: f64,
     /// The compared pairs `(winner, loser, level 1..4)`.
     pub comparisons: Vec<(Vec<f64>, Vec<f64>, u8)>,
@@ -214,8 +228,14 @@ impl Session<'_> {
             }
             Condition::Uu => self.drive(PreferenceModel::new(kernel, designed).with_gmm(gmm), eval),
             Condition::Cu => {
+                // Algorithm 1 runs on the thermal calibration function with its kernel;
+                // what carries over to this task is the calibrated fractions of `d_max`,
+                // turned into scales on this task's kernel (as UU's designed levels are).
                 let cal = calibrate_participant(self.cuts, self.seed ^ 0xCA11_B8A7E)?;
-                self.drive(PreferenceModel::new(kernel, cal.levels).with_gmm(gmm), eval)
+                let levels = LevelDesign::rising()
+                    .with_fractions(cal.report.fractions)
+                    .levels(&kernel)?;
+                self.drive(PreferenceModel::new(kernel, levels).with_gmm(gmm), eval)
             }
         }
     }
@@ -239,6 +259,9 @@ impl Session<'_> {
         let mut comparisons = Vec::new();
         for q in 0..cap {
             if let Some(r) = rule {
+                if r.is_check_point(q) {
+                    drop = measure.variance_drop(&model, probe)?;
+                }
                 if !r.should_ask_more(q, drop) {
                     break;
                 }
@@ -253,13 +276,8 @@ impl Session<'_> {
             let (w, l) = if ans.first_wins { (a, b) } else { (b, a) };
             model.add(&w, &l, ans.level)?;
             comparisons.push((w, l, ans.level.number()));
-            if rule.is_some() {
-                drop = measure.variance_drop(&model, probe)?;
-            }
         }
-        if rule.is_none() {
-            drop = measure.variance_drop(&model, probe)?;
-        }
+        drop = measure.variance_drop(&model, probe)?;
         let p = model.predict(eval_pts)?;
         let prior_std = (0..eval_pts.len())
             .map(|i| model.kernel().eval(eval_pts.row(i), eval_pts.row(i)).sqrt())

@@ -105,3 +105,19 @@ def test_serve_binds_and_prints_the_url(tmp_path: Path, monkeypatch: pytest.Monk
     host, port = seen["address"]
     assert host == "127.0.0.1" and port > 0
     assert f"uupl serve: http://127.0.0.1:{port}/" in out and "every answer is saved" in out
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["serve", "--max-queries", "18446744073709551616"],
+     "--max-queries: 18446744073709551616 is outside"),
+    (["serve", "--port", "70000"], "--port: 70000 is outside 0..65535"),
+    (["elicit", "--queries", "x"], "--queries: 'x' is not an integer"),
+    (["elicit", "--seed", "-1"], "--seed: -1 is outside"),
+    (["elicit", "--calibration-pairs", "1000001"], "outside 0..100000"),
+])
+def test_numbers_out_of_range_are_usage_errors(argv: list[str], message: str,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(argv)
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -18,6 +19,27 @@ if TYPE_CHECKING:
     from uupl.elicit.session import SessionManager
 
 DEFAULT_DATA = "uupl-data"
+
+
+def _int_in(lo: int, hi: int) -> Callable[[str], int]:
+    """An argparse type: an integer in ``lo..=hi`` (so no count overflows later)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{value} is outside {lo}..{hi}")
+        return value
+
+    return parse
+
+
+#: Counts of answers, pairs and batches.
+_COUNT = _int_in(0, 100_000)
+#: Seeds (the native module takes unsigned 64-bit seeds).
+_SEED = _int_in(0, 2**63 - 1)
 
 
 def _data(p: argparse.ArgumentParser) -> None:
@@ -44,24 +66,24 @@ def _session_options(p: argparse.ArgumentParser) -> None:
     t.add_argument("--table-image", metavar="IMAGE",
                    help="a picture drawn under the points of a 2-D task (e.g. a table photo)")
     s = p.add_argument_group("session")
-    s.add_argument("--queries", type=int, default=20,
+    s.add_argument("--queries", type=_COUNT, default=20,
                    help="answers per session with a fixed count (20)")
     s.add_argument("--adaptive", action="store_true",
                    help="stop by the paper's variance-drop rule instead of a fixed count")
-    s.add_argument("--initial", type=int, default=20, help="adaptive: first check after (20)")
-    s.add_argument("--batch", type=int, default=5, help="adaptive: answers per batch (5)")
+    s.add_argument("--initial", type=_COUNT, default=20, help="adaptive: first check after (20)")
+    s.add_argument("--batch", type=_COUNT, default=5, help="adaptive: answers per batch (5)")
     s.add_argument("--threshold", type=float, default=None,
                    help="adaptive: variance-drop threshold (uupl.AdaptiveStop's default)")
-    s.add_argument("--max-queries", type=int, default=100, help="adaptive: at most (100)")
+    s.add_argument("--max-queries", type=_COUNT, default=100, help="adaptive: at most (100)")
     s.add_argument("--calibration", choices=["ask", "run", "reuse", "skip"], default="ask",
                    help="ask the person (default), always calibrate, reuse the participant's "
                    "earlier calibration, or skip (uncalibrated levels)")
-    s.add_argument("--calibration-pairs", type=int, default=50,
+    s.add_argument("--calibration-pairs", type=_COUNT, default=50,
                    help="pairs in the calibration wizard (50)")
     s.add_argument("--design", choices=["rising", "decreasing"], default="rising",
                    help="level design branch (rising: the authors' code; decreasing: the paper)")
     s.add_argument("--no-gmm", action="store_true", help="switch the GMM scaling off")
-    s.add_argument("--seed", type=int, default=0,
+    s.add_argument("--seed", type=_SEED, default=0,
                    help="seed of the calibration pairs and queries of new sessions (0)")
 
 
@@ -77,7 +99,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
     serve.add_argument("--host", default="127.0.0.1",
                        help="address to bind (127.0.0.1); the API has no authentication, so "
                        "any other than loopback lets everyone who reaches it in")
-    serve.add_argument("--port", type=int, default=8000, help="port (8000; 0 picks one)")
+    serve.add_argument("--port", type=_int_in(0, 65535), default=8000,
+                       help="port (8000; 0 picks one)")
     serve.add_argument("--no-map", action="store_true",
                        help="do not show the learned function to participants")
     serve.add_argument("--log", action="store_true", help="print an access log on stderr")

@@ -236,6 +236,13 @@ pub fn apple_scene<'py>(
     Ok(d)
 }
 
+fn check_counts(trials: usize, queries: usize) -> PyResult<()> {
+    if trials == 0 || queries == 0 {
+        return Err(invalid("trials and queries must be at least 1".into()));
+    }
+    Ok(())
+}
+
 fn participants_arg(participants: Option<Vec<[f64; 3]>>) -> PyResult<Vec<[f64; 3]>> {
     let p = participants.unwrap_or_else(|| vec![uupl_sim::DEFAULT_LEVEL_CUTS]);
     if p.is_empty() {
@@ -285,9 +292,7 @@ pub fn delivery_study<'py>(
         .map(|k| learner(k))
         .collect::<PyResult<_>>()?;
     let people = participants_arg(participants)?;
-    if trials == 0 || queries == 0 {
-        return Err(invalid("trials and queries must be at least 1".into()));
-    }
+    check_counts(trials, queries)?;
     let rows = py
         .detach(|| delivery::delivery_study(&people, &ls, queries, trials, seed))
         .pyr()?;
@@ -331,9 +336,7 @@ pub fn apple_study<'py>(
         .map(|c| condition(c))
         .collect::<PyResult<_>>()?;
     let people = participants_arg(participants)?;
-    if trials == 0 || queries == 0 {
-        return Err(invalid("trials and queries must be at least 1".into()));
-    }
+    check_counts(trials, queries)?;
     let rule = uupl_core::AdaptiveStop::new(queries, 5, threshold, max_queries).map_err(to_py)?;
     let rows = py
         .detach(|| -> Result<_, RobotError> {

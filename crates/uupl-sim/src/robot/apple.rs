@@ -543,6 +543,20 @@ impl Scene {
 }
 
 /// One rollout of `traj` in a fresh scene.
+///
+/// ```
+/// use uupl_sim::robot::apple::{person_reward, rollout, Trajectory};
+/// // Around the plants, 0.3 m from the rack, at 0.3 m/s: a clean run.
+/// let safe = Trajectory::new(1.0, 0.3, 0.3)?;
+/// let o = rollout(&safe);
+/// assert!(!o.stuck && !o.rack_tipped && o.plant_impulse == 0.0);
+/// // Through the rack: it tips.
+/// let reckless = Trajectory::new(1.0, -0.3, 0.4)?;
+/// let r = rollout(&reckless);
+/// assert!(r.rack_tipped);
+/// assert!(person_reward(&safe, &o) > person_reward(&reckless, &r));
+/// # Ok::<(), uupl_sim::robot::RobotError>(())
+/// ```
 #[must_use]
 pub fn rollout(traj: &Trajectory) -> Outcome {
     Scene::new().rollout(traj)

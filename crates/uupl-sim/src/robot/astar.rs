@@ -18,6 +18,19 @@ use super::RobotError;
 /// Cell `(i, j)` (column `i`, row `j`) has its centre at
 /// `x = x0 + (i + 0.5) * dx`, `y = y0 + (j + 0.5) * dy`. A cell with infinite cost is an
 /// obstacle.
+///
+/// ```
+/// use nalgebra::Point2;
+/// use uupl_sim::robot::astar::{CostGrid, CostWeights};
+/// let inf = f64::INFINITY;
+/// // 3 x 2 cells of size 1; a wall in the middle of the bottom row.
+/// let grid = CostGrid::new(3, 2, [(0.0, 3.0), (0.0, 2.0)], vec![0.0, inf, 0.0, 0.0, 0.0, 0.0])?;
+/// let path = grid.plan(Point2::new(0.5, 0.5), Point2::new(2.5, 0.5), CostWeights::default())?;
+/// assert_eq!(path.cells, vec![(0, 0), (0, 1), (1, 1), (2, 1), (2, 0)]); // no corner cutting
+/// assert!((path.cost - 4.0).abs() < 1e-12);
+/// assert!(grid.plan(Point2::new(9.0, 0.5), Point2::new(2.5, 0.5), CostWeights::default()).is_err());
+/// # Ok::<(), uupl_sim::robot::RobotError>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct CostGrid {
     nx: usize,

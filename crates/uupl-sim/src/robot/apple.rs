@@ -191,6 +191,12 @@ fn v3(x: f64, y: f64, z: f64) -> Vector {
     Vector::new(x as f32, y as f32, z as f32)
 }
 
+/// The floor-plane point under a rapier (glam) vector, through nalgebra's glam conversion.
+fn floor_point(v: Vector) -> Point2<f64> {
+    let v: nalgebra::Vector3<f64> = nalgebra::Vector3::<f32>::from(v).cast();
+    Point2::from(v.xy())
+}
+
 impl Default for Scene {
     fn default() -> Self {
         Self::new()
@@ -318,8 +324,7 @@ impl Scene {
     /// Where the robot is on the floor.
     #[must_use]
     pub fn robot_position(&self) -> Point2<f64> {
-        let t = self.world.bodies[self.robot].translation();
-        Point2::new(f64::from(t.x), f64::from(t.y))
+        floor_point(self.world.bodies[self.robot].translation())
     }
 
     /// Moves the robot to `p` on the floor at rest (for tests and tools).
@@ -356,14 +361,13 @@ impl Scene {
     /// projection of its (possibly tilted) bottom face: past the balance point.
     #[must_use]
     pub fn rack_past_balance(&self) -> bool {
-        let com = self.world.bodies[self.rack].translation();
+        let com = floor_point(self.world.bodies[self.rack].translation());
         let c = self.rack_corners();
         // Convex quad, corners in order: inside iff on the same side of every edge.
         let mut sign = 0.0;
         for k in 0..4 {
             let (a, b) = (c[k], c[(k + 1) % 4]);
-            let cross =
-                (b.x - a.x) * (f64::from(com.y) - a.y) - (b.y - a.y) * (f64::from(com.x) - a.x);
+            let cross = (b.x - a.x) * (com.y - a.y) - (b.y - a.y) * (com.x - a.x);
             if cross == 0.0 {
                 return true; // on the edge: the balance point itself
             }
@@ -381,10 +385,7 @@ impl Scene {
     pub fn plant_positions(&self) -> Vec<Point2<f64>> {
         self.plant_colliders
             .iter()
-            .map(|&h| {
-                let t = self.world.colliders[h].translation();
-                Point2::new(f64::from(t.x), f64::from(t.y))
-            })
+            .map(|&h| floor_point(self.world.colliders[h].translation()))
             .collect()
     }
 
@@ -394,10 +395,8 @@ impl Scene {
         let c = &self.world.colliders[self.rack_collider];
         let pose = c.position();
         let h = RACK_HALF;
-        let corner = |sx: f64, sy: f64| {
-            let p = pose.transform_point(v3(sx * h[0], sy * h[1], -h[2]));
-            Point2::new(f64::from(p.x), f64::from(p.y))
-        };
+        let corner =
+            |sx: f64, sy: f64| floor_point(pose.transform_point(v3(sx * h[0], sy * h[1], -h[2])));
         [
             corner(-1.0, -1.0),
             corner(1.0, -1.0),

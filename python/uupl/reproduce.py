@@ -39,6 +39,8 @@ from typing import Any
 
 import numpy as np
 
+from uupl.plotting import pyplot
+
 TASKS = ("thermal", "tabletop", "driving")
 MAIN = ("uupl", "uupl-printed", "chu", "benavoli", "biyik")
 ABLATION = ("uupl", "uupl-no-gmm", "uupl-no-uncertainty", "uupl-no-both")
@@ -175,10 +177,7 @@ def _write_tables(results: dict[str, Any], out: Path) -> str:
 
 
 def _plot_curves(results: dict[str, Any], out: Path) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     runs = _runs(results)
     written = []
@@ -209,10 +208,7 @@ def _plot_curves(results: dict[str, Any], out: Path) -> list[Path]:
 
 def _plot_tasks(out: Path) -> Path:
     """The three ground truths (also in the docs)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     from uupl._uupl import SimTask
 
@@ -242,10 +238,7 @@ def _plot_tasks(out: Path) -> Path:
 
 
 def _plot_variance(out: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     from uupl._uupl import SimTask, variance_study
 
@@ -269,10 +262,7 @@ def _plot_variance(out: Path) -> Path:
 
 
 def _calibration(out: Path, quick: bool, seed: int) -> tuple[Path, str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     from uupl._uupl import calibration_study
 
@@ -304,10 +294,7 @@ def _standardise(values: np.ndarray, like: np.ndarray) -> np.ndarray:
 
 
 def _plot_learned(out: Path, seed: int, quick: bool) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     from uupl._uupl import SimTask, learned_function
 

@@ -40,6 +40,7 @@ from uupl._uupl import (
     delivery_trial,
     speed_map,
 )
+from uupl.plotting import pyplot
 
 __all__ = [
     "APPLE_VARIANCE_DROP",
@@ -61,19 +62,10 @@ __all__ = [
 CONDITIONS = ("nu", "uu", "cu")
 
 
-def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_delivery(result: dict[str, Any], path: str | Path, title: str = "") -> Path:
     """Writes a PNG of a :func:`delivery_trial` result: the learned importance map, the
     planned path coloured by speed, and the path planned on the true map."""
-    plt = _pyplot()
+    plt = pyplot()
     from uupl import sim
 
     task = sim.Tabletop()
@@ -106,7 +98,7 @@ def plot_delivery(result: dict[str, Any], path: str | Path, title: str = "") -> 
 def plot_apple(trajectory: dict[str, Any], path: str | Path, title: str = "") -> Path:
     """Writes a PNG top view of the apple scene with the trajectory ``(route, clearance,
     speed)`` given as a dict with those keys (e.g. an :func:`apple_rollout` result)."""
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib.patches import Circle, Polygon, Rectangle
 
     scene = apple_scene(trajectory["route"], trajectory["clearance"], trajectory["speed"])

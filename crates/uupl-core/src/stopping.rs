@@ -16,7 +16,7 @@
 //! let probe = Points::new(&probe, 1)?;
 //! let mut step = 0;
 //! loop {
-//!     let drop = rule.variance_drop(&model, probe)?;
+//!     let drop = AdaptiveStop::variance_drop(&model, probe)?;
 //!     if !rule.should_ask_more(model.len(), drop) {
 //!         break;
 //!     }
@@ -178,11 +178,7 @@ impl AdaptiveStop {
 
     /// Relative drop `1 - mean Var'(x) / mean k(x, x)` over `probe` (0 for an empty
     /// model).
-    pub fn variance_drop<K: Kernel>(
-        &self,
-        model: &PreferenceModel<K>,
-        probe: Points<'_>,
-    ) -> Result<f64> {
+    pub fn variance_drop<K: Kernel>(model: &PreferenceModel<K>, probe: Points<'_>) -> Result<f64> {
         let now = Self::mean_unified_variance(model, probe)?;
         let prior = Self::prior_variance(model, probe);
         if prior.is_nan() || prior <= 0.0 {
@@ -270,26 +266,21 @@ mod tests {
     fn drop_is_zero_at_prior_and_larger_for_confident_answers() {
         let probe = AdaptiveStop::probe_box(&[(-5.0, 5.0)], 200, 3).unwrap();
         let probe = Points::new(&probe, 1).unwrap();
-        let r = AdaptiveStop::default();
         assert_eq!(
-            r.variance_drop(&model_after(Level::Uncertain, 0), probe)
-                .unwrap(),
+            AdaptiveStop::variance_drop(&model_after(Level::Uncertain, 0), probe).unwrap(),
             0.0
         );
-        let sure = r
-            .variance_drop(&model_after(Level::VeryConfident, 12), probe)
-            .unwrap();
-        let unsure = r
-            .variance_drop(&model_after(Level::VeryUncertain, 12), probe)
-            .unwrap();
+        let sure =
+            AdaptiveStop::variance_drop(&model_after(Level::VeryConfident, 12), probe).unwrap();
+        let unsure =
+            AdaptiveStop::variance_drop(&model_after(Level::VeryUncertain, 12), probe).unwrap();
         assert!(
             sure > unsure && unsure > 0.0 && sure < 1.0,
             "{sure} {unsure}"
         );
         // More answers never raise the variance in this design.
-        let more = r
-            .variance_drop(&model_after(Level::VeryConfident, 24), probe)
-            .unwrap();
+        let more =
+            AdaptiveStop::variance_drop(&model_after(Level::VeryConfident, 24), probe).unwrap();
         assert!(more >= sure, "{more} {sure}");
     }
 

@@ -79,17 +79,13 @@ impl PyAdaptiveStop {
     }
 
     /// Relative drop of the mean unified variance of ``model`` over the rows of
-    /// ``points`` from the prior (0.0 for a model without answers).
-    fn variance_drop(
-        &self,
-        py: Python<'_>,
-        model: &PyModel,
-        points: &Bound<'_, PyAny>,
-    ) -> PyResult<f64> {
+    /// ``points`` from the prior (0.0 for a model without answers); the same for every
+    /// rule, so also callable on the class.
+    #[staticmethod]
+    fn variance_drop(py: Python<'_>, model: &PyModel, points: &Bound<'_, PyAny>) -> PyResult<f64> {
         let (x, d) = model.points_arg("points", points)?;
-        let rule = self.inner;
         let m = model.core();
-        py.detach(|| rule.variance_drop(m, Points::named("points", &x, d)?))
+        py.detach(|| AdaptiveStop::variance_drop(m, Points::named("points", &x, d)?))
             .py()
     }
 

@@ -45,7 +45,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let (w, l) = if ra >= rb { (a, b) } else { (b, a) };
         // 3. update
         model.add(&w, &l, level)?;
-        drop = rule.variance_drop(&model, probe)?;
+        drop = AdaptiveStop::variance_drop(&model, probe)?;
     }
     // 4. plan: the best learned trajectory on a grid of the unit cube
     let side = 9;

@@ -53,6 +53,46 @@ pub fn settings(task: &dyn Task) -> TaskSettings {
     }
 }
 
+/// What the models of a study are built from: one kernel, the designed levels, the flat
+/// levels of the no-uncertainty variants (every level at the designed `u_1`) and the
+/// uncertainty-weighted GMM with the task's width.
+#[derive(Debug, Clone)]
+pub struct ModelParts {
+    /// RBF kernel with the task's `gamma`.
+    pub kernel: Rbf,
+    /// Levels from `design` on that kernel.
+    pub designed: UncertaintyLevels,
+    /// One scale for every level (no human uncertainty).
+    pub flat: UncertaintyLevels,
+    /// The GMM scaling (default weights, the task's width).
+    pub gmm: Option<GmmScaling>,
+}
+
+impl ModelParts {
+    /// The parts for `settings` and level `design`.
+    pub fn new(settings: TaskSettings, design: &LevelDesign) -> Result<Self> {
+        let kernel = Rbf::from_gamma(settings.gamma)?;
+        let designed = design.levels(&kernel)?;
+        Ok(Self {
+            flat: UncertaintyLevels::constant(designed.as_array()[0])?,
+            gmm: Some(GmmScaling::new(
+                uupl_core::gmm::DEFAULT_GMM_WEIGHTS,
+                settings.gmm_width,
+            )?),
+            kernel,
+            designed,
+        })
+    }
+}
+
+/// Baseline 3's kernel: `kernel` pinned to zero at the centre of the box `bounds`.
+pub fn pinned_at_centre(kernel: Rbf, bounds: &[(f64, f64)]) -> Result<Pinned<Rbf>> {
+    Pinned::new(
+        kernel,
+        bounds.iter().map(|&(lo, hi)| 0.5 * (lo + hi)).collect(),
+    )
+}
+
 /// A method of the study.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Method {
@@ -280,26 +320,19 @@ pub fn run_trial(
         grid,
         seed,
     };
-    let s = settings(task);
-    let kernel = Rbf::from_gamma(s.gamma)?;
     let design = match method {
         Method::Uupl(Branch::Decreasing) => LevelDesign::paper_decreasing(),
         _ => LevelDesign::rising(),
     };
-    let designed = design.levels(&kernel)?;
-    let flat = UncertaintyLevels::constant(designed.as_array()[0])?;
-    let gmm = Some(GmmScaling::new(
-        uupl_core::gmm::DEFAULT_GMM_WEIGHTS,
-        s.gmm_width,
-    )?);
+    let ModelParts {
+        kernel,
+        designed,
+        flat,
+        gmm,
+    } = ModelParts::new(settings(task), &design)?;
     let (levels, gmm) = match method {
         Method::Biyik => {
-            let centre: Vec<f64> = task
-                .bounds()
-                .iter()
-                .map(|&(lo, hi)| 0.5 * (lo + hi))
-                .collect();
-            let pinned = Pinned::new(kernel, centre)?;
+            let pinned = pinned_at_centre(kernel, &task.bounds())?;
             return drive(&run, PreferenceModel::new(pinned, flat).with_gmm(None));
         }
         Method::ChuGhahramani => return chu_ghahramani(&run, kernel, flat),
@@ -499,9 +532,12 @@ pub struct VarianceCurve {
 pub fn variance_study() -> Result<(Vec<f64>, Vec<VarianceCurve>)> {
     let task = crate::task::Thermal;
     let s = settings(&task);
-    let kernel = Rbf::from_gamma(s.gamma)?;
-    let designed = LevelDesign::rising().levels(&kernel)?;
-    let flat = UncertaintyLevels::constant(designed.as_array()[0])?;
+    let ModelParts {
+        kernel,
+        designed,
+        flat,
+        gmm,
+    } = ModelParts::new(s, &LevelDesign::rising())?;
     let mut person = SimulatedPerson::new(task.reward_range(), DEFAULT_LEVEL_CUTS, 0)?;
     let answers: Vec<(f64, f64, uupl_core::Level)> = (10..=26)
         .filter(|&t| t != 19)
@@ -524,10 +560,6 @@ pub fn variance_study() -> Result<(Vec<f64>, Vec<VarianceCurve>)> {
             std: var.iter().map(|v| v.max(0.0).sqrt()).collect(),
         });
     };
-    let gmm = Some(GmmScaling::new(
-        uupl_core::gmm::DEFAULT_GMM_WEIGHTS,
-        s.gmm_width,
-    )?);
     let mut uupl = PreferenceModel::new(kernel.clone(), designed).with_gmm(gmm);
     let mut chu = PreferenceModel::new(kernel.clone(), flat).with_gmm(None);
     let mut biyik =
@@ -621,15 +653,12 @@ pub fn calibration_study(
     use rayon::prelude::*;
     let calib_task = crate::task::Thermal;
     let eval_task = crate::task::ThermalEval;
-    let s = settings(&calib_task);
-    let kernel = Rbf::from_gamma(s.gamma)?;
-    let design = LevelDesign::rising();
-    let designed = design.levels(&kernel)?;
-    let flat = UncertaintyLevels::constant(designed.as_array()[0])?;
-    let gmm = Some(GmmScaling::new(
-        uupl_core::gmm::DEFAULT_GMM_WEIGHTS,
-        s.gmm_width,
-    )?);
+    let ModelParts {
+        kernel,
+        designed,
+        flat,
+        gmm,
+    } = ModelParts::new(settings(&calib_task), &LevelDesign::rising())?;
     let grid = eval_task.grid();
     cuts.par_iter()
         .enumerate()

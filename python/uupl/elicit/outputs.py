@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 import uupl
+from uupl.plotting import heat_maps, pyplot
 
 if TYPE_CHECKING:
     from uupl.elicit.store import Store
@@ -93,10 +94,7 @@ def plot_learned(path: str | Path, task: ElicitTask, model: uupl.PreferenceModel
     """A PNG of the learned function with its unified standard deviation: a curve with a
     two-std band (1-D), mean and std maps (2-D), one slice per feature through the best
     point (more features) or the items ranked by mean (items)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     pts = task.to_raw(model.points) if len(model) else np.zeros((0, task.dim))
     if task.kind == "items":
@@ -130,17 +128,10 @@ def plot_learned(path: str | Path, task: ElicitTask, model: uupl.PreferenceModel
         mean, var = model.predict(Z)
         extent = (task.lo[0], task.hi[0], task.lo[1], task.hi[1])
         fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
-        panels = (("learned mean", mean, "viridis"),
-                  ("unified std", np.sqrt(np.maximum(var, 0)), "magma"))
-        for ax, (name, values, cmap) in zip(axes, panels, strict=True):
-            im = ax.imshow(values.reshape(shape).T, origin="lower", extent=extent, cmap=cmap,
-                           aspect="auto")
-            ax.scatter(pts[:, 0], pts[:, 1], s=8, c="white", edgecolors="black",
-                       linewidths=0.4)
-            ax.set_title(name)
-            ax.set_xlabel(task.feature_names[0])
-            ax.set_ylabel(task.feature_names[1])
-            fig.colorbar(im, ax=ax, shrink=0.85)
+        panels = (("learned mean", mean.reshape(shape), "viridis"),
+                  ("unified std", np.sqrt(np.maximum(var, 0)).reshape(shape), "magma"))
+        heat_maps(fig, axes, panels, extent, pts,
+                  labels=(task.feature_names[0], task.feature_names[1]), aspect="auto")
     else:
         best = task.to_model([list(task.best(model)["features"].values())])[0]
         cols = min(task.dim, 3)

@@ -16,7 +16,6 @@ use nalgebra::Point2;
 
 use super::astar::{CostGrid, CostWeights, GridPath};
 use super::{Condition, Learned, RobotError, Session, Stopping};
-use crate::person::DEFAULT_LEVEL_CUTS;
 use crate::study::{run_trial, settings, Method, PersonConfig};
 use crate::task::{Tabletop, Task};
 
@@ -97,6 +96,19 @@ fn normalise(v: &[f64]) -> Vec<f64> {
     }
 }
 
+/// The planning grid of the true tabletop importance, built once per process.
+fn true_map() -> &'static CostGrid {
+    static TRUE_MAP: std::sync::OnceLock<CostGrid> = std::sync::OnceLock::new();
+    TRUE_MAP.get_or_init(|| {
+        let values: Vec<f64> = Tabletop
+            .grid()
+            .chunks(2)
+            .map(|p| Tabletop.reward(p))
+            .collect();
+        map_grid(&values).expect("the tabletop ground truth is a finite 101 x 101 map")
+    })
+}
+
 /// The planning grid of a map given at the tabletop task's 101 x 101 grid points.
 pub fn map_grid(importance: &[f64]) -> Result<CostGrid, RobotError> {
     if importance.len() != MAP_SIDE * MAP_SIDE {
@@ -162,11 +174,7 @@ pub fn plan_delivery(
     speed: SpeedMap,
 ) -> Result<Delivery, RobotError> {
     let learned = map_grid(mean)?;
-    let truth_values: Vec<f64> = {
-        let g = Tabletop.grid();
-        g.chunks(2).map(|p| Tabletop.reward(p)).collect()
-    };
-    let truth = map_grid(&truth_values)?;
+    let truth = true_map();
     let path = learned.plan(start, goal, weights)?;
     let optimal = truth.plan(start, goal, weights)?;
     let at = |v: &[f64], (i, j): (usize, usize)| v[i * MAP_SIDE + j];
@@ -343,12 +351,10 @@ pub fn delivery_study(
         .collect()
 }
 
-/// Default person of the delivery study.
-pub const DELIVERY_CUTS: [f64; 3] = DEFAULT_LEVEL_CUTS;
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::person::DEFAULT_LEVEL_CUTS;
 
     #[test]
     fn speed_is_monotone_and_bounded() {
@@ -471,8 +477,9 @@ mod tests {
 
     #[test]
     fn delivery_trials_are_deterministic_and_learn() {
-        let run =
-            || delivery_trial(Learner::Condition(Condition::Cu), DELIVERY_CUTS, 20, 1).unwrap();
+        let run = || {
+            delivery_trial(Learner::Condition(Condition::Cu), DEFAULT_LEVEL_CUTS, 20, 1).unwrap()
+        };
         let (ta, tb) = (run(), run());
         assert_eq!(ta, tb);
         let a = ta.delivery;

@@ -15,13 +15,10 @@ pub mod apple;
 pub mod astar;
 pub mod delivery;
 
-use uupl_core::{
-    AdaptiveStop, GmmScaling, Kernel, LevelDesign, Pinned, Points, PreferenceModel, Rbf,
-    UncertaintyLevels, UuplError,
-};
+use uupl_core::{AdaptiveStop, Kernel, LevelDesign, Points, PreferenceModel, UuplError};
 
 use crate::person::SimulatedPerson;
-use crate::study::calibrate_participant;
+use crate::study::{calibrate_participant, pinned_at_centre, ModelParts, TaskSettings};
 
 /// What can go wrong in the robot tasks.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -205,25 +202,25 @@ pub struct Learned {
     /// Relative drop of the mean unified variance over the probe points after the last
     /// answer.
     pub variance_drop: f64,
-    /// The compared pairs `(winner, loser, level 1..4)`.
-    pub comparisons: Vec<(Vec<f64>, Vec<f64>, u8)>,
 }
 
 impl Session<'_> {
     /// Runs the session and evaluates the model at `eval` (points of the box's dimension,
     /// row-major). Deterministic for a seed.
     pub fn run(&self, eval: &[f64]) -> Result<Learned, RobotError> {
-        let kernel = Rbf::from_gamma(self.gamma)?;
-        let designed = LevelDesign::rising().levels(&kernel)?;
-        let flat = UncertaintyLevels::constant(designed.as_array()[0])?;
-        let gmm = Some(GmmScaling::new(
-            uupl_core::gmm::DEFAULT_GMM_WEIGHTS,
-            self.gmm_width,
-        )?);
+        let settings = TaskSettings {
+            gamma: self.gamma,
+            gmm_width: self.gmm_width,
+        };
+        let ModelParts {
+            kernel,
+            designed,
+            flat,
+            gmm,
+        } = ModelParts::new(settings, &LevelDesign::rising())?;
         match self.condition {
             Condition::Nu => {
-                let centre: Vec<f64> = self.bounds.iter().map(|&(a, b)| 0.5 * (a + b)).collect();
-                let pinned = Pinned::new(kernel, centre)?;
+                let pinned = pinned_at_centre(kernel, self.bounds)?;
                 self.drive(PreferenceModel::new(pinned, flat).with_gmm(None), eval)
             }
             Condition::Uu => self.drive(PreferenceModel::new(kernel, designed).with_gmm(gmm), eval),
@@ -254,13 +251,11 @@ impl Session<'_> {
             Stopping::Fixed(n) => (None, n),
             Stopping::Adaptive(r) => (Some(r), r.max_queries()),
         };
-        let measure = rule.unwrap_or_default();
         let mut drop = 0.0;
-        let mut comparisons = Vec::new();
         for q in 0..cap {
             if let Some(r) = rule {
                 if r.is_check_point(q) {
-                    drop = measure.variance_drop(&model, probe)?;
+                    drop = AdaptiveStop::variance_drop(&model, probe)?;
                 }
                 if !r.should_ask_more(q, drop) {
                     break;
@@ -275,9 +270,8 @@ impl Session<'_> {
             let ans = person.answer((self.reward)(&a), (self.reward)(&b));
             let (w, l) = if ans.first_wins { (a, b) } else { (b, a) };
             model.add(&w, &l, ans.level)?;
-            comparisons.push((w, l, ans.level.number()));
         }
-        drop = measure.variance_drop(&model, probe)?;
+        drop = AdaptiveStop::variance_drop(&model, probe)?;
         let p = model.predict(eval_pts)?;
         let prior_std = (0..eval_pts.len())
             .map(|i| model.kernel().eval(eval_pts.row(i), eval_pts.row(i)).sqrt())
@@ -292,7 +286,6 @@ impl Session<'_> {
             prior_std,
             answers: model.len(),
             variance_drop: drop,
-            comparisons,
         })
     }
 }

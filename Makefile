@@ -1,7 +1,7 @@
 # One command per task; .ci/run calls `make test`, the README's second command.
 PYTHON ?= python3
 PIP := $(PYTHON) -m pip
-PY_DEPS := maturin numpy matplotlib tqdm pytest ruff mypy playwright
+PY_DEPS := maturin numpy matplotlib tqdm pytest hypothesis ruff mypy playwright
 
 .PHONY: help deps browser install demo test test-rust test-python lint fmt doc bench clean
 

@@ -22,8 +22,8 @@ def model(kernel: uupl.RBF) -> uupl.PreferenceModel:
         ([0.0, 0.0], [np.inf, 0.0], 1, "loser contains a non-finite value"),
         ([0.0], [1.0], 1, "dimension 1, expected 2"),
         ([0.5, 0.5], [0.5, 0.5], 1, "compares a point with itself"),
-        ([0.0, 0.0], [1.0, 0.0], 0, "level must be 1, 2, 3 or 4"),
-        ([0.0, 0.0], [1.0, 0.0], 5, "level must be 1, 2, 3 or 4"),
+        ([0.0, 0.0], [1.0, 0.0], 0, "level must lie in 1..=4"),
+        ([0.0, 0.0], [1.0, 0.0], 5, "level must lie in 1..=4"),
         ([[0.0, 0.0]], [1.0, 0.0], 1, "winner must be a 1-D array"),
     ],
 )
@@ -43,9 +43,9 @@ def test_add_many_is_atomic(model: uupl.PreferenceModel) -> None:
         model.add_many(W, L, [1, 2])
     with pytest.raises(ValueError, match="winners has 2 rows but levels has 1"):
         model.add_many(W, W + 1, [1])
-    with pytest.raises(ValueError, match=r"levels\[1\] = 2.5 is not an integer"):
+    with pytest.raises(TypeError, match="levels must be an array of integers"):
         model.add_many(W, W + 1, [1, 2.5])
-    with pytest.raises(ValueError, match="level must be"):
+    with pytest.raises(ValueError, match="level.* must lie in 1..=4"):
         model.add_many(W, W + 1, [1, 7])
     with pytest.raises(ValueError, match="shape"):
         model.add_many(np.zeros((2, 2, 2)), np.ones((2, 2, 2)), [1, 1])
@@ -119,20 +119,64 @@ def test_bad_levels_and_gmm(kernel: uupl.RBF) -> None:
         uupl.PreferenceModel(kernel, tolerance=0.0)
     with pytest.raises(ValueError, match="at most one"):
         uupl.PreferenceModel(kernel, acquisition_u=1.0, acquisition_level=2)
-    with pytest.raises(ValueError, match="level must be"):
+    with pytest.raises(ValueError, match="level.* must lie in 1..=4"):
         uupl.PreferenceModel(kernel, acquisition_level=9)
 
 
-def test_not_converged_keeps_answers(kernel: uupl.RBF) -> None:
+def test_not_converged_changes_nothing(kernel: uupl.RBF) -> None:
     m = uupl.PreferenceModel(kernel, levels=uupl.UncertaintyLevels([0.05, 0.1, 0.2, 0.4]),
                              tolerance=1e-12, max_iterations=1)
+    before = m.to_json()
+    W, L = np.arange(4.0)[:, None], np.arange(1.0, 5.0)[:, None]
     with pytest.raises(uupl.NotConvergedError) as info:
-        m.add_many(np.arange(4.0)[:, None], np.arange(1.0, 5.0)[:, None], [1, 1, 1, 1])
-    assert info.value.iterations == 1 and info.value.residual > 1e-12
+        m.add_many(W, L, [1, 1, 1, 1])
+    assert info.value.iterations >= 1 and info.value.residual > 1e-12
     assert isinstance(info.value, RuntimeError)
-    assert len(m) == 4
-    with pytest.raises(uupl.NotConvergedError):
-        m.predict(np.zeros((1, 1)))
+    assert len(m) == 0 and m.to_json() == before
     m.fit(max_iterations=100)
-    assert m.fit_report["converged"]
+    m.add_many(W, L, [1, 1, 1, 1])
+    assert m.fit_report["converged"] and len(m) == 4
     m.predict(np.zeros((1, 1)))
+
+
+@pytest.mark.parametrize(
+    ("call", "exc", "match"),
+    [
+        (lambda m: m.add([0.0, 0.0], [1.0, 1.0], level=2**63), ValueError, "level must lie in 1..=4"),
+        (lambda m: m.add([0.0, 0.0], [1.0, 1.0], level=True), TypeError, "not a bool"),
+        (lambda m: m.add([0.0, 0.0], [1.0, 1.0], level=2.0), TypeError, "must be an integer"),
+        (lambda m: m.add_many([[0.0, 0.0]], [[1.0, 1.0]], [2.0]), TypeError, "integers"),
+        (lambda m: m.add_many([[0.0, 0.0]], [[1.0, 1.0]], [True]), TypeError, "integers"),
+        (lambda m: m.add_many([[0.0, 0.0]], [[1.0, 1.0]], [2**70]), TypeError, "integers"),
+        (lambda m: m.next_query([[-1, 1], [-1, 1]], seed=-1), ValueError, "seed must lie in 0..="),
+        (lambda m: m.next_query([[-1, 1], [-1, 1]], seed=2**64), ValueError, "seed must lie"),
+        (lambda m: m.next_query([[-1, 1], [-1, 1]], seed=True), TypeError, "not a bool"),
+        (lambda m: m.fit(max_iterations=-1), ValueError, "max_iterations must lie in 1..="),
+        (lambda m: m.fit(max_iterations=0), ValueError, "max_iterations must lie in 1..="),
+        (lambda m: m.fit(max_iterations=True), TypeError, "not a bool"),
+        (lambda m: m.set_levels(uupl.UncertaintyLevels([1e-200] * 4)), ValueError,
+         "prior standard deviations"),
+    ],
+)
+def test_integers_and_bools_follow_one_rule(model: uupl.PreferenceModel, call, exc,
+                                            match) -> None:
+    """Out-of-range integers are InvalidInputError naming the argument and its range,
+    bool is refused wherever a number is expected, and nothing changes."""
+    before = model.to_json()
+    with pytest.raises(exc, match=match) as info:
+        call(model)
+    if exc is ValueError:
+        assert isinstance(info.value, uupl.InvalidInputError)
+    assert model.to_json() == before
+
+
+def test_constructor_checks_arguments(kernel: uupl.RBF) -> None:
+    for kwargs in ({"max_iterations": -1}, {"max_iterations": 2**70}):
+        with pytest.raises(uupl.InvalidInputError, match="max_iterations"):
+            uupl.PreferenceModel(kernel, **kwargs)
+    with pytest.raises(TypeError, match="bool"):
+        uupl.PreferenceModel(kernel, acquisition_level=True)
+    with pytest.raises(uupl.InvalidInputError, match="prior standard deviations"):
+        uupl.PreferenceModel(kernel, levels=uupl.UncertaintyLevels([1e-200] * 4))
+    with pytest.raises(uupl.InvalidInputError, match="prior standard deviations"):
+        uupl.UncertaintyLevels.design(uupl.RBF(lengthscale=1e6))

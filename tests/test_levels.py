@@ -48,7 +48,7 @@ def test_calibration_repairs_and_reports(kernel: uupl.RBF) -> None:
     assert any("pooled" in a for a in cal.report["adjustments"])
     with pytest.raises(ValueError, match="outside"):
         uupl.calibrate([2.0], [1], 1.0, kernel=kernel)
-    with pytest.raises(ValueError, match="level must be"):
+    with pytest.raises(ValueError, match="level.* must lie in 1..=4"):
         uupl.calibrate([0.5], [0], 1.0, kernel=kernel)
     with pytest.raises(ValueError, match="f_range"):
         uupl.calibrate([0.5], [1], -1.0, kernel=kernel)

@@ -43,6 +43,6 @@ def test_unknown_version_and_corrupt_files(trained: uupl.PreferenceModel) -> Non
     with pytest.raises(ValueError):
         uupl.PreferenceModel.from_json(json.dumps(d))
     d = json.loads(trained.to_json())
-    d["alpha"] = d["alpha"][:-1]
-    with pytest.raises(ValueError, match="alpha"):
+    d["beta"] = d["beta"][:-1]
+    with pytest.raises(uupl.FormatError, match="beta"):
         uupl.PreferenceModel.from_json(json.dumps(d))

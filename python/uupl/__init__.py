@@ -18,6 +18,7 @@ from __future__ import annotations
 from uupl import elicit, errors, robot, sim
 from uupl._uupl import (
     MODEL_FORMAT_VERSION,
+    SCALE_RANGE,
     RBF,
     AdaptiveStop,
     GmmScaling,
@@ -37,6 +38,7 @@ from uupl.errors import (
 
 __all__ = [
     "MODEL_FORMAT_VERSION",
+    "SCALE_RANGE",
     "RBF",
     "AdaptiveStop",
     "FormatError",

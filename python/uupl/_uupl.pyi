@@ -19,6 +19,7 @@ __all__ = [
     "GmmScaling",
     "calibration_study",
     "MODEL_FORMAT_VERSION",
+    "SCALE_RANGE",
     "PreferenceModel",
     "RBF",
     "SimTask",
@@ -33,6 +34,7 @@ __all__ = [
 ]
 
 MODEL_FORMAT_VERSION: int
+SCALE_RANGE: tuple[float, float]
 
 _F = NDArray[np.float64]
 
@@ -89,7 +91,7 @@ class PreferenceModel:
         acquisition_u: float | None = None,
         acquisition_level: int | None = None,
         tolerance: float = ...,
-        max_iterations: int = ...,
+        max_iterations: int | None = None,
     ) -> PreferenceModel: ...
     def add(self, winner: ArrayLike, loser: ArrayLike, level: int) -> None: ...
     def add_many(self, winners: ArrayLike, losers: ArrayLike, levels: ArrayLike) -> None: ...

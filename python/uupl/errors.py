@@ -24,10 +24,12 @@ class FormatVersionError(FormatError):
 
 
 class NotConvergedError(UuplError, RuntimeError):
-    """Newton's method on the Laplace mode hit its iteration cap.
+    """Newton's method could not bring the Laplace mode within its tolerance.
 
-    The answers are kept; call ``model.fit(max_iterations=...)`` to continue.
-    Attributes ``iterations``, ``residual`` and ``tolerance`` say how far it got.
+    The call that raised changed nothing (the answers it tried to add are not recorded);
+    raise the cap with ``model.fit(max_iterations=...)`` and add them again. Attributes
+    ``iterations``, ``residual`` (the Newton decrement reached, in posterior standard
+    deviations) and ``tolerance`` say how far it got.
     """
 
     iterations: int

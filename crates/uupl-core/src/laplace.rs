@@ -1,55 +1,63 @@
-//! The Laplace posterior (paper Sec. III-C, Eq. 7-11; Rasmussen & Williams Alg. 3.1/3.2).
+//! The Laplace posterior (paper Sec. III-C, Eq. 7-11; Rasmussen & Williams Alg. 3.1/3.2),
+//! solved in *pair space*.
 //!
-//! With `N` comparisons `c = (i, j, u_c)` over `M` unique points, `A` is the `N x M`
-//! difference matrix (`A[c,i] = 1/u_c`, `A[c,j] = -1/u_c`), `z = A f`, and the
-//! log-posterior is `sum_c ln Phi(z_c) - f^T K^{-1} f / 2`.
+//! The answers touch the latent values `f` (at the `M` unique points) only through the
+//! gaps `y = A f` of the `P` distinct pairs that were compared (`A[p, lo] = 1`,
+//! `A[p, hi] = -1`; see [`crate::likelihood`] for the per-pair log-likelihood `l_p`, its
+//! derivative `g_p` and curvature `w_p`). The log-posterior is
+//! `sum_p l_p(y_p) - f^T K^{-1} f / 2`.
 //!
-//! At the mode `f = K A^T r(z)`, so the mode lies in the range of `K A^T`. Writing
-//! `f = K A^T alpha` turns the problem into an `N`-dimensional one with the kernel in
-//! comparison space `C = A K A^T`:
+//! At the mode `f = K A^T g`, so the mode lies in the range of `K A^T`. Writing
+//! `f = K A^T beta` turns the problem into a `P`-dimensional one with the kernel in pair
+//! space `C = A K A^T` (entries are prior covariances of gaps: no `1/u` in them):
 //!
-//! `Psi(alpha) = sum_c ln Phi((C alpha)_c) - alpha^T C alpha / 2`,
+//! `Psi(beta) = sum_p l_p((C beta)_p) - beta^T C beta / 2`.
 //!
-//! which is concave and needs neither `K^{-1}` nor jitter (repeated points simply share
-//! an index). Newton's step, with `D = diag(r (z + r))`, `S = D^{1/2}`,
-//! `B = I + S C S = L L^T` (eigenvalues `>= 1`, so Cholesky always succeeds), and
-//! `beta = D z + r`, is
+//! `Psi` is concave, and strictly concave in `f`; it needs neither `K^{-1}` nor jitter.
+//! Newton's step for the fixed point `beta = g(C beta)`, with `W = diag(w)`, `S = W^{1/2}`
+//! and `B = I + S C S = L L^T` (eigenvalues `>= 1`, so Cholesky succeeds), is
 //!
-//! `alpha_new = (I + D C)^{-1} beta = beta - S B^{-1} S C beta`,
+//! `delta = (I + W C)^{-1} e = e - S B^{-1} S C e`, `e = g - beta`,
 //!
-//! damped by a backtracking line search on `Psi`. Its fixed point is exactly
-//! `alpha = r(C alpha)`, so the residual `max_c |alpha_c - r_c|` measures convergence.
+//! damped by a backtracking line search on `Psi` whose acceptance test allows for the
+//! rounding noise of `Psi` itself.
 //!
-//! Prediction at `x`: mean `k_x^T A^T alpha`; covariance
-//! `k(x, y) - v_x^T v_y` with `v_x = L^{-1} S A k_x` (R&W Eq. 3.24, the standard Laplace
-//! covariance; the paper's Eq. 11 as printed is not, see the project notes).
+//! **Convergence** is measured by the Newton decrement `lambda`, with
+//! `lambda^2 = e^T C (I + W C)^{-1} e = grad^T (K^{-1} + A^T W A)^{-1} grad` for the
+//! gradient `grad = A^T g - K^{-1} f` of the log-posterior in `f`: it is the distance of
+//! the iterate from the mode measured in posterior standard deviations (to second order),
+//! whatever the scales `u` and the kernel. A fit is converged when `lambda <= tolerance`;
+//! the reported residual is `lambda` at the returned iterate, computed with that
+//! iterate's own factorisation. Components of `beta` in the null space of `C` (cycles of
+//! pairs) change neither `f` nor any prediction.
+//!
+//! Prediction at `x`: mean `k_x^T A^T beta`; covariance `k(x, y) - v_x^T v_y` with
+//! `v_x = L^{-1} S A k_x` (R&W Eq. 3.24, the standard Laplace covariance; the paper's
+//! Eq. 11 as printed is not, see the project notes).
 
 use faer::Mat;
 
 use crate::error::{Result, UuplError};
+use crate::likelihood::PairAnswers;
 use crate::linalg;
-use crate::normal;
 
-/// Default convergence tolerance on `max |alpha - r|`.
-pub const DEFAULT_TOLERANCE: f64 = 1e-10;
+/// Default bound on the Newton decrement (posterior standard deviations).
+pub const DEFAULT_TOLERANCE: f64 = 1e-6;
 /// Default cap on Newton iterations.
 pub const DEFAULT_MAX_ITERATIONS: usize = 100;
+/// Smallest line-search step before Newton reports that it cannot make progress.
+const MIN_STEP: f64 = 1.0 / (1u64 << 40) as f64;
+/// Full steps taken after convergence while they keep improving the decrement.
+const MAX_POLISH: usize = 3;
 
 /// Newton settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct NewtonOptions {
-    /// Stop when `max_c |alpha_c - r_c| <= tolerance * max(1, max_c |alpha_c|)`
-    /// ([`DEFAULT_TOLERANCE`]). The mode equation `f = K A^T r` then holds to that bound
-    /// times the largest absolute row sum of `K A^T` (Newton converges quadratically, so
-    /// the last step usually lands far below it). The scale keeps the test attainable in
-    /// floating point when very sharp scales `u_l` make some `alpha_c` large.
-    ///
-    /// Newton also stops when the residual has stagnated (it fell by less than half in an
-    /// iteration) below the rounding floor `4 eps ||C||_inf max(1, max |alpha|)` of
-    /// `z = C alpha`, and a residual below that floor counts as converged: sharp scales
-    /// and contradicting answers about the same pair make `C` so large that no `alpha` in
-    /// floating point meets an absolute `1e-10`.
+    /// Stop when the Newton decrement `lambda` (the distance from the mode in posterior
+    /// standard deviations, see the [module docs](self)) is at most `tolerance`
+    /// ([`DEFAULT_TOLERANCE`]). Newton converges quadratically, so the last step usually
+    /// lands far below it.
     pub tolerance: f64,
     /// Give up (with [`UuplError::NotConverged`]) after this many iterations
     /// ([`DEFAULT_MAX_ITERATIONS`]).
@@ -81,56 +89,91 @@ impl NewtonOptions {
 /// What a fit did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FitReport {
-    /// Newton iterations taken (0 if the start already satisfied the tolerance).
+    /// Newton iterations taken (0 if the start already met the tolerance), counting a cold
+    /// restart's iterations too.
     pub iterations: usize,
-    /// Final residual `max_c |alpha_c - r_c|`.
+    /// The Newton decrement at the returned mode: its distance from the exact mode in
+    /// posterior standard deviations.
     pub residual: f64,
     /// Log of the unnormalised posterior at the mode, `Psi`.
     pub log_posterior: f64,
     /// Line-search step halvings over all iterations.
     pub step_halvings: usize,
-    /// Whether the tolerance was met (or the residual stagnated at the rounding floor,
-    /// see [`NewtonOptions::tolerance`]).
+    /// Whether the warm start failed and Newton was restarted from the prior mean.
+    pub restarted: bool,
+    /// Whether `residual <= tolerance`.
     pub converged: bool,
 }
 
-/// The Laplace approximation at a fixed `alpha` in comparison space.
+/// The problem Newton solves: the pair-space kernel, the answers and the scales.
+pub(crate) struct Problem<'a> {
+    /// `C = A K A^T` (`P x P`).
+    pub c: &'a Mat<f64>,
+    /// One entry per row of `C`.
+    pub pairs: &'a [PairAnswers],
+    /// `u_1 .. u_4`.
+    pub u: [f64; 4],
+}
+
+/// The Laplace approximation at a fixed `beta` in pair space.
 #[derive(Debug, Clone)]
 pub(crate) struct LaplaceState {
-    /// `alpha` (equal to `r` at the mode).
-    pub alpha: Vec<f64>,
-    /// `S = D^{1/2}` at `alpha`.
+    /// `beta` (equal to `g(C beta)` at the mode, up to null-space components of `C`).
+    pub beta: Vec<f64>,
+    /// `S = W^{1/2}` at `beta`.
     pub s: Vec<f64>,
     /// Lower Cholesky factor of `B = I + S C S`.
     pub l: Mat<f64>,
-    /// Report of the fit that produced `alpha`.
+    /// Report of the fit that produced `beta`.
     pub report: FitReport,
 }
 
-fn psi(z: &[f64], alpha: &[f64]) -> f64 {
-    z.iter()
-        .zip(alpha)
-        .map(|(&zc, &ac)| normal::log_cdf(zc) - 0.5 * ac * zc)
-        .sum()
+/// Everything Newton needs at one iterate.
+struct Iterate {
+    y: Vec<f64>,
+    g: Vec<f64>,
+    w: Vec<f64>,
+    obj: f64,
+    /// Sum of the magnitudes of the terms of `obj`: the scale of its rounding error.
+    obj_scale: f64,
 }
 
-/// `max(1, max_c |alpha_c|)`: the scale of the convergence test.
-fn alpha_scale(alpha: &[f64]) -> f64 {
-    alpha.iter().fold(1.0, |m: f64, a| m.max(a.abs()))
-}
+impl Problem<'_> {
+    fn n(&self) -> usize {
+        self.pairs.len()
+    }
 
-/// Largest absolute row sum of `c` (symmetric, so the column sums).
-fn inf_norm(c: &Mat<f64>) -> f64 {
-    (0..c.ncols())
-        .map(|j| c.col_as_slice(j).iter().map(|v| v.abs()).sum::<f64>())
-        .fold(0.0, f64::max)
-}
+    /// `Psi` and its magnitude scale at `(beta, y)`; fills `g` and `w` if given.
+    fn psi(&self, beta: &[f64], y: &[f64], mut gw: Option<(&mut [f64], &mut [f64])>) -> (f64, f64) {
+        let (mut obj, mut scale) = (0.0, 0.0);
+        for (p, pair) in self.pairs.iter().enumerate() {
+            let t = pair.terms(y[p], &self.u);
+            let quad = 0.5 * beta[p] * y[p];
+            obj += t.log_p - quad;
+            scale += t.log_p.abs() + quad.abs();
+            if let Some((g, w)) = gw.as_mut() {
+                g[p] = t.g;
+                w[p] = t.w;
+            }
+        }
+        (obj, scale)
+    }
 
-fn residual(z: &[f64], alpha: &[f64]) -> f64 {
-    z.iter()
-        .zip(alpha)
-        .map(|(&zc, &ac)| (ac - normal::inv_mills(zc)).abs())
-        .fold(0.0, f64::max)
+    /// The iterate at `beta`, with `y = C beta` computed afresh.
+    fn at(&self, beta: &[f64]) -> Iterate {
+        let n = self.n();
+        let mut y = vec![0.0; n];
+        linalg::matvec_accurate(self.c.as_ref(), beta, &mut y);
+        let (mut g, mut w) = (vec![0.0; n], vec![0.0; n]);
+        let (obj, obj_scale) = self.psi(beta, &y, Some((&mut g, &mut w)));
+        Iterate {
+            y,
+            g,
+            w,
+            obj,
+            obj_scale,
+        }
+    }
 }
 
 /// `B = I + S C S` and its Cholesky factor.
@@ -146,147 +189,170 @@ fn factor_b(c: &Mat<f64>, s: &[f64]) -> Result<Mat<f64>> {
         }
         bj[0] += 1.0;
     }
-    linalg::cholesky_lower_in_place(&mut b)?;
+    linalg::cholesky_lower_in_place(&mut b).map_err(|e| match e {
+        UuplError::Numerical { reason, .. } => UuplError::Numerical {
+            what: "Cholesky factorisation of I + S C S",
+            reason: format!(
+                "{reason}; the curvature reached {:.3e} (scales u far below the prior \
+                 standard deviation of the compared gaps)",
+                s.iter().fold(0.0f64, |m, v| m.max(v * v))
+            ),
+        },
+        e => e,
+    })?;
     Ok(b)
 }
 
-/// Curvature factor `S = sqrt(D)` at `z`.
-fn sqrt_curvature(z: &[f64]) -> Vec<f64> {
-    z.iter()
-        .map(|&zc| normal::inv_mills_and_curvature(zc).1.sqrt())
-        .collect()
+/// Factorisation, Newton direction and decrement at one iterate.
+struct Direction {
+    s: Vec<f64>,
+    l: Mat<f64>,
+    delta: Vec<f64>,
+    c_delta: Vec<f64>,
+    /// `lambda^2`, clamped at 0; infinite if it could not be computed.
+    lambda2: f64,
 }
 
-/// Runs Newton from `alpha0` on the comparison-space kernel `c`; returns the state at the
-/// mode. On non-convergence returns the last iterate's state with `converged = false`.
-pub(crate) fn fit(c: &Mat<f64>, alpha0: Vec<f64>, opts: &NewtonOptions) -> Result<LaplaceState> {
-    let n = alpha0.len();
-    debug_assert_eq!(c.nrows(), n);
-    let mut alpha = alpha0;
-    let mut z = vec![0.0; n];
-    linalg::matvec(c.as_ref(), &alpha, &mut z);
-    let (mut r, mut d) = (vec![0.0; n], vec![0.0; n]);
-    let curvature = |z: &[f64], r: &mut [f64], d: &mut [f64]| {
-        for k in 0..n {
-            (r[k], d[k]) = normal::inv_mills_and_curvature(z[k]);
-        }
-    };
-    let max_abs_diff = |a: &[f64], b: &[f64]| {
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f64::max)
-    };
-    curvature(&z, &mut r, &mut d);
-    let mut obj = psi(&z, &alpha);
-    let mut res = max_abs_diff(&alpha, &r);
+fn direction(c: &Mat<f64>, beta: &[f64], it: &Iterate) -> Result<Direction> {
+    let n = beta.len();
+    let s: Vec<f64> = it.w.iter().map(|v| v.sqrt()).collect();
+    let l = factor_b(c, &s)?;
+    let e: Vec<f64> = it.g.iter().zip(beta).map(|(g, b)| g - b).collect();
+    // delta = e - S B^{-1} S C e
+    let mut t = vec![0.0; n];
+    linalg::matvec(c.as_ref(), &e, &mut t);
+    for k in 0..n {
+        t[k] *= s[k];
+    }
+    linalg::solve_llt_vec(&l, &mut t);
+    let delta: Vec<f64> = (0..n).map(|k| e[k] - s[k] * t[k]).collect();
+    let mut c_delta = vec![0.0; n];
+    linalg::matvec(c.as_ref(), &delta, &mut c_delta);
+    let lambda2: f64 = e.iter().zip(&c_delta).map(|(a, b)| a * b).sum();
+    Ok(Direction {
+        s,
+        l,
+        delta,
+        c_delta,
+        // rounding can make it slightly negative; NaN (overflow) never counts as converged
+        lambda2: if lambda2.is_nan() {
+            f64::INFINITY
+        } else {
+            lambda2.max(0.0)
+        },
+    })
+}
+
+/// Runs damped Newton from `beta0`; returns the state at the last iterate, with
+/// `converged = false` if the tolerance was not met within the iteration cap (or the line
+/// search could not make progress).
+pub(crate) fn fit(
+    problem: &Problem<'_>,
+    beta0: Vec<f64>,
+    opts: &NewtonOptions,
+) -> Result<LaplaceState> {
+    debug_assert_eq!(problem.c.nrows(), problem.n());
+    debug_assert_eq!(beta0.len(), problem.n());
+    let tol2 = opts.tolerance * opts.tolerance;
+    let mut beta = beta0;
     let (mut iterations, mut halvings) = (0, 0);
-    let (mut beta, mut t, mut delta, mut cdelta) =
-        (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
-    let (mut z_try, mut alpha_try) = (vec![0.0; n], vec![0.0; n]);
-    let floor = 4.0 * f64::EPSILON * inf_norm(c);
-    let mut stagnated = false;
-    while res > opts.tolerance * alpha_scale(&alpha)
-        && !stagnated
-        && iterations < opts.max_iterations
-    {
-        iterations += 1;
-        let s: Vec<f64> = d.iter().map(|v| v.sqrt()).collect();
-        let l = factor_b(c, &s)?;
-        for k in 0..n {
-            beta[k] = d[k] * z[k] + r[k];
-        }
-        linalg::matvec(c.as_ref(), &beta, &mut t);
-        for k in 0..n {
-            t[k] *= s[k];
-        }
-        linalg::solve_llt_vec(&l, &mut t);
-        for k in 0..n {
-            delta[k] = beta[k] - s[k] * t[k] - alpha[k];
-        }
-        linalg::matvec(c.as_ref(), &delta, &mut cdelta);
-        // directional derivative of Psi along delta: (r - alpha) . (C delta) >= 0
-        let slope: f64 = (0..n).map(|k| (r[k] - alpha[k]) * cdelta[k]).sum();
-        let slack = 8.0 * f64::EPSILON * (obj.abs() + 1.0);
-        let mut step = 1.0;
-        loop {
-            for k in 0..n {
-                alpha_try[k] = alpha[k] + step * delta[k];
-                z_try[k] = z[k] + step * cdelta[k];
+    let mut beta_try = vec![0.0; beta.len()];
+    let mut y_try = vec![0.0; beta.len()];
+    // A converged iterate that is not far below the tolerance gets further full steps
+    // while they keep halving the decrement (quadratic convergence makes one usually
+    // enough); at the rounding floor the best converged iterate is kept.
+    let mut best: Option<(Vec<f64>, Iterate, Direction)> = None;
+    let mut polish = 0;
+    let (beta, it, dir) = loop {
+        let it = problem.at(&beta);
+        let dir = direction(problem.c, &beta, &it)?;
+        if let Some(b) = best.take() {
+            if dir.lambda2 > 0.25 * b.2.lambda2 {
+                break b; // no longer improving: keep the converged iterate
             }
-            let obj_try = psi(&z_try, &alpha_try);
-            if obj_try >= obj + 1e-4 * step * slope - slack || step < 1e-12 {
-                obj = obj_try;
+        }
+        if dir.lambda2 <= tol2 {
+            let improvable = dir.lambda2 > 1e-12 * tol2
+                && polish < MAX_POLISH
+                && iterations < opts.max_iterations;
+            if improvable {
+                iterations += 1;
+                polish += 1;
+                let next: Vec<f64> = beta.iter().zip(&dir.delta).map(|(b, d)| b + d).collect();
+                best = Some((std::mem::replace(&mut beta, next), it, dir));
+                continue;
+            }
+            break (beta, it, dir);
+        }
+        if iterations >= opts.max_iterations {
+            break (beta, it, dir);
+        }
+        iterations += 1;
+        // Armijo on Psi; a change within Psi's own rounding noise counts as no change, so
+        // steps near the mode are never refused because of rounding.
+        let slack = 64.0 * f64::EPSILON * (it.obj_scale + 1.0);
+        let mut step = 1.0;
+        let mut stuck = false;
+        loop {
+            for k in 0..beta.len() {
+                beta_try[k] = beta[k] + step * dir.delta[k];
+                y_try[k] = it.y[k] + step * dir.c_delta[k];
+            }
+            let (obj_try, _) = problem.psi(&beta_try, &y_try, None);
+            if obj_try >= it.obj + 1e-4 * step * dir.lambda2 - slack {
                 break;
             }
             step *= 0.5;
             halvings += 1;
+            if step < MIN_STEP {
+                stuck = true;
+                break;
+            }
         }
-        std::mem::swap(&mut alpha, &mut alpha_try);
-        std::mem::swap(&mut z, &mut z_try);
-        curvature(&z, &mut r, &mut d);
-        let previous = res;
-        res = max_abs_diff(&alpha, &r);
-        stagnated = res <= floor * alpha_scale(&alpha) && res > 0.5 * previous;
-    }
-    // the state at the mode, from z recomputed without accumulated updates
-    linalg::matvec(c.as_ref(), &alpha, &mut z);
-    curvature(&z, &mut r, &mut d);
-    let s: Vec<f64> = d.iter().map(|v| v.sqrt()).collect();
-    let l = factor_b(c, &s)?;
-    let res = max_abs_diff(&alpha, &r);
-    let scale = alpha_scale(&alpha);
+        if stuck {
+            break (beta, it, dir);
+        }
+        std::mem::swap(&mut beta, &mut beta_try);
+    };
     let report = FitReport {
         iterations,
-        residual: res,
-        log_posterior: psi(&z, &alpha),
+        residual: dir.lambda2.sqrt(),
+        log_posterior: it.obj,
         step_halvings: halvings,
-        // The recomputed `z = C alpha` may differ from the iterated one by rounding.
-        converged: res <= opts.tolerance.max(floor) * scale,
+        restarted: false,
+        converged: dir.lambda2 <= tol2,
     };
     Ok(LaplaceState {
-        alpha,
-        s,
-        l,
+        beta,
+        s: dir.s,
+        l: dir.l,
         report,
     })
 }
 
-/// Rebuilds the state at a given `alpha` without iterating (used after deserialization).
+/// The state at a given `beta` without iterating (used after deserialization); exactly
+/// what [`fit`] returns when it stops at `beta`.
 pub(crate) fn state_at(
-    c: &Mat<f64>,
-    alpha: Vec<f64>,
+    problem: &Problem<'_>,
+    beta: Vec<f64>,
     opts: &NewtonOptions,
 ) -> Result<LaplaceState> {
-    let n = alpha.len();
-    let mut z = vec![0.0; n];
-    linalg::matvec(c.as_ref(), &alpha, &mut z);
-    let res = residual(&z, &alpha);
-    let s = sqrt_curvature(&z);
-    let l = factor_b(c, &s)?;
-    let scale = alpha_scale(&alpha);
-    let floor = 4.0 * f64::EPSILON * inf_norm(c);
-    let report = FitReport {
-        iterations: 0,
-        residual: res,
-        log_posterior: psi(&z, &alpha),
-        step_halvings: 0,
-        converged: res <= opts.tolerance.max(floor) * scale,
-    };
-    Ok(LaplaceState {
-        alpha,
-        s,
-        l,
-        report,
-    })
+    fit(
+        problem,
+        beta,
+        &NewtonOptions {
+            tolerance: opts.tolerance,
+            max_iterations: 0,
+        },
+    )
 }
 
 /// Log-likelihood `sum_c ln Phi((f_i - f_j) / u_c)` of latent values `f` at the unique
 /// points, its gradient `A^T r` and its Hessian `-A^T D A` (row-major `M x M`), for
 /// comparisons `(winner, loser, u)`.
 ///
-/// The solver works in comparison space and never forms these; they are exposed for
-/// checks and for methods built on the same likelihood (e.g. evidence maximisation).
+/// The solver works in pair space and never forms these; they are exposed for checks and
+/// for methods built on the same likelihood.
 pub fn log_likelihood_derivatives(
     f: &[f64],
     comparisons: &[(usize, usize, f64)],
@@ -297,8 +363,8 @@ pub fn log_likelihood_derivatives(
     let mut hess = vec![0.0; m * m];
     for &(i, j, u) in comparisons {
         let z = (f[i] - f[j]) / u;
-        let (r, d) = normal::inv_mills_and_curvature(z);
-        value += normal::log_cdf(z);
+        let (r, d) = crate::normal::inv_mills_and_curvature(z);
+        value += crate::normal::log_cdf(z);
         grad[i] += r / u;
         grad[j] -= r / u;
         let h = d / (u * u);
@@ -310,33 +376,38 @@ pub fn log_likelihood_derivatives(
     (value, grad, hess)
 }
 
-/// Laplace approximation of the log marginal likelihood (R&W Eq. 3.32) in comparison
-/// space: `ln Z ~ Psi(alpha) - ln|B| / 2`, with `|B| = |I + S C S| = |I + K W|`.
+/// Laplace approximation of the log marginal likelihood (R&W Eq. 3.32) in pair space:
+/// `ln Z ~ Psi(beta) - ln|B| / 2`, with `|B| = |I + S C S| = |I + K A^T W A|`.
 pub(crate) fn log_evidence(state: &LaplaceState) -> f64 {
-    let n = state.alpha.len();
+    let n = state.beta.len();
     let logdet: f64 = (0..n).map(|i| state.l[(i, i)].ln()).sum();
     state.report.log_posterior - logdet
 }
 
-/// `d ln Z / d theta` for a hyperparameter `theta` with `dC = dC/dtheta` (R&W Sec. 5.5.1,
-/// moved to comparison space). At the mode `Psi` is stationary in `alpha`, so its total
-/// derivative is the explicit one, `(r - alpha/2)^T dC alpha`; `ln|I + D C|` changes
-/// through `dC` and through `D(z)` with `dz = (I + C D)^{-1} dC alpha` (implicit
-/// differentiation of `alpha = r(C alpha)`).
-pub(crate) fn log_evidence_derivative(c: &Mat<f64>, state: &LaplaceState, dc: &Mat<f64>) -> f64 {
-    let n = state.alpha.len();
-    let alpha = &state.alpha;
+/// `d ln Z / d theta` for a kernel hyperparameter `theta` with `dC = dC/dtheta` (R&W
+/// Sec. 5.5.1, moved to pair space). At the mode `Psi` is stationary in `beta`, so its
+/// total derivative is the explicit one, `(g - beta/2)^T dC beta`; `ln|I + W C|` changes
+/// through `dC` and through `W(y)` with `dy = (I + C W)^{-1} dC beta` (implicit
+/// differentiation of `beta = g(C beta)`).
+pub(crate) fn log_evidence_derivative(
+    problem: &Problem<'_>,
+    state: &LaplaceState,
+    dc: &Mat<f64>,
+) -> f64 {
+    let c = problem.c;
+    let n = state.beta.len();
+    let beta = &state.beta;
     let s = &state.s;
-    let mut z = vec![0.0; n];
-    linalg::matvec(c.as_ref(), alpha, &mut z);
-    let mut w = vec![0.0; n];
-    linalg::matvec(dc.as_ref(), alpha, &mut w);
+    let mut y = vec![0.0; n];
+    linalg::matvec(c.as_ref(), beta, &mut y);
+    let mut v = vec![0.0; n];
+    linalg::matvec(dc.as_ref(), beta, &mut v);
     let mut g_psi = 0.0;
-    let mut dprime = vec![0.0; n];
-    for k in 0..n {
-        let (r, d) = normal::inv_mills_and_curvature(z[k]);
-        g_psi += (r - 0.5 * alpha[k]) * w[k];
-        dprime[k] = -d * (z[k] + r) + r * (1.0 - d);
+    let mut wprime = vec![0.0; n];
+    for (k, pair) in problem.pairs.iter().enumerate() {
+        let t = pair.terms(y[k], &problem.u);
+        g_psi += (t.g - 0.5 * beta[k]) * v[k];
+        wprime[k] = pair.curvature_slope(y[k], &problem.u);
     }
     // P = S B^{-1} S
     let mut linv = Mat::<f64>::identity(n, n);
@@ -346,17 +417,18 @@ pub(crate) fn log_evidence_derivative(c: &Mat<f64>, state: &LaplaceState, dc: &M
     let tr_p_dc: f64 = (0..n)
         .map(|i| (0..n).map(|j| p[(i, j)] * dc[(j, i)]).sum::<f64>())
         .sum();
-    // diag(C - C P C) and dz = w - C P w
+    // diag(C - C P C) and dy = v - C P v
     let pc = &p * c;
-    let pw: Vec<f64> = (0..n)
-        .map(|i| (0..n).map(|j| p[(i, j)] * w[j]).sum())
+    let pv: Vec<f64> = (0..n)
+        .map(|i| (0..n).map(|j| p[(i, j)] * v[j]).sum())
         .collect();
-    let mut cpw = vec![0.0; n];
-    linalg::matvec(c.as_ref(), &pw, &mut cpw);
+    let mut cpv = vec![0.0; n];
+    linalg::matvec(c.as_ref(), &pv, &mut cpv);
     let mut implicit = 0.0;
     for k in 0..n {
         let cm_kk = c[(k, k)] - (0..n).map(|j| c[(k, j)] * pc[(j, k)]).sum::<f64>();
-        implicit += dprime[k] * (w[k] - cpw[k]) * cm_kk;
+        // d ln|I + W C| picks up dW_k (C - C P C)_kk with dW_k = w'(y_k) dy_k
+        implicit += wprime[k] * (v[k] - cpv[k]) * cm_kk;
     }
     g_psi - 0.5 * (tr_p_dc + implicit)
 }

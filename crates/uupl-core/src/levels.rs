@@ -153,7 +153,38 @@ impl UncertaintyLevels {
     pub(crate) fn validate(&self) -> Result<()> {
         Self::new(self.u).map(|_| ())
     }
+
+    /// Checks that every scale lies within [`SCALE_RANGE`] prior standard deviations of
+    /// `kernel` (`sqrt(kernel.variance())`), the range where the posterior is accurate.
+    pub fn check_for<K: Kernel>(&self, kernel: &K) -> Result<()> {
+        let sd = kernel.variance().sqrt();
+        let (lo, hi) = SCALE_RANGE;
+        for (l, &u) in self.u.iter().enumerate() {
+            let ratio = u / sd;
+            if !(lo..=hi).contains(&ratio) {
+                return Err(UuplError::InvalidParameter {
+                    name: "levels",
+                    reason: format!(
+                        "u_{} = {u:e} is {ratio:.3e} prior standard deviations (sqrt of the \
+                         kernel variance {:e}); scales must lie within [{lo:e}, {hi:e}] of it, \
+                         i.e. [{:e}, {:e}]",
+                        l + 1,
+                        kernel.variance(),
+                        lo * sd,
+                        hi * sd
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
 }
+
+/// The range of `u / sqrt(kernel variance)` inside which the posterior is computed to
+/// its tolerance (see the crate's README, "Accurate range"): scales below it make the
+/// likelihood so sharp that contradicting answers in a cycle cannot be resolved in double
+/// precision; scales above it carry no information.
+pub const SCALE_RANGE: (f64, f64) = (1e-4, 1e6);
 
 /// The MAP gap `Delta f_Lap(u)` of a single comparison between two points with prior
 /// covariance `variance * [[1, k12], [k12, 1]]` (see the module docs).
@@ -439,14 +470,33 @@ impl LevelDesign {
         )
     }
 
-    /// Designed scales for `kernel`.
+    /// Designed scales for `kernel`; an error if one falls outside [`SCALE_RANGE`] (a
+    /// kernel so wide or narrow for the reference pair that the design is meaningless).
     pub fn levels<K: Kernel>(&self, kernel: &K) -> Result<UncertaintyLevels> {
         let curve = self.curve(kernel)?;
         let mut u = [0.0; 4];
         for (ul, &q) in u.iter_mut().zip(&self.fractions) {
             *ul = curve.invert(q, self.branch)?;
         }
-        UncertaintyLevels::new(u)
+        let levels = UncertaintyLevels::new(u)?;
+        levels.check_for(kernel)?;
+        Ok(levels)
+    }
+
+    /// Designed scales for `kernel`, each moved into [`SCALE_RANGE`] if it falls outside
+    /// (for fractions that come from a calibration, whose smallest values map to very
+    /// sharp scales on wide kernels); the flags say which levels were moved.
+    pub fn levels_in_range<K: Kernel>(&self, kernel: &K) -> Result<(UncertaintyLevels, [bool; 4])> {
+        let curve = self.curve(kernel)?;
+        let sd = kernel.variance().sqrt();
+        let (lo, hi) = SCALE_RANGE;
+        let (mut u, mut moved) = ([0.0; 4], [false; 4]);
+        for l in 0..4 {
+            let raw = curve.invert(self.fractions[l], self.branch)?;
+            u[l] = raw.clamp(lo * sd, hi * sd);
+            moved[l] = u[l] != raw;
+        }
+        Ok((UncertaintyLevels::new(u)?, moved))
     }
 }
 

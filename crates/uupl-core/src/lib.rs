@@ -51,6 +51,7 @@ pub mod gmm;
 pub mod kernel;
 pub mod laplace;
 pub mod levels;
+mod likelihood;
 mod linalg;
 mod model;
 pub mod normal;
@@ -63,7 +64,9 @@ pub use error::{Result, UuplError};
 pub use gmm::GmmScaling;
 pub use kernel::{Kernel, Pinned, Rbf, RbfScales};
 pub use laplace::{FitReport, NewtonOptions};
-pub use levels::{delta_f_lap, Branch, GapCurve, Level, LevelDesign, UncertaintyLevels};
+pub use levels::{
+    delta_f_lap, Branch, GapCurve, Level, LevelDesign, UncertaintyLevels, SCALE_RANGE,
+};
 pub use model::{Comparison, PairPrediction, Prediction, PreferenceModel};
 #[cfg(feature = "serde")]
 pub use model::{MODEL_FORMAT, MODEL_VERSION};

@@ -78,3 +78,50 @@ pub(crate) fn matvec(c: MatRef<'_, f64>, x: &[f64], y: &mut [f64]) {
         }
     }
 }
+
+/// `y = C x` with compensated (twice-working-precision) accumulation: every product's
+/// rounding error (from a fused multiply-add) and every sum's (Knuth's TwoSum) are carried
+/// in a second accumulator, so `y` is accurate to about `eps |y| + eps^2 sum |C| |x|`
+/// instead of `eps sum |C| |x|` (Ogita, Rump & Oishi 2005, "Dot2"). Used where `y` is far
+/// smaller than the terms that sum to it: the gaps of a cycle of contradicting sharp
+/// answers.
+pub(crate) fn matvec_compensated(c: MatRef<'_, f64>, x: &[f64], y: &mut [f64]) {
+    let n = y.len();
+    let mut hi = vec![0.0; n];
+    let mut lo = vec![0.0; n];
+    for (j, &xj) in x.iter().enumerate() {
+        if xj == 0.0 {
+            continue;
+        }
+        let col = c.col(j);
+        for i in 0..n {
+            let cij = col[i];
+            let p = cij * xj;
+            let pe = cij.mul_add(xj, -p);
+            let s = hi[i] + p;
+            let bp = s - hi[i];
+            let se = (hi[i] - (s - bp)) + (p - bp);
+            hi[i] = s;
+            lo[i] += se + pe;
+        }
+    }
+    for i in 0..n {
+        y[i] = hi[i] + lo[i];
+    }
+}
+
+/// `y = C x`, switching to [`matvec_compensated`] when cancellation would cost more than
+/// about four of the sixteen digits (`max |C| max |x| > 1e4 max |y|`): free on ordinary
+/// problems, exact enough on cycles of sharp contradicting answers.
+pub(crate) fn matvec_accurate(c: MatRef<'_, f64>, x: &[f64], y: &mut [f64]) {
+    matvec(c, x, y);
+    let xmax = x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let ymax = y.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let cmax = (0..c.ncols())
+        .map(|j| c[(j, j)].abs())
+        .fold(0.0f64, f64::max);
+    // the diagonal bounds every entry of a covariance matrix
+    if cmax * xmax > 1e4 * ymax {
+        matvec_compensated(c, x, y);
+    }
+}

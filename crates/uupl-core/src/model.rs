@@ -1,5 +1,7 @@
 //! [`PreferenceModel`]: the UUPL reward model a controller talks to.
 
+use std::collections::HashMap;
+
 use faer::{Mat, Par};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -8,8 +10,9 @@ use crate::acquisition::{information_gain, AcquisitionScale, QueryOptions};
 use crate::error::{Result, UuplError};
 use crate::gmm::GmmScaling;
 use crate::kernel::{Kernel, Rbf};
-use crate::laplace::{self, FitReport, LaplaceState, NewtonOptions};
+use crate::laplace::{self, FitReport, LaplaceState, NewtonOptions, Problem};
 use crate::levels::{Level, UncertaintyLevels};
+use crate::likelihood::PairAnswers;
 use crate::linalg;
 use crate::normal::gaussian_norm;
 use crate::points::{check_bounds, same_point, PointStore, Points};
@@ -90,10 +93,14 @@ pub struct PreferenceModel<K: Kernel = Rbf> {
     query: QueryOptions,
     store: PointStore,
     comparisons: Vec<Comparison>,
-    /// Kernel in comparison space, `C = A K A^T`.
+    /// The distinct compared pairs, in order of first appearance, with their answers.
+    pairs: Vec<PairAnswers>,
+    /// `(lo, hi)` -> index into `pairs`.
+    pair_index: HashMap<(usize, usize), usize>,
+    /// Kernel in pair space, `C = A K A^T` (gap covariances; no scales `u` in it).
     c: Mat<f64>,
     state: Option<LaplaceState>,
-    /// `A^T alpha`, one weight per unique point.
+    /// `A^T beta`, one weight per unique point.
     mean_weights: Vec<f64>,
     /// Sum of GMM weights of the comparison endpoints at each unique point.
     gmm_mass: Vec<f64>,
@@ -112,6 +119,8 @@ impl<K: Kernel> PreferenceModel<K> {
             query: QueryOptions::default(),
             store: PointStore::new(dim),
             comparisons: Vec::new(),
+            pairs: Vec::new(),
+            pair_index: HashMap::new(),
             c: Mat::zeros(0, 0),
             state: None,
             mean_weights: Vec::new(),
@@ -210,6 +219,7 @@ impl<K: Kernel> PreferenceModel<K> {
             residual: 0.0,
             log_posterior: 0.0,
             step_halvings: 0,
+            restarted: false,
             converged: true,
         })
     }
@@ -224,12 +234,39 @@ impl<K: Kernel> PreferenceModel<K> {
         Ok(pts.iter().map(|p| self.mean_at(p)).collect())
     }
 
-    /// `alpha` in comparison space (`r(z)` at the mode; `f = K A^T alpha`).
-    pub fn alpha(&self) -> &[f64] {
+    /// `alpha` in comparison space: `r(z_c)` of each answer at the mode, so that
+    /// `f = K A^T alpha` with the `N x M` answer matrix `A` (`1/u_c` entries), the
+    /// paper's Eq. 10. Computed from the pair-space mode, in the order of
+    /// [`comparisons`](Self::comparisons).
+    pub fn alpha(&self) -> Vec<f64> {
+        let Some(state) = &self.state else {
+            return Vec::new();
+        };
+        let mut y = vec![0.0; self.pairs.len()];
+        linalg::matvec(self.c.as_ref(), &state.beta, &mut y);
+        self.comparisons
+            .iter()
+            .map(|c| {
+                let p = self.pair_index[&(c.winner.min(c.loser), c.winner.max(c.loser))];
+                let sign = if c.winner < c.loser { 1.0 } else { -1.0 };
+                crate::normal::inv_mills(sign * y[p] / self.levels.u(c.level))
+            })
+            .collect()
+    }
+
+    /// `beta` in pair space (`f = K A^T beta` with `A` the pair difference matrix), one
+    /// entry per distinct compared pair in order of first appearance.
+    pub fn pair_weights(&self) -> &[f64] {
         self.state
             .as_ref()
-            .map(|s| s.alpha.as_slice())
+            .map(|s| s.beta.as_slice())
             .unwrap_or(&[])
+    }
+
+    /// The distinct compared pairs `(lo, hi)` (point indices, `lo < hi`), in the order of
+    /// [`pair_weights`](Self::pair_weights).
+    pub fn pairs(&self) -> Vec<(usize, usize)> {
+        self.pairs.iter().map(|p| (p.lo, p.hi)).collect()
     }
 
     /// The `u` that [`information_gain`](Self::information_gain) uses now.
@@ -238,13 +275,23 @@ impl<K: Kernel> PreferenceModel<K> {
             .resolve(&self.levels, self.comparisons.iter().map(|c| c.level))
     }
 
+    /// Checks that the model's configuration lies where the solver is accurate: every
+    /// scale `u_l` within [`SCALE_RANGE`](crate::levels::SCALE_RANGE) prior standard
+    /// deviations of the kernel. [`add`](Self::add), [`set_levels`](Self::set_levels),
+    /// [`set_hyperparameters`](Self::set_hyperparameters) and `from_json` check this
+    /// before changing anything; call it to check a freshly built model.
+    pub fn validate(&self) -> Result<()> {
+        self.levels.check_for(&self.kernel)
+    }
+
     // ----- adding data ---------------------------------------------------------------
 
     /// Records "`winner` is preferred to `loser`, with confidence `level`" and refits.
     ///
-    /// Errors (and changes nothing) on non-finite coordinates, a dimension mismatch or a
-    /// point compared with itself. If Newton does not converge the answer is kept, the
-    /// error is returned, and predictions fail until [`fit`](Self::fit) succeeds.
+    /// Errors, and changes nothing, on non-finite coordinates, a dimension mismatch, a
+    /// point compared with itself, scales outside the accurate range, or a fit that does
+    /// not converge (raise `max_iterations` with [`set_newton`](Self::set_newton) and add
+    /// the answer again).
     pub fn add(&mut self, winner: &[f64], loser: &[f64], level: Level) -> Result<FitReport> {
         let w = Points::single("winner", winner)?;
         let l = Points::single("loser", loser)?;
@@ -252,7 +299,8 @@ impl<K: Kernel> PreferenceModel<K> {
     }
 
     /// Records a batch of answers (row `i` of `winners` beat row `i` of `losers` with
-    /// `levels[i]`) and refits once. All rows are checked before anything changes.
+    /// `levels[i]`) and refits once. All rows are checked before anything changes, and a
+    /// batch whose fit fails is not recorded.
     pub fn add_many(
         &mut self,
         winners: Points<'_>,
@@ -284,43 +332,71 @@ impl<K: Kernel> PreferenceModel<K> {
         if let Some(index) = (0..n).find(|&i| same_point(winners.row(i), losers.row(i))) {
             return Err(UuplError::SelfComparison { index });
         }
-        if self.store.dim == 0 {
-            self.store = PointStore::new(dim);
-        }
-        let old_n = self.comparisons.len();
-        for (i, &level) in levels.iter().enumerate() {
-            let winner = self.store.intern(winners.row(i));
-            let loser = self.store.intern(losers.row(i));
-            self.comparisons.push(Comparison {
-                winner,
-                loser,
-                level,
-            });
-        }
-        self.recompute_gmm_mass();
-        self.extend_c(old_n);
-        let warm = self.warm_start(old_n);
-        self.refit(warm)
+        self.validate()?;
+        self.atomically(|m| {
+            if m.store.dim == 0 {
+                m.store = PointStore::new(dim);
+            }
+            let old_pairs = m.pairs.len();
+            for (i, &level) in levels.iter().enumerate() {
+                let winner = m.store.intern(winners.row(i));
+                let loser = m.store.intern(losers.row(i));
+                m.record(Comparison {
+                    winner,
+                    loser,
+                    level,
+                });
+            }
+            m.recompute_gmm_mass();
+            m.extend_c(old_pairs);
+            let warm = m.warm_start(old_pairs);
+            m.refit(warm)
+        })
     }
 
-    /// Replaces the uncertainty factors (e.g. after calibration) and refits from scratch.
+    /// Appends a comparison and counts it in its pair.
+    fn record(&mut self, c: Comparison) {
+        let key = (c.winner.min(c.loser), c.winner.max(c.loser));
+        let next = self.pairs.len();
+        let p = *self.pair_index.entry(key).or_insert(next);
+        if p == next {
+            self.pairs.push(PairAnswers::new(c.winner, c.loser));
+        }
+        self.pairs[p].record(c.winner, c.level.index());
+        self.comparisons.push(c);
+    }
+
+    /// Runs `f` on the model and keeps its changes only if it succeeds: a call that
+    /// returns an error leaves the model exactly as it was.
+    fn atomically<T>(&mut self, f: impl FnOnce(&mut Self) -> Result<T>) -> Result<T> {
+        let saved = self.clone();
+        let out = f(self);
+        if out.is_err() {
+            *self = saved;
+        }
+        out
+    }
+
+    /// Replaces the uncertainty factors (e.g. after calibration) and refits, warm started
+    /// from the current mode. On an error the old levels and fit stay.
     pub fn set_levels(&mut self, levels: UncertaintyLevels) -> Result<FitReport> {
         levels.validate()?;
-        self.levels = levels;
-        self.extend_c(0);
-        self.state = None;
-        self.refit(vec![0.0; self.comparisons.len()])
+        levels.check_for(&self.kernel)?;
+        self.atomically(|m| {
+            m.levels = levels;
+            let warm = m.current_beta();
+            m.refit(warm)
+        })
     }
 
-    /// Runs Newton again, starting from the current iterate (continues a fit that hit the
-    /// iteration cap, e.g. after [`set_newton`](Self::set_newton)).
+    /// Runs Newton again from the current mode with the current settings (after
+    /// [`set_newton`](Self::set_newton); with the default settings a fit that returned
+    /// successfully is already converged, and this takes no iteration).
     pub fn fit(&mut self) -> Result<FitReport> {
-        let warm = self
-            .state
-            .take()
-            .map(|s| s.alpha)
-            .unwrap_or_else(|| vec![0.0; self.len()]);
-        self.refit(warm)
+        self.atomically(|m| {
+            let warm = m.current_beta();
+            m.refit(warm)
+        })
     }
 
     /// Changes Newton's settings in place (takes effect at the next fit).
@@ -337,16 +413,22 @@ impl<K: Kernel> PreferenceModel<K> {
         Ok(())
     }
 
-    /// Starting point after comparisons `old_n..` were added: the previous mode for the old
-    /// ones and 0 for each new one. (Starting a new one at `r(z)` of the predicted gap, or
-    /// at the exact maximiser of `Psi` along its coordinate, was measured: no fewer Newton
-    /// iterations.)
-    fn warm_start(&mut self, old_n: usize) -> Vec<f64> {
-        let mut alpha = self.state.take().map(|s| s.alpha).unwrap_or_default();
-        alpha.truncate(old_n);
-        let n = self.comparisons.len();
-        alpha.resize(n, 0.0);
-        alpha
+    fn current_beta(&self) -> Vec<f64> {
+        self.state
+            .as_ref()
+            .map(|s| s.beta.clone())
+            .unwrap_or_else(|| vec![0.0; self.pairs.len()])
+    }
+
+    /// Starting point after pairs `old_pairs..` were added: the previous mode for the old
+    /// pairs (whose answers may have grown) and 0 for each new one. (Starting a new one
+    /// at the exact maximiser of `Psi` along its coordinate was measured in comparison
+    /// space: no fewer Newton iterations.)
+    fn warm_start(&mut self, old_pairs: usize) -> Vec<f64> {
+        let mut beta = self.state.take().map(|s| s.beta).unwrap_or_default();
+        beta.truncate(old_pairs);
+        beta.resize(self.pairs.len(), 0.0);
+        beta
     }
 
     fn check_dim(&self, what: &'static str, got: usize) -> Result<usize> {
@@ -360,45 +442,65 @@ impl<K: Kernel> PreferenceModel<K> {
         }
     }
 
+    fn problem(&self) -> Problem<'_> {
+        Problem {
+            c: &self.c,
+            pairs: &self.pairs,
+            u: self.levels.as_array(),
+        }
+    }
+
+    /// Newton from `warm`, and once more from the prior mean if that fails; installs the
+    /// result only if it converged.
     fn refit(&mut self, warm: Vec<f64>) -> Result<FitReport> {
         if self.comparisons.is_empty() {
             self.state = None;
             self.mean_weights.clear();
             return Ok(self.fit_report());
         }
-        let state = laplace::fit(&self.c, warm, &self.newton)?;
+        let can_restart = warm.iter().any(|&b| b != 0.0);
+        let mut state = laplace::fit(&self.problem(), warm, &self.newton)?;
+        if !state.report.converged && can_restart {
+            let first = state.report;
+            let mut second =
+                laplace::fit(&self.problem(), vec![0.0; self.pairs.len()], &self.newton)?;
+            second.report.iterations += first.iterations;
+            second.report.step_halvings += first.step_halvings;
+            second.report.restarted = true;
+            if second.report.converged || second.report.residual < first.residual {
+                state = second;
+            }
+        }
         let report = state.report;
-        self.install(state);
         if report.converged {
+            self.install(state);
             Ok(report)
         } else {
-            Err(self.not_converged())
+            Err(UuplError::NotConverged {
+                iterations: report.iterations,
+                residual: report.residual,
+                tolerance: self.newton.tolerance,
+            })
         }
     }
 
     fn install(&mut self, state: LaplaceState) {
         let mut w = vec![0.0; self.store.len()];
-        for (c, &a) in self.comparisons.iter().zip(&state.alpha) {
-            let t = a / self.levels.u(c.level);
-            w[c.winner] += t;
-            w[c.loser] -= t;
+        for (p, &b) in self.pairs.iter().zip(&state.beta) {
+            w[p.lo] += b;
+            w[p.hi] -= b;
         }
         self.mean_weights = w;
         self.state = Some(state);
     }
 
-    fn not_converged(&self) -> UuplError {
-        let r = self.fit_report();
-        UuplError::NotConverged {
-            iterations: r.iterations,
-            residual: r.residual,
-            tolerance: self.newton.tolerance,
-        }
-    }
-
     fn ensure_fitted(&self) -> Result<()> {
         match &self.state {
-            Some(s) if !s.report.converged => Err(self.not_converged()),
+            Some(s) if !s.report.converged => Err(UuplError::NotConverged {
+                iterations: s.report.iterations,
+                residual: s.report.residual,
+                tolerance: self.newton.tolerance,
+            }),
             _ => Ok(()),
         }
     }
@@ -414,30 +516,23 @@ impl<K: Kernel> PreferenceModel<K> {
         self.gmm_mass = mass;
     }
 
-    /// Rebuilds `C` keeping the block of the first `from` comparisons.
+    /// Rebuilds `C` keeping the block of the first `from` pairs.
     ///
     /// Entry `C[a, b]` (`a >= b`) is computed in one canonical order so that `C` is bitwise
     /// symmetric and identical however the model was built (incrementally or from a file).
     fn extend_c(&mut self, from: usize) {
-        let n = self.comparisons.len();
+        let n = self.pairs.len();
         let from = from.min(self.c.nrows());
-        let ends: Vec<(&[f64], &[f64], f64)> = self
-            .comparisons
+        let ends: Vec<(&[f64], &[f64])> = self
+            .pairs
             .iter()
-            .map(|c| {
-                (
-                    self.store.get(c.winner),
-                    self.store.get(c.loser),
-                    self.levels.u(c.level),
-                )
-            })
+            .map(|p| (self.store.get(p.lo), self.store.get(p.hi)))
             .collect();
         let kernel = &self.kernel;
         let entry = |a: usize, b: usize| {
-            let ((pw, pl, pu), (qw, ql, qu)) = (ends[b], ends[a]);
-            let num = (kernel.eval(pw, qw) - kernel.eval(pw, ql))
-                - (kernel.eval(pl, qw) - kernel.eval(pl, ql));
-            num / (pu * qu)
+            let ((pw, pl), (qw, ql)) = (ends[b], ends[a]);
+            (kernel.eval(pw, qw) - kernel.eval(pw, ql))
+                - (kernel.eval(pl, qw) - kernel.eval(pl, ql))
         };
         let rows: Vec<Vec<f64>> = map_range(from, n, |k| (0..=k).map(|j| entry(k, j)).collect());
         let mut c = Mat::zeros(n, n);
@@ -501,7 +596,7 @@ impl<K: Kernel> PreferenceModel<K> {
         let Some(state) = &self.state else {
             return (vec![0.0; xs.len()], Mat::zeros(0, xs.len()));
         };
-        let n = self.comparisons.len();
+        let n = self.pairs.len();
         let mut v = Mat::<f64>::zeros(n, xs.len());
         let mut means = Vec::with_capacity(xs.len());
         let mut kx = vec![0.0; self.store.len()];
@@ -512,9 +607,8 @@ impl<K: Kernel> PreferenceModel<K> {
                 mean += *k * self.mean_weights[m];
             }
             means.push(mean);
-            for (c, comp) in self.comparisons.iter().enumerate() {
-                v[(c, col)] =
-                    state.s[c] * (kx[comp.winner] - kx[comp.loser]) / self.levels.u(comp.level);
+            for (p, pair) in self.pairs.iter().enumerate() {
+                v[(p, col)] = state.s[p] * (kx[pair.lo] - kx[pair.hi]);
             }
         }
         linalg::solve_lower(state.l.as_ref(), v.as_mut(), Par::Seq);
@@ -787,7 +881,7 @@ fn map_blocks<I: Sync, T: Send>(items: &[I], f: impl Fn(&[I]) -> Vec<T> + Sync) 
 
 impl<K: Kernel> PreferenceModel<K> {
     /// Replaces kernel and levels (e.g. during evidence maximisation) and refits, warm
-    /// started from the current mode.
+    /// started from the current mode. On an error the old kernel, levels and fit stay.
     pub fn set_hyperparameters(
         &mut self,
         kernel: K,
@@ -804,10 +898,14 @@ impl<K: Kernel> PreferenceModel<K> {
                 });
             }
         }
-        self.kernel = kernel;
-        self.levels = levels;
-        self.extend_c(0);
-        self.fit()
+        levels.check_for(&kernel)?;
+        self.atomically(|m| {
+            m.kernel = kernel;
+            m.levels = levels;
+            m.extend_c(0);
+            let warm = m.current_beta();
+            m.refit(warm)
+        })
     }
 
     /// The Laplace approximation of the log marginal likelihood of the answers,
@@ -836,7 +934,7 @@ impl PreferenceModel<Rbf> {
                 })
             }
         };
-        let n = self.comparisons.len();
+        let n = self.pairs.len();
         let x = |i: usize| self.store.get(i);
         // d k / d ln gamma = -gamma |x - y|^2 k
         let dk = |a: usize, b: usize| {
@@ -845,15 +943,16 @@ impl PreferenceModel<Rbf> {
             -gamma * d2 * self.kernel.eval(p, q)
         };
         let dc_gamma = Mat::from_fn(n, n, |a, b| {
-            let (p, q) = (&self.comparisons[a], &self.comparisons[b]);
-            let num = (dk(p.winner, q.winner) - dk(p.winner, q.loser))
-                - (dk(p.loser, q.winner) - dk(p.loser, q.loser));
-            num / (self.levels.u(p.level) * self.levels.u(q.level))
+            let (p, q) = (&self.pairs[a], &self.pairs[b]);
+            (dk(p.lo, q.lo) - dk(p.lo, q.hi)) - (dk(p.hi, q.lo) - dk(p.hi, q.hi))
         });
+        // scaling every u by s is the same model as scaling K by 1 / s^2 (substitute
+        // f = s f'), so d/d ln s is the kernel-variance derivative with dC = -2 C
         let dc_scale = Mat::from_fn(n, n, |a, b| -2.0 * self.c[(a, b)]);
+        let problem = self.problem();
         Ok([
-            laplace::log_evidence_derivative(&self.c, state, &dc_gamma),
-            laplace::log_evidence_derivative(&self.c, state, &dc_scale),
+            laplace::log_evidence_derivative(&problem, state, &dc_gamma),
+            laplace::log_evidence_derivative(&problem, state, &dc_scale),
         ])
     }
 }
@@ -865,8 +964,9 @@ mod file {
 
     /// Name in the `format` field of a serialized model.
     pub const MODEL_FORMAT: &str = "uupl-model";
-    /// Version written by this build, and the only one it reads.
-    pub const MODEL_VERSION: u64 = 1;
+    /// Version written by this build. It also reads version 1 (the comparison-space mode
+    /// `alpha`, one entry per answer), which it converts and refits.
+    pub const MODEL_VERSION: u64 = 2;
 
     #[derive(Serialize, Deserialize)]
     #[serde(deny_unknown_fields)]
@@ -882,11 +982,26 @@ mod file {
         dim: usize,
         points: Vec<Vec<f64>>,
         comparisons: Vec<(usize, usize, Level)>,
-        alpha: Vec<f64>,
+        /// Version 2: the pair-space mode, one entry per distinct pair in order of first
+        /// appearance among `comparisons`.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        beta: Option<Vec<f64>>,
+        /// Version 1: the comparison-space mode.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        alpha: Option<Vec<f64>>,
     }
 
     fn bad(msg: String) -> UuplError {
         UuplError::Format(msg)
+    }
+
+    /// A check of a file's content that failed becomes a [`UuplError::Format`] naming
+    /// the field.
+    fn field(name: &'static str) -> impl Fn(UuplError) -> UuplError {
+        move |e| match e {
+            UuplError::Format(_) | UuplError::UnknownVersion { .. } => e,
+            e => bad(format!("{name}: {e}")),
+        }
     }
 
     impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
@@ -912,12 +1027,16 @@ mod file {
                     .iter()
                     .map(|c| (c.winner, c.loser, c.level))
                     .collect(),
-                alpha: self.alpha().to_vec(),
+                beta: Some(self.pair_weights().to_vec()),
+                alpha: None,
             };
             serde_json::to_string(&file).expect("model serialization cannot fail")
         }
 
-        /// Reads a model written by [`to_json`](Self::to_json), validating every field.
+        /// Reads a model written by [`to_json`](Self::to_json) (version 2, restored as it
+        /// was) or by an earlier build (version 1, refitted from its mode), validating
+        /// every field. Bad content is a [`UuplError::Format`] naming the field; a version
+        /// this build does not know is [`UuplError::UnknownVersion`].
         pub fn from_json(s: &str) -> Result<Self> {
             let value: serde_json::Value =
                 serde_json::from_str(s).map_err(|e| bad(e.to_string()))?;
@@ -931,7 +1050,7 @@ mod file {
                 .get("version")
                 .and_then(|v| v.as_u64())
                 .ok_or_else(|| bad("missing or invalid \"version\"".into()))?;
-            if version != MODEL_VERSION {
+            if version != 1 && version != MODEL_VERSION {
                 return Err(UuplError::UnknownVersion {
                     format: MODEL_FORMAT,
                     found: version,
@@ -939,29 +1058,32 @@ mod file {
                 });
             }
             let f: ModelFile<K> = serde_json::from_value(value).map_err(|e| bad(e.to_string()))?;
-            f.kernel.validate()?;
-            f.levels.validate()?;
+            f.kernel.validate().map_err(field("kernel"))?;
+            f.levels.validate().map_err(field("levels"))?;
+            f.levels.check_for(&f.kernel).map_err(field("levels"))?;
             if let Some(g) = &f.gmm {
-                g.validate()?;
+                g.validate().map_err(field("gmm"))?;
             }
-            f.acquisition.validate()?;
-            f.newton.validate()?;
-            f.query.validate()?;
-            crate::error::check_finite("alpha", &f.alpha)?;
-            if f.alpha.len() != f.comparisons.len() {
-                return Err(UuplError::DimensionMismatch {
-                    what: "alpha",
-                    expected: f.comparisons.len(),
-                    got: f.alpha.len(),
-                });
-            }
+            f.acquisition.validate().map_err(field("acquisition"))?;
+            f.newton.validate().map_err(field("newton"))?;
+            f.query.validate().map_err(field("query"))?;
+            let (mode, mode_name) = match (version, f.alpha, f.beta) {
+                (1, Some(a), None) => (a, "alpha"),
+                (2, None, Some(b)) => (b, "beta"),
+                _ => {
+                    return Err(bad(format!(
+                        "a version {version} file holds its mode in \"{}\" only",
+                        if version == 1 { "alpha" } else { "beta" }
+                    )))
+                }
+            };
+            crate::error::check_finite(mode_name, &mode).map_err(field(mode_name))?;
             if let Some(d) = f.kernel.dim() {
                 if !f.points.is_empty() && d != f.dim {
-                    return Err(UuplError::DimensionMismatch {
-                        what: "dim",
-                        expected: d,
-                        got: f.dim,
-                    });
+                    return Err(bad(format!(
+                        "dim: the kernel has {d} dimensions, the file says {}",
+                        f.dim
+                    )));
                 }
             }
             let mut m = PreferenceModel::new(f.kernel, f.levels).with_gmm(f.gmm);
@@ -975,13 +1097,13 @@ mod file {
                 m.store = PointStore::new(f.dim);
                 for p in &f.points {
                     if p.len() != f.dim {
-                        return Err(UuplError::DimensionMismatch {
-                            what: "points",
-                            expected: f.dim,
-                            got: p.len(),
-                        });
+                        return Err(bad(format!(
+                            "points: a point has {} coordinates, dim is {}",
+                            p.len(),
+                            f.dim
+                        )));
                     }
-                    crate::error::check_finite("points", p)?;
+                    crate::error::check_finite("points", p).map_err(field("points"))?;
                     if m.store.find(p).is_some() {
                         return Err(bad(format!("duplicate point {p:?}")));
                     }
@@ -996,19 +1118,51 @@ mod file {
                     )));
                 }
                 if winner == loser {
-                    return Err(UuplError::SelfComparison { index });
+                    return Err(bad(format!(
+                        "comparison {index} compares point {winner} with itself"
+                    )));
                 }
-                m.comparisons.push(Comparison {
+                m.record(Comparison {
                     winner,
                     loser,
                     level,
                 });
             }
+            let expected = if version == 1 {
+                m.comparisons.len()
+            } else {
+                m.pairs.len()
+            };
+            if mode.len() != expected {
+                return Err(bad(format!(
+                    "{mode_name}: expected {expected} entries, found {}",
+                    mode.len()
+                )));
+            }
             m.recompute_gmm_mass();
             m.extend_c(0);
-            if !m.comparisons.is_empty() {
-                let state = laplace::state_at(&m.c, f.alpha, &m.newton)?;
+            if m.comparisons.is_empty() {
+                return Ok(m);
+            }
+            let beta = if version == 1 {
+                // f = K A^T alpha with A's 1/u entries: beta_p = sum_c sign_c alpha_c / u_c
+                let mut beta = vec![0.0; m.pairs.len()];
+                for (c, a) in m.comparisons.iter().zip(&mode) {
+                    let p = m.pair_index[&(c.winner.min(c.loser), c.winner.max(c.loser))];
+                    let sign = if c.winner < c.loser { 1.0 } else { -1.0 };
+                    beta[p] += sign * a / m.levels.u(c.level);
+                }
+                beta
+            } else {
+                mode
+            };
+            let state =
+                laplace::state_at(&m.problem(), beta, &m.newton).map_err(field(mode_name))?;
+            if state.report.converged {
                 m.install(state);
+            } else {
+                // not the mode of these answers (an older build's or an edited file): refit
+                m.refit(state.beta).map_err(field(mode_name))?;
             }
             Ok(m)
         }

@@ -388,7 +388,7 @@ fn bad_input_is_rejected_without_changing_the_model() {
 }
 
 #[test]
-fn newton_failure_is_reported_and_recoverable() {
+fn newton_failure_is_reported_and_changes_nothing() {
     let k = Rbf::from_gamma(0.5).unwrap();
     let mut m = PreferenceModel::new(
         k.clone(),
@@ -401,6 +401,7 @@ fn newton_failure_is_reported_and_recoverable() {
     .unwrap();
     let w = [0.0, 1.0, 2.0, 3.0];
     let l = [1.0, 2.0, 3.0, 4.0];
+    let before = m.to_json();
     let err = m
         .add_many(pts(&w, 1), pts(&l, 1), &[Level::VeryConfident; 4])
         .unwrap_err();
@@ -415,14 +416,14 @@ fn newton_failure_is_reported_and_recoverable() {
         }
         e => panic!("unexpected {e:?}"),
     }
-    assert_eq!(m.len(), 4, "the answers are kept");
-    assert!(matches!(
-        m.predict(pts(&[0.5], 1)),
-        Err(UuplError::NotConverged { .. })
-    ));
+    assert_eq!(m.len(), 0, "a failed add records nothing");
+    assert_eq!(m.to_json(), before, "a failed add changes nothing");
     m.set_newton(uupl_core::NewtonOptions::default()).unwrap();
-    let rep = m.fit().unwrap();
+    let rep = m
+        .add_many(pts(&w, 1), pts(&l, 1), &[Level::VeryConfident; 4])
+        .unwrap();
     assert!(rep.converged);
+    assert_eq!(m.len(), 4);
     assert!(m.predict(pts(&[0.5], 1)).is_ok());
 }
 
@@ -479,10 +480,10 @@ fn hard_numerics_stay_finite_and_stationary() {
                 .map(|_| (vec![0.0], vec![1.0], Level::VeryConfident))
                 .collect(),
         ),
-        // extreme scales: 1e-6 and 1e6
+        // extreme scales: the edges of the accurate range, 1e-4 and 1e6
         (
             0.5,
-            [1e-6, 1e-3, 1e3, 1e6],
+            [1e-4, 1e-3, 1e3, 1e6],
             (0..12)
                 .map(|i| {
                     (
@@ -503,9 +504,9 @@ fn hard_numerics_stay_finite_and_stationary() {
         }
         let f = m.latent_mode().unwrap();
         assert!(f.iter().all(|v| v.is_finite()), "case {ci}: {f:?}");
-        // stationarity f = K A^T r, checked densely; the solver's guarantee is
-        // max |alpha - r| <= tolerance, so the f-space error is bounded by the tolerance
-        // times the largest absolute row sum of K A^T (60 identical answers add up)
+        // stationarity f = K A^T r, checked densely: the fixed-point residual is K times
+        // the gradient, so it is compared with the largest absolute row sum of K A^T (60
+        // identical answers add up); the fits end far below their 1e-6 decrement bound
         let dn = dense(&m);
         let fm = Mat::from_fn(f.len(), 1, |i, _| f[i]);
         let z = &dn.a * &fm;
@@ -515,7 +516,7 @@ fn hard_numerics_stay_finite_and_stationary() {
         let norm = (0..kat.nrows())
             .map(|i| (0..kat.ncols()).map(|j| kat[(i, j)].abs()).sum::<f64>())
             .fold(0.0, f64::max);
-        let bound = m.newton().tolerance * norm + 1e-12 * (1.0 + norm);
+        let bound = 1e-10 * (1.0 + norm);
         for i in 0..f.len() {
             assert!(
                 (f[i] - rhs[(i, 0)]).abs() <= bound,

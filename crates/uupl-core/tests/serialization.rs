@@ -67,23 +67,30 @@ fn round_trip_of_empty_and_ard_models() {
 #[test]
 fn rejects_unknown_versions_and_corrupt_files() {
     let s = model().to_json();
-    let v2 = s.replacen("\"version\":1", "\"version\":2", 1);
+    let v3 = s.replacen("\"version\":2", "\"version\":3", 1);
     assert_eq!(
-        PreferenceModel::<Rbf>::from_json(&v2).unwrap_err(),
+        PreferenceModel::<Rbf>::from_json(&v3).unwrap_err(),
         UuplError::UnknownVersion {
             format: "uupl-model",
-            found: 2,
-            supported: 1
+            found: 3,
+            supported: 2
         }
     );
+    let v0 = s.replacen("\"version\":2", "\"version\":0", 1);
+    assert!(matches!(
+        PreferenceModel::<Rbf>::from_json(&v0),
+        Err(UuplError::UnknownVersion { found: 0, .. })
+    ));
     let bad = [
         "not json".to_string(),
         "{}".to_string(),
         s.replacen("\"format\":\"uupl-model\"", "\"format\":\"other\"", 1),
-        s.replacen("\"version\":1", "\"version\":\"1\"", 1),
+        s.replacen("\"version\":2", "\"version\":\"2\"", 1),
         s.replacen("\"isotropic\":0.5", "\"isotropic\":-0.5", 1),
         s.replacen("\"isotropic\"", "\"isotropik\"", 1),
-        s.replacen("\"alpha\":[", "\"alpha\":[1.0,", 1),
+        s.replacen("\"beta\":[", "\"beta\":[1.0,", 1),
+        s.replacen("\"beta\":[", "\"alpha\":[", 1),
+        s.replacen("\"version\":2", "\"version\":1", 1),
         s.replacen("\"comparisons\":[[0,1,", "\"comparisons\":[[0,0,", 1),
         s.replacen("\"comparisons\":[[0,1,", "\"comparisons\":[[0,999,", 1),
         s.replacen("\"levels\":[", "\"levels\":[-1.0,", 1),
@@ -103,4 +110,46 @@ fn rejects_unknown_versions_and_corrupt_files() {
         1,
     );
     assert!(PreferenceModel::<Rbf>::from_json(&lv).is_err());
+}
+
+#[test]
+fn levels_outside_the_accurate_range_in_a_file_are_a_format_error() {
+    let m = model();
+    let s = m.to_json();
+    let start = s.find("\"levels\":[").unwrap() + "\"levels\":[".len();
+    let end = start + s[start..].find(']').unwrap();
+    let tiny = format!("{}1e-200,1e-200,1e-200,1e-200{}", &s[..start], &s[end..]);
+    match PreferenceModel::<Rbf>::from_json(&tiny) {
+        Err(UuplError::Format(msg)) => assert!(msg.contains("levels"), "{msg}"),
+        other => panic!("expected a format error, got {other:?}"),
+    }
+}
+
+/// A version-1 file (the comparison-space mode `alpha`, one entry per answer) is read,
+/// converted and gives the same posterior.
+#[test]
+fn version_1_files_are_read() {
+    let m = model();
+    let s = m.to_json();
+    let start = s.find("\"beta\":[").unwrap();
+    let end = start + s[start..].find(']').unwrap() + 1;
+    let alpha: Vec<String> = m.alpha().iter().map(|a| format!("{a:?}")).collect();
+    let v1 = format!(
+        "{}\"alpha\":[{}]{}",
+        &s[..start],
+        alpha.join(","),
+        &s[end..]
+    )
+    .replacen("\"version\":2", "\"version\":1", 1);
+    let back = PreferenceModel::<Rbf>::from_json(&v1).unwrap();
+    assert!(back.fit_report().converged);
+    let x: Vec<f64> = (0..40).map(|i| -2.0 + 0.1 * i as f64).collect();
+    let (p, q) = (
+        m.predict(Points::new(&x, 2).unwrap()).unwrap(),
+        back.predict(Points::new(&x, 2).unwrap()).unwrap(),
+    );
+    for i in 0..p.mean.len() {
+        assert!((p.mean[i] - q.mean[i]).abs() < 1e-9);
+        assert!((p.variance[i] - q.variance[i]).abs() < 1e-9);
+    }
 }

@@ -94,19 +94,66 @@ pub fn vector(name: &str, obj: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
     }
 }
 
-/// Integer-valued numbers (levels): `2.0` is fine, `2.5` is not.
-pub fn integers(name: &str, obj: &Bound<'_, PyAny>) -> PyResult<Vec<i64>> {
-    vector(name, obj)?
+/// An array of integers (levels): integer dtypes only, one rule with [`integer`]. Floats
+/// (even `2.0`) and booleans are a `TypeError`; each value is checked against `lo..=hi`
+/// (an `InvalidInputError` naming `name[i]` and the range).
+pub fn integers(name: &str, obj: &Bound<'_, PyAny>, lo: i64, hi: i64) -> PyResult<Vec<i64>> {
+    let py = obj.py();
+    if obj.is_instance_of::<PyString>() {
+        return Err(type_error(format!(
+            "{name} must be an array of integers, got a string"
+        )));
+    }
+    let np = py.import("numpy")?;
+    let arr = np
+        .call_method1("asarray", (obj,))
+        .map_err(|e| type_error(format!("{name} must be an array of integers: {e}")))?;
+    let dtype = arr.getattr("dtype")?;
+    let kind: String = dtype.getattr("kind")?.extract()?;
+    if !matches!(kind.as_str(), "i" | "u") {
+        return Err(type_error(format!(
+            "{name} must be an array of integers, got dtype {dtype} (convert with .astype(int))"
+        )));
+    }
+    let shape: Vec<usize> = arr.getattr("shape")?.extract()?;
+    if shape.len() != 1 {
+        return Err(invalid(format!(
+            "{name} must be a 1-D array, got shape {shape:?}"
+        )));
+    }
+    let values: Vec<i128> = arr.call_method0("tolist")?.extract()?;
+    values
         .into_iter()
         .enumerate()
-        .map(|(i, v)| {
-            if v.fract() == 0.0 && v.abs() < 1e15 {
-                Ok(v as i64)
-            } else {
-                Err(invalid(format!("{name}[{i}] = {v} is not an integer")))
-            }
-        })
+        .map(|(i, v)| in_range(&format!("{name}[{i}]"), v, lo, hi))
         .collect()
+}
+
+fn in_range(name: &str, v: i128, lo: i64, hi: i64) -> PyResult<i64> {
+    if v < i128::from(lo) || v > i128::from(hi) {
+        return Err(invalid(format!("{name} must lie in {lo}..={hi}, got {v}")));
+    }
+    Ok(v as i64)
+}
+
+/// One integer argument in `lo..=hi` (`i128` so that `u64` seeds fit): Python `int` or
+/// numpy integer; `bool` and floats are a `TypeError`, values outside the range an
+/// `InvalidInputError` naming `name` and the range.
+pub fn integer(name: &str, obj: &Bound<'_, PyAny>, lo: i128, hi: i128) -> PyResult<i128> {
+    let type_name = obj.get_type().name()?.to_string();
+    if matches!(type_name.as_str(), "bool" | "bool_") {
+        return Err(type_error(format!("{name} must be an integer, not a bool")));
+    }
+    let index = obj
+        .call_method0("__index__")
+        .map_err(|_| type_error(format!("{name} must be an integer, got {type_name}")))?;
+    let v: i128 = index
+        .extract()
+        .map_err(|_| invalid(format!("{name} must lie in {lo}..={hi}, got {index}")))?;
+    if v < lo || v > hi {
+        return Err(invalid(format!("{name} must lie in {lo}..={hi}, got {v}")));
+    }
+    Ok(v)
 }
 
 /// Box bounds `(d, 2)`.

@@ -232,7 +232,7 @@ pub fn calibrate(
     defaults: Option<&PyLevels>,
 ) -> PyResult<PyLevels> {
     let g = convert::vector("gaps", gaps)?;
-    let lv: Vec<Level> = convert::integers("levels", levels)?
+    let lv: Vec<Level> = convert::integers("levels", levels, 1, 4)?
         .into_iter()
         .map(level)
         .collect::<PyResult<_>>()?;

@@ -27,9 +27,15 @@ use crate::levels::{level, PyGmm, PyLevels};
 /// acquisition_level : int, optional
 ///     Use ``u`` of this level in the information gain. With neither, the median ``u`` of
 ///     the answers so far is used (``u_2`` before any answer).
-/// tolerance : float, default 1e-10
-///     Newton stops when ``max |alpha - r| <= tolerance``.
+/// tolerance : float, default 1e-6
+///     Newton stops when its decrement (the distance from the exact mode in posterior
+///     standard deviations) is at most ``tolerance``; a fit that cannot reach it raises
+///     ``NotConvergedError`` and changes nothing.
 /// max_iterations : int, default 100
+///     An integer in 1..2**32.
+///
+/// Every scale ``u_l`` must lie within ``uupl.SCALE_RANGE`` (1e-4 .. 1e6) prior standard
+/// deviations of the kernel; otherwise the constructor raises ``InvalidInputError``.
 ///
 /// Examples
 /// --------
@@ -44,11 +50,21 @@ pub struct PyModel {
     inner: PreferenceModel<Rbf>,
 }
 
-fn acquisition(u: Option<f64>, lvl: Option<i64>) -> PyResult<AcquisitionScale> {
+/// A level argument: an integer 1..=4 (`bool` and floats are a `TypeError`).
+fn level_arg(name: &str, obj: &Bound<'_, PyAny>) -> PyResult<Level> {
+    level(convert::integer(name, obj, 1, 4)? as i64)
+}
+
+/// An iteration cap: an integer 1..=2**32.
+fn iterations_arg(obj: &Bound<'_, PyAny>) -> PyResult<usize> {
+    Ok(convert::integer("max_iterations", obj, 1, 1 << 32)? as usize)
+}
+
+fn acquisition(u: Option<f64>, lvl: Option<&Bound<'_, PyAny>>) -> PyResult<AcquisitionScale> {
     match (u, lvl) {
         (None, None) => Ok(AcquisitionScale::MedianOfAnswers),
         (Some(u), None) => Ok(AcquisitionScale::Fixed(u)),
-        (None, Some(l)) => Ok(AcquisitionScale::Level(level(l)?)),
+        (None, Some(l)) => Ok(AcquisitionScale::Level(level_arg("acquisition_level", l)?)),
         _ => Err(invalid(
             "give at most one of acquisition_u= and acquisition_level=".into(),
         )),
@@ -100,16 +116,20 @@ fn mean_var<'py>(py: Python<'py>, mean: Vec<f64>, var: Vec<f64>) -> Bound<'py, P
 #[pymethods]
 impl PyModel {
     #[new]
-    #[pyo3(signature = (kernel, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=uupl_core::laplace::DEFAULT_MAX_ITERATIONS))]
+    #[pyo3(signature = (kernel, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=None))]
     fn new(
         kernel: &PyRbf,
         levels: Option<&PyLevels>,
         gmm: Option<PyGmm>,
         acquisition_u: Option<f64>,
-        acquisition_level: Option<i64>,
+        acquisition_level: Option<&Bound<'_, PyAny>>,
         tolerance: f64,
-        max_iterations: usize,
+        max_iterations: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
+        let max_iterations = match max_iterations {
+            Some(it) => iterations_arg(it)?,
+            None => uupl_core::laplace::DEFAULT_MAX_ITERATIONS,
+        };
         let lv = match levels {
             Some(l) => l.inner,
             None => UncertaintyLevels::design(&kernel.inner).py()?,
@@ -123,6 +143,7 @@ impl PyModel {
                 max_iterations,
             })
             .py()?;
+        inner.validate().py()?;
         Ok(Self { inner })
     }
 
@@ -134,13 +155,13 @@ impl PyModel {
         py: Python<'_>,
         winner: &Bound<'_, PyAny>,
         loser: &Bound<'_, PyAny>,
-        level: i64,
+        level: &Bound<'_, PyAny>,
     ) -> PyResult<()> {
         let (w, l) = (
             convert::point("winner", winner)?,
             convert::point("loser", loser)?,
         );
-        let lv = crate::levels::level(level)?;
+        let lv = level_arg("level", level)?;
         let m = &mut self.inner;
         py.detach(|| m.add(&w, &l, lv)).py().map(|_| ())
     }
@@ -156,7 +177,7 @@ impl PyModel {
     ) -> PyResult<()> {
         let (w, dw) = self.pts("winners", winners)?;
         let (l, dl) = self.pts("losers", losers)?;
-        let lv: Vec<Level> = convert::integers("levels", levels)?
+        let lv: Vec<Level> = convert::integers("levels", levels, 1, 4)?
             .into_iter()
             .map(level)
             .collect::<PyResult<_>>()?;
@@ -285,14 +306,18 @@ impl PyModel {
     /// The next query ``(xa, xb)``: the pair with the largest information gain in the box
     /// ``bounds`` (d, 2) (random screening plus local refinement, deterministic for
     /// ``seed``), or among ``candidates=(XA, XB)``.
-    #[pyo3(signature = (bounds=None, seed=0, candidates=None))]
+    #[pyo3(signature = (bounds=None, seed=None, candidates=None), text_signature = "(self, bounds=None, seed=0, candidates=None)")]
     fn next_query<'py>(
         &self,
         py: Python<'py>,
         bounds: Option<&Bound<'py, PyAny>>,
-        seed: u64,
+        seed: Option<&Bound<'py, PyAny>>,
         candidates: Option<(Bound<'py, PyAny>, Bound<'py, PyAny>)>,
     ) -> PyResult<PointPair<'py>> {
+        let seed = match seed {
+            Some(s) => convert::integer("seed", s, 0, i128::from(u64::MAX))? as u64,
+            None => 0,
+        };
         let m = &self.inner;
         let (a, b) = match (bounds, candidates) {
             (Some(bd), None) => {
@@ -345,10 +370,12 @@ impl PyModel {
         py.detach(|| m.set_levels(l)).py().map(|_| ())
     }
 
-    /// Runs Newton again from the current iterate (after a ``NotConvergedError``).
+    /// Runs Newton again from the current mode, after setting ``max_iterations`` if given
+    /// (a converged model takes no iteration). A call that raises changes nothing.
     #[pyo3(signature = (max_iterations=None))]
-    fn fit(&mut self, py: Python<'_>, max_iterations: Option<usize>) -> PyResult<()> {
+    fn fit(&mut self, py: Python<'_>, max_iterations: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
         if let Some(it) = max_iterations {
+            let it = iterations_arg(it)?;
             let tol = self.inner.newton().tolerance;
             self.inner
                 .set_newton(NewtonOptions {
@@ -433,6 +460,7 @@ impl PyModel {
         d.set_item("residual", r.residual)?;
         d.set_item("log_posterior", r.log_posterior)?;
         d.set_item("step_halvings", r.step_halvings)?;
+        d.set_item("restarted", r.restarted)?;
         d.set_item("converged", r.converged)?;
         Ok(d)
     }

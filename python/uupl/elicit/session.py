@@ -256,7 +256,9 @@ class ElicitationSession:
         try:
             model.add(winner, loser, level=int(q["level"]))
         except uupl.NotConvergedError:
-            model.fit(max_iterations=10_000)  # the answer is kept; Newton continues
+            # the failed add recorded nothing: raise Newton's cap and add it again
+            model.fit(max_iterations=10_000)
+            model.add(winner, loser, level=int(q["level"]))
 
     def state(self) -> dict[str, Any]:
         """Everything a front end shows: phase, pending pair or query, counts, result, and a

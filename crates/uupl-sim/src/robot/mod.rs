@@ -229,9 +229,10 @@ impl Session<'_> {
                 // what carries over to this task is the calibrated fractions of `d_max`,
                 // turned into scales on this task's kernel (as UU's designed levels are).
                 let cal = calibrate_participant(self.cuts, self.seed ^ 0xCA11_B8A7E)?;
-                let levels = LevelDesign::rising()
+                // (scales that fall below the accurate range on this kernel move to its edge)
+                let (levels, _) = LevelDesign::rising()
                     .with_fractions(cal.report.fractions)
-                    .levels(&kernel)?;
+                    .levels_in_range(&kernel)?;
                 self.drive(PreferenceModel::new(kernel, levels).with_gmm(gmm), eval)
             }
         }

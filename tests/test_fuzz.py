@@ -3,7 +3,7 @@
 Invariants: no crash; only documented error types; a call that raises changes nothing;
 finite predictions with variance >= 0; the posterior does not depend on the order of the
 answers nor on whether they came one at a time or in a batch; JSON and pickle round trips
-are exact. ``UUPL_FUZZ_EXAMPLES`` sets the examples per property (CI: the default 150).
+are exact. ``UUPL_FUZZ_EXAMPLES`` sets the examples per property (CI: the default 300).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 
 import uupl
 
-EXAMPLES = int(os.environ.get("UUPL_FUZZ_EXAMPLES", "150"))
+EXAMPLES = int(os.environ.get("UUPL_FUZZ_EXAMPLES", "300"))
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 LO, HI = uupl.SCALE_RANGE

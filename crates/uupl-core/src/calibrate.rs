@@ -31,7 +31,9 @@ pub struct CalibrationReport {
     pub mean_gaps: [Option<f64>; 4],
     /// Raw fractions `q_l = mean gap / range` (`None` for unused levels).
     pub raw_fractions: [Option<f64>; 4],
-    /// Final fractions of `d_max` the calibrated scales imply.
+    /// Final fractions of `d_max` the answers imply (strictly decreasing). A scale that
+    /// these fractions put outside [`crate::SCALE_RANGE`] is moved to its edge in
+    /// [`Calibration::levels`] (see `adjustments`), so it then implies a different fraction.
     pub fractions: [f64; 4],
     /// Whether each level kept its default `u_l`.
     pub kept_default: [bool; 4],
@@ -202,7 +204,6 @@ pub fn calibrate<K: Kernel>(
                 hi
             ));
             u[l] = clamped;
-            q[l] = curve.fraction(clamped)?.0;
         }
     }
     let levels = UncertaintyLevels::new(u)?;

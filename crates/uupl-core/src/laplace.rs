@@ -47,6 +47,9 @@ pub const DEFAULT_TOLERANCE: f64 = 1e-6;
 pub const DEFAULT_MAX_ITERATIONS: usize = 100;
 /// Smallest line-search step before Newton reports that it cannot make progress.
 const MIN_STEP: f64 = 1.0 / (1u64 << 40) as f64;
+/// Rounding error of the gaps, in posterior standard deviations, above which they are
+/// recomputed with compensated sums.
+const GAP_NOISE: f64 = 1e-11;
 /// Full steps taken after convergence while they keep improving the decrement.
 const MAX_POLISH: usize = 3;
 
@@ -143,29 +146,53 @@ impl Problem<'_> {
         self.pairs.len()
     }
 
-    /// `Psi` and its magnitude scale at `(beta, y)`; fills `g` and `w` if given.
-    fn psi(&self, beta: &[f64], y: &[f64], mut gw: Option<(&mut [f64], &mut [f64])>) -> (f64, f64) {
+    /// `Psi` and its magnitude scale at `(beta, y)`; fills `g` and `w`.
+    fn psi_and_derivatives(
+        &self,
+        beta: &[f64],
+        y: &[f64],
+        g: &mut [f64],
+        w: &mut [f64],
+    ) -> (f64, f64) {
         let (mut obj, mut scale) = (0.0, 0.0);
         for (p, pair) in self.pairs.iter().enumerate() {
             let t = pair.terms(y[p], &self.u);
             let quad = 0.5 * beta[p] * y[p];
             obj += t.log_p - quad;
             scale += t.log_p.abs() + quad.abs();
-            if let Some((g, w)) = gw.as_mut() {
-                g[p] = t.g;
-                w[p] = t.w;
-            }
+            g[p] = t.g;
+            w[p] = t.w;
         }
         (obj, scale)
     }
 
-    /// The iterate at `beta`, with `y = C beta` computed afresh.
+    /// `Psi` at `(beta, y)` (the same sum as [`Self::psi_and_derivatives`]).
+    fn psi(&self, beta: &[f64], y: &[f64]) -> f64 {
+        self.pairs
+            .iter()
+            .enumerate()
+            .map(|(p, pair)| pair.log_p(y[p], &self.u) - 0.5 * beta[p] * y[p])
+            .sum()
+    }
+
+    /// The iterate at `beta`, with `y = C beta` computed afresh: in working precision when
+    /// its rounding error is below [`GAP_NOISE`] posterior standard deviations of every
+    /// gap (`eps (|C| |beta|)_p sqrt(w_p)`), else with compensated sums (cycles of sharp
+    /// contradicting answers, where large `beta` cancel).
     fn at(&self, beta: &[f64]) -> Iterate {
         let n = self.n();
-        let mut y = vec![0.0; n];
-        linalg::matvec_accurate(self.c.as_ref(), beta, &mut y);
+        let (mut y, mut mag) = (vec![0.0; n], vec![0.0; n]);
+        linalg::matvec_with_magnitude(self.c.as_ref(), beta, &mut y, &mut mag);
         let (mut g, mut w) = (vec![0.0; n], vec![0.0; n]);
-        let (obj, obj_scale) = self.psi(beta, &y, Some((&mut g, &mut w)));
+        let (mut obj, mut obj_scale) = self.psi_and_derivatives(beta, &y, &mut g, &mut w);
+        let noisy = mag
+            .iter()
+            .zip(&w)
+            .any(|(m, w)| f64::EPSILON * m * w.sqrt() > GAP_NOISE);
+        if noisy {
+            linalg::matvec_compensated(self.c.as_ref(), beta, &mut y);
+            (obj, obj_scale) = self.psi_and_derivatives(beta, &y, &mut g, &mut w);
+        }
         Iterate {
             y,
             g,
@@ -298,7 +325,7 @@ pub(crate) fn fit(
                 beta_try[k] = beta[k] + step * dir.delta[k];
                 y_try[k] = it.y[k] + step * dir.c_delta[k];
             }
-            let (obj_try, _) = problem.psi(&beta_try, &y_try, None);
+            let obj_try = problem.psi(&beta_try, &y_try);
             if obj_try >= it.obj + 1e-4 * step * dir.lambda2 - slack {
                 break;
             }

@@ -181,10 +181,11 @@ impl UncertaintyLevels {
 }
 
 /// The range of `u / sqrt(kernel variance)` inside which the posterior is computed to
-/// its tolerance (see the crate's README, "Accurate range"): scales below it make the
-/// likelihood so sharp that contradicting answers in a cycle cannot be resolved in double
-/// precision; scales above it carry no information.
-pub const SCALE_RANGE: (f64, f64) = (1e-4, 1e6);
+/// its tolerance and reproducibly (the same posterior to 1e-8 for any order or batching of
+/// the answers; see the README, "Accurate range"). Below it, cycles of sharp
+/// contradicting answers cannot be resolved in double precision and the variance becomes
+/// too steep a function of the mode; above it an answer carries no information.
+pub const SCALE_RANGE: (f64, f64) = (1e-3, 1e6);
 
 /// The MAP gap `Delta f_Lap(u)` of a single comparison between two points with prior
 /// covariance `variance * [[1, k12], [k12, 1]]` (see the module docs).

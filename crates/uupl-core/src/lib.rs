@@ -9,7 +9,7 @@
 //! | level design from the `Delta f_Lap(u)` curve | Sec. III-C, Fig. 4 | [`LevelDesign`], [`GapCurve`] |
 //! | user calibration | Algorithm 1 | [`calibrate()`] |
 //! | RBF kernel (isotropic or ARD) | Sec. III-B | [`Rbf`], [`Kernel`] |
-//! | Laplace posterior (Newton, stable `N x N` form) | Eq. 7-11 | [`PreferenceModel`], [`laplace`] |
+//! | Laplace posterior (Newton in pair space, decrement-checked) | Eq. 7-11 | [`PreferenceModel`], [`laplace`] |
 //! | uncertainty-weighted GMM | Eq. 12-14 | [`GmmScaling`] |
 //! | information-gain queries | Eq. 15-18 | [`acquisition`], [`PreferenceModel::next_query`] |
 //! | adaptive query count (variance drop) | Sec. IV-C | [`AdaptiveStop`] |
@@ -37,8 +37,13 @@
 //!
 //! Numerics: `ln Phi` and the inverse Mills ratio are computed stably far into the left
 //! tail ([`normal`]); the posterior never inverts the kernel matrix and needs no jitter,
-//! even when a point is compared many times; the only dense factorisation is the Cholesky
-//! of `B = I + S A K A^T S`, whose eigenvalues are at least 1.
+//! even when a pair is compared many times or answers contradict each other (all answers
+//! about one pair form one likelihood term); the only dense factorisation is the Cholesky
+//! of `B = I + S A K A^T S` over the distinct pairs, whose eigenvalues are at least 1. A
+//! fit counts as converged only when the Newton decrement (the distance from the exact
+//! mode in posterior standard deviations) is below the tolerance, and a call that fails
+//! leaves the model as it was. Scales `u` must lie within [`SCALE_RANGE`] prior standard
+//! deviations of the kernel.
 #![warn(missing_docs)]
 // Index loops mirror the formulas (C[k, j], u_l, q_l) and are clearer than zipped iterators.
 #![allow(clippy::needless_range_loop)]

@@ -64,13 +64,26 @@ impl PairAnswers {
                 }
                 let n = n as f64;
                 let z = sign * y / u[l];
-                let (r, d) = normal::inv_mills_and_curvature(z);
-                t.log_p += n * normal::log_cdf(z);
+                let (log_cdf, r, d) = normal::log_cdf_and_derivatives(z);
+                t.log_p += n * log_cdf;
                 t.g += sign * n * r / u[l];
                 t.w += n * d / (u[l] * u[l]);
             }
         }
         t
+    }
+
+    /// `ln p` alone at gap `y` (the line search needs no derivatives).
+    pub fn log_p(&self, y: f64, u: &[f64; 4]) -> f64 {
+        let mut v = 0.0;
+        for (l, &[won, lost]) in self.counts.iter().enumerate() {
+            for (n, sign) in [(won, 1.0), (lost, -1.0)] {
+                if n != 0 {
+                    v += n as f64 * normal::log_cdf(sign * y / u[l]);
+                }
+            }
+        }
+        v
     }
 
     /// `dw / dy`, the third derivative of `-ln p` (for the evidence gradient).
@@ -119,6 +132,7 @@ mod tests {
                 w += d / (u[l] * u[l]);
             }
             assert!((t.log_p - lp).abs() <= 1e-12 * (1.0 + lp.abs()));
+            assert_eq!(p.log_p(y, &u), t.log_p);
             assert!((t.g - g).abs() <= 1e-12 * (1.0 + g.abs()));
             assert!((t.w - w).abs() <= 1e-12 * (1.0 + w.abs()));
             let h = 1e-7;

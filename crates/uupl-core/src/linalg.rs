@@ -110,18 +110,19 @@ pub(crate) fn matvec_compensated(c: MatRef<'_, f64>, x: &[f64], y: &mut [f64]) {
     }
 }
 
-/// `y = C x`, switching to [`matvec_compensated`] when cancellation would cost more than
-/// about four of the sixteen digits (`max |C| max |x| > 1e4 max |y|`): free on ordinary
-/// problems, exact enough on cycles of sharp contradicting answers.
-pub(crate) fn matvec_accurate(c: MatRef<'_, f64>, x: &[f64], y: &mut [f64]) {
-    matvec(c, x, y);
-    let xmax = x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-    let ymax = y.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-    let cmax = (0..c.ncols())
-        .map(|j| c[(j, j)].abs())
-        .fold(0.0f64, f64::max);
-    // the diagonal bounds every entry of a covariance matrix
-    if cmax * xmax > 1e4 * ymax {
-        matvec_compensated(c, x, y);
+/// `y = C x` and `mag = |C| |x|` (entrywise absolute values) in one pass: `eps mag` bounds
+/// the rounding error of each `y_i`.
+pub(crate) fn matvec_with_magnitude(c: MatRef<'_, f64>, x: &[f64], y: &mut [f64], mag: &mut [f64]) {
+    y.iter_mut().for_each(|v| *v = 0.0);
+    mag.iter_mut().for_each(|v| *v = 0.0);
+    for (j, &xj) in x.iter().enumerate() {
+        if xj == 0.0 {
+            continue;
+        }
+        let axj = xj.abs();
+        for ((yi, mi), cij) in y.iter_mut().zip(mag.iter_mut()).zip(c.col(j).iter()) {
+            *yi += cij * xj;
+            *mi += cij.abs() * axj;
+        }
     }
 }

@@ -79,6 +79,29 @@ pub fn inv_mills_and_curvature(z: f64) -> (f64, f64) {
     }
 }
 
+/// `(ln Phi(z), r(z), D(z))` from one evaluation of `erfc` (or of the continued
+/// fraction): the same values as [`log_cdf`] and [`inv_mills_and_curvature`], for the
+/// solver's inner loop.
+#[must_use]
+pub fn log_cdf_and_derivatives(z: f64) -> (f64, f64, f64) {
+    if z >= -MILLS_SWITCH {
+        let (c, log_c) = if z > 0.0 {
+            let t = 0.5 * libm::erfc(z * FRAC_1_SQRT_2);
+            (1.0 - t, (-t).ln_1p())
+        } else {
+            let c = 0.5 * libm::erfc(-z * FRAC_1_SQRT_2);
+            (c, c.ln())
+        };
+        let r = pdf(z) / c;
+        (log_c, r, r * (z + r))
+    } else {
+        let x = -z;
+        let t = mills_tail(x);
+        let r = x + t;
+        (-0.5 * x * x - LN_SQRT_2PI - r.ln(), r, r * t)
+    }
+}
+
 /// Binary entropy in bits, `h(p) = -p log2 p - (1-p) log2 (1-p)`, with `h(0) = h(1) = 0`.
 #[must_use]
 pub fn binary_entropy_bits(p: f64) -> f64 {
@@ -96,6 +119,28 @@ pub fn gaussian_norm(dim: usize, s: f64) -> f64 {
 #[cfg(test)]
 #[allow(clippy::excessive_precision, clippy::approx_constant)]
 mod tests {
+
+    #[test]
+    fn combined_evaluation_equals_the_separate_functions_bit_for_bit() {
+        let mut z = -60.0;
+        while z < 12.0 {
+            let (lc, r, d) = log_cdf_and_derivatives(z);
+            assert_eq!(lc.to_bits(), log_cdf(z).to_bits(), "ln Phi at {z}");
+            let (r2, d2) = inv_mills_and_curvature(z);
+            assert_eq!(
+                (r.to_bits(), d.to_bits()),
+                (r2.to_bits(), d2.to_bits()),
+                "r, D at {z}"
+            );
+            z += 0.0137;
+        }
+        for z in [-8.0, 0.0, -0.0, 8.0, -1e6, 40.0] {
+            let (lc, r, d) = log_cdf_and_derivatives(z);
+            assert_eq!(lc.to_bits(), log_cdf(z).to_bits(), "{z}");
+            assert_eq!((r, d), inv_mills_and_curvature(z), "{z}");
+        }
+    }
+
     use super::*;
 
     /// (z, ln Phi(z), r(z), D(z)) from mpmath at 50 digits, written to 17 significant digits.

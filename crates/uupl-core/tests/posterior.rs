@@ -480,10 +480,10 @@ fn hard_numerics_stay_finite_and_stationary() {
                 .map(|_| (vec![0.0], vec![1.0], Level::VeryConfident))
                 .collect(),
         ),
-        // extreme scales: the edges of the accurate range, 1e-4 and 1e6
+        // extreme scales: the edges of the accurate range, 1e-3 and 1e6
         (
             0.5,
-            [1e-4, 1e-3, 1e3, 1e6],
+            [1e-3, 3e-3, 1e3, 1e6],
             (0..12)
                 .map(|i| {
                     (
@@ -542,10 +542,10 @@ fn hard_numerics_stay_finite_and_stationary() {
 
 /// Sharp calibrated scales (`u_4 = 1.5e-4`, as Algorithm 1 gives a participant who is
 /// nearly always "very confident") and two contradicting very-uncertain answers about the
-/// same pair make `C = A K A^T` huge (`||C|| ~ 1.6e8`); the residual cannot reach an
-/// absolute 1e-10 in floating point and used to wander at ~2e-9 until the iteration cap
-/// (the apple study, participant 0, CU, seed 2). Newton now stops at the rounding floor,
-/// converged.
+/// same pair made the comparison-space `C = A K A^T` huge (`||C|| ~ 1.6e8`); the
+/// residual wandered at ~2e-9 until the iteration cap (the apple study, participant 0, CU,
+/// seed 2). Such a `u_4` now lies below `SCALE_RANGE` and is refused (calibration moves it
+/// to the edge); at the edge the pair-space solver converges and honours the answers.
 #[test]
 fn contradicting_answers_with_sharp_scales_converge_at_the_rounding_floor() {
     let k = Rbf::from_gamma(2.0).unwrap();
@@ -556,7 +556,12 @@ fn contradicting_answers_with_sharp_scales_converge_at_the_rounding_floor() {
         0.00014797422762577114,
     ])
     .unwrap();
-    let mut m = PreferenceModel::new(k, levels);
+    // u_4 is now below the accurate range and refused; calibration moves it to the edge
+    let refused = PreferenceModel::new(k.clone(), levels);
+    assert!(refused.validate().is_err());
+    let mut u = levels.as_array();
+    u[3] = uupl_core::SCALE_RANGE.0;
+    let mut m = PreferenceModel::new(k, UncertaintyLevels::new(u).unwrap());
     let answers: [([f64; 3], [f64; 3], Level); 6] = [
         ([1.0, 1.0, 0.0], [0.0, 0.0, 1.0], Level::VeryConfident),
         (

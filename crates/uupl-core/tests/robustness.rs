@@ -233,7 +233,7 @@ fn failed_calls_change_nothing() {
 fn incremental_batch_and_shuffled_fits_agree() {
     let k = Rbf::from_gamma(0.5).unwrap();
     for (seed, u) in [
-        (1u64, [1e-4, 1e-3, 0.1, 1.0]),
+        (1u64, [1e-3, 3e-3, 0.1, 1.0]),
         (2, [0.02, 0.05, 0.3, 2.0]),
         (3, [0.5, 1.0, 5.0, 1e5]),
     ] {
@@ -276,11 +276,11 @@ fn incremental_batch_and_shuffled_fits_agree() {
 /// A calibrated scale outside the range is moved to its edge, and the report says so.
 #[test]
 fn calibrated_scales_are_kept_inside_the_range() {
-    // a wide kernel: the smallest calibrated fraction (1e-3) maps to u below 1e-4
+    // a wide kernel: the smallest calibrated fraction (1e-3) maps to u below the range
     let k = Rbf::from_gamma(0.05).unwrap();
     let design = uupl_core::LevelDesign::default();
     let defaults = design.levels(&k).unwrap();
-    // "very uncertain" answers with gaps of a millionth of the range: u far below 1e-4
+    // "very uncertain" answers with gaps of a billionth of the range: u below the range
     let gaps = [0.9, 0.5, 0.2, 1e-9, 1e-9];
     let levels = [
         Level::VeryConfident,

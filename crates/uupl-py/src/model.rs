@@ -34,7 +34,7 @@ use crate::levels::{level, PyGmm, PyLevels};
 /// max_iterations : int, default 100
 ///     An integer in 1..2**32.
 ///
-/// Every scale ``u_l`` must lie within ``uupl.SCALE_RANGE`` (1e-4 .. 1e6) prior standard
+/// Every scale ``u_l`` must lie within ``uupl.SCALE_RANGE`` (1e-3 .. 1e6) prior standard
 /// deviations of the kernel; otherwise the constructor raises ``InvalidInputError``.
 ///
 /// Examples

@@ -142,7 +142,8 @@ def test_not_converged_changes_nothing(kernel: uupl.RBF) -> None:
 @pytest.mark.parametrize(
     ("call", "exc", "match"),
     [
-        (lambda m: m.add([0.0, 0.0], [1.0, 1.0], level=2**63), ValueError, "level must lie in 1..=4"),
+        (lambda m: m.add([0.0, 0.0], [1.0, 1.0], level=2**63), ValueError,
+         "level must lie in 1..=4"),
         (lambda m: m.add([0.0, 0.0], [1.0, 1.0], level=True), TypeError, "not a bool"),
         (lambda m: m.add([0.0, 0.0], [1.0, 1.0], level=2.0), TypeError, "must be an integer"),
         (lambda m: m.add_many([[0.0, 0.0]], [[1.0, 1.0]], [2.0]), TypeError, "integers"),
@@ -180,3 +181,26 @@ def test_constructor_checks_arguments(kernel: uupl.RBF) -> None:
         uupl.PreferenceModel(kernel, levels=uupl.UncertaintyLevels([1e-200] * 4))
     with pytest.raises(uupl.InvalidInputError, match="prior standard deviations"):
         uupl.UncertaintyLevels.design(uupl.RBF(lengthscale=1e6))
+
+
+@pytest.mark.parametrize(
+    ("call", "exc", "arg"),
+    [
+        (lambda: uupl.AdaptiveStop(initial=-1), uupl.InvalidInputError, "initial"),
+        (lambda: uupl.AdaptiveStop(batch=True), TypeError, "batch"),
+        (lambda: uupl.AdaptiveStop.probe_box([[0.0, 1.0]], seed=-1), uupl.InvalidInputError,
+         "seed"),
+        (lambda: uupl.AdaptiveStop.probe_box([[0.0, 1.0]], seed=2**64), uupl.InvalidInputError,
+         "seed"),
+        (lambda: uupl.AdaptiveStop.probe_box([[0.0, 1.0]], n=2.0), TypeError, "n"),
+        (lambda: uupl.sim.run_trials("thermal", "uupl", trials=True), TypeError, "trials"),
+        (lambda: uupl.sim.run_trials("thermal", "uupl", seed=-1), uupl.InvalidInputError, "seed"),
+        (lambda: uupl.robot.delivery_trial(queries=-5), uupl.InvalidInputError, "queries"),
+    ],
+)
+def test_every_integer_argument_follows_the_same_rule(call, exc, arg) -> None:
+    """Counts and seeds across the package: out of range is InvalidInputError, bool and
+    float are TypeError, and the error names the argument (as a note)."""
+    with pytest.raises(exc) as info:
+        call()
+    assert any(arg in n for n in getattr(info.value, "__notes__", [])), info.value

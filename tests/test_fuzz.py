@@ -154,12 +154,12 @@ def test_contradicting_answers_about_one_pair(n_a: int, n_b: int, level: int,
         order = [order[i] for i in rng.permutation(len(order))]
     k = uupl.RBF(gamma=0.5)
     batch = uupl.PreferenceModel(k)
-    batch.add_many(np.array([w for w, _ in order]), np.array([l for _, l in order]),
+    batch.add_many(np.array([w for w, _ in order]), np.array([lo for _, lo in order]),
                    np.full(len(order), level))
     X = np.array([a, b, [0.5, 0.25]])
     inc = uupl.PreferenceModel(k)
-    for i, (w, l) in enumerate(order):
-        inc.add(w, l, level=level)
+    for i, (w, lo) in enumerate(order):
+        inc.add(w, lo, level=level)
         if i in (0, len(order) // 2):  # cold refits along the way agree too
             cold = uupl.PreferenceModel(k)
             done = order[: i + 1]

@@ -88,9 +88,10 @@ def test_astar_rejects_bad_grids() -> None:
 
 
 def test_probe_box_refuses_sizes_it_cannot_allocate() -> None:
-    for n in (2**63, 10**12):
-        with pytest.raises(ValueError, match="exceed"):
-            uupl.AdaptiveStop.probe_box([[0, 1], [0, 1]], n)
+    with pytest.raises(ValueError, match="exceed"):
+        uupl.AdaptiveStop.probe_box([[0, 1], [0, 1]], 10**9)
+    with pytest.raises(ValueError, match="must lie in 0..="):  # beyond any count
+        uupl.AdaptiveStop.probe_box([[0, 1], [0, 1]], 2**63)
     with pytest.raises(ValueError, match="finite width"):
         uupl.AdaptiveStop.probe_box([[-1e308, 1e308]], 4)
 

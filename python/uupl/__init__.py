@@ -18,8 +18,8 @@ from __future__ import annotations
 from uupl import elicit, errors, robot, sim
 from uupl._uupl import (
     MODEL_FORMAT_VERSION,
-    SCALE_RANGE,
     RBF,
+    SCALE_RANGE,
     AdaptiveStop,
     GmmScaling,
     PreferenceModel,

@@ -3,7 +3,7 @@
 //!
 //! The answers touch the latent values `f` (at the `M` unique points) only through the
 //! gaps `y = A f` of the `P` distinct pairs that were compared (`A[p, lo] = 1`,
-//! `A[p, hi] = -1`; see [`crate::likelihood`] for the per-pair log-likelihood `l_p`, its
+//! `A[p, hi] = -1`; see `likelihood.rs` for the per-pair log-likelihood `l_p`, its
 //! derivative `g_p` and curvature `w_p`). The log-posterior is
 //! `sum_p l_p(y_p) - f^T K^{-1} f / 2`.
 //!

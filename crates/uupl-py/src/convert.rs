@@ -3,6 +3,7 @@
 use numpy::{PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyString;
+use pyo3::Borrowed;
 
 use crate::errors::{invalid, type_error};
 
@@ -181,4 +182,27 @@ pub fn array2<'py>(
     d: usize,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     PyArray1::from_vec(py, v).reshape([n, d])
+}
+
+/// A seed argument: an integer in `0..=2**64-1` (`bool` and floats are a `TypeError`,
+/// other values an `InvalidInputError`; PyO3 notes the argument's name).
+#[derive(Debug, Clone, Copy)]
+pub struct Seed(pub u64);
+
+impl<'a, 'py> FromPyObject<'a, 'py> for Seed {
+    type Error = PyErr;
+    fn extract(obj: Borrowed<'a, 'py, PyAny>) -> PyResult<Self> {
+        Ok(Seed(integer("seed", &obj, 0, i128::from(u64::MAX))? as u64))
+    }
+}
+
+/// A count argument (trials, queries, probe points, ...): an integer in `0..=2**32`.
+#[derive(Debug, Clone, Copy)]
+pub struct Count(pub usize);
+
+impl<'a, 'py> FromPyObject<'a, 'py> for Count {
+    type Error = PyErr;
+    fn extract(obj: Borrowed<'a, 'py, PyAny>) -> PyResult<Self> {
+        Ok(Count(integer("a count", &obj, 0, 1 << 32)? as usize))
+    }
 }

@@ -2,6 +2,8 @@
 
 use numpy::{PyArray1, PyArray2};
 use pyo3::prelude::*;
+
+use crate::convert::{Count, Seed};
 use pyo3::types::PyDict;
 use uupl_sim::robot::apple::{self, Outcome, Trajectory, TruthTable};
 use uupl_sim::robot::astar::{CostGrid, CostWeights, GridPath};
@@ -128,14 +130,16 @@ pub fn speed_map<'py>(
 /// ``true_cost``, ``optimal_cost``, ``duration`` (s, on a 1 m table), ``answers``,
 /// ``mean`` (101, 101) and, for the conditions, the unified ``std`` (101, 101).
 #[pyfunction]
-#[pyo3(signature = (learner="cu", queries=20, seed=0, cuts=uupl_sim::DEFAULT_LEVEL_CUTS))]
+#[pyo3(signature = (learner="cu", queries=Count(20), seed=Seed(0), cuts=uupl_sim::DEFAULT_LEVEL_CUTS), text_signature = "(learner='cu', queries=20, seed=0, cuts=...)")]
 pub fn delivery_trial<'py>(
     py: Python<'py>,
     learner: &str,
-    queries: usize,
-    seed: u64,
+    queries: Count,
+    seed: Seed,
     cuts: [f64; 3],
 ) -> PyResult<Bound<'py, PyDict>> {
+    let Count(queries) = queries;
+    let Seed(seed) = seed;
     let l = self::learner(learner)?;
     if queries == 0 {
         return Err(invalid("queries must be at least 1".into()));
@@ -278,15 +282,18 @@ fn learner_key(l: Learner) -> &'static str {
 /// answers, in parallel. Returns a list of dicts (participant, cuts, learner, seed,
 /// regret, duration).
 #[pyfunction]
-#[pyo3(signature = (learners=vec!["nu".to_string(), "uu".to_string(), "cu".to_string()], participants=None, queries=20, trials=3, seed=0))]
+#[pyo3(signature = (learners=vec!["nu".to_string(), "uu".to_string(), "cu".to_string()], participants=None, queries=Count(20), trials=Count(3), seed=Seed(0)), text_signature = "(learners=..., participants=None, queries=20, trials=3, seed=0)")]
 pub fn delivery_study<'py>(
     py: Python<'py>,
     learners: Vec<String>,
     participants: Option<Vec<[f64; 3]>>,
-    queries: usize,
-    trials: usize,
-    seed: u64,
+    queries: Count,
+    trials: Count,
+    seed: Seed,
 ) -> PyResult<Vec<Bound<'py, PyDict>>> {
+    let Count(queries) = queries;
+    let Count(trials) = trials;
+    let Seed(seed) = seed;
     let ls: Vec<Learner> = learners
         .iter()
         .map(|k| learner(k))
@@ -318,19 +325,24 @@ pub fn delivery_study<'py>(
 /// cuts, condition, adaptive, seed, answers, variance_drop, accuracy, regret,
 /// true_reward, optimum, and the best trajectory's outcome).
 #[pyfunction]
-#[pyo3(signature = (conditions=vec!["nu".to_string(), "uu".to_string(), "cu".to_string()], trials=3, queries=20, threshold=apple::APPLE_VARIANCE_DROP, max_queries=60, grid_side=6, seed=0, participants=None))]
+#[pyo3(signature = (conditions=vec!["nu".to_string(), "uu".to_string(), "cu".to_string()], trials=Count(3), queries=Count(20), threshold=apple::APPLE_VARIANCE_DROP, max_queries=Count(60), grid_side=Count(6), seed=Seed(0), participants=None), text_signature = "(conditions=..., trials=3, queries=20, threshold=..., max_queries=60, grid_side=6, seed=0, participants=None)")]
 #[allow(clippy::too_many_arguments)]
 pub fn apple_study<'py>(
     py: Python<'py>,
     conditions: Vec<String>,
-    trials: usize,
-    queries: usize,
+    trials: Count,
+    queries: Count,
     threshold: f64,
-    max_queries: usize,
-    grid_side: usize,
-    seed: u64,
+    max_queries: Count,
+    grid_side: Count,
+    seed: Seed,
     participants: Option<Vec<[f64; 3]>>,
 ) -> PyResult<Vec<Bound<'py, PyDict>>> {
+    let Count(trials) = trials;
+    let Count(queries) = queries;
+    let Count(max_queries) = max_queries;
+    let Count(grid_side) = grid_side;
+    let Seed(seed) = seed;
     let conds: Vec<Condition> = conditions
         .iter()
         .map(|c| condition(c))

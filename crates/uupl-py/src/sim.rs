@@ -1,6 +1,8 @@
 //! `uupl.sim`: the tabletop task, the simulated person and the accuracy metric.
 
 use pyo3::prelude::*;
+
+use crate::convert::{Count, Seed};
 use uupl_sim::{SimulatedPerson, Task};
 
 use crate::convert;
@@ -17,8 +19,9 @@ pub struct PyPerson {
 #[pymethods]
 impl PyPerson {
     #[new]
-    #[pyo3(signature = (reward_range, cuts=uupl_sim::DEFAULT_LEVEL_CUTS, noise=None, seed=0))]
-    fn new(reward_range: f64, cuts: [f64; 3], noise: Option<f64>, seed: u64) -> PyResult<Self> {
+    #[pyo3(signature = (reward_range, cuts=uupl_sim::DEFAULT_LEVEL_CUTS, noise=None, seed=Seed(0)), text_signature = "(reward_range, cuts=..., noise=None, seed=0)")]
+    fn new(reward_range: f64, cuts: [f64; 3], noise: Option<f64>, seed: Seed) -> PyResult<Self> {
+        let Seed(seed) = seed;
         let mut p = SimulatedPerson::new(reward_range, cuts, seed).py()?;
         if let Some(n) = noise {
             p = p.with_noise(n).py()?;
@@ -168,19 +171,24 @@ type Curves<'py> = (
 /// -------
 /// (answers, r) : ndarray (k,), ndarray (trials, k)
 #[pyfunction]
-#[pyo3(signature = (task, method, trials=6, queries=None, eval_every=5, seed=0, noise=None, grid_step=1))]
+#[pyo3(signature = (task, method, trials=Count(6), queries=None, eval_every=Count(5), seed=Seed(0), noise=None, grid_step=Count(1)), text_signature = "(task, method, trials=6, queries=None, eval_every=5, seed=0, noise=None, grid_step=1)")]
 #[allow(clippy::too_many_arguments)]
 pub fn run_trials<'py>(
     py: Python<'py>,
     task: &str,
     method: &str,
-    trials: usize,
-    queries: Option<usize>,
-    eval_every: usize,
-    seed: u64,
+    trials: Count,
+    queries: Option<Count>,
+    eval_every: Count,
+    seed: Seed,
     noise: Option<&Bound<'py, PyAny>>,
-    grid_step: usize,
+    grid_step: Count,
 ) -> PyResult<Curves<'py>> {
+    let Count(trials) = trials;
+    let queries = queries.map(|c| c.0);
+    let Count(eval_every) = eval_every;
+    let Seed(seed) = seed;
+    let Count(grid_step) = grid_step;
     let t = self::task(task)?;
     let m = uupl_sim::Method::by_key(method)
         .ok_or_else(|| invalid(format!("unknown method {method:?}")))?;
@@ -264,14 +272,17 @@ pub fn variance_study<'py>(
 /// list of dict
 ///     ``cuts``, ``calibrated_u``, ``nu``, ``uu``, ``cu`` (final accuracy per trial).
 #[pyfunction]
-#[pyo3(signature = (cuts=None, trials=3, queries=20, seed=0))]
+#[pyo3(signature = (cuts=None, trials=Count(3), queries=Count(20), seed=Seed(0)), text_signature = "(cuts=None, trials=3, queries=20, seed=0)")]
 pub fn calibration_study<'py>(
     py: Python<'py>,
     cuts: Option<Vec<[f64; 3]>>,
-    trials: usize,
-    queries: usize,
-    seed: u64,
+    trials: Count,
+    queries: Count,
+    seed: Seed,
 ) -> PyResult<Vec<Bound<'py, pyo3::types::PyDict>>> {
+    let Count(trials) = trials;
+    let Count(queries) = queries;
+    let Seed(seed) = seed;
     let cuts = cuts.unwrap_or_else(|| uupl_sim::PARTICIPANT_CUTS.to_vec());
     if trials == 0 || queries == 0 || cuts.is_empty() {
         return Err(invalid(
@@ -297,16 +308,18 @@ pub fn calibration_study<'py>(
 /// The posterior mean at the rows of ``X`` after one trial of ``method`` on ``task``
 /// (for the learned-function figures, paper Appendix B).
 #[pyfunction]
-#[pyo3(signature = (task, method, X, queries=None, seed=0))]
+#[pyo3(signature = (task, method, X, queries=None, seed=Seed(0)), text_signature = "(task, method, X, queries=None, seed=0)")]
 #[allow(non_snake_case)]
 pub fn learned_function<'py>(
     py: Python<'py>,
     task: &str,
     method: &str,
     X: &Bound<'py, PyAny>,
-    queries: Option<usize>,
-    seed: u64,
+    queries: Option<Count>,
+    seed: Seed,
 ) -> PyResult<Bound<'py, numpy::PyArray1<f64>>> {
+    let queries = queries.map(|c| c.0);
+    let Seed(seed) = seed;
     let t = self::task(task)?;
     let m = uupl_sim::Method::by_key(method)
         .ok_or_else(|| invalid(format!("unknown method {method:?}")))?;

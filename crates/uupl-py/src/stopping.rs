@@ -2,6 +2,8 @@
 
 use numpy::PyArray2;
 use pyo3::prelude::*;
+
+use crate::convert::{Count, Seed};
 use uupl_core::{AdaptiveStop, Points};
 
 use crate::convert;
@@ -31,8 +33,11 @@ pub struct PyAdaptiveStop {
 #[pymethods]
 impl PyAdaptiveStop {
     #[new]
-    #[pyo3(signature = (initial=20, batch=5, threshold=uupl_core::stopping::DEFAULT_VARIANCE_DROP, max_queries=100))]
-    fn new(initial: usize, batch: usize, threshold: f64, max_queries: usize) -> PyResult<Self> {
+    #[pyo3(signature = (initial=Count(20), batch=Count(5), threshold=uupl_core::stopping::DEFAULT_VARIANCE_DROP, max_queries=Count(100)), text_signature = "(initial=20, batch=5, threshold=..., max_queries=100)")]
+    fn new(initial: Count, batch: Count, threshold: f64, max_queries: Count) -> PyResult<Self> {
+        let Count(initial) = initial;
+        let Count(batch) = batch;
+        let Count(max_queries) = max_queries;
         Ok(Self {
             inner: AdaptiveStop::new(initial, batch, threshold, max_queries).py()?,
         })
@@ -65,13 +70,15 @@ impl PyAdaptiveStop {
     /// ``n`` probe points uniform in the box ``bounds`` ((d, 2) rows of ``[lo, hi]``),
     /// deterministic for ``seed``; returns an ``(n, d)`` array.
     #[staticmethod]
-    #[pyo3(signature = (bounds, n=512, seed=0))]
+    #[pyo3(signature = (bounds, n=Count(512), seed=Seed(0)), text_signature = "(bounds, n=512, seed=0)")]
     fn probe_box<'py>(
         py: Python<'py>,
         bounds: &Bound<'py, PyAny>,
-        n: usize,
-        seed: u64,
+        n: Count,
+        seed: Seed,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let Count(n) = n;
+        let Seed(seed) = seed;
         let b = convert::bounds(bounds)?;
         let d = b.len();
         let data = AdaptiveStop::probe_box(&b, n, seed).py()?;

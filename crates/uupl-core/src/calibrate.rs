@@ -184,29 +184,30 @@ pub fn calibrate<K: Kernel>(
     }
 
     let mut u = [0.0; 4];
-    let sd = kernel.variance().sqrt();
-    let (lo, hi) = crate::levels::SCALE_RANGE;
     for l in 0..4 {
         u[l] = if kept_default[l] {
             defaults.u(Level::ALL[l])
         } else {
             curve.invert(q[l], design.branch)?
         };
-        // a scale outside the range where the posterior is accurate is moved to its edge
-        let clamped = u[l].clamp(lo * sd, hi * sd);
-        if clamped != u[l] && !kept_default[l] {
-            adjustments.push(format!(
-                "{}: the calibrated u = {:.3e} lies outside the accurate range [{:e}, {:e}] \
-                 x prior std; set to {clamped:e}",
-                Level::ALL[l],
-                u[l],
-                lo,
-                hi
-            ));
-            u[l] = clamped;
-        }
     }
-    let levels = UncertaintyLevels::new(u)?;
+    // a scale outside the range where the posterior is accurate is moved to its edge
+    let (raw, (levels, moved)) = (u, UncertaintyLevels::new(u)?.clamped_for(kernel));
+    let (lo, hi) = crate::levels::SCALE_RANGE;
+    for l in (0..4).filter(|&l| moved[l]) {
+        adjustments.push(format!(
+            "{}: the {} u = {:.3e} lies outside the accurate range [{lo:e}, {hi:e}] x prior \
+             std; set to {:e}",
+            Level::ALL[l],
+            if kept_default[l] {
+                "default"
+            } else {
+                "calibrated"
+            },
+            raw[l],
+            levels.u(Level::ALL[l])
+        ));
+    }
     levels.check_for(kernel)?;
     Ok(Calibration {
         levels,

@@ -92,8 +92,9 @@ impl NewtonOptions {
 /// What a fit did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FitReport {
-    /// Newton iterations taken (0 if the start already met the tolerance), counting a cold
-    /// restart's iterations too.
+    /// Newton iterations taken, counting up to three polishing steps after the tolerance
+    /// was met (also when a polishing step was discarded) and a cold restart's iterations
+    /// (0 if the start was already converged far below the tolerance).
     pub iterations: usize,
     /// The Newton decrement at the returned mode: its distance from the exact mode in
     /// posterior standard deviations.
@@ -123,6 +124,8 @@ pub(crate) struct Problem<'a> {
 pub(crate) struct LaplaceState {
     /// `beta` (equal to `g(C beta)` at the mode, up to null-space components of `C`).
     pub beta: Vec<f64>,
+    /// The gaps `y = C beta` the state was computed from (compensated where that mattered).
+    pub y: Vec<f64>,
     /// `S = W^{1/2}` at `beta`.
     pub s: Vec<f64>,
     /// Lower Cholesky factor of `B = I + S C S`.
@@ -261,11 +264,12 @@ fn direction(c: &Mat<f64>, beta: &[f64], it: &Iterate) -> Result<Direction> {
         l,
         delta,
         c_delta,
-        // rounding can make it slightly negative; NaN (overflow) never counts as converged
-        lambda2: if lambda2.is_nan() {
-            f64::INFINITY
-        } else {
+        // rounding can make it slightly negative; a non-finite decrement or objective
+        // (overflow) never counts as converged
+        lambda2: if lambda2.is_finite() && it.obj.is_finite() {
             lambda2.max(0.0)
+        } else {
+            f64::INFINITY
         },
     })
 }
@@ -292,7 +296,14 @@ pub(crate) fn fit(
     let mut polish = 0;
     let (beta, it, dir) = loop {
         let it = problem.at(&beta);
-        let dir = direction(problem.c, &beta, &it)?;
+        let dir = match direction(problem.c, &beta, &it) {
+            Ok(d) => d,
+            // a polishing step that cannot be factored: keep the converged iterate
+            Err(e) => match best.take() {
+                Some(b) => break b,
+                None => return Err(e),
+            },
+        };
         if let Some(b) = best.take() {
             if dir.lambda2 > 0.25 * b.2.lambda2 {
                 break b; // no longer improving: keep the converged iterate
@@ -351,6 +362,7 @@ pub(crate) fn fit(
     };
     Ok(LaplaceState {
         beta,
+        y: it.y,
         s: dir.s,
         l: dir.l,
         report,
@@ -425,8 +437,7 @@ pub(crate) fn log_evidence_derivative(
     let n = state.beta.len();
     let beta = &state.beta;
     let s = &state.s;
-    let mut y = vec![0.0; n];
-    linalg::matvec(c.as_ref(), beta, &mut y);
+    let y = &state.y;
     let mut v = vec![0.0; n];
     linalg::matvec(dc.as_ref(), beta, &mut v);
     let mut g_psi = 0.0;

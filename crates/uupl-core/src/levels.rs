@@ -155,29 +155,52 @@ impl UncertaintyLevels {
     }
 
     /// Checks that every scale lies within [`SCALE_RANGE`] prior standard deviations of
-    /// `kernel` (`sqrt(kernel.variance())`), the range where the posterior is accurate.
+    /// `kernel` (`sqrt(kernel.variance())`), the range where the posterior is accurate
+    /// (the bounds of [`scale_bounds`]).
     pub fn check_for<K: Kernel>(&self, kernel: &K) -> Result<()> {
         let sd = kernel.variance().sqrt();
         let (lo, hi) = SCALE_RANGE;
+        let (min, max) = scale_bounds(kernel);
         for (l, &u) in self.u.iter().enumerate() {
             let ratio = u / sd;
-            if !(lo..=hi).contains(&ratio) {
+            if !(min..=max).contains(&u) {
                 return Err(UuplError::InvalidParameter {
                     name: "levels",
                     reason: format!(
                         "u_{} = {u:e} is {ratio:.3e} prior standard deviations (sqrt of the \
                          kernel variance {:e}); scales must lie within [{lo:e}, {hi:e}] of it, \
-                         i.e. [{:e}, {:e}]",
+                         i.e. [{min:e}, {max:e}]",
                         l + 1,
                         kernel.variance(),
-                        lo * sd,
-                        hi * sd
                     ),
                 });
             }
         }
         Ok(())
     }
+
+    /// These scales with each one moved into [`scale_bounds`] of `kernel`; the flags say
+    /// which were moved.
+    #[must_use]
+    pub fn clamped_for<K: Kernel>(&self, kernel: &K) -> (Self, [bool; 4]) {
+        let (min, max) = scale_bounds(kernel);
+        let mut moved = [false; 4];
+        let mut u = self.u;
+        for l in 0..4 {
+            let c = u[l].clamp(min, max);
+            moved[l] = c != u[l];
+            u[l] = c;
+        }
+        (Self { u }, moved)
+    }
+}
+
+/// The smallest and largest scale `u` allowed with `kernel`: [`SCALE_RANGE`] times its
+/// prior standard deviation. [`UncertaintyLevels::check_for`] accepts exactly this closed
+/// interval, so a scale clamped into it always passes.
+pub fn scale_bounds<K: Kernel>(kernel: &K) -> (f64, f64) {
+    let sd = kernel.variance().sqrt();
+    (SCALE_RANGE.0 * sd, SCALE_RANGE.1 * sd)
 }
 
 /// The range of `u / sqrt(kernel variance)` inside which the posterior is computed to
@@ -489,15 +512,11 @@ impl LevelDesign {
     /// sharp scales on wide kernels); the flags say which levels were moved.
     pub fn levels_in_range<K: Kernel>(&self, kernel: &K) -> Result<(UncertaintyLevels, [bool; 4])> {
         let curve = self.curve(kernel)?;
-        let sd = kernel.variance().sqrt();
-        let (lo, hi) = SCALE_RANGE;
-        let (mut u, mut moved) = ([0.0; 4], [false; 4]);
+        let mut u = [0.0; 4];
         for l in 0..4 {
-            let raw = curve.invert(self.fractions[l], self.branch)?;
-            u[l] = raw.clamp(lo * sd, hi * sd);
-            moved[l] = u[l] != raw;
+            u[l] = curve.invert(self.fractions[l], self.branch)?;
         }
-        Ok((UncertaintyLevels::new(u)?, moved))
+        Ok(UncertaintyLevels::new(u)?.clamped_for(kernel))
     }
 }
 

@@ -70,7 +70,7 @@ pub use gmm::GmmScaling;
 pub use kernel::{Kernel, Pinned, Rbf, RbfScales};
 pub use laplace::{FitReport, NewtonOptions};
 pub use levels::{
-    delta_f_lap, Branch, GapCurve, Level, LevelDesign, UncertaintyLevels, SCALE_RANGE,
+    delta_f_lap, scale_bounds, Branch, GapCurve, Level, LevelDesign, UncertaintyLevels, SCALE_RANGE,
 };
 pub use model::{Comparison, PairPrediction, Prediction, PreferenceModel};
 #[cfg(feature = "serde")]

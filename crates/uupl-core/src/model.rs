@@ -35,7 +35,7 @@ pub struct Comparison {
 /// Predictive moments at a batch of points.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Prediction {
-    /// Posterior mean `k_x^T A^T alpha` (Eq. 10).
+    /// Posterior mean `k_x^T A^T beta` (Eq. 10, in pair space).
     pub mean: Vec<f64>,
     /// Raw Laplace predictive variance (standard form, R&W Eq. 3.24).
     pub variance: Vec<f64>,
@@ -242,8 +242,7 @@ impl<K: Kernel> PreferenceModel<K> {
         let Some(state) = &self.state else {
             return Vec::new();
         };
-        let mut y = vec![0.0; self.pairs.len()];
-        linalg::matvec(self.c.as_ref(), &state.beta, &mut y);
+        let y = &state.y;
         self.comparisons
             .iter()
             .map(|c| {
@@ -390,8 +389,8 @@ impl<K: Kernel> PreferenceModel<K> {
     }
 
     /// Runs Newton again from the current mode with the current settings (after
-    /// [`set_newton`](Self::set_newton); with the default settings a fit that returned
-    /// successfully is already converged, and this takes no iteration).
+    /// [`set_newton`](Self::set_newton)); a converged model takes at most the few
+    /// polishing steps of [`FitReport::iterations`].
     pub fn fit(&mut self) -> Result<FitReport> {
         self.atomically(|m| {
             let warm = m.current_beta();
@@ -459,7 +458,13 @@ impl<K: Kernel> PreferenceModel<K> {
             return Ok(self.fit_report());
         }
         let can_restart = warm.iter().any(|&b| b != 0.0);
-        let mut state = laplace::fit(&self.problem(), warm, &self.newton)?;
+        let mut state = match laplace::fit(&self.problem(), warm, &self.newton) {
+            Ok(s) => s,
+            Err(_) if can_restart => {
+                laplace::fit(&self.problem(), vec![0.0; self.pairs.len()], &self.newton)?
+            }
+            Err(e) => return Err(e),
+        };
         if !state.report.converged && can_restart {
             let first = state.report;
             let mut second =
@@ -965,7 +970,8 @@ mod file {
     /// Name in the `format` field of a serialized model.
     pub const MODEL_FORMAT: &str = "uupl-model";
     /// Version written by this build. It also reads version 1 (the comparison-space mode
-    /// `alpha`, one entry per answer), which it converts and refits.
+    /// `alpha`, one entry per answer), which it converts to `beta` (refitting if that is
+    /// not a converged mode).
     pub const MODEL_VERSION: u64 = 2;
 
     #[derive(Serialize, Deserialize)]
@@ -1007,7 +1013,9 @@ mod file {
     impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
         /// Versioned JSON of the whole model (configuration, data and the mode). Floats are
         /// written shortest-round-trip, so [`from_json`](Self::from_json) restores the same
-        /// model bit for bit without refitting.
+        /// model bit for bit without refitting: the same points, answers, mode, predictions
+        /// and `to_json`. (The fit report's counters, `iterations`, `step_halvings` and
+        /// `restarted`, are not stored and read back as 0.)
         pub fn to_json(&self) -> String {
             let file = ModelFile {
                 format: MODEL_FORMAT.to_string(),
@@ -1060,7 +1068,15 @@ mod file {
             let f: ModelFile<K> = serde_json::from_value(value).map_err(|e| bad(e.to_string()))?;
             f.kernel.validate().map_err(field("kernel"))?;
             f.levels.validate().map_err(field("levels"))?;
-            f.levels.check_for(&f.kernel).map_err(field("levels"))?;
+            let file_levels = f.levels;
+            let levels = if version == 1 {
+                // written before the accurate range existed: scales outside it move to its
+                // edge (and the model is refitted below), so old sessions still load
+                f.levels.clamped_for(&f.kernel).0
+            } else {
+                f.levels.check_for(&f.kernel).map_err(field("levels"))?;
+                f.levels
+            };
             if let Some(g) = &f.gmm {
                 g.validate().map_err(field("gmm"))?;
             }
@@ -1086,7 +1102,7 @@ mod file {
                     )));
                 }
             }
-            let mut m = PreferenceModel::new(f.kernel, f.levels).with_gmm(f.gmm);
+            let mut m = PreferenceModel::new(f.kernel, levels).with_gmm(f.gmm);
             m.acquisition = f.acquisition;
             m.newton = f.newton;
             m.query = f.query;
@@ -1150,19 +1166,23 @@ mod file {
                 for (c, a) in m.comparisons.iter().zip(&mode) {
                     let p = m.pair_index[&(c.winner.min(c.loser), c.winner.max(c.loser))];
                     let sign = if c.winner < c.loser { 1.0 } else { -1.0 };
-                    beta[p] += sign * a / m.levels.u(c.level);
+                    beta[p] += sign * a / file_levels.u(c.level);
                 }
                 beta
             } else {
                 mode
             };
-            let state =
-                laplace::state_at(&m.problem(), beta, &m.newton).map_err(field(mode_name))?;
-            if state.report.converged {
-                m.install(state);
-            } else {
-                // not the mode of these answers (an older build's or an edited file): refit
-                m.refit(state.beta).map_err(field(mode_name))?;
+            match laplace::state_at(&m.problem(), beta, &m.newton) {
+                Ok(state) if state.report.converged => m.install(state),
+                // not the mode of these answers (an older build's, moved scales or an edited
+                // file): refit, from the stored mode if it can be factored
+                Ok(state) => {
+                    m.refit(state.beta).map_err(field(mode_name))?;
+                }
+                Err(_) => {
+                    let zeros = vec![0.0; m.pairs.len()];
+                    m.refit(zeros).map_err(field(mode_name))?;
+                }
             }
             Ok(m)
         }

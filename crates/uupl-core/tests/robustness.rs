@@ -299,3 +299,59 @@ fn calibrated_scales_are_kept_inside_the_range() {
         .any(|a| a.contains("accurate range")));
     assert!(PreferenceModel::new(k, cal.levels).validate().is_ok());
 }
+
+/// A scale clamped to the range's edge passes the range check for any kernel variance
+/// (`(hi sd) / sd` rounds above `hi` for about one variance in eight).
+#[test]
+fn clamped_scales_pass_the_check_for_any_variance() {
+    let mut r = rng(11);
+    for _ in 0..2000 {
+        let v = 10f64.powf(r.random_range(-6.0..6.0));
+        let k = Rbf::from_gamma(0.5).unwrap().with_variance(v).unwrap();
+        let sd = v.sqrt();
+        let lv = UncertaintyLevels::new([1e-300, 1e300, sd, 0.5 * sd]).unwrap();
+        let (c, moved) = lv.clamped_for(&k);
+        assert_eq!(moved, [true, true, false, false]);
+        c.check_for(&k)
+            .unwrap_or_else(|e| panic!("variance {v}: {e}"));
+        let (lo, hi) = uupl_core::scale_bounds(&k);
+        assert_eq!((c.u(Level::VeryConfident), c.u(Level::Confident)), (lo, hi));
+    }
+}
+
+/// A version-1 file whose scales lie outside the range (written before it existed) still
+/// loads: the scales move to the edge and the model is refitted.
+#[test]
+fn version_1_files_with_out_of_range_scales_load() {
+    let k = Rbf::from_gamma(0.5).unwrap();
+    let mut m = PreferenceModel::new(
+        k.clone(),
+        UncertaintyLevels::new([0.5, 0.2, 0.05, 0.01]).unwrap(),
+    );
+    m.add(&[0.0, 0.0], &[1.0, 1.0], Level::VeryConfident)
+        .unwrap();
+    m.add(&[1.0, 1.0], &[0.0, 0.0], Level::VeryUncertain)
+        .unwrap();
+    let s = m.to_json();
+    let start = s.find("\"beta\":[").unwrap();
+    let end = start + s[start..].find(']').unwrap() + 1;
+    let alpha: Vec<String> = m.alpha().iter().map(|a| format!("{a:?}")).collect();
+    let v1 = format!(
+        "{}\"alpha\":[{}]{}",
+        &s[..start],
+        alpha.join(","),
+        &s[end..]
+    )
+    .replacen("\"version\":2", "\"version\":1", 1)
+    .replacen("0.01]", "0.0002]", 1);
+    assert!(v1.contains("0.0002]"), "{v1}");
+    let back = PreferenceModel::<Rbf>::from_json(&v1).unwrap();
+    assert_eq!(back.levels().u(Level::VeryUncertain), SCALE_RANGE.0);
+    assert!(back.fit_report().converged);
+    // the same file as version 2 is refused: v2 files are written inside the range
+    let v2 = v1.replacen("\"version\":1", "\"version\":2", 1);
+    assert!(matches!(
+        PreferenceModel::<Rbf>::from_json(&v2),
+        Err(UuplError::Format(_))
+    ));
+}

@@ -374,9 +374,10 @@ impl PyModel {
     /// (a converged model takes no iteration). A call that raises changes nothing.
     #[pyo3(signature = (max_iterations=None))]
     fn fit(&mut self, py: Python<'_>, max_iterations: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
+        let saved = self.inner.newton();
         if let Some(it) = max_iterations {
             let it = iterations_arg(it)?;
-            let tol = self.inner.newton().tolerance;
+            let tol = saved.tolerance;
             self.inner
                 .set_newton(NewtonOptions {
                     tolerance: tol,
@@ -385,7 +386,11 @@ impl PyModel {
                 .py()?;
         }
         let m = &mut self.inner;
-        py.detach(|| m.fit()).py().map(|_| ())
+        let out = py.detach(|| m.fit());
+        if out.is_err() {
+            m.set_newton(saved).py()?; // a call that raises changes nothing, the cap included
+        }
+        out.py().map(|_| ())
     }
 
     /// Unique points (M, d) in order of first appearance.

@@ -192,7 +192,7 @@ pub fn calibrate<K: Kernel>(
         };
     }
     // a scale outside the range where the posterior is accurate is moved to its edge
-    let (raw, (levels, moved)) = (u, UncertaintyLevels::new(u)?.clamped_for(kernel));
+    let (levels, moved) = UncertaintyLevels::new(u)?.clamped_for(kernel);
     let (lo, hi) = crate::levels::SCALE_RANGE;
     for l in (0..4).filter(|&l| moved[l]) {
         adjustments.push(format!(
@@ -204,7 +204,7 @@ pub fn calibrate<K: Kernel>(
             } else {
                 "calibrated"
             },
-            raw[l],
+            u[l],
             levels.u(Level::ALL[l])
         ));
     }

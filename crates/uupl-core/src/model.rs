@@ -246,8 +246,7 @@ impl<K: Kernel> PreferenceModel<K> {
         self.comparisons
             .iter()
             .map(|c| {
-                let p = self.pair_index[&(c.winner.min(c.loser), c.winner.max(c.loser))];
-                let sign = if c.winner < c.loser { 1.0 } else { -1.0 };
+                let (p, sign) = self.pair_of(c);
                 crate::normal::inv_mills(sign * y[p] / self.levels.u(c.level))
             })
             .collect()
@@ -353,9 +352,16 @@ impl<K: Kernel> PreferenceModel<K> {
         })
     }
 
+    /// The pair of a recorded comparison and the sign of its gap `y = f_lo - f_hi` seen
+    /// from the winner.
+    fn pair_of(&self, c: &Comparison) -> (usize, f64) {
+        let p = self.pair_index[&pair_key(c)];
+        (p, if c.winner < c.loser { 1.0 } else { -1.0 })
+    }
+
     /// Appends a comparison and counts it in its pair.
     fn record(&mut self, c: Comparison) {
-        let key = (c.winner.min(c.loser), c.winner.max(c.loser));
+        let key = pair_key(&c);
         let next = self.pairs.len();
         let p = *self.pair_index.entry(key).or_insert(next);
         if p == next {
@@ -458,34 +464,34 @@ impl<K: Kernel> PreferenceModel<K> {
             return Ok(self.fit_report());
         }
         let can_restart = warm.iter().any(|&b| b != 0.0);
-        let mut state = match laplace::fit(&self.problem(), warm, &self.newton) {
-            Ok(s) => s,
-            Err(_) if can_restart => {
-                laplace::fit(&self.problem(), vec![0.0; self.pairs.len()], &self.newton)?
+        let first = laplace::fit(&self.problem(), warm, &self.newton);
+        let state = match first {
+            Ok(s) if s.report.converged || !can_restart => s,
+            Err(e) if !can_restart => return Err(e),
+            first => {
+                let cold = vec![0.0; self.pairs.len()];
+                let mut second = laplace::fit(&self.problem(), cold, &self.newton)?;
+                second.report.restarted = true;
+                match first {
+                    Ok(f) => {
+                        second.report.iterations += f.report.iterations;
+                        second.report.step_halvings += f.report.step_halvings;
+                        if second.report.converged || second.report.residual < f.report.residual {
+                            second
+                        } else {
+                            f
+                        }
+                    }
+                    Err(_) => second,
+                }
             }
-            Err(e) => return Err(e),
         };
-        if !state.report.converged && can_restart {
-            let first = state.report;
-            let mut second =
-                laplace::fit(&self.problem(), vec![0.0; self.pairs.len()], &self.newton)?;
-            second.report.iterations += first.iterations;
-            second.report.step_halvings += first.step_halvings;
-            second.report.restarted = true;
-            if second.report.converged || second.report.residual < first.residual {
-                state = second;
-            }
-        }
         let report = state.report;
         if report.converged {
             self.install(state);
             Ok(report)
         } else {
-            Err(UuplError::NotConverged {
-                iterations: report.iterations,
-                residual: report.residual,
-                tolerance: self.newton.tolerance,
-            })
+            Err(self.not_converged(&report))
         }
     }
 
@@ -499,13 +505,17 @@ impl<K: Kernel> PreferenceModel<K> {
         self.state = Some(state);
     }
 
+    fn not_converged(&self, r: &FitReport) -> UuplError {
+        UuplError::NotConverged {
+            iterations: r.iterations,
+            residual: r.residual,
+            tolerance: self.newton.tolerance,
+        }
+    }
+
     fn ensure_fitted(&self) -> Result<()> {
         match &self.state {
-            Some(s) if !s.report.converged => Err(UuplError::NotConverged {
-                iterations: s.report.iterations,
-                residual: s.report.residual,
-                tolerance: self.newton.tolerance,
-            }),
+            Some(s) if !s.report.converged => Err(self.not_converged(&s.report)),
             _ => Ok(()),
         }
     }
@@ -850,6 +860,11 @@ impl<K: Kernel> PreferenceModel<K> {
     }
 }
 
+/// `(lo, hi)`: the unordered pair of a comparison's points.
+fn pair_key(c: &Comparison) -> (usize, usize) {
+    (c.winner.min(c.loser), c.winner.max(c.loser))
+}
+
 fn argmax(v: &[f64]) -> usize {
     let mut best = 0;
     for (i, x) in v.iter().enumerate() {
@@ -1164,8 +1179,7 @@ mod file {
                 // f = K A^T alpha with A's 1/u entries: beta_p = sum_c sign_c alpha_c / u_c
                 let mut beta = vec![0.0; m.pairs.len()];
                 for (c, a) in m.comparisons.iter().zip(&mode) {
-                    let p = m.pair_index[&(c.winner.min(c.loser), c.winner.max(c.loser))];
-                    let sign = if c.winner < c.loser { 1.0 } else { -1.0 };
+                    let (p, sign) = m.pair_of(c);
                     beta[p] += sign * a / file_levels.u(c.level);
                 }
                 beta

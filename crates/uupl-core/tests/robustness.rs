@@ -332,18 +332,7 @@ fn version_1_files_with_out_of_range_scales_load() {
         .unwrap();
     m.add(&[1.0, 1.0], &[0.0, 0.0], Level::VeryUncertain)
         .unwrap();
-    let s = m.to_json();
-    let start = s.find("\"beta\":[").unwrap();
-    let end = start + s[start..].find(']').unwrap() + 1;
-    let alpha: Vec<String> = m.alpha().iter().map(|a| format!("{a:?}")).collect();
-    let v1 = format!(
-        "{}\"alpha\":[{}]{}",
-        &s[..start],
-        alpha.join(","),
-        &s[end..]
-    )
-    .replacen("\"version\":2", "\"version\":1", 1)
-    .replacen("0.01]", "0.0002]", 1);
+    let v1 = common::as_version_1(&m).replacen("0.01]", "0.0002]", 1);
     assert!(v1.contains("0.0002]"), "{v1}");
     let back = PreferenceModel::<Rbf>::from_json(&v1).unwrap();
     assert_eq!(back.levels().u(Level::VeryUncertain), SCALE_RANGE.0);

@@ -130,17 +130,7 @@ fn levels_outside_the_accurate_range_in_a_file_are_a_format_error() {
 #[test]
 fn version_1_files_are_read() {
     let m = model();
-    let s = m.to_json();
-    let start = s.find("\"beta\":[").unwrap();
-    let end = start + s[start..].find(']').unwrap() + 1;
-    let alpha: Vec<String> = m.alpha().iter().map(|a| format!("{a:?}")).collect();
-    let v1 = format!(
-        "{}\"alpha\":[{}]{}",
-        &s[..start],
-        alpha.join(","),
-        &s[end..]
-    )
-    .replacen("\"version\":2", "\"version\":1", 1);
+    let v1 = common::as_version_1(&m);
     let back = PreferenceModel::<Rbf>::from_json(&v1).unwrap();
     assert!(back.fit_report().converged);
     let x: Vec<f64> = (0..40).map(|i| -2.0 + 0.1 * i as f64).collect();

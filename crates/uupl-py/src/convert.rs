@@ -9,18 +9,30 @@ use crate::errors::{invalid, type_error};
 
 /// Any array-like of real numbers as a contiguous `f64` array (copy only when needed).
 /// Strings, booleans, complex and object arrays are a `TypeError` naming `name`.
-fn as_f64<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<(Vec<usize>, Vec<f64>)> {
-    let py = obj.py();
+/// `numpy.asarray(obj)` and its dtype kind; a string or anything numpy cannot convert is
+/// a `TypeError` saying `name` must be an array of `what`.
+fn numpy_array<'py>(
+    name: &str,
+    what: &str,
+    obj: &Bound<'py, PyAny>,
+) -> PyResult<(Bound<'py, PyAny>, String)> {
     if obj.is_instance_of::<PyString>() {
         return Err(type_error(format!(
-            "{name} must be an array of numbers, got a string"
+            "{name} must be an array of {what}, got a string"
         )));
     }
-    let np = py.import("numpy")?;
-    let arr = np
+    let arr = obj
+        .py()
+        .import("numpy")?
         .call_method1("asarray", (obj,))
-        .map_err(|e| type_error(format!("{name} must be an array of numbers: {e}")))?;
+        .map_err(|e| type_error(format!("{name} must be an array of {what}: {e}")))?;
     let kind: String = arr.getattr("dtype")?.getattr("kind")?.extract()?;
+    Ok((arr, kind))
+}
+
+fn as_f64<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<(Vec<usize>, Vec<f64>)> {
+    let np = obj.py().import("numpy")?;
+    let (arr, kind) = numpy_array(name, "numbers", obj)?;
     if !matches!(kind.as_str(), "i" | "u" | "f") {
         return Err(type_error(format!(
             "{name} must be an array of real numbers, got dtype {}",
@@ -99,18 +111,8 @@ pub fn vector(name: &str, obj: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
 /// (even `2.0`) and booleans are a `TypeError`; each value is checked against `lo..=hi`
 /// (an `InvalidInputError` naming `name[i]` and the range).
 pub fn integers(name: &str, obj: &Bound<'_, PyAny>, lo: i64, hi: i64) -> PyResult<Vec<i64>> {
-    let py = obj.py();
-    if obj.is_instance_of::<PyString>() {
-        return Err(type_error(format!(
-            "{name} must be an array of integers, got a string"
-        )));
-    }
-    let np = py.import("numpy")?;
-    let arr = np
-        .call_method1("asarray", (obj,))
-        .map_err(|e| type_error(format!("{name} must be an array of integers: {e}")))?;
+    let (arr, kind) = numpy_array(name, "integers", obj)?;
     let dtype = arr.getattr("dtype")?;
-    let kind: String = dtype.getattr("kind")?.extract()?;
     if !matches!(kind.as_str(), "i" | "u") {
         return Err(type_error(format!(
             "{name} must be an array of integers, got dtype {dtype} (convert with .astype(int))"

@@ -71,3 +71,19 @@ pub fn points(rows: &[Vec<f64>]) -> Vec<f64> {
 pub fn pts<'a>(flat: &'a [f64], d: usize) -> Points<'a> {
     Points::new(flat, d).unwrap()
 }
+
+/// The model's JSON rewritten as a version-1 file: the pair-space `beta` replaced by the
+/// comparison-space `alpha` (one entry per answer), as an earlier build wrote it.
+pub fn as_version_1(m: &PreferenceModel) -> String {
+    let s = m.to_json();
+    let start = s.find("\"beta\":[").unwrap();
+    let end = start + s[start..].find(']').unwrap() + 1;
+    let alpha: Vec<String> = m.alpha().iter().map(|a| format!("{a:?}")).collect();
+    format!(
+        "{}\"alpha\":[{}]{}",
+        &s[..start],
+        alpha.join(","),
+        &s[end..]
+    )
+    .replacen("\"version\":2", "\"version\":1", 1)
+}

@@ -1,6 +1,8 @@
 //! Criterion benches for the speed targets (2-core machine):
 //! fit N=100 <= 1 ms, fit N=1000 <= 300 ms, add+refit at N=100 <= 0.5 ms,
-//! mean + unified variance on the 101x101 grid at N=50 <= 10 ms, next_query 2-D N=50 <= 30 ms.
+//! mean + unified variance on the 101x101 grid at N=50 <= 10 ms, next_query 2-D N=50 <= 30 ms;
+//! hyperparameter (ARD lengthscale) fit at N=50 in 2-D <= 10 ms and at N=200 in 6-D
+//! <= 100 ms.
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use rand::{Rng, SeedableRng};
@@ -107,9 +109,55 @@ fn benches(c: &mut Criterion) {
     });
 }
 
+/// A model of `n` random answers in `d` dimensions on the unit cube, ARD RBF kernel at the
+/// prior's centre, not yet fitted.
+fn ard_model(n: usize, d: usize) -> PreferenceModel {
+    let mut r = ChaCha8Rng::seed_from_u64(3);
+    let f = |x: &[f64]| -> f64 {
+        x.iter()
+            .enumerate()
+            .map(|(i, v)| (3.0 * v + i as f64).sin() / (1.0 + i as f64))
+            .sum()
+    };
+    let kernel = Rbf::ard_from_lengthscales(&vec![0.5; d]).unwrap();
+    let mut m = PreferenceModel::new(kernel, levels())
+        .with_bounds(&vec![(0.0, 1.0); d])
+        .unwrap();
+    let (mut w, mut l, mut lv) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..n {
+        let a: Vec<f64> = (0..d).map(|_| r.random_range(0.0..1.0)).collect();
+        let b: Vec<f64> = (0..d).map(|_| r.random_range(0.0..1.0)).collect();
+        let gap = f(&a) - f(&b);
+        let (x, y) = if gap >= 0.0 { (a, b) } else { (b, a) };
+        w.extend(x);
+        l.extend(y);
+        lv.push(level_of(gap));
+    }
+    m.add_many(
+        Points::new(&w, d).unwrap(),
+        Points::new(&l, d).unwrap(),
+        &lv,
+    )
+    .unwrap();
+    m
+}
+
+fn hyperparameter_benches(c: &mut Criterion) {
+    for (n, d) in [(50, 2), (200, 6)] {
+        let m = ard_model(n, d);
+        c.bench_function(&format!("fit_hyperparameters_n{n}_{d}d"), |b| {
+            b.iter_batched(
+                || m.clone(),
+                |mut m| m.fit_hyperparameters().unwrap(),
+                BatchSize::LargeInput,
+            )
+        });
+    }
+}
+
 criterion_group! {
     name = posterior;
     config = Criterion::default().sample_size(20).warm_up_time(std::time::Duration::from_millis(500)).measurement_time(std::time::Duration::from_secs(2));
-    targets = benches
+    targets = benches, hyperparameter_benches
 }
 criterion_main!(posterior);

@@ -91,6 +91,19 @@ pub struct QueryOptions {
     pub refine_starts: usize,
     /// Pattern-search sweeps per refined start.
     pub refine_sweeps: usize,
+    /// Whether a pair that was already answered may be asked again (default `false`).
+    ///
+    /// Why repeats happen at all: a weak ("uncertain", large `u`) answer barely changes
+    /// the posterior, so the deterministic argmax of the information gain stays where it
+    /// was, and the search, whose moves are clamped to the box, lands on the same corner or
+    /// the same listed items again. Without the GMM nothing else shrinks the variance
+    /// there. With `allow_repeats = false`, [`crate::PreferenceModel::next_query`] and
+    /// [`crate::PreferenceModel::next_query_among`] return the best pair that is not an
+    /// answered pair (in either order; both points within `1e-9` normalised distance of
+    /// an answered pair's points), and only fall back to a repeat when every candidate is
+    /// one.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub allow_repeats: bool,
 }
 
 /// Default number of screened pairs.
@@ -106,6 +119,7 @@ impl Default for QueryOptions {
             screening_pairs: DEFAULT_SCREENING_PAIRS,
             refine_starts: DEFAULT_REFINE_STARTS,
             refine_sweeps: DEFAULT_REFINE_SWEEPS,
+            allow_repeats: false,
         }
     }
 }

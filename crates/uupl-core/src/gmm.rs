@@ -3,6 +3,9 @@
 //! `G(x) = 1 + sum_i sum_{k=1,2} w(l_i) N(x; x_i^(k), s^2 I)` over every answered
 //! comparison `i` and both of its points, with normalised `d`-dimensional densities and
 //! weights `w_1 > w_2 > w_3 > w_4 > 0` (a confident answer shrinks the variance more).
+//! Distances and densities are in the kernel's lengthscale-normalised coordinates
+//! `x_i / l_i` ([`Kernel::normalised_sq_dist`](crate::Kernel::normalised_sq_dist)), so
+//! the width `s` is in lengthscales and `G` does not depend on the units of the inputs.
 //! The unified moments are `Var'(x) = Var(x) / G(x)^2` and
 //! `Cov'(x_a, x_b) = Cov(x_a, x_b) / (G(x_a) G(x_b))`.
 
@@ -11,7 +14,8 @@ use crate::levels::Level;
 
 /// Default weights `w_1..w_4`.
 pub const DEFAULT_GMM_WEIGHTS: [f64; 4] = [1.0, 0.8, 0.5, 0.3];
-/// Default width `s` of each mixture component (in feature units).
+/// Default width `s` of each mixture component, in lengthscales (the prototype of
+/// `paper-notes.md` used 0.63 with a unit lengthscale).
 pub const DEFAULT_GMM_WIDTH: f64 = 0.63;
 
 /// Parameters of the uncertainty-weighted GMM scaling of the predictive variance.

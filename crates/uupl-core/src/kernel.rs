@@ -6,9 +6,19 @@ use crate::error::{check_finite, check_positive, Result, UuplError};
 ///
 /// Implementations must be symmetric bit for bit (`eval(a, b) == eval(b, a)`) so that
 /// incremental and from-scratch builds of the same model agree exactly.
+///
+/// Distances are measured in lengthscales: `r^2 = sum_i ((a_i - b_i) / l_i)^2`
+/// ([`normalised_sq_dist`](Kernel::normalised_sq_dist)). The level design, the GMM
+/// scaling and the lengthscale prior all work in this normalised distance, so they keep
+/// their meaning when [`evidence`](crate::evidence) moves the lengthscales.
 pub trait Kernel: Clone + Send + Sync + std::fmt::Debug {
     /// `k(a, b)`. Both slices have the same length.
     fn eval(&self, a: &[f64], b: &[f64]) -> f64;
+
+    /// `k(a, b)`, adding `d k(a, b) / d ln l_j` to `grad[j]` for each of the
+    /// [`log_lengthscales`](Kernel::log_lengthscales) (one for an isotropic kernel, one per
+    /// dimension for ARD).
+    fn eval_with_gradient(&self, a: &[f64], b: &[f64], grad: &mut [f64]) -> f64;
 
     /// The prior variance `k(x, x)` (constant for a stationary kernel).
     fn variance(&self) -> f64;
@@ -16,13 +26,137 @@ pub trait Kernel: Clone + Send + Sync + std::fmt::Debug {
     /// Dimension fixed by the kernel (per-dimension lengthscales), or `None` if any works.
     fn dim(&self) -> Option<usize>;
 
-    /// Kernel correlation `k(x, y) / variance` of two points at squared distance `sq_dist`
-    /// along the diagonal direction `(1, ..., 1) / sqrt(d)`. The level design uses it to
-    /// place its reference pair.
-    fn correlation_at(&self, sq_dist: f64) -> f64;
+    /// Squared distance in lengthscales, `sum_i ((a_i - b_i) / l_i)^2`.
+    fn normalised_sq_dist(&self, a: &[f64], b: &[f64]) -> f64;
+
+    /// Kernel correlation `k(x, y) / variance` of two points at squared normalised
+    /// distance `r2` ([`normalised_sq_dist`](Kernel::normalised_sq_dist)); it does not
+    /// depend on the lengthscales. The level design uses it to place its reference pair.
+    fn correlation_at(&self, r2: f64) -> f64;
+
+    /// `ln l`: one entry for an isotropic kernel, one per dimension for ARD.
+    fn log_lengthscales(&self) -> Vec<f64>;
+
+    /// The same kernel with new log-lengthscales (as many as
+    /// [`log_lengthscales`](Kernel::log_lengthscales) returns, each finite).
+    fn with_log_lengthscales(&self, log_l: &[f64]) -> Result<Self>;
+
+    /// The kernel family as stored in model files (`"rbf"`, `"matern32"`, ...).
+    fn kind(&self) -> String;
 
     /// Checks the hyperparameters (used after deserialization).
     fn validate(&self) -> Result<()>;
+}
+
+/// The smoothness of a [`Matern`] kernel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub enum Nu {
+    /// `nu = 1/2`: `exp(-r)` (the Ornstein-Uhlenbeck kernel; rough, continuous paths).
+    #[cfg_attr(feature = "serde", serde(rename = "0.5"))]
+    Half,
+    /// `nu = 3/2`: `(1 + sqrt(3) r) exp(-sqrt(3) r)` (once differentiable).
+    #[cfg_attr(feature = "serde", serde(rename = "1.5"))]
+    ThreeHalves,
+    /// `nu = 5/2`: `(1 + sqrt(5) r + 5 r^2 / 3) exp(-sqrt(5) r)` (twice differentiable).
+    #[cfg_attr(feature = "serde", serde(rename = "2.5"))]
+    FiveHalves,
+}
+
+impl Nu {
+    /// `nu` as a number (0.5, 1.5 or 2.5).
+    #[must_use]
+    pub fn value(self) -> f64 {
+        match self {
+            Nu::Half => 0.5,
+            Nu::ThreeHalves => 1.5,
+            Nu::FiveHalves => 2.5,
+        }
+    }
+
+    /// The `Nu` of 0.5, 1.5 or 2.5.
+    pub fn from_value(nu: f64) -> Result<Self> {
+        match nu {
+            0.5 => Ok(Nu::Half),
+            1.5 => Ok(Nu::ThreeHalves),
+            2.5 => Ok(Nu::FiveHalves),
+            _ => Err(UuplError::InvalidParameter {
+                name: "nu",
+                reason: format!("the Matern kernel takes nu = 0.5, 1.5 or 2.5, got {nu}"),
+            }),
+        }
+    }
+
+    /// `phi(r^2)` with `k = v phi(r^2)`, and `s(r^2) = -2 phi'(r^2)`, so that
+    /// `d k / d ln l_i = v s(r^2) (a_i - b_i)^2 / l_i^2`.
+    #[inline]
+    fn phi_and_slope(self, r2: f64) -> (f64, f64) {
+        match self {
+            Nu::Half => {
+                let r = r2.sqrt();
+                let e = (-r).exp();
+                // s = e^-r / r; the gradient's factor (a_i - b_i)^2 / l_i^2 <= r^2 makes
+                // the product 0 at r = 0
+                (e, if r > 0.0 { e / r } else { 0.0 })
+            }
+            Nu::ThreeHalves => {
+                let t = (3.0 * r2).sqrt();
+                let e = (-t).exp();
+                ((1.0 + t) * e, 3.0 * e)
+            }
+            Nu::FiveHalves => {
+                let t = (5.0 * r2).sqrt();
+                let e = (-t).exp();
+                ((1.0 + t + 5.0 * r2 / 3.0) * e, 5.0 / 3.0 * (1.0 + t) * e)
+            }
+        }
+    }
+}
+
+/// `sum_i w_i (a_i - b_i)^2` with one weight for all dimensions or one per dimension.
+#[inline]
+fn weighted_sq_dist(a: &[f64], b: &[f64], w: &Weights<'_>) -> f64 {
+    match w {
+        Weights::Shared(q) => q * a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>(),
+        Weights::PerDim(qs) => a
+            .iter()
+            .zip(b)
+            .zip(qs.iter())
+            .map(|((x, y), q)| q * (x - y) * (x - y))
+            .sum(),
+    }
+}
+
+/// Distance weights: `gamma` for [`Rbf`], `1 / l^2` for [`Matern`].
+enum Weights<'a> {
+    Shared(f64),
+    PerDim(&'a [f64]),
+}
+
+/// Adds `factor * w_i (a_i - b_i)^2` (ARD) or `factor * sum` (isotropic) to `grad`.
+#[inline]
+fn add_gradient(a: &[f64], b: &[f64], w: &Weights<'_>, total: f64, factor: f64, grad: &mut [f64]) {
+    match w {
+        Weights::Shared(_) => grad[0] += factor * total,
+        Weights::PerDim(qs) => {
+            for (i, g) in grad.iter_mut().enumerate() {
+                let d = a[i] - b[i];
+                *g += factor * qs[i] * d * d;
+            }
+        }
+    }
+}
+
+fn check_log_lengthscales(log_l: &[f64], expected: usize) -> Result<()> {
+    if log_l.len() != expected {
+        return Err(UuplError::LengthMismatch {
+            what: "log_lengthscales",
+            got: log_l.len(),
+            other: "the kernel's lengthscales",
+            expected,
+        });
+    }
+    check_finite("log_lengthscales", log_l)
 }
 
 /// How an [`Rbf`] kernel scales distances.
@@ -117,19 +251,10 @@ impl Rbf {
         }
     }
 
-    /// Scaled squared distance `sum_i gamma_i (a_i - b_i)^2`.
-    #[inline]
-    fn scaled_sq_dist(&self, a: &[f64], b: &[f64]) -> f64 {
+    fn weights(&self) -> Weights<'_> {
         match &self.scales {
-            RbfScales::Isotropic(g) => {
-                g * a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>()
-            }
-            RbfScales::Ard(gs) => a
-                .iter()
-                .zip(b)
-                .zip(gs)
-                .map(|((x, y), g)| g * (x - y) * (x - y))
-                .sum(),
+            RbfScales::Isotropic(g) => Weights::Shared(*g),
+            RbfScales::Ard(g) => Weights::PerDim(g),
         }
     }
 }
@@ -137,7 +262,16 @@ impl Rbf {
 impl Kernel for Rbf {
     #[inline]
     fn eval(&self, a: &[f64], b: &[f64]) -> f64 {
-        self.variance * (-self.scaled_sq_dist(a, b)).exp()
+        self.variance * (-weighted_sq_dist(a, b, &self.weights())).exp()
+    }
+
+    fn eval_with_gradient(&self, a: &[f64], b: &[f64], grad: &mut [f64]) -> f64 {
+        // gamma_i = 1 / (2 l_i^2): d k / d ln l_i = 2 gamma_i (a_i - b_i)^2 k
+        let w = self.weights();
+        let q = weighted_sq_dist(a, b, &w);
+        let k = self.variance * (-q).exp();
+        add_gradient(a, b, &w, q, 2.0 * k, grad);
+        k
     }
 
     fn variance(&self) -> f64 {
@@ -151,12 +285,44 @@ impl Kernel for Rbf {
         }
     }
 
-    fn correlation_at(&self, sq_dist: f64) -> f64 {
-        let mean_gamma = match &self.scales {
-            RbfScales::Isotropic(g) => *g,
-            RbfScales::Ard(g) => g.iter().sum::<f64>() / g.len() as f64,
+    fn normalised_sq_dist(&self, a: &[f64], b: &[f64]) -> f64 {
+        2.0 * weighted_sq_dist(a, b, &self.weights())
+    }
+
+    fn correlation_at(&self, r2: f64) -> f64 {
+        (-0.5 * r2).exp()
+    }
+
+    fn log_lengthscales(&self) -> Vec<f64> {
+        // l = 1 / sqrt(2 gamma)
+        let ln_l = |g: f64| -0.5 * (2.0 * g).ln();
+        match &self.scales {
+            RbfScales::Isotropic(g) => vec![ln_l(*g)],
+            RbfScales::Ard(g) => g.iter().map(|&g| ln_l(g)).collect(),
+        }
+    }
+
+    fn with_log_lengthscales(&self, log_l: &[f64]) -> Result<Self> {
+        let n = match &self.scales {
+            RbfScales::Isotropic(_) => 1,
+            RbfScales::Ard(g) => g.len(),
         };
-        (-mean_gamma * sq_dist).exp()
+        check_log_lengthscales(log_l, n)?;
+        let gamma = |t: f64| 0.5 * (-2.0 * t).exp();
+        let scales = match &self.scales {
+            RbfScales::Isotropic(_) => RbfScales::Isotropic(gamma(log_l[0])),
+            RbfScales::Ard(_) => RbfScales::Ard(log_l.iter().map(|&t| gamma(t)).collect()),
+        };
+        let k = Self {
+            variance: self.variance,
+            scales,
+        };
+        k.validate()?;
+        Ok(k)
+    }
+
+    fn kind(&self) -> String {
+        "rbf".into()
     }
 
     fn validate(&self) -> Result<()> {
@@ -170,6 +336,308 @@ impl Kernel for Rbf {
                 check_finite("gammas", gs)?;
                 gs.iter().try_for_each(|&g| check_positive("gamma", g))
             }
+        }
+    }
+}
+
+/// Lengthscales of a [`Matern`] kernel: shared, or one per dimension (ARD).
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
+pub enum Lengthscales {
+    /// One lengthscale for every dimension.
+    Isotropic(f64),
+    /// One lengthscale per dimension.
+    Ard(Vec<f64>),
+}
+
+/// The Matern kernel `k(x, y) = v phi_nu(r)` with `r^2 = sum_i ((x_i - y_i) / l_i)^2`
+/// and `nu` 1/2, 3/2 or 5/2 ([`Nu`]), isotropic or ARD (R&W Eq. 4.14-4.17).
+///
+/// ```
+/// use uupl_core::{Kernel, Matern, Nu};
+/// let k = Matern::new(Nu::FiveHalves, 2.0)?;
+/// let r = 1.0f64 / 2.0;
+/// let t = 5.0f64.sqrt() * r;
+/// let want = (1.0 + t + t * t / 3.0) * (-t).exp();
+/// assert!((k.eval(&[0.0], &[1.0]) - want).abs() < 1e-15);
+/// let ard = Matern::ard(Nu::Half, &[1.0, 0.5])?.with_variance(2.0)?;
+/// assert!((ard.eval(&[0.0, 0.0], &[1.0, 0.0]) - 2.0 * (-1.0f64).exp()).abs() < 1e-15);
+/// # Ok::<(), uupl_core::UuplError>(())
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(try_from = "serde_any::MaternFields"))]
+pub struct Matern {
+    nu: Nu,
+    variance: f64,
+    lengthscales: Lengthscales,
+    /// `1 / l_i^2`, derived from `lengthscales`.
+    #[cfg_attr(feature = "serde", serde(skip))]
+    precision: Vec<f64>,
+}
+
+impl Matern {
+    /// Isotropic Matern kernel with lengthscale `l > 0` and variance 1.
+    pub fn new(nu: Nu, lengthscale: f64) -> Result<Self> {
+        Self::build(nu, 1.0, Lengthscales::Isotropic(lengthscale))
+    }
+
+    /// ARD Matern kernel with one lengthscale `l_i > 0` per dimension and variance 1.
+    pub fn ard(nu: Nu, lengthscales: &[f64]) -> Result<Self> {
+        Self::build(nu, 1.0, Lengthscales::Ard(lengthscales.to_vec()))
+    }
+
+    fn build(nu: Nu, variance: f64, lengthscales: Lengthscales) -> Result<Self> {
+        let precision = match &lengthscales {
+            Lengthscales::Isotropic(l) => vec![1.0 / (l * l)],
+            Lengthscales::Ard(ls) => ls.iter().map(|l| 1.0 / (l * l)).collect(),
+        };
+        let k = Self {
+            nu,
+            variance,
+            lengthscales,
+            precision,
+        };
+        k.validate()?;
+        Ok(k)
+    }
+
+    /// Sets the prior variance `v > 0`.
+    pub fn with_variance(self, variance: f64) -> Result<Self> {
+        Self::build(self.nu, variance, self.lengthscales)
+    }
+
+    /// The smoothness.
+    #[must_use]
+    pub fn nu(&self) -> Nu {
+        self.nu
+    }
+
+    /// The lengthscales.
+    #[must_use]
+    pub fn lengthscales(&self) -> &Lengthscales {
+        &self.lengthscales
+    }
+
+    fn weights(&self) -> Weights<'_> {
+        match &self.lengthscales {
+            Lengthscales::Isotropic(_) => Weights::Shared(self.precision[0]),
+            Lengthscales::Ard(_) => Weights::PerDim(&self.precision),
+        }
+    }
+}
+
+impl Kernel for Matern {
+    #[inline]
+    fn eval(&self, a: &[f64], b: &[f64]) -> f64 {
+        self.variance
+            * self
+                .nu
+                .phi_and_slope(weighted_sq_dist(a, b, &self.weights()))
+                .0
+    }
+
+    fn eval_with_gradient(&self, a: &[f64], b: &[f64], grad: &mut [f64]) -> f64 {
+        let w = self.weights();
+        let r2 = weighted_sq_dist(a, b, &w);
+        let (phi, slope) = self.nu.phi_and_slope(r2);
+        add_gradient(a, b, &w, r2, self.variance * slope, grad);
+        self.variance * phi
+    }
+
+    fn variance(&self) -> f64 {
+        self.variance
+    }
+
+    fn dim(&self) -> Option<usize> {
+        match &self.lengthscales {
+            Lengthscales::Isotropic(_) => None,
+            Lengthscales::Ard(l) => Some(l.len()),
+        }
+    }
+
+    fn normalised_sq_dist(&self, a: &[f64], b: &[f64]) -> f64 {
+        weighted_sq_dist(a, b, &self.weights())
+    }
+
+    fn correlation_at(&self, r2: f64) -> f64 {
+        self.nu.phi_and_slope(r2).0
+    }
+
+    fn log_lengthscales(&self) -> Vec<f64> {
+        match &self.lengthscales {
+            Lengthscales::Isotropic(l) => vec![l.ln()],
+            Lengthscales::Ard(l) => l.iter().map(|l| l.ln()).collect(),
+        }
+    }
+
+    fn with_log_lengthscales(&self, log_l: &[f64]) -> Result<Self> {
+        check_log_lengthscales(log_l, self.precision.len())?;
+        let lengthscales = match &self.lengthscales {
+            Lengthscales::Isotropic(_) => Lengthscales::Isotropic(log_l[0].exp()),
+            Lengthscales::Ard(_) => Lengthscales::Ard(log_l.iter().map(|t| t.exp()).collect()),
+        };
+        Self::build(self.nu, self.variance, lengthscales)
+    }
+
+    fn kind(&self) -> String {
+        match self.nu {
+            Nu::Half => "matern12",
+            Nu::ThreeHalves => "matern32",
+            Nu::FiveHalves => "matern52",
+        }
+        .into()
+    }
+
+    fn validate(&self) -> Result<()> {
+        check_positive("variance", self.variance)?;
+        match &self.lengthscales {
+            Lengthscales::Isotropic(l) => check_positive("lengthscale", *l)?,
+            Lengthscales::Ard(ls) => {
+                if ls.is_empty() {
+                    return Err(UuplError::Empty {
+                        what: "lengthscales",
+                    });
+                }
+                check_finite("lengthscales", ls)?;
+                ls.iter()
+                    .try_for_each(|&l| check_positive("lengthscale", l))?;
+            }
+        }
+        // 1 / l^2 must stay finite and positive too (l = 1e-200 or 1e200 would not)
+        check_finite("lengthscales", &self.precision)?;
+        self.precision
+            .iter()
+            .try_for_each(|&p| check_positive("1 / lengthscale^2", p))
+    }
+}
+
+/// Any of the stationary kernels, chosen at run time: what the Python bindings, the model
+/// files and the command-line tools hold. Its JSON names the family in `"kind"`; JSON
+/// of a bare [`Rbf`] (model files before version 3) reads as `AnyKernel::Rbf`.
+///
+/// ```
+/// use uupl_core::{AnyKernel, Kernel, Matern, Nu, Rbf};
+/// let k: AnyKernel = Matern::new(Nu::ThreeHalves, 0.5)?.into();
+/// assert_eq!(k.kind(), "matern32");
+/// let r: AnyKernel = Rbf::from_lengthscale(1.0)?.into();
+/// assert_eq!(r.eval(&[0.0], &[1.0]), (-0.5f64).exp());
+/// # Ok::<(), uupl_core::UuplError>(())
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(
+    feature = "serde",
+    serde(tag = "kind", rename_all = "snake_case", try_from = "serde_any::Repr")
+)]
+pub enum AnyKernel {
+    /// The RBF (squared exponential) kernel.
+    Rbf(Rbf),
+    /// A Matern kernel.
+    Matern(Matern),
+}
+
+impl From<Rbf> for AnyKernel {
+    fn from(k: Rbf) -> Self {
+        AnyKernel::Rbf(k)
+    }
+}
+
+impl From<Matern> for AnyKernel {
+    fn from(k: Matern) -> Self {
+        AnyKernel::Matern(k)
+    }
+}
+
+macro_rules! dispatch {
+    ($self:expr, $k:ident => $e:expr) => {
+        match $self {
+            AnyKernel::Rbf($k) => $e,
+            AnyKernel::Matern($k) => $e,
+        }
+    };
+}
+
+impl Kernel for AnyKernel {
+    #[inline]
+    fn eval(&self, a: &[f64], b: &[f64]) -> f64 {
+        dispatch!(self, k => k.eval(a, b))
+    }
+    fn eval_with_gradient(&self, a: &[f64], b: &[f64], grad: &mut [f64]) -> f64 {
+        dispatch!(self, k => k.eval_with_gradient(a, b, grad))
+    }
+    fn variance(&self) -> f64 {
+        dispatch!(self, k => k.variance())
+    }
+    fn dim(&self) -> Option<usize> {
+        dispatch!(self, k => k.dim())
+    }
+    fn normalised_sq_dist(&self, a: &[f64], b: &[f64]) -> f64 {
+        dispatch!(self, k => k.normalised_sq_dist(a, b))
+    }
+    fn correlation_at(&self, r2: f64) -> f64 {
+        dispatch!(self, k => k.correlation_at(r2))
+    }
+    fn log_lengthscales(&self) -> Vec<f64> {
+        dispatch!(self, k => k.log_lengthscales())
+    }
+    fn with_log_lengthscales(&self, log_l: &[f64]) -> Result<Self> {
+        Ok(match self {
+            AnyKernel::Rbf(k) => AnyKernel::Rbf(k.with_log_lengthscales(log_l)?),
+            AnyKernel::Matern(k) => AnyKernel::Matern(k.with_log_lengthscales(log_l)?),
+        })
+    }
+    fn kind(&self) -> String {
+        dispatch!(self, k => k.kind())
+    }
+    fn validate(&self) -> Result<()> {
+        dispatch!(self, k => k.validate())
+    }
+}
+
+#[cfg(feature = "serde")]
+mod serde_any {
+    use super::{AnyKernel, Matern, Rbf};
+
+    /// What a file may hold: a tagged kernel, or a bare RBF (model files v1 and v2).
+    #[derive(serde::Deserialize)]
+    #[serde(untagged)]
+    pub(super) enum Repr {
+        Tagged(Tagged),
+        Legacy(Rbf),
+    }
+
+    #[derive(serde::Deserialize)]
+    #[serde(tag = "kind", rename_all = "snake_case")]
+    pub(super) enum Tagged {
+        Rbf(Rbf),
+        Matern(Matern),
+    }
+
+    /// A Matern kernel's stored fields (its precisions are derived on reading).
+    #[derive(serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub(super) struct MaternFields {
+        nu: super::Nu,
+        variance: f64,
+        lengthscales: super::Lengthscales,
+    }
+
+    impl TryFrom<MaternFields> for Matern {
+        type Error = crate::UuplError;
+        fn try_from(f: MaternFields) -> Result<Self, Self::Error> {
+            Matern::build(f.nu, f.variance, f.lengthscales)
+        }
+    }
+
+    impl TryFrom<Repr> for AnyKernel {
+        type Error = crate::UuplError;
+        fn try_from(r: Repr) -> Result<Self, Self::Error> {
+            Ok(match r {
+                Repr::Tagged(Tagged::Rbf(k)) | Repr::Legacy(k) => AnyKernel::Rbf(k),
+                Repr::Tagged(Tagged::Matern(k)) => AnyKernel::Matern(k),
+            })
         }
     }
 }
@@ -222,6 +690,21 @@ impl<K: Kernel> Kernel for Pinned<K> {
         self.inner.eval(a, b) - self.inner.eval(a, &self.x0) * self.inner.eval(b, &self.x0) / k00
     }
 
+    fn eval_with_gradient(&self, a: &[f64], b: &[f64], grad: &mut [f64]) -> f64 {
+        // k(x0, x0) is the variance and does not move with the lengthscales
+        let n = grad.len();
+        let k00 = self.inner.eval(&self.x0, &self.x0);
+        let mut ga = vec![0.0; n];
+        let mut gb = vec![0.0; n];
+        let kab = self.inner.eval_with_gradient(a, b, grad);
+        let ka = self.inner.eval_with_gradient(a, &self.x0, &mut ga);
+        let kb = self.inner.eval_with_gradient(b, &self.x0, &mut gb);
+        for j in 0..n {
+            grad[j] -= (ga[j] * kb + ka * gb[j]) / k00;
+        }
+        kab - ka * kb / k00
+    }
+
     fn variance(&self) -> f64 {
         self.inner.variance()
     }
@@ -230,8 +713,24 @@ impl<K: Kernel> Kernel for Pinned<K> {
         Some(self.x0.len())
     }
 
-    fn correlation_at(&self, sq_dist: f64) -> f64 {
-        self.inner.correlation_at(sq_dist)
+    fn normalised_sq_dist(&self, a: &[f64], b: &[f64]) -> f64 {
+        self.inner.normalised_sq_dist(a, b)
+    }
+
+    fn correlation_at(&self, r2: f64) -> f64 {
+        self.inner.correlation_at(r2)
+    }
+
+    fn log_lengthscales(&self) -> Vec<f64> {
+        self.inner.log_lengthscales()
+    }
+
+    fn with_log_lengthscales(&self, log_l: &[f64]) -> Result<Self> {
+        Pinned::new(self.inner.with_log_lengthscales(log_l)?, self.x0.clone())
+    }
+
+    fn kind(&self) -> String {
+        format!("pinned({})", self.inner.kind())
     }
 
     fn validate(&self) -> Result<()> {
@@ -282,11 +781,157 @@ pub(crate) fn check_kernel_contract<K: Kernel>(k: &K, d: usize) {
         "kernel matrix must be PSD"
     );
     k.validate().unwrap();
+    // the log-lengthscale gradient matches central differences, and eval_with_gradient
+    // returns eval's value
+    let theta = k.log_lengthscales();
+    let np = theta.len();
+    for a in pts.iter().take(6) {
+        for b in pts.iter().skip(3).take(6) {
+            let mut g = vec![0.0; np];
+            let v = k.eval_with_gradient(a, b, &mut g);
+            assert!((v - k.eval(a, b)).abs() <= 1e-15 * k.variance());
+            for j in 0..np {
+                let h = 1e-5;
+                let mut tp = theta.clone();
+                let mut tm = theta.clone();
+                tp[j] += h;
+                tm[j] -= h;
+                let fd = (k.with_log_lengthscales(&tp).unwrap().eval(a, b)
+                    - k.with_log_lengthscales(&tm).unwrap().eval(a, b))
+                    / (2.0 * h);
+                assert!(
+                    (fd - g[j]).abs() < 1e-7 * (1.0 + g[j].abs()),
+                    "{}: d k / d ln l_{j} = {} but finite differences give {fd}",
+                    k.kind(),
+                    g[j]
+                );
+            }
+        }
+    }
+    // the lengthscales round-trip
+    let back = k.with_log_lengthscales(&theta).unwrap().log_lengthscales();
+    for (x, y) in back.iter().zip(&theta) {
+        assert!((x - y).abs() < 1e-14);
+    }
+    assert!(k.with_log_lengthscales(&vec![0.0; np + 1]).is_err());
+    assert!(k.with_log_lengthscales(&vec![f64::NAN; np]).is_err());
+    // correlation at normalised distance is what eval gives along any direction
+    let x: Vec<f64> = vec![0.3; d];
+    let mut y = x.clone();
+    y[0] += 0.7;
+    let r2 = k.normalised_sq_dist(&x, &y);
+    if k.kind().starts_with("pinned") {
+        return;
+    }
+    // stationary: k(x, x) is the variance whatever the lengthscales
+    let mut g0 = vec![0.0; np];
+    k.eval_with_gradient(&pts[0], &pts[0], &mut g0);
+    assert!(g0.iter().all(|g| g.abs() < 1e-12), "{g0:?}");
+    assert!((k.eval(&x, &y) / k.variance() - k.correlation_at(r2)).abs() < 1e-14);
+}
+
+/// Every kernel family, isotropic and ARD, in dimension `d`.
+#[cfg(test)]
+pub(crate) fn all_kernels(d: usize) -> Vec<AnyKernel> {
+    let ls: Vec<f64> = (0..d).map(|i| 0.4 + 0.5 * i as f64).collect();
+    let mut out: Vec<AnyKernel> = vec![
+        Rbf::from_lengthscale(0.8)
+            .unwrap()
+            .with_variance(2.0)
+            .unwrap()
+            .into(),
+        Rbf::ard_from_lengthscales(&ls).unwrap().into(),
+    ];
+    for nu in [Nu::Half, Nu::ThreeHalves, Nu::FiveHalves] {
+        out.push(
+            Matern::new(nu, 0.7)
+                .unwrap()
+                .with_variance(1.5)
+                .unwrap()
+                .into(),
+        );
+        out.push(Matern::ard(nu, &ls).unwrap().into());
+    }
+    out
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_kernel_passes_the_contract() {
+        for d in [1, 3] {
+            for k in all_kernels(d) {
+                check_kernel_contract(&k, d);
+                let x0 = vec![0.1; d];
+                check_kernel_contract(&Pinned::new(k.clone(), x0).unwrap(), d);
+            }
+        }
+    }
+
+    #[test]
+    fn matern_formulas_and_limits() {
+        let r: f64 = 0.8;
+        for (nu, want) in [
+            (Nu::Half, (-r).exp()),
+            (
+                Nu::ThreeHalves,
+                (1.0 + 3f64.sqrt() * r) * (-(3f64.sqrt()) * r).exp(),
+            ),
+            (
+                Nu::FiveHalves,
+                (1.0 + 5f64.sqrt() * r + 5.0 * r * r / 3.0) * (-(5f64.sqrt()) * r).exp(),
+            ),
+        ] {
+            let k = Matern::new(nu, 2.0).unwrap().with_variance(3.0).unwrap();
+            assert!((k.eval(&[0.0], &[1.6]) - 3.0 * want).abs() < 1e-14);
+            assert_eq!(k.eval(&[1.0, 2.0], &[1.0, 2.0]), 3.0);
+            assert_eq!(Nu::from_value(nu.value()).unwrap(), nu);
+        }
+        assert!(Nu::from_value(1.0).is_err());
+        // rougher kernels decorrelate faster near 0 and the RBF is the nu -> inf limit
+        let c = |k: &AnyKernel| k.correlation_at(0.01);
+        let ks = all_kernels(1);
+        assert!(c(&ks[2]) < c(&ks[4]) && c(&ks[4]) < c(&ks[6]) && c(&ks[6]) < c(&ks[0]));
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY, 1e-200] {
+            assert!(Matern::new(Nu::Half, bad).is_err(), "{bad}");
+            assert!(Matern::ard(Nu::Half, &[1.0, bad]).is_err());
+            assert!(
+                Matern::new(Nu::Half, 1.0)
+                    .unwrap()
+                    .with_variance(bad)
+                    .is_err()
+                    || bad == 1e-200
+            );
+        }
+        assert!(Matern::ard(Nu::Half, &[]).is_err());
+    }
+
+    #[cfg(feature = "serde")]
+    #[test]
+    fn kernel_json_names_its_kind_and_reads_bare_rbf() {
+        for k in all_kernels(2) {
+            let s = serde_json::to_string(&k).unwrap();
+            assert!(
+                s.contains(&format!(
+                    "\"kind\":\"{}\"",
+                    if k.kind() == "rbf" { "rbf" } else { "matern" }
+                )),
+                "{s}"
+            );
+            let back: AnyKernel = serde_json::from_str(&s).unwrap();
+            assert_eq!(back, k);
+        }
+        let bare = serde_json::to_string(&Rbf::from_gamma(0.3).unwrap()).unwrap();
+        let k: AnyKernel = serde_json::from_str(&bare).unwrap();
+        assert_eq!(k, AnyKernel::Rbf(Rbf::from_gamma(0.3).unwrap()));
+        let bad =
+            r#"{"kind":"matern","nu":"2.5","variance":1.0,"lengthscales":{"isotropic":-1.0}}"#;
+        assert!(serde_json::from_str::<AnyKernel>(bad).is_err());
+        let nu = r#"{"kind":"matern","nu":"2.0","variance":1.0,"lengthscales":{"isotropic":1.0}}"#;
+        assert!(serde_json::from_str::<AnyKernel>(nu).is_err());
+    }
 
     #[test]
     fn rbf_contract() {
@@ -330,7 +975,11 @@ mod tests {
         assert!((k.eval(&[0.0, 0.0], &[1.0, 0.5]) - want).abs() < 1e-15);
         let l = Rbf::from_lengthscale(2.0).unwrap();
         assert_eq!(l.scales(), &RbfScales::Isotropic(0.125));
-        assert_eq!(l.correlation_at(2.0), (-0.25f64).exp());
+        // the correlation is at a normalised distance: the same for every lengthscale
+        assert_eq!(l.correlation_at(2.0), (-1.0f64).exp());
+        let x = [0.0, 0.0];
+        let y = [1.0, 0.5];
+        assert!((k.normalised_sq_dist(&x, &y) - 2.0 * (0.5 + 2.0 * 0.25)).abs() < 1e-15);
     }
 
     #[test]

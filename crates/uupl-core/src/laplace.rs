@@ -423,52 +423,60 @@ pub(crate) fn log_evidence(state: &LaplaceState) -> f64 {
     state.report.log_posterior - logdet
 }
 
-/// `d ln Z / d theta` for a kernel hyperparameter `theta` with `dC = dC/dtheta` (R&W
-/// Sec. 5.5.1, moved to pair space). At the mode `Psi` is stationary in `beta`, so its
-/// total derivative is the explicit one, `(g - beta/2)^T dC beta`; `ln|I + W C|` changes
-/// through `dC` and through `W(y)` with `dy = (I + C W)^{-1} dC beta` (implicit
-/// differentiation of `beta = g(C beta)`).
-pub(crate) fn log_evidence_derivative(
-    problem: &Problem<'_>,
-    state: &LaplaceState,
-    dc: &Mat<f64>,
-) -> f64 {
+/// The symmetric `P x P` matrix `M` with `d ln Z = sum_ij M_ij dC_ij` for every
+/// symmetric change `dC` of the pair kernel (R&W Sec. 5.5.1, moved to pair space).
+///
+/// At the mode `Psi` is stationary in `beta`, so its total derivative is the explicit one,
+/// `(g - beta/2)^T dC beta`. `ln|I + W C|` changes through `dC`, giving `tr(P dC) / 2` with
+/// `P = S B^{-1} S`, and through `W(y)` with `dy = (I - C P) dC beta` (implicit
+/// differentiation of `beta = g(C beta)`), giving `b^T dC beta / 2` with
+/// `b = (I - P C) a`, `a_k = w'(y_k) (C - C P C)_kk`. So
+/// `M = sym((g - beta/2 - b/2) beta^T) - P / 2`. One `O(P^3)` computation serves every
+/// hyperparameter; each derivative is then an `O(P^2)` sum.
+pub(crate) fn evidence_sensitivity(problem: &Problem<'_>, state: &LaplaceState) -> Mat<f64> {
     let c = problem.c;
     let n = state.beta.len();
-    let beta = &state.beta;
-    let s = &state.s;
-    let y = &state.y;
-    let mut v = vec![0.0; n];
-    linalg::matvec(dc.as_ref(), beta, &mut v);
-    let mut g_psi = 0.0;
-    let mut wprime = vec![0.0; n];
+    let (beta, s, y) = (&state.beta, &state.s, &state.y);
+    // X = L^{-1} S and P = X^T X = S B^{-1} S. The gaps' posterior variance is
+    // (C - C P C)_kk = (1 - (B^{-1})_kk) / s_k^2 = (1 - P_kk / s_k^2) / s_k^2, which
+    // cancels when s_k^2 C_kk is small; there it is computed as C_kk - |(X C)_:k|^2.
+    let mut x = Mat::<f64>::from_fn(n, n, |i, j| if i == j { s[i] } else { 0.0 });
+    linalg::solve_lower(state.l.as_ref(), x.as_mut(), faer::Par::Seq);
+    let mut p = Mat::<f64>::zeros(n, n);
+    faer::linalg::matmul::matmul(
+        p.as_mut(),
+        faer::Accum::Replace,
+        x.transpose(),
+        x.as_ref(),
+        1.0,
+        faer::Par::Seq,
+    );
+    linalg::clear_upper_simd();
+    let mut a = vec![0.0; n];
+    let mut h = vec![0.0; n];
+    let mut xc = vec![0.0; n];
     for (k, pair) in problem.pairs.iter().enumerate() {
-        let t = pair.terms(y[k], &problem.u);
-        g_psi += (t.g - 0.5 * beta[k]) * v[k];
-        wprime[k] = pair.curvature_slope(y[k], &problem.u);
+        let s2 = s[k] * s[k];
+        let post_var = if s2 * c[(k, k)] > 1e-3 {
+            (1.0 - p[(k, k)] / s2) / s2
+        } else {
+            linalg::matvec(x.as_ref(), c.col_as_slice(k), &mut xc);
+            c[(k, k)] - xc.iter().map(|t| t * t).sum::<f64>()
+        };
+        a[k] = pair.curvature_slope(y[k], &problem.u) * post_var;
+        h[k] = pair.terms(y[k], &problem.u).g - 0.5 * beta[k];
     }
-    // P = S B^{-1} S
-    let mut linv = Mat::<f64>::identity(n, n);
-    linalg::solve_lower(state.l.as_ref(), linv.as_mut(), faer::Par::Seq);
-    let binv = linv.transpose() * &linv;
-    let p = Mat::from_fn(n, n, |i, j| s[i] * binv[(i, j)] * s[j]);
-    let tr_p_dc: f64 = (0..n)
-        .map(|i| (0..n).map(|j| p[(i, j)] * dc[(j, i)]).sum::<f64>())
-        .sum();
-    // diag(C - C P C) and dy = v - C P v
-    let pc = &p * c;
-    let pv: Vec<f64> = (0..n)
-        .map(|i| (0..n).map(|j| p[(i, j)] * v[j]).sum())
-        .collect();
-    let mut cpv = vec![0.0; n];
-    linalg::matvec(c.as_ref(), &pv, &mut cpv);
-    let mut implicit = 0.0;
+    // b = a - P C a
+    let mut ca = vec![0.0; n];
+    linalg::matvec(c.as_ref(), &a, &mut ca);
+    let mut pca = vec![0.0; n];
+    linalg::matvec(p.as_ref(), &ca, &mut pca);
     for k in 0..n {
-        let cm_kk = c[(k, k)] - (0..n).map(|j| c[(k, j)] * pc[(j, k)]).sum::<f64>();
-        // d ln|I + W C| picks up dW_k (C - C P C)_kk with dW_k = w'(y_k) dy_k
-        implicit += wprime[k] * (v[k] - cpv[k]) * cm_kk;
+        h[k] -= 0.5 * (a[k] - pca[k]);
     }
-    g_psi - 0.5 * (tr_p_dc + implicit)
+    Mat::from_fn(n, n, |i, j| {
+        0.5 * (h[i] * beta[j] + h[j] * beta[i]) - 0.5 * p[(i, j)]
+    })
 }
 
 #[cfg(test)]

@@ -271,7 +271,10 @@ pub enum Branch {
 pub const RISING_FRACTIONS: [f64; 4] = [1.0, 2.0 / 3.0, 1.0 / 3.0, 0.05];
 /// Default fractions of `d_max` on the decreasing branch (paper: `1, 2/3, 1/3, 1e-3`).
 pub const DECREASING_FRACTIONS: [f64; 4] = [1.0, 2.0 / 3.0, 1.0 / 3.0, 1e-3];
-/// Default squared distance of the reference pair (with `gamma = 0.5`, `k12 = exp(-1)`).
+/// Default squared distance of the reference pair, in lengthscales (`r^2 = 2`: the pair is
+/// `sqrt(2)` lengthscales apart, so `k12 = exp(-1)` for the RBF kernel whatever its
+/// lengthscale). Measured in lengthscales, the designed scales do not move when the
+/// lengthscales are refitted.
 pub const REFERENCE_SQ_DIST: f64 = 2.0;
 
 /// The `Delta f_Lap(u)` curve of one reference pair: `c = 2 v (1 - k12)`.
@@ -410,8 +413,9 @@ pub struct LevelDesign {
     pub branch: Branch,
     /// Fractions `q_1 > q_2 > q_3 > q_4 > 0` of `d_max`, `q_1 <= 1`.
     pub fractions: [f64; 4],
-    /// Squared distance of the reference pair (along the diagonal; see
-    /// [`Kernel::correlation_at`]).
+    /// Squared distance of the reference pair in lengthscales (see
+    /// [`Kernel::correlation_at`]); the design depends on the kernel's family and variance
+    /// only, not on its lengthscales.
     pub reference_sq_dist: f64,
 }
 
@@ -495,7 +499,7 @@ impl LevelDesign {
     }
 
     /// Designed scales for `kernel`; an error if one falls outside [`SCALE_RANGE`] (a
-    /// kernel so wide or narrow for the reference pair that the design is meaningless).
+    /// reference pair so near or far that the design is meaningless).
     pub fn levels<K: Kernel>(&self, kernel: &K) -> Result<UncertaintyLevels> {
         let curve = self.curve(kernel)?;
         let mut u = [0.0; 4];

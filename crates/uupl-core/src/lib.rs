@@ -52,6 +52,7 @@ pub mod acquisition;
 pub mod baselines;
 pub mod calibrate;
 mod error;
+pub mod evidence;
 pub mod gmm;
 pub mod kernel;
 pub mod laplace;
@@ -66,8 +67,9 @@ pub mod stopping;
 pub use acquisition::{information_gain, AcquisitionScale, QueryOptions};
 pub use calibrate::{calibrate, Calibration, CalibrationReport};
 pub use error::{Result, UuplError};
+pub use evidence::{EvidenceOptions, FitSchedule, HyperparameterReport, LengthscalePrior};
 pub use gmm::GmmScaling;
-pub use kernel::{Kernel, Pinned, Rbf, RbfScales};
+pub use kernel::{AnyKernel, Kernel, Lengthscales, Matern, Nu, Pinned, Rbf, RbfScales};
 pub use laplace::{FitReport, NewtonOptions};
 pub use levels::{
     delta_f_lap, scale_bounds, Branch, GapCurve, Level, LevelDesign, UncertaintyLevels, SCALE_RANGE,

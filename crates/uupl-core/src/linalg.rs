@@ -25,15 +25,15 @@ pub(crate) fn cholesky_lower_in_place(b: &mut Mat<f64>) -> Result<()> {
     let req = cholesky_in_place_scratch::<f64>(n, par, Default::default());
     let mut buf = MemBuffer::new(req);
     let stack = MemStack::new(&mut buf);
-    cholesky_in_place(
+    let out = cholesky_in_place(
         b.as_mut(),
         Default::default(),
         par,
         stack,
         Default::default(),
-    )
-    .map(|_| ())
-    .map_err(|e| UuplError::Numerical {
+    );
+    clear_upper_simd();
+    out.map(|_| ()).map_err(|e| UuplError::Numerical {
         what: "Cholesky factorisation",
         reason: format!("{e:?}"),
     })
@@ -42,6 +42,7 @@ pub(crate) fn cholesky_lower_in_place(b: &mut Mat<f64>) -> Result<()> {
 /// Solves `L X = rhs` in place (reads only the lower triangle of `l`).
 pub(crate) fn solve_lower(l: MatRef<'_, f64>, rhs: MatMut<'_, f64>, par: Par) {
     solve_lower_triangular_in_place(l, rhs, par);
+    clear_upper_simd();
 }
 
 /// Solves `L L^T x = rhs` in place for one vector (plain substitution over contiguous
@@ -125,4 +126,31 @@ pub(crate) fn matvec_with_magnitude(c: MatRef<'_, f64>, x: &[f64], y: &mut [f64]
             *mi += cij.abs() * axj;
         }
     }
+}
+
+/// Clears the upper halves of the vector registers (`vzeroupper`) after faer's AVX
+/// kernels, before scalar code that calls libm.
+///
+/// faer dispatches to AVX2/AVX-512 kernels at run time, while the rest of the crate (and
+/// glibc's `exp`) is compiled for baseline x86-64 with legacy SSE instructions. On Intel
+/// cores, SSE code that runs while the upper register halves are dirty pays a transition
+/// penalty on every instruction: the kernel loop of the evidence gradient ran 10-15x
+/// slower (200 ns instead of 15 ns per kernel evaluation, measured) right after a faer
+/// matrix product. A no-op where AVX is not available.
+#[inline]
+pub(crate) fn clear_upper_simd() {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX (checked just above), which is all
+            // `_mm256_zeroupper` needs; it only zeroes register halves no Rust value lives in
+            unsafe { zero_upper() }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn zero_upper() {
+    std::arch::x86_64::_mm256_zeroupper();
 }

@@ -8,6 +8,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::acquisition::{information_gain, AcquisitionScale, QueryOptions};
 use crate::error::{Result, UuplError};
+use crate::evidence::{self, EvidenceOptions, HyperparameterReport};
 use crate::gmm::GmmScaling;
 use crate::kernel::{Kernel, Rbf};
 use crate::laplace::{self, FitReport, LaplaceState, NewtonOptions, Problem};
@@ -104,6 +105,13 @@ pub struct PreferenceModel<K: Kernel = Rbf> {
     mean_weights: Vec<f64>,
     /// Sum of GMM weights of the comparison endpoints at each unique point.
     gmm_mass: Vec<f64>,
+    /// The box of the inputs in the user's units: the unit cube of the lengthscale prior
+    /// and the default box of [`next_query`](Self::next_query_with).
+    bounds: Option<Vec<(f64, f64)>>,
+    /// When and how the lengthscales are fitted.
+    evidence: EvidenceOptions,
+    /// The latest hyperparameter fit.
+    hyperparameter_report: Option<HyperparameterReport>,
 }
 
 impl<K: Kernel> PreferenceModel<K> {
@@ -125,6 +133,141 @@ impl<K: Kernel> PreferenceModel<K> {
             state: None,
             mean_weights: Vec::new(),
             gmm_mass: Vec::new(),
+            bounds: None,
+            evidence: EvidenceOptions::fixed(),
+            hyperparameter_report: None,
+        }
+    }
+
+    /// Sets the box of the inputs, one `(lo, hi)` per dimension, in the user's units.
+    ///
+    /// The model keeps points in these units, and its kernel's lengthscales are in them
+    /// too; the box defines the unit cube in which the lengthscale prior is stated
+    /// ([`evidence`](crate::evidence)) and is the default box of
+    /// [`next_query_with`](Self::next_query_with). Points outside it are allowed (it is a
+    /// scale, not a constraint on the data).
+    pub fn with_bounds(mut self, bounds: &[(f64, f64)]) -> Result<Self> {
+        check_bounds(bounds)?;
+        if let Some(d) = self.dim().or(self.kernel.dim()) {
+            if d != bounds.len() {
+                return Err(UuplError::DimensionMismatch {
+                    what: "bounds",
+                    expected: d,
+                    got: bounds.len(),
+                });
+            }
+        }
+        if self.store.dim == 0 {
+            self.store = PointStore::new(bounds.len());
+        }
+        self.bounds = Some(bounds.to_vec());
+        Ok(self)
+    }
+
+    /// Sets when and how the lengthscales are fitted ([`EvidenceOptions`]; the default of
+    /// [`new`](Self::new) is [`EvidenceOptions::fixed`]).
+    pub fn with_evidence(mut self, options: EvidenceOptions) -> Result<Self> {
+        options.validate()?;
+        self.evidence = options;
+        Ok(self)
+    }
+
+    /// The box of the inputs, if set.
+    pub fn bounds(&self) -> Option<&[(f64, f64)]> {
+        self.bounds.as_deref()
+    }
+
+    /// Hyperparameter-learning settings.
+    pub fn evidence_options(&self) -> EvidenceOptions {
+        self.evidence
+    }
+
+    /// Changes the hyperparameter-learning settings (from the next answer on).
+    pub fn set_evidence_options(&mut self, options: EvidenceOptions) -> Result<()> {
+        options.validate()?;
+        self.evidence = options;
+        Ok(())
+    }
+
+    /// The latest hyperparameter fit, if any.
+    pub fn hyperparameter_report(&self) -> Option<&HyperparameterReport> {
+        self.hyperparameter_report.as_ref()
+    }
+
+    /// Fits the kernel's lengthscales now (see [`evidence`](crate::evidence)) and refits
+    /// the posterior. Errors, and changes nothing, on a model without answers.
+    ///
+    /// ```
+    /// use uupl_core::{EvidenceOptions, Level, PreferenceModel, Rbf, UncertaintyLevels};
+    /// let kernel = Rbf::ard_from_lengthscales(&[1.0, 1.0])?;
+    /// let mut m = PreferenceModel::new(kernel.clone(), UncertaintyLevels::design(&kernel)?)
+    ///     .with_bounds(&[(0.0, 1.0), (20.0, 80.0)])?;
+    /// for i in 0..12 {
+    ///     let (a, b) = (0.08 * i as f64, 0.08 * (11 - i) as f64);
+    ///     let (xa, xb) = ([a, 25.0 + 4.0 * i as f64], [b, 70.0 - 3.0 * i as f64]);
+    ///     let (w, l) = if xa[0] > xb[0] { (xa, xb) } else { (xb, xa) }; // likes x0
+    ///     m.add(&w, &l, Level::Confident)?;
+    /// }
+    /// let report = m.fit_hyperparameters()?;
+    /// assert_eq!(report.lengthscales.len(), 2);
+    /// assert!(report.log_evidence.is_finite());
+    /// # Ok::<(), uupl_core::UuplError>(())
+    /// ```
+    pub fn fit_hyperparameters(&mut self) -> Result<HyperparameterReport> {
+        let options = self.evidence;
+        self.atomically(|m| {
+            let report = evidence::fit(m, &options, true)?;
+            m.hyperparameter_report = Some(report.clone());
+            Ok(report)
+        })
+    }
+
+    /// The widths of the unit cube of the lengthscale prior: the bounds, or the bounding
+    /// box of the compared points (1 along a dimension where they do not spread).
+    pub(crate) fn unit_widths(&self) -> Vec<f64> {
+        if let Some(b) = &self.bounds {
+            return b.iter().map(|(lo, hi)| hi - lo).collect();
+        }
+        let d = self.store.dim.max(1);
+        (0..d)
+            .map(|i| {
+                let (lo, hi) = (0..self.store.len())
+                    .map(|m| self.store.get(m)[i])
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
+                        (lo.min(x), hi.max(x))
+                    });
+                let w = hi - lo;
+                if w > 0.0 && w.is_finite() {
+                    w
+                } else {
+                    1.0
+                }
+            })
+            .collect()
+    }
+
+    /// Swaps in a kernel with other lengthscales (same family and variance) and refits
+    /// warm. Not atomic: callers wrap it.
+    pub(crate) fn replace_kernel(&mut self, kernel: K) -> Result<FitReport> {
+        self.kernel = kernel;
+        self.extend_c(0);
+        let warm = self.current_beta();
+        self.refit(warm)
+    }
+
+    /// Runs the scheduled hyperparameter fit after answers were added; if it fails the
+    /// model keeps the answers and its previous kernel.
+    fn scheduled_fit(&mut self, before: usize) {
+        if self.evidence.due(before, self.len()) {
+            let options = self.evidence;
+            let every = evidence::EXPLORE_EVERY;
+            let explore =
+                self.hyperparameter_report.is_none() || self.len() / every > before / every;
+            let _ = self.atomically(|m| {
+                let report = evidence::fit(m, &options, explore)?;
+                m.hyperparameter_report = Some(report);
+                Ok(())
+            });
         }
     }
 
@@ -348,7 +491,10 @@ impl<K: Kernel> PreferenceModel<K> {
             m.recompute_gmm_mass();
             m.extend_c(old_pairs);
             let warm = m.warm_start(old_pairs);
-            m.refit(warm)
+            let before = m.len() - n;
+            m.refit(warm)?;
+            m.scheduled_fit(before);
+            Ok(m.fit_report())
         })
     }
 
@@ -592,15 +738,15 @@ impl<K: Kernel> PreferenceModel<K> {
         if self.comparisons.is_empty() {
             return 1.0;
         }
+        // a density over the lengthscale-normalised coordinates x_i / l_i
         let s2 = 2.0 * g.width() * g.width();
         let sum: f64 = self
             .gmm_mass
             .iter()
             .enumerate()
             .map(|(m, &w)| {
-                let p = self.store.get(m);
-                let d2: f64 = x.iter().zip(p).map(|(a, b)| (a - b) * (a - b)).sum();
-                w * (-d2 / s2).exp()
+                let r2 = self.kernel.normalised_sq_dist(x, self.store.get(m));
+                w * (-r2 / s2).exp()
             })
             .sum();
         1.0 + gaussian_norm(x.len(), g.width()) * sum
@@ -771,7 +917,27 @@ impl<K: Kernel> PreferenceModel<K> {
             return Err(UuplError::Empty { what: "candidates" });
         }
         let ig = self.information_gain(a, b)?;
-        Ok(argmax(&ig))
+        let mut order: Vec<usize> = (0..ig.len()).collect();
+        order.sort_by(|&i, &j| ig[j].total_cmp(&ig[i]).then(i.cmp(&j)));
+        Ok(order
+            .iter()
+            .copied()
+            .find(|&i| !self.is_answered_pair(a.row(i), b.row(i)))
+            .unwrap_or(order[0]))
+    }
+
+    /// Whether `(a, b)` (in either order) is an answered pair, when repeats are not allowed
+    /// ([`QueryOptions::allow_repeats`]): both points within `1e-9` lengthscales of the
+    /// pair's points.
+    fn is_answered_pair(&self, a: &[f64], b: &[f64]) -> bool {
+        if self.query.allow_repeats {
+            return false;
+        }
+        let near =
+            |x: &[f64], i: usize| self.kernel.normalised_sq_dist(x, self.store.get(i)) <= 1e-18;
+        self.pairs
+            .iter()
+            .any(|p| (near(a, p.lo) && near(b, p.hi)) || (near(a, p.hi) && near(b, p.lo)))
     }
 
     /// The pair in the box `bounds` (one `(lo, hi)` per dimension) with the largest
@@ -806,14 +972,25 @@ impl<K: Kernel> PreferenceModel<K> {
         let ig = self.ig_of(&cand, d, u);
         let mut order: Vec<usize> = (0..total).collect();
         order.sort_by(|&i, &j| ig[j].total_cmp(&ig[i]).then(i.cmp(&j)));
-        let mut best = (cand[order[0]].clone(), ig[order[0]]);
-        for &start in order.iter().take(self.query.refine_starts.max(1)) {
-            let (x, v) = self.pattern_search(cand[start].clone(), ig[start], bounds, u);
-            if v > best.1 {
-                best = (x, v);
-            }
-        }
-        let (a, b) = best.0.split_at(d);
+        // the refined pairs, best first, then the screened ones: the first that is not an
+        // answered pair (or the best of all if every one is)
+        let mut found: Vec<(Vec<f64>, f64)> = order
+            .iter()
+            .take(self.query.refine_starts.max(1))
+            .map(|&start| self.pattern_search(cand[start].clone(), ig[start], bounds, u))
+            .collect();
+        found.sort_by(|x, y| y.1.total_cmp(&x.1));
+        let fallback = found[0].0.clone();
+        let best = found
+            .into_iter()
+            .map(|(x, _)| x)
+            .chain(order.iter().map(|&i| cand[i].clone()))
+            .find(|x| {
+                let (a, b) = x.split_at(d);
+                !self.is_answered_pair(a, b)
+            })
+            .unwrap_or(fallback);
+        let (a, b) = best.split_at(d);
         Ok((a.to_vec(), b.to_vec()))
     }
 
@@ -936,44 +1113,76 @@ impl<K: Kernel> PreferenceModel<K> {
     }
 }
 
-impl PreferenceModel<Rbf> {
-    /// Gradient of [`log_evidence`](Self::log_evidence) with respect to `ln gamma` of an
-    /// isotropic RBF kernel and to `ln s`, a common factor on all four scales `u_l`
-    /// (Chu & Ghahramani's noise level: `u = sqrt(2) sigma`).
-    pub fn log_evidence_gradient(&self) -> Result<[f64; 2]> {
+impl<K: Kernel> PreferenceModel<K> {
+    /// Gradient of [`log_evidence`](Self::log_evidence) with respect to the kernel's
+    /// log-lengthscales ([`Kernel::log_lengthscales`]: one entry for an isotropic kernel,
+    /// one per dimension for ARD), the implicit dependence of the mode included. Zeros
+    /// before any answer.
+    pub fn log_evidence_gradient(&self) -> Result<Vec<f64>> {
+        self.ensure_fitted()?;
+        let np = self.kernel.log_lengthscales().len();
+        let Some(state) = &self.state else {
+            return Ok(vec![0.0; np]);
+        };
+        let sens = laplace::evidence_sensitivity(&self.problem(), state);
+        // d ln Z = sum_pq M_pq dC_pq with C = A K A^T: contract with Q = A^T M A over points
+        let (npairs, npts) = (self.pairs.len(), self.store.len());
+        let mut r = Mat::<f64>::zeros(npairs, npts);
+        for (q, pair) in self.pairs.iter().enumerate() {
+            for p in 0..npairs {
+                r[(p, pair.lo)] += sens[(p, q)];
+                r[(p, pair.hi)] -= sens[(p, q)];
+            }
+        }
+        let mut qm = Mat::<f64>::zeros(npts, npts);
+        for (p, pair) in self.pairs.iter().enumerate() {
+            for b in 0..npts {
+                qm[(pair.lo, b)] += r[(p, b)];
+                qm[(pair.hi, b)] -= r[(p, b)];
+            }
+        }
+        // Q + Q^T, read down its columns (reading Q across rows misses the cache)
+        let qs = &qm + qm.transpose();
+        linalg::clear_upper_simd();
+        let mut grad = vec![0.0; np];
+        let mut dk = vec![0.0; np];
+        for b in 0..npts {
+            let xb = self.store.get(b);
+            let col = qs.col_as_slice(b);
+            for a in b..npts {
+                let w = if a == b { qm[(a, a)] } else { col[a] };
+                if w == 0.0 {
+                    continue;
+                }
+                dk.iter_mut().for_each(|x| *x = 0.0);
+                self.kernel
+                    .eval_with_gradient(self.store.get(a), xb, &mut dk);
+                for (g, d) in grad.iter_mut().zip(&dk) {
+                    *g += w * d;
+                }
+            }
+        }
+        Ok(grad)
+    }
+
+    /// `d ln Z / d ln s` for a common factor `s` on all four scales `u_l` (Chu &
+    /// Ghahramani's noise level, `u = sqrt(2) sigma`). Scaling every `u` by `s` is the same
+    /// model as scaling `K` by `1 / s^2`, so this is the kernel-variance derivative with
+    /// `dC = -2 C`. 0 before any answer.
+    pub fn log_evidence_scale_derivative(&self) -> Result<f64> {
         self.ensure_fitted()?;
         let Some(state) = &self.state else {
-            return Ok([0.0, 0.0]);
+            return Ok(0.0);
         };
-        let gamma = match self.kernel.scales() {
-            crate::RbfScales::Isotropic(g) => *g,
-            crate::RbfScales::Ard(_) => {
-                return Err(UuplError::InvalidParameter {
-                    name: "kernel",
-                    reason: "the evidence gradient is implemented for isotropic RBF kernels".into(),
-                })
-            }
-        };
+        let sens = laplace::evidence_sensitivity(&self.problem(), state);
         let n = self.pairs.len();
-        let x = |i: usize| self.store.get(i);
-        // d k / d ln gamma = -gamma |x - y|^2 k
-        let dk = |a: usize, b: usize| {
-            let (p, q) = (x(a), x(b));
-            let d2: f64 = p.iter().zip(q).map(|(u, v)| (u - v) * (u - v)).sum();
-            -gamma * d2 * self.kernel.eval(p, q)
-        };
-        let dc_gamma = Mat::from_fn(n, n, |a, b| {
-            let (p, q) = (&self.pairs[a], &self.pairs[b]);
-            (dk(p.lo, q.lo) - dk(p.lo, q.hi)) - (dk(p.hi, q.lo) - dk(p.hi, q.hi))
-        });
-        // scaling every u by s is the same model as scaling K by 1 / s^2 (substitute
-        // f = s f'), so d/d ln s is the kernel-variance derivative with dC = -2 C
-        let dc_scale = Mat::from_fn(n, n, |a, b| -2.0 * self.c[(a, b)]);
-        let problem = self.problem();
-        Ok([
-            laplace::log_evidence_derivative(&problem, state, &dc_gamma),
-            laplace::log_evidence_derivative(&problem, state, &dc_scale),
-        ])
+        Ok((0..n)
+            .map(|j| {
+                (0..n)
+                    .map(|i| -2.0 * sens[(i, j)] * self.c[(i, j)])
+                    .sum::<f64>()
+            })
+            .sum())
     }
 }
 
@@ -984,10 +1193,12 @@ mod file {
 
     /// Name in the `format` field of a serialized model.
     pub const MODEL_FORMAT: &str = "uupl-model";
-    /// Version written by this build. It also reads version 1 (the comparison-space mode
-    /// `alpha`, one entry per answer), which it converts to `beta` (refitting if that is
-    /// not a converged mode).
-    pub const MODEL_VERSION: u64 = 2;
+    /// Version written by this build (3: adds the kernel's kind, the bounds, the
+    /// hyperparameter-learning settings and the latest fit report). It also reads version
+    /// 2 (the same without those: no bounds, fixed hyperparameters) and version 1 (the
+    /// comparison-space mode `alpha`, one entry per answer), which it converts to `beta`
+    /// (refitting if that is not a converged mode).
+    pub const MODEL_VERSION: u64 = 3;
 
     #[derive(Serialize, Deserialize)]
     #[serde(deny_unknown_fields)]
@@ -1010,6 +1221,18 @@ mod file {
         /// Version 1: the comparison-space mode.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         alpha: Option<Vec<f64>>,
+        /// Version 3: [`Kernel::kind`] of `kernel`.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        kernel_kind: Option<String>,
+        /// Version 3: the box of the inputs.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        bounds: Option<Vec<(f64, f64)>>,
+        /// Version 3: hyperparameter-learning settings.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        evidence: Option<EvidenceOptions>,
+        /// Version 3: the latest hyperparameter fit.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        hyperparameters: Option<HyperparameterReport>,
     }
 
     fn bad(msg: String) -> UuplError {
@@ -1052,6 +1275,10 @@ mod file {
                     .collect(),
                 beta: Some(self.pair_weights().to_vec()),
                 alpha: None,
+                kernel_kind: Some(self.kernel.kind()),
+                bounds: self.bounds.clone(),
+                evidence: Some(self.evidence),
+                hyperparameters: self.hyperparameter_report.clone(),
             };
             serde_json::to_string(&file).expect("model serialization cannot fail")
         }
@@ -1073,7 +1300,7 @@ mod file {
                 .get("version")
                 .and_then(|v| v.as_u64())
                 .ok_or_else(|| bad("missing or invalid \"version\"".into()))?;
-            if version != 1 && version != MODEL_VERSION {
+            if !(1..=MODEL_VERSION).contains(&version) {
                 return Err(UuplError::UnknownVersion {
                     format: MODEL_FORMAT,
                     found: version,
@@ -1082,6 +1309,24 @@ mod file {
             }
             let f: ModelFile<K> = serde_json::from_value(value).map_err(|e| bad(e.to_string()))?;
             f.kernel.validate().map_err(field("kernel"))?;
+            if version >= 3 {
+                let kind = f.kernel.kind();
+                match &f.kernel_kind {
+                    Some(k) if *k == kind => {}
+                    other => {
+                        return Err(bad(format!(
+                            "kernel_kind: the file says {other:?}, its kernel is a {kind} kernel"
+                        )))
+                    }
+                }
+            } else if f.kernel_kind.is_some() || f.bounds.is_some() || f.evidence.is_some() {
+                return Err(bad(format!(
+                    "a version {version} file has no kernel_kind, bounds or evidence"
+                )));
+            }
+            if let Some(e) = &f.evidence {
+                e.validate().map_err(field("evidence"))?;
+            }
             f.levels.validate().map_err(field("levels"))?;
             let file_levels = f.levels;
             let levels = if version == 1 {
@@ -1100,7 +1345,7 @@ mod file {
             f.query.validate().map_err(field("query"))?;
             let (mode, mode_name) = match (version, f.alpha, f.beta) {
                 (1, Some(a), None) => (a, "alpha"),
-                (2, None, Some(b)) => (b, "beta"),
+                (2 | 3, None, Some(b)) => (b, "beta"),
                 _ => {
                     return Err(bad(format!(
                         "a version {version} file holds its mode in \"{}\" only",
@@ -1118,6 +1363,18 @@ mod file {
                 }
             }
             let mut m = PreferenceModel::new(f.kernel, levels).with_gmm(f.gmm);
+            if let Some(b) = &f.bounds {
+                m = m.with_bounds(b).map_err(field("bounds"))?;
+                if !f.points.is_empty() && b.len() != f.dim {
+                    return Err(bad(format!(
+                        "bounds: {} dimensions, the points have {}",
+                        b.len(),
+                        f.dim
+                    )));
+                }
+            }
+            m.evidence = f.evidence.unwrap_or_else(EvidenceOptions::fixed);
+            m.hyperparameter_report = f.hyperparameters;
             m.acquisition = f.acquisition;
             m.newton = f.newton;
             m.query = f.query;

@@ -109,6 +109,14 @@ pub fn binary_entropy_bits(p: f64) -> f64 {
     term(p) + term(1.0 - p)
 }
 
+/// A standard normal draw (Box-Muller).
+pub(crate) fn sample(rng: &mut impl rand::Rng) -> f64 {
+    // Box-Muller; 1 - u lies in (0, 1], so its log is finite
+    let u: f64 = rng.random();
+    let v: f64 = rng.random();
+    (-2.0 * (1.0 - u).ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+}
+
 /// Normalising constant of an isotropic `d`-dimensional Gaussian density of width `s`:
 /// `(2 pi s^2)^(-d/2)`.
 #[must_use]

@@ -1,15 +1,43 @@
-//! The Laplace evidence and its hyperparameter gradient against finite differences.
+//! The Laplace evidence, its hyperparameter gradient against finite differences for every
+//! kernel, and lengthscale fitting.
 
 mod common;
 
 use common::*;
-use uupl_core::{PreferenceModel, Rbf, UncertaintyLevels};
+use rand::Rng;
+use uupl_core::{
+    AnyKernel, EvidenceOptions, FitSchedule, Kernel, Level, Matern, Nu, PreferenceModel, Rbf,
+    UncertaintyLevels, UuplError,
+};
 
-fn evidence_at(m: &PreferenceModel, gamma: f64, scale: f64) -> f64 {
+fn kernels(d: usize) -> Vec<AnyKernel> {
+    let ls: Vec<f64> = (0..d).map(|i| 0.7 + 0.6 * i as f64).collect();
+    let mut out: Vec<AnyKernel> = vec![
+        Rbf::from_lengthscale(0.9).unwrap().into(),
+        Rbf::ard_from_lengthscales(&ls).unwrap().into(),
+    ];
+    for nu in [Nu::Half, Nu::ThreeHalves, Nu::FiveHalves] {
+        out.push(Matern::new(nu, 1.1).unwrap().into());
+        out.push(Matern::ard(nu, &ls).unwrap().into());
+    }
+    out
+}
+
+/// A model under `kernel` with the answers of `random_model(seed, ...)`.
+fn model_with(kernel: AnyKernel, seed: u64, u: [f64; 4]) -> PreferenceModel<AnyKernel> {
+    let (_, answers) = random_model(seed, 2, 25, 12, UncertaintyLevels::new(u).unwrap(), 0.6);
+    let mut m = PreferenceModel::new(kernel, UncertaintyLevels::new(u).unwrap());
+    for (a, b, l) in &answers {
+        m.add(a, b, *l).unwrap();
+    }
+    m
+}
+
+fn evidence_with(m: &PreferenceModel<AnyKernel>, theta: &[f64], scale: f64) -> f64 {
     let mut m2 = m.clone();
     let u = m.levels().as_array().map(|u| u * scale);
     m2.set_hyperparameters(
-        Rbf::from_gamma(gamma).unwrap(),
+        m.kernel().with_log_lengthscales(theta).unwrap(),
         UncertaintyLevels::new(u).unwrap(),
     )
     .unwrap();
@@ -17,26 +45,34 @@ fn evidence_at(m: &PreferenceModel, gamma: f64, scale: f64) -> f64 {
 }
 
 #[test]
-fn evidence_gradient_matches_finite_differences() {
+fn evidence_gradient_matches_finite_differences_for_every_kernel() {
+    let h: f64 = 1e-5;
     for (seed, u) in [(1, [0.7; 4]), (2, [0.2, 0.5, 1.0, 2.0]), (3, [1.4; 4])] {
-        let (m, _) = random_model(seed, 2, 25, 12, UncertaintyLevels::new(u).unwrap(), 0.6);
-        let g = m.log_evidence_gradient().unwrap();
-        let h: f64 = 1e-5;
-        let fd_gamma = (evidence_at(&m, 0.6 * h.exp(), 1.0)
-            - evidence_at(&m, 0.6 * (-h).exp(), 1.0))
-            / (2.0 * h);
-        let fd_scale =
-            (evidence_at(&m, 0.6, h.exp()) - evidence_at(&m, 0.6, (-h).exp())) / (2.0 * h);
-        assert!(
-            (g[0] - fd_gamma).abs() < 1e-5 * (1.0 + fd_gamma.abs()),
-            "seed {seed}: d/d ln gamma {} vs FD {fd_gamma}",
-            g[0]
-        );
-        assert!(
-            (g[1] - fd_scale).abs() < 1e-5 * (1.0 + fd_scale.abs()),
-            "seed {seed}: d/d ln s {} vs FD {fd_scale}",
-            g[1]
-        );
+        for k in kernels(2) {
+            let m = model_with(k, seed, u);
+            let g = m.log_evidence_gradient().unwrap();
+            let theta = m.kernel().log_lengthscales();
+            assert_eq!(g.len(), theta.len());
+            for j in 0..theta.len() {
+                let (mut tp, mut tm) = (theta.clone(), theta.clone());
+                tp[j] += h;
+                tm[j] -= h;
+                let fd = (evidence_with(&m, &tp, 1.0) - evidence_with(&m, &tm, 1.0)) / (2.0 * h);
+                assert!(
+                    (g[j] - fd).abs() < 1e-5 * (1.0 + fd.abs()),
+                    "seed {seed} {}: d/d ln l_{j} {} vs FD {fd}",
+                    m.kernel().kind(),
+                    g[j]
+                );
+            }
+            let ds = m.log_evidence_scale_derivative().unwrap();
+            let fd = (evidence_with(&m, &theta, h.exp()) - evidence_with(&m, &theta, (-h).exp()))
+                / (2.0 * h);
+            assert!(
+                (ds - fd).abs() < 1e-5 * (1.0 + fd.abs()),
+                "seed {seed}: d/d ln s {ds} vs FD {fd}"
+            );
+        }
     }
 }
 
@@ -46,10 +82,176 @@ fn evidence_of_one_comparison_matches_quadrature() {
     // and the Laplace value must be close to ln 0.5
     let k = Rbf::from_gamma(0.5).unwrap();
     let mut m = PreferenceModel::new(k, UncertaintyLevels::constant(1.0).unwrap());
-    m.add(&[0.0], &[1.0], uupl_core::Level::Confident).unwrap();
+    m.add(&[0.0], &[1.0], Level::Confident).unwrap();
     let e = m.log_evidence().unwrap();
     assert!(
         (e - 0.5f64.ln()).abs() < 0.05,
         "Laplace ln Z = {e}, exact ln 0.5"
     );
+}
+
+/// Answers from a GP draw with ARD lengthscales `ls` (unit cube, 2-D), by a deterministic
+/// answerer with confidence from the gap.
+fn gp_answers(ls: [f64; 2], n: usize, seed: u64) -> Vec<(Vec<f64>, Vec<f64>, Level)> {
+    // a GP draw through 400 random Fourier features of the RBF kernel with lengthscales ls
+    let mut r = rng(seed);
+    let feats: Vec<([f64; 2], f64, f64)> = (0..400)
+        .map(|_| {
+            let g = |r: &mut rand_chacha::ChaCha8Rng| {
+                let u: f64 = r.random_range(f64::EPSILON..1.0);
+                let v: f64 = r.random();
+                (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+            };
+            let w = [g(&mut r) / ls[0], g(&mut r) / ls[1]];
+            (w, r.random_range(0.0..std::f64::consts::TAU), g(&mut r))
+        })
+        .collect();
+    let f = |x: &[f64]| -> f64 {
+        feats
+            .iter()
+            .map(|(w, b, a)| a * (w[0] * x[0] + w[1] * x[1] + b).cos())
+            .sum::<f64>()
+            * (2.0 / 400.0f64).sqrt()
+    };
+    (0..n)
+        .map(|_| {
+            let a = vec![r.random_range(0.0..1.0), r.random_range(0.0..1.0)];
+            let b = vec![r.random_range(0.0..1.0), r.random_range(0.0..1.0)];
+            let gap = f(&a) - f(&b);
+            let level = match gap.abs() {
+                g if g > 1.0 => Level::VeryConfident,
+                g if g > 0.5 => Level::Confident,
+                g if g > 0.2 => Level::Uncertain,
+                _ => Level::VeryUncertain,
+            };
+            if gap >= 0.0 {
+                (a, b, level)
+            } else {
+                (b, a, level)
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn fitted_lengthscales_recover_the_truth() {
+    // a function that varies along x0 (l = 0.15) and hardly along x1 (l = 2): the fit must
+    // order them and put the short one within a factor 2 of the truth, from 200 answers
+    let truth = [0.15, 2.0];
+    let kernel = Rbf::ard_from_lengthscales(&[0.5, 0.5]).unwrap();
+    let levels = UncertaintyLevels::design(&kernel).unwrap();
+    for seed in [1, 2] {
+        let mut m = PreferenceModel::new(kernel.clone(), levels)
+            .with_bounds(&[(0.0, 1.0), (0.0, 1.0)])
+            .unwrap();
+        for (a, b, l) in gp_answers(truth, 200, seed) {
+            m.add(&a, &b, l).unwrap();
+        }
+        let r = m.fit_hyperparameters().unwrap();
+        let l = &r.lengthscales;
+        assert!(
+            l[0] > truth[0] / 2.0 && l[0] < truth[0] * 2.0,
+            "seed {seed}: l0 = {} (truth {})",
+            l[0],
+            truth[0]
+        );
+        assert!(l[1] > 4.0 * l[0], "seed {seed}: {l:?}");
+        assert!(r.evaluations >= r.starts);
+        eprintln!("seed {seed}: fitted lengthscales {l:?} (truth {truth:?})");
+        // the fit is a maximum: no coordinate move of 5% improves the objective
+        let obj = |m: &PreferenceModel<Rbf>| {
+            let prior = uupl_core::LengthscalePrior::default();
+            let mu = prior.mean(2);
+            m.log_evidence().unwrap()
+                + m.kernel()
+                    .log_lengthscales()
+                    .iter()
+                    .map(|t| -0.5 * (t - mu).powi(2) / (prior.scale * prior.scale))
+                    .sum::<f64>()
+        };
+        let best = obj(&m);
+        for j in 0..2 {
+            for step in [-0.05f64, 0.05] {
+                let mut theta = m.kernel().log_lengthscales();
+                theta[j] += step;
+                let mut m2 = m.clone();
+                m2.set_hyperparameters(m.kernel().with_log_lengthscales(&theta).unwrap(), levels)
+                    .unwrap();
+                assert!(
+                    obj(&m2) <= best + 1e-6,
+                    "seed {seed}: not a maximum along {j}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn scheduled_fits_run_when_due_and_fixed_never() {
+    let kernel = Rbf::ard_from_lengthscales(&[0.5, 0.5]).unwrap();
+    let levels = UncertaintyLevels::design(&kernel).unwrap();
+    let answers = gp_answers([0.3, 0.3], 12, 9);
+    for (schedule, fits_after) in [
+        (FitSchedule::Fixed, vec![]),
+        (FitSchedule::EveryAnswer, (1..=12).collect::<Vec<_>>()),
+        (FitSchedule::Every(5), vec![5, 10]),
+    ] {
+        let opts = EvidenceOptions {
+            schedule,
+            ..EvidenceOptions::default()
+        };
+        let mut m = PreferenceModel::new(kernel.clone(), levels)
+            .with_bounds(&[(0.0, 1.0), (0.0, 1.0)])
+            .unwrap()
+            .with_evidence(opts)
+            .unwrap();
+        let mut fitted = vec![];
+        let mut last = m.kernel().clone();
+        for (i, (a, b, l)) in answers.iter().enumerate() {
+            m.add(a, b, *l).unwrap();
+            if *m.kernel() != last {
+                fitted.push(i + 1);
+                last = m.kernel().clone();
+            }
+        }
+        // a due fit may land where it started only by accident; here every one moves
+        assert_eq!(fitted, fits_after, "{schedule:?}");
+        assert_eq!(m.hyperparameter_report().is_some(), !fits_after.is_empty());
+    }
+}
+
+#[test]
+fn a_fit_without_answers_or_with_bad_options_is_an_error_that_changes_nothing() {
+    let kernel = Rbf::ard_from_lengthscales(&[0.5, 0.5]).unwrap();
+    let levels = UncertaintyLevels::design(&kernel).unwrap();
+    let mut m = PreferenceModel::new(kernel.clone(), levels);
+    assert!(matches!(
+        m.fit_hyperparameters(),
+        Err(UuplError::Empty { .. })
+    ));
+    assert_eq!(m.kernel(), &kernel);
+    let bad = EvidenceOptions {
+        schedule: FitSchedule::Every(0),
+        ..EvidenceOptions::default()
+    };
+    assert!(m.clone().with_evidence(bad).is_err());
+    assert!(m.set_evidence_options(bad).is_err());
+    let bad_prior = EvidenceOptions {
+        prior: Some(uupl_core::LengthscalePrior {
+            loc: 0.0,
+            loc_per_ln_dim: 0.5,
+            scale: f64::NAN,
+        }),
+        ..EvidenceOptions::default()
+    };
+    assert!(m.set_evidence_options(bad_prior).is_err());
+    assert_eq!(m.evidence_options().schedule, FitSchedule::Fixed);
+    for bounds in [
+        vec![(0.0, 1.0)],
+        vec![(0.0, 1.0), (1.0, 1.0)],
+        vec![(0.0, 1.0), (0.0, f64::NAN)],
+        vec![],
+    ] {
+        assert!(m.clone().with_bounds(&bounds).is_err(), "{bounds:?}");
+    }
 }

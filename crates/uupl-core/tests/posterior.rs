@@ -45,10 +45,18 @@ fn matches_shared_test_vectors() {
         let levels = UncertaintyLevels::new([s[0], s[1], s[2], s[3]]).unwrap();
         let gm = &case["gmm"];
         let w = f64s(&gm["weights_by_level"]);
-        let gmm = GmmScaling::new([w[0], w[1], w[2], w[3]], gm["width"].as_f64().unwrap()).unwrap();
         let winners = rows(&case["winners"]);
         let losers = rows(&case["losers"]);
         let d = winners[0].len();
+        // the test vectors' GMM is the paper's, in feature units (width s, weights w); ours
+        // is in lengthscales: the same G exactly with width s / l and weights w / l^d
+        let l = (2.0 * kern["gamma"].as_f64().unwrap()).powf(-0.5);
+        let ld = l.powi(d as i32);
+        let gmm = GmmScaling::new(
+            [w[0] / ld, w[1] / ld, w[2] / ld, w[3] / ld],
+            gm["width"].as_f64().unwrap() / l,
+        )
+        .unwrap();
         let lv: Vec<Level> = case["levels"]
             .as_array()
             .unwrap()

@@ -94,3 +94,80 @@ fn empty_model_query_and_candidates() {
         )
         .is_err());
 }
+
+/// Sessions of weak answers ("very uncertain"), with and without the GMM, in a box and over
+/// listed items: no pair is asked twice. With `allow_repeats` (the behaviour before the
+/// option existed) the same sessions do repeat pairs, so this test fails on it.
+#[test]
+fn no_pair_is_asked_twice() {
+    let run = |allow: bool, gmm: bool, items: bool| -> usize {
+        let k = Rbf::from_gamma(0.3).unwrap();
+        let mut m = PreferenceModel::new(k.clone(), UncertaintyLevels::design(&k).unwrap())
+            .with_query_options(uupl_core::QueryOptions {
+                allow_repeats: allow,
+                screening_pairs: 256,
+                ..Default::default()
+            })
+            .unwrap();
+        if !gmm {
+            m = m.with_gmm(None);
+        }
+        let list: Vec<f64> = (0..8)
+            .flat_map(|i| [i as f64, (i * 3 % 8) as f64])
+            .collect();
+        let (mut xa, mut xb) = (Vec::new(), Vec::new());
+        for i in 0..8 {
+            for j in 0..8 {
+                if i != j {
+                    xa.extend_from_slice(&list[2 * i..2 * i + 2]);
+                    xb.extend_from_slice(&list[2 * j..2 * j + 2]);
+                }
+            }
+        }
+        let bounds = [(0.0, 10.0), (0.0, 10.0)];
+        let mut asked: Vec<(Vec<f64>, Vec<f64>)> = Vec::new();
+        let mut repeats = 0;
+        for step in 0..20 {
+            let (a, b) = if items {
+                let i = m
+                    .next_query_among(Points::new(&xa, 2).unwrap(), Points::new(&xb, 2).unwrap())
+                    .unwrap();
+                (xa[2 * i..2 * i + 2].to_vec(), xb[2 * i..2 * i + 2].to_vec())
+            } else {
+                m.next_query(&bounds, step).unwrap()
+            };
+            if asked
+                .iter()
+                .any(|(p, q)| (p == &a && q == &b) || (p == &b && q == &a))
+            {
+                repeats += 1;
+            }
+            asked.push((a.clone(), b.clone()));
+            // the person likes x0 a little and x1 a little less, and is never sure
+            let u = |x: &[f64]| 0.1 * x[0] + 0.05 * x[1];
+            let level = if step % 2 == 0 {
+                Level::Uncertain
+            } else {
+                Level::VeryUncertain
+            };
+            if u(&a) >= u(&b) {
+                m.add(&a, &b, level).unwrap();
+            } else {
+                m.add(&b, &a, level).unwrap();
+            }
+        }
+        repeats
+    };
+    let mut before = 0;
+    for gmm in [true, false] {
+        for items in [true, false] {
+            assert_eq!(run(false, gmm, items), 0, "gmm {gmm}, items {items}");
+            before += run(true, gmm, items);
+        }
+    }
+    eprintln!("repeats with allow_repeats: {before}");
+    assert!(
+        before > 0,
+        "the sessions must repeat pairs when repeats are allowed"
+    );
+}

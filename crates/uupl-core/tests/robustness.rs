@@ -180,13 +180,21 @@ fn scales_outside_the_range_are_refused_and_change_nothing() {
     assert!(PreferenceModel::new(k.clone(), lv).validate().is_ok());
 }
 
-/// `design(RBF(lengthscale=1e6))` gave scales near 1e-8 that later broke Newton; now the
-/// design itself refuses, naming the range.
+/// A reference pair so close that the designed scales fall near 1e-8 (which broke Newton
+/// before the range existed; `design(RBF(lengthscale=1e6))` did this when the reference
+/// pair was placed in feature units) is refused, naming the range. Measured in
+/// lengthscales, the design is the same for every lengthscale.
 #[test]
 fn designs_and_calibrations_outside_the_range_are_refused() {
     let k = Rbf::from_lengthscale(1e6).unwrap();
-    let e = UncertaintyLevels::design(&k).unwrap_err();
+    let near = uupl_core::LevelDesign::default().with_reference_sq_dist(1e-14);
+    let e = near.levels(&k).unwrap_err();
     assert!(e.to_string().contains("prior standard deviations"), "{e}");
+    let a = UncertaintyLevels::design(&k).unwrap();
+    for l in [1e-3, 0.3, 1.0, 40.0] {
+        let b = UncertaintyLevels::design(&Rbf::from_lengthscale(l).unwrap()).unwrap();
+        assert_eq!(a, b, "lengthscale {l}");
+    }
 }
 
 /// A fit that does not converge records nothing.

@@ -67,16 +67,16 @@ fn round_trip_of_empty_and_ard_models() {
 #[test]
 fn rejects_unknown_versions_and_corrupt_files() {
     let s = model().to_json();
-    let v3 = s.replacen("\"version\":2", "\"version\":3", 1);
+    let v4 = s.replacen("\"version\":3", "\"version\":4", 1);
     assert_eq!(
-        PreferenceModel::<Rbf>::from_json(&v3).unwrap_err(),
+        PreferenceModel::<Rbf>::from_json(&v4).unwrap_err(),
         UuplError::UnknownVersion {
             format: "uupl-model",
-            found: 3,
-            supported: 2
+            found: 4,
+            supported: 3
         }
     );
-    let v0 = s.replacen("\"version\":2", "\"version\":0", 1);
+    let v0 = s.replacen("\"version\":3", "\"version\":0", 1);
     assert!(matches!(
         PreferenceModel::<Rbf>::from_json(&v0),
         Err(UuplError::UnknownVersion { found: 0, .. })
@@ -85,12 +85,14 @@ fn rejects_unknown_versions_and_corrupt_files() {
         "not json".to_string(),
         "{}".to_string(),
         s.replacen("\"format\":\"uupl-model\"", "\"format\":\"other\"", 1),
-        s.replacen("\"version\":2", "\"version\":\"2\"", 1),
+        s.replacen("\"version\":3", "\"version\":\"3\"", 1),
         s.replacen("\"isotropic\":0.5", "\"isotropic\":-0.5", 1),
         s.replacen("\"isotropic\"", "\"isotropik\"", 1),
         s.replacen("\"beta\":[", "\"beta\":[1.0,", 1),
         s.replacen("\"beta\":[", "\"alpha\":[", 1),
-        s.replacen("\"version\":2", "\"version\":1", 1),
+        s.replacen("\"version\":3", "\"version\":1", 1),
+        s.replacen("\"schedule\":\"fixed\"", "\"schedule\":{\"every\":0}", 1),
+        s.replacen("\"kernel_kind\":\"rbf\",", "", 1),
         s.replacen("\"comparisons\":[[0,1,", "\"comparisons\":[[0,0,", 1),
         s.replacen("\"comparisons\":[[0,1,", "\"comparisons\":[[0,999,", 1),
         s.replacen("\"levels\":[", "\"levels\":[-1.0,", 1),
@@ -141,5 +143,67 @@ fn version_1_files_are_read() {
     for i in 0..p.mean.len() {
         assert!((p.mean[i] - q.mean[i]).abs() < 1e-9);
         assert!((p.variance[i] - q.variance[i]).abs() < 1e-9);
+    }
+}
+
+/// A Matern model with bounds, scheduled fitting and a fit report: version 3 stores all of
+/// it and round-trips bit for bit; the same file read as a version 2 file keeps the data
+/// and the mode and falls back to no bounds and fixed hyperparameters.
+#[test]
+fn version_3_round_trips_bounds_evidence_and_the_kernel_kind() {
+    use uupl_core::{AnyKernel, EvidenceOptions, FitSchedule, Matern, Nu};
+    let kernel: AnyKernel = Matern::ard(Nu::ThreeHalves, &[0.3, 20.0]).unwrap().into();
+    let levels = UncertaintyLevels::design(&kernel).unwrap();
+    let opts = EvidenceOptions {
+        schedule: FitSchedule::Every(3),
+        ..EvidenceOptions::default()
+    };
+    let mut m = PreferenceModel::new(kernel, levels)
+        .with_bounds(&[(0.0, 1.0), (20.0, 80.0)])
+        .unwrap()
+        .with_evidence(opts)
+        .unwrap();
+    for i in 0..7 {
+        let t = i as f64 / 7.0;
+        m.add(
+            &[t, 30.0 + 5.0 * t],
+            &[1.0 - t, 70.0 - 40.0 * t],
+            uupl_core::Level::Confident,
+        )
+        .unwrap();
+    }
+    assert!(m.hyperparameter_report().is_some());
+    let s = m.to_json();
+    assert!(
+        s.contains("\"version\":3") && s.contains("\"kernel_kind\":\"matern32\""),
+        "{s}"
+    );
+    let back = PreferenceModel::<AnyKernel>::from_json(&s).unwrap();
+    assert_eq!(back.to_json(), s);
+    assert_eq!(back.bounds(), m.bounds());
+    assert_eq!(back.evidence_options(), opts);
+    assert_eq!(back.kernel(), m.kernel());
+    assert_eq!(back.hyperparameter_report(), m.hyperparameter_report());
+    // read as a version 2 file: no bounds, fixed, same mode and predictions
+    let v2 = common::as_version_2(&m);
+    let old = PreferenceModel::<AnyKernel>::from_json(&v2).unwrap();
+    assert_eq!(old.bounds(), None);
+    assert_eq!(old.evidence_options().schedule, FitSchedule::Fixed);
+    assert_eq!(old.pair_weights(), m.pair_weights());
+    // a version 2 file must not carry version 3 fields, and the kind must match
+    let mixed = s.replacen("\"version\":3", "\"version\":2", 1);
+    assert!(matches!(
+        PreferenceModel::<AnyKernel>::from_json(&mixed),
+        Err(UuplError::Format(_))
+    ));
+    let wrong = s.replacen("\"kernel_kind\":\"matern32\"", "\"kernel_kind\":\"rbf\"", 1);
+    match PreferenceModel::<AnyKernel>::from_json(&wrong) {
+        Err(UuplError::Format(msg)) => assert!(msg.contains("kernel_kind"), "{msg}"),
+        other => panic!("expected a format error, got {other:?}"),
+    }
+    let bad_bounds = s.replacen("\"bounds\":[[0.0,1.0]", "\"bounds\":[[1.0,0.0]", 1);
+    match PreferenceModel::<AnyKernel>::from_json(&bad_bounds) {
+        Err(UuplError::Format(msg)) => assert!(msg.contains("bounds"), "{msg}"),
+        other => panic!("expected a format error, got {other:?}"),
     }
 }

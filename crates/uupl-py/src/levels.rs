@@ -154,6 +154,8 @@ impl PyLevels {
 /// weights : sequence of 4 floats, default (1.0, 0.8, 0.5, 0.3)
 ///     ``w_1 > w_2 > w_3 > w_4 > 0``.
 /// width : float, default 0.63
+///     In lengthscales: distances are measured in the kernel's lengthscale-normalised
+///     coordinates ``x_i / l_i``, so ``G`` does not depend on the inputs' units.
 #[pyclass(name = "GmmScaling", module = "uupl", frozen, from_py_object)]
 #[derive(Clone)]
 pub struct PyGmm {

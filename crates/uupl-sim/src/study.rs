@@ -208,8 +208,15 @@ pub fn maximise_evidence(
     let u0 = model.levels().as_array();
     let (mut lg, mut ls) = (gamma0.ln(), 0.0);
     let clamp = |v: f64, c: f64| v.clamp(c - EVIDENCE_LOG_RANGE, c + EVIDENCE_LOG_RANGE);
+    let gradient = |m: &PreferenceModel<Rbf>| -> Result<[f64; 2]> {
+        // d / d ln gamma = -(1/2) d / d ln l for gamma = 1 / (2 l^2)
+        Ok([
+            -0.5 * m.log_evidence_gradient()?[0],
+            m.log_evidence_scale_derivative()?,
+        ])
+    };
     let mut best = model.log_evidence()?;
-    let mut grad = model.log_evidence_gradient()?;
+    let mut grad = gradient(model)?;
     let mut step = 0.5;
     let mut used = 0;
     while used < evaluations {
@@ -235,7 +242,7 @@ pub fn maximise_evidence(
         if e > best {
             (lg, ls, best) = (tg, ts, e);
             *model = trial;
-            grad = model.log_evidence_gradient()?;
+            grad = gradient(model)?;
             step *= 1.5;
         } else {
             step *= 0.4;

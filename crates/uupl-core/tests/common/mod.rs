@@ -75,15 +75,24 @@ pub fn pts<'a>(flat: &'a [f64], d: usize) -> Points<'a> {
 /// The model's JSON rewritten as a version-1 file: the pair-space `beta` replaced by the
 /// comparison-space `alpha` (one entry per answer), as an earlier build wrote it.
 pub fn as_version_1(m: &PreferenceModel) -> String {
-    let s = m.to_json();
-    let start = s.find("\"beta\":[").unwrap();
-    let end = start + s[start..].find(']').unwrap() + 1;
-    let alpha: Vec<String> = m.alpha().iter().map(|a| format!("{a:?}")).collect();
-    format!(
-        "{}\"alpha\":[{}]{}",
-        &s[..start],
-        alpha.join(","),
-        &s[end..]
-    )
-    .replacen("\"version\":2", "\"version\":1", 1)
+    let mut v: serde_json::Value = serde_json::from_str(&as_version_2(m)).unwrap();
+    let o = v.as_object_mut().unwrap();
+    o.remove("beta");
+    o.insert("alpha".into(), serde_json::json!(m.alpha()));
+    o.insert("version".into(), serde_json::json!(1));
+    serde_json::to_string(&v).unwrap()
+}
+
+/// The model as a version-2 file would hold it (no kernel kind, bounds or evidence
+/// settings).
+pub fn as_version_2<K: Kernel + serde::Serialize + serde::de::DeserializeOwned>(
+    m: &PreferenceModel<K>,
+) -> String {
+    let mut v: serde_json::Value = serde_json::from_str(&m.to_json()).unwrap();
+    let o = v.as_object_mut().unwrap();
+    for k in ["kernel_kind", "bounds", "evidence", "hyperparameters"] {
+        o.remove(k);
+    }
+    o.insert("version".into(), serde_json::json!(2));
+    serde_json::to_string(&v).unwrap()
 }

@@ -1,0 +1,445 @@
+//! Hyperparameter learning: the kernel's lengthscales by maximising the Laplace evidence
+//! plus a log-normal prior, with L-BFGS (argmin) on log-lengthscales and analytic
+//! gradients.
+//!
+//! **What is fitted.** The lengthscales, one per dimension for an ARD kernel or one
+//! shared. The signal variance is *not* fitted: under designed or calibrated levels the
+//! scales `u_l` are multiples of the prior standard deviation, and scaling `f` and every
+//! `u_l` together leaves the likelihood unchanged, so the variance only fixes the units in
+//! which the posterior mean is reported (1 by default). The levels themselves do not
+//! depend on the lengthscales ([`LevelDesign`](crate::LevelDesign) places its reference
+//! pair in lengthscale-normalised distance), and the GMM width is in lengthscales too, so
+//! both keep their meaning while the lengthscales move.
+//!
+//! **The prior** ([`LengthscalePrior`]) is the dimension-scaled log-normal of Hvarfner,
+//! Hellsten and Nardi (2024, "Vanilla Bayesian optimization performs great in high
+//! dimensions"), which BoTorch adopted as its default: in unit-cube coordinates,
+//! `ln l_i ~ N(sqrt(2) + ln(d) / 2, 3)`. It is chosen because it needs no knowledge of the
+//! function (only of the box), it grows the lengthscales with the dimension as the volume
+//! to be covered grows, and it is wide (standard deviation `sqrt(3)` in `ln l`), so 20-40
+//! answers move it. The unit cube is the model's bounds
+//! ([`PreferenceModel::with_bounds`]) or, without bounds, the bounding box of the compared
+//! points.
+//!
+//! **The objective** is `ln Z(theta) + ln p(theta)` over `theta = ln l` (a MAP estimate in
+//! log-lengthscale space), with `d ln Z / d theta` from one `O(P^3)` sensitivity matrix
+//! per evaluation ([`evidence_sensitivity`](crate::laplace)), the implicit dependence of the
+//! mode included. Log-lengthscales are kept within [`LOG_RANGE`] of the unit cube by a
+//! quadratic penalty.
+
+use std::cell::RefCell;
+
+use argmin::core::{CostFunction, Executor, Gradient, State, TerminationReason};
+use argmin::solver::linesearch::MoreThuenteLineSearch;
+use argmin::solver::quasinewton::LBFGS;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::error::{Result, UuplError};
+use crate::kernel::Kernel;
+use crate::model::PreferenceModel;
+
+/// Unit-cube lengthscales are kept in `[exp(LOG_RANGE.0), exp(LOG_RANGE.1)]` (0.001 to
+/// 1000 box widths).
+pub const LOG_RANGE: (f64, f64) = (-6.907_755_278_982_137, 6.907_755_278_982_137);
+
+/// L-BFGS stops when the gradient norm of the objective (nats per unit of `ln l`) is
+/// below this: a step of 0.01 in `ln l` then changes the objective by about 1e-5 nats.
+const GRADIENT_TOLERANCE: f64 = 1e-3;
+/// ... or when an iteration changes the objective by less than this (nats).
+const COST_TOLERANCE: f64 = 1e-7;
+
+/// Scheduled fits try the restarts on the first fit and whenever the number of answers
+/// reaches a multiple of this; in between they start from the previous optimum only.
+pub const EXPLORE_EVERY: usize = 10;
+
+/// Weight of the quadratic penalty outside [`LOG_RANGE`] (per squared log unit).
+const PENALTY: f64 = 1e3;
+
+/// The log-normal prior on unit-cube lengthscales,
+/// `ln l_i ~ N(loc + loc_per_ln_dim * ln d, scale^2)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct LengthscalePrior {
+    /// Mean of `ln l` in one dimension.
+    pub loc: f64,
+    /// Growth of the mean with `ln d`.
+    pub loc_per_ln_dim: f64,
+    /// Standard deviation of `ln l`.
+    pub scale: f64,
+}
+
+impl Default for LengthscalePrior {
+    /// Hvarfner et al. (2024): `loc = sqrt(2)`, `loc_per_ln_dim = 1/2`, `scale = sqrt(3)`.
+    fn default() -> Self {
+        Self {
+            loc: std::f64::consts::SQRT_2,
+            loc_per_ln_dim: 0.5,
+            scale: 3f64.sqrt(),
+        }
+    }
+}
+
+impl LengthscalePrior {
+    /// The prior mean of `ln l` (unit cube) in dimension `d`.
+    #[must_use]
+    pub fn mean(&self, d: usize) -> f64 {
+        self.loc + self.loc_per_ln_dim * (d.max(1) as f64).ln()
+    }
+
+    /// `ln p(theta)` (up to a constant) and its gradient, for unit-cube log-lengthscales.
+    fn log_density(&self, theta: &[f64], d: usize) -> (f64, Vec<f64>) {
+        let mu = self.mean(d);
+        let s2 = self.scale * self.scale;
+        let value = theta.iter().map(|t| -0.5 * (t - mu) * (t - mu) / s2).sum();
+        (value, theta.iter().map(|t| -(t - mu) / s2).collect())
+    }
+
+    fn validate(&self) -> Result<()> {
+        let finite = self.loc.is_finite() && self.loc_per_ln_dim.is_finite();
+        if !(finite && self.scale > 0.0 && self.scale.is_finite()) {
+            return Err(UuplError::InvalidParameter {
+                name: "lengthscale prior",
+                reason: format!("need finite loc and loc_per_ln_dim and scale > 0, got {self:?}"),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// When the model refits its lengthscales.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
+pub enum FitSchedule {
+    /// Never on its own; [`PreferenceModel::fit_hyperparameters`] still works.
+    Fixed,
+    /// After every [`add`](PreferenceModel::add) or [`add_many`](PreferenceModel::add_many).
+    EveryAnswer,
+    /// Whenever the number of answers reaches a multiple of `k` (`k >= 1`).
+    Every(usize),
+}
+
+/// Settings of hyperparameter learning.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct EvidenceOptions {
+    /// When to refit.
+    pub schedule: FitSchedule,
+    /// The prior on unit-cube lengthscales (`None`: maximum likelihood, not advised with
+    /// few answers).
+    pub prior: Option<LengthscalePrior>,
+    /// Starts besides the warm start from the current lengthscales: first the prior's
+    /// centre, then 1.5 prior standard deviations below it, then draws from the prior
+    /// (seeded by the number of answers). An explicit
+    /// [`fit_hyperparameters`](PreferenceModel::fit_hyperparameters) tries them all; a
+    /// scheduled fit tries them on the first fit and every [`EXPLORE_EVERY`] answers.
+    pub restarts: usize,
+    /// L-BFGS iterations per start.
+    pub max_iterations: usize,
+}
+
+impl Default for EvidenceOptions {
+    /// Fit after every answer, default prior, 2 restarts, 20 iterations.
+    fn default() -> Self {
+        Self {
+            schedule: FitSchedule::EveryAnswer,
+            prior: Some(LengthscalePrior::default()),
+            restarts: 2,
+            max_iterations: 20,
+        }
+    }
+}
+
+impl EvidenceOptions {
+    /// Options that never refit on their own.
+    #[must_use]
+    pub fn fixed() -> Self {
+        Self {
+            schedule: FitSchedule::Fixed,
+            ..Self::default()
+        }
+    }
+
+    /// Checks the settings.
+    pub fn validate(&self) -> Result<()> {
+        if let FitSchedule::Every(0) = self.schedule {
+            return Err(UuplError::InvalidParameter {
+                name: "schedule",
+                reason: "Every(k) needs k >= 1".into(),
+            });
+        }
+        if self.max_iterations == 0 {
+            return Err(UuplError::InvalidParameter {
+                name: "max_iterations",
+                reason: "need at least 1 L-BFGS iteration".into(),
+            });
+        }
+        if let Some(p) = &self.prior {
+            p.validate()?;
+        }
+        Ok(())
+    }
+
+    /// Whether going from `before` to `after` answers triggers a refit.
+    #[must_use]
+    pub fn due(&self, before: usize, after: usize) -> bool {
+        match self.schedule {
+            FitSchedule::Fixed => false,
+            FitSchedule::EveryAnswer => after > before,
+            FitSchedule::Every(k) => after / k.max(1) > before / k.max(1),
+        }
+    }
+}
+
+/// What a hyperparameter fit found.
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct HyperparameterReport {
+    /// The fitted lengthscales in the model's units (one, or one per dimension).
+    pub lengthscales: Vec<f64>,
+    /// The same in unit-cube units (divided by the box widths).
+    pub unit_lengthscales: Vec<f64>,
+    /// Laplace `ln Z` at the fitted lengthscales.
+    pub log_evidence: f64,
+    /// `ln p(theta)` of the prior (0 without one), up to its normalising constant.
+    pub log_prior: f64,
+    /// L-BFGS iterations over all starts.
+    pub iterations: usize,
+    /// Evidence evaluations (Laplace fits) over all starts.
+    pub evaluations: usize,
+    /// Starts tried.
+    pub starts: usize,
+    /// Whether the best start stopped on L-BFGS's gradient or cost tolerance (rather than
+    /// its iteration cap or a failed line search).
+    pub converged: bool,
+}
+
+/// `(theta, cost, gradient)` of one evaluation.
+type Evaluation = (Vec<f64>, f64, Vec<f64>);
+
+/// The objective `-(ln Z + ln p)` on a working copy of the model.
+struct Objective<K: Kernel> {
+    model: RefCell<PreferenceModel<K>>,
+    base: K,
+    /// `ln` of the unit-cube widths, one per lengthscale parameter.
+    log_widths: Vec<f64>,
+    dim: usize,
+    prior: Option<LengthscalePrior>,
+    evaluations: RefCell<usize>,
+    /// The last evaluation.
+    last: RefCell<Option<Evaluation>>,
+    best: RefCell<Option<(Vec<f64>, f64)>>,
+}
+
+impl<K: Kernel> Objective<K> {
+    fn unit(&self, theta: &[f64]) -> Vec<f64> {
+        theta
+            .iter()
+            .zip(&self.log_widths)
+            .map(|(t, w)| t - w)
+            .collect()
+    }
+
+    /// Cost and gradient at `theta` (cached for the last point).
+    fn evaluate(&self, theta: &[f64]) -> Result<(f64, Vec<f64>)> {
+        if let Some((t, c, g)) = &*self.last.borrow() {
+            if t.as_slice() == theta {
+                return Ok((*c, g.clone()));
+            }
+        }
+        if theta.iter().any(|t| !t.is_finite()) {
+            return Err(UuplError::InvalidParameter {
+                name: "log_lengthscales",
+                reason: "L-BFGS produced a non-finite step".into(),
+            });
+        }
+        // the evidence at the point clamped into range, plus a quadratic penalty outside it
+        let unit = self.unit(theta);
+        let clamped: Vec<f64> = theta
+            .iter()
+            .zip(&unit)
+            .map(|(t, u)| t - u + u.clamp(LOG_RANGE.0, LOG_RANGE.1))
+            .collect();
+        let kernel = self.base.with_log_lengthscales(&clamped)?;
+        *self.evaluations.borrow_mut() += 1;
+        let (ln_z, grad_z) = {
+            let mut m = self.model.borrow_mut();
+            m.replace_kernel(kernel)?;
+            (m.log_evidence()?, m.log_evidence_gradient()?)
+        };
+        let mut value = ln_z;
+        let mut grad = grad_z;
+        if let Some(p) = &self.prior {
+            let (lp, gp) = p.log_density(&self.unit(&clamped), self.dim);
+            value += lp;
+            for (g, d) in grad.iter_mut().zip(gp) {
+                *g += d;
+            }
+        }
+        for (j, u) in unit.iter().enumerate() {
+            let excess = u - u.clamp(LOG_RANGE.0, LOG_RANGE.1);
+            if excess != 0.0 {
+                value -= PENALTY * excess * excess;
+                grad[j] = -2.0 * PENALTY * excess;
+            }
+        }
+        let cost = -value;
+        let cgrad: Vec<f64> = grad.iter().map(|g| -g).collect();
+        let better = self.best.borrow().as_ref().is_none_or(|(_, c)| cost < *c);
+        if better && cost.is_finite() {
+            *self.best.borrow_mut() = Some((theta.to_vec(), cost));
+        }
+        *self.last.borrow_mut() = Some((theta.to_vec(), cost, cgrad.clone()));
+        Ok((cost, cgrad))
+    }
+}
+
+fn to_argmin(e: UuplError) -> argmin::core::Error {
+    argmin::core::Error::msg(e.to_string())
+}
+
+impl<K: Kernel> CostFunction for &Objective<K> {
+    type Param = Vec<f64>;
+    type Output = f64;
+    fn cost(&self, theta: &Vec<f64>) -> std::result::Result<f64, argmin::core::Error> {
+        self.evaluate(theta).map(|(c, _)| c).map_err(to_argmin)
+    }
+}
+
+impl<K: Kernel> Gradient for &Objective<K> {
+    type Param = Vec<f64>;
+    type Gradient = Vec<f64>;
+    fn gradient(&self, theta: &Vec<f64>) -> std::result::Result<Vec<f64>, argmin::core::Error> {
+        self.evaluate(theta).map(|(_, g)| g).map_err(to_argmin)
+    }
+}
+
+/// Fits the lengthscales of `model` (see the module documentation); on success the model
+/// holds the fitted kernel and its posterior. Called by
+/// [`PreferenceModel::fit_hyperparameters`].
+///
+/// With `explore` the restarts of `opts` are tried besides the warm start; without it only
+/// the warm start (scheduled fits between [`EXPLORE_EVERY`] answers).
+pub(crate) fn fit<K: Kernel>(
+    model: &mut PreferenceModel<K>,
+    opts: &EvidenceOptions,
+    explore: bool,
+) -> Result<HyperparameterReport> {
+    if model.is_empty() {
+        return Err(UuplError::Empty {
+            what: "answers (a hyperparameter fit needs at least one)",
+        });
+    }
+    opts.validate()?;
+    let base = model.kernel().clone();
+    let theta0 = base.log_lengthscales();
+    let widths = model.unit_widths();
+    let dim = widths.len();
+    let log_widths: Vec<f64> = if theta0.len() == 1 {
+        vec![widths.iter().map(|w| w.ln()).sum::<f64>() / dim as f64]
+    } else {
+        widths.iter().map(|w| w.ln()).collect()
+    };
+    let objective = Objective {
+        model: RefCell::new(model.clone()),
+        base,
+        log_widths: log_widths.clone(),
+        dim,
+        prior: opts.prior,
+        evaluations: RefCell::new(0),
+        last: RefCell::new(None),
+        best: RefCell::new(None),
+    };
+    let mut starts = vec![theta0.clone()];
+    let centre = opts.prior.unwrap_or_default().mean(dim);
+    let spread = opts.prior.unwrap_or_default().scale;
+    let mut rng = ChaCha8Rng::seed_from_u64(model.len() as u64);
+    for r in 0..if explore { opts.restarts } else { 0 } {
+        let start: Vec<f64> = log_widths
+            .iter()
+            .map(|w| {
+                // the prior's centre, then 1.5 standard deviations shorter (where
+                // wiggly functions are explained), then draws from the prior
+                let z = match r {
+                    0 => 0.0,
+                    1 => -1.5,
+                    _ => crate::normal::sample(&mut rng),
+                };
+                w + (centre + spread * z).clamp(LOG_RANGE.0 + 1.0, LOG_RANGE.1 - 1.0)
+            })
+            .collect();
+        starts.push(start);
+    }
+    let mut iterations = 0;
+    let mut best_converged = false;
+    let mut best_cost = f64::INFINITY;
+    let mut last_error = None;
+    for start in &starts {
+        let before = objective
+            .best
+            .borrow()
+            .as_ref()
+            .map_or(f64::INFINITY, |b| b.1);
+        // the start's own evidence, so that a start whose run fails still counts
+        if let Err(e) = objective.evaluate(start) {
+            last_error = Some(e);
+            continue;
+        }
+        let linesearch = MoreThuenteLineSearch::new();
+        let solver = LBFGS::new(linesearch, 7)
+            .with_tolerance_grad(GRADIENT_TOLERANCE)
+            .and_then(|s| s.with_tolerance_cost(COST_TOLERANCE))
+            .map_err(|e| UuplError::InvalidParameter {
+                name: "L-BFGS",
+                reason: e.to_string(),
+            })?;
+        let run = Executor::new(&objective, solver)
+            .configure(|s| s.param(start.clone()).max_iters(opts.max_iterations as u64))
+            .run();
+        let after = objective
+            .best
+            .borrow()
+            .as_ref()
+            .map_or(f64::INFINITY, |b| b.1);
+        if let Ok(res) = run {
+            iterations += res.state().get_iter() as usize;
+            let converged = matches!(
+                res.state().get_termination_reason(),
+                Some(TerminationReason::SolverConverged)
+            );
+            if after < before && after <= best_cost {
+                best_converged = converged;
+            }
+        }
+        best_cost = best_cost.min(after);
+    }
+    let Some((theta, _)) = objective.best.borrow().clone() else {
+        return Err(last_error.unwrap_or(UuplError::InvalidParameter {
+            name: "hyperparameters",
+            reason: "no start could be evaluated".into(),
+        }));
+    };
+    let unit = objective.unit(&theta);
+    let clamped: Vec<f64> = theta
+        .iter()
+        .zip(&unit)
+        .map(|(t, u)| t - u + u.clamp(LOG_RANGE.0, LOG_RANGE.1))
+        .collect();
+    let kernel = objective.base.with_log_lengthscales(&clamped)?;
+    model.replace_kernel(kernel)?;
+    let log_prior = opts
+        .prior
+        .map_or(0.0, |p| p.log_density(&objective.unit(&clamped), dim).0);
+    let evaluations = *objective.evaluations.borrow();
+    Ok(HyperparameterReport {
+        lengthscales: clamped.iter().map(|t| t.exp()).collect(),
+        unit_lengthscales: objective.unit(&clamped).iter().map(|t| t.exp()).collect(),
+        log_evidence: model.log_evidence()?,
+        log_prior,
+        iterations,
+        evaluations,
+        starts: starts.len(),
+        converged: best_converged,
+    })
+}

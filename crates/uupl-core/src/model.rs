@@ -994,6 +994,22 @@ impl<K: Kernel> PreferenceModel<K> {
         Ok((a.to_vec(), b.to_vec()))
     }
 
+    /// [`next_query`](Self::next_query) in `bounds`, or in the model's own bounds
+    /// ([`with_bounds`](Self::with_bounds)) when `bounds` is `None`; an error naming the
+    /// bounds when neither is there.
+    pub fn next_query_with(
+        &self,
+        bounds: Option<&[(f64, f64)]>,
+        seed: u64,
+    ) -> Result<(Vec<f64>, Vec<f64>)> {
+        match bounds.or(self.bounds.as_deref()) {
+            Some(b) => self.next_query(b, seed),
+            None => Err(UuplError::Empty {
+                what: "bounds (give a box, or build the model with_bounds)",
+            }),
+        }
+    }
+
     fn ig_of(&self, cand: &[Vec<f64>], d: usize, u: f64) -> Vec<f64> {
         let pairs: Vec<(&[f64], &[f64])> = cand.iter().map(|c| c.split_at(d)).collect();
         map_blocks(&pairs, |blk| self.ig_block(blk, u))

@@ -171,3 +171,21 @@ fn no_pair_is_asked_twice() {
         "the sessions must repeat pairs when repeats are allowed"
     );
 }
+
+#[test]
+fn next_query_uses_the_model_bounds_by_default() {
+    let k = Rbf::ard_from_lengthscales(&[0.3, 20.0]).unwrap();
+    let levels = UncertaintyLevels::design(&k).unwrap();
+    let m = PreferenceModel::new(k.clone(), levels);
+    assert!(m.next_query_with(None, 0).is_err());
+    let box_ = [(0.0, 1.0), (20.0, 80.0)];
+    let m = m.with_bounds(&box_).unwrap();
+    let (a, b) = m.next_query_with(None, 3).unwrap();
+    for x in [&a, &b] {
+        assert!(
+            x[0] >= 0.0 && x[0] <= 1.0 && x[1] >= 20.0 && x[1] <= 80.0,
+            "{x:?}"
+        );
+    }
+    assert_eq!(m.next_query_with(Some(&box_), 3).unwrap(), (a, b));
+}

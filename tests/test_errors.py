@@ -180,7 +180,9 @@ def test_constructor_checks_arguments(kernel: uupl.RBF) -> None:
     with pytest.raises(uupl.InvalidInputError, match="prior standard deviations"):
         uupl.PreferenceModel(kernel, levels=uupl.UncertaintyLevels([1e-200] * 4))
     with pytest.raises(uupl.InvalidInputError, match="prior standard deviations"):
-        uupl.UncertaintyLevels.design(uupl.RBF(lengthscale=1e6))
+        # a reference pair so close that the designed scales fall below the range (the
+        # design is in lengthscales, so RBF(lengthscale=1e6) alone no longer does this)
+        uupl.UncertaintyLevels.design(uupl.RBF(lengthscale=1e6), reference_sq_dist=1e-14)
 
 
 @pytest.mark.parametrize(

@@ -10,7 +10,12 @@ import uupl
 
 def _case_model(case: dict) -> uupl.PreferenceModel:
     k = uupl.RBF(gamma=case["kernel"]["gamma"], variance=case["kernel"]["variance"])
-    gmm = uupl.GmmScaling(case["gmm"]["weights_by_level"], case["gmm"]["width"])
+    # the vectors' GMM is the paper's, in feature units (width s, weights w); ours is in
+    # lengthscales: exactly the same G with width s / l and weights w / l^d
+    ell = (2.0 * case["kernel"]["gamma"]) ** -0.5
+    ld = ell ** len(case["winners"][0])
+    gmm = uupl.GmmScaling([w / ld for w in case["gmm"]["weights_by_level"]],
+                          case["gmm"]["width"] / ell)
     m = uupl.PreferenceModel(k, levels=uupl.UncertaintyLevels(case["scales"]), gmm=gmm,
                              acquisition_u=case["information_gain"]["u"])
     m.add_many(np.array(case["winners"]), np.array(case["losers"]), np.array(case["levels"]))

@@ -233,6 +233,15 @@ struct Objective<K: Kernel> {
 }
 
 impl<K: Kernel> Objective<K> {
+    /// `theta` with its unit-cube values moved into [`LOG_RANGE`].
+    fn clamped(&self, theta: &[f64]) -> Vec<f64> {
+        theta
+            .iter()
+            .zip(self.unit(theta))
+            .map(|(t, u)| t - u + u.clamp(LOG_RANGE.0, LOG_RANGE.1))
+            .collect()
+    }
+
     fn unit(&self, theta: &[f64]) -> Vec<f64> {
         theta
             .iter()
@@ -256,11 +265,7 @@ impl<K: Kernel> Objective<K> {
         }
         // the evidence at the point clamped into range, plus a quadratic penalty outside it
         let unit = self.unit(theta);
-        let clamped: Vec<f64> = theta
-            .iter()
-            .zip(&unit)
-            .map(|(t, u)| t - u + u.clamp(LOG_RANGE.0, LOG_RANGE.1))
-            .collect();
+        let clamped = self.clamped(theta);
         let kernel = self.base.with_log_lengthscales(&clamped)?;
         *self.evaluations.borrow_mut() += 1;
         let (ln_z, grad_z) = {
@@ -420,12 +425,7 @@ pub(crate) fn fit<K: Kernel>(
             reason: "no start could be evaluated".into(),
         }));
     };
-    let unit = objective.unit(&theta);
-    let clamped: Vec<f64> = theta
-        .iter()
-        .zip(&unit)
-        .map(|(t, u)| t - u + u.clamp(LOG_RANGE.0, LOG_RANGE.1))
-        .collect();
+    let clamped = objective.clamped(&theta);
     let kernel = objective.base.with_log_lengthscales(&clamped)?;
     model.replace_kernel(kernel)?;
     let log_prior = opts

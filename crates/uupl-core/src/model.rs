@@ -214,9 +214,14 @@ impl<K: Kernel> PreferenceModel<K> {
     /// # Ok::<(), uupl_core::UuplError>(())
     /// ```
     pub fn fit_hyperparameters(&mut self) -> Result<HyperparameterReport> {
+        self.fit_and_record(true)
+    }
+
+    /// Runs [`evidence::fit`] atomically and records its report.
+    fn fit_and_record(&mut self, explore: bool) -> Result<HyperparameterReport> {
         let options = self.evidence;
         self.atomically(|m| {
-            let report = evidence::fit(m, &options, true)?;
+            let report = evidence::fit(m, &options, explore)?;
             m.hyperparameter_report = Some(report.clone());
             Ok(report)
         })
@@ -259,15 +264,11 @@ impl<K: Kernel> PreferenceModel<K> {
     /// model keeps the answers and its previous kernel.
     fn scheduled_fit(&mut self, before: usize) {
         if self.evidence.due(before, self.len()) {
-            let options = self.evidence;
             let every = evidence::EXPLORE_EVERY;
             let explore =
                 self.hyperparameter_report.is_none() || self.len() / every > before / every;
-            let _ = self.atomically(|m| {
-                let report = evidence::fit(m, &options, explore)?;
-                m.hyperparameter_report = Some(report);
-                Ok(())
-            });
+            // a failed fit keeps the answers and the previous kernel (atomic)
+            let _ = self.fit_and_record(explore);
         }
     }
 

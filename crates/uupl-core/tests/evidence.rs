@@ -118,12 +118,7 @@ fn gp_answers(ls: [f64; 2], n: usize, seed: u64) -> Vec<(Vec<f64>, Vec<f64>, Lev
             let a = vec![r.random_range(0.0..1.0), r.random_range(0.0..1.0)];
             let b = vec![r.random_range(0.0..1.0), r.random_range(0.0..1.0)];
             let gap = f(&a) - f(&b);
-            let level = match gap.abs() {
-                g if g > 1.0 => Level::VeryConfident,
-                g if g > 0.5 => Level::Confident,
-                g if g > 0.2 => Level::Uncertain,
-                _ => Level::VeryUncertain,
-            };
+            let level = level_of(gap);
             if gap >= 0.0 {
                 (a, b, level)
             } else {

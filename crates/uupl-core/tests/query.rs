@@ -20,12 +20,7 @@ fn trained(seed: u64, d: usize, n: usize) -> PreferenceModel {
         let a: Vec<f64> = (0..d).map(|_| r.random_range(-3.0..3.0)).collect();
         let b: Vec<f64> = (0..d).map(|_| r.random_range(-3.0..3.0)).collect();
         let gap = truth(&a) - truth(&b);
-        let level = match gap.abs() {
-            g if g > 1.0 => Level::VeryConfident,
-            g if g > 0.5 => Level::Confident,
-            g if g > 0.2 => Level::Uncertain,
-            _ => Level::VeryUncertain,
-        };
+        let level = level_of(gap);
         if gap >= 0.0 {
             m.add(&a, &b, level).unwrap()
         } else {

@@ -10,6 +10,16 @@ pub fn rng(seed: u64) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(seed)
 }
 
+/// The level of an answer with reward gap `gap` (cuts 1.0 / 0.5 / 0.2).
+pub fn level_of(gap: f64) -> Level {
+    match gap.abs() {
+        g if g > 1.0 => Level::VeryConfident,
+        g if g > 0.5 => Level::Confident,
+        g if g > 0.2 => Level::Uncertain,
+        _ => Level::VeryUncertain,
+    }
+}
+
 /// One answer: winner, loser, level.
 pub type Answer = (Vec<f64>, Vec<f64>, Level);
 

@@ -1,0 +1,271 @@
+//! The versioned JSON file of a [`PreferenceModel`].
+
+use super::*;
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
+
+/// Name in the `format` field of a serialized model.
+pub const MODEL_FORMAT: &str = "uupl-model";
+/// Version written by this build (3: adds the kernel's kind, the bounds, the
+/// hyperparameter-learning settings and the latest fit report). It also reads version
+/// 2 (the same without those: no bounds, fixed hyperparameters) and version 1 (the
+/// comparison-space mode `alpha`, one entry per answer), which it converts to `beta`
+/// (refitting if that is not a converged mode).
+pub const MODEL_VERSION: u64 = 3;
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ModelFile<K> {
+    format: String,
+    version: u64,
+    kernel: K,
+    levels: UncertaintyLevels,
+    gmm: Option<GmmScaling>,
+    acquisition: AcquisitionScale,
+    newton: NewtonOptions,
+    query: QueryOptions,
+    dim: usize,
+    points: Vec<Vec<f64>>,
+    comparisons: Vec<(usize, usize, Level)>,
+    /// Version 2: the pair-space mode, one entry per distinct pair in order of first
+    /// appearance among `comparisons`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    beta: Option<Vec<f64>>,
+    /// Version 1: the comparison-space mode.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    alpha: Option<Vec<f64>>,
+    /// Version 3: [`Kernel::kind`] of `kernel`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    kernel_kind: Option<String>,
+    /// Version 3: the box of the inputs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    bounds: Option<Vec<(f64, f64)>>,
+    /// Version 3: hyperparameter-learning settings.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    evidence: Option<EvidenceOptions>,
+    /// Version 3: the latest hyperparameter fit.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    hyperparameters: Option<HyperparameterReport>,
+}
+
+fn bad(msg: String) -> UuplError {
+    UuplError::Format(msg)
+}
+
+/// A check of a file's content that failed becomes a [`UuplError::Format`] naming
+/// the field.
+fn field(name: &'static str) -> impl Fn(UuplError) -> UuplError {
+    move |e| match e {
+        UuplError::Format(_) | UuplError::UnknownVersion { .. } => e,
+        e => bad(format!("{name}: {e}")),
+    }
+}
+
+impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
+    /// Versioned JSON of the whole model (configuration, data and the mode). Floats are
+    /// written shortest-round-trip, so [`from_json`](Self::from_json) restores the same
+    /// model bit for bit without refitting: the same points, answers, mode, predictions
+    /// and `to_json`. (The fit report's counters, `iterations`, `step_halvings` and
+    /// `restarted`, are not stored and read back as 0.)
+    pub fn to_json(&self) -> String {
+        let file = ModelFile {
+            format: MODEL_FORMAT.to_string(),
+            version: MODEL_VERSION,
+            kernel: self.kernel.clone(),
+            levels: self.levels,
+            gmm: self.gmm,
+            acquisition: self.acquisition,
+            newton: self.newton,
+            query: self.query,
+            dim: self.store.dim,
+            points: (0..self.store.len())
+                .map(|i| self.store.get(i).to_vec())
+                .collect(),
+            comparisons: self
+                .comparisons
+                .iter()
+                .map(|c| (c.winner, c.loser, c.level))
+                .collect(),
+            beta: Some(self.pair_weights().to_vec()),
+            alpha: None,
+            kernel_kind: Some(self.kernel.kind()),
+            bounds: self.bounds.clone(),
+            evidence: Some(self.evidence),
+            hyperparameters: self.hyperparameter_report.clone(),
+        };
+        serde_json::to_string(&file).expect("model serialization cannot fail")
+    }
+
+    /// Reads a model written by [`to_json`](Self::to_json) (version 2, restored as it
+    /// was) or by an earlier build (version 1, refitted from its mode), validating
+    /// every field. Bad content is a [`UuplError::Format`] naming the field; a version
+    /// this build does not know is [`UuplError::UnknownVersion`].
+    pub fn from_json(s: &str) -> Result<Self> {
+        let value: serde_json::Value = serde_json::from_str(s).map_err(|e| bad(e.to_string()))?;
+        let format = value.get("format").and_then(|v| v.as_str());
+        if format != Some(MODEL_FORMAT) {
+            return Err(bad(format!(
+                "expected \"format\": \"{MODEL_FORMAT}\", found {format:?}"
+            )));
+        }
+        let version = value
+            .get("version")
+            .and_then(|v| v.as_u64())
+            .ok_or_else(|| bad("missing or invalid \"version\"".into()))?;
+        if !(1..=MODEL_VERSION).contains(&version) {
+            return Err(UuplError::UnknownVersion {
+                format: MODEL_FORMAT,
+                found: version,
+                supported: MODEL_VERSION,
+            });
+        }
+        let f: ModelFile<K> = serde_json::from_value(value).map_err(|e| bad(e.to_string()))?;
+        f.kernel.validate().map_err(field("kernel"))?;
+        if version >= 3 {
+            let kind = f.kernel.kind();
+            match &f.kernel_kind {
+                Some(k) if *k == kind => {}
+                other => {
+                    return Err(bad(format!(
+                        "kernel_kind: the file says {other:?}, its kernel is a {kind} kernel"
+                    )))
+                }
+            }
+        } else if f.kernel_kind.is_some() || f.bounds.is_some() || f.evidence.is_some() {
+            return Err(bad(format!(
+                "a version {version} file has no kernel_kind, bounds or evidence"
+            )));
+        }
+        if let Some(e) = &f.evidence {
+            e.validate().map_err(field("evidence"))?;
+        }
+        f.levels.validate().map_err(field("levels"))?;
+        let file_levels = f.levels;
+        let levels = if version == 1 {
+            // written before the accurate range existed: scales outside it move to its
+            // edge (and the model is refitted below), so old sessions still load
+            f.levels.clamped_for(&f.kernel).0
+        } else {
+            f.levels.check_for(&f.kernel).map_err(field("levels"))?;
+            f.levels
+        };
+        if let Some(g) = &f.gmm {
+            g.validate().map_err(field("gmm"))?;
+        }
+        f.acquisition.validate().map_err(field("acquisition"))?;
+        f.newton.validate().map_err(field("newton"))?;
+        f.query.validate().map_err(field("query"))?;
+        let (mode, mode_name) = match (version, f.alpha, f.beta) {
+            (1, Some(a), None) => (a, "alpha"),
+            (2 | 3, None, Some(b)) => (b, "beta"),
+            _ => {
+                return Err(bad(format!(
+                    "a version {version} file holds its mode in \"{}\" only",
+                    if version == 1 { "alpha" } else { "beta" }
+                )))
+            }
+        };
+        crate::error::check_finite(mode_name, &mode).map_err(field(mode_name))?;
+        if let Some(d) = f.kernel.dim() {
+            if !f.points.is_empty() && d != f.dim {
+                return Err(bad(format!(
+                    "dim: the kernel has {d} dimensions, the file says {}",
+                    f.dim
+                )));
+            }
+        }
+        let mut m = PreferenceModel::new(f.kernel, levels).with_gmm(f.gmm);
+        if let Some(b) = &f.bounds {
+            m = m.with_bounds(b).map_err(field("bounds"))?;
+            if !f.points.is_empty() && b.len() != f.dim {
+                return Err(bad(format!(
+                    "bounds: {} dimensions, the points have {}",
+                    b.len(),
+                    f.dim
+                )));
+            }
+        }
+        m.evidence = f.evidence.unwrap_or_else(EvidenceOptions::fixed);
+        m.hyperparameter_report = f.hyperparameters;
+        m.acquisition = f.acquisition;
+        m.newton = f.newton;
+        m.query = f.query;
+        if !f.points.is_empty() {
+            if f.dim == 0 {
+                return Err(bad("points given with dim 0".into()));
+            }
+            m.store = PointStore::new(f.dim);
+            for p in &f.points {
+                if p.len() != f.dim {
+                    return Err(bad(format!(
+                        "points: a point has {} coordinates, dim is {}",
+                        p.len(),
+                        f.dim
+                    )));
+                }
+                crate::error::check_finite("points", p).map_err(field("points"))?;
+                if m.store.find(p).is_some() {
+                    return Err(bad(format!("duplicate point {p:?}")));
+                }
+                m.store.intern(p);
+            }
+        }
+        let npts = m.store.len();
+        for (index, &(winner, loser, level)) in f.comparisons.iter().enumerate() {
+            if winner >= npts || loser >= npts {
+                return Err(bad(format!(
+                    "comparison {index} refers to a point index beyond {npts}"
+                )));
+            }
+            if winner == loser {
+                return Err(bad(format!(
+                    "comparison {index} compares point {winner} with itself"
+                )));
+            }
+            m.record(Comparison {
+                winner,
+                loser,
+                level,
+            });
+        }
+        let expected = if version == 1 {
+            m.comparisons.len()
+        } else {
+            m.pairs.len()
+        };
+        if mode.len() != expected {
+            return Err(bad(format!(
+                "{mode_name}: expected {expected} entries, found {}",
+                mode.len()
+            )));
+        }
+        m.recompute_gmm_mass();
+        m.extend_c(0);
+        if m.comparisons.is_empty() {
+            return Ok(m);
+        }
+        let beta = if version == 1 {
+            // f = K A^T alpha with A's 1/u entries: beta_p = sum_c sign_c alpha_c / u_c
+            let mut beta = vec![0.0; m.pairs.len()];
+            for (c, a) in m.comparisons.iter().zip(&mode) {
+                let (p, sign) = m.pair_of(c);
+                beta[p] += sign * a / file_levels.u(c.level);
+            }
+            beta
+        } else {
+            mode
+        };
+        match laplace::state_at(&m.problem(), beta, &m.newton) {
+            Ok(state) if state.report.converged => m.install(state),
+            // not the mode of these answers (an older build's, moved scales or an edited
+            // file): refit, from the stored mode if it can be factored
+            Ok(state) => {
+                m.refit(state.beta).map_err(field(mode_name))?;
+            }
+            Err(_) => {
+                let zeros = vec![0.0; m.pairs.len()];
+                m.refit(zeros).map_err(field(mode_name))?;
+            }
+        }
+        Ok(m)
+    }
+}

@@ -1,4 +1,7 @@
-//! Information-gain acquisition (paper Sec. III-C, Eq. 15-18; Houlsby et al. 2011).
+//! Acquisition: which pair to ask next, for one of two goals ([`QueryGoal`]).
+//!
+//! **Learning the whole function** (the paper's goal) uses the information gain (Sec.
+//! III-C, Eq. 15-18; Houlsby et al. 2011).
 //!
 //! For a candidate pair with unified moments `dmu = mu_a - mu_b` and
 //! `g = Var'_a + Var'_b - 2 Cov'_ab`, and the answer's probit scale `u`,
@@ -33,6 +36,86 @@ pub fn information_gain(dmu: f64, g: f64, u: f64) -> f64 {
     let c = PI * LN_2 * u * u;
     let second = c.sqrt() * (-dmu * dmu / (c + 2.0 * g)).exp() / (c + 2.0 * g).sqrt();
     first - second
+}
+
+/// The expected utility of the option the person picks (EUBO with the answer model of the
+/// levels; Lin et al. 2022, Astudillo et al. 2023) for a pair with means `mu_a`, `mu_b`,
+/// gap variance `g >= 0` and answer scale `u >= 0`.
+///
+/// The person prefers `a` with probability `Phi((f_a - f_b) / u)` (the likelihood of an
+/// answer at scale `u`), and the robot then takes the preferred option, so the utility
+/// is `f_b + D Phi(D / u)` with `D = f_a - f_b ~ N(dmu, g)`. Its expectation is
+///
+/// `mu_b + dmu Phi(dmu / t) + (g / t) phi(dmu / t)`, `t = sqrt(u^2 + g)`,
+///
+/// symmetric in `a` and `b`. At `u = 0` (a noiseless answer) it is Lin et al.'s EUBO,
+/// `E max(f_a, f_b)`; a large `u` pulls it towards the mean of the two options.
+///
+/// ```
+/// use uupl_core::acquisition::expected_best_utility;
+/// // two sure options: the better one
+/// assert!((expected_best_utility(1.0, 0.0, 0.0, 0.0) - 1.0).abs() < 1e-12);
+/// // an uncertain gap is worth more than a certain one with the same means
+/// assert!(expected_best_utility(0.0, 0.0, 1.0, 0.5) > expected_best_utility(0.0, 0.0, 0.0, 0.5));
+/// ```
+#[must_use]
+pub fn expected_best_utility(mu_a: f64, mu_b: f64, g: f64, u: f64) -> f64 {
+    let g = g.max(0.0);
+    let dmu = mu_a - mu_b;
+    let t = (u * u + g).sqrt();
+    if t == 0.0 {
+        return mu_a.max(mu_b);
+    }
+    let z = dmu / t;
+    mu_b + dmu * normal::cdf(z) + g / t * normal::pdf(z)
+}
+
+/// What the next question is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
+pub enum QueryGoal {
+    /// Learn the whole function: the pair with the largest information gain
+    /// ([`information_gain`]). The paper's goal, and the default.
+    #[default]
+    Learn,
+    /// Find the best option: the pair with the largest expected utility of the option the
+    /// person picks ([`expected_best_utility`]). Spends its questions near the optimum,
+    /// so the global fit is worse and the regret of the best predicted point lower.
+    Best,
+}
+
+impl QueryGoal {
+    /// The score of a pair with means `mu_a`, `mu_b`, gap variance `g` at answer scale
+    /// `u` under this goal (larger is better).
+    #[must_use]
+    pub fn score(self, mu_a: f64, mu_b: f64, g: f64, u: f64) -> f64 {
+        match self {
+            QueryGoal::Learn => information_gain(mu_a - mu_b, g, u),
+            QueryGoal::Best => expected_best_utility(mu_a, mu_b, g, u),
+        }
+    }
+
+    /// `"learn"` or `"best"`.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            QueryGoal::Learn => "learn",
+            QueryGoal::Best => "best",
+        }
+    }
+
+    /// The goal called `name` (`"learn"` or `"best"`).
+    pub fn from_name(name: &str) -> Result<Self> {
+        match name {
+            "learn" => Ok(QueryGoal::Learn),
+            "best" => Ok(QueryGoal::Best),
+            _ => Err(crate::UuplError::InvalidParameter {
+                name: "goal",
+                reason: format!("must be \"learn\" or \"best\", got {name:?}"),
+            }),
+        }
+    }
 }
 
 /// Which `u` enters the information gain. The level of the next answer is unknown when
@@ -104,6 +187,12 @@ pub struct QueryOptions {
     /// one.
     #[cfg_attr(feature = "serde", serde(default))]
     pub allow_repeats: bool,
+    /// What [`crate::PreferenceModel::next_query`] and
+    /// [`crate::PreferenceModel::next_query_among`] ask for (default
+    /// [`QueryGoal::Learn`]); [`crate::PreferenceModel::next_query_for`] overrides it per
+    /// call.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub goal: QueryGoal,
 }
 
 /// Default number of screened pairs.
@@ -120,6 +209,7 @@ impl Default for QueryOptions {
             refine_starts: DEFAULT_REFINE_STARTS,
             refine_sweeps: DEFAULT_REFINE_SWEEPS,
             allow_repeats: false,
+            goal: QueryGoal::Learn,
         }
     }
 }
@@ -195,6 +285,71 @@ mod tests {
             }
             assert!(information_gain(0.0, 100.0, u) <= 1.0);
         }
+    }
+
+    /// Monte Carlo `E[f_b + D Phi(D / u)]` with `(f_a, f_b)` drawn from the joint normal.
+    fn mc_eubo(mu: [f64; 2], cov: [[f64; 2]; 2], u: f64, n: usize, rng: &mut ChaCha8Rng) -> f64 {
+        let l00 = cov[0][0].sqrt();
+        let l10 = cov[1][0] / l00;
+        let l11 = (cov[1][1] - l10 * l10).max(0.0).sqrt();
+        let mut sum = 0.0;
+        for _ in 0..n {
+            let (z0, z1) = (gauss(rng), gauss(rng));
+            let fa = mu[0] + l00 * z0;
+            let fb = mu[1] + l10 * z0 + l11 * z1;
+            let p = if u == 0.0 {
+                f64::from(u8::from(fa > fb))
+            } else {
+                normal::cdf((fa - fb) / u)
+            };
+            sum += fb + (fa - fb) * p;
+        }
+        sum / n as f64
+    }
+
+    #[test]
+    fn eubo_matches_monte_carlo() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut worst: f64 = 0.0;
+        for k in 0..30 {
+            let mu = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)];
+            let (va, vb) = (rng.random_range(0.05..2.0), rng.random_range(0.05..2.0));
+            let rho: f64 = rng.random_range(-0.9..0.9);
+            let cab = rho * (va * vb as f64).sqrt();
+            let u = if k % 5 == 0 {
+                0.0
+            } else {
+                rng.random_range(0.05..2.0)
+            };
+            let mc = mc_eubo(mu, [[va, cab], [cab, vb]], u, 200_000, &mut rng);
+            let exact = expected_best_utility(mu[0], mu[1], va + vb - 2.0 * cab, u);
+            worst = worst.max((mc - exact).abs());
+        }
+        // MC standard error <= sqrt(2 + 1) / sqrt(2e5) ~ 4e-3
+        eprintln!("largest |EUBO - MC| over 30 random pairs: {worst:.4}");
+        assert!(worst < 0.015, "largest |EUBO - MC| = {worst}");
+    }
+
+    #[test]
+    fn eubo_properties() {
+        for &u in &[0.0, 0.3, 2.0] {
+            // symmetric; rises with the gap variance; at g = 0, u = 0 the better mean
+            let (a, b) = (0.3, -0.2);
+            let e = expected_best_utility(a, b, 0.7, u);
+            assert!((e - expected_best_utility(b, a, 0.7, u)).abs() < 1e-14);
+            let mut last = f64::NEG_INFINITY;
+            for k in 0..30 {
+                let v = expected_best_utility(a, b, 0.1 * f64::from(k), u);
+                assert!(v >= last - 1e-14);
+                last = v;
+            }
+            // never below the mean of the two options, never above E max
+            assert!(e >= 0.5 * (a + b) - 1e-14);
+            assert!(e <= expected_best_utility(a, b, 0.7, 0.0) + 1e-14);
+        }
+        assert_eq!(expected_best_utility(0.3, -0.2, 0.0, 0.0), 0.3);
+        assert_eq!(QueryGoal::from_name("best").unwrap(), QueryGoal::Best);
+        assert!(QueryGoal::from_name("find").is_err());
     }
 
     #[test]

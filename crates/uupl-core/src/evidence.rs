@@ -87,6 +87,21 @@ impl LengthscalePrior {
         self.loc + self.loc_per_ln_dim * (d.max(1) as f64).ln()
     }
 
+    /// The lengthscales at the prior's centre (`exp` of [`mean`](Self::mean) box widths),
+    /// one per dimension of `bounds`, in the units of `bounds`: the starting point of an
+    /// ARD kernel that is to be fitted.
+    ///
+    /// ```
+    /// use uupl_core::LengthscalePrior;
+    /// let l = LengthscalePrior::default().centre(&[(0.0, 1.0), (20.0, 80.0)]);
+    /// assert!((l[1] / l[0] - 60.0).abs() < 1e-9);
+    /// ```
+    #[must_use]
+    pub fn centre(&self, bounds: &[(f64, f64)]) -> Vec<f64> {
+        let unit = self.mean(bounds.len()).exp();
+        bounds.iter().map(|(lo, hi)| unit * (hi - lo)).collect()
+    }
+
     /// `ln p(theta)` (up to a constant) and its gradient, for unit-cube log-lengthscales.
     fn log_density(&self, theta: &[f64], d: usize) -> (f64, Vec<f64>) {
         let mu = self.mean(d);
@@ -189,6 +204,43 @@ impl EvidenceOptions {
             FitSchedule::EveryAnswer => after > before,
             FitSchedule::Every(k) => after / k.max(1) > before / k.max(1),
         }
+    }
+}
+
+impl<K: Kernel> PreferenceModel<K> {
+    /// The recommended model for inputs in the box `bounds` (user's units): `kernel`, the
+    /// designed levels, the GMM scaling, and its lengthscales fitted after every answer
+    /// with the default prior ([`EvidenceOptions::default`]). `kernel`'s lengthscales are
+    /// only the first starting point.
+    pub fn with_fitting(kernel: K, bounds: &[(f64, f64)]) -> Result<Self> {
+        let levels = crate::UncertaintyLevels::design(&kernel)?;
+        PreferenceModel::new(kernel, levels)
+            .with_bounds(bounds)?
+            .with_evidence(EvidenceOptions::default())
+    }
+}
+
+impl PreferenceModel<crate::Rbf> {
+    /// The default model for inputs in the box `bounds` (user's units): an ARD RBF
+    /// kernel starting at the prior's centre ([`LengthscalePrior::centre`]), designed
+    /// levels, the GMM scaling, lengthscales fitted after every answer. The same model as
+    /// Python's `uupl.PreferenceModel(bounds=...)`.
+    ///
+    /// ```
+    /// use uupl_core::{Level, PreferenceModel};
+    /// let mut m = PreferenceModel::fitted(&[(0.0, 1.0), (20.0, 80.0)]).unwrap();
+    /// m.add(&[0.2, 30.0], &[0.9, 70.0], Level::Confident).unwrap();
+    /// m.add(&[0.5, 50.0], &[0.9, 70.0], Level::Uncertain).unwrap();
+    /// let fit = m.hyperparameter_report().unwrap();
+    /// assert_eq!(fit.lengthscales.len(), 2);
+    /// let (a, b) = m.next_query_with(None, 0).unwrap();
+    /// assert!((0.0..=1.0).contains(&a[0]) && (20.0..=80.0).contains(&b[1]));
+    /// ```
+    pub fn fitted(bounds: &[(f64, f64)]) -> Result<Self> {
+        crate::points::check_bounds(bounds)?;
+        let kernel =
+            crate::Rbf::ard_from_lengthscales(&LengthscalePrior::default().centre(bounds))?;
+        Self::with_fitting(kernel, bounds)
     }
 }
 

@@ -64,7 +64,9 @@ pub mod normal;
 mod points;
 pub mod stopping;
 
-pub use acquisition::{information_gain, AcquisitionScale, QueryOptions};
+pub use acquisition::{
+    expected_best_utility, information_gain, AcquisitionScale, QueryGoal, QueryOptions,
+};
 pub use calibrate::{calibrate, Calibration, CalibrationReport};
 pub use error::{Result, UuplError};
 pub use evidence::{EvidenceOptions, FitSchedule, HyperparameterReport, LengthscalePrior};

@@ -4,7 +4,7 @@ mod common;
 
 use common::*;
 use rand::Rng;
-use uupl_core::{Level, Points, PreferenceModel, Rbf, UncertaintyLevels};
+use uupl_core::{Level, Points, PreferenceModel, QueryGoal, Rbf, UncertaintyLevels};
 
 fn trained(seed: u64, d: usize, n: usize) -> PreferenceModel {
     let k = Rbf::from_gamma(0.5).unwrap();
@@ -183,4 +183,45 @@ fn next_query_uses_the_model_bounds_by_default() {
         );
     }
     assert_eq!(m.next_query_with(Some(&box_), 3).unwrap(), (a, b));
+}
+
+#[test]
+fn best_goal_beats_random_pairs_and_asks_near_the_predicted_optimum() {
+    for (seed, d, n) in [(5, 1, 10), (6, 2, 30), (7, 3, 40)] {
+        let m = trained(seed, d, n);
+        let bounds = vec![(-3.0, 3.0); d];
+        let (a, b) = m
+            .next_query_for(QueryGoal::Best, Some(&bounds), seed)
+            .unwrap();
+        let pa = Points::new(&a, d).unwrap();
+        let pb = Points::new(&b, d).unwrap();
+        let best = m.expected_best_utility(pa, pb).unwrap()[0];
+        let mut r = rng(200 + seed);
+        let xa: Vec<f64> = (0..10_000 * d).map(|_| r.random_range(-3.0..3.0)).collect();
+        let xb: Vec<f64> = (0..10_000 * d).map(|_| r.random_range(-3.0..3.0)).collect();
+        let (qa, qb) = (Points::new(&xa, d).unwrap(), Points::new(&xb, d).unwrap());
+        let eubo = m.expected_best_utility(qa, qb).unwrap();
+        let random_best = eubo.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        assert!(best >= random_best, "d = {d}: {best} < {random_best}");
+        let i = m.next_query_among_for(QueryGoal::Best, qa, qb).unwrap();
+        assert_eq!(eubo[i], random_best);
+        // one of the two points has a mean near the best mean of the random points
+        let means = m.predict_mean(Points::new(&xa, d).unwrap()).unwrap();
+        let (lo, hi) = means
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
+                (l.min(v), h.max(v))
+            });
+        let asked = m
+            .predict_mean(Points::new(&[a, b].concat(), d).unwrap())
+            .unwrap();
+        let top = asked[0].max(asked[1]);
+        assert!(
+            top >= hi - 0.1 * (hi - lo),
+            "d = {d}: best asked mean {top}, range of means {lo}..{hi}"
+        );
+        // the learning goal scores the same pairs by information gain instead
+        let ig_pick = m.next_query_among_for(QueryGoal::Learn, qa, qb).unwrap();
+        assert_eq!(ig_pick, m.next_query_among(qa, qb).unwrap());
+    }
 }

@@ -6,7 +6,7 @@ use faer::{Mat, Par};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::acquisition::{information_gain, AcquisitionScale, QueryOptions};
+use crate::acquisition::{AcquisitionScale, QueryOptions};
 use crate::error::{Result, UuplError};
 use crate::evidence::{self, EvidenceOptions, HyperparameterReport};
 use crate::gmm::GmmScaling;

@@ -313,7 +313,7 @@ mod tests {
         let mut worst: f64 = 0.0;
         for k in 0..30 {
             let mu = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)];
-            let (va, vb) = (rng.random_range(0.05..2.0), rng.random_range(0.05..2.0));
+            let (va, vb): (f64, f64) = (rng.random_range(0.05..2.0), rng.random_range(0.05..2.0));
             let rho: f64 = rng.random_range(-0.9..0.9);
             let cab = rho * (va * vb).sqrt();
             let u = if k % 5 == 0 {

@@ -76,8 +76,12 @@ def test_prediction_and_query_errors(model: uupl.PreferenceModel) -> None:
         model.next_query(np.array([[0.0, 1.0], [2.0, 1.0]]))
     with pytest.raises(ValueError, match="shape"):
         model.next_query(np.zeros((2, 3)))
-    with pytest.raises(ValueError, match="exactly one of"):
+    with pytest.raises(ValueError, match="has no bounds"):
         model.next_query()
+    with pytest.raises(ValueError, match="at most one of"):
+        model.next_query(np.zeros((2, 2)), candidates=(np.zeros((1, 2)), np.zeros((1, 2))))
+    with pytest.raises(ValueError, match='goal: must be "learn", "information_gain" or "best"'):
+        model.next_query(np.array([[0.0, 1.0], [0.0, 1.0]]), goal="maximise")
     with pytest.raises(ValueError, match="candidates is empty"):
         model.next_query(candidates=(np.zeros((0, 2)), np.zeros((0, 2))))
     with pytest.raises(ValueError, match="XB has 2 rows but XA has 3"):
@@ -93,8 +97,7 @@ def test_prediction_and_query_errors(model: uupl.PreferenceModel) -> None:
         ({"lengthscale": 0.0}, "lengthscale must be positive"),
         ({"gamma": 1.0, "variance": 0.0}, "variance must be positive"),
         ({"gamma": [1.0, -2.0]}, "gamma must be positive"),
-        ({}, "exactly one of"),
-        ({"gamma": 1.0, "lengthscale": 1.0}, "exactly one of"),
+        ({"gamma": 1.0, "lengthscale": 1.0}, "at most one of"),
     ],
 )
 def test_bad_hyperparameters(kwargs: dict, match: str) -> None:

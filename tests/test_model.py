@@ -119,12 +119,20 @@ def test_next_query_box_and_candidates(trained: uupl.PreferenceModel) -> None:
     XA, XB = rng.uniform(-3, 3, (500, 2)), rng.uniform(-3, 3, (500, 2))
     ig = trained.information_gain(XA, XB)
     best = ig.max()
-    ca, cb = trained.next_query(candidates=(XA, XB))
-    i = trained.best_candidate(XA, XB)
+    ca, cb = trained.next_query(candidates=(XA, XB), goal="information_gain")
+    i = trained.best_candidate(XA, XB, goal="information_gain")
     assert ig[i] == best
     np.testing.assert_array_equal(ca, XA[i])
-    box_ig = trained.information_gain(xa[None], xb[None])[0]
+    ia, ib = trained.next_query(bounds, seed=3, goal="information_gain")
+    box_ig = trained.information_gain(ia[None], ib[None])[0]
     assert box_ig >= best
+    # the default goal ("learn") among candidates: the argmax of the predictive
+    # information about the candidates' own points (100 pairs: all 200 are references)
+    XA, XB = XA[:100], XB[:100]
+    pi = trained.predictive_information(XA, XB, np.vstack([XA, XB]))
+    j = trained.best_candidate(XA, XB)
+    assert pi[j] == pytest.approx(pi.max(), rel=1e-12)
+    np.testing.assert_array_equal(trained.next_query(candidates=(XA, XB))[0], XA[j])
 
 
 def test_set_levels_and_fit_report(trained: uupl.PreferenceModel, kernel: uupl.RBF) -> None:

@@ -4,13 +4,15 @@ A Gaussian-process reward model learned from pairwise comparisons that carry the
 person's confidence (1 very confident .. 4 very uncertain), after "Towards Uncertainty
 Unification: A Case Study for Preference Learning" (RSS 2025). The maths runs in Rust.
 
->>> import numpy as np, uupl
->>> k = uupl.RBF(gamma=0.5)
->>> m = uupl.PreferenceModel(k, levels=uupl.UncertaintyLevels.design(k))
->>> m.add([2.0, 2.0], [-3.0, 0.0], level=1)
->>> xa, xb = m.next_query(np.array([[-5.0, 5.0], [-5.0, 5.0]]), seed=0)
+>>> import uupl
+>>> m = uupl.PreferenceModel(bounds=[[0, 1], [20, 80]])   # ARD RBF, fitted, GMM
+>>> m.add([0.2, 30.0], [0.9, 70.0], level=1)              # 1 very confident .. 4
+>>> xa, xb = m.next_query(seed=0)                         # inside the bounds
 >>> xa.shape
 (2,)
+>>> report = m.fit_hyperparameters()
+>>> sorted(report)[:3]
+['converged', 'evaluations', 'iterations']
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from uupl._uupl import (
     SCALE_RANGE,
     AdaptiveStop,
     GmmScaling,
+    Matern,
     PreferenceModel,
     UncertaintyLevels,
     calibrate,
@@ -45,6 +48,7 @@ __all__ = [
     "FormatVersionError",
     "GmmScaling",
     "InvalidInputError",
+    "Matern",
     "NotConvergedError",
     "NumericalError",
     "PreferenceModel",

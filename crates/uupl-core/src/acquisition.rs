@@ -1,7 +1,17 @@
 //! Acquisition: which pair to ask next, for one of two goals ([`QueryGoal`]).
 //!
-//! **Learning the whole function** (the paper's goal) uses the information gain (Sec.
-//! III-C, Eq. 15-18; Houlsby et al. 2011).
+//! **Learning the whole function** ([`QueryGoal::Learn`], the default) asks the pair
+//! whose answer is expected to tell most about `f` at reference points spread over the
+//! inputs ([`predictive_information`]; EPIG, Bickford Smith et al. 2023). The paper's
+//! information gain ([`QueryGoal::InformationGain`], Sec. III-C, Eq. 15-18; Houlsby et al.
+//! 2011) measures what the answer tells about `f` at the two queried points; in 4-6
+//! dimensions those are the box's corners, whose variance no answer has touched, and that
+//! information barely reaches the interior.
+//!
+//! **Finding the best option** ([`QueryGoal::Best`]) asks the pair with the largest
+//! expected utility of its better option (EUBO).
+//!
+//! The paper's information gain of a pair is, in detail:
 //!
 //! For a candidate pair with unified moments `dmu = mu_a - mu_b` and
 //! `g = Var'_a + Var'_b - 2 Cov'_ab`, and the answer's probit scale `u`,
@@ -70,49 +80,105 @@ pub fn expected_best_utility(mu_a: f64, mu_b: f64, g: f64, u: f64) -> f64 {
     mu_b + dmu * normal::cdf(z) + g / t * normal::pdf(z)
 }
 
+/// `rho = E[D(z)] / (u^2 + g)`: the expected precision one answer adds to a pair's gap
+/// under the Gaussian (moment-matching) update, where `D = -d^2 ln Phi / dz^2` at
+/// `z = +- dmu / sqrt(u^2 + g)` for the two outcomes, weighted by their predictive
+/// probabilities. After the answer the gap's variance is about `g - rho g^2`.
+#[must_use]
+pub fn answer_precision(dmu: f64, g: f64, u: f64) -> f64 {
+    let g = g.max(0.0);
+    let t2 = u * u + g;
+    if t2 <= 0.0 {
+        return 0.0;
+    }
+    let z = dmu / t2.sqrt();
+    let p = normal::cdf(z);
+    let (_, d_plus) = normal::inv_mills_and_curvature(z);
+    let (_, d_minus) = normal::inv_mills_and_curvature(-z);
+    (p * d_plus + (1.0 - p) * d_minus) / t2
+}
+
+/// The expected information (bits) an answer about a pair with mean gap `dmu`, gap
+/// variance `g` and answer scale `u` gives about `f` at reference points with variances
+/// `v[r]` and covariances `c[r]` with the gap, averaged over the reference points.
+///
+/// Each reference point's share is the Gaussian mutual information
+/// `-ln(1 - rho c_r^2 / v_r) / 2` of its value and the answer, with the answer's
+/// precision `rho` from [`answer_precision`]: how much the answer is expected to shrink
+/// the variance at `x_r`. A reference point with no variance left contributes nothing.
+///
+/// ```
+/// use uupl_core::acquisition::predictive_information;
+/// // a pair whose gap is correlated with the reference points tells more about them
+/// let near = predictive_information(0.0, 1.0, 0.3, &[0.8, 0.5], &[1.0, 1.0]);
+/// let far = predictive_information(0.0, 1.0, 0.3, &[0.1, 0.0], &[1.0, 1.0]);
+/// assert!(near > far && far > 0.0);
+/// ```
+#[must_use]
+pub fn predictive_information(dmu: f64, g: f64, u: f64, c: &[f64], v: &[f64]) -> f64 {
+    if c.is_empty() {
+        return 0.0;
+    }
+    let rho = answer_precision(dmu, g, u);
+    let sum: f64 = c
+        .iter()
+        .zip(v)
+        .filter(|(_, &v)| v > 0.0)
+        .map(|(&c, &v)| -0.5 * (-(rho * c * c / v).min(1.0 - 1e-12)).ln_1p())
+        .sum();
+    sum / (c.len() as f64 * LN_2)
+}
+
 /// What the next question is for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
 pub enum QueryGoal {
-    /// Learn the whole function: the pair with the largest information gain
-    /// ([`information_gain`]). The paper's goal, and the default.
+    /// Learn the whole function: the pair whose answer tells most about `f` at reference
+    /// points spread over the inputs ([`predictive_information`]; in a box,
+    /// [`QueryOptions::reference_points`] uniform points, among candidates the candidates'
+    /// own points). The default.
     #[default]
     Learn,
-    /// Find the best option: the pair with the largest expected utility of the option the
-    /// person picks ([`expected_best_utility`]). Spends its questions near the optimum,
-    /// so the global fit is worse and the regret of the best predicted point lower.
+    /// The paper's information gain (Eq. 15-18, [`information_gain`]): what the answer
+    /// tells about `f` at the two queried points.
+    InformationGain,
+    /// Find the best option: the pair with the largest expected utility of its better
+    /// option, `E max(f_a, f_b)` on the unified posterior (Lin et al.'s EUBO,
+    /// [`expected_best_utility`] at `u = 0`). Spends its questions near the optimum, so
+    /// the global fit is worse and the regret of the best predicted point lower.
+    ///
+    /// The levels enter through the posterior (their `u_l` in the likelihood, the GMM
+    /// in the unified variance), not through a noisy answer model in the score: with
+    /// `u > 0` the expected utility of the option the *person* picks is largest for a
+    /// pair of two copies of the best-looking point (a noisy answer can only pick the
+    /// worse of two different options), so that form would ask the same point twice.
+    /// Astudillo et al. (2023) use the noiseless form for the same reason.
     Best,
 }
 
 impl QueryGoal {
-    /// The score of a pair with means `mu_a`, `mu_b`, gap variance `g` at answer scale
-    /// `u` under this goal (larger is better).
-    #[must_use]
-    pub fn score(self, mu_a: f64, mu_b: f64, g: f64, u: f64) -> f64 {
-        match self {
-            QueryGoal::Learn => information_gain(mu_a - mu_b, g, u),
-            QueryGoal::Best => expected_best_utility(mu_a, mu_b, g, u),
-        }
-    }
-
-    /// `"learn"` or `"best"`.
+    /// `"learn"`, `"information_gain"` or `"best"`.
     #[must_use]
     pub fn name(self) -> &'static str {
         match self {
             QueryGoal::Learn => "learn",
+            QueryGoal::InformationGain => "information_gain",
             QueryGoal::Best => "best",
         }
     }
 
-    /// The goal called `name` (`"learn"` or `"best"`).
+    /// The goal called `name` (`"learn"`, `"information_gain"` or `"best"`).
     pub fn from_name(name: &str) -> Result<Self> {
         match name {
             "learn" => Ok(QueryGoal::Learn),
+            "information_gain" => Ok(QueryGoal::InformationGain),
             "best" => Ok(QueryGoal::Best),
             _ => Err(crate::UuplError::InvalidParameter {
                 name: "goal",
-                reason: format!("must be \"learn\" or \"best\", got {name:?}"),
+                reason: format!(
+                    "must be \"learn\", \"information_gain\" or \"best\", got {name:?}"
+                ),
             }),
         }
     }
@@ -193,6 +259,20 @@ pub struct QueryOptions {
     /// call.
     #[cfg_attr(feature = "serde", serde(default))]
     pub goal: QueryGoal,
+    /// Reference points of [`QueryGoal::Learn`] in a box: a Halton sequence shifted by
+    /// the query's seed, so that they cover the box evenly. Default
+    /// [`DEFAULT_REFERENCE_POINTS`]; among candidates, at most this many of the
+    /// candidates' own points.
+    #[cfg_attr(feature = "serde", serde(default = "default_reference_points"))]
+    pub reference_points: usize,
+}
+
+/// Default number of reference points of [`QueryGoal::Learn`] in a box.
+pub const DEFAULT_REFERENCE_POINTS: usize = 256;
+
+#[cfg(feature = "serde")]
+fn default_reference_points() -> usize {
+    DEFAULT_REFERENCE_POINTS
 }
 
 /// Default number of screened pairs.
@@ -210,12 +290,19 @@ impl Default for QueryOptions {
             refine_sweeps: DEFAULT_REFINE_SWEEPS,
             allow_repeats: false,
             goal: QueryGoal::Learn,
+            reference_points: DEFAULT_REFERENCE_POINTS,
         }
     }
 }
 
 impl QueryOptions {
     pub(crate) fn validate(&self) -> Result<()> {
+        if self.reference_points == 0 {
+            return Err(crate::UuplError::InvalidParameter {
+                name: "reference_points",
+                reason: "must be at least 1".into(),
+            });
+        }
         if self.screening_pairs == 0 {
             return Err(crate::UuplError::InvalidParameter {
                 name: "screening_pairs",
@@ -349,7 +436,75 @@ mod tests {
         }
         assert_eq!(expected_best_utility(0.3, -0.2, 0.0, 0.0), 0.3);
         assert_eq!(QueryGoal::from_name("best").unwrap(), QueryGoal::Best);
+        for g in [
+            QueryGoal::Learn,
+            QueryGoal::InformationGain,
+            QueryGoal::Best,
+        ] {
+            assert_eq!(QueryGoal::from_name(g.name()).unwrap(), g);
+        }
         assert!(QueryGoal::from_name("find").is_err());
+    }
+
+    /// Exact mutual information (bits) between the answer and `f_r`, for `(f_r, gap)`
+    /// jointly normal: `H(y) - E_{f_r} H(y | f_r)`, the inner expectation by the
+    /// trapezoid rule.
+    fn exact_mi(dmu: f64, g: f64, u: f64, c: f64, v: f64) -> f64 {
+        let h = |p: f64| normal::binary_entropy_bits(p);
+        let total = h(normal::cdf(dmu / (u * u + g).sqrt()));
+        let s2 = (g - c * c / v).max(0.0); // Var(gap | f_r)
+        let sd = v.sqrt();
+        let k = 4000;
+        let (lo, hi) = (-10.0, 10.0);
+        let step = (hi - lo) / f64::from(k);
+        let mut cond = 0.0;
+        for j in 0..=k {
+            let z = lo + step * f64::from(j);
+            let m = dmu + c / v * (z * sd); // E[gap | f_r = z sd], f_r centred
+            let w = if j == 0 || j == k { 0.5 } else { 1.0 };
+            cond += w * normal::pdf(z) * h(normal::cdf(m / (u * u + s2).sqrt()));
+        }
+        total - cond * step
+    }
+
+    #[test]
+    fn predictive_information_tracks_the_exact_mutual_information() {
+        // the Gaussian approximation against the exact MI for one reference point
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (mut worst_ratio, mut pairs): (f64, Vec<(f64, f64)>) = (1.0, Vec::new());
+        for _ in 0..60 {
+            let dmu: f64 = rng.random_range(-1.5..1.5);
+            let g: f64 = rng.random_range(0.05..3.0);
+            let u: f64 = rng.random_range(0.05..1.5);
+            let v: f64 = rng.random_range(0.1..2.0);
+            let rho: f64 = rng.random_range(-0.95..0.95);
+            let c = rho * (g * v).sqrt();
+            let approx = predictive_information(dmu, g, u, &[c], &[v]);
+            let exact = exact_mi(dmu, g, u, c, v);
+            assert!(approx >= 0.0 && exact >= -1e-9);
+            if exact > 0.01 {
+                worst_ratio = worst_ratio.max(approx / exact).max(exact / approx);
+            }
+            pairs.push((approx, exact));
+        }
+        // rank agreement: Spearman-like check by pairwise orderings
+        let (mut agree, mut total) = (0, 0);
+        for i in 0..pairs.len() {
+            for j in 0..i {
+                let (a, b) = (pairs[i], pairs[j]);
+                if (b.1 - a.1).abs() > 0.02 {
+                    total += 1;
+                    agree += usize::from((a.0 > b.0) == (a.1 > b.1));
+                }
+            }
+        }
+        let share = agree as f64 / total as f64;
+        eprintln!("worst approx/exact ratio {worst_ratio:.3}, orderings agreeing {share:.3}");
+        assert!(share > 0.95, "only {share} of orderings agree");
+        assert!(worst_ratio < 2.0, "worst ratio {worst_ratio}");
+        // nothing to learn: uncorrelated reference, or no gap variance
+        assert_eq!(predictive_information(0.3, 1.0, 0.5, &[0.0], &[1.0]), 0.0);
+        assert_eq!(predictive_information(0.3, 0.0, 0.5, &[0.0], &[1.0]), 0.0);
     }
 
     #[test]

@@ -11,21 +11,31 @@
 //! pair in lengthscale-normalised distance), and the GMM width is in lengthscales too, so
 //! both keep their meaning while the lengthscales move.
 //!
-//! **The prior** ([`LengthscalePrior`]) is the dimension-scaled log-normal of Hvarfner,
-//! Hellsten and Nardi (2024, "Vanilla Bayesian optimization performs great in high
-//! dimensions"), which BoTorch adopted as its default: in unit-cube coordinates,
-//! `ln l_i ~ N(sqrt(2) + ln(d) / 2, 3)`. It is chosen because it needs no knowledge of the
-//! function (only of the box), it grows the lengthscales with the dimension as the volume
-//! to be covered grows, and it is wide (standard deviation `sqrt(3)` in `ln l`), so 20-40
-//! answers move it. The unit cube is the model's bounds
-//! ([`PreferenceModel::with_bounds`]) or, without bounds, the bounding box of the compared
-//! points.
+//! **The prior** ([`LengthscalePrior`]) is log-normal in unit-cube coordinates, centred
+//! where the level design is meaningful: the median lengthscale is `sqrt(d / 12)` box
+//! widths, at which two uniform random points of the box are on average `r^2 = 2`
+//! lengthscales apart, the distance of the design's reference pair. A shared
+//! log-lengthscale has standard deviation 1; an ARD kernel's dimensions deviate from it
+//! with standard deviation 0.5, so they separate only as far as the answers say. The
+//! unit cube is the model's bounds ([`PreferenceModel::with_bounds`]) or, without bounds,
+//! the bounding box of the compared points. The dimension-scaled prior of Hvarfner et al.
+//! (2024), BoTorch's default for regression, is [`LengthscalePrior::hvarfner`]: its
+//! median is 4.1 sqrt(d) box widths, where the designed levels describe no pair of the
+//! box, and with a few dozen noisy comparisons the fit then ran to the flat-function
+//! limit (`docs/hyperparameters.md` has the numbers).
 //!
 //! **The objective** is `ln Z(theta) + ln p(theta)` over `theta = ln l` (a MAP estimate in
-//! log-lengthscale space), with `d ln Z / d theta` from one `O(P^3)` sensitivity matrix
-//! per evaluation ([`evidence_sensitivity`](crate::laplace)), the implicit dependence of the
-//! mode included. Log-lengthscales are kept within [`LOG_RANGE`] of the unit cube by a
-//! quadratic penalty.
+//! log-lengthscale space). `ln Z` is by default the expectation-propagation evidence
+//! ([`EvidenceApproximation::Ep`]): the Laplace evidence charges sharp answers (small
+//! `u_l`, as the designed levels give uncertain answers) about `ln(C_kk / u^2) / 2` nats
+//! each, more the shorter the lengthscales, which drives its maximum to the flat
+//! function where every answer is a coin flip; EP is exact for a lone answer. Its
+//! gradient is exact at the EP fixed point and costs one `O(P^3)` factorisation; the
+//! posterior the model predicts with stays the paper's Laplace approximation. With
+//! [`EvidenceApproximation::Laplace`] the objective is the Laplace evidence, with
+//! `d ln Z / d theta` from one `O(P^3)` sensitivity matrix per evaluation, the implicit
+//! dependence of the mode included. Log-lengthscales are kept within [`LOG_RANGE`] of the
+//! unit cube by a quadratic penalty.
 
 use std::cell::RefCell;
 
@@ -56,8 +66,10 @@ pub const EXPLORE_EVERY: usize = 10;
 /// Weight of the quadratic penalty outside [`LOG_RANGE`] (per squared log unit).
 const PENALTY: f64 = 1e3;
 
-/// The log-normal prior on unit-cube lengthscales,
-/// `ln l_i ~ N(loc + loc_per_ln_dim * ln d, scale^2)`.
+/// The log-normal prior on unit-cube lengthscales: a shared log-lengthscale
+/// `t ~ N(loc + loc_per_ln_dim * ln d, scale^2)` and, for an ARD kernel, each
+/// dimension's `ln l_i = t + delta_i` with `delta_i ~ N(0, ard_scale^2)` (`ard_scale =
+/// None`: independent `ln l_i ~ N(loc + loc_per_ln_dim * ln d, scale^2)`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct LengthscalePrior {
@@ -65,22 +77,48 @@ pub struct LengthscalePrior {
     pub loc: f64,
     /// Growth of the mean with `ln d`.
     pub loc_per_ln_dim: f64,
-    /// Standard deviation of `ln l`.
+    /// Standard deviation of the shared `ln l`.
     pub scale: f64,
+    /// Standard deviation of each dimension's `ln l` around the shared one (ARD
+    /// kernels); `None` makes the dimensions independent.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub ard_scale: Option<f64>,
 }
 
 impl Default for LengthscalePrior {
-    /// Hvarfner et al. (2024): `loc = sqrt(2)`, `loc_per_ln_dim = 1/2`, `scale = sqrt(3)`.
+    /// The design-centred prior: `loc = -ln(12) / 2`, `loc_per_ln_dim = 1/2`, so the
+    /// median unit-cube lengthscale is `sqrt(d / 12)`, where two uniform random points of
+    /// the box are on average `r^2 = 2` lengthscales apart: the distance of the level
+    /// design's reference pair ([`crate::LevelDesign`]), so that the designed levels
+    /// describe the pairs the box actually holds. `scale = 1` (a factor `e` per standard
+    /// deviation) and `ard_scale = 0.5` (dimensions differ by a factor 1.65 per standard
+    /// deviation unless the answers say more). See `docs/hyperparameters.md` for why not
+    /// [`hvarfner`](Self::hvarfner) and what was measured.
     fn default() -> Self {
         Self {
-            loc: std::f64::consts::SQRT_2,
+            loc: -0.5 * 12f64.ln(),
             loc_per_ln_dim: 0.5,
-            scale: 3f64.sqrt(),
+            scale: 1.0,
+            ard_scale: Some(0.5),
         }
     }
 }
 
 impl LengthscalePrior {
+    /// Hvarfner, Hellsten and Nardi (2024), BoTorch's default for GP regression:
+    /// independent `ln l_i ~ N(sqrt(2) + ln(d) / 2, 3)`. Its median lengthscale is
+    /// `4.1 sqrt(d)` box widths; with a few dozen noisy comparisons the evidence then
+    /// runs to the flat-function limit (measured in `docs/hyperparameters.md`).
+    #[must_use]
+    pub fn hvarfner() -> Self {
+        Self {
+            loc: std::f64::consts::SQRT_2,
+            loc_per_ln_dim: 0.5,
+            scale: 3f64.sqrt(),
+            ard_scale: None,
+        }
+    }
+
     /// The prior mean of `ln l` (unit cube) in dimension `d`.
     #[must_use]
     pub fn mean(&self, d: usize) -> f64 {
@@ -89,33 +127,57 @@ impl LengthscalePrior {
 
     /// The lengthscales at the prior's centre (`exp` of [`mean`](Self::mean) box widths),
     /// one per dimension of `bounds`, in the units of `bounds`: the starting point of an
-    /// ARD kernel that is to be fitted.
+    /// ARD kernel that is to be fitted. An error names bad bounds (empty, non-finite, or
+    /// `lo >= hi`).
     ///
     /// ```
     /// use uupl_core::LengthscalePrior;
-    /// let l = LengthscalePrior::default().centre(&[(0.0, 1.0), (20.0, 80.0)]);
+    /// let l = LengthscalePrior::default().centre(&[(0.0, 1.0), (20.0, 80.0)]).unwrap();
     /// assert!((l[1] / l[0] - 60.0).abs() < 1e-9);
+    /// assert!(LengthscalePrior::default().centre(&[(1.0, 0.0)]).is_err());
     /// ```
-    #[must_use]
-    pub fn centre(&self, bounds: &[(f64, f64)]) -> Vec<f64> {
+    pub fn centre(&self, bounds: &[(f64, f64)]) -> Result<Vec<f64>> {
+        crate::points::check_bounds(bounds)?;
         let unit = self.mean(bounds.len()).exp();
-        bounds.iter().map(|(lo, hi)| unit * (hi - lo)).collect()
+        Ok(bounds.iter().map(|(lo, hi)| unit * (hi - lo)).collect())
     }
 
-    /// `ln p(theta)` (up to a constant) and its gradient, for unit-cube log-lengthscales.
-    fn log_density(&self, theta: &[f64], d: usize) -> (f64, Vec<f64>) {
+    /// `ln p(theta)` up to its normalising constant, and its gradient, for unit-cube
+    /// log-lengthscales `theta` (one shared entry, or one per dimension) in dimension `d`.
+    #[must_use]
+    pub fn log_density(&self, theta: &[f64], d: usize) -> (f64, Vec<f64>) {
         let mu = self.mean(d);
         let s2 = self.scale * self.scale;
-        let value = theta.iter().map(|t| -0.5 * (t - mu) * (t - mu) / s2).sum();
-        (value, theta.iter().map(|t| -(t - mu) / s2).collect())
+        let delta: Vec<f64> = theta.iter().map(|t| t - mu).collect();
+        match self.ard_scale {
+            Some(a) if theta.len() > 1 => {
+                // covariance s2 11^T + a^2 I; inverse (I - kappa 11^T) / a^2
+                let a2 = a * a;
+                let kappa = s2 / (a2 + theta.len() as f64 * s2);
+                let sum: f64 = delta.iter().sum();
+                let sq: f64 = delta.iter().map(|x| x * x).sum();
+                let value = -0.5 * (sq - kappa * sum * sum) / a2;
+                (
+                    value,
+                    delta.iter().map(|x| -(x - kappa * sum) / a2).collect(),
+                )
+            }
+            _ => {
+                let value = delta.iter().map(|x| -0.5 * x * x / s2).sum();
+                (value, delta.iter().map(|x| -x / s2).collect())
+            }
+        }
     }
 
     fn validate(&self) -> Result<()> {
         let finite = self.loc.is_finite() && self.loc_per_ln_dim.is_finite();
-        if !(finite && self.scale > 0.0 && self.scale.is_finite()) {
+        let ard_ok = self.ard_scale.is_none_or(|a| a > 0.0 && a.is_finite());
+        if !(finite && ard_ok && self.scale > 0.0 && self.scale.is_finite()) {
             return Err(UuplError::InvalidParameter {
                 name: "lengthscale prior",
-                reason: format!("need finite loc and loc_per_ln_dim and scale > 0, got {self:?}"),
+                reason: format!(
+                    "need finite loc and loc_per_ln_dim, scale > 0 and ard_scale > 0, got {self:?}"
+                ),
             });
         }
         Ok(())
@@ -135,6 +197,21 @@ pub enum FitSchedule {
     Every(usize),
 }
 
+/// Which approximation of the evidence the lengthscales are fitted by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
+pub enum EvidenceApproximation {
+    /// Expectation propagation (moment matching per answer, see the module
+    /// documentation): close to the exact evidence for sharp answers too. The default.
+    #[default]
+    Ep,
+    /// The Laplace approximation at the posterior mode (what
+    /// [`PreferenceModel::log_evidence`] reports): biased towards long lengthscales
+    /// when answers are sharp (small `u_l`).
+    Laplace,
+}
+
 /// Settings of hyperparameter learning.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -152,6 +229,9 @@ pub struct EvidenceOptions {
     pub restarts: usize,
     /// L-BFGS iterations per start.
     pub max_iterations: usize,
+    /// The evidence approximation (default EP).
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub approximation: EvidenceApproximation,
 }
 
 impl Default for EvidenceOptions {
@@ -162,6 +242,7 @@ impl Default for EvidenceOptions {
             prior: Some(LengthscalePrior::default()),
             restarts: 2,
             max_iterations: 20,
+            approximation: EvidenceApproximation::Ep,
         }
     }
 }
@@ -237,9 +318,8 @@ impl PreferenceModel<crate::Rbf> {
     /// assert!((0.0..=1.0).contains(&a[0]) && (20.0..=80.0).contains(&b[1]));
     /// ```
     pub fn fitted(bounds: &[(f64, f64)]) -> Result<Self> {
-        crate::points::check_bounds(bounds)?;
         let kernel =
-            crate::Rbf::ard_from_lengthscales(&LengthscalePrior::default().centre(bounds))?;
+            crate::Rbf::ard_from_lengthscales(&LengthscalePrior::default().centre(bounds)?)?;
         Self::with_fitting(kernel, bounds)
     }
 }
@@ -252,7 +332,8 @@ pub struct HyperparameterReport {
     pub lengthscales: Vec<f64>,
     /// The same in unit-cube units (divided by the box widths).
     pub unit_lengthscales: Vec<f64>,
-    /// Laplace `ln Z` at the fitted lengthscales.
+    /// `ln Z` at the fitted lengthscales, in the fit's approximation
+    /// ([`EvidenceOptions::approximation`]).
     pub log_evidence: f64,
     /// `ln p(theta)` of the prior (0 without one), up to its normalising constant.
     pub log_prior: f64,
@@ -278,6 +359,9 @@ struct Objective<K: Kernel> {
     log_widths: Vec<f64>,
     dim: usize,
     prior: Option<LengthscalePrior>,
+    approximation: EvidenceApproximation,
+    /// EP site parameters of the last evaluation (warm start of the next).
+    sites: RefCell<Vec<(f64, f64)>>,
     evaluations: RefCell<usize>,
     /// The last evaluation.
     last: RefCell<Option<Evaluation>>,
@@ -322,8 +406,19 @@ impl<K: Kernel> Objective<K> {
         *self.evaluations.borrow_mut() += 1;
         let (ln_z, grad_z) = {
             let mut m = self.model.borrow_mut();
-            m.replace_kernel(kernel)?;
-            (m.log_evidence()?, m.log_evidence_gradient()?)
+            let warm = self.sites.borrow().clone();
+            let (z, g, sites) = match self.approximation {
+                EvidenceApproximation::Laplace => {
+                    m.replace_kernel(kernel)?;
+                    m.evidence_and_gradient(self.approximation, None)?
+                }
+                EvidenceApproximation::Ep => {
+                    m.replace_kernel_unfitted(kernel);
+                    m.evidence_and_gradient(self.approximation, Some(&warm))?
+                }
+            };
+            *self.sites.borrow_mut() = sites;
+            (z, g)
         };
         let mut value = ln_z;
         let mut grad = grad_z;
@@ -404,6 +499,8 @@ pub(crate) fn fit<K: Kernel>(
         log_widths: log_widths.clone(),
         dim,
         prior: opts.prior,
+        approximation: opts.approximation,
+        sites: RefCell::new(Vec::new()),
         evaluations: RefCell::new(0),
         last: RefCell::new(None),
         best: RefCell::new(None),
@@ -487,7 +584,7 @@ pub(crate) fn fit<K: Kernel>(
     Ok(HyperparameterReport {
         lengthscales: clamped.iter().map(|t| t.exp()).collect(),
         unit_lengthscales: objective.unit(&clamped).iter().map(|t| t.exp()).collect(),
-        log_evidence: model.log_evidence()?,
+        log_evidence: model.log_evidence_with(opts.approximation)?,
         log_prior,
         iterations,
         evaluations,

@@ -51,6 +51,7 @@
 pub mod acquisition;
 pub mod baselines;
 pub mod calibrate;
+mod ep;
 mod error;
 pub mod evidence;
 pub mod gmm;
@@ -69,7 +70,9 @@ pub use acquisition::{
 };
 pub use calibrate::{calibrate, Calibration, CalibrationReport};
 pub use error::{Result, UuplError};
-pub use evidence::{EvidenceOptions, FitSchedule, HyperparameterReport, LengthscalePrior};
+pub use evidence::{
+    EvidenceApproximation, EvidenceOptions, FitSchedule, HyperparameterReport, LengthscalePrior,
+};
 pub use gmm::GmmScaling;
 pub use kernel::{AnyKernel, Kernel, Lengthscales, Matern, Nu, Pinned, Rbf, RbfScales};
 pub use laplace::{FitReport, NewtonOptions};

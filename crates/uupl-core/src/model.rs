@@ -7,8 +7,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::acquisition::{AcquisitionScale, QueryOptions};
+use crate::ep;
 use crate::error::{Result, UuplError};
-use crate::evidence::{self, EvidenceOptions, HyperparameterReport};
+use crate::evidence::{self, EvidenceApproximation, EvidenceOptions, HyperparameterReport};
 use crate::gmm::GmmScaling;
 use crate::kernel::{Kernel, Rbf};
 use crate::laplace::{self, FitReport, LaplaceState, NewtonOptions, Problem};
@@ -17,6 +18,9 @@ use crate::likelihood::PairAnswers;
 use crate::linalg;
 use crate::normal::gaussian_norm;
 use crate::points::{check_bounds, same_point, PointStore, Points};
+
+/// `(ln Z, d ln Z / d ln l, EP site parameters)`.
+pub(crate) type EvidenceWithGradient = (f64, Vec<f64>, Vec<(f64, f64)>);
 
 /// Points per block in batched prediction (each block is one triangular solve).
 const BLOCK: usize = 256;
@@ -249,6 +253,14 @@ impl<K: Kernel> PreferenceModel<K> {
                 }
             })
             .collect()
+    }
+
+    /// Swaps in a kernel with other lengthscales and rebuilds `C` without refitting the
+    /// Laplace mode (for EP evidence evaluations on a working copy; the copy's posterior
+    /// is stale until [`replace_kernel`](Self::replace_kernel)).
+    pub(crate) fn replace_kernel_unfitted(&mut self, kernel: K) {
+        self.kernel = kernel;
+        self.extend_c(0);
     }
 
     /// Swaps in a kernel with other lengthscales (same family and variance) and refits
@@ -941,6 +953,73 @@ impl<K: Kernel> PreferenceModel<K> {
             return Ok(vec![0.0; np]);
         };
         let sens = laplace::evidence_sensitivity(&self.problem(), state);
+        Ok(self.gradient_from_sensitivity(&sens))
+    }
+
+    /// The evidence of the answers under `approximation`: Laplace (what
+    /// [`log_evidence`](Self::log_evidence) gives) or EP (what the lengthscales are
+    /// fitted by, see [`crate::evidence`]); 0 before any answer.
+    pub fn log_evidence_with(&self, approximation: EvidenceApproximation) -> Result<f64> {
+        Ok(self.evidence_and_gradient(approximation, None)?.0)
+    }
+
+    /// The gradient of [`log_evidence_with`](Self::log_evidence_with) with respect to the
+    /// kernel's log-lengthscales.
+    pub fn log_evidence_gradient_with(
+        &self,
+        approximation: EvidenceApproximation,
+    ) -> Result<Vec<f64>> {
+        Ok(self.evidence_and_gradient(approximation, None)?.1)
+    }
+
+    /// `(ln Z, d ln Z / d ln l, EP site parameters)` under `approximation`; EP starts
+    /// from `warm` site parameters when given. The Laplace branch needs a fitted model.
+    pub(crate) fn evidence_and_gradient(
+        &self,
+        approximation: EvidenceApproximation,
+        warm: Option<&[(f64, f64)]>,
+    ) -> Result<EvidenceWithGradient> {
+        match approximation {
+            EvidenceApproximation::Laplace => Ok((
+                self.log_evidence()?,
+                self.log_evidence_gradient()?,
+                Vec::new(),
+            )),
+            EvidenceApproximation::Ep => {
+                if self.pairs.is_empty() {
+                    let np = self.kernel.log_lengthscales().len();
+                    return Ok((0.0, vec![0.0; np], Vec::new()));
+                }
+                let e = ep::evidence(&self.c, &self.ep_sites(), warm)?;
+                let grad = self.gradient_from_sensitivity(&e.sensitivity);
+                Ok((e.log_evidence, grad, e.sites))
+            }
+        }
+    }
+
+    /// Every answer as an EP site on its pair's gap `f_lo - f_hi`.
+    fn ep_sites(&self) -> Vec<ep::Site> {
+        let u = self.levels.as_array();
+        let mut sites = Vec::with_capacity(self.comparisons.len());
+        for (p, pair) in self.pairs.iter().enumerate() {
+            for (l, counts) in pair.counts.iter().enumerate() {
+                for (outcome, sign) in [(0, 1.0), (1, -1.0)] {
+                    for _ in 0..counts[outcome] {
+                        sites.push(ep::Site {
+                            pair: p,
+                            sign,
+                            u: u[l],
+                        });
+                    }
+                }
+            }
+        }
+        sites
+    }
+
+    /// `d ln Z / d ln l` from a pair-space sensitivity `M` (`d ln Z = sum M_pq dC_pq`).
+    fn gradient_from_sensitivity(&self, sens: &Mat<f64>) -> Vec<f64> {
+        let np = self.kernel.log_lengthscales().len();
         // d ln Z = sum_pq M_pq dC_pq with C = A K A^T: contract with Q = A^T M A over points
         let (npairs, npts) = (self.pairs.len(), self.store.len());
         let mut r = Mat::<f64>::zeros(npairs, npts);
@@ -978,7 +1057,7 @@ impl<K: Kernel> PreferenceModel<K> {
                 }
             }
         }
-        Ok(grad)
+        grad
     }
 
     /// `d ln Z / d ln s` for a common factor `s` on all four scales `u_l` (Chu &

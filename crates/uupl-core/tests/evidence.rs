@@ -6,8 +6,8 @@ mod common;
 use common::*;
 use rand::Rng;
 use uupl_core::{
-    AnyKernel, EvidenceOptions, FitSchedule, Kernel, Level, Matern, Nu, PreferenceModel, Rbf,
-    UncertaintyLevels, UuplError,
+    AnyKernel, EvidenceApproximation, EvidenceOptions, FitSchedule, Kernel, Level, Matern, Nu,
+    PreferenceModel, Rbf, UncertaintyLevels, UuplError,
 };
 
 fn kernels(d: usize) -> Vec<AnyKernel> {
@@ -154,15 +154,11 @@ fn fitted_lengthscales_recover_the_truth() {
         assert!(r.evaluations >= r.starts);
         eprintln!("seed {seed}: fitted lengthscales {l:?} (truth {truth:?})");
         // the fit is a maximum: no coordinate move of 5% improves the objective
+        // (the unit cube is [0, 1]^2, so unit-cube and model log-lengthscales coincide)
         let obj = |m: &PreferenceModel<Rbf>| {
             let prior = uupl_core::LengthscalePrior::default();
-            let mu = prior.mean(2);
-            m.log_evidence().unwrap()
-                + m.kernel()
-                    .log_lengthscales()
-                    .iter()
-                    .map(|t| -0.5 * (t - mu).powi(2) / (prior.scale * prior.scale))
-                    .sum::<f64>()
+            m.log_evidence_with(EvidenceApproximation::Ep).unwrap()
+                + prior.log_density(&m.kernel().log_lengthscales(), 2).0
         };
         let best = obj(&m);
         for j in 0..2 {
@@ -236,10 +232,19 @@ fn a_fit_without_answers_or_with_bad_options_is_an_error_that_changes_nothing() 
             loc: 0.0,
             loc_per_ln_dim: 0.5,
             scale: f64::NAN,
+            ard_scale: None,
         }),
         ..EvidenceOptions::default()
     };
     assert!(m.set_evidence_options(bad_prior).is_err());
+    let bad_ard = EvidenceOptions {
+        prior: Some(uupl_core::LengthscalePrior {
+            ard_scale: Some(0.0),
+            ..uupl_core::LengthscalePrior::default()
+        }),
+        ..EvidenceOptions::default()
+    };
+    assert!(m.set_evidence_options(bad_ard).is_err());
     assert_eq!(m.evidence_options().schedule, FitSchedule::Fixed);
     for bounds in [
         vec![(0.0, 1.0)],

@@ -7,7 +7,11 @@ use rand::Rng;
 use uupl_core::{Level, Points, PreferenceModel, QueryGoal, Rbf, UncertaintyLevels};
 
 fn trained(seed: u64, d: usize, n: usize) -> PreferenceModel {
-    let k = Rbf::from_gamma(0.5).unwrap();
+    trained_with(seed, d, n, 0.5)
+}
+
+fn trained_with(seed: u64, d: usize, n: usize, gamma: f64) -> PreferenceModel {
+    let k = Rbf::from_gamma(gamma).unwrap();
     let mut m = PreferenceModel::new(k.clone(), UncertaintyLevels::design(&k).unwrap());
     let mut r = rng(seed);
     let truth = |x: &[f64]| {
@@ -35,7 +39,8 @@ fn next_query_beats_ten_thousand_random_pairs() {
     for (seed, d, n) in [(1, 1, 10), (2, 2, 30), (3, 2, 50), (4, 3, 40)] {
         let m = trained(seed, d, n);
         let bounds = vec![(-3.0, 3.0); d];
-        let (a, b) = m.next_query(&bounds, seed).unwrap();
+        let ig_goal = QueryGoal::InformationGain;
+        let (a, b) = m.next_query_for(ig_goal, Some(&bounds), seed).unwrap();
         assert!(a.iter().chain(&b).all(|v| (-3.0..=3.0).contains(v)));
         let best = m
             .information_gain(Points::new(&a, d).unwrap(), Points::new(&b, d).unwrap())
@@ -53,9 +58,61 @@ fn next_query_beats_ten_thousand_random_pairs() {
         );
         // the candidate-set variant picks the argmax
         let i = m
-            .next_query_among(Points::new(&xa, d).unwrap(), Points::new(&xb, d).unwrap())
+            .next_query_among_for(
+                ig_goal,
+                Points::new(&xa, d).unwrap(),
+                Points::new(&xb, d).unwrap(),
+            )
             .unwrap();
         assert_eq!(ig[i], random_best);
+    }
+}
+
+#[test]
+fn learn_goal_beats_random_pairs_on_fresh_reference_points() {
+    // the box search scores with its own reference points; judged on 1000 others, its
+    // pick is at least as informative as the best of 2000 random pairs (up to 5%). In
+    // 5-D the lengthscale is half the box: with the 2-D/3-D lengthscale (1/6 of the box)
+    // 256 spread points are too few to represent 6^5 independent cells (measured: the
+    // pick scored 0.00085 bits against 0.0011 for the best random pair).
+    for (seed, d, n, gamma) in [(11, 2, 20, 0.5), (12, 3, 30, 0.5), (13, 5, 30, 0.05)] {
+        let m = trained_with(seed, d, n, gamma);
+        let bounds = vec![(-3.0, 3.0); d];
+        let (a, b) = m.next_query_with(Some(&bounds), seed).unwrap();
+        let mut r = rng(300 + seed);
+        let refs: Vec<f64> = (0..1000 * d).map(|_| r.random_range(-3.0..3.0)).collect();
+        let refs = Points::new(&refs, d).unwrap();
+        let pick = m
+            .predictive_information(
+                Points::new(&a, d).unwrap(),
+                Points::new(&b, d).unwrap(),
+                refs,
+            )
+            .unwrap()[0];
+        let xa: Vec<f64> = (0..2000 * d).map(|_| r.random_range(-3.0..3.0)).collect();
+        let xb: Vec<f64> = (0..2000 * d).map(|_| r.random_range(-3.0..3.0)).collect();
+        let (qa, qb) = (Points::new(&xa, d).unwrap(), Points::new(&xb, d).unwrap());
+        let random = m.predictive_information(qa, qb, refs).unwrap();
+        let random_best = random.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        assert!(
+            pick >= 0.95 * random_best,
+            "d = {d}: pick {pick} < best random {random_best}"
+        );
+        // its queries are not all on the boundary (the paper's IG puts them there)
+        let on_edge = a
+            .iter()
+            .chain(&b)
+            .filter(|v| (v.abs() - 3.0).abs() < 1e-9)
+            .count();
+        assert!(
+            on_edge < 2 * d,
+            "d = {d}: every coordinate on the boundary: {a:?} {b:?}"
+        );
+        // among candidates the pick is the argmax of scores() (reference: the candidates)
+        let i = m.next_query_among(qa, qb).unwrap();
+        let s = m.scores(qa, qb, QueryGoal::Learn).unwrap();
+        let best = s.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        assert_eq!(s[i], best);
     }
 }
 

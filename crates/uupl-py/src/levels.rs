@@ -6,7 +6,7 @@ use uupl_core::{Level, LevelDesign, UncertaintyLevels};
 
 use crate::convert;
 use crate::errors::{invalid, OrPy};
-use crate::kernel::PyRbf;
+use crate::kernel::kernel_arg;
 
 /// Parses a level number.
 pub fn level(n: i64) -> PyResult<Level> {
@@ -78,7 +78,10 @@ impl PyLevels {
     ///
     /// Parameters
     /// ----------
-    /// kernel : RBF
+    /// kernel : RBF or Matern
+    ///     Only its variance and correlation function matter: the reference pair is
+    ///     placed in lengthscale units, so the design does not depend on the
+    ///     lengthscales.
     /// branch : {"rising", "decreasing"}, default "rising"
     ///     "rising" is the design of the authors' code (uncertain answers are near-ties);
     ///     "decreasing" is the paper's printed design (uncertain answers carry little).
@@ -86,18 +89,19 @@ impl PyLevels {
     ///     Fractions of the peak gap, ``1 >= q1 > q2 > q3 > q4 > 0``. Defaults
     ///     ``(1, 2/3, 1/3, 0.05)`` rising, ``(1, 2/3, 1/3, 1e-3)`` decreasing.
     /// reference_sq_dist : float, default 2.0
-    ///     Squared distance of the reference pair.
+    ///     Squared distance of the reference pair, in lengthscales.
     #[staticmethod]
     #[pyo3(signature = (kernel, branch="rising", fractions=None, reference_sq_dist=2.0))]
     fn design(
-        kernel: &PyRbf,
+        kernel: &Bound<'_, PyAny>,
         branch: &str,
         fractions: Option<Vec<f64>>,
         reference_sq_dist: f64,
     ) -> PyResult<Self> {
+        let (k, _) = kernel_arg(kernel)?;
         Ok(Self::wrap(
             design(branch, fractions, reference_sq_dist)?
-                .levels(&kernel.inner)
+                .levels(&k)
                 .py()?,
         ))
     }
@@ -211,7 +215,7 @@ impl PyGmm {
 ///     The level (1..4) the person chose for each pair.
 /// f_range : float
 ///     ``max f_calib - min f_calib``.
-/// kernel : RBF
+/// kernel : RBF or Matern
 ///     The kernel of the model the levels are for.
 /// branch : {"rising", "decreasing"}, default "rising"
 /// defaults : UncertaintyLevels, optional
@@ -229,10 +233,11 @@ pub fn calibrate(
     gaps: &Bound<'_, PyAny>,
     levels: &Bound<'_, PyAny>,
     f_range: f64,
-    kernel: &PyRbf,
+    kernel: &Bound<'_, PyAny>,
     branch: &str,
     defaults: Option<&PyLevels>,
 ) -> PyResult<PyLevels> {
+    let (kernel, _) = kernel_arg(kernel)?;
     let g = convert::vector("gaps", gaps)?;
     let lv: Vec<Level> = convert::integers("levels", levels, 1, 4)?
         .into_iter()
@@ -241,10 +246,10 @@ pub fn calibrate(
     let d = design(branch, None, uupl_core::levels::REFERENCE_SQ_DIST)?;
     let defaults = match defaults {
         Some(l) => l.inner,
-        None => d.levels(&kernel.inner).py()?,
+        None => d.levels(&kernel).py()?,
     };
     let cal = py
-        .detach(|| uupl_core::calibrate(&g, &lv, f_range, &d, &kernel.inner, &defaults))
+        .detach(|| uupl_core::calibrate(&g, &lv, f_range, &d, &kernel, &defaults))
         .py()?;
     Ok(PyLevels {
         inner: cal.levels,

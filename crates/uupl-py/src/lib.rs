@@ -18,6 +18,7 @@ use pyo3::prelude::*;
 #[pymodule]
 fn _uupl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<kernel::PyRbf>()?;
+    m.add_class::<kernel::PyMatern>()?;
     m.add_class::<levels::PyLevels>()?;
     m.add_class::<levels::PyGmm>()?;
     m.add_class::<model::PyModel>()?;

@@ -4,24 +4,41 @@ use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 use uupl_core::{
-    AcquisitionScale, Level, NewtonOptions, Points, PreferenceModel, Rbf, UncertaintyLevels,
+    AcquisitionScale, AnyKernel, EvidenceApproximation, EvidenceOptions, FitSchedule,
+    HyperparameterReport, LengthscalePrior, Level, NewtonOptions, Points, PreferenceModel,
+    QueryGoal, UncertaintyLevels,
 };
 
 use crate::convert;
-use crate::errors::{invalid, OrPy};
-use crate::kernel::PyRbf;
+use crate::errors::{invalid, type_error, OrPy};
+use crate::kernel::{kernel_arg, kernel_object, with_ard_lengthscales};
 use crate::levels::{level, PyGmm, PyLevels};
 
 /// Gaussian-process reward model learned from comparisons with confidence levels
 /// (uncertainty-unified preference learning).
 ///
+/// Points are in the user's units throughout. With ``bounds``, the box of the inputs, the
+/// lengthscale prior lives in its unit cube and ``next_query()`` searches it by default;
+/// a stationary kernel in the user's units with lengthscales scaled by the box widths is
+/// the same model as one in the unit cube, so nothing is rescaled behind the user's back.
+///
 /// Parameters
 /// ----------
-/// kernel : RBF
+/// kernel : RBF or Matern, optional
+///     Default: ``RBF()`` without a width, i.e. ARD RBF started at the lengthscale prior's
+///     centre and fitted. A kernel without a width needs ``bounds``.
 /// levels : UncertaintyLevels, optional
-///     Default: ``UncertaintyLevels.design(kernel)`` (rising branch).
+///     Default: ``UncertaintyLevels.design(kernel)`` (rising branch; the design does not
+///     depend on the lengthscales).
 /// gmm : GmmScaling or None, default GmmScaling()
 ///     ``None`` switches the uncertainty-weighted variance scaling off.
+/// bounds : array_like (d, 2), optional
+///     ``[[lo, hi], ...]`` per input dimension, in the user's units.
+/// hyperparameters : {"fit", "fixed"} or int, optional
+///     ``"fit"``: refit the lengthscales (evidence plus the Hvarfner et al. log-normal
+///     prior) after every answer; an integer ``k``: every ``k`` answers; ``"fixed"``: only
+///     on ``fit_hyperparameters()``. Default ``"fit"`` for a kernel without a width,
+///     ``"fixed"`` for one with.
 /// acquisition_u : float, optional
 ///     Fixed ``u`` in the information gain.
 /// acquisition_level : int, optional
@@ -40,14 +57,82 @@ use crate::levels::{level, PyGmm, PyLevels};
 /// Examples
 /// --------
 /// >>> import numpy as np, uupl
-/// >>> m = uupl.PreferenceModel(uupl.RBF(gamma=0.5))
-/// >>> m.add([1.0, 0.0], [-1.0, 0.0], level=1)
-/// >>> mean, var = m.predict(np.array([[1.0, 0.0], [-1.0, 0.0]]))
+/// >>> m = uupl.PreferenceModel(bounds=[[0, 1], [20, 80]])
+/// >>> m.add([0.2, 30.0], [0.9, 70.0], level=1)
+/// >>> mean, var = m.predict(np.array([[0.2, 30.0], [0.9, 70.0]]))
 /// >>> bool(mean[0] > mean[1])
 /// True
+/// >>> xa, xb = m.next_query(seed=0)
+/// >>> bool(20 <= xa[1] <= 80)
+/// True
+/// >>> len(m.kernel.lengthscale)
+/// 2
 #[pyclass(name = "PreferenceModel", module = "uupl")]
 pub struct PyModel {
-    inner: PreferenceModel<Rbf>,
+    inner: PreferenceModel<AnyKernel>,
+}
+
+/// The `hyperparameters=` argument: `"fit"`, `"fixed"` or an integer `k >= 1`.
+fn schedule_arg(obj: &Bound<'_, PyAny>) -> PyResult<FitSchedule> {
+    if let Ok(s) = obj.extract::<String>() {
+        return match s.as_str() {
+            "fit" => Ok(FitSchedule::EveryAnswer),
+            "fixed" => Ok(FitSchedule::Fixed),
+            _ => Err(invalid(format!(
+                "hyperparameters must be \"fit\", \"fixed\" or an integer k >= 1, got {s:?}"
+            ))),
+        };
+    }
+    if obj.extract::<i64>().is_ok() {
+        let k = convert::integer("hyperparameters", obj, 1, 1 << 32)? as usize;
+        return Ok(FitSchedule::Every(k));
+    }
+    Err(type_error(format!(
+        "hyperparameters must be \"fit\", \"fixed\" or an integer, got {}",
+        obj.get_type().name()?
+    )))
+}
+
+fn schedule_object<'py>(py: Python<'py>, s: FitSchedule) -> PyResult<Bound<'py, PyAny>> {
+    Ok(match s {
+        FitSchedule::EveryAnswer => "fit".into_pyobject(py)?.into_any(),
+        FitSchedule::Fixed => "fixed".into_pyobject(py)?.into_any(),
+        FitSchedule::Every(k) => k.into_pyobject(py)?.into_any(),
+    })
+}
+
+fn approximation_arg(
+    name: Option<&str>,
+    default: EvidenceApproximation,
+) -> PyResult<EvidenceApproximation> {
+    match name {
+        None => Ok(default),
+        Some("ep") => Ok(EvidenceApproximation::Ep),
+        Some("laplace") => Ok(EvidenceApproximation::Laplace),
+        Some(other) => Err(invalid(format!(
+            "approximation must be \"ep\" or \"laplace\", got {other:?}"
+        ))),
+    }
+}
+
+fn goal_arg(goal: Option<&str>, default: QueryGoal) -> PyResult<QueryGoal> {
+    goal.map_or(Ok(default), |g| QueryGoal::from_name(g).py())
+}
+
+fn report_dict<'py>(py: Python<'py>, r: &HyperparameterReport) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("lengthscales", convert::array1(py, r.lengthscales.clone()))?;
+    d.set_item(
+        "unit_lengthscales",
+        convert::array1(py, r.unit_lengthscales.clone()),
+    )?;
+    d.set_item("log_evidence", r.log_evidence)?;
+    d.set_item("log_prior", r.log_prior)?;
+    d.set_item("iterations", r.iterations)?;
+    d.set_item("evaluations", r.evaluations)?;
+    d.set_item("starts", r.starts)?;
+    d.set_item("converged", r.converged)?;
+    Ok(d)
 }
 
 /// A level argument: an integer 1..=4 (`bool` and floats are a `TypeError`).
@@ -92,7 +177,7 @@ impl PyModel {
     }
 
     /// The core model.
-    pub(crate) fn core(&self) -> &PreferenceModel<Rbf> {
+    pub(crate) fn core(&self) -> &PreferenceModel<AnyKernel> {
         &self.inner
     }
 }
@@ -116,11 +201,14 @@ fn mean_var<'py>(py: Python<'py>, mean: Vec<f64>, var: Vec<f64>) -> Bound<'py, P
 #[pymethods]
 impl PyModel {
     #[new]
-    #[pyo3(signature = (kernel, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=None))]
+    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=None))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
-        kernel: &PyRbf,
+        kernel: Option<&Bound<'_, PyAny>>,
         levels: Option<&PyLevels>,
         gmm: Option<PyGmm>,
+        bounds: Option<&Bound<'_, PyAny>>,
+        hyperparameters: Option<&Bound<'_, PyAny>>,
         acquisition_u: Option<f64>,
         acquisition_level: Option<&Bound<'_, PyAny>>,
         tolerance: f64,
@@ -130,11 +218,34 @@ impl PyModel {
             Some(it) => iterations_arg(it)?,
             None => uupl_core::laplace::DEFAULT_MAX_ITERATIONS,
         };
+        let (mut k, given) = match kernel {
+            Some(k) => kernel_arg(k)?,
+            None => (
+                AnyKernel::Rbf(uupl_core::Rbf::from_lengthscale(1.0).py()?),
+                false,
+            ),
+        };
+        let bounds = bounds.map(convert::bounds).transpose()?;
+        if !given {
+            let Some(b) = &bounds else {
+                return Err(invalid(
+                    "a kernel without a width needs bounds= (the box of the inputs, \
+                     [[lo, hi], ...] in your units), or give the kernel a lengthscale"
+                        .into(),
+                ));
+            };
+            k = with_ard_lengthscales(&k, &LengthscalePrior::default().centre(b).py()?)?;
+        }
+        let schedule = match hyperparameters {
+            Some(h) => schedule_arg(h)?,
+            None if given => FitSchedule::Fixed,
+            None => FitSchedule::EveryAnswer,
+        };
         let lv = match levels {
             Some(l) => l.inner,
-            None => UncertaintyLevels::design(&kernel.inner).py()?,
+            None => UncertaintyLevels::design(&k).py()?,
         };
-        let inner = PreferenceModel::new(kernel.inner.clone(), lv)
+        let mut inner = PreferenceModel::new(k, lv)
             .with_gmm(gmm.map(|g| g.inner))
             .with_acquisition(acquisition(acquisition_u, acquisition_level)?)
             .py()?
@@ -142,7 +253,15 @@ impl PyModel {
                 tolerance,
                 max_iterations,
             })
+            .py()?
+            .with_evidence(EvidenceOptions {
+                schedule,
+                ..EvidenceOptions::default()
+            })
             .py()?;
+        if let Some(b) = &bounds {
+            inner = inner.with_bounds(b).py()?;
+        }
         inner.validate().py()?;
         Ok(Self { inner })
     }
@@ -303,33 +422,49 @@ impl PyModel {
         ))
     }
 
-    /// The next query ``(xa, xb)``: the pair with the largest information gain in the box
-    /// ``bounds`` (d, 2) (random screening plus local refinement, deterministic for
-    /// ``seed``), or among ``candidates=(XA, XB)``.
-    #[pyo3(signature = (bounds=None, seed=None, candidates=None), text_signature = "(self, bounds=None, seed=0, candidates=None)")]
+    /// The next query ``(xa, xb)`` for ``goal``: ``"learn"`` (the default: the pair whose
+    /// answer tells most about the function at reference points spread over the box or
+    /// the candidates), ``"information_gain"`` (the paper's Eq. 15-18: what the answer
+    /// tells about the two queried points) or ``"best"`` (the largest expected utility of
+    /// the better option, EUBO, for finding the best option). Searched in the box ``bounds`` (d, 2),
+    /// by default the model's own (random screening plus local refinement, deterministic
+    /// for ``seed``), or among ``candidates=(XA, XB)``. A pair already answered is not
+    /// asked again unless every candidate is one.
+    #[pyo3(signature = (bounds=None, seed=None, candidates=None, goal=None), text_signature = "(self, bounds=None, seed=0, candidates=None, goal='learn')")]
     fn next_query<'py>(
         &self,
         py: Python<'py>,
         bounds: Option<&Bound<'py, PyAny>>,
         seed: Option<&Bound<'py, PyAny>>,
         candidates: Option<(Bound<'py, PyAny>, Bound<'py, PyAny>)>,
+        goal: Option<&str>,
     ) -> PyResult<PointPair<'py>> {
         let seed = match seed {
             Some(s) => convert::integer("seed", s, 0, i128::from(u64::MAX))? as u64,
             None => 0,
         };
         let m = &self.inner;
+        let goal = goal_arg(goal, m.query_options().goal)?;
         let (a, b) = match (bounds, candidates) {
-            (Some(bd), None) => {
-                let bd = convert::bounds(bd)?;
-                py.detach(|| m.next_query(&bd, seed)).py()?
+            (bd, None) => {
+                let bd = bd.map(convert::bounds).transpose()?;
+                if bd.is_none() && m.bounds().is_none() {
+                    return Err(invalid(
+                        "this model has no bounds: give bounds=, candidates=(XA, XB), or \
+                         build the model with bounds="
+                            .into(),
+                    ));
+                }
+                py.detach(|| m.next_query_for(goal, bd.as_deref(), seed))
+                    .py()?
             }
             (None, Some((xa, xb))) => {
                 let (a, d) = self.pts("XA", &xa)?;
                 let (b, db) = self.pts("XB", &xb)?;
                 let i = py
                     .detach(|| {
-                        m.next_query_among(
+                        m.next_query_among_for(
+                            goal,
                             Points::named("XA", &a, d)?,
                             Points::named("XB", &b, db)?,
                         )
@@ -342,26 +477,160 @@ impl PyModel {
             }
             _ => {
                 return Err(invalid(
-                    "give exactly one of bounds= or candidates=(XA, XB)".into(),
+                    "give at most one of bounds= or candidates=(XA, XB)".into(),
                 ))
             }
         };
         Ok((convert::array1(py, a), convert::array1(py, b)))
     }
 
-    /// Index of the best of the candidate pairs ``(XA[i], XB[i])``.
+    /// Expected information (bits) the answer about each pair ``(XA[i], XB[i])`` gives
+    /// about the function at the rows of ``reference``, averaged over them: what
+    /// ``goal="learn"`` maximises.
+    #[allow(non_snake_case)]
+    fn predictive_information<'py>(
+        &self,
+        py: Python<'py>,
+        XA: &Bound<'py, PyAny>,
+        XB: &Bound<'py, PyAny>,
+        reference: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let (a, da) = self.pts("XA", XA)?;
+        let (b, db) = self.pts("XB", XB)?;
+        let (r, dr) = self.pts("reference", reference)?;
+        let m = &self.inner;
+        Ok(convert::array1(
+            py,
+            py.detach(|| {
+                m.predictive_information(
+                    Points::named("XA", &a, da)?,
+                    Points::named("XB", &b, db)?,
+                    Points::named("reference", &r, dr)?,
+                )
+            })
+            .py()?,
+        ))
+    }
+
+    /// Expected utility of the better option, ``E max(f(XA[i]), f(XB[i]))`` on the
+    /// unified posterior (EUBO, Lin et al. 2022), of each pair: what ``goal="best"``
+    /// maximises. The confidence levels enter through the posterior.
+    #[allow(non_snake_case)]
+    fn expected_best_utility<'py>(
+        &self,
+        py: Python<'py>,
+        XA: &Bound<'py, PyAny>,
+        XB: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let (a, da) = self.pts("XA", XA)?;
+        let (b, db) = self.pts("XB", XB)?;
+        let m = &self.inner;
+        Ok(convert::array1(
+            py,
+            py.detach(|| {
+                m.expected_best_utility(Points::named("XA", &a, da)?, Points::named("XB", &b, db)?)
+            })
+            .py()?,
+        ))
+    }
+
+    /// Refits the lengthscales now (all restarts) and returns the report: lengthscales
+    /// (user's units), unit_lengthscales (box widths), log_evidence, log_prior,
+    /// iterations, evaluations, starts, converged. Raises on a model without answers; a
+    /// call that raises changes nothing.
+    fn fit_hyperparameters<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let m = &mut self.inner;
+        let r = py.detach(|| m.fit_hyperparameters()).py()?;
+        report_dict(py, &r)
+    }
+
+    /// The latest hyperparameter fit (a dict as from ``fit_hyperparameters``), or
+    /// ``None`` before the first.
+    #[getter]
+    fn hyperparameter_report<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        self.inner
+            .hyperparameter_report()
+            .map(|r| report_dict(py, r))
+            .transpose()
+    }
+
+    /// Log marginal likelihood of the answers (0.0 before any answer), approximated by
+    /// ``approximation``: ``"ep"`` (expectation propagation, what the lengthscales are
+    /// fitted by, the default) or ``"laplace"`` (at the posterior mode).
+    #[pyo3(signature = (approximation=None))]
+    fn log_evidence(&self, py: Python<'_>, approximation: Option<&str>) -> PyResult<f64> {
+        let a = approximation_arg(approximation, self.inner.evidence_options().approximation)?;
+        let m = &self.inner;
+        py.detach(|| m.log_evidence_with(a)).py()
+    }
+
+    /// Its gradient with respect to the log-lengthscales (one entry per lengthscale).
+    #[pyo3(signature = (approximation=None))]
+    fn log_evidence_gradient<'py>(
+        &self,
+        py: Python<'py>,
+        approximation: Option<&str>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let a = approximation_arg(approximation, self.inner.evidence_options().approximation)?;
+        let m = &self.inner;
+        Ok(convert::array1(
+            py,
+            py.detach(|| m.log_evidence_gradient_with(a)).py()?,
+        ))
+    }
+
+    /// The box of the inputs (d, 2), or ``None``.
+    #[getter]
+    fn bounds<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyArray2<f64>>>> {
+        self.inner
+            .bounds()
+            .map(|b| {
+                let flat: Vec<f64> = b.iter().flat_map(|(lo, hi)| [*lo, *hi]).collect();
+                convert::array2(py, flat, b.len(), 2)
+            })
+            .transpose()
+    }
+
+    /// When the lengthscales are refitted: ``"fit"`` (every answer), ``"fixed"`` or
+    /// ``k`` (every ``k`` answers). Settable.
+    #[getter]
+    fn hyperparameters<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        schedule_object(py, self.inner.evidence_options().schedule)
+    }
+
+    #[setter(hyperparameters)]
+    fn set_hyperparameters(&mut self, value: &Bound<'_, PyAny>) -> PyResult<()> {
+        let options = EvidenceOptions {
+            schedule: schedule_arg(value)?,
+            ..self.inner.evidence_options()
+        };
+        self.inner.set_evidence_options(options).py()
+    }
+
+    /// Index of the best of the candidate pairs ``(XA[i], XB[i])`` for ``goal``
+    /// (``"learn"`` by default, ``"information_gain"`` or ``"best"``); not an answered
+    /// pair unless all are.
+    #[pyo3(signature = (XA, XB, goal=None))]
     #[allow(non_snake_case)]
     fn best_candidate(
         &self,
         py: Python<'_>,
         XA: &Bound<'_, PyAny>,
         XB: &Bound<'_, PyAny>,
+        goal: Option<&str>,
     ) -> PyResult<usize> {
         let (a, d) = self.pts("XA", XA)?;
         let (b, db) = self.pts("XB", XB)?;
         let m = &self.inner;
-        py.detach(|| m.next_query_among(Points::named("XA", &a, d)?, Points::named("XB", &b, db)?))
-            .py()
+        let goal = goal_arg(goal, m.query_options().goal)?;
+        py.detach(|| {
+            m.next_query_among_for(
+                goal,
+                Points::named("XA", &a, d)?,
+                Points::named("XB", &b, db)?,
+            )
+        })
+        .py()
     }
 
     /// Replaces the uncertainty factors (e.g. with calibrated ones) and refits.
@@ -424,12 +693,11 @@ impl PyModel {
         Ok(convert::array1(py, self.inner.latent_mode().py()?))
     }
 
-    /// The kernel.
+    /// The kernel (``RBF`` or ``Matern``), with the current, possibly fitted,
+    /// lengthscales in the user's units.
     #[getter]
-    fn kernel(&self) -> PyRbf {
-        PyRbf {
-            inner: self.inner.kernel().clone(),
-        }
+    fn kernel<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        kernel_object(py, self.inner.kernel())
     }
 
     /// The uncertainty factors.
@@ -479,7 +747,7 @@ impl PyModel {
     #[staticmethod]
     fn from_json(s: &str) -> PyResult<Self> {
         Ok(Self {
-            inner: PreferenceModel::<Rbf>::from_json(s).py()?,
+            inner: PreferenceModel::<AnyKernel>::from_json(s).py()?,
         })
     }
 
@@ -496,7 +764,7 @@ impl PyModel {
 
     fn __repr__(&self) -> String {
         format!(
-            "PreferenceModel({} comparisons, {} unique points, dim={}, gmm={})",
+            "PreferenceModel({} comparisons, {} unique points, dim={}, kernel={}, gmm={})",
             self.inner.len(),
             if self.dim().is_some() {
                 self.inner.points().len()
@@ -504,6 +772,7 @@ impl PyModel {
                 0
             },
             self.dim().map_or("None".to_string(), |d| d.to_string()),
+            uupl_core::Kernel::kind(self.inner.kernel()),
             if self.inner.gmm().is_some() {
                 "on"
             } else {

@@ -6,8 +6,8 @@
 
 use uupl_core::baselines::{ExactPreferenceModel, DEFAULT_BURN_IN, DEFAULT_SAMPLES};
 use uupl_core::{
-    Branch, GmmScaling, Kernel, LevelDesign, Pinned, Points, PreferenceModel, Rbf, Result,
-    UncertaintyLevels,
+    Branch, GmmScaling, Kernel, LevelDesign, Pinned, Points, PreferenceModel, QueryGoal, Rbf,
+    Result, UncertaintyLevels,
 };
 
 use crate::metrics::pearson;
@@ -499,14 +499,16 @@ fn chu_ghahramani(run: &Run<'_>, kernel: Rbf, levels: UncertaintyLevels) -> Resu
     Ok(rec.finish())
 }
 
-/// UUPL and Baseline 3: information-gain queries in the box.
+/// UUPL and Baseline 3: the paper's information-gain queries in the box.
 fn drive<K: Kernel>(run: &Run<'_>, mut model: PreferenceModel<K>) -> Result<Trial> {
     let mut person = run.person()?;
     let mut rec = run.recorder();
     let bounds = run.task.bounds();
     for q in 1..=run.queries {
-        let (a, b) = model.next_query(
-            &bounds,
+        // the paper's acquisition (Eq. 15-18), not the library's default goal
+        let (a, b) = model.next_query_for(
+            QueryGoal::InformationGain,
+            Some(&bounds),
             run.seed
                 .wrapping_mul(0x9E37_79B9_7F4A_7C15)
                 .wrapping_add(q as u64),

@@ -1,13 +1,64 @@
 //! Choosing the next question: the acquisition over candidate pairs and the box search.
 
 use super::*;
-use crate::acquisition::QueryGoal;
+use crate::acquisition::{
+    expected_best_utility, information_gain, predictive_information, QueryGoal,
+};
+
+/// The reference points of [`QueryGoal::Learn`], projected once per query.
+struct Reference<'a> {
+    points: Vec<&'a [f64]>,
+    /// `V_R = L^{-1} S A k_R` (pairs x R).
+    v: Mat<f64>,
+    /// Raw posterior variances at the reference points.
+    var: Vec<f64>,
+}
+
+/// How a batch of pairs is scored: the goal, the answer scale and, for
+/// [`QueryGoal::Learn`], the reference points.
+struct Scorer<'a> {
+    goal: QueryGoal,
+    u: f64,
+    reference: Option<Reference<'a>>,
+}
 
 impl<K: Kernel> PreferenceModel<K> {
-    /// The score of each pair under `goal` at answer scale `u`, from the unified moments.
-    fn score_block(&self, pairs: &[(&[f64], &[f64])], u: f64, goal: QueryGoal) -> Vec<f64> {
+    fn reference<'a>(&self, points: Vec<&'a [f64]>) -> Reference<'a> {
+        let (_, v) = self.project(&points);
+        let var = points
+            .iter()
+            .enumerate()
+            .map(|(r, x)| {
+                let col = v.col(r);
+                let red: f64 = (0..v.nrows()).map(|c| col[c] * col[c]).sum();
+                (self.kernel.eval(x, x) - red).max(0.0)
+            })
+            .collect();
+        Reference { points, v, var }
+    }
+
+    fn scorer<'a>(&self, goal: QueryGoal, reference: Option<Vec<&'a [f64]>>) -> Scorer<'a> {
+        Scorer {
+            goal,
+            u: self.acquisition_u(),
+            reference: match goal {
+                QueryGoal::Learn => reference.map(|r| self.reference(r)),
+                _ => None,
+            },
+        }
+    }
+
+    /// The score of each pair, from the unified moments.
+    fn score_block(&self, pairs: &[(&[f64], &[f64])], sc: &Scorer<'_>) -> Vec<f64> {
         let xs: Vec<&[f64]> = pairs.iter().flat_map(|(a, b)| [*a, *b]).collect();
         let (means, v) = self.project(&xs);
+        // R x 2n cross terms V_R^T V for the predictive information
+        let cross = sc.reference.as_ref().map(|r| {
+            let m = r.v.transpose() * &v;
+            linalg::clear_upper_simd();
+            m
+        });
+        let mut cr = Vec::new();
         pairs
             .iter()
             .enumerate()
@@ -23,26 +74,98 @@ impl<K: Kernel> PreferenceModel<K> {
                 let var_a = (self.kernel.eval(a, a) - raa).max(0.0) / (ga * ga);
                 let var_b = (self.kernel.eval(b, b) - rbb).max(0.0) / (gb * gb);
                 let cov = (self.kernel.eval(a, b) - rab) / (ga * gb);
-                goal.score(means[2 * i], means[2 * i + 1], var_a + var_b - 2.0 * cov, u)
+                let (mu_a, mu_b) = (means[2 * i], means[2 * i + 1]);
+                let g = var_a + var_b - 2.0 * cov;
+                match sc.goal {
+                    QueryGoal::InformationGain => information_gain(mu_a - mu_b, g, sc.u),
+                    QueryGoal::Best => expected_best_utility(mu_a, mu_b, g, 0.0),
+                    QueryGoal::Learn => {
+                        let (Some(r), Some(x)) = (&sc.reference, &cross) else {
+                            return information_gain(mu_a - mu_b, g, sc.u);
+                        };
+                        // unified Cov(f_r, gap) up to the factor 1 / G_r, which cancels
+                        // against Var(f_r) / G_r^2
+                        cr.clear();
+                        cr.extend(r.points.iter().enumerate().map(|(k, xr)| {
+                            let ka = self.kernel.eval(xr, a) - x[(k, 2 * i)];
+                            let kb = self.kernel.eval(xr, b) - x[(k, 2 * i + 1)];
+                            ka / ga - kb / gb
+                        }));
+                        predictive_information(mu_a - mu_b, g, sc.u, &cr, &r.var)
+                    }
+                }
             })
             .collect()
     }
 
     /// Information gain (bits, Eq. 15-18, unified moments) of each pair `(a_i, b_i)`.
     pub fn information_gain(&self, a: Points<'_>, b: Points<'_>) -> Result<Vec<f64>> {
-        self.scores(a, b, QueryGoal::Learn)
+        self.scores(a, b, QueryGoal::InformationGain)
     }
 
-    /// The expected utility of the option the person picks
-    /// ([`expected_best_utility`](crate::acquisition::expected_best_utility), unified
-    /// moments, the answer scale of [`acquisition_u`](Self::acquisition_u)) of each pair
-    /// `(a_i, b_i)`: what [`QueryGoal::Best`] maximises.
+    /// The expected utility of the better option, `E max(f_a, f_b)` on the unified
+    /// posterior ([`expected_best_utility`](crate::acquisition::expected_best_utility) at
+    /// `u = 0`), of each pair `(a_i, b_i)`: what [`QueryGoal::Best`] maximises.
     pub fn expected_best_utility(&self, a: Points<'_>, b: Points<'_>) -> Result<Vec<f64>> {
         self.scores(a, b, QueryGoal::Best)
     }
 
-    /// The score under `goal` of each pair `(a_i, b_i)`.
+    /// The expected information (bits) the answer about each pair `(a_i, b_i)` gives about
+    /// `f` at the rows of `reference`, averaged over them
+    /// ([`predictive_information`](crate::acquisition::predictive_information), unified
+    /// moments): what [`QueryGoal::Learn`] maximises.
+    pub fn predictive_information(
+        &self,
+        a: Points<'_>,
+        b: Points<'_>,
+        reference: Points<'_>,
+    ) -> Result<Vec<f64>> {
+        self.check_pairs(&a, &b)?;
+        if reference.is_empty() {
+            return Err(UuplError::Empty { what: "reference" });
+        }
+        self.check_query_points("reference", &reference)?;
+        let refs: Vec<&[f64]> = (0..reference.len()).map(|i| reference.row(i)).collect();
+        let sc = self.scorer(QueryGoal::Learn, Some(refs));
+        Ok(self.score_pairs(&a, &b, &sc))
+    }
+
+    /// The score under `goal` of each pair `(a_i, b_i)`; for [`QueryGoal::Learn`] the
+    /// reference points are the pairs' own points (distinct, at most
+    /// [`QueryOptions::reference_points`] of them, evenly spread over the list).
     pub fn scores(&self, a: Points<'_>, b: Points<'_>, goal: QueryGoal) -> Result<Vec<f64>> {
+        self.check_pairs(&a, &b)?;
+        let reference = (goal == QueryGoal::Learn).then(|| self.candidate_reference(&a, &b));
+        let sc = self.scorer(goal, reference);
+        Ok(self.score_pairs(&a, &b, &sc))
+    }
+
+    fn score_pairs(&self, a: &Points<'_>, b: &Points<'_>, sc: &Scorer<'_>) -> Vec<f64> {
+        let pairs: Vec<(&[f64], &[f64])> = (0..a.len()).map(|i| (a.row(i), b.row(i))).collect();
+        map_blocks(&pairs, |blk| self.score_block(blk, sc))
+    }
+
+    /// The distinct points of the candidate pairs, thinned evenly to at most
+    /// `reference_points`.
+    fn candidate_reference<'a>(&self, a: &Points<'a>, b: &Points<'a>) -> Vec<&'a [f64]> {
+        let mut seen: Vec<&'a [f64]> = Vec::new();
+        let mut keys = std::collections::HashSet::new();
+        for i in 0..a.len() {
+            for x in [a.row(i), b.row(i)] {
+                let key: Vec<u64> = x.iter().map(|v| v.to_bits()).collect();
+                if keys.insert(key) {
+                    seen.push(x);
+                }
+            }
+        }
+        let cap = self.query.reference_points.max(1);
+        if seen.len() <= cap {
+            return seen;
+        }
+        (0..cap).map(|k| seen[k * seen.len() / cap]).collect()
+    }
+
+    fn check_pairs(&self, a: &Points<'_>, b: &Points<'_>) -> Result<()> {
         if a.len() != b.len() {
             return Err(UuplError::LengthMismatch {
                 what: "XB",
@@ -58,10 +181,7 @@ impl<K: Kernel> PreferenceModel<K> {
                 got: b.dim(),
             });
         }
-        self.check_query_points("xa", &a)?;
-        let u = self.acquisition_u();
-        let pairs: Vec<(&[f64], &[f64])> = (0..a.len()).map(|i| (a.row(i), b.row(i))).collect();
-        Ok(map_blocks(&pairs, |blk| self.score_block(blk, u, goal)))
+        self.check_query_points("xa", a)
     }
 
     /// Index of the candidate pair with the best score under the model's
@@ -156,8 +276,13 @@ impl<K: Kernel> PreferenceModel<K> {
             }
         }
         self.ensure_fitted()?;
-        let u = self.acquisition_u();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let reference: Vec<Vec<f64>> = if goal == QueryGoal::Learn {
+            spread_points(bounds, self.query.reference_points, &mut rng)
+        } else {
+            Vec::new()
+        };
+        let sc = self.scorer(goal, Some(reference.iter().map(Vec::as_slice).collect()));
         let total = self.query.screening_pairs;
         let cand: Vec<Vec<f64>> = (0..total)
             .map(|_| {
@@ -169,7 +294,7 @@ impl<K: Kernel> PreferenceModel<K> {
                     .collect()
             })
             .collect();
-        let ig = self.score_of(&cand, d, u, goal);
+        let ig = self.score_of(&cand, d, &sc);
         let mut order: Vec<usize> = (0..total).collect();
         order.sort_by(|&i, &j| ig[j].total_cmp(&ig[i]).then(i.cmp(&j)));
         // the refined pairs, best first, then the screened ones: the first that is not an
@@ -177,7 +302,7 @@ impl<K: Kernel> PreferenceModel<K> {
         let mut found: Vec<(Vec<f64>, f64)> = order
             .iter()
             .take(self.query.refine_starts.max(1))
-            .map(|&start| self.pattern_search(cand[start].clone(), ig[start], bounds, u, goal))
+            .map(|&start| self.pattern_search(cand[start].clone(), ig[start], bounds, &sc))
             .collect();
         found.sort_by(|x, y| y.1.total_cmp(&x.1));
         let fallback = found[0].0.clone();
@@ -205,9 +330,9 @@ impl<K: Kernel> PreferenceModel<K> {
         self.next_query_for(self.query.goal, bounds, seed)
     }
 
-    fn score_of(&self, cand: &[Vec<f64>], d: usize, u: f64, goal: QueryGoal) -> Vec<f64> {
+    fn score_of(&self, cand: &[Vec<f64>], d: usize, sc: &Scorer<'_>) -> Vec<f64> {
         let pairs: Vec<(&[f64], &[f64])> = cand.iter().map(|c| c.split_at(d)).collect();
-        map_blocks(&pairs, |blk| self.score_block(blk, u, goal))
+        map_blocks(&pairs, |blk| self.score_block(blk, sc))
     }
 
     /// Compass search in the `2d`-dimensional pair space, clamped to the box.
@@ -216,8 +341,7 @@ impl<K: Kernel> PreferenceModel<K> {
         mut x: Vec<f64>,
         mut fx: f64,
         bounds: &[(f64, f64)],
-        u: f64,
-        goal: QueryGoal,
+        sc: &Scorer<'_>,
     ) -> (Vec<f64>, f64) {
         let d = bounds.len();
         let mut step = 0.125;
@@ -233,7 +357,7 @@ impl<K: Kernel> PreferenceModel<K> {
                     }
                 }
             }
-            let ig = self.score_of(&moves, d, u, goal);
+            let ig = self.score_of(&moves, d, sc);
             let i = argmax(&ig);
             if !moves.is_empty() && ig[i] > fx {
                 x = moves.swap_remove(i);
@@ -257,4 +381,44 @@ fn argmax(v: &[f64]) -> usize {
         }
     }
     best
+}
+
+/// The first primes: the bases of the Halton sequence.
+const PRIMES: [u32; 24] = [
+    2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37, 41, 43, 47, 53, 59, 61, 67, 71, 73, 79, 83, 89,
+];
+
+/// The radical inverse of `i` in `base` (the `i`-th Halton coordinate).
+fn radical_inverse(mut i: u64, base: u32) -> f64 {
+    let b = f64::from(base);
+    let (mut f, mut r) = (1.0, 0.0);
+    while i > 0 {
+        f /= b;
+        r += f * (i % u64::from(base)) as f64;
+        i /= u64::from(base);
+    }
+    r
+}
+
+/// `n` points spread evenly over the box: a Halton sequence with a random shift per
+/// dimension (Cranley-Patterson rotation, from `rng`), or uniform draws beyond
+/// [`PRIMES`]`.len()` dimensions. Evenly spread points estimate a box average with
+/// far fewer points than uniform draws.
+fn spread_points(bounds: &[(f64, f64)], n: usize, rng: &mut ChaCha8Rng) -> Vec<Vec<f64>> {
+    let shift: Vec<f64> = bounds.iter().map(|_| rng.random::<f64>()).collect();
+    (0..n)
+        .map(|k| {
+            bounds
+                .iter()
+                .enumerate()
+                .map(|(j, &(lo, hi))| {
+                    let t = match PRIMES.get(j) {
+                        Some(&p) => (radical_inverse(k as u64 + 1, p) + shift[j]).fract(),
+                        None => rng.random::<f64>(),
+                    };
+                    lo + t * (hi - lo)
+                })
+                .collect()
+        })
+        .collect()
 }

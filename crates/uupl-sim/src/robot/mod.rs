@@ -15,7 +15,7 @@ pub mod apple;
 pub mod astar;
 pub mod delivery;
 
-use uupl_core::{AdaptiveStop, Kernel, LevelDesign, Points, PreferenceModel, UuplError};
+use uupl_core::{AdaptiveStop, Kernel, LevelDesign, Points, PreferenceModel, QueryGoal, UuplError};
 
 use crate::person::SimulatedPerson;
 use crate::study::{calibrate_participant, pinned_at_centre, ModelParts, TaskSettings};
@@ -262,8 +262,10 @@ impl Session<'_> {
                     break;
                 }
             }
-            let (a, b) = model.next_query(
-                self.bounds,
+            // the paper's acquisition (Eq. 15-18), not the library's default goal
+            let (a, b) = model.next_query_for(
+                QueryGoal::InformationGain,
+                Some(self.bounds),
                 self.seed
                     .wrapping_mul(0x2545_F491_4F6C_DD1D)
                     .wrapping_add(q as u64),

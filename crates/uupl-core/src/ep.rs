@@ -1,0 +1,325 @@
+//! Expectation propagation (EP) for the evidence of the answers: the criterion the
+//! lengthscales are fitted by ([`crate::evidence`]). The posterior the model predicts
+//! with stays the paper's Laplace approximation; EP only scores hyperparameters.
+//!
+//! **Why not the Laplace evidence.** The designed levels give some answers a very sharp
+//! likelihood (the rising branch gives "very uncertain" `u_4 ~ 0.008` prior standard
+//! deviations). For such a near-step `Phi(y / u)` the Laplace evidence is far too low:
+//! its `-ln|I + K W| / 2` term charges about `ln(C_kk / u^2) / 2` nats per answer, while
+//! the exact evidence of a lone answer is `Phi(0) = 1/2` whatever `C_kk`. The charge grows
+//! as the lengthscales shrink (larger gap variances `C_kk`), so maximising the Laplace
+//! evidence drives the lengthscales to the flat-function limit, where every answer is a
+//! coin flip. EP matches the first two moments of each answer's tilted distribution and
+//! is exact for a lone answer; its evidence peaks at lengthscales that predict well (see
+//! `docs/hyperparameters.md` for the measurements).
+//!
+//! **The algorithm** (Rasmussen & Williams 2006, Sec. 3.6, Alg. 3.5, in pair space).
+//! The latent gaps `y = A f` of the `P` distinct pairs have prior `N(0, C)`. Every answer
+//! `i` is a site `Phi(s_i y_p / u_i)` on its pair's gap (`s_i = +1` when the pair's first
+//! point won), approximated by `exp(-tau_i y_p^2 / 2 + nu_i y_p)`. Sequential sweeps
+//! update one site at a time by a rank-one change of the posterior covariance; after
+//! every sweep the covariance is recomputed from `B = I + S^{1/2} C S^{1/2}`
+//! (`S = diag(sum of tau on each pair)`) for stability. Probit sites are log-concave, so
+//! every `tau_i >= 0` and `B` is positive definite.
+//!
+//! **The evidence and its gradient.** With the cavities `N(m_i, v_i)` at convergence,
+//!
+//! `ln Z = sum_i [ln Phi(z_i) + ln(1 + v_i tau_i) / 2 - (m_i / v_i + nu_i)^2 /
+//! (2 (1 / v_i + tau_i)) + m_i^2 / (2 v_i)] - ln|B| / 2 + nu^T Sigma nu / 2`,
+//!
+//! and at the EP fixed point `d ln Z = sum M_pq dC_pq` with
+//! `M = (b b^T - S^{1/2} B^{-1} S^{1/2}) / 2`, `b = nu - S^{1/2} B^{-1} S^{1/2} C nu`
+//! (R&W Eq. 5.27): the same contraction as the Laplace sensitivity.
+
+use faer::Mat;
+
+use crate::error::{Result, UuplError};
+use crate::linalg;
+use crate::normal;
+
+/// Sweeps at most.
+const MAX_SWEEPS: usize = 200;
+/// A sweep that changes no site's `tau` or `nu` by more than this (relative to
+/// `max(1, |value|)`) ends the iteration.
+const TOLERANCE: f64 = 1e-7;
+
+/// One answer as an EP site: `Phi(sign * y_pair / u)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Site {
+    /// Index of the pair (row of `C`).
+    pub pair: usize,
+    /// `+1` when the pair's first point won, `-1` otherwise.
+    pub sign: f64,
+    /// The answer's scale `u_l`.
+    pub u: f64,
+}
+
+/// What [`evidence`] found.
+#[derive(Debug, Clone)]
+pub(crate) struct EpEvidence {
+    /// `ln Z_EP`.
+    pub log_evidence: f64,
+    /// `M` with `d ln Z = sum M_pq dC_pq`.
+    pub sensitivity: Mat<f64>,
+    /// The converged site parameters `(tau_i, nu_i)`, to warm-start the next call.
+    pub sites: Vec<(f64, f64)>,
+    /// Sweeps run (read by the tests).
+    #[cfg_attr(not(test), allow(dead_code))]
+    pub sweeps: usize,
+}
+
+/// The posterior in pair space for given site totals: `L` (Cholesky factor of `B`),
+/// `X = L^{-1} S^{1/2}`, `Sigma`, `mu`.
+struct Posterior {
+    l: Mat<f64>,
+    x: Mat<f64>,
+    sigma: Mat<f64>,
+    mu: Vec<f64>,
+}
+
+fn posterior(c: &Mat<f64>, tau: &[f64], nu: &[f64]) -> Result<Posterior> {
+    let n = tau.len();
+    let sq: Vec<f64> = tau.iter().map(|t| t.max(0.0).sqrt()).collect();
+    let mut b = Mat::<f64>::from_fn(n, n, |i, j| {
+        sq[i] * c[(i, j)] * sq[j] + if i == j { 1.0 } else { 0.0 }
+    });
+    linalg::cholesky_lower_in_place(&mut b).map_err(|_| UuplError::Numerical {
+        what: "EP",
+        reason: "I + S^1/2 C S^1/2 is not positive definite".into(),
+    })?;
+    let l = Mat::<f64>::from_fn(n, n, |i, j| if i >= j { b[(i, j)] } else { 0.0 });
+    // X = L^{-1} S^{1/2};  V = X C = L^{-1} S^{1/2} C;  Sigma = C - V^T V
+    let mut x = Mat::<f64>::from_fn(n, n, |i, j| if i == j { sq[i] } else { 0.0 });
+    linalg::solve_lower(l.as_ref(), x.as_mut(), faer::Par::Seq);
+    let v = &x * c;
+    let sigma = c - v.transpose() * &v;
+    linalg::clear_upper_simd();
+    let mut mu = vec![0.0; n];
+    linalg::matvec(sigma.as_ref(), nu, &mut mu);
+    Ok(Posterior { l, x, sigma, mu })
+}
+
+/// The cavity `(m, v)` of site `i` (parameters `(tau_i, nu_i)`) on a pair with
+/// posterior mean `mu` and variance `s2`; `None` if it is not a proper Gaussian.
+fn cavity(mu: f64, s2: f64, tau_i: f64, nu_i: f64) -> Option<(f64, f64)> {
+    let tc = 1.0 / s2 - tau_i;
+    if !(tc > 0.0 && tc.is_finite()) {
+        return None;
+    }
+    let v = 1.0 / tc;
+    Some(((mu / s2 - nu_i) * v, v))
+}
+
+/// `(ln Zhat, new tau, new nu)` of a site with cavity `(m, v)`.
+fn site_update(site: &Site, m: f64, v: f64) -> (f64, f64, f64) {
+    let den = (site.u * site.u + v).sqrt();
+    let z = site.sign * m / den;
+    let (log_z, r, d) = normal::log_cdf_and_derivatives(z);
+    let mean = m + site.sign * v * r / den;
+    let var = v - v * v * d / (site.u * site.u + v);
+    let var = var.max(v * 1e-300).max(f64::MIN_POSITIVE);
+    let tau = (1.0 / var - 1.0 / v).max(0.0);
+    let nu = mean / var - m / v;
+    (log_z, tau, nu)
+}
+
+/// The EP evidence of `sites` under the pair-space prior `N(0, c)`, starting from
+/// `warm` site parameters when given (one `(tau, nu)` per site).
+pub(crate) fn evidence(
+    c: &Mat<f64>,
+    sites: &[Site],
+    warm: Option<&[(f64, f64)]>,
+) -> Result<EpEvidence> {
+    let n = c.nrows();
+    let mut params: Vec<(f64, f64)> = match warm {
+        Some(w) if w.len() == sites.len() => w.to_vec(),
+        _ => vec![(0.0, 0.0); sites.len()],
+    };
+    let totals = |params: &[(f64, f64)]| {
+        let (mut tau, mut nu) = (vec![0.0; n], vec![0.0; n]);
+        for (s, (t, v)) in sites.iter().zip(params) {
+            tau[s.pair] += t;
+            nu[s.pair] += v;
+        }
+        (tau, nu)
+    };
+    let (mut tau, mut nu) = totals(&params);
+    let mut post = posterior(c, &tau, &nu)?;
+    let mut sweeps = 0;
+    let mut col = vec![0.0; n];
+    while sweeps < MAX_SWEEPS {
+        sweeps += 1;
+        let mut change: f64 = 0.0;
+        for (i, site) in sites.iter().enumerate() {
+            let p = site.pair;
+            let (ti, vi) = params[i];
+            let Some((m, v)) = cavity(post.mu[p], post.sigma[(p, p)], ti, vi) else {
+                continue;
+            };
+            let (_, t_new, v_new) = site_update(site, m, v);
+            let (dt, dv) = (t_new - ti, v_new - vi);
+            change = change
+                .max(dt.abs() / ti.abs().max(1.0))
+                .max(dv.abs() / vi.abs().max(1.0));
+            params[i] = (t_new, v_new);
+            tau[p] += dt;
+            nu[p] += dv;
+            // Sigma <- Sigma - dt / (1 + dt Sigma_pp) Sigma_:p Sigma_p:
+            col.copy_from_slice(post.sigma.col_as_slice(p));
+            let k = dt / (1.0 + dt * col[p]);
+            for j in 0..n {
+                let f = k * col[j];
+                if f != 0.0 {
+                    let sj = post.sigma.col_as_slice_mut(j);
+                    for (s, ci) in sj.iter_mut().zip(&col) {
+                        *s -= f * ci;
+                    }
+                }
+            }
+            linalg::matvec(post.sigma.as_ref(), &nu, &mut post.mu);
+        }
+        (tau, nu) = totals(&params);
+        post = posterior(c, &tau, &nu)?;
+        if change <= TOLERANCE {
+            break;
+        }
+    }
+    // ln Z from the cavities at the fixed point
+    let mut log_z = 0.0;
+    for (i, site) in sites.iter().enumerate() {
+        let p = site.pair;
+        let (ti, vi) = params[i];
+        let Some((m, v)) = cavity(post.mu[p], post.sigma[(p, p)], ti, vi) else {
+            return Err(UuplError::Numerical {
+                what: "EP",
+                reason: "a cavity variance is not positive".into(),
+            });
+        };
+        let (lz, _, _) = site_update(site, m, v);
+        log_z += lz + 0.5 * (v * ti).ln_1p() - 0.5 * (m / v + vi).powi(2) / (1.0 / v + ti)
+            + 0.5 * m * m / v;
+    }
+    let log_det_half: f64 = (0..n).map(|k| post.l[(k, k)].ln()).sum();
+    let quad: f64 = nu.iter().zip(&post.mu).map(|(a, b)| a * b).sum();
+    log_z += -log_det_half + 0.5 * quad;
+    // M = (b b^T - R) / 2, R = X^T X = S^1/2 B^-1 S^1/2, b = nu - R C nu
+    let r = post.x.transpose() * &post.x;
+    linalg::clear_upper_simd();
+    let mut cnu = vec![0.0; n];
+    linalg::matvec(c.as_ref(), &nu, &mut cnu);
+    let mut rcnu = vec![0.0; n];
+    linalg::matvec(r.as_ref(), &cnu, &mut rcnu);
+    let b: Vec<f64> = nu.iter().zip(&rcnu).map(|(a, x)| a - x).collect();
+    let sensitivity = Mat::from_fn(n, n, |i, j| 0.5 * (b[i] * b[j] - r[(i, j)]));
+    if !log_z.is_finite() {
+        return Err(UuplError::Numerical {
+            what: "EP",
+            reason: "the evidence is not finite".into(),
+        });
+    }
+    Ok(EpEvidence {
+        log_evidence: log_z,
+        sensitivity,
+        sites: params,
+        sweeps,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn site(pair: usize, sign: f64, u: f64) -> Site {
+        Site { pair, sign, u }
+    }
+
+    #[test]
+    fn one_answer_is_exact() {
+        // the exact evidence of one answer is Phi(0) = 1/2 for any gap variance and u
+        for (cv, u) in [(2.0, 0.01), (0.3, 1.0), (50.0, 1e-3)] {
+            let c = Mat::from_fn(1, 1, |_, _| cv);
+            let e = evidence(&c, &[site(0, 1.0, u)], None).unwrap();
+            assert!(
+                (e.log_evidence - 0.5f64.ln()).abs() < 1e-10,
+                "{}",
+                e.log_evidence
+            );
+        }
+    }
+
+    #[test]
+    fn two_answers_on_one_pair_match_quadrature() {
+        // Z = int N(y | 0, c) Phi(y / u1) Phi(s y / u2) dy by the trapezoid rule
+        for (cv, u1, u2, s) in [
+            (1.5f64, 0.3, 0.7, 1.0),
+            (1.5, 0.3, 0.7, -1.0),
+            (4.0, 0.05, 1.0, -1.0),
+        ] {
+            let sd: f64 = cv.sqrt();
+            let (lo, hi, k) = (-12.0 * sd, 12.0 * sd, 200_000);
+            let h = (hi - lo) / k as f64;
+            let exact: f64 = (0..=k)
+                .map(|j| {
+                    let y = lo + h * j as f64;
+                    let w = if j == 0 || j == k { 0.5 } else { 1.0 };
+                    w * normal::pdf(y / sd) / sd * normal::cdf(y / u1) * normal::cdf(s * y / u2)
+                })
+                .sum::<f64>()
+                * h;
+            let c = Mat::from_fn(1, 1, |_, _| cv);
+            let e = evidence(&c, &[site(0, 1.0, u1), site(0, s, u2)], None).unwrap();
+            // EP is not exact for two sites; agreeing and contradicting answers both close
+            let err = (e.log_evidence - exact.ln()).abs();
+            assert!(
+                err < 0.05,
+                "c = {cv}, s = {s}: EP {} vs {}",
+                e.log_evidence,
+                exact.ln()
+            );
+        }
+    }
+
+    #[test]
+    fn gradient_matches_finite_differences() {
+        // three pairs with correlated gaps; d ln Z / d t for C(t) = C0 + t D
+        let c0 = Mat::from_fn(3, 3, |i, j| {
+            [[2.0, 0.8, -0.3], [0.8, 1.5, 0.4], [-0.3, 0.4, 1.0]][i][j]
+        });
+        let d = Mat::from_fn(3, 3, |i, j| {
+            [[0.5, 0.1, 0.2], [0.1, -0.3, 0.05], [0.2, 0.05, 0.4]][i][j]
+        });
+        let sites = [
+            site(0, 1.0, 0.2),
+            site(1, -1.0, 0.05),
+            site(2, 1.0, 1.0),
+            site(0, -1.0, 0.7),
+        ];
+        let at = |t: f64| evidence(&(&c0 + &d * t), &sites, None).unwrap();
+        let e = at(0.0);
+        let analytic: f64 = (0..3)
+            .flat_map(|i| (0..3).map(move |j| (i, j)))
+            .map(|(i, j)| e.sensitivity[(i, j)] * d[(i, j)])
+            .sum();
+        let h = 1e-5;
+        let fd = (at(h).log_evidence - at(-h).log_evidence) / (2.0 * h);
+        assert!(
+            (analytic - fd).abs() < 1e-5 * (1.0 + fd.abs()),
+            "{analytic} vs {fd}"
+        );
+    }
+
+    #[test]
+    fn warm_start_reaches_the_same_fixed_point_sooner() {
+        let c = Mat::from_fn(2, 2, |i, j| if i == j { 2.0 } else { 0.9 });
+        let sites = [site(0, 1.0, 0.1), site(1, -1.0, 0.3), site(0, 1.0, 0.5)];
+        let cold = evidence(&c, &sites, None).unwrap();
+        let warm = evidence(&c, &sites, Some(&cold.sites)).unwrap();
+        assert!((cold.log_evidence - warm.log_evidence).abs() < 1e-8);
+        assert!(
+            warm.sweeps <= 2 && warm.sweeps < cold.sweeps,
+            "{} {}",
+            warm.sweeps,
+            cold.sweeps
+        );
+    }
+}

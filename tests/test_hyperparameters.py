@@ -1,0 +1,213 @@
+"""The model fits its own kernel: defaults, Matern kernels, user units, the two goals."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import uupl
+
+BOX = [[0.0, 1.0], [20.0, 80.0]]
+
+
+def utility(x: np.ndarray) -> float:
+    """A 2-D utility whose second input is in different units from the first."""
+    return float(np.sin(5.0 * x[0]) - ((x[1] - 50.0) / 30.0) ** 2)
+
+
+def answer(m: uupl.PreferenceModel, a: np.ndarray, b: np.ndarray, f=utility) -> None:
+    gap = f(a) - f(b)
+    level = 1 if abs(gap) > 0.6 else 2 if abs(gap) > 0.3 else 3 if abs(gap) > 0.1 else 4
+    if gap >= 0:
+        m.add(a, b, level=level)
+    else:
+        m.add(b, a, level=level)
+
+
+def session(m: uupl.PreferenceModel, n: int, goal: str = "learn", f=utility) -> None:
+    for i in range(n):
+        a, b = m.next_query(seed=i, goal=goal)
+        answer(m, a, b, f)
+
+
+def test_the_default_model_is_fitted_ard_in_the_users_box() -> None:
+    m = uupl.PreferenceModel(bounds=BOX)
+    assert m.hyperparameters == "fit"
+    assert isinstance(m.kernel, uupl.RBF)
+    ls0 = np.asarray(m.kernel.lengthscale)
+    assert ls0.shape == (2,)
+    # the prior's centre in box widths: the same in both dimensions
+    assert ls0[1] / ls0[0] == pytest.approx(60.0)
+    np.testing.assert_array_equal(m.bounds, np.array(BOX))
+    assert m.hyperparameter_report is None
+    session(m, 20)
+    r = m.hyperparameter_report
+    assert r is not None and r["starts"] >= 1
+    np.testing.assert_allclose(r["lengthscales"], m.kernel.lengthscale)
+    np.testing.assert_allclose(r["unit_lengthscales"], r["lengthscales"] / np.array([1.0, 60.0]))
+    assert r["log_evidence"] == pytest.approx(m.log_evidence())
+    assert m.log_evidence("laplace") < m.log_evidence("ep")  # Laplace is biased low here
+    with pytest.raises(ValueError, match="approximation"):
+        m.log_evidence("exact")
+    # queries stay inside the box, in its units
+    for s in range(5):
+        xa, xb = m.next_query(seed=s)
+        for x in (xa, xb):
+            assert 0.0 <= x[0] <= 1.0 and 20.0 <= x[1] <= 80.0
+
+
+def test_fitting_does_not_depend_on_the_units() -> None:
+    """The same answers in [0, 1]^2 and in BOX give lengthscales scaled by the widths."""
+    rng = np.random.default_rng(3)
+    unit = uupl.PreferenceModel(bounds=[[0.0, 1.0], [0.0, 1.0]])
+    user = uupl.PreferenceModel(bounds=BOX)
+    to_user = np.array([1.0, 60.0]), np.array([0.0, 20.0])
+    for _ in range(25):
+        a, b = rng.random(2), rng.random(2)
+        ua, ub = a * to_user[0] + to_user[1], b * to_user[0] + to_user[1]
+        gap = utility(ua) - utility(ub)
+        level = 1 if abs(gap) > 0.5 else 3
+        w, lo = (a, b) if gap >= 0 else (b, a)
+        uw, ul = (ua, ub) if gap >= 0 else (ub, ua)
+        unit.add(w, lo, level=level)
+        user.add(uw, ul, level=level)
+    np.testing.assert_allclose(
+        np.asarray(user.kernel.lengthscale) / to_user[0],
+        unit.kernel.lengthscale,
+        rtol=1e-4,
+    )
+    X = rng.random((50, 2))
+    np.testing.assert_allclose(
+        user.predict_mean(X * to_user[0] + to_user[1]), unit.predict_mean(X), atol=1e-6
+    )
+
+
+def test_matern_kernels_from_python() -> None:
+    for nu in (0.5, 1.5, 2.5):
+        k = uupl.Matern(nu=nu, lengthscale=2.0)
+        assert k.nu == nu and k.lengthscale == 2.0
+        r = 0.5
+        phi = {
+            0.5: math.exp(-r),
+            1.5: (1 + math.sqrt(3) * r) * math.exp(-math.sqrt(3) * r),
+            2.5: (1 + math.sqrt(5) * r + 5 * r * r / 3) * math.exp(-math.sqrt(5) * r),
+        }[nu]
+        assert float(k([[0.0]], [[1.0]])[0, 0]) == pytest.approx(phi, rel=1e-14)
+        m = uupl.PreferenceModel(uupl.Matern(nu=nu), bounds=BOX, hyperparameters="fit")
+        session(m, 12)
+        assert isinstance(m.kernel, uupl.Matern) and m.kernel.nu == nu
+        restored = uupl.PreferenceModel.from_json(m.to_json())
+        assert restored.kernel == m.kernel
+        assert restored.to_json() == m.to_json()
+    ard = uupl.Matern(nu=1.5, lengthscale=[1.0, 3.0])
+    np.testing.assert_array_equal(ard.lengthscale, [1.0, 3.0])
+    with pytest.raises(ValueError, match="nu"):
+        uupl.Matern(nu=1.0)
+    with pytest.raises(ValueError, match="lengthscale must be positive"):
+        uupl.Matern(lengthscale=-1.0)
+    with pytest.raises(ValueError, match="no lengthscale yet"):
+        uupl.Matern()([[0.0]], [[1.0]])
+    assert uupl.Matern().lengthscale is None
+    assert "lengthscale=None" in repr(uupl.RBF())
+
+
+def test_given_widths_stay_fixed_unless_asked() -> None:
+    m = uupl.PreferenceModel(uupl.RBF(lengthscale=[0.3, 15.0]), bounds=BOX)
+    assert m.hyperparameters == "fixed"
+    session(m, 8)
+    np.testing.assert_array_equal(m.kernel.lengthscale, [0.3, 15.0])
+    assert m.hyperparameter_report is None
+    before = m.to_json()
+    report = m.fit_hyperparameters()
+    assert report["converged"] in (True, False) and report["iterations"] >= 1
+    assert m.to_json() != before
+    m.hyperparameters = 5
+    assert m.hyperparameters == 5
+    m.hyperparameters = "fit"
+    assert m.hyperparameters == "fit"
+
+
+def test_bad_hyperparameter_arguments() -> None:
+    with pytest.raises(ValueError, match="needs bounds="):
+        uupl.PreferenceModel()
+    with pytest.raises(ValueError, match="needs bounds="):
+        uupl.PreferenceModel(uupl.Matern(nu=2.5))
+    with pytest.raises(ValueError, match='"fit", "fixed" or an integer'):
+        uupl.PreferenceModel(bounds=BOX, hyperparameters="sometimes")
+    with pytest.raises(ValueError, match="hyperparameters"):
+        uupl.PreferenceModel(bounds=BOX, hyperparameters=0)
+    with pytest.raises(TypeError, match="hyperparameters"):
+        uupl.PreferenceModel(bounds=BOX, hyperparameters=1.5)
+    with pytest.raises(TypeError, match="kernel must be uupl.RBF or uupl.Matern"):
+        uupl.PreferenceModel("rbf", bounds=BOX)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="lo = 2.0, hi = 1.0"):
+        uupl.PreferenceModel(bounds=[[2.0, 1.0]])
+    with pytest.raises(ValueError, match="non-finite|finite"):
+        uupl.PreferenceModel(bounds=[[0.0, np.inf]])
+    m = uupl.PreferenceModel(bounds=BOX)
+    with pytest.raises(ValueError, match="no answers|empty"):
+        m.fit_hyperparameters()
+    before = m.to_json()
+    with pytest.raises(ValueError):
+        m.hyperparameters = "never"
+    assert m.to_json() == before
+    with pytest.raises(ValueError, match="dimension"):
+        m.next_query(np.array([[0.0, 1.0]]))
+
+
+def test_fitted_lengthscales_follow_the_function() -> None:
+    """Only x0 matters: its lengthscale (in box widths) comes out shorter than x1's."""
+    def f(x: np.ndarray) -> float:
+        return float(np.sin(8.0 * x[0]))
+
+    m = uupl.PreferenceModel(bounds=[[0.0, 1.0], [0.0, 1.0]])
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        answer(m, rng.random(2), rng.random(2), f)
+    ls = np.asarray(m.kernel.lengthscale)
+    assert ls[0] < 0.5 * ls[1], ls
+    assert ls[0] < 0.6, ls
+
+
+def test_goal_best_asks_near_the_optimum_and_finds_it() -> None:
+    m_best = uupl.PreferenceModel(bounds=BOX)
+    m_learn = uupl.PreferenceModel(bounds=BOX)
+    session(m_best, 25, goal="best")
+    session(m_learn, 25, goal="learn")
+    grid = np.array([[a, b] for a in np.linspace(0, 1, 41) for b in np.linspace(20, 80, 41)])
+    truth = np.array([utility(x) for x in grid])
+    regret = {}
+    for name, m in (("best", m_best), ("learn", m_learn)):
+        pick = grid[int(np.argmax(m.predict_mean(grid)))]
+        regret[name] = (truth.max() - utility(pick)) / (truth.max() - truth.min())
+    assert regret["best"] <= 0.05, regret
+    # the last asked pairs of the "best" session sit near its predicted optimum
+    pts = m_best.points[-10:]
+    mean = m_best.predict_mean(pts)
+    assert mean.max() >= np.quantile(m_best.predict_mean(grid), 0.9)
+    # EUBO of the chosen pair beats that of random pairs
+    xa, xb = m_best.next_query(seed=99, goal="best")
+    rng = np.random.default_rng(1)
+    low, high = np.array(BOX).T
+    XA = low + rng.random((2000, 2)) * (high - low)
+    XB = low + rng.random((2000, 2)) * (high - low)
+    chosen = m_best.expected_best_utility(xa[None], xb[None])[0]
+    assert chosen >= m_best.expected_best_utility(XA, XB).max()
+    assert m_best.best_candidate(XA, XB, goal="best") == int(
+        np.argmax(m_best.expected_best_utility(XA, XB))
+    )
+
+
+def test_no_pair_is_asked_twice_in_a_fitted_session() -> None:
+    for gmm in (uupl.GmmScaling(), None):
+        m = uupl.PreferenceModel(bounds=BOX, gmm=gmm)
+        asked = set()
+        for i in range(25):
+            a, b = m.next_query(seed=0)  # the same seed every time: no help from chance
+            key = tuple(sorted([tuple(np.round(a, 12)), tuple(np.round(b, 12))]))
+            assert key not in asked, f"pair {key} asked again at query {i}"
+            asked.add(key)
+            # mostly weak answers: the case that used to repeat
+            m.add(a, b, level=4 if i % 3 else 3)

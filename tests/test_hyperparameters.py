@@ -48,7 +48,11 @@ def test_the_default_model_is_fitted_ard_in_the_users_box() -> None:
     np.testing.assert_allclose(r["lengthscales"], m.kernel.lengthscale)
     np.testing.assert_allclose(r["unit_lengthscales"], r["lengthscales"] / np.array([1.0, 60.0]))
     assert r["log_evidence"] == pytest.approx(m.log_evidence())
-    assert m.log_evidence("laplace") < m.log_evidence("ep")  # Laplace is biased low here
+    # one sharp answer (level 4): EP is exact, Phi(0) = 1/2; Laplace is far below it
+    one = uupl.PreferenceModel(uupl.RBF(lengthscale=0.3), bounds=[[0.0, 1.0]])
+    one.add([0.1], [0.9], level=4)
+    assert one.log_evidence("ep") == pytest.approx(math.log(0.5), abs=1e-9)
+    assert one.log_evidence("laplace") < math.log(0.5) - 0.5  # measured: -1.42
     with pytest.raises(ValueError, match="approximation"):
         m.log_evidence("exact")
     # queries stay inside the box, in its units

@@ -110,6 +110,7 @@ class PreferenceModel:
         gmm: GmmScaling | None = ...,
         bounds: ArrayLike | None = None,
         hyperparameters: str | int | None = None,
+        initial_random: int | None = None,
         acquisition_u: float | None = None,
         acquisition_level: int | None = None,
         tolerance: float = ...,

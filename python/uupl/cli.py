@@ -18,9 +18,11 @@ def _demo(args: argparse.Namespace) -> int:
     from uupl.plotting import reward_maps
 
     task = sim.Tabletop()
-    kernel = uupl.RBF(gamma=args.gamma)
+    # the default model fits its lengthscales in the task's box; --gamma fixes them
+    kernel = uupl.RBF() if args.gamma is None else uupl.RBF(gamma=args.gamma)
     levels = uupl.UncertaintyLevels.design(kernel, branch=args.design)
-    model = uupl.PreferenceModel(kernel, levels=levels,
+    model = uupl.PreferenceModel(kernel, levels=levels, bounds=task.bounds,
+                                 hyperparameters="fit" if args.gamma is None else "fixed",
                                  gmm=None if args.no_gmm else uupl.GmmScaling())
     person = sim.SimulatedPerson(task.reward_range, noise=args.noise, seed=args.seed)
     grid = task.grid()
@@ -47,6 +49,7 @@ def _demo(args: argparse.Namespace) -> int:
                       points=model.points,
                       title=f"tabletop, {args.queries} queries, Pearson r = {accuracy:.4f}")
     print(f"final accuracy (Pearson r on the 101 x 101 grid): {accuracy:.4f}")
+    print(f"kernel: {model.kernel!r}")
     print(f"{args.queries} queries in {elapsed:.2f} s; figure written to {out}")
     return 0
 
@@ -66,7 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--queries", type=int, default=50, help="number of queries (50)")
     demo.add_argument("--seed", type=int, default=0, help="random seed (0)")
     demo.add_argument("--out", default="uupl-demo.png", help="PNG to write (uupl-demo.png)")
-    demo.add_argument("--gamma", type=float, default=0.5, help="RBF gamma (0.5)")
+    demo.add_argument("--gamma", type=float, default=None,
+                      help="fix the RBF gamma instead of fitting the lengthscales "
+                           "(default: fitted after every answer)")
     demo.add_argument("--design", choices=["rising", "decreasing"], default="rising",
                       help="level design (rising: the authors' code; decreasing: the paper)")
     demo.add_argument("--noise", type=float, default=None,

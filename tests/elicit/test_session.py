@@ -178,12 +178,13 @@ def test_outputs_at_the_end(data_dir: Path, person: Any) -> None:
     assert uupl.PreferenceModel.from_json((folder / "model.json").read_text()).dim == 2
 
 
-@pytest.mark.parametrize(("threshold", "stop"), [(0.99, "at the cap"), (0.3, "by the drop")])
+@pytest.mark.parametrize(("threshold", "stop"), [(0.99, "at the cap"), (0.85, "by the drop")])
 def test_adaptive_stopping_uses_the_native_rule(data_dir: Path, person: Any, threshold: float,
                                                 stop: str) -> None:
-    """With 0.99 the drop never gets there (it stays below 0.45): the cap stops the
-    session. With 0.3 it passes the threshold at a batch boundary after the first check,
-    so the batch path, not the first check or the cap, ends the session."""
+    """With 0.99 the drop never gets there (with the fitted kernel it stays below 0.95):
+    the cap stops the session. With 0.85 it passes the threshold at a batch boundary
+    after the first check (measured: 0.77 after 4 answers, 0.90 after 6), so the batch
+    path, not the first check or the cap, ends the session."""
     rule = uupl.AdaptiveStop(initial=4, batch=2, threshold=threshold, max_queries=12)
     s = manager(data_dir, adaptive=True, initial=4, batch=2, threshold=threshold,
                 max_queries=12, calibration="skip").start("p1")

@@ -12,18 +12,36 @@ from uupl.elicit import SessionConfig, SessionManager, Store, tasks
 from uupl.elicit.errors import ElicitError, NotFoundError, TaskFileError
 
 
-def test_builtin_tasks_use_the_simulation_settings() -> None:
+def test_builtin_tasks_fit_their_kernel_and_keep_the_study_widths_for_comparison() -> None:
     t = tasks.builtin("thermal")
     assert (t.dim, t.lo, t.hi, t.gamma) == (1, (10.0,), (26.0,), 0.4)
     tab = tasks.builtin("tabletop")
-    assert tab.dim == 2 and tab.gamma == 0.3 and tab.gmm().width == 0.63
+    assert tab.dim == 2 and tab.gamma == 0.3 and tab.fitted
+    m = tab.new_model(tab.designed_levels())
+    assert m.hyperparameters == "fit" and m.kernel.lengthscale is not None
+    np.testing.assert_array_equal(m.bounds, [[-5, 5], [-5, 5]])
     np.testing.assert_array_equal(tab.model_bounds, [[-5, 5], [-5, 5]])
     with pytest.raises(ElicitError, match="unknown task 'driving'"):
         tasks.builtin("driving")
 
 
-def test_box_maps_to_the_model_box_and_back() -> None:
+def test_box_works_in_its_own_units_with_a_fitted_kernel() -> None:
     box = tasks.from_bounds("0:1, -10:30,5:6", names="a,b,c")
+    X = np.array([[0.0, -10.0, 5.0], [1.0, 30.0, 6.0]])
+    np.testing.assert_array_equal(box.to_model(X), X)
+    m = box.new_model(box.designed_levels())
+    np.testing.assert_array_equal(m.bounds, [[0, 1], [-10, 30], [5, 6]])
+    xa, xb = box.propose(m, seed=0).za, box.propose(m, seed=0).zb
+    assert -10 <= xa[1] <= 30 and 5 <= xb[2] <= 6
+    assert box.spec()["fitted"] is True
+    assert tasks.from_spec(box.spec()).spec() == box.spec()
+    # a session stored before fitting existed (no "fitted" key) keeps its [0, 10] map
+    old = {k: v for k, v in box.spec().items() if k != "fitted"}
+    assert tasks.from_spec(old).to_model([[1.0, 30.0, 6.0]]).tolist() == [[10, 10, 10]]
+
+
+def test_box_with_a_fixed_gamma_maps_to_the_model_box_and_back() -> None:
+    box = tasks.from_bounds("0:1, -10:30,5:6", names="a,b,c", gamma=0.3)
     X = np.array([[0.0, -10.0, 5.0], [1.0, 30.0, 6.0], [0.25, 0.0, 5.5]])
     Z = box.to_model(X)
     np.testing.assert_allclose(Z, [[0, 0, 0], [10, 10, 10], [2.5, 2.5, 5]])
@@ -42,7 +60,7 @@ def test_box_maps_to_the_model_box_and_back() -> None:
 def test_boxes_and_items_wider_than_a_float_holds() -> None:
     with pytest.raises(ElicitError, match=r"feature 2 is '-1e308:1e308', wider than a float"):
         tasks.from_bounds("0:1,-1e308:1e308")
-    wide = tasks.from_bounds("0:1e308")  # hi - lo is finite: the map to [0, 10] stays finite
+    wide = tasks.from_bounds("0:1e308", gamma=0.3)  # hi - lo finite: the map stays finite
     np.testing.assert_array_equal(wide.to_model([[0.0], [5e307], [1e308]]), [[0], [5], [10]])
 
 
@@ -67,7 +85,9 @@ def test_items_load_with_names_images_and_features(tmp_path: Path) -> None:
         t.image_path(1)
     only = tasks.load_items(p, features=["colour"])
     assert only.feature_names == ("colour",)
-    np.testing.assert_allclose(only.item_matrix()[:, 0], [0, 5, 10])
+    np.testing.assert_allclose(only.item_matrix()[:, 0], [1, 2, 3])  # the features' units
+    fixed = tasks.load_items(p, features=["colour"], gamma=0.3)
+    np.testing.assert_allclose(fixed.item_matrix()[:, 0], [0, 5, 10])  # [0, 10] units
     i, j = t.candidate_pairs()
     assert len(i) == 3 and np.all(i < j)
 
@@ -145,12 +165,18 @@ def test_background_needs_a_2d_task(tmp_path: Path) -> None:
 
 
 def test_items_near_the_largest_float_map_to_finite_model_inputs(tmp_path: Path) -> None:
-    t = tasks.load_items(write(tmp_path, "a,b\n0,1\n1e308,2\n5e307,3\n"))
-    np.testing.assert_array_equal(t.item_matrix(), [[0, 0], [10, 5], [5, 10]])
-    m = SessionManager(Store(tmp_path / "data"), t, SessionConfig(queries=2, calibration="skip"))
+    fixed = tasks.load_items(write(tmp_path, "a,b\n0,1\n1e308,2\n5e307,3\n"), gamma=0.3)
+    np.testing.assert_array_equal(fixed.item_matrix(), [[0, 0], [10, 5], [5, 10]])
+    m = SessionManager(Store(tmp_path / "data"), fixed,
+                       SessionConfig(queries=2, calibration="skip"))
     st = m.start("p1").state()
     assert st["pending"]["kind"] == "query"
     json.dumps(st, allow_nan=False)  # what the server sends: no NaN or infinity
+    # a fitted kernel cannot hold lengthscales of 1e308: a clear error naming the column
+    with pytest.raises(TaskFileError, match=r"column 1 \(a\).*--gamma"):
+        tasks.load_items(write(tmp_path, "a,b\n0,1\n1e308,2\n5e307,3\n"))
+    with pytest.raises(ElicitError, match="feature 1 .*--gamma"):
+        tasks.from_bounds("0:1e308")
 
 
 def test_every_name_column_is_set_aside(tmp_path: Path) -> None:

@@ -184,20 +184,34 @@ impl QueryGoal {
     }
 }
 
-/// Which `u` enters the information gain. The level of the next answer is unknown when
-/// the query is chosen, so this is a modelling choice.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// Which `u` the acquisition assumes for the next answer. The level of the next answer is
+/// unknown when the query is chosen, so this is a modelling choice.
+///
+/// The default is the `u` of level 1 ("very confident"), the design's peak-gap scale (the
+/// same in both branches). The paper's code used the median of the answers so far; that
+/// feeds back on itself: an acquisition that asks near-ties gets "very uncertain" answers,
+/// whose small designed `u` makes near-ties look more informative still. On
+/// `benchmarks/functions.py` (noisy answerer, 40 queries) active learning scored mean r
+/// 0.541 with the median (3 seeds) and 0.633 with level 1 (5 seeds), against 0.639 for
+/// random pairs (5 seeds). The simulation study keeps the median, as in the paper.
+#[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
 pub enum AcquisitionScale {
-    /// The (lower) median of the `u` of the answers given so far; `u_2` before any answer.
-    /// The default.
-    #[default]
+    /// The (lower) median of the `u` of the answers given so far; `u_2` before any answer
+    /// (the paper's code).
     MedianOfAnswers,
     /// The `u` of one level.
     Level(Level),
     /// A fixed value.
     Fixed(f64),
+}
+
+impl Default for AcquisitionScale {
+    /// The `u` of level 1, very confident.
+    fn default() -> Self {
+        AcquisitionScale::Level(Level::VeryConfident)
+    }
 }
 
 impl AcquisitionScale {
@@ -265,10 +279,33 @@ pub struct QueryOptions {
     /// candidates' own points.
     #[cfg_attr(feature = "serde", serde(default = "default_reference_points"))]
     pub reference_points: usize,
+    /// While the model holds fewer answers than this, [`next_query`] returns a uniform
+    /// random pair of the box (from the query's seed and the number of answers) and [`next_query_among`] a random
+    /// candidate (seeded by the number of answers), whatever the goal. Default
+    /// [`DEFAULT_INITIAL_RANDOM`]; 0 asks actively from the first query.
+    ///
+    /// Why: the lengthscales are fitted from the answers, and answers to queries chosen
+    /// under a wrong early lengthscale tend to confirm it. On the tabletop task (a
+    /// deterministic person, 50 queries, 8 query seeds) active queries from the start
+    /// reached a mean r of 0.715, with 10 random pairs first 0.873 (5: 0.833, 20: 0.886);
+    /// on `benchmarks/functions.py` 0.646 and 0.649.
+    ///
+    /// [`next_query`]: crate::PreferenceModel::next_query
+    /// [`next_query_among`]: crate::PreferenceModel::next_query_among
+    #[cfg_attr(feature = "serde", serde(default = "default_initial_random"))]
+    pub initial_random: usize,
+}
+
+/// Default number of random pairs before active queries.
+pub const DEFAULT_INITIAL_RANDOM: usize = 10;
+
+#[cfg(feature = "serde")]
+fn default_initial_random() -> usize {
+    DEFAULT_INITIAL_RANDOM
 }
 
 /// Default number of reference points of [`QueryGoal::Learn`] in a box.
-pub const DEFAULT_REFERENCE_POINTS: usize = 256;
+pub const DEFAULT_REFERENCE_POINTS: usize = 128;
 
 #[cfg(feature = "serde")]
 fn default_reference_points() -> usize {
@@ -291,6 +328,7 @@ impl Default for QueryOptions {
             allow_repeats: false,
             goal: QueryGoal::Learn,
             reference_points: DEFAULT_REFERENCE_POINTS,
+            initial_random: DEFAULT_INITIAL_RANDOM,
         }
     }
 }

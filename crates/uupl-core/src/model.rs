@@ -308,9 +308,16 @@ impl<K: Kernel> PreferenceModel<K> {
 
     /// Sets the box search of [`next_query`](Self::next_query).
     pub fn with_query_options(mut self, query: QueryOptions) -> Result<Self> {
+        self.set_query_options(query)?;
+        Ok(self)
+    }
+
+    /// Replaces the query settings (goal, search, initial random pairs, repeats); an
+    /// invalid setting is an error that changes nothing.
+    pub fn set_query_options(&mut self, query: QueryOptions) -> Result<()> {
         query.validate()?;
         self.query = query;
-        Ok(self)
+        Ok(())
     }
 
     /// The kernel.

@@ -4,7 +4,7 @@ mod common;
 
 use common::*;
 use rand::Rng;
-use uupl_core::{Level, Points, PreferenceModel, QueryGoal, Rbf, UncertaintyLevels};
+use uupl_core::{Level, Points, PreferenceModel, QueryGoal, QueryOptions, Rbf, UncertaintyLevels};
 
 fn trained(seed: u64, d: usize, n: usize) -> PreferenceModel {
     trained_with(seed, d, n, 0.5)
@@ -281,4 +281,50 @@ fn best_goal_beats_random_pairs_and_asks_near_the_predicted_optimum() {
         let ig_pick = m.next_query_among_for(QueryGoal::Learn, qa, qb).unwrap();
         assert_eq!(ig_pick, m.next_query_among(qa, qb).unwrap());
     }
+}
+
+#[test]
+fn the_first_queries_are_random_pairs_unless_switched_off() {
+    let m = trained(21, 2, 4); // 4 answers: below the default 10
+    let bounds = vec![(-3.0, 3.0); 2];
+    let (a, b) = m.next_query_with(Some(&bounds), 5).unwrap();
+    assert!(a.iter().chain(&b).all(|v| (-3.0..=3.0).contains(v)));
+    // a uniform pair from the seed: not the acquisition's choice
+    let active = m
+        .clone()
+        .with_query_options(QueryOptions {
+            initial_random: 0,
+            ..QueryOptions::default()
+        })
+        .unwrap();
+    let (c, e) = active.next_query_with(Some(&bounds), 5).unwrap();
+    assert_ne!((a.clone(), b.clone()), (c, e));
+    // different seeds give different random pairs; the same seed the same pair
+    assert_ne!(m.next_query_with(Some(&bounds), 6).unwrap().0, a);
+    assert_eq!(
+        m.next_query_with(Some(&bounds), 5).unwrap(),
+        (a.clone(), b.clone())
+    );
+    // after an answer the same seed draws a new pair (no repeat from a fixed seed)
+    let mut answered = m.clone();
+    answered.add(&a, &b, Level::Uncertain).unwrap();
+    assert_ne!(answered.next_query_with(Some(&bounds), 5).unwrap(), (a, b));
+    // among candidates, a random candidate (seeded by the number of answers)
+    let mut r = rng(22);
+    let xa: Vec<f64> = (0..200).map(|_| r.random_range(-3.0..3.0)).collect();
+    let xb: Vec<f64> = (0..200).map(|_| r.random_range(-3.0..3.0)).collect();
+    let (qa, qb) = (Points::new(&xa, 2).unwrap(), Points::new(&xb, 2).unwrap());
+    let i = m.next_query_among(qa, qb).unwrap();
+    assert_eq!(i, m.next_query_among(qa, qb).unwrap());
+    assert!(i < 100);
+    let j = active.next_query_among(qa, qb).unwrap();
+    let s = active.scores(qa, qb, QueryGoal::Learn).unwrap();
+    assert_eq!(s[j], s.iter().copied().fold(f64::NEG_INFINITY, f64::max));
+    let mut bad = m.clone();
+    let err = bad.set_query_options(QueryOptions {
+        reference_points: 0,
+        ..QueryOptions::default()
+    });
+    assert!(err.is_err());
+    assert_eq!(bad.query_options(), m.query_options());
 }

@@ -39,11 +39,16 @@ use crate::levels::{level, PyGmm, PyLevels};
 ///     prior) after every answer; an integer ``k``: every ``k`` answers; ``"fixed"``: only
 ///     on ``fit_hyperparameters()``. Default ``"fit"`` for a kernel without a width,
 ///     ``"fixed"`` for one with.
+/// initial_random : int, default 10
+///     ``next_query`` returns uniform random pairs (random candidates) while the model
+///     holds fewer answers than this, so the lengthscales are first fitted on answers
+///     that no early lengthscale chose; 0 asks actively from the first query.
 /// acquisition_u : float, optional
 ///     Fixed ``u`` in the information gain.
 /// acquisition_level : int, optional
-///     Use ``u`` of this level in the information gain. With neither, the median ``u`` of
-///     the answers so far is used (``u_2`` before any answer).
+///     Use ``u`` of this level in the acquisition. With neither, ``u_1`` (very confident),
+///     the level design's peak-gap scale; the paper's code used the median ``u`` of the
+///     answers so far, which makes an acquisition that asks near-ties favour them more.
 /// tolerance : float, default 1e-6
 ///     Newton stops when its decrement (the distance from the exact mode in posterior
 ///     standard deviations) is at most ``tolerance``; a fit that cannot reach it raises
@@ -147,7 +152,7 @@ fn iterations_arg(obj: &Bound<'_, PyAny>) -> PyResult<usize> {
 
 fn acquisition(u: Option<f64>, lvl: Option<&Bound<'_, PyAny>>) -> PyResult<AcquisitionScale> {
     match (u, lvl) {
-        (None, None) => Ok(AcquisitionScale::MedianOfAnswers),
+        (None, None) => Ok(AcquisitionScale::default()),
         (Some(u), None) => Ok(AcquisitionScale::Fixed(u)),
         (None, Some(l)) => Ok(AcquisitionScale::Level(level_arg("acquisition_level", l)?)),
         _ => Err(invalid(
@@ -201,7 +206,7 @@ fn mean_var<'py>(py: Python<'py>, mean: Vec<f64>, var: Vec<f64>) -> Bound<'py, P
 #[pymethods]
 impl PyModel {
     #[new]
-    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=None))]
+    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         kernel: Option<&Bound<'_, PyAny>>,
@@ -209,6 +214,7 @@ impl PyModel {
         gmm: Option<PyGmm>,
         bounds: Option<&Bound<'_, PyAny>>,
         hyperparameters: Option<&Bound<'_, PyAny>>,
+        initial_random: Option<&Bound<'_, PyAny>>,
         acquisition_u: Option<f64>,
         acquisition_level: Option<&Bound<'_, PyAny>>,
         tolerance: f64,
@@ -261,6 +267,15 @@ impl PyModel {
             .py()?;
         if let Some(b) = &bounds {
             inner = inner.with_bounds(b).py()?;
+        }
+        if let Some(k) = initial_random {
+            let k = convert::integer("initial_random", k, 0, 1 << 32)? as usize;
+            inner = inner
+                .with_query_options(uupl_core::QueryOptions {
+                    initial_random: k,
+                    ..uupl_core::QueryOptions::default()
+                })
+                .py()?;
         }
         inner.validate().py()?;
         Ok(Self { inner })

@@ -6,8 +6,8 @@
 
 use uupl_core::baselines::{ExactPreferenceModel, DEFAULT_BURN_IN, DEFAULT_SAMPLES};
 use uupl_core::{
-    Branch, GmmScaling, Kernel, LevelDesign, Pinned, Points, PreferenceModel, QueryGoal, Rbf,
-    Result, UncertaintyLevels,
+    AcquisitionScale, Branch, GmmScaling, Kernel, LevelDesign, Pinned, Points, PreferenceModel,
+    QueryGoal, Rbf, Result, UncertaintyLevels,
 };
 
 use crate::metrics::pearson;
@@ -501,6 +501,13 @@ fn chu_ghahramani(run: &Run<'_>, kernel: Rbf, levels: UncertaintyLevels) -> Resu
 
 /// UUPL and Baseline 3: the paper's information-gain queries in the box.
 fn drive<K: Kernel>(run: &Run<'_>, mut model: PreferenceModel<K>) -> Result<Trial> {
+    // the paper's answer scale in the acquisition: the median of the answers so far
+    model.set_acquisition(AcquisitionScale::MedianOfAnswers)?;
+    // and active queries from the first one, as in the paper
+    model.set_query_options(uupl_core::QueryOptions {
+        initial_random: 0,
+        ..model.query_options()
+    })?;
     let mut person = run.person()?;
     let mut rec = run.recorder();
     let bounds = run.task.bounds();

@@ -62,7 +62,8 @@ def _session_options(p: argparse.ArgumentParser) -> None:
     t.add_argument("--features", help="comma-separated feature columns of --items "
                    "(default: every column but name and image)")
     t.add_argument("--gamma", type=float, default=None,
-                   help="RBF gamma for --bounds/--items, in the [0, 10] model units (0.3)")
+                   help="fix the RBF gamma for --bounds/--items instead of fitting the "
+                        "kernel; features are then mapped to [0, 10] (default: fitted)")
     t.add_argument("--table-image", metavar="IMAGE",
                    help="a picture drawn under the points of a 2-D task (e.g. a table photo)")
     s = p.add_argument_group("session")

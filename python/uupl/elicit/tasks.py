@@ -7,18 +7,22 @@
   optionally a ``name`` column and an ``image`` column (a path relative to the CSV's
   folder; the image is shown beside the item).
 
-The built-in tasks use the simulation study's settings (RBF ``gamma`` 0.4 / 0.3, GMM width
-0.8 / 0.63, ``uupl_sim::settings``) in their own units. A user's box or items are mapped
-linearly to ``[0, 10]`` per feature before they reach the model (``z = 10 (x - lo) /
-(hi - lo)``), so one setting — the tabletop one, ``gamma`` 0.3 and GMM width 0.63 on a
-table 10 wide — fits every scale; the saved model works in these ``z`` units and the
-session's ``result.json`` records the map.
+Every task's model works in the features' own units and fits its kernel: the default
+``uupl.PreferenceModel(bounds=...)`` (ARD RBF, lengthscales fitted after every answer, the
+task's box as the prior's unit cube; for items, the items' bounding box). The built-in
+tasks keep the simulation study's hand-tuned widths (RBF ``gamma`` 0.4 / 0.3) only as
+``gamma``, for comparison. ``--gamma`` (``from_bounds(..., gamma=g)``) restores the
+earlier fixed kernel: features mapped linearly to ``[0, 10]`` (``z = 10 (x - lo) /
+(hi - lo)``) and ``RBF(gamma=g)`` there; sessions stored before fitting existed load
+that way too, and the session's ``result.json`` records which map the model uses.
 
 >>> task = builtin("thermal")
->>> task.dim, task.feature_names
-(1, ('temperature',))
+>>> task.dim, task.feature_names, task.fitted
+(1, ('temperature',), True)
 >>> box = from_bounds("0:1,100:200", names="speed,price")
 >>> box.to_model([[0.5, 200.0]]).tolist()
+[[0.5, 200.0]]
+>>> from_bounds("0:1,100:200", gamma=0.3).to_model([[0.5, 200.0]]).tolist()
 [[5.0, 10.0]]
 """
 
@@ -41,9 +45,13 @@ from uupl.elicit.errors import ElicitError, NotFoundError, TaskFileError
 
 #: Width of the box every user-defined feature is mapped to before it reaches the model.
 USER_SCALE = 10.0
-#: RBF ``gamma`` and GMM width used for user-defined tasks (the tabletop setting).
+#: RBF ``gamma`` and GMM width of user-defined tasks with a fixed kernel (``--gamma``; the
+#: tabletop setting, in ``[0, 10]`` units); recorded but unused when the kernel is fitted.
 USER_GAMMA = 0.3
 USER_GMM_WIDTH = 0.63
+#: A fitted kernel's lengthscales are near the feature's width; beyond this width (or
+#: below its inverse) they leave the floats an RBF ``gamma = 1 / (2 l^2)`` can hold.
+MAX_FITTED_WIDTH = 1e150
 #: At most this many candidate pairs are screened per query among items (a fixed,
 #: seeded subset of all pairs when there are more).
 MAX_PAIRS = 20_000
@@ -123,6 +131,9 @@ class ElicitTask:
     #: A picture drawn under the points of a 2-D task (absolute path), e.g. a photo of
     #: the table.
     background: str | None = None
+    #: Whether the model fits its kernel in the features' units (``False``: the fixed
+    #: ``RBF(gamma)``, for a box or items in ``[0, 10]`` units).
+    fitted: bool = False
     _pairs: tuple[NDArray[np.int64], NDArray[np.int64]] | None = field(
         default=None, repr=False, compare=False
     )
@@ -135,15 +146,18 @@ class ElicitTask:
 
     @property
     def scaled(self) -> bool:
-        """Whether the model sees ``z = 10 (x - lo) / (hi - lo)`` instead of ``x``."""
-        return self.kind in ("box", "items")
+        """Whether the model sees ``z = 10 (x - lo) / (hi - lo)`` instead of ``x`` (a box
+        or items with a fixed ``gamma``)."""
+        return self.kind in ("box", "items") and not self.fitted
 
     @property
     def model_bounds(self) -> F64:
         """The ``(d, 2)`` box of the model's inputs."""
         if self.scaled:
             return np.array([[0.0, USER_SCALE]] * self.dim)
-        return np.column_stack([self.lo, self.hi]).astype(np.float64)
+        lo, hi = np.asarray(self.lo, dtype=np.float64), np.asarray(self.hi, dtype=np.float64)
+        flat = hi <= lo  # items that agree on a feature: a unit-wide box around the value
+        return np.column_stack([np.where(flat, lo - 0.5, lo), np.where(flat, hi + 0.5, hi)])
 
     def _span(self) -> F64:
         span = np.asarray(self.hi, dtype=np.float64) - np.asarray(self.lo, dtype=np.float64)
@@ -166,21 +180,26 @@ class ElicitTask:
 
     # ---------------------------------------------------------------- the model
     def kernel(self) -> uupl.RBF:
-        """The task's RBF kernel (model coordinates)."""
-        return uupl.RBF(gamma=self.gamma)
+        """The task's RBF kernel: without a width when it is fitted, else ``RBF(gamma)``
+        (model coordinates)."""
+        return uupl.RBF() if self.fitted else uupl.RBF(gamma=self.gamma)
 
     def gmm(self) -> uupl.GmmScaling:
-        """The task's uncertainty-weighted GMM (default weights, the task's width)."""
-        return uupl.GmmScaling(width=self.gmm_width)
+        """The task's uncertainty-weighted GMM: the default when the kernel is fitted,
+        else the task's width (both in lengthscales)."""
+        return uupl.GmmScaling() if self.fitted else uupl.GmmScaling(width=self.gmm_width)
 
     def designed_levels(self, branch: str = "rising") -> uupl.UncertaintyLevels:
         """The uncalibrated levels: the level design for this task's kernel."""
         return uupl.UncertaintyLevels.design(self.kernel(), branch=branch)
 
     def new_model(self, levels: uupl.UncertaintyLevels, gmm: bool = True) -> uupl.PreferenceModel:
-        """An empty :class:`uupl.PreferenceModel` for this task."""
-        return uupl.PreferenceModel(self.kernel(), levels=levels,
-                                    gmm=self.gmm() if gmm else None)
+        """An empty :class:`uupl.PreferenceModel` for this task (fitted in the task's box,
+        or the fixed kernel)."""
+        g = self.gmm() if gmm else None
+        if self.fitted:
+            return uupl.PreferenceModel(levels=levels, gmm=g, bounds=self.model_bounds)
+        return uupl.PreferenceModel(self.kernel(), levels=levels, gmm=g)
 
     def item_matrix(self) -> F64:
         """Every item's features in model coordinates, ``(n_items, d)``."""
@@ -352,6 +371,7 @@ class ElicitTask:
             "folder": self.folder,
             "source_sha256": self.source_sha256,
             "background": self.background,
+            "fitted": self.fitted,
             "model_coordinates": (
                 f"z = {USER_SCALE:g} (x - lo) / (hi - lo) per feature" if self.scaled
                 else "the features themselves"),
@@ -374,6 +394,7 @@ def from_spec(spec: dict[str, Any]) -> ElicitTask:
         folder=spec.get("folder"),
         source_sha256=spec.get("source_sha256"),
         background=spec.get("background"),
+        fitted=bool(spec.get("fitted", False)),
     )
 
 
@@ -383,11 +404,13 @@ def builtin(name: str) -> ElicitTask:
         raise ElicitError(f"unknown task {name!r}; built-in tasks are {sorted(_BUILTIN)}")
     b = _BUILTIN[name]
     return ElicitTask(kind=name, name=name, feature_names=b["feature_names"], units=b["units"],
-                      lo=b["lo"], hi=b["hi"], gamma=b["gamma"], gmm_width=b["gmm_width"])
+                      lo=b["lo"], hi=b["hi"], gamma=b["gamma"], gmm_width=b["gmm_width"],
+                      fitted=True)
 
 
 def from_bounds(text: str, names: str | None = None, gamma: float | None = None) -> ElicitTask:
-    """A box task from ``"lo:hi,lo:hi,..."`` and optional comma-separated feature names."""
+    """A box task from ``"lo:hi,lo:hi,..."`` and optional comma-separated feature names;
+    fitted unless ``gamma`` fixes the kernel (in ``[0, 10]`` units)."""
     lo: list[float] = []
     hi: list[float] = []
     for k, part in enumerate(text.split(","), start=1):
@@ -400,12 +423,17 @@ def from_bounds(text: str, names: str | None = None, gamma: float | None = None)
         if not math.isfinite(b - a):
             raise ElicitError(f"--bounds: feature {k} is {part!r}, wider than a float holds "
                               "(hi - lo overflows); rescale it")
+        if gamma is None and not (1 / MAX_FITTED_WIDTH < b - a < MAX_FITTED_WIDTH):
+            raise ElicitError(f"--bounds: feature {k} is {part!r}, {b - a:g} wide; a fitted "
+                              f"kernel needs widths within 1e-150 .. 1e150: rescale it, or "
+                              "fix the kernel with --gamma (features mapped to [0, 10])")
         lo.append(a)
         hi.append(b)
     feature_names = _names(names, len(lo))
     return ElicitTask(kind="box", name="box", feature_names=feature_names,
                       units=("",) * len(lo), lo=tuple(lo), hi=tuple(hi),
-                      gamma=USER_GAMMA if gamma is None else gamma, gmm_width=USER_GMM_WIDTH)
+                      gamma=USER_GAMMA if gamma is None else gamma, gmm_width=USER_GMM_WIDTH,
+                      fitted=gamma is None)
 
 
 def _names(names: str | None, d: int) -> tuple[str, ...]:
@@ -517,12 +545,17 @@ def load_items(path: str | Path, features: Sequence[str] | None = None,
             raise TaskFileError(shown, lines[int(np.argmax(X[:, j]))], f"{k + 1} ({header[k]})",
                                 f"the values run from {lo[j]:g} to {hi[j]:g}, wider than a "
                                 "float holds (max - min overflows); rescale the column")
+        if gamma is None and hi[j] - lo[j] >= MAX_FITTED_WIDTH:
+            raise TaskFileError(shown, lines[int(np.argmax(X[:, j]))], f"{k + 1} ({header[k]})",
+                                f"the values run from {lo[j]:g} to {hi[j]:g}; a fitted kernel "
+                                "needs widths below 1e150: rescale the column, or fix the "
+                                "kernel with --gamma (features mapped to [0, 10])")
     task = ElicitTask(
         kind="items", name=p.stem, feature_names=tuple(header[k] for k in feat_cols),
         units=("",) * len(feat_cols), lo=tuple(lo), hi=tuple(hi),
         gamma=USER_GAMMA if gamma is None else gamma,
         gmm_width=USER_GMM_WIDTH, items=tuple(items), folder=str(folder),
-        source_sha256=hashlib.sha256(raw).hexdigest(),
+        source_sha256=hashlib.sha256(raw).hexdigest(), fitted=gamma is None,
     )
     task.candidate_pairs()  # fails here, naming the problem, if no pair differs
     return task

@@ -4,6 +4,7 @@ use super::*;
 use crate::acquisition::{
     expected_best_utility, information_gain, predictive_information, QueryGoal,
 };
+use rand::seq::SliceRandom;
 
 /// The reference points of [`QueryGoal::Learn`], projected once per query.
 struct Reference<'a> {
@@ -200,6 +201,20 @@ impl<K: Kernel> PreferenceModel<K> {
         if a.is_empty() {
             return Err(UuplError::Empty { what: "candidates" });
         }
+        if self.len() < self.query.initial_random {
+            self.check_pairs(&a, &b)?;
+            let mut rng = ChaCha8Rng::seed_from_u64(self.len() as u64);
+            let order: Vec<usize> = {
+                let mut o: Vec<usize> = (0..a.len()).collect();
+                o.shuffle(&mut rng);
+                o
+            };
+            return Ok(order
+                .iter()
+                .copied()
+                .find(|&i| !self.is_answered_pair(a.row(i), b.row(i)))
+                .unwrap_or(order[0]));
+        }
         let ig = self.scores(a, b, goal)?;
         let mut order: Vec<usize> = (0..ig.len()).collect();
         order.sort_by(|&i, &j| ig[j].total_cmp(&ig[i]).then(i.cmp(&j)));
@@ -277,12 +292,31 @@ impl<K: Kernel> PreferenceModel<K> {
         }
         self.ensure_fitted()?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        if self.len() < self.query.initial_random {
+            // the number of answers enters the draw, so the same seed asks a new pair
+            // after every answer
+            let mut rng = ChaCha8Rng::seed_from_u64(
+                seed ^ (self.len() as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            );
+            let mut draw = || -> Vec<f64> {
+                bounds
+                    .iter()
+                    .map(|&(lo, hi)| rng.random_range(lo..hi))
+                    .collect()
+            };
+            let a = draw();
+            return Ok((a, draw()));
+        }
         let reference: Vec<Vec<f64>> = if goal == QueryGoal::Learn {
             spread_points(bounds, self.query.reference_points, &mut rng)
         } else {
             Vec::new()
         };
-        let sc = self.scorer(goal, Some(reference.iter().map(Vec::as_slice).collect()));
+        let all: Vec<&[f64]> = reference.iter().map(Vec::as_slice).collect();
+        // the screening scores with the first quarter of the reference points (a prefix of
+        // a Halton sequence is itself spread evenly), the refinement with all of them
+        let screen = self.scorer(goal, Some(all[..all.len().div_ceil(4)].to_vec()));
+        let sc = self.scorer(goal, Some(all));
         let total = self.query.screening_pairs;
         let cand: Vec<Vec<f64>> = (0..total)
             .map(|_| {
@@ -294,15 +328,21 @@ impl<K: Kernel> PreferenceModel<K> {
                     .collect()
             })
             .collect();
-        let ig = self.score_of(&cand, d, &sc);
+        let ig = self.score_of(&cand, d, &screen);
         let mut order: Vec<usize> = (0..total).collect();
         order.sort_by(|&i, &j| ig[j].total_cmp(&ig[i]).then(i.cmp(&j)));
         // the refined pairs, best first, then the screened ones: the first that is not an
         // answered pair (or the best of all if every one is)
-        let mut found: Vec<(Vec<f64>, f64)> = order
+        let starts: Vec<Vec<f64>> = order
             .iter()
             .take(self.query.refine_starts.max(1))
-            .map(|&start| self.pattern_search(cand[start].clone(), ig[start], bounds, &sc))
+            .map(|&i| cand[i].clone())
+            .collect();
+        let start_scores = self.score_of(&starts, d, &sc);
+        let mut found: Vec<(Vec<f64>, f64)> = starts
+            .into_iter()
+            .zip(start_scores)
+            .map(|(x, fx)| self.pattern_search(x, fx, bounds, &sc))
             .collect();
         found.sort_by(|x, y| y.1.total_cmp(&x.1));
         let fallback = found[0].0.clone();

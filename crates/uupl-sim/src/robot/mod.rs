@@ -15,7 +15,10 @@ pub mod apple;
 pub mod astar;
 pub mod delivery;
 
-use uupl_core::{AdaptiveStop, Kernel, LevelDesign, Points, PreferenceModel, QueryGoal, UuplError};
+use uupl_core::{
+    AcquisitionScale, AdaptiveStop, Kernel, LevelDesign, Points, PreferenceModel, QueryGoal,
+    UuplError,
+};
 
 use crate::person::SimulatedPerson;
 use crate::study::{calibrate_participant, pinned_at_centre, ModelParts, TaskSettings};
@@ -243,6 +246,13 @@ impl Session<'_> {
         mut model: PreferenceModel<K>,
         eval: &[f64],
     ) -> Result<Learned, RobotError> {
+        // the paper's answer scale in the acquisition: the median of the answers so far
+        model.set_acquisition(AcquisitionScale::MedianOfAnswers)?;
+        // and active queries from the first one, as in the paper
+        model.set_query_options(uupl_core::QueryOptions {
+            initial_random: 0,
+            ..model.query_options()
+        })?;
         let d = self.bounds.len();
         let eval_pts = Points::named("eval", eval, d)?;
         let mut person = SimulatedPerson::new(self.reward_range, self.cuts, self.seed)?;

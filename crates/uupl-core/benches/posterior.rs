@@ -7,7 +7,7 @@
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use uupl_core::{Level, Points, PreferenceModel, Rbf, UncertaintyLevels};
+use uupl_core::{Level, Points, PreferenceModel, QueryGoal, Rbf, UncertaintyLevels};
 
 fn truth(x: &[f64]) -> f64 {
     (0.5 * x[0]).sin() + (0.3 * x[1]).cos() + 0.1 * x[0] * x[1]
@@ -107,6 +107,35 @@ fn benches(c: &mut Criterion) {
     c.bench_function("next_query_2d_n50", |b| {
         b.iter(|| m50.next_query(&bounds, 7).unwrap())
     });
+    c.bench_function("next_query_paper_ig_2d_n50", |b| {
+        b.iter(|| {
+            m50.next_query_for(QueryGoal::InformationGain, Some(&bounds), 7)
+                .unwrap()
+        })
+    });
+}
+
+/// The tabletop-style loop: 50 queries from `PreferenceModel::fitted`, the lengthscales
+/// refitted after every answer, a deterministic person with levels from the gap.
+fn loop_benches(c: &mut Criterion) {
+    let table = [(-5.0, 5.0), (-5.0, 5.0)];
+    // two bumps, range about 0..2 (the levels of `level_of` cut the gap at 1, 0.5, 0.15)
+    let truth = |x: &[f64]| {
+        2.0 * (-((x[0] - 2.0).powi(2) + (x[1] - 1.0).powi(2)) / 4.0).exp()
+            + 1.2 * (-((x[0] + 3.0).powi(2) + (x[1] + 2.0).powi(2)) / 2.0).exp()
+    };
+    c.bench_function("fitted_loop_50_queries_2d", |b| {
+        b.iter(|| {
+            let mut m = PreferenceModel::fitted(&table).unwrap();
+            for q in 0..50 {
+                let (a, bb) = m.next_query_with(None, q).unwrap();
+                let gap = truth(&a) - truth(&bb);
+                let (w, l) = if gap >= 0.0 { (a, bb) } else { (bb, a) };
+                m.add(&w, &l, level_of(gap)).unwrap();
+            }
+            m
+        })
+    });
 }
 
 /// A model of `n` random answers in `d` dimensions on the unit cube, ARD RBF kernel at the
@@ -158,6 +187,6 @@ fn hyperparameter_benches(c: &mut Criterion) {
 criterion_group! {
     name = posterior;
     config = Criterion::default().sample_size(20).warm_up_time(std::time::Duration::from_millis(500)).measurement_time(std::time::Duration::from_secs(2));
-    targets = benches, hyperparameter_benches
+    targets = benches, hyperparameter_benches, loop_benches
 }
 criterion_main!(posterior);

@@ -1,7 +1,7 @@
 //! The loop a robot controller runs: ask, record the answer, predict, repeat.
 //!
 //! `cargo run --release -p uupl-core --example controller`
-use uupl_core::{Level, Points, PreferenceModel, Rbf, UncertaintyLevels};
+use uupl_core::{Level, Points, PreferenceModel, QueryGoal, Rbf};
 
 /// Stands in for the person at the robot: which of two table positions should the cup
 /// avoid less, and how sure are they? (A real controller shows both options and waits.)
@@ -18,15 +18,20 @@ fn ask_person(a: &[f64], b: &[f64]) -> (bool, Level) {
 }
 
 fn main() -> Result<(), uupl_core::UuplError> {
-    let kernel = Rbf::from_gamma(0.5)?;
-    let mut model = PreferenceModel::new(kernel.clone(), UncertaintyLevels::design(&kernel)?);
+    // the table in its own units: ARD RBF fitted after every answer, designed levels, GMM
     let table = [(-5.0, 5.0), (-5.0, 5.0)];
+    let mut model = PreferenceModel::fitted(&table)?;
     for step in 0..30 {
-        let (a, b) = model.next_query(&table, step)?; // the most informative pair
+        // 10 random pairs, then the pair that tells most about the whole table
+        let (a, b) = model.next_query_with(None, step)?;
         let (a_wins, level) = ask_person(&a, &b);
         let (winner, loser) = if a_wins { (&a, &b) } else { (&b, &a) };
         model.add(winner, loser, level)?; // warm-started Laplace refit
     }
+    println!(
+        "fitted lengthscales: {:?}",
+        model.hyperparameter_report().map(|r| &r.lengthscales)
+    );
     // plan with the learned importance and its (unified) uncertainty
     let probes = [2.0, 2.0, -4.0, -4.0];
     let p = model.predict(Points::new(&probes, 2)?)?;
@@ -38,6 +43,9 @@ fn main() -> Result<(), uupl_core::UuplError> {
     println!("importance at (2, 2): {:.3} +- {:.3}", p.mean[0], std[0]);
     println!("importance at (-4, -4): {:.3} +- {:.3}", p.mean[1], std[1]);
     assert!(p.mean[0] > p.mean[1]);
+    // to find the single best spot instead of the whole map: goal "best" (EUBO)
+    let (best_a, _) = model.next_query_for(QueryGoal::Best, None, 99)?;
+    println!("next question for the best spot starts at {best_a:.2?}");
     // persist between sessions (versioned JSON, restored bit for bit)
     let saved = model.to_json();
     let restored = PreferenceModel::<Rbf>::from_json(&saved)?;

@@ -164,9 +164,15 @@ pub(crate) fn evidence(
             params[i] = (t_new, v_new);
             tau[p] += dt;
             nu[p] += dv;
-            // Sigma <- Sigma - dt / (1 + dt Sigma_pp) Sigma_:p Sigma_p:
+            // Sigma <- Sigma - k s s^T with s = Sigma_:p, k = dt / (1 + dt s_p); and
+            // mu = Sigma nu follows in O(P): mu' = mu - k (s^T nu_old) s + dv (1 - k s_p) s
             col.copy_from_slice(post.sigma.col_as_slice(p));
             let k = dt / (1.0 + dt * col[p]);
+            let s_nu: f64 = col.iter().zip(&nu).map(|(a, b)| a * b).sum::<f64>() - col[p] * dv;
+            let coef = -k * s_nu + dv * (1.0 - k * col[p]);
+            for (m, c) in post.mu.iter_mut().zip(&col) {
+                *m += coef * c;
+            }
             for j in 0..n {
                 let f = k * col[j];
                 if f != 0.0 {
@@ -176,7 +182,6 @@ pub(crate) fn evidence(
                     }
                 }
             }
-            linalg::matvec(post.sigma.as_ref(), &nu, &mut post.mu);
         }
         (tau, nu) = totals(&params);
         post = posterior(c, &tau, &nu)?;

@@ -17,8 +17,8 @@
 //! The latent gaps `y = A f` of the `P` distinct pairs have prior `N(0, C)`. Every answer
 //! `i` is a site `Phi(s_i y_p / u_i)` on its pair's gap (`s_i = +1` when the pair's first
 //! point won), approximated by `exp(-tau_i y_p^2 / 2 + nu_i y_p)`. Sequential sweeps
-//! update one site at a time by a rank-one change of the posterior covariance; after
-//! every sweep the covariance is recomputed from `B = I + S^{1/2} C S^{1/2}`
+//! update one site at a time by a rank-one change of the posterior covariance; every few
+//! sweeps and at the end the covariance is recomputed from `B = I + S^{1/2} C S^{1/2}`
 //! (`S = diag(sum of tau on each pair)`) for stability. Probit sites are log-concave, so
 //! every `tau_i >= 0` and `B` is positive definite.
 //!
@@ -41,7 +41,9 @@ use crate::normal;
 const MAX_SWEEPS: usize = 200;
 /// A sweep that changes no site's `tau` or `nu` by more than this (relative to
 /// `max(1, |value|)`) ends the iteration.
-const TOLERANCE: f64 = 1e-7;
+const TOLERANCE: f64 = 1e-6;
+/// The posterior is recomputed from scratch every this many sweeps (and at the end).
+const RECOMPUTE_EVERY: usize = 4;
 
 /// One answer as an EP site: `Phi(sign * y_pair / u)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -184,8 +186,13 @@ pub(crate) fn evidence(
             }
         }
         (tau, nu) = totals(&params);
-        post = posterior(c, &tau, &nu)?;
-        if change <= TOLERANCE {
+        // recompute Sigma and mu from B (undoing the rank-one updates' rounding) every
+        // few sweeps and once converged, before the evidence is read off
+        let converged = change <= TOLERANCE;
+        if converged || sweeps % RECOMPUTE_EVERY == 0 || sweeps == MAX_SWEEPS {
+            post = posterior(c, &tau, &nu)?;
+        }
+        if converged {
             break;
         }
     }

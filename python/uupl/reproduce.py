@@ -42,11 +42,12 @@ import numpy as np
 from uupl.plotting import pyplot
 
 TASKS = ("thermal", "tabletop", "driving")
-MAIN = ("uupl", "uupl-printed", "chu", "benavoli", "biyik")
+MAIN = ("uupl", "uupl-fitted", "uupl-printed", "chu", "benavoli", "biyik")
 ABLATION = ("uupl", "uupl-no-gmm", "uupl-no-uncertainty", "uupl-no-both")
 BASELINES = ("chu", "benavoli", "biyik")
 NAMES = {
     "uupl": "UUPL",
+    "uupl-fitted": "UUPL, fitted lengthscales (library defaults for the kernel)",
     "uupl-printed": "UUPL (printed level design)",
     "chu": "Baseline 1 (Chu & Ghahramani 2005)",
     "benavoli": "Baseline 2 (Benavoli & Azzimonti 2024)",

@@ -97,8 +97,14 @@ pub fn pinned_at_centre(kernel: Rbf, bounds: &[(f64, f64)]) -> Result<Pinned<Rbf
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Method {
     /// UUPL: confidence-scaled likelihood, uncertainty-weighted GMM, IG queries; levels by
-    /// the given design branch.
+    /// the given design branch; the task's hand-tuned `gamma` (`settings`).
     Uupl(Branch),
+    /// UUPL with its lengthscales fitted instead of hand-tuned: an ARD RBF kernel started
+    /// at the prior's centre for the task's box and refitted after every answer
+    /// ([`PreferenceModel::with_fitting`]: EP evidence, the default prior), the designed
+    /// levels (rising), the default GMM and the library's default queries (10 random
+    /// pairs, then `QueryGoal::Learn` at `u_1`): what `PreferenceModel::fitted` does.
+    UuplFitted,
     /// Ablation: UUPL without the GMM scaling.
     UuplNoGmm,
     /// Ablation: UUPL without the human uncertainty model (every level gets `u_1`).
@@ -121,8 +127,9 @@ pub enum Method {
 
 impl Method {
     /// Every method, in table order.
-    pub const ALL: [Method; 8] = [
+    pub const ALL: [Method; 9] = [
         Method::Uupl(Branch::Rising),
+        Method::UuplFitted,
         Method::Uupl(Branch::Decreasing),
         Method::ChuGhahramani,
         Method::Benavoli,
@@ -138,6 +145,7 @@ impl Method {
         match self {
             Method::Uupl(Branch::Rising) => "uupl",
             Method::Uupl(Branch::Decreasing) => "uupl-printed",
+            Method::UuplFitted => "uupl-fitted",
             Method::UuplNoGmm => "uupl-no-gmm",
             Method::UuplNoUncertainty => "uupl-no-uncertainty",
             Method::UuplNoBoth => "uupl-no-both",
@@ -159,6 +167,7 @@ impl Method {
         match self {
             Method::Uupl(Branch::Rising) => "UUPL",
             Method::Uupl(Branch::Decreasing) => "UUPL (printed design)",
+            Method::UuplFitted => "UUPL (fitted lengthscales)",
             Method::UuplNoGmm => "UUPL w/o GMM",
             Method::UuplNoUncertainty => "UUPL w/o human uncertainty",
             Method::UuplNoBoth => "UUPL w/o both",
@@ -343,6 +352,14 @@ pub fn run_trial(
             return drive(&run, PreferenceModel::new(pinned, flat).with_gmm(None));
         }
         Method::ChuGhahramani => return chu_ghahramani(&run, kernel, flat),
+        Method::UuplFitted => {
+            let bounds = task.bounds();
+            let start = Rbf::ard_from_lengthscales(
+                &uupl_core::LengthscalePrior::default().centre(&bounds)?,
+            )?;
+            let model = PreferenceModel::with_fitting(start, &bounds)?;
+            return drive_with(&run, model, Queries::Library);
+        }
         Method::Benavoli => return benavoli(&run, kernel),
         Method::Uupl(_) => (designed, gmm),
         Method::UuplNoGmm => (designed, None),
@@ -499,22 +516,45 @@ fn chu_ghahramani(run: &Run<'_>, kernel: Rbf, levels: UncertaintyLevels) -> Resu
     Ok(rec.finish())
 }
 
+/// How a driven model chooses its queries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Queries {
+    /// The paper's: information gain (Eq. 15-18) with the median `u` of the answers, active
+    /// from the first query.
+    Paper,
+    /// The library's defaults (`QueryOptions::default()`, `AcquisitionScale::default()`).
+    Library,
+}
+
 /// UUPL and Baseline 3: the paper's information-gain queries in the box.
-fn drive<K: Kernel>(run: &Run<'_>, mut model: PreferenceModel<K>) -> Result<Trial> {
-    // the paper's answer scale in the acquisition: the median of the answers so far
-    model.set_acquisition(AcquisitionScale::MedianOfAnswers)?;
-    // and active queries from the first one, as in the paper
-    model.set_query_options(uupl_core::QueryOptions {
-        initial_random: 0,
-        ..model.query_options()
-    })?;
+fn drive<K: Kernel>(run: &Run<'_>, model: PreferenceModel<K>) -> Result<Trial> {
+    drive_with(run, model, Queries::Paper)
+}
+
+fn drive_with<K: Kernel>(
+    run: &Run<'_>,
+    mut model: PreferenceModel<K>,
+    queries: Queries,
+) -> Result<Trial> {
+    let goal = match queries {
+        Queries::Paper => {
+            // the paper's answer scale in the acquisition: the median of the answers so far
+            model.set_acquisition(AcquisitionScale::MedianOfAnswers)?;
+            // and active queries from the first one
+            model.set_query_options(uupl_core::QueryOptions {
+                initial_random: 0,
+                ..model.query_options()
+            })?;
+            QueryGoal::InformationGain
+        }
+        Queries::Library => model.query_options().goal,
+    };
     let mut person = run.person()?;
     let mut rec = run.recorder();
     let bounds = run.task.bounds();
     for q in 1..=run.queries {
-        // the paper's acquisition (Eq. 15-18), not the library's default goal
         let (a, b) = model.next_query_for(
-            QueryGoal::InformationGain,
+            goal,
             Some(&bounds),
             run.seed
                 .wrapping_mul(0x9E37_79B9_7F4A_7C15)

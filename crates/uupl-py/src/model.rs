@@ -172,6 +172,31 @@ impl PyModel {
         Ok((data, d))
     }
 
+    /// A per-pair score of the rows of `xa` and `xb`, computed without the GIL.
+    fn pair_scores<'py>(
+        &self,
+        py: Python<'py>,
+        xa: &Bound<'py, PyAny>,
+        xb: &Bound<'py, PyAny>,
+        score: fn(
+            &PreferenceModel<AnyKernel>,
+            Points<'_>,
+            Points<'_>,
+        ) -> uupl_core::Result<Vec<f64>>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let (a, da) = self.pts("XA", xa)?;
+        let (b, db) = self.pts("XB", xb)?;
+        let m = &self.inner;
+        let out = py.detach(|| {
+            score(
+                m,
+                Points::named("XA", &a, da)?,
+                Points::named("XB", &b, db)?,
+            )
+        });
+        Ok(convert::array1(py, out.py()?))
+    }
+
     /// Points argument checked against this model's dimension (for other bindings).
     pub(crate) fn points_arg(
         &self,
@@ -425,16 +450,7 @@ impl PyModel {
         XA: &Bound<'py, PyAny>,
         XB: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let (a, da) = self.pts("XA", XA)?;
-        let (b, db) = self.pts("XB", XB)?;
-        let m = &self.inner;
-        Ok(convert::array1(
-            py,
-            py.detach(|| {
-                m.information_gain(Points::named("XA", &a, da)?, Points::named("XB", &b, db)?)
-            })
-            .py()?,
-        ))
+        self.pair_scores(py, XA, XB, PreferenceModel::information_gain)
     }
 
     /// The next query ``(xa, xb)`` for ``goal``: ``"learn"`` (the default: the pair whose
@@ -537,16 +553,7 @@ impl PyModel {
         XA: &Bound<'py, PyAny>,
         XB: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let (a, da) = self.pts("XA", XA)?;
-        let (b, db) = self.pts("XB", XB)?;
-        let m = &self.inner;
-        Ok(convert::array1(
-            py,
-            py.detach(|| {
-                m.expected_best_utility(Points::named("XA", &a, da)?, Points::named("XB", &b, db)?)
-            })
-            .py()?,
-        ))
+        self.pair_scores(py, XA, XB, PreferenceModel::expected_best_utility)
     }
 
     /// Refits the lengthscales now (all restarts) and returns the report: lengthscales

@@ -17,8 +17,11 @@
 //! The latent gaps `y = A f` of the `P` distinct pairs have prior `N(0, C)`. Every answer
 //! `i` is a site `Phi(s_i y_p / u_i)` on its pair's gap (`s_i = +1` when the pair's first
 //! point won), approximated by `exp(-tau_i y_p^2 / 2 + nu_i y_p)`. Sequential sweeps
-//! update one site at a time by a rank-one change of the posterior covariance; every few
-//! sweeps and at the end the covariance is recomputed from `B = I + S^{1/2} C S^{1/2}`
+//! update one site at a time by a rank-one change of the posterior covariance. The
+//! changes are collected and applied 32 at a time by one matrix product (a site reads its
+//! column of the current covariance from the stored matrix and the pending changes); at
+//! the end (and every 16 sweeps on long runs) the covariance is recomputed from
+//! `B = I + S^{1/2} C S^{1/2}`
 //! (`S = diag(sum of tau on each pair)`) for stability. Probit sites are log-concave, so
 //! every `tau_i >= 0` and `B` is positive definite.
 //!
@@ -40,10 +43,14 @@ use crate::normal;
 /// Sweeps at most.
 const MAX_SWEEPS: usize = 200;
 /// A sweep that changes no site's `tau` or `nu` by more than this (relative to
-/// `max(1, |value|)`) ends the iteration.
-const TOLERANCE: f64 = 1e-6;
+/// `max(1, |value|)`) ends the iteration. Against 1e-6 it saves about a quarter of the
+/// sweeps and moved the fitted lengthscales of the N = 200 6-D bench by 2e-6 (relative).
+const TOLERANCE: f64 = 1e-4;
 /// The posterior is recomputed from scratch every this many sweeps (and at the end).
-const RECOMPUTE_EVERY: usize = 4;
+const RECOMPUTE_EVERY: usize = 16;
+/// Rank-one updates of the posterior covariance collected before one matrix product
+/// applies them.
+const BLOCK: usize = 32;
 
 /// One answer as an EP site: `Phi(sign * y_pair / u)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -93,12 +100,38 @@ fn posterior(c: &Mat<f64>, tau: &[f64], nu: &[f64]) -> Result<Posterior> {
     // X = L^{-1} S^{1/2};  V = X C = L^{-1} S^{1/2} C;  Sigma = C - V^T V
     let mut x = Mat::<f64>::from_fn(n, n, |i, j| if i == j { sq[i] } else { 0.0 });
     linalg::solve_lower(l.as_ref(), x.as_mut(), faer::Par::Seq);
-    let v = &x * c;
-    let sigma = c - v.transpose() * &v;
+    let v = linalg::product(x.as_ref(), c.as_ref());
+    let mut sigma = c.clone();
+    faer::linalg::matmul::matmul(
+        sigma.as_mut(),
+        faer::Accum::Add,
+        v.transpose(),
+        v.as_ref(),
+        -1.0,
+        faer::Par::Seq,
+    );
     linalg::clear_upper_simd();
     let mut mu = vec![0.0; n];
     linalg::matvec(sigma.as_ref(), nu, &mut mu);
     Ok(Posterior { l, x, sigma, mu })
+}
+
+/// `sigma -= U[:, ..m] diag(k[..m]) U[:, ..m]^T` (one matrix product).
+fn fold(sigma: &mut Mat<f64>, u: &Mat<f64>, k: &[f64], m: usize) {
+    if m == 0 {
+        return;
+    }
+    let n = sigma.nrows();
+    let uk = Mat::<f64>::from_fn(n, m, |i, j| u[(i, j)] * k[j]);
+    faer::linalg::matmul::matmul(
+        sigma.as_mut(),
+        faer::Accum::Add,
+        uk.as_ref(),
+        u.as_ref().subcols(0, m).transpose(),
+        -1.0,
+        faer::Par::Seq,
+    );
+    linalg::clear_upper_simd();
 }
 
 /// The cavity `(m, v)` of site `i` (parameters `(tau_i, nu_i)`) on a pair with
@@ -149,13 +182,31 @@ pub(crate) fn evidence(
     let mut post = posterior(c, &tau, &nu)?;
     let mut sweeps = 0;
     let mut col = vec![0.0; n];
+    // the rank-one changes of Sigma since it was last written: Sigma = sigma - U diag(k) U^T
+    // (U's columns are the columns of Sigma at each update); they are folded into sigma by
+    // one matrix product every BLOCK updates, so a site costs O(P BLOCK) plus its share of
+    // the product instead of an O(P^2) pass over the whole matrix
+    let block = BLOCK.min(n.max(1));
+    let mut u = Mat::<f64>::zeros(n, block);
+    let mut ks = vec![0.0; block];
+    let mut pending = 0;
     while sweeps < MAX_SWEEPS {
         sweeps += 1;
         let mut change: f64 = 0.0;
         for (i, site) in sites.iter().enumerate() {
             let p = site.pair;
+            // the current column p of Sigma
+            col.copy_from_slice(post.sigma.col_as_slice(p));
+            for j in 0..pending {
+                let w = ks[j] * u[(p, j)];
+                if w != 0.0 {
+                    for (x, uj) in col.iter_mut().zip(u.col_as_slice(j)) {
+                        *x -= w * uj;
+                    }
+                }
+            }
             let (ti, vi) = params[i];
-            let Some((m, v)) = cavity(post.mu[p], post.sigma[(p, p)], ti, vi) else {
+            let Some((m, v)) = cavity(post.mu[p], col[p], ti, vi) else {
                 continue;
             };
             let (_, t_new, v_new) = site_update(site, m, v);
@@ -168,26 +219,27 @@ pub(crate) fn evidence(
             nu[p] += dv;
             // Sigma <- Sigma - k s s^T with s = Sigma_:p, k = dt / (1 + dt s_p); and
             // mu = Sigma nu follows in O(P): mu' = mu - k (s^T nu_old) s + dv (1 - k s_p) s
-            col.copy_from_slice(post.sigma.col_as_slice(p));
             let k = dt / (1.0 + dt * col[p]);
             let s_nu: f64 = col.iter().zip(&nu).map(|(a, b)| a * b).sum::<f64>() - col[p] * dv;
             let coef = -k * s_nu + dv * (1.0 - k * col[p]);
             for (m, c) in post.mu.iter_mut().zip(&col) {
                 *m += coef * c;
             }
-            for j in 0..n {
-                let f = k * col[j];
-                if f != 0.0 {
-                    let sj = post.sigma.col_as_slice_mut(j);
-                    for (s, ci) in sj.iter_mut().zip(&col) {
-                        *s -= f * ci;
-                    }
+            if k != 0.0 {
+                u.col_as_slice_mut(pending).copy_from_slice(&col);
+                ks[pending] = k;
+                pending += 1;
+                if pending == block {
+                    fold(&mut post.sigma, &u, &ks, pending);
+                    pending = 0;
                 }
             }
         }
+        fold(&mut post.sigma, &u, &ks, pending);
+        pending = 0;
         (tau, nu) = totals(&params);
-        // recompute Sigma and mu from B (undoing the rank-one updates' rounding) every
-        // few sweeps and once converged, before the evidence is read off
+        // recompute Sigma and mu from B (undoing the updates' rounding) once converged,
+        // before the evidence is read off, and now and then on long runs
         let converged = change <= TOLERANCE;
         if converged || sweeps % RECOMPUTE_EVERY == 0 || sweeps == MAX_SWEEPS {
             post = posterior(c, &tau, &nu)?;
@@ -215,8 +267,7 @@ pub(crate) fn evidence(
     let quad: f64 = nu.iter().zip(&post.mu).map(|(a, b)| a * b).sum();
     log_z += -log_det_half + 0.5 * quad;
     // M = (b b^T - R) / 2, R = X^T X = S^1/2 B^-1 S^1/2, b = nu - R C nu
-    let r = post.x.transpose() * &post.x;
-    linalg::clear_upper_simd();
+    let r = linalg::product(post.x.transpose(), post.x.as_ref());
     let mut cnu = vec![0.0; n];
     linalg::matvec(c.as_ref(), &nu, &mut cnu);
     let mut rcnu = vec![0.0; n];

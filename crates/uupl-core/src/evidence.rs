@@ -410,11 +410,11 @@ impl<K: Kernel> Objective<K> {
             let (z, g, sites) = match self.approximation {
                 EvidenceApproximation::Laplace => {
                     m.replace_kernel(kernel)?;
-                    m.evidence_and_gradient(self.approximation, None)?
+                    m.evidence_and_gradient(self.approximation, None, None)?
                 }
                 EvidenceApproximation::Ep => {
-                    m.replace_kernel_unfitted(kernel);
-                    m.evidence_and_gradient(self.approximation, Some(&warm))?
+                    let k = m.replace_kernel_unfitted(kernel);
+                    m.evidence_and_gradient(self.approximation, Some(&warm), Some(&k))?
                 }
             };
             *self.sites.borrow_mut() = sites;

@@ -20,6 +20,14 @@ pub trait Kernel: Clone + Send + Sync + std::fmt::Debug {
     /// dimension for ARD).
     fn eval_with_gradient(&self, a: &[f64], b: &[f64], grad: &mut [f64]) -> f64;
 
+    /// Adds `d k(a, b) / d ln l_j` to `grad[j]` given `value = k(a, b)` (already computed,
+    /// e.g. in a kernel matrix), so that an implementation can skip the exponential. The
+    /// default calls [`eval_with_gradient`](Kernel::eval_with_gradient).
+    fn gradient_from_value(&self, a: &[f64], b: &[f64], value: f64, grad: &mut [f64]) {
+        let _ = value;
+        self.eval_with_gradient(a, b, grad);
+    }
+
     /// The prior variance `k(x, x)` (constant for a stationary kernel).
     fn variance(&self) -> f64;
 
@@ -108,6 +116,30 @@ impl Nu {
                 let t = (5.0 * r2).sqrt();
                 let e = (-t).exp();
                 ((1.0 + t + 5.0 * r2 / 3.0) * e, 5.0 / 3.0 * (1.0 + t) * e)
+            }
+        }
+    }
+
+    /// `variance * slope` of [`phi_and_slope`](Self::phi_and_slope) from
+    /// `value = variance * phi(r2)`, without the exponential (the polynomial factors are
+    /// at least 1, so the divisions are safe).
+    fn slope_from_value(self, r2: f64, value: f64) -> f64 {
+        match self {
+            Nu::Half => {
+                let r = r2.sqrt();
+                if r > 0.0 {
+                    value / r
+                } else {
+                    0.0
+                }
+            }
+            Nu::ThreeHalves => {
+                let t = (3.0 * r2).sqrt();
+                3.0 * value / (1.0 + t)
+            }
+            Nu::FiveHalves => {
+                let t = (5.0 * r2).sqrt();
+                5.0 / 3.0 * (1.0 + t) * value / (1.0 + t + 5.0 * r2 / 3.0)
             }
         }
     }
@@ -272,6 +304,15 @@ impl Kernel for Rbf {
         let k = self.variance * (-q).exp();
         add_gradient(a, b, &w, q, 2.0 * k, grad);
         k
+    }
+
+    fn gradient_from_value(&self, a: &[f64], b: &[f64], value: f64, grad: &mut [f64]) {
+        let w = self.weights();
+        let q = match w {
+            Weights::Shared(_) => weighted_sq_dist(a, b, &w),
+            Weights::PerDim(_) => 0.0, // unused: ARD adds per dimension
+        };
+        add_gradient(a, b, &w, q, 2.0 * value, grad);
     }
 
     fn variance(&self) -> f64 {
@@ -446,6 +487,12 @@ impl Kernel for Matern {
         self.variance * phi
     }
 
+    fn gradient_from_value(&self, a: &[f64], b: &[f64], value: f64, grad: &mut [f64]) {
+        let w = self.weights();
+        let r2 = weighted_sq_dist(a, b, &w);
+        add_gradient(a, b, &w, r2, self.nu.slope_from_value(r2, value), grad);
+    }
+
     fn variance(&self) -> f64 {
         self.variance
     }
@@ -566,6 +613,9 @@ impl Kernel for AnyKernel {
     }
     fn eval_with_gradient(&self, a: &[f64], b: &[f64], grad: &mut [f64]) -> f64 {
         dispatch!(self, k => k.eval_with_gradient(a, b, grad))
+    }
+    fn gradient_from_value(&self, a: &[f64], b: &[f64], value: f64, grad: &mut [f64]) {
+        dispatch!(self, k => k.gradient_from_value(a, b, value, grad))
     }
     fn variance(&self) -> f64 {
         dispatch!(self, k => k.variance())
@@ -790,6 +840,16 @@ pub(crate) fn check_kernel_contract<K: Kernel>(k: &K, d: usize) {
             let mut g = vec![0.0; np];
             let v = k.eval_with_gradient(a, b, &mut g);
             assert!((v - k.eval(a, b)).abs() <= 1e-15 * k.variance());
+            // the gradient from a known value is the same gradient
+            let mut gv = vec![0.0; np];
+            k.gradient_from_value(a, b, v, &mut gv);
+            for (x, y) in gv.iter().zip(&g) {
+                assert!(
+                    (x - y).abs() <= 1e-12 * (1.0 + y.abs()),
+                    "{}: {x} vs {y}",
+                    k.kind()
+                );
+            }
             for j in 0..np {
                 let h = 1e-5;
                 let mut tp = theta.clone();

@@ -67,6 +67,15 @@ pub(crate) fn solve_llt_vec(l: &Mat<f64>, x: &mut [f64]) {
     }
 }
 
+/// `A B` on the calling thread (faer's `*` operator uses the global thread pool, whose
+/// wake-ups cost more than they save on the small products of a fit).
+pub(crate) fn product(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Mat<f64> {
+    let mut out = Mat::<f64>::zeros(a.nrows(), b.ncols());
+    faer::linalg::matmul::matmul(out.as_mut(), faer::Accum::Replace, a, b, 1.0, Par::Seq);
+    clear_upper_simd();
+    out
+}
+
 /// `y = C x` for a square matrix stored by faer.
 pub(crate) fn matvec(c: MatRef<'_, f64>, x: &[f64], y: &mut [f64]) {
     y.iter_mut().for_each(|v| *v = 0.0);

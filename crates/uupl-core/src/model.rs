@@ -258,9 +258,44 @@ impl<K: Kernel> PreferenceModel<K> {
     /// Swaps in a kernel with other lengthscales and rebuilds `C` without refitting the
     /// Laplace mode (for EP evidence evaluations on a working copy; the copy's posterior
     /// is stale until [`replace_kernel`](Self::replace_kernel)).
-    pub(crate) fn replace_kernel_unfitted(&mut self, kernel: K) {
+    ///
+    /// Returns the kernel matrix of the stored points, from which `C` was gathered (the
+    /// evidence gradient reuses its values).
+    pub(crate) fn replace_kernel_unfitted(&mut self, kernel: K) -> Mat<f64> {
         self.kernel = kernel;
-        self.extend_c(0);
+        let k = self.point_kernel();
+        // C_ab = (k(w_b, w_a) - k(w_b, l_a)) - (k(l_b, w_a) - k(l_b, l_a)), in the order
+        // extend_c sums, so that both give the same C bit for bit
+        let n = self.pairs.len();
+        let mut c = Mat::zeros(n, n);
+        for (b, pb) in self.pairs.iter().enumerate() {
+            for (a, pa) in self.pairs.iter().enumerate().skip(b) {
+                let v = (k[(pb.lo, pa.lo)] - k[(pb.lo, pa.hi)])
+                    - (k[(pb.hi, pa.lo)] - k[(pb.hi, pa.hi)]);
+                c[(a, b)] = v;
+                c[(b, a)] = v;
+            }
+        }
+        self.c = c;
+        k
+    }
+
+    /// The kernel matrix of the stored points (both triangles).
+    fn point_kernel(&self) -> Mat<f64> {
+        let n = self.store.len();
+        let kernel = &self.kernel;
+        // serial: a few milliseconds at most, and between EP runs a thread pool's wake-up
+        // costs more than it saves on two cores (measured)
+        let mut k = Mat::zeros(n, n);
+        for b in 0..n {
+            let xb = self.store.get(b);
+            for a in b..n {
+                let v = kernel.eval(self.store.get(a), xb);
+                k[(a, b)] = v;
+                k[(b, a)] = v;
+            }
+        }
+        k
     }
 
     /// Swaps in a kernel with other lengthscales (same family and variance) and refits
@@ -893,7 +928,13 @@ fn map_range<T: Send>(from: usize, to: usize, f: impl Fn(usize) -> T + Sync) -> 
     {
         use rayon::prelude::*;
         if to.saturating_sub(from) > 64 {
-            return (from..to).into_par_iter().map(&f).collect();
+            return (from..to)
+                .into_par_iter()
+                .map(|i| {
+                    linalg::clear_upper_simd();
+                    f(i)
+                })
+                .collect();
         }
     }
     (from..to).map(f).collect()
@@ -905,7 +946,15 @@ fn map_blocks<I: Sync, T: Send>(items: &[I], f: impl Fn(&[I]) -> Vec<T> + Sync) 
     {
         use rayon::prelude::*;
         if items.len() > BLOCK {
-            return items.par_chunks(BLOCK).flat_map_iter(&f).collect();
+            return items
+                .par_chunks(BLOCK)
+                .flat_map_iter(|b| {
+                    // a worker's vector registers may be dirty from faer kernels it ran
+                    // (see linalg::clear_upper_simd)
+                    linalg::clear_upper_simd();
+                    f(b)
+                })
+                .collect();
         }
     }
     items.chunks(BLOCK).flat_map(f).collect()
@@ -960,14 +1009,14 @@ impl<K: Kernel> PreferenceModel<K> {
             return Ok(vec![0.0; np]);
         };
         let sens = laplace::evidence_sensitivity(&self.problem(), state);
-        Ok(self.gradient_from_sensitivity(&sens))
+        Ok(self.gradient_from_sensitivity(&sens, None))
     }
 
     /// The evidence of the answers under `approximation`: Laplace (what
     /// [`log_evidence`](Self::log_evidence) gives) or EP (what the lengthscales are
     /// fitted by, see [`crate::evidence`]); 0 before any answer.
     pub fn log_evidence_with(&self, approximation: EvidenceApproximation) -> Result<f64> {
-        Ok(self.evidence_and_gradient(approximation, None)?.0)
+        Ok(self.evidence_and_gradient(approximation, None, None)?.0)
     }
 
     /// The gradient of [`log_evidence_with`](Self::log_evidence_with) with respect to the
@@ -976,15 +1025,18 @@ impl<K: Kernel> PreferenceModel<K> {
         &self,
         approximation: EvidenceApproximation,
     ) -> Result<Vec<f64>> {
-        Ok(self.evidence_and_gradient(approximation, None)?.1)
+        Ok(self.evidence_and_gradient(approximation, None, None)?.1)
     }
 
     /// `(ln Z, d ln Z / d ln l, EP site parameters)` under `approximation`; EP starts
-    /// from `warm` site parameters when given. The Laplace branch needs a fitted model.
+    /// from `warm` site parameters when given, and its gradient reads kernel values from
+    /// `point_kernel` (the stored points' kernel matrix) when given. The Laplace branch
+    /// needs a fitted model.
     pub(crate) fn evidence_and_gradient(
         &self,
         approximation: EvidenceApproximation,
         warm: Option<&[(f64, f64)]>,
+        point_kernel: Option<&Mat<f64>>,
     ) -> Result<EvidenceWithGradient> {
         match approximation {
             EvidenceApproximation::Laplace => Ok((
@@ -998,7 +1050,7 @@ impl<K: Kernel> PreferenceModel<K> {
                     return Ok((0.0, vec![0.0; np], Vec::new()));
                 }
                 let e = ep::evidence(&self.c, &self.ep_sites(), warm)?;
-                let grad = self.gradient_from_sensitivity(&e.sensitivity);
+                let grad = self.gradient_from_sensitivity(&e.sensitivity, point_kernel);
                 Ok((e.log_evidence, grad, e.sites))
             }
         }
@@ -1024,8 +1076,13 @@ impl<K: Kernel> PreferenceModel<K> {
         sites
     }
 
-    /// `d ln Z / d ln l` from a pair-space sensitivity `M` (`d ln Z = sum M_pq dC_pq`).
-    fn gradient_from_sensitivity(&self, sens: &Mat<f64>) -> Vec<f64> {
+    /// `d ln Z / d ln l` from a pair-space sensitivity `M` (`d ln Z = sum M_pq dC_pq`);
+    /// kernel values come from `point_kernel` when given (no exponentials).
+    fn gradient_from_sensitivity(
+        &self,
+        sens: &Mat<f64>,
+        point_kernel: Option<&Mat<f64>>,
+    ) -> Vec<f64> {
         let np = self.kernel.log_lengthscales().len();
         // d ln Z = sum_pq M_pq dC_pq with C = A K A^T: contract with Q = A^T M A over points
         let (npairs, npts) = (self.pairs.len(), self.store.len());
@@ -1046,6 +1103,7 @@ impl<K: Kernel> PreferenceModel<K> {
         // Q + Q^T, read down its columns (reading Q across rows misses the cache)
         let qs = &qm + qm.transpose();
         linalg::clear_upper_simd();
+        let kernel = &self.kernel;
         let mut grad = vec![0.0; np];
         let mut dk = vec![0.0; np];
         for b in 0..npts {
@@ -1057,8 +1115,13 @@ impl<K: Kernel> PreferenceModel<K> {
                     continue;
                 }
                 dk.iter_mut().for_each(|x| *x = 0.0);
-                self.kernel
-                    .eval_with_gradient(self.store.get(a), xb, &mut dk);
+                let xa = self.store.get(a);
+                match point_kernel {
+                    Some(k) => kernel.gradient_from_value(xa, xb, k[(a, b)], &mut dk),
+                    None => {
+                        kernel.eval_with_gradient(xa, xb, &mut dk);
+                    }
+                }
                 for (g, d) in grad.iter_mut().zip(&dk) {
                     *g += w * d;
                 }

@@ -54,11 +54,10 @@ impl<K: Kernel> PreferenceModel<K> {
         let xs: Vec<&[f64]> = pairs.iter().flat_map(|(a, b)| [*a, *b]).collect();
         let (means, v) = self.project(&xs);
         // R x 2n cross terms V_R^T V for the predictive information
-        let cross = sc.reference.as_ref().map(|r| {
-            let m = r.v.transpose() * &v;
-            linalg::clear_upper_simd();
-            m
-        });
+        let cross = sc
+            .reference
+            .as_ref()
+            .map(|r| linalg::product(r.v.transpose(), v.as_ref()));
         let mut cr = Vec::new();
         pairs
             .iter()

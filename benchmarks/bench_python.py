@@ -14,6 +14,15 @@ with ``gamma = 0.5``. Every time is the best of several repeats of ``time.perf_c
 * ``predict grid, N=50``: posterior mean and variance on the 101 x 101 grid
   (10,201 points) of a model with ``N = 50``.
 * ``next_query, N=50``: the most informative next pair in the box (uupl only).
+* ``hyperparameter fit, N=50, 2-D`` and ``N=200, 6-D``: the ARD lengthscales of the
+  default model (``PreferenceModel(bounds=unit cube)``) fitted to answers about
+  ``sum_i sin(3 x_i + i) / (1 + i)`` on random pairs, ``m.fit_hyperparameters()`` on a
+  fresh copy of a model built with ``hyperparameters="fixed"`` (EP evidence, 3 starts).
+  BoTorch: ``fit_gpytorch_mll`` on a copy of a ``PairwiseGP`` built on the same points
+  and comparisons with its default kernel and priors (outside the timed region). The two
+  fits maximise different objectives (EP with levels against BoTorch's Laplace evidence
+  with its lengthscale and outputscale priors), so this compares what a user waits for,
+  not the same arithmetic.
 
 BoTorch comparison
 ------------------
@@ -107,6 +116,7 @@ N_FIT = (100, 1000)
 N_ADD = 100
 N_PREDICT = 50
 N_AGREE = (50, 100)
+N_HYPER = ((50, 2), (200, 6))  # (answers, dimension) of the hyperparameter fits
 
 
 # ---------------------------------------------------------------------------
@@ -139,6 +149,34 @@ def make_comparisons(n: int, seed: int = SEED) -> tuple[np.ndarray, np.ndarray, 
     Lo = np.where(a_wins[:, None], XB, XA)
     levels = 4 - np.searchsorted([0.2, 0.5, 1.0], np.abs(gap), side="right")
     return W, Lo, levels.astype(np.int64)
+
+
+def make_unit_comparisons(n: int, d: int, seed: int = SEED) -> tuple[np.ndarray, ...]:
+    """``n`` answers in the unit cube of dimension ``d`` for the hyperparameter fits:
+    uniform pairs, the winner by ``sum_i sin(3 x_i + i) / (1 + i)`` (no noise), the
+    level by the gap as in the Rust bench (cuts at 0.15, 0.5 and 1)."""
+    rng = np.random.default_rng(seed + d)
+    XA = rng.random((n, d))
+    XB = rng.random((n, d))
+
+    def f(X: np.ndarray) -> np.ndarray:
+        return sum(np.sin(3.0 * X[:, i] + i) / (1.0 + i) for i in range(d))
+
+    gap = f(XA) - f(XB)
+    a_wins = gap >= 0.0
+    W = np.where(a_wins[:, None], XA, XB)
+    Lo = np.where(a_wins[:, None], XB, XA)
+    levels = 4 - np.searchsorted([0.15, 0.5, 1.0], np.abs(gap), side="right")
+    return W, Lo, levels.astype(np.int64)
+
+
+def hyper_model(n: int, d: int) -> uupl.PreferenceModel:
+    """The default model on the unit cube (ARD RBF, designed levels, GMM) with ``n``
+    answers, its lengthscales not yet fitted (``hyperparameters="fixed"``)."""
+    W, Lo, lv = make_unit_comparisons(n, d)
+    m = uupl.PreferenceModel(bounds=[[0.0, 1.0]] * d, hyperparameters="fixed")
+    m.add_many(W, Lo, lv)
+    return m
 
 
 def grid(n: int = 101) -> np.ndarray:
@@ -257,6 +295,15 @@ def bench_uupl(res: Results, levels: uupl.UncertaintyLevels, reps: int, budget: 
     t = best_of(lambda _: m50.next_query(BOUNDS, seed=0), reps, budget)
     r = res.row(f"next_query, N={N_PREDICT}")
     r.uupl_s, r.uupl_runs = t.best, t.runs
+
+    for n, d in N_HYPER:
+        blob = pickle.dumps(hyper_model(n, d))
+        t = best_of(
+            lambda m: m.fit_hyperparameters(), reps, budget, setup=lambda b=blob: pickle.loads(b)
+        )
+        r = res.row(f"hyperparameter fit, N={n}, {d}-D")
+        r.uupl_s, r.uupl_runs = t.best, t.runs
+        r.note = "uupl: EP evidence, 3 starts; BoTorch: fit_gpytorch_mll, Laplace evidence"
 
 
 # ---------------------------------------------------------------------------
@@ -396,6 +443,28 @@ def bench_botorch(
     r = res.row(f"predict 101x101, N={N_PREDICT}")
     r.botorch_s, r.botorch_runs = t.best, t.runs
     r.note = "BoTorch: posterior(X[:, None, :]), q=1 batch"
+
+    # hyperparameter fits: PairwiseGP with its default kernel and priors, built (its
+    # Laplace MAP computed) outside the timed region (a deep copy loses its training
+    # data), then fit_gpytorch_mll
+    from botorch.fit import fit_gpytorch_mll
+    from botorch.models.pairwise_gp import PairwiseLaplaceMarginalLogLikelihood
+
+    for n, d in N_HYPER:
+        points, comps = bt.data(hyper_model(n, d))
+
+        def fit_h(model: Any) -> None:
+            fit_gpytorch_mll(PairwiseLaplaceMarginalLogLikelihood(model.likelihood, model))
+
+        t = best_of(
+            fit_h,
+            min(reps, 3),
+            budget,
+            setup=lambda p=points, c=comps: bt.PairwiseGP(p, c),
+            min_runs=min_runs,
+        )
+        r = res.row(f"hyperparameter fit, N={n}, {d}-D")
+        r.botorch_s, r.botorch_runs = t.best, t.runs
 
     if extra:
         m50 = uupl_model(levels, N_PREDICT)

@@ -372,6 +372,57 @@ mod tests {
     }
 
     #[test]
+    fn blocked_updates_keep_the_gradient_exact_on_a_larger_problem() {
+        // 40 pairs and 70 answers (more than one block of updates per sweep, some pairs
+        // answered twice, some contradicted); C(t) = C0 + t C1 with two kernel Gram
+        // matrices of the pairs' gaps, so C stays positive definite
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let n = 40;
+        let pts: Vec<[f64; 4]> = (0..n)
+            .map(|_| std::array::from_fn(|_| rng.random_range(0.0..1.0)))
+            .collect();
+        let gram = |l: f64| {
+            let k = |a: &[f64; 2], b: &[f64; 2]| {
+                (-((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)) / (2.0 * l * l)).exp()
+            };
+            Mat::from_fn(n, n, |i, j| {
+                let (pi, pj) = (&pts[i], &pts[j]);
+                let (wi, li) = ([pi[0], pi[1]], [pi[2], pi[3]]);
+                let (wj, lj) = ([pj[0], pj[1]], [pj[2], pj[3]]);
+                k(&wi, &wj) - k(&wi, &lj) - k(&li, &wj) + k(&li, &lj)
+            })
+        };
+        let (c0, c1) = (gram(0.3), gram(0.8));
+        let scales = [0.05, 0.3, 1.0];
+        let sites: Vec<Site> = (0..70)
+            .map(|i| {
+                site(
+                    i % n,
+                    if rng.random_bool(0.7) { 1.0 } else { -1.0 },
+                    scales[i % 3],
+                )
+            })
+            .collect();
+        let at = |t: f64| evidence(&(&c0 + &c1 * t), &sites, None).unwrap();
+        let e = at(0.0);
+        assert!(e.log_evidence.is_finite() && e.sweeps >= 2);
+        let analytic: f64 = (0..n)
+            .flat_map(|i| (0..n).map(move |j| (i, j)))
+            .map(|(i, j)| e.sensitivity[(i, j)] * c1[(i, j)])
+            .sum();
+        let h = 1e-3;
+        let fd = (at(h).log_evidence - at(-h).log_evidence) / (2.0 * h);
+        assert!(
+            (analytic - fd).abs() < 1e-3 * (1.0 + fd.abs()),
+            "{analytic} vs {fd}"
+        );
+        // the warm start from the fixed point stays there
+        let warm = evidence(&c0, &sites, Some(&e.sites)).unwrap();
+        assert!((warm.log_evidence - e.log_evidence).abs() < 1e-6);
+    }
+
+    #[test]
     fn warm_start_reaches_the_same_fixed_point_sooner() {
         let c = Mat::from_fn(2, 2, |i, j| if i == j { 2.0 } else { 0.9 });
         let sites = [site(0, 1.0, 0.1), site(1, -1.0, 0.3), site(0, 1.0, 0.5)];

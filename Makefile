@@ -1,26 +1,53 @@
 # One command per task; .ci/run calls `make test`, the README's second command.
-PYTHON ?= python3
+#
+# Which Python: the active virtual environment if there is one ($VIRTUAL_ENV), otherwise
+# the project's own `.venv`, created on first use from $(BASE_PYTHON). Nothing is ever
+# installed into a system Python, so a stock Debian/Ubuntu `python3` ("externally
+# managed", PEP 668) works as well as pyenv or conda. `make PYTHON=/path/to/python ...`
+# uses that interpreter's environment instead.
+BASE_PYTHON ?= python3
+VENV ?= $(CURDIR)/.venv
+ifdef VIRTUAL_ENV
+PYTHON ?= $(VIRTUAL_ENV)/bin/python
+else
+PYTHON ?= $(VENV)/bin/python
+endif
 PIP := $(PYTHON) -m pip
 PY_DEPS := maturin numpy matplotlib tqdm pytest hypothesis ruff mypy playwright
+# the packages the Python tests need besides uupl (test-wheel installs only these)
+TEST_DEPS := pytest hypothesis playwright
+# the wheel's fresh environment, and a PATH without cargo or rustc for it
+WHEEL_VENV ?= /tmp/uupl-wheel-venv
+NO_RUST_PATH := /usr/local/bin:/usr/bin:/bin
 
-.PHONY: help deps browser install demo test test-rust test-python lint fmt doc bench clean
+.PHONY: help venv deps browser wheel install demo test test-rust test-python test-wheel lint fmt doc bench clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
 
-deps:  ## install the Python packages the build and tests need
+venv:  ## create the project's virtual environment .venv (unless one is active or PYTHON is set)
+	@if [ "$(PYTHON)" = "$(VENV)/bin/python" ] && [ ! -x "$(PYTHON)" ]; then \
+		echo "creating $(VENV) with $(BASE_PYTHON)"; \
+		$(BASE_PYTHON) -m venv $(VENV) || { echo "could not create $(VENV): on Debian/Ubuntu install python3-venv (apt-get install python3-venv), or activate any virtual environment"; exit 1; }; \
+	fi
+
+deps: venv  ## install the Python packages the build and tests need (into that environment)
 	$(PIP) install -q $(PY_DEPS)
 
 browser:  ## Debian's chromium for the browser test (apt-get; Playwright drives /usr/bin/chromium)
 	bash .ci/install-browser
 
-install: deps  ## build the extension (release) and install the uupl package
-	$(PIP) install -q --no-build-isolation .
+wheel: deps  ## build the abi3 wheel (release, Python >= 3.10) into dist/
+	rm -rf dist
+	$(PYTHON) -m maturin build --release --out dist --quiet
+
+install: wheel  ## build the wheel and install it (into the environment above)
+	$(PIP) install -q --force-reinstall --no-deps dist/uupl-*.whl
 
 demo: install  ## install, then run the main job: `uupl demo` (50 queries, tabletop task)
 	$(PYTHON) -m uupl demo
 
-lint:  ## rustfmt, clippy (warnings are errors), rustdoc warnings, ruff
+lint: deps  ## rustfmt, clippy (warnings are errors), rustdoc warnings, ruff
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets -- -D warnings
 	RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps -q
@@ -35,10 +62,17 @@ test-python: install browser  ## the Python tests, the package's doctests, and s
 	cd /tmp && $(PYTHON) -m pytest -q -p no:cacheprovider --doctest-modules --pyargs uupl
 	cd /tmp && $(PYTHON) -m mypy.stubtest uupl._uupl
 
-test: deps lint test-rust test-python  ## everything CI runs: lint, Rust tests, Python tests
+test-wheel: wheel browser  ## the wheel in a fresh venv, no cargo on the PATH: the Python tests
+	rm -rf $(WHEEL_VENV)
+	$(PYTHON) -m venv $(WHEEL_VENV)
+	env PATH=$(WHEEL_VENV)/bin:$(NO_RUST_PATH) sh -c '! command -v cargo && ! command -v rustc'
+	env PATH=$(WHEEL_VENV)/bin:$(NO_RUST_PATH) $(WHEEL_VENV)/bin/python -m pip install -q dist/uupl-*.whl $(TEST_DEPS)
+	cd tests && env PATH=$(WHEEL_VENV)/bin:$(NO_RUST_PATH) UUPL_REQUIRE_BROWSER=1 $(WHEEL_VENV)/bin/python -m pytest -q -p no:cacheprovider .
+
+test: deps lint test-rust test-python test-wheel  ## everything CI runs: lint, Rust tests, Python tests (installed, and from the wheel without Rust)
 	@echo "make test: all checks passed"
 
-fmt:  ## format Rust and Python code
+fmt: deps  ## format Rust and Python code
 	cargo fmt --all
 	$(PYTHON) -m ruff check --fix python tests benchmarks
 
@@ -46,6 +80,6 @@ bench: install  ## criterion benches and the Python benchmark (against BoTorch i
 	cargo bench -p uupl-core --bench posterior
 	$(PYTHON) benchmarks/bench_python.py
 
-clean:  ## remove build products
+clean:  ## remove build products (not .venv)
 	cargo clean
 	rm -rf dist *.egg-info

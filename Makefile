@@ -20,7 +20,7 @@ TEST_DEPS := pytest hypothesis playwright
 WHEEL_VENV ?= /tmp/uupl-wheel-venv
 NO_RUST_PATH := /usr/local/bin:/usr/bin:/bin
 
-.PHONY: help venv deps browser wheel install demo test test-rust test-python test-wheel lint fmt doc bench clean
+.PHONY: help venv deps browser wheel install demo test test-rust test-python test-wheel publish-check lint fmt doc bench clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -54,8 +54,12 @@ lint: deps  ## rustfmt, clippy (warnings are errors), rustdoc warnings, ruff
 	$(PYTHON) -m ruff check python tests benchmarks
 	$(PYTHON) -m mypy
 
-test-rust:  ## Rust unit, integration and doc tests (uupl-core, uupl-sim)
+test-rust:  ## Rust unit, integration and doc tests (uupl-core, uupl-sim, and uupl-sim without its robot feature)
 	cargo test
+	cargo test -q -p uupl-sim --no-default-features --lib
+
+publish-check:  ## `cargo publish --dry-run` of uupl-core and uupl-sim (packages and builds them as crates.io would)
+	cargo publish --dry-run --workspace --exclude uupl-py --allow-dirty
 
 test-python: install browser  ## the Python tests, the package's doctests, and stubtest on the native module
 	cd tests && UUPL_REQUIRE_BROWSER=1 $(PYTHON) -m pytest -q -p no:cacheprovider .
@@ -69,7 +73,7 @@ test-wheel: wheel browser  ## the wheel in a fresh venv, no cargo on the PATH: t
 	env PATH=$(WHEEL_VENV)/bin:$(NO_RUST_PATH) $(WHEEL_VENV)/bin/python -m pip install -q dist/uupl-*.whl $(TEST_DEPS)
 	cd tests && env PATH=$(WHEEL_VENV)/bin:$(NO_RUST_PATH) UUPL_REQUIRE_BROWSER=1 $(WHEEL_VENV)/bin/python -m pytest -q -p no:cacheprovider .
 
-test: deps lint test-rust test-python test-wheel  ## everything CI runs: lint, Rust tests, Python tests (installed, and from the wheel without Rust)
+test: deps lint test-rust publish-check test-python test-wheel  ## everything CI runs: lint, Rust tests, Python tests (installed, and from the wheel without Rust)
 	@echo "make test: all checks passed"
 
 fmt: deps  ## format Rust and Python code

@@ -49,7 +49,6 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod acquisition;
-pub mod baselines;
 pub mod calibrate;
 mod ep;
 mod error;

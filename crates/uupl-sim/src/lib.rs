@@ -5,8 +5,10 @@
 //! confidence level, and the accuracy metric (Pearson's r on a grid).
 #![warn(missing_docs)]
 
+pub mod baselines;
 pub mod metrics;
 pub mod person;
+#[cfg(feature = "robot")]
 pub mod robot;
 pub mod study;
 pub mod task;

@@ -4,7 +4,7 @@
 //!
 //! This is the engine of the simulation study.
 
-use uupl_core::baselines::{ExactPreferenceModel, DEFAULT_BURN_IN, DEFAULT_SAMPLES};
+use crate::baselines::{ExactPreferenceModel, DEFAULT_BURN_IN, DEFAULT_SAMPLES};
 use uupl_core::{
     AcquisitionScale, Branch, GmmScaling, Kernel, LevelDesign, Pinned, Points, PreferenceModel,
     QueryGoal, Rbf, Result, UncertaintyLevels,

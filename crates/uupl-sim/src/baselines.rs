@@ -1,5 +1,10 @@
 //! Baseline 2, Benavoli & Azzimonti 2024: the noise-free ("exact") preference likelihood.
 //!
+//! Baselines 1 (Chu & Ghahramani 2005) and 3 (Biyik et al. 2024) use
+//! [`uupl_core::PreferenceModel`] itself ([`crate::study`]); Baseline 2 needs a posterior
+//! of its own, and it is the one place in the project that factors a (jittered) kernel
+//! matrix, which is why it lives here and not in `uupl-core`.
+//!
 //! With `f ~ N(0, K)` at the unique points and the likelihood `prod_c 1[f_w > f_l]`, the
 //! posterior is a Gaussian truncated to a polytope. It is sampled with linear elliptical
 //! slice sampling (LinESS, Gessner, Kanjilal & Hennig 2020): in whitened coordinates
@@ -9,16 +14,71 @@
 //! and `t` is drawn uniformly from it — every sample is feasible, nothing is rejected.
 //! Prediction uses the sample mean: `E[f(x*)] = k*^T K^{-1} mean(f)`.
 
-use faer::{Mat, Par};
+use std::collections::HashMap;
+
+use faer::{Mat, MatMut, MatRef, Par};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use uupl_core::{Kernel, Level, Points, PreferenceModel, Result, UncertaintyLevels, UuplError};
 
-use crate::error::{Result, UuplError};
-use crate::kernel::Kernel;
-use crate::levels::{Level, UncertaintyLevels};
-use crate::linalg;
-use crate::model::PreferenceModel;
-use crate::points::{same_point, PointStore, Points};
+/// The lower Cholesky factor of the symmetric positive definite `a` (zeros above).
+fn cholesky_lower(a: &Mat<f64>) -> Result<Mat<f64>> {
+    let llt = a.llt(faer::Side::Lower).map_err(|e| UuplError::Numerical {
+        what: "Cholesky factorisation of the jittered kernel matrix",
+        reason: format!("{e:?}"),
+    })?;
+    Ok(llt.L().to_owned())
+}
+
+/// Solves `L X = rhs` in place.
+fn solve_lower(l: MatRef<'_, f64>, rhs: MatMut<'_, f64>) {
+    faer::linalg::triangular_solve::solve_lower_triangular_in_place(l, rhs, Par::Seq);
+}
+
+/// The compared points, deduplicated as [`PreferenceModel`] does (every coordinate equal
+/// as an `f64`, `-0.0` equal to `0.0`).
+#[derive(Debug, Clone, Default)]
+struct PointStore {
+    dim: usize,
+    coords: Vec<f64>,
+    lookup: HashMap<Vec<u64>, usize>,
+}
+
+fn key(p: &[f64]) -> Vec<u64> {
+    p.iter().map(|&x| (x + 0.0).to_bits()).collect()
+}
+
+impl PointStore {
+    fn new(dim: usize) -> Self {
+        Self {
+            dim,
+            ..Self::default()
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.coords.len().checked_div(self.dim).unwrap_or(0)
+    }
+
+    fn get(&self, i: usize) -> &[f64] {
+        &self.coords[i * self.dim..(i + 1) * self.dim]
+    }
+
+    fn find(&self, p: &[f64]) -> Option<usize> {
+        self.lookup.get(&key(p)).copied()
+    }
+
+    /// Index of `p`, inserting it if new.
+    fn intern(&mut self, p: &[f64]) -> usize {
+        if let Some(i) = self.find(p) {
+            return i;
+        }
+        let i = self.len();
+        self.coords.extend(p.iter().map(|&x| x + 0.0));
+        self.lookup.insert(key(p), i);
+        i
+    }
+}
 
 /// Default number of kept samples.
 pub const DEFAULT_SAMPLES: usize = 1000;
@@ -90,7 +150,8 @@ pub fn liness(
 /// posterior sampled by [`liness`].
 ///
 /// ```
-/// use uupl_core::{baselines::ExactPreferenceModel, Points, Rbf};
+/// use uupl_core::{Points, Rbf};
+/// use uupl_sim::baselines::ExactPreferenceModel;
 /// let mut m = ExactPreferenceModel::new(Rbf::from_gamma(0.5)?, 400, 100);
 /// m.add(&[1.0], &[0.0])?;
 /// m.add(&[2.0], &[1.0])?;
@@ -149,7 +210,7 @@ impl<K: Kernel> ExactPreferenceModel<K> {
                 got: l.dim(),
             });
         }
-        if same_point(winner, loser) {
+        if key(winner) == key(loser) {
             return Err(UuplError::SelfComparison { index: 0 });
         }
         if self.store.dim == 0 {
@@ -191,12 +252,10 @@ impl<K: Kernel> ExactPreferenceModel<K> {
         for i in 0..m {
             kmat[(i, i)] += jitter;
         }
-        let mut l = kmat.clone();
-        linalg::cholesky_lower_in_place(&mut l)?;
-        let l = Mat::from_fn(m, m, |i, j| if i >= j { l[(i, j)] } else { 0.0 });
+        let l = cholesky_lower(&kmat)?;
         let f0 = self.feasible_start()?;
         let mut x0 = Mat::from_fn(m, 1, |i, _| f0[i]);
-        linalg::solve_lower(l.as_ref(), x0.as_mut(), Par::Seq);
+        solve_lower(l.as_ref(), x0.as_mut());
         let g = Mat::from_fn(self.comparisons.len(), m, |c, j| {
             let (w, lo) = self.comparisons[c];
             l[(w, j)] - l[(lo, j)]
@@ -262,8 +321,15 @@ impl<K: Kernel> ExactPreferenceModel<K> {
             {
                 continue;
             }
-            // the probit model stores the same unique points in the same order
-            let f = probit.latent_mode()?;
+            // the probit model's latent values, moved to this store's order
+            let mode = probit.latent_mode()?;
+            let pts = probit.points();
+            let mut f = vec![0.0; self.store.len()];
+            for (r, v) in mode.iter().enumerate() {
+                if let Some(i) = self.store.find(pts.row(r)) {
+                    f[i] = *v;
+                }
+            }
             if self.comparisons.iter().all(|&(i, j)| f[i] > f[j]) {
                 return Ok(f);
             }
@@ -288,7 +354,7 @@ impl<K: Kernel> ExactPreferenceModel<K> {
                     return prior;
                 }
                 let mut b = Mat::from_fn(m, 1, |i, _| self.kernel.eval(p, self.store.get(i)));
-                linalg::solve_lower(self.chol.as_ref(), b.as_mut(), Par::Seq);
+                solve_lower(self.chol.as_ref(), b.as_mut());
                 let btb: f64 = (0..m).map(|i| b[(i, 0)] * b[(i, 0)]).sum();
                 let quad: f64 = (0..m)
                     .map(|i| {
@@ -325,7 +391,7 @@ impl<K: Kernel> ExactPreferenceModel<K> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::Rbf;
+    use uupl_core::Rbf;
 
     /// Rejection sampling from N(0, K) on three points with f0 > f1 > f2.
     #[test]
@@ -333,14 +399,12 @@ mod tests {
         let k = Rbf::from_gamma(0.5).unwrap();
         let pts = [[0.0], [0.7], [1.9]];
         let kmat = Mat::from_fn(3, 3, |i, j| k.eval(&pts[i], &pts[j]));
-        let mut l = kmat.clone();
-        linalg::cholesky_lower_in_place(&mut l).unwrap();
-        let l = Mat::from_fn(3, 3, |i, j| if i >= j { l[(i, j)] } else { 0.0 });
+        let l = cholesky_lower(&kmat).unwrap();
         let cons = [(0usize, 1usize), (1, 2)];
         let g = Mat::from_fn(2, 3, |c, j| l[(cons[c].0, j)] - l[(cons[c].1, j)]);
         // a feasible start: f = (1, 0, -1) in whitened coordinates
         let mut x0 = Mat::from_fn(3, 1, |i, _| [1.0, 0.0, -1.0][i]);
-        linalg::solve_lower(l.as_ref(), x0.as_mut(), Par::Seq);
+        solve_lower(l.as_ref(), x0.as_mut());
         let draws = liness(&g, (0..3).map(|i| x0[(i, 0)]).collect(), 60_000, 500, 1).unwrap();
         let f = |x: &[f64]| -> Vec<f64> {
             (0..3)
@@ -392,8 +456,7 @@ mod tests {
         let kmat = Mat::from_fn(4, 4, |i, j| {
             k.eval(&pts[i], &pts[j]) + if i == j { 1e-10 } else { 0.0 }
         });
-        let mut l = kmat.clone();
-        linalg::cholesky_lower_in_place(&mut l).unwrap();
+        let l = cholesky_lower(&kmat).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let (mut s1, mut s2, mut n) = ([0.0; 4], [0.0; 4], 0.0);
         while n < 60_000.0 {

@@ -1,5 +1,6 @@
 """Type stubs of the native module ``uupl._uupl`` (checked by ``mypy.stubtest``)."""
 
+from collections.abc import Callable
 from typing import Any, final
 
 import numpy as np
@@ -30,6 +31,7 @@ __all__ = [
     "delta_f_lap",
     "learned_function",
     "pearson",
+    "run_loop",
     "run_trials",
     "variance_study",
 ]
@@ -244,6 +246,15 @@ def run_trials(
     noise: float | ArrayLike | None = None,
     grid_step: int = 1,
 ) -> tuple[_F, _F]: ...
+def run_loop(
+    model: PreferenceModel,
+    task: SimTask,
+    person: SimulatedPerson,
+    queries: int,
+    seed: int = 0,
+    policy: str = "library",
+    on_answer: Callable[[int, float], object] | None = None,
+) -> int: ...
 def variance_study() -> tuple[_F, list[tuple[str, str, _F, _F]]]: ...
 def calibration_study(
     cuts: list[tuple[float, float, float]] | list[list[float]] | None = None,

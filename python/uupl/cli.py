@@ -27,21 +27,21 @@ def _demo(args: argparse.Namespace) -> int:
     person = sim.SimulatedPerson(task.reward_range, noise=args.noise, seed=args.seed)
     grid = task.grid()
     truth = task.reward(grid)
-    bounds = task.bounds
+    bar = tqdm(total=args.queries, desc="tabletop", unit="query", file=sys.stderr,
+               disable=args.quiet)
     accuracy = 0.0
+
+    def on_answer(answers: int, r: float) -> None:
+        nonlocal accuracy
+        accuracy = r
+        bar.update(1)
+        bar.set_postfix(query=answers, r=f"{r:.4f}")
+
     start = time.perf_counter()
-    bar = tqdm(range(1, args.queries + 1), desc="tabletop", unit="query",
-               file=sys.stderr, disable=args.quiet)
-    for q in bar:
-        xa, xb = model.next_query(bounds, seed=args.seed * 1_000_003 + q)
-        first_wins, level = person.answer(float(task.reward(xa[None])[0]),
-                                          float(task.reward(xb[None])[0]))
-        winner, loser = (xa, xb) if first_wins else (xb, xa)
-        model.add(winner, loser, level=level)
-        accuracy = sim.pearson(model.predict_mean(grid), truth)
-        bar.set_postfix(query=q, r=f"{accuracy:.4f}")
-    bar.close()
+    # the project's one loop (the Rust example `tabletop` runs the same one)
+    sim.run_loop(model, task, person, args.queries, seed=args.seed, on_answer=on_answer)
     elapsed = time.perf_counter() - start
+    bar.close()
     mean, var = model.predict(grid)
     shape = task.grid_shape
     out = reward_maps(args.out, truth.reshape(shape), mean.reshape(shape),

@@ -22,6 +22,7 @@ from uupl._uupl import (
     calibration_study,
     learned_function,
     pearson,
+    run_loop,
     run_trials,
     variance_study,
 )
@@ -52,6 +53,7 @@ __all__ = [
     "calibration_study",
     "learned_function",
     "pearson",
+    "run_loop",
     "run_trials",
     "variance_study",
 ]

@@ -74,7 +74,7 @@ use crate::levels::{level, PyGmm, PyLevels};
 /// 2
 #[pyclass(name = "PreferenceModel", module = "uupl")]
 pub struct PyModel {
-    inner: PreferenceModel<AnyKernel>,
+    pub(crate) inner: PreferenceModel<AnyKernel>,
 }
 
 /// The `hyperparameters=` argument: `"fit"`, `"fixed"` or an integer `k >= 1`.

@@ -41,6 +41,94 @@ impl PyPerson {
     }
 }
 
+/// Calls the Python ``on_answer(answers, r)`` with the accuracy on the task's grid, and
+/// keeps the first Python error (the loop stops on it).
+struct PyProgress<'py, 'g> {
+    callback: Bound<'py, PyAny>,
+    grid: uupl_core::Points<'g>,
+    truth: Vec<f64>,
+    error: Option<PyErr>,
+}
+
+impl<K: uupl_core::Kernel> uupl_sim::active::Observer<K> for PyProgress<'_, '_> {
+    fn after_answer(
+        &mut self,
+        answers: usize,
+        model: &uupl_core::PreferenceModel<K>,
+    ) -> uupl_core::Result<()> {
+        let r = uupl_sim::pearson(&model.predict_mean(self.grid)?, &self.truth)?;
+        if let Err(e) = self.callback.call1((answers, r)) {
+            self.error = Some(e);
+            return Err(uupl_core::UuplError::InvalidParameter {
+                name: "on_answer",
+                reason: "the callback raised".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Runs the project's one active-learning loop (``uupl_sim::active::ActiveLoop``, the
+/// loop of the simulation study, the robot sessions, ``uupl demo`` and the Rust examples)
+/// on ``model`` in place: ``queries`` queries in ``task``'s box answered by ``person``
+/// about ``task``'s reward, query seeds from ``seed``. ``policy`` is ``"library"`` (the
+/// model's own query settings) or ``"paper"`` (information gain, median ``u``, active from
+/// the first query). ``on_answer(answers, r)``, if given, is called after every answer
+/// with the Pearson r of the posterior mean on the task's grid; an exception it raises
+/// stops the loop (the answers so far stay in the model) and propagates. Returns the
+/// number of answers added.
+#[pyfunction]
+#[pyo3(signature = (model, task, person, queries, seed=Seed(0), policy="library", on_answer=None), text_signature = "(model, task, person, queries, seed=0, policy='library', on_answer=None)")]
+#[allow(clippy::too_many_arguments)]
+pub fn run_loop(
+    model: &mut crate::model::PyModel,
+    task: &PySimTask,
+    person: &mut PyPerson,
+    queries: Count,
+    seed: Seed,
+    policy: &str,
+    on_answer: Option<Bound<'_, PyAny>>,
+) -> PyResult<usize> {
+    use uupl_sim::active::{ActiveLoop, PersonAnswerer, QueryPolicy, StopRule};
+    let (Count(queries), Seed(seed)) = (queries, seed);
+    let policy = match policy {
+        "library" => QueryPolicy::Library,
+        "paper" => QueryPolicy::Paper,
+        other => {
+            return Err(invalid(format!(
+                "unknown policy {other:?} (use \"library\" or \"paper\")"
+            )))
+        }
+    };
+    let t = &task.inner;
+    let bounds = t.bounds();
+    let reward = |x: &[f64]| t.reward(x);
+    let mut answerer = PersonAnswerer::new(person.inner.clone(), &reward);
+    let run = ActiveLoop::new(&bounds, policy, seed);
+    let stop = StopRule::After(queries);
+    let out = match on_answer {
+        None => run.run(&mut model.inner, &stop, &mut answerer, &mut ()),
+        Some(callback) => {
+            let grid = t.grid();
+            let truth: Vec<f64> = grid.chunks(t.dim()).map(|x| t.reward(x)).collect();
+            let mut progress = PyProgress {
+                callback,
+                grid: uupl_core::Points::new(&grid, t.dim()).py()?,
+                truth,
+                error: None,
+            };
+            let out = run.run(&mut model.inner, &stop, &mut answerer, &mut progress);
+            if let Some(e) = progress.error.take() {
+                person.inner = answerer.into_person();
+                return Err(e);
+            }
+            out
+        }
+    };
+    person.inner = answerer.into_person();
+    out.py()
+}
+
 /// Pearson's r of two 1-D arrays (the paper's accuracy).
 #[pyfunction]
 pub fn pearson(a: &Bound<'_, PyAny>, b: &Bound<'_, PyAny>) -> PyResult<f64> {

@@ -5,6 +5,7 @@
 //! confidence level, and the accuracy metric (Pearson's r on a grid).
 #![warn(missing_docs)]
 
+pub mod active;
 pub mod baselines;
 pub mod metrics;
 pub mod person;

@@ -6,10 +6,11 @@
 
 use crate::baselines::{ExactPreferenceModel, DEFAULT_BURN_IN, DEFAULT_SAMPLES};
 use uupl_core::{
-    AcquisitionScale, Branch, GmmScaling, Kernel, LevelDesign, Pinned, Points, PreferenceModel,
-    QueryGoal, Rbf, Result, UncertaintyLevels,
+    Branch, GmmScaling, Kernel, LevelDesign, Pinned, Points, PreferenceModel, Rbf, Result,
+    UncertaintyLevels,
 };
 
+use crate::active::{ActiveLoop, Observer, PersonAnswerer, QueryPolicy, StopRule};
 use crate::metrics::pearson;
 use crate::person::{SimulatedPerson, DEFAULT_LEVEL_CUTS};
 use crate::task::Task;
@@ -536,37 +537,42 @@ fn drive_with<K: Kernel>(
     mut model: PreferenceModel<K>,
     queries: Queries,
 ) -> Result<Trial> {
-    let goal = match queries {
-        Queries::Paper => {
-            // the paper's answer scale in the acquisition: the median of the answers so far
-            model.set_acquisition(AcquisitionScale::MedianOfAnswers)?;
-            // and active queries from the first one
-            model.set_query_options(uupl_core::QueryOptions {
-                initial_random: 0,
-                ..model.query_options()
-            })?;
-            QueryGoal::InformationGain
-        }
-        Queries::Library => model.query_options().goal,
+    let policy = match queries {
+        Queries::Paper => QueryPolicy::Paper,
+        Queries::Library => QueryPolicy::Library,
     };
-    let mut person = run.person()?;
+    let person = run.person()?;
+    let reward = |x: &[f64]| run.task.reward(x);
+    let mut answerer = PersonAnswerer::new(person, &reward);
     let mut rec = run.recorder();
     let bounds = run.task.bounds();
-    for q in 1..=run.queries {
-        let (a, b) = model.next_query_for(
-            goal,
-            Some(&bounds),
-            run.seed
-                .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-                .wrapping_add(q as u64),
-        )?;
-        let (w, l, level) = run.ask(&mut person, a, b);
-        model.add(&w, &l, level)?;
-        if rec.due(q) {
-            rec.record(q, model.predict_mean(run.grid()?)?)?;
-        }
-    }
+    let grid = run.grid()?;
+    let mut observer = RecordEvery {
+        rec: &mut rec,
+        grid,
+    };
+    ActiveLoop::new(&bounds, policy, run.seed).run(
+        &mut model,
+        &StopRule::After(run.queries),
+        &mut answerer,
+        &mut observer,
+    )?;
     Ok(rec.finish())
+}
+
+/// The study's observer: the accuracy on the grid whenever the recorder is due.
+struct RecordEvery<'r, 'g> {
+    rec: &'r mut Recorder,
+    grid: Points<'g>,
+}
+
+impl<K: Kernel> Observer<K> for RecordEvery<'_, '_> {
+    fn after_answer(&mut self, answers: usize, model: &PreferenceModel<K>) -> Result<()> {
+        if self.rec.due(answers) {
+            self.rec.record(answers, model.predict_mean(self.grid)?)?;
+        }
+        Ok(())
+    }
 }
 
 /// Predictive mean and standard deviation of one method on a 1-D grid.

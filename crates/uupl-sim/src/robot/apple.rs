@@ -819,7 +819,10 @@ pub const APPLE_GMM_WIDTH: f64 = 0.4;
 /// unified variance after 20 answers falls by about 0.976 (the most cautious simulated
 /// participant) to 0.995 (the most confident) — measured with [`apple_trial`] for each of
 /// [`PARTICIPANT_CUTS`](crate::PARTICIPANT_CUTS) (`uupl robot apple --json` records
-/// every drop); 0.985 asks the cautious half for more answers.
+/// every drop); 0.985 asked the cautious half for more answers. Those drops were measured
+/// with the sessions' earlier query seeds; with the one loop's seed rule most sessions
+/// fall just short of 0.985 at each check (55-58 answers on average for UU and CU, see
+/// the README): the threshold sits at the edge of the drop's spread, so it is fragile.
 pub const APPLE_VARIANCE_DROP: f64 = 0.985;
 
 #[cfg(test)]

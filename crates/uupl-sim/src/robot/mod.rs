@@ -8,18 +8,17 @@
 //!   clearance from the rack (parry3d distance), tipping and getting stuck; preference
 //!   learning over the three parameters with the paper's adaptive query rule.
 //!
-//! Both learn with the conditions of the user studies ([`Condition`]) through one loop,
-//! [`Session`], that works with any reward function of the features.
+//! Both learn with the conditions of the user studies ([`Condition`]) through
+//! [`Session`], which works with any reward function of the features and runs the
+//! project's one loop ([`crate::active::ActiveLoop`]).
 
 pub mod apple;
 pub mod astar;
 pub mod delivery;
 
-use uupl_core::{
-    AcquisitionScale, AdaptiveStop, Kernel, LevelDesign, Points, PreferenceModel, QueryGoal,
-    UuplError,
-};
+use uupl_core::{AdaptiveStop, Kernel, LevelDesign, Points, PreferenceModel, UuplError};
 
+use crate::active::{ActiveLoop, PersonAnswerer, QueryPolicy, StopRule};
 use crate::person::SimulatedPerson;
 use crate::study::{calibrate_participant, pinned_at_centre, ModelParts, TaskSettings};
 
@@ -246,45 +245,24 @@ impl Session<'_> {
         mut model: PreferenceModel<K>,
         eval: &[f64],
     ) -> Result<Learned, RobotError> {
-        // the paper's answer scale in the acquisition: the median of the answers so far
-        model.set_acquisition(AcquisitionScale::MedianOfAnswers)?;
-        // and active queries from the first one, as in the paper
-        model.set_query_options(uupl_core::QueryOptions {
-            initial_random: 0,
-            ..model.query_options()
-        })?;
         let d = self.bounds.len();
         let eval_pts = Points::named("eval", eval, d)?;
-        let mut person = SimulatedPerson::new(self.reward_range, self.cuts, self.seed)?;
+        let person = SimulatedPerson::new(self.reward_range, self.cuts, self.seed)?;
+        let mut answerer = PersonAnswerer::new(person, self.reward);
         let probe = AdaptiveStop::probe_box(self.bounds, 512, self.seed ^ 0x9B0B)?;
         let probe = Points::new(&probe, d)?;
-        let (rule, cap) = match self.stopping {
-            Stopping::Fixed(n) => (None, n),
-            Stopping::Adaptive(r) => (Some(r), r.max_queries()),
+        let stop = match self.stopping {
+            Stopping::Fixed(n) => StopRule::After(n),
+            Stopping::Adaptive(rule) => StopRule::Adaptive { rule, probe },
         };
-        let mut drop = 0.0;
-        for q in 0..cap {
-            if let Some(r) = rule {
-                if r.is_check_point(q) {
-                    drop = AdaptiveStop::variance_drop(&model, probe)?;
-                }
-                if !r.should_ask_more(q, drop) {
-                    break;
-                }
-            }
-            // the paper's acquisition (Eq. 15-18), not the library's default goal
-            let (a, b) = model.next_query_for(
-                QueryGoal::InformationGain,
-                Some(self.bounds),
-                self.seed
-                    .wrapping_mul(0x2545_F491_4F6C_DD1D)
-                    .wrapping_add(q as u64),
-            )?;
-            let ans = person.answer((self.reward)(&a), (self.reward)(&b));
-            let (w, l) = if ans.first_wins { (a, b) } else { (b, a) };
-            model.add(&w, &l, ans.level)?;
-        }
-        drop = AdaptiveStop::variance_drop(&model, probe)?;
+        // the paper's queries (information gain, median u, active from the first query)
+        ActiveLoop::new(self.bounds, QueryPolicy::Paper, self.seed).run(
+            &mut model,
+            &stop,
+            &mut answerer,
+            &mut (),
+        )?;
+        let drop = AdaptiveStop::variance_drop(&model, probe)?;
         let p = model.predict(eval_pts)?;
         let prior_std = (0..eval_pts.len())
             .map(|i| model.kernel().eval(eval_pts.row(i), eval_pts.row(i)).sqrt())

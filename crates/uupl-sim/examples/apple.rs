@@ -1,37 +1,42 @@
 //! The apple pick-and-place loop a Stretch controller would run: ask the person about two
 //! trajectories, update the model, repeat until the paper's adaptive rule is satisfied,
-//! then execute the trajectory with the best learned reward.
+//! then execute the trajectory with the best learned reward. The loop is the project's one
+//! loop ([`ActiveLoop`]); a controller supplies the answerer (here: the person watches two
+//! rollouts).
 //!
 //! Here the person is simulated and "execute" is a rapier rollout:
 //! `cargo run --release -p uupl-sim --example apple`.
 
 use uupl_core::{AdaptiveStop, Level, Points, PreferenceModel, Rbf, UncertaintyLevels};
+use uupl_sim::active::{ActiveLoop, Answerer, QueryPolicy, StopRule};
 use uupl_sim::robot::apple::{
     person_reward, rollout, Trajectory, APPLE_GAMMA, APPLE_VARIANCE_DROP, FEATURE_BOUNDS,
 };
+use uupl_sim::robot::RobotError;
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
-    // Features scaled to the unit cube: route, clearance, speed.
-    let to_traj = |u: &[f64]| -> Result<Trajectory, uupl_sim::robot::RobotError> {
-        let x: Vec<f64> = u
-            .iter()
-            .zip(FEATURE_BOUNDS)
-            .map(|(v, (lo, hi))| (lo + v * (hi - lo)).clamp(lo, hi))
-            .collect();
-        Trajectory::from_features(&x)
-    };
-    let kernel = Rbf::from_gamma(APPLE_GAMMA)?;
-    let mut model = PreferenceModel::new(kernel.clone(), UncertaintyLevels::design(&kernel)?);
-    let rule = AdaptiveStop::new(20, 5, APPLE_VARIANCE_DROP, 60)?;
-    let bounds = [(0.0, 1.0); 3];
-    let probe = AdaptiveStop::probe_box(&bounds, 512, 0)?;
-    let probe = Points::new(&probe, 3)?;
-    let mut drop = 0.0;
-    while rule.should_ask_more(model.len(), drop) {
-        // 1. query
-        let (a, b) = model.next_query(&bounds, model.len() as u64)?;
-        // 2. answer (the simulated person watches both rollouts)
-        let (ta, tb) = (to_traj(&a)?, to_traj(&b)?);
+/// The person: watches the rollouts of both trajectories and says which was better, and
+/// how sure they are.
+struct Watcher;
+
+/// Features scaled to the unit cube (route, clearance, speed) as a trajectory.
+fn to_traj(u: &[f64]) -> Result<Trajectory, RobotError> {
+    let x: Vec<f64> = u
+        .iter()
+        .zip(FEATURE_BOUNDS)
+        .map(|(v, (lo, hi))| (lo + v * (hi - lo)).clamp(lo, hi))
+        .collect();
+    Trajectory::from_features(&x)
+}
+
+impl Answerer for Watcher {
+    fn answer(&mut self, a: &[f64], b: &[f64]) -> uupl_core::Result<(bool, Level)> {
+        let traj = |u: &[f64]| {
+            to_traj(u).map_err(|e| uupl_core::UuplError::InvalidParameter {
+                name: "trajectory",
+                reason: e.to_string(),
+            })
+        };
+        let (ta, tb) = (traj(a)?, traj(b)?);
         let (ra, rb) = (
             person_reward(&ta, &rollout(&ta)),
             person_reward(&tb, &rollout(&tb)),
@@ -42,11 +47,26 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             g if g > 0.25 => Level::Uncertain,
             _ => Level::VeryUncertain,
         };
-        let (w, l) = if ra >= rb { (a, b) } else { (b, a) };
-        // 3. update
-        model.add(&w, &l, level)?;
-        drop = AdaptiveStop::variance_drop(&model, probe)?;
+        Ok((ra >= rb, level))
     }
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let kernel = Rbf::from_gamma(APPLE_GAMMA)?;
+    let mut model = PreferenceModel::new(kernel.clone(), UncertaintyLevels::design(&kernel)?);
+    let rule = AdaptiveStop::new(20, 5, APPLE_VARIANCE_DROP, 60)?;
+    let bounds = [(0.0, 1.0); 3];
+    let probe = AdaptiveStop::probe_box(&bounds, 512, 0)?;
+    let probe = Points::new(&probe, 3)?;
+    // 1. query, 2. answer (the person watches both rollouts), 3. update, until the rule
+    // is satisfied
+    ActiveLoop::new(&bounds, QueryPolicy::Library, 0).run(
+        &mut model,
+        &StopRule::Adaptive { rule, probe },
+        &mut Watcher,
+        &mut (),
+    )?;
+    let drop = AdaptiveStop::variance_drop(&model, probe)?;
     // 4. plan: the best learned trajectory on a grid of the unit cube
     let side = 9;
     let grid: Vec<f64> = (0..side * side * side)

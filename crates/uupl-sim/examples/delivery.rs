@@ -7,6 +7,7 @@
 
 use nalgebra::Point2;
 use uupl_core::{Level, Points, PreferenceModel, Rbf, UncertaintyLevels};
+use uupl_sim::active::{ActiveLoop, Answerer, QueryPolicy, StopRule};
 use uupl_sim::robot::astar::CostWeights;
 use uupl_sim::robot::delivery::{
     delivery_study, map_grid, Learner, SpeedMap, DEFAULT_GOAL, DEFAULT_START, METRES_PER_UNIT,
@@ -14,23 +15,34 @@ use uupl_sim::robot::delivery::{
 use uupl_sim::robot::Condition;
 use uupl_sim::{Method, Tabletop, Task, PARTICIPANT_CUTS};
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
-    // 1. The controller loop with a person (here: the tabletop ground truth).
-    let kernel = Rbf::from_gamma(0.3)?;
-    let mut model = PreferenceModel::new(kernel.clone(), UncertaintyLevels::design(&kernel)?);
-    let bounds = Tabletop.bounds();
-    for q in 0..20 {
-        let (a, b) = model.next_query(&bounds, q)?; // query
-        let (ra, rb) = (Tabletop.reward(&a), Tabletop.reward(&b)); // answer
+/// The person at the table (here: the tabletop ground truth), with a level from the gap.
+struct Person;
+
+impl Answerer for Person {
+    fn answer(&mut self, a: &[f64], b: &[f64]) -> uupl_core::Result<(bool, Level)> {
+        let (ra, rb) = (Tabletop.reward(a), Tabletop.reward(b));
         let level = match (ra - rb).abs() / Tabletop.reward_range() {
             g if g > 0.25 => Level::VeryConfident,
             g if g > 0.12 => Level::Confident,
             g if g > 0.04 => Level::Uncertain,
             _ => Level::VeryUncertain,
         };
-        let (w, l) = if ra >= rb { (a, b) } else { (b, a) };
-        model.add(&w, &l, level)?; // update
+        Ok((ra >= rb, level))
     }
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    // 1. The controller loop with a person: query, answer, update, 20 times (the project's
+    //    one loop).
+    let kernel = Rbf::from_gamma(0.3)?;
+    let mut model = PreferenceModel::new(kernel.clone(), UncertaintyLevels::design(&kernel)?);
+    let bounds = Tabletop.bounds();
+    ActiveLoop::new(&bounds, QueryPolicy::Library, 0).run(
+        &mut model,
+        &StopRule::After(20),
+        &mut Person,
+        &mut (),
+    )?;
     // 2. Plan on the learned map and scale the speed by the unified std.
     let grid = Tabletop.grid();
     let p = model.predict(Points::new(&grid, 2)?)?;

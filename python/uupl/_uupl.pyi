@@ -31,6 +31,7 @@ __all__ = [
     "delta_f_lap",
     "learned_function",
     "pearson",
+    "methods",
     "run_loop",
     "run_trials",
     "variance_study",
@@ -235,6 +236,8 @@ class SimTask:
     def grid_shape(self) -> tuple[int, ...]: ...
     @property
     def reward_range(self) -> float: ...
+    @property
+    def settings(self) -> dict[str, float]: ...
 
 def run_trials(
     task: str,
@@ -246,6 +249,7 @@ def run_trials(
     noise: float | ArrayLike | None = None,
     grid_step: int = 1,
 ) -> tuple[_F, _F]: ...
+def methods() -> list[tuple[str, str]]: ...
 def run_loop(
     model: PreferenceModel,
     task: SimTask,

@@ -40,22 +40,13 @@ from typing import Any
 import numpy as np
 
 from uupl.plotting import pyplot
+from uupl.sim import METHOD_NAMES
 
 TASKS = ("thermal", "tabletop", "driving")
 MAIN = ("uupl", "uupl-fitted", "uupl-printed", "chu", "benavoli", "biyik")
 ABLATION = ("uupl", "uupl-no-gmm", "uupl-no-uncertainty", "uupl-no-both")
 BASELINES = ("chu", "benavoli", "biyik")
-NAMES = {
-    "uupl": "UUPL",
-    "uupl-fitted": "UUPL, fitted lengthscales (library defaults for the kernel)",
-    "uupl-printed": "UUPL (printed level design)",
-    "chu": "Baseline 1 (Chu & Ghahramani 2005)",
-    "benavoli": "Baseline 2 (Benavoli & Azzimonti 2024)",
-    "biyik": "Baseline 3 (Biyik et al. 2024)",
-    "uupl-no-gmm": "UUPL w/o GMM",
-    "uupl-no-uncertainty": "UUPL w/o human uncertainty",
-    "uupl-no-both": "UUPL w/o both",
-}
+NAMES = METHOD_NAMES  # the table names, from Rust (uupl_sim::Method::name)
 PAPER = {  # Table I of the paper (6 trials)
     "uupl": (0.9949, 0.9653, 0.8764),
     "biyik": (0.9087, 0.7659, 0.7254),

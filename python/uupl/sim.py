@@ -26,6 +26,7 @@ from uupl._uupl import (
     run_trials,
     variance_study,
 )
+from uupl._uupl import methods as _methods
 
 
 def Tabletop() -> Task:  # noqa: N802 - reads like the class it stands for
@@ -33,20 +34,15 @@ def Tabletop() -> Task:  # noqa: N802 - reads like the class it stands for
     return Task("tabletop")
 
 
-#: Method keys accepted by :func:`run_trials` and :func:`learned_function`.
-METHODS = (
-    "uupl",  # UUPL, rising-branch levels (default)
-    "uupl-printed",  # UUPL with the paper's printed (decreasing-branch) level design
-    "chu",  # Baseline 1, Chu & Ghahramani 2005 (evidence-fitted, random pairs)
-    "benavoli",  # Baseline 2, Benavoli & Azzimonti 2024 (exact likelihood, LinESS)
-    "biyik",  # Baseline 3, Biyik et al. 2024 (pinned kernel, IG, no uncertainty)
-    "uupl-no-gmm",
-    "uupl-no-uncertainty",
-    "uupl-no-both",
-)
+#: Method keys accepted by :func:`run_trials` and :func:`learned_function`, in table
+#: order (from the Rust ``uupl_sim::Method``).
+METHODS = tuple(key for key, _ in _methods())
+#: The table name of each method key (from Rust as well).
+METHOD_NAMES = dict(_methods())
 
 __all__ = [
     "METHODS",
+    "METHOD_NAMES",
     "SimulatedPerson",
     "Tabletop",
     "Task",

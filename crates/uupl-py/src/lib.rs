@@ -33,6 +33,7 @@ fn _uupl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<sim::PySimTask>()?;
     m.add_function(wrap_pyfunction!(sim::run_trials, m)?)?;
     m.add_function(wrap_pyfunction!(sim::run_loop, m)?)?;
+    m.add_function(wrap_pyfunction!(sim::methods, m)?)?;
     m.add_function(wrap_pyfunction!(sim::variance_study, m)?)?;
     m.add_function(wrap_pyfunction!(sim::calibration_study, m)?)?;
     m.add_function(wrap_pyfunction!(sim::learned_function, m)?)?;

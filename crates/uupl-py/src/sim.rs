@@ -225,6 +225,26 @@ impl PySimTask {
     fn reward_range(&self) -> f64 {
         self.inner.reward_range()
     }
+
+    /// The task's hand-tuned settings of the study (``uupl_sim::settings``):
+    /// ``{"gamma": RBF gamma, "gmm_width": GMM component width}``.
+    #[getter]
+    fn settings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
+        let s = uupl_sim::settings(self.inner.as_ref());
+        let d = pyo3::types::PyDict::new(py);
+        d.set_item("gamma", s.gamma)?;
+        d.set_item("gmm_width", s.gmm_width)?;
+        Ok(d)
+    }
+}
+
+/// The study's methods in table order, as ``(key, name)`` pairs (from ``uupl_sim::Method``).
+#[pyfunction]
+pub fn methods() -> Vec<(&'static str, &'static str)> {
+    uupl_sim::Method::ALL
+        .iter()
+        .map(|m| (m.key(), m.name()))
+        .collect()
 }
 
 /// `(answers (k,), r (trials, k))`.

@@ -162,19 +162,19 @@ impl Method {
         Self::ALL.into_iter().find(|m| m.key() == key)
     }
 
-    /// Short name for tables.
+    /// The name in tables (Python's `uupl reproduce` prints these too).
     #[must_use]
     pub fn name(&self) -> &'static str {
         match self {
             Method::Uupl(Branch::Rising) => "UUPL",
-            Method::Uupl(Branch::Decreasing) => "UUPL (printed design)",
-            Method::UuplFitted => "UUPL (fitted lengthscales)",
+            Method::Uupl(Branch::Decreasing) => "UUPL (printed level design)",
+            Method::UuplFitted => "UUPL, fitted lengthscales (library defaults for the kernel)",
             Method::UuplNoGmm => "UUPL w/o GMM",
             Method::UuplNoUncertainty => "UUPL w/o human uncertainty",
             Method::UuplNoBoth => "UUPL w/o both",
-            Method::Biyik => "Baseline 3 (Biyik 2024)",
-            Method::ChuGhahramani => "Baseline 1 (Chu 2005)",
-            Method::Benavoli => "Baseline 2 (Benavoli 2024)",
+            Method::Biyik => "Baseline 3 (Biyik et al. 2024)",
+            Method::ChuGhahramani => "Baseline 1 (Chu & Ghahramani 2005)",
+            Method::Benavoli => "Baseline 2 (Benavoli & Azzimonti 2024)",
         }
     }
 }

@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 import uupl
+from uupl import sim
 from uupl.elicit.errors import ElicitError, NotFoundError, TaskFileError
 
 #: Width of the box every user-defined feature is mapped to before it reaches the model.
@@ -76,16 +77,12 @@ _BUILTIN: dict[str, dict[str, Any]] = {
         "units": ("°C",),
         "lo": (10.0,),
         "hi": (26.0,),
-        "gamma": 0.4,
-        "gmm_width": 0.8,
     },
     "tabletop": {
         "feature_names": ("x", "y"),
         "units": ("", ""),
         "lo": (-5.0, -5.0),
         "hi": (5.0, 5.0),
-        "gamma": 0.3,
-        "gmm_width": 0.63,
     },
 }
 
@@ -403,9 +400,11 @@ def builtin(name: str) -> ElicitTask:
     if name not in _BUILTIN:
         raise ElicitError(f"unknown task {name!r}; built-in tasks are {sorted(_BUILTIN)}")
     b = _BUILTIN[name]
+    # the kernel width and GMM width of the simulation task of the same name (Rust)
+    settings = sim.Task(name).settings
     return ElicitTask(kind=name, name=name, feature_names=b["feature_names"], units=b["units"],
-                      lo=b["lo"], hi=b["hi"], gamma=b["gamma"], gmm_width=b["gmm_width"],
-                      fitted=True)
+                      lo=b["lo"], hi=b["hi"], gamma=settings["gamma"],
+                      gmm_width=settings["gmm_width"], fitted=True)
 
 
 def from_bounds(text: str, names: str | None = None, gamma: float | None = None) -> ElicitTask:

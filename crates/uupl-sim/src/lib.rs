@@ -8,6 +8,7 @@
 pub mod active;
 pub mod baselines;
 pub mod metrics;
+pub mod models;
 pub mod person;
 #[cfg(feature = "robot")]
 pub mod robot;

@@ -16,7 +16,8 @@ use nalgebra::Point2;
 
 use super::astar::{CostGrid, CostWeights, GridPath};
 use super::{Condition, Learned, RobotError, Session, Stopping};
-use crate::study::{run_trial, settings, Method, PersonConfig};
+use crate::models::settings;
+use crate::study::{run_trial, Method, PersonConfig};
 use crate::task::{Tabletop, Task};
 
 /// Grid points per axis of the tabletop map.

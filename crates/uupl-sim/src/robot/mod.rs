@@ -19,8 +19,8 @@ pub mod delivery;
 use uupl_core::{AdaptiveStop, Kernel, LevelDesign, Points, PreferenceModel, UuplError};
 
 use crate::active::{ActiveLoop, PersonAnswerer, QueryPolicy, StopRule};
+use crate::models::{calibrate_participant, pinned_at_centre, ModelParts, TaskSettings};
 use crate::person::SimulatedPerson;
-use crate::study::{calibrate_participant, pinned_at_centre, ModelParts, TaskSettings};
 
 /// What can go wrong in the robot tasks.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

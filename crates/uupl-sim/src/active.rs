@@ -219,35 +219,30 @@ mod tests {
         }
     }
 
-    #[test]
-    fn the_adaptive_rule_stops_the_loop() {
+    /// The answers the loop adds under an adaptive rule with `threshold` (4 first, checks
+    /// every 2, at most 9).
+    fn answers_with_threshold(threshold: f64) -> usize {
         let task = Tabletop;
         let bounds = task.bounds();
         let reward = |x: &[f64]| task.reward(x);
         let person = SimulatedPerson::new(task.reward_range(), DEFAULT_LEVEL_CUTS, 1).unwrap();
         let mut answerer = PersonAnswerer::new(person, &reward);
         let probe = AdaptiveStop::probe_box(&bounds, 64, 1).unwrap();
+        let stop = StopRule::Adaptive {
+            rule: AdaptiveStop::new(4, 2, threshold, 9).unwrap(),
+            probe: Points::new(&probe, 2).unwrap(),
+        };
+        let mut model = PreferenceModel::fitted(&bounds).unwrap();
+        ActiveLoop::new(&bounds, QueryPolicy::Paper, 1)
+            .run(&mut model, &stop, &mut answerer, &mut ())
+            .unwrap()
+    }
+
+    #[test]
+    fn the_adaptive_rule_stops_the_loop() {
         // a threshold no model reaches: the rule asks its maximum
-        let never = AdaptiveStop::new(4, 2, 0.999_999, 9).unwrap();
-        let stop = StopRule::Adaptive {
-            rule: never,
-            probe: Points::new(&probe, 2).unwrap(),
-        };
-        let mut model = PreferenceModel::fitted(&bounds).unwrap();
-        let n = ActiveLoop::new(&bounds, QueryPolicy::Paper, 1)
-            .run(&mut model, &stop, &mut answerer, &mut ())
-            .unwrap();
-        assert_eq!(n, 9);
+        assert_eq!(answers_with_threshold(0.999_999), 9);
         // a threshold every model reaches at its first check: it stops there
-        let always = AdaptiveStop::new(4, 2, 1e-9, 9).unwrap();
-        let stop = StopRule::Adaptive {
-            rule: always,
-            probe: Points::new(&probe, 2).unwrap(),
-        };
-        let mut model = PreferenceModel::fitted(&bounds).unwrap();
-        let n = ActiveLoop::new(&bounds, QueryPolicy::Paper, 1)
-            .run(&mut model, &stop, &mut answerer, &mut ())
-            .unwrap();
-        assert_eq!(n, 4);
+        assert_eq!(answers_with_threshold(1e-9), 4);
     }
 }

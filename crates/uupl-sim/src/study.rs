@@ -283,7 +283,7 @@ pub fn run_trial(
                 &uupl_core::LengthscalePrior::default().centre(&bounds)?,
             )?;
             let model = PreferenceModel::with_fitting(start, &bounds)?;
-            return drive_with(&run, model, Queries::Library);
+            return drive_with(&run, model, QueryPolicy::Library);
         }
         Method::Benavoli => return benavoli(&run, kernel),
         Method::Uupl(_) => (designed, gmm),
@@ -441,30 +441,16 @@ fn chu_ghahramani(run: &Run<'_>, kernel: Rbf, levels: UncertaintyLevels) -> Resu
     Ok(rec.finish())
 }
 
-/// How a driven model chooses its queries.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Queries {
-    /// The paper's: information gain (Eq. 15-18) with the median `u` of the answers, active
-    /// from the first query.
-    Paper,
-    /// The library's defaults (`QueryOptions::default()`, `AcquisitionScale::default()`).
-    Library,
-}
-
 /// UUPL and Baseline 3: the paper's information-gain queries in the box.
 fn drive<K: Kernel>(run: &Run<'_>, model: PreferenceModel<K>) -> Result<Trial> {
-    drive_with(run, model, Queries::Paper)
+    drive_with(run, model, QueryPolicy::Paper)
 }
 
 fn drive_with<K: Kernel>(
     run: &Run<'_>,
     mut model: PreferenceModel<K>,
-    queries: Queries,
+    policy: QueryPolicy,
 ) -> Result<Trial> {
-    let policy = match queries {
-        Queries::Paper => QueryPolicy::Paper,
-        Queries::Library => QueryPolicy::Library,
-    };
     let person = run.person()?;
     let reward = |x: &[f64]| run.task.reward(x);
     let mut answerer = PersonAnswerer::new(person, &reward);

@@ -119,7 +119,16 @@ pub fn predictive_information(dmu: f64, g: f64, u: f64, c: &[f64], v: &[f64]) ->
     if c.is_empty() {
         return 0.0;
     }
-    let rho = answer_precision(dmu, g, u);
+    information_from_precision(answer_precision(dmu, g, u), c, v)
+}
+
+/// [`predictive_information`] for an answer of precision `rho` (any likelihood's
+/// [`answer_precision`](crate::likelihood::Likelihood::answer_precision)).
+#[must_use]
+pub fn information_from_precision(rho: f64, c: &[f64], v: &[f64]) -> f64 {
+    if c.is_empty() {
+        return 0.0;
+    }
     let sum: f64 = c
         .iter()
         .zip(v)

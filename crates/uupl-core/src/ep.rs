@@ -37,8 +37,8 @@
 use faer::Mat;
 
 use crate::error::{Result, UuplError};
+use crate::likelihood::{AnyLikelihood, Likelihood, Outcome};
 use crate::linalg;
-use crate::normal;
 
 /// Sweeps at most.
 const MAX_SWEEPS: usize = 200;
@@ -52,13 +52,13 @@ const RECOMPUTE_EVERY: usize = 16;
 /// applies them.
 const BLOCK: usize = 32;
 
-/// One answer as an EP site: `Phi(sign * y_pair / u)`.
+/// One answer as an EP site: `p(outcome | y_pair / u)` under the model's likelihood.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct Site {
     /// Index of the pair (row of `C`).
     pub pair: usize,
-    /// `+1` when the pair's first point won, `-1` otherwise.
-    pub sign: f64,
+    /// The answer, seen from the pair's first (smaller) point.
+    pub outcome: Outcome,
     /// The answer's scale `u_l`.
     pub u: f64,
 }
@@ -145,13 +145,16 @@ fn cavity(mu: f64, s2: f64, tau_i: f64, nu_i: f64) -> Option<(f64, f64)> {
     Some(((mu / s2 - nu_i) * v, v))
 }
 
-/// `(ln Zhat, new tau, new nu)` of a site with cavity `(m, v)`.
-fn site_update(site: &Site, m: f64, v: f64) -> (f64, f64, f64) {
-    let den = (site.u * site.u + v).sqrt();
-    let z = site.sign * m / den;
-    let (log_z, r, d) = normal::log_cdf_and_derivatives(z);
-    let mean = m + site.sign * v * r / den;
-    let var = v - v * v * d / (site.u * site.u + v);
+/// `(ln Zhat, new tau, new nu)` of a site with cavity `(m, v)`: the tilted moments
+/// `m + v d1` and `v + v^2 d2` from the likelihood's Gaussian average.
+fn site_update(lik: &AnyLikelihood, site: &Site, m: f64, v: f64) -> (f64, f64, f64) {
+    let Some(a) = lik.average(site.outcome, m, v, site.u) else {
+        // an outcome the likelihood does not have is refused when the answer is added
+        return (f64::NEG_INFINITY, 0.0, 0.0);
+    };
+    let mean = m + v * a.d1;
+    let var = v + v * v * a.d2;
+    let log_z = a.log_z;
     let var = var.max(v * 1e-300).max(f64::MIN_POSITIVE);
     let tau = (1.0 / var - 1.0 / v).max(0.0);
     let nu = mean / var - m / v;
@@ -163,6 +166,7 @@ fn site_update(site: &Site, m: f64, v: f64) -> (f64, f64, f64) {
 pub(crate) fn evidence(
     c: &Mat<f64>,
     sites: &[Site],
+    lik: &AnyLikelihood,
     warm: Option<&[(f64, f64)]>,
 ) -> Result<EpEvidence> {
     let n = c.nrows();
@@ -209,7 +213,7 @@ pub(crate) fn evidence(
             let Some((m, v)) = cavity(post.mu[p], col[p], ti, vi) else {
                 continue;
             };
-            let (_, t_new, v_new) = site_update(site, m, v);
+            let (_, t_new, v_new) = site_update(lik, site, m, v);
             let (dt, dv) = (t_new - ti, v_new - vi);
             change = change
                 .max(dt.abs() / ti.abs().max(1.0))
@@ -259,7 +263,7 @@ pub(crate) fn evidence(
                 reason: "a cavity variance is not positive".into(),
             });
         };
-        let (lz, _, _) = site_update(site, m, v);
+        let (lz, _, _) = site_update(lik, site, m, v);
         log_z += lz + 0.5 * (v * ti).ln_1p() - 0.5 * (m / v + vi).powi(2) / (1.0 / v + ti)
             + 0.5 * m * m / v;
     }
@@ -291,9 +295,19 @@ pub(crate) fn evidence(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::normal;
 
     fn site(pair: usize, sign: f64, u: f64) -> Site {
-        Site { pair, sign, u }
+        let outcome = if sign > 0.0 {
+            Outcome::First
+        } else {
+            Outcome::Second
+        };
+        Site { pair, outcome, u }
+    }
+
+    fn evidence(c: &Mat<f64>, sites: &[Site], warm: Option<&[(f64, f64)]>) -> Result<EpEvidence> {
+        super::evidence(c, sites, &AnyLikelihood::Probit, warm)
     }
 
     #[test]

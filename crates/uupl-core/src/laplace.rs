@@ -3,7 +3,7 @@
 //!
 //! The answers touch the latent values `f` (at the `M` unique points) only through the
 //! gaps `y = A f` of the `P` distinct pairs that were compared (`A[p, lo] = 1`,
-//! `A[p, hi] = -1`; see `likelihood.rs` for the per-pair log-likelihood `l_p`, its
+//! `A[p, hi] = -1`; see [`crate::likelihood`] for the per-pair log-likelihood `l_p`, its
 //! derivative `g_p` and curvature `w_p`). The log-posterior is
 //! `sum_p l_p(y_p) - f^T K^{-1} f / 2`.
 //!
@@ -38,7 +38,7 @@
 use faer::Mat;
 
 use crate::error::{Result, UuplError};
-use crate::likelihood::PairAnswers;
+use crate::likelihood::{AnyLikelihood, PairAnswers};
 use crate::linalg;
 
 /// Default bound on the Newton decrement (posterior standard deviations).
@@ -117,6 +117,8 @@ pub(crate) struct Problem<'a> {
     pub pairs: &'a [PairAnswers],
     /// `u_1 .. u_4`.
     pub u: [f64; 4],
+    /// How probable each answer is at a given gap.
+    pub likelihood: &'a AnyLikelihood,
 }
 
 /// The Laplace approximation at a fixed `beta` in pair space.
@@ -159,7 +161,7 @@ impl Problem<'_> {
     ) -> (f64, f64) {
         let (mut obj, mut scale) = (0.0, 0.0);
         for (p, pair) in self.pairs.iter().enumerate() {
-            let t = pair.terms(y[p], &self.u);
+            let t = pair.terms(self.likelihood, y[p], &self.u);
             let quad = 0.5 * beta[p] * y[p];
             obj += t.log_p - quad;
             scale += t.log_p.abs() + quad.abs();
@@ -174,7 +176,7 @@ impl Problem<'_> {
         self.pairs
             .iter()
             .enumerate()
-            .map(|(p, pair)| pair.log_p(y[p], &self.u) - 0.5 * beta[p] * y[p])
+            .map(|(p, pair)| pair.log_p(self.likelihood, y[p], &self.u) - 0.5 * beta[p] * y[p])
             .sum()
     }
 
@@ -463,8 +465,9 @@ pub(crate) fn evidence_sensitivity(problem: &Problem<'_>, state: &LaplaceState) 
             linalg::matvec(x.as_ref(), c.col_as_slice(k), &mut xc);
             c[(k, k)] - xc.iter().map(|t| t * t).sum::<f64>()
         };
-        a[k] = pair.curvature_slope(y[k], &problem.u) * post_var;
-        h[k] = pair.terms(y[k], &problem.u).g - 0.5 * beta[k];
+        let lik = problem.likelihood;
+        a[k] = pair.curvature_slope(lik, y[k], &problem.u) * post_var;
+        h[k] = pair.terms(lik, y[k], &problem.u).g - 0.5 * beta[k];
     }
     // b = a - P C a
     let mut ca = vec![0.0; n];

@@ -6,6 +6,7 @@
 //! | piece | paper | here |
 //! |---|---|---|
 //! | confidence levels and probit scales `Phi((f_w - f_l) / u_l)` | Eq. 1, 5 | [`Level`], [`UncertaintyLevels`] |
+//! | answer likelihoods: the paper's probit, logistic (Bradley-Terry), ties | Eq. 1, 5 | [`likelihood`], [`AnyLikelihood`] |
 //! | level design from the `Delta f_Lap(u)` curve | Sec. III-C, Fig. 4 | [`LevelDesign`], [`GapCurve`] |
 //! | user calibration | Algorithm 1 | [`calibrate()`] |
 //! | RBF kernel (isotropic or ARD) | Sec. III-B | [`Rbf`], [`Kernel`] |
@@ -57,7 +58,7 @@ pub mod gmm;
 pub mod kernel;
 pub mod laplace;
 pub mod levels;
-mod likelihood;
+pub mod likelihood;
 mod linalg;
 mod model;
 pub mod normal;
@@ -78,6 +79,7 @@ pub use laplace::{FitReport, NewtonOptions};
 pub use levels::{
     delta_f_lap, scale_bounds, Branch, GapCurve, Level, LevelDesign, UncertaintyLevels, SCALE_RANGE,
 };
+pub use likelihood::{AnyLikelihood, Likelihood, Logistic, OrderedProbit, Outcome, Probit};
 pub use model::{Comparison, PairPrediction, Prediction, PreferenceModel};
 #[cfg(feature = "serde")]
 pub use model::{MODEL_FORMAT, MODEL_VERSION};

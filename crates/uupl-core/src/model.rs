@@ -14,7 +14,7 @@ use crate::gmm::GmmScaling;
 use crate::kernel::{Kernel, Rbf};
 use crate::laplace::{self, FitReport, LaplaceState, NewtonOptions, Problem};
 use crate::levels::{Level, UncertaintyLevels};
-use crate::likelihood::PairAnswers;
+use crate::likelihood::{AnyLikelihood, Likelihood, Outcome, PairAnswers};
 use crate::linalg;
 use crate::normal::gaussian_norm;
 use crate::points::{check_bounds, same_point, PointStore, Points};
@@ -35,6 +35,9 @@ pub struct Comparison {
     pub loser: usize,
     /// The confidence level of the answer.
     pub level: Level,
+    /// "No preference": neither point was preferred (`winner` and `loser` are then just
+    /// the order the pair was shown in). Only for a likelihood with ties.
+    pub tie: bool,
 }
 
 /// Predictive moments at a batch of points.
@@ -92,6 +95,7 @@ pub struct PairPrediction {
 pub struct PreferenceModel<K: Kernel = Rbf> {
     kernel: K,
     levels: UncertaintyLevels,
+    likelihood: AnyLikelihood,
     gmm: Option<GmmScaling>,
     acquisition: AcquisitionScale,
     newton: NewtonOptions,
@@ -125,6 +129,7 @@ impl<K: Kernel> PreferenceModel<K> {
         Self {
             kernel,
             levels,
+            likelihood: AnyLikelihood::Probit,
             gmm: Some(GmmScaling::default()),
             acquisition: AcquisitionScale::default(),
             newton: NewtonOptions::default(),
@@ -166,6 +171,52 @@ impl<K: Kernel> PreferenceModel<K> {
         }
         self.bounds = Some(bounds.to_vec());
         Ok(self)
+    }
+
+    /// Sets the answer likelihood ([`AnyLikelihood`]; the default is the paper's
+    /// [`Probit`](crate::likelihood::Probit)) and refits the answers already recorded.
+    /// Errors, and changes nothing, when recorded ties have no outcome in `likelihood`
+    /// or the refit fails.
+    ///
+    /// ```
+    /// use uupl_core::{AnyLikelihood, Level, PreferenceModel, Rbf, UncertaintyLevels};
+    /// let kernel = Rbf::from_gamma(0.5)?;
+    /// let levels = UncertaintyLevels::design(&kernel)?;
+    /// let mut model = PreferenceModel::new(kernel, levels)
+    ///     .with_likelihood(AnyLikelihood::from_name("ordered_probit", None)?)?;
+    /// model.add(&[1.0, 0.0], &[-1.0, 0.0], Level::Confident)?;
+    /// model.add_tie(&[1.0, 0.0], &[0.9, 0.1], Level::Uncertain)?;
+    /// assert_eq!(model.comparisons().iter().filter(|c| c.tie).count(), 1);
+    /// # Ok::<(), uupl_core::UuplError>(())
+    /// ```
+    pub fn with_likelihood(mut self, likelihood: AnyLikelihood) -> Result<Self> {
+        self.set_likelihood(likelihood)?;
+        Ok(self)
+    }
+
+    /// Changes the answer likelihood and refits (see
+    /// [`with_likelihood`](Self::with_likelihood)).
+    pub fn set_likelihood(&mut self, likelihood: AnyLikelihood) -> Result<FitReport> {
+        if !likelihood.allows_ties() && self.comparisons.iter().any(|c| c.tie) {
+            return Err(UuplError::InvalidParameter {
+                name: "likelihood",
+                reason: format!(
+                    "the model holds \"no preference\" answers, which the {} likelihood \
+                     cannot explain",
+                    likelihood.name()
+                ),
+            });
+        }
+        self.atomically(|m| {
+            m.likelihood = likelihood;
+            let warm = m.current_beta();
+            m.refit(warm)
+        })
+    }
+
+    /// The answer likelihood.
+    pub fn likelihood(&self) -> AnyLikelihood {
+        self.likelihood
     }
 
     /// Sets when and how the lengthscales are fitted ([`EvidenceOptions`]; the default of
@@ -445,7 +496,10 @@ impl<K: Kernel> PreferenceModel<K> {
             .iter()
             .map(|c| {
                 let (p, sign) = self.pair_of(c);
-                crate::normal::inv_mills(sign * y[p] / self.levels.u(c.level))
+                let outcome = if c.tie { Outcome::Tie } else { Outcome::First };
+                self.likelihood
+                    .terms(outcome, sign * y[p] / self.levels.u(c.level))
+                    .map_or(0.0, |t| t.g)
             })
             .collect()
     }
@@ -494,6 +548,16 @@ impl<K: Kernel> PreferenceModel<K> {
         self.add_many(w, l, &[level])
     }
 
+    /// Records "no preference between `a` and `b`, with confidence `level`" and refits.
+    /// Needs a likelihood with ties ([`with_likelihood`](Self::with_likelihood), e.g.
+    /// [`OrderedProbit`](crate::likelihood::OrderedProbit)); otherwise an error that says
+    /// so, and nothing changes. The other errors are those of [`add`](Self::add).
+    pub fn add_tie(&mut self, a: &[f64], b: &[f64], level: Level) -> Result<FitReport> {
+        let pa = Points::single("a", a)?;
+        let pb = Points::single("b", b)?;
+        self.add_answers(pa, pb, &[level], &[true])
+    }
+
     /// Records a batch of answers (row `i` of `winners` beat row `i` of `losers` with
     /// `levels[i]`) and refits once. All rows are checked before anything changes, and a
     /// batch whose fit fails is not recorded.
@@ -503,7 +567,40 @@ impl<K: Kernel> PreferenceModel<K> {
         losers: Points<'_>,
         levels: &[Level],
     ) -> Result<FitReport> {
+        self.add_answers(winners, losers, levels, &vec![false; levels.len()])
+    }
+
+    /// Records a batch of answers where `ties[i]` marks row `i` as "no preference"
+    /// (the rows of `winners` and `losers` are then just the two options) and refits
+    /// once; otherwise as [`add_many`](Self::add_many).
+    pub fn add_answers(
+        &mut self,
+        winners: Points<'_>,
+        losers: Points<'_>,
+        levels: &[Level],
+        ties: &[bool],
+    ) -> Result<FitReport> {
         let n = levels.len();
+        if ties.len() != n {
+            return Err(UuplError::LengthMismatch {
+                what: "ties",
+                got: ties.len(),
+                other: "levels",
+                expected: n,
+            });
+        }
+        if let Some(index) = ties.iter().position(|&t| t) {
+            if !self.likelihood.allows_ties() {
+                return Err(UuplError::InvalidParameter {
+                    name: "tie",
+                    reason: format!(
+                        "answer {index} is \"no preference\", which the {} likelihood has no \
+                         outcome for; use a likelihood with ties (\"ordered_probit\")",
+                        self.likelihood.name()
+                    ),
+                });
+            }
+        }
         if winners.len() != n {
             return Err(UuplError::LengthMismatch {
                 what: "winners",
@@ -534,13 +631,14 @@ impl<K: Kernel> PreferenceModel<K> {
                 m.store = PointStore::new(dim);
             }
             let old_pairs = m.pairs.len();
-            for (i, &level) in levels.iter().enumerate() {
+            for (i, (&level, &tie)) in levels.iter().zip(ties).enumerate() {
                 let winner = m.store.intern(winners.row(i));
                 let loser = m.store.intern(losers.row(i));
                 m.record(Comparison {
                     winner,
                     loser,
                     level,
+                    tie,
                 });
             }
             m.recompute_gmm_mass();
@@ -568,7 +666,7 @@ impl<K: Kernel> PreferenceModel<K> {
         if p == next {
             self.pairs.push(PairAnswers::new(c.winner, c.loser));
         }
-        self.pairs[p].record(c.winner, c.level.index());
+        self.pairs[p].record(c.winner, c.level.index(), c.tie);
         self.comparisons.push(c);
     }
 
@@ -653,6 +751,7 @@ impl<K: Kernel> PreferenceModel<K> {
             c: &self.c,
             pairs: &self.pairs,
             u: self.levels.as_array(),
+            likelihood: &self.likelihood,
         }
     }
 
@@ -1049,7 +1148,7 @@ impl<K: Kernel> PreferenceModel<K> {
                     let np = self.kernel.log_lengthscales().len();
                     return Ok((0.0, vec![0.0; np], Vec::new()));
                 }
-                let e = ep::evidence(&self.c, &self.ep_sites(), warm)?;
+                let e = ep::evidence(&self.c, &self.ep_sites(), &self.likelihood, warm)?;
                 let grad = self.gradient_from_sensitivity(&e.sensitivity, point_kernel);
                 Ok((e.log_evidence, grad, e.sites))
             }
@@ -1061,15 +1160,13 @@ impl<K: Kernel> PreferenceModel<K> {
         let u = self.levels.as_array();
         let mut sites = Vec::with_capacity(self.comparisons.len());
         for (p, pair) in self.pairs.iter().enumerate() {
-            for (l, counts) in pair.counts.iter().enumerate() {
-                for (outcome, sign) in [(0, 1.0), (1, -1.0)] {
-                    for _ in 0..counts[outcome] {
-                        sites.push(ep::Site {
-                            pair: p,
-                            sign,
-                            u: u[l],
-                        });
-                    }
+            for (n, l, outcome) in pair.cells() {
+                for _ in 0..n {
+                    sites.push(ep::Site {
+                        pair: p,
+                        outcome,
+                        u: u[l],
+                    });
                 }
             }
         }

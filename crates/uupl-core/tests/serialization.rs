@@ -67,16 +67,16 @@ fn round_trip_of_empty_and_ard_models() {
 #[test]
 fn rejects_unknown_versions_and_corrupt_files() {
     let s = model().to_json();
-    let v4 = s.replacen("\"version\":3", "\"version\":4", 1);
+    let v5 = s.replacen("\"version\":4", "\"version\":5", 1);
     assert_eq!(
-        PreferenceModel::<Rbf>::from_json(&v4).unwrap_err(),
+        PreferenceModel::<Rbf>::from_json(&v5).unwrap_err(),
         UuplError::UnknownVersion {
             format: "uupl-model",
-            found: 4,
-            supported: 3
+            found: 5,
+            supported: 4
         }
     );
-    let v0 = s.replacen("\"version\":3", "\"version\":0", 1);
+    let v0 = s.replacen("\"version\":4", "\"version\":0", 1);
     assert!(matches!(
         PreferenceModel::<Rbf>::from_json(&v0),
         Err(UuplError::UnknownVersion { found: 0, .. })
@@ -85,12 +85,13 @@ fn rejects_unknown_versions_and_corrupt_files() {
         "not json".to_string(),
         "{}".to_string(),
         s.replacen("\"format\":\"uupl-model\"", "\"format\":\"other\"", 1),
-        s.replacen("\"version\":3", "\"version\":\"3\"", 1),
+        s.replacen("\"version\":4", "\"version\":\"4\"", 1),
         s.replacen("\"isotropic\":0.5", "\"isotropic\":-0.5", 1),
         s.replacen("\"isotropic\"", "\"isotropik\"", 1),
         s.replacen("\"beta\":[", "\"beta\":[1.0,", 1),
         s.replacen("\"beta\":[", "\"alpha\":[", 1),
-        s.replacen("\"version\":3", "\"version\":1", 1),
+        s.replacen("\"version\":4", "\"version\":1", 1),
+        s.replacen("\"kind\":\"probit\"", "\"kind\":\"cauchit\"", 1),
         s.replacen("\"schedule\":\"fixed\"", "\"schedule\":{\"every\":0}", 1),
         s.replacen("\"kernel_kind\":\"rbf\",", "", 1),
         s.replacen("\"comparisons\":[[0,1,", "\"comparisons\":[[0,0,", 1),
@@ -175,7 +176,7 @@ fn version_3_round_trips_bounds_evidence_and_the_kernel_kind() {
     assert!(m.hyperparameter_report().is_some());
     let s = m.to_json();
     assert!(
-        s.contains("\"version\":3") && s.contains("\"kernel_kind\":\"matern32\""),
+        s.contains("\"version\":4") && s.contains("\"kernel_kind\":\"matern32\""),
         "{s}"
     );
     let back = PreferenceModel::<AnyKernel>::from_json(&s).unwrap();
@@ -191,7 +192,7 @@ fn version_3_round_trips_bounds_evidence_and_the_kernel_kind() {
     assert_eq!(old.evidence_options().schedule, FitSchedule::Fixed);
     assert_eq!(old.pair_weights(), m.pair_weights());
     // a version 2 file must not carry version 3 fields, and the kind must match
-    let mixed = s.replacen("\"version\":3", "\"version\":2", 1);
+    let mixed = s.replacen("\"version\":4", "\"version\":2", 1);
     assert!(matches!(
         PreferenceModel::<AnyKernel>::from_json(&mixed),
         Err(UuplError::Format(_))
@@ -205,5 +206,63 @@ fn version_3_round_trips_bounds_evidence_and_the_kernel_kind() {
     match PreferenceModel::<AnyKernel>::from_json(&bad_bounds) {
         Err(UuplError::Format(msg)) => assert!(msg.contains("bounds"), "{msg}"),
         other => panic!("expected a format error, got {other:?}"),
+    }
+}
+
+/// Version 4: the likelihood and the "no preference" answers round-trip bit for bit; a
+/// version 3 file (probit, no ties) still reads; ties the likelihood cannot explain,
+/// or that point at no answer, are format errors that name the field.
+#[test]
+fn version_4_round_trips_likelihood_and_ties() {
+    use uupl_core::{AnyLikelihood, Level};
+    let kernel = Rbf::from_gamma(0.5).unwrap();
+    let levels = UncertaintyLevels::design(&kernel).unwrap();
+    let lik = AnyLikelihood::from_name("ordered_probit", Some(0.7)).unwrap();
+    let mut m = PreferenceModel::new(kernel, levels)
+        .with_likelihood(lik)
+        .unwrap();
+    m.add(&[0.0, 0.0], &[1.0, 0.5], Level::Confident).unwrap();
+    m.add_tie(&[1.0, 0.5], &[-1.0, 0.2], Level::Uncertain)
+        .unwrap();
+    m.add_tie(&[0.0, 0.0], &[1.0, 0.5], Level::VeryUncertain)
+        .unwrap();
+    let s = m.to_json();
+    assert!(
+        s.contains("\"ties\":[1,2]") && s.contains("\"band\":0.7"),
+        "{s}"
+    );
+    let back = PreferenceModel::<Rbf>::from_json(&s).unwrap();
+    assert_eq!(back.to_json(), s);
+    assert_eq!(back.likelihood(), lik);
+    assert_eq!(back.comparisons(), m.comparisons());
+    // a version 3 file of a probit model still reads as a probit model
+    let mut p = PreferenceModel::new(Rbf::from_gamma(0.5).unwrap(), levels);
+    p.add(&[0.0, 0.0], &[1.0, 0.5], Level::Confident).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&p.to_json()).unwrap();
+    let o = v.as_object_mut().unwrap();
+    o.remove("likelihood");
+    o.remove("ties");
+    o.insert("version".into(), serde_json::json!(3));
+    let v3 = PreferenceModel::<Rbf>::from_json(&serde_json::to_string(&v).unwrap()).unwrap();
+    assert_eq!(v3.likelihood(), AnyLikelihood::Probit);
+    assert_eq!(v3.pair_weights(), p.pair_weights());
+    for (edit, what) in [
+        (s.replacen("\"version\":4", "\"version\":3", 1), "version 3"),
+        (s.replacen("\"ties\":[1,2]", "\"ties\":[1,9]", 1), "ties"),
+        (s.replacen("\"ties\":[1,2]", "\"ties\":[1,1]", 1), "ties"),
+        (
+            s.replacen(
+                "{\"kind\":\"ordered_probit\",\"band\":0.7}",
+                "{\"kind\":\"probit\"}",
+                1,
+            ),
+            "ties",
+        ),
+        (s.replacen("\"band\":0.7", "\"band\":-1.0", 1), "likelihood"),
+    ] {
+        match PreferenceModel::<Rbf>::from_json(&edit) {
+            Err(UuplError::Format(msg)) => assert!(msg.contains(what), "{what}: {msg}"),
+            other => panic!("{what}: expected a format error, got {other:?}"),
+        }
     }
 }

@@ -5,12 +5,13 @@ use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 /// Name in the `format` field of a serialized model.
 pub const MODEL_FORMAT: &str = "uupl-model";
-/// Version written by this build (3: adds the kernel's kind, the bounds, the
-/// hyperparameter-learning settings and the latest fit report). It also reads version
-/// 2 (the same without those: no bounds, fixed hyperparameters) and version 1 (the
+/// Version written by this build (4: adds the answer likelihood and the "no preference"
+/// answers; 3 added the kernel's kind, the bounds, the hyperparameter-learning settings
+/// and the latest fit report). It also reads version 3 (probit answers, no ties),
+/// version 2 (also no bounds, fixed hyperparameters) and version 1 (the
 /// comparison-space mode `alpha`, one entry per answer), which it converts to `beta`
 /// (refitting if that is not a converged mode).
-pub const MODEL_VERSION: u64 = 3;
+pub const MODEL_VERSION: u64 = 4;
 
 #[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -45,6 +46,12 @@ struct ModelFile<K> {
     /// Version 3: the latest hyperparameter fit.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     hyperparameters: Option<HyperparameterReport>,
+    /// Version 4: the answer likelihood.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    likelihood: Option<AnyLikelihood>,
+    /// Version 4: indices into `comparisons` of the "no preference" answers.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    ties: Option<Vec<usize>>,
 }
 
 fn bad(msg: String) -> UuplError {
@@ -91,6 +98,15 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
             bounds: self.bounds.clone(),
             evidence: Some(self.evidence),
             hyperparameters: self.hyperparameter_report.clone(),
+            likelihood: Some(self.likelihood),
+            ties: Some(
+                self.comparisons
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, c)| c.tie)
+                    .map(|(i, _)| i)
+                    .collect(),
+            ),
         };
         serde_json::to_string(&file).expect("model serialization cannot fail")
     }
@@ -135,6 +151,34 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
                 "a version {version} file has no kernel_kind, bounds or evidence"
             )));
         }
+        if version < 4 && (f.likelihood.is_some() || f.ties.is_some()) {
+            return Err(bad(format!(
+                "a version {version} file has no likelihood or ties"
+            )));
+        }
+        let likelihood = f.likelihood.unwrap_or_default();
+        if let AnyLikelihood::OrderedProbit(o) = likelihood {
+            crate::likelihood::OrderedProbit::new(o.band()).map_err(field("likelihood"))?;
+        }
+        let mut tie = vec![false; f.comparisons.len()];
+        for &i in f.ties.iter().flatten() {
+            match tie.get_mut(i) {
+                Some(t) if !*t => *t = true,
+                Some(_) => return Err(bad(format!("ties: comparison {i} is listed twice"))),
+                None => {
+                    return Err(bad(format!(
+                        "ties: comparison {i} does not exist ({} comparisons)",
+                        f.comparisons.len()
+                    )))
+                }
+            }
+        }
+        if tie.iter().any(|&t| t) && !likelihood.allows_ties() {
+            return Err(bad(format!(
+                "ties: the {} likelihood has no \"no preference\" outcome",
+                likelihood.name()
+            )));
+        }
         if let Some(e) = &f.evidence {
             e.validate().map_err(field("evidence"))?;
         }
@@ -156,7 +200,7 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
         f.query.validate().map_err(field("query"))?;
         let (mode, mode_name) = match (version, f.alpha, f.beta) {
             (1, Some(a), None) => (a, "alpha"),
-            (2 | 3, None, Some(b)) => (b, "beta"),
+            (2..=4, None, Some(b)) => (b, "beta"),
             _ => {
                 return Err(bad(format!(
                     "a version {version} file holds its mode in \"{}\" only",
@@ -185,6 +229,7 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
             }
         }
         m.evidence = f.evidence.unwrap_or_else(EvidenceOptions::fixed);
+        m.likelihood = likelihood;
         m.hyperparameter_report = f.hyperparameters;
         m.acquisition = f.acquisition;
         m.newton = f.newton;
@@ -225,6 +270,7 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
                 winner,
                 loser,
                 level,
+                tie: tie[index],
             });
         }
         let expected = if version == 1 {

@@ -1,9 +1,7 @@
 //! Choosing the next question: the acquisition over candidate pairs and the box search.
 
 use super::*;
-use crate::acquisition::{
-    expected_best_utility, information_gain, predictive_information, QueryGoal,
-};
+use crate::acquisition::{expected_best_utility, information_from_precision, QueryGoal};
 use rand::seq::SliceRandom;
 
 /// The reference points of [`QueryGoal::Learn`], projected once per query.
@@ -77,11 +75,13 @@ impl<K: Kernel> PreferenceModel<K> {
                 let (mu_a, mu_b) = (means[2 * i], means[2 * i + 1]);
                 let g = var_a + var_b - 2.0 * cov;
                 match sc.goal {
-                    QueryGoal::InformationGain => information_gain(mu_a - mu_b, g, sc.u),
+                    QueryGoal::InformationGain => {
+                        self.likelihood.information_gain(mu_a - mu_b, g, sc.u)
+                    }
                     QueryGoal::Best => expected_best_utility(mu_a, mu_b, g, 0.0),
                     QueryGoal::Learn => {
                         let (Some(r), Some(x)) = (&sc.reference, &cross) else {
-                            return information_gain(mu_a - mu_b, g, sc.u);
+                            return self.likelihood.information_gain(mu_a - mu_b, g, sc.u);
                         };
                         // unified Cov(f_r, gap) up to the factor 1 / G_r, which cancels
                         // against Var(f_r) / G_r^2
@@ -91,7 +91,8 @@ impl<K: Kernel> PreferenceModel<K> {
                             let kb = self.kernel.eval(xr, b) - x[(k, 2 * i + 1)];
                             ka / ga - kb / gb
                         }));
-                        predictive_information(mu_a - mu_b, g, sc.u, &cr, &r.var)
+                        let rho = self.likelihood.answer_precision(mu_a - mu_b, g, sc.u);
+                        information_from_precision(rho, &cr, &r.var)
                     }
                 }
             })

@@ -100,7 +100,14 @@ pub fn as_version_2<K: Kernel + serde::Serialize + serde::de::DeserializeOwned>(
 ) -> String {
     let mut v: serde_json::Value = serde_json::from_str(&m.to_json()).unwrap();
     let o = v.as_object_mut().unwrap();
-    for k in ["kernel_kind", "bounds", "evidence", "hyperparameters"] {
+    for k in [
+        "kernel_kind",
+        "bounds",
+        "evidence",
+        "hyperparameters",
+        "likelihood",
+        "ties",
+    ] {
         o.remove(k);
     }
     o.insert("version".into(), serde_json::json!(2));

@@ -25,7 +25,7 @@
 //! All three are log-concave in `z`, which the solver relies on (its curvature
 //! `w = -d^2 ln p / dz^2` is never negative).
 //!
-//! Per pair, the answers are counted by level and outcome ([`PairAnswers`]), so all
+//! Per pair, the answers are counted by level and outcome (`PairAnswers`), so all
 //! answers about one pair form one function of its gap, `sum n ln p`: at most twelve terms
 //! however many answers it holds; contradicting answers add curvature instead of
 //! cancelling in a matrix (see [`crate::laplace`]).

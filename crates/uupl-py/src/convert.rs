@@ -132,6 +132,25 @@ pub fn integers(name: &str, obj: &Bound<'_, PyAny>, lo: i64, hi: i64) -> PyResul
         .collect()
 }
 
+/// A 1-D array of booleans (numpy `bool` dtype, or a list of `True`/`False`); other
+/// dtypes are a `TypeError`.
+pub fn booleans(name: &str, obj: &Bound<'_, PyAny>) -> PyResult<Vec<bool>> {
+    let (arr, kind) = numpy_array(name, "booleans", obj)?;
+    if kind != "b" {
+        let dtype = arr.getattr("dtype")?;
+        return Err(type_error(format!(
+            "{name} must be an array of booleans, got dtype {dtype}"
+        )));
+    }
+    let shape: Vec<usize> = arr.getattr("shape")?.extract()?;
+    if shape.len() != 1 {
+        return Err(invalid(format!(
+            "{name} must be a 1-D array, got shape {shape:?}"
+        )));
+    }
+    arr.call_method0("tolist")?.extract()
+}
+
 fn in_range(name: &str, v: i128, lo: i64, hi: i64) -> PyResult<i64> {
     if v < i128::from(lo) || v > i128::from(hi) {
         return Err(invalid(format!("{name} must lie in {lo}..={hi}, got {v}")));

@@ -231,7 +231,7 @@ fn mean_var<'py>(py: Python<'py>, mean: Vec<f64>, var: Vec<f64>) -> Bound<'py, P
 #[pymethods]
 impl PyModel {
     #[new]
-    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=None))]
+    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=None, likelihood="probit", tie_band=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         kernel: Option<&Bound<'_, PyAny>>,
@@ -244,7 +244,10 @@ impl PyModel {
         acquisition_level: Option<&Bound<'_, PyAny>>,
         tolerance: f64,
         max_iterations: Option<&Bound<'_, PyAny>>,
+        likelihood: &str,
+        tie_band: Option<f64>,
     ) -> PyResult<Self> {
+        let likelihood = uupl_core::AnyLikelihood::from_name(likelihood, tie_band).py()?;
         let max_iterations = match max_iterations {
             Some(it) => iterations_arg(it)?,
             None => uupl_core::laplace::DEFAULT_MAX_ITERATIONS,
@@ -277,6 +280,8 @@ impl PyModel {
             None => UncertaintyLevels::design(&k).py()?,
         };
         let mut inner = PreferenceModel::new(k, lv)
+            .with_likelihood(likelihood)
+            .py()?
             .with_gmm(gmm.map(|g| g.inner))
             .with_acquisition(acquisition(acquisition_u, acquisition_level)?)
             .py()?
@@ -307,14 +312,17 @@ impl PyModel {
     }
 
     /// Records "``winner`` is preferred to ``loser`` with confidence ``level``" (1 very
-    /// confident .. 4 very uncertain) and refits. Bad input raises and changes nothing.
-    #[pyo3(signature = (winner, loser, level))]
+    /// confident .. 4 very uncertain) and refits; with ``tie=True``, "no preference
+    /// between the two" (needs ``likelihood="ordered_probit"``). Bad input raises and
+    /// changes nothing.
+    #[pyo3(signature = (winner, loser, level, tie=false))]
     fn add(
         &mut self,
         py: Python<'_>,
         winner: &Bound<'_, PyAny>,
         loser: &Bound<'_, PyAny>,
         level: &Bound<'_, PyAny>,
+        tie: bool,
     ) -> PyResult<()> {
         let (w, l) = (
             convert::point("winner", winner)?,
@@ -322,17 +330,28 @@ impl PyModel {
         );
         let lv = level_arg("level", level)?;
         let m = &mut self.inner;
-        py.detach(|| m.add(&w, &l, lv)).py().map(|_| ())
+        py.detach(|| {
+            if tie {
+                m.add_tie(&w, &l, lv)
+            } else {
+                m.add(&w, &l, lv)
+            }
+        })
+        .py()
+        .map(|_| ())
     }
 
     /// Records a batch: row ``i`` of ``winners`` (n, d) beat row ``i`` of ``losers`` with
-    /// ``levels[i]``; one refit. All rows are checked before anything changes.
+    /// ``levels[i]`` (or, where ``ties[i]`` is true, neither was preferred); one refit.
+    /// All rows are checked before anything changes.
+    #[pyo3(signature = (winners, losers, levels, ties=None))]
     fn add_many(
         &mut self,
         py: Python<'_>,
         winners: &Bound<'_, PyAny>,
         losers: &Bound<'_, PyAny>,
         levels: &Bound<'_, PyAny>,
+        ties: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<()> {
         let (w, dw) = self.pts("winners", winners)?;
         let (l, dl) = self.pts("losers", losers)?;
@@ -340,12 +359,17 @@ impl PyModel {
             .into_iter()
             .map(level)
             .collect::<PyResult<_>>()?;
+        let tie: Vec<bool> = match ties {
+            None => vec![false; lv.len()],
+            Some(t) => convert::booleans("ties", t)?,
+        };
         let m = &mut self.inner;
         py.detach(|| {
-            m.add_many(
+            m.add_answers(
                 Points::named("winners", &w, dw)?,
                 Points::named("losers", &l, dl)?,
                 &lv,
+                &tie,
             )
         })
         .py()
@@ -707,6 +731,28 @@ impl PyModel {
             .flat_map(|c| [c.winner as i64, c.loser as i64, c.level.number() as i64])
             .collect();
         PyArray1::from_vec(py, c).reshape([self.inner.len(), 3])
+    }
+
+    /// Whether each comparison (in the order of ``comparisons``) was "no preference" (N,).
+    #[getter]
+    fn ties<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+        let t: Vec<bool> = self.inner.comparisons().iter().map(|c| c.tie).collect();
+        PyArray1::from_vec(py, t)
+    }
+
+    /// The answer likelihood's name (``"probit"``, ``"logistic"`` or
+    /// ``"ordered_probit"``).
+    #[getter]
+    fn likelihood(&self) -> &'static str {
+        use uupl_core::Likelihood;
+        self.inner.likelihood().name()
+    }
+
+    /// The tie band of an ``"ordered_probit"`` likelihood (noise standard deviations),
+    /// else ``None``.
+    #[getter]
+    fn tie_band(&self) -> Option<f64> {
+        self.inner.likelihood().tie_band()
     }
 
     /// MAP latent values ``f`` at the unique points (M,).

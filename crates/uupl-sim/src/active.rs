@@ -42,6 +42,12 @@ pub fn query_seed(seed: u64, q: usize) -> u64 {
 pub trait Answerer {
     /// The answer to "`a` or `b`?": whether `a` is preferred, and the confidence level.
     fn answer(&mut self, a: &[f64], b: &[f64]) -> Result<(bool, Level)>;
+
+    /// The answer where "no preference" is allowed: `Some(a preferred)` or `None` for a
+    /// tie, and the level. The loop asks this; the default never ties.
+    fn answer_or_tie(&mut self, a: &[f64], b: &[f64]) -> Result<(Option<bool>, Level)> {
+        self.answer(a, b).map(|(first, level)| (Some(first), level))
+    }
 }
 
 /// A simulated person answering about a reward function.
@@ -67,6 +73,11 @@ impl Answerer for PersonAnswerer<'_> {
     fn answer(&mut self, a: &[f64], b: &[f64]) -> Result<(bool, Level)> {
         let ans = self.person.answer((self.reward)(a), (self.reward)(b));
         Ok((ans.first_wins, ans.level))
+    }
+
+    fn answer_or_tie(&mut self, a: &[f64], b: &[f64]) -> Result<(Option<bool>, Level)> {
+        let ans = self.person.answer((self.reward)(a), (self.reward)(b));
+        Ok(((!ans.tie).then_some(ans.first_wins), ans.level))
     }
 }
 
@@ -167,9 +178,11 @@ impl<'b> ActiveLoop<'b> {
             }
             let q = asked + 1;
             let (a, b) = model.next_query_for(goal, Some(self.bounds), query_seed(self.seed, q))?;
-            let (first_wins, level) = answerer.answer(&a, &b)?;
-            let (w, l) = if first_wins { (a, b) } else { (b, a) };
-            model.add(&w, &l, level)?;
+            match answerer.answer_or_tie(&a, &b)? {
+                (Some(true), level) => model.add(&a, &b, level)?,
+                (Some(false), level) => model.add(&b, &a, level)?,
+                (None, level) => model.add_tie(&a, &b, level)?,
+            };
             asked = q;
             observer.after_answer(asked, model)?;
         }

@@ -16,7 +16,7 @@ pub mod study;
 pub mod task;
 
 pub use metrics::pearson;
-pub use person::{Answer, SimulatedPerson, DEFAULT_LEVEL_CUTS};
+pub use person::{Answer, CloseCall, SimulatedPerson, DEFAULT_LEVEL_CUTS};
 pub use study::{
     calibration_study, run_trial, run_trials, settings, variance_study, Method, ParticipantResult,
     PersonConfig, TaskSettings, Trial, VarianceCurve, PARTICIPANT_CUTS,

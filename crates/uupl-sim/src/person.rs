@@ -14,6 +14,20 @@ pub struct Answer {
     pub first_wins: bool,
     /// The confidence level.
     pub level: Level,
+    /// "No preference" (then `first_wins` is meaningless); only from a person built
+    /// [`with_close_calls`](SimulatedPerson::with_close_calls) and
+    /// [`CloseCall::NoPreference`].
+    pub tie: bool,
+}
+
+/// What a person does with a close call, a gap below the threshold of
+/// [`SimulatedPerson::with_close_calls`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CloseCall {
+    /// Says "no preference" (at the level the gap gets).
+    NoPreference,
+    /// Is forced to pick a side, and says "very uncertain" (level 4).
+    PickVeryUncertain,
 }
 
 /// A person with reward `R` who picks the better option (or, with noise, picks the first
@@ -37,6 +51,8 @@ pub struct SimulatedPerson {
     cuts: [f64; 3],
     /// Probit noise per level (as fractions of the range), `None`: deterministic.
     noise: Option<[f64; 4]>,
+    /// Gaps below this fraction of the range are close calls, answered as given.
+    close_calls: Option<(f64, CloseCall)>,
     rng: ChaCha8Rng,
 }
 
@@ -59,6 +75,7 @@ impl SimulatedPerson {
             range,
             cuts,
             noise: None,
+            close_calls: None,
             rng: ChaCha8Rng::seed_from_u64(seed),
         })
     }
@@ -81,6 +98,22 @@ impl SimulatedPerson {
             }
         }
         self.noise = Some(noise);
+        Ok(self)
+    }
+
+    /// Treats gaps with `|gap| < below * range` as close calls, answered as `answer` says
+    /// (`0 < below < 1`). The choice noise is drawn for every answer either way, so two
+    /// people who differ only in `answer` see the same draws.
+    pub fn with_close_calls(mut self, below: f64, answer: CloseCall) -> Result<Self> {
+        if !(below.is_finite() && below > 0.0 && below < 1.0) {
+            return Err(UuplError::InvalidParameter {
+                name: "below",
+                reason: format!(
+                    "the close-call threshold must lie in (0, 1) of the range, got {below}"
+                ),
+            });
+        }
+        self.close_calls = Some((below, answer));
         Ok(self)
     }
 
@@ -109,13 +142,63 @@ impl SimulatedPerson {
                 self.rng.random::<f64>() < normal::cdf(gap / (n[level.index()] * self.range))
             }
         };
-        Answer { first_wins, level }
+        match self.close_calls {
+            Some((below, answer)) if gap.abs() < below * self.range => Answer {
+                first_wins,
+                level: match answer {
+                    CloseCall::NoPreference => level,
+                    CloseCall::PickVeryUncertain => Level::VeryUncertain,
+                },
+                tie: answer == CloseCall::NoPreference,
+            },
+            _ => Answer {
+                first_wins,
+                level,
+                tie: false,
+            },
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn close_calls_are_ties_or_level_4_and_share_the_noise_draws() {
+        let base = || {
+            SimulatedPerson::new(1.0, DEFAULT_LEVEL_CUTS, 5)
+                .unwrap()
+                .with_noise(0.05)
+                .unwrap()
+        };
+        let mut tie = base()
+            .with_close_calls(0.1, CloseCall::NoPreference)
+            .unwrap();
+        let mut pick = base()
+            .with_close_calls(0.1, CloseCall::PickVeryUncertain)
+            .unwrap();
+        for (ra, rb) in [(0.0, 0.05), (0.3, 0.25), (0.0, 0.5), (0.9, 0.1)] {
+            let (t, p) = (tie.answer(ra, rb), pick.answer(ra, rb));
+            let close = (ra - rb).abs() < 0.1;
+            assert_eq!(t.tie, close);
+            assert!(!p.tie);
+            assert_eq!(t.first_wins, p.first_wins);
+            if close {
+                assert_eq!(p.level, Level::VeryUncertain);
+            } else {
+                assert_eq!(
+                    (t.level, p.level),
+                    (Level::VeryConfident, Level::VeryConfident)
+                );
+            }
+        }
+        for bad in [0.0, 1.0, f64::NAN] {
+            assert!(base()
+                .with_close_calls(bad, CloseCall::NoPreference)
+                .is_err());
+        }
+    }
 
     #[test]
     fn levels_follow_cuts_and_noise_flips_close_calls() {

@@ -7,11 +7,12 @@
 use crate::baselines::{ExactPreferenceModel, DEFAULT_BURN_IN, DEFAULT_SAMPLES};
 use uupl_core::{
     Branch, Kernel, LevelDesign, Pinned, Points, PreferenceModel, Rbf, Result, UncertaintyLevels,
+    UuplError,
 };
 
 use crate::active::{ActiveLoop, Observer, PersonAnswerer, QueryPolicy, StopRule};
 use crate::metrics::pearson;
-use crate::person::{SimulatedPerson, DEFAULT_LEVEL_CUTS};
+use crate::person::{CloseCall, SimulatedPerson, DEFAULT_LEVEL_CUTS};
 use crate::task::Task;
 
 pub use crate::models::{
@@ -43,6 +44,11 @@ pub enum Method {
     /// (`u = sqrt(2) sigma` for every answer) by maximising the Laplace evidence after
     /// each answer; random query pairs; no GMM.
     ChuGhahramani,
+    /// UUPL whose likelihood has a "no preference" outcome (the ordered probit with the
+    /// documented band, [`uupl_core::likelihood::DEFAULT_TIE_BAND`]); otherwise as
+    /// `Uupl(Rising)`. For a person with close calls ([`PersonConfig::close_calls`]); not
+    /// in Table I ([`Method::ALL`]).
+    UuplTies,
     /// Baseline 2, Benavoli & Azzimonti 2024: noise-free likelihood, truncated-Gaussian
     /// posterior sampled by LinESS (1000 samples after 200), mean prediction; random
     /// query pairs. An answer that contradicts earlier ones (possible only with a noisy
@@ -74,6 +80,7 @@ impl Method {
             Method::UuplNoGmm => "uupl-no-gmm",
             Method::UuplNoUncertainty => "uupl-no-uncertainty",
             Method::UuplNoBoth => "uupl-no-both",
+            Method::UuplTies => "uupl-ties",
             Method::Biyik => "biyik",
             Method::ChuGhahramani => "chu",
             Method::Benavoli => "benavoli",
@@ -83,7 +90,10 @@ impl Method {
     /// The method with [`key`](Self::key) `key`.
     #[must_use]
     pub fn by_key(key: &str) -> Option<Method> {
-        Self::ALL.into_iter().find(|m| m.key() == key)
+        Self::ALL
+            .into_iter()
+            .chain([Method::UuplTies])
+            .find(|m| m.key() == key)
     }
 
     /// The name in tables (Python's `uupl reproduce` prints these too).
@@ -96,6 +106,7 @@ impl Method {
             Method::UuplNoGmm => "UUPL w/o GMM",
             Method::UuplNoUncertainty => "UUPL w/o human uncertainty",
             Method::UuplNoBoth => "UUPL w/o both",
+            Method::UuplTies => "UUPL with ties (ordered probit)",
             Method::Biyik => "Baseline 3 (Biyik et al. 2024)",
             Method::ChuGhahramani => "Baseline 1 (Chu & Ghahramani 2005)",
             Method::Benavoli => "Baseline 2 (Benavoli & Azzimonti 2024)",
@@ -112,6 +123,10 @@ pub struct PersonConfig {
     pub noise: Option<f64>,
     /// The person's own noise per level, as fractions of the range (overrides `noise`).
     pub level_noise: Option<[f64; 4]>,
+    /// Gaps below this fraction of the range are close calls, answered as given
+    /// ([`SimulatedPerson::with_close_calls`]); `None`: the person always picks a side at
+    /// the level of the gap.
+    pub close_calls: Option<(f64, CloseCall)>,
 }
 
 impl Default for PersonConfig {
@@ -120,6 +135,7 @@ impl Default for PersonConfig {
             cuts: DEFAULT_LEVEL_CUTS,
             noise: None,
             level_noise: None,
+            close_calls: None,
         }
     }
 }
@@ -195,6 +211,9 @@ pub struct Trial {
     pub accuracy: Vec<(usize, f64)>,
     /// The posterior mean on the evaluation grid after the last answer.
     pub final_mean: Vec<f64>,
+    /// "No preference" answers among them (0 unless the person has close calls answered
+    /// [`CloseCall::NoPreference`]).
+    pub ties: usize,
 }
 
 impl Trial {
@@ -261,6 +280,19 @@ pub fn run_trial(
         grid,
         seed,
     };
+    if matches!(person.close_calls, Some((_, CloseCall::NoPreference)))
+        && method != Method::UuplTies
+    {
+        return Err(UuplError::InvalidParameter {
+            name: "method",
+            reason: format!(
+                "{} cannot take \"no preference\" answers; use {} (or close calls answered \
+                 with CloseCall::PickVeryUncertain)",
+                method.key(),
+                Method::UuplTies.key()
+            ),
+        });
+    }
     let design = match method {
         Method::Uupl(Branch::Decreasing) => LevelDesign::paper_decreasing(),
         _ => LevelDesign::rising(),
@@ -286,6 +318,13 @@ pub fn run_trial(
             return drive_with(&run, model, QueryPolicy::Library);
         }
         Method::Benavoli => return benavoli(&run, kernel),
+        Method::UuplTies => {
+            let ties = uupl_core::AnyLikelihood::OrderedProbit(Default::default());
+            let model = PreferenceModel::new(kernel, designed)
+                .with_gmm(gmm)
+                .with_likelihood(ties)?;
+            return drive(&run, model);
+        }
         Method::Uupl(_) => (designed, gmm),
         Method::UuplNoGmm => (designed, None),
         Method::UuplNoUncertainty => (flat, gmm),
@@ -307,7 +346,10 @@ struct Run<'a> {
 impl Run<'_> {
     /// The simulated person of this trial.
     fn person(&self) -> Result<SimulatedPerson> {
-        let p = SimulatedPerson::new(self.task.reward_range(), self.person.cuts, self.seed)?;
+        let mut p = SimulatedPerson::new(self.task.reward_range(), self.person.cuts, self.seed)?;
+        if let Some((below, answer)) = self.person.close_calls {
+            p = p.with_close_calls(below, answer)?;
+        }
         match self
             .person
             .level_noise
@@ -345,6 +387,7 @@ impl Run<'_> {
             queries: self.queries,
             accuracy: Vec::new(),
             final_mean: Vec::new(),
+            ties: 0,
         }
     }
 
@@ -360,6 +403,7 @@ struct Recorder {
     queries: usize,
     accuracy: Vec<(usize, f64)>,
     final_mean: Vec<f64>,
+    ties: usize,
 }
 
 impl Recorder {
@@ -378,6 +422,7 @@ impl Recorder {
         Trial {
             accuracy: self.accuracy,
             final_mean: self.final_mean,
+            ties: self.ties,
         }
     }
 }
@@ -480,6 +525,9 @@ impl<K: Kernel> Observer<K> for RecordEvery<'_, '_> {
     fn after_answer(&mut self, answers: usize, model: &PreferenceModel<K>) -> Result<()> {
         if self.rec.due(answers) {
             self.rec.record(answers, model.predict_mean(self.grid)?)?;
+        }
+        if answers == self.rec.queries {
+            self.rec.ties = model.comparisons().iter().filter(|c| c.tie).count();
         }
         Ok(())
     }
@@ -663,6 +711,59 @@ pub fn calibration_study(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A person with close calls answered "no preference": the tie model records them,
+    /// learns, and keeps the same noise draws as the forced person; a model without ties
+    /// refuses such a person by name.
+    #[test]
+    fn no_preference_answers_run_through_the_loop() {
+        let grid = Thermal.grid();
+        let person = |answer| PersonConfig {
+            noise: Some(0.05),
+            close_calls: Some((0.08, answer)),
+            ..PersonConfig::default()
+        };
+        let ties = run_trial(
+            &Thermal,
+            Method::UuplTies,
+            person(CloseCall::NoPreference),
+            12,
+            12,
+            &grid,
+            1,
+        )
+        .unwrap();
+        assert!(ties.ties > 0 && ties.ties < 12, "{}", ties.ties);
+        assert!(ties.final_accuracy() > 0.3, "{}", ties.final_accuracy());
+        let forced = run_trial(
+            &Thermal,
+            Method::Uupl(Branch::Rising),
+            person(CloseCall::PickVeryUncertain),
+            12,
+            12,
+            &grid,
+            1,
+        )
+        .unwrap();
+        assert_eq!(forced.ties, 0);
+        let err = run_trial(
+            &Thermal,
+            Method::Uupl(Branch::Rising),
+            person(CloseCall::NoPreference),
+            12,
+            12,
+            &grid,
+            1,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("no preference") && err.contains("uupl-ties"),
+            "{err}"
+        );
+        assert_eq!(Method::by_key("uupl-ties"), Some(Method::UuplTies));
+        assert!(!Method::ALL.contains(&Method::UuplTies));
+    }
     use crate::task::{Tabletop, Thermal};
 
     #[test]

@@ -1,0 +1,64 @@
+"""The answer likelihoods through the bindings: names, ties end to end, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import uupl
+
+
+def _model(**kw: object) -> uupl.PreferenceModel:
+    return uupl.PreferenceModel(kernel=uupl.RBF(lengthscale=1.0), **kw)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("name", ["probit", "logistic", "ordered_probit"])
+def test_each_likelihood_learns_the_order(name: str) -> None:
+    m = _model(likelihood=name)
+    assert m.likelihood == name
+    rng = np.random.default_rng(0)
+    for _ in range(15):
+        a, b = rng.uniform(-2, 2, 2), rng.uniform(-2, 2, 2)
+        # the person likes x[0]
+        win, lose = (a, b) if a[0] > b[0] else (b, a)
+        m.add(win, lose, 2)
+    mean = m.predict_mean(np.array([[1.5, 0.0], [-1.5, 0.0]]))
+    assert mean[0] > mean[1]
+
+
+def test_ties_round_trip_and_pull_the_gap_together() -> None:
+    m = _model(likelihood="ordered_probit", tie_band=0.8)
+    assert m.tie_band == 0.8
+    a, b = np.array([0.0, 0.0]), np.array([1.0, 0.5])
+    m.add(a, b, 1)
+    before = np.ptp(m.predict_mean(np.stack([a, b])))
+    m.add(a, b, 1, tie=True)
+    after = np.ptp(m.predict_mean(np.stack([a, b])))
+    assert 0 < after < before
+    assert m.ties.tolist() == [False, True]
+    m.add_many(np.stack([a, a]), np.stack([b, -b]), np.array([3, 4]), ties=np.array([True, False]))
+    assert m.ties.tolist() == [False, True, True, False]
+    back = uupl.PreferenceModel.from_json(m.to_json())
+    assert back.ties.tolist() == m.ties.tolist()
+    assert back.likelihood == "ordered_probit" and back.tie_band == 0.8
+    ab = np.stack([a, b])
+    np.testing.assert_array_equal(back.predict_mean(ab), m.predict_mean(ab))
+
+
+def test_bad_likelihoods_and_ties_are_named_errors() -> None:
+    with pytest.raises(ValueError, match="unknown likelihood"):
+        _model(likelihood="cauchit")
+    with pytest.raises(ValueError, match="tie_band"):
+        _model(likelihood="probit", tie_band=0.5)
+    with pytest.raises(ValueError, match="tie_band"):
+        _model(likelihood="ordered_probit", tie_band=-1.0)
+    m = _model()
+    with pytest.raises(ValueError, match="no preference"):
+        m.add([0.0, 0.0], [1.0, 1.0], 2, tie=True)
+    assert len(m) == 0
+    t = _model(likelihood="ordered_probit")
+    with pytest.raises(TypeError, match="booleans"):
+        t.add_many(np.zeros((1, 2)), np.ones((1, 2)), np.array([1]), ties=np.array([1]))
+    with pytest.raises(ValueError, match="ties"):
+        t.add_many(np.zeros((1, 2)), np.ones((1, 2)), np.array([1]), ties=np.array([True, False]))
+    assert len(t) == 0

@@ -11,16 +11,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let tasks: Vec<Box<dyn Task>> = vec![Box::new(Thermal), Box::new(Tabletop), Box::new(Driving)];
     let methods = Method::ALL;
     for task in &tasks {
-        let grid: Vec<f64> = if task.name() == "driving" {
-            task.grid()
-                .chunks(4)
-                .filter(|x| x.iter().all(|v| ((v / 0.25).round() as i64) % 2 == 0))
-                .flatten()
-                .copied()
-                .collect()
-        } else {
-            task.grid()
-        };
+        // driving: every second value along each axis, 11^4 points
+        let grid = task.grid_every(if task.name() == "driving" { 2 } else { 1 });
         for m in methods {
             let start = std::time::Instant::now();
             let r: Vec<f64> = (0..trials)

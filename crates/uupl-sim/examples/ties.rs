@@ -27,16 +27,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "task      threshold  forced at level 4 (probit)   no preference (ties)   ties/answers"
     );
     for task in &tasks {
-        let grid: Vec<f64> = if task.name() == "driving" {
-            task.grid()
-                .chunks(4)
-                .filter(|x| x.iter().all(|v| ((v / 0.25).round() as i64) % 2 == 0))
-                .flatten()
-                .copied()
-                .collect()
-        } else {
-            task.grid()
-        };
+        // driving: every second value along each axis, 11^4 points
+        let grid = task.grid_every(if task.name() == "driving" { 2 } else { 1 });
         for &below in &thresholds {
             let person = |answer| PersonConfig {
                 noise: Some(0.05),

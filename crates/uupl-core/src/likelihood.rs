@@ -117,6 +117,12 @@ pub trait Likelihood: std::fmt::Debug + Send + Sync {
         None
     }
 
+    /// `ln p` of `outcome` at `z` alone (line searches and entropies need no
+    /// derivatives); `None` for a tie if ties are not an outcome.
+    fn log_prob(&self, outcome: Outcome, z: f64) -> Option<f64> {
+        self.terms(outcome, z).map(|t| t.log_p)
+    }
+
     /// The outcomes the likelihood gives probability to.
     fn outcomes(&self) -> &'static [Outcome] {
         if self.allows_ties() {
@@ -201,6 +207,14 @@ impl Likelihood for Probit {
 
     fn win(&self, z: f64) -> Terms {
         probit_terms(z)
+    }
+
+    fn log_prob(&self, outcome: Outcome, z: f64) -> Option<f64> {
+        match outcome {
+            Outcome::First => Some(normal::log_cdf(z)),
+            Outcome::Second => Some(normal::log_cdf(-z)),
+            Outcome::Tie => None,
+        }
     }
 
     fn average(&self, outcome: Outcome, m: f64, v: f64, u: f64) -> Option<Average> {
@@ -491,6 +505,13 @@ impl Likelihood for AnyLikelihood {
             Self::OrderedProbit(o) => o.win(z),
         }
     }
+    fn log_prob(&self, outcome: Outcome, z: f64) -> Option<f64> {
+        match self {
+            Self::Probit => Probit.log_prob(outcome, z),
+            Self::Logistic => Logistic.log_prob(outcome, z),
+            Self::OrderedProbit(o) => o.log_prob(outcome, z),
+        }
+    }
     fn tie(&self, z: f64) -> Option<Terms> {
         match self {
             Self::Probit => Probit.tie(z),
@@ -618,35 +639,27 @@ pub fn numerical_information_gain<L: Likelihood + ?Sized>(
     u: f64,
 ) -> f64 {
     let g = g.max(0.0);
-    let outcomes = lik.outcomes();
-    let entropy = |z: f64| -> f64 {
-        outcomes
-            .iter()
-            .filter_map(|&o| lik.terms(o, z))
-            .map(|t| {
-                let p = t.log_p.exp();
-                if p > 0.0 {
-                    -p * t.log_p
-                } else {
-                    0.0
-                }
-            })
-            .sum()
-    };
-    let mut mean_p = vec![0.0; outcomes.len()];
-    let mut cond = 0.0;
-    let sd = g.sqrt();
     if g <= 1e-300 {
         return 0.0;
     }
+    let outcomes = lik.outcomes();
+    let mut mean_p = vec![0.0; outcomes.len()];
+    let mut cond = 0.0;
+    let sd = g.sqrt();
     gaussian_quadrature(dmu, g, u, |t, w| {
         let z = (dmu + sd * t) / u;
+        // each outcome's log-probability once per node, for both entropies
+        let mut entropy = 0.0;
         for (k, &o) in outcomes.iter().enumerate() {
-            if let Some(terms) = lik.terms(o, z) {
-                mean_p[k] += w * terms.log_p.exp();
+            if let Some(log_p) = lik.log_prob(o, z) {
+                let p = log_p.exp();
+                mean_p[k] += w * p;
+                if p > 0.0 {
+                    entropy -= p * log_p;
+                }
             }
         }
-        cond += w * entropy(z);
+        cond += w * entropy;
     });
     let total: f64 = mean_p.iter().sum();
     let marginal: f64 = mean_p
@@ -733,7 +746,9 @@ impl PairAnswers {
 
     /// `ln p` alone at gap `y`.
     pub fn log_p<L: Likelihood + ?Sized>(&self, lik: &L, y: f64, u: &[f64; 4]) -> f64 {
-        self.terms(lik, y, u).log_p
+        self.cells()
+            .filter_map(|(n, l, o)| lik.log_prob(o, y / u[l]).map(|v| n as f64 * v))
+            .sum()
     }
 
     /// `dw / dy`, the third derivative of `-ln p` (for the evidence gradient).

@@ -59,6 +59,13 @@ test-rust:  ## Rust unit, integration and doc tests (uupl-core, uupl-sim, and uu
 	cargo test -q -p uupl-sim --no-default-features --lib
 
 publish-check:  ## `cargo publish --dry-run` of uupl-core and uupl-sim (packages and builds them as crates.io would)
+	@# The dry run verifies uupl-sim against the packaged uupl-core as a *registry* crate, and
+	@# cargo treats registry crates as immutable: it never re-unpacks one into
+	@# $$CARGO_HOME/registry/src/ and never rebuilds one whose artifacts are in target/debug.
+	@# A second dry run from the same path would therefore check uupl-sim against the
+	@# uupl-core of the first. Drop the unpacked copies and our crates' build artifacts.
+	rm -rf "$${CARGO_TARGET_DIR:-target}"/package "$${CARGO_HOME:-$$HOME/.cargo}"/registry/src/*/uupl-core-* "$${CARGO_HOME:-$$HOME/.cargo}"/registry/src/*/uupl-sim-*
+	rm -rf "$${CARGO_TARGET_DIR:-target}"/debug/.fingerprint/uupl-core-* "$${CARGO_TARGET_DIR:-target}"/debug/.fingerprint/uupl-sim-* "$${CARGO_TARGET_DIR:-target}"/debug/deps/libuupl_core-* "$${CARGO_TARGET_DIR:-target}"/debug/deps/uupl_core-* "$${CARGO_TARGET_DIR:-target}"/debug/deps/libuupl_sim-* "$${CARGO_TARGET_DIR:-target}"/debug/deps/uupl_sim-*
 	cargo publish --dry-run --workspace --exclude uupl-py --allow-dirty
 
 test-python: install browser  ## the Python tests, the package's doctests, and stubtest on the native module

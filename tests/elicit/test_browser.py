@@ -124,6 +124,7 @@ def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
             page.click("#cal-finish")  # four answers are enough: end the wizard early
             page.wait_for_selector("#query:not(.hidden)")
             assert "session e2e-01-1" in page.inner_text("#meta")
+            assert page.is_hidden("#choose-tie")  # no "no preference" without --allow-ties
             for k in range(10):
                 idx, a, b = pending(page)
                 assert idx == k
@@ -187,6 +188,42 @@ def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
     if os.environ.get("UUPL_DOCS_SCREENSHOT"):
         shutil.copy(shot, DOCS / "elicit.png")
     assert elapsed < 120, f"the browser test took {elapsed:.0f} s"
+
+
+def test_browser_no_preference_with_allow_ties(tmp_path: Path) -> None:
+    sync_playwright = need_browser()
+    data = tmp_path / "data"
+    server = Server(["--task", "thermal", "--data", str(data), "--calibration", "skip",
+                     "--queries", "3", "--allow-ties", "--port", "0"])
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True,
+                                        args=["--no-sandbox", "--disable-gpu"])
+            page = browser.new_page()
+            page_errors: list[str] = []
+            page.on("pageerror", lambda e: page_errors.append(str(e)))
+            page.goto(server.url)
+            page.fill("#participant", "tie-01")
+            page.click("#start-btn")
+            page.wait_for_selector("#query:not(.hidden)")
+            assert page.is_visible("#choose-tie")
+            page.click("#choose-tie")  # a click on the button
+            page.click("#levels button[data-level='3']")
+            wait_answers(page, 1)
+            page.keyboard.press("n")  # and the keyboard shortcut
+            page.keyboard.press("1")
+            wait_answers(page, 2)
+            page.click("#choose-a")
+            page.click("#levels button[data-level='2']")
+            page.wait_for_selector("#done:not(.hidden)")
+            assert not page_errors, page_errors
+            browser.close()
+    finally:
+        server.kill()
+    c = sqlite3.connect(data / "uupl.sqlite3")
+    stored = c.execute("SELECT choice, level FROM queries ORDER BY idx").fetchall()
+    c.close()
+    assert stored == [("tie", 3), ("tie", 1), ("a", 2)]
 
 
 @pytest.mark.parametrize(("env", "outcome"), [

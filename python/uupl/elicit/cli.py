@@ -84,6 +84,9 @@ def _session_options(p: argparse.ArgumentParser) -> None:
     s.add_argument("--design", choices=["rising", "decreasing"], default="rising",
                    help="level design branch (rising: the authors' code; decreasing: the paper)")
     s.add_argument("--no-gmm", action="store_true", help="switch the GMM scaling off")
+    s.add_argument("--allow-ties", action="store_true",
+                   help='offer a "no preference" answer (the model then uses the '
+                   "ordered-probit likelihood)")
     s.add_argument("--seed", type=_SEED, default=0,
                    help="seed of the calibration pairs and queries of new sessions (0)")
 
@@ -153,7 +156,7 @@ def _manager(args: argparse.Namespace) -> SessionManager:
                            batch=args.batch, threshold=args.threshold,
                            max_queries=args.max_queries, calibration=args.calibration,
                            calibration_pairs=args.calibration_pairs, design=args.design,
-                           gmm=not args.no_gmm)
+                           gmm=not args.no_gmm, allow_ties=args.allow_ties)
     return SessionManager(Store(args.data), task, config, seed=args.seed)
 
 

@@ -11,7 +11,8 @@ status, change nothing and close the connection; other methods get 405):
 * ``POST /api/sessions/<id>/calibration`` ``{"mode": "run" | "reuse" | "skip"}``;
 * ``POST /api/sessions/<id>/calibration/answers`` ``{"index": k, "level": 1..4}``;
 * ``POST /api/sessions/<id>/calibration/finish`` — end the wizard early;
-* ``POST /api/sessions/<id>/answers`` ``{"query": k, "choice": "a" | "b", "level": 1..4}``;
+* ``POST /api/sessions/<id>/answers`` ``{"query": k, "choice": "a" | "b" | "tie", "level": 1..4}``
+  (``"tie"``, "no preference", only with ``--allow-ties``);
 * ``GET /api/sessions/<id>/map`` — the learned function for display (403 with
   ``--no-map``);
 * ``GET /api/sessions/<id>/items/<k>/image`` — an item's image (only from the task folder);

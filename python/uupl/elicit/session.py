@@ -5,8 +5,10 @@ A session moves through the phases ``calibration-choice`` (calibrate, reuse an e
 calibration of the same participant, or skip), ``calibration`` (``calibration_pairs``
 pairs of the calibration function, whose values the person treats as their own reward),
 ``learning`` (queries chosen by information gain, answered with a choice and a level
-1..4) and ``done`` (model JSON, CSV of every answer, PNG of the learned function and the
-best item or point written to ``<data>/sessions/<id>/``).
+1..4; with ``allow_ties`` the choice may also be ``"tie"``, "no preference", which the
+model explains with the ordered-probit likelihood) and ``done`` (model JSON, CSV of every
+answer, PNG of the learned function and the best item or point written to
+``<data>/sessions/<id>/``).
 
 Everything a session does is reconstructed from the database: the model from its newest
 snapshot (restored bit for bit) plus the answers after it, a query from its stored row,
@@ -75,6 +77,9 @@ class SessionConfig:
     #: Level design branch, ``"rising"`` (default) or ``"decreasing"`` (the paper's).
     design: str = "rising"
     gmm: bool = True
+    #: Offer a "no preference" answer (stored as choice ``'tie'``); the model then uses the
+    #: ordered-probit likelihood (:class:`uupl.PreferenceModel`'s ``likelihood=``).
+    allow_ties: bool = False
 
     def __post_init__(self) -> None:
         if self.calibration not in CALIBRATION_MODES:
@@ -240,7 +245,8 @@ class ElicitationSession:
                 start, text = snap
                 model = uupl.PreferenceModel.from_json(text)
             else:
-                start, model = 0, self.task.new_model(levels, gmm=self.config.gmm)
+                start, model = 0, self.task.new_model(levels, gmm=self.config.gmm,
+                                                      ties=self.config.allow_ties)
         self._model = None  # until it holds every answer again
         for k in range(start, len(answered)):
             self._add(model, answered[k])
@@ -252,13 +258,14 @@ class ElicitationSession:
     def _add(model: uupl.PreferenceModel, q: Any) -> None:
         za = np.array(json.loads(q["za_json"]), dtype=np.float64)
         zb = np.array(json.loads(q["zb_json"]), dtype=np.float64)
-        winner, loser = (za, zb) if q["choice"] == "a" else (zb, za)
+        winner, loser = (zb, za) if q["choice"] == "b" else (za, zb)
+        tie = q["choice"] == "tie"
         try:
-            model.add(winner, loser, level=int(q["level"]))
+            model.add(winner, loser, level=int(q["level"]), tie=tie)
         except uupl.NotConvergedError:
             # the failed add recorded nothing: raise Newton's cap and add it again
             model.fit(max_iterations=10_000)
-            model.add(winner, loser, level=int(q["level"]))
+            model.add(winner, loser, level=int(q["level"]), tie=tie)
 
     def state(self) -> dict[str, Any]:
         """Everything a front end shows: phase, pending pair or query, counts, result, and a
@@ -293,6 +300,7 @@ class ElicitationSession:
             },
             "pending": None,
             "levels": LEVEL_NAMES,
+            "allow_ties": self.config.allow_ties,
             "warning": self._warning,
         }
         if phase == "calibration-choice":
@@ -420,12 +428,17 @@ class ElicitationSession:
     # ------------------------------------------------------------------ learning
     def answer(self, index: object, choice: object, level: object) -> dict[str, Any]:
         """Records the answer to query ``index``: ``choice`` ``"a"`` or ``"b"`` (the
-        preferred option) and ``level`` 1..4. Anything invalid raises and changes nothing;
+        preferred option), or ``"tie"`` ("no preference", only in a session with
+        ``allow_ties``), and ``level`` 1..4. Anything invalid raises and changes nothing;
         a valid answer is committed first, and reported as stored even if updating the
         model or choosing the next query then fails (the state's ``warning`` says so)."""
         index = check_index(index, "query")
-        if not isinstance(choice, str) or choice.lower() not in ("a", "b"):
-            raise InvalidAnswerError(f"choice must be 'a' or 'b', got {choice!r}")
+        allowed = ("a", "b", "tie") if self.config.allow_ties else ("a", "b")
+        if not isinstance(choice, str) or choice.lower() not in allowed:
+            hint = "" if self.config.allow_ties else " (this session offers no 'tie')"
+            raise InvalidAnswerError(
+                f"choice must be {' or '.join(repr(a) for a in allowed)}, got "
+                f"{str(choice)[:40]!r}{hint}")
         choice = choice.lower()
         level = check_level(level)
         with self.lock:

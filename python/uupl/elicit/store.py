@@ -3,7 +3,13 @@
 Tables: ``participants``, ``sessions`` (task, configuration, seed, phase, levels),
 ``calibration_pairs`` (each pair shown in the calibration wizard, its scores and the
 chosen level), ``queries`` (each query shown, in model coordinates, and its answer with
-timestamps), ``snapshots`` (the model's versioned JSON after every answer).
+timestamps: ``choice`` is ``'a'``, ``'b'`` or ``'tie'`` for "no preference"),
+``snapshots`` (the model's versioned JSON after every answer).
+
+The schema's version is SQLite's ``user_version``: 1 had ``choice IN ('a', 'b')``; 2 allows
+``'tie'``. A version-1 database is migrated in place, in one transaction, the first time a
+:class:`Store` opens it (every row is copied; nothing else changes). A database written by
+a newer uupl is refused with an error that names both versions.
 
 A row for a pair or query is written *before* it is shown, and an answer is committed
 before it is acknowledged, so a killed process resumes with the same pending query and
@@ -31,6 +37,8 @@ DB_NAME = "uupl.sqlite3"
 PARTICIPANT_RE = re.compile(r"^[A-Za-z0-9_-]{1,40}$")
 #: What a session id may be made of: ``<participant>-<n>``; never ``.``, ``/`` or ``..``.
 SESSION_RE = re.compile(r"^[A-Za-z0-9_-]{1,40}-[0-9]{1,6}$")
+#: The schema version this uupl writes (SQLite ``user_version``).
+SCHEMA_VERSION = 2
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS participants (
@@ -76,7 +84,7 @@ CREATE TABLE IF NOT EXISTS queries (
     item_a INTEGER,
     item_b INTEGER,
     shown_at TEXT NOT NULL,
-    choice TEXT CHECK (choice IN ('a', 'b')),
+    choice TEXT CHECK (choice IN ('a', 'b', 'tie')),
     level INTEGER CHECK (level BETWEEN 1 AND 4),
     answered_at TEXT,
     variance_drop REAL,
@@ -128,7 +136,31 @@ class Store:
             mode = c.execute("PRAGMA journal_mode=WAL").fetchone()[0]
             if str(mode).lower() != "wal":
                 raise RuntimeError(f"{self.path}: SQLite refused WAL mode ({mode})")
-            c.executescript(SCHEMA)
+        self._migrate()
+
+    def _migrate(self) -> None:
+        """Creates the tables of a new database, or brings an older one to
+        :data:`SCHEMA_VERSION` (see the module's docstring), in one transaction."""
+        with self.transaction() as c:
+            version = int(c.execute("PRAGMA user_version").fetchone()[0])
+            if version > SCHEMA_VERSION:
+                raise RuntimeError(
+                    f"{self.path}: the database has schema version {version}, newer than "
+                    f"this uupl's {SCHEMA_VERSION}; upgrade uupl to open it")
+            old = c.execute("SELECT sql FROM sqlite_master WHERE type = 'table' AND "
+                            "name = 'queries'").fetchone()
+            if old is not None and "'tie'" not in str(old[0]):
+                # version 1: rebuild `queries` with the wider CHECK, copying every row
+                c.execute("ALTER TABLE queries RENAME TO queries_v1")
+                for statement in SCHEMA.split(";"):
+                    if "CREATE TABLE IF NOT EXISTS queries" in statement:
+                        c.execute(statement)
+                c.execute("INSERT INTO queries SELECT * FROM queries_v1")
+                c.execute("DROP TABLE queries_v1")
+            for statement in SCHEMA.split(";"):
+                if statement.strip():
+                    c.execute(statement)
+            c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
 
     @contextmanager
     def connect(self) -> Iterator[sqlite3.Connection]:
@@ -319,4 +351,4 @@ def _unfinished(c: sqlite3.Connection, participant: str, task_spec: dict[str, An
     return None
 
 
-__all__ = ["DB_NAME", "Store", "check_participant_id", "check_session_id", "now"]
+__all__ = ["DB_NAME", "SCHEMA_VERSION", "Store", "check_participant_id", "check_session_id", "now"]

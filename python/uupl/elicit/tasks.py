@@ -190,13 +190,17 @@ class ElicitTask:
         """The uncalibrated levels: the level design for this task's kernel."""
         return uupl.UncertaintyLevels.design(self.kernel(), branch=branch)
 
-    def new_model(self, levels: uupl.UncertaintyLevels, gmm: bool = True) -> uupl.PreferenceModel:
+    def new_model(self, levels: uupl.UncertaintyLevels, gmm: bool = True,
+                  ties: bool = False) -> uupl.PreferenceModel:
         """An empty :class:`uupl.PreferenceModel` for this task (fitted in the task's box,
-        or the fixed kernel)."""
+        or the fixed kernel); with ``ties``, the ordered-probit likelihood, which explains
+        "no preference" answers."""
         g = self.gmm() if gmm else None
+        likelihood = "ordered_probit" if ties else "probit"
         if self.fitted:
-            return uupl.PreferenceModel(levels=levels, gmm=g, bounds=self.model_bounds)
-        return uupl.PreferenceModel(self.kernel(), levels=levels, gmm=g)
+            return uupl.PreferenceModel(levels=levels, gmm=g, bounds=self.model_bounds,
+                                        likelihood=likelihood)
+        return uupl.PreferenceModel(self.kernel(), levels=levels, gmm=g, likelihood=likelihood)
 
     def item_matrix(self) -> F64:
         """Every item's features in model coordinates, ``(n_items, d)``."""

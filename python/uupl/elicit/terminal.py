@@ -131,14 +131,16 @@ class Terminal:
             self.say(line)
         if st["task"]["dim"] == 2 and st["task"]["kind"] != "items":
             self.say(self._table(p["a"]["x"], p["b"]["x"]))
-        a = self.ask("Which do you prefer, and how sure are you? Type a or b and a level 1-4, "
-                     "e.g. a2 (" + _LEVELS_LINE + "; m map, q quit)\n> ")
+        ties = bool(st.get("allow_ties"))
+        sides = "a, b or t (no preference)" if ties else "a or b"
+        a = self.ask(f"Which do you prefer, and how sure are you? Type {sides} and a level "
+                     "1-4, e.g. a2 (" + _LEVELS_LINE + "; m map, q quit)\n> ")
         if a == "m":
             self.say(self._map())
             return
-        m = re.fullmatch(r"([ab])\s*([1-4])?", a)
+        m = re.fullmatch(r"([abt])\s*([1-4])?" if ties else r"([ab])\s*([1-4])?", a)
         if m is None:
-            self.say("! type a or b, then a level 1-4 (e.g. b3)")
+            self.say(f"! type {sides}, then a level 1-4 (e.g. b3)")
             return
         level = m.group(2)
         if level is None:
@@ -146,7 +148,8 @@ class Terminal:
             if level not in ("1", "2", "3", "4"):
                 self.say("! the level is a number 1-4; the query is asked again")
                 return
-        self.s.answer(p["index"], m.group(1), int(level))
+        choice = "tie" if m.group(1) == "t" else m.group(1)
+        self.s.answer(p["index"], choice, int(level))
 
     def _done(self, st: dict[str, Any]) -> None:
         best = st["result"]["best"]

@@ -1,7 +1,7 @@
 """Type stubs of the native module ``uupl._uupl`` (checked by ``mypy.stubtest``)."""
 
 from collections.abc import Callable
-from typing import Any, final
+from typing import Any, Literal, final, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -227,8 +227,11 @@ class SimulatedPerson:
         cuts: tuple[float, float, float] | list[float] = ...,
         noise: float | None = None,
         seed: int = 0,
+        close_calls: float | None = None,
+        close_call: Literal["tie", "very_uncertain"] = "tie",
     ) -> SimulatedPerson: ...
     def answer(self, ra: float, rb: float) -> tuple[bool, int]: ...
+    def answer_or_tie(self, ra: float, rb: float) -> tuple[bool, int, bool]: ...
     def level_for(self, gap: float) -> int: ...
 
 def pearson(a: ArrayLike, b: ArrayLike) -> float: ...
@@ -253,8 +256,9 @@ class SimTask:
     @property
     def settings(self) -> dict[str, float]: ...
 
+@overload
 def run_trials(
-    task: str,
+    task: str | SimTask | Callable[[_F], ArrayLike],
     method: str,
     trials: int = 6,
     queries: int | None = None,
@@ -262,7 +266,29 @@ def run_trials(
     seed: int = 0,
     noise: float | ArrayLike | None = None,
     grid_step: int = 1,
+    bounds: ArrayLike | None = None,
+    grid: ArrayLike | None = None,
+    return_models: Literal[False] = False,
+    close_calls: float | None = None,
+    close_call: Literal["tie", "very_uncertain"] = "tie",
 ) -> tuple[_F, _F]: ...
+@overload
+def run_trials(
+    task: str | SimTask | Callable[[_F], ArrayLike],
+    method: str,
+    trials: int = 6,
+    queries: int | None = None,
+    eval_every: int = 5,
+    seed: int = 0,
+    noise: float | ArrayLike | None = None,
+    grid_step: int = 1,
+    bounds: ArrayLike | None = None,
+    grid: ArrayLike | None = None,
+    *,
+    return_models: Literal[True],
+    close_calls: float | None = None,
+    close_call: Literal["tie", "very_uncertain"] = "tie",
+) -> tuple[_F, _F, list[PreferenceModel | None]]: ...
 def methods() -> list[tuple[str, str]]: ...
 def run_loop(
     model: PreferenceModel,

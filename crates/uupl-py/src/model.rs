@@ -813,7 +813,7 @@ impl PyModel {
 
     /// Reads a model written by ``to_json`` (``FormatVersionError`` for unknown versions).
     #[staticmethod]
-    fn from_json(s: &str) -> PyResult<Self> {
+    pub(crate) fn from_json(s: &str) -> PyResult<Self> {
         Ok(Self {
             inner: PreferenceModel::<AnyKernel>::from_json(s).py()?,
         })

@@ -11,28 +11,63 @@ use crate::errors::{invalid, OrPy};
 /// A simulated person: picks the better option (or, with ``noise``, the first with
 /// probability ``Phi(gap / (noise * range))``) and a level from ``|gap| / range`` with
 /// ``cuts`` between levels 1 | 2 | 3 | 4.
+///
+/// With ``close_calls=below`` (``0 < below < 1``), gaps under ``below * range`` are close
+/// calls: ``close_call="tie"`` says "no preference" (at the gap's level), and
+/// ``"very_uncertain"`` picks a side at level 4. The noise draws are the same either way.
 #[pyclass(name = "SimulatedPerson", module = "uupl")]
 pub struct PyPerson {
     inner: SimulatedPerson,
 }
 
+/// The ``close_call=`` argument.
+fn close_call(name: &str) -> PyResult<uupl_sim::CloseCall> {
+    match name {
+        "tie" => Ok(uupl_sim::CloseCall::NoPreference),
+        "very_uncertain" => Ok(uupl_sim::CloseCall::PickVeryUncertain),
+        other => Err(invalid(format!(
+            "close_call must be \"tie\" or \"very_uncertain\", got {other:?}"
+        ))),
+    }
+}
+
 #[pymethods]
 impl PyPerson {
     #[new]
-    #[pyo3(signature = (reward_range, cuts=uupl_sim::DEFAULT_LEVEL_CUTS, noise=None, seed=Seed(0)), text_signature = "(reward_range, cuts=..., noise=None, seed=0)")]
-    fn new(reward_range: f64, cuts: [f64; 3], noise: Option<f64>, seed: Seed) -> PyResult<Self> {
+    #[pyo3(signature = (reward_range, cuts=uupl_sim::DEFAULT_LEVEL_CUTS, noise=None, seed=Seed(0), close_calls=None, close_call="tie"), text_signature = "(reward_range, cuts=..., noise=None, seed=0, close_calls=None, close_call='tie')")]
+    fn new(
+        reward_range: f64,
+        cuts: [f64; 3],
+        noise: Option<f64>,
+        seed: Seed,
+        close_calls: Option<f64>,
+        close_call: &str,
+    ) -> PyResult<Self> {
         let Seed(seed) = seed;
+        let answer = self::close_call(close_call)?;
         let mut p = SimulatedPerson::new(reward_range, cuts, seed).py()?;
         if let Some(n) = noise {
             p = p.with_noise(n).py()?;
         }
+        if let Some(below) = close_calls {
+            p = p.with_close_calls(below, answer).py()?;
+        }
         Ok(Self { inner: p })
     }
 
-    /// Answers a query with rewards ``ra`` and ``rb``: ``(first_wins, level)``.
+    /// Answers a query with rewards ``ra`` and ``rb``: ``(first_wins, level)``. For a "no
+    /// preference" close call, ``first_wins`` is the side the noise draw favoured; use
+    /// :meth:`answer_or_tie` to see ties.
     fn answer(&mut self, ra: f64, rb: f64) -> (bool, u8) {
         let a = self.inner.answer(ra, rb);
         (a.first_wins, a.level.number())
+    }
+
+    /// Answers a query with rewards ``ra`` and ``rb``: ``(first_wins, level, tie)``, where
+    /// ``tie`` marks a "no preference" close call.
+    fn answer_or_tie(&mut self, ra: f64, rb: f64) -> (bool, u8, bool) {
+        let a = self.inner.answer(ra, rb);
+        (a.first_wins, a.level.number(), a.tie)
     }
 
     /// The level given to a reward gap.
@@ -247,24 +282,247 @@ pub fn methods() -> Vec<(&'static str, &'static str)> {
         .collect()
 }
 
-/// `(answers (k,), r (trials, k))`.
-type Curves<'py> = (
-    Bound<'py, numpy::PyArray1<f64>>,
-    Bound<'py, numpy::PyArray2<f64>>,
-);
+/// A task whose reward is a Python callable ``utility(X (n, d)) -> (n,)`` on a box.
+///
+/// The utility must be deterministic: its values on the evaluation points are computed
+/// once, in one vectorised call, and looked up after that. Any other point (the query
+/// options) is one call from the study's worker threads, which takes the GIL. The first
+/// exception (or a result that is not one finite number per row) is kept and the
+/// reward reads NaN from then on; [`run_trials`] raises that exception after the run.
+struct CallableTask {
+    utility: Py<PyAny>,
+    bounds: Vec<(f64, f64)>,
+    axes: Vec<Vec<f64>>,
+    queries: usize,
+    range: f64,
+    error: Failure,
+    /// The utility on the evaluation points, by the bits of their coordinates.
+    known: std::collections::HashMap<Vec<u64>, f64>,
+}
 
-/// Runs ``trials`` trials of ``method`` on ``task`` in parallel (GIL released).
+/// The key of a point in [`CallableTask::known`].
+fn bits(x: &[f64]) -> Vec<u64> {
+    x.iter().map(|v| v.to_bits()).collect()
+}
+
+/// The first error of a callable task's utility, shared with [`run_trials`].
+type Failure = std::sync::Arc<std::sync::Mutex<Option<PyErr>>>;
+
+/// Default evaluation axes of a callable task: `max(2, floor(4096^(1/d)))` evenly
+/// spaced values per axis, ends included (4096 points in 1-D and 2-D, 16^3 in 3-D, ...).
+fn default_axes(bounds: &[(f64, f64)]) -> Vec<Vec<f64>> {
+    let d = bounds.len() as f64;
+    let n = (4096f64.powf(1.0 / d).floor() as usize).max(2);
+    bounds
+        .iter()
+        .map(|&(lo, hi)| {
+            (0..n)
+                .map(|k| lo + (hi - lo) * k as f64 / (n - 1) as f64)
+                .collect()
+        })
+        .collect()
+}
+
+/// `utility(X)` for the rows of `x` (`d` columns), checked: one finite number per row.
+fn call_utility(py: Python<'_>, utility: &Py<PyAny>, x: Vec<f64>, d: usize) -> PyResult<Vec<f64>> {
+    let n = x.len() / d;
+    let out = utility.bind(py).call1((convert::array2(py, x, n, d)?,))?;
+    let v = convert::vector("utility(X)", &out).map_err(|e| {
+        invalid(format!(
+            "the utility must return a 1-D array of one number per row of X: {e}"
+        ))
+    })?;
+    if v.len() != n {
+        return Err(invalid(format!(
+            "the utility returned {} values for {n} rows of X",
+            v.len()
+        )));
+    }
+    if let Some(k) = v.iter().position(|r| !r.is_finite()) {
+        return Err(invalid(format!(
+            "the utility returned {} at row {k} of X; it must be finite",
+            v[k]
+        )));
+    }
+    Ok(v)
+}
+
+impl Task for CallableTask {
+    fn name(&self) -> &'static str {
+        "custom"
+    }
+    fn queries(&self) -> usize {
+        self.queries
+    }
+    fn dim(&self) -> usize {
+        self.bounds.len()
+    }
+    fn bounds(&self) -> Vec<(f64, f64)> {
+        self.bounds.clone()
+    }
+    fn reward(&self, x: &[f64]) -> f64 {
+        if let Some(&r) = self.known.get(&bits(x)) {
+            return r;
+        }
+        let mut error = self
+            .error
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if error.is_some() {
+            return f64::NAN;
+        }
+        match Python::attach(|py| call_utility(py, &self.utility, x.to_vec(), x.len())) {
+            Ok(v) => v[0],
+            Err(e) => {
+                *error = Some(e);
+                f64::NAN
+            }
+        }
+    }
+    fn grid_axes(&self) -> Vec<Vec<f64>> {
+        self.axes.clone()
+    }
+    fn reward_range(&self) -> f64 {
+        self.range
+    }
+}
+
+/// The ``bounds=`` argument: ``(d, 2)`` rows ``(lo, hi)``, finite, ``lo < hi``.
+fn box_bounds(obj: &Bound<'_, PyAny>) -> PyResult<Vec<(f64, f64)>> {
+    let (b, cols) = convert::points("bounds", obj, None)?;
+    if cols != 2 || b.is_empty() {
+        return Err(invalid(format!(
+            "bounds must have shape (d, 2) with rows (lo, hi), got {} columns",
+            cols
+        )));
+    }
+    let bounds: Vec<(f64, f64)> = b.chunks(2).map(|r| (r[0], r[1])).collect();
+    for (k, &(lo, hi)) in bounds.iter().enumerate() {
+        if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+            return Err(invalid(format!(
+                "bounds row {k} must be finite with lo < hi, got ({lo}, {hi})"
+            )));
+        }
+    }
+    Ok(bounds)
+}
+
+/// A task, its evaluation points (row by row), and a callable task's error slot.
+type TrialTask = (Box<dyn Task>, Vec<f64>, Option<Failure>);
+
+/// The task of [`run_trials`]: a name, a [`PySimTask`], or a callable with its box and
+/// evaluation points (``grid`` rows, or the default axes thinned by ``grid_step``).
+fn trial_task(
+    py: Python<'_>,
+    task: &Bound<'_, PyAny>,
+    bounds: Option<&Bound<'_, PyAny>>,
+    grid: Option<&Bound<'_, PyAny>>,
+    queries: Option<usize>,
+    grid_step: usize,
+) -> PyResult<TrialTask> {
+    let named = if let Ok(name) = task.extract::<String>() {
+        Some(self::task(&name)?)
+    } else if let Ok(t) = task.cast::<PySimTask>() {
+        Some(self::task(t.get().inner.name())?)
+    } else {
+        None
+    };
+    if let Some(t) = named {
+        if bounds.is_some() || grid.is_some() {
+            return Err(invalid(format!(
+                "bounds and grid are for a callable utility; the {} task has its own",
+                t.name()
+            )));
+        }
+        let g = t.grid_every(grid_step);
+        return Ok((t, g, None));
+    }
+    if !task.is_callable() {
+        return Err(pyo3::exceptions::PyTypeError::new_err(format!(
+            "task must be a task name, a SimTask or a callable utility(X) -> (n,), got {}",
+            task.get_type().name()?
+        )));
+    }
+    let bounds = box_bounds(bounds.ok_or_else(|| {
+        invalid("a callable utility needs bounds=[[lo, hi], ...] (one row per feature)".into())
+    })?)?;
+    let d = bounds.len();
+    let axes = default_axes(&bounds);
+    let points = match grid {
+        Some(g) => {
+            let (x, dx) = convert::points("grid", g, Some(d))?;
+            if dx != d || x.len() < 2 * d {
+                return Err(invalid(format!(
+                    "grid must have at least 2 rows of {d} columns (one per row of bounds)"
+                )));
+            }
+            uupl_core::Points::named("grid", &x, d).py()?;
+            x
+        }
+        None => {
+            let shape = CallableTask {
+                utility: task.clone().unbind(),
+                bounds: bounds.clone(),
+                axes: axes.clone(),
+                queries: 0,
+                range: 0.0,
+                error: Failure::default(),
+                known: Default::default(),
+            };
+            shape.grid_every(grid_step)
+        }
+    };
+    let truth = call_utility(py, &task.clone().unbind(), points.clone(), d)?;
+    let (lo, hi) = truth
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &r| {
+            (a.min(r), b.max(r))
+        });
+    if hi.partial_cmp(&lo) != Some(std::cmp::Ordering::Greater) {
+        return Err(invalid(
+            "the utility is constant on the evaluation points, so no answer or accuracy \
+             means anything"
+                .into(),
+        ));
+    }
+    let t = CallableTask {
+        utility: task.clone().unbind(),
+        bounds,
+        axes,
+        queries: queries.unwrap_or(DEFAULT_CALLABLE_QUERIES),
+        range: hi - lo,
+        error: Failure::default(),
+        known: points
+            .chunks(d)
+            .map(bits)
+            .zip(truth.iter().copied())
+            .collect(),
+    };
+    let failure = t.error.clone();
+    Ok((Box::new(t), points, Some(failure)))
+}
+
+/// Queries per trial for a callable utility when ``queries`` is not given.
+const DEFAULT_CALLABLE_QUERIES: usize = 50;
+
+/// Runs ``trials`` trials of ``method`` on ``task`` in parallel (GIL released, except
+/// while a Python utility runs).
 ///
 /// Parameters
 /// ----------
-/// task : {"thermal", "tabletop", "driving"}
+/// task : {"thermal", "tabletop", "driving"}, SimTask, or callable
+///     A built-in task, or your own utility ``f(X) -> (n,)`` taking rows of ``X (n, d)``
+///     in the box ``bounds`` (then ``bounds`` is required). The simulated person answers
+///     about it, with ``reward_range`` its range on the evaluation points. The methods
+///     with hand-tuned widths use the study's generic ones for it (RBF gamma 0.3 in your
+///     units); ``"uupl-fitted"`` fits its kernel and is the one to use.
 /// method : str
-///     ``uupl``, ``uupl-printed``, ``uupl-no-gmm``, ``uupl-no-uncertainty``,
-///     ``uupl-no-both``, ``biyik`` (Baseline 3), ``chu`` (Baseline 1), ``benavoli``
-///     (Baseline 2).
+///     A key of :func:`methods` (``uupl``, ``uupl-fitted``, ``uupl-printed``,
+///     ``uupl-no-gmm``, ``uupl-no-uncertainty``, ``uupl-no-both``, ``biyik`` (Baseline
+///     3), ``chu`` (Baseline 1), ``benavoli`` (Baseline 2)).
 /// trials : int
 /// queries : int, optional
-///     Default: the paper's (50, 50, 100).
+///     Default: the paper's (50, 50, 100), or 50 for a callable.
 /// eval_every : int
 ///     Accuracy after every ``eval_every`` answers (and after the last).
 /// seed : int
@@ -273,17 +531,33 @@ type Curves<'py> = (
 ///     Probit choice noise of the simulated person as a fraction of the reward range:
 ///     one value, or the person's own value per level (Eq. 1).
 /// grid_step : int
-///     Evaluate on every ``grid_step``-th grid value per axis (1: the full grid).
+///     Evaluate on every ``grid_step``-th grid value per axis (1: the full grid). A
+///     callable's default grid has ``max(2, floor(4096 ** (1 / d)))`` values per axis.
+/// bounds : array (d, 2), optional
+///     The box of a callable utility.
+/// grid : array (n, d), optional
+///     The evaluation points of a callable utility (instead of the default grid).
+/// return_models : bool
+///     Also return each trial's final model.
+/// close_calls : float, optional
+///     Gaps below ``close_calls * reward_range`` are close calls, answered as
+///     ``close_call`` says: ``"tie"`` ("no preference"; only method ``"uupl-ties"``,
+///     the ordered-probit likelihood, takes them) or ``"very_uncertain"`` (a side at
+///     level 4).
 ///
 /// Returns
 /// -------
 /// (answers, r) : ndarray (k,), ndarray (trials, k)
+///     With ``return_models``, ``(answers, r, models)``: a list with each trial's final
+///     :class:`PreferenceModel`, or ``None`` for the methods whose state is not one
+///     (``benavoli``'s LinESS samples, and ``biyik``, whose kernel is pinned at the
+///     centre and has no Python type).
 #[pyfunction]
-#[pyo3(signature = (task, method, trials=Count(6), queries=None, eval_every=Count(5), seed=Seed(0), noise=None, grid_step=Count(1)), text_signature = "(task, method, trials=6, queries=None, eval_every=5, seed=0, noise=None, grid_step=1)")]
+#[pyo3(signature = (task, method, trials=Count(6), queries=None, eval_every=Count(5), seed=Seed(0), noise=None, grid_step=Count(1), bounds=None, grid=None, return_models=false, close_calls=None, close_call="tie"), text_signature = "(task, method, trials=6, queries=None, eval_every=5, seed=0, noise=None, grid_step=1, bounds=None, grid=None, return_models=False, close_calls=None, close_call='tie')")]
 #[allow(clippy::too_many_arguments)]
 pub fn run_trials<'py>(
     py: Python<'py>,
-    task: &str,
+    task: &Bound<'py, PyAny>,
     method: &str,
     trials: Count,
     queries: Option<Count>,
@@ -291,21 +565,33 @@ pub fn run_trials<'py>(
     seed: Seed,
     noise: Option<&Bound<'py, PyAny>>,
     grid_step: Count,
-) -> PyResult<Curves<'py>> {
+    bounds: Option<&Bound<'py, PyAny>>,
+    grid: Option<&Bound<'py, PyAny>>,
+    return_models: bool,
+    close_calls: Option<f64>,
+    close_call: &str,
+) -> PyResult<Bound<'py, pyo3::types::PyTuple>> {
     let Count(trials) = trials;
     let queries = queries.map(|c| c.0);
     let Count(eval_every) = eval_every;
     let Seed(seed) = seed;
     let Count(grid_step) = grid_step;
-    let t = self::task(task)?;
     let m = uupl_sim::Method::by_key(method)
         .ok_or_else(|| invalid(format!("unknown method {method:?}")))?;
     if trials == 0 {
         return Err(invalid("trials must be at least 1".into()));
     }
+    let (t, grid, failure) = trial_task(py, task, bounds, grid, queries, grid_step)?;
     let q = queries.unwrap_or(t.queries());
-    let grid = t.grid_every(grid_step);
     let mut person = uupl_sim::PersonConfig::default();
+    let answer = self::close_call(close_call)?;
+    if let Some(below) = close_calls {
+        // checked here (with the person's own message) rather than once per trial
+        SimulatedPerson::new(1.0, person.cuts, 0)
+            .and_then(|p| p.with_close_calls(below, answer))
+            .py()?;
+        person.close_calls = Some((below, answer));
+    }
     if let Some(n) = noise {
         if let Ok(v) = n.extract::<f64>() {
             person.noise = Some(v);
@@ -321,18 +607,45 @@ pub fn run_trials<'py>(
         }
     }
     let out = py
-        .detach(|| uupl_sim::run_trials(t.as_ref(), m, person, q, eval_every, &grid, trials, seed))
-        .py()?;
+        .detach(|| uupl_sim::run_trials(t.as_ref(), m, person, q, eval_every, &grid, trials, seed));
+    if let Some(f) = failure {
+        if let Some(e) = f
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .take()
+        {
+            return Err(e);
+        }
+    }
+    let out = out.py()?;
     let answers: Vec<f64> = out[0].accuracy.iter().map(|a| a.0 as f64).collect();
     let k = answers.len();
     let r: Vec<f64> = out
         .iter()
         .flat_map(|tr| tr.accuracy.iter().map(|a| a.1))
         .collect();
-    Ok((
+    let curves = (
         convert::array1(py, answers),
         convert::array2(py, r, trials, k)?,
-    ))
+    );
+    if !return_models {
+        return pyo3::types::PyTuple::new(py, [curves.0.into_any(), curves.1.into_any()]);
+    }
+    let models = pyo3::types::PyList::empty(py);
+    for tr in &out {
+        match tr
+            .model_json
+            .as_deref()
+            .filter(|_| m != uupl_sim::Method::Biyik)
+        {
+            Some(text) => models.append(crate::model::PyModel::from_json(text)?)?,
+            None => models.append(py.None())?,
+        }
+    }
+    pyo3::types::PyTuple::new(
+        py,
+        [curves.0.into_any(), curves.1.into_any(), models.into_any()],
+    )
 }
 
 /// The variance figure's data (paper Fig. 5): 19 C compared with every other integer

@@ -5,6 +5,7 @@
 //! This is the engine of the simulation study.
 
 use crate::baselines::{ExactPreferenceModel, DEFAULT_BURN_IN, DEFAULT_SAMPLES};
+use serde::{de::DeserializeOwned, Serialize};
 use uupl_core::{
     Branch, Kernel, LevelDesign, Pinned, Points, PreferenceModel, Rbf, Result, UncertaintyLevels,
     UuplError,
@@ -214,6 +215,10 @@ pub struct Trial {
     /// "No preference" answers among them (0 unless the person has close calls answered
     /// [`CloseCall::NoPreference`]).
     pub ties: usize,
+    /// The final model as versioned JSON ([`PreferenceModel::to_json`]), for the methods
+    /// whose state is a [`PreferenceModel`]; `None` for Baseline 2 (LinESS samples). The
+    /// kernel type is the method's: [`Rbf`], or `Pinned<Rbf>` for Baseline 3.
+    pub model_json: Option<String>,
 }
 
 impl Trial {
@@ -388,6 +393,7 @@ impl Run<'_> {
             accuracy: Vec::new(),
             final_mean: Vec::new(),
             ties: 0,
+            model_json: None,
         }
     }
 
@@ -404,6 +410,7 @@ struct Recorder {
     accuracy: Vec<(usize, f64)>,
     final_mean: Vec<f64>,
     ties: usize,
+    model_json: Option<String>,
 }
 
 impl Recorder {
@@ -423,6 +430,7 @@ impl Recorder {
             accuracy: self.accuracy,
             final_mean: self.final_mean,
             ties: self.ties,
+            model_json: self.model_json,
         }
     }
 }
@@ -483,15 +491,19 @@ fn chu_ghahramani(run: &Run<'_>, kernel: Rbf, levels: UncertaintyLevels) -> Resu
             rec.record(q, model.predict_mean(run.grid()?)?)?;
         }
     }
+    rec.model_json = Some(model.to_json());
     Ok(rec.finish())
 }
 
 /// UUPL and Baseline 3: the paper's information-gain queries in the box.
-fn drive<K: Kernel>(run: &Run<'_>, model: PreferenceModel<K>) -> Result<Trial> {
+fn drive<K: Kernel + Serialize + DeserializeOwned>(
+    run: &Run<'_>,
+    model: PreferenceModel<K>,
+) -> Result<Trial> {
     drive_with(run, model, QueryPolicy::Paper)
 }
 
-fn drive_with<K: Kernel>(
+fn drive_with<K: Kernel + Serialize + DeserializeOwned>(
     run: &Run<'_>,
     mut model: PreferenceModel<K>,
     policy: QueryPolicy,
@@ -512,6 +524,7 @@ fn drive_with<K: Kernel>(
         &mut answerer,
         &mut observer,
     )?;
+    rec.model_json = Some(model.to_json());
     Ok(rec.finish())
 }
 

@@ -277,10 +277,13 @@ impl Likelihood for Logistic {
 /// Smallest and largest tie band of [`OrderedProbit`], in noise standard deviations.
 pub const TIE_BAND_RANGE: (f64, f64) = (0.01, 10.0);
 
-/// The documented default tie band of [`OrderedProbit`]: half a noise standard deviation,
+/// The documented default tie band of [`OrderedProbit`]: two noise standard deviations,
 /// so a person with no real preference (gap 0) says "no preference" with probability
-/// `2 Phi(0.5) - 1 ~ 0.38`.
-pub const DEFAULT_TIE_BAND: f64 = 0.5;
+/// `2 Phi(2) - 1 ~ 0.95`, and a gap of one band picks the better side half the time.
+///
+/// Chosen by what the answer means, not fitted: "no preference" should be what a person
+/// who sees no difference almost always says. (The first default, 0.5, gave only 38 %.)
+pub const DEFAULT_TIE_BAND: f64 = 2.0;
 
 /// Ordered probit with a "no preference" band (ties): the person perceives the gap with
 /// Gaussian noise of sd `u` and says "no preference" when the perceived standardised gap
@@ -470,6 +473,25 @@ impl AnyLikelihood {
             Self::Logistic,
             Self::OrderedProbit(OrderedProbit::default()),
         ]
+    }
+
+    /// The likelihood the acquisition scores candidate pairs with: itself, except the
+    /// ordered probit, whose queries are scored by the probit's information about the
+    /// preference's *direction*.
+    ///
+    /// Why: a tie band is sharp (a few noise sd wide at small `u`), and the three-outcome
+    /// information gain rewards pairs whose gap sits on the band's edge, where "tie" and
+    /// "win" are equally likely, whatever the function looks like elsewhere. Measured
+    /// with a person who says "no preference" below 4% of the range (`examples/ties.rs`,
+    /// 4 trials): the three-outcome gain gave tabletop r 0.83, 47% of the answers ties,
+    /// against 0.97 with the direction's gain. The three-outcome gain stays available as
+    /// [`Likelihood::information_gain`].
+    #[must_use]
+    pub fn for_queries(&self) -> Self {
+        match self {
+            Self::OrderedProbit(_) => Self::Probit,
+            other => *other,
+        }
     }
 
     /// The tie band, for the likelihoods that have one.

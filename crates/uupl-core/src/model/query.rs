@@ -57,6 +57,7 @@ impl<K: Kernel> PreferenceModel<K> {
             .as_ref()
             .map(|r| linalg::product(r.v.transpose(), v.as_ref()));
         let mut cr = Vec::new();
+        let acq = self.likelihood.for_queries();
         pairs
             .iter()
             .enumerate()
@@ -75,13 +76,11 @@ impl<K: Kernel> PreferenceModel<K> {
                 let (mu_a, mu_b) = (means[2 * i], means[2 * i + 1]);
                 let g = var_a + var_b - 2.0 * cov;
                 match sc.goal {
-                    QueryGoal::InformationGain => {
-                        self.likelihood.information_gain(mu_a - mu_b, g, sc.u)
-                    }
+                    QueryGoal::InformationGain => acq.information_gain(mu_a - mu_b, g, sc.u),
                     QueryGoal::Best => expected_best_utility(mu_a, mu_b, g, 0.0),
                     QueryGoal::Learn => {
                         let (Some(r), Some(x)) = (&sc.reference, &cross) else {
-                            return self.likelihood.information_gain(mu_a - mu_b, g, sc.u);
+                            return acq.information_gain(mu_a - mu_b, g, sc.u);
                         };
                         // unified Cov(f_r, gap) up to the factor 1 / G_r, which cancels
                         // against Var(f_r) / G_r^2
@@ -91,7 +90,7 @@ impl<K: Kernel> PreferenceModel<K> {
                             let kb = self.kernel.eval(xr, b) - x[(k, 2 * i + 1)];
                             ka / ga - kb / gb
                         }));
-                        let rho = self.likelihood.answer_precision(mu_a - mu_b, g, sc.u);
+                        let rho = acq.answer_precision(mu_a - mu_b, g, sc.u);
                         information_from_precision(rho, &cr, &r.var)
                     }
                 }

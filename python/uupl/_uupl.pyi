@@ -16,6 +16,7 @@ __all__ = [
     "astar",
     "delivery_trial",
     "speed_map",
+    "ActiveLoop",
     "AdaptiveStop",
     "GmmScaling",
     "calibration_study",
@@ -233,6 +234,22 @@ class SimulatedPerson:
     def answer(self, ra: float, rb: float) -> tuple[bool, int]: ...
     def answer_or_tie(self, ra: float, rb: float) -> tuple[bool, int, bool]: ...
     def level_for(self, gap: float) -> int: ...
+
+@final
+class ActiveLoop:
+    def __new__(
+        cls, bounds: ArrayLike, policy: Literal["library", "paper"] = "library", seed: int = 0
+    ) -> ActiveLoop: ...
+    def query_seed(self, q: int) -> int: ...
+    def propose(self, model: PreferenceModel, q: int) -> tuple[_F, _F]: ...
+    @staticmethod
+    def record(
+        model: PreferenceModel,
+        a: ArrayLike,
+        b: ArrayLike,
+        choice: str,
+        level: int,
+    ) -> None: ...
 
 def pearson(a: ArrayLike, b: ArrayLike) -> float: ...
 

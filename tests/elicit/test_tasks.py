@@ -31,7 +31,7 @@ def test_box_works_in_its_own_units_with_a_fitted_kernel() -> None:
     np.testing.assert_array_equal(box.to_model(X), X)
     m = box.new_model(box.designed_levels())
     np.testing.assert_array_equal(m.bounds, [[0, 1], [-10, 30], [5, 6]])
-    xa, xb = box.propose(m, seed=0).za, box.propose(m, seed=0).zb
+    xa, xb = box.propose(m, 1, seed=0).za, box.propose(m, 1, seed=0).zb
     assert -10 <= xa[1] <= 30 and 5 <= xb[2] <= 6
     assert box.spec()["fitted"] is True
     assert tasks.from_spec(box.spec()).spec() == box.spec()

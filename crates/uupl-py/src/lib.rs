@@ -31,6 +31,7 @@ fn _uupl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<sim::PyPerson>()?;
     m.add_function(wrap_pyfunction!(sim::pearson, m)?)?;
     m.add_class::<sim::PySimTask>()?;
+    m.add_class::<sim::PyActiveLoop>()?;
     m.add_function(wrap_pyfunction!(sim::run_trials, m)?)?;
     m.add_function(wrap_pyfunction!(sim::run_loop, m)?)?;
     m.add_function(wrap_pyfunction!(sim::methods, m)?)?;

@@ -124,17 +124,9 @@ pub fn run_loop(
     policy: &str,
     on_answer: Option<Bound<'_, PyAny>>,
 ) -> PyResult<usize> {
-    use uupl_sim::active::{ActiveLoop, PersonAnswerer, QueryPolicy, StopRule};
+    use uupl_sim::active::{ActiveLoop, PersonAnswerer, StopRule};
     let (Count(queries), Seed(seed)) = (queries, seed);
-    let policy = match policy {
-        "library" => QueryPolicy::Library,
-        "paper" => QueryPolicy::Paper,
-        other => {
-            return Err(invalid(format!(
-                "unknown policy {other:?} (use \"library\" or \"paper\")"
-            )))
-        }
-    };
+    let policy = policy_arg(policy)?;
     let t = &task.inner;
     let bounds = t.bounds();
     let reward = |x: &[f64]| t.reward(x);
@@ -389,14 +381,10 @@ impl Task for CallableTask {
 
 /// The ``bounds=`` argument: ``(d, 2)`` rows ``(lo, hi)``, finite, ``lo < hi``.
 fn box_bounds(obj: &Bound<'_, PyAny>) -> PyResult<Vec<(f64, f64)>> {
-    let (b, cols) = convert::points("bounds", obj, None)?;
-    if cols != 2 || b.is_empty() {
-        return Err(invalid(format!(
-            "bounds must have shape (d, 2) with rows (lo, hi), got {} columns",
-            cols
-        )));
+    let bounds = convert::bounds(obj)?;
+    if bounds.is_empty() {
+        return Err(invalid("bounds must have at least one (lo, hi) row".into()));
     }
-    let bounds: Vec<(f64, f64)> = b.chunks(2).map(|r| (r[0], r[1])).collect();
     for (k, &(lo, hi)) in bounds.iter().enumerate() {
         if !(lo.is_finite() && hi.is_finite() && lo < hi) {
             return Err(invalid(format!(
@@ -405,6 +393,101 @@ fn box_bounds(obj: &Bound<'_, PyAny>) -> PyResult<Vec<(f64, f64)>> {
         }
     }
     Ok(bounds)
+}
+
+/// The ``policy=`` argument of the loop.
+fn policy_arg(policy: &str) -> PyResult<uupl_sim::active::QueryPolicy> {
+    use uupl_sim::active::QueryPolicy;
+    match policy {
+        "library" => Ok(QueryPolicy::Library),
+        "paper" => Ok(QueryPolicy::Paper),
+        other => Err(invalid(format!(
+            "unknown policy {other:?} (use \"library\" or \"paper\")"
+        ))),
+    }
+}
+
+/// The project's one active-learning loop (``uupl_sim::active::ActiveLoop``), one step
+/// at a time, for callers that get answers on their own schedule (``uupl serve`` and
+/// ``uupl elicit`` use it): ``propose(model, q)`` is the ``q``-th query (``q = 1, 2,
+/// ...``) in ``bounds`` under ``policy`` (``"library"``: the model's own query settings;
+/// ``"paper"``: information gain, median ``u``, active from the first query) and the
+/// loop's seed rule, the same pair :func:`run_loop` asks at step ``q``; ``record`` adds
+/// the answer.
+#[pyclass(name = "ActiveLoop", module = "uupl", frozen)]
+pub struct PyActiveLoop {
+    bounds: Vec<(f64, f64)>,
+    policy: uupl_sim::active::QueryPolicy,
+    seed: u64,
+}
+
+#[pymethods]
+impl PyActiveLoop {
+    #[new]
+    #[pyo3(signature = (bounds, policy="library", seed=Seed(0)), text_signature = "(bounds, policy='library', seed=0)")]
+    fn new(bounds: &Bound<'_, PyAny>, policy: &str, seed: Seed) -> PyResult<Self> {
+        Ok(Self {
+            bounds: box_bounds(bounds)?,
+            policy: policy_arg(policy)?,
+            seed: seed.0,
+        })
+    }
+
+    /// The seed of query ``q`` under the loop's seed rule.
+    fn query_seed(&self, q: Count) -> u64 {
+        uupl_sim::active::query_seed(self.seed, q.0)
+    }
+
+    /// The ``q``-th query (``q >= 1``) for ``model``: ``(a, b)`` in the loop's bounds.
+    fn propose<'py>(
+        &self,
+        py: Python<'py>,
+        model: &mut crate::model::PyModel,
+        q: Count,
+    ) -> PyResult<crate::model::PointPair<'py>> {
+        if q.0 == 0 {
+            return Err(invalid("q counts queries from 1".into()));
+        }
+        if model.inner.dim().is_some_and(|d| d != self.bounds.len()) {
+            return Err(invalid(format!(
+                "the model has {} features but the loop's bounds have {} rows",
+                model.inner.dim().unwrap_or(0),
+                self.bounds.len()
+            )));
+        }
+        let run = uupl_sim::active::ActiveLoop::new(&self.bounds, self.policy, self.seed);
+        let m = &mut model.inner;
+        let (a, b) = py.detach(|| run.propose(m, q.0)).py()?;
+        Ok((convert::array1(py, a), convert::array1(py, b)))
+    }
+
+    /// Adds the answer about ``(a, b)``: ``choice`` ``"a"``, ``"b"`` or ``"tie"`` ("no
+    /// preference"; the model's likelihood must allow ties), with ``level`` 1..4.
+    #[staticmethod]
+    fn record(
+        py: Python<'_>,
+        model: &mut crate::model::PyModel,
+        a: &Bound<'_, PyAny>,
+        b: &Bound<'_, PyAny>,
+        choice: &str,
+        level: &Bound<'_, PyAny>,
+    ) -> PyResult<()> {
+        let first = match choice {
+            "a" => Some(true),
+            "b" => Some(false),
+            "tie" => None,
+            other => {
+                return Err(invalid(format!(
+                    "choice must be \"a\", \"b\" or \"tie\", got {other:?}"
+                )))
+            }
+        };
+        let level = crate::levels::level(convert::integer("level", level, 1, 4)? as i64)?;
+        let (xa, xb) = (convert::point("a", a)?, convert::point("b", b)?);
+        let m = &mut model.inner;
+        py.detach(|| uupl_sim::active::ActiveLoop::record(m, &xa, &xb, (first, level)))
+            .py()
+    }
 }
 
 /// A task, its evaluation points (row by row), and a callable task's error slot.

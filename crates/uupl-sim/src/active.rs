@@ -139,6 +139,52 @@ impl<'b> ActiveLoop<'b> {
         }
     }
 
+    /// Applies the policy to `model` (for [`QueryPolicy::Paper`], its acquisition scale
+    /// and initial random pairs; idempotent) and returns the query goal.
+    fn prepare<K: Kernel>(&self, model: &mut PreferenceModel<K>) -> Result<QueryGoal> {
+        Ok(match self.policy {
+            QueryPolicy::Paper => {
+                model.set_acquisition(AcquisitionScale::MedianOfAnswers)?;
+                model.set_query_options(QueryOptions {
+                    initial_random: 0,
+                    ..model.query_options()
+                })?;
+                QueryGoal::InformationGain
+            }
+            QueryPolicy::Library => model.query_options().goal,
+        })
+    }
+
+    /// One step of the loop for callers that get answers on their own schedule (a web
+    /// session, a robot waiting for a person): the `q`-th query (`q = 1, 2, ...`) under
+    /// the policy and the seed rule, exactly the pair [`run`](Self::run) asks at step
+    /// `q` of a run that started on the same model. Record the answer with
+    /// [`record`](Self::record).
+    pub fn propose<K: Kernel>(
+        &self,
+        model: &mut PreferenceModel<K>,
+        q: usize,
+    ) -> Result<(Vec<f64>, Vec<f64>)> {
+        let goal = self.prepare(model)?;
+        model.next_query_for(goal, Some(self.bounds), query_seed(self.seed, q))
+    }
+
+    /// Adds the answer to the pair `(a, b)`: `Some(true)` if `a` was preferred,
+    /// `Some(false)` for `b`, `None` for "no preference", with its level.
+    pub fn record<K: Kernel>(
+        model: &mut PreferenceModel<K>,
+        a: &[f64],
+        b: &[f64],
+        answer: (Option<bool>, Level),
+    ) -> Result<()> {
+        match answer {
+            (Some(true), level) => model.add(a, b, level)?,
+            (Some(false), level) => model.add(b, a, level)?,
+            (None, level) => model.add_tie(a, b, level)?,
+        };
+        Ok(())
+    }
+
     /// Runs the loop on `model` until `stop`: each step asks `model` for a pair under the
     /// policy, gets the answer from `answerer`, adds it, and shows the model to
     /// `observer`. Returns the number of answers added. [`QueryPolicy::Paper`] changes
@@ -150,17 +196,7 @@ impl<'b> ActiveLoop<'b> {
         answerer: &mut A,
         observer: &mut O,
     ) -> Result<usize> {
-        let goal = match self.policy {
-            QueryPolicy::Paper => {
-                model.set_acquisition(AcquisitionScale::MedianOfAnswers)?;
-                model.set_query_options(QueryOptions {
-                    initial_random: 0,
-                    ..model.query_options()
-                })?;
-                QueryGoal::InformationGain
-            }
-            QueryPolicy::Library => model.query_options().goal,
-        };
+        let goal = self.prepare(model)?;
         let cap = match stop {
             StopRule::After(n) => *n,
             StopRule::Adaptive { rule, .. } => rule.max_queries(),
@@ -178,11 +214,8 @@ impl<'b> ActiveLoop<'b> {
             }
             let q = asked + 1;
             let (a, b) = model.next_query_for(goal, Some(self.bounds), query_seed(self.seed, q))?;
-            match answerer.answer_or_tie(&a, &b)? {
-                (Some(true), level) => model.add(&a, &b, level)?,
-                (Some(false), level) => model.add(&b, &a, level)?,
-                (None, level) => model.add_tie(&a, &b, level)?,
-            };
+            let answer = answerer.answer_or_tie(&a, &b)?;
+            Self::record(model, &a, &b, answer)?;
             asked = q;
             observer.after_answer(asked, model)?;
         }
@@ -229,6 +262,27 @@ mod tests {
             assert_eq!(m1.points().as_slice(), m2.points().as_slice());
             let (m3, _) = run_once(policy, 4);
             assert_ne!(m1.points().as_slice(), m3.points().as_slice());
+        }
+    }
+
+    #[test]
+    fn propose_and_record_step_through_the_same_run() {
+        let task = Tabletop;
+        let bounds = task.bounds();
+        let reward = |x: &[f64]| task.reward(x);
+        for policy in [QueryPolicy::Library, QueryPolicy::Paper] {
+            let (whole, _) = run_once(policy, 5);
+            let run = ActiveLoop::new(&bounds, policy, 5);
+            let mut person =
+                SimulatedPerson::new(task.reward_range(), DEFAULT_LEVEL_CUTS, 5).unwrap();
+            let mut model = PreferenceModel::fitted(&bounds).unwrap();
+            for q in 1..=12 {
+                let (a, b) = run.propose(&mut model, q).unwrap();
+                let ans = person.answer(reward(&a), reward(&b));
+                ActiveLoop::record(&mut model, &a, &b, (Some(ans.first_wins), ans.level)).unwrap();
+            }
+            assert_eq!(model.points().as_slice(), whole.points().as_slice());
+            assert_eq!(model.to_json(), whole.to_json());
         }
     }
 

@@ -258,14 +258,13 @@ class ElicitationSession:
     def _add(model: uupl.PreferenceModel, q: Any) -> None:
         za = np.array(json.loads(q["za_json"]), dtype=np.float64)
         zb = np.array(json.loads(q["zb_json"]), dtype=np.float64)
-        winner, loser = (zb, za) if q["choice"] == "b" else (za, zb)
-        tie = q["choice"] == "tie"
+        record = uupl.ActiveLoop.record  # the loop's step: a, b, "a" | "b" | "tie", level
         try:
-            model.add(winner, loser, level=int(q["level"]), tie=tie)
+            record(model, za, zb, str(q["choice"]), int(q["level"]))
         except uupl.NotConvergedError:
             # the failed add recorded nothing: raise Newton's cap and add it again
             model.fit(max_iterations=10_000)
-            model.add(winner, loser, level=int(q["level"]), tie=tie)
+            record(model, za, zb, str(q["choice"]), int(q["level"]))
 
     def state(self) -> dict[str, Any]:
         """Everything a front end shows: phase, pending pair or query, counts, result, and a
@@ -472,9 +471,9 @@ class ElicitationSession:
         if self._should_stop(model, n):
             self._finish(model)
             return
-        seed = derived_seed(self.seed, 1, n)
-        p = self.task.propose(model, seed)
-        self.store.add_query(self.id, n, seed, [float(v) for v in p.za],
+        # query n + 1 of the loop seeded with the session's query stream
+        p = self.task.propose(model, n + 1, derived_seed(self.seed, 1, 0))
+        self.store.add_query(self.id, n, p.seed, [float(v) for v in p.za],
                              [float(v) for v in p.zb], p.item_a, p.item_b)
 
     def _should_stop(self, model: uupl.PreferenceModel, n: int) -> bool:

@@ -101,12 +101,14 @@ class Item:
 
 @dataclass(frozen=True)
 class Proposal:
-    """A query to show: both options in model coordinates and, for items, their rows."""
+    """A query to show: both options in model coordinates, for items their rows, and the
+    seed it was drawn with (the loop's seed of the query; the session's for items)."""
 
     za: F64
     zb: F64
     item_a: int | None = None
     item_b: int | None = None
+    seed: int = 0
 
 
 @dataclass
@@ -225,15 +227,19 @@ class ElicitTask:
             self._pairs = (i.astype(np.int64), j.astype(np.int64))
         return self._pairs
 
-    def propose(self, model: uupl.PreferenceModel, seed: int) -> Proposal:
-        """The next query: the model's most informative pair (in the box, or among items)."""
+    def propose(self, model: uupl.PreferenceModel, q: int, seed: int) -> Proposal:
+        """The ``q``-th query (``q >= 1``) of a session seeded with ``seed``: in the box,
+        the project's one active-learning loop (:class:`uupl.ActiveLoop`, the library's
+        query policy and seed rule, the same step ``run_loop`` and ``uupl demo`` take);
+        among items, the model's most informative pair of the candidates."""
         if self.kind == "items":
             i, j = self.candidate_pairs()
             Z = self.item_matrix()
             k = model.best_candidate(Z[i], Z[j])
-            return Proposal(Z[i[k]], Z[j[k]], int(i[k]), int(j[k]))
-        za, zb = model.next_query(self.model_bounds, seed=seed)
-        return Proposal(za, zb)
+            return Proposal(Z[i[k]], Z[j[k]], int(i[k]), int(j[k]), seed=seed)
+        loop = uupl.ActiveLoop(self.model_bounds, seed=seed)
+        za, zb = loop.propose(model, q)
+        return Proposal(za, zb, seed=loop.query_seed(q))
 
     def probes(self, seed: int) -> F64:
         """Probe points of the adaptive stopping rule (model coordinates)."""

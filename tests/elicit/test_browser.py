@@ -71,6 +71,12 @@ class Server:
             self.proc.stdout.close()
 
 
+def launch(p: Any) -> Any:
+    """Headless Chromium from Playwright's sync API ``p`` (Debian's binary, no download)."""
+    return p.chromium.launch(executable_path=str(CHROMIUM), headless=True,
+                             args=["--no-sandbox", "--disable-gpu"])
+
+
 def choose(a: list[float], b: list[float]) -> tuple[str, int]:
     """The participant likes the table's corner near (2, 2)."""
     da = (a[0] - 2) ** 2 + (a[1] - 2) ** 2
@@ -101,8 +107,7 @@ def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
     start = time.monotonic()
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True,
-                                        args=["--no-sandbox", "--disable-gpu"])
+            browser = launch(p)
             page = browser.new_page(viewport={"width": 1000, "height": 1180})
             page_errors: list[str] = []
             page.on("pageerror", lambda e: page_errors.append(str(e)))
@@ -197,8 +202,7 @@ def test_browser_no_preference_with_allow_ties(tmp_path: Path) -> None:
                      "--queries", "3", "--allow-ties", "--port", "0"])
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True,
-                                        args=["--no-sandbox", "--disable-gpu"])
+            browser = launch(p)
             page = browser.new_page()
             page_errors: list[str] = []
             page.on("pageerror", lambda e: page_errors.append(str(e)))

@@ -530,7 +530,17 @@ fn trial_task(
         invalid("a callable utility needs bounds=[[lo, hi], ...] (one row per feature)".into())
     })?)?;
     let d = bounds.len();
-    let axes = default_axes(&bounds);
+    let utility = task.clone().unbind();
+    // the task first (its default grid is the product of its axes), the truth after
+    let mut t = CallableTask {
+        utility: utility.clone_ref(py),
+        axes: default_axes(&bounds),
+        bounds,
+        queries: queries.unwrap_or(DEFAULT_CALLABLE_QUERIES),
+        range: 0.0,
+        error: Failure::default(),
+        known: Default::default(),
+    };
     let points = match grid {
         Some(g) => {
             let (x, dx) = convert::points("grid", g, Some(d))?;
@@ -542,20 +552,9 @@ fn trial_task(
             uupl_core::Points::named("grid", &x, d).py()?;
             x
         }
-        None => {
-            let shape = CallableTask {
-                utility: task.clone().unbind(),
-                bounds: bounds.clone(),
-                axes: axes.clone(),
-                queries: 0,
-                range: 0.0,
-                error: Failure::default(),
-                known: Default::default(),
-            };
-            shape.grid_every(grid_step)
-        }
+        None => t.grid_every(grid_step),
     };
-    let truth = call_utility(py, &task.clone().unbind(), points.clone(), d)?;
+    let truth = call_utility(py, &utility, points.clone(), d)?;
     let (lo, hi) = truth
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &r| {
@@ -568,19 +567,8 @@ fn trial_task(
                 .into(),
         ));
     }
-    let t = CallableTask {
-        utility: task.clone().unbind(),
-        bounds,
-        axes,
-        queries: queries.unwrap_or(DEFAULT_CALLABLE_QUERIES),
-        range: hi - lo,
-        error: Failure::default(),
-        known: points
-            .chunks(d)
-            .map(bits)
-            .zip(truth.iter().copied())
-            .collect(),
-    };
+    t.range = hi - lo;
+    t.known = points.chunks(d).map(bits).zip(truth).collect();
     let failure = t.error.clone();
     Ok((Box::new(t), points, Some(failure)))
 }

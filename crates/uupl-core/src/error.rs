@@ -113,6 +113,18 @@ pub enum UuplError {
         /// Tolerance that was asked for.
         tolerance: f64,
     },
+    /// The data would need more memory than the model holds (checked before allocating).
+    #[error("{what}: {size} exceeds the limit of {limit} ({reason})")]
+    TooLarge {
+        /// What was counted.
+        what: &'static str,
+        /// How many there would be.
+        size: usize,
+        /// The most the model holds.
+        limit: usize,
+        /// Why the limit exists.
+        reason: &'static str,
+    },
     /// A root finder or optimiser could not bracket / find a solution.
     #[error("{what}: {reason}")]
     Numerical {

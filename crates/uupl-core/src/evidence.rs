@@ -413,7 +413,7 @@ impl<K: Kernel> Objective<K> {
                     m.evidence_and_gradient(self.approximation, None, None)?
                 }
                 EvidenceApproximation::Ep => {
-                    let k = m.replace_kernel_unfitted(kernel);
+                    let k = m.replace_kernel_unfitted(kernel)?;
                     m.evidence_and_gradient(self.approximation, Some(&warm), Some(&k))?
                 }
             };

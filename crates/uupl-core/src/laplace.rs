@@ -52,6 +52,82 @@ const MIN_STEP: f64 = 1.0 / (1u64 << 40) as f64;
 const GAP_NOISE: f64 = 1e-11;
 /// Full steps taken after convergence while they keep improving the decrement.
 const MAX_POLISH: usize = 3;
+/// [`SolverSpace::Auto`] iterates in point space when the distinct pairs number at least
+/// this many times the unique points (see [`SolverSpace::resolve`] for the measurement).
+pub const POINT_SPACE_RATIO: usize = 2;
+/// ... and at least this many distinct pairs (below it both spaces take well under a
+/// millisecond and pair space keeps today's results bit for bit).
+pub const POINT_SPACE_MIN_PAIRS: usize = 64;
+
+/// Largest dense matrix Newton builds: `P x P` in pair space, `M x M` in point space.
+/// One such matrix of doubles is 2 GiB, and a fit holds about three.
+pub const MAX_DENSE_DIM: usize = 16_384;
+
+/// Refuses a dense matrix of dimension `n` above [`MAX_DENSE_DIM`] before it is
+/// allocated.
+pub(crate) fn check_dense(what: &'static str, n: usize) -> Result<()> {
+    if n > MAX_DENSE_DIM {
+        return Err(UuplError::TooLarge {
+            what,
+            size: n,
+            limit: MAX_DENSE_DIM,
+            reason: "the solver's dense matrices would not fit in memory",
+        });
+    }
+    Ok(())
+}
+
+/// The space Newton iterates in (see the [module docs](self)).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(rename_all = "lowercase")
+)]
+pub enum SolverSpace {
+    /// Chosen from the data by [`resolve`](Self::resolve): point space when the answers
+    /// concentrate on few items, pair space otherwise (active learning, where every
+    /// question brings new points).
+    #[default]
+    Auto,
+    /// Pair space: `beta` in `R^P`; the matrices are `P x P` for `P` distinct pairs.
+    Pair,
+    /// Point space: `a` in `R^M` with `f = K a`; the matrices are `M x M` for `M` unique
+    /// points, and the answers enter in `O(P)` per iteration.
+    Point,
+}
+
+impl SolverSpace {
+    /// The space used for `points` unique points and `pairs` distinct compared pairs:
+    /// `Pair` or `Point` as set, and for `Auto` point space when
+    /// `pairs >= POINT_SPACE_RATIO * points` and `pairs >= POINT_SPACE_MIN_PAIRS`.
+    ///
+    /// One pair-space iteration costs a `P x P` Cholesky (`P^3 / 3`); one point-space
+    /// iteration a pivoted Cholesky of `W`, the product `R K R^T` and a Cholesky, about
+    /// `3 M^3`. Measured on this project's 2-core machine (`cargo bench -p uupl-core
+    /// --bench posterior -- space`) the two are equally fast near `P = 2 M`.
+    pub fn resolve(self, points: usize, pairs: usize) -> SolverSpace {
+        match self {
+            SolverSpace::Auto => {
+                if pairs >= POINT_SPACE_MIN_PAIRS && pairs >= POINT_SPACE_RATIO * points {
+                    SolverSpace::Point
+                } else {
+                    SolverSpace::Pair
+                }
+            }
+            s => s,
+        }
+    }
+
+    /// `"auto"`, `"pair"` or `"point"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            SolverSpace::Auto => "auto",
+            SolverSpace::Pair => "pair",
+            SolverSpace::Point => "point",
+        }
+    }
+}
 
 /// Newton settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -65,6 +141,10 @@ pub struct NewtonOptions {
     /// Give up (with [`UuplError::NotConverged`]) after this many iterations
     /// ([`DEFAULT_MAX_ITERATIONS`]).
     pub max_iterations: usize,
+    /// Where Newton iterates ([`SolverSpace::Auto`]). Both spaces give the same mode,
+    /// predictions and evidence up to rounding.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub space: SolverSpace,
 }
 
 impl Default for NewtonOptions {
@@ -72,6 +152,7 @@ impl Default for NewtonOptions {
         Self {
             tolerance: DEFAULT_TOLERANCE,
             max_iterations: DEFAULT_MAX_ITERATIONS,
+            space: SolverSpace::Auto,
         }
     }
 }
@@ -107,13 +188,17 @@ pub struct FitReport {
     pub restarted: bool,
     /// Whether `residual <= tolerance`.
     pub converged: bool,
+    /// The space Newton iterated in: [`SolverSpace::Pair`] or [`SolverSpace::Point`].
+    pub space: SolverSpace,
 }
 
-/// The problem Newton solves: the pair-space kernel, the answers and the scales.
+/// The problem Newton solves: the kernel of its space, the answers and the scales.
 pub(crate) struct Problem<'a> {
-    /// `C = A K A^T` (`P x P`).
-    pub c: &'a Mat<f64>,
-    /// One entry per row of `C`.
+    /// Pair space: `C = A K A^T` (`P x P`); point space: `K` (`M x M`).
+    pub matrix: &'a Mat<f64>,
+    /// [`SolverSpace::Pair`] or [`SolverSpace::Point`].
+    pub space: SolverSpace,
+    /// One entry per distinct pair (a row of `C`).
     pub pairs: &'a [PairAnswers],
     /// `u_1 .. u_4`.
     pub u: [f64; 4],
@@ -121,24 +206,34 @@ pub(crate) struct Problem<'a> {
     pub likelihood: &'a AnyLikelihood,
 }
 
-/// The Laplace approximation at a fixed `beta` in pair space.
+/// The Laplace approximation at a fixed iterate.
 #[derive(Debug, Clone)]
 pub(crate) struct LaplaceState {
-    /// `beta` (equal to `g(C beta)` at the mode, up to null-space components of `C`).
+    /// Pair space: the iterate `beta` (equal to `g(C beta)` at the mode, up to null-space
+    /// components of `C`). Point space: `g(y)` at the returned mode, the pair-space
+    /// weights of the same mode (`f = K A^T beta` to the solver's tolerance).
     pub beta: Vec<f64>,
-    /// The gaps `y = C beta` the state was computed from (compensated where that mattered).
+    /// Point space: the iterate `a`, `f = K a`, one entry per unique point (equal to
+    /// `A^T g` at the mode). Empty in pair space.
+    pub a: Vec<f64>,
+    /// The gaps `y = A f` of the pairs (compensated where that mattered).
     pub y: Vec<f64>,
-    /// `S = W^{1/2}` at `beta`.
+    /// Pair space: `S = W^{1/2}`. Empty in point space.
     pub s: Vec<f64>,
-    /// Lower Cholesky factor of `B = I + S C S`.
+    /// Point space: `R` (`rank x M`) with `R^T R = A^T W A`. Empty in pair space.
+    pub r: Mat<f64>,
+    /// Lower Cholesky factor of `B = I + S C S` (pair space) or `I + R K R^T` (point).
     pub l: Mat<f64>,
-    /// Report of the fit that produced `beta`.
+    /// Report of the fit that produced the state.
     pub report: FitReport,
 }
 
-/// Everything Newton needs at one iterate.
+/// Everything Newton needs at one iterate `x` (`beta` or `a`).
 struct Iterate {
-    y: Vec<f64>,
+    /// `X x` for the space's matrix `X`: the gaps in pair space, `f` in point space.
+    kx: Vec<f64>,
+    /// Point space: the gaps `A f`. Empty in pair space, where they are `kx`.
+    gaps: Vec<f64>,
     g: Vec<f64>,
     w: Vec<f64>,
     obj: f64,
@@ -148,63 +243,139 @@ struct Iterate {
 
 impl Problem<'_> {
     fn n(&self) -> usize {
-        self.pairs.len()
+        self.matrix.nrows()
     }
 
-    /// `Psi` and its magnitude scale at `(beta, y)`; fills `g` and `w`.
+    fn point(&self) -> bool {
+        self.space == SolverSpace::Point
+    }
+
+    /// The gaps of an iterate: `kx` itself in pair space, `A kx` in point space.
+    fn gaps<'b>(&self, kx: &'b [f64], gaps: &'b [f64]) -> &'b [f64] {
+        if self.point() {
+            gaps
+        } else {
+            kx
+        }
+    }
+
+    /// Point space: `gaps = A kx`; nothing in pair space.
+    fn fill_gaps(&self, kx: &[f64], gaps: &mut Vec<f64>) {
+        if self.point() {
+            gaps.clear();
+            gaps.extend(self.pairs.iter().map(|p| kx[p.lo] - kx[p.hi]));
+        }
+    }
+
+    /// `Psi` and its magnitude scale at `(x, X x)`; fills `g` and `w` (per pair).
     fn psi_and_derivatives(
         &self,
-        beta: &[f64],
-        y: &[f64],
+        x: &[f64],
+        kx: &[f64],
+        gaps: &[f64],
         g: &mut [f64],
         w: &mut [f64],
     ) -> (f64, f64) {
         let (mut obj, mut scale) = (0.0, 0.0);
+        if !self.point() {
+            let (beta, y) = (x, kx);
+            for (p, pair) in self.pairs.iter().enumerate() {
+                let t = pair.terms(self.likelihood, y[p], &self.u);
+                let quad = 0.5 * beta[p] * y[p];
+                obj += t.log_p - quad;
+                scale += t.log_p.abs() + quad.abs();
+                g[p] = t.g;
+                w[p] = t.w;
+            }
+            return (obj, scale);
+        }
         for (p, pair) in self.pairs.iter().enumerate() {
-            let t = pair.terms(self.likelihood, y[p], &self.u);
-            let quad = 0.5 * beta[p] * y[p];
-            obj += t.log_p - quad;
-            scale += t.log_p.abs() + quad.abs();
+            let t = pair.terms(self.likelihood, gaps[p], &self.u);
+            obj += t.log_p;
+            scale += t.log_p.abs();
             g[p] = t.g;
             w[p] = t.w;
+        }
+        for (xi, fi) in x.iter().zip(kx) {
+            let quad = 0.5 * xi * fi;
+            obj -= quad;
+            scale += quad.abs();
         }
         (obj, scale)
     }
 
-    /// `Psi` at `(beta, y)` (the same sum as [`Self::psi_and_derivatives`]).
-    fn psi(&self, beta: &[f64], y: &[f64]) -> f64 {
-        self.pairs
-            .iter()
-            .enumerate()
-            .map(|(p, pair)| pair.log_p(self.likelihood, y[p], &self.u) - 0.5 * beta[p] * y[p])
-            .sum()
+    /// `Psi` at `(x, X x)` (the same sums as [`Self::psi_and_derivatives`]).
+    fn psi(&self, x: &[f64], kx: &[f64], gaps: &[f64]) -> f64 {
+        if !self.point() {
+            let (beta, y) = (x, kx);
+            return self
+                .pairs
+                .iter()
+                .enumerate()
+                .map(|(p, pair)| pair.log_p(self.likelihood, y[p], &self.u) - 0.5 * beta[p] * y[p])
+                .sum();
+        }
+        let mut obj = 0.0;
+        for (p, pair) in self.pairs.iter().enumerate() {
+            obj += pair.log_p(self.likelihood, gaps[p], &self.u);
+        }
+        for (xi, fi) in x.iter().zip(kx) {
+            obj -= 0.5 * xi * fi;
+        }
+        obj
     }
 
-    /// The iterate at `beta`, with `y = C beta` computed afresh: in working precision when
-    /// its rounding error is below [`GAP_NOISE`] posterior standard deviations of every
-    /// gap (`eps (|C| |beta|)_p sqrt(w_p)`), else with compensated sums (cycles of sharp
-    /// contradicting answers, where large `beta` cancel).
-    fn at(&self, beta: &[f64]) -> Iterate {
+    /// The iterate at `x`, with `X x` computed afresh: in working precision when the
+    /// rounding error of every gap is below [`GAP_NOISE`] of its posterior standard
+    /// deviation (`eps (|X| |x|)` summed over the gap's ends, times `sqrt(w_p)`), else
+    /// with compensated sums (cycles of sharp contradicting answers, where large weights
+    /// cancel).
+    fn at(&self, x: &[f64]) -> Iterate {
         let n = self.n();
-        let (mut y, mut mag) = (vec![0.0; n], vec![0.0; n]);
-        linalg::matvec_with_magnitude(self.c.as_ref(), beta, &mut y, &mut mag);
-        let (mut g, mut w) = (vec![0.0; n], vec![0.0; n]);
-        let (mut obj, mut obj_scale) = self.psi_and_derivatives(beta, &y, &mut g, &mut w);
-        let noisy = mag
-            .iter()
-            .zip(&w)
-            .any(|(m, w)| f64::EPSILON * m * w.sqrt() > GAP_NOISE);
+        let np = self.pairs.len();
+        let (mut kx, mut mag) = (vec![0.0; n], vec![0.0; n]);
+        linalg::matvec_with_magnitude(self.matrix.as_ref(), x, &mut kx, &mut mag);
+        let mut gaps = Vec::new();
+        self.fill_gaps(&kx, &mut gaps);
+        let (mut g, mut w) = (vec![0.0; np], vec![0.0; np]);
+        let (mut obj, mut obj_scale) = self.psi_and_derivatives(x, &kx, &gaps, &mut g, &mut w);
+        let noisy = if self.point() {
+            self.pairs
+                .iter()
+                .zip(&w)
+                .any(|(p, w)| f64::EPSILON * (mag[p.lo] + mag[p.hi]) * w.sqrt() > GAP_NOISE)
+        } else {
+            mag.iter()
+                .zip(&w)
+                .any(|(m, w)| f64::EPSILON * m * w.sqrt() > GAP_NOISE)
+        };
         if noisy {
-            linalg::matvec_compensated(self.c.as_ref(), beta, &mut y);
-            (obj, obj_scale) = self.psi_and_derivatives(beta, &y, &mut g, &mut w);
+            linalg::matvec_compensated(self.matrix.as_ref(), x, &mut kx);
+            self.fill_gaps(&kx, &mut gaps);
+            (obj, obj_scale) = self.psi_and_derivatives(x, &kx, &gaps, &mut g, &mut w);
         }
         Iterate {
-            y,
+            kx,
+            gaps,
             g,
             w,
             obj,
             obj_scale,
         }
+    }
+}
+
+/// The error of a failed Cholesky factorisation of `B`, with the largest curvature.
+fn b_error(e: UuplError, what: &'static str, max_curvature: f64) -> UuplError {
+    match e {
+        UuplError::Numerical { reason, .. } => UuplError::Numerical {
+            what,
+            reason: format!(
+                "{reason}; the curvature reached {max_curvature:.3e} (scales u far below the \
+                 prior standard deviation of the compared gaps)"
+            ),
+        },
+        e => e,
     }
 }
 
@@ -221,16 +392,46 @@ fn factor_b(c: &Mat<f64>, s: &[f64]) -> Result<Mat<f64>> {
         }
         bj[0] += 1.0;
     }
-    linalg::cholesky_lower_in_place(&mut b).map_err(|e| match e {
-        UuplError::Numerical { reason, .. } => UuplError::Numerical {
-            what: "Cholesky factorisation of I + S C S",
-            reason: format!(
-                "{reason}; the curvature reached {:.3e} (scales u far below the prior \
-                 standard deviation of the compared gaps)",
-                s.iter().fold(0.0f64, |m, v| m.max(v * v))
-            ),
-        },
-        e => e,
+    linalg::cholesky_lower_in_place(&mut b).map_err(|e| {
+        let max = s.iter().fold(0.0f64, |m, v| m.max(v * v));
+        b_error(e, "Cholesky factorisation of I + S C S", max)
+    })?;
+    Ok(b)
+}
+
+/// `R` (`rank x M`) with `R^T R = W = A^T diag(w) A`, the curvature of the likelihood in
+/// point space: `W` is a weighted graph Laplacian (assembled in `O(P)`), positive
+/// semi-definite with the constants in its null space (one per connected set of items),
+/// so it is factored by a pivoted Cholesky that stops at its numerical rank.
+fn curvature_factor(m: usize, pairs: &[PairAnswers], w: &[f64]) -> Result<Mat<f64>> {
+    let mut wm = Mat::<f64>::zeros(m, m);
+    for (pair, &wp) in pairs.iter().zip(w) {
+        // lo < hi: (hi, lo) is in the lower triangle, the only one read
+        wm[(pair.lo, pair.lo)] += wp;
+        wm[(pair.hi, pair.hi)] += wp;
+        wm[(pair.hi, pair.lo)] -= wp;
+    }
+    let (perm, rank) = linalg::pivoted_cholesky_lower_in_place(&mut wm)?;
+    let mut r = Mat::<f64>::zeros(rank, m);
+    for k in 0..rank {
+        let col = wm.col_as_slice(k);
+        for i in k..m {
+            r[(k, perm[i])] = col[i];
+        }
+    }
+    Ok(r)
+}
+
+/// `B = I + R K R^T` and its Cholesky factor.
+fn factor_point_b(k: &Mat<f64>, r: &Mat<f64>, w: &[f64]) -> Result<Mat<f64>> {
+    let rk = linalg::product(r.as_ref(), k.as_ref());
+    let mut b = linalg::product(rk.as_ref(), r.transpose());
+    for i in 0..b.nrows() {
+        b[(i, i)] += 1.0;
+    }
+    linalg::cholesky_lower_in_place(&mut b).map_err(|e| {
+        let max = w.iter().fold(0.0f64, |m, v| m.max(*v));
+        b_error(e, "Cholesky factorisation of I + R K R^T", max)
     })?;
     Ok(b)
 }
@@ -238,6 +439,7 @@ fn factor_b(c: &Mat<f64>, s: &[f64]) -> Result<Mat<f64>> {
 /// Factorisation, Newton direction and decrement at one iterate.
 struct Direction {
     s: Vec<f64>,
+    r: Mat<f64>,
     l: Mat<f64>,
     delta: Vec<f64>,
     c_delta: Vec<f64>,
@@ -245,7 +447,21 @@ struct Direction {
     lambda2: f64,
 }
 
-fn direction(c: &Mat<f64>, beta: &[f64], it: &Iterate) -> Result<Direction> {
+fn finite_or_inf(lambda2: f64, obj: f64) -> f64 {
+    // rounding can make it slightly negative; a non-finite decrement or objective
+    // (overflow) never counts as converged
+    if lambda2.is_finite() && obj.is_finite() {
+        lambda2.max(0.0)
+    } else {
+        f64::INFINITY
+    }
+}
+
+fn direction(problem: &Problem<'_>, x: &[f64], it: &Iterate) -> Result<Direction> {
+    if problem.point() {
+        return point_direction(problem, x, it);
+    }
+    let (c, beta) = (problem.matrix, x);
     let n = beta.len();
     let s: Vec<f64> = it.w.iter().map(|v| v.sqrt()).collect();
     let l = factor_b(c, &s)?;
@@ -263,42 +479,72 @@ fn direction(c: &Mat<f64>, beta: &[f64], it: &Iterate) -> Result<Direction> {
     let lambda2: f64 = e.iter().zip(&c_delta).map(|(a, b)| a * b).sum();
     Ok(Direction {
         s,
+        r: Mat::zeros(0, 0),
         l,
         delta,
         c_delta,
-        // rounding can make it slightly negative; a non-finite decrement or objective
-        // (overflow) never counts as converged
-        lambda2: if lambda2.is_finite() && it.obj.is_finite() {
-            lambda2.max(0.0)
-        } else {
-            f64::INFINITY
-        },
+        lambda2: finite_or_inf(lambda2, it.obj),
     })
 }
 
-/// Runs damped Newton from `beta0`; returns the state at the last iterate, with
-/// `converged = false` if the tolerance was not met within the iteration cap (or the line
-/// search could not make progress).
+/// Point space: `e = A^T g - a`, `delta = e - R^T B^{-1} R K e` (R&W Alg. 3.1 with
+/// `W^{1/2}` replaced by `R`; `(K^{-1} + W)^{-1} = K - K R^T B^{-1} R K` needs only
+/// `W = R^T R`), `lambda^2 = e^T K delta`.
+fn point_direction(problem: &Problem<'_>, a: &[f64], it: &Iterate) -> Result<Direction> {
+    let k = problem.matrix;
+    let m = a.len();
+    let mut e: Vec<f64> = a.iter().map(|v| -v).collect();
+    for (pair, g) in problem.pairs.iter().zip(&it.g) {
+        e[pair.lo] += g;
+        e[pair.hi] -= g;
+    }
+    let r = curvature_factor(m, problem.pairs, &it.w)?;
+    let l = factor_point_b(k, &r, &it.w)?;
+    let mut ke = vec![0.0; m];
+    linalg::matvec(k.as_ref(), &e, &mut ke);
+    let mut t = vec![0.0; r.nrows()];
+    linalg::matvec(r.as_ref(), &ke, &mut t);
+    linalg::solve_llt_vec(&l, &mut t);
+    let mut rt_t = vec![0.0; m];
+    linalg::matvec(r.transpose(), &t, &mut rt_t);
+    let delta: Vec<f64> = e.iter().zip(&rt_t).map(|(e, v)| e - v).collect();
+    let mut c_delta = vec![0.0; m];
+    linalg::matvec(k.as_ref(), &delta, &mut c_delta);
+    let lambda2: f64 = e.iter().zip(&c_delta).map(|(a, b)| a * b).sum();
+    Ok(Direction {
+        s: Vec::new(),
+        r,
+        l,
+        delta,
+        c_delta,
+        lambda2: finite_or_inf(lambda2, it.obj),
+    })
+}
+
+/// Runs damped Newton from `x0` (`beta` in pair space, `a` in point space); returns the
+/// state at the last iterate, with `converged = false` if the tolerance was not met
+/// within the iteration cap (or the line search could not make progress).
 pub(crate) fn fit(
     problem: &Problem<'_>,
-    beta0: Vec<f64>,
+    x0: Vec<f64>,
     opts: &NewtonOptions,
 ) -> Result<LaplaceState> {
-    debug_assert_eq!(problem.c.nrows(), problem.n());
-    debug_assert_eq!(beta0.len(), problem.n());
+    debug_assert!(problem.space != SolverSpace::Auto);
+    debug_assert_eq!(x0.len(), problem.n());
     let tol2 = opts.tolerance * opts.tolerance;
-    let mut beta = beta0;
+    let mut x = x0;
     let (mut iterations, mut halvings) = (0, 0);
-    let mut beta_try = vec![0.0; beta.len()];
-    let mut y_try = vec![0.0; beta.len()];
+    let mut x_try = vec![0.0; x.len()];
+    let mut kx_try = vec![0.0; x.len()];
+    let mut gaps_try = Vec::new();
     // A converged iterate that is not far below the tolerance gets further full steps
     // while they keep halving the decrement (quadratic convergence makes one usually
     // enough); at the rounding floor the best converged iterate is kept.
     let mut best: Option<(Vec<f64>, Iterate, Direction)> = None;
     let mut polish = 0;
-    let (beta, it, dir) = loop {
-        let it = problem.at(&beta);
-        let dir = match direction(problem.c, &beta, &it) {
+    let (x, it, dir) = loop {
+        let it = problem.at(&x);
+        let dir = match direction(problem, &x, &it) {
             Ok(d) => d,
             // a polishing step that cannot be factored: keep the converged iterate
             Err(e) => match best.take() {
@@ -318,14 +564,14 @@ pub(crate) fn fit(
             if improvable {
                 iterations += 1;
                 polish += 1;
-                let next: Vec<f64> = beta.iter().zip(&dir.delta).map(|(b, d)| b + d).collect();
-                best = Some((std::mem::replace(&mut beta, next), it, dir));
+                let next: Vec<f64> = x.iter().zip(&dir.delta).map(|(b, d)| b + d).collect();
+                best = Some((std::mem::replace(&mut x, next), it, dir));
                 continue;
             }
-            break (beta, it, dir);
+            break (x, it, dir);
         }
         if iterations >= opts.max_iterations {
-            break (beta, it, dir);
+            break (x, it, dir);
         }
         iterations += 1;
         // Armijo on Psi; a change within Psi's own rounding noise counts as no change, so
@@ -334,11 +580,12 @@ pub(crate) fn fit(
         let mut step = 1.0;
         let mut stuck = false;
         loop {
-            for k in 0..beta.len() {
-                beta_try[k] = beta[k] + step * dir.delta[k];
-                y_try[k] = it.y[k] + step * dir.c_delta[k];
+            for k in 0..x.len() {
+                x_try[k] = x[k] + step * dir.delta[k];
+                kx_try[k] = it.kx[k] + step * dir.c_delta[k];
             }
-            let obj_try = problem.psi(&beta_try, &y_try);
+            problem.fill_gaps(&kx_try, &mut gaps_try);
+            let obj_try = problem.psi(&x_try, &kx_try, &gaps_try);
             if obj_try >= it.obj + 1e-4 * step * dir.lambda2 - slack {
                 break;
             }
@@ -350,9 +597,9 @@ pub(crate) fn fit(
             }
         }
         if stuck {
-            break (beta, it, dir);
+            break (x, it, dir);
         }
-        std::mem::swap(&mut beta, &mut beta_try);
+        std::mem::swap(&mut x, &mut x_try);
     };
     let report = FitReport {
         iterations,
@@ -361,29 +608,38 @@ pub(crate) fn fit(
         step_halvings: halvings,
         restarted: false,
         converged: dir.lambda2 <= tol2,
+        space: problem.space,
+    };
+    let gaps = problem.gaps(&it.kx, &it.gaps).to_vec();
+    let (beta, a) = if problem.point() {
+        (it.g, x)
+    } else {
+        (x, Vec::new())
     };
     Ok(LaplaceState {
         beta,
-        y: it.y,
+        a,
+        y: gaps,
         s: dir.s,
+        r: dir.r,
         l: dir.l,
         report,
     })
 }
 
-/// The state at a given `beta` without iterating (used after deserialization); exactly
-/// what [`fit`] returns when it stops at `beta`.
+/// The state at a given iterate without iterating (used after deserialization);
+/// exactly what [`fit`] returns when it stops at `x`.
 pub(crate) fn state_at(
     problem: &Problem<'_>,
-    beta: Vec<f64>,
+    x: Vec<f64>,
     opts: &NewtonOptions,
 ) -> Result<LaplaceState> {
     fit(
         problem,
-        beta,
+        x,
         &NewtonOptions {
-            tolerance: opts.tolerance,
             max_iterations: 0,
+            ..*opts
         },
     )
 }
@@ -417,10 +673,11 @@ pub fn log_likelihood_derivatives(
     (value, grad, hess)
 }
 
-/// Laplace approximation of the log marginal likelihood (R&W Eq. 3.32) in pair space:
-/// `ln Z ~ Psi(beta) - ln|B| / 2`, with `|B| = |I + S C S| = |I + K A^T W A|`.
+/// Laplace approximation of the log marginal likelihood (R&W Eq. 3.32):
+/// `ln Z ~ Psi - ln|B| / 2`, with `|B| = |I + S C S| = |I + K A^T W A| = |I + R K R^T|`
+/// in either space.
 pub(crate) fn log_evidence(state: &LaplaceState) -> f64 {
-    let n = state.beta.len();
+    let n = state.l.nrows();
     let logdet: f64 = (0..n).map(|i| state.l[(i, i)].ln()).sum();
     state.report.log_posterior - logdet
 }
@@ -436,7 +693,8 @@ pub(crate) fn log_evidence(state: &LaplaceState) -> f64 {
 /// `M = sym((g - beta/2 - b/2) beta^T) - P / 2`. One `O(P^3)` computation serves every
 /// hyperparameter; each derivative is then an `O(P^2)` sum.
 pub(crate) fn evidence_sensitivity(problem: &Problem<'_>, state: &LaplaceState) -> Mat<f64> {
-    let c = problem.c;
+    debug_assert_eq!(problem.space, SolverSpace::Pair);
+    let c = problem.matrix;
     let n = state.beta.len();
     let (beta, s, y) = (&state.beta, &state.s, &state.y);
     // X = L^{-1} S and P = X^T X = S B^{-1} S. The gaps' posterior variance is

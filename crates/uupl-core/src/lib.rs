@@ -75,12 +75,12 @@ pub use evidence::{
 };
 pub use gmm::GmmScaling;
 pub use kernel::{AnyKernel, Kernel, Lengthscales, Matern, Nu, Pinned, Rbf, RbfScales};
-pub use laplace::{FitReport, NewtonOptions};
+pub use laplace::{FitReport, NewtonOptions, SolverSpace, MAX_DENSE_DIM};
 pub use levels::{
     delta_f_lap, scale_bounds, Branch, GapCurve, Level, LevelDesign, UncertaintyLevels, SCALE_RANGE,
 };
 pub use likelihood::{AnyLikelihood, Likelihood, Logistic, OrderedProbit, Outcome, Probit};
-pub use model::{Comparison, PairPrediction, Prediction, PreferenceModel};
+pub use model::{Comparison, PairPrediction, Prediction, PreferenceModel, MAX_ANSWERS};
 #[cfg(feature = "serde")]
 pub use model::{MODEL_FORMAT, MODEL_VERSION};
 pub use points::Points;

@@ -1,5 +1,5 @@
-//! The only module that talks to faer's factorisations: dense Cholesky and triangular
-//! solves.
+//! The only module that talks to faer's factorisations: dense Cholesky (plain and
+//! pivoted) and triangular solves.
 
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::{cholesky_in_place, cholesky_in_place_scratch};
@@ -12,6 +12,9 @@ use crate::error::{Result, UuplError};
 /// the Newton loop: with the parallel factorisation from N = 800 up, the N = 1000 fit took
 /// 294 ms; sequential, 150 ms. In isolation it pays off only from a few thousand.
 const PARALLEL_FROM: usize = 2500;
+/// Matrix products of at least this many multiply-adds run on all threads (a `256^3`
+/// product takes about 2 ms on one core; the pool's wake-up is a few microseconds).
+const PARALLEL_PRODUCT_FROM: usize = 1 << 24;
 
 /// Overwrites the lower triangle of the symmetric positive definite `b` with its Cholesky
 /// factor `L` (`b = L L^T`); the strict upper triangle is left as it was and never read.
@@ -37,6 +40,40 @@ pub(crate) fn cholesky_lower_in_place(b: &mut Mat<f64>) -> Result<()> {
         what: "Cholesky factorisation",
         reason: format!("{e:?}"),
     })
+}
+
+/// Overwrites the lower triangle of the symmetric positive semi-definite `w` with a
+/// pivoted Cholesky factor: with the returned permutation `perm` and rank `r`,
+/// `w[perm[i], perm[j]] = sum_{k < r} L[i, k] L[j, k]` (columns `r..` of `L` are not
+/// part of the factor). The rank is numerical: the factorisation stops when the largest
+/// remaining pivot is below `n eps` times the largest diagonal entry.
+pub(crate) fn pivoted_cholesky_lower_in_place(w: &mut Mat<f64>) -> Result<(Vec<usize>, usize)> {
+    use faer::linalg::cholesky::llt_pivoting::factor as piv;
+    let n = w.nrows();
+    let par = if n >= PARALLEL_FROM {
+        faer::get_global_parallelism()
+    } else {
+        Par::Seq
+    };
+    let req = piv::cholesky_in_place_scratch::<usize, f64>(n, par, Default::default());
+    let mut buf = MemBuffer::new(req);
+    let stack = MemStack::new(&mut buf);
+    let (mut perm, mut perm_inv) = (vec![0usize; n], vec![0usize; n]);
+    let out = piv::cholesky_in_place(
+        w.as_mut(),
+        &mut perm,
+        &mut perm_inv,
+        par,
+        stack,
+        Default::default(),
+    )
+    .map(|(info, _)| info.rank);
+    clear_upper_simd();
+    let rank = out.map_err(|e| UuplError::Numerical {
+        what: "pivoted Cholesky factorisation",
+        reason: format!("{e:?}"),
+    })?;
+    Ok((perm, rank))
 }
 
 /// Solves `L X = rhs` in place (reads only the lower triangle of `l`).
@@ -69,9 +106,18 @@ pub(crate) fn solve_llt_vec(l: &Mat<f64>, x: &mut [f64]) {
 
 /// `A B` on the calling thread (faer's `*` operator uses the global thread pool, whose
 /// wake-ups cost more than they save on the small products of a fit).
+///
+/// Products of at least [`PARALLEL_PRODUCT_FROM`] multiply-adds (the point-space Newton
+/// step on hundreds of items) use all threads.
 pub(crate) fn product(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Mat<f64> {
     let mut out = Mat::<f64>::zeros(a.nrows(), b.ncols());
-    faer::linalg::matmul::matmul(out.as_mut(), faer::Accum::Replace, a, b, 1.0, Par::Seq);
+    let work = a.nrows() * a.ncols() * b.ncols();
+    let par = if work >= PARALLEL_PRODUCT_FROM {
+        faer::get_global_parallelism()
+    } else {
+        Par::Seq
+    };
+    faer::linalg::matmul::matmul(out.as_mut(), faer::Accum::Replace, a, b, 1.0, par);
     clear_upper_simd();
     out
 }

@@ -12,7 +12,7 @@ use crate::error::{Result, UuplError};
 use crate::evidence::{self, EvidenceApproximation, EvidenceOptions, HyperparameterReport};
 use crate::gmm::GmmScaling;
 use crate::kernel::{Kernel, Rbf};
-use crate::laplace::{self, FitReport, LaplaceState, NewtonOptions, Problem};
+use crate::laplace::{self, FitReport, LaplaceState, NewtonOptions, Problem, SolverSpace};
 use crate::levels::{Level, UncertaintyLevels};
 use crate::likelihood::{AnyLikelihood, Likelihood, Outcome, PairAnswers};
 use crate::linalg;
@@ -106,8 +106,12 @@ pub struct PreferenceModel<K: Kernel = Rbf> {
     pairs: Vec<PairAnswers>,
     /// `(lo, hi)` -> index into `pairs`.
     pair_index: HashMap<(usize, usize), usize>,
-    /// Kernel in pair space, `C = A K A^T` (gap covariances; no scales `u` in it).
+    /// Kernel in pair space, `C = A K A^T` (gap covariances; no scales `u` in it); empty
+    /// while Newton iterates in point space.
     c: Mat<f64>,
+    /// Kernel matrix `K` of the unique points while Newton iterates in point space;
+    /// empty in pair space.
+    k: Mat<f64>,
     state: Option<LaplaceState>,
     /// `A^T beta`, one weight per unique point.
     mean_weights: Vec<f64>,
@@ -121,6 +125,9 @@ pub struct PreferenceModel<K: Kernel = Rbf> {
     /// The latest hyperparameter fit.
     hyperparameter_report: Option<HyperparameterReport>,
 }
+
+/// Most answers one model holds (about 50 bytes each, twice during an atomic add).
+pub const MAX_ANSWERS: usize = 20_000_000;
 
 impl<K: Kernel> PreferenceModel<K> {
     /// A model with the default GMM scaling, acquisition scale and Newton settings.
@@ -139,6 +146,7 @@ impl<K: Kernel> PreferenceModel<K> {
             pairs: Vec::new(),
             pair_index: HashMap::new(),
             c: Mat::zeros(0, 0),
+            k: Mat::zeros(0, 0),
             state: None,
             mean_weights: Vec::new(),
             gmm_mass: Vec::new(),
@@ -209,7 +217,7 @@ impl<K: Kernel> PreferenceModel<K> {
         }
         self.atomically(|m| {
             m.likelihood = likelihood;
-            let warm = m.current_beta();
+            let warm = m.current_warm();
             m.refit(warm)
         })
     }
@@ -312,7 +320,8 @@ impl<K: Kernel> PreferenceModel<K> {
     ///
     /// Returns the kernel matrix of the stored points, from which `C` was gathered (the
     /// evidence gradient reuses its values).
-    pub(crate) fn replace_kernel_unfitted(&mut self, kernel: K) -> Mat<f64> {
+    pub(crate) fn replace_kernel_unfitted(&mut self, kernel: K) -> Result<Mat<f64>> {
+        laplace::check_dense("distinct compared pairs (EP evidence)", self.pairs.len())?;
         self.kernel = kernel;
         let k = self.point_kernel();
         // C_ab = (k(w_b, w_a) - k(w_b, l_a)) - (k(l_b, w_a) - k(l_b, l_a)), in the order
@@ -328,7 +337,7 @@ impl<K: Kernel> PreferenceModel<K> {
             }
         }
         self.c = c;
-        k
+        Ok(k)
     }
 
     /// The kernel matrix of the stored points (both triangles).
@@ -353,8 +362,8 @@ impl<K: Kernel> PreferenceModel<K> {
     /// warm. Not atomic: callers wrap it.
     pub(crate) fn replace_kernel(&mut self, kernel: K) -> Result<FitReport> {
         self.kernel = kernel;
-        self.extend_c(0);
-        let warm = self.current_beta();
+        self.build_matrices(0, 0)?;
+        let warm = self.current_warm();
         self.refit(warm)
     }
 
@@ -470,6 +479,7 @@ impl<K: Kernel> PreferenceModel<K> {
             step_halvings: 0,
             restarted: false,
             converged: true,
+            space: self.solver_space(),
         })
     }
 
@@ -620,6 +630,14 @@ impl<K: Kernel> PreferenceModel<K> {
         if n == 0 {
             return Ok(self.fit_report());
         }
+        if self.len() + n > MAX_ANSWERS {
+            return Err(UuplError::TooLarge {
+                what: "answers",
+                size: self.len() + n,
+                limit: MAX_ANSWERS,
+                reason: "a model holds at most this many answers in memory",
+            });
+        }
         let dim = self.check_dim("winners", winners.dim())?;
         self.check_dim("losers", losers.dim())?;
         if let Some(index) = (0..n).find(|&i| same_point(winners.row(i), losers.row(i))) {
@@ -630,7 +648,7 @@ impl<K: Kernel> PreferenceModel<K> {
             if m.store.dim == 0 {
                 m.store = PointStore::new(dim);
             }
-            let old_pairs = m.pairs.len();
+            let (old_pairs, old_points) = (m.pairs.len(), m.store.len());
             for (i, (&level, &tie)) in levels.iter().zip(ties).enumerate() {
                 let winner = m.store.intern(winners.row(i));
                 let loser = m.store.intern(losers.row(i));
@@ -642,7 +660,7 @@ impl<K: Kernel> PreferenceModel<K> {
                 });
             }
             m.recompute_gmm_mass();
-            m.extend_c(old_pairs);
+            m.build_matrices(old_pairs, old_points)?;
             let warm = m.warm_start(old_pairs);
             let before = m.len() - n;
             m.refit(warm)?;
@@ -688,7 +706,7 @@ impl<K: Kernel> PreferenceModel<K> {
         levels.check_for(&self.kernel)?;
         self.atomically(|m| {
             m.levels = levels;
-            let warm = m.current_beta();
+            let warm = m.current_warm();
             m.refit(warm)
         })
     }
@@ -698,7 +716,7 @@ impl<K: Kernel> PreferenceModel<K> {
     /// polishing steps of [`FitReport::iterations`].
     pub fn fit(&mut self) -> Result<FitReport> {
         self.atomically(|m| {
-            let warm = m.current_beta();
+            let warm = m.current_warm();
             m.refit(warm)
         })
     }
@@ -717,22 +735,101 @@ impl<K: Kernel> PreferenceModel<K> {
         Ok(())
     }
 
-    fn current_beta(&self) -> Vec<f64> {
-        self.state
-            .as_ref()
-            .map(|s| s.beta.clone())
-            .unwrap_or_else(|| vec![0.0; self.pairs.len()])
+    fn current_warm(&self) -> Warm {
+        match &self.state {
+            Some(s) => Warm {
+                beta: s.beta.clone(),
+                a: s.a.clone(),
+            },
+            None => Warm {
+                beta: vec![0.0; self.pairs.len()],
+                a: Vec::new(),
+            },
+        }
     }
 
     /// Starting point after pairs `old_pairs..` were added: the previous mode for the old
-    /// pairs (whose answers may have grown) and 0 for each new one. (Starting a new one
-    /// at the exact maximiser of `Psi` along its coordinate was measured in comparison
-    /// space: no fewer Newton iterations.)
-    fn warm_start(&mut self, old_pairs: usize) -> Vec<f64> {
-        let mut beta = self.state.take().map(|s| s.beta).unwrap_or_default();
+    /// pairs (whose answers may have grown) and 0 for each new one; in point space the
+    /// previous `a` and 0 for each new point. (Starting a new pair at the exact maximiser
+    /// of `Psi` along its coordinate was measured in comparison space: no fewer Newton
+    /// iterations.)
+    fn warm_start(&mut self, old_pairs: usize) -> Warm {
+        let (mut beta, mut a) = self.state.take().map(|s| (s.beta, s.a)).unwrap_or_default();
         beta.truncate(old_pairs);
         beta.resize(self.pairs.len(), 0.0);
-        beta
+        if !a.is_empty() {
+            // new points are appended, so the old ones keep their indices
+            a.resize(self.store.len(), 0.0);
+        }
+        Warm { beta, a }
+    }
+
+    /// The space Newton iterates in for the current data.
+    pub fn solver_space(&self) -> SolverSpace {
+        self.newton
+            .space
+            .resolve(self.store.len(), self.pairs.len())
+    }
+
+    /// Brings the matrix of the current space up to date after points `old_points..`
+    /// and pairs `old_pairs..` were added (0, 0: rebuild, after a kernel change), and
+    /// drops the other space's. Refuses, before allocating, a matrix larger than
+    /// [`MAX_DENSE_DIM`](crate::laplace::MAX_DENSE_DIM).
+    fn build_matrices(&mut self, old_pairs: usize, old_points: usize) -> Result<()> {
+        match self.solver_space() {
+            SolverSpace::Point => {
+                laplace::check_dense("unique points (point-space Newton)", self.store.len())?;
+                self.c = Mat::zeros(0, 0);
+                self.extend_k(old_points);
+            }
+            _ => {
+                laplace::check_dense(
+                    "distinct compared pairs (pair-space Newton)",
+                    self.pairs.len(),
+                )?;
+                self.k = Mat::zeros(0, 0);
+                self.extend_c(old_pairs);
+            }
+        }
+        Ok(())
+    }
+
+    /// The matrices are those of the current space and data (rebuilt if the space
+    /// changed, e.g. after [`set_newton`](Self::set_newton)).
+    fn ensure_matrices(&mut self) -> Result<()> {
+        let current = match self.solver_space() {
+            SolverSpace::Point => self.k.nrows() == self.store.len(),
+            _ => self.c.nrows() == self.pairs.len(),
+        };
+        if current {
+            Ok(())
+        } else {
+            self.build_matrices(0, 0)
+        }
+    }
+
+    /// Rebuilds `K` keeping the block of the first `from` points; entry `(a, b)`,
+    /// `a >= b`, is `k(x_a, x_b)` as in [`point_kernel`](Self::point_kernel).
+    fn extend_k(&mut self, from: usize) {
+        let n = self.store.len();
+        let from = from.min(self.k.nrows());
+        let kernel = &self.kernel;
+        let store = &self.store;
+        let rows: Vec<Vec<f64>> = map_range(from, n, |a| {
+            let xa = store.get(a);
+            (0..=a).map(|b| kernel.eval(xa, store.get(b))).collect()
+        });
+        let mut k = Mat::zeros(n, n);
+        for j in 0..from {
+            k.col_as_slice_mut(j)[..from].copy_from_slice(&self.k.col_as_slice(j)[..from]);
+        }
+        for (a, row) in (from..n).zip(rows) {
+            for (b, v) in row.into_iter().enumerate() {
+                k[(a, b)] = v;
+                k[(b, a)] = v;
+            }
+        }
+        self.k = k;
     }
 
     fn check_dim(&self, what: &'static str, got: usize) -> Result<usize> {
@@ -747,29 +844,83 @@ impl<K: Kernel> PreferenceModel<K> {
     }
 
     fn problem(&self) -> Problem<'_> {
+        match self.solver_space() {
+            SolverSpace::Point => self.problem_with(&self.k, SolverSpace::Point),
+            _ => self.problem_with(&self.c, SolverSpace::Pair),
+        }
+    }
+
+    fn problem_with<'a>(&'a self, matrix: &'a Mat<f64>, space: SolverSpace) -> Problem<'a> {
         Problem {
-            c: &self.c,
+            matrix,
+            space,
             pairs: &self.pairs,
             u: self.levels.as_array(),
             likelihood: &self.likelihood,
         }
     }
 
+    /// `C`, borrowed when the model iterates in pair space, else built (for the EP
+    /// evidence and the evidence gradients, which work in pair space).
+    fn pair_matrix(&self) -> Result<std::borrow::Cow<'_, Mat<f64>>> {
+        if self.c.nrows() == self.pairs.len() {
+            return Ok(std::borrow::Cow::Borrowed(&self.c));
+        }
+        laplace::check_dense(
+            "distinct compared pairs (pair-space evidence)",
+            self.pairs.len(),
+        )?;
+        Ok(std::borrow::Cow::Owned(self.gather_c(&Mat::zeros(0, 0), 0)))
+    }
+
+    /// The current mode in pair space: `C` and the Laplace state at `beta` (the model's
+    /// own when it iterates in pair space). `None` before any answer.
+    fn pair_view(
+        &self,
+    ) -> Result<
+        Option<(
+            std::borrow::Cow<'_, Mat<f64>>,
+            std::borrow::Cow<'_, LaplaceState>,
+        )>,
+    > {
+        use std::borrow::Cow;
+        let Some(state) = &self.state else {
+            return Ok(None);
+        };
+        if state.report.space != SolverSpace::Point {
+            return Ok(Some((Cow::Borrowed(&self.c), Cow::Borrowed(state))));
+        }
+        let c = self.pair_matrix()?;
+        let pair = laplace::state_at(
+            &self.problem_with(&c, SolverSpace::Pair),
+            state.beta.clone(),
+            &self.newton,
+        )?;
+        Ok(Some((c, Cow::Owned(pair))))
+    }
+
     /// Newton from `warm`, and once more from the prior mean if that fails; installs the
     /// result only if it converged.
-    fn refit(&mut self, warm: Vec<f64>) -> Result<FitReport> {
+    fn refit(&mut self, warm: Warm) -> Result<FitReport> {
         if self.comparisons.is_empty() {
             self.state = None;
             self.mean_weights.clear();
             return Ok(self.fit_report());
         }
+        self.ensure_matrices()?;
+        let space = self.solver_space();
+        let warm = self.start_in(space, warm);
         let can_restart = warm.iter().any(|&b| b != 0.0);
         let first = laplace::fit(&self.problem(), warm, &self.newton);
         let state = match first {
             Ok(s) if s.report.converged || !can_restart => s,
             Err(e) if !can_restart => return Err(e),
             first => {
-                let cold = vec![0.0; self.pairs.len()];
+                let n = match space {
+                    SolverSpace::Point => self.store.len(),
+                    _ => self.pairs.len(),
+                };
+                let cold = vec![0.0; n];
                 let mut second = laplace::fit(&self.problem(), cold, &self.newton)?;
                 second.report.restarted = true;
                 match first {
@@ -795,13 +946,34 @@ impl<K: Kernel> PreferenceModel<K> {
         }
     }
 
-    fn install(&mut self, state: LaplaceState) {
-        let mut w = vec![0.0; self.store.len()];
-        for (p, &b) in self.pairs.iter().zip(&state.beta) {
-            w[p.lo] += b;
-            w[p.hi] -= b;
+    /// The iterate of `space` that `warm` describes: `beta` in pair space; in point space
+    /// `a` when it has one entry per point, else `A^T beta` (the same `f`).
+    fn start_in(&self, space: SolverSpace, warm: Warm) -> Vec<f64> {
+        match space {
+            SolverSpace::Point if warm.a.len() == self.store.len() => warm.a,
+            SolverSpace::Point => {
+                let mut a = vec![0.0; self.store.len()];
+                for (p, b) in self.pairs.iter().zip(&warm.beta) {
+                    a[p.lo] += b;
+                    a[p.hi] -= b;
+                }
+                a
+            }
+            _ => warm.beta,
         }
-        self.mean_weights = w;
+    }
+
+    fn install(&mut self, state: LaplaceState) {
+        self.mean_weights = if state.report.space == SolverSpace::Point {
+            state.a.clone()
+        } else {
+            let mut w = vec![0.0; self.store.len()];
+            for (p, &b) in self.pairs.iter().zip(&state.beta) {
+                w[p.lo] += b;
+                w[p.hi] -= b;
+            }
+            w
+        };
         self.state = Some(state);
     }
 
@@ -836,8 +1008,13 @@ impl<K: Kernel> PreferenceModel<K> {
     /// Entry `C[a, b]` (`a >= b`) is computed in one canonical order so that `C` is bitwise
     /// symmetric and identical however the model was built (incrementally or from a file).
     fn extend_c(&mut self, from: usize) {
+        self.c = self.gather_c(&self.c, from);
+    }
+
+    /// `C` for the current pairs, copying the block of the first `from` pairs from `old`.
+    fn gather_c(&self, old: &Mat<f64>, from: usize) -> Mat<f64> {
         let n = self.pairs.len();
-        let from = from.min(self.c.nrows());
+        let from = from.min(old.nrows());
         let ends: Vec<(&[f64], &[f64])> = self
             .pairs
             .iter()
@@ -852,7 +1029,7 @@ impl<K: Kernel> PreferenceModel<K> {
         let rows: Vec<Vec<f64>> = map_range(from, n, |k| (0..=k).map(|j| entry(k, j)).collect());
         let mut c = Mat::zeros(n, n);
         for j in 0..from {
-            c.col_as_slice_mut(j)[..from].copy_from_slice(&self.c.col_as_slice(j)[..from]);
+            c.col_as_slice_mut(j)[..from].copy_from_slice(&old.col_as_slice(j)[..from]);
         }
         for (k, row) in (from..n).zip(rows) {
             for (j, v) in row.into_iter().enumerate() {
@@ -860,7 +1037,7 @@ impl<K: Kernel> PreferenceModel<K> {
                 c[(j, k)] = v;
             }
         }
-        self.c = c;
+        c
     }
 
     // ----- prediction ----------------------------------------------------------------
@@ -906,15 +1083,19 @@ impl<K: Kernel> PreferenceModel<K> {
         1.0 + gaussian_norm(x.len(), g.width()) * sum
     }
 
-    /// Means and `V = L^{-1} S A k_X` (N x n) for a block of points.
+    /// Means and `V = L^{-1} S A k_X` (pairs x n; point space: `L^{-1} R k_X`, rank x n)
+    /// for a block of points.
     fn project(&self, xs: &[&[f64]]) -> (Vec<f64>, Mat<f64>) {
         let Some(state) = &self.state else {
             return (vec![0.0; xs.len()], Mat::zeros(0, xs.len()));
         };
-        let n = self.pairs.len();
-        let mut v = Mat::<f64>::zeros(n, xs.len());
+        let point = state.report.space == SolverSpace::Point;
         let mut means = Vec::with_capacity(xs.len());
-        let mut kx = vec![0.0; self.store.len()];
+        let npts = self.store.len();
+        // pair space: S A k_x row by row; point space: the k_x as columns, then R K_X
+        let mut v = Mat::<f64>::zeros(if point { 0 } else { self.pairs.len() }, xs.len());
+        let mut kxs = Mat::<f64>::zeros(if point { npts } else { 0 }, xs.len());
+        let mut kx = vec![0.0; npts];
         for (col, x) in xs.iter().enumerate() {
             let mut mean = 0.0;
             for (m, k) in kx.iter_mut().enumerate() {
@@ -922,9 +1103,16 @@ impl<K: Kernel> PreferenceModel<K> {
                 mean += *k * self.mean_weights[m];
             }
             means.push(mean);
-            for (p, pair) in self.pairs.iter().enumerate() {
-                v[(p, col)] = state.s[p] * (kx[pair.lo] - kx[pair.hi]);
+            if point {
+                kxs.col_as_slice_mut(col).copy_from_slice(&kx);
+            } else {
+                for (p, pair) in self.pairs.iter().enumerate() {
+                    v[(p, col)] = state.s[p] * (kx[pair.lo] - kx[pair.hi]);
+                }
             }
+        }
+        if point {
+            v = linalg::product(state.r.as_ref(), kxs.as_ref());
         }
         linalg::solve_lower(state.l.as_ref(), v.as_mut(), Par::Seq);
         (means, v)
@@ -1016,6 +1204,23 @@ impl<K: Kernel> PreferenceModel<K> {
     }
 }
 
+/// A starting point for Newton: pair-space weights, and point-space weights when the
+/// previous fit iterated in point space (empty otherwise).
+#[derive(Debug, Clone, Default)]
+struct Warm {
+    beta: Vec<f64>,
+    a: Vec<f64>,
+}
+
+impl Warm {
+    fn pair(beta: Vec<f64>) -> Self {
+        Self {
+            beta,
+            a: Vec::new(),
+        }
+    }
+}
+
 /// `(lo, hi)`: the unordered pair of a comparison's points.
 fn pair_key(c: &Comparison) -> (usize, usize) {
     (c.winner.min(c.loser), c.winner.max(c.loser))
@@ -1082,8 +1287,8 @@ impl<K: Kernel> PreferenceModel<K> {
         self.atomically(|m| {
             m.kernel = kernel;
             m.levels = levels;
-            m.extend_c(0);
-            let warm = m.current_beta();
+            m.build_matrices(0, 0)?;
+            let warm = m.current_warm();
             m.refit(warm)
         })
     }
@@ -1104,10 +1309,10 @@ impl<K: Kernel> PreferenceModel<K> {
     pub fn log_evidence_gradient(&self) -> Result<Vec<f64>> {
         self.ensure_fitted()?;
         let np = self.kernel.log_lengthscales().len();
-        let Some(state) = &self.state else {
+        let Some((c, state)) = self.pair_view()? else {
             return Ok(vec![0.0; np]);
         };
-        let sens = laplace::evidence_sensitivity(&self.problem(), state);
+        let sens = laplace::evidence_sensitivity(&self.problem_with(&c, SolverSpace::Pair), &state);
         Ok(self.gradient_from_sensitivity(&sens, None))
     }
 
@@ -1148,7 +1353,8 @@ impl<K: Kernel> PreferenceModel<K> {
                     let np = self.kernel.log_lengthscales().len();
                     return Ok((0.0, vec![0.0; np], Vec::new()));
                 }
-                let e = ep::evidence(&self.c, &self.ep_sites(), &self.likelihood, warm)?;
+                let c = self.pair_matrix()?;
+                let e = ep::evidence(&c, &self.ep_sites(), &self.likelihood, warm)?;
                 let grad = self.gradient_from_sensitivity(&e.sensitivity, point_kernel);
                 Ok((e.log_evidence, grad, e.sites))
             }
@@ -1233,17 +1439,13 @@ impl<K: Kernel> PreferenceModel<K> {
     /// `dC = -2 C`. 0 before any answer.
     pub fn log_evidence_scale_derivative(&self) -> Result<f64> {
         self.ensure_fitted()?;
-        let Some(state) = &self.state else {
+        let Some((c, state)) = self.pair_view()? else {
             return Ok(0.0);
         };
-        let sens = laplace::evidence_sensitivity(&self.problem(), state);
+        let sens = laplace::evidence_sensitivity(&self.problem_with(&c, SolverSpace::Pair), &state);
         let n = self.pairs.len();
         Ok((0..n)
-            .map(|j| {
-                (0..n)
-                    .map(|i| -2.0 * sens[(i, j)] * self.c[(i, j)])
-                    .sum::<f64>()
-            })
+            .map(|j| (0..n).map(|i| -2.0 * sens[(i, j)] * c[(i, j)]).sum::<f64>())
             .sum())
     }
 }

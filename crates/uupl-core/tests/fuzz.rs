@@ -147,7 +147,7 @@ proptest! {
             1 => m.add(&c.items[0], &c.items[0], Level::Confident).unwrap_err(),
             2 => m.set_levels(UncertaintyLevels::new([1e-9, 1.0, 1.0, 1.0]).unwrap()).unwrap_err(),
             _ => {
-                m.set_newton(uupl_core::NewtonOptions { tolerance: 1e-300, max_iterations: 1 }).unwrap();
+                m.set_newton(uupl_core::NewtonOptions { tolerance: 1e-300, max_iterations: 1, ..Default::default() }).unwrap();
                 let e = m.add(&c.items[0], &c.items[1], Level::VeryConfident);
                 m.set_newton(uupl_core::NewtonOptions::default()).unwrap();
                 match e {

@@ -405,6 +405,7 @@ fn newton_failure_is_reported_and_changes_nothing() {
     m.set_newton(uupl_core::NewtonOptions {
         tolerance: 1e-12,
         max_iterations: 1,
+        ..Default::default()
     })
     .unwrap();
     let w = [0.0, 1.0, 2.0, 3.0];

@@ -206,6 +206,7 @@ fn failed_calls_change_nothing() {
     m.set_newton(uupl_core::NewtonOptions {
         tolerance: 1e-15,
         max_iterations: 1,
+        ..Default::default()
     })
     .unwrap();
     let mut r = rng(3);

@@ -78,6 +78,19 @@ pub struct PyModel {
 }
 
 /// The `hyperparameters=` argument: `"fit"`, `"fixed"` or an integer `k >= 1`.
+/// ``solver="auto" | "pair" | "point"``: the space Newton iterates in.
+fn solver_arg(name: &str) -> PyResult<uupl_core::SolverSpace> {
+    use uupl_core::SolverSpace;
+    match name {
+        "auto" => Ok(SolverSpace::Auto),
+        "pair" => Ok(SolverSpace::Pair),
+        "point" => Ok(SolverSpace::Point),
+        other => Err(pyo3::exceptions::PyValueError::new_err(format!(
+            "solver must be \"auto\", \"pair\" or \"point\", not {other:?}"
+        ))),
+    }
+}
+
 fn schedule_arg(obj: &Bound<'_, PyAny>) -> PyResult<FitSchedule> {
     if let Ok(s) = obj.extract::<String>() {
         return match s.as_str() {
@@ -231,7 +244,7 @@ fn mean_var<'py>(py: Python<'py>, mean: Vec<f64>, var: Vec<f64>) -> Bound<'py, P
 #[pymethods]
 impl PyModel {
     #[new]
-    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=None, likelihood="probit", tie_band=None))]
+    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=None, likelihood="probit", tie_band=None, solver="auto"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         kernel: Option<&Bound<'_, PyAny>>,
@@ -246,7 +259,9 @@ impl PyModel {
         max_iterations: Option<&Bound<'_, PyAny>>,
         likelihood: &str,
         tie_band: Option<f64>,
+        solver: &str,
     ) -> PyResult<Self> {
+        let space = solver_arg(solver)?;
         let likelihood = uupl_core::AnyLikelihood::from_name(likelihood, tie_band).py()?;
         let max_iterations = match max_iterations {
             Some(it) => iterations_arg(it)?,
@@ -288,6 +303,7 @@ impl PyModel {
             .with_newton(NewtonOptions {
                 tolerance,
                 max_iterations,
+                space,
             })
             .py()?
             .with_evidence(EvidenceOptions {
@@ -692,11 +708,10 @@ impl PyModel {
         let saved = self.inner.newton();
         if let Some(it) = max_iterations {
             let it = iterations_arg(it)?;
-            let tol = saved.tolerance;
             self.inner
                 .set_newton(NewtonOptions {
-                    tolerance: tol,
                     max_iterations: it,
+                    ..saved
                 })
                 .py()?;
         }
@@ -792,7 +807,8 @@ impl PyModel {
         self.inner.acquisition_u()
     }
 
-    /// The latest Newton fit: iterations, residual, log_posterior, step_halvings, converged.
+    /// The latest Newton fit: iterations, residual, log_posterior, step_halvings,
+    /// restarted, converged, and space (``"pair"`` or ``"point"``: where Newton iterated).
     #[getter]
     fn fit_report<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let r = self.inner.fit_report();
@@ -803,6 +819,7 @@ impl PyModel {
         d.set_item("step_halvings", r.step_halvings)?;
         d.set_item("restarted", r.restarted)?;
         d.set_item("converged", r.converged)?;
+        d.set_item("space", r.space.name())?;
         Ok(d)
     }
 

@@ -5,13 +5,14 @@ use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 /// Name in the `format` field of a serialized model.
 pub const MODEL_FORMAT: &str = "uupl-model";
-/// Version written by this build (4: adds the answer likelihood and the "no preference"
+/// Version written by this build (5: adds the point-space mode `point_weights` of a
+/// model whose Newton iterates in point space; 4 added the answer likelihood and the "no preference"
 /// answers; 3 added the kernel's kind, the bounds, the hyperparameter-learning settings
-/// and the latest fit report). It also reads version 3 (probit answers, no ties),
+/// and the latest fit report). It also reads version 4 (pair-space mode only), version 3 (probit answers, no ties),
 /// version 2 (also no bounds, fixed hyperparameters) and version 1 (the
 /// comparison-space mode `alpha`, one entry per answer), which it converts to `beta`
 /// (refitting if that is not a converged mode).
-pub const MODEL_VERSION: u64 = 4;
+pub const MODEL_VERSION: u64 = 5;
 
 #[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -52,6 +53,10 @@ struct ModelFile<K> {
     /// Version 4: indices into `comparisons` of the "no preference" answers.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     ties: Option<Vec<usize>>,
+    /// Version 5: the point-space mode `a` (`f = K a`, one entry per point) of a model
+    /// that iterates in point space; `beta` then holds `g(y)` at that mode.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    point_weights: Option<Vec<f64>>,
 }
 
 fn bad(msg: String) -> UuplError {
@@ -107,6 +112,11 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
                     .map(|(i, _)| i)
                     .collect(),
             ),
+            point_weights: self
+                .state
+                .as_ref()
+                .filter(|s| !s.a.is_empty())
+                .map(|s| s.a.clone()),
         };
         serde_json::to_string(&file).expect("model serialization cannot fail")
     }
@@ -200,7 +210,7 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
         f.query.validate().map_err(field("query"))?;
         let (mode, mode_name) = match (version, f.alpha, f.beta) {
             (1, Some(a), None) => (a, "alpha"),
-            (2..=4, None, Some(b)) => (b, "beta"),
+            (2..=5, None, Some(b)) => (b, "beta"),
             _ => {
                 return Err(bad(format!(
                     "a version {version} file holds its mode in \"{}\" only",
@@ -209,6 +219,14 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
             }
         };
         crate::error::check_finite(mode_name, &mode).map_err(field(mode_name))?;
+        if f.point_weights.is_some() && version < 5 {
+            return Err(bad(format!(
+                "point_weights: not part of a version {version} file"
+            )));
+        }
+        let point_weights = f.point_weights.unwrap_or_default();
+        crate::error::check_finite("point_weights", &point_weights)
+            .map_err(field("point_weights"))?;
         if let Some(d) = f.kernel.dim() {
             if !f.points.is_empty() && d != f.dim {
                 return Err(bad(format!(
@@ -284,8 +302,15 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
                 mode.len()
             )));
         }
+        if !point_weights.is_empty() && point_weights.len() != m.store.len() {
+            return Err(bad(format!(
+                "point_weights: expected {} entries (one per point), found {}",
+                m.store.len(),
+                point_weights.len()
+            )));
+        }
         m.recompute_gmm_mass();
-        m.extend_c(0);
+        m.build_matrices(0, 0).map_err(field("comparisons"))?;
         if m.comparisons.is_empty() {
             return Ok(m);
         }
@@ -300,15 +325,20 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
         } else {
             mode
         };
-        match laplace::state_at(&m.problem(), beta, &m.newton) {
+        let warm = Warm {
+            beta,
+            a: point_weights,
+        };
+        let x = m.start_in(m.solver_space(), warm.clone());
+        match laplace::state_at(&m.problem(), x, &m.newton) {
             Ok(state) if state.report.converged => m.install(state),
             // not the mode of these answers (an older build's, moved scales or an edited
             // file): refit, from the stored mode if it can be factored
-            Ok(state) => {
-                m.refit(state.beta).map_err(field(mode_name))?;
+            Ok(_) => {
+                m.refit(warm).map_err(field(mode_name))?;
             }
             Err(_) => {
-                let zeros = vec![0.0; m.pairs.len()];
+                let zeros = Warm::pair(vec![0.0; m.pairs.len()]);
                 m.refit(zeros).map_err(field(mode_name))?;
             }
         }

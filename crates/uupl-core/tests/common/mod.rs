@@ -107,6 +107,7 @@ pub fn as_version_2<K: Kernel + serde::Serialize + serde::de::DeserializeOwned>(
         "hyperparameters",
         "likelihood",
         "ties",
+        "point_weights",
     ] {
         o.remove(k);
     }

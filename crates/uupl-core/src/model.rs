@@ -875,14 +875,7 @@ impl<K: Kernel> PreferenceModel<K> {
 
     /// The current mode in pair space: `C` and the Laplace state at `beta` (the model's
     /// own when it iterates in pair space). `None` before any answer.
-    fn pair_view(
-        &self,
-    ) -> Result<
-        Option<(
-            std::borrow::Cow<'_, Mat<f64>>,
-            std::borrow::Cow<'_, LaplaceState>,
-        )>,
-    > {
+    fn pair_view(&self) -> Result<Option<PairView<'_>>> {
         use std::borrow::Cow;
         let Some(state) = &self.state else {
             return Ok(None);
@@ -1203,6 +1196,12 @@ impl<K: Kernel> PreferenceModel<K> {
         })
     }
 }
+
+/// `C` and the Laplace state of the current mode in pair space, borrowed or built.
+type PairView<'a> = (
+    std::borrow::Cow<'a, Mat<f64>>,
+    std::borrow::Cow<'a, LaplaceState>,
+);
 
 /// A starting point for Newton: pair-space weights, and point-space weights when the
 /// previous fit iterated in point space (empty otherwise).

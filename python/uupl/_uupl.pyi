@@ -121,6 +121,7 @@ class PreferenceModel:
         max_iterations: int | None = None,
         likelihood: str = "probit",
         tie_band: float | None = None,
+        solver: str = "auto",
     ) -> PreferenceModel: ...
     def add(self, winner: ArrayLike, loser: ArrayLike, level: int, tie: bool = False) -> None: ...
     def add_many(

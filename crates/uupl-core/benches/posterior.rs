@@ -2,12 +2,16 @@
 //! fit N=100 <= 1 ms, fit N=1000 <= 300 ms, add+refit at N=100 <= 0.5 ms,
 //! mean + unified variance on the 101x101 grid at N=50 <= 10 ms, next_query 2-D N=50 <= 30 ms;
 //! hyperparameter (ARD lengthscale) fit at N=50 in 2-D <= 10 ms and at N=200 in 6-D
-//! <= 100 ms.
+//! <= 100 ms; many answers over few items (`space`): 10,000 answers over 100 items in point
+//! space, and 2,000 over 100 in both spaces (the crossover is measured by the example
+//! `items`).
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use uupl_core::{Level, Points, PreferenceModel, QueryGoal, Rbf, UncertaintyLevels};
+use uupl_core::{
+    Level, NewtonOptions, Points, PreferenceModel, QueryGoal, Rbf, SolverSpace, UncertaintyLevels,
+};
 
 fn truth(x: &[f64]) -> f64 {
     (0.5 * x[0]).sin() + (0.3 * x[1]).cos() + 0.1 * x[0] * x[1]
@@ -184,9 +188,57 @@ fn hyperparameter_benches(c: &mut Criterion) {
     }
 }
 
+/// `n` answers among `items` random points of `[-5, 5]^2` (pairs repeat).
+fn item_answers(n: usize, items: usize, seed: u64) -> (Vec<f64>, Vec<f64>, Vec<Level>) {
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    let xs: Vec<[f64; 2]> = (0..items)
+        .map(|_| [r.random_range(-5.0..5.0), r.random_range(-5.0..5.0)])
+        .collect();
+    let (mut w, mut l, mut lv) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..n {
+        let i = r.random_range(0..items);
+        let j = (i + r.random_range(1..items)) % items;
+        let (x, y, level) = answer(&xs[i], &xs[j]);
+        w.extend(x);
+        l.extend(y);
+        lv.push(level);
+    }
+    (w, l, lv)
+}
+
+fn space_benches(c: &mut Criterion) {
+    for (n, items, space) in [
+        (2000, 100, SolverSpace::Pair),
+        (2000, 100, SolverSpace::Point),
+        (10_000, 100, SolverSpace::Point),
+    ] {
+        let (w, l, lv) = item_answers(n, items, 4);
+        c.bench_function(
+            &format!("space_fit_n{n}_items{items}_{}", space.name()),
+            |b| {
+                b.iter(|| {
+                    let mut m = empty_model()
+                        .with_newton(NewtonOptions {
+                            space,
+                            ..NewtonOptions::default()
+                        })
+                        .unwrap();
+                    m.add_many(
+                        Points::new(&w, 2).unwrap(),
+                        Points::new(&l, 2).unwrap(),
+                        &lv,
+                    )
+                    .unwrap();
+                    m
+                })
+            },
+        );
+    }
+}
+
 criterion_group! {
     name = posterior;
     config = Criterion::default().sample_size(20).warm_up_time(std::time::Duration::from_millis(500)).measurement_time(std::time::Duration::from_secs(2));
-    targets = benches, hyperparameter_benches, loop_benches
+    targets = benches, hyperparameter_benches, loop_benches, space_benches
 }
 criterion_main!(posterior);

@@ -1,0 +1,238 @@
+"""Many answers over a fixed set of items: uupl against BoTorch's PairwiseGP and choix.
+
+What is measured
+----------------
+``M`` items are random points in the unit square (2-D features). Their utility is one
+draw of a zero-mean GP with an RBF kernel of lengthscale 0.25, by 512 random Fourier
+features (seeded per run; not a function uupl was tuned on). A simulated person compares
+random pairs of distinct items: the answer is the sign of the utility gap plus Gaussian
+noise (sd 10 % of the utilities' range), and the confidence level is cut from the noisy
+gap at 30 / 15 / 5 % of the range (level 1 above 30 %, ..., level 4 below 5 %).
+
+Each method sees the same answers and is scored by the Spearman rank correlation between
+its estimated utilities of the ``M`` items and the true ones, and by wall-clock time
+(best of ``--reps`` runs of one batch fit on the whole data):
+
+* ``uupl``: ``PreferenceModel(RBF(lengthscale=l), hyperparameters="fixed")`` with its
+  designed levels and GMM, ``add_many`` of all answers (Newton picks its space: point
+  space here), utilities = ``latent_mode``.
+* ``uupl (pair space)``: the same with ``solver="pair"`` (what uupl did before point-space
+  Newton), where it fits in memory and time (``--pair-max``).
+* ``BoTorch``: ``PairwiseGP`` with the same frozen kernel (``ScaleKernel(RBF)``,
+  outputscale 1, lengthscale ``l``) and its probit likelihood; no confidence levels (it
+  has no place for them); its constructor computes the Laplace MAP, utilities =
+  ``model.utility``. Skipped above ``--botorch-max`` answers.
+* ``choix ilsr``: ``choix.ilsr_pairwise(M, answers, alpha=0.01)`` (Bradley-Terry by
+  iterative Luce spectral ranking, the standard tool for item rankings).
+* ``choix opt``: ``choix.opt_pairwise(M, answers, alpha=0.01)`` (the regularised
+  Bradley-Terry maximum likelihood by Newton-CG).
+
+The lengthscale ``l`` is the centre of uupl's default lengthscale prior for the unit
+square, ``sqrt(d / 12)`` = 0.41 (``uupl.LengthscalePrior``'s median), not the utility's
+0.25: no method is told the truth. choix's ``alpha`` is its documented small
+regulariser. Nothing here was tuned on these utilities.
+
+Run::
+
+    python3 benchmarks/items.py             # ratios 1..100 answers per item, M = 100
+    python3 benchmarks/items.py --large     # adds 1e5 and 1e6 answers over 1000 items
+    python3 benchmarks/items.py --quick     # a smoke run (CI-sized)
+
+BoTorch and choix are optional (``pip install botorch choix``); missing ones are skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+import uupl
+
+SEED = 0
+D = 2
+TRUE_LENGTHSCALE = 0.25
+NOISE = 0.10
+CUTS = (0.30, 0.15, 0.05)
+
+
+def utility(rng: np.random.Generator, x: np.ndarray) -> np.ndarray:
+    """One GP draw (RBF, lengthscale ``TRUE_LENGTHSCALE``) at the rows of ``x``."""
+    n_feat = 512
+    w = rng.normal(size=(n_feat, x.shape[1])) / TRUE_LENGTHSCALE
+    b = rng.uniform(0, 2 * np.pi, n_feat)
+    a = rng.normal(size=n_feat)
+    return np.sqrt(2.0 / n_feat) * np.cos(x @ w.T + b) @ a
+
+
+def make_data(m: int, n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Items ``(m, D)``, true utilities ``(m,)``, answers ``(n, 2)`` as ``[winner, loser]``
+    item indices, and levels ``(n,)``."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(size=(m, D))
+    u = utility(rng, x)
+    span = float(u.max() - u.min())
+    i = rng.integers(0, m, n)
+    j = (i + rng.integers(1, m, n)) % m  # distinct from i
+    gap = u[i] - u[j] + rng.normal(scale=NOISE * span, size=n)
+    winner = np.where(gap > 0, i, j)
+    loser = np.where(gap > 0, j, i)
+    g = np.abs(gap) / span
+    levels = np.select([g > CUTS[0], g > CUTS[1], g > CUTS[2]], [1, 2, 3], 4)
+    return x, u, np.stack([winner, loser], axis=1), levels
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman rank correlation (average ranks for ties)."""
+
+    def ranks(v: np.ndarray) -> np.ndarray:
+        order = np.argsort(v, kind="stable")
+        r = np.empty(len(v))
+        r[order] = np.arange(len(v), dtype=float)
+        # average the ranks of equal values
+        _, inv, counts = np.unique(v, return_inverse=True, return_counts=True)
+        sums = np.bincount(inv, weights=r)
+        return np.asarray(sums[inv] / counts[inv])
+
+    return float(np.corrcoef(ranks(a), ranks(b))[0, 1])
+
+
+def best_time(fn: Callable[[], np.ndarray], reps: int) -> tuple[float, np.ndarray]:
+    """Best wall-clock time of ``reps`` calls, and the last call's utilities."""
+    best, out = math.inf, np.zeros(0)
+    for _ in range(reps):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+LENGTHSCALE = math.sqrt(D / 12.0)
+
+
+def uupl_fit(x: np.ndarray, ans: np.ndarray, levels: np.ndarray, solver: str) -> np.ndarray:
+    m = uupl.PreferenceModel(
+        uupl.RBF(lengthscale=LENGTHSCALE), hyperparameters="fixed", solver=solver
+    )
+    m.add_many(x[ans[:, 0]], x[ans[:, 1]], levels)
+    # the model's points are the items in order of first appearance
+    f = np.asarray(m.latent_mode)
+    pts = np.asarray(m.points)
+    index = {tuple(p): k for k, p in enumerate(pts)}
+    out = np.full(len(x), np.nan)
+    for k, p in enumerate(x):
+        if tuple(p) in index:
+            out[k] = f[index[tuple(p)]]
+    if np.isnan(out).any():  # an item no answer touched: the prior mean
+        out[np.isnan(out)] = 0.0
+    return out
+
+
+def botorch_side() -> Callable[[np.ndarray, np.ndarray], np.ndarray] | None:
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            import torch
+            from botorch.models import PairwiseGP
+            from gpytorch.kernels import RBFKernel, ScaleKernel
+    except ImportError:
+        return None
+    torch.set_default_dtype(torch.float64)
+    torch.set_num_threads(2)
+
+    def fit(x: np.ndarray, ans: np.ndarray) -> np.ndarray:
+        base = RBFKernel()
+        base.lengthscale = LENGTHSCALE
+        cov = ScaleKernel(base)
+        cov.outputscale = 1.0
+        for p in cov.parameters():
+            p.requires_grad_(False)
+        np.random.seed(SEED)  # noqa: NPY002  (PairwiseGP's fsolve start)
+        model = PairwiseGP(
+            torch.tensor(x), torch.tensor(ans, dtype=torch.long), covar_module=cov
+        )
+        return np.asarray(model.utility.detach().numpy())
+
+    return fit
+
+
+def choix_side() -> Any:
+    try:
+        import choix
+    except ImportError:
+        return None
+    return choix
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    cases: list[tuple[int, int]] = [(100, 100 * r) for r in args.ratios]
+    if args.large:
+        cases += [(1000, 100_000), (1000, 1_000_000)]
+    bt = botorch_side() if not args.no_botorch else None
+    choix = choix_side()
+    rows = []
+    print(
+        f"{'items':>6} {'answers':>8} {'per item':>8} | {'method':<18} {'time s':>8} "
+        f"{'spearman':>8}"
+    )
+    for m, n in cases:
+        x, u, ans, lv = make_data(m, n, SEED + n)
+        methods: list[tuple[str, Callable[[], np.ndarray]]] = [
+            ("uupl", lambda: uupl_fit(x, ans, lv, "auto")),
+        ]
+        if n <= args.pair_max:
+            methods.append(("uupl (pair space)", lambda: uupl_fit(x, ans, lv, "pair")))
+        if bt is not None and n <= args.botorch_max:
+            methods.append(("BoTorch", lambda: bt(x, ans)))
+        if choix is not None:
+            data = [tuple(a) for a in ans.tolist()]
+            methods.append(("choix ilsr", lambda: choix.ilsr_pairwise(m, data, alpha=0.01)))
+            if n <= args.opt_max:
+                methods.append(("choix opt", lambda: choix.opt_pairwise(m, data, alpha=0.01)))
+        for name, fn in methods:
+            reps = args.reps if n <= 20_000 else 1
+            t, est = best_time(fn, reps)
+            rho = spearman(est, u)
+            rows.append(
+                {"items": m, "answers": n, "method": name, "seconds": t, "spearman": rho}
+            )
+            print(f"{m:>6} {n:>8} {n / m:>8.0f} | {name:<18} {t:>8.4f} {rho:>8.4f}", flush=True)
+    return {
+        "rows": rows,
+        "lengthscale": LENGTHSCALE,
+        "uupl": uupl.__version__ if hasattr(uupl, "__version__") else "dev",
+        "threads": os.cpu_count(),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--ratios", type=int, nargs="+", default=[1, 3, 10, 30, 100])
+    p.add_argument("--large", action="store_true", help="add 1e5 and 1e6 answers, 1000 items")
+    p.add_argument("--quick", action="store_true", help="ratios 1 and 10 only, one run each")
+    p.add_argument("--reps", type=int, default=3)
+    p.add_argument("--pair-max", type=int, default=4000)
+    p.add_argument("--botorch-max", type=int, default=20_000)
+    p.add_argument("--opt-max", type=int, default=100_000)
+    p.add_argument("--no-botorch", action="store_true")
+    p.add_argument("--json", help="write the rows here")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.ratios, args.reps, args.large = [1, 10], 1, False
+    out = run(args)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(out, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

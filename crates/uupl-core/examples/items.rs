@@ -1,0 +1,90 @@
+//! Many answers over a fixed set of items: times one batch fit in each solver space.
+//!
+//! `cargo run --release -p uupl-core --example items -- [answers] [items] [pair|point|auto]`
+//! (defaults 10000, 100, auto). Items are random points in the unit square, the person
+//! answers by a smooth utility with probit noise and a confidence level cut from the gap.
+
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use uupl_core::{
+    Level, NewtonOptions, Points, PreferenceModel, Rbf, SolverSpace, UncertaintyLevels,
+};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().collect();
+    let n: usize = args.get(1).map_or(Ok(10_000), |s| s.parse())?;
+    let items: usize = args.get(2).map_or(Ok(100), |s| s.parse())?;
+    let space = match args.get(3).map(String::as_str) {
+        None | Some("auto") => SolverSpace::Auto,
+        Some("pair") => SolverSpace::Pair,
+        Some("point") => SolverSpace::Point,
+        Some(other) => return Err(format!("unknown space {other}").into()),
+    };
+    let mut r = ChaCha8Rng::seed_from_u64(0);
+    let xs: Vec<[f64; 2]> = (0..items)
+        .map(|_| [r.random_range(0.0..1.0), r.random_range(0.0..1.0)])
+        .collect();
+    let utility = |x: &[f64; 2]| (6.0 * x[0]).sin() + 2.0 * x[1] * x[1];
+    let (mut winners, mut losers, mut levels) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..n {
+        let (i, j) = loop {
+            let (i, j) = (r.random_range(0..items), r.random_range(0..items));
+            if i != j {
+                break (i, j);
+            }
+        };
+        let noise: f64 = 0.3 * (r.random_range(-1.0f64..1.0) + r.random_range(-1.0..1.0));
+        let gap = utility(&xs[i]) - utility(&xs[j]) + noise;
+        let (w, l) = if gap > 0.0 { (i, j) } else { (j, i) };
+        winners.extend_from_slice(&xs[w]);
+        losers.extend_from_slice(&xs[l]);
+        levels.push(match gap.abs() {
+            g if g > 1.0 => Level::VeryConfident,
+            g if g > 0.5 => Level::Confident,
+            g if g > 0.2 => Level::Uncertain,
+            _ => Level::VeryUncertain,
+        });
+    }
+    let kernel = Rbf::from_lengthscale(0.3)?;
+    let lv = UncertaintyLevels::design(&kernel)?;
+    let mut m = PreferenceModel::new(kernel, lv).with_newton(NewtonOptions {
+        space,
+        ..NewtonOptions::default()
+    })?;
+    let t = Instant::now();
+    let report = m.add_many(Points::new(&winners, 2)?, Points::new(&losers, 2)?, &levels)?;
+    let secs = t.elapsed().as_secs_f64();
+    let f = m.latent_mode()?;
+    let truth: Vec<f64> = (0..m.points().len())
+        .map(|i| {
+            let p = m.points();
+            utility(&[p.row(i)[0], p.row(i)[1]])
+        })
+        .collect();
+    println!(
+        "{n} answers, {} items, {} distinct pairs: {:.3} s in {} space, {} iterations, \
+         residual {:.1e}, Pearson r {:.4}",
+        m.points().len(),
+        m.pairs().len(),
+        secs,
+        report.space.name(),
+        report.iterations,
+        report.residual,
+        pearson(&f, &truth)
+    );
+    Ok(())
+}
+
+fn pearson(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        sab += (x - ma) * (y - mb);
+        saa += (x - ma) * (x - ma);
+        sbb += (y - mb) * (y - mb);
+    }
+    sab / (saa * sbb).sqrt()
+}

@@ -156,9 +156,7 @@ def botorch_side() -> Callable[[np.ndarray, np.ndarray], np.ndarray] | None:
         for p in cov.parameters():
             p.requires_grad_(False)
         np.random.seed(SEED)  # noqa: NPY002  (PairwiseGP's fsolve start)
-        model = PairwiseGP(
-            torch.tensor(x), torch.tensor(ans, dtype=torch.long), covar_module=cov
-        )
+        model = PairwiseGP(torch.tensor(x), torch.tensor(ans, dtype=torch.long), covar_module=cov)
         return np.asarray(model.utility.detach().numpy())
 
     return fit
@@ -170,6 +168,32 @@ def choix_side() -> Any:
     except ImportError:
         return None
     return choix
+
+
+def case_methods(
+    args: argparse.Namespace,
+    m: int,
+    n: int,
+    x: np.ndarray,
+    ans: np.ndarray,
+    lv: np.ndarray,
+    bt: Callable[[np.ndarray, np.ndarray], np.ndarray] | None,
+    choix: Any,
+) -> list[tuple[str, Callable[[], np.ndarray]]]:
+    """The methods that run on one case, as ``(name, fit)``."""
+    methods: list[tuple[str, Callable[[], np.ndarray]]] = [
+        ("uupl", lambda: uupl_fit(x, ans, lv, "auto")),
+    ]
+    if n <= args.pair_max:
+        methods.append(("uupl (pair space)", lambda: uupl_fit(x, ans, lv, "pair")))
+    if bt is not None and n <= args.botorch_max:
+        methods.append(("BoTorch", lambda: bt(x, ans)))
+    if choix is not None:
+        data = [tuple(a) for a in ans.tolist()]
+        methods.append(("choix ilsr", lambda: choix.ilsr_pairwise(m, data, alpha=0.01)))
+        if n <= args.opt_max:
+            methods.append(("choix opt", lambda: choix.opt_pairwise(m, data, alpha=0.01)))
+    return methods
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -185,25 +209,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     )
     for m, n in cases:
         x, u, ans, lv = make_data(m, n, SEED + n)
-        methods: list[tuple[str, Callable[[], np.ndarray]]] = [
-            ("uupl", lambda: uupl_fit(x, ans, lv, "auto")),
-        ]
-        if n <= args.pair_max:
-            methods.append(("uupl (pair space)", lambda: uupl_fit(x, ans, lv, "pair")))
-        if bt is not None and n <= args.botorch_max:
-            methods.append(("BoTorch", lambda: bt(x, ans)))
-        if choix is not None:
-            data = [tuple(a) for a in ans.tolist()]
-            methods.append(("choix ilsr", lambda: choix.ilsr_pairwise(m, data, alpha=0.01)))
-            if n <= args.opt_max:
-                methods.append(("choix opt", lambda: choix.opt_pairwise(m, data, alpha=0.01)))
+        methods = case_methods(args, m, n, x, ans, lv, bt, choix)
         for name, fn in methods:
             reps = args.reps if n <= 20_000 else 1
             t, est = best_time(fn, reps)
             rho = spearman(est, u)
-            rows.append(
-                {"items": m, "answers": n, "method": name, "seconds": t, "spearman": rho}
-            )
+            rows.append({"items": m, "answers": n, "method": name, "seconds": t, "spearman": rho})
             print(f"{m:>6} {n:>8} {n / m:>8.0f} | {name:<18} {t:>8.4f} {rho:>8.4f}", flush=True)
     return {
         "rows": rows,

@@ -23,9 +23,7 @@ def item_answers(seed: int, items: int, n: int) -> tuple[np.ndarray, np.ndarray,
 
 
 def model(solver: str) -> uupl.PreferenceModel:
-    return uupl.PreferenceModel(
-        uupl.RBF(lengthscale=0.3), hyperparameters="fixed", solver=solver
-    )
+    return uupl.PreferenceModel(uupl.RBF(lengthscale=0.3), hyperparameters="fixed", solver=solver)
 
 
 def test_point_and_pair_space_agree() -> None:

@@ -68,11 +68,44 @@ def test_unknown_solver_is_a_value_error() -> None:
 
 
 def test_too_many_distinct_pairs_is_refused_and_changes_nothing() -> None:
-    m = model("auto")
+    m = model("pair")
     m.add([0.0, 0.0], [1.0, 1.0], level=2)
     before = m.to_json()
     n = 16_385  # one more distinct pair than a dense pair-space matrix holds
-    w = np.stack([np.arange(n, dtype=float), np.zeros(n)], 1)
+    w = np.stack([np.arange(n) * 1e-4, np.zeros(n)], 1)
     with pytest.raises(ValueError, match="distinct compared pairs"):
-        m.add_many(w, w + 0.5, np.full(n, 2))
+        m.add_many(w, w + 0.5e-4, np.full(n, 2))
     assert m.to_json() == before
+    # the automatic choice takes the sparse model instead
+    auto = model("auto")
+    auto.add_many(w, w + 0.5e-4, np.full(n, 2))
+    assert auto.fit_report["space"] == "sparse"
+
+
+def test_the_sparse_model_from_python() -> None:
+    rng = np.random.default_rng(5)
+    a, b = rng.uniform(size=(800, 2)), rng.uniform(size=(800, 2))
+    u = lambda x: np.sin(3 * x[:, 0]) + 2 * (x[:, 1] - 0.5) ** 2  # noqa: E731
+    win = np.where((u(a) > u(b))[:, None], a, b)
+    lose = np.where((u(a) > u(b))[:, None], b, a)
+    levels = np.full(800, 2)
+    dense, sp = model("auto"), uupl.PreferenceModel(
+        uupl.RBF(lengthscale=0.3), hyperparameters="fixed", inducing=64
+    )
+    for m in (dense, sp):
+        m.add_many(win, lose, levels)
+    assert dense.fit_report["space"] == "pair"
+    assert dense.inducing_points is None
+    report = sp.fit_report
+    assert report["space"] == "sparse" and 1 <= report["inducing"] <= 64
+    idx, residual = sp.inducing_points
+    assert len(idx) == report["inducing"] and residual >= 0.0
+    grid = rng.uniform(size=(200, 2))
+    r = np.corrcoef(dense.predict_mean(grid), sp.predict_mean(grid))[0, 1]
+    assert r > 0.999
+    back = uupl.PreferenceModel.from_json(sp.to_json())
+    np.testing.assert_array_equal(back.predict_mean(grid), sp.predict_mean(grid))
+    with pytest.raises(ValueError, match="inducing"):
+        uupl.PreferenceModel(solver="pair", inducing=10)
+    with pytest.raises(ValueError, match="inducing"):
+        uupl.PreferenceModel(inducing=0)

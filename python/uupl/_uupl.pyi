@@ -122,7 +122,10 @@ class PreferenceModel:
         likelihood: str = "probit",
         tie_band: float | None = None,
         solver: str = "auto",
+        inducing: int | None = None,
     ) -> PreferenceModel: ...
+    @property
+    def inducing_points(self) -> tuple[NDArray[np.uint64], float] | None: ...
     def add(self, winner: ArrayLike, loser: ArrayLike, level: int, tie: bool = False) -> None: ...
     def add_many(
         self,

@@ -1,8 +1,10 @@
 //! Many answers over a fixed set of items: times one batch fit in each solver space.
 //!
-//! `cargo run --release -p uupl-core --example items -- [answers] [items] [pair|point|auto]`
-//! (defaults 10000, 100, auto). Items are random points in the unit square, the person
-//! answers by a smooth utility with probit noise and a confidence level cut from the gap.
+//! `cargo run --release -p uupl-core --example items -- [answers] [items] [space]` with
+//! space `auto`, `pair`, `point` or `sparse:m` (defaults 10000, 100, auto). Items are
+//! random points in the unit square; `items = 0` draws two fresh points for every answer
+//! (a continuous set). The person answers by a smooth utility with noise and a
+//! confidence level cut from the gap.
 
 use std::time::Instant;
 
@@ -20,19 +22,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         None | Some("auto") => SolverSpace::Auto,
         Some("pair") => SolverSpace::Pair,
         Some("point") => SolverSpace::Point,
+        Some(s) if s.starts_with("sparse:") => SolverSpace::Sparse {
+            inducing: s["sparse:".len()..].parse()?,
+        },
         Some(other) => return Err(format!("unknown space {other}").into()),
     };
     let mut r = ChaCha8Rng::seed_from_u64(0);
-    let xs: Vec<[f64; 2]> = (0..items)
+    let pool = if items == 0 { 2 * n } else { items };
+    let xs: Vec<[f64; 2]> = (0..pool)
         .map(|_| [r.random_range(0.0..1.0), r.random_range(0.0..1.0)])
         .collect();
     let utility = |x: &[f64; 2]| (6.0 * x[0]).sin() + 2.0 * x[1] * x[1];
     let (mut winners, mut losers, mut levels) = (Vec::new(), Vec::new(), Vec::new());
-    for _ in 0..n {
-        let (i, j) = loop {
-            let (i, j) = (r.random_range(0..items), r.random_range(0..items));
-            if i != j {
-                break (i, j);
+    for c in 0..n {
+        let (i, j) = if items == 0 {
+            (2 * c, 2 * c + 1)
+        } else {
+            loop {
+                let (i, j) = (r.random_range(0..items), r.random_range(0..items));
+                if i != j {
+                    break (i, j);
+                }
             }
         };
         let noise: f64 = 0.3 * (r.random_range(-1.0f64..1.0) + r.random_range(-1.0..1.0));
@@ -64,12 +74,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         })
         .collect();
     println!(
-        "{n} answers, {} items, {} distinct pairs: {:.3} s in {} space, {} iterations, \
+        "{n} answers, {} items, {} distinct pairs: {:.3} s in {} space{}, {} iterations, \
          residual {:.1e}, Pearson r {:.4}",
         m.points().len(),
         m.pairs().len(),
         secs,
         report.space.name(),
+        match report.space {
+            SolverSpace::Sparse { inducing } => format!(" ({inducing} inducing points)"),
+            _ => String::new(),
+        },
         report.iterations,
         report.residual,
         pearson(&f, &truth)

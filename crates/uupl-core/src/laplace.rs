@@ -77,6 +77,17 @@ pub(crate) fn check_dense(what: &'static str, n: usize) -> Result<()> {
     Ok(())
 }
 
+/// [`SolverSpace::Auto`] switches to the sparse model when the dense space it would pick
+/// has more than this many dimensions. Measured on this project's 2-core machine
+/// (`cargo run --release -p uupl-core --example items`): 2,000 answers between 4,000
+/// distinct points take 0.98 s in pair space and 0.05 s sparse (126 inducing points);
+/// the dense cost grows as the cube, so at 4,096 pairs one fit takes about 8 s and
+/// 400 MB, against 0.1 s sparse.
+pub const AUTO_SPARSE_FROM: usize = 4096;
+/// The most inducing points [`SolverSpace::Auto`] gives the sparse model (fewer when
+/// they explain the kernel first, see [`crate::inducing`]).
+pub const DEFAULT_INDUCING: usize = 1024;
+
 /// The space Newton iterates in (see the [module docs](self)).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[cfg_attr(
@@ -95,12 +106,25 @@ pub enum SolverSpace {
     /// Point space: `a` in `R^M` with `f = K a`; the matrices are `M x M` for `M` unique
     /// points, and the answers enter in `O(P)` per iteration.
     Point,
+    /// The sparse model: at most `inducing` inducing points chosen among the unique
+    /// points by greedy variance ([`crate::inducing`]), the kernel replaced by its
+    /// low-rank part `K ~ Phi Phi^T` (subset of regressors for the mode), and predictions
+    /// with the DTC variance, which adds back the prior variance the inducing points do
+    /// not explain. Newton iterates on `v` in `R^m`, `f = Phi v`, with `m x m` matrices
+    /// and `O(P m^2)` work per iteration. Equal to the exact model when the inducing
+    /// points explain the kernel (see [`crate::inducing`]).
+    Sparse {
+        /// The most inducing points (at least 1).
+        inducing: usize,
+    },
 }
 
 impl SolverSpace {
     /// The space used for `points` unique points and `pairs` distinct compared pairs:
-    /// `Pair` or `Point` as set, and for `Auto` point space when
-    /// `pairs >= POINT_SPACE_RATIO * points` and `pairs >= POINT_SPACE_MIN_PAIRS`.
+    /// as set, and for `Auto` point space when `pairs >= POINT_SPACE_RATIO * points` and
+    /// `pairs >= POINT_SPACE_MIN_PAIRS`, else pair space; and the sparse model with
+    /// [`DEFAULT_INDUCING`] points when that dense space would have more than
+    /// [`AUTO_SPARSE_FROM`] dimensions.
     ///
     /// One pair-space iteration costs a `P x P` Cholesky (`P^3 / 3`); one point-space
     /// iteration a pivoted Cholesky of `W`, the product `R K R^T` and a Cholesky, about
@@ -109,22 +133,31 @@ impl SolverSpace {
     pub fn resolve(self, points: usize, pairs: usize) -> SolverSpace {
         match self {
             SolverSpace::Auto => {
-                if pairs >= POINT_SPACE_MIN_PAIRS && pairs >= POINT_SPACE_RATIO * points {
-                    SolverSpace::Point
+                let (space, dim) =
+                    if pairs >= POINT_SPACE_MIN_PAIRS && pairs >= POINT_SPACE_RATIO * points {
+                        (SolverSpace::Point, points)
+                    } else {
+                        (SolverSpace::Pair, pairs)
+                    };
+                if dim > AUTO_SPARSE_FROM {
+                    SolverSpace::Sparse {
+                        inducing: DEFAULT_INDUCING,
+                    }
                 } else {
-                    SolverSpace::Pair
+                    space
                 }
             }
             s => s,
         }
     }
 
-    /// `"auto"`, `"pair"` or `"point"`.
+    /// `"auto"`, `"pair"`, `"point"` or `"sparse"`.
     pub fn name(self) -> &'static str {
         match self {
             SolverSpace::Auto => "auto",
             SolverSpace::Pair => "pair",
             SolverSpace::Point => "point",
+            SolverSpace::Sparse { .. } => "sparse",
         }
     }
 }
@@ -160,6 +193,12 @@ impl Default for NewtonOptions {
 impl NewtonOptions {
     pub(crate) fn validate(&self) -> Result<()> {
         crate::error::check_positive("tolerance", self.tolerance)?;
+        if self.space == (SolverSpace::Sparse { inducing: 0 }) {
+            return Err(UuplError::InvalidParameter {
+                name: "inducing",
+                reason: "the sparse model needs at least 1 inducing point".into(),
+            });
+        }
         if self.max_iterations == 0 {
             return Err(UuplError::InvalidParameter {
                 name: "max_iterations",
@@ -188,15 +227,17 @@ pub struct FitReport {
     pub restarted: bool,
     /// Whether `residual <= tolerance`.
     pub converged: bool,
-    /// The space Newton iterated in: [`SolverSpace::Pair`] or [`SolverSpace::Point`].
+    /// The space Newton iterated in: [`SolverSpace::Pair`], [`SolverSpace::Point`] or
+    /// [`SolverSpace::Sparse`] (with the number of inducing points used).
     pub space: SolverSpace,
 }
 
 /// The problem Newton solves: the kernel of its space, the answers and the scales.
 pub(crate) struct Problem<'a> {
-    /// Pair space: `C = A K A^T` (`P x P`); point space: `K` (`M x M`).
+    /// Pair space: `C = A K A^T` (`P x P`); point space: `K` (`M x M`); sparse:
+    /// `Phi` (`M x m`).
     pub matrix: &'a Mat<f64>,
-    /// [`SolverSpace::Pair`] or [`SolverSpace::Point`].
+    /// [`SolverSpace::Pair`], [`SolverSpace::Point`] or [`SolverSpace::Sparse`].
     pub space: SolverSpace,
     /// One entry per distinct pair (a row of `C`).
     pub pairs: &'a [PairAnswers],
@@ -214,15 +255,18 @@ pub(crate) struct LaplaceState {
     /// weights of the same mode (`f = K A^T beta` to the solver's tolerance).
     pub beta: Vec<f64>,
     /// Point space: the iterate `a`, `f = K a`, one entry per unique point (equal to
-    /// `A^T g` at the mode). Empty in pair space.
+    /// `A^T g` at the mode). Sparse: the whitened weights `v`, `f = Phi v`. Empty in pair
+    /// space.
     pub a: Vec<f64>,
     /// The gaps `y = A f` of the pairs (compensated where that mattered).
     pub y: Vec<f64>,
     /// Pair space: `S = W^{1/2}`. Empty in point space.
     pub s: Vec<f64>,
-    /// Point space: `R` (`rank x M`) with `R^T R = A^T W A`. Empty in pair space.
+    /// Point space: `R` (`rank x M`) with `R^T R = A^T W A`. Sparse: `U` (`rank x m`)
+    /// with `U^T U = I - H^{-1}`. Empty in pair space.
     pub r: Mat<f64>,
-    /// Lower Cholesky factor of `B = I + S C S` (pair space) or `I + R K R^T` (point).
+    /// Lower Cholesky factor of `B = I + S C S` (pair space), `I + R K R^T` (point) or
+    /// `H = I + Phi^T A^T W A Phi` (sparse).
     pub l: Mat<f64>,
     /// Report of the fit that produced the state.
     pub report: FitReport,
@@ -242,29 +286,47 @@ struct Iterate {
 }
 
 impl Problem<'_> {
-    fn n(&self) -> usize {
-        self.matrix.nrows()
+    /// Length of the iterate: `P`, `M` or `m`.
+    pub(crate) fn n(&self) -> usize {
+        match self.space {
+            SolverSpace::Sparse { .. } => self.matrix.ncols(),
+            _ => self.matrix.nrows(),
+        }
     }
 
-    fn point(&self) -> bool {
-        self.space == SolverSpace::Point
+    fn pair(&self) -> bool {
+        self.space == SolverSpace::Pair
     }
 
-    /// The gaps of an iterate: `kx` itself in pair space, `A kx` in point space.
+    fn sparse(&self) -> bool {
+        matches!(self.space, SolverSpace::Sparse { .. })
+    }
+
+    /// The gaps of an iterate: `kx` itself in pair space, else the stored gaps.
     fn gaps<'b>(&self, kx: &'b [f64], gaps: &'b [f64]) -> &'b [f64] {
-        if self.point() {
+        if self.pair() {
+            kx
+        } else {
             gaps
+        }
+    }
+
+    /// Point space: `gaps = A kx`; sparse: `gaps = A Phi kx`; nothing in pair space.
+    fn fill_gaps(&self, kx: &[f64], gaps: &mut Vec<f64>) {
+        if self.pair() {
+            return;
+        }
+        let f_owned;
+        let f = if self.sparse() {
+            let mut f = vec![0.0; self.matrix.nrows()];
+            linalg::matvec(self.matrix.as_ref(), kx, &mut f);
+            f_owned = f;
+            &f_owned[..]
         } else {
             kx
-        }
-    }
-
-    /// Point space: `gaps = A kx`; nothing in pair space.
-    fn fill_gaps(&self, kx: &[f64], gaps: &mut Vec<f64>) {
-        if self.point() {
-            gaps.clear();
-            gaps.extend(self.pairs.iter().map(|p| kx[p.lo] - kx[p.hi]));
-        }
+        };
+        gaps.clear();
+        gaps.extend(self.pairs.iter().map(|p| f[p.lo] - f[p.hi]));
     }
 
     /// `Psi` and its magnitude scale at `(x, X x)`; fills `g` and `w` (per pair).
@@ -277,7 +339,7 @@ impl Problem<'_> {
         w: &mut [f64],
     ) -> (f64, f64) {
         let (mut obj, mut scale) = (0.0, 0.0);
-        if !self.point() {
+        if self.pair() {
             let (beta, y) = (x, kx);
             for (p, pair) in self.pairs.iter().enumerate() {
                 let t = pair.terms(self.likelihood, y[p], &self.u);
@@ -306,7 +368,7 @@ impl Problem<'_> {
 
     /// `Psi` at `(x, X x)` (the same sums as [`Self::psi_and_derivatives`]).
     fn psi(&self, x: &[f64], kx: &[f64], gaps: &[f64]) -> f64 {
-        if !self.point() {
+        if self.pair() {
             let (beta, y) = (x, kx);
             return self
                 .pairs
@@ -333,27 +395,42 @@ impl Problem<'_> {
     fn at(&self, x: &[f64]) -> Iterate {
         let n = self.n();
         let np = self.pairs.len();
-        let (mut kx, mut mag) = (vec![0.0; n], vec![0.0; n]);
-        linalg::matvec_with_magnitude(self.matrix.as_ref(), x, &mut kx, &mut mag);
-        let mut gaps = Vec::new();
-        self.fill_gaps(&kx, &mut gaps);
+        let rows = self.matrix.nrows();
+        // `f` (pair space: the gaps) and the magnitudes that bound its rounding error
+        let (mut f, mut mag) = (vec![0.0; rows], vec![0.0; rows]);
+        linalg::matvec_with_magnitude(self.matrix.as_ref(), x, &mut f, &mut mag);
+        let gaps_of =
+            |f: &[f64]| -> Vec<f64> { self.pairs.iter().map(|p| f[p.lo] - f[p.hi]).collect() };
+        let (mut kx, mut gaps) = match self.space {
+            SolverSpace::Pair => (f.clone(), Vec::new()),
+            SolverSpace::Sparse { .. } => (x.to_vec(), gaps_of(&f)),
+            _ => (f.clone(), gaps_of(&f)),
+        };
         let (mut g, mut w) = (vec![0.0; np], vec![0.0; np]);
         let (mut obj, mut obj_scale) = self.psi_and_derivatives(x, &kx, &gaps, &mut g, &mut w);
-        let noisy = if self.point() {
+        let noisy = if self.pair() {
+            mag.iter()
+                .zip(&w)
+                .any(|(m, w)| f64::EPSILON * m * w.sqrt() > GAP_NOISE)
+        } else {
             self.pairs
                 .iter()
                 .zip(&w)
                 .any(|(p, w)| f64::EPSILON * (mag[p.lo] + mag[p.hi]) * w.sqrt() > GAP_NOISE)
-        } else {
-            mag.iter()
-                .zip(&w)
-                .any(|(m, w)| f64::EPSILON * m * w.sqrt() > GAP_NOISE)
         };
         if noisy {
-            linalg::matvec_compensated(self.matrix.as_ref(), x, &mut kx);
-            self.fill_gaps(&kx, &mut gaps);
+            linalg::matvec_compensated(self.matrix.as_ref(), x, &mut f);
+            match self.space {
+                SolverSpace::Pair => kx = f,
+                SolverSpace::Sparse { .. } => gaps = gaps_of(&f),
+                _ => {
+                    gaps = gaps_of(&f);
+                    kx = f;
+                }
+            }
             (obj, obj_scale) = self.psi_and_derivatives(x, &kx, &gaps, &mut g, &mut w);
         }
+        debug_assert_eq!(kx.len(), n);
         Iterate {
             kx,
             gaps,
@@ -458,8 +535,10 @@ fn finite_or_inf(lambda2: f64, obj: f64) -> f64 {
 }
 
 fn direction(problem: &Problem<'_>, x: &[f64], it: &Iterate) -> Result<Direction> {
-    if problem.point() {
-        return point_direction(problem, x, it);
+    match problem.space {
+        SolverSpace::Point => return point_direction(problem, x, it),
+        SolverSpace::Sparse { .. } => return sparse_direction(problem, x, it),
+        _ => {}
     }
     let (c, beta) = (problem.matrix, x);
     let n = beta.len();
@@ -519,6 +598,87 @@ fn point_direction(problem: &Problem<'_>, a: &[f64], it: &Iterate) -> Result<Dir
         c_delta,
         lambda2: finite_or_inf(lambda2, it.obj),
     })
+}
+
+/// Sparse: `e = Phi^T A^T g - v`, `H = I + Phi^T A^T W A Phi`, `delta = H^{-1} e`,
+/// `lambda^2 = e^T delta` (the point-space step with `K` replaced by `Phi Phi^T`, in the
+/// whitened coordinates `v`).
+fn sparse_direction(problem: &Problem<'_>, v: &[f64], it: &Iterate) -> Result<Direction> {
+    let phi = problem.matrix;
+    let mut atg = vec![0.0; phi.nrows()];
+    for (pair, g) in problem.pairs.iter().zip(&it.g) {
+        atg[pair.lo] += g;
+        atg[pair.hi] -= g;
+    }
+    let mut e = vec![0.0; v.len()];
+    linalg::matvec(phi.transpose(), &atg, &mut e);
+    for (e, v) in e.iter_mut().zip(v) {
+        *e -= v;
+    }
+    let l = sparse_h(phi, problem.pairs, &it.w)?;
+    let mut delta = e.clone();
+    linalg::solve_llt_vec(&l, &mut delta);
+    let lambda2: f64 = e.iter().zip(&delta).map(|(a, b)| a * b).sum();
+    Ok(Direction {
+        s: Vec::new(),
+        r: Mat::zeros(0, 0),
+        l,
+        c_delta: delta.clone(),
+        delta,
+        lambda2: finite_or_inf(lambda2, it.obj),
+    })
+}
+
+/// Pairs per block when `G^T D G` is accumulated (bounds the temporary to
+/// `SPARSE_BLOCK x m`).
+const SPARSE_BLOCK: usize = 4096;
+
+/// The Cholesky factor of `H = I + G^T D G`, `G = A Phi`, accumulated over blocks of
+/// pairs (`O(P m^2)`; eigenvalues `>= 1`, so it always factors).
+fn sparse_h(phi: &Mat<f64>, pairs: &[PairAnswers], w: &[f64]) -> Result<Mat<f64>> {
+    let m = phi.ncols();
+    let mut h = Mat::<f64>::zeros(m, m);
+    for (block, wb) in pairs.chunks(SPARSE_BLOCK).zip(w.chunks(SPARSE_BLOCK)) {
+        let gb = Mat::<f64>::from_fn(block.len(), m, |p, j| {
+            wb[p].sqrt() * (phi[(block[p].lo, j)] - phi[(block[p].hi, j)])
+        });
+        linalg::gram_add(h.as_mut(), gb.as_ref());
+    }
+    for i in 0..m {
+        h[(i, i)] += 1.0;
+    }
+    linalg::cholesky_lower_in_place(&mut h).map_err(|e| {
+        let max = w.iter().fold(0.0f64, |m, v| m.max(*v));
+        b_error(e, "Cholesky factorisation of I + G^T W G (sparse)", max)
+    })?;
+    Ok(h)
+}
+
+/// `U` (`rank x m`) with `U^T U = I - H^{-1}` for the lower Cholesky factor `l` of `H`:
+/// the variance the answers explain in whitened coordinates, so that the DTC variance
+/// is `k(x, x) - |U phi(x)|^2`.
+fn sparse_reduction(l: &Mat<f64>) -> Result<Mat<f64>> {
+    let m = l.nrows();
+    let mut x = Mat::<f64>::from_fn(m, m, |i, j| if i == j { 1.0 } else { 0.0 });
+    linalg::solve_lower(l.as_ref(), x.as_mut(), faer::Par::Seq);
+    let hinv = linalg::product(x.transpose(), x.as_ref());
+    let mut s = Mat::<f64>::from_fn(m, m, |i, j| {
+        let v = -0.5 * (hinv[(i, j)] + hinv[(j, i)]);
+        if i == j {
+            1.0 + v
+        } else {
+            v
+        }
+    });
+    let (perm, rank) = linalg::pivoted_cholesky_lower_in_place(&mut s)?;
+    let mut u = Mat::<f64>::zeros(rank, m);
+    for k in 0..rank {
+        let col = s.col_as_slice(k);
+        for i in k..m {
+            u[(k, perm[i])] = col[i];
+        }
+    }
+    Ok(u)
 }
 
 /// Runs damped Newton from `x0` (`beta` in pair space, `a` in point space); returns the
@@ -611,17 +771,22 @@ pub(crate) fn fit(
         space: problem.space,
     };
     let gaps = problem.gaps(&it.kx, &it.gaps).to_vec();
-    let (beta, a) = if problem.point() {
-        (it.g, x)
-    } else {
+    let (beta, a) = if problem.pair() {
         (x, Vec::new())
+    } else {
+        (it.g, x)
+    };
+    let r = if problem.sparse() {
+        sparse_reduction(&dir.l)?
+    } else {
+        dir.r
     };
     Ok(LaplaceState {
         beta,
         a,
         y: gaps,
         s: dir.s,
-        r: dir.r,
+        r,
         l: dir.l,
         report,
     })

@@ -55,6 +55,7 @@ mod ep;
 mod error;
 pub mod evidence;
 pub mod gmm;
+pub mod inducing;
 pub mod kernel;
 pub mod laplace;
 pub mod levels;
@@ -80,6 +81,7 @@ pub use levels::{
     delta_f_lap, scale_bounds, Branch, GapCurve, Level, LevelDesign, UncertaintyLevels, SCALE_RANGE,
 };
 pub use likelihood::{AnyLikelihood, Likelihood, Logistic, OrderedProbit, Outcome, Probit};
+pub use model::MAX_SPARSE_CELLS;
 pub use model::{Comparison, PairPrediction, Prediction, PreferenceModel, MAX_ANSWERS};
 #[cfg(feature = "serde")]
 pub use model::{MODEL_FORMAT, MODEL_VERSION};

@@ -122,6 +122,19 @@ pub(crate) fn product(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Mat<f64> {
     out
 }
 
+/// `h += g^T g` (all of `h` is written; products of at least
+/// [`PARALLEL_PRODUCT_FROM`] multiply-adds use all threads).
+pub(crate) fn gram_add(h: MatMut<'_, f64>, g: MatRef<'_, f64>) {
+    let work = g.nrows() * g.ncols() * g.ncols();
+    let par = if work >= PARALLEL_PRODUCT_FROM {
+        faer::get_global_parallelism()
+    } else {
+        Par::Seq
+    };
+    faer::linalg::matmul::matmul(h, faer::Accum::Add, g.transpose(), g, 1.0, par);
+    clear_upper_simd();
+}
+
 /// `y = C x` for a square matrix stored by faer.
 pub(crate) fn matvec(c: MatRef<'_, f64>, x: &[f64], y: &mut [f64]) {
     y.iter_mut().for_each(|v| *v = 0.0);

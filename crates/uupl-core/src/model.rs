@@ -11,6 +11,7 @@ use crate::ep;
 use crate::error::{Result, UuplError};
 use crate::evidence::{self, EvidenceApproximation, EvidenceOptions, HyperparameterReport};
 use crate::gmm::GmmScaling;
+use crate::inducing::LowRank;
 use crate::kernel::{Kernel, Rbf};
 use crate::laplace::{self, FitReport, LaplaceState, NewtonOptions, Problem, SolverSpace};
 use crate::levels::{Level, UncertaintyLevels};
@@ -112,6 +113,8 @@ pub struct PreferenceModel<K: Kernel = Rbf> {
     /// Kernel matrix `K` of the unique points while Newton iterates in point space;
     /// empty in pair space.
     k: Mat<f64>,
+    /// The sparse model's inducing points and low-rank factor (sparse space only).
+    low_rank: Option<LowRank>,
     state: Option<LaplaceState>,
     /// `A^T beta`, one weight per unique point.
     mean_weights: Vec<f64>,
@@ -125,6 +128,9 @@ pub struct PreferenceModel<K: Kernel = Rbf> {
     /// The latest hyperparameter fit.
     hyperparameter_report: Option<HyperparameterReport>,
 }
+
+/// Largest `Phi` of the sparse model, in entries (`M x m` doubles: 2 GiB).
+pub const MAX_SPARSE_CELLS: usize = 1 << 28;
 
 /// Most answers one model holds (about 50 bytes each, twice during an atomic add).
 pub const MAX_ANSWERS: usize = 20_000_000;
@@ -147,6 +153,7 @@ impl<K: Kernel> PreferenceModel<K> {
             pair_index: HashMap::new(),
             c: Mat::zeros(0, 0),
             k: Mat::zeros(0, 0),
+            low_rank: None,
             state: None,
             mean_weights: Vec::new(),
             gmm_mass: Vec::new(),
@@ -363,7 +370,8 @@ impl<K: Kernel> PreferenceModel<K> {
     pub(crate) fn replace_kernel(&mut self, kernel: K) -> Result<FitReport> {
         self.kernel = kernel;
         self.build_matrices(0, 0)?;
-        let warm = self.current_warm();
+        // a new kernel means new inducing points: start from the pair weights
+        let warm = Warm::pair(self.current_warm().beta);
         self.refit(warm)
     }
 
@@ -740,11 +748,9 @@ impl<K: Kernel> PreferenceModel<K> {
             Some(s) => Warm {
                 beta: s.beta.clone(),
                 a: s.a.clone(),
+                a_space: s.report.space,
             },
-            None => Warm {
-                beta: vec![0.0; self.pairs.len()],
-                a: Vec::new(),
-            },
+            None => Warm::pair(vec![0.0; self.pairs.len()]),
         }
     }
 
@@ -754,14 +760,34 @@ impl<K: Kernel> PreferenceModel<K> {
     /// of `Psi` along its coordinate was measured in comparison space: no fewer Newton
     /// iterations.)
     fn warm_start(&mut self, old_pairs: usize) -> Warm {
-        let (mut beta, mut a) = self.state.take().map(|s| (s.beta, s.a)).unwrap_or_default();
+        let Some(state) = self.state.take() else {
+            return Warm::pair(vec![0.0; self.pairs.len()]);
+        };
+        let (mut beta, mut a) = (state.beta, state.a);
         beta.truncate(old_pairs);
         beta.resize(self.pairs.len(), 0.0);
-        if !a.is_empty() {
+        if state.report.space == SolverSpace::Point {
             // new points are appended, so the old ones keep their indices
             a.resize(self.store.len(), 0.0);
+        } else {
+            // the sparse weights belong to the old inducing points
+            a.clear();
         }
-        Warm { beta, a }
+        Warm {
+            beta,
+            a,
+            a_space: state.report.space,
+        }
+    }
+
+    /// The sparse model's inducing points, when the model is fitted in
+    /// [`SolverSpace::Sparse`]: their indices into [`points`](Self::points), in the order
+    /// the greedy selection took them, and the largest prior variance they leave
+    /// unexplained at a stored point (`max_i k(x_i, x_i) - |phi(x_i)|^2`; 0 would be the
+    /// exact model).
+    pub fn inducing_points(&self) -> Option<(Vec<usize>, f64)> {
+        self.sparse_factor()
+            .map(|lr| (lr.pivots.clone(), lr.residual))
     }
 
     /// The space Newton iterates in for the current data.
@@ -780,9 +806,29 @@ impl<K: Kernel> PreferenceModel<K> {
             SolverSpace::Point => {
                 laplace::check_dense("unique points (point-space Newton)", self.store.len())?;
                 self.c = Mat::zeros(0, 0);
+                self.low_rank = None;
                 self.extend_k(old_points);
             }
+            SolverSpace::Sparse { inducing } => {
+                laplace::check_dense("inducing points (sparse model)", inducing)?;
+                let cells = self
+                    .store
+                    .len()
+                    .saturating_mul(inducing.min(self.store.len()));
+                if cells > MAX_SPARSE_CELLS {
+                    return Err(UuplError::TooLarge {
+                        what: "unique points x inducing points (sparse model)",
+                        size: cells,
+                        limit: MAX_SPARSE_CELLS,
+                        reason: "the factor Phi of the sparse model would not fit in memory",
+                    });
+                }
+                self.c = Mat::zeros(0, 0);
+                self.k = Mat::zeros(0, 0);
+                self.low_rank = Some(LowRank::select(&self.kernel, &self.store, inducing));
+            }
             _ => {
+                self.low_rank = None;
                 laplace::check_dense(
                     "distinct compared pairs (pair-space Newton)",
                     self.pairs.len(),
@@ -799,6 +845,10 @@ impl<K: Kernel> PreferenceModel<K> {
     fn ensure_matrices(&mut self) -> Result<()> {
         let current = match self.solver_space() {
             SolverSpace::Point => self.k.nrows() == self.store.len(),
+            SolverSpace::Sparse { .. } => self
+                .low_rank
+                .as_ref()
+                .is_some_and(|l| l.phi.nrows() == self.store.len()),
             _ => self.c.nrows() == self.pairs.len(),
         };
         if current {
@@ -846,6 +896,13 @@ impl<K: Kernel> PreferenceModel<K> {
     fn problem(&self) -> Problem<'_> {
         match self.solver_space() {
             SolverSpace::Point => self.problem_with(&self.k, SolverSpace::Point),
+            SolverSpace::Sparse { .. } => {
+                let lr = self
+                    .low_rank
+                    .as_ref()
+                    .expect("the sparse factor is built before a fit");
+                self.problem_with(&lr.phi, SolverSpace::Sparse { inducing: lr.len() })
+            }
             _ => self.problem_with(&self.c, SolverSpace::Pair),
         }
     }
@@ -941,16 +998,38 @@ impl<K: Kernel> PreferenceModel<K> {
 
     /// The iterate of `space` that `warm` describes: `beta` in pair space; in point space
     /// `a` when it has one entry per point, else `A^T beta` (the same `f`).
+    ///
+    /// Sparse: `v` when `warm` holds sparse weights of as many inducing points, else
+    /// `Phi^T A^T beta` (at the mode `v = Phi^T A^T g` and `beta = g`, so a converged
+    /// mode converts exactly).
     fn start_in(&self, space: SolverSpace, warm: Warm) -> Vec<f64> {
+        let at_beta = |beta: &[f64]| {
+            let mut a = vec![0.0; self.store.len()];
+            for (p, b) in self.pairs.iter().zip(beta) {
+                a[p.lo] += b;
+                a[p.hi] -= b;
+            }
+            a
+        };
         match space {
-            SolverSpace::Point if warm.a.len() == self.store.len() => warm.a,
-            SolverSpace::Point => {
-                let mut a = vec![0.0; self.store.len()];
-                for (p, b) in self.pairs.iter().zip(&warm.beta) {
-                    a[p.lo] += b;
-                    a[p.hi] -= b;
+            SolverSpace::Point
+                if warm.a_space == SolverSpace::Point && warm.a.len() == self.store.len() =>
+            {
+                warm.a
+            }
+            SolverSpace::Point => at_beta(&warm.beta),
+            SolverSpace::Sparse { .. } => {
+                let lr = self
+                    .low_rank
+                    .as_ref()
+                    .expect("the sparse factor is built before a fit");
+                if matches!(warm.a_space, SolverSpace::Sparse { .. }) && warm.a.len() == lr.len() {
+                    return warm.a;
                 }
-                a
+                let a = at_beta(&warm.beta);
+                let mut v = vec![0.0; lr.len()];
+                linalg::matvec(lr.phi.transpose(), &a, &mut v);
+                v
             }
             _ => warm.beta,
         }
@@ -959,6 +1038,23 @@ impl<K: Kernel> PreferenceModel<K> {
     fn install(&mut self, state: LaplaceState) {
         self.mean_weights = if state.report.space == SolverSpace::Point {
             state.a.clone()
+        } else if let (SolverSpace::Sparse { .. }, Some(lr)) = (state.report.space, &self.low_rank)
+        {
+            // mean(x) = phi(x)^T v = k_Z(x)^T L^{-T} v: weights on the inducing points
+            let m = lr.len();
+            let mut wz = state.a.clone();
+            for i in (0..m).rev() {
+                let mut t = wz[i];
+                for j in i + 1..m {
+                    t -= lr.l[(j, i)] * wz[j];
+                }
+                wz[i] = t / lr.l[(i, i)];
+            }
+            let mut w = vec![0.0; self.store.len()];
+            for (&p, v) in lr.pivots.iter().zip(wz) {
+                w[p] = v;
+            }
+            w
         } else {
             let mut w = vec![0.0; self.store.len()];
             for (p, &b) in self.pairs.iter().zip(&state.beta) {
@@ -1049,11 +1145,26 @@ impl<K: Kernel> PreferenceModel<K> {
     }
 
     fn mean_at(&self, x: &[f64]) -> f64 {
+        if let Some(lr) = self.sparse_factor() {
+            return lr
+                .pivots
+                .iter()
+                .map(|&m| self.mean_weights[m] * self.kernel.eval(x, self.store.get(m)))
+                .sum();
+        }
         self.mean_weights
             .iter()
             .enumerate()
             .map(|(m, w)| w * self.kernel.eval(x, self.store.get(m)))
             .sum()
+    }
+
+    /// The low-rank factor the current state was fitted with (sparse space only).
+    fn sparse_factor(&self) -> Option<&LowRank> {
+        match self.state.as_ref()?.report.space {
+            SolverSpace::Sparse { .. } => self.low_rank.as_ref(),
+            _ => None,
+        }
     }
 
     /// `G(x)` of the uncertainty-weighted GMM (1 without GMM or data).
@@ -1082,6 +1193,22 @@ impl<K: Kernel> PreferenceModel<K> {
         let Some(state) = &self.state else {
             return (vec![0.0; xs.len()], Mat::zeros(0, xs.len()));
         };
+        if let Some(lr) = self.sparse_factor() {
+            // DTC: var = k(x, x) - |U phi(x)|^2, phi(x) = L_Z^{-1} k_Z(x)
+            let mut feats = Mat::<f64>::zeros(lr.len(), xs.len());
+            let mut means = Vec::with_capacity(xs.len());
+            for (col, x) in xs.iter().enumerate() {
+                let kz = feats.col_as_slice_mut(col);
+                let mut mean = 0.0;
+                for (k, &p) in kz.iter_mut().zip(&lr.pivots) {
+                    *k = self.kernel.eval(x, self.store.get(p));
+                    mean += *k * self.mean_weights[p];
+                }
+                means.push(mean);
+                lr.features(kz);
+            }
+            return (means, linalg::product(state.r.as_ref(), feats.as_ref()));
+        }
         let point = state.report.space == SolverSpace::Point;
         let mut means = Vec::with_capacity(xs.len());
         let npts = self.store.len();
@@ -1208,7 +1335,9 @@ type PairView<'a> = (
 #[derive(Debug, Clone, Default)]
 struct Warm {
     beta: Vec<f64>,
+    /// The iterate of `a_space` (point or sparse weights), possibly empty.
     a: Vec<f64>,
+    a_space: SolverSpace,
 }
 
 impl Warm {
@@ -1216,6 +1345,7 @@ impl Warm {
         Self {
             beta,
             a: Vec::new(),
+            a_space: SolverSpace::Pair,
         }
     }
 }
@@ -1287,7 +1417,7 @@ impl<K: Kernel> PreferenceModel<K> {
             m.kernel = kernel;
             m.levels = levels;
             m.build_matrices(0, 0)?;
-            let warm = m.current_warm();
+            let warm = Warm::pair(m.current_warm().beta);
             m.refit(warm)
         })
     }

@@ -244,10 +244,10 @@ fn active_learning_stays_in_pair_space() {
 fn sizes_the_model_cannot_hold_are_refused_before_allocating() {
     // more distinct pairs than a dense pair-space matrix can hold
     let n = MAX_DENSE_DIM + 1;
-    let winners: Vec<f64> = (0..n).map(|i| i as f64).collect();
-    let losers: Vec<f64> = (0..n).map(|i| i as f64 + 0.5).collect();
-    let mut m = model(SolverSpace::Auto);
-    m.add(&[0.0], &[1.0], Level::Confident).unwrap();
+    let winners: Vec<f64> = (0..n).map(|i| i as f64 * 1e-4).collect();
+    let losers: Vec<f64> = (0..n).map(|i| (i as f64 + 0.5) * 1e-4).collect();
+    let mut m = model(SolverSpace::Pair);
+    m.add(&[-1.0], &[1.0], Level::Confident).unwrap();
     let before = m.to_json();
     let err = m
         .add_many(
@@ -285,6 +285,25 @@ fn sizes_the_model_cannot_hold_are_refused_before_allocating() {
         "{err:?}"
     );
     assert_eq!(m.to_json(), before);
+    // the automatic choice takes the sparse model there instead
+    let mut auto = model(SolverSpace::Auto);
+    auto.add_many(
+        pts(&winners, 1),
+        pts(&losers, 1),
+        &vec![Level::Confident; n],
+    )
+    .unwrap();
+    assert!(matches!(
+        auto.fit_report().space,
+        SolverSpace::Sparse { .. }
+    ));
+    // a sparse model needs an inducing point
+    assert!(model(SolverSpace::Auto)
+        .with_newton(NewtonOptions {
+            space: SolverSpace::Sparse { inducing: 0 },
+            ..NewtonOptions::default()
+        })
+        .is_err());
 }
 
 #[test]
@@ -314,4 +333,122 @@ fn switching_the_space_refits_to_the_same_posterior() {
         pair.next_query_among(pts(&ca, 2), pts(&cb, 2)).unwrap(),
         m.next_query_among(pts(&ca, 2), pts(&cb, 2)).unwrap()
     );
+}
+
+fn sparse(inducing: usize) -> PreferenceModel {
+    model(SolverSpace::Sparse { inducing })
+}
+
+/// `n` answers between fresh random points of the unit square (no point repeats).
+fn continuous_answers(seed: u64, n: usize) -> (Vec<f64>, Vec<f64>, Vec<Level>) {
+    let mut r = rng(seed);
+    let utility = |x: &[f64]| (3.0 * x[0]).sin() + (x[1] - 0.5).powi(2) * 2.0;
+    let (mut w, mut l, mut lv) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..n {
+        let a = [r.random_range(0.0..1.0), r.random_range(0.0..1.0)];
+        let b = [r.random_range(0.0..1.0), r.random_range(0.0..1.0)];
+        let gap = utility(&a) - utility(&b);
+        let (x, y) = if gap > 0.0 { (a, b) } else { (b, a) };
+        w.extend_from_slice(&x);
+        l.extend_from_slice(&y);
+        lv.push(common::level_of(gap));
+    }
+    (w, l, lv)
+}
+
+#[test]
+fn a_sparse_model_with_enough_inducing_points_is_the_exact_one() {
+    let a = item_answers(21, 25, 300, 1);
+    let exact = fitted(SolverSpace::Pair, &a);
+    let mut m = sparse(1000);
+    m.add_many(pts(&a.winners, 2), pts(&a.losers, 2), &a.levels)
+        .unwrap();
+    let (pivots, residual) = m.inducing_points().unwrap();
+    assert!(residual <= 1e-10, "residual {residual}");
+    assert!(pivots.len() <= 25);
+    assert!(
+        matches!(m.fit_report().space, SolverSpace::Sparse { inducing } if inducing == pivots.len())
+    );
+    let g = grid();
+    let (p1, p2) = (
+        exact.predict(pts(&g, 2)).unwrap(),
+        m.predict(pts(&g, 2)).unwrap(),
+    );
+    close("mean", &p1.mean, &p2.mean, 1e-6);
+    close("variance", &p1.variance, &p2.variance, 1e-6);
+    close(
+        "log evidence",
+        &[exact.log_evidence().unwrap()],
+        &[m.log_evidence().unwrap()],
+        1e-6,
+    );
+}
+
+#[test]
+fn the_sparse_model_tracks_the_dense_one_on_continuous_answers() {
+    // 1500 answers between 3000 distinct points: the dense model works in pair space
+    let (w, l, lv) = continuous_answers(4, 1500);
+    let mut dense = model(SolverSpace::Auto);
+    dense.add_many(pts(&w, 2), pts(&l, 2), &lv).unwrap();
+    assert_eq!(dense.fit_report().space, SolverSpace::Pair);
+    let mut sp = sparse(128);
+    sp.add_many(pts(&w, 2), pts(&l, 2), &lv).unwrap();
+    let (pivots, residual) = sp.inducing_points().unwrap();
+    assert!(pivots.len() <= 128);
+    let g = grid();
+    let (pd, ps) = (
+        dense.predict(pts(&g, 2)).unwrap(),
+        sp.predict(pts(&g, 2)).unwrap(),
+    );
+    let r = pearson(&pd.mean, &ps.mean);
+    assert!(r > 0.999, "r between the models {r} (residual {residual})");
+    // DTC: far from every inducing point the variance returns to the prior's
+    let far = [40.0, -40.0];
+    let pf = sp.predict(pts(&far, 2)).unwrap();
+    assert!((pf.variance[0] - 1.0).abs() < 1e-12, "{}", pf.variance[0]);
+    assert!(pf.mean[0].abs() < 1e-12);
+    // and a sparse model file round-trips bit for bit
+    let json = sp.to_json();
+    let back = PreferenceModel::<Rbf>::from_json(&json).unwrap();
+    assert_eq!(back.to_json(), json);
+    let pb = back.predict(pts(&g, 2)).unwrap();
+    assert_eq!(pb.mean, ps.mean);
+    assert_eq!(pb.variance, ps.variance);
+}
+
+#[test]
+fn sparse_answers_added_in_steps_reach_the_batch_mode() {
+    let (w, l, lv) = continuous_answers(8, 400);
+    let mut batch = sparse(64);
+    batch.add_many(pts(&w, 2), pts(&l, 2), &lv).unwrap();
+    let mut steps = sparse(64);
+    for k in 0..4 {
+        let (a, b) = (k * 100, (k + 1) * 100);
+        steps
+            .add_many(
+                pts(&w[2 * a..2 * b], 2),
+                pts(&l[2 * a..2 * b], 2),
+                &lv[a..b],
+            )
+            .unwrap();
+    }
+    let g = grid();
+    close(
+        "mean",
+        &batch.predict(pts(&g, 2)).unwrap().mean,
+        &steps.predict(pts(&g, 2)).unwrap().mean,
+        1e-9,
+    );
+}
+
+fn pearson(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        sab += (x - ma) * (y - mb);
+        saa += (x - ma) * (x - ma);
+        sbb += (y - mb) * (y - mb);
+    }
+    sab / (saa * sbb).sqrt()
 }

@@ -78,15 +78,24 @@ pub struct PyModel {
 }
 
 /// The `hyperparameters=` argument: `"fit"`, `"fixed"` or an integer `k >= 1`.
-/// ``solver="auto" | "pair" | "point"``: the space Newton iterates in.
-fn solver_arg(name: &str) -> PyResult<uupl_core::SolverSpace> {
+/// ``solver="auto" | "pair" | "point" | "sparse"`` and ``inducing=m``: the space Newton
+/// iterates in (``inducing`` alone means the sparse model).
+fn solver_arg(name: &str, inducing: Option<usize>) -> PyResult<uupl_core::SolverSpace> {
+    use pyo3::exceptions::PyValueError;
     use uupl_core::SolverSpace;
-    match name {
-        "auto" => Ok(SolverSpace::Auto),
-        "pair" => Ok(SolverSpace::Pair),
-        "point" => Ok(SolverSpace::Point),
-        other => Err(pyo3::exceptions::PyValueError::new_err(format!(
-            "solver must be \"auto\", \"pair\" or \"point\", not {other:?}"
+    match (name, inducing) {
+        ("auto", None) => Ok(SolverSpace::Auto),
+        ("pair", None) => Ok(SolverSpace::Pair),
+        ("point", None) => Ok(SolverSpace::Point),
+        ("sparse", None) => Ok(SolverSpace::Sparse {
+            inducing: uupl_core::laplace::DEFAULT_INDUCING,
+        }),
+        ("sparse" | "auto", Some(m)) => Ok(SolverSpace::Sparse { inducing: m }),
+        ("pair" | "point", Some(_)) => Err(PyValueError::new_err(format!(
+            "inducing points belong to the sparse model; solver={name:?} is exact"
+        ))),
+        (other, _) => Err(PyValueError::new_err(format!(
+            "solver must be \"auto\", \"pair\", \"point\" or \"sparse\", not {other:?}"
         ))),
     }
 }
@@ -244,7 +253,7 @@ fn mean_var<'py>(py: Python<'py>, mean: Vec<f64>, var: Vec<f64>) -> Bound<'py, P
 #[pymethods]
 impl PyModel {
     #[new]
-    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=None, likelihood="probit", tie_band=None, solver="auto"))]
+    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=None, likelihood="probit", tie_band=None, solver="auto", inducing=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         kernel: Option<&Bound<'_, PyAny>>,
@@ -260,8 +269,15 @@ impl PyModel {
         likelihood: &str,
         tie_band: Option<f64>,
         solver: &str,
+        inducing: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let space = solver_arg(solver)?;
+        let inducing = inducing
+            .map(|i| {
+                convert::integer("inducing", i, 1, uupl_core::MAX_DENSE_DIM as i128)
+                    .map(|v| v as usize)
+            })
+            .transpose()?;
+        let space = solver_arg(solver, inducing)?;
         let likelihood = uupl_core::AnyLikelihood::from_name(likelihood, tie_band).py()?;
         let max_iterations = match max_iterations {
             Some(it) => iterations_arg(it)?,
@@ -808,7 +824,8 @@ impl PyModel {
     }
 
     /// The latest Newton fit: iterations, residual, log_posterior, step_halvings,
-    /// restarted, converged, and space (``"pair"`` or ``"point"``: where Newton iterated).
+    /// restarted, converged, space (``"pair"``, ``"point"`` or ``"sparse"``: where
+    /// Newton iterated) and, for the sparse model, inducing (the points it used).
     #[getter]
     fn fit_report<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let r = self.inner.fit_report();
@@ -820,7 +837,24 @@ impl PyModel {
         d.set_item("restarted", r.restarted)?;
         d.set_item("converged", r.converged)?;
         d.set_item("space", r.space.name())?;
+        if let uupl_core::SolverSpace::Sparse { inducing } = r.space {
+            d.set_item("inducing", inducing)?;
+        }
         Ok(d)
+    }
+
+    /// The sparse model's inducing points: ``(indices into points, residual)``, the
+    /// indices in the order they were chosen and the largest prior variance they leave
+    /// unexplained at a stored point; ``None`` unless the model is fitted sparse.
+    #[getter]
+    fn inducing_points<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> Option<(Bound<'py, numpy::PyArray1<u64>>, f64)> {
+        self.inner.inducing_points().map(|(idx, res)| {
+            let idx: Vec<u64> = idx.into_iter().map(|i| i as u64).collect();
+            (numpy::PyArray1::from_vec(py, idx), res)
+        })
     }
 
     /// Versioned JSON of the whole model; ``PreferenceModel.from_json`` restores it exactly.

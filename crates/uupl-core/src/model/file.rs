@@ -302,13 +302,7 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
                 mode.len()
             )));
         }
-        if !point_weights.is_empty() && point_weights.len() != m.store.len() {
-            return Err(bad(format!(
-                "point_weights: expected {} entries (one per point), found {}",
-                m.store.len(),
-                point_weights.len()
-            )));
-        }
+
         m.recompute_gmm_mass();
         m.build_matrices(0, 0).map_err(field("comparisons"))?;
         if m.comparisons.is_empty() {
@@ -325,9 +319,19 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
         } else {
             mode
         };
+        let space = m.problem().space;
+        if !point_weights.is_empty() && point_weights.len() != m.problem().n() {
+            return Err(bad(format!(
+                "point_weights: expected {} entries for the {} space, found {}",
+                m.problem().n(),
+                space.name(),
+                point_weights.len()
+            )));
+        }
         let warm = Warm {
             beta,
             a: point_weights,
+            a_space: space,
         };
         let x = m.start_in(m.solver_space(), warm.clone());
         match laplace::state_at(&m.problem(), x, &m.newton) {

@@ -27,6 +27,14 @@ its estimated utilities of the ``M`` items and the true ones, and by wall-clock 
 * ``choix opt``: ``choix.opt_pairwise(M, answers, alpha=0.01)`` (the regularised
   Bradley-Terry maximum likelihood by Newton-CG).
 
+Continuous sets (``--continuous``): every answer compares two fresh random points of
+the unit square (``n`` answers, ``2 n`` distinct points; the same utility and person);
+scored by Pearson r between the posterior mean and the utility at 2000 held-out
+points. ``uupl`` then runs its automatic choice (pair space up to 4096 answers, the
+sparse model above), ``uupl (sparse)`` the sparse model with at most 1024 inducing
+points at every size; BoTorch up to ``--botorch-max-continuous`` answers. choix does
+not apply (no item is compared twice).
+
 The lengthscale ``l`` is the centre of uupl's default lengthscale prior for the unit
 square, ``sqrt(d / 12)`` = 0.41 (``uupl.LengthscalePrior``'s median), not the utility's
 0.25: no method is told the truth. choix's ``alpha`` is its documented small
@@ -36,6 +44,8 @@ Run::
 
     python3 benchmarks/items.py             # ratios 1..100 answers per item, M = 100
     python3 benchmarks/items.py --large     # adds 1e5 and 1e6 answers over 1000 items
+    python3 benchmarks/items.py --continuous  # adds 2,000 and 10,000 answers between
+                                              # fresh points (sparse against dense)
     python3 benchmarks/items.py --quick     # a smoke run (CI-sized)
 
 BoTorch and choix are optional (``pip install botorch choix``); missing ones are skipped.
@@ -136,7 +146,66 @@ def uupl_fit(x: np.ndarray, ans: np.ndarray, levels: np.ndarray, solver: str) ->
     return out
 
 
-def botorch_side() -> Callable[[np.ndarray, np.ndarray], np.ndarray] | None:
+def uupl_continuous(
+    w: np.ndarray, lo: np.ndarray, levels: np.ndarray, test: np.ndarray, solver: str
+) -> np.ndarray:
+    m = uupl.PreferenceModel(
+        uupl.RBF(lengthscale=LENGTHSCALE), hyperparameters="fixed", solver=solver
+    )
+    m.add_many(w, lo, levels)
+    return np.asarray(m.predict_mean(test))
+
+
+def continuous_data(
+    n: int, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``n`` answers between fresh points: points ``(2n, D)``, ``[winner, loser]``
+    indices, levels, 2000 held-out points and their utilities."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(size=(2 * n + 2000, D))
+    u = utility(rng, x)
+    span = float(u.max() - u.min())
+    i, j = np.arange(0, 2 * n, 2), np.arange(1, 2 * n, 2)
+    gap = u[i] - u[j] + rng.normal(scale=NOISE * span, size=n)
+    ans = np.stack([np.where(gap > 0, i, j), np.where(gap > 0, j, i)], axis=1)
+    g = np.abs(gap) / span
+    levels = np.select([g > CUTS[0], g > CUTS[1], g > CUTS[2]], [1, 2, 3], 4)
+    return x[: 2 * n], ans, levels, x[2 * n :], u[2 * n :]
+
+
+def continuous_methods(
+    args: argparse.Namespace,
+    n: int,
+    x: np.ndarray,
+    ans: np.ndarray,
+    lv: np.ndarray,
+    test: np.ndarray,
+    bt: Any,
+) -> list[tuple[str, Callable[[], np.ndarray]]]:
+    """The methods that run on one continuous case, as ``(name, predict)``."""
+    w, lo = x[ans[:, 0]], x[ans[:, 1]]
+    methods: list[tuple[str, Callable[[], np.ndarray]]] = [
+        ("uupl", lambda: uupl_continuous(w, lo, lv, test, "auto")),
+        ("uupl (sparse)", lambda: uupl_continuous(w, lo, lv, test, "sparse")),
+    ]
+    if bt is not None and n <= args.botorch_max_continuous:
+        methods.append(("BoTorch", lambda: bt.predict(x, ans, test)))
+    return methods
+
+
+def run_continuous(args: argparse.Namespace, bt: Any, rows: list[dict[str, Any]]) -> None:
+    for n in args.continuous_sizes:
+        x, ans, lv, test, ut = continuous_data(n, SEED + 7 * n)
+        for name, fn in continuous_methods(args, n, x, ans, lv, test, bt):
+            t, est = best_time(fn, 1)
+            r = float(np.corrcoef(est, ut)[0, 1])
+            rows.append({"items": 2 * n, "answers": n, "method": name, "seconds": t, "pearson": r})
+            print(
+                f"{2 * n:>6} {n:>8} {'fresh':>8} | {name:<18} {t:>8.4f} {r:>8.4f} (r)", flush=True
+            )
+
+
+def botorch_side() -> Any:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -148,7 +217,7 @@ def botorch_side() -> Callable[[np.ndarray, np.ndarray], np.ndarray] | None:
     torch.set_default_dtype(torch.float64)
     torch.set_num_threads(2)
 
-    def fit(x: np.ndarray, ans: np.ndarray) -> np.ndarray:
+    def model(x: np.ndarray, ans: np.ndarray) -> Any:
         base = RBFKernel()
         base.lengthscale = LENGTHSCALE
         cov = ScaleKernel(base)
@@ -156,10 +225,23 @@ def botorch_side() -> Callable[[np.ndarray, np.ndarray], np.ndarray] | None:
         for p in cov.parameters():
             p.requires_grad_(False)
         np.random.seed(SEED)  # noqa: NPY002  (PairwiseGP's fsolve start)
-        model = PairwiseGP(torch.tensor(x), torch.tensor(ans, dtype=torch.long), covar_module=cov)
-        return np.asarray(model.utility.detach().numpy())
+        return PairwiseGP(torch.tensor(x), torch.tensor(ans, dtype=torch.long), covar_module=cov)
 
-    return fit
+    class Side:
+        @staticmethod
+        def fit(x: np.ndarray, ans: np.ndarray) -> np.ndarray:
+            return np.asarray(model(x, ans).utility.detach().numpy())
+
+        @staticmethod
+        def predict(x: np.ndarray, ans: np.ndarray, test: np.ndarray) -> np.ndarray:
+            mdl = model(x, ans)
+            # the joint posterior over the test points (its mean is the marginal one; a
+            # batch of q = 1 posteriors takes minutes and trips MKL, see bench_python.py)
+            with torch.no_grad():
+                post = mdl.posterior(torch.tensor(test))
+            return np.asarray(post.mean.reshape(-1).numpy())
+
+    return Side
 
 
 def choix_side() -> Any:
@@ -177,7 +259,7 @@ def case_methods(
     x: np.ndarray,
     ans: np.ndarray,
     lv: np.ndarray,
-    bt: Callable[[np.ndarray, np.ndarray], np.ndarray] | None,
+    bt: Any,
     choix: Any,
 ) -> list[tuple[str, Callable[[], np.ndarray]]]:
     """The methods that run on one case, as ``(name, fit)``."""
@@ -187,7 +269,7 @@ def case_methods(
     if n <= args.pair_max:
         methods.append(("uupl (pair space)", lambda: uupl_fit(x, ans, lv, "pair")))
     if bt is not None and n <= args.botorch_max:
-        methods.append(("BoTorch", lambda: bt(x, ans)))
+        methods.append(("BoTorch", lambda: bt.fit(x, ans)))
     if choix is not None:
         data = [tuple(a) for a in ans.tolist()]
         methods.append(("choix ilsr", lambda: choix.ilsr_pairwise(m, data, alpha=0.01)))
@@ -216,6 +298,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             rho = spearman(est, u)
             rows.append({"items": m, "answers": n, "method": name, "seconds": t, "spearman": rho})
             print(f"{m:>6} {n:>8} {n / m:>8.0f} | {name:<18} {t:>8.4f} {rho:>8.4f}", flush=True)
+    if args.continuous:
+        run_continuous(args, bt, rows)
     return {
         "rows": rows,
         "lengthscale": LENGTHSCALE,
@@ -234,10 +318,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--botorch-max", type=int, default=20_000)
     p.add_argument("--opt-max", type=int, default=100_000)
     p.add_argument("--no-botorch", action="store_true")
+    p.add_argument("--continuous", action="store_true", help="answers between fresh points")
+    p.add_argument("--continuous-sizes", type=int, nargs="+", default=[2000, 10_000])
+    p.add_argument("--botorch-max-continuous", type=int, default=2000)
     p.add_argument("--json", help="write the rows here")
     args = p.parse_args(argv)
     if args.quick:
         args.ratios, args.reps, args.large = [1, 10], 1, False
+        args.continuous_sizes = [500]
     out = run(args)
     if args.json:
         with open(args.json, "w") as fh:

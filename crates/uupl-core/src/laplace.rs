@@ -387,6 +387,29 @@ impl Problem<'_> {
         obj
     }
 
+    /// Whether the gaps at `x` need compensated sums (see [`Self::at`]) for the
+    /// curvatures `w`.
+    fn noisy_at(&self, x: &[f64], w: &[f64]) -> bool {
+        let rows = self.matrix.nrows();
+        let (mut f, mut mag) = (vec![0.0; rows], vec![0.0; rows]);
+        linalg::matvec_with_magnitude(self.matrix.as_ref(), x, &mut f, &mut mag);
+        self.noisy(&mag, w)
+    }
+
+    /// The rounding test of [`Self::at`] from the magnitudes `|X| |x|`.
+    fn noisy(&self, mag: &[f64], w: &[f64]) -> bool {
+        if self.pair() {
+            mag.iter()
+                .zip(w)
+                .any(|(m, w)| f64::EPSILON * m * w.sqrt() > GAP_NOISE)
+        } else {
+            self.pairs
+                .iter()
+                .zip(w)
+                .any(|(p, w)| f64::EPSILON * (mag[p.lo] + mag[p.hi]) * w.sqrt() > GAP_NOISE)
+        }
+    }
+
     /// The iterate at `x`, with `X x` computed afresh: in working precision when the
     /// rounding error of every gap is below [`GAP_NOISE`] of its posterior standard
     /// deviation (`eps (|X| |x|)` summed over the gap's ends, times `sqrt(w_p)`), else
@@ -408,17 +431,7 @@ impl Problem<'_> {
         };
         let (mut g, mut w) = (vec![0.0; np], vec![0.0; np]);
         let (mut obj, mut obj_scale) = self.psi_and_derivatives(x, &kx, &gaps, &mut g, &mut w);
-        let noisy = if self.pair() {
-            mag.iter()
-                .zip(&w)
-                .any(|(m, w)| f64::EPSILON * m * w.sqrt() > GAP_NOISE)
-        } else {
-            self.pairs
-                .iter()
-                .zip(&w)
-                .any(|(p, w)| f64::EPSILON * (mag[p.lo] + mag[p.hi]) * w.sqrt() > GAP_NOISE)
-        };
-        if noisy {
+        if self.noisy(&mag, &w) {
             linalg::matvec_compensated(self.matrix.as_ref(), x, &mut f);
             match self.space {
                 SolverSpace::Pair => kx = f,
@@ -702,8 +715,14 @@ pub(crate) fn fit(
     // enough); at the rounding floor the best converged iterate is kept.
     let mut best: Option<(Vec<f64>, Iterate, Direction)> = None;
     let mut polish = 0;
+    // point and sparse space: the accepted trial's terms, reused as the next iterate
+    let mut pending: Option<Iterate> = None;
+    let (mut g_try, mut w_try) = (
+        vec![0.0; problem.pairs.len()],
+        vec![0.0; problem.pairs.len()],
+    );
     let (x, it, dir) = loop {
-        let it = problem.at(&x);
+        let it = pending.take().unwrap_or_else(|| problem.at(&x));
         let dir = match direction(problem, &x, &it) {
             Ok(d) => d,
             // a polishing step that cannot be factored: keep the converged iterate
@@ -745,10 +764,26 @@ pub(crate) fn fit(
                 kx_try[k] = it.kx[k] + step * dir.c_delta[k];
             }
             problem.fill_gaps(&kx_try, &mut gaps_try);
-            let obj_try = problem.psi(&x_try, &kx_try, &gaps_try);
+            let obj_try = if problem.pair() {
+                problem.psi(&x_try, &kx_try, &gaps_try)
+            } else {
+                // one evaluation of the likelihood serves the test and the next iterate
+                let (obj, scale) =
+                    problem.psi_and_derivatives(&x_try, &kx_try, &gaps_try, &mut g_try, &mut w_try);
+                pending = Some(Iterate {
+                    kx: kx_try.clone(),
+                    gaps: gaps_try.clone(),
+                    g: g_try.clone(),
+                    w: w_try.clone(),
+                    obj,
+                    obj_scale: scale,
+                });
+                obj
+            };
             if obj_try >= it.obj + 1e-4 * step * dir.lambda2 - slack {
                 break;
             }
+            pending = None;
             step *= 0.5;
             halvings += 1;
             if step < MIN_STEP {
@@ -760,6 +795,9 @@ pub(crate) fn fit(
             break (x, it, dir);
         }
         std::mem::swap(&mut x, &mut x_try);
+        if pending.is_some() && problem.noisy_at(&x, &w_try) {
+            pending = None; // the gaps need compensated sums: recompute them afresh
+        }
     };
     let report = FitReport {
         iterations,

@@ -82,7 +82,10 @@ pub use levels::{
 };
 pub use likelihood::{AnyLikelihood, Likelihood, Logistic, OrderedProbit, Outcome, Probit};
 pub use model::MAX_SPARSE_CELLS;
-pub use model::{Comparison, PairPrediction, Prediction, PreferenceModel, MAX_ANSWERS};
+pub use model::{
+    Comparison, PairPrediction, Prediction, PreferenceModel, EP_WORK_LIMIT, MAX_ANSWERS,
+    SCHEDULED_EP_WORK_LIMIT,
+};
 #[cfg(feature = "serde")]
 pub use model::{MODEL_FORMAT, MODEL_VERSION};
 pub use points::Points;

@@ -127,7 +127,16 @@ pub struct PreferenceModel<K: Kernel = Rbf> {
     evidence: EvidenceOptions,
     /// The latest hyperparameter fit.
     hyperparameter_report: Option<HyperparameterReport>,
+    /// Why the latest scheduled fit did not run, if it did not.
+    scheduled_fit_error: Option<String>,
 }
+
+/// Most EP work per sweep (answers x distinct pairs^2) an explicit
+/// [`fit_hyperparameters`](PreferenceModel::fit_hyperparameters) takes on. Measured: 1000
+/// answers over 100 items (950 pairs, 9e8) took 30 s.
+pub const EP_WORK_LIMIT: usize = 2_000_000_000;
+/// The same for the fits scheduled after answers (about 3 s at the limit).
+pub const SCHEDULED_EP_WORK_LIMIT: usize = 100_000_000;
 
 /// Largest `Phi` of the sparse model, in entries (`M x m` doubles: 2 GiB).
 pub const MAX_SPARSE_CELLS: usize = 1 << 28;
@@ -160,6 +169,7 @@ impl<K: Kernel> PreferenceModel<K> {
             bounds: None,
             evidence: EvidenceOptions::fixed(),
             hyperparameter_report: None,
+            scheduled_fit_error: None,
         }
     }
 
@@ -283,12 +293,42 @@ impl<K: Kernel> PreferenceModel<K> {
     /// assert!(report.log_evidence.is_finite());
     /// # Ok::<(), uupl_core::UuplError>(())
     /// ```
+    ///
+    /// The EP evidence costs about `answers x P^2` per sweep for `P` distinct pairs, over
+    /// some 50 evaluations; a fit above [`EP_WORK_LIMIT`] is refused with
+    /// [`UuplError::TooLarge`] (minutes of work: fix the kernel, or fit on a subset of
+    /// the answers).
     pub fn fit_hyperparameters(&mut self) -> Result<HyperparameterReport> {
-        self.fit_and_record(true)
+        self.fit_and_record(true, EP_WORK_LIMIT)
     }
 
-    /// Runs [`evidence::fit`] atomically and records its report.
-    fn fit_and_record(&mut self, explore: bool) -> Result<HyperparameterReport> {
+    /// Why the latest scheduled hyperparameter fit (after [`add`](Self::add) with a
+    /// fitting schedule) did not run or failed, or `None` if it succeeded. Such a fit
+    /// keeps the answers and the previous kernel; the scheduled ones are skipped above
+    /// [`SCHEDULED_EP_WORK_LIMIT`], where one would take seconds on every answer.
+    pub fn scheduled_fit_error(&self) -> Option<&str> {
+        self.scheduled_fit_error.as_deref()
+    }
+
+    /// Runs [`evidence::fit`] atomically and records its report; refuses a fit whose EP
+    /// work per sweep exceeds `limit`.
+    fn fit_and_record(&mut self, explore: bool, limit: usize) -> Result<HyperparameterReport> {
+        if self.evidence.approximation == EvidenceApproximation::Ep {
+            let work = self
+                .comparisons
+                .len()
+                .saturating_mul(self.pairs.len())
+                .saturating_mul(self.pairs.len());
+            if work > limit {
+                return Err(UuplError::TooLarge {
+                    what: "EP evidence work per sweep (answers x distinct pairs^2)",
+                    size: work,
+                    limit,
+                    reason: "fitting the lengthscales would take minutes; fix them \
+                             (hyperparameters=\"fixed\") or fit on a subset of the answers",
+                });
+            }
+        }
         let options = self.evidence;
         self.atomically(|m| {
             let report = evidence::fit(m, &options, explore)?;
@@ -383,7 +423,10 @@ impl<K: Kernel> PreferenceModel<K> {
             let explore =
                 self.hyperparameter_report.is_none() || self.len() / every > before / every;
             // a failed fit keeps the answers and the previous kernel (atomic)
-            let _ = self.fit_and_record(explore);
+            self.scheduled_fit_error = self
+                .fit_and_record(explore, SCHEDULED_EP_WORK_LIMIT)
+                .err()
+                .map(|e| e.to_string());
         }
     }
 

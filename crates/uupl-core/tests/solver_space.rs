@@ -452,3 +452,38 @@ fn pearson(a: &[f64], b: &[f64]) -> f64 {
     }
     sab / (saa * sbb).sqrt()
 }
+
+#[test]
+fn evidence_fits_too_large_for_ep_are_refused_and_scheduled_ones_skipped() {
+    // 1000 answers over 50 items: scheduled EP fits would take seconds on every answer
+    let a = item_answers(31, 50, 1000, 1);
+    let mut m = PreferenceModel::fitted(&[(0.0, 1.0), (0.0, 1.0)]).unwrap();
+    let before = m.kernel().clone();
+    m.add_many(pts(&a.winners, 2), pts(&a.losers, 2), &a.levels)
+        .unwrap();
+    assert_eq!(m.fit_report().space, SolverSpace::Point);
+    assert_eq!(m.kernel(), &before, "the skipped fit keeps the kernel");
+    assert!(m.hyperparameter_report().is_none());
+    let why = m.scheduled_fit_error().expect("the skip is reported");
+    assert!(why.contains("EP evidence work"), "{why}");
+    // an explicit fit above the larger limit is refused and changes nothing
+    let b = item_answers(32, 100, 2500, 1);
+    let mut big = PreferenceModel::fitted(&[(0.0, 1.0), (0.0, 1.0)]).unwrap();
+    big.add_many(pts(&b.winners, 2), pts(&b.losers, 2), &b.levels)
+        .unwrap();
+    let json = big.to_json();
+    let err = big.fit_hyperparameters().unwrap_err();
+    assert!(
+        matches!(err, UuplError::TooLarge { limit, .. } if limit == uupl_core::EP_WORK_LIMIT),
+        "{err:?}"
+    );
+    assert_eq!(big.to_json(), json);
+    // a small model's scheduled fits run and report no error
+    let c = item_answers(33, 10, 30, 1);
+    let mut small = PreferenceModel::fitted(&[(0.0, 1.0), (0.0, 1.0)]).unwrap();
+    small
+        .add_many(pts(&c.winners, 2), pts(&c.losers, 2), &c.levels)
+        .unwrap();
+    assert!(small.hyperparameter_report().is_some());
+    assert_eq!(small.scheduled_fit_error(), None);
+}

@@ -622,6 +622,14 @@ impl PyModel {
         report_dict(py, &r)
     }
 
+    /// Why the latest fit scheduled after answers did not run or failed (for example
+    /// an EP evidence too large to fit on every answer), or ``None`` if it succeeded.
+    /// Such a fit keeps the answers and the previous kernel.
+    #[getter]
+    fn scheduled_fit_error(&self) -> Option<String> {
+        self.inner.scheduled_fit_error().map(str::to_string)
+    }
+
     /// The latest hyperparameter fit (a dict as from ``fit_hyperparameters``), or
     /// ``None`` before the first.
     #[getter]

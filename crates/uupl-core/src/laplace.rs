@@ -311,24 +311,6 @@ impl Problem<'_> {
         }
     }
 
-    /// Point space: `gaps = A kx`; sparse: `gaps = A Phi kx`; nothing in pair space.
-    fn fill_gaps(&self, kx: &[f64], gaps: &mut Vec<f64>) {
-        if self.pair() {
-            return;
-        }
-        let f_owned;
-        let f = if self.sparse() {
-            let mut f = vec![0.0; self.matrix.nrows()];
-            linalg::matvec(self.matrix.as_ref(), kx, &mut f);
-            f_owned = f;
-            &f_owned[..]
-        } else {
-            kx
-        };
-        gaps.clear();
-        gaps.extend(self.pairs.iter().map(|p| f[p.lo] - f[p.hi]));
-    }
-
     /// `Psi` and its magnitude scale at `(x, X x)`; fills `g` and `w` (per pair).
     fn psi_and_derivatives(
         &self,
@@ -387,60 +369,58 @@ impl Problem<'_> {
         obj
     }
 
-    /// Whether the gaps at `x` need compensated sums (see [`Self::at`]) for the
-    /// curvatures `w`.
-    fn noisy_at(&self, x: &[f64], w: &[f64]) -> bool {
-        let rows = self.matrix.nrows();
-        let (mut f, mut mag) = (vec![0.0; rows], vec![0.0; rows]);
-        linalg::matvec_with_magnitude(self.matrix.as_ref(), x, &mut f, &mut mag);
-        self.noisy(&mag, w)
+    /// Point and sparse space: `kx` and the gaps at `x` from `f = X x` computed with
+    /// compensated sums.
+    fn fresh(&self, x: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        let mut f = vec![0.0; self.matrix.nrows()];
+        linalg::matvec_compensated(self.matrix.as_ref(), x, &mut f);
+        let gaps = self.pairs.iter().map(|p| f[p.lo] - f[p.hi]).collect();
+        let kx = if self.sparse() { x.to_vec() } else { f };
+        (kx, gaps)
     }
 
     /// The rounding test of [`Self::at`] from the magnitudes `|X| |x|`.
     fn noisy(&self, mag: &[f64], w: &[f64]) -> bool {
-        if self.pair() {
-            mag.iter()
-                .zip(w)
-                .any(|(m, w)| f64::EPSILON * m * w.sqrt() > GAP_NOISE)
-        } else {
-            self.pairs
-                .iter()
-                .zip(w)
-                .any(|(p, w)| f64::EPSILON * (mag[p.lo] + mag[p.hi]) * w.sqrt() > GAP_NOISE)
-        }
+        mag.iter()
+            .zip(w)
+            .any(|(m, w)| f64::EPSILON * m * w.sqrt() > GAP_NOISE)
     }
 
-    /// The iterate at `x`, with `X x` computed afresh: in working precision when the
-    /// rounding error of every gap is below [`GAP_NOISE`] of its posterior standard
-    /// deviation (`eps (|X| |x|)` summed over the gap's ends, times `sqrt(w_p)`), else
-    /// with compensated sums (cycles of sharp contradicting answers, where large weights
-    /// cancel).
+    /// The iterate at `x`, with `X x` computed afresh. Pair space: in working precision
+    /// when the rounding error of every gap is below [`GAP_NOISE`] of its posterior
+    /// standard deviation (`eps (|C| |beta|)_p sqrt(w_p)`), else with compensated sums
+    /// (cycles of sharp contradicting answers, where large weights cancel). Point and
+    /// sparse space: always compensated ([`Self::fresh`]); with many answers the test
+    /// fires on nearly every iterate there, and it would cost a second pass over the
+    /// likelihood.
     fn at(&self, x: &[f64]) -> Iterate {
         let n = self.n();
         let np = self.pairs.len();
+        if !self.pair() {
+            // point and sparse space: `f` with compensated sums always (an `M x M` or
+            // `M x m` product, cheap next to the `O(P)` likelihood, which is then
+            // evaluated once instead of twice whenever the magnitude test would fire)
+            let (kx, gaps) = self.fresh(x);
+            let (mut g, mut w) = (vec![0.0; np], vec![0.0; np]);
+            let (obj, obj_scale) = self.psi_and_derivatives(x, &kx, &gaps, &mut g, &mut w);
+            return Iterate {
+                kx,
+                gaps,
+                g,
+                w,
+                obj,
+                obj_scale,
+            };
+        }
         let rows = self.matrix.nrows();
         // `f` (pair space: the gaps) and the magnitudes that bound its rounding error
         let (mut f, mut mag) = (vec![0.0; rows], vec![0.0; rows]);
         linalg::matvec_with_magnitude(self.matrix.as_ref(), x, &mut f, &mut mag);
-        let gaps_of =
-            |f: &[f64]| -> Vec<f64> { self.pairs.iter().map(|p| f[p.lo] - f[p.hi]).collect() };
-        let (mut kx, mut gaps) = match self.space {
-            SolverSpace::Pair => (f.clone(), Vec::new()),
-            SolverSpace::Sparse { .. } => (x.to_vec(), gaps_of(&f)),
-            _ => (f.clone(), gaps_of(&f)),
-        };
+        let (gaps, mut kx) = (Vec::new(), f);
         let (mut g, mut w) = (vec![0.0; np], vec![0.0; np]);
         let (mut obj, mut obj_scale) = self.psi_and_derivatives(x, &kx, &gaps, &mut g, &mut w);
         if self.noisy(&mag, &w) {
-            linalg::matvec_compensated(self.matrix.as_ref(), x, &mut f);
-            match self.space {
-                SolverSpace::Pair => kx = f,
-                SolverSpace::Sparse { .. } => gaps = gaps_of(&f),
-                _ => {
-                    gaps = gaps_of(&f);
-                    kx = f;
-                }
-            }
+            linalg::matvec_compensated(self.matrix.as_ref(), x, &mut kx);
             (obj, obj_scale) = self.psi_and_derivatives(x, &kx, &gaps, &mut g, &mut w);
         }
         debug_assert_eq!(kx.len(), n);
@@ -763,7 +743,9 @@ pub(crate) fn fit(
                 x_try[k] = x[k] + step * dir.delta[k];
                 kx_try[k] = it.kx[k] + step * dir.c_delta[k];
             }
-            problem.fill_gaps(&kx_try, &mut gaps_try);
+            if !problem.pair() {
+                (kx_try, gaps_try) = problem.fresh(&x_try);
+            }
             let obj_try = if problem.pair() {
                 problem.psi(&x_try, &kx_try, &gaps_try)
             } else {
@@ -795,9 +777,6 @@ pub(crate) fn fit(
             break (x, it, dir);
         }
         std::mem::swap(&mut x, &mut x_try);
-        if pending.is_some() && problem.noisy_at(&x, &w_try) {
-            pending = None; // the gaps need compensated sums: recompute them afresh
-        }
     };
     let report = FitReport {
         iterations,

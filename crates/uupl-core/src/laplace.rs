@@ -79,7 +79,7 @@ pub(crate) fn check_dense(what: &'static str, n: usize) -> Result<()> {
 
 /// [`SolverSpace::Auto`] switches to the sparse model when the dense space it would pick
 /// has more than this many dimensions. Measured on this project's 2-core machine
-/// (`cargo run --release -p uupl-core --example items`): 2,000 answers between 4,000
+/// (`cargo run --release -p uupl-sim --example items`): 2,000 answers between 4,000
 /// distinct points take 0.98 s in pair space and 0.05 s sparse (126 inducing points);
 /// the dense cost grows as the cube, so at 4,096 pairs one fit takes about 8 s and
 /// 400 MB, against 0.1 s sparse.
@@ -481,15 +481,7 @@ fn curvature_factor(m: usize, pairs: &[PairAnswers], w: &[f64]) -> Result<Mat<f6
         wm[(pair.hi, pair.hi)] += wp;
         wm[(pair.hi, pair.lo)] -= wp;
     }
-    let (perm, rank) = linalg::pivoted_cholesky_lower_in_place(&mut wm)?;
-    let mut r = Mat::<f64>::zeros(rank, m);
-    for k in 0..rank {
-        let col = wm.col_as_slice(k);
-        for i in k..m {
-            r[(k, perm[i])] = col[i];
-        }
-    }
-    Ok(r)
+    linalg::psd_factor(wm)
 }
 
 /// `B = I + R K R^T` and its Cholesky factor.
@@ -655,7 +647,7 @@ fn sparse_reduction(l: &Mat<f64>) -> Result<Mat<f64>> {
     let mut x = Mat::<f64>::from_fn(m, m, |i, j| if i == j { 1.0 } else { 0.0 });
     linalg::solve_lower(l.as_ref(), x.as_mut(), faer::Par::Seq);
     let hinv = linalg::product(x.transpose(), x.as_ref());
-    let mut s = Mat::<f64>::from_fn(m, m, |i, j| {
+    let s = Mat::<f64>::from_fn(m, m, |i, j| {
         let v = -0.5 * (hinv[(i, j)] + hinv[(j, i)]);
         if i == j {
             1.0 + v
@@ -663,15 +655,7 @@ fn sparse_reduction(l: &Mat<f64>) -> Result<Mat<f64>> {
             v
         }
     });
-    let (perm, rank) = linalg::pivoted_cholesky_lower_in_place(&mut s)?;
-    let mut u = Mat::<f64>::zeros(rank, m);
-    for k in 0..rank {
-        let col = s.col_as_slice(k);
-        for i in k..m {
-            u[(k, perm[i])] = col[i];
-        }
-    }
-    Ok(u)
+    linalg::psd_factor(s)
 }
 
 /// Runs damped Newton from `x0` (`beta` in pair space, `a` in point space); returns the

@@ -76,6 +76,22 @@ pub(crate) fn pivoted_cholesky_lower_in_place(w: &mut Mat<f64>) -> Result<(Vec<u
     Ok((perm, rank))
 }
 
+/// `R` (`rank x n`) with `R^T R = w` for a symmetric positive semi-definite `w` (lower
+/// triangle read, consumed), from [`pivoted_cholesky_lower_in_place`] at its numerical
+/// rank.
+pub(crate) fn psd_factor(mut w: Mat<f64>) -> Result<Mat<f64>> {
+    let n = w.nrows();
+    let (perm, rank) = pivoted_cholesky_lower_in_place(&mut w)?;
+    let mut r = Mat::<f64>::zeros(rank, n);
+    for k in 0..rank {
+        let col = w.col_as_slice(k);
+        for i in k..n {
+            r[(k, perm[i])] = col[i];
+        }
+    }
+    Ok(r)
+}
+
 /// Solves `L X = rhs` in place (reads only the lower triangle of `l`).
 pub(crate) fn solve_lower(l: MatRef<'_, f64>, rhs: MatMut<'_, f64>, par: Par) {
     solve_lower_triangular_in_place(l, rhs, par);
@@ -221,4 +237,33 @@ pub(crate) fn clear_upper_simd() {
 #[target_feature(enable = "avx")]
 unsafe fn zero_upper() {
     std::arch::x86_64::_mm256_zeroupper();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn psd_factor_reproduces_a_rank_deficient_laplacian() {
+        // the weighted Laplacian of two disconnected edges on 5 nodes: rank 2
+        let mut w = Mat::<f64>::zeros(5, 5);
+        for (a, b, c) in [(0usize, 1usize, 2.0), (3, 4, 0.5)] {
+            w[(a, a)] += c;
+            w[(b, b)] += c;
+            w[(a, b)] -= c;
+            w[(b, a)] -= c;
+        }
+        let r = psd_factor(w.clone()).unwrap();
+        assert_eq!(r.nrows(), 2);
+        for i in 0..5 {
+            for j in 0..5 {
+                let v: f64 = (0..r.nrows()).map(|k| r[(k, i)] * r[(k, j)]).sum();
+                assert!(
+                    (v - w[(i, j)]).abs() < 1e-14,
+                    "({i}, {j}): {v} vs {}",
+                    w[(i, j)]
+                );
+            }
+        }
+    }
 }

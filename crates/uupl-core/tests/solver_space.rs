@@ -400,7 +400,7 @@ fn the_sparse_model_tracks_the_dense_one_on_continuous_answers() {
         dense.predict(pts(&g, 2)).unwrap(),
         sp.predict(pts(&g, 2)).unwrap(),
     );
-    let r = pearson(&pd.mean, &ps.mean);
+    let r = common::pearson(&pd.mean, &ps.mean);
     assert!(r > 0.999, "r between the models {r} (residual {residual})");
     // DTC: far from every inducing point the variance returns to the prior's
     let far = [40.0, -40.0];
@@ -439,18 +439,6 @@ fn sparse_answers_added_in_steps_reach_the_batch_mode() {
         &steps.predict(pts(&g, 2)).unwrap().mean,
         1e-9,
     );
-}
-
-fn pearson(a: &[f64], b: &[f64]) -> f64 {
-    let n = a.len() as f64;
-    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
-    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
-    for (x, y) in a.iter().zip(b) {
-        sab += (x - ma) * (y - mb);
-        saa += (x - ma) * (x - ma);
-        sbb += (y - mb) * (y - mb);
-    }
-    sab / (saa * sbb).sqrt()
 }
 
 #[test]

@@ -114,3 +114,16 @@ pub fn as_version_2<K: Kernel + serde::Serialize + serde::de::DeserializeOwned>(
     o.insert("version".into(), serde_json::json!(2));
     serde_json::to_string(&v).unwrap()
 }
+
+/// Pearson correlation of two equally long samples.
+pub fn pearson(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        sab += (x - ma) * (y - mb);
+        saa += (x - ma) * (x - ma);
+        sbb += (y - mb) * (y - mb);
+    }
+    sab / (saa * sbb).sqrt()
+}

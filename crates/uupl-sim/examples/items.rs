@@ -1,6 +1,6 @@
 //! Many answers over a fixed set of items: times one batch fit in each solver space.
 //!
-//! `cargo run --release -p uupl-core --example items -- [answers] [items] [space]` with
+//! `cargo run --release -p uupl-sim --example items -- [answers] [items] [space]` with
 //! space `auto`, `pair`, `point` or `sparse:m` (defaults 10000, 100, auto). Items are
 //! random points in the unit square; `items = 0` draws two fresh points for every answer
 //! (a continuous set). The person answers by a smooth utility with noise and a
@@ -86,19 +86,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         },
         report.iterations,
         report.residual,
-        pearson(&f, &truth)
+        uupl_sim::metrics::pearson(&f, &truth)?
     );
     Ok(())
-}
-
-fn pearson(a: &[f64], b: &[f64]) -> f64 {
-    let n = a.len() as f64;
-    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
-    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
-    for (x, y) in a.iter().zip(b) {
-        sab += (x - ma) * (y - mb);
-        saa += (x - ma) * (x - ma);
-        sbb += (y - mb) * (y - mb);
-    }
-    sab / (saa * sbb).sqrt()
 }

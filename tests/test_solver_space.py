@@ -112,19 +112,25 @@ def test_the_sparse_model_from_python() -> None:
 
 
 def test_scheduled_fits_too_large_for_ep_are_skipped_and_reported() -> None:
-    w, lo, lv = item_answers(3, 50, 1000)
+    w, lo, lv = item_answers(3, 100, 20_000)  # point-space EP: 20,000 x 100^2 per sweep
     m = uupl.PreferenceModel(bounds=[[0, 1], [0, 1]])  # fitting after every answer
     before = m.kernel.lengthscale.copy()
     m.add_many(w, lo, lv)
     assert m.fit_report["space"] == "point"
     assert "EP evidence work" in (m.scheduled_fit_error or "")
     np.testing.assert_array_equal(m.kernel.lengthscale, before)
-    w2, lo2, lv2 = item_answers(4, 100, 2500)
+    rng = np.random.default_rng(4)
+    a, b = rng.uniform(size=(2000, 2)), rng.uniform(size=(2000, 2))
     big = uupl.PreferenceModel(bounds=[[0, 1], [0, 1]], hyperparameters="fixed")
-    big.add_many(w2, lo2, lv2)
+    big.add_many(a, b, np.full(2000, 2))  # pair space: 2,000 x 2,000^2
     with pytest.raises(ValueError, match="EP evidence work"):
         big.fit_hyperparameters()
-    small = uupl.PreferenceModel(bounds=[[0, 1], [0, 1]])
-    small.add_many(w[:20], lo[:20], lv[:20])
-    assert small.scheduled_fit_error is None
-    assert small.hyperparameter_report is not None
+
+
+def test_fits_on_many_answers_over_few_items_run_in_point_space() -> None:
+    w, lo, lv = item_answers(5, 20, 1000)
+    m = uupl.PreferenceModel(bounds=[[0, 1], [0, 1]])
+    m.add_many(w, lo, lv)
+    assert m.fit_report["space"] == "point"
+    assert m.scheduled_fit_error is None
+    assert m.hyperparameter_report is not None

@@ -292,6 +292,194 @@ pub(crate) fn evidence(
     })
 }
 
+/// The EP posterior in point space: `L` (Cholesky factor of `B = I + R K R^T` with
+/// `R^T R = A^T diag(tau) A`), `X = L^{-1} R`, `Sigma = K - (X K)^T (X K)` and
+/// `mu = Sigma h`, `h = A^T nu`.
+struct PointPosterior {
+    l: Mat<f64>,
+    x: Mat<f64>,
+    sigma: Mat<f64>,
+    mu: Vec<f64>,
+}
+
+/// `A^T v` for the pairs `(lo, hi)`.
+fn lift(m: usize, pairs: &[(usize, usize)], v: &[f64]) -> Vec<f64> {
+    let mut out = vec![0.0; m];
+    for (&(lo, hi), x) in pairs.iter().zip(v) {
+        out[lo] += x;
+        out[hi] -= x;
+    }
+    out
+}
+
+fn point_posterior(
+    k: &Mat<f64>,
+    pairs: &[(usize, usize)],
+    tau: &[f64],
+    nu: &[f64],
+) -> Result<PointPosterior> {
+    let m = k.nrows();
+    let mut w = Mat::<f64>::zeros(m, m);
+    for (&(lo, hi), t) in pairs.iter().zip(tau) {
+        let t = t.max(0.0);
+        w[(lo, lo)] += t;
+        w[(hi, hi)] += t;
+        w[(hi, lo)] -= t;
+    }
+    let r = linalg::psd_factor(w)?;
+    let rk = linalg::product(r.as_ref(), k.as_ref());
+    let mut b = linalg::product(rk.as_ref(), r.transpose());
+    for i in 0..b.nrows() {
+        b[(i, i)] += 1.0;
+    }
+    linalg::cholesky_lower_in_place(&mut b).map_err(|_| UuplError::Numerical {
+        what: "EP",
+        reason: "I + R K R^T is not positive definite".into(),
+    })?;
+    let n = b.nrows();
+    let l = Mat::<f64>::from_fn(n, n, |i, j| if i >= j { b[(i, j)] } else { 0.0 });
+    let mut x = r;
+    linalg::solve_lower(l.as_ref(), x.as_mut(), faer::Par::Seq);
+    let v = linalg::product(x.as_ref(), k.as_ref());
+    let mut sigma = k.clone();
+    faer::linalg::matmul::matmul(
+        sigma.as_mut(),
+        faer::Accum::Add,
+        v.transpose(),
+        v.as_ref(),
+        -1.0,
+        faer::Par::Seq,
+    );
+    linalg::clear_upper_simd();
+    let h = lift(m, pairs, nu);
+    let mut mu = vec![0.0; m];
+    linalg::matvec(sigma.as_ref(), &h, &mut mu);
+    Ok(PointPosterior { l, x, sigma, mu })
+}
+
+/// The EP evidence of `sites` in point space: the prior `f ~ N(0, k)` over the unique
+/// points and every site on its pair's gap `f_lo - f_hi` (`pairs[site.pair]`). The same
+/// fixed point and evidence as [`evidence`] on `C = A K A^T`, at `O(M^2)` per site
+/// instead of `O(P^2)`: the solver's choice when the answers outnumber the items. The
+/// sensitivity is `M x M` with `d ln Z = sum M_ij dK_ij`:
+/// `M = (b b^T - X^T X) / 2`, `b = h - X^T X K h` (R&W Eq. 5.27 with `S^{1/2}`
+/// replaced by `R`).
+pub(crate) fn evidence_points(
+    k: &Mat<f64>,
+    pairs: &[(usize, usize)],
+    sites: &[Site],
+    lik: &AnyLikelihood,
+    warm: Option<&[(f64, f64)]>,
+) -> Result<EpEvidence> {
+    let (m, np) = (k.nrows(), pairs.len());
+    let mut params: Vec<(f64, f64)> = match warm {
+        Some(w) if w.len() == sites.len() => w.to_vec(),
+        _ => vec![(0.0, 0.0); sites.len()],
+    };
+    let totals = |params: &[(f64, f64)]| {
+        let (mut tau, mut nu) = (vec![0.0; np], vec![0.0; np]);
+        for (s, (t, v)) in sites.iter().zip(params) {
+            tau[s.pair] += t;
+            nu[s.pair] += v;
+        }
+        (tau, nu)
+    };
+    let (mut tau, mut nu) = totals(&params);
+    let mut post = point_posterior(k, pairs, &tau, &nu)?;
+    let mut h = lift(m, pairs, &nu);
+    let mut sweeps = 0;
+    let mut s = vec![0.0; m];
+    while sweeps < MAX_SWEEPS {
+        sweeps += 1;
+        let mut change: f64 = 0.0;
+        for (i, site) in sites.iter().enumerate() {
+            let (lo, hi) = pairs[site.pair];
+            // s = Sigma a_p, the gap's covariance with every point
+            for (j, sj) in s.iter_mut().enumerate() {
+                *sj = post.sigma[(j, lo)] - post.sigma[(j, hi)];
+            }
+            let s2 = s[lo] - s[hi];
+            let (ti, vi) = params[i];
+            let Some((mc, vc)) = cavity(post.mu[lo] - post.mu[hi], s2, ti, vi) else {
+                continue;
+            };
+            let (_, t_new, v_new) = site_update(lik, site, mc, vc);
+            let (dt, dv) = (t_new - ti, v_new - vi);
+            change = change
+                .max(dt.abs() / ti.abs().max(1.0))
+                .max(dv.abs() / vi.abs().max(1.0));
+            params[i] = (t_new, v_new);
+            tau[site.pair] += dt;
+            nu[site.pair] += dv;
+            // Sigma <- Sigma - kk s s^T; mu' = mu + (dv (1 - kk s2) - kk s^T h_old) s
+            let kk = dt / (1.0 + dt * s2);
+            let s_h: f64 = s.iter().zip(&h).map(|(a, b)| a * b).sum();
+            h[lo] += dv;
+            h[hi] -= dv;
+            let coef = dv * (1.0 - kk * s2) - kk * s_h;
+            for (mu, sj) in post.mu.iter_mut().zip(&s) {
+                *mu += coef * sj;
+            }
+            if kk != 0.0 {
+                for j in 0..m {
+                    let f = kk * s[j];
+                    if f != 0.0 {
+                        for (x, si) in post.sigma.col_as_slice_mut(j).iter_mut().zip(&s) {
+                            *x -= f * si;
+                        }
+                    }
+                }
+            }
+        }
+        (tau, nu) = totals(&params);
+        h = lift(m, pairs, &nu);
+        let converged = change <= TOLERANCE;
+        if converged || sweeps % RECOMPUTE_EVERY == 0 || sweeps == MAX_SWEEPS {
+            post = point_posterior(k, pairs, &tau, &nu)?;
+        }
+        if converged {
+            break;
+        }
+    }
+    let mut log_z = 0.0;
+    for (i, site) in sites.iter().enumerate() {
+        let (lo, hi) = pairs[site.pair];
+        let s2 = post.sigma[(lo, lo)] + post.sigma[(hi, hi)] - 2.0 * post.sigma[(lo, hi)];
+        let (ti, vi) = params[i];
+        let Some((mc, vc)) = cavity(post.mu[lo] - post.mu[hi], s2, ti, vi) else {
+            return Err(UuplError::Numerical {
+                what: "EP",
+                reason: "a cavity variance is not positive".into(),
+            });
+        };
+        let (lz, _, _) = site_update(lik, site, mc, vc);
+        log_z += lz + 0.5 * (vc * ti).ln_1p() - 0.5 * (mc / vc + vi).powi(2) / (1.0 / vc + ti)
+            + 0.5 * mc * mc / vc;
+    }
+    let log_det_half: f64 = (0..post.l.nrows()).map(|j| post.l[(j, j)].ln()).sum();
+    let quad: f64 = h.iter().zip(&post.mu).map(|(a, b)| a * b).sum();
+    log_z += -log_det_half + 0.5 * quad;
+    let p = linalg::product(post.x.transpose(), post.x.as_ref());
+    let mut kh = vec![0.0; m];
+    linalg::matvec(k.as_ref(), &h, &mut kh);
+    let mut pkh = vec![0.0; m];
+    linalg::matvec(p.as_ref(), &kh, &mut pkh);
+    let b: Vec<f64> = h.iter().zip(&pkh).map(|(a, x)| a - x).collect();
+    let sensitivity = Mat::from_fn(m, m, |i, j| 0.5 * (b[i] * b[j] - p[(i, j)]));
+    if !log_z.is_finite() {
+        return Err(UuplError::Numerical {
+            what: "EP",
+            reason: "the evidence is not finite".into(),
+        });
+    }
+    Ok(EpEvidence {
+        log_evidence: log_z,
+        sensitivity,
+        sites: params,
+        sweeps,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -448,6 +636,82 @@ mod tests {
             "{} {}",
             warm.sweeps,
             cold.sweeps
+        );
+    }
+
+    #[test]
+    fn point_space_ep_matches_pair_space_ep() {
+        // 6 points, 9 pairs (more pairs than points, one point never compared twice),
+        // 20 answers with contradictions; C = A K A^T
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let m = 6;
+        let xs: Vec<[f64; 2]> = (0..m)
+            .map(|_| [rng.random_range(0.0..1.0), rng.random_range(0.0..1.0)])
+            .collect();
+        let kern = |l: f64| {
+            Mat::from_fn(m, m, |i, j| {
+                let d2 = (xs[i][0] - xs[j][0]).powi(2) + (xs[i][1] - xs[j][1]).powi(2);
+                (-d2 / (2.0 * l * l)).exp()
+            })
+        };
+        let pairs = [
+            (0, 1),
+            (0, 2),
+            (1, 2),
+            (2, 3),
+            (3, 4),
+            (1, 4),
+            (0, 4),
+            (2, 4),
+            (4, 5),
+        ];
+        let scales = [0.05, 0.3, 1.0, 0.01];
+        let sites: Vec<Site> = (0..20)
+            .map(|i| {
+                site(
+                    i % pairs.len(),
+                    if rng.random_bool(0.7) { 1.0 } else { -1.0 },
+                    scales[i % 4],
+                )
+            })
+            .collect();
+        let pair_c = |k: &Mat<f64>| {
+            Mat::from_fn(pairs.len(), pairs.len(), |a, b| {
+                let ((p, q), (r, s)) = (pairs[a], pairs[b]);
+                k[(p, r)] - k[(p, s)] - k[(q, r)] + k[(q, s)]
+            })
+        };
+        let (k0, k1) = (kern(0.4), kern(0.9));
+        let pt = super::evidence_points(&k0, &pairs, &sites, &AnyLikelihood::Probit, None).unwrap();
+        let pr = evidence(&pair_c(&k0), &sites, None).unwrap();
+        assert!(
+            (pt.log_evidence - pr.log_evidence).abs() < 1e-6 * (1.0 + pr.log_evidence.abs()),
+            "{} vs {}",
+            pt.log_evidence,
+            pr.log_evidence
+        );
+        // d ln Z along K(t) = K0 + t K1: point sensitivity against finite differences
+        let at = |t: f64| {
+            super::evidence_points(
+                &(&k0 + &k1 * t),
+                &pairs,
+                &sites,
+                &AnyLikelihood::Probit,
+                None,
+            )
+            .unwrap()
+            .log_evidence
+        };
+        let analytic: f64 = (0..m)
+            .flat_map(|i| (0..m).map(move |j| (i, j)))
+            .map(|(i, j)| pt.sensitivity[(i, j)] * k1[(i, j)])
+            .sum();
+        let h = 1e-4;
+        let fd = (at(h) - at(-h)) / (2.0 * h);
+        assert!(
+            (analytic - fd).abs() < 1e-4 * (1.0 + fd.abs()),
+            "{analytic} vs {fd}"
         );
     }
 }

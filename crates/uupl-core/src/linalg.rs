@@ -81,6 +81,10 @@ pub(crate) fn pivoted_cholesky_lower_in_place(w: &mut Mat<f64>) -> Result<(Vec<u
 /// rank.
 pub(crate) fn psd_factor(mut w: Mat<f64>) -> Result<Mat<f64>> {
     let n = w.nrows();
+    if (0..n).all(|i| w[(i, i)] <= 0.0) {
+        // zero (the factorisation would divide by its first pivot, 0): rank 0
+        return Ok(Mat::zeros(0, n));
+    }
     let (perm, rank) = pivoted_cholesky_lower_in_place(&mut w)?;
     let mut r = Mat::<f64>::zeros(rank, n);
     for k in 0..rank {
@@ -253,6 +257,7 @@ mod tests {
             w[(a, b)] -= c;
             w[(b, a)] -= c;
         }
+        assert_eq!(psd_factor(Mat::zeros(3, 3)).unwrap().nrows(), 0);
         let r = psd_factor(w.clone()).unwrap();
         assert_eq!(r.nrows(), 2);
         for i in 0..5 {

@@ -314,14 +314,20 @@ impl<K: Kernel> PreferenceModel<K> {
     /// work per sweep exceeds `limit`.
     fn fit_and_record(&mut self, explore: bool, limit: usize) -> Result<HyperparameterReport> {
         if self.evidence.approximation == EvidenceApproximation::Ep {
+            // per sweep, every answer updates the posterior covariance of the space EP
+            // runs in: M x M in point space, P x P otherwise
+            let dim = match self.solver_space() {
+                SolverSpace::Point => self.store.len(),
+                _ => self.pairs.len(),
+            };
             let work = self
                 .comparisons
                 .len()
-                .saturating_mul(self.pairs.len())
-                .saturating_mul(self.pairs.len());
+                .saturating_mul(dim)
+                .saturating_mul(dim);
             if work > limit {
                 return Err(UuplError::TooLarge {
-                    what: "EP evidence work per sweep (answers x distinct pairs^2)",
+                    what: "EP evidence work per sweep (answers x dimension^2)",
                     size: work,
                     limit,
                     reason: "fitting the lengthscales would take minutes; fix them \
@@ -368,6 +374,12 @@ impl<K: Kernel> PreferenceModel<K> {
     /// Returns the kernel matrix of the stored points, from which `C` was gathered (the
     /// evidence gradient reuses its values).
     pub(crate) fn replace_kernel_unfitted(&mut self, kernel: K) -> Result<Mat<f64>> {
+        if self.solver_space() == SolverSpace::Point {
+            // EP runs in point space on K itself
+            self.kernel = kernel;
+            self.k = self.point_kernel();
+            return Ok(self.k.clone());
+        }
         laplace::check_dense("distinct compared pairs (EP evidence)", self.pairs.len())?;
         self.kernel = kernel;
         let k = self.point_kernel();
@@ -1525,6 +1537,22 @@ impl<K: Kernel> PreferenceModel<K> {
                     let np = self.kernel.log_lengthscales().len();
                     return Ok((0.0, vec![0.0; np], Vec::new()));
                 }
+                if self.solver_space() == SolverSpace::Point && self.k.nrows() == self.store.len() {
+                    let pairs: Vec<(usize, usize)> =
+                        self.pairs.iter().map(|p| (p.lo, p.hi)).collect();
+                    let e = ep::evidence_points(
+                        &self.k,
+                        &pairs,
+                        &self.ep_sites(),
+                        &self.likelihood,
+                        warm,
+                    )?;
+                    let grad = self.gradient_from_point_sensitivity(
+                        &e.sensitivity,
+                        point_kernel.or(Some(&self.k)),
+                    );
+                    return Ok((e.log_evidence, grad, e.sites));
+                }
                 let c = self.pair_matrix()?;
                 let e = ep::evidence(&c, &self.ep_sites(), &self.likelihood, warm)?;
                 let grad = self.gradient_from_sensitivity(&e.sensitivity, point_kernel);
@@ -1558,7 +1586,6 @@ impl<K: Kernel> PreferenceModel<K> {
         sens: &Mat<f64>,
         point_kernel: Option<&Mat<f64>>,
     ) -> Vec<f64> {
-        let np = self.kernel.log_lengthscales().len();
         // d ln Z = sum_pq M_pq dC_pq with C = A K A^T: contract with Q = A^T M A over points
         let (npairs, npts) = (self.pairs.len(), self.store.len());
         let mut r = Mat::<f64>::zeros(npairs, npts);
@@ -1575,8 +1602,19 @@ impl<K: Kernel> PreferenceModel<K> {
                 qm[(pair.hi, b)] -= r[(p, b)];
             }
         }
+        self.gradient_from_point_sensitivity(&qm, point_kernel)
+    }
+
+    /// `d ln Z / d ln l` from a point-space sensitivity `Q` (`d ln Z = sum Q_ab dK_ab`).
+    fn gradient_from_point_sensitivity(
+        &self,
+        qm: &Mat<f64>,
+        point_kernel: Option<&Mat<f64>>,
+    ) -> Vec<f64> {
+        let np = self.kernel.log_lengthscales().len();
+        let npts = self.store.len();
         // Q + Q^T, read down its columns (reading Q across rows misses the cache)
-        let qs = &qm + qm.transpose();
+        let qs = qm + qm.transpose();
         linalg::clear_upper_simd();
         let kernel = &self.kernel;
         let mut grad = vec![0.0; np];

@@ -443,8 +443,9 @@ fn sparse_answers_added_in_steps_reach_the_batch_mode() {
 
 #[test]
 fn evidence_fits_too_large_for_ep_are_refused_and_scheduled_ones_skipped() {
-    // 1000 answers over 50 items: scheduled EP fits would take seconds on every answer
-    let a = item_answers(31, 50, 1000, 1);
+    // 20,000 answers over 100 items: point-space EP would be 20,000 x 100^2 per sweep,
+    // seconds on every answer for a scheduled fit
+    let a = item_answers(31, 100, 20_000, 1);
     let mut m = PreferenceModel::fitted(&[(0.0, 1.0), (0.0, 1.0)]).unwrap();
     let before = m.kernel().clone();
     m.add_many(pts(&a.winners, 2), pts(&a.losers, 2), &a.levels)
@@ -454,11 +455,15 @@ fn evidence_fits_too_large_for_ep_are_refused_and_scheduled_ones_skipped() {
     assert!(m.hyperparameter_report().is_none());
     let why = m.scheduled_fit_error().expect("the skip is reported");
     assert!(why.contains("EP evidence work"), "{why}");
-    // an explicit fit above the larger limit is refused and changes nothing
-    let b = item_answers(32, 100, 2500, 1);
-    let mut big = PreferenceModel::fitted(&[(0.0, 1.0), (0.0, 1.0)]).unwrap();
-    big.add_many(pts(&b.winners, 2), pts(&b.losers, 2), &b.levels)
+    // an explicit fit above the larger limit is refused and changes nothing: 2,000
+    // answers between fresh points run EP in pair space, 2,000 x 2,000^2
+    let (w, l, lv) = continuous_answers(32, 2000);
+    let mut big = PreferenceModel::fitted(&[(0.0, 1.0), (0.0, 1.0)])
+        .unwrap()
+        .with_evidence(uupl_core::EvidenceOptions::fixed())
         .unwrap();
+    big.add_many(pts(&w, 2), pts(&l, 2), &lv).unwrap();
+    assert_eq!(big.fit_report().space, SolverSpace::Pair);
     let json = big.to_json();
     let err = big.fit_hyperparameters().unwrap_err();
     assert!(
@@ -474,4 +479,50 @@ fn evidence_fits_too_large_for_ep_are_refused_and_scheduled_ones_skipped() {
         .unwrap();
     assert!(small.hyperparameter_report().is_some());
     assert_eq!(small.scheduled_fit_error(), None);
+}
+
+#[test]
+fn ep_evidence_in_point_space_matches_pair_space_and_its_gradient() {
+    use uupl_core::EvidenceApproximation;
+    let a = item_answers(41, 12, 150, 1);
+    let pair = fitted(SolverSpace::Pair, &a);
+    let point = fitted(SolverSpace::Point, &a);
+    let ep = EvidenceApproximation::Ep;
+    let (zp, zq) = (
+        pair.log_evidence_with(ep).unwrap(),
+        point.log_evidence_with(ep).unwrap(),
+    );
+    assert!((zp - zq).abs() < 1e-5 * (1.0 + zp.abs()), "{zp} vs {zq}");
+    let (gp, gq) = (
+        pair.log_evidence_gradient_with(ep).unwrap(),
+        point.log_evidence_gradient_with(ep).unwrap(),
+    );
+    close("EP gradient", &gp, &gq, 1e-4);
+    // against central differences of the point-space EP evidence in ln l
+    let at = |l: f64| {
+        let mut m = point.clone();
+        let k = Rbf::from_lengthscale(l).unwrap();
+        m.set_hyperparameters(k, *point.levels()).unwrap();
+        m.log_evidence_with(ep).unwrap()
+    };
+    let (l, h) = (0.3f64, 1e-4f64);
+    let fd = (at(l * h.exp()) - at(l * (-h).exp())) / (2.0 * h);
+    assert!(
+        (fd - gq[0]).abs() < 1e-3 * (1.0 + fd.abs()),
+        "{fd} vs {}",
+        gq[0]
+    );
+}
+
+#[test]
+fn a_fit_on_many_answers_over_few_items_runs_ep_in_point_space() {
+    // 1000 answers over 20 items: pair-space EP would be answers x 190^2 per sweep
+    let a = item_answers(42, 20, 1000, 1);
+    let mut m = PreferenceModel::fitted(&[(0.0, 1.0), (0.0, 1.0)]).unwrap();
+    m.add_many(pts(&a.winners, 2), pts(&a.losers, 2), &a.levels)
+        .unwrap();
+    assert_eq!(m.fit_report().space, SolverSpace::Point);
+    assert_eq!(m.scheduled_fit_error(), None);
+    let report = m.hyperparameter_report().expect("the scheduled fit ran");
+    assert!(report.converged && report.log_evidence.is_finite());
 }

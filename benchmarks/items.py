@@ -31,7 +31,7 @@ Continuous sets (``--continuous``): every answer compares two fresh random point
 the unit square (``n`` answers, ``2 n`` distinct points; the same utility and person);
 scored by Pearson r between the posterior mean and the utility at 2000 held-out
 points. ``uupl`` then runs its automatic choice (pair space up to 4096 answers, the
-sparse model above), ``uupl (sparse)`` the sparse model with at most 1024 inducing
+sparse model above), ``uupl (sparse)`` the sparse model with at most 512 inducing
 points at every size; BoTorch up to ``--botorch-max-continuous`` answers. choix does
 not apply (no item is compared twice).
 

@@ -134,3 +134,13 @@ def test_fits_on_many_answers_over_few_items_run_in_point_space() -> None:
     assert m.fit_report["space"] == "point"
     assert m.scheduled_fit_error is None
     assert m.hyperparameter_report is not None
+
+
+def test_a_batch_too_large_to_hold_is_refused_before_it_is_copied() -> None:
+    m = model("auto")
+    m.add([0.0, 0.0], [1.0, 1.0], level=2)
+    before = m.to_json()
+    huge = np.broadcast_to(np.zeros(2), (10**8, 2))  # a view: no memory behind it
+    with pytest.raises(ValueError, match="answers: 100000001 exceeds the limit"):
+        m.add_many(huge, huge, np.broadcast_to(np.int64(2), (10**8,)))
+    assert m.to_json() == before

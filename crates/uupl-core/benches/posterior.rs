@@ -236,9 +236,34 @@ fn space_benches(c: &mut Criterion) {
     }
 }
 
+/// `n` answers between fresh random points of `[-5, 5]^2`, in the sparse model with at
+/// most 512 inducing points (the automatic choice above 4096 dimensions).
+fn sparse_benches(c: &mut Criterion) {
+    for n in [2000, 10_000] {
+        let (w, l, lv) = answers(n, 6);
+        c.bench_function(&format!("space_fit_n{n}_fresh_points_sparse"), |b| {
+            b.iter(|| {
+                let mut m = empty_model()
+                    .with_newton(NewtonOptions {
+                        space: SolverSpace::Sparse { inducing: 512 },
+                        ..NewtonOptions::default()
+                    })
+                    .unwrap();
+                m.add_many(
+                    Points::new(&w, 2).unwrap(),
+                    Points::new(&l, 2).unwrap(),
+                    &lv,
+                )
+                .unwrap();
+                m
+            })
+        });
+    }
+}
+
 criterion_group! {
     name = posterior;
     config = Criterion::default().sample_size(20).warm_up_time(std::time::Duration::from_millis(500)).measurement_time(std::time::Duration::from_secs(2));
-    targets = benches, hyperparameter_benches, loop_benches, space_benches
+    targets = benches, hyperparameter_benches, loop_benches, space_benches, sparse_benches
 }
 criterion_main!(posterior);

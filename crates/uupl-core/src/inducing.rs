@@ -17,6 +17,7 @@
 use faer::Mat;
 
 use crate::kernel::Kernel;
+use crate::linalg;
 use crate::points::PointStore;
 
 /// Relative residual variance at which the greedy selection stops early.
@@ -48,11 +49,15 @@ impl LowRank {
             .collect();
         let scale = diag.iter().fold(0.0f64, |a, &b| a.max(b));
         let cap = max_points.min(n);
-        let mut cols: Vec<Vec<f64>> = Vec::with_capacity(cap);
+        // Phi grows one column per point taken; column k is
+        // (k(., x_p) - Phi[:, ..k] Phi[p, ..k]^T) / sqrt(d_p), one matrix-vector product
+        // that reads Phi once (the selection's cost is this read, O(M m^2) in all)
+        let mut phi = Mat::<f64>::zeros(n, cap);
         let mut pivots = Vec::with_capacity(cap);
         let mut taken = vec![false; n];
         let mut residual = scale;
-        for _ in 0..cap {
+        let mut row = vec![0.0; cap];
+        for k in 0..cap {
             let (p, d) = diag.iter().enumerate().filter(|(i, _)| !taken[*i]).fold(
                 (usize::MAX, f64::NEG_INFINITY),
                 |best, (i, &d)| {
@@ -68,13 +73,15 @@ impl LowRank {
                 break;
             }
             let xp = store.get(p);
+            for (j, r) in row[..k].iter_mut().enumerate() {
+                *r = phi[(p, j)];
+            }
             let mut col: Vec<f64> = (0..n).map(|i| kernel.eval(store.get(i), xp)).collect();
-            for prev in &cols {
-                let c = prev[p];
-                if c != 0.0 {
-                    for (v, q) in col.iter_mut().zip(prev) {
-                        *v -= c * q;
-                    }
+            if k > 0 {
+                let mut sub = vec![0.0; n];
+                linalg::gemv(phi.as_ref().subcols(0, k), &row[..k], &mut sub);
+                for (v, s) in col.iter_mut().zip(&sub) {
+                    *v -= s;
                 }
             }
             let s = d.sqrt();
@@ -92,16 +99,16 @@ impl LowRank {
             diag[p] = 0.0;
             taken[p] = true;
             pivots.push(p);
-            cols.push(col);
+            phi.col_as_slice_mut(k).copy_from_slice(&col);
             residual = diag
                 .iter()
                 .zip(&taken)
                 .filter(|(_, t)| !**t)
                 .fold(0.0f64, |a, (d, _)| a.max(*d));
         }
-        let m = cols.len();
-        let phi = Mat::from_fn(n, m, |i, j| cols[j][i]);
-        let l = Mat::from_fn(m, m, |i, j| if j <= i { cols[j][pivots[i]] } else { 0.0 });
+        let m = pivots.len();
+        let phi = phi.subcols(0, m).to_owned();
+        let l = Mat::from_fn(m, m, |i, j| if j <= i { phi[(pivots[i], j)] } else { 0.0 });
         Self {
             pivots,
             phi,

@@ -86,7 +86,7 @@ pub(crate) fn check_dense(what: &'static str, n: usize) -> Result<()> {
 pub const AUTO_SPARSE_FROM: usize = 4096;
 /// The most inducing points [`SolverSpace::Auto`] gives the sparse model (fewer when
 /// they explain the kernel first, see [`crate::inducing`]).
-pub const DEFAULT_INDUCING: usize = 1024;
+pub const DEFAULT_INDUCING: usize = 512;
 
 /// The space Newton iterates in (see the [module docs](self)).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -596,7 +596,7 @@ fn sparse_direction(problem: &Problem<'_>, v: &[f64], it: &Iterate) -> Result<Di
         atg[pair.hi] -= g;
     }
     let mut e = vec![0.0; v.len()];
-    linalg::matvec(phi.transpose(), &atg, &mut e);
+    linalg::matvec_transposed(phi.as_ref(), &atg, &mut e);
     for (e, v) in e.iter_mut().zip(v) {
         *e -= v;
     }

@@ -168,6 +168,23 @@ pub(crate) fn matvec(c: MatRef<'_, f64>, x: &[f64], y: &mut [f64]) {
     }
 }
 
+/// `y = A^T x` for a matrix stored by faer: one dot product per column of `A`
+/// (contiguous, unlike [`matvec`] on a transposed view).
+pub(crate) fn matvec_transposed(a: MatRef<'_, f64>, x: &[f64], y: &mut [f64]) {
+    for (j, yj) in y.iter_mut().enumerate() {
+        *yj = a.col(j).iter().zip(x).map(|(c, v)| c * v).sum();
+    }
+}
+
+/// `y = A x` by faer's matrix product (for tall `A` read once, e.g. the sparse model's
+/// `Phi`; the column loop of [`matvec`] reads and writes `y` once per column).
+pub(crate) fn gemv(a: MatRef<'_, f64>, x: &[f64], y: &mut [f64]) {
+    let xm = MatRef::from_column_major_slice(x, x.len(), 1);
+    let ym = MatMut::from_column_major_slice_mut(y, a.nrows(), 1);
+    faer::linalg::matmul::matmul(ym, faer::Accum::Replace, a, xm, 1.0, Par::Seq);
+    clear_upper_simd();
+}
+
 /// `y = C x` with compensated (twice-working-precision) accumulation: every product's
 /// rounding error (from a fused multiply-add) and every sum's (Knuth's TwoSum) are carried
 /// in a second accumulator, so `y` is accurate to about `eps |y| + eps^2 sum |C| |x|`

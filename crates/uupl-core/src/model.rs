@@ -1083,7 +1083,7 @@ impl<K: Kernel> PreferenceModel<K> {
                 }
                 let a = at_beta(&warm.beta);
                 let mut v = vec![0.0; lr.len()];
-                linalg::matvec(lr.phi.transpose(), &a, &mut v);
+                linalg::matvec_transposed(lr.phi.as_ref(), &a, &mut v);
                 v
             }
             _ => warm.beta,

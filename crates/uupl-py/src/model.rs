@@ -10,7 +10,7 @@ use uupl_core::{
 };
 
 use crate::convert;
-use crate::errors::{invalid, type_error, OrPy};
+use crate::errors::{invalid, to_py, type_error, OrPy};
 use crate::kernel::{kernel_arg, kernel_object, with_ard_lengthscales};
 use crate::levels::{level, PyGmm, PyLevels};
 
@@ -385,6 +385,18 @@ impl PyModel {
         levels: &Bound<'_, PyAny>,
         ties: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<()> {
+        // refuse a batch the model cannot hold before copying it out of numpy
+        if let Ok(n) = winners.len() {
+            let total = self.inner.len().saturating_add(n);
+            if total > uupl_core::MAX_ANSWERS {
+                return Err(to_py(uupl_core::UuplError::TooLarge {
+                    what: "answers",
+                    size: total,
+                    limit: uupl_core::MAX_ANSWERS,
+                    reason: "a model holds at most this many answers in memory",
+                }));
+            }
+        }
         let (w, dw) = self.pts("winners", winners)?;
         let (l, dl) = self.pts("losers", losers)?;
         let lv: Vec<Level> = convert::integers("levels", levels, 1, 4)?

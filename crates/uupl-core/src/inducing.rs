@@ -6,10 +6,11 @@
 //! Step `k` takes the point whose variance is least explained by the points taken so
 //! far, so the factor `Phi` (`M x m`) satisfies `K ~ Phi Phi^T` with
 //! `Phi = K_XZ L^{-T}`, `K_ZZ = L L^T` (the rows of `Phi` at the pivots), and
-//! `K - Phi Phi^T` is positive semi-definite with the largest diagonal entry
-//! [`LowRank::residual`]. It stops after `max_points` points or when that residual
-//! falls below [`RESIDUAL_TOLERANCE`] times the largest prior variance, whichever comes
-//! first; in the second case the sparse model equals the exact one to that tolerance.
+//! `K - Phi Phi^T` is positive semi-definite; its largest diagonal entry is the
+//! residual that [`PreferenceModel::inducing_points`](crate::PreferenceModel::inducing_points)
+//! reports. It stops after `max_points` points or when that residual falls below
+//! [`RESIDUAL_TOLERANCE`] times the largest prior variance, whichever comes first; in the
+//! second case the sparse model equals the exact one to that tolerance.
 //! Every pivot of `L` is at least `sqrt(RESIDUAL_TOLERANCE)` times the prior standard
 //! deviation, so `L` is well conditioned and no jitter is needed. Cost `O(M m^2)` time
 //! and `O(M m)` memory.

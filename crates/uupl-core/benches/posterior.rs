@@ -60,15 +60,7 @@ fn empty_model() -> PreferenceModel {
 }
 
 fn fitted(n: usize) -> PreferenceModel {
-    let (w, l, lv) = answers(n, 1);
-    let mut m = empty_model();
-    m.add_many(
-        Points::new(&w, 2).unwrap(),
-        Points::new(&l, 2).unwrap(),
-        &lv,
-    )
-    .unwrap();
-    m
+    fitted_in(SolverSpace::Auto, &answers(n, 1))
 }
 
 fn benches(c: &mut Criterion) {
@@ -206,57 +198,39 @@ fn item_answers(n: usize, items: usize, seed: u64) -> (Vec<f64>, Vec<f64>, Vec<L
     (w, l, lv)
 }
 
+/// A model in `space` fitted on the answers `(w, l, lv)` in one batch.
+fn fitted_in(space: SolverSpace, (w, l, lv): &(Vec<f64>, Vec<f64>, Vec<Level>)) -> PreferenceModel {
+    let mut m = empty_model()
+        .with_newton(NewtonOptions {
+            space,
+            ..NewtonOptions::default()
+        })
+        .unwrap();
+    m.add_many(Points::new(w, 2).unwrap(), Points::new(l, 2).unwrap(), lv)
+        .unwrap();
+    m
+}
+
+/// Many answers over 100 items in both exact spaces; answers between fresh random points
+/// of `[-5, 5]^2` in the sparse model with at most 512 inducing points (the automatic
+/// choice above 4096 dimensions).
 fn space_benches(c: &mut Criterion) {
     for (n, items, space) in [
         (2000, 100, SolverSpace::Pair),
         (2000, 100, SolverSpace::Point),
         (10_000, 100, SolverSpace::Point),
     ] {
-        let (w, l, lv) = item_answers(n, items, 4);
+        let data = item_answers(n, items, 4);
         c.bench_function(
             &format!("space_fit_n{n}_items{items}_{}", space.name()),
-            |b| {
-                b.iter(|| {
-                    let mut m = empty_model()
-                        .with_newton(NewtonOptions {
-                            space,
-                            ..NewtonOptions::default()
-                        })
-                        .unwrap();
-                    m.add_many(
-                        Points::new(&w, 2).unwrap(),
-                        Points::new(&l, 2).unwrap(),
-                        &lv,
-                    )
-                    .unwrap();
-                    m
-                })
-            },
+            |b| b.iter(|| fitted_in(space, &data)),
         );
     }
-}
-
-/// `n` answers between fresh random points of `[-5, 5]^2`, in the sparse model with at
-/// most 512 inducing points (the automatic choice above 4096 dimensions).
-fn sparse_benches(c: &mut Criterion) {
     for n in [2000, 10_000] {
-        let (w, l, lv) = answers(n, 6);
+        let data = answers(n, 6);
+        let space = SolverSpace::Sparse { inducing: 512 };
         c.bench_function(&format!("space_fit_n{n}_fresh_points_sparse"), |b| {
-            b.iter(|| {
-                let mut m = empty_model()
-                    .with_newton(NewtonOptions {
-                        space: SolverSpace::Sparse { inducing: 512 },
-                        ..NewtonOptions::default()
-                    })
-                    .unwrap();
-                m.add_many(
-                    Points::new(&w, 2).unwrap(),
-                    Points::new(&l, 2).unwrap(),
-                    &lv,
-                )
-                .unwrap();
-                m
-            })
+            b.iter(|| fitted_in(space, &data))
         });
     }
 }
@@ -264,6 +238,6 @@ fn sparse_benches(c: &mut Criterion) {
 criterion_group! {
     name = posterior;
     config = Criterion::default().sample_size(20).warm_up_time(std::time::Duration::from_millis(500)).measurement_time(std::time::Duration::from_secs(2));
-    targets = benches, hyperparameter_benches, loop_benches, space_benches, sparse_benches
+    targets = benches, hyperparameter_benches, loop_benches, space_benches
 }
 criterion_main!(posterior);

@@ -100,8 +100,15 @@ fn posterior(c: &Mat<f64>, tau: &[f64], nu: &[f64]) -> Result<Posterior> {
     // X = L^{-1} S^{1/2};  V = X C = L^{-1} S^{1/2} C;  Sigma = C - V^T V
     let mut x = Mat::<f64>::from_fn(n, n, |i, j| if i == j { sq[i] } else { 0.0 });
     linalg::solve_lower(l.as_ref(), x.as_mut(), faer::Par::Seq);
-    let v = linalg::product(x.as_ref(), c.as_ref());
-    let mut sigma = c.clone();
+    let (sigma, mu) = covariance_and_mean(c, &x, nu);
+    Ok(Posterior { l, x, sigma, mu })
+}
+
+/// `Sigma = prior - (X prior)^T (X prior)` and `mu = Sigma h`: the posterior of either
+/// space from `X = L^{-1} S^{1/2}` (pair) or `L^{-1} R` (point).
+fn covariance_and_mean(prior: &Mat<f64>, x: &Mat<f64>, h: &[f64]) -> (Mat<f64>, Vec<f64>) {
+    let v = linalg::product(x.as_ref(), prior.as_ref());
+    let mut sigma = prior.clone();
     faer::linalg::matmul::matmul(
         sigma.as_mut(),
         faer::Accum::Add,
@@ -111,9 +118,89 @@ fn posterior(c: &Mat<f64>, tau: &[f64], nu: &[f64]) -> Result<Posterior> {
         faer::Par::Seq,
     );
     linalg::clear_upper_simd();
-    let mut mu = vec![0.0; n];
-    linalg::matvec(sigma.as_ref(), nu, &mut mu);
-    Ok(Posterior { l, x, sigma, mu })
+    let mut mu = vec![0.0; prior.nrows()];
+    linalg::matvec(sigma.as_ref(), h, &mut mu);
+    (sigma, mu)
+}
+
+/// The starting site parameters: `warm` when it has one per site, else zeros.
+fn initial_params(sites: &[Site], warm: Option<&[(f64, f64)]>) -> Vec<(f64, f64)> {
+    match warm {
+        Some(w) if w.len() == sites.len() => w.to_vec(),
+        _ => vec![(0.0, 0.0); sites.len()],
+    }
+}
+
+/// The site totals `(tau, nu)` on each of `pairs` pairs.
+fn totals(sites: &[Site], params: &[(f64, f64)], pairs: usize) -> (Vec<f64>, Vec<f64>) {
+    let (mut tau, mut nu) = (vec![0.0; pairs], vec![0.0; pairs]);
+    for (s, (t, v)) in sites.iter().zip(params) {
+        tau[s.pair] += t;
+        nu[s.pair] += v;
+    }
+    (tau, nu)
+}
+
+/// The EP posterior at the fixed point, in the terms [`finish`] reads: `marginals` the
+/// `(mean, variance)` of each pair's gap, `l` the Cholesky factor of `B`, `x` as in
+/// [`covariance_and_mean`], `prior` the space's prior covariance, `h` the site means
+/// lifted to the space and `mu` the posterior mean there.
+struct FixedPoint<'a> {
+    marginals: Vec<(f64, f64)>,
+    l: &'a Mat<f64>,
+    x: &'a Mat<f64>,
+    prior: &'a Mat<f64>,
+    h: &'a [f64],
+    mu: &'a [f64],
+}
+
+/// `ln Z` from the cavities at the fixed point, and the sensitivity
+/// `M = (b b^T - X^T X) / 2`, `b = h - X^T X prior h` (R&W Eq. 5.27; the same formula in
+/// both spaces).
+fn finish(
+    lik: &AnyLikelihood,
+    sites: &[Site],
+    params: Vec<(f64, f64)>,
+    fp: FixedPoint<'_>,
+    sweeps: usize,
+) -> Result<EpEvidence> {
+    let mut log_z = 0.0;
+    for (i, site) in sites.iter().enumerate() {
+        let (mean, var) = fp.marginals[site.pair];
+        let (ti, vi) = params[i];
+        let Some((m, v)) = cavity(mean, var, ti, vi) else {
+            return Err(UuplError::Numerical {
+                what: "EP",
+                reason: "a cavity variance is not positive".into(),
+            });
+        };
+        let (lz, _, _) = site_update(lik, site, m, v);
+        log_z += lz + 0.5 * (v * ti).ln_1p() - 0.5 * (m / v + vi).powi(2) / (1.0 / v + ti)
+            + 0.5 * m * m / v;
+    }
+    let log_det_half: f64 = (0..fp.l.nrows()).map(|k| fp.l[(k, k)].ln()).sum();
+    let quad: f64 = fp.h.iter().zip(fp.mu).map(|(a, b)| a * b).sum();
+    log_z += -log_det_half + 0.5 * quad;
+    let n = fp.prior.nrows();
+    let r = linalg::product(fp.x.transpose(), fp.x.as_ref());
+    let mut ch = vec![0.0; n];
+    linalg::matvec(fp.prior.as_ref(), fp.h, &mut ch);
+    let mut rch = vec![0.0; n];
+    linalg::matvec(r.as_ref(), &ch, &mut rch);
+    let b: Vec<f64> = fp.h.iter().zip(&rch).map(|(a, x)| a - x).collect();
+    let sensitivity = Mat::from_fn(n, n, |i, j| 0.5 * (b[i] * b[j] - r[(i, j)]));
+    if !log_z.is_finite() {
+        return Err(UuplError::Numerical {
+            what: "EP",
+            reason: "the evidence is not finite".into(),
+        });
+    }
+    Ok(EpEvidence {
+        log_evidence: log_z,
+        sensitivity,
+        sites: params,
+        sweeps,
+    })
 }
 
 /// `sigma -= U[:, ..m] diag(k[..m]) U[:, ..m]^T` (one matrix product).
@@ -170,19 +257,8 @@ pub(crate) fn evidence(
     warm: Option<&[(f64, f64)]>,
 ) -> Result<EpEvidence> {
     let n = c.nrows();
-    let mut params: Vec<(f64, f64)> = match warm {
-        Some(w) if w.len() == sites.len() => w.to_vec(),
-        _ => vec![(0.0, 0.0); sites.len()],
-    };
-    let totals = |params: &[(f64, f64)]| {
-        let (mut tau, mut nu) = (vec![0.0; n], vec![0.0; n]);
-        for (s, (t, v)) in sites.iter().zip(params) {
-            tau[s.pair] += t;
-            nu[s.pair] += v;
-        }
-        (tau, nu)
-    };
-    let (mut tau, mut nu) = totals(&params);
+    let mut params = initial_params(sites, warm);
+    let (mut tau, mut nu) = totals(sites, &params, n);
     let mut post = posterior(c, &tau, &nu)?;
     let mut sweeps = 0;
     let mut col = vec![0.0; n];
@@ -241,7 +317,7 @@ pub(crate) fn evidence(
         }
         fold(&mut post.sigma, &u, &ks, pending);
         pending = 0;
-        (tau, nu) = totals(&params);
+        (tau, nu) = totals(sites, &params, n);
         // recompute Sigma and mu from B (undoing the updates' rounding) once converged,
         // before the evidence is read off, and now and then on long runs
         let converged = change <= TOLERANCE;
@@ -252,44 +328,16 @@ pub(crate) fn evidence(
             break;
         }
     }
-    // ln Z from the cavities at the fixed point
-    let mut log_z = 0.0;
-    for (i, site) in sites.iter().enumerate() {
-        let p = site.pair;
-        let (ti, vi) = params[i];
-        let Some((m, v)) = cavity(post.mu[p], post.sigma[(p, p)], ti, vi) else {
-            return Err(UuplError::Numerical {
-                what: "EP",
-                reason: "a cavity variance is not positive".into(),
-            });
-        };
-        let (lz, _, _) = site_update(lik, site, m, v);
-        log_z += lz + 0.5 * (v * ti).ln_1p() - 0.5 * (m / v + vi).powi(2) / (1.0 / v + ti)
-            + 0.5 * m * m / v;
-    }
-    let log_det_half: f64 = (0..n).map(|k| post.l[(k, k)].ln()).sum();
-    let quad: f64 = nu.iter().zip(&post.mu).map(|(a, b)| a * b).sum();
-    log_z += -log_det_half + 0.5 * quad;
-    // M = (b b^T - R) / 2, R = X^T X = S^1/2 B^-1 S^1/2, b = nu - R C nu
-    let r = linalg::product(post.x.transpose(), post.x.as_ref());
-    let mut cnu = vec![0.0; n];
-    linalg::matvec(c.as_ref(), &nu, &mut cnu);
-    let mut rcnu = vec![0.0; n];
-    linalg::matvec(r.as_ref(), &cnu, &mut rcnu);
-    let b: Vec<f64> = nu.iter().zip(&rcnu).map(|(a, x)| a - x).collect();
-    let sensitivity = Mat::from_fn(n, n, |i, j| 0.5 * (b[i] * b[j] - r[(i, j)]));
-    if !log_z.is_finite() {
-        return Err(UuplError::Numerical {
-            what: "EP",
-            reason: "the evidence is not finite".into(),
-        });
-    }
-    Ok(EpEvidence {
-        log_evidence: log_z,
-        sensitivity,
-        sites: params,
-        sweeps,
-    })
+    let marginals = (0..n).map(|p| (post.mu[p], post.sigma[(p, p)])).collect();
+    let fp = FixedPoint {
+        marginals,
+        l: &post.l,
+        x: &post.x,
+        prior: c,
+        h: &nu,
+        mu: &post.mu,
+    };
+    finish(lik, sites, params, fp, sweeps)
 }
 
 /// The EP posterior in point space: `L` (Cholesky factor of `B = I + R K R^T` with
@@ -319,41 +367,14 @@ fn point_posterior(
     nu: &[f64],
 ) -> Result<PointPosterior> {
     let m = k.nrows();
-    let mut w = Mat::<f64>::zeros(m, m);
-    for (&(lo, hi), t) in pairs.iter().zip(tau) {
-        let t = t.max(0.0);
-        w[(lo, lo)] += t;
-        w[(hi, hi)] += t;
-        w[(hi, lo)] -= t;
-    }
-    let r = linalg::psd_factor(w)?;
-    let rk = linalg::product(r.as_ref(), k.as_ref());
-    let mut b = linalg::product(rk.as_ref(), r.transpose());
-    for i in 0..b.nrows() {
-        b[(i, i)] += 1.0;
-    }
-    linalg::cholesky_lower_in_place(&mut b).map_err(|_| UuplError::Numerical {
+    let r = crate::laplace::curvature_factor(m, pairs.iter().copied(), tau)?;
+    let l = crate::laplace::factor_point_b(k, &r, tau).map_err(|_| UuplError::Numerical {
         what: "EP",
         reason: "I + R K R^T is not positive definite".into(),
     })?;
-    let n = b.nrows();
-    let l = Mat::<f64>::from_fn(n, n, |i, j| if i >= j { b[(i, j)] } else { 0.0 });
     let mut x = r;
     linalg::solve_lower(l.as_ref(), x.as_mut(), faer::Par::Seq);
-    let v = linalg::product(x.as_ref(), k.as_ref());
-    let mut sigma = k.clone();
-    faer::linalg::matmul::matmul(
-        sigma.as_mut(),
-        faer::Accum::Add,
-        v.transpose(),
-        v.as_ref(),
-        -1.0,
-        faer::Par::Seq,
-    );
-    linalg::clear_upper_simd();
-    let h = lift(m, pairs, nu);
-    let mut mu = vec![0.0; m];
-    linalg::matvec(sigma.as_ref(), &h, &mut mu);
+    let (sigma, mu) = covariance_and_mean(k, &x, &lift(m, pairs, nu));
     Ok(PointPosterior { l, x, sigma, mu })
 }
 
@@ -372,19 +393,8 @@ pub(crate) fn evidence_points(
     warm: Option<&[(f64, f64)]>,
 ) -> Result<EpEvidence> {
     let (m, np) = (k.nrows(), pairs.len());
-    let mut params: Vec<(f64, f64)> = match warm {
-        Some(w) if w.len() == sites.len() => w.to_vec(),
-        _ => vec![(0.0, 0.0); sites.len()],
-    };
-    let totals = |params: &[(f64, f64)]| {
-        let (mut tau, mut nu) = (vec![0.0; np], vec![0.0; np]);
-        for (s, (t, v)) in sites.iter().zip(params) {
-            tau[s.pair] += t;
-            nu[s.pair] += v;
-        }
-        (tau, nu)
-    };
-    let (mut tau, mut nu) = totals(&params);
+    let mut params = initial_params(sites, warm);
+    let (mut tau, mut nu) = totals(sites, &params, np);
     let mut post = point_posterior(k, pairs, &tau, &nu)?;
     let mut h = lift(m, pairs, &nu);
     let mut sweeps = 0;
@@ -431,7 +441,7 @@ pub(crate) fn evidence_points(
                 }
             }
         }
-        (tau, nu) = totals(&params);
+        (tau, nu) = totals(sites, &params, np);
         h = lift(m, pairs, &nu);
         let converged = change <= TOLERANCE;
         if converged || sweeps % RECOMPUTE_EVERY == 0 || sweeps == MAX_SWEEPS {
@@ -441,43 +451,22 @@ pub(crate) fn evidence_points(
             break;
         }
     }
-    let mut log_z = 0.0;
-    for (i, site) in sites.iter().enumerate() {
-        let (lo, hi) = pairs[site.pair];
-        let s2 = post.sigma[(lo, lo)] + post.sigma[(hi, hi)] - 2.0 * post.sigma[(lo, hi)];
-        let (ti, vi) = params[i];
-        let Some((mc, vc)) = cavity(post.mu[lo] - post.mu[hi], s2, ti, vi) else {
-            return Err(UuplError::Numerical {
-                what: "EP",
-                reason: "a cavity variance is not positive".into(),
-            });
-        };
-        let (lz, _, _) = site_update(lik, site, mc, vc);
-        log_z += lz + 0.5 * (vc * ti).ln_1p() - 0.5 * (mc / vc + vi).powi(2) / (1.0 / vc + ti)
-            + 0.5 * mc * mc / vc;
-    }
-    let log_det_half: f64 = (0..post.l.nrows()).map(|j| post.l[(j, j)].ln()).sum();
-    let quad: f64 = h.iter().zip(&post.mu).map(|(a, b)| a * b).sum();
-    log_z += -log_det_half + 0.5 * quad;
-    let p = linalg::product(post.x.transpose(), post.x.as_ref());
-    let mut kh = vec![0.0; m];
-    linalg::matvec(k.as_ref(), &h, &mut kh);
-    let mut pkh = vec![0.0; m];
-    linalg::matvec(p.as_ref(), &kh, &mut pkh);
-    let b: Vec<f64> = h.iter().zip(&pkh).map(|(a, x)| a - x).collect();
-    let sensitivity = Mat::from_fn(m, m, |i, j| 0.5 * (b[i] * b[j] - p[(i, j)]));
-    if !log_z.is_finite() {
-        return Err(UuplError::Numerical {
-            what: "EP",
-            reason: "the evidence is not finite".into(),
-        });
-    }
-    Ok(EpEvidence {
-        log_evidence: log_z,
-        sensitivity,
-        sites: params,
-        sweeps,
-    })
+    let marginals = pairs
+        .iter()
+        .map(|&(lo, hi)| {
+            let var = post.sigma[(lo, lo)] + post.sigma[(hi, hi)] - 2.0 * post.sigma[(lo, hi)];
+            (post.mu[lo] - post.mu[hi], var)
+        })
+        .collect();
+    let fp = FixedPoint {
+        marginals,
+        l: &post.l,
+        x: &post.x,
+        prior: k,
+        h: &h,
+        mu: &post.mu,
+    };
+    finish(lik, sites, params, fp, sweeps)
 }
 
 #[cfg(test)]

@@ -472,20 +472,27 @@ fn factor_b(c: &Mat<f64>, s: &[f64]) -> Result<Mat<f64>> {
 /// `R` (`rank x M`) with `R^T R = W = A^T diag(w) A`, the curvature of the likelihood in
 /// point space: `W` is a weighted graph Laplacian (assembled in `O(P)`), positive
 /// semi-definite with the constants in its null space (one per connected set of items),
-/// so it is factored by a pivoted Cholesky that stops at its numerical rank.
-fn curvature_factor(m: usize, pairs: &[PairAnswers], w: &[f64]) -> Result<Mat<f64>> {
+/// so it is factored by a pivoted Cholesky that stops at its numerical rank. `ends` are
+/// the pairs' `(lo, hi)` with `lo < hi`, one weight `w` each (Newton's curvatures, or
+/// EP's site precisions).
+pub(crate) fn curvature_factor(
+    m: usize,
+    ends: impl Iterator<Item = (usize, usize)>,
+    w: &[f64],
+) -> Result<Mat<f64>> {
     let mut wm = Mat::<f64>::zeros(m, m);
-    for (pair, &wp) in pairs.iter().zip(w) {
+    for ((lo, hi), &wp) in ends.zip(w) {
         // lo < hi: (hi, lo) is in the lower triangle, the only one read
-        wm[(pair.lo, pair.lo)] += wp;
-        wm[(pair.hi, pair.hi)] += wp;
-        wm[(pair.hi, pair.lo)] -= wp;
+        wm[(lo, lo)] += wp;
+        wm[(hi, hi)] += wp;
+        wm[(hi, lo)] -= wp;
     }
     linalg::psd_factor(wm)
 }
 
-/// `B = I + R K R^T` and its Cholesky factor.
-fn factor_point_b(k: &Mat<f64>, r: &Mat<f64>, w: &[f64]) -> Result<Mat<f64>> {
+/// `B = I + R K R^T` and its Cholesky factor (lower triangle; `w` only names the largest
+/// curvature in the error).
+pub(crate) fn factor_point_b(k: &Mat<f64>, r: &Mat<f64>, w: &[f64]) -> Result<Mat<f64>> {
     let rk = linalg::product(r.as_ref(), k.as_ref());
     let mut b = linalg::product(rk.as_ref(), r.transpose());
     for i in 0..b.nrows() {
@@ -562,7 +569,7 @@ fn point_direction(problem: &Problem<'_>, a: &[f64], it: &Iterate) -> Result<Dir
         e[pair.lo] += g;
         e[pair.hi] -= g;
     }
-    let r = curvature_factor(m, problem.pairs, &it.w)?;
+    let r = curvature_factor(m, problem.pairs.iter().map(|p| (p.lo, p.hi)), &it.w)?;
     let l = factor_point_b(k, &r, &it.w)?;
     let mut ke = vec![0.0; m];
     linalg::matvec(k.as_ref(), &e, &mut ke);
@@ -673,18 +680,13 @@ pub(crate) fn fit(
     let (mut iterations, mut halvings) = (0, 0);
     let mut x_try = vec![0.0; x.len()];
     let mut kx_try = vec![0.0; x.len()];
-    let mut gaps_try = Vec::new();
     // A converged iterate that is not far below the tolerance gets further full steps
     // while they keep halving the decrement (quadratic convergence makes one usually
     // enough); at the rounding floor the best converged iterate is kept.
     let mut best: Option<(Vec<f64>, Iterate, Direction)> = None;
     let mut polish = 0;
-    // point and sparse space: the accepted trial's terms, reused as the next iterate
+    // point and sparse space: the accepted trial, reused as the next iterate
     let mut pending: Option<Iterate> = None;
-    let (mut g_try, mut w_try) = (
-        vec![0.0; problem.pairs.len()],
-        vec![0.0; problem.pairs.len()],
-    );
     let (x, it, dir) = loop {
         let it = pending.take().unwrap_or_else(|| problem.at(&x));
         let dir = match direction(problem, &x, &it) {
@@ -725,25 +727,18 @@ pub(crate) fn fit(
         loop {
             for k in 0..x.len() {
                 x_try[k] = x[k] + step * dir.delta[k];
-                kx_try[k] = it.kx[k] + step * dir.c_delta[k];
-            }
-            if !problem.pair() {
-                (kx_try, gaps_try) = problem.fresh(&x_try);
             }
             let obj_try = if problem.pair() {
-                problem.psi(&x_try, &kx_try, &gaps_try)
+                for k in 0..x.len() {
+                    kx_try[k] = it.kx[k] + step * dir.c_delta[k];
+                }
+                problem.psi(&x_try, &kx_try, &[])
             } else {
-                // one evaluation of the likelihood serves the test and the next iterate
-                let (obj, scale) =
-                    problem.psi_and_derivatives(&x_try, &kx_try, &gaps_try, &mut g_try, &mut w_try);
-                pending = Some(Iterate {
-                    kx: kx_try.clone(),
-                    gaps: gaps_try.clone(),
-                    g: g_try.clone(),
-                    w: w_try.clone(),
-                    obj,
-                    obj_scale: scale,
-                });
+                // the whole iterate at the trial: one likelihood pass serves the test and,
+                // if the step is taken, the next iteration
+                let trial = problem.at(&x_try);
+                let obj = trial.obj;
+                pending = Some(trial);
                 obj
             };
             if obj_try >= it.obj + 1e-4 * step * dir.lambda2 - slack {

@@ -13,14 +13,15 @@ else
 PYTHON ?= $(VENV)/bin/python
 endif
 PIP := $(PYTHON) -m pip
-PY_DEPS := maturin numpy matplotlib tqdm pytest hypothesis ruff mypy playwright
-# the packages the Python tests need besides uupl (test-wheel installs only these)
+PY_DEPS := maturin numpy matplotlib tqdm pytest hypothesis ruff mypy playwright starlette uvicorn "psycopg[binary]" psycopg-pool
+# the packages the Python tests need besides uupl and its web and postgres extras
+# (test-wheel installs only these)
 TEST_DEPS := pytest hypothesis playwright
 # the wheel's fresh environment, and a PATH without cargo or rustc for it
 WHEEL_VENV ?= /tmp/uupl-wheel-venv
 NO_RUST_PATH := /usr/local/bin:/usr/bin:/bin
 
-.PHONY: help venv deps browser wheel install demo test test-rust test-python test-wheel publish-check lint fmt doc bench clean
+.PHONY: help venv deps postgres browser wheel install demo test test-rust test-python test-wheel publish-check lint fmt doc bench clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -33,6 +34,9 @@ venv:  ## create the project's virtual environment .venv (unless one is active o
 
 deps: venv  ## install the Python packages the build and tests need (into that environment)
 	$(PIP) install -q $(PY_DEPS)
+
+postgres:  ## Debian's PostgreSQL server for the store tests (apt-get; .ci/with-postgres runs a throwaway cluster)
+	bash .ci/install-postgres
 
 browser:  ## Debian's chromium for the browser test (apt-get; Playwright drives /usr/bin/chromium)
 	bash .ci/install-browser
@@ -68,17 +72,17 @@ publish-check:  ## `cargo publish --dry-run` of uupl-core and uupl-sim (packages
 	rm -rf "$${CARGO_TARGET_DIR:-target}"/debug/.fingerprint/uupl-core-* "$${CARGO_TARGET_DIR:-target}"/debug/.fingerprint/uupl-sim-* "$${CARGO_TARGET_DIR:-target}"/debug/deps/libuupl_core-* "$${CARGO_TARGET_DIR:-target}"/debug/deps/uupl_core-* "$${CARGO_TARGET_DIR:-target}"/debug/deps/libuupl_sim-* "$${CARGO_TARGET_DIR:-target}"/debug/deps/uupl_sim-*
 	cargo publish --dry-run --workspace --exclude uupl-py --allow-dirty
 
-test-python: install browser  ## the Python tests, the package's doctests, and stubtest on the native module
-	cd tests && UUPL_REQUIRE_BROWSER=1 $(PYTHON) -m pytest -q -p no:cacheprovider .
+test-python: install browser postgres  ## the Python tests (API tests on SQLite and on a throwaway PostgreSQL), the package's doctests, and stubtest on the native module
+	cd tests && UUPL_REQUIRE_BROWSER=1 UUPL_REQUIRE_POSTGRES=1 bash ../.ci/with-postgres $(PYTHON) -m pytest -q -p no:cacheprovider .
 	cd /tmp && $(PYTHON) -m pytest -q -p no:cacheprovider --doctest-modules --pyargs uupl
 	cd /tmp && $(PYTHON) -m mypy.stubtest uupl._uupl
 
-test-wheel: wheel browser  ## the wheel in a fresh venv, no cargo on the PATH: the Python tests
+test-wheel: wheel browser postgres  ## the wheel in a fresh venv, no cargo on the PATH: the Python tests
 	rm -rf $(WHEEL_VENV)
 	$(PYTHON) -m venv $(WHEEL_VENV)
 	env PATH=$(WHEEL_VENV)/bin:$(NO_RUST_PATH) sh -c '! command -v cargo && ! command -v rustc'
-	env PATH=$(WHEEL_VENV)/bin:$(NO_RUST_PATH) $(WHEEL_VENV)/bin/python -m pip install -q dist/uupl-*.whl $(TEST_DEPS)
-	cd tests && env PATH=$(WHEEL_VENV)/bin:$(NO_RUST_PATH) UUPL_REQUIRE_BROWSER=1 $(WHEEL_VENV)/bin/python -m pytest -q -p no:cacheprovider .
+	env PATH=$(WHEEL_VENV)/bin:$(NO_RUST_PATH) $(WHEEL_VENV)/bin/python -m pip install -q "$$(ls dist/uupl-*.whl)[web,postgres]" $(TEST_DEPS)
+	cd tests && env PATH=$(WHEEL_VENV)/bin:$(NO_RUST_PATH) UUPL_REQUIRE_BROWSER=1 UUPL_REQUIRE_POSTGRES=1 bash ../.ci/with-postgres $(WHEEL_VENV)/bin/python -m pytest -q -p no:cacheprovider .
 
 test: deps lint test-rust publish-check test-python test-wheel  ## everything CI runs: lint, Rust tests, Python tests (installed, and from the wheel without Rust)
 	@echo "make test: all checks passed"

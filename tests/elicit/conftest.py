@@ -1,57 +1,72 @@
-"""Fixtures of the elicitation tests: an in-process server, a JSON client, a person."""
+"""Fixtures of the elicitation tests: the app served by uvicorn in-process, over SQLite
+and over PostgreSQL (a throwaway database per test on the server ``.ci/with-postgres``
+starts), a JSON client, a person."""
 
 from __future__ import annotations
 
 import json
-import sqlite3
-import threading
+import os
 import urllib.error
 import urllib.request
+import uuid
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from uupl.elicit import SessionConfig, SessionManager, Store, tasks
-from uupl.elicit.server import ElicitServer, make_server
+from uupl.elicit import SessionConfig, tasks
+from uupl.elicit.app import create_app
+from uupl.elicit.server import BackgroundServer
+from uupl.elicit.store import PostgresStore, Repository, SqliteStore
+from uupl.elicit.study import Study
+
+#: The server of the PostgreSQL tests (``.ci/with-postgres`` sets it).
+PG_DSN = os.environ.get("UUPL_TEST_POSTGRES")
+
+
+def postgres_required() -> bool:
+    """Whether a missing PostgreSQL server fails the tests instead of skipping them
+    (``make test-python`` sets ``UUPL_REQUIRE_POSTGRES=1``)."""
+    return os.environ.get("UUPL_REQUIRE_POSTGRES") == "1"
 
 
 class Client:
     """JSON over HTTP to one server; returns ``(status, body)`` and never raises on 4xx."""
 
-    def __init__(self, base: str) -> None:
+    def __init__(self, base: str, app: Any = None) -> None:
         self.base = base.rstrip("/")
+        self.app = app
 
     def raw(self, method: str, path: str, data: bytes | None = None,
-            ctype: str = "application/json") -> tuple[int, bytes, str]:
-        req = urllib.request.Request(self.base + path, data=data, method=method)
+            ctype: str = "application/json",
+            headers: dict[str, str] | None = None) -> tuple[int, bytes, str]:
+        req = urllib.request.Request(self.base + path, data=data, method=method,
+                                     headers=headers or {})
         if data is not None:
             req.add_header("Content-Type", ctype)
         try:
-            with urllib.request.urlopen(req, timeout=30) as r:
+            with urllib.request.urlopen(req, timeout=60) as r:
                 return r.status, r.read(), r.headers.get("Content-Type", "")
         except urllib.error.HTTPError as e:
             return e.code, e.read(), e.headers.get("Content-Type", "")
 
-    def call(self, method: str, path: str, body: Any = None) -> tuple[int, Any]:
+    def call(self, method: str, path: str, body: Any = None,
+             headers: dict[str, str] | None = None) -> tuple[int, Any]:
         data = None if body is None else json.dumps(body).encode()
-        status, raw, _ = self.raw(method, path, data)
+        status, raw, _ = self.raw(method, path, data, headers=headers)
         return status, json.loads(raw) if raw else None
 
-    def get(self, path: str) -> tuple[int, Any]:
-        return self.call("GET", path)
+    def get(self, path: str, headers: dict[str, str] | None = None) -> tuple[int, Any]:
+        return self.call("GET", path, headers=headers)
 
-    def post(self, path: str, body: Any = None) -> tuple[int, Any]:
-        return self.call("POST", path, {} if body is None else body)
+    def post(self, path: str, body: Any = None,
+             headers: dict[str, str] | None = None) -> tuple[int, Any]:
+        return self.call("POST", path, {} if body is None else body, headers=headers)
 
-
-def running(manager: SessionManager,
-            show_map: bool = True) -> tuple[ElicitServer, threading.Thread]:
-    server = make_server(manager, port=0, show_map=show_map)
-    t = threading.Thread(target=server.serve_forever, daemon=True)
-    t.start()
-    return server, t
+    def admin(self) -> dict[str, str]:
+        """The admin's ``Authorization`` header."""
+        return {"Authorization": f"Bearer {self.app.state.elicit.admin_token}"}
 
 
 @pytest.fixture()
@@ -59,34 +74,92 @@ def data_dir(tmp_path: Path) -> Path:
     return tmp_path / "data"
 
 
+@pytest.fixture(params=["sqlite", "postgres"])
+def store_kind(request: pytest.FixtureRequest) -> str:
+    """Each API test runs on both stores."""
+    if request.param == "postgres" and not PG_DSN:
+        why = "needs a PostgreSQL server: run under bash .ci/with-postgres"
+        if postgres_required():
+            pytest.fail(why + " (UUPL_REQUIRE_POSTGRES=1)")
+        pytest.skip(why)
+    return str(request.param)
+
+
 @pytest.fixture()
-def serve(data_dir: Path) -> Iterator[Any]:
-    """``serve(task, config)`` -> a :class:`Client` of a running in-process server."""
-    servers: list[ElicitServer] = []
+def pg_database() -> Iterator[Any]:
+    """``make()`` -> the URL of a new, empty database (dropped after the test)."""
+    import psycopg
+
+    made: list[str] = []
+
+    def make() -> str:
+        if not PG_DSN:
+            pytest.skip("needs a PostgreSQL server: run under bash .ci/with-postgres")
+        name = f"uupl_test_{uuid.uuid4().hex[:12]}"
+        with psycopg.connect(PG_DSN, autocommit=True) as c:
+            c.execute(f"CREATE DATABASE {name}")
+        made.append(name)
+        return PG_DSN.rsplit("/", 1)[0] + "/" + name
+
+    yield make
+    if not made:
+        return
+    with psycopg.connect(PG_DSN, autocommit=True) as c:
+        for name in made:
+            c.execute(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)")
+
+
+@pytest.fixture()
+def make_store(store_kind: str, data_dir: Path, pg_database: Any) -> Iterator[Any]:
+    """``make_store()`` -> the test's repository (the same records on every call)."""
+    stores: list[Repository] = []
+    url: list[str] = []
+
+    def make() -> Repository:
+        if store_kind == "sqlite":
+            s: Repository = SqliteStore(data_dir)
+        else:
+            if not url:
+                url.append(pg_database())
+            s = PostgresStore(url[0])
+        stores.append(s)
+        return s
+
+    yield make
+    for s in stores:
+        s.close()
+
+
+@pytest.fixture()
+def store(make_store: Any) -> Repository:
+    return make_store()  # type: ignore[no-any-return]
+
+
+@pytest.fixture()
+def serve(store: Repository) -> Iterator[Any]:
+    """``serve(task, config, **study)`` -> a :class:`Client` of the app over ``store``."""
+    servers: list[BackgroundServer] = []
 
     def start(task: tasks.ElicitTask | None = None, config: SessionConfig | None = None,
-              seed: int = 0, show_map: bool = True) -> Client:
-        manager = SessionManager(Store(data_dir), task or tasks.builtin("tabletop"),
-                                 config or SessionConfig(queries=6, calibration_pairs=3),
-                                 seed=seed)
-        server, _ = running(manager, show_map=show_map)
+              seed: int = 0, allowed_hosts: tuple[str, ...] = (), host: str = "127.0.0.1",
+              **study: Any) -> Client:
+        s = Study(task=task or tasks.builtin("tabletop"),
+                  config=config or SessionConfig(queries=6, calibration_pairs=3),
+                  seed=seed, **study)
+        app = create_app(s, store, allowed_hosts=allowed_hosts, bound_host=host)
+        server = BackgroundServer(app, host=host).start()
         servers.append(server)
-        return Client(server.url)
+        return Client(server.url, app)
 
     yield start
     for s in servers:
-        s.shutdown()
-        s.server_close()
+        s.stop()
 
 
-def db_rows(data_dir: Path) -> dict[str, list[tuple[Any, ...]]]:
-    """Every row of every table (to show that a rejected request changed nothing)."""
-    c = sqlite3.connect(data_dir / "uupl.sqlite3")
-    try:
-        names = [r[0] for r in c.execute("SELECT name FROM sqlite_master WHERE type='table'")]
-        return {n: c.execute(f"SELECT * FROM {n} ORDER BY 1, 2").fetchall() for n in names}
-    finally:
-        c.close()
+@pytest.fixture()
+def rows(store: Repository) -> Any:
+    """``rows()`` -> every row of the test's records, per table."""
+    return store.dump
 
 
 def prefers(task: tasks.ElicitTask, a: list[float], b: list[float]) -> tuple[str, int]:
@@ -117,7 +190,3 @@ def person() -> Person:
     return Person()
 
 
-@pytest.fixture()
-def rows(data_dir: Path) -> Any:
-    """``rows()`` -> every row of the data folder's database, per table."""
-    return lambda: db_rows(data_dir)

@@ -17,6 +17,7 @@ import os
 import re
 import shutil
 import signal
+import socket
 import sqlite3
 import subprocess
 import sys
@@ -96,12 +97,51 @@ def wait_answers(page: Any, n: int) -> None:
         f"document.getElementById('count').dataset.answers === '{n}'", timeout=30_000)
 
 
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def workers_of(server: Server) -> list[int]:
+    """The pids of the uvicorn worker processes under ``uupl serve --workers N``."""
+    pids = []
+    for task in Path(f"/proc/{server.proc.pid}/task").iterdir():
+        for child in (task / "children").read_text().split():
+            cmd = Path(f"/proc/{child}/cmdline").read_bytes()
+            if b"spawn_main" in cmd:
+                pids.append(int(child))
+    return pids
+
+
+STUDY = """title = "Table study"
+seed = 3
+show_map = true
+[task]
+builtin = "tabletop"
+[session]
+calibration_pairs = 5
+queries = 14
+[text]
+consent = "I agree to take part in this test."
+instructions = "Pick the point you like better."
+debrief = "Thank you for taking part."
+[completion]
+code = "TESTCODE7"
+redirect = "http://127.0.0.1:{port}/admin?cc={{code}}"
+"""
+
+
 def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
+    """Through uvicorn with two workers: consent, calibration, queries, a SIGKILL of one
+    worker and then of the whole server, resume, finish, completion code and redirect."""
     sync_playwright = need_browser()
     data = tmp_path / "data"
-    args = ["--task", "tabletop", "--data", str(data), "--calibration-pairs", "5",
-            "--queries", "14", "--seed", "3"]
-    server = Server([*args, "--port", "0"])
+    port = free_port()
+    study = tmp_path / "study.toml"
+    study.write_text(STUDY.format(port=port))
+    args = ["--study", str(study), "--data", str(data), "--workers", "2"]
+    server = Server([*args, "--port", str(port)])
     clicked: list[tuple[int, str, int]] = []
     shot = tmp_path / "elicit.png"
     start = time.monotonic()
@@ -114,6 +154,11 @@ def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
             page.goto(server.url)
             page.fill("#participant", "e2e-01")
             page.click("#start-btn")
+            page.wait_for_selector("#consent:not(.hidden)")
+            assert "I agree to take part" in page.inner_text("#consent-text")
+            assert "Pick the point" in page.inner_text("#instructions")
+            assert re.search(r"[?&]s=[A-Za-z0-9_-]{32}", page.url)  # the personal link
+            page.click("#consent-btn")
             page.wait_for_selector("#calchoice:not(.hidden)")
             assert page.is_hidden("#cal-reuse")  # a new participant has nothing to reuse
             page.click("#cal-run")
@@ -124,6 +169,7 @@ def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
                 gap = abs(a - b)
                 level = 1 if gap > 50 else 2 if gap > 25 else 3 if gap > 8 else 4
                 page.click(f"#cal-levels button[data-level='{level}']")
+                page.click("#cal-send")  # a level is sent only when confirmed
             page.wait_for_selector("#calib[data-index='4']:not(.hidden)")
             assert page.inner_text("#cal-k") == "5 of 5"
             page.click("#cal-finish")  # four answers are enough: end the wizard early
@@ -134,10 +180,18 @@ def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
                 idx, a, b = pending(page)
                 assert idx == k
                 choice, level = choose(a, b)
+                other = "b" if choice == "a" else "a"
+                page.click(f"#choose-{other}")  # a first pick can be changed before sending
                 page.click(f"#levels button[data-level='{level}']")
                 page.click(f"#choose-{choice}")
+                assert page.is_enabled("#send")
+                page.click("#send")
                 wait_answers(page, k + 1)
                 clicked.append((idx, choice, level))
+                if k == 4:  # one worker dies: the other (or its restart) carries on
+                    workers = workers_of(server)
+                    assert len(workers) == 2, workers
+                    os.kill(workers[0], signal.SIGKILL)
             page.wait_for_function("document.getElementById('map').dataset.answers === '10'")
             page.screenshot(path=str(shot), full_page=True)
             before_kill = pending(page)
@@ -146,6 +200,7 @@ def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
             # an answer while the server is down is not acknowledged: the page says so
             page.click("#levels button[data-level='2']")
             page.click("#choose-a")
+            page.click("#send")
             page.wait_for_selector("#error:not(.hidden)")
             assert page.inner_text("#count").startswith("answers: 10 ")
 
@@ -161,13 +216,16 @@ def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
                 page.keyboard.press(str(level))
                 page.keyboard.press(choice if k % 2 == 0
                                     else {"a": "ArrowLeft", "b": "ArrowRight"}[choice])
+                page.keyboard.press("Enter")
                 if k < 13:
                     wait_answers(page, k + 1)
                 clicked.append((idx, choice, level))
             page.wait_for_selector("#done:not(.hidden)")
             assert "14 answers recorded" in page.inner_text("#done-text")
-            links = page.locator("#files a").all_inner_texts()
-            assert "model.json" in links and "answers.csv" in links
+            assert page.inner_text("#code") == "TESTCODE7"
+            assert "Thank you for taking part" in page.inner_text("#debrief")
+            assert page.locator("a[href$='.json'], a[href$='.csv']").count() == 0
+            page.wait_for_url("**/admin?cc=TESTCODE7", timeout=15_000)  # the redirect
             assert not page_errors, page_errors
             browser.close()
     finally:
@@ -188,7 +246,10 @@ def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
     assert stored == clicked  # every click, in order, nothing else
     assert (json.loads(resumed[0]), json.loads(resumed[1])) == (before_kill[1], before_kill[2])
     assert n_cal == 4 and n_rows == 14 and phase == "done"
-    assert (data / "sessions" / "e2e-01-1" / "learned.png").is_file()
+    deadline = time.monotonic() + 30  # written after the last answer's acknowledgement
+    while not (data / "sessions" / "e2e-01-1" / "learned.png").is_file():
+        assert time.monotonic() < deadline, "the output files were not written"
+        time.sleep(0.1)
     assert shot.read_bytes()[:4] == b"\x89PNG"
     if os.environ.get("UUPL_DOCS_SCREENSHOT"):
         shutil.copy(shot, DOCS / "elicit.png")
@@ -213,12 +274,15 @@ def test_browser_no_preference_with_allow_ties(tmp_path: Path) -> None:
             assert page.is_visible("#choose-tie")
             page.click("#choose-tie")  # a click on the button
             page.click("#levels button[data-level='3']")
+            page.click("#send")
             wait_answers(page, 1)
             page.keyboard.press("n")  # and the keyboard shortcut
             page.keyboard.press("1")
+            page.keyboard.press("Enter")
             wait_answers(page, 2)
             page.click("#choose-a")
             page.click("#levels button[data-level='2']")
+            page.click("#send")
             page.wait_for_selector("#done:not(.hidden)")
             assert not page_errors, page_errors
             browser.close()

@@ -95,16 +95,62 @@ def test_serve_binds_and_prints_the_url(tmp_path: Path, monkeypatch: pytest.Monk
 
     seen: dict[str, Any] = {}
 
-    def fake_forever(self: Any) -> None:
-        seen["address"] = self.server_address
+    def fake_run(self: Any, sockets: Any = None) -> None:
+        seen["address"] = sockets[0].getsockname()
+        seen["app"] = self.config.app
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(server_mod.ElicitServer, "serve_forever", fake_forever)
+    monkeypatch.setattr(server_mod.Server, "run", fake_run)
     assert cli.main(["serve", "--port", "0", "--data", str(tmp_path / "d")]) == 0
     out = capsys.readouterr().out
     host, port = seen["address"]
     assert host == "127.0.0.1" and port > 0
     assert f"uupl serve: http://127.0.0.1:{port}/" in out and "every answer is saved" in out
+    token = seen["app"].state.elicit.admin_token
+    assert f"admin page http://127.0.0.1:{port}/admin#token={token}" in out
+    assert cli.main(["admin-token", "--data", str(tmp_path / "d")]) == 0
+    assert capsys.readouterr().out.strip() == token
+
+
+def test_links_and_export_all(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                              capsys: pytest.CaptureFixture[str]) -> None:
+    data = tmp_path / "data"
+    assert cli.main(["links", "3", "--data", str(data), "--task", "thermal", "--calibration",
+                     "skip", "--base-url", "https://study.example.org/x"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "participant,session,link" and len(lines) == 4
+    pid, sid, link = lines[1].split(",")
+    assert (pid, sid) == ("p001", "p001-1")
+    assert link.startswith("https://study.example.org/x/?s=") and len(link.split("=")[1]) == 32
+    assert run_terminal_session(data, "q1", "a1\nb2\n", monkeypatch, "--queries", "2") == 0
+    capsys.readouterr()
+    assert cli.main(["sessions", "--data", str(data), "--links", "https://s.example"]) == 0
+    assert link.split("?")[1] in capsys.readouterr().out
+    out = tmp_path / "out"
+    assert cli.main(["export", "--all", "--data", str(data), "--out", str(out)]) == 0
+    study = list(csv.DictReader((out / "study.csv").open()))
+    assert {r["session"] for r in study} == {"p001-1", "p002-1", "p003-1", "q1-1"}
+    answered = [r for r in study if r["answered_at"]]
+    assert [(r["session"], r["choice"], r["level"]) for r in answered] == [
+        ("q1-1", "a", "1"), ("q1-1", "b", "2")]
+    assert (out / "q1-1-answers.csv").is_file() and (out / "p003-1.json").is_file()
+    assert cli.main(["export", "--data", str(data)]) == 2
+    assert "--all" in capsys.readouterr().err
+
+
+def test_ctrl_c_in_the_terminal_is_a_clean_message(tmp_path: Path,
+                                                   monkeypatch: pytest.MonkeyPatch,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    class Interrupting(io.StringIO):
+        def readline(self, *args: Any) -> str:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr("sys.stdin", Interrupting())
+    code = cli.main(["elicit", "--task", "thermal", "--data", str(tmp_path / "d"),
+                     "--participant", "p1", "--calibration", "skip"])
+    captured = capsys.readouterr()
+    assert code == 130 and "Traceback" not in captured.out + captured.err
+    assert "every answer is saved" in captured.out + captured.err
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -1,5 +1,5 @@
-"""The web API: the happy path, every bad input (4xx JSON, nothing changed), path
-traversal, and two participants at once."""
+"""The web API on uvicorn, over SQLite and PostgreSQL: the happy path, every bad input (4xx
+JSON, nothing changed), tokens, HTTP edge cases, forgery, and participants at once."""
 
 from __future__ import annotations
 
@@ -10,22 +10,56 @@ import socket
 import threading
 import time
 from importlib import resources
-from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
 import pytest
 
-from uupl.elicit import ElicitationSession, SessionConfig, SessionManager, Store, tasks
-from uupl.elicit.server import Handler, is_loopback, make_server, serve_forever
+from uupl.elicit import ElicitationSession, SessionConfig, tasks
+from uupl.elicit import server as server_module
+from uupl.elicit.app import host_name, is_loopback
+
+
+def start(client: Any, participant: str = "p1") -> dict[str, Any]:
+    status, st = client.post("/api/sessions", {"participant": participant})
+    assert status == 200 and st["phase"] == "calibration-choice", st
+    assert re.fullmatch(r"[A-Za-z0-9_-]{32}", st["token"])
+    return st  # type: ignore[no-any-return]
 
 
 def to_learning(client: Any, participant: str = "p1", mode: str = "skip") -> dict[str, Any]:
-    status, st = client.post("/api/sessions", {"participant": participant})
-    assert status == 200 and st["phase"] == "calibration-choice", st
-    status, st = client.post(f"/api/sessions/{st['session']}/calibration", {"mode": mode})
+    """A new session past the calibration choice; its state, with its ``token``."""
+    st = start(client, participant)
+    token = st["token"]
+    status, st = client.post(f"/api/sessions/{token}/calibration", {"mode": mode})
     assert status == 200, st
-    return st  # type: ignore[no-any-return]
+    return {**st, "token": token}
+
+
+def expect_error(client: Any, method: str, path: str, body: Any, status: int,
+                 code: str, rows: Any, headers: dict[str, str] | None = None) -> str:
+    """Sends a bad request; checks the status, the JSON error and that nothing changed."""
+    before = rows()
+    got, data = client.call(method, path, body, headers=headers)
+    assert got == status, (path, body, data)
+    assert data["error"]["code"] == code, data
+    assert data["error"]["message"]
+    assert rows() == before, "a rejected request changed the records"
+    return str(data["error"]["message"])
+
+
+def finish(client: Any, person: Any, participant: str) -> dict[str, Any]:
+    """Runs a session of ``participant`` to its end (no calibration); its final state."""
+    st = to_learning(client, participant)
+    token = st["token"]
+    task = tasks.builtin(st["task"]["name"])
+    while st["phase"] == "learning":
+        q = st["pending"]
+        choice, level = person.choose(task, q["a"]["x"], q["b"]["x"])
+        st = client.post(f"/api/sessions/{token}/answers",
+                         {"query": q["index"], "choice": choice, "level": level})[1]
+    assert st["phase"] == "done", st
+    return {**st, "token": token}
 
 
 def test_page_and_config_are_served(serve: Any) -> None:
@@ -33,21 +67,25 @@ def test_page_and_config_are_served(serve: Any) -> None:
     status, body, ctype = client.raw("GET", "/")
     assert status == 200 and ctype.startswith("text/html")
     assert b"<script>" in body and b"://" not in body  # self-contained: no CDN, no outside URL
+    assert b'"/api/' not in body and b"`/api/" not in body  # relative: works under a prefix
     assert (resources.files("uupl.elicit") / "static" / "index.html").is_file()
+    status, body, ctype = client.raw("GET", "/admin")
+    assert status == 200 and ctype.startswith("text/html") and b"admin token" in body
     status, cfg = client.get("/api/config")
     assert status == 200
     assert cfg["task"]["name"] == "tabletop" and cfg["task"]["dim"] == 2
     assert cfg["levels"]["1"] == "very confident" and cfg["levels"]["4"] == "very uncertain"
+    assert cfg["show_map"] is False and cfg["study"]["enrollment"] == "open"
 
 
-def test_session_flow_over_http(serve: Any, person: Any, data_dir: Path) -> None:
-    client = serve()
+def test_session_flow_over_http(serve: Any, person: Any, store: Any) -> None:
+    client = serve(show_map=True)
     st = to_learning(client, mode="run")
-    sid = st["session"]
+    token, sid = st["token"], st["session"]
     assert st["phase"] == "calibration" and st["pending"]["kind"] == "calibration"
     while st["phase"] == "calibration":
         p = st["pending"]
-        status, st = client.post(f"/api/sessions/{sid}/calibration/answers", {
+        status, st = client.post(f"/api/sessions/{token}/calibration/answers", {
             "index": p["index"], "level": person.calibration_level(p["score_a"], p["score_b"])})
         assert status == 200, st
     assert st["calibration"]["answered"] == 3 and len(st["calibration"]["levels"]) == 4
@@ -55,51 +93,59 @@ def test_session_flow_over_http(serve: Any, person: Any, data_dir: Path) -> None
     while st["phase"] == "learning":
         q = st["pending"]
         choice, level = person.choose(task, q["a"]["x"], q["b"]["x"])
-        status, st = client.post(f"/api/sessions/{sid}/answers",
+        status, st = client.post(f"/api/sessions/{token}/answers",
                                  {"query": q["index"], "choice": choice, "level": level})
         assert status == 200, st
-        status, m = client.get(f"/api/sessions/{sid}/map")
+        status, m = client.get(f"/api/sessions/{token}/map")
         assert status == 200 and m["kind"] == "heatmap" and m["answers"] == st["answers"]
     assert st["phase"] == "done" and st["answers"] == 6
-    best = st["result"]["best"]["features"]
-    assert set(best) == {"x", "y"}
-    for name in st["files"]:
-        status, body, ctype = client.raw("GET", f"/api/sessions/{sid}/files/{name}")
+    assert set(st["result"]["best"]["features"]) == {"x", "y"}
+    assert "files" not in st  # the researcher's files are not the participant's
+    # the files are written after the last answer was acknowledged
+    deadline = time.monotonic() + 30
+    while len(store.file_names(sid)) < 5 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    admin = client.admin()
+    for name in ("model.json", "answers.csv", "calibration.csv", "learned.png", "result.json"):
+        status, body, ctype = client.raw("GET", f"/api/admin/sessions/{sid}/files/{name}",
+                                         headers=admin)
         assert status == 200 and body, name
-    status, body, _ = client.raw("GET", f"/api/sessions/{sid}/files/learned.png")
+    status, body, _ = client.raw("GET", f"/api/admin/sessions/{sid}/files/learned.png",
+                                 headers=admin)
     assert body[:8] == b"\x89PNG\r\n\x1a\n"
-    model = json.loads(client.raw("GET", f"/api/sessions/{sid}/files/model.json")[1])
+    model = json.loads(client.raw("GET", f"/api/admin/sessions/{sid}/files/model.json",
+                                  headers=admin)[1])
     assert model["format"] == "uupl-model" and len(model["comparisons"]) == 6
 
 
-def test_no_map_hides_the_map_from_the_api_too(serve: Any, rows: Any) -> None:
-    client = serve(show_map=False)
-    st = to_learning(client)
-    assert client.get("/api/config")[1]["show_map"] is False
-    msg = expect_error(client, "GET", f"/api/sessions/{st['session']}/map", None, 403,
-                       "map_hidden", rows)
-    assert "--no-map" in msg
+def test_a_session_opens_only_with_its_token(serve: Any, person: Any, rows: Any) -> None:
+    client = serve()
+    mine, theirs = to_learning(client, "alice"), to_learning(client, "bob")
+    for path in (f"/api/sessions/{mine['session']}", "/api/sessions/bob-1",
+                 "/api/sessions/" + "A" * 32, "/api/sessions/" + mine["token"][:-1]):
+        expect_error(client, "GET", path, None, 404, "unknown_session", rows)
+        expect_error(client, "POST", path + "/answers",
+                     {"query": 0, "choice": "a", "level": 1}, 404, "unknown_session", rows)
+    status, st = client.get(f"/api/sessions/{theirs['token']}")
+    assert status == 200 and st["participant"] == "bob"
+    # a participant cannot resume (and so read) a session by naming its participant id
+    msg = expect_error(client, "POST", "/api/sessions", {"participant": "alice"}, 409,
+                       "session_exists", rows)
+    assert "link" in msg
 
-def expect_error(client: Any, method: str, path: str, body: Any, status: int,
-                 code: str, rows: Any) -> str:
-    """Sends a bad request; checks the status, the JSON error and that nothing changed."""
-    before = rows()
-    got, data = client.call(method, path, body)
-    assert got == status, (path, body, data)
-    assert data["error"]["code"] == code, data
-    assert data["error"]["message"]
-    assert rows() == before, "a rejected request changed the database"
-    return str(data["error"]["message"])
+
+def test_map_hidden_by_default(serve: Any, rows: Any) -> None:
+    client = serve()
+    st = to_learning(client)
+    expect_error(client, "GET", f"/api/sessions/{st['token']}/map", None, 403, "map_hidden",
+                 rows)
 
 
 def test_bad_answers_get_4xx_and_change_nothing(serve: Any, rows: Any) -> None:
     client = serve()
     st = to_learning(client)
-    sid, q = st["session"], st["pending"]["index"]
-    ans = f"/api/sessions/{sid}/answers"
-    msg = expect_error(client, "POST", "/api/sessions/nobody-1/answers",
-                       {"query": 0, "choice": "a", "level": 1}, 404, "unknown_session", rows)
-    assert "nobody-1" in msg
+    q = st["pending"]["index"]
+    ans = f"/api/sessions/{st['token']}/answers"
     for level in (0, 5, -1, 2.5, "2", True, None):
         msg = expect_error(client, "POST", ans, {"query": q, "choice": "a", "level": level},
                            400, "invalid_answer", rows)
@@ -107,54 +153,49 @@ def test_bad_answers_get_4xx_and_change_nothing(serve: Any, rows: Any) -> None:
     for choice in ("c", "", 1, None, ["a"]):
         expect_error(client, "POST", ans, {"query": q, "choice": choice, "level": 2}, 400,
                      "invalid_answer", rows)
-    for query in (-1, "0", None, 1.0, 2**31, 2**64, -(2**64)):  # 2**64: too big for SQLite
+    for query in (-1, "0", None, 1.0, 2**31, 2**64, -(2**64)):
         expect_error(client, "POST", ans, {"query": query, "choice": "a", "level": 2}, 400,
                      "bad_request", rows)
     msg = expect_error(client, "POST", ans, {"query": q + 1, "choice": "a", "level": 2}, 409,
                        "query_not_asked", rows)
     assert f"query {q + 1}" in msg
-    expect_error(client, "POST", ans, {"query": 999, "choice": "b", "level": 2}, 409,
-                 "query_not_asked", rows)
     status, st2 = client.post(ans, {"query": q, "choice": "a", "level": 2})
     assert status == 200 and st2["answers"] == 1
     msg = expect_error(client, "POST", ans, {"query": q, "choice": "b", "level": 1}, 409,
                        "already_answered", rows)
     assert "already" in msg
-    # the first answer stands
-    status, st3 = client.get(f"/api/sessions/{sid}")
+    status, st3 = client.get(f"/api/sessions/{st['token']}")
     assert st3["answers"] == 1 and st3["pending"]["index"] == q + 1
 
 
 def test_malformed_requests(serve: Any, rows: Any) -> None:
     client = serve()
     st = to_learning(client)
-    sid = st["session"]
+    ans = f"/api/sessions/{st['token']}/answers"
     before = rows()
     for data in (b"{not json", b"[1, 2]", b"\xff\xfe", b'"a"'):
-        status, raw, ctype = client.raw("POST", f"/api/sessions/{sid}/answers", data)
+        status, raw, ctype = client.raw("POST", ans, data)
         assert status == 400 and ctype == "application/json", raw
         assert json.loads(raw)["error"]["code"] == "bad_request"
-    status, raw, _ = client.raw("POST", f"/api/sessions/{sid}/answers", b"x" * 70_000)
-    assert status == 400 and b"larger" in raw
-    for deep in (b"[" * 30_000, b'{"a":' * 30_000):  # deeper than Python's recursion limit
-        status, raw, _ = client.raw("POST", f"/api/sessions/{sid}/answers", deep)
+    status, raw, _ = client.raw("POST", ans, b"x" * 70_000)
+    assert status == 413 and b"larger" in raw
+    for deep in (b"[" * 20_000, b'{"a":' * 12_000):  # deeper than Python's recursion limit
+        status, raw, _ = client.raw("POST", ans, deep)
         assert status == 400 and json.loads(raw)["error"]["code"] == "bad_request", raw
     assert rows() == before
-    expect_error(client, "POST", "/api/sessions", {"participant": "../etc"}, 400,
-                 "bad_request", rows)
-    expect_error(client, "POST", "/api/sessions", {"participant": ""}, 400, "bad_request", rows)
-    expect_error(client, "POST", "/api/sessions", {}, 400, "bad_request", rows)
-    expect_error(client, "POST", "/api/sessions", {"participant": "p", "resume": "no"}, 400,
-                 "bad_request", rows)
+    for body in ({"participant": "../etc"}, {"participant": ""}, {},
+                 {"participant": "p", "external": "x"},
+                 {"participant": "p", "external": {"OTHER": "1"}}):
+        expect_error(client, "POST", "/api/sessions", body, 400, "bad_request", rows)
     expect_error(client, "GET", "/api/nothing", None, 404, "not_found", rows)
-    expect_error(client, "POST", f"/api/sessions/{sid}/nothing", {}, 404, "not_found", rows)
+    expect_error(client, "POST", f"/api/sessions/{st['token']}/nothing", {}, 404, "not_found",
+                 rows)
 
 
 def test_wrong_phase_and_calibration_errors(serve: Any, rows: Any) -> None:
     client = serve()
-    status, st = client.post("/api/sessions", {"participant": "p2"})
-    sid = st["session"]
-    base = f"/api/sessions/{sid}"
+    st = start(client, "p2")
+    base = f"/api/sessions/{st['token']}"
     expect_error(client, "POST", base + "/answers", {"query": 0, "choice": "a", "level": 1},
                  409, "wrong_phase", rows)
     expect_error(client, "POST", base + "/calibration/answers", {"index": 0, "level": 1}, 409,
@@ -182,106 +223,89 @@ def test_wrong_phase_and_calibration_errors(serve: Any, rows: Any) -> None:
                  "already_answered", rows)
     status, st = client.post(base + "/calibration/finish", {})
     assert status == 200 and st["phase"] == "learning"
-    assert st["calibration"]["answered"] == 1 and st["calibration"]["source"] == sid
+    assert st["calibration"]["answered"] == 1 and st["calibration"]["source"] == st["session"]
 
 
-def finish(client: Any, person: Any, participant: str) -> str:
-    """Runs a session of ``participant`` to its end (no calibration); its id."""
-    st = to_learning(client, participant)
-    task = tasks.builtin(st["task"]["name"])
-    while st["phase"] == "learning":
-        q = st["pending"]
-        choice, level = person.choose(task, q["a"]["x"], q["b"]["x"])
-        st = client.post(f"/api/sessions/{st['session']}/answers",
-                         {"query": q["index"], "choice": choice, "level": level})[1]
-    assert st["phase"] == "done", st
-    return str(st["session"])
-
-
-def test_session_ids_cannot_leave_the_data_folder(serve: Any, person: Any, rows: Any) -> None:
-    """Against the routes that do serve files, for finished sessions (so a broken check
-    would hand out the database or another participant's files)."""
-    client = serve()
-    sid, other = finish(client, person, "p1"), finish(client, person, "p2")
-    status, own, _ = client.raw("GET", f"/api/sessions/{sid}/files/result.json")
-    assert status == 200 and b'"participant": "p1"' in own
-    theirs = b'"participant": "p2"'
-    assert theirs in client.raw("GET", f"/api/sessions/{other}/files/result.json")[1]
-    for bad in ("..", "..%2F..%2Fetc%2Fpasswd", "%2e%2e", f"{sid}%2F..%2F{other}", f"{sid}%00",
-                f".%2F{sid}", f"{sid}.json", "%2Fetc%2Fpasswd", f"..%2Fsessions%2F{other}"):
-        for route in ("", "/files/model.json", "/files/result.json", "/map"):
-            got, data = client.get(f"/api/sessions/{bad}{route}")
-            assert got == 404 and data["error"]["code"] == "unknown_session", (bad, route, data)
-    for bad in ("..%2F..%2Fuupl.sqlite3", "..%2F..%2Fuupl.sqlite3-wal", "..",
-                "%2e%2e%2fuupl.sqlite3", "result.json%00", f"..%2F{other}%2Fresult.json",
-                f"%2e%2e%2f{other}%2fresult.json", ".%2Fresult.json", "result.json%2F",
-                "%2Fetc%2Fpasswd", "uupl.sqlite3"):
-        got, raw, _ = client.raw("GET", f"/api/sessions/{sid}/files/{bad}")
-        assert got == 404 and b"SQLite format 3" not in raw and theirs not in raw, (bad, raw)
-    for bad in ("..%2F..%2Fuupl.sqlite3", "0", "..%2F0"):
-        got, raw, _ = client.raw("GET", f"/api/sessions/{sid}/items/{bad}/image")
-        assert got == 404 and b"SQLite format 3" not in raw, bad
-    got, raw, _ = client.raw("GET", f"/api/sessions/{sid}/background")  # none was given
-    assert got == 404
-    status, raw, _ = client.raw("GET", "/../../etc/passwd")
-    assert status == 404
-
-
-def write_items(folder: Path, images: bool = True) -> Path:
+def write_items(folder: Any, images: bool = True) -> Any:
     folder.mkdir(parents=True, exist_ok=True)
     png = b"\x89PNG\r\n\x1a\n" + b"\x00" * 16
-    rows = ["name,price,size,image"]
+    lines = ["name,price,size,image"]
     for k in range(6):
         img = f"img/{k}.png" if images else ""
         if images:
             (folder / "img").mkdir(exist_ok=True)
             (folder / "img" / f"{k}.png").write_bytes(png + bytes([k]))
-        rows.append(f"chair {k},{10 + 7 * k},{(k * 3) % 5},{img}")
+        lines.append(f"chair {k},{10 + 7 * k},{(k * 3) % 5},{img}")
     path = folder / "items.csv"
-    path.write_text("\n".join(rows) + "\n")
+    path.write_text("\n".join(lines) + "\n")
     return path
 
 
-def test_item_images_only_from_the_task_folder(serve: Any, tmp_path: Path, rows: Any) -> None:
+def test_item_images_only_from_the_task_folder(serve: Any, tmp_path: Any) -> None:
     csv_path = write_items(tmp_path / "task")
     (tmp_path / "secret.png").write_bytes(b"\x89PNG\r\n\x1a\nSECRET")
-    task = tasks.load_items(csv_path)
-    client = serve(task, SessionConfig(queries=3, calibration="skip"))
+    client = serve(tasks.load_items(csv_path), SessionConfig(queries=3, calibration="skip"))
     status, st = client.post("/api/sessions", {"participant": "p9"})
     assert st["phase"] == "learning"
-    sid, q = st["session"], st["pending"]
+    token, q = st["token"], st["pending"]
     assert q["a"]["image"] and q["a"]["name"].startswith("chair")
-    status, body, ctype = client.raw("GET", f"/api/sessions/{sid}/items/{q['a']['item']}/image")
+    status, body, ctype = client.raw("GET", f"/api/sessions/{token}/items/{q['a']['item']}/image")
     assert status == 200 and ctype == "image/png"
     assert body == (csv_path.parent / "img" / f"{q['a']['item']}.png").read_bytes()
     for bad in ("99", "-1", "..", "..%2F..%2Fsecret.png", "0%2F..%2F..%2Fsecret.png", "x"):
-        status, raw, _ = client.raw("GET", f"/api/sessions/{sid}/items/{bad}/image")
+        status, raw, _ = client.raw("GET", f"/api/sessions/{token}/items/{bad}/image")
         assert status == 404 and b"SECRET" not in raw, bad
-    # a file swapped for a link to outside the folder after loading is refused too
-    link = csv_path.parent / "img" / "0.png"
+    link = csv_path.parent / "img" / "0.png"  # swapped for a link outside after loading
     link.unlink()
     link.symlink_to(tmp_path / "secret.png")
-    status, raw, _ = client.raw("GET", f"/api/sessions/{sid}/items/0/image")
+    status, raw, _ = client.raw("GET", f"/api/sessions/{token}/items/0/image")
     assert status == 404 and b"SECRET" not in raw
+    status, raw, _ = client.raw("GET", f"/api/sessions/{token}/background")  # none was given
+    assert status == 404
 
 
-def test_two_participants_at_once_never_mix(serve: Any, person: Any, data_dir: Path) -> None:
+def test_sides_are_randomised_and_each_participant_has_a_seed(serve: Any, tmp_path: Any,
+                                                              store: Any) -> None:
+    client = serve(tasks.load_items(write_items(tmp_path / "t", images=False)),
+                   SessionConfig(queries=12, calibration="skip"))
+    firsts = []
+    for name in ("ann", "ben", "cy", "dot"):
+        st = client.post("/api/sessions", {"participant": name})[1]
+        firsts.append((st["pending"]["a"]["item"], st["pending"]["b"]["item"]))
+        token = st["token"]
+        while st["phase"] == "learning":
+            q = st["pending"]
+            st = client.post(f"/api/sessions/{token}/answers",
+                             {"query": q["index"], "choice": "a", "level": 2})[1]
+    assert len(set(firsts)) > 1, firsts  # not every participant starts alike
+    seeds = {r["id"]: store.session(r["id"])["seed"] for r in store.sessions()}
+    assert len(set(seeds.values())) == 4
+    # the better-ranked item of a pair is option A about half of the time, not always
+    a_first = [q["item_a"] < q["item_b"] for r in store.sessions()
+               for q in store.queries(r["id"])]
+    assert 0.2 < sum(a_first) / len(a_first) < 0.8, a_first
+
+
+def test_participants_at_once_never_mix(serve: Any, person: Any, store: Any) -> None:
     client = serve(config=SessionConfig(queries=8, calibration="skip"))
     task = tasks.builtin("tabletop")
-    sent: dict[str, list[tuple[int, str, int]]] = {"alice": [], "bob": []}
+    names = ("alice", "bob", "carl", "dana")
+    sent: dict[str, list[tuple[int, str, int]]] = {n: [] for n in names}
+    tokens: dict[str, str] = {}
     errors: list[str] = []
-    barrier = threading.Barrier(2)
+    barrier = threading.Barrier(len(names))
 
     def participant(name: str) -> None:
         try:
             status, st = client.post("/api/sessions", {"participant": name})
+            tokens[name] = st["token"]
             barrier.wait()
             while st["phase"] == "learning":
                 q = st["pending"]
                 choice, level = person.choose(task, q["a"]["x"], q["b"]["x"])
                 if name == "bob":  # bob likes the opposite, always level 3
                     choice, level = ("b" if choice == "a" else "a"), 3
-                status, st = client.post(f"/api/sessions/{st['session']}/answers",
+                status, st = client.post(f"/api/sessions/{tokens[name]}/answers",
                                          {"query": q["index"], "choice": choice, "level": level})
                 if status != 200:
                     errors.append(f"{name}: {st}")
@@ -290,28 +314,20 @@ def test_two_participants_at_once_never_mix(serve: Any, person: Any, data_dir: P
         except Exception as e:  # noqa: BLE001 - reported below
             errors.append(f"{name}: {e!r}")
 
-    threads = [threading.Thread(target=participant, args=(n,)) for n in sent]
+    threads = [threading.Thread(target=participant, args=(n,)) for n in names]
     for t in threads:
         t.start()
     for t in threads:
         t.join(120)
     assert not errors, errors
-    import sqlite3
-
-    c = sqlite3.connect(data_dir / "uupl.sqlite3")
     for name, answers in sent.items():
-        got = c.execute("SELECT q.idx, q.choice, q.level FROM queries q JOIN sessions s ON "
-                        "s.id = q.session_id WHERE s.participant_id = ? AND q.choice IS NOT "
-                        "NULL ORDER BY q.idx", (name,)).fetchall()
+        got = [(q["idx"], q["choice"], q["level"]) for q in store.queries(f"{name}-1")
+               if q["choice"] is not None]
         assert got == answers and len(got) == 8, name
-        n_snap = c.execute("SELECT COUNT(*) FROM snapshots s JOIN sessions t ON t.id = "
-                           "s.session_id WHERE t.participant_id = ?", (name,)).fetchone()[0]
-        assert n_snap == 8
+        assert store.snapshot_count(f"{name}-1") == 8
     assert {lv for _, _, lv in sent["bob"]} == {3}
-    c.close()
-    # their learned functions differ: bob's best point is not alice's
-    best = {n: client.get(f"/api/sessions/{n}-1")[1]["result"]["best"]["features"]
-            for n in sent}
+    best = {n: client.get(f"/api/sessions/{tokens[n]}")[1]["result"]["best"]["features"]
+            for n in ("alice", "bob")}
     assert best["alice"] != best["bob"]
     assert abs(best["alice"]["x"] - 2.0) + abs(best["alice"]["y"] - 2.0) < 3.0
 
@@ -319,32 +335,33 @@ def test_two_participants_at_once_never_mix(serve: Any, person: Any, data_dir: P
 def test_reuse_calibration_of_an_earlier_session(serve: Any, person: Any) -> None:
     client = serve(config=SessionConfig(queries=2, calibration_pairs=4))
     st = to_learning(client, "carol", mode="run")
+    token = st["token"]
     while st["phase"] == "calibration":
         p = st["pending"]
-        st = client.post(f"/api/sessions/{st['session']}/calibration/answers", {
+        st = client.post(f"/api/sessions/{token}/calibration/answers", {
             "index": p["index"], "level": person.calibration_level(p["score_a"], p["score_b"])})[1]
     first = st["calibration"]["levels"]
-    status, st2 = client.post("/api/sessions", {"participant": "carol", "resume": False})
+    while st["phase"] == "learning":
+        st = client.post(f"/api/sessions/{token}/answers",
+                         {"query": st["pending"]["index"], "choice": "a", "level": 2})[1]
+    status, st2 = client.post("/api/sessions", {"participant": "carol"})
     assert st2["session"] == "carol-2"
     assert st2["calibration"]["reuse_available"] == "carol-1"
-    status, st2 = client.post("/api/sessions/carol-2/calibration", {"mode": "reuse"})
+    status, st2 = client.post(f"/api/sessions/{st2['token']}/calibration", {"mode": "reuse"})
     assert status == 200 and st2["phase"] == "learning"
     assert st2["calibration"]["source"] == "carol-1" and st2["calibration"]["levels"] == first
-    # resuming the participant returns the newest unfinished session
-    status, st3 = client.post("/api/sessions", {"participant": "carol"})
-    assert st3["session"] == "carol-2"
 
 
-def test_the_same_query_answered_twice_at_once_is_stored_once(serve: Any, rows: Any) -> None:
+def test_the_same_query_answered_twice_at_once_is_stored_once(serve: Any, store: Any) -> None:
     client = serve()
     st = to_learning(client, "dave")
-    sid, q = st["session"], st["pending"]["index"]
+    token, q = st["token"], st["pending"]["index"]
     results: list[tuple[int, Any]] = []
     barrier = threading.Barrier(4)
 
     def send(choice: str) -> None:
         barrier.wait()
-        results.append(client.post(f"/api/sessions/{sid}/answers",
+        results.append(client.post(f"/api/sessions/{token}/answers",
                                    {"query": q, "choice": choice, "level": 2}))
 
     threads = [threading.Thread(target=send, args=(c,)) for c in "abab"]
@@ -352,26 +369,134 @@ def test_the_same_query_answered_twice_at_once_is_stored_once(serve: Any, rows: 
         t.start()
     for t in threads:
         t.join(60)
-    statuses = sorted(s for s, _ in results)
-    assert statuses == [200, 409, 409, 409], results
+    assert sorted(s for s, _ in results) == [200, 409, 409, 409], results
     assert {b["error"]["code"] for s, b in results if s == 409} == {"already_answered"}
-    winner = next(b for s, b in results if s == 200)
-    assert winner["answers"] == 1
-    answered = [r for r in rows()["queries"] if r[8] is not None]
-    assert len(answered) == 1
+    assert [q["choice"] is not None for q in store.queries("dave-1")].count(True) == 1
 
 
-def exchange(base: str, data: bytes, timeout: float = 5.0) -> bytes:
-    """Sends raw bytes on one connection to the server at URL ``base``; everything it sends
-    back until it closes the connection (or until ``timeout`` passes without a byte)."""
+def test_consent_completion_code_and_redirect(serve: Any, rows: Any) -> None:
+    client = serve(config=SessionConfig(queries=2, calibration="skip"),
+                   consent="You agree to take part.", debrief="Thanks!",
+                   completion_code="C0DE42",
+                   completion_redirect="https://app.prolific.com/submissions/complete?cc={code}")
+    cfg = client.get("/api/config")[1]["study"]
+    assert cfg["consent"] == "You agree to take part." and "C0DE42" not in json.dumps(cfg)
+    st = client.post("/api/sessions", {"participant": "p5"})[1]
+    token = st["token"]
+    assert st["consent_required"] and st["pending"] is not None
+    expect_error(client, "POST", f"/api/sessions/{token}/answers",
+                 {"query": 0, "choice": "a", "level": 1}, 409, "consent_required", rows)
+    st = client.post(f"/api/sessions/{token}/consent")[1]
+    assert not st["consent_required"] and "completion" not in st
+    while st["phase"] == "learning":
+        st = client.post(f"/api/sessions/{token}/answers",
+                         {"query": st["pending"]["index"], "choice": "a", "level": 1})[1]
+    assert st["completion"] == {
+        "code": "C0DE42", "debrief": "Thanks!",
+        "redirect": "https://app.prolific.com/submissions/complete?cc=C0DE42"}
+
+
+def test_prolific_enrolment(serve: Any, rows: Any) -> None:
+    client = serve(enrollment="prolific")
+    ext = {"PROLIFIC_PID": "5f0c0a1b2c3d4e5f6a7b8c9d", "STUDY_ID": "s1", "SESSION_ID": "x1"}
+    expect_error(client, "POST", "/api/sessions", {"participant": "p1"}, 403, "enrollment",
+                 rows)
+    status, st = client.post("/api/sessions", {"external": ext})
+    assert status == 200 and st["participant"] == ext["PROLIFIC_PID"]
+    # the same Prolific visit reloaded gets its session back; another visit does not
+    status, again = client.post("/api/sessions", {"external": ext})
+    assert status == 200 and again["token"] == st["token"]
+    expect_error(client, "POST", "/api/sessions", {"external": {**ext, "SESSION_ID": "x2"}},
+                 409, "session_exists", rows)
+    assert client.app.state.elicit.store.sessions()[0]["external"] == ext
+
+
+def test_links_enrolment_and_the_admin_api(serve: Any, person: Any, rows: Any) -> None:
+    client = serve(enrollment="links", config=SessionConfig(queries=3, calibration="skip",
+                                                            repeat_checks=(2,)))
+    expect_error(client, "POST", "/api/sessions", {"participant": "p1"}, 403, "enrollment",
+                 rows)
+    admin = client.admin()
+    for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": admin[
+            "Authorization"][:-1]}, {"Authorization": "Basic " + admin["Authorization"][7:]}):
+        for method, path in (("GET", "/api/admin/sessions"), ("GET", "/api/admin/export.csv"),
+                             ("POST", "/api/admin/links")):
+            expect_error(client, method, path, {} if method == "POST" else None, 401,
+                         "unauthorized", rows, headers=headers)
+    expect_error(client, "POST", "/api/admin/links", {"count": 0}, 400, "bad_request", rows,
+                 headers=admin)
+    made = client.post("/api/admin/links", {"count": 3, "prefix": "w"}, headers=admin)[1]
+    assert [m["participant"] for m in made["links"]] == ["w001", "w002", "w003"]
+    token = made["links"][0]["token"]
+    st = client.get(f"/api/sessions/{token}")[1]
+    task = tasks.builtin("tabletop")
+    while st["phase"] == "learning":
+        q = st["pending"]
+        choice, level = person.choose(task, q["a"]["x"], q["b"]["x"])
+        st = client.post(f"/api/sessions/{token}/answers",
+                         {"query": q["index"], "choice": choice, "level": level})[1]
+    assert st["answers"] == 3  # the repeat after two answers was asked, not learned from
+    listed = {r["id"]: r for r in client.get("/api/admin/sessions", headers=admin)[1]["sessions"]}
+    assert listed["w001-1"]["phase"] == "done" and listed["w001-1"]["consistency"]["checks"] == 1
+    assert listed["w002-1"]["answers"] == 0
+    status, raw, ctype = client.raw("GET", "/api/admin/export.csv", headers=admin)
+    assert status == 200 and ctype.startswith("text/csv")
+    lines = raw.decode().splitlines()
+    assert lines[0].startswith("session,participant,prolific_pid")
+    assert sum(line.startswith("w001-1,") for line in lines) == 4
+    record = client.get("/api/admin/sessions/w001-1/record.json", headers=admin)[1]
+    assert [q["kind"] for q in record["queries"]] == ["model", "model", "repeat", "model"]
+
+
+def test_requests_another_site_could_forge_are_refused(serve: Any, rows: Any) -> None:
+    client = serve()
+    st = to_learning(client, "erin")
+    path = f"/api/sessions/{st['token']}/answers"
+    body = json.dumps({"query": st["pending"]["index"], "choice": "a", "level": 1}).encode()
+    before = rows()
+    for ctype in ("text/plain", "application/x-www-form-urlencoded", ""):
+        status, raw, _ = client.raw("POST", path, body, ctype=ctype)
+        assert status == 415 and json.loads(raw)["error"]["code"] == "unsupported_media_type"
+    for headers in ({"Origin": "https://evil.example"}, {"Sec-Fetch-Site": "cross-site"}):
+        status, raw, _ = client.raw("POST", path, body, headers=headers)
+        assert status == 403 and json.loads(raw)["error"]["code"] == "cross_site", raw
+    status, raw, _ = client.raw("GET", f"/api/sessions/{st['token']}",
+                                headers={"Host": "evil.example:8000"})
+    assert status == 403 and json.loads(raw)["error"]["code"] == "forbidden_host"
+    assert rows() == before
+    for host in ("localhost:1234", "127.0.0.1", "[::1]:80"):
+        assert client.raw("GET", "/api/config", headers={"Host": host})[0] == 200, host
+    status, _, _ = client.raw("POST", path, body, headers={"Origin": client.base})
+    assert status == 200  # the page's own origin
+
+
+def test_allowed_hosts_behind_a_proxy(serve: Any) -> None:
+    client = serve(allowed_hosts=("study.example.org",))
+    assert client.raw("GET", "/api/config", headers={"Host": "study.example.org"})[0] == 200
+    assert client.raw("GET", "/api/config", headers={"Host": "localhost"})[0] == 200
+    assert client.raw("GET", "/api/config", headers={"Host": "evil.example"})[0] == 403
+    assert host_name("[::1]:80") == "::1" and host_name("Study.Example.org:443") == \
+        "study.example.org"
+    assert all(map(is_loopback, ("127.0.0.1", "127.0.0.2", "::1", "localhost", "LOCALHOST")))
+    assert not any(map(is_loopback, ("0.0.0.0", "::", "192.168.1.5", "evil.example", "")))
+
+
+def exchange(base: str, data: bytes, timeout: float = 5.0, pause: float = 0.0) -> bytes:
+    """Sends raw bytes on one connection to the server at URL ``base`` (in two halves
+    ``pause`` seconds apart when ``pause``); everything it sends back until it closes the
+    connection (or until ``timeout`` passes without a byte)."""
     url = urlsplit(base)
     with socket.create_connection((url.hostname, url.port), timeout=timeout) as sock:
+        if pause:
+            sock.sendall(data[: len(data) // 2])
+            time.sleep(pause)
+            data = data[len(data) // 2:]
         sock.sendall(data)
         got = b""
         try:
             while chunk := sock.recv(65536):
                 got += chunk
-        except TimeoutError:
+        except (TimeoutError, ConnectionResetError):
             pass
     return got
 
@@ -381,161 +506,101 @@ def request(method: str, path: str, body: bytes = b"", **headers: str) -> bytes:
     unless given)."""
     lines = [f"{method} {path} HTTP/1.1"]
     lines += [f"{k.replace('_', '-')}: {v}" for k, v in ({"Host": "127.0.0.1"} | headers).items()]
-    if body and "Transfer_Encoding" not in headers:
+    if body and "Transfer_Encoding" not in headers and "Content_Length" not in headers:
         lines.append(f"Content-Length: {len(body)}")
     return ("\r\n".join(lines) + "\r\n\r\n").encode() + body
 
 
-def assert_not_smuggled(client: Any, outer: bytes, status: int, rows: Any) -> None:
-    """One response (``status``), the connection closed, and nothing stored: the body of
-    ``outer`` was never read as a request of its own."""
-    before = rows()
-    got = exchange(client.base, outer)
-    assert got.count(b"HTTP/1.1 ") == 1, got
-    assert got.startswith(f"HTTP/1.1 {status} ".encode()), got
-    assert b"\r\nConnection: close\r\n" in got, got
-    assert rows() == before, "the smuggled request was executed"
-
-def test_requests_another_site_could_forge_are_refused(serve: Any, rows: Any) -> None:
-    client = serve()
-    st = to_learning(client, "erin")
-    sid, q = st["session"], st["pending"]["index"]
-    body = json.dumps({"query": q, "choice": "a", "level": 1}).encode()
-    before = rows()
-    for ctype in ("text/plain", "application/x-www-form-urlencoded", ""):
-        status, raw, _ = client.raw("POST", f"/api/sessions/{sid}/answers", body, ctype=ctype)
-        assert status == 415, (ctype, raw)
-        assert json.loads(raw)["error"]["code"] == "unsupported_media_type"
-    import urllib.error
-    import urllib.request
-
-    req = urllib.request.Request(client.base + f"/api/sessions/{sid}", method="GET",
-                                 headers={"Host": "evil.example:8000"})
-    with pytest.raises(urllib.error.HTTPError) as info:
-        urllib.request.urlopen(req, timeout=10)
-    assert info.value.code == 403
-    assert json.loads(info.value.read())["error"]["code"] == "forbidden_host"
-    assert rows() == before
-    for host in ("localhost:1234", "127.0.0.1", "[::1]:80"):
-        req = urllib.request.Request(client.base + "/api/config", headers={"Host": host})
-        with urllib.request.urlopen(req, timeout=10) as r:
-            assert r.status == 200, host
-    # a text/plain POST (no preflight) whose body is a whole JSON request: refused, and
-    # the body is not read as the next request of a kept-alive connection
-    path = f"/api/sessions/{sid}/answers"
-    inner = request("POST", path, body, Content_Type="application/json")
-    assert_not_smuggled(client, request("POST", path, inner, Content_Type="text/plain"), 415,
-                        rows)
+def statuses(got: bytes) -> list[int]:
+    return [int(s) for s in re.findall(rb"HTTP/1\.1 (\d{3}) ", got)]
 
 
-def test_no_request_hides_in_the_body_of_another(serve: Any, rows: Any) -> None:
-    """After any error (the body unread) or a request with a body it does not read, the
-    server closes the connection; a chunked body is refused (411)."""
+def test_http_edge_cases_are_refused_by_the_server(serve: Any, rows: Any) -> None:
+    """What the hand-written parser let through: each is one 4xx and nothing stored."""
     client = serve()
     st = to_learning(client, "fred")
-    sid, q = st["session"], st["pending"]["index"]
-    path = f"/api/sessions/{sid}/answers"
-    inner = request("POST", path, json.dumps({"query": q, "choice": "a", "level": 1}).encode(),
-                    Content_Type="application/json")
-    for outer, status in (
-            (request("POST", path, inner, Content_Type="application/json"), 400),
-            (request("GET", f"/api/sessions/{sid}", inner, Host="evil.example"), 403),
-            (request("POST", path, inner, Content_Type="application/json",
-                     Transfer_Encoding="chunked"), 411),
-            (request("POST", f"/api/sessions/{sid}/calibration/finish", inner,
-                     Content_Type="application/json", Transfer_Encoding="chunked"), 411)):
-        assert_not_smuggled(client, outer, status, rows)
-    # a body a GET does not need is read and dropped: the next request on the connection
-    # is the one after it
+    path = f"/api/sessions/{st['token']}/answers"
+    answer = json.dumps({"query": st["pending"]["index"], "choice": "a", "level": 1}).encode()
+    inner = request("POST", path, answer, Content_Type="application/json")
     before = rows()
-    got = exchange(client.base, request("GET", "/api/config", inner)
-                   + request("GET", "/api/config", Connection="close"))
-    assert re.findall(rb"HTTP/1\.1 (\d+) ", got) == [b"200", b"200"], got
+    dup_host = (b"GET /api/config HTTP/1.1\r\nHost: 127.0.0.1\r\nHost: evil.example\r\n"
+                b"Connection: close\r\n\r\n")
+    assert statuses(exchange(client.base, dup_host)) == [400]
+    two_lengths = (f"POST {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json"
+                   f"\r\nContent-Length: 2\r\nContent-Length: {len(inner) + 2}\r\n\r\n").encode()
+    got = exchange(client.base, two_lengths + b"{}" + inner)
+    assert statuses(got) == [400], got  # and the bytes after the body never ran
+    absolute = request("GET", f"http://evil.example{path}", Connection="close")
+    assert statuses(exchange(client.base, absolute)) == [400]
+    for method in ("TRACE", "CONNECT", "BREW", "PUT", "DELETE"):
+        got = exchange(client.base, request(method, "/api/sessions", Connection="close"))
+        assert statuses(got) and 400 <= statuses(got)[0] < 500, (method, got)
+    for garbage in (b"garbage\r\n\r\n", b"GET\r\n\r\n", b"\x16\x03\x01\x02\x00\x01\r\n\r\n"):
+        got = exchange(client.base, garbage)
+        assert got == b"" or statuses(got) == [400], got
+    # a smuggled request in the body of one whose body is refused is never executed
+    got = exchange(client.base, request("POST", path, inner, Content_Type="text/plain",
+                                        Connection="close"))
+    assert statuses(got) == [415]
     assert rows() == before
+    got = exchange(client.base, request("GET", "/api/config")
+                   + request("GET", "/api/config", Connection="close"))
+    assert statuses(got) == [200, 200]  # keep-alive works
 
 
-def test_other_methods_and_broken_requests_get_json_errors(serve: Any, rows: Any) -> None:
+def test_other_methods_get_json_errors(serve: Any, rows: Any) -> None:
     client = serve()
     before = rows()
     for method in ("PUT", "DELETE", "PATCH", "OPTIONS"):
         status, raw, ctype = client.raw(method, "/api/sessions", b"{}")
         assert status == 405 and ctype == "application/json", (method, raw)
         assert json.loads(raw)["error"]["code"] == "method_not_allowed"
-    status, raw, ctype = client.raw("BREW", "/api/config")
-    assert status == 501 and ctype == "application/json"
-    assert json.loads(raw)["error"]["code"] == "not_implemented"
-    many = {f"X_{k}": "1" for k in range(101)}  # more header lines than the stdlib reads
-    got = exchange(client.base, request("GET", "/api/config", **many))
-    head, _, body = got.partition(b"\r\n\r\n")
-    assert head.startswith(b"HTTP/1.1 431 ") and b"application/json" in head, got
-    assert json.loads(body)["error"]["code"] == "request_header_fields_too_large"
     assert rows() == before
 
 
 def test_a_response_with_nan_is_an_error_not_invalid_json(serve: Any,
                                                           monkeypatch: pytest.MonkeyPatch) -> None:
     client = serve()
-    sid = to_learning(client, "gina")["session"]
+    token = to_learning(client, "gina")["token"]
     monkeypatch.setattr(ElicitationSession, "state", lambda self: {"mean": math.nan})
 
     def strict(name: str) -> None:
         raise AssertionError(f"{name} in a JSON response")
 
-    status, raw, _ = client.raw("GET", f"/api/sessions/{sid}")
+    status, raw, _ = client.raw("GET", f"/api/sessions/{token}")
     assert status == 500 and json.loads(raw, parse_constant=strict)["error"]["code"] == "internal"
 
 
-def test_a_silent_client_cannot_hold_a_thread(serve: Any, monkeypatch: pytest.MonkeyPatch,
-                                             rows: Any) -> None:
-    """A body shorter than its Content-Length, or no request at all: the server gives up
-    after its timeout (408 or a closed connection) instead of waiting for ever."""
-    monkeypatch.setattr(Handler, "timeout", 0.5)
+def test_slow_clients_cannot_hold_the_server(serve: Any, monkeypatch: pytest.MonkeyPatch,
+                                            rows: Any) -> None:
+    """Headers that trickle in, and a body shorter than its Content-Length: 408 after the
+    deadline, instead of a connection held for ever."""
+    monkeypatch.setattr(server_module, "HEADER_TIMEOUT", 0.5)
+    from uupl.elicit import app as app_module
+
+    monkeypatch.setattr(app_module, "BODY_TIMEOUT", 0.5)
     client = serve()
-    sid = to_learning(client, "hank")["session"]
+    token = to_learning(client, "hank")["token"]
     before = rows()
     t0 = time.monotonic()
-    got = exchange(client.base, request("POST", f"/api/sessions/{sid}/answers", b"{}",
-                                   Content_Type="application/json").replace(
-        b"Content-Length: 2", b"Content-Length: 100"))
+    got = exchange(client.base, b"GET /api/config HTTP/1.1\r\nHost: 127.0.0.1\r\nX-a: 1\r\n")
     assert got.startswith(b"HTTP/1.1 408 "), got
     assert json.loads(got.partition(b"\r\n\r\n")[2])["error"]["code"] == "request_timeout"
-    assert exchange(client.base, b"") == b""  # a connection that never sends a request
+    got = exchange(client.base, request("POST", f"/api/sessions/{token}/answers", b"{}",
+                                        Content_Type="application/json", Content_Length="100"))
+    assert statuses(got) == [408], got
     assert time.monotonic() - t0 < 4.0
     assert rows() == before
 
 
 @pytest.mark.parametrize("address", ["127.0.0.2", "::1"])
-def test_every_loopback_address_checks_the_host_header(data_dir: Path, address: str) -> None:
-    manager = SessionManager(Store(data_dir), tasks.builtin("thermal"), SessionConfig())
+def test_every_loopback_address_checks_the_host_header(serve: Any, address: str) -> None:
     try:
-        server = make_server(manager, host=address, port=0)
+        client = serve(host=address)
     except OSError as e:
         pytest.skip(f"cannot bind {address}: {e}")
-    threading.Thread(target=server.serve_forever, daemon=True).start()
-    try:
-        port = server.server_address[1]
-        for host, status in (("evil.example", 403), (f"evil.example:{port}", 403),
-                             ("localhost", 200), (server.url.split("/")[2], 200)):
-            got = exchange(server.url, request("GET", "/api/config", Host=host,
-                                                        Connection="close"))
-            assert got.startswith(f"HTTP/1.1 {status} ".encode()), (host, got)
-    finally:
-        server.shutdown()
-        server.server_close()
-
-
-def test_listening_beyond_loopback_prints_a_warning(data_dir: Path,
-                                                    capsys: pytest.CaptureFixture[str]) -> None:
-    assert all(map(is_loopback, ("127.0.0.1", "127.0.0.2", "::1", "localhost", "LOCALHOST")))
-    assert not any(map(is_loopback, ("0.0.0.0", "::", "192.168.1.5", "evil.example", "")))
-    manager = SessionManager(Store(data_dir), tasks.builtin("thermal"), SessionConfig())
-    for address, warned in (("127.0.0.1", False), ("0.0.0.0", True)):
-        server = make_server(manager, port=0)
-        # as if bound to ``address`` (a test does not listen on every interface)
-        server.server_address = (address, server.server_address[1])
-        t = threading.Thread(target=serve_forever, args=(server,))
-        t.start()
-        server.shutdown()
-        t.join(10)
-        err = capsys.readouterr().err
-        assert ("warning: listening on 0.0.0.0" in err and "no authentication" in err) == warned
+    for host, status in (("evil.example", 403), ("evil.example:80", 403), ("localhost", 200),
+                         (client.base.split("/")[2], 200)):
+        got = exchange(client.base, request("GET", "/api/config", Host=host,
+                                            Connection="close"))
+        assert statuses(got) == [status], (host, got)

@@ -17,7 +17,7 @@ import uupl
 from uupl.elicit import ElicitationSession, SessionConfig, SessionManager, Store, outputs, tasks
 from uupl.elicit import store as store_module
 from uupl.elicit.errors import UnknownSessionError, WrongPhaseError
-from uupl.elicit.session import calibration_function, derived_seed
+from uupl.elicit.session import calibration_function, derived_seed, participant_seed
 
 
 def answer_all(s: Any, person: Any, limit: int = 10_000) -> list[dict[str, Any]]:
@@ -34,6 +34,8 @@ def answer_all(s: Any, person: Any, limit: int = 10_000) -> list[dict[str, Any]]
             break
         shown.append(p)
         st = s.answer(p["index"], *person.choose(s.task, p["a"]["x"], p["b"]["x"]))
+    if st["phase"] == "done":
+        s.write_outputs()  # what the server does after acknowledging the last answer
     return shown
 
 
@@ -203,7 +205,8 @@ def test_adaptive_stopping_uses_the_native_rule(data_dir: Path, person: Any, thr
         assert n == 12 and drops[-1] < threshold
     else:
         assert 4 < n < 12 and drops[-1] >= threshold
-    probes = s.task.probes(derived_seed(7, 2, 0))
+    assert s.seed == participant_seed(7, "p1")  # the participant's own seed
+    probes = s.task.probes(derived_seed(s.seed, 2, 0))
     assert rule.variance_drop(s.model(), probes) == pytest.approx(drops[-1])
 
 
@@ -251,24 +254,27 @@ def test_a_restart_during_calibration_shows_the_same_pair(data_dir: Path,
     assert [p["level"] is not None for p in Store(data_dir).calibration_pairs(s.id)] == [True] * 5
 
 
-def test_an_answer_is_reported_stored_when_the_end_of_the_session_fails(data_dir: Path,
-                                                                      person: Any) -> None:
-    """The last answer is committed, then writing the outputs fails (``<data>/sessions``
-    is a file): the caller hears the answer is stored, with a warning; the session stays
-    readable after a restart, and finishes once the cause is gone."""
+def test_the_last_answer_is_stored_even_when_the_outputs_fail(data_dir: Path,
+                                                             person: Any) -> None:
+    """The last answer ends the session (committed with its result); writing the output
+    files comes after and fails (``<data>/sessions`` is a file): nothing is lost, and
+    any later call (a restarted process, the admin's download) writes them."""
     s = manager(data_dir, queries=3, calibration="skip").start("p1")
     answer_all(s, person, limit=2)
     (data_dir / "sessions").write_text("not a folder")
     p = s.state()["pending"]
     st = s.answer(p["index"], *person.choose(s.task, p["a"]["x"], p["b"]["x"]))
-    assert st["answers"] == 3 and st["phase"] == "learning" and st["pending"] is None
-    assert "every answer is saved" in st["warning"] and "NotADirectoryError" in st["warning"]
+    assert st["answers"] == 3 and st["phase"] == "done" and st["warning"] is None
+    with pytest.raises(NotADirectoryError):
+        s.write_outputs()
+    assert s.outputs_missing() and Store(data_dir).file_names(s.id) == []
     assert len([q for q in Store(data_dir).queries(s.id) if q["choice"]]) == 3
-    again = manager(data_dir).get(s.id)  # a restarted process: recover() fails again
-    assert again.state()["answers"] == 3 and again.state()["warning"]
     (data_dir / "sessions").unlink()
-    st = manager(data_dir).get(s.id).state()
-    assert st["phase"] == "done" and st["warning"] is None and st["result"]["answers"] == 3
+    again = manager(data_dir).get(s.id)  # a restarted process
+    assert again.write_outputs() is True and not again.outputs_missing()
+    assert again.write_outputs() is False  # idempotent
+    assert sorted(Store(data_dir).file_names(s.id)) == sorted(outputs.FILES)
+    assert again.state()["result"]["answers"] == 3
 
 
 def test_an_answer_the_model_cannot_take_yet_is_kept(tmp_path: Path, person: Any,

@@ -37,6 +37,7 @@ def test_a_tie_is_stored_and_the_model_explains_it(data_dir: Path, person: Any) 
     assert st["phase"] == "done"
     stored = [(q["idx"], q["choice"], q["level"]) for q in Store(data_dir).queries(s.id)]
     assert stored == answers
+    assert s.write_outputs()
     folder = Store(data_dir).session_dir(s.id)
     model = uupl.PreferenceModel.from_json((folder / "model.json").read_text())
     assert model.likelihood == "ordered_probit"
@@ -69,14 +70,17 @@ def test_a_tie_over_http(serve: Any) -> None:
     status, st = client.post("/api/sessions", {"participant": "h1"})
     assert status == 200 and st["allow_ties"] is True
     k = st["pending"]["index"]
-    status, st = client.post(f"/api/sessions/{st['session']}/answers",
+    token = st["token"]
+    status, st = client.post(f"/api/sessions/{token}/answers",
                              {"query": k, "choice": "tie", "level": 4})
     assert status == 200 and st["answers"] == 1
-    status, err = client.post(f"/api/sessions/{st['session']}/answers",
+    status, err = client.post(f"/api/sessions/{token}/answers",
                               {"query": st["pending"]["index"], "choice": "TIE", "level": 0})
     assert status == 400 and "level" in err["error"]["message"]
 
 
+V1_COLUMNS = ("session_id, idx, seed, za_json, zb_json, item_a, item_b, shown_at, choice,"
+              " level, answered_at, variance_drop")
 V1_QUERIES = """CREATE TABLE queries (
     session_id TEXT NOT NULL REFERENCES sessions(id),
     idx INTEGER NOT NULL,
@@ -105,7 +109,7 @@ def test_a_version_1_database_is_migrated_without_losing_a_row(data_dir: Path,
     db = data_dir / store_module.DB_NAME
     c = sqlite3.connect(db)
     c.executescript("ALTER TABLE queries RENAME TO q_now; " + V1_QUERIES +
-                    "; INSERT INTO queries SELECT * FROM q_now; DROP TABLE q_now;"
+                    f"; INSERT INTO queries SELECT {V1_COLUMNS} FROM q_now; DROP TABLE q_now;"
                     " PRAGMA user_version = 0;")
     before = c.execute("SELECT * FROM queries ORDER BY idx").fetchall()
     others = {t: c.execute(f"SELECT * FROM {t}").fetchall()
@@ -118,7 +122,10 @@ def test_a_version_1_database_is_migrated_without_losing_a_row(data_dir: Path,
     Store(data_dir)  # migrates
     c = sqlite3.connect(db)
     assert c.execute("PRAGMA user_version").fetchone()[0] == store_module.SCHEMA_VERSION
-    assert c.execute("SELECT * FROM queries ORDER BY idx").fetchall() == before
+    assert c.execute(f"SELECT {V1_COLUMNS} FROM queries ORDER BY idx").fetchall() == before
+    # the version-3 columns: every old query is one the model learned from
+    assert c.execute("SELECT DISTINCT kind, check_of FROM queries").fetchall() == [
+        ("model", None)]
     assert {t: c.execute(f"SELECT * FROM {t}").fetchall() for t in others} == others
     c.close()
     # the session goes on where it stopped, and ties are now storable
@@ -130,7 +137,7 @@ def test_a_version_1_database_is_migrated_without_losing_a_row(data_dir: Path,
     c.close()
     Store(data_dir)  # a second open changes nothing
     c = sqlite3.connect(db)
-    assert c.execute("SELECT * FROM queries ORDER BY idx").fetchall() == before
+    assert c.execute(f"SELECT {V1_COLUMNS} FROM queries ORDER BY idx").fetchall() == before
     c.close()
 
 
@@ -140,7 +147,8 @@ def test_a_database_from_a_newer_uupl_is_refused(data_dir: Path) -> None:
     c.execute(f"PRAGMA user_version = {store_module.SCHEMA_VERSION + 1}")
     c.commit()
     c.close()
-    with pytest.raises(RuntimeError, match="schema version 3, newer"):
+    with pytest.raises(store_module.SchemaError,
+                       match=f"schema version {store_module.SCHEMA_VERSION + 1}, newer"):
         Store(data_dir)
 
 

@@ -11,7 +11,7 @@ import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from uupl.elicit.errors import ElicitError
 
@@ -43,12 +43,27 @@ _SEED = _int_in(0, 2**63 - 1)
 
 
 def _data(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", default=DEFAULT_DATA,
-                   help=f"folder of the session database and outputs ({DEFAULT_DATA})")
+    p.add_argument("--data", default=None,
+                   help=f"folder of the SQLite database and outputs ({DEFAULT_DATA}; with "
+                   "--database, where output files are also written)")
+    p.add_argument("--database", metavar="URL", default=None,
+                   help="a PostgreSQL database (postgresql://user@host:port/db) instead of "
+                   "SQLite, so several workers or machines share one study")
+
+
+def _store(args: argparse.Namespace) -> Any:
+    from uupl.elicit.store import open_store
+
+    if args.data is None and args.database is None:
+        args.data = DEFAULT_DATA
+    return open_store(args.data, args.database)
 
 
 def _session_options(p: argparse.ArgumentParser) -> None:
     _data(p)
+    p.add_argument("--study", metavar="TOML",
+                   help="a study file (task, session, texts, completion; see the README); "
+                   "the task and session flags below are then ignored")
     t = p.add_argument_group("task (one of)")
     g = t.add_mutually_exclusive_group()
     g.add_argument("--task", choices=["thermal", "tabletop"], default=None,
@@ -88,27 +103,58 @@ def _session_options(p: argparse.ArgumentParser) -> None:
                    help='offer a "no preference" answer (the model then uses the '
                    "ordered-probit likelihood)")
     s.add_argument("--seed", type=_SEED, default=0,
-                   help="seed of the calibration pairs and queries of new sessions (0)")
+                   help="base seed of new sessions (0); each participant's own seed is "
+                   "mixed from it and the participant id")
+    s.add_argument("--same-seed", action="store_true",
+                   help="every participant gets the base seed itself (the same calibration "
+                   "pairs and first queries)")
+    s.add_argument("--fixed-sides", action="store_true",
+                   help="do not randomise which option is shown as A")
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Adds ``serve``, ``elicit``, ``sessions`` and ``export`` to the ``uupl`` parser."""
     serve = sub.add_parser(
-        "serve", help="a local web app that asks a person for choices and confidence levels",
-        description="Starts the elicitation web app (calibration wizard, then queries chosen "
-        "by information gain) and prints its URL. Every answer is stored in an SQLite "
-        "database in --data before it is acknowledged; a restarted server resumes each "
-        "session with the same pending query.")
+        "serve", help="the web app that asks people for choices and confidence levels",
+        description="Starts the elicitation web app (Starlette on uvicorn: calibration "
+        "wizard, then queries chosen by information gain) and prints its URL and the admin "
+        "page's link. Every answer is stored (SQLite in --data, or PostgreSQL with "
+        "--database) before it is acknowledged; a restarted server resumes each session "
+        "with the same pending query.")
     _session_options(serve)
     serve.add_argument("--host", default="127.0.0.1",
-                       help="address to bind (127.0.0.1); the API has no authentication, so "
-                       "any other than loopback lets everyone who reaches it in")
+                       help="address to bind (127.0.0.1); sessions open only with their "
+                       "participant's link, the admin page only with its token")
     serve.add_argument("--port", type=_int_in(0, 65535), default=8000,
                        help="port (8000; 0 picks one)")
-    serve.add_argument("--no-map", action="store_true",
-                       help="do not show the learned function to participants")
-    serve.add_argument("--log", action="store_true", help="print an access log on stderr")
+    serve.add_argument("--workers", type=_int_in(1, 64), default=1,
+                       help="server processes sharing the port (1); use --database for more "
+                       "than one machine")
+    serve.add_argument("--allowed-host", action="append", metavar="NAME",
+                       help="a Host name to answer for (repeatable), e.g. behind a reverse "
+                       "proxy; '*' answers any")
+    serve.add_argument("--root-path", default="", metavar="PREFIX",
+                       help="the URL prefix a reverse proxy serves the app under, e.g. /study")
+    serve.add_argument("--show-map", action="store_true",
+                       help="show participants the learned function (off: it can bias "
+                       "answers)")
+    serve.add_argument("--log", action="store_true", help="print an access log")
     serve.set_defaults(run=_serve)
+
+    links = sub.add_parser(
+        "links", help="make participant links for a study",
+        description="Creates COUNT participants, each with a session behind its own secret "
+        "token, and prints one CSV line per participant: id, session, link.")
+    _session_options(links)
+    links.add_argument("count", type=_int_in(1, 10_000), help="how many participants")
+    links.add_argument("--prefix", default="p", help="participant ids: PREFIX001, ... (p)")
+    links.add_argument("--base-url", default="http://127.0.0.1:8000/",
+                       help="the study's public URL (http://127.0.0.1:8000/)")
+    links.set_defaults(run=_links)
+
+    tok = sub.add_parser("admin-token", help="print the admin token of a study's records")
+    _data(tok)
+    tok.set_defaults(run=_admin_token)
 
     el = sub.add_parser(
         "elicit", help="the same elicitation session in the terminal",
@@ -121,16 +167,22 @@ def add_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
                     help="start a new session even if the participant has an unfinished one")
     el.set_defaults(run=_elicit)
 
-    ls = sub.add_parser("sessions", help="list the elicitation sessions of a data folder")
+    ls = sub.add_parser("sessions", help="list the elicitation sessions of a study")
     _data(ls)
     ls.add_argument("--participant", help="only this participant's sessions")
     ls.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    ls.add_argument("--links", metavar="BASE_URL", default=None,
+                    help="also print each session's participant link under BASE_URL")
     ls.set_defaults(run=_sessions)
 
-    ex = sub.add_parser("export", help="write a session's records as CSV and JSON",
+    ex = sub.add_parser("export", help="write a session's or a whole study's records",
                         description="Writes SESSION-answers.csv, SESSION-calibration.csv "
-                        "and SESSION.json (every stored record, the newest model) to --out.")
-    ex.add_argument("session", metavar="SESSION", help="session id (see `uupl sessions`)")
+                        "and SESSION.json (every stored record, the newest model) to --out; "
+                        "with --all, study.csv (every pair and answer of every session, one "
+                        "row each) and those files of every session.")
+    ex.add_argument("session", metavar="SESSION", nargs="?", default=None,
+                    help="session id (see `uupl sessions`)")
+    ex.add_argument("--all", action="store_true", help="every session, and study.csv")
     _data(ex)
     ex.add_argument("--out", default=".", help="output folder (.)")
     ex.add_argument("--format", choices=["csv", "json", "both"], default="both",
@@ -139,25 +191,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
 
 
 def _manager(args: argparse.Namespace) -> SessionManager:
-    from uupl.elicit import tasks
-    from uupl.elicit.session import SessionConfig, SessionManager
-    from uupl.elicit.store import Store
+    from uupl.elicit.session import SessionManager
+    from uupl.elicit.study import study_from_args
 
-    if args.items:
-        feats = None if args.features is None else [f.strip() for f in args.features.split(",")]
-        task = tasks.load_items(args.items, features=feats, gamma=args.gamma)
-    elif args.bounds:
-        task = tasks.from_bounds(args.bounds, names=args.names, gamma=args.gamma)
-    else:
-        task = tasks.builtin(args.task or "thermal")
-    if args.table_image:
-        task = task.with_background(args.table_image)
-    config = SessionConfig(queries=args.queries, adaptive=args.adaptive, initial=args.initial,
-                           batch=args.batch, threshold=args.threshold,
-                           max_queries=args.max_queries, calibration=args.calibration,
-                           calibration_pairs=args.calibration_pairs, design=args.design,
-                           gmm=not args.no_gmm, allow_ties=args.allow_ties)
-    return SessionManager(Store(args.data), task, config, seed=args.seed)
+    study = study_from_args(args)
+    return SessionManager(_store(args), study.task, study.config, seed=study.seed,
+                          per_participant_seeds=study.per_participant_seeds)
 
 
 def _fail(e: Exception) -> int:
@@ -166,15 +205,50 @@ def _fail(e: Exception) -> int:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from uupl.elicit.server import make_server, serve_forever
+    try:
+        from uupl.elicit.server import serve
+    except ImportError as e:
+        return _fail(ElicitError(f"uupl serve needs Starlette and uvicorn ({e}); pip install "
+                                 "'uupl[web]'"))
+    if args.data is None and args.database is None:
+        args.data = DEFAULT_DATA
+    try:
+        return serve(args)
+    except (ElicitError, ValueError, OSError) as e:
+        return _fail(e)
+
+
+def _links(args: argparse.Namespace) -> int:
+    from uupl.elicit.app import make_links
 
     try:
         manager = _manager(args)
-        server = make_server(manager, host=args.host, port=args.port,
-                             show_map=not args.no_map, quiet=not args.log)
-    except (ElicitError, ValueError, OSError) as e:
+        made = make_links(manager, args.count, args.prefix)
+    except (ElicitError, ValueError) as e:
         return _fail(e)
-    return serve_forever(server)
+    base = args.base_url.rstrip("/") + "/"
+    print("participant,session,link")
+    for m in made:
+        print(f"{m['participant']},{m['session']},{base}?s={m['token']}")
+    return 0
+
+
+def _admin_token(args: argparse.Namespace) -> int:
+    try:
+        print(_existing(args).admin_token())
+    except ElicitError as e:
+        return _fail(e)
+    return 0
+
+
+def _existing(args: argparse.Namespace) -> Any:
+    """The store of a command that reads records: an error, not a new empty database,
+    when the data folder has none."""
+    if args.database is None:
+        data = args.data or DEFAULT_DATA
+        if not (Path(data) / "uupl.sqlite3").is_file():
+            raise ElicitError(f"no session database in {data!r}")
+    return _store(args)
 
 
 def _elicit(args: argparse.Namespace) -> int:
@@ -185,21 +259,28 @@ def _elicit(args: argparse.Namespace) -> int:
                             session_id=args.session, new=args.new)
     except (ElicitError, ValueError) as e:
         return _fail(e)
+    except KeyboardInterrupt:
+        print("\nstopped; every answer is saved", file=sys.stderr)
+        return 130
 
 
 def _sessions(args: argparse.Namespace) -> int:
-    from uupl.elicit.store import Store
-
-    if not (Path(args.data) / "uupl.sqlite3").is_file():
-        return _fail(ElicitError(f"no session database in {args.data!r}"))
-    rows = Store(args.data).sessions(args.participant)
+    try:
+        rows = _existing(args).sessions(args.participant)
+    except ElicitError as e:
+        return _fail(e)
+    for r in rows:
+        token = r.pop("token")
+        if args.links:
+            r["link"] = f"{args.links.rstrip('/')}/?s={token}"
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
     cols = ("id", "participant_id", "task", "phase", "calibration_mode",
-            "calibration_answers", "answers", "created_at", "finished_at")
+            "calibration_answers", "answers", "created_at", "finished_at") + (
+        ("link",) if args.links else ())
     heads = ("session", "participant", "task", "phase", "calibration", "cal. answers",
-             "answers", "started", "finished")
+             "answers", "started", "finished") + (("link",) if args.links else ())
     table = [heads] + [tuple("" if r[c] is None else str(r[c]) for c in cols) for r in rows]
     widths = [max(len(r[k]) for r in table) for k in range(len(cols))]
     for r in table:
@@ -209,32 +290,46 @@ def _sessions(args: argparse.Namespace) -> int:
 
 def _export(args: argparse.Namespace) -> int:
     from uupl.elicit import outputs
-    from uupl.elicit.store import Store
-    from uupl.elicit.tasks import from_spec
 
-    if not (Path(args.data) / "uupl.sqlite3").is_file():
-        return _fail(ElicitError(f"no session database in {args.data!r}"))
-    store = Store(args.data)
+    if (args.session is None) == (not args.all):
+        return _fail(ElicitError("name one SESSION, or give --all"))
     try:
-        rec = outputs.session_record(store, args.session)
+        store = _existing(args)
+        ids = [r["id"] for r in store.sessions()] if args.all else [args.session]
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        written = []
+        if args.all and args.format in ("csv", "both"):
+            (out / "study.csv").write_text(outputs.study_csv(store), encoding="utf-8")
+            written.append("study.csv")
+        for sid in ids:
+            written += _export_one(store, sid, out, args.format)
     except ElicitError as e:
         return _fail(e)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    shown = ", ".join(str(out / w) for w in written[:6])
+    more = f" and {len(written) - 6} more" if len(written) > 6 else ""
+    print(f"wrote {shown}{more}")
+    return 0
+
+
+def _export_one(store: Any, session_id: str, out: Path, fmt: str) -> list[str]:
+    from uupl.elicit import outputs
+    from uupl.elicit.tasks import from_spec
+
+    rec = outputs.session_record(store, session_id)
     sid = rec["id"]
     written = []
-    if args.format in ("csv", "both"):
+    if fmt in ("csv", "both"):
         task = from_spec(rec["task"])
         (out / f"{sid}-answers.csv").write_text(outputs.answers_csv(store, sid, task),
                                                 encoding="utf-8")
         (out / f"{sid}-calibration.csv").write_text(outputs.calibration_csv(store, sid),
                                                     encoding="utf-8")
         written += [f"{sid}-answers.csv", f"{sid}-calibration.csv"]
-    if args.format in ("json", "both"):
+    if fmt in ("json", "both"):
         (out / f"{sid}.json").write_text(json.dumps(rec, indent=1) + "\n", encoding="utf-8")
         written.append(f"{sid}.json")
-    print(f"wrote {', '.join(str(out / w) for w in written)}")
-    return 0
+    return written
 
 
 __all__ = ["DEFAULT_DATA", "add_commands"]

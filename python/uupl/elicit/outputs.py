@@ -18,25 +18,27 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 import uupl
-from uupl.plotting import heat_maps, pyplot
+from uupl.plotting import heat_maps
 
 if TYPE_CHECKING:
-    from uupl.elicit.store import Store
+    from uupl.elicit.store import Repository
     from uupl.elicit.tasks import ElicitTask
 
 #: Files written at the end of a session.
 FILES = ("model.json", "answers.csv", "calibration.csv", "learned.png", "result.json")
+#: Items drawn in ``learned.png`` (the title says so when there are more).
+TOP_ITEMS = 20
 _LEVELS = {1: "very confident", 2: "confident", 3: "uncertain", 4: "very uncertain"}
 
 
-def answers_csv(store: Store, session_id: str, task: ElicitTask) -> str:
+def answers_csv(store: Repository, session_id: str, task: ElicitTask) -> str:
     """Every answered query of a session as CSV text (raw feature values)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     names = list(task.feature_names)
     w.writerow(["session", "query", "shown_at", "answered_at", "choice", "level", "level_name",
                 *[f"a_{n}" for n in names], *[f"b_{n}" for n in names], "item_a", "item_b",
-                "name_a", "name_b", "variance_drop"])
+                "name_a", "name_b", "variance_drop", "kind", "check_of"])
     for q in store.queries(session_id):
         if q["choice"] is None:
             continue
@@ -48,11 +50,12 @@ def answers_csv(store: Store, session_id: str, task: ElicitTask) -> str:
                     *[repr(v) for v in xb], "" if ia is None else ia, "" if ib is None else ib,
                     "" if ia is None else task.items[ia].name,
                     "" if ib is None else task.items[ib].name,
-                    "" if q["variance_drop"] is None else repr(q["variance_drop"])])
+                    "" if q["variance_drop"] is None else repr(q["variance_drop"]),
+                    q["kind"], "" if q["check_of"] is None else q["check_of"]])
     return buf.getvalue()
 
 
-def calibration_csv(store: Store, session_id: str) -> str:
+def calibration_csv(store: Repository, session_id: str) -> str:
     """Every calibration pair shown in a session and its level, as CSV text."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -66,7 +69,57 @@ def calibration_csv(store: Store, session_id: str) -> str:
     return buf.getvalue()
 
 
-def session_record(store: Store, session_id: str) -> dict[str, Any]:
+def study_csv(store: Repository) -> str:
+    """The whole study in long format: one row per calibration pair and per query shown
+    (attention checks included), answered or not, with the session's participant and
+    external ids. Feature columns are ``a_<name>`` and ``b_<name>`` over every task's
+    features (empty where a task has no such feature)."""
+    from uupl.elicit.tasks import from_spec
+
+    sessions = store.sessions()
+    specs = {r["id"]: store.session(r["id"]) for r in sessions}
+    task_of = {sid: from_spec(json.loads(row["task_json"])) for sid, row in specs.items()}
+    names: list[str] = []
+    for t in task_of.values():
+        names += [n for n in t.feature_names if n not in names]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["session", "participant", "prolific_pid", "study_id", "prolific_session",
+                "task", "session_phase", "row", "index", "check_of", "shown_at",
+                "answered_at", "choice", "level", "level_name", "score_a", "score_b",
+                *[f"a_{n}" for n in names], *[f"b_{n}" for n in names], "item_a", "item_b",
+                "name_a", "name_b"])
+    for r in sessions:
+        sid, task = r["id"], task_of[r["id"]]
+        ext = r["external"] or {}
+        head = [sid, r["participant_id"], ext.get("PROLIFIC_PID", ""), ext.get("STUDY_ID", ""),
+                ext.get("SESSION_ID", ""), r["task"], r["phase"]]
+        blank = [""] * (2 * len(names))
+        for p in store.calibration_pairs(sid):
+            lv = p["level"]
+            w.writerow([*head, "calibration", p["idx"], "", p["shown_at"],
+                        p["answered_at"] or "", "", "" if lv is None else lv,
+                        "" if lv is None else _LEVELS[int(lv)], p["score_a"], p["score_b"],
+                        *blank, "", "", "", ""])
+        for q in store.queries(sid):
+            ia, ib, lv = q["item_a"], q["item_b"], q["level"]
+            xa = dict(zip(task.feature_names, task.raw_option(json.loads(q["za_json"]), ia),
+                          strict=True))
+            xb = dict(zip(task.feature_names, task.raw_option(json.loads(q["zb_json"]), ib),
+                          strict=True))
+            w.writerow([*head, q["kind"], q["idx"],
+                        "" if q["check_of"] is None else q["check_of"], q["shown_at"],
+                        q["answered_at"] or "", q["choice"] or "", "" if lv is None else lv,
+                        "" if lv is None else _LEVELS[int(lv)], "", "",
+                        *[repr(xa[n]) if n in xa else "" for n in names],
+                        *[repr(xb[n]) if n in xb else "" for n in names],
+                        "" if ia is None else ia, "" if ib is None else ib,
+                        "" if ia is None else task.items[ia].name,
+                        "" if ib is None else task.items[ib].name])
+    return buf.getvalue()
+
+
+def session_record(store: Repository, session_id: str) -> dict[str, Any]:
     """Everything stored about a session, as JSON-ready data (models as their JSON)."""
     row = store.session(session_id)
     rec: dict[str, Any] = {
@@ -89,18 +142,19 @@ def session_record(store: Store, session_id: str) -> dict[str, Any]:
     return rec
 
 
-def plot_learned(path: str | Path, task: ElicitTask, model: uupl.PreferenceModel,
-                 title: str = "") -> Path:
+def plot_learned(path: str | Path | io.BytesIO, task: ElicitTask, model: uupl.PreferenceModel,
+                 title: str = "") -> str | Path | io.BytesIO:
     """A PNG of the learned function with its unified standard deviation: a curve with a
     two-std band (1-D), mean and std maps (2-D), one slice per feature through the best
     point (more features) or the items ranked by mean (items)."""
-    plt = pyplot()
-
     pts = task.to_raw(model.points) if len(model) else np.zeros((0, task.dim))
     if task.kind == "items":
         mean, var = model.predict(task.item_matrix())
-        order = np.argsort(-mean, kind="stable")[:20]
-        fig, ax = plt.subplots(figsize=(7.5, 0.3 * len(order) + 1.4), constrained_layout=True)
+        order = np.argsort(-mean, kind="stable")[:TOP_ITEMS]
+        fig, ax = _subplots(figsize=(7.5, 0.3 * len(order) + 1.4), constrained_layout=True)
+        if len(order) < len(mean):
+            ax.set_title(f"the top {len(order)} of {len(mean)} items (every item: "
+                         "result.json)", fontsize=9)
         ax.barh(np.arange(len(order))[::-1], mean[order], xerr=np.sqrt(np.maximum(var[order], 0)),
                 color="#4c72b0", ecolor="#555", capsize=2)
         ax.set_yticks(np.arange(len(order))[::-1], [task.items[k].name for k in order])
@@ -111,7 +165,7 @@ def plot_learned(path: str | Path, task: ElicitTask, model: uupl.PreferenceModel
         Z, _ = g
         mean, var = model.predict(Z)
         x, sd = task.to_raw(Z)[:, 0], np.sqrt(np.maximum(var, 0))
-        fig, ax = plt.subplots(figsize=(7.5, 3.6), constrained_layout=True)
+        fig, ax = _subplots(figsize=(7.5, 3.6), constrained_layout=True)
         ax.fill_between(x, mean - 2 * sd, mean + 2 * sd, color="#4c72b0", alpha=0.2,
                         label="+- 2 unified std")
         ax.plot(x, mean, color="#4c72b0", label="learned mean")
@@ -127,7 +181,7 @@ def plot_learned(path: str | Path, task: ElicitTask, model: uupl.PreferenceModel
         Z, shape = g
         mean, var = model.predict(Z)
         extent = (task.lo[0], task.hi[0], task.lo[1], task.hi[1])
-        fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
+        fig, axes = _subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
         panels = (("learned mean", mean.reshape(shape), "viridis"),
                   ("unified std", np.sqrt(np.maximum(var, 0)).reshape(shape), "magma"))
         heat_maps(fig, axes, panels, extent, pts,
@@ -136,7 +190,7 @@ def plot_learned(path: str | Path, task: ElicitTask, model: uupl.PreferenceModel
         best = task.to_model([list(task.best(model)["features"].values())])[0]
         cols = min(task.dim, 3)
         rows = -(-task.dim // cols)
-        fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False,
+        fig, axes = _subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False,
                                  constrained_layout=True)
         b = task.model_bounds
         for k, ax in enumerate(axes.ravel()):
@@ -153,26 +207,35 @@ def plot_learned(path: str | Path, task: ElicitTask, model: uupl.PreferenceModel
         fig.suptitle("slices through the best point (mean +- 2 unified std)")
     if title:
         fig.suptitle(title)
-    out = Path(path)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    fig.savefig(path, dpi=100, format="png")
+    return path
 
 
-def write_outputs(store: Store, session_id: str, task: ElicitTask,
-                  model: uupl.PreferenceModel, result: dict[str, Any]) -> Path:
-    """Writes :data:`FILES` to the session's folder and returns the folder."""
-    folder = store.session_dir(session_id)
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "model.json").write_text(model.to_json(), encoding="utf-8")
-    (folder / "answers.csv").write_text(answers_csv(store, session_id, task), encoding="utf-8")
-    (folder / "calibration.csv").write_text(calibration_csv(store, session_id),
-                                            encoding="utf-8")
-    plot_learned(folder / "learned.png", task, model,
+def _subplots(*args: Any, **kw: Any) -> tuple[Any, Any]:
+    """A figure and its axes without pyplot's global state, so sessions finishing in
+    several threads at once draw independently."""
+    from matplotlib.figure import Figure
+
+    figkw = {k: kw.pop(k) for k in ("figsize", "constrained_layout") if k in kw}
+    fig = Figure(figsize=figkw.get("figsize"),
+                 layout="constrained" if figkw.get("constrained_layout") else None)
+    return fig, fig.subplots(*args, **kw)
+
+
+def render_outputs(store: Repository, session_id: str, task: ElicitTask,
+                   model: uupl.PreferenceModel, result: dict[str, Any]) -> dict[str, bytes]:
+    """The contents of :data:`FILES` for a finished session (nothing is written)."""
+    png = io.BytesIO()
+    plot_learned(png, task, model,
                  title=f"session {session_id}: {len(model.comparisons)} answers")
-    (folder / "result.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
-    return folder
+    return {
+        "model.json": model.to_json().encode(),
+        "answers.csv": answers_csv(store, session_id, task).encode(),
+        "calibration.csv": calibration_csv(store, session_id).encode(),
+        "learned.png": png.getvalue(),
+        "result.json": (json.dumps(result, indent=2) + "\n").encode(),
+    }
 
 
-__all__ = ["FILES", "answers_csv", "calibration_csv", "plot_learned", "session_record",
-           "write_outputs"]
+__all__ = ["FILES", "answers_csv", "calibration_csv", "plot_learned", "render_outputs",
+           "session_record", "study_csv"]

@@ -24,6 +24,7 @@ shown scores, with ``f_range = 100``, and the session task's kernel and level de
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
 import math
 import threading
@@ -35,15 +36,13 @@ import numpy as np
 import uupl
 from uupl.elicit import outputs
 from uupl.elicit.errors import (
-    AlreadyAnsweredError,
     BadRequestError,
     ElicitError,
     InvalidAnswerError,
-    QueryNotAskedError,
     UnknownSessionError,
     WrongPhaseError,
 )
-from uupl.elicit.store import Store, check_participant_id, check_session_id, now
+from uupl.elicit.store import Repository, check_participant_id, check_session_id, now
 from uupl.elicit.tasks import ElicitTask, from_spec
 
 #: The four confidence levels, 1 (very confident) .. 4 (very uncertain).
@@ -80,6 +79,13 @@ class SessionConfig:
     #: Offer a "no preference" answer (stored as choice ``'tie'``); the model then uses the
     #: ordered-probit likelihood (:class:`uupl.PreferenceModel`'s ``likelihood=``).
     allow_ties: bool = False
+    #: Show each query's two options in a random order (a fair coin from the session's
+    #: seed per query), so no item is always option A.
+    randomize_sides: bool = True
+    #: Attention checks: after this many answers, ask one earlier query again with its
+    #: sides swapped. The repeat is stored (``kind = 'repeat'``) but not learned from; the
+    #: share of repeats answered the same way is the session's consistency.
+    repeat_checks: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if self.calibration not in CALIBRATION_MODES:
@@ -94,6 +100,12 @@ class SessionConfig:
             raise ElicitError(f"queries must be in 1..10000, got {self.queries}")
         if self.adaptive:
             self.stop_rule()  # the native rule validates its own parameters
+        checks = tuple(self.repeat_checks)
+        if any(isinstance(k, bool) or not isinstance(k, int) or not 2 <= k <= 10_000
+               for k in checks) or len(set(checks)) != len(checks):
+            raise ElicitError("repeat_checks must be distinct answer counts in 2..10000, "
+                              f"got {list(checks)}")
+        object.__setattr__(self, "repeat_checks", tuple(sorted(checks)))
 
     def stop_rule(self) -> uupl.AdaptiveStop | None:
         """The adaptive rule, or ``None`` for a fixed number of answers."""
@@ -111,8 +123,17 @@ class SessionConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> SessionConfig:
-        """The configuration stored by :meth:`to_dict`."""
-        return cls(**d)
+        """The configuration stored by :meth:`to_dict` (sessions stored before side
+        randomisation existed keep their fixed sides)."""
+        return cls(**{"randomize_sides": False, **d})
+
+
+def participant_seed(seed: int, participant: str) -> int:
+    """The seed of ``participant``'s sessions under the base ``seed``: a 63-bit mix of
+    both, so participants get different calibration pairs and queries, reproducibly."""
+    words = np.frombuffer(hashlib.sha256(participant.encode()).digest(), dtype=np.uint32)
+    state = np.random.SeedSequence([seed, *map(int, words)]).generate_state(2, np.uint64)
+    return int(state[0]) >> 1
 
 
 def derived_seed(seed: int, stream: int, index: int) -> int:
@@ -168,7 +189,7 @@ def check_index(index: object, what: str) -> int:
 class ElicitationSession:
     """A session of one participant; every method is safe to call from several threads."""
 
-    def __init__(self, store: Store, session_id: str) -> None:
+    def __init__(self, store: Repository, session_id: str) -> None:
         self.store = store
         self.id = check_session_id(session_id)
         self.lock = threading.RLock()
@@ -231,7 +252,8 @@ class ElicitationSession:
     def model(self) -> uupl.PreferenceModel:
         """The model after every stored answer: the one in memory or the newest snapshot,
         plus the answers after it (each snapshotted as it is added)."""
-        answered = [q for q in self.store.queries(self.id) if q["choice"] is not None]
+        answered = [q for q in self.store.queries(self.id)
+                    if q["choice"] is not None and q["kind"] == "model"]
         if self._model is not None and self._model_answers == len(answered):
             return self._model
         if self._model is not None and self._model_answers < len(answered):
@@ -276,7 +298,7 @@ class ElicitationSession:
     def _state(self) -> dict[str, Any]:
         phase = self.phase
         queries = self.store.queries(self.id)
-        answered = sum(q["choice"] is not None for q in queries)
+        answered = sum(q["choice"] is not None and q["kind"] == "model" for q in queries)
         pairs = self.store.calibration_pairs(self.id)
         rule = self.config.stop_rule()
         out: dict[str, Any] = {
@@ -300,6 +322,7 @@ class ElicitationSession:
             "pending": None,
             "levels": LEVEL_NAMES,
             "allow_ties": self.config.allow_ties,
+            "consented": self._row["consented_at"] is not None,
             "warning": self._warning,
         }
         if phase == "calibration-choice":
@@ -319,8 +342,22 @@ class ElicitationSession:
                                   "b": self.task.option(zb, q["item_b"])}
         elif phase == "done":
             out["result"] = json.loads(self._row["result_json"])
-            out["files"] = list(outputs.FILES)
         return out
+
+    def consistency(self) -> dict[str, Any]:
+        """The attention checks so far: how many repeats were answered, and the share
+        answered as the original (a swapped repeat of ``"a"`` must be ``"b"``)."""
+        queries = self.store.queries(self.id)
+        by_idx = {int(q["idx"]): q for q in queries}
+        same = total = 0
+        for q in queries:
+            if q["kind"] != "repeat" or q["choice"] is None:
+                continue
+            total += 1
+            original = by_idx[int(q["check_of"])]["choice"]
+            same += q["choice"] == {"a": "b", "b": "a", "tie": "tie"}[str(original)]
+        return {"checks": total, "consistent": same,
+                "score": None if total == 0 else same / total}
 
     # ------------------------------------------------------------------ calibration
     def choose_calibration(self, mode: object) -> dict[str, Any]:
@@ -372,17 +409,7 @@ class ElicitationSession:
             if self.phase != "calibration":
                 raise WrongPhaseError(f"session {self.id} is in phase {self.phase!r}, not "
                                       "calibrating")
-            with self.store.transaction() as c:
-                p = c.execute("SELECT level FROM calibration_pairs WHERE session_id = ? AND "
-                              "idx = ?", (self.id, index)).fetchone()
-                if p is None:
-                    raise QueryNotAskedError(f"calibration pair {index} was not shown in "
-                                             f"session {self.id}")
-                if p["level"] is not None:
-                    raise AlreadyAnsweredError(f"calibration pair {index} of session {self.id} "
-                                               "already has an answer")
-                c.execute("UPDATE calibration_pairs SET level = ?, answered_at = ? WHERE "
-                          "session_id = ? AND idx = ?", (level, now(), self.id, index))
+            self.store.answer_calibration_pair(self.id, index, level)
             self._continue()
             return self._state()
 
@@ -445,38 +472,42 @@ class ElicitationSession:
             if self.phase != "learning":
                 raise WrongPhaseError(f"session {self.id} is in phase {self.phase!r}, not "
                                       "asking queries")
-            with self.store.transaction() as c:
-                q = c.execute("SELECT * FROM queries WHERE session_id = ? AND idx = ?",
-                              (self.id, index)).fetchone()
-                if q is None:
-                    raise QueryNotAskedError(f"query {index} was not asked in session "
-                                             f"{self.id}")
-                if q["choice"] is not None:
-                    raise AlreadyAnsweredError(f"query {index} of session {self.id} already "
-                                               "has an answer")
-                c.execute("UPDATE queries SET choice = ?, level = ?, answered_at = ? WHERE "
-                          "session_id = ? AND idx = ?", (choice, level, now(), self.id, index))
+            self.store.answer_query(self.id, index, choice, level)
             self._continue()  # the model and its snapshot, then the next query or the end
             return self._state()
 
     def _advance(self) -> None:
-        """Stops or makes sure the next query is stored (idempotent)."""
+        """Stops or makes sure the next query is stored (idempotent: every choice below
+        follows from the stored rows and the seed, so two workers store the same row)."""
         if self.phase != "learning":
             return
         queries = self.store.queries(self.id)
-        n = sum(q["choice"] is not None for q in queries)
-        if any(q["idx"] == n for q in queries):
+        if any(q["choice"] is None for q in queries):
             return  # pending: stored after the stopping rule said "ask more"
+        learned = [q for q in queries if q["kind"] == "model"]
+        n, idx = len(learned), len(queries)
         model = self.model()
-        if self._should_stop(model, n):
+        if self._should_stop(model, n, learned):
             self._finish(model)
+            return
+        if n in self.config.repeat_checks and queries[-1]["kind"] == "model":
+            # the attention check due after n answers: an earlier query, sides swapped
+            rng = np.random.default_rng(derived_seed(self.seed, 4, n))
+            q = learned[int(rng.integers(0, max(n - 1, 1)))]
+            self.store.add_query(self.id, idx, int(q["seed"]), json.loads(q["zb_json"]),
+                                 json.loads(q["za_json"]), q["item_b"], q["item_a"],
+                                 kind="repeat", check_of=int(q["idx"]))
             return
         # query n + 1 of the loop seeded with the session's query stream
         p = self.task.propose(model, n + 1, derived_seed(self.seed, 1, 0))
-        self.store.add_query(self.id, n, p.seed, [float(v) for v in p.za],
-                             [float(v) for v in p.zb], p.item_a, p.item_b)
+        za, zb = [float(v) for v in p.za], [float(v) for v in p.zb]
+        ia, ib = p.item_a, p.item_b
+        if self.config.randomize_sides and derived_seed(self.seed, 3, n) & 1:
+            za, zb, ia, ib = zb, za, ib, ia
+        self.store.add_query(self.id, idx, p.seed, za, zb, ia, ib)
 
-    def _should_stop(self, model: uupl.PreferenceModel, n: int) -> bool:
+    def _should_stop(self, model: uupl.PreferenceModel, n: int,
+                     learned: list[dict[str, Any]]) -> bool:
         rule = self.config.stop_rule()
         if rule is None:
             return n >= self.config.queries
@@ -485,15 +516,34 @@ class ElicitationSession:
         if self._probes is None:
             self._probes = self.task.probes(derived_seed(self.seed, 2, 0))
         drop = rule.variance_drop(model, self._probes)
-        self.store.set_variance_drop(self.id, n - 1, drop)
+        self.store.set_variance_drop(self.id, int(learned[-1]["idx"]), drop)
         return not rule.should_ask_more(n, drop)
 
     def _finish(self, model: uupl.PreferenceModel) -> None:
+        """Ends the session: the result is committed here; the output files follow in
+        :meth:`write_outputs`, which the server runs after acknowledging the answer."""
         result = self.result(model)
-        outputs.write_outputs(self.store, self.id, self.task, model, result)
         self.store.update_session(self.id, phase="done", finished_at=now(),
                                   result_json=json.dumps(result))
         self._refresh()
+
+    def outputs_missing(self) -> bool:
+        """Whether the session is done but its output files are not all stored yet."""
+        return (self.phase == "done"
+                and set(self.store.file_names(self.id)) != set(outputs.FILES))
+
+    def write_outputs(self) -> bool:
+        """Stores the output files of a finished session unless they are there already
+        (idempotent; after a crash any later call writes them). Returns whether it wrote."""
+        with self.lock:
+            self._refresh()
+            if not self.outputs_missing():
+                return False
+            model = self.model()
+            files = outputs.render_outputs(self.store, self.id, self.task, model,
+                                           json.loads(self._row["result_json"]))
+            self.store.put_files(self.id, files)
+            return True
 
     def result(self, model: uupl.PreferenceModel) -> dict[str, Any]:
         """The summary written at the end: best item or point, levels, counts."""
@@ -504,6 +554,8 @@ class ElicitationSession:
             "task": self.task.name,
             "answers": len(model.comparisons),
             "best": self.task.best(model, seed=derived_seed(self.seed, 2, 1)),
+            "ranking": self.task.ranking(model),
+            "consistency": self.consistency(),
             "levels": json.loads(self._row["levels_json"]),
             "calibration": {"mode": self._row["calibration_mode"],
                             "source": self._row["calibration_source"],
@@ -548,16 +600,32 @@ def _finite(v: np.ndarray) -> list[float]:
 
 
 class SessionManager:
-    """Creates and caches the sessions of one data folder, one lock per session."""
+    """Creates and caches the sessions of one study's repository, one lock per session.
 
-    def __init__(self, store: Store, task: ElicitTask, config: SessionConfig,
-                 seed: int = 0) -> None:
+    ``seed`` is the base seed; with ``per_participant_seeds`` (the default) each
+    participant's sessions run on :func:`participant_seed` of it, so participants see
+    different calibration pairs and first queries; otherwise every session uses ``seed``.
+    """
+
+    def __init__(self, store: Repository, task: ElicitTask, config: SessionConfig,
+                 seed: int = 0, per_participant_seeds: bool = True) -> None:
         self.store = store
         self.task = task
         self.config = config
         self.seed = seed
+        self.per_participant_seeds = per_participant_seeds
         self._sessions: dict[str, ElicitationSession] = {}
         self._lock = threading.Lock()
+
+    def session_seed(self, participant: str) -> int:
+        """The seed a new session of ``participant`` gets."""
+        return participant_seed(self.seed, participant) if self.per_participant_seeds \
+            else self.seed
+
+    def by_token(self, token: object) -> ElicitationSession:
+        """The session of a participant link's token (:class:`UnknownSessionError` for
+        any token that is not one)."""
+        return self.get(self.store.session_by_token(token))
 
     def get(self, session_id: object) -> ElicitationSession:
         """The session ``session_id`` (:class:`UnknownSessionError` if there is none)."""
@@ -570,9 +638,11 @@ class SessionManager:
         s.recover()
         return s
 
-    def start(self, participant: object, resume: bool = True) -> ElicitationSession:
+    def start(self, participant: object, resume: bool = True,
+              external: dict[str, str] | None = None) -> ElicitationSession:
         """The participant's unfinished session on this task (``resume``), or a new one;
-        two processes starting the same participant at once get the same session."""
+        two processes starting the same participant at once get the same session.
+        ``external`` (e.g. Prolific's ids) is stored with a new session."""
         pid = check_participant_id(participant)
         spec = self.task.spec()
         with self._lock:
@@ -582,8 +652,9 @@ class SessionManager:
                         and self.store.latest_calibration(pid) is None):
                     raise WrongPhaseError(f"participant {pid!r} has no earlier calibration "
                                           "to reuse")
-                sid = self.store.create_session(pid, spec, self.config.to_dict(), self.seed,
-                                                "calibration-choice", None, resume=resume)
+                sid = self.store.create_session(pid, spec, self.config.to_dict(),
+                                                self.session_seed(pid), "calibration-choice",
+                                                None, resume=resume, external=external)
         return self.get(sid)  # recover() makes the configured calibration choice
 
 
@@ -599,4 +670,5 @@ __all__ = [
     "calibration_function",
     "check_level",
     "derived_seed",
+    "participant_seed",
 ]

@@ -1,27 +1,39 @@
-"""The session records: one embedded SQLite database (WAL mode) per data folder.
+"""The session records behind one repository interface: SQLite (embedded, the default)
+or PostgreSQL (several workers or machines sharing one study).
 
-Tables: ``participants``, ``sessions`` (task, configuration, seed, phase, levels),
+:class:`Repository` holds every statement the session logic needs, written once in the
+SQL both databases speak; :class:`SqliteStore` (one ``uupl.sqlite3`` file in WAL mode per
+data folder) and :class:`PostgresStore` (psycopg 3 with a connection pool) supply the
+connections, the transactions and the per-participant lock. The session logic calls
+these methods and never writes SQL itself. :func:`open_store` picks one.
+
+Tables: ``participants``; ``sessions`` (task, configuration, seed, phase, levels, the
+participant's secret ``token``, external ids such as Prolific's, consent time);
 ``calibration_pairs`` (each pair shown in the calibration wizard, its scores and the
-chosen level), ``queries`` (each query shown, in model coordinates, and its answer with
-timestamps: ``choice`` is ``'a'``, ``'b'`` or ``'tie'`` for "no preference"),
-``snapshots`` (the model's versioned JSON after every answer).
+chosen level); ``queries`` (each query shown, in model coordinates, and its answer with
+timestamps: ``choice`` is ``'a'``, ``'b'`` or ``'tie'``; ``kind`` is ``'model'`` for a
+query the model learns from, ``'repeat'`` for an attention check that asks the earlier
+query ``check_of`` again with its sides swapped); ``snapshots`` (the model's versioned
+JSON after every answer); ``files`` (a finished session's output files); ``meta`` (the
+schema version and the study's admin token).
 
-The schema's version is SQLite's ``user_version``: 1 had ``choice IN ('a', 'b')``; 2 allows
-``'tie'``. A version-1 database is migrated in place, in one transaction, the first time a
-:class:`Store` opens it (every row is copied; nothing else changes). A database written by
-a newer uupl is refused with an error that names both versions.
+Schema versions (:data:`SCHEMA_VERSION`): 1 had ``choice IN ('a', 'b')``; 2 allows
+``'tie'``; 3 adds tokens, external ids, consent, attention checks, stored files and
+``meta``. An older SQLite database is migrated in place, in one transaction, the first
+time it is opened (every row is kept; sessions without a token get a new one). A
+database written by a newer uupl is refused with an error that names both versions.
 
 A row for a pair or query is written *before* it is shown, and an answer is committed
 before it is acknowledged, so a killed process resumes with the same pending query and
-loses no answer. Every write runs in its own ``BEGIN IMMEDIATE`` transaction with
-``synchronous=FULL``; every connection waits up to 30 s for a busy database, so several
-threads or processes may share one folder.
+loses no answer. Every write is one transaction; an answer is an ``UPDATE ... WHERE
+choice IS NULL``, so two workers answering the same query at once store it once.
 """
 
 from __future__ import annotations
 
 import json
 import re
+import secrets
 import sqlite3
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -29,18 +41,33 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from uupl.elicit.errors import BadRequestError, UnknownSessionError
+from uupl.elicit.errors import (
+    AlreadyAnsweredError,
+    BadRequestError,
+    ElicitError,
+    QueryNotAskedError,
+    UnknownSessionError,
+)
 
-#: File name of the database inside the data folder.
+#: File name of the SQLite database inside the data folder.
 DB_NAME = "uupl.sqlite3"
 #: What a participant id may be made of.
 PARTICIPANT_RE = re.compile(r"^[A-Za-z0-9_-]{1,40}$")
 #: What a session id may be made of: ``<participant>-<n>``; never ``.``, ``/`` or ``..``.
 SESSION_RE = re.compile(r"^[A-Za-z0-9_-]{1,40}-[0-9]{1,6}$")
-#: The schema version this uupl writes (SQLite ``user_version``).
-SCHEMA_VERSION = 2
+#: What a session token looks like (:func:`new_token`: 32 URL-safe characters).
+TOKEN_RE = re.compile(r"^[A-Za-z0-9_-]{32}$")
+#: The schema version this uupl writes.
+SCHEMA_VERSION = 3
 
+#: The schema of :data:`SCHEMA_VERSION`; ``{blob}`` is the binary column type of the
+#: database. Types are ones both databases read alike (SQLite's affinities take
+#: ``BIGINT`` and ``DOUBLE PRECISION`` as integer and real).
 SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (
+    key TEXT PRIMARY KEY,
+    value TEXT NOT NULL
+);
 CREATE TABLE IF NOT EXISTS participants (
     id TEXT PRIMARY KEY,
     created_at TEXT NOT NULL
@@ -51,7 +78,7 @@ CREATE TABLE IF NOT EXISTS sessions (
     created_at TEXT NOT NULL,
     task_json TEXT NOT NULL,
     config_json TEXT NOT NULL,
-    seed INTEGER NOT NULL,
+    seed BIGINT NOT NULL,
     phase TEXT NOT NULL CHECK (phase IN
         ('calibration-choice', 'calibration', 'learning', 'done')),
     calibration_mode TEXT,
@@ -59,17 +86,21 @@ CREATE TABLE IF NOT EXISTS sessions (
     levels_json TEXT,
     calibration_report_json TEXT,
     finished_at TEXT,
-    result_json TEXT
+    result_json TEXT,
+    token TEXT,
+    external_json TEXT,
+    consented_at TEXT
 );
 CREATE INDEX IF NOT EXISTS sessions_participant ON sessions(participant_id);
+CREATE UNIQUE INDEX IF NOT EXISTS sessions_token ON sessions(token);
 CREATE TABLE IF NOT EXISTS calibration_pairs (
     session_id TEXT NOT NULL REFERENCES sessions(id),
     idx INTEGER NOT NULL,
-    xa REAL NOT NULL,
-    xb REAL NOT NULL,
-    score_a REAL NOT NULL,
-    score_b REAL NOT NULL,
-    gap REAL NOT NULL,
+    xa DOUBLE PRECISION NOT NULL,
+    xb DOUBLE PRECISION NOT NULL,
+    score_a DOUBLE PRECISION NOT NULL,
+    score_b DOUBLE PRECISION NOT NULL,
+    gap DOUBLE PRECISION NOT NULL,
     shown_at TEXT NOT NULL,
     level INTEGER CHECK (level BETWEEN 1 AND 4),
     answered_at TEXT,
@@ -78,7 +109,7 @@ CREATE TABLE IF NOT EXISTS calibration_pairs (
 CREATE TABLE IF NOT EXISTS queries (
     session_id TEXT NOT NULL REFERENCES sessions(id),
     idx INTEGER NOT NULL,
-    seed INTEGER NOT NULL,
+    seed BIGINT NOT NULL,
     za_json TEXT NOT NULL,
     zb_json TEXT NOT NULL,
     item_a INTEGER,
@@ -87,7 +118,9 @@ CREATE TABLE IF NOT EXISTS queries (
     choice TEXT CHECK (choice IN ('a', 'b', 'tie')),
     level INTEGER CHECK (level BETWEEN 1 AND 4),
     answered_at TEXT,
-    variance_drop REAL,
+    variance_drop DOUBLE PRECISION,
+    kind TEXT NOT NULL DEFAULT 'model' CHECK (kind IN ('model', 'repeat')),
+    check_of INTEGER,
     PRIMARY KEY (session_id, idx)
 );
 CREATE TABLE IF NOT EXISTS snapshots (
@@ -97,12 +130,29 @@ CREATE TABLE IF NOT EXISTS snapshots (
     created_at TEXT NOT NULL,
     PRIMARY KEY (session_id, n_answers)
 );
+CREATE TABLE IF NOT EXISTS files (
+    session_id TEXT NOT NULL REFERENCES sessions(id),
+    name TEXT NOT NULL,
+    content {blob} NOT NULL,
+    created_at TEXT NOT NULL,
+    PRIMARY KEY (session_id, name)
+);
 """
+
+#: Columns a session row may have updated (:meth:`Repository.update_session`).
+SESSION_FIELDS = frozenset({
+    "phase", "calibration_mode", "calibration_source", "levels_json",
+    "calibration_report_json", "finished_at", "result_json", "consented_at"})
 
 
 def now() -> str:
     """The current UTC time as ISO 8601 with milliseconds."""
     return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+
+
+def new_token() -> str:
+    """A fresh secret: 32 URL-safe characters (192 random bits)."""
+    return secrets.token_urlsafe(24)
 
 
 def check_session_id(session_id: object) -> str:
@@ -125,69 +175,75 @@ def check_participant_id(participant: object) -> str:
     return participant
 
 
-class Store:
-    """The database of one data folder (created on first use)."""
+class SchemaError(ElicitError):
+    """A database this uupl cannot open: written by a newer version, or not ours."""
 
-    def __init__(self, data_dir: str | Path) -> None:
-        self.data_dir = Path(data_dir).resolve()
-        self.data_dir.mkdir(parents=True, exist_ok=True)
-        self.path = self.data_dir / DB_NAME
-        with self.connect() as c:
-            mode = c.execute("PRAGMA journal_mode=WAL").fetchone()[0]
-            if str(mode).lower() != "wal":
-                raise RuntimeError(f"{self.path}: SQLite refused WAL mode ({mode})")
-        self._migrate()
+    status = 500
+    code = "schema"
 
-    def _migrate(self) -> None:
-        """Creates the tables of a new database, or brings an older one to
-        :data:`SCHEMA_VERSION` (see the module's docstring), in one transaction."""
-        with self.transaction() as c:
-            version = int(c.execute("PRAGMA user_version").fetchone()[0])
-            if version > SCHEMA_VERSION:
-                raise RuntimeError(
-                    f"{self.path}: the database has schema version {version}, newer than "
-                    f"this uupl's {SCHEMA_VERSION}; upgrade uupl to open it")
-            old = c.execute("SELECT sql FROM sqlite_master WHERE type = 'table' AND "
-                            "name = 'queries'").fetchone()
-            if old is not None and "'tie'" not in str(old[0]):
-                # version 1: rebuild `queries` with the wider CHECK, copying every row
-                c.execute("ALTER TABLE queries RENAME TO queries_v1")
-                for statement in SCHEMA.split(";"):
-                    if "CREATE TABLE IF NOT EXISTS queries" in statement:
-                        c.execute(statement)
-                c.execute("INSERT INTO queries SELECT * FROM queries_v1")
-                c.execute("DROP TABLE queries_v1")
-            for statement in SCHEMA.split(";"):
-                if statement.strip():
-                    c.execute(statement)
-            c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+
+class Repository:
+    """The records of one study; subclasses supply :meth:`connect`, :meth:`transaction`
+    and :meth:`_lock_participant`. Rows come back as dictionaries."""
+
+    #: Where the output files are also written as plain files (``None``: only stored).
+    data_dir: Path | None = None
+    #: The SQL type of binary columns.
+    blob_type = "BLOB"
+
+    # ------------------------------------------------------------------ backend
+    @contextmanager
+    def connect(self) -> Iterator[Any]:
+        """A connection for reads: ``execute(sql, args)`` with ``?`` placeholders."""
+        raise NotImplementedError
+        yield  # pragma: no cover
 
     @contextmanager
-    def connect(self) -> Iterator[sqlite3.Connection]:
-        """A connection in autocommit mode (transactions are explicit), closed after use."""
-        c = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
-        c.row_factory = sqlite3.Row
-        try:
-            c.execute("PRAGMA foreign_keys=ON")
-            c.execute("PRAGMA synchronous=FULL")
-            yield c
-        finally:
-            c.close()
+    def transaction(self) -> Iterator[Any]:
+        """A write transaction, committed on success and rolled back on any error."""
+        raise NotImplementedError
+        yield  # pragma: no cover
 
-    @contextmanager
-    def transaction(self) -> Iterator[sqlite3.Connection]:
-        """A write transaction (``BEGIN IMMEDIATE``), committed on success."""
+    def _lock_participant(self, c: Any, participant: str) -> None:
+        """Serialises session creation of one participant inside transaction ``c``."""
+
+    def describe(self) -> str:
+        """Where the records are, for messages (never a password)."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Releases connections (the records stay)."""
+
+    # ------------------------------------------------------------------ schema
+    def _create(self, c: Any) -> None:
+        for statement in SCHEMA.format(blob=self.blob_type).split(";"):
+            if statement.strip():
+                c.execute(statement)
+        c.execute("INSERT INTO meta (key, value) VALUES ('schema_version', ?) "
+                  "ON CONFLICT (key) DO UPDATE SET value = excluded.value",
+                  (str(SCHEMA_VERSION),))
+        c.execute("INSERT INTO meta (key, value) VALUES ('admin_token', ?) "
+                  "ON CONFLICT (key) DO NOTHING", (new_token(),))
+        for r in c.execute("SELECT id FROM sessions WHERE token IS NULL").fetchall():
+            c.execute("UPDATE sessions SET token = ? WHERE id = ?", (new_token(), r["id"]))
+
+    def _check_version(self, version: int) -> None:
+        if version > SCHEMA_VERSION:
+            raise SchemaError(
+                f"{self.describe()}: the database has schema version {version}, newer than "
+                f"this uupl's {SCHEMA_VERSION}; upgrade uupl to open it")
+
+    def admin_token(self) -> str:
+        """The study's admin token (made when the database was created)."""
         with self.connect() as c:
-            c.execute("BEGIN IMMEDIATE")
-            try:
-                yield c
-            except BaseException:
-                c.execute("ROLLBACK")
-                raise
-            c.execute("COMMIT")
+            row = c.execute("SELECT value FROM meta WHERE key = 'admin_token'").fetchone()
+        return str(row["value"])
 
     def session_dir(self, session_id: str) -> Path:
         """The folder of a session's output files, always inside ``<data>/sessions``."""
+        if self.data_dir is None:
+            raise ElicitError(f"{self.describe()} keeps no data folder; the files are in "
+                              "the database (uupl export)")
         root = (self.data_dir / "sessions").resolve()
         path = (root / check_session_id(session_id)).resolve()
         if path.parent != root:
@@ -197,43 +253,58 @@ class Store:
     # ------------------------------------------------------------------ sessions
     def create_session(self, participant: str, task_spec: dict[str, Any],
                        config: dict[str, Any], seed: int, phase: str,
-                       calibration_mode: str | None, resume: bool = False) -> str:
-        """Inserts a participant (if new) and a session; returns the session id. With
-        ``resume``, returns the participant's unfinished session on the same task instead
-        if there is one, looked up in the same transaction: two processes starting the
-        same participant at once get one session."""
+                       calibration_mode: str | None, resume: bool = False,
+                       external: dict[str, str] | None = None) -> str:
+        """Inserts a participant (if new) and a session with a new token; returns the
+        session id. With ``resume``, returns the participant's unfinished session on the
+        same task instead if there is one, looked up in the same transaction: two
+        processes starting the same participant at once get one session."""
         check_participant_id(participant)
         with self.transaction() as c:
+            self._lock_participant(c, participant)
             if resume and (sid := _unfinished(c, participant, task_spec)) is not None:
                 return sid
-            c.execute("INSERT OR IGNORE INTO participants (id, created_at) VALUES (?, ?)",
-                      (participant, now()))
-            n = c.execute("SELECT COUNT(*) FROM sessions WHERE participant_id = ?",
-                          (participant,)).fetchone()[0]
-            sid = f"{participant}-{n + 1}"
+            c.execute("INSERT INTO participants (id, created_at) VALUES (?, ?) "
+                      "ON CONFLICT (id) DO NOTHING", (participant, now()))
+            n = c.execute("SELECT COUNT(*) AS n FROM sessions WHERE participant_id = ?",
+                          (participant,)).fetchone()["n"]
+            sid = f"{participant}-{int(n) + 1}"
             c.execute(
                 "INSERT INTO sessions (id, participant_id, created_at, task_json, config_json,"
-                " seed, phase, calibration_mode) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                " seed, phase, calibration_mode, token, external_json)"
+                " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (sid, participant, now(), json.dumps(task_spec), json.dumps(config), seed,
-                 phase, calibration_mode))
+                 phase, calibration_mode, new_token(),
+                 None if external is None else json.dumps(external)))
         return sid
 
-    def session(self, session_id: object) -> sqlite3.Row:
+    def session(self, session_id: object) -> dict[str, Any]:
         """The session's row, or :class:`UnknownSessionError`."""
         sid = check_session_id(session_id)
         with self.connect() as c:
             row = c.execute("SELECT * FROM sessions WHERE id = ?", (sid,)).fetchone()
         if row is None:
             raise UnknownSessionError(f"no session {sid!r}")
-        return row  # type: ignore[no-any-return]
+        return dict(row)
+
+    def session_by_token(self, token: object) -> str:
+        """The id of the session whose token is ``token``, or :class:`UnknownSessionError`
+        (the same error for a malformed and for an unknown token)."""
+        if not isinstance(token, str) or not TOKEN_RE.fullmatch(token):
+            raise UnknownSessionError("no session with this link")
+        with self.connect() as c:
+            row = c.execute("SELECT id FROM sessions WHERE token = ?", (token,)).fetchone()
+        if row is None:
+            raise UnknownSessionError("no session with this link")
+        return str(row["id"])
 
     def sessions(self, participant: str | None = None) -> list[dict[str, Any]]:
         """Every session (oldest first) with its answer counts."""
         sql = (
             "SELECT s.id, s.participant_id, s.created_at, s.phase, s.finished_at,"
-            " s.calibration_mode, s.task_json,"
+            " s.calibration_mode, s.task_json, s.token, s.external_json, s.levels_json,"
             " (SELECT COUNT(*) FROM queries q WHERE q.session_id = s.id"
-            "  AND q.choice IS NOT NULL) AS answers,"
+            "  AND q.choice IS NOT NULL AND q.kind = 'model') AS answers,"
             " (SELECT COUNT(*) FROM calibration_pairs p WHERE p.session_id = s.id"
             "  AND p.level IS NOT NULL) AS calibration_answers"
             " FROM sessions s")
@@ -247,6 +318,10 @@ class Store:
         for r in rows:
             d = dict(r)
             d["task"] = json.loads(d.pop("task_json"))["name"]
+            d["answers"] = int(d["answers"])
+            d["calibration_answers"] = int(d["calibration_answers"])
+            d["external"] = json.loads(d.pop("external_json") or "null")
+            d["levels"] = json.loads(d.pop("levels_json") or "null")
             out.append(d)
         return out
 
@@ -257,26 +332,47 @@ class Store:
             return _unfinished(c, participant, task_spec)
 
     def update_session(self, session_id: str, **fields: Any) -> None:
-        """Sets columns of a session row (names are this module's, never user input)."""
+        """Sets columns of a session row (names from :data:`SESSION_FIELDS` only)."""
+        unknown = set(fields) - SESSION_FIELDS
+        if unknown:
+            raise ValueError(f"not session fields: {sorted(unknown)}")
         cols = ", ".join(f"{k} = ?" for k in fields)
         with self.transaction() as c:
             c.execute(f"UPDATE sessions SET {cols} WHERE id = ?", (*fields.values(), session_id))
 
     # ------------------------------------------------------------------ calibration
-    def calibration_pairs(self, session_id: str) -> list[sqlite3.Row]:
+    def calibration_pairs(self, session_id: str) -> list[dict[str, Any]]:
         """Every calibration pair shown in a session, in order."""
         with self.connect() as c:
-            return c.execute("SELECT * FROM calibration_pairs WHERE session_id = ? ORDER BY idx",
-                             (session_id,)).fetchall()
+            return [dict(r) for r in c.execute(
+                "SELECT * FROM calibration_pairs WHERE session_id = ? ORDER BY idx",
+                (session_id,)).fetchall()]
 
     def add_calibration_pair(self, session_id: str, idx: int, xa: float, xb: float,
                              score_a: float, score_b: float) -> None:
         """Records a calibration pair before it is shown (no-op if it exists)."""
         with self.transaction() as c:
             c.execute(
-                "INSERT OR IGNORE INTO calibration_pairs (session_id, idx, xa, xb, score_a,"
-                " score_b, gap, shown_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                "INSERT INTO calibration_pairs (session_id, idx, xa, xb, score_a, score_b, gap,"
+                " shown_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
                 (session_id, idx, xa, xb, score_a, score_b, abs(score_a - score_b), now()))
+
+    def answer_calibration_pair(self, session_id: str, idx: int, level: int) -> None:
+        """Stores the level of calibration pair ``idx``: :class:`QueryNotAskedError` if it
+        was not shown, :class:`AlreadyAnsweredError` if it has one (nothing changes)."""
+        with self.transaction() as c:
+            done = c.execute(
+                "UPDATE calibration_pairs SET level = ?, answered_at = ? WHERE session_id = ?"
+                " AND idx = ? AND level IS NULL", (level, now(), session_id, idx)).rowcount
+            if done == 1:
+                return
+            row = c.execute("SELECT level FROM calibration_pairs WHERE session_id = ? AND "
+                            "idx = ?", (session_id, idx)).fetchone()
+        if row is None:
+            raise QueryNotAskedError(f"calibration pair {idx} was not shown in session "
+                                     f"{session_id}")
+        raise AlreadyAnsweredError(f"calibration pair {idx} of session {session_id} already "
+                                   "has an answer")
 
     def latest_calibration(self, participant: str,
                            exclude: str | None = None) -> tuple[str, list[float], list[int]] | None:
@@ -297,20 +393,44 @@ class Store:
         return None
 
     # ------------------------------------------------------------------ queries
-    def queries(self, session_id: str) -> list[sqlite3.Row]:
-        """Every query shown in a session, in order."""
+    def queries(self, session_id: str) -> list[dict[str, Any]]:
+        """Every query shown in a session, in order (attention checks included)."""
         with self.connect() as c:
-            return c.execute("SELECT * FROM queries WHERE session_id = ? ORDER BY idx",
-                             (session_id,)).fetchall()
+            rows = [dict(r) for r in c.execute(
+                "SELECT * FROM queries WHERE session_id = ? ORDER BY idx",
+                (session_id,)).fetchall()]
+        for r in rows:
+            r["seed"] = int(r["seed"]) % 2**64  # stored as a signed 64-bit integer
+        return rows
 
     def add_query(self, session_id: str, idx: int, seed: int, za: list[float], zb: list[float],
-                  item_a: int | None, item_b: int | None) -> None:
+                  item_a: int | None, item_b: int | None, kind: str = "model",
+                  check_of: int | None = None) -> None:
         """Records a query before it is shown (no-op if it exists)."""
         with self.transaction() as c:
             c.execute(
-                "INSERT OR IGNORE INTO queries (session_id, idx, seed, za_json, zb_json, item_a,"
-                " item_b, shown_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                (session_id, idx, seed, json.dumps(za), json.dumps(zb), item_a, item_b, now()))
+                "INSERT INTO queries (session_id, idx, seed, za_json, zb_json, item_a, item_b,"
+                " shown_at, kind, check_of) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"
+                " ON CONFLICT DO NOTHING",
+                (session_id, idx, _signed64(seed), json.dumps(za), json.dumps(zb), item_a,
+                 item_b, now(), kind, check_of))
+
+    def answer_query(self, session_id: str, idx: int, choice: str, level: int) -> None:
+        """Stores the answer to query ``idx``: :class:`QueryNotAskedError` if it was not
+        asked, :class:`AlreadyAnsweredError` if it has one (nothing changes)."""
+        with self.transaction() as c:
+            done = c.execute(
+                "UPDATE queries SET choice = ?, level = ?, answered_at = ? WHERE session_id = ?"
+                " AND idx = ? AND choice IS NULL",
+                (choice, level, now(), session_id, idx)).rowcount
+            if done == 1:
+                return
+            row = c.execute("SELECT choice FROM queries WHERE session_id = ? AND idx = ?",
+                            (session_id, idx)).fetchone()
+        if row is None:
+            raise QueryNotAskedError(f"query {idx} was not asked in session {session_id}")
+        raise AlreadyAnsweredError(f"query {idx} of session {session_id} already has an "
+                                   "answer")
 
     def set_variance_drop(self, session_id: str, idx: int, drop: float) -> None:
         """Stores the adaptive rule's variance drop after the answer to query ``idx``."""
@@ -322,9 +442,9 @@ class Store:
     def add_snapshot(self, session_id: str, n_answers: int, model_json: str) -> None:
         """Stores the model after ``n_answers`` answers (no-op if it exists)."""
         with self.transaction() as c:
-            c.execute("INSERT OR IGNORE INTO snapshots (session_id, n_answers, model_json,"
-                      " created_at) VALUES (?, ?, ?, ?)", (session_id, n_answers, model_json,
-                                                         now()))
+            c.execute("INSERT INTO snapshots (session_id, n_answers, model_json, created_at)"
+                      " VALUES (?, ?, ?, ?) ON CONFLICT DO NOTHING",
+                      (session_id, n_answers, model_json, now()))
 
     def latest_snapshot(self, session_id: str, at_most: int) -> tuple[int, str] | None:
         """The newest snapshot with at most ``at_most`` answers."""
@@ -332,16 +452,68 @@ class Store:
             r = c.execute("SELECT n_answers, model_json FROM snapshots WHERE session_id = ?"
                           " AND n_answers <= ? ORDER BY n_answers DESC LIMIT 1",
                           (session_id, at_most)).fetchone()
-        return None if r is None else (int(r[0]), str(r[1]))
+        return None if r is None else (int(r["n_answers"]), str(r["model_json"]))
 
     def snapshot_count(self, session_id: str) -> int:
         """Number of model snapshots stored for a session."""
         with self.connect() as c:
-            return int(c.execute("SELECT COUNT(*) FROM snapshots WHERE session_id = ?",
-                                 (session_id,)).fetchone()[0])
+            return int(c.execute("SELECT COUNT(*) AS n FROM snapshots WHERE session_id = ?",
+                                 (session_id,)).fetchone()["n"])
+
+    # ------------------------------------------------------------------ files
+    def put_files(self, session_id: str, files: dict[str, bytes]) -> None:
+        """Stores a session's output files (replacing earlier versions) in one transaction,
+        and writes them to its folder when the store has a data folder."""
+        if self.data_dir is not None:
+            folder = self.session_dir(session_id)
+            folder.mkdir(parents=True, exist_ok=True)
+            for name, content in files.items():
+                (folder / name).write_bytes(content)
+        with self.transaction() as c:
+            for name, content in files.items():
+                c.execute("INSERT INTO files (session_id, name, content, created_at) VALUES"
+                          " (?, ?, ?, ?) ON CONFLICT (session_id, name) DO UPDATE SET"
+                          " content = excluded.content, created_at = excluded.created_at",
+                          (session_id, name, content, now()))
+
+    def file(self, session_id: str, name: str) -> bytes | None:
+        """One stored output file of a session, or ``None``."""
+        with self.connect() as c:
+            r = c.execute("SELECT content FROM files WHERE session_id = ? AND name = ?",
+                          (session_id, name)).fetchone()
+        return None if r is None else bytes(r["content"])
+
+    def dump(self) -> dict[str, list[tuple[Any, ...]]]:
+        """Every row of every table, in key order (to check that a refused request
+        changed nothing)."""
+        out = {}
+        with self.connect() as c:
+            for table, order in (("meta", "key"), ("participants", "id"),
+                                 ("sessions", "id"), ("calibration_pairs", "session_id, idx"),
+                                 ("queries", "session_id, idx"),
+                                 ("snapshots", "session_id, n_answers"),
+                                 ("files", "session_id, name")):
+                out[table] = [tuple(bytes(v) if isinstance(v, memoryview) else v
+                                    for v in r.values())
+                              for r in c.execute(f"SELECT * FROM {table} ORDER BY {order}")]
+        return out
+
+    def file_names(self, session_id: str) -> list[str]:
+        """The names of a session's stored output files."""
+        with self.connect() as c:
+            return [str(r["name"]) for r in c.execute(
+                "SELECT name FROM files WHERE session_id = ? ORDER BY name",
+                (session_id,)).fetchall()]
 
 
-def _unfinished(c: sqlite3.Connection, participant: str, task_spec: dict[str, Any]) -> str | None:
+def _signed64(value: int) -> int:
+    """An unsigned 64-bit seed as the signed integer both databases store."""
+    if not 0 <= value < 2**64:
+        raise ValueError(f"seed {value} is not an unsigned 64-bit integer")
+    return value - 2**64 if value >= 2**63 else value
+
+
+def _unfinished(c: Any, participant: str, task_spec: dict[str, Any]) -> str | None:
     rows = c.execute(
         "SELECT id, task_json FROM sessions WHERE participant_id = ? AND phase != 'done'"
         " ORDER BY created_at DESC, id DESC", (participant,)).fetchall()
@@ -351,4 +523,196 @@ def _unfinished(c: sqlite3.Connection, participant: str, task_spec: dict[str, An
     return None
 
 
-__all__ = ["DB_NAME", "SCHEMA_VERSION", "Store", "check_participant_id", "check_session_id", "now"]
+def _dict_row(cursor: sqlite3.Cursor, row: tuple[Any, ...]) -> dict[str, Any]:
+    return {d[0]: v for d, v in zip(cursor.description, row, strict=True)}
+
+
+class SqliteStore(Repository):
+    """The embedded default: one SQLite database (WAL mode) in a data folder, created on
+    first use. Every write runs in its own ``BEGIN IMMEDIATE`` transaction with
+    ``synchronous=FULL``; connections wait up to 30 s for a busy database, so several
+    threads or processes may share one folder."""
+
+    def __init__(self, data_dir: str | Path) -> None:
+        self.data_dir = Path(data_dir).resolve()
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        self.path = self.data_dir / DB_NAME
+        with self.connect() as c:
+            mode = c.execute("PRAGMA journal_mode=WAL").fetchone()["journal_mode"]
+            if str(mode).lower() != "wal":
+                raise SchemaError(f"{self.path}: SQLite refused WAL mode ({mode})")
+        self._migrate()
+
+    def describe(self) -> str:
+        """The database file."""
+        return str(self.path)
+
+    def _migrate(self) -> None:
+        """Creates the tables of a new database, or brings an older one to
+        :data:`SCHEMA_VERSION` (see the module's docstring), in one transaction."""
+        with self.transaction() as c:
+            version = int(c.execute("PRAGMA user_version").fetchone()["user_version"])
+            self._check_version(version)
+            if version == SCHEMA_VERSION:
+                return
+            old = c.execute("SELECT sql FROM sqlite_master WHERE type = 'table' AND "
+                            "name = 'queries'").fetchone()
+            if old is not None and "'tie'" not in str(old["sql"]):
+                # version 1: rebuild `queries` with the wider CHECK, copying every row
+                c.execute("ALTER TABLE queries RENAME TO queries_v1")
+                c.execute(_statement("queries"))
+                cols = ("session_id, idx, seed, za_json, zb_json, item_a, item_b, shown_at,"
+                        " choice, level, answered_at, variance_drop")
+                c.execute(f"INSERT INTO queries ({cols}) SELECT {cols} FROM queries_v1")
+                c.execute("DROP TABLE queries_v1")
+            if old is not None:  # version 2 (or 1, rebuilt above): the version-3 columns
+                _add_columns(c, "sessions", ("token TEXT", "external_json TEXT",
+                                             "consented_at TEXT"))
+                _add_columns(c, "queries", (
+                    "kind TEXT NOT NULL DEFAULT 'model' CHECK (kind IN ('model', 'repeat'))",
+                    "check_of INTEGER"))
+            self._create(c)
+            c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+
+    @contextmanager
+    def connect(self) -> Iterator[sqlite3.Connection]:
+        """A connection in autocommit mode (transactions are explicit), closed after use."""
+        c = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
+        c.row_factory = _dict_row
+        try:
+            c.execute("PRAGMA foreign_keys=ON")
+            c.execute("PRAGMA synchronous=FULL")
+            yield c
+        finally:
+            c.close()
+
+    @contextmanager
+    def transaction(self) -> Iterator[sqlite3.Connection]:
+        """A write transaction (``BEGIN IMMEDIATE``), committed on success."""
+        with self.connect() as c:
+            c.execute("BEGIN IMMEDIATE")
+            try:
+                yield c
+            except BaseException:
+                c.execute("ROLLBACK")
+                raise
+            c.execute("COMMIT")
+
+
+def _statement(table: str) -> str:
+    for statement in SCHEMA.split(";"):
+        if f"CREATE TABLE IF NOT EXISTS {table} (" in statement:
+            return statement
+    raise KeyError(table)
+
+
+def _add_columns(c: sqlite3.Connection, table: str, columns: tuple[str, ...]) -> None:
+    have = {r["name"] for r in c.execute(f"PRAGMA table_info({table})").fetchall()}
+    for col in columns:
+        if col.split()[0] not in have:
+            c.execute(f"ALTER TABLE {table} ADD COLUMN {col}")
+
+
+class _PgConnection:
+    """A psycopg connection that takes ``?`` placeholders, as the shared SQL is written."""
+
+    def __init__(self, conn: Any) -> None:
+        self.conn = conn
+
+    def execute(self, sql: str, args: tuple[Any, ...] = ()) -> Any:
+        return self.conn.execute(sql.replace("?", "%s"), args)
+
+
+class PostgresStore(Repository):
+    """A study's records in PostgreSQL (psycopg 3, a pool of connections), so several
+    workers, on one machine or several, share one study.
+
+    ``dsn`` is a libpq connection string or URL (``postgresql://user@host:port/db``). The
+    schema is created on first use, and its version is checked in ``meta``; output files
+    are stored in the database, and also written under ``data_dir`` if one is given.
+    Sessions of one participant are created under a transaction-scoped advisory lock.
+    """
+
+    blob_type = "BYTEA"
+
+    def __init__(self, dsn: str, data_dir: str | Path | None = None,
+                 max_connections: int = 8) -> None:
+        try:
+            import psycopg
+            from psycopg.rows import dict_row
+            from psycopg_pool import ConnectionPool
+        except ImportError as e:
+            raise ElicitError("PostgreSQL needs psycopg 3 and psycopg-pool: pip install "
+                              "'uupl[postgres]'") from e
+        self.dsn = dsn
+        self.data_dir = None if data_dir is None else Path(data_dir).resolve()
+        try:
+            info = psycopg.conninfo.conninfo_to_dict(dsn)
+        except psycopg.ProgrammingError as e:
+            raise ElicitError(f"--database: not a PostgreSQL connection string ({e})") from None
+        self._where = (f"postgresql://{info.get('host', 'localhost')}:{info.get('port', 5432)}"
+                       f"/{info.get('dbname', '')}")
+        self._pool = ConnectionPool(dsn, min_size=1, max_size=max_connections, open=False,
+                                    kwargs={"row_factory": dict_row, "autocommit": True})
+        try:
+            self._pool.open(wait=True, timeout=10.0)
+        except psycopg.Error as e:
+            self._pool.close()
+            raise ElicitError(f"cannot connect to {self._where}: {e}") from None
+        except Exception as e:  # psycopg_pool.PoolTimeout
+            self._pool.close()
+            raise ElicitError(f"cannot connect to {self._where}: {e}") from None
+        self._migrate()
+
+    def describe(self) -> str:
+        """The server and database (no user or password)."""
+        return self._where
+
+    def close(self) -> None:
+        """Closes the pool."""
+        self._pool.close()
+
+    def _migrate(self) -> None:
+        with self.transaction() as c:
+            c.execute("SELECT pg_advisory_xact_lock(727110)")  # one migrating worker
+            exists = c.execute("SELECT to_regclass('meta') IS NOT NULL AS t").fetchone()["t"]
+            if exists:
+                row = c.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
+                self._check_version(int(row["value"]) if row else 0)
+            self._create(c)
+
+    @contextmanager
+    def connect(self) -> Iterator[_PgConnection]:
+        """A pooled connection in autocommit mode."""
+        with self._pool.connection() as conn:
+            yield _PgConnection(conn)
+
+    @contextmanager
+    def transaction(self) -> Iterator[_PgConnection]:
+        """A transaction on a pooled connection, committed on success."""
+        with self._pool.connection() as conn, conn.transaction():
+            yield _PgConnection(conn)
+
+    def _lock_participant(self, c: Any, participant: str) -> None:
+        c.execute("SELECT pg_advisory_xact_lock(hashtext(?))", (participant,))
+
+
+#: The embedded default's historical name.
+Store = SqliteStore
+
+def open_store(data: str | Path | None = None, database: str | None = None) -> Repository:
+    """The repository a command names: PostgreSQL for a ``postgresql://`` (or
+    ``postgres://``) ``database``, else SQLite in the data folder ``data``."""
+    if database:
+        if not re.match(r"^postgres(ql)?://", database):
+            raise ElicitError(f"--database must be a postgresql:// URL, got "
+                              f"{database.split('@')[-1][:60]!r}")
+        return PostgresStore(database, data_dir=data)
+    if data is None:
+        raise ElicitError("give a data folder (--data) or a database (--database)")
+    return SqliteStore(data)
+
+
+__all__ = ["DB_NAME", "SCHEMA_VERSION", "PostgresStore", "Repository", "SchemaError",
+           "SqliteStore", "Store", "check_participant_id", "check_session_id", "new_token",
+           "now", "open_store"]

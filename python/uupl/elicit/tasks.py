@@ -57,7 +57,7 @@ MAX_FITTED_WIDTH = 1e150
 #: seeded subset of all pairs when there are more).
 MAX_PAIRS = 20_000
 #: Column names (case-insensitive) that name an item or its image rather than a feature.
-NAME_COLUMNS = ("name", "id", "label", "item")
+NAME_COLUMNS = ("name", "id", "label", "item", "model")
 IMAGE_COLUMNS = ("image", "image_path", "picture", "photo")
 #: How a feature value or a bound is written: decimal digits with an optional sign, point
 #: and exponent (``float`` alone would also take ``1_000``, ``nan`` or other scripts' digits).
@@ -285,6 +285,17 @@ class ElicitTask:
             out["name"] = self.items[k].name
         return out
 
+    def ranking(self, model: uupl.PreferenceModel) -> list[dict[str, Any]] | None:
+        """Every item, best first, with its learned mean and unified std (``None`` for a
+        box task, whose options are not a list)."""
+        if self.kind != "items":
+            return None
+        mean, var = model.predict(self.item_matrix())
+        order = np.argsort(-mean, kind="stable")
+        return [{"rank": r + 1, "item": int(k), "name": self.items[k].name,
+                 "mean": float(mean[k]), "std": float(math.sqrt(max(float(var[k]), 0.0)))}
+                for r, k in enumerate(order)]
+
     # ---------------------------------------------------------------- display
     def describe(self, z: ArrayLike, item: int | None = None) -> str:
         """A one-line text of an option (model coordinates in, raw values out)."""
@@ -459,7 +470,7 @@ def load_items(path: str | Path, features: Sequence[str] | None = None,
     """A task of candidate items from a CSV file.
 
     The first line is the header. Feature columns are ``features`` if given (each once),
-    else every column except the name columns (``name``, ``id``, ``label``, ``item``; the
+    else every column except the name columns (``name``, ``id``, ``label``, ``item``, ``model``; the
     first of these in this order names the item) and the image column (``image``,
     ``image_path``, ``picture``, ``photo``; at most one); every feature value must be a
     finite number in decimal notation (:data:`NUMBER_RE`). An image is a path relative to
@@ -532,8 +543,12 @@ def load_items(path: str | Path, features: Sequence[str] | None = None,
                 cell = row[k].strip()
                 v = _number(cell)
                 if not math.isfinite(v):
+                    hint = ("" if features is not None or math.isinf(v) else
+                            "; a text column that is not a name or image column must be "
+                            "left out: name the feature columns with --features (study "
+                            "file: task.features)")
                     raise TaskFileError(shown, line, f"{k + 1} ({header[k]})",
-                                        f"{cell!r} is not a finite number")
+                                        f"{cell!r} is not a finite number{hint}")
                 vals.append(v)
             image = None
             if image_col is not None and row[image_col].strip():

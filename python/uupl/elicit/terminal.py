@@ -13,6 +13,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from uupl.elicit import outputs
 from uupl.elicit.errors import ElicitError
 from uupl.elicit.session import LEVEL_NAMES, ElicitationSession, SessionManager
 
@@ -73,8 +74,7 @@ class Terminal:
                     elif st["phase"] == "learning":
                         self._query(st)
                     else:
-                        self._done(st)
-                        return 0
+                        return self._done(st)
                 except ElicitError as e:
                     self.say(f"! {e}")
         except _QuitError:
@@ -151,13 +151,24 @@ class Terminal:
         choice = "tie" if m.group(1) == "t" else m.group(1)
         self.s.answer(p["index"], choice, int(level))
 
-    def _done(self, st: dict[str, Any]) -> None:
+    def _done(self, st: dict[str, Any]) -> int:
         best = st["result"]["best"]
-        folder = self.s.store.session_dir(self.s.id)
+        try:
+            self.s.write_outputs()
+        except Exception as e:  # noqa: BLE001 - the records stand; say so
+            self.say(f"! every answer is saved, but the output files could not be written "
+                     f"({type(e).__name__}: {e}); run the same command to try again.")
+            return 1
         self.say(f"\nDone: {st['answers']} answers. Best "
                  f"{'item' if st['task']['kind'] == 'items' else 'point'}: {best['label']} "
                  f"(learned reward {best['mean']:.3g} +- {best['std']:.3g}).")
-        self.say(f"Written to {folder}: {', '.join(st['files'])}")
+        stored = set(self.s.store.file_names(self.s.id))
+        names = ", ".join(f for f in outputs.FILES if f in stored)
+        if self.s.store.data_dir is not None:
+            self.say(f"Written to {self.s.store.session_dir(self.s.id)}: {names}")
+        else:
+            self.say(f"Stored in {self.s.store.describe()}: {names} (uupl export)")
+        return 0
 
     # ------------------------------------------------------------------ pictures
     def _table(self, a: list[float], b: list[float], w: int = 41, h: int = 15) -> str:
@@ -214,8 +225,30 @@ def run_terminal(manager: SessionManager, participant: str | None = None,
             out.write("participant id: ")
             out.flush()
             participant = inp.readline().strip()
-        s = manager.start(participant, resume=not new)
-    return Terminal(s, inp, out).run()
+        unwritten = _unwritten(manager, participant) if not new else None
+        s = unwritten or manager.start(participant, resume=not new)
+    try:
+        return Terminal(s, inp, out).run()
+    except KeyboardInterrupt:
+        out.write(f"\nstopped; every answer is saved. Run the same command to continue "
+                  f"session {s.id}.\n")
+        out.flush()
+        return 130
+
+
+def _unwritten(manager: SessionManager, participant: str) -> ElicitationSession | None:
+    """The participant's newest finished session on the manager's task whose output
+    files are not written yet (an earlier run could not write them), if any."""
+    try:
+        rows = manager.store.sessions(participant)
+    except ElicitError:
+        return None
+    for r in reversed(rows):
+        if r["phase"] == "done":
+            s = manager.get(r["id"])
+            if s.task.spec() == manager.task.spec() and s.outputs_missing():
+                return s
+    return None
 
 
 __all__ = ["Terminal", "run_terminal"]

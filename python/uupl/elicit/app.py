@@ -198,6 +198,8 @@ class ElicitApp:
         self.allowed = {h.strip().lower() for h in allowed_hosts if h.strip() and h != "*"}
         self.loopback_only = is_loopback(bound_host) and not self.any_host
         self.admin_token = store.admin_token()
+        #: Writes the finished sessions' files away from the requests.
+        self.outputs = outputs.OutputQueue()
 
     # ------------------------------------------------------------------ checks
     def check_host(self, request: Request) -> None:
@@ -294,13 +296,13 @@ class ElicitApp:
         return endpoint
 
     def reply(self, result: Any) -> Response:
-        """A JSON reply; a session state that has just finished writes its files after
-        the reply is sent."""
+        """A JSON reply; a finished session whose files are missing is queued for them
+        once the reply is sent."""
         task = None
         if isinstance(result, tuple):
             session, result = result
-            if result.get("phase") == "done":
-                task = BackgroundTask(session.write_outputs)
+            if result.get("phase") == "done" and session.outputs_missing():
+                task = BackgroundTask(self.outputs.submit, session)
         return _json(result, background=task)
 
     def session(self, params: dict[str, Any]) -> ElicitationSession:
@@ -436,7 +438,7 @@ class ElicitApp:
         s = self.manager.get(p["sid"])
         if s.phase != "done":
             raise NotFoundError(f"session {s.id} has not finished; no {name} yet")
-        s.write_outputs()  # written already unless a worker died before it could
+        s.write_outputs(self.outputs.draw)  # done already unless a worker died first
         content = self.store.file(s.id, name)
         if content is None:
             raise NotFoundError(f"{name} of session {s.id} is missing")
@@ -551,6 +553,7 @@ def create_app(study: Study | None = None, store: Repository | None = None, *,
     @contextlib.asynccontextmanager
     async def lifespan(_: Starlette) -> AsyncIterator[None]:
         yield
+        app.outputs.close()
         store.close()
 
     starlette = Starlette(routes=routes, exception_handlers={HTTPException: http_error,

@@ -12,6 +12,13 @@ from __future__ import annotations
 import csv
 import io
 import json
+import multiprocessing
+import os
+import queue
+import threading
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -222,20 +229,119 @@ def _subplots(*args: Any, **kw: Any) -> tuple[Any, Any]:
     return fig, fig.subplots(*args, **kw)
 
 
+#: Draws ``learned.png`` from ``(task spec, model JSON, title)``.
+Draw = Callable[[dict[str, Any], str, str], bytes]
+
+
+def learned_png(task_spec: dict[str, Any], model_json: str, title: str) -> bytes:
+    """:func:`plot_learned` as PNG bytes, from plain data (what a drawing process gets)."""
+    from uupl.elicit.tasks import from_spec
+
+    buf = io.BytesIO()
+    plot_learned(buf, from_spec(task_spec), uupl.PreferenceModel.from_json(model_json), title)
+    return buf.getvalue()
+
+
+def _lower_priority() -> None:
+    os.nice(10)
+
+
+class BackgroundDrawer:
+    """Draws figures in one separate process at a lower priority, so a server's answers
+    never wait behind matplotlib (drawing a figure takes the GIL for a few hundred
+    milliseconds). Falls back to drawing here if that process cannot run."""
+
+    def __init__(self) -> None:
+        self._pool: ProcessPoolExecutor | None = None
+        self._lock = threading.Lock()
+
+    def __call__(self, task_spec: dict[str, Any], model_json: str, title: str) -> bytes:
+        with self._lock:
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(
+                    max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                    initializer=_lower_priority)
+            pool = self._pool
+        try:
+            return pool.submit(learned_png, task_spec, model_json, title).result()
+        except BrokenProcessPool:
+            with self._lock:
+                self._pool = None
+            return learned_png(task_spec, model_json, title)
+
+    def close(self) -> None:
+        """Stops the drawing process."""
+        with self._lock:
+            if self._pool is not None:
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = None
+
+
+class OutputQueue:
+    """Writes finished sessions' output files one after another in a thread of its own,
+    so a server's request threads never wait for them: :meth:`submit` returns at once.
+    Figures are drawn by a :class:`BackgroundDrawer`. A failure leaves the files missing,
+    and the next :meth:`ElicitationSession.write_outputs` (an admin download, ``uupl
+    export``, a restart) writes them."""
+
+    def __init__(self) -> None:
+        self.draw = BackgroundDrawer()
+        self._queue: queue.Queue[Any] = queue.Queue()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+        #: The last failure, for the log.
+        self.last_error: str | None = None
+
+    def submit(self, session: Any) -> None:
+        """Queues ``session`` (an :class:`ElicitationSession`) for its files."""
+        with self._lock:
+            if self._thread is None or not self._thread.is_alive():
+                self._thread = threading.Thread(target=self._run, name="uupl-outputs",
+                                                daemon=True)
+                self._thread.start()
+        self._queue.put(session)
+
+    def _run(self) -> None:
+        while True:
+            session = self._queue.get()
+            if session is None:
+                return
+            try:
+                session.write_outputs(self.draw)
+            except Exception as e:  # noqa: BLE001 - retried by the next write_outputs
+                self.last_error = f"{session.id}: {type(e).__name__}: {e}"
+            finally:
+                self._queue.task_done()
+
+    def join(self) -> None:
+        """Waits until every queued session is written (or has failed)."""
+        self._queue.join()
+
+    def close(self) -> None:
+        """Finishes the queue, then stops the thread and the drawing process."""
+        with self._lock:
+            thread = self._thread
+        if thread is not None and thread.is_alive():
+            self._queue.put(None)
+            thread.join(timeout=60)
+        self.draw.close()
+
+
 def render_outputs(store: Repository, session_id: str, task: ElicitTask,
-                   model: uupl.PreferenceModel, result: dict[str, Any]) -> dict[str, bytes]:
-    """The contents of :data:`FILES` for a finished session (nothing is written)."""
-    png = io.BytesIO()
-    plot_learned(png, task, model,
-                 title=f"session {session_id}: {len(model.comparisons)} answers")
+                   model: uupl.PreferenceModel, result: dict[str, Any],
+                   draw: Draw | None = None) -> dict[str, bytes]:
+    """The contents of :data:`FILES` for a finished session (nothing is written);
+    ``draw`` makes ``learned.png`` (default: :func:`learned_png`, here)."""
+    title = f"session {session_id}: {len(model.comparisons)} answers"
+    model_json = model.to_json()
     return {
-        "model.json": model.to_json().encode(),
+        "model.json": model_json.encode(),
         "answers.csv": answers_csv(store, session_id, task).encode(),
         "calibration.csv": calibration_csv(store, session_id).encode(),
-        "learned.png": png.getvalue(),
+        "learned.png": (draw or learned_png)(task.spec(), model_json, title),
         "result.json": (json.dumps(result, indent=2) + "\n").encode(),
     }
 
 
-__all__ = ["FILES", "answers_csv", "calibration_csv", "plot_learned", "render_outputs",
-           "session_record", "study_csv"]
+__all__ = ["FILES", "BackgroundDrawer", "OutputQueue", "answers_csv", "calibration_csv", "learned_png",
+           "plot_learned", "render_outputs", "session_record", "study_csv"]

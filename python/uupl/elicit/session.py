@@ -532,16 +532,17 @@ class ElicitationSession:
         return (self.phase == "done"
                 and set(self.store.file_names(self.id)) != set(outputs.FILES))
 
-    def write_outputs(self) -> bool:
+    def write_outputs(self, draw: outputs.Draw | None = None) -> bool:
         """Stores the output files of a finished session unless they are there already
-        (idempotent; after a crash any later call writes them). Returns whether it wrote."""
+        (idempotent; after a crash any later call writes them). Returns whether it wrote.
+        ``draw`` makes the figure (:func:`outputs.render_outputs`)."""
         with self.lock:
             self._refresh()
             if not self.outputs_missing():
                 return False
             model = self.model()
             files = outputs.render_outputs(self.store, self.id, self.task, model,
-                                           json.loads(self._row["result_json"]))
+                                           json.loads(self._row["result_json"]), draw=draw)
             self.store.put_files(self.id, files)
             return True
 

@@ -35,6 +35,7 @@ import json
 import re
 import secrets
 import sqlite3
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from datetime import datetime, timezone
@@ -534,6 +535,10 @@ class SqliteStore(Repository):
     threads or processes may share one folder."""
 
     def __init__(self, data_dir: str | Path) -> None:
+        self._local = threading.local()
+        self._conns: list[sqlite3.Connection] = []
+        self._conns_lock = threading.Lock()
+        self._write_lock = threading.Lock()
         self.data_dir = Path(data_dir).resolve()
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.path = self.data_dir / DB_NAME
@@ -576,20 +581,26 @@ class SqliteStore(Repository):
 
     @contextmanager
     def connect(self) -> Iterator[sqlite3.Connection]:
-        """A connection in autocommit mode (transactions are explicit), closed after use."""
-        c = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
-        c.row_factory = _dict_row
-        try:
+        """This thread's connection, in autocommit mode (transactions are explicit); each
+        thread opens one on first use and keeps it until :meth:`close`."""
+        c = getattr(self._local, "conn", None)
+        if c is None:
+            c = sqlite3.connect(self.path, timeout=30.0, isolation_level=None,
+                                check_same_thread=False)
+            c.row_factory = _dict_row
             c.execute("PRAGMA foreign_keys=ON")
             c.execute("PRAGMA synchronous=FULL")
-            yield c
-        finally:
-            c.close()
+            self._local.conn = c
+            with self._conns_lock:
+                self._conns.append(c)
+        yield c
 
     @contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
-        """A write transaction (``BEGIN IMMEDIATE``), committed on success."""
-        with self.connect() as c:
+        """A write transaction (``BEGIN IMMEDIATE``), committed on success. The threads of
+        one process queue for it on a lock, in order, rather than in SQLite's busy
+        handler, whose sleeps grow while it waits."""
+        with self._write_lock, self.connect() as c:
             c.execute("BEGIN IMMEDIATE")
             try:
                 yield c
@@ -597,6 +608,14 @@ class SqliteStore(Repository):
                 c.execute("ROLLBACK")
                 raise
             c.execute("COMMIT")
+
+    def close(self) -> None:
+        """Closes every thread's connection (the next use opens new ones)."""
+        with self._conns_lock:
+            for c in self._conns:
+                c.close()
+            self._conns.clear()
+        self._local = threading.local()
 
 
 def _statement(table: str) -> str:

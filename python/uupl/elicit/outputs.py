@@ -343,5 +343,5 @@ def render_outputs(store: Repository, session_id: str, task: ElicitTask,
     }
 
 
-__all__ = ["FILES", "BackgroundDrawer", "OutputQueue", "answers_csv", "calibration_csv", "learned_png",
-           "plot_learned", "render_outputs", "session_record", "study_csv"]
+__all__ = ["FILES", "BackgroundDrawer", "OutputQueue", "answers_csv", "calibration_csv",
+           "learned_png", "plot_learned", "render_outputs", "session_record", "study_csv"]

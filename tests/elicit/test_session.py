@@ -231,6 +231,14 @@ def test_items_task_asks_among_the_candidates(tmp_path: Path, person: Any) -> No
     assert best["name"] in {it.name for it in task.items}
     assert best["features"]["speed"] >= 60
     assert s.learned_map()["kind"] == "items"
+    # result.json ranks every item, best first, the same best as "best"
+    ranking = st["result"]["ranking"]
+    assert [r["rank"] for r in ranking] == list(range(1, 13))
+    assert sorted(r["item"] for r in ranking) == list(range(12))
+    assert all(x["mean"] >= y["mean"] for x, y in zip(ranking, ranking[1:], strict=False))
+    assert ranking[0]["name"] == best["name"]
+    mean, _ = s.model().predict(task.item_matrix())
+    assert [r["mean"] for r in ranking] == sorted(mean.tolist(), reverse=True)
 
 
 def test_unknown_sessions(data_dir: Path) -> None:

@@ -579,6 +579,12 @@ class GuardedApp:
                               "(origin form), not an absolute URL")
             await response(scope, receive, send)
             return
+        root = scope.get("root_path", "")
+        if scope["type"] == "http" and root and (scope["path"] + "/").startswith(root + root
+                                                                             + "/"):
+            # uvicorn puts root_path before the path, as for a proxy that strips the prefix;
+            # a proxy (or a browser) that keeps it would have it twice
+            scope = {**scope, "path": scope["path"][len(root):]}
         await self.app(scope, receive, send)
 
 

@@ -104,10 +104,11 @@ class BackgroundServer:
     """The app served by uvicorn in a thread of this process (tests, notebooks):
     ``with BackgroundServer(app) as s: ... s.url``."""
 
-    def __init__(self, app: Any, host: str = "127.0.0.1", port: int = 0) -> None:
+    def __init__(self, app: Any, host: str = "127.0.0.1", port: int = 0,
+                 root_path: str = "") -> None:
         self.sock = bind(host, port)
-        self.server = Server(uvicorn_config(app, host=host))
-        self.url = url_of(self.sock)
+        self.server = Server(uvicorn_config(app, host=host, root_path=root_path))
+        self.url = url_of(self.sock, root_path)
         self.thread = threading.Thread(target=self.server.run,
                                        kwargs={"sockets": [self.sock]}, daemon=True)
 

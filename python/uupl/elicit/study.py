@@ -181,8 +181,8 @@ def load_study(path: str | Path) -> Study:
                              f"{redirect[:60]!r}")
     try:
         task = _task(task_t, p.resolve().parent)
-    except StudyFileError:
-        raise
+    except StudyFileError as e:
+        raise StudyFileError(f"{shown}: {e}") from None
     except ElicitError as e:
         raise StudyFileError(f"{shown}: [task]: {e}") from None
     try:

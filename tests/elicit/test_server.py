@@ -164,6 +164,8 @@ def test_bad_answers_get_4xx_and_change_nothing(serve: Any, rows: Any) -> None:
     msg = expect_error(client, "POST", ans, {"query": q, "choice": "b", "level": 1}, 409,
                        "already_answered", rows)
     assert "already" in msg
+    expect_error(client, "POST", ans, {"query": q, "choice": "a", "level": 3}, 409,
+                 "already_answered", rows)  # another level is another answer
     status, st3 = client.get(f"/api/sessions/{st['token']}")
     assert st3["answers"] == 1 and st3["pending"]["index"] == q + 1
 
@@ -369,9 +371,16 @@ def test_the_same_query_answered_twice_at_once_is_stored_once(serve: Any, store:
         t.start()
     for t in threads:
         t.join(60)
-    assert sorted(s for s, _ in results) == [200, 409, 409, 409], results
+    # one answer wins; the same answer sent again is fine (a resend after a lost reply),
+    # the other is refused
+    stored = [q for q in store.queries("dave-1") if q["choice"] is not None]
+    assert len(stored) == 1 and stored[0]["idx"] == q
+    winner = stored[0]["choice"]
+    assert sorted(s for s, _ in results) == [200, 200, 409, 409], results
     assert {b["error"]["code"] for s, b in results if s == 409} == {"already_answered"}
-    assert [q["choice"] is not None for q in store.queries("dave-1")].count(True) == 1
+    status, again = client.post(f"/api/sessions/{token}/answers",
+                                {"query": q, "choice": winner, "level": 2})
+    assert status == 200 and again["answers"] == 1
 
 
 def test_consent_completion_code_and_redirect(serve: Any, rows: Any) -> None:
@@ -562,7 +571,8 @@ def test_a_response_with_nan_is_an_error_not_invalid_json(serve: Any,
                                                           monkeypatch: pytest.MonkeyPatch) -> None:
     client = serve()
     token = to_learning(client, "gina")["token"]
-    monkeypatch.setattr(ElicitationSession, "state", lambda self: {"mean": math.nan})
+    monkeypatch.setattr(ElicitationSession, "state",
+                        lambda self: {"mean": math.nan, "phase": "learning", "consented": True})
 
     def strict(name: str) -> None:
         raise AssertionError(f"{name} in a JSON response")
@@ -604,3 +614,26 @@ def test_every_loopback_address_checks_the_host_header(serve: Any, address: str)
         got = exchange(client.base, request("GET", "/api/config", Host=host,
                                             Connection="close"))
         assert statuses(got) == [status], (host, got)
+
+
+def test_one_participant_started_four_times_at_once_gets_one_link(serve: Any,
+                                                                  store: Any) -> None:
+    """Under the participant's lock: one session, its token handed out once; the other
+    requests hear that the session exists (and get no token)."""
+    client = serve()
+    results: list[tuple[int, Any]] = []
+    barrier = threading.Barrier(4)
+
+    def start_one() -> None:
+        barrier.wait()
+        results.append(client.post("/api/sessions", {"participant": "zed"}))
+
+    threads = [threading.Thread(target=start_one) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert sorted(s for s, _ in results) == [200, 409, 409, 409], results
+    assert {b["error"]["code"] for s, b in results if s == 409} == {"session_exists"}
+    assert [r["id"] for r in store.sessions()] == ["zed-1"]
+    assert all("token" not in json.dumps(b) for s, b in results if s == 409)

@@ -16,7 +16,7 @@ import pytest
 import uupl
 from uupl.elicit import ElicitationSession, SessionConfig, SessionManager, Store, outputs, tasks
 from uupl.elicit import store as store_module
-from uupl.elicit.errors import UnknownSessionError, WrongPhaseError
+from uupl.elicit.errors import ElicitError, UnknownSessionError, WrongPhaseError
 from uupl.elicit.session import calibration_function, derived_seed, participant_seed
 
 
@@ -345,3 +345,50 @@ def test_two_processes_starting_one_participant_get_one_session(
         t.join(60)
     assert ids == ["p1-1", "p1-1"]
     assert [r["id"] for r in Store(data_dir).sessions()] == ["p1-1"]
+
+
+def test_attention_checks_with_a_dominated_pair(data_dir: Path) -> None:
+    """A pair whose one option is better on every monotone feature (and equal on the
+    others), before the first answer and after three: stored as ``'dominated'``, not
+    learned from, and scored by whether the better option was chosen."""
+    m = manager(data_dir, queries=4, calibration="skip", dominated_checks=(0, 3),
+                monotone=(("x", "higher"),))
+    s = m.start("p1")
+    st, kinds, learned = s.state(), [], 0
+    while st["phase"] == "learning":
+        q = next(q for q in Store(data_dir).queries(s.id) if q["choice"] is None)
+        kinds.append(q["kind"])
+        a, b = st["pending"]["a"]["x"], st["pending"]["b"]["x"]
+        if q["kind"] == "dominated":
+            assert a[1] == b[1] and a[0] != b[0]  # y equal, x differs
+            choice = "a" if a[0] > b[0] else "b"
+            if kinds.count("dominated") == 2:
+                choice = "b" if choice == "a" else "a"  # the second one is failed
+        else:
+            choice, learned = "a", learned + 1
+        st = s.answer(st["pending"]["index"], choice, 2)
+    assert kinds == ["dominated", "model", "model", "model", "dominated", "model"]
+    assert st["answers"] == 4 and len(s.model().comparisons) == 4
+    assert s.consistency()["attention"] == {"checks": 2, "passed": 1, "score": 0.5}
+    assert st["result"]["consistency"]["attention"]["checks"] == 2
+
+
+def test_dominance_on_items_and_its_errors(tmp_path: Path) -> None:
+    path = tmp_path / "items.csv"
+    path.write_text("name,price,size\nA,10,2\nB,20,2\nC,15,3\n")
+    task = tasks.load_items(path)
+    mono = (("price", "lower"),)
+    za, zb, ia, ib = task.dominated_pair(mono, seed=1)
+    assert (ia, ib) in ((0, 1),)  # only A (cheaper, same size) dominates B
+    assert task.dominance(za, zb, mono) == 1 and task.dominance(zb, za, mono) == -1
+    both = (("price", "lower"), ("size", "higher"))
+    pairs = {task.dominated_pair(both, seed=k)[2:] for k in range(20)}
+    assert pairs == {(0, 1), (2, 1)}  # C is dearer than A but bigger: no dominance there
+    with pytest.raises(ElicitError, match="no feature 'colour'"):
+        task.dominated_pair((("colour", "higher"),), 0)
+    with pytest.raises(ElicitError, match="no item dominates another"):
+        task.dominated_pair((("size", "lower"),), 0)  # A and B tie on size, C differs in price
+    with pytest.raises(ElicitError, match="dominated_checks need monotone"):
+        SessionConfig(dominated_checks=(2,))
+    with pytest.raises(ElicitError, match="'higher' \\| 'lower'"):
+        SessionConfig(monotone=(("price", "cheaper"),))

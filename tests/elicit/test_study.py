@@ -31,6 +31,8 @@ calibration_pairs = 10
 allow_ties = true
 randomize_sides = false
 repeat_checks = [4, 8]
+dominated_checks = [2]
+monotone = {price = "lower"}
 [text]
 consent = "ok?"
 instructions = "pick"
@@ -44,7 +46,7 @@ redirect = "https://example.org/done?cc={code}"
 def write(tmp_path: Path, text: str) -> Path:
     items = tmp_path / "items"
     items.mkdir(exist_ok=True)
-    (items / "chairs.csv").write_text("model,price,size,colour\nA,10,1,red\nB,20,3,blue\n"
+    (items / "chairs.csv").write_text("model,price,size,colour\nA,10,1,red\nB,20,1,blue\n"
                                       "C,15,2,green\n")
     path = tmp_path / "study.toml"
     path.write_text(text)
@@ -59,7 +61,8 @@ def test_every_key_is_read(tmp_path: Path) -> None:
     assert [it.name for it in s.task.items] == ["A", "B", "C"]  # `model` names the items
     assert s.config == SessionConfig(queries=12, calibration="skip", calibration_pairs=10,
                                      allow_ties=True, randomize_sides=False,
-                                     repeat_checks=(4, 8))
+                                     repeat_checks=(4, 8), dominated_checks=(2,),
+                                     monotone=(("price", "lower"),))
     assert (s.consent, s.instructions, s.debrief) == ("ok?", "pick", "thanks")
     assert s.completion() == {"code": "XYZ", "debrief": "thanks",
                               "redirect": "https://example.org/done?cc=XYZ"}
@@ -89,6 +92,10 @@ def test_every_key_is_read(tmp_path: Path) -> None:
     ("[task]\nbounds = '1:0'", "lo < hi"),
     ("[completion]\nredirect = 'javascript:alert(1)'", "completion.redirect must be an http"),
     ("[text]\nconsent = 3", "text.consent must be a string"),
+    ("[session]\ndominated_checks = [3]", "dominated_checks need monotone features"),
+    ("[session]\ndominated_checks = [3]\nmonotone = {speed = 'higher'}",
+     "monotone: no feature 'speed'"),
+    ("[session]\nmonotone = ['price']", "session.monotone must be a table"),
     ("this is not toml", "not valid TOML"),
 ])
 def test_mistakes_name_their_key(tmp_path: Path, text: str, message: str) -> None:

@@ -39,6 +39,7 @@ import contextlib
 import hmac
 import ipaddress
 import json
+import logging
 import os
 from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 from importlib import resources
@@ -50,15 +51,18 @@ from starlette.applications import Starlette
 from starlette.background import BackgroundTask
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException
-from starlette.requests import Request
+from starlette.requests import ClientDisconnect, Request
 from starlette.responses import Response
 from starlette.routing import Route
 
+import uupl
 from uupl.elicit import outputs
 from uupl.elicit.errors import BadRequestError, ElicitError, NotFoundError
 from uupl.elicit.session import LEVEL_NAMES, ElicitationSession, SessionManager
 from uupl.elicit.store import Repository, check_participant_id, now, open_store
 from uupl.elicit.study import PROLIFIC_KEYS, Study, load_study, study_from_args
+
+LOG = logging.getLogger("uupl.elicit")
 
 #: Largest request body accepted.
 MAX_BODY = 64 * 1024
@@ -113,13 +117,6 @@ class EnrollmentError(ElicitError):
 
     status = 403
     code = "enrollment"
-
-
-class SessionExistsError(ElicitError):
-    """A participant who already has an unfinished session asks for a new one."""
-
-    status = 409
-    code = "session_exists"
 
 
 class AdminAuthError(ElicitError):
@@ -285,25 +282,24 @@ class ElicitApp:
                     self.check_admin(request)
                 result = await run_in_threadpool(handler, dict(request.path_params), body,
                                                  dict(request.query_params))
+                if raw or isinstance(result, Response):
+                    return result  # type: ignore[no-any-return]
+                background = None
+                if isinstance(result, tuple):
+                    session, result = result
+                    if result.get("phase") == "done" and await run_in_threadpool(
+                            session.outputs_missing):
+                        # its files are written once the reply is sent
+                        background = BackgroundTask(self.outputs.submit, session)
+                return _json(result, background=background)
             except ElicitError as e:
                 return _error(e.status, e.code, str(e))
-            except (ValueError, TypeError) as e:  # a uupl InvalidInputError from the model
+            except uupl.InvalidInputError as e:  # the model refused an input
                 return _error(400, "invalid_input", str(e))
-            if raw or isinstance(result, Response):
-                return result  # type: ignore[no-any-return]
-            return self.reply(result)
+            except ClientDisconnect:
+                return _error(400, "client_disconnected", "the client went away mid-request")
 
         return endpoint
-
-    def reply(self, result: Any) -> Response:
-        """A JSON reply; a finished session whose files are missing is queued for them
-        once the reply is sent."""
-        task = None
-        if isinstance(result, tuple):
-            session, result = result
-            if result.get("phase") == "done" and session.outputs_missing():
-                task = BackgroundTask(self.outputs.submit, session)
-        return _json(result, background=task)
 
     def session(self, params: dict[str, Any]) -> ElicitationSession:
         return self.manager.by_token(params["token"])
@@ -344,17 +340,9 @@ class ElicitApp:
                                       "carries PROLIFIC_PID)")
             participant = external["PROLIFIC_PID"]
         pid = check_participant_id(participant)
-        spec = self.manager.task.spec()
-        open_sid = self.store.open_session(pid, spec)
-        if open_sid is not None:
-            row = self.store.session(open_sid)
-            stored = json.loads(row["external_json"] or "null")
-            if external and stored == external:  # the same Prolific visit, reloaded
-                s = self.manager.get(open_sid)
-                return s, {**self.state(s), "token": row["token"]}
-            raise SessionExistsError(f"participant {pid!r} has an unfinished session; "
-                                     "continue it with its link")
-        s = self.manager.start(pid, resume=True, external=external)
+        # a new session, or the one of the same Prolific visit; never one found by the
+        # participant id alone (SessionExistsError)
+        s = self.manager.start(pid, resume=True, external=external or None, exclusive=True)
         return s, {**self.state(s), "token": self.store.session(s.id)["token"]}
 
     def get_state(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
@@ -446,12 +434,10 @@ class ElicitApp:
 
 
 def admin_rows(manager: SessionManager) -> list[dict[str, Any]]:
-    """Every session of the study with its progress, consistency, levels and token."""
-    rows = []
-    for r in manager.store.sessions():
-        s = manager.get(r["id"])
-        rows.append({**r, "consistency": s.consistency()})
-    return rows
+    """Every session of the study with its progress, consistency, levels and token (read
+    only: listing never advances a session another worker may be serving)."""
+    return [{**r, "consistency": ElicitationSession(manager.store, r["id"]).consistency()}
+            for r in manager.store.sessions()]
 
 
 def make_links(manager: SessionManager, count: int, prefix: object = "p") -> list[dict[str, str]]:
@@ -548,7 +534,9 @@ def create_app(study: Study | None = None, store: Repository | None = None, *,
         return _error(exc.status_code, "http_error", str(exc.detail))
 
     async def internal(request: Request, exc: Exception) -> Response:
-        return _error(500, "internal", f"{type(exc).__name__}: {exc}")
+        # the details go to the server's log, not to whoever sent the request
+        LOG.error("%s %s failed", request.method, request.url.path, exc_info=exc)
+        return _error(500, "internal", "internal error; the server's log has the details")
 
     @contextlib.asynccontextmanager
     async def lifespan(_: Starlette) -> AsyncIterator[None]:

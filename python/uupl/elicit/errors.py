@@ -57,6 +57,13 @@ class AlreadyAnsweredError(ElicitError):
     code = "already_answered"
 
 
+class SessionExistsError(ElicitError):
+    """A participant who already has an unfinished session asks for a new one by id."""
+
+    status = 409
+    code = "session_exists"
+
+
 class WrongPhaseError(ElicitError):
     """The request does not fit the session's phase (e.g. a query answer during calibration)."""
 

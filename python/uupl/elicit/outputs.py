@@ -246,6 +246,10 @@ def _lower_priority() -> None:
     os.nice(10)
 
 
+#: Seconds a figure may take in the drawing process before it is drawn here instead.
+DRAW_TIMEOUT = 120.0
+
+
 class BackgroundDrawer:
     """Draws figures in one separate process at a lower priority, so a server's answers
     never wait behind matplotlib (drawing a figure takes the GIL for a few hundred
@@ -263,10 +267,13 @@ class BackgroundDrawer:
                     initializer=_lower_priority)
             pool = self._pool
         try:
-            return pool.submit(learned_png, task_spec, model_json, title).result()
-        except BrokenProcessPool:
-            with self._lock:
-                self._pool = None
+            return pool.submit(learned_png, task_spec, model_json, title).result(
+                timeout=DRAW_TIMEOUT)
+        except (BrokenProcessPool, TimeoutError):
+            with self._lock:  # a dead or stuck drawing process: a new one next time
+                if self._pool is pool:
+                    self._pool = None
+            pool.shutdown(wait=False, cancel_futures=True)
             return learned_png(task_spec, model_json, title)
 
     def close(self) -> None:
@@ -280,9 +287,9 @@ class BackgroundDrawer:
 class OutputQueue:
     """Writes finished sessions' output files one after another in a thread of its own,
     so a server's request threads never wait for them: :meth:`submit` returns at once.
-    Figures are drawn by a :class:`BackgroundDrawer`. A failure leaves the files missing,
-    and the next :meth:`ElicitationSession.write_outputs` (an admin download, ``uupl
-    export``, a restart) writes them."""
+    Figures are drawn by a :class:`BackgroundDrawer`. A failure leaves the files missing;
+    the session's next request, an admin download of a file, or the terminal writes
+    them."""
 
     def __init__(self) -> None:
         self.draw = BackgroundDrawer()

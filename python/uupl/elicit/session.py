@@ -42,7 +42,7 @@ from uupl.elicit.errors import (
     UnknownSessionError,
     WrongPhaseError,
 )
-from uupl.elicit.store import Repository, check_participant_id, check_session_id, now
+from uupl.elicit.store import Repository, check_participant_id, check_session_id
 from uupl.elicit.tasks import ElicitTask, from_spec
 
 #: The four confidence levels, 1 (very confident) .. 4 (very uncertain).
@@ -86,6 +86,12 @@ class SessionConfig:
     #: sides swapped. The repeat is stored (``kind = 'repeat'``) but not learned from; the
     #: share of repeats answered the same way is the session's consistency.
     repeat_checks: tuple[int, ...] = ()
+    #: Attention checks: after this many answers, a pair one option of which dominates
+    #: the other on the ``monotone`` features (``kind = 'dominated'``, not learned from);
+    #: the share answered with the dominating option is the session's attention.
+    dominated_checks: tuple[int, ...] = ()
+    #: Features whose order everyone agrees on: ``(name, "higher" | "lower")`` is better.
+    monotone: tuple[tuple[str, str], ...] = ()
 
     def __post_init__(self) -> None:
         if self.calibration not in CALIBRATION_MODES:
@@ -100,12 +106,22 @@ class SessionConfig:
             raise ElicitError(f"queries must be in 1..10000, got {self.queries}")
         if self.adaptive:
             self.stop_rule()  # the native rule validates its own parameters
-        checks = tuple(self.repeat_checks)
-        if any(isinstance(k, bool) or not isinstance(k, int) or not 2 <= k <= 10_000
-               for k in checks) or len(set(checks)) != len(checks):
-            raise ElicitError("repeat_checks must be distinct answer counts in 2..10000, "
-                              f"got {list(checks)}")
-        object.__setattr__(self, "repeat_checks", tuple(sorted(checks)))
+        for name, low in (("repeat_checks", 2), ("dominated_checks", 0)):
+            checks = tuple(getattr(self, name))
+            if any(isinstance(k, bool) or not isinstance(k, int) or not low <= k <= 10_000
+                   for k in checks) or len(set(checks)) != len(checks):
+                raise ElicitError(f"{name} must be distinct answer counts in {low}..10000, "
+                                  f"got {list(checks)}")
+            object.__setattr__(self, name, tuple(sorted(checks)))
+        monotone = tuple(tuple(m) for m in self.monotone)
+        if any(len(m) != 2 or not all(isinstance(v, str) for v in m) or m[1] not in (
+                "higher", "lower") for m in monotone):
+            raise ElicitError("monotone must be (feature, 'higher' | 'lower') pairs, got "
+                              f"{[list(m) for m in monotone]}")
+        if self.dominated_checks and not monotone:
+            raise ElicitError("dominated_checks need monotone features (which way is "
+                              "better), e.g. monotone = {price = 'lower'}")
+        object.__setattr__(self, "monotone", monotone)
 
     def stop_rule(self) -> uupl.AdaptiveStop | None:
         """The adaptive rule, or ``None`` for a fixed number of answers."""
@@ -345,19 +361,28 @@ class ElicitationSession:
         return out
 
     def consistency(self) -> dict[str, Any]:
-        """The attention checks so far: how many repeats were answered, and the share
-        answered as the original (a swapped repeat of ``"a"`` must be ``"b"``)."""
+        """The checks answered so far: repeats (``consistent``: answered as the original,
+        so a swapped repeat of ``"a"`` must be ``"b"``) and dominated pairs (``attention``:
+        answered with the dominating option)."""
         queries = self.store.queries(self.id)
         by_idx = {int(q["idx"]): q for q in queries}
-        same = total = 0
+        same = total = passed = shown = 0
         for q in queries:
-            if q["kind"] != "repeat" or q["choice"] is None:
+            if q["choice"] is None:
                 continue
-            total += 1
-            original = by_idx[int(q["check_of"])]["choice"]
-            same += q["choice"] == {"a": "b", "b": "a", "tie": "tie"}[str(original)]
+            if q["kind"] == "repeat":
+                total += 1
+                original = by_idx[int(q["check_of"])]["choice"]
+                same += q["choice"] == {"a": "b", "b": "a", "tie": "tie"}[str(original)]
+            elif q["kind"] == "dominated":
+                shown += 1
+                side = self.task.dominance(json.loads(q["za_json"]), json.loads(q["zb_json"]),
+                                           self.config.monotone)
+                passed += q["choice"] == ("a" if side == 1 else "b")
         return {"checks": total, "consistent": same,
-                "score": None if total == 0 else same / total}
+                "score": None if total == 0 else same / total,
+                "attention": {"checks": shown, "passed": passed,
+                              "score": None if shown == 0 else passed / shown}}
 
     # ------------------------------------------------------------------ calibration
     def choose_calibration(self, mode: object) -> dict[str, Any]:
@@ -490,13 +515,23 @@ class ElicitationSession:
         if self._should_stop(model, n, learned):
             self._finish(model)
             return
-        if n in self.config.repeat_checks and queries[-1]["kind"] == "model":
-            # the attention check due after n answers: an earlier query, sides swapped
+        # the checks already asked since the n-th answer
+        since = [q["kind"] for q in queries[int(learned[-1]["idx"]) + 1:]] if learned else [
+            q["kind"] for q in queries]
+        if n in self.config.repeat_checks and "repeat" not in since:
+            # an earlier query again, sides swapped
             rng = np.random.default_rng(derived_seed(self.seed, 4, n))
             q = learned[int(rng.integers(0, max(n - 1, 1)))]
             self.store.add_query(self.id, idx, int(q["seed"]), json.loads(q["zb_json"]),
                                  json.loads(q["za_json"]), q["item_b"], q["item_a"],
                                  kind="repeat", check_of=int(q["idx"]))
+            return
+        if n in self.config.dominated_checks and "dominated" not in since:
+            seed = derived_seed(self.seed, 5, n)
+            za, zb, ia, ib = self.task.dominated_pair(self.config.monotone, seed)
+            if derived_seed(self.seed, 6, n) & 1:  # the better one is not always A
+                za, zb, ia, ib = zb, za, ib, ia
+            self.store.add_query(self.id, idx, seed, za, zb, ia, ib, kind="dominated")
             return
         # query n + 1 of the loop seeded with the session's query stream
         p = self.task.propose(model, n + 1, derived_seed(self.seed, 1, 0))
@@ -523,9 +558,8 @@ class ElicitationSession:
         """Ends the session: the result is committed here; the output files follow in
         :meth:`write_outputs`, which the server runs after acknowledging the answer."""
         result = self.result(model)
-        self.store.update_session(self.id, phase="done", finished_at=now(),
-                                  result_json=json.dumps(result))
-        self._refresh()
+        self.store.finish_session(self.id, json.dumps(result))  # no-op if another worker
+        self._refresh()                                          # asked a query meanwhile
 
     def outputs_missing(self) -> bool:
         """Whether the session is done but its output files are not all stored yet."""
@@ -640,14 +674,18 @@ class SessionManager:
         return s
 
     def start(self, participant: object, resume: bool = True,
-              external: dict[str, str] | None = None) -> ElicitationSession:
+              external: dict[str, str] | None = None,
+              exclusive: bool = False) -> ElicitationSession:
         """The participant's unfinished session on this task (``resume``), or a new one;
         two processes starting the same participant at once get the same session.
-        ``external`` (e.g. Prolific's ids) is stored with a new session."""
+        ``external`` (e.g. Prolific's ids) is stored with a new session, and finds the
+        session of the same visit again; with ``exclusive`` an unfinished session found
+        by the participant id alone raises :class:`SessionExistsError` (see
+        :meth:`Repository.create_session`)."""
         pid = check_participant_id(participant)
         spec = self.task.spec()
         with self._lock:
-            sid = self.store.open_session(pid, spec) if resume else None
+            sid = self.store.open_session(pid, spec) if resume and not exclusive else None
             if sid is None:
                 if (self.config.calibration == "reuse"
                         and self.store.latest_calibration(pid) is None):
@@ -655,7 +693,8 @@ class SessionManager:
                                           "to reuse")
                 sid = self.store.create_session(pid, spec, self.config.to_dict(),
                                                 self.session_seed(pid), "calibration-choice",
-                                                None, resume=resume, external=external)
+                                                None, resume=resume, external=external,
+                                                exclusive=exclusive)
         return self.get(sid)  # recover() makes the configured calibration choice
 
 

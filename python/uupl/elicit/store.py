@@ -12,8 +12,9 @@ participant's secret ``token``, external ids such as Prolific's, consent time);
 ``calibration_pairs`` (each pair shown in the calibration wizard, its scores and the
 chosen level); ``queries`` (each query shown, in model coordinates, and its answer with
 timestamps: ``choice`` is ``'a'``, ``'b'`` or ``'tie'``; ``kind`` is ``'model'`` for a
-query the model learns from, ``'repeat'`` for an attention check that asks the earlier
-query ``check_of`` again with its sides swapped); ``snapshots`` (the model's versioned
+query the model learns from, ``'repeat'`` for a consistency check that asks the earlier
+query ``check_of`` again with its sides swapped, ``'dominated'`` for an attention check
+whose one option dominates the other); ``snapshots`` (the model's versioned
 JSON after every answer); ``files`` (a finished session's output files); ``meta`` (the
 schema version and the study's admin token).
 
@@ -32,6 +33,8 @@ choice IS NULL``, so two workers answering the same query at once store it once.
 from __future__ import annotations
 
 import json
+import os
+import queue
 import re
 import secrets
 import sqlite3
@@ -47,6 +50,7 @@ from uupl.elicit.errors import (
     BadRequestError,
     ElicitError,
     QueryNotAskedError,
+    SessionExistsError,
     UnknownSessionError,
 )
 
@@ -58,6 +62,8 @@ PARTICIPANT_RE = re.compile(r"^[A-Za-z0-9_-]{1,40}$")
 SESSION_RE = re.compile(r"^[A-Za-z0-9_-]{1,40}-[0-9]{1,6}$")
 #: What a session token looks like (:func:`new_token`: 32 URL-safe characters).
 TOKEN_RE = re.compile(r"^[A-Za-z0-9_-]{32}$")
+#: Idle SQLite connections a store keeps open.
+SQLITE_POOL = 16
 #: The schema version this uupl writes.
 SCHEMA_VERSION = 3
 
@@ -120,7 +126,7 @@ CREATE TABLE IF NOT EXISTS queries (
     level INTEGER CHECK (level BETWEEN 1 AND 4),
     answered_at TEXT,
     variance_drop DOUBLE PRECISION,
-    kind TEXT NOT NULL DEFAULT 'model' CHECK (kind IN ('model', 'repeat')),
+    kind TEXT NOT NULL DEFAULT 'model' CHECK (kind IN ('model', 'repeat', 'dominated')),
     check_of INTEGER,
     PRIMARY KEY (session_id, idx)
 );
@@ -208,6 +214,16 @@ class Repository:
     def _lock_participant(self, c: Any, participant: str) -> None:
         """Serialises session creation of one participant inside transaction ``c``."""
 
+    def _session_phase(self, c: Any, session_id: str) -> str | None:
+        """The session's phase, its row locked until transaction ``c`` ends (a write
+        transaction of SQLite holds the whole database already)."""
+        row = c.execute(f"SELECT phase FROM sessions WHERE id = ?{self._for_update}",
+                        (session_id,)).fetchone()
+        return None if row is None else str(row["phase"])
+
+    #: What locks a selected row till the end of the transaction.
+    _for_update = ""
+
     def describe(self) -> str:
         """Where the records are, for messages (never a password)."""
         raise NotImplementedError
@@ -255,15 +271,29 @@ class Repository:
     def create_session(self, participant: str, task_spec: dict[str, Any],
                        config: dict[str, Any], seed: int, phase: str,
                        calibration_mode: str | None, resume: bool = False,
-                       external: dict[str, str] | None = None) -> str:
+                       external: dict[str, str] | None = None,
+                       exclusive: bool = False) -> str:
         """Inserts a participant (if new) and a session with a new token; returns the
-        session id. With ``resume``, returns the participant's unfinished session on the
-        same task instead if there is one, looked up in the same transaction: two
-        processes starting the same participant at once get one session."""
+        session id. A session of the participant with the same ``external`` ids (the same
+        Prolific visit), in any phase, is returned instead. With ``resume``, so is the
+        participant's unfinished session on the same task, unless ``exclusive``: then
+        that raises :class:`SessionExistsError` (a participant id alone must not open a
+        session). All of it is decided in one transaction under the participant's lock,
+        so two requests starting one participant at once get one session."""
         check_participant_id(participant)
+        ext = None if not external else json.dumps(external, sort_keys=True)
         with self.transaction() as c:
             self._lock_participant(c, participant)
+            if ext is not None:
+                row = c.execute("SELECT id FROM sessions WHERE participant_id = ? AND "
+                                "external_json = ? ORDER BY created_at DESC, id DESC",
+                                (participant, ext)).fetchone()
+                if row is not None:
+                    return str(row["id"])
             if resume and (sid := _unfinished(c, participant, task_spec)) is not None:
+                if exclusive:
+                    raise SessionExistsError(f"participant {participant!r} has an unfinished "
+                                             "session; continue it with its link")
                 return sid
             c.execute("INSERT INTO participants (id, created_at) VALUES (?, ?) "
                       "ON CONFLICT (id) DO NOTHING", (participant, now()))
@@ -275,8 +305,7 @@ class Repository:
                 " seed, phase, calibration_mode, token, external_json)"
                 " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (sid, participant, now(), json.dumps(task_spec), json.dumps(config), seed,
-                 phase, calibration_mode, new_token(),
-                 None if external is None else json.dumps(external)))
+                 phase, calibration_mode, new_token(), ext))
         return sid
 
     def session(self, session_id: object) -> dict[str, Any]:
@@ -407,8 +436,11 @@ class Repository:
     def add_query(self, session_id: str, idx: int, seed: int, za: list[float], zb: list[float],
                   item_a: int | None, item_b: int | None, kind: str = "model",
                   check_of: int | None = None) -> None:
-        """Records a query before it is shown (no-op if it exists)."""
+        """Records a query before it is shown: a no-op if it exists, or if the session is
+        no longer learning (another worker ended it)."""
         with self.transaction() as c:
+            if self._session_phase(c, session_id) != "learning":
+                return
             c.execute(
                 "INSERT INTO queries (session_id, idx, seed, za_json, zb_json, item_a, item_b,"
                 " shown_at, kind, check_of) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"
@@ -416,9 +448,21 @@ class Repository:
                 (session_id, idx, _signed64(seed), json.dumps(za), json.dumps(zb), item_a,
                  item_b, now(), kind, check_of))
 
+    def finish_session(self, session_id: str, result_json: str) -> bool:
+        """Ends a learning session with its result, unless a query is pending (another
+        worker asked one) or it has ended already; returns whether this call ended it."""
+        with self.transaction() as c:
+            self._session_phase(c, session_id)  # waits for a worker adding a query
+            return int(c.execute(
+                "UPDATE sessions SET phase = 'done', finished_at = ?, result_json = ? WHERE"
+                " id = ? AND phase = 'learning' AND NOT EXISTS (SELECT 1 FROM queries q WHERE"
+                " q.session_id = ? AND q.choice IS NULL)",
+                (now(), result_json, session_id, session_id)).rowcount) == 1
+
     def answer_query(self, session_id: str, idx: int, choice: str, level: int) -> None:
         """Stores the answer to query ``idx``: :class:`QueryNotAskedError` if it was not
-        asked, :class:`AlreadyAnsweredError` if it has one (nothing changes)."""
+        asked, :class:`AlreadyAnsweredError` if it has another one (nothing changes); the
+        same answer again is a no-op, so a client may resend one whose reply it lost."""
         with self.transaction() as c:
             done = c.execute(
                 "UPDATE queries SET choice = ?, level = ?, answered_at = ? WHERE session_id = ?"
@@ -426,12 +470,14 @@ class Repository:
                 (choice, level, now(), session_id, idx)).rowcount
             if done == 1:
                 return
-            row = c.execute("SELECT choice FROM queries WHERE session_id = ? AND idx = ?",
-                            (session_id, idx)).fetchone()
+            row = c.execute("SELECT choice, level FROM queries WHERE session_id = ? AND "
+                            "idx = ?", (session_id, idx)).fetchone()
         if row is None:
             raise QueryNotAskedError(f"query {idx} was not asked in session {session_id}")
-        raise AlreadyAnsweredError(f"query {idx} of session {session_id} already has an "
-                                   "answer")
+        if (row["choice"], row["level"]) == (choice, level):
+            return  # the same answer sent again (its reply was lost): stored once, fine
+        raise AlreadyAnsweredError(f"query {idx} of session {session_id} already has "
+                                   "another answer")
 
     def set_variance_drop(self, session_id: str, idx: int, drop: float) -> None:
         """Stores the adaptive rule's variance drop after the answer to query ``idx``."""
@@ -468,8 +514,10 @@ class Repository:
         if self.data_dir is not None:
             folder = self.session_dir(session_id)
             folder.mkdir(parents=True, exist_ok=True)
-            for name, content in files.items():
-                (folder / name).write_bytes(content)
+            for name, content in files.items():  # whole files only, even with two writers
+                tmp = folder / f".{name}.{os.getpid()}.{threading.get_ident()}.tmp"
+                tmp.write_bytes(content)
+                os.replace(tmp, folder / name)
         with self.transaction() as c:
             for name, content in files.items():
                 c.execute("INSERT INTO files (session_id, name, content, created_at) VALUES"
@@ -535,9 +583,7 @@ class SqliteStore(Repository):
     threads or processes may share one folder."""
 
     def __init__(self, data_dir: str | Path) -> None:
-        self._local = threading.local()
-        self._conns: list[sqlite3.Connection] = []
-        self._conns_lock = threading.Lock()
+        self._pool: queue.LifoQueue[sqlite3.Connection] = queue.LifoQueue(SQLITE_POOL)
         self._write_lock = threading.Lock()
         self.data_dir = Path(data_dir).resolve()
         self.data_dir.mkdir(parents=True, exist_ok=True)
@@ -574,26 +620,34 @@ class SqliteStore(Repository):
                 _add_columns(c, "sessions", ("token TEXT", "external_json TEXT",
                                              "consented_at TEXT"))
                 _add_columns(c, "queries", (
-                    "kind TEXT NOT NULL DEFAULT 'model' CHECK (kind IN ('model', 'repeat'))",
+                    "kind TEXT NOT NULL DEFAULT 'model' CHECK (kind IN ('model', 'repeat',"
+                    " 'dominated'))",
                     "check_of INTEGER"))
             self._create(c)
             c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
 
     @contextmanager
     def connect(self) -> Iterator[sqlite3.Connection]:
-        """This thread's connection, in autocommit mode (transactions are explicit); each
-        thread opens one on first use and keeps it until :meth:`close`."""
-        c = getattr(self._local, "conn", None)
-        if c is None:
+        """A connection in autocommit mode (transactions are explicit), from a pool: one
+        is opened only when every pooled one is in use, and at most
+        :data:`SQLITE_POOL` idle ones are kept (the rest are closed)."""
+        try:
+            c = self._pool.get_nowait()
+        except queue.Empty:
             c = sqlite3.connect(self.path, timeout=30.0, isolation_level=None,
                                 check_same_thread=False)
             c.row_factory = _dict_row
             c.execute("PRAGMA foreign_keys=ON")
             c.execute("PRAGMA synchronous=FULL")
-            self._local.conn = c
-            with self._conns_lock:
-                self._conns.append(c)
-        yield c
+        try:
+            yield c
+        finally:
+            if c.in_transaction:  # never hand on a connection inside a transaction
+                c.rollback()
+            try:
+                self._pool.put_nowait(c)
+            except queue.Full:
+                c.close()
 
     @contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
@@ -604,18 +658,19 @@ class SqliteStore(Repository):
             c.execute("BEGIN IMMEDIATE")
             try:
                 yield c
+                c.execute("COMMIT")
             except BaseException:
-                c.execute("ROLLBACK")
+                if c.in_transaction:
+                    c.execute("ROLLBACK")
                 raise
-            c.execute("COMMIT")
 
     def close(self) -> None:
-        """Closes every thread's connection (the next use opens new ones)."""
-        with self._conns_lock:
-            for c in self._conns:
-                c.close()
-            self._conns.clear()
-        self._local = threading.local()
+        """Closes the pooled connections (the next use opens new ones)."""
+        while True:
+            try:
+                self._pool.get_nowait().close()
+            except queue.Empty:
+                return
 
 
 def _statement(table: str) -> str:
@@ -653,6 +708,7 @@ class PostgresStore(Repository):
     """
 
     blob_type = "BYTEA"
+    _for_update = " FOR UPDATE"
 
     def __init__(self, dsn: str, data_dir: str | Path | None = None,
                  max_connections: int = 8) -> None:

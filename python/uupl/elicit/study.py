@@ -29,7 +29,9 @@ Every key, with its default::
     gmm = true
     allow_ties = false
     randomize_sides = true
-    repeat_checks = []            # e.g. [8, 16]: attention checks after 8 and 16 answers
+    repeat_checks = []            # e.g. [8, 16]: an earlier query again after 8 and 16
+    dominated_checks = []         # e.g. [5]: a pair one option of which dominates
+    monotone = {}                 # which way is better, e.g. {price = "lower"}
     [text]                        # plain text; blank lines separate paragraphs
     consent = ""                  # shown first; answers need "I agree"
     instructions = ""
@@ -158,7 +160,7 @@ def load_study(path: str | Path) -> Study:
         default = getattr(SessionConfig(), key)
         want: type = type(default) if default is not None else float
         if isinstance(default, tuple):
-            want = list
+            want = dict if key == "monotone" else list
         if want is float:
             ok = isinstance(value, (int, float)) and not isinstance(value, bool)
         else:
@@ -188,7 +190,11 @@ def load_study(path: str | Path) -> Study:
     try:
         values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v
                                   for k, v in session_t.items()}
+        if "monotone" in values:
+            values["monotone"] = tuple(values["monotone"].items())
         config = SessionConfig(**values)
+        if config.dominated_checks:  # the features exist, and (items) a pair does
+            task.dominated_pair(config.monotone, 0)
     except ElicitError as e:
         raise StudyFileError(f"{shown}: [session]: {e}") from None
     except ValueError as e:  # the native stopping rule's own check

@@ -285,6 +285,63 @@ class ElicitTask:
             out["name"] = self.items[k].name
         return out
 
+    def _monotone(self, monotone: Sequence[tuple[str, str]]) -> F64:
+        """``+1`` (higher is better), ``-1`` (lower is better) or ``0`` per feature."""
+        sign = np.zeros(self.dim)
+        for name, direction in monotone:
+            if name not in self.feature_names:
+                raise ElicitError(f"monotone: no feature {name!r} (features: "
+                                  f"{', '.join(self.feature_names)})")
+            if direction not in ("higher", "lower"):
+                raise ElicitError(f"monotone: {name} must be 'higher' or 'lower', got "
+                                  f"{direction!r}")
+            sign[self.feature_names.index(name)] = 1.0 if direction == "higher" else -1.0
+        if not sign.any():
+            raise ElicitError("dominated checks need monotone features (e.g. price = "
+                              "'lower')")
+        return sign
+
+    def dominance(self, za: ArrayLike, zb: ArrayLike,
+                  monotone: Sequence[tuple[str, str]]) -> int:
+        """``1`` if option ``a`` dominates ``b`` (at least as good on every monotone
+        feature, better on one, equal on the others), ``-1`` if ``b`` dominates ``a``,
+        else ``0``. Model coordinates in; the map to them preserves every order."""
+        sign = self._monotone(monotone)
+        d = (np.asarray(za, dtype=np.float64) - np.asarray(zb, dtype=np.float64)).ravel()
+        if np.any(d[sign == 0] != 0):
+            return 0
+        better = d * sign
+        if np.all(better >= 0) and np.any(better > 0):
+            return 1
+        if np.all(better <= 0) and np.any(better < 0):
+            return -1
+        return 0
+
+    def dominated_pair(self, monotone: Sequence[tuple[str, str]],
+                       seed: int) -> tuple[list[float], list[float], int | None, int | None]:
+        """An attention check: ``(z_better, z_worse, item_better, item_worse)``, a pair in
+        which the first option dominates (:meth:`dominance`). Items: a random dominated
+        pair among them; a box: a random point and the point a quarter of the box better
+        on every monotone feature."""
+        sign = self._monotone(monotone)
+        rng = np.random.default_rng(seed)
+        if self.kind == "items":
+            Z = self.item_matrix()
+            pairs = [(i, j) for i in range(len(Z)) for j in range(len(Z))
+                     if i != j and self.dominance(Z[i], Z[j], monotone) == 1]
+            if not pairs:
+                raise ElicitError("dominated checks: no item dominates another on the "
+                                  "monotone features (and equals it on the others)")
+            i, j = pairs[int(rng.integers(len(pairs)))]
+            return Z[i].tolist(), Z[j].tolist(), i, j
+        b = self.model_bounds
+        step = 0.25 * (b[:, 1] - b[:, 0])
+        lo = np.where(sign != 0, b[:, 0] + step, b[:, 0])
+        hi = np.where(sign != 0, b[:, 1] - step, b[:, 1])
+        z = rng.uniform(lo, hi)
+        better = z + sign * step
+        return better.tolist(), z.tolist(), None, None
+
     def ranking(self, model: uupl.PreferenceModel) -> list[dict[str, Any]] | None:
         """Every item, best first, with its learned mean and unified std (``None`` for a
         box task, whose options are not a list)."""

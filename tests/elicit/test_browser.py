@@ -256,6 +256,61 @@ def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
     assert elapsed < 120, f"the browser test took {elapsed:.0f} s"
 
 
+def test_browser_admin_page(tmp_path: Path) -> None:
+    """The researcher's page: refused without the token, then the sessions with their
+    progress and links, new links, and study.csv downloaded through the page."""
+    sync_playwright = need_browser()
+    data = tmp_path / "data"
+    server = Server(["--task", "thermal", "--data", str(data), "--calibration", "skip",
+                     "--queries", "2", "--port", "0"])
+    try:
+        assert server.proc.stdout is not None
+        admin_line = server.proc.stdout.readline()
+        m = re.search(r"admin page (\S+#token=([A-Za-z0-9_-]{32}))", admin_line)
+        assert m is not None, admin_line
+        with sync_playwright() as p:
+            browser = launch(p)
+            page = browser.new_page(accept_downloads=True)
+            page_errors: list[str] = []
+            page.on("pageerror", lambda e: page_errors.append(str(e)))
+            page.goto(server.url)  # one participant answers one query
+            page.fill("#participant", "adm-01")
+            page.click("#start-btn")
+            page.wait_for_selector("#query:not(.hidden)")
+            page.click("#choose-a")
+            page.click("#levels button[data-level='1']")
+            page.click("#send")
+            wait_answers(page, 1)
+            page.goto(server.url + "admin")
+            page.fill("#token", "not-the-token")
+            page.click("#login-btn")
+            page.wait_for_selector("#error:not(.hidden)")
+            assert "admin token" in page.inner_text("#error")
+            page = browser.new_page(accept_downloads=True)  # the printed link, fresh
+            page.on("pageerror", lambda e: page_errors.append(str(e)))
+            page.goto(m.group(1))
+            page.wait_for_selector("#study:not(.hidden)")
+            assert "#token" not in page.url  # the token leaves the address bar
+            table = page.inner_text("#sessions")
+            assert "adm-01-1" in table and "learning" in table
+            page.fill("#n", "2")
+            page.fill("#prefix", "w")
+            page.click("#make")
+            page.wait_for_selector("#links:not(.hidden)")
+            links = page.inner_text("#links-text").splitlines()
+            assert links[0] == "participant,session,link" and len(links) == 3
+            assert links[1].startswith("w001,w001-1,") and "?s=" in links[1]
+            with page.expect_download() as info:
+                page.click("#csv")
+            csv_text = Path(info.value.path()).read_text()
+            assert csv_text.startswith("session,participant,")
+            assert "adm-01-1" in csv_text and "w002-1" in csv_text
+            assert not page_errors, page_errors
+            browser.close()
+    finally:
+        server.kill()
+
+
 def test_browser_no_preference_with_allow_ties(tmp_path: Path) -> None:
     sync_playwright = need_browser()
     data = tmp_path / "data"

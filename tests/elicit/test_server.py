@@ -7,6 +7,7 @@ import json
 import math
 import re
 import socket
+import struct
 import threading
 import time
 from importlib import resources
@@ -637,3 +638,20 @@ def test_one_participant_started_four_times_at_once_gets_one_link(serve: Any,
     assert {b["error"]["code"] for s, b in results if s == 409} == {"session_exists"}
     assert [r["id"] for r in store.sessions()] == ["zed-1"]
     assert all("token" not in json.dumps(b) for s, b in results if s == 409)
+
+
+def test_a_client_that_hangs_up_is_no_error(serve: Any,
+                                            caplog: pytest.LogCaptureFixture) -> None:
+    """Connections reset before, during and after a reply: nothing logged as an error
+    (no traceback), and the server goes on answering."""
+    client = serve()
+    url = urlsplit(client.base)
+    for data in (request("GET", "/"), request("GET", "/api/config"), b"GET / HT"):
+        sock = socket.create_connection((url.hostname, url.port), timeout=5)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+        sock.sendall(data)
+        sock.close()  # a reset, before the reply is read
+    time.sleep(0.5)
+    assert client.get("/api/config")[0] == 200
+    errors = [r for r in caplog.records if r.levelname in ("ERROR", "CRITICAL")]
+    assert not errors, [r.getMessage() for r in errors]

@@ -17,7 +17,8 @@ with ``gamma = 0.5``. Every time is the best of several repeats of ``time.perf_c
 * ``hyperparameter fit, N=50, 2-D`` and ``N=200, 6-D``: the ARD lengthscales of the
   default model (``PreferenceModel(bounds=unit cube)``) fitted to answers about
   ``sum_i sin(3 x_i + i) / (1 + i)`` on random pairs, ``m.fit_hyperparameters()`` on a
-  fresh copy of a model built with ``hyperparameters="fixed"`` (EP evidence, 3 starts).
+  fresh copy of a model built with ``hyperparameters="fixed"`` (EP evidence; the model
+  starts at the prior's centre, which is also the first restart, so 2 starts).
   BoTorch: ``fit_gpytorch_mll`` on a copy of a ``PairwiseGP`` built on the same points
   and comparisons with its default kernel and priors (outside the timed region). The two
   fits maximise different objectives (EP with levels against BoTorch's Laplace evidence
@@ -303,7 +304,8 @@ def bench_uupl(res: Results, levels: uupl.UncertaintyLevels, reps: int, budget: 
         )
         r = res.row(f"hyperparameter fit, N={n}, {d}-D")
         r.uupl_s, r.uupl_runs = t.best, t.runs
-        r.note = "uupl: EP evidence, 3 starts; BoTorch: fit_gpytorch_mll, Laplace evidence"
+        r.note = ("uupl: EP evidence, from the prior's centre (2 starts); BoTorch: "
+                  "fit_gpytorch_mll, Laplace evidence")
 
 
 # ---------------------------------------------------------------------------

@@ -134,9 +134,11 @@ fn loop_benches(c: &mut Criterion) {
     });
 }
 
-/// A model of `n` random answers in `d` dimensions on the unit cube, ARD RBF kernel at the
-/// prior's centre, not yet fitted.
-fn ard_model(n: usize, d: usize) -> PreferenceModel {
+/// A model of `n` random answers in `d` dimensions on the unit cube, not yet fitted, its
+/// ARD RBF kernel at `start`: the prior's centre (where the default model starts, so a
+/// first fit runs two starts) or elsewhere (lengthscales 0.5: three starts, as a refit
+/// from an earlier optimum).
+fn ard_model(n: usize, d: usize, start: Start) -> PreferenceModel {
     let mut r = ChaCha8Rng::seed_from_u64(3);
     let f = |x: &[f64]| -> f64 {
         x.iter()
@@ -144,7 +146,13 @@ fn ard_model(n: usize, d: usize) -> PreferenceModel {
             .map(|(i, v)| (3.0 * v + i as f64).sin() / (1.0 + i as f64))
             .sum()
     };
-    let kernel = Rbf::ard_from_lengthscales(&vec![0.5; d]).unwrap();
+    let ls = match start {
+        Start::Centre => uupl_core::LengthscalePrior::default()
+            .centre(&vec![(0.0, 1.0); d])
+            .unwrap(),
+        Start::Elsewhere => vec![0.5; d],
+    };
+    let kernel = Rbf::ard_from_lengthscales(&ls).unwrap();
     let mut m = PreferenceModel::new(kernel, levels())
         .with_bounds(&vec![(0.0, 1.0); d])
         .unwrap();
@@ -167,16 +175,25 @@ fn ard_model(n: usize, d: usize) -> PreferenceModel {
     m
 }
 
+/// Where a benched hyperparameter fit starts.
+#[derive(Clone, Copy)]
+enum Start {
+    Centre,
+    Elsewhere,
+}
+
 fn hyperparameter_benches(c: &mut Criterion) {
     for (n, d) in [(50, 2), (200, 6)] {
-        let m = ard_model(n, d);
-        c.bench_function(&format!("fit_hyperparameters_n{n}_{d}d"), |b| {
-            b.iter_batched(
-                || m.clone(),
-                |mut m| m.fit_hyperparameters().unwrap(),
-                BatchSize::LargeInput,
-            )
-        });
+        for (start, name) in [(Start::Centre, ""), (Start::Elsewhere, "_from_elsewhere")] {
+            let m = ard_model(n, d, start);
+            c.bench_function(&format!("fit_hyperparameters_n{n}_{d}d{name}"), |b| {
+                b.iter_batched(
+                    || m.clone(),
+                    |mut m| m.fit_hyperparameters().unwrap(),
+                    BatchSize::LargeInput,
+                )
+            });
+        }
     }
 }
 

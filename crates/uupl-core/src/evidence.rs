@@ -341,7 +341,8 @@ pub struct HyperparameterReport {
     pub iterations: usize,
     /// Evidence evaluations (Laplace fits) over all starts.
     pub evaluations: usize,
-    /// Starts tried.
+    /// Starts tried (the warm start and the restarts, less any restart at a point that
+    /// is already a start).
     pub starts: usize,
     /// Whether the best start stopped on L-BFGS's gradient or cost tolerance (rather than
     /// its iteration cap or a failed line search).
@@ -447,6 +448,11 @@ impl<K: Kernel> Objective<K> {
     }
 }
 
+/// Whether two starts are the same point (to 1e-9 in every log-lengthscale).
+fn same_start(a: &[f64], b: &[f64]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-9)
+}
+
 fn to_argmin(e: UuplError) -> argmin::core::Error {
     argmin::core::Error::msg(e.to_string())
 }
@@ -523,7 +529,11 @@ pub(crate) fn fit<K: Kernel>(
                 w + (centre + spread * z).clamp(LOG_RANGE.0 + 1.0, LOG_RANGE.1 - 1.0)
             })
             .collect();
-        starts.push(start);
+        // a restart where a start already is (a model still at the prior's centre, as
+        // every first fit is) would repeat that run exactly: skip it
+        if !starts.iter().any(|s| same_start(s, &start)) {
+            starts.push(start);
+        }
     }
     let mut iterations = 0;
     let mut best_converged = false;

@@ -255,3 +255,31 @@ fn a_fit_without_answers_or_with_bad_options_is_an_error_that_changes_nothing() 
         assert!(m.clone().with_bounds(&bounds).is_err(), "{bounds:?}");
     }
 }
+
+#[test]
+fn a_restart_at_the_warm_start_is_not_run_twice() {
+    // a model at the prior's centre (where the default model starts) has its warm start
+    // at the first restart: that run would repeat the warm start's exactly, so it is
+    // skipped; from anywhere else all three starts run
+    let answers = gp_answers([0.3, 0.6], 40, 5);
+    let bounds = [(0.0, 1.0), (0.0, 1.0)];
+    let centre = uupl_core::LengthscalePrior::default()
+        .centre(&bounds)
+        .unwrap();
+    let fit_from = |ls: &[f64]| {
+        let kernel = Rbf::ard_from_lengthscales(ls).unwrap();
+        let levels = UncertaintyLevels::design(&kernel).unwrap();
+        let mut m = PreferenceModel::new(kernel, levels)
+            .with_bounds(&bounds)
+            .unwrap();
+        for (a, b, l) in &answers {
+            m.add(a, b, *l).unwrap();
+        }
+        m.fit_hyperparameters().unwrap()
+    };
+    let r = fit_from(&centre);
+    assert_eq!(r.starts, 2, "{r:?}");
+    let s = fit_from(&[0.9, 0.9]);
+    assert_eq!(s.starts, 3, "{s:?}");
+    assert!(r.evaluations < s.evaluations, "{r:?} {s:?}");
+}

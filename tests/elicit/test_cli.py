@@ -167,3 +167,26 @@ def test_numbers_out_of_range_are_usage_errors(argv: list[str], message: str,
         cli.main(argv)
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_only_serve_needs_the_web_extra(tmp_path: Path) -> None:
+    """Without Starlette and uvicorn (``pip install uupl`` without ``[web]``) every
+    command but ``serve`` works, and ``serve`` says what to install."""
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules.update(starlette=None, uvicorn=None)\n"
+            "from uupl import cli\n"
+            "raise SystemExit(cli.main(sys.argv[1:]))\n")
+    data = str(tmp_path / "d")
+
+    def run(*argv: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-c", code, *argv], capture_output=True,
+                              text=True, timeout=120)
+
+    done = run("links", "2", "--data", data, "--calibration", "skip")
+    assert done.returncode == 0 and done.stdout.count("?s=") == 2, done.stderr
+    assert run("sessions", "--data", data).returncode == 0
+    assert run("export", "--all", "--data", data, "--out", str(tmp_path / "o")).returncode == 0
+    served = run("serve", "--data", data, "--port", "0")
+    assert served.returncode == 2 and "uupl[web]" in served.stderr, served.stderr

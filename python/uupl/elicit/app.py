@@ -403,13 +403,13 @@ class ElicitApp:
 
     # ------------------------------------------------------------------ admin routes
     def admin_sessions(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
-        return {"study": self.study.title, "sessions": admin_rows(self.manager)}
+        return {"study": self.study.title, "sessions": self.manager.overview()}
 
     def admin_links(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
         count, prefix = body.get("count", 1), body.get("prefix", "p")
         if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= MAX_LINKS:
             raise BadRequestError(f"count must be an integer 1..{MAX_LINKS}, got {count!r}")
-        return {"links": make_links(self.manager, count, prefix)}
+        return {"links": self.manager.make_links(count, prefix)}
 
     def admin_export(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Response:
         text = outputs.study_csv(self.store)
@@ -431,35 +431,6 @@ class ElicitApp:
         if content is None:
             raise NotFoundError(f"{name} of session {s.id} is missing")
         return Response(content, headers=_HEADERS, media_type=_FILE_TYPES[Path(name).suffix])
-
-
-def admin_rows(manager: SessionManager) -> list[dict[str, Any]]:
-    """Every session of the study with its progress, consistency, levels and token (read
-    only: listing never advances a session another worker may be serving)."""
-    return [{**r, "consistency": ElicitationSession(manager.store, r["id"]).consistency()}
-            for r in manager.store.sessions()]
-
-
-def make_links(manager: SessionManager, count: int, prefix: object = "p") -> list[dict[str, str]]:
-    """``count`` new participants ``<prefix>001``, ... (numbered after the existing ones),
-    each with a session waiting behind its own token."""
-    if not isinstance(prefix, str) or not prefix or len(prefix) > 20 or \
-            check_participant_id(prefix) != prefix:
-        raise BadRequestError(f"prefix must be 1-20 letters, digits, '_' or '-', got "
-                              f"{str(prefix)[:40]!r}")
-    taken = {r["participant_id"] for r in manager.store.sessions()}
-    out: list[dict[str, str]] = []
-    k = 0
-    width = max(3, len(str(count)))
-    while len(out) < count:
-        k += 1
-        pid = f"{prefix}{k:0{width}d}"
-        if pid in taken:
-            continue
-        s = manager.start(pid, resume=False)
-        out.append({"participant": pid, "session": s.id,
-                    "token": manager.store.session(s.id)["token"]})
-    return out
 
 
 def create_app(study: Study | None = None, store: Repository | None = None, *,
@@ -576,5 +547,4 @@ class GuardedApp:
         await self.app(scope, receive, send)
 
 
-__all__ = ["MAX_BODY", "ElicitApp", "GuardedApp", "admin_rows", "create_app", "host_name",
-           "is_loopback", "make_links"]
+__all__ = ["MAX_BODY", "ElicitApp", "GuardedApp", "create_app", "host_name", "is_loopback"]

@@ -219,11 +219,8 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _links(args: argparse.Namespace) -> int:
-    from uupl.elicit.app import make_links
-
     try:
-        manager = _manager(args)
-        made = make_links(manager, args.count, args.prefix)
+        made = _manager(args).make_links(args.count, args.prefix)
     except (ElicitError, ValueError) as e:
         return _fail(e)
     base = args.base_url.rstrip("/") + "/"

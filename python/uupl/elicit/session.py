@@ -42,7 +42,12 @@ from uupl.elicit.errors import (
     UnknownSessionError,
     WrongPhaseError,
 )
-from uupl.elicit.store import Repository, check_participant_id, check_session_id
+from uupl.elicit.store import (
+    PARTICIPANT_RE,
+    Repository,
+    check_participant_id,
+    check_session_id,
+)
 from uupl.elicit.tasks import ElicitTask, from_spec
 
 #: The four confidence levels, 1 (very confident) .. 4 (very uncertain).
@@ -656,6 +661,33 @@ class SessionManager:
         """The seed a new session of ``participant`` gets."""
         return participant_seed(self.seed, participant) if self.per_participant_seeds \
             else self.seed
+
+    def overview(self) -> list[dict[str, Any]]:
+        """Every session of the study with its progress, consistency, levels and token.
+        Read only: listing never advances a session another worker may be serving."""
+        return [{**r, "consistency": ElicitationSession(self.store, r["id"]).consistency()}
+                for r in self.store.sessions()]
+
+    def make_links(self, count: int, prefix: object = "p") -> list[dict[str, str]]:
+        """``count`` new participants ``<prefix>001``, ... (skipping ids already taken),
+        each with a session waiting behind its own token."""
+        if not isinstance(prefix, str) or not 1 <= len(prefix) <= 20 or \
+                not PARTICIPANT_RE.fullmatch(prefix):
+            raise BadRequestError(f"prefix must be 1-20 letters, digits, '_' or '-', got "
+                                  f"{str(prefix)[:40]!r}")
+        taken = {r["participant_id"] for r in self.store.sessions()}
+        out: list[dict[str, str]] = []
+        width = max(3, len(str(count)))
+        k = 0
+        while len(out) < count:
+            k += 1
+            pid = f"{prefix}{k:0{width}d}"
+            if pid in taken:
+                continue
+            s = self.start(pid, resume=False)
+            out.append({"participant": pid, "session": s.id,
+                        "token": str(self.store.session(s.id)["token"])})
+        return out
 
     def by_token(self, token: object) -> ElicitationSession:
         """The session of a participant link's token (:class:`UnknownSessionError` for

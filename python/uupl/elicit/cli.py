@@ -138,6 +138,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
     serve.add_argument("--show-map", action="store_true",
                        help="show participants the learned function (off: it can bias "
                        "answers)")
+    serve.add_argument("--no-map", action="store_true",
+                       help=argparse.SUPPRESS)  # the default now; accepted for old scripts
     serve.add_argument("--log", action="store_true", help="print an access log")
     serve.set_defaults(run=_serve)
 

@@ -1595,11 +1595,15 @@ impl<K: Kernel> PreferenceModel<K> {
                 r[(p, pair.hi)] -= sens[(p, q)];
             }
         }
+        // Q = A^T R a column at a time: R's column read in order, Q's written within one
+        // column (each entry sums its pairs in the same order as row by row would)
         let mut qm = Mat::<f64>::zeros(npts, npts);
-        for (p, pair) in self.pairs.iter().enumerate() {
-            for b in 0..npts {
-                qm[(pair.lo, b)] += r[(p, b)];
-                qm[(pair.hi, b)] -= r[(p, b)];
+        for b in 0..npts {
+            let rb = r.col_as_slice(b);
+            let qb = qm.col_as_slice_mut(b);
+            for (p, pair) in self.pairs.iter().enumerate() {
+                qb[pair.lo] += rb[p];
+                qb[pair.hi] -= rb[p];
             }
         }
         self.gradient_from_point_sensitivity(&qm, point_kernel)

@@ -127,6 +127,24 @@ def _check(where: str, table: dict[str, Any], schema: Mapping[str, type], shown:
             raise StudyFileError(f"{shown}: {name} must be {_KIND[want]}, got {value!r}")
 
 
+def _session_types() -> dict[str, type]:
+    """The TOML type of each :class:`SessionConfig` field, from its default: a number for
+    ``threshold`` (default ``None``), a list for the check counts, a table for
+    ``monotone``."""
+    defaults = SessionConfig()
+    out: dict[str, type] = {}
+    for f in fields(SessionConfig):
+        default = getattr(defaults, f.name)
+        if default is None:
+            out[f.name] = float
+        elif isinstance(default, tuple):
+            out[f.name] = dict if f.name == "monotone" else list
+        else:
+            out[f.name] = type(default)
+    return out
+
+
+_SESSION = _session_types()
 _KIND = {str: "a string", int: "an integer", bool: "true or false", float: "a number",
          dict: "a table", list: "a list"}
 
@@ -152,21 +170,7 @@ def load_study(path: str | Path) -> Study:
     done_t = data.get("completion", {})
     _check("completion.", done_t, _COMPLETION, shown)
     session_t = data.get("session", {})
-    known = {f.name: f.type for f in fields(SessionConfig)}
-    for key, value in session_t.items():
-        if key not in known:
-            raise StudyFileError(f"{shown}: unknown key 'session.{key}' (known here: "
-                                 f"{', '.join(sorted(known))})")
-        default = getattr(SessionConfig(), key)
-        want: type = type(default) if default is not None else float
-        if isinstance(default, tuple):
-            want = dict if key == "monotone" else list
-        if want is float:
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-        else:
-            ok = isinstance(value, want) and not (want is int and isinstance(value, bool))
-        if not ok:
-            raise StudyFileError(f"{shown}: session.{key} must be {_KIND[want]}, got {value!r}")
+    _check("session.", session_t, _SESSION, shown)
     enrollment = data.get("enrollment", "open")
     if enrollment not in ENROLLMENTS:
         raise StudyFileError(f"{shown}: enrollment must be one of {', '.join(ENROLLMENTS)}, "

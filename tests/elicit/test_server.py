@@ -49,20 +49,6 @@ def expect_error(client: Any, method: str, path: str, body: Any, status: int,
     return str(data["error"]["message"])
 
 
-def finish(client: Any, person: Any, participant: str) -> dict[str, Any]:
-    """Runs a session of ``participant`` to its end (no calibration); its final state."""
-    st = to_learning(client, participant)
-    token = st["token"]
-    task = tasks.builtin(st["task"]["name"])
-    while st["phase"] == "learning":
-        q = st["pending"]
-        choice, level = person.choose(task, q["a"]["x"], q["b"]["x"])
-        st = client.post(f"/api/sessions/{token}/answers",
-                         {"query": q["index"], "choice": choice, "level": level})[1]
-    assert st["phase"] == "done", st
-    return {**st, "token": token}
-
-
 def test_page_and_config_are_served(serve: Any) -> None:
     client = serve()
     status, body, ctype = client.raw("GET", "/")

@@ -357,7 +357,7 @@ class ElicitApp:
         return s, self.state(s)
 
     def _consented(self, s: ElicitationSession) -> None:
-        if self.study.consent and self.store.session(s.id)["consented_at"] is None:
+        if self.study.consent and not s.consented:  # the row recover() has just read
             raise ConsentRequiredError("agree to the consent text first")
 
     def calibration(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:

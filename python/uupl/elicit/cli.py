@@ -51,11 +51,16 @@ def _data(p: argparse.ArgumentParser) -> None:
                    "SQLite, so several workers or machines share one study")
 
 
+def _default_data(args: argparse.Namespace) -> None:
+    """Without ``--data`` or ``--database`` the records are SQLite in :data:`DEFAULT_DATA`."""
+    if args.data is None and args.database is None:
+        args.data = DEFAULT_DATA
+
+
 def _store(args: argparse.Namespace) -> Any:
     from uupl.elicit.store import open_store
 
-    if args.data is None and args.database is None:
-        args.data = DEFAULT_DATA
+    _default_data(args)
     return open_store(args.data, args.database)
 
 
@@ -212,8 +217,7 @@ def _serve(args: argparse.Namespace) -> int:
     except ImportError as e:
         return _fail(ElicitError(f"uupl serve needs Starlette and uvicorn ({e}); pip install "
                                  "'uupl[web]'"))
-    if args.data is None and args.database is None:
-        args.data = DEFAULT_DATA
+    _default_data(args)
     try:
         return serve(args)
     except (ElicitError, ValueError, OSError) as e:
@@ -243,10 +247,9 @@ def _admin_token(args: argparse.Namespace) -> int:
 def _existing(args: argparse.Namespace) -> Any:
     """The store of a command that reads records: an error, not a new empty database,
     when the data folder has none."""
-    if args.database is None:
-        data = args.data or DEFAULT_DATA
-        if not (Path(data) / "uupl.sqlite3").is_file():
-            raise ElicitError(f"no session database in {data!r}")
+    _default_data(args)
+    if args.database is None and not (Path(args.data) / "uupl.sqlite3").is_file():
+        raise ElicitError(f"no session database in {args.data!r}")
     return _store(args)
 
 

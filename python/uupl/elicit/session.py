@@ -260,6 +260,11 @@ class ElicitationSession:
         self._row = self.store.session(self.id)
 
     @property
+    def consented(self) -> bool:
+        """Whether the participant agreed to the study's consent text (as last read)."""
+        return self._row["consented_at"] is not None
+
+    @property
     def phase(self) -> str:
         """The phase the database holds for this session."""
         return str(self._row["phase"])
@@ -343,7 +348,7 @@ class ElicitationSession:
             "pending": None,
             "levels": LEVEL_NAMES,
             "allow_ties": self.config.allow_ties,
-            "consented": self._row["consented_at"] is not None,
+            "consented": self.consented,
             "warning": self._warning,
         }
         if phase == "calibration-choice":

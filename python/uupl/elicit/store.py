@@ -731,10 +731,7 @@ class PostgresStore(Repository):
                                     kwargs={"row_factory": dict_row, "autocommit": True})
         try:
             self._pool.open(wait=True, timeout=10.0)
-        except psycopg.Error as e:
-            self._pool.close()
-            raise ElicitError(f"cannot connect to {self._where}: {e}") from None
-        except Exception as e:  # psycopg_pool.PoolTimeout
+        except psycopg.Error as e:  # psycopg_pool.PoolTimeout is one too
             self._pool.close()
             raise ElicitError(f"cannot connect to {self._where}: {e}") from None
         self._migrate()

@@ -79,7 +79,11 @@ class Participant(threading.Thread):
     def run(self) -> None:
         try:
             time.sleep(max(0.0, self.start_at - time.monotonic()))
-            status, st = self.call("POST", "/api/sessions", {"participant": f"load{self.k:04d}"})
+            # a key of this start, so a resend after a cut-off reply gets the same session
+            key = "".join(self.rng.choice("abcdefghijklmnopqrstuvwxyz0123456789")
+                          for _ in range(32))
+            status, st = self.call("POST", "/api/sessions",
+                                   {"participant": f"load{self.k:04d}", "key": key})
             if status != 200:
                 self.errors.append(f"start: {status} {st}")
                 return
@@ -94,7 +98,8 @@ class Participant(threading.Thread):
                                        {"query": answer[0], "choice": answer[1],
                                         "level": answer[2]})
                 dt = time.perf_counter() - t0
-                if status == 409 and st["error"]["code"] == "already_answered":
+                if status == 409 and st["error"]["code"] in ("already_answered",
+                                                              "wrong_phase"):
                     # sent again after a cut-off reply that had been stored: read the state
                     status, st = self.call("GET", f"/api/sessions/{self.token}")
                     self.acked.append(answer)

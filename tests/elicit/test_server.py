@@ -157,6 +157,23 @@ def test_bad_answers_get_4xx_and_change_nothing(serve: Any, rows: Any) -> None:
     assert st3["answers"] == 1 and st3["pending"]["index"] == q + 1
 
 
+def test_the_last_answer_sent_again_is_accepted(serve: Any, rows: Any, store: Any) -> None:
+    """A resend of the answer that ended the session (its reply lost) gets the finished
+    state, not a wrong-phase error; another answer to it is still refused."""
+    client = serve(config=SessionConfig(queries=1, calibration="skip"))
+    st = client.post("/api/sessions", {"participant": "lia"})[1]
+    ans = f"/api/sessions/{st['token']}/answers"
+    body = {"query": st["pending"]["index"], "choice": "a", "level": 2}
+    status, done = client.post(ans, body)
+    assert status == 200 and done["phase"] == "done"
+    status, again = client.post(ans, body)
+    assert status == 200 and again["phase"] == "done" and again["answers"] == 1
+    deadline = time.monotonic() + 30  # the files are written after the reply; then compare
+    while len(store.file_names("lia-1")) < 5 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    expect_error(client, "POST", ans, {**body, "level": 3}, 409, "wrong_phase", rows)
+
+
 def test_malformed_requests(serve: Any, rows: Any) -> None:
     client = serve()
     st = to_learning(client)
@@ -641,3 +658,21 @@ def test_a_client_that_hangs_up_is_no_error(serve: Any,
     assert client.get("/api/config")[0] == 200
     errors = [r for r in caplog.records if r.levelname in ("ERROR", "CRITICAL")]
     assert not errors, [r.getMessage() for r in errors]
+
+
+def test_a_start_sent_again_with_its_key_gets_the_same_session(serve: Any, rows: Any,
+                                                                 store: Any) -> None:
+    """The page's random key of a start: a resend (its reply lost) gets the same link;
+    without the key, or with another, the id alone opens nothing."""
+    client = serve()
+    key = "k" * 32
+    status, first = client.post("/api/sessions", {"participant": "kim", "key": key})
+    assert status == 200
+    status, again = client.post("/api/sessions", {"participant": "kim", "key": key})
+    assert status == 200 and again["token"] == first["token"]
+    for body in ({"participant": "kim"}, {"participant": "kim", "key": "j" * 32}):
+        expect_error(client, "POST", "/api/sessions", body, 409, "session_exists", rows)
+    for bad in ("short", 5, "k" * 31 + "!"):
+        expect_error(client, "POST", "/api/sessions", {"participant": "kim", "key": bad}, 400,
+                     "bad_request", rows)
+    assert [r["id"] for r in store.sessions()] == ["kim-1"]

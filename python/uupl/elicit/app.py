@@ -11,8 +11,10 @@ Routes, relative to the app's root (all JSON unless noted; errors are
 
 * ``GET /`` — the participant page; ``GET /admin`` — the researcher's page;
 * ``GET /api/config`` — the task, the levels and the study's public texts;
-* ``POST /api/sessions`` ``{"participant": "p01", "external": {...}}`` — a new session
-  (open or Prolific enrolment); the reply's ``token`` is the participant's link;
+* ``POST /api/sessions`` ``{"participant": "p01", "external": {...}, "key": "..."}`` — a
+  new session (open or Prolific enrolment); the reply's ``token`` is the participant's
+  link; the same ``key`` (32 random URL-safe characters) sent again gets the same session,
+  so a start whose reply was lost can be resent;
 * ``GET /api/sessions/<token>`` — the session's state and pending pair or query;
 * ``POST /api/sessions/<token>/consent``, ``.../calibration`` ``{"mode"}``,
   ``.../calibration/answers`` ``{"index", "level"}``, ``.../calibration/finish``,
@@ -59,7 +61,7 @@ import uupl
 from uupl.elicit import outputs
 from uupl.elicit.errors import BadRequestError, ElicitError, NotFoundError
 from uupl.elicit.session import LEVEL_NAMES, ElicitationSession, SessionManager
-from uupl.elicit.store import Repository, check_participant_id, now, open_store
+from uupl.elicit.store import TOKEN_RE, Repository, check_participant_id, now, open_store
 from uupl.elicit.study import PROLIFIC_KEYS, Study, load_study, study_from_args
 
 LOG = logging.getLogger("uupl.elicit")
@@ -340,9 +342,13 @@ class ElicitApp:
                                       "carries PROLIFIC_PID)")
             participant = external["PROLIFIC_PID"]
         pid = check_participant_id(participant)
-        # a new session, or the one of the same Prolific visit; never one found by the
-        # participant id alone (SessionExistsError)
-        s = self.manager.start(pid, resume=True, external=external or None, exclusive=True)
+        key = body.get("key")  # the page's random key of this start, kept for a resend
+        if key is not None and not (isinstance(key, str) and TOKEN_RE.fullmatch(key)):
+            raise BadRequestError("key must be 32 letters, digits, '_' or '-'")
+        # a new session, or the one of the same Prolific visit or start request; never
+        # one found by the participant id alone (SessionExistsError)
+        s = self.manager.start(pid, resume=True, external=external or None, exclusive=True,
+                               start_key=key)
         return s, {**self.state(s), "token": self.store.session(s.id)["token"]}
 
     def get_state(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:

@@ -505,6 +505,10 @@ class ElicitationSession:
         with self.lock:
             self._refresh()
             if self.phase != "learning":
+                if self.phase == "done" and any(
+                        q["idx"] == index and (q["choice"], q["level"]) == (choice, level)
+                        for q in self.store.queries(self.id)):
+                    return self._state()  # the last answer sent again: stored once, fine
                 raise WrongPhaseError(f"session {self.id} is in phase {self.phase!r}, not "
                                       "asking queries")
             self.store.answer_query(self.id, index, choice, level)
@@ -712,11 +716,12 @@ class SessionManager:
 
     def start(self, participant: object, resume: bool = True,
               external: dict[str, str] | None = None,
-              exclusive: bool = False) -> ElicitationSession:
+              exclusive: bool = False, start_key: str | None = None) -> ElicitationSession:
         """The participant's unfinished session on this task (``resume``), or a new one;
         two processes starting the same participant at once get the same session.
         ``external`` (e.g. Prolific's ids) is stored with a new session, and finds the
-        session of the same visit again; with ``exclusive`` an unfinished session found
+        session of the same visit again, as ``start_key`` finds the session of the same
+        start request sent again; with ``exclusive`` an unfinished session found
         by the participant id alone raises :class:`SessionExistsError` (see
         :meth:`Repository.create_session`)."""
         pid = check_participant_id(participant)
@@ -731,7 +736,7 @@ class SessionManager:
                 sid = self.store.create_session(pid, spec, self.config.to_dict(),
                                                 self.session_seed(pid), "calibration-choice",
                                                 None, resume=resume, external=external,
-                                                exclusive=exclusive)
+                                                exclusive=exclusive, start_key=start_key)
         return self.get(sid)  # recover() makes the configured calibration choice
 
 

@@ -96,7 +96,8 @@ CREATE TABLE IF NOT EXISTS sessions (
     result_json TEXT,
     token TEXT,
     external_json TEXT,
-    consented_at TEXT
+    consented_at TEXT,
+    start_key TEXT
 );
 CREATE INDEX IF NOT EXISTS sessions_participant ON sessions(participant_id);
 CREATE UNIQUE INDEX IF NOT EXISTS sessions_token ON sessions(token);
@@ -272,10 +273,11 @@ class Repository:
                        config: dict[str, Any], seed: int, phase: str,
                        calibration_mode: str | None, resume: bool = False,
                        external: dict[str, str] | None = None,
-                       exclusive: bool = False) -> str:
+                       exclusive: bool = False, start_key: str | None = None) -> str:
         """Inserts a participant (if new) and a session with a new token; returns the
         session id. A session of the participant with the same ``external`` ids (the same
-        Prolific visit), in any phase, is returned instead. With ``resume``, so is the
+        Prolific visit) or the same ``start_key`` (the same start request sent again after
+        its reply was lost), in any phase, is returned instead. With ``resume``, so is the
         participant's unfinished session on the same task, unless ``exclusive``: then
         that raises :class:`SessionExistsError` (a participant id alone must not open a
         session). All of it is decided in one transaction under the participant's lock,
@@ -290,6 +292,11 @@ class Repository:
                                 (participant, ext)).fetchone()
                 if row is not None:
                     return str(row["id"])
+            if start_key is not None:
+                row = c.execute("SELECT id FROM sessions WHERE participant_id = ? AND "
+                                "start_key = ?", (participant, start_key)).fetchone()
+                if row is not None:
+                    return str(row["id"])
             if resume and (sid := _unfinished(c, participant, task_spec)) is not None:
                 if exclusive:
                     raise SessionExistsError(f"participant {participant!r} has an unfinished "
@@ -302,10 +309,10 @@ class Repository:
             sid = f"{participant}-{int(n) + 1}"
             c.execute(
                 "INSERT INTO sessions (id, participant_id, created_at, task_json, config_json,"
-                " seed, phase, calibration_mode, token, external_json)"
-                " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                " seed, phase, calibration_mode, token, external_json, start_key)"
+                " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (sid, participant, now(), json.dumps(task_spec), json.dumps(config), seed,
-                 phase, calibration_mode, new_token(), ext))
+                 phase, calibration_mode, new_token(), ext, start_key))
         return sid
 
     def session(self, session_id: object) -> dict[str, Any]:
@@ -618,7 +625,7 @@ class SqliteStore(Repository):
                 c.execute("DROP TABLE queries_v1")
             if old is not None:  # version 2 (or 1, rebuilt above): the version-3 columns
                 _add_columns(c, "sessions", ("token TEXT", "external_json TEXT",
-                                             "consented_at TEXT"))
+                                             "consented_at TEXT", "start_key TEXT"))
                 _add_columns(c, "queries", (
                     "kind TEXT NOT NULL DEFAULT 'model' CHECK (kind IN ('model', 'repeat',"
                     " 'dominated'))",

@@ -191,17 +191,50 @@ def test_goal_best_asks_near_the_optimum_and_finds_it() -> None:
     pts = m_best.points[-10:]
     mean = m_best.predict_mean(pts)
     assert mean.max() >= np.quantile(m_best.predict_mean(grid), 0.9)
-    # EUBO of the chosen pair beats that of random pairs
+    # the chosen pair's EUBO, averaged over the lengthscale hypotheses, beats that of
+    # random pairs, and best_candidate picks the best of them by it
     xa, xb = m_best.next_query(seed=99, goal="best")
     rng = np.random.default_rng(1)
     low, high = np.array(BOX).T
     XA = low + rng.random((2000, 2)) * (high - low)
     XB = low + rng.random((2000, 2)) * (high - low)
-    chosen = m_best.expected_best_utility(xa[None], xb[None])[0]
-    assert chosen >= m_best.expected_best_utility(XA, XB).max()
-    assert m_best.best_candidate(XA, XB, goal="best") == int(
-        np.argmax(m_best.expected_best_utility(XA, XB))
-    )
+    chosen = averaged_eubo(m_best, xa[None], xb[None])[0]
+    random = averaged_eubo(m_best, XA, XB)
+    assert chosen >= random.max()
+    # best_candidate skips pairs within REPEAT_RADIUS lengthscales of an answered one
+    near = near_answered(m_best, XA, XB)
+    best = int(np.argmax(np.where(near, -np.inf, random)))
+    assert m_best.best_candidate(XA, XB, goal="best") == best
+
+
+def near_answered(m: uupl.PreferenceModel, XA: np.ndarray, XB: np.ndarray) -> np.ndarray:
+    """Whether each pair has both points within ``uupl.REPEAT_RADIUS`` lengthscales of the
+    points of an answered pair (either order)."""
+    ls = np.asarray(m.kernel.lengthscale)
+    P, comps = m.points, m.comparisons
+
+    def close(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        d2 = (((X[:, None, :] - Y[None, :, :]) / ls) ** 2).sum(-1)
+        return d2 <= uupl.REPEAT_RADIUS**2
+
+    W, L = P[comps[:, 0]], P[comps[:, 1]]
+    same = (close(XA, W) & close(XB, L)) | (close(XA, L) & close(XB, W))
+    return same.any(axis=1)
+
+
+def averaged_eubo(m: uupl.PreferenceModel, XA: np.ndarray, XB: np.ndarray) -> np.ndarray:
+    """EUBO averaged over ``m.lengthscale_hypotheses()``, each on a model with fixed,
+    scaled lengthscales and the same answers."""
+    factors, weights = m.lengthscale_hypotheses()
+    comps = m.comparisons
+    P = m.points
+    total = np.zeros(len(XA))
+    for f, w in zip(factors, weights, strict=True):
+        k = uupl.RBF(lengthscale=np.asarray(m.kernel.lengthscale) * f)
+        mk = uupl.PreferenceModel(k, bounds=m.bounds, hyperparameters="fixed")
+        mk.add_many(P[comps[:, 0]], P[comps[:, 1]], comps[:, 2])
+        total += w * mk.expected_best_utility(XA, XB)
+    return total
 
 
 def test_no_pair_is_asked_twice_in_a_fitted_session() -> None:

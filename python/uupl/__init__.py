@@ -21,6 +21,7 @@ from uupl import elicit, errors, robot, sim
 from uupl._uupl import (
     MODEL_FORMAT_VERSION,
     RBF,
+    REPEAT_RADIUS,
     SCALE_RANGE,
     ActiveLoop,
     AdaptiveStop,
@@ -42,6 +43,7 @@ from uupl.errors import (
 
 __all__ = [
     "MODEL_FORMAT_VERSION",
+    "REPEAT_RADIUS",
     "SCALE_RANGE",
     "RBF",
     "ActiveLoop",

@@ -21,6 +21,7 @@ __all__ = [
     "GmmScaling",
     "calibration_study",
     "MODEL_FORMAT_VERSION",
+    "REPEAT_RADIUS",
     "SCALE_RANGE",
     "PreferenceModel",
     "RBF",
@@ -40,6 +41,7 @@ __all__ = [
 
 MODEL_FORMAT_VERSION: int
 SCALE_RANGE: tuple[float, float]
+REPEAT_RADIUS: float
 
 _F = NDArray[np.float64]
 
@@ -153,6 +155,7 @@ class PreferenceModel:
     def expected_best_utility(self, XA: ArrayLike, XB: ArrayLike) -> _F: ...
     def predictive_information(self, XA: ArrayLike, XB: ArrayLike, reference: ArrayLike) -> _F: ...
     def fit_hyperparameters(self) -> dict[str, Any]: ...
+    def lengthscale_hypotheses(self) -> tuple[_F, _F]: ...
     @property
     def hyperparameter_report(self) -> dict[str, Any] | None: ...
     def log_evidence(self, approximation: str | None = None) -> float: ...

@@ -271,9 +271,9 @@ pub struct QueryOptions {
     /// the same listed items again. Without the GMM nothing else shrinks the variance
     /// there. With `allow_repeats = false`, [`crate::PreferenceModel::next_query`] and
     /// [`crate::PreferenceModel::next_query_among`] return the best pair that is not an
-    /// answered pair (in either order; both points within `1e-9` normalised distance of
-    /// an answered pair's points), and only fall back to a repeat when every candidate is
-    /// one.
+    /// answered pair (in either order; both points within
+    /// [`REPEAT_RADIUS`](crate::REPEAT_RADIUS) lengthscales of an answered pair's
+    /// points), and only fall back to a repeat when every candidate is one.
     #[cfg_attr(feature = "serde", serde(default))]
     pub allow_repeats: bool,
     /// What [`crate::PreferenceModel::next_query`] and
@@ -303,6 +303,24 @@ pub struct QueryOptions {
     /// [`next_query_among`]: crate::PreferenceModel::next_query_among
     #[cfg_attr(feature = "serde", serde(default = "default_initial_random"))]
     pub initial_random: usize,
+    /// Whether a model that fits its lengthscales scores pairs averaged over its
+    /// lengthscale posterior ([`crate::PreferenceModel::lengthscale_hypotheses`]) rather
+    /// than at the fitted lengthscales alone (default `true`; models with fixed
+    /// lengthscales score at them whatever this says).
+    ///
+    /// Why: after a few answers the fitted lengthscales are often too long. A model that
+    /// believes in a smooth function is sure about most pairs, asks the few it is unsure
+    /// about, and their answers confirm the long lengthscales. Averaged, the shorter
+    /// hypotheses, which are unsure where the data are thin, carry the score there. On
+    /// the thermal task (6 trials, 50 queries) one fitted lengthscale left 2 trials at r
+    /// 0.8, with the bumps never asked about.
+    #[cfg_attr(feature = "serde", serde(default = "default_true"))]
+    pub average_lengthscales: bool,
+}
+
+#[cfg(feature = "serde")]
+fn default_true() -> bool {
+    true
 }
 
 /// Default number of random pairs before active queries.
@@ -338,6 +356,7 @@ impl Default for QueryOptions {
             goal: QueryGoal::Learn,
             reference_points: DEFAULT_REFERENCE_POINTS,
             initial_random: DEFAULT_INITIAL_RANDOM,
+            average_lengthscales: true,
         }
     }
 }

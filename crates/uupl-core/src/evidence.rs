@@ -301,6 +301,49 @@ impl<K: Kernel> PreferenceModel<K> {
     }
 }
 
+impl<K: Kernel> PreferenceModel<K> {
+    /// The lengthscale hypotheses the acquisition averages over: `(factor, weight)`
+    /// pairs, each the posterior weight (fit objective `ln Z + ln p`, normalised) of the
+    /// current lengthscales multiplied by `factor`, on a grid from `exp(-2 s)` to `exp(2
+    /// s)` for the prior's shared standard deviation `s`; factor 1 always, the others
+    /// with at least [`PROFILE_MIN_WEIGHT`]. Errors, and changes nothing, on a model
+    /// without answers.
+    ///
+    /// ```
+    /// use uupl_core::{Level, PreferenceModel};
+    /// let mut m = PreferenceModel::fitted(&[(0.0, 1.0), (20.0, 80.0)]).unwrap();
+    /// m.add(&[0.2, 30.0], &[0.9, 70.0], Level::Confident).unwrap();
+    /// let h = m.lengthscale_hypotheses().unwrap();
+    /// assert!(h.iter().any(|&(factor, _)| factor == 1.0));
+    /// assert!((h.iter().map(|&(_, w)| w).sum::<f64>() - 1.0).abs() < 1e-12);
+    /// ```
+    pub fn lengthscale_hypotheses(&self) -> Result<Vec<(f64, f64)>> {
+        scale_profile(self, &self.evidence_options())
+    }
+
+    /// The hypotheses the acquisition averages over: [`lengthscale_hypotheses`] when
+    /// the model fits its lengthscales (a schedule other than [`FitSchedule::Fixed`]),
+    /// [`QueryOptions::average_lengthscales`](crate::QueryOptions::average_lengthscales)
+    /// is on, it holds answers and a fit would run ([`SCHEDULED_EP_WORK_LIMIT`]);
+    /// otherwise, or if the profile cannot be computed, the current kernel alone.
+    ///
+    /// [`lengthscale_hypotheses`]: Self::lengthscale_hypotheses
+    /// [`SCHEDULED_EP_WORK_LIMIT`]: crate::SCHEDULED_EP_WORK_LIMIT
+    pub(crate) fn acquisition_hypotheses(&self) -> Vec<(f64, f64)> {
+        let options = self.evidence_options();
+        let averaged = self.query_options().average_lengthscales
+            && options.schedule != FitSchedule::Fixed
+            && !self.is_empty()
+            && self.ep_work() <= crate::SCHEDULED_EP_WORK_LIMIT;
+        if averaged {
+            if let Ok(h) = scale_profile(self, &options) {
+                return h;
+            }
+        }
+        vec![(1.0, 1.0)]
+    }
+}
+
 impl PreferenceModel<crate::Rbf> {
     /// The default model for inputs in the box `bounds` (user's units): an ARD RBF
     /// kernel starting at the prior's centre ([`LengthscalePrior::centre`]), designed
@@ -370,6 +413,30 @@ struct Objective<K: Kernel> {
 }
 
 impl<K: Kernel> Objective<K> {
+    /// The objective on a working copy of `model`, around its current kernel.
+    fn new(model: &PreferenceModel<K>, opts: &EvidenceOptions) -> Self {
+        let base = model.kernel().clone();
+        let widths = model.unit_widths();
+        let dim = widths.len();
+        let log_widths: Vec<f64> = if base.log_lengthscales().len() == 1 {
+            vec![widths.iter().map(|w| w.ln()).sum::<f64>() / dim as f64]
+        } else {
+            widths.iter().map(|w| w.ln()).collect()
+        };
+        Objective {
+            model: RefCell::new(model.clone()),
+            base,
+            log_widths,
+            dim,
+            prior: opts.prior,
+            approximation: opts.approximation,
+            sites: RefCell::new(Vec::new()),
+            evaluations: RefCell::new(0),
+            last: RefCell::new(None),
+            best: RefCell::new(None),
+        }
+    }
+
     /// `theta` with its unit-cube values moved into [`LOG_RANGE`].
     fn clamped(&self, theta: &[f64]) -> Vec<f64> {
         theta
@@ -490,27 +557,9 @@ pub(crate) fn fit<K: Kernel>(
         });
     }
     opts.validate()?;
-    let base = model.kernel().clone();
-    let theta0 = base.log_lengthscales();
-    let widths = model.unit_widths();
-    let dim = widths.len();
-    let log_widths: Vec<f64> = if theta0.len() == 1 {
-        vec![widths.iter().map(|w| w.ln()).sum::<f64>() / dim as f64]
-    } else {
-        widths.iter().map(|w| w.ln()).collect()
-    };
-    let objective = Objective {
-        model: RefCell::new(model.clone()),
-        base,
-        log_widths: log_widths.clone(),
-        dim,
-        prior: opts.prior,
-        approximation: opts.approximation,
-        sites: RefCell::new(Vec::new()),
-        evaluations: RefCell::new(0),
-        last: RefCell::new(None),
-        best: RefCell::new(None),
-    };
+    let objective = Objective::new(model, opts);
+    let (theta0, dim) = (objective.base.log_lengthscales(), objective.dim);
+    let log_widths = objective.log_widths.clone();
     let mut starts = vec![theta0.clone()];
     let centre = opts.prior.unwrap_or_default().mean(dim);
     let spread = opts.prior.unwrap_or_default().scale;
@@ -601,4 +650,77 @@ pub(crate) fn fit<K: Kernel>(
         starts: starts.len(),
         converged: best_converged,
     })
+}
+
+/// Offsets of the [`scale_profile`] grid, in standard deviations of the prior's shared
+/// log-lengthscale: -2 to 2 in steps of 1, which covers 95% of the prior. Steps of 1/2
+/// (nine points) keep about 5.5 hypotheses per query instead of 3.2, and the acquisition
+/// costs that many times one model's.
+const PROFILE_STEPS: [f64; 5] = [-2.0, -1.0, 0.0, 1.0, 2.0];
+
+/// Lengthscale hypotheses ([`PreferenceModel::lengthscale_hypotheses`]) whose posterior
+/// weight is below this share of the total are dropped, and the rest renormalised: each
+/// one costs a Laplace fit and a full acquisition per query.
+pub const PROFILE_MIN_WEIGHT: f64 = 0.01;
+
+/// The posterior of the common scale of the lengthscales around the model's current
+/// kernel: `ln Z + ln p` (the fit's objective) at the lengthscales multiplied by `exp(s
+/// t)` for `t` in [`PROFILE_STEPS`], `s` the prior's shared standard deviation (1
+/// without a prior), normalised to weights. Returns `(factor, weight)` pairs, factor 1
+/// (the current kernel) included whatever its weight, the others only with at least
+/// [`PROFILE_MIN_WEIGHT`]; the weights sum to 1.
+///
+/// The acquisition averages over these hypotheses ([`crate::QueryOptions`]): one fitted
+/// lengthscale is often too long after a few answers, and queries chosen under it are
+/// the ones its smooth function is sure about, whose answers then confirm it.
+pub(crate) fn scale_profile<K: Kernel>(
+    model: &PreferenceModel<K>,
+    opts: &EvidenceOptions,
+) -> Result<Vec<(f64, f64)>> {
+    if model.is_empty() {
+        return Err(UuplError::Empty {
+            what: "answers (a lengthscale posterior needs at least one)",
+        });
+    }
+    opts.validate()?;
+    let objective = Objective::new(model, opts);
+    let theta = objective.base.log_lengthscales();
+    let step = opts.prior.map_or(1.0, |p| p.scale);
+    // outward from the current kernel, so that each EP run starts from its neighbour's
+    // sites
+    let order = [2usize, 3, 4, 1, 0];
+    let mut costs = [f64::INFINITY; PROFILE_STEPS.len()];
+    let mut centre_sites = Vec::new();
+    for &j in &order {
+        if j == 1 {
+            // the other side starts from the centre's sites
+            *objective.sites.borrow_mut() = std::mem::take(&mut centre_sites);
+        }
+        let shifted: Vec<f64> = theta.iter().map(|t| t + step * PROFILE_STEPS[j]).collect();
+        // a hypothesis whose evidence cannot be computed gets no weight
+        costs[j] = objective
+            .evaluate(&shifted)
+            .map_or(f64::INFINITY, |(c, _)| c);
+        if j == 2 {
+            centre_sites = objective.sites.borrow().clone();
+        }
+    }
+    let centre = costs[2];
+    if !centre.is_finite() {
+        return Err(UuplError::InvalidParameter {
+            name: "lengthscales",
+            reason: "the evidence at the current lengthscales is not finite".into(),
+        });
+    }
+    let low = costs.iter().copied().fold(f64::INFINITY, f64::min);
+    let raw: Vec<f64> = costs.iter().map(|c| (low - c).exp()).collect();
+    let total: f64 = raw.iter().sum();
+    let kept: Vec<(f64, f64)> = PROFILE_STEPS
+        .iter()
+        .zip(&raw)
+        .filter(|(t, w)| **t == 0.0 || **w >= PROFILE_MIN_WEIGHT * total)
+        .map(|(t, w)| ((step * t).exp(), *w))
+        .collect();
+    let kept_total: f64 = kept.iter().map(|(_, w)| w).sum();
+    Ok(kept.into_iter().map(|(f, w)| (f, w / kept_total)).collect())
 }

@@ -37,6 +37,12 @@ pub trait Kernel: Clone + Send + Sync + std::fmt::Debug {
     /// Squared distance in lengthscales, `sum_i ((a_i - b_i) / l_i)^2`.
     fn normalised_sq_dist(&self, a: &[f64], b: &[f64]) -> f64;
 
+    /// `(k(a, b), normalised_sq_dist(a, b))`, the same values as the two calls; a
+    /// stationary kernel computes the distance once.
+    fn eval_and_sq_dist(&self, a: &[f64], b: &[f64]) -> (f64, f64) {
+        (self.eval(a, b), self.normalised_sq_dist(a, b))
+    }
+
     /// Kernel correlation `k(x, y) / variance` of two points at squared normalised
     /// distance `r2` ([`normalised_sq_dist`](Kernel::normalised_sq_dist)); it does not
     /// depend on the lengthscales. The level design uses it to place its reference pair.
@@ -330,6 +336,11 @@ impl Kernel for Rbf {
         2.0 * weighted_sq_dist(a, b, &self.weights())
     }
 
+    fn eval_and_sq_dist(&self, a: &[f64], b: &[f64]) -> (f64, f64) {
+        let q = weighted_sq_dist(a, b, &self.weights());
+        (self.variance * (-q).exp(), 2.0 * q)
+    }
+
     fn correlation_at(&self, r2: f64) -> f64 {
         (-0.5 * r2).exp()
     }
@@ -508,6 +519,11 @@ impl Kernel for Matern {
         weighted_sq_dist(a, b, &self.weights())
     }
 
+    fn eval_and_sq_dist(&self, a: &[f64], b: &[f64]) -> (f64, f64) {
+        let r2 = weighted_sq_dist(a, b, &self.weights());
+        (self.variance * self.nu.phi_and_slope(r2).0, r2)
+    }
+
     fn correlation_at(&self, r2: f64) -> f64 {
         self.nu.phi_and_slope(r2).0
     }
@@ -625,6 +641,10 @@ impl Kernel for AnyKernel {
     }
     fn normalised_sq_dist(&self, a: &[f64], b: &[f64]) -> f64 {
         dispatch!(self, k => k.normalised_sq_dist(a, b))
+    }
+
+    fn eval_and_sq_dist(&self, a: &[f64], b: &[f64]) -> (f64, f64) {
+        dispatch!(self, k => k.eval_and_sq_dist(a, b))
     }
     fn correlation_at(&self, r2: f64) -> f64 {
         dispatch!(self, k => k.correlation_at(r2))

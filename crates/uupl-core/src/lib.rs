@@ -84,7 +84,7 @@ pub use likelihood::{AnyLikelihood, Likelihood, Logistic, OrderedProbit, Outcome
 pub use model::MAX_SPARSE_CELLS;
 pub use model::{
     Comparison, PairPrediction, Prediction, PreferenceModel, EP_WORK_LIMIT, MAX_ANSWERS,
-    SCHEDULED_EP_WORK_LIMIT,
+    REPEAT_RADIUS, SCHEDULED_EP_WORK_LIMIT,
 };
 #[cfg(feature = "serde")]
 pub use model::{MODEL_FORMAT, MODEL_VERSION};

@@ -314,17 +314,7 @@ impl<K: Kernel> PreferenceModel<K> {
     /// work per sweep exceeds `limit`.
     fn fit_and_record(&mut self, explore: bool, limit: usize) -> Result<HyperparameterReport> {
         if self.evidence.approximation == EvidenceApproximation::Ep {
-            // per sweep, every answer updates the posterior covariance of the space EP
-            // runs in: M x M in point space, P x P otherwise
-            let dim = match self.solver_space() {
-                SolverSpace::Point => self.store.len(),
-                _ => self.pairs.len(),
-            };
-            let work = self
-                .comparisons
-                .len()
-                .saturating_mul(dim)
-                .saturating_mul(dim);
+            let work = self.ep_work();
             if work > limit {
                 return Err(UuplError::TooLarge {
                     what: "EP evidence work per sweep (answers x dimension^2)",
@@ -341,6 +331,19 @@ impl<K: Kernel> PreferenceModel<K> {
             m.hyperparameter_report = Some(report.clone());
             Ok(report)
         })
+    }
+
+    /// The work of one EP sweep: every answer updates the posterior covariance of the
+    /// space EP runs in, `M x M` in point space and `P x P` otherwise.
+    pub(crate) fn ep_work(&self) -> usize {
+        let dim = match self.solver_space() {
+            SolverSpace::Point => self.store.len(),
+            _ => self.pairs.len(),
+        };
+        self.comparisons
+            .len()
+            .saturating_mul(dim)
+            .saturating_mul(dim)
     }
 
     /// The widths of the unit cube of the lengthscale prior: the bounds, or the bounding
@@ -1224,29 +1227,58 @@ impl<K: Kernel> PreferenceModel<K> {
 
     /// `G(x)` of the uncertainty-weighted GMM (1 without GMM or data).
     fn g_at(&self, x: &[f64]) -> f64 {
-        let Some(g) = &self.gmm else { return 1.0 };
-        if self.comparisons.is_empty() {
-            return 1.0;
+        match self.gmm_terms(x.len()) {
+            None => 1.0,
+            Some((s2, norm)) => {
+                let sum: f64 = self
+                    .gmm_mass
+                    .iter()
+                    .enumerate()
+                    .map(|(m, &w)| {
+                        let r2 = self.kernel.normalised_sq_dist(x, self.store.get(m));
+                        w * (-r2 / s2).exp()
+                    })
+                    .sum();
+                1.0 + norm * sum
+            }
         }
-        // a density over the lengthscale-normalised coordinates x_i / l_i
-        let s2 = 2.0 * g.width() * g.width();
-        let sum: f64 = self
-            .gmm_mass
-            .iter()
-            .enumerate()
-            .map(|(m, &w)| {
-                let r2 = self.kernel.normalised_sq_dist(x, self.store.get(m));
-                w * (-r2 / s2).exp()
-            })
-            .sum();
-        1.0 + gaussian_norm(x.len(), g.width()) * sum
+    }
+
+    /// `(2 s^2, normalising constant)` of the GMM's components, or `None` when `G = 1`
+    /// (no GMM or no answers). The mixture is a density over the lengthscale-normalised
+    /// coordinates `x_i / l_i`.
+    fn gmm_terms(&self, dim: usize) -> Option<(f64, f64)> {
+        let g = self.gmm.as_ref()?;
+        if self.comparisons.is_empty() {
+            return None;
+        }
+        Some((2.0 * g.width() * g.width(), gaussian_norm(dim, g.width())))
     }
 
     /// Means and `V = L^{-1} S A k_X` (pairs x n; point space: `L^{-1} R k_X`, rank x n)
     /// for a block of points.
     fn project(&self, xs: &[&[f64]]) -> (Vec<f64>, Mat<f64>) {
+        let (means, v, _) = self.project_with(xs, false);
+        (means, v)
+    }
+
+    /// [`project`](Self::project), and with `with_g` also `G(x)` of each point (else an
+    /// empty vector); the dense solvers take `G`'s distances from the kernel's.
+    fn project_with(&self, xs: &[&[f64]], with_g: bool) -> (Vec<f64>, Mat<f64>, Vec<f64>) {
+        let gmm = if with_g {
+            self.gmm_terms(xs.first().map_or(0, |x| x.len()))
+        } else {
+            None
+        };
+        let g_of = |xs: &[&[f64]]| -> Vec<f64> {
+            if with_g {
+                xs.iter().map(|x| self.g_at(x)).collect()
+            } else {
+                Vec::new()
+            }
+        };
         let Some(state) = &self.state else {
-            return (vec![0.0; xs.len()], Mat::zeros(0, xs.len()));
+            return (vec![0.0; xs.len()], Mat::zeros(0, xs.len()), g_of(xs));
         };
         if let Some(lr) = self.sparse_factor() {
             // DTC: var = k(x, x) - |U phi(x)|^2, phi(x) = L_Z^{-1} k_Z(x)
@@ -1262,7 +1294,8 @@ impl<K: Kernel> PreferenceModel<K> {
                 means.push(mean);
                 lr.features(kz);
             }
-            return (means, linalg::product(state.r.as_ref(), feats.as_ref()));
+            let v = linalg::product(state.r.as_ref(), feats.as_ref());
+            return (means, v, g_of(xs));
         }
         let point = state.report.space == SolverSpace::Point;
         let mut means = Vec::with_capacity(xs.len());
@@ -1271,11 +1304,29 @@ impl<K: Kernel> PreferenceModel<K> {
         let mut v = Mat::<f64>::zeros(if point { 0 } else { self.pairs.len() }, xs.len());
         let mut kxs = Mat::<f64>::zeros(if point { npts } else { 0 }, xs.len());
         let mut kx = vec![0.0; npts];
+        let mut gs = Vec::with_capacity(if with_g { xs.len() } else { 0 });
         for (col, x) in xs.iter().enumerate() {
             let mut mean = 0.0;
-            for (m, k) in kx.iter_mut().enumerate() {
-                *k = self.kernel.eval(x, self.store.get(m));
-                mean += *k * self.mean_weights[m];
+            match gmm {
+                Some((s2, norm)) => {
+                    let mut sum = 0.0;
+                    for (m, k) in kx.iter_mut().enumerate() {
+                        let (kv, r2) = self.kernel.eval_and_sq_dist(x, self.store.get(m));
+                        *k = kv;
+                        mean += kv * self.mean_weights[m];
+                        sum += self.gmm_mass[m] * (-r2 / s2).exp();
+                    }
+                    gs.push(1.0 + norm * sum);
+                }
+                None => {
+                    for (m, k) in kx.iter_mut().enumerate() {
+                        *k = self.kernel.eval(x, self.store.get(m));
+                        mean += *k * self.mean_weights[m];
+                    }
+                    if with_g {
+                        gs.push(1.0);
+                    }
+                }
             }
             means.push(mean);
             if point {
@@ -1290,18 +1341,18 @@ impl<K: Kernel> PreferenceModel<K> {
             v = linalg::product(state.r.as_ref(), kxs.as_ref());
         }
         linalg::solve_lower(state.l.as_ref(), v.as_mut(), Par::Seq);
-        (means, v)
+        (means, v, gs)
     }
 
     fn predict_block(&self, xs: &[&[f64]]) -> Vec<(f64, f64, f64)> {
-        let (means, v) = self.project(xs);
+        let (means, v, g) = self.project_with(xs, true);
         xs.iter()
             .enumerate()
             .map(|(i, x)| {
                 let col = v.col(i);
                 let reduction: f64 = (0..v.nrows()).map(|c| col[c] * col[c]).sum();
                 let var = (self.kernel.eval(x, x) - reduction).max(0.0);
-                (means[i], var, self.g_at(x))
+                (means[i], var, g[i])
             })
             .collect()
     }
@@ -1430,12 +1481,21 @@ fn map_range<T: Send>(from: usize, to: usize, f: impl Fn(usize) -> T + Sync) -> 
 
 /// Applies `f` to blocks of [`BLOCK`] items and concatenates, in parallel when allowed.
 fn map_blocks<I: Sync, T: Send>(items: &[I], f: impl Fn(&[I]) -> Vec<T> + Sync) -> Vec<T> {
+    map_blocks_of(items, BLOCK, f)
+}
+
+/// [`map_blocks`] with blocks of `block` items.
+fn map_blocks_of<I: Sync, T: Send>(
+    items: &[I],
+    block: usize,
+    f: impl Fn(&[I]) -> Vec<T> + Sync,
+) -> Vec<T> {
     #[cfg(feature = "parallel")]
     {
         use rayon::prelude::*;
-        if items.len() > BLOCK {
+        if items.len() > block {
             return items
-                .par_chunks(BLOCK)
+                .par_chunks(block)
                 .flat_map_iter(|b| {
                     // a worker's vector registers may be dirty from faer kernels it ran
                     // (see linalg::clear_upper_simd)
@@ -1445,7 +1505,7 @@ fn map_blocks<I: Sync, T: Send>(items: &[I], f: impl Fn(&[I]) -> Vec<T> + Sync) 
                 .collect();
         }
     }
-    items.chunks(BLOCK).flat_map(f).collect()
+    items.chunks(block).flat_map(f).collect()
 }
 
 impl<K: Kernel> PreferenceModel<K> {
@@ -1667,6 +1727,7 @@ impl<K: Kernel> PreferenceModel<K> {
 #[cfg(feature = "serde")]
 mod file;
 mod query;
+pub use query::REPEAT_RADIUS;
 
 #[cfg(feature = "serde")]
 pub use file::{MODEL_FORMAT, MODEL_VERSION};

@@ -283,3 +283,56 @@ fn a_restart_at_the_warm_start_is_not_run_twice() {
     assert_eq!(s.starts, 3, "{s:?}");
     assert!(r.evaluations < s.evaluations, "{r:?} {s:?}");
 }
+
+/// The acquisition's lengthscale hypotheses are the fit objective `ln Z_EP + ln p` along
+/// the common scale, normalised: recomputed here from `log_evidence_with(Ep)` and the
+/// prior's density at each scaled kernel.
+#[test]
+fn lengthscale_hypotheses_are_the_normalised_posterior_along_the_scale() {
+    let bounds = [(0.0, 1.0), (0.0, 1.0)];
+    let mut m =
+        PreferenceModel::with_fitting(Rbf::ard_from_lengthscales(&[0.4, 0.4]).unwrap(), &bounds)
+            .unwrap();
+    assert!(matches!(
+        m.lengthscale_hypotheses(),
+        Err(UuplError::Empty { .. })
+    ));
+    for (a, b, l) in gp_answers([0.2, 0.5], 30, 4) {
+        m.add(&a, &b, l).unwrap();
+    }
+    let h = m.lengthscale_hypotheses().unwrap();
+    assert!(h.iter().any(|&(f, _)| f == 1.0));
+    let total: f64 = h.iter().map(|&(_, w)| w).sum();
+    assert!((total - 1.0).abs() < 1e-12);
+    let prior = m.evidence_options().prior.unwrap();
+    let theta = m.kernel().log_lengthscales();
+    let log_post = |factor: f64| -> f64 {
+        let shifted: Vec<f64> = theta.iter().map(|t| t + factor.ln()).collect();
+        let mut mk = m.clone();
+        mk.set_hyperparameters(
+            m.kernel().with_log_lengthscales(&shifted).unwrap(),
+            *m.levels(),
+        )
+        .unwrap();
+        // unit-cube log-lengthscales are the same as the user's here (unit box)
+        mk.log_evidence_with(EvidenceApproximation::Ep).unwrap() + prior.log_density(&shifted, 2).0
+    };
+    // the ratio of any two kept weights is the ratio of their posterior densities
+    let base = log_post(h[0].0);
+    for &(f, w) in &h[1..] {
+        let expected = (log_post(f) - base).exp();
+        let got = w / h[0].1;
+        assert!(
+            (got / expected - 1.0).abs() < 1e-4,
+            "factor {f}: weight ratio {got}, posterior ratio {expected}"
+        );
+    }
+    // the grid is exp(k s) for the prior's shared deviation s, from -2 s to 2 s
+    for &(f, _) in &h {
+        let k = f.ln() / prior.scale;
+        assert!(
+            (k - k.round()).abs() < 1e-12 && k.abs() <= 2.0 + 1e-12,
+            "{f}"
+        );
+    }
+}

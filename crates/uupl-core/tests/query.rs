@@ -4,7 +4,9 @@ mod common;
 
 use common::*;
 use rand::Rng;
-use uupl_core::{Level, Points, PreferenceModel, QueryGoal, QueryOptions, Rbf, UncertaintyLevels};
+use uupl_core::{
+    Kernel, Level, Points, PreferenceModel, QueryGoal, QueryOptions, Rbf, UncertaintyLevels,
+};
 
 fn trained(seed: u64, d: usize, n: usize) -> PreferenceModel {
     trained_with(seed, d, n, 0.5)
@@ -148,7 +150,7 @@ fn empty_model_query_and_candidates() {
 }
 
 /// Sessions of weak answers ("very uncertain"), with and without the GMM, in a box and over
-/// listed items: no pair is asked twice. With `allow_repeats` (the behaviour before the
+/// listed items: no pair is asked twice, nor one within `REPEAT_RADIUS` of an asked one. With `allow_repeats` (the behaviour before the
 /// option existed) the same sessions do repeat pairs, so this test fails on it.
 #[test]
 fn no_pair_is_asked_twice() {
@@ -188,9 +190,12 @@ fn no_pair_is_asked_twice() {
             } else {
                 m.next_query(&bounds, step).unwrap()
             };
+            // the same pair, or one within REPEAT_RADIUS lengthscales of it
+            let r2 = uupl_core::REPEAT_RADIUS * uupl_core::REPEAT_RADIUS;
+            let near = |x: &[f64], y: &[f64]| m.kernel().normalised_sq_dist(x, y) <= r2;
             if asked
                 .iter()
-                .any(|(p, q)| (p == &a && q == &b) || (p == &b && q == &a))
+                .any(|(p, q)| (near(p, &a) && near(q, &b)) || (near(p, &b) && near(q, &a)))
             {
                 repeats += 1;
             }
@@ -327,4 +332,140 @@ fn the_first_queries_are_random_pairs_unless_switched_off() {
     });
     assert!(err.is_err());
     assert_eq!(bad.query_options(), m.query_options());
+}
+
+/// A pair within `REPEAT_RADIUS` lengthscales of an answered one is the same question:
+/// not asked while another candidate exists, and only when every candidate is one.
+#[test]
+fn a_pair_a_hair_away_from_an_answered_one_is_not_asked() {
+    let k = Rbf::from_lengthscale(2.0).unwrap();
+    let mut m = PreferenceModel::new(k.clone(), UncertaintyLevels::design(&k).unwrap())
+        .with_query_options(QueryOptions {
+            initial_random: 0,
+            ..Default::default()
+        })
+        .unwrap();
+    m.add(&[0.0, 0.0], &[4.0, 4.0], Level::VeryUncertain)
+        .unwrap();
+    let hair = 0.5 * uupl_core::REPEAT_RADIUS * 2.0; // half the radius, in user units
+    let near = [hair, 0.0, 4.0, 4.0 - hair * 0.5];
+    // two points a thousandth of a lengthscale apart: their gap tells almost nothing
+    let far = [1.0, 3.0, 1.0, 3.002];
+    let (xa, xb): (Vec<f64>, Vec<f64>) = (
+        [&near[..2], &far[..2]].concat(),
+        [&near[2..], &far[2..]].concat(),
+    );
+    let i = m
+        .next_query_among(Points::new(&xa, 2).unwrap(), Points::new(&xb, 2).unwrap())
+        .unwrap();
+    assert_eq!(i, 1, "the near-repeat was asked");
+    // the near-repeat alone is still returned (nothing else to ask)
+    let i = m
+        .next_query_among(
+            Points::new(&near[..2], 2).unwrap(),
+            Points::new(&near[2..], 2).unwrap(),
+        )
+        .unwrap();
+    assert_eq!(i, 0);
+    // with repeats allowed it is an ordinary candidate, and the better one: the check is
+    // what kept it out above
+    m.set_query_options(QueryOptions {
+        initial_random: 0,
+        allow_repeats: true,
+        ..Default::default()
+    })
+    .unwrap();
+    let scores = m
+        .scores(
+            Points::new(&xa, 2).unwrap(),
+            Points::new(&xb, 2).unwrap(),
+            QueryGoal::Learn,
+        )
+        .unwrap();
+    assert!(scores[0] > scores[1], "{scores:?}");
+    let i = m
+        .next_query_among(Points::new(&xa, 2).unwrap(), Points::new(&xb, 2).unwrap())
+        .unwrap();
+    assert_eq!(i, 0);
+}
+
+/// With lengthscales fitted, the candidate search maximises the weighted mean of the
+/// scores under the lengthscale hypotheses, each computed on its own refitted model.
+#[test]
+fn a_fitting_model_scores_candidates_averaged_over_its_lengthscale_hypotheses() {
+    let bounds = [(0.0, 1.0), (0.0, 1.0)];
+    let mut m = PreferenceModel::fitted(&bounds).unwrap();
+    let mut r = rng(21);
+    let truth = |x: &[f64]| (6.0 * x[0]).sin() + x[1];
+    for _ in 0..15 {
+        let a = [r.random_range(0.0..1.0), r.random_range(0.0..1.0)];
+        let b = [r.random_range(0.0..1.0), r.random_range(0.0..1.0)];
+        let gap = truth(&a) - truth(&b);
+        if gap >= 0.0 {
+            m.add(&a, &b, level_of(gap)).unwrap();
+        } else {
+            m.add(&b, &a, level_of(-gap)).unwrap();
+        }
+    }
+    let h = m.lengthscale_hypotheses().unwrap();
+    assert!(h.len() > 1, "15 answers leave the scale uncertain: {h:?}");
+    let n = 300;
+    let xa: Vec<f64> = (0..2 * n).map(|_| r.random_range(0.0..1.0)).collect();
+    let xb: Vec<f64> = (0..2 * n).map(|_| r.random_range(0.0..1.0)).collect();
+    for goal in [
+        QueryGoal::Learn,
+        QueryGoal::Best,
+        QueryGoal::InformationGain,
+    ] {
+        let mut mean = vec![0.0; n];
+        for &(f, w) in &h {
+            let theta: Vec<f64> = m
+                .kernel()
+                .log_lengthscales()
+                .iter()
+                .map(|t| t + f.ln())
+                .collect();
+            let mut mk = m.clone();
+            mk.set_hyperparameters(
+                m.kernel().with_log_lengthscales(&theta).unwrap(),
+                *m.levels(),
+            )
+            .unwrap();
+            let s = mk.scores(pts(&xa, 2), pts(&xb, 2), goal).unwrap();
+            for (acc, v) in mean.iter_mut().zip(s) {
+                *acc += w * v;
+            }
+        }
+        let i = m
+            .next_query_among_for(goal, pts(&xa, 2), pts(&xb, 2))
+            .unwrap();
+        let best = mean.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        assert!(
+            mean[i] >= best - 1e-9 * best.abs().max(1.0),
+            "{goal:?}: picked {} against the best mean {best}",
+            mean[i]
+        );
+        // and it differs from the fitted lengthscales alone somewhere (else the test
+        // could not tell the two apart)
+        let alone = m.scores(pts(&xa, 2), pts(&xb, 2), goal).unwrap();
+        assert!(alone
+            .iter()
+            .zip(&mean)
+            .any(|(a, b)| (a - b).abs() > 1e-6 * b.abs().max(1e-12)));
+    }
+    // a model that does not fit its lengthscales scores at them alone
+    let mut fixed = m.clone();
+    fixed
+        .set_evidence_options(uupl_core::EvidenceOptions::fixed())
+        .unwrap();
+    let alone = fixed
+        .scores(pts(&xa, 2), pts(&xb, 2), QueryGoal::Learn)
+        .unwrap();
+    let i = fixed
+        .next_query_among_for(QueryGoal::Learn, pts(&xa, 2), pts(&xb, 2))
+        .unwrap();
+    assert_eq!(
+        alone[i],
+        alone.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+    );
 }

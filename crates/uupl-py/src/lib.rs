@@ -27,6 +27,7 @@ fn _uupl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(levels::delta_f_lap, m)?)?;
     m.add("MODEL_FORMAT_VERSION", uupl_core::MODEL_VERSION)?;
     m.add("SCALE_RANGE", uupl_core::SCALE_RANGE)?;
+    m.add("REPEAT_RADIUS", uupl_core::REPEAT_RADIUS)?;
     // re-exported by uupl.sim
     m.add_class::<sim::PyPerson>()?;
     m.add_function(wrap_pyfunction!(sim::pearson, m)?)?;

@@ -35,10 +35,12 @@ use crate::levels::{level, PyGmm, PyLevels};
 /// bounds : array_like (d, 2), optional
 ///     ``[[lo, hi], ...]`` per input dimension, in the user's units.
 /// hyperparameters : {"fit", "fixed"} or int, optional
-///     ``"fit"``: refit the lengthscales (evidence plus the Hvarfner et al. log-normal
-///     prior) after every answer; an integer ``k``: every ``k`` answers; ``"fixed"``: only
-///     on ``fit_hyperparameters()``. Default ``"fit"`` for a kernel without a width,
-///     ``"fixed"`` for one with.
+///     ``"fit"``: refit the lengthscales (the EP evidence plus the design-centred
+///     log-normal prior of ``docs/hyperparameters.md``) after every answer; an integer
+///     ``k``: every ``k`` answers; ``"fixed"``: only on ``fit_hyperparameters()``. Default
+///     ``"fit"`` for a kernel without a width, ``"fixed"`` for one with. A fitting model
+///     scores queries averaged over its lengthscale posterior
+///     (``lengthscale_hypotheses()``); a fixed one at its lengthscales.
 /// initial_random : int, default 10
 ///     ``next_query`` returns uniform random pairs (random candidates) while the model
 ///     holds fewer answers than this, so the lengthscales are first fitted on answers
@@ -236,7 +238,7 @@ impl PyModel {
 
 /// `(mean (n,), cov (n, n))`.
 type MeanCov<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>);
-/// `(xa (d,), xb (d,))`.
+/// Two 1-D arrays: a pair of points `(xa (d,), xb (d,))`, or factors and weights.
 pub(crate) type PointPair<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>);
 
 fn mean_var<'py>(py: Python<'py>, mean: Vec<f64>, var: Vec<f64>) -> Bound<'py, PyTuple> {
@@ -584,8 +586,9 @@ impl PyModel {
     }
 
     /// Expected information (bits) the answer about each pair ``(XA[i], XB[i])`` gives
-    /// about the function at the rows of ``reference``, averaged over them: what
-    /// ``goal="learn"`` maximises.
+    /// about the function at the rows of ``reference``, averaged over them, at the
+    /// model's lengthscales: what ``goal="learn"`` maximises (averaged over
+    /// ``lengthscale_hypotheses()`` when the model fits its lengthscales).
     #[allow(non_snake_case)]
     fn predictive_information<'py>(
         &self,
@@ -632,6 +635,18 @@ impl PyModel {
         let m = &mut self.inner;
         let r = py.detach(|| m.fit_hyperparameters()).py()?;
         report_dict(py, &r)
+    }
+
+    /// The lengthscale hypotheses ``next_query`` and ``best_candidate`` average their
+    /// scores over when the model fits its lengthscales: ``(factors, weights)``, each
+    /// the posterior weight of the current lengthscales multiplied by the factor (from
+    /// ``exp(-2)`` to ``exp(2)``; factor 1 always, others with at least 1% weight).
+    /// Raises on a model without answers.
+    fn lengthscale_hypotheses<'py>(&self, py: Python<'py>) -> PyResult<PointPair<'py>> {
+        let m = &self.inner;
+        let h = py.detach(|| m.lengthscale_hypotheses()).py()?;
+        let (f, w): (Vec<f64>, Vec<f64>) = h.into_iter().unzip();
+        Ok((convert::array1(py, f), convert::array1(py, w)))
     }
 
     /// Why the latest fit scheduled after answers did not run or failed (for example

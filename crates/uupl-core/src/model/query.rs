@@ -3,6 +3,7 @@
 use super::*;
 use crate::acquisition::{expected_best_utility, information_from_precision, QueryGoal};
 use rand::seq::SliceRandom;
+use std::borrow::Cow;
 
 /// The reference points of [`QueryGoal::Learn`], projected once per query.
 struct Reference<'a> {
@@ -21,7 +22,74 @@ struct Scorer<'a> {
     reference: Option<Reference<'a>>,
 }
 
+/// The acquisition of one query: the score of a pair is the weighted mean of its scores
+/// under each lengthscale hypothesis ([`PreferenceModel::lengthscale_hypotheses`]); with
+/// one hypothesis, the model's own score.
+struct Acquisition<'m, 'a, K: Kernel> {
+    members: Vec<(f64, &'m PreferenceModel<K>, Scorer<'a>)>,
+}
+
+impl<'m, 'a, K: Kernel> Acquisition<'m, 'a, K> {
+    fn new(
+        committee: &'m [(f64, Cow<'m, PreferenceModel<K>>)],
+        goal: QueryGoal,
+        reference: Option<Vec<&'a [f64]>>,
+    ) -> Self {
+        Self {
+            members: committee
+                .iter()
+                .map(|(w, m)| (*w, m.as_ref(), m.scorer(goal, reference.clone())))
+                .collect(),
+        }
+    }
+
+    fn score(&self, pairs: &[(&[f64], &[f64])]) -> Vec<f64> {
+        map_blocks(pairs, |blk| {
+            let mut total = vec![0.0; blk.len()];
+            for (w, m, sc) in &self.members {
+                for (t, s) in total.iter_mut().zip(m.score_block(blk, sc)) {
+                    *t += w * s;
+                }
+            }
+            total
+        })
+    }
+
+    /// Scores of pairs stored as `2d` concatenated coordinates.
+    fn score_of(&self, cand: &[Vec<f64>], d: usize) -> Vec<f64> {
+        let pairs: Vec<(&[f64], &[f64])> = cand.iter().map(|c| c.split_at(d)).collect();
+        self.score(&pairs)
+    }
+}
+
 impl<K: Kernel> PreferenceModel<K> {
+    /// The models the acquisition averages over, with their weights: the model itself
+    /// and, when it fits its lengthscales, copies refitted at the other hypotheses of
+    /// [`acquisition_hypotheses`](Self::acquisition_hypotheses) (a copy whose fit fails
+    /// is left out and the weights renormalised).
+    fn committee(&self) -> Vec<(f64, Cow<'_, Self>)> {
+        let theta = self.kernel.log_lengthscales();
+        let mut members: Vec<(f64, Cow<'_, Self>)> = self
+            .acquisition_hypotheses()
+            .into_iter()
+            .filter_map(|(factor, w)| {
+                if factor == 1.0 {
+                    return Some((w, Cow::Borrowed(self)));
+                }
+                let shifted: Vec<f64> = theta.iter().map(|t| t + factor.ln()).collect();
+                let kernel = self.kernel.with_log_lengthscales(&shifted).ok()?;
+                let mut m = self.clone();
+                m.replace_kernel(kernel).ok()?.converged.then_some(())?;
+                Some((w, Cow::Owned(m)))
+            })
+            .collect();
+        let total: f64 = members.iter().map(|(w, _)| w).sum();
+        for (w, _) in &mut members {
+            *w /= total;
+        }
+        members
+    }
+
     fn reference<'a>(&self, points: Vec<&'a [f64]>) -> Reference<'a> {
         let (_, v) = self.project(&points);
         let var = points
@@ -50,7 +118,7 @@ impl<K: Kernel> PreferenceModel<K> {
     /// The score of each pair, from the unified moments.
     fn score_block(&self, pairs: &[(&[f64], &[f64])], sc: &Scorer<'_>) -> Vec<f64> {
         let xs: Vec<&[f64]> = pairs.iter().flat_map(|(a, b)| [*a, *b]).collect();
-        let (means, v) = self.project(&xs);
+        let (means, v, gs) = self.project_with(&xs, true);
         // R x 2n cross terms V_R^T V for the predictive information
         let cross = sc
             .reference
@@ -69,7 +137,7 @@ impl<K: Kernel> PreferenceModel<K> {
                     rbb += cb[c] * cb[c];
                     rab += ca[c] * cb[c];
                 }
-                let (ga, gb) = (self.g_at(a), self.g_at(b));
+                let (ga, gb) = (gs[2 * i], gs[2 * i + 1]);
                 let var_a = (self.kernel.eval(a, a) - raa).max(0.0) / (ga * ga);
                 let var_b = (self.kernel.eval(b, b) - rbb).max(0.0) / (gb * gb);
                 let cov = (self.kernel.eval(a, b) - rab) / (ga * gb);
@@ -113,7 +181,9 @@ impl<K: Kernel> PreferenceModel<K> {
     /// The expected information (bits) the answer about each pair `(a_i, b_i)` gives about
     /// `f` at the rows of `reference`, averaged over them
     /// ([`predictive_information`](crate::acquisition::predictive_information), unified
-    /// moments): what [`QueryGoal::Learn`] maximises.
+    /// moments), at the model's lengthscales: what [`QueryGoal::Learn`] maximises (averaged
+    /// over [`lengthscale_hypotheses`](Self::lengthscale_hypotheses) when the model fits its
+    /// lengthscales).
     pub fn predictive_information(
         &self,
         a: Points<'_>,
@@ -214,7 +284,12 @@ impl<K: Kernel> PreferenceModel<K> {
                 .find(|&i| !self.is_answered_pair(a.row(i), b.row(i)))
                 .unwrap_or(order[0]));
         }
-        let ig = self.scores(a, b, goal)?;
+        self.check_pairs(&a, &b)?;
+        let reference = (goal == QueryGoal::Learn).then(|| self.candidate_reference(&a, &b));
+        let committee = self.committee();
+        let acq = Acquisition::new(&committee, goal, reference);
+        let pairs: Vec<(&[f64], &[f64])> = (0..a.len()).map(|i| (a.row(i), b.row(i))).collect();
+        let ig = acq.score(&pairs);
         let mut order: Vec<usize> = (0..ig.len()).collect();
         order.sort_by(|&i, &j| ig[j].total_cmp(&ig[i]).then(i.cmp(&j)));
         Ok(order
@@ -225,14 +300,15 @@ impl<K: Kernel> PreferenceModel<K> {
     }
 
     /// Whether `(a, b)` (in either order) is an answered pair, when repeats are not allowed
-    /// ([`QueryOptions::allow_repeats`]): both points within `1e-9` lengthscales of the
-    /// pair's points.
+    /// ([`QueryOptions::allow_repeats`]): both points within [`REPEAT_RADIUS`]
+    /// lengthscales of the pair's points.
     fn is_answered_pair(&self, a: &[f64], b: &[f64]) -> bool {
         if self.query.allow_repeats {
             return false;
         }
-        let near =
-            |x: &[f64], i: usize| self.kernel.normalised_sq_dist(x, self.store.get(i)) <= 1e-18;
+        let near = |x: &[f64], i: usize| {
+            self.kernel.normalised_sq_dist(x, self.store.get(i)) <= REPEAT_RADIUS * REPEAT_RADIUS
+        };
         self.pairs
             .iter()
             .any(|p| (near(a, p.lo) && near(b, p.hi)) || (near(a, p.hi) && near(b, p.lo)))
@@ -314,8 +390,13 @@ impl<K: Kernel> PreferenceModel<K> {
         let all: Vec<&[f64]> = reference.iter().map(Vec::as_slice).collect();
         // the screening scores with the first quarter of the reference points (a prefix of
         // a Halton sequence is itself spread evenly), the refinement with all of them
-        let screen = self.scorer(goal, Some(all[..all.len().div_ceil(4)].to_vec()));
-        let sc = self.scorer(goal, Some(all));
+        let committee = self.committee();
+        let screen = Acquisition::new(
+            &committee,
+            goal,
+            Some(all[..all.len().div_ceil(4)].to_vec()),
+        );
+        let sc = Acquisition::new(&committee, goal, Some(all));
         let total = self.query.screening_pairs;
         let cand: Vec<Vec<f64>> = (0..total)
             .map(|_| {
@@ -327,7 +408,7 @@ impl<K: Kernel> PreferenceModel<K> {
                     .collect()
             })
             .collect();
-        let ig = self.score_of(&cand, d, &screen);
+        let ig = screen.score_of(&cand, d);
         let mut order: Vec<usize> = (0..total).collect();
         order.sort_by(|&i, &j| ig[j].total_cmp(&ig[i]).then(i.cmp(&j)));
         // the refined pairs, best first, then the screened ones: the first that is not an
@@ -337,12 +418,14 @@ impl<K: Kernel> PreferenceModel<K> {
             .take(self.query.refine_starts.max(1))
             .map(|&i| cand[i].clone())
             .collect();
-        let start_scores = self.score_of(&starts, d, &sc);
-        let mut found: Vec<(Vec<f64>, f64)> = starts
-            .into_iter()
-            .zip(start_scores)
-            .map(|(x, fx)| self.pattern_search(x, fx, bounds, &sc))
-            .collect();
+        let start_scores = sc.score_of(&starts, d);
+        let starts: Vec<(Vec<f64>, f64)> = starts.into_iter().zip(start_scores).collect();
+        // one start per task: a sweep's few moves are too small a batch to split
+        let mut found: Vec<(Vec<f64>, f64)> = map_blocks_of(&starts, 1, |blk| {
+            blk.iter()
+                .map(|(x, fx)| self.pattern_search(x.clone(), *fx, bounds, &sc))
+                .collect()
+        });
         found.sort_by(|x, y| y.1.total_cmp(&x.1));
         let fallback = found[0].0.clone();
         let best = found
@@ -369,18 +452,13 @@ impl<K: Kernel> PreferenceModel<K> {
         self.next_query_for(self.query.goal, bounds, seed)
     }
 
-    fn score_of(&self, cand: &[Vec<f64>], d: usize, sc: &Scorer<'_>) -> Vec<f64> {
-        let pairs: Vec<(&[f64], &[f64])> = cand.iter().map(|c| c.split_at(d)).collect();
-        map_blocks(&pairs, |blk| self.score_block(blk, sc))
-    }
-
     /// Compass search in the `2d`-dimensional pair space, clamped to the box.
     fn pattern_search(
         &self,
         mut x: Vec<f64>,
         mut fx: f64,
         bounds: &[(f64, f64)],
-        sc: &Scorer<'_>,
+        sc: &Acquisition<'_, '_, K>,
     ) -> (Vec<f64>, f64) {
         let d = bounds.len();
         let mut step = 0.125;
@@ -396,14 +474,14 @@ impl<K: Kernel> PreferenceModel<K> {
                     }
                 }
             }
-            let ig = self.score_of(&moves, d, sc);
+            let ig = sc.score_of(&moves, d);
             let i = argmax(&ig);
             if !moves.is_empty() && ig[i] > fx {
                 x = moves.swap_remove(i);
                 fx = ig[i];
             } else {
                 step *= 0.5;
-                if step < 1e-7 {
+                if step < 1e-3 {
                     break;
                 }
             }
@@ -411,6 +489,15 @@ impl<K: Kernel> PreferenceModel<K> {
         (x, fx)
     }
 }
+
+/// Two points closer than this many lengthscales count as the same point when a query is
+/// checked against the answered pairs: their prior correlation is at least 0.995 under
+/// the RBF kernel (0.99 under Matern 1/2), so the model can barely tell them apart, and a
+/// pair that close to an answered one asks the same question again. An exact-repeat
+/// check let the search return the answered pair moved by a hair after every "very
+/// uncertain" answer (which, agreeing with a confident prediction, changes almost
+/// nothing): on the tabletop task one session asked six such pairs in a row.
+pub const REPEAT_RADIUS: f64 = 0.1;
 
 fn argmax(v: &[f64]) -> usize {
     let mut best = 0;

@@ -481,7 +481,11 @@ impl<K: Kernel> PreferenceModel<K> {
                 fx = ig[i];
             } else {
                 step *= 0.5;
-                if step < 1e-3 {
+                // a move of 1e-4 box widths is far below what a person tells apart; at
+                // 1e-3 the paper's information gain lost accuracy (tabletop, 24 trials:
+                // r 0.966 against 0.973 at 1e-4 and 1e-7), at 1e-7 the search cost a
+                // third more
+                if step < SEARCH_TOLERANCE {
                     break;
                 }
             }
@@ -489,6 +493,9 @@ impl<K: Kernel> PreferenceModel<K> {
         (x, fx)
     }
 }
+
+/// The pattern search stops when its step falls below this fraction of the box width.
+const SEARCH_TOLERANCE: f64 = 1e-4;
 
 /// Two points closer than this many lengthscales count as the same point when a query is
 /// checked against the answered pairs: their prior correlation is at least 0.995 under

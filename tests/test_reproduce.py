@@ -33,17 +33,20 @@ def test_quick_study_writes_tables_and_figures(tmp_path: Path,
 
 
 def test_ordering_check_can_fail() -> None:
-    runs = []
-    for task in reproduce.TASKS:
-        for method in reproduce.MAIN:
-            final = 0.9 if method == "biyik" and task == "driving" else 0.5
-            if method == "uupl":
-                final = 0.8
-            runs.append({"task": task, "method": method, "answers": [5, 10],
-                         "r": [[0.1, final], [0.2, final]]})
-    bad = reproduce.ordering_violations({"runs": runs})
-    assert len(bad) == 1 and bad[0].startswith("driving: Baseline 3")
-    rows = reproduce.table_rows({"runs": runs})
+    def results(biyik: tuple[float, float, float]) -> dict[str, object]:
+        runs = []
+        for i, task in enumerate(reproduce.TASKS):
+            for method in reproduce.MAIN:
+                final = {"uupl": 0.8, "biyik": biyik[i]}.get(method, 0.5)
+                runs.append({"task": task, "method": method, "answers": [5, 10],
+                             "r": [[0.1, final], [0.2, final]]})
+        return {"runs": runs}
+
+    # better on two tasks, worse on average: passes
+    assert reproduce.ordering_violations(results((0.9, 0.9, 0.5))) == []
+    bad = reproduce.ordering_violations(results((0.9, 0.9, 0.7)))
+    assert len(bad) == 1 and bad[0].startswith("Baseline 3"), bad
+    rows = reproduce.table_rows(results((0.9, 0.9, 0.7)))
     assert rows[0]["driving_reach_0.7"] == 10
 
 

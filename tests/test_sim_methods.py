@@ -37,21 +37,21 @@ def test_runner_errors() -> None:
 def test_a_callable_utility_runs_the_same_study_as_the_built_in_task() -> None:
     thermal = sim.Task("thermal")
     kw = {"trials": 2, "queries": 8, "eval_every": 4, "seed": 3}
-    answers, r = sim.run_trials("thermal", "uupl-fitted", **kw)
+    answers, r = sim.run_trials("thermal", "uupl", **kw)
     calls = []
 
     def utility(X: np.ndarray) -> np.ndarray:
         calls.append(X.shape)
         return thermal.reward(X)
 
-    answers_c, r_c = sim.run_trials(utility, "uupl-fitted", bounds=thermal.bounds,
+    answers_c, r_c = sim.run_trials(utility, "uupl", bounds=thermal.bounds,
                                     grid=thermal.grid(), **kw)
     np.testing.assert_array_equal(answers_c, answers)
     np.testing.assert_array_equal(r_c, r)
     assert calls[0] == (len(thermal.grid()), 1)  # the truth, once, vectorised
     assert len(calls) == 1 + 2 * 2 * 8  # then both options of every query of both trials
     # a SimTask object works like its name
-    np.testing.assert_array_equal(sim.run_trials(thermal, "uupl-fitted", **kw)[1], r)
+    np.testing.assert_array_equal(sim.run_trials(thermal, "uupl", **kw)[1], r)
 
 
 def test_return_models_gives_each_trials_final_model() -> None:
@@ -59,7 +59,7 @@ def test_return_models_gives_each_trials_final_model() -> None:
         return -np.sum((X - 0.3) ** 2, axis=1)
 
     bounds = [[0.0, 1.0], [0.0, 1.0]]
-    answers, r, models = sim.run_trials(bowl, "uupl-fitted", trials=3, queries=12,
+    answers, r, models = sim.run_trials(bowl, "uupl", trials=3, queries=12,
                                         eval_every=6, bounds=bounds, return_models=True)
     assert answers.tolist() == [6.0, 12.0] and len(models) == 3
     g = np.linspace(0.0, 1.0, 64)  # the default grid: floor(4096 ** (1/2)) = 64 per axis
@@ -80,9 +80,9 @@ def test_callable_utility_errors() -> None:
         return X[:, 0]
 
     with pytest.raises(ValueError, match="needs bounds"):
-        sim.run_trials(line, "uupl-fitted", trials=1, queries=2)
+        sim.run_trials(line, "uupl", trials=1, queries=2)
     with pytest.raises(ValueError, match="lo < hi"):
-        sim.run_trials(line, "uupl-fitted", trials=1, queries=2, bounds=[[1.0, 0.0]])
+        sim.run_trials(line, "uupl", trials=1, queries=2, bounds=[[1.0, 0.0]])
     with pytest.raises(ValueError, match="bounds and grid are for a callable"):
         sim.run_trials("thermal", "uupl", trials=1, queries=2, bounds=bounds)
     with pytest.raises(TypeError, match="callable utility"):

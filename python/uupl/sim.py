@@ -15,7 +15,7 @@ Your own utility, on your own box, with the final models:
 
 >>> import numpy as np
 >>> bowl = lambda X: -np.sum((X - 0.3) ** 2, axis=1)
->>> answers, r, models = sim.run_trials(bowl, "uupl-fitted", trials=2, queries=20,
+>>> answers, r, models = sim.run_trials(bowl, "uupl", trials=2, queries=20,
 ...                                     bounds=[[0, 1], [0, 1]], return_models=True)
 >>> bool(r[:, -1].min() > 0.8), len(models[0].comparisons)
 (True, 20)

@@ -584,13 +584,14 @@ const DEFAULT_CALLABLE_QUERIES: usize = 50;
 /// task : {"thermal", "tabletop", "driving"}, SimTask, or callable
 ///     A built-in task, or your own utility ``f(X) -> (n,)`` taking rows of ``X (n, d)``
 ///     in the box ``bounds`` (then ``bounds`` is required). The simulated person answers
-///     about it, with ``reward_range`` its range on the evaluation points. The methods
-///     with hand-tuned widths use the study's generic ones for it (RBF gamma 0.3 in your
-///     units); ``"uupl-fitted"`` fits its kernel and is the one to use.
+///     about it, with ``reward_range`` its range on the evaluation points. Every method
+///     but ``uupl-hand-tuned`` and ``benavoli`` fits its lengthscales in ``bounds``; those
+///     two use the study's generic width for it (RBF gamma 0.3 in your units).
 /// method : str
-///     A key of :func:`methods` (``uupl``, ``uupl-fitted``, ``uupl-printed``,
+///     A key of :func:`methods` (``uupl``, ``uupl-hand-tuned``, ``uupl-printed``,
 ///     ``uupl-no-gmm``, ``uupl-no-uncertainty``, ``uupl-no-both``, ``biyik`` (Baseline
-///     3), ``chu`` (Baseline 1), ``benavoli`` (Baseline 2)).
+///     3), ``chu`` (Baseline 1), ``benavoli`` (Baseline 2); ``uupl-fitted`` is accepted
+///     for ``uupl``).
 /// trials : int
 /// queries : int, optional
 ///     Default: the paper's (50, 50, 100), or 50 for a callable.

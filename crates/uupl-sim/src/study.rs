@@ -7,8 +7,8 @@
 use crate::baselines::{ExactPreferenceModel, DEFAULT_BURN_IN, DEFAULT_SAMPLES};
 use serde::{de::DeserializeOwned, Serialize};
 use uupl_core::{
-    Branch, Kernel, LevelDesign, Pinned, Points, PreferenceModel, Rbf, Result, UncertaintyLevels,
-    UuplError,
+    Branch, EvidenceOptions, GmmScaling, Kernel, LengthscalePrior, LevelDesign, Pinned, Points,
+    PreferenceModel, Rbf, Result, UncertaintyLevels, UuplError,
 };
 
 use crate::active::{ActiveLoop, Observer, PersonAnswerer, QueryPolicy, StopRule};
@@ -21,29 +21,39 @@ pub use crate::models::{
 };
 
 /// A method of the study.
+///
+/// Every method fits its lengthscales the library's way unless its name says otherwise:
+/// an ARD RBF kernel started at the lengthscale prior's centre for the task's box and
+/// refitted after every answer ([`uupl_core::EvidenceOptions::default`]: EP evidence, the
+/// default prior), and the library's queries where the method chooses them (10 random
+/// pairs, then `QueryGoal::Learn` at `u_1`, averaged over the lengthscale hypotheses).
+/// The paper's queries (information gain from the first answer, median `u`) are kept only
+/// with the hand-tuned widths: with fitted lengthscales they collapse (UUPL on tabletop, 12
+/// trials: r 0.66 against 0.92 with the library's queries), because nothing but those
+/// queries' answers can correct an early lengthscale.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Method {
-    /// UUPL: confidence-scaled likelihood, uncertainty-weighted GMM, IG queries; levels by
-    /// the given design branch; the task's hand-tuned `gamma` (`settings`).
+    /// UUPL: confidence-scaled likelihood, uncertainty-weighted GMM (default width), levels
+    /// by the given design branch, fitted lengthscales and the library's queries: what
+    /// `PreferenceModel::fitted` does.
     Uupl(Branch),
-    /// UUPL with its lengthscales fitted instead of hand-tuned: an ARD RBF kernel started
-    /// at the prior's centre for the task's box and refitted after every answer
-    /// ([`PreferenceModel::with_fitting`]: EP evidence, the default prior), the designed
-    /// levels (rising), the default GMM and the library's default queries (10 random
-    /// pairs, then `QueryGoal::Learn` at `u_1`): what `PreferenceModel::fitted` does.
-    UuplFitted,
+    /// UUPL as the paper ran it, with the task's hand-tuned `gamma` and GMM width
+    /// ([`settings`]) and the paper's information-gain queries: the comparison row of
+    /// the widths a sweep against the ground truth chose.
+    UuplHandTuned,
     /// Ablation: UUPL without the GMM scaling.
     UuplNoGmm,
     /// Ablation: UUPL without the human uncertainty model (every level gets `u_1`).
     UuplNoUncertainty,
     /// Ablation: without both.
     UuplNoBoth,
-    /// Baseline 3, Biyik et al. 2024: kernel pinned to zero at the box centre, IG queries,
-    /// no human uncertainty (every level `u_1`), no GMM.
+    /// Baseline 3, Biyik et al. 2024: kernel pinned to zero at the box centre, no human
+    /// uncertainty (every level `u_1`), no GMM; fitted lengthscales and the library's
+    /// queries like UUPL.
     Biyik,
-    /// Baseline 1, Chu & Ghahramani 2005: probit GP with Laplace, kernel width and noise
-    /// (`u = sqrt(2) sigma` for every answer) by maximising the Laplace evidence after
-    /// each answer; random query pairs; no GMM.
+    /// Baseline 1, Chu & Ghahramani 2005: probit GP with Laplace, one noise scale for
+    /// every answer (`u_1`), no GMM, random query pairs; its lengthscales fitted the
+    /// library's way (the original also fitted the noise scale by the Laplace evidence).
     ChuGhahramani,
     /// UUPL whose likelihood has a "no preference" outcome (the ordered probit with the
     /// documented band, [`uupl_core::likelihood::DEFAULT_TIE_BAND`]); otherwise as
@@ -53,7 +63,10 @@ pub enum Method {
     /// Baseline 2, Benavoli & Azzimonti 2024: noise-free likelihood, truncated-Gaussian
     /// posterior sampled by LinESS (1000 samples after 200), mean prediction; random
     /// query pairs. An answer that contradicts earlier ones (possible only with a noisy
-    /// person) leaves the polytope empty and is dropped.
+    /// person) leaves the polytope empty and is dropped. Its sampler has no evidence to
+    /// fit by, so it keeps the task's hand-tuned width ([`settings`]); at the lengthscale
+    /// prior's centre (4.6 C on thermal) its LinESS found no point satisfying 50 thermal
+    /// answers.
     Benavoli,
 }
 
@@ -61,7 +74,7 @@ impl Method {
     /// Every method, in table order.
     pub const ALL: [Method; 9] = [
         Method::Uupl(Branch::Rising),
-        Method::UuplFitted,
+        Method::UuplHandTuned,
         Method::Uupl(Branch::Decreasing),
         Method::ChuGhahramani,
         Method::Benavoli,
@@ -77,7 +90,7 @@ impl Method {
         match self {
             Method::Uupl(Branch::Rising) => "uupl",
             Method::Uupl(Branch::Decreasing) => "uupl-printed",
-            Method::UuplFitted => "uupl-fitted",
+            Method::UuplHandTuned => "uupl-hand-tuned",
             Method::UuplNoGmm => "uupl-no-gmm",
             Method::UuplNoUncertainty => "uupl-no-uncertainty",
             Method::UuplNoBoth => "uupl-no-both",
@@ -88,9 +101,13 @@ impl Method {
         }
     }
 
-    /// The method with [`key`](Self::key) `key`.
+    /// The method with [`key`](Self::key) `key` (`"uupl-fitted"`, the fitted row's key
+    /// before every method fitted, is `"uupl"`).
     #[must_use]
     pub fn by_key(key: &str) -> Option<Method> {
+        if key == "uupl-fitted" {
+            return Some(Method::Uupl(Branch::Rising));
+        }
         Self::ALL
             .into_iter()
             .chain([Method::UuplTies])
@@ -103,7 +120,7 @@ impl Method {
         match self {
             Method::Uupl(Branch::Rising) => "UUPL",
             Method::Uupl(Branch::Decreasing) => "UUPL (printed level design)",
-            Method::UuplFitted => "UUPL, fitted lengthscales (library defaults for the kernel)",
+            Method::UuplHandTuned => "UUPL, hand-tuned widths and the paper's queries",
             Method::UuplNoGmm => "UUPL w/o GMM",
             Method::UuplNoUncertainty => "UUPL w/o human uncertainty",
             Method::UuplNoBoth => "UUPL w/o both",
@@ -302,40 +319,56 @@ pub fn run_trial(
         Method::Uupl(Branch::Decreasing) => LevelDesign::paper_decreasing(),
         _ => LevelDesign::rising(),
     };
-    let ModelParts {
-        kernel,
-        designed,
-        flat,
-        gmm,
-    } = ModelParts::new(settings(task), &design)?;
+    if method == Method::UuplHandTuned {
+        let ModelParts {
+            kernel,
+            designed,
+            gmm,
+            ..
+        } = ModelParts::new(settings(task), &design)?;
+        return drive(&run, PreferenceModel::new(kernel, designed).with_gmm(gmm));
+    }
+    let bounds = task.bounds();
+    let kernel = Rbf::ard_from_lengthscales(&LengthscalePrior::default().centre(&bounds)?)?;
+    let designed = design.levels(&kernel)?;
+    let flat = UncertaintyLevels::constant(designed.as_array()[0])?;
+    let gmm = Some(GmmScaling::default());
     let (levels, gmm) = match method {
         Method::Biyik => {
-            let pinned = pinned_at_centre(kernel, &task.bounds())?;
-            return drive(&run, PreferenceModel::new(pinned, flat).with_gmm(None));
-        }
-        Method::ChuGhahramani => return chu_ghahramani(&run, kernel, flat),
-        Method::UuplFitted => {
-            let bounds = task.bounds();
-            let start = Rbf::ard_from_lengthscales(
-                &uupl_core::LengthscalePrior::default().centre(&bounds)?,
-            )?;
-            let model = PreferenceModel::with_fitting(start, &bounds)?;
+            let pinned = pinned_at_centre(kernel, &bounds)?;
+            let model = fitting(PreferenceModel::new(pinned, flat).with_gmm(None), &bounds)?;
             return drive_with(&run, model, QueryPolicy::Library);
         }
-        Method::Benavoli => return benavoli(&run, kernel),
+        Method::ChuGhahramani => {
+            let model = fitting(PreferenceModel::new(kernel, flat).with_gmm(None), &bounds)?;
+            return chu_ghahramani(&run, model);
+        }
+        Method::Benavoli => return benavoli(&run, Rbf::from_gamma(settings(task).gamma)?),
         Method::UuplTies => {
             let ties = uupl_core::AnyLikelihood::OrderedProbit(Default::default());
             let model = PreferenceModel::new(kernel, designed)
                 .with_gmm(gmm)
                 .with_likelihood(ties)?;
-            return drive(&run, model);
+            return drive_with(&run, fitting(model, &bounds)?, QueryPolicy::Library);
         }
-        Method::Uupl(_) => (designed, gmm),
         Method::UuplNoGmm => (designed, None),
         Method::UuplNoUncertainty => (flat, gmm),
         Method::UuplNoBoth => (flat, None),
+        Method::Uupl(_) | Method::UuplHandTuned => (designed, gmm),
     };
-    drive(&run, PreferenceModel::new(kernel, levels).with_gmm(gmm))
+    let model = fitting(PreferenceModel::new(kernel, levels).with_gmm(gmm), &bounds)?;
+    drive_with(&run, model, QueryPolicy::Library)
+}
+
+/// `model` in the box `bounds`, its lengthscales fitted after every answer (the library's
+/// default fitting).
+fn fitting<K: Kernel>(
+    model: PreferenceModel<K>,
+    bounds: &[(f64, f64)],
+) -> Result<PreferenceModel<K>> {
+    model
+        .with_bounds(bounds)?
+        .with_evidence(EvidenceOptions::default())
 }
 
 /// What one trial runs on.
@@ -473,20 +506,17 @@ fn benavoli(run: &Run<'_>, kernel: Rbf) -> Result<Trial> {
     Ok(rec.finish())
 }
 
-/// Baseline 1: random pairs, evidence-fitted hyperparameters.
-fn chu_ghahramani(run: &Run<'_>, kernel: Rbf, levels: UncertaintyLevels) -> Result<Trial> {
+/// Baseline 1: random pairs, `model` refitting its lengthscales after every answer.
+fn chu_ghahramani(run: &Run<'_>, mut model: PreferenceModel<Rbf>) -> Result<Trial> {
     use rand::SeedableRng;
     let mut person = run.person()?;
     let mut rec = run.recorder();
-    let start = (kernel.gammas(1)[0].ln(), 0.0);
-    let mut model = PreferenceModel::new(kernel, levels).with_gmm(None);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(run.seed ^ 0xC0FF_EE00);
     let bounds = run.task.bounds();
     for q in 1..=run.queries {
         let (a, b) = random_pair(&bounds, &mut rng);
         let (w, l, level) = run.ask(&mut person, a, b);
         model.add(&w, &l, level)?;
-        maximise_evidence(&mut model, start, 8)?;
         if rec.due(q) {
             rec.record(q, model.predict_mean(run.grid()?)?)?;
         }

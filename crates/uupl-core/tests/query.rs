@@ -469,3 +469,44 @@ fn a_fitting_model_scores_candidates_averaged_over_its_lengthscale_hypotheses() 
         alone.iter().copied().fold(f64::NEG_INFINITY, f64::max)
     );
 }
+
+/// When long lengthscales put every candidate within `REPEAT_RADIUS` of an answered pair,
+/// an exact repeat is still not asked while another candidate exists (found on
+/// `benchmarks/functions.py`, where `goal="best"` asked 3 exact repeats in 2600 queries).
+#[test]
+fn an_answered_pair_is_not_asked_again_when_the_radius_covers_the_box() {
+    let k = Rbf::from_lengthscale(1000.0).unwrap();
+    let mut m = PreferenceModel::new(k.clone(), UncertaintyLevels::design(&k).unwrap())
+        .with_query_options(QueryOptions {
+            initial_random: 0,
+            ..Default::default()
+        })
+        .unwrap();
+    m.add(&[0.0, 0.0], &[4.0, 4.0], Level::Confident).unwrap();
+    // the answered pair itself (either order), and a pair 1 unit away from it: within
+    // the radius of 100 units, but not the same question
+    let xa = [4.0, 4.0, 0.0, 0.0, 1.0, 0.0];
+    let xb = [0.0, 0.0, 4.0, 4.0, 4.0, 4.0];
+    for goal in [
+        QueryGoal::Learn,
+        QueryGoal::Best,
+        QueryGoal::InformationGain,
+    ] {
+        let i = m
+            .next_query_among_for(goal, pts(&xa, 2), pts(&xb, 2))
+            .unwrap();
+        assert_eq!(i, 2, "{goal:?}");
+    }
+    // in the box too: never the answered pair
+    for seed in 0..5 {
+        let (a, b) = m
+            .next_query_for(QueryGoal::Best, Some(&[(0.0, 4.0), (0.0, 4.0)]), seed)
+            .unwrap();
+        let same = |p: &[f64], q: &[f64]| p == q;
+        assert!(
+            !((same(&a, &[0.0, 0.0]) && same(&b, &[4.0, 4.0]))
+                || (same(&a, &[4.0, 4.0]) && same(&b, &[0.0, 0.0]))),
+            "seed {seed}: {a:?} {b:?}"
+        );
+    }
+}

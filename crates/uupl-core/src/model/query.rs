@@ -278,11 +278,7 @@ impl<K: Kernel> PreferenceModel<K> {
                 o.shuffle(&mut rng);
                 o
             };
-            return Ok(order
-                .iter()
-                .copied()
-                .find(|&i| !self.is_answered_pair(a.row(i), b.row(i)))
-                .unwrap_or(order[0]));
+            return Ok(self.first_unasked(&order, |i| (a.row(i), b.row(i))));
         }
         self.check_pairs(&a, &b)?;
         let reference = (goal == QueryGoal::Learn).then(|| self.candidate_reference(&a, &b));
@@ -292,23 +288,37 @@ impl<K: Kernel> PreferenceModel<K> {
         let ig = acq.score(&pairs);
         let mut order: Vec<usize> = (0..ig.len()).collect();
         order.sort_by(|&i, &j| ig[j].total_cmp(&ig[i]).then(i.cmp(&j)));
-        Ok(order
-            .iter()
-            .copied()
-            .find(|&i| !self.is_answered_pair(a.row(i), b.row(i)))
-            .unwrap_or(order[0]))
+        Ok(self.first_unasked(&order, |i| (a.row(i), b.row(i))))
     }
 
-    /// Whether `(a, b)` (in either order) is an answered pair, when repeats are not allowed
-    /// ([`QueryOptions::allow_repeats`]): both points within [`REPEAT_RADIUS`]
-    /// lengthscales of the pair's points.
-    fn is_answered_pair(&self, a: &[f64], b: &[f64]) -> bool {
+    /// The first of `order` (best first) that is not an answered pair; if each is within
+    /// [`REPEAT_RADIUS`] of one, the first that is not exactly one; else the first. With
+    /// very long fitted lengthscales the radius can cover the whole box, and the second
+    /// rule keeps even then an answered pair from being asked again.
+    fn first_unasked<'x, T: Copy>(
+        &self,
+        order: &[T],
+        pair: impl Fn(T) -> (&'x [f64], &'x [f64]),
+    ) -> T {
         if self.query.allow_repeats {
-            return false;
+            return order[0];
         }
-        let near = |x: &[f64], i: usize| {
-            self.kernel.normalised_sq_dist(x, self.store.get(i)) <= REPEAT_RADIUS * REPEAT_RADIUS
-        };
+        let radius = REPEAT_RADIUS * REPEAT_RADIUS;
+        [radius, 1e-18]
+            .into_iter()
+            .find_map(|r2| {
+                order.iter().copied().find(|&x| {
+                    let (a, b) = pair(x);
+                    !self.is_answered_pair(a, b, r2)
+                })
+            })
+            .unwrap_or(order[0])
+    }
+
+    /// Whether `(a, b)` (in either order) is an answered pair: both points within squared
+    /// normalised distance `r2` of the pair's points.
+    fn is_answered_pair(&self, a: &[f64], b: &[f64], r2: f64) -> bool {
+        let near = |x: &[f64], i: usize| self.kernel.normalised_sq_dist(x, self.store.get(i)) <= r2;
         self.pairs
             .iter()
             .any(|p| (near(a, p.lo) && near(b, p.hi)) || (near(a, p.hi) && near(b, p.lo)))
@@ -427,16 +437,13 @@ impl<K: Kernel> PreferenceModel<K> {
                 .collect()
         });
         found.sort_by(|x, y| y.1.total_cmp(&x.1));
-        let fallback = found[0].0.clone();
-        let best = found
-            .into_iter()
-            .map(|(x, _)| x)
-            .chain(order.iter().map(|&i| cand[i].clone()))
-            .find(|x| {
-                let (a, b) = x.split_at(d);
-                !self.is_answered_pair(a, b)
-            })
-            .unwrap_or(fallback);
+        // the refined pairs, best first, then the screened ones
+        let ranked: Vec<&[f64]> = found
+            .iter()
+            .map(|(x, _)| x.as_slice())
+            .chain(order.iter().map(|&i| cand[i].as_slice()))
+            .collect();
+        let best = self.first_unasked(&ranked, |x| x.split_at(d));
         let (a, b) = best.split_at(d);
         Ok((a.to_vec(), b.to_vec()))
     }

@@ -334,19 +334,25 @@ fn the_first_queries_are_random_pairs_unless_switched_off() {
     assert_eq!(bad.query_options(), m.query_options());
 }
 
-/// A pair within `REPEAT_RADIUS` lengthscales of an answered one is the same question:
-/// not asked while another candidate exists, and only when every candidate is one.
-#[test]
-fn a_pair_a_hair_away_from_an_answered_one_is_not_asked() {
-    let k = Rbf::from_lengthscale(2.0).unwrap();
+/// A model of lengthscale `l` with one answer, `(0, 0)` over `(4, 4)` at `level`, that asks
+/// actively from the first query.
+fn one_answer_asking_at_once(l: f64, level: Level) -> PreferenceModel {
+    let k = Rbf::from_lengthscale(l).unwrap();
     let mut m = PreferenceModel::new(k.clone(), UncertaintyLevels::design(&k).unwrap())
         .with_query_options(QueryOptions {
             initial_random: 0,
             ..Default::default()
         })
         .unwrap();
-    m.add(&[0.0, 0.0], &[4.0, 4.0], Level::VeryUncertain)
-        .unwrap();
+    m.add(&[0.0, 0.0], &[4.0, 4.0], level).unwrap();
+    m
+}
+
+/// A pair within `REPEAT_RADIUS` lengthscales of an answered one is the same question:
+/// not asked while another candidate exists, and only when every candidate is one.
+#[test]
+fn a_pair_a_hair_away_from_an_answered_one_is_not_asked() {
+    let mut m = one_answer_asking_at_once(2.0, Level::VeryUncertain);
     let hair = 0.5 * uupl_core::REPEAT_RADIUS * 2.0; // half the radius, in user units
     let near = [hair, 0.0, 4.0, 4.0 - hair * 0.5];
     // two points a thousandth of a lengthscale apart: their gap tells almost nothing
@@ -475,14 +481,7 @@ fn a_fitting_model_scores_candidates_averaged_over_its_lengthscale_hypotheses() 
 /// `benchmarks/functions.py`, where `goal="best"` asked 3 exact repeats in 2600 queries).
 #[test]
 fn an_answered_pair_is_not_asked_again_when_the_radius_covers_the_box() {
-    let k = Rbf::from_lengthscale(1000.0).unwrap();
-    let mut m = PreferenceModel::new(k.clone(), UncertaintyLevels::design(&k).unwrap())
-        .with_query_options(QueryOptions {
-            initial_random: 0,
-            ..Default::default()
-        })
-        .unwrap();
-    m.add(&[0.0, 0.0], &[4.0, 4.0], Level::Confident).unwrap();
+    let m = one_answer_asking_at_once(1000.0, Level::Confident);
     // the answered pair itself (either order), and a pair 1 unit away from it: within
     // the radius of 100 units, but not the same question
     let xa = [4.0, 4.0, 0.0, 0.0, 1.0, 0.0];

@@ -654,7 +654,7 @@ pub(crate) fn fit<K: Kernel>(
 
 /// Offsets of the [`scale_profile`] grid, in standard deviations of the prior's shared
 /// log-lengthscale: -2 to 2 in steps of 1, which covers 95% of the prior. Steps of 1/2
-/// (nine points) keep about 5.5 hypotheses per query instead of 3.2, and the acquisition
+/// (nine points) keep about 5.5 hypotheses per query instead of 3.1, and the acquisition
 /// costs that many times one model's.
 const PROFILE_STEPS: [f64; 5] = [-2.0, -1.0, 0.0, 1.0, 2.0];
 

@@ -53,7 +53,7 @@ pub fn settings(task: &dyn Task) -> TaskSettings {
 /// uncertainty-weighted GMM with the task's width.
 #[derive(Debug, Clone)]
 pub struct ModelParts {
-    /// RBF kernel with the task's `gamma`.
+    /// RBF kernel: the task's `gamma`, or ARD at the lengthscale prior's centre.
     pub kernel: Rbf,
     /// Levels from `design` on that kernel.
     pub designed: UncertaintyLevels,
@@ -64,16 +64,28 @@ pub struct ModelParts {
 }
 
 impl ModelParts {
-    /// The parts for `settings` and level `design`.
+    /// The parts for the hand-tuned `settings` and level `design`.
     pub fn new(settings: TaskSettings, design: &LevelDesign) -> Result<Self> {
-        let kernel = Rbf::from_gamma(settings.gamma)?;
+        let gmm = GmmScaling::new(uupl_core::gmm::DEFAULT_GMM_WEIGHTS, settings.gmm_width)?;
+        Self::with_kernel(Rbf::from_gamma(settings.gamma)?, design, gmm)
+    }
+
+    /// The parts of a model that fits its lengthscales in the box `bounds`: an ARD
+    /// kernel at the lengthscale prior's centre (the fit's start) and the default GMM.
+    pub fn fitted(bounds: &[(f64, f64)], design: &LevelDesign) -> Result<Self> {
+        let centre = uupl_core::LengthscalePrior::default().centre(bounds)?;
+        Self::with_kernel(
+            Rbf::ard_from_lengthscales(&centre)?,
+            design,
+            GmmScaling::default(),
+        )
+    }
+
+    fn with_kernel(kernel: Rbf, design: &LevelDesign, gmm: GmmScaling) -> Result<Self> {
         let designed = design.levels(&kernel)?;
         Ok(Self {
             flat: UncertaintyLevels::constant(designed.as_array()[0])?,
-            gmm: Some(GmmScaling::new(
-                uupl_core::gmm::DEFAULT_GMM_WEIGHTS,
-                settings.gmm_width,
-            )?),
+            gmm: Some(gmm),
             kernel,
             designed,
         })

@@ -7,8 +7,8 @@
 use crate::baselines::{ExactPreferenceModel, DEFAULT_BURN_IN, DEFAULT_SAMPLES};
 use serde::{de::DeserializeOwned, Serialize};
 use uupl_core::{
-    Branch, EvidenceOptions, GmmScaling, Kernel, LengthscalePrior, LevelDesign, Pinned, Points,
-    PreferenceModel, Rbf, Result, UncertaintyLevels, UuplError,
+    Branch, EvidenceOptions, Kernel, LevelDesign, Pinned, Points, PreferenceModel, Rbf, Result,
+    UncertaintyLevels, UuplError,
 };
 
 use crate::active::{ActiveLoop, Observer, PersonAnswerer, QueryPolicy, StopRule};
@@ -329,10 +329,12 @@ pub fn run_trial(
         return drive(&run, PreferenceModel::new(kernel, designed).with_gmm(gmm));
     }
     let bounds = task.bounds();
-    let kernel = Rbf::ard_from_lengthscales(&LengthscalePrior::default().centre(&bounds)?)?;
-    let designed = design.levels(&kernel)?;
-    let flat = UncertaintyLevels::constant(designed.as_array()[0])?;
-    let gmm = Some(GmmScaling::default());
+    let ModelParts {
+        kernel,
+        designed,
+        flat,
+        gmm,
+    } = ModelParts::fitted(&bounds, &design)?;
     let (levels, gmm) = match method {
         Method::Biyik => {
             let pinned = pinned_at_centre(kernel, &bounds)?;
@@ -354,6 +356,7 @@ pub fn run_trial(
         Method::UuplNoGmm => (designed, None),
         Method::UuplNoUncertainty => (flat, gmm),
         Method::UuplNoBoth => (flat, None),
+        // the hand-tuned row returned above
         Method::Uupl(_) | Method::UuplHandTuned => (designed, gmm),
     };
     let model = fitting(PreferenceModel::new(kernel, levels).with_gmm(gmm), &bounds)?;

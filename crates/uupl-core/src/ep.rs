@@ -18,8 +18,9 @@
 //! `i` is a site `Phi(s_i y_p / u_i)` on its pair's gap (`s_i = +1` when the pair's first
 //! point won), approximated by `exp(-tau_i y_p^2 / 2 + nu_i y_p)`. Sequential sweeps
 //! update one site at a time by a rank-one change of the posterior covariance. The
-//! changes are collected and applied 32 at a time by one matrix product (a site reads its
-//! column of the current covariance from the stored matrix and the pending changes); at
+//! changes are collected and applied 32 at a time by one matrix product on the lower
+//! triangle (a site reads its column of the current covariance from the stored lower
+//! triangle and the pending changes); at
 //! the end (and every 16 sweeps on long runs) the covariance is recomputed from
 //! `B = I + S^{1/2} C S^{1/2}`
 //! (`S = diag(sum of tau on each pair)`) for stability. Probit sites are log-concave, so
@@ -43,9 +44,10 @@ use crate::linalg;
 /// Sweeps at most.
 const MAX_SWEEPS: usize = 200;
 /// A sweep that changes no site's `tau` or `nu` by more than this (relative to
-/// `max(1, |value|)`) ends the iteration. Against 1e-6 it saves about a quarter of the
-/// sweeps and moved the fitted lengthscales of the N = 200 6-D bench by 2e-6 (relative).
-const TOLERANCE: f64 = 1e-4;
+/// `max(1, |value|)`) ends the iteration. On the N = 200 6-D bench, 1e-3 runs 17% fewer
+/// sweeps than 1e-4 and fits the same lengthscales to four digits (objective -49.885455
+/// at both); 1e-4 had saved a quarter of the sweeps of 1e-6.
+const TOLERANCE: f64 = 1e-3;
 /// The posterior is recomputed from scratch every this many sweeps (and at the end).
 const RECOMPUTE_EVERY: usize = 16;
 /// Rank-one updates of the posterior covariance collected before one matrix product
@@ -78,12 +80,31 @@ pub(crate) struct EpEvidence {
 }
 
 /// The posterior in pair space for given site totals: `L` (Cholesky factor of `B`),
-/// `X = L^{-1} S^{1/2}`, `Sigma`, `mu`.
+/// the square roots `S^{1/2}` of the totals, `Sigma`, `mu`.
 struct Posterior {
     l: Mat<f64>,
-    x: Mat<f64>,
+    sq: Vec<f64>,
     sigma: Mat<f64>,
     mu: Vec<f64>,
+}
+
+impl Posterior {
+    /// `X^T X` for `X = L^{-1} S^{1/2}`, which [`finish`] reads (the sweeps need only
+    /// `Sigma`): `X` is lower triangular, `L^{-1}` with its columns scaled.
+    fn xtx(&self) -> Mat<f64> {
+        let n = self.sq.len();
+        let mut x = Mat::<f64>::zeros(n, n);
+        faer::linalg::triangular_inverse::invert_lower_triangular(
+            x.as_mut(),
+            self.l.as_ref(),
+            faer::Par::Seq,
+        );
+        linalg::clear_upper_simd();
+        for (j, s) in self.sq.iter().enumerate() {
+            x.col_as_slice_mut(j)[j..].iter_mut().for_each(|v| *v *= s);
+        }
+        linalg::lower_gram(&x)
+    }
 }
 
 fn posterior(c: &Mat<f64>, tau: &[f64], nu: &[f64]) -> Result<Posterior> {
@@ -97,27 +118,18 @@ fn posterior(c: &Mat<f64>, tau: &[f64], nu: &[f64]) -> Result<Posterior> {
         reason: "I + S^1/2 C S^1/2 is not positive definite".into(),
     })?;
     let l = Mat::<f64>::from_fn(n, n, |i, j| if i >= j { b[(i, j)] } else { 0.0 });
-    // X = L^{-1} S^{1/2};  V = X C = L^{-1} S^{1/2} C;  Sigma = C - V^T V
-    let mut x = Mat::<f64>::from_fn(n, n, |i, j| if i == j { sq[i] } else { 0.0 });
-    linalg::solve_lower(l.as_ref(), x.as_mut(), faer::Par::Seq);
-    let (sigma, mu) = covariance_and_mean(c, &x, nu);
-    Ok(Posterior { l, x, sigma, mu })
+    // V = L^{-1} S^{1/2} C by one solve;  Sigma = C - V^T V
+    let mut v = Mat::<f64>::from_fn(n, n, |i, j| sq[i] * c[(i, j)]);
+    linalg::solve_lower(l.as_ref(), v.as_mut(), faer::Par::Seq);
+    let (sigma, mu) = covariance_and_mean(c, &v, nu);
+    Ok(Posterior { l, sq, sigma, mu })
 }
 
-/// `Sigma = prior - (X prior)^T (X prior)` and `mu = Sigma h`: the posterior of either
-/// space from `X = L^{-1} S^{1/2}` (pair) or `L^{-1} R` (point).
-fn covariance_and_mean(prior: &Mat<f64>, x: &Mat<f64>, h: &[f64]) -> (Mat<f64>, Vec<f64>) {
-    let v = linalg::product(x.as_ref(), prior.as_ref());
+/// `Sigma = prior - V^T V` and `mu = Sigma h`: the posterior of either space from
+/// `V = L^{-1} S^{1/2} C` (pair) or `L^{-1} R K` (point).
+fn covariance_and_mean(prior: &Mat<f64>, v: &Mat<f64>, h: &[f64]) -> (Mat<f64>, Vec<f64>) {
     let mut sigma = prior.clone();
-    faer::linalg::matmul::matmul(
-        sigma.as_mut(),
-        faer::Accum::Add,
-        v.transpose(),
-        v.as_ref(),
-        -1.0,
-        faer::Par::Seq,
-    );
-    linalg::clear_upper_simd();
+    linalg::symmetric_product_add(sigma.as_mut(), v.transpose(), v.as_ref(), -1.0);
     let mut mu = vec![0.0; prior.nrows()];
     linalg::matvec(sigma.as_ref(), h, &mut mu);
     (sigma, mu)
@@ -148,7 +160,8 @@ fn totals(sites: &[Site], params: &[(f64, f64)], pairs: usize) -> (Vec<f64>, Vec
 struct FixedPoint<'a> {
     marginals: Vec<(f64, f64)>,
     l: &'a Mat<f64>,
-    x: &'a Mat<f64>,
+    /// `X^T X`.
+    xtx: Mat<f64>,
     prior: &'a Mat<f64>,
     h: &'a [f64],
     mu: &'a [f64],
@@ -182,7 +195,7 @@ fn finish(
     let quad: f64 = fp.h.iter().zip(fp.mu).map(|(a, b)| a * b).sum();
     log_z += -log_det_half + 0.5 * quad;
     let n = fp.prior.nrows();
-    let r = linalg::product(fp.x.transpose(), fp.x.as_ref());
+    let r = fp.xtx;
     let mut ch = vec![0.0; n];
     linalg::matvec(fp.prior.as_ref(), fp.h, &mut ch);
     let mut rch = vec![0.0; n];
@@ -203,22 +216,29 @@ fn finish(
     })
 }
 
-/// `sigma -= U[:, ..m] diag(k[..m]) U[:, ..m]^T` (one matrix product).
+/// `sigma -= U[:, ..m] diag(k[..m]) U[:, ..m]^T` (one matrix product) on the lower
+/// triangle, the only one the sweeps read ([`lower_column`]).
 fn fold(sigma: &mut Mat<f64>, u: &Mat<f64>, k: &[f64], m: usize) {
     if m == 0 {
         return;
     }
     let n = sigma.nrows();
     let uk = Mat::<f64>::from_fn(n, m, |i, j| u[(i, j)] * k[j]);
-    faer::linalg::matmul::matmul(
+    linalg::lower_product_add(
         sigma.as_mut(),
-        faer::Accum::Add,
         uk.as_ref(),
         u.as_ref().subcols(0, m).transpose(),
         -1.0,
-        faer::Par::Seq,
     );
-    linalg::clear_upper_simd();
+}
+
+/// Column `p` of a symmetric matrix from its lower triangle: row `p` left of the
+/// diagonal, column `p` from it down.
+fn lower_column(sigma: &Mat<f64>, p: usize, col: &mut [f64]) {
+    for (i, c) in col[..p].iter_mut().enumerate() {
+        *c = sigma[(p, i)];
+    }
+    col[p..].copy_from_slice(&sigma.col_as_slice(p)[p..]);
 }
 
 /// The cavity `(m, v)` of site `i` (parameters `(tau_i, nu_i)`) on a pair with
@@ -276,7 +296,7 @@ pub(crate) fn evidence(
         for (i, site) in sites.iter().enumerate() {
             let p = site.pair;
             // the current column p of Sigma
-            col.copy_from_slice(post.sigma.col_as_slice(p));
+            lower_column(&post.sigma, p, &mut col);
             for j in 0..pending {
                 let w = ks[j] * u[(p, j)];
                 if w != 0.0 {
@@ -332,7 +352,7 @@ pub(crate) fn evidence(
     let fp = FixedPoint {
         marginals,
         l: &post.l,
-        x: &post.x,
+        xtx: post.xtx(),
         prior: c,
         h: &nu,
         mu: &post.mu,
@@ -374,7 +394,8 @@ fn point_posterior(
     })?;
     let mut x = r;
     linalg::solve_lower(l.as_ref(), x.as_mut(), faer::Par::Seq);
-    let (sigma, mu) = covariance_and_mean(k, &x, &lift(m, pairs, nu));
+    let v = linalg::product(x.as_ref(), k.as_ref());
+    let (sigma, mu) = covariance_and_mean(k, &v, &lift(m, pairs, nu));
     Ok(PointPosterior { l, x, sigma, mu })
 }
 
@@ -461,7 +482,11 @@ pub(crate) fn evidence_points(
     let fp = FixedPoint {
         marginals,
         l: &post.l,
-        x: &post.x,
+        xtx: {
+            let mut r = Mat::<f64>::zeros(m, m);
+            linalg::symmetric_product_add(r.as_mut(), post.x.transpose(), post.x.as_ref(), 1.0);
+            r
+        },
         prior: k,
         h: &h,
         mu: &post.mu,

@@ -28,6 +28,18 @@ pub trait Kernel: Clone + Send + Sync + std::fmt::Debug {
         self.eval_with_gradient(a, b, grad);
     }
 
+    /// For a stationary kernel `k = v phi(r^2)`: the factor `s` with
+    /// `d k(a, b) / d ln l_j = s (a_j - b_j)^2 / l_j^2` for every dimension `j` (`l_j` the
+    /// shared lengthscale of an isotropic kernel, whose one derivative is the sum over
+    /// `j`), from `value = k(a, b)` and `r2` = [`normalised_sq_dist`](Kernel::normalised_sq_dist)`(a, b)`.
+    /// The evidence gradient then runs as a few passes over whole columns of the kernel
+    /// matrix instead of one call per entry. `None` (the default) for a kernel without
+    /// this form; the gradient then uses [`gradient_from_value`](Kernel::gradient_from_value).
+    fn radial_slope(&self, value: f64, r2: f64) -> Option<f64> {
+        let _ = (value, r2);
+        None
+    }
+
     /// The prior variance `k(x, x)` (constant for a stationary kernel).
     fn variance(&self) -> f64;
 
@@ -321,6 +333,11 @@ impl Kernel for Rbf {
         add_gradient(a, b, &w, q, 2.0 * value, grad);
     }
 
+    fn radial_slope(&self, value: f64, _r2: f64) -> Option<f64> {
+        // k = v exp(-r^2 / 2): d k / d ln l_j = k (a_j - b_j)^2 / l_j^2
+        Some(value)
+    }
+
     fn variance(&self) -> f64 {
         self.variance
     }
@@ -504,6 +521,10 @@ impl Kernel for Matern {
         add_gradient(a, b, &w, r2, self.nu.slope_from_value(r2, value), grad);
     }
 
+    fn radial_slope(&self, value: f64, r2: f64) -> Option<f64> {
+        Some(self.nu.slope_from_value(r2, value))
+    }
+
     fn variance(&self) -> f64 {
         self.variance
     }
@@ -632,6 +653,10 @@ impl Kernel for AnyKernel {
     }
     fn gradient_from_value(&self, a: &[f64], b: &[f64], value: f64, grad: &mut [f64]) {
         dispatch!(self, k => k.gradient_from_value(a, b, value, grad))
+    }
+    #[inline]
+    fn radial_slope(&self, value: f64, r2: f64) -> Option<f64> {
+        dispatch!(self, k => k.radial_slope(value, r2))
     }
     fn variance(&self) -> f64 {
         dispatch!(self, k => k.variance())

@@ -155,6 +155,80 @@ pub(crate) fn gram_add(h: MatMut<'_, f64>, g: MatRef<'_, f64>) {
     clear_upper_simd();
 }
 
+/// `h += alpha a b` for a product known to be symmetric (`g^T g`, `U D U^T`): only the
+/// lower triangle is computed, about half the work of [`gram_add`]'s full product, and
+/// then mirrored into the upper one (products of at least [`PARALLEL_PRODUCT_FROM`]
+/// multiply-adds use all threads).
+pub(crate) fn symmetric_product_add(
+    mut h: MatMut<'_, f64>,
+    a: MatRef<'_, f64>,
+    b: MatRef<'_, f64>,
+    alpha: f64,
+) {
+    lower_product_add(h.as_mut(), a, b, alpha);
+    mirror_lower(h);
+}
+
+/// [`symmetric_product_add`] on the lower triangle only (the upper one is left as it
+/// was).
+pub(crate) fn lower_product_add(
+    mut h: MatMut<'_, f64>,
+    a: MatRef<'_, f64>,
+    b: MatRef<'_, f64>,
+    alpha: f64,
+) {
+    use faer::linalg::matmul::triangular::{matmul, BlockStructure};
+    let work = a.nrows() * a.ncols() * b.ncols();
+    let par = if work >= PARALLEL_PRODUCT_FROM {
+        faer::get_global_parallelism()
+    } else {
+        Par::Seq
+    };
+    matmul(
+        h.as_mut(),
+        BlockStructure::TriangularLower,
+        faer::Accum::Add,
+        a,
+        BlockStructure::Rectangular,
+        b,
+        BlockStructure::Rectangular,
+        alpha,
+        par,
+    );
+    clear_upper_simd();
+}
+
+/// `X^T X` for a lower-triangular `X` (its upper triangle is not read): a third of the
+/// work of a full product.
+pub(crate) fn lower_gram(x: &Mat<f64>) -> Mat<f64> {
+    use faer::linalg::matmul::triangular::{matmul, BlockStructure};
+    let n = x.nrows();
+    let mut h = Mat::<f64>::zeros(n, n);
+    matmul(
+        h.as_mut(),
+        BlockStructure::TriangularLower,
+        faer::Accum::Replace,
+        x.transpose(),
+        BlockStructure::TriangularUpper,
+        x.as_ref(),
+        BlockStructure::TriangularLower,
+        1.0,
+        Par::Seq,
+    );
+    clear_upper_simd();
+    mirror_lower(h.as_mut());
+    h
+}
+
+/// Copies the strict lower triangle of a square matrix into its upper one.
+fn mirror_lower(mut h: MatMut<'_, f64>) {
+    for j in 1..h.ncols() {
+        for i in 0..j {
+            h[(i, j)] = h[(j, i)];
+        }
+    }
+}
+
 /// `y = C x` for a square matrix stored by faer.
 pub(crate) fn matvec(c: MatRef<'_, f64>, x: &[f64], y: &mut [f64]) {
     y.iter_mut().for_each(|v| *v = 0.0);

@@ -391,9 +391,10 @@ impl<K: Kernel> PreferenceModel<K> {
         let n = self.pairs.len();
         let mut c = Mat::zeros(n, n);
         for (b, pb) in self.pairs.iter().enumerate() {
+            // k is symmetric bit for bit: read the two columns of b's points
+            let (kl, kh) = (k.col_as_slice(pb.lo), k.col_as_slice(pb.hi));
             for (a, pa) in self.pairs.iter().enumerate().skip(b) {
-                let v = (k[(pb.lo, pa.lo)] - k[(pb.lo, pa.hi)])
-                    - (k[(pb.hi, pa.lo)] - k[(pb.hi, pa.hi)]);
+                let v = (kl[pa.lo] - kl[pa.hi]) - (kh[pa.lo] - kh[pa.hi]);
                 c[(a, b)] = v;
                 c[(b, a)] = v;
             }
@@ -1485,7 +1486,7 @@ fn map_blocks<I: Sync, T: Send>(items: &[I], f: impl Fn(&[I]) -> Vec<T> + Sync) 
 }
 
 /// [`map_blocks`] with blocks of `block` items.
-fn map_blocks_of<I: Sync, T: Send>(
+pub(crate) fn map_blocks_of<I: Sync, T: Send>(
     items: &[I],
     block: usize,
     f: impl Fn(&[I]) -> Vec<T> + Sync,
@@ -1573,7 +1574,12 @@ impl<K: Kernel> PreferenceModel<K> {
         &self,
         approximation: EvidenceApproximation,
     ) -> Result<Vec<f64>> {
-        Ok(self.evidence_and_gradient(approximation, None, None)?.1)
+        // the kernel matrix of the stored points, as a fit passes it, so that the gradient
+        // takes the same path (for radial kernels, Kernel::radial_slope) as in a fit
+        let k = (approximation == EvidenceApproximation::Ep).then(|| self.point_kernel());
+        Ok(self
+            .evidence_and_gradient(approximation, None, k.as_ref())?
+            .1)
     }
 
     /// `(ln Z, d ln Z / d ln l, EP site parameters)` under `approximation`; EP starts
@@ -1669,7 +1675,9 @@ impl<K: Kernel> PreferenceModel<K> {
         self.gradient_from_point_sensitivity(&qm, point_kernel)
     }
 
-    /// `d ln Z / d ln l` from a point-space sensitivity `Q` (`d ln Z = sum Q_ab dK_ab`).
+    /// `d ln Z / d ln l` from a symmetric point-space sensitivity `Q` (`d ln Z = sum
+    /// Q_ab dK_ab`; every sensitivity here is symmetric, and so is `A^T M A` of a symmetric
+    /// pair-space one): each off-diagonal entry of the lower triangle counts twice.
     fn gradient_from_point_sensitivity(
         &self,
         qm: &Mat<f64>,
@@ -1677,17 +1685,18 @@ impl<K: Kernel> PreferenceModel<K> {
     ) -> Vec<f64> {
         let np = self.kernel.log_lengthscales().len();
         let npts = self.store.len();
-        // Q + Q^T, read down its columns (reading Q across rows misses the cache)
-        let qs = qm + qm.transpose();
-        linalg::clear_upper_simd();
         let kernel = &self.kernel;
+        if let Some(k) = point_kernel.filter(|_| kernel.radial_slope(1.0, 1.0).is_some()) {
+            return self.radial_gradient(qm, k);
+        }
         let mut grad = vec![0.0; np];
         let mut dk = vec![0.0; np];
         for b in 0..npts {
             let xb = self.store.get(b);
-            let col = qs.col_as_slice(b);
+            // the lower triangle down its columns (reading across rows misses the cache)
+            let col = qm.col_as_slice(b);
             for a in b..npts {
-                let w = if a == b { qm[(a, a)] } else { col[a] };
+                let w = if a == b { col[a] } else { 2.0 * col[a] };
                 if w == 0.0 {
                     continue;
                 }
@@ -1705,6 +1714,74 @@ impl<K: Kernel> PreferenceModel<K> {
             }
         }
         grad
+    }
+
+    /// [`gradient_from_point_sensitivity`](Self::gradient_from_point_sensitivity) for a
+    /// kernel with a [`Kernel::radial_slope`], from its matrix `k` of the stored points:
+    /// `d ln Z / d ln l_j = sum_ab Q_ab s_ab (x_aj - x_bj)^2 / l_j^2`, one column of the
+    /// lower triangle at a time over coordinates stored by dimension (centred, so that
+    /// the squared differences lose nothing to large offsets).
+    fn radial_gradient(&self, qm: &Mat<f64>, k: &Mat<f64>) -> Vec<f64> {
+        let kernel = &self.kernel;
+        let theta = kernel.log_lengthscales();
+        let npts = self.store.len();
+        let d = self.store.dim;
+        let inv_l2: Vec<f64> = (0..d)
+            .map(|j| (-2.0 * theta[if theta.len() == 1 { 0 } else { j }]).exp())
+            .collect();
+        let coords: Vec<Vec<f64>> = (0..d)
+            .map(|j| {
+                let col: Vec<f64> = (0..npts).map(|a| self.store.get(a)[j]).collect();
+                let mean = col.iter().sum::<f64>() / npts.max(1) as f64;
+                col.iter().map(|x| x - mean).collect()
+            })
+            .collect();
+        let mut acc = vec![0.0; d];
+        let mut r2 = vec![0.0; npts];
+        let mut c = vec![0.0; npts];
+        for b in 0..npts {
+            let rows = b + 1..npts;
+            let r2 = &mut r2[rows.clone()];
+            r2.iter_mut().for_each(|x| *x = 0.0);
+            for (xs, w) in coords.iter().zip(&inv_l2) {
+                let xb = xs[b];
+                for (r, xa) in r2.iter_mut().zip(&xs[rows.clone()]) {
+                    *r += (xa - xb) * (xa - xb) * w;
+                }
+            }
+            let (q, kb) = (
+                &qm.col_as_slice(b)[rows.clone()],
+                &k.col_as_slice(b)[rows.clone()],
+            );
+            let c = &mut c[rows.clone()];
+            for (((ci, qi), ki), ri) in c.iter_mut().zip(q).zip(kb).zip(r2.iter()) {
+                // each off-diagonal entry of the symmetric Q counts twice
+                *ci = 2.0 * qi * kernel.radial_slope(*ki, *ri).unwrap_or(0.0);
+            }
+            for (xs, a) in coords.iter().zip(acc.iter_mut()) {
+                let xb = xs[b];
+                // four running sums, so that the additions do not wait on each other
+                let mut lanes = [0.0; 4];
+                let xa = &xs[rows.clone()];
+                let (cc, xc) = (c.chunks_exact(4), xa.chunks_exact(4));
+                let (cr, xr) = (cc.remainder(), xc.remainder());
+                for (c4, x4) in cc.zip(xc) {
+                    for l in 0..4 {
+                        lanes[l] += c4[l] * (x4[l] - xb) * (x4[l] - xb);
+                    }
+                }
+                for (ci, xi) in cr.iter().zip(xr) {
+                    lanes[0] += ci * (xi - xb) * (xi - xb);
+                }
+                *a += (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]);
+            }
+        }
+        let per_dim: Vec<f64> = acc.iter().zip(&inv_l2).map(|(a, w)| a * w).collect();
+        if theta.len() == 1 {
+            vec![per_dim.iter().sum()]
+        } else {
+            per_dim
+        }
     }
 
     /// `d ln Z / d ln s` for a common factor `s` on all four scales `u_l` (Chu &

@@ -76,6 +76,43 @@ fn evidence_gradient_matches_finite_differences_for_every_kernel() {
     }
 }
 
+/// The EP gradient, the criterion of every fit, matches central differences of the EP
+/// evidence for every kernel, isotropic and ARD (radial kernels take the column-wise
+/// path of `Kernel::radial_slope`); a duplicated point puts pairs at distance 0, where
+/// the Matern 1/2 slope is singular.
+#[test]
+fn ep_evidence_gradient_matches_finite_differences_for_every_kernel() {
+    let h: f64 = 1e-4;
+    for (seed, u) in [(4, [0.7; 4]), (5, [0.73, 0.22, 0.077, 0.008])] {
+        for k in kernels(2) {
+            let mut m = model_with(k, seed, u);
+            let first = m.points().row(0).to_vec();
+            m.add(&first, &[0.3, -0.4], Level::Uncertain).unwrap();
+            let ep = EvidenceApproximation::Ep;
+            let g = m.log_evidence_gradient_with(ep).unwrap();
+            let theta = m.kernel().log_lengthscales();
+            let at = |t: &[f64]| {
+                let mut m2 = m.clone();
+                m2.set_hyperparameters(m.kernel().with_log_lengthscales(t).unwrap(), *m.levels())
+                    .unwrap();
+                m2.log_evidence_with(ep).unwrap()
+            };
+            for j in 0..theta.len() {
+                let (mut tp, mut tm) = (theta.clone(), theta.clone());
+                tp[j] += h;
+                tm[j] -= h;
+                let fd = (at(&tp) - at(&tm)) / (2.0 * h);
+                assert!(
+                    (g[j] - fd).abs() < 1e-4 * (1.0 + fd.abs()),
+                    "seed {seed} {}: d/d ln l_{j} {} vs FD {fd}",
+                    m.kernel().kind(),
+                    g[j]
+                );
+            }
+        }
+    }
+}
+
 #[test]
 fn evidence_of_one_comparison_matches_quadrature() {
     // one comparison: Z = int Phi((f_a - f_b)/u) N(f; 0, K) df = Phi(0) exactly (symmetry),

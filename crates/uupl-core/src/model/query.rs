@@ -4,6 +4,7 @@ use super::*;
 use crate::acquisition::{expected_best_utility, information_from_precision, QueryGoal};
 use rand::seq::SliceRandom;
 use std::borrow::Cow;
+use std::collections::HashMap;
 
 /// The reference points of [`QueryGoal::Learn`], projected once per query.
 struct Reference<'a> {
@@ -116,51 +117,68 @@ impl<K: Kernel> PreferenceModel<K> {
     }
 
     /// The score of each pair, from the unified moments.
-    fn score_block(&self, pairs: &[(&[f64], &[f64])], sc: &Scorer<'_>) -> Vec<f64> {
-        let xs: Vec<&[f64]> = pairs.iter().flat_map(|(a, b)| [*a, *b]).collect();
-        let (means, v, gs) = self.project_with(&xs, true);
-        // R x 2n cross terms V_R^T V for the predictive information
-        let cross = sc
-            .reference
-            .as_ref()
-            .map(|r| linalg::product(r.v.transpose(), v.as_ref()));
+    fn score_block<'a>(&self, pairs: &[(&'a [f64], &'a [f64])], sc: &Scorer<'_>) -> Vec<f64> {
+        // the block's distinct points, each projected once: the moves of a pattern-search
+        // sweep share one of their two points with the current pair
+        let mut uniq: Vec<&[f64]> = Vec::with_capacity(2 * pairs.len());
+        let mut slots: HashMap<Vec<u64>, usize> = HashMap::with_capacity(2 * pairs.len());
+        let mut idx: Vec<(usize, usize)> = Vec::with_capacity(pairs.len());
+        for (a, b) in pairs {
+            let mut slot = |x: &'a [f64]| -> usize {
+                let key: Vec<u64> = x.iter().map(|v| v.to_bits()).collect();
+                *slots.entry(key).or_insert_with(|| {
+                    uniq.push(x);
+                    uniq.len() - 1
+                })
+            };
+            let ia = slot(a);
+            idx.push((ia, slot(b)));
+        }
+        let (means, v, gs) = self.project_with(&uniq, true);
+        // unified variances of the points
+        let var: Vec<f64> = uniq
+            .iter()
+            .enumerate()
+            .map(|(i, x)| {
+                let c = v.col(i);
+                let mut red = 0.0;
+                for r in 0..v.nrows() {
+                    red += c[r] * c[r];
+                }
+                (self.kernel.eval(x, x) - red).max(0.0) / (gs[i] * gs[i])
+            })
+            .collect();
+        // unified Cov(f_r, f_x) of every reference point and point, up to the factor
+        // 1 / G_r, which cancels against Var(f_r) / G_r^2: (k(x_r, x) - V_R^T V) / G_x
+        let ref_cov = sc.reference.as_ref().map(|r| {
+            let cross = linalg::product(r.v.transpose(), v.as_ref());
+            Mat::<f64>::from_fn(r.points.len(), uniq.len(), |k, i| {
+                (self.kernel.eval(r.points[k], uniq[i]) - cross[(k, i)]) / gs[i]
+            })
+        });
         let mut cr = Vec::new();
         let acq = self.likelihood.for_queries();
         pairs
             .iter()
-            .enumerate()
-            .map(|(i, (a, b))| {
-                let (ca, cb) = (v.col(2 * i), v.col(2 * i + 1));
-                let (mut raa, mut rbb, mut rab) = (0.0, 0.0, 0.0);
+            .zip(&idx)
+            .map(|((a, b), &(ia, ib))| {
+                let (ca, cb) = (v.col(ia), v.col(ib));
+                let mut rab = 0.0;
                 for c in 0..v.nrows() {
-                    raa += ca[c] * ca[c];
-                    rbb += cb[c] * cb[c];
                     rab += ca[c] * cb[c];
                 }
-                let (ga, gb) = (gs[2 * i], gs[2 * i + 1]);
-                let var_a = (self.kernel.eval(a, a) - raa).max(0.0) / (ga * ga);
-                let var_b = (self.kernel.eval(b, b) - rbb).max(0.0) / (gb * gb);
-                let cov = (self.kernel.eval(a, b) - rab) / (ga * gb);
-                let (mu_a, mu_b) = (means[2 * i], means[2 * i + 1]);
-                let g = var_a + var_b - 2.0 * cov;
-                match sc.goal {
-                    QueryGoal::InformationGain => acq.information_gain(mu_a - mu_b, g, sc.u),
-                    QueryGoal::Best => expected_best_utility(mu_a, mu_b, g, 0.0),
-                    QueryGoal::Learn => {
-                        let (Some(r), Some(x)) = (&sc.reference, &cross) else {
-                            return acq.information_gain(mu_a - mu_b, g, sc.u);
-                        };
-                        // unified Cov(f_r, gap) up to the factor 1 / G_r, which cancels
-                        // against Var(f_r) / G_r^2
+                let cov = (self.kernel.eval(a, b) - rab) / (gs[ia] * gs[ib]);
+                let (mu_a, mu_b) = (means[ia], means[ib]);
+                let g = var[ia] + var[ib] - 2.0 * cov;
+                match (sc.goal, &sc.reference, &ref_cov) {
+                    (QueryGoal::Best, _, _) => expected_best_utility(mu_a, mu_b, g, 0.0),
+                    (QueryGoal::Learn, Some(r), Some(w)) => {
                         cr.clear();
-                        cr.extend(r.points.iter().enumerate().map(|(k, xr)| {
-                            let ka = self.kernel.eval(xr, a) - x[(k, 2 * i)];
-                            let kb = self.kernel.eval(xr, b) - x[(k, 2 * i + 1)];
-                            ka / ga - kb / gb
-                        }));
+                        cr.extend((0..r.points.len()).map(|k| w[(k, ia)] - w[(k, ib)]));
                         let rho = acq.answer_precision(mu_a - mu_b, g, sc.u);
                         information_from_precision(rho, &cr, &r.var)
                     }
+                    _ => acq.information_gain(mu_a - mu_b, g, sc.u),
                 }
             })
             .collect()

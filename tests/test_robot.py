@@ -118,6 +118,17 @@ def test_delivery_trial_plans_on_the_learned_map() -> None:
         robot.delivery_trial("xx")
 
 
+def test_the_conditions_fit_their_widths_unless_hand_tuned() -> None:
+    # the default fits (ARD, 10 random pairs first); hand-tuned is the isotropic gamma 0.3
+    # with the paper's queries: another map, and each deterministic
+    fitted = robot.delivery_trial("uu", queries=12, seed=3)
+    hand = robot.delivery_trial("uu", queries=12, seed=3, hand_tuned=True)
+    again = robot.delivery_trial("uu", queries=12, seed=3, hand_tuned=True)
+    assert np.array_equal(hand["mean"], again["mean"])
+    assert not np.allclose(fitted["mean"], hand["mean"])
+    assert fitted["answers"] == hand["answers"] == 12
+
+
 def test_apple_rollouts_report_tipping_and_clearance() -> None:
     through = robot.apple_rollout(1.0, -0.3, 0.4)
     assert through["rack_tipped"] and through["rack_clearance"] == 0.0

@@ -331,6 +331,7 @@ def calibration_study(
     trials: int = 3,
     queries: int = 20,
     seed: int = 0,
+    hand_tuned: bool = False,
 ) -> list[dict[str, Any]]: ...
 def learned_function(
     task: str, method: str, X: ArrayLike, queries: int | None = None, seed: int = 0
@@ -353,6 +354,7 @@ def delivery_trial(
     queries: int = 20,
     seed: int = 0,
     cuts: tuple[float, float, float] | list[float] = ...,
+    hand_tuned: bool = False,
 ) -> dict[str, Any]: ...
 def apple_rollout(route: float, clearance: float, speed: float) -> dict[str, Any]: ...
 def apple_scene(
@@ -367,6 +369,7 @@ def apple_study(
     grid_side: int = 6,
     seed: int = 0,
     participants: list[list[float]] | list[tuple[float, float, float]] | None = None,
+    hand_tuned: bool = False,
 ) -> list[dict[str, Any]]: ...
 def delivery_study(
     learners: list[str] = ...,
@@ -374,6 +377,7 @@ def delivery_study(
     queries: int = 20,
     trials: int = 3,
     seed: int = 0,
+    hand_tuned: bool = False,
 ) -> list[dict[str, Any]]: ...
 
 PARTICIPANT_CUTS: list[list[float]]

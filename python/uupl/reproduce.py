@@ -259,13 +259,18 @@ def _calibration(out: Path, quick: bool, seed: int) -> tuple[Path, str]:
 
     from uupl._uupl import calibration_study
 
-    res = calibration_study(trials=1 if quick else 3, queries=20, seed=seed)
+    trials = 1 if quick else 3
+    res = calibration_study(trials=trials, queries=20, seed=seed)
+    # the comparison: the thermal task's hand-tuned width and the paper's queries
+    hand = calibration_study(trials=trials, queries=20, seed=seed, hand_tuned=True)
     data = {k: [float(np.mean(r[k])) for r in res] for k in ("nu", "uu", "cu")}
+    hdata = {k: [float(np.mean(r[k])) for r in hand] for k in ("nu", "uu", "cu")}
     fig, ax = plt.subplots(figsize=(4.6, 3.8), constrained_layout=True)
     ax.boxplot([data["nu"], data["uu"], data["cu"]])
     ax.set_xticks([1, 2, 3], ["NU", "UU", "CU"])
     ax.set_ylabel("Pearson r after 20 answers")
-    ax.set_title(f"calibration study, {len(res)} simulated participants", fontsize=9)
+    ax.set_title(f"calibration study, {len(res)} simulated participants (fitted widths)",
+                 fontsize=9)
     path = out / "calibration.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -275,6 +280,8 @@ def _calibration(out: Path, quick: bool, seed: int) -> tuple[Path, str]:
         lines.append(f"| {r['cuts']} | {nu:.4f} | {uu:.4f} | {cu:.4f} | {u} |")
     lines.append(f"| mean | {np.mean(data['nu']):.4f} | {np.mean(data['uu']):.4f} | "
                  f"{np.mean(data['cu']):.4f} | |")
+    lines.append(f"| mean, hand-tuned width, paper's queries | {np.mean(hdata['nu']):.4f} | "
+                 f"{np.mean(hdata['uu']):.4f} | {np.mean(hdata['cu']):.4f} | |")
     text = "\n".join(lines) + "\n"
     (out / "calibration.md").write_text(text)
     return path, text

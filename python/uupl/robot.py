@@ -158,9 +158,9 @@ def _tabletop(args: argparse.Namespace) -> int:
     people = _participants(args)
     trials = 1 if args.quick else args.trials
     rows = delivery_study(learners=learners, participants=people, queries=args.queries,
-                          trials=trials, seed=args.seed)
+                          trials=trials, seed=args.seed, hand_tuned=args.hand_tuned)
     print(f"tabletop delivery: {len(people)} simulated participants x {trials} trial(s), "
-          f"{args.queries} answers each")
+          f"{args.queries} answers each, {_widths(args)}")
     print("learner    mean regret  median  share < 2  mean duration s")
     for learner in learners:
         reg = np.array([r["regret"] for r in rows if r["learner"] == learner])
@@ -168,7 +168,8 @@ def _tabletop(args: argparse.Namespace) -> int:
         print(f"{learner:<10} {reg.mean():>11.3f}  {np.median(reg):>6.3f}  "
               f"{(reg < 2.0).mean():>9.2f}  {dur.mean():>15.1f}")
     _write_json(args.json, rows)
-    shown = delivery_trial(args.learner, queries=args.queries, seed=args.seed)
+    shown = delivery_trial(args.learner, queries=args.queries, seed=args.seed,
+                           hand_tuned=args.hand_tuned)
     out = plot_delivery(shown, args.out, title=(
         f"{args.learner.upper()}, {args.queries} answers, seed {args.seed}: regret "
         f"{shown['regret']:.3f} (true cost {shown['true_cost']:.2f} vs optimal "
@@ -184,9 +185,9 @@ def _apple(args: argparse.Namespace) -> int:
     side = 4 if args.quick else args.grid
     rows = apple_study(trials=trials, queries=args.queries, grid_side=side, seed=args.seed,
                        max_queries=args.max_queries, participants=people,
-                       threshold=args.threshold)
+                       threshold=args.threshold, hand_tuned=args.hand_tuned)
     print(f"apple pick-and-place: {len(people)} simulated participants x {trials} trial(s) "
-          f"per condition and rule; true reward on a {side}^3 grid")
+          f"per condition and rule; true reward on a {side}^3 grid; {_widths(args)}")
     print("condition  rule      answers (mean per participant, confident .. cautious)"
           "  accuracy  regret  tipped  stuck")
     for cond in CONDITIONS:
@@ -217,6 +218,15 @@ def _apple(args: argparse.Namespace) -> int:
     return 0
 
 
+def _widths(args: argparse.Namespace) -> str:
+    return ("hand-tuned kernel widths, the paper's queries" if args.hand_tuned
+            else "fitted kernel widths")
+
+
+_HAND_TUNED = ("the conditions' hand-tuned kernel width with the paper's queries (the "
+               "comparison row) instead of fitted widths with the library's queries")
+
+
 def add_commands(sub: Any) -> None:
     """Registers ``uupl robot tabletop`` and ``uupl robot apple``."""
     robot = sub.add_parser("robot", help="the robot experiments in simulation",
@@ -235,6 +245,7 @@ def add_commands(sub: Any) -> None:
     tab.add_argument("--json", default=None, help="write every session to this JSON file")
     tab.add_argument("--seed", type=int, default=0, help="seed of the first trial (0)")
     tab.add_argument("--out", default="uupl-tabletop.png", help="PNG (uupl-tabletop.png)")
+    tab.add_argument("--hand-tuned", action="store_true", help=_HAND_TUNED)
     tab.set_defaults(run=_checked(_tabletop))
     app = rsub.add_parser("apple", help="apple pick-and-place in rapier",
                           description="Learns the person's reward over (route, clearance, "
@@ -254,6 +265,7 @@ def add_commands(sub: Any) -> None:
     app.add_argument("--quick", action="store_true", help="2 participants, 1 trial, 4^3 grid")
     app.add_argument("--json", default=None, help="write every session to this JSON file")
     app.add_argument("--out", default="uupl-apple.png", help="PNG (uupl-apple.png)")
+    app.add_argument("--hand-tuned", action="store_true", help=_HAND_TUNED)
     app.set_defaults(run=_checked(_apple))
 
 

@@ -129,14 +129,19 @@ pub fn speed_map<'py>(
 /// Returns a dict: ``path`` (k, 2), ``speed`` (k,), ``optimal`` (m, 2), ``regret``,
 /// ``true_cost``, ``optimal_cost``, ``duration`` (s, on a 1 m table), ``answers``,
 /// ``mean`` (101, 101) and, for the conditions, the unified ``std`` (101, 101).
+///
+/// The conditions fit their kernel widths (the library's fitting and queries); with
+/// ``hand_tuned=True`` they use the tabletop's hand-tuned ``gamma`` and the paper's
+/// queries. A method key brings its own (``"uupl-hand-tuned"`` is the hand-tuned UUPL).
 #[pyfunction]
-#[pyo3(signature = (learner="cu", queries=Count(20), seed=Seed(0), cuts=uupl_sim::DEFAULT_LEVEL_CUTS), text_signature = "(learner='cu', queries=20, seed=0, cuts=...)")]
+#[pyo3(signature = (learner="cu", queries=Count(20), seed=Seed(0), cuts=uupl_sim::DEFAULT_LEVEL_CUTS, hand_tuned=false), text_signature = "(learner='cu', queries=20, seed=0, cuts=..., hand_tuned=False)")]
 pub fn delivery_trial<'py>(
     py: Python<'py>,
     learner: &str,
     queries: Count,
     seed: Seed,
     cuts: [f64; 3],
+    hand_tuned: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let Count(queries) = queries;
     let Seed(seed) = seed;
@@ -145,7 +150,7 @@ pub fn delivery_trial<'py>(
         return Err(invalid("queries must be at least 1".into()));
     }
     let trial = py
-        .detach(|| delivery::delivery_trial(l, cuts, queries, seed))
+        .detach(|| delivery::delivery_trial(l, cuts, queries, seed, hand_tuned))
         .pyr()?;
     let d = &trial.delivery;
     let out = PyDict::new(py);
@@ -279,10 +284,11 @@ fn learner_key(l: Learner) -> &'static str {
 
 /// The tabletop delivery study with simulated participants: each participant (level
 /// ``cuts``; default: one default person) and learner, ``trials`` sessions of ``queries``
-/// answers, in parallel. Returns a list of dicts (participant, cuts, learner, seed,
-/// regret, duration).
+/// answers, in parallel, the conditions' kernel widths fitted or, with ``hand_tuned``,
+/// hand-tuned (see :func:`delivery_trial`). Returns a list of dicts (participant, cuts,
+/// learner, seed, regret, duration).
 #[pyfunction]
-#[pyo3(signature = (learners=vec!["nu".to_string(), "uu".to_string(), "cu".to_string()], participants=None, queries=Count(20), trials=Count(3), seed=Seed(0)), text_signature = "(learners=..., participants=None, queries=20, trials=3, seed=0)")]
+#[pyo3(signature = (learners=vec!["nu".to_string(), "uu".to_string(), "cu".to_string()], participants=None, queries=Count(20), trials=Count(3), seed=Seed(0), hand_tuned=false), text_signature = "(learners=..., participants=None, queries=20, trials=3, seed=0, hand_tuned=False)")]
 pub fn delivery_study<'py>(
     py: Python<'py>,
     learners: Vec<String>,
@@ -290,6 +296,7 @@ pub fn delivery_study<'py>(
     queries: Count,
     trials: Count,
     seed: Seed,
+    hand_tuned: bool,
 ) -> PyResult<Vec<Bound<'py, PyDict>>> {
     let Count(queries) = queries;
     let Count(trials) = trials;
@@ -301,7 +308,7 @@ pub fn delivery_study<'py>(
     let people = participants_arg(participants)?;
     check_counts(trials, queries)?;
     let rows = py
-        .detach(|| delivery::delivery_study(&people, &ls, queries, trials, seed))
+        .detach(|| delivery::delivery_study(&people, &ls, queries, trials, seed, hand_tuned))
         .pyr()?;
     rows.into_iter()
         .map(|r| {
@@ -323,9 +330,11 @@ pub fn delivery_study<'py>(
 /// with ``threshold`` up to ``max_queries``), ``trials`` sessions against the true reward
 /// on a ``grid_side``^3 grid of the feature box. Returns a list of dicts (participant,
 /// cuts, condition, adaptive, seed, answers, variance_drop, accuracy, regret,
-/// true_reward, optimum, and the best trajectory's outcome).
+/// true_reward, optimum, and the best trajectory's outcome). The kernel widths are
+/// fitted, or with ``hand_tuned`` the apple task's hand-tuned ones with the paper's
+/// queries.
 #[pyfunction]
-#[pyo3(signature = (conditions=vec!["nu".to_string(), "uu".to_string(), "cu".to_string()], trials=Count(3), queries=Count(20), threshold=apple::APPLE_VARIANCE_DROP, max_queries=Count(60), grid_side=Count(6), seed=Seed(0), participants=None), text_signature = "(conditions=..., trials=3, queries=20, threshold=..., max_queries=60, grid_side=6, seed=0, participants=None)")]
+#[pyo3(signature = (conditions=vec!["nu".to_string(), "uu".to_string(), "cu".to_string()], trials=Count(3), queries=Count(20), threshold=apple::APPLE_VARIANCE_DROP, max_queries=Count(60), grid_side=Count(6), seed=Seed(0), participants=None, hand_tuned=false), text_signature = "(conditions=..., trials=3, queries=20, threshold=..., max_queries=60, grid_side=6, seed=0, participants=None, hand_tuned=False)")]
 #[allow(clippy::too_many_arguments)]
 pub fn apple_study<'py>(
     py: Python<'py>,
@@ -337,6 +346,7 @@ pub fn apple_study<'py>(
     grid_side: Count,
     seed: Seed,
     participants: Option<Vec<[f64; 3]>>,
+    hand_tuned: bool,
 ) -> PyResult<Vec<Bound<'py, PyDict>>> {
     let Count(trials) = trials;
     let Count(queries) = queries;
@@ -353,7 +363,7 @@ pub fn apple_study<'py>(
     let rows = py
         .detach(|| -> Result<_, RobotError> {
             let truth = TruthTable::compute(grid_side)?;
-            apple::apple_study(&truth, &people, &conds, rule, trials, seed)
+            apple::apple_study(&truth, &people, &conds, rule, trials, seed, hand_tuned)
         })
         .pyr()?;
     rows.into_iter()

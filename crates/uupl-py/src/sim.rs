@@ -764,14 +764,19 @@ pub fn variance_study<'py>(
 /// -------
 /// list of dict
 ///     ``cuts``, ``calibrated_u``, ``nu``, ``uu``, ``cu`` (final accuracy per trial).
+///
+/// The models fit their kernel widths (the library's fitting and queries); with
+/// ``hand_tuned=True`` they use the thermal task's hand-tuned ``gamma`` and the paper's
+/// queries.
 #[pyfunction]
-#[pyo3(signature = (cuts=None, trials=Count(3), queries=Count(20), seed=Seed(0)), text_signature = "(cuts=None, trials=3, queries=20, seed=0)")]
+#[pyo3(signature = (cuts=None, trials=Count(3), queries=Count(20), seed=Seed(0), hand_tuned=false), text_signature = "(cuts=None, trials=3, queries=20, seed=0, hand_tuned=False)")]
 pub fn calibration_study<'py>(
     py: Python<'py>,
     cuts: Option<Vec<[f64; 3]>>,
     trials: Count,
     queries: Count,
     seed: Seed,
+    hand_tuned: bool,
 ) -> PyResult<Vec<Bound<'py, pyo3::types::PyDict>>> {
     let Count(trials) = trials;
     let Count(queries) = queries;
@@ -783,7 +788,14 @@ pub fn calibration_study<'py>(
         ));
     }
     let res = py
-        .detach(|| uupl_sim::calibration_study(&cuts, trials, queries, seed))
+        .detach(|| {
+            let widths = if hand_tuned {
+                uupl_sim::Widths::HandTuned(uupl_sim::settings(&uupl_sim::Thermal))
+            } else {
+                uupl_sim::Widths::Fitted
+            };
+            uupl_sim::calibration_study(&cuts, trials, queries, seed, widths)
+        })
         .py()?;
     res.into_iter()
         .map(|r| {

@@ -70,7 +70,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // 3. The study: eight simulated participants, three trials each.
     let mut learners: Vec<Learner> = Condition::ALL.map(Learner::Condition).to_vec();
     learners.push(Learner::Method(Method::ChuGhahramani));
-    let rows = delivery_study(&PARTICIPANT_CUTS, &learners, 20, 3, 0)?;
+    let rows = delivery_study(&PARTICIPANT_CUTS, &learners, 20, 3, 0, false)?;
     for l in learners {
         let r: Vec<f64> = rows
             .iter()

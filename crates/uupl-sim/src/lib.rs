@@ -19,6 +19,6 @@ pub use metrics::pearson;
 pub use person::{Answer, CloseCall, SimulatedPerson, DEFAULT_LEVEL_CUTS};
 pub use study::{
     calibration_study, run_trial, run_trials, settings, variance_study, Method, ParticipantResult,
-    PersonConfig, TaskSettings, Trial, VarianceCurve, PARTICIPANT_CUTS,
+    PersonConfig, TaskSettings, Trial, VarianceCurve, Widths, PARTICIPANT_CUTS,
 };
 pub use task::{by_name as task_by_name, Driving, Tabletop, Task, Thermal, ThermalEval};

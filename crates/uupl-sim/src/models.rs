@@ -4,7 +4,12 @@
 //! The study ([`crate::study`]) and the robot tasks (`crate::robot`) are siblings that both
 //! use this module and the one loop ([`crate::active`]); neither reaches into the other.
 
-use uupl_core::{GmmScaling, LevelDesign, Pinned, Rbf, Result, UncertaintyLevels};
+use uupl_core::{
+    EvidenceOptions, GmmScaling, Kernel, LevelDesign, Pinned, PreferenceModel, Rbf, Result,
+    UncertaintyLevels,
+};
+
+use crate::active::QueryPolicy;
 
 use crate::person::SimulatedPerson;
 use crate::task::Task;
@@ -90,6 +95,57 @@ impl ModelParts {
             designed,
         })
     }
+}
+
+/// Where the kernel widths of a simulated session come from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Widths {
+    /// Fitted the library's way ([`PreferenceModel::fitted`]): an ARD RBF kernel from the
+    /// lengthscale prior's centre, refitted after every answer, the default GMM, and the
+    /// library's queries. The default of the study, the calibration study and the robot
+    /// tasks.
+    Fitted,
+    /// The hand-tuned `settings` (chosen against the ground truth, see [`settings`]) with
+    /// the paper's queries: the comparison row.
+    HandTuned(TaskSettings),
+}
+
+impl Widths {
+    /// The model parts for the box `bounds` and level `design`, and how to ask.
+    pub fn parts(
+        &self,
+        bounds: &[(f64, f64)],
+        design: &LevelDesign,
+    ) -> Result<(ModelParts, QueryPolicy)> {
+        Ok(match self {
+            Widths::Fitted => (ModelParts::fitted(bounds, design)?, QueryPolicy::Library),
+            Widths::HandTuned(s) => (ModelParts::new(*s, design)?, QueryPolicy::Paper),
+        })
+    }
+
+    /// `model` ready to learn in the box `bounds`: with [`Widths::Fitted`], fitting its
+    /// lengthscales after every answer ([`fitting`]); otherwise as it is.
+    pub fn prepare<K: Kernel>(
+        &self,
+        model: PreferenceModel<K>,
+        bounds: &[(f64, f64)],
+    ) -> Result<PreferenceModel<K>> {
+        match self {
+            Widths::Fitted => fitting(model, bounds),
+            Widths::HandTuned(_) => Ok(model),
+        }
+    }
+}
+
+/// `model` in the box `bounds`, its lengthscales fitted after every answer (the library's
+/// default fitting).
+pub fn fitting<K: Kernel>(
+    model: PreferenceModel<K>,
+    bounds: &[(f64, f64)],
+) -> Result<PreferenceModel<K>> {
+    model
+        .with_bounds(bounds)?
+        .with_evidence(EvidenceOptions::default())
 }
 
 /// Baseline 3's kernel: `kernel` pinned to zero at the centre of the box `bounds`.

@@ -7,8 +7,8 @@
 use crate::baselines::{ExactPreferenceModel, DEFAULT_BURN_IN, DEFAULT_SAMPLES};
 use serde::{de::DeserializeOwned, Serialize};
 use uupl_core::{
-    Branch, EvidenceOptions, Kernel, LevelDesign, Pinned, Points, PreferenceModel, Rbf, Result,
-    UncertaintyLevels, UuplError,
+    Branch, Kernel, LevelDesign, Pinned, Points, PreferenceModel, Rbf, Result, UncertaintyLevels,
+    UuplError,
 };
 
 use crate::active::{ActiveLoop, Observer, PersonAnswerer, QueryPolicy, StopRule};
@@ -16,8 +16,9 @@ use crate::metrics::pearson;
 use crate::person::{CloseCall, SimulatedPerson, DEFAULT_LEVEL_CUTS};
 use crate::task::Task;
 
+use crate::models::fitting;
 pub use crate::models::{
-    calibrate_participant, pinned_at_centre, settings, ModelParts, TaskSettings,
+    calibrate_participant, pinned_at_centre, settings, ModelParts, TaskSettings, Widths,
 };
 
 /// A method of the study.
@@ -363,17 +364,6 @@ pub fn run_trial(
     drive_with(&run, model, QueryPolicy::Library)
 }
 
-/// `model` in the box `bounds`, its lengthscales fitted after every answer (the library's
-/// default fitting).
-fn fitting<K: Kernel>(
-    model: PreferenceModel<K>,
-    bounds: &[(f64, f64)],
-) -> Result<PreferenceModel<K>> {
-    model
-        .with_bounds(bounds)?
-        .with_evidence(EvidenceOptions::default())
-}
-
 /// What one trial runs on.
 struct Run<'a> {
     task: &'a dyn Task,
@@ -686,27 +676,45 @@ pub const PARTICIPANT_CUTS: [[f64; 3]; 8] = [
 /// The calibration evaluation (paper Sec. IV-C, Fig. 8b) with simulated participants:
 /// each calibrates on 50 random pairs of the thermal function (Algorithm 1), then learns
 /// [`ThermalEval`](crate::task::ThermalEval) from `queries` actively chosen answers,
-/// `trials` times per method (NU, UU, CU).
+/// `trials` times per method (NU, UU, CU), with the kernel widths of `widths`
+/// ([`Widths::Fitted`] by default in the tools; the hand-tuned thermal settings as the
+/// comparison). CU's levels are the participant's calibrated fractions of `d_max` on the
+/// model's kernel, which for a fitted kernel are the same at every lengthscale.
 pub fn calibration_study(
     cuts: &[[f64; 3]],
     trials: usize,
     queries: usize,
     seed: u64,
+    widths: Widths,
 ) -> Result<Vec<ParticipantResult>> {
     use rayon::prelude::*;
-    let calib_task = crate::task::Thermal;
     let eval_task = crate::task::ThermalEval;
-    let ModelParts {
-        kernel,
-        designed,
-        flat,
-        gmm,
-    } = ModelParts::new(settings(&calib_task), &LevelDesign::rising())?;
+    let bounds = eval_task.bounds();
+    let (
+        ModelParts {
+            kernel,
+            designed,
+            flat,
+            gmm,
+        },
+        policy,
+    ) = widths.parts(&bounds, &LevelDesign::rising())?;
     let grid = eval_task.grid();
     cuts.par_iter()
         .enumerate()
         .map(|(pi, &c)| {
             let cal = calibrate_participant(c, seed ^ (pi as u64 + 1).wrapping_mul(0x5851_F42D))?;
+            // the hand-tuned kernel is the calibration's own: its calibrated scales as they
+            // are; a fitted one gets the calibrated fractions rebuilt on it
+            let levels = match widths {
+                Widths::HandTuned(_) => cal.levels,
+                Widths::Fitted => {
+                    LevelDesign::rising()
+                        .with_fractions(cal.report.fractions)
+                        .levels_in_range(&kernel)?
+                        .0
+                }
+            };
             let cfg = PersonConfig {
                 cuts: c,
                 ..Default::default()
@@ -723,25 +731,26 @@ pub fn calibration_study(
                     grid: &grid,
                     seed: seed.wrapping_add(100 * pi as u64 + t),
                 };
-                let pinned = Pinned::new(kernel.clone(), vec![18.0])?;
+                let pinned = pinned_at_centre(kernel.clone(), &bounds)?;
+                let learn = |model| -> Result<f64> {
+                    let model = widths.prepare(model, &bounds)?;
+                    Ok(drive_with(&run, model, policy)?.final_accuracy())
+                };
                 nu.push(
-                    drive(&run, PreferenceModel::new(pinned, flat).with_gmm(None))?
-                        .final_accuracy(),
-                );
-                uu.push(
-                    drive(
+                    drive_with(
                         &run,
-                        PreferenceModel::new(kernel.clone(), designed).with_gmm(gmm),
+                        widths
+                            .prepare(PreferenceModel::new(pinned, flat).with_gmm(None), &bounds)?,
+                        policy,
                     )?
                     .final_accuracy(),
                 );
-                cu.push(
-                    drive(
-                        &run,
-                        PreferenceModel::new(kernel.clone(), cal.levels).with_gmm(gmm),
-                    )?
-                    .final_accuracy(),
-                );
+                uu.push(learn(
+                    PreferenceModel::new(kernel.clone(), designed).with_gmm(gmm),
+                )?);
+                cu.push(learn(
+                    PreferenceModel::new(kernel.clone(), levels).with_gmm(gmm),
+                )?);
             }
             Ok(ParticipantResult {
                 cuts: c,
@@ -928,14 +937,17 @@ mod tests {
 
     #[test]
     fn calibration_study_runs_and_calibrates_per_participant() {
-        let res = calibration_study(&PARTICIPANT_CUTS[..3], 1, 10, 0).unwrap();
-        assert_eq!(res.len(), 3);
-        for r in &res {
-            assert_eq!((r.nu.len(), r.uu.len(), r.cu.len()), (1, 1, 1));
-            assert!(r.nu.iter().chain(&r.uu).chain(&r.cu).all(|v| v.is_finite()));
+        let hand = Widths::HandTuned(settings(&Thermal));
+        for widths in [Widths::Fitted, hand] {
+            let res = calibration_study(&PARTICIPANT_CUTS[..3], 1, 10, 0, widths).unwrap();
+            assert_eq!(res.len(), 3);
+            for r in &res {
+                assert_eq!((r.nu.len(), r.uu.len(), r.cu.len()), (1, 1, 1));
+                assert!(r.nu.iter().chain(&r.uu).chain(&r.cu).all(|v| v.is_finite()));
+            }
+            // different interpretations give different calibrated scales
+            assert_ne!(res[0].calibrated, res[2].calibrated);
         }
-        // different interpretations give different calibrated scales
-        assert_ne!(res[0].calibrated, res[2].calibrated);
     }
 
     #[test]

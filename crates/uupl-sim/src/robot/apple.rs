@@ -27,6 +27,7 @@ use nalgebra::{Point2, Vector2};
 use rapier3d::prelude::*;
 
 use super::RobotError;
+use crate::models::{TaskSettings, Widths};
 
 /// Start of the base.
 pub const START: [f64; 2] = [0.0, 0.0];
@@ -684,14 +685,17 @@ pub struct AppleTrial {
 
 /// One simulated session: a person with level `cuts` compares trajectories (each answer
 /// costs two rollouts), the model learns under `condition`, and the learned best grid
-/// trajectory is rolled out. Features are scaled to the unit cube; kernel
-/// [`APPLE_GAMMA`], GMM width [`APPLE_GMM_WIDTH`]. Deterministic for a seed.
+/// trajectory is rolled out. Features are scaled to the unit cube; the kernel widths
+/// are fitted ([`Widths::Fitted`]), or with `hand_tuned` the kernel is [`APPLE_GAMMA`]
+/// and the GMM width [`APPLE_GMM_WIDTH`] with the paper's queries. Deterministic for a
+/// seed.
 pub fn apple_trial(
     truth: &TruthTable,
     condition: super::Condition,
     cuts: [f64; 3],
     stopping: super::Stopping,
     seed: u64,
+    hand_tuned: bool,
 ) -> Result<AppleTrial, RobotError> {
     // Learn in unit-scaled features so one lengthscale fits the three parameters.
     let scale = |x: &[f64]| -> Vec<f64> {
@@ -729,8 +733,14 @@ pub fn apple_trial(
         reward: &reward,
         reward_range: truth.range(),
         bounds: &bounds,
-        gamma: APPLE_GAMMA,
-        gmm_width: APPLE_GMM_WIDTH,
+        widths: if hand_tuned {
+            Widths::HandTuned(TaskSettings {
+                gamma: APPLE_GAMMA,
+                gmm_width: APPLE_GMM_WIDTH,
+            })
+        } else {
+            Widths::Fitted
+        },
         stopping,
         seed,
     }
@@ -780,6 +790,7 @@ pub fn apple_study(
     rule: uupl_core::AdaptiveStop,
     trials: usize,
     seed: u64,
+    hand_tuned: bool,
 ) -> Result<Vec<AppleStudyRow>, RobotError> {
     use rayon::prelude::*;
     super::check_trials(trials)?;
@@ -805,7 +816,7 @@ pub fn apple_study(
                 condition,
                 adaptive,
                 seed: s,
-                trial: apple_trial(truth, condition, participants[p], stop, s)?,
+                trial: apple_trial(truth, condition, participants[p], stop, s, hand_tuned)?,
             })
         })
         .collect()
@@ -918,6 +929,7 @@ mod tests {
             crate::DEFAULT_LEVEL_CUTS,
             Stopping::Fixed(20),
             0,
+            false,
         )
         .unwrap();
         assert_eq!(fixed.answers, 20);
@@ -932,6 +944,7 @@ mod tests {
             crate::DEFAULT_LEVEL_CUTS,
             Stopping::Adaptive(rule),
             0,
+            false,
         )
         .unwrap();
         assert!(

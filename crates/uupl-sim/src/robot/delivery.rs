@@ -16,7 +16,7 @@ use nalgebra::Point2;
 
 use super::astar::{CostGrid, CostWeights, GridPath};
 use super::{Condition, Learned, RobotError, Session, Stopping};
-use crate::models::settings;
+use crate::models::{settings, Widths};
 use crate::study::{run_trial, Method, PersonConfig};
 use crate::task::{Tabletop, Task};
 
@@ -237,12 +237,15 @@ pub struct DeliveryTrial {
 }
 
 /// One delivery trial: a simulated person with `cuts` answers `queries` questions about
-/// the tabletop map, the learner plans. Deterministic for a seed.
+/// the tabletop map, the learner plans. A condition fits its kernel widths
+/// ([`Widths::Fitted`]), or with `hand_tuned` uses the tabletop's hand-tuned settings and
+/// the paper's queries (a study method brings its own). Deterministic for a seed.
 pub fn delivery_trial(
     learner: Learner,
     cuts: [f64; 3],
     queries: usize,
     seed: u64,
+    hand_tuned: bool,
 ) -> Result<DeliveryTrial, RobotError> {
     let task = Tabletop;
     let grid = task.grid();
@@ -260,8 +263,11 @@ pub fn delivery_trial(
                 reward: &reward,
                 reward_range: task.reward_range(),
                 bounds: &bounds,
-                gamma: s.gamma,
-                gmm_width: s.gmm_width,
+                widths: if hand_tuned {
+                    Widths::HandTuned(s)
+                } else {
+                    Widths::Fitted
+                },
                 stopping: Stopping::Fixed(queries),
                 seed,
             }
@@ -327,6 +333,7 @@ pub fn delivery_study(
     queries: usize,
     trials: usize,
     seed: u64,
+    hand_tuned: bool,
 ) -> Result<Vec<DeliveryStudyRow>, RobotError> {
     use rayon::prelude::*;
     super::check_trials(trials)?;
@@ -340,7 +347,7 @@ pub fn delivery_study(
     }
     jobs.par_iter()
         .map(|&(p, learner, s)| {
-            let d = delivery_trial(learner, participants[p], queries, s)?.delivery;
+            let d = delivery_trial(learner, participants[p], queries, s, hand_tuned)?.delivery;
             Ok(DeliveryStudyRow {
                 participant: p,
                 learner,
@@ -479,7 +486,14 @@ mod tests {
     #[test]
     fn delivery_trials_are_deterministic_and_learn() {
         let run = || {
-            delivery_trial(Learner::Condition(Condition::Cu), DEFAULT_LEVEL_CUTS, 20, 1).unwrap()
+            delivery_trial(
+                Learner::Condition(Condition::Cu),
+                DEFAULT_LEVEL_CUTS,
+                20,
+                1,
+                false,
+            )
+            .unwrap()
         };
         let (ta, tb) = (run(), run());
         assert_eq!(ta, tb);

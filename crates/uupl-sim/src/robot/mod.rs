@@ -19,7 +19,7 @@ pub mod delivery;
 use uupl_core::{AdaptiveStop, Kernel, LevelDesign, Points, PreferenceModel, UuplError};
 
 use crate::active::{ActiveLoop, PersonAnswerer, QueryPolicy, StopRule};
-use crate::models::{calibrate_participant, pinned_at_centre, ModelParts, TaskSettings};
+use crate::models::{calibrate_participant, pinned_at_centre, ModelParts, Widths};
 use crate::person::SimulatedPerson;
 
 /// What can go wrong in the robot tasks.
@@ -180,10 +180,9 @@ pub struct Session<'a> {
     pub reward_range: f64,
     /// The feature box.
     pub bounds: &'a [(f64, f64)],
-    /// RBF `gamma` of the model.
-    pub gamma: f64,
-    /// GMM component width (UU, CU).
-    pub gmm_width: f64,
+    /// Where the kernel widths come from: fitted (the default of the tools; the library's
+    /// queries) or hand-tuned (the paper's queries).
+    pub widths: Widths,
     /// When to stop.
     pub stopping: Stopping,
     /// Seed of the queries and the person.
@@ -210,22 +209,27 @@ impl Session<'_> {
     /// Runs the session and evaluates the model at `eval` (points of the box's dimension,
     /// row-major). Deterministic for a seed.
     pub fn run(&self, eval: &[f64]) -> Result<Learned, RobotError> {
-        let settings = TaskSettings {
-            gamma: self.gamma,
-            gmm_width: self.gmm_width,
-        };
-        let ModelParts {
-            kernel,
-            designed,
-            flat,
-            gmm,
-        } = ModelParts::new(settings, &LevelDesign::rising())?;
+        let (
+            ModelParts {
+                kernel,
+                designed,
+                flat,
+                gmm,
+            },
+            policy,
+        ) = self.widths.parts(self.bounds, &LevelDesign::rising())?;
+        let prepare = |m| self.widths.prepare(m, self.bounds);
         match self.condition {
             Condition::Nu => {
                 let pinned = pinned_at_centre(kernel, self.bounds)?;
-                self.drive(PreferenceModel::new(pinned, flat).with_gmm(None), eval)
+                let model = PreferenceModel::new(pinned, flat).with_gmm(None);
+                self.drive(self.widths.prepare(model, self.bounds)?, policy, eval)
             }
-            Condition::Uu => self.drive(PreferenceModel::new(kernel, designed).with_gmm(gmm), eval),
+            Condition::Uu => self.drive(
+                prepare(PreferenceModel::new(kernel, designed).with_gmm(gmm))?,
+                policy,
+                eval,
+            ),
             Condition::Cu => {
                 // Algorithm 1 runs on the thermal calibration function with its kernel;
                 // what carries over to this task is the calibrated fractions of `d_max`,
@@ -235,7 +239,11 @@ impl Session<'_> {
                 let (levels, _) = LevelDesign::rising()
                     .with_fractions(cal.report.fractions)
                     .levels_in_range(&kernel)?;
-                self.drive(PreferenceModel::new(kernel, levels).with_gmm(gmm), eval)
+                self.drive(
+                    prepare(PreferenceModel::new(kernel, levels).with_gmm(gmm))?,
+                    policy,
+                    eval,
+                )
             }
         }
     }
@@ -243,6 +251,7 @@ impl Session<'_> {
     fn drive<K: Kernel>(
         &self,
         mut model: PreferenceModel<K>,
+        policy: QueryPolicy,
         eval: &[f64],
     ) -> Result<Learned, RobotError> {
         let d = self.bounds.len();
@@ -255,8 +264,7 @@ impl Session<'_> {
             Stopping::Fixed(n) => StopRule::After(n),
             Stopping::Adaptive(rule) => StopRule::Adaptive { rule, probe },
         };
-        // the paper's queries (information gain, median u, active from the first query)
-        ActiveLoop::new(self.bounds, QueryPolicy::Paper, self.seed).run(
+        ActiveLoop::new(self.bounds, policy, self.seed).run(
             &mut model,
             &stop,
             &mut answerer,

@@ -180,9 +180,11 @@ def test_studies_over_participants() -> None:
     with pytest.raises(ValueError, match="need 1 >= c1 > c2 > c3 > 0"):
         robot.delivery_study(participants=[[0.1, 0.2, 0.3]])
     # The most cautious participant answers with less confidence, so the unified
-    # variance drops less and the adaptive rule asks at least as many questions.
+    # variance drops less and the adaptive rule asks at least as many questions: the
+    # paper's mechanism, at a fixed kernel width (refitted lengthscales move the variance
+    # too, and with them the drop is not ordered by the participant)
     runs = robot.apple_study(conditions=["cu"], trials=1, grid_side=3, participants=people,
-                             max_queries=40)
+                             max_queries=40, hand_tuned=True)
     asked = {r["participant"]: r["answers"] for r in runs if r["adaptive"]}
     assert all(a in range(20, 41, 5) for a in asked.values())
     drop = {r["participant"]: r["variance_drop"] for r in runs if not r["adaptive"]}

@@ -88,27 +88,8 @@ fn ep_evidence_gradient_matches_finite_differences_for_every_kernel() {
             let mut m = model_with(k, seed, u);
             let first = m.points().row(0).to_vec();
             m.add(&first, &[0.3, -0.4], Level::Uncertain).unwrap();
-            let ep = EvidenceApproximation::Ep;
-            let g = m.log_evidence_gradient_with(ep).unwrap();
-            let theta = m.kernel().log_lengthscales();
-            let at = |t: &[f64]| {
-                let mut m2 = m.clone();
-                m2.set_hyperparameters(m.kernel().with_log_lengthscales(t).unwrap(), *m.levels())
-                    .unwrap();
-                m2.log_evidence_with(ep).unwrap()
-            };
-            for j in 0..theta.len() {
-                let (mut tp, mut tm) = (theta.clone(), theta.clone());
-                tp[j] += h;
-                tm[j] -= h;
-                let fd = (at(&tp) - at(&tm)) / (2.0 * h);
-                assert!(
-                    (g[j] - fd).abs() < 1e-4 * (1.0 + fd.abs()),
-                    "seed {seed} {}: d/d ln l_{j} {} vs FD {fd}",
-                    m.kernel().kind(),
-                    g[j]
-                );
-            }
+            let what = format!("seed {seed} {}", m.kernel().kind());
+            assert_gradient_matches_differences(&m, EvidenceApproximation::Ep, h, &what);
         }
     }
 }

@@ -238,27 +238,8 @@ fn evidence_gradients_match_finite_differences_for_every_likelihood() {
                 m.add(&a, &b, level).unwrap();
             }
         }
-        let theta = m.kernel().log_lengthscales();
         for approx in [EvidenceApproximation::Laplace, EvidenceApproximation::Ep] {
-            let g = m.log_evidence_gradient_with(approx).unwrap();
-            let at = |t: &[f64]| {
-                let mut m2 = m.clone();
-                m2.set_hyperparameters(m.kernel().with_log_lengthscales(t).unwrap(), levels)
-                    .unwrap();
-                m2.log_evidence_with(approx).unwrap()
-            };
-            for j in 0..theta.len() {
-                let (mut tp, mut tm) = (theta.clone(), theta.clone());
-                tp[j] += h;
-                tm[j] -= h;
-                let fd = (at(&tp) - at(&tm)) / (2.0 * h);
-                assert!(
-                    (g[j] - fd).abs() < 1e-4 * (1.0 + fd.abs()),
-                    "{} {approx:?}: d/d ln l_{j} {} vs FD {fd}",
-                    lik.name(),
-                    g[j]
-                );
-            }
+            common::assert_gradient_matches_differences(&m, approx, h, lik.name());
         }
     }
 }

@@ -86,6 +86,16 @@ impl ModelParts {
         )
     }
 
+    /// A participant's calibrated levels on this kernel: the calibrated fractions of
+    /// `d_max` turned into scales on the kernel, as the designed levels are (scales
+    /// that fall below the accurate range move to its edge).
+    pub fn calibrated(&self, cal: &uupl_core::Calibration) -> Result<UncertaintyLevels> {
+        Ok(LevelDesign::rising()
+            .with_fractions(cal.report.fractions)
+            .levels_in_range(&self.kernel)?
+            .0)
+    }
+
     fn with_kernel(kernel: Rbf, design: &LevelDesign, gmm: GmmScaling) -> Result<Self> {
         let designed = design.levels(&kernel)?;
         Ok(Self {

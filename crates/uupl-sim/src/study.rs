@@ -690,15 +690,8 @@ pub fn calibration_study(
     use rayon::prelude::*;
     let eval_task = crate::task::ThermalEval;
     let bounds = eval_task.bounds();
-    let (
-        ModelParts {
-            kernel,
-            designed,
-            flat,
-            gmm,
-        },
-        policy,
-    ) = widths.parts(&bounds, &LevelDesign::rising())?;
+    let (parts, policy) = widths.parts(&bounds, &LevelDesign::rising())?;
+    let (kernel, designed, flat, gmm) = (&parts.kernel, parts.designed, parts.flat, parts.gmm);
     let grid = eval_task.grid();
     cuts.par_iter()
         .enumerate()
@@ -708,12 +701,7 @@ pub fn calibration_study(
             // are; a fitted one gets the calibrated fractions rebuilt on it
             let levels = match widths {
                 Widths::HandTuned(_) => cal.levels,
-                Widths::Fitted => {
-                    LevelDesign::rising()
-                        .with_fractions(cal.report.fractions)
-                        .levels_in_range(&kernel)?
-                        .0
-                }
+                Widths::Fitted => parts.calibrated(&cal)?,
             };
             let cfg = PersonConfig {
                 cuts: c,

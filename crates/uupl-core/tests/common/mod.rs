@@ -4,7 +4,9 @@
 use faer::Mat;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use uupl_core::{Kernel, Level, Points, PreferenceModel, Rbf, UncertaintyLevels};
+use uupl_core::{
+    EvidenceApproximation, Kernel, Level, Points, PreferenceModel, Rbf, UncertaintyLevels,
+};
 
 pub fn rng(seed: u64) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(seed)
@@ -126,4 +128,35 @@ pub fn pearson(a: &[f64], b: &[f64]) -> f64 {
         sbb += (y - mb) * (y - mb);
     }
     sab / (saa * sbb).sqrt()
+}
+
+/// Asserts that the evidence gradient of `m` under `approx` in its log-lengthscales
+/// matches central differences of step `h` (to `1e-4 (1 + |fd|)`), naming `what` on
+/// failure.
+pub fn assert_gradient_matches_differences<K: Kernel>(
+    m: &PreferenceModel<K>,
+    approx: EvidenceApproximation,
+    h: f64,
+    what: &str,
+) {
+    let g = m.log_evidence_gradient_with(approx).unwrap();
+    let theta = m.kernel().log_lengthscales();
+    assert_eq!(g.len(), theta.len());
+    let at = |t: &[f64]| {
+        let mut m2 = m.clone();
+        m2.set_hyperparameters(m.kernel().with_log_lengthscales(t).unwrap(), *m.levels())
+            .unwrap();
+        m2.log_evidence_with(approx).unwrap()
+    };
+    for j in 0..theta.len() {
+        let (mut tp, mut tm) = (theta.clone(), theta.clone());
+        tp[j] += h;
+        tm[j] -= h;
+        let fd = (at(&tp) - at(&tm)) / (2.0 * h);
+        assert!(
+            (g[j] - fd).abs() < 1e-4 * (1.0 + fd.abs()),
+            "{what} {approx:?}: d/d ln l_{j} {} vs FD {fd}",
+            g[j]
+        );
+    }
 }

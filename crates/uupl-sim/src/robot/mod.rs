@@ -19,7 +19,7 @@ pub mod delivery;
 use uupl_core::{AdaptiveStop, Kernel, LevelDesign, Points, PreferenceModel, UuplError};
 
 use crate::active::{ActiveLoop, PersonAnswerer, QueryPolicy, StopRule};
-use crate::models::{calibrate_participant, pinned_at_centre, ModelParts, Widths};
+use crate::models::{calibrate_participant, pinned_at_centre, Widths};
 use crate::person::SimulatedPerson;
 
 /// What can go wrong in the robot tasks.
@@ -209,43 +209,23 @@ impl Session<'_> {
     /// Runs the session and evaluates the model at `eval` (points of the box's dimension,
     /// row-major). Deterministic for a seed.
     pub fn run(&self, eval: &[f64]) -> Result<Learned, RobotError> {
-        let (
-            ModelParts {
-                kernel,
-                designed,
-                flat,
-                gmm,
-            },
-            policy,
-        ) = self.widths.parts(self.bounds, &LevelDesign::rising())?;
-        let prepare = |m| self.widths.prepare(m, self.bounds);
-        match self.condition {
+        let (parts, policy) = self.widths.parts(self.bounds, &LevelDesign::rising())?;
+        let levels = match self.condition {
             Condition::Nu => {
-                let pinned = pinned_at_centre(kernel, self.bounds)?;
-                let model = PreferenceModel::new(pinned, flat).with_gmm(None);
-                self.drive(self.widths.prepare(model, self.bounds)?, policy, eval)
+                let pinned = pinned_at_centre(parts.kernel, self.bounds)?;
+                let model = PreferenceModel::new(pinned, parts.flat).with_gmm(None);
+                return self.drive(self.widths.prepare(model, self.bounds)?, policy, eval);
             }
-            Condition::Uu => self.drive(
-                prepare(PreferenceModel::new(kernel, designed).with_gmm(gmm))?,
-                policy,
-                eval,
-            ),
+            Condition::Uu => parts.designed,
+            // Algorithm 1 runs on the thermal calibration function with its kernel; what
+            // carries over to this task is the calibrated fractions of `d_max`, turned
+            // into scales on this task's kernel (as UU's designed levels are)
             Condition::Cu => {
-                // Algorithm 1 runs on the thermal calibration function with its kernel;
-                // what carries over to this task is the calibrated fractions of `d_max`,
-                // turned into scales on this task's kernel (as UU's designed levels are).
-                let cal = calibrate_participant(self.cuts, self.seed ^ 0xCA11_B8A7E)?;
-                // (scales that fall below the accurate range on this kernel move to its edge)
-                let (levels, _) = LevelDesign::rising()
-                    .with_fractions(cal.report.fractions)
-                    .levels_in_range(&kernel)?;
-                self.drive(
-                    prepare(PreferenceModel::new(kernel, levels).with_gmm(gmm))?,
-                    policy,
-                    eval,
-                )
+                parts.calibrated(&calibrate_participant(self.cuts, self.seed ^ 0xCA11_B8A7E)?)?
             }
-        }
+        };
+        let model = PreferenceModel::new(parts.kernel, levels).with_gmm(parts.gmm);
+        self.drive(self.widths.prepare(model, self.bounds)?, policy, eval)
     }
 
     fn drive<K: Kernel>(

@@ -20,10 +20,9 @@
 //! update one site at a time by a rank-one change of the posterior covariance. The
 //! changes are collected and applied 32 at a time by one matrix product on the lower
 //! triangle (a site reads its column of the current covariance from the stored lower
-//! triangle and the pending changes); at
-//! the end (and every 16 sweeps on long runs) the covariance is recomputed from
-//! `B = I + S^{1/2} C S^{1/2}`
-//! (`S = diag(sum of tau on each pair)`) for stability. Probit sites are log-concave, so
+//! triangle and the pending changes); every 16 sweeps on long runs the covariance is
+//! recomputed from `B = I + S^{1/2} C S^{1/2}` (`S = diag(sum of tau on each pair)`) for
+//! stability, and at the end only `B` is factored afresh (for `ln|B|` and the gradient). Probit sites are log-concave, so
 //! every `tau_i >= 0` and `B` is positive definite.
 //!
 //! **The evidence and its gradient.** With the cavities `N(m_i, v_i)` at convergence,
@@ -107,7 +106,9 @@ impl Posterior {
     }
 }
 
-fn posterior(c: &Mat<f64>, tau: &[f64], nu: &[f64]) -> Result<Posterior> {
+/// `(L, S^{1/2})`: the Cholesky factor of `B = I + S^{1/2} C S^{1/2}` for site totals
+/// `tau`.
+fn factor_b(c: &Mat<f64>, tau: &[f64]) -> Result<(Mat<f64>, Vec<f64>)> {
     let n = tau.len();
     let sq: Vec<f64> = tau.iter().map(|t| t.max(0.0).sqrt()).collect();
     let mut b = Mat::<f64>::from_fn(n, n, |i, j| {
@@ -117,7 +118,16 @@ fn posterior(c: &Mat<f64>, tau: &[f64], nu: &[f64]) -> Result<Posterior> {
         what: "EP",
         reason: "I + S^1/2 C S^1/2 is not positive definite".into(),
     })?;
-    let l = Mat::<f64>::from_fn(n, n, |i, j| if i >= j { b[(i, j)] } else { 0.0 });
+    // the factor's upper triangle is left as it was: clear it
+    for j in 1..n {
+        b.col_as_slice_mut(j)[..j].iter_mut().for_each(|v| *v = 0.0);
+    }
+    Ok((b, sq))
+}
+
+fn posterior(c: &Mat<f64>, tau: &[f64], nu: &[f64]) -> Result<Posterior> {
+    let n = tau.len();
+    let (l, sq) = factor_b(c, tau)?;
     // V = L^{-1} S^{1/2} C by one solve;  Sigma = C - V^T V
     let mut v = Mat::<f64>::from_fn(n, n, |i, j| sq[i] * c[(i, j)]);
     linalg::solve_lower(l.as_ref(), v.as_mut(), faer::Par::Seq);
@@ -338,14 +348,17 @@ pub(crate) fn evidence(
         fold(&mut post.sigma, &u, &ks, pending);
         pending = 0;
         (tau, nu) = totals(sites, &params, n);
-        // recompute Sigma and mu from B (undoing the updates' rounding) once converged,
-        // before the evidence is read off, and now and then on long runs
-        let converged = change <= TOLERANCE;
-        if converged || sweeps % RECOMPUTE_EVERY == 0 || sweeps == MAX_SWEEPS {
-            post = posterior(c, &tau, &nu)?;
-        }
-        if converged {
+        // on long runs Sigma and mu are recomputed from B now and then (undoing the
+        // updates' rounding)
+        if change <= TOLERANCE {
+            // the swept Sigma and mu are the posterior of the final sites (every update
+            // was an exact rank-one change, and the drift of a few sweeps is far below
+            // the tolerance); ln|B| and X^T X need only B's factor afresh
+            (post.l, post.sq) = factor_b(c, &tau)?;
             break;
+        }
+        if sweeps % RECOMPUTE_EVERY == 0 || sweeps == MAX_SWEEPS {
+            post = posterior(c, &tau, &nu)?;
         }
     }
     let marginals = (0..n).map(|p| (post.mu[p], post.sigma[(p, p)])).collect();

@@ -22,8 +22,8 @@
 //! triangle (a site reads its column of the current covariance from the stored lower
 //! triangle and the pending changes); every 16 sweeps on long runs the covariance is
 //! recomputed from `B = I + S^{1/2} C S^{1/2}` (`S = diag(sum of tau on each pair)`) for
-//! stability, and at the end only `B` is factored afresh (for `ln|B|` and the gradient). Probit sites are log-concave, so
-//! every `tau_i >= 0` and `B` is positive definite.
+//! stability, and at the end only `B` is factored afresh (for `ln|B|` and the gradient).
+//! Probit sites are log-concave, so every `tau_i >= 0` and `B` is positive definite.
 //!
 //! **The evidence and its gradient.** With the cavities `N(m_i, v_i)` at convergence,
 //!
@@ -47,7 +47,8 @@ const MAX_SWEEPS: usize = 200;
 /// sweeps than 1e-4 and fits the same lengthscales to four digits (objective -49.885455
 /// at both); 1e-4 had saved a quarter of the sweeps of 1e-6.
 const TOLERANCE: f64 = 1e-3;
-/// The posterior is recomputed from scratch every this many sweeps (and at the end).
+/// The posterior is recomputed from scratch every this many sweeps (in pair space only
+/// `B`'s factor at the end; point space recomputes it there too).
 const RECOMPUTE_EVERY: usize = 16;
 /// Rank-one updates of the posterior covariance collected before one matrix product
 /// applies them.

@@ -419,13 +419,7 @@ impl<K: Kernel> Objective<K> {
     /// The objective on a working copy of `model`, around its current kernel.
     fn new(model: &PreferenceModel<K>, opts: &EvidenceOptions) -> Self {
         let base = model.kernel().clone();
-        let widths = model.unit_widths();
-        let dim = widths.len();
-        let log_widths: Vec<f64> = if base.log_lengthscales().len() == 1 {
-            vec![widths.iter().map(|w| w.ln()).sum::<f64>() / dim as f64]
-        } else {
-            widths.iter().map(|w| w.ln()).collect()
-        };
+        let (log_widths, dim) = log_widths(model);
         Objective {
             model: RefCell::new(model.clone()),
             base,
@@ -518,6 +512,19 @@ impl<K: Kernel> Objective<K> {
     }
 }
 
+/// `ln` of the unit-cube widths, one per lengthscale parameter of `model`'s kernel (their
+/// mean for an isotropic kernel), and the input dimension.
+fn log_widths<K: Kernel>(model: &PreferenceModel<K>) -> (Vec<f64>, usize) {
+    let widths = model.unit_widths();
+    let dim = widths.len();
+    let logs = if model.kernel().log_lengthscales().len() == 1 {
+        vec![widths.iter().map(|w| w.ln()).sum::<f64>() / dim as f64]
+    } else {
+        widths.iter().map(|w| w.ln()).collect()
+    };
+    (logs, dim)
+}
+
 /// Whether two starts are the same point (to 1e-9 in every log-lengthscale).
 fn same_start(a: &[f64], b: &[f64]) -> bool {
     a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-9)
@@ -560,9 +567,8 @@ pub(crate) fn fit<K: Kernel>(
         });
     }
     opts.validate()?;
-    let objective = Objective::new(model, opts);
-    let (theta0, dim) = (objective.base.log_lengthscales(), objective.dim);
-    let log_widths = objective.log_widths.clone();
+    let theta0 = model.kernel().log_lengthscales();
+    let (log_widths, dim) = log_widths(model);
     let mut starts = vec![theta0.clone()];
     let centre = opts.prior.unwrap_or_default().mean(dim);
     let spread = opts.prior.unwrap_or_default().scale;

@@ -1574,18 +1574,13 @@ impl<K: Kernel> PreferenceModel<K> {
         &self,
         approximation: EvidenceApproximation,
     ) -> Result<Vec<f64>> {
-        // the kernel matrix of the stored points, as a fit passes it, so that the gradient
-        // takes the same path (for radial kernels, Kernel::radial_slope) as in a fit
-        let k = (approximation == EvidenceApproximation::Ep).then(|| self.point_kernel());
-        Ok(self
-            .evidence_and_gradient(approximation, None, k.as_ref())?
-            .1)
+        Ok(self.evidence_and_gradient(approximation, None, None)?.1)
     }
 
     /// `(ln Z, d ln Z / d ln l, EP site parameters)` under `approximation`; EP starts
     /// from `warm` site parameters when given, and its gradient reads kernel values from
-    /// `point_kernel` (the stored points' kernel matrix) when given. The Laplace branch
-    /// needs a fitted model.
+    /// `point_kernel` (the stored points' kernel matrix; built here when not given). The
+    /// Laplace branch needs a fitted model.
     pub(crate) fn evidence_and_gradient(
         &self,
         approximation: EvidenceApproximation,
@@ -1621,7 +1616,18 @@ impl<K: Kernel> PreferenceModel<K> {
                 }
                 let c = self.pair_matrix()?;
                 let e = ep::evidence(&c, &self.ep_sites(), &self.likelihood, warm)?;
-                let grad = self.gradient_from_sensitivity(&e.sensitivity, point_kernel);
+                // without the caller's kernel matrix, the stored points' one, so that the
+                // gradient of every caller takes the same path (for radial kernels,
+                // Kernel::radial_slope)
+                let own;
+                let point_kernel = match point_kernel {
+                    Some(k) => k,
+                    None => {
+                        own = self.point_kernel();
+                        &own
+                    }
+                };
+                let grad = self.gradient_from_sensitivity(&e.sensitivity, Some(point_kernel));
                 Ok((e.log_evidence, grad, e.sites))
             }
         }

@@ -134,7 +134,8 @@ impl Widths {
     }
 
     /// `model` ready to learn in the box `bounds`: with [`Widths::Fitted`], fitting its
-    /// lengthscales after every answer ([`fitting`]); otherwise as it is.
+    /// lengthscales after every answer in `bounds` (`EvidenceOptions::default`); otherwise as
+    /// it is.
     pub fn prepare<K: Kernel>(
         &self,
         model: PreferenceModel<K>,
@@ -149,7 +150,7 @@ impl Widths {
 
 /// `model` in the box `bounds`, its lengthscales fitted after every answer (the library's
 /// default fitting).
-pub fn fitting<K: Kernel>(
+fn fitting<K: Kernel>(
     model: PreferenceModel<K>,
     bounds: &[(f64, f64)],
 ) -> Result<PreferenceModel<K>> {

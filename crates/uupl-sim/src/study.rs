@@ -16,7 +16,6 @@ use crate::metrics::pearson;
 use crate::person::{CloseCall, SimulatedPerson, DEFAULT_LEVEL_CUTS};
 use crate::task::Task;
 
-use crate::models::fitting;
 pub use crate::models::{
     calibrate_participant, pinned_at_centre, settings, ModelParts, TaskSettings, Widths,
 };
@@ -320,31 +319,30 @@ pub fn run_trial(
         Method::Uupl(Branch::Decreasing) => LevelDesign::paper_decreasing(),
         _ => LevelDesign::rising(),
     };
-    if method == Method::UuplHandTuned {
-        let ModelParts {
+    // every method fits its widths and asks the library's way but the hand-tuned row
+    let widths = match method {
+        Method::UuplHandTuned => Widths::HandTuned(settings(task)),
+        _ => Widths::Fitted,
+    };
+    let bounds = task.bounds();
+    let (
+        ModelParts {
             kernel,
             designed,
+            flat,
             gmm,
-            ..
-        } = ModelParts::new(settings(task), &design)?;
-        return drive(&run, PreferenceModel::new(kernel, designed).with_gmm(gmm));
-    }
-    let bounds = task.bounds();
-    let ModelParts {
-        kernel,
-        designed,
-        flat,
-        gmm,
-    } = ModelParts::fitted(&bounds, &design)?;
+        },
+        policy,
+    ) = widths.parts(&bounds, &design)?;
     let (levels, gmm) = match method {
         Method::Biyik => {
             let pinned = pinned_at_centre(kernel, &bounds)?;
-            let model = fitting(PreferenceModel::new(pinned, flat).with_gmm(None), &bounds)?;
-            return drive_with(&run, model, QueryPolicy::Library);
+            let model = PreferenceModel::new(pinned, flat).with_gmm(None);
+            return drive_with(&run, widths.prepare(model, &bounds)?, policy);
         }
         Method::ChuGhahramani => {
-            let model = fitting(PreferenceModel::new(kernel, flat).with_gmm(None), &bounds)?;
-            return chu_ghahramani(&run, model);
+            let model = PreferenceModel::new(kernel, flat).with_gmm(None);
+            return chu_ghahramani(&run, widths.prepare(model, &bounds)?);
         }
         Method::Benavoli => return benavoli(&run, Rbf::from_gamma(settings(task).gamma)?),
         Method::UuplTies => {
@@ -352,16 +350,15 @@ pub fn run_trial(
             let model = PreferenceModel::new(kernel, designed)
                 .with_gmm(gmm)
                 .with_likelihood(ties)?;
-            return drive_with(&run, fitting(model, &bounds)?, QueryPolicy::Library);
+            return drive_with(&run, widths.prepare(model, &bounds)?, policy);
         }
         Method::UuplNoGmm => (designed, None),
         Method::UuplNoUncertainty => (flat, gmm),
         Method::UuplNoBoth => (flat, None),
-        // the hand-tuned row returned above
         Method::Uupl(_) | Method::UuplHandTuned => (designed, gmm),
     };
-    let model = fitting(PreferenceModel::new(kernel, levels).with_gmm(gmm), &bounds)?;
-    drive_with(&run, model, QueryPolicy::Library)
+    let model = PreferenceModel::new(kernel, levels).with_gmm(gmm);
+    drive_with(&run, widths.prepare(model, &bounds)?, policy)
 }
 
 /// What one trial runs on.
@@ -518,14 +515,7 @@ fn chu_ghahramani(run: &Run<'_>, mut model: PreferenceModel<Rbf>) -> Result<Tria
     Ok(rec.finish())
 }
 
-/// UUPL and Baseline 3: the paper's information-gain queries in the box.
-fn drive<K: Kernel + Serialize + DeserializeOwned>(
-    run: &Run<'_>,
-    model: PreferenceModel<K>,
-) -> Result<Trial> {
-    drive_with(run, model, QueryPolicy::Paper)
-}
-
+/// One active-learning run of `model` in the task's box, asking by `policy`.
 fn drive_with<K: Kernel + Serialize + DeserializeOwned>(
     run: &Run<'_>,
     mut model: PreferenceModel<K>,
@@ -549,6 +539,18 @@ fn drive_with<K: Kernel + Serialize + DeserializeOwned>(
     )?;
     rec.model_json = Some(model.to_json());
     Ok(rec.finish())
+}
+
+/// The final accuracy of `model`, prepared for `widths` in the run's box, asking by
+/// `policy`.
+fn final_accuracy<K: Kernel + Serialize + DeserializeOwned>(
+    run: &Run<'_>,
+    widths: &Widths,
+    policy: QueryPolicy,
+    model: PreferenceModel<K>,
+) -> Result<f64> {
+    let model = widths.prepare(model, &run.task.bounds())?;
+    Ok(drive_with(run, model, policy)?.final_accuracy())
 }
 
 /// The study's observer: the accuracy on the grid whenever the recorder is due.
@@ -720,19 +722,13 @@ pub fn calibration_study(
                     seed: seed.wrapping_add(100 * pi as u64 + t),
                 };
                 let pinned = pinned_at_centre(kernel.clone(), &bounds)?;
-                let learn = |model| -> Result<f64> {
-                    let model = widths.prepare(model, &bounds)?;
-                    Ok(drive_with(&run, model, policy)?.final_accuracy())
-                };
-                nu.push(
-                    drive_with(
-                        &run,
-                        widths
-                            .prepare(PreferenceModel::new(pinned, flat).with_gmm(None), &bounds)?,
-                        policy,
-                    )?
-                    .final_accuracy(),
-                );
+                let learn = |model| final_accuracy(&run, &widths, policy, model);
+                nu.push(final_accuracy(
+                    &run,
+                    &widths,
+                    policy,
+                    PreferenceModel::new(pinned, flat).with_gmm(None),
+                )?);
                 uu.push(learn(
                     PreferenceModel::new(kernel.clone(), designed).with_gmm(gmm),
                 )?);

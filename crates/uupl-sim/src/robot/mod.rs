@@ -214,7 +214,7 @@ impl Session<'_> {
             Condition::Nu => {
                 let pinned = pinned_at_centre(parts.kernel, self.bounds)?;
                 let model = PreferenceModel::new(pinned, parts.flat).with_gmm(None);
-                return self.drive(self.widths.prepare(model, self.bounds)?, policy, eval);
+                return self.drive(model, policy, eval);
             }
             Condition::Uu => parts.designed,
             // Algorithm 1 runs on the thermal calibration function with its kernel; what
@@ -225,15 +225,18 @@ impl Session<'_> {
             }
         };
         let model = PreferenceModel::new(parts.kernel, levels).with_gmm(parts.gmm);
-        self.drive(self.widths.prepare(model, self.bounds)?, policy, eval)
+        self.drive(model, policy, eval)
     }
 
+    /// Prepares `model` for the session's widths, learns asking by `policy`, and
+    /// evaluates it at `eval`.
     fn drive<K: Kernel>(
         &self,
-        mut model: PreferenceModel<K>,
+        model: PreferenceModel<K>,
         policy: QueryPolicy,
         eval: &[f64],
     ) -> Result<Learned, RobotError> {
+        let mut model = self.widths.prepare(model, self.bounds)?;
         let d = self.bounds.len();
         let eval_pts = Points::named("eval", eval, d)?;
         let person = SimulatedPerson::new(self.reward_range, self.cuts, self.seed)?;

@@ -133,6 +133,23 @@ def test_given_widths_stay_fixed_unless_asked() -> None:
     assert m.hyperparameters == "fit"
 
 
+def test_queries_hedge_over_the_prior_spread_of_the_lengthscales() -> None:
+    m = uupl.PreferenceModel(bounds=BOX)
+    factors, weights = m.acquisition_hypotheses()
+    np.testing.assert_array_equal(factors, [1.0])  # no answers yet
+    session(m, 12)
+    factors, weights = m.acquisition_hypotheses()
+    t = np.array([-1.0, 0.0, 1.0])
+    np.testing.assert_allclose(factors, np.exp(t), rtol=1e-12)
+    np.testing.assert_allclose(weights, np.exp(-t * t / 2) / np.exp(-t * t / 2).sum(), rtol=1e-12)
+    # the evidence's own posterior along the scale is a separate diagnostic
+    post_f, post_w = m.lengthscale_hypotheses()
+    assert 1.0 in post_f and abs(post_w.sum() - 1.0) < 1e-12
+    fixed = uupl.PreferenceModel(uupl.RBF(lengthscale=[0.3, 15.0]), bounds=BOX)
+    session(fixed, 3)
+    np.testing.assert_array_equal(fixed.acquisition_hypotheses()[0], [1.0])
+
+
 def test_bad_hyperparameter_arguments() -> None:
     with pytest.raises(ValueError, match="needs bounds="):
         uupl.PreferenceModel()
@@ -223,9 +240,9 @@ def near_answered(m: uupl.PreferenceModel, XA: np.ndarray, XB: np.ndarray) -> np
 
 
 def averaged_eubo(m: uupl.PreferenceModel, XA: np.ndarray, XB: np.ndarray) -> np.ndarray:
-    """EUBO averaged over ``m.lengthscale_hypotheses()``, each on a model with fixed,
+    """EUBO averaged over ``m.acquisition_hypotheses()``, each on a model with fixed,
     scaled lengthscales and the same answers."""
-    factors, weights = m.lengthscale_hypotheses()
+    factors, weights = m.acquisition_hypotheses()
     comps = m.comparisons
     P = m.points
     total = np.zeros(len(XA))

@@ -303,17 +303,21 @@ pub struct QueryOptions {
     /// [`next_query_among`]: crate::PreferenceModel::next_query_among
     #[cfg_attr(feature = "serde", serde(default = "default_initial_random"))]
     pub initial_random: usize,
-    /// Whether a model that fits its lengthscales scores pairs averaged over its
-    /// lengthscale posterior ([`crate::PreferenceModel::lengthscale_hypotheses`]) rather
-    /// than at the fitted lengthscales alone (default `true`; models with fixed
-    /// lengthscales score at them whatever this says).
+    /// Whether a model that fits its lengthscales scores pairs averaged over lengthscale
+    /// hypotheses around the fit
+    /// ([`crate::PreferenceModel::acquisition_hypotheses`]: the fitted lengthscales
+    /// scaled by `exp(t s)`, `t` = -1, 0, 1, weighted by the prior) rather than at the
+    /// fitted lengthscales alone (default `true`; models with fixed lengthscales score
+    /// at them whatever this says).
     ///
-    /// Why: after a few answers the fitted lengthscales are often too long. A model that
+    /// Why: the fitted lengthscales are often too long, early and late. A model that
     /// believes in a smooth function is sure about most pairs, asks the few it is unsure
     /// about, and their answers confirm the long lengthscales. Averaged, the shorter
     /// hypotheses, which are unsure where the data are thin, carry the score there. On
     /// the thermal task (6 trials, 50 queries) one fitted lengthscale left 2 trials at r
-    /// 0.8, with the bumps never asked about.
+    /// 0.8, with the bumps never asked about; weighting the hypotheses by the evidence
+    /// instead of the prior, 48 tabletop trials ended at a mean r of 0.898 instead of
+    /// 0.931 (`docs/hyperparameters.md`).
     #[cfg_attr(feature = "serde", serde(default = "default_true"))]
     pub average_lengthscales: bool,
 }

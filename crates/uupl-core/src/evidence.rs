@@ -305,12 +305,13 @@ impl<K: Kernel> PreferenceModel<K> {
 }
 
 impl<K: Kernel> PreferenceModel<K> {
-    /// The lengthscale hypotheses the acquisition averages over: `(factor, weight)`
-    /// pairs, each the posterior weight (fit objective `ln Z + ln p`, normalised) of the
+    /// The posterior of the common scale of the lengthscales, as `(factor, weight)`
+    /// pairs: each the posterior weight (fit objective `ln Z + ln p`, normalised) of the
     /// current lengthscales multiplied by `factor`, on a grid from `exp(-2 s)` to `exp(2
     /// s)` for the prior's shared standard deviation `s`; factor 1 always, the others
     /// with at least [`PROFILE_MIN_WEIGHT`]. Errors, and changes nothing, on a model
-    /// without answers.
+    /// without answers. A diagnostic: the acquisition hedges with
+    /// [`acquisition_hypotheses`](Self::acquisition_hypotheses) instead.
     ///
     /// ```
     /// use uupl_core::{Level, PreferenceModel};
@@ -324,26 +325,53 @@ impl<K: Kernel> PreferenceModel<K> {
         scale_profile(self, &self.evidence_options())
     }
 
-    /// The hypotheses the acquisition averages over: [`lengthscale_hypotheses`] when
-    /// the model fits its lengthscales (a schedule other than [`FitSchedule::Fixed`]),
-    /// [`QueryOptions::average_lengthscales`](crate::QueryOptions::average_lengthscales)
-    /// is on, it holds answers and a fit would run ([`SCHEDULED_EP_WORK_LIMIT`]);
-    /// otherwise, or if the profile cannot be computed, the current kernel alone.
+    /// The lengthscale hypotheses the acquisition averages over, as `(factor, weight)`
+    /// pairs (the current lengthscales multiplied by `factor`; the weights sum to 1).
     ///
-    /// [`lengthscale_hypotheses`]: Self::lengthscale_hypotheses
+    /// When the model fits its lengthscales (a schedule other than
+    /// [`FitSchedule::Fixed`]), [`QueryOptions::average_lengthscales`] is on, it holds
+    /// answers and a fit would run ([`SCHEDULED_EP_WORK_LIMIT`]): the factors
+    /// `exp(t s)` for `t` in [`HEDGE_STEPS`] (-1, 0, 1), `s` the prior's shared standard
+    /// deviation (1 without a prior), weighted by the prior's density of the shift,
+    /// `exp(-t^2 / 2)` (0.27, 0.45, 0.27): the fit is the centre, and the prior's spread
+    /// the hedge around it. Otherwise the current kernel alone.
+    ///
+    /// Why not the evidence's weights ([`lengthscale_hypotheses`](Self::lengthscale_hypotheses)):
+    /// on answers to actively chosen pairs the evidence is biased towards long
+    /// lengthscales (the pairs were chosen where a smooth function is unsure, and its
+    /// answers rarely contradict one), and it puts under 1% on the shorter hypotheses
+    /// exactly when they are needed. Measured in `docs/hyperparameters.md`.
+    ///
+    /// ```
+    /// use uupl_core::{Level, PreferenceModel};
+    /// let mut m = PreferenceModel::fitted(&[(0.0, 1.0), (20.0, 80.0)]).unwrap();
+    /// assert_eq!(m.acquisition_hypotheses(), vec![(1.0, 1.0)]); // no answers yet
+    /// m.add(&[0.2, 30.0], &[0.9, 70.0], Level::Confident).unwrap();
+    /// let h = m.acquisition_hypotheses();
+    /// assert_eq!(h.len(), 3);
+    /// assert!((h.iter().map(|&(_, w)| w).sum::<f64>() - 1.0).abs() < 1e-12);
+    /// ```
+    ///
+    /// [`QueryOptions::average_lengthscales`]: crate::QueryOptions::average_lengthscales
     /// [`SCHEDULED_EP_WORK_LIMIT`]: crate::SCHEDULED_EP_WORK_LIMIT
-    pub(crate) fn acquisition_hypotheses(&self) -> Vec<(f64, f64)> {
+    #[must_use]
+    pub fn acquisition_hypotheses(&self) -> Vec<(f64, f64)> {
         let options = self.evidence_options();
         let averaged = self.query_options().average_lengthscales
             && options.schedule != FitSchedule::Fixed
             && !self.is_empty()
             && self.ep_work() <= crate::SCHEDULED_EP_WORK_LIMIT;
-        if averaged {
-            if let Ok(h) = scale_profile(self, &options) {
-                return h;
-            }
+        if !averaged {
+            return vec![(1.0, 1.0)];
         }
-        vec![(1.0, 1.0)]
+        let step = options.prior.map_or(1.0, |p| p.scale);
+        let raw: Vec<f64> = HEDGE_STEPS.iter().map(|t| (-0.5 * t * t).exp()).collect();
+        let total: f64 = raw.iter().sum();
+        HEDGE_STEPS
+            .iter()
+            .zip(&raw)
+            .map(|(t, w)| ((step * t).exp(), w / total))
+            .collect()
     }
 }
 
@@ -697,14 +725,21 @@ fn run_start<K: Kernel>(
 }
 
 /// Offsets of the [`scale_profile`] grid, in standard deviations of the prior's shared
-/// log-lengthscale: -2 to 2 in steps of 1, which covers 95% of the prior. Steps of 1/2
-/// (nine points) keep about 5.5 hypotheses per query instead of 3.1, and the acquisition
-/// costs that many times one model's.
+/// log-lengthscale: -2 to 2 in steps of 1, which covers 95% of the prior.
 const PROFILE_STEPS: [f64; 5] = [-2.0, -1.0, 0.0, 1.0, 2.0];
 
+/// Offsets of the acquisition's lengthscale hypotheses
+/// ([`PreferenceModel::acquisition_hypotheses`]) from the fit, in standard deviations of
+/// the prior's shared log-lengthscale. Each costs the acquisition one model's scoring per
+/// query; the five offsets -2..2 (weights 0.05 at +-2) cost 1.6 times as much and did no
+/// better (tabletop, 48 trials: r 0.940 against 0.931 for these three; thermal 0.985 and
+/// 0.984; four `functions.py` functions, 10 seeds: 0.703 and 0.728).
+pub const HEDGE_STEPS: [f64; 3] = [-1.0, 0.0, 1.0];
+
 /// Lengthscale hypotheses ([`PreferenceModel::lengthscale_hypotheses`]) whose posterior
-/// weight is below this share of the total are dropped, and the rest renormalised: each
-/// one costs a Laplace fit and a full acquisition per query.
+/// weight is below this share of the total are dropped, and the rest renormalised (when
+/// the acquisition used these weights, each hypothesis cost a full acquisition per
+/// query).
 pub const PROFILE_MIN_WEIGHT: f64 = 0.01;
 
 /// The posterior of the common scale of the lengthscales around the model's current
@@ -714,9 +749,6 @@ pub const PROFILE_MIN_WEIGHT: f64 = 0.01;
 /// (the current kernel) included whatever its weight, the others only with at least
 /// [`PROFILE_MIN_WEIGHT`]; the weights sum to 1.
 ///
-/// The acquisition averages over these hypotheses ([`crate::QueryOptions`]): one fitted
-/// lengthscale is often too long after a few answers, and queries chosen under it are
-/// the ones its smooth function is sure about, whose answers then confirm it.
 pub(crate) fn scale_profile<K: Kernel>(
     model: &PreferenceModel<K>,
     opts: &EvidenceOptions,

@@ -7,7 +7,7 @@ use common::*;
 use rand::Rng;
 use uupl_core::{
     AnyKernel, EvidenceApproximation, EvidenceOptions, FitSchedule, Kernel, Level, Matern, Nu,
-    PreferenceModel, Rbf, UncertaintyLevels, UuplError,
+    PreferenceModel, QueryOptions, Rbf, UncertaintyLevels, UuplError, HEDGE_STEPS,
 };
 
 fn kernels(d: usize) -> Vec<AnyKernel> {
@@ -302,9 +302,9 @@ fn a_restart_at_the_warm_start_is_not_run_twice() {
     assert!(r.evaluations < s.evaluations, "{r:?} {s:?}");
 }
 
-/// The acquisition's lengthscale hypotheses are the fit objective `ln Z_EP + ln p` along
-/// the common scale, normalised: recomputed here from `log_evidence_with(Ep)` and the
-/// prior's density at each scaled kernel.
+/// The lengthscale posterior along the common scale is the fit objective `ln Z_EP + ln p`,
+/// normalised: recomputed here from `log_evidence_with(Ep)` and the prior's density at
+/// each scaled kernel.
 #[test]
 fn lengthscale_hypotheses_are_the_normalised_posterior_along_the_scale() {
     let bounds = [(0.0, 1.0), (0.0, 1.0)];
@@ -353,4 +353,45 @@ fn lengthscale_hypotheses_are_the_normalised_posterior_along_the_scale() {
             "{f}"
         );
     }
+}
+
+/// The acquisition's hypotheses are the fit times `exp(t s)` for `t` in `HEDGE_STEPS`,
+/// weighted by the prior's density of the shift and whatever the answers say; a model
+/// that does not fit, or holds no answers, or has averaging switched off, scores at its
+/// own lengthscales alone.
+#[test]
+fn acquisition_hypotheses_are_the_prior_spread_around_the_fit() {
+    let bounds = [(0.0, 1.0), (0.0, 1.0)];
+    let kernel = Rbf::ard_from_lengthscales(&[0.4, 0.4]).unwrap();
+    let mut m = PreferenceModel::with_fitting(kernel.clone(), &bounds).unwrap();
+    assert_eq!(m.acquisition_hypotheses(), vec![(1.0, 1.0)]);
+    for (a, b, l) in gp_answers([0.2, 0.5], 30, 4) {
+        m.add(&a, &b, l).unwrap();
+    }
+    let scale = m.evidence_options().prior.unwrap().scale;
+    let h = m.acquisition_hypotheses();
+    assert_eq!(h.len(), HEDGE_STEPS.len());
+    let norm: f64 = HEDGE_STEPS.iter().map(|t| (-0.5 * t * t).exp()).sum();
+    for (&(f, w), t) in h.iter().zip(HEDGE_STEPS) {
+        assert!((f - (scale * t).exp()).abs() < 1e-12, "{f} {t}");
+        assert!((w - (-0.5 * t * t).exp() / norm).abs() < 1e-12, "{w} {t}");
+    }
+    // the same weights after different answers: the evidence does not enter
+    let mut other = PreferenceModel::with_fitting(kernel.clone(), &bounds).unwrap();
+    for (a, b, l) in gp_answers([0.05, 2.0], 12, 9) {
+        other.add(&a, &b, l).unwrap();
+    }
+    assert_eq!(other.acquisition_hypotheses(), h);
+    let mut off = m.clone();
+    off.set_query_options(QueryOptions {
+        average_lengthscales: false,
+        ..m.query_options()
+    })
+    .unwrap();
+    assert_eq!(off.acquisition_hypotheses(), vec![(1.0, 1.0)]);
+    let mut fixed = PreferenceModel::new(kernel, *m.levels());
+    for (a, b, l) in gp_answers([0.2, 0.5], 5, 4) {
+        fixed.add(&a, &b, l).unwrap();
+    }
+    assert_eq!(fixed.acquisition_hypotheses(), vec![(1.0, 1.0)]);
 }

@@ -396,7 +396,8 @@ fn a_pair_a_hair_away_from_an_answered_one_is_not_asked() {
 }
 
 /// With lengthscales fitted, the candidate search maximises the weighted mean of the
-/// scores under the lengthscale hypotheses, each computed on its own refitted model.
+/// scores under the acquisition's lengthscale hypotheses, each computed on its own
+/// refitted model.
 #[test]
 fn a_fitting_model_scores_candidates_averaged_over_its_lengthscale_hypotheses() {
     let bounds = [(0.0, 1.0), (0.0, 1.0)];
@@ -413,8 +414,8 @@ fn a_fitting_model_scores_candidates_averaged_over_its_lengthscale_hypotheses() 
             m.add(&b, &a, level_of(-gap)).unwrap();
         }
     }
-    let h = m.lengthscale_hypotheses().unwrap();
-    assert!(h.len() > 1, "15 answers leave the scale uncertain: {h:?}");
+    let h = m.acquisition_hypotheses();
+    assert_eq!(h.len(), uupl_core::HEDGE_STEPS.len(), "{h:?}");
     let n = 300;
     let xa: Vec<f64> = (0..2 * n).map(|_| r.random_range(0.0..1.0)).collect();
     let xb: Vec<f64> = (0..2 * n).map(|_| r.random_range(0.0..1.0)).collect();

@@ -39,8 +39,8 @@ use crate::levels::{level, PyGmm, PyLevels};
 ///     log-normal prior of ``docs/hyperparameters.md``) after every answer; an integer
 ///     ``k``: every ``k`` answers; ``"fixed"``: only on ``fit_hyperparameters()``. Default
 ///     ``"fit"`` for a kernel without a width, ``"fixed"`` for one with. A fitting model
-///     scores queries averaged over its lengthscale posterior
-///     (``lengthscale_hypotheses()``); a fixed one at its lengthscales.
+///     scores queries averaged over lengthscales around the fit
+///     (``acquisition_hypotheses()``); a fixed one at its lengthscales.
 /// initial_random : int, default 10
 ///     ``next_query`` returns uniform random pairs (random candidates) while the model
 ///     holds fewer answers than this, so the lengthscales are first fitted on answers
@@ -240,6 +240,12 @@ impl PyModel {
 type MeanCov<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>);
 /// Two 1-D arrays: a pair of points `(xa (d,), xb (d,))`, or factors and weights.
 pub(crate) type PointPair<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>);
+
+/// `(factor, weight)` pairs as two arrays.
+fn factor_weight_arrays(py: Python<'_>, h: Vec<(f64, f64)>) -> PointPair<'_> {
+    let (f, w): (Vec<f64>, Vec<f64>) = h.into_iter().unzip();
+    (convert::array1(py, f), convert::array1(py, w))
+}
 
 fn mean_var<'py>(py: Python<'py>, mean: Vec<f64>, var: Vec<f64>) -> Bound<'py, PyTuple> {
     PyTuple::new(
@@ -588,7 +594,7 @@ impl PyModel {
     /// Expected information (bits) the answer about each pair ``(XA[i], XB[i])`` gives
     /// about the function at the rows of ``reference``, averaged over them, at the
     /// model's lengthscales: what ``goal="learn"`` maximises (averaged over
-    /// ``lengthscale_hypotheses()`` when the model fits its lengthscales).
+    /// ``acquisition_hypotheses()`` when the model fits its lengthscales).
     #[allow(non_snake_case)]
     fn predictive_information<'py>(
         &self,
@@ -637,16 +643,25 @@ impl PyModel {
         report_dict(py, &r)
     }
 
-    /// The lengthscale hypotheses ``next_query`` and ``best_candidate`` average their
-    /// scores over when the model fits its lengthscales: ``(factors, weights)``, each
-    /// the posterior weight of the current lengthscales multiplied by the factor (from
-    /// ``exp(-2)`` to ``exp(2)``; factor 1 always, others with at least 1% weight).
-    /// Raises on a model without answers.
+    /// The posterior of the common scale of the lengthscales: ``(factors, weights)``,
+    /// each the posterior weight (EP evidence plus prior) of the current lengthscales
+    /// multiplied by the factor (from ``exp(-2)`` to ``exp(2)``; factor 1 always, others
+    /// with at least 1% weight). A diagnostic; the queries use
+    /// ``acquisition_hypotheses()``. Raises on a model without answers.
     fn lengthscale_hypotheses<'py>(&self, py: Python<'py>) -> PyResult<PointPair<'py>> {
         let m = &self.inner;
         let h = py.detach(|| m.lengthscale_hypotheses()).py()?;
-        let (f, w): (Vec<f64>, Vec<f64>) = h.into_iter().unzip();
-        Ok((convert::array1(py, f), convert::array1(py, w)))
+        Ok(factor_weight_arrays(py, h))
+    }
+
+    /// The lengthscale hypotheses ``next_query`` and ``best_candidate`` average their
+    /// scores over: ``(factors, weights)``. For a model that fits its lengthscales and
+    /// holds answers, the current lengthscales times ``exp(t s)`` for ``t = -1, 0, 1`` (``s``
+    /// the prior's shared standard deviation, 1), weighted by the prior's density of the
+    /// shift; otherwise ``([1.0], [1.0])``. Why the prior's weights and not the evidence's:
+    /// ``docs/hyperparameters.md``.
+    fn acquisition_hypotheses<'py>(&self, py: Python<'py>) -> PointPair<'py> {
+        factor_weight_arrays(py, self.inner.acquisition_hypotheses())
     }
 
     /// Why the latest fit scheduled after answers did not run or failed (for example

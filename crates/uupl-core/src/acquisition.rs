@@ -343,8 +343,12 @@ fn default_reference_points() -> usize {
     DEFAULT_REFERENCE_POINTS
 }
 
-/// Default number of screened pairs.
-pub const DEFAULT_SCREENING_PAIRS: usize = 2048;
+/// Default number of screened pairs. 1024 since the acquisition scores three lengthscale
+/// hypotheses on every query: with 2048 the 50-query fitted tabletop loop took 1.13-1.16
+/// s, with 1024 0.88 s, and accuracy did not drop (fitted UUPL, 48 tabletop trials r
+/// 0.931 with 2048 and 0.940 with 1024, thermal 0.984 both; four `functions.py`
+/// functions, 10 seeds, 0.728 and 0.737).
+pub const DEFAULT_SCREENING_PAIRS: usize = 1024;
 /// Default number of refined starts.
 pub const DEFAULT_REFINE_STARTS: usize = 6;
 /// Default pattern-search sweeps per start.

@@ -29,10 +29,12 @@ def test_tabletop_and_person() -> None:
 
 def test_demo_writes_png_and_learns(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "demo.png"
-    assert cli.main(["demo", "--queries", "25", "--out", str(out), "--quiet"]) == 0
+    # 30 queries: 10 random pairs and 20 active ones (over seeds 0-5 the study's mean
+    # passes r = 0.7 after about 20-23 answers; seed 0 has 0.55 at 25 and 0.89 at 30)
+    assert cli.main(["demo", "--queries", "30", "--out", str(out), "--quiet"]) == 0
     text = capsys.readouterr().out
     r = float(text.split("Pearson r on the 101 x 101 grid): ")[1].split()[0])
-    assert r > 0.6, text
+    assert r > 0.8, text
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -731,9 +731,10 @@ const PROFILE_STEPS: [f64; 5] = [-2.0, -1.0, 0.0, 1.0, 2.0];
 /// Offsets of the acquisition's lengthscale hypotheses
 /// ([`PreferenceModel::acquisition_hypotheses`]) from the fit, in standard deviations of
 /// the prior's shared log-lengthscale. Each costs the acquisition one model's scoring per
-/// query; the five offsets -2..2 (weights 0.05 at +-2) cost 1.6 times as much and did no
-/// better (tabletop, 48 trials: r 0.940 against 0.931 for these three; thermal 0.985 and
-/// 0.984; four `functions.py` functions, 10 seeds: 0.703 and 0.728).
+/// query; the five offsets -2..2 (weights 0.05 at +-2) cost 1.6 times as much and were
+/// not distinguishably better (tabletop, 48 trials: r 0.940 against 0.931 for these
+/// three, about the noise of 48 trials; thermal 0.985 and 0.984; four `functions.py`
+/// functions, 10 seeds: 0.703 and 0.728).
 pub const HEDGE_STEPS: [f64; 3] = [-1.0, 0.0, 1.0];
 
 /// Lengthscale hypotheses ([`PreferenceModel::lengthscale_hypotheses`]) whose posterior

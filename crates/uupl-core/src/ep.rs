@@ -72,6 +72,10 @@ pub(crate) struct EpEvidence {
     pub log_evidence: f64,
     /// `M` with `d ln Z = sum M_pq dC_pq`.
     pub sensitivity: Mat<f64>,
+    /// `sum_i (d ln Zhat_i / d u_i) / u_i` over the sites at their cavities: with every
+    /// site's scale `u_i = sqrt(u_l^2 + sigma^2)`, `d ln Z / d sigma = sigma *
+    /// scale_slope` (at the fixed point only the explicit dependence remains).
+    pub scale_slope: f64,
     /// The converged site parameters `(tau_i, nu_i)`, to warm-start the next call.
     pub sites: Vec<(f64, f64)>,
     /// Sweeps run (read by the tests).
@@ -189,6 +193,7 @@ fn finish(
     sweeps: usize,
 ) -> Result<EpEvidence> {
     let mut log_z = 0.0;
+    let mut scale_slope = 0.0;
     for (i, site) in sites.iter().enumerate() {
         let (mean, var) = fp.marginals[site.pair];
         let (ti, vi) = params[i];
@@ -199,6 +204,7 @@ fn finish(
             });
         };
         let (lz, _, _) = site_update(lik, site, m, v);
+        scale_slope += log_average_scale_slope(lik, site, m, v) / site.u;
         log_z += lz + 0.5 * (v * ti).ln_1p() - 0.5 * (m / v + vi).powi(2) / (1.0 / v + ti)
             + 0.5 * m * m / v;
     }
@@ -222,9 +228,26 @@ fn finish(
     Ok(EpEvidence {
         log_evidence: log_z,
         sensitivity,
+        scale_slope,
         sites: params,
         sweeps,
     })
+}
+
+/// Relative step of the central difference in [`log_average_scale_slope`].
+const SCALE_STEP: f64 = 1e-4;
+
+/// `d ln Zhat / d u` of a site with cavity `(m, v)`, by a central difference of the
+/// likelihood's Gaussian average in its scale (closed form for the probit family,
+/// deterministic quadrature otherwise, so the difference is smooth): relative error about
+/// `SCALE_STEP^2`. 0 where either side cannot be evaluated.
+fn log_average_scale_slope(lik: &AnyLikelihood, site: &Site, m: f64, v: f64) -> f64 {
+    let h = SCALE_STEP * site.u;
+    let at = |u: f64| lik.average(site.outcome, m, v, u).map(|a| a.log_z);
+    match (at(site.u + h), at(site.u - h)) {
+        (Some(a), Some(b)) if a.is_finite() && b.is_finite() => (a - b) / (2.0 * h),
+        _ => 0.0,
+    }
 }
 
 /// `sigma -= U[:, ..m] diag(k[..m]) U[:, ..m]^T` (one matrix product) on the lower

@@ -187,6 +187,46 @@ impl LengthscalePrior {
     }
 }
 
+/// The half-normal prior on the answer noise `sigma` when it is fitted
+/// ([`EvidenceOptions::answer_noise`]): `sigma / sd ~ |N(0, scale^2)|` with `sd` the
+/// kernel's prior standard deviation, so `ln p = -(sigma / sd)^2 / (2 scale^2)`. A
+/// half-normal keeps the paper's noiseless reading of the levels (`sigma = 0`) unless
+/// the answers contradict each other more than the levels allow; see
+/// `docs/hyperparameters.md` for the scale and what it was measured on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct NoisePrior {
+    /// The half-normal's scale, in prior standard deviations of `f`.
+    pub scale: f64,
+}
+
+impl Default for NoisePrior {
+    /// `scale = 0.1`: an answer noise of `0.3` prior standard deviations (above the
+    /// designed "uncertain" scale, `u_3 = 0.077`, and near the "confident" one, `u_2 =
+    /// 0.22`) costs 4.5 nats of prior, which a few dozen answers that only a noisy person
+    /// gives can pay and a consistent session cannot.
+    fn default() -> Self {
+        Self { scale: 0.1 }
+    }
+}
+
+impl NoisePrior {
+    fn validate(&self) -> Result<()> {
+        if !(self.scale > 0.0 && self.scale.is_finite()) {
+            return Err(UuplError::InvalidParameter {
+                name: "answer noise prior",
+                reason: format!("need a finite scale > 0, got {}", self.scale),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// A fitted answer noise is kept within `NOISE_MAX` prior standard deviations of `f`
+/// (by the same kind of quadratic penalty as [`LOG_RANGE`]): beyond it no answer says
+/// anything.
+pub const NOISE_MAX: f64 = 10.0;
+
 /// When the model refits its lengthscales.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -235,6 +275,10 @@ pub struct EvidenceOptions {
     /// The evidence approximation (default EP).
     #[cfg_attr(feature = "serde", serde(default))]
     pub approximation: EvidenceApproximation,
+    /// Whether the answer noise `sigma` ([`PreferenceModel::answer_noise`]) is fitted
+    /// with the lengthscales, and under which prior (`None`: it stays as set; EP only).
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub answer_noise: Option<NoisePrior>,
 }
 
 impl Default for EvidenceOptions {
@@ -246,6 +290,7 @@ impl Default for EvidenceOptions {
             restarts: 2,
             max_iterations: 20,
             approximation: EvidenceApproximation::Ep,
+            answer_noise: None,
         }
     }
 }
@@ -276,6 +321,15 @@ impl EvidenceOptions {
         }
         if let Some(p) = &self.prior {
             p.validate()?;
+        }
+        if let Some(n) = &self.answer_noise {
+            n.validate()?;
+            if self.approximation != EvidenceApproximation::Ep {
+                return Err(UuplError::InvalidParameter {
+                    name: "answer_noise",
+                    reason: "fitting the answer noise needs the EP evidence".into(),
+                });
+            }
         }
         Ok(())
     }
@@ -406,6 +460,10 @@ pub struct HyperparameterReport {
     pub lengthscales: Vec<f64>,
     /// The same in unit-cube units (divided by the box widths).
     pub unit_lengthscales: Vec<f64>,
+    /// The answer noise `sigma` after the fit (fitted when
+    /// [`EvidenceOptions::answer_noise`] is set, else the model's own).
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub answer_noise: f64,
     /// `ln Z` at the fitted lengthscales, in the fit's approximation
     /// ([`EvidenceOptions::approximation`]).
     pub log_evidence: f64,
@@ -426,7 +484,9 @@ pub struct HyperparameterReport {
 /// `(theta, cost, gradient)` of one evaluation.
 type Evaluation = (Vec<f64>, f64, Vec<f64>);
 
-/// The objective `-(ln Z + ln p)` on a working copy of the model.
+/// The objective `-(ln Z + ln p)` on a working copy of the model, over `theta`: the
+/// log-lengthscales, then (when the answer noise is fitted) `s = sigma / sd`, the noise in
+/// prior standard deviations (the evidence is even in `s`, so its sign does not matter).
 struct Objective<K: Kernel> {
     model: RefCell<PreferenceModel<K>>,
     base: K,
@@ -434,6 +494,10 @@ struct Objective<K: Kernel> {
     log_widths: Vec<f64>,
     dim: usize,
     prior: Option<LengthscalePrior>,
+    /// The prior of the answer noise when it is fitted.
+    noise: Option<NoisePrior>,
+    /// The kernel's prior standard deviation (the unit of `s`).
+    sd: f64,
     approximation: EvidenceApproximation,
     /// EP site parameters of the last evaluation (warm start of the next).
     sites: RefCell<Vec<(f64, f64)>>,
@@ -448,12 +512,15 @@ impl<K: Kernel> Objective<K> {
     fn new(model: &PreferenceModel<K>, opts: &EvidenceOptions) -> Self {
         let base = model.kernel().clone();
         let (log_widths, dim) = log_widths(model);
+        let sd = base.variance().sqrt();
         Objective {
             model: RefCell::new(model.clone()),
             base,
             log_widths,
             dim,
             prior: opts.prior,
+            noise: opts.answer_noise,
+            sd,
             approximation: opts.approximation,
             sites: RefCell::new(Vec::new()),
             evaluations: RefCell::new(0),
@@ -462,15 +529,31 @@ impl<K: Kernel> Objective<K> {
         }
     }
 
-    /// `theta` with its unit-cube values moved into [`LOG_RANGE`].
+    /// The number of lengthscale parameters (the rest of `theta` is the noise).
+    fn lengthscales(&self) -> usize {
+        self.log_widths.len()
+    }
+
+    /// The fitted answer noise `sigma` at `theta` (the model's own when not fitted).
+    fn sigma(&self, theta: &[f64]) -> Option<f64> {
+        self.noise
+            .map(|_| theta[self.lengthscales()].abs().min(NOISE_MAX) * self.sd)
+    }
+
+    /// `theta` with its unit-cube values moved into [`LOG_RANGE`] and its noise within
+    /// [`NOISE_MAX`].
     fn clamped(&self, theta: &[f64]) -> Vec<f64> {
-        theta
+        let n = self.lengthscales();
+        let mut out: Vec<f64> = theta[..n]
             .iter()
             .zip(self.unit(theta))
             .map(|(t, u)| t - u + u.clamp(LOG_RANGE.0, LOG_RANGE.1))
-            .collect()
+            .collect();
+        out.extend(theta[n..].iter().map(|s| s.clamp(-NOISE_MAX, NOISE_MAX)));
+        out
     }
 
+    /// The unit-cube log-lengthscales of `theta`.
     fn unit(&self, theta: &[f64]) -> Vec<f64> {
         theta
             .iter()
@@ -493,14 +576,18 @@ impl<K: Kernel> Objective<K> {
             });
         }
         // the evidence at the point clamped into range, plus a quadratic penalty outside it
+        let n = self.lengthscales();
         let unit = self.unit(theta);
         let clamped = self.clamped(theta);
-        let kernel = self.base.with_log_lengthscales(&clamped)?;
+        let kernel = self.base.with_log_lengthscales(&clamped[..n])?;
         *self.evaluations.borrow_mut() += 1;
-        let (ln_z, grad_z) = {
+        let (ln_z, grad_z, noise_grad) = {
             let mut m = self.model.borrow_mut();
+            if let Some(sigma) = self.sigma(&clamped) {
+                m.set_answer_noise_unfitted(sigma);
+            }
             let warm = self.sites.borrow().clone();
-            let (z, g, sites) = match self.approximation {
+            let (z, g, sites, dn) = match self.approximation {
                 EvidenceApproximation::Laplace => {
                     m.replace_kernel(kernel)?;
                     m.evidence_and_gradient(self.approximation, None, None)?
@@ -511,7 +598,7 @@ impl<K: Kernel> Objective<K> {
                 }
             };
             *self.sites.borrow_mut() = sites;
-            (z, g)
+            (z, g, dn)
         };
         let mut value = ln_z;
         let mut grad = grad_z;
@@ -528,6 +615,19 @@ impl<K: Kernel> Objective<K> {
                 value -= PENALTY * excess * excess;
                 grad[j] = -2.0 * PENALTY * excess;
             }
+        }
+        if let Some(prior) = &self.noise {
+            // d ln Z / d s = sd sign(s) d ln Z / d sigma at sigma = |s| sd
+            let s = clamped[n];
+            let dz = noise_grad.unwrap_or(0.0) * self.sd * s.signum();
+            value -= 0.5 * s * s / (prior.scale * prior.scale);
+            let mut g = dz - s / (prior.scale * prior.scale);
+            let excess = theta[n] - s;
+            if excess != 0.0 {
+                value -= PENALTY * excess * excess;
+                g = -2.0 * PENALTY * excess;
+            }
+            grad.push(g);
         }
         let cost = -value;
         let cgrad: Vec<f64> = grad.iter().map(|g| -g).collect();
@@ -595,14 +695,16 @@ pub(crate) fn fit<K: Kernel>(
         });
     }
     opts.validate()?;
-    let theta0 = model.kernel().log_lengthscales();
+    let (warm_noise, restart_noise) = noise_starts(model, opts);
+    let mut theta0 = model.kernel().log_lengthscales();
+    theta0.extend(warm_noise);
     let (log_widths, dim) = log_widths(model);
     let mut starts = vec![theta0.clone()];
     let centre = opts.prior.unwrap_or_default().mean(dim);
     let spread = opts.prior.unwrap_or_default().scale;
     let mut rng = ChaCha8Rng::seed_from_u64(model.len() as u64);
     for r in 0..if explore { opts.restarts } else { 0 } {
-        let start: Vec<f64> = log_widths
+        let mut start: Vec<f64> = log_widths
             .iter()
             .map(|w| {
                 // the prior's centre, then 1.5 standard deviations shorter (where
@@ -615,6 +717,7 @@ pub(crate) fn fit<K: Kernel>(
                 w + (centre + spread * z).clamp(LOG_RANGE.0 + 1.0, LOG_RANGE.1 - 1.0)
             })
             .collect();
+        start.extend(restart_noise);
         // a restart where a start already is (a model still at the prior's centre, as
         // every first fit is) would repeat that run exactly: skip it
         if !starts.iter().any(|s| same_start(s, &start)) {
@@ -652,14 +755,24 @@ pub(crate) fn fit<K: Kernel>(
     };
     let theta = best.theta;
     let clamped = objective.clamped(&theta);
-    let kernel = objective.base.with_log_lengthscales(&clamped)?;
+    let n = objective.lengthscales();
+    let kernel = objective.base.with_log_lengthscales(&clamped[..n])?;
+    let sigma = objective.sigma(&clamped);
+    // the caller restores the model if this fails
+    if let Some(sigma) = sigma {
+        model.set_answer_noise_unfitted(sigma);
+    }
     model.replace_kernel(kernel)?;
-    let log_prior = opts
+    let mut log_prior = opts
         .prior
         .map_or(0.0, |p| p.log_density(&objective.unit(&clamped), dim).0);
+    if let (Some(p), Some(s)) = (opts.answer_noise, clamped.get(n)) {
+        log_prior -= 0.5 * s * s / (p.scale * p.scale);
+    }
     Ok(HyperparameterReport {
-        lengthscales: clamped.iter().map(|t| t.exp()).collect(),
+        lengthscales: clamped[..n].iter().map(|t| t.exp()).collect(),
         unit_lengthscales: objective.unit(&clamped).iter().map(|t| t.exp()).collect(),
+        answer_noise: model.answer_noise(),
         log_evidence: model.log_evidence_with(opts.approximation)?,
         log_prior,
         iterations,
@@ -667,6 +780,22 @@ pub(crate) fn fit<K: Kernel>(
         starts: starts.len(),
         converged: best.converged,
     })
+}
+
+/// The noise coordinate of a fit's warm start and of its restarts, when the noise is
+/// fitted: the model's current noise in prior standard deviations for the warm start
+/// (the prior's scale while it is 0: at `s = 0` the evidence is flat in `s`, and L-BFGS
+/// would never leave it), the prior's scale for the restarts, so that a noise the warm
+/// start has shrunk towards 0 can grow again when later answers contradict each other.
+fn noise_starts<K: Kernel>(
+    model: &PreferenceModel<K>,
+    opts: &EvidenceOptions,
+) -> (Option<f64>, Option<f64>) {
+    let Some(p) = opts.answer_noise else {
+        return (None, None);
+    };
+    let s = model.answer_noise() / model.kernel().variance().sqrt();
+    (Some(if s > 0.0 { s } else { p.scale }), Some(p.scale))
 }
 
 /// The outcome of one L-BFGS run of [`fit`].
@@ -761,7 +890,13 @@ pub(crate) fn scale_profile<K: Kernel>(
     }
     opts.validate()?;
     let objective = Objective::new(model, opts);
-    let theta = objective.base.log_lengthscales();
+    let mut theta = objective.base.log_lengthscales();
+    // the noise stays where the model has it
+    theta.extend(
+        opts.answer_noise
+            .map(|_| model.answer_noise() / objective.sd),
+    );
+    let n = objective.lengthscales();
     let step = opts.prior.map_or(1.0, |p| p.scale);
     // outward from the current kernel, so that each EP run starts from its neighbour's
     // sites
@@ -773,7 +908,17 @@ pub(crate) fn scale_profile<K: Kernel>(
             // the other side starts from the centre's sites
             *objective.sites.borrow_mut() = std::mem::take(&mut centre_sites);
         }
-        let shifted: Vec<f64> = theta.iter().map(|t| t + step * PROFILE_STEPS[j]).collect();
+        let shifted: Vec<f64> = theta
+            .iter()
+            .enumerate()
+            .map(|(i, t)| {
+                if i < n {
+                    t + step * PROFILE_STEPS[j]
+                } else {
+                    *t
+                }
+            })
+            .collect();
         // a hypothesis whose evidence cannot be computed gets no weight
         costs[j] = objective
             .evaluate(&shifted)

@@ -179,6 +179,20 @@ impl UncertaintyLevels {
         Ok(())
     }
 
+    /// The scales `sqrt(u_l^2 + sigma^2)`: each level's answers with an independent
+    /// Gaussian answer noise of standard deviation `sigma` added (for the probit, the sum
+    /// of two Gaussian noises; the other likelihoods read the same combined scale). The
+    /// same scales for `sigma = 0`.
+    #[must_use]
+    pub fn with_noise(&self, sigma: f64) -> Self {
+        if sigma == 0.0 {
+            return *self;
+        }
+        Self {
+            u: self.u.map(|u| u.hypot(sigma)),
+        }
+    }
+
     /// These scales with each one moved into [`scale_bounds`] of `kernel`; the flags say
     /// which were moved.
     #[must_use]
@@ -201,6 +215,20 @@ impl UncertaintyLevels {
 pub fn scale_bounds<K: Kernel>(kernel: &K) -> (f64, f64) {
     let sd = kernel.variance().sqrt();
     (SCALE_RANGE.0 * sd, SCALE_RANGE.1 * sd)
+}
+
+/// Checks an answer noise `sigma` (see [`UncertaintyLevels::with_noise`]): finite, not
+/// negative, and at most [`SCALE_RANGE`]'s upper end times `kernel`'s prior standard
+/// deviation.
+pub fn check_answer_noise<K: Kernel>(sigma: f64, kernel: &K) -> Result<()> {
+    let (_, max) = scale_bounds(kernel);
+    if !(sigma.is_finite() && (0.0..=max).contains(&sigma)) {
+        return Err(UuplError::InvalidParameter {
+            name: "answer_noise",
+            reason: format!("need a finite sigma in [0, {max:e}], got {sigma}"),
+        });
+    }
+    Ok(())
 }
 
 /// The range of `u / sqrt(kernel variance)` inside which the posterior is computed to

@@ -73,13 +73,14 @@ pub use calibrate::{calibrate, Calibration, CalibrationReport};
 pub use error::{Result, UuplError};
 pub use evidence::{
     EvidenceApproximation, EvidenceOptions, FitSchedule, HyperparameterReport, LengthscalePrior,
-    HEDGE_STEPS,
+    NoisePrior, HEDGE_STEPS, NOISE_MAX,
 };
 pub use gmm::GmmScaling;
 pub use kernel::{AnyKernel, Kernel, Lengthscales, Matern, Nu, Pinned, Rbf, RbfScales};
 pub use laplace::{FitReport, NewtonOptions, SolverSpace, MAX_DENSE_DIM};
 pub use levels::{
-    delta_f_lap, scale_bounds, Branch, GapCurve, Level, LevelDesign, UncertaintyLevels, SCALE_RANGE,
+    check_answer_noise, delta_f_lap, scale_bounds, Branch, GapCurve, Level, LevelDesign,
+    UncertaintyLevels, SCALE_RANGE,
 };
 pub use likelihood::{AnyLikelihood, Likelihood, Logistic, OrderedProbit, Outcome, Probit};
 pub use model::MAX_SPARSE_CELLS;

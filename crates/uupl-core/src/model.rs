@@ -14,14 +14,15 @@ use crate::gmm::GmmScaling;
 use crate::inducing::LowRank;
 use crate::kernel::{Kernel, Rbf};
 use crate::laplace::{self, FitReport, LaplaceState, NewtonOptions, Problem, SolverSpace};
-use crate::levels::{Level, UncertaintyLevels};
+use crate::levels::{check_answer_noise, Level, UncertaintyLevels};
 use crate::likelihood::{AnyLikelihood, Likelihood, Outcome, PairAnswers};
 use crate::linalg;
 use crate::normal::gaussian_norm;
 use crate::points::{check_bounds, same_point, PointStore, Points};
 
-/// `(ln Z, d ln Z / d ln l, EP site parameters)`.
-pub(crate) type EvidenceWithGradient = (f64, Vec<f64>, Vec<(f64, f64)>);
+/// `(ln Z, d ln Z / d ln l, EP site parameters, d ln Z / d sigma)`; the last only from
+/// EP.
+pub(crate) type EvidenceWithGradient = (f64, Vec<f64>, Vec<(f64, f64)>, Option<f64>);
 
 /// Points per block in batched prediction (each block is one triangular solve).
 const BLOCK: usize = 256;
@@ -96,6 +97,9 @@ pub struct PairPrediction {
 pub struct PreferenceModel<K: Kernel = Rbf> {
     kernel: K,
     levels: UncertaintyLevels,
+    /// The person's answer noise `sigma` on top of every level's scale (in the units of
+    /// `f`, like the `u_l`): the solver reads level `l` as `sqrt(u_l^2 + sigma^2)`.
+    answer_noise: f64,
     likelihood: AnyLikelihood,
     gmm: Option<GmmScaling>,
     acquisition: AcquisitionScale,
@@ -151,6 +155,7 @@ impl<K: Kernel> PreferenceModel<K> {
         Self {
             kernel,
             levels,
+            answer_noise: 0.0,
             likelihood: AnyLikelihood::Probit,
             gmm: Some(GmmScaling::default()),
             acquisition: AcquisitionScale::default(),
@@ -492,6 +497,19 @@ impl<K: Kernel> PreferenceModel<K> {
         &self.levels
     }
 
+    /// The answer noise `sigma` (0 unless set or fitted; see
+    /// [`set_answer_noise`](Self::set_answer_noise)).
+    pub fn answer_noise(&self) -> f64 {
+        self.answer_noise
+    }
+
+    /// The scales the solver reads for the four levels: `sqrt(u_l^2 + sigma^2)` with
+    /// `sigma` the [`answer_noise`](Self::answer_noise) (the levels themselves when it is
+    /// 0).
+    pub fn effective_levels(&self) -> UncertaintyLevels {
+        self.levels.with_noise(self.answer_noise)
+    }
+
     /// The GMM scaling, if on.
     pub fn gmm(&self) -> Option<&GmmScaling> {
         self.gmm.as_ref()
@@ -569,13 +587,14 @@ impl<K: Kernel> PreferenceModel<K> {
             return Vec::new();
         };
         let y = &state.y;
+        let scales = self.effective_levels();
         self.comparisons
             .iter()
             .map(|c| {
                 let (p, sign) = self.pair_of(c);
                 let outcome = if c.tie { Outcome::Tie } else { Outcome::First };
                 self.likelihood
-                    .terms(outcome, sign * y[p] / self.levels.u(c.level))
+                    .terms(outcome, sign * y[p] / scales.u(c.level))
                     .map_or(0.0, |t| t.g)
             })
             .collect()
@@ -598,8 +617,10 @@ impl<K: Kernel> PreferenceModel<K> {
 
     /// The `u` that [`information_gain`](Self::information_gain) uses now.
     pub fn acquisition_u(&self) -> f64 {
-        self.acquisition
-            .resolve(&self.levels, self.comparisons.iter().map(|c| c.level))
+        self.acquisition.resolve(
+            &self.effective_levels(),
+            self.comparisons.iter().map(|c| c.level),
+        )
     }
 
     /// Checks that the model's configuration lies where the solver is accurate: every
@@ -608,7 +629,8 @@ impl<K: Kernel> PreferenceModel<K> {
     /// [`set_hyperparameters`](Self::set_hyperparameters) and `from_json` check this
     /// before changing anything; call it to check a freshly built model.
     pub fn validate(&self) -> Result<()> {
-        self.levels.check_for(&self.kernel)
+        self.levels.check_for(&self.kernel)?;
+        check_answer_noise(self.answer_noise, &self.kernel)
     }
 
     // ----- adding data ---------------------------------------------------------------
@@ -776,6 +798,26 @@ impl<K: Kernel> PreferenceModel<K> {
             let warm = m.current_warm();
             m.refit(warm)
         })
+    }
+
+    /// Sets the answer noise `sigma >= 0` (units of `f`, like the `u_l`) and refits, warm
+    /// started from the current mode: every answer at level `l` is then read as a probit
+    /// of scale `sqrt(u_l^2 + sigma^2)`, the person's own noise on top of what the level
+    /// says (see [`evidence`](crate::evidence) for fitting it). On an error (a negative or
+    /// non-finite `sigma`, or one above [`SCALE_RANGE`](crate::levels::SCALE_RANGE) prior
+    /// standard deviations) nothing changes.
+    pub fn set_answer_noise(&mut self, sigma: f64) -> Result<FitReport> {
+        check_answer_noise(sigma, &self.kernel)?;
+        self.atomically(|m| {
+            m.answer_noise = sigma;
+            let warm = m.current_warm();
+            m.refit(warm)
+        })
+    }
+
+    /// Sets the answer noise without refitting (the evidence objective refits itself).
+    pub(crate) fn set_answer_noise_unfitted(&mut self, sigma: f64) {
+        self.answer_noise = sigma;
     }
 
     /// Runs Newton again from the current mode with the current settings (after
@@ -971,7 +1013,7 @@ impl<K: Kernel> PreferenceModel<K> {
             matrix,
             space,
             pairs: &self.pairs,
-            u: self.levels.as_array(),
+            u: self.effective_levels().as_array(),
             likelihood: &self.likelihood,
         }
     }
@@ -1577,6 +1619,18 @@ impl<K: Kernel> PreferenceModel<K> {
         Ok(self.evidence_and_gradient(approximation, None, None)?.1)
     }
 
+    /// `d ln Z / d sigma` of the EP evidence in the [`answer_noise`](Self::answer_noise)
+    /// `sigma` (0 at `sigma = 0`, where the evidence is even in `sigma`). Only the EP
+    /// evidence has it: the Laplace one gives an error.
+    pub fn log_evidence_noise_gradient(&self, approximation: EvidenceApproximation) -> Result<f64> {
+        self.evidence_and_gradient(approximation, None, None)?
+            .3
+            .ok_or(UuplError::InvalidParameter {
+                name: "approximation",
+                reason: "the answer-noise gradient is computed for the EP evidence only".into(),
+            })
+    }
+
     /// `(ln Z, d ln Z / d ln l, EP site parameters)` under `approximation`; EP starts
     /// from `warm` site parameters when given, and its gradient reads kernel values from
     /// `point_kernel` (the stored points' kernel matrix; built here when not given). The
@@ -1592,11 +1646,12 @@ impl<K: Kernel> PreferenceModel<K> {
                 self.log_evidence()?,
                 self.log_evidence_gradient()?,
                 Vec::new(),
+                None,
             )),
             EvidenceApproximation::Ep => {
                 if self.pairs.is_empty() {
                     let np = self.kernel.log_lengthscales().len();
-                    return Ok((0.0, vec![0.0; np], Vec::new()));
+                    return Ok((0.0, vec![0.0; np], Vec::new(), Some(0.0)));
                 }
                 if self.solver_space() == SolverSpace::Point && self.k.nrows() == self.store.len() {
                     let pairs: Vec<(usize, usize)> =
@@ -1612,7 +1667,8 @@ impl<K: Kernel> PreferenceModel<K> {
                         &e.sensitivity,
                         point_kernel.or(Some(&self.k)),
                     );
-                    return Ok((e.log_evidence, grad, e.sites));
+                    let noise = self.answer_noise * e.scale_slope;
+                    return Ok((e.log_evidence, grad, e.sites, Some(noise)));
                 }
                 let c = self.pair_matrix()?;
                 let e = ep::evidence(&c, &self.ep_sites(), &self.likelihood, warm)?;
@@ -1628,14 +1684,15 @@ impl<K: Kernel> PreferenceModel<K> {
                     }
                 };
                 let grad = self.gradient_from_sensitivity(&e.sensitivity, Some(point_kernel));
-                Ok((e.log_evidence, grad, e.sites))
+                let noise = self.answer_noise * e.scale_slope;
+                Ok((e.log_evidence, grad, e.sites, Some(noise)))
             }
         }
     }
 
     /// Every answer as an EP site on its pair's gap `f_lo - f_hi`.
     fn ep_sites(&self) -> Vec<ep::Site> {
-        let u = self.levels.as_array();
+        let u = self.effective_levels().as_array();
         let mut sites = Vec::with_capacity(self.comparisons.len());
         for (p, pair) in self.pairs.iter().enumerate() {
             for (n, l, outcome) in pair.cells() {

@@ -206,6 +206,7 @@ fn a_point_space_model_file_round_trips_bit_for_bit() {
     let mut v: serde_json::Value = serde_json::from_str(&json).unwrap();
     let o = v.as_object_mut().unwrap();
     o.remove("point_weights");
+    o.remove("answer_noise");
     o.insert("version".into(), serde_json::json!(4));
     let v4 = PreferenceModel::<Rbf>::from_json(&v.to_string()).unwrap();
     close(

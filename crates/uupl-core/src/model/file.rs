@@ -5,14 +5,14 @@ use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 /// Name in the `format` field of a serialized model.
 pub const MODEL_FORMAT: &str = "uupl-model";
-/// Version written by this build (5: adds the point-space mode `point_weights` of a
-/// model whose Newton iterates in point space; 4 added the answer likelihood and the "no preference"
+/// Version written by this build (6: adds the answer noise `answer_noise`; 5 added the
+/// point-space mode `point_weights` of a model whose Newton iterates in point space; 4 added the answer likelihood and the "no preference"
 /// answers; 3 added the kernel's kind, the bounds, the hyperparameter-learning settings
 /// and the latest fit report). It also reads version 4 (pair-space mode only), version 3 (probit answers, no ties),
 /// version 2 (also no bounds, fixed hyperparameters) and version 1 (the
 /// comparison-space mode `alpha`, one entry per answer), which it converts to `beta`
 /// (refitting if that is not a converged mode).
-pub const MODEL_VERSION: u64 = 5;
+pub const MODEL_VERSION: u64 = 6;
 
 #[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -57,6 +57,9 @@ struct ModelFile<K> {
     /// that iterates in point space; `beta` then holds `g(y)` at that mode.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     point_weights: Option<Vec<f64>>,
+    /// Version 6: the answer noise `sigma` (0 before).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    answer_noise: Option<f64>,
 }
 
 fn bad(msg: String) -> UuplError {
@@ -117,6 +120,7 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
                 .as_ref()
                 .filter(|s| !s.a.is_empty())
                 .map(|s| s.a.clone()),
+            answer_noise: Some(self.answer_noise),
         };
         serde_json::to_string(&file).expect("model serialization cannot fail")
     }
@@ -210,7 +214,7 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
         f.query.validate().map_err(field("query"))?;
         let (mode, mode_name) = match (version, f.alpha, f.beta) {
             (1, Some(a), None) => (a, "alpha"),
-            (2..=5, None, Some(b)) => (b, "beta"),
+            (2..=6, None, Some(b)) => (b, "beta"),
             _ => {
                 return Err(bad(format!(
                     "a version {version} file holds its mode in \"{}\" only",
@@ -224,6 +228,13 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
                 "point_weights: not part of a version {version} file"
             )));
         }
+        if f.answer_noise.is_some() && version < 6 {
+            return Err(bad(format!(
+                "answer_noise: not part of a version {version} file"
+            )));
+        }
+        let answer_noise = f.answer_noise.unwrap_or(0.0);
+        check_answer_noise(answer_noise, &f.kernel).map_err(field("answer_noise"))?;
         let point_weights = f.point_weights.unwrap_or_default();
         crate::error::check_finite("point_weights", &point_weights)
             .map_err(field("point_weights"))?;
@@ -247,6 +258,7 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
             }
         }
         m.evidence = f.evidence.unwrap_or_else(EvidenceOptions::fixed);
+        m.answer_noise = answer_noise;
         m.likelihood = likelihood;
         m.hyperparameter_report = f.hyperparameters;
         m.acquisition = f.acquisition;

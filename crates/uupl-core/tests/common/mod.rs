@@ -110,6 +110,7 @@ pub fn as_version_2<K: Kernel + serde::Serialize + serde::de::DeserializeOwned>(
         "likelihood",
         "ties",
         "point_weights",
+        "answer_noise",
     ] {
         o.remove(k);
     }

@@ -265,3 +265,91 @@ def test_no_pair_is_asked_twice_in_a_fitted_session() -> None:
             asked.add(key)
             # mostly weak answers: the case that used to repeat
             m.add(a, b, level=4 if i % 3 else 3)
+
+
+def noisy_item_answers(
+    sigma: float, n: int, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``n`` answers over 30 items of ``[0, 1]``: each at a random level, "a preferred"
+    with probability ``Phi(gap / sqrt(u_l**2 + sigma**2))`` under the designed levels."""
+    from math import erf
+
+    rng = np.random.default_rng(seed)
+    items = np.linspace(0.0, 1.0, 30)[:, None]
+    f = np.sin(5.0 * items[:, 0]) + 0.5 * items[:, 0]
+    u = np.asarray(uupl.PreferenceModel(bounds=[[0.0, 1.0]]).levels.u)
+    i = rng.integers(0, 30, n)
+    j = (i + rng.integers(1, 30, n)) % 30
+    levels = rng.integers(1, 5, n)
+    scale = np.hypot(u[levels - 1], sigma)
+    z = (f[i] - f[j]) / scale
+    p = 0.5 * (1.0 + np.vectorize(erf)(z / math.sqrt(2.0)))
+    first = rng.uniform(size=n) < p
+    winners = np.where(first, i, j)
+    losers = np.where(first, j, i)
+    return items, f, items[winners], items[losers], levels
+
+
+def test_answer_noise_is_fixed_at_zero_unless_asked_and_fitted_on_request() -> None:
+    items, f, w, lo, lv = noisy_item_answers(0.3, 1500, 0)
+    fixed = uupl.PreferenceModel(bounds=[[0.0, 1.0]], hyperparameters="fixed")
+    assert fixed.answer_noise == 0.0
+    fixed.add_many(w, lo, lv)
+    assert fixed.fit_hyperparameters()["answer_noise"] == 0.0
+    m = uupl.PreferenceModel(bounds=[[0.0, 1.0]], hyperparameters="fixed", answer_noise="fit")
+    m.add_many(w, lo, lv)
+    report = m.fit_hyperparameters()
+    assert report["answer_noise"] == m.answer_noise
+    assert 0.1 < m.answer_noise < 0.6, report
+    # reading the contradictions as noise, not as wiggles: the fitted-noise model ranks
+    # the items better than the same fit with the noise held at 0
+    def rank_r(model: uupl.PreferenceModel) -> float:
+        mu = np.asarray(model.predict_mean(items))
+        return float(np.corrcoef(np.argsort(np.argsort(mu)), np.argsort(np.argsort(f)))[0, 1])
+
+    assert rank_r(m) > rank_r(fixed), (rank_r(m), rank_r(fixed))
+    # the noise survives the model file
+    back = uupl.PreferenceModel.from_json(m.to_json())
+    assert back.answer_noise == m.answer_noise
+    np.testing.assert_array_equal(back.predict_mean(items), m.predict_mean(items))
+
+
+def test_a_set_answer_noise_reads_every_level_in_quadrature() -> None:
+    kernel = uupl.RBF(lengthscale=0.3)
+    base = uupl.PreferenceModel(kernel, hyperparameters="fixed")
+    u = np.asarray(base.levels.u)
+    same = uupl.PreferenceModel(
+        kernel, levels=uupl.UncertaintyLevels(np.hypot(u, 0.2)), hyperparameters="fixed"
+    )
+    noisy = uupl.PreferenceModel(kernel, hyperparameters="fixed", answer_noise=0.2)
+    _, _, w, lo, lv = noisy_item_answers(0.2, 200, 1)
+    for m in (same, noisy, base):
+        m.add_many(w, lo, lv)
+    x = np.linspace(0, 1, 7)[:, None]
+    np.testing.assert_allclose(noisy.predict_mean(x), same.predict_mean(x), atol=1e-9)
+    assert not np.allclose(base.predict_mean(x), noisy.predict_mean(x))
+    base.answer_noise = 0.2
+    np.testing.assert_allclose(base.predict_mean(x), same.predict_mean(x), atol=1e-7)
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf"), 1e7])
+def test_bad_answer_noise_raises_and_changes_nothing(bad: float) -> None:
+    with pytest.raises(ValueError, match="answer_noise"):
+        uupl.PreferenceModel(bounds=[[0.0, 1.0]], answer_noise=bad)
+    m = uupl.PreferenceModel(bounds=[[0.0, 1.0]])
+    m.add([0.2], [0.8], level=2)
+    before = m.to_json()
+    with pytest.raises(ValueError, match="answer_noise"):
+        m.answer_noise = bad
+    assert m.to_json() == before
+
+
+def test_answer_noise_argument_types() -> None:
+    with pytest.raises(ValueError, match="answer_noise"):
+        uupl.PreferenceModel(bounds=[[0.0, 1.0]], answer_noise="sometimes")
+    with pytest.raises(TypeError, match="answer_noise"):
+        uupl.PreferenceModel(bounds=[[0.0, 1.0]], answer_noise=True)
+    with pytest.raises(TypeError, match="answer_noise"):
+        uupl.PreferenceModel(bounds=[[0.0, 1.0]], answer_noise=[0.1])
+    assert uupl.PreferenceModel(bounds=[[0.0, 1.0]], answer_noise="fixed").answer_noise == 0.0
+    assert uupl.PreferenceModel(bounds=[[0.0, 1.0]], answer_noise=0.25).answer_noise == 0.25

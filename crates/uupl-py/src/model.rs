@@ -58,6 +58,14 @@ use crate::levels::{level, PyGmm, PyLevels};
 /// max_iterations : int, default 100
 ///     An integer in 1..2**32.
 ///
+/// answer_noise : {"fixed", "fit"} or float, optional
+///     The person's own answer noise ``sigma`` (units of the utility, like the levels'
+///     ``u``) on top of what the levels say: every answer at level ``l`` is read as a probit
+///     of scale ``sqrt(u_l**2 + sigma**2)``. A number fixes it; ``"fit"`` fits it with the
+///     lengthscales (EP evidence, half-normal prior of scale 0.1 prior standard
+///     deviations; ``docs/hyperparameters.md``), which pays where many answers are given
+///     over few items or a person contradicts themselves; default 0 (the paper's model).
+///
 /// Every scale ``u_l`` must lie within ``uupl.SCALE_RANGE`` (1e-3 .. 1e6) prior standard
 /// deviations of the kernel; otherwise the constructor raises ``InvalidInputError``.
 ///
@@ -155,6 +163,7 @@ fn report_dict<'py>(py: Python<'py>, r: &HyperparameterReport) -> PyResult<Bound
         "unit_lengthscales",
         convert::array1(py, r.unit_lengthscales.clone()),
     )?;
+    d.set_item("answer_noise", r.answer_noise)?;
     d.set_item("log_evidence", r.log_evidence)?;
     d.set_item("log_prior", r.log_prior)?;
     d.set_item("iterations", r.iterations)?;
@@ -162,6 +171,36 @@ fn report_dict<'py>(py: Python<'py>, r: &HyperparameterReport) -> PyResult<Bound
     d.set_item("starts", r.starts)?;
     d.set_item("converged", r.converged)?;
     Ok(d)
+}
+
+/// The `answer_noise=` argument: `None` or `"fixed"` (0, not fitted), `"fit"` (fitted
+/// with the lengthscales under the default half-normal prior, starting at 0) or a number
+/// `sigma >= 0` (fixed): the starting value and the prior when it is fitted.
+fn noise_arg(obj: Option<&Bound<'_, PyAny>>) -> PyResult<(f64, Option<uupl_core::NoisePrior>)> {
+    let Some(obj) = obj else {
+        return Ok((0.0, None));
+    };
+    if let Ok(s) = obj.extract::<String>() {
+        return match s.as_str() {
+            "fit" => Ok((0.0, Some(uupl_core::NoisePrior::default()))),
+            "fixed" => Ok((0.0, None)),
+            _ => Err(invalid(format!(
+                "answer_noise must be \"fit\", \"fixed\" or a number >= 0, got {s:?}"
+            ))),
+        };
+    }
+    if obj.is_instance_of::<pyo3::types::PyBool>() {
+        return Err(pyo3::exceptions::PyTypeError::new_err(
+            "answer_noise must be \"fit\", \"fixed\" or a number, got a bool",
+        ));
+    }
+    let v: f64 = obj.extract().map_err(|_| {
+        pyo3::exceptions::PyTypeError::new_err(format!(
+            "answer_noise must be \"fit\", \"fixed\" or a number, got {}",
+            obj.get_type().name().map_or("?".into(), |n| n.to_string())
+        ))
+    })?;
+    Ok((v, None))
 }
 
 /// A level argument: an integer 1..=4 (`bool` and floats are a `TypeError`).
@@ -261,7 +300,7 @@ fn mean_var<'py>(py: Python<'py>, mean: Vec<f64>, var: Vec<f64>) -> Bound<'py, P
 #[pymethods]
 impl PyModel {
     #[new]
-    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=None, likelihood="probit", tie_band=None, solver="auto", inducing=None))]
+    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=None, likelihood="probit", tie_band=None, solver="auto", inducing=None, answer_noise=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         kernel: Option<&Bound<'_, PyAny>>,
@@ -278,7 +317,9 @@ impl PyModel {
         tie_band: Option<f64>,
         solver: &str,
         inducing: Option<&Bound<'_, PyAny>>,
+        answer_noise: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
+        let (noise_value, noise_fit) = noise_arg(answer_noise)?;
         let inducing = inducing
             .map(|i| {
                 convert::integer("inducing", i, 1, uupl_core::MAX_DENSE_DIM as i128)
@@ -332,9 +373,13 @@ impl PyModel {
             .py()?
             .with_evidence(EvidenceOptions {
                 schedule,
+                answer_noise: noise_fit,
                 ..EvidenceOptions::default()
             })
             .py()?;
+        if noise_value != 0.0 {
+            inner.set_answer_noise(noise_value).py()?;
+        }
         if let Some(b) = &bounds {
             inner = inner.with_bounds(b).py()?;
         }
@@ -633,8 +678,9 @@ impl PyModel {
         self.pair_scores(py, XA, XB, PreferenceModel::expected_best_utility)
     }
 
-    /// Refits the lengthscales now (all restarts) and returns the report: lengthscales
-    /// (user's units), unit_lengthscales (box widths), log_evidence, log_prior,
+    /// Refits the lengthscales (and the answer noise, with ``answer_noise="fit"``) now
+    /// (all restarts) and returns the report: lengthscales (user's units),
+    /// unit_lengthscales (box widths), answer_noise, log_evidence, log_prior,
     /// iterations, evaluations, starts, converged. Raises on a model without answers; a
     /// call that raises changes nothing.
     fn fit_hyperparameters<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
@@ -717,6 +763,22 @@ impl PyModel {
                 convert::array2(py, flat, b.len(), 2)
             })
             .transpose()
+    }
+
+    /// The answer noise ``sigma`` (units of the utility, like the levels' ``u``): every
+    /// answer at level ``l`` is read as a probit of scale ``sqrt(u_l**2 + sigma**2)``.
+    /// Fitted with the lengthscales when the model was built with ``answer_noise="fit"``;
+    /// setting a number refits the posterior (not the hyperparameters) and raises, changing
+    /// nothing, on a negative or non-finite value.
+    #[getter]
+    fn answer_noise(&self) -> f64 {
+        self.inner.answer_noise()
+    }
+
+    #[setter(answer_noise)]
+    fn set_answer_noise(&mut self, py: Python<'_>, value: f64) -> PyResult<()> {
+        let m = &mut self.inner;
+        py.detach(|| m.set_answer_noise(value)).py().map(|_| ())
     }
 
     /// When the lengthscales are refitted: ``"fit"`` (every answer), ``"fixed"`` or

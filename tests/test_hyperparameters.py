@@ -290,17 +290,27 @@ def noisy_item_answers(
     return items, f, items[winners], items[losers], levels
 
 
-def test_answer_noise_is_fixed_at_zero_unless_asked_and_fitted_on_request() -> None:
+def test_answer_noise_is_fitted_for_item_sets_and_stays_zero_in_active_sessions() -> None:
     items, f, w, lo, lv = noisy_item_answers(0.3, 1500, 0)
-    fixed = uupl.PreferenceModel(bounds=[[0.0, 1.0]], hyperparameters="fixed")
+    fixed = uupl.PreferenceModel(bounds=[[0.0, 1.0]], hyperparameters="fixed", answer_noise="fixed")
     assert fixed.answer_noise == 0.0
     fixed.add_many(w, lo, lv)
     assert fixed.fit_hyperparameters()["answer_noise"] == 0.0
-    m = uupl.PreferenceModel(bounds=[[0.0, 1.0]], hyperparameters="fixed", answer_noise="fit")
+    # the default ("auto"): 1500 answers over 30 items are many answers over few items
+    m = uupl.PreferenceModel(bounds=[[0.0, 1.0]], hyperparameters="fixed")
     m.add_many(w, lo, lv)
     report = m.fit_hyperparameters()
     assert report["answer_noise"] == m.answer_noise
     assert 0.1 < m.answer_noise < 0.6, report
+    # an active session, where every answer brings new points, keeps the paper's model
+    active = uupl.PreferenceModel(bounds=BOX)
+    session(active, 15)
+    assert active.hyperparameter_report is not None
+    assert active.answer_noise == 0.0
+    # "fit" fits it there too
+    forced = uupl.PreferenceModel(bounds=BOX, answer_noise="fit")
+    session(forced, 15)
+    assert forced.hyperparameter_report["answer_noise"] == forced.answer_noise
     # reading the contradictions as noise, not as wiggles: the fitted-noise model ranks
     # the items better than the same fit with the noise held at 0
     def rank_r(model: uupl.PreferenceModel) -> float:
@@ -347,6 +357,7 @@ def test_bad_answer_noise_raises_and_changes_nothing(bad: float) -> None:
 def test_answer_noise_argument_types() -> None:
     with pytest.raises(ValueError, match="answer_noise"):
         uupl.PreferenceModel(bounds=[[0.0, 1.0]], answer_noise="sometimes")
+    assert uupl.PreferenceModel(bounds=[[0.0, 1.0]], answer_noise="auto").answer_noise == 0.0
     with pytest.raises(TypeError, match="answer_noise"):
         uupl.PreferenceModel(bounds=[[0.0, 1.0]], answer_noise=True)
     with pytest.raises(TypeError, match="answer_noise"):

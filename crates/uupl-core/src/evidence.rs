@@ -11,6 +11,13 @@
 //! pair in lengthscale-normalised distance), and the GMM width is in lengthscales too, so
 //! both keep their meaning while the lengthscales move.
 //!
+//! **The answer noise** `sigma` ([`PreferenceModel::set_answer_noise`]: every level read
+//! as `sqrt(u_l^2 + sigma^2)`) is one more coordinate of the same fit when
+//! [`EvidenceOptions::answer_noise`] says so ([`NoiseFit`]; by default only with many
+//! answers over few items), under a half-normal prior ([`NoisePrior`]). Its EP gradient
+//! at the fixed point is `sum_i (d ln Zhat_i / d u_i) sigma / u_i` over the answers'
+//! tilted normalisers at their cavities.
+//!
 //! **The prior** ([`LengthscalePrior`]) is log-normal in unit-cube coordinates, centred
 //! where the level design is meaningful: the median lengthscale is `sqrt(d / 12)` box
 //! widths, at which two uniform random points of the box are on average `r^2 = 2`
@@ -222,6 +229,63 @@ impl NoisePrior {
     }
 }
 
+/// Whether the answer noise is fitted with the lengthscales
+/// ([`EvidenceOptions::answer_noise`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
+pub enum NoiseFit {
+    /// Never: it stays as set ([`PreferenceModel::set_answer_noise`]; 0 unless set).
+    Off,
+    /// With every fit of the lengthscales, under this prior.
+    On(NoisePrior),
+    /// Where the answers can tell noise from a wiggly function: when there are many
+    /// answers over few items, by Newton's point-space rule (distinct pairs at least
+    /// [`POINT_SPACE_RATIO`](crate::laplace::POINT_SPACE_RATIO) times the points, and at
+    /// least [`POINT_SPACE_MIN_PAIRS`](crate::laplace::POINT_SPACE_MIN_PAIRS)), under
+    /// this prior; otherwise as [`Off`](Self::Off). Active-learning sessions, where
+    /// every answer brings new points, keep the paper's noiseless model. The default.
+    Auto(NoisePrior),
+}
+
+impl Default for NoiseFit {
+    fn default() -> Self {
+        NoiseFit::Auto(NoisePrior::default())
+    }
+}
+
+impl NoiseFit {
+    /// [`Off`](Self::Off): what a model file written before the answer noise existed
+    /// holds.
+    #[must_use]
+    pub fn off() -> Self {
+        NoiseFit::Off
+    }
+
+    /// The prior the noise is fitted under for `model`'s answers now, or `None` if it is
+    /// not fitted.
+    #[must_use]
+    pub fn prior_for<K: Kernel>(&self, model: &PreferenceModel<K>) -> Option<NoisePrior> {
+        match *self {
+            NoiseFit::Off => None,
+            NoiseFit::On(p) => Some(p),
+            NoiseFit::Auto(p) => {
+                let (points, pairs) = (model.points().len(), model.pair_count());
+                let many = pairs >= crate::laplace::POINT_SPACE_MIN_PAIRS
+                    && pairs >= crate::laplace::POINT_SPACE_RATIO * points;
+                many.then_some(p)
+            }
+        }
+    }
+
+    fn prior(&self) -> Option<NoisePrior> {
+        match *self {
+            NoiseFit::Off => None,
+            NoiseFit::On(p) | NoiseFit::Auto(p) => Some(p),
+        }
+    }
+}
+
 /// A fitted answer noise is kept within `NOISE_MAX` prior standard deviations of `f`
 /// (by the same kind of quadratic penalty as [`LOG_RANGE`]): beyond it no answer says
 /// anything.
@@ -276,9 +340,10 @@ pub struct EvidenceOptions {
     #[cfg_attr(feature = "serde", serde(default))]
     pub approximation: EvidenceApproximation,
     /// Whether the answer noise `sigma` ([`PreferenceModel::answer_noise`]) is fitted
-    /// with the lengthscales, and under which prior (`None`: it stays as set; EP only).
-    #[cfg_attr(feature = "serde", serde(default))]
-    pub answer_noise: Option<NoisePrior>,
+    /// with the lengthscales, and under which prior (EP only; default
+    /// [`NoiseFit::Auto`]: only with many answers over few items).
+    #[cfg_attr(feature = "serde", serde(default = "NoiseFit::off"))]
+    pub answer_noise: NoiseFit,
 }
 
 impl Default for EvidenceOptions {
@@ -290,7 +355,7 @@ impl Default for EvidenceOptions {
             restarts: 2,
             max_iterations: 20,
             approximation: EvidenceApproximation::Ep,
-            answer_noise: None,
+            answer_noise: NoiseFit::default(),
         }
     }
 }
@@ -322,16 +387,29 @@ impl EvidenceOptions {
         if let Some(p) = &self.prior {
             p.validate()?;
         }
-        if let Some(n) = &self.answer_noise {
+        if let Some(n) = &self.answer_noise.prior() {
             n.validate()?;
-            if self.approximation != EvidenceApproximation::Ep {
-                return Err(UuplError::InvalidParameter {
-                    name: "answer_noise",
-                    reason: "fitting the answer noise needs the EP evidence".into(),
-                });
-            }
+        }
+        if matches!(self.answer_noise, NoiseFit::On(_))
+            && self.approximation != EvidenceApproximation::Ep
+        {
+            return Err(UuplError::InvalidParameter {
+                name: "answer_noise",
+                reason: "fitting the answer noise needs the EP evidence".into(),
+            });
         }
         Ok(())
+    }
+
+    /// The prior the answer noise is fitted under for `model`'s answers now (`None`: not
+    /// fitted): [`NoiseFit::prior_for`], and never with the Laplace evidence (which has
+    /// no noise gradient; [`validate`](Self::validate) refuses [`NoiseFit::On`] with it).
+    #[must_use]
+    pub fn noise_prior_for<K: Kernel>(&self, model: &PreferenceModel<K>) -> Option<NoisePrior> {
+        if self.approximation != EvidenceApproximation::Ep {
+            return None;
+        }
+        self.answer_noise.prior_for(model)
     }
 
     /// Whether going from `before` to `after` answers triggers a refit.
@@ -519,7 +597,7 @@ impl<K: Kernel> Objective<K> {
             log_widths,
             dim,
             prior: opts.prior,
-            noise: opts.answer_noise,
+            noise: opts.noise_prior_for(model),
             sd,
             approximation: opts.approximation,
             sites: RefCell::new(Vec::new()),
@@ -766,7 +844,7 @@ pub(crate) fn fit<K: Kernel>(
     let mut log_prior = opts
         .prior
         .map_or(0.0, |p| p.log_density(&objective.unit(&clamped), dim).0);
-    if let (Some(p), Some(s)) = (opts.answer_noise, clamped.get(n)) {
+    if let (Some(p), Some(s)) = (objective.noise, clamped.get(n)) {
         log_prior -= 0.5 * s * s / (p.scale * p.scale);
     }
     Ok(HyperparameterReport {
@@ -791,7 +869,7 @@ fn noise_starts<K: Kernel>(
     model: &PreferenceModel<K>,
     opts: &EvidenceOptions,
 ) -> (Option<f64>, Option<f64>) {
-    let Some(p) = opts.answer_noise else {
+    let Some(p) = opts.noise_prior_for(model) else {
         return (None, None);
     };
     let s = model.answer_noise() / model.kernel().variance().sqrt();
@@ -892,10 +970,7 @@ pub(crate) fn scale_profile<K: Kernel>(
     let objective = Objective::new(model, opts);
     let mut theta = objective.base.log_lengthscales();
     // the noise stays where the model has it
-    theta.extend(
-        opts.answer_noise
-            .map(|_| model.answer_noise() / objective.sd),
-    );
+    theta.extend(objective.noise.map(|_| model.answer_noise() / objective.sd));
     let n = objective.lengthscales();
     let step = opts.prior.map_or(1.0, |p| p.scale);
     // outward from the current kernel, so that each EP run starts from its neighbour's

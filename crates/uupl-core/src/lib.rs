@@ -73,7 +73,7 @@ pub use calibrate::{calibrate, Calibration, CalibrationReport};
 pub use error::{Result, UuplError};
 pub use evidence::{
     EvidenceApproximation, EvidenceOptions, FitSchedule, HyperparameterReport, LengthscalePrior,
-    NoisePrior, HEDGE_STEPS, NOISE_MAX,
+    NoiseFit, NoisePrior, HEDGE_STEPS, NOISE_MAX,
 };
 pub use gmm::GmmScaling;
 pub use kernel::{AnyKernel, Kernel, Lengthscales, Matern, Nu, Pinned, Rbf, RbfScales};

@@ -609,6 +609,11 @@ impl<K: Kernel> PreferenceModel<K> {
             .unwrap_or(&[])
     }
 
+    /// The number of distinct compared pairs.
+    pub fn pair_count(&self) -> usize {
+        self.pairs.len()
+    }
+
     /// The distinct compared pairs `(lo, hi)` (point indices, `lo < hi`), in the order of
     /// [`pair_weights`](Self::pair_weights).
     pub fn pairs(&self) -> Vec<(usize, usize)> {
@@ -806,6 +811,20 @@ impl<K: Kernel> PreferenceModel<K> {
     /// says (see [`evidence`](crate::evidence) for fitting it). On an error (a negative or
     /// non-finite `sigma`, or one above [`SCALE_RANGE`](crate::levels::SCALE_RANGE) prior
     /// standard deviations) nothing changes.
+    ///
+    /// ```
+    /// use uupl_core::{Level, PreferenceModel, Rbf, UncertaintyLevels};
+    /// let k = Rbf::from_lengthscale(0.5)?;
+    /// let levels = UncertaintyLevels::design(&k)?;
+    /// let mut m = PreferenceModel::new(k, levels);
+    /// m.add(&[0.0], &[1.0], Level::VeryUncertain)?;
+    /// m.set_answer_noise(0.3)?;
+    /// let u4 = m.effective_levels().u(Level::VeryUncertain);
+    /// assert!((u4 - levels.u(Level::VeryUncertain).hypot(0.3)).abs() < 1e-15);
+    /// assert!(m.set_answer_noise(-1.0).is_err());
+    /// assert_eq!(m.answer_noise(), 0.3);
+    /// # Ok::<(), uupl_core::UuplError>(())
+    /// ```
     pub fn set_answer_noise(&mut self, sigma: f64) -> Result<FitReport> {
         check_answer_noise(sigma, &self.kernel)?;
         self.atomically(|m| {

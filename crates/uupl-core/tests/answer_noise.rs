@@ -8,7 +8,7 @@ use common::*;
 use rand::Rng;
 use uupl_core::{
     AnyKernel, EvidenceApproximation, EvidenceOptions, FitSchedule, Level, Matern, NewtonOptions,
-    NoisePrior, Nu, PreferenceModel, Rbf, SolverSpace, UncertaintyLevels, UuplError,
+    NoiseFit, NoisePrior, Nu, PreferenceModel, Rbf, SolverSpace, UncertaintyLevels, UuplError,
 };
 
 const DESIGNED: [f64; 4] = [0.73, 0.22, 0.077, 0.008];
@@ -134,7 +134,7 @@ fn noise_fitting_model(prior: NoisePrior) -> PreferenceModel<Rbf> {
         .unwrap()
         .with_evidence(EvidenceOptions {
             schedule: FitSchedule::Fixed,
-            answer_noise: Some(prior),
+            answer_noise: NoiseFit::On(prior),
             ..EvidenceOptions::default()
         })
         .unwrap()
@@ -223,12 +223,12 @@ fn bad_answer_noise_is_an_error_that_changes_nothing() {
     // fitting the noise needs the EP evidence
     let laplace = EvidenceOptions {
         approximation: EvidenceApproximation::Laplace,
-        answer_noise: Some(NoisePrior::default()),
+        answer_noise: NoiseFit::On(NoisePrior::default()),
         ..EvidenceOptions::default()
     };
     assert!(m.set_evidence_options(laplace).is_err());
     let bad_prior = EvidenceOptions {
-        answer_noise: Some(NoisePrior { scale: 0.0 }),
+        answer_noise: NoiseFit::On(NoisePrior { scale: 0.0 }),
         ..EvidenceOptions::default()
     };
     assert!(m.set_evidence_options(bad_prior).is_err());
@@ -280,4 +280,48 @@ fn point_space_and_pair_space_agree_on_the_noisy_evidence() {
     let ((z1, g1), (z2, g2)) = (spaces[0], spaces[1]);
     assert!((z1 - z2).abs() < 1e-3 * (1.0 + z1.abs()), "{z1} vs {z2}");
     assert!((g1 - g2).abs() < 1e-2 * (1.0 + g1.abs()), "{g1} vs {g2}");
+}
+
+/// The default, [`NoiseFit::Auto`]: the noise is fitted when there are many answers over
+/// few items (Newton's point-space rule), and stays 0 when every answer brings new
+/// points (as in active learning), and with the Laplace evidence.
+#[test]
+fn auto_fits_the_noise_only_with_many_answers_over_few_items() {
+    let defaults = EvidenceOptions::default();
+    assert_eq!(defaults.answer_noise, NoiseFit::Auto(NoisePrior::default()));
+    let fixed = EvidenceOptions {
+        schedule: FitSchedule::Fixed,
+        ..defaults
+    };
+    // 400 noisy answers over 25 items: fitted
+    let mut items = PreferenceModel::fitted(&[(0.0, 1.0)])
+        .unwrap()
+        .with_evidence(fixed)
+        .unwrap();
+    for (a, b, l) in noisy_answers(0.3, 400, 12) {
+        items.add(&a, &b, l).unwrap();
+    }
+    assert!(fixed.noise_prior_for(&items).is_some());
+    let r = items.fit_hyperparameters().unwrap();
+    assert!(r.answer_noise > 0.05, "{r:?}");
+    // answers each between two fresh points: not fitted
+    let mut r2 = rng(13);
+    let mut fresh = PreferenceModel::fitted(&[(0.0, 1.0)])
+        .unwrap()
+        .with_evidence(fixed)
+        .unwrap();
+    for _ in 0..120 {
+        let (a, b): (f64, f64) = (r2.random(), r2.random());
+        let l = Level::from_number(r2.random_range(1..=4)).unwrap();
+        fresh.add(&[a], &[b], l).unwrap();
+    }
+    assert!(fixed.noise_prior_for(&fresh).is_none());
+    assert_eq!(fresh.fit_hyperparameters().unwrap().answer_noise, 0.0);
+    // the Laplace evidence has no noise gradient: Auto does not fit, On is refused
+    let laplace = EvidenceOptions {
+        approximation: EvidenceApproximation::Laplace,
+        ..fixed
+    };
+    laplace.validate().unwrap();
+    assert!(laplace.noise_prior_for(&items).is_none());
 }

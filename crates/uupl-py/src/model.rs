@@ -5,8 +5,8 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 use uupl_core::{
     AcquisitionScale, AnyKernel, EvidenceApproximation, EvidenceOptions, FitSchedule,
-    HyperparameterReport, LengthscalePrior, Level, NewtonOptions, Points, PreferenceModel,
-    QueryGoal, UncertaintyLevels,
+    HyperparameterReport, LengthscalePrior, Level, NewtonOptions, NoiseFit, Points,
+    PreferenceModel, QueryGoal, UncertaintyLevels,
 };
 
 use crate::convert;
@@ -58,13 +58,15 @@ use crate::levels::{level, PyGmm, PyLevels};
 /// max_iterations : int, default 100
 ///     An integer in 1..2**32.
 ///
-/// answer_noise : {"fixed", "fit"} or float, optional
+/// answer_noise : {"auto", "fit", "fixed"} or float, optional
 ///     The person's own answer noise ``sigma`` (units of the utility, like the levels'
 ///     ``u``) on top of what the levels say: every answer at level ``l`` is read as a probit
-///     of scale ``sqrt(u_l**2 + sigma**2)``. A number fixes it; ``"fit"`` fits it with the
+///     of scale ``sqrt(u_l**2 + sigma**2)``. ``"auto"`` (default): fitted with the
 ///     lengthscales (EP evidence, half-normal prior of scale 0.1 prior standard
-///     deviations; ``docs/hyperparameters.md``), which pays where many answers are given
-///     over few items or a person contradicts themselves; default 0 (the paper's model).
+///     deviations; ``docs/hyperparameters.md``) only when there are many answers over few
+///     items (at least twice as many distinct pairs as points, and 64), where
+///     contradicting answers can be told from a wiggly function; 0 in active sessions (the
+///     paper's model). ``"fit"``: fitted with every fit; ``"fixed"`` or a number: never.
 ///
 /// Every scale ``u_l`` must lie within ``uupl.SCALE_RANGE`` (1e-3 .. 1e6) prior standard
 /// deviations of the kernel; otherwise the constructor raises ``InvalidInputError``.
@@ -173,34 +175,35 @@ fn report_dict<'py>(py: Python<'py>, r: &HyperparameterReport) -> PyResult<Bound
     Ok(d)
 }
 
-/// The `answer_noise=` argument: `None` or `"fixed"` (0, not fitted), `"fit"` (fitted
-/// with the lengthscales under the default half-normal prior, starting at 0) or a number
-/// `sigma >= 0` (fixed): the starting value and the prior when it is fitted.
-fn noise_arg(obj: Option<&Bound<'_, PyAny>>) -> PyResult<(f64, Option<uupl_core::NoisePrior>)> {
+/// The `answer_noise=` argument: `None` or `"auto"` (the default: fitted only with many
+/// answers over few items, [`NoiseFit::Auto`]), `"fit"` (fitted with every fit of the
+/// lengthscales), `"fixed"` (0, never fitted) or a number `sigma >= 0` (fixed): the
+/// starting value and when it is fitted.
+fn noise_arg(obj: Option<&Bound<'_, PyAny>>) -> PyResult<(f64, NoiseFit)> {
     let Some(obj) = obj else {
-        return Ok((0.0, None));
+        return Ok((0.0, NoiseFit::default()));
     };
+    let expected = "answer_noise must be \"auto\", \"fit\", \"fixed\" or a number >= 0";
     if let Ok(s) = obj.extract::<String>() {
         return match s.as_str() {
-            "fit" => Ok((0.0, Some(uupl_core::NoisePrior::default()))),
-            "fixed" => Ok((0.0, None)),
-            _ => Err(invalid(format!(
-                "answer_noise must be \"fit\", \"fixed\" or a number >= 0, got {s:?}"
-            ))),
+            "auto" => Ok((0.0, NoiseFit::default())),
+            "fit" => Ok((0.0, NoiseFit::On(uupl_core::NoisePrior::default()))),
+            "fixed" => Ok((0.0, NoiseFit::Off)),
+            _ => Err(invalid(format!("{expected}, got {s:?}"))),
         };
     }
     if obj.is_instance_of::<pyo3::types::PyBool>() {
-        return Err(pyo3::exceptions::PyTypeError::new_err(
-            "answer_noise must be \"fit\", \"fixed\" or a number, got a bool",
-        ));
+        return Err(pyo3::exceptions::PyTypeError::new_err(format!(
+            "{expected}, got a bool"
+        )));
     }
     let v: f64 = obj.extract().map_err(|_| {
         pyo3::exceptions::PyTypeError::new_err(format!(
-            "answer_noise must be \"fit\", \"fixed\" or a number, got {}",
+            "{expected}, got {}",
             obj.get_type().name().map_or("?".into(), |n| n.to_string())
         ))
     })?;
-    Ok((v, None))
+    Ok((v, NoiseFit::Off))
 }
 
 /// A level argument: an integer 1..=4 (`bool` and floats are a `TypeError`).

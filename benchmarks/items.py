@@ -15,9 +15,16 @@ its estimated utilities of the ``M`` items and the true ones, and by wall-clock 
 
 * ``uupl``: ``PreferenceModel(RBF(lengthscale=l), hyperparameters="fixed")`` with its
   designed levels and GMM, ``add_many`` of all answers (Newton picks its space: point
-  space here), utilities = ``latent_mode``.
-* ``uupl (pair space)``: the same with ``solver="pair"`` (what uupl did before point-space
-  Newton), where it fits in memory and time (``--pair-max``).
+  space here), utilities = the posterior mean at the items (``predict_mean``; at an item
+  no answer touched, what the kernel carries over from its neighbours).
+* ``uupl (fitted)``: the default model's fit, ``PreferenceModel(bounds=[[0, 1], [0, 1]],
+  hyperparameters="fixed")``, ``add_many``, then one ``fit_hyperparameters()``: ARD
+  lengthscales by the EP evidence and, by the default ``answer_noise="auto"``, the
+  person's answer noise where there are many answers over few items (at least twice as
+  many distinct pairs as items: every case here but 1 answer per item). Where the model
+  allows that fit (2e9 answers x items^2: the 100-item cases). Its time includes the fit.
+* ``uupl (pair space)``: the same as ``uupl`` with ``solver="pair"`` (what uupl did
+  before point-space Newton), where it fits in memory and time (``--pair-max``).
 * ``BoTorch``: ``PairwiseGP`` with the same frozen kernel (``ScaleKernel(RBF)``,
   outputscale 1, lengthscale ``l``) and its probit likelihood; no confidence levels (it
   has no place for them); its constructor computes the Laplace MAP, utilities =
@@ -126,6 +133,8 @@ def best_time(fn: Callable[[], np.ndarray], reps: int) -> tuple[float, np.ndarra
 
 
 LENGTHSCALE = math.sqrt(D / 12.0)
+# the most EP work (answers x items^2) an explicit hyperparameter fit takes on
+EP_WORK_LIMIT = 2_000_000_000
 
 
 def uupl_fit(x: np.ndarray, ans: np.ndarray, levels: np.ndarray, solver: str) -> np.ndarray:
@@ -133,17 +142,16 @@ def uupl_fit(x: np.ndarray, ans: np.ndarray, levels: np.ndarray, solver: str) ->
         uupl.RBF(lengthscale=LENGTHSCALE), hyperparameters="fixed", solver=solver
     )
     m.add_many(x[ans[:, 0]], x[ans[:, 1]], levels)
-    # the model's points are the items in order of first appearance
-    f = np.asarray(m.latent_mode)
-    pts = np.asarray(m.points)
-    index = {tuple(p): k for k, p in enumerate(pts)}
-    out = np.full(len(x), np.nan)
-    for k, p in enumerate(x):
-        if tuple(p) in index:
-            out[k] = f[index[tuple(p)]]
-    if np.isnan(out).any():  # an item no answer touched: the prior mean
-        out[np.isnan(out)] = 0.0
-    return out
+    # the posterior mean at every item (an item no answer touched gets what its
+    # neighbours say)
+    return np.asarray(m.predict_mean(x))
+
+
+def uupl_fitted(x: np.ndarray, ans: np.ndarray, levels: np.ndarray) -> np.ndarray:
+    m = uupl.PreferenceModel(bounds=[[0.0, 1.0]] * D, hyperparameters="fixed")
+    m.add_many(x[ans[:, 0]], x[ans[:, 1]], levels)
+    m.fit_hyperparameters()
+    return np.asarray(m.predict_mean(x))
 
 
 def uupl_continuous(
@@ -266,6 +274,8 @@ def case_methods(
     methods: list[tuple[str, Callable[[], np.ndarray]]] = [
         ("uupl", lambda: uupl_fit(x, ans, lv, "auto")),
     ]
+    if n * m * m <= EP_WORK_LIMIT:
+        methods.append(("uupl (fitted)", lambda: uupl_fitted(x, ans, lv)))
     if n <= args.pair_max:
         methods.append(("uupl (pair space)", lambda: uupl_fit(x, ans, lv, "pair")))
     if bt is not None and n <= args.botorch_max:

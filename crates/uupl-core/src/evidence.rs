@@ -347,7 +347,8 @@ pub struct EvidenceOptions {
 }
 
 impl Default for EvidenceOptions {
-    /// Fit after every answer, default prior, 2 restarts, 20 iterations.
+    /// Fit after every answer, default prior, 2 restarts, 20 iterations, EP, the answer
+    /// noise [`NoiseFit::Auto`].
     fn default() -> Self {
         Self {
             schedule: FitSchedule::EveryAnswer,
@@ -539,7 +540,7 @@ pub struct HyperparameterReport {
     /// The same in unit-cube units (divided by the box widths).
     pub unit_lengthscales: Vec<f64>,
     /// The answer noise `sigma` after the fit (fitted when
-    /// [`EvidenceOptions::answer_noise`] is set, else the model's own).
+    /// [`EvidenceOptions::noise_prior_for`] gives a prior, else the model's own).
     #[cfg_attr(feature = "serde", serde(default))]
     pub answer_noise: f64,
     /// `ln Z` at the fitted lengthscales, in the fit's approximation

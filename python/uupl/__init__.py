@@ -12,7 +12,7 @@ Unification: A Case Study for Preference Learning" (RSS 2025). The maths runs in
 (2,)
 >>> report = m.fit_hyperparameters()
 >>> sorted(report)[:3]
-['converged', 'evaluations', 'iterations']
+['answer_noise', 'converged', 'evaluations']
 """
 
 from __future__ import annotations

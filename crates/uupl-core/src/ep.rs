@@ -63,6 +63,9 @@ pub(crate) struct Site {
     pub outcome: Outcome,
     /// The answer's scale `u_l`.
     pub u: f64,
+    /// The answer's level index (read only by level-aware likelihoods,
+    /// [`Likelihood::level_average`]).
+    pub level: usize,
 }
 
 /// What [`evidence`] found.
@@ -243,7 +246,10 @@ const SCALE_STEP: f64 = 1e-4;
 /// `SCALE_STEP^2`. 0 where either side cannot be evaluated.
 fn log_average_scale_slope(lik: &AnyLikelihood, site: &Site, m: f64, v: f64) -> f64 {
     let h = SCALE_STEP * site.u;
-    let at = |u: f64| lik.average(site.outcome, m, v, u).map(|a| a.log_z);
+    let at = |u: f64| {
+        lik.level_average(site.outcome, site.level, m, v, u)
+            .map(|a| a.log_z)
+    };
     match (at(site.u + h), at(site.u - h)) {
         (Some(a), Some(b)) if a.is_finite() && b.is_finite() => (a - b) / (2.0 * h),
         _ => 0.0,
@@ -289,7 +295,7 @@ fn cavity(mu: f64, s2: f64, tau_i: f64, nu_i: f64) -> Option<(f64, f64)> {
 /// `(ln Zhat, new tau, new nu)` of a site with cavity `(m, v)`: the tilted moments
 /// `m + v d1` and `v + v^2 d2` from the likelihood's Gaussian average.
 fn site_update(lik: &AnyLikelihood, site: &Site, m: f64, v: f64) -> (f64, f64, f64) {
-    let Some(a) = lik.average(site.outcome, m, v, site.u) else {
+    let Some(a) = lik.level_average(site.outcome, site.level, m, v, site.u) else {
         // an outcome the likelihood does not have is refused when the answer is added
         return (f64::NEG_INFINITY, 0.0, 0.0);
     };
@@ -542,7 +548,12 @@ mod tests {
         } else {
             Outcome::Second
         };
-        Site { pair, outcome, u }
+        Site {
+            pair,
+            outcome,
+            u,
+            level: 0,
+        }
     }
 
     fn evidence(c: &Mat<f64>, sites: &[Site], warm: Option<&[(f64, f64)]>) -> Result<EpEvidence> {

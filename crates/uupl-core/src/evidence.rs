@@ -266,6 +266,11 @@ impl NoiseFit {
     /// not fitted.
     #[must_use]
     pub fn prior_for<K: Kernel>(&self, model: &PreferenceModel<K>) -> Option<NoisePrior> {
+        // the graded likelihood carries its own answer noise (its width); a level-scale
+        // noise would stretch its cuts instead
+        if matches!(model.likelihood(), crate::AnyLikelihood::Graded(_)) {
+            return None;
+        }
         match *self {
             NoiseFit::Off => None,
             NoiseFit::On(p) => Some(p),

@@ -82,7 +82,7 @@ pub use levels::{
     check_answer_noise, delta_f_lap, scale_bounds, Branch, GapCurve, Level, LevelDesign,
     UncertaintyLevels, SCALE_RANGE,
 };
-pub use likelihood::{AnyLikelihood, Likelihood, Logistic, OrderedProbit, Outcome, Probit};
+pub use likelihood::{AnyLikelihood, Graded, Likelihood, Logistic, OrderedProbit, Outcome, Probit};
 pub use model::MAX_SPARSE_CELLS;
 pub use model::{
     Comparison, PairPrediction, Prediction, PreferenceModel, EP_WORK_LIMIT, MAX_ANSWERS,

@@ -14,15 +14,16 @@
 //! built from those, and from Gaussian averages of them that a likelihood may give in
 //! closed form ([`Likelihood::average`]; the default integrates numerically).
 //!
-//! Three are built in, chosen at run time through [`AnyLikelihood`]:
+//! Four are built in, chosen at run time through [`AnyLikelihood`]:
 //!
 //! | likelihood | `F(z)` | `T(z)` | notes |
 //! |---|---|---|---|
 //! | [`Probit`] | `Phi(z)` | - | the paper's (Eq. 1, 5); the default |
 //! | [`Logistic`] | `sigma(pi z / sqrt 3)` | - | Bradley-Terry with noise sd `u`; plain `sigma(f_a - f_b)` is `u = pi / sqrt 3` |
 //! | [`OrderedProbit`] | `Phi(z - k)` | `Phi(k - z) - Phi(-k - z)` | ties: no preference when the noisy gap falls within `k` noise sd of 0 |
+//! | [`Graded`] | `Phi((c_(l-1) - z) / w) - Phi((c_l - z) / w)` at level `l` | - | the level says how large the gap is; unit levels |
 //!
-//! All three are log-concave in `z`, which the solver relies on (its curvature
+//! All four are log-concave in `z`, which the solver relies on (its curvature
 //! `w = -d^2 ln p / dz^2` is never negative).
 //!
 //! Per pair, the answers are counted by level and outcome (`PairAnswers`), so all
@@ -121,6 +122,33 @@ pub trait Likelihood: std::fmt::Debug + Send + Sync {
     /// derivatives); `None` for a tie if ties are not an outcome.
     fn log_prob(&self, outcome: Outcome, z: f64) -> Option<f64> {
         self.terms(outcome, z).map(|t| t.log_p)
+    }
+
+    /// The terms of `outcome` given at level index `level` (0 = "very confident", ...,
+    /// 3 = "very uncertain") at `z = y / u_l`. Every likelihood but [`Graded`] reads an
+    /// answer alike at every level (the level enters only through its scale `u_l`), so
+    /// the default ignores `level`.
+    fn level_terms(&self, outcome: Outcome, _level: usize, z: f64) -> Option<Terms> {
+        self.terms(outcome, z)
+    }
+
+    /// `ln p` of `outcome` given at level index `level` (see
+    /// [`level_terms`](Self::level_terms)).
+    fn level_log_prob(&self, outcome: Outcome, _level: usize, z: f64) -> Option<f64> {
+        self.log_prob(outcome, z)
+    }
+
+    /// The Gaussian average of `outcome` given at level index `level` (see
+    /// [`level_terms`](Self::level_terms) and [`average`](Self::average)).
+    fn level_average(
+        &self,
+        outcome: Outcome,
+        _level: usize,
+        m: f64,
+        v: f64,
+        u: f64,
+    ) -> Option<Average> {
+        self.average(outcome, m, v, u)
     }
 
     /// The outcomes the likelihood gives probability to.
@@ -423,6 +451,266 @@ impl Likelihood for OrderedProbit {
     }
 }
 
+/// The default cuts of [`Graded`], in level scales `u` (prior standard deviations of `f`
+/// with the unit levels a graded model uses): `(5/6, 1/2, 1/6) d_max`, with
+/// `d_max = 0.61` the largest posterior gap one answer gives in the paper's level design
+/// (the RBF reference pair, `k12 = e^-1`, unit variance; Sec. III-B, Fig. 3). The paper
+/// designs the four levels to give the posterior gaps `d_max`, `2/3 d_max`, `1/3 d_max`
+/// and about 0; the cuts are the midpoints between them. Not fitted and not tuned to a
+/// task: a test checks them against [`crate::levels::delta_f_lap`].
+pub const DEFAULT_GRADED_CUTS: [f64; 3] = [0.51, 0.305, 0.10];
+
+/// The default answer noise of [`Graded`]: half the step between two of the paper's
+/// designed level gaps, `d_max / 6` (see [`DEFAULT_GRADED_CUTS`]).
+pub const DEFAULT_GRADED_WIDTH: f64 = 0.10;
+
+/// Graded answers: the level says how large the gap is, not only how sharply the
+/// preference is felt. An answer at level index `l` that prefers `a` says the gap
+/// `z = (f_a - f_b) / u_l` lies in `[c_l, c_(l-1))`, read with Gaussian noise of sd `w`:
+///
+/// `p(a preferred at level l) = Phi((c_(l-1) - z) / w) - Phi((c_l - z) / w)`,
+///
+/// with `c_(-1) = inf` and `c_3 = 0`: "very confident" is a gap above `c_0`, "very
+/// uncertain" one below `c_2`. The eight outcomes (side and level) sum to one at every
+/// gap, so the answers' evidence is a proper likelihood of both the choice and the level,
+/// and it identifies what the paper's probit cannot: the size of `f` relative to the
+/// cuts. The probability of a side over all levels is `Phi(z / w)`
+/// ([`win`](Likelihood::win)).
+///
+/// The cuts are in units of the level scales; a graded model uses unit levels
+/// ([`crate::UncertaintyLevels::constant`]`(1.0)`), so they are in prior standard
+/// deviations of `f`. With other levels every level's interval is read in its own scale.
+/// Log-concave in `z` (an interval of a Gaussian), like every likelihood here.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct Graded {
+    cuts: [f64; 3],
+    width: f64,
+}
+
+/// The answer noise `w` of [`Graded`] lies in this range (level scales).
+pub const GRADED_WIDTH_RANGE: (f64, f64) = (1e-3, 10.0);
+
+impl Graded {
+    /// Cuts `c_0 > c_1 > c_2 > 0` and answer noise `width` (in [`GRADED_WIDTH_RANGE`]),
+    /// both in level scales.
+    pub fn new(cuts: [f64; 3], width: f64) -> Result<Self> {
+        if !(cuts.iter().all(|c| c.is_finite() && *c <= 1e6)
+            && cuts[0] > cuts[1]
+            && cuts[1] > cuts[2]
+            && cuts[2] > 0.0)
+        {
+            return Err(UuplError::InvalidParameter {
+                name: "graded_cuts",
+                reason: format!("need finite cuts c0 > c1 > c2 > 0, got {cuts:?}"),
+            });
+        }
+        let (lo, hi) = GRADED_WIDTH_RANGE;
+        if !(width.is_finite() && (lo..=hi).contains(&width)) {
+            return Err(UuplError::InvalidParameter {
+                name: "graded_width",
+                reason: format!("must lie in [{lo}, {hi}] level scales, got {width}"),
+            });
+        }
+        Ok(Self { cuts, width })
+    }
+
+    /// The cuts `c_0 > c_1 > c_2`.
+    #[must_use]
+    pub fn cuts(&self) -> [f64; 3] {
+        self.cuts
+    }
+
+    /// The answer noise `w`.
+    #[must_use]
+    pub fn width(&self) -> f64 {
+        self.width
+    }
+
+    /// `[lo, hi)` of level index `level` (`hi` infinite for level 0).
+    fn interval(&self, level: usize) -> (f64, f64) {
+        let level = level.min(3);
+        let lo = if level < 3 { self.cuts[level] } else { 0.0 };
+        let hi = if level == 0 {
+            f64::INFINITY
+        } else {
+            self.cuts[level - 1]
+        };
+        (lo, hi)
+    }
+
+    /// The terms of "`a` preferred at `level`" at `z`.
+    fn first_terms(&self, level: usize, z: f64) -> Terms {
+        let (lo, hi) = self.interval(level);
+        interval_terms(z, lo, hi, self.width)
+    }
+}
+
+impl Default for Graded {
+    fn default() -> Self {
+        Self {
+            cuts: DEFAULT_GRADED_CUTS,
+            width: DEFAULT_GRADED_WIDTH,
+        }
+    }
+}
+
+/// `ln[Phi((hi - z) / w) - Phi((lo - z) / w)]` and its derivatives in `z` (`hi` may be
+/// infinite): the probit of `(z - lo) / w` for an open interval, else the stable
+/// [`tie_terms`] of a band of half-width `(hi - lo) / 2` around the midpoint.
+fn interval_terms(z: f64, lo: f64, hi: f64, w: f64) -> Terms {
+    let t = if hi.is_infinite() {
+        probit_terms((z - lo) / w)
+    } else {
+        tie_terms((z - 0.5 * (lo + hi)) / w, 0.5 * (hi - lo) / w)
+    };
+    Terms {
+        log_p: t.log_p,
+        g: t.g / w,
+        w: t.w / (w * w),
+        w_slope: t.w_slope / (w * w * w),
+    }
+}
+
+impl Likelihood for Graded {
+    fn name(&self) -> &'static str {
+        "graded"
+    }
+
+    fn win(&self, z: f64) -> Terms {
+        interval_terms(z, 0.0, f64::INFINITY, self.width)
+    }
+
+    fn level_terms(&self, outcome: Outcome, level: usize, z: f64) -> Option<Terms> {
+        match outcome {
+            Outcome::First => Some(self.first_terms(level, z)),
+            Outcome::Second => Some(self.first_terms(level, -z).reflected()),
+            Outcome::Tie => None,
+        }
+    }
+
+    fn level_log_prob(&self, outcome: Outcome, level: usize, z: f64) -> Option<f64> {
+        self.level_terms(outcome, level, z).map(|t| t.log_p)
+    }
+
+    fn average(&self, outcome: Outcome, m: f64, v: f64, u: f64) -> Option<Average> {
+        match outcome {
+            Outcome::First => Some(probit_average(1.0, 0.0, m, v, self.width * u)),
+            Outcome::Second => Some(probit_average(-1.0, 0.0, m, v, self.width * u)),
+            Outcome::Tie => None,
+        }
+    }
+
+    fn level_average(
+        &self,
+        outcome: Outcome,
+        level: usize,
+        m: f64,
+        v: f64,
+        u: f64,
+    ) -> Option<Average> {
+        // E over y ~ N(m, v) of the interval [lo u, hi u) of y read with noise w u: the
+        // same interval of m read with noise t = sqrt(w^2 u^2 + v)
+        let (lo, hi) = self.interval(level);
+        let t = (self.width * self.width * u * u + v.max(0.0)).sqrt();
+        let terms = match outcome {
+            Outcome::First => interval_terms(m, lo * u, hi * u, t),
+            Outcome::Second => interval_terms(-m, lo * u, hi * u, t).reflected(),
+            Outcome::Tie => return None,
+        };
+        Some(Average {
+            log_z: terms.log_p,
+            d1: terms.g,
+            d2: -terms.w,
+        })
+    }
+
+    /// The information about the side *and* the level (eight outcomes), by quadrature.
+    fn information_gain(&self, dmu: f64, g: f64, u: f64) -> f64 {
+        let g = g.max(0.0);
+        if g <= 1e-300 {
+            return 0.0;
+        }
+        let sd = g.sqrt();
+        let mut mean_p = [0.0; 8];
+        let mut cond = 0.0;
+        self.quadrature(dmu, sd, u, |t, wt| {
+            let z = (dmu + sd * t) / u;
+            let mut entropy = 0.0;
+            for (k, p) in self.outcome_probabilities(z).into_iter().enumerate() {
+                mean_p[k] += wt * p;
+                if p > 0.0 {
+                    entropy -= p * p.ln();
+                }
+            }
+            cond += wt * entropy;
+        });
+        let total: f64 = mean_p.iter().sum();
+        let marginal: f64 = mean_p
+            .iter()
+            .map(|&p| p / total)
+            .filter(|&p| p > 0.0)
+            .map(|p| -p * p.ln())
+            .sum();
+        ((marginal - cond / total) / LN_2).max(0.0)
+    }
+
+    /// `-sum P_o d2_o` over the eight outcomes (side and level).
+    fn answer_precision(&self, dmu: f64, g: f64, u: f64) -> f64 {
+        let g = g.max(0.0);
+        let mut rho = 0.0;
+        for level in 0..4 {
+            for o in [Outcome::First, Outcome::Second] {
+                if let Some(a) = self.level_average(o, level, dmu, g, u) {
+                    rho -= a.log_z.exp() * a.d2;
+                }
+            }
+        }
+        rho.max(0.0)
+    }
+}
+
+impl Graded {
+    /// The probabilities of the eight outcomes at `z` (`a` at levels 0..3, then `b`).
+    fn outcome_probabilities(&self, z: f64) -> [f64; 8] {
+        let mut p = [0.0; 8];
+        for level in 0..4 {
+            p[level] = self.first_terms(level, z).log_p.exp();
+            p[4 + level] = self.first_terms(level, -z).log_p.exp();
+        }
+        p
+    }
+
+    /// Gauss-Legendre over `t` (the gap `dmu + sd t`) with breaks where the gap crosses
+    /// a cut or zero, and a few noise widths on either side.
+    fn quadrature(&self, dmu: f64, sd: f64, u: f64, mut h: impl FnMut(f64, f64)) {
+        let mut breaks = vec![-10.0, 10.0];
+        let edges = [0.0, self.cuts[2], self.cuts[1], self.cuts[0]];
+        for e in edges {
+            for side in [-1.0, 1.0] {
+                for k in [-3.0, 0.0, 3.0] {
+                    let t = ((side * e + k * self.width) * u - dmu) / sd;
+                    if t.abs() < 10.0 {
+                        breaks.push(t);
+                    }
+                }
+            }
+        }
+        breaks.sort_by(f64::total_cmp);
+        for w in breaks.windows(2) {
+            let (lo, hi) = (w[0], w[1]);
+            if hi - lo < 1e-12 {
+                continue;
+            }
+            let (mid, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
+            for &(x, wt) in legendre_rule() {
+                let t = mid + half * x;
+                h(t, half * wt * (-0.5 * t * t - LN_SQRT_2PI).exp());
+            }
+        }
+    }
+}
+
 /// A likelihood chosen at run time (bindings, model files); see the [module docs](self).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -435,6 +723,8 @@ pub enum AnyLikelihood {
     Logistic,
     /// [`OrderedProbit`] (ties).
     OrderedProbit(OrderedProbit),
+    /// [`Graded`] (the level as the size of the gap).
+    Graded(Graded),
 }
 
 impl AnyLikelihood {
@@ -455,11 +745,12 @@ impl AnyLikelihood {
             "ordered_probit" | "ties" => Ok(Self::OrderedProbit(OrderedProbit::new(
                 tie_band.unwrap_or(DEFAULT_TIE_BAND),
             )?)),
+            "graded" => no_band(Self::Graded(Graded::default())),
             _ => Err(UuplError::InvalidParameter {
                 name: "likelihood",
                 reason: format!(
                     "unknown likelihood {name:?}; expected one of \"probit\", \"logistic\", \
-                     \"ordered_probit\""
+                     \"ordered_probit\", \"graded\""
                 ),
             }),
         }
@@ -472,12 +763,14 @@ impl AnyLikelihood {
             Self::Probit,
             Self::Logistic,
             Self::OrderedProbit(OrderedProbit::default()),
+            Self::Graded(Graded::default()),
         ]
     }
 
     /// The likelihood the acquisition scores candidate pairs with: itself, except the
-    /// ordered probit, whose queries are scored by the probit's information about the
-    /// preference's *direction*.
+    /// ordered probit and the graded likelihood, whose queries are scored by the probit's
+    /// information about the preference's *direction* (at the acquisition scale: `u_1`,
+    /// 1 prior standard deviation with a graded model's unit levels).
     ///
     /// Why: a tie band is sharp (a few noise sd wide at small `u`), and the three-outcome
     /// information gain rewards pairs whose gap sits on the band's edge, where "tie" and
@@ -486,10 +779,16 @@ impl AnyLikelihood {
     /// 4 trials): the three-outcome gain gave tabletop r 0.83, 47% of the answers ties,
     /// against 0.97 with the direction's gain. The three-outcome gain stays available as
     /// [`Likelihood::information_gain`].
+    ///
+    /// The graded likelihood's eight outcomes (side and level) fail the same way: their
+    /// information is largest where the gap sits on a level's cut. Measured with
+    /// `uupl.sim.run_trials("tabletop", "uupl-graded", 6)`: r 0.842 with the eight-outcome
+    /// answer precision, 0.944 with the direction's at `u_1 = 1`, and 0.861 / 0.878 at
+    /// the sharper scales 0.1 / 0.3 (thermal 0.9944, 0.9971, 0.9902, 0.9974).
     #[must_use]
     pub fn for_queries(&self) -> Self {
         match self {
-            Self::OrderedProbit(_) => Self::Probit,
+            Self::OrderedProbit(_) | Self::Graded(_) => Self::Probit,
             other => *other,
         }
     }
@@ -508,6 +807,7 @@ impl AnyLikelihood {
             Self::Probit => &Probit,
             Self::Logistic => &Logistic,
             Self::OrderedProbit(o) => o,
+            Self::Graded(g) => g,
         }
     }
 }
@@ -525,6 +825,7 @@ impl Likelihood for AnyLikelihood {
             Self::Probit => Probit.win(z),
             Self::Logistic => Logistic.win(z),
             Self::OrderedProbit(o) => o.win(z),
+            Self::Graded(g) => g.win(z),
         }
     }
     fn log_prob(&self, outcome: Outcome, z: f64) -> Option<f64> {
@@ -532,6 +833,7 @@ impl Likelihood for AnyLikelihood {
             Self::Probit => Probit.log_prob(outcome, z),
             Self::Logistic => Logistic.log_prob(outcome, z),
             Self::OrderedProbit(o) => o.log_prob(outcome, z),
+            Self::Graded(g) => g.log_prob(outcome, z),
         }
     }
     fn tie(&self, z: f64) -> Option<Terms> {
@@ -539,6 +841,7 @@ impl Likelihood for AnyLikelihood {
             Self::Probit => Probit.tie(z),
             Self::Logistic => Logistic.tie(z),
             Self::OrderedProbit(o) => o.tie(z),
+            Self::Graded(g) => g.tie(z),
         }
     }
     fn average(&self, outcome: Outcome, m: f64, v: f64, u: f64) -> Option<Average> {
@@ -546,6 +849,32 @@ impl Likelihood for AnyLikelihood {
             Self::Probit => Probit.average(outcome, m, v, u),
             Self::Logistic => Logistic.average(outcome, m, v, u),
             Self::OrderedProbit(o) => o.average(outcome, m, v, u),
+            Self::Graded(g) => g.average(outcome, m, v, u),
+        }
+    }
+    fn level_terms(&self, outcome: Outcome, level: usize, z: f64) -> Option<Terms> {
+        match self {
+            Self::Graded(g) => g.level_terms(outcome, level, z),
+            _ => self.terms(outcome, z),
+        }
+    }
+    fn level_log_prob(&self, outcome: Outcome, level: usize, z: f64) -> Option<f64> {
+        match self {
+            Self::Graded(g) => g.level_log_prob(outcome, level, z),
+            _ => self.log_prob(outcome, z),
+        }
+    }
+    fn level_average(
+        &self,
+        outcome: Outcome,
+        level: usize,
+        m: f64,
+        v: f64,
+        u: f64,
+    ) -> Option<Average> {
+        match self {
+            Self::Graded(g) => g.level_average(outcome, level, m, v, u),
+            _ => self.average(outcome, m, v, u),
         }
     }
     fn information_gain(&self, dmu: f64, g: f64, u: f64) -> f64 {
@@ -755,7 +1084,7 @@ impl PairAnswers {
             w: 0.0,
         };
         for (n, l, o) in self.cells() {
-            let Some(a) = lik.terms(o, y / u[l]) else {
+            let Some(a) = lik.level_terms(o, l, y / u[l]) else {
                 continue;
             };
             let n = n as f64;
@@ -769,7 +1098,7 @@ impl PairAnswers {
     /// `ln p` alone at gap `y`.
     pub fn log_p<L: Likelihood + ?Sized>(&self, lik: &L, y: f64, u: &[f64; 4]) -> f64 {
         self.cells()
-            .filter_map(|(n, l, o)| lik.log_prob(o, y / u[l]).map(|v| n as f64 * v))
+            .filter_map(|(n, l, o)| lik.level_log_prob(o, l, y / u[l]).map(|v| n as f64 * v))
             .sum()
     }
 
@@ -777,7 +1106,7 @@ impl PairAnswers {
     pub fn curvature_slope<L: Likelihood + ?Sized>(&self, lik: &L, y: f64, u: &[f64; 4]) -> f64 {
         self.cells()
             .filter_map(|(n, l, o)| {
-                lik.terms(o, y / u[l])
+                lik.level_terms(o, l, y / u[l])
                     .map(|a| n as f64 * a.w_slope / (u[l] * u[l] * u[l]))
             })
             .sum()
@@ -816,7 +1145,7 @@ mod tests {
                         (false, true) => Outcome::First,
                         (false, false) => Outcome::Second,
                     };
-                    let a = lik.terms(o, y / u[l]).unwrap();
+                    let a = lik.level_terms(o, l, y / u[l]).unwrap();
                     lp += a.log_p;
                     g += a.g / u[l];
                     w += a.w / (u[l] * u[l]);

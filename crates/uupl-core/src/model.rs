@@ -594,7 +594,7 @@ impl<K: Kernel> PreferenceModel<K> {
                 let (p, sign) = self.pair_of(c);
                 let outcome = if c.tie { Outcome::Tie } else { Outcome::First };
                 self.likelihood
-                    .terms(outcome, sign * y[p] / scales.u(c.level))
+                    .level_terms(outcome, c.level.index(), sign * y[p] / scales.u(c.level))
                     .map_or(0.0, |t| t.g)
             })
             .collect()
@@ -1720,6 +1720,7 @@ impl<K: Kernel> PreferenceModel<K> {
                         pair: p,
                         outcome,
                         u: u[l],
+                        level: l,
                     });
                 }
             }

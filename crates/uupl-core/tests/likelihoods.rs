@@ -1,7 +1,7 @@
 //! Every likelihood against an independent dense computation on small problems: a
 //! textbook Newton iteration in `f`-space with the `M x M` kernel (R&W Alg. 3.1 with a
 //! dense LU), whose per-answer terms are written here from the definitions
-//! (`Phi`, the logistic function, the ordered-probit band) and share no code with the
+//! (`Phi`, the logistic function, the ordered-probit band, the graded intervals) and share no code with the
 //! crate's pair-space solver.
 
 mod common;
@@ -24,8 +24,8 @@ fn cdf(x: f64) -> f64 {
 }
 
 /// `(ln p, d ln p / dz, d^2 ln p / dz^2)` of one answer, from the definitions:
-/// `outcome` 0 = first preferred, 2 = tie.
-fn textbook(lik: &AnyLikelihood, outcome: u8, z: f64) -> (f64, f64, f64) {
+/// `outcome` 0 = first preferred, 2 = tie; `level` the level index.
+fn textbook(lik: &AnyLikelihood, outcome: u8, level: usize, z: f64) -> (f64, f64, f64) {
     // p, p', p'' in z, then the log derivatives
     let (p, d1, d2) = match (lik, outcome) {
         (AnyLikelihood::Probit, 0) => (cdf(z), phi(z), -z * phi(z)),
@@ -46,6 +46,23 @@ fn textbook(lik: &AnyLikelihood, outcome: u8, z: f64) -> (f64, f64, f64) {
             let (a, b) = (o.band() - z, -o.band() - z);
             (cdf(a) - cdf(b), phi(b) - phi(a), b * phi(b) - a * phi(a))
         }
+        (AnyLikelihood::Graded(g), 0) => {
+            // Phi((hi - z) / w) - Phi((lo - z) / w) on the level's interval [lo, hi)
+            let (c, w) = (g.cuts(), g.width());
+            let lo = if level < 3 { c[level] } else { 0.0 };
+            let a_lo = (lo - z) / w;
+            let (p_hi, phi_hi, aphi_hi) = if level == 0 {
+                (1.0, 0.0, 0.0)
+            } else {
+                let a_hi = (c[level - 1] - z) / w;
+                (cdf(a_hi), phi(a_hi), a_hi * phi(a_hi))
+            };
+            (
+                p_hi - cdf(a_lo),
+                (phi(a_lo) - phi_hi) / w,
+                (a_lo * phi(a_lo) - aphi_hi) / (w * w),
+            )
+        }
         _ => unreachable!(),
     };
     (p.ln(), d1 / p, d2 / p - (d1 / p).powi(2))
@@ -64,7 +81,8 @@ fn dense_laplace(m: &PreferenceModel<Rbf>, lik: &AnyLikelihood) -> (Vec<f64>, Ma
         for c in m.comparisons() {
             let u = m.levels().u(c.level);
             let (i, j) = (c.winner, c.loser);
-            let (_, g, d2) = textbook(lik, if c.tie { 2 } else { 0 }, (f[i] - f[j]) / u);
+            let outcome = if c.tie { 2 } else { 0 };
+            let (_, g, d2) = textbook(lik, outcome, c.level.index(), (f[i] - f[j]) / u);
             grad[i] += g / u;
             grad[j] -= g / u;
             let w = -d2 / (u * u);
@@ -94,6 +112,14 @@ fn dense_laplace(m: &PreferenceModel<Rbf>, lik: &AnyLikelihood) -> (Vec<f64>, Ma
 fn every_likelihood_matches_dense_newton() {
     for seed in 0..3u64 {
         for lik in AnyLikelihood::all_defaults() {
+            // the textbook formulas divide by p: keep the graded intervals wide enough
+            // that no answer of the small contradicting pool sits in a far tail
+            let lik = match lik {
+                AnyLikelihood::Graded(_) => {
+                    AnyLikelihood::Graded(uupl_core::Graded::new([1.0, 0.5, 0.2], 0.6).unwrap())
+                }
+                other => other,
+            };
             let mut r = common::rng(seed);
             let pool: Vec<[f64; 2]> = (0..6)
                 .map(|_| [r.random_range(-1.5..1.5), r.random_range(-1.5..1.5)])

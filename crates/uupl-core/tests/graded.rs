@@ -1,0 +1,239 @@
+//! The graded likelihood: the level as the size of the gap.
+//!
+//! Checked against independent computations: finite differences of its own `ln p`, a
+//! dense Riemann sum for the Gaussian averages and the information gain, the eight
+//! outcomes summing to one, the paper's level design for the default cuts, and the model
+//! and its EP evidence running on it (gradient against finite differences).
+
+use uupl_core::evidence::EvidenceApproximation;
+use uupl_core::levels::delta_f_lap;
+use uupl_core::likelihood::{DEFAULT_GRADED_CUTS, DEFAULT_GRADED_WIDTH};
+use uupl_core::{
+    AnyLikelihood, Graded, Level, Likelihood, Outcome, Points, PreferenceModel, Rbf,
+    UncertaintyLevels,
+};
+
+const ZS: [f64; 9] = [-3.0, -0.7, -0.2, 0.0, 0.07, 0.2, 0.4, 0.9, 4.0];
+
+fn graded() -> Graded {
+    Graded::default()
+}
+
+fn close(a: f64, b: f64, tol: f64) -> bool {
+    (a - b).abs() <= tol * (1.0 + a.abs().max(b.abs()))
+}
+
+#[test]
+fn the_eight_outcomes_sum_to_one_and_the_levels_sum_to_the_side() {
+    let g = graded();
+    for z in ZS {
+        let mut total = 0.0;
+        for o in [Outcome::First, Outcome::Second] {
+            let side: f64 = (0..4)
+                .map(|l| g.level_log_prob(o, l, z).unwrap().exp())
+                .sum();
+            let whole = g.log_prob(o, z).unwrap().exp();
+            assert!(close(side, whole, 1e-12), "z {z}: {side} vs {whole}");
+            total += side;
+        }
+        assert!(close(total, 1.0, 1e-12), "z {z}: {total}");
+        assert!(g.level_terms(Outcome::Tie, 0, z).is_none());
+    }
+}
+
+#[test]
+fn level_terms_match_finite_differences_and_are_log_concave() {
+    let g = Graded::new([0.9, 0.4, 0.1], 0.05).unwrap();
+    let h = 1e-5;
+    for level in 0..4 {
+        for o in [Outcome::First, Outcome::Second] {
+            for z in ZS.iter().map(|z| z * 0.5) {
+                let t = g.level_terms(o, level, z).unwrap();
+                let lp = |x: f64| g.level_log_prob(o, level, x).unwrap();
+                let w = |x: f64| g.level_terms(o, level, x).unwrap().w;
+                let fd_g = (lp(z + h) - lp(z - h)) / (2.0 * h);
+                let fd_w = -(lp(z + h) - 2.0 * lp(z) + lp(z - h)) / (h * h);
+                let fd_s = (w(z + h) - w(z - h)) / (2.0 * h);
+                assert!(
+                    close(t.g, fd_g, 1e-5),
+                    "g l{level} {o:?} z {z}: {} {fd_g}",
+                    t.g
+                );
+                assert!(
+                    close(t.w, fd_w, 2e-3),
+                    "w l{level} {o:?} z {z}: {} {fd_w}",
+                    t.w
+                );
+                assert!(close(t.w_slope, fd_s, 1e-4), "w' l{level} {o:?} z {z}");
+                assert!(t.w >= 0.0);
+            }
+        }
+    }
+}
+
+/// `E[p]`, `E[p t] / sd`, `E[p (t^2 - 1)] / v` by a dense midpoint sum over `t`.
+fn dense_average(g: &Graded, o: Outcome, level: usize, m: f64, v: f64, u: f64) -> [f64; 3] {
+    let sd = v.sqrt();
+    let n = 200_000;
+    let (lo, hi) = (-12.0, 12.0);
+    let dt = (hi - lo) / n as f64;
+    let mut z = [0.0; 3];
+    for i in 0..n {
+        let t = lo + (i as f64 + 0.5) * dt;
+        let phi = (-0.5 * t * t).exp() / (2.0 * std::f64::consts::PI).sqrt();
+        let p = g.level_log_prob(o, level, (m + sd * t) / u).unwrap().exp() * phi * dt;
+        z[0] += p;
+        z[1] += p * t;
+        z[2] += p * (t * t - 1.0);
+    }
+    let d1 = z[1] / (z[0] * sd);
+    [z[0].ln(), d1, z[2] / (z[0] * v) - d1 * d1]
+}
+
+#[test]
+fn level_averages_match_a_dense_sum() {
+    let g = graded();
+    for (m, v, u) in [
+        (0.0, 0.3, 1.0),
+        (0.4, 0.05, 1.0),
+        (-0.2, 1.5, 0.7),
+        (1.2, 0.01, 2.0),
+    ] {
+        for level in 0..4 {
+            for o in [Outcome::First, Outcome::Second] {
+                let a = g.level_average(o, level, m, v, u).unwrap();
+                let [lz, d1, d2] = dense_average(&g, o, level, m, v, u);
+                assert!(close(a.log_z, lz, 1e-6), "ln Z l{level} {o:?} m {m} v {v}");
+                assert!(close(a.d1, d1, 1e-5), "d1 l{level} {o:?} m {m} v {v}");
+                assert!(close(a.d2, d2, 1e-4), "d2 l{level} {o:?} m {m} v {v}");
+            }
+        }
+    }
+}
+
+#[test]
+fn information_gain_matches_a_dense_sum_and_its_limits() {
+    let g = graded();
+    for (dmu, var) in [(0.0f64, 0.5f64), (0.3, 0.1), (-1.0, 2.0), (0.05, 0.01)] {
+        let sd = var.sqrt();
+        let n = 100_000;
+        let dt = 24.0 / n as f64;
+        let (mut mean_p, mut cond) = ([0.0; 8], 0.0);
+        for i in 0..n {
+            let t = -12.0 + (i as f64 + 0.5) * dt;
+            let w = (-0.5 * t * t).exp() / (2.0 * std::f64::consts::PI).sqrt() * dt;
+            let z = dmu + sd * t;
+            let mut k = 0;
+            for o in [Outcome::First, Outcome::Second] {
+                for level in 0..4 {
+                    let p = g.level_log_prob(o, level, z).unwrap().exp();
+                    mean_p[k] += w * p;
+                    if p > 0.0 {
+                        cond -= w * p * p.ln();
+                    }
+                    k += 1;
+                }
+            }
+        }
+        let marginal: f64 = mean_p
+            .iter()
+            .filter(|&&p| p > 0.0)
+            .map(|&p| -p * p.ln())
+            .sum();
+        let dense = (marginal - cond) / std::f64::consts::LN_2;
+        let ig = g.information_gain(dmu, var, 1.0);
+        assert!(
+            close(ig, dense, 1e-4),
+            "dmu {dmu} var {var}: {ig} vs {dense}"
+        );
+        // the level adds information about the gap beyond its side
+        assert!(ig >= uupl_core::Probit.information_gain(dmu, var, g.width()) - 1e-9);
+    }
+    assert_eq!(g.information_gain(0.3, 0.0, 1.0), 0.0);
+    assert!(g.answer_precision(0.0, 0.5, 1.0) > 0.0);
+}
+
+#[test]
+fn default_cuts_are_the_midpoints_of_the_paper_level_gaps() {
+    // d_max: the largest single-answer posterior gap at the RBF reference pair (k12 = e^-1)
+    let k12 = (-1.0f64).exp();
+    let d_max = (0..4000)
+        .map(|i| 10f64.powf(-3.0 + 6.0 * i as f64 / 3999.0))
+        .map(|u| delta_f_lap(u, k12, 1.0).unwrap())
+        .fold(0.0, f64::max);
+    let want = [5.0 / 6.0 * d_max, 0.5 * d_max, d_max / 6.0];
+    for (c, w) in DEFAULT_GRADED_CUTS.iter().zip(want) {
+        assert!((c - w).abs() < 0.005, "cut {c} vs {w} (d_max {d_max})");
+    }
+    assert!((DEFAULT_GRADED_WIDTH - d_max / 6.0).abs() < 0.005);
+}
+
+#[test]
+fn bad_parameters_are_refused_by_name() {
+    for cuts in [
+        [0.1, 0.5, 0.05],
+        [0.5, 0.3, 0.0],
+        [f64::NAN, 0.3, 0.1],
+        [1e9, 0.3, 0.1],
+    ] {
+        let e = Graded::new(cuts, 0.1).unwrap_err().to_string();
+        assert!(e.contains("graded_cuts"), "{e}");
+    }
+    for w in [0.0, -1.0, f64::INFINITY, 20.0] {
+        let e = Graded::new([0.5, 0.3, 0.1], w).unwrap_err().to_string();
+        assert!(e.contains("graded_width"), "{e}");
+    }
+    assert!(AnyLikelihood::from_name("graded", Some(1.0)).is_err());
+    assert_eq!(
+        AnyLikelihood::from_name("graded", None).unwrap(),
+        AnyLikelihood::Graded(Graded::default())
+    );
+}
+
+fn graded_model(answers: &[(f64, f64, Level)], lengthscale: f64) -> PreferenceModel {
+    let kernel = Rbf::from_lengthscale(lengthscale).unwrap();
+    let mut m = PreferenceModel::new(kernel, UncertaintyLevels::constant(1.0).unwrap())
+        .with_likelihood(AnyLikelihood::Graded(Graded::default()))
+        .unwrap();
+    for &(a, b, level) in answers {
+        m.add(&[a], &[b], level).unwrap();
+    }
+    m
+}
+
+#[test]
+fn a_graded_model_reads_the_level_as_the_size_of_the_gap() {
+    // the same choice at "very confident" must open a wider posterior gap than at "very
+    // uncertain", and the very-uncertain gap must stay below the smallest cut
+    let gap = |level| {
+        let m = graded_model(&[(0.0, 1.0, level)], 0.3);
+        let mu = m
+            .predict_mean(Points::new(&[0.0, 1.0], 1).unwrap())
+            .unwrap();
+        mu[0] - mu[1]
+    };
+    let (g1, g4) = (gap(Level::VeryConfident), gap(Level::VeryUncertain));
+    assert!(g1 > g4 && g4 > 0.0, "{g1} {g4}");
+    assert!(g4 < DEFAULT_GRADED_CUTS[2], "{g4}");
+    assert!(g1 > DEFAULT_GRADED_CUTS[1], "{g1}");
+}
+
+#[test]
+fn the_graded_ep_evidence_gradient_matches_finite_differences() {
+    let answers = [
+        (0.0, 1.0, Level::VeryConfident),
+        (0.3, 0.5, Level::Uncertain),
+        (0.5, 0.3, Level::VeryUncertain),
+        (0.8, 0.1, Level::Confident),
+        (0.2, 0.25, Level::VeryUncertain),
+    ];
+    let ep = EvidenceApproximation::Ep;
+    let grad = graded_model(&answers, 0.3)
+        .log_evidence_gradient_with(ep)
+        .unwrap();
+    let h: f64 = 1e-4;
+    let at = |ls: f64| graded_model(&answers, ls).log_evidence_with(ep).unwrap();
+    let fd = (at(0.3 * h.exp()) - at(0.3 * (-h).exp())) / (2.0 * h);
+    assert!(close(grad[0], fd, 1e-3), "{} vs {fd}", grad[0]);
+    assert!(at(0.3).is_finite() && at(0.3) < 0.0);
+}

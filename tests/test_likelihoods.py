@@ -12,7 +12,7 @@ def _model(**kw: object) -> uupl.PreferenceModel:
     return uupl.PreferenceModel(kernel=uupl.RBF(lengthscale=1.0), **kw)  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize("name", ["probit", "logistic", "ordered_probit"])
+@pytest.mark.parametrize("name", ["probit", "logistic", "ordered_probit", "graded"])
 def test_each_likelihood_learns_the_order(name: str) -> None:
     m = _model(likelihood=name)
     assert m.likelihood == name
@@ -62,3 +62,24 @@ def test_bad_likelihoods_and_ties_are_named_errors() -> None:
     with pytest.raises(ValueError, match="ties"):
         t.add_many(np.zeros((1, 2)), np.ones((1, 2)), np.array([1]), ties=np.array([True, False]))
     assert len(t) == 0
+
+
+def test_graded_answers_read_the_level_as_the_size_of_the_gap() -> None:
+    m = _model(likelihood="graded")
+    np.testing.assert_array_equal(m.levels.u, np.ones(4))  # its cuts are in prior sds
+    a, b = np.array([0.0, 0.0]), np.array([1.0, 0.5])
+    gaps = []
+    for level in (1, 2, 3, 4):
+        g = _model(likelihood="graded")
+        g.add(a, b, level)
+        gaps.append(float(np.subtract(*g.predict_mean(np.stack([a, b])))))
+    # a more confident answer opens a wider gap, and "very uncertain" stays near a tie
+    assert gaps[0] > gaps[1] > gaps[2] > gaps[3] > 0.0
+    assert gaps[3] < 0.10 < gaps[1]
+    m.add(a, b, 1)
+    back = uupl.PreferenceModel.from_json(m.to_json())
+    assert back.likelihood == "graded"
+    ab = np.stack([a, b])
+    np.testing.assert_array_equal(back.predict_mean(ab), m.predict_mean(ab))
+    with pytest.raises(ValueError, match="tie_band"):
+        _model(likelihood="graded", tie_band=1.0)

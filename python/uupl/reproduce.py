@@ -43,7 +43,7 @@ from uupl.plotting import pyplot
 from uupl.sim import METHOD_NAMES
 
 TASKS = ("thermal", "tabletop", "driving")
-MAIN = ("uupl", "uupl-hand-tuned", "uupl-printed", "chu", "benavoli", "biyik")
+MAIN = ("uupl", "uupl-hand-tuned", "uupl-graded", "uupl-printed", "chu", "benavoli", "biyik")
 ABLATION = ("uupl", "uupl-no-gmm", "uupl-no-uncertainty", "uupl-no-both")
 BASELINES = ("chu", "benavoli", "biyik")
 NAMES = METHOD_NAMES  # the table names, from Rust (uupl_sim::Method::name)
@@ -69,7 +69,7 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
     jobs = [(t, m, args.noise) for t in TASKS for m in MAIN]
     jobs += [("tabletop", m, args.noise) for m in ABLATION if m != "uupl"]
     if args.noise is None:
-        jobs += [(t, m, NOISE) for t in TASKS for m in ("uupl", "uupl-printed")]
+        jobs += [(t, m, NOISE) for t in TASKS for m in ("uupl", "uupl-graded", "uupl-printed")]
     queries = QUICK_QUERIES if args.quick else FULL_QUERIES
     trials = 2 if args.quick else args.trials
     results: dict[str, Any] = {"seed": args.seed, "trials": trials, "quick": args.quick,
@@ -156,7 +156,7 @@ def _write_tables(results: dict[str, Any], out: Path) -> str:
                   "for levels 1..4):", "",
                   "| method | " + " | ".join(TASKS) + " |", "|---" * 4 + "|"]
         by = {(x["task"], x["method"]): np.array(x["r"])[:, -1] for x in noisy}
-        for method in ("uupl", "uupl-printed"):
+        for method in ("uupl", "uupl-graded", "uupl-printed"):
             cells = [f"{by[(t, method)].mean():.4f} +- {by[(t, method)].std(ddof=1):.4f}"
                      for t in TASKS]
             lines.append(f"| {NAMES[method]} | " + " | ".join(cells) + " |")

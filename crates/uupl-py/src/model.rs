@@ -68,6 +68,14 @@ use crate::levels::{level, PyGmm, PyLevels};
 ///     contradicting answers can be told from a wiggly function; 0 in active sessions (the
 ///     paper's model). ``"fit"``: fitted with every fit; ``"fixed"`` or a number: never.
 ///
+/// likelihood : {"probit", "logistic", "ordered_probit", "graded"}, default "probit"
+///     How an answer is read. ``"probit"`` is the paper's ``Phi((f_w - f_l) / u_l)``;
+///     ``"ordered_probit"`` adds "no preference" (``tie_band``); ``"graded"`` reads the
+///     level as the size of the gap (level 1 "very confident": above 0.51 prior standard
+///     deviations of ``f``, 2: 0.305-0.51, 3: 0.10-0.305, 4: below 0.10, with answer
+///     noise 0.10; the midpoints of the paper's designed level gaps), and then defaults to
+///     unit levels. Not the paper's likelihood; see ``docs/hyperparameters.md``.
+///
 /// Every scale ``u_l`` must lie within ``uupl.SCALE_RANGE`` (1e-3 .. 1e6) prior standard
 /// deviations of the kernel; otherwise the constructor raises ``InvalidInputError``.
 ///
@@ -358,9 +366,11 @@ impl PyModel {
             None if given => FitSchedule::Fixed,
             None => FitSchedule::EveryAnswer,
         };
-        let lv = match levels {
-            Some(l) => l.inner,
-            None => UncertaintyLevels::design(&k).py()?,
+        let lv = match (levels, likelihood) {
+            (Some(l), _) => l.inner,
+            // the graded likelihood's cuts are in prior sds of f: unit levels
+            (None, uupl_core::AnyLikelihood::Graded(_)) => UncertaintyLevels::constant(1.0).py()?,
+            (None, _) => UncertaintyLevels::design(&k).py()?,
         };
         let mut inner = PreferenceModel::new(k, lv)
             .with_likelihood(likelihood)
@@ -886,8 +896,8 @@ impl PyModel {
         PyArray1::from_vec(py, t)
     }
 
-    /// The answer likelihood's name (``"probit"``, ``"logistic"`` or
-    /// ``"ordered_probit"``).
+    /// The answer likelihood's name (``"probit"``, ``"logistic"``, ``"ordered_probit"``
+    /// or ``"graded"``).
     #[getter]
     fn likelihood(&self) -> &'static str {
         use uupl_core::Likelihood;

@@ -60,6 +60,12 @@ pub enum Method {
     /// `Uupl(Rising)`. For a person with close calls ([`PersonConfig::close_calls`]); not
     /// in Table I ([`Method::ALL`]).
     UuplTies,
+    /// UUPL with graded answers ([`uupl_core::Graded`] with its documented defaults,
+    /// unit levels): the level read as the size of the gap, not as the sharpness of the
+    /// choice; otherwise as `Uupl(Rising)` (GMM, fitted lengthscales, the library's
+    /// queries scored by the direction's information, as for ties). Not the paper's
+    /// likelihood: a row of its own.
+    UuplGraded,
     /// Baseline 2, Benavoli & Azzimonti 2024: noise-free likelihood, truncated-Gaussian
     /// posterior sampled by LinESS (1000 samples after 200), mean prediction; random
     /// query pairs. An answer that contradicts earlier ones (possible only with a noisy
@@ -72,9 +78,10 @@ pub enum Method {
 
 impl Method {
     /// Every method, in table order.
-    pub const ALL: [Method; 9] = [
+    pub const ALL: [Method; 10] = [
         Method::Uupl(Branch::Rising),
         Method::UuplHandTuned,
+        Method::UuplGraded,
         Method::Uupl(Branch::Decreasing),
         Method::ChuGhahramani,
         Method::Benavoli,
@@ -95,6 +102,7 @@ impl Method {
             Method::UuplNoUncertainty => "uupl-no-uncertainty",
             Method::UuplNoBoth => "uupl-no-both",
             Method::UuplTies => "uupl-ties",
+            Method::UuplGraded => "uupl-graded",
             Method::Biyik => "biyik",
             Method::ChuGhahramani => "chu",
             Method::Benavoli => "benavoli",
@@ -125,6 +133,7 @@ impl Method {
             Method::UuplNoUncertainty => "UUPL w/o human uncertainty",
             Method::UuplNoBoth => "UUPL w/o both",
             Method::UuplTies => "UUPL with ties (ordered probit)",
+            Method::UuplGraded => "UUPL, graded answers (not the paper's likelihood)",
             Method::Biyik => "Baseline 3 (Biyik et al. 2024)",
             Method::ChuGhahramani => "Baseline 1 (Chu & Ghahramani 2005)",
             Method::Benavoli => "Baseline 2 (Benavoli & Azzimonti 2024)",
@@ -350,6 +359,13 @@ pub fn run_trial(
             let model = PreferenceModel::new(kernel, designed)
                 .with_gmm(gmm)
                 .with_likelihood(ties)?;
+            return drive_with(&run, widths.prepare(model, &bounds)?, policy);
+        }
+        Method::UuplGraded => {
+            let graded = uupl_core::AnyLikelihood::Graded(Default::default());
+            let model = PreferenceModel::new(kernel, uupl_core::UncertaintyLevels::constant(1.0)?)
+                .with_gmm(gmm)
+                .with_likelihood(graded)?;
             return drive_with(&run, widths.prepare(model, &bounds)?, policy);
         }
         Method::UuplNoGmm => (designed, None),

@@ -83,3 +83,10 @@ def test_graded_answers_read_the_level_as_the_size_of_the_gap() -> None:
     np.testing.assert_array_equal(back.predict_mean(ab), m.predict_mean(ab))
     with pytest.raises(ValueError, match="tie_band"):
         _model(likelihood="graded", tie_band=1.0)
+    # its noise is its width: a level-scale answer noise is refused, naming the argument
+    for noise in ("fit", 0.2):
+        with pytest.raises(ValueError, match="answer_noise"):
+            _model(likelihood="graded", answer_noise=noise)
+    with pytest.raises(ValueError, match="answer_noise"):
+        m.answer_noise = 0.2
+    assert m.answer_noise == 0.0 and len(m) == 1

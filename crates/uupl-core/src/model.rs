@@ -20,6 +20,26 @@ use crate::linalg;
 use crate::normal::gaussian_norm;
 use crate::points::{check_bounds, same_point, PointStore, Points};
 
+/// The graded likelihood's answer noise is its width: a level-scale answer noise (set,
+/// or always fitted) would stretch its cuts instead, so the two are refused together.
+fn check_graded_noise(
+    likelihood: &AnyLikelihood,
+    sigma: f64,
+    evidence: &EvidenceOptions,
+) -> Result<()> {
+    let always = matches!(evidence.answer_noise, evidence::NoiseFit::On(_));
+    if matches!(likelihood, AnyLikelihood::Graded(_)) && (sigma != 0.0 || always) {
+        return Err(UuplError::InvalidParameter {
+            name: "answer_noise",
+            reason: "the graded likelihood's answer noise is its width (Graded::new); a \
+                     level-scale answer noise would stretch its cuts: keep it 0 and \
+                     unfitted (\"auto\" or \"fixed\")"
+                .into(),
+        });
+    }
+    Ok(())
+}
+
 /// `(ln Z, d ln Z / d ln l, EP site parameters, d ln Z / d sigma)`; the last only from
 /// EP.
 pub(crate) type EvidenceWithGradient = (f64, Vec<f64>, Vec<(f64, f64)>, Option<f64>);
@@ -227,6 +247,7 @@ impl<K: Kernel> PreferenceModel<K> {
     /// Changes the answer likelihood and refits (see
     /// [`with_likelihood`](Self::with_likelihood)).
     pub fn set_likelihood(&mut self, likelihood: AnyLikelihood) -> Result<FitReport> {
+        check_graded_noise(&likelihood, self.answer_noise, &self.evidence)?;
         if !likelihood.allows_ties() && self.comparisons.iter().any(|c| c.tie) {
             return Err(UuplError::InvalidParameter {
                 name: "likelihood",
@@ -270,6 +291,7 @@ impl<K: Kernel> PreferenceModel<K> {
     /// Changes the hyperparameter-learning settings (from the next answer on).
     pub fn set_evidence_options(&mut self, options: EvidenceOptions) -> Result<()> {
         options.validate()?;
+        check_graded_noise(&self.likelihood, self.answer_noise, &options)?;
         self.evidence = options;
         Ok(())
     }
@@ -635,7 +657,8 @@ impl<K: Kernel> PreferenceModel<K> {
     /// before changing anything; call it to check a freshly built model.
     pub fn validate(&self) -> Result<()> {
         self.levels.check_for(&self.kernel)?;
-        check_answer_noise(self.answer_noise, &self.kernel)
+        check_answer_noise(self.answer_noise, &self.kernel)?;
+        check_graded_noise(&self.likelihood, self.answer_noise, &self.evidence)
     }
 
     // ----- adding data ---------------------------------------------------------------
@@ -827,6 +850,7 @@ impl<K: Kernel> PreferenceModel<K> {
     /// ```
     pub fn set_answer_noise(&mut self, sigma: f64) -> Result<FitReport> {
         check_answer_noise(sigma, &self.kernel)?;
+        check_graded_noise(&self.likelihood, sigma, &self.evidence)?;
         self.atomically(|m| {
             m.answer_noise = sigma;
             let warm = m.current_warm();

@@ -237,3 +237,31 @@ fn the_graded_ep_evidence_gradient_matches_finite_differences() {
     assert!(close(grad[0], fd, 1e-3), "{} vs {fd}", grad[0]);
     assert!(at(0.3).is_finite() && at(0.3) < 0.0);
 }
+
+#[test]
+fn a_level_scale_answer_noise_is_refused_with_graded_answers() {
+    use uupl_core::evidence::{EvidenceOptions, NoiseFit, NoisePrior};
+    let mut m = graded_model(&[(0.0, 1.0, Level::Confident)], 0.3);
+    let before = m.to_json();
+    let e = m.set_answer_noise(0.2).unwrap_err().to_string();
+    assert!(e.contains("answer_noise") && e.contains("graded"), "{e}");
+    let always = EvidenceOptions {
+        answer_noise: NoiseFit::On(NoisePrior::default()),
+        ..EvidenceOptions::default()
+    };
+    assert!(m.set_evidence_options(always).is_err());
+    assert_eq!(m.to_json(), before);
+    // the other way round: a model with a noise cannot switch to graded answers
+    let mut probit = PreferenceModel::new(
+        Rbf::from_lengthscale(0.3).unwrap(),
+        UncertaintyLevels::constant(1.0).unwrap(),
+    );
+    probit.set_answer_noise(0.2).unwrap();
+    let e = probit
+        .set_likelihood(AnyLikelihood::Graded(Graded::default()))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("answer_noise"), "{e}");
+    // "auto" (the default) simply does not fit it
+    assert!(m.set_evidence_options(EvidenceOptions::default()).is_ok());
+}

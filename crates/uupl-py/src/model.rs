@@ -74,7 +74,8 @@ use crate::levels::{level, PyGmm, PyLevels};
 ///     level as the size of the gap (level 1 "very confident": above 0.51 prior standard
 ///     deviations of ``f``, 2: 0.305-0.51, 3: 0.10-0.305, 4: below 0.10, with answer
 ///     noise 0.10; the midpoints of the paper's designed level gaps), and then defaults to
-///     unit levels. Not the paper's likelihood; see ``docs/hyperparameters.md``.
+///     unit levels; its answer noise is its width, so ``answer_noise`` must stay
+///     ``"auto"`` or ``"fixed"``. Not the paper's likelihood; see ``docs/hyperparameters.md``.
 ///
 /// Every scale ``u_l`` must lie within ``uupl.SCALE_RANGE`` (1e-3 .. 1e6) prior standard
 /// deviations of the kernel; otherwise the constructor raises ``InvalidInputError``.

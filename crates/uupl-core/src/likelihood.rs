@@ -645,14 +645,7 @@ impl Likelihood for Graded {
             }
             cond += wt * entropy;
         });
-        let total: f64 = mean_p.iter().sum();
-        let marginal: f64 = mean_p
-            .iter()
-            .map(|&p| p / total)
-            .filter(|&p| p > 0.0)
-            .map(|p| -p * p.ln())
-            .sum();
-        ((marginal - cond / total) / LN_2).max(0.0)
+        information_bits(&mean_p, cond)
     }
 
     /// `-sum P_o d2_o` over the eight outcomes (side and level).
@@ -683,7 +676,7 @@ impl Graded {
 
     /// Gauss-Legendre over `t` (the gap `dmu + sd t`) with breaks where the gap crosses
     /// a cut or zero, and a few noise widths on either side.
-    fn quadrature(&self, dmu: f64, sd: f64, u: f64, mut h: impl FnMut(f64, f64)) {
+    fn quadrature(&self, dmu: f64, sd: f64, u: f64, h: impl FnMut(f64, f64)) {
         let mut breaks = vec![-10.0, 10.0];
         let edges = [0.0, self.cuts[2], self.cuts[1], self.cuts[0]];
         for e in edges {
@@ -696,18 +689,7 @@ impl Graded {
                 }
             }
         }
-        breaks.sort_by(f64::total_cmp);
-        for w in breaks.windows(2) {
-            let (lo, hi) = (w[0], w[1]);
-            if hi - lo < 1e-12 {
-                continue;
-            }
-            let (mid, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
-            for &(x, wt) in legendre_rule() {
-                let t = mid + half * x;
-                h(t, half * wt * (-0.5 * t * t - LN_SQRT_2PI).exp());
-            }
-        }
+        standard_normal_quadrature(breaks, h);
     }
 }
 
@@ -919,7 +901,7 @@ fn legendre_rule() -> &'static [(f64, f64)] {
 /// Gauss-Legendre with breaks where the standardised gap `z = (m + sqrt(v) t) / u` crosses
 /// the points where a likelihood changes fastest, so a sharp likelihood under a wide
 /// Gaussian (or the reverse) is resolved.
-fn gaussian_quadrature(m: f64, v: f64, u: f64, mut h: impl FnMut(f64, f64)) {
+fn gaussian_quadrature(m: f64, v: f64, u: f64, h: impl FnMut(f64, f64)) {
     const Z_BREAKS: [f64; 9] = [-30.0, -10.0, -4.0, -1.5, 0.0, 1.5, 4.0, 10.0, 30.0];
     let sd = v.sqrt();
     let mut breaks = vec![-10.0, 10.0];
@@ -931,6 +913,12 @@ fn gaussian_quadrature(m: f64, v: f64, u: f64, mut h: impl FnMut(f64, f64)) {
                 .filter(|t| t.abs() < 10.0),
         );
     }
+    standard_normal_quadrature(breaks, h);
+}
+
+/// Gauss-Legendre of `E[h(t)]`, `t ~ N(0, 1)`, on `[-10, 10]` split at `breaks` (each
+/// inside, unsorted): `h(t, weight)` is called at every node.
+fn standard_normal_quadrature(mut breaks: Vec<f64>, mut h: impl FnMut(f64, f64)) {
     breaks.sort_by(f64::total_cmp);
     for w in breaks.windows(2) {
         let (lo, hi) = (w[0], w[1]);
@@ -1012,6 +1000,12 @@ pub fn numerical_information_gain<L: Likelihood + ?Sized>(
         }
         cond += w * entropy;
     });
+    information_bits(&mean_p, cond)
+}
+
+/// `H(mean p) - E H(p)` in bits from the (unnormalised) quadrature sums of the outcome
+/// probabilities and of the conditional entropy.
+fn information_bits(mean_p: &[f64], cond: f64) -> f64 {
     let total: f64 = mean_p.iter().sum();
     let marginal: f64 = mean_p
         .iter()

@@ -834,6 +834,8 @@ impl Likelihood for AnyLikelihood {
             Self::Graded(g) => g.average(outcome, m, v, u),
         }
     }
+    // Newton's and the line searches' inner loop: static dispatch as for `win`, so the
+    // probit's terms still inline; only level-aware likelihoods need an arm here
     fn level_terms(&self, outcome: Outcome, level: usize, z: f64) -> Option<Terms> {
         match self {
             Self::Graded(g) => g.level_terms(outcome, level, z),

@@ -273,8 +273,7 @@ impl<K: Kernel> PreferenceModel<K> {
     /// Sets when and how the lengthscales are fitted ([`EvidenceOptions`]; the default of
     /// [`new`](Self::new) is [`EvidenceOptions::fixed`]).
     pub fn with_evidence(mut self, options: EvidenceOptions) -> Result<Self> {
-        options.validate()?;
-        self.evidence = options;
+        self.set_evidence_options(options)?;
         Ok(self)
     }
 

@@ -343,7 +343,8 @@ pub fn run_trial(
         },
         policy,
     ) = widths.parts(&bounds, &design)?;
-    let (levels, gmm) = match method {
+    use uupl_core::AnyLikelihood;
+    let (levels, gmm, likelihood) = match method {
         Method::Biyik => {
             let pinned = pinned_at_centre(kernel, &bounds)?;
             let model = PreferenceModel::new(pinned, flat).with_gmm(None);
@@ -354,26 +355,25 @@ pub fn run_trial(
             return chu_ghahramani(&run, widths.prepare(model, &bounds)?);
         }
         Method::Benavoli => return benavoli(&run, Rbf::from_gamma(settings(task).gamma)?),
-        Method::UuplTies => {
-            let ties = uupl_core::AnyLikelihood::OrderedProbit(Default::default());
-            let model = PreferenceModel::new(kernel, designed)
-                .with_gmm(gmm)
-                .with_likelihood(ties)?;
-            return drive_with(&run, widths.prepare(model, &bounds)?, policy);
-        }
-        Method::UuplGraded => {
-            let graded = uupl_core::AnyLikelihood::Graded(Default::default());
-            let model = PreferenceModel::new(kernel, uupl_core::UncertaintyLevels::constant(1.0)?)
-                .with_gmm(gmm)
-                .with_likelihood(graded)?;
-            return drive_with(&run, widths.prepare(model, &bounds)?, policy);
-        }
-        Method::UuplNoGmm => (designed, None),
-        Method::UuplNoUncertainty => (flat, gmm),
-        Method::UuplNoBoth => (flat, None),
-        Method::Uupl(_) | Method::UuplHandTuned => (designed, gmm),
+        Method::UuplTies => (
+            designed,
+            gmm,
+            AnyLikelihood::OrderedProbit(Default::default()),
+        ),
+        // the graded cuts are in prior sds of f: unit levels
+        Method::UuplGraded => (
+            uupl_core::UncertaintyLevels::constant(1.0)?,
+            gmm,
+            AnyLikelihood::Graded(Default::default()),
+        ),
+        Method::UuplNoGmm => (designed, None, AnyLikelihood::Probit),
+        Method::UuplNoUncertainty => (flat, gmm, AnyLikelihood::Probit),
+        Method::UuplNoBoth => (flat, None, AnyLikelihood::Probit),
+        Method::Uupl(_) | Method::UuplHandTuned => (designed, gmm, AnyLikelihood::Probit),
     };
-    let model = PreferenceModel::new(kernel, levels).with_gmm(gmm);
+    let model = PreferenceModel::new(kernel, levels)
+        .with_gmm(gmm)
+        .with_likelihood(likelihood)?;
     drive_with(&run, widths.prepare(model, &bounds)?, policy)
 }
 

@@ -53,6 +53,9 @@ Methods
   builds what ``uupl elicit --bounds`` builds: inputs mapped linearly to ``[0, 10]`` per
   feature, ``RBF(gamma=0.3)``, the designed levels (rising branch, no calibration) and
   ``GmmScaling(width=0.63)`` (``python/uupl/elicit/tasks.py``); queries in ``[0, 10]^d``.
+* ``uupl-graded`` (only with ``--methods``): ``uupl.PreferenceModel(bounds=bounds,
+  likelihood="graded")``, the graded answer model (each level read as the size of the
+  gap; its signal variance fitted with the lengthscales), asking its own queries.
 * ``uupl-rand``: the same model on random pairs (the very pairs and answers that
   ``bt-rand`` gets).
 * ``uupl-best``: ``m.next_query(seed=s, goal="best")``, only when the API takes ``goal``
@@ -130,7 +133,7 @@ EUBO_INIT = 2
 EUBO_RESTARTS = 3
 EUBO_RAW_SAMPLES = 512
 QUICK_FUNCTIONS = ("camel", "hartmann3", "gp4d")
-METHOD_ORDER = ("uupl", "uupl-best", "uupl-rand", "bt-rand", "bt-eubo")
+METHOD_ORDER = ("uupl", "uupl-best", "uupl-graded", "uupl-rand", "bt-rand", "bt-eubo")
 
 F64 = np.ndarray
 
@@ -388,9 +391,15 @@ class ElicitBoxModel:
         return np.asarray(self.model.predict_mean(self.to_model(X)))
 
 
-def make_uupl(bounds: F64) -> Any:
+def make_uupl(bounds: F64, likelihood: str | None = None) -> Any:
     """``uupl.PreferenceModel(bounds=bounds)`` where uupl has the box API, else
-    :class:`ElicitBoxModel` (what ``uupl elicit --bounds`` builds today)."""
+    :class:`ElicitBoxModel` (what ``uupl elicit --bounds`` builds today); with
+    ``likelihood``, ``PreferenceModel(bounds=bounds, likelihood=likelihood)``."""
+    if likelihood is not None:
+        try:
+            return uupl.PreferenceModel(bounds=bounds, likelihood=likelihood)  # type: ignore[call-arg]
+        except TypeError as e:
+            raise UnsupportedError(f"PreferenceModel(likelihood={likelihood!r}): {e}") from e
     try:
         return uupl.PreferenceModel(bounds=bounds)  # type: ignore[call-arg]
     except TypeError:
@@ -481,12 +490,16 @@ def random_pairs(p: Problem, seed: int, n: int, noisy: bool) -> tuple[F64, F64, 
     return W, L, lv, XA
 
 
-def run_uupl_active(p: Problem, seed: int, n: int, noisy: bool, goal: str | None) -> Run:
-    """uupl with its own queries (``goal=None``: the default acquisition)."""
+def run_uupl_active(p: Problem, seed: int, n: int, noisy: bool, goal: str | None,
+                    likelihood: str | None = None) -> Run:
+    """uupl with its own queries (``goal=None``: the default acquisition; ``likelihood``:
+    the model's answer model, default its own)."""
     method = "uupl" if goal is None else f"uupl-{goal}"
+    if likelihood is not None:
+        method = f"uupl-{likelihood}"
     person = Person(p.fn.utility, p.range, noisy, rng_for("person", p.fn.name, method, seed))
     t0 = time.perf_counter()
-    m = make_uupl(p.fn.bounds)
+    m = make_uupl(p.fn.bounds, likelihood)
     kw = {} if goal is None else {"goal": goal}
     XA, XB, levels, failures = [], [], [], 0
     for q in range(n):
@@ -690,7 +703,7 @@ def print_tables(runs: list[Run], methods: list[str], functions: list[TestFuncti
             continue
         total = sum(r.seconds for r in rs)
         nq = sum(r.queries for r in rs)
-        active = m in ("uupl", "uupl-best", "bt-eubo")
+        active = m in ("uupl", "uupl-best", "uupl-graded", "bt-eubo")
         row = [m, str(len(rs)), f"{total:.1f}", f"{total / len(rs):.2f}",
                f"{sum(r.repeated_pairs for r in rs)} / {nq}" if active else "-",
                f"{sum(r.repeated_points for r in rs)} / {2 * nq}" if active else "-",
@@ -775,7 +788,8 @@ def main(argv: list[str] | None = None) -> int:
         unknown = [s for s in wanted if s not in METHOD_ORDER]
         if unknown:
             ap.error(f"unknown methods {unknown}; known: {', '.join(METHOD_ORDER)}")
-        methods = [m for m in methods if m in wanted]
+        # uupl-graded runs only when asked for
+        methods = [m for m in METHOD_ORDER if m in wanted and (m in methods or m == "uupl-graded")]
     runs: list[Run] = []
     problems = [problem(fns[k]) for k in names]
     dropped: dict[str, str] = {}
@@ -793,6 +807,8 @@ def main(argv: list[str] | None = None) -> int:
                             runs.append(run_uupl_active(p, seed, n, args.noisy, None))
                         elif m == "uupl-best":
                             runs.append(run_uupl_active(p, seed, n, args.noisy, "best"))
+                        elif m == "uupl-graded":
+                            runs.append(run_uupl_active(p, seed, n, args.noisy, None, "graded"))
                         elif m == "uupl-rand":
                             runs.append(run_uupl_random(p, seed, n, args.noisy))
                         elif m == "bt-rand" and bt is not None:

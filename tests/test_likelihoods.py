@@ -90,3 +90,38 @@ def test_graded_answers_read_the_level_as_the_size_of_the_gap() -> None:
     with pytest.raises(ValueError, match="answer_noise"):
         m.answer_noise = 0.2
     assert m.answer_noise == 0.0 and len(m) == 1
+
+
+def _answers_about(utility: object, n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Graded answers about ``utility`` on ``[0, 1]^2``: the level cut from the gap at the
+    graded likelihood's own cuts."""
+    rng = np.random.default_rng(seed)
+    xa, xb = rng.uniform(0, 1, (n, 2)), rng.uniform(0, 1, (n, 2))
+    gap = utility(xa) - utility(xb)  # type: ignore[operator]
+    level = np.select([abs(gap) >= 0.51, abs(gap) >= 0.305, abs(gap) >= 0.10], [1, 2, 3], 4)
+    win = np.where((gap >= 0)[:, None], xa, xb)
+    lose = np.where((gap >= 0)[:, None], xb, xa)
+    return win, lose, level
+
+
+def test_graded_answers_fit_the_signal_variance_and_probit_answers_do_not() -> None:
+    # under graded answers the cuts fix the scale of f: a utility with twice the gaps
+    # gets a larger prior variance; under the probit reading the variance stays 1
+    def bowl(scale: float):  # noqa: ANN202 - a test utility
+        return lambda x: -scale * np.sum((x - 0.4) ** 2, axis=1) * 4.0
+
+    fitted = []
+    for scale in (0.5, 2.0):
+        m = uupl.PreferenceModel(bounds=[[0, 1], [0, 1]], likelihood="graded",
+                                 hyperparameters="fixed")
+        m.add_many(*_answers_about(bowl(scale), 120, 1))
+        report = m.fit_hyperparameters()
+        assert report["variance"] == m.kernel.variance
+        fitted.append(report["variance"])
+    assert fitted[1] > 2.0 * fitted[0], fitted
+    p = uupl.PreferenceModel(bounds=[[0, 1], [0, 1]], hyperparameters="fixed")
+    p.add_many(*_answers_about(bowl(2.0), 120, 1))
+    assert p.fit_hyperparameters()["variance"] == 1.0 == p.kernel.variance
+    # the fitted variance is kept in the model file
+    back = uupl.PreferenceModel.from_json(m.to_json())
+    assert back.kernel.variance == m.kernel.variance

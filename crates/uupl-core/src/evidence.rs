@@ -3,10 +3,17 @@
 //! gradients.
 //!
 //! **What is fitted.** The lengthscales, one per dimension for an ARD kernel or one
-//! shared. The signal variance is *not* fitted: under designed or calibrated levels the
-//! scales `u_l` are multiples of the prior standard deviation, and scaling `f` and every
-//! `u_l` together leaves the likelihood unchanged, so the variance only fixes the units in
-//! which the posterior mean is reported (1 by default). The levels themselves do not
+//! shared. The signal variance is not fitted where it is not identifiable: under
+//! designed or calibrated levels the scales `u_l` are multiples of the prior standard
+//! deviation, and scaling `f` and every `u_l` together leaves the likelihood unchanged,
+//! so the variance only fixes the units in which the posterior mean is reported (1 by
+//! default). Under the graded likelihood ([`Graded`](crate::Graded)) the cuts fix the
+//! scale of `f`, and the variance is fitted with the lengthscales ([`VarianceFit`], a
+//! log-normal prior [`VariancePrior`] of median 1); left at 1 there, a utility with
+//! smaller gaps than a unit-variance prior expects is explained by longer lengthscales.
+//! Its gradient is `d ln Z / d ln v = sum_ij S_ij C_ij`, the evidence's sensitivity `S`
+//! contracted with the covariance itself (every kernel value scales with `v`). The
+//! levels themselves do not
 //! depend on the lengthscales ([`LevelDesign`](crate::LevelDesign) places its reference
 //! pair in lengthscale-normalised distance), and the GMM width is in lengthscales too, so
 //! both keep their meaning while the lengthscales move.
@@ -296,6 +303,106 @@ impl NoiseFit {
 /// anything.
 pub const NOISE_MAX: f64 = 10.0;
 
+/// A fitted prior variance is kept within `[exp(VARIANCE_LOG_RANGE.0),
+/// exp(VARIANCE_LOG_RANGE.1)]` (1e-4 to 1e4) by the same kind of quadratic penalty as
+/// [`LOG_RANGE`].
+pub const VARIANCE_LOG_RANGE: (f64, f64) = (-9.210_340_371_976_184, 9.210_340_371_976_184);
+
+/// The log-normal prior on the kernel's prior variance `v` when it is fitted
+/// ([`VarianceFit`]): `ln v ~ N(loc, scale^2)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct VariancePrior {
+    /// Mean of `ln v`.
+    pub loc: f64,
+    /// Standard deviation of `ln v`.
+    pub scale: f64,
+}
+
+impl Default for VariancePrior {
+    /// `loc = 0`, `scale = 1`: median `v = 1`, the variance at which the graded
+    /// likelihood's default cuts are derived from the level design
+    /// ([`DEFAULT_GRADED_CUTS`](crate::likelihood::DEFAULT_GRADED_CUTS)), a factor `e` per standard
+    /// deviation (as the lengthscale prior's shared scale). Chosen before any run; not
+    /// tuned.
+    fn default() -> Self {
+        Self {
+            loc: 0.0,
+            scale: 1.0,
+        }
+    }
+}
+
+impl VariancePrior {
+    fn validate(&self) -> Result<()> {
+        if !(self.loc.is_finite() && self.scale > 0.0 && self.scale.is_finite()) {
+            return Err(UuplError::InvalidParameter {
+                name: "variance prior",
+                reason: format!(
+                    "need a finite loc and a finite scale > 0, got loc {} and scale {}",
+                    self.loc, self.scale
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// `ln p(ln v)` up to its constant, and its derivative in `ln v`.
+    fn log_density(&self, log_v: f64) -> (f64, f64) {
+        let z = (log_v - self.loc) / self.scale;
+        (-0.5 * z * z, -z / self.scale)
+    }
+}
+
+/// Whether the kernel's prior variance `v` is fitted with the lengthscales
+/// ([`EvidenceOptions::variance`]).
+///
+/// Under the probit-type likelihoods with designed or calibrated levels the scales `u_l`
+/// are multiples of the prior standard deviation, and scaling `f` and every `u_l`
+/// together changes no answer's probability: `v` is not identifiable and stays as set.
+/// The graded likelihood ([`Graded`](crate::Graded)) reads each level as an interval of
+/// the gap with fixed cuts, which fixes the scale of `f`; there `v` is the utility's
+/// amplitude in those units, and left at 1 it is confounded with the lengthscales (a
+/// utility whose gaps are smaller than a unit-variance prior expects is explained by
+/// longer lengthscales instead). `docs/hyperparameters.md` has what was measured.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
+pub enum VarianceFit {
+    /// Never: it stays as the kernel has it.
+    Off,
+    /// Where the answers fix the scale of `f` (the graded likelihood), under this prior;
+    /// otherwise as [`Off`](Self::Off). The default.
+    Auto(VariancePrior),
+}
+
+impl Default for VarianceFit {
+    fn default() -> Self {
+        VarianceFit::Auto(VariancePrior::default())
+    }
+}
+
+impl VarianceFit {
+    /// [`Off`](Self::Off): what a model file written before the variance fit existed
+    /// holds.
+    #[must_use]
+    pub fn off() -> Self {
+        VarianceFit::Off
+    }
+
+    /// The prior the variance is fitted under for `model` now, or `None` if it is not
+    /// fitted.
+    #[must_use]
+    pub fn prior_for<K: Kernel>(&self, model: &PreferenceModel<K>) -> Option<VariancePrior> {
+        match *self {
+            VarianceFit::Off => None,
+            VarianceFit::Auto(p) => {
+                matches!(model.likelihood(), crate::AnyLikelihood::Graded(_)).then_some(p)
+            }
+        }
+    }
+}
+
 /// When the model refits its lengthscales.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -349,11 +456,16 @@ pub struct EvidenceOptions {
     /// [`NoiseFit::Auto`]: only with many answers over few items).
     #[cfg_attr(feature = "serde", serde(default = "NoiseFit::off"))]
     pub answer_noise: NoiseFit,
+    /// Whether the kernel's prior variance is fitted with the lengthscales (default
+    /// [`VarianceFit::Auto`]: only where the answers fix the scale of `f`, the graded
+    /// likelihood).
+    #[cfg_attr(feature = "serde", serde(default = "VarianceFit::off"))]
+    pub variance: VarianceFit,
 }
 
 impl Default for EvidenceOptions {
     /// Fit after every answer, default prior, 2 restarts, 20 iterations, EP, the answer
-    /// noise [`NoiseFit::Auto`].
+    /// noise [`NoiseFit::Auto`], the variance [`VarianceFit::Auto`].
     fn default() -> Self {
         Self {
             schedule: FitSchedule::EveryAnswer,
@@ -362,6 +474,7 @@ impl Default for EvidenceOptions {
             max_iterations: 20,
             approximation: EvidenceApproximation::Ep,
             answer_noise: NoiseFit::default(),
+            variance: VarianceFit::default(),
         }
     }
 }
@@ -395,6 +508,9 @@ impl EvidenceOptions {
         }
         if let Some(n) = &self.answer_noise.prior() {
             n.validate()?;
+        }
+        if let VarianceFit::Auto(p) = &self.variance {
+            p.validate()?;
         }
         if matches!(self.answer_noise, NoiseFit::On(_))
             && self.approximation != EvidenceApproximation::Ep
@@ -548,6 +664,11 @@ pub struct HyperparameterReport {
     /// [`EvidenceOptions::noise_prior_for`] gives a prior, else the model's own).
     #[cfg_attr(feature = "serde", serde(default))]
     pub answer_noise: f64,
+    /// The kernel's prior variance after the fit (fitted when
+    /// [`EvidenceOptions::variance`] fits it for the model's likelihood, else the
+    /// kernel's own).
+    #[cfg_attr(feature = "serde", serde(default = "unit_variance"))]
+    pub variance: f64,
     /// `ln Z` at the fitted lengthscales, in the fit's approximation
     /// ([`EvidenceOptions::approximation`]).
     pub log_evidence: f64,
@@ -565,12 +686,18 @@ pub struct HyperparameterReport {
     pub converged: bool,
 }
 
+#[cfg(feature = "serde")]
+fn unit_variance() -> f64 {
+    1.0
+}
+
 /// `(theta, cost, gradient)` of one evaluation.
 type Evaluation = (Vec<f64>, f64, Vec<f64>);
 
 /// The objective `-(ln Z + ln p)` on a working copy of the model, over `theta`: the
 /// log-lengthscales, then (when the answer noise is fitted) `s = sigma / sd`, the noise in
-/// prior standard deviations (the evidence is even in `s`, so its sign does not matter).
+/// prior standard deviations (the evidence is even in `s`, so its sign does not matter),
+/// then (when the variance is fitted) `ln v`.
 struct Objective<K: Kernel> {
     model: RefCell<PreferenceModel<K>>,
     base: K,
@@ -580,6 +707,8 @@ struct Objective<K: Kernel> {
     prior: Option<LengthscalePrior>,
     /// The prior of the answer noise when it is fitted.
     noise: Option<NoisePrior>,
+    /// The prior of the kernel's variance when it is fitted.
+    variance: Option<VariancePrior>,
     /// The kernel's prior standard deviation (the unit of `s`).
     sd: f64,
     approximation: EvidenceApproximation,
@@ -604,6 +733,7 @@ impl<K: Kernel> Objective<K> {
             dim,
             prior: opts.prior,
             noise: opts.noise_prior_for(model),
+            variance: opts.variance.prior_for(model),
             sd,
             approximation: opts.approximation,
             sites: RefCell::new(Vec::new()),
@@ -616,6 +746,23 @@ impl<K: Kernel> Objective<K> {
     /// The number of lengthscale parameters (the rest of `theta` is the noise).
     fn lengthscales(&self) -> usize {
         self.log_widths.len()
+    }
+
+    /// The index of `ln v` in `theta`, when the variance is fitted.
+    fn variance_index(&self) -> Option<usize> {
+        self.variance
+            .map(|_| self.lengthscales() + usize::from(self.noise.is_some()))
+    }
+
+    /// The kernel at (clamped) `theta`.
+    fn kernel_at(&self, clamped: &[f64]) -> Result<K> {
+        let kernel = self
+            .base
+            .with_log_lengthscales(&clamped[..self.lengthscales()])?;
+        match self.variance_index() {
+            Some(i) => kernel.with_signal_variance(clamped[i].exp()),
+            None => Ok(kernel),
+        }
     }
 
     /// The fitted answer noise `sigma` at `theta` (the model's own when not fitted).
@@ -633,7 +780,12 @@ impl<K: Kernel> Objective<K> {
             .zip(self.unit(theta))
             .map(|(t, u)| t - u + u.clamp(LOG_RANGE.0, LOG_RANGE.1))
             .collect();
-        out.extend(theta[n..].iter().map(|s| s.clamp(-NOISE_MAX, NOISE_MAX)));
+        if self.noise.is_some() {
+            out.push(theta[n].clamp(-NOISE_MAX, NOISE_MAX));
+        }
+        if let Some(i) = self.variance_index() {
+            out.push(theta[i].clamp(VARIANCE_LOG_RANGE.0, VARIANCE_LOG_RANGE.1));
+        }
         out
     }
 
@@ -661,17 +813,17 @@ impl<K: Kernel> Objective<K> {
         }
         // the evidence at the point clamped into range, plus a quadratic penalty outside it
         let n = self.lengthscales();
-        let unit = self.unit(theta);
+        let unit = self.unit(&theta[..n]);
         let clamped = self.clamped(theta);
-        let kernel = self.base.with_log_lengthscales(&clamped[..n])?;
+        let kernel = self.kernel_at(&clamped)?;
         *self.evaluations.borrow_mut() += 1;
-        let (ln_z, grad_z, noise_grad) = {
+        let (ln_z, grad_z, noise_grad, variance_grad) = {
             let mut m = self.model.borrow_mut();
             if let Some(sigma) = self.sigma(&clamped) {
                 m.set_answer_noise_unfitted(sigma);
             }
             let warm = self.sites.borrow().clone();
-            let (z, g, sites, dn) = match self.approximation {
+            let e = match self.approximation {
                 EvidenceApproximation::Laplace => {
                     m.replace_kernel(kernel)?;
                     m.evidence_and_gradient(self.approximation, None, None)?
@@ -681,13 +833,13 @@ impl<K: Kernel> Objective<K> {
                     m.evidence_and_gradient(self.approximation, Some(&warm), Some(&k))?
                 }
             };
-            *self.sites.borrow_mut() = sites;
-            (z, g, dn)
+            *self.sites.borrow_mut() = e.sites;
+            (e.log_evidence, e.gradient, e.noise_slope, e.variance_slope)
         };
         let mut value = ln_z;
         let mut grad = grad_z;
         if let Some(p) = &self.prior {
-            let (lp, gp) = p.log_density(&self.unit(&clamped), self.dim);
+            let (lp, gp) = p.log_density(&self.unit(&clamped[..n]), self.dim);
             value += lp;
             for (g, d) in grad.iter_mut().zip(gp) {
                 *g += d;
@@ -707,6 +859,17 @@ impl<K: Kernel> Objective<K> {
             value -= 0.5 * s * s / (prior.scale * prior.scale);
             let mut g = dz - s / (prior.scale * prior.scale);
             let excess = theta[n] - s;
+            if excess != 0.0 {
+                value -= PENALTY * excess * excess;
+                g = -2.0 * PENALTY * excess;
+            }
+            grad.push(g);
+        }
+        if let (Some(prior), Some(i)) = (&self.variance, self.variance_index()) {
+            let (lp, dp) = prior.log_density(clamped[i]);
+            value += lp;
+            let mut g = variance_grad + dp;
+            let excess = theta[i] - clamped[i];
             if excess != 0.0 {
                 value -= PENALTY * excess * excess;
                 g = -2.0 * PENALTY * excess;
@@ -780,8 +943,13 @@ pub(crate) fn fit<K: Kernel>(
     }
     opts.validate()?;
     let (warm_noise, restart_noise) = noise_starts(model, opts);
+    // the variance: warm from the model's, restarts from the prior's median
+    let variance = opts.variance.prior_for(model);
+    let warm_variance = variance.map(|_| model.kernel().variance().ln());
+    let restart_variance = variance.map(|p| p.loc);
     let mut theta0 = model.kernel().log_lengthscales();
     theta0.extend(warm_noise);
+    theta0.extend(warm_variance);
     let (log_widths, dim) = log_widths(model);
     let mut starts = vec![theta0.clone()];
     let centre = opts.prior.unwrap_or_default().mean(dim);
@@ -802,6 +970,7 @@ pub(crate) fn fit<K: Kernel>(
             })
             .collect();
         start.extend(restart_noise);
+        start.extend(restart_variance);
         // a restart where a start already is (a model still at the prior's centre, as
         // every first fit is) would repeat that run exactly: skip it
         if !starts.iter().any(|s| same_start(s, &start)) {
@@ -840,7 +1009,7 @@ pub(crate) fn fit<K: Kernel>(
     let theta = best.theta;
     let clamped = objective.clamped(&theta);
     let n = objective.lengthscales();
-    let kernel = objective.base.with_log_lengthscales(&clamped[..n])?;
+    let kernel = objective.kernel_at(&clamped)?;
     let sigma = objective.sigma(&clamped);
     // the caller restores the model if this fails
     if let Some(sigma) = sigma {
@@ -853,10 +1022,14 @@ pub(crate) fn fit<K: Kernel>(
     if let (Some(p), Some(s)) = (objective.noise, clamped.get(n)) {
         log_prior -= 0.5 * s * s / (p.scale * p.scale);
     }
+    if let (Some(p), Some(i)) = (objective.variance, objective.variance_index()) {
+        log_prior += p.log_density(clamped[i]).0;
+    }
     Ok(HyperparameterReport {
         lengthscales: clamped[..n].iter().map(|t| t.exp()).collect(),
         unit_lengthscales: objective.unit(&clamped).iter().map(|t| t.exp()).collect(),
         answer_noise: model.answer_noise(),
+        variance: model.kernel().variance(),
         log_evidence: model.log_evidence_with(opts.approximation)?,
         log_prior,
         iterations,
@@ -975,8 +1148,9 @@ pub(crate) fn scale_profile<K: Kernel>(
     opts.validate()?;
     let objective = Objective::new(model, opts);
     let mut theta = objective.base.log_lengthscales();
-    // the noise stays where the model has it
+    // the noise and the variance stay where the model has them
     theta.extend(objective.noise.map(|_| model.answer_noise() / objective.sd));
+    theta.extend(objective.variance.map(|_| model.kernel().variance().ln()));
     let n = objective.lengthscales();
     let step = opts.prior.map_or(1.0, |p| p.scale);
     // outward from the current kernel, so that each EP run starts from its neighbour's

@@ -67,6 +67,11 @@ pub trait Kernel: Clone + Send + Sync + std::fmt::Debug {
     /// [`log_lengthscales`](Kernel::log_lengthscales) returns, each finite).
     fn with_log_lengthscales(&self, log_l: &[f64]) -> Result<Self>;
 
+    /// The same kernel with prior variance `variance > 0` (every value `k(a, b)` scales
+    /// with it). The evidence fits it where the answers fix the scale of `f`
+    /// ([`crate::evidence::VarianceFit`]).
+    fn with_signal_variance(&self, variance: f64) -> Result<Self>;
+
     /// The kernel family as stored in model files (`"rbf"`, `"matern32"`, ...).
     fn kind(&self) -> String;
 
@@ -390,6 +395,10 @@ impl Kernel for Rbf {
         Ok(k)
     }
 
+    fn with_signal_variance(&self, variance: f64) -> Result<Self> {
+        self.clone().with_variance(variance)
+    }
+
     fn kind(&self) -> String {
         "rbf".into()
     }
@@ -565,6 +574,10 @@ impl Kernel for Matern {
         Self::build(self.nu, self.variance, lengthscales)
     }
 
+    fn with_signal_variance(&self, variance: f64) -> Result<Self> {
+        self.clone().with_variance(variance)
+    }
+
     fn kind(&self) -> String {
         match self.nu {
             Nu::Half => "matern12",
@@ -683,6 +696,13 @@ impl Kernel for AnyKernel {
             AnyKernel::Matern(k) => AnyKernel::Matern(k.with_log_lengthscales(log_l)?),
         })
     }
+    fn with_signal_variance(&self, variance: f64) -> Result<Self> {
+        Ok(match self {
+            AnyKernel::Rbf(k) => AnyKernel::Rbf(k.with_signal_variance(variance)?),
+            AnyKernel::Matern(k) => AnyKernel::Matern(k.with_signal_variance(variance)?),
+        })
+    }
+
     fn kind(&self) -> String {
         dispatch!(self, k => k.kind())
     }
@@ -822,6 +842,10 @@ impl<K: Kernel> Kernel for Pinned<K> {
 
     fn with_log_lengthscales(&self, log_l: &[f64]) -> Result<Self> {
         Pinned::new(self.inner.with_log_lengthscales(log_l)?, self.x0.clone())
+    }
+
+    fn with_signal_variance(&self, variance: f64) -> Result<Self> {
+        Pinned::new(self.inner.with_signal_variance(variance)?, self.x0.clone())
     }
 
     fn kind(&self) -> String {

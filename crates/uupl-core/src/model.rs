@@ -40,9 +40,34 @@ fn check_graded_noise(
     Ok(())
 }
 
-/// `(ln Z, d ln Z / d ln l, EP site parameters, d ln Z / d sigma)`; the last only from
-/// EP.
-pub(crate) type EvidenceWithGradient = (f64, Vec<f64>, Vec<(f64, f64)>, Option<f64>);
+/// The evidence of the answers with its derivatives, as the hyperparameter fit needs
+/// them.
+pub(crate) struct EvidenceWithGradient {
+    /// `ln Z`.
+    pub log_evidence: f64,
+    /// `d ln Z / d ln l`, one entry per log-lengthscale.
+    pub gradient: Vec<f64>,
+    /// EP site parameters (empty for Laplace).
+    pub sites: Vec<(f64, f64)>,
+    /// `d ln Z / d sigma` of the answer noise; EP only.
+    pub noise_slope: Option<f64>,
+    /// `d ln Z / d ln v` of the kernel's prior variance: every kernel value scales with
+    /// `v`, so it is the sensitivity contracted with the covariance itself.
+    pub variance_slope: f64,
+}
+
+/// `sum_ij a_ij b_ij` of two matrices of the same shape.
+fn frobenius(a: &Mat<f64>, b: &Mat<f64>) -> f64 {
+    (0..a.ncols())
+        .map(|j| {
+            a.col_as_slice(j)
+                .iter()
+                .zip(b.col_as_slice(j))
+                .map(|(x, y)| x * y)
+                .sum::<f64>()
+        })
+        .sum()
+}
 
 /// Points per block in batched prediction (each block is one triangular solve).
 const BLOCK: usize = 256;
@@ -1636,20 +1661,30 @@ impl<K: Kernel> PreferenceModel<K> {
     /// one per dimension for ARD), the implicit dependence of the mode included. Zeros
     /// before any answer.
     pub fn log_evidence_gradient(&self) -> Result<Vec<f64>> {
+        Ok(self.laplace_gradients()?.0)
+    }
+
+    /// The Laplace evidence's `(d ln Z / d ln l, d ln Z / d ln v)`.
+    fn laplace_gradients(&self) -> Result<(Vec<f64>, f64)> {
         self.ensure_fitted()?;
         let np = self.kernel.log_lengthscales().len();
         let Some((c, state)) = self.pair_view()? else {
-            return Ok(vec![0.0; np]);
+            return Ok((vec![0.0; np], 0.0));
         };
         let sens = laplace::evidence_sensitivity(&self.problem_with(&c, SolverSpace::Pair), &state);
-        Ok(self.gradient_from_sensitivity(&sens, None))
+        Ok((
+            self.gradient_from_sensitivity(&sens, None),
+            frobenius(&sens, &c),
+        ))
     }
 
     /// The evidence of the answers under `approximation`: Laplace (what
     /// [`log_evidence`](Self::log_evidence) gives) or EP (what the lengthscales are
     /// fitted by, see [`crate::evidence`]); 0 before any answer.
     pub fn log_evidence_with(&self, approximation: EvidenceApproximation) -> Result<f64> {
-        Ok(self.evidence_and_gradient(approximation, None, None)?.0)
+        Ok(self
+            .evidence_and_gradient(approximation, None, None)?
+            .log_evidence)
     }
 
     /// The gradient of [`log_evidence_with`](Self::log_evidence_with) with respect to the
@@ -1658,7 +1693,21 @@ impl<K: Kernel> PreferenceModel<K> {
         &self,
         approximation: EvidenceApproximation,
     ) -> Result<Vec<f64>> {
-        Ok(self.evidence_and_gradient(approximation, None, None)?.1)
+        Ok(self
+            .evidence_and_gradient(approximation, None, None)?
+            .gradient)
+    }
+
+    /// `d ln Z / d ln v` of [`log_evidence_with`](Self::log_evidence_with) in the
+    /// kernel's prior variance `v` (every kernel value scales with `v`). What the
+    /// variance fit of [`crate::evidence::VarianceFit`] follows.
+    pub fn log_evidence_variance_gradient(
+        &self,
+        approximation: EvidenceApproximation,
+    ) -> Result<f64> {
+        Ok(self
+            .evidence_and_gradient(approximation, None, None)?
+            .variance_slope)
     }
 
     /// `d ln Z / d sigma` of the EP evidence in the [`answer_noise`](Self::answer_noise)
@@ -1666,7 +1715,7 @@ impl<K: Kernel> PreferenceModel<K> {
     /// evidence has it: the Laplace one gives an error.
     pub fn log_evidence_noise_gradient(&self, approximation: EvidenceApproximation) -> Result<f64> {
         self.evidence_and_gradient(approximation, None, None)?
-            .3
+            .noise_slope
             .ok_or(UuplError::InvalidParameter {
                 name: "approximation",
                 reason: "the answer-noise gradient is computed for the EP evidence only".into(),
@@ -1684,16 +1733,26 @@ impl<K: Kernel> PreferenceModel<K> {
         point_kernel: Option<&Mat<f64>>,
     ) -> Result<EvidenceWithGradient> {
         match approximation {
-            EvidenceApproximation::Laplace => Ok((
-                self.log_evidence()?,
-                self.log_evidence_gradient()?,
-                Vec::new(),
-                None,
-            )),
+            EvidenceApproximation::Laplace => {
+                let (gradient, variance_slope) = self.laplace_gradients()?;
+                Ok(EvidenceWithGradient {
+                    log_evidence: self.log_evidence()?,
+                    gradient,
+                    sites: Vec::new(),
+                    noise_slope: None,
+                    variance_slope,
+                })
+            }
             EvidenceApproximation::Ep => {
                 if self.pairs.is_empty() {
                     let np = self.kernel.log_lengthscales().len();
-                    return Ok((0.0, vec![0.0; np], Vec::new(), Some(0.0)));
+                    return Ok(EvidenceWithGradient {
+                        log_evidence: 0.0,
+                        gradient: vec![0.0; np],
+                        sites: Vec::new(),
+                        noise_slope: Some(0.0),
+                        variance_slope: 0.0,
+                    });
                 }
                 if self.solver_space() == SolverSpace::Point && self.k.nrows() == self.store.len() {
                     let pairs: Vec<(usize, usize)> =
@@ -1709,8 +1768,13 @@ impl<K: Kernel> PreferenceModel<K> {
                         &e.sensitivity,
                         point_kernel.or(Some(&self.k)),
                     );
-                    let noise = self.answer_noise * e.scale_slope;
-                    return Ok((e.log_evidence, grad, e.sites, Some(noise)));
+                    return Ok(EvidenceWithGradient {
+                        log_evidence: e.log_evidence,
+                        gradient: grad,
+                        variance_slope: frobenius(&e.sensitivity, &self.k),
+                        sites: e.sites,
+                        noise_slope: Some(self.answer_noise * e.scale_slope),
+                    });
                 }
                 let c = self.pair_matrix()?;
                 let e = ep::evidence(&c, &self.ep_sites(), &self.likelihood, warm)?;
@@ -1726,8 +1790,13 @@ impl<K: Kernel> PreferenceModel<K> {
                     }
                 };
                 let grad = self.gradient_from_sensitivity(&e.sensitivity, Some(point_kernel));
-                let noise = self.answer_noise * e.scale_slope;
-                Ok((e.log_evidence, grad, e.sites, Some(noise)))
+                Ok(EvidenceWithGradient {
+                    log_evidence: e.log_evidence,
+                    gradient: grad,
+                    variance_slope: frobenius(&e.sensitivity, &c),
+                    sites: e.sites,
+                    noise_slope: Some(self.answer_noise * e.scale_slope),
+                })
             }
         }
     }

@@ -71,11 +71,13 @@ use crate::levels::{level, PyGmm, PyLevels};
 /// likelihood : {"probit", "logistic", "ordered_probit", "graded"}, default "probit"
 ///     How an answer is read. ``"probit"`` is the paper's ``Phi((f_w - f_l) / u_l)``;
 ///     ``"ordered_probit"`` adds "no preference" (``tie_band``); ``"graded"`` reads the
-///     level as the size of the gap (level 1 "very confident": above 0.51 prior standard
-///     deviations of ``f``, 2: 0.305-0.51, 3: 0.10-0.305, 4: below 0.10, with answer
-///     noise 0.10; the midpoints of the paper's designed level gaps), and then defaults to
-///     unit levels; its answer noise is its width, so ``answer_noise`` must stay
-///     ``"auto"`` or ``"fixed"``. Not the paper's likelihood; see ``docs/hyperparameters.md``.
+///     level as the size of the gap (level 1 "very confident": a gap above 0.51, 2:
+///     0.305-0.51, 3: 0.10-0.305, 4: below 0.10, with answer noise 0.10; the midpoints of
+///     the paper's designed level gaps in units of a unit-variance prior), and then
+///     defaults to unit levels. The cuts fix the scale of ``f``, so a fitting model also
+///     fits the kernel's variance (``kernel.variance``; log-normal prior of median 1).
+///     Its answer noise is its width, so ``answer_noise`` must stay ``"auto"`` or
+///     ``"fixed"``. Not the paper's likelihood; see ``docs/hyperparameters.md``.
 ///
 /// Every scale ``u_l`` must lie within ``uupl.SCALE_RANGE`` (1e-3 .. 1e6) prior standard
 /// deviations of the kernel; otherwise the constructor raises ``InvalidInputError``.
@@ -175,6 +177,7 @@ fn report_dict<'py>(py: Python<'py>, r: &HyperparameterReport) -> PyResult<Bound
         convert::array1(py, r.unit_lengthscales.clone()),
     )?;
     d.set_item("answer_noise", r.answer_noise)?;
+    d.set_item("variance", r.variance)?;
     d.set_item("log_evidence", r.log_evidence)?;
     d.set_item("log_prior", r.log_prior)?;
     d.set_item("iterations", r.iterations)?;
@@ -692,10 +695,11 @@ impl PyModel {
         self.pair_scores(py, XA, XB, PreferenceModel::expected_best_utility)
     }
 
-    /// Refits the lengthscales (and the answer noise, with ``answer_noise="fit"``) now
-    /// (all restarts) and returns the report: lengthscales (user's units),
-    /// unit_lengthscales (box widths), answer_noise, log_evidence, log_prior,
-    /// iterations, evaluations, starts, converged. Raises on a model without answers; a
+    /// Refits the lengthscales (and the answer noise, with ``answer_noise="fit"``, and
+    /// the kernel's variance under ``likelihood="graded"``) now (all restarts) and returns
+    /// the report: lengthscales (user's units), unit_lengthscales (box widths),
+    /// answer_noise, variance, log_evidence, log_prior, iterations, evaluations, starts,
+    /// converged. Raises on a model without answers; a
     /// call that raises changes nothing.
     fn fit_hyperparameters<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let m = &mut self.inner;

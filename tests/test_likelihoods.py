@@ -125,3 +125,15 @@ def test_graded_answers_fit_the_signal_variance_and_probit_answers_do_not() -> N
     # the fitted variance is kept in the model file
     back = uupl.PreferenceModel.from_json(m.to_json())
     assert back.kernel.variance == m.kernel.variance
+    # variance="fixed" keeps the kernel's variance under graded answers too
+    f = uupl.PreferenceModel(bounds=[[0, 1], [0, 1]], likelihood="graded",
+                             hyperparameters="fixed", variance="fixed")
+    f.add_many(*_answers_about(bowl(2.0), 120, 1))
+    assert f.fit_hyperparameters()["variance"] == 1.0 == f.kernel.variance
+
+
+def test_bad_variance_settings_are_named_errors() -> None:
+    with pytest.raises(ValueError, match="variance"):
+        uupl.PreferenceModel(bounds=[[0, 1]], likelihood="graded", variance="fit")
+    with pytest.raises(TypeError, match="variance"):
+        uupl.PreferenceModel(bounds=[[0, 1]], likelihood="graded", variance=2.0)  # type: ignore[arg-type]

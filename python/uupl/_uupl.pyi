@@ -126,6 +126,7 @@ class PreferenceModel:
         solver: str = "auto",
         inducing: int | None = None,
         answer_noise: str | float | None = None,
+        variance: str | None = None,
     ) -> PreferenceModel: ...
     @property
     def scheduled_fit_error(self) -> str | None: ...

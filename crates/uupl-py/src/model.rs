@@ -6,7 +6,7 @@ use pyo3::types::{PyDict, PyTuple};
 use uupl_core::{
     AcquisitionScale, AnyKernel, EvidenceApproximation, EvidenceOptions, FitSchedule,
     HyperparameterReport, LengthscalePrior, Level, NewtonOptions, NoiseFit, Points,
-    PreferenceModel, QueryGoal, UncertaintyLevels,
+    PreferenceModel, QueryGoal, UncertaintyLevels, VarianceFit,
 };
 
 use crate::convert;
@@ -78,6 +78,12 @@ use crate::levels::{level, PyGmm, PyLevels};
 ///     fits the kernel's variance (``kernel.variance``; log-normal prior of median 1).
 ///     Its answer noise is its width, so ``answer_noise`` must stay ``"auto"`` or
 ///     ``"fixed"``. Not the paper's likelihood; see ``docs/hyperparameters.md``.
+///
+/// variance : {"auto", "fixed"}, optional
+///     Whether a fitting model also fits the kernel's variance. ``"auto"`` (default):
+///     only where the answers fix the scale of ``f`` (``likelihood="graded"``; under the
+///     other likelihoods the levels are multiples of the prior standard deviation and the
+///     variance is not identifiable). ``"fixed"``: never; it stays the kernel's.
 ///
 /// Every scale ``u_l`` must lie within ``uupl.SCALE_RANGE`` (1e-3 .. 1e6) prior standard
 /// deviations of the kernel; otherwise the constructor raises ``InvalidInputError``.
@@ -218,6 +224,28 @@ fn noise_arg(obj: Option<&Bound<'_, PyAny>>) -> PyResult<(f64, NoiseFit)> {
     Ok((v, NoiseFit::Off))
 }
 
+/// The `variance=` argument: `None` or `"auto"` (the default: the kernel's variance is
+/// fitted with the lengthscales where the answers fix the scale of `f`, the graded
+/// likelihood, [`VarianceFit::Auto`]) or `"fixed"` (never).
+fn variance_arg(obj: Option<&Bound<'_, PyAny>>) -> PyResult<VarianceFit> {
+    let Some(obj) = obj else {
+        return Ok(VarianceFit::default());
+    };
+    let expected = "variance must be \"auto\" or \"fixed\"";
+    let s: String = obj.extract().map_err(|_| {
+        pyo3::exceptions::PyTypeError::new_err(format!(
+            "{expected}, got {} (the kernel's own variance is set on the kernel, e.g. \
+             RBF(variance=2.0))",
+            obj.get_type().name().map_or("?".into(), |n| n.to_string())
+        ))
+    })?;
+    match s.as_str() {
+        "auto" => Ok(VarianceFit::default()),
+        "fixed" => Ok(VarianceFit::Off),
+        _ => Err(invalid(format!("{expected}, got {s:?}"))),
+    }
+}
+
 /// A level argument: an integer 1..=4 (`bool` and floats are a `TypeError`).
 fn level_arg(name: &str, obj: &Bound<'_, PyAny>) -> PyResult<Level> {
     level(convert::integer(name, obj, 1, 4)? as i64)
@@ -315,7 +343,7 @@ fn mean_var<'py>(py: Python<'py>, mean: Vec<f64>, var: Vec<f64>) -> Bound<'py, P
 #[pymethods]
 impl PyModel {
     #[new]
-    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=None, likelihood="probit", tie_band=None, solver="auto", inducing=None, answer_noise=None))]
+    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=None, likelihood="probit", tie_band=None, solver="auto", inducing=None, answer_noise=None, variance=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         kernel: Option<&Bound<'_, PyAny>>,
@@ -333,8 +361,10 @@ impl PyModel {
         solver: &str,
         inducing: Option<&Bound<'_, PyAny>>,
         answer_noise: Option<&Bound<'_, PyAny>>,
+        variance: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let (noise_value, noise_fit) = noise_arg(answer_noise)?;
+        let variance_fit = variance_arg(variance)?;
         let inducing = inducing
             .map(|i| {
                 convert::integer("inducing", i, 1, uupl_core::MAX_DENSE_DIM as i128)
@@ -372,7 +402,7 @@ impl PyModel {
         };
         let lv = match (levels, likelihood) {
             (Some(l), _) => l.inner,
-            // the graded likelihood's cuts are in prior sds of f: unit levels
+            // the graded likelihood reads its cuts in the units of f: unit levels
             (None, uupl_core::AnyLikelihood::Graded(_)) => UncertaintyLevels::constant(1.0).py()?,
             (None, _) => UncertaintyLevels::design(&k).py()?,
         };
@@ -391,6 +421,7 @@ impl PyModel {
             .with_evidence(EvidenceOptions {
                 schedule,
                 answer_noise: noise_fit,
+                variance: variance_fit,
                 ..EvidenceOptions::default()
             })
             .py()?;

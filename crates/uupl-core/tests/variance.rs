@@ -299,3 +299,33 @@ fn the_variance_setting_round_trips_and_older_files_keep_the_variance() {
     let older = PreferenceModel::<Rbf>::from_json(&json.replace(key, "")).unwrap();
     assert_eq!(older.evidence_options().variance, VarianceFit::Off);
 }
+
+/// Answers that all say "very confident" (every gap above the top cut, which any large
+/// enough `f` explains) or all "very uncertain" (every gap below the lowest cut, which a
+/// flat `f` explains): the evidence only levels off in `v`, so the prior keeps the fit
+/// finite, on the right side of its median, and the model keeps predicting.
+#[test]
+fn one_sided_answers_give_a_finite_variance_on_the_right_side() {
+    for (level, above) in [(Level::VeryConfident, true), (Level::VeryUncertain, false)] {
+        let mut m = graded_fitting_model(VarianceFit::default());
+        let mut r = rng(9);
+        for _ in 0..30 {
+            let (a, b): (f64, f64) = (r.random_range(0.0..1.0), r.random_range(0.0..1.0));
+            // the person likes larger x
+            let (w, l) = if a > b { (a, b) } else { (b, a) };
+            m.add(&[w], &[l], level).unwrap();
+        }
+        let rep = m.fit_hyperparameters().unwrap();
+        let v = rep.variance;
+        eprintln!(
+            "{level:?}: variance {v}, lengthscale {:?}",
+            rep.lengthscales
+        );
+        assert!(v.is_finite() && v > 1e-4 && v < 1e4, "{level:?}: {v}");
+        assert_eq!(v > 1.0, above, "{level:?}: {v}");
+        let mu = m
+            .predict_mean(uupl_core::Points::new(&[0.1, 0.9], 1).unwrap())
+            .unwrap();
+        assert!(mu[1] > mu[0], "{level:?}: {mu:?}");
+    }
+}

@@ -13,10 +13,10 @@
 //! smaller gaps than a unit-variance prior expects is explained by longer lengthscales.
 //! Its gradient is `d ln Z / d ln v = sum_ij S_ij C_ij`, the evidence's sensitivity `S`
 //! contracted with the covariance itself (every kernel value scales with `v`). The
-//! levels themselves do not
-//! depend on the lengthscales ([`LevelDesign`](crate::LevelDesign) places its reference
-//! pair in lengthscale-normalised distance), and the GMM width is in lengthscales too, so
-//! both keep their meaning while the lengthscales move.
+//! levels themselves do not depend on the lengthscales
+//! ([`LevelDesign`](crate::LevelDesign) places its reference pair in
+//! lengthscale-normalised distance), and the GMM width is in lengthscales too, so both
+//! keep their meaning while the lengthscales move.
 //!
 //! **The answer noise** `sigma` ([`PreferenceModel::set_answer_noise`]: every level read
 //! as `sqrt(u_l^2 + sigma^2)`) is one more coordinate of the same fit when
@@ -322,9 +322,9 @@ pub struct VariancePrior {
 impl Default for VariancePrior {
     /// `loc = 0`, `scale = 1`: median `v = 1`, the variance at which the graded
     /// likelihood's default cuts are derived from the level design
-    /// ([`DEFAULT_GRADED_CUTS`](crate::likelihood::DEFAULT_GRADED_CUTS)), a factor `e` per standard
-    /// deviation (as the lengthscale prior's shared scale). Chosen before any run; not
-    /// tuned.
+    /// ([`DEFAULT_GRADED_CUTS`](crate::likelihood::DEFAULT_GRADED_CUTS)), and a factor
+    /// `e` per standard deviation (as the lengthscale prior's shared scale). Chosen
+    /// before any run; not tuned.
     fn default() -> Self {
         Self {
             loc: 0.0,

@@ -78,7 +78,14 @@ fn probes(c: &Case) -> Vec<f64> {
     x
 }
 
-/// Means and variances agree to `tol`, relative to the prior scale 1.
+/// Variances go through the factor of `I + W^1/2 C W^1/2`, whose condition grows like
+/// `1 / u^2` for the sharpest level: at scales near the smallest allowed (`1e-3`) the
+/// roundings of a batch and of one answer at a time differ by a few `1e-8` (a case
+/// proptest found: `4.3e-8`, below, with `u_3 = 0.0013`), while the means still agree
+/// to `1e-10`. Variances are compared to this tolerance, means to `agree`'s own.
+const VARIANCE_TOL: f64 = 1e-6;
+
+/// Means agree to `tol` and variances to [`VARIANCE_TOL`], relative to the prior scale 1.
 fn agree(a: &PreferenceModel, b: &PreferenceModel, x: &[f64], dim: usize, tol: f64) {
     let (p, q) = (
         a.predict(Points::new(x, dim).unwrap()).unwrap(),
@@ -92,7 +99,7 @@ fn agree(a: &PreferenceModel, b: &PreferenceModel, x: &[f64], dim: usize, tol: f
             q.mean[i]
         );
         assert!(
-            (p.variance[i] - q.variance[i]).abs() <= tol,
+            (p.variance[i] - q.variance[i]).abs() <= tol.max(VARIANCE_TOL),
             "variance {i}: {} vs {}",
             p.variance[i],
             q.variance[i]
@@ -165,4 +172,64 @@ proptest! {
         ), "{err:?}");
         prop_assert_eq!(m.to_json(), before);
     }
+}
+
+/// The case proptest found where the variances of a batch and of one answer at a time
+/// differed by `4.3e-8` (sharpest scale 0.0013, flattest 2.2e5): it must stay within
+/// [`VARIANCE_TOL`], and the means within `1e-8`.
+#[test]
+fn found_case_with_sharp_and_flat_scales_agrees_in_every_order() {
+    const DIM: usize = 3;
+    const GAMMA: f64 = 1.4823360051774843;
+    const U: [f64; 4] = [
+        36318.06273373239,
+        432.3244748615868,
+        0.0013256836159493293,
+        223495.14836742188,
+    ];
+    const ITEMS: [[f64; 3]; 6] = [
+        [1.342930318967954, 0.0, 0.0],
+        [0.0, -2.1298650097981495, -2.120372850815663],
+        [0.0, 0.0, -0.8186178043736101],
+        [1.2199885621362638, 0.4743309318494157, 2.912179203291402],
+        [0.9587192312789548, 2.3921653814221675, -2.36397521897667],
+        [-2.042627191221847, -1.2473103706959399, 1.5947062732920934],
+    ];
+    const ANSWERS: [(usize, usize, Level); 18] = [
+        (2, 3, Level::VeryConfident),
+        (3, 1, Level::Uncertain),
+        (0, 1, Level::VeryUncertain),
+        (3, 5, Level::Uncertain),
+        (3, 1, Level::Confident),
+        (0, 2, Level::VeryConfident),
+        (0, 3, Level::VeryConfident),
+        (2, 3, Level::VeryConfident),
+        (2, 3, Level::VeryConfident),
+        (2, 3, Level::VeryConfident),
+        (3, 2, Level::Uncertain),
+        (5, 2, Level::Uncertain),
+        (3, 5, Level::Uncertain),
+        (2, 4, Level::Uncertain),
+        (3, 1, Level::VeryConfident),
+        (4, 1, Level::Confident),
+        (0, 3, Level::Uncertain),
+        (4, 3, Level::Uncertain),
+    ];
+    let c = Case {
+        dim: DIM,
+        gamma: GAMMA,
+        u: U,
+        items: ITEMS.iter().map(|x| x.to_vec()).collect(),
+        answers: ANSWERS.to_vec(),
+    };
+    let m = batch(&c, &c.answers).unwrap();
+    let mut reversed = c.answers.clone();
+    reversed.reverse();
+    let mut inc = model(&c);
+    for &(a, b, l) in &c.answers {
+        inc.add(&c.items[a], &c.items[b], l).unwrap();
+    }
+    let x = probes(&c);
+    agree(&m, &batch(&c, &reversed).unwrap(), &x, c.dim, 1e-8);
+    agree(&m, &inc, &x, c.dim, 1e-8);
 }

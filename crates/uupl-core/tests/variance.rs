@@ -10,8 +10,8 @@ use rand::Rng;
 use uupl_core::likelihood::{DEFAULT_GRADED_CUTS, DEFAULT_GRADED_WIDTH};
 use uupl_core::{
     AnyKernel, AnyLikelihood, EvidenceApproximation, EvidenceOptions, FitSchedule, Graded, Kernel,
-    LengthscalePrior, Level, Matern, Nu, PreferenceModel, Rbf, UncertaintyLevels, UuplError,
-    VarianceFit, VariancePrior,
+    LengthscalePrior, Level, Matern, NewtonOptions, Nu, PreferenceModel, Rbf, SolverSpace,
+    UncertaintyLevels, UuplError, VarianceFit, VariancePrior,
 };
 
 const DESIGNED: [f64; 4] = [0.73, 0.22, 0.077, 0.008];
@@ -29,10 +29,16 @@ fn model_with(
     kernel: AnyKernel,
     likelihood: AnyLikelihood,
     levels: [f64; 4],
+    space: SolverSpace,
     answers: &[Answer],
 ) -> PreferenceModel<AnyKernel> {
     let mut m = PreferenceModel::new(kernel, UncertaintyLevels::new(levels).unwrap())
         .with_likelihood(likelihood)
+        .unwrap()
+        .with_newton(NewtonOptions {
+            space,
+            ..NewtonOptions::default()
+        })
         .unwrap();
     for (a, b, l) in answers {
         m.add(a, b, *l).unwrap();
@@ -50,7 +56,10 @@ fn variance_gradient_matches_finite_differences() {
         (AnyLikelihood::default(), DESIGNED),
         (AnyLikelihood::Graded(Graded::default()), [1.0; 4]),
     ];
-    for (seed, pool) in [(4u64, 40usize), (6, 6)] {
+    for (seed, pool, space) in [
+        (4u64, 40usize, SolverSpace::Pair),
+        (6, 6, SolverSpace::Point),
+    ] {
         let (_, answers) = random_model(
             seed,
             2,
@@ -64,9 +73,16 @@ fn variance_gradient_matches_finite_differences() {
                 for approx in [EvidenceApproximation::Ep, EvidenceApproximation::Laplace] {
                     for v in [0.3, 2.0] {
                         let at = |v: f64| {
-                            model_with(k.with_signal_variance(v).unwrap(), *lik, *levels, &answers)
+                            model_with(
+                                k.with_signal_variance(v).unwrap(),
+                                *lik,
+                                *levels,
+                                space,
+                                &answers,
+                            )
                         };
                         let m = at(v);
+                        assert_eq!(m.fit_report().space, space);
                         let g = m.log_evidence_variance_gradient(approx).unwrap();
                         let z = |v: f64| at(v).log_evidence_with(approx).unwrap();
                         let fd = (z(v * h.exp()) - z(v * (-h).exp())) / (2.0 * h);

@@ -365,6 +365,27 @@ impl VariancePrior {
 /// amplitude in those units, and left at 1 it is confounded with the lengthscales (a
 /// utility whose gaps are smaller than a unit-variance prior expects is explained by
 /// longer lengthscales instead). `docs/hyperparameters.md` has what was measured.
+///
+/// ```
+/// use uupl_core::{AnyLikelihood, Graded, Kernel, Level, PreferenceModel, UncertaintyLevels};
+///
+/// // a graded model that fits its hyperparameters in the box [0, 1]
+/// let mut m = PreferenceModel::fitted(&[(0.0, 1.0)])?
+///     .with_likelihood(AnyLikelihood::Graded(Graded::default()))?;
+/// m.set_levels(UncertaintyLevels::constant(1.0)?)?;
+/// // the person likes larger x: steps of 0.05 are "very uncertain", of 0.6 "confident"
+/// for i in 0..12 {
+///     let x = 0.08 * i as f64;
+///     m.add(&[x + 0.05], &[x], Level::VeryUncertain)?;
+///     if x >= 0.6 {
+///         m.add(&[x], &[x - 0.6], Level::Confident)?;
+///     }
+/// }
+/// let report = m.fit_hyperparameters()?;
+/// assert_eq!(report.variance, m.kernel().variance());
+/// assert!(report.variance != 1.0);
+/// # Ok::<(), uupl_core::UuplError>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]

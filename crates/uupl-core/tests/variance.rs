@@ -1,7 +1,7 @@
 //! The kernel's prior variance: its evidence gradient against finite differences, its
-//! fit under graded answers (where the cuts fix the scale of `f`) against the amplitude
-//! that generated the answers, that it stays put where it is not identifiable, bad
-//! priors, and the model file.
+//! fit under graded answers (where the cuts fix the scale of `f`) against the variance
+//! of the GP that drew the utility, that it stays put where it is not identifiable, bad
+//! priors, one-sided answers, and the model file.
 
 mod common;
 
@@ -20,6 +20,7 @@ fn kernels() -> Vec<AnyKernel> {
     vec![
         Rbf::from_lengthscale(0.9).unwrap().into(),
         Rbf::ard_from_lengthscales(&[0.7, 1.3]).unwrap().into(),
+        Matern::new(Nu::Half, 1.2).unwrap().into(),
         Matern::new(Nu::ThreeHalves, 1.1).unwrap().into(),
         Matern::ard(Nu::FiveHalves, &[0.7, 1.3]).unwrap().into(),
     ]

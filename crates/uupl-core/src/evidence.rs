@@ -61,6 +61,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::error::{Result, UuplError};
 use crate::kernel::Kernel;
+use crate::likelihood::Likelihood;
 use crate::model::PreferenceModel;
 
 /// Unit-cube lengthscales are kept in `[exp(LOG_RANGE.0), exp(LOG_RANGE.1)]` (0.001 to
@@ -275,7 +276,7 @@ impl NoiseFit {
     pub fn prior_for<K: Kernel>(&self, model: &PreferenceModel<K>) -> Option<NoisePrior> {
         // the graded likelihood carries its own answer noise (its width); a level-scale
         // noise would stretch its cuts instead
-        if matches!(model.likelihood(), crate::AnyLikelihood::Graded(_)) {
+        if model.likelihood().fixes_scale() {
             return None;
         }
         match *self {
@@ -417,9 +418,7 @@ impl VarianceFit {
     pub fn prior_for<K: Kernel>(&self, model: &PreferenceModel<K>) -> Option<VariancePrior> {
         match *self {
             VarianceFit::Off => None,
-            VarianceFit::Auto(p) => {
-                matches!(model.likelihood(), crate::AnyLikelihood::Graded(_)).then_some(p)
-            }
+            VarianceFit::Auto(p) => model.likelihood().fixes_scale().then_some(p),
         }
     }
 }

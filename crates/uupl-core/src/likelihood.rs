@@ -110,6 +110,17 @@ pub trait Likelihood: std::fmt::Debug + Send + Sync {
         false
     }
 
+    /// Whether the answers fix the scale of `f`: the level is read as the size of the gap
+    /// against fixed cuts ([`Graded`]), not only as the sharpness of the choice. Then the
+    /// kernel's variance is identifiable and fitted
+    /// ([`VarianceFit`](crate::evidence::VarianceFit)), the levels are unit scales, and a
+    /// level-scale answer noise would stretch the cuts, so it is refused. The default,
+    /// `false`, is the probit family, whose levels are multiples of the prior standard
+    /// deviation.
+    fn fixes_scale(&self) -> bool {
+        false
+    }
+
     /// `ln F(z)`, the log-probability that `a` is preferred, with its derivatives.
     fn win(&self, z: f64) -> Terms;
 
@@ -577,6 +588,10 @@ impl Likelihood for Graded {
         "graded"
     }
 
+    fn fixes_scale(&self) -> bool {
+        true
+    }
+
     fn win(&self, z: f64) -> Terms {
         interval_terms(z, 0.0, f64::INFINITY, self.width)
     }
@@ -800,6 +815,9 @@ impl Likelihood for AnyLikelihood {
     }
     fn allows_ties(&self) -> bool {
         self.inner().allows_ties()
+    }
+    fn fixes_scale(&self) -> bool {
+        self.inner().fixes_scale()
     }
     // the solver's inner loop: static dispatch, so the probit's terms inline
     fn win(&self, z: f64) -> Terms {

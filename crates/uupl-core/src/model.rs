@@ -20,21 +20,24 @@ use crate::linalg;
 use crate::normal::gaussian_norm;
 use crate::points::{check_bounds, same_point, PointStore, Points};
 
-/// The graded likelihood's answer noise is its width: a level-scale answer noise (set,
-/// or always fitted) would stretch its cuts instead, so the two are refused together.
+/// A likelihood that fixes the scale of `f` ([`Likelihood::fixes_scale`], the graded
+/// one) carries its own answer noise (its width): a level-scale answer noise (set, or
+/// always fitted) would stretch its cuts instead, so the two are refused together.
 fn check_graded_noise(
     likelihood: &AnyLikelihood,
     sigma: f64,
     evidence: &EvidenceOptions,
 ) -> Result<()> {
     let always = matches!(evidence.answer_noise, evidence::NoiseFit::On(_));
-    if matches!(likelihood, AnyLikelihood::Graded(_)) && (sigma != 0.0 || always) {
+    if likelihood.fixes_scale() && (sigma != 0.0 || always) {
         return Err(UuplError::InvalidParameter {
             name: "answer_noise",
-            reason: "the graded likelihood's answer noise is its width (Graded::new); a \
-                     level-scale answer noise would stretch its cuts: keep it 0 and \
-                     unfitted (\"auto\" or \"fixed\")"
-                .into(),
+            reason: format!(
+                "the {} likelihood's answer noise is its width (Graded::new); a \
+                 level-scale answer noise would stretch its cuts: keep it 0 and \
+                 unfitted (\"auto\" or \"fixed\")",
+                likelihood.name()
+            ),
         });
     }
     Ok(())

@@ -400,11 +400,14 @@ impl PyModel {
             None if given => FitSchedule::Fixed,
             None => FitSchedule::EveryAnswer,
         };
-        let lv = match (levels, likelihood) {
-            (Some(l), _) => l.inner,
-            // the graded likelihood reads its cuts in the units of f: unit levels
-            (None, uupl_core::AnyLikelihood::Graded(_)) => UncertaintyLevels::constant(1.0).py()?,
-            (None, _) => UncertaintyLevels::design(&k).py()?,
+        let lv = match levels {
+            Some(l) => l.inner,
+            // a likelihood that fixes the scale of f (graded) reads its cuts in the units
+            // of f: unit levels
+            None if uupl_core::Likelihood::fixes_scale(&likelihood) => {
+                UncertaintyLevels::constant(1.0).py()?
+            }
+            None => UncertaintyLevels::design(&k).py()?,
         };
         let mut inner = PreferenceModel::new(k, lv)
             .with_likelihood(likelihood)

@@ -737,7 +737,8 @@ struct Objective<K: Kernel> {
     evaluations: RefCell<usize>,
     /// The last evaluation.
     last: RefCell<Option<Evaluation>>,
-    best: RefCell<Option<(Vec<f64>, f64)>>,
+    /// The best evaluation so far: `theta`, its cost and its `ln Z`.
+    best: RefCell<Option<(Vec<f64>, f64, f64)>>,
 }
 
 impl<K: Kernel> Objective<K> {
@@ -898,9 +899,13 @@ impl<K: Kernel> Objective<K> {
         }
         let cost = -value;
         let cgrad: Vec<f64> = grad.iter().map(|g| -g).collect();
-        let better = self.best.borrow().as_ref().is_none_or(|(_, c)| cost < *c);
+        let better = self
+            .best
+            .borrow()
+            .as_ref()
+            .is_none_or(|(_, c, _)| cost < *c);
         if better && cost.is_finite() {
-            *self.best.borrow_mut() = Some((theta.to_vec(), cost));
+            *self.best.borrow_mut() = Some((theta.to_vec(), cost, ln_z));
         }
         *self.last.borrow_mut() = Some((theta.to_vec(), cost, cgrad.clone()));
         Ok((cost, cgrad))
@@ -1050,7 +1055,9 @@ pub(crate) fn fit<K: Kernel>(
         unit_lengthscales: objective.unit(&clamped).iter().map(|t| t.exp()).collect(),
         answer_noise: model.answer_noise(),
         variance: model.kernel().variance(),
-        log_evidence: model.log_evidence_with(opts.approximation)?,
+        // the evidence of the best evaluation, which is the model's now (a fresh EP run
+        // from cold sites reaches the same fixed point, at a tenth of the fit's time)
+        log_evidence: best.log_evidence,
         log_prior,
         iterations,
         evaluations,
@@ -1077,9 +1084,10 @@ fn noise_starts<K: Kernel>(
 
 /// The outcome of one L-BFGS run of [`fit`].
 struct StartRun {
-    /// The best point the run evaluated, and its cost.
+    /// The best point the run evaluated, its cost and its `ln Z`.
     theta: Vec<f64>,
     cost: f64,
+    log_evidence: f64,
     iterations: usize,
     /// Whether the run stopped on a tolerance (not its cap or a failed line search).
     converged: bool,
@@ -1114,17 +1122,19 @@ fn run_start<K: Kernel>(
             ),
         )
     });
-    let (theta, cost) = objective
-        .best
-        .borrow()
-        .clone()
-        .ok_or(UuplError::InvalidParameter {
-            name: "hyperparameters",
-            reason: "the start's evidence is not finite".into(),
-        })?;
+    let (theta, cost, log_evidence) =
+        objective
+            .best
+            .borrow()
+            .clone()
+            .ok_or(UuplError::InvalidParameter {
+                name: "hyperparameters",
+                reason: "the start's evidence is not finite".into(),
+            })?;
     Ok(StartRun {
         theta,
         cost,
+        log_evidence,
         iterations,
         converged,
     })

@@ -6,8 +6,9 @@ mod common;
 use common::*;
 use rand::Rng;
 use uupl_core::{
-    AnyKernel, EvidenceApproximation, EvidenceOptions, FitSchedule, Kernel, Level, Matern, Nu,
-    PreferenceModel, QueryOptions, Rbf, UncertaintyLevels, UuplError, HEDGE_STEPS,
+    AnyKernel, EvidenceApproximation, EvidenceOptions, FitSchedule, Kernel, Level, Matern,
+    NoiseFit, NoisePrior, Nu, PreferenceModel, QueryOptions, Rbf, UncertaintyLevels, UuplError,
+    HEDGE_STEPS,
 };
 
 fn kernels(d: usize) -> Vec<AnyKernel> {
@@ -394,4 +395,42 @@ fn acquisition_hypotheses_are_the_prior_spread_around_the_fit() {
         fixed.add(&a, &b, l).unwrap();
     }
     assert_eq!(fixed.acquisition_hypotheses(), vec![(1.0, 1.0)]);
+}
+
+#[test]
+fn the_reported_evidence_is_the_fitted_models_own() {
+    // the report carries the ln Z of the fit's best evaluation (EP warm-started from the
+    // previous evaluation's sites); recomputed from cold sites, or by Laplace, at the
+    // kernel the model keeps, it must be the same number
+    let kernel = Rbf::ard_from_lengthscales(&[0.5, 0.5]).unwrap();
+    let levels = UncertaintyLevels::design(&kernel).unwrap();
+    // (the answer noise is fitted by the EP evidence only)
+    let fitted_noise = NoiseFit::On(NoisePrior::default());
+    for (approximation, noise) in [
+        (EvidenceApproximation::Ep, NoiseFit::Off),
+        (EvidenceApproximation::Ep, fitted_noise),
+        (EvidenceApproximation::Laplace, NoiseFit::Off),
+    ] {
+        let mut m = PreferenceModel::new(kernel.clone(), levels)
+            .with_bounds(&[(0.0, 1.0), (0.0, 1.0)])
+            .unwrap()
+            .with_evidence(EvidenceOptions {
+                schedule: FitSchedule::Fixed,
+                approximation,
+                answer_noise: noise,
+                ..EvidenceOptions::default()
+            })
+            .unwrap();
+        for (a, b, l) in gp_answers([0.2, 0.6], 80, 4) {
+            m.add(&a, &b, l).unwrap();
+        }
+        let r = m.fit_hyperparameters().unwrap();
+        let again = m.log_evidence_with(approximation).unwrap();
+        assert!(
+            (r.log_evidence - again).abs() < 1e-6 * (1.0 + again.abs()),
+            "{approximation:?} {noise:?}: reported {} recomputed {again}",
+            r.log_evidence
+        );
+        assert_eq!(r.answer_noise, m.answer_noise());
+    }
 }

@@ -247,8 +247,10 @@ def averaged_eubo(m: uupl.PreferenceModel, XA: np.ndarray, XB: np.ndarray) -> np
     P = m.points
     total = np.zeros(len(XA))
     for f, w in zip(factors, weights, strict=True):
-        k = uupl.RBF(lengthscale=np.asarray(m.kernel.lengthscale) * f)
-        mk = uupl.PreferenceModel(k, bounds=m.bounds, hyperparameters="fixed")
+        k = uupl.RBF(lengthscale=np.asarray(m.kernel.lengthscale) * f,
+                     variance=m.kernel.variance)
+        mk = uupl.PreferenceModel(k, levels=m.levels, bounds=m.bounds, hyperparameters="fixed",
+                                  likelihood=m.likelihood)
         mk.add_many(P[comps[:, 0]], P[comps[:, 1]], comps[:, 2])
         total += w * mk.expected_best_utility(XA, XB)
     return total
@@ -277,7 +279,7 @@ def noisy_item_answers(
     rng = np.random.default_rng(seed)
     items = np.linspace(0.0, 1.0, 30)[:, None]
     f = np.sin(5.0 * items[:, 0]) + 0.5 * items[:, 0]
-    u = np.asarray(uupl.PreferenceModel(bounds=[[0.0, 1.0]]).levels.u)
+    u = np.asarray(uupl.PreferenceModel(bounds=[[0.0, 1.0]], likelihood="probit").levels.u)
     i = rng.integers(0, 30, n)
     j = (i + rng.integers(1, 30, n)) % 30
     levels = rng.integers(1, 5, n)
@@ -291,24 +293,27 @@ def noisy_item_answers(
 
 
 def test_answer_noise_is_fitted_for_item_sets_and_stays_zero_in_active_sessions() -> None:
+    # the answer noise is the probit's (the graded model's width is its noise)
     items, f, w, lo, lv = noisy_item_answers(0.3, 1500, 0)
-    fixed = uupl.PreferenceModel(bounds=[[0.0, 1.0]], hyperparameters="fixed", answer_noise="fixed")
+    fixed = uupl.PreferenceModel(bounds=[[0.0, 1.0]], hyperparameters="fixed", answer_noise="fixed",
+                                 likelihood="probit")
     assert fixed.answer_noise == 0.0
     fixed.add_many(w, lo, lv)
     assert fixed.fit_hyperparameters()["answer_noise"] == 0.0
     # the default ("auto"): 1500 answers over 30 items are many answers over few items
-    m = uupl.PreferenceModel(bounds=[[0.0, 1.0]], hyperparameters="fixed")
+    m = uupl.PreferenceModel(bounds=[[0.0, 1.0]], hyperparameters="fixed", likelihood="probit")
     m.add_many(w, lo, lv)
     report = m.fit_hyperparameters()
     assert report["answer_noise"] == m.answer_noise
     assert 0.1 < m.answer_noise < 0.6, report
     # an active session, where every answer brings new points, keeps the paper's model
-    active = uupl.PreferenceModel(bounds=BOX)
+    active = uupl.PreferenceModel(bounds=BOX, likelihood="probit")
     session(active, 15)
     assert active.hyperparameter_report is not None
     assert active.answer_noise == 0.0
     # "fit" fits it there too
     forced = uupl.PreferenceModel(bounds=BOX, answer_noise="fit")
+    assert forced.likelihood == "probit"
     session(forced, 15)
     assert forced.hyperparameter_report["answer_noise"] == forced.answer_noise
     # reading the contradictions as noise, not as wiggles: the fitted-noise model ranks

@@ -119,7 +119,8 @@ def test_graded_answers_fit_the_signal_variance_and_probit_answers_do_not() -> N
         assert report["variance"] == m.kernel.variance
         fitted.append(report["variance"])
     assert fitted[1] > 2.0 * fitted[0], fitted
-    p = uupl.PreferenceModel(bounds=[[0, 1], [0, 1]], hyperparameters="fixed")
+    p = uupl.PreferenceModel(bounds=[[0, 1], [0, 1]], hyperparameters="fixed",
+                             likelihood="probit")
     p.add_many(*_answers_about(bowl(2.0), 120, 1))
     assert p.fit_hyperparameters()["variance"] == 1.0 == p.kernel.variance
     # the fitted variance is kept in the model file
@@ -137,3 +138,30 @@ def test_bad_variance_settings_are_named_errors() -> None:
         uupl.PreferenceModel(bounds=[[0, 1]], likelihood="graded", variance="fit")
     with pytest.raises(TypeError, match="variance"):
         uupl.PreferenceModel(bounds=[[0, 1]], likelihood="graded", variance=2.0)  # type: ignore[arg-type]
+
+
+def test_the_default_model_reads_levels_as_gap_sizes_and_anything_probit_keeps_the_probit() -> None:
+    box = [[0, 1], [20, 80]]
+    default = uupl.PreferenceModel(bounds=box)
+    assert default.likelihood == "graded"
+    np.testing.assert_array_equal(default.levels.u, np.ones(4))
+    assert uupl.PreferenceModel(uupl.Matern(nu=2.5), bounds=box).likelihood == "graded"
+    assert uupl.PreferenceModel(bounds=box, answer_noise="fixed").likelihood == "graded"
+    # what only the probit reads: its levels, a scale noise, a kernel of a set width
+    designed = uupl.UncertaintyLevels.design(uupl.RBF(lengthscale=0.5))
+    for model in (
+        uupl.PreferenceModel(bounds=box, levels=designed),
+        uupl.PreferenceModel(bounds=box, answer_noise="fit"),
+        uupl.PreferenceModel(bounds=box, answer_noise=0.2),
+        uupl.PreferenceModel(uupl.RBF(lengthscale=0.5)),
+        uupl.PreferenceModel(uupl.RBF(lengthscale=0.5), bounds=box),
+    ):
+        assert model.likelihood == "probit", model
+    probit = uupl.PreferenceModel(bounds=box, likelihood="probit")
+    assert probit.likelihood == "probit"
+    assert not np.allclose(probit.levels.u, 1.0)
+    # a tie band still needs the ordered probit, by name
+    with pytest.raises(ValueError, match="tie band"):
+        uupl.PreferenceModel(bounds=box, tie_band=1.0)
+    assert uupl.PreferenceModel(bounds=box, likelihood="ordered_probit",
+                                tie_band=1.0).likelihood == "ordered_probit"

@@ -6,6 +6,8 @@ Unification: A Case Study for Preference Learning" (RSS 2025). The maths runs in
 
 >>> import uupl
 >>> m = uupl.PreferenceModel(bounds=[[0, 1], [20, 80]])   # ARD RBF, fitted, GMM
+>>> m.likelihood                                          # levels read as gap sizes
+'graded'
 >>> m.add([0.2, 30.0], [0.9, 70.0], level=1)              # 1 very confident .. 4
 >>> xa, xb = m.next_query(seed=0)                         # inside the bounds
 >>> xa.shape

@@ -121,7 +121,7 @@ class PreferenceModel:
         acquisition_level: int | None = None,
         tolerance: float = ...,
         max_iterations: int | None = None,
-        likelihood: str = "probit",
+        likelihood: str | None = None,
         tie_band: float | None = None,
         solver: str = "auto",
         inducing: int | None = None,

@@ -18,7 +18,8 @@ fn ask_person(a: &[f64], b: &[f64]) -> (bool, Level) {
 }
 
 fn main() -> Result<(), uupl_core::UuplError> {
-    // the table in its own units: ARD RBF fitted after every answer, designed levels, GMM
+    // the table in its own units: ARD RBF fitted after every answer, each level read as
+    // the size of the gap (the graded answer model, its variance fitted too), GMM
     let table = [(-5.0, 5.0), (-5.0, 5.0)];
     let mut model = PreferenceModel::fitted(&table)?;
     for step in 0..30 {

@@ -567,10 +567,27 @@ impl EvidenceOptions {
 
 impl<K: Kernel> PreferenceModel<K> {
     /// The recommended model for inputs in the box `bounds` (user's units): `kernel`, the
-    /// designed levels, the GMM scaling, and its lengthscales fitted after every answer
-    /// with the default prior ([`EvidenceOptions::default`]). `kernel`'s lengthscales are
-    /// only the first starting point.
+    /// graded answer model ([`Graded`](crate::Graded): each level read as the size of
+    /// the gap) with unit levels, the GMM scaling, and its lengthscales and variance
+    /// fitted after every answer with the default priors ([`EvidenceOptions::default`]).
+    /// `kernel`'s lengthscales and variance are only the first starting point.
+    ///
+    /// Not the paper's likelihood: that is [`with_designed_levels`](Self::with_designed_levels).
+    /// Why the default reads the levels as gap sizes (held-out functions with a noisy
+    /// answerer, Table I with fitted hyperparameters) is in `docs/hyperparameters.md`,
+    /// "The default answer model".
     pub fn with_fitting(kernel: K, bounds: &[(f64, f64)]) -> Result<Self> {
+        PreferenceModel::new(kernel, crate::UncertaintyLevels::constant(1.0)?)
+            .with_likelihood(crate::AnyLikelihood::Graded(crate::Graded::default()))?
+            .with_bounds(bounds)?
+            .with_evidence(EvidenceOptions::default())
+    }
+
+    /// The paper's model in the box `bounds`, fitting as [`with_fitting`](Self::with_fitting)
+    /// does: `kernel`, the paper's probit likelihood with the designed levels (rising
+    /// branch), the GMM scaling, lengthscales fitted after every answer (the variance is
+    /// not identifiable under designed levels and stays the kernel's).
+    pub fn with_designed_levels(kernel: K, bounds: &[(f64, f64)]) -> Result<Self> {
         let levels = crate::UncertaintyLevels::design(&kernel)?;
         PreferenceModel::new(kernel, levels)
             .with_bounds(bounds)?
@@ -651,9 +668,11 @@ impl<K: Kernel> PreferenceModel<K> {
 
 impl PreferenceModel<crate::Rbf> {
     /// The default model for inputs in the box `bounds` (user's units): an ARD RBF
-    /// kernel starting at the prior's centre ([`LengthscalePrior::centre`]), designed
-    /// levels, the GMM scaling, lengthscales fitted after every answer. The same model as
-    /// Python's `uupl.PreferenceModel(bounds=...)`.
+    /// kernel starting at the prior's centre ([`LengthscalePrior::centre`]), the graded
+    /// answer model with unit levels, the GMM scaling, lengthscales and variance fitted
+    /// after every answer ([`with_fitting`](Self::with_fitting)). The same model as
+    /// Python's `uupl.PreferenceModel(bounds=...)`. The paper's likelihood with designed
+    /// levels: [`fitted_with_designed_levels`](Self::fitted_with_designed_levels).
     ///
     /// ```
     /// use uupl_core::{Level, PreferenceModel};
@@ -666,9 +685,20 @@ impl PreferenceModel<crate::Rbf> {
     /// assert!((0.0..=1.0).contains(&a[0]) && (20.0..=80.0).contains(&b[1]));
     /// ```
     pub fn fitted(bounds: &[(f64, f64)]) -> Result<Self> {
-        let kernel =
-            crate::Rbf::ard_from_lengthscales(&LengthscalePrior::default().centre(bounds)?)?;
-        Self::with_fitting(kernel, bounds)
+        Self::with_fitting(Self::centred_kernel(bounds)?, bounds)
+    }
+
+    /// [`fitted`](Self::fitted) with the paper's probit likelihood and designed levels
+    /// instead of the graded answer model ([`with_designed_levels`](Self::with_designed_levels)):
+    /// the default model before 2026-12-18, as Python's
+    /// `uupl.PreferenceModel(bounds=..., likelihood="probit")`.
+    pub fn fitted_with_designed_levels(bounds: &[(f64, f64)]) -> Result<Self> {
+        Self::with_designed_levels(Self::centred_kernel(bounds)?, bounds)
+    }
+
+    /// The ARD RBF kernel at the lengthscale prior's centre for the box `bounds`.
+    fn centred_kernel(bounds: &[(f64, f64)]) -> Result<crate::Rbf> {
+        crate::Rbf::ard_from_lengthscales(&LengthscalePrior::default().centre(bounds)?)
     }
 }
 

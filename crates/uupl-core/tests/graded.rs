@@ -9,7 +9,7 @@ use uupl_core::evidence::EvidenceApproximation;
 use uupl_core::levels::delta_f_lap;
 use uupl_core::likelihood::{DEFAULT_GRADED_CUTS, DEFAULT_GRADED_WIDTH};
 use uupl_core::{
-    AnyLikelihood, Graded, Level, Likelihood, Outcome, Points, PreferenceModel, Rbf,
+    AnyLikelihood, Graded, Kernel, Level, Likelihood, Outcome, Points, PreferenceModel, Rbf,
     UncertaintyLevels,
 };
 
@@ -264,4 +264,34 @@ fn a_level_scale_answer_noise_is_refused_with_graded_answers() {
     assert!(e.contains("answer_noise"), "{e}");
     // "auto" (the default) simply does not fit it
     assert!(m.set_evidence_options(EvidenceOptions::default()).is_ok());
+}
+
+#[test]
+fn the_default_model_is_graded_and_the_designed_one_is_the_papers() {
+    let bounds = [(0.0, 1.0), (20.0, 80.0)];
+    let m = PreferenceModel::fitted(&bounds).unwrap();
+    assert_eq!(m.likelihood(), AnyLikelihood::Graded(Graded::default()));
+    assert_eq!(m.levels().as_array(), [1.0; 4]);
+    let p = PreferenceModel::fitted_with_designed_levels(&bounds).unwrap();
+    assert_eq!(p.likelihood(), AnyLikelihood::Probit);
+    assert_eq!(
+        p.levels().as_array(),
+        UncertaintyLevels::design(p.kernel()).unwrap().as_array()
+    );
+    // the same kernel, box and fitting otherwise
+    assert_eq!(m.kernel(), p.kernel());
+    assert_eq!(m.bounds(), p.bounds());
+    assert_eq!(m.evidence_options(), p.evidence_options());
+    // and the default fits the variance where the designed one cannot
+    let (mut m, mut p) = (m, p);
+    for (a, b, l) in [
+        ([0.2, 30.0], [0.9, 70.0], Level::VeryConfident),
+        ([0.5, 50.0], [0.9, 70.0], Level::Confident),
+        ([0.2, 30.0], [0.5, 50.0], Level::Uncertain),
+    ] {
+        m.add(&a, &b, l).unwrap();
+        p.add(&a, &b, l).unwrap();
+    }
+    assert_ne!(m.kernel().variance(), 1.0);
+    assert_eq!(p.kernel().variance(), 1.0);
 }

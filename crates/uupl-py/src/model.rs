@@ -28,8 +28,9 @@ use crate::levels::{level, PyGmm, PyLevels};
 ///     Default: ``RBF()`` without a width, i.e. ARD RBF started at the lengthscale prior's
 ///     centre and fitted. A kernel without a width needs ``bounds``.
 /// levels : UncertaintyLevels, optional
-///     Default: ``UncertaintyLevels.design(kernel)`` (rising branch; the design does not
-///     depend on the lengthscales).
+///     Default: unit levels under ``likelihood="graded"`` (the default model), else
+///     ``UncertaintyLevels.design(kernel)`` (rising branch; the design does not depend on
+///     the lengthscales). Giving levels makes the default likelihood the probit's.
 /// gmm : GmmScaling or None, default GmmScaling()
 ///     ``None`` switches the uncertainty-weighted variance scaling off.
 /// bounds : array_like (d, 2), optional
@@ -68,8 +69,11 @@ use crate::levels::{level, PyGmm, PyLevels};
 ///     contradicting answers can be told from a wiggly function; 0 in active sessions (the
 ///     paper's model). ``"fit"``: fitted with every fit; ``"fixed"`` or a number: never.
 ///
-/// likelihood : {"probit", "logistic", "ordered_probit", "graded"}, default "probit"
-///     How an answer is read. ``"probit"`` is the paper's ``Phi((f_w - f_l) / u_l)``;
+/// likelihood : {"probit", "logistic", "ordered_probit", "graded"}, optional
+///     How an answer is read. Default ``"graded"`` for the default model (a kernel
+///     without a width, fitted in ``bounds``, with none of ``levels``, ``tie_band`` or an
+///     ``answer_noise`` of ``"fit"`` or a number: those are the probit's), ``"probit"``
+///     otherwise. ``"probit"`` is the paper's ``Phi((f_w - f_l) / u_l)``;
 ///     ``"ordered_probit"`` adds "no preference" (``tie_band``); ``"graded"`` reads the
 ///     level as the size of the gap (level 1 "very confident": a gap above 0.51, 2:
 ///     0.305-0.51, 3: 0.10-0.305, 4: below 0.10, with answer noise 0.10; the midpoints of
@@ -77,7 +81,8 @@ use crate::levels::{level, PyGmm, PyLevels};
 ///     defaults to unit levels. The cuts fix the scale of ``f``, so a fitting model also
 ///     fits the kernel's variance (``kernel.variance``; log-normal prior of median 1).
 ///     Its answer noise is its width, so ``answer_noise`` must stay ``"auto"`` or
-///     ``"fixed"``. Not the paper's likelihood; see ``docs/hyperparameters.md``.
+///     ``"fixed"``. Not the paper's likelihood; why it is the default is in
+///     ``docs/hyperparameters.md``, "The default answer model".
 ///
 /// variance : {"auto", "fixed"}, optional
 ///     Whether a fitting model also fits the kernel's variance. ``"auto"`` (default):
@@ -224,6 +229,22 @@ fn noise_arg(obj: Option<&Bound<'_, PyAny>>) -> PyResult<(f64, NoiseFit)> {
     Ok((v, NoiseFit::Off))
 }
 
+/// The likelihood of `likelihood=None`: the graded answer model for the default model (a
+/// kernel without a width, fitted in the box) when nothing asks for the probit's scales
+/// (`levels`, a tie band, an answer noise); the paper's probit otherwise.
+fn default_likelihood(
+    kernel_has_width: bool,
+    levels: bool,
+    tie_band: bool,
+    answer_noise: bool,
+) -> &'static str {
+    if kernel_has_width || levels || tie_band || answer_noise {
+        "probit"
+    } else {
+        "graded"
+    }
+}
+
 /// The `variance=` argument: `None` or `"auto"` (the default: the kernel's variance is
 /// fitted with the lengthscales where the answers fix the scale of `f`, the graded
 /// likelihood, [`VarianceFit::Auto`]) or `"fixed"` (never).
@@ -343,7 +364,7 @@ fn mean_var<'py>(py: Python<'py>, mean: Vec<f64>, var: Vec<f64>) -> Bound<'py, P
 #[pymethods]
 impl PyModel {
     #[new]
-    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=None, likelihood="probit", tie_band=None, solver="auto", inducing=None, answer_noise=None, variance=None))]
+    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=None, likelihood=None, tie_band=None, solver="auto", inducing=None, answer_noise=None, variance=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         kernel: Option<&Bound<'_, PyAny>>,
@@ -356,7 +377,7 @@ impl PyModel {
         acquisition_level: Option<&Bound<'_, PyAny>>,
         tolerance: f64,
         max_iterations: Option<&Bound<'_, PyAny>>,
-        likelihood: &str,
+        likelihood: Option<&str>,
         tie_band: Option<f64>,
         solver: &str,
         inducing: Option<&Bound<'_, PyAny>>,
@@ -372,17 +393,26 @@ impl PyModel {
             })
             .transpose()?;
         let space = solver_arg(solver, inducing)?;
-        let likelihood = uupl_core::AnyLikelihood::from_name(likelihood, tie_band).py()?;
-        let max_iterations = match max_iterations {
-            Some(it) => iterations_arg(it)?,
-            None => uupl_core::laplace::DEFAULT_MAX_ITERATIONS,
-        };
         let (mut k, given) = match kernel {
             Some(k) => kernel_arg(k)?,
             None => (
                 AnyKernel::Rbf(uupl_core::Rbf::from_lengthscale(1.0).py()?),
                 false,
             ),
+        };
+        let likelihood = uupl_core::AnyLikelihood::from_name(
+            likelihood.unwrap_or(default_likelihood(
+                given,
+                levels.is_some(),
+                tie_band.is_some(),
+                noise_value != 0.0 || matches!(noise_fit, NoiseFit::On(_)),
+            )),
+            tie_band,
+        )
+        .py()?;
+        let max_iterations = match max_iterations {
+            Some(it) => iterations_arg(it)?,
+            None => uupl_core::laplace::DEFAULT_MAX_ITERATIONS,
         };
         let bounds = bounds.map(convert::bounds).transpose()?;
         if !given {

@@ -34,8 +34,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let queries: usize = args.get(2).map_or(Ok(50), |s| s.parse())?;
     let task = Tabletop;
     let bounds = task.bounds();
-    // the library's default model: ARD RBF fitted after every answer, designed levels, GMM
-    let mut model = PreferenceModel::fitted(&bounds)?;
+    // the model `uupl demo` runs: ARD RBF fitted after every answer, the paper's likelihood
+    // with designed levels, GMM (`PreferenceModel::fitted` is the graded default)
+    let mut model = PreferenceModel::fitted_with_designed_levels(&bounds)?;
     let reward = |x: &[f64]| task.reward(x);
     let person = SimulatedPerson::new(task.reward_range(), DEFAULT_LEVEL_CUTS, seed)?;
     let mut answerer = PersonAnswerer::new(person, &reward);

@@ -7,9 +7,11 @@
   optionally a ``name`` column and an ``image`` column (a path relative to the CSV's
   folder; the image is shown beside the item).
 
-Every task's model works in the features' own units and fits its kernel: the default
-``uupl.PreferenceModel(bounds=...)`` (ARD RBF, lengthscales fitted after every answer, the
-task's box as the prior's unit cube; for items, the items' bounding box). The built-in
+Every task's model works in the features' own units and fits its kernel:
+``uupl.PreferenceModel(bounds=..., levels=..., likelihood=...)`` (ARD RBF, lengthscales
+fitted after every answer, the task's box as the prior's unit cube; for items, the items'
+bounding box) with the paper's probit likelihood and the session's designed or calibrated
+levels (a calibration calibrates probit scales), not the library's graded default. The built-in
 tasks keep the simulation study's hand-tuned widths (RBF ``gamma`` 0.4 / 0.3) only as
 ``gamma``, for comparison. ``--gamma`` (``from_bounds(..., gamma=g)``) restores the
 earlier fixed kernel: features mapped linearly to ``[0, 10]`` (``z = 10 (x - lo) /

@@ -12,9 +12,13 @@ method and seed):
   with the largest posterior mean and ``u_max`` / ``u_min`` are over the test points
   (0 = the best test point was found, 1 = the worst one was picked).
 
-Nothing here was tuned on these functions: the functions, their boxes, the random-GP
-lengthscale distribution, the answerer and the methods' settings were fixed before the
-first run, and uupl runs at its defaults.
+The functions, their boxes, the random-GP lengthscale distribution, the answerer and the
+methods' settings were fixed before the first run, and uupl runs at its defaults. One
+decision was made on this suite: on 2026-12-18 uupl's default answer model became the
+graded one (``uupl-probit`` below is the earlier default), from this table, the second
+set of functions (added that day, run before the decision and not changed after it) and
+Table I of the simulation study (``docs/hyperparameters.md``, "The default answer
+model"). The lengthscale prior's width was chosen on the first set earlier (same doc).
 
 Functions (utility = ``-f`` for the minimisation problems; standard domains)
 ----------------------------------------------------------------------------
@@ -29,6 +33,17 @@ percent (``[0, 100]^d``) so that no function's box is the unit cube. Plus ``gp2d
 features, on a box whose per-dimension offsets are uniform in ``[-50, 50]`` and widths
 log-uniform in ``[0.1, 100]`` (every dimension in different units), with lengthscales
 log-uniform in ``[0.1, 0.5]`` of each width; all from the fixed seed ``GP_SEED``.
+
+The second set (same library, standard domains): ``forrester`` (1-D, ``[0, 1]``),
+``goldstein`` Goldstein-Price (2-D, ``[-2, 2]^2``), ``beale`` (2-D, ``[-4.5, 4.5]^2``),
+``rastrigin2`` (2-D, ``[-5.12, 5.12]^2``), ``zakharov3`` (3-D, ``[-5, 10]^3``),
+``griewank3`` (3-D, ``[-10, 10]^3``), ``styblinski4`` Styblinski-Tang (4-D,
+``[-5, 5]^4``), ``shekel4`` (4-D, ``m = 10``, ``[0, 10]^4``), ``powell4`` (4-D,
+``[-4, 5]^4``), ``dixon5`` Dixon-Price (5-D, ``[-10, 10]^5``), ``cosmix5`` cosine
+mixture (5-D, ``[-1, 1]^5``, utility ``0.1 sum cos(5 pi x) - sum x^2``) and
+``wsphere6`` (6-D, ``sum i x_i^2`` on ``[-10, 10]^6``). Several have ranges dominated
+by one steep corner (Goldstein-Price, Beale, Zakharov, Powell), where most pairs are
+near-ties by the answerer's cuts.
 
 Every function's box is in its own units: the methods get the box and map it themselves
 (uupl: the adapter below; BoTorch: inputs normalised to the unit cube).
@@ -53,9 +68,10 @@ Methods
   builds what ``uupl elicit --bounds`` builds: inputs mapped linearly to ``[0, 10]`` per
   feature, ``RBF(gamma=0.3)``, the designed levels (rising branch, no calibration) and
   ``GmmScaling(width=0.63)`` (``python/uupl/elicit/tasks.py``); queries in ``[0, 10]^d``.
-* ``uupl-graded`` (only with ``--methods``): ``uupl.PreferenceModel(bounds=bounds,
-  likelihood="graded")``, the graded answer model (each level read as the size of the
-  gap; its signal variance fitted with the lengthscales), asking its own queries.
+* ``uupl-probit`` (only with ``--methods``): ``uupl.PreferenceModel(bounds=bounds,
+  likelihood="probit")``, the paper's likelihood with the designed levels (the default
+  model before 2026-12-18), asking its own queries. The default (``uupl``) reads each
+  level as the size of the gap, with the kernel's variance fitted with the lengthscales.
 * ``uupl-rand``: the same model on random pairs (the very pairs and answers that
   ``bt-rand`` gets).
 * ``uupl-best``: ``m.next_query(seed=s, goal="best")``, only when the API takes ``goal``
@@ -133,7 +149,7 @@ EUBO_INIT = 2
 EUBO_RESTARTS = 3
 EUBO_RAW_SAMPLES = 512
 QUICK_FUNCTIONS = ("camel", "hartmann3", "gp4d")
-METHOD_ORDER = ("uupl", "uupl-best", "uupl-graded", "uupl-rand", "bt-rand", "bt-eubo")
+METHOD_ORDER = ("uupl", "uupl-best", "uupl-probit", "uupl-rand", "bt-rand", "bt-eubo")
 
 F64 = np.ndarray
 
@@ -228,6 +244,89 @@ def hartmann6_pct(X: F64) -> F64:
     return hartmann(X / 100.0, _H6_A, _H6_P)
 
 
+# the second set (added 2026-12-18)
+
+
+def forrester(X: F64) -> F64:
+    """Forrester et al. (2008), 1-D: ``(6x - 2)^2 sin(12x - 4)``."""
+    x = X[:, 0]
+    return (6.0 * x - 2.0) ** 2 * np.sin(12.0 * x - 4.0)
+
+
+def goldstein_price(X: F64) -> F64:
+    """Goldstein-Price, 2-D; minimum 3 at (0, -1)."""
+    x, y = X[:, 0], X[:, 1]
+    a = 1.0 + (x + y + 1.0) ** 2 * (19.0 - 14.0 * x + 3.0 * x**2 - 14.0 * y + 6.0 * x * y
+                                    + 3.0 * y**2)
+    b = 30.0 + (2.0 * x - 3.0 * y) ** 2 * (18.0 - 32.0 * x + 12.0 * x**2 + 48.0 * y
+                                           - 36.0 * x * y + 27.0 * y**2)
+    return a * b
+
+
+def beale(X: F64) -> F64:
+    """Beale, 2-D; minimum 0 at (3, 0.5)."""
+    x, y = X[:, 0], X[:, 1]
+    return ((1.5 - x + x * y) ** 2 + (2.25 - x + x * y**2) ** 2
+            + (2.625 - x + x * y**3) ** 2)
+
+
+def rastrigin(X: F64) -> F64:
+    """Rastrigin: ``10 d + sum (x^2 - 10 cos(2 pi x))``."""
+    return 10.0 * X.shape[1] + np.sum(X**2 - 10.0 * np.cos(2.0 * math.pi * X), axis=1)
+
+
+def zakharov(X: F64) -> F64:
+    """Zakharov: ``sum x^2 + s^2 + s^4``, ``s = sum 0.5 i x_i``."""
+    s = np.sum(0.5 * np.arange(1, X.shape[1] + 1) * X, axis=1)
+    return np.sum(X**2, axis=1) + s**2 + s**4
+
+
+def griewank(X: F64) -> F64:
+    """Griewank: ``1 + sum x^2 / 4000 - prod cos(x_i / sqrt(i))``."""
+    i = np.arange(1, X.shape[1] + 1)
+    return 1.0 + np.sum(X**2, axis=1) / 4000.0 - np.prod(np.cos(X / np.sqrt(i)), axis=1)
+
+
+def styblinski_tang(X: F64) -> F64:
+    """Styblinski-Tang: ``sum (x^4 - 16 x^2 + 5 x) / 2``."""
+    return 0.5 * np.sum(X**4 - 16.0 * X**2 + 5.0 * X, axis=1)
+
+
+_SHEKEL_C = np.array([1, 2, 2, 4, 4, 6, 3, 7, 5, 5], dtype=np.float64) / 10.0
+_SHEKEL_A = np.array([[4, 4, 4, 4], [1, 1, 1, 1], [8, 8, 8, 8], [6, 6, 6, 6], [3, 7, 3, 7],
+                      [2, 9, 2, 9], [5, 5, 3, 3], [8, 1, 8, 1], [6, 2, 6, 2],
+                      [7, 3.6, 7, 3.6]], dtype=np.float64)
+
+
+def shekel(X: F64) -> F64:
+    """Shekel, 4-D, ``m = 10``: ``-sum_i 1 / (|x - A_i|^2 + c_i)``."""
+    d = ((X[:, None, :] - _SHEKEL_A[None]) ** 2).sum(axis=-1) + _SHEKEL_C[None]
+    return -np.sum(1.0 / d, axis=1)
+
+
+def powell(X: F64) -> F64:
+    """Powell, 4-D; minimum 0 at the origin."""
+    x1, x2, x3, x4 = X.T
+    return ((x1 + 10.0 * x2) ** 2 + 5.0 * (x3 - x4) ** 2 + (x2 - 2.0 * x3) ** 4
+            + 10.0 * (x1 - x4) ** 4)
+
+
+def dixon_price(X: F64) -> F64:
+    """Dixon-Price: ``(x_1 - 1)^2 + sum_{i >= 2} i (2 x_i^2 - x_{i-1})^2``."""
+    i = np.arange(2, X.shape[1] + 1)
+    return (X[:, 0] - 1.0) ** 2 + np.sum(i * (2.0 * X[:, 1:] ** 2 - X[:, :-1]) ** 2, axis=1)
+
+
+def cosine_mixture(X: F64) -> F64:
+    """Cosine mixture (a maximisation problem): ``0.1 sum cos(5 pi x) - sum x^2``."""
+    return 0.1 * np.sum(np.cos(5.0 * math.pi * X), axis=1) - np.sum(X**2, axis=1)
+
+
+def weighted_sphere(X: F64) -> F64:
+    """Axis-parallel hyper-ellipsoid: ``sum i x_i^2``."""
+    return np.sum(np.arange(1, X.shape[1] + 1) * X**2, axis=1)
+
+
 def negate(f: Callable[[F64], F64]) -> Callable[[F64], F64]:
     """The utility ``-f`` of a minimisation problem."""
 
@@ -275,6 +374,20 @@ def all_functions() -> dict[str, TestFunction]:
                      "inputs in percent"),
     ]
     fns += [gp_draw(d) for d in range(2, 7)]
+    fns += [
+        TestFunction("forrester", np.array([[0.0, 1.0]]), negate(forrester)),
+        TestFunction("goldstein", np.array([[-2.0, 2.0]] * 2), negate(goldstein_price)),
+        TestFunction("beale", np.array([[-4.5, 4.5]] * 2), negate(beale)),
+        TestFunction("rastrigin2", np.array([[-5.12, 5.12]] * 2), negate(rastrigin)),
+        TestFunction("zakharov3", np.array([[-5.0, 10.0]] * 3), negate(zakharov)),
+        TestFunction("griewank3", np.array([[-10.0, 10.0]] * 3), negate(griewank)),
+        TestFunction("styblinski4", np.array([[-5.0, 5.0]] * 4), negate(styblinski_tang)),
+        TestFunction("shekel4", np.array([[0.0, 10.0]] * 4), negate(shekel)),
+        TestFunction("powell4", np.array([[-4.0, 5.0]] * 4), negate(powell)),
+        TestFunction("dixon5", np.array([[-10.0, 10.0]] * 5), negate(dixon_price)),
+        TestFunction("cosmix5", np.array([[-1.0, 1.0]] * 5), cosine_mixture),
+        TestFunction("wsphere6", np.array([[-10.0, 10.0]] * 6), negate(weighted_sphere)),
+    ]
     return {f.name: f for f in fns}
 
 
@@ -703,7 +816,7 @@ def print_tables(runs: list[Run], methods: list[str], functions: list[TestFuncti
             continue
         total = sum(r.seconds for r in rs)
         nq = sum(r.queries for r in rs)
-        active = m in ("uupl", "uupl-best", "uupl-graded", "bt-eubo")
+        active = m in ("uupl", "uupl-best", "uupl-probit", "bt-eubo")
         row = [m, str(len(rs)), f"{total:.1f}", f"{total / len(rs):.2f}",
                f"{sum(r.repeated_pairs for r in rs)} / {nq}" if active else "-",
                f"{sum(r.repeated_points for r in rs)} / {2 * nq}" if active else "-",
@@ -788,8 +901,8 @@ def main(argv: list[str] | None = None) -> int:
         unknown = [s for s in wanted if s not in METHOD_ORDER]
         if unknown:
             ap.error(f"unknown methods {unknown}; known: {', '.join(METHOD_ORDER)}")
-        # uupl-graded runs only when asked for
-        methods = [m for m in METHOD_ORDER if m in wanted and (m in methods or m == "uupl-graded")]
+        # uupl-probit runs only when asked for
+        methods = [m for m in METHOD_ORDER if m in wanted and (m in methods or m == "uupl-probit")]
     runs: list[Run] = []
     problems = [problem(fns[k]) for k in names]
     dropped: dict[str, str] = {}
@@ -807,8 +920,8 @@ def main(argv: list[str] | None = None) -> int:
                             runs.append(run_uupl_active(p, seed, n, args.noisy, None))
                         elif m == "uupl-best":
                             runs.append(run_uupl_active(p, seed, n, args.noisy, "best"))
-                        elif m == "uupl-graded":
-                            runs.append(run_uupl_active(p, seed, n, args.noisy, None, "graded"))
+                        elif m == "uupl-probit":
+                            runs.append(run_uupl_active(p, seed, n, args.noisy, None, "probit"))
                         elif m == "uupl-rand":
                             runs.append(run_uupl_random(p, seed, n, args.noisy))
                         elif m == "bt-rand" and bt is not None:

@@ -137,8 +137,10 @@ fn loop_benches(c: &mut Criterion) {
 /// A model of `n` random answers in `d` dimensions on the unit cube, not yet fitted, its
 /// ARD RBF kernel at `start`: the prior's centre (where the default model starts, so a
 /// first fit runs two starts) or elsewhere (lengthscales 0.5: three starts, as a refit
-/// from an earlier optimum).
-fn ard_model(n: usize, d: usize, start: Start) -> PreferenceModel {
+/// from an earlier optimum). With `graded`, the default model's answer model
+/// ([`PreferenceModel::with_fitting`]: graded, unit levels, variance fitted too); else
+/// the paper's probit with designed levels.
+fn ard_model(n: usize, d: usize, start: Start, graded: bool) -> PreferenceModel {
     let mut r = ChaCha8Rng::seed_from_u64(3);
     let f = |x: &[f64]| -> f64 {
         x.iter()
@@ -153,9 +155,21 @@ fn ard_model(n: usize, d: usize, start: Start) -> PreferenceModel {
         Start::Elsewhere => vec![0.5; d],
     };
     let kernel = Rbf::ard_from_lengthscales(&ls).unwrap();
-    let mut m = PreferenceModel::new(kernel, levels())
-        .with_bounds(&vec![(0.0, 1.0); d])
-        .unwrap();
+    let bounds = vec![(0.0, 1.0); d];
+    let mut m = if graded {
+        // fitted only in the timed call
+        PreferenceModel::with_fitting(kernel, &bounds)
+            .unwrap()
+            .with_evidence(uupl_core::EvidenceOptions {
+                schedule: uupl_core::FitSchedule::Fixed,
+                ..uupl_core::EvidenceOptions::default()
+            })
+            .unwrap()
+    } else {
+        PreferenceModel::new(kernel, levels())
+            .with_bounds(&bounds)
+            .unwrap()
+    };
     let (mut w, mut l, mut lv) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..n {
         let a: Vec<f64> = (0..d).map(|_| r.random_range(0.0..1.0)).collect();
@@ -184,8 +198,12 @@ enum Start {
 
 fn hyperparameter_benches(c: &mut Criterion) {
     for (n, d) in [(50, 2), (200, 6)] {
-        for (start, name) in [(Start::Centre, ""), (Start::Elsewhere, "_from_elsewhere")] {
-            let m = ard_model(n, d, start);
+        for (start, graded, name) in [
+            (Start::Centre, false, ""),
+            (Start::Elsewhere, false, "_from_elsewhere"),
+            (Start::Centre, true, "_graded"),
+        ] {
+            let m = ard_model(n, d, start, graded);
             c.bench_function(&format!("fit_hyperparameters_n{n}_{d}d{name}"), |b| {
                 b.iter_batched(
                     || m.clone(),

@@ -368,12 +368,10 @@ impl VariancePrior {
 /// longer lengthscales instead). `docs/hyperparameters.md` has what was measured.
 ///
 /// ```
-/// use uupl_core::{AnyLikelihood, Graded, Kernel, Level, PreferenceModel, UncertaintyLevels};
+/// use uupl_core::{Kernel, Level, PreferenceModel};
 ///
-/// // a graded model that fits its hyperparameters in the box [0, 1]
-/// let mut m = PreferenceModel::fitted(&[(0.0, 1.0)])?
-///     .with_likelihood(AnyLikelihood::Graded(Graded::default()))?;
-/// m.set_levels(UncertaintyLevels::constant(1.0)?)?;
+/// // the default model (graded answers, unit levels) fitting in the box [0, 1]
+/// let mut m = PreferenceModel::fitted(&[(0.0, 1.0)])?;
 /// // the person likes larger x: steps of 0.05 are "very uncertain", of 0.6 "confident"
 /// for i in 0..12 {
 ///     let x = 0.08 * i as f64;

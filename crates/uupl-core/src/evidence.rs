@@ -962,19 +962,52 @@ fn to_argmin(e: UuplError) -> argmin::core::Error {
     argmin::core::Error::msg(e.to_string())
 }
 
-impl<K: Kernel> CostFunction for &Objective<K> {
-    type Param = Vec<f64>;
-    type Output = f64;
-    fn cost(&self, theta: &Vec<f64>) -> std::result::Result<f64, argmin::core::Error> {
-        self.evaluate(theta).map(|(c, _)| c).map_err(to_argmin)
+/// The factor `c` of the coordinates `y = theta / c` that L-BFGS runs in: `|g0|^(-1/2)`
+/// for a start whose gradient norm `|g0|` (nats per unit of the log parameters) exceeds
+/// 1, else 1. L-BFGS's first step is a unit step along the gradient, which in `theta` is
+/// `c^2 g0`: at most about one unit of every log parameter. Unscaled, a start at
+/// gradient 75 (the variance's slope of a 200-answer graded fit) stepped 75 nats in
+/// `ln variance`, and the line search spent evaluations coming back. From the second
+/// step on L-BFGS scales its steps by the curvature it has seen, which a uniform factor
+/// does not change.
+///
+/// The factor is rounded to a power of two, so that `theta -> y -> theta` is exact and
+/// the start's evaluation, cached by its exact `theta`, is not repeated.
+fn first_step_scale(g0: f64) -> f64 {
+    if g0.is_finite() && g0 > 1.0 {
+        (-0.5 * g0.log2()).round().exp2()
+    } else {
+        1.0
     }
 }
 
-impl<K: Kernel> Gradient for &Objective<K> {
+/// The objective in the coordinates `y = theta / scale` ([`first_step_scale`]).
+struct Scaled<'o, K: Kernel> {
+    objective: &'o Objective<K>,
+    scale: f64,
+}
+
+impl<K: Kernel> Scaled<'_, K> {
+    fn evaluate(&self, y: &[f64]) -> Result<(f64, Vec<f64>)> {
+        let theta: Vec<f64> = y.iter().map(|v| v * self.scale).collect();
+        let (c, g) = self.objective.evaluate(&theta)?;
+        Ok((c, g.iter().map(|g| g * self.scale).collect()))
+    }
+}
+
+impl<K: Kernel> CostFunction for Scaled<'_, K> {
+    type Param = Vec<f64>;
+    type Output = f64;
+    fn cost(&self, y: &Vec<f64>) -> std::result::Result<f64, argmin::core::Error> {
+        self.evaluate(y).map(|(c, _)| c).map_err(to_argmin)
+    }
+}
+
+impl<K: Kernel> Gradient for Scaled<'_, K> {
     type Param = Vec<f64>;
     type Gradient = Vec<f64>;
-    fn gradient(&self, theta: &Vec<f64>) -> std::result::Result<Vec<f64>, argmin::core::Error> {
-        self.evaluate(theta).map(|(_, g)| g).map_err(to_argmin)
+    fn gradient(&self, y: &Vec<f64>) -> std::result::Result<Vec<f64>, argmin::core::Error> {
+        self.evaluate(y).map(|(_, g)| g).map_err(to_argmin)
     }
 }
 
@@ -1129,17 +1162,21 @@ fn run_start<K: Kernel>(
     start: &[f64],
     max_iterations: usize,
 ) -> Result<StartRun> {
-    objective.evaluate(start)?;
+    let (_, g0) = objective.evaluate(start)?;
+    let g0 = g0.iter().map(|g| g * g).sum::<f64>().sqrt();
+    let scale = first_step_scale(g0);
     let linesearch = MoreThuenteLineSearch::new();
     let solver = LBFGS::new(linesearch, 7)
-        .with_tolerance_grad(GRADIENT_TOLERANCE)
+        .with_tolerance_grad(GRADIENT_TOLERANCE * scale)
         .and_then(|s| s.with_tolerance_cost(COST_TOLERANCE))
         .map_err(|e| UuplError::InvalidParameter {
             name: "L-BFGS",
             reason: e.to_string(),
         })?;
-    let run = Executor::new(objective, solver)
-        .configure(|s| s.param(start.to_vec()).max_iters(max_iterations as u64))
+    let scaled = Scaled { objective, scale };
+    let y0: Vec<f64> = start.iter().map(|t| t / scale).collect();
+    let run = Executor::new(scaled, solver)
+        .configure(|s| s.param(y0).max_iters(max_iterations as u64))
         .run();
     let (iterations, converged) = run.map_or((0, false), |res| {
         (
@@ -1258,4 +1295,28 @@ pub(crate) fn scale_profile<K: Kernel>(
         .collect();
     let kept_total: f64 = kept.iter().map(|(_, w)| w).sum();
     Ok(kept.into_iter().map(|(f, w)| (f, w / kept_total)).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::first_step_scale;
+
+    #[test]
+    fn the_first_step_is_about_one_log_unit_and_the_scaling_is_exact() {
+        for g0 in [1.5, 2.0, 7.3, 75.6, 109.4, 1261.5, 1e6] {
+            let c = first_step_scale(g0);
+            // a power of two
+            assert_eq!(c.log2().fract(), 0.0, "{g0}");
+            // the first step c^2 g0 lies within a factor 2 of one log unit
+            let step = c * c * g0;
+            assert!((0.5..=2.0).contains(&step), "{g0}: {step}");
+            for t in [-6.9, -1.847, -0.347, 0.0, 0.3, 1.6, 6.9] {
+                assert_eq!((t / c) * c, t, "{g0} {t}");
+            }
+        }
+        // small, zero and non-finite gradients leave the coordinates alone
+        for g0 in [0.0, 0.3, 1.0, f64::NAN, f64::INFINITY] {
+            assert_eq!(first_step_scale(g0), 1.0, "{g0}");
+        }
+    }
 }

@@ -92,6 +92,24 @@ def test_graded_answers_read_the_level_as_the_size_of_the_gap() -> None:
     assert m.answer_noise == 0.0 and len(m) == 1
 
 
+def test_graded_answers_refuse_levels_that_are_not_one_common_scale() -> None:
+    """Designed or calibrated levels are probit scales: under the graded likelihood they
+    would scale each level's interval differently, so that the intervals no longer tile
+    the gap. Refused, naming the levels, and the model is left as it was."""
+    k = uupl.RBF(lengthscale=1.0)
+    designed = uupl.UncertaintyLevels.design(k)
+    with pytest.raises(ValueError, match="levels"):
+        uupl.PreferenceModel(k, levels=designed, likelihood="graded")
+    m = uupl.PreferenceModel(bounds=[[0, 1], [0, 1]])  # the default: graded
+    m.add([0.2, 0.3], [0.8, 0.9], 2)
+    before = m.to_json()
+    with pytest.raises(ValueError, match="levels"):
+        m.set_levels(designed)
+    assert m.to_json() == before
+    m.set_levels(uupl.UncertaintyLevels([0.5, 0.5, 0.5, 0.5]))  # one common scale
+    np.testing.assert_array_equal(m.levels.u, np.full(4, 0.5))
+
+
 def _answers_about(utility: object, n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Graded answers about ``utility`` on ``[0, 1]^2``: the level cut from the gap at the
     graded likelihood's own cuts."""

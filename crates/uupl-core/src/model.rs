@@ -43,6 +43,28 @@ fn check_graded_noise(
     Ok(())
 }
 
+/// A likelihood that fixes the scale of `f` (the graded one) reads level `l` as the
+/// interval `[c_{l+1} u_l, c_l u_l)` of the gap: only one common scale `u` makes the four
+/// intervals tile the gap, so that the eight outcomes' probabilities sum to 1. Unequal
+/// scales (the paper's designed levels, or calibrated ones, which are probit scales)
+/// would leave gaps no answer explains, or count some twice, so they are refused.
+fn check_graded_levels(likelihood: &AnyLikelihood, levels: &UncertaintyLevels) -> Result<()> {
+    let u = levels.as_array();
+    if likelihood.fixes_scale() && u.iter().any(|&x| x != u[0]) {
+        return Err(UuplError::InvalidParameter {
+            name: "levels",
+            reason: format!(
+                "the {} likelihood reads each level as an interval of one gap scale, so \
+                 its four scales must be equal (UncertaintyLevels::constant), got {u:?}; \
+                 designed or calibrated levels are probit scales: use them with the \
+                 probit likelihood",
+                likelihood.name()
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// The evidence of the answers with its derivatives, as the hyperparameter fit needs
 /// them.
 pub(crate) struct EvidenceWithGradient {
@@ -276,6 +298,7 @@ impl<K: Kernel> PreferenceModel<K> {
     /// [`with_likelihood`](Self::with_likelihood)).
     pub fn set_likelihood(&mut self, likelihood: AnyLikelihood) -> Result<FitReport> {
         check_graded_noise(&likelihood, self.answer_noise, &self.evidence)?;
+        check_graded_levels(&likelihood, &self.levels)?;
         if !likelihood.allows_ties() && self.comparisons.iter().any(|c| c.tie) {
             return Err(UuplError::InvalidParameter {
                 name: "likelihood",
@@ -685,7 +708,8 @@ impl<K: Kernel> PreferenceModel<K> {
     pub fn validate(&self) -> Result<()> {
         self.levels.check_for(&self.kernel)?;
         check_answer_noise(self.answer_noise, &self.kernel)?;
-        check_graded_noise(&self.likelihood, self.answer_noise, &self.evidence)
+        check_graded_noise(&self.likelihood, self.answer_noise, &self.evidence)?;
+        check_graded_levels(&self.likelihood, &self.levels)
     }
 
     // ----- adding data ---------------------------------------------------------------
@@ -844,10 +868,14 @@ impl<K: Kernel> PreferenceModel<K> {
     }
 
     /// Replaces the uncertainty factors (e.g. after calibration) and refits, warm started
-    /// from the current mode. On an error the old levels and fit stay.
+    /// from the current mode. On an error the old levels and fit stay. A graded model
+    /// (the default of [`fitted`](Self::fitted)) takes only levels with one common scale:
+    /// calibrated levels are probit scales, for a model built with them
+    /// ([`with_designed_levels`](Self::with_designed_levels) and `set_levels`).
     pub fn set_levels(&mut self, levels: UncertaintyLevels) -> Result<FitReport> {
         levels.validate()?;
         levels.check_for(&self.kernel)?;
+        check_graded_levels(&self.likelihood, &levels)?;
         self.atomically(|m| {
             m.levels = levels;
             let warm = m.current_warm();

@@ -295,3 +295,48 @@ fn the_default_model_is_graded_and_the_designed_one_is_the_papers() {
     assert_ne!(m.kernel().variance(), 1.0);
     assert_eq!(p.kernel().variance(), 1.0);
 }
+
+/// The level intervals of a graded model tile the gap only under one common scale; with
+/// the designed (probit) scales the eight outcomes' probabilities would not sum to 1.
+#[test]
+fn levels_that_are_not_one_common_scale_are_refused_with_graded_answers() {
+    let g = graded();
+    let designed = UncertaintyLevels::design(&Rbf::from_lengthscale(0.3).unwrap()).unwrap();
+    // what an unequal scale would do: the eight probabilities at a gap, level l's
+    // interval scaled by its own u_l
+    let u = designed.as_array();
+    let total: f64 = (0..4)
+        .flat_map(|l| [Outcome::First, Outcome::Second].map(move |o| (l, o)))
+        .map(|(l, o)| g.level_average(o, l, 0.4, 1e-12, u[l]).unwrap().log_z.exp())
+        .sum();
+    assert!((total - 1.0).abs() > 0.05, "{total}");
+    let mut m = graded_model(
+        &[(0.0, 1.0, Level::Confident), (0.5, 1.0, Level::Uncertain)],
+        0.3,
+    );
+    let before = m.to_json();
+    let e = m.set_levels(designed).unwrap_err().to_string();
+    assert!(e.contains("levels") && e.contains("graded"), "{e}");
+    assert_eq!(m.to_json(), before);
+    // one common scale other than 1 is a graded model too
+    m.set_levels(UncertaintyLevels::constant(0.5).unwrap())
+        .unwrap();
+    // a designed-level model cannot switch to graded answers
+    let mut probit = PreferenceModel::new(Rbf::from_lengthscale(0.3).unwrap(), designed);
+    probit.add(&[0.0], &[1.0], Level::Confident).unwrap();
+    let before = probit.to_json();
+    let e = probit
+        .set_likelihood(AnyLikelihood::Graded(Graded::default()))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("levels"), "{e}");
+    assert_eq!(probit.to_json(), before);
+    // nor can a file say so: the graded model's file with the designed levels
+    let mut file: serde_json::Value = serde_json::from_str(&m.to_json()).unwrap();
+    let probit_file: serde_json::Value = serde_json::from_str(&before).unwrap();
+    file["levels"] = probit_file["levels"].clone();
+    let e = PreferenceModel::<Rbf>::from_json(&file.to_string())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("levels") && e.contains("graded"), "{e}");
+}

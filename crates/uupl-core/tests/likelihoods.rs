@@ -125,7 +125,12 @@ fn every_likelihood_matches_dense_newton() {
                 .map(|_| [r.random_range(-1.5..1.5), r.random_range(-1.5..1.5)])
                 .collect();
             let kernel = Rbf::from_gamma(0.6).unwrap();
-            let levels = UncertaintyLevels::new([0.3, 0.6, 1.2, 2.0]).unwrap();
+            // a graded model reads the levels as one common scale of its intervals
+            let levels = if lik.fixes_scale() {
+                UncertaintyLevels::constant(0.8).unwrap()
+            } else {
+                UncertaintyLevels::new([0.3, 0.6, 1.2, 2.0]).unwrap()
+            };
             let mut m = PreferenceModel::new(kernel, levels)
                 .with_likelihood(lik)
                 .unwrap();
@@ -250,7 +255,11 @@ fn evidence_gradients_match_finite_differences_for_every_likelihood() {
     for lik in AnyLikelihood::all_defaults() {
         let mut r = common::rng(11);
         let kernel = Rbf::ard_from_lengthscales(&[0.8, 1.3]).unwrap();
-        let levels = UncertaintyLevels::new([0.2, 0.5, 1.0, 2.0]).unwrap();
+        let levels = if lik.fixes_scale() {
+            UncertaintyLevels::constant(0.8).unwrap()
+        } else {
+            UncertaintyLevels::new([0.2, 0.5, 1.0, 2.0]).unwrap()
+        };
         let mut m = PreferenceModel::new(kernel, levels)
             .with_likelihood(lik)
             .unwrap();

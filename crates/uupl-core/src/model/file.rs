@@ -259,6 +259,7 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
         }
         m.evidence = f.evidence.unwrap_or_else(EvidenceOptions::fixed);
         m.answer_noise = answer_noise;
+        check_graded_levels(&likelihood, &levels).map_err(field("levels"))?;
         m.likelihood = likelihood;
         m.hyperparameter_report = f.hyperparameters;
         m.acquisition = f.acquisition;

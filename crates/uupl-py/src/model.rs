@@ -30,7 +30,8 @@ use crate::levels::{level, PyGmm, PyLevels};
 /// levels : UncertaintyLevels, optional
 ///     Default: unit levels under ``likelihood="graded"`` (the default model), else
 ///     ``UncertaintyLevels.design(kernel)`` (rising branch; the design does not depend on
-///     the lengthscales). Giving levels makes the default likelihood the probit's.
+///     the lengthscales). Giving levels makes the default likelihood the probit's; with
+///     ``likelihood="graded"`` they must be one common scale (``ValueError`` otherwise).
 /// gmm : GmmScaling or None, default GmmScaling()
 ///     ``None`` switches the uncertainty-weighted variance scaling off.
 /// bounds : array_like (d, 2), optional
@@ -905,7 +906,10 @@ impl PyModel {
         .py()
     }
 
-    /// Replaces the uncertainty factors (e.g. with calibrated ones) and refits.
+    /// Replaces the uncertainty factors (e.g. with calibrated ones) and refits. A graded
+    /// model (the default) takes only one common scale for all four levels: calibrated
+    /// and designed levels are probit scales (``ValueError`` naming the levels; nothing
+    /// changes).
     fn set_levels(&mut self, py: Python<'_>, levels: &PyLevels) -> PyResult<()> {
         let (m, l) = (&mut self.inner, levels.inner);
         py.detach(|| m.set_levels(l)).py().map(|_| ())

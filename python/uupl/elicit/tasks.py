@@ -177,7 +177,8 @@ class ElicitTask:
         z = np.atleast_2d(np.asarray(Z, dtype=np.float64))
         if not self.scaled:
             return z
-        return np.asarray(self.lo) + z / USER_SCALE * self._span()
+        raw: F64 = np.asarray(self.lo) + z / USER_SCALE * self._span()
+        return raw
 
     # ---------------------------------------------------------------- the model
     def kernel(self) -> uupl.RBF:

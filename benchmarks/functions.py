@@ -86,6 +86,13 @@ Methods
   every answer, after ``EUBO_INIT`` random pairs. Slow: 15-50 s a 40-query run on one
   thread (``--eubo-seeds N`` runs it on the first N seeds only).
 
+``--swap-kernels`` (a diagnostic, uupl only): runs ``uupl`` and ``uupl-rand`` and then
+scores each run's answers again under the *other* run's final kernel, held fixed
+(lengthscales and variance; ``hyperparameters="fixed"``, the graded likelihood). If the
+active answers under the random run's kernel score as well as the random pairs, the
+active queries were informative and what they lost is the kernel fitted on them
+(``docs/hyperparameters.md``, "Where the deficit comes from").
+
 ``torch.set_num_threads(1)`` and float64 throughout. Times are wall-clock per method
 (query selection, fitting and the test-point prediction), indicative only when other
 processes share the CPU.
@@ -99,6 +106,7 @@ Usage
     python benchmarks/functions.py --seeds 5 --eubo --eubo-seeds 2    # about 12 min
     python benchmarks/functions.py --functions branin,gp4d --deterministic
     python benchmarks/functions.py --methods uupl,uupl-rand             # uupl only
+    python benchmarks/functions.py --swap-kernels --functions ackley,cosmix5 --seeds 6
 
 Without BoTorch only the uupl columns run. Installing BoTorch for the benchmark (it pulls
 torch; PyPI's default Linux torch wheel brings about 2.5 GB of ``nvidia-*`` CUDA
@@ -553,6 +561,16 @@ class Run:
     levels: list[int] = field(default_factory=list)
 
 
+@dataclass
+class Session:
+    """A finished uupl run's final model and recorded answers (``--swap-kernels``)."""
+
+    model: Any
+    winners: F64
+    losers: F64
+    levels: F64
+
+
 def pearson(a: F64, b: F64) -> float:
     """Pearson r; 0 for a constant prediction."""
     if np.std(a) == 0.0 or np.std(b) == 0.0:
@@ -604,9 +622,11 @@ def random_pairs(p: Problem, seed: int, n: int, noisy: bool) -> tuple[F64, F64, 
 
 
 def run_uupl_active(p: Problem, seed: int, n: int, noisy: bool, goal: str | None,
-                    likelihood: str | None = None) -> Run:
+                    likelihood: str | None = None,
+                    sessions: list[Session] | None = None) -> Run:
     """uupl with its own queries (``goal=None``: the default acquisition; ``likelihood``:
-    the model's answer model, default its own)."""
+    the model's answer model, default its own); the final model and the recorded answers
+    are appended to ``sessions`` when it is given."""
     method = "uupl" if goal is None else f"uupl-{goal}"
     if likelihood is not None:
         method = f"uupl-{likelihood}"
@@ -615,6 +635,9 @@ def run_uupl_active(p: Problem, seed: int, n: int, noisy: bool, goal: str | None
     m = make_uupl(p.fn.bounds, likelihood)
     kw = {} if goal is None else {"goal": goal}
     XA, XB, levels, failures = [], [], [], 0
+    won: list[F64] = []
+    lost: list[F64] = []
+    kept: list[int] = []
     for q in range(n):
         s = int(np.random.SeedSequence([BASE_SEED, seed, q]).generate_state(1)[0])
         try:
@@ -626,6 +649,9 @@ def run_uupl_active(p: Problem, seed: int, n: int, noisy: bool, goal: str | None
         w, lo = (xa, xb) if a_wins else (xb, xa)
         try:
             m.add(w, lo, level)
+            won.append(w)
+            lost.append(lo)
+            kept.append(level)
         except RuntimeError:  # uupl.NotConvergedError: the answer is not recorded
             failures += 1
         XA.append(xa)
@@ -634,24 +660,96 @@ def run_uupl_active(p: Problem, seed: int, n: int, noisy: bool, goal: str | None
     r, regret = score(p, m.predict_mean(p.X_test))
     dt = time.perf_counter() - t0
     rp, rpt, edge = query_stats(p, np.array(XA), np.array(XB))
+    if sessions is not None:
+        sessions.append(Session(m, np.array(won), np.array(lost), np.array(kept)))
     return Run(p.fn.name, p.fn.dim, method, seed, r, regret, dt, n, rp, rpt, edge, failures,
                levels)
 
 
-def run_uupl_random(p: Problem, seed: int, n: int, noisy: bool) -> Run:
-    """uupl on the shared random pairs."""
+def run_uupl_random(p: Problem, seed: int, n: int, noisy: bool,
+                    sessions: list[Session] | None = None) -> Run:
+    """uupl on the shared random pairs (the final model and the recorded answers appended
+    to ``sessions`` when it is given)."""
     W, L, lv, _ = random_pairs(p, seed, n, noisy)
     t0 = time.perf_counter()
     m = make_uupl(p.fn.bounds)
     failures = 0
+    kept = np.ones(n, dtype=bool)
     for i in range(n):
         try:
             m.add(W[i], L[i], int(lv[i]))
         except RuntimeError:
             failures += 1
+            kept[i] = False
+    if sessions is not None:
+        sessions.append(Session(m, W[kept], L[kept], lv[kept]))
     r, regret = score(p, m.predict_mean(p.X_test))
     return Run(p.fn.name, p.fn.dim, "uupl-rand", seed, r, regret, time.perf_counter() - t0, n,
                failures=failures, levels=lv.tolist())
+
+
+def r_with_kernel(p: Problem, kernel: Any, s: Session) -> float:
+    """Pearson r of the default model's posterior mean on the answers of ``s`` with
+    ``kernel`` (another run's final RBF kernel) held fixed: lengthscales and variance."""
+    if not isinstance(kernel, uupl.RBF):
+        raise UnsupportedError(f"--swap-kernels needs the default RBF kernel, got {kernel!r}")
+    m = uupl.PreferenceModel(uupl.RBF(lengthscale=kernel.lengthscale, variance=kernel.variance),
+                             bounds=p.fn.bounds, hyperparameters="fixed", likelihood="graded",
+                             variance="fixed")
+    m.add_many(s.winners, s.losers, np.asarray(s.levels, dtype=np.int64))
+    return score(p, m.predict_mean(p.X_test))[0]
+
+
+@dataclass
+class Swap:
+    """One (function, seed) of ``--swap-kernels``: r of the active and the random-pair run
+    with their own kernels, and of each run's answers under the other's kernel."""
+
+    function: str
+    dim: int
+    seed: int
+    active: float
+    random: float
+    active_answers_random_kernel: float
+    random_answers_active_kernel: float
+
+
+def swap_kernels(p: Problem, seed: int, n: int, noisy: bool) -> Swap:
+    """The ``uupl`` and ``uupl-rand`` runs of ``(p, seed)``, then each run's answers
+    scored under the other run's final kernel."""
+    act: list[Session] = []
+    rnd: list[Session] = []
+    ra = run_uupl_active(p, seed, n, noisy, None, sessions=act)
+    rr = run_uupl_random(p, seed, n, noisy, sessions=rnd)
+    return Swap(p.fn.name, p.fn.dim, seed, ra.r, rr.r,
+                r_with_kernel(p, rnd[0].model.kernel, act[0]),
+                r_with_kernel(p, act[0].model.kernel, rnd[0]))
+
+
+def print_swaps(swaps: list[Swap]) -> None:
+    """The ``--swap-kernels`` table: means per function, overall and by dimension."""
+    cols = ("active", "random", "active_answers_random_kernel", "random_answers_active_kernel")
+    print("| function | d | active | random pairs | active answers, random run's kernel "
+          "| random answers, active run's kernel |")
+    print("|---|--:|--:|--:|--:|--:|")
+    groups: dict[tuple[str, int], list[Swap]] = {}
+    for s in swaps:
+        groups.setdefault((s.function, s.dim), []).append(s)
+    for (name, d), g in groups.items():
+        vals = " | ".join(fmt(float(np.mean([getattr(s, c) for s in g]))) for c in cols)
+        print(f"| {name} | {d} | {vals} |")
+    vals = " | ".join(f"**{fmt(float(np.mean([getattr(s, c) for s in swaps])))}**" for c in cols)
+    print(f"| **mean** |  | {vals} |")
+    print()
+    print("paired over function and seed (mean ± standard error):")
+    for d in sorted({s.dim for s in swaps}):
+        g = [s for s in swaps if s.dim == d]
+        for label, a, b in (("active - random", "active", "random"),
+                            ("active answers, random kernel - random",
+                             "active_answers_random_kernel", "random")):
+            diff = np.array([getattr(s, a) - getattr(s, b) for s in g])
+            se = diff.std(ddof=1) / np.sqrt(len(diff)) if len(diff) > 1 else float("nan")
+            print(f"  {d}-D  {label:<40} {diff.mean():+.3f} ± {se:.3f}")
 
 
 # ---------------------------------------------------------------------------
@@ -860,6 +958,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="comma-separated subset of " + ",".join(METHOD_ORDER)
                          + " (default: all that apply)")
     ap.add_argument("--json", metavar="PATH", help="write every run as JSON to PATH")
+    ap.add_argument("--swap-kernels", action="store_true",
+                    help="diagnostic: score the active and the random-pair run's answers "
+                         "under each other's final kernel (uupl only)")
     args = ap.parse_args(argv)
 
     fns = all_functions()
@@ -874,6 +975,29 @@ def main(argv: list[str] | None = None) -> int:
     n = args.queries if args.queries is not None else (20 if args.quick else 40)
     if seeds < 1 or n < 2:
         ap.error("need --seeds >= 1 and --queries >= 2")
+
+    if args.swap_kernels:
+        if args.methods or args.eubo:
+            ap.error("--swap-kernels runs uupl and uupl-rand only (no --methods, --eubo)")
+        if uupl_api() != "box":
+            ap.error("--swap-kernels needs uupl.PreferenceModel(bounds=...)")
+        t_start = time.perf_counter()
+        swaps = []
+        for k in names:
+            p = problem(fns[k])
+            for seed in range(seeds):
+                swaps.append(swap_kernels(p, seed, n, args.noisy))
+            print(f"  {k:<12} d={p.fn.dim}", file=sys.stderr, flush=True)
+        print(f"{seeds} seeds x {n} queries; answerer "
+              f"{'noisy (probit, 10% of range)' if args.noisy else 'deterministic'}")
+        print_swaps(swaps)
+        print(f"\ntotal {time.perf_counter() - t_start:.0f} s")
+        if args.json:
+            with open(args.json, "w", encoding="utf-8") as fh:
+                json.dump({"meta": versions(), "swaps": [asdict(s) for s in swaps]}, fh,
+                          indent=1)
+            print(f"wrote {args.json}")
+        return 0
 
     eubo_seeds = seeds if args.eubo_seeds is None else min(args.eubo_seeds, seeds)
     bt = None if args.no_botorch else import_botorch()

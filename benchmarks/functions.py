@@ -689,10 +689,14 @@ def run_uupl_random(p: Problem, seed: int, n: int, noisy: bool,
 
 
 def r_with_kernel(p: Problem, kernel: Any, s: Session) -> float:
-    """Pearson r of the default model's posterior mean on the answers of ``s`` with
-    ``kernel`` (another run's final RBF kernel) held fixed: lengthscales and variance."""
+    """Pearson r of the default (graded) model's posterior mean on the answers of ``s``
+    with ``kernel`` (a run's final RBF kernel, usually the other run's) held fixed:
+    lengthscales and variance."""
     if not isinstance(kernel, uupl.RBF):
         raise UnsupportedError(f"--swap-kernels needs the default RBF kernel, got {kernel!r}")
+    if s.model.likelihood != "graded":
+        raise UnsupportedError("--swap-kernels needs the default graded model, got "
+                               f"likelihood {s.model.likelihood!r}")
     m = uupl.PreferenceModel(uupl.RBF(lengthscale=kernel.lengthscale, variance=kernel.variance),
                              bounds=p.fn.bounds, hyperparameters="fixed", likelihood="graded",
                              variance="fixed")

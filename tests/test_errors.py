@@ -86,6 +86,14 @@ def test_prediction_and_query_errors(model: uupl.PreferenceModel) -> None:
         model.next_query(candidates=(np.zeros((0, 2)), np.zeros((0, 2))))
     with pytest.raises(ValueError, match="XB has 2 rows but XA has 3"):
         model.information_gain(np.zeros((3, 2)), np.zeros((2, 2)))
+    pair = (np.zeros((1, 2)), np.ones((1, 2)))
+    for measure in (model.expected_variance_reduction, model.predictive_information):
+        with pytest.raises(ValueError, match="reference is empty"):
+            measure(*pair, np.zeros((0, 2)))
+        with pytest.raises(ValueError, match="dimension 3, expected 2"):
+            measure(*pair, np.zeros((4, 3)))
+        with pytest.raises(ValueError, match="non-finite"):
+            measure(*pair, np.array([[0.0, np.inf]]))
 
 
 @pytest.mark.parametrize(

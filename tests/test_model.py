@@ -126,13 +126,18 @@ def test_next_query_box_and_candidates(trained: uupl.PreferenceModel) -> None:
     ia, ib = trained.next_query(bounds, seed=3, goal="information_gain")
     box_ig = trained.information_gain(ia[None], ib[None])[0]
     assert box_ig >= best
-    # the default goal ("learn") among candidates: the argmax of the predictive
-    # information about the candidates' own points (100 pairs: all 200 are references)
+    # the default goal ("learn") among candidates: the argmax of the expected variance
+    # reduction at the candidates' own points (100 pairs: all 200 are references)
     XA, XB = XA[:100], XB[:100]
-    pi = trained.predictive_information(XA, XB, np.vstack([XA, XB]))
+    vr = trained.expected_variance_reduction(XA, XB, np.vstack([XA, XB]))
+    assert np.all((vr >= 0.0) & (vr <= 1.0))
     j = trained.best_candidate(XA, XB)
-    assert pi[j] == pytest.approx(pi.max(), rel=1e-12)
+    assert vr[j] == pytest.approx(vr.max(), rel=1e-12)
     np.testing.assert_array_equal(trained.next_query(candidates=(XA, XB))[0], XA[j])
+    # the information about the same points is another measure, in bits, not a share
+    pi = trained.predictive_information(XA, XB, np.vstack([XA, XB]))
+    assert pi.shape == vr.shape and np.all(pi >= 0.0)
+    assert not np.allclose(pi, vr)
 
 
 def test_set_levels_and_fit_report(trained: uupl.PreferenceModel, kernel: uupl.RBF) -> None:

@@ -1,8 +1,10 @@
 //! Acquisition: which pair to ask next, for one of two goals ([`QueryGoal`]).
 //!
 //! **Learning the whole function** ([`QueryGoal::Learn`], the default) asks the pair
-//! whose answer is expected to tell most about `f` at reference points spread over the
-//! inputs ([`predictive_information`]; EPIG, Bickford Smith et al. 2023). The paper's
+//! whose answer is expected to shrink the posterior variance of `f` most at reference
+//! points spread over the inputs ([`variance_reduction_from_precision`]; the integrated
+//! variance criterion; [`predictive_information`], the information about them as in
+//! EPIG, Bickford Smith et al. 2023, stays available). The paper's
 //! information gain ([`QueryGoal::InformationGain`], Sec. III-C, Eq. 15-18; Houlsby et al.
 //! 2011) measures what the answer tells about `f` at the two queried points; in 4-6
 //! dimensions those are the box's corners, whose variance no answer has touched, and that
@@ -138,15 +140,55 @@ pub fn information_from_precision(rho: f64, c: &[f64], v: &[f64]) -> f64 {
     sum / (c.len() as f64 * LN_2)
 }
 
+/// The expected reduction of the posterior variance of `f` at reference points with
+/// variances `v[r]` and covariances `c[r]` with the gap, summed over them and divided by
+/// their summed variance: `sum_r rho c_r^2 / sum_r v_r` (each term capped at `v_r`), with
+/// the answer's precision `rho` from [`answer_precision`]. What [`QueryGoal::Learn`]
+/// maximises: the integrated (mean squared error) variance criterion of optimal design,
+/// as in Cohn's active learning, instead of [`predictive_information`]'s average of
+/// `-ln(1 - rho c_r^2 / v_r) / 2`, which weights each point's reduction by `1 / v_r` and
+/// so favours points that are already well known. For a probit answer it is exact under
+/// the moment-matched posterior: `f_r` given the gap is Gaussian, so
+/// `E Var(f_r | answer) = v_r - (c_r / g)^2 (g - E Var(gap | answer))`, and
+/// `g - E Var(gap | answer) = rho g^2`. A share in `[0, 1]`; 0 when no reference point has
+/// variance.
+///
+/// ```
+/// use uupl_core::acquisition::{answer_precision, variance_reduction_from_precision};
+/// let rho = answer_precision(0.0, 1.0, 0.3);
+/// // a pair whose gap is correlated with the reference points shrinks their variance more
+/// let near = variance_reduction_from_precision(rho, &[0.8, 0.5], &[1.0, 1.0]);
+/// let far = variance_reduction_from_precision(rho, &[0.1, 0.0], &[1.0, 1.0]);
+/// assert!(near > far && far > 0.0 && near <= 1.0);
+/// ```
+#[must_use]
+pub fn variance_reduction_from_precision(rho: f64, c: &[f64], v: &[f64]) -> f64 {
+    let (mut reduction, mut total) = (0.0, 0.0);
+    for (&c, &v) in c.iter().zip(v) {
+        if v > 0.0 {
+            reduction += (rho.max(0.0) * c * c).min(v);
+            total += v;
+        }
+    }
+    if total > 0.0 {
+        reduction / total
+    } else {
+        0.0
+    }
+}
+
 /// What the next question is for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
 pub enum QueryGoal {
-    /// Learn the whole function: the pair whose answer tells most about `f` at reference
-    /// points spread over the inputs ([`predictive_information`]; in a box,
-    /// [`QueryOptions::reference_points`] uniform points, among candidates the candidates'
-    /// own points). The default.
+    /// Learn the whole function: the pair whose answer is expected to shrink the posterior
+    /// variance of `f` most at reference points spread over the inputs
+    /// ([`variance_reduction_from_precision`]; in a box,
+    /// [`QueryOptions::reference_points`] evenly spread points, among candidates the
+    /// candidates' own points). In a box, the best of the screened random pairs (rescored
+    /// with all reference points), without the pattern search the other goals refine
+    /// with (see [`QueryOptions::refine_starts`]). The default.
     #[default]
     Learn,
     /// The paper's information gain (Eq. 15-18, [`information_gain`]): what the answer
@@ -259,9 +301,21 @@ impl AcquisitionScale {
 pub struct QueryOptions {
     /// Random pairs evaluated in the global screening.
     pub screening_pairs: usize,
-    /// Best screened pairs refined locally.
+    /// Best screened pairs rescored with all reference points and, for
+    /// [`QueryGoal::InformationGain`] and [`QueryGoal::Best`], refined locally by a pattern
+    /// search. [`QueryGoal::Learn`] takes the best of them as they are.
+    ///
+    /// Why no refinement for `Learn`: the fully optimised pair moves to far-apart points
+    /// where the current kernel is least sure (mean distance 1.1 box widths in 5-D,
+    /// against 0.88 for random pairs), and the lengthscales fitted on such answers predict
+    /// the rest of the box worse than those fitted on random pairs, although the answers
+    /// themselves are as informative (`benchmarks/functions.py --swap-kernels`). The best
+    /// of the screened random pairs keeps the pairs spread like random ones. On
+    /// `functions.py` (25 functions, 10 seeds) together with the variance criterion:
+    /// mean r 0.710 against 0.708, and no dimension below random pairs by more than 0.001
+    /// (before: 3-D -0.013, 5-D -0.017); `docs/hyperparameters.md`.
     pub refine_starts: usize,
-    /// Pattern-search sweeps per refined start.
+    /// Pattern-search sweeps per refined start (not used by [`QueryGoal::Learn`]).
     pub refine_sweeps: usize,
     /// Whether a pair that was already answered may be asked again (default `false`).
     ///
@@ -579,6 +633,69 @@ mod tests {
         // nothing to learn: uncorrelated reference, or no gap variance
         assert_eq!(predictive_information(0.3, 1.0, 0.5, &[0.0], &[1.0]), 0.0);
         assert_eq!(predictive_information(0.3, 0.0, 0.5, &[0.0], &[1.0]), 0.0);
+    }
+
+    /// `E_y Var(f_r | y)` for a probit answer `y` about the gap, by quadrature over the
+    /// gap: `f_r` given the gap is Gaussian with variance `v - c^2 / g`, so only the gap's
+    /// posterior variance given `y` is needed, from `N(dmu, g)` times `Phi(+-gap / u)`.
+    fn expected_posterior_variance(dmu: f64, g: f64, u: f64, c: f64, v: f64) -> f64 {
+        let sd = g.sqrt();
+        let k = 8000;
+        let (lo, hi) = (-12.0, 12.0);
+        let step = (hi - lo) / f64::from(k);
+        let mut total = 0.0;
+        for sign in [1.0, -1.0] {
+            let (mut m0, mut m1, mut m2) = (0.0, 0.0, 0.0);
+            for j in 0..=k {
+                let z = lo + step * f64::from(j);
+                let gap = dmu + sd * z;
+                let w = if j == 0 || j == k { 0.5 } else { 1.0 };
+                let p = w * normal::pdf(z) * normal::cdf(sign * gap / u) * step;
+                m0 += p;
+                m1 += p * gap;
+                m2 += p * gap * gap;
+            }
+            let var_gap = m2 / m0 - (m1 / m0).powi(2);
+            total += m0 * (v - c * c / g + (c / g).powi(2) * var_gap);
+        }
+        total
+    }
+
+    #[test]
+    fn the_variance_reduction_is_the_expected_posterior_variance_by_quadrature() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut worst: f64 = 0.0;
+        for _ in 0..40 {
+            let dmu: f64 = rng.random_range(-1.5..1.5);
+            let g: f64 = rng.random_range(0.05..3.0);
+            let u: f64 = rng.random_range(0.05..1.5);
+            let vs: Vec<f64> = (0..3).map(|_| rng.random_range(0.1..2.0)).collect();
+            let cs: Vec<f64> = vs
+                .iter()
+                .map(|v| rng.random_range(-0.95..0.95) * (g * v).sqrt())
+                .collect();
+            let after: f64 = (0..3)
+                .map(|r| expected_posterior_variance(dmu, g, u, cs[r], vs[r]))
+                .sum();
+            let exact = 1.0 - after / vs.iter().sum::<f64>();
+            let got = variance_reduction_from_precision(answer_precision(dmu, g, u), &cs, &vs);
+            worst = worst.max((got - exact).abs());
+            assert!((0.0..=1.0).contains(&got));
+        }
+        assert!(worst < 1e-6, "largest difference {worst}");
+        // nothing to shrink: uncorrelated reference points, or none with variance
+        let rho = answer_precision(0.2, 1.0, 0.5);
+        assert_eq!(
+            variance_reduction_from_precision(rho, &[0.0, 0.0], &[1.0, 2.0]),
+            0.0
+        );
+        assert_eq!(variance_reduction_from_precision(rho, &[0.5], &[0.0]), 0.0);
+        assert_eq!(variance_reduction_from_precision(rho, &[], &[]), 0.0);
+        // a larger covariance with the gap shrinks more; a noisier answer less
+        let a = variance_reduction_from_precision(rho, &[0.3], &[1.0]);
+        let b = variance_reduction_from_precision(rho, &[0.6], &[1.0]);
+        let noisy = answer_precision(0.2, 1.0, 2.0);
+        assert!(b > a && variance_reduction_from_precision(noisy, &[0.6], &[1.0]) < b);
     }
 
     #[test]

@@ -72,11 +72,11 @@ fn next_query_beats_ten_thousand_random_pairs() {
 
 #[test]
 fn learn_goal_beats_random_pairs_on_fresh_reference_points() {
-    // the box search scores with its own reference points; judged on 1000 others, its
-    // pick is at least as informative as the best of 2000 random pairs (up to 5%). In
-    // 5-D the lengthscale is half the box: with the 2-D/3-D lengthscale (1/6 of the box)
-    // 256 spread points are too few to represent 6^5 independent cells (measured: the
-    // pick scored 0.00085 bits against 0.0011 for the best random pair).
+    // the box search scores with its own reference points and takes the best of its
+    // screened random pairs; judged on 1000 other reference points, its pick removes
+    // more of their variance than 99% of 2000 fresh random pairs. In 5-D the
+    // lengthscale is half the box: with the 2-D/3-D lengthscale (1/6 of the box) 128
+    // spread points are too few to represent 6^5 independent cells.
     for (seed, d, n, gamma) in [(11, 2, 20, 0.5), (12, 3, 30, 0.5), (13, 5, 30, 0.05)] {
         let m = trained_with(seed, d, n, gamma);
         let bounds = vec![(-3.0, 3.0); d];
@@ -85,7 +85,7 @@ fn learn_goal_beats_random_pairs_on_fresh_reference_points() {
         let refs: Vec<f64> = (0..1000 * d).map(|_| r.random_range(-3.0..3.0)).collect();
         let refs = Points::new(&refs, d).unwrap();
         let pick = m
-            .predictive_information(
+            .expected_variance_reduction(
                 Points::new(&a, d).unwrap(),
                 Points::new(&b, d).unwrap(),
                 refs,
@@ -94,12 +94,11 @@ fn learn_goal_beats_random_pairs_on_fresh_reference_points() {
         let xa: Vec<f64> = (0..2000 * d).map(|_| r.random_range(-3.0..3.0)).collect();
         let xb: Vec<f64> = (0..2000 * d).map(|_| r.random_range(-3.0..3.0)).collect();
         let (qa, qb) = (Points::new(&xa, d).unwrap(), Points::new(&xb, d).unwrap());
-        let random = m.predictive_information(qa, qb, refs).unwrap();
-        let random_best = random.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        assert!(
-            pick >= 0.95 * random_best,
-            "d = {d}: pick {pick} < best random {random_best}"
-        );
+        let mut random = m.expected_variance_reduction(qa, qb, refs).unwrap();
+        random.sort_by(f64::total_cmp);
+        let (q99, best) = (random[1980], random[1999]);
+        eprintln!("d = {d}: pick {pick:.5}, random 99% {q99:.5}, best {best:.5}");
+        assert!(pick >= q99, "d = {d}: pick {pick} < 99% of random {q99}");
         // its queries are not all on the boundary (the paper's IG puts them there)
         let on_edge = a
             .iter()

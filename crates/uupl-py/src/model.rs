@@ -325,6 +325,36 @@ impl PyModel {
         Ok(convert::array1(py, out.py()?))
     }
 
+    /// Scores of pairs judged at reference points (`score` is one of the model's
+    /// reference-point measures).
+    fn reference_scores<'py>(
+        &self,
+        py: Python<'py>,
+        xa: &Bound<'py, PyAny>,
+        xb: &Bound<'py, PyAny>,
+        reference: &Bound<'py, PyAny>,
+        score: fn(
+            &PreferenceModel<AnyKernel>,
+            Points<'_>,
+            Points<'_>,
+            Points<'_>,
+        ) -> uupl_core::Result<Vec<f64>>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let (a, da) = self.pts("XA", xa)?;
+        let (b, db) = self.pts("XB", xb)?;
+        let (r, dr) = self.pts("reference", reference)?;
+        let m = &self.inner;
+        let out = py.detach(|| {
+            score(
+                m,
+                Points::named("XA", &a, da)?,
+                Points::named("XB", &b, db)?,
+                Points::named("reference", &r, dr)?,
+            )
+        });
+        Ok(convert::array1(py, out.py()?))
+    }
+
     /// Points argument checked against this model's dimension (for other bindings).
     pub(crate) fn points_arg(
         &self,
@@ -657,12 +687,13 @@ impl PyModel {
     }
 
     /// The next query ``(xa, xb)`` for ``goal``: ``"learn"`` (the default: the pair whose
-    /// answer tells most about the function at reference points spread over the box or
-    /// the candidates), ``"information_gain"`` (the paper's Eq. 15-18: what the answer
-    /// tells about the two queried points) or ``"best"`` (the largest expected utility of
-    /// the better option, EUBO, for finding the best option). Searched in the box ``bounds`` (d, 2),
-    /// by default the model's own (random screening plus local refinement, deterministic
-    /// for ``seed``), or among ``candidates=(XA, XB)``. A pair already answered is not
+    /// answer is expected to shrink the posterior variance of the function most at
+    /// reference points spread over the box or the candidates), ``"information_gain"``
+    /// (the paper's Eq. 15-18: what the answer tells about the two queried points) or
+    /// ``"best"`` (the largest expected utility of the better option, EUBO, for finding
+    /// the best option). Searched in the box ``bounds`` (d, 2), by default the model's own
+    /// (random screening, plus local refinement except for ``"learn"``; deterministic for
+    /// ``seed``), or among ``candidates=(XA, XB)``. A pair already answered is not
     /// asked again unless every candidate is one.
     #[pyo3(signature = (bounds=None, seed=None, candidates=None, goal=None), text_signature = "(self, bounds=None, seed=0, candidates=None, goal='learn')")]
     fn next_query<'py>(
@@ -720,8 +751,8 @@ impl PyModel {
 
     /// Expected information (bits) the answer about each pair ``(XA[i], XB[i])`` gives
     /// about the function at the rows of ``reference``, averaged over them, at the
-    /// model's lengthscales: what ``goal="learn"`` maximises (averaged over
-    /// ``acquisition_hypotheses()`` when the model fits its lengthscales).
+    /// model's lengthscales (EPIG). ``goal="learn"`` asks by
+    /// ``expected_variance_reduction`` instead.
     #[allow(non_snake_case)]
     fn predictive_information<'py>(
         &self,
@@ -730,21 +761,34 @@ impl PyModel {
         XB: &Bound<'py, PyAny>,
         reference: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let (a, da) = self.pts("XA", XA)?;
-        let (b, db) = self.pts("XB", XB)?;
-        let (r, dr) = self.pts("reference", reference)?;
-        let m = &self.inner;
-        Ok(convert::array1(
+        self.reference_scores(
             py,
-            py.detach(|| {
-                m.predictive_information(
-                    Points::named("XA", &a, da)?,
-                    Points::named("XB", &b, db)?,
-                    Points::named("reference", &r, dr)?,
-                )
-            })
-            .py()?,
-        ))
+            XA,
+            XB,
+            reference,
+            PreferenceModel::predictive_information,
+        )
+    }
+
+    /// The share of the posterior variance of the function at the rows of ``reference``
+    /// that the answer about each pair ``(XA[i], XB[i])`` is expected to remove (unified
+    /// moments): what ``goal="learn"`` maximises (averaged over
+    /// ``acquisition_hypotheses()`` when the model fits its lengthscales).
+    #[allow(non_snake_case)]
+    fn expected_variance_reduction<'py>(
+        &self,
+        py: Python<'py>,
+        XA: &Bound<'py, PyAny>,
+        XB: &Bound<'py, PyAny>,
+        reference: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        self.reference_scores(
+            py,
+            XA,
+            XB,
+            reference,
+            PreferenceModel::expected_variance_reduction,
+        )
     }
 
     /// Expected utility of the better option, ``E max(f(XA[i]), f(XB[i]))`` on the

@@ -1,7 +1,9 @@
 //! Choosing the next question: the acquisition over candidate pairs and the box search.
 
 use super::*;
-use crate::acquisition::{expected_best_utility, information_from_precision, QueryGoal};
+use crate::acquisition::{
+    expected_best_utility, information_from_precision, variance_reduction_from_precision, QueryGoal,
+};
 use rand::seq::SliceRandom;
 use std::borrow::Cow;
 use std::collections::HashMap;
@@ -16,11 +18,21 @@ struct Reference<'a> {
 }
 
 /// How a batch of pairs is scored: the goal, the answer scale and, for
-/// [`QueryGoal::Learn`], the reference points.
+/// [`QueryGoal::Learn`], the reference points and what is measured at them.
 struct Scorer<'a> {
     goal: QueryGoal,
     u: f64,
     reference: Option<Reference<'a>>,
+    measure: ReferenceMeasure,
+}
+
+/// What a [`QueryGoal::Learn`] score measures at the reference points.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum ReferenceMeasure {
+    /// The share of their variance the answer is expected to remove (what `Learn` asks by).
+    VarianceReduction,
+    /// The information (bits) about them ([`PreferenceModel::predictive_information`]).
+    Information,
 }
 
 /// The acquisition of one query: the score of a pair is the weighted mean of its scores
@@ -113,6 +125,7 @@ impl<K: Kernel> PreferenceModel<K> {
                 QueryGoal::Learn => reference.map(|r| self.reference(r)),
                 _ => None,
             },
+            measure: ReferenceMeasure::VarianceReduction,
         }
     }
 
@@ -176,7 +189,14 @@ impl<K: Kernel> PreferenceModel<K> {
                         cr.clear();
                         cr.extend((0..r.points.len()).map(|k| w[(k, ia)] - w[(k, ib)]));
                         let rho = acq.answer_precision(mu_a - mu_b, g, sc.u);
-                        information_from_precision(rho, &cr, &r.var)
+                        match sc.measure {
+                            ReferenceMeasure::VarianceReduction => {
+                                variance_reduction_from_precision(rho, &cr, &r.var)
+                            }
+                            ReferenceMeasure::Information => {
+                                information_from_precision(rho, &cr, &r.var)
+                            }
+                        }
                     }
                     _ => acq.information_gain(mu_a - mu_b, g, sc.u),
                 }
@@ -199,10 +219,53 @@ impl<K: Kernel> PreferenceModel<K> {
     /// The expected information (bits) the answer about each pair `(a_i, b_i)` gives about
     /// `f` at the rows of `reference`, averaged over them
     /// ([`predictive_information`](crate::acquisition::predictive_information), unified
-    /// moments), at the model's lengthscales: what [`QueryGoal::Learn`] maximises (averaged
-    /// over [`lengthscale_hypotheses`](Self::lengthscale_hypotheses) when the model fits its
-    /// lengthscales).
+    /// moments), at the model's lengthscales. [`QueryGoal::Learn`] asks by the expected
+    /// variance reduction at such points instead
+    /// ([`variance_reduction_from_precision`](crate::acquisition::variance_reduction_from_precision)),
+    /// averaged over the [`acquisition_hypotheses`](Self::acquisition_hypotheses) when the
+    /// model fits its lengthscales; [`scores`](Self::scores) gives those.
     pub fn predictive_information(
+        &self,
+        a: Points<'_>,
+        b: Points<'_>,
+        reference: Points<'_>,
+    ) -> Result<Vec<f64>> {
+        self.check_pairs(&a, &b)?;
+        if reference.is_empty() {
+            return Err(UuplError::Empty { what: "reference" });
+        }
+        self.check_query_points("reference", &reference)?;
+        let refs: Vec<&[f64]> = (0..reference.len()).map(|i| reference.row(i)).collect();
+        let sc = Scorer {
+            measure: ReferenceMeasure::Information,
+            ..self.scorer(QueryGoal::Learn, Some(refs))
+        };
+        Ok(self.score_pairs(&a, &b, &sc))
+    }
+
+    /// The share of the posterior variance of `f` at the rows of `reference` that the
+    /// answer about each pair `(a_i, b_i)` is expected to remove
+    /// ([`variance_reduction_from_precision`](crate::acquisition::variance_reduction_from_precision),
+    /// unified moments), at the model's lengthscales: what [`QueryGoal::Learn`] maximises
+    /// (averaged over [`acquisition_hypotheses`](Self::acquisition_hypotheses) when the
+    /// model fits its lengthscales). Errors, and changes nothing, on mismatched or
+    /// non-finite points or an empty `reference`.
+    ///
+    /// ```
+    /// use uupl_core::{Level, Points, PreferenceModel};
+    /// let mut m = PreferenceModel::fitted(&[(0.0, 1.0), (0.0, 1.0)]).unwrap();
+    /// m.add(&[0.2, 0.3], &[0.9, 0.7], Level::Confident).unwrap();
+    /// let refs = [0.1, 0.1, 0.5, 0.5, 0.9, 0.9];
+    /// let share = m
+    ///     .expected_variance_reduction(
+    ///         Points::new(&[0.1, 0.9], 2).unwrap(),
+    ///         Points::new(&[0.9, 0.1], 2).unwrap(),
+    ///         Points::new(&refs, 2).unwrap(),
+    ///     )
+    ///     .unwrap()[0];
+    /// assert!(share > 0.0 && share < 1.0);
+    /// ```
+    pub fn expected_variance_reduction(
         &self,
         a: Points<'_>,
         b: Points<'_>,
@@ -343,10 +406,11 @@ impl<K: Kernel> PreferenceModel<K> {
     }
 
     /// The pair in the box `bounds` (one `(lo, hi)` per dimension) with the best score
-    /// under the model's [`QueryOptions::goal`] (by default the information gain):
-    /// `screening_pairs` random pairs, then a pattern search from the best `refine_starts`
-    /// of them. Deterministic for a given `seed`; not an answered pair unless every
-    /// candidate is one.
+    /// under the model's [`QueryOptions::goal`] (by default [`QueryGoal::Learn`]):
+    /// `screening_pairs` random pairs, the best `refine_starts` of them rescored with all
+    /// reference points and, except for `Learn`, refined by a pattern search.
+    /// Deterministic for a given `seed`; not an answered pair unless every candidate is
+    /// one.
     pub fn next_query(&self, bounds: &[(f64, f64)], seed: u64) -> Result<(Vec<f64>, Vec<f64>)> {
         self.next_query_in(bounds, seed, self.query.goal)
     }
@@ -448,12 +512,18 @@ impl<K: Kernel> PreferenceModel<K> {
             .collect();
         let start_scores = sc.score_of(&starts, d);
         let starts: Vec<(Vec<f64>, f64)> = starts.into_iter().zip(start_scores).collect();
-        // one start per task: a sweep's few moves are too small a batch to split
-        let mut found: Vec<(Vec<f64>, f64)> = map_blocks_of(&starts, 1, |blk| {
-            blk.iter()
-                .map(|(x, fx)| self.pattern_search(x.clone(), *fx, bounds, &sc))
-                .collect()
-        });
+        // `Learn` takes the best start as it is (QueryOptions::refine_starts says why);
+        // the other goals refine each, one start per task: a sweep's few moves are too
+        // small a batch to split
+        let mut found: Vec<(Vec<f64>, f64)> = if goal == QueryGoal::Learn {
+            starts
+        } else {
+            map_blocks_of(&starts, 1, |blk| {
+                blk.iter()
+                    .map(|(x, fx)| self.pattern_search(x.clone(), *fx, bounds, &sc))
+                    .collect()
+            })
+        };
         found.sort_by(|x, y| y.1.total_cmp(&x.1));
         // the refined pairs, best first, then the screened ones
         let ranked: Vec<&[f64]> = found

@@ -289,6 +289,15 @@ fn acquisition(u: Option<f64>, lvl: Option<&Bound<'_, PyAny>>) -> PyResult<Acqui
     }
 }
 
+/// A model's score of pairs `(a_i, b_i)` judged at reference points
+/// (`predictive_information`, `expected_variance_reduction`).
+type ReferenceMeasure = fn(
+    &PreferenceModel<AnyKernel>,
+    Points<'_>,
+    Points<'_>,
+    Points<'_>,
+) -> uupl_core::Result<Vec<f64>>;
+
 impl PyModel {
     fn dim(&self) -> Option<usize> {
         self.inner.dim()
@@ -333,12 +342,7 @@ impl PyModel {
         xa: &Bound<'py, PyAny>,
         xb: &Bound<'py, PyAny>,
         reference: &Bound<'py, PyAny>,
-        score: fn(
-            &PreferenceModel<AnyKernel>,
-            Points<'_>,
-            Points<'_>,
-            Points<'_>,
-        ) -> uupl_core::Result<Vec<f64>>,
+        score: ReferenceMeasure,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let (a, da) = self.pts("XA", xa)?;
         let (b, db) = self.pts("XB", xb)?;

@@ -230,17 +230,7 @@ impl<K: Kernel> PreferenceModel<K> {
         b: Points<'_>,
         reference: Points<'_>,
     ) -> Result<Vec<f64>> {
-        self.check_pairs(&a, &b)?;
-        if reference.is_empty() {
-            return Err(UuplError::Empty { what: "reference" });
-        }
-        self.check_query_points("reference", &reference)?;
-        let refs: Vec<&[f64]> = (0..reference.len()).map(|i| reference.row(i)).collect();
-        let sc = Scorer {
-            measure: ReferenceMeasure::Information,
-            ..self.scorer(QueryGoal::Learn, Some(refs))
-        };
-        Ok(self.score_pairs(&a, &b, &sc))
+        self.reference_scores(a, b, reference, ReferenceMeasure::Information)
     }
 
     /// The share of the posterior variance of `f` at the rows of `reference` that the
@@ -271,13 +261,27 @@ impl<K: Kernel> PreferenceModel<K> {
         b: Points<'_>,
         reference: Points<'_>,
     ) -> Result<Vec<f64>> {
+        self.reference_scores(a, b, reference, ReferenceMeasure::VarianceReduction)
+    }
+
+    /// `measure` at the rows of `reference` of each pair, at the model's lengthscales.
+    fn reference_scores(
+        &self,
+        a: Points<'_>,
+        b: Points<'_>,
+        reference: Points<'_>,
+        measure: ReferenceMeasure,
+    ) -> Result<Vec<f64>> {
         self.check_pairs(&a, &b)?;
         if reference.is_empty() {
             return Err(UuplError::Empty { what: "reference" });
         }
         self.check_query_points("reference", &reference)?;
         let refs: Vec<&[f64]> = (0..reference.len()).map(|i| reference.row(i)).collect();
-        let sc = self.scorer(QueryGoal::Learn, Some(refs));
+        let sc = Scorer {
+            measure,
+            ..self.scorer(QueryGoal::Learn, Some(refs))
+        };
         Ok(self.score_pairs(&a, &b, &sc))
     }
 

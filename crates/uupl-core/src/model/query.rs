@@ -35,6 +35,17 @@ enum ReferenceMeasure {
     Information,
 }
 
+impl ReferenceMeasure {
+    /// The measure for an answer of precision `rho` about a gap with covariances `c` with
+    /// the reference points and their variances `v`.
+    fn of(self, rho: f64, c: &[f64], v: &[f64]) -> f64 {
+        match self {
+            Self::VarianceReduction => variance_reduction_from_precision(rho, c, v),
+            Self::Information => information_from_precision(rho, c, v),
+        }
+    }
+}
+
 /// The acquisition of one query: the score of a pair is the weighted mean of its scores
 /// under each lengthscale hypothesis ([`PreferenceModel::lengthscale_hypotheses`]); with
 /// one hypothesis, the model's own score.
@@ -189,14 +200,7 @@ impl<K: Kernel> PreferenceModel<K> {
                         cr.clear();
                         cr.extend((0..r.points.len()).map(|k| w[(k, ia)] - w[(k, ib)]));
                         let rho = acq.answer_precision(mu_a - mu_b, g, sc.u);
-                        match sc.measure {
-                            ReferenceMeasure::VarianceReduction => {
-                                variance_reduction_from_precision(rho, &cr, &r.var)
-                            }
-                            ReferenceMeasure::Information => {
-                                information_from_precision(rho, &cr, &r.var)
-                            }
-                        }
+                        sc.measure.of(rho, &cr, &r.var)
                     }
                     _ => acq.information_gain(mu_a - mu_b, g, sc.u),
                 }

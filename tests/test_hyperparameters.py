@@ -140,7 +140,9 @@ def test_queries_hedge_over_the_prior_spread_of_the_lengthscales() -> None:
     session(m, 12)
     factors, weights = m.acquisition_hypotheses()
     t = np.array([-1.0, 0.0, 1.0])
-    np.testing.assert_allclose(factors, np.exp(t), rtol=1e-12)
+    # the fit and two shorter hypotheses: the spread is centred one sd below the fit
+    np.testing.assert_allclose(factors, np.exp(t - 1.0), rtol=1e-12)
+    assert factors[-1] == 1.0
     np.testing.assert_allclose(weights, np.exp(-t * t / 2) / np.exp(-t * t / 2).sum(), rtol=1e-12)
     # the evidence's own posterior along the scale is a separate diagnostic
     post_f, post_w = m.lengthscale_hypotheses()

@@ -358,9 +358,10 @@ pub struct QueryOptions {
     #[cfg_attr(feature = "serde", serde(default = "default_initial_random"))]
     pub initial_random: usize,
     /// Whether a model that fits its lengthscales scores pairs averaged over lengthscale
-    /// hypotheses around the fit
+    /// hypotheses at and below the fit
     /// ([`crate::PreferenceModel::acquisition_hypotheses`]: the fitted lengthscales
-    /// scaled by `exp(t s)`, `t` = -1, 0, 1, weighted by the prior) rather than at the
+    /// scaled by `exp((t - 1) s)`, `t` = -1, 0, 1, weighted by the prior;
+    /// [`crate::HEDGE_CENTRE`]) rather than at the
     /// fitted lengthscales alone (default `true`; models with fixed lengthscales score
     /// at them whatever this says).
     ///

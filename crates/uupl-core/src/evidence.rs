@@ -620,10 +620,12 @@ impl<K: Kernel> PreferenceModel<K> {
     /// When the model fits its lengthscales (a schedule other than
     /// [`FitSchedule::Fixed`]), [`QueryOptions::average_lengthscales`] is on, it holds
     /// answers and a fit would run ([`SCHEDULED_EP_WORK_LIMIT`]): the factors
-    /// `exp(t s)` for `t` in [`HEDGE_STEPS`] (-1, 0, 1), `s` the prior's shared standard
-    /// deviation (1 without a prior), weighted by the prior's density of the shift,
-    /// `exp(-t^2 / 2)` (0.27, 0.45, 0.27): the fit is the centre, and the prior's spread
-    /// the hedge around it. Otherwise the current kernel alone.
+    /// `exp((t + c) s)` for `t` in [`HEDGE_STEPS`] (-1, 0, 1) and `c` = [`HEDGE_CENTRE`]
+    /// (-1), `s` the prior's shared standard deviation (1 without a prior), weighted by
+    /// the prior's density of the step, `exp(-t^2 / 2)` (0.27, 0.45, 0.27): the fit
+    /// itself (factor 1) and two shorter hypotheses, the prior's spread around a centre
+    /// one standard deviation below the fit ([`HEDGE_CENTRE`] says why). Otherwise the
+    /// current kernel alone.
     ///
     /// Why not the evidence's weights ([`lengthscale_hypotheses`](Self::lengthscale_hypotheses)):
     /// on answers to actively chosen pairs the evidence is biased towards long
@@ -659,7 +661,7 @@ impl<K: Kernel> PreferenceModel<K> {
         HEDGE_STEPS
             .iter()
             .zip(&raw)
-            .map(|(t, w)| ((step * t).exp(), w / total))
+            .map(|(t, w)| ((step * (t + HEDGE_CENTRE)).exp(), w / total))
             .collect()
     }
 }
@@ -1217,6 +1219,23 @@ const PROFILE_STEPS: [f64; 5] = [-2.0, -1.0, 0.0, 1.0, 2.0];
 /// three, about the noise of 48 trials; thermal 0.985 and 0.984; four `functions.py`
 /// functions, 10 seeds: 0.703 and 0.728).
 pub const HEDGE_STEPS: [f64; 3] = [-1.0, 0.0, 1.0];
+
+/// Where the acquisition's hedge ([`HEDGE_STEPS`]) is centred, in standard deviations of
+/// the prior's shared log-lengthscale from the fit: one below it, so that the hypotheses
+/// are the fit and two shorter ones (`exp(-2 s)`, `exp(-s)`, `1` times the fitted
+/// lengthscales, weighted 0.27, 0.45, 0.27).
+///
+/// Why below: on answers to actively chosen pairs the fit is biased towards long
+/// lengthscales (the pairs were chosen where a smooth function is unsure, and their
+/// answers rarely contradict it; `docs/hyperparameters.md`, "Where the deficit comes
+/// from"), so the lengthscales that predict best lie below it more often than above.
+/// A hedge that leans short asks the pairs that would show shorter structure, and the
+/// fit then sees it. Measured on `benchmarks/functions.py` (25 functions, 40 seeds, 40
+/// answers; seeds 0-19 chose it, 20-39 checked it): mean r 0.719 against 0.714 for the
+/// hedge centred on the fit, and active queries above random pairs in every dimension
+/// (3-D +0.007 against -0.004, 6-D +0.038 against +0.013). Chosen between 0, -0.5 and
+/// -1 only.
+pub const HEDGE_CENTRE: f64 = -1.0;
 
 /// Lengthscale hypotheses ([`PreferenceModel::lengthscale_hypotheses`]) whose posterior
 /// weight is below this share of the total are dropped, and the rest renormalised (when

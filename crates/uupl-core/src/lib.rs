@@ -73,7 +73,8 @@ pub use calibrate::{calibrate, Calibration, CalibrationReport};
 pub use error::{Result, UuplError};
 pub use evidence::{
     EvidenceApproximation, EvidenceOptions, FitSchedule, HyperparameterReport, LengthscalePrior,
-    NoiseFit, NoisePrior, VarianceFit, VariancePrior, HEDGE_STEPS, NOISE_MAX, VARIANCE_LOG_RANGE,
+    NoiseFit, NoisePrior, VarianceFit, VariancePrior, HEDGE_CENTRE, HEDGE_STEPS, NOISE_MAX,
+    VARIANCE_LOG_RANGE,
 };
 pub use gmm::GmmScaling;
 pub use kernel::{AnyKernel, Kernel, Lengthscales, Matern, Nu, Pinned, Rbf, RbfScales};

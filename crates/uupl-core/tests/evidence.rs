@@ -8,7 +8,7 @@ use rand::Rng;
 use uupl_core::{
     AnyKernel, EvidenceApproximation, EvidenceOptions, FitSchedule, Kernel, Level, Matern,
     NoiseFit, NoisePrior, Nu, PreferenceModel, QueryOptions, Rbf, UncertaintyLevels, UuplError,
-    HEDGE_STEPS,
+    HEDGE_CENTRE, HEDGE_STEPS,
 };
 
 fn kernels(d: usize) -> Vec<AnyKernel> {
@@ -356,7 +356,8 @@ fn lengthscale_hypotheses_are_the_normalised_posterior_along_the_scale() {
     }
 }
 
-/// The acquisition's hypotheses are the fit times `exp(t s)` for `t` in `HEDGE_STEPS`,
+/// The acquisition's hypotheses are the fit times `exp((t + HEDGE_CENTRE) s)` for `t` in
+/// `HEDGE_STEPS` (one of them the fit itself, the others shorter),
 /// weighted by the prior's density of the shift and whatever the answers say; a model
 /// that does not fit, or holds no answers, or has averaging switched off, scores at its
 /// own lengthscales alone.
@@ -374,9 +375,17 @@ fn acquisition_hypotheses_are_the_prior_spread_around_the_fit() {
     assert_eq!(h.len(), HEDGE_STEPS.len());
     let norm: f64 = HEDGE_STEPS.iter().map(|t| (-0.5 * t * t).exp()).sum();
     for (&(f, w), t) in h.iter().zip(HEDGE_STEPS) {
-        assert!((f - (scale * t).exp()).abs() < 1e-12, "{f} {t}");
+        assert!(
+            (f - (scale * (t + HEDGE_CENTRE)).exp()).abs() < 1e-12,
+            "{f} {t}"
+        );
+        assert!(f <= 1.0, "the hedge leans short: {f}");
         assert!((w - (-0.5 * t * t).exp() / norm).abs() < 1e-12, "{w} {t}");
     }
+    assert!(
+        h.iter().any(|&(f, _)| f == 1.0),
+        "the fit is one hypothesis: {h:?}"
+    );
     // the same weights after different answers: the evidence does not enter
     let mut other = PreferenceModel::with_fitting(kernel.clone(), &bounds).unwrap();
     for (a, b, l) in gp_answers([0.05, 2.0], 12, 9) {

@@ -41,7 +41,7 @@ use crate::levels::{level, PyGmm, PyLevels};
 ///     log-normal prior of ``docs/hyperparameters.md``) after every answer; an integer
 ///     ``k``: every ``k`` answers; ``"fixed"``: only on ``fit_hyperparameters()``. Default
 ///     ``"fit"`` for a kernel without a width, ``"fixed"`` for one with. A fitting model
-///     scores queries averaged over lengthscales around the fit
+///     scores queries averaged over the fitted lengthscales and two shorter ones
 ///     (``acquisition_hypotheses()``); a fixed one at its lengthscales.
 /// initial_random : int, default 10
 ///     ``next_query`` returns uniform random pairs (random candidates) while the model
@@ -833,10 +833,11 @@ impl PyModel {
 
     /// The lengthscale hypotheses ``next_query`` and ``best_candidate`` average their
     /// scores over: ``(factors, weights)``. For a model that fits its lengthscales and
-    /// holds answers, the current lengthscales times ``exp(t s)`` for ``t = -1, 0, 1`` (``s``
-    /// the prior's shared standard deviation, 1), weighted by the prior's density of the
-    /// shift; otherwise ``([1.0], [1.0])``. Why the prior's weights and not the evidence's:
-    /// ``docs/hyperparameters.md``.
+    /// holds answers, the current lengthscales times ``exp((t - 1) s)`` for ``t = -1, 0, 1``
+    /// (``s`` the prior's shared standard deviation, 1), weighted by the prior's density of
+    /// ``t``: the fit and two shorter hypotheses, because the fit on actively chosen pairs
+    /// leans long; otherwise ``([1.0], [1.0])``. Why the prior's weights and not the
+    /// evidence's, and why the lean: ``docs/hyperparameters.md``.
     fn acquisition_hypotheses<'py>(&self, py: Python<'py>) -> PointPair<'py> {
         factor_weight_arrays(py, self.inner.acquisition_hypotheses())
     }

@@ -888,8 +888,28 @@ def fmt(v: float, digits: int = 3) -> str:
     return "-" if not np.isfinite(v) else f"{v:.{digits}f}"
 
 
+def active_against_random(runs: list[Run]) -> list[tuple[int, int, float, float, float, float]]:
+    """``uupl`` against ``uupl-rand`` paired over function and seed, by dimension: rows
+    ``(dim, pairs, active mean r, random mean r, mean difference, its standard error)``
+    (the error NaN for a single pair); empty without runs of both."""
+    rand = {(r.function, r.seed): r.r for r in runs if r.method == "uupl-rand"}
+    by_dim: dict[int, list[tuple[float, float]]] = {}
+    for r in runs:
+        if r.method == "uupl" and (r.function, r.seed) in rand:
+            by_dim.setdefault(r.dim, []).append((r.r, rand[(r.function, r.seed)]))
+    rows = []
+    for d in sorted(by_dim):
+        a = np.array(by_dim[d])
+        diff = a[:, 0] - a[:, 1]
+        se = float(diff.std(ddof=1) / np.sqrt(len(diff))) if len(diff) > 1 else float("nan")
+        rows.append((d, len(diff), float(a[:, 0].mean()), float(a[:, 1].mean()),
+                     float(diff.mean()), se))
+    return rows
+
+
 def print_tables(runs: list[Run], methods: list[str], functions: list[TestFunction]) -> None:
-    """The accuracy table (one row per function plus the mean) and the timing table."""
+    """The accuracy table (one row per function plus the mean), active queries against
+    random pairs by dimension (with ``uupl`` and ``uupl-rand``) and the timing table."""
 
     def cell(fn: str | None, method: str, attr: str) -> float:
         vals = [getattr(r, attr) for r in runs
@@ -906,6 +926,16 @@ def print_tables(runs: list[Run], methods: list[str], functions: list[TestFuncti
     row = ["**mean**", ""] + [f"**{fmt(cell(None, m, k))}**" for m in methods
                               for k in ("r", "regret")]
     print("| " + " | ".join(row) + " |")
+
+    paired = active_against_random(runs)
+    if paired:
+        print()
+        print("uupl's queries against uupl-rand's random pairs, paired over function and seed:")
+        print()
+        print("| d | pairs | uupl r | uupl-rand r | difference | standard error |")
+        print("|---|--:|--:|--:|--:|--:|")
+        for d, k, act, rnd, diff, se in paired:
+            print(f"| {d} | {k} | {act:.3f} | {rnd:.3f} | {diff:+.4f} | {fmt(se, 4)} |")
 
     print()
     head = ["method", "runs", "total s", "s / run", "repeated pairs", "repeated points",

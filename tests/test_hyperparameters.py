@@ -143,6 +143,14 @@ def test_queries_hedge_over_the_prior_spread_of_the_lengthscales() -> None:
     # the fit and two shorter hypotheses: the spread is centred one sd below the fit
     np.testing.assert_allclose(factors, np.exp(t - 1.0), rtol=1e-12)
     assert factors[-1] == 1.0
+    np.testing.assert_array_equal(m.acquisition_hypotheses(goal="learn")[0], factors)
+    # asking for the best option hedges around the fit itself
+    for goal in ("best", "information_gain"):
+        f, w = m.acquisition_hypotheses(goal=goal)
+        np.testing.assert_allclose(f, np.exp(t), rtol=1e-12)
+        np.testing.assert_array_equal(w, weights)
+    with pytest.raises(ValueError, match="goal"):
+        m.acquisition_hypotheses(goal="fastest")
     np.testing.assert_allclose(weights, np.exp(-t * t / 2) / np.exp(-t * t / 2).sum(), rtol=1e-12)
     # the evidence's own posterior along the scale is a separate diagnostic
     post_f, post_w = m.lengthscale_hypotheses()

@@ -360,8 +360,9 @@ pub struct QueryOptions {
     /// Whether a model that fits its lengthscales scores pairs averaged over lengthscale
     /// hypotheses at and below the fit
     /// ([`crate::PreferenceModel::acquisition_hypotheses`]: the fitted lengthscales
-    /// scaled by `exp((t - 1) s)`, `t` = -1, 0, 1, weighted by the prior;
-    /// [`crate::HEDGE_CENTRE`]) rather than at the
+    /// scaled by `exp((t - 1) s)` for [`QueryGoal::Learn`] and `exp(t s)` for the other
+    /// goals, `t` = -1, 0, 1, weighted by the prior; [`crate::HEDGE_CENTRE`]) rather than
+    /// at the
     /// fitted lengthscales alone (default `true`; models with fixed lengthscales score
     /// at them whatever this says).
     ///

@@ -59,6 +59,7 @@ use argmin::solver::quasinewton::LBFGS;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use crate::acquisition::QueryGoal;
 use crate::error::{Result, UuplError};
 use crate::kernel::Kernel;
 use crate::likelihood::Likelihood;
@@ -614,14 +615,18 @@ impl<K: Kernel> PreferenceModel<K> {
         scale_profile(self, &self.evidence_options())
     }
 
-    /// The lengthscale hypotheses the acquisition averages over, as `(factor, weight)`
-    /// pairs (the current lengthscales multiplied by `factor`; the weights sum to 1).
+    /// The lengthscale hypotheses the acquisition of the model's goal
+    /// ([`QueryOptions::goal`](crate::QueryOptions::goal)) averages over, as
+    /// `(factor, weight)` pairs (the current lengthscales multiplied by `factor`; the
+    /// weights sum to 1); [`acquisition_hypotheses_for`](Self::acquisition_hypotheses_for)
+    /// gives them for any goal.
     ///
     /// When the model fits its lengthscales (a schedule other than
     /// [`FitSchedule::Fixed`]), [`QueryOptions::average_lengthscales`] is on, it holds
     /// answers and a fit would run ([`SCHEDULED_EP_WORK_LIMIT`]): the factors
     /// `exp((t + c) s)` for `t` in [`HEDGE_STEPS`] (-1, 0, 1) and `c` = [`HEDGE_CENTRE`]
-    /// (-1), `s` the prior's shared standard deviation (1 without a prior), weighted by
+    /// (-1) for [`QueryGoal::Learn`] (0 for the other goals), `s` the prior's shared
+    /// standard deviation (1 without a prior), weighted by
     /// the prior's density of the step, `exp(-t^2 / 2)` (0.27, 0.45, 0.27): the fit
     /// itself (factor 1) and two shorter hypotheses, the prior's spread around a centre
     /// one standard deviation below the fit ([`HEDGE_CENTRE`] says why). Otherwise the
@@ -647,6 +652,29 @@ impl<K: Kernel> PreferenceModel<K> {
     /// [`SCHEDULED_EP_WORK_LIMIT`]: crate::SCHEDULED_EP_WORK_LIMIT
     #[must_use]
     pub fn acquisition_hypotheses(&self) -> Vec<(f64, f64)> {
+        self.acquisition_hypotheses_for(self.query_options().goal)
+    }
+
+    /// [`acquisition_hypotheses`](Self::acquisition_hypotheses) for `goal`: centred
+    /// [`HEDGE_CENTRE`] below the fit for [`QueryGoal::Learn`], on the fit (`e^-s`, 1,
+    /// `e^s`) for [`QueryGoal::Best`] and [`QueryGoal::InformationGain`].
+    ///
+    /// Why not for `Best`: it asks near the predicted optimum, where the whole box's
+    /// short structure matters less, and the lean cost it regret on `functions.py` (20
+    /// seeds, 25 functions: 0.129 against 0.113 centred on the fit). `InformationGain`,
+    /// the paper's criterion, keeps the hedge it was measured with.
+    ///
+    /// ```
+    /// use uupl_core::{Level, PreferenceModel, QueryGoal};
+    /// let mut m = PreferenceModel::fitted(&[(0.0, 1.0), (20.0, 80.0)]).unwrap();
+    /// m.add(&[0.2, 30.0], &[0.9, 70.0], Level::Confident).unwrap();
+    /// let learn = m.acquisition_hypotheses_for(QueryGoal::Learn);
+    /// let best = m.acquisition_hypotheses_for(QueryGoal::Best);
+    /// assert!(learn.iter().all(|&(f, _)| f <= 1.0));
+    /// assert!(best.iter().any(|&(f, _)| f > 1.0));
+    /// ```
+    #[must_use]
+    pub fn acquisition_hypotheses_for(&self, goal: QueryGoal) -> Vec<(f64, f64)> {
         let options = self.evidence_options();
         let averaged = self.query_options().average_lengthscales
             && options.schedule != FitSchedule::Fixed
@@ -656,12 +684,17 @@ impl<K: Kernel> PreferenceModel<K> {
             return vec![(1.0, 1.0)];
         }
         let step = options.prior.map_or(1.0, |p| p.scale);
+        let centre = if goal == QueryGoal::Learn {
+            HEDGE_CENTRE
+        } else {
+            0.0
+        };
         let raw: Vec<f64> = HEDGE_STEPS.iter().map(|t| (-0.5 * t * t).exp()).collect();
         let total: f64 = raw.iter().sum();
         HEDGE_STEPS
             .iter()
             .zip(&raw)
-            .map(|(t, w)| ((step * (t + HEDGE_CENTRE)).exp(), w / total))
+            .map(|(t, w)| ((step * (t + centre)).exp(), w / total))
             .collect()
     }
 }
@@ -1220,10 +1253,12 @@ const PROFILE_STEPS: [f64; 5] = [-2.0, -1.0, 0.0, 1.0, 2.0];
 /// functions, 10 seeds: 0.703 and 0.728).
 pub const HEDGE_STEPS: [f64; 3] = [-1.0, 0.0, 1.0];
 
-/// Where the acquisition's hedge ([`HEDGE_STEPS`]) is centred, in standard deviations of
-/// the prior's shared log-lengthscale from the fit: one below it, so that the hypotheses
-/// are the fit and two shorter ones (`exp(-2 s)`, `exp(-s)`, `1` times the fitted
-/// lengthscales, weighted 0.27, 0.45, 0.27).
+/// Where the hedge ([`HEDGE_STEPS`]) of [`QueryGoal::Learn`]'s acquisition is centred,
+/// in standard deviations of the prior's shared log-lengthscale from the fit: one below
+/// it, so that the hypotheses are the fit and two shorter ones (`exp(-2 s)`, `exp(-s)`,
+/// `1` times the fitted lengthscales, weighted 0.27, 0.45, 0.27). The other goals keep
+/// the hedge centred on the fit
+/// ([`PreferenceModel::acquisition_hypotheses_for`] says why).
 ///
 /// Why below: on answers to actively chosen pairs the fit is biased towards long
 /// lengthscales (the pairs were chosen where a smooth function is unsure, and their

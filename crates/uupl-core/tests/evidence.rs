@@ -7,8 +7,8 @@ use common::*;
 use rand::Rng;
 use uupl_core::{
     AnyKernel, EvidenceApproximation, EvidenceOptions, FitSchedule, Kernel, Level, Matern,
-    NoiseFit, NoisePrior, Nu, PreferenceModel, QueryOptions, Rbf, UncertaintyLevels, UuplError,
-    HEDGE_CENTRE, HEDGE_STEPS,
+    NoiseFit, NoisePrior, Nu, PreferenceModel, QueryGoal, QueryOptions, Rbf, UncertaintyLevels,
+    UuplError, HEDGE_CENTRE, HEDGE_STEPS,
 };
 
 fn kernels(d: usize) -> Vec<AnyKernel> {
@@ -357,7 +357,8 @@ fn lengthscale_hypotheses_are_the_normalised_posterior_along_the_scale() {
 }
 
 /// The acquisition's hypotheses are the fit times `exp((t + HEDGE_CENTRE) s)` for `t` in
-/// `HEDGE_STEPS` (one of them the fit itself, the others shorter),
+/// `HEDGE_STEPS` (one of them the fit itself, the others shorter) when it learns, and
+/// `exp(t s)` for the other goals,
 /// weighted by the prior's density of the shift and whatever the answers say; a model
 /// that does not fit, or holds no answers, or has averaging switched off, scores at its
 /// own lengthscales alone.
@@ -386,6 +387,22 @@ fn acquisition_hypotheses_are_the_prior_spread_around_the_fit() {
         h.iter().any(|&(f, _)| f == 1.0),
         "the fit is one hypothesis: {h:?}"
     );
+    assert_eq!(m.acquisition_hypotheses_for(QueryGoal::Learn), h);
+    // the other goals hedge around the fit itself, with the same weights
+    for goal in [QueryGoal::Best, QueryGoal::InformationGain] {
+        let g = m.acquisition_hypotheses_for(goal);
+        for (&(f, w), (t, &(_, wl))) in g.iter().zip(HEDGE_STEPS.iter().zip(&h)) {
+            assert!((f - (scale * t).exp()).abs() < 1e-12, "{goal:?} {f} {t}");
+            assert_eq!(w, wl);
+        }
+        let mut asks = m.clone();
+        asks.set_query_options(QueryOptions {
+            goal,
+            ..m.query_options()
+        })
+        .unwrap();
+        assert_eq!(asks.acquisition_hypotheses(), g, "the model's own goal");
+    }
     // the same weights after different answers: the evidence does not enter
     let mut other = PreferenceModel::with_fitting(kernel.clone(), &bounds).unwrap();
     for (a, b, l) in gp_answers([0.05, 2.0], 12, 9) {

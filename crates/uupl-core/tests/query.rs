@@ -413,8 +413,6 @@ fn a_fitting_model_scores_candidates_averaged_over_its_lengthscale_hypotheses() 
             m.add(&b, &a, level_of(-gap)).unwrap();
         }
     }
-    let h = m.acquisition_hypotheses();
-    assert_eq!(h.len(), uupl_core::HEDGE_STEPS.len(), "{h:?}");
     let n = 300;
     let xa: Vec<f64> = (0..2 * n).map(|_| r.random_range(0.0..1.0)).collect();
     let xb: Vec<f64> = (0..2 * n).map(|_| r.random_range(0.0..1.0)).collect();
@@ -424,6 +422,8 @@ fn a_fitting_model_scores_candidates_averaged_over_its_lengthscale_hypotheses() 
         QueryGoal::InformationGain,
     ] {
         let mut mean = vec![0.0; n];
+        let h = m.acquisition_hypotheses_for(goal);
+        assert_eq!(h.len(), uupl_core::HEDGE_STEPS.len(), "{goal:?} {h:?}");
         for &(f, w) in &h {
             let theta: Vec<f64> = m
                 .kernel()

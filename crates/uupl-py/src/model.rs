@@ -833,13 +833,22 @@ impl PyModel {
 
     /// The lengthscale hypotheses ``next_query`` and ``best_candidate`` average their
     /// scores over: ``(factors, weights)``. For a model that fits its lengthscales and
-    /// holds answers, the current lengthscales times ``exp((t - 1) s)`` for ``t = -1, 0, 1``
-    /// (``s`` the prior's shared standard deviation, 1), weighted by the prior's density of
-    /// ``t``: the fit and two shorter hypotheses, because the fit on actively chosen pairs
-    /// leans long; otherwise ``([1.0], [1.0])``. Why the prior's weights and not the
-    /// evidence's, and why the lean: ``docs/hyperparameters.md``.
-    fn acquisition_hypotheses<'py>(&self, py: Python<'py>) -> PointPair<'py> {
-        factor_weight_arrays(py, self.inner.acquisition_hypotheses())
+    /// holds answers, for ``goal="learn"`` the current lengthscales times ``exp((t - 1) s)``
+    /// for ``t = -1, 0, 1`` (``s`` the prior's shared standard deviation, 1), weighted by
+    /// the prior's density of ``t``: the fit and two shorter hypotheses, because the fit on
+    /// actively chosen pairs leans long; for ``"best"`` and ``"information_gain"`` times
+    /// ``exp(t s)``, around the fit. Otherwise ``([1.0], [1.0])``. ``goal`` defaults to the
+    /// model's. Why the prior's weights and not the evidence's, and why the lean:
+    /// ``docs/hyperparameters.md``.
+    #[pyo3(signature = (goal=None))]
+    fn acquisition_hypotheses<'py>(
+        &self,
+        py: Python<'py>,
+        goal: Option<&str>,
+    ) -> PyResult<PointPair<'py>> {
+        let m = &self.inner;
+        let goal = goal_arg(goal, m.query_options().goal)?;
+        Ok(factor_weight_arrays(py, m.acquisition_hypotheses_for(goal)))
     }
 
     /// Why the latest fit scheduled after answers did not run or failed (for example

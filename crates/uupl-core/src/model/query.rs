@@ -89,12 +89,12 @@ impl<'m, 'a, K: Kernel> Acquisition<'m, 'a, K> {
 impl<K: Kernel> PreferenceModel<K> {
     /// The models the acquisition averages over, with their weights: the model itself
     /// and, when it fits its lengthscales, copies refitted at the other hypotheses of
-    /// [`acquisition_hypotheses`](Self::acquisition_hypotheses) (a copy whose fit fails
+    /// [`acquisition_hypotheses_for`](Self::acquisition_hypotheses_for) `goal` (a copy whose fit fails
     /// is left out and the weights renormalised).
-    fn committee(&self) -> Vec<(f64, Cow<'_, Self>)> {
+    fn committee(&self, goal: QueryGoal) -> Vec<(f64, Cow<'_, Self>)> {
         let theta = self.kernel.log_lengthscales();
         let mut members: Vec<(f64, Cow<'_, Self>)> = self
-            .acquisition_hypotheses()
+            .acquisition_hypotheses_for(goal)
             .into_iter()
             .filter_map(|(factor, w)| {
                 if factor == 1.0 {
@@ -371,7 +371,7 @@ impl<K: Kernel> PreferenceModel<K> {
         }
         self.check_pairs(&a, &b)?;
         let reference = (goal == QueryGoal::Learn).then(|| self.candidate_reference(&a, &b));
-        let committee = self.committee();
+        let committee = self.committee(goal);
         let acq = Acquisition::new(&committee, goal, reference);
         let pairs: Vec<(&[f64], &[f64])> = (0..a.len()).map(|i| (a.row(i), b.row(i))).collect();
         let ig = acq.score(&pairs);
@@ -490,7 +490,7 @@ impl<K: Kernel> PreferenceModel<K> {
         let all: Vec<&[f64]> = reference.iter().map(Vec::as_slice).collect();
         // the screening scores with the first quarter of the reference points (a prefix of
         // a Halton sequence is itself spread evenly), the refinement with all of them
-        let committee = self.committee();
+        let committee = self.committee(goal);
         let screen = Acquisition::new(
             &committee,
             goal,

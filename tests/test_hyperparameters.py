@@ -250,9 +250,10 @@ def near_answered(m: uupl.PreferenceModel, XA: np.ndarray, XB: np.ndarray) -> np
 
 
 def averaged_eubo(m: uupl.PreferenceModel, XA: np.ndarray, XB: np.ndarray) -> np.ndarray:
-    """EUBO averaged over ``m.acquisition_hypotheses()``, each on a model with fixed,
-    scaled lengthscales and the same answers."""
-    factors, weights = m.acquisition_hypotheses()
+    """EUBO averaged over ``m.acquisition_hypotheses(goal="best")`` (around the fit, not
+    the learning goal's shorter ones), each on a model with fixed, scaled lengthscales and
+    the same answers."""
+    factors, weights = m.acquisition_hypotheses(goal="best")
     comps = m.comparisons
     P = m.points
     total = np.zeros(len(XA))

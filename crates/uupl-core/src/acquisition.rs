@@ -358,13 +358,12 @@ pub struct QueryOptions {
     #[cfg_attr(feature = "serde", serde(default = "default_initial_random"))]
     pub initial_random: usize,
     /// Whether a model that fits its lengthscales scores pairs averaged over lengthscale
-    /// hypotheses at and below the fit
-    /// ([`crate::PreferenceModel::acquisition_hypotheses`]: the fitted lengthscales
-    /// scaled by `exp((t - 1) s)` for [`QueryGoal::Learn`] and `exp(t s)` for the other
-    /// goals, `t` = -1, 0, 1, weighted by the prior; [`crate::HEDGE_CENTRE`]) rather than
-    /// at the
-    /// fitted lengthscales alone (default `true`; models with fixed lengthscales score
-    /// at them whatever this says).
+    /// hypotheses near the fit
+    /// ([`crate::PreferenceModel::acquisition_hypotheses_for`]: the fitted lengthscales
+    /// scaled by `exp((t - 1) s)` for [`QueryGoal::Learn`], at and below the fit, and by
+    /// `exp(t s)` for the other goals, `t` = -1, 0, 1, weighted by the prior;
+    /// [`crate::HEDGE_CENTRE`]) rather than at the fitted lengthscales alone (default
+    /// `true`; models with fixed lengthscales score at them whatever this says).
     ///
     /// Why: the fitted lengthscales are often too long, early and late. A model that
     /// believes in a smooth function is sure about most pairs, asks the few it is unsure

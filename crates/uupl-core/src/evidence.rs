@@ -626,11 +626,11 @@ impl<K: Kernel> PreferenceModel<K> {
     /// answers and a fit would run ([`SCHEDULED_EP_WORK_LIMIT`]): the factors
     /// `exp((t + c) s)` for `t` in [`HEDGE_STEPS`] (-1, 0, 1) and `c` = [`HEDGE_CENTRE`]
     /// (-1) for [`QueryGoal::Learn`] (0 for the other goals), `s` the prior's shared
-    /// standard deviation (1 without a prior), weighted by
-    /// the prior's density of the step, `exp(-t^2 / 2)` (0.27, 0.45, 0.27): the fit
-    /// itself (factor 1) and two shorter hypotheses, the prior's spread around a centre
-    /// one standard deviation below the fit ([`HEDGE_CENTRE`] says why). Otherwise the
-    /// current kernel alone.
+    /// standard deviation (1 without a prior), weighted by the prior's density of the
+    /// step, `exp(-t^2 / 2)` (0.27, 0.45, 0.27). For `Learn` that is the fit itself
+    /// (factor 1) and two shorter hypotheses, the prior's spread around a centre one
+    /// standard deviation below the fit ([`HEDGE_CENTRE`] says why); for the other goals
+    /// the spread around the fit. Otherwise the current kernel alone.
     ///
     /// Why not the evidence's weights ([`lengthscale_hypotheses`](Self::lengthscale_hypotheses)):
     /// on answers to actively chosen pairs the evidence is biased towards long
@@ -1266,10 +1266,10 @@ pub const HEDGE_STEPS: [f64; 3] = [-1.0, 0.0, 1.0];
 /// from"), so the lengthscales that predict best lie below it more often than above.
 /// A hedge that leans short asks the pairs that would show shorter structure, and the
 /// fit then sees it. Measured on `benchmarks/functions.py` (25 functions, 40 seeds, 40
-/// answers; seeds 0-19 chose it, 20-39 checked it): mean r 0.719 against 0.714 for the
-/// hedge centred on the fit, and active queries above random pairs in every dimension
-/// (3-D +0.007 against -0.004, 6-D +0.038 against +0.013). Chosen between 0, -0.5 and
-/// -1 only.
+/// answers; seeds 0-19 chose it, 20-39 checked it): mean r 0.7185 against 0.7140 for the
+/// hedge centred on the fit, and active queries above random pairs in 2-6 D and level
+/// in 1-D (3-D +0.007 against -0.004, 6-D +0.038 against +0.013). Chosen between 0,
+/// -0.5 and -1 only.
 pub const HEDGE_CENTRE: f64 = -1.0;
 
 /// Lengthscale hypotheses ([`PreferenceModel::lengthscale_hypotheses`]) whose posterior

@@ -358,12 +358,11 @@ fn lengthscale_hypotheses_are_the_normalised_posterior_along_the_scale() {
 
 /// The acquisition's hypotheses are the fit times `exp((t + HEDGE_CENTRE) s)` for `t` in
 /// `HEDGE_STEPS` (one of them the fit itself, the others shorter) when it learns, and
-/// `exp(t s)` for the other goals,
-/// weighted by the prior's density of the shift and whatever the answers say; a model
-/// that does not fit, or holds no answers, or has averaging switched off, scores at its
-/// own lengthscales alone.
+/// `exp(t s)` for the other goals, weighted by the prior's density of the step whatever
+/// the answers say; a model that does not fit, or holds no answers, or has averaging
+/// switched off, scores at its own lengthscales alone.
 #[test]
-fn acquisition_hypotheses_are_the_prior_spread_around_the_fit() {
+fn acquisition_hypotheses_are_the_prior_spread_near_the_fit() {
     let bounds = [(0.0, 1.0), (0.0, 1.0)];
     let kernel = Rbf::ard_from_lengthscales(&[0.4, 0.4]).unwrap();
     let mut m = PreferenceModel::with_fitting(kernel.clone(), &bounds).unwrap();

@@ -42,7 +42,8 @@ use crate::levels::{level, PyGmm, PyLevels};
 ///     ``k``: every ``k`` answers; ``"fixed"``: only on ``fit_hyperparameters()``. Default
 ///     ``"fit"`` for a kernel without a width, ``"fixed"`` for one with. A fitting model
 ///     scores queries averaged over the fitted lengthscales and two shorter ones
-///     (``acquisition_hypotheses()``); a fixed one at its lengthscales.
+///     (around the fit for ``goal="best"``; ``acquisition_hypotheses()``); a fixed one
+///     at its lengthscales.
 /// initial_random : int, default 10
 ///     ``next_query`` returns uniform random pairs (random candidates) while the model
 ///     holds fewer answers than this, so the lengthscales are first fitted on answers

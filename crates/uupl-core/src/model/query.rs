@@ -89,8 +89,8 @@ impl<'m, 'a, K: Kernel> Acquisition<'m, 'a, K> {
 impl<K: Kernel> PreferenceModel<K> {
     /// The models the acquisition averages over, with their weights: the model itself
     /// and, when it fits its lengthscales, copies refitted at the other hypotheses of
-    /// [`acquisition_hypotheses_for`](Self::acquisition_hypotheses_for) `goal` (a copy whose fit fails
-    /// is left out and the weights renormalised).
+    /// [`acquisition_hypotheses_for`](Self::acquisition_hypotheses_for) `goal` (a copy
+    /// whose fit fails is left out and the weights renormalised).
     fn committee(&self, goal: QueryGoal) -> Vec<(f64, Cow<'_, Self>)> {
         let theta = self.kernel.log_lengthscales();
         let mut members: Vec<(f64, Cow<'_, Self>)> = self

@@ -93,8 +93,16 @@ def pending(page: Any) -> tuple[int, list[float], list[float]]:
 
 
 def wait_answers(page: Any, n: int) -> None:
-    page.wait_for_function(
-        f"document.getElementById('count').dataset.answers === '{n}'", timeout=30_000)
+    # a selector, not wait_for_function: that evaluates a string, which the page's
+    # Content-Security-Policy (no 'unsafe-eval') rightly refuses
+    page.wait_for_selector(f"#count[data-answers='{n}']", state="attached", timeout=30_000)
+
+
+def watch(page: Any, errors: list[str]) -> None:
+    """Collects the page's script errors and any Content-Security-Policy violation."""
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" and
+            "Content Security Policy" in m.text else None)
 
 
 def free_port() -> int:
@@ -150,7 +158,7 @@ def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
             browser = launch(p)
             page = browser.new_page(viewport={"width": 1000, "height": 1180})
             page_errors: list[str] = []
-            page.on("pageerror", lambda e: page_errors.append(str(e)))
+            watch(page, page_errors)
             page.goto(server.url)
             page.fill("#participant", "e2e-01")
             page.click("#start-btn")
@@ -192,7 +200,7 @@ def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
                     workers = workers_of(server)
                     assert len(workers) == 2, workers
                     os.kill(workers[0], signal.SIGKILL)
-            page.wait_for_function("document.getElementById('map').dataset.answers === '10'")
+            page.wait_for_selector("#map[data-answers='10']", state="attached")
             page.screenshot(path=str(shot), full_page=True)
             before_kill = pending(page)
 
@@ -272,7 +280,7 @@ def test_browser_admin_page(tmp_path: Path) -> None:
             browser = launch(p)
             page = browser.new_page(accept_downloads=True)
             page_errors: list[str] = []
-            page.on("pageerror", lambda e: page_errors.append(str(e)))
+            watch(page, page_errors)
             page.goto(server.url)  # one participant answers one query
             page.fill("#participant", "adm-01")
             page.click("#start-btn")
@@ -287,7 +295,7 @@ def test_browser_admin_page(tmp_path: Path) -> None:
             page.wait_for_selector("#error:not(.hidden)")
             assert "admin token" in page.inner_text("#error")
             page = browser.new_page(accept_downloads=True)  # the printed link, fresh
-            page.on("pageerror", lambda e: page_errors.append(str(e)))
+            watch(page, page_errors)
             page.goto(m.group(1))
             page.wait_for_selector("#study:not(.hidden)")
             assert "#token" not in page.url  # the token leaves the address bar
@@ -321,7 +329,7 @@ def test_browser_no_preference_with_allow_ties(tmp_path: Path) -> None:
             browser = launch(p)
             page = browser.new_page()
             page_errors: list[str] = []
-            page.on("pageerror", lambda e: page_errors.append(str(e)))
+            watch(page, page_errors)
             page.goto(server.url)
             page.fill("#participant", "tie-01")
             page.click("#start-btn")

@@ -225,7 +225,10 @@ def test_wrong_phase_and_calibration_errors(serve: Any, rows: Any) -> None:
                  400, "bad_request", rows)
     status, st = client.post(base + "/calibration/answers", {"index": k, "level": 2})
     assert status == 200
-    expect_error(client, "POST", base + "/calibration/answers", {"index": k, "level": 2}, 409,
+    before = rows()  # the same answer sent again (its reply lost) is stored once, fine
+    status, again = client.post(base + "/calibration/answers", {"index": k, "level": 2})
+    assert status == 200 and again["calibration"]["answered"] == 1 and rows() == before
+    expect_error(client, "POST", base + "/calibration/answers", {"index": k, "level": 3}, 409,
                  "already_answered", rows)
     status, st = client.post(base + "/calibration/finish", {})
     assert status == 200 and st["phase"] == "learning"
@@ -575,8 +578,9 @@ def test_a_response_with_nan_is_an_error_not_invalid_json(serve: Any,
                                                           monkeypatch: pytest.MonkeyPatch) -> None:
     client = serve()
     token = to_learning(client, "gina")["token"]
-    monkeypatch.setattr(ElicitationSession, "state",
-                        lambda self: {"mean": math.nan, "phase": "learning", "consented": True})
+    monkeypatch.setattr(ElicitationSession, "_state",
+                        lambda self, row=None: {"mean": math.nan, "phase": "learning",
+                                                "consented": True, "pending": {}})
 
     def strict(name: str) -> None:
         raise AssertionError(f"{name} in a JSON response")

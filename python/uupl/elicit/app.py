@@ -37,21 +37,28 @@ any), ``UUPL_BOUND_HOST``.
 from __future__ import annotations
 
 import argparse
+import asyncio
+import base64
 import contextlib
+import hashlib
 import hmac
 import ipaddress
 import json
 import logging
 import os
+import re
+import threading
 from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import anyio
 from starlette.applications import Starlette
-from starlette.background import BackgroundTask
 from starlette.concurrency import run_in_threadpool
+from starlette.datastructures import MutableHeaders
 from starlette.exceptions import HTTPException
 from starlette.requests import ClientDisconnect, Request
 from starlette.responses import Response
@@ -61,7 +68,7 @@ import uupl
 from uupl.elicit import outputs
 from uupl.elicit.errors import BadRequestError, ElicitError, NotFoundError
 from uupl.elicit.session import LEVEL_NAMES, ElicitationSession, SessionManager
-from uupl.elicit.store import TOKEN_RE, Repository, check_participant_id, now, open_store
+from uupl.elicit.store import TOKEN_RE, Repository, check_participant_id, open_store
 from uupl.elicit.study import PROLIFIC_KEYS, Study, load_study, study_from_args
 
 LOG = logging.getLogger("uupl.elicit")
@@ -72,11 +79,29 @@ MAX_BODY = 64 * 1024
 BODY_TIMEOUT = 30.0
 #: Most participant links one request may make.
 MAX_LINKS = 10_000
+#: Seconds a request that changed a session waits for what follows (the next pair or
+#: query, or the end) before its reply goes out without it (``"preparing": true``; the
+#: page then asks for it with ``GET .../sessions/<token>?wait=S``).
+PREPARE_WAIT = 0.1
+#: The longest ``wait`` a state request may ask for.
+MAX_WAIT = 30.0
+#: Threads per process that prepare what follows the acknowledged answers.
+PREPARE_THREADS = 2
 
 _FILE_TYPES = {".json": "application/json", ".csv": "text/csv; charset=utf-8",
                ".png": "image/png"}
-_HEADERS = {"Cache-Control": "no-store", "X-Content-Type-Options": "nosniff",
-            "Referrer-Policy": "no-referrer", "X-Frame-Options": "DENY"}
+_HEADERS = {"Cache-Control": "no-store"}
+#: Sent with every response (:class:`GuardedApp` adds them; a handler's own win).
+SECURITY_HEADERS = {
+    "X-Content-Type-Options": "nosniff",
+    "Referrer-Policy": "no-referrer",
+    "X-Frame-Options": "DENY",
+    "Cross-Origin-Opener-Policy": "same-origin",
+    "Cross-Origin-Resource-Policy": "same-origin",
+    "Permissions-Policy": "camera=(), microphone=(), geolocation=(), payment=(), usb=()",
+    # everything but the pages: nothing to run, load or frame
+    "Content-Security-Policy": "default-src 'none'; frame-ancestors 'none'; base-uri 'none'",
+}
 
 
 class UnsupportedMediaError(ElicitError):
@@ -165,13 +190,12 @@ def _static(name: str) -> bytes:
     return (resources.files("uupl.elicit") / "static" / name).read_bytes()
 
 
-def _json(data: Any, status: int = 200, background: BackgroundTask | None = None) -> Response:
+def _json(data: Any, status: int = 200) -> Response:
     try:
         text = json.dumps(data, allow_nan=False)
     except ValueError as e:  # NaN or infinity: a bug here, never invalid JSON out
         return _error(500, "internal", f"the response is not valid JSON ({e})")
-    return Response(text, status, headers=_HEADERS, media_type="application/json",
-                    background=background)
+    return Response(text, status, headers=_HEADERS, media_type="application/json")
 
 
 def _error(status: int, code: str, message: str) -> Response:
@@ -182,6 +206,102 @@ def _error(status: int, code: str, message: str) -> Response:
     if status in (400, 408, 413):  # the rest of the request may be unread or unreadable
         headers["Connection"] = "close"
     return Response(body, status, headers=headers, media_type="application/json")
+
+
+def page_csp(html: bytes) -> str:
+    """The Content-Security-Policy of a page of ours: its own inline scripts (by their
+    SHA-256) and nothing else runs; styles may be inline; images, and requests, go to
+    this server only; no plug-ins, frames, forms elsewhere or ``<base>``."""
+    hashes = " ".join(
+        "'sha256-" + base64.b64encode(hashlib.sha256(m.group(1)).digest()).decode() + "'"
+        for m in re.finditer(rb"<script>(.*?)</script>", html, re.DOTALL))
+    return (f"default-src 'none'; script-src {hashes or chr(39) + 'none' + chr(39)}; "
+            "style-src 'unsafe-inline'; img-src 'self' data: blob:; connect-src 'self'; "
+            "form-action 'self'; base-uri 'none'; frame-ancestors 'none'")
+
+
+@dataclass
+class _Job:
+    session: ElicitationSession
+    future: Future[dict[str, Any]] = field(default_factory=Future)
+    started: bool = False
+
+
+class Preparer:
+    """Prepares what follows a session's acknowledged request (the next calibration pair
+    or query, or the end: :meth:`ElicitationSession.prepare`) and stores the model's
+    snapshots, on :data:`PREPARE_THREADS` threads of its own, so neither sits on the
+    request path (a request waits for the run at most :data:`PREPARE_WAIT`). One run per
+    session covers every request that came before it started; a request after that gets
+    a run of its own (behind the session's lock). A finished session goes to ``after``
+    (the output queue)."""
+
+    def __init__(self, threads: int = PREPARE_THREADS,
+                 after: Callable[[ElicitationSession, dict[str, Any]], None] | None = None
+                 ) -> None:
+        self._pool = ThreadPoolExecutor(threads, thread_name_prefix="uupl-prepare")
+        self._jobs: dict[str, _Job] = {}
+        self._lock = threading.Lock()
+        #: Called with each prepared session and its state.
+        self.after = after
+
+    def submit(self, session: ElicitationSession) -> Future[dict[str, Any]]:
+        """The run that will prepare ``session`` (a new one unless one has not started)."""
+        with self._lock:
+            job = self._jobs.get(session.id)
+            if job is not None and not job.started:
+                return job.future
+            job = _Job(session)
+            self._jobs[session.id] = job
+            self._pool.submit(self._run, job)
+            return job.future
+
+    def busy(self, session_id: str) -> bool:
+        """Whether a run for the session is queued or running."""
+        with self._lock:
+            return session_id in self._jobs
+
+    def _run(self, job: _Job) -> None:
+        with self._lock:
+            job.started = True
+        st = None
+        try:
+            st = job.session.prepare()
+            try:  # stored before the run counts as done, so a reply never races it
+                job.session.save_snapshots()
+            except Exception:  # noqa: BLE001 - made again from the answers when needed
+                LOG.warning("session %s: storing the model's snapshots failed",
+                            job.session.id, exc_info=True)
+            job.future.set_result(st)
+        except BaseException as e:  # noqa: BLE001 - the request that waits reports it
+            job.future.set_exception(e)
+        finally:
+            with self._lock:
+                if self._jobs.get(job.session.id) is job:
+                    del self._jobs[job.session.id]
+        if st is not None and self.after is not None:
+            try:
+                self.after(job.session, st)
+            except Exception:  # noqa: BLE001 - the next start writes the files
+                LOG.warning("session %s: queueing its files failed", job.session.id,
+                            exc_info=True)
+
+    def close(self) -> None:
+        """Finishes the runs already submitted, then stops the threads."""
+        self._pool.shutdown(wait=True)
+
+
+@dataclass
+class Then:
+    """A handler's result: the state of ``session`` once what follows is prepared (at
+    most ``wait`` seconds; ``force``: prepare even if nothing seems missing, after a
+    change), with ``extra`` keys."""
+
+    session: ElicitationSession
+    force: bool = True
+    #: ``None``: :data:`PREPARE_WAIT`.
+    wait: float | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
 
 
 class ElicitApp:
@@ -199,21 +319,52 @@ class ElicitApp:
         self.admin_token = store.admin_token()
         #: Writes the finished sessions' files away from the requests.
         self.outputs = outputs.OutputQueue()
+        #: Prepares what follows acknowledged requests, away from the requests; a
+        #: session it ends goes to :attr:`outputs`.
+        self.preparer = Preparer(after=self._prepared)
+
+    def _prepared(self, session: ElicitationSession, st: dict[str, Any]) -> None:
+        if st["phase"] == "done":
+            self.outputs.submit(session)
+
+    def write_missing_outputs(self) -> None:
+        """Queues every finished session whose files are not all stored (a worker or
+        server killed before it wrote them), so none is left without them."""
+        try:
+            missing = self.store.sessions_missing_files(outputs.FILES)
+        except Exception:  # noqa: BLE001 - the next start tries again
+            LOG.warning("could not list the sessions without output files", exc_info=True)
+            return
+        if missing:
+            LOG.info("writing the output files of %d finished sessions", len(missing))
+        for sid in missing:
+            try:
+                self.outputs.submit(self.manager.get(sid, recover=False))
+            except Exception:  # noqa: BLE001 - e.g. a database gone meanwhile
+                LOG.warning("session %s: could not queue its output files", sid,
+                            exc_info=True)
+
+    def close(self) -> None:
+        """A clean stop: finishes what is being prepared, writes every queued session's
+        files, stops the drawing process, releases the database."""
+        self.preparer.close()
+        self.outputs.close()
+        self.store.close()
 
     # ------------------------------------------------------------------ checks
-    def check_host(self, request: Request) -> None:
+    def check_host(self, header: str) -> None:
         """A loopback server answers loopback names only (no DNS rebinding), plus the
         allowed hosts; a server on another address answers its allowed hosts, or any
-        host if none is named."""
-        header = request.headers.get("host", "")
+        host if none is named. Checked before any route (:class:`GuardedApp`), so no
+        answer, redirect or error page goes to a host the server does not answer for."""
         name = host_name(header)
         if name in self.allowed or self.any_host:
             return
         if self.loopback_only or self.allowed:
             if self.loopback_only and is_loopback(name):
                 return
-            raise ForbiddenHostError(f"this server does not answer for host {header!r} "
-                                     "(allow it with --allowed-host)")
+            raise ForbiddenHostError(f"this server does not answer for host "
+                                     f"{header[:100]!r} (allow it with --allowed-host)")
 
     def check_post(self, request: Request) -> None:
         """Refuses what a page of another site could send: a body not declared as JSON
@@ -270,12 +421,12 @@ class ElicitApp:
     # ------------------------------------------------------------------ plumbing
     def route(self, handler: Callable[..., Any], admin: bool = False,
               raw: bool = False) -> Callable[[Request], Awaitable[Response]]:
-        """An endpoint: the checks, then ``handler(request-params, body)`` in a worker
-        thread; any :class:`ElicitError` becomes its JSON error."""
+        """An endpoint: the checks, then ``handler(request-params, body, query)`` in a
+        worker thread; a :class:`Then` result becomes the session's state once prepared;
+        any :class:`ElicitError` becomes its JSON error."""
 
         async def endpoint(request: Request) -> Response:
             try:
-                self.check_host(request)
                 body: dict[str, Any] = {}
                 if request.method == "POST":
                     self.check_post(request)
@@ -286,14 +437,12 @@ class ElicitApp:
                                                  dict(request.query_params))
                 if raw or isinstance(result, Response):
                     return result  # type: ignore[no-any-return]
-                background = None
-                if isinstance(result, tuple):
-                    session, result = result
-                    if result.get("phase") == "done" and await run_in_threadpool(
-                            session.outputs_missing):
-                        # its files are written once the reply is sent
-                        background = BackgroundTask(self.outputs.submit, session)
-                return _json(result, background=background)
+                if isinstance(result, Then):
+                    st = await self.settle(result)
+                    if st["phase"] == "done":
+                        self.outputs.submit(result.session)  # written unless they are
+                    result = {**self.state(st), **result.extra}
+                return _json(result)
             except ElicitError as e:
                 return _error(e.status, e.code, str(e))
             except uupl.InvalidInputError as e:  # the model refused an input
@@ -303,13 +452,35 @@ class ElicitApp:
 
         return endpoint
 
-    def session(self, params: dict[str, Any]) -> ElicitationSession:
-        return self.manager.by_token(params["token"])
+    async def settle(self, then: Then) -> dict[str, Any]:
+        """The session's state once what follows is prepared by :attr:`preparer`, or after
+        ``then.wait`` seconds as the database holds it (``preparing`` then says so)."""
+        s = then.session
+        wait = PREPARE_WAIT if then.wait is None else then.wait
+        st = None
+        if not then.force and not self.preparer.busy(s.id):
+            st = await run_in_threadpool(s.current_state)
+            if not st["preparing"]:
+                return st
+        job = asyncio.wrap_future(self.preparer.submit(s))
+        job.add_done_callback(lambda f: f.cancelled() or f.exception())  # seen, even late
+        try:
+            return await asyncio.wait_for(asyncio.shield(job), wait)
+        except asyncio.TimeoutError:
+            pass
+        except Exception:  # noqa: BLE001 - the records stand: show them
+            LOG.error("session %s: preparing what follows failed", s.id, exc_info=True)
+        if st is None or wait > 0:
+            st = await run_in_threadpool(s.current_state)
+        return st
 
-    def state(self, s: ElicitationSession, st: dict[str, Any] | None = None) -> dict[str, Any]:
+    def session(self, params: dict[str, Any]) -> ElicitationSession:
+        """The session of the request's token (what follows is the preparer's)."""
+        return self.manager.by_token(params["token"], recover=False)
+
+    def state(self, st: dict[str, Any]) -> dict[str, Any]:
         """A session's state as its participant sees it: with the consent status and, at
         the end, the completion code and redirect."""
-        st = s.state() if st is None else st
         st["consent_required"] = bool(self.study.consent) and not st["consented"]
         if st["phase"] == "done":
             st["completion"] = self.study.completion()
@@ -348,46 +519,58 @@ class ElicitApp:
         # a new session, or the one of the same Prolific visit or start request; never
         # one found by the participant id alone (SessionExistsError)
         s = self.manager.start(pid, resume=True, external=external or None, exclusive=True,
-                               start_key=key)
-        return s, {**self.state(s), "token": self.store.session(s.id)["token"]}
+                               start_key=key, recover=False)
+        return Then(s, force=False, extra={"token": self.store.session(s.id)["token"]})
 
     def get_state(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
-        s = self.session(p)
-        return s, self.state(s)
+        wait = None
+        if "wait" in q:
+            try:
+                wait = float(q["wait"])
+            except ValueError:
+                wait = -1.0
+            if not 0 <= wait <= MAX_WAIT:  # NaN too
+                raise BadRequestError(f"wait must be a number of seconds 0..{MAX_WAIT:g}, "
+                                      f"got {q['wait'][:20]!r}")
+        return Then(self.session(p), force=False, wait=wait)
 
     def consent(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
         s = self.session(p)
-        with s.lock:
-            if self.store.session(s.id)["consented_at"] is None:
-                self.store.update_session(s.id, consented_at=now())
-        return s, self.state(s)
+        self.store.consent(s.id)  # the first time wins
+        s.refresh()
+        return Then(s, force=False)
 
     def _consented(self, s: ElicitationSession) -> None:
-        if self.study.consent and not s.consented:  # the row recover() has just read
-            raise ConsentRequiredError("agree to the consent text first")
+        if self.study.consent and not s.consented:
+            s.refresh()  # consent only ever comes in: only a "no" may be out of date
+            if not s.consented:
+                raise ConsentRequiredError("agree to the consent text first")
 
     def calibration(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
         s = self.session(p)
         self._consented(s)
-        return s, self.state(s, s.choose_calibration(body.get("mode")))
+        s.submit_calibration_choice(body.get("mode"))
+        return Then(s)
 
     def calibration_answer(self, p: dict[str, Any], body: dict[str, Any],
                            q: dict[str, str]) -> Any:
         s = self.session(p)
         self._consented(s)
-        return s, self.state(s, s.answer_calibration(body.get("index"), body.get("level")))
+        s.submit_calibration_answer(body.get("index"), body.get("level"))
+        return Then(s)
 
     def calibration_finish(self, p: dict[str, Any], body: dict[str, Any],
                            q: dict[str, str]) -> Any:
         s = self.session(p)
         self._consented(s)
-        return s, self.state(s, s.finish_calibration())
+        s.submit_finish_calibration()
+        return Then(s)
 
     def answer(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
         s = self.session(p)
         self._consented(s)
-        return s, self.state(s, s.answer(body.get("query"), body.get("choice"),
-                                         body.get("level")))
+        s.submit_answer(body.get("query"), body.get("choice"), body.get("level"))
+        return Then(s)
 
     def learned_map(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
         if not self.study.show_map:
@@ -467,7 +650,8 @@ def create_app(study: Study | None = None, store: Repository | None = None, *,
     admin_page = _static("admin.html")
 
     def html(content: bytes) -> Callable[..., Response]:
-        return lambda p, b, q: Response(content, headers=_HEADERS,
+        headers = {**_HEADERS, "Content-Security-Policy": page_csp(content)}
+        return lambda p, b, q: Response(content, headers=headers,
                                         media_type="text/html; charset=utf-8")
 
     routes = [
@@ -517,32 +701,61 @@ def create_app(study: Study | None = None, store: Repository | None = None, *,
 
     @contextlib.asynccontextmanager
     async def lifespan(_: Starlette) -> AsyncIterator[None]:
+        if os.environ.get("UUPL_SUPERVISOR_PID"):  # a worker of `uupl serve --workers N`
+            from uupl.elicit.server import watch_supervisor
+
+            watch_supervisor(int(os.environ["UUPL_SUPERVISOR_PID"]))
+        # the files of sessions that finished before a crash, in the background
+        threading.Thread(target=app.write_missing_outputs, name="uupl-outputs-backlog",
+                         daemon=True).start()
         yield
-        app.outputs.close()
-        store.close()
+        # a clean stop: what is being prepared, then every queued file, is finished first
+        await run_in_threadpool(app.close)
 
     starlette = Starlette(routes=routes, exception_handlers={HTTPException: http_error,
                                                              Exception: internal},
                           lifespan=lifespan)
     starlette.state.elicit = app
-    return GuardedApp(starlette)
+    return GuardedApp(starlette, app)
 
 
 class GuardedApp:
-    """The ASGI app :func:`create_app` returns: the Starlette app, behind a check that
-    refuses a request whose target is not a path (absolute-form ``http://host/...``,
-    authority-form ``host:443``, ``*``) before any route sees it. ``state.elicit`` is the
-    :class:`ElicitApp`."""
+    """The ASGI app :func:`create_app` returns: the Starlette app, behind the checks every
+    request passes before any route (or Starlette's own redirects and errors) sees it: a
+    target that is a path (not absolute-form ``http://host/...``, authority-form
+    ``host:443`` or ``*``: 400), and a ``Host`` the server answers for (403). Every
+    response gets :data:`SECURITY_HEADERS` (a page keeps its own Content-Security-Policy).
+    ``state.elicit`` is the :class:`ElicitApp`."""
 
-    def __init__(self, app: Starlette) -> None:
+    def __init__(self, app: Starlette, elicit: ElicitApp) -> None:
         self.app = app
+        self.elicit = elicit
         self.state = app.state
 
     async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
-        if scope["type"] == "http" and not (scope.get("raw_path") or b"/").startswith(b"/"):
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+
+        async def send_guarded(message: Any) -> None:
+            if message["type"] == "http.response.start":
+                headers = MutableHeaders(scope=message)
+                for name, value in SECURITY_HEADERS.items():
+                    headers.setdefault(name, value)
+            await send(message)
+
+        response = None
+        if not (scope.get("raw_path") or b"/").startswith(b"/"):
             response = _error(400, "bad_request", "the request target must be a path "
                               "(origin form), not an absolute URL")
-            await response(scope, receive, send)
+        else:
+            host = next((v.decode("latin-1") for k, v in scope["headers"] if k == b"host"), "")
+            try:
+                self.elicit.check_host(host)
+            except ForbiddenHostError as e:
+                response = _error(e.status, e.code, str(e))
+        if response is not None:
+            await response(scope, receive, send_guarded)
             return
         root = scope.get("root_path", "")
         if scope["type"] == "http" and root and (scope["path"] + "/").startswith(root + root
@@ -550,7 +763,7 @@ class GuardedApp:
             # uvicorn puts root_path before the path, as for a proxy that strips the prefix;
             # a proxy (or a browser) that keeps it would have it twice
             scope = {**scope, "path": scope["path"][len(root):]}
-        await self.app(scope, receive, send)
+        await self.app(scope, receive, send_guarded)
 
 
 __all__ = ["MAX_BODY", "ElicitApp", "GuardedApp", "create_app", "host_name", "is_loopback"]

@@ -222,7 +222,10 @@ class ElicitationSession:
         self._row = row
         self._model: uupl.PreferenceModel | None = None
         self._model_answers = -1
+        self._model_levels: str | None = None  # the levels the model in memory was made with
         self._probes: np.ndarray | None = None
+        #: Model snapshots made but not stored yet (:meth:`save_snapshots`).
+        self._unsaved: list[tuple[int, str]] = []
         #: Why what follows the stored answers could not be done, until it is.
         self._warning: str | None = None
 
@@ -233,9 +236,47 @@ class ElicitationSession:
         same one the process would have stored), or the outputs of a session whose last
         answer is in but not its end. A failure loses no answer: it becomes the state's
         ``warning`` and the next call tries again."""
+        self.prepare()
+        self.save_snapshots()
+
+    def prepare(self) -> dict[str, Any]:
+        """What follows the stored records (:meth:`recover` without storing the model's
+        snapshots, which :meth:`save_snapshots` does): the next calibration pair or query,
+        or the end. The web app runs this after acknowledging an answer. Returns the
+        state."""
         with self.lock:
             self._refresh()
             self._continue()
+            return self._state()
+
+    def needs_preparing(self) -> bool:
+        """Whether what follows the stored records is not stored yet (as last read): a
+        configured calibration choice not made, or a calibrating or learning session with
+        nothing pending."""
+        return self._needs_preparing(self._row)
+
+    def _needs_preparing(self, row: dict[str, Any], queries: list[dict[str, Any]] | None = None,
+                         pairs: list[dict[str, Any]] | None = None) -> bool:
+        """:meth:`needs_preparing` of ``row``, from ``queries`` and ``pairs`` if given
+        (read together with the row, so the answer is that of one moment)."""
+        phase = row["phase"]
+        if phase == "calibration-choice":
+            return self.config.calibration != "ask"
+        if phase == "calibration":
+            pairs = self.store.calibration_pairs(self.id) if pairs is None else pairs
+            return not any(p["level"] is None for p in pairs)
+        if phase == "learning":
+            queries = self.store.queries(self.id) if queries is None else queries
+            return not any(q["choice"] is None for q in queries)
+        return False
+
+    def save_snapshots(self) -> None:
+        """Stores the model snapshots made since the last call (each once; a snapshot
+        lost to a crash is made again from the answers, the same bit for bit)."""
+        with self.lock:
+            unsaved, self._unsaved = self._unsaved, []
+        for n, text in unsaved:
+            self.store.add_snapshot(self.id, n, text)
 
     def _continue(self) -> None:
         """Everything that follows from the stored records (see :meth:`recover`); never
@@ -243,6 +284,7 @@ class ElicitationSession:
         try:
             if self.phase == "calibration-choice" and self.config.calibration != "ask":
                 self._begin(self.config.calibration)
+                self._refresh()
             if self.phase == "calibration":
                 self._ensure_calibration_pair()
             self._advance()
@@ -258,6 +300,11 @@ class ElicitationSession:
     # ------------------------------------------------------------------ reading
     def _refresh(self) -> None:
         self._row = self.store.session(self.id)
+
+    def refresh(self) -> None:
+        """Reads the session's row again (what :attr:`phase` and :attr:`consented` say);
+        needs no lock, so it never waits for work on the session."""
+        self._refresh()
 
     @property
     def consented(self) -> bool:
@@ -275,11 +322,15 @@ class ElicitationSession:
             return None
         return uupl.UncertaintyLevels(json.loads(self._row["levels_json"]))
 
-    def model(self) -> uupl.PreferenceModel:
-        """The model after every stored answer: the one in memory or the newest snapshot,
-        plus the answers after it (each snapshotted as it is added)."""
-        answered = [q for q in self.store.queries(self.id)
-                    if q["choice"] is not None and q["kind"] == "model"]
+    def model(self, queries: list[dict[str, Any]] | None = None) -> uupl.PreferenceModel:
+        """The model after every stored answer (``queries``: the stored queries, if just
+        read): the one in memory or the newest snapshot, plus the answers after it (each
+        snapshotted as it is added; :meth:`save_snapshots` stores them)."""
+        if queries is None:
+            queries = self.store.queries(self.id)
+        answered = [q for q in queries if q["choice"] is not None and q["kind"] == "model"]
+        if self._model_levels != self._row["levels_json"]:  # settled since, maybe elsewhere
+            self._model, self._model_answers = None, -1
         if self._model is not None and self._model_answers == len(answered):
             return self._model
         if self._model is not None and self._model_answers < len(answered):
@@ -298,8 +349,9 @@ class ElicitationSession:
         self._model = None  # until it holds every answer again
         for k in range(start, len(answered)):
             self._add(model, answered[k])
-            self.store.add_snapshot(self.id, k + 1, model.to_json())
+            self._unsaved.append((k + 1, model.to_json()))
         self._model, self._model_answers = model, len(answered)
+        self._model_levels = self._row["levels_json"]
         return model
 
     @staticmethod
@@ -321,11 +373,22 @@ class ElicitationSession:
             self._refresh()
             return self._state()
 
-    def _state(self) -> dict[str, Any]:
-        phase = self.phase
-        queries = self.store.queries(self.id)
+    def current_state(self) -> dict[str, Any]:
+        """The state as the database holds it now, without waiting for this process's
+        work on the session (so it may have nothing pending yet: then ``preparing`` is
+        true, and the next pair or query follows, unless ``warning`` says why not). Read
+        only."""
+        return self._state(self.store.session(self.id), self.store.queries(self.id),
+                           self.store.calibration_pairs(self.id))
+
+    def _state(self, row: dict[str, Any] | None = None,
+               queries: list[dict[str, Any]] | None = None,
+               pairs: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+        row = self._row if row is None else row
+        phase = str(row["phase"])
+        queries = self.store.queries(self.id) if queries is None else queries
         answered = sum(q["choice"] is not None and q["kind"] == "model" for q in queries)
-        pairs = self.store.calibration_pairs(self.id)
+        pairs = self.store.calibration_pairs(self.id) if pairs is None else pairs
         rule = self.config.stop_rule()
         out: dict[str, Any] = {
             "session": self.id,
@@ -337,19 +400,21 @@ class ElicitationSession:
                       "threshold": rule.threshold, "max_queries": rule.max_queries}
                      if rule is not None else {"rule": "fixed", "queries": self.config.queries}),
             "calibration": {
-                "mode": self._row["calibration_mode"],
+                "mode": row["calibration_mode"],
                 "total": self.config.calibration_pairs,
                 "answered": sum(p["level"] is not None for p in pairs),
-                "source": self._row["calibration_source"],
-                "levels": (json.loads(self._row["levels_json"])
-                           if self._row["levels_json"] else None),
+                "source": row["calibration_source"],
+                "levels": (json.loads(row["levels_json"])
+                           if row["levels_json"] else None),
                 "reuse_available": None,
             },
             "pending": None,
             "levels": LEVEL_NAMES,
             "allow_ties": self.config.allow_ties,
-            "consented": self.consented,
+            "consented": row["consented_at"] is not None,
             "warning": self._warning,
+            # what follows is not stored yet, and nothing failed: it is on its way
+            "preparing": self._warning is None and self._needs_preparing(row, queries, pairs),
         }
         if phase == "calibration-choice":
             earlier = self.store.latest_calibration(self.participant, exclude=self.id)
@@ -367,7 +432,7 @@ class ElicitationSession:
                                   "a": self.task.option(za, q["item_a"]),
                                   "b": self.task.option(zb, q["item_b"])}
         elif phase == "done":
-            out["result"] = json.loads(self._row["result_json"])
+            out["result"] = json.loads(row["result_json"])
         return out
 
     def consistency(self) -> dict[str, Any]:
@@ -395,34 +460,52 @@ class ElicitationSession:
                               "score": None if shown == 0 else passed / shown}}
 
     # ------------------------------------------------------------------ calibration
+    # Every phase change is one conditional statement of the store, or runs under the
+    # session row's lock in the transaction that checks it (Repository.begin_calibration,
+    # settle_levels, answer_calibration_pair): the same guarantees hold across the
+    # workers and hosts sharing a database as between the threads behind self.lock.
     def choose_calibration(self, mode: object) -> dict[str, Any]:
-        """Settles the calibration choice: ``"run"``, ``"reuse"`` or ``"skip"``."""
+        """Settles the calibration choice: ``"run"``, ``"reuse"`` or ``"skip"``. The same
+        choice sent again (its reply lost) is accepted; another one once the choice is
+        made is :class:`WrongPhaseError`."""
+        self.submit_calibration_choice(mode)
+        return self._after_submit()
+
+    def submit_calibration_choice(self, mode: object) -> None:
+        """:meth:`choose_calibration`'s commit, without what follows (:meth:`prepare`)."""
         if mode not in ("run", "reuse", "skip"):
             raise BadRequestError(f"mode must be 'run', 'reuse' or 'skip', got {mode!r}")
+        if self.config.calibration not in ("ask", mode):
+            raise WrongPhaseError(f"this study's calibration is {self.config.calibration!r}, "
+                                  f"not {mode!r}")
         with self.lock:
             self._refresh()
-            if self.phase != "calibration-choice":
+            if self.phase == "calibration-choice":
+                self._begin(str(mode))
+                self._refresh()
+            if self.phase == "calibration-choice":  # not made: the configured one failed
+                raise WrongPhaseError(f"session {self.id} could not make the calibration "
+                                      "choice; try again")
+            if self._row["calibration_mode"] != mode:
                 raise WrongPhaseError(f"session {self.id} is in phase {self.phase!r}; the "
-                                      "calibration choice was already made")
-            self._begin(str(mode))
-            self._continue()
-            return self._state()
+                                      f"calibration choice was already made "
+                                      f"({self._row['calibration_mode']!r})")
 
-    def _begin(self, mode: str) -> None:
-        """Commits the calibration choice ``mode``: start the wizard, reuse an earlier
-        calibration, or skip it (what follows is :meth:`_continue`'s)."""
+    def _begin(self, mode: str) -> bool:
+        """Commits the calibration choice ``mode`` if the session is still choosing: start
+        the wizard, reuse an earlier calibration, or skip it (what follows is
+        :meth:`_continue`'s). Returns whether this call made the choice."""
         if mode == "run":
-            self.store.update_session(self.id, phase="calibration", calibration_mode="run")
-            self._refresh()
-        elif mode == "reuse":
+            return self.store.begin_calibration(self.id)
+        if mode == "reuse":
             earlier = self.store.latest_calibration(self.participant, exclude=self.id)
             if earlier is None:
                 raise WrongPhaseError(f"participant {self.participant!r} has no earlier "
                                       "calibration to reuse")
             source, gaps, levels = earlier
-            self._start_learning("reuse", source, gaps, levels)
-        else:
-            self._start_learning("skip", None, [], [])
+            return self._start_learning("calibration-choice", "reuse", source, gaps,
+                                        levels) is True
+        return self._start_learning("calibration-choice", "skip", None, [], []) is True
 
     def _ensure_calibration_pair(self) -> None:
         pairs = self.store.calibration_pairs(self.id)
@@ -436,38 +519,63 @@ class ElicitationSession:
         self.store.add_calibration_pair(self.id, len(pairs), xa, xb, f.score(xa), f.score(xb))
 
     def answer_calibration(self, index: object, level: object) -> dict[str, Any]:
-        """Records the level chosen for calibration pair ``index`` (committed first)."""
+        """Records the level chosen for calibration pair ``index`` (committed first, and
+        only while the wizard runs); the same level sent again is accepted in any phase,
+        another one is :class:`AlreadyAnsweredError`."""
+        self.submit_calibration_answer(index, level)
+        return self._after_submit()
+
+    def submit_calibration_answer(self, index: object, level: object) -> bool:
+        """:meth:`answer_calibration`'s commit, without what follows; returns whether the
+        answer is new (``False``: the same one sent again)."""
         index = check_index(index, "index")
         level = check_level(level)
-        with self.lock:
-            self._refresh()
-            if self.phase != "calibration":
-                raise WrongPhaseError(f"session {self.id} is in phase {self.phase!r}, not "
-                                      "calibrating")
-            self.store.answer_calibration_pair(self.id, index, level)
-            self._continue()
-            return self._state()
+        # one transaction under the session row's lock: no lock of this process needed,
+        # so an answer never waits for what is being prepared
+        return self.store.answer_calibration_pair(self.id, index, level)
 
     def finish_calibration(self) -> dict[str, Any]:
-        """Ends the calibration wizard early (at least one pair must be answered)."""
+        """Ends the calibration wizard early (at least one pair must be answered); sent
+        again once the wizard has ended, it is accepted."""
+        self.submit_finish_calibration()
+        return self._after_submit()
+
+    def submit_finish_calibration(self) -> None:
+        """:meth:`finish_calibration`'s commit (the levels from every stored answer),
+        without what follows."""
         with self.lock:
             self._refresh()
-            if self.phase != "calibration":
+            if self.phase == "calibration":
+                if not any(p["level"] is not None
+                           for p in self.store.calibration_pairs(self.id)):
+                    raise WrongPhaseError("answer at least one calibration pair before "
+                                          "finishing")
+                self._finish_calibration()
+                self._refresh()
+            if self.phase == "calibration" or self._row["calibration_mode"] != "run":
                 raise WrongPhaseError(f"session {self.id} is in phase {self.phase!r}, not "
                                       "calibrating")
-            if not any(p["level"] is not None for p in self.store.calibration_pairs(self.id)):
-                raise WrongPhaseError("answer at least one calibration pair before finishing")
-            self._finish_calibration()
-            self._continue()
-            return self._state()
 
-    def _finish_calibration(self) -> None:
-        pairs = [p for p in self.store.calibration_pairs(self.id) if p["level"] is not None]
-        self._start_learning("run", self.id, [float(p["gap"]) for p in pairs],
-                             [int(p["level"]) for p in pairs])
+    def _finish_calibration(self) -> bool:
+        """Ends the wizard with the levels of its stored answers. The levels are computed
+        outside any lock, then stored only if the answers are still the ones they were
+        computed from (else computed again), so an answer committed meanwhile by another
+        worker or host is never left out of the levels."""
+        while True:
+            pairs = [p for p in self.store.calibration_pairs(self.id) if p["level"] is not None]
+            moved = self._start_learning(
+                "calibration", "run", self.id, [float(p["gap"]) for p in pairs],
+                [int(p["level"]) for p in pairs],
+                answered=[(int(p["idx"]), int(p["level"])) for p in pairs])
+            if moved is not None:
+                return moved
 
-    def _start_learning(self, mode: str, source: str | None, gaps: list[float],
-                        levels: list[int]) -> None:
+    def _start_learning(self, from_phase: str, mode: str, source: str | None,
+                        gaps: list[float], levels: list[int],
+                        answered: list[tuple[int, int]] | None = None) -> bool | None:
+        """``from_phase`` -> ``learning`` with the levels calibrated from ``gaps`` and
+        ``levels`` (the designed ones without any); see :meth:`Repository.settle_levels`
+        for the result."""
         report: dict[str, Any] | None = None
         if gaps:
             try:
@@ -479,12 +587,20 @@ class ElicitationSession:
                 report = {"error": str(e), "used": "the designed levels"}
         else:
             u = self.task.designed_levels(self.config.design).u
-        self.store.update_session(
-            self.id, phase="learning", calibration_mode=mode, calibration_source=source,
-            levels_json=json.dumps([float(v) for v in u]),
-            calibration_report_json=None if report is None else json.dumps(report))
-        self._refresh()
-        self._model, self._model_answers = None, -1
+        moved = self.store.settle_levels(
+            self.id, from_phase, mode, source, json.dumps([float(v) for v in u]),
+            None if report is None else json.dumps(report), answered=answered)
+        if moved is not None:  # by this call or by another worker: read what is stored
+            self._refresh()
+            self._model, self._model_answers = None, -1
+        return moved
+
+    def _after_submit(self) -> dict[str, Any]:
+        """What follows a committed request, for the callers that wait for it (the
+        terminal, the tests): :meth:`prepare`, then the snapshots stored."""
+        st = self.prepare()
+        self.save_snapshots()
+        return st
 
     # ------------------------------------------------------------------ learning
     def answer(self, index: object, choice: object, level: object) -> dict[str, Any]:
@@ -492,7 +608,14 @@ class ElicitationSession:
         preferred option), or ``"tie"`` ("no preference", only in a session with
         ``allow_ties``), and ``level`` 1..4. Anything invalid raises and changes nothing;
         a valid answer is committed first, and reported as stored even if updating the
-        model or choosing the next query then fails (the state's ``warning`` says so)."""
+        model or choosing the next query then fails (the state's ``warning`` says so).
+        The same answer sent again is accepted, also once the session has ended."""
+        self.submit_answer(index, choice, level)
+        return self._after_submit()
+
+    def submit_answer(self, index: object, choice: object, level: object) -> bool:
+        """:meth:`answer`'s checks and commit, without what follows (:meth:`prepare`);
+        returns whether the answer is new (``False``: the same one sent again)."""
         index = check_index(index, "query")
         allowed = ("a", "b", "tie") if self.config.allow_ties else ("a", "b")
         if not isinstance(choice, str) or choice.lower() not in allowed:
@@ -502,18 +625,17 @@ class ElicitationSession:
                 f"{str(choice)[:40]!r}{hint}")
         choice = choice.lower()
         level = check_level(level)
-        with self.lock:
-            self._refresh()
-            if self.phase != "learning":
-                if self.phase == "done" and any(
-                        q["idx"] == index and (q["choice"], q["level"]) == (choice, level)
-                        for q in self.store.queries(self.id)):
-                    return self._state()  # the last answer sent again: stored once, fine
-                raise WrongPhaseError(f"session {self.id} is in phase {self.phase!r}, not "
-                                      "asking queries")
-            self.store.answer_query(self.id, index, choice, level)
-            self._continue()  # the model and its snapshot, then the next query or the end
-            return self._state()
+        # the database decides (one conditional statement): no lock of this process is
+        # needed, so an answer never waits for what is being prepared
+        phase = str(self.store.session(self.id)["phase"])
+        if phase != "learning":
+            if phase == "done" and any(
+                    q["idx"] == index and (q["choice"], q["level"]) == (choice, level)
+                    for q in self.store.queries(self.id)):
+                return False  # the last answer sent again: stored once, fine
+            raise WrongPhaseError(f"session {self.id} is in phase {phase!r}, not asking "
+                                  "queries")
+        return self.store.answer_query(self.id, index, choice, level)
 
     def _advance(self) -> None:
         """Stops or makes sure the next query is stored (idempotent: every choice below
@@ -525,7 +647,7 @@ class ElicitationSession:
             return  # pending: stored after the stopping rule said "ask more"
         learned = [q for q in queries if q["kind"] == "model"]
         n, idx = len(learned), len(queries)
-        model = self.model()
+        model = self.model(queries)
         if self._should_stop(model, n, learned):
             self._finish(model)
             return
@@ -664,6 +786,7 @@ class SessionManager:
         self.seed = seed
         self.per_participant_seeds = per_participant_seeds
         self._sessions: dict[str, ElicitationSession] = {}
+        self._tokens: dict[str, str] = {}
         self._lock = threading.Lock()
 
     def session_seed(self, participant: str) -> int:
@@ -698,25 +821,37 @@ class SessionManager:
                         "token": str(self.store.session(s.id)["token"])})
         return out
 
-    def by_token(self, token: object) -> ElicitationSession:
+    def by_token(self, token: object, recover: bool = True) -> ElicitationSession:
         """The session of a participant link's token (:class:`UnknownSessionError` for
-        any token that is not one)."""
-        return self.get(self.store.session_by_token(token))
+        any token that is not one); see :meth:`get` for ``recover``. A token, once found,
+        is remembered (tokens never change)."""
+        sid = self._tokens.get(token) if isinstance(token, str) else None
+        if sid is None:
+            sid = self.store.session_by_token(token)
+            with self._lock:
+                if len(self._tokens) >= 100_000:
+                    self._tokens.clear()
+                self._tokens[str(token)] = sid
+        return self.get(sid, recover=recover)
 
-    def get(self, session_id: object) -> ElicitationSession:
-        """The session ``session_id`` (:class:`UnknownSessionError` if there is none)."""
+    def get(self, session_id: object, recover: bool = True) -> ElicitationSession:
+        """The session ``session_id`` (:class:`UnknownSessionError` if there is none);
+        with ``recover``, after :meth:`ElicitationSession.recover` (the web app leaves
+        that to its preparer)."""
         sid = check_session_id(session_id)
         with self._lock:
             s = self._sessions.get(sid)
             if s is None:
                 s = ElicitationSession(self.store, sid)  # raises if unknown
                 self._sessions[sid] = s
-        s.recover()
+        if recover:
+            s.recover()
         return s
 
     def start(self, participant: object, resume: bool = True,
               external: dict[str, str] | None = None,
-              exclusive: bool = False, start_key: str | None = None) -> ElicitationSession:
+              exclusive: bool = False, start_key: str | None = None,
+              recover: bool = True) -> ElicitationSession:
         """The participant's unfinished session on this task (``resume``), or a new one;
         two processes starting the same participant at once get the same session.
         ``external`` (e.g. Prolific's ids) is stored with a new session, and finds the
@@ -737,7 +872,7 @@ class SessionManager:
                                                 self.session_seed(pid), "calibration-choice",
                                                 None, resume=resume, external=external,
                                                 exclusive=exclusive, start_key=start_key)
-        return self.get(sid)  # recover() makes the configured calibration choice
+        return self.get(sid, recover=recover)  # recover() makes the configured choice
 
 
 __all__ = [

@@ -52,6 +52,7 @@ from uupl.elicit.errors import (
     QueryNotAskedError,
     SessionExistsError,
     UnknownSessionError,
+    WrongPhaseError,
 )
 
 #: File name of the SQLite database inside the data folder.
@@ -212,6 +213,14 @@ class Repository:
         raise NotImplementedError
         yield  # pragma: no cover
 
+    @contextmanager
+    def write(self) -> Iterator[Any]:
+        """A connection for one writing statement, atomic on its own: a
+        :meth:`transaction` unless the database commits single statements safely
+        without one (PostgreSQL in autocommit: one round trip instead of three)."""
+        with self.transaction() as c:
+            yield c
+
     def _lock_participant(self, c: Any, participant: str) -> None:
         """Serialises session creation of one participant inside transaction ``c``."""
 
@@ -369,13 +378,50 @@ class Repository:
             return _unfinished(c, participant, task_spec)
 
     def update_session(self, session_id: str, **fields: Any) -> None:
-        """Sets columns of a session row (names from :data:`SESSION_FIELDS` only)."""
+        """Sets columns of a session row (names from :data:`SESSION_FIELDS` only),
+        unconditionally: for repairs and tests. The session logic changes a session only
+        through the conditional transitions below."""
         unknown = set(fields) - SESSION_FIELDS
         if unknown:
             raise ValueError(f"not session fields: {sorted(unknown)}")
         cols = ", ".join(f"{k} = ?" for k in fields)
         with self.transaction() as c:
             c.execute(f"UPDATE sessions SET {cols} WHERE id = ?", (*fields.values(), session_id))
+
+    def consent(self, session_id: str) -> bool:
+        """Records the participant's consent once (the first time wins); returns whether
+        this call recorded it."""
+        with self.write() as c:
+            return int(c.execute("UPDATE sessions SET consented_at = ? WHERE id = ? AND "
+                                 "consented_at IS NULL", (now(), session_id)).rowcount) == 1
+
+    def begin_calibration(self, session_id: str) -> bool:
+        """``calibration-choice`` -> ``calibration`` (the wizard), in one conditional
+        statement: returns whether this call made the choice (``False``: the session had
+        left ``calibration-choice`` already, e.g. through another worker or host)."""
+        with self.write() as c:
+            return int(c.execute(
+                "UPDATE sessions SET phase = 'calibration', calibration_mode = 'run' WHERE"
+                " id = ? AND phase = 'calibration-choice'", (session_id,)).rowcount) == 1
+
+    def settle_levels(self, session_id: str, from_phase: str, mode: str, source: str | None,
+                      levels_json: str, report_json: str | None,
+                      answered: list[tuple[int, int]] | None = None) -> bool | None:
+        """``from_phase`` (``calibration-choice`` or ``calibration``) -> ``learning`` with
+        the session's levels, under the session row's lock in one transaction. With
+        ``answered`` (the ``(pair, level)`` answers the levels were computed from), only
+        if those are still exactly the stored answers. Returns ``True`` if this call moved
+        the session, ``False`` if it was no longer in ``from_phase``, ``None`` if an
+        answer came in since ``answered`` was read (compute again)."""
+        with self.transaction() as c:
+            if self._session_phase(c, session_id) != from_phase:
+                return False
+            if answered is not None and _answered_pairs(c, session_id) != answered:
+                return None
+            c.execute("UPDATE sessions SET phase = 'learning', calibration_mode = ?,"
+                      " calibration_source = ?, levels_json = ?, calibration_report_json = ?"
+                      " WHERE id = ?", (mode, source, levels_json, report_json, session_id))
+            return True
 
     # ------------------------------------------------------------------ calibration
     def calibration_pairs(self, session_id: str) -> list[dict[str, Any]]:
@@ -387,29 +433,43 @@ class Repository:
 
     def add_calibration_pair(self, session_id: str, idx: int, xa: float, xb: float,
                              score_a: float, score_b: float) -> None:
-        """Records a calibration pair before it is shown (no-op if it exists)."""
+        """Records a calibration pair before it is shown: a no-op if it exists, or if the
+        session is no longer calibrating (another worker or host ended the wizard)."""
         with self.transaction() as c:
+            if self._session_phase(c, session_id) != "calibration":
+                return
             c.execute(
                 "INSERT INTO calibration_pairs (session_id, idx, xa, xb, score_a, score_b, gap,"
                 " shown_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
                 (session_id, idx, xa, xb, score_a, score_b, abs(score_a - score_b), now()))
 
-    def answer_calibration_pair(self, session_id: str, idx: int, level: int) -> None:
-        """Stores the level of calibration pair ``idx``: :class:`QueryNotAskedError` if it
-        was not shown, :class:`AlreadyAnsweredError` if it has one (nothing changes)."""
+    def answer_calibration_pair(self, session_id: str, idx: int, level: int) -> bool:
+        """Stores the level of calibration pair ``idx`` while the session is calibrating,
+        under the session row's lock in one transaction, so no worker or host can end the
+        wizard between the check and the answer. Returns ``True`` if stored, ``False`` if
+        the pair has this level already (the same answer sent again, in any phase: fine).
+        :class:`WrongPhaseError` once the wizard has ended, :class:`QueryNotAskedError` if
+        the pair was not shown, :class:`AlreadyAnsweredError` if it has another level
+        (nothing changes)."""
         with self.transaction() as c:
-            done = c.execute(
-                "UPDATE calibration_pairs SET level = ?, answered_at = ? WHERE session_id = ?"
-                " AND idx = ? AND level IS NULL", (level, now(), session_id, idx)).rowcount
-            if done == 1:
-                return
+            phase = self._session_phase(c, session_id)
+            if phase == "calibration" and c.execute(
+                    "UPDATE calibration_pairs SET level = ?, answered_at = ? WHERE session_id = ?"
+                    " AND idx = ? AND level IS NULL",
+                    (level, now(), session_id, idx)).rowcount == 1:
+                return True
             row = c.execute("SELECT level FROM calibration_pairs WHERE session_id = ? AND "
                             "idx = ?", (session_id, idx)).fetchone()
+        if row is not None and row["level"] == level:
+            return False
+        if phase != "calibration":
+            raise WrongPhaseError(f"session {session_id} is in phase {phase!r}, not "
+                                  "calibrating")
         if row is None:
             raise QueryNotAskedError(f"calibration pair {idx} was not shown in session "
                                      f"{session_id}")
         raise AlreadyAnsweredError(f"calibration pair {idx} of session {session_id} already "
-                                   "has an answer")
+                                   "has another answer")
 
     def latest_calibration(self, participant: str,
                            exclude: str | None = None) -> tuple[str, list[float], list[int]] | None:
@@ -466,23 +526,27 @@ class Repository:
                 " q.session_id = ? AND q.choice IS NULL)",
                 (now(), result_json, session_id, session_id)).rowcount) == 1
 
-    def answer_query(self, session_id: str, idx: int, choice: str, level: int) -> None:
-        """Stores the answer to query ``idx``: :class:`QueryNotAskedError` if it was not
-        asked, :class:`AlreadyAnsweredError` if it has another one (nothing changes); the
-        same answer again is a no-op, so a client may resend one whose reply it lost."""
-        with self.transaction() as c:
+    def answer_query(self, session_id: str, idx: int, choice: str, level: int) -> bool:
+        """Stores the answer to query ``idx`` in one conditional statement; returns
+        ``True`` if stored, ``False`` if the query has this answer already (the same answer
+        sent again, its reply lost: stored once, fine). :class:`QueryNotAskedError` if it
+        was not asked, :class:`AlreadyAnsweredError` if it has another answer (nothing
+        changes). A query is pending only while its session is learning (a session ends
+        only with none pending), so the statement needs no phase check."""
+        with self.write() as c:
             done = c.execute(
                 "UPDATE queries SET choice = ?, level = ?, answered_at = ? WHERE session_id = ?"
                 " AND idx = ? AND choice IS NULL",
                 (choice, level, now(), session_id, idx)).rowcount
-            if done == 1:
-                return
+        if done == 1:
+            return True
+        with self.connect() as c:
             row = c.execute("SELECT choice, level FROM queries WHERE session_id = ? AND "
                             "idx = ?", (session_id, idx)).fetchone()
         if row is None:
             raise QueryNotAskedError(f"query {idx} was not asked in session {session_id}")
         if (row["choice"], row["level"]) == (choice, level):
-            return  # the same answer sent again (its reply was lost): stored once, fine
+            return False
         raise AlreadyAnsweredError(f"query {idx} of session {session_id} already has "
                                    "another answer")
 
@@ -495,7 +559,7 @@ class Repository:
     # ------------------------------------------------------------------ snapshots
     def add_snapshot(self, session_id: str, n_answers: int, model_json: str) -> None:
         """Stores the model after ``n_answers`` answers (no-op if it exists)."""
-        with self.transaction() as c:
+        with self.write() as c:
             c.execute("INSERT INTO snapshots (session_id, n_answers, model_json, created_at)"
                       " VALUES (?, ?, ?, ?) ON CONFLICT DO NOTHING",
                       (session_id, n_answers, model_json, now()))
@@ -561,12 +625,29 @@ class Repository:
                 "SELECT name FROM files WHERE session_id = ? ORDER BY name",
                 (session_id,)).fetchall()]
 
+    def sessions_missing_files(self, names: tuple[str, ...]) -> list[str]:
+        """The finished sessions that lack any of the output files ``names`` (oldest
+        first), in one query."""
+        marks = ", ".join("?" for _ in names)
+        with self.connect() as c:
+            return [str(r["id"]) for r in c.execute(
+                "SELECT s.id FROM sessions s WHERE s.phase = 'done' AND (SELECT COUNT(*) FROM"
+                f" files f WHERE f.session_id = s.id AND f.name IN ({marks})) < ?"
+                " ORDER BY s.finished_at, s.id", (*names, len(names))).fetchall()]
+
 
 def _signed64(value: int) -> int:
     """An unsigned 64-bit seed as the signed integer both databases store."""
     if not 0 <= value < 2**64:
         raise ValueError(f"seed {value} is not an unsigned 64-bit integer")
     return value - 2**64 if value >= 2**63 else value
+
+
+def _answered_pairs(c: Any, session_id: str) -> list[tuple[int, int]]:
+    """The ``(pair, level)`` answers of a session's calibration wizard, in order."""
+    return [(int(r["idx"]), int(r["level"])) for r in c.execute(
+        "SELECT idx, level FROM calibration_pairs WHERE session_id = ? AND level IS NOT NULL"
+        " ORDER BY idx", (session_id,)).fetchall()]
 
 
 def _unfinished(c: Any, participant: str, task_spec: dict[str, Any]) -> str | None:
@@ -771,6 +852,12 @@ class PostgresStore(Repository):
         """A transaction on a pooled connection, committed on success."""
         with self._pool.connection() as conn, conn.transaction():
             yield _PgConnection(conn)
+
+    @contextmanager
+    def write(self) -> Iterator[_PgConnection]:
+        """A pooled connection in autocommit mode: each statement commits by itself."""
+        with self.connect() as c:
+            yield c
 
     def _lock_participant(self, c: Any, participant: str) -> None:
         c.execute("SELECT pg_advisory_xact_lock(hashtext(?))", (participant,))

@@ -7,6 +7,7 @@ handler, which ``uupl.cli.main`` calls.
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import sys
 from collections.abc import Callable
@@ -229,10 +230,15 @@ def _links(args: argparse.Namespace) -> int:
         made = _manager(args).make_links(args.count, args.prefix)
     except (ElicitError, ValueError) as e:
         return _fail(e)
+    from uupl.elicit.outputs import SafeWriter
+
     base = args.base_url.rstrip("/") + "/"
-    print("participant,session,link")
+    buf = io.StringIO()
+    w = SafeWriter(buf)  # a participant id may begin with '-': text, not a formula
+    w.writerow(["participant", "session", "link"])
     for m in made:
-        print(f"{m['participant']},{m['session']},{base}?s={m['token']}")
+        w.writerow([m["participant"], m["session"], f"{base}?s={m['token']}"])
+    print(buf.getvalue(), end="")
     return 0
 
 

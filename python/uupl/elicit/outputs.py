@@ -12,10 +12,13 @@ from __future__ import annotations
 import csv
 import io
 import json
+import logging
 import multiprocessing
 import os
 import queue
+import signal
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -31,17 +34,49 @@ if TYPE_CHECKING:
     from uupl.elicit.store import Repository
     from uupl.elicit.tasks import ElicitTask
 
+LOG = logging.getLogger("uupl.elicit")
+
 #: Files written at the end of a session.
 FILES = ("model.json", "answers.csv", "calibration.csv", "learned.png", "result.json")
 #: Items drawn in ``learned.png`` (the title says so when there are more).
 TOP_ITEMS = 20
 _LEVELS = {1: "very confident", 2: "confident", 3: "uncertain", 4: "very uncertain"}
+#: How a cell a spreadsheet would read as a formula begins: OWASP's ``=``, ``+``, ``-``,
+#: ``@``, tab and carriage return, and also a line feed and the full-width forms of the
+#: four signs (which some spreadsheets take for them).
+FORMULA_START = ("=", "+", "-", "@", "\t", "\r", "\n", "\uff1d", "\uff0b", "\uff0d",
+                 "\uff20")
+
+
+def text_cell(value: object) -> object:
+    """A CSV cell as written: a number (``int``, ``float``) as itself, in full precision;
+    text that begins like a formula (:data:`FORMULA_START`) with a single quote before it,
+    so a spreadsheet shows it as the text it is (the OWASP rule against CSV injection;
+    the quote is the only change, and every other text stays as it was)."""
+    if isinstance(value, str) and value.startswith(FORMULA_START):
+        return "'" + value
+    return value
+
+
+class SafeWriter:
+    """A :func:`csv.writer` whose every cell passes :func:`text_cell` (numbers are given
+    to it as numbers, so only text that came from outside is ever quoted)."""
+
+    def __init__(self, buf: io.StringIO) -> None:
+        self._w = csv.writer(buf, lineterminator="\n")
+
+    def writerow(self, row: list[Any]) -> None:
+        self._w.writerow([text_cell(v) for v in row])
+
+
+def _num(v: Any) -> float:
+    return float(v)
 
 
 def answers_csv(store: Repository, session_id: str, task: ElicitTask) -> str:
     """Every answered query of a session as CSV text (raw feature values)."""
     buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
+    w = SafeWriter(buf)
     names = list(task.feature_names)
     w.writerow(["session", "query", "shown_at", "answered_at", "choice", "level", "level_name",
                 *[f"a_{n}" for n in names], *[f"b_{n}" for n in names], "item_a", "item_b",
@@ -53,11 +88,11 @@ def answers_csv(store: Repository, session_id: str, task: ElicitTask) -> str:
         xa = task.raw_option(json.loads(q["za_json"]), ia)
         xb = task.raw_option(json.loads(q["zb_json"]), ib)
         w.writerow([session_id, q["idx"], q["shown_at"], q["answered_at"], q["choice"],
-                    q["level"], _LEVELS[int(q["level"])], *[repr(v) for v in xa],
-                    *[repr(v) for v in xb], "" if ia is None else ia, "" if ib is None else ib,
+                    q["level"], _LEVELS[int(q["level"])], *[_num(v) for v in xa],
+                    *[_num(v) for v in xb], "" if ia is None else ia, "" if ib is None else ib,
                     "" if ia is None else task.items[ia].name,
                     "" if ib is None else task.items[ib].name,
-                    "" if q["variance_drop"] is None else repr(q["variance_drop"]),
+                    "" if q["variance_drop"] is None else _num(q["variance_drop"]),
                     q["kind"], "" if q["check_of"] is None else q["check_of"]])
     return buf.getvalue()
 
@@ -65,13 +100,13 @@ def answers_csv(store: Repository, session_id: str, task: ElicitTask) -> str:
 def calibration_csv(store: Repository, session_id: str) -> str:
     """Every calibration pair shown in a session and its level, as CSV text."""
     buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
+    w = SafeWriter(buf)
     w.writerow(["session", "pair", "shown_at", "answered_at", "temperature_a", "temperature_b",
                 "score_a", "score_b", "gap", "level", "level_name"])
     for p in store.calibration_pairs(session_id):
         lv = p["level"]
-        w.writerow([session_id, p["idx"], p["shown_at"], p["answered_at"] or "", repr(p["xa"]),
-                    repr(p["xb"]), p["score_a"], p["score_b"], repr(p["gap"]),
+        w.writerow([session_id, p["idx"], p["shown_at"], p["answered_at"] or "", _num(p["xa"]),
+                    _num(p["xb"]), _num(p["score_a"]), _num(p["score_b"]), _num(p["gap"]),
                     "" if lv is None else lv, "" if lv is None else _LEVELS[int(lv)]])
     return buf.getvalue()
 
@@ -80,7 +115,9 @@ def study_csv(store: Repository) -> str:
     """The whole study in long format: one row per calibration pair and per query shown
     (attention checks included), answered or not, with the session's participant and
     external ids. Feature columns are ``a_<name>`` and ``b_<name>`` over every task's
-    features (empty where a task has no such feature)."""
+    features (empty where a task has no such feature). Text that begins like a formula
+    (e.g. a forged Prolific ``STUDY_ID=HYPERLINK(...)``) is written as text
+    (:func:`text_cell`), as in every CSV here."""
     from uupl.elicit.tasks import from_spec
 
     sessions = store.sessions()
@@ -90,7 +127,7 @@ def study_csv(store: Repository) -> str:
     for t in task_of.values():
         names += [n for n in t.feature_names if n not in names]
     buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
+    w = SafeWriter(buf)
     w.writerow(["session", "participant", "prolific_pid", "study_id", "prolific_session",
                 "task", "session_phase", "row", "index", "check_of", "shown_at",
                 "answered_at", "choice", "level", "level_name", "score_a", "score_b",
@@ -106,7 +143,8 @@ def study_csv(store: Repository) -> str:
             lv = p["level"]
             w.writerow([*head, "calibration", p["idx"], "", p["shown_at"],
                         p["answered_at"] or "", "", "" if lv is None else lv,
-                        "" if lv is None else _LEVELS[int(lv)], p["score_a"], p["score_b"],
+                        "" if lv is None else _LEVELS[int(lv)], _num(p["score_a"]),
+                        _num(p["score_b"]),
                         *blank, "", "", "", ""])
         for q in store.queries(sid):
             ia, ib, lv = q["item_a"], q["item_b"], q["level"]
@@ -118,8 +156,8 @@ def study_csv(store: Repository) -> str:
                         "" if q["check_of"] is None else q["check_of"], q["shown_at"],
                         q["answered_at"] or "", q["choice"] or "", "" if lv is None else lv,
                         "" if lv is None else _LEVELS[int(lv)], "", "",
-                        *[repr(xa[n]) if n in xa else "" for n in names],
-                        *[repr(xb[n]) if n in xb else "" for n in names],
+                        *[_num(xa[n]) if n in xa else "" for n in names],
+                        *[_num(xb[n]) if n in xb else "" for n in names],
                         "" if ia is None else ia, "" if ib is None else ib,
                         "" if ia is None else task.items[ia].name,
                         "" if ib is None else task.items[ib].name])
@@ -242,8 +280,25 @@ def learned_png(task_spec: dict[str, Any], model_json: str, title: str) -> bytes
     return buf.getvalue()
 
 
-def _lower_priority() -> None:
+def _drawing_process_init(parent: int) -> None:
+    """The drawing process: a lower priority; Ctrl-C is its parent's business (no
+    traceback of its own); and it ends when its parent does, even one killed with SIGKILL
+    (which tells no child), so no figure process outlives its server."""
     os.nice(10)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    watch_parent(parent, lambda: os._exit(0))
+
+
+def watch_parent(parent: int, on_death: Callable[[], None], every: float = 0.25) -> None:
+    """Calls ``on_death`` (once) from a daemon thread as soon as this process's parent is
+    no longer ``parent`` (it died: the process was handed to init or a subreaper)."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(every)
+        on_death()
+
+    threading.Thread(target=watch, name="uupl-parent-watch", daemon=True).start()
 
 
 #: Seconds a figure may take in the drawing process before it is drawn here instead.
@@ -253,84 +308,128 @@ DRAW_TIMEOUT = 120.0
 class BackgroundDrawer:
     """Draws figures in one separate process at a lower priority, so a server's answers
     never wait behind matplotlib (drawing a figure takes the GIL for a few hundred
-    milliseconds). Falls back to drawing here if that process cannot run."""
+    milliseconds). Falls back to drawing here if that process cannot run. :meth:`close`
+    ends the process (and with it multiprocessing's resource tracker); a process whose
+    parent dies ends by itself."""
 
     def __init__(self) -> None:
         self._pool: ProcessPoolExecutor | None = None
         self._lock = threading.Lock()
+        self._closed = False
 
     def __call__(self, task_spec: dict[str, Any], model_json: str, title: str) -> bytes:
         with self._lock:
-            if self._pool is None:
+            if self._pool is None and not self._closed:
                 self._pool = ProcessPoolExecutor(
                     max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                    initializer=_lower_priority)
+                    initializer=_drawing_process_init, initargs=(os.getpid(),))
             pool = self._pool
+        if pool is None:  # closed: draw here
+            return learned_png(task_spec, model_json, title)
         try:
             return pool.submit(learned_png, task_spec, model_json, title).result(
                 timeout=DRAW_TIMEOUT)
-        except (BrokenProcessPool, TimeoutError):
-            with self._lock:  # a dead or stuck drawing process: a new one next time
+        except (BrokenProcessPool, TimeoutError, RuntimeError):
+            # a dead or stuck drawing process (or one shut down meanwhile): a new one next
+            # time, and this figure drawn here
+            with self._lock:
                 if self._pool is pool:
                     self._pool = None
-            pool.shutdown(wait=False, cancel_futures=True)
+            _stop(pool, kill=True)
             return learned_png(task_spec, model_json, title)
 
     def close(self) -> None:
-        """Stops the drawing process."""
+        """Stops the drawing process and waits until it has ended."""
         with self._lock:
-            if self._pool is not None:
-                self._pool.shutdown(wait=False, cancel_futures=True)
-                self._pool = None
+            pool, self._pool, self._closed = self._pool, None, True
+        if pool is not None:
+            _stop(pool)
+
+
+def _stop(pool: ProcessPoolExecutor, kill: bool = False) -> None:
+    """Shuts ``pool`` down and waits until its process has ended; with ``kill`` (a figure
+    stuck in it), kills the process first."""
+    if kill:
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            proc.kill()
+    pool.shutdown(wait=True, cancel_futures=True)
 
 
 class OutputQueue:
     """Writes finished sessions' output files one after another in a thread of its own,
-    so a server's request threads never wait for them: :meth:`submit` returns at once.
-    Figures are drawn by a :class:`BackgroundDrawer`. A failure leaves the files missing;
-    the session's next request, an admin download of a file, or the terminal writes
-    them."""
+    so a server's request threads never wait for them: :meth:`submit` returns at once
+    (a session already queued is not queued twice). Figures are drawn by a
+    :class:`BackgroundDrawer`. :meth:`close` writes everything queued before it returns.
+    A failure leaves the files missing; the session's next request, an admin download of
+    a file, the terminal or the next start of the server writes them."""
 
     def __init__(self) -> None:
         self.draw = BackgroundDrawer()
         self._queue: queue.Queue[Any] = queue.Queue()
+        self._queued: set[str] = set()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
+        self._closed = False
         #: The last failure, for the log.
         self.last_error: str | None = None
 
     def submit(self, session: Any) -> None:
-        """Queues ``session`` (an :class:`ElicitationSession`) for its files."""
+        """Queues ``session`` (an :class:`ElicitationSession`) for its files, unless it
+        is queued already; after :meth:`close`, writes them here and now."""
         with self._lock:
-            if self._thread is None or not self._thread.is_alive():
-                self._thread = threading.Thread(target=self._run, name="uupl-outputs",
-                                                daemon=True)
-                self._thread.start()
-        self._queue.put(session)
+            if self._closed:
+                pass
+            elif session.id in self._queued:
+                return
+            else:
+                self._queued.add(session.id)
+                if self._thread is None or not self._thread.is_alive():
+                    self._thread = threading.Thread(target=self._run, name="uupl-outputs",
+                                                    daemon=True)
+                    self._thread.start()
+                self._queue.put(session)
+                return
+        self._write(session)  # closed (a request after the stop began): not lost
+
+    def _write(self, session: Any) -> None:
+        try:
+            session.write_outputs(self.draw)
+        except Exception as e:  # noqa: BLE001 - retried by the next write_outputs
+            self.last_error = f"{session.id}: {type(e).__name__}: {e}"
+            LOG.warning("session %s: writing its output files failed (%s: %s); they are "
+                        "written on its next request or the next start", session.id,
+                        type(e).__name__, e)
 
     def _run(self) -> None:
         while True:
             session = self._queue.get()
-            if session is None:
-                return
             try:
-                session.write_outputs(self.draw)
-            except Exception as e:  # noqa: BLE001 - retried by the next write_outputs
-                self.last_error = f"{session.id}: {type(e).__name__}: {e}"
+                if session is None:
+                    return
+                with self._lock:
+                    self._queued.discard(session.id)
+                self._write(session)
             finally:
                 self._queue.task_done()
+
+    def pending(self) -> int:
+        """Sessions queued and not written yet."""
+        with self._lock:
+            return len(self._queued)
 
     def join(self) -> None:
         """Waits until every queued session is written (or has failed)."""
         self._queue.join()
 
     def close(self) -> None:
-        """Finishes the queue, then stops the thread and the drawing process."""
+        """Writes every queued session's files, then stops the thread and the drawing
+        process (and waits for both)."""
         with self._lock:
+            self._closed = True
             thread = self._thread
         if thread is not None and thread.is_alive():
             self._queue.put(None)
-            thread.join(timeout=60)
+            thread.join()
         self.draw.close()
 
 
@@ -350,5 +449,6 @@ def render_outputs(store: Repository, session_id: str, task: ElicitTask,
     }
 
 
-__all__ = ["FILES", "BackgroundDrawer", "OutputQueue", "answers_csv", "calibration_csv",
-           "learned_png", "plot_learned", "render_outputs", "session_record", "study_csv"]
+__all__ = ["FILES", "FORMULA_START", "BackgroundDrawer", "OutputQueue", "SafeWriter",
+           "answers_csv", "calibration_csv", "learned_png", "plot_learned", "render_outputs",
+           "session_record", "study_csv", "text_cell", "watch_parent"]

@@ -1,21 +1,34 @@
-"""Load test of ``uupl serve`` on loopback: many simulated participants at once.
+"""Load test of ``uupl serve`` on loopback: many simulated participants at once, each
+through the whole flow of a study.
 
-Each participant is a thread with its own keep-alive connection. It starts a session
-(calibration skipped), then answers every query; before each answer it waits a random
-1-3 s, as people do (``--no-wait``: at once, for the throughput ceiling). Reported: answers
-per second, and p50 / p95 / p99 latency of the answers, with each session's last answer
-(which ends it) also on its own; connection errors.
+Each participant is a thread with its own keep-alive connection. It starts a session,
+agrees to the consent text, answers the calibration pairs (``--calibration-pairs``, 3),
+then every query (``--queries`` learned from, 10, plus one repeat and one dominated-pair
+check) until the session finishes, and reads the finish page's state. Before each answer
+it waits a random 1-3 s, as people do (``--no-wait``: at once, for the throughput
+ceiling). The answers are random, so the load depends on no task the server was tuned on.
 
-``--kill-worker`` SIGKILLs one worker halfway through. A request cut off that way is not
-acknowledged, and the participant sends it again (a page would, after its error), so
-those count as ``retried``, not as errors. At the end every acknowledged answer must be
-stored exactly once, and every session must show its pending query (or be done).
+Reported, for the answers (calibration pairs and queries): answers per second and the
+p50 / p95 / p99 of the time until the answer is acknowledged (``ack``), and of the time
+until the next question is in hand (``next``: the acknowledgement, and if its reply says
+the next question is still being prepared, the request that fetches it); each session's
+last answer (which ends it) on its own; connection errors; and CPU seconds per answer of
+the server's processes, of PostgreSQL's and of this client (``/proc``, ``getrusage``).
+
+``--compete N`` runs N CPU-bound processes (a pure-Python busy loop each) beside the
+server for the whole run: what a shared machine looks like. ``--kill-worker`` SIGKILLs
+one worker halfway through. A request cut off that way is not acknowledged, and the
+participant sends it again (a page would, after its error), so those count as
+``retried``, not as errors. At the end every acknowledged answer must be stored exactly
+once, and every session must show its pending pair or query (or be done).
 
     python benchmarks/load.py --participants 200 --workers 2 --database postgresql://...
+    python benchmarks/load.py --participants 200 --workers 2 --database ... --compete 1
     python benchmarks/load.py --participants 200                     # SQLite, one worker
     python benchmarks/load.py --quick                                # 20 participants
 
-Results go to ``benchmarks/results/load-<store>-<workers>w[-nowait][-kill].json``.
+Results go to ``benchmarks/results/load-<store>-<workers>w[-nowait][-kill][-compete<N>]
+.json``.
 """
 
 from __future__ import annotations
@@ -26,6 +39,7 @@ import json
 import os
 import random
 import re
+import resource
 import signal
 import subprocess
 import sys
@@ -37,21 +51,43 @@ from typing import Any
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
+STUDY = """title = "load benchmark"
+seed = {seed}
+[task]
+builtin = "{task}"
+[session]
+calibration = "run"
+calibration_pairs = {pairs}
+queries = {queries}
+repeat_checks = [{repeat}]
+dominated_checks = [{dominated}]
+monotone = {{x = "higher"}}
+[text]
+consent = "This is a load test."
+debrief = "Done."
+[completion]
+code = "LOAD1"
+"""
+
+KILLED = threading.Event()
+
 
 class Participant(threading.Thread):
     """One simulated participant on its own connection."""
 
-    def __init__(self, k: int, port: int, answers: int, wait: bool, start_at: float,
-                 seed: int) -> None:
+    def __init__(self, k: int, port: int, wait: bool, start_at: float, seed: int) -> None:
         super().__init__(daemon=True)
-        self.k, self.port, self.answers, self.wait = k, port, answers, wait
+        self.k, self.port, self.wait = k, port, wait
         self.start_at = start_at
         self.rng = random.Random(seed * 100_003 + k)
-        self.latencies: list[float] = []
+        #: (kind, seconds until acknowledged, seconds until the next question was in hand)
+        self.timings: list[tuple[str, float, float]] = []
         self.last: float | None = None
-        self.acked: list[tuple[int, str, int]] = []
+        self.acked: list[tuple[str, int, str, int]] = []
         self.errors: list[str] = []
         self.retried = 0
+        self.polls = 0
+        self.completed = False
         self.token = ""
         self.session = ""
         self.conn: http.client.HTTPConnection | None = None
@@ -62,12 +98,17 @@ class Participant(threading.Thread):
         for attempt in range(20):
             try:
                 if self.conn is None:
-                    self.conn = http.client.HTTPConnection("127.0.0.1", self.port, timeout=60)
+                    self.conn = http.client.HTTPConnection("127.0.0.1", self.port, timeout=120)
                 self.conn.request(method, path, body=data, headers=headers)
                 r = self.conn.getresponse()
                 raw = r.read()
+                if r.getheader("Connection", "").lower() == "close":
+                    self.conn.close()
+                    self.conn = None
                 return r.status, json.loads(raw) if raw else None
             except (ConnectionError, http.client.HTTPException, TimeoutError, OSError) as e:
+                if self.conn is not None:
+                    self.conn.close()
                 self.conn = None
                 if not KILLED.is_set() or attempt == 19:
                     self.errors.append(f"{type(e).__name__}: {e}")
@@ -75,6 +116,34 @@ class Participant(threading.Thread):
                 self.retried += 1
                 time.sleep(0.2)
         raise AssertionError("unreachable")
+
+    def ready(self, st: dict[str, Any]) -> dict[str, Any]:
+        """The state once its next question (or the end) is in hand: while the reply says
+        the next one is being prepared, ask for it (the server holds that request until
+        it is ready)."""
+        while st.get("preparing"):
+            self.polls += 1
+            status, st = self.call("GET", f"/api/sessions/{self.token}?wait=10")
+            if status != 200:
+                raise RuntimeError(f"state: {status} {st}")
+        return st
+
+    def send(self, kind: str, path: str, body: dict[str, Any],
+             key: tuple[str, int, str, int]) -> dict[str, Any]:
+        """One timed answer; a resend after a cut-off reply is the same answer again."""
+        if self.wait:
+            time.sleep(self.rng.uniform(1.0, 3.0))
+        t0 = time.perf_counter()
+        status, st = self.call("POST", path, body)
+        ack = time.perf_counter() - t0
+        if status != 200:
+            raise RuntimeError(f"{kind}: {status} {st}")
+        self.acked.append(key)
+        st = self.ready(st)
+        self.timings.append((kind, ack, time.perf_counter() - t0))
+        if st["phase"] == "done":
+            self.last = ack
+        return st
 
     def run(self) -> None:
         try:
@@ -85,38 +154,33 @@ class Participant(threading.Thread):
             status, st = self.call("POST", "/api/sessions",
                                    {"participant": f"load{self.k:04d}", "key": key})
             if status != 200:
-                self.errors.append(f"start: {status} {st}")
-                return
+                raise RuntimeError(f"start: {status} {st}")
             self.token, self.session = st["token"], st["session"]
-            while st["phase"] == "learning" and st["pending"] is not None:
-                q = st["pending"]
-                if self.wait:
-                    time.sleep(self.rng.uniform(1.0, 3.0))
-                answer = (q["index"], self.rng.choice("ab"), self.rng.randint(1, 4))
-                t0 = time.perf_counter()
-                status, st = self.call("POST", f"/api/sessions/{self.token}/answers",
-                                       {"query": answer[0], "choice": answer[1],
-                                        "level": answer[2]})
-                dt = time.perf_counter() - t0
-                if status == 409 and st["error"]["code"] in ("already_answered",
-                                                              "wrong_phase"):
-                    # sent again after a cut-off reply that had been stored: read the state
-                    status, st = self.call("GET", f"/api/sessions/{self.token}")
-                    self.acked.append(answer)
-                    continue
-                if status != 200:
-                    self.errors.append(f"answer: {status} {st}")
-                    return
-                self.acked.append(answer)
-                self.latencies.append(dt)
-                if st["phase"] == "done":
-                    self.last = dt
+            base = f"/api/sessions/{self.token}"
+            status, st = self.call("POST", base + "/consent", {})
+            if status != 200:
+                raise RuntimeError(f"consent: {status} {st}")
+            st = self.ready(st)
+            while st["phase"] in ("calibration", "learning") and st["pending"] is not None:
+                p = st["pending"]
+                level = self.rng.randint(1, 4)
+                if p["kind"] == "calibration":
+                    st = self.send("calibration", base + "/calibration/answers",
+                                   {"index": p["index"], "level": level},
+                                   ("calibration", p["index"], "", level))
+                else:
+                    choice = self.rng.choice("ab")
+                    st = self.send("query", base + "/answers",
+                                   {"query": p["index"], "choice": choice, "level": level},
+                                   ("query", p["index"], choice, level))
+            if st["phase"] != "done":
+                raise RuntimeError(f"stopped in phase {st['phase']}: {st.get('warning')}")
+            status, st = self.call("GET", base)  # the finish page
+            self.completed = status == 200 and (st.get("completion") or {}).get(
+                "code") == "LOAD1"
         except Exception as e:  # noqa: BLE001 - counted
             if not self.errors:
                 self.errors.append(f"{type(e).__name__}: {e}")
-
-
-KILLED = threading.Event()
 
 
 def percentile(values: list[float], p: float) -> float:
@@ -135,6 +199,35 @@ def workers_of(pid: int) -> list[int]:
     return out
 
 
+def _stat(pid: int) -> tuple[int, str, float]:
+    """``(parent pid, command name, CPU seconds)`` of a process from ``/proc``."""
+    text = Path(f"/proc/{pid}/stat").read_text()
+    name = text[text.index("(") + 1:text.rindex(")")]
+    fields = text[text.rindex(")") + 2:].split()
+    ticks = os.sysconf("SC_CLK_TCK")
+    return int(fields[1]), name, (int(fields[11]) + int(fields[12])) / ticks
+
+
+def cpu_seconds(root: int | None = None, name: str | None = None) -> float:
+    """CPU seconds used so far by ``root`` and its descendants, or by every process
+    called ``name``."""
+    procs: dict[int, tuple[int, str, float]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                procs[int(entry.name)] = _stat(int(entry.name))
+            except (OSError, ValueError):
+                continue
+    if name is not None:
+        return sum(cpu for _, n, cpu in procs.values() if n == name)
+    tree, grew = {root}, True
+    while grew:
+        more = {pid for pid, (ppid, _, _) in procs.items() if ppid in tree} - tree
+        grew = bool(more)
+        tree |= more
+    return sum(procs[p][2] for p in tree if p in procs)
+
+
 def check_records(args: argparse.Namespace, data: str,
                   people: list[Participant]) -> dict[str, Any]:
     """Every acknowledged answer stored exactly once; every session resumable."""
@@ -146,12 +239,18 @@ def check_records(args: argparse.Namespace, data: str,
         for p in people:
             if not p.session:
                 continue
-            stored = [(q["idx"], q["choice"], q["level"]) for q in store.queries(p.session)
+            queries = store.queries(p.session)
+            pairs = store.calibration_pairs(p.session)
+            stored = [("query", q["idx"], q["choice"], q["level"]) for q in queries
                       if q["choice"] is not None]
+            stored += [("calibration", c["idx"], "", c["level"]) for c in pairs
+                       if c["level"] is not None]
             lost += len(set(p.acked) - set(stored))
             duplicated += len(stored) - len(set(stored))
             row = store.session(p.session)
-            pending = [q for q in store.queries(p.session) if q["choice"] is None]
+            pending = ([q for q in queries if q["choice"] is None]
+                       + [c for c in pairs if c["level"] is None and row["phase"] ==
+                          "calibration"])
             if row["phase"] != "done" and len(pending) != 1:
                 unresumable += 1
     finally:
@@ -159,94 +258,154 @@ def check_records(args: argparse.Namespace, data: str,
     return {"lost": lost, "duplicated": duplicated, "unresumable": unresumable}
 
 
+def summary(values: list[float], prefix: str) -> dict[str, float]:
+    return {f"{prefix}p{p}_ms": round(1000 * percentile(values, p), 1) for p in (50, 95, 99)}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--participants", type=int, default=200)
-    ap.add_argument("--answers", type=int, default=10, help="answers per session (10)")
+    ap.add_argument("--queries", type=int, default=10,
+                    help="queries learned from per session (10), plus the two checks")
+    ap.add_argument("--calibration-pairs", type=int, default=3)
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--database", default=None, help="postgresql://... (default: SQLite)")
     ap.add_argument("--task", default="tabletop")
     ap.add_argument("--no-wait", action="store_true", help="answer at once (the ceiling)")
     ap.add_argument("--kill-worker", action="store_true",
                     help="SIGKILL one worker halfway through")
+    ap.add_argument("--compete", type=int, default=0, metavar="N",
+                    help="run N CPU-bound processes beside the server (0)")
     ap.add_argument("--ramp", type=float, default=2.0,
                     help="seconds over which participants arrive (2)")
-    ap.add_argument("--quick", action="store_true", help="20 participants, 4 answers")
+    ap.add_argument("--quick", action="store_true",
+                    help="20 participants, 2 calibration pairs, 4 queries")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None, help="result file (default: benchmarks/results)")
     args = ap.parse_args(argv)
     if args.quick:
-        args.participants, args.answers = 20, 4
+        args.participants, args.queries, args.calibration_pairs = 20, 4, 2
     data = tempfile.mkdtemp(prefix="uupl-load-")
-    cmd = [sys.executable, "-m", "uupl", "serve", "--task", args.task, "--calibration",
-           "skip", "--queries", str(args.answers), "--port", "0", "--workers",
-           str(args.workers), "--data", data]
+    study = Path(data) / "study.toml"
+    study.write_text(STUDY.format(seed=args.seed, task=args.task, pairs=args.calibration_pairs,
+                                  queries=args.queries, repeat=max(2, args.queries // 2),
+                                  dominated=max(1, args.queries // 3)))
+    per_session = args.calibration_pairs + args.queries + 2
+    cmd = [sys.executable, "-m", "uupl", "serve", "--study", str(study), "--port", "0",
+           "--workers", str(args.workers), "--data", data]
     if args.database:
         cmd += ["--database", args.database]
+    competitors = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+                   for _ in range(args.compete)]
     server = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                               start_new_session=True)
-    assert server.stdout is not None
-    line = server.stdout.readline()
-    m = re.search(r"http://127\.0\.0\.1:(\d+)/", line)
-    if m is None:
-        server.kill()
-        raise SystemExit(f"uupl serve printed {line!r}")
-    port = int(m.group(1))
-    threading.Thread(target=lambda: [None for _ in server.stdout], daemon=True).start()  # type: ignore[union-attr]
-    t_start = time.monotonic() + 0.5
-    people = [Participant(k, port, args.answers, not args.no_wait,
-                          t_start + args.ramp * k / max(1, args.participants), args.seed)
-              for k in range(args.participants)]
-    for p in people:
-        p.start()
-    killed_at = None
-    if args.kill_worker:
-        total = args.participants * args.answers
-        while sum(len(p.acked) for p in people) < total // 2 and any(p.is_alive() for p in people):
-            time.sleep(0.05)
-        victims = workers_of(server.pid)
-        if victims:
-            KILLED.set()
-            os.kill(victims[0], signal.SIGKILL)
-            killed_at = sum(len(p.acked) for p in people)
-    for p in people:
-        p.join(timeout=600)
-    elapsed = time.monotonic() - t_start
-    os.killpg(server.pid, signal.SIGINT)
     try:
-        server.wait(30)
-    except subprocess.TimeoutExpired:
-        os.killpg(server.pid, signal.SIGKILL)
-    lat = [x for p in people for x in p.latencies]
+        assert server.stdout is not None
+        line = server.stdout.readline()
+        m = re.search(r"http://127\.0\.0\.1:(\d+)/", line)
+        if m is None:
+            raise SystemExit(f"uupl serve printed {line!r}")
+        port = int(m.group(1))
+        log: list[str] = []
+        threading.Thread(target=lambda: log.extend(server.stdout),  # type: ignore[arg-type]
+                         daemon=True).start()
+        deadline = time.monotonic() + 60  # every worker up: the first request answered
+        while True:
+            try:
+                c = http.client.HTTPConnection("127.0.0.1", port, timeout=5)
+                c.request("GET", "/api/config")
+                if c.getresponse().status == 200:
+                    break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.1)
+        time.sleep(1.0)
+        t_start = time.monotonic() + 0.5
+        cpu0 = (cpu_seconds(server.pid), cpu_seconds(name="postgres"),
+                resource.getrusage(resource.RUSAGE_SELF))
+        people = [Participant(k, port, not args.no_wait,
+                              t_start + args.ramp * k / max(1, args.participants), args.seed)
+                  for k in range(args.participants)]
+        for p in people:
+            p.start()
+        killed_at = None
+        if args.kill_worker:
+            total = args.participants * per_session
+            while (sum(len(p.acked) for p in people) < total // 2
+                   and any(p.is_alive() for p in people)):
+                time.sleep(0.05)
+            victims = workers_of(server.pid)
+            if victims:
+                KILLED.set()
+                os.kill(victims[0], signal.SIGKILL)
+                killed_at = sum(len(p.acked) for p in people)
+        for p in people:
+            p.join(timeout=900)
+        elapsed = time.monotonic() - t_start
+        ru = resource.getrusage(resource.RUSAGE_SELF)
+        cpu_server = cpu_seconds(server.pid) - cpu0[0]
+        cpu_pg = cpu_seconds(name="postgres") - cpu0[1] if args.database else 0.0
+        cpu_client = (ru.ru_utime + ru.ru_stime) - (cpu0[2].ru_utime + cpu0[2].ru_stime)
+    finally:
+        for c in competitors:
+            c.kill()
+            c.wait()
+        t_stop = time.monotonic()
+        os.killpg(server.pid, signal.SIGINT)
+        try:
+            server.wait(90)
+        except subprocess.TimeoutExpired:
+            os.killpg(server.pid, signal.SIGKILL)
+        stop_s = time.monotonic() - t_stop
+    timings = [t for p in people for t in p.timings]
+    ack = [a for _, a, _ in timings]
+    nxt = [n for _, _, n in timings]
     last = [p.last for p in people if p.last is not None]
     records = check_records(args, data, people)
+    n = len(timings)
     result = {
         "store": "postgresql" if args.database else "sqlite", "workers": args.workers,
-        "participants": args.participants, "answers_per_session": args.answers,
+        "participants": args.participants, "answers_per_session": per_session,
+        "calibration_pairs": args.calibration_pairs, "queries": args.queries,
         "wait": not args.no_wait, "kill_worker": args.kill_worker, "killed_after": killed_at,
-        "seconds": round(elapsed, 2), "answers": len(lat),
-        "answers_per_s": round(len(lat) / elapsed, 1),
-        "p50_ms": round(1000 * percentile(lat, 50), 1),
-        "p95_ms": round(1000 * percentile(lat, 95), 1),
-        "p99_ms": round(1000 * percentile(lat, 99), 1),
+        "compete": args.compete, "seconds": round(elapsed, 2), "answers": n,
+        "answers_per_s": round(n / elapsed, 1),
+        **summary(ack, ""),
+        **summary([a for k, a, _ in timings if k == "calibration"], "calibration_"),
+        **summary([a for k, a, _ in timings if k == "query"], "query_"),
+        **summary(nxt, "next_"),
         "last_p50_ms": round(1000 * percentile(last, 50), 1),
         "last_p99_ms": round(1000 * percentile(last, 99), 1),
+        "polls": sum(p.polls for p in people),
         "finished_sessions": len(last),
+        "completed": sum(p.completed for p in people),
         "connection_errors": sum(len(p.errors) for p in people),
         "retried": sum(p.retried for p in people), **records,
+        "cpu_ms_per_answer": {
+            "server": round(1000 * cpu_server / max(n, 1), 2),
+            "postgres": round(1000 * cpu_pg / max(n, 1), 2),
+            "client": round(1000 * cpu_client / max(n, 1), 2)},
+        "stop_seconds": round(stop_s, 2),
+        "server_log_lines": len(log),
         "cores": os.cpu_count(),
+        "command": " ".join(["python", "benchmarks/load.py", *(argv or sys.argv[1:])]),
     }
     print(json.dumps(result, indent=1))
     name = (f"load-{result['store']}-{args.workers}w{'' if result['wait'] else '-nowait'}"
-            f"{'-kill' if args.kill_worker else ''}{'-quick' if args.quick else ''}.json")
+            f"{'-kill' if args.kill_worker else ''}"
+            f"{f'-compete{args.compete}' if args.compete else ''}"
+            f"{'-quick' if args.quick else ''}.json")
     out = Path(args.out) if args.out else RESULTS / name
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1) + "\n")
     errors = [e for p in people for e in p.errors][:5]
     if errors:
         print("first errors:", errors, file=sys.stderr)
+    if log:
+        print("server log (last lines):", "".join(log[-5:]), file=sys.stderr)
     ok = (records["lost"] == records["duplicated"] == records["unresumable"] == 0
-          and result["connection_errors"] == 0)
+          and result["connection_errors"] == 0 and result["completed"] == args.participants)
     return 0 if ok else 1
 
 

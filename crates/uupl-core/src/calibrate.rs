@@ -24,6 +24,7 @@ pub const MIN_SEPARATION: f64 = 0.02;
 
 /// What calibration found and what it changed.
 #[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct CalibrationReport {
     /// Answers per level.
     pub counts: [usize; 4],

@@ -17,6 +17,15 @@ pub const DEFAULT_GMM_WEIGHTS: [f64; 4] = [1.0, 0.8, 0.5, 0.3];
 /// Default width `s` of each mixture component, in lengthscales (the prototype of
 /// `paper-notes.md` used 0.63 with a unit lengthscale).
 pub const DEFAULT_GMM_WIDTH: f64 = 0.63;
+/// The widths `s` a [`GmmScaling`] takes, in lengthscales: a component narrower than a
+/// thousandth of a lengthscale is a spike no prediction point meets, one wider than a
+/// thousand lengthscales a constant (and their normalising constants leave the range of
+/// `f64` within a few dimensions).
+pub const GMM_WIDTH_RANGE: (f64, f64) = (1e-3, 1e3);
+/// Largest normalising constant `(2 pi s^2)^(-d/2)` of a component: above it (narrow
+/// components in many dimensions) the density is capped, and so is `G - 1`, so that `G` stays finite.
+/// No width in [`GMM_WIDTH_RANGE`] reaches it below 115 dimensions.
+pub const MAX_GMM_NORM: f64 = 1e300;
 
 /// Parameters of the uncertainty-weighted GMM scaling of the predictive variance.
 ///
@@ -45,7 +54,8 @@ impl Default for GmmScaling {
 }
 
 impl GmmScaling {
-    /// Weights `w_1 > w_2 > w_3 > w_4 > 0` and width `s > 0`.
+    /// Weights `w_1 > w_2 > w_3 > w_4 > 0` and width `s` in [`GMM_WIDTH_RANGE`]
+    /// (lengthscales).
     pub fn new(weights: [f64; 4], width: f64) -> Result<Self> {
         let g = Self { weights, width };
         g.validate()?;
@@ -54,6 +64,16 @@ impl GmmScaling {
 
     pub(crate) fn validate(&self) -> Result<()> {
         check_positive("gmm width", self.width)?;
+        let (lo, hi) = GMM_WIDTH_RANGE;
+        if !(lo..=hi).contains(&self.width) {
+            return Err(UuplError::InvalidParameter {
+                name: "gmm width",
+                reason: format!(
+                    "must lie in {lo:e}..={hi:e} lengthscales, got {:e}",
+                    self.width
+                ),
+            });
+        }
         let w = self.weights;
         if !(w.iter().all(|x| x.is_finite()) && w[3] > 0.0 && w.windows(2).all(|p| p[0] > p[1])) {
             return Err(UuplError::InvalidParameter {

@@ -119,9 +119,15 @@ impl Nu {
     }
 
     /// `phi(r^2)` with `k = v phi(r^2)`, and `s(r^2) = -2 phi'(r^2)`, so that
-    /// `d k / d ln l_i = v s(r^2) (a_i - b_i)^2 / l_i^2`.
+    /// `d k / d ln l_i = v s(r^2) (a_i - b_i)^2 / l_i^2`. At a distance whose square
+    /// (times 5) overflows, points some 1e154 lengthscales apart, both are their limit 0
+    /// (the polynomial factor would otherwise make `inf * 0 = NaN`).
     #[inline]
     fn phi_and_slope(self, r2: f64) -> (f64, f64) {
+        // sqrt(3 r2) or sqrt(5 r2) overflows before r2 does
+        if r2 * 5.0 == f64::INFINITY {
+            return (0.0, 0.0);
+        }
         match self {
             Nu::Half => {
                 let r = r2.sqrt();
@@ -147,6 +153,9 @@ impl Nu {
     /// `value = variance * phi(r2)`, without the exponential (the polynomial factors are
     /// at least 1, so the divisions are safe).
     fn slope_from_value(self, r2: f64, value: f64) -> f64 {
+        if r2 * 5.0 == f64::INFINITY || value == 0.0 {
+            return 0.0;
+        }
         match self {
             Nu::Half => {
                 let r = r2.sqrt();
@@ -189,8 +198,13 @@ enum Weights<'a> {
 }
 
 /// Adds `factor * w_i (a_i - b_i)^2` (ARD) or `factor * sum` (isotropic) to `grad`.
+/// Nothing when `factor` is 0 (the kernel's value or slope at a distance so large that
+/// the squared coordinate differences may overflow: `0 * inf` would be NaN).
 #[inline]
 fn add_gradient(a: &[f64], b: &[f64], w: &Weights<'_>, total: f64, factor: f64, grad: &mut [f64]) {
+    if factor == 0.0 {
+        return;
+    }
     match w {
         Weights::Shared(_) => grad[0] += factor * total,
         Weights::PerDim(qs) => {

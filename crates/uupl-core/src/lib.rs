@@ -60,6 +60,7 @@ pub mod kernel;
 pub mod laplace;
 pub mod levels;
 pub mod likelihood;
+pub mod limits;
 mod linalg;
 mod model;
 pub mod normal;
@@ -84,6 +85,7 @@ pub use levels::{
     UncertaintyLevels, SCALE_RANGE,
 };
 pub use likelihood::{AnyLikelihood, Graded, Likelihood, Logistic, OrderedProbit, Outcome, Probit};
+pub use limits::MAX_CELLS;
 pub use model::MAX_SPARSE_CELLS;
 pub use model::{
     Comparison, PairPrediction, Prediction, PreferenceModel, EP_WORK_LIMIT, MAX_ANSWERS,
@@ -91,5 +93,5 @@ pub use model::{
 };
 #[cfg(feature = "serde")]
 pub use model::{MODEL_FORMAT, MODEL_VERSION};
-pub use points::Points;
+pub use points::{check_bounds, Points};
 pub use stopping::AdaptiveStop;

@@ -212,8 +212,9 @@ pub const EP_WORK_LIMIT: usize = 2_000_000_000;
 /// The same for the fits scheduled after answers (about 3 s at the limit).
 pub const SCHEDULED_EP_WORK_LIMIT: usize = 100_000_000;
 
-/// Largest `Phi` of the sparse model, in entries (`M x m` doubles: 2 GiB).
-pub const MAX_SPARSE_CELLS: usize = 1 << 28;
+/// Largest `Phi` of the sparse model, in entries (`M x m` doubles: 2 GiB, the crate's
+/// [`MAX_CELLS`](crate::limits::MAX_CELLS)).
+pub const MAX_SPARSE_CELLS: usize = crate::limits::MAX_CELLS;
 
 /// Most answers one model holds (about 50 bytes each, twice during an atomic add).
 pub const MAX_ANSWERS: usize = 20_000_000;
@@ -257,15 +258,7 @@ impl<K: Kernel> PreferenceModel<K> {
     /// scale, not a constraint on the data).
     pub fn with_bounds(mut self, bounds: &[(f64, f64)]) -> Result<Self> {
         check_bounds(bounds)?;
-        if let Some(d) = self.dim().or(self.kernel.dim()) {
-            if d != bounds.len() {
-                return Err(UuplError::DimensionMismatch {
-                    what: "bounds",
-                    expected: d,
-                    got: bounds.len(),
-                });
-            }
-        }
+        self.check_dims(&[("bounds", bounds.len())])?;
         if self.store.dim == 0 {
             self.store = PointStore::new(bounds.len());
         }
@@ -602,9 +595,33 @@ impl<K: Kernel> PreferenceModel<K> {
         self.query
     }
 
-    /// Dimension of the feature space, once known (from the kernel or the first answer).
+    /// Dimension of the feature space, once known: the model learns it once, from its
+    /// bounds, an ARD kernel or its first answer, and refuses points of any other
+    /// dimension in every call (the one dimension rule).
     pub fn dim(&self) -> Option<usize> {
-        (self.store.dim > 0).then_some(self.store.dim)
+        (self.store.dim > 0)
+            .then_some(self.store.dim)
+            .or_else(|| self.kernel.dim())
+            .or_else(|| self.bounds.as_ref().map(Vec::len))
+    }
+
+    /// The dimension rule for one call's point sets `(name, dimension)`: each must have
+    /// the model's dimension or, while the model has none, the first set's. Returns it.
+    pub(crate) fn check_dims(&self, sets: &[(&'static str, usize)]) -> Result<usize> {
+        let Some(&(_, first)) = sets.first() else {
+            return Err(UuplError::Empty { what: "points" });
+        };
+        let expected = self.dim().unwrap_or(first);
+        for &(what, got) in sets {
+            if got != expected {
+                return Err(UuplError::DimensionMismatch {
+                    what,
+                    expected,
+                    got,
+                });
+            }
+        }
+        Ok(expected)
     }
 
     /// The unique points, in order of first appearance (winner before loser).
@@ -806,8 +823,7 @@ impl<K: Kernel> PreferenceModel<K> {
                 reason: "a model holds at most this many answers in memory",
             });
         }
-        let dim = self.check_dim("winners", winners.dim())?;
-        self.check_dim("losers", losers.dim())?;
+        let dim = self.check_dims(&[("winners", winners.dim()), ("losers", losers.dim())])?;
         if let Some(index) = (0..n).find(|&i| same_point(winners.row(i), losers.row(i))) {
             return Err(UuplError::SelfComparison { index });
         }
@@ -857,14 +873,22 @@ impl<K: Kernel> PreferenceModel<K> {
     }
 
     /// Runs `f` on the model and keeps its changes only if it succeeds: a call that
-    /// returns an error leaves the model exactly as it was.
+    /// returns an error leaves the model exactly as it was, and so does one that panics
+    /// (a bug: the model is restored, then the panic goes on to the caller, where the
+    /// Python bindings turn it into `NumericalError`).
     fn atomically<T>(&mut self, f: impl FnOnce(&mut Self) -> Result<T>) -> Result<T> {
         let saved = self.clone();
-        let out = f(self);
-        if out.is_err() {
-            *self = saved;
+        match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(self))) {
+            Ok(Ok(v)) => Ok(v),
+            Ok(Err(e)) => {
+                *self = saved;
+                Err(e)
+            }
+            Err(panic) => {
+                *self = saved;
+                std::panic::resume_unwind(panic)
+            }
         }
-        out
     }
 
     /// Replaces the uncertainty factors (e.g. after calibration) and refits, warm started
@@ -1079,17 +1103,6 @@ impl<K: Kernel> PreferenceModel<K> {
             }
         }
         self.k = k;
-    }
-
-    fn check_dim(&self, what: &'static str, got: usize) -> Result<usize> {
-        match self.dim() {
-            Some(expected) if expected != got => Err(UuplError::DimensionMismatch {
-                what,
-                expected,
-                got,
-            }),
-            _ => Ok(got),
-        }
     }
 
     fn problem(&self) -> Problem<'_> {
@@ -1331,15 +1344,7 @@ impl<K: Kernel> PreferenceModel<K> {
     // ----- prediction ----------------------------------------------------------------
 
     fn check_query_points(&self, what: &'static str, x: &Points<'_>) -> Result<()> {
-        if let Some(d) = self.dim().or(self.kernel.dim()) {
-            if x.dim() != d {
-                return Err(UuplError::DimensionMismatch {
-                    what,
-                    expected: d,
-                    got: x.dim(),
-                });
-            }
-        }
+        self.check_dims(&[(what, x.dim())])?;
         self.ensure_fitted()
     }
 
@@ -1380,7 +1385,7 @@ impl<K: Kernel> PreferenceModel<K> {
                         w * (-r2 / s2).exp()
                     })
                     .sum();
-                1.0 + norm * sum
+                1.0 + (norm * sum).min(crate::gmm::MAX_GMM_NORM)
             }
         }
     }
@@ -1393,7 +1398,8 @@ impl<K: Kernel> PreferenceModel<K> {
         if self.comparisons.is_empty() {
             return None;
         }
-        Some((2.0 * g.width() * g.width(), gaussian_norm(dim, g.width())))
+        let norm = gaussian_norm(dim, g.width()).min(crate::gmm::MAX_GMM_NORM);
+        Some((2.0 * g.width() * g.width(), norm))
     }
 
     /// Means and `V = L^{-1} S A k_X` (pairs x n; point space: `L^{-1} R k_X`, rank x n)
@@ -1457,7 +1463,7 @@ impl<K: Kernel> PreferenceModel<K> {
                         mean += kv * self.mean_weights[m];
                         sum += self.gmm_mass[m] * (-r2 / s2).exp();
                     }
-                    gs.push(1.0 + norm * sum);
+                    gs.push(1.0 + (norm * sum).min(crate::gmm::MAX_GMM_NORM));
                 }
                 None => {
                     for (m, k) in kx.iter_mut().enumerate() {
@@ -1532,9 +1538,12 @@ impl<K: Kernel> PreferenceModel<K> {
     }
 
     /// Mean and full covariance (`n x n`, row major) at the points of `x`; unified
-    /// (`Cov / (G G^T)`) when `unified` and GMM scaling is on.
+    /// (`Cov / (G G^T)`) when `unified` and GMM scaling is on. `n^2` above
+    /// [`MAX_CELLS`](crate::limits::MAX_CELLS) is refused with
+    /// [`UuplError::TooLarge`] before anything is allocated.
     pub fn predict_cov(&self, x: Points<'_>, unified: bool) -> Result<(Vec<f64>, Vec<f64>)> {
         self.check_query_points("x", &x)?;
+        crate::limits::check_cells("predict_cov: points x points", x.len(), x.len())?;
         let rows: Vec<&[f64]> = (0..x.len()).map(|i| x.row(i)).collect();
         let (means, v) = self.project(&rows);
         let g: Vec<f64> = rows
@@ -1559,8 +1568,7 @@ impl<K: Kernel> PreferenceModel<K> {
     pub fn predict_pair(&self, a: &[f64], b: &[f64], unified: bool) -> Result<PairPrediction> {
         let pa = Points::single("xa", a)?;
         let pb = Points::single("xb", b)?;
-        self.check_query_points("xa", &pa)?;
-        self.check_query_points("xb", &pb)?;
+        self.check_dims(&[("xa", pa.dim()), ("xb", pb.dim())])?;
         let mut both = a.to_vec();
         both.extend_from_slice(b);
         let (mean, cov) = self.predict_cov(Points::new(&both, a.len())?, unified)?;
@@ -1892,7 +1900,8 @@ impl<K: Kernel> PreferenceModel<K> {
         let np = self.kernel.log_lengthscales().len();
         let npts = self.store.len();
         let kernel = &self.kernel;
-        if let Some(k) = point_kernel.filter(|_| kernel.radial_slope(1.0, 1.0).is_some()) {
+        let radial = kernel.radial_slope(1.0, 1.0).is_some() && self.spread_is_finite();
+        if let Some(k) = point_kernel.filter(|_| radial) {
             return self.radial_gradient(qm, k);
         }
         let mut grad = vec![0.0; np];
@@ -1920,6 +1929,25 @@ impl<K: Kernel> PreferenceModel<K> {
             }
         }
         grad
+    }
+
+    /// Whether every squared coordinate spread of the stored points, in lengthscales, is
+    /// finite, so that [`radial_gradient`](Self::radial_gradient)'s sums of
+    /// `s_ab (x_aj - x_bj)^2` cannot meet `0 * inf` (points some 1e154 lengthscales
+    /// apart take the per-entry path, whose kernel gradients are 0 there).
+    fn spread_is_finite(&self) -> bool {
+        let theta = self.kernel.log_lengthscales();
+        let n = self.store.len();
+        (0..self.store.dim).all(|j| {
+            let column = (0..n).map(|a| self.store.get(a)[j]);
+            let (lo, hi, sum) = column.fold(
+                (f64::INFINITY, f64::NEG_INFINITY, 0.0),
+                |(lo, hi, sum), x| (lo.min(x), hi.max(x), sum + x),
+            );
+            let spread = hi - lo;
+            let w = (-2.0 * theta[if theta.len() == 1 { 0 } else { j }]).exp();
+            n == 0 || (sum.is_finite() && (spread * spread * w).is_finite())
+        })
     }
 
     /// [`gradient_from_point_sensitivity`](Self::gradient_from_point_sensitivity) for a

@@ -5,8 +5,17 @@ use std::collections::HashMap;
 use crate::error::{check_finite, Result, UuplError};
 
 /// Checks a box: at least one dimension, each `(lo, hi)` finite with `lo < hi` and a
-/// finite width `hi - lo` (so uniform sampling in it cannot overflow).
-pub(crate) fn check_bounds(bounds: &[(f64, f64)]) -> Result<()> {
+/// finite width `hi - lo` (so uniform sampling in it cannot overflow). Every box the crate
+/// takes is checked by this one rule.
+///
+/// ```
+/// use uupl_core::check_bounds;
+/// assert!(check_bounds(&[(0.0, 1.0), (-5.0, 5.0)]).is_ok());
+/// assert!(check_bounds(&[(1.0, 0.0)]).is_err());
+/// assert!(check_bounds(&[(-1e308, 1e308)]).is_err()); // the width overflows
+/// assert!(check_bounds(&[]).is_err());
+/// ```
+pub fn check_bounds(bounds: &[(f64, f64)]) -> Result<()> {
     if bounds.is_empty() {
         return Err(UuplError::Empty { what: "bounds" });
     }

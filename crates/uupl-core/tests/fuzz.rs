@@ -233,3 +233,254 @@ fn found_case_with_sharp_and_flat_scales_agrees_in_every_order() {
     agree(&m, &batch(&c, &reversed).unwrap(), &x, c.dim, 1e-8);
     agree(&m, &inc, &x, c.dim, 1e-8);
 }
+
+// ----- the one dimension rule, the memory caps, far distances, edited files -------------
+
+use uupl_core::{AnyKernel, Kernel, Matern, NewtonOptions, Nu, SolverSpace, MAX_CELLS};
+
+/// Every kernel family, isotropic and ARD in `dim` dimensions.
+fn kernels(dim: usize) -> Vec<AnyKernel> {
+    let ls: Vec<f64> = (0..dim).map(|i| 0.5 + 0.25 * i as f64).collect();
+    let mut out: Vec<AnyKernel> = vec![
+        Rbf::from_lengthscale(0.7).unwrap().into(),
+        Rbf::ard_from_lengthscales(&ls).unwrap().into(),
+    ];
+    for nu in [Nu::Half, Nu::ThreeHalves, Nu::FiveHalves] {
+        out.push(Matern::new(nu, 0.7).unwrap().into());
+        out.push(Matern::ard(nu, &ls).unwrap().into());
+    }
+    out
+}
+
+fn spaces() -> [SolverSpace; 3] {
+    [
+        SolverSpace::Pair,
+        SolverSpace::Point,
+        SolverSpace::Sparse { inducing: 4 },
+    ]
+}
+
+fn levels_for(k: &AnyKernel) -> UncertaintyLevels {
+    UncertaintyLevels::design(k).unwrap()
+}
+
+proptest! {
+    /// A model that does not know its dimension yet (isotropic kernel, no bounds, no
+    /// answers) learns it from the first answer's winner and refuses a loser, a later
+    /// point or a query of any other dimension, changing nothing.
+    #[test]
+    fn one_dimension_for_every_point_of_every_call(
+        dw in 1usize..6, dl in 1usize..6, later in 1usize..6, xs in prop::collection::vec(-2.0f64..2.0, 12),
+    ) {
+        let k: AnyKernel = Rbf::from_lengthscale(0.8).unwrap().into();
+        let mut m = PreferenceModel::new(k.clone(), levels_for(&k));
+        let before = m.to_json();
+        let (w, l) = (&xs[..dw], &xs[6..6 + dl]);
+        let added = m.add(w, l, Level::Confident);
+        if dw != dl {
+            prop_assert!(matches!(added, Err(UuplError::DimensionMismatch { what: "losers", .. })), "{added:?}");
+            prop_assert_eq!(m.to_json(), before);
+            prop_assert_eq!(m.dim(), None);
+            return Ok(());
+        }
+        if added.is_err() {
+            return Ok(()); // the same point twice: a documented error
+        }
+        prop_assert_eq!(m.dim(), Some(dw));
+        let before = m.to_json();
+        let p = &xs[..later];
+        let q = &xs[6..6 + later];
+        let calls: Vec<Result<(), UuplError>> = vec![
+            m.clone().add(p, q, Level::Uncertain).map(|_| ()),
+            m.predict(Points::new(p, later).unwrap()).map(|_| ()),
+            m.predict_pair(&xs[..dw], q, true).map(|_| ()),
+            m.predict_cov(Points::new(p, later).unwrap(), true).map(|_| ()),
+            m.information_gain(Points::new(p, later).unwrap(), Points::new(q, later).unwrap()).map(|_| ()),
+            m.expected_variance_reduction(
+                Points::new(&xs[..dw], dw).unwrap(),
+                Points::new(&xs[6..6 + dw], dw).unwrap(),
+                Points::new(p, later).unwrap(),
+            ).map(|_| ()),
+            m.next_query(&vec![(-1.0, 1.0); later], 0).map(|_| ()),
+        ];
+        for (i, r) in calls.into_iter().enumerate() {
+            if later == dw {
+                prop_assert!(!matches!(r, Err(UuplError::DimensionMismatch { .. })), "call {i}: {r:?}");
+            } else {
+                prop_assert!(matches!(r, Err(UuplError::DimensionMismatch { .. })), "call {i}: {r:?}");
+            }
+        }
+        prop_assert_eq!(m.to_json(), before);
+    }
+
+    /// Points whose distances (in lengthscales) overflow a squared float: every kernel
+    /// and every solver space gives finite predictions, evidence and gradients, or a
+    /// documented error, and never a panic.
+    #[test]
+    fn far_distances_give_finite_answers_for_every_kernel_and_solver(
+        exponent in 150.0f64..300.0, dim in 1usize..4, level in level(),
+    ) {
+        let far = 10f64.powf(exponent);
+        for k in kernels(dim) {
+            for space in spaces() {
+                let mut m = PreferenceModel::new(k.clone(), levels_for(&k))
+                    .with_newton(NewtonOptions { space, ..NewtonOptions::default() })
+                    .unwrap();
+                let origin = vec![0.0; dim];
+                let mut away = vec![0.0; dim];
+                away[0] = far;
+                let mut other = vec![-far; dim];
+                other[dim - 1] = 1.0;
+                m.add(&origin, &away, level).unwrap();
+                m.add(&other, &origin, Level::Uncertain).unwrap();
+                m.add(&away, &other, Level::VeryConfident).unwrap();
+                let x: Vec<f64> = origin.iter().chain(&away).chain(&other).copied().collect();
+                let p = m.predict(Points::new(&x, dim).unwrap()).unwrap();
+                for i in 0..3 {
+                    prop_assert!(p.mean[i].is_finite() && p.variance[i].is_finite() && p.g[i].is_finite(),
+                        "{} {space:?}: {p:?}", k.kind());
+                }
+                prop_assert!(m.log_evidence().unwrap().is_finite());
+                if space != (SolverSpace::Sparse { inducing: 4 }) {
+                    for g in m.log_evidence_gradient().unwrap() {
+                        prop_assert!(g.is_finite(), "{} {space:?}: gradient {g}", k.kind());
+                    }
+                }
+                let back = PreferenceModel::<AnyKernel>::from_json(&m.to_json()).unwrap();
+                prop_assert_eq!(back.to_json(), m.to_json());
+            }
+        }
+    }
+
+    /// An edited model file (any number replaced, any array cut or grown, any field
+    /// dropped) is read or refused with an error; it never panics.
+    #[test]
+    fn edited_files_are_read_or_refused(
+        sparse in any::<bool>(), edits in prop::collection::vec((any::<prop::sample::Index>(), 0usize..9), 1..4),
+    ) {
+        let k: AnyKernel = Matern::new(Nu::ThreeHalves, 0.8).unwrap().into();
+        let space = if sparse { SolverSpace::Sparse { inducing: 3 } } else { SolverSpace::Auto };
+        let mut m = PreferenceModel::new(k.clone(), levels_for(&k))
+            .with_bounds(&[(-2.0, 2.0), (-2.0, 2.0)])
+            .unwrap()
+            .with_newton(NewtonOptions { space, ..NewtonOptions::default() })
+            .unwrap();
+        for i in 0..6 {
+            let t = i as f64 * 0.5;
+            m.add(&[t - 1.0, 0.3 * t], &[1.0 - t, -0.2 * t], Level::from_number(1 + i % 4).unwrap()).unwrap();
+        }
+        let mut file: serde_json::Value = serde_json::from_str(&m.to_json()).unwrap();
+        for (at, how) in edits {
+            edit(&mut file, at, how);
+        }
+        let text = file.to_string();
+        let read = std::panic::catch_unwind(|| PreferenceModel::<AnyKernel>::from_json(&text));
+        prop_assert!(read.is_ok(), "from_json panicked on {text}");
+        if let Ok(Ok(back)) = read {
+            // what is read is a working model
+            let x = [0.1, 0.2, -0.5, 0.7];
+            if let Ok(p) = back.predict(Points::new(&x, 2).unwrap()) {
+                prop_assert!(p.mean.iter().chain(&p.variance).all(|v| v.is_finite()));
+            }
+        }
+    }
+}
+
+/// The JSON pointers of every leaf (`leaf = true`) or every array and object of `v`,
+/// depth first.
+fn paths(v: &serde_json::Value, at: String, leaf: bool, out: &mut Vec<String>) {
+    use serde_json::Value;
+    let children: Vec<(String, &Value)> = match v {
+        Value::Array(a) => a
+            .iter()
+            .enumerate()
+            .map(|(i, x)| (i.to_string(), x))
+            .collect(),
+        Value::Object(o) => o
+            .iter()
+            .map(|(k, x)| (k.replace('~', "~0").replace('/', "~1"), x))
+            .collect(),
+        _ => Vec::new(),
+    };
+    let container = matches!(v, Value::Array(_) | Value::Object(_));
+    if (leaf && children.is_empty()) || (!leaf && container) {
+        out.push(at.clone());
+    }
+    for (k, x) in children {
+        paths(x, format!("{at}/{k}"), leaf, out);
+    }
+}
+
+/// One edit of kind `how` at the `at`-th leaf (`how < 6`) or container.
+fn edit(file: &mut serde_json::Value, at: prop::sample::Index, how: usize) {
+    use serde_json::{json, Value};
+    let mut targets = Vec::new();
+    paths(file, String::new(), how < 6, &mut targets);
+    let Some(target) = file.pointer_mut(&targets[at.index(targets.len())]) else {
+        return;
+    };
+    match (target, how) {
+        (leaf, 0..=5) => {
+            *leaf = match how {
+                0 => json!(0),
+                1 => json!(-1),
+                2 => json!(1e308),
+                3 => json!(u64::MAX),
+                4 => json!(0.5),
+                _ => json!(1_000_000_000u64),
+            }
+        }
+        (Value::Array(a), 6) => {
+            a.pop();
+        }
+        (Value::Array(a), 7) => {
+            let last = a.last().cloned().unwrap_or(json!(0));
+            a.push(last);
+        }
+        (Value::Array(a), _) => a.clear(),
+        (Value::Object(o), _) => {
+            let key = o.keys().next().cloned();
+            if let Some(k) = key {
+                o.remove(&k);
+            }
+        }
+        _ => {}
+    }
+}
+
+/// The caps hold before anything is allocated: a covariance of 16,385 points (2^28 +
+/// 2^15 + 1 cells) and a reference set whose projections would pass 2 GiB are refused
+/// with `TooLarge` naming the cap.
+#[test]
+fn sizes_above_the_cap_are_refused_before_allocating() {
+    let k = Rbf::from_lengthscale(0.5).unwrap();
+    let mut m = PreferenceModel::new(k.clone(), UncertaintyLevels::design(&k).unwrap());
+    m.add(&[0.0], &[1.0], Level::Confident).unwrap();
+    let n = 16_385;
+    let x: Vec<f64> = (0..n).map(|i| i as f64 * 1e-3).collect();
+    let err = m
+        .predict_cov(Points::new(&x, 1).unwrap(), true)
+        .unwrap_err();
+    assert!(
+        matches!(err, UuplError::TooLarge { size, limit, .. } if size == n * n && limit == MAX_CELLS),
+        "{err:?}"
+    );
+    // just below: fine (a small n keeps the test fast; the check is arithmetic)
+    assert!(m
+        .predict_cov(Points::new(&x[..100], 1).unwrap(), true)
+        .is_ok());
+    let refs: Vec<f64> = (0..(MAX_CELLS / 512 + 1))
+        .map(|i| i as f64 * 1e-9)
+        .collect();
+    let err = m
+        .expected_variance_reduction(
+            Points::new(&[0.2], 1).unwrap(),
+            Points::new(&[0.8], 1).unwrap(),
+            Points::new(&refs, 1).unwrap(),
+        )
+        .unwrap_err();
+    assert!(
+        matches!(err, UuplError::TooLarge { limit, .. } if limit == MAX_CELLS),
+        "{err:?}"
+    );
+}

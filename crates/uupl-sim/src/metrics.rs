@@ -18,6 +18,15 @@ pub fn pearson(a: &[f64], b: &[f64]) -> Result<f64> {
             what: "values (need at least two)",
         });
     }
+    for (what, v) in [("a", a), ("b", b)] {
+        if let Some(index) = v.iter().position(|x| !x.is_finite()) {
+            return Err(UuplError::NonFinite {
+                what,
+                index,
+                value: v[index],
+            });
+        }
+    }
     let n = a.len() as f64;
     let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
     let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);

@@ -117,6 +117,21 @@ impl SimulatedPerson {
         Ok(self)
     }
 
+    /// How far this person's random stream has advanced (ChaCha8 word position), so that
+    /// a copy [`at_draws`](Self::at_draws) answers as this person would from now on.
+    #[must_use]
+    pub fn draws(&self) -> u128 {
+        self.rng.get_word_pos()
+    }
+
+    /// The same person with the random stream advanced to `draws` (from
+    /// [`draws`](Self::draws)): the exact continuation of a saved person.
+    #[must_use]
+    pub fn at_draws(mut self, draws: u128) -> Self {
+        self.rng.set_word_pos(draws);
+        self
+    }
+
     /// The level this person gives a gap of `|gap|`.
     #[must_use]
     pub fn level_for(&self, gap: f64) -> Level {

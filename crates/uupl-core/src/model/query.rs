@@ -276,11 +276,14 @@ impl<K: Kernel> PreferenceModel<K> {
         reference: Points<'_>,
         measure: ReferenceMeasure,
     ) -> Result<Vec<f64>> {
-        self.check_pairs(&a, &b)?;
+        self.check_pairs_and(&a, &b, Some(&reference))?;
         if reference.is_empty() {
             return Err(UuplError::Empty { what: "reference" });
         }
-        self.check_query_points("reference", &reference)?;
+        // V_R = L^{-1} S A k_R (a column per reference point, a row per pair or point) and
+        // each block's covariances with them (a column per point of the block)
+        let rows = self.pairs.len().max(self.store.len()).max(2 * BLOCK);
+        crate::limits::check_cells("reference points x compared pairs", reference.len(), rows)?;
         let refs: Vec<&[f64]> = (0..reference.len()).map(|i| reference.row(i)).collect();
         let sc = Scorer {
             measure,
@@ -325,6 +328,18 @@ impl<K: Kernel> PreferenceModel<K> {
     }
 
     fn check_pairs(&self, a: &Points<'_>, b: &Points<'_>) -> Result<()> {
+        self.check_pairs_and(a, b, None)
+    }
+
+    /// Candidate pairs `(a_i, b_i)` (and reference points): as many rows in `a` as in `b`,
+    /// one dimension for all (the model's), a candidate set within
+    /// [`MAX_CELLS`](crate::limits::MAX_CELLS), and a fitted model.
+    fn check_pairs_and(
+        &self,
+        a: &Points<'_>,
+        b: &Points<'_>,
+        reference: Option<&Points<'_>>,
+    ) -> Result<()> {
         if a.len() != b.len() {
             return Err(UuplError::LengthMismatch {
                 what: "XB",
@@ -333,14 +348,11 @@ impl<K: Kernel> PreferenceModel<K> {
                 expected: a.len(),
             });
         }
-        if a.dim() != b.dim() {
-            return Err(UuplError::DimensionMismatch {
-                what: "xb",
-                expected: a.dim(),
-                got: b.dim(),
-            });
-        }
-        self.check_query_points("xa", a)
+        let mut sets = vec![("XA", a.dim()), ("XB", b.dim())];
+        sets.extend(reference.map(|r| ("reference", r.dim())));
+        let d = self.check_dims(&sets)?;
+        crate::limits::check_cells("candidate pairs x 2 dimensions", a.len(), 2 * d)?;
+        self.ensure_fitted()
     }
 
     /// Index of the candidate pair with the best score under the model's
@@ -455,17 +467,16 @@ impl<K: Kernel> PreferenceModel<K> {
         goal: QueryGoal,
     ) -> Result<(Vec<f64>, Vec<f64>)> {
         check_bounds(bounds)?;
-        let d = bounds.len();
-        if let Some(expected) = self.dim().or(self.kernel.dim()) {
-            if expected != d {
-                return Err(UuplError::DimensionMismatch {
-                    what: "bounds",
-                    expected,
-                    got: d,
-                });
-            }
-        }
+        let d = self.check_dims(&[("bounds", bounds.len())])?;
         self.ensure_fitted()?;
+        let q = &self.query;
+        crate::limits::check_cells("screening pairs x 2 dimensions", q.screening_pairs, 2 * d)?;
+        let rows = self.pairs.len().max(self.store.len()).max(2 * BLOCK);
+        crate::limits::check_cells(
+            "reference points x compared pairs",
+            q.reference_points,
+            rows,
+        )?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         if self.len() < self.query.initial_random {
             // the number of answers enters the draw, so the same seed asks a new pair

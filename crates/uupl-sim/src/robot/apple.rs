@@ -594,14 +594,20 @@ pub struct TruthTable {
     pub reward: Vec<f64>,
 }
 
+/// Most points per axis of a [`TruthTable`]: 64^3 = 262,144 rapier rollouts (minutes on
+/// two cores); the study uses 6.
+pub const MAX_GRID_SIDE: usize = 64;
+
 impl TruthTable {
     /// `side^3` rollouts over [`FEATURE_BOUNDS`]; `side >= 2`.
     pub fn compute(side: usize) -> Result<Self, RobotError> {
         use rayon::prelude::*;
-        if side < 2 {
+        if !(2..=MAX_GRID_SIDE).contains(&side) {
             return Err(RobotError::Parameter {
                 name: "grid side",
-                reason: format!("need at least 2 points per axis, got {side}"),
+                reason: format!(
+                    "need 2..={MAX_GRID_SIDE} points per axis (side^3 rapier rollouts), got {side}"
+                ),
             });
         }
         let axis = |k: usize| -> Vec<f64> {

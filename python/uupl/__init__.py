@@ -21,6 +21,8 @@ from __future__ import annotations
 
 from uupl import elicit, errors, robot, sim
 from uupl._uupl import (
+    GMM_WIDTH_RANGE,
+    MAX_CELLS,
     MODEL_FORMAT_VERSION,
     RBF,
     REPEAT_RADIUS,
@@ -44,6 +46,8 @@ from uupl.errors import (
 )
 
 __all__ = [
+    "GMM_WIDTH_RANGE",
+    "MAX_CELLS",
     "MODEL_FORMAT_VERSION",
     "REPEAT_RADIUS",
     "SCALE_RANGE",

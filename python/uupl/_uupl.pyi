@@ -20,6 +20,8 @@ __all__ = [
     "AdaptiveStop",
     "GmmScaling",
     "calibration_study",
+    "GMM_WIDTH_RANGE",
+    "MAX_CELLS",
     "MODEL_FORMAT_VERSION",
     "REPEAT_RADIUS",
     "SCALE_RANGE",
@@ -40,6 +42,11 @@ __all__ = [
 ]
 
 MODEL_FORMAT_VERSION: int
+#: Most float64 cells (rows x columns) of one matrix or batch the library allocates (2**28,
+#: 2 GiB): ``predict_cov``, kernel matrices, reference sets, candidate sets.
+MAX_CELLS: int
+#: The widths a ``GmmScaling`` takes, in lengthscales.
+GMM_WIDTH_RANGE: tuple[float, float]
 SCALE_RANGE: tuple[float, float]
 REPEAT_RADIUS: float
 

@@ -25,8 +25,8 @@ True
 
 from __future__ import annotations
 
-from uupl._uupl import SimTask as Task
 from uupl._uupl import (
+    SimTask,  # noqa: F401  (pickle finds the class by its own name)
     SimulatedPerson,
     calibration_study,
     learned_function,
@@ -35,6 +35,7 @@ from uupl._uupl import (
     run_trials,
     variance_study,
 )
+from uupl._uupl import SimTask as Task
 from uupl._uupl import methods as _methods
 
 

@@ -5,7 +5,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyString;
 use pyo3::Borrowed;
 
-use crate::errors::{invalid, type_error};
+use crate::errors::{invalid, type_error, OrPy};
 
 /// Any array-like of real numbers as a contiguous `f64` array (copy only when needed).
 /// Strings, booleans, complex and object arrays are a `TypeError` naming `name`.
@@ -178,16 +178,21 @@ pub fn integer(name: &str, obj: &Bound<'_, PyAny>, lo: i128, hi: i128) -> PyResu
     Ok(v)
 }
 
-/// Box bounds `(d, 2)`.
+/// Box bounds `(d, 2)`, checked by the core's one box rule
+/// ([`uupl_core::check_bounds`]: finite `lo < hi` with a finite width).
 pub fn bounds(obj: &Bound<'_, PyAny>) -> PyResult<Vec<(f64, f64)>> {
     let (shape, data) = as_f64("bounds", obj)?;
-    match shape.as_slice() {
-        [_, 2] => Ok(data.chunks(2).map(|c| (c[0], c[1])).collect()),
-        [2] => Ok(vec![(data[0], data[1])]),
-        s => Err(invalid(format!(
-            "bounds must have shape (d, 2) (one (lo, hi) row per dimension), got shape {s:?}"
-        ))),
-    }
+    let b: Vec<(f64, f64)> = match shape.as_slice() {
+        [_, 2] => data.chunks(2).map(|c| (c[0], c[1])).collect(),
+        [2] => vec![(data[0], data[1])],
+        s => {
+            return Err(invalid(format!(
+                "bounds must have shape (d, 2) (one (lo, hi) row per dimension), got shape {s:?}"
+            )))
+        }
+    };
+    uupl_core::check_bounds(&b).py()?;
+    Ok(b)
 }
 
 /// `Vec` to a 1-D numpy array.
@@ -214,6 +219,70 @@ impl<'a, 'py> FromPyObject<'a, 'py> for Seed {
     type Error = PyErr;
     fn extract(obj: Borrowed<'a, 'py, PyAny>) -> PyResult<Self> {
         Ok(Seed(integer("seed", &obj, 0, i128::from(u64::MAX))? as u64))
+    }
+}
+
+/// What a `__reduce__` returns: the callable that rebuilds an object and its arguments.
+pub type Reduced<'py, A> = PyResult<(Bound<'py, PyAny>, A)>;
+
+/// One real-number argument: a Python or numpy integer or float (anything with
+/// `__float__` or `__index__` that is not a `bool`). `bool` (Python's or numpy's), strings
+/// and other types are a `TypeError`; an integer beyond the range of a float is an
+/// `InvalidInputError`. Finiteness and ranges are the core's to check.
+pub fn real(name: &str, obj: &Bound<'_, PyAny>) -> PyResult<f64> {
+    let type_name = obj.get_type().name()?.to_string();
+    if matches!(type_name.as_str(), "bool" | "bool_") {
+        return Err(type_error(format!(
+            "{name} must be a number (int or float), not a bool"
+        )));
+    }
+    if obj.is_instance_of::<PyString>()
+        || !(obj.hasattr("__float__")? || obj.hasattr("__index__")?)
+    {
+        return Err(type_error(format!(
+            "{name} must be a number (int or float), got {type_name}"
+        )));
+    }
+    obj.extract::<f64>().map_err(|e| {
+        if e.is_instance_of::<pyo3::exceptions::PyOverflowError>(obj.py()) {
+            invalid(format!(
+                "{name} must be a number within the range of a float (about 1.8e308), got \
+                 an integer with {} digits",
+                obj.str().map_or(0, |s| s.len().unwrap_or(0))
+            ))
+        } else {
+            type_error(format!(
+                "{name} must be a number (int or float), got {type_name}: {e}"
+            ))
+        }
+    })
+}
+
+/// A real-number argument by [`real`], for PyO3 signatures (PyO3 notes the argument's
+/// name on the exception).
+#[derive(Debug, Clone, Copy)]
+pub struct Real(pub f64);
+
+impl<'a, 'py> FromPyObject<'a, 'py> for Real {
+    type Error = PyErr;
+    fn extract(obj: Borrowed<'a, 'py, PyAny>) -> PyResult<Self> {
+        Ok(Real(real("the argument", &obj)?))
+    }
+}
+
+/// Three level cuts `1 >= c1 > c2 > c3 > 0` (checked by the simulation crate): a sequence
+/// of three real numbers by the one number rule ([`vector`]: `bool`s are a `TypeError`).
+#[derive(Debug, Clone, Copy)]
+pub struct Cuts(pub [f64; 3]);
+
+impl<'a, 'py> FromPyObject<'a, 'py> for Cuts {
+    type Error = PyErr;
+    fn extract(obj: Borrowed<'a, 'py, PyAny>) -> PyResult<Self> {
+        let v = vector("cuts", &obj)?;
+        let n = v.len();
+        v.try_into()
+            .map(Cuts)
+            .map_err(|_| invalid(format!("cuts must have 3 entries (c1 > c2 > c3), got {n}")))
     }
 }
 

@@ -3,6 +3,8 @@
 //! The exception classes live in `uupl/errors.py` (so they can derive from both
 //! `UuplError` and `ValueError`); this module looks them up and raises them.
 
+use std::panic::{catch_unwind, AssertUnwindSafe};
+
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use uupl_core::UuplError;
@@ -62,4 +64,37 @@ pub fn invalid(msg: String) -> PyErr {
 /// A plain `TypeError`.
 pub fn type_error(msg: String) -> PyErr {
     PyTypeError::new_err(msg)
+}
+
+/// Runs `f`, turning a panic into [`UuplError::Numerical`] (raised as `NumericalError`):
+/// the last resort of the binding boundary, so that no panic reaches Python as a
+/// `BaseException`. A panic is a bug (each one found is fixed where it arises); the core
+/// restores a model that panicked while changing, so the call changes nothing.
+pub fn guarded<T, E: From<UuplError>>(f: impl FnOnce() -> Result<T, E>) -> Result<T, E> {
+    catch_unwind(AssertUnwindSafe(f)).unwrap_or_else(|payload| Err(panic_error(payload).into()))
+}
+
+/// The [`UuplError::Numerical`] of a caught panic, with its message.
+pub fn panic_error(payload: Box<dyn std::any::Any + Send>) -> UuplError {
+    let what = payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without a message".into());
+    UuplError::Numerical {
+        what: "internal error",
+        reason: format!(
+            "{what} (a bug in uupl: please report it with the call that raised; the call \
+             changed nothing)"
+        ),
+    }
+}
+
+/// `f` without the GIL, [`guarded`], its error raised as a `uupl.errors` exception: every
+/// heavy call of the bindings goes through here.
+pub fn detached<T: Send>(
+    py: Python<'_>,
+    f: impl FnOnce() -> uupl_core::Result<T> + Send,
+) -> PyResult<T> {
+    py.detach(|| guarded(f)).py()
 }

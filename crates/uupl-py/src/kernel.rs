@@ -2,11 +2,11 @@
 //! ([`AnyKernel`]), so a model holds either.
 
 use pyo3::prelude::*;
-use pyo3::types::{PyBool, PyFloat};
+use pyo3::types::{PyBool, PyFloat, PyInt};
 use uupl_core::{AnyKernel, Kernel, Lengthscales, Matern, Nu, Rbf, RbfScales};
 
-use crate::convert;
-use crate::errors::{invalid, type_error, OrPy};
+use crate::convert::{self, Real};
+use crate::errors::{detached, invalid, type_error, OrPy};
 
 fn scalar_or_vec(name: &str, obj: &Bound<'_, PyAny>) -> PyResult<Result<f64, Vec<f64>>> {
     if obj.is_instance_of::<PyBool>() {
@@ -14,8 +14,12 @@ fn scalar_or_vec(name: &str, obj: &Bound<'_, PyAny>) -> PyResult<Result<f64, Vec
             "{name} must be a number or a sequence of numbers, got a bool"
         )));
     }
-    if obj.is_instance_of::<PyFloat>() || obj.extract::<i64>().is_ok() {
-        return Ok(Ok(obj.extract::<f64>()?));
+    // a Python or numpy number (not a sequence): one value, by the one number rule
+    if obj.is_instance_of::<PyFloat>()
+        || obj.is_instance_of::<PyInt>()
+        || !obj.hasattr("__len__")?
+    {
+        return Ok(Ok(convert::real(name, obj)?));
     }
     Ok(Err(convert::vector(name, obj)?))
 }
@@ -44,12 +48,18 @@ fn gram<'py>(
         )));
     }
     let (n, m) = (xs.len() / dx, ys.len() / dy);
-    let mut out = Vec::with_capacity(n * m);
-    for a in xs.chunks(dx) {
-        for b in ys.chunks(dy) {
-            out.push(k.eval(a, b));
+    let out = detached(py, || {
+        uupl_core::Points::named("X", &xs, dx)?;
+        uupl_core::Points::named("Y", &ys, dy)?;
+        uupl_core::limits::check_cells("kernel matrix: rows of X x rows of Y", n, m)?;
+        let mut out = Vec::with_capacity(n * m);
+        for a in xs.chunks(dx) {
+            for b in ys.chunks(dy) {
+                out.push(k.eval(a, b));
+            }
         }
-    }
+        Ok(out)
+    })?;
     Ok(convert::array2(py, out, n, m)?.into_any())
 }
 
@@ -91,12 +101,13 @@ pub struct PyRbf {
 #[pymethods]
 impl PyRbf {
     #[new]
-    #[pyo3(signature = (gamma=None, lengthscale=None, variance=1.0))]
+    #[pyo3(signature = (gamma=None, lengthscale=None, variance=Real(1.0)), text_signature = "(gamma=None, lengthscale=None, variance=1.0)")]
     fn new(
         gamma: Option<&Bound<'_, PyAny>>,
         lengthscale: Option<&Bound<'_, PyAny>>,
-        variance: f64,
+        variance: Real,
     ) -> PyResult<Self> {
+        let Real(variance) = variance;
         let given = gamma.is_some() || lengthscale.is_some();
         let k = match (gamma, lengthscale) {
             (Some(g), None) => match scalar_or_vec("gamma", g)? {
@@ -171,6 +182,15 @@ impl PyRbf {
     fn __eq__(&self, other: &Self) -> bool {
         self.inner == other.inner && self.given == other.given
     }
+
+    /// Pickle and copy: the constructor's arguments (``gamma`` exact as floats).
+    fn __reduce__<'py>(&self, py: Python<'py>) -> convert::Reduced<'py, Bound<'py, PyAny>> {
+        let args = (self.gamma(py), py.None(), self.inner.variance());
+        Ok((
+            py.get_type::<PyRbf>().into_any(),
+            args.into_pyobject(py)?.into_any(),
+        ))
+    }
 }
 
 /// Matern kernel ``k(x, y) = variance * phi_nu(r)``, ``r = ||(x - y) / lengthscale||``,
@@ -205,8 +225,9 @@ pub struct PyMatern {
 #[pymethods]
 impl PyMatern {
     #[new]
-    #[pyo3(signature = (nu=2.5, lengthscale=None, variance=1.0))]
-    fn new(nu: f64, lengthscale: Option<&Bound<'_, PyAny>>, variance: f64) -> PyResult<Self> {
+    #[pyo3(signature = (nu=Real(2.5), lengthscale=None, variance=Real(1.0)), text_signature = "(nu=2.5, lengthscale=None, variance=1.0)")]
+    fn new(nu: Real, lengthscale: Option<&Bound<'_, PyAny>>, variance: Real) -> PyResult<Self> {
+        let (Real(nu), Real(variance)) = (nu, variance);
         let nu = Nu::from_value(nu).py()?;
         let k = match lengthscale {
             Some(l) => match scalar_or_vec("lengthscale", l)? {
@@ -271,6 +292,19 @@ impl PyMatern {
 
     fn __eq__(&self, other: &Self) -> bool {
         self.inner == other.inner && self.given == other.given
+    }
+
+    /// Pickle and copy: the constructor's arguments (exact as floats).
+    fn __reduce__<'py>(&self, py: Python<'py>) -> convert::Reduced<'py, Bound<'py, PyAny>> {
+        let args = (
+            self.inner.nu().value(),
+            self.lengthscale(py),
+            self.inner.variance(),
+        );
+        Ok((
+            py.get_type::<PyMatern>().into_any(),
+            args.into_pyobject(py)?.into_any(),
+        ))
     }
 }
 

@@ -4,8 +4,8 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use uupl_core::{Level, LevelDesign, UncertaintyLevels};
 
-use crate::convert;
-use crate::errors::{invalid, OrPy};
+use crate::convert::{self, Real};
+use crate::errors::{detached, invalid, OrPy};
 use crate::kernel::kernel_arg;
 
 /// Parses a level number.
@@ -91,14 +91,18 @@ impl PyLevels {
     /// reference_sq_dist : float, default 2.0
     ///     Squared distance of the reference pair, in lengthscales.
     #[staticmethod]
-    #[pyo3(signature = (kernel, branch="rising", fractions=None, reference_sq_dist=2.0))]
+    #[pyo3(signature = (kernel, branch="rising", fractions=None, reference_sq_dist=Real(2.0)), text_signature = "(kernel, branch='rising', fractions=None, reference_sq_dist=2.0)")]
     fn design(
         kernel: &Bound<'_, PyAny>,
         branch: &str,
-        fractions: Option<Vec<f64>>,
-        reference_sq_dist: f64,
+        fractions: Option<&Bound<'_, PyAny>>,
+        reference_sq_dist: Real,
     ) -> PyResult<Self> {
         let (k, _) = kernel_arg(kernel)?;
+        let fractions = fractions
+            .map(|f| convert::vector("fractions", f))
+            .transpose()?;
+        let Real(reference_sq_dist) = reference_sq_dist;
         Ok(Self::wrap(
             design(branch, fractions, reference_sq_dist)?
                 .levels(&k)
@@ -108,8 +112,8 @@ impl PyLevels {
 
     /// The same ``u`` for every level (``sqrt(2)`` reproduces BoTorch's PairwiseGP).
     #[staticmethod]
-    fn constant(u: f64) -> PyResult<Self> {
-        Ok(Self::wrap(UncertaintyLevels::constant(u).py()?))
+    fn constant(u: Real) -> PyResult<Self> {
+        Ok(Self::wrap(UncertaintyLevels::constant(u.0).py()?))
     }
 
     /// ``u_1 .. u_4`` as an array of shape (4,).
@@ -148,6 +152,32 @@ impl PyLevels {
     fn __eq__(&self, other: &Self) -> bool {
         self.inner == other.inner
     }
+
+    /// Pickle and copy: the scales (exact as floats) and the calibration report.
+    fn __reduce__<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> convert::Reduced<'py, (Vec<f64>, Option<String>)> {
+        let report = self
+            .report
+            .as_ref()
+            .map(|r| serde_json::to_string(r).expect("a report serializes"));
+        Ok((
+            py.get_type::<PyLevels>().getattr("_from_state")?,
+            (self.inner.as_array().to_vec(), report),
+        ))
+    }
+
+    /// Rebuilds pickled levels (see ``__reduce__``).
+    #[staticmethod]
+    fn _from_state(u: &Bound<'_, PyAny>, report: Option<&str>) -> PyResult<Self> {
+        let mut levels = Self::new(u)?;
+        levels.report = report
+            .map(serde_json::from_str::<uupl_core::CalibrationReport>)
+            .transpose()
+            .map_err(|e| invalid(format!("a pickled calibration report: {e}")))?;
+        Ok(levels)
+    }
 }
 
 /// Uncertainty-weighted GMM scaling of the predictive variance:
@@ -169,8 +199,9 @@ pub struct PyGmm {
 #[pymethods]
 impl PyGmm {
     #[new]
-    #[pyo3(signature = (weights=None, width=uupl_core::gmm::DEFAULT_GMM_WIDTH))]
-    fn new(weights: Option<&Bound<'_, PyAny>>, width: f64) -> PyResult<Self> {
+    #[pyo3(signature = (weights=None, width=Real(uupl_core::gmm::DEFAULT_GMM_WIDTH)), text_signature = "(weights=None, width=0.63)")]
+    fn new(weights: Option<&Bound<'_, PyAny>>, width: Real) -> PyResult<Self> {
+        let Real(width) = width;
         let w = match weights {
             None => uupl_core::gmm::DEFAULT_GMM_WEIGHTS,
             Some(w) => convert::vector("weights", w)?
@@ -194,6 +225,18 @@ impl PyGmm {
     #[getter]
     fn width(&self) -> f64 {
         self.inner.width()
+    }
+
+    /// Pickle and copy: the constructor's arguments, exact as floats.
+    fn __reduce__<'py>(&self, py: Python<'py>) -> convert::Reduced<'py, (Vec<f64>, f64)> {
+        Ok((
+            py.get_type::<PyGmm>().into_any(),
+            (self.inner.weights().to_vec(), self.inner.width()),
+        ))
+    }
+
+    fn __eq__(&self, other: &Self) -> bool {
+        self.inner == other.inner
     }
 
     fn __repr__(&self) -> String {
@@ -232,11 +275,12 @@ pub fn calibrate(
     py: Python<'_>,
     gaps: &Bound<'_, PyAny>,
     levels: &Bound<'_, PyAny>,
-    f_range: f64,
+    f_range: Real,
     kernel: &Bound<'_, PyAny>,
     branch: &str,
     defaults: Option<&PyLevels>,
 ) -> PyResult<PyLevels> {
+    let Real(f_range) = f_range;
     let (kernel, _) = kernel_arg(kernel)?;
     let g = convert::vector("gaps", gaps)?;
     let lv: Vec<Level> = convert::integers("levels", levels, 1, 4)?
@@ -248,9 +292,9 @@ pub fn calibrate(
         Some(l) => l.inner,
         None => d.levels(&kernel).py()?,
     };
-    let cal = py
-        .detach(|| uupl_core::calibrate(&g, &lv, f_range, &d, &kernel, &defaults))
-        .py()?;
+    let cal = detached(py, || {
+        uupl_core::calibrate(&g, &lv, f_range, &d, &kernel, &defaults)
+    })?;
     Ok(PyLevels {
         inner: cal.levels,
         report: Some(cal.report),
@@ -260,7 +304,7 @@ pub fn calibrate(
 /// The MAP gap ``Delta f_Lap(u)`` of one comparison between two points with kernel
 /// correlation ``k12`` under prior variance ``variance`` (paper Fig. 4).
 #[pyfunction]
-#[pyo3(signature = (u, k12, variance=1.0))]
-pub fn delta_f_lap(u: f64, k12: f64, variance: f64) -> PyResult<f64> {
-    uupl_core::delta_f_lap(u, k12, variance).py()
+#[pyo3(signature = (u, k12, variance=Real(1.0)), text_signature = "(u, k12, variance=1.0)")]
+pub fn delta_f_lap(py: Python<'_>, u: Real, k12: Real, variance: Real) -> PyResult<f64> {
+    detached(py, || uupl_core::delta_f_lap(u.0, k12.0, variance.0))
 }

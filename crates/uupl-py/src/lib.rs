@@ -28,6 +28,8 @@ fn _uupl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("MODEL_FORMAT_VERSION", uupl_core::MODEL_VERSION)?;
     m.add("SCALE_RANGE", uupl_core::SCALE_RANGE)?;
     m.add("REPEAT_RADIUS", uupl_core::REPEAT_RADIUS)?;
+    m.add("MAX_CELLS", uupl_core::MAX_CELLS)?;
+    m.add("GMM_WIDTH_RANGE", uupl_core::gmm::GMM_WIDTH_RANGE)?;
     // re-exported by uupl.sim
     m.add_class::<sim::PyPerson>()?;
     m.add_function(wrap_pyfunction!(sim::pearson, m)?)?;

@@ -9,8 +9,12 @@ use uupl_core::{
     PreferenceModel, QueryGoal, UncertaintyLevels, VarianceFit,
 };
 
-use crate::convert;
-use crate::errors::{invalid, to_py, type_error, OrPy};
+use crate::convert::{self, Real};
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::{Mutex, PoisonError, RwLock, TryLockError};
+use std::thread::ThreadId;
+
+use crate::errors::{detached, invalid, panic_error, to_py, type_error, OrPy};
 use crate::kernel::{kernel_arg, kernel_object, with_ard_lengthscales};
 use crate::levels::{level, PyGmm, PyLevels};
 
@@ -108,16 +112,138 @@ use crate::levels::{level, PyGmm, PyLevels};
 /// True
 /// >>> len(m.kernel.lengthscale)
 /// 2
-#[pyclass(name = "PreferenceModel", module = "uupl")]
+///
+/// Threads
+/// -------
+/// One model may be shared by threads: calls that only read it (predictions, queries,
+/// scores, ``to_json``) run side by side, a call that changes it (``add``, a setter, a
+/// fit) waits for them and runs alone, and every call takes its turn without the GIL. A
+/// call made from inside ``uupl.sim.run_loop``'s ``on_answer`` on the model that loop is
+/// changing raises ``InvalidInputError`` instead of waiting for itself.
+#[pyclass(name = "PreferenceModel", module = "uupl", frozen)]
 pub struct PyModel {
-    pub(crate) inner: PreferenceModel<AnyKernel>,
+    cell: ModelCell,
+}
+
+/// The core model of a [`PyModel`] behind a readers-writer lock, and the thread that
+/// holds it with the GIL (for a callback) if one does.
+struct ModelCell {
+    lock: RwLock<PreferenceModel<AnyKernel>>,
+    holder: Mutex<Option<ThreadId>>,
+}
+
+/// The core model type of the bindings.
+pub(crate) type Model = PreferenceModel<AnyKernel>;
+
+impl ModelCell {
+    fn new(model: Model) -> Self {
+        Self {
+            lock: RwLock::new(model),
+            holder: Mutex::new(None),
+        }
+    }
+
+    /// Refuses a call from the thread that holds the model for a callback (it would wait
+    /// for itself).
+    fn check_reentry(&self) -> PyResult<()> {
+        let holder = *self.holder.lock().unwrap_or_else(PoisonError::into_inner);
+        if holder == Some(std::thread::current().id()) {
+            return Err(invalid(
+                "this model is being changed by a call on this thread (uupl.sim.run_loop, \
+                 whose on_answer callback is running): read it after the loop, or from \
+                 another model"
+                    .into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl PyModel {
+    /// A Python model around a core one.
+    pub(crate) fn wrap(model: Model) -> Self {
+        Self {
+            cell: ModelCell::new(model),
+        }
+    }
+
+    /// Runs `f` on the model for reading, without the GIL: other readers run beside it,
+    /// a writer waits. A panic becomes `NumericalError`.
+    pub(crate) fn read<T: Send>(
+        &self,
+        py: Python<'_>,
+        f: impl FnOnce(&Model) -> uupl_core::Result<T> + Send,
+    ) -> PyResult<T> {
+        self.cell.check_reentry()?;
+        let lock = &self.cell.lock;
+        detached(py, || {
+            f(&lock.read().unwrap_or_else(PoisonError::into_inner))
+        })
+    }
+
+    /// [`read`](Self::read) for an infallible `f`.
+    pub(crate) fn view<T: Send>(
+        &self,
+        py: Python<'_>,
+        f: impl FnOnce(&Model) -> T + Send,
+    ) -> PyResult<T> {
+        self.read(py, |m| Ok(f(m)))
+    }
+
+    /// Runs `f` on the model alone (readers and writers wait), without the GIL. The core
+    /// keeps a change only if it succeeds; a panic becomes `NumericalError`.
+    pub(crate) fn write<T: Send>(
+        &self,
+        py: Python<'_>,
+        f: impl FnOnce(&mut Model) -> uupl_core::Result<T> + Send,
+    ) -> PyResult<T> {
+        self.cell.check_reentry()?;
+        let lock = &self.cell.lock;
+        detached(py, || {
+            f(&mut lock.write().unwrap_or_else(PoisonError::into_inner))
+        })
+    }
+
+    /// Runs `f` on the model alone while holding the GIL, for a loop that calls back into
+    /// Python (`run_loop`'s `on_answer`): the lock is taken without the GIL (waiting with
+    /// the GIL would stall a writer's callback), and a call from `f`'s thread on this
+    /// model raises instead of waiting for itself.
+    pub(crate) fn write_with_gil<T>(
+        &self,
+        py: Python<'_>,
+        f: impl FnOnce(&mut Model) -> PyResult<T>,
+    ) -> PyResult<T> {
+        self.cell.check_reentry()?;
+        let mut guard = loop {
+            match self.cell.lock.try_write() {
+                Ok(g) => break g,
+                Err(TryLockError::Poisoned(p)) => break p.into_inner(),
+                Err(TryLockError::WouldBlock) => {
+                    py.detach(|| std::thread::sleep(std::time::Duration::from_micros(200)))
+                }
+            }
+        };
+        let me = std::thread::current().id();
+        *self
+            .cell
+            .holder
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner) = Some(me);
+        let out = catch_unwind(AssertUnwindSafe(|| f(&mut guard)));
+        *self
+            .cell
+            .holder
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner) = None;
+        drop(guard);
+        out.unwrap_or_else(|payload| Err(to_py(panic_error(payload))))
+    }
 }
 
 /// The `hyperparameters=` argument: `"fit"`, `"fixed"` or an integer `k >= 1`.
 /// ``solver="auto" | "pair" | "point" | "sparse"`` and ``inducing=m``: the space Newton
 /// iterates in (``inducing`` alone means the sparse model).
 fn solver_arg(name: &str, inducing: Option<usize>) -> PyResult<uupl_core::SolverSpace> {
-    use pyo3::exceptions::PyValueError;
     use uupl_core::SolverSpace;
     match (name, inducing) {
         ("auto", None) => Ok(SolverSpace::Auto),
@@ -127,10 +253,10 @@ fn solver_arg(name: &str, inducing: Option<usize>) -> PyResult<uupl_core::Solver
             inducing: uupl_core::laplace::DEFAULT_INDUCING,
         }),
         ("sparse" | "auto", Some(m)) => Ok(SolverSpace::Sparse { inducing: m }),
-        ("pair" | "point", Some(_)) => Err(PyValueError::new_err(format!(
-            "inducing points belong to the sparse model; solver={name:?} is exact"
+        ("pair" | "point", Some(_)) => Err(invalid(format!(
+            "inducing: inducing points belong to the sparse model; solver={name:?} is exact"
         ))),
-        (other, _) => Err(PyValueError::new_err(format!(
+        (other, _) => Err(invalid(format!(
             "solver must be \"auto\", \"pair\", \"point\" or \"sparse\", not {other:?}"
         ))),
     }
@@ -146,7 +272,7 @@ fn schedule_arg(obj: &Bound<'_, PyAny>) -> PyResult<FitSchedule> {
             ))),
         };
     }
-    if obj.extract::<i64>().is_ok() {
+    if obj.is_instance_of::<pyo3::types::PyInt>() || obj.hasattr("__index__")? {
         let k = convert::integer("hyperparameters", obj, 1, 1 << 32)? as usize;
         return Ok(FitSchedule::Every(k));
     }
@@ -222,13 +348,7 @@ fn noise_arg(obj: Option<&Bound<'_, PyAny>>) -> PyResult<(f64, NoiseFit)> {
             "{expected}, got a bool"
         )));
     }
-    let v: f64 = obj.extract().map_err(|_| {
-        pyo3::exceptions::PyTypeError::new_err(format!(
-            "{expected}, got {}",
-            obj.get_type().name().map_or("?".into(), |n| n.to_string())
-        ))
-    })?;
-    Ok((v, NoiseFit::Off))
+    Ok((convert::real("answer_noise", obj)?, NoiseFit::Off))
 }
 
 /// The likelihood of `likelihood=None`: the graded answer model for the default model (a
@@ -300,12 +420,12 @@ type ReferenceMeasure = fn(
 ) -> uupl_core::Result<Vec<f64>>;
 
 impl PyModel {
-    fn dim(&self) -> Option<usize> {
-        self.inner.dim()
+    fn dim(&self, py: Python<'_>) -> PyResult<Option<usize>> {
+        self.view(py, |m| m.dim())
     }
 
     fn pts(&self, name: &'static str, obj: &Bound<'_, PyAny>) -> PyResult<(Vec<f64>, usize)> {
-        let (data, d) = convert::points(name, obj, self.dim())?;
+        let (data, d) = convert::points(name, obj, self.dim(obj.py())?)?;
         Points::named(name, &data, d).py()?;
         Ok((data, d))
     }
@@ -324,15 +444,14 @@ impl PyModel {
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let (a, da) = self.pts("XA", xa)?;
         let (b, db) = self.pts("XB", xb)?;
-        let m = &self.inner;
-        let out = py.detach(|| {
+        let out = self.read(py, |m| {
             score(
                 m,
                 Points::named("XA", &a, da)?,
                 Points::named("XB", &b, db)?,
             )
-        });
-        Ok(convert::array1(py, out.py()?))
+        })?;
+        Ok(convert::array1(py, out))
     }
 
     /// Scores of pairs judged at reference points (`score` is one of the model's
@@ -348,16 +467,15 @@ impl PyModel {
         let (a, da) = self.pts("XA", xa)?;
         let (b, db) = self.pts("XB", xb)?;
         let (r, dr) = self.pts("reference", reference)?;
-        let m = &self.inner;
-        let out = py.detach(|| {
+        let out = self.read(py, |m| {
             score(
                 m,
                 Points::named("XA", &a, da)?,
                 Points::named("XB", &b, db)?,
                 Points::named("reference", &r, dr)?,
             )
-        });
-        Ok(convert::array1(py, out.py()?))
+        })?;
+        Ok(convert::array1(py, out))
     }
 
     /// Points argument checked against this model's dimension (for other bindings).
@@ -367,11 +485,6 @@ impl PyModel {
         obj: &Bound<'_, PyAny>,
     ) -> PyResult<(Vec<f64>, usize)> {
         self.pts(name, obj)
-    }
-
-    /// The core model.
-    pub(crate) fn core(&self) -> &PreferenceModel<AnyKernel> {
-        &self.inner
     }
 }
 
@@ -400,7 +513,7 @@ fn mean_var<'py>(py: Python<'py>, mean: Vec<f64>, var: Vec<f64>) -> Bound<'py, P
 #[pymethods]
 impl PyModel {
     #[new]
-    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=uupl_core::laplace::DEFAULT_TOLERANCE, max_iterations=None, likelihood=None, tie_band=None, solver="auto", inducing=None, answer_noise=None, variance=None))]
+    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=Real(uupl_core::laplace::DEFAULT_TOLERANCE), max_iterations=None, likelihood=None, tie_band=None, solver="auto", inducing=None, answer_noise=None, variance=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         kernel: Option<&Bound<'_, PyAny>>,
@@ -409,17 +522,19 @@ impl PyModel {
         bounds: Option<&Bound<'_, PyAny>>,
         hyperparameters: Option<&Bound<'_, PyAny>>,
         initial_random: Option<&Bound<'_, PyAny>>,
-        acquisition_u: Option<f64>,
+        acquisition_u: Option<Real>,
         acquisition_level: Option<&Bound<'_, PyAny>>,
-        tolerance: f64,
+        tolerance: Real,
         max_iterations: Option<&Bound<'_, PyAny>>,
         likelihood: Option<&str>,
-        tie_band: Option<f64>,
+        tie_band: Option<Real>,
         solver: &str,
         inducing: Option<&Bound<'_, PyAny>>,
         answer_noise: Option<&Bound<'_, PyAny>>,
         variance: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
+        let (acquisition_u, tie_band) = (acquisition_u.map(|r| r.0), tie_band.map(|r| r.0));
+        let Real(tolerance) = tolerance;
         let (noise_value, noise_fit) = noise_arg(answer_noise)?;
         let variance_fit = variance_arg(variance)?;
         let inducing = inducing
@@ -510,7 +625,7 @@ impl PyModel {
                 .py()?;
         }
         inner.validate().py()?;
-        Ok(Self { inner })
+        Ok(Self::wrap(inner))
     }
 
     /// Records "``winner`` is preferred to ``loser`` with confidence ``level``" (1 very
@@ -519,7 +634,7 @@ impl PyModel {
     /// changes nothing.
     #[pyo3(signature = (winner, loser, level, tie=false))]
     fn add(
-        &mut self,
+        &self,
         py: Python<'_>,
         winner: &Bound<'_, PyAny>,
         loser: &Bound<'_, PyAny>,
@@ -531,15 +646,13 @@ impl PyModel {
             convert::point("loser", loser)?,
         );
         let lv = level_arg("level", level)?;
-        let m = &mut self.inner;
-        py.detach(|| {
+        self.write(py, |m| {
             if tie {
                 m.add_tie(&w, &l, lv)
             } else {
                 m.add(&w, &l, lv)
             }
         })
-        .py()
         .map(|_| ())
     }
 
@@ -548,7 +661,7 @@ impl PyModel {
     /// All rows are checked before anything changes.
     #[pyo3(signature = (winners, losers, levels, ties=None))]
     fn add_many(
-        &mut self,
+        &self,
         py: Python<'_>,
         winners: &Bound<'_, PyAny>,
         losers: &Bound<'_, PyAny>,
@@ -557,7 +670,7 @@ impl PyModel {
     ) -> PyResult<()> {
         // refuse a batch the model cannot hold before copying it out of numpy
         if let Ok(n) = winners.len() {
-            let total = self.inner.len().saturating_add(n);
+            let total = self.view(py, |m| m.len())?.saturating_add(n);
             if total > uupl_core::MAX_ANSWERS {
                 return Err(to_py(uupl_core::UuplError::TooLarge {
                     what: "answers",
@@ -577,8 +690,7 @@ impl PyModel {
             None => vec![false; lv.len()],
             Some(t) => convert::booleans("ties", t)?,
         };
-        let m = &mut self.inner;
-        py.detach(|| {
+        self.write(py, |m| {
             m.add_answers(
                 Points::named("winners", &w, dw)?,
                 Points::named("losers", &l, dl)?,
@@ -586,7 +698,6 @@ impl PyModel {
                 &tie,
             )
         })
-        .py()
         .map(|_| ())
     }
 
@@ -601,8 +712,7 @@ impl PyModel {
         unified: bool,
     ) -> PyResult<Bound<'py, PyTuple>> {
         let (x, d) = self.pts("X", X)?;
-        let m = &self.inner;
-        let p = py.detach(|| m.predict(Points::named("X", &x, d)?)).py()?;
+        let p = self.read(py, |m| m.predict(Points::named("X", &x, d)?))?;
         let var = if unified {
             p.unified_variance()
         } else {
@@ -619,11 +729,9 @@ impl PyModel {
         X: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let (x, d) = self.pts("X", X)?;
-        let m = &self.inner;
         Ok(convert::array1(
             py,
-            py.detach(|| m.predict_mean(Points::named("X", &x, d)?))
-                .py()?,
+            self.read(py, |m| m.predict_mean(Points::named("X", &x, d)?))?,
         ))
     }
 
@@ -638,10 +746,7 @@ impl PyModel {
     ) -> PyResult<MeanCov<'py>> {
         let (x, d) = self.pts("X", X)?;
         let n = x.len() / d;
-        let m = &self.inner;
-        let (mean, cov) = py
-            .detach(|| m.predict_cov(Points::named("X", &x, d)?, unified))
-            .py()?;
+        let (mean, cov) = self.read(py, |m| m.predict_cov(Points::named("X", &x, d)?, unified))?;
         Ok((convert::array1(py, mean), convert::array2(py, cov, n, n)?))
     }
 
@@ -655,8 +760,7 @@ impl PyModel {
         unified: bool,
     ) -> PyResult<MeanCov<'py>> {
         let (a, b) = (convert::point("xa", xa)?, convert::point("xb", xb)?);
-        let m = &self.inner;
-        let p = py.detach(|| m.predict_pair(&a, &b, unified)).py()?;
+        let p = self.read(py, |m| m.predict_pair(&a, &b, unified))?;
         let cov = vec![p.cov[0][0], p.cov[0][1], p.cov[1][0], p.cov[1][1]];
         Ok((
             convert::array1(py, p.mean.to_vec()),
@@ -674,9 +778,7 @@ impl PyModel {
         let (x, d) = self.pts("X", X)?;
         Ok(convert::array1(
             py,
-            self.inner
-                .gmm_factor(Points::named("X", &x, d).py()?)
-                .py()?,
+            self.read(py, |m| m.gmm_factor(Points::named("X", &x, d)?))?,
         ))
     }
 
@@ -713,33 +815,30 @@ impl PyModel {
             Some(s) => convert::integer("seed", s, 0, i128::from(u64::MAX))? as u64,
             None => 0,
         };
-        let m = &self.inner;
-        let goal = goal_arg(goal, m.query_options().goal)?;
+        let own_goal = self.view(py, |m| m.query_options().goal)?;
+        let goal = goal_arg(goal, own_goal)?;
         let (a, b) = match (bounds, candidates) {
             (bd, None) => {
                 let bd = bd.map(convert::bounds).transpose()?;
-                if bd.is_none() && m.bounds().is_none() {
+                if bd.is_none() && self.view(py, |m| m.bounds().is_none())? {
                     return Err(invalid(
                         "this model has no bounds: give bounds=, candidates=(XA, XB), or \
                          build the model with bounds="
                             .into(),
                     ));
                 }
-                py.detach(|| m.next_query_for(goal, bd.as_deref(), seed))
-                    .py()?
+                self.read(py, |m| m.next_query_for(goal, bd.as_deref(), seed))?
             }
             (None, Some((xa, xb))) => {
                 let (a, d) = self.pts("XA", &xa)?;
                 let (b, db) = self.pts("XB", &xb)?;
-                let i = py
-                    .detach(|| {
-                        m.next_query_among_for(
-                            goal,
-                            Points::named("XA", &a, d)?,
-                            Points::named("XB", &b, db)?,
-                        )
-                    })
-                    .py()?;
+                let i = self.read(py, |m| {
+                    m.next_query_among_for(
+                        goal,
+                        Points::named("XA", &a, d)?,
+                        Points::named("XB", &b, db)?,
+                    )
+                })?;
                 (
                     a[i * d..(i + 1) * d].to_vec(),
                     b[i * d..(i + 1) * d].to_vec(),
@@ -815,9 +914,8 @@ impl PyModel {
     /// answer_noise, variance, log_evidence, log_prior, iterations, evaluations, starts,
     /// converged. Raises on a model without answers; a
     /// call that raises changes nothing.
-    fn fit_hyperparameters<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let m = &mut self.inner;
-        let r = py.detach(|| m.fit_hyperparameters()).py()?;
+    fn fit_hyperparameters<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let r = self.write(py, |m| m.fit_hyperparameters())?;
         report_dict(py, &r)
     }
 
@@ -827,8 +925,7 @@ impl PyModel {
     /// with at least 1% weight). A diagnostic; the queries use
     /// ``acquisition_hypotheses()``. Raises on a model without answers.
     fn lengthscale_hypotheses<'py>(&self, py: Python<'py>) -> PyResult<PointPair<'py>> {
-        let m = &self.inner;
-        let h = py.detach(|| m.lengthscale_hypotheses()).py()?;
+        let h = self.read(py, |m| m.lengthscale_hypotheses())?;
         Ok(factor_weight_arrays(py, h))
     }
 
@@ -847,26 +944,28 @@ impl PyModel {
         py: Python<'py>,
         goal: Option<&str>,
     ) -> PyResult<PointPair<'py>> {
-        let m = &self.inner;
-        let goal = goal_arg(goal, m.query_options().goal)?;
-        Ok(factor_weight_arrays(py, m.acquisition_hypotheses_for(goal)))
+        let own_goal = self.view(py, |m| m.query_options().goal)?;
+        let goal = goal_arg(goal, own_goal)?;
+        Ok(factor_weight_arrays(
+            py,
+            self.view(py, |m| m.acquisition_hypotheses_for(goal))?,
+        ))
     }
 
     /// Why the latest fit scheduled after answers did not run or failed (for example
     /// an EP evidence too large to fit on every answer), or ``None`` if it succeeded.
     /// Such a fit keeps the answers and the previous kernel.
     #[getter]
-    fn scheduled_fit_error(&self) -> Option<String> {
-        self.inner.scheduled_fit_error().map(str::to_string)
+    fn scheduled_fit_error(&self, py: Python<'_>) -> PyResult<Option<String>> {
+        self.view(py, |m| m.scheduled_fit_error().map(str::to_string))
     }
 
     /// The latest hyperparameter fit (a dict as from ``fit_hyperparameters``), or
     /// ``None`` before the first.
     #[getter]
     fn hyperparameter_report<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
-        self.inner
-            .hyperparameter_report()
-            .map(|r| report_dict(py, r))
+        self.view(py, |m| m.hyperparameter_report().cloned())?
+            .map(|r| report_dict(py, &r))
             .transpose()
     }
 
@@ -875,9 +974,9 @@ impl PyModel {
     /// fitted by, the default) or ``"laplace"`` (at the posterior mode).
     #[pyo3(signature = (approximation=None))]
     fn log_evidence(&self, py: Python<'_>, approximation: Option<&str>) -> PyResult<f64> {
-        let a = approximation_arg(approximation, self.inner.evidence_options().approximation)?;
-        let m = &self.inner;
-        py.detach(|| m.log_evidence_with(a)).py()
+        let own = self.view(py, |m| m.evidence_options().approximation)?;
+        let a = approximation_arg(approximation, own)?;
+        self.read(py, |m| m.log_evidence_with(a))
     }
 
     /// Its gradient with respect to the log-lengthscales (one entry per lengthscale).
@@ -887,19 +986,18 @@ impl PyModel {
         py: Python<'py>,
         approximation: Option<&str>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let a = approximation_arg(approximation, self.inner.evidence_options().approximation)?;
-        let m = &self.inner;
+        let own = self.view(py, |m| m.evidence_options().approximation)?;
+        let a = approximation_arg(approximation, own)?;
         Ok(convert::array1(
             py,
-            py.detach(|| m.log_evidence_gradient_with(a)).py()?,
+            self.read(py, |m| m.log_evidence_gradient_with(a))?,
         ))
     }
 
     /// The box of the inputs (d, 2), or ``None``.
     #[getter]
     fn bounds<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyArray2<f64>>>> {
-        self.inner
-            .bounds()
+        self.view(py, |m| m.bounds().map(<[_]>::to_vec))?
             .map(|b| {
                 let flat: Vec<f64> = b.iter().flat_map(|(lo, hi)| [*lo, *hi]).collect();
                 convert::array2(py, flat, b.len(), 2)
@@ -913,30 +1011,32 @@ impl PyModel {
     /// setting a number refits the posterior (not the hyperparameters) and raises, changing
     /// nothing, on a negative or non-finite value.
     #[getter]
-    fn answer_noise(&self) -> f64 {
-        self.inner.answer_noise()
+    fn answer_noise(&self, py: Python<'_>) -> PyResult<f64> {
+        self.view(py, |m| m.answer_noise())
     }
 
     #[setter(answer_noise)]
-    fn set_answer_noise(&mut self, py: Python<'_>, value: f64) -> PyResult<()> {
-        let m = &mut self.inner;
-        py.detach(|| m.set_answer_noise(value)).py().map(|_| ())
+    fn set_answer_noise(&self, py: Python<'_>, value: &Bound<'_, PyAny>) -> PyResult<()> {
+        let value = convert::real("answer_noise", value)?;
+        self.write(py, |m| m.set_answer_noise(value)).map(|_| ())
     }
 
     /// When the lengthscales are refitted: ``"fit"`` (every answer), ``"fixed"`` or
     /// ``k`` (every ``k`` answers). Settable.
     #[getter]
     fn hyperparameters<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        schedule_object(py, self.inner.evidence_options().schedule)
+        schedule_object(py, self.view(py, |m| m.evidence_options().schedule)?)
     }
 
     #[setter(hyperparameters)]
-    fn set_hyperparameters(&mut self, value: &Bound<'_, PyAny>) -> PyResult<()> {
-        let options = EvidenceOptions {
-            schedule: schedule_arg(value)?,
-            ..self.inner.evidence_options()
-        };
-        self.inner.set_evidence_options(options).py()
+    fn set_hyperparameters(&self, value: &Bound<'_, PyAny>) -> PyResult<()> {
+        let schedule = schedule_arg(value)?;
+        self.write(value.py(), |m| {
+            m.set_evidence_options(EvidenceOptions {
+                schedule,
+                ..m.evidence_options()
+            })
+        })
     }
 
     /// Index of the best of the candidate pairs ``(XA[i], XB[i])`` for ``goal``
@@ -953,131 +1053,129 @@ impl PyModel {
     ) -> PyResult<usize> {
         let (a, d) = self.pts("XA", XA)?;
         let (b, db) = self.pts("XB", XB)?;
-        let m = &self.inner;
-        let goal = goal_arg(goal, m.query_options().goal)?;
-        py.detach(|| {
+        let own_goal = self.view(py, |m| m.query_options().goal)?;
+        let goal = goal_arg(goal, own_goal)?;
+        self.read(py, |m| {
             m.next_query_among_for(
                 goal,
                 Points::named("XA", &a, d)?,
                 Points::named("XB", &b, db)?,
             )
         })
-        .py()
     }
 
     /// Replaces the uncertainty factors (e.g. with calibrated ones) and refits. A graded
     /// model (the default) takes only one common scale for all four levels: calibrated
     /// and designed levels are probit scales (``ValueError`` naming the levels; nothing
     /// changes).
-    fn set_levels(&mut self, py: Python<'_>, levels: &PyLevels) -> PyResult<()> {
-        let (m, l) = (&mut self.inner, levels.inner);
-        py.detach(|| m.set_levels(l)).py().map(|_| ())
+    fn set_levels(&self, py: Python<'_>, levels: &PyLevels) -> PyResult<()> {
+        let l = levels.inner;
+        self.write(py, |m| m.set_levels(l)).map(|_| ())
     }
 
     /// Runs Newton again from the current mode, after setting ``max_iterations`` if given
     /// (a converged model takes no iteration). A call that raises changes nothing.
     #[pyo3(signature = (max_iterations=None))]
-    fn fit(&mut self, py: Python<'_>, max_iterations: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
-        let saved = self.inner.newton();
-        if let Some(it) = max_iterations {
-            let it = iterations_arg(it)?;
-            self.inner
-                .set_newton(NewtonOptions {
+    fn fit(&self, py: Python<'_>, max_iterations: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
+        let cap = max_iterations.map(iterations_arg).transpose()?;
+        self.write(py, |m| {
+            let saved = m.newton();
+            if let Some(it) = cap {
+                m.set_newton(NewtonOptions {
                     max_iterations: it,
                     ..saved
-                })
-                .py()?;
-        }
-        let m = &mut self.inner;
-        let out = py.detach(|| m.fit());
-        if out.is_err() {
-            m.set_newton(saved).py()?; // a call that raises changes nothing, the cap included
-        }
-        out.py().map(|_| ())
+                })?;
+            }
+            let out = m.fit();
+            if out.is_err() {
+                m.set_newton(saved)?; // a call that raises changes nothing, the cap included
+            }
+            out.map(|_| ())
+        })
     }
 
     /// Unique points (M, d) in order of first appearance.
     #[getter]
     fn points<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let p = self.inner.points();
-        let d = self.dim().unwrap_or(0);
-        convert::array2(
-            py,
-            p.as_slice().to_vec(),
-            p.as_slice().len().checked_div(d).unwrap_or(0),
-            d,
-        )
+        let (p, d) = self.view(py, |m| {
+            (m.points().as_slice().to_vec(), m.dim().unwrap_or(0))
+        })?;
+        let n = p.len().checked_div(d).unwrap_or(0);
+        convert::array2(py, p, n, d)
     }
 
     /// Comparisons (N, 3): winner index, loser index, level.
     #[getter]
     fn comparisons<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<i64>>> {
-        let c: Vec<i64> = self
-            .inner
-            .comparisons()
-            .iter()
-            .flat_map(|c| [c.winner as i64, c.loser as i64, c.level.number() as i64])
-            .collect();
-        PyArray1::from_vec(py, c).reshape([self.inner.len(), 3])
+        let c: Vec<i64> = self.view(py, |m| {
+            m.comparisons()
+                .iter()
+                .flat_map(|c| [c.winner as i64, c.loser as i64, c.level.number() as i64])
+                .collect()
+        })?;
+        let n = c.len() / 3;
+        PyArray1::from_vec(py, c).reshape([n, 3])
     }
 
     /// Whether each comparison (in the order of ``comparisons``) was "no preference" (N,).
     #[getter]
-    fn ties<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
-        let t: Vec<bool> = self.inner.comparisons().iter().map(|c| c.tie).collect();
-        PyArray1::from_vec(py, t)
+    fn ties<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<bool>>> {
+        let t: Vec<bool> = self.view(py, |m| m.comparisons().iter().map(|c| c.tie).collect())?;
+        Ok(PyArray1::from_vec(py, t))
     }
 
     /// The answer likelihood's name (``"probit"``, ``"logistic"``, ``"ordered_probit"``
     /// or ``"graded"``).
     #[getter]
-    fn likelihood(&self) -> &'static str {
+    fn likelihood(&self, py: Python<'_>) -> PyResult<&'static str> {
         use uupl_core::Likelihood;
-        self.inner.likelihood().name()
+        self.view(py, |m| m.likelihood().name())
     }
 
     /// The tie band of an ``"ordered_probit"`` likelihood (noise standard deviations),
     /// else ``None``.
     #[getter]
-    fn tie_band(&self) -> Option<f64> {
-        self.inner.likelihood().tie_band()
+    fn tie_band(&self, py: Python<'_>) -> PyResult<Option<f64>> {
+        self.view(py, |m| m.likelihood().tie_band())
     }
 
     /// MAP latent values ``f`` at the unique points (M,).
     #[getter]
     fn latent_mode<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        Ok(convert::array1(py, self.inner.latent_mode().py()?))
+        Ok(convert::array1(py, self.read(py, |m| m.latent_mode())?))
     }
 
     /// The kernel (``RBF`` or ``Matern``), with the current, possibly fitted,
     /// lengthscales in the user's units.
     #[getter]
     fn kernel<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        kernel_object(py, self.inner.kernel())
+        kernel_object(py, &self.view(py, |m| m.kernel().clone())?)
     }
 
     /// The uncertainty factors.
     #[getter]
-    fn levels(&self) -> PyLevels {
-        PyLevels::wrap(*self.inner.levels())
+    fn levels(&self, py: Python<'_>) -> PyResult<PyLevels> {
+        Ok(PyLevels::wrap(self.view(py, |m| *m.levels())?))
     }
 
     /// The GMM scaling, or ``None``.
     #[getter]
-    fn gmm(&self) -> Option<PyGmm> {
-        self.inner.gmm().map(|g| PyGmm { inner: *g })
+    fn gmm(&self, py: Python<'_>) -> PyResult<Option<PyGmm>> {
+        Ok(self
+            .view(py, |m| m.gmm().copied())?
+            .map(|g| PyGmm { inner: g }))
     }
 
     /// Feature dimension, once known (``None`` before the first answer).
     #[getter(dim)]
-    fn dim_py(&self) -> Option<usize> {
-        self.dim()
+    fn dim_py(&self, py: Python<'_>) -> PyResult<Option<usize>> {
+        self.dim(py)
     }
 
     /// The ``u`` the information gain uses now.
     #[getter]
-    fn acquisition_u(&self) -> f64 {
-        self.inner.acquisition_u()
+    fn acquisition_u(&self, py: Python<'_>) -> PyResult<f64> {
+        self.view(py, |m| m.acquisition_u())
     }
 
     /// The latest Newton fit: iterations, residual, log_posterior, step_halvings,
@@ -1085,7 +1183,7 @@ impl PyModel {
     /// Newton iterated) and, for the sparse model, inducing (the points it used).
     #[getter]
     fn fit_report<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let r = self.inner.fit_report();
+        let r = self.view(py, |m| m.fit_report())?;
         let d = PyDict::new(py);
         d.set_item("iterations", r.iterations)?;
         d.set_item("residual", r.residual)?;
@@ -1107,53 +1205,52 @@ impl PyModel {
     fn inducing_points<'py>(
         &self,
         py: Python<'py>,
-    ) -> Option<(Bound<'py, numpy::PyArray1<u64>>, f64)> {
-        self.inner.inducing_points().map(|(idx, res)| {
+    ) -> PyResult<Option<(Bound<'py, numpy::PyArray1<u64>>, f64)>> {
+        Ok(self.view(py, |m| m.inducing_points())?.map(|(idx, res)| {
             let idx: Vec<u64> = idx.into_iter().map(|i| i as u64).collect();
             (numpy::PyArray1::from_vec(py, idx), res)
-        })
+        }))
     }
 
     /// Versioned JSON of the whole model; ``PreferenceModel.from_json`` restores it exactly.
-    fn to_json(&self) -> String {
-        self.inner.to_json()
+    fn to_json(&self, py: Python<'_>) -> PyResult<String> {
+        self.view(py, |m| m.to_json())
     }
 
     /// Reads a model written by ``to_json`` (``FormatVersionError`` for unknown versions).
     #[staticmethod]
-    pub(crate) fn from_json(s: &str) -> PyResult<Self> {
-        Ok(Self {
-            inner: PreferenceModel::<AnyKernel>::from_json(s).py()?,
-        })
+    pub(crate) fn from_json(py: Python<'_>, s: &str) -> PyResult<Self> {
+        let s = s.to_string();
+        Ok(Self::wrap(detached(py, || {
+            PreferenceModel::<AnyKernel>::from_json(&s)
+        })?))
     }
 
-    fn __reduce__<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyAny>, (String,))> {
+    fn __reduce__<'py>(&self, py: Python<'py>) -> convert::Reduced<'py, (String,)> {
         Ok((
             py.get_type::<PyModel>().getattr("from_json")?,
-            (self.inner.to_json(),),
+            (self.to_json(py)?,),
         ))
     }
 
-    fn __len__(&self) -> usize {
-        self.inner.len()
+    fn __len__(&self, py: Python<'_>) -> PyResult<usize> {
+        self.view(py, |m| m.len())
     }
 
-    fn __repr__(&self) -> String {
-        format!(
-            "PreferenceModel({} comparisons, {} unique points, dim={}, kernel={}, gmm={})",
-            self.inner.len(),
-            if self.dim().is_some() {
-                self.inner.points().len()
-            } else {
-                0
-            },
-            self.dim().map_or("None".to_string(), |d| d.to_string()),
-            uupl_core::Kernel::kind(self.inner.kernel()),
-            if self.inner.gmm().is_some() {
-                "on"
-            } else {
-                "off"
-            }
-        )
+    fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
+        self.view(py, |m| {
+            format!(
+                "PreferenceModel({} comparisons, {} unique points, dim={}, kernel={}, gmm={})",
+                m.len(),
+                if m.dim().is_some() {
+                    m.points().len()
+                } else {
+                    0
+                },
+                m.dim().map_or("None".to_string(), |d| d.to_string()),
+                uupl_core::Kernel::kind(m.kernel()),
+                if m.gmm().is_some() { "on" } else { "off" }
+            )
+        })
     }
 }

@@ -3,7 +3,7 @@
 use numpy::{PyArray1, PyArray2};
 use pyo3::prelude::*;
 
-use crate::convert::{Count, Seed};
+use crate::convert::{Count, Cuts, Real, Seed};
 use pyo3::types::PyDict;
 use uupl_sim::robot::apple::{self, Outcome, Trajectory, TruthTable};
 use uupl_sim::robot::astar::{CostGrid, CostWeights, GridPath};
@@ -11,7 +11,7 @@ use uupl_sim::robot::delivery::{self, Learner, SpeedMap};
 use uupl_sim::robot::{Condition, RobotError};
 
 use crate::convert;
-use crate::errors::{invalid, to_py};
+use crate::errors::{detached, guarded, invalid, to_py};
 
 /// Robot errors become `InvalidInputError` (a `ValueError`), model errors keep their class.
 fn err(e: RobotError) -> PyErr {
@@ -67,16 +67,17 @@ fn condition(key: &str) -> PyResult<Condition> {
 /// -------
 /// (points (k, 2), cost) : the cell centres from start to goal and the path's cost.
 #[pyfunction]
-#[pyo3(signature = (cost, bounds, start, goal, length_weight=1.0, importance_weight=10.0))]
+#[pyo3(signature = (cost, bounds, start, goal, length_weight=Real(1.0), importance_weight=Real(10.0)), text_signature = "(cost, bounds, start, goal, length_weight=1.0, importance_weight=10.0)")]
 pub fn astar<'py>(
     py: Python<'py>,
     cost: &Bound<'py, PyAny>,
     bounds: &Bound<'py, PyAny>,
     start: &Bound<'py, PyAny>,
     goal: &Bound<'py, PyAny>,
-    length_weight: f64,
-    importance_weight: f64,
+    length_weight: Real,
+    importance_weight: Real,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, f64)> {
+    let (Real(length_weight), Real(importance_weight)) = (length_weight, importance_weight);
     let (ny, nx, data) = convert::matrix("cost", cost)?;
     let b = convert::bounds(bounds)?;
     if b.len() != 2 {
@@ -88,21 +89,22 @@ pub fn astar<'py>(
         length: length_weight,
         importance: importance_weight,
     };
-    let path = py.detach(|| grid.plan(s, g, w)).pyr()?;
+    let path = py.detach(|| guarded(|| grid.plan(s, g, w))).pyr()?;
     Ok((path_points(py, &path)?, path.cost))
 }
 
 /// The speed of the uncertainty-scaled motion:
 /// ``normal - (normal - min) * clip(std / prior_std, 0, 1)`` element-wise.
 #[pyfunction]
-#[pyo3(signature = (std, prior_std, min=0.05, normal=0.2))]
+#[pyo3(signature = (std, prior_std, min=Real(0.05), normal=Real(0.2)), text_signature = "(std, prior_std, min=0.05, normal=0.2)")]
 pub fn speed_map<'py>(
     py: Python<'py>,
     std: &Bound<'py, PyAny>,
     prior_std: &Bound<'py, PyAny>,
-    min: f64,
-    normal: f64,
+    min: Real,
+    normal: Real,
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let (Real(min), Real(normal)) = (min, normal);
     let m = SpeedMap::new(min, normal).pyr()?;
     let (s, s0) = (
         convert::vector("std", std)?,
@@ -134,15 +136,16 @@ pub fn speed_map<'py>(
 /// ``hand_tuned=True`` they use the tabletop's hand-tuned ``gamma`` and the paper's
 /// queries. A method key brings its own (``"uupl-hand-tuned"`` is the hand-tuned UUPL).
 #[pyfunction]
-#[pyo3(signature = (learner="cu", queries=Count(20), seed=Seed(0), cuts=uupl_sim::DEFAULT_LEVEL_CUTS, hand_tuned=false), text_signature = "(learner='cu', queries=20, seed=0, cuts=..., hand_tuned=False)")]
+#[pyo3(signature = (learner="cu", queries=Count(20), seed=Seed(0), cuts=Cuts(uupl_sim::DEFAULT_LEVEL_CUTS), hand_tuned=false), text_signature = "(learner='cu', queries=20, seed=0, cuts=..., hand_tuned=False)")]
 pub fn delivery_trial<'py>(
     py: Python<'py>,
     learner: &str,
     queries: Count,
     seed: Seed,
-    cuts: [f64; 3],
+    cuts: Cuts,
     hand_tuned: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let Cuts(cuts) = cuts;
     let Count(queries) = queries;
     let Seed(seed) = seed;
     let l = self::learner(learner)?;
@@ -150,7 +153,7 @@ pub fn delivery_trial<'py>(
         return Err(invalid("queries must be at least 1".into()));
     }
     let trial = py
-        .detach(|| delivery::delivery_trial(l, cuts, queries, seed, hand_tuned))
+        .detach(|| guarded(|| delivery::delivery_trial(l, cuts, queries, seed, hand_tuned)))
         .pyr()?;
     let d = &trial.delivery;
     let out = PyDict::new(py);
@@ -192,12 +195,12 @@ fn outcome_dict<'py>(py: Python<'py>, t: &Trajectory, o: &Outcome) -> PyResult<B
 #[pyfunction]
 pub fn apple_rollout<'py>(
     py: Python<'py>,
-    route: f64,
-    clearance: f64,
-    speed: f64,
+    route: Real,
+    clearance: Real,
+    speed: Real,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let t = Trajectory::new(route, clearance, speed).pyr()?;
-    let o = py.detach(|| apple::rollout(&t));
+    let t = Trajectory::new(route.0, clearance.0, speed.0).pyr()?;
+    let o = detached(py, || Ok(apple::rollout(&t)))?;
     outcome_dict(py, &t, &o)
 }
 
@@ -205,14 +208,14 @@ pub fn apple_rollout<'py>(
 /// ``start``, ``pick``, ``place``, ``rack`` (4, 2) corners, ``plants`` (5, 2),
 /// ``plant_radius``, ``base_half`` (2,), ``legs``: two (k, 2) polylines.
 #[pyfunction]
-#[pyo3(signature = (route=1.0, clearance=0.3, speed=0.3))]
+#[pyo3(signature = (route=Real(1.0), clearance=Real(0.3), speed=Real(0.3)), text_signature = "(route=1.0, clearance=0.3, speed=0.3)")]
 pub fn apple_scene<'py>(
     py: Python<'py>,
-    route: f64,
-    clearance: f64,
-    speed: f64,
+    route: Real,
+    clearance: Real,
+    speed: Real,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let t = Trajectory::new(route, clearance, speed).pyr()?;
+    let t = Trajectory::new(route.0, clearance.0, speed.0).pyr()?;
     let scene = apple::Scene::new();
     let d = PyDict::new(py);
     d.set_item("start", apple::START.to_vec())?;
@@ -252,8 +255,11 @@ fn check_counts(trials: usize, queries: usize) -> PyResult<()> {
     Ok(())
 }
 
-fn participants_arg(participants: Option<Vec<[f64; 3]>>) -> PyResult<Vec<[f64; 3]>> {
-    let p = participants.unwrap_or_else(|| vec![uupl_sim::DEFAULT_LEVEL_CUTS]);
+fn participants_arg(participants: Option<Vec<Cuts>>) -> PyResult<Vec<[f64; 3]>> {
+    let p: Vec<[f64; 3]> = participants.map_or_else(
+        || vec![uupl_sim::DEFAULT_LEVEL_CUTS],
+        |p| p.into_iter().map(|c| c.0).collect(),
+    );
     if p.is_empty() {
         return Err(invalid(
             "participants must name at least one person's cuts".into(),
@@ -292,7 +298,7 @@ fn learner_key(l: Learner) -> &'static str {
 pub fn delivery_study<'py>(
     py: Python<'py>,
     learners: Vec<String>,
-    participants: Option<Vec<[f64; 3]>>,
+    participants: Option<Vec<Cuts>>,
     queries: Count,
     trials: Count,
     seed: Seed,
@@ -308,7 +314,9 @@ pub fn delivery_study<'py>(
     let people = participants_arg(participants)?;
     check_counts(trials, queries)?;
     let rows = py
-        .detach(|| delivery::delivery_study(&people, &ls, queries, trials, seed, hand_tuned))
+        .detach(|| {
+            guarded(|| delivery::delivery_study(&people, &ls, queries, trials, seed, hand_tuned))
+        })
         .pyr()?;
     rows.into_iter()
         .map(|r| {
@@ -334,22 +342,23 @@ pub fn delivery_study<'py>(
 /// fitted, or with ``hand_tuned`` the apple task's hand-tuned ones with the paper's
 /// queries.
 #[pyfunction]
-#[pyo3(signature = (conditions=vec!["nu".to_string(), "uu".to_string(), "cu".to_string()], trials=Count(3), queries=Count(20), threshold=apple::APPLE_VARIANCE_DROP, max_queries=Count(60), grid_side=Count(6), seed=Seed(0), participants=None, hand_tuned=false), text_signature = "(conditions=..., trials=3, queries=20, threshold=..., max_queries=60, grid_side=6, seed=0, participants=None, hand_tuned=False)")]
+#[pyo3(signature = (conditions=vec!["nu".to_string(), "uu".to_string(), "cu".to_string()], trials=Count(3), queries=Count(20), threshold=Real(apple::APPLE_VARIANCE_DROP), max_queries=Count(60), grid_side=Count(6), seed=Seed(0), participants=None, hand_tuned=false), text_signature = "(conditions=..., trials=3, queries=20, threshold=..., max_queries=60, grid_side=6, seed=0, participants=None, hand_tuned=False)")]
 #[allow(clippy::too_many_arguments)]
 pub fn apple_study<'py>(
     py: Python<'py>,
     conditions: Vec<String>,
     trials: Count,
     queries: Count,
-    threshold: f64,
+    threshold: Real,
     max_queries: Count,
     grid_side: Count,
     seed: Seed,
-    participants: Option<Vec<[f64; 3]>>,
+    participants: Option<Vec<Cuts>>,
     hand_tuned: bool,
 ) -> PyResult<Vec<Bound<'py, PyDict>>> {
     let Count(trials) = trials;
     let Count(queries) = queries;
+    let Real(threshold) = threshold;
     let Count(max_queries) = max_queries;
     let Count(grid_side) = grid_side;
     let Seed(seed) = seed;
@@ -361,9 +370,11 @@ pub fn apple_study<'py>(
     check_counts(trials, queries)?;
     let rule = uupl_core::AdaptiveStop::new(queries, 5, threshold, max_queries).map_err(to_py)?;
     let rows = py
-        .detach(|| -> Result<_, RobotError> {
-            let truth = TruthTable::compute(grid_side)?;
-            apple::apple_study(&truth, &people, &conds, rule, trials, seed, hand_tuned)
+        .detach(|| {
+            guarded(|| -> Result<_, RobotError> {
+                let truth = TruthTable::compute(grid_side)?;
+                apple::apple_study(&truth, &people, &conds, rule, trials, seed, hand_tuned)
+            })
         })
         .pyr()?;
     rows.into_iter()

@@ -2,11 +2,11 @@
 
 use pyo3::prelude::*;
 
-use crate::convert::{Count, Seed};
+use crate::convert::{Count, Cuts, Real, Seed};
 use uupl_sim::{SimulatedPerson, Task};
 
 use crate::convert;
-use crate::errors::{invalid, OrPy};
+use crate::errors::{detached, guarded, invalid, OrPy};
 
 /// A simulated person: picks the better option (or, with ``noise``, the first with
 /// probability ``Phi(gap / (noise * range))``) and a level from ``|gap| / range`` with
@@ -15,10 +15,16 @@ use crate::errors::{invalid, OrPy};
 /// With ``close_calls=below`` (``0 < below < 1``), gaps under ``below * range`` are close
 /// calls: ``close_call="tie"`` says "no preference" (at the gap's level), and
 /// ``"very_uncertain"`` picks a side at level 4. The noise draws are the same either way.
-#[pyclass(name = "SimulatedPerson", module = "uupl")]
+#[pyclass(name = "SimulatedPerson", module = "uupl.sim")]
 pub struct PyPerson {
     inner: SimulatedPerson,
+    /// The constructor's arguments, for pickling.
+    args: PersonArgs,
 }
+
+/// [`PyPerson`]'s constructor arguments: reward range, cuts, noise, seed, close-call
+/// threshold and answer.
+type PersonArgs = (f64, [f64; 3], Option<f64>, u64, Option<f64>, String);
 
 /// The ``close_call=`` argument.
 fn close_call(name: &str) -> PyResult<uupl_sim::CloseCall> {
@@ -34,16 +40,18 @@ fn close_call(name: &str) -> PyResult<uupl_sim::CloseCall> {
 #[pymethods]
 impl PyPerson {
     #[new]
-    #[pyo3(signature = (reward_range, cuts=uupl_sim::DEFAULT_LEVEL_CUTS, noise=None, seed=Seed(0), close_calls=None, close_call="tie"), text_signature = "(reward_range, cuts=..., noise=None, seed=0, close_calls=None, close_call='tie')")]
+    #[pyo3(signature = (reward_range, cuts=Cuts(uupl_sim::DEFAULT_LEVEL_CUTS), noise=None, seed=Seed(0), close_calls=None, close_call="tie"), text_signature = "(reward_range, cuts=..., noise=None, seed=0, close_calls=None, close_call='tie')")]
     fn new(
-        reward_range: f64,
-        cuts: [f64; 3],
-        noise: Option<f64>,
+        reward_range: Real,
+        cuts: Cuts,
+        noise: Option<Real>,
         seed: Seed,
-        close_calls: Option<f64>,
+        close_calls: Option<Real>,
         close_call: &str,
     ) -> PyResult<Self> {
         let Seed(seed) = seed;
+        let (Real(reward_range), Cuts(cuts)) = (reward_range, cuts);
+        let (noise, close_calls) = (noise.map(|r| r.0), close_calls.map(|r| r.0));
         let answer = self::close_call(close_call)?;
         let mut p = SimulatedPerson::new(reward_range, cuts, seed).py()?;
         if let Some(n) = noise {
@@ -52,27 +60,91 @@ impl PyPerson {
         if let Some(below) = close_calls {
             p = p.with_close_calls(below, answer).py()?;
         }
-        Ok(Self { inner: p })
+        Ok(Self {
+            inner: p,
+            args: (
+                reward_range,
+                cuts,
+                noise,
+                seed,
+                close_calls,
+                close_call.to_string(),
+            ),
+        })
+    }
+
+    /// Pickle and copy: the constructor's arguments and how far the person's random
+    /// stream has advanced, so the copy gives the answers the original would give next.
+    fn __reduce__<'py>(&self, py: Python<'py>) -> convert::Reduced<'py, (PersonArgs, String)> {
+        Ok((
+            py.get_type::<PyPerson>().getattr("_from_state")?,
+            (self.args.clone(), self.inner.draws().to_string()),
+        ))
+    }
+
+    fn __repr__(&self) -> String {
+        let (range, cuts, noise, seed, close_calls, close_call) = &self.args;
+        let opt = |v: &Option<f64>| v.map_or("None".to_string(), |x| x.to_string());
+        format!(
+            "SimulatedPerson(reward_range={range}, cuts={cuts:?}, noise={}, seed={seed}, \
+             close_calls={}, close_call={close_call:?})",
+            opt(noise),
+            opt(close_calls)
+        )
+    }
+
+    /// Two people are equal when they were built alike and have drawn as much: they give
+    /// the same answers from now on.
+    fn __eq__(&self, other: &Self) -> bool {
+        let bits = |a: &PersonArgs| {
+            let (r, c, n, s, cc, how) = a;
+            (
+                r.to_bits(),
+                c.map(f64::to_bits),
+                n.map(f64::to_bits),
+                *s,
+                cc.map(f64::to_bits),
+                how.clone(),
+            )
+        };
+        bits(&self.args) == bits(&other.args) && self.inner.draws() == other.inner.draws()
+    }
+
+    /// Rebuilds a pickled person (see ``__reduce__``).
+    #[staticmethod]
+    fn _from_state(
+        args: (Real, Cuts, Option<Real>, Seed, Option<Real>, String),
+        draws: &str,
+    ) -> PyResult<Self> {
+        let (range, cuts, noise, seed, close_calls, close_call) = args;
+        let draws: u128 = draws.parse().map_err(|_| {
+            invalid(format!(
+                "a pickled person's draws must be an integer, got {draws:?}"
+            ))
+        })?;
+        let mut p = Self::new(range, cuts, noise, seed, close_calls, &close_call)?;
+        p.inner = p.inner.at_draws(draws);
+        Ok(p)
     }
 
     /// Answers a query with rewards ``ra`` and ``rb``: ``(first_wins, level)``. For a "no
     /// preference" close call, ``first_wins`` is the side the noise draw favoured; use
     /// :meth:`answer_or_tie` to see ties.
-    fn answer(&mut self, ra: f64, rb: f64) -> (bool, u8) {
-        let a = self.inner.answer(ra, rb);
+    fn answer(&mut self, ra: Real, rb: Real) -> (bool, u8) {
+        let a = self.inner.answer(ra.0, rb.0);
         (a.first_wins, a.level.number())
     }
 
     /// Answers a query with rewards ``ra`` and ``rb``: ``(first_wins, level, tie)``, where
     /// ``tie`` marks a "no preference" close call.
-    fn answer_or_tie(&mut self, ra: f64, rb: f64) -> (bool, u8, bool) {
-        let a = self.inner.answer(ra, rb);
+    fn answer_or_tie(&mut self, ra: Real, rb: Real) -> (bool, u8, bool) {
+        let a = self.inner.answer(ra.0, rb.0);
         (a.first_wins, a.level.number(), a.tie)
     }
 
     /// The level given to a reward gap.
-    fn level_for(&self, gap: f64) -> u8 {
-        self.inner.level_for(gap).number()
+    fn level_for(&self, gap: Real) -> u8 {
+        self.inner.level_for(gap.0).number()
     }
 }
 
@@ -116,7 +188,8 @@ impl<K: uupl_core::Kernel> uupl_sim::active::Observer<K> for PyProgress<'_, '_> 
 #[pyo3(signature = (model, task, person, queries, seed=Seed(0), policy="library", on_answer=None), text_signature = "(model, task, person, queries, seed=0, policy='library', on_answer=None)")]
 #[allow(clippy::too_many_arguments)]
 pub fn run_loop(
-    model: &mut crate::model::PyModel,
+    py: Python<'_>,
+    model: &crate::model::PyModel,
     task: &PySimTask,
     person: &mut PyPerson,
     queries: Count,
@@ -133,8 +206,8 @@ pub fn run_loop(
     let mut answerer = PersonAnswerer::new(person.inner.clone(), &reward);
     let run = ActiveLoop::new(&bounds, policy, seed);
     let stop = StopRule::After(queries);
-    let out = match on_answer {
-        None => run.run(&mut model.inner, &stop, &mut answerer, &mut ()),
+    let out = model.write_with_gil(py, |m| match on_answer {
+        None => Ok(run.run(m, &stop, &mut answerer, &mut ())),
         Some(callback) => {
             let grid = t.grid();
             let truth: Vec<f64> = grid.chunks(t.dim()).map(|x| t.reward(x)).collect();
@@ -144,16 +217,15 @@ pub fn run_loop(
                 truth,
                 error: None,
             };
-            let out = run.run(&mut model.inner, &stop, &mut answerer, &mut progress);
-            if let Some(e) = progress.error.take() {
-                person.inner = answerer.into_person();
-                return Err(e);
+            let out = run.run(m, &stop, &mut answerer, &mut progress);
+            match progress.error.take() {
+                Some(e) => Err(e),
+                None => Ok(out),
             }
-            out
         }
-    };
+    });
     person.inner = answerer.into_person();
-    out.py()
+    out?.py()
 }
 
 /// Pearson's r of two 1-D arrays (the paper's accuracy).
@@ -173,7 +245,7 @@ fn task(name: &str) -> PyResult<Box<dyn Task>> {
 
 /// A simulation task by name: ``"thermal"`` (Sim 1, 1-D), ``"tabletop"`` (Sim 2, 2-D) or
 /// ``"driving"`` (Sim 3, 4-D); formulas in the Rust docs of ``uupl_sim::task``.
-#[pyclass(name = "SimTask", module = "uupl", frozen)]
+#[pyclass(name = "SimTask", module = "uupl.sim", frozen)]
 pub struct PySimTask {
     inner: Box<dyn Task>,
 }
@@ -189,6 +261,19 @@ impl PySimTask {
     #[getter]
     fn name(&self) -> &'static str {
         self.inner.name()
+    }
+
+    fn __repr__(&self) -> String {
+        format!("Task({:?})", self.inner.name())
+    }
+
+    fn __eq__(&self, other: &Self) -> bool {
+        self.inner.name() == other.inner.name()
+    }
+
+    /// Pickle and copy: the task's name.
+    fn __reduce__<'py>(&self, py: Python<'py>) -> (Bound<'py, PyAny>, (&'static str,)) {
+        (py.get_type::<PySimTask>().into_any(), (self.inner.name(),))
     }
 
     /// Feature dimension.
@@ -379,21 +464,8 @@ impl Task for CallableTask {
     }
 }
 
-/// The ``bounds=`` argument: ``(d, 2)`` rows ``(lo, hi)``, finite, ``lo < hi``.
-fn box_bounds(obj: &Bound<'_, PyAny>) -> PyResult<Vec<(f64, f64)>> {
-    let bounds = convert::bounds(obj)?;
-    if bounds.is_empty() {
-        return Err(invalid("bounds must have at least one (lo, hi) row".into()));
-    }
-    for (k, &(lo, hi)) in bounds.iter().enumerate() {
-        if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-            return Err(invalid(format!(
-                "bounds row {k} must be finite with lo < hi, got ({lo}, {hi})"
-            )));
-        }
-    }
-    Ok(bounds)
-}
+/// [`PyActiveLoop`]'s constructor arguments: bounds, policy name, seed.
+type LoopArgs = (Vec<(f64, f64)>, &'static str, u64);
 
 /// The ``policy=`` argument of the loop.
 fn policy_arg(policy: &str) -> PyResult<uupl_sim::active::QueryPolicy> {
@@ -427,10 +499,38 @@ impl PyActiveLoop {
     #[pyo3(signature = (bounds, policy="library", seed=Seed(0)), text_signature = "(bounds, policy='library', seed=0)")]
     fn new(bounds: &Bound<'_, PyAny>, policy: &str, seed: Seed) -> PyResult<Self> {
         Ok(Self {
-            bounds: box_bounds(bounds)?,
+            bounds: convert::bounds(bounds)?,
             policy: policy_arg(policy)?,
             seed: seed.0,
         })
+    }
+
+    /// Pickle and copy: the constructor's arguments.
+    fn __reduce__<'py>(&self, py: Python<'py>) -> convert::Reduced<'py, LoopArgs> {
+        let policy = match self.policy {
+            uupl_sim::active::QueryPolicy::Library => "library",
+            uupl_sim::active::QueryPolicy::Paper => "paper",
+        };
+        Ok((
+            py.get_type::<PyActiveLoop>().into_any(),
+            (self.bounds.clone(), policy, self.seed),
+        ))
+    }
+
+    fn __eq__(&self, other: &Self) -> bool {
+        self.bounds == other.bounds && self.policy == other.policy && self.seed == other.seed
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "ActiveLoop(bounds={:?}, policy={:?}, seed={})",
+            self.bounds,
+            match self.policy {
+                uupl_sim::active::QueryPolicy::Library => "library",
+                uupl_sim::active::QueryPolicy::Paper => "paper",
+            },
+            self.seed
+        )
     }
 
     /// The seed of query ``q`` under the loop's seed rule.
@@ -442,22 +542,23 @@ impl PyActiveLoop {
     fn propose<'py>(
         &self,
         py: Python<'py>,
-        model: &mut crate::model::PyModel,
+        model: &crate::model::PyModel,
         q: Count,
     ) -> PyResult<crate::model::PointPair<'py>> {
         if q.0 == 0 {
             return Err(invalid("q counts queries from 1".into()));
         }
-        if model.inner.dim().is_some_and(|d| d != self.bounds.len()) {
+        if let Some(d) = model
+            .view(py, |m| m.dim())?
+            .filter(|&d| d != self.bounds.len())
+        {
             return Err(invalid(format!(
-                "the model has {} features but the loop's bounds have {} rows",
-                model.inner.dim().unwrap_or(0),
+                "the model has {d} features but the loop's bounds have {} rows",
                 self.bounds.len()
             )));
         }
         let run = uupl_sim::active::ActiveLoop::new(&self.bounds, self.policy, self.seed);
-        let m = &mut model.inner;
-        let (a, b) = py.detach(|| run.propose(m, q.0)).py()?;
+        let (a, b) = model.write(py, |m| run.propose(m, q.0))?;
         Ok((convert::array1(py, a), convert::array1(py, b)))
     }
 
@@ -466,7 +567,7 @@ impl PyActiveLoop {
     #[staticmethod]
     fn record(
         py: Python<'_>,
-        model: &mut crate::model::PyModel,
+        model: &crate::model::PyModel,
         a: &Bound<'_, PyAny>,
         b: &Bound<'_, PyAny>,
         choice: &str,
@@ -484,9 +585,9 @@ impl PyActiveLoop {
         };
         let level = crate::levels::level(convert::integer("level", level, 1, 4)? as i64)?;
         let (xa, xb) = (convert::point("a", a)?, convert::point("b", b)?);
-        let m = &mut model.inner;
-        py.detach(|| uupl_sim::active::ActiveLoop::record(m, &xa, &xb, (first, level)))
-            .py()
+        model.write(py, |m| {
+            uupl_sim::active::ActiveLoop::record(m, &xa, &xb, (first, level))
+        })
     }
 }
 
@@ -526,7 +627,7 @@ fn trial_task(
             task.get_type().name()?
         )));
     }
-    let bounds = box_bounds(bounds.ok_or_else(|| {
+    let bounds = convert::bounds(bounds.ok_or_else(|| {
         invalid("a callable utility needs bounds=[[lo, hi], ...] (one row per feature)".into())
     })?)?;
     let d = bounds.len();
@@ -640,7 +741,7 @@ pub fn run_trials<'py>(
     bounds: Option<&Bound<'py, PyAny>>,
     grid: Option<&Bound<'py, PyAny>>,
     return_models: bool,
-    close_calls: Option<f64>,
+    close_calls: Option<Real>,
     close_call: &str,
 ) -> PyResult<Bound<'py, pyo3::types::PyTuple>> {
     let Count(trials) = trials;
@@ -648,6 +749,7 @@ pub fn run_trials<'py>(
     let Count(eval_every) = eval_every;
     let Seed(seed) = seed;
     let Count(grid_step) = grid_step;
+    let close_calls = close_calls.map(|r| r.0);
     let m = uupl_sim::Method::by_key(method)
         .ok_or_else(|| invalid(format!("unknown method {method:?}")))?;
     if trials == 0 {
@@ -665,8 +767,8 @@ pub fn run_trials<'py>(
         person.close_calls = Some((below, answer));
     }
     if let Some(n) = noise {
-        if let Ok(v) = n.extract::<f64>() {
-            person.noise = Some(v);
+        if !n.hasattr("__len__")? || n.is_instance_of::<pyo3::types::PyString>() {
+            person.noise = Some(convert::real("noise", n)?);
         } else {
             let v = convert::vector("noise", n)?;
             let a: [f64; 4] = v.try_into().map_err(|v: Vec<f64>| {
@@ -678,8 +780,11 @@ pub fn run_trials<'py>(
             person.level_noise = Some(a);
         }
     }
-    let out = py
-        .detach(|| uupl_sim::run_trials(t.as_ref(), m, person, q, eval_every, &grid, trials, seed));
+    let points = q.checked_div(eval_every).unwrap_or(q).saturating_add(2);
+    uupl_core::limits::check_cells("trials x accuracy evaluations", trials, points).py()?;
+    let out = py.detach(|| {
+        guarded(|| uupl_sim::run_trials(t.as_ref(), m, person, q, eval_every, &grid, trials, seed))
+    });
     if let Some(f) = failure {
         if let Some(e) = f
             .lock()
@@ -710,7 +815,7 @@ pub fn run_trials<'py>(
             .as_deref()
             .filter(|_| m != uupl_sim::Method::Biyik)
         {
-            Some(text) => models.append(crate::model::PyModel::from_json(text)?)?,
+            Some(text) => models.append(crate::model::PyModel::from_json(py, text)?)?,
             None => models.append(py.None())?,
         }
     }
@@ -739,7 +844,7 @@ pub fn variance_study<'py>(
         Bound<'py, numpy::PyArray1<f64>>,
     )>,
 )> {
-    let (grid, curves) = py.detach(uupl_sim::variance_study).py()?;
+    let (grid, curves) = detached(py, uupl_sim::variance_study)?;
     let out = curves
         .into_iter()
         .map(|c| {
@@ -772,7 +877,7 @@ pub fn variance_study<'py>(
 #[pyo3(signature = (cuts=None, trials=Count(3), queries=Count(20), seed=Seed(0), hand_tuned=false), text_signature = "(cuts=None, trials=3, queries=20, seed=0, hand_tuned=False)")]
 pub fn calibration_study<'py>(
     py: Python<'py>,
-    cuts: Option<Vec<[f64; 3]>>,
+    cuts: Option<Vec<Cuts>>,
     trials: Count,
     queries: Count,
     seed: Seed,
@@ -781,22 +886,23 @@ pub fn calibration_study<'py>(
     let Count(trials) = trials;
     let Count(queries) = queries;
     let Seed(seed) = seed;
-    let cuts = cuts.unwrap_or_else(|| uupl_sim::PARTICIPANT_CUTS.to_vec());
+    let cuts: Vec<[f64; 3]> = cuts.map_or_else(
+        || uupl_sim::PARTICIPANT_CUTS.to_vec(),
+        |c| c.into_iter().map(|c| c.0).collect(),
+    );
     if trials == 0 || queries == 0 || cuts.is_empty() {
         return Err(invalid(
             "cuts, trials and queries must be non-empty / at least 1".into(),
         ));
     }
-    let res = py
-        .detach(|| {
-            let widths = if hand_tuned {
-                uupl_sim::Widths::HandTuned(uupl_sim::settings(&uupl_sim::Thermal))
-            } else {
-                uupl_sim::Widths::Fitted
-            };
-            uupl_sim::calibration_study(&cuts, trials, queries, seed, widths)
-        })
-        .py()?;
+    let res = detached(py, || {
+        let widths = if hand_tuned {
+            uupl_sim::Widths::HandTuned(uupl_sim::settings(&uupl_sim::Thermal))
+        } else {
+            uupl_sim::Widths::Fitted
+        };
+        uupl_sim::calibration_study(&cuts, trials, queries, seed, widths)
+    })?;
     res.into_iter()
         .map(|r| {
             let d = pyo3::types::PyDict::new(py);
@@ -835,18 +941,16 @@ pub fn learned_function<'py>(
     }
     uupl_core::Points::named("X", &x, d).py()?;
     let q = queries.unwrap_or(t.queries());
-    let trial = py
-        .detach(|| {
-            uupl_sim::run_trial(
-                t.as_ref(),
-                m,
-                uupl_sim::PersonConfig::default(),
-                q,
-                q,
-                &x,
-                seed,
-            )
-        })
-        .py()?;
+    let trial = detached(py, || {
+        uupl_sim::run_trial(
+            t.as_ref(),
+            m,
+            uupl_sim::PersonConfig::default(),
+            q,
+            q,
+            &x,
+            seed,
+        )
+    })?;
     Ok(convert::array1(py, trial.final_mean))
 }

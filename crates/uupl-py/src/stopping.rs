@@ -3,7 +3,7 @@
 use numpy::PyArray2;
 use pyo3::prelude::*;
 
-use crate::convert::{Count, Seed};
+use crate::convert::{Count, Real, Seed};
 use uupl_core::{AdaptiveStop, Points};
 
 use crate::convert;
@@ -33,8 +33,9 @@ pub struct PyAdaptiveStop {
 #[pymethods]
 impl PyAdaptiveStop {
     #[new]
-    #[pyo3(signature = (initial=Count(20), batch=Count(5), threshold=uupl_core::stopping::DEFAULT_VARIANCE_DROP, max_queries=Count(100)), text_signature = "(initial=20, batch=5, threshold=..., max_queries=100)")]
-    fn new(initial: Count, batch: Count, threshold: f64, max_queries: Count) -> PyResult<Self> {
+    #[pyo3(signature = (initial=Count(20), batch=Count(5), threshold=Real(uupl_core::stopping::DEFAULT_VARIANCE_DROP), max_queries=Count(100)), text_signature = "(initial=20, batch=5, threshold=..., max_queries=100)")]
+    fn new(initial: Count, batch: Count, threshold: Real, max_queries: Count) -> PyResult<Self> {
+        let Real(threshold) = threshold;
         let Count(initial) = initial;
         let Count(batch) = batch;
         let Count(max_queries) = max_queries;
@@ -91,9 +92,9 @@ impl PyAdaptiveStop {
     #[staticmethod]
     fn variance_drop(py: Python<'_>, model: &PyModel, points: &Bound<'_, PyAny>) -> PyResult<f64> {
         let (x, d) = model.points_arg("points", points)?;
-        let m = model.core();
-        py.detach(|| AdaptiveStop::variance_drop(m, Points::named("points", &x, d)?))
-            .py()
+        model.read(py, |m| {
+            AdaptiveStop::variance_drop(m, Points::named("points", &x, d)?)
+        })
     }
 
     /// Mean unified variance of ``model`` over the rows of ``points``.
@@ -104,14 +105,41 @@ impl PyAdaptiveStop {
         points: &Bound<'_, PyAny>,
     ) -> PyResult<f64> {
         let (x, d) = model.points_arg("points", points)?;
-        let m = model.core();
-        py.detach(|| AdaptiveStop::mean_unified_variance(m, Points::named("points", &x, d)?))
-            .py()
+        model.read(py, |m| {
+            AdaptiveStop::mean_unified_variance(m, Points::named("points", &x, d)?)
+        })
     }
 
     /// Whether to ask another query after ``n_answers`` answers at variance drop ``drop``.
-    fn should_ask_more(&self, n_answers: usize, drop: f64) -> bool {
-        self.inner.should_ask_more(n_answers, drop)
+    fn should_ask_more(&self, n_answers: Count, drop: Real) -> bool {
+        self.inner.should_ask_more(n_answers.0, drop.0)
+    }
+
+    /// Pickle and copy: the constructor's arguments.
+    fn __reduce__<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> convert::Reduced<'py, (usize, usize, f64, usize)> {
+        let r = &self.inner;
+        Ok((
+            py.get_type::<PyAdaptiveStop>().into_any(),
+            (r.initial(), r.batch(), r.threshold(), r.max_queries()),
+        ))
+    }
+
+    fn __eq__(&self, other: &Self) -> bool {
+        let (a, b) = (&self.inner, &other.inner);
+        (
+            a.initial(),
+            a.batch(),
+            a.threshold().to_bits(),
+            a.max_queries(),
+        ) == (
+            b.initial(),
+            b.batch(),
+            b.threshold().to_bits(),
+            b.max_queries(),
+        )
     }
 
     fn __repr__(&self) -> String {

@@ -1166,7 +1166,8 @@ impl PyModel {
             .map(|g| PyGmm { inner: g }))
     }
 
-    /// Feature dimension, once known (``None`` before the first answer).
+    /// Feature dimension, once known: from ``bounds``, an ARD kernel or the first answer
+    /// (``None`` before); every point of every call must have it.
     #[getter(dim)]
     fn dim_py(&self, py: Python<'_>) -> PyResult<Option<usize>> {
         self.dim(py)

@@ -276,7 +276,7 @@ impl<K: Kernel> PreferenceModel<K> {
     /// let kernel = Rbf::from_gamma(0.5)?;
     /// let levels = UncertaintyLevels::design(&kernel)?;
     /// let mut model = PreferenceModel::new(kernel, levels)
-    ///     .with_likelihood(AnyLikelihood::from_name("ordered_probit", None)?)?;
+    ///     .with_likelihood(AnyLikelihood::from_name("ordered_probit")?)?;
     /// model.add(&[1.0, 0.0], &[-1.0, 0.0], Level::Confident)?;
     /// model.add_tie(&[1.0, 0.0], &[0.9, 0.1], Level::Uncertain)?;
     /// assert_eq!(model.comparisons().iter().filter(|c| c.tie).count(), 1);

@@ -183,9 +183,11 @@ fn bad_parameters_are_refused_by_name() {
         let e = Graded::new([0.5, 0.3, 0.1], w).unwrap_err().to_string();
         assert!(e.contains("graded_width"), "{e}");
     }
-    assert!(AnyLikelihood::from_name("graded", Some(1.0)).is_err());
+    assert!(AnyLikelihood::from_name("graded")
+        .and_then(|l| l.with_tie_band(1.0))
+        .is_err());
     assert_eq!(
-        AnyLikelihood::from_name("graded", None).unwrap(),
+        AnyLikelihood::from_name("graded").unwrap(),
         AnyLikelihood::Graded(Graded::default())
     );
 }

@@ -191,7 +191,7 @@ fn ties_pull_gaps_together_and_are_refused_where_they_cannot_be_explained() {
         "{err}"
     );
     assert!(probit.is_empty());
-    let ties = AnyLikelihood::from_name("ordered_probit", None).unwrap();
+    let ties = AnyLikelihood::from_name("ordered_probit").unwrap();
     let mut m = PreferenceModel::new(kernel, levels)
         .with_likelihood(ties)
         .unwrap();
@@ -223,7 +223,9 @@ fn ties_pull_gaps_together_and_are_refused_where_they_cannot_be_explained() {
 /// thinks equal is worth more to a person who can say so than to one forced to pick.
 #[test]
 fn information_gain_counts_the_tie_outcome() {
-    let ties = AnyLikelihood::from_name("ordered_probit", Some(1.0)).unwrap();
+    let ties = AnyLikelihood::from_name("ordered_probit")
+        .and_then(|l| l.with_tie_band(1.0))
+        .unwrap();
     for u in [0.2, 0.6, 1.5] {
         let three = ties.information_gain(0.0, 1.0, u);
         let two = AnyLikelihood::Probit.information_gain(0.0, 1.0, u);

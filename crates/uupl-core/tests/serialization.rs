@@ -217,7 +217,9 @@ fn version_4_round_trips_likelihood_and_ties() {
     use uupl_core::{AnyLikelihood, Level};
     let kernel = Rbf::from_gamma(0.5).unwrap();
     let levels = UncertaintyLevels::design(&kernel).unwrap();
-    let lik = AnyLikelihood::from_name("ordered_probit", Some(0.7)).unwrap();
+    let lik = AnyLikelihood::from_name("ordered_probit")
+        .and_then(|l| l.with_tie_band(0.7))
+        .unwrap();
     let mut m = PreferenceModel::new(kernel, levels)
         .with_likelihood(lik)
         .unwrap();

@@ -551,16 +551,15 @@ impl PyModel {
                 false,
             ),
         };
-        let likelihood = uupl_core::AnyLikelihood::from_name(
-            likelihood.unwrap_or(default_likelihood(
+        let likelihood =
+            uupl_core::AnyLikelihood::from_name(likelihood.unwrap_or(default_likelihood(
                 given,
                 levels.is_some(),
                 tie_band.is_some(),
                 noise_value != 0.0 || matches!(noise_fit, NoiseFit::On(_)),
-            )),
-            tie_band,
-        )
-        .py()?;
+            )))
+            .and_then(|l| tie_band.map_or(Ok(l), |b| l.with_tie_band(b)))
+            .py()?;
         let max_iterations = match max_iterations {
             Some(it) => iterations_arg(it)?,
             None => uupl_core::laplace::DEFAULT_MAX_ITERATIONS,

@@ -14,6 +14,8 @@ PYTHON ?= $(VENV)/bin/python
 endif
 PIP := $(PYTHON) -m pip
 PY_DEPS := maturin numpy matplotlib tqdm pytest hypothesis ruff mypy playwright starlette uvicorn "psycopg[binary]" psycopg-pool
+# the documentation site: MkDocs with Material, and mkdocstrings reading the installed uupl
+DOCS_DEPS := mkdocs mkdocs-material "mkdocstrings[python]"
 # the packages the Python tests need besides uupl and its web and postgres extras
 # (test-wheel installs only these)
 TEST_DEPS := pytest hypothesis playwright
@@ -21,7 +23,7 @@ TEST_DEPS := pytest hypothesis playwright
 WHEEL_VENV ?= /tmp/uupl-wheel-venv
 NO_RUST_PATH := /usr/local/bin:/usr/bin:/bin
 
-.PHONY: help venv deps postgres browser wheel install demo test test-rust test-python test-wheel publish-check lint fmt doc bench clean
+.PHONY: help venv deps postgres browser wheel install demo test test-rust test-python test-wheel publish-check lint fmt doc docs bench clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -33,7 +35,7 @@ venv:  ## create the project's virtual environment .venv (unless one is active o
 	fi
 
 deps: venv  ## install the Python packages the build and tests need (into that environment)
-	$(PIP) install -q $(PY_DEPS)
+	$(PIP) install -q $(PY_DEPS) $(DOCS_DEPS)
 
 postgres:  ## Debian's PostgreSQL server for the store tests (apt-get; .ci/with-postgres runs a throwaway cluster)
 	bash .ci/install-postgres
@@ -84,7 +86,12 @@ test-wheel: wheel browser postgres  ## the wheel in a fresh venv, no cargo on th
 	env PATH=$(WHEEL_VENV)/bin:$(NO_RUST_PATH) $(WHEEL_VENV)/bin/python -m pip install -q "$$(ls dist/uupl-*.whl)[web,postgres]" $(TEST_DEPS)
 	cd tests && env PATH=$(WHEEL_VENV)/bin:$(NO_RUST_PATH) UUPL_REQUIRE_BROWSER=1 UUPL_REQUIRE_POSTGRES=1 bash ../.ci/with-postgres $(WHEEL_VENV)/bin/python -m pytest -q -p no:cacheprovider .
 
-test: deps lint test-rust publish-check test-python test-wheel  ## everything CI runs: lint, Rust tests, Python tests (installed, and from the wheel without Rust)
+docs: install  ## the documentation site into site/: mkdocs build --strict (API pages from the installed uupl), rustdoc beside it
+	NO_MKDOCS_2_WARNING=1 $(PYTHON) -m mkdocs build --strict --quiet
+	RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps -q
+	rm -rf site/rustdoc && cp -r "$${CARGO_TARGET_DIR:-target}/doc" site/rustdoc
+
+test: deps lint test-rust publish-check test-python docs test-wheel  ## everything CI runs: lint, Rust tests, Python tests (installed, and from the wheel without Rust), the docs site
 	@echo "make test: all checks passed"
 
 fmt: deps  ## format Rust and Python code
@@ -97,4 +104,4 @@ bench: install  ## criterion benches and the Python benchmark (against BoTorch i
 
 clean:  ## remove build products (not .venv)
 	cargo clean
-	rm -rf dist *.egg-info
+	rm -rf dist *.egg-info site

@@ -359,7 +359,7 @@ def named_paths(page: Path) -> Iterator[Path]:
 
 def test_named_paths_exist() -> None:
     missing = []
-    for page in PAGES:
+    for page in [*PAGES, ROOT / "CHANGELOG.md"]:
         for path in named_paths(page):
             rel = os.path.relpath(path, ROOT)
             ok = any(ROOT.glob(rel)) if "*" in rel else path.exists()

@@ -10,6 +10,7 @@ docstring the one the native object carries, so the API pages show both.
 from __future__ import annotations
 
 import importlib
+import textwrap
 from typing import Any
 
 import griffe
@@ -25,10 +26,10 @@ class NativeDocstrings(griffe.Extension):
         if pkg.name != "uupl":
             return
         native = importlib.import_module(NATIVE)
-        _fill(pkg["_uupl"], native)
+        _fill(pkg["_uupl"], native, loader)
 
 
-def _fill(obj: griffe.Object, runtime: Any) -> None:
+def _fill(obj: griffe.Object, runtime: Any, loader: griffe.GriffeLoader) -> None:
     for name, member in obj.members.items():
         if member.is_alias or name.startswith("__"):
             continue
@@ -39,10 +40,12 @@ def _fill(obj: griffe.Object, runtime: Any) -> None:
             doc = getattr(value, "__doc__", None)
             # a property's or a data attribute's type docstring is not its own
             if isinstance(doc, str) and doc.strip() and not _inherited(value, doc):
-                member.docstring = griffe.Docstring(doc, parent=member)
+                member.docstring = griffe.Docstring(
+                    _notes_after_parameters(doc), parent=member, parser=loader.docstring_parser,
+                    parser_options=loader.docstring_options)
         if member.is_class:
             _constructor_as_init(member)
-            _fill(member, value)
+            _fill(member, value, loader)
 
 
 def _constructor_as_init(cls: griffe.Class) -> None:
@@ -58,6 +61,25 @@ def _constructor_as_init(cls: griffe.Class) -> None:
     init = griffe.Function("__init__", lineno=new.lineno, endlineno=new.endlineno,
                            parameters=griffe.Parameters(*params), returns="None")
     cls.set_member("__init__", init)
+
+
+def _notes_after_parameters(doc: str) -> str:
+    """numpydoc ends a section only at the next heading, so a plain paragraph after a
+    ``Parameters`` list would be read as more parameters: give it a ``Notes`` heading."""
+    lines = textwrap.dedent(doc).split("\n")
+    out: list[str] = []
+    section = ""
+    for i, line in enumerate(lines):
+        underline = i + 1 < len(lines) and set(lines[i + 1].strip()) == {"-"}
+        if underline:
+            section = line.strip()
+        elif (section in ("Parameters", "Returns", "Raises") and line and not line[0].isspace()
+              and " : " not in line and i > 0 and not lines[i - 1].strip()
+              and not set(line.strip()) <= {"-"}):
+            out += ["Notes", "-----"]
+            section = "Notes"
+        out.append(line)
+    return "\n".join(out)
 
 
 def _inherited(value: Any, doc: str) -> bool:

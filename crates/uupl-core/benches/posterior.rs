@@ -160,9 +160,9 @@ fn ard_model(n: usize, d: usize, start: Start, graded: bool) -> PreferenceModel 
         // fitted only in the timed call
         PreferenceModel::with_fitting(kernel, &bounds)
             .unwrap()
-            .with_evidence(uupl_core::EvidenceOptions {
+            .with_hyperparameter_options(uupl_core::HyperparameterOptions {
                 schedule: uupl_core::FitSchedule::Fixed,
-                ..uupl_core::EvidenceOptions::default()
+                ..uupl_core::HyperparameterOptions::default()
             })
             .unwrap()
     } else {

@@ -1,5 +1,5 @@
 //! Expectation propagation (EP) for the evidence of the answers: the criterion the
-//! lengthscales are fitted by ([`crate::evidence`]). The posterior the model predicts
+//! lengthscales are fitted by ([`crate::hyperparameters`]). The posterior the model predicts
 //! with stays the paper's Laplace approximation; EP only scores hyperparameters.
 //!
 //! **Why not the Laplace evidence.** The designed levels give some answers a very sharp

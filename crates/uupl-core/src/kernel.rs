@@ -10,7 +10,7 @@ use crate::error::{check_finite, check_positive, Result, UuplError};
 /// Distances are measured in lengthscales: `r^2 = sum_i ((a_i - b_i) / l_i)^2`
 /// ([`normalised_sq_dist`](Kernel::normalised_sq_dist)). The level design, the GMM
 /// scaling and the lengthscale prior all work in this normalised distance, so they keep
-/// their meaning when [`evidence`](crate::evidence) moves the lengthscales.
+/// their meaning when [`evidence`](crate::hyperparameters) moves the lengthscales.
 pub trait Kernel: Clone + Send + Sync + std::fmt::Debug {
     /// `k(a, b)`. Both slices have the same length.
     fn eval(&self, a: &[f64], b: &[f64]) -> f64;
@@ -69,7 +69,7 @@ pub trait Kernel: Clone + Send + Sync + std::fmt::Debug {
 
     /// The same kernel with prior variance `variance > 0` (every value `k(a, b)` scales
     /// with it). The evidence fits it where the answers fix the scale of `f`
-    /// ([`crate::evidence::VarianceFit`]).
+    /// ([`crate::hyperparameters::VarianceFit`]).
     fn with_signal_variance(&self, variance: f64) -> Result<Self>;
 
     /// The kernel family as stored in model files (`"rbf"`, `"matern32"`, ...).

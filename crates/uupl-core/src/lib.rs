@@ -53,8 +53,8 @@ pub mod acquisition;
 pub mod calibrate;
 mod ep;
 mod error;
-pub mod evidence;
 pub mod gmm;
+pub mod hyperparameters;
 pub mod inducing;
 pub mod kernel;
 pub mod laplace;
@@ -72,12 +72,12 @@ pub use acquisition::{
 };
 pub use calibrate::{calibrate, Calibration, CalibrationReport};
 pub use error::{Result, UuplError};
-pub use evidence::{
-    EvidenceApproximation, EvidenceOptions, FitSchedule, HyperparameterReport, LengthscalePrior,
-    NoiseFit, NoisePrior, VarianceFit, VariancePrior, HEDGE_CENTRE, HEDGE_STEPS, NOISE_MAX,
-    VARIANCE_LOG_RANGE,
-};
 pub use gmm::GmmScaling;
+pub use hyperparameters::{
+    EvidenceApproximation, FitSchedule, HyperparameterOptions, HyperparameterReport,
+    LengthscalePrior, NoiseFit, NoisePrior, VarianceFit, VariancePrior, HEDGE_CENTRE, HEDGE_STEPS,
+    NOISE_MAX, VARIANCE_LOG_RANGE,
+};
 pub use kernel::{AnyKernel, Kernel, Lengthscales, Matern, Nu, Pinned, Rbf, RbfScales};
 pub use laplace::{FitReport, NewtonOptions, SolverSpace, MAX_DENSE_DIM};
 pub use levels::{
@@ -86,12 +86,13 @@ pub use levels::{
 };
 pub use likelihood::{AnyLikelihood, Graded, Likelihood, Logistic, OrderedProbit, Outcome, Probit};
 pub use limits::MAX_CELLS;
+#[cfg(feature = "serde")]
+pub use model::file::{MODEL_FORMAT, MODEL_VERSION};
+pub use model::query::REPEAT_RADIUS;
 pub use model::MAX_SPARSE_CELLS;
 pub use model::{
     Comparison, PairPrediction, Prediction, PreferenceModel, EP_WORK_LIMIT, MAX_ANSWERS,
-    REPEAT_RADIUS, SCHEDULED_EP_WORK_LIMIT,
+    SCHEDULED_EP_WORK_LIMIT,
 };
-#[cfg(feature = "serde")]
-pub use model::{MODEL_FORMAT, MODEL_VERSION};
 pub use points::{check_bounds, Points};
 pub use stopping::AdaptiveStop;

@@ -7,8 +7,9 @@ mod common;
 use common::*;
 use rand::Rng;
 use uupl_core::{
-    AnyKernel, EvidenceApproximation, EvidenceOptions, FitSchedule, Level, Matern, NewtonOptions,
-    NoiseFit, NoisePrior, Nu, PreferenceModel, Rbf, SolverSpace, UncertaintyLevels, UuplError,
+    AnyKernel, EvidenceApproximation, FitSchedule, HyperparameterOptions, Level, Matern,
+    NewtonOptions, NoiseFit, NoisePrior, Nu, PreferenceModel, Rbf, SolverSpace, UncertaintyLevels,
+    UuplError,
 };
 
 const DESIGNED: [f64; 4] = [0.73, 0.22, 0.077, 0.008];
@@ -132,10 +133,10 @@ fn noisy_answers(sigma: f64, n: usize, seed: u64) -> Vec<(Vec<f64>, Vec<f64>, Le
 fn noise_fitting_model(prior: NoisePrior) -> PreferenceModel<Rbf> {
     PreferenceModel::fitted_with_designed_levels(&[(0.0, 1.0)])
         .unwrap()
-        .with_evidence(EvidenceOptions {
+        .with_hyperparameter_options(HyperparameterOptions {
             schedule: FitSchedule::Fixed,
             answer_noise: NoiseFit::On(prior),
-            ..EvidenceOptions::default()
+            ..HyperparameterOptions::default()
         })
         .unwrap()
 }
@@ -221,17 +222,17 @@ fn bad_answer_noise_is_an_error_that_changes_nothing() {
         assert_eq!(m.to_json(), before);
     }
     // fitting the noise needs the EP evidence
-    let laplace = EvidenceOptions {
+    let laplace = HyperparameterOptions {
         approximation: EvidenceApproximation::Laplace,
         answer_noise: NoiseFit::On(NoisePrior::default()),
-        ..EvidenceOptions::default()
+        ..HyperparameterOptions::default()
     };
-    assert!(m.set_evidence_options(laplace).is_err());
-    let bad_prior = EvidenceOptions {
+    assert!(m.set_hyperparameter_options(laplace).is_err());
+    let bad_prior = HyperparameterOptions {
         answer_noise: NoiseFit::On(NoisePrior { scale: 0.0 }),
-        ..EvidenceOptions::default()
+        ..HyperparameterOptions::default()
     };
-    assert!(m.set_evidence_options(bad_prior).is_err());
+    assert!(m.set_hyperparameter_options(bad_prior).is_err());
     assert_eq!(m.to_json(), before);
 }
 
@@ -287,41 +288,41 @@ fn point_space_and_pair_space_agree_on_the_noisy_evidence() {
 /// points (as in active learning), and with the Laplace evidence.
 #[test]
 fn auto_fits_the_noise_only_with_many_answers_over_few_items() {
-    let defaults = EvidenceOptions::default();
+    let defaults = HyperparameterOptions::default();
     assert_eq!(defaults.answer_noise, NoiseFit::Auto(NoisePrior::default()));
-    let fixed = EvidenceOptions {
+    let fixed = HyperparameterOptions {
         schedule: FitSchedule::Fixed,
         ..defaults
     };
     // 400 noisy answers over 25 items: fitted
     let mut items = PreferenceModel::fitted_with_designed_levels(&[(0.0, 1.0)])
         .unwrap()
-        .with_evidence(fixed)
+        .with_hyperparameter_options(fixed)
         .unwrap();
     for (a, b, l) in noisy_answers(0.3, 400, 12) {
         items.add(&a, &b, l).unwrap();
     }
-    assert!(fixed.noise_prior_for(&items).is_some());
+    assert!(fixed.noise_prior_for(items.answer_facts()).is_some());
     let r = items.fit_hyperparameters().unwrap();
     assert!(r.answer_noise > 0.05, "{r:?}");
     // answers each between two fresh points: not fitted
     let mut r2 = rng(13);
     let mut fresh = PreferenceModel::fitted_with_designed_levels(&[(0.0, 1.0)])
         .unwrap()
-        .with_evidence(fixed)
+        .with_hyperparameter_options(fixed)
         .unwrap();
     for _ in 0..120 {
         let (a, b): (f64, f64) = (r2.random(), r2.random());
         let l = Level::from_number(r2.random_range(1..=4)).unwrap();
         fresh.add(&[a], &[b], l).unwrap();
     }
-    assert!(fixed.noise_prior_for(&fresh).is_none());
+    assert!(fixed.noise_prior_for(fresh.answer_facts()).is_none());
     assert_eq!(fresh.fit_hyperparameters().unwrap().answer_noise, 0.0);
     // the Laplace evidence has no noise gradient: Auto does not fit, On is refused
-    let laplace = EvidenceOptions {
+    let laplace = HyperparameterOptions {
         approximation: EvidenceApproximation::Laplace,
         ..fixed
     };
     laplace.validate().unwrap();
-    assert!(laplace.noise_prior_for(&items).is_none());
+    assert!(laplace.noise_prior_for(items.answer_facts()).is_none());
 }

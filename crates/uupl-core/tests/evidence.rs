@@ -6,7 +6,7 @@ mod common;
 use common::*;
 use rand::Rng;
 use uupl_core::{
-    AnyKernel, EvidenceApproximation, EvidenceOptions, FitSchedule, Kernel, Level, Matern,
+    AnyKernel, EvidenceApproximation, FitSchedule, HyperparameterOptions, Kernel, Level, Matern,
     NoiseFit, NoisePrior, Nu, PreferenceModel, QueryGoal, QueryOptions, Rbf, UncertaintyLevels,
     UuplError, HEDGE_CENTRE, HEDGE_STEPS,
 };
@@ -206,14 +206,14 @@ fn scheduled_fits_run_when_due_and_fixed_never() {
         (FitSchedule::EveryAnswer, (1..=12).collect::<Vec<_>>()),
         (FitSchedule::Every(5), vec![5, 10]),
     ] {
-        let opts = EvidenceOptions {
+        let opts = HyperparameterOptions {
             schedule,
-            ..EvidenceOptions::default()
+            ..HyperparameterOptions::default()
         };
         let mut m = PreferenceModel::new(kernel.clone(), levels)
             .with_bounds(&[(0.0, 1.0), (0.0, 1.0)])
             .unwrap()
-            .with_evidence(opts)
+            .with_hyperparameter_options(opts)
             .unwrap();
         let mut fitted = vec![];
         let mut last = m.kernel().clone();
@@ -240,31 +240,31 @@ fn a_fit_without_answers_or_with_bad_options_is_an_error_that_changes_nothing() 
         Err(UuplError::Empty { .. })
     ));
     assert_eq!(m.kernel(), &kernel);
-    let bad = EvidenceOptions {
+    let bad = HyperparameterOptions {
         schedule: FitSchedule::Every(0),
-        ..EvidenceOptions::default()
+        ..HyperparameterOptions::default()
     };
-    assert!(m.clone().with_evidence(bad).is_err());
-    assert!(m.set_evidence_options(bad).is_err());
-    let bad_prior = EvidenceOptions {
+    assert!(m.clone().with_hyperparameter_options(bad).is_err());
+    assert!(m.set_hyperparameter_options(bad).is_err());
+    let bad_prior = HyperparameterOptions {
         prior: Some(uupl_core::LengthscalePrior {
             loc: 0.0,
             loc_per_ln_dim: 0.5,
             scale: f64::NAN,
             ard_scale: None,
         }),
-        ..EvidenceOptions::default()
+        ..HyperparameterOptions::default()
     };
-    assert!(m.set_evidence_options(bad_prior).is_err());
-    let bad_ard = EvidenceOptions {
+    assert!(m.set_hyperparameter_options(bad_prior).is_err());
+    let bad_ard = HyperparameterOptions {
         prior: Some(uupl_core::LengthscalePrior {
             ard_scale: Some(0.0),
             ..uupl_core::LengthscalePrior::default()
         }),
-        ..EvidenceOptions::default()
+        ..HyperparameterOptions::default()
     };
-    assert!(m.set_evidence_options(bad_ard).is_err());
-    assert_eq!(m.evidence_options().schedule, FitSchedule::Fixed);
+    assert!(m.set_hyperparameter_options(bad_ard).is_err());
+    assert_eq!(m.hyperparameter_options().schedule, FitSchedule::Fixed);
     for bounds in [
         vec![(0.0, 1.0)],
         vec![(0.0, 1.0), (1.0, 1.0)],
@@ -323,7 +323,7 @@ fn lengthscale_hypotheses_are_the_normalised_posterior_along_the_scale() {
     assert!(h.iter().any(|&(f, _)| f == 1.0));
     let total: f64 = h.iter().map(|&(_, w)| w).sum();
     assert!((total - 1.0).abs() < 1e-12);
-    let prior = m.evidence_options().prior.unwrap();
+    let prior = m.hyperparameter_options().prior.unwrap();
     let theta = m.kernel().log_lengthscales();
     let log_post = |factor: f64| -> f64 {
         let shifted: Vec<f64> = theta.iter().map(|t| t + factor.ln()).collect();
@@ -370,7 +370,7 @@ fn acquisition_hypotheses_are_the_prior_spread_near_the_fit() {
     for (a, b, l) in gp_answers([0.2, 0.5], 30, 4) {
         m.add(&a, &b, l).unwrap();
     }
-    let scale = m.evidence_options().prior.unwrap().scale;
+    let scale = m.hyperparameter_options().prior.unwrap().scale;
     let h = m.acquisition_hypotheses();
     assert_eq!(h.len(), HEDGE_STEPS.len());
     let norm: f64 = HEDGE_STEPS.iter().map(|t| (-0.5 * t * t).exp()).sum();
@@ -439,11 +439,11 @@ fn the_reported_evidence_is_the_fitted_models_own() {
         let mut m = PreferenceModel::new(kernel.clone(), levels)
             .with_bounds(&[(0.0, 1.0), (0.0, 1.0)])
             .unwrap()
-            .with_evidence(EvidenceOptions {
+            .with_hyperparameter_options(HyperparameterOptions {
                 schedule: FitSchedule::Fixed,
                 approximation,
                 answer_noise: noise,
-                ..EvidenceOptions::default()
+                ..HyperparameterOptions::default()
             })
             .unwrap();
         for (a, b, l) in gp_answers([0.2, 0.6], 80, 4) {

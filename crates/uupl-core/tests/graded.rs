@@ -5,7 +5,7 @@
 //! outcomes summing to one, the paper's level design for the default cuts, and the model
 //! and its EP evidence running on it (gradient against finite differences).
 
-use uupl_core::evidence::EvidenceApproximation;
+use uupl_core::hyperparameters::EvidenceApproximation;
 use uupl_core::levels::delta_f_lap;
 use uupl_core::likelihood::{DEFAULT_GRADED_CUTS, DEFAULT_GRADED_WIDTH};
 use uupl_core::{
@@ -242,16 +242,16 @@ fn the_graded_ep_evidence_gradient_matches_finite_differences() {
 
 #[test]
 fn a_level_scale_answer_noise_is_refused_with_graded_answers() {
-    use uupl_core::evidence::{EvidenceOptions, NoiseFit, NoisePrior};
+    use uupl_core::hyperparameters::{HyperparameterOptions, NoiseFit, NoisePrior};
     let mut m = graded_model(&[(0.0, 1.0, Level::Confident)], 0.3);
     let before = m.to_json();
     let e = m.set_answer_noise(0.2).unwrap_err().to_string();
     assert!(e.contains("answer_noise") && e.contains("graded"), "{e}");
-    let always = EvidenceOptions {
+    let always = HyperparameterOptions {
         answer_noise: NoiseFit::On(NoisePrior::default()),
-        ..EvidenceOptions::default()
+        ..HyperparameterOptions::default()
     };
-    assert!(m.set_evidence_options(always).is_err());
+    assert!(m.set_hyperparameter_options(always).is_err());
     assert_eq!(m.to_json(), before);
     // the other way round: a model with a noise cannot switch to graded answers
     let mut probit = PreferenceModel::new(
@@ -265,7 +265,9 @@ fn a_level_scale_answer_noise_is_refused_with_graded_answers() {
         .to_string();
     assert!(e.contains("answer_noise"), "{e}");
     // "auto" (the default) simply does not fit it
-    assert!(m.set_evidence_options(EvidenceOptions::default()).is_ok());
+    assert!(m
+        .set_hyperparameter_options(HyperparameterOptions::default())
+        .is_ok());
 }
 
 #[test]
@@ -283,7 +285,7 @@ fn the_default_model_is_graded_and_the_designed_one_is_the_papers() {
     // the same kernel, box and fitting otherwise
     assert_eq!(m.kernel(), p.kernel());
     assert_eq!(m.bounds(), p.bounds());
-    assert_eq!(m.evidence_options(), p.evidence_options());
+    assert_eq!(m.hyperparameter_options(), p.hyperparameter_options());
     // and the default fits the variance where the designed one cannot
     let (mut m, mut p) = (m, p);
     for (a, b, l) in [

@@ -462,7 +462,7 @@ fn a_fitting_model_scores_candidates_averaged_over_its_lengthscale_hypotheses() 
     // a model that does not fit its lengthscales scores at them alone
     let mut fixed = m.clone();
     fixed
-        .set_evidence_options(uupl_core::EvidenceOptions::fixed())
+        .set_hyperparameter_options(uupl_core::HyperparameterOptions::fixed())
         .unwrap();
     let alone = fixed
         .scores(pts(&xa, 2), pts(&xb, 2), QueryGoal::Learn)

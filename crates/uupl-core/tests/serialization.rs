@@ -152,17 +152,17 @@ fn version_1_files_are_read() {
 /// and the mode and falls back to no bounds and fixed hyperparameters.
 #[test]
 fn version_3_round_trips_bounds_evidence_and_the_kernel_kind() {
-    use uupl_core::{AnyKernel, EvidenceOptions, FitSchedule, Matern, Nu};
+    use uupl_core::{AnyKernel, FitSchedule, HyperparameterOptions, Matern, Nu};
     let kernel: AnyKernel = Matern::ard(Nu::ThreeHalves, &[0.3, 20.0]).unwrap().into();
     let levels = UncertaintyLevels::design(&kernel).unwrap();
-    let opts = EvidenceOptions {
+    let opts = HyperparameterOptions {
         schedule: FitSchedule::Every(3),
-        ..EvidenceOptions::default()
+        ..HyperparameterOptions::default()
     };
     let mut m = PreferenceModel::new(kernel, levels)
         .with_bounds(&[(0.0, 1.0), (20.0, 80.0)])
         .unwrap()
-        .with_evidence(opts)
+        .with_hyperparameter_options(opts)
         .unwrap();
     for i in 0..7 {
         let t = i as f64 / 7.0;
@@ -182,14 +182,14 @@ fn version_3_round_trips_bounds_evidence_and_the_kernel_kind() {
     let back = PreferenceModel::<AnyKernel>::from_json(&s).unwrap();
     assert_eq!(back.to_json(), s);
     assert_eq!(back.bounds(), m.bounds());
-    assert_eq!(back.evidence_options(), opts);
+    assert_eq!(back.hyperparameter_options(), opts);
     assert_eq!(back.kernel(), m.kernel());
     assert_eq!(back.hyperparameter_report(), m.hyperparameter_report());
     // read as a version 2 file: no bounds, fixed, same mode and predictions
     let v2 = common::as_version_2(&m);
     let old = PreferenceModel::<AnyKernel>::from_json(&v2).unwrap();
     assert_eq!(old.bounds(), None);
-    assert_eq!(old.evidence_options().schedule, FitSchedule::Fixed);
+    assert_eq!(old.hyperparameter_options().schedule, FitSchedule::Fixed);
     assert_eq!(old.pair_weights(), m.pair_weights());
     // a version 2 file must not carry version 3 fields, and the kind must match
     let mixed = s.replacen("\"version\":6", "\"version\":2", 1);

@@ -461,7 +461,7 @@ fn evidence_fits_too_large_for_ep_are_refused_and_scheduled_ones_skipped() {
     let (w, l, lv) = continuous_answers(32, 2000);
     let mut big = PreferenceModel::fitted(&[(0.0, 1.0), (0.0, 1.0)])
         .unwrap()
-        .with_evidence(uupl_core::EvidenceOptions::fixed())
+        .with_hyperparameter_options(uupl_core::HyperparameterOptions::fixed())
         .unwrap();
     big.add_many(pts(&w, 2), pts(&l, 2), &lv).unwrap();
     assert_eq!(big.fit_report().space, SolverSpace::Pair);

@@ -9,8 +9,8 @@ use common::*;
 use rand::Rng;
 use uupl_core::likelihood::{DEFAULT_GRADED_CUTS, DEFAULT_GRADED_WIDTH};
 use uupl_core::{
-    AnyKernel, AnyLikelihood, EvidenceApproximation, EvidenceOptions, FitSchedule, Graded, Kernel,
-    LengthscalePrior, Level, Matern, NewtonOptions, Nu, PreferenceModel, Rbf, SolverSpace,
+    AnyKernel, AnyLikelihood, EvidenceApproximation, FitSchedule, Graded, HyperparameterOptions,
+    Kernel, LengthscalePrior, Level, Matern, NewtonOptions, Nu, PreferenceModel, Rbf, SolverSpace,
     UncertaintyLevels, UuplError, VarianceFit, VariancePrior,
 };
 
@@ -170,10 +170,10 @@ fn graded_fitting_model(variance: VarianceFit) -> PreferenceModel<Rbf> {
     .unwrap()
     .with_likelihood(AnyLikelihood::Graded(Graded::default()))
     .unwrap()
-    .with_evidence(EvidenceOptions {
+    .with_hyperparameter_options(HyperparameterOptions {
         schedule: FitSchedule::Fixed,
         variance,
-        ..EvidenceOptions::default()
+        ..HyperparameterOptions::default()
     })
     .unwrap()
 }
@@ -275,11 +275,11 @@ fn bad_variance_priors_are_refused_by_name_and_change_nothing() {
         (f64::NAN, 1.0),
         (0.0, f64::INFINITY),
     ] {
-        let bad = EvidenceOptions {
+        let bad = HyperparameterOptions {
             variance: VarianceFit::Auto(VariancePrior { loc, scale }),
-            ..EvidenceOptions::default()
+            ..HyperparameterOptions::default()
         };
-        let e = m.set_evidence_options(bad).unwrap_err();
+        let e = m.set_hyperparameter_options(bad).unwrap_err();
         assert!(
             matches!(
                 e,
@@ -310,11 +310,14 @@ fn the_variance_setting_round_trips_and_older_files_keep_the_variance() {
     let back = PreferenceModel::<Rbf>::from_json(&json).unwrap();
     assert_eq!(back.to_json(), json);
     assert_eq!(back.kernel().variance(), m.kernel().variance());
-    assert_eq!(back.evidence_options().variance, VarianceFit::default());
+    assert_eq!(
+        back.hyperparameter_options().variance,
+        VarianceFit::default()
+    );
     let key = ",\"variance\":{\"auto\":{\"loc\":0.0,\"scale\":1.0}}";
     assert!(json.contains(key), "{json}");
     let older = PreferenceModel::<Rbf>::from_json(&json.replace(key, "")).unwrap();
-    assert_eq!(older.evidence_options().variance, VarianceFit::Off);
+    assert_eq!(older.hyperparameter_options().variance, VarianceFit::Off);
 }
 
 /// Answers that all say "very confident" (every gap above the top cut, which any large

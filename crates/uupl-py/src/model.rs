@@ -4,7 +4,7 @@ use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 use uupl_core::{
-    AcquisitionScale, AnyKernel, EvidenceApproximation, EvidenceOptions, FitSchedule,
+    AcquisitionScale, AnyKernel, EvidenceApproximation, FitSchedule, HyperparameterOptions,
     HyperparameterReport, LengthscalePrior, Level, NewtonOptions, NoiseFit, Points,
     PreferenceModel, QueryGoal, UncertaintyLevels, VarianceFit,
 };
@@ -601,11 +601,11 @@ impl PyModel {
                 space,
             })
             .py()?
-            .with_evidence(EvidenceOptions {
+            .with_hyperparameter_options(HyperparameterOptions {
                 schedule,
                 answer_noise: noise_fit,
                 variance: variance_fit,
-                ..EvidenceOptions::default()
+                ..HyperparameterOptions::default()
             })
             .py()?;
         if noise_value != 0.0 {
@@ -973,7 +973,7 @@ impl PyModel {
     /// fitted by, the default) or ``"laplace"`` (at the posterior mode).
     #[pyo3(signature = (approximation=None))]
     fn log_evidence(&self, py: Python<'_>, approximation: Option<&str>) -> PyResult<f64> {
-        let own = self.view(py, |m| m.evidence_options().approximation)?;
+        let own = self.view(py, |m| m.hyperparameter_options().approximation)?;
         let a = approximation_arg(approximation, own)?;
         self.read(py, |m| m.log_evidence_with(a))
     }
@@ -985,7 +985,7 @@ impl PyModel {
         py: Python<'py>,
         approximation: Option<&str>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let own = self.view(py, |m| m.evidence_options().approximation)?;
+        let own = self.view(py, |m| m.hyperparameter_options().approximation)?;
         let a = approximation_arg(approximation, own)?;
         Ok(convert::array1(
             py,
@@ -1024,16 +1024,16 @@ impl PyModel {
     /// ``k`` (every ``k`` answers). Settable.
     #[getter]
     fn hyperparameters<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        schedule_object(py, self.view(py, |m| m.evidence_options().schedule)?)
+        schedule_object(py, self.view(py, |m| m.hyperparameter_options().schedule)?)
     }
 
     #[setter(hyperparameters)]
     fn set_hyperparameters(&self, value: &Bound<'_, PyAny>) -> PyResult<()> {
         let schedule = schedule_arg(value)?;
         self.write(value.py(), |m| {
-            m.set_evidence_options(EvidenceOptions {
+            m.set_hyperparameter_options(HyperparameterOptions {
                 schedule,
-                ..m.evidence_options()
+                ..m.hyperparameter_options()
             })
         })
     }

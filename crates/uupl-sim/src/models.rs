@@ -5,7 +5,7 @@
 //! use this module and the one loop ([`crate::active`]); neither reaches into the other.
 
 use uupl_core::{
-    EvidenceOptions, GmmScaling, Kernel, LevelDesign, Pinned, PreferenceModel, Rbf, Result,
+    GmmScaling, HyperparameterOptions, Kernel, LevelDesign, Pinned, PreferenceModel, Rbf, Result,
     UncertaintyLevels,
 };
 
@@ -134,7 +134,7 @@ impl Widths {
     }
 
     /// `model` ready to learn in the box `bounds`: with [`Widths::Fitted`], fitting its
-    /// lengthscales after every answer in `bounds` (`EvidenceOptions::default`); otherwise as
+    /// lengthscales after every answer in `bounds` (`HyperparameterOptions::default`); otherwise as
     /// it is.
     pub fn prepare<K: Kernel>(
         &self,
@@ -156,7 +156,7 @@ fn fitting<K: Kernel>(
 ) -> Result<PreferenceModel<K>> {
     model
         .with_bounds(bounds)?
-        .with_evidence(EvidenceOptions::default())
+        .with_hyperparameter_options(HyperparameterOptions::default())
 }
 
 /// Baseline 3's kernel: `kernel` pinned to zero at the centre of the box `bounds`.

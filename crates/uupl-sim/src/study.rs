@@ -24,7 +24,7 @@ pub use crate::models::{
 ///
 /// Every method fits its lengthscales the library's way unless its name says otherwise:
 /// an ARD RBF kernel started at the lengthscale prior's centre for the task's box and
-/// refitted after every answer ([`uupl_core::EvidenceOptions::default`]: EP evidence, the
+/// refitted after every answer ([`uupl_core::HyperparameterOptions::default`]: EP evidence, the
 /// default prior), and the library's queries where the method chooses them (10 random
 /// pairs, then `QueryGoal::Learn` at `u_1`, averaged over the lengthscale hypotheses).
 /// The paper's queries (information gain from the first answer, median `u`) are kept only

@@ -72,7 +72,7 @@ pub trait Likelihood: std::fmt::Debug + Send + Sync {
     /// Whether the answers fix the scale of `f`: the level is read as the size of the gap
     /// against fixed cuts ([`Graded`]), not only as the sharpness of the choice. Then the
     /// kernel's variance is identifiable and fitted
-    /// ([`VarianceFit`](crate::evidence::VarianceFit)), the levels are unit scales, and a
+    /// ([`VarianceFit`](crate::hyperparameters::VarianceFit)), the levels are unit scales, and a
     /// level-scale answer noise would stretch the cuts, so it is refused. The default,
     /// `false`, is the probit family, whose levels are multiples of the prior standard
     /// deviation.

@@ -1,5 +1,6 @@
 //! The versioned JSON file of a [`PreferenceModel`].
 
+use super::build::check_graded_levels;
 use super::*;
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
@@ -43,7 +44,7 @@ struct ModelFile<K> {
     bounds: Option<Vec<(f64, f64)>>,
     /// Version 3: hyperparameter-learning settings.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    evidence: Option<EvidenceOptions>,
+    evidence: Option<HyperparameterOptions>,
     /// Version 3: the latest hyperparameter fit.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     hyperparameters: Option<HyperparameterReport>,
@@ -257,7 +258,7 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
                 )));
             }
         }
-        m.evidence = f.evidence.unwrap_or_else(EvidenceOptions::fixed);
+        m.evidence = f.evidence.unwrap_or_else(HyperparameterOptions::fixed);
         m.answer_noise = answer_noise;
         check_graded_levels(&likelihood, &levels).map_err(field("levels"))?;
         m.likelihood = likelihood;

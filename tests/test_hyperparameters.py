@@ -161,9 +161,9 @@ def test_queries_hedge_over_the_prior_spread_of_the_lengthscales() -> None:
 
 
 def test_bad_hyperparameter_arguments() -> None:
-    with pytest.raises(ValueError, match="needs bounds="):
+    with pytest.raises(ValueError, match="needs bounds"):
         uupl.PreferenceModel()
-    with pytest.raises(ValueError, match="needs bounds="):
+    with pytest.raises(ValueError, match="needs bounds"):
         uupl.PreferenceModel(uupl.Matern(nu=2.5))
     with pytest.raises(ValueError, match='"fit", "fixed" or an integer'):
         uupl.PreferenceModel(bounds=BOX, hyperparameters="sometimes")

@@ -122,7 +122,7 @@ fn loop_benches(c: &mut Criterion) {
     };
     c.bench_function("fitted_loop_50_queries_2d", |b| {
         b.iter(|| {
-            let mut m = PreferenceModel::fitted(&table).unwrap();
+            let mut m = PreferenceModel::default_for(&table).unwrap();
             for q in 0..50 {
                 let (a, bb) = m.next_query_with(None, q).unwrap();
                 let gap = truth(&a) - truth(&bb);
@@ -138,7 +138,7 @@ fn loop_benches(c: &mut Criterion) {
 /// ARD RBF kernel at `start`: the prior's centre (where the default model starts, so a
 /// first fit runs two starts) or elsewhere (lengthscales 0.5: three starts, as a refit
 /// from an earlier optimum). With `graded`, the default model's answer model
-/// ([`PreferenceModel::with_fitting`]: graded, unit levels, variance fitted too); else
+/// (graded, unit levels, variance fitted too); else
 /// the paper's probit with designed levels.
 fn ard_model(n: usize, d: usize, start: Start, graded: bool) -> PreferenceModel {
     let mut r = ChaCha8Rng::seed_from_u64(3);
@@ -158,12 +158,13 @@ fn ard_model(n: usize, d: usize, start: Start, graded: bool) -> PreferenceModel 
     let bounds = vec![(0.0, 1.0); d];
     let mut m = if graded {
         // fitted only in the timed call
-        PreferenceModel::with_fitting(kernel, &bounds)
-            .unwrap()
-            .with_hyperparameter_options(uupl_core::HyperparameterOptions {
-                schedule: uupl_core::FitSchedule::Fixed,
-                ..uupl_core::HyperparameterOptions::default()
-            })
+        uupl_core::ModelParams::new(kernel)
+            .bounds(&bounds)
+            .likelihood(uupl_core::AnyLikelihood::Graded(
+                uupl_core::Graded::default(),
+            ))
+            .hyperparameters(uupl_core::FitSchedule::Fixed)
+            .build()
             .unwrap()
     } else {
         PreferenceModel::new(kernel, levels())

@@ -21,7 +21,7 @@ fn main() -> Result<(), uupl_core::UuplError> {
     // the table in its own units: ARD RBF fitted after every answer, each level read as
     // the size of the gap (the graded answer model, its variance fitted too), GMM
     let table = [(-5.0, 5.0), (-5.0, 5.0)];
-    let mut model = PreferenceModel::fitted(&table)?;
+    let mut model = PreferenceModel::default_for(&table)?;
     for step in 0..30 {
         // 10 random pairs, then the pair that tells most about the whole table
         let (a, b) = model.next_query_with(None, step)?;

@@ -3,7 +3,7 @@ use uupl_core::{Level, Points, PreferenceModel};
 
 fn main() -> Result<(), uupl_core::UuplError> {
     let taste = |x: &[f64]| -(x[0] - 0.3).powi(2) - ((x[1] - 50.0) / 30.0).powi(2);
-    let mut model = PreferenceModel::fitted(&[(0.0, 1.0), (20.0, 80.0)])?;
+    let mut model = PreferenceModel::default_for(&[(0.0, 1.0), (20.0, 80.0)])?;
     for step in 0..20 {
         let (a, b) = model.next_query_with(None, step)?;
         let a_wins = taste(&a) >= taste(&b);

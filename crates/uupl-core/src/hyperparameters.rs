@@ -362,7 +362,7 @@ impl VariancePrior {
 /// use uupl_core::{Kernel, Level, PreferenceModel};
 ///
 /// // the default model (graded answers, unit levels) fitting in the box [0, 1]
-/// let mut m = PreferenceModel::fitted(&[(0.0, 1.0)])?;
+/// let mut m = PreferenceModel::default_for(&[(0.0, 1.0)])?;
 /// // the person likes larger x: steps of 0.05 are "very uncertain", of 0.6 "confident"
 /// for i in 0..12 {
 ///     let x = 0.08 * i as f64;

@@ -72,6 +72,11 @@ pub trait Kernel: Clone + Send + Sync + std::fmt::Debug {
     /// ([`crate::hyperparameters::VarianceFit`]).
     fn with_signal_variance(&self, variance: f64) -> Result<Self>;
 
+    /// The same family and variance with one lengthscale per dimension (ARD), each
+    /// positive and finite: how [`ModelParams::centred`](crate::ModelParams::centred)
+    /// starts a kernel at the lengthscale prior's centre.
+    fn with_ard_lengthscales(&self, lengthscales: &[f64]) -> Result<Self>;
+
     /// The kernel family as stored in model files (`"rbf"`, `"matern32"`, ...).
     fn kind(&self) -> String;
 
@@ -329,6 +334,10 @@ impl Rbf {
 }
 
 impl Kernel for Rbf {
+    fn with_ard_lengthscales(&self, lengthscales: &[f64]) -> Result<Self> {
+        Rbf::ard_from_lengthscales(lengthscales)?.with_variance(self.variance)
+    }
+
     #[inline]
     fn eval(&self, a: &[f64], b: &[f64]) -> f64 {
         self.variance * (-weighted_sq_dist(a, b, &self.weights())).exp()
@@ -521,6 +530,10 @@ impl Matern {
 }
 
 impl Kernel for Matern {
+    fn with_ard_lengthscales(&self, lengthscales: &[f64]) -> Result<Self> {
+        Matern::ard(self.nu, lengthscales)?.with_variance(self.variance)
+    }
+
     #[inline]
     fn eval(&self, a: &[f64], b: &[f64]) -> f64 {
         self.variance
@@ -671,6 +684,13 @@ macro_rules! dispatch {
 }
 
 impl Kernel for AnyKernel {
+    fn with_ard_lengthscales(&self, lengthscales: &[f64]) -> Result<Self> {
+        Ok(match self {
+            AnyKernel::Rbf(k) => AnyKernel::Rbf(k.with_ard_lengthscales(lengthscales)?),
+            AnyKernel::Matern(k) => AnyKernel::Matern(k.with_ard_lengthscales(lengthscales)?),
+        })
+    }
+
     #[inline]
     fn eval(&self, a: &[f64], b: &[f64]) -> f64 {
         dispatch!(self, k => k.eval(a, b))
@@ -814,6 +834,13 @@ impl<K: Kernel> Pinned<K> {
 }
 
 impl<K: Kernel> Kernel for Pinned<K> {
+    fn with_ard_lengthscales(&self, lengthscales: &[f64]) -> Result<Self> {
+        Pinned::new(
+            self.inner.with_ard_lengthscales(lengthscales)?,
+            self.x0.clone(),
+        )
+    }
+
     fn eval(&self, a: &[f64], b: &[f64]) -> f64 {
         let k00 = self.inner.eval(&self.x0, &self.x0);
         self.inner.eval(a, b) - self.inner.eval(a, &self.x0) * self.inner.eval(b, &self.x0) / k00
@@ -951,6 +978,12 @@ pub(crate) fn check_kernel_contract<K: Kernel>(k: &K, d: usize) {
             }
         }
     }
+    // ARD lengthscales keep the family and the variance
+    let ard = k.with_ard_lengthscales(&vec![0.7; d]).unwrap();
+    assert_eq!(ard.dim(), Some(d));
+    assert_eq!(ard.variance(), k.variance());
+    assert_eq!(ard.kind(), k.kind());
+    assert!(k.with_ard_lengthscales(&vec![-1.0; d]).is_err());
     // the lengthscales round-trip
     let back = k.with_log_lengthscales(&theta).unwrap().log_lengthscales();
     for (x, y) in back.iter().zip(&theta) {

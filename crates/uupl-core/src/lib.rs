@@ -64,6 +64,7 @@ pub mod limits;
 mod linalg;
 mod model;
 pub mod normal;
+pub mod params;
 mod points;
 pub mod stopping;
 
@@ -94,5 +95,6 @@ pub use model::{
     Comparison, PairPrediction, Prediction, PreferenceModel, EP_WORK_LIMIT, MAX_ANSWERS,
     SCHEDULED_EP_WORK_LIMIT,
 };
+pub use params::{AnswerNoise, ModelParams, ValidModelParams};
 pub use points::{check_bounds, Points};
 pub use stopping::AdaptiveStop;

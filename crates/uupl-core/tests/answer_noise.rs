@@ -131,7 +131,7 @@ fn noisy_answers(sigma: f64, n: usize, seed: u64) -> Vec<(Vec<f64>, Vec<f64>, Le
 }
 
 fn noise_fitting_model(prior: NoisePrior) -> PreferenceModel<Rbf> {
-    PreferenceModel::fitted_with_designed_levels(&[(0.0, 1.0)])
+    PreferenceModel::paper_for(&[(0.0, 1.0)])
         .unwrap()
         .with_hyperparameter_options(HyperparameterOptions {
             schedule: FitSchedule::Fixed,
@@ -295,7 +295,7 @@ fn auto_fits_the_noise_only_with_many_answers_over_few_items() {
         ..defaults
     };
     // 400 noisy answers over 25 items: fitted
-    let mut items = PreferenceModel::fitted_with_designed_levels(&[(0.0, 1.0)])
+    let mut items = PreferenceModel::paper_for(&[(0.0, 1.0)])
         .unwrap()
         .with_hyperparameter_options(fixed)
         .unwrap();
@@ -307,7 +307,7 @@ fn auto_fits_the_noise_only_with_many_answers_over_few_items() {
     assert!(r.answer_noise > 0.05, "{r:?}");
     // answers each between two fresh points: not fitted
     let mut r2 = rng(13);
-    let mut fresh = PreferenceModel::fitted_with_designed_levels(&[(0.0, 1.0)])
+    let mut fresh = PreferenceModel::paper_for(&[(0.0, 1.0)])
         .unwrap()
         .with_hyperparameter_options(fixed)
         .unwrap();

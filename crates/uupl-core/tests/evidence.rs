@@ -309,9 +309,7 @@ fn a_restart_at_the_warm_start_is_not_run_twice() {
 #[test]
 fn lengthscale_hypotheses_are_the_normalised_posterior_along_the_scale() {
     let bounds = [(0.0, 1.0), (0.0, 1.0)];
-    let mut m =
-        PreferenceModel::with_fitting(Rbf::ard_from_lengthscales(&[0.4, 0.4]).unwrap(), &bounds)
-            .unwrap();
+    let mut m = graded_fitting(Rbf::ard_from_lengthscales(&[0.4, 0.4]).unwrap(), &bounds).unwrap();
     assert!(matches!(
         m.lengthscale_hypotheses(),
         Err(UuplError::Empty { .. })
@@ -365,7 +363,7 @@ fn lengthscale_hypotheses_are_the_normalised_posterior_along_the_scale() {
 fn acquisition_hypotheses_are_the_prior_spread_near_the_fit() {
     let bounds = [(0.0, 1.0), (0.0, 1.0)];
     let kernel = Rbf::ard_from_lengthscales(&[0.4, 0.4]).unwrap();
-    let mut m = PreferenceModel::with_fitting(kernel.clone(), &bounds).unwrap();
+    let mut m = graded_fitting(kernel.clone(), &bounds).unwrap();
     assert_eq!(m.acquisition_hypotheses(), vec![(1.0, 1.0)]);
     for (a, b, l) in gp_answers([0.2, 0.5], 30, 4) {
         m.add(&a, &b, l).unwrap();
@@ -403,7 +401,7 @@ fn acquisition_hypotheses_are_the_prior_spread_near_the_fit() {
         assert_eq!(asks.acquisition_hypotheses(), g, "the model's own goal");
     }
     // the same weights after different answers: the evidence does not enter
-    let mut other = PreferenceModel::with_fitting(kernel.clone(), &bounds).unwrap();
+    let mut other = graded_fitting(kernel.clone(), &bounds).unwrap();
     for (a, b, l) in gp_answers([0.05, 2.0], 12, 9) {
         other.add(&a, &b, l).unwrap();
     }
@@ -458,4 +456,16 @@ fn the_reported_evidence_is_the_fitted_models_own() {
         );
         assert_eq!(r.answer_noise, m.answer_noise());
     }
+}
+
+/// A graded model that fits its lengthscales (and variance) after every answer, starting
+/// from `kernel`'s.
+fn graded_fitting(kernel: Rbf, bounds: &[(f64, f64)]) -> uupl_core::Result<PreferenceModel> {
+    uupl_core::ModelParams::new(kernel)
+        .bounds(bounds)
+        .likelihood(uupl_core::AnyLikelihood::Graded(
+            uupl_core::Graded::default(),
+        ))
+        .hyperparameters(uupl_core::FitSchedule::EveryAnswer)
+        .build()
 }

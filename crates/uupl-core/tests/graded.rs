@@ -273,10 +273,10 @@ fn a_level_scale_answer_noise_is_refused_with_graded_answers() {
 #[test]
 fn the_default_model_is_graded_and_the_designed_one_is_the_papers() {
     let bounds = [(0.0, 1.0), (20.0, 80.0)];
-    let m = PreferenceModel::fitted(&bounds).unwrap();
+    let m = PreferenceModel::default_for(&bounds).unwrap();
     assert_eq!(m.likelihood(), AnyLikelihood::Graded(Graded::default()));
     assert_eq!(m.levels().as_array(), [1.0; 4]);
-    let p = PreferenceModel::fitted_with_designed_levels(&bounds).unwrap();
+    let p = PreferenceModel::paper_for(&bounds).unwrap();
     assert_eq!(p.likelihood(), AnyLikelihood::Probit);
     assert_eq!(
         p.levels().as_array(),

@@ -63,7 +63,7 @@ fn matches_shared_test_vectors() {
             .iter()
             .map(|l| Level::from_number(l.as_i64().unwrap()).unwrap())
             .collect();
-        let mut m = PreferenceModel::new(k, levels).with_gmm(Some(gmm));
+        let mut m = PreferenceModel::new(k, levels).with_gmm(Some(gmm)).unwrap();
         let (wf, lf) = (points(&winners), points(&losers));
         m.add_many(pts(&wf, d), pts(&lf, d), &lv).unwrap();
 

@@ -163,7 +163,7 @@ fn no_pair_is_asked_twice() {
             })
             .unwrap();
         if !gmm {
-            m = m.with_gmm(None);
+            m = m.with_gmm(None).unwrap();
         }
         let list: Vec<f64> = (0..8)
             .flat_map(|i| [i as f64, (i * 3 % 8) as f64])
@@ -400,7 +400,7 @@ fn a_pair_a_hair_away_from_an_answered_one_is_not_asked() {
 #[test]
 fn a_fitting_model_scores_candidates_averaged_over_its_lengthscale_hypotheses() {
     let bounds = [(0.0, 1.0), (0.0, 1.0)];
-    let mut m = PreferenceModel::fitted(&bounds).unwrap();
+    let mut m = PreferenceModel::default_for(&bounds).unwrap();
     let mut r = rng(21);
     let truth = |x: &[f64]| (6.0 * x[0]).sin() + x[1];
     for _ in 0..15 {

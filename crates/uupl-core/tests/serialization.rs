@@ -50,12 +50,16 @@ fn round_trip_is_exact() {
 #[test]
 fn round_trip_of_empty_and_ard_models() {
     let k = Rbf::ard_from_lengthscales(&[1.0, 2.0]).unwrap();
-    let m = PreferenceModel::new(k.clone(), UncertaintyLevels::design(&k).unwrap()).with_gmm(None);
+    let m = PreferenceModel::new(k.clone(), UncertaintyLevels::design(&k).unwrap())
+        .with_gmm(None)
+        .unwrap();
     let s = m.to_json();
     let back = PreferenceModel::<Rbf>::from_json(&s).unwrap();
     assert_eq!(back.to_json(), s);
     assert!(back.gmm().is_none());
-    let m = m.with_gmm(Some(GmmScaling::new([2.0, 1.0, 0.5, 0.25], 0.3).unwrap()));
+    let m = m
+        .with_gmm(Some(GmmScaling::new([2.0, 1.0, 0.5, 0.25], 0.3).unwrap()))
+        .unwrap();
     assert_eq!(
         PreferenceModel::<Rbf>::from_json(&m.to_json())
             .unwrap()

@@ -447,7 +447,7 @@ fn evidence_fits_too_large_for_ep_are_refused_and_scheduled_ones_skipped() {
     // 20,000 answers over 100 items: point-space EP would be 20,000 x 100^2 per sweep,
     // seconds on every answer for a scheduled fit
     let a = item_answers(31, 100, 20_000, 1);
-    let mut m = PreferenceModel::fitted(&[(0.0, 1.0), (0.0, 1.0)]).unwrap();
+    let mut m = PreferenceModel::default_for(&[(0.0, 1.0), (0.0, 1.0)]).unwrap();
     let before = m.kernel().clone();
     m.add_many(pts(&a.winners, 2), pts(&a.losers, 2), &a.levels)
         .unwrap();
@@ -459,7 +459,7 @@ fn evidence_fits_too_large_for_ep_are_refused_and_scheduled_ones_skipped() {
     // an explicit fit above the larger limit is refused and changes nothing: 2,000
     // answers between fresh points run EP in pair space, 2,000 x 2,000^2
     let (w, l, lv) = continuous_answers(32, 2000);
-    let mut big = PreferenceModel::fitted(&[(0.0, 1.0), (0.0, 1.0)])
+    let mut big = PreferenceModel::default_for(&[(0.0, 1.0), (0.0, 1.0)])
         .unwrap()
         .with_hyperparameter_options(uupl_core::HyperparameterOptions::fixed())
         .unwrap();
@@ -474,7 +474,7 @@ fn evidence_fits_too_large_for_ep_are_refused_and_scheduled_ones_skipped() {
     assert_eq!(big.to_json(), json);
     // a small model's scheduled fits run and report no error
     let c = item_answers(33, 10, 30, 1);
-    let mut small = PreferenceModel::fitted(&[(0.0, 1.0), (0.0, 1.0)]).unwrap();
+    let mut small = PreferenceModel::default_for(&[(0.0, 1.0), (0.0, 1.0)]).unwrap();
     small
         .add_many(pts(&c.winners, 2), pts(&c.losers, 2), &c.levels)
         .unwrap();
@@ -519,7 +519,7 @@ fn ep_evidence_in_point_space_matches_pair_space_and_its_gradient() {
 fn a_fit_on_many_answers_over_few_items_runs_ep_in_point_space() {
     // 1000 answers over 20 items: pair-space EP would be answers x 190^2 per sweep
     let a = item_answers(42, 20, 1000, 1);
-    let mut m = PreferenceModel::fitted(&[(0.0, 1.0), (0.0, 1.0)]).unwrap();
+    let mut m = PreferenceModel::default_for(&[(0.0, 1.0), (0.0, 1.0)]).unwrap();
     m.add_many(pts(&a.winners, 2), pts(&a.losers, 2), &a.levels)
         .unwrap();
     assert_eq!(m.fit_report().space, SolverSpace::Point);

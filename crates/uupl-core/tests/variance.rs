@@ -244,7 +244,7 @@ fn the_fitted_variance_is_a_maximum_of_the_objective() {
 #[test]
 fn the_variance_is_fitted_only_where_the_answers_fix_the_scale() {
     let answers = graded_answers(0.5, 150, 3);
-    let mut probit = PreferenceModel::fitted_with_designed_levels(&[(0.0, 1.0)]).unwrap();
+    let mut probit = PreferenceModel::paper_for(&[(0.0, 1.0)]).unwrap();
     let mut off = graded_fitting_model(VarianceFit::Off);
     let mut on = graded_fitting_model(VarianceFit::default());
     for m in [&mut probit, &mut off, &mut on] {

@@ -363,19 +363,3 @@ pub fn kernel_object<'py>(py: Python<'py>, k: &AnyKernel) -> PyResult<Bound<'py,
         .into_any()),
     }
 }
-
-/// `k` with ARD lengthscales `ls` (same family, smoothness and variance).
-pub fn with_ard_lengthscales(k: &AnyKernel, ls: &[f64]) -> PyResult<AnyKernel> {
-    Ok(match k {
-        AnyKernel::Rbf(r) => AnyKernel::Rbf(
-            Rbf::ard_from_lengthscales(ls)
-                .and_then(|n| n.with_variance(r.variance()))
-                .py()?,
-        ),
-        AnyKernel::Matern(m) => AnyKernel::Matern(
-            Matern::ard(m.nu(), ls)
-                .and_then(|n| n.with_variance(m.variance()))
-                .py()?,
-        ),
-    })
-}

@@ -4,9 +4,9 @@ use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 use uupl_core::{
-    AcquisitionScale, AnyKernel, EvidenceApproximation, FitSchedule, HyperparameterOptions,
-    HyperparameterReport, LengthscalePrior, Level, NewtonOptions, NoiseFit, Points,
-    PreferenceModel, QueryGoal, UncertaintyLevels, VarianceFit,
+    AcquisitionScale, AnswerNoise, AnyKernel, EvidenceApproximation, FitSchedule,
+    HyperparameterOptions, HyperparameterReport, Level, ModelParams, NewtonOptions, Points,
+    PreferenceModel, QueryGoal, VarianceFit,
 };
 
 use crate::convert::{self, Real};
@@ -15,7 +15,7 @@ use std::sync::{Mutex, PoisonError, RwLock, TryLockError};
 use std::thread::ThreadId;
 
 use crate::errors::{detached, invalid, panic_error, to_py, type_error, OrPy};
-use crate::kernel::{kernel_arg, kernel_object, with_ard_lengthscales};
+use crate::kernel::{kernel_arg, kernel_object};
 use crate::levels::{level, PyGmm, PyLevels};
 
 /// Gaussian-process reward model learned from comparisons with confidence levels
@@ -327,19 +327,18 @@ fn report_dict<'py>(py: Python<'py>, r: &HyperparameterReport) -> PyResult<Bound
 }
 
 /// The `answer_noise=` argument: `None` or `"auto"` (the default: fitted only with many
-/// answers over few items, [`NoiseFit::Auto`]), `"fit"` (fitted with every fit of the
-/// lengthscales), `"fixed"` (0, never fitted) or a number `sigma >= 0` (fixed): the
-/// starting value and when it is fitted.
-fn noise_arg(obj: Option<&Bound<'_, PyAny>>) -> PyResult<(f64, NoiseFit)> {
+/// answers over few items), `"fit"` (fitted with every fit of the lengthscales), `"fixed"`
+/// (0, never fitted) or a number `sigma >= 0` (fixed).
+fn noise_arg(obj: Option<&Bound<'_, PyAny>>) -> PyResult<AnswerNoise> {
     let Some(obj) = obj else {
-        return Ok((0.0, NoiseFit::default()));
+        return Ok(AnswerNoise::Auto);
     };
     let expected = "answer_noise must be \"auto\", \"fit\", \"fixed\" or a number >= 0";
     if let Ok(s) = obj.extract::<String>() {
         return match s.as_str() {
-            "auto" => Ok((0.0, NoiseFit::default())),
-            "fit" => Ok((0.0, NoiseFit::On(uupl_core::NoisePrior::default()))),
-            "fixed" => Ok((0.0, NoiseFit::Off)),
+            "auto" => Ok(AnswerNoise::Auto),
+            "fit" => Ok(AnswerNoise::Fit),
+            "fixed" => Ok(AnswerNoise::Fixed(0.0)),
             _ => Err(invalid(format!("{expected}, got {s:?}"))),
         };
     }
@@ -348,23 +347,7 @@ fn noise_arg(obj: Option<&Bound<'_, PyAny>>) -> PyResult<(f64, NoiseFit)> {
             "{expected}, got a bool"
         )));
     }
-    Ok((convert::real("answer_noise", obj)?, NoiseFit::Off))
-}
-
-/// The likelihood of `likelihood=None`: the graded answer model for the default model (a
-/// kernel without a width, fitted in the box) when nothing asks for the probit's scales
-/// (`levels`, a tie band, an answer noise); the paper's probit otherwise.
-fn default_likelihood(
-    kernel_has_width: bool,
-    levels: bool,
-    tie_band: bool,
-    answer_noise: bool,
-) -> &'static str {
-    if kernel_has_width || levels || tie_band || answer_noise {
-        "probit"
-    } else {
-        "graded"
-    }
+    Ok(AnswerNoise::Fixed(convert::real("answer_noise", obj)?))
 }
 
 /// The `variance=` argument: `None` or `"auto"` (the default: the kernel's variance is
@@ -533,98 +516,59 @@ impl PyModel {
         answer_noise: Option<&Bound<'_, PyAny>>,
         variance: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let (acquisition_u, tie_band) = (acquisition_u.map(|r| r.0), tie_band.map(|r| r.0));
-        let Real(tolerance) = tolerance;
-        let (noise_value, noise_fit) = noise_arg(answer_noise)?;
-        let variance_fit = variance_arg(variance)?;
-        let inducing = inducing
-            .map(|i| {
-                convert::integer("inducing", i, 1, uupl_core::MAX_DENSE_DIM as i128)
-                    .map(|v| v as usize)
-            })
-            .transpose()?;
-        let space = solver_arg(solver, inducing)?;
-        let (mut k, given) = match kernel {
+        // every argument converted here; every default and rule lives in ModelParams
+        let (kernel, given) = match kernel {
             Some(k) => kernel_arg(k)?,
             None => (
                 AnyKernel::Rbf(uupl_core::Rbf::from_lengthscale(1.0).py()?),
                 false,
             ),
         };
-        let likelihood =
-            uupl_core::AnyLikelihood::from_name(likelihood.unwrap_or(default_likelihood(
-                given,
-                levels.is_some(),
-                tie_band.is_some(),
-                noise_value != 0.0 || matches!(noise_fit, NoiseFit::On(_)),
-            )))
-            .and_then(|l| tie_band.map_or(Ok(l), |b| l.with_tie_band(b)))
-            .py()?;
+        let mut params = if given {
+            ModelParams::new(kernel)
+        } else {
+            ModelParams::centred(kernel)
+        };
+        let inducing = inducing
+            .map(|i| {
+                convert::integer("inducing", i, 1, uupl_core::MAX_DENSE_DIM as i128)
+                    .map(|v| v as usize)
+            })
+            .transpose()?;
         let max_iterations = match max_iterations {
             Some(it) => iterations_arg(it)?,
             None => uupl_core::laplace::DEFAULT_MAX_ITERATIONS,
         };
-        let bounds = bounds.map(convert::bounds).transpose()?;
-        if !given {
-            let Some(b) = &bounds else {
-                return Err(invalid(
-                    "a kernel without a width needs bounds= (the box of the inputs, \
-                     [[lo, hi], ...] in your units), or give the kernel a lengthscale"
-                        .into(),
-                ));
-            };
-            k = with_ard_lengthscales(&k, &LengthscalePrior::default().centre(b).py()?)?;
-        }
-        let schedule = match hyperparameters {
-            Some(h) => schedule_arg(h)?,
-            None if given => FitSchedule::Fixed,
-            None => FitSchedule::EveryAnswer,
-        };
-        let lv = match levels {
-            Some(l) => l.inner,
-            // a likelihood that fixes the scale of f (graded) reads its cuts in the units
-            // of f: unit levels
-            None if uupl_core::Likelihood::fixes_scale(&likelihood) => {
-                UncertaintyLevels::constant(1.0).py()?
-            }
-            None => UncertaintyLevels::design(&k).py()?,
-        };
-        let mut inner = PreferenceModel::new(k, lv)
-            .with_likelihood(likelihood)
-            .py()?
-            .with_gmm(gmm.map(|g| g.inner))
-            .with_acquisition(acquisition(acquisition_u, acquisition_level)?)
-            .py()?
-            .with_newton(NewtonOptions {
-                tolerance,
+        params = params
+            .gmm(gmm.map(|g| g.inner))
+            .acquisition(acquisition(acquisition_u.map(|r| r.0), acquisition_level)?)
+            .newton(NewtonOptions {
+                tolerance: tolerance.0,
                 max_iterations,
-                space,
+                space: solver_arg(solver, inducing)?,
             })
-            .py()?
-            .with_hyperparameter_options(HyperparameterOptions {
-                schedule,
-                answer_noise: noise_fit,
-                variance: variance_fit,
-                ..HyperparameterOptions::default()
-            })
-            .py()?;
-        if noise_value != 0.0 {
-            inner.set_answer_noise(noise_value).py()?;
+            .answer_noise(noise_arg(answer_noise)?)
+            .variance(variance_arg(variance)?);
+        if let Some(b) = bounds {
+            params = params.bounds(&convert::bounds(b)?);
         }
-        if let Some(b) = &bounds {
-            inner = inner.with_bounds(b).py()?;
+        if let Some(l) = levels {
+            params = params.levels(l.inner);
+        }
+        if let Some(name) = likelihood {
+            params = params.likelihood(uupl_core::AnyLikelihood::from_name(name).py()?);
+        }
+        if let Some(band) = tie_band {
+            params = params.tie_band(band.0);
+        }
+        if let Some(h) = hyperparameters {
+            params = params.hyperparameters(schedule_arg(h)?);
         }
         if let Some(k) = initial_random {
-            let k = convert::integer("initial_random", k, 0, 1 << 32)? as usize;
-            inner = inner
-                .with_query_options(uupl_core::QueryOptions {
-                    initial_random: k,
-                    ..uupl_core::QueryOptions::default()
-                })
-                .py()?;
+            params =
+                params.initial_random(convert::integer("initial_random", k, 0, 1 << 32)? as usize);
         }
-        inner.validate().py()?;
-        Ok(Self::wrap(inner))
+        Ok(Self::wrap(params.build().py()?))
     }
 
     /// Records "``winner`` is preferred to ``loser`` with confidence ``level``" (1 very

@@ -36,7 +36,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let bounds = task.bounds();
     // the model `uupl demo` runs: ARD RBF fitted after every answer, the paper's likelihood
     // with designed levels, GMM (`PreferenceModel::fitted` is the graded default)
-    let mut model = PreferenceModel::fitted_with_designed_levels(&bounds)?;
+    let mut model = PreferenceModel::paper_for(&bounds)?;
     let reward = |x: &[f64]| task.reward(x);
     let person = SimulatedPerson::new(task.reward_range(), DEFAULT_LEVEL_CUTS, seed)?;
     let mut answerer = PersonAnswerer::new(person, &reward);

@@ -13,7 +13,7 @@
 //!
 //! let task = Tabletop;
 //! let bounds = task.bounds();
-//! let mut model = PreferenceModel::fitted(&bounds)?;
+//! let mut model = PreferenceModel::default_for(&bounds)?;
 //! let reward = |x: &[f64]| task.reward(x);
 //! let person = SimulatedPerson::new(task.reward_range(), DEFAULT_LEVEL_CUTS, 0)?;
 //! let mut answerer = PersonAnswerer::new(person, &reward);
@@ -244,7 +244,7 @@ mod tests {
         let reward = |x: &[f64]| task.reward(x);
         let person = SimulatedPerson::new(task.reward_range(), DEFAULT_LEVEL_CUTS, seed).unwrap();
         let mut answerer = PersonAnswerer::new(person, &reward);
-        let mut model = PreferenceModel::fitted(&bounds).unwrap();
+        let mut model = PreferenceModel::default_for(&bounds).unwrap();
         let mut seen = Count(Vec::new());
         let n = ActiveLoop::new(&bounds, policy, seed)
             .run(&mut model, &StopRule::After(12), &mut answerer, &mut seen)
@@ -275,7 +275,7 @@ mod tests {
             let run = ActiveLoop::new(&bounds, policy, 5);
             let mut person =
                 SimulatedPerson::new(task.reward_range(), DEFAULT_LEVEL_CUTS, 5).unwrap();
-            let mut model = PreferenceModel::fitted(&bounds).unwrap();
+            let mut model = PreferenceModel::default_for(&bounds).unwrap();
             for q in 1..=12 {
                 let (a, b) = run.propose(&mut model, q).unwrap();
                 let ans = person.answer(reward(&a), reward(&b));
@@ -299,7 +299,7 @@ mod tests {
             rule: AdaptiveStop::new(4, 2, threshold, 9).unwrap(),
             probe: Points::new(&probe, 2).unwrap(),
         };
-        let mut model = PreferenceModel::fitted(&bounds).unwrap();
+        let mut model = PreferenceModel::default_for(&bounds).unwrap();
         ActiveLoop::new(&bounds, QueryPolicy::Paper, 1)
             .run(&mut model, &stop, &mut answerer, &mut ())
             .unwrap()

@@ -303,7 +303,7 @@ impl<K: Kernel> ExactPreferenceModel<K> {
         for u in [1e-2, 1e-3] {
             let mut probit =
                 PreferenceModel::new(self.kernel.clone(), UncertaintyLevels::constant(u)?)
-                    .with_gmm(None);
+                    .with_gmm(None)?;
             let w: Vec<f64> = self
                 .comparisons
                 .iter()

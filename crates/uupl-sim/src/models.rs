@@ -77,7 +77,7 @@ impl ModelParts {
 
     /// The parts of a model that fits its lengthscales in the box `bounds`: an ARD
     /// kernel at the lengthscale prior's centre (the fit's start) and the default GMM.
-    pub fn fitted(bounds: &[(f64, f64)], design: &LevelDesign) -> Result<Self> {
+    pub fn fitting(bounds: &[(f64, f64)], design: &LevelDesign) -> Result<Self> {
         let centre = uupl_core::LengthscalePrior::default().centre(bounds)?;
         Self::with_kernel(
             Rbf::ard_from_lengthscales(&centre)?,
@@ -110,7 +110,7 @@ impl ModelParts {
 /// Where the kernel widths of a simulated session come from.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Widths {
-    /// Fitted the library's way ([`PreferenceModel::fitted`]): an ARD RBF kernel from the
+    /// Fitted the library's way ([`PreferenceModel::default_for`]): an ARD RBF kernel from the
     /// lengthscale prior's centre, refitted after every answer, the default GMM, and the
     /// library's queries. The default of the study, the calibration study and the robot
     /// tasks.
@@ -128,7 +128,7 @@ impl Widths {
         design: &LevelDesign,
     ) -> Result<(ModelParts, QueryPolicy)> {
         Ok(match self {
-            Widths::Fitted => (ModelParts::fitted(bounds, design)?, QueryPolicy::Library),
+            Widths::Fitted => (ModelParts::fitting(bounds, design)?, QueryPolicy::Library),
             Widths::HandTuned(s) => (ModelParts::new(*s, design)?, QueryPolicy::Paper),
         })
     }

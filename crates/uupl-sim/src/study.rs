@@ -347,11 +347,11 @@ pub fn run_trial(
     let (levels, gmm, likelihood) = match method {
         Method::Biyik => {
             let pinned = pinned_at_centre(kernel, &bounds)?;
-            let model = PreferenceModel::new(pinned, flat).with_gmm(None);
+            let model = PreferenceModel::new(pinned, flat).with_gmm(None)?;
             return drive_with(&run, widths.prepare(model, &bounds)?, policy);
         }
         Method::ChuGhahramani => {
-            let model = PreferenceModel::new(kernel, flat).with_gmm(None);
+            let model = PreferenceModel::new(kernel, flat).with_gmm(None)?;
             return chu_ghahramani(&run, widths.prepare(model, &bounds)?);
         }
         Method::Benavoli => return benavoli(&run, Rbf::from_gamma(settings(task).gamma)?),
@@ -372,7 +372,7 @@ pub fn run_trial(
         Method::Uupl(_) | Method::UuplHandTuned => (designed, gmm, AnyLikelihood::Probit),
     };
     let model = PreferenceModel::new(kernel, levels)
-        .with_gmm(gmm)
+        .with_gmm(gmm)?
         .with_likelihood(likelihood)?;
     drive_with(&run, widths.prepare(model, &bounds)?, policy)
 }
@@ -634,10 +634,10 @@ pub fn variance_study() -> Result<(Vec<f64>, Vec<VarianceCurve>)> {
             std: var.iter().map(|v| v.max(0.0).sqrt()).collect(),
         });
     };
-    let mut uupl = PreferenceModel::new(kernel.clone(), designed).with_gmm(gmm);
-    let mut chu = PreferenceModel::new(kernel.clone(), flat).with_gmm(None);
+    let mut uupl = PreferenceModel::new(kernel.clone(), designed).with_gmm(gmm)?;
+    let mut chu = PreferenceModel::new(kernel.clone(), flat).with_gmm(None)?;
     let mut biyik =
-        PreferenceModel::new(Pinned::new(kernel.clone(), vec![18.0])?, flat).with_gmm(None);
+        PreferenceModel::new(Pinned::new(kernel.clone(), vec![18.0])?, flat).with_gmm(None)?;
     let mut exact = ExactPreferenceModel::new(kernel.clone(), 4 * DEFAULT_SAMPLES, DEFAULT_BURN_IN);
     for &(w, l, level) in &answers {
         uupl.add(&[w], &[l], level)?;
@@ -743,13 +743,13 @@ pub fn calibration_study(
                     &run,
                     &widths,
                     policy,
-                    PreferenceModel::new(pinned, flat).with_gmm(None),
+                    PreferenceModel::new(pinned, flat).with_gmm(None)?,
                 )?);
                 uu.push(learn(
-                    PreferenceModel::new(kernel.clone(), designed).with_gmm(gmm),
+                    PreferenceModel::new(kernel.clone(), designed).with_gmm(gmm)?,
                 )?);
                 cu.push(learn(
-                    PreferenceModel::new(kernel.clone(), levels).with_gmm(gmm),
+                    PreferenceModel::new(kernel.clone(), levels).with_gmm(gmm)?,
                 )?);
             }
             Ok(ParticipantResult {
@@ -849,8 +849,9 @@ mod tests {
     #[test]
     fn evidence_maximisation_increases_the_evidence() {
         let k = Rbf::from_gamma(0.5).unwrap();
-        let mut m =
-            PreferenceModel::new(k, UncertaintyLevels::constant(1.0).unwrap()).with_gmm(None);
+        let mut m = PreferenceModel::new(k, UncertaintyLevels::constant(1.0).unwrap())
+            .with_gmm(None)
+            .unwrap();
         let mut p = SimulatedPerson::new(Tabletop.reward_range(), DEFAULT_LEVEL_CUTS, 0).unwrap();
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);

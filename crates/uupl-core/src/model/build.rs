@@ -2,7 +2,6 @@
 //! anything.
 
 use super::*;
-use crate::hyperparameters::LengthscalePrior;
 
 /// A likelihood that fixes the scale of `f` ([`Likelihood::fixes_scale`], the graded
 /// one) carries its own answer noise (its width): a level-scale answer noise (set, or
@@ -158,11 +157,13 @@ impl<K: Kernel> PreferenceModel<K> {
     }
 
     /// Sets the GMM scaling (`None` switches it off: the variance is the raw Laplace one).
-    #[must_use]
-    pub fn with_gmm(mut self, gmm: Option<GmmScaling>) -> Self {
+    pub fn with_gmm(mut self, gmm: Option<GmmScaling>) -> Result<Self> {
+        if let Some(g) = &gmm {
+            g.validate()?;
+        }
         self.gmm = gmm;
         self.recompute_gmm_mass();
-        self
+        Ok(self)
     }
 
     /// Sets which `u` enters the information gain.
@@ -207,9 +208,9 @@ impl<K: Kernel> PreferenceModel<K> {
 
     /// Replaces the uncertainty factors (e.g. after calibration) and refits, warm started
     /// from the current mode. On an error the old levels and fit stay. A graded model
-    /// (the default of [`fitted`](Self::fitted)) takes only levels with one common scale:
+    /// (the default of [`default_for`](Self::default_for)) takes only levels with one common scale:
     /// calibrated levels are probit scales, for a model built with them
-    /// ([`with_designed_levels`](Self::with_designed_levels) and `set_levels`).
+    /// ([`paper_for`](Self::paper_for) and `set_levels`).
     pub fn set_levels(&mut self, levels: UncertaintyLevels) -> Result<FitReport> {
         levels.validate()?;
         levels.check_for(&self.kernel)?;
@@ -296,71 +297,5 @@ impl<K: Kernel> PreferenceModel<K> {
             let warm = Warm::pair(m.current_warm().beta);
             m.refit(warm)
         })
-    }
-}
-
-impl<K: Kernel> PreferenceModel<K> {
-    /// The recommended model for inputs in the box `bounds` (user's units): `kernel`, the
-    /// graded answer model ([`Graded`](crate::Graded): each level read as the size of
-    /// the gap) with unit levels, the GMM scaling, and its lengthscales and variance
-    /// fitted after every answer with the default priors ([`HyperparameterOptions::default`]).
-    /// `kernel`'s lengthscales and variance are only the first starting point.
-    ///
-    /// Not the paper's likelihood: that is [`with_designed_levels`](Self::with_designed_levels).
-    /// Why the default reads the levels as gap sizes (held-out functions with a noisy
-    /// answerer, Table I with fitted hyperparameters) is in `docs/hyperparameters.md`,
-    /// "The default answer model".
-    pub fn with_fitting(kernel: K, bounds: &[(f64, f64)]) -> Result<Self> {
-        PreferenceModel::new(kernel, crate::UncertaintyLevels::constant(1.0)?)
-            .with_likelihood(crate::AnyLikelihood::Graded(crate::Graded::default()))?
-            .with_bounds(bounds)?
-            .with_hyperparameter_options(HyperparameterOptions::default())
-    }
-
-    /// The paper's model in the box `bounds`, fitting as [`with_fitting`](Self::with_fitting)
-    /// does: `kernel`, the paper's probit likelihood with the designed levels (rising
-    /// branch), the GMM scaling, lengthscales fitted after every answer (the variance is
-    /// not identifiable under designed levels and stays the kernel's).
-    pub fn with_designed_levels(kernel: K, bounds: &[(f64, f64)]) -> Result<Self> {
-        let levels = crate::UncertaintyLevels::design(&kernel)?;
-        PreferenceModel::new(kernel, levels)
-            .with_bounds(bounds)?
-            .with_hyperparameter_options(HyperparameterOptions::default())
-    }
-}
-
-impl PreferenceModel<crate::Rbf> {
-    /// The default model for inputs in the box `bounds` (user's units): an ARD RBF
-    /// kernel starting at the prior's centre ([`LengthscalePrior::centre`]), the graded
-    /// answer model with unit levels, the GMM scaling, lengthscales and variance fitted
-    /// after every answer ([`with_fitting`](Self::with_fitting)). The same model as
-    /// Python's `uupl.PreferenceModel(bounds=...)`. The paper's likelihood with designed
-    /// levels: [`fitted_with_designed_levels`](Self::fitted_with_designed_levels).
-    ///
-    /// ```
-    /// use uupl_core::{Level, PreferenceModel};
-    /// let mut m = PreferenceModel::fitted(&[(0.0, 1.0), (20.0, 80.0)]).unwrap();
-    /// m.add(&[0.2, 30.0], &[0.9, 70.0], Level::Confident).unwrap();
-    /// m.add(&[0.5, 50.0], &[0.9, 70.0], Level::Uncertain).unwrap();
-    /// let fit = m.hyperparameter_report().unwrap();
-    /// assert_eq!(fit.lengthscales.len(), 2);
-    /// let (a, b) = m.next_query_with(None, 0).unwrap();
-    /// assert!((0.0..=1.0).contains(&a[0]) && (20.0..=80.0).contains(&b[1]));
-    /// ```
-    pub fn fitted(bounds: &[(f64, f64)]) -> Result<Self> {
-        Self::with_fitting(Self::centred_kernel(bounds)?, bounds)
-    }
-
-    /// [`fitted`](Self::fitted) with the paper's probit likelihood and designed levels
-    /// instead of the graded answer model ([`with_designed_levels`](Self::with_designed_levels)):
-    /// the default model before 2026-12-18, as Python's
-    /// `uupl.PreferenceModel(bounds=..., likelihood="probit")`.
-    pub fn fitted_with_designed_levels(bounds: &[(f64, f64)]) -> Result<Self> {
-        Self::with_designed_levels(Self::centred_kernel(bounds)?, bounds)
-    }
-
-    /// The ARD RBF kernel at the lengthscale prior's centre for the box `bounds`.
-    pub(super) fn centred_kernel(bounds: &[(f64, f64)]) -> Result<crate::Rbf> {
-        crate::Rbf::ard_from_lengthscales(&LengthscalePrior::default().centre(bounds)?)
     }
 }

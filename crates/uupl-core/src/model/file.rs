@@ -247,7 +247,9 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
                 )));
             }
         }
-        let mut m = PreferenceModel::new(f.kernel, levels).with_gmm(f.gmm);
+        let mut m = PreferenceModel::new(f.kernel, levels)
+            .with_gmm(f.gmm)
+            .map_err(field("gmm"))?;
         if let Some(b) = &f.bounds {
             m = m.with_bounds(b).map_err(field("bounds"))?;
             if !f.points.is_empty() && b.len() != f.dim {

@@ -247,7 +247,7 @@ impl<K: Kernel> PreferenceModel<K> {
     ///
     /// ```
     /// use uupl_core::{Level, Points, PreferenceModel};
-    /// let mut m = PreferenceModel::fitted(&[(0.0, 1.0), (0.0, 1.0)]).unwrap();
+    /// let mut m = PreferenceModel::default_for(&[(0.0, 1.0), (0.0, 1.0)]).unwrap();
     /// m.add(&[0.2, 0.3], &[0.9, 0.7], Level::Confident).unwrap();
     /// let refs = [0.1, 0.1, 0.5, 0.5, 0.9, 0.9];
     /// let share = m
@@ -440,7 +440,7 @@ impl<K: Kernel> PreferenceModel<K> {
     ///
     /// ```
     /// use uupl_core::{Level, PreferenceModel, QueryGoal};
-    /// let mut m = PreferenceModel::fitted(&[(0.0, 1.0), (20.0, 80.0)]).unwrap();
+    /// let mut m = PreferenceModel::default_for(&[(0.0, 1.0), (20.0, 80.0)]).unwrap();
     /// m.add(&[0.2, 30.0], &[0.9, 70.0], Level::Confident).unwrap();
     /// let (a, b) = m.next_query_for(QueryGoal::Best, None, 0).unwrap();
     /// assert!(a.iter().chain(&b).all(|v| v.is_finite()));

@@ -213,7 +213,7 @@ impl Session<'_> {
         let levels = match self.condition {
             Condition::Nu => {
                 let pinned = pinned_at_centre(parts.kernel, self.bounds)?;
-                let model = PreferenceModel::new(pinned, parts.flat).with_gmm(None);
+                let model = PreferenceModel::new(pinned, parts.flat).with_gmm(None)?;
                 return self.drive(model, policy, eval);
             }
             Condition::Uu => parts.designed,
@@ -224,7 +224,7 @@ impl Session<'_> {
                 parts.calibrated(&calibrate_participant(self.cuts, self.seed ^ 0xCA11_B8A7E)?)?
             }
         };
-        let model = PreferenceModel::new(parts.kernel, levels).with_gmm(parts.gmm);
+        let model = PreferenceModel::new(parts.kernel, levels).with_gmm(parts.gmm)?;
         self.drive(model, policy, eval)
     }
 

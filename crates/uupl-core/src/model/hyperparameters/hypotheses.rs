@@ -94,7 +94,7 @@ impl<K: Kernel> PreferenceModel<K> {
     ///
     /// ```
     /// use uupl_core::{Level, PreferenceModel};
-    /// let mut m = PreferenceModel::fitted(&[(0.0, 1.0), (20.0, 80.0)]).unwrap();
+    /// let mut m = PreferenceModel::default_for(&[(0.0, 1.0), (20.0, 80.0)]).unwrap();
     /// m.add(&[0.2, 30.0], &[0.9, 70.0], Level::Confident).unwrap();
     /// let h = m.lengthscale_hypotheses().unwrap();
     /// assert!(h.iter().any(|&(factor, _)| factor == 1.0));
@@ -129,7 +129,7 @@ impl<K: Kernel> PreferenceModel<K> {
     ///
     /// ```
     /// use uupl_core::{Level, PreferenceModel};
-    /// let mut m = PreferenceModel::fitted(&[(0.0, 1.0), (20.0, 80.0)]).unwrap();
+    /// let mut m = PreferenceModel::default_for(&[(0.0, 1.0), (20.0, 80.0)]).unwrap();
     /// assert_eq!(m.acquisition_hypotheses(), vec![(1.0, 1.0)]); // no answers yet
     /// m.add(&[0.2, 30.0], &[0.9, 70.0], Level::Confident).unwrap();
     /// let h = m.acquisition_hypotheses();
@@ -155,7 +155,7 @@ impl<K: Kernel> PreferenceModel<K> {
     ///
     /// ```
     /// use uupl_core::{Level, PreferenceModel, QueryGoal};
-    /// let mut m = PreferenceModel::fitted(&[(0.0, 1.0), (20.0, 80.0)]).unwrap();
+    /// let mut m = PreferenceModel::default_for(&[(0.0, 1.0), (20.0, 80.0)]).unwrap();
     /// m.add(&[0.2, 30.0], &[0.9, 70.0], Level::Confident).unwrap();
     /// let learn = m.acquisition_hypotheses_for(QueryGoal::Learn);
     /// let best = m.acquisition_hypotheses_for(QueryGoal::Best);

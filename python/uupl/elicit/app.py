@@ -80,13 +80,16 @@ BODY_TIMEOUT = 30.0
 #: Most participant links one request may make.
 MAX_LINKS = 10_000
 #: Seconds a request that changed a session waits for what follows (the next pair or
-#: query, or the end) before its reply goes out without it (``"preparing": true``; the
-#: page then asks for it with ``GET .../sessions/<token>?wait=S``).
-PREPARE_WAIT = 0.1
+#: query, or the end; usually ready in milliseconds) before its reply goes out without
+#: it (``"preparing": true``; the page then asks for it with
+#: ``GET .../sessions/<token>?wait=S``): an overloaded server still acknowledges every
+#: stored answer within about this long.
+PREPARE_WAIT = 1.0
 #: The longest ``wait`` a state request may ask for.
 MAX_WAIT = 30.0
-#: Threads per process that prepare what follows the acknowledged answers.
-PREPARE_THREADS = 2
+#: Threads per process that prepare what follows the acknowledged answers (mostly
+#: waiting for the database; the model's work runs outside the GIL).
+PREPARE_THREADS = 8
 
 _FILE_TYPES = {".json": "application/json", ".csv": "text/csv; charset=utf-8",
                ".png": "image/png"}
@@ -520,7 +523,9 @@ class ElicitApp:
         # one found by the participant id alone (SessionExistsError)
         s = self.manager.start(pid, resume=True, external=external or None, exclusive=True,
                                start_key=key, recover=False)
-        return Then(s, force=False, extra={"token": self.store.session(s.id)["token"]})
+        # a new session has its configured calibration choice and first pair or query
+        # to come: prepared at once
+        return Then(s, extra={"token": s.token})
 
     def get_state(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
         wait = None

@@ -36,9 +36,11 @@ import numpy as np
 import uupl
 from uupl.elicit import outputs
 from uupl.elicit.errors import (
+    AlreadyAnsweredError,
     BadRequestError,
     ElicitError,
     InvalidAnswerError,
+    QueryNotAskedError,
     UnknownSessionError,
     WrongPhaseError,
 )
@@ -226,6 +228,8 @@ class ElicitationSession:
         self._probes: np.ndarray | None = None
         #: Model snapshots made but not stored yet (:meth:`save_snapshots`).
         self._unsaved: list[tuple[int, str]] = []
+        #: The calibration pairs once the wizard is over (nothing changes them then).
+        self._final_pairs: list[dict[str, Any]] | None = None
         #: Why what follows the stored answers could not be done, until it is.
         self._warning: str | None = None
 
@@ -293,9 +297,10 @@ class ElicitationSession:
             self._warning = ("every answer is saved, but what comes next could not be "
                              f"prepared ({type(e).__name__}: {e}); it is tried again on the "
                              "next request")
+            self._refresh()
         else:
+            # every step that changes the phase read the row again itself
             self._warning = None
-        self._refresh()
 
     # ------------------------------------------------------------------ reading
     def _refresh(self) -> None:
@@ -305,6 +310,11 @@ class ElicitationSession:
         """Reads the session's row again (what :attr:`phase` and :attr:`consented` say);
         needs no lock, so it never waits for work on the session."""
         self._refresh()
+
+    @property
+    def token(self) -> str:
+        """The session's secret token (its participant's link); it never changes."""
+        return str(self._row["token"])
 
     @property
     def consented(self) -> bool:
@@ -378,8 +388,18 @@ class ElicitationSession:
         work on the session (so it may have nothing pending yet: then ``preparing`` is
         true, and the next pair or query follows, unless ``warning`` says why not). Read
         only."""
-        return self._state(self.store.session(self.id), self.store.queries(self.id),
-                           self.store.calibration_pairs(self.id))
+        row = self.store.session(self.id)
+        return self._state(row, self.store.queries(self.id), self._pairs(row))
+
+    def _pairs(self, row: dict[str, Any]) -> list[dict[str, Any]]:
+        """The calibration pairs (read once after the wizard is over: nothing changes
+        them then)."""
+        if self._final_pairs is not None:
+            return self._final_pairs
+        pairs = self.store.calibration_pairs(self.id)
+        if row["phase"] in ("learning", "done"):
+            self._final_pairs = pairs
+        return pairs
 
     def _state(self, row: dict[str, Any] | None = None,
                queries: list[dict[str, Any]] | None = None,
@@ -388,7 +408,7 @@ class ElicitationSession:
         phase = str(row["phase"])
         queries = self.store.queries(self.id) if queries is None else queries
         answered = sum(q["choice"] is not None and q["kind"] == "model" for q in queries)
-        pairs = self.store.calibration_pairs(self.id) if pairs is None else pairs
+        pairs = self._pairs(row) if pairs is None else pairs
         rule = self.config.stop_rule()
         out: dict[str, Any] = {
             "session": self.id,
@@ -625,17 +645,17 @@ class ElicitationSession:
                 f"{str(choice)[:40]!r}{hint}")
         choice = choice.lower()
         level = check_level(level)
-        # the database decides (one conditional statement): no lock of this process is
-        # needed, so an answer never waits for what is being prepared
-        phase = str(self.store.session(self.id)["phase"])
-        if phase != "learning":
-            if phase == "done" and any(
-                    q["idx"] == index and (q["choice"], q["level"]) == (choice, level)
-                    for q in self.store.queries(self.id)):
-                return False  # the last answer sent again: stored once, fine
-            raise WrongPhaseError(f"session {self.id} is in phase {phase!r}, not asking "
-                                  "queries")
-        return self.store.answer_query(self.id, index, choice, level)
+        # the database decides, in one conditional statement (a query is pending only
+        # while its session is learning): no lock of this process is needed, so an
+        # answer never waits for what is being prepared
+        try:
+            return self.store.answer_query(self.id, index, choice, level)
+        except (QueryNotAskedError, AlreadyAnsweredError):
+            phase = str(self.store.session(self.id)["phase"])
+            if phase != "learning":
+                raise WrongPhaseError(f"session {self.id} is in phase {phase!r}, not asking "
+                                      "queries") from None
+            raise
 
     def _advance(self) -> None:
         """Stops or makes sure the next query is stored (idempotent: every choice below

@@ -434,14 +434,17 @@ class Repository:
     def add_calibration_pair(self, session_id: str, idx: int, xa: float, xb: float,
                              score_a: float, score_b: float) -> None:
         """Records a calibration pair before it is shown: a no-op if it exists, or if the
-        session is no longer calibrating (another worker or host ended the wizard)."""
-        with self.transaction() as c:
-            if self._session_phase(c, session_id) != "calibration":
-                return
+        session is no longer calibrating (another worker or host ended the wizard). One
+        statement, which locks the session's row as the wizard's end does."""
+        with self.write() as c:
             c.execute(
                 "INSERT INTO calibration_pairs (session_id, idx, xa, xb, score_a, score_b, gap,"
-                " shown_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
-                (session_id, idx, xa, xb, score_a, score_b, abs(score_a - score_b), now()))
+                " shown_at) SELECT id, CAST(? AS INTEGER), CAST(? AS DOUBLE PRECISION),"
+                " CAST(? AS DOUBLE PRECISION), CAST(? AS DOUBLE PRECISION),"
+                " CAST(? AS DOUBLE PRECISION), CAST(? AS DOUBLE PRECISION), CAST(? AS TEXT)"
+                f" FROM sessions WHERE id = ? AND phase = 'calibration'{self._for_update}"
+                " ON CONFLICT DO NOTHING",
+                (idx, xa, xb, score_a, score_b, abs(score_a - score_b), now(), session_id))
 
     def answer_calibration_pair(self, session_id: str, idx: int, level: int) -> bool:
         """Stores the level of calibration pair ``idx`` while the session is calibrating,
@@ -504,16 +507,18 @@ class Repository:
                   item_a: int | None, item_b: int | None, kind: str = "model",
                   check_of: int | None = None) -> None:
         """Records a query before it is shown: a no-op if it exists, or if the session is
-        no longer learning (another worker ended it)."""
-        with self.transaction() as c:
-            if self._session_phase(c, session_id) != "learning":
-                return
+        no longer learning (another worker ended it). One statement, which locks the
+        session's row (as :meth:`finish_session` does before it looks for a pending
+        query), so a query is never added to a session that has just ended."""
+        with self.write() as c:
             c.execute(
                 "INSERT INTO queries (session_id, idx, seed, za_json, zb_json, item_a, item_b,"
-                " shown_at, kind, check_of) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"
-                " ON CONFLICT DO NOTHING",
-                (session_id, idx, _signed64(seed), json.dumps(za), json.dumps(zb), item_a,
-                 item_b, now(), kind, check_of))
+                " shown_at, kind, check_of) SELECT id, CAST(? AS INTEGER), CAST(? AS BIGINT),"
+                " CAST(? AS TEXT), CAST(? AS TEXT), CAST(? AS INTEGER), CAST(? AS INTEGER),"
+                " CAST(? AS TEXT), CAST(? AS TEXT), CAST(? AS INTEGER) FROM sessions WHERE"
+                f" id = ? AND phase = 'learning'{self._for_update} ON CONFLICT DO NOTHING",
+                (idx, _signed64(seed), json.dumps(za), json.dumps(zb), item_a, item_b, now(),
+                 kind, check_of, session_id))
 
     def finish_session(self, session_id: str, result_json: str) -> bool:
         """Ends a learning session with its result, unless a query is pending (another

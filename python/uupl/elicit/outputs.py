@@ -9,6 +9,7 @@ deviation) and ``result.json`` with the best item or point. :func:`session_recor
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -19,7 +20,7 @@ import queue
 import signal
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
@@ -281,12 +282,33 @@ def learned_png(task_spec: dict[str, Any], model_json: str, title: str) -> bytes
 
 
 def _drawing_process_init(parent: int) -> None:
-    """The drawing process: a lower priority; Ctrl-C is its parent's business (no
-    traceback of its own); and it ends when its parent does, even one killed with SIGKILL
-    (which tells no child), so no figure process outlives its server."""
-    os.nice(10)
+    """The drawing process: the lowest priority there is (Linux's ``SCHED_IDLE``: it runs
+    only on a CPU nothing else wants; elsewhere ``nice`` 10); Ctrl-C is its parent's
+    business (no traceback of its own); and it ends when its parent does, even one killed
+    with SIGKILL (which tells no child), so no figure process outlives its server."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        os.nice(10)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):  # blocked from the start (see _no_sigint)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     watch_parent(parent, lambda: os._exit(0))
+
+
+@contextlib.contextmanager
+def _no_sigint() -> Iterator[None]:
+    """SIGINT blocked in this thread meanwhile: a process started here (the drawing
+    process) starts with it blocked, so a Ctrl-C to the whole process group while it is
+    still importing reaches nobody but its parent."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def watch_parent(parent: int, on_death: Callable[[], None], every: float = 0.25) -> None:
@@ -327,8 +349,9 @@ class BackgroundDrawer:
         if pool is None:  # closed: draw here
             return learned_png(task_spec, model_json, title)
         try:
-            return pool.submit(learned_png, task_spec, model_json, title).result(
-                timeout=DRAW_TIMEOUT)
+            with _no_sigint():  # the pool starts its process in submit()
+                future = pool.submit(learned_png, task_spec, model_json, title)
+            return future.result(timeout=DRAW_TIMEOUT)
         except (BrokenProcessPool, TimeoutError, RuntimeError):
             # a dead or stuck drawing process (or one shut down meanwhile): a new one next
             # time, and this figure drawn here

@@ -75,9 +75,10 @@ KILLED = threading.Event()
 class Participant(threading.Thread):
     """One simulated participant on its own connection."""
 
-    def __init__(self, k: int, port: int, wait: bool, start_at: float, seed: int) -> None:
+    def __init__(self, k: int, port: int, wait: bool, start_at: float, seed: int,
+                 run: str) -> None:
         super().__init__(daemon=True)
-        self.k, self.port, self.wait = k, port, wait
+        self.k, self.port, self.wait, self.run_id = k, port, wait, run
         self.start_at = start_at
         self.rng = random.Random(seed * 100_003 + k)
         #: (kind, seconds until acknowledged, seconds until the next question was in hand)
@@ -152,7 +153,8 @@ class Participant(threading.Thread):
             key = "".join(self.rng.choice("abcdefghijklmnopqrstuvwxyz0123456789")
                           for _ in range(32))
             status, st = self.call("POST", "/api/sessions",
-                                   {"participant": f"load{self.k:04d}", "key": key})
+                                   {"participant": f"load-{self.run_id}-{self.k:04d}",
+                                    "key": key})
             if status != 200:
                 raise RuntimeError(f"start: {status} {st}")
             self.token, self.session = st["token"], st["session"]
@@ -226,6 +228,14 @@ def cpu_seconds(root: int | None = None, name: str | None = None) -> float:
         grew = bool(more)
         tree |= more
     return sum(procs[p][2] for p in tree if p in procs)
+
+
+def machine_cpu_seconds() -> float:
+    """CPU seconds the whole machine has spent busy (``/proc/stat``: user, nice,
+    system, irq, softirq, steal)."""
+    fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]
+    busy = sum(int(fields[k]) for k in (0, 1, 2, 5, 6, 7) if k < len(fields))
+    return busy / os.sysconf("SC_CLK_TCK")
 
 
 def check_records(args: argparse.Namespace, data: str,
@@ -323,9 +333,12 @@ def main(argv: list[str] | None = None) -> int:
         time.sleep(1.0)
         t_start = time.monotonic() + 0.5
         cpu0 = (cpu_seconds(server.pid), cpu_seconds(name="postgres"),
-                resource.getrusage(resource.RUSAGE_SELF))
+                resource.getrusage(resource.RUSAGE_SELF), machine_cpu_seconds(),
+                sum(cpu_seconds(c.pid) for c in competitors))
+        run = os.urandom(4).hex()  # new participants, also in a database used before
         people = [Participant(k, port, not args.no_wait,
-                              t_start + args.ramp * k / max(1, args.participants), args.seed)
+                              t_start + args.ramp * k / max(1, args.participants), args.seed,
+                              run)
                   for k in range(args.participants)]
         for p in people:
             p.start()
@@ -347,6 +360,10 @@ def main(argv: list[str] | None = None) -> int:
         cpu_server = cpu_seconds(server.pid) - cpu0[0]
         cpu_pg = cpu_seconds(name="postgres") - cpu0[1] if args.database else 0.0
         cpu_client = (ru.ru_utime + ru.ru_stime) - (cpu0[2].ru_utime + cpu0[2].ru_stime)
+        cpu_compete = sum(cpu_seconds(c.pid) for c in competitors) - cpu0[4]
+        # whatever else ran meanwhile (a quiet machine: about 0)
+        cpu_other = (machine_cpu_seconds() - cpu0[3] - cpu_server - cpu_pg - cpu_client
+                     - cpu_compete)
     finally:
         for c in competitors:
             c.kill()
@@ -354,7 +371,7 @@ def main(argv: list[str] | None = None) -> int:
         t_stop = time.monotonic()
         os.killpg(server.pid, signal.SIGINT)
         try:
-            server.wait(90)
+            server.wait(600)  # a clean stop writes every finished session's files first
         except subprocess.TimeoutExpired:
             os.killpg(server.pid, signal.SIGKILL)
         stop_s = time.monotonic() - t_stop
@@ -386,6 +403,10 @@ def main(argv: list[str] | None = None) -> int:
             "server": round(1000 * cpu_server / max(n, 1), 2),
             "postgres": round(1000 * cpu_pg / max(n, 1), 2),
             "client": round(1000 * cpu_client / max(n, 1), 2)},
+        "cpu_seconds": {"server": round(cpu_server, 1), "postgres": round(cpu_pg, 1),
+                        "client": round(cpu_client, 1), "competing": round(cpu_compete, 1),
+                        "other": round(cpu_other, 1),
+                        "machine": round(elapsed * (os.cpu_count() or 1), 1)},
         "stop_seconds": round(stop_s, 2),
         "server_log_lines": len(log),
         "cores": os.cpu_count(),

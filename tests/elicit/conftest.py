@@ -157,6 +157,28 @@ def serve(store: Repository) -> Iterator[Any]:
 
 
 @pytest.fixture()
+def two_hosts(make_store: Any) -> Iterator[Any]:
+    """``two_hosts(config, **study)`` -> clients of two apps sharing one database, each
+    with its own repository (connections), session cache and locks, as two servers
+    behind a load balancer have."""
+    servers: list[BackgroundServer] = []
+
+    def start(config: SessionConfig, **study: Any) -> tuple[Client, Client]:
+        clients = []
+        for _ in range(2):
+            s = Study(task=tasks.builtin("tabletop"), config=config, **study)
+            app = create_app(s, make_store())
+            server = BackgroundServer(app).start()
+            servers.append(server)
+            clients.append(Client(server.url, app))
+        return clients[0], clients[1]
+
+    yield start
+    for server in servers:
+        server.stop()
+
+
+@pytest.fixture()
 def rows(store: Repository) -> Any:
     """``rows()`` -> every row of the test's records, per table."""
     return store.dump

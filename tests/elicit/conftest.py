@@ -57,12 +57,26 @@ class Client:
         status, raw, _ = self.raw(method, path, data, headers=headers)
         return status, json.loads(raw) if raw else None
 
-    def get(self, path: str, headers: dict[str, str] | None = None) -> tuple[int, Any]:
-        return self.call("GET", path, headers=headers)
+    def get(self, path: str, headers: dict[str, str] | None = None,
+            ready: bool = True) -> tuple[int, Any]:
+        status, body = self.call("GET", path, headers=headers)
+        return status, self.ready(path, body) if ready else body
 
-    def post(self, path: str, body: Any = None,
-             headers: dict[str, str] | None = None) -> tuple[int, Any]:
-        return self.call("POST", path, {} if body is None else body, headers=headers)
+    def post(self, path: str, body: Any = None, headers: dict[str, str] | None = None,
+             ready: bool = True) -> tuple[int, Any]:
+        status, out = self.call("POST", path, {} if body is None else body, headers=headers)
+        return status, self.ready(path, out) if ready else out
+
+    def ready(self, path: str, st: Any) -> Any:
+        """A session's state once its next pair or query is in hand: while a reply says
+        it is still being prepared, ask for it as the page does (``GET ...?wait=S``)."""
+        if not (isinstance(st, dict) and st.get("preparing")):
+            return st
+        token = st.get("token") or path.split("/")[3]
+        while st.get("preparing"):
+            status, st = self.call("GET", f"/api/sessions/{token}?wait=10")
+            assert status == 200, st
+        return {**st, "token": token} if path == "/api/sessions" else st
 
     def admin(self) -> dict[str, str]:
         """The admin's ``Authorization`` header."""

@@ -375,3 +375,54 @@ def test_a_missing_browser_fails_when_it_is_required(monkeypatch: pytest.MonkeyP
                        match="needs playwright") as info:
         need_browser()
     assert info.type is outcome
+
+
+def test_browser_waits_for_a_question_still_being_prepared(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every answer acknowledged before its next question is ready (no wait for it, and
+    preparing it slowed to 0.5 s): the page says the answer is saved, fetches the next
+    question, and the session ends as usual with every answer stored once."""
+    sync_playwright = need_browser()
+    from uupl.elicit import ElicitationSession, SessionConfig, tasks
+    from uupl.elicit import app as app_module
+    from uupl.elicit.server import BackgroundServer
+    from uupl.elicit.store import SqliteStore
+    from uupl.elicit.study import Study
+
+    monkeypatch.setattr(app_module, "PREPARE_WAIT", 0.0)
+    real = ElicitationSession.prepare
+
+    def slow(self: ElicitationSession) -> dict[str, Any]:
+        time.sleep(0.5)
+        return real(self)
+
+    monkeypatch.setattr(ElicitationSession, "prepare", slow)
+    store = SqliteStore(tmp_path / "d")
+    study = Study(task=tasks.builtin("thermal"),
+                  config=SessionConfig(queries=3, calibration="skip"))
+    with BackgroundServer(app_module.create_app(study, store)) as server, \
+            sync_playwright() as p:
+        browser = launch(p)
+        page = browser.new_page()
+        page_errors: list[str] = []
+        watch(page, page_errors)
+        page.goto(server.url)
+        page.fill("#participant", "prep-01")
+        page.click("#start-btn")
+        page.wait_for_selector("#query:not(.hidden)")
+        saw_note = 0
+        for k in range(3):
+            page.click("#choose-a")
+            page.click("#levels button[data-level='2']")
+            page.click("#send")
+            page.wait_for_selector("#note:not(.hidden)", timeout=5_000)
+            saw_note += "answer is saved" in page.inner_text("#note")
+            if k < 2:
+                wait_answers(page, k + 1)
+                page.wait_for_selector(f"#query[data-index='{k + 1}']:not(.hidden)")
+        page.wait_for_selector("#done:not(.hidden)")
+        assert page.is_hidden("#note") and page.is_hidden("#error")
+        assert saw_note == 3 and not page_errors, page_errors
+        browser.close()
+    stored = [(q["idx"], q["choice"], q["level"]) for q in store.queries("prep-01-1")]
+    assert stored == [(0, "a", 2), (1, "a", 2), (2, "a", 2)]

@@ -61,13 +61,20 @@ def text_cell(value: object) -> object:
 
 class SafeWriter:
     """A :func:`csv.writer` whose every cell passes :func:`text_cell` (numbers are given
-    to it as numbers, so only text that came from outside is ever quoted)."""
+    to it as numbers, so only text that came from outside is ever quoted), and in which
+    a cell holding a carriage return is quoted too (:mod:`csv` quotes only the line
+    terminator's characters, and rows here end in ``\\n``), so no text can break a row."""
 
     def __init__(self, buf: io.StringIO) -> None:
-        self._w = csv.writer(buf, lineterminator="\n")
+        self._buf = buf
+        self._row = io.StringIO()
+        self._w = csv.writer(self._row, lineterminator="\r\n")
 
     def writerow(self, row: list[Any]) -> None:
+        self._row.seek(0)
+        self._row.truncate()
         self._w.writerow([text_cell(v) for v in row])
+        self._buf.write(self._row.getvalue()[:-2] + "\n")
 
 
 def _num(v: Any) -> float:

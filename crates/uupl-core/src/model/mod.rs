@@ -41,6 +41,7 @@ mod answers;
 mod build;
 pub(crate) mod file;
 mod fit;
+mod goals;
 mod hyperparameters;
 mod matrices;
 mod predict;

@@ -1,9 +1,8 @@
 //! Choosing the next question: the acquisition over candidate pairs and the box search.
 
+use super::goals::{PairMoments, ReferenceMeasure};
 use super::*;
-use crate::acquisition::{
-    expected_best_utility, information_from_precision, variance_reduction_from_precision, QueryGoal,
-};
+use crate::acquisition::QueryGoal;
 use rand::seq::SliceRandom;
 use std::borrow::Cow;
 use std::collections::HashMap;
@@ -24,26 +23,6 @@ struct Scorer<'a> {
     u: f64,
     reference: Option<Reference<'a>>,
     measure: ReferenceMeasure,
-}
-
-/// What a [`QueryGoal::Learn`] score measures at the reference points.
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum ReferenceMeasure {
-    /// The share of their variance the answer is expected to remove (what `Learn` asks by).
-    VarianceReduction,
-    /// The information (bits) about them ([`PreferenceModel::predictive_information`]).
-    Information,
-}
-
-impl ReferenceMeasure {
-    /// The measure for an answer of precision `rho` about a gap with covariances `c` with
-    /// the reference points and their variances `v`.
-    fn of(self, rho: f64, c: &[f64], v: &[f64]) -> f64 {
-        match self {
-            Self::VarianceReduction => variance_reduction_from_precision(rho, c, v),
-            Self::Information => information_from_precision(rho, c, v),
-        }
-    }
 }
 
 /// The acquisition of one query: the score of a pair is the weighted mean of its scores
@@ -132,9 +111,10 @@ impl<K: Kernel> PreferenceModel<K> {
         Scorer {
             goal,
             u: self.acquisition_u(),
-            reference: match goal {
-                QueryGoal::Learn => reference.map(|r| self.reference(r)),
-                _ => None,
+            reference: if goal.rule().needs_reference() {
+                reference.map(|r| self.reference(r))
+            } else {
+                None
             },
             measure: ReferenceMeasure::VarianceReduction,
         }
@@ -182,6 +162,7 @@ impl<K: Kernel> PreferenceModel<K> {
         });
         let mut cr = Vec::new();
         let acq = self.likelihood.for_queries();
+        let goal = sc.goal.rule();
         pairs
             .iter()
             .zip(&idx)
@@ -192,18 +173,22 @@ impl<K: Kernel> PreferenceModel<K> {
                     rab += ca[c] * cb[c];
                 }
                 let cov = (self.kernel.eval(a, b) - rab) / (gs[ia] * gs[ib]);
-                let (mu_a, mu_b) = (means[ia], means[ib]);
                 let g = var[ia] + var[ib] - 2.0 * cov;
-                match (sc.goal, &sc.reference, &ref_cov) {
-                    (QueryGoal::Best, _, _) => expected_best_utility(mu_a, mu_b, g, 0.0),
-                    (QueryGoal::Learn, Some(r), Some(w)) => {
+                let reference = match (&sc.reference, &ref_cov) {
+                    (Some(r), Some(w)) => {
                         cr.clear();
                         cr.extend((0..r.points.len()).map(|k| w[(k, ia)] - w[(k, ib)]));
-                        let rho = acq.answer_precision(mu_a - mu_b, g, sc.u);
-                        sc.measure.of(rho, &cr, &r.var)
+                        Some((cr.as_slice(), r.var.as_slice(), sc.measure))
                     }
-                    _ => acq.information_gain(mu_a - mu_b, g, sc.u),
-                }
+                    _ => None,
+                };
+                goal.score(&PairMoments {
+                    mu: (means[ia], means[ib]),
+                    g,
+                    u: sc.u,
+                    likelihood: &acq,
+                    reference,
+                })
             })
             .collect()
     }
@@ -297,7 +282,10 @@ impl<K: Kernel> PreferenceModel<K> {
     /// [`QueryOptions::reference_points`] of them, evenly spread over the list).
     pub fn scores(&self, a: Points<'_>, b: Points<'_>, goal: QueryGoal) -> Result<Vec<f64>> {
         self.check_pairs(&a, &b)?;
-        let reference = (goal == QueryGoal::Learn).then(|| self.candidate_reference(&a, &b));
+        let reference = goal
+            .rule()
+            .needs_reference()
+            .then(|| self.candidate_reference(&a, &b));
         let sc = self.scorer(goal, reference);
         Ok(self.score_pairs(&a, &b, &sc))
     }
@@ -382,7 +370,10 @@ impl<K: Kernel> PreferenceModel<K> {
             return Ok(self.first_unasked(&order, |i| (a.row(i), b.row(i))));
         }
         self.check_pairs(&a, &b)?;
-        let reference = (goal == QueryGoal::Learn).then(|| self.candidate_reference(&a, &b));
+        let reference = goal
+            .rule()
+            .needs_reference()
+            .then(|| self.candidate_reference(&a, &b));
         let committee = self.committee(goal);
         let acq = Acquisition::new(&committee, goal, reference);
         let pairs: Vec<(&[f64], &[f64])> = (0..a.len()).map(|i| (a.row(i), b.row(i))).collect();
@@ -493,7 +484,7 @@ impl<K: Kernel> PreferenceModel<K> {
             let a = draw();
             return Ok((a, draw()));
         }
-        let reference: Vec<Vec<f64>> = if goal == QueryGoal::Learn {
+        let reference: Vec<Vec<f64>> = if goal.rule().needs_reference() {
             spread_points(bounds, self.query.reference_points, &mut rng)
         } else {
             Vec::new()
@@ -534,7 +525,7 @@ impl<K: Kernel> PreferenceModel<K> {
         // `Learn` takes the best start as it is (QueryOptions::refine_starts says why);
         // the other goals refine each, one start per task: a sweep's few moves are too
         // small a batch to split
-        let mut found: Vec<(Vec<f64>, f64)> = if goal == QueryGoal::Learn {
+        let mut found: Vec<(Vec<f64>, f64)> = if !goal.rule().refines() {
             starts
         } else {
             map_blocks_of(&starts, 1, |blk| {

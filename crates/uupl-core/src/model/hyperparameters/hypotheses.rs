@@ -173,11 +173,7 @@ impl<K: Kernel> PreferenceModel<K> {
             return vec![(1.0, 1.0)];
         }
         let step = options.prior.map_or(1.0, |p| p.scale);
-        let centre = if goal == QueryGoal::Learn {
-            HEDGE_CENTRE
-        } else {
-            0.0
-        };
+        let centre = goal.rule().hedge_centre();
         let raw: Vec<f64> = HEDGE_STEPS.iter().map(|t| (-0.5 * t * t).exp()).collect();
         let total: f64 = raw.iter().sum();
         HEDGE_STEPS

@@ -7,6 +7,7 @@
 
 pub mod active;
 pub mod baselines;
+pub mod methods;
 pub mod metrics;
 pub mod models;
 pub mod person;

@@ -16,8 +16,8 @@ use nalgebra::Point2;
 
 use super::astar::{CostGrid, CostWeights, GridPath};
 use super::{Condition, Learned, RobotError, Session, Stopping};
+use crate::methods::{run_trial, Method, PersonConfig};
 use crate::models::{settings, Widths};
-use crate::study::{run_trial, Method, PersonConfig};
 use crate::task::{Tabletop, Task};
 
 /// Grid points per axis of the tabletop map.

@@ -81,8 +81,9 @@ class Participant(threading.Thread):
         self.k, self.port, self.wait, self.run_id = k, port, wait, run
         self.start_at = start_at
         self.rng = random.Random(seed * 100_003 + k)
-        #: (kind, seconds until acknowledged, seconds until the next question was in hand)
-        self.timings: list[tuple[str, float, float]] = []
+        #: (kind, seconds until acknowledged, seconds until the next question was in hand,
+        #: when it was sent: seconds since the run began)
+        self.timings: list[tuple[str, float, float, float]] = []
         self.last: float | None = None
         self.acked: list[tuple[str, int, str, int]] = []
         self.errors: list[str] = []
@@ -141,7 +142,8 @@ class Participant(threading.Thread):
             raise RuntimeError(f"{kind}: {status} {st}")
         self.acked.append(key)
         st = self.ready(st)
-        self.timings.append((kind, ack, time.perf_counter() - t0))
+        self.timings.append((kind, ack, time.perf_counter() - t0,
+                             time.monotonic() - self.start_at))
         if st["phase"] == "done":
             self.last = ack
         return st
@@ -268,6 +270,23 @@ def check_records(args: argparse.Namespace, data: str,
     return {"lost": lost, "duplicated": duplicated, "unresumable": unresumable}
 
 
+def shown_command(argv: list[str]) -> str:
+    """The command line of this run, as the README shows it (the throwaway server's URL
+    as the variable it came from, no result path)."""
+    words, skip = [], False
+    for w in argv:
+        if skip:
+            skip = False
+            continue
+        if w == "--out":
+            skip = True
+            continue
+        if os.environ.get("UUPL_TEST_POSTGRES") and w == os.environ["UUPL_TEST_POSTGRES"]:
+            w = '"$UUPL_TEST_POSTGRES"'
+        words.append(w)
+    return " ".join(["python", "benchmarks/load.py", *words])
+
+
 def summary(values: list[float], prefix: str) -> dict[str, float]:
     return {f"{prefix}p{p}_ms": round(1000 * percentile(values, p), 1) for p in (50, 95, 99)}
 
@@ -376,8 +395,8 @@ def main(argv: list[str] | None = None) -> int:
             os.killpg(server.pid, signal.SIGKILL)
         stop_s = time.monotonic() - t_stop
     timings = [t for p in people for t in p.timings]
-    ack = [a for _, a, _ in timings]
-    nxt = [n for _, _, n in timings]
+    ack = [a for _, a, _, _ in timings]
+    nxt = [n for _, _, n, _ in timings]
     last = [p.last for p in people if p.last is not None]
     records = check_records(args, data, people)
     n = len(timings)
@@ -389,8 +408,11 @@ def main(argv: list[str] | None = None) -> int:
         "compete": args.compete, "seconds": round(elapsed, 2), "answers": n,
         "answers_per_s": round(n / elapsed, 1),
         **summary(ack, ""),
-        **summary([a for k, a, _ in timings if k == "calibration"], "calibration_"),
-        **summary([a for k, a, _ in timings if k == "query"], "query_"),
+        **summary([a for k, a, _, _ in timings if k == "calibration"], "calibration_"),
+        **summary([a for k, a, _, _ in timings if k == "query"], "query_"),
+        # the first 10 s hold every start, consent and first answer at once
+        **summary([a for _, a, _, at in timings if at < 10], "first10s_"),
+        **summary([a for _, a, _, at in timings if at >= 10], "after10s_"),
         **summary(nxt, "next_"),
         "last_p50_ms": round(1000 * percentile(last, 50), 1),
         "last_p99_ms": round(1000 * percentile(last, 99), 1),
@@ -410,7 +432,7 @@ def main(argv: list[str] | None = None) -> int:
         "stop_seconds": round(stop_s, 2),
         "server_log_lines": len(log),
         "cores": os.cpu_count(),
-        "command": " ".join(["python", "benchmarks/load.py", *(argv or sys.argv[1:])]),
+        "command": shown_command(argv or sys.argv[1:]),
     }
     print(json.dumps(result, indent=1))
     name = (f"load-{result['store']}-{args.workers}w{'' if result['wait'] else '-nowait'}"

@@ -1,10 +1,14 @@
 """The web application of ``uupl serve``: one Starlette app, served by uvicorn.
 
 HTTP itself (parsing, keep-alive, backlogs, timeouts, methods) is the server's business.
-This module holds the routes, the checks every request passes, and the work split: the
-model runs in a worker thread (each session has its own lock, so participants never wait
-for each other), and a finished session's output files are written after its last
-answer has been acknowledged.
+This module holds the routes, the checks every request passes (:class:`GuardedApp`: the
+target and the ``Host`` before any route; security headers on every response), and the
+work split: a request's change (an answer, a choice) is committed in a worker thread by
+one conditional statement, so the database decides between workers and hosts; what
+follows (model update, next pair or query, the end, the model's snapshot) is prepared
+by :class:`Preparer` threads, and the reply waits for it at most :data:`PREPARE_WAIT`;
+a finished session's output files are written by a queue thread, its figure in an idle
+priority process.
 
 Routes, relative to the app's root (all JSON unless noted; errors are
 ``{"error": {"code", "message"}}`` with a 4xx status and change nothing):
@@ -16,9 +20,15 @@ Routes, relative to the app's root (all JSON unless noted; errors are
   link; the same ``key`` (32 random URL-safe characters) sent again gets the same session,
   so a start whose reply was lost can be resent;
 * ``GET /api/sessions/<token>`` — the session's state and pending pair or query;
+  ``?wait=S`` (0..30 s) holds the request while the next one is being prepared;
 * ``POST /api/sessions/<token>/consent``, ``.../calibration`` ``{"mode"}``,
   ``.../calibration/answers`` ``{"index", "level"}``, ``.../calibration/finish``,
-  ``.../answers`` ``{"query", "choice", "level"}``;
+  ``.../answers`` ``{"query", "choice", "level"}``; the same request sent again (its
+  reply lost) is accepted, another answer to the same pair or query is a 409.
+
+A session's state has ``"preparing": true`` when it was sent before its next pair or
+query was ready (the change is stored all the same); then ``GET .../<token>?wait=S``
+gets it, as the page does.
 * ``GET /api/sessions/<token>/map`` (only with ``show_map``), ``.../items/<k>/image``,
   ``.../background``;
 * ``GET /api/admin/sessions``, ``POST /api/admin/links`` ``{"count", "prefix"}``,

@@ -30,7 +30,6 @@ import copy
 import json
 import logging
 import os
-import resource
 import signal
 import socket
 import sys
@@ -46,6 +45,11 @@ from uvicorn.supervisors import Multiprocess
 
 from uupl.elicit.app import create_app, is_loopback
 from uupl.elicit.outputs import watch_parent
+
+try:
+    import resource
+except ImportError:  # pragma: no cover - not on Windows: no descriptor limit to mind
+    resource = None  # type: ignore[assignment]
 
 #: Seconds from accepting a connection, or from a later request's first byte, to the
 #: end of the request's headers.
@@ -86,6 +90,8 @@ def _reply(status: bytes, body: bytes, extra: bytes = b"") -> bytes:
 def _room() -> int | None:
     """Descriptors free for connections under the soft ``RLIMIT_NOFILE`` (``None``: no
     limit)."""
+    if resource is None:
+        return None
     soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
     return None if soft == resource.RLIM_INFINITY else max(0, soft - FD_RESERVE)
 
@@ -111,6 +117,8 @@ def accept_backlog() -> int:
 def raise_fd_limit() -> None:
     """Raises the soft descriptor limit to the hard one (at most 65536), as far as the
     process may: more connections fit before any is refused."""
+    if resource is None:
+        return
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
     want = 65536 if hard == resource.RLIM_INFINITY else min(hard, 65536)
     if soft != resource.RLIM_INFINITY and soft < want:

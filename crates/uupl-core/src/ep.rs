@@ -63,9 +63,9 @@ pub(crate) struct Site {
     pub outcome: Outcome,
     /// The answer's scale `u_l`.
     pub u: f64,
-    /// The answer's level index (read only by level-aware likelihoods,
+    /// The answer's level (read only by level-aware likelihoods,
     /// [`Likelihood::level_average`]).
-    pub level: usize,
+    pub level: crate::levels::Level,
 }
 
 /// What [`evidence`] found.
@@ -552,7 +552,7 @@ mod tests {
             pair,
             outcome,
             u,
-            level: 0,
+            level: crate::levels::Level::VeryConfident,
         }
     }
 

@@ -50,6 +50,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod acquisition;
+pub mod answer;
 pub mod calibrate;
 mod ep;
 mod error;
@@ -71,6 +72,7 @@ pub mod stopping;
 pub use acquisition::{
     expected_best_utility, information_gain, AcquisitionScale, QueryGoal, QueryOptions,
 };
+pub use answer::{Answer, Outcome};
 pub use calibrate::{calibrate, Calibration, CalibrationReport};
 pub use error::{Result, UuplError};
 pub use gmm::GmmScaling;
@@ -85,7 +87,7 @@ pub use levels::{
     check_answer_noise, delta_f_lap, scale_bounds, Branch, GapCurve, Level, LevelDesign,
     UncertaintyLevels, SCALE_RANGE,
 };
-pub use likelihood::{AnyLikelihood, Graded, Likelihood, Logistic, OrderedProbit, Outcome, Probit};
+pub use likelihood::{AnyLikelihood, Graded, Likelihood, Logistic, OrderedProbit, Probit};
 pub use limits::MAX_CELLS;
 #[cfg(feature = "serde")]
 pub use model::file::{MODEL_FORMAT, MODEL_VERSION};

@@ -30,14 +30,16 @@ fn the_eight_outcomes_sum_to_one_and_the_levels_sum_to_the_side() {
         let mut total = 0.0;
         for o in [Outcome::First, Outcome::Second] {
             let side: f64 = (0..4)
-                .map(|l| g.level_log_prob(o, l, z).unwrap().exp())
+                .map(|l| g.level_log_prob(o, Level::ALL[l], z).unwrap().exp())
                 .sum();
             let whole = g.log_prob(o, z).unwrap().exp();
             assert!(close(side, whole, 1e-12), "z {z}: {side} vs {whole}");
             total += side;
         }
         assert!(close(total, 1.0, 1e-12), "z {z}: {total}");
-        assert!(g.level_terms(Outcome::Tie, 0, z).is_none());
+        assert!(g
+            .level_terms(Outcome::Tie, Level::VeryConfident, z)
+            .is_none());
     }
 }
 
@@ -48,9 +50,9 @@ fn level_terms_match_finite_differences_and_are_log_concave() {
     for level in 0..4 {
         for o in [Outcome::First, Outcome::Second] {
             for z in ZS.iter().map(|z| z * 0.5) {
-                let t = g.level_terms(o, level, z).unwrap();
-                let lp = |x: f64| g.level_log_prob(o, level, x).unwrap();
-                let w = |x: f64| g.level_terms(o, level, x).unwrap().w;
+                let t = g.level_terms(o, Level::ALL[level], z).unwrap();
+                let lp = |x: f64| g.level_log_prob(o, Level::ALL[level], x).unwrap();
+                let w = |x: f64| g.level_terms(o, Level::ALL[level], x).unwrap().w;
                 let fd_g = (lp(z + h) - lp(z - h)) / (2.0 * h);
                 let fd_w = -(lp(z + h) - 2.0 * lp(z) + lp(z - h)) / (h * h);
                 let fd_s = (w(z + h) - w(z - h)) / (2.0 * h);
@@ -81,7 +83,12 @@ fn dense_average(g: &Graded, o: Outcome, level: usize, m: f64, v: f64, u: f64) -
     for i in 0..n {
         let t = lo + (i as f64 + 0.5) * dt;
         let phi = (-0.5 * t * t).exp() / (2.0 * std::f64::consts::PI).sqrt();
-        let p = g.level_log_prob(o, level, (m + sd * t) / u).unwrap().exp() * phi * dt;
+        let p = g
+            .level_log_prob(o, Level::ALL[level], (m + sd * t) / u)
+            .unwrap()
+            .exp()
+            * phi
+            * dt;
         z[0] += p;
         z[1] += p * t;
         z[2] += p * (t * t - 1.0);
@@ -101,7 +108,7 @@ fn level_averages_match_a_dense_sum() {
     ] {
         for level in 0..4 {
             for o in [Outcome::First, Outcome::Second] {
-                let a = g.level_average(o, level, m, v, u).unwrap();
+                let a = g.level_average(o, Level::ALL[level], m, v, u).unwrap();
                 let [lz, d1, d2] = dense_average(&g, o, level, m, v, u);
                 assert!(close(a.log_z, lz, 1e-6), "ln Z l{level} {o:?} m {m} v {v}");
                 assert!(close(a.d1, d1, 1e-5), "d1 l{level} {o:?} m {m} v {v}");
@@ -126,7 +133,7 @@ fn information_gain_matches_a_dense_sum_and_its_limits() {
             let mut k = 0;
             for o in [Outcome::First, Outcome::Second] {
                 for level in 0..4 {
-                    let p = g.level_log_prob(o, level, z).unwrap().exp();
+                    let p = g.level_log_prob(o, Level::ALL[level], z).unwrap().exp();
                     mean_p[k] += w * p;
                     if p > 0.0 {
                         cond -= w * p * p.ln();
@@ -311,7 +318,12 @@ fn levels_that_are_not_one_common_scale_are_refused_with_graded_answers() {
     let u = designed.as_array();
     let total: f64 = (0..4)
         .flat_map(|l| [Outcome::First, Outcome::Second].map(move |o| (l, o)))
-        .map(|(l, o)| g.level_average(o, l, 0.4, 1e-12, u[l]).unwrap().log_z.exp())
+        .map(|(l, o)| {
+            g.level_average(o, Level::ALL[l], 0.4, 1e-12, u[l])
+                .unwrap()
+                .log_z
+                .exp()
+        })
         .sum();
     assert!((total - 1.0).abs() > 0.05, "{total}");
     let mut m = graded_model(

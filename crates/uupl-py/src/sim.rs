@@ -131,15 +131,19 @@ impl PyPerson {
     /// preference" close call, ``first_wins`` is the side the noise draw favoured; use
     /// :meth:`answer_or_tie` to see ties.
     fn answer(&mut self, ra: Real, rb: Real) -> (bool, u8) {
-        let a = self.inner.answer(ra.0, rb.0);
-        (a.first_wins, a.level.number())
+        let (a, first) = self.inner.answer_and_side(ra.0, rb.0);
+        (first, a.level.number())
     }
 
     /// Answers a query with rewards ``ra`` and ``rb``: ``(first_wins, level, tie)``, where
     /// ``tie`` marks a "no preference" close call.
     fn answer_or_tie(&mut self, ra: Real, rb: Real) -> (bool, u8, bool) {
-        let a = self.inner.answer(ra.0, rb.0);
-        (a.first_wins, a.level.number(), a.tie)
+        let (a, first) = self.inner.answer_and_side(ra.0, rb.0);
+        (
+            first,
+            a.level.number(),
+            a.outcome == uupl_core::Outcome::Tie,
+        )
     }
 
     /// The level given to a reward gap.
@@ -573,20 +577,11 @@ impl PyActiveLoop {
         choice: &str,
         level: &Bound<'_, PyAny>,
     ) -> PyResult<()> {
-        let first = match choice {
-            "a" => Some(true),
-            "b" => Some(false),
-            "tie" => None,
-            other => {
-                return Err(invalid(format!(
-                    "choice must be \"a\", \"b\" or \"tie\", got {other:?}"
-                )))
-            }
-        };
-        let level = crate::levels::level(convert::integer("level", level, 1, 4)? as i64)?;
+        let level = convert::integer("level", level, 1, 4)? as i64;
+        let answer = uupl_core::Answer::from_choice(choice, level).py()?;
         let (xa, xb) = (convert::point("a", a)?, convert::point("b", b)?);
         model.write(py, |m| {
-            uupl_sim::active::ActiveLoop::record(m, &xa, &xb, (first, level))
+            uupl_sim::active::ActiveLoop::record(m, &xa, &xb, answer)
         })
     }
 }

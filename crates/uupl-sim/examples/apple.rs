@@ -29,7 +29,7 @@ fn to_traj(u: &[f64]) -> Result<Trajectory, RobotError> {
 }
 
 impl Answerer for Watcher {
-    fn answer(&mut self, a: &[f64], b: &[f64]) -> uupl_core::Result<(bool, Level)> {
+    fn answer(&mut self, a: &[f64], b: &[f64]) -> uupl_core::Result<uupl_core::Answer> {
         let traj = |u: &[f64]| {
             to_traj(u).map_err(|e| uupl_core::UuplError::InvalidParameter {
                 name: "trajectory",
@@ -47,7 +47,11 @@ impl Answerer for Watcher {
             g if g > 0.25 => Level::Uncertain,
             _ => Level::VeryUncertain,
         };
-        Ok((ra >= rb, level))
+        Ok(if ra >= rb {
+            uupl_core::Answer::first(level)
+        } else {
+            uupl_core::Answer::second(level)
+        })
     }
 }
 

@@ -19,7 +19,7 @@ use uupl_sim::{Method, Tabletop, Task, PARTICIPANT_CUTS};
 struct Person;
 
 impl Answerer for Person {
-    fn answer(&mut self, a: &[f64], b: &[f64]) -> uupl_core::Result<(bool, Level)> {
+    fn answer(&mut self, a: &[f64], b: &[f64]) -> uupl_core::Result<uupl_core::Answer> {
         let (ra, rb) = (Tabletop.reward(a), Tabletop.reward(b));
         let level = match (ra - rb).abs() / Tabletop.reward_range() {
             g if g > 0.25 => Level::VeryConfident,
@@ -27,7 +27,11 @@ impl Answerer for Person {
             g if g > 0.04 => Level::Uncertain,
             _ => Level::VeryUncertain,
         };
-        Ok((ra >= rb, level))
+        Ok(if ra >= rb {
+            uupl_core::Answer::first(level)
+        } else {
+            uupl_core::Answer::second(level)
+        })
     }
 }
 

@@ -24,7 +24,7 @@
 //! ```
 
 use uupl_core::{
-    AcquisitionScale, AdaptiveStop, Kernel, Level, Points, PreferenceModel, QueryGoal,
+    AcquisitionScale, AdaptiveStop, Answer, Kernel, Points, PreferenceModel, QueryGoal,
     QueryOptions, Result,
 };
 
@@ -40,14 +40,9 @@ pub fn query_seed(seed: u64, q: usize) -> u64 {
 
 /// Who answers a query.
 pub trait Answerer {
-    /// The answer to "`a` or `b`?": whether `a` is preferred, and the confidence level.
-    fn answer(&mut self, a: &[f64], b: &[f64]) -> Result<(bool, Level)>;
-
-    /// The answer where "no preference" is allowed: `Some(a preferred)` or `None` for a
-    /// tie, and the level. The loop asks this; the default never ties.
-    fn answer_or_tie(&mut self, a: &[f64], b: &[f64]) -> Result<(Option<bool>, Level)> {
-        self.answer(a, b).map(|(first, level)| (Some(first), level))
-    }
+    /// The answer to "`a` or `b`?" ([`Answer`]: `a` or `b` preferred, or, where the
+    /// model's likelihood allows it, no preference; and the confidence level).
+    fn answer(&mut self, a: &[f64], b: &[f64]) -> Result<Answer>;
 }
 
 /// A simulated person answering about a reward function.
@@ -70,14 +65,8 @@ impl<'r> PersonAnswerer<'r> {
 }
 
 impl Answerer for PersonAnswerer<'_> {
-    fn answer(&mut self, a: &[f64], b: &[f64]) -> Result<(bool, Level)> {
-        let ans = self.person.answer((self.reward)(a), (self.reward)(b));
-        Ok((ans.first_wins, ans.level))
-    }
-
-    fn answer_or_tie(&mut self, a: &[f64], b: &[f64]) -> Result<(Option<bool>, Level)> {
-        let ans = self.person.answer((self.reward)(a), (self.reward)(b));
-        Ok(((!ans.tie).then_some(ans.first_wins), ans.level))
+    fn answer(&mut self, a: &[f64], b: &[f64]) -> Result<Answer> {
+        Ok(self.person.answer((self.reward)(a), (self.reward)(b)))
     }
 }
 
@@ -169,20 +158,14 @@ impl<'b> ActiveLoop<'b> {
         model.next_query_for(goal, Some(self.bounds), query_seed(self.seed, q))
     }
 
-    /// Adds the answer to the pair `(a, b)`: `Some(true)` if `a` was preferred,
-    /// `Some(false)` for `b`, `None` for "no preference", with its level.
+    /// Adds `answer` about the pair `(a, b)` ([`PreferenceModel::add_answer`]).
     pub fn record<K: Kernel>(
         model: &mut PreferenceModel<K>,
         a: &[f64],
         b: &[f64],
-        answer: (Option<bool>, Level),
+        answer: Answer,
     ) -> Result<()> {
-        match answer {
-            (Some(true), level) => model.add(a, b, level)?,
-            (Some(false), level) => model.add(b, a, level)?,
-            (None, level) => model.add_tie(a, b, level)?,
-        };
-        Ok(())
+        model.add_answer(a, b, answer).map(|_| ())
     }
 
     /// Runs the loop on `model` until `stop`: each step asks `model` for a pair under the
@@ -214,7 +197,7 @@ impl<'b> ActiveLoop<'b> {
             }
             let q = asked + 1;
             let (a, b) = model.next_query_for(goal, Some(self.bounds), query_seed(self.seed, q))?;
-            let answer = answerer.answer_or_tie(&a, &b)?;
+            let answer = answerer.answer(&a, &b)?;
             Self::record(model, &a, &b, answer)?;
             asked = q;
             observer.after_answer(asked, model)?;
@@ -279,7 +262,7 @@ mod tests {
             for q in 1..=12 {
                 let (a, b) = run.propose(&mut model, q).unwrap();
                 let ans = person.answer(reward(&a), reward(&b));
-                ActiveLoop::record(&mut model, &a, &b, (Some(ans.first_wins), ans.level)).unwrap();
+                ActiveLoop::record(&mut model, &a, &b, ans).unwrap();
             }
             assert_eq!(model.points().as_slice(), whole.points().as_slice());
             assert_eq!(model.to_json(), whole.to_json());

@@ -17,7 +17,7 @@ pub mod study;
 pub mod task;
 
 pub use metrics::pearson;
-pub use person::{Answer, CloseCall, SimulatedPerson, DEFAULT_LEVEL_CUTS};
+pub use person::{CloseCall, SimulatedPerson, DEFAULT_LEVEL_CUTS};
 pub use study::{
     calibration_study, run_trial, run_trials, settings, variance_study, Method, ParticipantResult,
     PersonConfig, TaskSettings, Trial, VarianceCurve, Widths, PARTICIPANT_CUTS,

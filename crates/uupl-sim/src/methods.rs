@@ -377,8 +377,8 @@ impl Run<'_> {
         a: Vec<f64>,
         b: Vec<f64>,
     ) -> (Vec<f64>, Vec<f64>, uupl_core::Level) {
-        let ans = person.answer(self.task.reward(&a), self.task.reward(&b));
-        if ans.first_wins {
+        let (ans, first) = person.answer_and_side(self.task.reward(&a), self.task.reward(&b));
+        if first {
             (a, b, ans.level)
         } else {
             (b, a, ans.level)

@@ -2,23 +2,10 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use uupl_core::{normal, Level, Result, UuplError};
+use uupl_core::{normal, Answer, Level, Result, UuplError};
 
 /// Default cuts on `|R(a) - R(b)| / range` between levels 1 | 2 | 3 | 4.
 pub const DEFAULT_LEVEL_CUTS: [f64; 3] = [0.25, 0.12, 0.04];
-
-/// One answer.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Answer {
-    /// Whether the first option was preferred.
-    pub first_wins: bool,
-    /// The confidence level.
-    pub level: Level,
-    /// "No preference" (then `first_wins` is meaningless); only from a person built
-    /// [`with_close_calls`](SimulatedPerson::with_close_calls) and
-    /// [`CloseCall::NoPreference`].
-    pub tie: bool,
-}
 
 /// What a person does with a close call, a gap below the threshold of
 /// [`SimulatedPerson::with_close_calls`].
@@ -41,7 +28,7 @@ pub enum CloseCall {
 /// use uupl_sim::{SimulatedPerson, DEFAULT_LEVEL_CUTS};
 /// let mut person = SimulatedPerson::new(1.0, DEFAULT_LEVEL_CUTS, 0)?;
 /// let answer = person.answer(0.2, 0.5); // the second option is much better
-/// assert!(!answer.first_wins);
+/// assert_eq!(answer.outcome, uupl_core::Outcome::Second);
 /// assert_eq!(answer.level, Level::VeryConfident);
 /// # Ok::<(), uupl_core::UuplError>(())
 /// ```
@@ -147,8 +134,16 @@ impl SimulatedPerson {
         }
     }
 
-    /// Answers the query with rewards `ra` (first option) and `rb`.
+    /// Answers the query with rewards `ra` (first option) and `rb` ([`Answer`]: the first
+    /// or the second preferred, or, for a close call answered so, no preference).
     pub fn answer(&mut self, ra: f64, rb: f64) -> Answer {
+        self.answer_and_side(ra, rb).0
+    }
+
+    /// [`answer`](Self::answer), and which option the choice noise favoured (`true`: the
+    /// first): the answer's own side unless it is "no preference", which draws the noise
+    /// too, so that two people who differ only in their close calls see the same draws.
+    pub fn answer_and_side(&mut self, ra: f64, rb: f64) -> (Answer, bool) {
         let gap = ra - rb;
         let level = self.level_for(gap);
         let first_wins = match self.noise {
@@ -157,27 +152,30 @@ impl SimulatedPerson {
                 self.rng.random::<f64>() < normal::cdf(gap / (n[level.index()] * self.range))
             }
         };
-        match self.close_calls {
-            Some((below, answer)) if gap.abs() < below * self.range => Answer {
-                first_wins,
-                level: match answer {
-                    CloseCall::NoPreference => level,
-                    CloseCall::PickVeryUncertain => Level::VeryUncertain,
-                },
-                tie: answer == CloseCall::NoPreference,
-            },
-            _ => Answer {
-                first_wins,
-                level,
-                tie: false,
-            },
-        }
+        let side = |level| {
+            if first_wins {
+                Answer::first(level)
+            } else {
+                Answer::second(level)
+            }
+        };
+        let answer = match self.close_calls {
+            Some((below, CloseCall::NoPreference)) if gap.abs() < below * self.range => {
+                Answer::no_preference(level)
+            }
+            Some((below, CloseCall::PickVeryUncertain)) if gap.abs() < below * self.range => {
+                side(Level::VeryUncertain)
+            }
+            _ => side(level),
+        };
+        (answer, first_wins)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use uupl_core::Outcome;
 
     #[test]
     fn close_calls_are_ties_or_level_4_and_share_the_noise_draws() {
@@ -194,11 +192,12 @@ mod tests {
             .with_close_calls(0.1, CloseCall::PickVeryUncertain)
             .unwrap();
         for (ra, rb) in [(0.0, 0.05), (0.3, 0.25), (0.0, 0.5), (0.9, 0.1)] {
-            let (t, p) = (tie.answer(ra, rb), pick.answer(ra, rb));
+            let ((t, ts), (p, ps)) = (tie.answer_and_side(ra, rb), pick.answer_and_side(ra, rb));
             let close = (ra - rb).abs() < 0.1;
-            assert_eq!(t.tie, close);
-            assert!(!p.tie);
-            assert_eq!(t.first_wins, p.first_wins);
+            assert_eq!(t.outcome == Outcome::Tie, close);
+            assert!(p.outcome != Outcome::Tie);
+            assert_eq!(ts, ps);
+            assert_eq!(ps, p.outcome == Outcome::First);
             if close {
                 assert_eq!(p.level, Level::VeryUncertain);
             } else {
@@ -222,13 +221,16 @@ mod tests {
         assert_eq!(p.level_for(-0.3), Level::Confident);
         assert_eq!(p.level_for(0.1), Level::Uncertain);
         assert_eq!(p.level_for(0.01), Level::VeryUncertain);
-        assert!(p.answer(1.0, 0.0).first_wins && !p.answer(0.0, 1.0).first_wins);
+        assert!(
+            p.answer(1.0, 0.0).outcome == Outcome::First
+                && p.answer(0.0, 1.0).outcome == Outcome::Second
+        );
         let mut noisy = SimulatedPerson::new(1.0, DEFAULT_LEVEL_CUTS, 1)
             .unwrap()
             .with_noise(0.05)
             .unwrap();
         let wins = (0..20_000)
-            .filter(|_| noisy.answer(0.05, 0.0).first_wins)
+            .filter(|_| noisy.answer(0.05, 0.0).outcome == Outcome::First)
             .count() as f64
             / 20_000.0;
         assert!((wins - normal::cdf(1.0)).abs() < 0.01, "{wins}");
@@ -239,9 +241,9 @@ mod tests {
             .unwrap()
             .with_level_noise([0.01, 0.02, 0.03, 0.05])
             .unwrap();
-        assert!((0..2000).all(|_| own.answer(0.3, 0.0).first_wins));
+        assert!((0..2000).all(|_| own.answer(0.3, 0.0).outcome == Outcome::First));
         let flips = (0..20_000)
-            .filter(|_| !own.answer(0.01, 0.0).first_wins)
+            .filter(|_| own.answer(0.01, 0.0).outcome == Outcome::Second)
             .count() as f64
             / 20_000.0;
         assert!((flips - normal::cdf(-0.2)).abs() < 0.01, "{flips}");

@@ -73,8 +73,9 @@ pub fn variance_study() -> Result<(Vec<f64>, Vec<VarianceCurve>)> {
     let answers: Vec<(f64, f64, uupl_core::Level)> = (10..=26)
         .filter(|&t| t != 19)
         .map(|t| {
-            let ans = person.answer(task.reward(&[19.0]), task.reward(&[t as f64]));
-            if ans.first_wins {
+            let (ans, first) =
+                person.answer_and_side(task.reward(&[19.0]), task.reward(&[t as f64]));
+            if first {
                 (19.0, t as f64, ans.level)
             } else {
                 (t as f64, 19.0, ans.level)
@@ -318,7 +319,11 @@ mod tests {
             let a = [rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0)];
             let b = [rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0)];
             let ans = p.answer(Tabletop.reward(&a), Tabletop.reward(&b));
-            let (w, l) = if ans.first_wins { (a, b) } else { (b, a) };
+            let (w, l) = if ans.outcome == uupl_core::Outcome::First {
+                (a, b)
+            } else {
+                (b, a)
+            };
             m.add(&w, &l, ans.level).unwrap();
         }
         let before = m.log_evidence().unwrap();

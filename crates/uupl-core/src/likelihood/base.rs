@@ -4,18 +4,8 @@
 
 use super::quadrature::{gaussian_quadrature, information_bits};
 
-/// What the person answered about the ordered pair `(a, b)`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
-#[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
-pub enum Outcome {
-    /// `a` is preferred.
-    First,
-    /// `b` is preferred.
-    Second,
-    /// No preference (only for likelihoods with [`Likelihood::allows_ties`]).
-    Tie,
-}
+pub use crate::answer::Outcome;
+use crate::levels::Level;
 
 /// `ln p` of one outcome at standardised gap `z` and its derivatives in `z`:
 /// `g = d ln p / dz`, the curvature `w = -d^2 ln p / dz^2 >= 0` and its slope
@@ -94,17 +84,16 @@ pub trait Likelihood: std::fmt::Debug + Send + Sync {
         self.terms(outcome, z).map(|t| t.log_p)
     }
 
-    /// The terms of `outcome` given at level index `level` (0 = "very confident", ...,
-    /// 3 = "very uncertain") at `z = y / u_l`. Every likelihood but [`Graded`] reads an
+    /// The terms of `outcome` given at `level` at `z = y / u_l`. Every likelihood but [`Graded`] reads an
     /// answer alike at every level (the level enters only through its scale `u_l`), so
     /// the default ignores `level`.
-    fn level_terms(&self, outcome: Outcome, _level: usize, z: f64) -> Option<Terms> {
+    fn level_terms(&self, outcome: Outcome, _level: Level, z: f64) -> Option<Terms> {
         self.terms(outcome, z)
     }
 
     /// `ln p` of `outcome` given at level index `level` (see
     /// [`level_terms`](Self::level_terms)).
-    fn level_log_prob(&self, outcome: Outcome, _level: usize, z: f64) -> Option<f64> {
+    fn level_log_prob(&self, outcome: Outcome, _level: Level, z: f64) -> Option<f64> {
         self.log_prob(outcome, z)
     }
 
@@ -113,7 +102,7 @@ pub trait Likelihood: std::fmt::Debug + Send + Sync {
     fn level_average(
         &self,
         outcome: Outcome,
-        _level: usize,
+        _level: Level,
         m: f64,
         v: f64,
         u: f64,

@@ -5,6 +5,7 @@ use super::ordered_probit::tie_terms;
 use super::probit::{probit_average, probit_terms};
 use super::quadrature::{information_bits, standard_normal_quadrature};
 use crate::error::{Result, UuplError};
+use crate::levels::Level;
 
 /// The default cuts of [`Graded`], in level scales `u` (prior standard deviations of `f`
 /// with the unit levels a graded model uses): `(5/6, 1/2, 1/6) d_max`, with
@@ -140,7 +141,8 @@ impl Likelihood for Graded {
         interval_terms(z, 0.0, f64::INFINITY, self.width)
     }
 
-    fn level_terms(&self, outcome: Outcome, level: usize, z: f64) -> Option<Terms> {
+    fn level_terms(&self, outcome: Outcome, level: Level, z: f64) -> Option<Terms> {
+        let level = level.index();
         match outcome {
             Outcome::First => Some(self.first_terms(level, z)),
             Outcome::Second => Some(self.first_terms(level, -z).reflected()),
@@ -148,7 +150,7 @@ impl Likelihood for Graded {
         }
     }
 
-    fn level_log_prob(&self, outcome: Outcome, level: usize, z: f64) -> Option<f64> {
+    fn level_log_prob(&self, outcome: Outcome, level: Level, z: f64) -> Option<f64> {
         self.level_terms(outcome, level, z).map(|t| t.log_p)
     }
 
@@ -163,14 +165,14 @@ impl Likelihood for Graded {
     fn level_average(
         &self,
         outcome: Outcome,
-        level: usize,
+        level: Level,
         m: f64,
         v: f64,
         u: f64,
     ) -> Option<Average> {
         // E over y ~ N(m, v) of the interval [lo u, hi u) of y read with noise w u: the
         // same interval of m read with noise t = sqrt(w^2 u^2 + v)
-        let (lo, hi) = self.interval(level);
+        let (lo, hi) = self.interval(level.index());
         let t = (self.width * self.width * u * u + v.max(0.0)).sqrt();
         let terms = match outcome {
             Outcome::First => interval_terms(m, lo * u, hi * u, t),
@@ -211,7 +213,7 @@ impl Likelihood for Graded {
     fn answer_precision(&self, dmu: f64, g: f64, u: f64) -> f64 {
         let g = g.max(0.0);
         let mut rho = 0.0;
-        for level in 0..4 {
+        for level in Level::ALL {
             for o in [Outcome::First, Outcome::Second] {
                 if let Some(a) = self.level_average(o, level, dmu, g, u) {
                     rho -= a.log_z.exp() * a.d2;

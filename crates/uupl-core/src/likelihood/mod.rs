@@ -60,6 +60,7 @@ pub(crate) use pair::PairAnswers;
 pub use probit::Probit;
 
 use crate::error::{Result, UuplError};
+use crate::levels::Level;
 
 /// A likelihood chosen at run time (bindings, model files); see the [module docs](self).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -214,16 +215,16 @@ impl Likelihood for AnyLikelihood {
         dispatch!(self, l => l.average(outcome, m, v, u))
     }
     #[inline]
-    fn level_terms(&self, outcome: Outcome, level: usize, z: f64) -> Option<Terms> {
+    fn level_terms(&self, outcome: Outcome, level: Level, z: f64) -> Option<Terms> {
         dispatch!(self, l => l.level_terms(outcome, level, z))
     }
-    fn level_log_prob(&self, outcome: Outcome, level: usize, z: f64) -> Option<f64> {
+    fn level_log_prob(&self, outcome: Outcome, level: Level, z: f64) -> Option<f64> {
         dispatch!(self, l => l.level_log_prob(outcome, level, z))
     }
     fn level_average(
         &self,
         outcome: Outcome,
-        level: usize,
+        level: Level,
         m: f64,
         v: f64,
         u: f64,

@@ -2,6 +2,7 @@
 //! pair's gap however many answers it holds (what Newton, the evidence and EP iterate on).
 
 use super::base::{Likelihood, Outcome};
+use crate::levels::Level;
 
 /// Answers about one unordered pair of unique points, counted by level and outcome.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -38,18 +39,18 @@ impl PairAnswers {
 
     /// Counts one answer at level index `level`: `winner` (one of the pair's points) was
     /// preferred, or (`tie`) neither was.
-    pub fn record(&mut self, winner: usize, level: usize, tie: bool) {
+    pub fn record(&mut self, winner: usize, level: Level, tie: bool) {
         let column = if tie {
             2
         } else {
             usize::from(winner != self.lo)
         };
-        self.counts[level][column] += 1;
+        self.counts[level.index()][column] += 1;
     }
 
-    /// `(count, level index, outcome seen from lo)` of every non-empty cell.
-    pub fn cells(&self) -> impl Iterator<Item = (u64, usize, Outcome)> + '_ {
-        self.counts.iter().enumerate().flat_map(|(l, row)| {
+    /// `(count, level, outcome seen from lo)` of every non-empty cell.
+    pub fn cells(&self) -> impl Iterator<Item = (u64, Level, Outcome)> + '_ {
+        self.counts.iter().zip(Level::ALL).flat_map(|(row, l)| {
             row.iter()
                 .zip(COLUMNS)
                 .filter(|(n, _)| **n > 0)
@@ -65,13 +66,13 @@ impl PairAnswers {
             w: 0.0,
         };
         for (n, l, o) in self.cells() {
-            let Some(a) = lik.level_terms(o, l, y / u[l]) else {
+            let Some(a) = lik.level_terms(o, l, y / u[l.index()]) else {
                 continue;
             };
             let n = n as f64;
             t.log_p += n * a.log_p;
-            t.g += n * a.g / u[l];
-            t.w += n * a.w / (u[l] * u[l]);
+            t.g += n * a.g / u[l.index()];
+            t.w += n * a.w / (u[l.index()] * u[l.index()]);
         }
         t
     }
@@ -79,7 +80,10 @@ impl PairAnswers {
     /// `ln p` alone at gap `y`.
     pub fn log_p<L: Likelihood + ?Sized>(&self, lik: &L, y: f64, u: &[f64; 4]) -> f64 {
         self.cells()
-            .filter_map(|(n, l, o)| lik.level_log_prob(o, l, y / u[l]).map(|v| n as f64 * v))
+            .filter_map(|(n, l, o)| {
+                lik.level_log_prob(o, l, y / u[l.index()])
+                    .map(|v| n as f64 * v)
+            })
             .sum()
     }
 
@@ -87,8 +91,10 @@ impl PairAnswers {
     pub fn curvature_slope<L: Likelihood + ?Sized>(&self, lik: &L, y: f64, u: &[f64; 4]) -> f64 {
         self.cells()
             .filter_map(|(n, l, o)| {
-                lik.level_terms(o, l, y / u[l])
-                    .map(|a| n as f64 * a.w_slope / (u[l] * u[l] * u[l]))
+                lik.level_terms(o, l, y / u[l.index()]).map(|a| {
+                    let u = u[l.index()];
+                    n as f64 * a.w_slope / (u * u * u)
+                })
             })
             .sum()
     }

@@ -2,6 +2,7 @@
 
 use super::logistic::LOGISTIC_SCALE;
 use super::*;
+use crate::levels::Level;
 use crate::normal;
 
 fn close(a: f64, b: f64, rel: f64) -> bool {
@@ -20,7 +21,7 @@ fn pair_terms_are_the_sum_of_single_answers_and_match_finite_differences() {
             answers.extend([(2, 0, true), (4, 2, true), (2, 2, true)]);
         }
         for &(w, l, tie) in &answers {
-            p.record(w, l, tie);
+            p.record(w, Level::ALL[l], tie);
         }
         assert_eq!(p.counts.iter().flatten().sum::<u64>(), answers.len() as u64);
         for y in [-0.8, -1e-3, 0.0, 2e-4, 0.4, 3.0] {
@@ -32,7 +33,7 @@ fn pair_terms_are_the_sum_of_single_answers_and_match_finite_differences() {
                     (false, true) => Outcome::First,
                     (false, false) => Outcome::Second,
                 };
-                let a = lik.level_terms(o, l, y / u[l]).unwrap();
+                let a = lik.level_terms(o, Level::ALL[l], y / u[l]).unwrap();
                 lp += a.log_p;
                 g += a.g / u[l];
                 w += a.w / (u[l] * u[l]);

@@ -4,6 +4,26 @@
 use super::*;
 
 impl<K: Kernel> PreferenceModel<K> {
+    /// Records `answer` about the pair `(a, b)` ([`Answer`](crate::Answer): `a` or `b`
+    /// preferred, or neither, at its level) and refits: the one entry point of an answer
+    /// ([`add`](Self::add) and [`add_tie`](Self::add_tie) are its two forms).
+    ///
+    /// ```
+    /// use uupl_core::{Answer, Level, PreferenceModel, Rbf, UncertaintyLevels};
+    /// let k = Rbf::from_gamma(0.5)?;
+    /// let mut m = PreferenceModel::new(k.clone(), UncertaintyLevels::design(&k)?);
+    /// m.add_answer(&[0.0], &[1.0], Answer::from_choice("b", 2)?)?;
+    /// assert_eq!(m.comparisons()[0].answer(), Answer::first(Level::Confident)); // 1.0 won
+    /// # Ok::<(), uupl_core::UuplError>(())
+    /// ```
+    pub fn add_answer(&mut self, a: &[f64], b: &[f64], answer: crate::Answer) -> Result<FitReport> {
+        match answer.outcome {
+            Outcome::First => self.add(a, b, answer.level),
+            Outcome::Second => self.add(b, a, answer.level),
+            Outcome::Tie => self.add_tie(a, b, answer.level),
+        }
+    }
+
     /// Records "`winner` is preferred to `loser`, with confidence `level`" and refits.
     ///
     /// Errors, and changes nothing, on non-finite coordinates, a dimension mismatch, a
@@ -160,7 +180,7 @@ impl<K: Kernel> PreferenceModel<K> {
         if p == next {
             self.pairs.push(PairAnswers::new(c.winner, c.loser));
         }
-        self.pairs[p].record(c.winner, c.level.index(), c.tie);
+        self.pairs[p].record(c.winner, c.level, c.tie);
         self.comparisons.push(c);
     }
 

@@ -65,6 +65,19 @@ pub struct Comparison {
     pub tie: bool,
 }
 
+impl Comparison {
+    /// The answer about the ordered pair `(winner, loser)`: `winner` preferred, or (for a
+    /// tie) no preference between the two.
+    #[must_use]
+    pub fn answer(&self) -> crate::Answer {
+        if self.tie {
+            crate::Answer::no_preference(self.level)
+        } else {
+            crate::Answer::first(self.level)
+        }
+    }
+}
+
 /// Predictive moments at a batch of points.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Prediction {

@@ -30,7 +30,7 @@ impl<K: Kernel> PreferenceModel<K> {
                 let (p, sign) = self.pair_of(c);
                 let outcome = if c.tie { Outcome::Tie } else { Outcome::First };
                 self.likelihood
-                    .level_terms(outcome, c.level.index(), sign * y[p] / scales.u(c.level))
+                    .level_terms(outcome, c.level, sign * y[p] / scales.u(c.level))
                     .map_or(0.0, |t| t.g)
             })
             .collect()

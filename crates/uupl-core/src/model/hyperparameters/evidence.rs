@@ -195,7 +195,7 @@ impl<K: Kernel> PreferenceModel<K> {
                     sites.push(ep::Site {
                         pair: p,
                         outcome,
-                        u: u[l],
+                        u: u[l.index()],
                         level: l,
                     });
                 }

@@ -306,14 +306,11 @@ pub struct QueryOptions {
     /// search. [`QueryGoal::Learn`] takes the best of them as they are.
     ///
     /// Why no refinement for `Learn`: the fully optimised pair moves to far-apart points
-    /// where the current kernel is least sure (mean distance 1.1 box widths in 5-D,
-    /// against 0.88 for random pairs), and the lengthscales fitted on such answers predict
-    /// the rest of the box worse than those fitted on random pairs, although the answers
-    /// themselves are as informative (`benchmarks/functions.py --swap-kernels`). The best
-    /// of the screened random pairs keeps the pairs spread like random ones. On
-    /// `functions.py` (25 functions, 10 seeds) together with the variance criterion:
-    /// mean r 0.710 against 0.708, and no dimension below random pairs by more than 0.001
-    /// (before: 3-D -0.013, 5-D -0.017); `docs/hyperparameters.md`.
+    /// where the current kernel is least sure, and the lengthscales fitted on such answers
+    /// predict the rest of the box worse than those fitted on random pairs, although the
+    /// answers themselves are as informative. The best of the screened random pairs keeps
+    /// the pairs spread like random ones (`docs/decisions/2026-12-24-learn-by-variance-reduction.md`
+    /// has the measurements).
     pub refine_starts: usize,
     /// Pattern-search sweeps per refined start (not used by [`QueryGoal::Learn`]).
     pub refine_sweeps: usize,
@@ -348,10 +345,8 @@ pub struct QueryOptions {
     /// [`DEFAULT_INITIAL_RANDOM`]; 0 asks actively from the first query.
     ///
     /// Why: the lengthscales are fitted from the answers, and answers to queries chosen
-    /// under a wrong early lengthscale tend to confirm it. On the tabletop task (a
-    /// deterministic person, 50 queries, 8 query seeds) active queries from the start
-    /// reached a mean r of 0.715, with 10 random pairs first 0.873 (5: 0.833, 20: 0.886);
-    /// on `benchmarks/functions.py` 0.646 and 0.649.
+    /// under a wrong early lengthscale tend to confirm it; random first pairs are chosen by
+    /// no lengthscale (`docs/decisions/2026-12-17-query-hypotheses.md`).
     ///
     /// [`next_query`]: crate::PreferenceModel::next_query
     /// [`next_query_among`]: crate::PreferenceModel::next_query_among
@@ -368,11 +363,8 @@ pub struct QueryOptions {
     /// Why: the fitted lengthscales are often too long, early and late. A model that
     /// believes in a smooth function is sure about most pairs, asks the few it is unsure
     /// about, and their answers confirm the long lengthscales. Averaged, the shorter
-    /// hypotheses, which are unsure where the data are thin, carry the score there. On
-    /// the thermal task (6 trials, 50 queries) one fitted lengthscale left 2 trials at r
-    /// 0.8, with the bumps never asked about; weighting the hypotheses by the evidence
-    /// instead of the prior, 48 tabletop trials ended at a mean r of 0.898 instead of
-    /// 0.931 (`docs/hyperparameters.md`).
+    /// hypotheses, which are unsure where the data are thin, carry the score there
+    /// (`docs/decisions/2026-12-17-query-hypotheses.md`).
     #[cfg_attr(feature = "serde", serde(default = "default_true"))]
     pub average_lengthscales: bool,
 }

@@ -18,7 +18,7 @@
 //! lengthscale-normalised distance), and the GMM width is in lengthscales too, so both
 //! keep their meaning while the lengthscales move.
 //!
-//! **The answer noise** `sigma` ([`PreferenceModel::set_answer_noise`]: every level read
+//! **The answer noise** `sigma` ([`PreferenceModel::set_answer_noise`](crate::PreferenceModel::set_answer_noise): every level read
 //! as `sqrt(u_l^2 + sigma^2)`) is one more coordinate of the same fit when
 //! [`HyperparameterOptions::answer_noise`] says so ([`NoiseFit`]; by default only with many
 //! answers over few items), under a half-normal prior ([`NoisePrior`]). Its EP gradient
@@ -31,7 +31,7 @@
 //! lengthscales apart, the distance of the design's reference pair. A shared
 //! log-lengthscale has standard deviation 1; an ARD kernel's dimensions deviate from it
 //! with standard deviation 0.5, so they separate only as far as the answers say. The
-//! unit cube is the model's bounds ([`PreferenceModel::with_bounds`]) or, without bounds,
+//! unit cube is the model's bounds ([`PreferenceModel::with_bounds`](crate::PreferenceModel::with_bounds)) or, without bounds,
 //! the bounding box of the compared points. The dimension-scaled prior of Hvarfner et al.
 //! (2024), BoTorch's default for regression, is [`LengthscalePrior::hvarfner`]: its
 //! median is 4.1 sqrt(d) box widths, where the designed levels describe no pair of the
@@ -233,7 +233,7 @@ impl NoisePrior {
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
 pub enum NoiseFit {
-    /// Never: it stays as set ([`PreferenceModel::set_answer_noise`]; 0 unless set).
+    /// Never: it stays as set ([`PreferenceModel::set_answer_noise`](crate::PreferenceModel::set_answer_noise); 0 unless set).
     Off,
     /// With every fit of the lengthscales, under this prior.
     On(NoisePrior),
@@ -417,9 +417,9 @@ impl VarianceFit {
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
 pub enum FitSchedule {
-    /// Never on its own; [`PreferenceModel::fit_hyperparameters`] still works.
+    /// Never on its own; [`PreferenceModel::fit_hyperparameters`](crate::PreferenceModel::fit_hyperparameters) still works.
     Fixed,
-    /// After every [`add`](PreferenceModel::add) or [`add_many`](PreferenceModel::add_many).
+    /// After every [`add`](crate::PreferenceModel::add) or [`add_many`](crate::PreferenceModel::add_many).
     EveryAnswer,
     /// Whenever the number of answers reaches a multiple of `k` (`k >= 1`).
     Every(usize),
@@ -435,7 +435,7 @@ pub enum EvidenceApproximation {
     #[default]
     Ep,
     /// The Laplace approximation at the posterior mode (what
-    /// [`PreferenceModel::log_evidence`] reports): biased towards long lengthscales
+    /// [`PreferenceModel::log_evidence`](crate::PreferenceModel::log_evidence) reports): biased towards long lengthscales
     /// when answers are sharp (small `u_l`).
     Laplace,
 }
@@ -452,7 +452,7 @@ pub struct HyperparameterOptions {
     /// Starts besides the warm start from the current lengthscales: first the prior's
     /// centre, then 1.5 prior standard deviations below it, then draws from the prior
     /// (seeded by the number of answers). An explicit
-    /// [`fit_hyperparameters`](PreferenceModel::fit_hyperparameters) tries them all; a
+    /// [`fit_hyperparameters`](crate::PreferenceModel::fit_hyperparameters) tries them all; a
     /// scheduled fit tries them on the first fit and every [`EXPLORE_EVERY`] answers.
     pub restarts: usize,
     /// L-BFGS iterations per start.
@@ -460,7 +460,7 @@ pub struct HyperparameterOptions {
     /// The evidence approximation (default EP).
     #[cfg_attr(feature = "serde", serde(default))]
     pub approximation: EvidenceApproximation,
-    /// Whether the answer noise `sigma` ([`PreferenceModel::answer_noise`]) is fitted
+    /// Whether the answer noise `sigma` ([`PreferenceModel::answer_noise`](crate::PreferenceModel::answer_noise)) is fitted
     /// with the lengthscales, and under which prior (EP only; default
     /// [`NoiseFit::Auto`]: only with many answers over few items).
     #[cfg_attr(feature = "serde", serde(default = "NoiseFit::off"))]
@@ -594,34 +594,29 @@ fn unit_variance() -> f64 {
 }
 
 /// Offsets of the acquisition's lengthscale hypotheses
-/// ([`PreferenceModel::acquisition_hypotheses`]) from the fit, in standard deviations of
+/// ([`PreferenceModel::acquisition_hypotheses`](crate::PreferenceModel::acquisition_hypotheses)) from the fit, in standard deviations of
 /// the prior's shared log-lengthscale. Each costs the acquisition one model's scoring per
-/// query; the five offsets -2..2 (weights 0.05 at +-2) cost 1.6 times as much and were
-/// not distinguishably better (tabletop, 48 trials: r 0.940 against 0.931 for these
-/// three, about the noise of 48 trials; thermal 0.985 and 0.984; four `functions.py`
-/// functions, 10 seeds: 0.703 and 0.728).
+/// query; five offsets were not distinguishably better
+/// (`docs/decisions/2026-12-17-query-hypotheses.md`).
 pub const HEDGE_STEPS: [f64; 3] = [-1.0, 0.0, 1.0];
 
-/// Where the hedge ([`HEDGE_STEPS`]) of [`QueryGoal::Learn`]'s acquisition is centred,
+/// Where the hedge ([`HEDGE_STEPS`]) of [`QueryGoal::Learn`](crate::QueryGoal::Learn)'s acquisition is centred,
 /// in standard deviations of the prior's shared log-lengthscale from the fit: one below
 /// it, so that the hypotheses are the fit and two shorter ones (`exp(-2 s)`, `exp(-s)`,
 /// `1` times the fitted lengthscales, weighted 0.27, 0.45, 0.27). The other goals keep
 /// the hedge centred on the fit
-/// ([`PreferenceModel::acquisition_hypotheses_for`] says why).
+/// ([`PreferenceModel::acquisition_hypotheses_for`](crate::PreferenceModel::acquisition_hypotheses_for) says why).
 ///
 /// Why below: on answers to actively chosen pairs the fit is biased towards long
 /// lengthscales (the pairs were chosen where a smooth function is unsure, and their
-/// answers rarely contradict it; `docs/hyperparameters.md`, "Where the deficit comes
-/// from"), so the lengthscales that predict best lie below it more often than above.
-/// A hedge that leans short asks the pairs that would show shorter structure, and the
-/// fit then sees it. Measured on `benchmarks/functions.py` (25 functions, 40 seeds, 40
-/// answers; seeds 0-19 chose it, 20-39 checked it): mean r 0.7185 against 0.7140 for the
-/// hedge centred on the fit, and active queries above random pairs in 2-6 D and level
-/// in 1-D (3-D +0.007 against -0.004, 6-D +0.038 against +0.013). Chosen between 0,
-/// -0.5 and -1 only.
+/// answers rarely contradict it), so the lengthscales that predict best lie below it more
+/// often than above. A hedge that leans short asks the pairs that would show shorter
+/// structure, and the fit then sees it. Chosen among 0, -0.5 and -1 on
+/// `benchmarks/functions.py`'s seeds 0-19 and checked on 20-39
+/// (`docs/decisions/2026-12-24-hedge-leans-short.md`).
 pub const HEDGE_CENTRE: f64 = -1.0;
 
-/// Lengthscale hypotheses ([`PreferenceModel::lengthscale_hypotheses`]) whose posterior
+/// Lengthscale hypotheses ([`PreferenceModel::lengthscale_hypotheses`](crate::PreferenceModel::lengthscale_hypotheses)) whose posterior
 /// weight is below this share of the total are dropped, and the rest renormalised (when
 /// the acquisition used these weights, each hypothesis cost a full acquisition per
 /// query).

@@ -233,7 +233,7 @@ pub fn check_answer_noise<K: Kernel>(sigma: f64, kernel: &K) -> Result<()> {
 
 /// The range of `u / sqrt(kernel variance)` inside which the posterior is computed to
 /// its tolerance and reproducibly (the same posterior to 1e-8 for any order or batching of
-/// the answers; see the README, "Accurate range"). Below it, cycles of sharp
+/// the answers; `docs/model.md`, "The accurate range of the scales"). Below it, cycles of sharp
 /// contradicting answers cannot be resolved in double precision and the variance becomes
 /// too steep a function of the mode; above it an answer carries no information.
 pub const SCALE_RANGE: (f64, f64) = (1e-3, 1e6);

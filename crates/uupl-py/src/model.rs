@@ -88,7 +88,7 @@ use crate::levels::{level, PyGmm, PyLevels};
 ///     fits the kernel's variance (``kernel.variance``; log-normal prior of median 1).
 ///     Its answer noise is its width, so ``answer_noise`` must stay ``"auto"`` or
 ///     ``"fixed"``. Not the paper's likelihood; why it is the default is in
-///     ``docs/hyperparameters.md``, "The default answer model".
+///     ``docs/decisions/2026-12-18-graded-default.md``.
 ///
 /// variance : {"auto", "fixed"}, optional
 ///     Whether a fitting model also fits the kernel's variance. ``"auto"`` (default):
@@ -96,8 +96,11 @@ use crate::levels::{level, PyGmm, PyLevels};
 ///     other likelihoods the levels are multiples of the prior standard deviation and the
 ///     variance is not identifiable). ``"fixed"``: never; it stays the kernel's.
 ///
+/// Notes
+/// -----
 /// Every scale ``u_l`` must lie within ``uupl.SCALE_RANGE`` (1e-3 .. 1e6) prior standard
-/// deviations of the kernel; otherwise the constructor raises ``InvalidInputError``.
+/// deviations of the kernel; otherwise the constructor raises ``InvalidInputError``. The
+/// defaults are decided in one place, the Rust core's ``ModelParams``.
 ///
 /// Examples
 /// --------

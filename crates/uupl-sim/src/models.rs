@@ -28,13 +28,10 @@ pub struct TaskSettings {
 /// tabletop (lengthscale 1.3), 0.15 for driving (lengthscale 1.8); GMM width 0.8 C for
 /// thermal and 0.63 otherwise.
 ///
-/// How `gamma` was chosen: a sweep of UUPL's mean final accuracy over seeds 0-5 (the
-/// seeds `uupl reproduce` uses by default) — thermal 0.1 / 0.15 / 0.2 / 0.3 / 0.4 / 0.6
-/// gave 0.949 / 0.978 / 0.988 / 0.994 / 0.996 / 0.996; tabletop 0.3 / 0.4 / 0.5 / 0.7 gave
-/// 0.974 / 0.963 / 0.951 / 0.927; driving 0.1 / 0.15 / 0.2 / 0.3 / 0.5 gave
-/// 0.933 / 0.941 / 0.931 / 0.905 / 0.857. The same values serve every method (Baseline 1
-/// starts its evidence fit from them); the baselines gained from them too (e.g. Baseline 3
-/// on tabletop 0.874 -> 0.906). Other seeds are not tuned on.
+/// `gamma` was chosen by a sweep of UUPL's mean final accuracy over seeds 0-5 (the seeds
+/// `uupl reproduce` uses by default; `docs/decisions/2026-12-14-hand-tuned-widths.md` has
+/// the sweep). The same values serve every method (Baseline 1 starts its evidence fit from
+/// them). Other seeds are not tuned on.
 #[must_use]
 pub fn settings(task: &dyn Task) -> TaskSettings {
     match task.name() {

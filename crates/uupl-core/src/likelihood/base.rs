@@ -49,7 +49,7 @@ pub struct Average {
 }
 
 /// An answer likelihood as a function of the standardised gap `z = (f_a - f_b) / u`
-/// (see the [module docs](self)).
+/// (see the [module docs](crate::likelihood)).
 pub trait Likelihood: std::fmt::Debug + Send + Sync {
     /// A short name (`"probit"`, `"logistic"`, `"ordered_probit"`).
     fn name(&self) -> &'static str;
@@ -60,7 +60,7 @@ pub trait Likelihood: std::fmt::Debug + Send + Sync {
     }
 
     /// Whether the answers fix the scale of `f`: the level is read as the size of the gap
-    /// against fixed cuts ([`Graded`]), not only as the sharpness of the choice. Then the
+    /// against fixed cuts ([`Graded`](crate::Graded)), not only as the sharpness of the choice. Then the
     /// kernel's variance is identifiable and fitted
     /// ([`VarianceFit`](crate::hyperparameters::VarianceFit)), the levels are unit scales, and a
     /// level-scale answer noise would stretch the cuts, so it is refused. The default,
@@ -84,7 +84,7 @@ pub trait Likelihood: std::fmt::Debug + Send + Sync {
         self.terms(outcome, z).map(|t| t.log_p)
     }
 
-    /// The terms of `outcome` given at `level` at `z = y / u_l`. Every likelihood but [`Graded`] reads an
+    /// The terms of `outcome` given at `level` at `z = y / u_l`. Every likelihood but [`Graded`](crate::Graded) reads an
     /// answer alike at every level (the level enters only through its scale `u_l`), so
     /// the default ignores `level`.
     fn level_terms(&self, outcome: Outcome, _level: Level, z: f64) -> Option<Terms> {

@@ -161,17 +161,13 @@ impl AnyLikelihood {
     ///
     /// Why: a tie band is sharp (a few noise sd wide at small `u`), and the three-outcome
     /// information gain rewards pairs whose gap sits on the band's edge, where "tie" and
-    /// "win" are equally likely, whatever the function looks like elsewhere. Measured
-    /// with a person who says "no preference" below 4% of the range (`examples/ties.rs`,
-    /// 4 trials): the three-outcome gain gave tabletop r 0.83, 47% of the answers ties,
-    /// against 0.97 with the direction's gain. The three-outcome gain stays available as
-    /// [`Likelihood::information_gain`].
+    /// "win" are equally likely, whatever the function looks like elsewhere, and the
+    /// queries fill with ties (`docs/decisions/2026-12-16-ties.md`). The three-outcome
+    /// gain stays available as [`Likelihood::information_gain`].
     ///
     /// The graded likelihood's eight outcomes (side and level) fail the same way: their
-    /// information is largest where the gap sits on a level's cut. Measured with
-    /// `uupl.sim.run_trials("tabletop", "uupl-graded", 6)`: r 0.842 with the eight-outcome
-    /// answer precision, 0.944 with the direction's at `u_1 = 1`, and 0.861 / 0.878 at
-    /// the sharper scales 0.1 / 0.3 (thermal 0.9944, 0.9971, 0.9902, 0.9974).
+    /// information is largest where the gap sits on a level's cut
+    /// (`docs/decisions/2026-12-18-graded-default.md`).
     #[must_use]
     pub fn for_queries(&self) -> Self {
         match self {

@@ -25,7 +25,7 @@ pub const DEFAULT_TIE_BAND: f64 = 2.0;
 ///
 /// The band is in noise standard deviations, so it narrows with the level: a confident
 /// "no preference" pins the gap down harder than an uncertain one. With `band -> 0` it is
-/// the [`Probit`] and ties never happen.
+/// the [`Probit`](crate::Probit) and ties never happen.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct OrderedProbit {

@@ -316,7 +316,7 @@ impl<K: Kernel> PreferenceModel<K> {
         )
     }
 
-    /// The facts of the answers the hyperparameter options decide by ([`AnswerFacts`]).
+    /// The facts of the answers the hyperparameter options decide by ([`AnswerFacts`](crate::hyperparameters::AnswerFacts)).
     #[must_use]
     pub fn answer_facts(&self) -> crate::hyperparameters::AnswerFacts {
         crate::hyperparameters::AnswerFacts {

@@ -836,10 +836,9 @@ pub const APPLE_GMM_WIDTH: f64 = 0.4;
 /// unified variance after 20 answers falls by about 0.976 (the most cautious simulated
 /// participant) to 0.995 (the most confident) — measured with [`apple_trial`] for each of
 /// [`PARTICIPANT_CUTS`](crate::PARTICIPANT_CUTS) (`uupl robot apple --json` records
-/// every drop); 0.985 asked the cautious half for more answers. Those drops were measured
-/// with the sessions' earlier query seeds; with the one loop's seed rule most sessions
-/// fall just short of 0.985 at each check (55-58 answers on average for UU and CU, see
-/// the README): the threshold sits at the edge of the drop's spread, so it is fragile.
+/// every drop); 0.985 asks the cautious half for more answers. The threshold sits at the
+/// edge of the drops' spread, so it is fragile: most sessions fall just short of it at
+/// each check (`docs/robot.md` has the answers per condition).
 pub const APPLE_VARIANCE_DROP: f64 = 0.985;
 
 #[cfg(test)]
@@ -930,9 +929,8 @@ mod tests {
         use super::super::{Condition, Stopping};
         let truth = TruthTable::compute(4).unwrap();
         // With the hand-tuned width (the paper's setting) 20 answers learn the reward
-        // well. Fitted CU is the weakest row of the apple table (mean accuracy 0.49 over
-        // 24 sessions, README), so one fitted session is only asked to have learned
-        // something.
+        // well. Fitted CU is the weakest row of the apple table (docs/robot.md), so one
+        // fitted session is only asked to have learned something.
         let trial = |hand_tuned: bool| {
             apple_trial(
                 &truth,

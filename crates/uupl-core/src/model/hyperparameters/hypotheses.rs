@@ -125,7 +125,7 @@ impl<K: Kernel> PreferenceModel<K> {
     /// on answers to actively chosen pairs the evidence is biased towards long
     /// lengthscales (the pairs were chosen where a smooth function is unsure, and its
     /// answers rarely contradict one), and it puts under 1% on the shorter hypotheses
-    /// exactly when they are needed. Measured in `docs/hyperparameters.md`.
+    /// exactly when they are needed (`docs/decisions/2026-12-17-query-hypotheses.md`).
     ///
     /// ```
     /// use uupl_core::{Level, PreferenceModel};

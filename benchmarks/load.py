@@ -212,6 +212,30 @@ def _stat(pid: int) -> tuple[int, str, float]:
     return int(fields[1]), name, (int(fields[11]) + int(fields[12])) / ticks
 
 
+def drawing_cpu_seconds(root: int) -> float:
+    """CPU seconds used so far by the processes below ``root`` that run at Linux's
+    ``SCHED_IDLE`` priority (the server's figure processes)."""
+    total = 0.0
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            text = (entry / "stat").read_text()
+        except OSError:
+            continue
+        fields = text[text.rindex(")") + 2:].split()
+        if len(fields) > 38 and fields[38] == "5":  # policy 5: SCHED_IDLE
+            pid = int(entry.name)
+            while pid > 1 and pid != root:
+                try:
+                    pid = _stat(pid)[0]
+                except (OSError, ValueError):
+                    break
+            if pid == root:
+                total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return total
+
+
 def cpu_seconds(root: int | None = None, name: str | None = None) -> float:
     """CPU seconds used so far by ``root`` and its descendants, or by every process
     called ``name``."""
@@ -230,6 +254,38 @@ def cpu_seconds(root: int | None = None, name: str | None = None) -> float:
         grew = bool(more)
         tree |= more
     return sum(procs[p][2] for p in tree if p in procs)
+
+
+def process_table() -> dict[int, tuple[int, str, float]]:
+    """``pid -> (parent pid, command name, CPU seconds)`` of every process."""
+    procs: dict[int, tuple[int, str, float]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                procs[int(entry.name)] = _stat(int(entry.name))
+            except (OSError, ValueError):
+                continue
+    return procs
+
+
+def foreign_cpu(before: dict[int, tuple[int, str, float]],
+                after: dict[int, tuple[int, str, float]]) -> dict[str, float]:
+    """CPU seconds that processes other than this run's (this client and its
+    descendants, PostgreSQL) used between the two tables, by command name: a build or a
+    test beside the run shows up here (a process that ended meanwhile does not)."""
+    mine, grew = {os.getpid()}, True
+    while grew:
+        more = {pid for pid, (ppid, _, _) in after.items() if ppid in mine} - mine
+        grew = bool(more)
+        mine |= more
+    out: dict[str, float] = {}
+    for pid, (_, name, cpu) in after.items():
+        if pid in mine or name == "postgres":
+            continue
+        used = cpu - (before[pid][2] if pid in before else 0.0)
+        if used > 0.05:
+            out[name] = round(out.get(name, 0.0) + used, 1)
+    return dict(sorted(out.items(), key=lambda kv: -kv[1])[:5])
 
 
 def machine_cpu_seconds() -> float:
@@ -351,6 +407,8 @@ def main(argv: list[str] | None = None) -> int:
                 time.sleep(0.1)
         time.sleep(1.0)
         t_start = time.monotonic() + 0.5
+        table0 = process_table()
+        drawing0 = drawing_cpu_seconds(server.pid)
         cpu0 = (cpu_seconds(server.pid), cpu_seconds(name="postgres"),
                 resource.getrusage(resource.RUSAGE_SELF), machine_cpu_seconds(),
                 sum(cpu_seconds(c.pid) for c in competitors))
@@ -380,6 +438,8 @@ def main(argv: list[str] | None = None) -> int:
         cpu_pg = cpu_seconds(name="postgres") - cpu0[1] if args.database else 0.0
         cpu_client = (ru.ru_utime + ru.ru_stime) - (cpu0[2].ru_utime + cpu0[2].ru_stime)
         cpu_compete = sum(cpu_seconds(c.pid) for c in competitors) - cpu0[4]
+        foreign = foreign_cpu(table0, process_table())
+        cpu_drawing = drawing_cpu_seconds(server.pid) - drawing0
         # whatever else ran meanwhile (a quiet machine: about 0)
         cpu_other = (machine_cpu_seconds() - cpu0[3] - cpu_server - cpu_pg - cpu_client
                      - cpu_compete)
@@ -423,11 +483,14 @@ def main(argv: list[str] | None = None) -> int:
         "retried": sum(p.retried for p in people), **records,
         "cpu_ms_per_answer": {
             "server": round(1000 * cpu_server / max(n, 1), 2),
+            # of which the figures (drawn at idle priority, so mostly after a busy run)
+            "server_figures": round(1000 * cpu_drawing / max(n, 1), 2),
             "postgres": round(1000 * cpu_pg / max(n, 1), 2),
             "client": round(1000 * cpu_client / max(n, 1), 2)},
-        "cpu_seconds": {"server": round(cpu_server, 1), "postgres": round(cpu_pg, 1),
+        "cpu_seconds": {"server": round(cpu_server, 1), "figures": round(cpu_drawing, 1),
+                        "postgres": round(cpu_pg, 1),
                         "client": round(cpu_client, 1), "competing": round(cpu_compete, 1),
-                        "other": round(cpu_other, 1),
+                        "other": round(cpu_other, 1), "foreign": foreign,
                         "machine": round(elapsed * (os.cpu_count() or 1), 1)},
         "stop_seconds": round(stop_s, 2),
         "server_log_lines": len(log),

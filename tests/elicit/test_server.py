@@ -680,3 +680,30 @@ def test_a_start_sent_again_with_its_key_gets_the_same_session(serve: Any, rows:
         expect_error(client, "POST", "/api/sessions", {"participant": "kim", "key": bad}, 400,
                      "bad_request", rows)
     assert [r["id"] for r in store.sessions()] == ["kim-1"]
+
+
+def test_a_step_that_failed_is_tried_again_by_the_next_request(
+        serve: Any, store: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The model refuses an answer (Newton's cap): the answer is acknowledged and stored,
+    the reply has nothing to ask and a warning; the next state request tries again, and
+    once the model takes it the session goes on with the same query it would have."""
+    import uupl
+
+    client = serve(config=SessionConfig(queries=3, calibration="skip"))
+    st = client.post("/api/sessions", {"participant": "nc"})[1]
+    token = st["token"]
+
+    def not_converged(model: Any, q: Any) -> None:
+        raise uupl.NotConvergedError("Newton's method hit its iteration cap")
+
+    monkeypatch.setattr(ElicitationSession, "_add", staticmethod(not_converged))
+    status, st = client.post(f"/api/sessions/{token}/answers",
+                             {"query": st["pending"]["index"], "choice": "a", "level": 2})
+    assert status == 200 and st["answers"] == 1 and st["pending"] is None
+    assert "NotConvergedError" in st["warning"] and not st["preparing"]
+    status, again = client.get(f"/api/sessions/{token}")  # still failing: still says so
+    assert status == 200 and again["pending"] is None and again["warning"]
+    monkeypatch.undo()
+    status, st = client.get(f"/api/sessions/{token}")
+    assert status == 200 and st["warning"] is None and st["pending"]["index"] == 1
+    assert [q["choice"] for q in store.queries("nc-1")] == ["a", None]

@@ -473,8 +473,8 @@ class ElicitApp:
         st = None
         if not then.force and not self.preparer.busy(s.id):
             st = await run_in_threadpool(s.current_state)
-            if not st["preparing"]:
-                return st
+            if not st["preparing"] and not st["warning"]:
+                return st  # a failed step is tried again by any later request
         job = asyncio.wrap_future(self.preparer.submit(s))
         job.add_done_callback(lambda f: f.cancelled() or f.exception())  # seen, even late
         try:

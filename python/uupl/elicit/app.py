@@ -258,11 +258,14 @@ class Preparer:
         #: Called with each prepared session and its state.
         self.after = after
 
-    def submit(self, session: ElicitationSession) -> Future[dict[str, Any]]:
-        """The run that will prepare ``session`` (a new one unless one has not started)."""
+    def submit(self, session: ElicitationSession,
+               running: bool = False) -> Future[dict[str, Any]]:
+        """The run that will prepare ``session``: a new one unless one has not started
+        (or, with ``running``, for a request that changed nothing, unless one is under
+        way at all)."""
         with self._lock:
             job = self._jobs.get(session.id)
-            if job is not None and not job.started:
+            if job is not None and (running or not job.started):
                 return job.future
             job = _Job(session)
             self._jobs[session.id] = job
@@ -475,7 +478,7 @@ class ElicitApp:
             st = await run_in_threadpool(s.current_state)
             if not st["preparing"] and not st["warning"]:
                 return st  # a failed step is tried again by any later request
-        job = asyncio.wrap_future(self.preparer.submit(s))
+        job = asyncio.wrap_future(self.preparer.submit(s, running=not then.force))
         job.add_done_callback(lambda f: f.cancelled() or f.exception())  # seen, even late
         try:
             return await asyncio.wait_for(asyncio.shield(job), wait)

@@ -309,17 +309,17 @@ def check_records(args: argparse.Namespace, data: str,
                 continue
             queries = store.queries(p.session)
             pairs = store.calibration_pairs(p.session)
-            stored = [("query", q["idx"], q["choice"], q["level"]) for q in queries
-                      if q["choice"] is not None]
-            stored += [("calibration", c["idx"], "", c["level"]) for c in pairs
-                       if c["level"] is not None]
+            stored = [("query", q.idx, q.choice, q.level) for q in queries
+                      if q.choice is not None]
+            stored += [("calibration", c.idx, "", c.level) for c in pairs
+                       if c.level is not None]
             lost += len(set(p.acked) - set(stored))
             duplicated += len(stored) - len(set(stored))
             row = store.session(p.session)
-            pending = ([q for q in queries if q["choice"] is None]
-                       + [c for c in pairs if c["level"] is None and row["phase"] ==
+            pending = ([q for q in queries if q.choice is None]
+                       + [c for c in pairs if c.level is None and row.phase ==
                           "calibration"])
-            if row["phase"] != "done" and len(pending) != 1:
+            if row.phase != "done" and len(pending) != 1:
                 unresumable += 1
     finally:
         store.close()

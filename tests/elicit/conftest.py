@@ -18,7 +18,7 @@ import pytest
 from uupl.elicit import SessionConfig, tasks
 from uupl.elicit.app import create_app
 from uupl.elicit.server import BackgroundServer
-from uupl.elicit.store import PostgresStore, Repository, SqliteStore
+from uupl.elicit.store import PostgresStore, SqliteStore, Store
 from uupl.elicit.study import Study
 
 #: The server of the PostgreSQL tests (``.ci/with-postgres`` sets it).
@@ -126,12 +126,12 @@ def pg_database() -> Iterator[Any]:
 @pytest.fixture()
 def make_store(store_kind: str, data_dir: Path, pg_database: Any) -> Iterator[Any]:
     """``make_store()`` -> the test's repository (the same records on every call)."""
-    stores: list[Repository] = []
+    stores: list[Store] = []
     url: list[str] = []
 
-    def make() -> Repository:
+    def make() -> Store:
         if store_kind == "sqlite":
-            s: Repository = SqliteStore(data_dir)
+            s: Store = SqliteStore(data_dir)
         else:
             if not url:
                 url.append(pg_database())
@@ -145,12 +145,12 @@ def make_store(store_kind: str, data_dir: Path, pg_database: Any) -> Iterator[An
 
 
 @pytest.fixture()
-def store(make_store: Any) -> Repository:
+def store(make_store: Any) -> Store:
     return make_store()  # type: ignore[no-any-return]
 
 
 @pytest.fixture()
-def serve(store: Repository) -> Iterator[Any]:
+def serve(store: Store) -> Iterator[Any]:
     """``serve(task, config, **study)`` -> a :class:`Client` of the app over ``store``."""
     servers: list[BackgroundServer] = []
 
@@ -193,7 +193,7 @@ def two_hosts(make_store: Any) -> Iterator[Any]:
 
 
 @pytest.fixture()
-def rows(store: Repository) -> Any:
+def rows(store: Store) -> Any:
     """``rows()`` -> every row of the test's records, per table."""
     return store.dump
 

@@ -424,5 +424,5 @@ def test_browser_waits_for_a_question_still_being_prepared(
         assert page.is_hidden("#note") and page.is_hidden("#error")
         assert saw_note == 3 and not page_errors, page_errors
         browser.close()
-    stored = [(q["idx"], q["choice"], q["level"]) for q in store.queries("prep-01-1")]
+    stored = [(q.idx, q.choice, q.level) for q in store.queries("prep-01-1")]
     assert stored == [(0, "a", 2), (1, "a", 2), (2, "a", 2)]

@@ -218,8 +218,8 @@ def test_a_reply_before_the_next_question_says_so(serve: Any, rows: Any, store: 
                               {"query": q, "choice": "a", "level": 2}, ready=False)
     assert time.monotonic() - t0 < 0.35  # acknowledged without waiting for the model
     assert status == 200 and ack["preparing"] and ack["pending"] is None and ack["answers"] == 1
-    assert [(r["idx"], r["choice"]) for r in store.queries("slow-1")
-            if r["choice"] is not None] == [(q, "a")]
+    assert [(r.idx, r.choice) for r in store.queries("slow-1")
+            if r.choice is not None] == [(q, "a")]
     for bad in ("-1", "abc", "nan", "31", "1e9"):
         status, err = client.get(f"/api/sessions/{token}?wait={bad}", ready=False)
         assert status == 400 and err["error"]["code"] == "bad_request" and "wait" in \

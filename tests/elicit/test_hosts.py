@@ -15,7 +15,6 @@ the other. What must hold whatever the interleaving:
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 from typing import Any
@@ -56,8 +55,8 @@ def ready(client: Any, st: dict[str, Any]) -> dict[str, Any]:
 
 def expected_levels(store: Any, sid: str) -> list[float]:
     """``uupl.calibrate`` of every stored calibration answer, as the session computes it."""
-    pairs = [p for p in store.calibration_pairs(sid) if p["level"] is not None]
-    cal = uupl.calibrate([float(p["gap"]) for p in pairs], [int(p["level"]) for p in pairs],
+    pairs = [p for p in store.calibration_pairs(sid) if p.level is not None]
+    cal = uupl.calibrate([float(p.gap) for p in pairs], [int(p.level) for p in pairs],
                          SCORE_RANGE, kernel=tasks.builtin("tabletop").kernel(),
                          branch="rising")
     return [float(v) for v in cal.u]
@@ -91,15 +90,15 @@ def test_a_calibration_answer_racing_finish_on_another_host(
                                      (b, base + "/calibration/finish", {}))
         assert sb == 200, rb  # finishing with one answer in is always possible
         row = store.session(sid)
-        pair = next(p for p in store.calibration_pairs(sid) if p["idx"] == k)
-        assert row["phase"] == "learning" and row["calibration_mode"] == "run"
+        pair = next(p for p in store.calibration_pairs(sid) if p.idx == k)
+        assert row.phase == "learning" and row.calibration_mode == "run"
         if sa == 200:  # acknowledged: stored, and in the levels
-            assert pair["level"] == 1
+            assert pair.level == 1
         else:  # refused: not stored, and said why
             assert sa == 409 and ra["error"]["code"] == "wrong_phase", ra
-            assert pair["level"] is None
+            assert pair.level is None
         outcomes.add(sa)
-        assert json.loads(row["levels_json"]) == expected_levels(store, sid)
+        assert row.levels == expected_levels(store, sid)
         # both hosts show the same state; the answer sent again is accepted only if it was
         st_a = ready(a, a.get(base)[1] | {"token": token})
         st_b = ready(b, b.get(base)[1] | {"token": token})
@@ -130,11 +129,11 @@ def test_a_calibration_choice_racing_another_on_another_host(two_hosts: Any,
         won = modes[0] if sa == 200 else modes[1]
         winners.append(won)
         row = store.session(sid)
-        assert row["calibration_mode"] == won
+        assert row.calibration_mode == won
         if won == "run":
-            assert row["phase"] == "calibration" and row["levels_json"] is None
+            assert row.phase == "calibration" and row.levels is None
         else:
-            assert row["phase"] == "learning" and row["levels_json"] is not None
+            assert row.phase == "learning" and row.levels is not None
             assert store.calibration_pairs(sid) == []
         # the winner's choice sent again, to either host, is accepted
         assert a.post(base, {"mode": won})[0] == b.post(base, {"mode": won})[0] == 200
@@ -142,7 +141,7 @@ def test_a_calibration_choice_racing_another_on_another_host(two_hosts: Any,
     base = f"/api/sessions/{st['token']}/calibration"
     (sa, _), (sb, _) = at_once((a, base, {"mode": "skip"}), (b, base, {"mode": "skip"}))
     assert sa == sb == 200
-    assert store.session(st["session"])["phase"] == "learning"
+    assert store.session(st["session"]).phase == "learning"
 
 
 def test_answers_on_two_hosts(two_hosts: Any, store: Any) -> None:
@@ -158,7 +157,7 @@ def test_answers_on_two_hosts(two_hosts: Any, store: Any) -> None:
         (sa, ra), (sb, rb) = at_once((a, ans, {"query": q, "choice": "a", "level": 1}),
                                      (b, ans, {"query": q, "choice": "b", "level": 1}))
         assert sorted((sa, sb)) == [200, 409], (ra, rb)
-        stored = next(r for r in store.queries(sid) if r["idx"] == q)["choice"]
+        stored = next(r for r in store.queries(sid) if r.idx == q).choice
         assert stored == ("a" if sa == 200 else "b")
         assert a.post(ans, {"query": q, "choice": stored, "level": 1})[0] == 200
         assert b.post(ans, {"query": q, "choice": stored, "level": 1})[0] == 200
@@ -168,6 +167,6 @@ def test_answers_on_two_hosts(two_hosts: Any, store: Any) -> None:
         st_b = ready(b, b.get(f"/api/sessions/{token}")[1] | {"token": token})
         assert st_a["pending"] == st_b["pending"] and st_a["phase"] == st_b["phase"]
         st = st_a
-    answered = [r for r in store.queries(sid) if r["choice"] is not None]
+    answered = [r for r in store.queries(sid) if r.choice is not None]
     assert st["phase"] == "done" and len(answered) == 4
-    assert len({r["idx"] for r in answered}) == 4
+    assert len({r.idx for r in answered}) == 4

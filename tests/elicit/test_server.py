@@ -287,11 +287,11 @@ def test_sides_are_randomised_and_each_participant_has_a_seed(serve: Any, tmp_pa
             st = client.post(f"/api/sessions/{token}/answers",
                              {"query": q["index"], "choice": "a", "level": 2})[1]
     assert len(set(firsts)) > 1, firsts  # not every participant starts alike
-    seeds = {r["id"]: store.session(r["id"])["seed"] for r in store.sessions()}
+    seeds = {r.id: store.session(r.id).seed for r in store.sessions()}
     assert len(set(seeds.values())) == 4
     # the better-ranked item of a pair is option A about half of the time, not always
-    a_first = [q["item_a"] < q["item_b"] for r in store.sessions()
-               for q in store.queries(r["id"])]
+    a_first = [q.item_a < q.item_b for r in store.sessions()
+               for q in store.queries(r.id)]
     assert 0.2 < sum(a_first) / len(a_first) < 0.8, a_first
 
 
@@ -330,8 +330,8 @@ def test_participants_at_once_never_mix(serve: Any, person: Any, store: Any) -> 
         t.join(120)
     assert not errors, errors
     for name, answers in sent.items():
-        got = [(q["idx"], q["choice"], q["level"]) for q in store.queries(f"{name}-1")
-               if q["choice"] is not None]
+        got = [(q.idx, q.choice, q.level) for q in store.queries(f"{name}-1")
+               if q.choice is not None]
         assert got == answers and len(got) == 8, name
         assert store.snapshot_count(f"{name}-1") == 8
     assert {lv for _, _, lv in sent["bob"]} == {3}
@@ -380,9 +380,9 @@ def test_the_same_query_answered_twice_at_once_is_stored_once(serve: Any, store:
         t.join(60)
     # one answer wins; the same answer sent again is fine (a resend after a lost reply),
     # the other is refused
-    stored = [q for q in store.queries("dave-1") if q["choice"] is not None]
-    assert len(stored) == 1 and stored[0]["idx"] == q
-    winner = stored[0]["choice"]
+    stored = [q for q in store.queries("dave-1") if q.choice is not None]
+    assert len(stored) == 1 and stored[0].idx == q
+    winner = stored[0].choice
     assert sorted(s for s, _ in results) == [200, 200, 409, 409], results
     assert {b["error"]["code"] for s, b in results if s == 409} == {"already_answered"}
     status, again = client.post(f"/api/sessions/{token}/answers",
@@ -424,7 +424,7 @@ def test_prolific_enrolment(serve: Any, rows: Any) -> None:
     assert status == 200 and again["token"] == st["token"]
     expect_error(client, "POST", "/api/sessions", {"external": {**ext, "SESSION_ID": "x2"}},
                  409, "session_exists", rows)
-    assert client.app.state.elicit.store.sessions()[0]["external"] == ext
+    assert client.app.state.elicit.store.sessions()[0].external == ext
 
 
 def test_links_enrolment_and_the_admin_api(serve: Any, person: Any, rows: Any) -> None:
@@ -643,7 +643,7 @@ def test_one_participant_started_four_times_at_once_gets_one_link(serve: Any,
         t.join(60)
     assert sorted(s for s, _ in results) == [200, 409, 409, 409], results
     assert {b["error"]["code"] for s, b in results if s == 409} == {"session_exists"}
-    assert [r["id"] for r in store.sessions()] == ["zed-1"]
+    assert [r.id for r in store.sessions()] == ["zed-1"]
     assert all("token" not in json.dumps(b) for s, b in results if s == 409)
 
 
@@ -679,7 +679,7 @@ def test_a_start_sent_again_with_its_key_gets_the_same_session(serve: Any, rows:
     for bad in ("short", 5, "k" * 31 + "!"):
         expect_error(client, "POST", "/api/sessions", {"participant": "kim", "key": bad}, 400,
                      "bad_request", rows)
-    assert [r["id"] for r in store.sessions()] == ["kim-1"]
+    assert [r.id for r in store.sessions()] == ["kim-1"]
 
 
 def test_a_step_that_failed_is_tried_again_by_the_next_request(
@@ -706,4 +706,4 @@ def test_a_step_that_failed_is_tried_again_by_the_next_request(
     monkeypatch.undo()
     status, st = client.get(f"/api/sessions/{token}")
     assert status == 200 and st["warning"] is None and st["pending"]["index"] == 1
-    assert [q["choice"] for q in store.queries("nc-1")] == ["a", None]
+    assert [q.choice for q in store.queries("nc-1")] == ["a", None]

@@ -14,7 +14,14 @@ import numpy as np
 import pytest
 
 import uupl
-from uupl.elicit import ElicitationSession, SessionConfig, SessionManager, Store, outputs, tasks
+from uupl.elicit import (
+    ElicitationSession,
+    SessionConfig,
+    SessionManager,
+    SqliteStore,
+    outputs,
+    tasks,
+)
 from uupl.elicit import store as store_module
 from uupl.elicit.errors import ElicitError, UnknownSessionError, WrongPhaseError
 from uupl.elicit.session import calibration_function, derived_seed, participant_seed
@@ -41,7 +48,7 @@ def answer_all(s: Any, person: Any, limit: int = 10_000) -> list[dict[str, Any]]
 
 def manager(data: Path, task: str = "tabletop", **config: Any) -> SessionManager:
     cfg = {"queries": 8, "calibration_pairs": 5} | config
-    return SessionManager(Store(data), tasks.builtin(task), SessionConfig(**cfg), seed=7)
+    return SessionManager(SqliteStore(data), tasks.builtin(task), SessionConfig(**cfg), seed=7)
 
 
 def test_calibration_uses_uupl_calibrate_on_the_shown_scores(data_dir: Path,
@@ -52,17 +59,17 @@ def test_calibration_uses_uupl_calibrate_on_the_shown_scores(data_dir: Path,
     answer_all(s, person, limit=0)
     st = s.state()
     assert st["phase"] == "learning" and st["calibration"]["answered"] == 5
-    pairs = Store(data_dir).calibration_pairs(s.id)
-    gaps = [p["gap"] for p in pairs]
-    levels = [p["level"] for p in pairs]
-    assert gaps == pytest.approx([abs(p["score_a"] - p["score_b"]) for p in pairs])
+    pairs = SqliteStore(data_dir).calibration_pairs(s.id)
+    gaps = [p.gap for p in pairs]
+    levels = [p.level for p in pairs]
+    assert gaps == pytest.approx([abs(p.score_a - p.score_b) for p in pairs])
     f = calibration_function()
     for p in pairs:  # the stored scores are the calibration function at the stored points
-        assert p["score_a"] == f.score(p["xa"]) and 0.0 <= p["score_a"] <= 100.0
+        assert p.score_a == f.score(p.xa) and 0.0 <= p.score_a <= 100.0
     expected = uupl.calibrate(gaps, levels, 100.0, kernel=s.task.kernel())
     assert st["calibration"]["levels"] == expected.u.tolist()
     assert s.model().levels.u.tolist() == expected.u.tolist()
-    assert json.loads(Store(data_dir).session(s.id)["calibration_report_json"])["counts"] == [
+    assert SqliteStore(data_dir).session(s.id).calibration_report["counts"] == [
         levels.count(k) for k in (1, 2, 3, 4)]
 
 
@@ -76,8 +83,8 @@ def test_skip_uses_the_designed_levels_and_reuse_recalibrates_for_the_new_task(
     s2 = manager(data_dir, task="tabletop", calibration="reuse").start("p1")
     st = s2.state()
     assert st["calibration"]["mode"] == "reuse" and st["calibration"]["source"] == s1.id
-    pairs = Store(data_dir).calibration_pairs(s1.id)
-    again = uupl.calibrate([p["gap"] for p in pairs], [p["level"] for p in pairs], 100.0,
+    pairs = SqliteStore(data_dir).calibration_pairs(s1.id)
+    again = uupl.calibrate([p.gap for p in pairs], [p.level for p in pairs], 100.0,
                            kernel=s2.task.kernel())
     assert st["calibration"]["levels"] == again.u.tolist()  # the tabletop kernel's scales
     # levels are in lengthscale units, so two RBF tasks of equal variance share them
@@ -125,7 +132,7 @@ def test_resume_after_a_crash_between_answer_and_snapshot(tmp_path: Path,
     c.close()
     resumed = manager(tmp_path / "crash").get(s.id)
     assert resumed.state()["pending"] == asked[4]
-    assert Store(tmp_path / "crash").snapshot_count(s.id) == 4
+    assert SqliteStore(tmp_path / "crash").snapshot_count(s.id) == 4
     assert answer_all(resumed, person) == asked[4:]
 
 
@@ -133,19 +140,19 @@ def test_snapshots_restore_the_model_bit_for_bit(data_dir: Path, person: Any) ->
     s = manager(data_dir, queries=5).start("p1")
     s.choose_calibration("skip")
     answer_all(s, person)
-    store = Store(data_dir)
+    store = SqliteStore(data_dir)
     assert store.snapshot_count(s.id) == 5
     n, text = store.latest_snapshot(s.id, 99) or (0, "")
     assert n == 5
     saved = (store.session_dir(s.id) / "model.json").read_text()
     assert saved == text
     assert uupl.PreferenceModel.from_json(text).to_json() == text
-    qs = [q for q in store.queries(s.id) if q["choice"]]
+    qs = [q for q in store.queries(s.id) if q.choice]
 
     def add(model: uupl.PreferenceModel, q: Any) -> None:
-        za, zb = np.array(json.loads(q["za_json"])), np.array(json.loads(q["zb_json"]))
-        w, lo = (za, zb) if q["choice"] == "a" else (zb, za)
-        model.add(w, lo, level=q["level"])
+        za, zb = np.array(q.za), np.array(q.zb)
+        w, lo = (za, zb) if q.choice == "a" else (zb, za)
+        model.add(w, lo, level=q.level)
 
     # restored from any snapshot and fed the answers after it, the model is the
     # uninterrupted one, bit for bit (as is one rebuilt from no snapshot at all)
@@ -167,7 +174,7 @@ def test_outputs_at_the_end(data_dir: Path, person: Any) -> None:
     s = manager(data_dir, queries=6, calibration="run", calibration_pairs=3).start("p1")
     answer_all(s, person)
     st = s.state()
-    folder = Store(data_dir).session_dir(s.id)
+    folder = SqliteStore(data_dir).session_dir(s.id)
     assert sorted(p.name for p in folder.iterdir()) == sorted(outputs.FILES)
     lines = (folder / "answers.csv").read_text().splitlines()
     assert len(lines) == 7 and lines[0].startswith("session,query,shown_at,answered_at,choice")
@@ -193,8 +200,8 @@ def test_adaptive_stopping_uses_the_native_rule(data_dir: Path, person: Any, thr
     answer_all(s, person)
     st = s.state()
     assert st["phase"] == "done" and st["stop"]["rule"] == "adaptive"
-    qs = [q for q in Store(data_dir).queries(s.id) if q["choice"]]
-    drops = [q["variance_drop"] for q in qs]
+    qs = [q for q in SqliteStore(data_dir).queries(s.id) if q.choice]
+    drops = [q.variance_drop for q in qs]
     assert all(d is not None for d in drops)
     n = len(qs)
     # the session stopped exactly where the native rule says stop, and not before
@@ -215,7 +222,8 @@ def test_items_task_asks_among_the_candidates(tmp_path: Path, person: Any) -> No
     path.write_text("name,speed,price\n" + "".join(
         f"car {k},{k * 10},{(k * 37) % 100}\n" for k in range(12)))
     task = tasks.load_items(path)
-    m = SessionManager(Store(tmp_path / "d"), task, SessionConfig(queries=6, calibration="skip"))
+    config = SessionConfig(queries=6, calibration="skip")
+    m = SessionManager(SqliteStore(tmp_path / "d"), task, config)
     s = m.start("p1")
     seen = []
     st = s.state()
@@ -259,7 +267,8 @@ def test_a_restart_during_calibration_shows_the_same_pair(data_dir: Path,
     assert again.id == s.id and again is not s
     assert again.state()["pending"] == pending
     answer_all(again, person, limit=0)
-    assert [p["level"] is not None for p in Store(data_dir).calibration_pairs(s.id)] == [True] * 5
+    pairs = SqliteStore(data_dir).calibration_pairs(s.id)
+    assert [p.level is not None for p in pairs] == [True] * 5
 
 
 def test_the_last_answer_is_stored_even_when_the_outputs_fail(data_dir: Path,
@@ -275,13 +284,13 @@ def test_the_last_answer_is_stored_even_when_the_outputs_fail(data_dir: Path,
     assert st["answers"] == 3 and st["phase"] == "done" and st["warning"] is None
     with pytest.raises(NotADirectoryError):
         s.write_outputs()
-    assert s.outputs_missing() and Store(data_dir).file_names(s.id) == []
-    assert len([q for q in Store(data_dir).queries(s.id) if q["choice"]]) == 3
+    assert s.outputs_missing() and SqliteStore(data_dir).file_names(s.id) == []
+    assert len([q for q in SqliteStore(data_dir).queries(s.id) if q.choice]) == 3
     (data_dir / "sessions").unlink()
     again = manager(data_dir).get(s.id)  # a restarted process
     assert again.write_outputs() is True and not again.outputs_missing()
     assert again.write_outputs() is False  # idempotent
-    assert sorted(Store(data_dir).file_names(s.id)) == sorted(outputs.FILES)
+    assert sorted(SqliteStore(data_dir).file_names(s.id)) == sorted(outputs.FILES)
     assert again.state()["result"]["answers"] == 3
 
 
@@ -313,7 +322,7 @@ def test_a_crash_right_after_creating_a_session_still_makes_the_calibration_choi
         data_dir: Path, mode: str, phase: str) -> None:
     m = manager(data_dir, calibration=mode)
     # the process died after inserting the session, before making the configured choice
-    sid = Store(data_dir).create_session("p1", m.task.spec(), m.config.to_dict(), 7,
+    sid = SqliteStore(data_dir).create_session("p1", m.task.spec(), m.config.to_dict(), 7,
                                          "calibration-choice", None)
     st = manager(data_dir, calibration=mode).get(sid).state()
     assert st["phase"] == phase and st["calibration"]["mode"] == mode
@@ -344,7 +353,7 @@ def test_two_processes_starting_one_participant_get_one_session(
     for t in threads:
         t.join(60)
     assert ids == ["p1-1", "p1-1"]
-    assert [r["id"] for r in Store(data_dir).sessions()] == ["p1-1"]
+    assert [r.id for r in SqliteStore(data_dir).sessions()] == ["p1-1"]
 
 
 def test_attention_checks_with_a_dominated_pair(data_dir: Path) -> None:
@@ -356,10 +365,10 @@ def test_attention_checks_with_a_dominated_pair(data_dir: Path) -> None:
     s = m.start("p1")
     st, kinds, learned = s.state(), [], 0
     while st["phase"] == "learning":
-        q = next(q for q in Store(data_dir).queries(s.id) if q["choice"] is None)
-        kinds.append(q["kind"])
+        q = next(q for q in SqliteStore(data_dir).queries(s.id) if q.choice is None)
+        kinds.append(q.kind)
         a, b = st["pending"]["a"]["x"], st["pending"]["b"]["x"]
-        if q["kind"] == "dominated":
+        if q.kind == "dominated":
             assert a[1] == b[1] and a[0] != b[0]  # y equal, x differs
             choice = "a" if a[0] > b[0] else "b"
             if kinds.count("dominated") == 2:

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uupl.elicit import SessionConfig, SessionManager, Store, tasks
+from uupl.elicit import SessionConfig, SessionManager, SqliteStore, tasks
 from uupl.elicit.errors import ElicitError, NotFoundError, TaskFileError
 
 
@@ -167,7 +167,7 @@ def test_background_needs_a_2d_task(tmp_path: Path) -> None:
 def test_items_near_the_largest_float_map_to_finite_model_inputs(tmp_path: Path) -> None:
     fixed = tasks.load_items(write(tmp_path, "a,b\n0,1\n1e308,2\n5e307,3\n"), gamma=0.3)
     np.testing.assert_array_equal(fixed.item_matrix(), [[0, 0], [10, 5], [5, 10]])
-    m = SessionManager(Store(tmp_path / "data"), fixed,
+    m = SessionManager(SqliteStore(tmp_path / "data"), fixed,
                        SessionConfig(queries=2, calibration="skip"))
     st = m.start("p1").state()
     assert st["pending"]["kind"] == "query"

@@ -3,7 +3,6 @@ and the terminal, and the store's migration of a database written before ties ex
 
 from __future__ import annotations
 
-import json
 import sqlite3
 import subprocess
 import sys
@@ -13,14 +12,15 @@ from typing import Any
 import pytest
 
 import uupl
-from uupl.elicit import SessionConfig, SessionManager, Store, tasks
+from uupl.elicit import SessionConfig, SessionManager, SqliteStore, tasks
 from uupl.elicit import store as store_module
 from uupl.elicit.errors import InvalidAnswerError
 
 
 def manager(data: Path, **config: Any) -> SessionManager:
     cfg = {"queries": 6, "calibration": "skip"} | config
-    return SessionManager(Store(data), tasks.builtin("tabletop"), SessionConfig(**cfg), seed=3)
+    task = tasks.builtin("tabletop")
+    return SessionManager(SqliteStore(data), task, SessionConfig(**cfg), seed=3)
 
 
 def test_a_tie_is_stored_and_the_model_explains_it(data_dir: Path, person: Any) -> None:
@@ -35,14 +35,14 @@ def test_a_tie_is_stored_and_the_model_explains_it(data_dir: Path, person: Any) 
         answers.append((p["index"], choice, level))
         st = s.answer(p["index"], choice, level)
     assert st["phase"] == "done"
-    stored = [(q["idx"], q["choice"], q["level"]) for q in Store(data_dir).queries(s.id)]
+    stored = [(q.idx, q.choice, q.level) for q in SqliteStore(data_dir).queries(s.id)]
     assert stored == answers
     assert s.write_outputs()
-    folder = Store(data_dir).session_dir(s.id)
+    folder = SqliteStore(data_dir).session_dir(s.id)
     model = uupl.PreferenceModel.from_json((folder / "model.json").read_text())
     assert model.likelihood == "ordered_probit"
     assert model.ties.tolist() == [True, False, True, False, True, False]
-    tied = [json.loads(q["za_json"]) for q in Store(data_dir).queries(s.id) if q["choice"] == "tie"]
+    tied = [q.za for q in SqliteStore(data_dir).queries(s.id) if q.choice == "tie"]
     assert len(tied) == 3
     csv_rows = (folder / "answers.csv").read_text().splitlines()[1:]
     assert [r.split(",")[4] for r in csv_rows] == [c for _, c, _ in answers]
@@ -119,7 +119,7 @@ def test_a_version_1_database_is_migrated_without_losing_a_row(data_dir: Path,
     c.close()
     assert len(before) == 3
 
-    Store(data_dir)  # migrates
+    SqliteStore(data_dir)  # migrates
     c = sqlite3.connect(db)
     assert c.execute("PRAGMA user_version").fetchone()[0] == store_module.SCHEMA_VERSION
     assert c.execute(f"SELECT {V1_COLUMNS} FROM queries ORDER BY idx").fetchall() == before
@@ -135,21 +135,21 @@ def test_a_version_1_database_is_migrated_without_losing_a_row(data_dir: Path,
     c.execute("UPDATE queries SET choice = 'tie' WHERE idx = 0")
     c.rollback()
     c.close()
-    Store(data_dir)  # a second open changes nothing
+    SqliteStore(data_dir)  # a second open changes nothing
     c = sqlite3.connect(db)
     assert c.execute(f"SELECT {V1_COLUMNS} FROM queries ORDER BY idx").fetchall() == before
     c.close()
 
 
 def test_a_database_from_a_newer_uupl_is_refused(data_dir: Path) -> None:
-    Store(data_dir)
+    SqliteStore(data_dir)
     c = sqlite3.connect(data_dir / store_module.DB_NAME)
     c.execute(f"PRAGMA user_version = {store_module.SCHEMA_VERSION + 1}")
     c.commit()
     c.close()
     with pytest.raises(store_module.SchemaError,
                        match=f"schema version {store_module.SCHEMA_VERSION + 1}, newer"):
-        Store(data_dir)
+        SqliteStore(data_dir)
 
 
 def test_the_terminal_offers_no_preference_with_allow_ties(tmp_path: Path) -> None:

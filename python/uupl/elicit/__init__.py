@@ -18,7 +18,7 @@ from uupl.elicit.session import (
     SessionConfig,
     SessionManager,
 )
-from uupl.elicit.store import PostgresStore, Repository, SqliteStore, Store, open_store
+from uupl.elicit.store import PostgresStore, SqliteStore, Store, open_store
 from uupl.elicit.study import Study, load_study
 
 __all__ = [
@@ -27,7 +27,6 @@ __all__ = [
     "SessionConfig",
     "SessionManager",
     "PostgresStore",
-    "Repository",
     "SqliteStore",
     "Store",
     "Study",

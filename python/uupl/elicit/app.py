@@ -57,6 +57,7 @@ import json
 import logging
 import os
 import re
+import signal
 import threading
 from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -76,10 +77,23 @@ from starlette.routing import Route
 
 import uupl
 from uupl.elicit import outputs
-from uupl.elicit.errors import BadRequestError, ElicitError, NotFoundError
+from uupl.elicit.errors import (
+    AlreadyAnsweredError,
+    BadRequestError,
+    ConsentRequiredError,
+    ElicitError,
+    EnrollmentError,
+    MapHiddenError,
+    NotFoundError,
+    QueryNotAskedError,
+    SchemaError,
+    SessionExistsError,
+    UnknownSessionError,
+    WrongPhaseError,
+)
 from uupl.elicit.session import LEVEL_NAMES, ElicitationSession, SessionManager
-from uupl.elicit.store import TOKEN_RE, Repository, check_participant_id, open_store
-from uupl.elicit.study import PROLIFIC_KEYS, Study, load_study, study_from_args
+from uupl.elicit.store import Store, open_store
+from uupl.elicit.study import Study, load_study, study_from_args
 
 LOG = logging.getLogger("uupl.elicit")
 
@@ -120,64 +134,67 @@ SECURITY_HEADERS = {
 class UnsupportedMediaError(ElicitError):
     """A POST whose body is not declared as JSON."""
 
-    status = 415
     code = "unsupported_media_type"
 
 
 class ForbiddenHostError(ElicitError):
     """A request naming a host the server does not answer for."""
 
-    status = 403
     code = "forbidden_host"
 
 
 class CrossSiteError(ElicitError):
     """A POST sent by a page of another site."""
 
-    status = 403
     code = "cross_site"
-
-
-class MapHiddenError(ElicitError):
-    """The learned map, when the study does not show it."""
-
-    status = 403
-    code = "map_hidden"
-
-
-class ConsentRequiredError(ElicitError):
-    """An answer before the participant agreed to the study's consent text."""
-
-    status = 409
-    code = "consent_required"
-
-
-class EnrollmentError(ElicitError):
-    """A new session the study's enrolment does not allow."""
-
-    status = 403
-    code = "enrollment"
 
 
 class AdminAuthError(ElicitError):
     """An admin request without the admin token."""
 
-    status = 401
     code = "unauthorized"
 
 
 class RequestTimeoutError(ElicitError):
     """A body that did not arrive within :data:`BODY_TIMEOUT`."""
 
-    status = 408
     code = "request_timeout"
 
 
 class BodyTooLargeError(ElicitError):
     """A request body above :data:`MAX_BODY`."""
 
-    status = 413
     code = "body_too_large"
+
+
+#: The HTTP status of each error class: the one place where an error of the study
+#: becomes a status code (looked up along the class's ancestors; 400 for the rest).
+HTTP_STATUS: dict[type[ElicitError], int] = {
+    UnknownSessionError: 404,
+    NotFoundError: 404,
+    QueryNotAskedError: 409,
+    AlreadyAnsweredError: 409,
+    SessionExistsError: 409,
+    WrongPhaseError: 409,
+    ConsentRequiredError: 409,
+    EnrollmentError: 403,
+    MapHiddenError: 403,
+    ForbiddenHostError: 403,
+    CrossSiteError: 403,
+    AdminAuthError: 401,
+    RequestTimeoutError: 408,
+    BodyTooLargeError: 413,
+    UnsupportedMediaError: 415,
+    SchemaError: 500,
+}
+
+
+def http_status(error: ElicitError) -> int:
+    """The status code of ``error`` (:data:`HTTP_STATUS`)."""
+    for cls in type(error).__mro__:
+        if cls in HTTP_STATUS:
+            return HTTP_STATUS[cls]
+    return 400
 
 
 def is_loopback(host: str) -> bool:
@@ -323,12 +340,14 @@ class Then:
 class ElicitApp:
     """The routes of one study over one repository (see the module's docstring)."""
 
-    def __init__(self, study: Study, store: Repository, allowed_hosts: Sequence[str] = (),
+    def __init__(self, study: Study, store: Store, allowed_hosts: Sequence[str] = (),
                  bound_host: str = "127.0.0.1") -> None:
         self.study = study
         self.store = store
         self.manager = SessionManager(store, study.task, study.config, seed=study.seed,
-                                      per_participant_seeds=study.per_participant_seeds)
+                                      per_participant_seeds=study.per_participant_seeds,
+                                      enrollment=study.enrollment,
+                                      needs_consent=bool(study.consent))
         self.any_host = "*" in allowed_hosts
         self.allowed = {h.strip().lower() for h in allowed_hosts if h.strip() and h != "*"}
         self.loopback_only = is_loopback(bound_host) and not self.any_host
@@ -347,7 +366,7 @@ class ElicitApp:
         """Queues every finished session whose files are not all stored (a worker or
         server killed before it wrote them), so none is left without them."""
         try:
-            missing = self.store.sessions_missing_files(outputs.FILES)
+            missing = self.manager.sessions_missing_outputs()
         except Exception:  # noqa: BLE001 - the next start tries again
             LOG.warning("could not list the sessions without output files", exc_info=True)
             return
@@ -460,7 +479,7 @@ class ElicitApp:
                     result = {**self.state(st), **result.extra}
                 return _json(result)
             except ElicitError as e:
-                return _error(e.status, e.code, str(e))
+                return _error(http_status(e), e.code, str(e))
             except uupl.InvalidInputError as e:  # the model refused an input
                 return _error(400, "invalid_input", str(e))
             except ClientDisconnect:
@@ -510,34 +529,10 @@ class ElicitApp:
                 "study": self.study.public()}
 
     def start(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
-        enrollment = self.study.enrollment
-        external = body.get("external")
-        if enrollment == "links":
-            raise EnrollmentError("this study is open through participant links only")
-        if external is not None:
-            if not isinstance(external, dict) or not all(
-                    isinstance(k, str) and isinstance(v, str) and len(v) <= 100
-                    for k, v in external.items()) or set(external) - set(PROLIFIC_KEYS):
-                raise BadRequestError(f"external must map {', '.join(PROLIFIC_KEYS)} to "
-                                      "strings of at most 100 characters")
-        participant = body.get("participant")
-        if participant is None and external and external.get("PROLIFIC_PID"):
-            participant = external["PROLIFIC_PID"]
-        if enrollment == "prolific":
-            if not external or not external.get("PROLIFIC_PID"):
-                raise EnrollmentError("this study is entered from Prolific (the link "
-                                      "carries PROLIFIC_PID)")
-            participant = external["PROLIFIC_PID"]
-        pid = check_participant_id(participant)
-        key = body.get("key")  # the page's random key of this start, kept for a resend
-        if key is not None and not (isinstance(key, str) and TOKEN_RE.fullmatch(key)):
-            raise BadRequestError("key must be 32 letters, digits, '_' or '-'")
-        # a new session, or the one of the same Prolific visit or start request; never
-        # one found by the participant id alone (SessionExistsError)
-        s = self.manager.start(pid, resume=True, external=external or None, exclusive=True,
-                               start_key=key, recover=False)
-        # a new session has its configured calibration choice and first pair or query
-        # to come: prepared at once
+        # a new session, or the one of the same Prolific visit or start request; what
+        # follows (the configured calibration choice, the first pair or query) is
+        # prepared at once
+        s = self.manager.enroll(body.get("participant"), body.get("external"), body.get("key"))
         return Then(s, extra={"token": s.token})
 
     def get_state(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
@@ -554,39 +549,28 @@ class ElicitApp:
 
     def consent(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
         s = self.session(p)
-        self.store.consent(s.id)  # the first time wins
-        s.refresh()
+        s.consent()  # the first time wins
         return Then(s, force=False)
-
-    def _consented(self, s: ElicitationSession) -> None:
-        if self.study.consent and not s.consented:
-            s.refresh()  # consent only ever comes in: only a "no" may be out of date
-            if not s.consented:
-                raise ConsentRequiredError("agree to the consent text first")
 
     def calibration(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
         s = self.session(p)
-        self._consented(s)
         s.submit_calibration_choice(body.get("mode"))
         return Then(s)
 
     def calibration_answer(self, p: dict[str, Any], body: dict[str, Any],
                            q: dict[str, str]) -> Any:
         s = self.session(p)
-        self._consented(s)
         s.submit_calibration_answer(body.get("index"), body.get("level"))
         return Then(s)
 
     def calibration_finish(self, p: dict[str, Any], body: dict[str, Any],
                            q: dict[str, str]) -> Any:
         s = self.session(p)
-        self._consented(s)
         s.submit_finish_calibration()
         return Then(s)
 
     def answer(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
         s = self.session(p)
-        self._consented(s)
         s.submit_answer(body.get("query"), body.get("choice"), body.get("level"))
         return Then(s)
 
@@ -634,13 +618,13 @@ class ElicitApp:
         if s.phase != "done":
             raise NotFoundError(f"session {s.id} has not finished; no {name} yet")
         s.write_outputs(self.outputs.draw)  # done already unless a worker died first
-        content = self.store.file(s.id, name)
+        content = s.output_file(name)
         if content is None:
             raise NotFoundError(f"{name} of session {s.id} is missing")
         return Response(content, headers=_HEADERS, media_type=_FILE_TYPES[Path(name).suffix])
 
 
-def create_app(study: Study | None = None, store: Repository | None = None, *,
+def create_app(study: Study | None = None, store: Store | None = None, *,
                allowed_hosts: Sequence[str] = (), bound_host: str = "127.0.0.1") -> GuardedApp:
     """The ASGI app of one study; with no arguments, configured from the environment (see
     the module's docstring), so ``uvicorn --factory uupl.elicit.app:create_app`` and
@@ -719,10 +703,10 @@ def create_app(study: Study | None = None, store: Repository | None = None, *,
 
     @contextlib.asynccontextmanager
     async def lifespan(_: Starlette) -> AsyncIterator[None]:
-        if os.environ.get("UUPL_SUPERVISOR_PID"):  # a worker of `uupl serve --workers N`
-            from uupl.elicit.server import watch_supervisor
-
-            watch_supervisor(int(os.environ["UUPL_SUPERVISOR_PID"]))
+        if os.environ.get("UUPL_SUPERVISOR_PID"):  # a worker of `uupl serve --workers N`:
+            # stop (SIGTERM: close the port, finish, end) once the supervisor is gone
+            outputs.watch_parent(int(os.environ["UUPL_SUPERVISOR_PID"]),
+                                 lambda: os.kill(os.getpid(), signal.SIGTERM))
         # the files of sessions that finished before a crash, in the background
         threading.Thread(target=app.write_missing_outputs, name="uupl-outputs-backlog",
                          daemon=True).start()
@@ -771,7 +755,7 @@ class GuardedApp:
             try:
                 self.elicit.check_host(host)
             except ForbiddenHostError as e:
-                response = _error(e.status, e.code, str(e))
+                response = _error(http_status(e), e.code, str(e))
         if response is not None:
             await response(scope, receive, send_guarded)
             return

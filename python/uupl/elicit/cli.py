@@ -277,6 +277,7 @@ def _sessions(args: argparse.Namespace) -> int:
         rows = _existing(args).sessions(args.participant)
     except ElicitError as e:
         return _fail(e)
+    rows = [r.as_dict() for r in rows]
     for r in rows:
         token = r.pop("token")
         if args.links:
@@ -303,7 +304,7 @@ def _export(args: argparse.Namespace) -> int:
         return _fail(ElicitError("name one SESSION, or give --all"))
     try:
         store = _existing(args)
-        ids = [r["id"] for r in store.sessions()] if args.all else [args.session]
+        ids = [r.id for r in store.sessions()] if args.all else [args.session]
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         written = []

@@ -1,8 +1,10 @@
-"""Errors of the elicitation app.
+"""Errors of the elicitation layers: what went wrong, in the study's own words.
 
-Each carries the HTTP status and a short machine-readable ``code`` the web server sends
-back (as ``{"error": {"code": ..., "message": ...}}``); the terminal prints the message.
-All derive from :class:`uupl.InvalidInputError`, so from :class:`ValueError`.
+Each carries a short machine-readable ``code`` (the web server sends it back as
+``{"error": {"code": ..., "message": ...}}``; the terminal prints the message). These are
+domain errors: none knows HTTP. Only the web app (:mod:`uupl.elicit.app`) maps them to
+status codes, in one table. All derive from :class:`uupl.InvalidInputError`, so from
+:class:`ValueError`.
 """
 
 from __future__ import annotations
@@ -13,7 +15,6 @@ from uupl.errors import InvalidInputError
 class ElicitError(InvalidInputError):
     """Base class: a request or configuration the elicitation app cannot accept."""
 
-    status: int = 400
     code: str = "bad_request"
 
 
@@ -32,43 +33,61 @@ class InvalidAnswerError(ElicitError):
 class UnknownSessionError(ElicitError):
     """No session has this id (or the id is not a valid session id)."""
 
-    status = 404
     code = "unknown_session"
 
 
 class NotFoundError(ElicitError):
     """No such page, file or item image."""
 
-    status = 404
     code = "not_found"
 
 
 class QueryNotAskedError(ElicitError):
     """An answer names a query (or calibration pair) that is not the one pending."""
 
-    status = 409
     code = "query_not_asked"
 
 
 class AlreadyAnsweredError(ElicitError):
     """A second answer to a query (or calibration pair) that already has one."""
 
-    status = 409
     code = "already_answered"
 
 
 class SessionExistsError(ElicitError):
     """A participant who already has an unfinished session asks for a new one by id."""
 
-    status = 409
     code = "session_exists"
 
 
 class WrongPhaseError(ElicitError):
     """The request does not fit the session's phase (e.g. a query answer during calibration)."""
 
-    status = 409
     code = "wrong_phase"
+
+
+class ConsentRequiredError(ElicitError):
+    """An answer before the participant agreed to the study's consent text."""
+
+    code = "consent_required"
+
+
+class EnrollmentError(ElicitError):
+    """A new session the study's enrolment does not allow."""
+
+    code = "enrollment"
+
+
+class MapHiddenError(ElicitError):
+    """The learned map, when the study does not show it."""
+
+    code = "map_hidden"
+
+
+class SchemaError(ElicitError):
+    """A database this uupl cannot open: written by a newer version, or not ours."""
+
+    code = "schema"
 
 
 class TaskFileError(ElicitError):
@@ -90,7 +109,12 @@ class TaskFileError(ElicitError):
 __all__ = [
     "AlreadyAnsweredError",
     "BadRequestError",
+    "ConsentRequiredError",
     "ElicitError",
+    "EnrollmentError",
+    "MapHiddenError",
+    "SchemaError",
+    "SessionExistsError",
     "InvalidAnswerError",
     "NotFoundError",
     "QueryNotAskedError",

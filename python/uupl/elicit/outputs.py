@@ -32,7 +32,7 @@ import uupl
 from uupl.plotting import heat_maps
 
 if TYPE_CHECKING:
-    from uupl.elicit.store import Repository
+    from uupl.elicit.store import Store
     from uupl.elicit.tasks import ElicitTask
 
 LOG = logging.getLogger("uupl.elicit")
@@ -81,7 +81,7 @@ def _num(v: Any) -> float:
     return float(v)
 
 
-def answers_csv(store: Repository, session_id: str, task: ElicitTask) -> str:
+def answers_csv(store: Store, session_id: str, task: ElicitTask) -> str:
     """Every answered query of a session as CSV text (raw feature values)."""
     buf = io.StringIO()
     w = SafeWriter(buf)
@@ -90,36 +90,37 @@ def answers_csv(store: Repository, session_id: str, task: ElicitTask) -> str:
                 *[f"a_{n}" for n in names], *[f"b_{n}" for n in names], "item_a", "item_b",
                 "name_a", "name_b", "variance_drop", "kind", "check_of"])
     for q in store.queries(session_id):
-        if q["choice"] is None:
+        if q.choice is None:
             continue
-        ia, ib = q["item_a"], q["item_b"]
-        xa = task.raw_option(json.loads(q["za_json"]), ia)
-        xb = task.raw_option(json.loads(q["zb_json"]), ib)
-        w.writerow([session_id, q["idx"], q["shown_at"], q["answered_at"], q["choice"],
-                    q["level"], _LEVELS[int(q["level"])], *[_num(v) for v in xa],
+        ia, ib = q.item_a, q.item_b
+        xa = task.raw_option(q.za, ia)
+        xb = task.raw_option(q.zb, ib)
+        w.writerow([session_id, q.idx, q.shown_at, q.answered_at, q.choice,
+                    "" if q.level is None else q.level,
+                    "" if q.level is None else _LEVELS[q.level], *[_num(v) for v in xa],
                     *[_num(v) for v in xb], "" if ia is None else ia, "" if ib is None else ib,
                     "" if ia is None else task.items[ia].name,
                     "" if ib is None else task.items[ib].name,
-                    "" if q["variance_drop"] is None else _num(q["variance_drop"]),
-                    q["kind"], "" if q["check_of"] is None else q["check_of"]])
+                    "" if q.variance_drop is None else _num(q.variance_drop),
+                    q.kind, "" if q.check_of is None else q.check_of])
     return buf.getvalue()
 
 
-def calibration_csv(store: Repository, session_id: str) -> str:
+def calibration_csv(store: Store, session_id: str) -> str:
     """Every calibration pair shown in a session and its level, as CSV text."""
     buf = io.StringIO()
     w = SafeWriter(buf)
     w.writerow(["session", "pair", "shown_at", "answered_at", "temperature_a", "temperature_b",
                 "score_a", "score_b", "gap", "level", "level_name"])
     for p in store.calibration_pairs(session_id):
-        lv = p["level"]
-        w.writerow([session_id, p["idx"], p["shown_at"], p["answered_at"] or "", _num(p["xa"]),
-                    _num(p["xb"]), _num(p["score_a"]), _num(p["score_b"]), _num(p["gap"]),
-                    "" if lv is None else lv, "" if lv is None else _LEVELS[int(lv)]])
+        lv = p.level
+        w.writerow([session_id, p.idx, p.shown_at, p.answered_at or "", _num(p.xa),
+                    _num(p.xb), _num(p.score_a), _num(p.score_b), _num(p.gap),
+                    "" if lv is None else lv, "" if lv is None else _LEVELS[lv]])
     return buf.getvalue()
 
 
-def study_csv(store: Repository) -> str:
+def study_csv(store: Store) -> str:
     """The whole study in long format: one row per calibration pair and per query shown
     (attention checks included), answered or not, with the session's participant and
     external ids. Feature columns are ``a_<name>`` and ``b_<name>`` over every task's
@@ -129,8 +130,7 @@ def study_csv(store: Repository) -> str:
     from uupl.elicit.tasks import from_spec
 
     sessions = store.sessions()
-    specs = {r["id"]: store.session(r["id"]) for r in sessions}
-    task_of = {sid: from_spec(json.loads(row["task_json"])) for sid, row in specs.items()}
+    task_of = {r.id: from_spec(store.session(r.id).task) for r in sessions}
     names: list[str] = []
     for t in task_of.values():
         names += [n for n in t.feature_names if n not in names]
@@ -142,28 +142,26 @@ def study_csv(store: Repository) -> str:
                 *[f"a_{n}" for n in names], *[f"b_{n}" for n in names], "item_a", "item_b",
                 "name_a", "name_b"])
     for r in sessions:
-        sid, task = r["id"], task_of[r["id"]]
-        ext = r["external"] or {}
-        head = [sid, r["participant_id"], ext.get("PROLIFIC_PID", ""), ext.get("STUDY_ID", ""),
-                ext.get("SESSION_ID", ""), r["task"], r["phase"]]
+        sid, task = r.id, task_of[r.id]
+        ext = r.external or {}
+        head = [sid, r.participant, ext.get("PROLIFIC_PID", ""), ext.get("STUDY_ID", ""),
+                ext.get("SESSION_ID", ""), r.task, r.phase]
         blank = [""] * (2 * len(names))
         for p in store.calibration_pairs(sid):
-            lv = p["level"]
-            w.writerow([*head, "calibration", p["idx"], "", p["shown_at"],
-                        p["answered_at"] or "", "", "" if lv is None else lv,
-                        "" if lv is None else _LEVELS[int(lv)], _num(p["score_a"]),
-                        _num(p["score_b"]),
+            lv = p.level
+            w.writerow([*head, "calibration", p.idx, "", p.shown_at,
+                        p.answered_at or "", "", "" if lv is None else lv,
+                        "" if lv is None else _LEVELS[lv], _num(p.score_a),
+                        _num(p.score_b),
                         *blank, "", "", "", ""])
         for q in store.queries(sid):
-            ia, ib, lv = q["item_a"], q["item_b"], q["level"]
-            xa = dict(zip(task.feature_names, task.raw_option(json.loads(q["za_json"]), ia),
-                          strict=True))
-            xb = dict(zip(task.feature_names, task.raw_option(json.loads(q["zb_json"]), ib),
-                          strict=True))
-            w.writerow([*head, q["kind"], q["idx"],
-                        "" if q["check_of"] is None else q["check_of"], q["shown_at"],
-                        q["answered_at"] or "", q["choice"] or "", "" if lv is None else lv,
-                        "" if lv is None else _LEVELS[int(lv)], "", "",
+            ia, ib, lv = q.item_a, q.item_b, q.level
+            xa = dict(zip(task.feature_names, task.raw_option(q.za, ia), strict=True))
+            xb = dict(zip(task.feature_names, task.raw_option(q.zb, ib), strict=True))
+            w.writerow([*head, q.kind, q.idx,
+                        "" if q.check_of is None else q.check_of, q.shown_at,
+                        q.answered_at or "", q.choice or "", "" if lv is None else lv,
+                        "" if lv is None else _LEVELS[lv], "", "",
                         *[_num(xa[n]) if n in xa else "" for n in names],
                         *[_num(xb[n]) if n in xb else "" for n in names],
                         "" if ia is None else ia, "" if ib is None else ib,
@@ -172,22 +170,17 @@ def study_csv(store: Repository) -> str:
     return buf.getvalue()
 
 
-def session_record(store: Repository, session_id: str) -> dict[str, Any]:
+def session_record(store: Store, session_id: str) -> dict[str, Any]:
     """Everything stored about a session, as JSON-ready data (models as their JSON)."""
     row = store.session(session_id)
     rec: dict[str, Any] = {
-        k: row[k] for k in ("id", "participant_id", "created_at", "seed", "phase",
-                            "calibration_mode", "calibration_source", "finished_at")}
-    for k in ("task_json", "config_json", "levels_json", "calibration_report_json",
-              "result_json"):
-        rec[k.removesuffix("_json")] = None if row[k] is None else json.loads(row[k])
-    rec["calibration_pairs"] = [dict(p) for p in store.calibration_pairs(session_id)]
-    queries = []
-    for q in store.queries(session_id):
-        d = dict(q)
-        d["za"] = json.loads(d.pop("za_json"))
-        d["zb"] = json.loads(d.pop("zb_json"))
-        queries.append(d)
+        "id": row.id, "participant_id": row.participant, "created_at": row.created_at,
+        "seed": row.seed, "phase": row.phase, "calibration_mode": row.calibration_mode,
+        "calibration_source": row.calibration_source, "finished_at": row.finished_at,
+        "task": row.task, "config": row.config, "levels": row.levels,
+        "calibration_report": row.calibration_report, "result": row.result}
+    rec["calibration_pairs"] = [p.as_dict() for p in store.calibration_pairs(session_id)]
+    queries = [q.as_dict() for q in store.queries(session_id)]
     rec["queries"] = queries
     snap = store.latest_snapshot(session_id, len(queries))
     rec["snapshots"] = store.snapshot_count(session_id)
@@ -463,7 +456,7 @@ class OutputQueue:
         self.draw.close()
 
 
-def render_outputs(store: Repository, session_id: str, task: ElicitTask,
+def render_outputs(store: Store, session_id: str, task: ElicitTask,
                    model: uupl.PreferenceModel, result: dict[str, Any],
                    draw: Draw | None = None) -> dict[str, bytes]:
     """The contents of :data:`FILES` for a finished session (nothing is written);

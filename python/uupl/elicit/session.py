@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import json
 import math
 import threading
 from dataclasses import asdict, dataclass
@@ -38,7 +37,9 @@ from uupl.elicit import outputs
 from uupl.elicit.errors import (
     AlreadyAnsweredError,
     BadRequestError,
+    ConsentRequiredError,
     ElicitError,
+    EnrollmentError,
     InvalidAnswerError,
     QueryNotAskedError,
     UnknownSessionError,
@@ -46,7 +47,11 @@ from uupl.elicit.errors import (
 )
 from uupl.elicit.store import (
     PARTICIPANT_RE,
-    Repository,
+    TOKEN_RE,
+    CalibrationPair,
+    QueryRecord,
+    SessionRecord,
+    Store,
     check_participant_id,
     check_session_id,
 )
@@ -60,6 +65,12 @@ CALIBRATION_MODES = ("ask", "run", "reuse", "skip")
 SCORE_RANGE = 100.0
 #: Domain of the calibration function (the thermal task's temperatures).
 CALIBRATION_BOUNDS = (10.0, 26.0)
+#: How participants start a session: type an id (``open``), only through made links
+#: (``links``), or from Prolific (``prolific``: the link carries PROLIFIC_PID, STUDY_ID,
+#: SESSION_ID).
+ENROLLMENTS = ("open", "links", "prolific")
+#: The Prolific parameters a study link carries.
+PROLIFIC_KEYS = ("PROLIFIC_PID", "STUDY_ID", "SESSION_ID")
 #: Largest query or calibration pair index a request may name: far beyond any session,
 #: and well inside what SQLite binds (a larger integer would overflow there).
 MAX_INDEX = 2**31 - 1
@@ -212,24 +223,26 @@ def check_index(index: object, what: str) -> int:
 class ElicitationSession:
     """A session of one participant; every method is safe to call from several threads."""
 
-    def __init__(self, store: Repository, session_id: str) -> None:
+    def __init__(self, store: Store, session_id: str, needs_consent: bool = False) -> None:
         self.store = store
         self.id = check_session_id(session_id)
+        #: Whether answers wait for the participant's consent (the study has a text).
+        self.needs_consent = needs_consent
         self.lock = threading.RLock()
         row = store.session(self.id)
-        self.participant = str(row["participant_id"])
-        self.task: ElicitTask = from_spec(json.loads(row["task_json"]))
-        self.config = SessionConfig.from_dict(json.loads(row["config_json"]))
-        self.seed = int(row["seed"])
-        self._row = row
+        self.participant = row.participant
+        self.task: ElicitTask = from_spec(row.task)
+        self.config = SessionConfig.from_dict(row.config)
+        self.seed = row.seed
+        self._row: SessionRecord = row
         self._model: uupl.PreferenceModel | None = None
         self._model_answers = -1
-        self._model_levels: str | None = None  # the levels the model in memory was made with
+        self._model_levels: list[float] | None = None  # the levels the model was made with
         self._probes: np.ndarray | None = None
         #: Model snapshots made but not stored yet (:meth:`save_snapshots`).
         self._unsaved: list[tuple[int, str]] = []
         #: The calibration pairs once the wizard is over (nothing changes them then).
-        self._final_pairs: list[dict[str, Any]] | None = None
+        self._final_pairs: list[CalibrationPair] | None = None
         #: Why what follows the stored answers could not be done, until it is.
         self._warning: str | None = None
 
@@ -259,19 +272,19 @@ class ElicitationSession:
         nothing pending."""
         return self._needs_preparing(self._row)
 
-    def _needs_preparing(self, row: dict[str, Any], queries: list[dict[str, Any]] | None = None,
-                         pairs: list[dict[str, Any]] | None = None) -> bool:
+    def _needs_preparing(self, row: SessionRecord, queries: list[QueryRecord] | None = None,
+                         pairs: list[CalibrationPair] | None = None) -> bool:
         """:meth:`needs_preparing` of ``row``, from ``queries`` and ``pairs`` if given
         (read together with the row, so the answer is that of one moment)."""
-        phase = row["phase"]
+        phase = row.phase
         if phase == "calibration-choice":
             return self.config.calibration != "ask"
         if phase == "calibration":
             pairs = self.store.calibration_pairs(self.id) if pairs is None else pairs
-            return not any(p["level"] is None for p in pairs)
+            return not any(p.level is None for p in pairs)
         if phase == "learning":
             queries = self.store.queries(self.id) if queries is None else queries
-            return not any(q["choice"] is None for q in queries)
+            return not any(q.choice is None for q in queries)
         return False
 
     def save_snapshots(self) -> None:
@@ -314,32 +327,50 @@ class ElicitationSession:
     @property
     def token(self) -> str:
         """The session's secret token (its participant's link); it never changes."""
-        return str(self._row["token"])
+        return self._row.token
 
     @property
     def consented(self) -> bool:
         """Whether the participant agreed to the study's consent text (as last read)."""
-        return self._row["consented_at"] is not None
+        return self._row.consented
 
     @property
     def phase(self) -> str:
         """The phase the database holds for this session."""
-        return str(self._row["phase"])
+        return self._row.phase
+
+    def consent(self) -> None:
+        """Records the participant's agreement to the consent text (the first time wins;
+        sent again, it changes nothing)."""
+        self.store.consent(self.id)
+        self._refresh()
+
+    def check_consent(self) -> None:
+        """:class:`ConsentRequiredError` unless the participant agreed, where the study
+        asks for it: every answer and choice checks this first."""
+        if self.needs_consent and not self.consented:
+            self._refresh()  # consent only ever comes in: only a "no" may be out of date
+            if not self.consented:
+                raise ConsentRequiredError("agree to the consent text first")
+
+    def output_file(self, name: str) -> bytes | None:
+        """One stored output file of the finished session, or ``None``."""
+        return self.store.file(self.id, name)
 
     def levels(self) -> uupl.UncertaintyLevels | None:
         """The session's uncertainty levels once calibration is settled."""
-        if self._row["levels_json"] is None:
+        if self._row.levels is None:
             return None
-        return uupl.UncertaintyLevels(json.loads(self._row["levels_json"]))
+        return uupl.UncertaintyLevels(self._row.levels)
 
-    def model(self, queries: list[dict[str, Any]] | None = None) -> uupl.PreferenceModel:
+    def model(self, queries: list[QueryRecord] | None = None) -> uupl.PreferenceModel:
         """The model after every stored answer (``queries``: the stored queries, if just
         read): the one in memory or the newest snapshot, plus the answers after it (each
         snapshotted as it is added; :meth:`save_snapshots` stores them)."""
         if queries is None:
             queries = self.store.queries(self.id)
-        answered = [q for q in queries if q["choice"] is not None and q["kind"] == "model"]
-        if self._model_levels != self._row["levels_json"]:  # settled since, maybe elsewhere
+        answered = [q for q in queries if q.learned]
+        if self._model_levels != self._row.levels:  # settled since, maybe elsewhere
             self._model, self._model_answers = None, -1
         if self._model is not None and self._model_answers == len(answered):
             return self._model
@@ -361,20 +392,20 @@ class ElicitationSession:
             self._add(model, answered[k])
             self._unsaved.append((k + 1, model.to_json()))
         self._model, self._model_answers = model, len(answered)
-        self._model_levels = self._row["levels_json"]
+        self._model_levels = self._row.levels
         return model
 
     @staticmethod
-    def _add(model: uupl.PreferenceModel, q: Any) -> None:
-        za = np.array(json.loads(q["za_json"]), dtype=np.float64)
-        zb = np.array(json.loads(q["zb_json"]), dtype=np.float64)
+    def _add(model: uupl.PreferenceModel, q: QueryRecord) -> None:
+        za = np.array(q.za, dtype=np.float64)
+        zb = np.array(q.zb, dtype=np.float64)
         record = uupl.ActiveLoop.record  # the loop's step: a, b, "a" | "b" | "tie", level
         try:
-            record(model, za, zb, str(q["choice"]), int(q["level"]))
+            record(model, za, zb, str(q.choice), int(q.level or 1))
         except uupl.NotConvergedError:
             # the failed add recorded nothing: raise Newton's cap and add it again
             model.fit(max_iterations=10_000)
-            record(model, za, zb, str(q["choice"]), int(q["level"]))
+            record(model, za, zb, str(q.choice), int(q.level or 1))
 
     def state(self) -> dict[str, Any]:
         """Everything a front end shows: phase, pending pair or query, counts, result, and a
@@ -391,23 +422,23 @@ class ElicitationSession:
         row = self.store.session(self.id)
         return self._state(row, self.store.queries(self.id), self._pairs(row))
 
-    def _pairs(self, row: dict[str, Any]) -> list[dict[str, Any]]:
+    def _pairs(self, row: SessionRecord) -> list[CalibrationPair]:
         """The calibration pairs (read once after the wizard is over: nothing changes
         them then)."""
         if self._final_pairs is not None:
             return self._final_pairs
         pairs = self.store.calibration_pairs(self.id)
-        if row["phase"] in ("learning", "done"):
+        if row.phase in ("learning", "done"):
             self._final_pairs = pairs
         return pairs
 
-    def _state(self, row: dict[str, Any] | None = None,
-               queries: list[dict[str, Any]] | None = None,
-               pairs: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    def _state(self, row: SessionRecord | None = None,
+               queries: list[QueryRecord] | None = None,
+               pairs: list[CalibrationPair] | None = None) -> dict[str, Any]:
         row = self._row if row is None else row
-        phase = str(row["phase"])
+        phase = row.phase
         queries = self.store.queries(self.id) if queries is None else queries
-        answered = sum(q["choice"] is not None and q["kind"] == "model" for q in queries)
+        answered = sum(q.learned for q in queries)
         pairs = self._pairs(row) if pairs is None else pairs
         rule = self.config.stop_rule()
         out: dict[str, Any] = {
@@ -420,39 +451,37 @@ class ElicitationSession:
                       "threshold": rule.threshold, "max_queries": rule.max_queries}
                      if rule is not None else {"rule": "fixed", "queries": self.config.queries}),
             "calibration": {
-                "mode": row["calibration_mode"],
+                "mode": row.calibration_mode,
                 "total": self.config.calibration_pairs,
-                "answered": sum(p["level"] is not None for p in pairs),
-                "source": row["calibration_source"],
-                "levels": (json.loads(row["levels_json"])
-                           if row["levels_json"] else None),
+                "answered": sum(p.level is not None for p in pairs),
+                "source": row.calibration_source,
+                "levels": row.levels,
                 "reuse_available": None,
             },
             "pending": None,
             "levels": LEVEL_NAMES,
             "allow_ties": self.config.allow_ties,
-            "consented": row["consented_at"] is not None,
+            "consented": row.consented,
             "warning": self._warning,
             # what follows is not stored yet, and nothing failed: it is on its way
             "preparing": self._warning is None and self._needs_preparing(row, queries, pairs),
         }
         if phase == "calibration-choice":
             earlier = self.store.latest_calibration(self.participant, exclude=self.id)
-            out["calibration"]["reuse_available"] = earlier[0] if earlier else None
+            out["calibration"]["reuse_available"] = earlier.source if earlier else None
         elif phase == "calibration":
-            p = next((p for p in pairs if p["level"] is None), None)
+            p = next((p for p in pairs if p.level is None), None)
             if p is not None:
-                out["pending"] = {"kind": "calibration", "index": int(p["idx"]),
-                                  "score_a": float(p["score_a"]), "score_b": float(p["score_b"])}
+                out["pending"] = {"kind": "calibration", "index": p.idx,
+                                  "score_a": p.score_a, "score_b": p.score_b}
         elif phase == "learning":
-            q = next((q for q in queries if q["choice"] is None), None)
+            q = next((q for q in queries if q.choice is None), None)
             if q is not None:
-                za, zb = json.loads(q["za_json"]), json.loads(q["zb_json"])
-                out["pending"] = {"kind": "query", "index": int(q["idx"]),
-                                  "a": self.task.option(za, q["item_a"]),
-                                  "b": self.task.option(zb, q["item_b"])}
+                out["pending"] = {"kind": "query", "index": q.idx,
+                                  "a": self.task.option(q.za, q.item_a),
+                                  "b": self.task.option(q.zb, q.item_b)}
         elif phase == "done":
-            out["result"] = json.loads(row["result_json"])
+            out["result"] = row.result
         return out
 
     def consistency(self) -> dict[str, Any]:
@@ -460,20 +489,19 @@ class ElicitationSession:
         so a swapped repeat of ``"a"`` must be ``"b"``) and dominated pairs (``attention``:
         answered with the dominating option)."""
         queries = self.store.queries(self.id)
-        by_idx = {int(q["idx"]): q for q in queries}
+        by_idx = {q.idx: q for q in queries}
         same = total = passed = shown = 0
         for q in queries:
-            if q["choice"] is None:
+            if q.choice is None:
                 continue
-            if q["kind"] == "repeat":
+            if q.kind == "repeat" and q.check_of is not None:
                 total += 1
-                original = by_idx[int(q["check_of"])]["choice"]
-                same += q["choice"] == {"a": "b", "b": "a", "tie": "tie"}[str(original)]
-            elif q["kind"] == "dominated":
+                original = by_idx[q.check_of].choice
+                same += q.choice == {"a": "b", "b": "a", "tie": "tie"}[str(original)]
+            elif q.kind == "dominated":
                 shown += 1
-                side = self.task.dominance(json.loads(q["za_json"]), json.loads(q["zb_json"]),
-                                           self.config.monotone)
-                passed += q["choice"] == ("a" if side == 1 else "b")
+                side = self.task.dominance(q.za, q.zb, self.config.monotone)
+                passed += q.choice == ("a" if side == 1 else "b")
         return {"checks": total, "consistent": same,
                 "score": None if total == 0 else same / total,
                 "attention": {"checks": shown, "passed": passed,
@@ -493,6 +521,7 @@ class ElicitationSession:
 
     def submit_calibration_choice(self, mode: object) -> None:
         """:meth:`choose_calibration`'s commit, without what follows (:meth:`prepare`)."""
+        self.check_consent()
         if mode not in ("run", "reuse", "skip"):
             raise BadRequestError(f"mode must be 'run', 'reuse' or 'skip', got {mode!r}")
         if self.config.calibration not in ("ask", mode):
@@ -506,10 +535,10 @@ class ElicitationSession:
             if self.phase == "calibration-choice":  # not made: the configured one failed
                 raise WrongPhaseError(f"session {self.id} could not make the calibration "
                                       "choice; try again")
-            if self._row["calibration_mode"] != mode:
+            if self._row.calibration_mode != mode:
                 raise WrongPhaseError(f"session {self.id} is in phase {self.phase!r}; the "
                                       f"calibration choice was already made "
-                                      f"({self._row['calibration_mode']!r})")
+                                      f"({self._row.calibration_mode!r})")
 
     def _begin(self, mode: str) -> bool:
         """Commits the calibration choice ``mode`` if the session is still choosing: start
@@ -522,14 +551,13 @@ class ElicitationSession:
             if earlier is None:
                 raise WrongPhaseError(f"participant {self.participant!r} has no earlier "
                                       "calibration to reuse")
-            source, gaps, levels = earlier
-            return self._start_learning("calibration-choice", "reuse", source, gaps,
-                                        levels) is True
+            return self._start_learning("calibration-choice", "reuse", earlier.source,
+                                        earlier.gaps, earlier.levels) is True
         return self._start_learning("calibration-choice", "skip", None, [], []) is True
 
     def _ensure_calibration_pair(self) -> None:
         pairs = self.store.calibration_pairs(self.id)
-        if any(p["level"] is None for p in pairs):
+        if any(p.level is None for p in pairs):
             return
         if len(pairs) >= self.config.calibration_pairs:
             self._finish_calibration()
@@ -548,6 +576,7 @@ class ElicitationSession:
     def submit_calibration_answer(self, index: object, level: object) -> bool:
         """:meth:`answer_calibration`'s commit, without what follows; returns whether the
         answer is new (``False``: the same one sent again)."""
+        self.check_consent()
         index = check_index(index, "index")
         level = check_level(level)
         # one transaction under the session row's lock: no lock of this process needed,
@@ -563,16 +592,16 @@ class ElicitationSession:
     def submit_finish_calibration(self) -> None:
         """:meth:`finish_calibration`'s commit (the levels from every stored answer),
         without what follows."""
+        self.check_consent()
         with self.lock:
             self._refresh()
             if self.phase == "calibration":
-                if not any(p["level"] is not None
-                           for p in self.store.calibration_pairs(self.id)):
+                if not any(p.level is not None for p in self.store.calibration_pairs(self.id)):
                     raise WrongPhaseError("answer at least one calibration pair before "
                                           "finishing")
                 self._finish_calibration()
                 self._refresh()
-            if self.phase == "calibration" or self._row["calibration_mode"] != "run":
+            if self.phase == "calibration" or self._row.calibration_mode != "run":
                 raise WrongPhaseError(f"session {self.id} is in phase {self.phase!r}, not "
                                       "calibrating")
 
@@ -582,11 +611,11 @@ class ElicitationSession:
         computed from (else computed again), so an answer committed meanwhile by another
         worker or host is never left out of the levels."""
         while True:
-            pairs = [p for p in self.store.calibration_pairs(self.id) if p["level"] is not None]
+            pairs = [p for p in self.store.calibration_pairs(self.id) if p.level is not None]
             moved = self._start_learning(
-                "calibration", "run", self.id, [float(p["gap"]) for p in pairs],
-                [int(p["level"]) for p in pairs],
-                answered=[(int(p["idx"]), int(p["level"])) for p in pairs])
+                "calibration", "run", self.id, [p.gap for p in pairs],
+                [int(p.level or 0) for p in pairs],
+                answered=[(p.idx, int(p.level or 0)) for p in pairs])
             if moved is not None:
                 return moved
 
@@ -607,9 +636,8 @@ class ElicitationSession:
                 report = {"error": str(e), "used": "the designed levels"}
         else:
             u = self.task.designed_levels(self.config.design).u
-        moved = self.store.settle_levels(
-            self.id, from_phase, mode, source, json.dumps([float(v) for v in u]),
-            None if report is None else json.dumps(report), answered=answered)
+        moved = self.store.settle_levels(self.id, from_phase, mode, source,
+                                         [float(v) for v in u], report, answered=answered)
         if moved is not None:  # by this call or by another worker: read what is stored
             self._refresh()
             self._model, self._model_answers = None, -1
@@ -636,6 +664,7 @@ class ElicitationSession:
     def submit_answer(self, index: object, choice: object, level: object) -> bool:
         """:meth:`answer`'s checks and commit, without what follows (:meth:`prepare`);
         returns whether the answer is new (``False``: the same one sent again)."""
+        self.check_consent()
         index = check_index(index, "query")
         allowed = ("a", "b", "tie") if self.config.allow_ties else ("a", "b")
         if not isinstance(choice, str) or choice.lower() not in allowed:
@@ -651,7 +680,7 @@ class ElicitationSession:
         try:
             return self.store.answer_query(self.id, index, choice, level)
         except (QueryNotAskedError, AlreadyAnsweredError):
-            phase = str(self.store.session(self.id)["phase"])
+            phase = self.store.session(self.id).phase
             if phase != "learning":
                 raise WrongPhaseError(f"session {self.id} is in phase {phase!r}, not asking "
                                       "queries") from None
@@ -663,24 +692,23 @@ class ElicitationSession:
         if self.phase != "learning":
             return
         queries = self.store.queries(self.id)
-        if any(q["choice"] is None for q in queries):
+        if any(q.choice is None for q in queries):
             return  # pending: stored after the stopping rule said "ask more"
-        learned = [q for q in queries if q["kind"] == "model"]
+        learned = [q for q in queries if q.kind == "model"]
         n, idx = len(learned), len(queries)
         model = self.model(queries)
         if self._should_stop(model, n, learned):
             self._finish(model)
             return
         # the checks already asked since the n-th answer
-        since = [q["kind"] for q in queries[int(learned[-1]["idx"]) + 1:]] if learned else [
-            q["kind"] for q in queries]
+        since = [q.kind for q in queries[learned[-1].idx + 1:]] if learned else [
+            q.kind for q in queries]
         if n in self.config.repeat_checks and "repeat" not in since:
             # an earlier query again, sides swapped
             rng = np.random.default_rng(derived_seed(self.seed, 4, n))
             q = learned[int(rng.integers(0, max(n - 1, 1)))]
-            self.store.add_query(self.id, idx, int(q["seed"]), json.loads(q["zb_json"]),
-                                 json.loads(q["za_json"]), q["item_b"], q["item_a"],
-                                 kind="repeat", check_of=int(q["idx"]))
+            self.store.add_query(self.id, idx, q.seed, q.zb, q.za, q.item_b, q.item_a,
+                                 kind="repeat", check_of=q.idx)
             return
         if n in self.config.dominated_checks and "dominated" not in since:
             seed = derived_seed(self.seed, 5, n)
@@ -698,7 +726,7 @@ class ElicitationSession:
         self.store.add_query(self.id, idx, p.seed, za, zb, ia, ib)
 
     def _should_stop(self, model: uupl.PreferenceModel, n: int,
-                     learned: list[dict[str, Any]]) -> bool:
+                     learned: list[QueryRecord]) -> bool:
         rule = self.config.stop_rule()
         if rule is None:
             return n >= self.config.queries
@@ -707,14 +735,14 @@ class ElicitationSession:
         if self._probes is None:
             self._probes = self.task.probes(derived_seed(self.seed, 2, 0))
         drop = rule.variance_drop(model, self._probes)
-        self.store.set_variance_drop(self.id, int(learned[-1]["idx"]), drop)
+        self.store.set_variance_drop(self.id, learned[-1].idx, drop)
         return not rule.should_ask_more(n, drop)
 
     def _finish(self, model: uupl.PreferenceModel) -> None:
         """Ends the session: the result is committed here; the output files follow in
         :meth:`write_outputs`, which the server runs after acknowledging the answer."""
         result = self.result(model)
-        self.store.finish_session(self.id, json.dumps(result))  # no-op if another worker
+        self.store.finish_session(self.id, result)  # no-op if another worker
         self._refresh()                                          # asked a query meanwhile
 
     def outputs_missing(self) -> bool:
@@ -732,13 +760,12 @@ class ElicitationSession:
                 return False
             model = self.model()
             files = outputs.render_outputs(self.store, self.id, self.task, model,
-                                           json.loads(self._row["result_json"]), draw=draw)
+                                           self._row.result or {}, draw=draw)
             self.store.put_files(self.id, files)
             return True
 
     def result(self, model: uupl.PreferenceModel) -> dict[str, Any]:
         """The summary written at the end: best item or point, levels, counts."""
-        report = self._row["calibration_report_json"]
         return {
             "session": self.id,
             "participant": self.participant,
@@ -747,10 +774,10 @@ class ElicitationSession:
             "best": self.task.best(model, seed=derived_seed(self.seed, 2, 1)),
             "ranking": self.task.ranking(model),
             "consistency": self.consistency(),
-            "levels": json.loads(self._row["levels_json"]),
-            "calibration": {"mode": self._row["calibration_mode"],
-                            "source": self._row["calibration_source"],
-                            "report": None if report is None else json.loads(report)},
+            "levels": self._row.levels,
+            "calibration": {"mode": self._row.calibration_mode,
+                            "source": self._row.calibration_source,
+                            "report": self._row.calibration_report},
             "model_coordinates": self.task.spec()["model_coordinates"],
             "bounds": {"lo": list(self.task.lo), "hi": list(self.task.hi)},
         }
@@ -798,13 +825,19 @@ class SessionManager:
     different calibration pairs and first queries; otherwise every session uses ``seed``.
     """
 
-    def __init__(self, store: Repository, task: ElicitTask, config: SessionConfig,
-                 seed: int = 0, per_participant_seeds: bool = True) -> None:
+    def __init__(self, store: Store, task: ElicitTask, config: SessionConfig,
+                 seed: int = 0, per_participant_seeds: bool = True,
+                 enrollment: str = "open", needs_consent: bool = False) -> None:
+        if enrollment not in ENROLLMENTS:
+            raise ElicitError(f"enrollment must be one of {', '.join(ENROLLMENTS)}, got "
+                              f"{enrollment!r}")
         self.store = store
         self.task = task
         self.config = config
         self.seed = seed
         self.per_participant_seeds = per_participant_seeds
+        self.enrollment = enrollment
+        self.needs_consent = needs_consent
         self._sessions: dict[str, ElicitationSession] = {}
         self._tokens: dict[str, str] = {}
         self._lock = threading.Lock()
@@ -817,7 +850,7 @@ class SessionManager:
     def overview(self) -> list[dict[str, Any]]:
         """Every session of the study with its progress, consistency, levels and token.
         Read only: listing never advances a session another worker may be serving."""
-        return [{**r, "consistency": ElicitationSession(self.store, r["id"]).consistency()}
+        return [{**r.as_dict(), "consistency": ElicitationSession(self.store, r.id).consistency()}
                 for r in self.store.sessions()]
 
     def make_links(self, count: int, prefix: object = "p") -> list[dict[str, str]]:
@@ -827,7 +860,7 @@ class SessionManager:
                 not PARTICIPANT_RE.fullmatch(prefix):
             raise BadRequestError(f"prefix must be 1-20 letters, digits, '_' or '-', got "
                                   f"{str(prefix)[:40]!r}")
-        taken = {r["participant_id"] for r in self.store.sessions()}
+        taken = {r.participant for r in self.store.sessions()}
         out: list[dict[str, str]] = []
         width = max(3, len(str(count)))
         k = 0
@@ -837,8 +870,7 @@ class SessionManager:
             if pid in taken:
                 continue
             s = self.start(pid, resume=False)
-            out.append({"participant": pid, "session": s.id,
-                        "token": str(self.store.session(s.id)["token"])})
+            out.append({"participant": pid, "session": s.id, "token": s.token})
         return out
 
     def by_token(self, token: object, recover: bool = True) -> ElicitationSession:
@@ -862,11 +894,46 @@ class SessionManager:
         with self._lock:
             s = self._sessions.get(sid)
             if s is None:
-                s = ElicitationSession(self.store, sid)  # raises if unknown
+                s = ElicitationSession(self.store, sid, self.needs_consent)  # raises if unknown
                 self._sessions[sid] = s
         if recover:
             s.recover()
         return s
+
+    def enroll(self, participant: object = None, external: object = None,
+               key: object = None) -> ElicitationSession:
+        """A participant's start request under the study's enrolment rules: ``open``
+        takes a typed id, ``links`` no start at all (:class:`EnrollmentError`), ``prolific``
+        the ``PROLIFIC_PID`` of ``external`` (Prolific's ids, each a string of at most 100
+        characters). ``key`` (32 URL-safe characters, the page's random key of this start)
+        finds the session of the same start sent again; a session is never found by the
+        participant id alone (:class:`SessionExistsError`). What follows is not prepared
+        here (the web app's preparer does it)."""
+        if self.enrollment == "links":
+            raise EnrollmentError("this study is open through participant links only")
+        if external is not None:
+            if not isinstance(external, dict) or not all(
+                    isinstance(k, str) and isinstance(v, str) and len(v) <= 100
+                    for k, v in external.items()) or set(external) - set(PROLIFIC_KEYS):
+                raise BadRequestError(f"external must map {', '.join(PROLIFIC_KEYS)} to "
+                                      "strings of at most 100 characters")
+        if participant is None and external and external.get("PROLIFIC_PID"):
+            participant = external["PROLIFIC_PID"]
+        if self.enrollment == "prolific":
+            if not external or not external.get("PROLIFIC_PID"):
+                raise EnrollmentError("this study is entered from Prolific (the link "
+                                      "carries PROLIFIC_PID)")
+            participant = external["PROLIFIC_PID"]
+        pid = check_participant_id(participant)
+        if key is not None and not (isinstance(key, str) and TOKEN_RE.fullmatch(key)):
+            raise BadRequestError("key must be 32 letters, digits, '_' or '-'")
+        return self.start(pid, resume=True, external=external or None, exclusive=True,
+                          start_key=key, recover=False)
+
+    def sessions_missing_outputs(self) -> list[str]:
+        """The finished sessions whose output files are not all stored (a worker or server
+        killed before it wrote them), oldest first."""
+        return self.store.sessions_missing_files(outputs.FILES)
 
     def start(self, participant: object, resume: bool = True,
               external: dict[str, str] | None = None,
@@ -897,7 +964,9 @@ class SessionManager:
 
 __all__ = [
     "CALIBRATION_MODES",
+    "ENROLLMENTS",
     "LEVEL_NAMES",
+    "PROLIFIC_KEYS",
     "SCORE_RANGE",
     "CalibrationFunction",
     "ElicitationSession",

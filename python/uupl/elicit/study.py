@@ -52,17 +52,13 @@ from typing import Any
 
 from uupl.elicit import tasks
 from uupl.elicit.errors import ElicitError
-from uupl.elicit.session import SessionConfig
+from uupl.elicit.session import ENROLLMENTS, PROLIFIC_KEYS, SessionConfig
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[import-not-found, unused-ignore]
 
-#: How participants start a session.
-ENROLLMENTS = ("open", "links", "prolific")
-#: The Prolific parameters a study link carries.
-PROLIFIC_KEYS = ("PROLIFIC_PID", "STUDY_ID", "SESSION_ID")
 #: The largest text a study may show (per text).
 MAX_TEXT = 20_000
 

@@ -244,8 +244,8 @@ def _unwritten(manager: SessionManager, participant: str) -> ElicitationSession 
     except ElicitError:
         return None
     for r in reversed(rows):
-        if r["phase"] == "done":
-            s = manager.get(r["id"])
+        if r.phase == "done":
+            s = manager.get(r.id)
             if s.task.spec() == manager.task.spec() and s.outputs_missing():
                 return s
     return None

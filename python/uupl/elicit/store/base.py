@@ -1,11 +1,10 @@
-"""The session records behind one repository interface: SQLite (embedded, the default)
-or PostgreSQL (several workers or machines sharing one study).
+"""The store of a study's records: every statement the session logic needs, written once
+in the SQL both databases speak, returning typed records (:mod:`.records`).
 
-:class:`Repository` holds every statement the session logic needs, written once in the
-SQL both databases speak; :class:`SqliteStore` (one ``uupl.sqlite3`` file in WAL mode per
-data folder) and :class:`PostgresStore` (psycopg 3 with a connection pool) supply the
-connections, the transactions and the per-participant lock. The session logic calls
-these methods and never writes SQL itself. :func:`open_store` picks one.
+:class:`Store` holds the statements; an engine (:mod:`.sqlite`, :mod:`.postgres`) supplies
+the connections, the transactions and the per-participant lock, so a second engine is one
+new module. The session logic calls these methods with typed values and never writes
+SQL, names a column or decodes JSON itself.
 
 Tables: ``participants``; ``sessions`` (task, configuration, seed, phase, levels, the
 participant's secret ``token``, external ids such as Prolific's, consent time);
@@ -34,10 +33,8 @@ from __future__ import annotations
 
 import json
 import os
-import queue
 import re
 import secrets
-import sqlite3
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -50,21 +47,25 @@ from uupl.elicit.errors import (
     BadRequestError,
     ElicitError,
     QueryNotAskedError,
+    SchemaError,
     SessionExistsError,
     UnknownSessionError,
     WrongPhaseError,
 )
+from uupl.elicit.store.records import (
+    Calibration,
+    CalibrationPair,
+    QueryRecord,
+    SessionRecord,
+    SessionSummary,
+)
 
-#: File name of the SQLite database inside the data folder.
-DB_NAME = "uupl.sqlite3"
 #: What a participant id may be made of.
 PARTICIPANT_RE = re.compile(r"^[A-Za-z0-9_-]{1,40}$")
 #: What a session id may be made of: ``<participant>-<n>``; never ``.``, ``/`` or ``..``.
 SESSION_RE = re.compile(r"^[A-Za-z0-9_-]{1,40}-[0-9]{1,6}$")
 #: What a session token looks like (:func:`new_token`: 32 URL-safe characters).
 TOKEN_RE = re.compile(r"^[A-Za-z0-9_-]{32}$")
-#: Idle SQLite connections a store keeps open.
-SQLITE_POOL = 16
 #: The schema version this uupl writes.
 SCHEMA_VERSION = 3
 
@@ -148,12 +149,6 @@ CREATE TABLE IF NOT EXISTS files (
 );
 """
 
-#: Columns a session row may have updated (:meth:`Repository.update_session`).
-SESSION_FIELDS = frozenset({
-    "phase", "calibration_mode", "calibration_source", "levels_json",
-    "calibration_report_json", "finished_at", "result_json", "consented_at"})
-
-
 def now() -> str:
     """The current UTC time as ISO 8601 with milliseconds."""
     return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
@@ -184,16 +179,9 @@ def check_participant_id(participant: object) -> str:
     return participant
 
 
-class SchemaError(ElicitError):
-    """A database this uupl cannot open: written by a newer version, or not ours."""
-
-    status = 500
-    code = "schema"
-
-
-class Repository:
-    """The records of one study; subclasses supply :meth:`connect`, :meth:`transaction`
-    and :meth:`_lock_participant`. Rows come back as dictionaries."""
+class Store:
+    """The records of one study; an engine supplies :meth:`connect`, :meth:`transaction`
+    and :meth:`_lock_participant`. Records come back typed (:mod:`.records`)."""
 
     #: Where the output files are also written as plain files (``None``: only stored).
     data_dir: Path | None = None
@@ -324,14 +312,14 @@ class Repository:
                  phase, calibration_mode, new_token(), ext, start_key))
         return sid
 
-    def session(self, session_id: object) -> dict[str, Any]:
-        """The session's row, or :class:`UnknownSessionError`."""
+    def session(self, session_id: object) -> SessionRecord:
+        """The session, or :class:`UnknownSessionError`."""
         sid = check_session_id(session_id)
         with self.connect() as c:
             row = c.execute("SELECT * FROM sessions WHERE id = ?", (sid,)).fetchone()
         if row is None:
             raise UnknownSessionError(f"no session {sid!r}")
-        return dict(row)
+        return _session(row)
 
     def session_by_token(self, token: object) -> str:
         """The id of the session whose token is ``token``, or :class:`UnknownSessionError`
@@ -344,7 +332,7 @@ class Repository:
             raise UnknownSessionError("no session with this link")
         return str(row["id"])
 
-    def sessions(self, participant: str | None = None) -> list[dict[str, Any]]:
+    def sessions(self, participant: str | None = None) -> list[SessionSummary]:
         """Every session (oldest first) with its answer counts."""
         sql = (
             "SELECT s.id, s.participant_id, s.created_at, s.phase, s.finished_at,"
@@ -360,33 +348,20 @@ class Repository:
             args = (participant,)
         with self.connect() as c:
             rows = c.execute(sql + " ORDER BY s.created_at, s.id", args).fetchall()
-        out = []
-        for r in rows:
-            d = dict(r)
-            d["task"] = json.loads(d.pop("task_json"))["name"]
-            d["answers"] = int(d["answers"])
-            d["calibration_answers"] = int(d["calibration_answers"])
-            d["external"] = json.loads(d.pop("external_json") or "null")
-            d["levels"] = json.loads(d.pop("levels_json") or "null")
-            out.append(d)
-        return out
+        return [SessionSummary(
+            id=str(r["id"]), participant=str(r["participant_id"]),
+            created_at=str(r["created_at"]), phase=str(r["phase"]),
+            finished_at=r["finished_at"], calibration_mode=r["calibration_mode"],
+            task=json.loads(r["task_json"])["name"], token=str(r["token"]),
+            external=_json_or_none(r["external_json"]), levels=_json_or_none(r["levels_json"]),
+            answers=int(r["answers"]), calibration_answers=int(r["calibration_answers"]))
+            for r in rows]
 
     def open_session(self, participant: str, task_spec: dict[str, Any]) -> str | None:
         """The participant's newest unfinished session on the same task, if any."""
         check_participant_id(participant)
         with self.connect() as c:
             return _unfinished(c, participant, task_spec)
-
-    def update_session(self, session_id: str, **fields: Any) -> None:
-        """Sets columns of a session row (names from :data:`SESSION_FIELDS` only),
-        unconditionally: for repairs and tests. The session logic changes a session only
-        through the conditional transitions below."""
-        unknown = set(fields) - SESSION_FIELDS
-        if unknown:
-            raise ValueError(f"not session fields: {sorted(unknown)}")
-        cols = ", ".join(f"{k} = ?" for k in fields)
-        with self.transaction() as c:
-            c.execute(f"UPDATE sessions SET {cols} WHERE id = ?", (*fields.values(), session_id))
 
     def consent(self, session_id: str) -> bool:
         """Records the participant's consent once (the first time wins); returns whether
@@ -405,7 +380,7 @@ class Repository:
                 " id = ? AND phase = 'calibration-choice'", (session_id,)).rowcount) == 1
 
     def settle_levels(self, session_id: str, from_phase: str, mode: str, source: str | None,
-                      levels_json: str, report_json: str | None,
+                      levels: list[float], report: dict[str, Any] | None,
                       answered: list[tuple[int, int]] | None = None) -> bool | None:
         """``from_phase`` (``calibration-choice`` or ``calibration``) -> ``learning`` with
         the session's levels, under the session row's lock in one transaction. With
@@ -420,14 +395,20 @@ class Repository:
                 return None
             c.execute("UPDATE sessions SET phase = 'learning', calibration_mode = ?,"
                       " calibration_source = ?, levels_json = ?, calibration_report_json = ?"
-                      " WHERE id = ?", (mode, source, levels_json, report_json, session_id))
+                      " WHERE id = ?", (mode, source, json.dumps([float(u) for u in levels]),
+                                        None if report is None else json.dumps(report),
+                                        session_id))
             return True
 
     # ------------------------------------------------------------------ calibration
-    def calibration_pairs(self, session_id: str) -> list[dict[str, Any]]:
+    def calibration_pairs(self, session_id: str) -> list[CalibrationPair]:
         """Every calibration pair shown in a session, in order."""
         with self.connect() as c:
-            return [dict(r) for r in c.execute(
+            return [CalibrationPair(
+                idx=int(r["idx"]), xa=float(r["xa"]), xb=float(r["xb"]),
+                score_a=float(r["score_a"]), score_b=float(r["score_b"]), gap=float(r["gap"]),
+                shown_at=str(r["shown_at"]), level=_int_or_none(r["level"]),
+                answered_at=r["answered_at"]) for r in c.execute(
                 "SELECT * FROM calibration_pairs WHERE session_id = ? ORDER BY idx",
                 (session_id,)).fetchall()]
 
@@ -475,9 +456,8 @@ class Repository:
                                    "has another answer")
 
     def latest_calibration(self, participant: str,
-                           exclude: str | None = None) -> tuple[str, list[float], list[int]] | None:
-        """The newest session of ``participant`` that calibrated with its own answers:
-        ``(session id, gaps, levels)``."""
+                           exclude: str | None = None) -> Calibration | None:
+        """The newest session of ``participant`` that calibrated with its own answers."""
         with self.connect() as c:
             rows = c.execute(
                 "SELECT id FROM sessions WHERE participant_id = ? AND calibration_mode = 'run'"
@@ -488,20 +468,25 @@ class Repository:
                     "SELECT gap, level FROM calibration_pairs WHERE session_id = ?"
                     " AND level IS NOT NULL ORDER BY idx", (r["id"],)).fetchall()
                 if pairs:
-                    return (str(r["id"]), [float(p["gap"]) for p in pairs],
-                            [int(p["level"]) for p in pairs])
+                    return Calibration(str(r["id"]), [float(p["gap"]) for p in pairs],
+                                       [int(p["level"]) for p in pairs])
         return None
 
     # ------------------------------------------------------------------ queries
-    def queries(self, session_id: str) -> list[dict[str, Any]]:
+    def queries(self, session_id: str) -> list[QueryRecord]:
         """Every query shown in a session, in order (attention checks included)."""
         with self.connect() as c:
-            rows = [dict(r) for r in c.execute(
-                "SELECT * FROM queries WHERE session_id = ? ORDER BY idx",
-                (session_id,)).fetchall()]
-        for r in rows:
-            r["seed"] = int(r["seed"]) % 2**64  # stored as a signed 64-bit integer
-        return rows
+            rows = c.execute("SELECT * FROM queries WHERE session_id = ? ORDER BY idx",
+                             (session_id,)).fetchall()
+        return [QueryRecord(
+            idx=int(r["idx"]), seed=int(r["seed"]) % 2**64,  # stored as signed 64-bit
+            za=[float(v) for v in json.loads(r["za_json"])],
+            zb=[float(v) for v in json.loads(r["zb_json"])],
+            item_a=_int_or_none(r["item_a"]), item_b=_int_or_none(r["item_b"]),
+            shown_at=str(r["shown_at"]), choice=r["choice"], level=_int_or_none(r["level"]),
+            answered_at=r["answered_at"],
+            variance_drop=None if r["variance_drop"] is None else float(r["variance_drop"]),
+            kind=str(r["kind"]), check_of=_int_or_none(r["check_of"])) for r in rows]
 
     def add_query(self, session_id: str, idx: int, seed: int, za: list[float], zb: list[float],
                   item_a: int | None, item_b: int | None, kind: str = "model",
@@ -520,7 +505,7 @@ class Repository:
                 (idx, _signed64(seed), json.dumps(za), json.dumps(zb), item_a, item_b, now(),
                  kind, check_of, session_id))
 
-    def finish_session(self, session_id: str, result_json: str) -> bool:
+    def finish_session(self, session_id: str, result: dict[str, Any]) -> bool:
         """Ends a learning session with its result, unless a query is pending (another
         worker asked one) or it has ended already; returns whether this call ended it."""
         with self.transaction() as c:
@@ -529,7 +514,7 @@ class Repository:
                 "UPDATE sessions SET phase = 'done', finished_at = ?, result_json = ? WHERE"
                 " id = ? AND phase = 'learning' AND NOT EXISTS (SELECT 1 FROM queries q WHERE"
                 " q.session_id = ? AND q.choice IS NULL)",
-                (now(), result_json, session_id, session_id)).rowcount) == 1
+                (now(), json.dumps(result), session_id, session_id)).rowcount) == 1
 
     def answer_query(self, session_id: str, idx: int, choice: str, level: int) -> bool:
         """Stores the answer to query ``idx`` in one conditional statement; returns
@@ -665,225 +650,22 @@ def _unfinished(c: Any, participant: str, task_spec: dict[str, Any]) -> str | No
     return None
 
 
-def _dict_row(cursor: sqlite3.Cursor, row: tuple[Any, ...]) -> dict[str, Any]:
-    return {d[0]: v for d, v in zip(cursor.description, row, strict=True)}
+def _json_or_none(text: str | None) -> Any:
+    return None if text is None else json.loads(text)
 
 
-class SqliteStore(Repository):
-    """The embedded default: one SQLite database (WAL mode) in a data folder, created on
-    first use. Every write runs in its own ``BEGIN IMMEDIATE`` transaction with
-    ``synchronous=FULL``; connections wait up to 30 s for a busy database, so several
-    threads or processes may share one folder."""
-
-    def __init__(self, data_dir: str | Path) -> None:
-        self._pool: queue.LifoQueue[sqlite3.Connection] = queue.LifoQueue(SQLITE_POOL)
-        self._write_lock = threading.Lock()
-        self.data_dir = Path(data_dir).resolve()
-        self.data_dir.mkdir(parents=True, exist_ok=True)
-        self.path = self.data_dir / DB_NAME
-        with self.connect() as c:
-            mode = c.execute("PRAGMA journal_mode=WAL").fetchone()["journal_mode"]
-            if str(mode).lower() != "wal":
-                raise SchemaError(f"{self.path}: SQLite refused WAL mode ({mode})")
-        self._migrate()
-
-    def describe(self) -> str:
-        """The database file."""
-        return str(self.path)
-
-    def _migrate(self) -> None:
-        """Creates the tables of a new database, or brings an older one to
-        :data:`SCHEMA_VERSION` (see the module's docstring), in one transaction."""
-        with self.transaction() as c:
-            version = int(c.execute("PRAGMA user_version").fetchone()["user_version"])
-            self._check_version(version)
-            if version == SCHEMA_VERSION:
-                return
-            old = c.execute("SELECT sql FROM sqlite_master WHERE type = 'table' AND "
-                            "name = 'queries'").fetchone()
-            if old is not None and "'tie'" not in str(old["sql"]):
-                # version 1: rebuild `queries` with the wider CHECK, copying every row
-                c.execute("ALTER TABLE queries RENAME TO queries_v1")
-                c.execute(_statement("queries"))
-                cols = ("session_id, idx, seed, za_json, zb_json, item_a, item_b, shown_at,"
-                        " choice, level, answered_at, variance_drop")
-                c.execute(f"INSERT INTO queries ({cols}) SELECT {cols} FROM queries_v1")
-                c.execute("DROP TABLE queries_v1")
-            if old is not None:  # version 2 (or 1, rebuilt above): the version-3 columns
-                _add_columns(c, "sessions", ("token TEXT", "external_json TEXT",
-                                             "consented_at TEXT", "start_key TEXT"))
-                _add_columns(c, "queries", (
-                    "kind TEXT NOT NULL DEFAULT 'model' CHECK (kind IN ('model', 'repeat',"
-                    " 'dominated'))",
-                    "check_of INTEGER"))
-            self._create(c)
-            c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
-
-    @contextmanager
-    def connect(self) -> Iterator[sqlite3.Connection]:
-        """A connection in autocommit mode (transactions are explicit), from a pool: one
-        is opened only when every pooled one is in use, and at most
-        :data:`SQLITE_POOL` idle ones are kept (the rest are closed)."""
-        try:
-            c = self._pool.get_nowait()
-        except queue.Empty:
-            c = sqlite3.connect(self.path, timeout=30.0, isolation_level=None,
-                                check_same_thread=False)
-            c.row_factory = _dict_row
-            c.execute("PRAGMA foreign_keys=ON")
-            c.execute("PRAGMA synchronous=FULL")
-        try:
-            yield c
-        finally:
-            if c.in_transaction:  # never hand on a connection inside a transaction
-                c.rollback()
-            try:
-                self._pool.put_nowait(c)
-            except queue.Full:
-                c.close()
-
-    @contextmanager
-    def transaction(self) -> Iterator[sqlite3.Connection]:
-        """A write transaction (``BEGIN IMMEDIATE``), committed on success. The threads of
-        one process queue for it on a lock, in order, rather than in SQLite's busy
-        handler, whose sleeps grow while it waits."""
-        with self._write_lock, self.connect() as c:
-            c.execute("BEGIN IMMEDIATE")
-            try:
-                yield c
-                c.execute("COMMIT")
-            except BaseException:
-                if c.in_transaction:
-                    c.execute("ROLLBACK")
-                raise
-
-    def close(self) -> None:
-        """Closes the pooled connections (the next use opens new ones)."""
-        while True:
-            try:
-                self._pool.get_nowait().close()
-            except queue.Empty:
-                return
+def _int_or_none(value: Any) -> int | None:
+    return None if value is None else int(value)
 
 
-def _statement(table: str) -> str:
-    for statement in SCHEMA.split(";"):
-        if f"CREATE TABLE IF NOT EXISTS {table} (" in statement:
-            return statement
-    raise KeyError(table)
-
-
-def _add_columns(c: sqlite3.Connection, table: str, columns: tuple[str, ...]) -> None:
-    have = {r["name"] for r in c.execute(f"PRAGMA table_info({table})").fetchall()}
-    for col in columns:
-        if col.split()[0] not in have:
-            c.execute(f"ALTER TABLE {table} ADD COLUMN {col}")
-
-
-class _PgConnection:
-    """A psycopg connection that takes ``?`` placeholders, as the shared SQL is written."""
-
-    def __init__(self, conn: Any) -> None:
-        self.conn = conn
-
-    def execute(self, sql: str, args: tuple[Any, ...] = ()) -> Any:
-        return self.conn.execute(sql.replace("?", "%s"), args)
-
-
-class PostgresStore(Repository):
-    """A study's records in PostgreSQL (psycopg 3, a pool of connections), so several
-    workers, on one machine or several, share one study.
-
-    ``dsn`` is a libpq connection string or URL (``postgresql://user@host:port/db``). The
-    schema is created on first use, and its version is checked in ``meta``; output files
-    are stored in the database, and also written under ``data_dir`` if one is given.
-    Sessions of one participant are created under a transaction-scoped advisory lock.
-    """
-
-    blob_type = "BYTEA"
-    _for_update = " FOR UPDATE"
-
-    def __init__(self, dsn: str, data_dir: str | Path | None = None,
-                 max_connections: int = 8) -> None:
-        try:
-            import psycopg
-            from psycopg.rows import dict_row
-            from psycopg_pool import ConnectionPool
-        except ImportError as e:
-            raise ElicitError("PostgreSQL needs psycopg 3 and psycopg-pool: pip install "
-                              "'uupl[postgres]'") from e
-        self.dsn = dsn
-        self.data_dir = None if data_dir is None else Path(data_dir).resolve()
-        try:
-            info = psycopg.conninfo.conninfo_to_dict(dsn)
-        except psycopg.ProgrammingError as e:
-            raise ElicitError(f"--database: not a PostgreSQL connection string ({e})") from None
-        self._where = (f"postgresql://{info.get('host', 'localhost')}:{info.get('port', 5432)}"
-                       f"/{info.get('dbname', '')}")
-        self._pool = ConnectionPool(dsn, min_size=1, max_size=max_connections, open=False,
-                                    kwargs={"row_factory": dict_row, "autocommit": True})
-        try:
-            self._pool.open(wait=True, timeout=10.0)
-        except psycopg.Error as e:  # psycopg_pool.PoolTimeout is one too
-            self._pool.close()
-            raise ElicitError(f"cannot connect to {self._where}: {e}") from None
-        self._migrate()
-
-    def describe(self) -> str:
-        """The server and database (no user or password)."""
-        return self._where
-
-    def close(self) -> None:
-        """Closes the pool."""
-        self._pool.close()
-
-    def _migrate(self) -> None:
-        with self.transaction() as c:
-            c.execute("SELECT pg_advisory_xact_lock(727110)")  # one migrating worker
-            exists = c.execute("SELECT to_regclass('meta') IS NOT NULL AS t").fetchone()["t"]
-            if exists:
-                row = c.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
-                self._check_version(int(row["value"]) if row else 0)
-            self._create(c)
-
-    @contextmanager
-    def connect(self) -> Iterator[_PgConnection]:
-        """A pooled connection in autocommit mode."""
-        with self._pool.connection() as conn:
-            yield _PgConnection(conn)
-
-    @contextmanager
-    def transaction(self) -> Iterator[_PgConnection]:
-        """A transaction on a pooled connection, committed on success."""
-        with self._pool.connection() as conn, conn.transaction():
-            yield _PgConnection(conn)
-
-    @contextmanager
-    def write(self) -> Iterator[_PgConnection]:
-        """A pooled connection in autocommit mode: each statement commits by itself."""
-        with self.connect() as c:
-            yield c
-
-    def _lock_participant(self, c: Any, participant: str) -> None:
-        c.execute("SELECT pg_advisory_xact_lock(hashtext(?))", (participant,))
-
-
-#: The embedded default's historical name.
-Store = SqliteStore
-
-def open_store(data: str | Path | None = None, database: str | None = None) -> Repository:
-    """The repository a command names: PostgreSQL for a ``postgresql://`` (or
-    ``postgres://``) ``database``, else SQLite in the data folder ``data``."""
-    if database:
-        if not re.match(r"^postgres(ql)?://", database):
-            raise ElicitError(f"--database must be a postgresql:// URL, got "
-                              f"{database.split('@')[-1][:60]!r}")
-        return PostgresStore(database, data_dir=data)
-    if data is None:
-        raise ElicitError("give a data folder (--data) or a database (--database)")
-    return SqliteStore(data)
-
-
-__all__ = ["DB_NAME", "SCHEMA_VERSION", "PostgresStore", "Repository", "SchemaError",
-           "SqliteStore", "Store", "check_participant_id", "check_session_id", "new_token",
-           "now", "open_store"]
+def _session(r: Any) -> SessionRecord:
+    """A ``sessions`` row as its record."""
+    return SessionRecord(
+        id=str(r["id"]), participant=str(r["participant_id"]), created_at=str(r["created_at"]),
+        task=json.loads(r["task_json"]), config=json.loads(r["config_json"]),
+        seed=int(r["seed"]), phase=str(r["phase"]), calibration_mode=r["calibration_mode"],
+        calibration_source=r["calibration_source"], levels=_json_or_none(r["levels_json"]),
+        calibration_report=_json_or_none(r["calibration_report_json"]),
+        finished_at=r["finished_at"], result=_json_or_none(r["result_json"]),
+        token=str(r["token"]), external=_json_or_none(r["external_json"]),
+        consented_at=r["consented_at"], start_key=r["start_key"])

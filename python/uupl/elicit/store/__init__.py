@@ -1,0 +1,66 @@
+"""The session records behind one :class:`Store` interface: SQLite (embedded, the
+default; :mod:`.sqlite`) or PostgreSQL (several workers or machines sharing one study;
+:mod:`.postgres`). :func:`open_store` picks one; records are typed (:mod:`.records`).
+
+Tables: ``participants``; ``sessions`` (task, configuration, seed, phase, levels, the
+participant's secret ``token``, external ids such as Prolific's, consent time);
+``calibration_pairs`` (each pair shown in the calibration wizard, its scores and the
+chosen level); ``queries`` (each query shown, in model coordinates, and its answer with
+timestamps: ``choice`` is ``'a'``, ``'b'`` or ``'tie'``; ``kind`` is ``'model'`` for a
+query the model learns from, ``'repeat'`` for a consistency check that asks the earlier
+query ``check_of`` again with its sides swapped, ``'dominated'`` for an attention check
+whose one option dominates the other); ``snapshots`` (the model's versioned JSON after
+every answer); ``files`` (a finished session's output files); ``meta`` (the schema
+version and the study's admin token).
+
+A row for a pair or query is written *before* it is shown, and an answer is committed
+before it is acknowledged, so a killed process resumes with the same pending query and
+loses no answer. Every write is one transaction; an answer is an ``UPDATE ... WHERE
+choice IS NULL``, so two workers answering the same query at once store it once.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from uupl.elicit.errors import ElicitError, SchemaError
+from uupl.elicit.store.base import (
+    PARTICIPANT_RE,
+    SCHEMA_VERSION,
+    SESSION_RE,
+    TOKEN_RE,
+    Store,
+    check_participant_id,
+    check_session_id,
+    new_token,
+    now,
+)
+from uupl.elicit.store.postgres import PostgresStore
+from uupl.elicit.store.records import (
+    Calibration,
+    CalibrationPair,
+    QueryRecord,
+    SessionRecord,
+    SessionSummary,
+)
+from uupl.elicit.store.sqlite import DB_NAME, SqliteStore
+
+
+def open_store(data: str | Path | None = None, database: str | None = None) -> Store:
+    """The store a command names: PostgreSQL for a ``postgresql://`` (or ``postgres://``)
+    ``database``, else SQLite in the data folder ``data``."""
+    if database:
+        if not re.match(r"^postgres(ql)?://", database):
+            raise ElicitError(f"--database must be a postgresql:// URL, got "
+                              f"{database.split('@')[-1][:60]!r}")
+        return PostgresStore(database, data_dir=data)
+    if data is None:
+        raise ElicitError("give a data folder (--data) or a database (--database)")
+    return SqliteStore(data)
+
+
+__all__ = ["DB_NAME", "PARTICIPANT_RE", "SCHEMA_VERSION", "SESSION_RE", "TOKEN_RE",
+           "Calibration", "CalibrationPair", "PostgresStore", "QueryRecord", "SchemaError",
+           "SessionRecord", "SessionSummary", "SqliteStore", "Store", "check_participant_id",
+           "check_session_id", "new_token", "now", "open_store"]

@@ -1,0 +1,100 @@
+"""The shared engine: a study's records in PostgreSQL (psycopg 3, a pool of
+connections), so several workers, on one machine or several, share one study."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from uupl.elicit.errors import ElicitError
+from uupl.elicit.store.base import Store
+
+
+class _PgConnection:
+    """A psycopg connection that takes ``?`` placeholders, as the shared SQL is written."""
+
+    def __init__(self, conn: Any) -> None:
+        self.conn = conn
+
+    def execute(self, sql: str, args: tuple[Any, ...] = ()) -> Any:
+        return self.conn.execute(sql.replace("?", "%s"), args)
+
+
+class PostgresStore(Store):
+    """A study's records in PostgreSQL (psycopg 3, a pool of connections), so several
+    workers, on one machine or several, share one study.
+
+    ``dsn`` is a libpq connection string or URL (``postgresql://user@host:port/db``). The
+    schema is created on first use, and its version is checked in ``meta``; output files
+    are stored in the database, and also written under ``data_dir`` if one is given.
+    Sessions of one participant are created under a transaction-scoped advisory lock.
+    """
+
+    blob_type = "BYTEA"
+    _for_update = " FOR UPDATE"
+
+    def __init__(self, dsn: str, data_dir: str | Path | None = None,
+                 max_connections: int = 8) -> None:
+        try:
+            import psycopg
+            from psycopg.rows import dict_row
+            from psycopg_pool import ConnectionPool
+        except ImportError as e:
+            raise ElicitError("PostgreSQL needs psycopg 3 and psycopg-pool: pip install "
+                              "'uupl[postgres]'") from e
+        self.dsn = dsn
+        self.data_dir = None if data_dir is None else Path(data_dir).resolve()
+        try:
+            info = psycopg.conninfo.conninfo_to_dict(dsn)
+        except psycopg.ProgrammingError as e:
+            raise ElicitError(f"--database: not a PostgreSQL connection string ({e})") from None
+        self._where = (f"postgresql://{info.get('host', 'localhost')}:{info.get('port', 5432)}"
+                       f"/{info.get('dbname', '')}")
+        self._pool = ConnectionPool(dsn, min_size=1, max_size=max_connections, open=False,
+                                    kwargs={"row_factory": dict_row, "autocommit": True})
+        try:
+            self._pool.open(wait=True, timeout=10.0)
+        except psycopg.Error as e:  # psycopg_pool.PoolTimeout is one too
+            self._pool.close()
+            raise ElicitError(f"cannot connect to {self._where}: {e}") from None
+        self._migrate()
+
+    def describe(self) -> str:
+        """The server and database (no user or password)."""
+        return self._where
+
+    def close(self) -> None:
+        """Closes the pool."""
+        self._pool.close()
+
+    def _migrate(self) -> None:
+        with self.transaction() as c:
+            c.execute("SELECT pg_advisory_xact_lock(727110)")  # one migrating worker
+            exists = c.execute("SELECT to_regclass('meta') IS NOT NULL AS t").fetchone()["t"]
+            if exists:
+                row = c.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
+                self._check_version(int(row["value"]) if row else 0)
+            self._create(c)
+
+    @contextmanager
+    def connect(self) -> Iterator[_PgConnection]:
+        """A pooled connection in autocommit mode."""
+        with self._pool.connection() as conn:
+            yield _PgConnection(conn)
+
+    @contextmanager
+    def transaction(self) -> Iterator[_PgConnection]:
+        """A transaction on a pooled connection, committed on success."""
+        with self._pool.connection() as conn, conn.transaction():
+            yield _PgConnection(conn)
+
+    @contextmanager
+    def write(self) -> Iterator[_PgConnection]:
+        """A pooled connection in autocommit mode: each statement commits by itself."""
+        with self.connect() as c:
+            yield c
+
+    def _lock_participant(self, c: Any, participant: str) -> None:
+        c.execute("SELECT pg_advisory_xact_lock(hashtext(?))", (participant,))

@@ -193,8 +193,10 @@ def plot_learned(path: str | Path | io.BytesIO, task: ElicitTask, model: uupl.Pr
     """A PNG of the learned function with its unified standard deviation: a curve with a
     two-std band (1-D), mean and std maps (2-D), one slice per feature through the best
     point (more features) or the items ranked by mean (items)."""
+    from uupl.elicit.tasks import ItemTask
+
     pts = task.to_raw(model.points) if len(model) else np.zeros((0, task.dim))
-    if task.kind == "items":
+    if isinstance(task, ItemTask):
         mean, var = model.predict(task.item_matrix())
         order = np.argsort(-mean, kind="stable")[:TOP_ITEMS]
         fig, ax = _subplots(figsize=(7.5, 0.3 * len(order) + 1.4), constrained_layout=True)

@@ -182,7 +182,9 @@ def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
             assert page.inner_text("#cal-k") == "5 of 5"
             page.click("#cal-finish")  # four answers are enough: end the wizard early
             page.wait_for_selector("#query:not(.hidden)")
-            assert "session e2e-01-1" in page.inner_text("#meta")
+            # no ids or developer words reach the participant: the title and the page
+            assert "e2e-01" not in page.inner_text("body")
+            assert page.inner_text("#title") == "Table study"
             assert page.is_hidden("#choose-tie")  # no "no preference" without --allow-ties
             for k in range(10):
                 idx, a, b = pending(page)
@@ -210,7 +212,8 @@ def test_browser_session_survives_a_server_kill(tmp_path: Path) -> None:
             page.click("#choose-a")
             page.click("#send")
             page.wait_for_selector("#error:not(.hidden)")
-            assert page.inner_text("#count").startswith("answers: 10 ")
+            assert page.get_attribute("#count", "data-answers") == "10"
+            assert page.inner_text("#count").startswith("Page ")
 
             server = Server([*args, "--port", str(server.port)])
             page.reload()

@@ -37,22 +37,26 @@ def test_sessions_and_export(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
 
     out = tmp_path / "export"
     assert cli.main(["export", "p1-1", "--data", str(data), "--out", str(out)]) == 0
-    assert "p1-1-answers.csv" in capsys.readouterr().out
-    answers = list(csv.DictReader((out / "p1-1-answers.csv").open()))
+    assert "sessions/p1-1/answers.csv" in capsys.readouterr().out
+    # the server's layout: one folder per session, the same names
+    answers = list(csv.DictReader((out / "sessions/p1-1/answers.csv").open()))
     assert [(a["choice"], a["level"], a["level_name"]) for a in answers] == [
         ("a", "1", "very confident"), ("b", "2", "confident"), ("a", "3", "uncertain")]
     assert all(a["answered_at"] >= a["shown_at"] for a in answers)
     assert all(10.0 <= float(a["a_temperature"]) <= 26.0 for a in answers)
-    rec = json.loads((out / "p1-1.json").read_text())
+    rec = json.loads((out / "sessions/p1-1/record.json").read_text())
+    served = data / "sessions" / "p1-1"
+    for name in ("model.json", "result.json", "learned.png"):
+        assert (out / "sessions/p1-1" / name).read_bytes() == (served / name).read_bytes()
     assert rec["id"] == "p1-1" and rec["phase"] == "done" and len(rec["queries"]) == 3
     assert rec["model"]["format"] == "uupl-model" and rec["snapshots"] == 3
     assert rec["result"]["best"]["features"]["temperature"] >= 10.0
     # an unfinished session exports what it has, pending query included
     assert cli.main(["export", "p2-1", "--data", str(data), "--out", str(out),
                      "--format", "json"]) == 0
-    rec2 = json.loads((out / "p2-1.json").read_text())
+    rec2 = json.loads((out / "sessions/p2-1/record.json").read_text())
     assert [q["choice"] for q in rec2["queries"]] == ["b", None]
-    assert not (out / "p2-1-answers.csv").exists()
+    assert not (out / "sessions/p2-1/answers.csv").exists()
 
 
 @pytest.mark.parametrize("argv", [
@@ -133,7 +137,8 @@ def test_links_and_export_all(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
     answered = [r for r in study if r["answered_at"]]
     assert [(r["session"], r["choice"], r["level"]) for r in answered] == [
         ("q1-1", "a", "1"), ("q1-1", "b", "2")]
-    assert (out / "q1-1-answers.csv").is_file() and (out / "p003-1.json").is_file()
+    assert (out / "sessions/q1-1/answers.csv").is_file()
+    assert (out / "sessions/p003-1/record.json").is_file()
     assert cli.main(["export", "--data", str(data)]) == 2
     assert "--all" in capsys.readouterr().err
 

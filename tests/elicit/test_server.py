@@ -412,18 +412,25 @@ def test_consent_completion_code_and_redirect(serve: Any, rows: Any) -> None:
         "redirect": "https://app.prolific.com/submissions/complete?cc=C0DE42"}
 
 
-def test_prolific_enrolment(serve: Any, rows: Any) -> None:
-    client = serve(enrollment="prolific")
+@pytest.mark.parametrize("returning", ["resume", "restart", "refuse"])
+def test_prolific_enrolment(serve: Any, rows: Any, returning: str) -> None:
+    client = serve(enrollment="prolific", returning=returning)
     ext = {"PROLIFIC_PID": "5f0c0a1b2c3d4e5f6a7b8c9d", "STUDY_ID": "s1", "SESSION_ID": "x1"}
     expect_error(client, "POST", "/api/sessions", {"participant": "p1"}, 403, "enrollment",
                  rows)
     status, st = client.post("/api/sessions", {"external": ext})
     assert status == 200 and st["participant"] == ext["PROLIFIC_PID"]
-    # the same Prolific visit reloaded gets its session back; another visit does not
+    # the same Prolific visit reloaded gets its session back
     status, again = client.post("/api/sessions", {"external": ext})
     assert status == 200 and again["token"] == st["token"]
-    expect_error(client, "POST", "/api/sessions", {"external": {**ext, "SESSION_ID": "x2"}},
-                 409, "session_exists", rows)
+    # a new visit (a new SESSION_ID) resumes, restarts or is refused, as the study says
+    other = {"external": {**ext, "SESSION_ID": "x2"}}
+    if returning == "refuse":
+        expect_error(client, "POST", "/api/sessions", other, 409, "session_exists", rows)
+    else:
+        status, back = client.post("/api/sessions", other)
+        assert status == 200
+        assert (back["token"] == st["token"]) == (returning == "resume")
     assert client.app.state.elicit.store.sessions()[0].external == ext
 
 

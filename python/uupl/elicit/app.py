@@ -52,6 +52,7 @@ import base64
 import contextlib
 import hashlib
 import hmac
+import io
 import ipaddress
 import json
 import logging
@@ -93,7 +94,7 @@ from uupl.elicit.errors import (
 )
 from uupl.elicit.session import LEVEL_NAMES, ElicitationSession, SessionManager
 from uupl.elicit.store import Store, open_store
-from uupl.elicit.study import Study, load_study, study_from_args
+from uupl.elicit.study import Study, StudyFileError, load_study, study_from_args
 
 LOG = logging.getLogger("uupl.elicit")
 
@@ -341,13 +342,12 @@ class ElicitApp:
     """The routes of one study over one repository (see the module's docstring)."""
 
     def __init__(self, study: Study, store: Store, allowed_hosts: Sequence[str] = (),
-                 bound_host: str = "127.0.0.1") -> None:
+                 bound_host: str = "127.0.0.1", pilot: bool = False,
+                 new_version: bool = False) -> None:
+        check_study_version(store, study, new_version)
         self.study = study
         self.store = store
-        self.manager = SessionManager(store, study.task, study.config, seed=study.seed,
-                                      per_participant_seeds=study.per_participant_seeds,
-                                      enrollment=study.enrollment,
-                                      needs_consent=bool(study.consent))
+        self.manager = SessionManager.for_study(store, study, pilot=pilot)
         self.any_host = "*" in allowed_hosts
         self.allowed = {h.strip().lower() for h in allowed_hosts if h.strip() and h != "*"}
         self.loopback_only = is_loopback(bound_host) and not self.any_host
@@ -520,6 +520,8 @@ class ElicitApp:
         if st["phase"] == "done":
             st["completion"] = self.study.completion()
             st["debrief"] = self.study.debrief
+        elif st["phase"] == "declined":
+            st["declined"] = self.study.declined()
         return st
 
     # ------------------------------------------------------------------ participant routes
@@ -574,6 +576,41 @@ class ElicitApp:
         s.submit_answer(body.get("query"), body.get("choice"), body.get("level"))
         return Then(s)
 
+    def responses(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
+        s = self.session(p)
+        s.submit_questions(body.get("step"), body.get("answers"))
+        return Then(s)
+
+    def decline(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
+        s = self.session(p)
+        s.decline()
+        return Then(s, force=False)
+
+    def admin_report(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Response:
+        # the study report (`uupl report`) of every non-pilot, non-excluded session, zipped
+        import tempfile
+        import zipfile
+
+        from uupl.report import build_report
+
+        with tempfile.TemporaryDirectory(prefix="uupl-report-") as tmp:
+            out = Path(tmp) / "report"
+            build_report(self.store, out)
+            buf = io.BytesIO()
+            with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+                for f in sorted(out.rglob("*")):
+                    if f.is_file():
+                        z.write(f, f.relative_to(out.parent).as_posix())
+        headers = {**_HEADERS, "Content-Disposition": 'attachment; filename="report.zip"'}
+        return Response(buf.getvalue(), headers=headers, media_type="application/zip")
+
+    def admin_exclude(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
+        excluded = body.get("excluded", True)
+        if not isinstance(excluded, bool):
+            raise BadRequestError(f"excluded must be true or false, got {excluded!r}")
+        self.store.set_excluded(p["sid"], excluded)
+        return {"session": p["sid"], "excluded": excluded}
+
     def learned_map(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
         if not self.study.show_map:
             raise MapHiddenError("this study does not show the learned function")
@@ -624,8 +661,34 @@ class ElicitApp:
         return Response(content, headers=_HEADERS, media_type=_FILE_TYPES[Path(name).suffix])
 
 
+def check_study_version(store: Store, study: Study, new_version: bool = False) -> None:
+    """Refuses a study file whose content differs from the one the database's sessions
+    were started under (:class:`~uupl.elicit.study.StudyFileError`), unless
+    ``new_version``: then its ``version`` must differ from theirs, so every export row
+    tells the two apart. Sessions started from command-line flags carry no hash and
+    are not compared."""
+    if study.file_hash is None:
+        return
+    stored = store.study_versions()
+    others = [(v, h, n) for v, h, n in stored if h is not None and h != study.file_hash]
+    if not others or any(h == study.file_hash for _, h, _ in stored):
+        return  # the database's only content, or a version started before
+    seen = ", ".join(f"version {v!r} ({n} session{'s' if n != 1 else ''})"
+                     for v, _, n in others)
+    if not new_version:
+        raise StudyFileError(
+            f"{store.describe()} holds sessions of another content of this study ({seen});"
+            " give --new-version to start a new version (change `version` in the file), "
+            "or serve the file those sessions were started under")
+    if any(v == study.version for v, _, _ in others):
+        raise StudyFileError(
+            f"the study file changed but its version is still {study.version!r}, as in "
+            f"{store.describe()}; set a new `version` in the file")
+
+
 def create_app(study: Study | None = None, store: Store | None = None, *,
-               allowed_hosts: Sequence[str] = (), bound_host: str = "127.0.0.1") -> GuardedApp:
+               allowed_hosts: Sequence[str] = (), bound_host: str = "127.0.0.1",
+               pilot: bool = False, new_version: bool = False) -> GuardedApp:
     """The ASGI app of one study; with no arguments, configured from the environment (see
     the module's docstring), so ``uvicorn --factory uupl.elicit.app:create_app`` and
     every worker of ``uupl serve --workers N`` build the same app."""
@@ -646,7 +709,10 @@ def create_app(study: Study | None = None, store: Store | None = None, *,
         hosts = env.get("UUPL_ALLOWED_HOSTS", "")
         allowed_hosts = [h for h in hosts.split(",") if h.strip()] or allowed_hosts
         bound_host = env.get("UUPL_BOUND_HOST", bound_host)
-    app = ElicitApp(study, store, allowed_hosts=allowed_hosts, bound_host=bound_host)
+        pilot = pilot or bool(args.get("pilot")) or env.get("UUPL_PILOT") == "1"
+        new_version = new_version or bool(args.get("new_version"))
+    app = ElicitApp(study, store, allowed_hosts=allowed_hosts, bound_host=bound_host,
+                    pilot=pilot, new_version=new_version)
     r = app.route
     page = _static("index.html")
     admin_page = _static("admin.html")
@@ -672,6 +738,8 @@ def create_app(study: Study | None = None, store: Store | None = None, *,
         Route("/api/sessions/{token}/calibration/finish", r(app.calibration_finish),
               methods=["POST"]),
         Route("/api/sessions/{token}/answers", r(app.answer), methods=["POST"]),
+        Route("/api/sessions/{token}/responses", r(app.responses), methods=["POST"]),
+        Route("/api/sessions/{token}/decline", r(app.decline), methods=["POST"]),
         Route("/api/sessions/{token}/map", r(app.learned_map), methods=["GET"]),
         Route("/api/sessions/{token}/items/{item}/image", r(app.image, raw=True),
               methods=["GET"]),
@@ -681,8 +749,12 @@ def create_app(study: Study | None = None, store: Store | None = None, *,
         Route("/api/admin/links", r(app.admin_links, admin=True), methods=["POST"]),
         Route("/api/admin/export.csv", r(app.admin_export, admin=True, raw=True),
               methods=["GET"]),
+        Route("/api/admin/report.zip", r(app.admin_report, admin=True, raw=True),
+              methods=["GET"]),
         Route("/api/admin/sessions/{sid}/record.json", r(app.admin_record, admin=True),
               methods=["GET"]),
+        Route("/api/admin/sessions/{sid}/exclude", r(app.admin_exclude, admin=True),
+              methods=["POST"]),
         Route("/api/admin/sessions/{sid}/files/{name}", r(app.admin_file, admin=True,
                                                            raw=True), methods=["GET"]),
     ]

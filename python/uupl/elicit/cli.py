@@ -147,6 +147,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
     serve.add_argument("--no-map", action="store_true",
                        help=argparse.SUPPRESS)  # the default now; accepted for old scripts
     serve.add_argument("--log", action="store_true", help="print an access log")
+    serve.add_argument("--pilot", action="store_true",
+                       help="mark every new session as a pilot (left out of exports and "
+                       "reports unless asked for)")
+    serve.add_argument("--new-version", action="store_true",
+                       help="serve a study file whose content differs from the one the "
+                       "database's sessions were started under (its `version` must differ)")
     serve.set_defaults(run=_serve)
 
     links = sub.add_parser(
@@ -203,8 +209,7 @@ def _manager(args: argparse.Namespace) -> SessionManager:
     from uupl.elicit.study import study_from_args
 
     study = study_from_args(args)
-    return SessionManager(_store(args), study.task, study.config, seed=study.seed,
-                          per_participant_seeds=study.per_participant_seeds)
+    return SessionManager.for_study(_store(args), study)
 
 
 def _fail(e: Exception) -> int:
@@ -322,23 +327,32 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _export_one(store: Any, session_id: str, out: Path, fmt: str) -> list[str]:
+    """One session's files in the server's layout, ``OUT/sessions/<id>/``: the answers
+    and calibration CSVs and ``record.json`` (everything stored, models included), and a
+    finished session's stored output files (``model.json``, ``learned.png``,
+    ``result.json``)."""
     from uupl.elicit import outputs
     from uupl.elicit.tasks import from_spec
 
     rec = outputs.session_record(store, session_id)
     sid = rec["id"]
-    written = []
+    folder = out / "sessions" / sid
+    folder.mkdir(parents=True, exist_ok=True)
+    files: dict[str, bytes] = {}
     if fmt in ("csv", "both"):
         task = from_spec(rec["task"])
-        (out / f"{sid}-answers.csv").write_text(outputs.answers_csv(store, sid, task),
-                                                encoding="utf-8")
-        (out / f"{sid}-calibration.csv").write_text(outputs.calibration_csv(store, sid),
-                                                    encoding="utf-8")
-        written += [f"{sid}-answers.csv", f"{sid}-calibration.csv"]
+        files["answers.csv"] = outputs.answers_csv(store, sid, task).encode()
+        files["calibration.csv"] = outputs.calibration_csv(store, sid).encode()
     if fmt in ("json", "both"):
-        (out / f"{sid}.json").write_text(json.dumps(rec, indent=1) + "\n", encoding="utf-8")
-        written.append(f"{sid}.json")
-    return written
+        files["record.json"] = (json.dumps(rec, indent=1) + "\n").encode()
+        for name in ("model.json", "result.json"):
+            if (content := store.file(sid, name)) is not None:
+                files[name] = content
+    if fmt == "both" and (png := store.file(sid, "learned.png")) is not None:
+        files["learned.png"] = png
+    for name, content in files.items():
+        (folder / name).write_bytes(content)
+    return [f"sessions/{sid}/{name}" for name in files]
 
 
 __all__ = ["DEFAULT_DATA", "add_commands"]

@@ -81,14 +81,32 @@ def _num(v: Any) -> float:
     return float(v)
 
 
+def trial_columns(store: Store, session_id: str) -> dict[int, list[Any]]:
+    """Each trial's ``condition, trial, repetition, study_version`` cells for an export
+    row (one trial, condition ``""``, in a session without a plan)."""
+    row = store.session(session_id)
+    out: dict[int, list[Any]] = {0: ["", 0, 0, row.study_version or ""]}
+    for st in row.plan or []:
+        if st["kind"] == "trial":
+            out[int(st["trial"])] = [st["condition"], st["trial"], st["repetition"],
+                                     row.study_version or ""]
+    return out
+
+
+#: The columns :func:`trial_columns` fills.
+TRIAL_COLUMNS = ["condition", "trial", "repetition", "study_version"]
+
+
 def answers_csv(store: Store, session_id: str, task: ElicitTask) -> str:
-    """Every answered query of a session as CSV text (raw feature values)."""
+    """Every answered query of a session as CSV text (raw feature values), each with its
+    condition, trial and position."""
     buf = io.StringIO()
     w = SafeWriter(buf)
     names = list(task.feature_names)
+    trials = trial_columns(store, session_id)
     w.writerow(["session", "query", "shown_at", "answered_at", "choice", "level", "level_name",
                 *[f"a_{n}" for n in names], *[f"b_{n}" for n in names], "item_a", "item_b",
-                "name_a", "name_b", "variance_drop", "kind", "check_of"])
+                "name_a", "name_b", "variance_drop", "kind", "check_of", *TRIAL_COLUMNS])
     for q in store.queries(session_id):
         if q.choice is None:
             continue
@@ -102,7 +120,8 @@ def answers_csv(store: Store, session_id: str, task: ElicitTask) -> str:
                     "" if ia is None else task.items[ia].name,
                     "" if ib is None else task.items[ib].name,
                     "" if q.variance_drop is None else _num(q.variance_drop),
-                    q.kind, "" if q.check_of is None else q.check_of])
+                    q.kind, "" if q.check_of is None else q.check_of,
+                    *trials.get(q.trial, ["", q.trial, "", ""])])
     return buf.getvalue()
 
 
@@ -140,9 +159,11 @@ def study_csv(store: Store) -> str:
                 "task", "session_phase", "row", "index", "check_of", "shown_at",
                 "answered_at", "choice", "level", "level_name", "score_a", "score_b",
                 *[f"a_{n}" for n in names], *[f"b_{n}" for n in names], "item_a", "item_b",
-                "name_a", "name_b"])
+                "name_a", "name_b", *TRIAL_COLUMNS, "pilot", "excluded"])
     for r in sessions:
         sid, task = r.id, task_of[r.id]
+        trials = trial_columns(store, sid)
+        flags = [int(r.pilot), int(r.excluded)]
         ext = r.external or {}
         head = [sid, r.participant, ext.get("PROLIFIC_PID", ""), ext.get("STUDY_ID", ""),
                 ext.get("SESSION_ID", ""), r.task, r.phase]
@@ -153,7 +174,7 @@ def study_csv(store: Store) -> str:
                         p.answered_at or "", "", "" if lv is None else lv,
                         "" if lv is None else _LEVELS[lv], _num(p.score_a),
                         _num(p.score_b),
-                        *blank, "", "", "", ""])
+                        *blank, "", "", "", "", "", "", "", r.study_version or "", *flags])
         for q in store.queries(sid):
             ia, ib, lv = q.item_a, q.item_b, q.level
             xa = dict(zip(task.feature_names, task.raw_option(q.za, ia), strict=True))
@@ -166,7 +187,8 @@ def study_csv(store: Store) -> str:
                         *[_num(xb[n]) if n in xb else "" for n in names],
                         "" if ia is None else ia, "" if ib is None else ib,
                         "" if ia is None else task.items[ia].name,
-                        "" if ib is None else task.items[ib].name])
+                        "" if ib is None else task.items[ib].name,
+                        *trials.get(q.trial, ["", q.trial, "", ""]), *flags])
     return buf.getvalue()
 
 
@@ -184,6 +206,12 @@ def session_record(store: Store, session_id: str) -> dict[str, Any]:
     rec["queries"] = queries
     snap = store.latest_snapshot(session_id, len(queries))
     rec["snapshots"] = store.snapshot_count(session_id)
+    rec.update(plan=row.plan, step=row.step, study_version=row.study_version,
+               study_hash=row.study_hash, pilot=row.pilot, excluded=row.excluded,
+               trials=[t.as_dict() | {"model": None if t.model_json is None else
+                                      json.loads(t.model_json)}
+                       for t in store.trials(session_id)],
+               responses=[x.as_dict() for x in store.responses(session_id)])
     rec["model"] = None if snap is None else json.loads(snap[1])
     return rec
 

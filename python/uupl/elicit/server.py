@@ -43,7 +43,7 @@ from uvicorn.protocols.http.h11_impl import H11Protocol
 from uvicorn.server import Server
 from uvicorn.supervisors import Multiprocess
 
-from uupl.elicit.app import create_app, is_loopback
+from uupl.elicit.app import check_study_version, create_app, is_loopback
 from uupl.elicit.outputs import watch_parent
 
 try:
@@ -331,6 +331,7 @@ def serve(args: argparse.Namespace) -> int:
     study = study_from_args(args)  # errors here, before anything listens
     raise_fd_limit()
     store = open_store(args.data, args.database)
+    check_study_version(store, study, bool(getattr(args, "new_version", False)))
     allowed = list(args.allowed_host or [])
     env = {"UUPL_SERVE_ARGS": json.dumps(vars(args), default=str),
            "UUPL_ALLOWED_HOSTS": ",".join(allowed), "UUPL_BOUND_HOST": args.host}
@@ -344,7 +345,9 @@ def serve(args: argparse.Namespace) -> int:
               "name yours with --allowed-host", file=sys.stderr, flush=True)
     try:
         if args.workers == 1:
-            app = create_app(study, store, allowed_hosts=allowed, bound_host=args.host)
+            app = create_app(study, store, allowed_hosts=allowed, bound_host=args.host,
+                             pilot=bool(getattr(args, "pilot", False)),
+                             new_version=bool(getattr(args, "new_version", False)))
             Server(uvicorn_config(app, args.host, sock.getsockname()[1], 1, args.root_path,
                                   args.log)).run(sockets=[sock])
         else:

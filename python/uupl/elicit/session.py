@@ -27,7 +27,9 @@ import functools
 import hashlib
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from datetime import datetime, timezone
 from typing import Any
 
 import numpy as np
@@ -45,6 +47,7 @@ from uupl.elicit.errors import (
     UnknownSessionError,
     WrongPhaseError,
 )
+from uupl.elicit.plan import check_responses
 from uupl.elicit.store import (
     PARTICIPANT_RE,
     TOKEN_RE,
@@ -91,6 +94,9 @@ class SessionConfig:
     max_queries: int = 100
     calibration: str = "ask"
     calibration_pairs: int = 50
+    #: Answered calibration pairs before "finish calibration now" is allowed (``None``:
+    #: one, as before this option; a study file with conditions defaults to ten).
+    calibration_min: int | None = None
     #: Level design branch, ``"rising"`` (default) or ``"decreasing"`` (the paper's).
     design: str = "rising"
     gmm: bool = True
@@ -120,6 +126,10 @@ class SessionConfig:
         if not 1 <= self.calibration_pairs <= 1000:
             raise ElicitError(f"calibration_pairs must be in 1..1000, got "
                               f"{self.calibration_pairs}")
+        if self.calibration_min is not None and not (
+                1 <= self.calibration_min <= self.calibration_pairs):
+            raise ElicitError(f"calibration_min must be in 1..calibration_pairs "
+                              f"({self.calibration_pairs}), got {self.calibration_min}")
         if not self.adaptive and not 1 <= self.queries <= 10_000:
             raise ElicitError(f"queries must be in 1..10000, got {self.queries}")
         if self.adaptive:
@@ -140,6 +150,11 @@ class SessionConfig:
             raise ElicitError("dominated_checks need monotone features (which way is "
                               "better), e.g. monotone = {price = 'lower'}")
         object.__setattr__(self, "monotone", monotone)
+
+    @property
+    def calibration_floor(self) -> int:
+        """The answered pairs "finish calibration now" needs."""
+        return 1 if self.calibration_min is None else self.calibration_min
 
     def stop_rule(self) -> uupl.AdaptiveStop | None:
         """The adaptive rule, or ``None`` for a fixed number of answers."""
@@ -238,9 +253,12 @@ class ElicitationSession:
         self._model: uupl.PreferenceModel | None = None
         self._model_answers = -1
         self._model_levels: list[float] | None = None  # the levels the model was made with
+        self._model_trial = 0  # the trial the model in memory belongs to
         self._probes: np.ndarray | None = None
         #: Model snapshots made but not stored yet (:meth:`save_snapshots`).
-        self._unsaved: list[tuple[int, str]] = []
+        self._unsaved: list[tuple[int, str, int]] = []
+        #: Each trial's configuration, once read from the plan.
+        self._configs: dict[int, SessionConfig] = {}
         #: The calibration pairs once the wizard is over (nothing changes them then).
         self._final_pairs: list[CalibrationPair] | None = None
         #: Why what follows the stored answers could not be done, until it is.
@@ -287,24 +305,89 @@ class ElicitationSession:
             return not any(q.choice is None for q in queries)
         return False
 
+    # ------------------------------------------------------------------ plan
+    def step(self, row: SessionRecord | None = None) -> dict[str, Any] | None:
+        """The plan step the session is on (``None``: a session of one trial, or done)."""
+        row = self._row if row is None else row
+        if row.plan is None or row.step >= len(row.plan):
+            return None
+        return row.plan[row.step]
+
+    def trial_step(self, row: SessionRecord | None = None) -> dict[str, Any] | None:
+        """The trial step the session is on, or ``None``."""
+        st = self.step(row)
+        return st if st is not None and st["kind"] == "trial" else None
+
+    def trial(self, row: SessionRecord | None = None) -> int:
+        """The trial the session is on (``0`` in a session of one trial)."""
+        st = self.trial_step(row)
+        return 0 if st is None else int(st["trial"])
+
+    def trial_config(self, row: SessionRecord | None = None) -> SessionConfig:
+        """The configuration of the trial the session is on (the session's own in a
+        session of one trial)."""
+        st = self.trial_step(row)
+        if st is None:
+            return self.config
+        t = int(st["trial"])
+        if t not in self._configs:
+            self._configs[t] = SessionConfig.from_dict(st["config"])
+        return self._configs[t]
+
+    def trial_seed(self, row: SessionRecord | None = None) -> int:
+        """The seed of the trial's queries and checks: the session's own in a session of
+        one trial, else one of its own per trial, from the session's seed."""
+        st = self.trial_step(row)
+        return self.seed if st is None else derived_seed(self.seed, 7, int(st["trial"]))
+
+    def binary(self, row: SessionRecord | None = None) -> bool:
+        """Whether the trial asks for a choice alone (no confidence level)."""
+        st = self.trial_step(row)
+        return st is not None and st.get("answers") == "binary"
+
+    def trial_levels(self) -> tuple[uupl.UncertaintyLevels, bool]:
+        """The levels of the trial's model and whether it uses GMM scaling: the
+        calibrated ones (or the designed ones until settled or when skipped), the designed
+        ones, or flat ones without GMM for a ``binary`` trial."""
+        st = self.trial_step()
+        cfg = self.trial_config()
+        designed = self.task.designed_levels(cfg.design)
+        if st is not None and st.get("answers") == "binary":
+            return uupl.UncertaintyLevels.constant(float(designed.u[0])), False
+        if st is not None and st.get("levels") == "designed":
+            return designed, cfg.gmm
+        levels = self.levels()
+        return (designed if levels is None else levels), cfg.gmm
+
+    def _monotone(self, trial: int) -> tuple[tuple[str, str], ...]:
+        """The monotone features of ``trial``'s configuration."""
+        for st in self._row.plan or []:
+            if st["kind"] == "trial" and st["trial"] == trial:
+                return SessionConfig.from_dict(st["config"]).monotone
+        return self.config.monotone
+
     def save_snapshots(self) -> None:
         """Stores the model snapshots made since the last call (each once; a snapshot
         lost to a crash is made again from the answers, the same bit for bit)."""
         with self.lock:
             unsaved, self._unsaved = self._unsaved, []
-        for n, text in unsaved:
-            self.store.add_snapshot(self.id, n, text)
+        for n, text, trial in unsaved:
+            self.store.add_snapshot(self.id, n, text, trial)
 
     def _continue(self) -> None:
         """Everything that follows from the stored records (see :meth:`recover`); never
         raises, so an answer already committed is reported as stored."""
         try:
-            if self.phase == "calibration-choice" and self.config.calibration != "ask":
-                self._begin(self.config.calibration)
-                self._refresh()
-            if self.phase == "calibration":
-                self._ensure_calibration_pair()
-            self._advance()
+            for _ in range(4):  # a trial that ends may lead straight into the next one
+                before = (self.phase, self._row.step)
+                if self.phase == "calibration-choice" and self.config.calibration != "ask":
+                    self._begin(self.config.calibration)
+                    self._refresh()
+                if self.phase == "calibration":
+                    self._ensure_calibration_pair()
+                self._advance()
+                if (self.phase, self._row.step) == before:
+                    break
         except Exception as e:  # noqa: BLE001 - the records stand; say so, retry later
             self._model, self._model_answers = None, -1
             self._warning = ("every answer is saved, but what comes next could not be "
@@ -350,6 +433,8 @@ class ElicitationSession:
         asks for it: every answer and choice checks this first."""
         if self.needs_consent and not self.consented:
             self._refresh()  # consent only ever comes in: only a "no" may be out of date
+            if self.phase == "declined":
+                raise WrongPhaseError("the consent was declined: this session has ended")
             if not self.consented:
                 raise ConsentRequiredError("agree to the consent text first")
 
@@ -369,30 +454,31 @@ class ElicitationSession:
         snapshotted as it is added; :meth:`save_snapshots` stores them)."""
         if queries is None:
             queries = self.store.queries(self.id)
-        answered = [q for q in queries if q.learned]
-        if self._model_levels != self._row.levels:  # settled since, maybe elsewhere
-            self._model, self._model_answers = None, -1
+        trial = self.trial()
+        answered = [q for q in queries if q.learned and q.trial == trial]
+        # snapshots are keyed by the session's learned answers over every trial
+        offset = sum(q.learned and q.trial < trial for q in queries)
+        if self._model_levels != self._row.levels or self._model_trial != trial:
+            self._model, self._model_answers = None, -1  # settled since, or a new trial
         if self._model is not None and self._model_answers == len(answered):
             return self._model
         if self._model is not None and self._model_answers < len(answered):
             start, model = self._model_answers, self._model
         else:
-            levels = self.levels()
-            if levels is None:
-                levels = self.task.designed_levels(self.config.design)
-            snap = self.store.latest_snapshot(self.id, len(answered))
+            levels, gmm = self.trial_levels()
+            snap = (self.store.latest_snapshot(self.id, offset + len(answered), trial)
+                    if answered else None)
             if snap is not None:
-                start, text = snap
-                model = uupl.PreferenceModel.from_json(text)
+                start, model = snap[0] - offset, uupl.PreferenceModel.from_json(snap[1])
             else:
-                start, model = 0, self.task.new_model(levels, gmm=self.config.gmm,
-                                                      ties=self.config.allow_ties)
+                start, model = 0, self.task.new_model(
+                    levels, gmm=gmm, ties=self.trial_config().allow_ties)
         self._model = None  # until it holds every answer again
         for k in range(start, len(answered)):
             self._add(model, answered[k])
-            self._unsaved.append((k + 1, model.to_json()))
+            self._unsaved.append((offset + k + 1, model.to_json(), trial))
         self._model, self._model_answers = model, len(answered)
-        self._model_levels = self._row.levels
+        self._model_levels, self._model_trial = self._row.levels, trial
         return model
 
     @staticmethod
@@ -428,7 +514,8 @@ class ElicitationSession:
         if self._final_pairs is not None:
             return self._final_pairs
         pairs = self.store.calibration_pairs(self.id)
-        if row.phase in ("learning", "done"):
+        if row.phase in ("learning", "done") or (row.levels is not None
+                                                 and row.phase != "calibration"):
             self._final_pairs = pairs
         return pairs
 
@@ -438,9 +525,11 @@ class ElicitationSession:
         row = self._row if row is None else row
         phase = row.phase
         queries = self.store.queries(self.id) if queries is None else queries
-        answered = sum(q.learned for q in queries)
+        trial = self.trial(row)
+        cfg = self.trial_config(row)
+        answered = sum(q.learned and q.trial == trial for q in queries)
         pairs = self._pairs(row) if pairs is None else pairs
-        rule = self.config.stop_rule()
+        rule = cfg.stop_rule()
         out: dict[str, Any] = {
             "session": self.id,
             "participant": self.participant,
@@ -449,7 +538,7 @@ class ElicitationSession:
             "answers": answered,
             "stop": ({"rule": "adaptive", "initial": rule.initial, "batch": rule.batch,
                       "threshold": rule.threshold, "max_queries": rule.max_queries}
-                     if rule is not None else {"rule": "fixed", "queries": self.config.queries}),
+                     if rule is not None else {"rule": "fixed", "queries": cfg.queries}),
             "calibration": {
                 "mode": row.calibration_mode,
                 "total": self.config.calibration_pairs,
@@ -457,10 +546,17 @@ class ElicitationSession:
                 "source": row.calibration_source,
                 "levels": row.levels,
                 "reuse_available": None,
+                "min": self.config.calibration_floor,
             },
             "pending": None,
             "levels": LEVEL_NAMES,
-            "allow_ties": self.config.allow_ties,
+            "allow_ties": cfg.allow_ties,
+            # a binary trial shows no confidence buttons (its answers carry no level)
+            "confidence": not self.binary(row),
+            "progress": self._progress(row, queries, pairs),
+            "trial": None if row.plan is None else {
+                "number": trial + 1,
+                "of": sum(st["kind"] == "trial" for st in row.plan)},
             "consented": row.consented,
             "warning": self._warning,
             # what follows is not stored yet, and nothing failed: it is on its way
@@ -480,15 +576,22 @@ class ElicitationSession:
                 out["pending"] = {"kind": "query", "index": q.idx,
                                   "a": self.task.option(q.za, q.item_a),
                                   "b": self.task.option(q.zb, q.item_b)}
+        elif phase == "questions":
+            st = self.step(row)
+            if st is not None:
+                out["pending"] = {"kind": "questions", "step": row.step,
+                                  "questions": st["questions"],
+                                  "learned": self._learned_of(st)}
         elif phase == "done":
             out["result"] = row.result
         return out
 
-    def consistency(self) -> dict[str, Any]:
-        """The checks answered so far: repeats (``consistent``: answered as the original,
-        so a swapped repeat of ``"a"`` must be ``"b"``) and dominated pairs (``attention``:
-        answered with the dominating option)."""
-        queries = self.store.queries(self.id)
+    def consistency(self, trial: int | None = None) -> dict[str, Any]:
+        """The checks answered so far (of ``trial`` alone, if given): repeats
+        (``consistent``: answered as the original, so a swapped repeat of ``"a"`` must be
+        ``"b"``) and dominated pairs (``attention``: answered with the dominating
+        option)."""
+        queries = [q for q in self.store.queries(self.id) if trial is None or q.trial == trial]
         by_idx = {q.idx: q for q in queries}
         same = total = passed = shown = 0
         for q in queries:
@@ -500,7 +603,7 @@ class ElicitationSession:
                 same += q.choice == {"a": "b", "b": "a", "tie": "tie"}[str(original)]
             elif q.kind == "dominated":
                 shown += 1
-                side = self.task.dominance(q.za, q.zb, self.config.monotone)
+                side = self.task.dominance(q.za, q.zb, self._monotone(q.trial))
                 passed += q.choice == ("a" if side == 1 else "b")
         return {"checks": total, "consistent": same,
                 "score": None if total == 0 else same / total,
@@ -596,9 +699,11 @@ class ElicitationSession:
         with self.lock:
             self._refresh()
             if self.phase == "calibration":
-                if not any(p.level is not None for p in self.store.calibration_pairs(self.id)):
-                    raise WrongPhaseError("answer at least one calibration pair before "
-                                          "finishing")
+                floor = self.config.calibration_floor
+                if sum(p.level is not None for p in
+                       self.store.calibration_pairs(self.id)) < floor:
+                    raise WrongPhaseError(f"answer at least {floor} calibration "
+                                          f"pair{'s' if floor > 1 else ''} before finishing")
                 self._finish_calibration()
                 self._refresh()
             if self.phase == "calibration" or self._row.calibration_mode != "run":
@@ -666,14 +771,22 @@ class ElicitationSession:
         returns whether the answer is new (``False``: the same one sent again)."""
         self.check_consent()
         index = check_index(index, "query")
-        allowed = ("a", "b", "tie") if self.config.allow_ties else ("a", "b")
+        # the trial the session is on decides what an answer is (read again: another
+        # worker may have moved the session on)
+        row = self._row if self._row.plan is None else self.store.session(self.id)
+        cfg = self.trial_config(row)
+        allowed = ("a", "b", "tie") if cfg.allow_ties else ("a", "b")
         if not isinstance(choice, str) or choice.lower() not in allowed:
-            hint = "" if self.config.allow_ties else " (this session offers no 'tie')"
+            hint = "" if cfg.allow_ties else " (this session offers no 'tie')"
             raise InvalidAnswerError(
                 f"choice must be {' or '.join(repr(a) for a in allowed)}, got "
                 f"{str(choice)[:40]!r}{hint}")
         choice = choice.lower()
-        level = check_level(level)
+        if self.binary(row):
+            if level is not None:
+                raise InvalidAnswerError("this part asks for a choice alone: send no level")
+        else:
+            level = check_level(level)
         # the database decides, in one conditional statement (a query is pending only
         # while its session is learning): no lock of this process is needed, so an
         # answer never waits for what is being prepared
@@ -691,45 +804,51 @@ class ElicitationSession:
         follows from the stored rows and the seed, so two workers store the same row)."""
         if self.phase != "learning":
             return
-        queries = self.store.queries(self.id)
-        if any(q.choice is None for q in queries):
+        everything = self.store.queries(self.id)
+        if any(q.choice is None for q in everything):
             return  # pending: stored after the stopping rule said "ask more"
+        row, trial, cfg, seed = self._row, self.trial(), self.trial_config(), self.trial_seed()
+        queries = [q for q in everything if q.trial == trial]
+        st = self.trial_step()
+        if st is not None and not queries:
+            self.store.start_trial(self.id, trial, row.step, st["condition"],
+                                   int(st["repetition"]), seed)
         learned = [q for q in queries if q.kind == "model"]
-        n, idx = len(learned), len(queries)
-        model = self.model(queries)
-        if self._should_stop(model, n, learned):
+        n, idx = len(learned), len(everything)
+        model = self.model(everything)
+        if self._should_stop(model, n, learned, cfg):
             self._finish(model)
             return
         # the checks already asked since the n-th answer
-        since = [q.kind for q in queries[learned[-1].idx + 1:]] if learned else [
-            q.kind for q in queries]
-        if n in self.config.repeat_checks and "repeat" not in since:
+        since = [q.kind for q in queries if not learned or q.idx > learned[-1].idx]
+        add = functools.partial(self.store.add_query, self.id, idx, trial=trial,
+                                step=row.step)
+        if n in cfg.repeat_checks and "repeat" not in since:
             # an earlier query again, sides swapped
-            rng = np.random.default_rng(derived_seed(self.seed, 4, n))
+            rng = np.random.default_rng(derived_seed(seed, 4, n))
             q = learned[int(rng.integers(0, max(n - 1, 1)))]
-            self.store.add_query(self.id, idx, q.seed, q.zb, q.za, q.item_b, q.item_a,
-                                 kind="repeat", check_of=q.idx)
+            add(q.seed, q.zb, q.za, q.item_b, q.item_a, kind="repeat", check_of=q.idx)
             return
-        if n in self.config.dominated_checks and "dominated" not in since:
-            seed = derived_seed(self.seed, 5, n)
-            za, zb, ia, ib = self.task.dominated_pair(self.config.monotone, seed)
-            if derived_seed(self.seed, 6, n) & 1:  # the better one is not always A
+        if n in cfg.dominated_checks and "dominated" not in since:
+            dseed = derived_seed(seed, 5, n)
+            za, zb, ia, ib = self.task.dominated_pair(cfg.monotone, dseed)
+            if derived_seed(seed, 6, n) & 1:  # the better one is not always A
                 za, zb, ia, ib = zb, za, ib, ia
-            self.store.add_query(self.id, idx, seed, za, zb, ia, ib, kind="dominated")
+            add(dseed, za, zb, ia, ib, kind="dominated")
             return
-        # query n + 1 of the loop seeded with the session's query stream
-        p = self.task.propose(model, n + 1, derived_seed(self.seed, 1, 0))
+        # query n + 1 of the loop seeded with the trial's query stream
+        p = self.task.propose(model, n + 1, derived_seed(seed, 1, 0))
         za, zb = [float(v) for v in p.za], [float(v) for v in p.zb]
         ia, ib = p.item_a, p.item_b
-        if self.config.randomize_sides and derived_seed(self.seed, 3, n) & 1:
+        if cfg.randomize_sides and derived_seed(seed, 3, n) & 1:
             za, zb, ia, ib = zb, za, ib, ia
-        self.store.add_query(self.id, idx, p.seed, za, zb, ia, ib)
+        add(p.seed, za, zb, ia, ib)
 
     def _should_stop(self, model: uupl.PreferenceModel, n: int,
-                     learned: list[QueryRecord]) -> bool:
-        rule = self.config.stop_rule()
+                     learned: list[QueryRecord], cfg: SessionConfig) -> bool:
+        rule = cfg.stop_rule()
         if rule is None:
-            return n >= self.config.queries
+            return n >= cfg.queries
         if n == 0:
             return False
         if self._probes is None:
@@ -739,11 +858,119 @@ class ElicitationSession:
         return not rule.should_ask_more(n, drop)
 
     def _finish(self, model: uupl.PreferenceModel) -> None:
-        """Ends the session: the result is committed here; the output files follow in
-        :meth:`write_outputs`, which the server runs after acknowledging the answer."""
+        """Ends the session, or in a session with a plan the trial (the session moves to
+        its next step, or ends after the last): the result is committed here; the output
+        files follow in :meth:`write_outputs`, which the server runs after acknowledging
+        the answer."""
         result = self.result(model)
-        self.store.finish_session(self.id, result)  # no-op if another worker
-        self._refresh()                                          # asked a query meanwhile
+        st = self.trial_step()
+        if st is None:
+            self.store.finish_session(self.id, result)  # no-op if another worker
+        else:                                           # asked a query meanwhile
+            started = next((t.started_at for t in self.store.trials(self.id)
+                            if t.trial == st["trial"]), None)
+            result.update(condition=st["condition"], trial=st["trial"],
+                          repetition=st["repetition"], answers_kind=st.get("answers"),
+                          levels_kind=st.get("levels"), seconds=_seconds_since(started))
+            last = self._row.step + 1 >= len(self._row.plan or [])
+            self.store.finish_trial(self.id, int(st["trial"]), self._row.step, result,
+                                    model.to_json(), self._final_result(result) if last
+                                    else None)
+        self._refresh()
+        self._model, self._model_answers = None, -1
+
+    def _final_result(self, last: dict[str, Any] | None = None) -> dict[str, Any]:
+        """A session's result once every step of its plan is done: each trial's result
+        (``last``: the one being committed with it), levels and calibration."""
+        trials = [t.result for t in self.store.trials(self.id) if t.result is not None]
+        if last is not None and not any(t.get("trial") == last["trial"] for t in trials):
+            trials.append(last)
+        return {"session": self.id, "participant": self.participant, "task": self.task.name,
+                "trials": trials, "levels": self._row.levels,
+                "calibration": {"mode": self._row.calibration_mode,
+                                "source": self._row.calibration_source,
+                                "report": self._row.calibration_report},
+                "study_version": self._row.study_version}
+
+    # ------------------------------------------------------------------ questions
+    def answer_questions(self, step: object, answers: object) -> dict[str, Any]:
+        """Records the answers of the questions page on plan step ``step`` (a mapping of
+        question id to answer; see :func:`uupl.elicit.plan.check_response`) and moves
+        on. Anything invalid raises and changes nothing; the same answers sent again are
+        accepted, other ones once the page is answered are :class:`AlreadyAnsweredError`."""
+        self.submit_questions(step, answers)
+        return self._after_submit()
+
+    def submit_questions(self, step: object, answers: object) -> bool:
+        """:meth:`answer_questions`' checks and commit, without what follows; returns
+        whether the answers are new."""
+        self.check_consent()
+        step = check_index(step, "step")
+        row = self.store.session(self.id)
+        plan = row.plan or []
+        if step >= len(plan) or plan[step]["kind"] != "questions":
+            raise QueryNotAskedError(f"step {step} of this session is not a questions page")
+        values = check_responses(plan[step]["questions"], answers)
+        final = self._final_result() if step + 1 >= len(plan) else None
+        return self.store.answer_questions(self.id, step, values, final)
+
+    def _learned_of(self, page: dict[str, Any]) -> dict[str, Any] | None:
+        """The learned function of the trial a questions page follows, for the questions
+        that show it (``show = "learned"``), or ``None``."""
+        if page.get("trial") is None or not any(
+                q.get("show") == "learned" for q in page["questions"]):
+            return None
+        trial = next((t for t in self.store.trials(self.id) if t.trial == page["trial"]),
+                     None)
+        if trial is None or trial.model_json is None:
+            return None
+        model = uupl.PreferenceModel.from_json(trial.model_json)
+        return learned_view(self.task, model, int((trial.result or {}).get("answers", 0)))
+
+    def _progress(self, row: SessionRecord, queries: list[QueryRecord],
+                  pairs: list[CalibrationPair]) -> dict[str, int]:
+        """Pages seen and pages in all: calibration pairs, every query (checks included)
+        and every questions page. A trial still to come counts its fixed answers and
+        checks (an adaptive one its ``initial`` answers, or those so far and a batch)."""
+        done = sum(p.level is not None for p in pairs) + sum(q.choice is not None
+                                                             for q in queries)
+        total = len(pairs) if row.levels is not None else (
+            self.config.calibration_pairs if self.config.calibration in ("run", "ask")
+            and row.calibration_mode in (None, "run") else 0)
+        steps = row.plan if row.plan is not None else [None]
+        for k, st in enumerate(steps):
+            if st is not None and st["kind"] == "questions":
+                total += 1
+                done += k < row.step or row.phase == "done"
+                continue
+            t = 0 if st is None else int(st["trial"])
+            cfg = self.config if st is None else SessionConfig.from_dict(st["config"])
+            mine = [q for q in queries if q.trial == t]
+            finished = row.phase == "done" or (st is not None and k < row.step)
+            if finished:
+                total += len(mine)
+                continue
+            learned = sum(q.kind == "model" and q.choice is not None for q in mine)
+            if cfg.adaptive:
+                planned = cfg.initial if learned < cfg.initial else learned + cfg.batch
+                planned = min(planned, cfg.max_queries)
+            else:
+                planned = cfg.queries
+            checks = sum(1 for c in (*cfg.repeat_checks, *cfg.dominated_checks)
+                         if c < planned and (c >= 2 or c in cfg.dominated_checks))
+            total += max(planned + checks, len(mine))
+        return {"done": int(done), "total": int(max(total, done))}
+
+    def decline(self) -> dict[str, Any]:
+        """Records that the participant does not consent: the session ends, in phase
+        ``declined`` (only before they agreed; sent again, it changes nothing)."""
+        if self.consented:
+            raise WrongPhaseError("the consent was given already")
+        self.store.decline(self.id)
+        self._refresh()
+        if self.phase != "declined":
+            raise WrongPhaseError(f"session {self.id} is in phase {self.phase!r}")
+        return self.state()
 
     def outputs_missing(self) -> bool:
         """Whether the session is done but its output files are not all stored yet."""
@@ -758,7 +985,10 @@ class ElicitationSession:
             self._refresh()
             if not self.outputs_missing():
                 return False
-            model = self.model()
+            # a session with a plan: its last trial's model (every trial's is stored)
+            last = [t for t in self.store.trials(self.id) if t.model_json is not None]
+            model = (uupl.PreferenceModel.from_json(last[-1].model_json)
+                     if self._row.plan is not None and last else self.model())
             files = outputs.render_outputs(self.store, self.id, self.task, model,
                                            self._row.result or {}, draw=draw)
             self.store.put_files(self.id, files)
@@ -773,7 +1003,7 @@ class ElicitationSession:
             "answers": len(model.comparisons),
             "best": self.task.best(model, seed=derived_seed(self.seed, 2, 1)),
             "ranking": self.task.ranking(model),
-            "consistency": self.consistency(),
+            "consistency": self.consistency(self.trial()),
             "levels": self._row.levels,
             "calibration": {"mode": self._row.calibration_mode,
                             "source": self._row.calibration_source,
@@ -789,28 +1019,43 @@ class ElicitationSession:
         with self.lock:
             self._refresh()
             model = self.model()
-            points = self.task.to_raw(model.points).tolist() if len(model) else []
-            if self.task.kind == "items":
-                mean, var = model.predict(self.task.item_matrix())
-                order = np.argsort(-mean, kind="stable")[:15]
-                return {"kind": "items", "answers": self._model_answers,
-                        "names": [self.task.items[k].name for k in order],
-                        "items": order.tolist(), "mean": mean[order].tolist(),
-                        "std": np.sqrt(np.maximum(var[order], 0.0)).tolist()}
-            g = self.task.grid()
-            if g is None:
-                return {"kind": "none", "answers": self._model_answers}
-            Z, shape = g
-            mean, var = model.predict(Z)
-            raw = self.task.to_raw(Z)
-            out: dict[str, Any] = {
-                "kind": "curve" if len(shape) == 1 else "heatmap", "shape": list(shape),
-                "answers": self._model_answers, "lo": list(self.task.lo),
-                "hi": list(self.task.hi), "mean": _finite(mean),
-                "std": _finite(np.sqrt(np.maximum(var, 0.0))), "points": points}
-            if len(shape) == 1:
-                out["x"] = raw[:, 0].tolist()
-            return out
+            return learned_view(self.task, model, self._model_answers)
+
+
+def learned_view(task: ElicitTask, model: uupl.PreferenceModel,
+                 answers: int) -> dict[str, Any]:
+    """A learned function for display: a curve (1-D), a heat map (2-D) or the items
+    ranked by mean, each with the unified standard deviation."""
+    points = task.to_raw(model.points).tolist() if len(model) else []
+    if task.kind == "items":
+        mean, var = model.predict(task.item_matrix())
+        order = np.argsort(-mean, kind="stable")[:15]
+        return {"kind": "items", "answers": answers,
+                "names": [task.items[k].name for k in order],
+                "items": order.tolist(), "mean": mean[order].tolist(),
+                "std": np.sqrt(np.maximum(var[order], 0.0)).tolist()}
+    g = task.grid()
+    if g is None:
+        return {"kind": "none", "answers": answers}
+    Z, shape = g
+    mean, var = model.predict(Z)
+    raw = task.to_raw(Z)
+    out: dict[str, Any] = {
+        "kind": "curve" if len(shape) == 1 else "heatmap", "shape": list(shape),
+        "answers": answers, "lo": list(task.lo),
+        "hi": list(task.hi), "mean": _finite(mean),
+        "std": _finite(np.sqrt(np.maximum(var, 0.0))), "points": points}
+    if len(shape) == 1:
+        out["x"] = raw[:, 0].tolist()
+    return out
+
+
+def _seconds_since(started: str | None) -> float | None:
+    """Seconds from the ISO time ``started`` to now."""
+    if started is None:
+        return None
+    t0 = datetime.fromisoformat(started)
+    return round((datetime.now(timezone.utc) - t0).total_seconds(), 3)
 
 
 def _finite(v: np.ndarray) -> list[float]:
@@ -827,7 +1072,10 @@ class SessionManager:
 
     def __init__(self, store: Store, task: ElicitTask, config: SessionConfig,
                  seed: int = 0, per_participant_seeds: bool = True,
-                 enrollment: str = "open", needs_consent: bool = False) -> None:
+                 enrollment: str = "open", needs_consent: bool = False,
+                 plan: Callable[[int], list[dict[str, Any]] | None] | None = None,
+                 study_hash: str | None = None, study_version: str | None = None,
+                 pilot: bool = False, returning: str = "resume") -> None:
         if enrollment not in ENROLLMENTS:
             raise ElicitError(f"enrollment must be one of {', '.join(ENROLLMENTS)}, got "
                               f"{enrollment!r}")
@@ -838,9 +1086,29 @@ class SessionManager:
         self.per_participant_seeds = per_participant_seeds
         self.enrollment = enrollment
         self.needs_consent = needs_consent
+        #: Makes a new session's plan from its place in the study (``None``: one trial).
+        self.plan = plan
+        self.study_hash = study_hash
+        self.study_version = study_version
+        #: Whether new sessions are marked as pilots (left out of exports and reports).
+        self.pilot = pilot
+        #: What a Prolific participant back with a new ``SESSION_ID`` gets:
+        #: ``"resume"`` (their unfinished session), ``"restart"`` (a new one) or
+        #: ``"refuse"`` (:class:`SessionExistsError`: only their link continues it).
+        self.returning = returning
         self._sessions: dict[str, ElicitationSession] = {}
         self._tokens: dict[str, str] = {}
         self._lock = threading.Lock()
+
+    @classmethod
+    def for_study(cls, store: Store, study: Any, pilot: bool = False) -> SessionManager:
+        """The manager of a :class:`~uupl.elicit.study.Study`'s sessions in ``store``
+        (``pilot``: every new session is marked as a pilot)."""
+        return cls(store, study.task, study.config, seed=study.seed,
+                   per_participant_seeds=study.per_participant_seeds,
+                   enrollment=study.enrollment, needs_consent=bool(study.consent),
+                   plan=study.plan_for(study.seed), study_hash=study.file_hash,
+                   study_version=study.version, pilot=pilot, returning=study.returning)
 
     def session_seed(self, participant: str) -> int:
         """The seed a new session of ``participant`` gets."""
@@ -927,8 +1195,14 @@ class SessionManager:
         pid = check_participant_id(participant)
         if key is not None and not (isinstance(key, str) and TOKEN_RE.fullmatch(key)):
             raise BadRequestError("key must be 32 letters, digits, '_' or '-'")
-        return self.start(pid, resume=True, external=external or None, exclusive=True,
-                          start_key=key, recover=False)
+        # a Prolific participant back with a new SESSION_ID: their unfinished session,
+        # unless the study says to start again
+        exclusive = not (self.enrollment == "prolific" and self.returning == "resume")
+        if self.enrollment == "prolific" and self.returning == "restart":
+            return self.start(pid, resume=False, external=external or None,
+                              start_key=key, recover=False)
+        return self.start(pid, resume=True, external=external or None,
+                          exclusive=exclusive, start_key=key, recover=False)
 
     def sessions_missing_outputs(self) -> list[str]:
         """The finished sessions whose output files are not all stored (a worker or server
@@ -958,7 +1232,10 @@ class SessionManager:
                 sid = self.store.create_session(pid, spec, self.config.to_dict(),
                                                 self.session_seed(pid), "calibration-choice",
                                                 None, resume=resume, external=external,
-                                                exclusive=exclusive, start_key=start_key)
+                                                exclusive=exclusive, start_key=start_key,
+                                                plan=self.plan, study_hash=self.study_hash,
+                                                study_version=self.study_version,
+                                                pilot=self.pilot)
         return self.get(sid, recover=recover)  # recover() makes the configured choice
 
 

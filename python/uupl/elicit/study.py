@@ -39,11 +39,49 @@ Every key, with its default::
     [completion]
     code = ""                     # shown at the end
     redirect = ""                 # e.g. "https://app.prolific.com/submissions/complete?cc={code}"
+    decline_code = ""             # shown to a participant who does not consent
+    decline_redirect = ""
+
+A study of several conditions within each participant (see :mod:`uupl.elicit.plan`)::
+
+    version = "1"                 # stored with every session; see `uupl serve --new-version`
+    returning = "resume"          # a Prolific participant back with a new SESSION_ID:
+                                  # "resume" their unfinished session, "restart", or
+                                  # "refuse" (their link alone continues it)
+    [[conditions]]                # at least one; names are never shown to participants
+    name = "NU"
+    answers = "binary"            # "levels" (default) or "binary": no confidence buttons,
+                                  # flat levels and no GMM (the no-uncertainty baseline)
+    levels = "calibrated"         # "calibrated" (default) or "designed"
+    queries = 20                  # ...and any [session] key but the calibration ones
+    [design]
+    trials = 1                    # each condition this many times
+    order = "counterbalanced"     # a balanced Latin square; or "random" or "fixed"
+    [calibration]                 # run once, before the first trial, when a condition
+    task = "thermal"              # uses calibrated levels (only "thermal" for now)
+    pairs = 50
+    min = 10                      # answered pairs before "finish calibration now" (default:
+                                  # 10, or every pair when there are fewer)
+    [[questions]]
+    id = "rating"
+    text = "How well did the robot learn what you want?"
+    kind = "scale"                # "scale" (min, max, labels), "likert" (options),
+                                  # "choice" (options), "text" (max_length), "number"
+    min = 1                       # (min, max, integer)
+    max = 10
+    labels = ["not at all", "perfectly"]
+    when = "after_trial"          # "start", "after_trial", "after_condition", "end"
+    required = true
+    show = "learned"              # the just-finished trial's learned function beside it
+
+Every participant-facing string comes from ``[text]`` (keys in :data:`TEXT_DEFAULTS`), so
+a study can be translated; ``title`` heads every page.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -52,7 +90,8 @@ from typing import Any
 
 from uupl.elicit import tasks
 from uupl.elicit.errors import ElicitError
-from uupl.elicit.session import ENROLLMENTS, PROLIFIC_KEYS, SessionConfig
+from uupl.elicit.plan import Condition, Design, Question, make_plan
+from uupl.elicit.session import ENROLLMENTS, LEVEL_NAMES, PROLIFIC_KEYS, SessionConfig
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -61,6 +100,38 @@ else:  # pragma: no cover - Python 3.10
 
 #: The largest text a study may show (per text).
 MAX_TEXT = 20_000
+#: What a returning Prolific participant (a new ``SESSION_ID``) gets.
+RETURNING = ("resume", "restart", "refuse")
+#: The calibration functions a study may use.
+CALIBRATION_TASKS = ("thermal",)
+#: Every participant-facing string and its default (``[text]`` overrides any of them).
+TEXT_DEFAULTS: dict[str, str] = {
+    "consent": "", "instructions": "", "debrief": "",
+    "heading": "Which do you prefer?",
+    "agree": "I agree", "decline": "I do not agree",
+    "declined": "You chose not to take part. Thank you for your time.",
+    "start": "Start", "your_id": "Your participant id",
+    "calibration_heading": "Calibration",
+    "calibration_intro": "First, a few pairs of scores: treat each score as how much you "
+                         "would like that option, and say how sure you are which one is "
+                         "higher.",
+    "calibrate": "Calibrate", "skip_calibration": "Skip calibration",
+    "reuse_calibration": "Use my earlier calibration",
+    "finish_calibration": "Finish calibration now",
+    "option_a": "Option A", "option_b": "Option B",
+    "prefer_a": "I prefer A", "prefer_b": "I prefer B", "no_preference": "No preference",
+    "how_sure": "How sure are you?",
+    "level_1": LEVEL_NAMES[1], "level_2": LEVEL_NAMES[2], "level_3": LEVEL_NAMES[3],
+    "level_4": LEVEL_NAMES[4],
+    "send": "Send answer", "continue": "Continue",
+    "questions_heading": "A few questions",
+    "learned_caption": "What was learnt from your answers",
+    "progress": "Page {done} of {total}",
+    "saving": "Your answer is saved. Preparing the next question\u2026",
+    "done": "Thank you \u2014 the study is complete.",
+    "completion_code": "Your completion code:", "redirect": "Continue",
+    "required": "Please answer this question.",
+}
 
 
 class StudyFileError(ElicitError):
@@ -85,13 +156,41 @@ class Study:
     debrief: str = ""
     completion_code: str = ""
     completion_redirect: str = ""
+    #: The conditions, trials and questions, or ``None`` for one model per session.
+    design: Design | None = None
+    #: The study file's ``version`` and the SHA-256 of its bytes (``None``: from flags).
+    version: str | None = None
+    file_hash: str | None = None
+    #: Every participant-facing string (:data:`TEXT_DEFAULTS` with ``[text]`` over it).
+    texts: dict[str, str] | None = None
+    decline_code: str = ""
+    decline_redirect: str = ""
+    returning: str = "resume"
 
     def public(self) -> dict[str, Any]:
         """What the page may know about the study (never the completion code, which is
         given out only with a finished session)."""
+        texts = {**TEXT_DEFAULTS, **(self.texts or {})}
+        texts.update(consent=self.consent, instructions=self.instructions)
         return {"title": self.title, "enrollment": self.enrollment,
                 "consent": self.consent, "instructions": self.instructions,
-                "show_map": self.show_map}
+                "show_map": self.show_map, "texts": texts}
+
+    def plan_for(self, seed: int) -> Any:
+        """The plan maker :meth:`~uupl.elicit.store.Store.create_session` calls with a new
+        session's place among the study's sessions, or ``None`` without conditions."""
+        design = self.design
+        if design is None:
+            return None
+        base = self.config.to_dict()
+        configs = {c.name: SessionConfig.from_dict({**base, **dict(c.options)}).to_dict()
+                   for c in design.conditions}
+        return lambda ordinal: make_plan(design, ordinal, seed, configs)
+
+    def declined(self) -> dict[str, str]:
+        """The decline page's code and redirect URL (``{code}`` filled in)."""
+        return {"code": self.decline_code,
+                "redirect": self.decline_redirect.replace("{code}", self.decline_code)}
 
     def completion(self) -> dict[str, str] | None:
         """The finish page's code and redirect URL (``{code}`` filled in), if any."""
@@ -102,11 +201,20 @@ class Study:
 
 
 _TOP = {"title": str, "seed": int, "per_participant_seeds": bool, "show_map": bool,
-        "enrollment": str, "task": dict, "session": dict, "text": dict, "completion": dict}
+        "enrollment": str, "task": dict, "session": dict, "text": dict, "completion": dict,
+        "version": str, "returning": str, "conditions": list, "design": dict,
+        "calibration": dict, "questions": list}
 _TASK = {"builtin": str, "bounds": str, "names": str, "items": str, "features": str,
          "gamma": float, "table_image": str}
-_TEXT = {"consent": str, "instructions": str, "debrief": str}
-_COMPLETION = {"code": str, "redirect": str}
+_TEXT = {k: str for k in TEXT_DEFAULTS}
+_COMPLETION = {"code": str, "redirect": str, "decline_code": str, "decline_redirect": str}
+_DESIGN = {"trials": int, "order": str}
+_CALIBRATION = {"task": str, "pairs": int, "min": int, "mode": str}
+_QUESTION = {"id": str, "text": str, "kind": str, "when": str, "required": bool,
+             "min": float, "max": float, "labels": list, "options": list, "integer": bool,
+             "max_length": int, "show": str}
+#: What a condition may set: its own keys and every session option but calibration's.
+_NOT_PER_CONDITION = ("calibration", "calibration_pairs", "calibration_min")
 
 
 def _check(where: str, table: dict[str, Any], schema: Mapping[str, type], shown: str) -> None:
@@ -132,7 +240,7 @@ def _session_types() -> dict[str, type]:
     for f in fields(SessionConfig):
         default = getattr(defaults, f.name)
         if default is None:
-            out[f.name] = float
+            out[f.name] = int if f.name == "calibration_min" else float
         elif isinstance(default, tuple):
             out[f.name] = dict if f.name == "monotone" else list
         else:
@@ -141,6 +249,8 @@ def _session_types() -> dict[str, type]:
 
 
 _SESSION = _session_types()
+_CONDITION = {"name": str, "answers": str, "levels": str,
+              **{k: v for k, v in _SESSION.items() if k not in _NOT_PER_CONDITION}}
 _KIND = {str: "a string", int: "an integer", bool: "true or false", float: "a number",
          dict: "a table", list: "a list"}
 
@@ -151,7 +261,8 @@ def load_study(path: str | Path) -> Study:
     p = Path(path)
     shown = str(path)
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
+        raw = p.read_bytes()
+        data = tomllib.loads(raw.decode("utf-8"))
     except OSError as e:
         raise StudyFileError(f"{shown}: cannot read the study file ({e.strerror})") from None
     except UnicodeDecodeError:
@@ -165,8 +276,9 @@ def load_study(path: str | Path) -> Study:
     _check("text.", text_t, _TEXT, shown)
     done_t = data.get("completion", {})
     _check("completion.", done_t, _COMPLETION, shown)
-    session_t = data.get("session", {})
+    session_t = dict(data.get("session", {}))
     _check("session.", session_t, _SESSION, shown)
+    design = _design(data, session_t, shown)
     enrollment = data.get("enrollment", "open")
     if enrollment not in ENROLLMENTS:
         raise StudyFileError(f"{shown}: enrollment must be one of {', '.join(ENROLLMENTS)}, "
@@ -178,9 +290,15 @@ def load_study(path: str | Path) -> Study:
         if len(value) > MAX_TEXT:
             raise StudyFileError(f"{shown}: text.{key} is longer than {MAX_TEXT} characters")
     redirect = done_t.get("redirect", "")
-    if redirect and not redirect.startswith(("https://", "http://")):
-        raise StudyFileError(f"{shown}: completion.redirect must be an http(s) URL, got "
-                             f"{redirect[:60]!r}")
+    decline = done_t.get("decline_redirect", "")
+    for key, url in (("redirect", redirect), ("decline_redirect", decline)):
+        if url and not url.startswith(("https://", "http://")):
+            raise StudyFileError(f"{shown}: completion.{key} must be an http(s) URL, got "
+                                 f"{url[:60]!r}")
+    returning = data.get("returning", "resume")
+    if returning not in RETURNING:
+        raise StudyFileError(f"{shown}: returning must be one of {', '.join(RETURNING)}, "
+                             f"got {returning!r}")
     try:
         task = _task(task_t, p.resolve().parent)
     except StudyFileError as e:
@@ -188,11 +306,7 @@ def load_study(path: str | Path) -> Study:
     except ElicitError as e:
         raise StudyFileError(f"{shown}: [task]: {e}") from None
     try:
-        values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v
-                                  for k, v in session_t.items()}
-        if "monotone" in values:
-            values["monotone"] = tuple(values["monotone"].items())
-        config = SessionConfig(**values)
+        config = SessionConfig(**_config_values(session_t))
         if config.dominated_checks:  # the features exist, and (items) a pair does
             task.dominated_pair(config.monotone, 0)
     except ElicitError as e:
@@ -204,7 +318,92 @@ def load_study(path: str | Path) -> Study:
                  show_map=data.get("show_map", False), enrollment=enrollment,
                  consent=text_t.get("consent", ""), instructions=text_t.get("instructions", ""),
                  debrief=text_t.get("debrief", ""), completion_code=done_t.get("code", ""),
-                 completion_redirect=redirect)
+                 completion_redirect=redirect, design=design,
+                 version=data.get("version", "1"), file_hash=hashlib.sha256(raw).hexdigest(),
+                 texts=dict(text_t), decline_code=done_t.get("decline_code", ""),
+                 decline_redirect=decline, returning=returning)
+
+
+def _config_values(table: dict[str, Any]) -> dict[str, Any]:
+    """A ``[session]`` table as :class:`SessionConfig` arguments (lists as tuples, the
+    ``monotone`` table as pairs)."""
+    values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v
+                              for k, v in table.items()}
+    if isinstance(values.get("monotone"), dict):
+        values["monotone"] = tuple(values["monotone"].items())
+    return values
+
+
+def _items(data: dict[str, Any], key: str, shown: str) -> list[dict[str, Any]]:
+    """The tables of an array of tables (``[[key]]``), each checked to be a table."""
+    items = data.get(key, [])
+    for k, item in enumerate(items):
+        if not isinstance(item, dict):
+            raise StudyFileError(f"{shown}: {key}[{k}] must be a table ([[{key}]]), got "
+                                 f"{item!r}")
+    return list(items)
+
+
+def _design(data: dict[str, Any], session_t: dict[str, Any], shown: str) -> Design | None:
+    """The conditions, design, calibration and questions of a study file (``session_t``
+    takes the calibration's settings), or ``None`` for one model per session."""
+    conditions_t = _items(data, "conditions", shown)
+    questions_t = _items(data, "questions", shown)
+    design_t = data.get("design", {})
+    cal_t = data.get("calibration", {})
+    _check("design.", design_t, _DESIGN, shown)
+    _check("calibration.", cal_t, _CALIBRATION, shown)
+    for k, c in enumerate(conditions_t):
+        _check(f"conditions[{k}].", c, _CONDITION, shown)
+        if "name" not in c:
+            raise StudyFileError(f"{shown}: conditions[{k}] needs a name")
+    for k, q in enumerate(questions_t):
+        _check(f"questions[{k}].", q, _QUESTION, shown)
+        for key in ("id", "text"):
+            if key not in q:
+                raise StudyFileError(f"{shown}: questions[{k}] needs {key!r}")
+        for key in ("labels", "options"):
+            if not all(isinstance(v, str) for v in q.get(key, [])):
+                raise StudyFileError(f"{shown}: questions[{k}].{key} must be strings")
+    if not conditions_t:
+        for table in ("design", "calibration", "questions"):
+            if table in data:
+                raise StudyFileError(f"{shown}: [{table}] needs [[conditions]] (one is "
+                                     "enough)")
+        return None
+    task = cal_t.get("task", "thermal")
+    if task not in CALIBRATION_TASKS:
+        raise StudyFileError(f"{shown}: calibration.task must be one of "
+                             f"{', '.join(CALIBRATION_TASKS)}, got {task!r}")
+    try:
+        conditions = tuple(
+            Condition(name=c["name"], answers=c.get("answers", "levels"),
+                      levels=c.get("levels", "calibrated"),
+                      options=tuple((k, tuple(v) if isinstance(v, list) else
+                                     tuple(v.items()) if isinstance(v, dict) else v)
+                                    for k, v in c.items()
+                                    if k not in ("name", "answers", "levels")))
+            for c in conditions_t)
+        question_args: list[dict[str, Any]] = [
+            {k: tuple(v) if isinstance(v, list) else v for k, v in q.items()}
+            for q in questions_t]
+        questions = tuple(Question(**args) for args in question_args)
+        design = Design(conditions=conditions, trials=design_t.get("trials", 1),
+                        order=design_t.get("order", "counterbalanced"), questions=questions)
+        for cond in conditions:  # each condition's whole configuration is a valid one
+            SessionConfig(**{**_config_values(session_t), **dict(cond.options)})
+    except (ElicitError, ValueError, TypeError) as e:
+        raise StudyFileError(f"{shown}: {e}") from None
+    if "mode" in cal_t and cal_t["mode"] not in ("run", "skip"):
+        raise StudyFileError(f"{shown}: calibration.mode must be 'run' or 'skip', got "
+                             f"{cal_t['mode']!r}")
+    session_t["calibration"] = cal_t.get("mode", "run" if design.needs_calibration
+                                         else "skip")
+    if "pairs" in cal_t:
+        session_t["calibration_pairs"] = cal_t["pairs"]
+    pairs = int(session_t.get("calibration_pairs", 50))
+    session_t["calibration_min"] = cal_t.get("min", min(10, pairs))
+    return design
 
 
 def _task(t: dict[str, Any], folder: Path) -> tasks.ElicitTask:
@@ -252,5 +451,5 @@ def study_from_args(args: argparse.Namespace) -> Study:
                  show_map=bool(getattr(args, "show_map", False)))
 
 
-__all__ = ["ENROLLMENTS", "PROLIFIC_KEYS", "Study", "StudyFileError", "load_study",
-           "study_from_args"]
+__all__ = ["CALIBRATION_TASKS", "ENROLLMENTS", "PROLIFIC_KEYS", "RETURNING", "TEXT_DEFAULTS",
+           "Study", "StudyFileError", "load_study", "study_from_args"]

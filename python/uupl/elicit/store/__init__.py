@@ -10,8 +10,9 @@ timestamps: ``choice`` is ``'a'``, ``'b'`` or ``'tie'``; ``kind`` is ``'model'``
 query the model learns from, ``'repeat'`` for a consistency check that asks the earlier
 query ``check_of`` again with its sides swapped, ``'dominated'`` for an attention check
 whose one option dominates the other); ``snapshots`` (the model's versioned JSON after
-every answer); ``files`` (a finished session's output files); ``meta`` (the schema
-version and the study's admin token).
+every answer); ``files`` (a finished session's output files); ``trials`` (each trial of a study
+with conditions: its condition, seed, result and final model); ``responses`` (the answers
+to questions pages); ``meta`` (the schema version and the study's admin token).
 
 A row for a pair or query is written *before* it is shown, and an answer is committed
 before it is acknowledged, so a killed process resumes with the same pending query and
@@ -41,8 +42,10 @@ from uupl.elicit.store.records import (
     Calibration,
     CalibrationPair,
     QueryRecord,
+    ResponseRecord,
     SessionRecord,
     SessionSummary,
+    TrialRecord,
 )
 from uupl.elicit.store.sqlite import DB_NAME, SqliteStore
 
@@ -61,6 +64,7 @@ def open_store(data: str | Path | None = None, database: str | None = None) -> S
 
 
 __all__ = ["DB_NAME", "PARTICIPANT_RE", "SCHEMA_VERSION", "SESSION_RE", "TOKEN_RE",
-           "Calibration", "CalibrationPair", "PostgresStore", "QueryRecord", "SchemaError",
-           "SessionRecord", "SessionSummary", "SqliteStore", "Store", "check_participant_id",
+           "Calibration", "CalibrationPair", "PostgresStore", "QueryRecord", "ResponseRecord",
+           "SchemaError", "SessionRecord", "SessionSummary", "SqliteStore", "Store",
+           "TrialRecord", "check_participant_id",
            "check_session_id", "new_token", "now", "open_store"]

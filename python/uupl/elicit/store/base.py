@@ -19,8 +19,12 @@ schema version and the study's admin token).
 
 Schema versions (:data:`SCHEMA_VERSION`): 1 had ``choice IN ('a', 'b')``; 2 allows
 ``'tie'``; 3 adds tokens, external ids, consent, attention checks, stored files and
-``meta``. An older SQLite database is migrated in place, in one transaction, the first
-time it is opened (every row is kept; sessions without a token get a new one). A
+``meta``; 4 adds studies of several trials (a session's ``plan`` and ``step``, the
+``trials`` and ``responses`` tables, each query's and snapshot's ``trial``), the phases
+``questions`` and ``declined``, and the study file's hash and version, ``pilot`` and
+``excluded`` on every session. An older database is migrated in place, in one
+transaction, the first time it is opened (every row is kept; sessions without a token
+get a new one). A
 database written by a newer uupl is refused with an error that names both versions.
 
 A row for a pair or query is written *before* it is shown, and an answer is committed
@@ -36,7 +40,7 @@ import os
 import re
 import secrets
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
@@ -56,8 +60,10 @@ from uupl.elicit.store.records import (
     Calibration,
     CalibrationPair,
     QueryRecord,
+    ResponseRecord,
     SessionRecord,
     SessionSummary,
+    TrialRecord,
 )
 
 #: What a participant id may be made of.
@@ -67,7 +73,7 @@ SESSION_RE = re.compile(r"^[A-Za-z0-9_-]{1,40}-[0-9]{1,6}$")
 #: What a session token looks like (:func:`new_token`: 32 URL-safe characters).
 TOKEN_RE = re.compile(r"^[A-Za-z0-9_-]{32}$")
 #: The schema version this uupl writes.
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 
 #: The schema of :data:`SCHEMA_VERSION`; ``{blob}`` is the binary column type of the
 #: database. Types are ones both databases read alike (SQLite's affinities take
@@ -89,7 +95,7 @@ CREATE TABLE IF NOT EXISTS sessions (
     config_json TEXT NOT NULL,
     seed BIGINT NOT NULL,
     phase TEXT NOT NULL CHECK (phase IN
-        ('calibration-choice', 'calibration', 'learning', 'done')),
+        ('calibration-choice', 'calibration', 'learning', 'questions', 'done', 'declined')),
     calibration_mode TEXT,
     calibration_source TEXT,
     levels_json TEXT,
@@ -99,7 +105,14 @@ CREATE TABLE IF NOT EXISTS sessions (
     token TEXT,
     external_json TEXT,
     consented_at TEXT,
-    start_key TEXT
+    start_key TEXT,
+    plan_json TEXT,
+    step INTEGER NOT NULL DEFAULT 0,
+    ordinal INTEGER,
+    study_hash TEXT,
+    study_version TEXT,
+    pilot INTEGER NOT NULL DEFAULT 0,
+    excluded INTEGER NOT NULL DEFAULT 0
 );
 CREATE INDEX IF NOT EXISTS sessions_participant ON sessions(participant_id);
 CREATE UNIQUE INDEX IF NOT EXISTS sessions_token ON sessions(token);
@@ -131,6 +144,7 @@ CREATE TABLE IF NOT EXISTS queries (
     variance_drop DOUBLE PRECISION,
     kind TEXT NOT NULL DEFAULT 'model' CHECK (kind IN ('model', 'repeat', 'dominated')),
     check_of INTEGER,
+    trial INTEGER NOT NULL DEFAULT 0,
     PRIMARY KEY (session_id, idx)
 );
 CREATE TABLE IF NOT EXISTS snapshots (
@@ -138,7 +152,29 @@ CREATE TABLE IF NOT EXISTS snapshots (
     n_answers INTEGER NOT NULL,
     model_json TEXT NOT NULL,
     created_at TEXT NOT NULL,
+    trial INTEGER NOT NULL DEFAULT 0,
     PRIMARY KEY (session_id, n_answers)
+);
+CREATE TABLE IF NOT EXISTS trials (
+    session_id TEXT NOT NULL REFERENCES sessions(id),
+    trial INTEGER NOT NULL,
+    step INTEGER NOT NULL,
+    condition_name TEXT NOT NULL,
+    repetition INTEGER NOT NULL,
+    seed BIGINT NOT NULL,
+    started_at TEXT NOT NULL,
+    finished_at TEXT,
+    result_json TEXT,
+    model_json TEXT,
+    PRIMARY KEY (session_id, trial)
+);
+CREATE TABLE IF NOT EXISTS responses (
+    session_id TEXT NOT NULL REFERENCES sessions(id),
+    step INTEGER NOT NULL,
+    question TEXT NOT NULL,
+    value_json TEXT NOT NULL,
+    answered_at TEXT NOT NULL,
+    PRIMARY KEY (session_id, step, question)
 );
 CREATE TABLE IF NOT EXISTS files (
     session_id TEXT NOT NULL REFERENCES sessions(id),
@@ -212,6 +248,11 @@ class Store:
     def _lock_participant(self, c: Any, participant: str) -> None:
         """Serialises session creation of one participant inside transaction ``c``."""
 
+    def _lock_study(self, c: Any) -> None:
+        """Serialises the creation of sessions with a plan inside transaction ``c`` (each
+        gets the next counterbalancing row; a SQLite write transaction holds the whole
+        database already)."""
+
     def _session_phase(self, c: Any, session_id: str) -> str | None:
         """The session's phase, its row locked until transaction ``c`` ends (a write
         transaction of SQLite holds the whole database already)."""
@@ -270,7 +311,10 @@ class Store:
                        config: dict[str, Any], seed: int, phase: str,
                        calibration_mode: str | None, resume: bool = False,
                        external: dict[str, str] | None = None,
-                       exclusive: bool = False, start_key: str | None = None) -> str:
+                       exclusive: bool = False, start_key: str | None = None,
+                       plan: Callable[[int], list[dict[str, Any]] | None] | None = None,
+                       study_hash: str | None = None, study_version: str | None = None,
+                       pilot: bool = False) -> str:
         """Inserts a participant (if new) and a session with a new token; returns the
         session id. A session of the participant with the same ``external`` ids (the same
         Prolific visit) or the same ``start_key`` (the same start request sent again after
@@ -278,7 +322,11 @@ class Store:
         participant's unfinished session on the same task, unless ``exclusive``: then
         that raises :class:`SessionExistsError` (a participant id alone must not open a
         session). All of it is decided in one transaction under the participant's lock,
-        so two requests starting one participant at once get one session."""
+        so two requests starting one participant at once get one session.
+
+        ``plan`` makes the session's steps from its ``ordinal`` (the number of sessions
+        started before it under the same study file, its counterbalancing row), decided
+        in the same transaction; a plan that opens with questions starts there."""
         check_participant_id(participant)
         ext = None if not external else json.dumps(external, sort_keys=True)
         with self.transaction() as c:
@@ -304,12 +352,24 @@ class Store:
             n = c.execute("SELECT COUNT(*) AS n FROM sessions WHERE participant_id = ?",
                           (participant,)).fetchone()["n"]
             sid = f"{participant}-{int(n) + 1}"
+            steps, ordinal = None, None
+            if plan is not None:
+                self._lock_study(c)
+                ordinal = int(c.execute(
+                    "SELECT COUNT(*) AS n FROM sessions WHERE COALESCE(study_hash, '') = ?",
+                    (study_hash or "",)).fetchone()["n"])
+                steps = plan(ordinal)
+                if steps and steps[0]["kind"] == "questions":
+                    phase = "questions"
             c.execute(
                 "INSERT INTO sessions (id, participant_id, created_at, task_json, config_json,"
-                " seed, phase, calibration_mode, token, external_json, start_key)"
-                " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                " seed, phase, calibration_mode, token, external_json, start_key, plan_json,"
+                " ordinal, study_hash, study_version, pilot)"
+                " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (sid, participant, now(), json.dumps(task_spec), json.dumps(config), seed,
-                 phase, calibration_mode, new_token(), ext, start_key))
+                 phase, calibration_mode, new_token(), ext, start_key,
+                 None if steps is None else json.dumps(steps), ordinal, study_hash,
+                 study_version, int(pilot)))
         return sid
 
     def session(self, session_id: object) -> SessionRecord:
@@ -337,6 +397,7 @@ class Store:
         sql = (
             "SELECT s.id, s.participant_id, s.created_at, s.phase, s.finished_at,"
             " s.calibration_mode, s.task_json, s.token, s.external_json, s.levels_json,"
+            " s.step, s.plan_json, s.study_version, s.pilot, s.excluded,"
             " (SELECT COUNT(*) FROM queries q WHERE q.session_id = s.id"
             "  AND q.choice IS NOT NULL AND q.kind = 'model') AS answers,"
             " (SELECT COUNT(*) FROM calibration_pairs p WHERE p.session_id = s.id"
@@ -354,7 +415,10 @@ class Store:
             finished_at=r["finished_at"], calibration_mode=r["calibration_mode"],
             task=json.loads(r["task_json"])["name"], token=str(r["token"]),
             external=_json_or_none(r["external_json"]), levels=_json_or_none(r["levels_json"]),
-            answers=int(r["answers"]), calibration_answers=int(r["calibration_answers"]))
+            answers=int(r["answers"]), calibration_answers=int(r["calibration_answers"]),
+            step=int(r["step"]), steps=1 if r["plan_json"] is None else len(
+                json.loads(r["plan_json"])), study_version=r["study_version"],
+            pilot=bool(r["pilot"]), excluded=bool(r["excluded"]))
             for r in rows]
 
     def open_session(self, participant: str, task_spec: dict[str, Any]) -> str | None:
@@ -486,24 +550,27 @@ class Store:
             shown_at=str(r["shown_at"]), choice=r["choice"], level=_int_or_none(r["level"]),
             answered_at=r["answered_at"],
             variance_drop=None if r["variance_drop"] is None else float(r["variance_drop"]),
-            kind=str(r["kind"]), check_of=_int_or_none(r["check_of"])) for r in rows]
+            kind=str(r["kind"]), check_of=_int_or_none(r["check_of"]), trial=int(r["trial"]))
+            for r in rows]
 
     def add_query(self, session_id: str, idx: int, seed: int, za: list[float], zb: list[float],
                   item_a: int | None, item_b: int | None, kind: str = "model",
-                  check_of: int | None = None) -> None:
+                  check_of: int | None = None, trial: int = 0, step: int = 0) -> None:
         """Records a query before it is shown: a no-op if it exists, or if the session is
         no longer learning (another worker ended it). One statement, which locks the
         session's row (as :meth:`finish_session` does before it looks for a pending
-        query), so a query is never added to a session that has just ended."""
+        query), so a query is never added to a session that has just ended; ``step`` is
+        the plan step the session must still be on (``0`` for a session of one trial)."""
         with self.write() as c:
             c.execute(
                 "INSERT INTO queries (session_id, idx, seed, za_json, zb_json, item_a, item_b,"
-                " shown_at, kind, check_of) SELECT id, CAST(? AS INTEGER), CAST(? AS BIGINT),"
-                " CAST(? AS TEXT), CAST(? AS TEXT), CAST(? AS INTEGER), CAST(? AS INTEGER),"
-                " CAST(? AS TEXT), CAST(? AS TEXT), CAST(? AS INTEGER) FROM sessions WHERE"
-                f" id = ? AND phase = 'learning'{self._for_update} ON CONFLICT DO NOTHING",
+                " shown_at, kind, check_of, trial) SELECT id, CAST(? AS INTEGER),"
+                " CAST(? AS BIGINT), CAST(? AS TEXT), CAST(? AS TEXT), CAST(? AS INTEGER),"
+                " CAST(? AS INTEGER), CAST(? AS TEXT), CAST(? AS TEXT), CAST(? AS INTEGER),"
+                " CAST(? AS INTEGER) FROM sessions WHERE id = ? AND phase = 'learning' AND"
+                f" step = ?{self._for_update} ON CONFLICT DO NOTHING",
                 (idx, _signed64(seed), json.dumps(za), json.dumps(zb), item_a, item_b, now(),
-                 kind, check_of, session_id))
+                 kind, check_of, trial, session_id, step))
 
     def finish_session(self, session_id: str, result: dict[str, Any]) -> bool:
         """Ends a learning session with its result, unless a query is pending (another
@@ -516,7 +583,7 @@ class Store:
                 " q.session_id = ? AND q.choice IS NULL)",
                 (now(), json.dumps(result), session_id, session_id)).rowcount) == 1
 
-    def answer_query(self, session_id: str, idx: int, choice: str, level: int) -> bool:
+    def answer_query(self, session_id: str, idx: int, choice: str, level: int | None) -> bool:
         """Stores the answer to query ``idx`` in one conditional statement; returns
         ``True`` if stored, ``False`` if the query has this answer already (the same answer
         sent again, its reply lost: stored once, fine). :class:`QueryNotAskedError` if it
@@ -547,19 +614,22 @@ class Store:
                       (drop, session_id, idx))
 
     # ------------------------------------------------------------------ snapshots
-    def add_snapshot(self, session_id: str, n_answers: int, model_json: str) -> None:
-        """Stores the model after ``n_answers`` answers (no-op if it exists)."""
+    def add_snapshot(self, session_id: str, n_answers: int, model_json: str,
+                     trial: int = 0) -> None:
+        """Stores the model of ``trial`` once the session has ``n_answers`` learned answers
+        (counted over all its trials, so the key is unique; no-op if it exists)."""
         with self.write() as c:
-            c.execute("INSERT INTO snapshots (session_id, n_answers, model_json, created_at)"
-                      " VALUES (?, ?, ?, ?) ON CONFLICT DO NOTHING",
-                      (session_id, n_answers, model_json, now()))
+            c.execute("INSERT INTO snapshots (session_id, n_answers, model_json, created_at,"
+                      " trial) VALUES (?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
+                      (session_id, n_answers, model_json, now(), trial))
 
-    def latest_snapshot(self, session_id: str, at_most: int) -> tuple[int, str] | None:
-        """The newest snapshot with at most ``at_most`` answers."""
+    def latest_snapshot(self, session_id: str, at_most: int,
+                        trial: int = 0) -> tuple[int, str] | None:
+        """The newest snapshot of ``trial`` with at most ``at_most`` answers."""
         with self.connect() as c:
             r = c.execute("SELECT n_answers, model_json FROM snapshots WHERE session_id = ?"
-                          " AND n_answers <= ? ORDER BY n_answers DESC LIMIT 1",
-                          (session_id, at_most)).fetchone()
+                          " AND n_answers <= ? AND trial = ? ORDER BY n_answers DESC LIMIT 1",
+                          (session_id, at_most, trial)).fetchone()
         return None if r is None else (int(r["n_answers"]), str(r["model_json"]))
 
     def snapshot_count(self, session_id: str) -> int:
@@ -567,6 +637,131 @@ class Store:
         with self.connect() as c:
             return int(c.execute("SELECT COUNT(*) AS n FROM snapshots WHERE session_id = ?",
                                  (session_id,)).fetchone()["n"])
+
+    # ------------------------------------------------------------------ plans
+    def trials(self, session_id: str) -> list[TrialRecord]:
+        """The trials a session has started, in order."""
+        with self.connect() as c:
+            rows = c.execute("SELECT * FROM trials WHERE session_id = ? ORDER BY trial",
+                             (session_id,)).fetchall()
+        return [TrialRecord(trial=int(r["trial"]), step=int(r["step"]),
+                            condition=str(r["condition_name"]),
+                            repetition=int(r["repetition"]), seed=int(r["seed"]) % 2**64,
+                            started_at=str(r["started_at"]), finished_at=r["finished_at"],
+                            result=_json_or_none(r["result_json"]), model_json=r["model_json"])
+                for r in rows]
+
+    def responses(self, session_id: str) -> list[ResponseRecord]:
+        """A session's answers to its questions pages, by step and question."""
+        with self.connect() as c:
+            rows = c.execute("SELECT * FROM responses WHERE session_id = ? ORDER BY step,"
+                             " question", (session_id,)).fetchall()
+        return [ResponseRecord(step=int(r["step"]), question=str(r["question"]),
+                               value=json.loads(r["value_json"]),
+                               answered_at=str(r["answered_at"])) for r in rows]
+
+    def start_trial(self, session_id: str, trial: int, step: int, condition: str,
+                    repetition: int, seed: int) -> None:
+        """Records that a trial began (a no-op if it did already)."""
+        with self.write() as c:
+            c.execute("INSERT INTO trials (session_id, trial, step, condition_name, repetition,"
+                      " seed, started_at) VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
+                      (session_id, trial, step, condition, repetition, _signed64(seed), now()))
+
+    def finish_trial(self, session_id: str, trial: int, step: int, result: dict[str, Any],
+                     model_json: str, final: dict[str, Any] | None) -> bool:
+        """Ends the trial on plan step ``step`` with its result and model, and moves the
+        session to the next step (``done`` after the last, with the session's ``final``
+        result), in one transaction under the session row's lock, unless a query is
+        pending or the session left that step already (another worker or host moved it).
+        Returns whether this call ended the trial."""
+        with self.transaction() as c:
+            row = c.execute(f"SELECT phase, step, plan_json FROM sessions WHERE id = ?"
+                            f"{self._for_update}", (session_id,)).fetchone()
+            if row is None or row["phase"] != "learning" or int(row["step"]) != step:
+                return False
+            if c.execute("SELECT 1 FROM queries WHERE session_id = ? AND choice IS NULL",
+                         (session_id,)).fetchone() is not None:
+                return False
+            c.execute("UPDATE trials SET finished_at = ?, result_json = ?, model_json = ?"
+                      " WHERE session_id = ? AND trial = ? AND finished_at IS NULL",
+                      (now(), json.dumps(result), model_json, session_id, trial))
+            self._next_step(c, session_id, json.loads(row["plan_json"]), step, final)
+            return True
+
+    def answer_questions(self, session_id: str, step: int, values: dict[str, Any],
+                         final: dict[str, Any] | None) -> bool:
+        """Stores the answers of the questions page on plan step ``step`` (already
+        checked) and moves the session to the next step, in one transaction under the
+        session row's lock. Returns ``True`` if stored, ``False`` if the page has exactly
+        these answers already (sent again, its reply lost: fine, in any phase);
+        :class:`AlreadyAnsweredError` if it has other answers, :class:`WrongPhaseError`
+        if the session is not on that page (nothing changes)."""
+        with self.transaction() as c:
+            row = c.execute(f"SELECT phase, step, plan_json FROM sessions WHERE id = ?"
+                            f"{self._for_update}", (session_id,)).fetchone()
+            if row is None:
+                raise UnknownSessionError(f"no session {session_id!r}")
+            stored = {str(r["question"]): json.loads(r["value_json"]) for r in c.execute(
+                "SELECT question, value_json FROM responses WHERE session_id = ? AND step = ?",
+                (session_id, step)).fetchall()}
+            if stored:
+                if stored == values:
+                    return False
+                raise AlreadyAnsweredError("this page was answered already, with other "
+                                           "answers")
+            if row["phase"] != "questions" or int(row["step"]) != step:
+                raise WrongPhaseError(f"session {session_id} is not on questions page {step}")
+            at = now()
+            for q, v in values.items():
+                c.execute("INSERT INTO responses (session_id, step, question, value_json,"
+                          " answered_at) VALUES (?, ?, ?, ?, ?)",
+                          (session_id, step, q, json.dumps(v), at))
+            self._next_step(c, session_id, json.loads(row["plan_json"]), step, final)
+            return True
+
+    def _next_step(self, c: Any, session_id: str, plan: list[dict[str, Any]], step: int,
+                   final: dict[str, Any] | None) -> None:
+        """Moves a session from ``step`` to the next step of ``plan`` inside transaction
+        ``c``: a questions page, a trial (calibration first while the levels are not
+        settled), or the end with the result ``final``."""
+        nxt = step + 1
+        if nxt >= len(plan):
+            c.execute("UPDATE sessions SET step = ?, phase = 'done', finished_at = ?,"
+                      " result_json = ? WHERE id = ?",
+                      (nxt, now(), json.dumps(final or {}), session_id))
+        elif plan[nxt]["kind"] == "questions":
+            c.execute("UPDATE sessions SET step = ?, phase = 'questions' WHERE id = ?",
+                      (nxt, session_id))
+        else:
+            c.execute("UPDATE sessions SET step = ?, phase = CASE WHEN levels_json IS NULL"
+                      " THEN (CASE WHEN calibration_mode = 'run' THEN 'calibration' ELSE"
+                      " 'calibration-choice' END) ELSE 'learning' END WHERE id = ?",
+                      (nxt, session_id))
+
+    def decline(self, session_id: str) -> bool:
+        """Records that the participant declined the consent text (only before they
+        agreed): the session ends in phase ``declined``. Returns whether this call did."""
+        with self.write() as c:
+            return int(c.execute(
+                "UPDATE sessions SET phase = 'declined', finished_at = ? WHERE id = ? AND"
+                " consented_at IS NULL AND phase NOT IN ('done', 'declined')",
+                (now(), session_id)).rowcount) == 1
+
+    def set_excluded(self, session_id: str, excluded: bool) -> None:
+        """Marks a session as left out of (or back in) exports and reports."""
+        with self.write() as c:
+            if c.execute("UPDATE sessions SET excluded = ? WHERE id = ?",
+                         (int(excluded), check_session_id(session_id))).rowcount != 1:
+                raise UnknownSessionError(f"no session {session_id!r}")
+
+    def study_versions(self) -> list[tuple[str | None, str | None, int]]:
+        """The ``(version, hash, sessions)`` of every study file sessions were started
+        under (``None``: before versions were stored)."""
+        with self.connect() as c:
+            return [(r["study_version"], r["study_hash"], int(r["n"])) for r in c.execute(
+                "SELECT study_version, study_hash, COUNT(*) AS n FROM sessions GROUP BY"
+                " study_version, study_hash ORDER BY MIN(created_at)").fetchall()]
 
     # ------------------------------------------------------------------ files
     def put_files(self, session_id: str, files: dict[str, bytes]) -> None:
@@ -602,6 +797,8 @@ class Store:
                                  ("sessions", "id"), ("calibration_pairs", "session_id, idx"),
                                  ("queries", "session_id, idx"),
                                  ("snapshots", "session_id, n_answers"),
+                                 ("trials", "session_id, trial"),
+                                 ("responses", "session_id, step, question"),
                                  ("files", "session_id, name")):
                 out[table] = [tuple(bytes(v) if isinstance(v, memoryview) else v
                                     for v in r.values())
@@ -668,4 +865,8 @@ def _session(r: Any) -> SessionRecord:
         calibration_report=_json_or_none(r["calibration_report_json"]),
         finished_at=r["finished_at"], result=_json_or_none(r["result_json"]),
         token=str(r["token"]), external=_json_or_none(r["external_json"]),
-        consented_at=r["consented_at"], start_key=r["start_key"])
+        consented_at=r["consented_at"], start_key=r["start_key"],
+        plan=_json_or_none(r["plan_json"]), step=int(r["step"]),
+        ordinal=_int_or_none(r["ordinal"]), study_hash=r["study_hash"],
+        study_version=r["study_version"], pilot=bool(r["pilot"]),
+        excluded=bool(r["excluded"]))

@@ -9,7 +9,8 @@ from pathlib import Path
 from typing import Any
 
 from uupl.elicit.errors import ElicitError
-from uupl.elicit.store.base import Store
+from uupl.elicit.store.base import SCHEMA_VERSION, Store
+from uupl.elicit.store.records import PHASES
 
 
 class _PgConnection:
@@ -73,9 +74,25 @@ class PostgresStore(Store):
         with self.transaction() as c:
             c.execute("SELECT pg_advisory_xact_lock(727110)")  # one migrating worker
             exists = c.execute("SELECT to_regclass('meta') IS NOT NULL AS t").fetchone()["t"]
+            version = SCHEMA_VERSION
             if exists:
                 row = c.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
-                self._check_version(int(row["value"]) if row else 0)
+                version = int(row["value"]) if row else 0
+                self._check_version(version)
+            if exists and version < 4:  # version 3 (the first on PostgreSQL): add version 4
+                for table, col in (("sessions", "plan_json TEXT"),
+                                   ("sessions", "step INTEGER NOT NULL DEFAULT 0"),
+                                   ("sessions", "ordinal INTEGER"),
+                                   ("sessions", "study_hash TEXT"),
+                                   ("sessions", "study_version TEXT"),
+                                   ("sessions", "pilot INTEGER NOT NULL DEFAULT 0"),
+                                   ("sessions", "excluded INTEGER NOT NULL DEFAULT 0"),
+                                   ("queries", "trial INTEGER NOT NULL DEFAULT 0"),
+                                   ("snapshots", "trial INTEGER NOT NULL DEFAULT 0")):
+                    c.execute(f"ALTER TABLE {table} ADD COLUMN IF NOT EXISTS {col}")
+                c.execute("ALTER TABLE sessions DROP CONSTRAINT IF EXISTS sessions_phase_check")
+                c.execute("ALTER TABLE sessions ADD CONSTRAINT sessions_phase_check CHECK"
+                          f" (phase IN {PHASES!r})")
             self._create(c)
 
     @contextmanager
@@ -98,3 +115,6 @@ class PostgresStore(Store):
 
     def _lock_participant(self, c: Any, participant: str) -> None:
         c.execute("SELECT pg_advisory_xact_lock(hashtext(?))", (participant,))
+
+    def _lock_study(self, c: Any) -> None:
+        c.execute("SELECT pg_advisory_xact_lock(727112)")  # one new planned session at a time

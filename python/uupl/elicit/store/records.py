@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 #: The phases a session's row may hold.
-PHASES = ("calibration-choice", "calibration", "learning", "done")
+PHASES = ("calibration-choice", "calibration", "learning", "questions", "done", "declined")
 #: What a query is: one the model learns from, or an attention check.
 QUERY_KINDS = ("model", "repeat", "dominated")
 
@@ -41,6 +41,20 @@ class SessionRecord:
     external: dict[str, str] | None
     consented_at: str | None
     start_key: str | None
+    #: The study's steps for this participant (:mod:`uupl.elicit.plan`), or ``None`` for
+    #: a session of one trial.
+    plan: list[dict[str, Any]] | None = None
+    #: The step of :attr:`plan` the participant is on.
+    step: int = 0
+    #: The session's place among the study's sessions (its counterbalancing row).
+    ordinal: int | None = None
+    #: The SHA-256 of the study file the session was started under, and its version.
+    study_hash: str | None = None
+    study_version: str | None = None
+    #: A dry run or try-out: left out of exports and reports by default.
+    pilot: bool = False
+    #: Left out of exports and reports by the experimenter.
+    excluded: bool = False
 
     @property
     def consented(self) -> bool:
@@ -66,6 +80,12 @@ class SessionSummary:
     #: Answers the model learnt from.
     answers: int
     calibration_answers: int
+    #: The step the participant is on, and how many the plan has (1 for one trial).
+    step: int = 0
+    steps: int = 1
+    study_version: str | None = None
+    pilot: bool = False
+    excluded: bool = False
 
     def as_dict(self) -> dict[str, Any]:
         """The summary as JSON-ready data (the admin page's row)."""
@@ -74,7 +94,9 @@ class SessionSummary:
                 "finished_at": self.finished_at, "calibration_mode": self.calibration_mode,
                 "task": self.task, "token": self.token, "external": self.external,
                 "levels": self.levels, "answers": self.answers,
-                "calibration_answers": self.calibration_answers}
+                "calibration_answers": self.calibration_answers, "step": self.step,
+                "steps": self.steps, "study_version": self.study_version,
+                "pilot": self.pilot, "excluded": self.excluded}
 
 
 @dataclass(frozen=True)
@@ -121,6 +143,8 @@ class QueryRecord:
     kind: str
     #: For a repeat: the query it asks again.
     check_of: int | None
+    #: The trial it belongs to (``0`` in a session of one trial).
+    trial: int = 0
 
     @property
     def answered(self) -> bool:
@@ -138,7 +162,50 @@ class QueryRecord:
                 "item_a": self.item_a, "item_b": self.item_b, "shown_at": self.shown_at,
                 "choice": self.choice, "level": self.level, "answered_at": self.answered_at,
                 "variance_drop": self.variance_drop, "kind": self.kind,
-                "check_of": self.check_of}
+                "check_of": self.check_of, "trial": self.trial}
+
+
+@dataclass(frozen=True)
+class TrialRecord:
+    """One trial of a session: one condition's model, from its start to its result."""
+
+    #: Its place among the session's trials, from 0.
+    trial: int
+    #: The plan step it is.
+    step: int
+    condition: str
+    #: Which run of its condition it is, from 0.
+    repetition: int
+    seed: int
+    started_at: str
+    finished_at: str | None
+    #: What the trial learnt (:meth:`~uupl.elicit.session.ElicitationSession.result`).
+    result: dict[str, Any] | None
+    #: The trial's final model (:meth:`uupl.PreferenceModel.to_json`).
+    model_json: str | None
+
+    def as_dict(self) -> dict[str, Any]:
+        """The trial as JSON-ready data (without the model)."""
+        return {"trial": self.trial, "step": self.step, "condition": self.condition,
+                "repetition": self.repetition, "seed": self.seed,
+                "started_at": self.started_at, "finished_at": self.finished_at,
+                "result": self.result}
+
+
+@dataclass(frozen=True)
+class ResponseRecord:
+    """A participant's answer to one question of a questions page."""
+
+    step: int
+    question: str
+    #: A number, a string, or ``None`` for an optional question left blank.
+    value: Any
+    answered_at: str
+
+    def as_dict(self) -> dict[str, Any]:
+        """The response as JSON-ready data."""
+        return {"step": self.step, "question": self.question, "value": self.value,
+                "answered_at": self.answered_at}
 
 
 @dataclass(frozen=True)
@@ -151,4 +218,4 @@ class Calibration:
 
 
 __all__ = ["PHASES", "QUERY_KINDS", "Calibration", "CalibrationPair", "QueryRecord",
-           "SessionRecord", "SessionSummary"]
+           "ResponseRecord", "SessionRecord", "SessionSummary", "TrialRecord"]

@@ -47,31 +47,52 @@ class SqliteStore(Store):
 
     def _migrate(self) -> None:
         """Creates the tables of a new database, or brings an older one to
-        :data:`SCHEMA_VERSION` (see the module's docstring), in one transaction."""
-        with self.transaction() as c:
-            version = int(c.execute("PRAGMA user_version").fetchone()["user_version"])
-            self._check_version(version)
-            if version == SCHEMA_VERSION:
-                return
-            old = c.execute("SELECT sql FROM sqlite_master WHERE type = 'table' AND "
-                            "name = 'queries'").fetchone()
-            if old is not None and "'tie'" not in str(old["sql"]):
-                # version 1: rebuild `queries` with the wider CHECK, copying every row
-                c.execute("ALTER TABLE queries RENAME TO queries_v1")
-                c.execute(_statement("queries"))
-                cols = ("session_id, idx, seed, za_json, zb_json, item_a, item_b, shown_at,"
-                        " choice, level, answered_at, variance_drop")
-                c.execute(f"INSERT INTO queries ({cols}) SELECT {cols} FROM queries_v1")
-                c.execute("DROP TABLE queries_v1")
-            if old is not None:  # version 2 (or 1, rebuilt above): the version-3 columns
-                _add_columns(c, "sessions", ("token TEXT", "external_json TEXT",
-                                             "consented_at TEXT", "start_key TEXT"))
-                _add_columns(c, "queries", (
-                    "kind TEXT NOT NULL DEFAULT 'model' CHECK (kind IN ('model', 'repeat',"
-                    " 'dominated'))",
-                    "check_of INTEGER"))
-            self._create(c)
-            c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+        :data:`SCHEMA_VERSION` (see :mod:`.base`), in one transaction. Foreign keys are
+        off on this connection meanwhile: version 4 rebuilds ``sessions`` (SQLite cannot
+        change a CHECK in place), and the rows that refer to it must not be touched."""
+        with self._write_lock, self.connect() as c:
+            c.execute("PRAGMA foreign_keys=OFF")
+            c.execute("BEGIN IMMEDIATE")
+            try:
+                self._migrate_in(c)
+                broken = c.execute("PRAGMA foreign_key_check").fetchall()
+                if broken:
+                    raise SchemaError(f"{self.path}: migrating would break {len(broken)} "
+                                      "references; the database is left as it was")
+                c.execute("COMMIT")
+            finally:
+                if c.in_transaction:
+                    c.execute("ROLLBACK")
+                c.execute("PRAGMA foreign_keys=ON")
+
+    def _migrate_in(self, c: sqlite3.Connection) -> None:
+        version = int(c.execute("PRAGMA user_version").fetchone()["user_version"])
+        self._check_version(version)
+        if version == SCHEMA_VERSION:
+            return
+        old = c.execute("SELECT sql FROM sqlite_master WHERE type = 'table' AND "
+                        "name = 'queries'").fetchone()
+        if old is not None and "'tie'" not in str(old["sql"]):
+            # version 1: rebuild `queries` with the wider CHECK, copying every row
+            c.execute("ALTER TABLE queries RENAME TO queries_v1")
+            c.execute(_statement("queries"))
+            cols = ("session_id, idx, seed, za_json, zb_json, item_a, item_b, shown_at,"
+                    " choice, level, answered_at, variance_drop")
+            c.execute(f"INSERT INTO queries ({cols}) SELECT {cols} FROM queries_v1")
+            c.execute("DROP TABLE queries_v1")
+        if old is not None:  # version 2 (or 1, rebuilt above): the version-3 columns
+            _add_columns(c, "sessions", ("token TEXT", "external_json TEXT",
+                                         "consented_at TEXT", "start_key TEXT"))
+            _add_columns(c, "queries", (
+                "kind TEXT NOT NULL DEFAULT 'model' CHECK (kind IN ('model', 'repeat',"
+                " 'dominated'))",
+                "check_of INTEGER"))
+            # version 3: the version-4 columns, and `sessions` with its wider CHECK
+            _add_columns(c, "queries", ("trial INTEGER NOT NULL DEFAULT 0",))
+            _add_columns(c, "snapshots", ("trial INTEGER NOT NULL DEFAULT 0",))
+            _rebuild(c, "sessions")
+        self._create(c)
+        c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
 
     @contextmanager
     def connect(self) -> Iterator[sqlite3.Connection]:
@@ -125,6 +146,18 @@ def _statement(table: str) -> str:
         if f"CREATE TABLE IF NOT EXISTS {table} (" in statement:
             return statement
     raise KeyError(table)
+
+
+def _rebuild(c: sqlite3.Connection, table: str) -> None:
+    """``table`` made again from :data:`SCHEMA` (SQLite's way to change a constraint),
+    with every row and every column both versions have."""
+    have = [r["name"] for r in c.execute(f"PRAGMA table_info({table})").fetchall()]
+    c.execute(_statement(table).replace(f"EXISTS {table} (", f"EXISTS {table}_new ("))
+    want = {r["name"] for r in c.execute(f"PRAGMA table_info({table}_new)").fetchall()}
+    cols = ", ".join(n for n in have if n in want)
+    c.execute(f"INSERT INTO {table}_new ({cols}) SELECT {cols} FROM {table}")
+    c.execute(f"DROP TABLE {table}")
+    c.execute(f"ALTER TABLE {table}_new RENAME TO {table}")
 
 
 def _add_columns(c: sqlite3.Connection, table: str, columns: tuple[str, ...]) -> None:

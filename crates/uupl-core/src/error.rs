@@ -125,6 +125,41 @@ pub enum UuplError {
         /// Why the limit exists.
         reason: &'static str,
     },
+    /// A feature of a [`Space`](crate::Space) declared wrongly: an empty name, bounds out of
+    /// order, fewer than two choices, a name used twice, labels that do not match the
+    /// choices, ...
+    #[error("feature {feature:?}: {reason}")]
+    InvalidFeature {
+        /// The feature's name.
+        feature: String,
+        /// What is wrong with its declaration.
+        reason: String,
+    },
+    /// A value that is not one of its feature's values: outside the bounds, not a whole
+    /// number, not one of the choices.
+    #[error("{what}: feature {feature:?} {reason}")]
+    OutsideSpace {
+        /// Which point (`"winner"`, `"X[3]"`, ...).
+        what: String,
+        /// The feature's name.
+        feature: String,
+        /// Which values the feature takes, and what was given.
+        reason: String,
+    },
+    /// A value of the wrong kind for its feature: a number for a categorical feature, a
+    /// choice for a continuous one, a boolean for a number (the Python bindings raise a
+    /// `TypeError`).
+    #[error("{what}: feature {feature:?} takes {expected}, got {got}")]
+    FeatureType {
+        /// Which point.
+        what: String,
+        /// The feature's name.
+        feature: String,
+        /// The kind of value the feature takes.
+        expected: String,
+        /// What was given.
+        got: String,
+    },
     /// A root finder or optimiser could not bracket / find a solution.
     #[error("{what}: {reason}")]
     Numerical {

@@ -1,6 +1,10 @@
-//! Covariance functions (the GP prior, paper Sec. III-B "Kernel").
+//! Covariance functions (the GP prior, paper Sec. III-B "Kernel"), and [`Mixed`], the
+//! kernel of a typed feature space with categorical features.
 
 use crate::error::{check_finite, check_positive, Result, UuplError};
+
+mod mixed;
+pub use mixed::Mixed;
 
 /// A stationary covariance function `k(x, y)` between points of `R^d`.
 ///
@@ -82,6 +86,32 @@ pub trait Kernel: Clone + Send + Sync + std::fmt::Debug {
 
     /// Checks the hyperparameters (used after deserialization).
     fn validate(&self) -> Result<()>;
+
+    /// Which coordinates the kernel compares only for equality, as the index of a
+    /// categorical feature's choice ([`Mixed`]); empty (the default) for a kernel that
+    /// measures every coordinate by its distance.
+    fn categorical(&self) -> &[bool] {
+        &[]
+    }
+
+    /// The same kernel comparing the coordinates flagged in `categorical` only for
+    /// equality. The default keeps a kernel when nothing is flagged and refuses otherwise:
+    /// [`Mixed`] and [`AnyKernel`] read categorical coordinates, the plain kernels
+    /// measure every coordinate by distance.
+    fn with_categorical(&self, categorical: &[bool]) -> Result<Self> {
+        match categorical.iter().position(|&c| c) {
+            None => Ok(self.clone()),
+            Some(j) => Err(UuplError::InvalidParameter {
+                name: "kernel",
+                reason: format!(
+                    "coordinate {j} is categorical, and a {} kernel measures every coordinate \
+                     by its distance: use a Mixed kernel (ModelParams::typed, Mixed::new) or \
+                     an AnyKernel",
+                    self.kind()
+                ),
+            }),
+        }
+    }
 }
 
 /// The smoothness of a [`Matern`] kernel.
@@ -660,6 +690,17 @@ pub enum AnyKernel {
     Rbf(Rbf),
     /// A Matern kernel.
     Matern(Matern),
+    /// An RBF or Matern kernel with categorical coordinates ([`Mixed`], the kernel of a
+    /// typed [`Space`](crate::Space) with categorical features). It writes its own
+    /// `"kind": "mixed"`, so that a `Mixed<Rbf>` file reads as an `AnyKernel` too.
+    #[cfg_attr(feature = "serde", serde(untagged))]
+    Mixed(Box<Mixed<AnyKernel>>),
+}
+
+impl From<Mixed<AnyKernel>> for AnyKernel {
+    fn from(k: Mixed<AnyKernel>) -> Self {
+        AnyKernel::Mixed(Box::new(k))
+    }
 }
 
 impl From<Rbf> for AnyKernel {
@@ -679,6 +720,7 @@ macro_rules! dispatch {
         match $self {
             AnyKernel::Rbf($k) => $e,
             AnyKernel::Matern($k) => $e,
+            AnyKernel::Mixed($k) => $e,
         }
     };
 }
@@ -688,6 +730,7 @@ impl Kernel for AnyKernel {
         Ok(match self {
             AnyKernel::Rbf(k) => AnyKernel::Rbf(k.with_ard_lengthscales(lengthscales)?),
             AnyKernel::Matern(k) => AnyKernel::Matern(k.with_ard_lengthscales(lengthscales)?),
+            AnyKernel::Mixed(k) => k.with_ard_lengthscales(lengthscales)?.into(),
         })
     }
 
@@ -728,12 +771,14 @@ impl Kernel for AnyKernel {
         Ok(match self {
             AnyKernel::Rbf(k) => AnyKernel::Rbf(k.with_log_lengthscales(log_l)?),
             AnyKernel::Matern(k) => AnyKernel::Matern(k.with_log_lengthscales(log_l)?),
+            AnyKernel::Mixed(k) => k.with_log_lengthscales(log_l)?.into(),
         })
     }
     fn with_signal_variance(&self, variance: f64) -> Result<Self> {
         Ok(match self {
             AnyKernel::Rbf(k) => AnyKernel::Rbf(k.with_signal_variance(variance)?),
             AnyKernel::Matern(k) => AnyKernel::Matern(k.with_signal_variance(variance)?),
+            AnyKernel::Mixed(k) => k.with_signal_variance(variance)?.into(),
         })
     }
 
@@ -742,6 +787,18 @@ impl Kernel for AnyKernel {
     }
     fn validate(&self) -> Result<()> {
         dispatch!(self, k => k.validate())
+    }
+    fn categorical(&self) -> &[bool] {
+        dispatch!(self, k => k.categorical())
+    }
+    /// A mixed kernel with the new flags; an RBF or Matern kernel becomes one when any
+    /// coordinate is flagged (and stays as it is otherwise).
+    fn with_categorical(&self, categorical: &[bool]) -> Result<Self> {
+        match self {
+            AnyKernel::Mixed(k) => Ok(k.with_categorical(categorical)?.into()),
+            _ if !categorical.iter().any(|&c| c) => Ok(self.clone()),
+            _ => Ok(Mixed::new(self.clone(), categorical)?.into()),
+        }
     }
 }
 
@@ -762,6 +819,7 @@ mod serde_any {
     pub(super) enum Tagged {
         Rbf(Rbf),
         Matern(Matern),
+        Mixed(Box<super::Mixed<AnyKernel>>),
     }
 
     /// A Matern kernel's stored fields (its precisions are derived on reading).
@@ -786,6 +844,7 @@ mod serde_any {
             Ok(match r {
                 Repr::Tagged(Tagged::Rbf(k)) | Repr::Legacy(k) => AnyKernel::Rbf(k),
                 Repr::Tagged(Tagged::Matern(k)) => AnyKernel::Matern(k),
+                Repr::Tagged(Tagged::Mixed(k)) => AnyKernel::Mixed(k),
             })
         }
     }
@@ -893,6 +952,10 @@ impl<K: Kernel> Kernel for Pinned<K> {
         format!("pinned({})", self.inner.kind())
     }
 
+    fn categorical(&self) -> &[bool] {
+        self.inner.categorical()
+    }
+
     fn validate(&self) -> Result<()> {
         self.inner.validate()?;
         if self.x0.is_empty() {
@@ -920,12 +983,21 @@ pub(crate) fn check_kernel_contract<K: Kernel>(k: &K, d: usize) {
     let pts: Vec<Vec<f64>> = (0..12)
         .map(|_| (0..d).map(|_| rng.random_range(-2.0..2.0)).collect())
         .collect();
-    for a in &pts {
+    check_kernel_contract_on(k, d, &pts);
+}
+
+/// [`check_kernel_contract`] at the points `pts` (at least 9, of dimension `d`): a kernel
+/// with categorical coordinates is checked at points whose choices repeat, where the
+/// exchangeable factors and their gradients are exercised.
+#[cfg(test)]
+pub(crate) fn check_kernel_contract_on<K: Kernel>(k: &K, d: usize, pts: &[Vec<f64>]) {
+    assert!(pts.len() >= 9 && pts.iter().all(|p| p.len() == d));
+    for a in pts {
         assert!(
             k.eval(a, a) <= k.variance() * (1.0 + 1e-15),
             "k(x, x) is at most the variance"
         );
-        for b in &pts {
+        for b in pts {
             assert_eq!(k.eval(a, b).to_bits(), k.eval(b, a).to_bits(), "symmetry");
             // Cauchy-Schwarz
             assert!(k.eval(a, b).powi(2) <= k.eval(a, a) * k.eval(b, b) * (1.0 + 1e-12) + 1e-300);
@@ -983,6 +1055,7 @@ pub(crate) fn check_kernel_contract<K: Kernel>(k: &K, d: usize) {
     assert_eq!(ard.dim(), Some(d));
     assert_eq!(ard.variance(), k.variance());
     assert_eq!(ard.kind(), k.kind());
+    assert_eq!(ard.categorical(), k.categorical());
     assert!(k.with_ard_lengthscales(&vec![-1.0; d]).is_err());
     // the lengthscales round-trip
     let back = k.with_log_lengthscales(&theta).unwrap().log_lengthscales();

@@ -67,6 +67,7 @@ mod model;
 pub mod normal;
 pub mod params;
 mod points;
+pub mod space;
 pub mod stopping;
 
 pub use acquisition::{
@@ -81,7 +82,7 @@ pub use hyperparameters::{
     LengthscalePrior, NoiseFit, NoisePrior, VarianceFit, VariancePrior, HEDGE_CENTRE, HEDGE_STEPS,
     NOISE_MAX, VARIANCE_LOG_RANGE,
 };
-pub use kernel::{AnyKernel, Kernel, Lengthscales, Matern, Nu, Pinned, Rbf, RbfScales};
+pub use kernel::{AnyKernel, Kernel, Lengthscales, Matern, Mixed, Nu, Pinned, Rbf, RbfScales};
 pub use laplace::{FitReport, NewtonOptions, SolverSpace, MAX_DENSE_DIM};
 pub use levels::{
     check_answer_noise, delta_f_lap, scale_bounds, Branch, GapCurve, Level, LevelDesign,
@@ -89,6 +90,10 @@ pub use levels::{
 };
 pub use likelihood::{AnyLikelihood, Graded, Likelihood, Logistic, OrderedProbit, Probit};
 pub use limits::MAX_CELLS;
+pub use model::best::{
+    Best, BestGoal, BEST_COMPETITORS, BEST_ENUMERATE, BEST_SAMPLES, BEST_SCREEN, BEST_STARTS,
+    LOWER_BOUND_Z,
+};
 #[cfg(feature = "serde")]
 pub use model::file::{MODEL_FORMAT, MODEL_VERSION};
 pub use model::query::REPEAT_RADIUS;
@@ -99,4 +104,5 @@ pub use model::{
 };
 pub use params::{AnswerNoise, ModelParams, ValidModelParams};
 pub use points::{check_bounds, Points};
+pub use space::{Feature, FeatureKind, Space, Value};
 pub use stopping::AdaptiveStop;

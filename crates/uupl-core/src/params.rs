@@ -11,7 +11,8 @@
 //!
 //! | setting | default |
 //! |---|---|
-//! | kernel width | [`ModelParams::centred`]: ARD, at the lengthscale prior's centre of the `bounds` ([`LengthscalePrior::centre`]); [`ModelParams::new`]: the kernel's own |
+//! | kernel width | [`ModelParams::centred`]: ARD, at the lengthscale prior's centre of the `bounds` or of the `space`'s widths ([`LengthscalePrior::centre`]); [`ModelParams::new`]: the kernel's own |
+//! | inputs | `bounds`, a box; or a typed `space` ([`Space`], [`ModelParams::typed`]), whose categorical features the kernel reads as choices ([`Mixed`]) |
 //! | likelihood | [`Graded`](crate::Graded) for a centred kernel when nothing asks for the probit's scales (no `levels`, no tie band, no answer noise of `Fit` or a number); the paper's [`Probit`](crate::Probit) otherwise |
 //! | levels | unit levels under a likelihood that fixes the scale of `f` (the graded one); [`UncertaintyLevels::design`] of the kernel otherwise |
 //! | hyperparameter schedule | every answer for a centred kernel, fixed for a kernel with its own width |
@@ -45,11 +46,12 @@ use crate::gmm::GmmScaling;
 use crate::hyperparameters::{
     FitSchedule, HyperparameterOptions, LengthscalePrior, NoiseFit, NoisePrior, VarianceFit,
 };
-use crate::kernel::{Kernel, Rbf};
+use crate::kernel::{Kernel, Mixed, Rbf};
 use crate::laplace::NewtonOptions;
 use crate::levels::UncertaintyLevels;
 use crate::likelihood::{AnyLikelihood, Likelihood};
 use crate::model::PreferenceModel;
+use crate::space::Space;
 
 /// The person's own answer noise `sigma` on top of the levels, and whether it is fitted
 /// ([`PreferenceModel::set_answer_noise`], [`NoiseFit`]).
@@ -104,6 +106,7 @@ pub struct ModelParams<K: Kernel = Rbf> {
     kernel: K,
     width: Width,
     bounds: Option<Vec<(f64, f64)>>,
+    space: Option<Space>,
     levels: Option<UncertaintyLevels>,
     likelihood: Option<AnyLikelihood>,
     tie_band: Option<f64>,
@@ -144,6 +147,7 @@ impl<K: Kernel> ModelParams<K> {
             kernel,
             width,
             bounds: None,
+            space: None,
             levels: None,
             likelihood: None,
             tie_band: None,
@@ -161,6 +165,18 @@ impl<K: Kernel> ModelParams<K> {
     /// ([`PreferenceModel::with_bounds`]).
     pub fn bounds(mut self, bounds: &[(f64, f64)]) -> Self {
         self.bounds = Some(bounds.to_vec());
+        self
+    }
+
+    /// The typed feature space ([`Space`]), in place of [`bounds`](Self::bounds): the
+    /// model's dimension is its number of features, the lengthscale prior's unit cube is
+    /// its [`widths`](Space::widths) (a centred kernel starts there), the kernel reads its
+    /// categorical features as such ([`Kernel::with_categorical`]: an [`AnyKernel`](crate::AnyKernel) or a
+    /// [`Mixed`] kernel; [`typed`](ModelParams::typed) builds one), and
+    /// queries, [`best`](PreferenceModel::best) and every check use its points
+    /// ([`PreferenceModel::with_space`]). Everything else is decided as with bounds.
+    pub fn space(mut self, space: Space) -> Self {
+        self.space = Some(space);
         self
     }
 
@@ -230,9 +246,21 @@ impl<K: Kernel> ModelParams<K> {
     /// Resolves every default and applies every rule of the model: an error names the
     /// first setting that is wrong, and nothing is built.
     pub fn check(self) -> Result<ValidModelParams<K>> {
-        let kernel = match self.width {
-            Width::Given => self.kernel,
-            Width::Centred => {
+        if self.space.is_some() && self.bounds.is_some() {
+            return Err(UuplError::InvalidParameter {
+                name: "space",
+                reason: "give bounds or a space, not both: a space holds its features' bounds"
+                    .into(),
+            });
+        }
+        let kernel = match (self.width, &self.space) {
+            (Width::Given, None) => self.kernel,
+            (Width::Given, Some(space)) => self.kernel.with_categorical(&space.categorical())?,
+            (Width::Centred, Some(space)) => self
+                .kernel
+                .with_ard_lengthscales(&LengthscalePrior::default().centre(&space.prior_box())?)?
+                .with_categorical(&space.categorical())?,
+            (Width::Centred, None) => {
                 let Some(bounds) = &self.bounds else {
                     return Err(UuplError::InvalidParameter {
                         name: "bounds",
@@ -288,6 +316,9 @@ impl<K: Kernel> ModelParams<K> {
         if let Some(b) = &self.bounds {
             model = model.with_bounds(b)?;
         }
+        if let Some(space) = self.space {
+            model = model.with_space(space)?;
+        }
         if let Some(k) = self.initial_random {
             model = model.with_query_options(QueryOptions {
                 initial_random: k,
@@ -341,6 +372,41 @@ impl<K: Kernel> ValidModelParams<K> {
     #[must_use]
     pub fn build(self) -> PreferenceModel<K> {
         self.model
+    }
+}
+
+impl ModelParams<Mixed<Rbf>> {
+    /// The default model's parameters in the typed feature space `space`:
+    /// [`ModelParams::default`] with a [`Mixed`] RBF kernel (which reads the space's
+    /// categorical features) and [`space`](ModelParams::space) in place of the bounds.
+    ///
+    /// ```
+    /// use uupl_core::{Feature, Kernel, ModelParams, Space};
+    /// let space = Space::new(vec![
+    ///     Feature::continuous("speed", 0.2, 1.5),
+    ///     Feature::binary("lights"),
+    ///     Feature::categorical("voice", &["calm", "cheerful", "neutral"]),
+    /// ])?;
+    /// let params = ModelParams::typed(space).check()?;
+    /// assert_eq!(params.kernel().categorical(), &[false, false, true]);
+    /// assert_eq!(params.kernel().log_lengthscales().len(), 3); // one per feature
+    /// assert_eq!(params.build().dim(), Some(3));
+    /// # Ok::<(), uupl_core::UuplError>(())
+    /// ```
+    pub fn typed(space: Space) -> Self {
+        let base = Rbf::from_lengthscale(1.0).expect("a unit lengthscale is valid");
+        Self::centred(Mixed::new(base, &[]).expect("an RBF kernel is a stationary base"))
+            .space(space)
+    }
+}
+
+impl PreferenceModel<Mixed<Rbf>> {
+    /// The default model in the typed feature space `space`: [`ModelParams::typed`],
+    /// the same model as Python's `uupl.PreferenceModel(space=...)` (the default model
+    /// of [`default_for`](PreferenceModel::default_for) with the space in place of the
+    /// bounds, and the categorical features read by the [`Mixed`] kernel).
+    pub fn default_in(space: Space) -> crate::Result<Self> {
+        ModelParams::typed(space).build()
     }
 }
 

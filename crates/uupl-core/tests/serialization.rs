@@ -71,16 +71,16 @@ fn round_trip_of_empty_and_ard_models() {
 #[test]
 fn rejects_unknown_versions_and_corrupt_files() {
     let s = model().to_json();
-    let v7 = s.replacen("\"version\":6", "\"version\":7", 1);
+    let v8 = s.replacen("\"version\":7", "\"version\":8", 1);
     assert_eq!(
-        PreferenceModel::<Rbf>::from_json(&v7).unwrap_err(),
+        PreferenceModel::<Rbf>::from_json(&v8).unwrap_err(),
         UuplError::UnknownVersion {
             format: "uupl-model",
-            found: 7,
-            supported: 6
+            found: 8,
+            supported: 7
         }
     );
-    let v0 = s.replacen("\"version\":6", "\"version\":0", 1);
+    let v0 = s.replacen("\"version\":7", "\"version\":0", 1);
     assert!(matches!(
         PreferenceModel::<Rbf>::from_json(&v0),
         Err(UuplError::UnknownVersion { found: 0, .. })
@@ -89,12 +89,12 @@ fn rejects_unknown_versions_and_corrupt_files() {
         "not json".to_string(),
         "{}".to_string(),
         s.replacen("\"format\":\"uupl-model\"", "\"format\":\"other\"", 1),
-        s.replacen("\"version\":6", "\"version\":\"5\"", 1),
+        s.replacen("\"version\":7", "\"version\":\"5\"", 1),
         s.replacen("\"isotropic\":0.5", "\"isotropic\":-0.5", 1),
         s.replacen("\"isotropic\"", "\"isotropik\"", 1),
         s.replacen("\"beta\":[", "\"beta\":[1.0,", 1),
         s.replacen("\"beta\":[", "\"alpha\":[", 1),
-        s.replacen("\"version\":6", "\"version\":1", 1),
+        s.replacen("\"version\":7", "\"version\":1", 1),
         s.replacen("\"kind\":\"probit\"", "\"kind\":\"cauchit\"", 1),
         s.replacen("\"schedule\":\"fixed\"", "\"schedule\":{\"every\":0}", 1),
         s.replacen("\"kernel_kind\":\"rbf\",", "", 1),
@@ -180,7 +180,7 @@ fn version_3_round_trips_bounds_evidence_and_the_kernel_kind() {
     assert!(m.hyperparameter_report().is_some());
     let s = m.to_json();
     assert!(
-        s.contains("\"version\":6") && s.contains("\"kernel_kind\":\"matern32\""),
+        s.contains("\"version\":7") && s.contains("\"kernel_kind\":\"matern32\""),
         "{s}"
     );
     let back = PreferenceModel::<AnyKernel>::from_json(&s).unwrap();
@@ -196,7 +196,7 @@ fn version_3_round_trips_bounds_evidence_and_the_kernel_kind() {
     assert_eq!(old.hyperparameter_options().schedule, FitSchedule::Fixed);
     assert_eq!(old.pair_weights(), m.pair_weights());
     // a version 2 file must not carry version 3 fields, and the kind must match
-    let mixed = s.replacen("\"version\":6", "\"version\":2", 1);
+    let mixed = s.replacen("\"version\":7", "\"version\":2", 1);
     assert!(matches!(
         PreferenceModel::<AnyKernel>::from_json(&mixed),
         Err(UuplError::Format(_))
@@ -255,7 +255,7 @@ fn version_4_round_trips_likelihood_and_ties() {
     assert_eq!(v3.likelihood(), AnyLikelihood::Probit);
     assert_eq!(v3.pair_weights(), p.pair_weights());
     for (edit, what) in [
-        (s.replacen("\"version\":6", "\"version\":3", 1), "version 3"),
+        (s.replacen("\"version\":7", "\"version\":3", 1), "version 3"),
         (s.replacen("\"ties\":[1,2]", "\"ties\":[1,9]", 1), "ties"),
         (s.replacen("\"ties\":[1,2]", "\"ties\":[1,1]", 1), "ties"),
         (

@@ -323,6 +323,7 @@ fn lengthscale_of<'py>(py: Python<'py>, k: &AnyKernel) -> Bound<'py, PyAny> {
             Lengthscales::Isotropic(l) => scalar_or_array(py, Some(*l), &[]),
             Lengthscales::Ard(ls) => scalar_or_array(py, None, ls),
         },
+        AnyKernel::Mixed(m) => lengthscale_of(py, m.base()),
     }
 }
 
@@ -342,9 +343,12 @@ pub fn kernel_arg(obj: &Bound<'_, PyAny>) -> PyResult<(AnyKernel, bool)> {
     )))
 }
 
-/// The Python object for a core kernel (its width set).
+/// The Python object for a core kernel (its width set). A mixed kernel (a model with a
+/// space of categorical features) is shown as its base, whose lengthscales are also the
+/// categorical features' (one per feature, in the space's order).
 pub fn kernel_object<'py>(py: Python<'py>, k: &AnyKernel) -> PyResult<Bound<'py, PyAny>> {
     match k {
+        AnyKernel::Mixed(m) => kernel_object(py, m.base()),
         AnyKernel::Rbf(r) => Ok(Bound::new(
             py,
             PyRbf {

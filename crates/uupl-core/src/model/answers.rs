@@ -117,6 +117,8 @@ impl<K: Kernel> PreferenceModel<K> {
             });
         }
         let dim = self.check_dims(&[("winners", winners.dim()), ("losers", losers.dim())])?;
+        self.check_in_space("winners", &winners)?;
+        self.check_in_space("losers", &losers)?;
         if let Some(index) = (0..n).find(|&i| same_point(winners.row(i), losers.row(i))) {
             return Err(UuplError::SelfComparison { index });
         }

@@ -75,6 +75,7 @@ impl<K: Kernel> PreferenceModel<K> {
             mean_weights: Vec::new(),
             gmm_mass: Vec::new(),
             bounds: None,
+            space: None,
             evidence: HyperparameterOptions::fixed(),
             hyperparameter_report: None,
             scheduled_fit_error: None,
@@ -90,11 +91,71 @@ impl<K: Kernel> PreferenceModel<K> {
     /// scale, not a constraint on the data).
     pub fn with_bounds(mut self, bounds: &[(f64, f64)]) -> Result<Self> {
         check_bounds(bounds)?;
+        if self.space.is_some() {
+            return Err(UuplError::InvalidParameter {
+                name: "bounds",
+                reason: "this model has a space, which holds its features' bounds".into(),
+            });
+        }
         self.check_dims(&[("bounds", bounds.len())])?;
         if self.store.dim == 0 {
             self.store = PointStore::new(bounds.len());
         }
         self.bounds = Some(bounds.to_vec());
+        Ok(self)
+    }
+
+    /// Sets the typed feature space ([`Space`]) of a model without answers or bounds: the
+    /// model's dimension is the number of features, its points are the space's
+    /// coordinates ([`Space::encode`]), the lengthscale prior's unit cube is the space's
+    /// [`widths`](Space::widths), [`next_query`](Self::next_query_with) and
+    /// [`best`](Self::best) search only the space's points, and every call refuses a point
+    /// that is not one, naming the feature. The kernel must read the space's categorical
+    /// features as such ([`Kernel::categorical`]; [`ModelParams::space`](crate::ModelParams::space)
+    /// arranges it).
+    ///
+    /// ```
+    /// use uupl_core::{Feature, Level, PreferenceModel, Space};
+    /// let space = Space::new(vec![
+    ///     Feature::continuous("speed", 0.2, 1.5),
+    ///     Feature::categorical("voice", &["calm", "cheerful", "neutral"]),
+    /// ])?;
+    /// let mut m = PreferenceModel::default_in(space)?;
+    /// m.add(&[0.5, 2.0], &[1.0, 0.0], Level::Confident)?;
+    /// assert!(m.add(&[0.5, 2.5], &[1.0, 0.0], Level::Confident).is_err()); // not a choice
+    /// let (a, b) = m.next_query_with(None, 0)?;
+    /// assert!(m.space().unwrap().check("a", &a).is_ok() && a != b);
+    /// # Ok::<(), uupl_core::UuplError>(())
+    /// ```
+    pub fn with_space(mut self, space: Space) -> Result<Self> {
+        if !self.is_empty() || self.bounds.is_some() {
+            return Err(UuplError::InvalidParameter {
+                name: "space",
+                reason: "a space is set on a model without answers or bounds (the space \
+                         holds its features' bounds)"
+                    .into(),
+            });
+        }
+        self.check_dims(&[("space", space.dim())])?;
+        let wanted = space.categorical();
+        let read = self.kernel.categorical();
+        let reads = |j: usize| read.get(j).copied().unwrap_or(false);
+        if let Some(j) = (0..space.dim()).find(|&j| wanted[j] != reads(j)) {
+            let f = &space.features()[j];
+            return Err(UuplError::InvalidParameter {
+                name: "kernel",
+                reason: format!(
+                    "feature {:?} is {}, and the {} kernel reads coordinate {j} as {}: build \
+                     the kernel with_categorical(&space.categorical())",
+                    f.name(),
+                    f.kind().name(),
+                    self.kernel.kind(),
+                    if reads(j) { "categorical" } else { "ordered" }
+                ),
+            });
+        }
+        self.store = PointStore::new(space.dim());
+        self.space = Some(space);
         Ok(self)
     }
 

@@ -6,14 +6,15 @@ use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 /// Name in the `format` field of a serialized model.
 pub const MODEL_FORMAT: &str = "uupl-model";
-/// Version written by this build (6: adds the answer noise `answer_noise`; 5 added the
+/// Version written by this build (7: adds the typed feature space `space`, and with it the
+/// mixed kernel of a space with categorical features; 6 added the answer noise `answer_noise`; 5 added the
 /// point-space mode `point_weights` of a model whose Newton iterates in point space; 4 added the answer likelihood and the "no preference"
 /// answers; 3 added the kernel's kind, the bounds, the hyperparameter-learning settings
-/// and the latest fit report). It also reads version 4 (pair-space mode only), version 3 (probit answers, no ties),
+/// and the latest fit report). It also reads versions 6 and 5 (no space), version 4 (pair-space mode only), version 3 (probit answers, no ties),
 /// version 2 (also no bounds, fixed hyperparameters) and version 1 (the
 /// comparison-space mode `alpha`, one entry per answer), which it converts to `beta`
 /// (refitting if that is not a converged mode).
-pub const MODEL_VERSION: u64 = 6;
+pub const MODEL_VERSION: u64 = 7;
 
 #[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -61,6 +62,9 @@ struct ModelFile<K> {
     /// Version 6: the answer noise `sigma` (0 before).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     answer_noise: Option<f64>,
+    /// Version 7: the typed feature space (absent for a model in a box or without one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    space: Option<Space>,
 }
 
 fn bad(msg: String) -> UuplError {
@@ -122,6 +126,7 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
                 .filter(|s| !s.a.is_empty())
                 .map(|s| s.a.clone()),
             answer_noise: Some(self.answer_noise),
+            space: self.space.clone(),
         };
         serde_json::to_string(&file).expect("model serialization cannot fail")
     }
@@ -215,7 +220,7 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
         f.query.validate().map_err(field("query"))?;
         let (mode, mode_name) = match (version, f.alpha, f.beta) {
             (1, Some(a), None) => (a, "alpha"),
-            (2..=6, None, Some(b)) => (b, "beta"),
+            (2..=7, None, Some(b)) => (b, "beta"),
             _ => {
                 return Err(bad(format!(
                     "a version {version} file holds its mode in \"{}\" only",
@@ -233,6 +238,9 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
             return Err(bad(format!(
                 "answer_noise: not part of a version {version} file"
             )));
+        }
+        if f.space.is_some() && version < 7 {
+            return Err(bad(format!("space: not part of a version {version} file")));
         }
         let answer_noise = f.answer_noise.unwrap_or(0.0);
         check_answer_noise(answer_noise, &f.kernel).map_err(field("answer_noise"))?;
@@ -260,6 +268,27 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
                 )));
             }
         }
+        if let Some(space) = f.space {
+            if f.bounds.is_some() {
+                return Err(bad(
+                    "space: a file with a space has no bounds (the space holds them)".into(),
+                ));
+            }
+            if !f.points.is_empty() && space.dim() != f.dim {
+                return Err(bad(format!(
+                    "space: {} features, the points have {} dimensions",
+                    space.dim(),
+                    f.dim
+                )));
+            }
+            m = m.with_space(space).map_err(field("space"))?;
+        } else if !m.kernel.categorical().is_empty() {
+            return Err(bad(
+                "kernel: a mixed kernel reads a space's categorical features, and the file \
+                 has no space"
+                    .into(),
+            ));
+        }
         m.evidence = f.evidence.unwrap_or_else(HyperparameterOptions::fixed);
         m.answer_noise = answer_noise;
         check_graded_levels(&likelihood, &levels).map_err(field("levels"))?;
@@ -282,6 +311,9 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
                     )));
                 }
                 crate::error::check_finite("points", p).map_err(field("points"))?;
+                if let Some(space) = &m.space {
+                    space.check("a point", p).map_err(field("points"))?;
+                }
                 if m.store.find(p).is_some() {
                     return Err(bad(format!("duplicate point {p:?}")));
                 }

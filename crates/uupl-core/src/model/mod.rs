@@ -9,6 +9,8 @@
 //! | `fit.rs` | the Newton driver: warm starts, restarts, atomic updates |
 //! | `predict.rs` | the posterior at new points: means, variances, the GMM factor |
 //! | `query.rs` | the next question: acquisition goals over candidates and the box search |
+//! | `typed.rs` | a typed space: its points' checks and the search of its lattice and choices |
+//! | `best.rs` | the best point: the argmax of the posterior mean or of a lower bound, and the probability that it is the best |
 //! | `hyperparameters/` | the evidence, its gradients, the fitter and the lengthscale hypotheses |
 //! | `file.rs` | the versioned JSON file |
 //!
@@ -36,8 +38,10 @@ use crate::likelihood::{AnyLikelihood, Likelihood, Outcome, PairAnswers};
 use crate::linalg;
 use crate::normal::gaussian_norm;
 use crate::points::{check_bounds, same_point, PointStore, Points};
+use crate::space::Space;
 
 mod answers;
+pub(crate) mod best;
 mod build;
 pub(crate) mod file;
 mod fit;
@@ -46,6 +50,7 @@ mod hyperparameters;
 mod matrices;
 mod predict;
 pub(crate) mod query;
+mod typed;
 
 /// Points per block in batched prediction (each block is one triangular solve).
 const BLOCK: usize = 256;
@@ -163,6 +168,9 @@ pub struct PreferenceModel<K: Kernel = Rbf> {
     /// The box of the inputs in the user's units: the unit cube of the lengthscale prior
     /// and the default box of [`next_query`](Self::next_query_with).
     bounds: Option<Vec<(f64, f64)>>,
+    /// The typed feature space, if the model has one ([`with_space`](Self::with_space)):
+    /// its points are the space's coordinates, and every call refuses any other point.
+    space: Option<Space>,
     /// When and how the lengthscales are fitted.
     evidence: HyperparameterOptions,
     /// The latest hyperparameter fit.
@@ -240,19 +248,25 @@ impl<K: Kernel> PreferenceModel<K> {
         self.bounds.as_deref()
     }
 
+    /// The typed feature space, if the model has one.
+    pub fn space(&self) -> Option<&Space> {
+        self.space.as_ref()
+    }
+
     /// Hyperparameter-learning settings.
     pub fn hyperparameter_options(&self) -> HyperparameterOptions {
         self.evidence
     }
 
     /// Dimension of the feature space, once known: the model learns it once, from its
-    /// bounds, an ARD kernel or its first answer, and refuses points of any other
-    /// dimension in every call (the one dimension rule).
+    /// bounds, its space, an ARD kernel or its first answer, and refuses points of any
+    /// other dimension in every call (the one dimension rule).
     pub fn dim(&self) -> Option<usize> {
         (self.store.dim > 0)
             .then_some(self.store.dim)
             .or_else(|| self.kernel.dim())
             .or_else(|| self.bounds.as_ref().map(Vec::len))
+            .or_else(|| self.space.as_ref().map(Space::dim))
     }
 
     /// The unique points, in order of first appearance (winner before loser).

@@ -38,6 +38,7 @@ impl<K: Kernel> PreferenceModel<K> {
 
     pub(super) fn check_query_points(&self, what: &'static str, x: &Points<'_>) -> Result<()> {
         self.check_dims(&[(what, x.dim())])?;
+        self.check_in_space(what, x)?;
         self.ensure_fitted()
     }
 

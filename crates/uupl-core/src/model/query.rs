@@ -28,12 +28,12 @@ struct Scorer<'a> {
 /// The acquisition of one query: the score of a pair is the weighted mean of its scores
 /// under each lengthscale hypothesis ([`PreferenceModel::lengthscale_hypotheses`]); with
 /// one hypothesis, the model's own score.
-struct Acquisition<'m, 'a, K: Kernel> {
+pub(super) struct Acquisition<'m, 'a, K: Kernel> {
     members: Vec<(f64, &'m PreferenceModel<K>, Scorer<'a>)>,
 }
 
 impl<'m, 'a, K: Kernel> Acquisition<'m, 'a, K> {
-    fn new(
+    pub(super) fn new(
         committee: &'m [(f64, Cow<'m, PreferenceModel<K>>)],
         goal: QueryGoal,
         reference: Option<Vec<&'a [f64]>>,
@@ -59,7 +59,7 @@ impl<'m, 'a, K: Kernel> Acquisition<'m, 'a, K> {
     }
 
     /// Scores of pairs stored as `2d` concatenated coordinates.
-    fn score_of(&self, cand: &[Vec<f64>], d: usize) -> Vec<f64> {
+    pub(super) fn score_of(&self, cand: &[Vec<f64>], d: usize) -> Vec<f64> {
         let pairs: Vec<(&[f64], &[f64])> = cand.iter().map(|c| c.split_at(d)).collect();
         self.score(&pairs)
     }
@@ -70,7 +70,7 @@ impl<K: Kernel> PreferenceModel<K> {
     /// and, when it fits its lengthscales, copies refitted at the other hypotheses of
     /// [`acquisition_hypotheses_for`](Self::acquisition_hypotheses_for) `goal` (a copy
     /// whose fit fails is left out and the weights renormalised).
-    fn committee(&self, goal: QueryGoal) -> Vec<(f64, Cow<'_, Self>)> {
+    pub(super) fn committee(&self, goal: QueryGoal) -> Vec<(f64, Cow<'_, Self>)> {
         let theta = self.kernel.log_lengthscales();
         let mut members: Vec<(f64, Cow<'_, Self>)> = self
             .acquisition_hypotheses_for(goal)
@@ -339,6 +339,11 @@ impl<K: Kernel> PreferenceModel<K> {
         let mut sets = vec![("XA", a.dim()), ("XB", b.dim())];
         sets.extend(reference.map(|r| ("reference", r.dim())));
         let d = self.check_dims(&sets)?;
+        self.check_in_space("XA", a)?;
+        self.check_in_space("XB", b)?;
+        if let Some(r) = reference {
+            self.check_in_space("reference", r)?;
+        }
         crate::limits::check_cells("candidate pairs x 2 dimensions", a.len(), 2 * d)?;
         self.ensure_fitted()
     }
@@ -443,6 +448,9 @@ impl<K: Kernel> PreferenceModel<K> {
         bounds: Option<&[(f64, f64)]>,
         seed: u64,
     ) -> Result<(Vec<f64>, Vec<f64>)> {
+        if let (Some(space), None) = (&self.space, bounds) {
+            return self.next_query_typed(space, seed, goal);
+        }
         match bounds.or(self.bounds.as_deref()) {
             Some(b) => self.next_query_in(b, seed, goal),
             None => Err(UuplError::Empty {
@@ -458,6 +466,14 @@ impl<K: Kernel> PreferenceModel<K> {
         goal: QueryGoal,
     ) -> Result<(Vec<f64>, Vec<f64>)> {
         check_bounds(bounds)?;
+        if self.space.is_some() {
+            return Err(UuplError::InvalidParameter {
+                name: "bounds",
+                reason: "a model with a space searches the space's points: leave the bounds \
+                         out (next_query_with(None, seed))"
+                    .into(),
+            });
+        }
         let d = self.check_dims(&[("bounds", bounds.len())])?;
         self.ensure_fitted()?;
         let q = &self.query;
@@ -510,11 +526,30 @@ impl<K: Kernel> PreferenceModel<K> {
                     .collect()
             })
             .collect();
-        let ig = screen.score_of(&cand, d);
-        let mut order: Vec<usize> = (0..total).collect();
+        Ok(
+            self.best_pair(&cand, d, &screen, &sc, goal.rule().refines(), |x, fx| {
+                self.pattern_search(x, fx, bounds, &sc)
+            }),
+        )
+    }
+
+    /// The search's last stage, shared by the box and a typed space: the candidate pairs
+    /// `cand` (each `2d` concatenated coordinates) screened by `screen`, the best
+    /// [`QueryOptions::refine_starts`] rescored by `sc` and, when `refines`, improved by
+    /// `refine`; the refined pairs, best first, then the screened ones: the first that is
+    /// not an answered pair (or the best of all if every one is).
+    pub(super) fn best_pair(
+        &self,
+        cand: &[Vec<f64>],
+        d: usize,
+        screen: &Acquisition<'_, '_, K>,
+        sc: &Acquisition<'_, '_, K>,
+        refines: bool,
+        refine: impl Fn(Vec<f64>, f64) -> (Vec<f64>, f64) + Sync,
+    ) -> (Vec<f64>, Vec<f64>) {
+        let ig = screen.score_of(cand, d);
+        let mut order: Vec<usize> = (0..cand.len()).collect();
         order.sort_by(|&i, &j| ig[j].total_cmp(&ig[i]).then(i.cmp(&j)));
-        // the refined pairs, best first, then the screened ones: the first that is not an
-        // answered pair (or the best of all if every one is)
         let starts: Vec<Vec<f64>> = order
             .iter()
             .take(self.query.refine_starts.max(1))
@@ -525,17 +560,14 @@ impl<K: Kernel> PreferenceModel<K> {
         // `Learn` takes the best start as it is (QueryOptions::refine_starts says why);
         // the other goals refine each, one start per task: a sweep's few moves are too
         // small a batch to split
-        let mut found: Vec<(Vec<f64>, f64)> = if !goal.rule().refines() {
+        let mut found: Vec<(Vec<f64>, f64)> = if !refines {
             starts
         } else {
             map_blocks_of(&starts, 1, |blk| {
-                blk.iter()
-                    .map(|(x, fx)| self.pattern_search(x.clone(), *fx, bounds, &sc))
-                    .collect()
+                blk.iter().map(|(x, fx)| refine(x.clone(), *fx)).collect()
             })
         };
         found.sort_by(|x, y| y.1.total_cmp(&x.1));
-        // the refined pairs, best first, then the screened ones
         let ranked: Vec<&[f64]> = found
             .iter()
             .map(|(x, _)| x.as_slice())
@@ -543,7 +575,7 @@ impl<K: Kernel> PreferenceModel<K> {
             .collect();
         let best = self.first_unasked(&ranked, |x| x.split_at(d));
         let (a, b) = best.split_at(d);
-        Ok((a.to_vec(), b.to_vec()))
+        (a.to_vec(), b.to_vec())
     }
 
     /// [`next_query`](Self::next_query) in `bounds`, or in the model's own bounds
@@ -600,7 +632,7 @@ impl<K: Kernel> PreferenceModel<K> {
 }
 
 /// The pattern search stops when its step falls below this fraction of the box width.
-const SEARCH_TOLERANCE: f64 = 1e-4;
+pub(super) const SEARCH_TOLERANCE: f64 = 1e-4;
 
 /// Two points closer than this many lengthscales count as the same point when a query is
 /// checked against the answered pairs: their prior correlation is at least 0.995 under
@@ -611,7 +643,7 @@ const SEARCH_TOLERANCE: f64 = 1e-4;
 /// nothing): on the tabletop task one session asked six such pairs in a row.
 pub const REPEAT_RADIUS: f64 = 0.1;
 
-fn argmax(v: &[f64]) -> usize {
+pub(super) fn argmax(v: &[f64]) -> usize {
     let mut best = 0;
     for (i, x) in v.iter().enumerate() {
         if *x > v[best] {
@@ -642,7 +674,11 @@ fn radical_inverse(mut i: u64, base: u32) -> f64 {
 /// dimension (Cranley-Patterson rotation, from `rng`), or uniform draws beyond
 /// [`PRIMES`]`.len()` dimensions. Evenly spread points estimate a box average with
 /// far fewer points than uniform draws.
-fn spread_points(bounds: &[(f64, f64)], n: usize, rng: &mut ChaCha8Rng) -> Vec<Vec<f64>> {
+pub(super) fn spread_points(
+    bounds: &[(f64, f64)],
+    n: usize,
+    rng: &mut ChaCha8Rng,
+) -> Vec<Vec<f64>> {
     let shift: Vec<f64> = bounds.iter().map(|_| rng.random::<f64>()).collect();
     (0..n)
         .map(|k| {

@@ -214,9 +214,13 @@ impl<K: Kernel> PreferenceModel<K> {
             .saturating_mul(dim)
     }
 
-    /// The widths of the unit cube of the lengthscale prior: the bounds, or the bounding
-    /// box of the compared points (1 along a dimension where they do not spread).
+    /// The widths of the unit cube of the lengthscale prior: the space's
+    /// ([`Space::widths`]), the bounds, or the bounding box of the compared points (1 along
+    /// a dimension where they do not spread).
     pub(crate) fn unit_widths(&self) -> Vec<f64> {
+        if let Some(space) = &self.space {
+            return space.widths();
+        }
         if let Some(b) = &self.bounds {
             return b.iter().map(|(lo, hi)| hi - lo).collect();
         }

@@ -67,7 +67,7 @@ Methods
   kernel, hyperparameter fitting on) and, if that raises ``TypeError`` (today's uupl),
   builds what ``uupl elicit --bounds`` builds: inputs mapped linearly to ``[0, 10]`` per
   feature, ``RBF(gamma=0.3)``, the designed levels (rising branch, no calibration) and
-  ``GmmScaling(width=0.63)`` (``python/uupl/elicit/tasks.py``); queries in ``[0, 10]^d``.
+  ``GmmScaling(width=0.63)`` (``python/uupl/elicit/tasks/base.py``); queries in ``[0, 10]^d``.
 * ``uupl-probit`` (only with ``--methods``): ``uupl.PreferenceModel(bounds=bounds,
   likelihood="probit")``, the paper's likelihood with the designed levels (the default
   model before 2026-12-18), asking its own queries. The default (``uupl``) reads each
@@ -148,7 +148,7 @@ N_RANGE = 4096
 NOISE_FRACTION = 0.10
 #: uupl_sim::DEFAULT_LEVEL_CUTS: level 1 | 2 | 3 | 4 cuts on |gap| / range.
 LEVEL_CUTS = (0.25, 0.12, 0.04)
-#: ``uupl elicit --bounds`` (python/uupl/elicit/tasks.py): USER_SCALE, USER_GAMMA,
+#: ``uupl elicit --bounds`` (python/uupl/elicit/tasks/base.py): USER_SCALE, USER_GAMMA,
 #: USER_GMM_WIDTH.
 ELICIT_SCALE = 10.0
 ELICIT_GAMMA = 0.3

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import math
 import threading
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -986,8 +985,9 @@ class ElicitationSession:
             if not self.outputs_missing():
                 return False
             # a session with a plan: its last trial's model (every trial's is stored)
-            last = [t for t in self.store.trials(self.id) if t.model_json is not None]
-            model = (uupl.PreferenceModel.from_json(last[-1].model_json)
+            last = [t.model_json for t in self.store.trials(self.id)
+                    if t.model_json is not None]
+            model = (uupl.PreferenceModel.from_json(last[-1])
                      if self._row.plan is not None and last else self.model())
             files = outputs.render_outputs(self.store, self.id, self.task, model,
                                            self._row.result or {}, draw=draw)
@@ -1024,30 +1024,8 @@ class ElicitationSession:
 
 def learned_view(task: ElicitTask, model: uupl.PreferenceModel,
                  answers: int) -> dict[str, Any]:
-    """A learned function for display: a curve (1-D), a heat map (2-D) or the items
-    ranked by mean, each with the unified standard deviation."""
-    points = task.to_raw(model.points).tolist() if len(model) else []
-    if task.kind == "items":
-        mean, var = model.predict(task.item_matrix())
-        order = np.argsort(-mean, kind="stable")[:15]
-        return {"kind": "items", "answers": answers,
-                "names": [task.items[k].name for k in order],
-                "items": order.tolist(), "mean": mean[order].tolist(),
-                "std": np.sqrt(np.maximum(var[order], 0.0)).tolist()}
-    g = task.grid()
-    if g is None:
-        return {"kind": "none", "answers": answers}
-    Z, shape = g
-    mean, var = model.predict(Z)
-    raw = task.to_raw(Z)
-    out: dict[str, Any] = {
-        "kind": "curve" if len(shape) == 1 else "heatmap", "shape": list(shape),
-        "answers": answers, "lo": list(task.lo),
-        "hi": list(task.hi), "mean": _finite(mean),
-        "std": _finite(np.sqrt(np.maximum(var, 0.0))), "points": points}
-    if len(shape) == 1:
-        out["x"] = raw[:, 0].tolist()
-    return out
+    """A learned function for display (:meth:`ElicitTask.learned_view`)."""
+    return task.learned_view(model, answers)
 
 
 def _seconds_since(started: str | None) -> float | None:
@@ -1056,10 +1034,6 @@ def _seconds_since(started: str | None) -> float | None:
         return None
     t0 = datetime.fromisoformat(started)
     return round((datetime.now(timezone.utc) - t0).total_seconds(), 3)
-
-
-def _finite(v: np.ndarray) -> list[float]:
-    return [float(x) if math.isfinite(float(x)) else 0.0 for x in v]
 
 
 class SessionManager:

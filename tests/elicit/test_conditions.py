@@ -346,3 +346,38 @@ def test_texts_reach_the_page_and_ids_do_not(tmp_path: Path) -> None:
     assert texts["prefer_a"] == "Ich bevorzuge A" and texts["send"] == "Send answer"
     with pytest.raises(StudyFileError, match="unknown key 'text.prefer_c'"):
         load_study(write(tmp_path, STUDY + '[text]\nprefer_c = "x"\n', "d.toml"))
+
+
+def test_the_terminal_runs_a_study_of_conditions(tmp_path: Path,
+                                                 monkeypatch: pytest.MonkeyPatch,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    import io
+
+    from uupl import cli
+
+    text = STUDY.replace("trials = 2", "trials = 1").replace("pairs = 3\nmin = 2",
+                                                               "pairs = 2\nmin = 1")
+    path = write(tmp_path, text)
+    study = load_study(path)
+    plan = study.plan_for(study.seed)(0)
+    lines = []
+    for st in plan:  # calibration (two pairs) comes before the first trial
+        if st["kind"] == "questions":
+            lines += ["forty", "40"] if st["when"] == "start" else (
+                ["7"] if st["when"] == "after_trial" else ["Nice Study"])
+        else:
+            lines += (["2", "3"] if st["trial"] == 0 else []) + (
+                ["a"] * 3 if st["condition"] == "NU" else ["b2"] * 4)
+    monkeypatch.setattr("sys.stdin", io.StringIO("\n".join(lines) + "\n"))
+    data = tmp_path / "data"
+    assert cli.main(["elicit", "--study", str(path), "--data", str(data), "--participant",
+                     "t1"]) == 0
+    out = capsys.readouterr().out
+    assert "A few questions" in out and "parts finished" in out
+    store = SqliteStore(data)
+    assert store.session("t1-1").phase == "done"
+    values = {r.question: r.value for r in store.responses("t1-1")}
+    assert values == {"age": 40, "rating": 7, "comment": "Nice Study"}  # case kept
+    levels = {store.trials("t1-1")[q.trial].condition: q.level
+              for q in store.queries("t1-1")}
+    assert levels == {"NU": None, "CU": 2}

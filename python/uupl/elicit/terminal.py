@@ -38,17 +38,18 @@ class Terminal:
         self.out.write(text + "\n")
         self.out.flush()
 
-    def ask(self, prompt: str) -> str:
-        """Prompts and reads one line (lower-cased, stripped); ``q`` or EOF quits."""
+    def ask(self, prompt: str, keep_case: bool = False) -> str:
+        """Prompts and reads one line (stripped, lower-cased unless ``keep_case``); ``q``
+        or EOF quits."""
         self.out.write(prompt)
         self.out.flush()
         line = self.inp.readline()
         if not line:
             raise _QuitError
-        text = line.strip().lower()
-        if text in ("q", "quit", "exit"):
+        text = line.strip()
+        if text.lower() in ("q", "quit", "exit"):
             raise _QuitError
-        return text
+        return text if keep_case else text.lower()
 
     def run(self) -> int:
         """Runs the session to its end (or until the person quits); returns 0, or 1 when
@@ -73,6 +74,8 @@ class Terminal:
                         self._calibration(st)
                     elif st["phase"] == "learning":
                         self._query(st)
+                    elif st["phase"] == "questions":
+                        self._questions(st)
                     else:
                         return self._done(st)
                 except ElicitError as e:
@@ -107,9 +110,10 @@ class Terminal:
             self.say(f"  Option {lab}: score {v:5.1f}  {'#' * round(v / 4)}")
         self.say("Treat the scores as how much you like each option (you prefer the higher "
                  "one). How sure would you be?")
-        extra = "  f finish calibration" if cal["answered"] else ""
+        can_finish = cal["answered"] >= cal.get("min", 1)
+        extra = "  f finish calibration" if can_finish else ""
         a = self.ask(f"{_LEVELS_LINE}  ({extra.strip() + ', ' if extra else ''}q quit)\n> ")
-        if a == "f" and cal["answered"]:
+        if a == "f" and can_finish:
             self.s.finish_calibration()
         elif a in ("1", "2", "3", "4"):
             self.s.answer_calibration(p["index"], int(a))
@@ -133,6 +137,15 @@ class Terminal:
             self.say(self._table(p["a"]["x"], p["b"]["x"]))
         ties = bool(st.get("allow_ties"))
         sides = "a, b or t (no preference)" if ties else "a or b"
+        if not st.get("confidence", True):  # a trial that asks for a choice alone
+            a = self.ask(f"Which do you prefer? Type {sides} (m map, q quit)\n> ")
+            if a == "m":
+                self.say(self._map())
+            elif a in ("a", "b") or (ties and a == "t"):
+                self.s.answer(p["index"], "tie" if a == "t" else a, None)
+            else:
+                self.say(f"! type {sides}")
+            return
         a = self.ask(f"Which do you prefer, and how sure are you? Type {sides} and a level "
                      "1-4, e.g. a2 (" + _LEVELS_LINE + "; m map, q quit)\n> ")
         if a == "m":
@@ -151,7 +164,41 @@ class Terminal:
         choice = "tie" if m.group(1) == "t" else m.group(1)
         self.s.answer(p["index"], choice, int(level))
 
+    def _questions(self, st: dict[str, Any]) -> None:
+        """A questions page: each question in turn, then the whole page is sent (an
+        invalid answer is said and the page asked again)."""
+        p = st["pending"]
+        self.say("\nA few questions")
+        answers: dict[str, Any] = {}
+        for q in p["questions"]:
+            hint = {"number": "a number", "text": "text"}.get(q["kind"], "")
+            if q["kind"] == "scale":
+                hint = f"a whole number {q['min']:g}-{q['max']:g}" + (
+                    f" ({q['labels'][0]} .. {q['labels'][1]})" if q.get("labels") else "")
+            if q["kind"] in ("choice", "likert"):
+                self.say("  " + "  ".join(f"[{k + 1}] {o}" for k, o in enumerate(q["options"])))
+                hint = f"1-{len(q['options'])}"
+            a = self.ask(f"{q['text']}{'' if q['required'] else ' (optional)'} [{hint}]\n> ",
+                         keep_case=q["kind"] == "text")
+            if a == "":
+                answers[q["id"]] = None
+            elif q["kind"] in ("scale", "number"):
+                try:
+                    answers[q["id"]] = float(a) if "." in a else int(a)
+                except ValueError:
+                    answers[q["id"]] = a  # refused below, with the reason
+            elif q["kind"] in ("choice", "likert"):
+                k = int(a) - 1 if a.isdigit() else -1
+                answers[q["id"]] = q["options"][k] if 0 <= k < len(q["options"]) else a
+            else:
+                answers[q["id"]] = a
+        self.s.answer_questions(p["step"], answers)
+
     def _done(self, st: dict[str, Any]) -> int:
+        if "best" not in (st["result"] or {}):  # a study of several trials
+            self.say(f"\nDone: {len(st['result'].get('trials', []))} parts finished. "
+                     "Thank you.")
+            return 0
         best = st["result"]["best"]
         try:
             self.s.write_outputs()

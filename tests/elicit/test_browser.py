@@ -429,3 +429,169 @@ def test_browser_waits_for_a_question_still_being_prepared(
         browser.close()
     stored = [(q.idx, q.choice, q.level) for q in store.queries("prep-01-1")]
     assert stored == [(0, "a", 2), (1, "a", 2), (2, "a", 2)]
+
+
+ITEMS = "name,speed,gaze\nslow,0.3,0\nmid,0.8,1\nfast,1.4,0\n"
+
+
+def tiny_wav(seconds: float) -> bytes:
+    """A silent mono WAV clip."""
+    import io
+    import wave
+
+    buf = io.BytesIO()
+    with wave.open(buf, "wb") as w:
+        w.setnchannels(1)
+        w.setsampwidth(2)
+        w.setframerate(8000)
+        w.writeframes(b"\x00\x00" * int(8000 * seconds))
+    return buf.getvalue()
+
+
+# A participant through a study of two conditions with ratings.
+# A participant in headless Chromium through a study of two conditions with ratings: a
+# start question, calibration, a choice-only trial (no confidence buttons) and a trial
+# with levels, each followed by a 1-10 rating beside the learned function, and an end
+# question. The options are robot behaviours with an audio stimulus that must be played to
+# the end before answering, a feature with value labels and one with a unit. Every answer
+# and rating is checked in the database.
+
+CONDITIONS_STUDY = """
+title = "Robot approach"
+[task]
+items = "items.csv"
+features = "speed,gaze"
+[session]
+queries = 2
+[[conditions]]
+name = "NU"
+answers = "binary"
+[[conditions]]
+name = "CU"
+[calibration]
+pairs = 2
+min = 1
+[[features]]
+name = "speed"
+unit = "m/s"
+digits = 1
+[[features]]
+name = "gaze"
+labels = ["off", "on"]
+[stimulus]
+kind = "audio"
+src = "clips/{item}.wav"
+must_watch = true
+[[questions]]
+id = "age"
+text = "How old are you?"
+kind = "number"
+when = "start"
+integer = true
+min = 18
+max = 99
+[[questions]]
+id = "rating"
+text = "How well did the robot learn what you want?"
+labels = ["not at all", "perfectly"]
+when = "after_trial"
+show = "learned"
+[[questions]]
+id = "comment"
+text = "Anything else?"
+kind = "text"
+when = "end"
+required = false
+"""
+
+
+
+def test_a_participant_through_two_conditions_with_ratings(tmp_path: Path) -> None:
+    sync_playwright = need_browser()
+    (tmp_path / "items.csv").write_text(ITEMS, encoding="utf-8")
+    (tmp_path / "clips").mkdir()
+    for name in ("slow", "mid", "fast"):
+        (tmp_path / "clips" / f"{name}.wav").write_bytes(tiny_wav(0.1))
+    (tmp_path / "study.toml").write_text(CONDITIONS_STUDY, encoding="utf-8")
+    data = tmp_path / "data"
+    server = Server(["--study", str(tmp_path / "study.toml"), "--data", str(data),
+                     "--port", "0"])
+    errors: list[str] = []
+    ratings = iter([3, 8])
+    try:
+        with sync_playwright() as p:
+            browser = launch(p)
+            page = browser.new_page()
+            watch(page, errors)
+            page.goto(server.url)
+            assert page.inner_text("#title") == "Robot approach"
+            page.fill("#participant", "b1")
+            page.click("#start-btn")
+            pages = 0
+            while True:
+                page.wait_for_selector("body[data-phase]")
+                phase = page.get_attribute("body", "data-phase")
+                if phase == "done":
+                    break
+                pages += 1
+                assert pages < 40, "the study did not end"
+                if phase == "questions":
+                    page.wait_for_selector("#questions:not(.hidden)")
+                    step = page.get_attribute("#qform", "data-step")
+                    kinds = page.eval_on_selector_all(
+                        "#qform fieldset", "fs => fs.map(f => f.dataset.kind)")
+                    if kinds == ["number"]:
+                        page.click("#q-send")  # required, left blank: refused by the page
+                        page.wait_for_selector("#error:not(.hidden)")
+                        page.fill("#qform input[type=number]", "34")
+                    elif kinds == ["scale"]:
+                        assert page.is_visible("#learned")  # the learned function beside it
+                        page.check(f"#qform input[value='{next(ratings)}']")
+                    else:
+                        page.fill("#qform textarea", "Fine, thanks")
+                    page.click("#q-send")
+                    page.wait_for_selector(f"body:not([data-phase='questions']), "
+                                           f"#qform:not([data-step='{step}'])",
+                                           state="attached")
+                elif phase == "calibration":
+                    page.wait_for_selector("#calib:not(.hidden)")
+                    k = page.get_attribute("#calib", "data-index")
+                    page.click("#cal-levels button[data-level='2']")
+                    page.click("#cal-send")
+                    page.wait_for_selector(f"body:not([data-phase='calibration']), "
+                                           f"#calib:not([data-index='{k}'])", state="attached")
+                else:
+                    page.wait_for_selector("#query:not(.hidden)")
+                    q = page.get_attribute("#query", "data-index")
+                    text = page.inner_text("#query")
+                    assert "m/s" in text and ("on" in text or "off" in text)
+                    binary = page.is_hidden("#confidence")
+                    page.click("#choose-a")
+                    if not binary:
+                        page.click("#levels button[data-level='1']")
+                    assert page.is_disabled("#send")  # not played yet
+                    for side in ("a", "b"):
+                        page.eval_on_selector(f"#opt-{side} audio", "m => m.play()")
+                    page.wait_for_selector("#send:not([disabled])", timeout=20_000)
+                    page.click("#send")
+                    page.wait_for_selector(f"body:not([data-phase='learning']), "
+                                           f"#query:not([data-index='{q}'])", state="attached")
+            assert "b1" not in page.inner_text("body")
+            browser.close()
+    finally:
+        server.kill()
+    assert errors == []
+    c = sqlite3.connect(data / "uupl.sqlite3")
+    sid = c.execute("SELECT id FROM sessions").fetchone()[0]
+    trials = c.execute("SELECT trial, condition_name, finished_at IS NOT NULL FROM trials "
+                       "WHERE session_id = ? ORDER BY trial", (sid,)).fetchall()
+    assert sorted(t[1] for t in trials) == ["CU", "NU"] and all(t[2] for t in trials)
+    levels = dict(c.execute("SELECT t.condition_name, MAX(q.level) FROM queries q JOIN "
+                            "trials t ON t.session_id = q.session_id AND t.trial = q.trial "
+                            "GROUP BY t.condition_name").fetchall())
+    assert levels == {"NU": None, "CU": 1}
+    responses = c.execute("SELECT question, value_json FROM responses WHERE session_id = ? "
+                          "ORDER BY step", (sid,)).fetchall()
+    assert responses == [("age", "34"), ("rating", "3"), ("rating", "8"),
+                         ("comment", '"Fine, thanks"')]
+    assert c.execute("SELECT phase FROM sessions").fetchone()[0] == "done"

@@ -241,13 +241,14 @@ def _error(status: int, code: str, message: str) -> Response:
 
 def page_csp(html: bytes) -> str:
     """The Content-Security-Policy of a page of ours: its own inline scripts (by their
-    SHA-256) and nothing else runs; styles may be inline; images, and requests, go to
-    this server only; no plug-ins, frames, forms elsewhere or ``<base>``."""
+    SHA-256) and nothing else runs; styles may be inline; images, video and audio, and
+    requests, go to this server only; no plug-ins, frames, forms elsewhere or ``<base>``."""
     hashes = " ".join(
         "'sha256-" + base64.b64encode(hashlib.sha256(m.group(1)).digest()).decode() + "'"
         for m in re.finditer(rb"<script>(.*?)</script>", html, re.DOTALL))
     return (f"default-src 'none'; script-src {hashes or chr(39) + 'none' + chr(39)}; "
-            "style-src 'unsafe-inline'; img-src 'self' data: blob:; connect-src 'self'; "
+            "style-src 'unsafe-inline'; img-src 'self' data: blob:; media-src 'self'; "
+            "connect-src 'self'; "
             "form-action 'self'; base-uri 'none'; frame-ancestors 'none'")
 
 
@@ -625,6 +626,20 @@ class ElicitApp:
         path, ctype = s.task.image_path(k)
         return Response(path.read_bytes(), headers=_HEADERS, media_type=ctype)
 
+    def stimulus(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Response:
+        s = self.session(p)
+        try:
+            index = int(p["query"])
+        except ValueError:
+            raise NotFoundError(f"no query {p['query'][:20]!r}") from None
+        try:
+            path, ctype = s.stimulus_file(index, p["side"])
+        except NotFoundError as e:
+            LOG.warning("stimulus of session %s, query %s, option %s: %s", s.id, index,
+                        p["side"], e)
+            raise
+        return Response(path.read_bytes(), headers=_HEADERS, media_type=ctype)
+
     def background(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Response:
         path, ctype = self.session(p).task.background_path()
         return Response(path.read_bytes(), headers=_HEADERS, media_type=ctype)
@@ -742,6 +757,8 @@ def create_app(study: Study | None = None, store: Store | None = None, *,
         Route("/api/sessions/{token}/decline", r(app.decline), methods=["POST"]),
         Route("/api/sessions/{token}/map", r(app.learned_map), methods=["GET"]),
         Route("/api/sessions/{token}/items/{item}/image", r(app.image, raw=True),
+              methods=["GET"]),
+        Route("/api/sessions/{token}/stimulus/{query}/{side}", r(app.stimulus, raw=True),
               methods=["GET"]),
         Route("/api/sessions/{token}/background", r(app.background, raw=True),
               methods=["GET"]),

@@ -7,9 +7,10 @@ one participant's *plan*: a list of steps, stored with the session when it start
 session keeps its plan whatever happens to the study file later), each either
 
 - ``{"kind": "trial", "trial": t, "condition": name, "repetition": r, "answers": ...,
-  "levels": ..., "config": {...}}``: trial ``t`` (from 0, its position among the
-  participant's trials), the ``r``-th run of its condition, with the condition's whole
-  session configuration; or
+  "levels": ..., "config": {...}, "conditions": [...]}``: trial ``t`` (from 0, its
+  position among the participant's trials), the ``r``-th run of its condition, with the
+  condition's whole session configuration (and every condition's name, in the file's
+  order); or
 - ``{"kind": "questions", "when": ..., "trial": t | None, "condition": name | None,
   "questions": [...]}``: a page of questions, after trial ``t`` for ``after_trial`` and
   ``after_condition`` pages.
@@ -293,7 +294,8 @@ def make_plan(design: Design, ordinal: int, seed: int,
             c = design.conditions[k]
             steps.append({"kind": "trial", "trial": t, "condition": c.name, "repetition": b,
                           "answers": c.answers, "levels": c.levels,
-                          "config": configs[c.name]})
+                          "config": configs[c.name],
+                          "conditions": [x.name for x in design.conditions]})
             if by_when["after_trial"]:
                 steps.append(page("after_trial", t, c.name))
             if b == design.trials - 1 and by_when["after_condition"]:

@@ -29,12 +29,14 @@ import threading
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 import uupl
 from uupl.elicit import outputs
+from uupl.elicit.display import Display
 from uupl.elicit.errors import (
     AlreadyAnsweredError,
     BadRequestError,
@@ -42,6 +44,7 @@ from uupl.elicit.errors import (
     ElicitError,
     EnrollmentError,
     InvalidAnswerError,
+    NotFoundError,
     QueryNotAskedError,
     UnknownSessionError,
     WrongPhaseError,
@@ -237,8 +240,11 @@ def check_index(index: object, what: str) -> int:
 class ElicitationSession:
     """A session of one participant; every method is safe to call from several threads."""
 
-    def __init__(self, store: Store, session_id: str, needs_consent: bool = False) -> None:
+    def __init__(self, store: Store, session_id: str, needs_consent: bool = False,
+                 display: Display | None = None) -> None:
         self.store = store
+        #: What the participant sees of an option (``None``: the task's own text).
+        self.display = display
         self.id = check_session_id(session_id)
         #: Whether answers wait for the participant's consent (the study has a text).
         self.needs_consent = needs_consent
@@ -573,8 +579,8 @@ class ElicitationSession:
             q = next((q for q in queries if q.choice is None), None)
             if q is not None:
                 out["pending"] = {"kind": "query", "index": q.idx,
-                                  "a": self.task.option(q.za, q.item_a),
-                                  "b": self.task.option(q.zb, q.item_b)}
+                                  "a": self.option(q.za, q.item_a),
+                                  "b": self.option(q.zb, q.item_b)}
         elif phase == "questions":
             st = self.step(row)
             if st is not None:
@@ -584,6 +590,24 @@ class ElicitationSession:
         elif phase == "done":
             out["result"] = row.result
         return out
+
+    def option(self, z: list[float], item: int | None) -> dict[str, Any]:
+        """What the page shows of one option: the task's own, with the study's display
+        rules (units, labels, hidden features, stimulus) over it."""
+        base = self.task.option(z, item)
+        return base if self.display is None else self.display.option(self.task, base, item)
+
+    def stimulus_file(self, index: object, side: object) -> tuple[Path, str]:
+        """The stimulus file of option ``side`` (``"a"`` or ``"b"``) of query ``index``
+        and its content type (:class:`NotFoundError` for an unknown query or side)."""
+        index = check_index(index, "query")
+        q = next((q for q in self.store.queries(self.id) if q.idx == index), None)
+        if q is None or side not in ("a", "b"):
+            raise NotFoundError(f"no option {str(side)[:8]!r} of query {index}")
+        if self.display is None:
+            raise NotFoundError("this study's options have no stimulus file")
+        z, item = (q.za, q.item_a) if side == "a" else (q.zb, q.item_b)
+        return self.display.path(self.task, self.task.raw_option(z, item), item)
 
     def consistency(self, trial: int | None = None) -> dict[str, Any]:
         """The checks answered so far (of ``trial`` alone, if given): repeats
@@ -1049,7 +1073,8 @@ class SessionManager:
                  enrollment: str = "open", needs_consent: bool = False,
                  plan: Callable[[int], list[dict[str, Any]] | None] | None = None,
                  study_hash: str | None = None, study_version: str | None = None,
-                 pilot: bool = False, returning: str = "resume") -> None:
+                 pilot: bool = False, returning: str = "resume",
+                 display: Display | None = None) -> None:
         if enrollment not in ENROLLMENTS:
             raise ElicitError(f"enrollment must be one of {', '.join(ENROLLMENTS)}, got "
                               f"{enrollment!r}")
@@ -1070,6 +1095,8 @@ class SessionManager:
         #: ``"resume"`` (their unfinished session), ``"restart"`` (a new one) or
         #: ``"refuse"`` (:class:`SessionExistsError`: only their link continues it).
         self.returning = returning
+        #: What participants see of each option.
+        self.display = display
         self._sessions: dict[str, ElicitationSession] = {}
         self._tokens: dict[str, str] = {}
         self._lock = threading.Lock()
@@ -1082,7 +1109,8 @@ class SessionManager:
                    per_participant_seeds=study.per_participant_seeds,
                    enrollment=study.enrollment, needs_consent=bool(study.consent),
                    plan=study.plan_for(study.seed), study_hash=study.file_hash,
-                   study_version=study.version, pilot=pilot, returning=study.returning)
+                   study_version=study.version, pilot=pilot, returning=study.returning,
+                   display=study.display)
 
     def session_seed(self, participant: str) -> int:
         """The seed a new session of ``participant`` gets."""
@@ -1136,7 +1164,8 @@ class SessionManager:
         with self._lock:
             s = self._sessions.get(sid)
             if s is None:
-                s = ElicitationSession(self.store, sid, self.needs_consent)  # raises if unknown
+                s = ElicitationSession(self.store, sid, self.needs_consent,  # raises if unknown
+                                       self.display)
                 self._sessions[sid] = s
         if recover:
             s.recover()

@@ -89,6 +89,7 @@ from pathlib import Path
 from typing import Any
 
 from uupl.elicit import tasks
+from uupl.elicit.display import Display, FeatureDisplay, Stimulus
 from uupl.elicit.errors import ElicitError
 from uupl.elicit.plan import Condition, Design, Question, make_plan
 from uupl.elicit.session import ENROLLMENTS, LEVEL_NAMES, PROLIFIC_KEYS, SessionConfig
@@ -131,6 +132,7 @@ TEXT_DEFAULTS: dict[str, str] = {
     "done": "Thank you \u2014 the study is complete.",
     "completion_code": "Your completion code:", "redirect": "Continue",
     "required": "Please answer this question.",
+    "replay": "Play again", "watch_both": "Watch both options to the end first.",
 }
 
 
@@ -166,6 +168,8 @@ class Study:
     decline_code: str = ""
     decline_redirect: str = ""
     returning: str = "resume"
+    #: What participants see of each option (units, labels, hidden features, stimulus).
+    display: Display | None = None
 
     def public(self) -> dict[str, Any]:
         """What the page may know about the study (never the completion code, which is
@@ -203,12 +207,14 @@ class Study:
 _TOP = {"title": str, "seed": int, "per_participant_seeds": bool, "show_map": bool,
         "enrollment": str, "task": dict, "session": dict, "text": dict, "completion": dict,
         "version": str, "returning": str, "conditions": list, "design": dict,
-        "calibration": dict, "questions": list}
+        "calibration": dict, "questions": list, "features": list, "stimulus": dict}
 _TASK = {"builtin": str, "bounds": str, "names": str, "items": str, "features": str,
          "gamma": float, "table_image": str}
 _TEXT = {k: str for k in TEXT_DEFAULTS}
 _COMPLETION = {"code": str, "redirect": str, "decline_code": str, "decline_redirect": str}
 _DESIGN = {"trials": int, "order": str}
+_FEATURE = {"name": str, "unit": str, "digits": int, "labels": list, "hidden": bool}
+_STIMULUS = {"kind": str, "src": str, "html": str, "must_watch": bool, "features": bool}
 _CALIBRATION = {"task": str, "pairs": int, "min": int, "mode": str}
 _QUESTION = {"id": str, "text": str, "kind": str, "when": str, "required": bool,
              "min": float, "max": float, "labels": list, "options": list, "integer": bool,
@@ -305,6 +311,7 @@ def load_study(path: str | Path) -> Study:
         raise StudyFileError(f"{shown}: {e}") from None
     except ElicitError as e:
         raise StudyFileError(f"{shown}: [task]: {e}") from None
+    display = _display(data, task, p.resolve().parent, shown)
     try:
         config = SessionConfig(**_config_values(session_t))
         if config.dominated_checks:  # the features exist, and (items) a pair does
@@ -321,7 +328,43 @@ def load_study(path: str | Path) -> Study:
                  completion_redirect=redirect, design=design,
                  version=data.get("version", "1"), file_hash=hashlib.sha256(raw).hexdigest(),
                  texts=dict(text_t), decline_code=done_t.get("decline_code", ""),
-                 decline_redirect=decline, returning=returning)
+                 decline_redirect=decline, returning=returning, display=display)
+
+
+def _display(data: dict[str, Any], task: tasks.ElicitTask, folder: Path,
+             shown: str) -> Display | None:
+    """The ``[[features]]`` and ``[stimulus]`` tables, checked against the task."""
+    features_t = _items(data, "features", shown)
+    stimulus_t = data.get("stimulus")
+    if not features_t and stimulus_t is None:
+        return None
+    for k, f in enumerate(features_t):
+        _check(f"features[{k}].", f, _FEATURE, shown)
+        if "name" not in f:
+            raise StudyFileError(f"{shown}: features[{k}] needs a name")
+        if not all(isinstance(v, str) for v in f.get("labels", [])):
+            raise StudyFileError(f"{shown}: features[{k}].labels must be strings")
+        if not 0 <= f.get("digits", 0) <= 12:
+            raise StudyFileError(f"{shown}: features[{k}].digits must be in 0..12")
+    if stimulus_t is not None:
+        _check("stimulus.", stimulus_t, _STIMULUS, shown)
+    try:
+        display = Display(
+            features=tuple(FeatureDisplay(name=f["name"], unit=f.get("unit", ""),
+                                          digits=f.get("digits"),
+                                          labels=tuple(f.get("labels", [])),
+                                          hidden=f.get("hidden", False))
+                           for f in features_t),
+            stimulus=None if stimulus_t is None else Stimulus(
+                kind=stimulus_t.get("kind", ""), src=stimulus_t.get("src", ""),
+                html=stimulus_t.get("html", ""),
+                must_watch=stimulus_t.get("must_watch", False),
+                features=stimulus_t.get("features", True)),
+            folder=folder)
+        display.check(task)
+    except ElicitError as e:
+        raise StudyFileError(f"{shown}: {e}") from None
+    return display
 
 
 def _config_values(table: dict[str, Any]) -> dict[str, Any]:

@@ -36,6 +36,9 @@ _not_numbers = st.one_of(st.text(max_size=4), st.complex_numbers(allow_nan=False
     lambda z: z.imag != 0), st.lists(st.floats(0, 1), min_size=2, max_size=3), st.just(object()),
     st.just({"a": 1}))
 _bools = st.sampled_from([True, False, np.bool_(True), np.bool_(False)])
+K0 = uupl.RBF(gamma=1.0)
+SPACE = uupl.Space([{"name": "x", "kind": "continuous", "bounds": [0.0, 1.0]},
+                    {"name": "c", "kind": "categorical", "choices": ["a", "b", "c"]}])
 
 BAD: dict[str, st.SearchStrategy[Any]] = {
     # a real number that may be any float: bools, strings, containers, ints beyond float range
@@ -92,13 +95,29 @@ BAD: dict[str, st.SearchStrategy[Any]] = {
     "kernel": st.sampled_from(["rbf", 1.0, uupl.UncertaintyLevels([1.0] * 4)]),
     "levels_object": st.sampled_from(["designed", 1.0, [1.0] * 4, uupl.RBF(gamma=1.0)]),
     "model": st.sampled_from([None, "model", uupl.RBF(gamma=1.0)]),
+    # a Space's declaration: not a list of dicts, or a feature declared wrongly
+    "features": st.sampled_from([
+        "speed", 3.0, None, [], [["a", "binary"]], [{"name": "a", "kind": "switch"}],
+        [{"kind": "binary"}], [{"name": 3, "kind": "binary"}],
+        [{"name": "k", "kind": "integer", "bounds": [5, 2]}],
+        [{"name": "k", "kind": "integer", "bounds": [0.5, 2]}],
+        [{"name": "x", "kind": "continuous", "bounds": [math.nan, 1.0]}],
+        [{"name": "c", "kind": "categorical", "choices": []}],
+        [{"name": "c", "kind": "categorical", "choices": ["a", "a"]}],
+        [{"name": "a", "kind": "binary"}, {"name": "a", "kind": "binary"}],
+        [{"name": "a", "kind": "binary", "labels": ["off"]}]]),
+    # not a point of SPACE (x continuous in [0, 1], c one of a, b, c), as values or coordinates
+    "space_point": st.sampled_from([
+        ["x"], [0.5, "d"], [2.0, "a"], [0.5, 1.5], [math.nan, "a"], [True, "a"], [0.5, None],
+        {"x": 0.5}, {"x": 0.5, "c": "a", "z": 1}, "ab", 3.0, [0.5, "a", "b"]]),
+    "space_object": st.sampled_from(["space", 1.0, [{"name": "a", "kind": "binary"}], K0]),
 }
 
 OPTION_NAMES = {
     "auto", "pair", "point", "sparse", "fit", "fixed", "ep", "laplace", "learn", "best",
     "information_gain", "rising", "decreasing", "probit", "logistic", "ordered_probit",
     "graded", "tie", "very_uncertain", "library", "paper", "a", "b", "nu", "uu", "cu",
-    "thermal", "tabletop", "driving", *sim.METHODS,
+    "thermal", "tabletop", "driving", "mean", "confident", *sim.METHODS,
 }
 
 # ----- the API, one row per argument ----------------------------------------------------
@@ -148,6 +167,10 @@ MODEL_ROWS: list[tuple[str, str, Callable[[uupl.PreferenceModel, Any], Any]]] = 
     ("next_query.goal", "option", lambda m, v: m.next_query(goal=v)),
     ("next_query.candidates", "points", lambda m, v: m.next_query(candidates=(v, X2))),
     ("best_candidate.XA", "points", lambda m, v: m.best_candidate(v, X2)),
+    ("best.goal", "option", lambda m, v: m.best(goal=v)),
+    ("best.seed", "count", lambda m, v: m.best(seed=v)),
+    ("best.bounds", "bounds", lambda m, v: m.best(bounds=v)),
+    ("best.candidates", "points", lambda m, v: m.best(candidates=v)),
     ("best_candidate.goal", "option", lambda m, v: m.best_candidate(*_xy(), goal=v)),
     ("fit.max_iterations", "count", lambda m, v: m.fit(max_iterations=v)),
     ("set_levels.levels", "levels_object", lambda m, v: m.set_levels(v)),
@@ -228,6 +251,14 @@ ROWS: list[tuple[str, str, Callable[[Any], Any]]] = [
     ("PreferenceModel.answer_noise", "finite", lambda v: uupl.PreferenceModel(K, answer_noise=v)),
     ("PreferenceModel.variance", "option", lambda v: uupl.PreferenceModel(K, variance=v)),
     ("PreferenceModel.from_json", "option", lambda v: uupl.PreferenceModel.from_json(v)),
+    ("PreferenceModel.space", "space_object", lambda v: uupl.PreferenceModel(space=v)),
+    ("PreferenceModel.add.winner (space)", "space_point",
+     lambda v: uupl.PreferenceModel(space=SPACE).add(v, [0.2, "b"], level=1)),
+    ("Space.features", "features", lambda v: uupl.Space(v)),
+    ("Space.encode.values", "space_point", lambda v: SPACE.encode(v)),
+    ("Space.decode.x", "point", lambda v: SPACE.decode(v)),
+    ("Space.check.x", "point", lambda v: SPACE.check(v)),
+    ("Space.from_json", "option", lambda v: uupl.Space.from_json(v)),
     ("ActiveLoop.bounds", "box", lambda v: uupl.ActiveLoop(v)),
     ("ActiveLoop.policy", "option", lambda v: uupl.ActiveLoop([[0, 1]], policy=v)),
     ("ActiveLoop.seed", "count", lambda v: uupl.ActiveLoop([[0, 1]], seed=v)),

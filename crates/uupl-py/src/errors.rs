@@ -19,8 +19,13 @@ fn class_name(e: &UuplError) -> &'static str {
     }
 }
 
-/// Converts a core error into the matching `uupl.errors` exception.
+/// Converts a core error into the matching `uupl.errors` exception; a value of the wrong
+/// kind for its feature ([`UuplError::FeatureType`]) is a plain `TypeError`, as for any
+/// other argument of the wrong type.
 pub fn to_py(e: UuplError) -> PyErr {
+    if matches!(e, UuplError::FeatureType { .. }) {
+        return PyTypeError::new_err(e.to_string());
+    }
     Python::attach(|py| {
         let raised = (|| -> PyResult<PyErr> {
             let cls = py.import("uupl.errors")?.getattr(class_name(&e))?;

@@ -11,6 +11,7 @@ mod levels;
 mod model;
 mod robot;
 mod sim;
+mod space;
 mod stopping;
 
 use pyo3::prelude::*;
@@ -22,6 +23,7 @@ fn _uupl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<levels::PyLevels>()?;
     m.add_class::<levels::PyGmm>()?;
     m.add_class::<model::PyModel>()?;
+    m.add_class::<space::PySpace>()?;
     m.add_class::<stopping::PyAdaptiveStop>()?;
     m.add_function(wrap_pyfunction!(levels::calibrate, m)?)?;
     m.add_function(wrap_pyfunction!(levels::delta_f_lap, m)?)?;

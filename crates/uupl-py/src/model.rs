@@ -17,6 +17,7 @@ use std::thread::ThreadId;
 use crate::errors::{detached, invalid, panic_error, to_py, type_error, OrPy};
 use crate::kernel::{kernel_arg, kernel_object};
 use crate::levels::{level, PyGmm, PyLevels};
+use crate::space::{decoded, encode_point, encode_points, PySpace};
 
 /// Gaussian-process reward model learned from comparisons with confidence levels
 /// (uncertainty-unified preference learning).
@@ -40,6 +41,16 @@ use crate::levels::{level, PyGmm, PyLevels};
 ///     ``None`` switches the uncertainty-weighted variance scaling off.
 /// bounds : array_like (d, 2), optional
 ///     ``[[lo, hi], ...]`` per input dimension, in the user's units.
+/// space : Space, optional
+///     A typed feature space (continuous, integer, binary, ordinal and categorical
+///     features) in place of ``bounds``: every point is then given as the user's values
+///     (``["cheerful", True, 0.5]`` or a dict by name) or as the space's coordinates, a
+///     point outside the space raises naming the feature, ``next_query()`` and
+///     ``best()`` search only the space's points (the integer lattice and the choices,
+///     nothing rounded), and each categorical feature enters the kernel as an
+///     exchangeable factor whose lengthscale is fitted with the others
+///     (``docs/space.md``). ``kernel`` is then shown as its base kernel, with one
+///     lengthscale per feature.
 /// hyperparameters : {"fit", "fixed"} or int, optional
 ///     ``"fit"``: refit the lengthscales (the EP evidence plus the design-centred
 ///     log-normal prior of ``docs/hyperparameters.md``) after every answer; an integer
@@ -410,10 +421,38 @@ impl PyModel {
         self.view(py, |m| m.dim())
     }
 
+    /// Rows of points: numbers (coordinates), or in a model with a space also the
+    /// user's values (a sequence of rows, each a sequence or a dict by feature name).
     fn pts(&self, name: &'static str, obj: &Bound<'_, PyAny>) -> PyResult<(Vec<f64>, usize)> {
-        let (data, d) = convert::points(name, obj, self.dim(obj.py())?)?;
+        let (data, d) = match convert::points(name, obj, self.dim(obj.py())?) {
+            Ok(x) => x,
+            Err(e) => match self.space(obj.py())? {
+                Some(space) if e.is_instance_of::<pyo3::exceptions::PyTypeError>(obj.py()) => {
+                    encode_points(&space, name, obj)?
+                }
+                _ => return Err(e),
+            },
+        };
         Points::named(name, &data, d).py()?;
         Ok((data, d))
+    }
+
+    /// One point: numbers (coordinates), or in a model with a space also the user's
+    /// values (a sequence, or a dict by feature name).
+    fn point(&self, name: &'static str, obj: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
+        match convert::point(name, obj) {
+            Ok(x) => Ok(x),
+            Err(e) => match self.space(obj.py())? {
+                Some(space) if e.is_instance_of::<pyo3::exceptions::PyTypeError>(obj.py()) => {
+                    encode_point(&space, name, obj)
+                }
+                _ => Err(e),
+            },
+        }
+    }
+
+    fn space(&self, py: Python<'_>) -> PyResult<Option<uupl_core::Space>> {
+        self.view(py, |m| m.space().cloned())
     }
 
     /// A per-pair score of the rows of `xa` and `xb`, computed without the GIL.
@@ -499,7 +538,7 @@ fn mean_var<'py>(py: Python<'py>, mean: Vec<f64>, var: Vec<f64>) -> Bound<'py, P
 #[pymethods]
 impl PyModel {
     #[new]
-    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=Real(uupl_core::laplace::DEFAULT_TOLERANCE), max_iterations=None, likelihood=None, tie_band=None, solver="auto", inducing=None, answer_noise=None, variance=None))]
+    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=Real(uupl_core::laplace::DEFAULT_TOLERANCE), max_iterations=None, likelihood=None, tie_band=None, solver="auto", inducing=None, answer_noise=None, variance=None, space=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         kernel: Option<&Bound<'_, PyAny>>,
@@ -518,6 +557,7 @@ impl PyModel {
         inducing: Option<&Bound<'_, PyAny>>,
         answer_noise: Option<&Bound<'_, PyAny>>,
         variance: Option<&Bound<'_, PyAny>>,
+        space: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         // every argument converted here; every default and rule lives in ModelParams
         let (kernel, given) = match kernel {
@@ -555,6 +595,18 @@ impl PyModel {
         if let Some(b) = bounds {
             params = params.bounds(&convert::bounds(b)?);
         }
+        if let Some(sp) = space {
+            let sp = sp.cast::<PySpace>().map_err(|_| {
+                type_error(format!(
+                    "space must be a uupl.Space, got {}",
+                    sp.get_type()
+                        .name()
+                        .map(|n| n.to_string())
+                        .unwrap_or_default()
+                ))
+            })?;
+            params = params.space(sp.get().inner.clone());
+        }
         if let Some(l) = levels {
             params = params.levels(l.inner);
         }
@@ -587,10 +639,7 @@ impl PyModel {
         level: &Bound<'_, PyAny>,
         tie: bool,
     ) -> PyResult<()> {
-        let (w, l) = (
-            convert::point("winner", winner)?,
-            convert::point("loser", loser)?,
-        );
+        let (w, l) = (self.point("winner", winner)?, self.point("loser", loser)?);
         let lv = level_arg("level", level)?;
         self.write(py, |m| {
             if tie {
@@ -705,7 +754,7 @@ impl PyModel {
         xb: &Bound<'py, PyAny>,
         unified: bool,
     ) -> PyResult<MeanCov<'py>> {
-        let (a, b) = (convert::point("xa", xa)?, convert::point("xb", xb)?);
+        let (a, b) = (self.point("xa", xa)?, self.point("xb", xb)?);
         let p = self.read(py, |m| m.predict_pair(&a, &b, unified))?;
         let cov = vec![p.cov[0][0], p.cov[0][1], p.cov[1][0], p.cov[1][1]];
         Ok((
@@ -746,7 +795,9 @@ impl PyModel {
     /// ``"best"`` (the largest expected utility of the better option, EUBO, for finding
     /// the best option). Searched in the box ``bounds`` (d, 2), by default the model's own
     /// (random screening, plus local refinement except for ``"learn"``; deterministic for
-    /// ``seed``), or among ``candidates=(XA, XB)``. A pair already answered is not
+    /// ``seed``), in a model with a space among the space's points only (returned as
+    /// coordinates: ``model.space.decode(xa)`` gives the values), or among
+    /// ``candidates=(XA, XB)``. A pair already answered is not
     /// asked again unless every candidate is one.
     #[pyo3(signature = (bounds=None, seed=None, candidates=None, goal=None), text_signature = "(self, bounds=None, seed=0, candidates=None, goal='learn')")]
     fn next_query<'py>(
@@ -766,10 +817,10 @@ impl PyModel {
         let (a, b) = match (bounds, candidates) {
             (bd, None) => {
                 let bd = bd.map(convert::bounds).transpose()?;
-                if bd.is_none() && self.view(py, |m| m.bounds().is_none())? {
+                if bd.is_none() && self.view(py, |m| m.bounds().is_none() && m.space().is_none())? {
                     return Err(invalid(
                         "this model has no bounds: give bounds=, candidates=(XA, XB), or \
-                         build the model with bounds="
+                         build the model with bounds= or space="
                             .into(),
                     ));
                 }
@@ -938,6 +989,64 @@ impl PyModel {
             py,
             self.read(py, |m| m.log_evidence_gradient_with(a))?,
         ))
+    }
+
+    /// The typed feature space (``uupl.Space``), or ``None`` for a model in a box.
+    #[getter(space)]
+    fn space_py(&self, py: Python<'_>) -> PyResult<Option<PySpace>> {
+        Ok(self.space(py)?.map(|inner| PySpace { inner }))
+    }
+
+    /// The best point: the argmax of the posterior mean (``goal="mean"``, the default)
+    /// or of the lower confidence bound ``mean - 1.645 sd`` (``goal="confident"``: a
+    /// point the model is sure is good), over the model's space or bounds, the box
+    /// ``bounds``, or the rows of ``candidates``. Returns a dict: ``point`` (the
+    /// coordinates, (d,)), ``values`` (the user's values by feature name, in a model
+    /// with a space; else ``None``), ``index`` (the row among ``candidates``, else
+    /// ``None``), ``mean``, ``sd`` (unified), ``probability`` (the share of 1000 joint
+    /// posterior draws in which it is the largest among the ``competitors`` best points
+    /// scored) and ``competitors``. Deterministic for ``seed``.
+    #[pyo3(signature = (goal="mean", seed=None, bounds=None, candidates=None))]
+    fn best<'py>(
+        &self,
+        py: Python<'py>,
+        goal: &str,
+        seed: Option<&Bound<'py, PyAny>>,
+        bounds: Option<&Bound<'py, PyAny>>,
+        candidates: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let goal = uupl_core::BestGoal::from_name(goal).py()?;
+        let seed = match seed {
+            Some(s) => convert::integer("seed", s, 0, i128::from(u64::MAX))? as u64,
+            None => 0,
+        };
+        let best = match (bounds, candidates) {
+            (None, None) => self.read(py, |m| m.best(goal, seed))?,
+            (Some(b), None) => {
+                let b = convert::bounds(b)?;
+                self.read(py, |m| m.best_in(&b, goal, seed))?
+            }
+            (None, Some(c)) => {
+                let (x, d) = self.pts("candidates", c)?;
+                self.read(py, |m| {
+                    m.best_among(Points::named("candidates", &x, d)?, goal, seed)
+                })?
+            }
+            _ => return Err(invalid("give at most one of bounds= or candidates=".into())),
+        };
+        let out = PyDict::new(py);
+        let values = self
+            .space(py)?
+            .map(|s| decoded(py, &s, &best.point))
+            .transpose()?;
+        out.set_item("point", convert::array1(py, best.point))?;
+        out.set_item("values", values)?;
+        out.set_item("index", best.index)?;
+        out.set_item("mean", best.mean)?;
+        out.set_item("sd", best.sd)?;
+        out.set_item("probability", best.probability)?;
+        out.set_item("competitors", best.competitors)?;
+        Ok(out)
     }
 
     /// The box of the inputs (d, 2), or ``None``.
@@ -1112,7 +1221,7 @@ impl PyModel {
             .map(|g| PyGmm { inner: g }))
     }
 
-    /// Feature dimension, once known: from ``bounds``, an ARD kernel or the first answer
+    /// Feature dimension, once known: from ``bounds``, ``space``, an ARD kernel or the first answer
     /// (``None`` before); every point of every call must have it.
     #[getter(dim)]
     fn dim_py(&self, py: Python<'_>) -> PyResult<Option<usize>> {

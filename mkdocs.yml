@@ -10,6 +10,7 @@ nav:
   - Getting started: getting-started.md
   - Guide:
       - The model: model.md
+      - Typed features: space.md
       - Hyperparameters: hyperparameters.md
       - The solver: solver.md
       - The simulation study: simulation-study.md

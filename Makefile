@@ -13,7 +13,7 @@ else
 PYTHON ?= $(VENV)/bin/python
 endif
 PIP := $(PYTHON) -m pip
-PY_DEPS := maturin numpy matplotlib tqdm pytest hypothesis ruff mypy playwright starlette uvicorn "psycopg[binary]" psycopg-pool
+PY_DEPS := maturin numpy matplotlib scipy pandas tqdm pytest hypothesis ruff mypy playwright starlette uvicorn "psycopg[binary]" psycopg-pool distributed
 # the documentation site: MkDocs with Material, and mkdocstrings reading the installed uupl
 DOCS_DEPS := mkdocs mkdocs-material "mkdocstrings[python]"
 # the packages the Python tests need besides uupl and its web and postgres extras

@@ -16,6 +16,9 @@ nav:
       - The simulation study: simulation-study.md
       - The robot tasks: robot.md
       - Running a study: running-a-study.md
+      - Studies with conditions: studies.md
+      - Piloting a study: pilot.md
+      - The study report: report.md
   - Results and benchmarks: results.md
   - Reference:
       - Python API: api/index.md

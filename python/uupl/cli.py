@@ -100,6 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
     from uupl.robot import add_commands as add_robot_commands
 
     add_robot_commands(sub)  # robot tabletop, robot apple
+    from uupl.report import add_command as add_report_command
+
+    add_report_command(sub)  # report
+    from uupl.elicit.pilot import add_command as add_pilot_command
+
+    add_pilot_command(sub)  # pilot
     return parser
 
 

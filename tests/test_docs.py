@@ -390,7 +390,8 @@ def _known_here(toml: str, tmp_path: Path) -> list[str]:
     return re.search(r"known here: ([^)]*)\)", str(e.value))[1].split(", ")
 
 
-STUDY_TABLES = ("task", "session", "text", "completion")
+STUDY_TABLES = ("task", "session", "text", "completion", "design", "calibration", "stimulus",
+                "robot")
 
 
 def _accepted_study_keys(tmp_path: Path) -> set[str]:
@@ -406,7 +407,7 @@ def _accepted_study_keys(tmp_path: Path) -> set[str]:
 def _documented_study_keys() -> set[str]:
     page = (DOCS / "running-a-study.md").read_text(encoding="utf-8")
     section = page.split("## Every key of `study.toml`", 1)[1].split("\n## ", 1)[0]
-    return set(re.findall(r"^\| `([a-z_.]+)` \|", section, re.M))
+    return set(re.findall(r"^\| `([a-z0-9_.]+)` \|", section, re.M))
 
 
 def test_study_keys_documented_are_the_keys_accepted(tmp_path: Path) -> None:

@@ -77,7 +77,7 @@ from starlette.responses import Response
 from starlette.routing import Route
 
 import uupl
-from uupl.elicit import outputs
+from uupl.elicit import outputs, robot
 from uupl.elicit.errors import (
     AlreadyAnsweredError,
     BadRequestError,
@@ -87,6 +87,7 @@ from uupl.elicit.errors import (
     MapHiddenError,
     NotFoundError,
     QueryNotAskedError,
+    RobotPendingError,
     SchemaError,
     SessionExistsError,
     UnknownSessionError,
@@ -156,6 +157,12 @@ class AdminAuthError(ElicitError):
     code = "unauthorized"
 
 
+class RobotAuthError(ElicitError):
+    """A robot request without the study's robot token."""
+
+    code = "unauthorized"
+
+
 class RequestTimeoutError(ElicitError):
     """A body that did not arrive within :data:`BODY_TIMEOUT`."""
 
@@ -183,6 +190,8 @@ HTTP_STATUS: dict[type[ElicitError], int] = {
     ForbiddenHostError: 403,
     CrossSiteError: 403,
     AdminAuthError: 401,
+    RobotAuthError: 401,
+    RobotPendingError: 409,
     RequestTimeoutError: 408,
     BodyTooLargeError: 413,
     UnsupportedMediaError: 415,
@@ -353,6 +362,7 @@ class ElicitApp:
         self.allowed = {h.strip().lower() for h in allowed_hosts if h.strip() and h != "*"}
         self.loopback_only = is_loopback(bound_host) and not self.any_host
         self.admin_token = store.admin_token()
+        self.robot_token = store.robot_token()
         #: Writes the finished sessions' files away from the requests.
         self.outputs = outputs.OutputQueue()
         #: Prepares what follows acknowledged requests, away from the requests; a
@@ -427,6 +437,15 @@ class ElicitApp:
             raise AdminAuthError("this needs the admin token (Authorization: Bearer ...); "
                                  "`uupl serve` prints it, `uupl admin-token` shows it")
 
+    def check_robot(self, request: Request) -> None:
+        """The robot token in ``Authorization: Bearer``, compared in constant time."""
+        auth = request.headers.get("authorization", "")
+        scheme, _, token = auth.partition(" ")
+        if scheme.lower() != "bearer" or not hmac.compare_digest(
+                token.strip().encode(), self.robot_token.encode()):
+            raise RobotAuthError("this needs the study's robot token (Authorization: Bearer "
+                                 "...); `uupl robot-token` shows it")
+
     @staticmethod
     async def body(request: Request) -> dict[str, Any]:
         """The JSON object of a POST body, at most :data:`MAX_BODY` bytes."""
@@ -456,7 +475,8 @@ class ElicitApp:
 
     # ------------------------------------------------------------------ plumbing
     def route(self, handler: Callable[..., Any], admin: bool = False,
-              raw: bool = False) -> Callable[[Request], Awaitable[Response]]:
+              raw: bool = False, robot: bool = False
+              ) -> Callable[[Request], Awaitable[Response]]:
         """An endpoint: the checks, then ``handler(request-params, body, query)`` in a
         worker thread; a :class:`Then` result becomes the session's state once prepared;
         any :class:`ElicitError` becomes its JSON error."""
@@ -469,6 +489,8 @@ class ElicitApp:
                     body = await self.body(request)
                 if admin:
                     self.check_admin(request)
+                if robot:
+                    self.check_robot(request)
                 result = await run_in_threadpool(handler, dict(request.path_params), body,
                                                  dict(request.query_params))
                 if raw or isinstance(result, Response):
@@ -604,6 +626,50 @@ class ElicitApp:
                         z.write(f, f.relative_to(out.parent).as_posix())
         headers = {**_HEADERS, "Content-Disposition": 'attachment; filename="report.zip"'}
         return Response(buf.getvalue(), headers=headers, media_type="application/zip")
+
+    def replay(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
+        s = self.session(p)
+        s.request_replay(body.get("query"))
+        return Then(s, force=False)
+
+    def _robot_jobs(self) -> list[dict[str, Any]]:
+        jobs = []
+        for sid, query in self.store.robot_pending():
+            s = self.manager.get(sid, recover=False)
+            late = s._robot_state(query)["late"]
+            if late:
+                LOG.warning("session %s: the robot has not performed query %d", sid,
+                            query.idx)
+            jobs.append({"session": sid, "query": query.idx,
+                         "a": s.task.option(query.za, query.item_a),
+                         "b": s.task.option(query.zb, query.item_b),
+                         "performed": {"a": query.performed_a_at is not None,
+                                       "b": query.performed_b_at is not None},
+                         "replays": query.replays, "late": late})
+        return jobs
+
+    def robot_pending(self, p: dict[str, Any], body: dict[str, Any],
+                      q: dict[str, str]) -> Any:
+        if self.study.robot is None:
+            raise NotFoundError("this study has no robot ([robot] in the study file)")
+        return {"pending": robot.poll(self._robot_jobs, robot.wait_seconds(q.get("wait", 0)))}
+
+    def robot_performed(self, p: dict[str, Any], body: dict[str, Any],
+                        q: dict[str, str]) -> Any:
+        if self.study.robot is None:
+            raise NotFoundError("this study has no robot ([robot] in the study file)")
+        option = body.get("option")
+        if option not in ("a", "b"):
+            raise BadRequestError(f"option must be 'a' or 'b', got {str(option)[:20]!r}")
+        try:
+            index = int(p["query"])
+        except ValueError:
+            raise NotFoundError(f"no query {p['query'][:20]!r}") from None
+        s = self.manager.get(p["sid"], recover=False)
+        if not self.store.mark_performed(s.id, index, str(option)):
+            raise AlreadyAnsweredError(f"query {index} of session {s.id} is not waiting "
+                                       "(answered, or not asked)")
+        return {"session": s.id, "query": index, "option": option}
 
     def admin_exclude(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
         excluded = body.get("excluded", True)
@@ -755,6 +821,10 @@ def create_app(study: Study | None = None, store: Store | None = None, *,
         Route("/api/sessions/{token}/answers", r(app.answer), methods=["POST"]),
         Route("/api/sessions/{token}/responses", r(app.responses), methods=["POST"]),
         Route("/api/sessions/{token}/decline", r(app.decline), methods=["POST"]),
+        Route("/api/sessions/{token}/replay", r(app.replay), methods=["POST"]),
+        Route("/api/robot/pending", r(app.robot_pending, robot=True), methods=["GET"]),
+        Route("/api/robot/sessions/{sid}/queries/{query}/performed",
+              r(app.robot_performed, robot=True), methods=["POST"]),
         Route("/api/sessions/{token}/map", r(app.learned_map), methods=["GET"]),
         Route("/api/sessions/{token}/items/{item}/image", r(app.image, raw=True),
               methods=["GET"]),

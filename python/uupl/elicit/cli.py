@@ -170,6 +170,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-
     _data(tok)
     tok.set_defaults(run=_admin_token)
 
+    rtok = sub.add_parser("robot-token", help="print the robot token of a study's records "
+                          "(what a robot's controller sends to /api/robot)")
+    _data(rtok)
+    rtok.set_defaults(run=_robot_token)
+
     el = sub.add_parser(
         "elicit", help="the same elicitation session in the terminal",
         description="Runs an elicitation session in the terminal: calibration wizard, "
@@ -250,6 +255,14 @@ def _links(args: argparse.Namespace) -> int:
 def _admin_token(args: argparse.Namespace) -> int:
     try:
         print(_existing(args).admin_token())
+    except ElicitError as e:
+        return _fail(e)
+    return 0
+
+
+def _robot_token(args: argparse.Namespace) -> int:
+    try:
+        print(_existing(args).robot_token())
     except ElicitError as e:
         return _fail(e)
     return 0

@@ -72,6 +72,12 @@ class ConsentRequiredError(ElicitError):
     code = "consent_required"
 
 
+class RobotPendingError(ElicitError):
+    """An answer before the robot performed both options of the query."""
+
+    code = "robot_pending"
+
+
 class EnrollmentError(ElicitError):
     """A new session the study's enrolment does not allow."""
 
@@ -118,6 +124,7 @@ __all__ = [
     "InvalidAnswerError",
     "NotFoundError",
     "QueryNotAskedError",
+    "RobotPendingError",
     "TaskFileError",
     "UnknownSessionError",
     "WrongPhaseError",

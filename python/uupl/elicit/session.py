@@ -46,10 +46,12 @@ from uupl.elicit.errors import (
     InvalidAnswerError,
     NotFoundError,
     QueryNotAskedError,
+    RobotPendingError,
     UnknownSessionError,
     WrongPhaseError,
 )
 from uupl.elicit.plan import check_responses
+from uupl.elicit.robot import RobotSettings
 from uupl.elicit.store import (
     PARTICIPANT_RE,
     TOKEN_RE,
@@ -241,8 +243,10 @@ class ElicitationSession:
     """A session of one participant; every method is safe to call from several threads."""
 
     def __init__(self, store: Store, session_id: str, needs_consent: bool = False,
-                 display: Display | None = None) -> None:
+                 display: Display | None = None, robot: RobotSettings | None = None) -> None:
         self.store = store
+        #: A robot performs each query's options first (``None``: no robot).
+        self.robot = robot
         #: What the participant sees of an option (``None``: the task's own text).
         self.display = display
         self.id = check_session_id(session_id)
@@ -581,6 +585,8 @@ class ElicitationSession:
                 out["pending"] = {"kind": "query", "index": q.idx,
                                   "a": self.option(q.za, q.item_a),
                                   "b": self.option(q.zb, q.item_b)}
+                if self.robot is not None:
+                    out["pending"]["robot"] = self._robot_state(q)
         elif phase == "questions":
             st = self.step(row)
             if st is not None:
@@ -590,6 +596,29 @@ class ElicitationSession:
         elif phase == "done":
             out["result"] = row.result
         return out
+
+    def _robot_state(self, q: QueryRecord) -> dict[str, Any]:
+        """What the robot has performed of a pending query, and whether it is late."""
+        both = q.performed_a_at is not None and q.performed_b_at is not None
+        late = False
+        if not both and self.robot is not None:
+            late = (_seconds_since(q.shown_at) or 0.0) > self.robot.timeout
+        return {"a": q.performed_a_at is not None, "b": q.performed_b_at is not None,
+                "required": self.robot.required if self.robot else False, "late": late,
+                "replays": q.replays}
+
+    def request_replay(self, index: object) -> dict[str, Any]:
+        """Asks the robot to perform both options of pending query ``index`` again (once
+        it has performed both; sent again before that, it changes nothing)."""
+        self.check_consent()
+        index = check_index(index, "query")
+        if self.robot is None:
+            raise WrongPhaseError("this study has no robot")
+        q = next((q for q in self.store.queries(self.id) if q.idx == index), None)
+        if q is None or q.choice is not None:
+            raise QueryNotAskedError(f"query {index} is not waiting for an answer")
+        self.store.request_replay(self.id, index)
+        return self.state()
 
     def option(self, z: list[float], item: int | None) -> dict[str, Any]:
         """What the page shows of one option: the task's own, with the study's display
@@ -805,6 +834,11 @@ class ElicitationSession:
                 f"choice must be {' or '.join(repr(a) for a in allowed)}, got "
                 f"{str(choice)[:40]!r}{hint}")
         choice = choice.lower()
+        if self.robot is not None and self.robot.required:
+            q = next((q for q in self.store.queries(self.id) if q.idx == index), None)
+            if q is not None and q.choice is None and (
+                    q.performed_a_at is None or q.performed_b_at is None):
+                raise RobotPendingError("wait until the robot has shown both options")
         if self.binary(row):
             if level is not None:
                 raise InvalidAnswerError("this part asks for a choice alone: send no level")
@@ -1074,7 +1108,7 @@ class SessionManager:
                  plan: Callable[[int], list[dict[str, Any]] | None] | None = None,
                  study_hash: str | None = None, study_version: str | None = None,
                  pilot: bool = False, returning: str = "resume",
-                 display: Display | None = None) -> None:
+                 display: Display | None = None, robot: RobotSettings | None = None) -> None:
         if enrollment not in ENROLLMENTS:
             raise ElicitError(f"enrollment must be one of {', '.join(ENROLLMENTS)}, got "
                               f"{enrollment!r}")
@@ -1097,6 +1131,8 @@ class SessionManager:
         self.returning = returning
         #: What participants see of each option.
         self.display = display
+        #: A robot performs each query's options first.
+        self.robot = robot
         self._sessions: dict[str, ElicitationSession] = {}
         self._tokens: dict[str, str] = {}
         self._lock = threading.Lock()
@@ -1110,7 +1146,7 @@ class SessionManager:
                    enrollment=study.enrollment, needs_consent=bool(study.consent),
                    plan=study.plan_for(study.seed), study_hash=study.file_hash,
                    study_version=study.version, pilot=pilot, returning=study.returning,
-                   display=study.display)
+                   display=study.display, robot=study.robot)
 
     def session_seed(self, participant: str) -> int:
         """The seed a new session of ``participant`` gets."""
@@ -1165,7 +1201,7 @@ class SessionManager:
             s = self._sessions.get(sid)
             if s is None:
                 s = ElicitationSession(self.store, sid, self.needs_consent,  # raises if unknown
-                                       self.display)
+                                       self.display, self.robot)
                 self._sessions[sid] = s
         if recover:
             s.recover()

@@ -25,6 +25,7 @@ Every key, with its default::
     adaptive = false              # initial, batch, threshold, max_queries
     calibration = "ask"           # "run", "reuse", "skip"
     calibration_pairs = 50
+    calibration_min = 1           # answered pairs before "finish calibration now"
     design = "rising"
     gmm = true
     allow_ties = false
@@ -62,6 +63,8 @@ A study of several conditions within each participant (see :mod:`uupl.elicit.pla
     pairs = 50
     min = 10                      # answered pairs before "finish calibration now" (default:
                                   # 10, or every pair when there are fewer)
+    mode = "run"                  # default "run" when a condition uses calibrated levels,
+                                  # else "skip"
     [[questions]]
     id = "rating"
     text = "How well did the robot learn what you want?"
@@ -74,8 +77,31 @@ A study of several conditions within each participant (see :mod:`uupl.elicit.pla
     required = true
     show = "learned"              # the just-finished trial's learned function beside it
 
+What participants see of an option (:mod:`uupl.elicit.display`)::
+
+    [[features]]
+    name = "speed"                # unit, digits, labels, hidden
+    [stimulus]
+    kind = "video"                # "image", "video", "audio", "html"
+    src = "clips/{item}.mp4"      # or html = "..." for kind "html"
+    must_watch = false
+    features = true
+
+A robot in the loop (in-person studies; :mod:`uupl.elicit.robot`)::
+
+    [robot]
+    required = true               # answers wait until the robot performed A and B
+    timeout = 120                 # seconds before the page says the robot is late
+
 Every participant-facing string comes from ``[text]`` (keys in :data:`TEXT_DEFAULTS`), so
-a study can be translated; ``title`` heads every page.
+a study can be translated; ``title`` heads every page. The keys besides consent,
+instructions and debrief:
+heading, agree, decline, declined, start, your_id, calibration_heading,
+calibration_intro, calibrate, skip_calibration, reuse_calibration, finish_calibration,
+option_a, option_b, prefer_a, prefer_b, no_preference, how_sure, level_1, level_2,
+level_3, level_4, send, continue, questions_heading, learned_caption, progress, saving,
+done, completion_code, redirect, required, replay, watch_both, robot_a, robot_b,
+robot_done, robot_late, robot_replay.
 """
 
 from __future__ import annotations
@@ -92,6 +118,7 @@ from uupl.elicit import tasks
 from uupl.elicit.display import Display, FeatureDisplay, Stimulus
 from uupl.elicit.errors import ElicitError
 from uupl.elicit.plan import Condition, Design, Question, make_plan
+from uupl.elicit.robot import RobotSettings
 from uupl.elicit.session import ENROLLMENTS, LEVEL_NAMES, PROLIFIC_KEYS, SessionConfig
 
 if sys.version_info >= (3, 11):
@@ -133,6 +160,11 @@ TEXT_DEFAULTS: dict[str, str] = {
     "completion_code": "Your completion code:", "redirect": "Continue",
     "required": "Please answer this question.",
     "replay": "Play again", "watch_both": "Watch both options to the end first.",
+    "robot_a": "The robot is showing option A\u2026",
+    "robot_b": "The robot is showing option B\u2026",
+    "robot_done": "The robot has shown both options.",
+    "robot_late": "The robot has not shown the options yet; please tell the experimenter.",
+    "robot_replay": "Show both again",
 }
 
 
@@ -170,6 +202,9 @@ class Study:
     returning: str = "resume"
     #: What participants see of each option (units, labels, hidden features, stimulus).
     display: Display | None = None
+    #: A robot performs each query's options before the participant answers
+    #: (``[robot]``; see :mod:`uupl.elicit.robot`), or ``None``.
+    robot: RobotSettings | None = None
 
     def public(self) -> dict[str, Any]:
         """What the page may know about the study (never the completion code, which is
@@ -207,12 +242,14 @@ class Study:
 _TOP = {"title": str, "seed": int, "per_participant_seeds": bool, "show_map": bool,
         "enrollment": str, "task": dict, "session": dict, "text": dict, "completion": dict,
         "version": str, "returning": str, "conditions": list, "design": dict,
-        "calibration": dict, "questions": list, "features": list, "stimulus": dict}
+        "calibration": dict, "questions": list, "features": list, "stimulus": dict,
+        "robot": dict}
 _TASK = {"builtin": str, "bounds": str, "names": str, "items": str, "features": str,
          "gamma": float, "table_image": str}
 _TEXT = {k: str for k in TEXT_DEFAULTS}
 _COMPLETION = {"code": str, "redirect": str, "decline_code": str, "decline_redirect": str}
 _DESIGN = {"trials": int, "order": str}
+_ROBOT = {"required": bool, "timeout": float}
 _FEATURE = {"name": str, "unit": str, "digits": int, "labels": list, "hidden": bool}
 _STIMULUS = {"kind": str, "src": str, "html": str, "must_watch": bool, "features": bool}
 _CALIBRATION = {"task": str, "pairs": int, "min": int, "mode": str}
@@ -312,6 +349,15 @@ def load_study(path: str | Path) -> Study:
     except ElicitError as e:
         raise StudyFileError(f"{shown}: [task]: {e}") from None
     display = _display(data, task, p.resolve().parent, shown)
+    robot_t = data.get("robot")
+    robot = None
+    if robot_t is not None:
+        _check("robot.", robot_t, _ROBOT, shown)
+        try:
+            robot = RobotSettings(required=robot_t.get("required", True),
+                                  timeout=float(robot_t.get("timeout", 120.0)))
+        except ElicitError as e:
+            raise StudyFileError(f"{shown}: {e}") from None
     try:
         config = SessionConfig(**_config_values(session_t))
         if config.dominated_checks:  # the features exist, and (items) a pair does
@@ -328,7 +374,8 @@ def load_study(path: str | Path) -> Study:
                  completion_redirect=redirect, design=design,
                  version=data.get("version", "1"), file_hash=hashlib.sha256(raw).hexdigest(),
                  texts=dict(text_t), decline_code=done_t.get("decline_code", ""),
-                 decline_redirect=decline, returning=returning, display=display)
+                 decline_redirect=decline, returning=returning, display=display,
+                 robot=robot)
 
 
 def _display(data: dict[str, Any], task: tasks.ElicitTask, folder: Path,

@@ -21,10 +21,10 @@ Schema versions (:data:`SCHEMA_VERSION`): 1 had ``choice IN ('a', 'b')``; 2 allo
 ``'tie'``; 3 adds tokens, external ids, consent, attention checks, stored files and
 ``meta``; 4 adds studies of several trials (a session's ``plan`` and ``step``, the
 ``trials`` and ``responses`` tables, each query's and snapshot's ``trial``), the phases
-``questions`` and ``declined``, and the study file's hash and version, ``pilot`` and
-``excluded`` on every session. An older database is migrated in place, in one
-transaction, the first time it is opened (every row is kept; sessions without a token
-get a new one). A
+``questions`` and ``declined``, the study file's hash and version, ``pilot`` and
+``excluded`` on every session, and when a robot performed each query's options. An
+older database is migrated in place, in one transaction, the first time it is opened
+(every row is kept; sessions without a token get a new one). A
 database written by a newer uupl is refused with an error that names both versions.
 
 A row for a pair or query is written *before* it is shown, and an answer is committed
@@ -145,6 +145,9 @@ CREATE TABLE IF NOT EXISTS queries (
     kind TEXT NOT NULL DEFAULT 'model' CHECK (kind IN ('model', 'repeat', 'dominated')),
     check_of INTEGER,
     trial INTEGER NOT NULL DEFAULT 0,
+    performed_a_at TEXT,
+    performed_b_at TEXT,
+    replays INTEGER NOT NULL DEFAULT 0,
     PRIMARY KEY (session_id, idx)
 );
 CREATE TABLE IF NOT EXISTS snapshots (
@@ -550,8 +553,9 @@ class Store:
             shown_at=str(r["shown_at"]), choice=r["choice"], level=_int_or_none(r["level"]),
             answered_at=r["answered_at"],
             variance_drop=None if r["variance_drop"] is None else float(r["variance_drop"]),
-            kind=str(r["kind"]), check_of=_int_or_none(r["check_of"]), trial=int(r["trial"]))
-            for r in rows]
+            kind=str(r["kind"]), check_of=_int_or_none(r["check_of"]), trial=int(r["trial"]),
+            performed_a_at=r["performed_a_at"], performed_b_at=r["performed_b_at"],
+            replays=int(r["replays"])) for r in rows]
 
     def add_query(self, session_id: str, idx: int, seed: int, za: list[float], zb: list[float],
                   item_a: int | None, item_b: int | None, kind: str = "model",
@@ -606,6 +610,52 @@ class Store:
             return False
         raise AlreadyAnsweredError(f"query {idx} of session {session_id} already has "
                                    "another answer")
+
+    # ------------------------------------------------------------------ robot
+    def robot_token(self) -> str:
+        """The study's robot token (made on first use): what a robot's controller sends
+        to ``/api/robot/...``; it opens nothing else."""
+        with self.transaction() as c:
+            c.execute("INSERT INTO meta (key, value) VALUES ('robot_token', ?) "
+                      "ON CONFLICT (key) DO NOTHING", (new_token(),))
+            row = c.execute("SELECT value FROM meta WHERE key = 'robot_token'").fetchone()
+        return str(row["value"])
+
+    def robot_pending(self) -> list[tuple[str, QueryRecord]]:
+        """Every pending query (of a learning session) whose options a robot has not
+        both performed since it was shown or a replay was asked for, oldest first."""
+        with self.connect() as c:
+            rows = c.execute(
+                "SELECT q.session_id AS sid, q.idx AS idx FROM queries q JOIN sessions s ON"
+                " s.id = q.session_id WHERE q.choice IS NULL AND s.phase = 'learning' AND"
+                " (q.performed_a_at IS NULL OR q.performed_b_at IS NULL)"
+                " ORDER BY q.shown_at, q.session_id").fetchall()
+        out = []
+        for r in rows:
+            q = next((q for q in self.queries(str(r["sid"])) if q.idx == int(r["idx"])), None)
+            if q is not None:
+                out.append((str(r["sid"]), q))
+        return out
+
+    def mark_performed(self, session_id: str, idx: int, side: str) -> bool:
+        """Records that a robot performed option ``side`` (``"a"`` or ``"b"``) of pending
+        query ``idx``; returns whether the query was pending (``False``: answered, or not
+        asked)."""
+        col = {"a": "performed_a_at", "b": "performed_b_at"}[side]
+        with self.write() as c:
+            return int(c.execute(f"UPDATE queries SET {col} = ? WHERE session_id = ? AND"
+                                 " idx = ? AND choice IS NULL",
+                                 (now(), session_id, idx)).rowcount) == 1
+
+    def request_replay(self, session_id: str, idx: int) -> bool:
+        """Asks the robot to perform both options of pending query ``idx`` again (only
+        once both were performed); returns whether this call asked."""
+        with self.write() as c:
+            return int(c.execute(
+                "UPDATE queries SET performed_a_at = NULL, performed_b_at = NULL,"
+                " replays = replays + 1 WHERE session_id = ? AND idx = ? AND choice IS NULL"
+                " AND performed_a_at IS NOT NULL AND performed_b_at IS NOT NULL",
+                (session_id, idx)).rowcount) == 1
 
     def set_variance_drop(self, session_id: str, idx: int, drop: float) -> None:
         """Stores the adaptive rule's variance drop after the answer to query ``idx``."""

@@ -88,6 +88,9 @@ class PostgresStore(Store):
                                    ("sessions", "pilot INTEGER NOT NULL DEFAULT 0"),
                                    ("sessions", "excluded INTEGER NOT NULL DEFAULT 0"),
                                    ("queries", "trial INTEGER NOT NULL DEFAULT 0"),
+                                   ("queries", "performed_a_at TEXT"),
+                                   ("queries", "performed_b_at TEXT"),
+                                   ("queries", "replays INTEGER NOT NULL DEFAULT 0"),
                                    ("snapshots", "trial INTEGER NOT NULL DEFAULT 0")):
                     c.execute(f"ALTER TABLE {table} ADD COLUMN IF NOT EXISTS {col}")
                 c.execute("ALTER TABLE sessions DROP CONSTRAINT IF EXISTS sessions_phase_check")

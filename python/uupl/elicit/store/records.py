@@ -145,6 +145,12 @@ class QueryRecord:
     check_of: int | None
     #: The trial it belongs to (``0`` in a session of one trial).
     trial: int = 0
+    #: When a robot performed option A and option B (``None``: not yet, or a replay
+    #: was asked for since).
+    performed_a_at: str | None = None
+    performed_b_at: str | None = None
+    #: How often the participant asked to see both options again.
+    replays: int = 0
 
     @property
     def answered(self) -> bool:
@@ -162,7 +168,9 @@ class QueryRecord:
                 "item_a": self.item_a, "item_b": self.item_b, "shown_at": self.shown_at,
                 "choice": self.choice, "level": self.level, "answered_at": self.answered_at,
                 "variance_drop": self.variance_drop, "kind": self.kind,
-                "check_of": self.check_of, "trial": self.trial}
+                "check_of": self.check_of, "trial": self.trial,
+                "performed_a_at": self.performed_a_at, "performed_b_at": self.performed_b_at,
+                "replays": self.replays}
 
 
 @dataclass(frozen=True)

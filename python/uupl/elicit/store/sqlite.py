@@ -88,7 +88,9 @@ class SqliteStore(Store):
                 " 'dominated'))",
                 "check_of INTEGER"))
             # version 3: the version-4 columns, and `sessions` with its wider CHECK
-            _add_columns(c, "queries", ("trial INTEGER NOT NULL DEFAULT 0",))
+            _add_columns(c, "queries", ("trial INTEGER NOT NULL DEFAULT 0",
+                                        "performed_a_at TEXT", "performed_b_at TEXT",
+                                        "replays INTEGER NOT NULL DEFAULT 0"))
             _add_columns(c, "snapshots", ("trial INTEGER NOT NULL DEFAULT 0",))
             _rebuild(c, "sessions")
         self._create(c)

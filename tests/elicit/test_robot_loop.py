@@ -1,0 +1,132 @@
+"""The robot in the loop: a robot's controller with the study's robot token performs each
+query's options before the participant may answer; a stand-in robot (the delivery
+planner of ``examples/robot_client.py``) performs a whole session against the server,
+on SQLite and on PostgreSQL."""
+
+from __future__ import annotations
+
+import importlib.util
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from uupl.elicit.robot import RobotClient, RobotClientError, RobotSettings
+from uupl.elicit.session import SessionConfig
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "robot_client.py"
+
+
+def example() -> Any:
+    spec = importlib.util.spec_from_file_location("robot_client_example", EXAMPLE)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def start(serve: Any, **robot: Any) -> tuple[Any, RobotClient, dict[str, Any]]:
+    client = serve(config=SessionConfig(queries=3, calibration="skip"),
+                   robot=RobotSettings(**robot))
+    token = client.app.state.elicit.store.robot_token()
+    st = client.ready("/api/sessions", client.post("/api/sessions", {"participant": "r1"})[1])
+    return client, RobotClient(client.base, token, timeout=30), st
+
+
+def test_answers_wait_for_the_robot(serve: Any, rows: Any) -> None:
+    client, bot, st = start(serve)
+    token, q = st["token"], st["pending"]["index"]
+    assert st["pending"]["robot"] == {"a": False, "b": False, "required": True,
+                                      "late": False, "replays": 0}
+    before = rows()
+    status, body = client.post(f"/api/sessions/{token}/answers",
+                               {"query": q, "choice": "a", "level": 1})
+    assert status == 409 and body["error"]["code"] == "robot_pending"
+    assert rows() == before
+    # the robot token opens the robot routes, and nothing else
+    with pytest.raises(RobotClientError, match="401"):
+        RobotClient(client.base, "x" * 32).pending(0)
+    admin = client.admin()
+    assert client.get("/api/robot/pending", headers=admin)[0] == 401
+    jobs = bot.pending(0)
+    assert [(j["session"], j["query"]) for j in jobs] == [("r1-1", q)]
+    assert len(jobs[0]["a"]["x"]) == 2 and jobs[0]["performed"] == {"a": False, "b": False}
+    bot.performed("r1-1", q, "a")
+    st = client.get(f"/api/sessions/{token}")[1]
+    assert st["pending"]["robot"]["a"] and not st["pending"]["robot"]["b"]
+    assert bot.pending(0)[0]["performed"] == {"a": True, "b": False}
+    bot.performed("r1-1", q, "b")
+    assert bot.pending(0) == []
+    # shown again on request: the robot performs both once more
+    st = client.post(f"/api/sessions/{token}/replay", {"query": q})[1]
+    assert st["pending"]["robot"]["replays"] == 1 and not st["pending"]["robot"]["a"]
+    assert [j["query"] for j in bot.pending(0)] == [q]
+    for side in ("a", "b"):
+        bot.performed("r1-1", q, side)
+    status, st = client.post(f"/api/sessions/{token}/answers",
+                             {"query": q, "choice": "a", "level": 1})
+    assert status == 200
+    with pytest.raises(RobotClientError, match="409"):
+        bot.performed("r1-1", q, "a")  # answered: nothing to perform
+    for bad in ({"option": "c"}, {}):
+        assert client.post(f"/api/robot/sessions/r1-1/queries/{q}/performed", bad,
+                           headers={"Authorization": f"Bearer {bot.token}"})[0] == 400
+    assert client.get("/api/robot/pending?wait=99",
+                      headers={"Authorization": f"Bearer {bot.token}"})[0] == 400
+
+
+def test_a_late_robot_is_said(serve: Any) -> None:
+    client, _, st = start(serve, timeout=1.0)
+    time.sleep(1.2)
+    st = client.get(f"/api/sessions/{st['token']}")[1]
+    assert st["pending"]["robot"]["late"]
+
+
+def test_a_stand_in_robot_performs_a_whole_session(serve: Any) -> None:
+    client, bot, st = start(serve)
+    token = st["token"]
+    performed: list[tuple[int, str]] = []
+    stop = threading.Event()
+    demo = example()
+
+    def perform(option: dict[str, Any], side: str, job: dict[str, Any]) -> None:
+        path = demo.plan(option["x"])
+        assert len(path["points"]) >= 1 and path["seconds"] >= 0
+        performed.append((job["query"], side))
+        if len(performed) == 1:
+            raise ConnectionError("the robot disconnects after its first move")
+
+    def robot_loop() -> None:
+        while not stop.is_set():
+            try:
+                bot.run(perform, stop=stop.is_set, wait=1)
+            except ConnectionError:
+                continue  # restarted: what it performed before is skipped
+
+    t = threading.Thread(target=robot_loop, daemon=True)
+    t.start()
+    try:
+        deadline = time.monotonic() + 60
+        while st["phase"] != "done":
+            assert time.monotonic() < deadline, st
+            r = st["pending"]["robot"]
+            if not (r["a"] and r["b"]):
+                time.sleep(0.1)
+                st = client.get(f"/api/sessions/{token}")[1]
+                continue
+            st = client.ready(f"/api/sessions/{token}/answers", client.post(
+                f"/api/sessions/{token}/answers",
+                {"query": st["pending"]["index"], "choice": "b", "level": 2})[1])
+    finally:
+        stop.set()
+        t.join(10)
+    store = client.app.state.elicit.store
+    queries = store.queries("r1-1")
+    assert len(queries) == 3 and all(q.choice == "b" for q in queries)
+    assert all(q.performed_a_at and q.performed_b_at for q in queries)
+    assert all(q.performed_b_at <= q.answered_at for q in queries)  # type: ignore[operator]
+    # the first move was lost with the disconnect and done again; every other once
+    assert performed[0] == performed[1] and sorted(set(performed)) == sorted(
+        {(q.idx, s) for q in queries for s in ("a", "b")})

@@ -107,6 +107,8 @@ Usage
     python benchmarks/functions.py --functions branin,gp4d --deterministic
     python benchmarks/functions.py --methods uupl,uupl-rand             # uupl only
     python benchmarks/functions.py --swap-kernels --functions ackley,cosmix5 --seeds 6
+    python benchmarks/functions.py --executor processes:2            # same numbers
+    python benchmarks/functions.py --executor dask:tcp://scheduler:8786    # a Dask cluster
 
 Without BoTorch only the uupl columns run. Installing BoTorch for the benchmark (it pulls
 torch; PyPI's default Linux torch wheel brings about 2.5 GB of ``nvidia-*`` CUDA
@@ -124,6 +126,7 @@ the same ``botorch``.)
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib.metadata
 import json
 import math
@@ -969,6 +972,122 @@ def versions() -> dict[str, Any]:
     return out
 
 
+# ---------------------------------------------------------------------------
+# runs on an executor (--executor)
+# ---------------------------------------------------------------------------
+
+
+def run_one(p: Problem, m: str, seed: int, n: int, noisy: bool, bt: BoTorch | None) -> Run:
+    """One (function, method, seed) run; ``UnsupportedError`` if this uupl lacks it."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # BoTorch/GPyTorch numerical notes
+        if m == "uupl":
+            return run_uupl_active(p, seed, n, noisy, None)
+        if m == "uupl-best":
+            return run_uupl_active(p, seed, n, noisy, "best")
+        if m == "uupl-probit":
+            return run_uupl_active(p, seed, n, noisy, None, "probit")
+        if m == "uupl-rand":
+            return run_uupl_random(p, seed, n, noisy)
+        if bt is not None and m == "bt-rand":
+            return bt.run_random(p, seed, n, noisy)
+        if bt is not None and m == "bt-eubo":
+            return bt.run_eubo(p, seed, n, noisy)
+    raise ValueError(f"unknown method {m!r}")
+
+
+@functools.cache
+def _worker_problem(name: str) -> Problem:
+    return problem(all_functions()[name])
+
+
+@functools.lru_cache(maxsize=1)
+def _worker_botorch() -> BoTorch | None:
+    return import_botorch()
+
+
+def run_unit(name: str, m: str, seed: int, n: int, noisy: bool) -> Run | str:
+    """A work unit for ``--executor``: one run, named by plain values (the worker builds
+    the function, its test points and BoTorch itself); the reason as a string when this
+    uupl does not support the method."""
+    bt = _worker_botorch() if m.startswith("bt-") else None
+    if m.startswith("bt-") and bt is None:
+        return "BoTorch is not installed where this work unit ran"
+    try:
+        return run_one(_worker_problem(name), m, seed, n, noisy, bt)
+    except UnsupportedError as e:
+        return str(e)
+
+
+def make_executor(spec: str) -> tuple[Any, Callable[[], None]]:
+    """``--executor``: ``processes[:N]`` (a forkserver ``ProcessPoolExecutor``),
+    ``threads[:N]``, ``dask`` (a local Dask cluster) or ``dask:ADDRESS`` (a running
+    scheduler, e.g. ``dask:tcp://10.0.0.5:8786``); with the function that shuts it down."""
+    import concurrent.futures as cf
+    import multiprocessing
+
+    kind, _, arg = spec.partition(":")
+    if kind in ("processes", "threads"):
+        workers = int(arg) if arg else os.cpu_count() or 1
+        if kind == "threads":
+            ex: Any = cf.ThreadPoolExecutor(workers)
+        else:
+            ex = cf.ProcessPoolExecutor(workers,
+                                        mp_context=multiprocessing.get_context("forkserver"))
+        return ex, ex.shutdown
+    if kind == "dask":
+        try:
+            distributed: Any = importlib.import_module("distributed")
+        except ImportError:
+            raise SystemExit("--executor dask needs Dask: pip install 'uupl[cluster]'") from None
+        client = distributed.Client(arg) if arg else distributed.Client(
+            distributed.LocalCluster(dashboard_address=None))
+        return client.get_executor(), client.close
+    raise SystemExit(f"unknown --executor {spec!r}: processes[:N], threads[:N], dask or "
+                     "dask:ADDRESS")
+
+
+def run_on_executor(spec: str, problems: list[Problem], seeds: int, methods: list[str], n: int,
+                    noisy: bool, eubo_seeds: int) -> tuple[list[Run], dict[str, str]]:
+    """Every (function, seed, method) run as one work unit on the executor ``spec``; the
+    runs come back in the order of the local loop, so the tables and the JSON are the
+    local run's (times aside). Progress on stderr as units finish; a failed unit is
+    raised naming its function, method and seed."""
+    import concurrent.futures as cf
+
+    units = [(p.fn.name, m, seed) for p in problems for seed in range(seeds) for m in methods
+             if not (m == "bt-eubo" and seed >= eubo_seeds)]
+    ex, close = make_executor(spec)
+    try:
+        futures = {ex.submit(run_unit, name, m, seed, n, noisy): k
+                   for k, (name, m, seed) in enumerate(units)}
+        out: list[Run | str | None] = [None] * len(units)
+        t0 = time.perf_counter()
+        for done, f in enumerate(cf.as_completed(futures), 1):
+            k = futures[f]
+            try:
+                out[k] = f.result()
+            except Exception as e:
+                for g in futures:
+                    g.cancel()
+                name, m, seed = units[k]
+                raise RuntimeError(f"{name}, method {m}, seed {seed} failed on the executor: "
+                                   f"{type(e).__name__}: {e}") from e
+            print(f"  {done}/{len(units)} runs  {time.perf_counter() - t0:.1f} s",
+                  file=sys.stderr, flush=True)
+    finally:
+        close()
+    runs: list[Run] = []
+    dropped: dict[str, str] = {}
+    for (_, m, _), r in zip(units, out, strict=True):
+        if isinstance(r, str):
+            dropped.setdefault(m, r)
+        elif r is not None:
+            runs.append(r)
+    # as the local loop: a method's runs after it was found unsupported are left out
+    return [r for r in runs if r.method not in dropped], dropped
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command line: see the module docstring."""
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
@@ -995,6 +1114,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--swap-kernels", action="store_true",
                     help="diagnostic: score the active and the random-pair run's answers "
                          "under each other's final kernel (uupl only)")
+    ap.add_argument("--executor", metavar="SPEC", default=None,
+                    help="run every (function, seed, method) as a work unit on processes[:N], "
+                         "threads[:N], dask (a local cluster) or dask:ADDRESS; the same "
+                         "numbers as the local loop")
     args = ap.parse_args(argv)
 
     fns = all_functions()
@@ -1065,31 +1188,22 @@ def main(argv: list[str] | None = None) -> int:
     problems = [problem(fns[k]) for k in names]
     dropped: dict[str, str] = {}
     t_start = time.perf_counter()
-    for p in problems:
-        t_fn = time.perf_counter()
-        for seed in range(seeds):
-            for m in methods:
-                if m in dropped or (m == "bt-eubo" and seed >= eubo_seeds):
-                    continue
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")  # BoTorch/GPyTorch numerical notes
+    if args.executor:
+        runs, dropped = run_on_executor(args.executor, problems, seeds, methods, n, args.noisy,
+                                        eubo_seeds)
+    else:
+        for p in problems:
+            t_fn = time.perf_counter()
+            for seed in range(seeds):
+                for m in methods:
+                    if m in dropped or (m == "bt-eubo" and seed >= eubo_seeds):
+                        continue
                     try:
-                        if m == "uupl":
-                            runs.append(run_uupl_active(p, seed, n, args.noisy, None))
-                        elif m == "uupl-best":
-                            runs.append(run_uupl_active(p, seed, n, args.noisy, "best"))
-                        elif m == "uupl-probit":
-                            runs.append(run_uupl_active(p, seed, n, args.noisy, None, "probit"))
-                        elif m == "uupl-rand":
-                            runs.append(run_uupl_random(p, seed, n, args.noisy))
-                        elif m == "bt-rand" and bt is not None:
-                            runs.append(bt.run_random(p, seed, n, args.noisy))
-                        elif m == "bt-eubo" and bt is not None:
-                            runs.append(bt.run_eubo(p, seed, n, args.noisy))
+                        runs.append(run_one(p, m, seed, n, args.noisy, bt))
                     except UnsupportedError as e:
                         dropped[m] = str(e)
-        print(f"  {p.fn.name:<12} d={p.fn.dim}  range {p.range:.4g}  "
-              f"{time.perf_counter() - t_fn:.1f} s", file=sys.stderr, flush=True)
+            print(f"  {p.fn.name:<12} d={p.fn.dim}  range {p.range:.4g}  "
+                  f"{time.perf_counter() - t_fn:.1f} s", file=sys.stderr, flush=True)
     for m, why in dropped.items():
         print(f"({m} left out: this uupl does not support it: {why})")
     methods = [m for m in METHOD_ORDER if m in methods and m not in dropped]

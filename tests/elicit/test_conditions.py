@@ -381,3 +381,26 @@ def test_the_terminal_runs_a_study_of_conditions(tmp_path: Path,
     levels = {store.trials("t1-1")[q.trial].condition: q.level
               for q in store.queries("t1-1")}
     assert levels == {"NU": None, "CU": 2}
+
+
+def test_the_admin_page_downloads_the_report(serve: Any) -> None:
+    import io
+    import zipfile
+
+    from uupl.elicit.session import SessionConfig
+
+    client = serve(config=SessionConfig(queries=2, calibration="skip"))
+    st = client.ready("/api/sessions", client.post("/api/sessions", {"participant": "z1"})[1])
+    while st["phase"] != "done":
+        st = client.ready(f"/api/sessions/{st['token']}/answers", client.post(
+            f"/api/sessions/{st['token']}/answers",
+            {"query": st["pending"]["index"], "choice": "a", "level": 1})[1]) | {
+            "token": st["token"]}
+    assert client.raw("GET", "/api/admin/report.zip")[0] == 401
+    status, body, ctype = client.raw("GET", "/api/admin/report.zip", headers=client.admin())
+    assert status == 200 and ctype == "application/zip"
+    names = zipfile.ZipFile(io.BytesIO(body)).namelist()
+    assert {"report/trials.csv", "report/ratings.csv", "report/participants.csv",
+            "report/report.html"} <= set(names)
+    trials = zipfile.ZipFile(io.BytesIO(body)).read("report/trials.csv").decode()
+    assert "z1-1" in trials

@@ -59,6 +59,9 @@ BAD: dict[str, st.SearchStrategy[Any]] = {
     # an option string: unknown names, and values that are not strings
     "option": st.one_of(st.text(min_size=1, max_size=8).filter(
         lambda s: s not in OPTION_NAMES), st.integers(), st.floats(allow_nan=False)),
+    # the text of a model file that is not one, or not text at all
+    "json_text": st.one_of(st.text(max_size=8).map(lambda s: "{" + s), st.integers(),
+                           st.floats(allow_nan=False), st.binary(max_size=4)),
     # a flag: anything that is not a bool
     "flag": st.one_of(st.integers(2, 9), st.text(max_size=3), st.floats(allow_nan=False),
                       st.just([True])),
@@ -250,7 +253,8 @@ ROWS: list[tuple[str, str, Callable[[Any], Any]]] = [
     ("PreferenceModel.inducing", "count", lambda v: uupl.PreferenceModel(K, inducing=v)),
     ("PreferenceModel.answer_noise", "finite", lambda v: uupl.PreferenceModel(K, answer_noise=v)),
     ("PreferenceModel.variance", "option", lambda v: uupl.PreferenceModel(K, variance=v)),
-    ("PreferenceModel.from_json", "option", lambda v: uupl.PreferenceModel.from_json(v)),
+    # a str not starting with "{" is a path (OSError when missing: tests/test_serialization.py)
+    ("PreferenceModel.from_json", "json_text", lambda v: uupl.PreferenceModel.from_json(v)),
     ("PreferenceModel.space", "space_object", lambda v: uupl.PreferenceModel(space=v)),
     ("PreferenceModel.add.winner (space)", "space_point",
      lambda v: uupl.PreferenceModel(space=SPACE).add(v, [0.2, "b"], level=1)),

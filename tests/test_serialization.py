@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import pickle
+from typing import Any
 
 import numpy as np
 import pytest
@@ -46,3 +47,25 @@ def test_unknown_version_and_corrupt_files(trained: uupl.PreferenceModel) -> Non
     d["beta"] = d["beta"][:-1]
     with pytest.raises(uupl.FormatError, match="beta"):
         uupl.PreferenceModel.from_json(json.dumps(d))
+
+
+def test_from_json_takes_a_path(trained: uupl.PreferenceModel, tmp_path: Any) -> None:
+    from pathlib import Path
+
+    text = trained.to_json()
+    path = Path(tmp_path) / "model.json"
+    path.write_text(text, encoding="utf-8")
+    X = np.linspace(0, 1, 7).reshape(-1, 1).repeat(trained.dim, axis=1)
+    want = trained.predict(X)
+    for arg in (path, str(path), text, "  " + text):
+        got = uupl.PreferenceModel.from_json(arg).predict(X)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    with pytest.raises(OSError, match="cannot read"):
+        uupl.PreferenceModel.from_json(Path(tmp_path) / "missing.json")
+    with pytest.raises(OSError, match="cannot read"):
+        uupl.PreferenceModel.from_json(str(tmp_path))  # a folder
+    with pytest.raises(TypeError, match="JSON text or a path"):
+        uupl.PreferenceModel.from_json(3)  # type: ignore[arg-type]
+    (Path(tmp_path) / "bad.json").write_text("{not json", encoding="utf-8")
+    with pytest.raises(uupl.UuplError):
+        uupl.PreferenceModel.from_json(Path(tmp_path) / "bad.json")

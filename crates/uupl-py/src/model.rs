@@ -535,6 +535,41 @@ fn mean_var<'py>(py: Python<'py>, mean: Vec<f64>, var: Vec<f64>) -> Bound<'py, P
     .expect("tuple of two")
 }
 
+impl PyModel {
+    /// A model from its JSON text (``from_json`` without the path case).
+    pub(crate) fn from_json_text(py: Python<'_>, text: &str) -> PyResult<Self> {
+        let text = text.to_string();
+        Ok(Self::wrap(detached(py, || {
+            PreferenceModel::<AnyKernel>::from_json(&text)
+        })?))
+    }
+}
+
+/// The JSON text of ``from_json``'s argument: the text itself, or a file's content.
+fn model_text(py: Python<'_>, s: &Bound<'_, PyAny>) -> PyResult<String> {
+    let path: String = if let Ok(text) = s.extract::<String>() {
+        if text.trim_start().starts_with('{') || text.trim().is_empty() {
+            return Ok(text);
+        }
+        text
+    } else if s.hasattr("__fspath__")? {
+        let os = py.import("os")?;
+        os.call_method1("fspath", (s,))?
+            .extract::<String>()
+            .map_err(|_| {
+                type_error("from_json: a path must be a str path (not bytes)".to_string())
+            })?
+    } else {
+        return Err(type_error(format!(
+            "from_json takes the JSON text or a path, got {}",
+            s.get_type().name()?
+        )));
+    };
+    std::fs::read_to_string(&path).map_err(|e| {
+        pyo3::exceptions::PyOSError::new_err(format!("from_json: cannot read {path:?}: {e}"))
+    })
+}
+
 #[pymethods]
 impl PyModel {
     #[new]
@@ -1273,13 +1308,13 @@ impl PyModel {
         self.view(py, |m| m.to_json())
     }
 
-    /// Reads a model written by ``to_json`` (``FormatVersionError`` for unknown versions).
+    /// Reads a model written by ``to_json``: the JSON text, or the path of a file that
+    /// holds it (a ``str`` not starting with ``{``, or any ``os.PathLike``);
+    /// ``FormatVersionError`` for unknown versions, ``OSError`` for an unreadable file.
     #[staticmethod]
-    pub(crate) fn from_json(py: Python<'_>, s: &str) -> PyResult<Self> {
-        let s = s.to_string();
-        Ok(Self::wrap(detached(py, || {
-            PreferenceModel::<AnyKernel>::from_json(&s)
-        })?))
+    pub(crate) fn from_json(py: Python<'_>, s: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let text = model_text(py, s)?;
+        Self::from_json_text(py, &text)
     }
 
     fn __reduce__<'py>(&self, py: Python<'py>) -> convert::Reduced<'py, (String,)> {

@@ -810,7 +810,7 @@ pub fn run_trials<'py>(
             .as_deref()
             .filter(|_| m != uupl_sim::Method::Biyik)
         {
-            Some(text) => models.append(crate::model::PyModel::from_json(py, text)?)?,
+            Some(text) => models.append(crate::model::PyModel::from_json_text(py, text)?)?,
             None => models.append(py.None())?,
         }
     }

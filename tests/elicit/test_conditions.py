@@ -404,3 +404,36 @@ def test_the_admin_page_downloads_the_report(serve: Any) -> None:
             "report/report.html"} <= set(names)
     trials = zipfile.ZipFile(io.BytesIO(body)).read("report/trials.csv").decode()
     assert "z1-1" in trials
+
+
+def test_ratings_beside_the_robots_planned_trajectory(tmp_path: Path) -> None:
+    text = '''
+[task]
+builtin = "tabletop"
+[session]
+queries = 3
+[[conditions]]
+name = "NU"
+answers = "binary"
+[[questions]]
+id = "path"
+text = "How good is the robot's path?"
+when = "after_trial"
+show = "trajectory"
+'''
+    study = load_study(write(tmp_path, text))
+    s = SessionManager.for_study(SqliteStore(tmp_path / "data"), study).start("p1")
+    st = s.state()
+    while st["phase"] == "learning":
+        st = s.answer(st["pending"]["index"], "a", None)
+    assert st["phase"] == "questions"
+    t = st["pending"]["learned"]["trajectory"]
+    path = t["path"]
+    assert path[0] == pytest.approx([-4.5, -4.5], abs=0.3)
+    assert path[-1] == pytest.approx([4.5, 4.5], abs=0.3)
+    assert len(t["speed"]) == len(path) and all(0 < v <= 0.2 + 1e-12 for v in t["speed"])
+    assert t["seconds"] > 0
+    # a 1-D task cannot plan a path on a table
+    with pytest.raises(StudyFileError, match="needs a 2-D box task"):
+        load_study(write(tmp_path, text.replace('builtin = "tabletop"',
+                                                'builtin = "thermal"'), "t.toml"))

@@ -97,7 +97,9 @@ class Question:
     integer: bool = False
     #: ``text``: the longest answer taken.
     max_length: int = TEXT_MAX
-    #: ``"learned"``: the just-finished trial's learned function is shown beside it.
+    #: ``"learned"``: the just-finished trial's learned function is shown beside it;
+    #: ``"trajectory"``: with the robot's path planned from it (2-D box tasks, e.g. the
+    #: tabletop: :mod:`uupl.elicit.trajectory`).
     show: str = ""
 
     def __post_init__(self) -> None:
@@ -108,10 +110,11 @@ class Question:
         if self.when not in WHEN:
             raise ElicitError(f"{where}: when must be one of {', '.join(WHEN)}, got "
                               f"{self.when!r}")
-        if self.show not in ("", "learned"):
-            raise ElicitError(f"{where}: show must be 'learned' or left out, got {self.show!r}")
+        if self.show not in ("", "learned", "trajectory"):
+            raise ElicitError(f"{where}: show must be 'learned', 'trajectory' or left out, "
+                              f"got {self.show!r}")
         if self.show and self.when not in ("after_trial", "after_condition"):
-            raise ElicitError(f"{where}: show = 'learned' needs a page after a trial "
+            raise ElicitError(f"{where}: show = {self.show!r} needs a page after a trial "
                               f"(when = 'after_trial' or 'after_condition')")
         if not self.text.strip():
             raise ElicitError(f"{where}: text is empty")

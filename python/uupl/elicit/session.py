@@ -52,6 +52,7 @@ from uupl.elicit.errors import (
 )
 from uupl.elicit.plan import check_responses
 from uupl.elicit.robot import RobotSettings
+from uupl.elicit.trajectory import planned
 from uupl.elicit.store import (
     PARTICIPANT_RE,
     TOKEN_RE,
@@ -973,16 +974,20 @@ class ElicitationSession:
 
     def _learned_of(self, page: dict[str, Any]) -> dict[str, Any] | None:
         """The learned function of the trial a questions page follows, for the questions
-        that show it (``show = "learned"``), or ``None``."""
-        if page.get("trial") is None or not any(
-                q.get("show") == "learned" for q in page["questions"]):
+        that show it (``show = "learned"``; with ``"trajectory"``, and the robot's path
+        planned from it), or ``None``."""
+        shows = {q.get("show") for q in page["questions"]}
+        if page.get("trial") is None or not shows & {"learned", "trajectory"}:
             return None
         trial = next((t for t in self.store.trials(self.id) if t.trial == page["trial"]),
                      None)
         if trial is None or trial.model_json is None:
             return None
         model = uupl.PreferenceModel.from_json(trial.model_json)
-        return learned_view(self.task, model, int((trial.result or {}).get("answers", 0)))
+        view = learned_view(self.task, model, int((trial.result or {}).get("answers", 0)))
+        if "trajectory" in shows:
+            view["trajectory"] = planned(self.task, model)
+        return view
 
     def _progress(self, row: SessionRecord, queries: list[QueryRecord],
                   pairs: list[CalibrationPair]) -> dict[str, int]:

@@ -321,7 +321,6 @@ def load_study(path: str | Path) -> Study:
     _check("completion.", done_t, _COMPLETION, shown)
     session_t = dict(data.get("session", {}))
     _check("session.", session_t, _SESSION, shown)
-    design = _design(data, session_t, shown)
     enrollment = data.get("enrollment", "open")
     if enrollment not in ENROLLMENTS:
         raise StudyFileError(f"{shown}: enrollment must be one of {', '.join(ENROLLMENTS)}, "
@@ -348,6 +347,7 @@ def load_study(path: str | Path) -> Study:
         raise StudyFileError(f"{shown}: {e}") from None
     except ElicitError as e:
         raise StudyFileError(f"{shown}: [task]: {e}") from None
+    design = _design(data, session_t, shown, task)
     display = _display(data, task, p.resolve().parent, shown)
     robot_t = data.get("robot")
     robot = None
@@ -434,7 +434,8 @@ def _items(data: dict[str, Any], key: str, shown: str) -> list[dict[str, Any]]:
     return list(items)
 
 
-def _design(data: dict[str, Any], session_t: dict[str, Any], shown: str) -> Design | None:
+def _design(data: dict[str, Any], session_t: dict[str, Any], shown: str,
+            task: tasks.ElicitTask | None = None) -> Design | None:
     """The conditions, design, calibration and questions of a study file (``session_t``
     takes the calibration's settings), or ``None`` for one model per session."""
     conditions_t = _items(data, "conditions", shown)
@@ -461,10 +462,10 @@ def _design(data: dict[str, Any], session_t: dict[str, Any], shown: str) -> Desi
                 raise StudyFileError(f"{shown}: [{table}] needs [[conditions]] (one is "
                                      "enough)")
         return None
-    task = cal_t.get("task", "thermal")
-    if task not in CALIBRATION_TASKS:
+    cal_task = cal_t.get("task", "thermal")
+    if cal_task not in CALIBRATION_TASKS:
         raise StudyFileError(f"{shown}: calibration.task must be one of "
-                             f"{', '.join(CALIBRATION_TASKS)}, got {task!r}")
+                             f"{', '.join(CALIBRATION_TASKS)}, got {cal_task!r}")
     try:
         conditions = tuple(
             Condition(name=c["name"], answers=c.get("answers", "levels"),
@@ -489,6 +490,11 @@ def _design(data: dict[str, Any], session_t: dict[str, Any], shown: str) -> Desi
                              f"{cal_t['mode']!r}")
     session_t["calibration"] = cal_t.get("mode", "run" if design.needs_calibration
                                          else "skip")
+    if task is not None and any(q.show == "trajectory" for q in design.questions) and (
+            task.dim != 2 or task.items):
+        raise StudyFileError(f"{shown}: show = 'trajectory' needs a 2-D box task (tabletop "
+                             f"or a 2-D box); this task has {task.dim} feature(s)"
+                             f"{' and items' if task.items else ''}")
     if "pairs" in cal_t:
         session_t["calibration_pairs"] = cal_t["pairs"]
     pairs = int(session_t.get("calibration_pairs", 50))

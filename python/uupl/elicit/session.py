@@ -52,7 +52,6 @@ from uupl.elicit.errors import (
 )
 from uupl.elicit.plan import check_responses
 from uupl.elicit.robot import RobotSettings
-from uupl.elicit.trajectory import planned
 from uupl.elicit.store import (
     PARTICIPANT_RE,
     TOKEN_RE,
@@ -64,6 +63,7 @@ from uupl.elicit.store import (
     check_session_id,
 )
 from uupl.elicit.tasks import ElicitTask, from_spec
+from uupl.elicit.trajectory import planned
 
 #: The four confidence levels, 1 (very confident) .. 4 (very uncertain).
 LEVEL_NAMES = {1: "very confident", 2: "confident", 3: "uncertain", 4: "very uncertain"}

@@ -437,3 +437,28 @@ show = "trajectory"
     with pytest.raises(StudyFileError, match="needs a 2-D box task"):
         load_study(write(tmp_path, text.replace('builtin = "tabletop"',
                                                 'builtin = "thermal"'), "t.toml"))
+
+
+def test_a_condition_sets_its_own_likelihood(tmp_path: Path) -> None:
+    text = STUDY.replace('[[conditions]]\nname = "CU"\nqueries = 4',
+                         '[[conditions]]\nname = "CU"\nqueries = 4\nlikelihood = "logistic"')
+    study = load_study(write(tmp_path, text))
+    s = SessionManager.for_study(SqliteStore(tmp_path / "data"), study).start("p1")
+    st = s.state()
+    while st["phase"] != "done":
+        p = st["pending"]
+        if p["kind"] == "questions":
+            st = s.answer_questions(p["step"], {q["id"]: {"scale": 5, "number": 30}.get(
+                q["kind"], "") for q in p["questions"]})
+        elif p["kind"] == "calibration":
+            st = s.answer_calibration(p["index"], 2)
+        else:
+            cond = s.trial_step()["condition"]
+            assert s.model().likelihood == ("logistic" if cond == "CU" else "probit")
+            st = s.answer(p["index"], "a", 2 if st["confidence"] else None)
+    for bad, msg in (('likelihood = "cauchy"', "likelihood must be one of"),
+                     ('likelihood = "probit"\nallow_ties = true', "allow_ties needs")):
+        with pytest.raises(StudyFileError, match=msg):
+            load_study(write(tmp_path, STUDY.replace(
+                '[[conditions]]\nname = "CU"', f'[[conditions]]\nname = "CU"\n{bad}'),
+                "bad.toml"))

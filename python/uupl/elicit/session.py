@@ -67,6 +67,8 @@ from uupl.elicit.trajectory import planned
 
 #: The four confidence levels, 1 (very confident) .. 4 (very uncertain).
 LEVEL_NAMES = {1: "very confident", 2: "confident", 3: "uncertain", 4: "very uncertain"}
+#: The likelihoods a session may use (:class:`uupl.PreferenceModel`'s ``likelihood=``).
+LIKELIHOODS = ("probit", "logistic", "ordered_probit", "graded")
 #: Calibration choices: ask the person, calibrate, reuse an earlier one, skip.
 CALIBRATION_MODES = ("ask", "run", "reuse", "skip")
 #: The scores shown in the calibration wizard run from 0 to this.
@@ -108,6 +110,9 @@ class SessionConfig:
     #: Offer a "no preference" answer (stored as choice ``'tie'``); the model then uses the
     #: ordered-probit likelihood (:class:`uupl.PreferenceModel`'s ``likelihood=``).
     allow_ties: bool = False
+    #: The model's likelihood (``None``: probit, or ordered probit with ``allow_ties``):
+    #: ``"probit"`` (the paper's), ``"logistic"``, ``"ordered_probit"`` or ``"graded"``.
+    likelihood: str | None = None
     #: Show each query's two options in a random order (a fair coin from the session's
     #: seed per query), so no item is always option A.
     randomize_sides: bool = True
@@ -126,6 +131,12 @@ class SessionConfig:
         if self.calibration not in CALIBRATION_MODES:
             raise ElicitError(f"calibration must be one of {CALIBRATION_MODES}, "
                               f"got {self.calibration!r}")
+        if self.likelihood is not None and self.likelihood not in LIKELIHOODS:
+            raise ElicitError(f"likelihood must be one of {', '.join(LIKELIHOODS)}, got "
+                              f"{self.likelihood!r}")
+        if self.allow_ties and self.likelihood not in (None, "ordered_probit"):
+            raise ElicitError(f"allow_ties needs the ordered_probit likelihood (the only one "
+                              f"with a 'no preference' outcome), not {self.likelihood!r}")
         if self.design not in ("rising", "decreasing"):
             raise ElicitError(f"design must be 'rising' or 'decreasing', got {self.design!r}")
         if not 1 <= self.calibration_pairs <= 1000:
@@ -481,8 +492,9 @@ class ElicitationSession:
             if snap is not None:
                 start, model = snap[0] - offset, uupl.PreferenceModel.from_json(snap[1])
             else:
+                cfg = self.trial_config()
                 start, model = 0, self.task.new_model(
-                    levels, gmm=gmm, ties=self.trial_config().allow_ties)
+                    levels, gmm=gmm, ties=cfg.allow_ties, likelihood=cfg.likelihood)
         self._model = None  # until it holds every answer again
         for k in range(start, len(answered)):
             self._add(model, answered[k])

@@ -29,6 +29,8 @@ Every key, with its default::
     design = "rising"
     gmm = true
     allow_ties = false
+    likelihood = "probit"         # or "logistic", "ordered_probit", "graded" (default:
+                                  # probit, ordered_probit with allow_ties)
     randomize_sides = true
     repeat_checks = []            # e.g. [8, 16]: an earlier query again after 8 and 16
     dominated_checks = []         # e.g. [5]: a pair one option of which dominates
@@ -283,7 +285,7 @@ def _session_types() -> dict[str, type]:
     for f in fields(SessionConfig):
         default = getattr(defaults, f.name)
         if default is None:
-            out[f.name] = int if f.name == "calibration_min" else float
+            out[f.name] = {"calibration_min": int, "likelihood": str}.get(f.name, float)
         elif isinstance(default, tuple):
             out[f.name] = dict if f.name == "monotone" else list
         else:

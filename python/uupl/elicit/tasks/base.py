@@ -198,12 +198,13 @@ class ElicitTask(ABC):
         return uupl.UncertaintyLevels.design(self.kernel(), branch=branch)
 
     def new_model(self, levels: uupl.UncertaintyLevels, gmm: bool = True,
-                  ties: bool = False) -> uupl.PreferenceModel:
+                  ties: bool = False, likelihood: str | None = None) -> uupl.PreferenceModel:
         """An empty :class:`uupl.PreferenceModel` for this task (fitted in the task's box,
         or the fixed kernel); with ``ties``, the ordered-probit likelihood, which explains
-        "no preference" answers."""
+        "no preference" answers; ``likelihood`` names another one (a study condition's)."""
         g = self.gmm() if gmm else None
-        likelihood = "ordered_probit" if ties else "probit"
+        if likelihood is None:
+            likelihood = "ordered_probit" if ties else "probit"
         if self.fitted:
             return uupl.PreferenceModel(levels=levels, gmm=g, bounds=self.model_bounds,
                                         likelihood=likelihood)

@@ -69,3 +69,18 @@ def test_from_json_takes_a_path(trained: uupl.PreferenceModel, tmp_path: Any) ->
     (Path(tmp_path) / "bad.json").write_text("{not json", encoding="utf-8")
     with pytest.raises(uupl.UuplError):
         uupl.PreferenceModel.from_json(Path(tmp_path) / "bad.json")
+
+
+def test_the_models_own_goal_is_kept(trained: uupl.PreferenceModel) -> None:
+    m = uupl.PreferenceModel.from_json(trained.to_json())
+    assert m.goal == "learn"
+    m.goal = "best"
+    assert m.goal == "best"
+    assert uupl.PreferenceModel.from_json(m.to_json()).goal == "best"
+    assert m.acquisition_hypotheses()[0].tolist() == m.acquisition_hypotheses("best")[0].tolist()
+    before = m.to_json()
+    with pytest.raises(uupl.InvalidInputError, match="goal"):
+        m.goal = "fastest"
+    with pytest.raises(TypeError, match="goal must be a str"):
+        m.goal = 3  # type: ignore[assignment]
+    assert m.to_json() == before

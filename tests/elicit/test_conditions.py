@@ -462,3 +462,26 @@ def test_a_condition_sets_its_own_likelihood(tmp_path: Path) -> None:
             load_study(write(tmp_path, STUDY.replace(
                 '[[conditions]]\nname = "CU"', f'[[conditions]]\nname = "CU"\n{bad}'),
                 "bad.toml"))
+
+
+def test_a_condition_sets_its_own_query_goal(tmp_path: Path) -> None:
+    text = STUDY.replace('[[conditions]]\nname = "CU"\nqueries = 4',
+                         '[[conditions]]\nname = "CU"\nqueries = 4\ngoal = "best"')
+    study = load_study(write(tmp_path, text))
+    s = SessionManager.for_study(SqliteStore(tmp_path / "data"), study).start("p1")
+    st, goals = s.state(), {}
+    while st["phase"] != "done":
+        p = st["pending"]
+        if p["kind"] == "questions":
+            st = s.answer_questions(p["step"], {q["id"]: {"scale": 5, "number": 30}.get(
+                q["kind"], "") for q in p["questions"]})
+        elif p["kind"] == "calibration":
+            st = s.answer_calibration(p["index"], 2)
+        else:
+            goals[s.trial_step()["condition"]] = s.model().goal
+            st = s.answer(p["index"], "a", 2 if st["confidence"] else None)
+    assert goals == {"NU": "learn", "CU": "best"}
+    with pytest.raises(StudyFileError, match="goal must be one of"):
+        load_study(write(tmp_path, STUDY.replace(
+            '[[conditions]]\nname = "CU"', '[[conditions]]\nname = "CU"\ngoal = "fast"'),
+            "bad.toml"))

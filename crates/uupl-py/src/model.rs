@@ -1084,6 +1084,33 @@ impl PyModel {
         Ok(out)
     }
 
+    /// The model's own query goal: ``"learn"`` (the default), ``"best"`` or
+    /// ``"information_gain"``; what ``next_query``, ``best_candidate`` and
+    /// :class:`ActiveLoop` use when no ``goal`` is given. Stored in the model file; an
+    /// unknown name raises, changing nothing.
+    #[getter]
+    fn goal(&self, py: Python<'_>) -> PyResult<&'static str> {
+        self.view(py, |m| m.query_options().goal.name())
+    }
+
+    #[setter(goal)]
+    fn set_goal(&self, py: Python<'_>, value: &Bound<'_, PyAny>) -> PyResult<()> {
+        let Ok(name) = value.extract::<String>() else {
+            return Err(type_error(format!(
+                "goal must be a str, got {}",
+                value.get_type().name()?
+            )));
+        };
+        let goal = QueryGoal::from_name(&name).py()?;
+        self.write(py, |m| {
+            m.set_query_options(uupl_core::QueryOptions {
+                goal,
+                ..m.query_options()
+            })
+        })
+        .map(|_| ())
+    }
+
     /// The box of the inputs (d, 2), or ``None``.
     #[getter]
     fn bounds<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyArray2<f64>>>> {

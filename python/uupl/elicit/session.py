@@ -69,6 +69,8 @@ from uupl.elicit.trajectory import planned
 LEVEL_NAMES = {1: "very confident", 2: "confident", 3: "uncertain", 4: "very uncertain"}
 #: The likelihoods a session may use (:class:`uupl.PreferenceModel`'s ``likelihood=``).
 LIKELIHOODS = ("probit", "logistic", "ordered_probit", "graded")
+#: The query goals a session may use (:attr:`uupl.PreferenceModel.goal`).
+GOALS = ("learn", "best", "information_gain")
 #: Calibration choices: ask the person, calibrate, reuse an earlier one, skip.
 CALIBRATION_MODES = ("ask", "run", "reuse", "skip")
 #: The scores shown in the calibration wizard run from 0 to this.
@@ -113,6 +115,10 @@ class SessionConfig:
     #: The model's likelihood (``None``: probit, or ordered probit with ``allow_ties``):
     #: ``"probit"`` (the paper's), ``"logistic"``, ``"ordered_probit"`` or ``"graded"``.
     likelihood: str | None = None
+    #: What the queries aim at (:attr:`uupl.PreferenceModel.goal`): ``"learn"`` the whole
+    #: function (the default), ``"best"`` find the best option, ``"information_gain"``
+    #: the paper's acquisition.
+    goal: str = "learn"
     #: Show each query's two options in a random order (a fair coin from the session's
     #: seed per query), so no item is always option A.
     randomize_sides: bool = True
@@ -134,6 +140,8 @@ class SessionConfig:
         if self.likelihood is not None and self.likelihood not in LIKELIHOODS:
             raise ElicitError(f"likelihood must be one of {', '.join(LIKELIHOODS)}, got "
                               f"{self.likelihood!r}")
+        if self.goal not in GOALS:
+            raise ElicitError(f"goal must be one of {', '.join(GOALS)}, got {self.goal!r}")
         if self.allow_ties and self.likelihood not in (None, "ordered_probit"):
             raise ElicitError(f"allow_ties needs the ordered_probit likelihood (the only one "
                               f"with a 'no preference' outcome), not {self.likelihood!r}")
@@ -495,6 +503,8 @@ class ElicitationSession:
                 cfg = self.trial_config()
                 start, model = 0, self.task.new_model(
                     levels, gmm=gmm, ties=cfg.allow_ties, likelihood=cfg.likelihood)
+                if cfg.goal != "learn":
+                    model.goal = cfg.goal
         self._model = None  # until it holds every answer again
         for k in range(start, len(answered)):
             self._add(model, answered[k])

@@ -485,3 +485,27 @@ def test_a_condition_sets_its_own_query_goal(tmp_path: Path) -> None:
         load_study(write(tmp_path, STUDY.replace(
             '[[conditions]]\nname = "CU"', '[[conditions]]\nname = "CU"\ngoal = "fast"'),
             "bad.toml"))
+
+
+def test_a_condition_fixes_its_own_kernel(tmp_path: Path) -> None:
+    text = STUDY.replace('[[conditions]]\nname = "CU"\nqueries = 4',
+                         '[[conditions]]\nname = "CU"\nqueries = 4\nkernel_gamma = 0.7')
+    study = load_study(write(tmp_path, text))
+    s = SessionManager.for_study(SqliteStore(tmp_path / "data"), study).start("p1")
+    st, kernels = s.state(), {}
+    while st["phase"] != "done":
+        p = st["pending"]
+        if p["kind"] == "questions":
+            st = s.answer_questions(p["step"], {q["id"]: {"scale": 5, "number": 30}.get(
+                q["kind"], "") for q in p["questions"]})
+        elif p["kind"] == "calibration":
+            st = s.answer_calibration(p["index"], 2)
+        else:
+            kernels[s.trial_step()["condition"]] = repr(s.model().kernel)
+            st = s.answer(p["index"], "a", 2 if st["confidence"] else None)
+    assert kernels["CU"] == "RBF(gamma=0.7, variance=1)" and kernels["NU"] != kernels["CU"]
+    for bad in ("0", "-1", '"wide"'):
+        with pytest.raises(StudyFileError, match="kernel_gamma"):
+            load_study(write(tmp_path, STUDY.replace(
+                '[[conditions]]\nname = "CU"',
+                f'[[conditions]]\nname = "CU"\nkernel_gamma = {bad}'), "bad.toml"))

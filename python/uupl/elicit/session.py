@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import math
 import threading
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -119,6 +120,9 @@ class SessionConfig:
     #: function (the default), ``"best"`` find the best option, ``"information_gain"``
     #: the paper's acquisition.
     goal: str = "learn"
+    #: Fixes the kernel to ``RBF(gamma)`` in the model's coordinates (the task spec's
+    #: ``model_coordinates``; ``None``: the task's own kernel, fitted or fixed).
+    kernel_gamma: float | None = None
     #: Show each query's two options in a random order (a fair coin from the session's
     #: seed per query), so no item is always option A.
     randomize_sides: bool = True
@@ -140,6 +144,12 @@ class SessionConfig:
         if self.likelihood is not None and self.likelihood not in LIKELIHOODS:
             raise ElicitError(f"likelihood must be one of {', '.join(LIKELIHOODS)}, got "
                               f"{self.likelihood!r}")
+        if self.kernel_gamma is not None and (
+                isinstance(self.kernel_gamma, bool) or not isinstance(self.kernel_gamma,
+                                                                      (int, float))
+                or not math.isfinite(self.kernel_gamma) or self.kernel_gamma <= 0):
+            raise ElicitError(f"kernel_gamma must be a positive number, got "
+                              f"{self.kernel_gamma!r}")
         if self.goal not in GOALS:
             raise ElicitError(f"goal must be one of {', '.join(GOALS)}, got {self.goal!r}")
         if self.allow_ties and self.likelihood not in (None, "ordered_probit"):
@@ -502,7 +512,8 @@ class ElicitationSession:
             else:
                 cfg = self.trial_config()
                 start, model = 0, self.task.new_model(
-                    levels, gmm=gmm, ties=cfg.allow_ties, likelihood=cfg.likelihood)
+                    levels, gmm=gmm, ties=cfg.allow_ties, likelihood=cfg.likelihood,
+                    gamma=cfg.kernel_gamma)
                 if cfg.goal != "learn":
                     model.goal = cfg.goal
         self._model = None  # until it holds every answer again

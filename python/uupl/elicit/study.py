@@ -32,6 +32,7 @@ Every key, with its default::
     likelihood = "probit"         # or "logistic", "ordered_probit", "graded" (default:
                                   # probit, ordered_probit with allow_ties)
     goal = "learn"                # what queries aim at: "learn", "best", "information_gain"
+    kernel_gamma = 0.3            # fixes RBF(gamma) in model coordinates (default: the task's)
     randomize_sides = true
     repeat_checks = []            # e.g. [8, 16]: an earlier query again after 8 and 16
     dominated_checks = []         # e.g. [5]: a pair one option of which dominates

@@ -198,13 +198,18 @@ class ElicitTask(ABC):
         return uupl.UncertaintyLevels.design(self.kernel(), branch=branch)
 
     def new_model(self, levels: uupl.UncertaintyLevels, gmm: bool = True,
-                  ties: bool = False, likelihood: str | None = None) -> uupl.PreferenceModel:
+                  ties: bool = False, likelihood: str | None = None,
+                  gamma: float | None = None) -> uupl.PreferenceModel:
         """An empty :class:`uupl.PreferenceModel` for this task (fitted in the task's box,
         or the fixed kernel); with ``ties``, the ordered-probit likelihood, which explains
-        "no preference" answers; ``likelihood`` names another one (a study condition's)."""
+        "no preference" answers; ``likelihood`` names another one and ``gamma`` fixes
+        ``RBF(gamma)`` in the model's coordinates (a study condition's own)."""
         g = self.gmm() if gmm else None
         if likelihood is None:
             likelihood = "ordered_probit" if ties else "probit"
+        if gamma is not None:
+            return uupl.PreferenceModel(uupl.RBF(gamma=gamma), levels=levels, gmm=g,
+                                        likelihood=likelihood)
         if self.fitted:
             return uupl.PreferenceModel(levels=levels, gmm=g, bounds=self.model_bounds,
                                         likelihood=likelihood)

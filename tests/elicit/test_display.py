@@ -169,3 +169,17 @@ def test_the_server_serves_stimuli_and_only_its_own(tmp_path: Path, serve: Any) 
     assert client.raw("GET", f"/api/sessions/{'x' * 32}/stimulus/{q}/a")[0] == 404
     with urllib.request.urlopen(client.base + "/", timeout=30) as r:
         assert "media-src 'self'" in r.headers["Content-Security-Policy"]
+
+
+def test_the_terminal_prints_units_labels_and_stimuli(tmp_path: Path,
+                                                    monkeypatch: pytest.MonkeyPatch,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    from uupl import cli
+
+    path = study_folder(tmp_path, '[stimulus]\nkind = "audio"\nsrc = "clips/{item}.wav"\n')
+    monkeypatch.setattr("sys.stdin", io.StringIO("a1\nb2\n"))
+    assert cli.main(["elicit", "--study", str(path), "--data", str(tmp_path / "data"),
+                     "--participant", "t1"]) == 0
+    out = capsys.readouterr().out
+    assert " m/s" in out and ("gaze on" in out or "gaze off" in out)
+    assert "[audio: " in out and ".wav]" in out

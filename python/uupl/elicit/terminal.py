@@ -132,6 +132,10 @@ class Terminal:
             if o.get("image"):
                 img = self.s.task.items[o["item"]].image
                 line += f"   [image: {img}]"
+            stim = o.get("stimulus")
+            if stim is not None and stim["kind"] != "html":  # the file to show or play
+                path, _ = self.s.stimulus_file(p["index"], lab)
+                line += f"   [{stim['kind']}: {path}]"
             self.say(line)
         if st["task"]["dim"] == 2 and st["task"]["kind"] != "items":
             self.say(self._table(p["a"]["x"], p["b"]["x"]))

@@ -366,8 +366,11 @@ class ElicitationSession:
         """The configuration of the trial the session is on (the session's own in a
         session of one trial)."""
         st = self.trial_step(row)
-        if st is None:
-            return self.config
+        return self.config if st is None else self._config_of(st)
+
+    def _config_of(self, st: dict[str, Any]) -> SessionConfig:
+        """The configuration of trial step ``st`` (read once per trial: plans never
+        change)."""
         t = int(st["trial"])
         if t not in self._configs:
             self._configs[t] = SessionConfig.from_dict(st["config"])
@@ -402,7 +405,7 @@ class ElicitationSession:
         """The monotone features of ``trial``'s configuration."""
         for st in self._row.plan or []:
             if st["kind"] == "trial" and st["trial"] == trial:
-                return SessionConfig.from_dict(st["config"]).monotone
+                return self._config_of(st).monotone
         return self.config.monotone
 
     def save_snapshots(self) -> None:
@@ -1039,7 +1042,7 @@ class ElicitationSession:
                 done += k < row.step or row.phase == "done"
                 continue
             t = 0 if st is None else int(st["trial"])
-            cfg = self.config if st is None else SessionConfig.from_dict(st["config"])
+            cfg = self.config if st is None else self._config_of(st)
             mine = [q for q in queries if q.trial == t]
             finished = row.phase == "done" or (st is not None and k < row.step)
             if finished:

@@ -93,7 +93,7 @@ from uupl.elicit.errors import (
     UnknownSessionError,
     WrongPhaseError,
 )
-from uupl.elicit.session import LEVEL_NAMES, ElicitationSession, SessionManager
+from uupl.elicit.session import LEVEL_NAMES, MAX_INDEX, ElicitationSession, SessionManager
 from uupl.elicit.store import Store, open_store
 from uupl.elicit.study import Study, StudyFileError, load_study, study_from_args
 
@@ -665,6 +665,8 @@ class ElicitApp:
             index = int(p["query"])
         except ValueError:
             raise NotFoundError(f"no query {p['query'][:20]!r}") from None
+        if not 0 <= index <= MAX_INDEX:  # no query, and more than the database binds
+            raise NotFoundError(f"no query {p['query'][:20]!r}")
         s = self.manager.get(p["sid"], recover=False)
         if not self.store.mark_performed(s.id, index, str(option)):
             raise AlreadyAnsweredError(f"query {index} of session {s.id} is not waiting "

@@ -28,7 +28,7 @@ import hashlib
 import math
 import threading
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -863,6 +863,12 @@ class ElicitationSession:
         # the trial the session is on decides what an answer is (read again: another
         # worker may have moved the session on)
         row = self._row if self._row.plan is None else self.store.session(self.id)
+        if row.plan is not None:  # the rules of the query's own trial (sent again later)
+            q = next((q for q in self.store.queries(self.id) if q.idx == index), None)
+            k = None if q is None else next(
+                (k for k, st in enumerate(row.plan)
+                 if st["kind"] == "trial" and st["trial"] == q.trial), None)
+            row = row if k is None else replace(row, step=k)
         cfg = self.trial_config(row)
         allowed = ("a", "b", "tie") if cfg.allow_ties else ("a", "b")
         if not isinstance(choice, str) or choice.lower() not in allowed:
@@ -973,18 +979,21 @@ class ElicitationSession:
         self._refresh()
         self._model, self._model_answers = None, -1
 
-    def _final_result(self, last: dict[str, Any] | None = None) -> dict[str, Any]:
+    def _final_result(self, last: dict[str, Any] | None = None,
+                      row: SessionRecord | None = None) -> dict[str, Any]:
         """A session's result once every step of its plan is done: each trial's result
-        (``last``: the one being committed with it), levels and calibration."""
+        (``last``: the one being committed with it), levels and calibration (of ``row``,
+        just read, else the row as last read)."""
+        row = self._row if row is None else row
         trials = [t.result for t in self.store.trials(self.id) if t.result is not None]
         if last is not None and not any(t.get("trial") == last["trial"] for t in trials):
             trials.append(last)
         return {"session": self.id, "participant": self.participant, "task": self.task.name,
-                "trials": trials, "levels": self._row.levels,
-                "calibration": {"mode": self._row.calibration_mode,
-                                "source": self._row.calibration_source,
-                                "report": self._row.calibration_report},
-                "study_version": self._row.study_version}
+                "trials": trials, "levels": row.levels,
+                "calibration": {"mode": row.calibration_mode,
+                                "source": row.calibration_source,
+                                "report": row.calibration_report},
+                "study_version": row.study_version}
 
     # ------------------------------------------------------------------ questions
     def answer_questions(self, step: object, answers: object) -> dict[str, Any]:
@@ -1005,7 +1014,7 @@ class ElicitationSession:
         if step >= len(plan) or plan[step]["kind"] != "questions":
             raise QueryNotAskedError(f"step {step} of this session is not a questions page")
         values = check_responses(plan[step]["questions"], answers)
-        final = self._final_result() if step + 1 >= len(plan) else None
+        final = self._final_result(row=row) if step + 1 >= len(plan) else None
         return self.store.answer_questions(self.id, step, values, final)
 
     def _learned_of(self, page: dict[str, Any]) -> dict[str, Any] | None:
@@ -1062,6 +1071,8 @@ class ElicitationSession:
     def decline(self) -> dict[str, Any]:
         """Records that the participant does not consent: the session ends, in phase
         ``declined`` (only before they agreed; sent again, it changes nothing)."""
+        if not self.needs_consent:  # no consent text: nothing to decline, no way out
+            raise WrongPhaseError("this study asks for no consent; there is none to decline")
         if self.consented:
             raise WrongPhaseError("the consent was given already")
         self.store.decline(self.id)
@@ -1117,6 +1128,12 @@ class ElicitationSession:
         the items ranked by mean, each with the unified standard deviation."""
         with self.lock:
             self._refresh()
+            if self._row.plan is not None and self.trial_step() is None:
+                # a questions page or the end: the trial just finished, not trial 0
+                done = [t for t in self.store.trials(self.id) if t.model_json is not None]
+                if done:
+                    return learned_view(self.task, uupl.PreferenceModel.from_json(
+                        done[-1].model_json), int((done[-1].result or {}).get("answers", 0)))
             model = self.model()
             return learned_view(self.task, model, self._model_answers)
 

@@ -1130,10 +1130,12 @@ class ElicitationSession:
             self._refresh()
             if self._row.plan is not None and self.trial_step() is None:
                 # a questions page or the end: the trial just finished, not trial 0
-                done = [t for t in self.store.trials(self.id) if t.model_json is not None]
+                done = [(t.model_json, t.result) for t in self.store.trials(self.id)
+                        if t.model_json is not None]
                 if done:
-                    return learned_view(self.task, uupl.PreferenceModel.from_json(
-                        done[-1].model_json), int((done[-1].result or {}).get("answers", 0)))
+                    text, result = done[-1]
+                    return learned_view(self.task, uupl.PreferenceModel.from_json(text),
+                                        int((result or {}).get("answers", 0)))
             model = self.model()
             return learned_view(self.task, model, self._model_answers)
 

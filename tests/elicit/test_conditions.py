@@ -197,7 +197,9 @@ def test_tables_that_need_conditions(tmp_path: Path) -> None:
         load_study(write(tmp_path, text))
 
 
-def answer_everything(s: Any, rating: int = 5) -> dict[str, Any]:
+def answer_everything(s: Any, rating: int = 5, on_query: Any = None) -> dict[str, Any]:
+    """Answers every page of session ``s`` to its end (``on_query(s)`` before each query
+    answer); returns the final state and the progress seen on each page."""
     st = s.state()
     seen = []
     while st["phase"] != "done":
@@ -211,6 +213,8 @@ def answer_everything(s: Any, rating: int = 5) -> dict[str, Any]:
         elif p["kind"] == "calibration":
             st = s.answer_calibration(p["index"], 2)
         else:
+            if on_query is not None:
+                on_query(s)
             st = s.answer(p["index"], "a", 2 if st["confidence"] else None)
     seen.append(st["progress"])
     return {"state": st, "progress": seen}
@@ -444,18 +448,12 @@ def test_a_condition_sets_its_own_likelihood(tmp_path: Path) -> None:
                          '[[conditions]]\nname = "CU"\nqueries = 4\nlikelihood = "logistic"')
     study = load_study(write(tmp_path, text))
     s = SessionManager.for_study(SqliteStore(tmp_path / "data"), study).start("p1")
-    st = s.state()
-    while st["phase"] != "done":
-        p = st["pending"]
-        if p["kind"] == "questions":
-            st = s.answer_questions(p["step"], {q["id"]: {"scale": 5, "number": 30}.get(
-                q["kind"], "") for q in p["questions"]})
-        elif p["kind"] == "calibration":
-            st = s.answer_calibration(p["index"], 2)
-        else:
-            cond = s.trial_step()["condition"]
-            assert s.model().likelihood == ("logistic" if cond == "CU" else "probit")
-            st = s.answer(p["index"], "a", 2 if st["confidence"] else None)
+
+    def check(s: Any) -> None:
+        cond = s.trial_step()["condition"]
+        assert s.model().likelihood == ("logistic" if cond == "CU" else "probit")
+
+    answer_everything(s, on_query=check)
     for bad, msg in (('likelihood = "cauchy"', "likelihood must be one of"),
                      ('likelihood = "probit"\nallow_ties = true', "allow_ties needs")):
         with pytest.raises(StudyFileError, match=msg):
@@ -469,17 +467,12 @@ def test_a_condition_sets_its_own_query_goal(tmp_path: Path) -> None:
                          '[[conditions]]\nname = "CU"\nqueries = 4\ngoal = "best"')
     study = load_study(write(tmp_path, text))
     s = SessionManager.for_study(SqliteStore(tmp_path / "data"), study).start("p1")
-    st, goals = s.state(), {}
-    while st["phase"] != "done":
-        p = st["pending"]
-        if p["kind"] == "questions":
-            st = s.answer_questions(p["step"], {q["id"]: {"scale": 5, "number": 30}.get(
-                q["kind"], "") for q in p["questions"]})
-        elif p["kind"] == "calibration":
-            st = s.answer_calibration(p["index"], 2)
-        else:
-            goals[s.trial_step()["condition"]] = s.model().goal
-            st = s.answer(p["index"], "a", 2 if st["confidence"] else None)
+    goals: dict[str, Any] = {}
+
+    def note(s: Any) -> None:
+        goals[s.trial_step()["condition"]] = s.model().goal
+
+    answer_everything(s, on_query=note)
     assert goals == {"NU": "learn", "CU": "best"}
     with pytest.raises(StudyFileError, match="goal must be one of"):
         load_study(write(tmp_path, STUDY.replace(
@@ -492,17 +485,12 @@ def test_a_condition_fixes_its_own_kernel(tmp_path: Path) -> None:
                          '[[conditions]]\nname = "CU"\nqueries = 4\nkernel_gamma = 0.7')
     study = load_study(write(tmp_path, text))
     s = SessionManager.for_study(SqliteStore(tmp_path / "data"), study).start("p1")
-    st, kernels = s.state(), {}
-    while st["phase"] != "done":
-        p = st["pending"]
-        if p["kind"] == "questions":
-            st = s.answer_questions(p["step"], {q["id"]: {"scale": 5, "number": 30}.get(
-                q["kind"], "") for q in p["questions"]})
-        elif p["kind"] == "calibration":
-            st = s.answer_calibration(p["index"], 2)
-        else:
-            kernels[s.trial_step()["condition"]] = repr(s.model().kernel)
-            st = s.answer(p["index"], "a", 2 if st["confidence"] else None)
+    kernels: dict[str, Any] = {}
+
+    def note(s: Any) -> None:
+        kernels[s.trial_step()["condition"]] = repr(s.model().kernel)
+
+    answer_everything(s, on_query=note)
     assert kernels["CU"] == "RBF(gamma=0.7, variance=1)" and kernels["NU"] != kernels["CU"]
     for bad in ("0", "-1", '"wide"'):
         with pytest.raises(StudyFileError, match="kernel_gamma"):

@@ -2,22 +2,9 @@
 default; :mod:`.sqlite`) or PostgreSQL (several workers or machines sharing one study;
 :mod:`.postgres`). :func:`open_store` picks one; records are typed (:mod:`.records`).
 
-Tables: ``participants``; ``sessions`` (task, configuration, seed, phase, levels, the
-participant's secret ``token``, external ids such as Prolific's, consent time);
-``calibration_pairs`` (each pair shown in the calibration wizard, its scores and the
-chosen level); ``queries`` (each query shown, in model coordinates, and its answer with
-timestamps: ``choice`` is ``'a'``, ``'b'`` or ``'tie'``; ``kind`` is ``'model'`` for a
-query the model learns from, ``'repeat'`` for a consistency check that asks the earlier
-query ``check_of`` again with its sides swapped, ``'dominated'`` for an attention check
-whose one option dominates the other); ``snapshots`` (the model's versioned JSON after
-every answer); ``files`` (a finished session's output files); ``trials`` (each trial of a study
-with conditions: its condition, seed, result and final model); ``responses`` (the answers
-to questions pages); ``meta`` (the schema version and the study's admin token).
-
-A row for a pair or query is written *before* it is shown, and an answer is committed
-before it is acknowledged, so a killed process resumes with the same pending query and
-loses no answer. Every write is one transaction; an answer is an ``UPDATE ... WHERE
-choice IS NULL``, so two workers answering the same query at once store it once.
+The tables, the schema versions and the write rules (a row for a pair or query is
+written before it is shown; an answer is committed before it is acknowledged, once) are
+described in one place: :mod:`.base`.
 """
 
 from __future__ import annotations

@@ -4,7 +4,8 @@
 //! hyperparameter (ARD lengthscale) fit at N=50 in 2-D <= 10 ms and at N=200 in 6-D
 //! <= 100 ms; many answers over few items (`space`): 10,000 answers over 100 items in point
 //! space, and 2,000 over 100 in both spaces (the crossover is measured by the example
-//! `items`).
+//! `items`); and the per-answer step of the default model in 2, 4 and 6 D (add an answer,
+//! refit on the schedule, propose the next pair).
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use rand::{Rng, SeedableRng};
@@ -132,6 +133,43 @@ fn loop_benches(c: &mut Criterion) {
             m
         })
     });
+}
+
+/// What a live study waits for per answer (`python benchmarks/per_answer.py` times the
+/// same step from Python): the default model on the unit cube after 30 answers of its own
+/// queries adds the 31st answer (its refit schedule included) and proposes the next pair.
+fn per_answer_benches(c: &mut Criterion) {
+    let f = |x: &[f64]| -> f64 {
+        x.iter()
+            .enumerate()
+            .map(|(i, v)| (3.0 * v + i as f64).sin() / (1.0 + i as f64))
+            .sum()
+    };
+    let ask = |m: &mut PreferenceModel, q: u64| {
+        let (a, b) = m.next_query_with(None, q).unwrap();
+        let gap = f(&a) - f(&b);
+        let (w, l) = if gap >= 0.0 { (a, b) } else { (b, a) };
+        (w, l, level_of(4.0 * gap))
+    };
+    for d in [2, 4, 6] {
+        let bounds = vec![(0.0, 1.0); d];
+        let mut m = PreferenceModel::default_for(&bounds).unwrap();
+        for q in 0..30 {
+            let (w, l, level) = ask(&mut m, q);
+            m.add(&w, &l, level).unwrap();
+        }
+        let (w, l, level) = ask(&mut m, 30);
+        c.bench_function(&format!("per_answer_default_{d}d_n30"), |b| {
+            b.iter_batched(
+                || m.clone(),
+                |mut m| {
+                    m.add(&w, &l, level).unwrap();
+                    m.next_query_with(None, 31).unwrap()
+                },
+                BatchSize::SmallInput,
+            )
+        });
+    }
 }
 
 /// A model of `n` random answers in `d` dimensions on the unit cube, not yet fitted, its
@@ -274,6 +312,6 @@ fn space_benches(c: &mut Criterion) {
 criterion_group! {
     name = posterior;
     config = Criterion::default().sample_size(20).warm_up_time(std::time::Duration::from_millis(500)).measurement_time(std::time::Duration::from_secs(2));
-    targets = benches, hyperparameter_benches, loop_benches, space_benches
+    targets = benches, hyperparameter_benches, loop_benches, space_benches, per_answer_benches
 }
 criterion_main!(posterior);

@@ -306,8 +306,13 @@ class SimulatedPerson:
 @final
 class ActiveLoop:
     def __new__(
-        cls, bounds: ArrayLike, policy: Literal["library", "paper"] = "library", seed: int = 0
+        cls,
+        bounds: ArrayLike | None = None,
+        policy: Literal["library", "paper"] = "library",
+        seed: int = 0,
     ) -> ActiveLoop: ...
+    @property
+    def bounds(self) -> _F | None: ...
     def query_seed(self, q: int) -> int: ...
     def propose(self, model: PreferenceModel, q: int) -> tuple[_F, _F]: ...
     @staticmethod

@@ -468,8 +468,8 @@ impl Task for CallableTask {
     }
 }
 
-/// [`PyActiveLoop`]'s constructor arguments: bounds, policy name, seed.
-type LoopArgs = (Vec<(f64, f64)>, &'static str, u64);
+/// [`PyActiveLoop`]'s constructor arguments: bounds (if any), policy name, seed.
+type LoopArgs = (Option<Vec<(f64, f64)>>, &'static str, u64);
 
 /// The ``policy=`` argument of the loop.
 fn policy_arg(policy: &str) -> PyResult<uupl_sim::active::QueryPolicy> {
@@ -483,27 +483,53 @@ fn policy_arg(policy: &str) -> PyResult<uupl_sim::active::QueryPolicy> {
     }
 }
 
+/// The name of a loop policy, as ``policy=`` takes it.
+fn policy_name(policy: uupl_sim::active::QueryPolicy) -> &'static str {
+    match policy {
+        uupl_sim::active::QueryPolicy::Library => "library",
+        uupl_sim::active::QueryPolicy::Paper => "paper",
+    }
+}
+
 /// The project's one active-learning loop (``uupl_sim::active::ActiveLoop``), one step
 /// at a time, for callers that get answers on their own schedule (``uupl serve`` and
 /// ``uupl elicit`` use it): ``propose(model, q)`` is the ``q``-th query (``q = 1, 2,
-/// ...``) in ``bounds`` under ``policy`` (``"library"``: the model's own query settings;
-/// ``"paper"``: information gain, median ``u``, active from the first query) and the
-/// loop's seed rule, the same pair :func:`run_loop` asks at step ``q``; ``record`` adds
-/// the answer.
+/// ...``) under ``policy`` (``"library"``: the model's own query settings; ``"paper"``:
+/// information gain, median ``u``, active from the first query) and the loop's seed
+/// rule, the same pair :func:`run_loop` asks at step ``q``; ``record`` adds the answer.
+///
+/// A model in a box is asked for pairs in ``bounds`` or, with ``bounds=None``, in its
+/// own bounds. A model with a space (``PreferenceModel(space=...)``) is always asked for
+/// points of its space (valid values of every feature, nothing rounded); ``bounds``, if
+/// given, must then have one row per feature and is not used otherwise.
 #[pyclass(name = "ActiveLoop", module = "uupl", frozen)]
 pub struct PyActiveLoop {
-    bounds: Vec<(f64, f64)>,
+    bounds: Option<Vec<(f64, f64)>>,
     policy: uupl_sim::active::QueryPolicy,
     seed: u64,
+}
+
+impl PyActiveLoop {
+    /// The core loop over this loop's arguments.
+    fn core(&self) -> uupl_sim::active::ActiveLoop<'_> {
+        use uupl_sim::active::ActiveLoop;
+        match &self.bounds {
+            Some(b) => ActiveLoop::new(b, self.policy, self.seed),
+            None => ActiveLoop::in_model(self.policy, self.seed),
+        }
+    }
 }
 
 #[pymethods]
 impl PyActiveLoop {
     #[new]
-    #[pyo3(signature = (bounds, policy="library", seed=Seed(0)), text_signature = "(bounds, policy='library', seed=0)")]
-    fn new(bounds: &Bound<'_, PyAny>, policy: &str, seed: Seed) -> PyResult<Self> {
+    #[pyo3(signature = (bounds=None, policy="library", seed=Seed(0)), text_signature = "(bounds=None, policy='library', seed=0)")]
+    fn new(bounds: Option<&Bound<'_, PyAny>>, policy: &str, seed: Seed) -> PyResult<Self> {
         Ok(Self {
-            bounds: convert::bounds(bounds)?,
+            bounds: bounds
+                .filter(|b| !b.is_none())
+                .map(convert::bounds)
+                .transpose()?,
             policy: policy_arg(policy)?,
             seed: seed.0,
         })
@@ -511,13 +537,9 @@ impl PyActiveLoop {
 
     /// Pickle and copy: the constructor's arguments.
     fn __reduce__<'py>(&self, py: Python<'py>) -> convert::Reduced<'py, LoopArgs> {
-        let policy = match self.policy {
-            uupl_sim::active::QueryPolicy::Library => "library",
-            uupl_sim::active::QueryPolicy::Paper => "paper",
-        };
         Ok((
             py.get_type::<PyActiveLoop>().into_any(),
-            (self.bounds.clone(), policy, self.seed),
+            (self.bounds.clone(), policy_name(self.policy), self.seed),
         ))
     }
 
@@ -526,15 +548,32 @@ impl PyActiveLoop {
     }
 
     fn __repr__(&self) -> String {
+        let bounds = self
+            .bounds
+            .as_ref()
+            .map_or("None".to_string(), |b| format!("{b:?}"));
         format!(
-            "ActiveLoop(bounds={:?}, policy={:?}, seed={})",
-            self.bounds,
-            match self.policy {
-                uupl_sim::active::QueryPolicy::Library => "library",
-                uupl_sim::active::QueryPolicy::Paper => "paper",
-            },
+            "ActiveLoop(bounds={bounds}, policy={:?}, seed={})",
+            policy_name(self.policy),
             self.seed
         )
+    }
+
+    /// The loop's bounds (``(d, 2)``), or ``None`` for a loop that asks in the model's
+    /// own bounds or space.
+    #[getter]
+    fn bounds<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, numpy::PyArray2<f64>>>> {
+        self.bounds
+            .as_ref()
+            .map(|b| {
+                convert::array2(
+                    py,
+                    b.iter().flat_map(|&(lo, hi)| [lo, hi]).collect(),
+                    b.len(),
+                    2,
+                )
+            })
+            .transpose()
     }
 
     /// The seed of query ``q`` under the loop's seed rule.
@@ -542,7 +581,8 @@ impl PyActiveLoop {
         uupl_sim::active::query_seed(self.seed, q.0)
     }
 
-    /// The ``q``-th query (``q >= 1``) for ``model``: ``(a, b)`` in the loop's bounds.
+    /// The ``q``-th query (``q >= 1``) for ``model``: ``(a, b)`` in the loop's bounds, the
+    /// model's own bounds, or (a model with a space) points of the model's space.
     fn propose<'py>(
         &self,
         py: Python<'py>,
@@ -552,16 +592,16 @@ impl PyActiveLoop {
         if q.0 == 0 {
             return Err(invalid("q counts queries from 1".into()));
         }
-        if let Some(d) = model
-            .view(py, |m| m.dim())?
-            .filter(|&d| d != self.bounds.len())
-        {
-            return Err(invalid(format!(
-                "the model has {d} features but the loop's bounds have {} rows",
-                self.bounds.len()
-            )));
+        let (dim, typed) = model.view(py, |m| (m.dim(), m.space().map(|s| s.dim())))?;
+        if let (Some(b), Some(d)) = (&self.bounds, typed.or(dim)) {
+            if b.len() != d {
+                return Err(invalid(format!(
+                    "the model has {d} features but the loop's bounds have {} rows",
+                    b.len()
+                )));
+            }
         }
-        let run = uupl_sim::active::ActiveLoop::new(&self.bounds, self.policy, self.seed);
+        let run = self.core();
         let (a, b) = model.write(py, |m| run.propose(m, q.0))?;
         Ok((convert::array1(py, a), convert::array1(py, b)))
     }

@@ -25,7 +25,7 @@
 
 use uupl_core::{
     AcquisitionScale, AdaptiveStop, Answer, Kernel, Points, PreferenceModel, QueryGoal,
-    QueryOptions, Result,
+    QueryOptions, Result, UuplError,
 };
 
 use crate::person::SimulatedPerson;
@@ -108,23 +108,84 @@ pub enum StopRule<'p> {
     },
 }
 
-/// One active-learning run in a box.
+/// One active-learning run in a box or in the model's typed space.
+///
+/// Where the queries come from:
+///
+/// - a model in a box (no [`Space`](uupl_core::Space)) is asked for pairs in the loop's
+///   bounds ([`ActiveLoop::new`]) or, for a loop without bounds
+///   ([`ActiveLoop::in_model`]), in the model's own bounds;
+/// - a model with a space is always asked for pairs of points of its space (its lattice
+///   and choices; nothing is rounded): the loop's bounds, if it has any, must have one
+///   row per feature of the space (so a loop built for the wrong model is refused, with
+///   [`UuplError::DimensionMismatch`]) and their values are not used.
+///
+/// ```
+/// use uupl_core::{Feature, Level, PreferenceModel, Space};
+/// use uupl_sim::active::{ActiveLoop, QueryPolicy};
+///
+/// let space = Space::new(vec![
+///     Feature::continuous("speed", 0.2, 1.5),
+///     Feature::binary("gaze"),
+///     Feature::categorical("voice", &["calm", "cheerful", "neutral"]),
+/// ])?;
+/// let mut model = PreferenceModel::default_in(space.clone())?;
+/// let run = ActiveLoop::in_model(QueryPolicy::Library, 7);
+/// let (a, b) = run.propose(&mut model, 1)?;
+/// space.check("a", &a)?;
+/// space.check("b", &b)?;
+/// ActiveLoop::record(&mut model, &a, &b, uupl_core::Answer::first(Level::Confident))?;
+/// # Ok::<(), uupl_core::UuplError>(())
+/// ```
 #[derive(Debug, Clone, Copy)]
 pub struct ActiveLoop<'b> {
-    bounds: &'b [(f64, f64)],
+    bounds: Option<&'b [(f64, f64)]>,
     policy: QueryPolicy,
     seed: u64,
 }
 
 impl<'b> ActiveLoop<'b> {
     /// A run in `bounds` (one `(lo, hi)` per dimension) with `policy`, seeded by `seed`
-    /// ([`query_seed`]).
+    /// ([`query_seed`]). A model with a space is asked for points of its space instead
+    /// (the bounds must have its dimension; see [`ActiveLoop`]).
     #[must_use]
     pub fn new(bounds: &'b [(f64, f64)], policy: QueryPolicy, seed: u64) -> Self {
         Self {
-            bounds,
+            bounds: Some(bounds),
             policy,
             seed,
+        }
+    }
+
+    /// A run without bounds of its own: the model's space when it has one, else the
+    /// model's own bounds (a model with neither is refused when asked for a pair).
+    #[must_use]
+    pub fn in_model(policy: QueryPolicy, seed: u64) -> ActiveLoop<'static> {
+        ActiveLoop {
+            bounds: None,
+            policy,
+            seed,
+        }
+    }
+
+    /// The loop's own bounds, if it was built with some.
+    #[must_use]
+    pub fn bounds(&self) -> Option<&'b [(f64, f64)]> {
+        self.bounds
+    }
+
+    /// The box to pass to [`PreferenceModel::next_query_for`] for `model`: none for a
+    /// model with a space (after checking the loop's bounds have its dimension), else the
+    /// loop's bounds.
+    fn query_box<K: Kernel>(&self, model: &PreferenceModel<K>) -> Result<Option<&'b [(f64, f64)]>> {
+        match (model.space(), self.bounds) {
+            (Some(space), Some(b)) if b.len() != space.dim() => Err(UuplError::DimensionMismatch {
+                what: "the loop's bounds (one row per feature of the model's space)",
+                expected: space.dim(),
+                got: b.len(),
+            }),
+            (Some(_), _) => Ok(None),
+            (None, b) => Ok(b),
         }
     }
 
@@ -154,8 +215,9 @@ impl<'b> ActiveLoop<'b> {
         model: &mut PreferenceModel<K>,
         q: usize,
     ) -> Result<(Vec<f64>, Vec<f64>)> {
+        let bounds = self.query_box(model)?;
         let goal = self.prepare(model)?;
-        model.next_query_for(goal, Some(self.bounds), query_seed(self.seed, q))
+        model.next_query_for(goal, bounds, query_seed(self.seed, q))
     }
 
     /// Adds `answer` about the pair `(a, b)` ([`PreferenceModel::add_answer`]).
@@ -179,6 +241,7 @@ impl<'b> ActiveLoop<'b> {
         answerer: &mut A,
         observer: &mut O,
     ) -> Result<usize> {
+        let bounds = self.query_box(model)?;
         let goal = self.prepare(model)?;
         let cap = match stop {
             StopRule::After(n) => *n,
@@ -196,7 +259,7 @@ impl<'b> ActiveLoop<'b> {
                 }
             }
             let q = asked + 1;
-            let (a, b) = model.next_query_for(goal, Some(self.bounds), query_seed(self.seed, q))?;
+            let (a, b) = model.next_query_for(goal, bounds, query_seed(self.seed, q))?;
             let answer = answerer.answer(&a, &b)?;
             Self::record(model, &a, &b, answer)?;
             asked = q;
@@ -294,5 +357,154 @@ mod tests {
         assert_eq!(answers_with_threshold(0.999_999), 9);
         // a threshold every model reaches at its first check: it stops there
         assert_eq!(answers_with_threshold(1e-9), 4);
+    }
+
+    /// A space of every kind of feature.
+    fn every_kind() -> uupl_core::Space {
+        use uupl_core::Feature;
+        uupl_core::Space::new(vec![
+            Feature::continuous("speed", 0.2, 1.5),
+            Feature::integer("repeats", 1, 4),
+            Feature::binary("gaze"),
+            Feature::ordinal("size", &["small", "medium", "large"]),
+            Feature::categorical("voice", &["calm", "cheerful", "neutral"]),
+        ])
+        .unwrap()
+    }
+
+    /// A utility on [`every_kind`]'s coordinates with its best at speed 0.8, 3 repeats,
+    /// gaze on, size large and the cheerful voice.
+    fn typed_utility(x: &[f64]) -> f64 {
+        let voice = [0.0, 1.0, 0.3][x[4] as usize];
+        -(x[0] - 0.8).powi(2) - 0.2 * (x[1] - 3.0).abs() + 0.8 * x[2] + 0.3 * x[3] + voice
+    }
+
+    /// Checks every query of the loop is a point of the space (ints whole, choices in
+    /// range) and collects them.
+    struct Valid<'s>(&'s uupl_core::Space, Vec<Vec<f64>>);
+    impl Answerer for Valid<'_> {
+        fn answer(&mut self, a: &[f64], b: &[f64]) -> Result<Answer> {
+            for x in [a, b] {
+                self.0.check("a query", x)?;
+                assert_eq!(x[1].fract(), 0.0, "integer feature {x:?}");
+                assert!(x[2] == 0.0 || x[2] == 1.0, "binary feature {x:?}");
+                assert!([0.0, 1.0, 2.0].contains(&x[3]) && [0.0, 1.0, 2.0].contains(&x[4]));
+                self.1.push(x.to_vec());
+            }
+            let level = uupl_core::Level::Confident;
+            Ok(if typed_utility(a) >= typed_utility(b) {
+                Answer::first(level)
+            } else {
+                Answer::second(level)
+            })
+        }
+    }
+
+    fn typed_run(policy: QueryPolicy, run: ActiveLoop<'_>, n: usize) -> (Vec<Vec<f64>>, String) {
+        let space = every_kind();
+        let mut model = PreferenceModel::default_in(space.clone()).unwrap();
+        let mut answerer = Valid(&space, Vec::new());
+        let asked = run
+            .run(&mut model, &StopRule::After(n), &mut answerer, &mut ())
+            .unwrap();
+        assert_eq!((asked, model.len()), (n, n), "{policy:?}");
+        (answerer.1, model.to_json())
+    }
+
+    #[test]
+    fn a_typed_model_is_asked_only_points_of_its_space() {
+        // bounds with the space's dimension are accepted and not used: the same queries
+        // as a loop without bounds
+        let any_box = [(0.0, 1.0); 5];
+        for policy in [QueryPolicy::Library, QueryPolicy::Paper] {
+            let (queries, json) = typed_run(policy, ActiveLoop::in_model(policy, 2), 14);
+            let (same, same_json) = typed_run(policy, ActiveLoop::new(&any_box, policy, 2), 14);
+            assert_eq!((queries.len(), &queries), (28, &same));
+            assert_eq!(json, same_json);
+            let (other, _) = typed_run(policy, ActiveLoop::in_model(policy, 3), 14);
+            assert_ne!(queries, other);
+            // the active queries (after the random ones) use the choices, not one value
+            let voices: std::collections::BTreeSet<u64> =
+                queries.iter().map(|x| x[4] as u64).collect();
+            assert!(voices.len() > 1, "{policy:?}: {voices:?}");
+        }
+    }
+
+    #[test]
+    fn propose_steps_through_the_typed_run() {
+        let space = every_kind();
+        let run = ActiveLoop::in_model(QueryPolicy::Library, 9);
+        let (whole, json) = typed_run(QueryPolicy::Library, run, 12);
+        let mut model = PreferenceModel::default_in(space).unwrap();
+        let mut asked = Vec::new();
+        for q in 1..=12 {
+            let (a, b) = run.propose(&mut model, q).unwrap();
+            let level = uupl_core::Level::Confident;
+            let ans = if typed_utility(&a) >= typed_utility(&b) {
+                Answer::first(level)
+            } else {
+                Answer::second(level)
+            };
+            ActiveLoop::record(&mut model, &a, &b, ans).unwrap();
+            asked.extend([a, b]);
+        }
+        assert_eq!(asked, whole);
+        assert_eq!(model.to_json(), json);
+    }
+
+    #[test]
+    fn a_loop_for_another_dimension_is_refused_naming_the_bounds() {
+        let mut model = PreferenceModel::default_in(every_kind()).unwrap();
+        let two = [(0.0, 1.0); 2];
+        let err = ActiveLoop::new(&two, QueryPolicy::Library, 0)
+            .propose(&mut model, 1)
+            .unwrap_err();
+        assert!(
+            matches!(
+                err,
+                UuplError::DimensionMismatch {
+                    expected: 5,
+                    got: 2,
+                    ..
+                }
+            ),
+            "{err}"
+        );
+        assert!(err.to_string().contains("the loop's bounds"), "{err}");
+        let mut stop_early = Valid(&every_kind(), Vec::new());
+        let err = ActiveLoop::new(&two, QueryPolicy::Paper, 0)
+            .run(&mut model, &StopRule::After(3), &mut stop_early, &mut ())
+            .unwrap_err();
+        assert!(matches!(err, UuplError::DimensionMismatch { .. }), "{err}");
+        // nothing was asked or added, and the policy was not applied
+        assert_eq!((model.len(), stop_early.1.len()), (0, 0));
+    }
+
+    #[test]
+    fn a_loop_without_bounds_uses_a_box_models_own_bounds() {
+        let task = Tabletop;
+        let bounds = task.bounds();
+        let mut own = PreferenceModel::default_for(&bounds).unwrap();
+        let mut given = own.clone();
+        for q in 1..=3 {
+            let a = ActiveLoop::in_model(QueryPolicy::Library, 1)
+                .propose(&mut own, q)
+                .unwrap();
+            let b = ActiveLoop::new(&bounds, QueryPolicy::Library, 1)
+                .propose(&mut given, q)
+                .unwrap();
+            assert_eq!(a, b);
+            let ans = Answer::first(uupl_core::Level::Confident);
+            ActiveLoop::record(&mut own, &a.0, &a.1, ans).unwrap();
+            ActiveLoop::record(&mut given, &b.0, &b.1, ans).unwrap();
+        }
+        // a model with neither bounds nor a space has nowhere to ask
+        let mut bare = PreferenceModel::new(
+            uupl_core::Rbf::from_gamma(0.5).unwrap(),
+            uupl_core::UncertaintyLevels::constant(1.0).unwrap(),
+        );
+        assert!(ActiveLoop::in_model(QueryPolicy::Library, 0)
+            .propose(&mut bare, 1)
+            .is_err());
     }
 }

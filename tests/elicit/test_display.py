@@ -67,7 +67,8 @@ def test_stimulus_rules() -> None:
     for kw, msg in (({"kind": "movie", "src": "a"}, "kind must be one of"),
                     ({"kind": "html", "src": "a.html"}, "takes html"),
                     ({"kind": "image"}, "takes src"),
-                    ({"kind": "image", "src": "a.png", "must_watch": True}, "video or audio")):
+                    ({"kind": "image", "src": "a.png", "must_watch": True}, "video, audio or "),
+                    ({"kind": "trajectory", "src": "a.svg"}, "neither src nor html")):
         with pytest.raises(ElicitError, match=msg):
             Stimulus(**kw)
 

@@ -15,7 +15,7 @@ A study file declares them beside ``[task]``::
     hidden = true                 # never shown to participants
 
     [stimulus]
-    kind = "video"                # "image", "video", "audio" or "html"
+    kind = "video"                # "image", "video", "audio", "html" or "trajectory"
     src = "clips/speed{speed:.1f}-gaze{gaze:.0f}.mp4"
     must_watch = true             # both options played to the end before answering
     features = false              # hide the feature table (default: shown)
@@ -27,6 +27,14 @@ item tasks every item's file must exist when the study is loaded, and for box ta
 template must fill and its folder exist (a file missing for one point is a 404 naming
 the option and the path, and the server's log says so). ``kind = "html"`` takes ``html``
 instead of ``src``: a snippet filled the same way, with every value HTML-escaped.
+
+``kind = "trajectory"`` takes neither: each option is a behaviour of the tabletop delivery
+robot, its features named after the behaviour parameters they set (``avoidance``,
+``clearance``, ``speed``, ``caution``: :data:`uupl.elicit.delivery.PARAMETERS`), planned
+with the simulation crate's A* and drawn as an inline animated SVG
+(:mod:`uupl.elicit.delivery`); ``objects``, ``start`` and ``goal`` give the table's own
+scene. Its numbers (length, duration, speed axis) are left out when a parameter feature is
+hidden, and ``must_watch`` waits for both animations to end.
 """
 
 from __future__ import annotations
@@ -37,6 +45,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from uupl.elicit import delivery
 from uupl.elicit.errors import ElicitError, NotFoundError
 
 #: The stimulus kinds and the file types each may use.
@@ -47,6 +56,7 @@ STIMULUS_TYPES: dict[str, dict[str, str]] = {
     "audio": {".mp3": "audio/mpeg", ".wav": "audio/wav", ".ogg": "audio/ogg",
               ".oga": "audio/ogg", ".m4a": "audio/mp4"},
     "html": {},
+    "trajectory": {".svg": "image/svg+xml"},
 }
 
 
@@ -76,26 +86,35 @@ class FeatureDisplay:
 
 @dataclass(frozen=True)
 class Stimulus:
-    """An option's stimulus: a file from a template, or an HTML snippet."""
+    """An option's stimulus: a file from a template, an HTML snippet, or the delivery
+    robot's planned trajectory (with ``scene``: the table, default the tabletop's)."""
 
     kind: str
     src: str = ""
     html: str = ""
     must_watch: bool = False
     features: bool = True
+    scene: delivery.Scene | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in STIMULUS_TYPES:
             raise ElicitError(f"stimulus.kind must be one of {', '.join(STIMULUS_TYPES)}, "
                               f"got {self.kind!r}")
-        if self.kind == "html":
+        if self.kind == "trajectory":
+            if self.src or self.html:
+                raise ElicitError("stimulus: kind 'trajectory' takes neither src nor html "
+                                  "(each option's path is planned and drawn by the server)")
+        elif self.scene is not None:
+            raise ElicitError("stimulus: objects, start and goal need kind 'trajectory'")
+        elif self.kind == "html":
             if not self.html or self.src:
                 raise ElicitError("stimulus: kind 'html' takes html (a snippet), not src")
         elif not self.src or self.html:
             raise ElicitError(f"stimulus: kind {self.kind!r} takes src (a file template), "
                               "not html")
-        if self.must_watch and self.kind not in ("video", "audio"):
-            raise ElicitError("stimulus.must_watch needs a video or audio stimulus")
+        if self.must_watch and self.kind not in ("video", "audio", "trajectory"):
+            raise ElicitError("stimulus.must_watch needs a video, audio or trajectory "
+                              "stimulus")
 
 
 @dataclass(frozen=True)
@@ -149,7 +168,27 @@ class Display:
                                "features": s.features}
             if s.kind == "html":
                 out["stimulus"]["html"] = self.fill(s.html, task, x, item, escape=True)
+            elif s.kind == "trajectory":
+                out["stimulus"]["svg"] = self.trajectory(task, x)
         return out
+
+    def behaviour(self, task: Any, x: list[float]) -> dict[str, float]:
+        """The delivery robot's behaviour parameters of an option (its features named
+        after them; :data:`uupl.elicit.delivery.PARAMETERS`)."""
+        return {n: float(v) for n, v in zip(task.feature_names, x, strict=True)
+                if n in delivery.PARAMETERS}
+
+    def trajectory(self, task: Any, x: list[float]) -> str:
+        """The option's trajectory as an inline SVG (:func:`uupl.elicit.delivery.render`):
+        numbers only when no parameter feature is hidden, the speed axis up to the
+        task's largest speed."""
+        names = [n for n in task.feature_names if n in delivery.PARAMETERS]
+        numbers = not any(self.feature(n).hidden for n in names)
+        return delivery.render(self.behaviour(task, x), self._scene(),
+                               numbers=numbers, speed_max=_speed_top(task))
+
+    def _scene(self) -> delivery.Scene | None:
+        return None if self.stimulus is None else self.stimulus.scene
 
     def fill(self, template: str, task: Any, x: list[float], item: int | None,
              escape: bool = False) -> str:
@@ -171,6 +210,8 @@ class Display:
         s = self.stimulus
         if s is None or s.kind == "html":
             raise NotFoundError("this study's options have no stimulus file")
+        if s.kind == "trajectory":
+            return _svg_file(self.trajectory(task, x)), STIMULUS_TYPES["trajectory"][".svg"]
         rel = self.fill(s.src, task, x, item)
         return confined(self.folder, rel, s.kind)
 
@@ -185,6 +226,9 @@ class Display:
                                   f"{', '.join(task.feature_names)})")
         s = self.stimulus
         if s is None:
+            return
+        if s.kind == "trajectory":
+            _check_behaviours(task)
             return
         if task.items:
             for k, it in enumerate(task.items):
@@ -205,6 +249,59 @@ class Display:
         confined(self.folder, str(Path(rel).parent / "_"), s.kind, must_exist=False)
         if not folder.is_dir():
             raise ElicitError(f"stimulus: the folder of {rel!r} ({folder}) does not exist")
+
+
+def _speed_top(task: Any) -> float | None:
+    """The largest speed the task's options can have (``None``: speed is no feature)."""
+    if "speed" not in task.feature_names:
+        return None
+    k = list(task.feature_names).index("speed")
+    if task.items:
+        return max(float(it.features[k]) for it in task.items)
+    return float(task.hi[k])
+
+
+def _check_behaviours(task: Any) -> None:
+    """A trajectory stimulus's task: some feature is a behaviour parameter, and every
+    option's value of each is in the parameter's range (the error names the feature)."""
+    names = [n for n in task.feature_names if n in delivery.PARAMETERS]
+    if not names:
+        raise ElicitError("stimulus: kind 'trajectory' needs features named after the "
+                          f"delivery robot's behaviour parameters ({', '.join(delivery.PARAMETERS)}"
+                          f"); this task's features are {', '.join(task.feature_names)}")
+    ks = [list(task.feature_names).index(n) for n in names]
+    if task.items:
+        for it in task.items:
+            try:
+                delivery.parameters({n: float(it.features[k]) for n, k in zip(names, ks,
+                                                                              strict=True)})
+            except ElicitError as e:
+                raise ElicitError(f"stimulus of item {it.name!r}: {e}") from None
+        return
+    for n, k in zip(names, ks, strict=True):
+        p = delivery.PARAMETERS[n]
+        if task.lo[k] < p.lo or task.hi[k] > p.hi:
+            unit = f" {p.unit}" if p.unit else ""
+            raise ElicitError(f"stimulus: trajectory feature {n!r} ranges over "
+                              f"[{task.lo[k]:g}, {task.hi[k]:g}], outside the parameter's "
+                              f"[{p.lo:g}, {p.hi:g}]{unit}")
+
+
+_SVG_DIR: list[Path] = []
+
+
+def _svg_file(svg: str) -> Path:
+    """``svg`` written once to a temporary folder of this process, named by its hash (for
+    the terminal and the stimulus route; the page gets the SVG inline)."""
+    import hashlib
+    import tempfile
+
+    if not _SVG_DIR:
+        _SVG_DIR.append(Path(tempfile.mkdtemp(prefix="uupl-trajectories-")))
+    path = _SVG_DIR[0] / f"{hashlib.sha256(svg.encode()).hexdigest()[:16]}.svg"
+    if not path.is_file():
+        path.write_text(svg, encoding="utf-8")
+    return path
 
 
 class _Escaped:

@@ -1,4 +1,6 @@
-"""Box tasks: the built-in ``thermal`` and ``tabletop`` tasks and a box of feature bounds.
+"""Box tasks: the built-in ``thermal``, ``tabletop`` and ``delivery`` tasks and a box of
+feature bounds (``delivery``: the tabletop delivery robot's behaviours,
+:mod:`uupl.elicit.delivery`).
 
 A person compares points of the box; queries come from the project's one active-learning
 loop (:class:`uupl.ActiveLoop`) and the learned function is shown on a grid (a curve in
@@ -46,6 +48,12 @@ _BUILTIN: dict[str, dict[str, Any]] = {
         "units": ("", ""),
         "lo": (-5.0, -5.0),
         "hi": (5.0, 5.0),
+    },
+    "delivery": {  # the delivery robot's behaviour parameters (uupl.elicit.delivery)
+        "feature_names": ("avoidance", "clearance", "speed"),
+        "units": ("", "m", "m/s"),
+        "lo": (0.0, 0.0, 0.05),
+        "hi": (30.0, 0.1, 0.3),
     },
 }
 
@@ -197,12 +205,14 @@ class BoxTask(ElicitTask):
 
 
 def builtin(name: str) -> ElicitTask:
-    """The built-in task ``"thermal"`` (1-D) or ``"tabletop"`` (2-D), a :class:`BoxTask`."""
+    """The built-in task ``"thermal"`` (1-D), ``"tabletop"`` (2-D) or ``"delivery"`` (the
+    delivery robot's avoidance, clearance and speed), a :class:`BoxTask`."""
     if name not in _BUILTIN:
         raise ElicitError(f"unknown task {name!r}; built-in tasks are {sorted(_BUILTIN)}")
     b = _BUILTIN[name]
     # the kernel width and GMM width of the simulation task of the same name (Rust)
-    settings = sim.Task(name).settings
+    settings = (sim.Task(name).settings if name != "delivery"
+                else {"gamma": USER_GAMMA, "gmm_width": USER_GMM_WIDTH})
     return BoxTask(kind=name, name=name, feature_names=b["feature_names"], units=b["units"],
                    lo=b["lo"], hi=b["hi"], gamma=settings["gamma"],
                    gmm_width=settings["gmm_width"], fitted=True)

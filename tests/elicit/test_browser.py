@@ -595,3 +595,166 @@ def test_a_participant_through_two_conditions_with_ratings(tmp_path: Path) -> No
     assert responses == [("age", "34"), ("rating", "3"), ("rating", "8"),
                          ("comment", '"Fine, thanks"')]
     assert c.execute("SELECT phase FROM sessions").fetchone()[0] == "done"
+
+
+# A participant in headless Chromium through a study whose options are videos that must be
+# watched: both clips played to the end before the answer can be sent (the button stays
+# disabled and Enter sends nothing), then the answer is stored as clicked. The clip is
+# tests/elicit/data/clip.webm (1 s of VP8; tests/elicit/data/README.md says how it was made).
+
+CLIP = Path(__file__).resolve().parent / "data" / "clip.webm"
+
+VIDEO_ITEMS = "name,speed,gaze\nslow,0.3,0\nmid,0.8,1\nfast,1.4,0\n"
+
+VIDEO_STUDY = """
+title = "Robot approach (video)"
+[task]
+items = "items.csv"
+features = "speed,gaze"
+[session]
+queries = 2
+calibration = "skip"
+[[features]]
+name = "speed"
+unit = "m/s"
+digits = 1
+[[features]]
+name = "gaze"
+labels = ["off", "on"]
+[stimulus]
+kind = "video"
+src = "clips/{item}.webm"
+must_watch = true
+"""
+
+
+def media_ended(page: Any, side: str) -> bool:
+    return bool(page.eval_on_selector(f"#opt-{side} video", "m => m.ended"))
+
+
+def test_both_videos_must_be_watched_before_the_answer(tmp_path: Path) -> None:
+    sync_playwright = need_browser()
+    (tmp_path / "items.csv").write_text(VIDEO_ITEMS, encoding="utf-8")
+    (tmp_path / "clips").mkdir()
+    for name in ("slow", "mid", "fast"):
+        shutil.copy(CLIP, tmp_path / "clips" / f"{name}.webm")
+    (tmp_path / "study.toml").write_text(VIDEO_STUDY, encoding="utf-8")
+    data = tmp_path / "data"
+    server = Server(["--study", str(tmp_path / "study.toml"), "--data", str(data),
+                     "--port", "0"])
+    errors: list[str] = []
+    clicked: list[tuple[int, str, int]] = []
+    try:
+        with sync_playwright() as p:
+            browser = launch(p)
+            page = browser.new_page()
+            watch(page, errors)
+            page.goto(server.url)
+            page.fill("#participant", "v1")
+            page.click("#start-btn")
+            for k, (choice, level) in enumerate((("b", 2), ("a", 1))):
+                page.wait_for_selector(f"#query[data-index='{k}']:not(.hidden)")
+                for side in ("a", "b"):
+                    assert page.is_visible(f"#opt-{side} video")
+                    assert page.locator(f"#opt-{side} button.replay").count() == 1
+                text = page.inner_text("#query")
+                assert "m/s" in text and ("on" in text or "off" in text)
+                page.click(f"#choose-{choice}")
+                page.click(f"#levels button[data-level='{level}']")
+                assert page.is_disabled("#send")  # neither clip played yet
+                assert "Watch both options" in page.inner_text("#pick-text")
+                page.keyboard.press("Enter")  # the shortcut sends nothing either
+                page.eval_on_selector("#opt-a video", "m => m.play()")
+                page.wait_for_selector("#opt-a video", state="attached")
+                deadline = time.monotonic() + 15
+                while not media_ended(page, "a"):
+                    assert time.monotonic() < deadline, "video A never ended"
+                    time.sleep(0.05)
+                assert page.is_disabled("#send")  # A alone is not enough
+                assert page.get_attribute("#count", "data-answers") == str(k)
+                page.eval_on_selector("#opt-b video", "m => m.play()")
+                page.wait_for_selector("#send:not([disabled])", timeout=15_000)
+                assert media_ended(page, "b")
+                page.click("#send")
+                clicked.append((k, choice, level))
+                if k == 0:
+                    wait_answers(page, 1)
+            page.wait_for_selector("#done:not(.hidden)")
+            assert "v1" not in page.inner_text("body")
+            browser.close()
+    finally:
+        server.kill()
+    assert errors == []
+    c = sqlite3.connect(data / "uupl.sqlite3")
+    stored = c.execute("SELECT idx, choice, level FROM queries WHERE choice IS NOT NULL "
+                       "ORDER BY idx").fetchall()
+    items = c.execute("SELECT item_a, item_b FROM queries ORDER BY idx").fetchall()
+    c.close()
+    assert stored == clicked  # each answer once, as clicked after both clips ended
+    assert all(a is not None and b is not None and a != b for a, b in items)
+
+
+# The delivery robot's behaviours shown as their planned trajectories (kind "trajectory"):
+# the page draws the server's SVG, with the feature table hidden and the avoidance weight
+# hidden too, and the answer waits until both cups have arrived.
+
+TRAJECTORY_STUDY = """
+title = "Delivery"
+[task]
+bounds = "0:30,0.2:0.3"
+names = "avoidance,speed"
+[session]
+queries = 1
+calibration = "skip"
+[[features]]
+name = "avoidance"
+hidden = true
+[stimulus]
+kind = "trajectory"
+must_watch = true
+features = false
+objects = [{name = "laptop", x = 0.0, y = 0.2, radius = 0.5}]
+start = [-1.0, -1.0]
+goal = [1.0, 1.0]
+"""
+
+
+def test_trajectories_are_drawn_and_watched_before_the_answer(tmp_path: Path) -> None:
+    sync_playwright = need_browser()
+    (tmp_path / "study.toml").write_text(TRAJECTORY_STUDY, encoding="utf-8")
+    data = tmp_path / "data"
+    server = Server(["--study", str(tmp_path / "study.toml"), "--data", str(data),
+                     "--port", "0"])
+    errors: list[str] = []
+    try:
+        with sync_playwright() as p:
+            browser = launch(p)
+            page = browser.new_page()
+            watch(page, errors)
+            page.goto(server.url)
+            page.fill("#participant", "t1")
+            page.click("#start-btn")
+            page.wait_for_selector("#query[data-index='0']:not(.hidden)")
+            for side in ("a", "b"):
+                assert page.is_visible(f"#opt-{side} svg.trajectory")
+                assert page.locator(f"#opt-{side} table").count() == 0  # features = false
+                assert "laptop" in page.inner_text(f"#opt-{side}")
+            _, a, b = pending(page)
+            assert a[0] is None and b[0] is None  # the hidden weight stays on the server
+            assert page.is_hidden("#tablepic")
+            page.click("#choose-a")
+            page.click("#levels button[data-level='3']")
+            assert page.is_disabled("#send")  # the cups are still on their way
+            page.wait_for_selector("#send:not([disabled])", timeout=15_000)
+            page.click("#opt-a button.replay")  # plays again; the answer stays possible
+            assert page.is_enabled("#send")
+            page.click("#send")
+            page.wait_for_selector("#done:not(.hidden)")
+            browser.close()
+    finally:
+        server.kill()
+    assert errors == []
+    c = sqlite3.connect(data / "uupl.sqlite3")
+    stored = c.execute("SELECT choice, level FROM queries").fetchall()
+    c.close()
+    assert stored == [("a", 3)]

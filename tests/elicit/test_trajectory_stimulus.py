@@ -242,3 +242,15 @@ def test_the_terminal_names_each_options_drawing(tmp_path: Path,
 def test_describe_says_length_and_duration() -> None:
     line = delivery.describe({"speed": 0.3, "avoidance": 0.0}, one_object(0.0, 0.0, 1.0))
     assert line.startswith("path 1.27 m, ") and "passes importance 1.00" in line
+
+
+def test_the_example_study_shows_different_paths_for_different_behaviours() -> None:
+    study = load_study(Path(__file__).resolve().parents[2] / "studies" / "delivery-paths.toml")
+    assert study.task.kind == "delivery" and study.display is not None
+    stim = study.display.stimulus
+    assert stim is not None and stim.kind == "trajectory" and stim.must_watch
+    lo, hi = study.task.lo, study.task.hi
+    plans = [delivery.plan({"avoidance": a}, stim.scene) for a in (lo[0], hi[0])]
+    assert plans[0].importance_max > 0.9 > 0.1 > plans[1].importance_max  # through, round
+    for a in (lo, hi):
+        assert ET.fromstring(study.display.trajectory(study.task, list(a))).tag == f"{SVG}svg"

@@ -53,7 +53,7 @@ _BUILTIN: dict[str, dict[str, Any]] = {
         "feature_names": ("avoidance", "clearance", "speed"),
         "units": ("", "m", "m/s"),
         "lo": (0.0, 0.0, 0.05),
-        "hi": (30.0, 0.1, 0.3),
+        "hi": (5.0, 0.1, 0.3),
     },
 }
 

@@ -132,7 +132,7 @@ def test_specs_stored_by_earlier_versions_load_as_their_type(
                                   {"kind": None}, {"kind": ["items"]}])
 def test_a_spec_of_an_unknown_kind_is_refused_by_name(spec: dict[str, object]) -> None:
     with pytest.raises(ElicitError, match=r"a stored task has kind .*; known kinds are "
-                       r"'thermal', 'tabletop', 'box', 'items'"):
+                       r"'thermal', 'tabletop', 'delivery', 'box', 'items', 'space'"):
         tasks.from_spec(spec)
 
 

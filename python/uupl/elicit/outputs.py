@@ -81,6 +81,16 @@ def _num(v: Any) -> float:
     return float(v)
 
 
+def _value(v: Any) -> Any:
+    """A feature's cell: a number, a choice's name, or ``true`` / ``false`` (a typed
+    task's binary feature)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, str)):
+        return v
+    return float(v)
+
+
 def trial_columns(store: Store, session_id: str) -> dict[int, list[Any]]:
     """Each trial's ``condition, trial, repetition, study_version`` cells for an export
     row (one trial, condition ``""``, in a session without a plan)."""
@@ -98,7 +108,8 @@ TRIAL_COLUMNS = ["condition", "trial", "repetition", "study_version"]
 
 
 def answers_csv(store: Store, session_id: str, task: ElicitTask) -> str:
-    """Every answered query of a session as CSV text (raw feature values), each with its
+    """Every answered query of a session as CSV text (raw feature values; a typed task's
+    user's values: choice names, whole numbers, ``true`` / ``false``), each with its
     condition, trial and position."""
     buf = io.StringIO()
     w = SafeWriter(buf)
@@ -111,12 +122,12 @@ def answers_csv(store: Store, session_id: str, task: ElicitTask) -> str:
         if q.choice is None:
             continue
         ia, ib = q.item_a, q.item_b
-        xa = task.raw_option(q.za, ia)
-        xb = task.raw_option(q.zb, ib)
+        xa = task.export_values(q.za, ia)
+        xb = task.export_values(q.zb, ib)
         w.writerow([session_id, q.idx, q.shown_at, q.answered_at, q.choice,
                     "" if q.level is None else q.level,
-                    "" if q.level is None else _LEVELS[q.level], *[_num(v) for v in xa],
-                    *[_num(v) for v in xb], "" if ia is None else ia, "" if ib is None else ib,
+                    "" if q.level is None else _LEVELS[q.level], *[_value(v) for v in xa],
+                    *[_value(v) for v in xb], "" if ia is None else ia, "" if ib is None else ib,
                     "" if ia is None else task.items[ia].name,
                     "" if ib is None else task.items[ib].name,
                     "" if q.variance_drop is None else _num(q.variance_drop),
@@ -177,14 +188,14 @@ def study_csv(store: Store) -> str:
                         *blank, "", "", "", "", "", "", "", r.study_version or "", *flags])
         for q in store.queries(sid):
             ia, ib, lv = q.item_a, q.item_b, q.level
-            xa = dict(zip(task.feature_names, task.raw_option(q.za, ia), strict=True))
-            xb = dict(zip(task.feature_names, task.raw_option(q.zb, ib), strict=True))
+            xa = dict(zip(task.feature_names, task.export_values(q.za, ia), strict=True))
+            xb = dict(zip(task.feature_names, task.export_values(q.zb, ib), strict=True))
             w.writerow([*head, q.kind, q.idx,
                         "" if q.check_of is None else q.check_of, q.shown_at,
                         q.answered_at or "", q.choice or "", "" if lv is None else lv,
                         "" if lv is None else _LEVELS[lv], "", "",
-                        *[_num(xa[n]) if n in xa else "" for n in names],
-                        *[_num(xb[n]) if n in xb else "" for n in names],
+                        *[_value(xa[n]) if n in xa else "" for n in names],
+                        *[_value(xb[n]) if n in xb else "" for n in names],
                         "" if ia is None else ia, "" if ib is None else ib,
                         "" if ia is None else task.items[ia].name,
                         "" if ib is None else task.items[ib].name,
@@ -220,8 +231,9 @@ def plot_learned(path: str | Path | io.BytesIO, task: ElicitTask, model: uupl.Pr
                  title: str = "") -> str | Path | io.BytesIO:
     """A PNG of the learned function with its unified standard deviation: a curve with a
     two-std band (1-D), mean and std maps (2-D), one slice per feature through the best
-    point (more features) or the items ranked by mean (items)."""
-    from uupl.elicit.tasks import ItemTask
+    point (more features, or any typed space with a discrete feature: each slice over
+    that feature's own values) or the items ranked by mean (items)."""
+    from uupl.elicit.tasks import ItemTask, SpaceTask
 
     pts = task.to_raw(model.points) if len(model) else np.zeros((0, task.dim))
     if isinstance(task, ItemTask):
@@ -235,6 +247,8 @@ def plot_learned(path: str | Path | io.BytesIO, task: ElicitTask, model: uupl.Pr
                 color="#4c72b0", ecolor="#555", capsize=2)
         ax.set_yticks(np.arange(len(order))[::-1], [task.items[k].name for k in order])
         ax.set_xlabel("learned reward (mean +- unified std)")
+    elif isinstance(task, SpaceTask) and task.grid() is None:
+        fig = _typed_slices(task, model)
     elif task.dim == 1:
         g = task.grid(fine=True)
         assert g is not None
@@ -285,6 +299,37 @@ def plot_learned(path: str | Path | io.BytesIO, task: ElicitTask, model: uupl.Pr
         fig.suptitle(title)
     fig.savefig(path, dpi=100, format="png")
     return path
+
+
+def _typed_slices(task: Any, model: uupl.PreferenceModel) -> Any:
+    """One panel per feature of a typed task: the learned mean (+- 2 unified std) through
+    the best point, over the feature's values (a curve for a continuous feature, a point
+    per value with its label for the others)."""
+    best = np.asarray(task.best(model)["point"], dtype=np.float64)
+    cols = min(task.dim, 3)
+    rows = -(-task.dim // cols)
+    fig, axes = _subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False,
+                          constrained_layout=True)
+    for k, ax in enumerate(axes.ravel()):
+        if k >= task.dim:
+            ax.axis("off")
+            continue
+        v = task.axis_values(k)
+        Z = np.tile(best, (len(v), 1))
+        Z[:, k] = v
+        mean, var = model.predict(Z)
+        sd = np.sqrt(np.maximum(var, 0))
+        f = task.features[k]
+        if f["kind"] == "continuous":
+            ax.fill_between(v, mean - 2 * sd, mean + 2 * sd, color="#4c72b0", alpha=0.2)
+            ax.plot(v, mean, color="#4c72b0")
+        else:
+            ax.errorbar(v, mean, yerr=2 * sd, fmt="o", color="#4c72b0", capsize=3)
+            ax.set_xticks(v, [task.value_text(k, float(x)) for x in v])
+        unit = f" ({f['unit']})" if f.get("unit") else ""
+        ax.set_xlabel(task.feature_names[k] + unit)
+    fig.suptitle("slices through the best point (mean +- 2 unified std)")
+    return fig
 
 
 def _subplots(*args: Any, **kw: Any) -> tuple[Any, Any]:

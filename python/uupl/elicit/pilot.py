@@ -28,7 +28,12 @@ Participant ``k`` (from 0; id ``pilot001``, ``pilot002``, ...) has
     bumps (centres uniform in the box, widths ``U(0.12, 0.3)`` box widths, weights 1 for
     the first and ``U(-0.8, 0.8)`` for the others);
   * items: a random linear utility ``w . (x - lo) / (hi - lo)`` with ``w ~ N(0, 1)``
-    per feature.
+    per feature;
+  * typed features (``[[features]]`` with ``type``): the box's sum of bumps over the
+    ordered features (continuous, integer, binary, ordinal; their coordinates scaled to
+    ``[0, 1]``), plus a random effect ``N(0, 0.5)`` per choice of each categorical
+    feature. ``X`` holds the model's coordinates (a choice's index, 0 / 1 for a binary
+    feature), as a utility file gets them too.
 
 - **answer noise**: a probit choice, ``P(a) = Phi((u(a) - u(b)) / (s R))`` with ``R`` the
   utility's range over the evaluation points (below) and ``s ~ U(0.02, 0.08)`` per
@@ -70,8 +75,9 @@ simulated (:data:`SIMULATED_NOTE`).
 
 A trial's accuracy is the Pearson correlation of its final learned mean and the hidden
 utility over the task's evaluation points (:func:`evaluation_points`): the grid of a 1-D
-or 2-D box (201 or 41 x 41 points), 512 points drawn in a box of more features (seeded
-by the pilot's seed), or every item; 0 when either is constant.
+or 2-D box (201 or 41 x 41 points), 512 points drawn in a box of more features or in a
+typed space (valid points only; seeded by the pilot's seed), or every item; 0 when
+either is constant.
 
 *``--quick``*
 
@@ -109,7 +115,7 @@ from uupl.elicit.session import SCORE_RANGE, ElicitationSession, SessionManager
 from uupl.elicit.store import SqliteStore
 from uupl.elicit.store.sqlite import DB_NAME
 from uupl.elicit.study import Study, load_study
-from uupl.elicit.tasks import ElicitTask
+from uupl.elicit.tasks import ElicitTask, SpaceTask
 
 F64 = NDArray[np.float64]
 
@@ -205,7 +211,12 @@ def population(n: int, seed: int = 0) -> list[SimulatedParticipant]:
 def evaluation_points(task: ElicitTask, seed: int = 0) -> tuple[F64, F64]:
     """The points a trial's accuracy is measured on, in model coordinates and in raw
     units: a 1-D or 2-D box's grid, :data:`EVAL_POINTS` points drawn in a box of more
-    features, or every item."""
+    features or in a typed space (points of the space, in its coordinates), or every
+    item."""
+    if isinstance(task, SpaceTask):
+        grid = task.grid()
+        Z = grid[0] if grid is not None else task.sample(EVAL_POINTS, seed)
+        return Z, Z.copy()
     if task.kind == "items":
         Z = task.item_matrix()
         raw = np.array([it.features for it in task.items], dtype=np.float64)
@@ -233,6 +244,10 @@ class TaskUtility:
         span = np.asarray(task.hi, dtype=np.float64) - self.lo
         self.span = np.where(span > 0, span, 1.0)
         self.truth = sim.Task(task.kind) if task.kind in ("thermal", "tabletop") else None
+        #: Which features are categorical (a typed task's; their coordinates are indices).
+        self._categorical = np.array(
+            [f["kind"] == "categorical" for f in task.features] if isinstance(task, SpaceTask)
+            else [False] * task.dim, dtype=bool)
         self._params: dict[int, dict[str, Any]] = {}
 
     def describe(self) -> str:
@@ -241,6 +256,9 @@ class TaskUtility:
             return f"the {self.task.kind} task's ground truth with per-participant variation"
         if self.task.kind == "items":
             return "a random linear utility over the items' features per participant"
+        if self._categorical.any():
+            return ("a random sum of Gaussian bumps over the ordered features and a random "
+                    "effect per choice of each categorical feature, per participant")
         return "a random sum of Gaussian bumps in the box per participant"
 
     def params(self, p: SimulatedParticipant) -> dict[str, Any]:
@@ -262,6 +280,9 @@ class TaskUtility:
             weights[0] = 1.0
             got = {"centres": rng.uniform(0.0, 1.0, (j, d)),
                    "widths": rng.uniform(0.12, 0.3, j), "weights": weights}
+            if self._categorical.any():  # one effect per choice of each categorical feature
+                got["effects"] = [rng.normal(0.0, 0.5, int(self.span[k]) + 1)
+                                  for k in np.flatnonzero(self._categorical)]
         self._params[p.seed] = got
         return got
 
@@ -278,7 +299,15 @@ class TaskUtility:
         if self.task.kind == "items":
             lin: F64 = z @ p["w"]
             return lin
-        return _bumps(z, p["centres"], p["widths"], p["weights"])
+        cat = self._categorical
+        if not cat.any():
+            return _bumps(z, p["centres"], p["widths"], p["weights"])
+        x = np.atleast_2d(np.asarray(X, dtype=np.float64))
+        out = _bumps(z[:, ~cat], p["centres"][:, ~cat], p["widths"], p["weights"])
+        for effect, k in zip(p["effects"], np.flatnonzero(cat), strict=True):
+            idx = np.clip(np.rint(x[:, k] - self.lo[k]).astype(int), 0, len(effect) - 1)
+            out = out + effect[idx]
+        return out
 
 
 def load_utility(spec: str) -> Utility:
@@ -573,7 +602,10 @@ class _Run:
                     pending["index"], self.ans.calibration(pending["score_a"],
                                                            pending["score_b"]))
             elif kind == "query":
-                choice, level = self.ans.query(pending["a"]["x"], pending["b"]["x"],
+                # the options' stored values (the page leaves hidden features out)
+                q = next(q for q in s.store.queries(s.id) if q.idx == pending["index"])
+                choice, level = self.ans.query(s.task.raw_option(q.za, q.item_a),
+                                               s.task.raw_option(q.zb, q.item_b),
                                                bool(state.get("allow_ties")))
                 state = s.answer(pending["index"], choice,
                                  level if state["confidence"] else None)

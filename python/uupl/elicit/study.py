@@ -15,7 +15,7 @@ Every key, with its default::
     enrollment = "open"           # "open" (type an id), "links" (only made links),
                                   # "prolific" (PROLIFIC_PID, STUDY_ID, SESSION_ID)
     [task]                        # exactly one of builtin, bounds, items
-    builtin = "thermal"           # or "tabletop"
+    builtin = "thermal"           # or "tabletop", "delivery" (the delivery robot's behaviours)
     bounds = "0:1,10:50"          # a box of features; names = "speed,price"
     items = "items.csv"           # relative to the study file; features = "a,b"
     gamma = 0.3                   # fixes the RBF (default: fitted)
@@ -85,11 +85,18 @@ What participants see of an option (:mod:`uupl.elicit.display`)::
 
     [[features]]
     name = "speed"                # unit, digits, labels, hidden
+    type = "continuous"           # typed features (all or none): "continuous", "integer"
+    lo = 0.2                      # (lo, hi), "binary" (labels = [off, on]), "ordinal",
+    hi = 1.5                      # "categorical" (choices = [...]); the features are then
+                                  # the task (uupl.elicit.tasks.SpaceTask)
     [stimulus]
-    kind = "video"                # "image", "video", "audio", "html"
+    kind = "video"                # "image", "video", "audio", "html", "trajectory"
     src = "clips/{item}.mp4"      # or html = "..." for kind "html"
     must_watch = false
     features = true
+    objects = []                  # kind "trajectory": the table's scene (default the
+    start = [-4.5, -4.5]          # tabletop's), the cup's start and goal
+    goal = [4.5, 4.5]             # (:mod:`uupl.elicit.delivery`)
 
 A robot in the loop (in-person studies; :mod:`uupl.elicit.robot`)::
 
@@ -119,6 +126,7 @@ from pathlib import Path
 from typing import Any
 
 from uupl.elicit import tasks
+from uupl.elicit.delivery import Scene
 from uupl.elicit.display import Display, FeatureDisplay, Stimulus
 from uupl.elicit.errors import ElicitError
 from uupl.elicit.plan import Condition, Design, Question, make_plan
@@ -254,8 +262,10 @@ _TEXT = {k: str for k in TEXT_DEFAULTS}
 _COMPLETION = {"code": str, "redirect": str, "decline_code": str, "decline_redirect": str}
 _DESIGN = {"trials": int, "order": str}
 _ROBOT = {"required": bool, "timeout": float}
-_FEATURE = {"name": str, "unit": str, "digits": int, "labels": list, "hidden": bool}
-_STIMULUS = {"kind": str, "src": str, "html": str, "must_watch": bool, "features": bool}
+_FEATURE = {"name": str, "unit": str, "digits": int, "labels": list, "hidden": bool,
+            "type": str, "lo": float, "hi": float, "choices": list}
+_STIMULUS = {"kind": str, "src": str, "html": str, "must_watch": bool, "features": bool,
+             "objects": list, "start": list, "goal": list}
 _CALIBRATION = {"task": str, "pairs": int, "min": int, "mode": str}
 _QUESTION = {"id": str, "text": str, "kind": str, "when": str, "required": bool,
              "min": float, "max": float, "labels": list, "options": list, "integer": bool,
@@ -346,7 +356,7 @@ def load_study(path: str | Path) -> Study:
         raise StudyFileError(f"{shown}: returning must be one of {', '.join(RETURNING)}, "
                              f"got {returning!r}")
     try:
-        task = _task(task_t, p.resolve().parent)
+        task = _typed_task(data, task_t, shown) or _task(task_t, p.resolve().parent)
     except StudyFileError as e:
         raise StudyFileError(f"{shown}: {e}") from None
     except ElicitError as e:
@@ -399,23 +409,34 @@ def _display(data: dict[str, Any], task: tasks.ElicitTask, folder: Path,
             raise StudyFileError(f"{shown}: features[{k}].digits must be in 0..12")
     if stimulus_t is not None:
         _check("stimulus.", stimulus_t, _STIMULUS, shown)
+    typed = {f["name"]: f for f in task.features} if isinstance(task, tasks.SpaceTask) else {}
     try:
         display = Display(
-            features=tuple(FeatureDisplay(name=f["name"], unit=f.get("unit", ""),
-                                          digits=f.get("digits"),
-                                          labels=tuple(f.get("labels", [])),
-                                          hidden=f.get("hidden", False))
-                           for f in features_t),
+            features=tuple(FeatureDisplay(
+                name=f["name"], unit=f.get("unit", ""),
+                digits=f.get("digits", 0 if f.get("type") == "integer" else None),
+                labels=(tasks.space.display_labels(typed[f["name"]]) if f["name"] in typed
+                        else tuple(f.get("labels", []))),
+                hidden=f.get("hidden", False))
+                for f in features_t),
             stimulus=None if stimulus_t is None else Stimulus(
                 kind=stimulus_t.get("kind", ""), src=stimulus_t.get("src", ""),
                 html=stimulus_t.get("html", ""),
                 must_watch=stimulus_t.get("must_watch", False),
-                features=stimulus_t.get("features", True)),
+                features=stimulus_t.get("features", True),
+                scene=_scene(stimulus_t)),
             folder=folder)
         display.check(task)
     except ElicitError as e:
         raise StudyFileError(f"{shown}: {e}") from None
     return display
+
+
+def _scene(t: dict[str, Any]) -> Scene | None:
+    """A trajectory stimulus's scene (``objects``, ``start``, ``goal``), if it has one."""
+    if not any(k in t for k in ("objects", "start", "goal")):
+        return None
+    return Scene.from_table(t.get("objects", []), t.get("start"), t.get("goal"))
 
 
 def _config_values(table: dict[str, Any]) -> dict[str, Any]:
@@ -495,7 +516,7 @@ def _design(data: dict[str, Any], session_t: dict[str, Any], shown: str,
     session_t["calibration"] = cal_t.get("mode", "run" if design.needs_calibration
                                          else "skip")
     if task is not None and any(q.show == "trajectory" for q in design.questions) and (
-            task.dim != 2 or task.items):
+            task.dim != 2 or task.items or isinstance(task, tasks.SpaceTask)):
         raise StudyFileError(f"{shown}: show = 'trajectory' needs a 2-D box task (tabletop "
                              f"or a 2-D box); this task has {task.dim} feature(s)"
                              f"{' and items' if task.items else ''}")
@@ -504,6 +525,41 @@ def _design(data: dict[str, Any], session_t: dict[str, Any], shown: str,
     pairs = int(session_t.get("calibration_pairs", 50))
     session_t["calibration_min"] = cal_t.get("min", min(10, pairs))
     return design
+
+
+def _typed_task(data: dict[str, Any], task_t: dict[str, Any],
+                shown: str) -> tasks.SpaceTask | None:
+    """The typed task of ``[[features]]`` tables that declare a ``type``
+    (:func:`uupl.elicit.tasks.space_task`; ``[task]`` then holds at most ``bounds`` and
+    ``names``), or ``None`` when no table declares one."""
+    features_t = _items(data, "features", shown)
+    for k, f in enumerate(features_t):
+        _check(f"features[{k}].", f, _FEATURE, shown)
+        if "name" not in f:
+            raise StudyFileError(f"{shown}: features[{k}] needs a name")
+    if not any("type" in f for f in features_t):
+        return None
+    for k, f in enumerate(features_t):
+        if "type" not in f:
+            raise StudyFileError(f"{shown}: features[{k}] ({f['name']!r}) has no type; when "
+                                 "one feature declares a type, every feature needs one")
+    extra = sorted(set(task_t) - {"bounds", "names"})
+    if extra:
+        raise StudyFileError(f"{shown}: task.{extra[0]} cannot be used with typed "
+                             "[[features]] (the features are the task; [task] may give "
+                             "bounds and names of the same features)")
+    box = names = None
+    if "bounds" in task_t:
+        try:
+            b = tasks.from_bounds(task_t["bounds"], names=task_t.get("names"))
+        except ElicitError as e:
+            raise StudyFileError(f"{shown}: [task]: {e}") from None
+        box = list(zip(b.lo, b.hi, strict=True))
+        names = list(b.feature_names)
+    try:
+        return tasks.space_task(features_t, box=box, names=names)
+    except ElicitError as e:
+        raise StudyFileError(f"{shown}: {e}") from None
 
 
 def _task(t: dict[str, Any], folder: Path) -> tasks.ElicitTask:
@@ -519,8 +575,9 @@ def _task(t: dict[str, Any], folder: Path) -> tasks.ElicitTask:
         task = tasks.from_bounds(t["bounds"], names=t.get("names"), gamma=gamma)
     else:
         name = t.get("builtin", "thermal")
-        if name not in ("thermal", "tabletop"):
-            raise StudyFileError(f"task.builtin must be 'thermal' or 'tabletop', got {name!r}")
+        if name not in tasks.BoxTask.KINDS or name == "box":
+            raise StudyFileError(f"task.builtin must be 'thermal' or 'tabletop' (or "
+                                 f"'delivery', the delivery robot's behaviours), got {name!r}")
         task = tasks.builtin(name)
     if "table_image" in t:
         task = task.with_background(folder / t["table_image"])

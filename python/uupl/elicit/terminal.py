@@ -3,6 +3,13 @@
 It reads lines and prints plain text (no curses), so it works through ssh, ``script``,
 tmux or a test's pseudo-terminal. ``q`` (or end of input) leaves; every answer is
 already stored, and the same command resumes where the session stopped.
+
+Each option is printed as the web page shows it, from the same definitions: the study's
+display rules (units, digits, value labels, hidden features; :mod:`uupl.elicit.display`)
+over the task's own text, so a typed feature reads as its choice's label ("voice
+cheerful", "gaze on") and a whole number, an item keeps its name and its image's path,
+and an option's stimulus file is named beside it. A 2-D box of untyped features also gets
+a small picture of where the two points lie (not when a feature is hidden).
 """
 
 from __future__ import annotations
@@ -137,8 +144,10 @@ class Terminal:
                 path, _ = self.s.stimulus_file(p["index"], lab)
                 line += f"   [{stim['kind']}: {path}]"
             self.say(line)
-        if st["task"]["dim"] == 2 and st["task"]["kind"] != "items":
-            self.say(self._table(p["a"]["x"], p["b"]["x"]))
+        xa, xb = p["a"]["x"], p["b"]["x"]
+        if (st["task"]["dim"] == 2 and st["task"]["kind"] not in ("items", "space")
+                and None not in xa + xb):  # a box's two points (no hidden feature)
+            self.say(self._table(xa, xb))
         ties = bool(st.get("allow_ties"))
         sides = "a, b or t (no preference)" if ties else "a or b"
         if not st.get("confidence", True):  # a trial that asks for a choice alone
@@ -251,6 +260,9 @@ class Terminal:
                     for j in range(mean.shape[1] - 1, -1, -1)]
             pad = " " * (int(mean.shape[0]) - 9)
             return f"  learned mean{pad}unified std\n" + "\n".join(rows)
+        if self.s.task.kind == "space":
+            return ("  (no picture of the learned function for typed features; the "
+                    "session's learned.png has a slice per feature)")
         return "  (no picture for more than two features)"
 
 

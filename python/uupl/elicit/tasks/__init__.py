@@ -5,10 +5,14 @@
 * a box of feature bounds (``--bounds 0:1,10:50``);
 * a CSV of candidate items: one row per item, a header, numeric feature columns, and
   optionally a ``name`` column and an ``image`` column (a path relative to the CSV's
-  folder; the image is shown beside the item).
+  folder; the image is shown beside the item);
+* typed features (continuous, integer, binary, ordinal, categorical) declared in a study
+  file's ``[[features]]`` tables.
 
-The first three are a :class:`BoxTask` (:mod:`~uupl.elicit.tasks.box`), the last an
-:class:`ItemTask` (:mod:`~uupl.elicit.tasks.items`); both implement :class:`ElicitTask`
+The first three are a :class:`BoxTask` (:mod:`~uupl.elicit.tasks.box`), the fourth an
+:class:`ItemTask` (:mod:`~uupl.elicit.tasks.items`), the last a :class:`SpaceTask`
+(:mod:`~uupl.elicit.tasks.space`, a model with a :class:`uupl.Space`); all implement
+:class:`ElicitTask`
 (:mod:`~uupl.elicit.tasks.base`), the one interface the session, the web app, the terminal
 and the output files use. :func:`from_spec` reads a stored task back as its own type.
 
@@ -54,10 +58,11 @@ from uupl.elicit.tasks.base import (
 )
 from uupl.elicit.tasks.box import BoxTask, builtin, from_bounds
 from uupl.elicit.tasks.items import IMAGE_COLUMNS, MAX_PAIRS, NAME_COLUMNS, ItemTask, load_items
+from uupl.elicit.tasks.space import FEATURE_TYPES, SpaceTask, space_task
 
 #: Every task type, by the ``kind`` its specs carry.
 TASK_TYPES: Mapping[str, type[ElicitTask]] = {
-    kind: cls for cls in (BoxTask, ItemTask) for kind in cls.KINDS
+    kind: cls for cls in (BoxTask, ItemTask, SpaceTask) for kind in cls.KINDS
 }
 
 
@@ -73,6 +78,7 @@ def from_spec(spec: dict[str, Any]) -> ElicitTask:
 
 
 __all__ = [
+    "FEATURE_TYPES",
     "IMAGE_COLUMNS",
     "IMAGE_TYPES",
     "MAX_FITTED_WIDTH",
@@ -88,8 +94,10 @@ __all__ = [
     "Item",
     "ItemTask",
     "Proposal",
+    "SpaceTask",
     "builtin",
     "from_bounds",
     "from_spec",
     "load_items",
+    "space_task",
 ]

@@ -314,6 +314,11 @@ class ElicitTask(ABC):
             return list(self.items[item].features)
         return [float(v) for v in self.to_raw(z)[0]]
 
+    def export_values(self, z: ArrayLike, item: int | None) -> list[Any]:
+        """An option's features as the exports write them: the raw values here; a typed
+        task's user's values (choice names, ints, bools)."""
+        return list(self.raw_option(z, item))
+
     def option(self, z: ArrayLike, item: int | None) -> dict[str, Any]:
         """What the page shows of one option."""
         out: dict[str, Any] = {"x": self.raw_option(z, item), "label": self.describe(z, item)}

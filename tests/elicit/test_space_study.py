@@ -392,3 +392,48 @@ def test_quick_pilot_of_the_robot_approach_study(tmp_path: Path,
             assert best or store.trials(s.id)
     finally:
         store.close()
+
+
+def test_adaptive_typed_session_with_checks(tmp_path: Path) -> None:
+    text = APPROACH.replace("queries = 6\n", "adaptive = true\ninitial = 3\nbatch = 2\n"
+                            "max_queries = 7\nrepeat_checks = [2]\ndominated_checks = [3]\n"
+                            'monotone = {speed = "lower", size = "higher"}\n')
+    study = load_study(write(tmp_path, text))
+    store = SqliteStore(tmp_path / "data")
+    try:
+        s = SessionManager.for_study(store, study).start("p1")
+        final = _answer_session(s, study.task.space)  # type: ignore[attr-defined]
+        assert final["phase"] == "done" and 3 <= final["answers"] <= 7
+        kinds = [q.kind for q in store.queries(s.id)]
+        assert "repeat" in kinds and "dominated" in kinds
+        for q in store.queries(s.id):
+            if q.kind == "dominated":
+                side = study.task.dominance(q.za, q.zb, study.config.monotone)
+                assert side in (1, -1)
+    finally:
+        store.close()
+
+
+def test_items_in_the_terminal_keep_their_image_and_gain_the_display_rules(
+        tmp_path: Path) -> None:
+    (tmp_path / "pics").mkdir()
+    for name in ("a", "b", "c"):
+        (tmp_path / "pics" / f"{name}.png").write_bytes(b"\x89PNG\r\n\x1a\n")
+    (tmp_path / "items.csv").write_text(
+        "name,price,lights,image\n"
+        "a,10,0,pics/a.png\nb,20,1,pics/b.png\nc,30,1,pics/c.png\n", encoding="utf-8")
+    text = ('[task]\nitems = "items.csv"\n[session]\nqueries = 1\ncalibration = "skip"\n'
+            '[[features]]\nname = "price"\nunit = "EUR"\ndigits = 0\n'
+            '[[features]]\nname = "lights"\nlabels = ["dark", "lit"]\n')
+    study = load_study(write(tmp_path, text))
+    store = SqliteStore(tmp_path / "data")
+    try:
+        out = io.StringIO()
+        run_terminal(SessionManager.for_study(store, study), participant="t1",
+                     inp=io.StringIO("a2\n"), out=out)
+        shown = out.getvalue()
+        assert "EUR" in shown and ("lights dark" in shown or "lights lit" in shown)
+        assert "[image: pics/" in shown
+        assert "lights 0.00" not in shown and "lights 1.00" not in shown
+    finally:
+        store.close()

@@ -220,7 +220,8 @@ class Terminal:
                      f"({type(e).__name__}: {e}); run the same command to try again.")
             return 1
         self.say(f"\nDone: {st['answers']} answers. Best "
-                 f"{'item' if st['task']['kind'] == 'items' else 'point'}: {best['label']} "
+                 f"{'item' if st['task']['kind'] == 'items' else 'point'}: "
+                 f"{self._best_label(best)} "
                  f"(learned reward {best['mean']:.3g} +- {best['std']:.3g}).")
         stored = set(self.s.store.file_names(self.s.id))
         names = ", ".join(f for f in outputs.FILES if f in stored)
@@ -229,6 +230,16 @@ class Terminal:
         else:
             self.say(f"Stored in {self.s.store.describe()}: {names} (uupl export)")
         return 0
+
+    def _best_label(self, best: dict[str, Any]) -> str:
+        """The best option as the queries showed options: the study's display rules
+        (units, labels, hidden features) over the task's text."""
+        task = self.s.task
+        if "point" in best:  # a typed task's coordinates
+            z = best["point"]
+        else:  # a box's or an item's raw features
+            z = task.to_model([list(best["features"].values())])[0].tolist()
+        return str(self.s.option(z, best.get("item"))["label"])
 
     # ------------------------------------------------------------------ pictures
     def _table(self, a: list[float], b: list[float], w: int = 41, h: int = 15) -> str:

@@ -599,31 +599,32 @@ def test_a_participant_through_two_conditions_with_ratings(tmp_path: Path) -> No
 
 # A participant in headless Chromium through a study whose options are videos that must be
 # watched: both clips played to the end before the answer can be sent (the button stays
-# disabled and Enter sends nothing), then the answer is stored as clicked. The clip is
-# tests/elicit/data/clip.webm (1 s of VP8; tests/elicit/data/README.md says how it was made).
+# disabled and Enter sends nothing), then the answer is stored as clicked. The options
+# have a typed binary feature (gaze, shown by its labels) and a continuous one with a unit;
+# the clip shown is the option's gaze clip. The clip is tests/elicit/data/clip.webm (1 s of
+# VP8; tests/elicit/data/README.md says how it was made).
 
 CLIP = Path(__file__).resolve().parent / "data" / "clip.webm"
 
-VIDEO_ITEMS = "name,speed,gaze\nslow,0.3,0\nmid,0.8,1\nfast,1.4,0\n"
-
 VIDEO_STUDY = """
 title = "Robot approach (video)"
-[task]
-items = "items.csv"
-features = "speed,gaze"
 [session]
 queries = 2
 calibration = "skip"
 [[features]]
 name = "speed"
+type = "continuous"
+lo = 0.2
+hi = 1.5
 unit = "m/s"
 digits = 1
 [[features]]
 name = "gaze"
-labels = ["off", "on"]
+type = "binary"
+labels = ["looks away", "looks at you"]
 [stimulus]
 kind = "video"
-src = "clips/{item}.webm"
+src = "clips/gaze{gaze:.0f}.webm"
 must_watch = true
 """
 
@@ -634,16 +635,16 @@ def media_ended(page: Any, side: str) -> bool:
 
 def test_both_videos_must_be_watched_before_the_answer(tmp_path: Path) -> None:
     sync_playwright = need_browser()
-    (tmp_path / "items.csv").write_text(VIDEO_ITEMS, encoding="utf-8")
     (tmp_path / "clips").mkdir()
-    for name in ("slow", "mid", "fast"):
-        shutil.copy(CLIP, tmp_path / "clips" / f"{name}.webm")
+    for gaze in (0, 1):
+        shutil.copy(CLIP, tmp_path / "clips" / f"gaze{gaze}.webm")
     (tmp_path / "study.toml").write_text(VIDEO_STUDY, encoding="utf-8")
     data = tmp_path / "data"
     server = Server(["--study", str(tmp_path / "study.toml"), "--data", str(data),
                      "--port", "0"])
     errors: list[str] = []
     clicked: list[tuple[int, str, int]] = []
+    shown: list[tuple[int, str, bool]] = []
     try:
         with sync_playwright() as p:
             browser = launch(p)
@@ -657,8 +658,13 @@ def test_both_videos_must_be_watched_before_the_answer(tmp_path: Path) -> None:
                 for side in ("a", "b"):
                     assert page.is_visible(f"#opt-{side} video")
                     assert page.locator(f"#opt-{side} button.replay").count() == 1
-                text = page.inner_text("#query")
-                assert "m/s" in text and ("on" in text or "off" in text)
+                for side in ("a", "b"):  # the binary feature by its label, the clip by it
+                    text = page.inner_text(f"#opt-{side}")
+                    gaze = "looks at you" in text
+                    assert "m/s" in text and (gaze or "looks away" in text)
+                    src = page.get_attribute(f"#opt-{side} video", "src") or ""
+                    assert src.endswith(f"/{k}/{side}")
+                    shown.append((k, side, gaze))
                 page.click(f"#choose-{choice}")
                 page.click(f"#levels button[data-level='{level}']")
                 assert page.is_disabled("#send")  # neither clip played yet
@@ -688,10 +694,14 @@ def test_both_videos_must_be_watched_before_the_answer(tmp_path: Path) -> None:
     c = sqlite3.connect(data / "uupl.sqlite3")
     stored = c.execute("SELECT idx, choice, level FROM queries WHERE choice IS NOT NULL "
                        "ORDER BY idx").fetchall()
-    items = c.execute("SELECT item_a, item_b FROM queries ORDER BY idx").fetchall()
+    options = c.execute("SELECT idx, za_json, zb_json FROM queries ORDER BY idx").fetchall()
     c.close()
     assert stored == clicked  # each answer once, as clicked after both clips ended
-    assert all(a is not None and b is not None and a != b for a, b in items)
+    # the page showed each option's own gaze, and the model asked only 0 or 1
+    gazes = {(k, side): json.loads(z)[1] for k, za, zb in options
+             for side, z in (("a", za), ("b", zb))}
+    assert set(gazes.values()) <= {0.0, 1.0}
+    assert shown == [(k, side, gazes[(k, side)] == 1.0) for k, side, _ in shown]
 
 
 # The delivery robot's behaviours shown as their planned trajectories (kind "trajectory"):

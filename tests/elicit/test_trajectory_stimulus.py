@@ -254,3 +254,21 @@ def test_the_example_study_shows_different_paths_for_different_behaviours() -> N
     assert plans[0].importance_max > 0.9 > 0.1 > plans[1].importance_max  # through, round
     for a in (lo, hi):
         assert ET.fromstring(study.display.trajectory(study.task, list(a))).tag == f"{SVG}svg"
+
+
+def test_a_typed_studys_hidden_feature_reaches_the_page_nowhere(tmp_path: Path) -> None:
+    """Typed features (a continuous speed and a binary gaze) with the speed hidden: the
+    option's coordinates and its user's values both leave it out."""
+    path = tmp_path / "study.toml"
+    path.write_text('[session]\ncalibration = "skip"\nqueries = 2\n'
+                    '[[features]]\nname = "speed"\ntype = "continuous"\nlo = 0.05\nhi = 0.3\n'
+                    'hidden = true\n'
+                    '[[features]]\nname = "gaze"\ntype = "binary"\nlabels = ["off", "on"]\n'
+                    '[stimulus]\nkind = "trajectory"\n', encoding="utf-8")
+    study = load_study(path)
+    s = SessionManager.for_study(SqliteStore(tmp_path / "data"), study).start("p1")
+    for side in ("a", "b"):
+        o = s.state()["pending"][side]
+        assert o["x"][0] is None and "speed" not in o.get("values", {})
+        assert [r["name"] for r in o["shown"]] == ["gaze"]
+        assert "cm/s" not in o["stimulus"]["svg"]

@@ -162,6 +162,9 @@ class Display:
                   if self.feature(n).hidden]
         if hidden:  # the raw values of hidden features stay on the server
             out["x"] = [None if k in hidden else v for k, v in enumerate(x)]
+            if isinstance(out.get("values"), dict):  # a typed task's values, by name
+                names = {task.feature_names[k] for k in hidden}
+                out["values"] = {n: v for n, v in out["values"].items() if n not in names}
         s = self.stimulus
         if s is not None:
             out["stimulus"] = {"kind": s.kind, "must_watch": s.must_watch,

@@ -437,3 +437,24 @@ def test_items_in_the_terminal_keep_their_image_and_gain_the_display_rules(
         assert "lights 0.00" not in shown and "lights 1.00" not in shown
     finally:
         store.close()
+
+
+def test_the_best_option_is_labelled_as_options_were_shown(tmp_path: Path) -> None:
+    """A hidden typed feature stays out of the best option's label (the page and the
+    terminal show it at the end); its value stays in ``features`` for the researcher."""
+    text = APPROACH.replace('unit = "m"\n', 'unit = "m"\nhidden = true\n', 1)
+    study = load_study(write(tmp_path, text))
+    store = SqliteStore(tmp_path / "data")
+    try:
+        s = SessionManager.for_study(store, study).start("p1")
+        state = s.state()
+        while state["phase"] != "done":
+            p = state["pending"]
+            assert p["a"]["x"][1] is None
+            state = s.answer(p["index"], "a", 2)
+        best = state["result"]["best"]
+        assert "distance" in best["features"] and "distance" not in best["label"]
+        assert "speed " in best["label"] and " m/s" in best["label"]
+        assert any(f"voice {c}" in best["label"] for c in ("calm", "cheerful", "neutral"))
+    finally:
+        store.close()

@@ -1111,7 +1111,8 @@ class ElicitationSession:
             "participant": self.participant,
             "task": self.task.name,
             "answers": len(model.comparisons),
-            "best": self.task.best(model, seed=derived_seed(self.seed, 2, 1)),
+            "best": self._shown_best(
+                self.task.best(model, seed=derived_seed(self.seed, 2, 1))),
             "ranking": self.task.ranking(model),
             "consistency": self.consistency(self.trial()),
             "levels": self._row.levels,
@@ -1121,6 +1122,18 @@ class ElicitationSession:
             "model_coordinates": self.task.spec()["model_coordinates"],
             "bounds": {"lo": list(self.task.lo), "hi": list(self.task.hi)},
         }
+
+    def _shown_best(self, best: dict[str, Any]) -> dict[str, Any]:
+        """``best`` with its label as the participant saw options: the study's display
+        rules (units, labels, no hidden feature; the page and the terminal show it at the
+        end). ``features`` keeps every value."""
+        if self.display is None:
+            return best
+        if "point" in best:  # a typed task's coordinates
+            z = list(best["point"])
+        else:  # a box's or an item's raw features
+            z = self.task.to_model([list(best["features"].values())])[0].tolist()
+        return {**best, "label": self.option(z, best.get("item"))["label"]}
 
     # ------------------------------------------------------------------ views
     def learned_map(self) -> dict[str, Any]:

@@ -458,3 +458,13 @@ def test_the_best_option_is_labelled_as_options_were_shown(tmp_path: Path) -> No
         assert any(f"voice {c}" in best["label"] for c in ("calm", "cheerful", "neutral"))
     finally:
         store.close()
+
+
+def test_a_pilot_answers_hidden_typed_features_from_the_stored_query(tmp_path: Path) -> None:
+    from uupl.elicit import pilot
+
+    text = APPROACH.replace('unit = "m"\n', 'unit = "m"\nhidden = true\n', 1)
+    result = pilot.run_pilot(write(tmp_path, text), 2, tmp_path / "out", report=False,
+                             outputs=False)
+    assert len(result.truth) == 2
+    assert all(r["answers"] == 6 and -1 <= r["accuracy"] <= 1 for r in result.truth)

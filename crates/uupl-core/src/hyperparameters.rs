@@ -449,8 +449,10 @@ pub struct HyperparameterOptions {
     /// The prior on unit-cube lengthscales (`None`: maximum likelihood, not advised with
     /// few answers).
     pub prior: Option<LengthscalePrior>,
-    /// Starts besides the warm start from the current lengthscales: first the prior's
-    /// centre, then 1.5 prior standard deviations below it, then draws from the prior
+    /// Starts besides the warm start from the current lengthscales: first the best two
+    /// local minima of the cost along nine quantiles of the prior's shared
+    /// log-lengthscale (-2 to 2 standard deviations, scanned once per exploring fit:
+    /// the evidence can have a flat and a wiggly basin), then draws from the prior
     /// (seeded by the number of answers). An explicit
     /// [`fit_hyperparameters`](crate::PreferenceModel::fit_hyperparameters) tries them all; a
     /// scheduled fit tries them on the first fit and every [`EXPLORE_EVERY`] answers.

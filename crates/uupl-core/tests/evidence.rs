@@ -277,15 +277,15 @@ fn a_fit_without_answers_or_with_bad_options_is_an_error_that_changes_nothing() 
 
 #[test]
 fn a_restart_at_the_warm_start_is_not_run_twice() {
-    // a model at the prior's centre (where the default model starts) has its warm start
-    // at the first restart: that run would repeat the warm start's exactly, so it is
-    // skipped; from anywhere else all three starts run
+    // an exploring fit's first restart descends from the best basin of a scan of the
+    // prior's quantiles; a model whose warm start is already there would repeat that run
+    // exactly, so it is skipped; from anywhere else all three starts run. The basin is
+    // recomputed here from the public evidence and prior (independently of the fit).
     let answers = gp_answers([0.3, 0.6], 40, 5);
     let bounds = [(0.0, 1.0), (0.0, 1.0)];
-    let centre = uupl_core::LengthscalePrior::default()
-        .centre(&bounds)
-        .unwrap();
-    let fit_from = |ls: &[f64]| {
+    let prior = uupl_core::LengthscalePrior::default();
+    let centre = prior.centre(&bounds).unwrap();
+    let model_at = |ls: &[f64]| {
         let kernel = Rbf::ard_from_lengthscales(ls).unwrap();
         let levels = UncertaintyLevels::design(&kernel).unwrap();
         let mut m = PreferenceModel::new(kernel, levels)
@@ -294,9 +294,34 @@ fn a_restart_at_the_warm_start_is_not_run_twice() {
         for (a, b, l) in &answers {
             m.add(a, b, *l).unwrap();
         }
+        m
+    };
+    // the levels stay those designed at the centre, as in a fit
+    let levels = UncertaintyLevels::design(&Rbf::ard_from_lengthscales(&centre).unwrap()).unwrap();
+    let scan: Vec<(f64, Vec<f64>)> = [-2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0]
+        .iter()
+        .map(|z: &f64| {
+            let ls: Vec<f64> = centre.iter().map(|c| c * (prior.scale * z).exp()).collect();
+            let mut m = model_at(&ls);
+            m.set_levels(levels).unwrap();
+            let unit: Vec<f64> = ls.iter().map(|l| l.ln()).collect();
+            let cost = -(m.log_evidence().unwrap() + prior.log_density(&unit, 2).0);
+            (cost, ls)
+        })
+        .collect();
+    let best = (0..scan.len())
+        .filter(|&i| {
+            (i == 0 || scan[i].0 <= scan[i - 1].0)
+                && (i + 1 == scan.len() || scan[i].0 <= scan[i + 1].0)
+        })
+        .min_by(|&i, &j| scan[i].0.total_cmp(&scan[j].0))
+        .unwrap();
+    let fit_from = |ls: &[f64]| {
+        let mut m = model_at(ls);
+        m.set_levels(levels).unwrap();
         m.fit_hyperparameters().unwrap()
     };
-    let r = fit_from(&centre);
+    let r = fit_from(&scan[best].1);
     assert_eq!(r.starts, 2, "{r:?}");
     let s = fit_from(&[0.9, 0.9]);
     assert_eq!(s.starts, 3, "{s:?}");

@@ -44,22 +44,28 @@ pub(crate) fn fit<K: Kernel>(
     let centre = opts.prior.unwrap_or_default().mean(dim);
     let spread = opts.prior.unwrap_or_default().scale;
     let mut rng = ChaCha8Rng::seed_from_u64(model.len() as u64);
-    for r in 0..if explore { opts.restarts } else { 0 } {
+    let at = |z: f64| -> Vec<f64> {
         let mut start: Vec<f64> = log_widths
             .iter()
-            .map(|w| {
-                // the prior's centre, then 1.5 standard deviations shorter (where
-                // wiggly functions are explained), then draws from the prior
-                let z = match r {
-                    0 => 0.0,
-                    1 => -1.5,
-                    _ => crate::normal::sample(&mut rng),
-                };
-                w + (centre + spread * z).clamp(LOG_RANGE.0 + 1.0, LOG_RANGE.1 - 1.0)
-            })
+            .map(|w| w + (centre + spread * z).clamp(LOG_RANGE.0 + 1.0, LOG_RANGE.1 - 1.0))
             .collect();
         start.extend(restart_noise);
         start.extend(restart_variance);
+        start
+    };
+    let restarts = if explore { opts.restarts } else { 0 };
+    // the first two restarts descend from the basins a scan of the prior's quantiles
+    // finds (`scan_basins`), the others from draws from the prior
+    let basins = if restarts > 0 {
+        scan_basins(&Objective::new(model, opts), &at)
+    } else {
+        Vec::new()
+    };
+    for r in 0..restarts {
+        let start = match basins.get(r) {
+            Some(z) if r < 2 => at(*z),
+            _ => at(crate::normal::sample(&mut rng)),
+        };
         // a restart where a start already is (a model still at the prior's centre, as
         // every first fit is) would repeat that run exactly: skip it
         if !starts.iter().any(|s| same_start(s, &start)) {
@@ -128,6 +134,48 @@ pub(crate) fn fit<K: Kernel>(
         starts: starts.len(),
         converged: best.converged,
     })
+}
+
+/// The prior quantiles (in standard deviations of the shared log-lengthscale) that an
+/// exploring fit scans before it descends.
+const SCAN: [f64; 9] = [-2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0];
+
+/// The starts an exploring fit descends from, best first: the local minima of the cost
+/// (minus log evidence minus log prior) along the prior's quantiles [`SCAN`] of the shared
+/// log-lengthscale, every dimension at its prior centre (`at(z)` is the start at `z`).
+///
+/// Why: the evidence over the lengthscale can have two basins, a flat function that calls
+/// the answers' structure noise and a wiggly one that explains it. L-BFGS's first step,
+/// about one log unit, can cross from a narrow basin into the other, so descending from a
+/// fixed point finds the basin the step lands in, not the better one (measured on a
+/// Sim 1 trial: from the prior's centre and from 1.5 standard deviations below it the fit
+/// ended at the flat basin, log posterior -20.74, while the wiggly one a third of a log
+/// unit away has -20.27; `docs/decisions/2026-12-25-lengthscale-basins.md`). A scan of
+/// nine quantiles, nine evidence evaluations at each exploring fit, finds both basins;
+/// points whose evidence cannot be evaluated are left out.
+fn scan_basins<K: Kernel>(objective: &Objective<K>, at: &dyn Fn(f64) -> Vec<f64>) -> Vec<f64> {
+    let costs: Vec<Option<f64>> = SCAN
+        .iter()
+        .map(|&z| {
+            objective
+                .evaluate(&at(z))
+                .ok()
+                .map(|(c, _)| c)
+                .filter(|c| c.is_finite())
+        })
+        .collect();
+    let mut minima: Vec<(f64, f64)> = (0..SCAN.len())
+        .filter_map(|i| {
+            let c = costs[i]?;
+            let lower = |j: Option<usize>| {
+                j.and_then(|j| costs.get(j).copied().flatten())
+                    .is_none_or(|n| c <= n)
+            };
+            (lower(i.checked_sub(1)) && lower(Some(i + 1))).then_some((c, SCAN[i]))
+        })
+        .collect();
+    minima.sort_by(|a, b| a.0.total_cmp(&b.0));
+    minima.into_iter().map(|(_, z)| z).collect()
 }
 
 impl<K: Kernel> PreferenceModel<K> {

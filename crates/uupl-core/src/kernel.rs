@@ -55,6 +55,7 @@ pub trait Kernel: Clone + Send + Sync + std::fmt::Debug {
 
     /// `(k(a, b), normalised_sq_dist(a, b))`, the same values as the two calls; a
     /// stationary kernel computes the distance once.
+    #[inline]
     fn eval_and_sq_dist(&self, a: &[f64], b: &[f64]) -> (f64, f64) {
         (self.eval(a, b), self.normalised_sq_dist(a, b))
     }
@@ -407,10 +408,12 @@ impl Kernel for Rbf {
         }
     }
 
+    #[inline]
     fn normalised_sq_dist(&self, a: &[f64], b: &[f64]) -> f64 {
         2.0 * weighted_sq_dist(a, b, &self.weights())
     }
 
+    #[inline]
     fn eval_and_sq_dist(&self, a: &[f64], b: &[f64]) -> (f64, f64) {
         let q = weighted_sq_dist(a, b, &self.weights());
         (self.variance * (-q).exp(), 2.0 * q)
@@ -602,10 +605,12 @@ impl Kernel for Matern {
         }
     }
 
+    #[inline]
     fn normalised_sq_dist(&self, a: &[f64], b: &[f64]) -> f64 {
         weighted_sq_dist(a, b, &self.weights())
     }
 
+    #[inline]
     fn eval_and_sq_dist(&self, a: &[f64], b: &[f64]) -> (f64, f64) {
         let r2 = weighted_sq_dist(a, b, &self.weights());
         (self.variance * self.nu.phi_and_slope(r2).0, r2)
@@ -754,10 +759,12 @@ impl Kernel for AnyKernel {
     fn dim(&self) -> Option<usize> {
         dispatch!(self, k => k.dim())
     }
+    #[inline]
     fn normalised_sq_dist(&self, a: &[f64], b: &[f64]) -> f64 {
         dispatch!(self, k => k.normalised_sq_dist(a, b))
     }
 
+    #[inline]
     fn eval_and_sq_dist(&self, a: &[f64], b: &[f64]) -> (f64, f64) {
         dispatch!(self, k => k.eval_and_sq_dist(a, b))
     }
@@ -928,6 +935,7 @@ impl<K: Kernel> Kernel for Pinned<K> {
         Some(self.x0.len())
     }
 
+    #[inline]
     fn normalised_sq_dist(&self, a: &[f64], b: &[f64]) -> f64 {
         self.inner.normalised_sq_dist(a, b)
     }

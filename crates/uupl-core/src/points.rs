@@ -148,6 +148,7 @@ impl PointStore {
         self.coords.len().checked_div(self.dim).unwrap_or(0)
     }
 
+    #[inline]
     pub fn get(&self, i: usize) -> &[f64] {
         &self.coords[i * self.dim..(i + 1) * self.dim]
     }

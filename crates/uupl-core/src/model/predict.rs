@@ -150,23 +150,34 @@ impl<K: Kernel> PreferenceModel<K> {
         let mut kxs = Mat::<f64>::zeros(if point { npts } else { 0 }, xs.len());
         let mut kx = vec![0.0; npts];
         let mut gs = Vec::with_capacity(if with_g { xs.len() } else { 0 });
+        // the stored points row by row from one slice (no index arithmetic per entry);
+        // the sums run in the same order as before, so the values are bit for bit the same
+        let dim = self.store.dim.max(1);
+        let store = &self.store.coords[..npts * self.store.dim];
+        let weights = &self.mean_weights[..npts];
         for (col, x) in xs.iter().enumerate() {
             let mut mean = 0.0;
             match gmm {
                 Some((s2, norm)) => {
+                    let mass = &self.gmm_mass[..npts];
                     let mut sum = 0.0;
-                    for (m, k) in kx.iter_mut().enumerate() {
-                        let (kv, r2) = self.kernel.eval_and_sq_dist(x, self.store.get(m));
+                    for (((k, xm), w), gm) in kx
+                        .iter_mut()
+                        .zip(store.chunks_exact(dim))
+                        .zip(weights)
+                        .zip(mass)
+                    {
+                        let (kv, r2) = self.kernel.eval_and_sq_dist(x, xm);
                         *k = kv;
-                        mean += kv * self.mean_weights[m];
-                        sum += self.gmm_mass[m] * (-r2 / s2).exp();
+                        mean += kv * w;
+                        sum += gm * (-r2 / s2).exp();
                     }
                     gs.push(1.0 + (norm * sum).min(crate::gmm::MAX_GMM_NORM));
                 }
                 None => {
-                    for (m, k) in kx.iter_mut().enumerate() {
-                        *k = self.kernel.eval(x, self.store.get(m));
-                        mean += *k * self.mean_weights[m];
+                    for ((k, xm), w) in kx.iter_mut().zip(store.chunks_exact(dim)).zip(weights) {
+                        *k = self.kernel.eval(x, xm);
+                        mean += *k * w;
                     }
                     if with_g {
                         gs.push(1.0);
@@ -177,8 +188,9 @@ impl<K: Kernel> PreferenceModel<K> {
             if point {
                 kxs.col_as_slice_mut(col).copy_from_slice(&kx);
             } else {
-                for (p, pair) in self.pairs.iter().enumerate() {
-                    v[(p, col)] = state.s[p] * (kx[pair.lo] - kx[pair.hi]);
+                let vc = v.col_as_slice_mut(col);
+                for ((out, pair), s) in vc.iter_mut().zip(&self.pairs).zip(&state.s) {
+                    *out = s * (kx[pair.lo] - kx[pair.hi]);
                 }
             }
         }

@@ -125,12 +125,11 @@ impl<K: Kernel> PreferenceModel<K> {
         // the block's distinct points, each projected once: the moves of a pattern-search
         // sweep share one of their two points with the current pair
         let mut uniq: Vec<&[f64]> = Vec::with_capacity(2 * pairs.len());
-        let mut slots: HashMap<Vec<u64>, usize> = HashMap::with_capacity(2 * pairs.len());
+        let mut slots: HashMap<BitKey<'a>, usize> = HashMap::with_capacity(2 * pairs.len());
         let mut idx: Vec<(usize, usize)> = Vec::with_capacity(pairs.len());
         for (a, b) in pairs {
             let mut slot = |x: &'a [f64]| -> usize {
-                let key: Vec<u64> = x.iter().map(|v| v.to_bits()).collect();
-                *slots.entry(key).or_insert_with(|| {
+                *slots.entry(BitKey(x)).or_insert_with(|| {
                     uniq.push(x);
                     uniq.len() - 1
                 })
@@ -628,6 +627,31 @@ impl<K: Kernel> PreferenceModel<K> {
             }
         }
         (x, fx)
+    }
+}
+
+/// A point as a hash key, equal to another when every coordinate has the same bits
+/// (what a `Vec` of `to_bits` compared, without allocating one per point).
+struct BitKey<'a>(&'a [f64]);
+
+impl PartialEq for BitKey<'_> {
+    fn eq(&self, other: &Self) -> bool {
+        self.0.len() == other.0.len()
+            && self
+                .0
+                .iter()
+                .zip(other.0)
+                .all(|(x, y)| x.to_bits() == y.to_bits())
+    }
+}
+
+impl Eq for BitKey<'_> {}
+
+impl std::hash::Hash for BitKey<'_> {
+    fn hash<H: std::hash::Hasher>(&self, state: &mut H) {
+        for v in self.0 {
+            state.write_u64(v.to_bits());
+        }
     }
 }
 

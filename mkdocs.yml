@@ -40,6 +40,7 @@ nav:
       - decisions/2026-12-23-lbfgs-first-step.md
       - decisions/2026-12-24-hedge-leans-short.md
       - decisions/2026-12-24-learn-by-variance-reduction.md
+      - decisions/2026-12-25-engine-speed.md
   - Changelog: changelog.md
 theme:
   name: material

@@ -4,7 +4,7 @@
 use crate::error::{check_finite, check_positive, Result, UuplError};
 
 mod mixed;
-pub use mixed::Mixed;
+pub use mixed::{Mixed, MIX_MIN, MIX_PRIOR_SCALE};
 
 /// A stationary covariance function `k(x, y)` between points of `R^d`.
 ///
@@ -86,6 +86,34 @@ pub trait Kernel: Clone + Send + Sync + std::fmt::Debug {
 
     /// Checks the hyperparameters (used after deserialization).
     fn validate(&self) -> Result<()>;
+
+    /// Kernel parameters besides the lengthscales and the variance that the evidence fit
+    /// moves, in unbounded coordinates: the [`Mixed`] kernel's additive share as
+    /// `logit w` when it is strictly between 0 and 1. Empty (the default) for a kernel
+    /// without any.
+    fn shape_parameters(&self) -> Vec<f64> {
+        Vec::new()
+    }
+
+    /// The same kernel with new [`shape_parameters`](Kernel::shape_parameters) (as many
+    /// as it returns, each finite). The default accepts only none.
+    fn with_shape_parameters(&self, shape: &[f64]) -> Result<Self> {
+        if shape.is_empty() {
+            Ok(self.clone())
+        } else {
+            Err(UuplError::DimensionMismatch {
+                what: "shape parameters",
+                expected: 0,
+                got: shape.len(),
+            })
+        }
+    }
+
+    /// Adds `d k(a, b) / d t_i` to `grad[i]` for each of the
+    /// [`shape_parameters`](Kernel::shape_parameters) `t`; nothing by default.
+    fn shape_gradient(&self, a: &[f64], b: &[f64], grad: &mut [f64]) {
+        let _ = (a, b, grad);
+    }
 
     /// Which coordinates the kernel compares only for equality, as the index of a
     /// categorical feature's choice ([`Mixed`]); empty (the default) for a kernel that
@@ -790,6 +818,19 @@ impl Kernel for AnyKernel {
     }
     fn categorical(&self) -> &[bool] {
         dispatch!(self, k => k.categorical())
+    }
+    fn shape_parameters(&self) -> Vec<f64> {
+        dispatch!(self, k => k.shape_parameters())
+    }
+    fn with_shape_parameters(&self, shape: &[f64]) -> Result<Self> {
+        Ok(match self {
+            AnyKernel::Mixed(k) => k.with_shape_parameters(shape)?.into(),
+            AnyKernel::Rbf(k) => k.with_shape_parameters(shape)?.into(),
+            AnyKernel::Matern(k) => k.with_shape_parameters(shape)?.into(),
+        })
+    }
+    fn shape_gradient(&self, a: &[f64], b: &[f64], grad: &mut [f64]) {
+        dispatch!(self, k => k.shape_gradient(a, b, grad))
     }
     /// A mixed kernel with the new flags; an RBF or Matern kernel becomes one when any
     /// coordinate is flagged (and stays as it is otherwise).

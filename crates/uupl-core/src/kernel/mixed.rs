@@ -3,6 +3,14 @@
 
 use super::{check_finite, Kernel, Result, UuplError};
 
+/// The fitted additive share stays within `[MIX_MIN, 1 - MIX_MIN]` (its logit within
+/// about +-6.9), so that it remains a fitted parameter.
+pub const MIX_MIN: f64 = 1e-3;
+
+/// The scale of the normal prior on `logit w` in the evidence fit (centred at `w = 1/2`):
+/// shares between 0.05 and 0.95 within two standard deviations.
+pub const MIX_PRIOR_SCALE: f64 = 1.5;
+
 /// The kernel of a typed feature space: a stationary kernel `k = v phi(r^2)` ([`Rbf`](crate::Rbf) or
 /// [`Matern`](crate::Matern), isotropic or ARD) over the ordered coordinates, times one
 /// exchangeable factor per categorical coordinate whose choices differ:
@@ -46,6 +54,9 @@ pub struct Mixed<K> {
     rho: Vec<f64>,
     /// `d rho / d ln l`, per lengthscale.
     drho: Vec<f64>,
+    /// The additive share `w` in `[0, 1]` ([`with_mix`](Mixed::with_mix)); 0 is the
+    /// product kernel.
+    mix: f64,
 }
 
 impl<K: Kernel> Mixed<K> {
@@ -93,7 +104,91 @@ impl<K: Kernel> Mixed<K> {
             inv_l2,
             rho,
             drho,
+            mix: 0.0,
         })
+    }
+
+    /// The same kernel with additive share `w` in `[0, 1]`:
+    /// `k = v [(1 - w) phi P + w (phi + P) / 2]`, with `phi` the ordered coordinates'
+    /// correlation and `P` the product of the categorical factors (see [`Mixed`]). `w = 0`
+    /// is the product kernel; `w > 0` adds a function of the ordered features shared by
+    /// every choice and an effect of the choices that does not depend on the ordered
+    /// features (BoTorch's `k_ord + k_cat + k_ord k_cat`, with its two scales tied so that
+    /// `k(x, x) = v`). Without categorical coordinates `w` has no effect.
+    ///
+    /// A share strictly between 0 and 1 is fitted by the evidence with the lengthscales
+    /// (as `logit w`, [`Kernel::shape_parameters`], under a normal prior of scale
+    /// [`MIX_PRIOR_SCALE`]); `w = 0` and `w = 1` are kept as they are. The typed model's
+    /// default is the product (`w = 0`): `docs/space.md` has the measurement that kept it.
+    ///
+    /// ```
+    /// use uupl_core::{Kernel, Mixed, Rbf};
+    /// let k = Mixed::new(Rbf::ard_from_lengthscales(&[1.0, 0.5])?, &[false, true])?;
+    /// let add = k.with_mix(0.5)?;
+    /// let (phi, rho) = ((-0.5f64).exp(), (-2.0f64).exp());
+    /// let v = add.eval(&[0.0, 2.0], &[1.0, 0.0]);
+    /// assert!((v - (0.5 * phi * rho + 0.25 * (phi + rho))).abs() < 1e-15);
+    /// assert_eq!(add.shape_parameters(), vec![0.0]); // logit 1/2, fitted
+    /// assert!(k.shape_parameters().is_empty());      // the product is kept
+    /// assert!(k.with_mix(1.5).is_err());
+    /// # Ok::<(), uupl_core::UuplError>(())
+    /// ```
+    pub fn with_mix(&self, w: f64) -> Result<Self> {
+        if !(0.0..=1.0).contains(&w) {
+            return Err(UuplError::InvalidParameter {
+                name: "mix",
+                reason: format!("a mixed kernel's additive share is in [0, 1], got {w}"),
+            });
+        }
+        let mut out = self.clone();
+        out.mix = w;
+        Ok(out)
+    }
+
+    /// Whether the evidence fit moves the additive share: `0 < w < 1` and some
+    /// coordinate categorical.
+    fn fits_mix(&self) -> bool {
+        self.mix > 0.0 && self.mix < 1.0 && self.categorical.iter().any(|&c| c)
+    }
+
+    /// The additive share `w` ([`with_mix`](Mixed::with_mix)).
+    #[must_use]
+    pub fn mix(&self) -> f64 {
+        self.mix
+    }
+
+    /// The weight of `phi P` and of `phi` and `P` alone: `(1 - w, w / 2)`, or `(1, 0)`
+    /// without categorical coordinates (where `P = 1` and the sum would be a constant).
+    #[inline]
+    fn weights(&self) -> (f64, f64) {
+        if self.mix == 0.0 || !self.categorical.iter().any(|&c| c) {
+            (1.0, 0.0)
+        } else {
+            (1.0 - self.mix, 0.5 * self.mix)
+        }
+    }
+
+    /// `k` from the ordered correlation `phi` and the categorical product `prod`.
+    #[inline]
+    fn combine(&self, phi: f64, prod: f64) -> f64 {
+        let (wp, wa) = self.weights();
+        if wa == 0.0 {
+            self.base.variance() * phi * prod
+        } else {
+            self.base.variance() * (wp * phi * prod + wa * (phi + prod))
+        }
+    }
+
+    /// `d k / d w` at `(a, b)`: `v [(phi + P) / 2 - phi P]` (0 without categorical
+    /// coordinates), what the evidence fit of `w` contracts with its sensitivity.
+    #[must_use]
+    pub fn mix_derivative(&self, a: &[f64], b: &[f64]) -> f64 {
+        if !self.categorical.iter().any(|&c| c) {
+            return 0.0;
+        }
+        let (r2, prod, _) = self.parts(a, b);
+        let phi = self.base.correlation_at(r2);
+        self.base.variance() * (0.5 * (phi + prod) - phi * prod)
     }
 
     /// The base kernel (its lengthscales are also the categorical ones).
@@ -139,16 +234,21 @@ impl<K: Kernel> Mixed<K> {
 impl<K: Kernel> Kernel for Mixed<K> {
     fn eval(&self, a: &[f64], b: &[f64]) -> f64 {
         let (r2, prod, _) = self.parts(a, b);
-        self.base.variance() * self.base.correlation_at(r2) * prod
+        self.combine(self.base.correlation_at(r2), prod)
     }
 
     fn eval_with_gradient(&self, a: &[f64], b: &[f64], grad: &mut [f64]) -> f64 {
         let (r2, prod, _) = self.parts(a, b);
-        let ordered = self.base.variance() * self.base.correlation_at(r2);
-        let value = ordered * prod;
-        // ordered coordinates: d k / d ln l_j = s (a_j - b_j)^2 / l_j^2 times the choices'
-        // factor; nothing when that is 0 (at distances whose squares may overflow)
-        let slope = self.base.radial_slope(ordered, r2).unwrap_or(0.0) * prod;
+        let phi = self.base.correlation_at(r2);
+        let ordered = self.base.variance() * phi;
+        let value = self.combine(phi, prod);
+        let (wp, wa) = self.weights();
+        // ordered coordinates: d k / d ln l_j = s (a_j - b_j)^2 / l_j^2 times what
+        // multiplies phi ((1 - w) P + w / 2); nothing when that is 0 (at distances whose
+        // squares may overflow)
+        let slope = self.base.radial_slope(ordered, r2).unwrap_or(0.0) * (wp * prod + wa);
+        // what multiplies P: v ((1 - w) phi + w / 2)
+        let cat_factor = self.base.variance() * (wp * phi + wa);
         let differing: Vec<usize> = (0..a.len())
             .filter(|&j| self.is_categorical(j) && a[j] != b[j])
             .collect();
@@ -168,7 +268,7 @@ impl<K: Kernel> Kernel for Mixed<K> {
                 .filter(|&&o| o != c)
                 .map(|&o| self.rho[self.slot(o)])
                 .product();
-            grad[self.slot(c)] += ordered * others * self.drho[self.slot(c)];
+            grad[self.slot(c)] += cat_factor * others * self.drho[self.slot(c)];
         }
         value
     }
@@ -195,16 +295,22 @@ impl<K: Kernel> Kernel for Mixed<K> {
 
     fn eval_and_sq_dist(&self, a: &[f64], b: &[f64]) -> (f64, f64) {
         let (r2, prod, cat) = self.parts(a, b);
-        (
-            self.base.variance() * self.base.correlation_at(r2) * prod,
-            r2 + cat,
-        )
+        (self.combine(self.base.correlation_at(r2), prod), r2 + cat)
     }
 
     /// The base kernel's correlation at squared distance `r2`: along one ordered
     /// coordinate, or across one categorical coordinate at `r2 = 1 / l_c^2`.
+    ///
+    /// With an additive share `w` that is `(1 - w / 2) phi(r2) + w / 2`, the same along
+    /// either kind of coordinate.
     fn correlation_at(&self, r2: f64) -> f64 {
-        self.base.correlation_at(r2)
+        let (wp, wa) = self.weights();
+        let phi = self.base.correlation_at(r2);
+        if wa == 0.0 {
+            phi
+        } else {
+            (wp + wa) * phi + wa
+        }
     }
 
     fn log_lengthscales(&self) -> Vec<f64> {
@@ -212,18 +318,19 @@ impl<K: Kernel> Kernel for Mixed<K> {
     }
 
     fn with_log_lengthscales(&self, log_l: &[f64]) -> Result<Self> {
-        Mixed::new(self.base.with_log_lengthscales(log_l)?, &self.categorical)
+        Mixed::new(self.base.with_log_lengthscales(log_l)?, &self.categorical)?.with_mix(self.mix)
     }
 
     fn with_signal_variance(&self, variance: f64) -> Result<Self> {
-        Mixed::new(self.base.with_signal_variance(variance)?, &self.categorical)
+        Mixed::new(self.base.with_signal_variance(variance)?, &self.categorical)?.with_mix(self.mix)
     }
 
     fn with_ard_lengthscales(&self, lengthscales: &[f64]) -> Result<Self> {
         Mixed::new(
             self.base.with_ard_lengthscales(lengthscales)?,
             &self.categorical,
-        )
+        )?
+        .with_mix(self.mix)
     }
 
     fn kind(&self) -> String {
@@ -231,7 +338,7 @@ impl<K: Kernel> Kernel for Mixed<K> {
     }
 
     fn validate(&self) -> Result<()> {
-        let again = Mixed::new(self.base.clone(), &self.categorical)?;
+        let again = Mixed::new(self.base.clone(), &self.categorical)?.with_mix(self.mix)?;
         if again.inv_l2 != self.inv_l2 {
             return Err(UuplError::InvalidParameter {
                 name: "kernel",
@@ -245,14 +352,53 @@ impl<K: Kernel> Kernel for Mixed<K> {
         &self.categorical
     }
 
+    /// `[logit w]` of the additive share when `0 < w < 1` and some coordinate is
+    /// categorical; empty otherwise (`w = 0`, the product kernel, and `w = 1` are kept).
+    fn shape_parameters(&self) -> Vec<f64> {
+        if self.fits_mix() {
+            vec![(self.mix / (1.0 - self.mix)).ln()]
+        } else {
+            Vec::new()
+        }
+    }
+
+    fn with_shape_parameters(&self, shape: &[f64]) -> Result<Self> {
+        let expected = usize::from(self.fits_mix());
+        if shape.len() != expected {
+            return Err(UuplError::DimensionMismatch {
+                what: "shape parameters",
+                expected,
+                got: shape.len(),
+            });
+        }
+        match shape.first() {
+            None => Ok(self.clone()),
+            Some(&t) => {
+                check_finite("logit of the additive share", &[t])?;
+                // kept strictly inside (0, 1), where it stays fitted
+                let w = (1.0 / (1.0 + (-t).exp())).clamp(MIX_MIN, 1.0 - MIX_MIN);
+                self.with_mix(w)
+            }
+        }
+    }
+
+    /// `d k / d logit w = w (1 - w) d k / d w`.
+    fn shape_gradient(&self, a: &[f64], b: &[f64], grad: &mut [f64]) {
+        if self.fits_mix() {
+            grad[0] += self.mix * (1.0 - self.mix) * self.mix_derivative(a, b);
+        }
+    }
+
     fn with_categorical(&self, categorical: &[bool]) -> Result<Self> {
-        Mixed::new(self.base.clone(), categorical)
+        Mixed::new(self.base.clone(), categorical)?.with_mix(self.mix)
     }
 }
 
 #[cfg(feature = "serde")]
 mod serde_impl {
-    //! `{"kind": "mixed", "base": <kernel>, "categorical": [...]}`, the tag written by the
+    //! `{"kind": "mixed", "base": <kernel>, "categorical": [...], "mix": w}` (`mix` written
+    //! only when it is not 0, and read as 0 when absent, so files of the product kernel
+    //! are unchanged), the tag written by the
     //! kernel itself (an [`AnyKernel`](crate::AnyKernel) and a `Mixed<Rbf>` file look
     //! alike) and optional on reading (an `AnyKernel` reads it first); the derived values
     //! are recomputed on reading (and the whole checked by [`Mixed::new`]).
@@ -264,6 +410,13 @@ mod serde_impl {
         kind: &'static str,
         base: &'a K,
         categorical: &'a [bool],
+        #[serde(skip_serializing_if = "is_zero")]
+        mix: f64,
+    }
+
+    #[allow(clippy::trivially_copy_pass_by_ref)]
+    fn is_zero(w: &f64) -> bool {
+        *w == 0.0
     }
 
     #[derive(Deserialize)]
@@ -273,6 +426,9 @@ mod serde_impl {
         kind: Option<String>,
         base: K,
         categorical: Vec<bool>,
+        /// Absent in files written before the additive share existed: the product kernel.
+        #[serde(default)]
+        mix: f64,
     }
 
     impl<K: Kernel + Serialize> Serialize for Mixed<K> {
@@ -281,6 +437,7 @@ mod serde_impl {
                 kind: "mixed",
                 base: &self.base,
                 categorical: &self.categorical,
+                mix: self.mix,
             }
             .serialize(s)
         }
@@ -294,7 +451,9 @@ mod serde_impl {
                     "a mixed kernel's kind is \"mixed\", got {kind:?}"
                 )));
             }
-            Mixed::new(f.base, &f.categorical).map_err(serde::de::Error::custom)
+            Mixed::new(f.base, &f.categorical)
+                .and_then(|k| k.with_mix(f.mix))
+                .map_err(serde::de::Error::custom)
         }
     }
 }
@@ -352,7 +511,17 @@ mod tests {
                 Matern::new(Nu::FiveHalves, 0.7).unwrap().into(),
             ];
             for b in bases {
-                out.push((b.with_categorical(&mask).unwrap(), mask.clone()));
+                let k = b.with_categorical(&mask).unwrap();
+                // the product, a fitted additive share and the fully additive kernel
+                for w in [0.0, 0.35, 1.0] {
+                    let AnyKernel::Mixed(m) = &k else {
+                        unreachable!("a flagged coordinate makes a mixed kernel")
+                    };
+                    out.push((
+                        AnyKernel::Mixed(Box::new(m.with_mix(w).unwrap())),
+                        mask.clone(),
+                    ));
+                }
             }
         }
         out
@@ -371,6 +540,64 @@ mod tests {
                 check_kernel_contract_on(&k, d, &points(&mask, 16, seed));
             }
         }
+    }
+
+    /// The additive share: `d k / d logit w` against central differences on random
+    /// choices, the formula, and its range.
+    #[test]
+    fn the_additive_share_is_the_formula_and_its_gradient_matches_differences() {
+        for (k, mask) in mixed_kernels() {
+            let AnyKernel::Mixed(m) = &k else {
+                unreachable!()
+            };
+            let t = m.shape_parameters();
+            let pts = points(&mask, 10, 3);
+            if !(m.mix() > 0.0 && m.mix() < 1.0) {
+                assert!(t.is_empty(), "w = {} is kept", m.mix());
+                assert!(m.with_shape_parameters(&[0.0]).is_err());
+                continue;
+            }
+            assert_eq!(t.len(), 1);
+            let (kp, km) = (
+                m.with_shape_parameters(&[t[0] + 1e-5]).unwrap(),
+                m.with_shape_parameters(&[t[0] - 1e-5]).unwrap(),
+            );
+            for a in &pts {
+                for b in &pts {
+                    let mut g = [0.0];
+                    m.shape_gradient(a, b, &mut g);
+                    let fd = (kp.eval(a, b) - km.eval(a, b)) / 2e-5;
+                    assert!((g[0] - fd).abs() < 1e-8 * (1.0 + fd.abs()), "{g:?} vs {fd}");
+                    // k = v [(1 - w) phi P + w (phi + P) / 2] from the product kernel's parts
+                    let product = m.with_mix(0.0).unwrap();
+                    let additive = m.with_mix(1.0).unwrap();
+                    let w = m.mix();
+                    let want = (1.0 - w) * product.eval(a, b) + w * additive.eval(a, b);
+                    assert!((m.eval(a, b) - want).abs() < 1e-14 * (1.0 + want.abs()));
+                }
+            }
+            // the share round-trips through its logit and keeps away from 0 and 1
+            let back = m.with_shape_parameters(&t).unwrap();
+            assert!((back.mix() - m.mix()).abs() < 1e-14);
+            assert!(m.with_shape_parameters(&[1e3]).unwrap().mix() < 1.0);
+            assert!(m.with_shape_parameters(&[f64::NAN]).is_err());
+            assert!(m.with_shape_parameters(&[]).is_err());
+        }
+        let rbf = Rbf::from_lengthscale(1.0).unwrap();
+        let m = Mixed::new(rbf.clone(), &[false, true]).unwrap();
+        for bad in [-0.1, 1.1, f64::NAN] {
+            assert!(m.with_mix(bad).is_err(), "{bad}");
+        }
+        // without categorical coordinates the share changes nothing and is not fitted
+        let plain = Mixed::new(rbf.clone(), &[false, false])
+            .unwrap()
+            .with_mix(0.5)
+            .unwrap();
+        assert!(plain.shape_parameters().is_empty());
+        assert_eq!(
+            plain.eval(&[0.1, 0.2], &[0.7, 0.3]),
+            rbf.eval(&[0.1, 0.2], &[0.7, 0.3])
+        );
     }
 
     #[test]
@@ -492,7 +719,19 @@ mod tests {
             let back: AnyKernel = serde_json::from_str(&s).unwrap();
             assert_eq!(back, k);
         }
+        // a file of the product kernel has no "mix" (as before the share existed) and
+        // reads as the product; a share is written and read back
+        let old = r#"{"kind":"mixed","base":{"kind":"rbf","variance":1.0,"scales":{"isotropic":1.0}},"categorical":[false,true]}"#;
+        let k: AnyKernel = serde_json::from_str(old).unwrap();
+        let AnyKernel::Mixed(m) = &k else {
+            unreachable!()
+        };
+        assert_eq!(m.mix(), 0.0);
+        assert_eq!(serde_json::to_string(&k).unwrap(), old);
+        let with = serde_json::to_string(&m.with_mix(0.25).unwrap()).unwrap();
+        assert!(with.ends_with(r#""mix":0.25}"#), "{with}");
         for bad in [
+            r#"{"kind":"mixed","base":{"kind":"rbf","variance":1.0,"scales":{"isotropic":1.0}},"categorical":[true],"mix":1.5}"#,
             r#"{"kind":"mixed","base":{"kind":"rbf","variance":1.0,"scales":{"ard":[1.0]}},"categorical":[false,true]}"#,
             r#"{"kind":"mixed","base":{"kind":"mixed","base":{"kind":"rbf","variance":1.0,"scales":{"isotropic":1.0}},"categorical":[]},"categorical":[true]}"#,
             r#"{"kind":"mixed","base":{"kind":"rbf","variance":1.0,"scales":{"isotropic":1.0}},"categorical":[true],"x":1}"#,

@@ -17,6 +17,15 @@ pub(crate) struct EvidenceWithGradient {
     /// `d ln Z / d ln v` of the kernel's prior variance: every kernel value scales with
     /// `v`, so it is the sensitivity contracted with the covariance itself.
     pub variance_slope: f64,
+    /// `d ln Z / d t` of the kernel's [`shape_parameters`](Kernel::shape_parameters).
+    pub shape_slope: Vec<f64>,
+}
+
+/// Splits a gradient of [`gradient_from_point_sensitivity`](PreferenceModel::gradient_from_point_sensitivity)
+/// into its log-lengthscale and shape-parameter parts.
+fn split(mut grad: Vec<f64>, np: usize) -> (Vec<f64>, Vec<f64>) {
+    let shape = grad.split_off(np.min(grad.len()));
+    (grad, shape)
 }
 
 /// `sum_ij a_ij b_ij` of two matrices of the same shape.
@@ -48,18 +57,18 @@ impl<K: Kernel> PreferenceModel<K> {
         Ok(self.laplace_gradients()?.0)
     }
 
-    /// The Laplace evidence's `(d ln Z / d ln l, d ln Z / d ln v)`.
-    pub(super) fn laplace_gradients(&self) -> Result<(Vec<f64>, f64)> {
+    /// The Laplace evidence's `(d ln Z / d ln l, d ln Z / d ln v, d ln Z / d t)` (`t`
+    /// the kernel's shape parameters).
+    pub(super) fn laplace_gradients(&self) -> Result<(Vec<f64>, f64, Vec<f64>)> {
         self.ensure_fitted()?;
         let np = self.kernel.log_lengthscales().len();
+        let ns = self.kernel.shape_parameters().len();
         let Some((c, state)) = self.pair_view()? else {
-            return Ok((vec![0.0; np], 0.0));
+            return Ok((vec![0.0; np], 0.0, vec![0.0; ns]));
         };
         let sens = laplace::evidence_sensitivity(&self.problem_with(&c, SolverSpace::Pair), &state);
-        Ok((
-            self.gradient_from_sensitivity(&sens, None),
-            frobenius(&sens, &c),
-        ))
+        let (grad, shape) = split(self.gradient_from_sensitivity(&sens, None), np);
+        Ok((grad, frobenius(&sens, &c), shape))
     }
 
     /// The evidence of the answers under `approximation`: Laplace (what
@@ -118,24 +127,26 @@ impl<K: Kernel> PreferenceModel<K> {
     ) -> Result<EvidenceWithGradient> {
         match approximation {
             EvidenceApproximation::Laplace => {
-                let (gradient, variance_slope) = self.laplace_gradients()?;
+                let (gradient, variance_slope, shape_slope) = self.laplace_gradients()?;
                 Ok(EvidenceWithGradient {
                     log_evidence: self.log_evidence()?,
                     gradient,
                     sites: Vec::new(),
                     noise_slope: None,
                     variance_slope,
+                    shape_slope,
                 })
             }
             EvidenceApproximation::Ep => {
+                let np = self.kernel.log_lengthscales().len();
                 if self.pairs.is_empty() {
-                    let np = self.kernel.log_lengthscales().len();
                     return Ok(EvidenceWithGradient {
                         log_evidence: 0.0,
                         gradient: vec![0.0; np],
                         sites: Vec::new(),
                         noise_slope: Some(0.0),
                         variance_slope: 0.0,
+                        shape_slope: vec![0.0; self.kernel.shape_parameters().len()],
                     });
                 }
                 if self.solver_space() == SolverSpace::Point && self.k.nrows() == self.store.len() {
@@ -148,13 +159,17 @@ impl<K: Kernel> PreferenceModel<K> {
                         &self.likelihood,
                         warm,
                     )?;
-                    let grad = self.gradient_from_point_sensitivity(
-                        &e.sensitivity,
-                        point_kernel.or(Some(&self.k)),
+                    let (grad, shape_slope) = split(
+                        self.gradient_from_point_sensitivity(
+                            &e.sensitivity,
+                            point_kernel.or(Some(&self.k)),
+                        ),
+                        np,
                     );
                     return Ok(EvidenceWithGradient {
                         log_evidence: e.log_evidence,
                         gradient: grad,
+                        shape_slope,
                         variance_slope: frobenius(&e.sensitivity, &self.k),
                         sites: e.sites,
                         noise_slope: Some(self.answer_noise * e.scale_slope),
@@ -173,10 +188,14 @@ impl<K: Kernel> PreferenceModel<K> {
                         &own
                     }
                 };
-                let grad = self.gradient_from_sensitivity(&e.sensitivity, Some(point_kernel));
+                let (grad, shape_slope) = split(
+                    self.gradient_from_sensitivity(&e.sensitivity, Some(point_kernel)),
+                    np,
+                );
                 Ok(EvidenceWithGradient {
                     log_evidence: e.log_evidence,
                     gradient: grad,
+                    shape_slope,
                     variance_slope: frobenius(&e.sensitivity, &c),
                     sites: e.sites,
                     noise_slope: Some(self.answer_noise * e.scale_slope),
@@ -204,8 +223,9 @@ impl<K: Kernel> PreferenceModel<K> {
         sites
     }
 
-    /// `d ln Z / d ln l` from a pair-space sensitivity `M` (`d ln Z = sum M_pq dC_pq`);
-    /// kernel values come from `point_kernel` when given (no exponentials).
+    /// `d ln Z / d ln l`, then `d ln Z / d t` of the kernel's shape parameters, from a
+    /// pair-space sensitivity `M` (`d ln Z = sum M_pq dC_pq`); kernel values come from
+    /// `point_kernel` when given (no exponentials).
     pub(super) fn gradient_from_sensitivity(
         &self,
         sens: &Mat<f64>,
@@ -234,23 +254,25 @@ impl<K: Kernel> PreferenceModel<K> {
         self.gradient_from_point_sensitivity(&qm, point_kernel)
     }
 
-    /// `d ln Z / d ln l` from a symmetric point-space sensitivity `Q` (`d ln Z = sum
-    /// Q_ab dK_ab`; every sensitivity here is symmetric, and so is `A^T M A` of a symmetric
-    /// pair-space one): each off-diagonal entry of the lower triangle counts twice.
+    /// `d ln Z / d ln l`, then `d ln Z / d t` of the kernel's shape parameters, from a
+    /// symmetric point-space sensitivity `Q` (`d ln Z = sum Q_ab dK_ab`; every
+    /// sensitivity here is symmetric, and so is `A^T M A` of a symmetric pair-space
+    /// one): each off-diagonal entry of the lower triangle counts twice.
     pub(super) fn gradient_from_point_sensitivity(
         &self,
         qm: &Mat<f64>,
         point_kernel: Option<&Mat<f64>>,
     ) -> Vec<f64> {
         let np = self.kernel.log_lengthscales().len();
+        let ns = self.kernel.shape_parameters().len();
         let npts = self.store.len();
         let kernel = &self.kernel;
-        let radial = kernel.radial_slope(1.0, 1.0).is_some() && self.spread_is_finite();
+        let radial = ns == 0 && kernel.radial_slope(1.0, 1.0).is_some() && self.spread_is_finite();
         if let Some(k) = point_kernel.filter(|_| radial) {
             return self.radial_gradient(qm, k);
         }
-        let mut grad = vec![0.0; np];
-        let mut dk = vec![0.0; np];
+        let mut grad = vec![0.0; np + ns];
+        let mut dk = vec![0.0; np + ns];
         for b in 0..npts {
             let xb = self.store.get(b);
             // the lower triangle down its columns (reading across rows misses the cache)
@@ -263,10 +285,13 @@ impl<K: Kernel> PreferenceModel<K> {
                 dk.iter_mut().for_each(|x| *x = 0.0);
                 let xa = self.store.get(a);
                 match point_kernel {
-                    Some(k) => kernel.gradient_from_value(xa, xb, k[(a, b)], &mut dk),
+                    Some(k) => kernel.gradient_from_value(xa, xb, k[(a, b)], &mut dk[..np]),
                     None => {
-                        kernel.eval_with_gradient(xa, xb, &mut dk);
+                        kernel.eval_with_gradient(xa, xb, &mut dk[..np]);
                     }
+                }
+                if ns > 0 {
+                    kernel.shape_gradient(xa, xb, &mut dk[np..]);
                 }
                 for (g, d) in grad.iter_mut().zip(&dk) {
                     *g += w * d;

@@ -39,6 +39,10 @@ pub(crate) fn fit<K: Kernel>(
     let mut theta0 = model.kernel().log_lengthscales();
     theta0.extend(warm_noise);
     theta0.extend(warm_variance);
+    // the kernel's shape parameters (a mixed kernel's logit w): warm from the model's,
+    // restarts from the prior's centre (w = 1/2)
+    let warm_shape = model.kernel().shape_parameters();
+    theta0.extend(&warm_shape);
     let (log_widths, dim) = log_widths(model);
     let mut starts = vec![theta0.clone()];
     let centre = opts.prior.unwrap_or_default().mean(dim);
@@ -60,6 +64,7 @@ pub(crate) fn fit<K: Kernel>(
             .collect();
         start.extend(restart_noise);
         start.extend(restart_variance);
+        start.extend(std::iter::repeat_n(0.0, warm_shape.len()));
         // a restart where a start already is (a model still at the prior's centre, as
         // every first fit is) would repeat that run exactly: skip it
         if !starts.iter().any(|s| same_start(s, &start)) {
@@ -113,6 +118,10 @@ pub(crate) fn fit<K: Kernel>(
     }
     if let (Some(p), Some(i)) = (objective.variance, objective.variance_index()) {
         log_prior += p.log_density(clamped[i]).0;
+    }
+    let i0 = objective.shape_index();
+    for t in &clamped[i0..i0 + objective.shape] {
+        log_prior += Objective::<K>::shape_log_prior(*t).0;
     }
     Ok(HyperparameterReport {
         lengthscales: clamped[..n].iter().map(|t| t.exp()).collect(),

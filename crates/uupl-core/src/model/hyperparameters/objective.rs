@@ -31,7 +31,9 @@ pub(super) type Evaluation = (Vec<f64>, f64, Vec<f64>);
 /// The objective `-(ln Z + ln p)` on a working copy of the model, over `theta`: the
 /// log-lengthscales, then (when the answer noise is fitted) `s = sigma / sd`, the noise in
 /// prior standard deviations (the evidence is even in `s`, so its sign does not matter),
-/// then (when the variance is fitted) `ln v`.
+/// then (when the variance is fitted) `ln v`, then the kernel's
+/// [`shape_parameters`](Kernel::shape_parameters) (the mixed kernel's `logit w`, under a
+/// normal prior of scale [`MIX_PRIOR_SCALE`](crate::kernel::MIX_PRIOR_SCALE)).
 pub(super) struct Objective<K: Kernel> {
     pub(super) model: RefCell<PreferenceModel<K>>,
     pub(super) base: K,
@@ -45,6 +47,8 @@ pub(super) struct Objective<K: Kernel> {
     pub(super) variance: Option<VariancePrior>,
     /// The kernel's prior standard deviation (the unit of `s`).
     pub(super) sd: f64,
+    /// The number of the kernel's shape parameters (the last entries of `theta`).
+    pub(super) shape: usize,
     pub(super) approximation: EvidenceApproximation,
     /// EP site parameters of the last evaluation (warm start of the next).
     pub(super) sites: RefCell<Vec<(f64, f64)>>,
@@ -61,6 +65,7 @@ impl<K: Kernel> Objective<K> {
         let base = model.kernel().clone();
         let (log_widths, dim) = log_widths(model);
         let sd = base.variance().sqrt();
+        let shape = base.shape_parameters().len();
         Objective {
             model: RefCell::new(model.clone()),
             base,
@@ -70,6 +75,7 @@ impl<K: Kernel> Objective<K> {
             noise: opts.noise_prior_for(model.answer_facts()),
             variance: opts.variance.prior_for(model.answer_facts()),
             sd,
+            shape,
             approximation: opts.approximation,
             sites: RefCell::new(Vec::new()),
             evaluations: RefCell::new(0),
@@ -89,15 +95,33 @@ impl<K: Kernel> Objective<K> {
             .map(|_| self.lengthscales() + usize::from(self.noise.is_some()))
     }
 
+    /// The index of the first shape parameter in `theta`.
+    pub(super) fn shape_index(&self) -> usize {
+        self.lengthscales()
+            + usize::from(self.noise.is_some())
+            + usize::from(self.variance.is_some())
+    }
+
     /// The kernel at (clamped) `theta`.
     pub(super) fn kernel_at(&self, clamped: &[f64]) -> Result<K> {
         let kernel = self
             .base
             .with_log_lengthscales(&clamped[..self.lengthscales()])?;
-        match self.variance_index() {
-            Some(i) => kernel.with_signal_variance(clamped[i].exp()),
-            None => Ok(kernel),
+        let kernel = match self.variance_index() {
+            Some(i) => kernel.with_signal_variance(clamped[i].exp())?,
+            None => kernel,
+        };
+        if self.shape == 0 {
+            return Ok(kernel);
         }
+        let i = self.shape_index();
+        kernel.with_shape_parameters(&clamped[i..i + self.shape])
+    }
+
+    /// `ln p` of the shape parameters `t` and its gradient.
+    pub(super) fn shape_log_prior(t: f64) -> (f64, f64) {
+        let s2 = crate::kernel::MIX_PRIOR_SCALE * crate::kernel::MIX_PRIOR_SCALE;
+        (-0.5 * t * t / s2, -t / s2)
     }
 
     /// The fitted answer noise `sigma` at `theta` (the model's own when not fitted).
@@ -121,6 +145,13 @@ impl<K: Kernel> Objective<K> {
         if let Some(i) = self.variance_index() {
             out.push(theta[i].clamp(VARIANCE_LOG_RANGE.0, VARIANCE_LOG_RANGE.1));
         }
+        let limit = ((1.0 - crate::kernel::MIX_MIN) / crate::kernel::MIX_MIN).ln();
+        let i = self.shape_index();
+        out.extend(
+            theta[i..i + self.shape]
+                .iter()
+                .map(|t| t.clamp(-limit, limit)),
+        );
         out
     }
 
@@ -152,7 +183,7 @@ impl<K: Kernel> Objective<K> {
         let clamped = self.clamped(theta);
         let kernel = self.kernel_at(&clamped)?;
         *self.evaluations.borrow_mut() += 1;
-        let (ln_z, grad_z, noise_grad, variance_grad) = {
+        let (ln_z, grad_z, noise_grad, variance_grad, shape_grad) = {
             let mut m = self.model.borrow_mut();
             if let Some(sigma) = self.sigma(&clamped) {
                 m.set_answer_noise_unfitted(sigma);
@@ -169,7 +200,13 @@ impl<K: Kernel> Objective<K> {
                 }
             };
             *self.sites.borrow_mut() = e.sites;
-            (e.log_evidence, e.gradient, e.noise_slope, e.variance_slope)
+            (
+                e.log_evidence,
+                e.gradient,
+                e.noise_slope,
+                e.variance_slope,
+                e.shape_slope,
+            )
         };
         let mut value = ln_z;
         let mut grad = grad_z;
@@ -204,6 +241,19 @@ impl<K: Kernel> Objective<K> {
             let (lp, dp) = prior.log_density(clamped[i]);
             value += lp;
             let mut g = variance_grad + dp;
+            let excess = theta[i] - clamped[i];
+            if excess != 0.0 {
+                value -= PENALTY * excess * excess;
+                g = -2.0 * PENALTY * excess;
+            }
+            grad.push(g);
+        }
+        let i0 = self.shape_index();
+        for (j, dz) in shape_grad.iter().enumerate().take(self.shape) {
+            let i = i0 + j;
+            let (lp, dp) = Self::shape_log_prior(clamped[i]);
+            value += lp;
+            let mut g = dz + dp;
             let excess = theta[i] - clamped[i];
             if excess != 0.0 {
                 value -= PENALTY * excess * excess;
@@ -378,6 +428,75 @@ pub(super) fn noise_starts<K: Kernel>(
 #[cfg(test)]
 mod tests {
     use super::first_step_scale;
+    use super::*;
+    use crate::{Level, Mixed, Rbf, UncertaintyLevels};
+
+    /// The fit's gradient in a mixed kernel's `logit w` (the evidence's shape slope plus
+    /// its prior) matches central differences of the fit's objective, under both
+    /// evidence approximations, with the lengthscales and the variance around it.
+    #[test]
+    fn the_additive_share_gradient_matches_finite_differences() {
+        let kernel = Mixed::new(
+            Rbf::ard_from_lengthscales(&[0.6, 0.9, 1.2]).unwrap(),
+            &[false, true, true],
+        )
+        .unwrap()
+        .with_mix(0.3)
+        .unwrap();
+        assert_eq!(kernel.shape_parameters().len(), 1);
+        let mut m = PreferenceModel::new(
+            kernel,
+            UncertaintyLevels::new([0.3, 0.6, 1.0, 2.0]).unwrap(),
+        );
+        let pts: Vec<[f64; 3]> = (0..14)
+            .map(|i| {
+                let x = f64::from(i) / 13.0;
+                [x, f64::from(i % 3), f64::from((i * 7) % 4)]
+            })
+            .collect();
+        for i in 0..pts.len() {
+            let (a, b) = (pts[i], pts[(i * 5 + 3) % pts.len()]);
+            if a == b {
+                continue;
+            }
+            let level = [Level::VeryConfident, Level::Confident, Level::Uncertain][i % 3];
+            let u = |p: [f64; 3]| p[0] + 0.5 * p[1] - 0.3 * p[2];
+            if u(a) >= u(b) {
+                m.add(&a, &b, level).unwrap();
+            } else {
+                m.add(&b, &a, level).unwrap();
+            }
+        }
+        for approximation in [EvidenceApproximation::Laplace, EvidenceApproximation::Ep] {
+            let opts = HyperparameterOptions {
+                approximation,
+                ..HyperparameterOptions::default()
+            };
+            let obj = Objective::new(&m, &opts);
+            let mut theta = m.kernel().log_lengthscales();
+            theta.extend(std::iter::repeat_n(0.1, usize::from(obj.noise.is_some())));
+            if obj.variance.is_some() {
+                theta.push(m.kernel().variance().ln());
+            }
+            theta.push(-0.4);
+            let i = obj.shape_index();
+            assert_eq!(i + 1, theta.len());
+            let (_, g) = obj.evaluate(&theta).unwrap();
+            let h = 1e-5;
+            let (mut tp, mut tm) = (theta.clone(), theta.clone());
+            tp[i] += h;
+            tm[i] -= h;
+            let fd = (obj.evaluate(&tp).unwrap().0 - obj.evaluate(&tm).unwrap().0) / (2.0 * h);
+            assert!(
+                (g[i] - fd).abs() < 1e-4 * (1.0 + fd.abs()),
+                "{approximation:?}: d cost / d logit w = {} but finite differences give {fd}",
+                g[i]
+            );
+            // the fitted kernel carries the share at theta
+            let k = obj.kernel_at(&obj.clamped(&theta)).unwrap();
+            assert!((k.mix() - 1.0 / (1.0 + 0.4f64.exp())).abs() < 1e-12);
+        }
+    }
 
     #[test]
     fn the_first_step_is_about_one_log_unit_and_the_scaling_is_exact() {

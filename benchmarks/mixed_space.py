@@ -2,25 +2,33 @@
 
 What is measured
 ----------------
-Each trial draws a utility on a space of two continuous features, one binary and one
-categorical feature of four choices (``FEATURES``), a simulated person answers 40
+Each trial draws a utility of one family (``--family``), a simulated person answers 40
 pairwise queries (``--queries``) about it, and each method is scored on 1000 uniform
 random points of the space (held out: drawn from a stream the queries never see):
 
 * ``r``: Pearson correlation between the posterior mean and the true utility at those
   points;
-* ``binary`` / ``choice``: whether the method's best point has the binary feature's and
-  the categorical feature's value of the true best point (found by enumerating the
-  discrete values and a 41 x 41 grid of the continuous ones);
+* ``right <feature>``: whether the method's best point has the discrete feature's value
+  of the true best point (found by enumerating the discrete values and a grid of the
+  continuous ones: 41 x 41 in 2-D, 17^3 in 3-D);
 * ``regret``: ``(u_max - u(x_hat)) / (u_max - u_min)`` of the method's best point
   ``x_hat`` (0 = the true best).
 
-The utility of trial ``s`` (seeded): ``g(x0, x1) + b * beta + effect[c]`` where ``g`` is
+Two families:
+
+* ``bumps`` (the first design, fixed before its first run), on two continuous features,
+  one binary and one categorical feature of four choices (``FEATURES``). The utility of
+  trial ``s`` (seeded): ``g(x0, x1) + b * beta + effect[c]`` where ``g`` is
 three Gaussian bumps (centres uniform in the unit square, widths 0.15-0.4, heights
 0.3-1), whose first bump moves by 0.3 along ``x0`` when the binary feature is on (an
 interaction); ``beta`` is uniform in ``[-0.8, 0.8]``, and the four choices' effects are
 normal with standard deviation 0.5. Every part is on the scale of ``g``, so each feature
-matters.
+matters. The choice enters additively.
+* ``shapes`` (written to check that what helps is not tuned to ``bumps``), on three
+  continuous features and two categorical ones of 3 and 4 choices (``SHAPES_FEATURES``):
+  even trials additive (two bumps in 3-D plus an effect per choice of each feature),
+  odd trials strongly interacting (each choice of ``tool`` has its own bump, each
+  ``voice`` its own slope along ``x2``); ``ShapesUtility`` has the details.
 
 The simulated person is the one of ``benchmarks/functions.py``: it picks the first option
 with probability ``Phi(gap / sigma)``, ``sigma`` = 10% of the utility's range ``R`` over
@@ -32,8 +40,9 @@ Methods
 * ``typed``: ``uupl.PreferenceModel(space=uupl.Space(FEATURES))`` at its defaults: the
   queries ``m.next_query(seed=q)`` are points of the space, the categorical feature is
   read by the exchangeable kernel, and the best point is ``m.best()``.
-* ``round``: the same default model on the box ``[0, 1]^2 x [0, 1] x [0, 3]`` (the binary
-  feature and the choice's index as continuous coordinates); each query is rounded to
+* ``round``: the same default model on the box of the coordinates (``[0, 1]^2 x [0, 1] x
+  [0, 3]`` for ``bumps``: the binary feature and the choice's index as continuous
+  coordinates); each query is rounded to
   the nearest valid point before the person sees it, and the model learns from the
   rounded pair (what it was asked about). A pair that rounds to one point is asked
   again with the next seed (up to 8 times, then a random pair). Its best point is
@@ -41,13 +50,14 @@ Methods
 
 BoTorch's ``MixedSingleTaskGP`` is a regression model, not a preference model: a
 comparison with its categorical kernel needs ``PairwiseGP`` with a hand-built kernel and
-BoTorch installed, which this machine does not have; it is not run here.
+BoTorch installed; it is not run here.
 
 Usage
 -----
 ::
 
-    python benchmarks/mixed_space.py                 # 20 trials, 40 queries
+    python benchmarks/mixed_space.py --trials 30 --family both   # the docs' table
+    python benchmarks/mixed_space.py                 # bumps, 20 trials, 40 queries
     python benchmarks/mixed_space.py --trials 4 --queries 20      # a quick look
     python benchmarks/mixed_space.py --json mixed.json
 """
@@ -55,6 +65,7 @@ Usage
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import sys
@@ -78,10 +89,20 @@ TEST_POINTS = 1000
 CUTS = (0.25, 0.12, 0.04)
 NOISE = 0.10
 
+# the second family: three continuous features and two categorical ones (3 and 4 choices)
+SHAPES_FEATURES: list[dict[str, Any]] = [
+    {"name": "x0", "kind": "continuous", "bounds": [0.0, 1.0]},
+    {"name": "x1", "kind": "continuous", "bounds": [0.0, 1.0]},
+    {"name": "x2", "kind": "continuous", "bounds": [0.0, 1.0]},
+    {"name": "tool", "kind": "categorical", "choices": ["p", "q", "r"]},
+    {"name": "voice", "kind": "categorical", "choices": ["a", "b", "c", "d"]},
+]
+SHAPES_BOX = [[0.0, 1.0]] * 3 + [[0.0, 2.0], [0.0, 3.0]]
+
 
 @dataclass
 class Utility:
-    """One trial's utility on coordinates ``(x0, x1, switch, choice index)``."""
+    """One trial's utility of the ``bumps`` family on ``(x0, x1, switch, choice index)``."""
 
     centres: np.ndarray
     widths: np.ndarray
@@ -104,25 +125,98 @@ class Utility:
         return g + self.beta * x[:, 2] + self.effects[x[:, 3].astype(int)]
 
 
-def random_points(rng: np.random.Generator, n: int) -> np.ndarray:
-    return np.column_stack([rng.uniform(0, 1, n), rng.uniform(0, 1, n),
-                            rng.integers(0, 2, n), rng.integers(0, CHOICES, n)]).astype(float)
+@dataclass
+class ShapesUtility:
+    """One trial's utility of the ``shapes`` family on ``(x0, x1, x2, tool, voice)``.
+
+    Even trials are additive: two bumps over ``(x0, x1, x2)`` (centres uniform, widths
+    0.25-0.5, heights 0.4-1) plus an effect per tool and per voice (normal, s.d. 0.4).
+    Odd trials interact strongly: each tool has its own bump (its own centre, width and
+    height, so the best continuous values depend on the tool), and each voice sets the
+    slope of ``x2`` (normal, s.d. 0.8) plus a small effect of its own (s.d. 0.2).
+    """
+
+    interacting: bool
+    centres: np.ndarray
+    widths: np.ndarray
+    heights: np.ndarray
+    tool: np.ndarray
+    voice: np.ndarray
+    slopes: np.ndarray
+
+    @staticmethod
+    def draw(rng: np.random.Generator, interacting: bool) -> ShapesUtility:
+        if interacting:
+            return ShapesUtility(True, rng.uniform(0, 1, (3, 3)), rng.uniform(0.2, 0.45, 3),
+                                 rng.uniform(0.5, 1.0, 3), np.zeros(3),
+                                 rng.normal(0, 0.2, 4), rng.normal(0, 0.8, 4))
+        return ShapesUtility(False, rng.uniform(0, 1, (2, 3)), rng.uniform(0.25, 0.5, 2),
+                             rng.uniform(0.4, 1.0, 2), rng.normal(0, 0.4, 3),
+                             rng.normal(0, 0.4, 4), np.zeros(4))
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.atleast_2d(x)
+        t, v = x[:, 3].astype(int), x[:, 4].astype(int)
+        if self.interacting:
+            d2 = ((x[:, :3] - self.centres[t]) ** 2).sum(-1)
+            g = self.heights[t] * np.exp(-0.5 * d2 / self.widths[t] ** 2)
+            return g + self.slopes[v] * (x[:, 2] - 0.5) + self.voice[v]
+        d2 = ((x[:, None, :3] - self.centres) ** 2).sum(-1)
+        g = (self.heights * np.exp(-0.5 * d2 / self.widths**2)).sum(-1)
+        return g + self.tool[t] + self.voice[v]
 
 
-def true_best(u: Utility) -> np.ndarray:
-    t = np.linspace(0, 1, 41)
-    g0, g1 = np.meshgrid(t, t)
-    best, best_u = None, -math.inf
-    for s in (0.0, 1.0):
-        for c in range(CHOICES):
-            x = np.column_stack([g0.ravel(), g1.ravel(), np.full(g0.size, s),
-                                 np.full(g0.size, float(c))])
+@dataclass
+class Family:
+    """A family of mixed utilities: its space, its box for ``round``, and its draws."""
+
+    name: str
+    features: list[dict[str, Any]]
+    box: list[list[float]]
+    continuous: int       # the first ``continuous`` coordinates are continuous
+
+    def draw(self, seed: int) -> Any:
+        rng = np.random.default_rng(seed)
+        if self.name == "bumps":
+            return Utility.draw(rng)
+        return ShapesUtility.draw(rng, interacting=seed % 2 == 1)
+
+    def counts(self) -> list[int]:
+        """The number of values of each discrete coordinate (after the continuous ones)."""
+        return [int(hi) + 1 for _, hi in self.box[self.continuous:]]
+
+    def random_points(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        cols = [rng.uniform(0, 1, n) for _ in range(self.continuous)]
+        cols += [rng.integers(0, c, n) for c in self.counts()]
+        return np.column_stack(cols).astype(float)
+
+    def true_best(self, u: Any) -> np.ndarray:
+        """The best point: every discrete combination on a grid of the continuous values
+        (41 x 41 in 2-D, 17^3 in 3-D)."""
+        t = np.linspace(0, 1, 41 if self.continuous == 2 else 17)
+        grid = np.stack(np.meshgrid(*[t] * self.continuous), -1).reshape(-1, self.continuous)
+        best, best_u = None, -math.inf
+        for combo in itertools.product(*[range(c) for c in self.counts()]):
+            x = np.column_stack([grid, np.tile(np.array(combo, float), (len(grid), 1))])
             v = u(x)
             i = int(np.argmax(v))
             if v[i] > best_u:
                 best, best_u = x[i], float(v[i])
-    assert best is not None
-    return best
+        assert best is not None
+        return best
+
+    def rounded(self, x: np.ndarray) -> np.ndarray:
+        y = np.array(x, dtype=float)
+        for j, c in enumerate(self.counts()):
+            k = self.continuous + j
+            y[k] = float(np.clip(np.rint(y[k]), 0, c - 1))
+        return y
+
+
+FAMILIES = {
+    "bumps": Family("bumps", FEATURES, BOX, 2),
+    "shapes": Family("shapes", SHAPES_FEATURES, SHAPES_BOX, 3),
+}
 
 
 class Person:
@@ -141,34 +235,27 @@ class Person:
         return first, level
 
 
-def rounded(x: np.ndarray) -> np.ndarray:
-    y = np.array(x, dtype=float)
-    y[2] = float(np.clip(np.rint(y[2]), 0, 1))
-    y[3] = float(np.clip(np.rint(y[3]), 0, CHOICES - 1))
-    return y
-
-
-def run(method: str, u: Utility, person: Person, queries: int, seed: int,
+def run(method: str, fam: Family, u: Any, person: Person, queries: int, seed: int,
         test: np.ndarray) -> dict[str, Any]:
     t0 = time.perf_counter()
-    space = uupl.Space(FEATURES)
+    space = uupl.Space(fam.features)
     if method == "typed":
         m = uupl.PreferenceModel(space=space)
     else:
-        m = uupl.PreferenceModel(bounds=BOX)
+        m = uupl.PreferenceModel(bounds=fam.box)
     rng = np.random.default_rng(seed + 10_000)
     repeats = 0
     for q in range(queries):
         a, b = m.next_query(seed=seed * 1000 + q)
         if method == "round":
-            a, b = rounded(a), rounded(b)
+            a, b = fam.rounded(a), fam.rounded(b)
             tries = 0
             while np.array_equal(a, b) and tries < 8:
                 tries += 1
                 a, b = m.next_query(seed=seed * 1000 + q + 100 * tries)
-                a, b = rounded(a), rounded(b)
+                a, b = fam.rounded(a), fam.rounded(b)
             while np.array_equal(a, b):
-                a, b = random_points(rng, 2)
+                a, b = fam.random_points(rng, 2)
             repeats += tries
         first, level = person.answer(float(u(a)[0]), float(u(b)[0]))
         winner, loser = (a, b) if first else (b, a)
@@ -177,55 +264,82 @@ def run(method: str, u: Utility, person: Person, queries: int, seed: int,
     truth = u(test)
     best = m.best(seed=seed)["point"]
     if method == "round":
-        best = rounded(best)
+        best = fam.rounded(best)
     return {"r": float(np.corrcoef(mean, truth)[0, 1]), "best": best.tolist(),
             "u_best": float(u(best)[0]), "repeats": repeats,
             "seconds": time.perf_counter() - t0}
+
+
+METHODS = {"typed": run, "round": run}
+
+
+def summary(fam: Family, rows: list[dict[str, Any]], methods: list[str], trials: int,
+            queries: int) -> None:
+    names = [f["name"] for f in fam.features[fam.continuous:]]
+    print(f"\n{fam.name}: {trials} trials, {queries} queries\n")
+    print("| method | mean r | r, s.e. | " + " | ".join(f"right {n}" for n in names)
+          + " | mean regret | s/run |")
+    print("|---|---|---|" + "---|" * len(names) + "---|---|")
+    for method in methods:
+        mine = [r for r in rows if r["method"] == method]
+        rs = np.array([r["r"] for r in mine])
+        right = " | ".join(f"{sum(r['right'][j] for r in mine)}/{len(mine)}"
+                           for j in range(len(names)))
+        print(f"| {method} | {rs.mean():.3f} | {rs.std(ddof=1) / math.sqrt(len(rs)):.3f} | "
+              f"{right} | {np.mean([r['regret'] for r in mine]):.3f} | "
+              f"{np.mean([r['seconds'] for r in mine]):.1f} |")
+    if "typed" not in methods:
+        return
+    typed = np.array([r["r"] for r in rows if r["method"] == "typed"])
+    for other in methods:
+        if other == "typed":
+            continue
+        diff = typed - np.array([r["r"] for r in rows if r["method"] == other])
+        print(f"\nr(typed) - r({other}): {diff.mean():+.3f} (paired s.e. "
+              f"{diff.std(ddof=1) / math.sqrt(len(diff)):.3f}); typed higher in "
+              f"{int((diff > 0).sum())}/{len(diff)} trials")
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--queries", type=int, default=40)
+    ap.add_argument("--family", choices=[*FAMILIES, "both"], default="bumps",
+                    help="which family of utilities (default: bumps, the first design)")
+    ap.add_argument("--methods", default="typed,round",
+                    help="comma-separated, of typed, round (default: typed,round)")
     ap.add_argument("--json", metavar="PATH", help="write every run as JSON to PATH")
     args = ap.parse_args(argv)
+    methods = [m for m in args.methods.split(",") if m]
+    for m in methods:
+        if m not in METHODS:
+            ap.error(f"unknown method {m!r}; choose from {', '.join(METHODS)}")
+    families = list(FAMILIES) if args.family == "both" else [args.family]
     rows: list[dict[str, Any]] = []
-    for s in range(args.trials):
-        rng = np.random.default_rng(s)
-        u = Utility.draw(rng)
-        test = random_points(np.random.default_rng(s + 1_000_000), TEST_POINTS)
-        truth = u(test)
-        star = true_best(u)
-        u_max = float(u(star)[0])
-        u_min = float(truth.min())
-        reward_range = float(truth.max() - truth.min())
-        for method in ("typed", "round"):
-            out = run(method, u, Person(reward_range, s), args.queries, s, test)
-            out.update(trial=s, method=method,
-                       binary=out["best"][2] == star[2], choice=out["best"][3] == star[3],
-                       regret=(u_max - out["u_best"]) / (u_max - u_min))
-            rows.append(out)
-            print(f"trial {s:2d} {method:5s} r={out['r']:.3f} binary={out['binary']!s:5s} "
-                  f"choice={out['choice']!s:5s} regret={out['regret']:.3f} "
-                  f"({out['seconds']:.1f} s)", file=sys.stderr, flush=True)
-    print(f"\n{args.trials} trials, {args.queries} queries\n")
-    print("| method | mean r | r, s.e. | right binary | right choice | mean regret | s/run |")
-    print("|---|---|---|---|---|---|---|")
-    for method in ("typed", "round"):
-        mine = [r for r in rows if r["method"] == method]
-        rs = np.array([r["r"] for r in mine])
-        print(f"| {method} | {rs.mean():.3f} | {rs.std(ddof=1) / math.sqrt(len(rs)):.3f} | "
-              f"{sum(r['binary'] for r in mine)}/{len(mine)} | "
-              f"{sum(r['choice'] for r in mine)}/{len(mine)} | "
-              f"{np.mean([r['regret'] for r in mine]):.3f} | "
-              f"{np.mean([r['seconds'] for r in mine]):.1f} |")
-    typed = np.array([r["r"] for r in rows if r["method"] == "typed"])
-    rnd = np.array([r["r"] for r in rows if r["method"] == "round"])
-    diff = typed - rnd
-    print(f"\nr(typed) - r(round): {diff.mean():+.3f} (paired s.e. "
-          f"{diff.std(ddof=1) / math.sqrt(len(diff)):.3f}); typed higher in "
-          f"{int((diff > 0).sum())}/{len(diff)} trials; repeated rounded queries: "
-          f"{sum(r['repeats'] for r in rows if r['method'] == 'round')}")
+    for name in families:
+        fam = FAMILIES[name]
+        mine: list[dict[str, Any]] = []
+        for s in range(args.trials):
+            u = fam.draw(s)
+            test = fam.random_points(np.random.default_rng(s + 1_000_000), TEST_POINTS)
+            truth = u(test)
+            star = fam.true_best(u)
+            u_max = float(u(star)[0])
+            u_min = float(truth.min())
+            reward_range = float(truth.max() - truth.min())
+            for method in methods:
+                out = METHODS[method](method, fam, u, Person(reward_range, s), args.queries,
+                                      s, test)
+                out.update(family=name, trial=s, method=method,
+                           right=[bool(out["best"][j] == star[j])
+                                  for j in range(fam.continuous, len(star))],
+                           regret=(u_max - out["u_best"]) / (u_max - u_min))
+                mine.append(out)
+                print(f"{name} trial {s:2d} {method:7s} r={out['r']:.3f} "
+                      f"right={out['right']} regret={out['regret']:.3f} "
+                      f"({out['seconds']:.1f} s)", file=sys.stderr, flush=True)
+        summary(fam, mine, methods, args.trials, args.queries)
+        rows += mine
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=1)

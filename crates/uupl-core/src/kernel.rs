@@ -94,6 +94,22 @@ pub trait Kernel: Clone + Send + Sync + std::fmt::Debug {
         &[]
     }
 
+    /// The prior mean `m(x)` of `f = m + u`, `u ~ GP(0, k)`: 0 (the default) for every
+    /// kernel but a population prior ([`crate::population::PopulationKernel`]), whose
+    /// mean is the population's posterior mean. It enters the likelihood as the offset
+    /// `m(a) - m(b)` of each compared pair's gap, and every prediction adds it.
+    fn prior_mean(&self, x: &[f64]) -> f64 {
+        let _ = x;
+        0.0
+    }
+
+    /// `(current, population)` scale of a population prior's per-person deviation
+    /// ([`crate::population::PopulationKernel`]), or `None` (the default) for a kernel
+    /// without one. A model with a population prior fits only this scale.
+    fn deviation_scale(&self) -> Option<(f64, f64)> {
+        None
+    }
+
     /// The same kernel comparing the coordinates flagged in `categorical` only for
     /// equality. The default keeps a kernel when nothing is flagged and refuses otherwise:
     /// [`Mixed`] and [`AnyKernel`] read categorical coordinates, the plain kernels
@@ -690,11 +706,20 @@ pub enum AnyKernel {
     Rbf(Rbf),
     /// A Matern kernel.
     Matern(Matern),
+    /// A population prior: the population's posterior of the shared function plus a
+    /// per-person deviation ([`crate::population::PopulationKernel`]).
+    Population(Box<crate::population::PopulationKernel>),
     /// An RBF or Matern kernel with categorical coordinates ([`Mixed`], the kernel of a
     /// typed [`Space`](crate::Space) with categorical features). It writes its own
     /// `"kind": "mixed"`, so that a `Mixed<Rbf>` file reads as an `AnyKernel` too.
     #[cfg_attr(feature = "serde", serde(untagged))]
     Mixed(Box<Mixed<AnyKernel>>),
+}
+
+impl From<crate::population::PopulationKernel> for AnyKernel {
+    fn from(k: crate::population::PopulationKernel) -> Self {
+        AnyKernel::Population(Box::new(k))
+    }
 }
 
 impl From<Mixed<AnyKernel>> for AnyKernel {
@@ -721,6 +746,7 @@ macro_rules! dispatch {
             AnyKernel::Rbf($k) => $e,
             AnyKernel::Matern($k) => $e,
             AnyKernel::Mixed($k) => $e,
+            AnyKernel::Population($k) => $e,
         }
     };
 }
@@ -731,6 +757,7 @@ impl Kernel for AnyKernel {
             AnyKernel::Rbf(k) => AnyKernel::Rbf(k.with_ard_lengthscales(lengthscales)?),
             AnyKernel::Matern(k) => AnyKernel::Matern(k.with_ard_lengthscales(lengthscales)?),
             AnyKernel::Mixed(k) => k.with_ard_lengthscales(lengthscales)?.into(),
+            AnyKernel::Population(k) => k.with_ard_lengthscales(lengthscales)?.into(),
         })
     }
 
@@ -772,6 +799,7 @@ impl Kernel for AnyKernel {
             AnyKernel::Rbf(k) => AnyKernel::Rbf(k.with_log_lengthscales(log_l)?),
             AnyKernel::Matern(k) => AnyKernel::Matern(k.with_log_lengthscales(log_l)?),
             AnyKernel::Mixed(k) => k.with_log_lengthscales(log_l)?.into(),
+            AnyKernel::Population(k) => k.with_log_lengthscales(log_l)?.into(),
         })
     }
     fn with_signal_variance(&self, variance: f64) -> Result<Self> {
@@ -779,6 +807,7 @@ impl Kernel for AnyKernel {
             AnyKernel::Rbf(k) => AnyKernel::Rbf(k.with_signal_variance(variance)?),
             AnyKernel::Matern(k) => AnyKernel::Matern(k.with_signal_variance(variance)?),
             AnyKernel::Mixed(k) => k.with_signal_variance(variance)?.into(),
+            AnyKernel::Population(k) => k.with_signal_variance(variance)?.into(),
         })
     }
 
@@ -790,6 +819,18 @@ impl Kernel for AnyKernel {
     }
     fn categorical(&self) -> &[bool] {
         dispatch!(self, k => k.categorical())
+    }
+    fn prior_mean(&self, x: &[f64]) -> f64 {
+        match self {
+            AnyKernel::Population(k) => k.prior_mean(x),
+            _ => 0.0,
+        }
+    }
+    fn deviation_scale(&self) -> Option<(f64, f64)> {
+        match self {
+            AnyKernel::Population(k) => k.deviation_scale(),
+            _ => None,
+        }
     }
     /// A mixed kernel with the new flags; an RBF or Matern kernel becomes one when any
     /// coordinate is flagged (and stays as it is otherwise).
@@ -820,6 +861,7 @@ mod serde_any {
         Rbf(Rbf),
         Matern(Matern),
         Mixed(Box<super::Mixed<AnyKernel>>),
+        Population(Box<crate::population::PopulationKernel>),
     }
 
     /// A Matern kernel's stored fields (its precisions are derived on reading).
@@ -845,6 +887,7 @@ mod serde_any {
                 Repr::Tagged(Tagged::Rbf(k)) | Repr::Legacy(k) => AnyKernel::Rbf(k),
                 Repr::Tagged(Tagged::Matern(k)) => AnyKernel::Matern(k),
                 Repr::Tagged(Tagged::Mixed(k)) => AnyKernel::Mixed(k),
+                Repr::Tagged(Tagged::Population(k)) => AnyKernel::Population(k),
             })
         }
     }

@@ -67,6 +67,7 @@ mod model;
 pub mod normal;
 pub mod params;
 mod points;
+pub mod population;
 pub mod space;
 pub mod stopping;
 
@@ -104,5 +105,8 @@ pub use model::{
 };
 pub use params::{AnswerNoise, ModelParams, ValidModelParams};
 pub use points::{check_bounds, Points};
+pub use population::{
+    Population, PopulationKernel, PopulationOptions, PopulationReport, PopulationSummary,
+};
 pub use space::{Feature, FeatureKind, Space, Value};
 pub use stopping::AdaptiveStop;

@@ -9,7 +9,7 @@ use rand::Rng;
 use uupl_core::{
     AnyKernel, EvidenceApproximation, FitSchedule, HyperparameterOptions, Level, Matern,
     NewtonOptions, NoiseFit, NoisePrior, Nu, PreferenceModel, Rbf, SolverSpace, UncertaintyLevels,
-    UuplError,
+    UuplError, MODEL_VERSION,
 };
 
 const DESIGNED: [f64; 4] = [0.73, 0.22, 0.077, 0.008];
@@ -244,7 +244,7 @@ fn the_answer_noise_round_trips_in_the_file_and_older_versions_refuse_it() {
     let back = PreferenceModel::<Rbf>::from_json(&json).unwrap();
     assert_eq!(back.answer_noise(), 0.21);
     assert_eq!(back.to_json(), json);
-    let v5 = json.replace("\"version\":7", "\"version\":5");
+    let v5 = json.replace(&format!("\"version\":{MODEL_VERSION}"), "\"version\":5");
     assert_ne!(v5, json, "the file names its version");
     let e = PreferenceModel::<Rbf>::from_json(&v5).unwrap_err();
     assert!(e.to_string().contains("answer_noise"), "{e}");

@@ -5,7 +5,7 @@ use super::base::{Likelihood, Outcome};
 use crate::levels::Level;
 
 /// Answers about one unordered pair of unique points, counted by level and outcome.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub(crate) struct PairAnswers {
     /// The smaller point index.
     pub lo: usize,
@@ -14,6 +14,10 @@ pub(crate) struct PairAnswers {
     /// `counts[l][0]`: answers at level `l + 1` won by `lo`; `[1]`: won by `hi`;
     /// `[2]`: no preference.
     pub counts: [[u64; 3]; 4],
+    /// The prior mean's gap `m(x_lo) - m(x_hi)` (0 without a prior mean): with
+    /// `f = m + u`, `u ~ GP(0, k)`, the likelihood of the pair reads the gap of `f`,
+    /// `y + offset` for the gap `y` of `u` that Newton iterates on.
+    pub offset: f64,
 }
 
 /// `ln p`, `g = d ln p / dy`, `w = -d^2 ln p / dy^2` of a pair at gap `y`.
@@ -34,6 +38,7 @@ impl PairAnswers {
             lo: a.min(b),
             hi: a.max(b),
             counts: [[0; 3]; 4],
+            offset: 0.0,
         }
     }
 
@@ -58,8 +63,10 @@ impl PairAnswers {
         })
     }
 
-    /// The terms at gap `y` with scales `u`.
+    /// The terms at gap `y` (of `u`, the prior mean's [`offset`](Self::offset) added)
+    /// with scales `u`.
     pub fn terms<L: Likelihood + ?Sized>(&self, lik: &L, y: f64, u: &[f64; 4]) -> PairTerms {
+        let y = y + self.offset;
         let mut t = PairTerms {
             log_p: 0.0,
             g: 0.0,
@@ -79,6 +86,7 @@ impl PairAnswers {
 
     /// `ln p` alone at gap `y`.
     pub fn log_p<L: Likelihood + ?Sized>(&self, lik: &L, y: f64, u: &[f64; 4]) -> f64 {
+        let y = y + self.offset;
         self.cells()
             .filter_map(|(n, l, o)| {
                 lik.level_log_prob(o, l, y / u[l.index()])
@@ -89,6 +97,7 @@ impl PairAnswers {
 
     /// `dw / dy`, the third derivative of `-ln p` (for the evidence gradient).
     pub fn curvature_slope<L: Likelihood + ?Sized>(&self, lik: &L, y: f64, u: &[f64; 4]) -> f64 {
+        let y = y + self.offset;
         self.cells()
             .filter_map(|(n, l, o)| {
                 lik.level_terms(o, l, y / u[l.index()]).map(|a| {

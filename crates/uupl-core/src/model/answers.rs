@@ -180,7 +180,9 @@ impl<K: Kernel> PreferenceModel<K> {
         let next = self.pairs.len();
         let p = *self.pair_index.entry(key).or_insert(next);
         if p == next {
-            self.pairs.push(PairAnswers::new(c.winner, c.loser));
+            let mut pair = PairAnswers::new(c.winner, c.loser);
+            pair.offset = self.prior_mean_gap(pair.lo, pair.hi);
+            self.pairs.push(pair);
         }
         self.pairs[p].record(c.winner, c.level, c.tie);
         self.comparisons.push(c);

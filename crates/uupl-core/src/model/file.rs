@@ -6,15 +6,16 @@ use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 /// Name in the `format` field of a serialized model.
 pub const MODEL_FORMAT: &str = "uupl-model";
-/// Version written by this build (7: adds the typed feature space `space`, and with it the
+/// Version written by this build (8: adds the population prior, a `"population"`
+/// kernel; 7 added the typed feature space `space`, and with it the
 /// mixed kernel of a space with categorical features; 6 added the answer noise `answer_noise`; 5 added the
 /// point-space mode `point_weights` of a model whose Newton iterates in point space; 4 added the answer likelihood and the "no preference"
 /// answers; 3 added the kernel's kind, the bounds, the hyperparameter-learning settings
-/// and the latest fit report). It also reads versions 6 and 5 (no space), version 4 (pair-space mode only), version 3 (probit answers, no ties),
+/// and the latest fit report). It also reads version 7 (no population prior), versions 6 and 5 (no space), version 4 (pair-space mode only), version 3 (probit answers, no ties),
 /// version 2 (also no bounds, fixed hyperparameters) and version 1 (the
 /// comparison-space mode `alpha`, one entry per answer), which it converts to `beta`
 /// (refitting if that is not a converged mode).
-pub const MODEL_VERSION: u64 = 7;
+pub const MODEL_VERSION: u64 = 8;
 
 #[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -220,7 +221,7 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
         f.query.validate().map_err(field("query"))?;
         let (mode, mode_name) = match (version, f.alpha, f.beta) {
             (1, Some(a), None) => (a, "alpha"),
-            (2..=7, None, Some(b)) => (b, "beta"),
+            (2..=MODEL_VERSION, None, Some(b)) => (b, "beta"),
             _ => {
                 return Err(bad(format!(
                     "a version {version} file holds its mode in \"{}\" only",
@@ -237,6 +238,11 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
         if f.answer_noise.is_some() && version < 6 {
             return Err(bad(format!(
                 "answer_noise: not part of a version {version} file"
+            )));
+        }
+        if f.kernel.kind() == "population" && version < 8 {
+            return Err(bad(format!(
+                "kernel: a population prior is not part of a version {version} file"
             )));
         }
         if f.space.is_some() && version < 7 {

@@ -30,7 +30,11 @@ impl<K: Kernel> PreferenceModel<K> {
                 let (p, sign) = self.pair_of(c);
                 let outcome = if c.tie { Outcome::Tie } else { Outcome::First };
                 self.likelihood
-                    .level_terms(outcome, c.level, sign * y[p] / scales.u(c.level))
+                    .level_terms(
+                        outcome,
+                        c.level,
+                        sign * (y[p] + self.pairs[p].offset) / scales.u(c.level),
+                    )
                     .map_or(0.0, |t| t.g)
             })
             .collect()
@@ -42,19 +46,30 @@ impl<K: Kernel> PreferenceModel<K> {
         self.ensure_fitted()
     }
 
+    /// The posterior mean at `x`: the kernel's prior mean ([`Kernel::prior_mean`], 0 but
+    /// for a population prior) plus `k_x^T A^T beta`.
     pub(super) fn mean_at(&self, x: &[f64]) -> f64 {
+        let prior = self.kernel.prior_mean(x);
         if let Some(lr) = self.sparse_factor() {
-            return lr
-                .pivots
-                .iter()
-                .map(|&m| self.mean_weights[m] * self.kernel.eval(x, self.store.get(m)))
-                .sum();
+            return prior
+                + lr.pivots
+                    .iter()
+                    .map(|&m| self.mean_weights[m] * self.kernel.eval(x, self.store.get(m)))
+                    .sum::<f64>();
         }
-        self.mean_weights
-            .iter()
-            .enumerate()
-            .map(|(m, w)| w * self.kernel.eval(x, self.store.get(m)))
-            .sum()
+        prior
+            + self
+                .mean_weights
+                .iter()
+                .enumerate()
+                .map(|(m, w)| w * self.kernel.eval(x, self.store.get(m)))
+                .sum::<f64>()
+    }
+
+    /// `m(x_lo) - m(x_hi)` of the kernel's prior mean at two stored points: the offset of
+    /// their pair's gap in the likelihood.
+    pub(super) fn prior_mean_gap(&self, lo: usize, hi: usize) -> f64 {
+        self.kernel.prior_mean(self.store.get(lo)) - self.kernel.prior_mean(self.store.get(hi))
     }
 
     /// The low-rank factor the current state was fitted with (sparse space only).
@@ -123,7 +138,8 @@ impl<K: Kernel> PreferenceModel<K> {
             }
         };
         let Some(state) = &self.state else {
-            return (vec![0.0; xs.len()], Mat::zeros(0, xs.len()), g_of(xs));
+            let prior = xs.iter().map(|x| self.kernel.prior_mean(x)).collect();
+            return (prior, Mat::zeros(0, xs.len()), g_of(xs));
         };
         if let Some(lr) = self.sparse_factor() {
             // DTC: var = k(x, x) - |U phi(x)|^2, phi(x) = L_Z^{-1} k_Z(x)
@@ -136,7 +152,7 @@ impl<K: Kernel> PreferenceModel<K> {
                     *k = self.kernel.eval(x, self.store.get(p));
                     mean += *k * self.mean_weights[p];
                 }
-                means.push(mean);
+                means.push(mean + self.kernel.prior_mean(x));
                 lr.features(kz);
             }
             let v = linalg::product(state.r.as_ref(), feats.as_ref());
@@ -173,7 +189,7 @@ impl<K: Kernel> PreferenceModel<K> {
                     }
                 }
             }
-            means.push(mean);
+            means.push(mean + self.kernel.prior_mean(x));
             if point {
                 kxs.col_as_slice_mut(col).copy_from_slice(&kx);
             } else {

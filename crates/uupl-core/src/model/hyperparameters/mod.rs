@@ -166,6 +166,14 @@ impl<K: Kernel> PreferenceModel<K> {
         explore: bool,
         limit: usize,
     ) -> Result<HyperparameterReport> {
+        if self.kernel.deviation_scale().is_some() {
+            return Err(UuplError::InvalidParameter {
+                name: "kernel",
+                reason: "a model with a population prior fits only its deviation scale \
+                         (fit_deviation_scale), with the population's lengthscales"
+                    .into(),
+            });
+        }
         if self.evidence.approximation == EvidenceApproximation::Ep {
             let work = self.ep_work();
             if work > limit {
@@ -189,6 +197,13 @@ impl<K: Kernel> PreferenceModel<K> {
     /// Runs the scheduled hyperparameter fit after answers were added; if it fails the
     /// model keeps the answers and its previous kernel.
     pub(super) fn scheduled_fit(&mut self, before: usize) {
+        if self.kernel.deviation_scale().is_some() {
+            // a population prior: only the deviation's scale is fitted
+            if self.evidence.due(before, self.len()) {
+                self.scheduled_fit_error = self.fit_deviation_scale().err().map(|e| e.to_string());
+            }
+            return;
+        }
         if self.evidence.due(before, self.len()) {
             let every = EXPLORE_EVERY;
             let explore =

@@ -11,6 +11,7 @@ nav:
   - Guide:
       - The model: model.md
       - Typed features: space.md
+      - The population prior: population.md
       - Hyperparameters: hyperparameters.md
       - The solver: solver.md
       - The simulation study: simulation-study.md

@@ -291,7 +291,7 @@ def test_the_model_file_keeps_the_space(space: uupl.Space) -> None:
     m = answered(space, 8)
     s = m.to_json()
     d = json.loads(s)
-    assert d["version"] == uupl.MODEL_FORMAT_VERSION == 7
+    assert d["version"] == uupl.MODEL_FORMAT_VERSION >= 7
     assert d["space"]["features"][3]["kind"] == "categorical"
     back = uupl.PreferenceModel.from_json(s)
     assert back.to_json() == s and back.space == space

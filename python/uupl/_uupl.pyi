@@ -26,6 +26,7 @@ __all__ = [
     "MODEL_FORMAT_VERSION",
     "REPEAT_RADIUS",
     "SCALE_RANGE",
+    "Population",
     "PreferenceModel",
     "RBF",
     "Matern",
@@ -143,6 +144,25 @@ class Space:
     def __eq__(self, value: object, /) -> bool: ...
 
 @final
+class Population:
+    @staticmethod
+    def from_models(
+        models: list[PreferenceModel],
+        *,
+        inducing: int = 64,
+        fit: bool = True,
+        split: float = 0.5,
+    ) -> Population: ...
+    def summary(self, x: ArrayLike) -> dict[str, Any]: ...
+    @property
+    def report(self) -> dict[str, Any]: ...
+    @property
+    def dim(self) -> int: ...
+    @property
+    def bounds(self) -> list[tuple[float, float]] | None: ...
+    def __len__(self) -> int: ...
+
+@final
 class PreferenceModel:
     def __new__(
         cls,
@@ -163,6 +183,7 @@ class PreferenceModel:
         answer_noise: str | float | None = None,
         variance: str | None = None,
         space: Space | None = None,
+        population: Population | None = None,
     ) -> PreferenceModel: ...
     @property
     def goal(self) -> str: ...

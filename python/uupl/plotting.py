@@ -61,3 +61,55 @@ def reward_maps(
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def population_maps(
+    path: str | Path,
+    population: Any,
+    dims: tuple[int, int] = (0, 1),
+    at: Any = None,
+    resolution: int = 60,
+    title: str = "",
+) -> Path:
+    """Writes a PNG of a ``uupl.Population``'s summary on a slice through its box: the
+    shared function's posterior mean, its posterior standard deviation (how well the
+    population knows it) and the spread of the earlier participants around it (where
+    they agree and disagree).
+
+    ``dims`` are the two features shown; the others are held at ``at`` (a point, by
+    default the centre of the box). The population must have bounds (its models had).
+    """
+    bounds = population.bounds
+    if bounds is None:
+        raise ValueError("population_maps: the population has no bounds (its models had none)")
+    d = population.dim
+    i, j = dims
+    if not (0 <= i < d and 0 <= j < d and i != j):
+        raise ValueError(f"population_maps: dims must be two different features of {d}, "
+                         f"got {dims}")
+    if resolution < 2:
+        raise ValueError(f"population_maps: resolution must be at least 2, got {resolution}")
+    lo = np.array([b[0] for b in bounds], dtype=float)
+    hi = np.array([b[1] for b in bounds], dtype=float)
+    centre = (lo + hi) / 2 if at is None else np.asarray(at, dtype=float).reshape(d)
+    xs = np.linspace(lo[i], hi[i], resolution)
+    ys = np.linspace(lo[j], hi[j], resolution)
+    grid = np.tile(centre, (resolution * resolution, 1))
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    grid[:, i] = gx.ravel()
+    grid[:, j] = gy.ravel()
+    s = population.summary(grid)
+    shape = (resolution, resolution)
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(13.5, 4.2), constrained_layout=True)
+    panels = [("shared mean", s["mean"].reshape(shape), "viridis"),
+              ("sd of the shared mean", s["sd"].reshape(shape), "magma"),
+              ("spread across people", s["spread"].reshape(shape), "magma")]
+    extent = (lo[i], hi[i], lo[j], hi[j])
+    heat_maps(fig, axes, panels, extent, labels=(f"x{i}", f"x{j}"), aspect="auto")
+    fig.suptitle(title or f"population of {len(population)} (deviation sd "
+                 f"{s['deviation_sd']:.2f})")
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

@@ -105,9 +105,26 @@ pub trait Kernel: Clone + Send + Sync + std::fmt::Debug {
 
     /// `(current, population)` scale of a population prior's per-person deviation
     /// ([`crate::population::PopulationKernel`]), or `None` (the default) for a kernel
-    /// without one. A model with a population prior fits only this scale.
+    /// without one. A model with a population prior fits only this scale and the
+    /// [`population_weight`](Kernel::population_weight).
     fn deviation_scale(&self) -> Option<(f64, f64)> {
         None
+    }
+
+    /// The weight `alpha` of a population prior's shared function (`f = alpha g + h`),
+    /// or `None` (the default) for a kernel without one.
+    fn population_weight(&self) -> Option<f64> {
+        None
+    }
+
+    /// The same population prior with weight `alpha` (finite); refused (the default)
+    /// by a kernel without a population.
+    fn with_population_weight(&self, weight: f64) -> Result<Self> {
+        let _ = weight;
+        Err(UuplError::InvalidParameter {
+            name: "kernel",
+            reason: format!("a {} kernel has no population weight", self.kind()),
+        })
     }
 
     /// The same kernel comparing the coordinates flagged in `categorical` only for
@@ -830,6 +847,21 @@ impl Kernel for AnyKernel {
         match self {
             AnyKernel::Population(k) => k.deviation_scale(),
             _ => None,
+        }
+    }
+    fn population_weight(&self) -> Option<f64> {
+        match self {
+            AnyKernel::Population(k) => k.population_weight(),
+            _ => None,
+        }
+    }
+    fn with_population_weight(&self, weight: f64) -> Result<Self> {
+        match self {
+            AnyKernel::Population(k) => Ok(k.with_population_weight(weight)?.into()),
+            _ => Err(UuplError::InvalidParameter {
+                name: "kernel",
+                reason: format!("a {} kernel has no population weight", self.kind()),
+            }),
         }
     }
     /// A mixed kernel with the new flags; an RBF or Matern kernel becomes one when any

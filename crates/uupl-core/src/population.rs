@@ -36,13 +36,15 @@
 //! small where the population already knows `g` and people agree). It costs
 //! `O(m_Z^2)` per kernel value, whatever the size of the population.
 //!
-//! **What the new participant's model fits**: only the deviation's scale `s` (a grid of
-//! multiples of the population's `v_h` under a log-normal prior centred on it, by the
-//! model's Laplace evidence, see
-//! [`PreferenceModel::fit_deviation_scale`]); the lengthscales and `Sigma_g` stay the
-//! population's. Twenty people's answers fix the lengthscales far better than one
-//! person's first ten, and the scale is what a person unlike the others needs: when their
-//! answers contradict `m`, the evidence grows `s`, and the prior of `h` takes over.
+//! **What the new participant's model fits**: only how they deviate from the
+//! population, `f = alpha g + h` with `h ~ GP(0, s k_0)`: the weight `alpha` of the
+//! shared function and the deviation's scale `s`, on grids under priors centred on a
+//! member of the population (`alpha = 1`, `s = v_h`), by the model's Laplace evidence
+//! ([`PreferenceModel::fit_deviation`]). The lengthscales and `Sigma_g` stay the
+//! population's: twenty people's answers fix the lengthscales far better than one
+//! person's first ten. The two numbers are what a person unlike the others needs: when
+//! their answers contradict `m`, the evidence lowers `alpha` (to 0 or below) and grows
+//! `s`, and their own deviation takes over.
 
 use crate::error::{Result, UuplError};
 use crate::kernel::{AnyKernel, Kernel};
@@ -52,6 +54,12 @@ use crate::model::PreferenceModel;
 pub const DEFAULT_POPULATION_INDUCING: usize = 64;
 /// The grid of the deviation scale, in multiples of the population's `v_h`.
 pub const DEVIATION_SCALE_GRID: [f64; 8] = [0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0];
+/// The grid of the weight `alpha` of the shared function in a person's reward
+/// (`f = alpha g + h`): following the population, half of it, not at all, or against it.
+pub const POPULATION_WEIGHT_GRID: [f64; 5] = [-1.0, -0.5, 0.0, 0.5, 1.0];
+/// Standard deviation of the normal prior of `alpha`, centred on 1 (a member of the
+/// population): `alpha = 0` costs 2 nats of evidence, `alpha = -1` 8.
+pub const POPULATION_WEIGHT_PRIOR_SD: f64 = 0.5;
 /// Standard deviation of the log-normal prior of the deviation scale (centred on the
 /// population's `v_h`): a factor of `e^1.5 ~ 4.5` is one standard deviation.
 pub const DEVIATION_SCALE_PRIOR_SD: f64 = 1.5;
@@ -209,7 +217,7 @@ impl Kernel for MultiTask {
 /// `k(x, x') = s k_0(x, x') + v_g k_0(x, x') - (R phi(x))^T (R phi(x'))` with
 /// `R^T R = I - L_Z^{-1} S_Z L_Z^{-T}`, and [`prior_mean`](Kernel::prior_mean)
 /// `m(x) = phi(x)^T a`, `a = L_Z^{-1} mu_Z`.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[cfg_attr(feature = "serde", serde(deny_unknown_fields))]
 pub struct PopulationKernel {
@@ -231,6 +239,58 @@ pub struct PopulationKernel {
     reduction: Vec<f64>,
     /// Rows of `R`.
     rank: usize,
+    /// `alpha`: how much of the population's shared function this person follows
+    /// (`f = alpha g + h`; 1 for a member of the population, fitted with `s`).
+    #[cfg_attr(feature = "serde", serde(default = "one"))]
+    weight: f64,
+    /// Which shared part this is, for the per-thread cache of `R phi(x)` (not stored:
+    /// a kernel read from a file gets a new one).
+    #[cfg_attr(feature = "serde", serde(skip, default = "next_id"))]
+    id: u64,
+}
+
+#[cfg(feature = "serde")]
+fn one() -> f64 {
+    1.0
+}
+
+/// A new id for a shared part (a population's posterior of `g`).
+fn next_id() -> u64 {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static NEXT: AtomicU64 = AtomicU64::new(1);
+    NEXT.fetch_add(1, Ordering::Relaxed)
+}
+
+/// Points whose `R phi(x)` and `m(x)` one thread keeps (cleared when full).
+const CACHE_POINTS: usize = 8192;
+
+/// One thread's `(R phi(x), m(x))` of recently seen points of one shared part: a query
+/// search or a kernel matrix meets every stored point many times, and `phi(x)` costs
+/// `m_Z` kernel values and a triangular solve.
+#[derive(Default)]
+struct FeatureCache {
+    id: u64,
+    map: std::collections::HashMap<Vec<u64>, std::rc::Rc<(Vec<f64>, f64)>>,
+}
+
+thread_local! {
+    static CACHE: std::cell::RefCell<FeatureCache> = std::cell::RefCell::new(FeatureCache::default());
+}
+
+impl PartialEq for PopulationKernel {
+    /// Equal parts and weight (the cache id is not part of the kernel).
+    fn eq(&self, other: &Self) -> bool {
+        self.deviation == other.deviation
+            && self.population_scale == other.population_scale
+            && self.shared == other.shared
+            && self.dim == other.dim
+            && self.inducing == other.inducing
+            && self.chol == other.chol
+            && self.mean_weights == other.mean_weights
+            && self.reduction == other.reduction
+            && self.rank == other.rank
+            && self.weight == other.weight
+    }
 }
 
 impl PopulationKernel {
@@ -287,16 +347,42 @@ impl PopulationKernel {
             .collect()
     }
 
-    /// `Sigma_g(a, b) + s k_0(a, b)` less the deviation part: the shared part alone.
+    /// `(R phi(x), m(x) / alpha)` of a point, from this thread's cache when it has them.
+    fn point_terms(&self, x: &[f64]) -> std::rc::Rc<(Vec<f64>, f64)> {
+        let key: Vec<u64> = x.iter().map(|v| v.to_bits()).collect();
+        CACHE.with(|c| {
+            let mut c = c.borrow_mut();
+            if c.id != self.id || c.map.len() >= CACHE_POINTS {
+                c.map.clear();
+                c.id = self.id;
+            }
+            if let Some(t) = c.map.get(&key) {
+                return t.clone();
+            }
+            let phi = self.features(x);
+            let mean = phi.iter().zip(&self.mean_weights).map(|(p, a)| p * a).sum();
+            let t = std::rc::Rc::new((self.reduced(&phi), mean));
+            c.map.insert(key, t.clone());
+            t
+        })
+    }
+
+    /// `Sigma_g(a, b)`: the shared part of the covariance, before the weight.
     fn shared_part(&self, a: &[f64], b: &[f64]) -> f64 {
-        let ra = self.reduced(&self.features(a));
+        let ra = self.point_terms(a);
         let red: f64 = if a == b {
-            ra.iter().map(|v| v * v).sum()
+            ra.0.iter().map(|v| v * v).sum()
         } else {
-            let rb = self.reduced(&self.features(b));
-            ra.iter().zip(&rb).map(|(x, y)| x * y).sum()
+            let rb = self.point_terms(b);
+            ra.0.iter().zip(&rb.0).map(|(x, y)| x * y).sum()
         };
         self.shared.eval(a, b) - red
+    }
+
+    /// `alpha`, the weight of the shared function ([`Kernel::with_population_weight`]).
+    #[must_use]
+    pub fn weight(&self) -> f64 {
+        self.weight
     }
 
     /// Builds the prior from its parts (checked by [`Kernel::validate`]).
@@ -322,6 +408,8 @@ impl PopulationKernel {
             mean_weights,
             reduction,
             rank,
+            weight: 1.0,
+            id: next_id(),
         };
         k.validate()?;
         Ok(k)
@@ -330,14 +418,15 @@ impl PopulationKernel {
 
 impl Kernel for PopulationKernel {
     fn eval(&self, a: &[f64], b: &[f64]) -> f64 {
-        self.deviation.eval(a, b) + self.shared_part(a, b)
+        self.deviation.eval(a, b) + self.weight * self.weight * self.shared_part(a, b)
     }
     /// The gradient of the deviation's lengthscales only (the shared part is fixed).
     fn eval_with_gradient(&self, a: &[f64], b: &[f64], grad: &mut [f64]) -> f64 {
-        self.deviation.eval_with_gradient(a, b, grad) + self.shared_part(a, b)
+        self.deviation.eval_with_gradient(a, b, grad)
+            + self.weight * self.weight * self.shared_part(a, b)
     }
     fn variance(&self) -> f64 {
-        self.deviation.variance() + self.shared.variance()
+        self.deviation.variance() + self.weight * self.weight * self.shared.variance()
     }
     fn dim(&self) -> Option<usize> {
         Some(self.dim)
@@ -415,7 +504,7 @@ impl Kernel for PopulationKernel {
             .chain(&self.chol)
             .chain(&self.mean_weights)
             .chain(&self.reduction);
-        if let Some(v) = all.copied().find(|v| !v.is_finite()) {
+        if let Some(v) = all.copied().chain([self.weight]).find(|v| !v.is_finite()) {
             return Err(bad(format!("holds a non-finite value ({v})")));
         }
         if let Some(i) = (0..m).find(|&i| self.chol[i * m + i] <= 0.0) {
@@ -430,14 +519,26 @@ impl Kernel for PopulationKernel {
         Ok(())
     }
     fn prior_mean(&self, x: &[f64]) -> f64 {
-        self.features(x)
-            .iter()
-            .zip(&self.mean_weights)
-            .map(|(p, a)| p * a)
-            .sum()
+        self.weight * self.point_terms(x).1
     }
     fn deviation_scale(&self) -> Option<(f64, f64)> {
         Some((self.deviation.variance(), self.population_scale))
+    }
+    fn population_weight(&self) -> Option<f64> {
+        Some(self.weight)
+    }
+    fn with_population_weight(&self, weight: f64) -> Result<Self> {
+        if !weight.is_finite() {
+            return Err(UuplError::NonFinite {
+                what: "population weight",
+                index: 0,
+                value: weight,
+            });
+        }
+        Ok(Self {
+            weight,
+            ..self.clone()
+        })
     }
 }
 

@@ -446,7 +446,6 @@ fn typed_model_files_round_trip_and_refuse_edits() {
     let text = m.to_json();
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
     assert_eq!(v["version"], MODEL_VERSION);
-    assert!(MODEL_VERSION >= 7, "version 7 added the space");
     assert_eq!(v["space"]["features"][3]["kind"], "categorical");
     assert_eq!(v["kernel"]["kind"], "mixed");
     let back = PreferenceModel::<uupl_core::Mixed<Rbf>>::from_json(&text).unwrap();

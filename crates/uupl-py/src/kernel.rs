@@ -324,6 +324,7 @@ fn lengthscale_of<'py>(py: Python<'py>, k: &AnyKernel) -> Bound<'py, PyAny> {
             Lengthscales::Ard(ls) => scalar_or_array(py, None, ls),
         },
         AnyKernel::Mixed(m) => lengthscale_of(py, m.base()),
+        AnyKernel::Population(p) => lengthscale_of(py, p.deviation()),
     }
 }
 
@@ -349,6 +350,8 @@ pub fn kernel_arg(obj: &Bound<'_, PyAny>) -> PyResult<(AnyKernel, bool)> {
 pub fn kernel_object<'py>(py: Python<'py>, k: &AnyKernel) -> PyResult<Bound<'py, PyAny>> {
     match k {
         AnyKernel::Mixed(m) => kernel_object(py, m.base()),
+        // a population prior shows its per-person deviation kernel (lengthscales and scale)
+        AnyKernel::Population(p) => kernel_object(py, p.deviation()),
         AnyKernel::Rbf(r) => Ok(Bound::new(
             py,
             PyRbf {

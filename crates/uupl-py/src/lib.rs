@@ -9,6 +9,7 @@ mod errors;
 mod kernel;
 mod levels;
 mod model;
+mod population;
 mod robot;
 mod sim;
 mod space;
@@ -23,6 +24,7 @@ fn _uupl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<levels::PyLevels>()?;
     m.add_class::<levels::PyGmm>()?;
     m.add_class::<model::PyModel>()?;
+    m.add_class::<population::PyPopulation>()?;
     m.add_class::<space::PySpace>()?;
     m.add_class::<stopping::PyAdaptiveStop>()?;
     m.add_function(wrap_pyfunction!(levels::calibrate, m)?)?;

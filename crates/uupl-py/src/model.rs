@@ -573,7 +573,7 @@ fn model_text(py: Python<'_>, s: &Bound<'_, PyAny>) -> PyResult<String> {
 #[pymethods]
 impl PyModel {
     #[new]
-    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=Real(uupl_core::laplace::DEFAULT_TOLERANCE), max_iterations=None, likelihood=None, tie_band=None, solver="auto", inducing=None, answer_noise=None, variance=None, space=None))]
+    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=Real(uupl_core::laplace::DEFAULT_TOLERANCE), max_iterations=None, likelihood=None, tie_band=None, solver="auto", inducing=None, answer_noise=None, variance=None, space=None, population=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         kernel: Option<&Bound<'_, PyAny>>,
@@ -593,6 +593,7 @@ impl PyModel {
         answer_noise: Option<&Bound<'_, PyAny>>,
         variance: Option<&Bound<'_, PyAny>>,
         space: Option<&Bound<'_, PyAny>>,
+        population: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         // every argument converted here; every default and rule lives in ModelParams
         let (kernel, given) = match kernel {
@@ -657,8 +658,16 @@ impl PyModel {
         if let Some(k) = initial_random {
             params =
                 params.initial_random(convert::integer("initial_random", k, 0, 1 << 32)? as usize);
+        } else if population.is_some() {
+            // with a population prior the information gain is informative from the
+            // first question: no random warm-up pairs unless asked for
+            params = params.initial_random(0);
         }
-        Ok(Self::wrap(params.build().py()?))
+        let mut model = params.build().py()?;
+        if let Some(p) = population {
+            model = crate::population::with_population(model, p)?;
+        }
+        Ok(Self::wrap(model))
     }
 
     /// Records "``winner`` is preferred to ``loser`` with confidence ``level``" (1 very

@@ -206,6 +206,11 @@ impl<K: Kernel> PreferenceModel<K> {
     /// warm. Not atomic: callers wrap it.
     pub(crate) fn replace_kernel(&mut self, kernel: K) -> Result<FitReport> {
         self.kernel = kernel;
+        // a population prior's mean may have changed with it
+        for p in 0..self.pairs.len() {
+            let (lo, hi) = (self.pairs[p].lo, self.pairs[p].hi);
+            self.pairs[p].offset = self.prior_mean_gap(lo, hi);
+        }
         self.build_matrices(0, 0)?;
         // a new kernel means new inducing points: start from the pair weights
         let warm = Warm::pair(self.current_warm().beta);

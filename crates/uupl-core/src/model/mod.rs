@@ -12,7 +12,7 @@
 //! | `typed.rs` | a typed space: its points' checks and the search of its lattice and choices |
 //! | `best.rs` | the best point: the argmax of the posterior mean or of a lower bound, and the probability that it is the best |
 //! | `hyperparameters/` | the evidence, its gradients, the fitter and the lengthscale hypotheses |
-//! | `population.rs` | the population prior: the pooled fit, its summary, a new participant's model and its deviation scale |
+//! | `population.rs` | the population prior: the pooled fit, its summary, a new participant's model and its deviation |
 //! | `file.rs` | the versioned JSON file |
 //!
 //! Options the model holds ([`crate::hyperparameters`], [`crate::acquisition`],

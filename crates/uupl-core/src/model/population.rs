@@ -1,13 +1,14 @@
 //! The population model's parts that need the model's insides: the pooled fit over
 //! the points `(x, i)`, the prior's summary on inducing points, a new participant's model
-//! with the prior, and the fit of its deviation scale (see [`crate::population`]).
+//! with the prior, and the fit of its deviation from the population (see [`crate::population`]).
 
 use super::*;
 use crate::hyperparameters::FitSchedule;
 use crate::kernel::AnyKernel;
 use crate::population::{
     MultiTask, Population, PopulationKernel, PopulationOptions, PopulationReport,
-    PopulationSummary, DEVIATION_SCALE_GRID, DEVIATION_SCALE_PRIOR_SD,
+    PopulationSummary, DEVIATION_SCALE_GRID, DEVIATION_SCALE_PRIOR_SD, POPULATION_WEIGHT_GRID,
+    POPULATION_WEIGHT_PRIOR_SD,
 };
 
 fn invalid(name: &'static str, reason: String) -> UuplError {
@@ -349,8 +350,8 @@ impl PreferenceModel<AnyKernel> {
     /// This model (still without answers) with the population's prior: its kernel
     /// becomes the [`PopulationKernel`] (the population's lengthscales, its posterior of
     /// the shared function and the deviation at the population's scale), and the
-    /// scheduled hyperparameter fits fit only the deviation's scale
-    /// ([`fit_deviation_scale`](Self::fit_deviation_scale)).
+    /// scheduled hyperparameter fits fit only the person's deviation from it
+    /// ([`fit_deviation`](Self::fit_deviation)).
     ///
     /// Refused: a model with answers, a typed space, another dimension, other bounds or
     /// another likelihood than the population's.
@@ -411,38 +412,51 @@ impl<K: Kernel> PreferenceModel<K> {
         self.kernel.prior_mean(x)
     }
 
-    /// Fits the deviation scale `s` of a population prior: the grid
-    /// [`DEVIATION_SCALE_GRID`] of multiples of the population's `v_h`, each scored by
-    /// the model's Laplace log evidence plus a log-normal prior on `s` (centred on
-    /// `v_h`, standard deviation [`DEVIATION_SCALE_PRIOR_SD`] in `ln s`); keeps the best
-    /// and returns it. Atomic. Refused for a kernel without a deviation scale.
-    pub fn fit_deviation_scale(&mut self) -> Result<f64> {
-        let Some((current, base)) = self.kernel.deviation_scale() else {
+    /// Fits this person's deviation from a population prior: the weight `alpha` of the
+    /// shared function (`f = alpha g + h`) on [`POPULATION_WEIGHT_GRID`] and the
+    /// deviation scale `s` on [`DEVIATION_SCALE_GRID`] (multiples of the population's
+    /// `v_h`), every pair scored by the model's Laplace log evidence plus the priors
+    /// `alpha ~ N(1, POPULATION_WEIGHT_PRIOR_SD^2)` and `ln(s / v_h) ~ N(0,
+    /// DEVIATION_SCALE_PRIOR_SD^2)`; keeps the best and returns `(alpha, s)`. Atomic.
+    /// Refused for a kernel without a population.
+    pub fn fit_deviation(&mut self) -> Result<(f64, f64)> {
+        let (Some((current, base)), Some(weight)) = (
+            self.kernel.deviation_scale(),
+            self.kernel.population_weight(),
+        ) else {
             return Err(invalid(
                 "kernel",
-                format!("a {} kernel has no deviation scale", self.kernel.kind()),
+                format!("a {} kernel has no population prior", self.kernel.kind()),
             ));
         };
         if self.is_empty() {
-            return Ok(current);
+            return Ok((weight, current));
         }
         self.atomically(|m| {
-            let mut best = (current, f64::NEG_INFINITY);
-            for factor in DEVIATION_SCALE_GRID {
-                let s = base * factor;
-                let k = m.kernel.with_signal_variance(s)?;
-                if m.replace_kernel(k).is_err() {
-                    continue;
-                }
-                let z = factor.ln() / DEVIATION_SCALE_PRIOR_SD;
-                let score = m.log_evidence()? - 0.5 * z * z;
-                if score > best.1 {
-                    best = (s, score);
+            let mut best = ((weight, current), f64::NEG_INFINITY);
+            for alpha in POPULATION_WEIGHT_GRID {
+                let za = (alpha - 1.0) / POPULATION_WEIGHT_PRIOR_SD;
+                let with_alpha = m.kernel.with_population_weight(alpha)?;
+                for factor in DEVIATION_SCALE_GRID {
+                    let s = base * factor;
+                    let k = with_alpha.with_signal_variance(s)?;
+                    if m.replace_kernel(k).is_err() {
+                        continue;
+                    }
+                    let zs = factor.ln() / DEVIATION_SCALE_PRIOR_SD;
+                    let score = m.log_evidence()? - 0.5 * (za * za + zs * zs);
+                    if score > best.1 {
+                        best = ((alpha, s), score);
+                    }
                 }
             }
-            let k = m.kernel.with_signal_variance(best.0)?;
+            let ((alpha, s), _) = best;
+            let k = m
+                .kernel
+                .with_population_weight(alpha)?
+                .with_signal_variance(s)?;
             m.replace_kernel(k)?;
-            Ok(best.0)
+            Ok((alpha, s))
         })
     }
 }
@@ -710,8 +724,9 @@ mod tests {
             "{:?}",
             new.scheduled_fit_error()
         );
-        let (s, base) = new.kernel().deviation_scale().unwrap();
-        assert!(s > base, "scale {s} against the population's {base}");
+        // the opposite person follows the population negatively, or not at all
+        let alpha = new.kernel().population_weight().unwrap();
+        assert!(alpha <= 0.0, "alpha {alpha}");
         let p = new
             .predict(Points::new(&[0.7, 0.3, 0.0, 1.0], 2).unwrap())
             .unwrap();
@@ -730,7 +745,7 @@ mod tests {
         assert!(err.to_string().contains("population"), "{err}");
         // an explicit lengthscale fit is refused with the reason
         let err = new.fit_hyperparameters().unwrap_err();
-        assert!(err.to_string().contains("deviation scale"), "{err}");
+        assert!(err.to_string().contains("deviation"), "{err}");
     }
 
     #[test]

@@ -169,8 +169,8 @@ impl<K: Kernel> PreferenceModel<K> {
         if self.kernel.deviation_scale().is_some() {
             return Err(UuplError::InvalidParameter {
                 name: "kernel",
-                reason: "a model with a population prior fits only its deviation scale \
-                         (fit_deviation_scale), with the population's lengthscales"
+                reason: "a model with a population prior fits only its deviation from \
+                         the population (fit_deviation), with the population's lengthscales"
                     .into(),
             });
         }
@@ -198,9 +198,9 @@ impl<K: Kernel> PreferenceModel<K> {
     /// model keeps the answers and its previous kernel.
     pub(super) fn scheduled_fit(&mut self, before: usize) {
         if self.kernel.deviation_scale().is_some() {
-            // a population prior: only the deviation's scale is fitted
+            // a population prior: only the person's deviation from it is fitted
             if self.evidence.due(before, self.len()) {
-                self.scheduled_fit_error = self.fit_deviation_scale().err().map(|e| e.to_string());
+                self.scheduled_fit_error = self.fit_deviation().err().map(|e| e.to_string());
             }
             return;
         }

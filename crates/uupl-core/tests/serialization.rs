@@ -4,8 +4,14 @@ mod common;
 
 use common::*;
 use uupl_core::{
-    AcquisitionScale, GmmScaling, Level, Points, PreferenceModel, Rbf, UncertaintyLevels, UuplError,
+    AcquisitionScale, GmmScaling, Level, Points, PreferenceModel, Rbf, UncertaintyLevels,
+    UuplError, MODEL_VERSION,
 };
+
+/// The `"version":N` of a file this build writes.
+fn current() -> String {
+    format!("\"version\":{MODEL_VERSION}")
+}
 
 fn model() -> PreferenceModel {
     let (m, _) = random_model(
@@ -71,16 +77,17 @@ fn round_trip_of_empty_and_ard_models() {
 #[test]
 fn rejects_unknown_versions_and_corrupt_files() {
     let s = model().to_json();
-    let v8 = s.replacen("\"version\":7", "\"version\":8", 1);
+    let next = format!("\"version\":{}", MODEL_VERSION + 1);
+    let v8 = s.replacen(&current(), &next, 1);
     assert_eq!(
         PreferenceModel::<Rbf>::from_json(&v8).unwrap_err(),
         UuplError::UnknownVersion {
             format: "uupl-model",
-            found: 8,
-            supported: 7
+            found: MODEL_VERSION + 1,
+            supported: MODEL_VERSION
         }
     );
-    let v0 = s.replacen("\"version\":7", "\"version\":0", 1);
+    let v0 = s.replacen(&current(), "\"version\":0", 1);
     assert!(matches!(
         PreferenceModel::<Rbf>::from_json(&v0),
         Err(UuplError::UnknownVersion { found: 0, .. })
@@ -89,12 +96,12 @@ fn rejects_unknown_versions_and_corrupt_files() {
         "not json".to_string(),
         "{}".to_string(),
         s.replacen("\"format\":\"uupl-model\"", "\"format\":\"other\"", 1),
-        s.replacen("\"version\":7", "\"version\":\"5\"", 1),
+        s.replacen(&current(), "\"version\":\"5\"", 1),
         s.replacen("\"isotropic\":0.5", "\"isotropic\":-0.5", 1),
         s.replacen("\"isotropic\"", "\"isotropik\"", 1),
         s.replacen("\"beta\":[", "\"beta\":[1.0,", 1),
         s.replacen("\"beta\":[", "\"alpha\":[", 1),
-        s.replacen("\"version\":7", "\"version\":1", 1),
+        s.replacen(&current(), "\"version\":1", 1),
         s.replacen("\"kind\":\"probit\"", "\"kind\":\"cauchit\"", 1),
         s.replacen("\"schedule\":\"fixed\"", "\"schedule\":{\"every\":0}", 1),
         s.replacen("\"kernel_kind\":\"rbf\",", "", 1),
@@ -180,7 +187,7 @@ fn version_3_round_trips_bounds_evidence_and_the_kernel_kind() {
     assert!(m.hyperparameter_report().is_some());
     let s = m.to_json();
     assert!(
-        s.contains("\"version\":7") && s.contains("\"kernel_kind\":\"matern32\""),
+        s.contains(&current()) && s.contains("\"kernel_kind\":\"matern32\""),
         "{s}"
     );
     let back = PreferenceModel::<AnyKernel>::from_json(&s).unwrap();
@@ -196,7 +203,7 @@ fn version_3_round_trips_bounds_evidence_and_the_kernel_kind() {
     assert_eq!(old.hyperparameter_options().schedule, FitSchedule::Fixed);
     assert_eq!(old.pair_weights(), m.pair_weights());
     // a version 2 file must not carry version 3 fields, and the kind must match
-    let mixed = s.replacen("\"version\":7", "\"version\":2", 1);
+    let mixed = s.replacen(&current(), "\"version\":2", 1);
     assert!(matches!(
         PreferenceModel::<AnyKernel>::from_json(&mixed),
         Err(UuplError::Format(_))
@@ -255,7 +262,7 @@ fn version_4_round_trips_likelihood_and_ties() {
     assert_eq!(v3.likelihood(), AnyLikelihood::Probit);
     assert_eq!(v3.pair_weights(), p.pair_weights());
     for (edit, what) in [
-        (s.replacen("\"version\":7", "\"version\":3", 1), "version 3"),
+        (s.replacen(&current(), "\"version\":3", 1), "version 3"),
         (s.replacen("\"ties\":[1,2]", "\"ties\":[1,9]", 1), "ties"),
         (s.replacen("\"ties\":[1,2]", "\"ties\":[1,1]", 1), "ties"),
         (

@@ -496,8 +496,8 @@ fn typed_model_files_round_trip_and_refuse_edits() {
     assert!(format_error(edit(&|v| v["version"] = 6.into())));
     // an unknown version
     assert!(matches!(
-        edit(&|v| v["version"] = 8.into()),
-        Err(UuplError::UnknownVersion { found: 8, .. })
+        edit(&|v| v["version"] = (MODEL_VERSION + 1).into()),
+        Err(UuplError::UnknownVersion { found, .. }) if found == MODEL_VERSION + 1
     ));
     // a stored point outside the space
     assert!(format_error(edit(&|v| v["points"][0][3] = 7.0.into())));
@@ -527,7 +527,7 @@ fn a_box_model_file_is_unchanged_but_for_its_version() {
     let text = m.to_json();
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
     assert!(v.get("space").is_none(), "{text}");
-    let v6 = text.replace("\"version\":7", "\"version\":6");
+    let v6 = text.replace(&format!("\"version\":{MODEL_VERSION}"), "\"version\":6");
     let back = PreferenceModel::<Rbf>::from_json(&v6).unwrap();
     assert_eq!(back.to_json(), text);
     let points = Points::new(&[0.5, 50.0], 2).unwrap();

@@ -149,7 +149,7 @@ class Population:
     def from_models(
         models: list[PreferenceModel],
         *,
-        inducing: int = 64,
+        inducing: int = ...,
         fit: bool = True,
         split: float = 0.5,
     ) -> Population: ...

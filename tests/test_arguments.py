@@ -137,6 +137,17 @@ def _xy() -> tuple[np.ndarray, np.ndarray]:
     return np.array([[0.1, 0.1], [0.4, 0.9]]), np.array([[0.9, 0.2], [0.3, 0.3]])
 
 
+def _people() -> list[uupl.PreferenceModel]:
+    """Two earlier participants' models (2-D, a few answers each), for Population rows."""
+    people = []
+    for shift in (0.0, 0.1):
+        m = uupl.PreferenceModel(bounds=[[0, 1], [0, 1]])
+        m.add([0.2 + shift, 0.3], [0.8, 0.9], level=1)
+        m.add([0.5, 0.5 + shift], [0.1, 0.9], level=2)
+        people.append(m)
+    return people
+
+
 K = uupl.RBF(gamma=0.5)
 X2 = np.array([[0.1, 0.2], [0.3, 0.4]])
 MODEL_ROWS: list[tuple[str, str, Callable[[uupl.PreferenceModel, Any], Any]]] = [
@@ -263,6 +274,14 @@ ROWS: list[tuple[str, str, Callable[[Any], Any]]] = [
     ("Space.decode.x", "point", lambda v: SPACE.decode(v)),
     ("Space.check.x", "point", lambda v: SPACE.check(v)),
     ("Space.from_json", "option", lambda v: uupl.Space.from_json(v)),
+    ("Population.from_models.models", "model", lambda v: uupl.Population.from_models(v)),
+    ("Population.from_models.inducing", "count",
+     lambda v: uupl.Population.from_models(_people(), inducing=v)),
+    ("Population.from_models.fit", "flag", lambda v: uupl.Population.from_models(_people(), fit=v)),
+    ("Population.from_models.split", "finite",
+     lambda v: uupl.Population.from_models(_people(), split=v)),
+    ("PreferenceModel.population", "option",
+     lambda v: uupl.PreferenceModel(bounds=[[0, 1], [0, 1]], population=v)),
     ("ActiveLoop.bounds", "box", lambda v: uupl.ActiveLoop(v)),
     ("ActiveLoop.policy", "option", lambda v: uupl.ActiveLoop([[0, 1]], policy=v)),
     ("ActiveLoop.seed", "count", lambda v: uupl.ActiveLoop([[0, 1]], seed=v)),

@@ -151,7 +151,7 @@ class Population:
         *,
         inducing: int = ...,
         fit: bool = True,
-        split: float = 0.5,
+        split: float = ...,
     ) -> Population: ...
     def summary(self, x: ArrayLike) -> dict[str, Any]: ...
     @property

@@ -22,14 +22,15 @@ impl PyPopulation {
     /// Fits the population of ``models`` (a list of ``uupl.PreferenceModel`` with answers,
     /// of one dimension, bounds and likelihood).
     #[staticmethod]
-    #[pyo3(signature = (models, *, inducing=uupl_core::population::DEFAULT_POPULATION_INDUCING, fit=true, split=0.5))]
+    #[pyo3(signature = (models, *, inducing=convert::Count(uupl_core::population::DEFAULT_POPULATION_INDUCING), fit=true, split=convert::Real(0.5)))]
     fn from_models(
         py: Python<'_>,
         models: &Bound<'_, PyAny>,
-        inducing: usize,
+        inducing: convert::Count,
         fit: bool,
-        split: f64,
+        split: convert::Real,
     ) -> PyResult<Self> {
+        let (inducing, split) = (inducing.0, split.0);
         let list = models
             .try_iter()
             .map_err(|_| type_error("models must be a list of uupl.PreferenceModel".into()))?;

@@ -153,11 +153,18 @@ impl<K: Kernel> PreferenceModel<K> {
             .collect();
         // unified Cov(f_r, f_x) of every reference point and point, up to the factor
         // 1 / G_r, which cancels against Var(f_r) / G_r^2: (k(x_r, x) - V_R^T V) / G_x
+        // (column by column over slices: the same operations in the same order as an
+        // entry-wise `Mat::from_fn`, without its per-entry indexing)
         let ref_cov = sc.reference.as_ref().map(|r| {
             let cross = linalg::product(r.v.transpose(), v.as_ref());
-            Mat::<f64>::from_fn(r.points.len(), uniq.len(), |k, i| {
-                (self.kernel.eval(r.points[k], uniq[i]) - cross[(k, i)]) / gs[i]
-            })
+            let mut w = Mat::<f64>::zeros(r.points.len(), uniq.len());
+            for (i, (x, g)) in uniq.iter().zip(&gs).enumerate() {
+                let out = w.col_as_slice_mut(i);
+                for ((o, p), c) in out.iter_mut().zip(&r.points).zip(cross.col_as_slice(i)) {
+                    *o = (self.kernel.eval(p, x) - c) / g;
+                }
+            }
+            w
         });
         let mut cr = Vec::new();
         let acq = self.likelihood.for_queries();
@@ -176,7 +183,12 @@ impl<K: Kernel> PreferenceModel<K> {
                 let reference = match (&sc.reference, &ref_cov) {
                     (Some(r), Some(w)) => {
                         cr.clear();
-                        cr.extend((0..r.points.len()).map(|k| w[(k, ia)] - w[(k, ib)]));
+                        cr.extend(
+                            w.col_as_slice(ia)
+                                .iter()
+                                .zip(w.col_as_slice(ib))
+                                .map(|(x, y)| x - y),
+                        );
                         Some((cr.as_slice(), r.var.as_slice(), sc.measure))
                     }
                     _ => None,

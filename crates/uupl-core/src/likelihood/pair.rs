@@ -18,6 +18,10 @@ pub(crate) struct PairAnswers {
     /// `f = m + u`, `u ~ GP(0, k)`, the likelihood of the pair reads the gap of `f`,
     /// `y + offset` for the gap `y` of `u` that Newton iterates on.
     pub offset: f64,
+    /// This pair's own level scales, read instead of the model's (`None`: the model's).
+    /// Set only where one model pools answers of people with different levels (a
+    /// population's pooled model, each pair within one person).
+    pub scales: Option<[f64; 4]>,
 }
 
 /// `ln p`, `g = d ln p / dy`, `w = -d^2 ln p / dy^2` of a pair at gap `y`.
@@ -39,6 +43,7 @@ impl PairAnswers {
             hi: a.max(b),
             counts: [[0; 3]; 4],
             offset: 0.0,
+            scales: None,
         }
     }
 
@@ -64,8 +69,9 @@ impl PairAnswers {
     }
 
     /// The terms at gap `y` (of `u`, the prior mean's [`offset`](Self::offset) added)
-    /// with scales `u`.
+    /// with scales `u` (or the pair's own [`scales`](Self::scales)).
     pub fn terms<L: Likelihood + ?Sized>(&self, lik: &L, y: f64, u: &[f64; 4]) -> PairTerms {
+        let u = self.scales.as_ref().unwrap_or(u);
         let y = y + self.offset;
         let mut t = PairTerms {
             log_p: 0.0,
@@ -86,6 +92,7 @@ impl PairAnswers {
 
     /// `ln p` alone at gap `y`.
     pub fn log_p<L: Likelihood + ?Sized>(&self, lik: &L, y: f64, u: &[f64; 4]) -> f64 {
+        let u = self.scales.as_ref().unwrap_or(u);
         let y = y + self.offset;
         self.cells()
             .filter_map(|(n, l, o)| {
@@ -97,6 +104,7 @@ impl PairAnswers {
 
     /// `dw / dy`, the third derivative of `-ln p` (for the evidence gradient).
     pub fn curvature_slope<L: Likelihood + ?Sized>(&self, lik: &L, y: f64, u: &[f64; 4]) -> f64 {
+        let u = self.scales.as_ref().unwrap_or(u);
         let y = y + self.offset;
         self.cells()
             .filter_map(|(n, l, o)| {

@@ -182,6 +182,11 @@ impl<K: Kernel> PreferenceModel<K> {
         if p == next {
             let mut pair = PairAnswers::new(c.winner, c.loser);
             pair.offset = self.prior_mean_gap(pair.lo, pair.hi);
+            if let Some(groups) = &self.pair_levels {
+                let g = self.store.get(c.winner)[groups.coordinate];
+                // the group index is a whole number written by the pooling code
+                pair.scales = groups.scales.get(g as usize).copied();
+            }
             self.pairs.push(pair);
         }
         self.pairs[p].record(c.winner, c.level, c.tie);

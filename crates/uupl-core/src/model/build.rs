@@ -79,6 +79,7 @@ impl<K: Kernel> PreferenceModel<K> {
             evidence: HyperparameterOptions::fixed(),
             hyperparameter_report: None,
             scheduled_fit_error: None,
+            pair_levels: None,
         }
     }
 

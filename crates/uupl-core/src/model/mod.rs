@@ -179,6 +179,21 @@ pub struct PreferenceModel<K: Kernel = Rbf> {
     hyperparameter_report: Option<HyperparameterReport>,
     /// Why the latest scheduled fit did not run, if it did not.
     scheduled_fit_error: Option<String>,
+    /// Level scales by group, for a model that pools people with different levels (a
+    /// population's pooled model); `None` everywhere else. Not stored in model files.
+    pub(crate) pair_levels: Option<std::sync::Arc<PairLevels>>,
+}
+
+/// The level scales of each group of answers in a pooled model: a pair whose winner has
+/// coordinate `coordinate` equal to `g` reads `scales[g]` instead of the model's levels
+/// (every pair of a population's pooled model lies within one person, whose index is its
+/// points' last coordinate).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct PairLevels {
+    /// The coordinate that holds the group index.
+    pub coordinate: usize,
+    /// Each group's effective scales (answer noise included).
+    pub scales: Vec<[f64; 4]>,
 }
 
 /// Most EP work per sweep (answers x distinct pairs^2) an explicit

@@ -137,6 +137,18 @@ impl Population {
                 ..first.newton()
             })?;
         pooled.answer_noise = first.answer_noise;
+        // each person's answers are read with that person's own levels (and answer noise):
+        // calibrated participants differ in what "confident" means
+        let own: Vec<[f64; 4]> = models
+            .iter()
+            .map(|m| m.effective_levels().as_array())
+            .collect();
+        if own.iter().any(|u| *u != own[0]) {
+            pooled.pair_levels = Some(std::sync::Arc::new(super::PairLevels {
+                coordinate: dim,
+                scales: own,
+            }));
+        }
         let (mut winners, mut losers, mut levels, mut ties) = (vec![], vec![], vec![], vec![]);
         for (i, m) in models.iter().enumerate() {
             for c in m.comparisons() {
@@ -623,6 +635,68 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn each_person_is_read_with_their_own_levels() {
+        // a calibrated participant whose levels are sharper than the others'
+        let mut sharp = person(|x| shared_taste(x) - x[1], 12, 7);
+        sharp
+            .set_levels(UncertaintyLevels::new([0.05, 0.1, 0.2, 0.4]).unwrap())
+            .unwrap();
+        let people = [
+            person(shared_taste, 12, 5),
+            sharp,
+            person(|x| shared_taste(x) + x[0], 12, 9),
+        ];
+        let refs: Vec<_> = people.iter().collect();
+        let opts = PopulationOptions {
+            fit: false,
+            split: 0.6,
+            ..PopulationOptions::default()
+        };
+        let pop = Population::from_models(&refs, &opts).unwrap();
+        let pooled = &pop.pooled;
+        let n = pooled.store.len();
+        let pts: Vec<&[f64]> = (0..n).map(|i| pooled.store.get(i)).collect();
+        let kmat: Vec<Vec<f64>> = pts
+            .iter()
+            .map(|a| pts.iter().map(|b| pooled.kernel.eval(a, b)).collect())
+            .collect();
+        let f = pooled.latent_mode().unwrap();
+        let own: Vec<[f64; 4]> = people
+            .iter()
+            .map(|m| m.effective_levels().as_array())
+            .collect();
+        // the mode's stationarity f = K A^T g, with g from the textbook likelihood terms
+        // under the levels `levels_of(person)`; the person is the points' last coordinate
+        let residual = |levels_of: &dyn Fn(usize) -> [f64; 4]| -> f64 {
+            let mut atg = vec![0.0; n];
+            for p in &pooled.pairs {
+                let mut plain = p.clone();
+                plain.scales = None;
+                let who = pooled.store.get(p.lo)[2] as usize;
+                assert_eq!(pooled.store.get(p.hi)[2] as usize, who);
+                let t = plain.terms(&pooled.likelihood, f[p.lo] - f[p.hi], &levels_of(who));
+                atg[p.lo] += t.g;
+                atg[p.hi] -= t.g;
+            }
+            (0..n)
+                .map(|i| ((0..n).map(|j| kmat[i][j] * atg[j]).sum::<f64>() - f[i]).abs())
+                .fold(0.0, f64::max)
+        };
+        let right = residual(&|who| own[who]);
+        assert!(
+            right < 1e-6,
+            "stationarity with each person's levels: {right}"
+        );
+        // not vacuous: the first person's levels for everyone give another mode
+        let first = residual(&|_| own[0]);
+        assert!(first > 1e-3, "the first person's levels fit too: {first}");
+        // people with the same levels keep the model's own path
+        let same = Population::from_models(&[&people[0], &people[2]], &opts).unwrap();
+        assert!(same.pooled.pair_levels.is_none());
+        assert!(pop.pooled.pair_levels.is_some());
     }
 
     #[test]

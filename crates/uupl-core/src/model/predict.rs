@@ -29,12 +29,11 @@ impl<K: Kernel> PreferenceModel<K> {
             .map(|c| {
                 let (p, sign) = self.pair_of(c);
                 let outcome = if c.tie { Outcome::Tie } else { Outcome::First };
+                let u = self.pairs[p]
+                    .scales
+                    .map_or(scales.u(c.level), |s| s[c.level.index()]);
                 self.likelihood
-                    .level_terms(
-                        outcome,
-                        c.level,
-                        sign * (y[p] + self.pairs[p].offset) / scales.u(c.level),
-                    )
+                    .level_terms(outcome, c.level, sign * (y[p] + self.pairs[p].offset) / u)
                     .map_or(0.0, |t| t.g)
             })
             .collect()

@@ -209,12 +209,13 @@ impl<K: Kernel> PreferenceModel<K> {
         let u = self.effective_levels().as_array();
         let mut sites = Vec::with_capacity(self.comparisons.len());
         for (p, pair) in self.pairs.iter().enumerate() {
+            let scales = pair.scales.as_ref().unwrap_or(&u);
             for (n, l, outcome) in pair.cells() {
                 for _ in 0..n {
                     sites.push(ep::Site {
                         pair: p,
                         outcome,
-                        u: u[l.index()],
+                        u: scales[l.index()],
                         level: l,
                     });
                 }

@@ -129,3 +129,18 @@ def test_close_calls_from_python() -> None:
         sim.run_trials("thermal", "uupl-ties", trials=1, queries=4, close_calls=1.5)
     with pytest.raises(ValueError, match="close_call must be"):
         sim.SimulatedPerson(1.0, close_calls=0.1, close_call="maybe")  # type: ignore[arg-type]
+
+
+def test_calibration_study_reports_the_graded_likelihood_calibrated() -> None:
+    cuts = [[0.15, 0.08, 0.03], [0.6, 0.45, 0.25]]
+    res = sim.calibration_study(cuts=cuts, trials=1, queries=8)
+    assert len(res) == 2
+    for r in res:
+        for key in ("nu", "uu", "cu", "uu_graded", "cu_graded"):
+            assert len(r[key]) == 1 and np.isfinite(r[key][0]) and abs(r[key][0]) <= 1
+        c0, c1, c2, w = r["graded_cuts"]
+        assert c0 > c1 > c2 > 0 and w > 0
+    # the cautious participant's cuts (as fractions of the range) are larger: so are the
+    # fitted graded cuts, and in the same ratio within a factor of two
+    ratio = res[1]["graded_cuts"][0] / res[0]["graded_cuts"][0]
+    assert 0.5 * (0.6 / 0.15) < ratio < 2 * (0.6 / 0.15), ratio

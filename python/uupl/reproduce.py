@@ -263,8 +263,9 @@ def _calibration(out: Path, quick: bool, seed: int) -> tuple[Path, str]:
     res = calibration_study(trials=trials, queries=20, seed=seed)
     # the comparison: the thermal task's hand-tuned width and the paper's queries
     hand = calibration_study(trials=trials, queries=20, seed=seed, hand_tuned=True)
-    data = {k: [float(np.mean(r[k])) for r in res] for k in ("nu", "uu", "cu")}
-    hdata = {k: [float(np.mean(r[k])) for r in hand] for k in ("nu", "uu", "cu")}
+    keys = ("nu", "uu", "cu", "uu_graded", "cu_graded")
+    data = {k: [float(np.mean(r[k])) for r in res] for k in keys}
+    hdata = {k: [float(np.mean(r[k])) for r in hand] for k in keys}
     fig, ax = plt.subplots(figsize=(4.6, 3.8), constrained_layout=True)
     ax.boxplot([data["nu"], data["uu"], data["cu"]])
     ax.set_xticks([1, 2, 3], ["NU", "UU", "CU"])
@@ -274,14 +275,15 @@ def _calibration(out: Path, quick: bool, seed: int) -> tuple[Path, str]:
     path = out / "calibration.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    lines = ["| participant cuts | NU | UU | CU | calibrated u |", "|---|---|---|---|---|"]
-    for r, nu, uu, cu in zip(res, data["nu"], data["uu"], data["cu"], strict=True):
+    lines = ["| participant cuts | NU | UU | CU | UU, graded | CU, graded | calibrated u |",
+             "|---|---|---|---|---|---|---|"]
+    for i, r in enumerate(res):
         u = ", ".join(f"{v:.3g}" for v in r["calibrated_u"])
-        lines.append(f"| {r['cuts']} | {nu:.4f} | {uu:.4f} | {cu:.4f} | {u} |")
-    lines.append(f"| mean | {np.mean(data['nu']):.4f} | {np.mean(data['uu']):.4f} | "
-                 f"{np.mean(data['cu']):.4f} | |")
-    lines.append(f"| mean, hand-tuned width, paper's queries | {np.mean(hdata['nu']):.4f} | "
-                 f"{np.mean(hdata['uu']):.4f} | {np.mean(hdata['cu']):.4f} | |")
+        row = " | ".join(f"{data[k][i]:.4f}" for k in keys)
+        lines.append(f"| {r['cuts']} | {row} | {u} |")
+    lines.append("| mean | " + " | ".join(f"{np.mean(data[k]):.4f}" for k in keys) + " | |")
+    lines.append("| mean, hand-tuned width, paper's queries | "
+                 + " | ".join(f"{np.mean(hdata[k]):.4f}" for k in keys) + " | |")
     text = "\n".join(lines) + "\n"
     (out / "calibration.md").write_text(text)
     return path, text

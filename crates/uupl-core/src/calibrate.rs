@@ -16,6 +16,9 @@
 use crate::error::{check_finite, check_positive, Result, UuplError};
 use crate::kernel::Kernel;
 use crate::levels::{Level, LevelDesign, UncertaintyLevels};
+use crate::likelihood::{
+    Graded, Likelihood, Outcome, DEFAULT_GRADED_CUTS, DEFAULT_GRADED_WIDTH, GRADED_WIDTH_RANGE,
+};
 
 /// Smallest fraction of `d_max` a calibrated level may imply.
 pub const MIN_FRACTION: f64 = 1e-3;
@@ -224,6 +227,184 @@ pub fn calibrate<K: Kernel>(
     })
 }
 
+/// Graded answers calibrated to one person ([`calibrate_graded`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct GradedCalibration {
+    /// The person's cuts and answer noise, in the units of [`Graded`]'s defaults.
+    pub graded: Graded,
+    /// Answers per level.
+    pub counts: [usize; 4],
+    /// The log-likelihood of the calibration answers under `graded`.
+    pub log_likelihood: f64,
+}
+
+/// Standard deviation, in natural-log units, of the prior that keeps each of
+/// [`calibrate_graded`]'s four parameters near the default's (a factor of `e` either way
+/// is one standard deviation): it decides a level that was never or rarely chosen, and
+/// leaves well-answered levels to the data.
+pub const GRADED_CALIBRATION_PRIOR_SD: f64 = 1.0;
+
+/// The graded likelihood's cuts and answer noise for one person, from the same
+/// calibration answers as [`calibrate`] (paper Algorithm 1's data): `gaps[i] =
+/// |f_calib(x_i^1) - f_calib(x_i^2)|` and `levels[i]` the level chosen, with `f_range =
+/// max f_calib - min f_calib`.
+///
+/// Algorithm 1 turns each level's mean gap into a probit scale. Graded answers read a
+/// level as the size of the gap, so here the calibration answers fit the graded model
+/// itself: a gap is put in the default's units as `z = (gap / f_range) d_max` (the whole
+/// range is the design's largest gap `d_max`, as in Algorithm 1, so a person whose
+/// answers follow the paper's design gets about the default cuts), and the cuts
+/// `c_0 > c_1 > c_2 > 0` and the noise `w` maximise the probability of the chosen levels
+/// (either side: only `|gap|` is known), under a log-normal prior of sd
+/// [`GRADED_CALIBRATION_PRIOR_SD`] around [`DEFAULT_GRADED_CUTS`] (on `ln c_2` and the
+/// logs of the steps between cuts) and [`DEFAULT_GRADED_WIDTH`]. Solved by Nelder-Mead
+/// (four parameters); the result always satisfies [`Graded::new`]. No answers give the
+/// default.
+///
+/// ```
+/// use uupl_core::{calibrate_graded, Level};
+/// // a cautious person: "very confident" only for large gaps
+/// let gaps = [0.9, 0.7, 0.5, 0.45, 0.3, 0.2, 0.1, 0.05];
+/// let levels = [1, 1, 2, 2, 3, 3, 4, 4].map(|n| Level::from_number(n).unwrap());
+/// let cal = calibrate_graded(&gaps, &levels, 1.0)?;
+/// let [c0, c1, c2] = cal.graded.cuts();
+/// assert!(c0 > c1 && c1 > c2 && c2 > 0.0);
+/// # Ok::<(), uupl_core::UuplError>(())
+/// ```
+pub fn calibrate_graded(gaps: &[f64], levels: &[Level], f_range: f64) -> Result<GradedCalibration> {
+    use argmin::core::{CostFunction, Executor};
+    use argmin::solver::neldermead::NelderMead;
+
+    if gaps.len() != levels.len() {
+        return Err(UuplError::LengthMismatch {
+            what: "levels",
+            got: levels.len(),
+            other: "gaps",
+            expected: gaps.len(),
+        });
+    }
+    check_finite("gaps", gaps)?;
+    check_positive("f_range", f_range)?;
+    if let Some(i) = gaps
+        .iter()
+        .position(|&g| g < 0.0 || g > f_range * (1.0 + 1e-12))
+    {
+        return Err(UuplError::InvalidParameter {
+            name: "gaps",
+            reason: format!(
+                "gap {i} = {} lies outside [0, f_range = {f_range}]",
+                gaps[i]
+            ),
+        });
+    }
+    let d_max = crate::levels::GapCurve::new((-1.0f64).exp(), 1.0)?.d_max();
+    let z: Vec<f64> = gaps.iter().map(|g| g / f_range * d_max).collect();
+    let mut counts = [0usize; 4];
+    for l in levels {
+        counts[l.index()] += 1;
+    }
+    let to_theta = |cuts: [f64; 3], w: f64| -> Vec<f64> {
+        vec![
+            (cuts[0] - cuts[1]).ln(),
+            (cuts[1] - cuts[2]).ln(),
+            cuts[2].ln(),
+            w.ln(),
+        ]
+    };
+    let (wlo, whi) = GRADED_WIDTH_RANGE;
+    let from_theta = |t: &[f64]| -> ([f64; 3], f64) {
+        let c2 = t[2].exp();
+        let c1 = c2 + t[1].exp();
+        let c0 = c1 + t[0].exp();
+        ([c0, c1, c2], t[3].exp().clamp(wlo, whi))
+    };
+    let centre = to_theta(DEFAULT_GRADED_CUTS, DEFAULT_GRADED_WIDTH);
+    let log_lik = |g: &Graded| -> f64 {
+        z.iter()
+            .zip(levels)
+            .map(|(&z, &l)| {
+                let a = g
+                    .level_log_prob(Outcome::First, l, z)
+                    .unwrap_or(f64::NEG_INFINITY);
+                let b = g
+                    .level_log_prob(Outcome::Second, l, z)
+                    .unwrap_or(f64::NEG_INFINITY);
+                let m = a.max(b);
+                if m == f64::NEG_INFINITY {
+                    m
+                } else {
+                    m + ((a - m).exp() + (b - m).exp()).ln()
+                }
+            })
+            .sum()
+    };
+    struct Objective<'a> {
+        centre: &'a [f64],
+        eval: &'a dyn Fn(&[f64]) -> f64,
+    }
+    impl CostFunction for Objective<'_> {
+        type Param = Vec<f64>;
+        type Output = f64;
+        fn cost(&self, t: &Vec<f64>) -> std::result::Result<f64, argmin::core::Error> {
+            let prior: f64 = t
+                .iter()
+                .zip(self.centre)
+                .map(|(a, c)| ((a - c) / GRADED_CALIBRATION_PRIOR_SD).powi(2) / 2.0)
+                .sum();
+            let v = prior - (self.eval)(t);
+            // a parameter far outside the prior (or an interval of probability 0) is a
+            // finite wall, which Nelder-Mead steps back from
+            Ok(if v.is_finite() { v } else { 1e300 })
+        }
+    }
+    let eval = |t: &[f64]| -> f64 {
+        let (cuts, w) = from_theta(t);
+        Graded::new(cuts, w).map_or(f64::NEG_INFINITY, |g| log_lik(&g))
+    };
+    let theta = if z.is_empty() {
+        centre.clone()
+    } else {
+        // the simplex: the default and a step of half a prior sd along each parameter
+        let mut simplex = vec![centre.clone()];
+        for k in 0..4 {
+            let mut p = centre.clone();
+            p[k] += 0.5 * GRADED_CALIBRATION_PRIOR_SD;
+            simplex.push(p);
+        }
+        let solver = NelderMead::new(simplex)
+            .with_sd_tolerance(1e-10)
+            .map_err(|e| UuplError::Numerical {
+                what: "calibrate_graded",
+                reason: e.to_string(),
+            })?;
+        let res = Executor::new(
+            Objective {
+                centre: &centre,
+                eval: &eval,
+            },
+            solver,
+        )
+        .configure(|s| s.max_iters(4000))
+        .run()
+        .map_err(|e| UuplError::Numerical {
+            what: "calibrate_graded",
+            reason: e.to_string(),
+        })?;
+        res.state.best_param.unwrap_or(centre.clone())
+    };
+    let graded = if z.is_empty() {
+        Graded::default()
+    } else {
+        let (cuts, w) = from_theta(&theta);
+        Graded::new(cuts, w)?
+    };
+    Ok(GradedCalibration {
+        log_likelihood: log_lik(&graded),
+        graded,
+        counts,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -358,5 +539,98 @@ mod tests {
         // no answers at all: the defaults come back unchanged
         let none = calibrate(&[], &[], 1.0, &design, &k, &defaults).unwrap();
         assert_eq!(none.levels, defaults);
+    }
+
+    /// Answers drawn from the graded model itself (a noisy gap `|z + w e|` falls between
+    /// known cuts): the fit recovers the cuts and the noise (Monte Carlo).
+    #[test]
+    fn graded_calibration_recovers_the_cuts_it_was_drawn_from() {
+        let d_max = crate::levels::GapCurve::new((-1.0f64).exp(), 1.0)
+            .unwrap()
+            .d_max();
+        for (cuts, w) in [([0.40, 0.20, 0.06], 0.03), ([0.55, 0.45, 0.25], 0.06)] {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+            let range = 2.0;
+            let (mut gaps, mut levels) = (Vec::new(), Vec::new());
+            for _ in 0..10_000 {
+                let g: f64 = rng.random_range(0.0..range);
+                // Box-Muller
+                let (u1, u2): (f64, f64) = (rng.random_range(1e-300..1.0), rng.random());
+                let e = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+                let seen = (g / range * d_max + w * e).abs();
+                let n = if seen >= cuts[0] {
+                    1
+                } else if seen >= cuts[1] {
+                    2
+                } else if seen >= cuts[2] {
+                    3
+                } else {
+                    4
+                };
+                gaps.push(g);
+                levels.push(Level::from_number(n).unwrap());
+            }
+            let cal = calibrate_graded(&gaps, &levels, range).unwrap();
+            let got = cal.graded.cuts();
+            for k in 0..3 {
+                assert!(
+                    (got[k] - cuts[k]).abs() < 0.01,
+                    "cut {k}: {got:?} against {cuts:?}"
+                );
+            }
+            assert!(
+                (cal.graded.width() - w).abs() < 0.2 * w,
+                "width {} against {w}",
+                cal.graded.width()
+            );
+            assert_eq!(cal.counts.iter().sum::<usize>(), 10_000);
+            // the fit beats the default on its own data
+            let default = Graded::default();
+            let z: Vec<f64> = gaps.iter().map(|g| g / range * d_max).collect();
+            let ll_default: f64 = z
+                .iter()
+                .zip(&levels)
+                .map(|(&z, &l)| {
+                    let a = default.level_log_prob(Outcome::First, l, z).unwrap().exp();
+                    let b = default.level_log_prob(Outcome::Second, l, z).unwrap().exp();
+                    (a + b).ln()
+                })
+                .sum();
+            assert!(
+                cal.log_likelihood > ll_default,
+                "{} {ll_default}",
+                cal.log_likelihood
+            );
+        }
+    }
+
+    /// A level never chosen is decided by the prior: the cuts stay valid and ordered.
+    #[test]
+    fn graded_calibration_with_unused_levels_and_no_answers() {
+        let gaps = [0.9, 0.8, 0.6, 0.5, 0.3, 0.25];
+        let levels = [1, 1, 1, 2, 2, 2].map(|n| Level::from_number(n).unwrap());
+        let cal = calibrate_graded(&gaps, &levels, 1.0).unwrap();
+        let [c0, c1, c2] = cal.graded.cuts();
+        assert!(c0 > c1 && c1 > c2 && c2 > 0.0, "{:?}", cal.graded.cuts());
+        assert_eq!(cal.counts, [3, 3, 0, 0]);
+        let none = calibrate_graded(&[], &[], 1.0).unwrap();
+        assert_eq!(none.graded, Graded::default());
+        assert_eq!(none.log_likelihood, 0.0);
+    }
+
+    #[test]
+    fn graded_calibration_refuses_bad_input_by_name() {
+        let l = [Level::VeryConfident, Level::Uncertain];
+        let cases: [(&[f64], &[Level], f64, &str); 5] = [
+            (&[0.5], &l, 1.0, "levels"),
+            (&[0.5, f64::NAN], &l, 1.0, "gaps"),
+            (&[0.5, 1.5], &l, 1.0, "gaps"),
+            (&[0.5, -0.1], &l, 1.0, "gaps"),
+            (&[0.5, 0.2], &l, 0.0, "f_range"),
+        ];
+        for (g, lv, r, name) in cases {
+            let e = calibrate_graded(g, lv, r).unwrap_err().to_string();
+            assert!(e.contains(name), "{e}");
+        }
     }
 }

@@ -75,7 +75,10 @@ pub use acquisition::{
     expected_best_utility, information_gain, AcquisitionScale, QueryGoal, QueryOptions,
 };
 pub use answer::{Answer, Outcome};
-pub use calibrate::{calibrate, Calibration, CalibrationReport};
+pub use calibrate::{
+    calibrate, calibrate_graded, Calibration, CalibrationReport, GradedCalibration,
+    GRADED_CALIBRATION_PRIOR_SD,
+};
 pub use error::{Result, UuplError};
 pub use gmm::GmmScaling;
 pub use hyperparameters::{

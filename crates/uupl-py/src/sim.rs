@@ -898,12 +898,16 @@ pub fn variance_study<'py>(
 ///
 /// Each participant (``cuts`` on ``|gap| / range`` between levels) calibrates on 50 pairs
 /// of the thermal function, then learns a different function from ``queries`` answers,
-/// ``trials`` times with NU (no uncertainty), UU (uncalibrated) and CU (calibrated).
+/// ``trials`` times with NU (no uncertainty), UU (uncalibrated) and CU (calibrated), and
+/// with the library's graded likelihood, uncalibrated (its default cuts) and calibrated
+/// (the participant's cuts and noise fitted to the same calibration answers,
+/// ``uupl.calibrate_graded``).
 ///
 /// Returns
 /// -------
 /// list of dict
-///     ``cuts``, ``calibrated_u``, ``nu``, ``uu``, ``cu`` (final accuracy per trial).
+///     ``cuts``, ``calibrated_u``, ``nu``, ``uu``, ``cu``, ``uu_graded``, ``cu_graded``
+///     (final accuracy per trial), ``graded_cuts`` (the calibrated ``c0, c1, c2, w``).
 ///
 /// The models fit their kernel widths (the library's fitting and queries); with
 /// ``hand_tuned=True`` they use the thermal task's hand-tuned ``gamma`` and the paper's
@@ -946,6 +950,9 @@ pub fn calibration_study<'py>(
             d.set_item("nu", r.nu)?;
             d.set_item("uu", r.uu)?;
             d.set_item("cu", r.cu)?;
+            d.set_item("uu_graded", r.uu_graded)?;
+            d.set_item("cu_graded", r.cu_graded)?;
+            d.set_item("graded_cuts", r.graded_cuts.to_vec())?;
             Ok(d)
         })
         .collect()

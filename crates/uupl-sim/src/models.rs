@@ -164,16 +164,16 @@ pub fn pinned_at_centre(kernel: Rbf, bounds: &[(f64, f64)]) -> Result<Pinned<Rbf
     )
 }
 
-/// Algorithm 1 for a simulated participant with level `cuts`, as in the paper's user
-/// studies: 50 random pairs of the thermal function (the calibration function), the
-/// participant's level for each gap, then [`uupl_core::calibrate()`] against the rising
-/// design of the thermal kernel. Deterministic for a `seed`.
-pub fn calibrate_participant(cuts: [f64; 3], seed: u64) -> Result<uupl_core::Calibration> {
+/// The calibration answers of a simulated participant with level `cuts`, as in the
+/// paper's user studies: 50 random pairs of the thermal function (the calibration
+/// function) and the participant's level for each gap. Returns the gaps, the levels and
+/// the function's range. Deterministic for a `seed`.
+fn calibration_answers(
+    cuts: [f64; 3],
+    seed: u64,
+) -> Result<(Vec<f64>, Vec<uupl_core::Level>, f64)> {
     use rand::{Rng, SeedableRng};
     let task = crate::task::Thermal;
-    let kernel = Rbf::from_gamma(settings(&task).gamma)?;
-    let design = LevelDesign::rising();
-    let designed = design.levels(&kernel)?;
     let range = task.reward_range();
     let person = SimulatedPerson::new(range, cuts, seed)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
@@ -184,5 +184,26 @@ pub fn calibrate_participant(cuts: [f64; 3], seed: u64) -> Result<uupl_core::Cal
         gaps.push(gap);
         levels.push(person.level_for(gap));
     }
+    Ok((gaps, levels, range))
+}
+
+/// Algorithm 1 for a simulated participant with level `cuts`
+/// ([`calibration_answers`]'s 50 thermal pairs), then [`uupl_core::calibrate()`] against
+/// the rising design of the thermal kernel. Deterministic for a `seed`.
+pub fn calibrate_participant(cuts: [f64; 3], seed: u64) -> Result<uupl_core::Calibration> {
+    let kernel = Rbf::from_gamma(settings(&crate::task::Thermal).gamma)?;
+    let design = LevelDesign::rising();
+    let designed = design.levels(&kernel)?;
+    let (gaps, levels, range) = calibration_answers(cuts, seed)?;
     uupl_core::calibrate(&gaps, &levels, range, &design, &kernel, &designed)
+}
+
+/// The graded likelihood calibrated to the same simulated participant, from the same
+/// answers as [`calibrate_participant`] ([`uupl_core::calibrate_graded`]).
+pub fn calibrate_participant_graded(
+    cuts: [f64; 3],
+    seed: u64,
+) -> Result<uupl_core::GradedCalibration> {
+    let (gaps, levels, range) = calibration_answers(cuts, seed)?;
+    uupl_core::calibrate_graded(&gaps, &levels, range)
 }

@@ -2,7 +2,10 @@
 //! variance figure's data (paper Fig. 5) and the calibration evaluation (Fig. 8b).
 
 use crate::baselines::{ExactPreferenceModel, DEFAULT_BURN_IN, DEFAULT_SAMPLES};
-use uupl_core::{Branch, LevelDesign, Pinned, Points, PreferenceModel, Result};
+use uupl_core::{
+    AnyLikelihood, Branch, Graded, LevelDesign, Pinned, Points, PreferenceModel, Result,
+    UncertaintyLevels,
+};
 
 use crate::person::{SimulatedPerson, DEFAULT_LEVEL_CUTS};
 use crate::task::Task;
@@ -11,7 +14,8 @@ use crate::methods::{final_accuracy, Run};
 pub use crate::methods::{maximise_evidence, run_trial, Method, PersonConfig, Trial};
 
 pub use crate::models::{
-    calibrate_participant, pinned_at_centre, settings, ModelParts, TaskSettings, Widths,
+    calibrate_participant, calibrate_participant_graded, pinned_at_centre, settings, ModelParts,
+    TaskSettings, Widths,
 };
 
 /// Runs `trials` independent trials (seeds `seed, seed + 1, ...`) in parallel; see
@@ -134,6 +138,14 @@ pub struct ParticipantResult {
     pub uu: Vec<f64>,
     /// See [`ParticipantResult::nu`].
     pub cu: Vec<f64>,
+    /// The library's default likelihood (graded answers, unit levels, the kernel's variance
+    /// fitted with its lengthscales) with its default cuts: uncalibrated.
+    pub uu_graded: Vec<f64>,
+    /// The same with the participant's own cuts and answer noise, fitted to the same
+    /// calibration answers ([`uupl_core::calibrate_graded`]).
+    pub cu_graded: Vec<f64>,
+    /// The calibrated graded cuts `c_0 > c_1 > c_2` and noise `w`.
+    pub graded_cuts: [f64; 4],
 }
 
 /// The participants of the calibration study: from nearly always "very confident" over
@@ -172,7 +184,9 @@ pub fn calibration_study(
     cuts.par_iter()
         .enumerate()
         .map(|(pi, &c)| {
-            let cal = calibrate_participant(c, seed ^ (pi as u64 + 1).wrapping_mul(0x5851_F42D))?;
+            let cal_seed = seed ^ (pi as u64 + 1).wrapping_mul(0x5851_F42D);
+            let cal = calibrate_participant(c, cal_seed)?;
+            let graded = calibrate_participant_graded(c, cal_seed)?.graded;
             // the hand-tuned kernel is the calibration's own: its calibrated scales as they
             // are; a fitted one gets the calibrated fractions rebuilt on it
             let levels = match widths {
@@ -186,6 +200,8 @@ pub fn calibration_study(
             let mut nu = Vec::new();
             let mut uu = Vec::new();
             let mut cu = Vec::new();
+            let (mut uu_graded, mut cu_graded) = (Vec::new(), Vec::new());
+            let unit = UncertaintyLevels::constant(1.0)?;
             for t in 0..trials as u64 {
                 let run = Run {
                     task: &eval_task,
@@ -209,6 +225,16 @@ pub fn calibration_study(
                 cu.push(learn(
                     PreferenceModel::new(kernel.clone(), levels).with_gmm(gmm)?,
                 )?);
+                for (out, g) in [
+                    (&mut uu_graded, Graded::default()),
+                    (&mut cu_graded, graded),
+                ] {
+                    out.push(learn(
+                        PreferenceModel::new(kernel.clone(), unit)
+                            .with_gmm(gmm)?
+                            .with_likelihood(AnyLikelihood::Graded(g))?,
+                    )?);
+                }
             }
             Ok(ParticipantResult {
                 cuts: c,
@@ -216,6 +242,12 @@ pub fn calibration_study(
                 nu,
                 uu,
                 cu,
+                uu_graded,
+                cu_graded,
+                graded_cuts: {
+                    let [c0, c1, c2] = graded.cuts();
+                    [c0, c1, c2, graded.width()]
+                },
             })
         })
         .collect()
@@ -225,7 +257,7 @@ pub fn calibration_study(
 mod tests {
     use super::*;
     use crate::CloseCall;
-    use uupl_core::{Rbf, UncertaintyLevels};
+    use uupl_core::Rbf;
 
     /// A person with close calls answered "no preference": the tie model records them,
     /// learns, and keeps the same noise draws as the forced person; a model without ties
@@ -408,8 +440,25 @@ mod tests {
             assert_eq!(res.len(), 3);
             for r in &res {
                 assert_eq!((r.nu.len(), r.uu.len(), r.cu.len()), (1, 1, 1));
-                assert!(r.nu.iter().chain(&r.uu).chain(&r.cu).all(|v| v.is_finite()));
+                assert_eq!((r.uu_graded.len(), r.cu_graded.len()), (1, 1));
+                assert!(r
+                    .nu
+                    .iter()
+                    .chain(&r.uu)
+                    .chain(&r.cu)
+                    .chain(&r.uu_graded)
+                    .chain(&r.cu_graded)
+                    .all(|v| v.is_finite()));
+                let [c0, c1, c2, w] = r.graded_cuts;
+                assert!(
+                    c0 > c1 && c1 > c2 && c2 > 0.0 && w > 0.0,
+                    "{:?}",
+                    r.graded_cuts
+                );
             }
+            // a more cautious participant (larger cuts on the gap) gets larger graded cuts
+            assert!(res[2].graded_cuts[0] > res[0].graded_cuts[0]);
+            assert!(res[2].graded_cuts[1] > res[1].graded_cuts[1]);
             // different interpretations give different calibrated scales
             assert_ne!(res[0].calibrated, res[2].calibrated);
         }

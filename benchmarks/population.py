@@ -16,7 +16,8 @@ For each family of simulated populations (below), dimension (3-D and 4-D) and se
 
 Targets (issue 36, item 1): (a) ``r`` after 10 queries with the prior at least ``r``
 after 20 without it; (b) for the unlike participant, after 20 queries no worse than the
-cold model by more than 0.02. Means with standard errors over seeds.
+cold model by more than 0.02. Means with standard errors over seeds, then every seed's
+row (so that a miss can be told from noise) and how many seeds met each target.
 
 The answerer is ``uupl.SimulatedPerson`` (its level cuts on the gap relative to the
 utility range, answer noise at its default), the same for every model.
@@ -184,6 +185,7 @@ def main(argv: list[str] | None = None) -> int:
           "| unlike: cold r@20 | unlike: pop r@20 | (b) pop - cold | split | fit s | "
           "ms/answer |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    per_seed: dict[tuple[str, int], list[dict[str, float]]] = {}
     for family in families:
         for d in dims:
             rows = [trial(family, d, s) for s in range(seeds)]
@@ -195,12 +197,29 @@ def main(argv: list[str] | None = None) -> int:
             for r in rows:
                 r["a"] = r["pop10"] - r["cold20"]
                 r["b"] = r["unlike_pop20"] - r["unlike_cold20"]
+            per_seed[(family, d)] = rows
             fit = np.mean([r["t_fit"] for r in rows])
             per = 1000 * np.mean([r["t_warm_per_answer"] for r in rows])
             print(f"| {family} | {d} | {cell('cold10')} | {cell('cold20')} | {cell('pop10')} "
                   f"| {cell('pop20')} | {cell('a')} | {cell('unlike_cold20')} "
                   f"| {cell('unlike_pop20')} | {cell('b')} | {cell('split')} | {fit:.2f} "
                   f"| {per:.0f} |", flush=True)
+    print("\n# per seed: (a) pop r@10 - cold r@20 (met when >= 0); (b) unlike pop r@20 - "
+          "cold r@20 (met when >= -0.02)")
+    print("| family | d | seed | cold r@10 | cold r@20 | pop r@10 | pop r@20 | (a) "
+          "| unlike: cold r@20 | unlike: pop r@20 | (b) | split |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for (family, d), rows in per_seed.items():
+        for seed, r in enumerate(rows):
+            cells = " | ".join(f"{r[k]:.3f}" for k in (
+                "cold10", "cold20", "pop10", "pop20", "a", "unlike_cold20",
+                "unlike_pop20", "b", "split"))
+            print(f"| {family} | {d} | {seed} | {cells} |")
+    for (family, d), rows in per_seed.items():
+        met_a = sum(r["a"] >= 0 for r in rows)
+        met_b = sum(r["b"] >= -0.02 for r in rows)
+        print(f"# {family} {d}-D: (a) met in {met_a}/{len(rows)} seeds, "
+              f"(b) in {met_b}/{len(rows)}")
     return 0
 
 

@@ -35,11 +35,19 @@ N(0, 0.08^2) per coordinate, whose heights are the population's times a log-norm
 (sd 0.3), and whose widths are 0.2; plus a random linear tilt of slope N(0, 0.3^2) per
 coordinate. The unlike participant's utility is minus that of a typical person.
 
+``waves`` (a hold-out family, written after the first two had been run and not used
+to choose anything): the shared function is two plane waves, ``cos(2 pi f_k u_k . x +
+phi_k)`` with random unit directions ``u_k``, frequencies 1 and 1.6 and amplitudes 1 and
+0.6; each person scales each wave's amplitude by a log-normal factor (sd 0.3) and adds
+an ideal point of their own, ``-0.8 |x - p|^2`` with ``p`` uniform in the box. The
+unlike participant's utility is minus that of a typical person.
+
 Nothing was tuned on this benchmark: the deviation-scale grid and its prior were set
 before the first run, from the model's definition (see ``docs/population.md``).
 
 Run ``python benchmarks/population.py`` (5 seeds, both families, 3-D and 4-D) or
-``--quick`` (2 seeds, 3-D); ``--seeds N``, ``--families gp,bumps``, ``--dims 3,4``.
+``--quick`` (2 seeds, 3-D); ``--seeds N``, ``--families gp,bumps,waves`` (default
+``gp,bumps``), ``--dims 3,4``.
 """
 
 from __future__ import annotations
@@ -106,7 +114,30 @@ def bumps_family(rng: np.random.Generator, d: int) -> tuple[Callable[[], Utility
     return draw, (lambda x: -typical(x))
 
 
-FAMILIES = {"gp": gp_family, "bumps": bumps_family}
+def waves_family(rng: np.random.Generator, d: int) -> tuple[Callable[[], Utility], Utility]:
+    """(a sampler of members, the unlike member) of the hold-out ``waves`` family."""
+    dirs = rng.normal(size=(2, d))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    freq = np.array([1.0, 1.6])
+    phase = rng.uniform(0, 2 * np.pi, size=2)
+    amp = np.array([1.0, 0.6])
+
+    def draw() -> Utility:
+        a = amp * np.exp(rng.normal(scale=0.3, size=2))
+        ideal = rng.uniform(size=d)
+
+        def u(x: np.ndarray) -> np.ndarray:
+            x = np.atleast_2d(x)
+            waves = np.cos(2 * np.pi * (x @ dirs.T) * freq + phase) @ a
+            return waves - 0.8 * ((x - ideal) ** 2).sum(-1)
+
+        return u
+
+    typical = draw()
+    return draw, (lambda x: -typical(x))
+
+
+FAMILIES = {"gp": gp_family, "bumps": bumps_family, "waves": waves_family}
 
 
 def utility_range(u: Utility, d: int, rng: np.random.Generator) -> float:

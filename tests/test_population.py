@@ -43,6 +43,13 @@ def test_the_population_reports_its_fit(population: uupl.Population) -> None:
     assert r["people"] == len(population) == 4 and r["answers"] == 40
     assert 0 < r["split"] < 1 and r["shared_variance"] > 0 and r["deviation_variance"] > 0
     assert r["lengthscales"].shape == (2,) and np.isfinite(r["log_evidence"])
+    assert r["deviation_lengthscales"].shape == (2,) and np.all(r["deviation_lengthscales"] > 0)
+    # the lengthscales are fitted by the pooled evidence; fit=False keeps the earlier
+    # models' geometric mean for both parts
+    kept = uupl.Population.from_models(
+        [answered(lambda x, i=i: shared(x) + 0.2 * i * x[1], 10, i) for i in range(4)], fit=False)
+    np.testing.assert_array_equal(kept.report["lengthscales"],
+                                  kept.report["deviation_lengthscales"])
     assert population.dim == 2 and population.bounds == [(0.0, 1.0), (0.0, 1.0)]
     assert "people=4" in repr(population)
 

@@ -2,9 +2,9 @@
 //!
 //! **The model.** Person `i`'s reward is `f_i = g + h_i`: a shared function
 //! `g ~ GP(0, k_g)` and a per-person deviation `h_i ~ GP(0, k_h)`, independent across
-//! people, with `k_g = v_g k_0` and `k_h = v_h k_0` for one unit-variance kernel `k_0`
-//! (the family and the geometric mean of the earlier participants' fitted lengthscales).
-//! Pooled, the earlier answers are one preference problem over the points `(x, i)` with
+//! people, with `k_g = v_g k_0` and `k_h = v_h k_0'` for unit-variance kernels of the
+//! earlier participants' family: `k_0` with the shared function's lengthscales, `k_0'`
+//! with the deviations'. Pooled, the earlier answers are one preference problem over the points `(x, i)` with
 //! the multi-task kernel
 //!
 //! `k((x, i), (x', j)) = k_g(x, x') + [i == j] k_h(x, x')`,
@@ -13,7 +13,13 @@
 //! [`PreferenceModel`] over the points `(x, i)`). The split `v_g / (v_g + v_h)` and the
 //! total `v_g + v_h` are fitted by the pooled Laplace evidence (a golden-section search
 //! of the split, a three-point search of the total, then the split again: about 20
-//! Laplace fits, no gradient). The shared function is the task `i = -1`: the
+//! Laplace fits, no gradient). So are the lengthscales, before that: a common factor
+//! ([`LENGTHSCALE_FACTORS`]) on the geometric mean of the earlier participants' fitted
+//! lengthscales (each fitted to one person's few answers; the pooled answers tell them
+//! better), then the deviations' factor relative to the
+//! shared function's ([`DEVIATION_LENGTHSCALE_FACTORS`]), each candidate scored by the
+//! pooled evidence after a short search of the split and total, and kept only if its
+//! full search beats the geometric mean's (about 100 Laplace fits in all). The shared function is the task `i = -1`: the
 //! cross-covariance of `g(z)` and `f_i(x)` is `k_g(z, x)`, so the pooled model's own
 //! prediction at `(z, -1)` is the posterior of `g`.
 //!
@@ -37,7 +43,7 @@
 //! `O(m_Z^2)` per kernel value, whatever the size of the population.
 //!
 //! **What the new participant's model fits**: only how they deviate from the
-//! population, `f = alpha g + h` with `h ~ GP(0, s k_0)`: the weight `alpha` of the
+//! population, `f = alpha g + h` with `h ~ GP(0, s k_0')`: the weight `alpha` of the
 //! shared function and the deviation's scale `s`, on grids under priors centred on a
 //! member of the population (`alpha = 1`, `s = v_h`), by the model's Laplace evidence
 //! ([`PreferenceModel::fit_deviation`]). The lengthscales and `Sigma_g` stay the
@@ -52,6 +58,15 @@ use crate::model::PreferenceModel;
 
 /// Most inducing points of a population prior ([`PopulationOptions::inducing`]).
 pub const DEFAULT_POPULATION_INDUCING: usize = 64;
+/// The grid of a common factor on the earlier models' lengthscales (their geometric
+/// mean), for the shared function and the deviations alike, fitted by the pooled
+/// evidence: each earlier model fitted its lengthscales to one person's few answers, the
+/// pooled answers tell them better.
+pub const LENGTHSCALE_FACTORS: [f64; 5] = [0.125, 0.25, 0.5, 1.0, 2.0];
+/// The grid of the deviations' lengthscales relative to the shared function's, fitted
+/// by the pooled evidence after [`LENGTHSCALE_FACTORS`] (people may differ from the
+/// population more smoothly, or less, than the shared function varies).
+pub const DEVIATION_LENGTHSCALE_FACTORS: [f64; 5] = [0.5, 1.0, 2.0, 4.0, 8.0];
 /// The grid of the deviation scale, in multiples of the population's `v_h`.
 pub const DEVIATION_SCALE_GRID: [f64; 8] = [0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0];
 /// The grid of the weight `alpha` of the shared function in a person's reward
@@ -74,6 +89,12 @@ pub struct PopulationOptions {
     pub fit: bool,
     /// The split `v_g / (v_g + v_h)` when it is not fitted, and the start otherwise.
     pub split: f64,
+    /// With `fit`, also fit the lengthscales by the pooled evidence (`true`, the
+    /// default): a common factor on the earlier models' lengthscales
+    /// ([`LENGTHSCALE_FACTORS`]), then the deviations' relative to the shared function's
+    /// ([`DEVIATION_LENGTHSCALE_FACTORS`]); `false` keeps the earlier models' geometric
+    /// mean for both.
+    pub lengthscales: bool,
 }
 
 impl Default for PopulationOptions {
@@ -82,6 +103,7 @@ impl Default for PopulationOptions {
             inducing: DEFAULT_POPULATION_INDUCING,
             fit: true,
             split: 0.5,
+            lengthscales: true,
         }
     }
 }
@@ -93,8 +115,10 @@ pub struct PopulationReport {
     pub shared_variance: f64,
     /// `v_h`, the prior variance of each person's deviation.
     pub deviation_variance: f64,
-    /// The lengthscales of `k_0` (one per dimension).
+    /// The shared function's lengthscales (one per dimension).
     pub lengthscales: Vec<f64>,
+    /// The deviations' lengthscales (one per dimension).
+    pub deviation_lengthscales: Vec<f64>,
     /// The pooled Laplace log evidence at the fitted split.
     pub log_evidence: f64,
     /// Pooled Laplace fits the search took.
@@ -123,40 +147,67 @@ pub struct PopulationSummary {
 
 /// `k_g(x, x') + [i == j] k_h(x, x')` over points `(x, i)` (the task `i` as the last
 /// coordinate; `i = -1` is the shared function `g` itself, correlated with every task
-/// through `k_g` only).
+/// through `k_g` only), with `k_g = shared * base` and `k_h = deviation *
+/// deviation_base`: the two unit-variance kernels are of one family and may differ in
+/// their lengthscales (the deviation's are the shared ones times one factor, see
+/// [`MultiTask::with_log_lengthscales`]).
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct MultiTask {
+    /// The shared function's unit-variance kernel.
     pub base: AnyKernel,
+    /// The deviations' unit-variance kernel.
+    pub deviation_base: AnyKernel,
     pub shared: f64,
     pub deviation: f64,
     pub dim: usize,
 }
 
 impl MultiTask {
-    fn factor(&self, a: &[f64], b: &[f64]) -> f64 {
+    /// Whether `a` and `b` are points of the same earlier person (not of `g`).
+    fn same_person(&self, a: &[f64], b: &[f64]) -> bool {
         let (i, j) = (a[self.dim], b[self.dim]);
-        if i >= 0.0 && i == j {
-            self.shared + self.deviation
-        } else {
-            self.shared
-        }
+        i >= 0.0 && i == j
+    }
+
+    /// `ln(l_h / l_g)` per dimension: how much longer the deviations' lengthscales are.
+    fn deviation_offset(&self) -> Vec<f64> {
+        let (g, h) = (
+            self.base.log_lengthscales(),
+            self.deviation_base.log_lengthscales(),
+        );
+        g.iter().zip(&h).map(|(g, h)| h - g).collect()
     }
 }
 
 impl Kernel for MultiTask {
     fn eval(&self, a: &[f64], b: &[f64]) -> f64 {
         let d = self.dim;
-        self.base.eval(&a[..d], &b[..d]) * self.factor(a, b)
+        let mut v = self.shared * self.base.eval(&a[..d], &b[..d]);
+        if self.same_person(a, b) {
+            v += self.deviation * self.deviation_base.eval(&a[..d], &b[..d]);
+        }
+        v
     }
+    /// The gradient in the shared log-lengthscales, the deviations' moving with them
+    /// (their ratio fixed).
     fn eval_with_gradient(&self, a: &[f64], b: &[f64], grad: &mut [f64]) -> f64 {
         let d = self.dim;
-        let f = self.factor(a, b);
         let mut g = vec![0.0; grad.len()];
-        let v = self.base.eval_with_gradient(&a[..d], &b[..d], &mut g);
-        for (t, s) in grad.iter_mut().zip(g) {
-            *t += f * s;
+        let mut v = self.shared * self.base.eval_with_gradient(&a[..d], &b[..d], &mut g);
+        for (t, s) in grad.iter_mut().zip(&g) {
+            *t += self.shared * s;
         }
-        v * f
+        if self.same_person(a, b) {
+            g.iter_mut().for_each(|s| *s = 0.0);
+            v += self.deviation
+                * self
+                    .deviation_base
+                    .eval_with_gradient(&a[..d], &b[..d], &mut g);
+            for (t, s) in grad.iter_mut().zip(&g) {
+                *t += self.deviation * s;
+            }
+        }
+        v
     }
     fn variance(&self) -> f64 {
         self.shared + self.deviation
@@ -170,12 +221,22 @@ impl Kernel for MultiTask {
     fn correlation_at(&self, r2: f64) -> f64 {
         self.base.correlation_at(r2)
     }
+    /// The shared function's log-lengthscales.
     fn log_lengthscales(&self) -> Vec<f64> {
         self.base.log_lengthscales()
     }
+    /// Sets the shared log-lengthscales; the deviations' keep their ratio to them.
     fn with_log_lengthscales(&self, log_l: &[f64]) -> Result<Self> {
+        let offset = self.deviation_offset();
+        let dev: Vec<f64> = if offset.len() == log_l.len() {
+            log_l.iter().zip(&offset).map(|(l, o)| l + o).collect()
+        } else {
+            let o = offset.first().copied().unwrap_or(0.0);
+            log_l.iter().map(|l| l + o).collect()
+        };
         Ok(Self {
             base: self.base.with_log_lengthscales(log_l)?,
+            deviation_base: self.deviation_base.with_log_lengthscales(&dev)?,
             ..self.clone()
         })
     }
@@ -188,9 +249,18 @@ impl Kernel for MultiTask {
             ..self.clone()
         })
     }
+    /// Sets the shared lengthscales; the deviations' keep their ratio to them.
     fn with_ard_lengthscales(&self, lengthscales: &[f64]) -> Result<Self> {
+        let offset = self.deviation_offset();
+        let o = |j: usize| offset.get(j).or(offset.first()).copied().unwrap_or(0.0);
+        let dev: Vec<f64> = lengthscales
+            .iter()
+            .enumerate()
+            .map(|(j, l)| l * o(j).exp())
+            .collect();
         Ok(Self {
             base: self.base.with_ard_lengthscales(lengthscales)?,
+            deviation_base: self.deviation_base.with_ard_lengthscales(&dev)?,
             ..self.clone()
         })
     }
@@ -199,6 +269,7 @@ impl Kernel for MultiTask {
     }
     fn validate(&self) -> Result<()> {
         self.base.validate()?;
+        self.deviation_base.validate()?;
         crate::error::check_positive("shared variance", self.shared.max(f64::MIN_POSITIVE))?;
         if !(self.deviation >= 0.0 && self.deviation.is_finite()) {
             return Err(UuplError::NonPositive {
@@ -389,6 +460,7 @@ impl PopulationKernel {
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn from_parts(
         base: &AnyKernel,
+        deviation_base: &AnyKernel,
         shared_variance: f64,
         deviation_variance: f64,
         dim: usize,
@@ -399,7 +471,7 @@ impl PopulationKernel {
         rank: usize,
     ) -> Result<Self> {
         let k = Self {
-            deviation: base.with_signal_variance(deviation_variance)?,
+            deviation: deviation_base.with_signal_variance(deviation_variance)?,
             population_scale: deviation_variance,
             shared: base.with_signal_variance(shared_variance)?,
             dim,

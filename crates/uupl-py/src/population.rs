@@ -52,6 +52,7 @@ impl PyPopulation {
             inducing,
             fit,
             split,
+            ..PopulationOptions::default()
         };
         let inner = detached(py, || {
             let refs: Vec<&Model> = cores.iter().collect();
@@ -82,7 +83,8 @@ impl PyPopulation {
     }
 
     /// What the fit found: ``shared_variance``, ``deviation_variance``, ``split``
-    /// (their ratio to the total), ``lengthscales``, ``log_evidence``, ``evaluations``,
+    /// (their ratio to the total), ``lengthscales`` (the shared function's),
+    /// ``deviation_lengthscales`` (the deviations'), ``log_evidence``, ``evaluations``,
     /// ``inducing``, ``people`` and ``answers``.
     #[getter]
     fn report<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
@@ -95,6 +97,10 @@ impl PyPopulation {
             r.shared_variance / (r.shared_variance + r.deviation_variance),
         )?;
         out.set_item("lengthscales", convert::array1(py, r.lengthscales.clone()))?;
+        out.set_item(
+            "deviation_lengthscales",
+            convert::array1(py, r.deviation_lengthscales.clone()),
+        )?;
         out.set_item("log_evidence", r.log_evidence)?;
         out.set_item("evaluations", r.evaluations)?;
         out.set_item("inducing", r.inducing)?;

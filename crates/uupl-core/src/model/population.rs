@@ -7,7 +7,8 @@ use crate::hyperparameters::FitSchedule;
 use crate::kernel::AnyKernel;
 use crate::population::{
     MultiTask, Population, PopulationKernel, PopulationOptions, PopulationReport,
-    PopulationSummary, DEVIATION_SCALE_GRID, DEVIATION_SCALE_PRIOR_SD, POPULATION_WEIGHT_GRID,
+    PopulationSummary, DEVIATION_LENGTHSCALE_FACTORS, DEVIATION_SCALE_GRID,
+    DEVIATION_SCALE_PRIOR_SD, LENGTHSCALE_FACTORS, POPULATION_WEIGHT_GRID,
     POPULATION_WEIGHT_PRIOR_SD,
 };
 
@@ -112,30 +113,34 @@ impl Population {
                 ));
             }
         }
-        let base = base_kernel(models, dim)?;
+        let base0 = base_kernel(models, dim)?;
         let total0 = (models
             .iter()
             .map(|m| m.kernel().variance().ln())
             .sum::<f64>()
             / models.len() as f64)
             .exp();
-        let kernel_at = |split: f64, total: f64| MultiTask {
+        // the two unit kernels: k_0 with the shared lengthscales, and with the deviations'
+        let kernel_at = |(base, dev): &(AnyKernel, AnyKernel), split: f64, total: f64| MultiTask {
             base: base.clone(),
+            deviation_base: dev.clone(),
             shared: split * total,
             deviation: (1.0 - split) * total,
             dim,
         };
-        let mut pooled = PreferenceModel::new(kernel_at(options.split, total0), first.levels)
-            .with_likelihood(first.likelihood())?
-            .with_gmm(None)?
-            .with_hyperparameter_options(HyperparameterOptions {
-                schedule: FitSchedule::Fixed,
-                ..HyperparameterOptions::default()
-            })?
-            .with_newton(NewtonOptions {
-                space: SolverSpace::Auto,
-                ..first.newton()
-            })?;
+        let bases0 = (base0.clone(), base0.clone());
+        let mut pooled =
+            PreferenceModel::new(kernel_at(&bases0, options.split, total0), first.levels)
+                .with_likelihood(first.likelihood())?
+                .with_gmm(None)?
+                .with_hyperparameter_options(HyperparameterOptions {
+                    schedule: FitSchedule::Fixed,
+                    ..HyperparameterOptions::default()
+                })?
+                .with_newton(NewtonOptions {
+                    space: SolverSpace::Auto,
+                    ..first.newton()
+                })?;
         pooled.answer_noise = first.answer_noise;
         let (mut winners, mut losers, mut levels, mut ties) = (vec![], vec![], vec![], vec![]);
         for (i, m) in models.iter().enumerate() {
@@ -156,45 +161,104 @@ impl Population {
             &ties,
         )?;
         let mut evaluations = 0;
-        let mut evidence = |m: &mut PreferenceModel<MultiTask>, split: f64, total: f64| {
+        let mut evidence = |m: &mut PreferenceModel<MultiTask>,
+                            base: &(AnyKernel, AnyKernel),
+                            split: f64,
+                            total: f64| {
             evaluations += 1;
-            m.atomically(|m| m.replace_kernel(kernel_at(split, total)))
+            m.atomically(|m| m.replace_kernel(kernel_at(base, split, total)))
                 .and_then(|_| m.log_evidence())
                 .unwrap_or(f64::NEG_INFINITY)
         };
-        let (mut split, mut total) = (options.split, total0);
-        let mut best = evidence(&mut pooled, split, total);
-        if options.fit {
-            // golden section of the split in logit, then the total, then the split again
-            for round in 0..2 {
-                let (s, e) = golden_logit(|s| evidence(&mut pooled, s, total), 8);
-                if e > best {
-                    (split, best) = (s, e);
-                }
-                if round == 0 {
-                    for t in [0.5 * total, 2.0 * total] {
-                        let e = evidence(&mut pooled, split, t);
-                        if e > best {
-                            (total, best) = (t, e);
+        // the split and total for one pair of unit kernels: a golden section of the split
+        // in logit (`steps`), then the total, then (`twice`) the split again
+        let mut search = |m: &mut PreferenceModel<MultiTask>,
+                          base: &(AnyKernel, AnyKernel),
+                          steps: usize,
+                          twice: bool| {
+            let (mut split, mut total) = (options.split, total0);
+            let mut best = evidence(m, base, split, total);
+            if options.fit {
+                for round in 0..(1 + usize::from(twice)) {
+                    let (s, e) = golden_logit(|s| evidence(m, base, s, total), steps);
+                    if e > best {
+                        (split, best) = (s, e);
+                    }
+                    if round == 0 {
+                        for t in [0.5 * total, 2.0 * total] {
+                            let e = evidence(m, base, split, t);
+                            if e > best {
+                                (total, best) = (t, e);
+                            }
                         }
                     }
                 }
             }
+            (split, total, best)
+        };
+        let scaled = |factor: f64| -> Result<AnyKernel> {
+            let ll: Vec<f64> = base0
+                .log_lengthscales()
+                .iter()
+                .map(|l| l + factor.ln())
+                .collect();
+            base0.with_log_lengthscales(&ll)
+        };
+        let mut bases = bases0.clone();
+        if options.fit && options.lengthscales {
+            // the lengthscales by the pooled evidence: a common factor on the earlier
+            // models' (each fitted to one person's few answers), then the deviations'
+            // factor relative to the shared function's, each on a grid scored with a
+            // short search of the split and total
+            let mut best = f64::NEG_INFINITY;
+            for c in LENGTHSCALE_FACTORS {
+                let k = scaled(c)?;
+                let cand = (k.clone(), k);
+                let (_, _, e) = search(&mut pooled, &cand, 5, false);
+                if e > best {
+                    (best, bases) = (e, cand);
+                }
+            }
+            let shared = bases.0.clone();
+            let ll = shared.log_lengthscales();
+            for r in DEVIATION_LENGTHSCALE_FACTORS {
+                if r == 1.0 {
+                    continue;
+                }
+                let dev = shared
+                    .with_log_lengthscales(&ll.iter().map(|l| l + r.ln()).collect::<Vec<_>>())?;
+                let cand = (shared.clone(), dev);
+                let (_, _, e) = search(&mut pooled, &cand, 5, false);
+                if e > best {
+                    (best, bases) = (e, cand);
+                }
+            }
         }
-        pooled.replace_kernel(kernel_at(split, total))?;
+        let (mut split, mut total, best) = search(&mut pooled, &bases, 8, true);
+        if bases != bases0 {
+            // the short searches chose other lengthscales: keep them only if their full
+            // search beats the earlier models' own (so the fit never lowers the evidence)
+            let (s0, t0, e0) = search(&mut pooled, &bases0, 8, true);
+            if e0 >= best {
+                (split, total, bases) = (s0, t0, bases0.clone());
+            }
+        }
+        pooled.replace_kernel(kernel_at(&bases, split, total))?;
         let log_evidence = pooled.log_evidence()?;
         let prior = shared_prior(
             &pooled,
-            &base,
+            &bases,
             split * total,
             (1.0 - split) * total,
             options,
         )?;
-        let lengthscales = base.log_lengthscales().iter().map(|l| l.exp()).collect();
+        let lengthscales = bases.0.log_lengthscales().iter().map(|l| l.exp()).collect();
+        let deviation_lengthscales = bases.1.log_lengthscales().iter().map(|l| l.exp()).collect();
         let report = PopulationReport {
             shared_variance: split * total,
             deviation_variance: (1.0 - split) * total,
             lengthscales,
+            deviation_lengthscales,
             log_evidence,
             evaluations,
             inducing: prior.inducing_count(),
@@ -284,7 +348,7 @@ fn golden_logit(mut f: impl FnMut(f64) -> f64, steps: usize) -> (f64, f64) {
 /// greedy variance under `k_g` (see [`crate::population`]).
 fn shared_prior(
     pooled: &PreferenceModel<MultiTask>,
-    base: &AnyKernel,
+    (base, deviation_base): &(AnyKernel, AnyKernel),
     shared: f64,
     deviation: f64,
     options: &PopulationOptions,
@@ -292,6 +356,7 @@ fn shared_prior(
     let d = pooled.kernel.dim;
     let kg = MultiTask {
         base: base.clone(),
+        deviation_base: deviation_base.clone(),
         shared,
         deviation: 0.0,
         dim: d,
@@ -334,7 +399,16 @@ fn shared_prior(
         }
     }
     PopulationKernel::from_parts(
-        base, shared, deviation, d, inducing, chol, a, reduction, rank,
+        base,
+        deviation_base,
+        shared,
+        deviation,
+        d,
+        inducing,
+        chol,
+        a,
+        reduction,
+        rank,
     )
 }
 
@@ -546,7 +620,32 @@ mod tests {
             ..PopulationOptions::default()
         };
         let pop = Population::from_models(&refs, &opts).unwrap();
-        let pooled = &pop.pooled;
+        check_prior_against_dense(&pop.pooled, pop.prior());
+        // and with the deviations' lengthscales three times the shared function's
+        let mut pooled = pop.pooled.clone();
+        let k = pooled.kernel.clone();
+        let ll: Vec<f64> = k
+            .base
+            .log_lengthscales()
+            .iter()
+            .map(|l| l + 3f64.ln())
+            .collect();
+        let long = MultiTask {
+            deviation_base: k.base.with_log_lengthscales(&ll).unwrap(),
+            ..k.clone()
+        };
+        pooled.replace_kernel(long.clone()).unwrap();
+        let bases = (long.base.clone(), long.deviation_base.clone());
+        let prior = shared_prior(&pooled, &bases, long.shared, long.deviation, &opts).unwrap();
+        let dev = prior.deviation().log_lengthscales();
+        assert!((dev[0] - ll[0]).abs() < 1e-12, "{dev:?} vs {ll:?}");
+        check_prior_against_dense(&pooled, &prior);
+    }
+
+    /// The prior's mean and shared covariance against the dense Laplace formulas of the
+    /// pooled model: the mode's stationarity, then `E[g(z)] = k_z^T K^{-1} f` and
+    /// `Cov = k_g(a, b) - k_a^T K^{-1} k_b + k_a^T K^{-1} Sigma_f K^{-1} k_b`.
+    fn check_prior_against_dense(pooled: &PreferenceModel<MultiTask>, prior: &PopulationKernel) {
         let n = pooled.store.len();
         let pts: Vec<&[f64]> = (0..n).map(|i| pooled.store.get(i)).collect();
         let kern = &pooled.kernel;
@@ -597,7 +696,6 @@ mod tests {
             let za = [z[0], z[1], -1.0];
             pts.iter().map(|x| kern.eval(&za, x)).collect()
         };
-        let prior = pop.prior();
         let shared = prior.shared();
         for za in &tests {
             let kz = kg_of(za);
@@ -622,6 +720,101 @@ mod tests {
                     "cov {za:?} {zb:?}: {got} vs {want}"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn multi_task_with_two_lengthscales_matches_its_formula_and_gradient() {
+        let rbf = |l: [f64; 2]| -> AnyKernel { Rbf::ard_from_lengthscales(&l).unwrap().into() };
+        let k = MultiTask {
+            base: rbf([0.3, 0.5]),
+            deviation_base: rbf([0.9, 2.0]),
+            shared: 0.7,
+            deviation: 0.4,
+            dim: 2,
+        };
+        let se = |a: &[f64], b: &[f64], l: [f64; 2]| -> f64 {
+            let r2: f64 = (0..2).map(|j| ((a[j] - b[j]) / l[j]).powi(2)).sum();
+            (-0.5 * r2).exp()
+        };
+        let (a, b, g) = ([0.1, 0.8, 1.0], [0.4, 0.2, 1.0], [0.4, 0.2, -1.0]);
+        let same = 0.7 * se(&a, &b, [0.3, 0.5]) + 0.4 * se(&a, &b, [0.9, 2.0]);
+        assert!((k.eval(&a, &b) - same).abs() < 1e-12);
+        // another person, or the shared function: the shared part only
+        assert!((k.eval(&a, &g) - 0.7 * se(&a, &g, [0.3, 0.5])).abs() < 1e-12);
+        let other = [0.4, 0.2, 2.0];
+        assert!((k.eval(&a, &other) - 0.7 * se(&a, &other, [0.3, 0.5])).abs() < 1e-12);
+        // the gradient in the shared log-lengthscales, the deviations' moving with them
+        for (x, y) in [(a, b), (a, other)] {
+            let mut grad = [0.0; 2];
+            let v = k.eval_with_gradient(&x, &y, &mut grad);
+            assert!((v - k.eval(&x, &y)).abs() < 1e-12);
+            let ll = k.log_lengthscales();
+            for j in 0..2 {
+                let h = 1e-6;
+                let mut up = ll.clone();
+                up[j] += h;
+                let mut down = ll.clone();
+                down[j] -= h;
+                let fd = (k.with_log_lengthscales(&up).unwrap().eval(&x, &y)
+                    - k.with_log_lengthscales(&down).unwrap().eval(&x, &y))
+                    / (2.0 * h);
+                assert!((grad[j] - fd).abs() < 1e-7, "grad {j}: {} vs {fd}", grad[j]);
+            }
+        }
+        // moving the shared lengthscales keeps the deviations' ratio to them
+        let moved = k.with_ard_lengthscales(&[0.6, 0.25]).unwrap();
+        let dev: Vec<f64> = moved
+            .deviation_base
+            .log_lengthscales()
+            .iter()
+            .map(|l| l.exp())
+            .collect();
+        assert!(
+            (dev[0] - 1.8).abs() < 1e-9 && (dev[1] - 1.0).abs() < 1e-9,
+            "{dev:?}"
+        );
+    }
+
+    #[test]
+    fn fitting_the_lengthscales_never_lowers_the_pooled_evidence() {
+        // people who share a narrow bump, each with few answers: their own models cannot
+        // tell its width, the pooled answers can
+        let narrow = |x: &[f64]| -> f64 {
+            -((x[0] - 0.6).powi(2) + (x[1] - 0.4).powi(2)) / (2.0 * 0.1f64.powi(2))
+        };
+        let people: Vec<_> = (0..6)
+            .map(|i| person(|x| narrow(x).exp() + 0.3 * i as f64 * x[0], 8, 40 + i))
+            .collect();
+        let refs: Vec<_> = people.iter().collect();
+        let fixed = PopulationOptions {
+            lengthscales: false,
+            ..PopulationOptions::default()
+        };
+        let kept = Population::from_models(&refs, &fixed).unwrap();
+        let fitted = Population::from_models(&refs, &PopulationOptions::default()).unwrap();
+        let (e0, e1) = (kept.report().log_evidence, fitted.report().log_evidence);
+        // (the same search from another warm start may differ in the solver tolerance)
+        assert!(
+            e1 >= e0 - 1e-6 * e0.abs().max(1.0),
+            "fitted {e1} < kept {e0}"
+        );
+        assert!(fitted.report().evaluations > kept.report().evaluations);
+        // kept: both are the earlier models' geometric mean
+        assert_eq!(
+            kept.report().lengthscales,
+            kept.report().deviation_lengthscales
+        );
+        // the prior's deviation kernel has the fitted deviations' lengthscales
+        let dev: Vec<f64> = fitted
+            .prior()
+            .deviation()
+            .log_lengthscales()
+            .iter()
+            .map(|l| l.exp())
+            .collect();
+        for (a, b) in dev.iter().zip(&fitted.report().deviation_lengthscales) {
+            assert!((a - b).abs() < 1e-9 * b, "{dev:?}");
         }
     }
 

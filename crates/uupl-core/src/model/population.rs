@@ -823,7 +823,22 @@ mod tests {
         let one = person(shared_taste, 15, 7);
         let people: Vec<_> = (0..8).map(|_| one.clone()).collect();
         let refs: Vec<_> = people.iter().collect();
-        let pop = Population::from_models(&refs, &PopulationOptions::default()).unwrap();
+        let fitted = Population::from_models(&refs, &PopulationOptions::default()).unwrap();
+        let fr = fitted.report();
+        assert!(
+            fr.deviation_variance < 0.1 * fr.shared_variance,
+            "split with the lengthscales fitted: v_g {} v_h {}",
+            fr.shared_variance,
+            fr.deviation_variance
+        );
+        // the sd comparison below needs one prior kernel for both populations: the
+        // earlier model's own lengthscales (the lengthscale fit would give the eight
+        // copies and the one person different ones)
+        let same_kernel = PopulationOptions {
+            lengthscales: false,
+            ..PopulationOptions::default()
+        };
+        let pop = Population::from_models(&refs, &same_kernel).unwrap();
         let r = pop.report();
         assert!(
             r.deviation_variance < 0.1 * r.shared_variance,
@@ -835,7 +850,7 @@ mod tests {
         let s = pop.summary(Points::new(&x, 2).unwrap()).unwrap();
         // eight copies of the same answers: the shared function is known better than from
         // one person, and nobody deviates
-        let single = Population::from_models(&[&one], &PopulationOptions::default()).unwrap();
+        let single = Population::from_models(&[&one], &same_kernel).unwrap();
         let s1 = single.summary(Points::new(&x, 2).unwrap()).unwrap();
         let (v8, v1) = (r.shared_variance, single.report().shared_variance);
         for i in 0..3 {

@@ -16,7 +16,8 @@ For each family of simulated populations (below), dimension (3-D and 4-D) and se
 
 Targets (issue 36, item 1): (a) ``r`` after 10 queries with the prior at least ``r``
 after 20 without it; (b) for the unlike participant, after 20 queries no worse than the
-cold model by more than 0.02. Means with standard errors over seeds.
+cold model by more than 0.02. Means with standard errors over seeds, then every seed's
+row (so that a miss can be told from noise) and how many seeds met each target.
 
 The answerer is ``uupl.SimulatedPerson`` (its level cuts on the gap relative to the
 utility range, answer noise at its default), the same for every model.
@@ -34,11 +35,19 @@ N(0, 0.08^2) per coordinate, whose heights are the population's times a log-norm
 (sd 0.3), and whose widths are 0.2; plus a random linear tilt of slope N(0, 0.3^2) per
 coordinate. The unlike participant's utility is minus that of a typical person.
 
+``waves`` (a hold-out family, written after the first two had been run and not used
+to choose anything): the shared function is two plane waves, ``cos(2 pi f_k u_k . x +
+phi_k)`` with random unit directions ``u_k``, frequencies 1 and 1.6 and amplitudes 1 and
+0.6; each person scales each wave's amplitude by a log-normal factor (sd 0.3) and adds
+an ideal point of their own, ``-0.8 |x - p|^2`` with ``p`` uniform in the box. The
+unlike participant's utility is minus that of a typical person.
+
 Nothing was tuned on this benchmark: the deviation-scale grid and its prior were set
 before the first run, from the model's definition (see ``docs/population.md``).
 
 Run ``python benchmarks/population.py`` (5 seeds, both families, 3-D and 4-D) or
-``--quick`` (2 seeds, 3-D); ``--seeds N``, ``--families gp,bumps``, ``--dims 3,4``.
+``--quick`` (2 seeds, 3-D); ``--seeds N``, ``--families gp,bumps,waves`` (default
+``gp,bumps``), ``--dims 3,4``.
 """
 
 from __future__ import annotations
@@ -105,7 +114,30 @@ def bumps_family(rng: np.random.Generator, d: int) -> tuple[Callable[[], Utility
     return draw, (lambda x: -typical(x))
 
 
-FAMILIES = {"gp": gp_family, "bumps": bumps_family}
+def waves_family(rng: np.random.Generator, d: int) -> tuple[Callable[[], Utility], Utility]:
+    """(a sampler of members, the unlike member) of the hold-out ``waves`` family."""
+    dirs = rng.normal(size=(2, d))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    freq = np.array([1.0, 1.6])
+    phase = rng.uniform(0, 2 * np.pi, size=2)
+    amp = np.array([1.0, 0.6])
+
+    def draw() -> Utility:
+        a = amp * np.exp(rng.normal(scale=0.3, size=2))
+        ideal = rng.uniform(size=d)
+
+        def u(x: np.ndarray) -> np.ndarray:
+            x = np.atleast_2d(x)
+            waves = np.cos(2 * np.pi * (x @ dirs.T) * freq + phase) @ a
+            return waves - 0.8 * ((x - ideal) ** 2).sum(-1)
+
+        return u
+
+    typical = draw()
+    return draw, (lambda x: -typical(x))
+
+
+FAMILIES = {"gp": gp_family, "bumps": bumps_family, "waves": waves_family}
 
 
 def utility_range(u: Utility, d: int, rng: np.random.Generator) -> float:
@@ -184,6 +216,7 @@ def main(argv: list[str] | None = None) -> int:
           "| unlike: cold r@20 | unlike: pop r@20 | (b) pop - cold | split | fit s | "
           "ms/answer |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    per_seed: dict[tuple[str, int], list[dict[str, float]]] = {}
     for family in families:
         for d in dims:
             rows = [trial(family, d, s) for s in range(seeds)]
@@ -195,12 +228,29 @@ def main(argv: list[str] | None = None) -> int:
             for r in rows:
                 r["a"] = r["pop10"] - r["cold20"]
                 r["b"] = r["unlike_pop20"] - r["unlike_cold20"]
+            per_seed[(family, d)] = rows
             fit = np.mean([r["t_fit"] for r in rows])
             per = 1000 * np.mean([r["t_warm_per_answer"] for r in rows])
             print(f"| {family} | {d} | {cell('cold10')} | {cell('cold20')} | {cell('pop10')} "
                   f"| {cell('pop20')} | {cell('a')} | {cell('unlike_cold20')} "
                   f"| {cell('unlike_pop20')} | {cell('b')} | {cell('split')} | {fit:.2f} "
                   f"| {per:.0f} |", flush=True)
+    print("\n# per seed: (a) pop r@10 - cold r@20 (met when >= 0); (b) unlike pop r@20 - "
+          "cold r@20 (met when >= -0.02)")
+    print("| family | d | seed | cold r@10 | cold r@20 | pop r@10 | pop r@20 | (a) "
+          "| unlike: cold r@20 | unlike: pop r@20 | (b) | split |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for (family, d), rows in per_seed.items():
+        for seed, r in enumerate(rows):
+            cells = " | ".join(f"{r[k]:.3f}" for k in (
+                "cold10", "cold20", "pop10", "pop20", "a", "unlike_cold20",
+                "unlike_pop20", "b", "split"))
+            print(f"| {family} | {d} | {seed} | {cells} |")
+    for (family, d), rows in per_seed.items():
+        met_a = sum(r["a"] >= 0 for r in rows)
+        met_b = sum(r["b"] >= -0.02 for r in rows)
+        print(f"# {family} {d}-D: (a) met in {met_a}/{len(rows)} seeds, "
+              f"(b) in {met_b}/{len(rows)}")
     return 0
 
 

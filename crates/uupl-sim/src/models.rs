@@ -188,7 +188,8 @@ fn calibration_answers(
 }
 
 /// Algorithm 1 for a simulated participant with level `cuts`
-/// ([`calibration_answers`]'s 50 thermal pairs), then [`uupl_core::calibrate()`] against
+/// (50 random pairs of the thermal function and the participant's level for each gap),
+/// then [`uupl_core::calibrate()`] against
 /// the rising design of the thermal kernel. Deterministic for a `seed`.
 pub fn calibrate_participant(cuts: [f64; 3], seed: u64) -> Result<uupl_core::Calibration> {
     let kernel = Rbf::from_gamma(settings(&crate::task::Thermal).gamma)?;

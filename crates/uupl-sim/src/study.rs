@@ -457,7 +457,8 @@ mod tests {
                 );
             }
             // a more cautious participant (larger cuts on the gap) gets larger graded cuts
-            assert!(res[2].graded_cuts[0] > res[0].graded_cuts[0]);
+            // (the first, nearly always "very confident", leaves the cuts to the prior)
+            assert!(res[2].graded_cuts[0] > res[1].graded_cuts[0]);
             assert!(res[2].graded_cuts[1] > res[1].graded_cuts[1]);
             // different interpretations give different calibrated scales
             assert_ne!(res[0].calibrated, res[2].calibrated);

@@ -14,9 +14,14 @@ new one after every ``refresh`` more::
 
 **Snapshots.** Each built population is a *snapshot* stored in the study's database
 (:meth:`~uupl.elicit.store.Store.add_population`): the ids of the sessions it was fitted
-from and each one's cold model (a session that itself started from a prior contributes a
-cold model refitted from its stored answers, since a population is fitted to cold
-models), in a fixed order, under the next version number of its scope. A new session
+from, in a fixed order, under the next version number of its scope. Each session's cold
+model (a session that itself started from a prior contributes a cold model refitted
+from its stored answers, since a population is fitted to cold models) is stored once,
+the first time a snapshot uses it (:meth:`~uupl.elicit.store.Store.population_models`),
+and never changes, so a snapshot's row holds only its session ids and report, and every
+snapshot naming a session rebuilds from the same model. A build stores the models it
+computed first and fits the ones then stored (another worker's, if it stored one
+first), so the fitted prior is exactly the one a rebuild gives. A new session
 records the newest snapshot in its configuration (:attr:`SessionConfig.population`),
 and a model rebuilt from the stored answers, by this worker after a restart or by
 another one, starts from that snapshot, rebuilt from the same stored models (the fit is
@@ -242,7 +247,7 @@ class PopulationBuilder:
         try:
             future = pool.submit(self._build, sessions)
             try:
-                models, pop = future.result(timeout=self.settings.timeout)
+                _, pop = future.result(timeout=self.settings.timeout)
             except FutureTimeout:
                 LOG.warning("the population prior from %d sessions took more than %gs; "
                             "given up (new sessions keep the prior they had)",
@@ -250,7 +255,7 @@ class PopulationBuilder:
                 return None
         finally:
             pool.shutdown(wait=False)
-        stored = self.store.add_population(self.settings.scope, version, sessions, models,
+        stored = self.store.add_population(self.settings.scope, version, sessions,
                                            report_json(pop))
         if stored:
             _remember((self.store.describe(), self.settings.scope, version), pop)
@@ -259,12 +264,14 @@ class PopulationBuilder:
         return version
 
     def _build(self, sessions: list[str]) -> tuple[list[str], uupl.Population]:
-        """Each session's cold model (reused from the newest snapshot where it has one)
-        and their population."""
-        latest = self.store.population(self.settings.scope)
-        known = {} if latest is None or latest.models is None else dict(
-            zip(latest.sessions, latest.models, strict=True))
-        models = [known[s] if s in known else self.cold_model(s) for s in sessions]
+        """Each session's cold model (the stored one where there is one, else computed
+        and stored) and their population, fitted to the models as stored."""
+        scope = self.settings.scope
+        known = self.store.population_models(scope, sessions)
+        self.store.add_population_models(
+            scope, {s: self.cold_model(s) for s in sessions if s not in known})
+        stored = self.store.population_models(scope, sessions)
+        models = [stored[s] for s in sessions]
         return models, fit(models)
 
     def cold_model(self, session_id: str) -> str:

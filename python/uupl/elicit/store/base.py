@@ -16,7 +16,10 @@ query ``check_of`` again with its sides swapped, ``'dominated'`` for an attentio
 whose one option dominates the other); ``snapshots`` (the model's versioned
 JSON after every answer); ``files`` (a finished session's output files); ``populations``
 (each population snapshot a study with ``[population]`` built: the sessions it was fitted
-from and their models); ``meta`` (the schema version and the study's admin token).
+from, in order, and what the fit found); ``population_models`` (each finished session's
+cold model, stored once per scope the first time a snapshot uses it and never changed,
+so every snapshot that names the session rebuilds from the same model); ``meta`` (the
+schema version and the study's admin token).
 
 Schema versions (:data:`SCHEMA_VERSION`): 1 had ``choice IN ('a', 'b')``; 2 allows
 ``'tie'``; 3 adds tokens, external ids, consent, attention checks, stored files and
@@ -24,10 +27,16 @@ Schema versions (:data:`SCHEMA_VERSION`): 1 had ``choice IN ('a', 'b')``; 2 allo
 ``trials`` and ``responses`` tables, each query's and snapshot's ``trial``), the phases
 ``questions`` and ``declined``, the study file's hash and version, ``pilot`` and
 ``excluded`` on every session, and when a robot performed each query's options; 5 adds
-the ``populations`` table (nothing else changes, so the migration only creates it). An
-older database is migrated in place, in one transaction, the first time it is opened
-(every row is kept; sessions without a token get a new one). A
-database written by a newer uupl is refused with an error that names both versions.
+the ``populations`` table (nothing else changes, so the migration only creates it); 6
+stores each session's cold model once, in ``population_models``, instead of in every
+snapshot's ``models_json`` (which grew as sessions times snapshots): the migration
+moves each snapshot's models there and clears its ``models_json``, keeping it only in
+a snapshot whose model of some session differs from the one stored (never written by
+uupl, which reused a session's model in every later snapshot; kept so that no snapshot
+rebuilds to another prior). An older database is migrated in place, in one
+transaction, the first time it is opened (every row is kept; sessions without a token
+get a new one). A database written by a newer uupl is refused with an error that
+names both versions.
 
 A row for a pair or query is written *before* it is shown, and an answer is committed
 before it is acknowledged, so a killed process resumes with the same pending query and
@@ -37,6 +46,7 @@ choice IS NULL``, so two workers answering the same query at once store it once.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import re
@@ -76,7 +86,7 @@ SESSION_RE = re.compile(r"^[A-Za-z0-9_-]{1,40}-[0-9]{1,6}$")
 #: What a session token looks like (:func:`new_token`: 32 URL-safe characters).
 TOKEN_RE = re.compile(r"^[A-Za-z0-9_-]{32}$")
 #: The schema version this uupl writes.
-SCHEMA_VERSION = 5
+SCHEMA_VERSION = 6
 
 #: The schema of :data:`SCHEMA_VERSION`; ``{blob}`` is the binary column type of the
 #: database. Types are ones both databases read alike (SQLite's affinities take
@@ -187,9 +197,16 @@ CREATE TABLE IF NOT EXISTS populations (
     version INTEGER NOT NULL,
     created_at TEXT NOT NULL,
     sessions_json TEXT NOT NULL,
-    models_json TEXT NOT NULL,
+    models_json TEXT,
     report_json TEXT NOT NULL,
     PRIMARY KEY (scope, version)
+);
+CREATE TABLE IF NOT EXISTS population_models (
+    scope TEXT NOT NULL,
+    session_id TEXT NOT NULL REFERENCES sessions(id),
+    model_json TEXT NOT NULL,
+    created_at TEXT NOT NULL,
+    PRIMARY KEY (scope, session_id)
 );
 CREATE TABLE IF NOT EXISTS files (
     session_id TEXT NOT NULL REFERENCES sessions(id),
@@ -701,22 +718,54 @@ class Store:
                                  (session_id,)).fetchone()["n"])
 
     # ------------------------------------------------------------------ populations
+    def add_population_models(self, scope: str, models: dict[str, str]) -> None:
+        """Stores the cold models (``{session: model JSON}``) of ``scope``'s snapshots,
+        in one transaction; a session whose model is stored already keeps it (another
+        worker or host stored it first: a session's model never changes once stored)."""
+        if not models:
+            return
+        with self.transaction() as c:
+            at = now()
+            for sid, model in models.items():
+                c.execute("INSERT INTO population_models (scope, session_id, model_json,"
+                          " created_at) VALUES (?, ?, ?, ?) ON CONFLICT DO NOTHING",
+                          (scope, sid, model, at))
+
+    def population_models(self, scope: str, sessions: list[str]) -> dict[str, str]:
+        """The stored cold models of those of ``sessions`` that have one in ``scope``."""
+        want = set(sessions)
+        with self.connect() as c:
+            rows = c.execute("SELECT session_id, model_json FROM population_models WHERE"
+                             " scope = ?", (scope,)).fetchall()
+        return {str(r["session_id"]): str(r["model_json"]) for r in rows
+                if r["session_id"] in want}
+
     def add_population(self, scope: str, version: int, sessions: list[str],
-                       models: list[str], report: dict[str, Any]) -> bool:
-        """Stores population snapshot ``version`` of ``scope`` (a no-op if another worker
-        or host stored that version first: a snapshot never changes once stored). Returns
-        whether this call stored it."""
-        with self.write() as c:
+                       report: dict[str, Any]) -> bool:
+        """Stores population snapshot ``version`` of ``scope``: the sessions it was fitted
+        from, in order (each one's model in :meth:`population_models`, stored first),
+        and the fit's report. A no-op if another worker or host stored that version
+        first: a snapshot never changes once stored. Returns whether this call stored it.
+        :class:`ElicitError` if a session has no stored model (nothing is stored)."""
+        with self.transaction() as c:
+            have = {str(r["session_id"]) for r in c.execute(
+                "SELECT session_id FROM population_models WHERE scope = ?",
+                (scope,)).fetchall()}
+            missing = [sid for sid in sessions if sid not in have]
+            if missing:
+                raise ElicitError(f"population snapshot {version}: no stored model of "
+                                  f"session {missing[0]!r}")
             return int(c.execute(
                 "INSERT INTO populations (scope, version, created_at, sessions_json,"
-                " models_json, report_json) VALUES (?, ?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
-                (scope, int(version), now(), json.dumps(sessions), json.dumps(models),
+                " report_json) VALUES (?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
+                (scope, int(version), now(), json.dumps(sessions),
                  json.dumps(report))).rowcount) == 1
 
     def population(self, scope: str, version: int | None = None,
                    models: bool = True) -> PopulationRecord | None:
-        """Snapshot ``version`` of ``scope`` (``None``: the newest), with its models
-        unless ``models`` is false, or ``None`` if there is none."""
+        """Snapshot ``version`` of ``scope`` (``None``: the newest), with its sessions'
+        models in its order unless ``models`` is false, or ``None`` if there is none.
+        :class:`ElicitError` if a model it names is not stored."""
         cols = "scope, version, created_at, sessions_json, report_json" + (
             ", models_json" if models else "")
         with self.connect() as c:
@@ -726,7 +775,39 @@ class Store:
             else:
                 r = c.execute(f"SELECT {cols} FROM populations WHERE scope = ? AND"
                               " version = ?", (scope, int(version))).fetchone()
-        return None if r is None else _population(r)
+        if r is None:
+            return None
+        rec = _population(r)
+        if not models or r["models_json"] is not None:  # its own (migrated, see above)
+            return rec
+        stored = self.population_models(scope, rec.sessions)
+        missing = [sid for sid in rec.sessions if sid not in stored]
+        if missing:
+            raise ElicitError(f"population snapshot {rec.version} of "
+                              f"{scope or 'the study'!r}: no stored model of session "
+                              f"{missing[0]!r} in {self.describe()}")
+        return dataclasses.replace(rec, models=[stored[sid] for sid in rec.sessions])
+
+    def _move_population_models(self, c: Any) -> None:
+        """The migration to schema 6 inside transaction ``c``: each snapshot's models
+        (oldest first) into ``population_models``, and its ``models_json`` cleared when
+        every one of them is the model stored for its session (else kept, see above)."""
+        rows = c.execute("SELECT scope, version, sessions_json, models_json FROM populations"
+                         " WHERE models_json IS NOT NULL ORDER BY scope, version").fetchall()
+        for r in rows:
+            scope = str(r["scope"])
+            pairs = list(zip(json.loads(r["sessions_json"]), json.loads(r["models_json"]),
+                             strict=True))
+            for sid, model in pairs:
+                c.execute("INSERT INTO population_models (scope, session_id, model_json,"
+                          " created_at) VALUES (?, ?, ?, ?) ON CONFLICT DO NOTHING",
+                          (scope, sid, model, now()))
+            stored = {str(x["session_id"]): str(x["model_json"]) for x in c.execute(
+                "SELECT session_id, model_json FROM population_models WHERE scope = ?",
+                (scope,)).fetchall()}
+            if all(stored.get(sid) == model for sid, model in pairs):
+                c.execute("UPDATE populations SET models_json = NULL WHERE scope = ? AND"
+                          " version = ?", (scope, int(r["version"])))
 
     def populations(self) -> list[PopulationRecord]:
         """Every stored population snapshot (without its models), oldest first."""
@@ -897,6 +978,7 @@ class Store:
                                  ("trials", "session_id, trial"),
                                  ("responses", "session_id, step, question"),
                                  ("populations", "scope, version"),
+                                 ("population_models", "scope, session_id"),
                                  ("files", "session_id, name")):
                 out[table] = [tuple(bytes(v) if isinstance(v, memoryview) else v
                                     for v in r.values())
@@ -949,8 +1031,8 @@ def _population(r: Any) -> PopulationRecord:
     return PopulationRecord(
         scope=str(r["scope"]), version=int(r["version"]), created_at=str(r["created_at"]),
         sessions=[str(v) for v in json.loads(r["sessions_json"])],
-        models=[str(v) for v in json.loads(r["models_json"])] if "models_json" in r.keys()
-        else None, report=json.loads(r["report_json"]))
+        models=[str(v) for v in json.loads(r["models_json"])]
+        if r.get("models_json") is not None else None, report=json.loads(r["report_json"]))
 
 
 def _json_or_none(text: str | None) -> Any:

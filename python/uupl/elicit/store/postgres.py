@@ -96,7 +96,12 @@ class PostgresStore(Store):
                 c.execute("ALTER TABLE sessions DROP CONSTRAINT IF EXISTS sessions_phase_check")
                 c.execute("ALTER TABLE sessions ADD CONSTRAINT sessions_phase_check CHECK"
                           f" (phase IN {PHASES!r})")
+            if exists and version < 6:  # version 5: `models_json` may be NULL now
+                c.execute("ALTER TABLE IF EXISTS populations ALTER COLUMN models_json"
+                          " DROP NOT NULL")
             self._create(c)
+            if exists and version < 6:  # each snapshot's models stored once per session
+                self._move_population_models(c)
 
     @contextmanager
     def connect(self) -> Iterator[_PgConnection]:

@@ -243,7 +243,8 @@ class PopulationRecord:
     #: The sessions it was fitted from, in the fit's order.
     sessions: list[str]
     #: Each session's cold model (:meth:`uupl.PreferenceModel.to_json`), in that order
-    #: (``None`` when read without them).
+    #: (``None`` when read without them); stored once per session and scope
+    #: (:meth:`~uupl.elicit.store.Store.population_models`), not in each snapshot.
     models: list[str] | None
     #: :attr:`uupl.Population.report` (arrays as lists).
     report: dict[str, Any]

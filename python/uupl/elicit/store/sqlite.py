@@ -49,7 +49,8 @@ class SqliteStore(Store):
         """Creates the tables of a new database, or brings an older one to
         :data:`SCHEMA_VERSION` (see :mod:`.base`), in one transaction. Foreign keys are
         off on this connection meanwhile: version 4 rebuilds ``sessions`` (SQLite cannot
-        change a CHECK in place), and the rows that refer to it must not be touched."""
+        change a CHECK in place), and the rows that refer to it must not be touched;
+        version 6 rebuilds ``populations`` (its ``models_json`` may be NULL)."""
         with self._write_lock, self.connect() as c:
             c.execute("PRAGMA foreign_keys=OFF")
             c.execute("BEGIN IMMEDIATE")
@@ -93,7 +94,13 @@ class SqliteStore(Store):
                                         "replays INTEGER NOT NULL DEFAULT 0"))
             _add_columns(c, "snapshots", ("trial INTEGER NOT NULL DEFAULT 0",))
             _rebuild(c, "sessions")
+        populations = c.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND "
+                                "name = 'populations'").fetchone() is not None
+        if populations and version < 6:  # version 5: `models_json` may be NULL now
+            _rebuild(c, "populations")
         self._create(c)
+        if version < 6:  # each snapshot's models stored once per session
+            self._move_population_models(c)
         c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
 
     @contextmanager

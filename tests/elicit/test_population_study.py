@@ -361,3 +361,47 @@ def test_an_item_study_starts_from_the_prior(store: Store, tmp_path: Path) -> No
     prior = task.new_model(task.designed_levels("rising"), population=pop)
     z = task.to_model([list(it.features) for it in task.items])
     np.testing.assert_allclose(prior.predict_mean(z), pop.summary(z)["mean"], atol=1e-9)
+
+
+def test_the_terminal_builds_snapshots_and_starts_from_the_stored_prior(
+        store: Store, monkeypatch: Any) -> None:
+    """``uupl elicit`` on a study with ``[population]``: a session finished in the
+    terminal builds the due snapshot with the server's builder (and says so), the next
+    terminal session starts from it, as a session the server starts would, and a build
+    that fails is said and leaves the next session cold."""
+    from uupl.elicit.terminal import run_terminal
+
+    study = Study(task=tasks.builtin("tabletop"), config=CONFIG,
+                  population=PopulationSettings(min_sessions=2, refresh=1))
+
+    def terminal(pid: str) -> str:
+        out = io.StringIO()
+        code = run_terminal(SessionManager.for_study(store, study), participant=pid,
+                            inp=io.StringIO("a2\nb1\n" * 3), out=out)
+        assert code == 0, out.getvalue()
+        return out.getvalue()
+
+    first = terminal("t0")
+    assert "population prior" not in first
+    second = terminal("t1")
+    assert "building the population prior from 2 finished sessions" in second
+    assert "population prior 1 stored." in second
+    snap = store.population("", 1)
+    assert snap is not None and snap.sessions == ["t0-1", "t1-1"]
+    third = terminal("t2")
+    assert store.session("t2-1").config["population"] == 1  # started from the prior
+    assert "population prior 2 stored." in third            # and counted for the next
+    model = final_model(store, "t2-1")
+    assert np.ptp(model.predict_mean(PROBES)) > 0
+    assert np.array_equal(rebuilt(store, "t2-1").predict_mean(PROBES),
+                          model.predict_mean(PROBES))
+    # the server's manager of the same study gives a new session the newest snapshot
+    assert SessionManager.for_study(store, study).start("s0").config.population == 2
+
+    def broken(models: Any) -> Any:
+        raise RuntimeError("no fit today")
+
+    monkeypatch.setattr(population, "fit", broken)
+    fourth = terminal("t3")
+    assert "the population prior could not be built" in fourth
+    assert [p.version for p in store.populations()] == [1, 2]

@@ -33,6 +33,13 @@ database, so all of them give a new session the same prior.
 after a session finishes (and when the server starts), at most one build at a time per
 worker, time-boxed by ``timeout``; a build that fails or times out is logged and the
 study goes on with the snapshot it had (or the cold model).
+
+**In the terminal.** ``uupl elicit`` on a study with ``[population]`` builds a due
+snapshot with the same builder before it starts a new session and after a session
+finishes (:meth:`PopulationBuilder.build_now`, on its own thread and time-boxed alike;
+the person is told), so a terminal session starts from the newest stored prior, as a
+session the server starts does, and sessions finished in the terminal count for the
+next snapshot of the server and of the terminal alike.
 """
 
 from __future__ import annotations
@@ -186,6 +193,20 @@ class PopulationBuilder:
         t = self._thread
         if t is not None:
             t.join(timeout)
+
+    def build_now(self) -> int | None:
+        """Builds the due snapshot, if one is, on the caller's thread (``uupl elicit``,
+        which has no server to build it in the background): :meth:`refresh`, with its
+        timeout, its failures logged as the background build logs them. Returns the
+        version stored, or ``None`` (none due, disabled, failed or timed out)."""
+        if not self.settings.enabled:
+            return None
+        try:
+            return self.refresh()
+        except Exception:  # noqa: BLE001 - logged; new sessions keep what there is
+            LOG.warning("could not build the population prior; new sessions start "
+                        "from the newest stored one (or cold)", exc_info=True)
+            return None
 
     def _loop(self) -> None:
         try:

@@ -300,14 +300,43 @@ def run_terminal(manager: SessionManager, participant: str | None = None,
             out.flush()
             participant = inp.readline().strip()
         unwritten = _unwritten(manager, participant) if not new else None
+        if unwritten is None:
+            _build_population(manager, out)  # a new session starts from the newest prior
         s = unwritten or manager.start(participant, resume=not new)
     try:
-        return Terminal(s, inp, out).run()
+        code = Terminal(s, inp, out).run()
+        if code == 0 and s.phase == "done":
+            _build_population(manager, out)  # this session counts for the next prior
+        return code
     except KeyboardInterrupt:
         out.write(f"\nstopped; every answer is saved. Run the same command to continue "
                   f"session {s.id}.\n")
         out.flush()
         return 130
+
+
+def _build_population(manager: SessionManager, out: TextIO) -> None:
+    """Builds the study's due population snapshot (``[population]``), if one is, with
+    the builder the server uses, and says so: the terminal has no server to build it in
+    the background. A failure is logged and the session goes on (from the newest stored
+    snapshot, or cold), as on the server."""
+    builder = manager.populations
+    if builder is None or not builder.settings.enabled:
+        return
+    try:
+        due = builder.due()
+    except Exception:  # noqa: BLE001 - build_now logs what fails
+        due = None
+    if due is None:
+        return
+    out.write(f"building the population prior from {len(due[0])} finished sessions "
+              f"(at most {builder.settings.timeout:g} s) ...\n")
+    out.flush()
+    version = builder.build_now()
+    out.write(f"population prior {version} stored.\n" if version is not None else
+              "the population prior could not be built (the log says why); new sessions "
+              "start from the newest stored one, or without one.\n")
+    out.flush()
 
 
 def _unwritten(manager: SessionManager, participant: str) -> ElicitationSession | None:

@@ -599,7 +599,8 @@ def test_a_participant_through_two_conditions_with_ratings(tmp_path: Path) -> No
 
 # A participant in headless Chromium through a study whose options are videos that must be
 # watched: both clips played to the end before the answer can be sent (the button stays
-# disabled and Enter sends nothing), then the answer is stored as clicked. The options
+# disabled and Enter sends nothing), each reported to the server as it ends (which
+# refuses an answer before both), then the answer is stored as clicked. The options
 # have a typed binary feature (gaze, shown by its labels) and a continuous one with a unit;
 # the clip shown is the option's gaze clip. The clip is tests/elicit/data/clip.webm (1 s of
 # VP8; tests/elicit/data/README.md says how it was made).
@@ -631,6 +632,17 @@ must_watch = true
 
 def media_ended(page: Any, side: str) -> bool:
     return bool(page.eval_on_selector(f"#opt-{side} video", "m => m.ended"))
+
+
+def watched_at(data: Path, idx: int) -> tuple[str | None, str | None]:
+    """When the server recorded query ``idx``'s options watched (the page's reports)."""
+    c = sqlite3.connect(data / "uupl.sqlite3")
+    try:
+        row = c.execute("SELECT watched_a_at, watched_b_at FROM queries WHERE idx = ?",
+                        (idx,)).fetchone()
+    finally:
+        c.close()
+    return (None, None) if row is None else (row[0], row[1])
 
 
 def test_both_videos_must_be_watched_before_the_answer(tmp_path: Path) -> None:
@@ -678,6 +690,13 @@ def test_both_videos_must_be_watched_before_the_answer(tmp_path: Path) -> None:
                     time.sleep(0.05)
                 assert page.is_disabled("#send")  # A alone is not enough
                 assert page.get_attribute("#count", "data-answers") == str(k)
+                # the page reported A watched, and the server recorded it (B not yet)
+                deadline = time.monotonic() + 15
+                while watched_at(data, k) == (None, None):
+                    assert time.monotonic() < deadline, "watched A never reported"
+                    time.sleep(0.05)
+                a_at, b_at = watched_at(data, k)
+                assert a_at is not None and b_at is None
                 page.eval_on_selector("#opt-b video", "m => m.play()")
                 page.wait_for_selector("#send:not([disabled])", timeout=15_000)
                 assert media_ended(page, "b")
@@ -697,6 +716,8 @@ def test_both_videos_must_be_watched_before_the_answer(tmp_path: Path) -> None:
     options = c.execute("SELECT idx, za_json, zb_json FROM queries ORDER BY idx").fetchall()
     c.close()
     assert stored == clicked  # each answer once, as clicked after both clips ended
+    # the server recorded both options of each answered query as watched
+    assert all(None not in watched_at(data, k) for k, _, _ in clicked)
     # the page showed each option's own gaze, and the model asked only 0 or 1
     gazes = {(k, side): json.loads(z)[1] for k, za, zb in options
              for side, z in (("a", za), ("b", zb))}

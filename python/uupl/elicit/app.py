@@ -24,7 +24,11 @@ Routes, relative to the app's root (all JSON unless noted; errors are
 * ``POST /api/sessions/<token>/consent``, ``.../calibration`` ``{"mode"}``,
   ``.../calibration/answers`` ``{"index", "level"}``, ``.../calibration/finish``,
   ``.../answers`` ``{"query", "choice", "level"}``; the same request sent again (its
-  reply lost) is accepted, another answer to the same pair or query is a 409.
+  reply lost) is accepted, another answer to the same pair or query is a 409;
+* ``POST /api/sessions/<token>/watched`` ``{"query", "option"}`` — the page played option
+  ``"a"`` (or ``"b"``) of the pending query to the end; in a study whose stimulus has
+  ``must_watch``, an answer before both are reported is a 409 ``not_watched`` and stores
+  nothing (the state's ``pending.watched`` says which are);
 
 A session's state has ``"preparing": true`` when it was sent before its next pair or
 query was ready (the change is stored all the same); then ``GET .../<token>?wait=S``
@@ -86,6 +90,7 @@ from uupl.elicit.errors import (
     EnrollmentError,
     MapHiddenError,
     NotFoundError,
+    NotWatchedError,
     QueryNotAskedError,
     RobotPendingError,
     SchemaError,
@@ -192,6 +197,7 @@ HTTP_STATUS: dict[type[ElicitError], int] = {
     AdminAuthError: 401,
     RobotAuthError: 401,
     RobotPendingError: 409,
+    NotWatchedError: 409,
     RequestTimeoutError: 408,
     BodyTooLargeError: 413,
     UnsupportedMediaError: 415,
@@ -628,6 +634,9 @@ class ElicitApp:
         headers = {**_HEADERS, "Content-Disposition": 'attachment; filename="report.zip"'}
         return Response(buf.getvalue(), headers=headers, media_type="application/zip")
 
+    def watched(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
+        return self.session(p).report_watched(body.get("query"), body.get("option"))
+
     def replay(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:
         s = self.session(p)
         s.request_replay(body.get("query"))
@@ -825,6 +834,7 @@ def create_app(study: Study | None = None, store: Store | None = None, *,
         Route("/api/sessions/{token}/responses", r(app.responses), methods=["POST"]),
         Route("/api/sessions/{token}/decline", r(app.decline), methods=["POST"]),
         Route("/api/sessions/{token}/replay", r(app.replay), methods=["POST"]),
+        Route("/api/sessions/{token}/watched", r(app.watched), methods=["POST"]),
         Route("/api/robot/pending", r(app.robot_pending, robot=True), methods=["GET"]),
         Route("/api/robot/sessions/{sid}/queries/{query}/performed",
               r(app.robot_performed, robot=True), methods=["POST"]),

@@ -78,6 +78,13 @@ class RobotPendingError(ElicitError):
     code = "robot_pending"
 
 
+class NotWatchedError(ElicitError):
+    """An answer before the page reported both options of the query watched to the end
+    (a study whose stimulus has ``must_watch``)."""
+
+    code = "not_watched"
+
+
 class EnrollmentError(ElicitError):
     """A new session the study's enrolment does not allow."""
 
@@ -123,6 +130,7 @@ __all__ = [
     "SessionExistsError",
     "InvalidAnswerError",
     "NotFoundError",
+    "NotWatchedError",
     "QueryNotAskedError",
     "RobotPendingError",
     "TaskFileError",

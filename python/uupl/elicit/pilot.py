@@ -607,6 +607,9 @@ class _Run:
                 choice, level = self.ans.query(s.task.raw_option(q.za, q.item_a),
                                                s.task.raw_option(q.zb, q.item_b),
                                                bool(state.get("allow_ties")))
+                if s.must_watch:  # a simulated person watches both options to the end
+                    for side in ("a", "b"):
+                        s.report_watched(pending["index"], side)
                 state = s.answer(pending["index"], choice,
                                  level if state["confidence"] else None)
             elif kind == "questions":

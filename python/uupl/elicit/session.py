@@ -47,6 +47,7 @@ from uupl.elicit.errors import (
     EnrollmentError,
     InvalidAnswerError,
     NotFoundError,
+    NotWatchedError,
     QueryNotAskedError,
     RobotPendingError,
     UnknownSessionError,
@@ -687,6 +688,9 @@ class ElicitationSession:
                                   "b": self.option(q.zb, q.item_b)}
                 if self.robot is not None:
                     out["pending"]["robot"] = self._robot_state(q)
+                if self.must_watch:
+                    out["pending"]["watched"] = {"a": q.watched_a_at is not None,
+                                                 "b": q.watched_b_at is not None}
         elif phase == "questions":
             st = self.step(row)
             if st is not None:
@@ -706,6 +710,35 @@ class ElicitationSession:
         return {"a": q.performed_a_at is not None, "b": q.performed_b_at is not None,
                 "required": self.robot.required if self.robot else False, "late": late,
                 "replays": q.replays}
+
+    @property
+    def must_watch(self) -> bool:
+        """Whether an answer waits until the page reported both options watched to the
+        end (the study's stimulus has ``must_watch``)."""
+        s = None if self.display is None else self.display.stimulus
+        return s is not None and s.must_watch
+
+    def report_watched(self, index: object, side: object) -> dict[str, Any]:
+        """Records that option ``side`` (``"a"`` or ``"b"``) of pending query ``index``
+        was played to the end (the page's "watched" event; the first report's time is
+        kept). Returns ``{"query", "option", "watched": {"a", "b"}}``. Sent again, or
+        after the answer, it changes nothing; a query never asked is
+        :class:`QueryNotAskedError`, a study without ``must_watch``
+        :class:`WrongPhaseError`."""
+        self.check_consent()
+        index = check_index(index, "query")
+        if side not in ("a", "b"):
+            raise BadRequestError(f"option must be 'a' or 'b', got {str(side)[:20]!r}")
+        if not self.must_watch:
+            raise WrongPhaseError("this study's options need not be watched (no "
+                                  "stimulus.must_watch)")
+        q = next((q for q in self.store.queries(self.id) if q.idx == index), None)
+        if q is None:
+            raise QueryNotAskedError(f"query {index} was not asked in session {self.id}")
+        self.store.mark_watched(self.id, index, str(side))
+        q = next(q for q in self.store.queries(self.id) if q.idx == index)
+        return {"query": index, "option": side,
+                "watched": {"a": q.watched_a_at is not None, "b": q.watched_b_at is not None}}
 
     def request_replay(self, index: object) -> dict[str, Any]:
         """Asks the robot to perform both options of pending query ``index`` again (once
@@ -945,6 +978,15 @@ class ElicitationSession:
             if q is not None and q.choice is None and (
                     q.performed_a_at is None or q.performed_b_at is None):
                 raise RobotPendingError("wait until the robot has shown both options")
+        if self.must_watch:
+            q = next((q for q in self.store.queries(self.id) if q.idx == index), None)
+            if q is not None and q.choice is None:
+                unseen = [s.upper() for s, at in (("a", q.watched_a_at), ("b", q.watched_b_at))
+                          if at is None]
+                if unseen:
+                    raise NotWatchedError(
+                        f"watch both options to the end first: option {' and '.join(unseen)}"
+                        f" of query {index} was not reported as watched")
         if self.binary(row):
             if level is not None:
                 raise InvalidAnswerError("this part asks for a choice alone: send no level")

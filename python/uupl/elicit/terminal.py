@@ -148,6 +148,15 @@ class Terminal:
         if (st["task"]["dim"] == 2 and st["task"]["kind"] not in ("items", "space")
                 and None not in xa + xb):  # a box's two points (no hidden feature)
             self.say(self._table(xa, xb))
+        seen = p.get("watched")  # a stimulus that must be watched (must_watch)
+        if seen is not None and not (seen["a"] and seen["b"]):
+            # the terminal cannot see a file played: the person says they watched both,
+            # and that is recorded as the page's "watched" events are
+            self.ask("Watch (or listen to) both options to the end, then press Enter "
+                     "(q quit)\n> ")
+            for side in ("a", "b"):
+                self.s.report_watched(p["index"], side)
+            return
         ties = bool(st.get("allow_ties"))
         sides = "a, b or t (no preference)" if ties else "a or b"
         if not st.get("confidence", True):  # a trial that asks for a choice alone

@@ -28,7 +28,9 @@ Schema versions (:data:`SCHEMA_VERSION`): 1 had ``choice IN ('a', 'b')``; 2 allo
 ``questions`` and ``declined``, the study file's hash and version, ``pilot`` and
 ``excluded`` on every session, and when a robot performed each query's options; 5 adds
 the ``populations`` table (nothing else changes, so the migration only creates it); 6
-stores each session's cold model once, in ``population_models``, instead of in every
+adds when the page reported each query's options watched (``watched_a_at``,
+``watched_b_at``; a study with ``must_watch``) and stores each session's cold model
+once, in ``population_models``, instead of in every
 snapshot's ``models_json`` (which grew as sessions times snapshots): the migration
 moves each snapshot's models there and clears its ``models_json``, keeping it only in
 a snapshot whose model of some session differs from the one stored (never written by
@@ -161,6 +163,8 @@ CREATE TABLE IF NOT EXISTS queries (
     performed_a_at TEXT,
     performed_b_at TEXT,
     replays INTEGER NOT NULL DEFAULT 0,
+    watched_a_at TEXT,
+    watched_b_at TEXT,
     PRIMARY KEY (session_id, idx)
 );
 CREATE TABLE IF NOT EXISTS snapshots (
@@ -584,7 +588,8 @@ class Store:
             variance_drop=None if r["variance_drop"] is None else float(r["variance_drop"]),
             kind=str(r["kind"]), check_of=_int_or_none(r["check_of"]), trial=int(r["trial"]),
             performed_a_at=r["performed_a_at"], performed_b_at=r["performed_b_at"],
-            replays=int(r["replays"])) for r in rows]
+            replays=int(r["replays"]), watched_a_at=r["watched_a_at"],
+            watched_b_at=r["watched_b_at"]) for r in rows]
 
     def add_query(self, session_id: str, idx: int, seed: int, za: list[float], zb: list[float],
                   item_a: int | None, item_b: int | None, kind: str = "model",
@@ -674,6 +679,16 @@ class Store:
         with self.write() as c:
             return int(c.execute(f"UPDATE queries SET {col} = ? WHERE session_id = ? AND"
                                  " idx = ? AND choice IS NULL",
+                                 (now(), session_id, idx)).rowcount) == 1
+
+    def mark_watched(self, session_id: str, idx: int, side: str) -> bool:
+        """Records that the page played option ``side`` (``"a"`` or ``"b"``) of pending
+        query ``idx`` to the end (the first report's time is kept); returns whether the
+        query was pending (``False``: answered, or not asked)."""
+        col = {"a": "watched_a_at", "b": "watched_b_at"}[side]
+        with self.write() as c:
+            return int(c.execute(f"UPDATE queries SET {col} = COALESCE({col}, ?) WHERE"
+                                 " session_id = ? AND idx = ? AND choice IS NULL",
                                  (now(), session_id, idx)).rowcount) == 1
 
     def request_replay(self, session_id: str, idx: int) -> bool:

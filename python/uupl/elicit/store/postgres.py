@@ -96,7 +96,10 @@ class PostgresStore(Store):
                 c.execute("ALTER TABLE sessions DROP CONSTRAINT IF EXISTS sessions_phase_check")
                 c.execute("ALTER TABLE sessions ADD CONSTRAINT sessions_phase_check CHECK"
                           f" (phase IN {PHASES!r})")
-            if exists and version < 6:  # version 5: `models_json` may be NULL now
+            if exists and version < 6:  # version 5: `models_json` may be NULL now,
+                # and when the page reported each query's options watched
+                c.execute("ALTER TABLE queries ADD COLUMN IF NOT EXISTS watched_a_at TEXT")
+                c.execute("ALTER TABLE queries ADD COLUMN IF NOT EXISTS watched_b_at TEXT")
                 c.execute("ALTER TABLE IF EXISTS populations ALTER COLUMN models_json"
                           " DROP NOT NULL")
             self._create(c)

@@ -151,6 +151,10 @@ class QueryRecord:
     performed_b_at: str | None = None
     #: How often the participant asked to see both options again.
     replays: int = 0
+    #: When the page reported option A and option B watched to the end (a study whose
+    #: stimulus has ``must_watch``; ``None``: not yet).
+    watched_a_at: str | None = None
+    watched_b_at: str | None = None
 
     @property
     def answered(self) -> bool:

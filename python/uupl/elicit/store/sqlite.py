@@ -96,6 +96,8 @@ class SqliteStore(Store):
             _rebuild(c, "sessions")
         populations = c.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND "
                                 "name = 'populations'").fetchone() is not None
+        if old is not None and version < 6:  # version 5: when options were watched
+            _add_columns(c, "queries", ("watched_a_at TEXT", "watched_b_at TEXT"))
         if populations and version < 6:  # version 5: `models_json` may be NULL now
             _rebuild(c, "populations")
         self._create(c)

@@ -14,9 +14,14 @@ new one after every ``refresh`` more::
 
 **Snapshots.** Each built population is a *snapshot* stored in the study's database
 (:meth:`~uupl.elicit.store.Store.add_population`): the ids of the sessions it was fitted
-from and each one's cold model (a session that itself started from a prior contributes a
-cold model refitted from its stored answers, since a population is fitted to cold
-models), in a fixed order, under the next version number of its scope. A new session
+from, in a fixed order, under the next version number of its scope. Each session's cold
+model (a session that itself started from a prior contributes a cold model refitted
+from its stored answers, since a population is fitted to cold models) is stored once,
+the first time a snapshot uses it (:meth:`~uupl.elicit.store.Store.population_models`),
+and never changes, so a snapshot's row holds only its session ids and report, and every
+snapshot naming a session rebuilds from the same model. A build stores the models it
+computed first and fits the ones then stored (another worker's, if it stored one
+first), so the fitted prior is exactly the one a rebuild gives. A new session
 records the newest snapshot in its configuration (:attr:`SessionConfig.population`),
 and a model rebuilt from the stored answers, by this worker after a restart or by
 another one, starts from that snapshot, rebuilt from the same stored models (the fit is
@@ -28,6 +33,13 @@ database, so all of them give a new session the same prior.
 after a session finishes (and when the server starts), at most one build at a time per
 worker, time-boxed by ``timeout``; a build that fails or times out is logged and the
 study goes on with the snapshot it had (or the cold model).
+
+**In the terminal.** ``uupl elicit`` on a study with ``[population]`` builds a due
+snapshot with the same builder before it starts a new session and after a session
+finishes (:meth:`PopulationBuilder.build_now`, on its own thread and time-boxed alike;
+the person is told), so a terminal session starts from the newest stored prior, as a
+session the server starts does, and sessions finished in the terminal count for the
+next snapshot of the server and of the terminal alike.
 """
 
 from __future__ import annotations
@@ -182,6 +194,20 @@ class PopulationBuilder:
         if t is not None:
             t.join(timeout)
 
+    def build_now(self) -> int | None:
+        """Builds the due snapshot, if one is, on the caller's thread (``uupl elicit``,
+        which has no server to build it in the background): :meth:`refresh`, with its
+        timeout, its failures logged as the background build logs them. Returns the
+        version stored, or ``None`` (none due, disabled, failed or timed out)."""
+        if not self.settings.enabled:
+            return None
+        try:
+            return self.refresh()
+        except Exception:  # noqa: BLE001 - logged; new sessions keep what there is
+            LOG.warning("could not build the population prior; new sessions start "
+                        "from the newest stored one (or cold)", exc_info=True)
+            return None
+
     def _loop(self) -> None:
         try:
             while True:
@@ -242,7 +268,7 @@ class PopulationBuilder:
         try:
             future = pool.submit(self._build, sessions)
             try:
-                models, pop = future.result(timeout=self.settings.timeout)
+                _, pop = future.result(timeout=self.settings.timeout)
             except FutureTimeout:
                 LOG.warning("the population prior from %d sessions took more than %gs; "
                             "given up (new sessions keep the prior they had)",
@@ -250,7 +276,7 @@ class PopulationBuilder:
                 return None
         finally:
             pool.shutdown(wait=False)
-        stored = self.store.add_population(self.settings.scope, version, sessions, models,
+        stored = self.store.add_population(self.settings.scope, version, sessions,
                                            report_json(pop))
         if stored:
             _remember((self.store.describe(), self.settings.scope, version), pop)
@@ -259,12 +285,14 @@ class PopulationBuilder:
         return version
 
     def _build(self, sessions: list[str]) -> tuple[list[str], uupl.Population]:
-        """Each session's cold model (reused from the newest snapshot where it has one)
-        and their population."""
-        latest = self.store.population(self.settings.scope)
-        known = {} if latest is None or latest.models is None else dict(
-            zip(latest.sessions, latest.models, strict=True))
-        models = [known[s] if s in known else self.cold_model(s) for s in sessions]
+        """Each session's cold model (the stored one where there is one, else computed
+        and stored) and their population, fitted to the models as stored."""
+        scope = self.settings.scope
+        known = self.store.population_models(scope, sessions)
+        self.store.add_population_models(
+            scope, {s: self.cold_model(s) for s in sessions if s not in known})
+        stored = self.store.population_models(scope, sessions)
+        models = [stored[s] for s in sessions]
         return models, fit(models)
 
     def cold_model(self, session_id: str) -> str:

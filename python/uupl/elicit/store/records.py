@@ -151,6 +151,10 @@ class QueryRecord:
     performed_b_at: str | None = None
     #: How often the participant asked to see both options again.
     replays: int = 0
+    #: When the page reported option A and option B watched to the end (a study whose
+    #: stimulus has ``must_watch``; ``None``: not yet).
+    watched_a_at: str | None = None
+    watched_b_at: str | None = None
 
     @property
     def answered(self) -> bool:
@@ -243,7 +247,8 @@ class PopulationRecord:
     #: The sessions it was fitted from, in the fit's order.
     sessions: list[str]
     #: Each session's cold model (:meth:`uupl.PreferenceModel.to_json`), in that order
-    #: (``None`` when read without them).
+    #: (``None`` when read without them); stored once per session and scope
+    #: (:meth:`~uupl.elicit.store.Store.population_models`), not in each snapshot.
     models: list[str] | None
     #: :attr:`uupl.Population.report` (arrays as lists).
     report: dict[str, Any]

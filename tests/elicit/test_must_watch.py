@@ -173,3 +173,22 @@ def test_the_pilot_watches_both_options(tmp_path: Path) -> None:
         assert qs and all(q.watched_a_at and q.watched_b_at for q in qs)
     finally:
         store.close()
+
+
+def test_the_terminal_stops_on_a_missing_stimulus_file(store: Store, tmp_path: Path) -> None:
+    """An option whose file is missing cannot be shown: the terminal says which option and
+    file, and stops with 1 (answers kept; the same command tries again) instead of asking
+    the same failing question again and again."""
+    from uupl.elicit.terminal import run_terminal
+
+    display = Display(stimulus=Stimulus(kind="video", src="clips/{index}.webm",
+                                        must_watch=True), folder=tmp_path)
+    study = Study(task=tasks.builtin("tabletop"), config=CONFIG, display=display)
+    out = io.StringIO()
+    code = run_terminal(SessionManager.for_study(store, study), participant="t2",
+                        inp=io.StringIO(""), out=out)
+    text = out.getvalue()
+    assert code == 1, text
+    assert "option A of query 1 cannot be shown" in text and "run the same command" in text
+    assert text.count("cannot be shown") == 1
+    assert [q.choice for q in store.queries("t2-1")] == [None]

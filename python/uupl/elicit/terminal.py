@@ -32,6 +32,11 @@ class _QuitError(Exception):
     """The person typed ``q`` or closed the input."""
 
 
+class _CannotShowError(Exception):
+    """What the person must see next cannot be shown (an option's stimulus file is
+    missing or cannot be resolved): asking again would fail the same way."""
+
+
 class Terminal:
     """Drives one :class:`ElicitationSession` from a text stream."""
 
@@ -87,6 +92,10 @@ class Terminal:
                         return self._done(st)
                 except ElicitError as e:
                     self.say(f"! {e}")
+        except _CannotShowError as e:
+            self.say(f"! {e}\nevery answer is saved; tell the experimenter, and run the same "
+                     "command to try again.")
+            return 1
         except _QuitError:
             st = self.s.state()
             self.say(f"\nleft session {st['session']} after {st['answers']} answers; run the "
@@ -141,7 +150,11 @@ class Terminal:
                 line += f"   [image: {img}]"
             stim = o.get("stimulus")
             if stim is not None and stim["kind"] != "html":  # the file to show or play
-                path, _ = self.s.stimulus_file(p["index"], lab)
+                try:
+                    path, _ = self.s.stimulus_file(p["index"], lab)
+                except ElicitError as e:  # the same on every try: stop, not loop
+                    raise _CannotShowError(f"option {lab.upper()} of query "
+                                           f"{p['index'] + 1} cannot be shown: {e}") from e
                 line += f"   [{stim['kind']}: {path}]"
             self.say(line)
         xa, xb = p["a"]["x"], p["b"]["x"]

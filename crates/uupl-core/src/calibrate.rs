@@ -56,6 +56,34 @@ pub struct Calibration {
     pub report: CalibrationReport,
 }
 
+/// Checks calibration answers: one level per gap, finite gaps in `[0, f_range]`, and a
+/// positive `f_range`.
+fn check_answers(gaps: &[f64], levels: &[Level], f_range: f64) -> Result<()> {
+    if gaps.len() != levels.len() {
+        return Err(UuplError::LengthMismatch {
+            what: "levels",
+            got: levels.len(),
+            other: "gaps",
+            expected: gaps.len(),
+        });
+    }
+    check_finite("gaps", gaps)?;
+    check_positive("f_range", f_range)?;
+    if let Some(i) = gaps
+        .iter()
+        .position(|&g| g < 0.0 || g > f_range * (1.0 + 1e-12))
+    {
+        return Err(UuplError::InvalidParameter {
+            name: "gaps",
+            reason: format!(
+                "gap {i} = {} lies outside [0, f_range = {f_range}]",
+                gaps[i]
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// Runs Algorithm 1.
 ///
 /// * `gaps[i] = |f_calib(x_i^1) - f_calib(x_i^2)|` and `levels[i]` the chosen level;
@@ -83,29 +111,8 @@ pub fn calibrate<K: Kernel>(
     kernel: &K,
     defaults: &UncertaintyLevels,
 ) -> Result<Calibration> {
-    if gaps.len() != levels.len() {
-        return Err(UuplError::LengthMismatch {
-            what: "levels",
-            got: levels.len(),
-            other: "gaps",
-            expected: gaps.len(),
-        });
-    }
-    check_finite("gaps", gaps)?;
-    check_positive("f_range", f_range)?;
+    check_answers(gaps, levels, f_range)?;
     defaults.validate()?;
-    if let Some(i) = gaps
-        .iter()
-        .position(|&g| g < 0.0 || g > f_range * (1.0 + 1e-12))
-    {
-        return Err(UuplError::InvalidParameter {
-            name: "gaps",
-            reason: format!(
-                "gap {i} = {} lies outside [0, f_range = {f_range}]",
-                gaps[i]
-            ),
-        });
-    }
     let curve = design.curve(kernel)?;
     let mut counts = [0usize; 4];
     let mut sums = [0.0; 4];
@@ -275,28 +282,7 @@ pub fn calibrate_graded(gaps: &[f64], levels: &[Level], f_range: f64) -> Result<
     use argmin::core::{CostFunction, Executor};
     use argmin::solver::neldermead::NelderMead;
 
-    if gaps.len() != levels.len() {
-        return Err(UuplError::LengthMismatch {
-            what: "levels",
-            got: levels.len(),
-            other: "gaps",
-            expected: gaps.len(),
-        });
-    }
-    check_finite("gaps", gaps)?;
-    check_positive("f_range", f_range)?;
-    if let Some(i) = gaps
-        .iter()
-        .position(|&g| g < 0.0 || g > f_range * (1.0 + 1e-12))
-    {
-        return Err(UuplError::InvalidParameter {
-            name: "gaps",
-            reason: format!(
-                "gap {i} = {} lies outside [0, f_range = {f_range}]",
-                gaps[i]
-            ),
-        });
-    }
+    check_answers(gaps, levels, f_range)?;
     let d_max = crate::levels::GapCurve::new((-1.0f64).exp(), 1.0)?.d_max();
     let z: Vec<f64> = gaps.iter().map(|g| g / f_range * d_max).collect();
     let mut counts = [0usize; 4];

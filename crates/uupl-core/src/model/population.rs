@@ -657,14 +657,20 @@ mod tests {
     /// The prior's mean and shared covariance against the dense Laplace formulas of the
     /// pooled model: the mode's stationarity, then `E[g(z)] = k_z^T K^{-1} f` and
     /// `Cov = k_g(a, b) - k_a^T K^{-1} k_b + k_a^T K^{-1} Sigma_f K^{-1} k_b`.
+    /// The pooled model's dense kernel matrix over its stored points.
+    fn pooled_kernel_matrix(pooled: &PreferenceModel<MultiTask>) -> Vec<Vec<f64>> {
+        let n = pooled.store.len();
+        let pts: Vec<&[f64]> = (0..n).map(|i| pooled.store.get(i)).collect();
+        pts.iter()
+            .map(|a| pts.iter().map(|b| pooled.kernel.eval(a, b)).collect())
+            .collect()
+    }
+
     fn check_prior_against_dense(pooled: &PreferenceModel<MultiTask>, prior: &PopulationKernel) {
         let n = pooled.store.len();
         let pts: Vec<&[f64]> = (0..n).map(|i| pooled.store.get(i)).collect();
         let kern = &pooled.kernel;
-        let kmat: Vec<Vec<f64>> = pts
-            .iter()
-            .map(|a| pts.iter().map(|b| kern.eval(a, b)).collect())
-            .collect();
+        let kmat = pooled_kernel_matrix(pooled);
         let f = pooled.latent_mode().unwrap();
         // the mode's stationarity, f = K A^T g, and the curvature W = A^T diag(w) A
         let u = pooled.effective_levels().as_array();
@@ -756,11 +762,7 @@ mod tests {
         let pop = Population::from_models(&refs, &opts).unwrap();
         let pooled = &pop.pooled;
         let n = pooled.store.len();
-        let pts: Vec<&[f64]> = (0..n).map(|i| pooled.store.get(i)).collect();
-        let kmat: Vec<Vec<f64>> = pts
-            .iter()
-            .map(|a| pts.iter().map(|b| pooled.kernel.eval(a, b)).collect())
-            .collect();
+        let kmat = pooled_kernel_matrix(pooled);
         let f = pooled.latent_mode().unwrap();
         let own: Vec<[f64; 4]> = people
             .iter()

@@ -973,13 +973,14 @@ class ElicitationSession:
                 f"choice must be {' or '.join(repr(a) for a in allowed)}, got "
                 f"{str(choice)[:40]!r}{hint}")
         choice = choice.lower()
-        if self.robot is not None and self.robot.required:
-            q = next((q for q in self.store.queries(self.id) if q.idx == index), None)
+        robot_required = self.robot is not None and self.robot.required
+        q = (next((q for q in self.store.queries(self.id) if q.idx == index), None)
+             if robot_required or self.must_watch else None)
+        if robot_required:
             if q is not None and q.choice is None and (
                     q.performed_a_at is None or q.performed_b_at is None):
                 raise RobotPendingError("wait until the robot has shown both options")
         if self.must_watch:
-            q = next((q for q in self.store.queries(self.id) if q.idx == index), None)
             if q is not None and q.choice is None:
                 unseen = [s.upper() for s, at in (("a", q.watched_a_at), ("b", q.watched_b_at))
                           if at is None]

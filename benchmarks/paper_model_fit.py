@@ -32,6 +32,7 @@ thermal takes about 10 s on 2 cores, tabletop about a minute.
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 
 import numpy as np
@@ -77,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--queries", type=int, help="default: the task's (Table I)")
     ap.add_argument("--random", action="store_true", help="also ask random pairs")
     ap.add_argument("--quick", action="store_true", help="2 trials")
+    ap.add_argument("--json", help="write the rows to this file")
     args = ap.parse_args(argv)
     if args.quick:
         args.trials = 2
@@ -90,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{float(np.atleast_1d(hand.lengthscale)[0]):.3f}, trials {args.trials}")
     _, _, models = sim.run_trials(args.task, "uupl", trials=args.trials, queries=queries,
                                   eval_every=queries, seed=SEED, return_models=True)
-    fitted, handed, best_f, argmax_f = [], [], [], []
+    fitted, handed, best_f, argmax_f, rows = [], [], [], [], []
     head = " | ".join(f"x{f:g}: r / ln Z" for f in FACTORS)
     print(f"| trial | fitted lengthscales | r | hand-tuned r | {head} |")
     print("|" + "---|" * (4 + len(FACTORS)))
@@ -106,6 +108,9 @@ def main(argv: list[str] | None = None) -> int:
         handed.append(r_hand)
         best_f.append(FACTORS[int(np.argmax([r for r, _ in scan]))])
         argmax_f.append(FACTORS[int(np.argmax([z for _, z in scan]))])
+        rows.append({"seed": SEED + t, "lengthscales": ls.tolist(), "r": r_fit,
+                     "hand_tuned_r": r_hand, "factors": list(FACTORS),
+                     "scan_r": [r for r, _ in scan], "scan_log_evidence": [z for _, z in scan]})
         cells = " | ".join(f"{r:.3f} / {z:.1f}" for r, z in scan)
         print(f"| {SEED + t} | {np.round(ls, 3).tolist()} | {r_fit:.4f} | {r_hand:.4f} "
               f"| {cells} |")
@@ -113,12 +118,15 @@ def main(argv: list[str] | None = None) -> int:
           f"hand-tuned width {statistics.fmean(handed):.4f}")
     print(f"scan factor with the best r: {best_f}; with the highest evidence: {argmax_f}")
     if args.random:
-        rows = []
-        for t in range(args.trials):
+        for t, row in enumerate(rows):
             m = random_pairs_trial(task, SEED + t, queries)
-            rows.append((pearson_r(m, grid, truth), np.atleast_1d(m.kernel.lengthscale)))
-        print(f"random pairs: mean r {statistics.fmean(r for r, _ in rows):.4f}, "
-              f"lengthscales {[np.round(ls, 3).tolist() for _, ls in rows]}")
+            row["random_r"] = pearson_r(m, grid, truth)
+            row["random_lengthscales"] = np.atleast_1d(m.kernel.lengthscale).tolist()
+        print(f"random pairs: mean r {statistics.fmean(r['random_r'] for r in rows):.4f}, "
+              f"lengthscales {[np.round(r['random_lengthscales'], 3).tolist() for r in rows]}")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"task": args.task, "queries": queries, "rows": rows}, fh, indent=1)
     return 0
 
 

@@ -18,12 +18,15 @@ answers:
   maximum can be set beside r's;
 * with ``--random``, the same model asked ``queries`` random pairs instead (the
   library's loop with ``initial_random = queries``): whether the actively chosen pairs
-  are why the fit leans long.
+  are why the fit leans long;
+* with ``--graded``, the same answers fitted by the graded likelihood
+  (``PreferenceModel(bounds=..., likelihood="graded")``, lengthscales and variance
+  fitted): its lengthscales and r, and r of the paper's model at those lengthscales.
 
 Nothing is fitted or tuned here; the script only reads the models::
 
     python benchmarks/paper_model_fit.py                       # thermal, 6 trials
-    python benchmarks/paper_model_fit.py --task tabletop --trials 4 --random
+    python benchmarks/paper_model_fit.py --task tabletop --trials 4 --random --graded
     python benchmarks/paper_model_fit.py --quick               # thermal, 2 trials
 
 thermal takes about 10 s on 2 cores, tabletop about a minute.
@@ -77,6 +80,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--trials", type=int, default=6)
     ap.add_argument("--queries", type=int, help="default: the task's (Table I)")
     ap.add_argument("--random", action="store_true", help="also ask random pairs")
+    ap.add_argument("--graded", action="store_true",
+                    help="also fit the graded likelihood to the same answers")
     ap.add_argument("--quick", action="store_true", help="2 trials")
     ap.add_argument("--json", help="write the rows to this file")
     args = ap.parse_args(argv)
@@ -124,6 +129,19 @@ def main(argv: list[str] | None = None) -> int:
             row["random_lengthscales"] = np.atleast_1d(m.kernel.lengthscale).tolist()
         print(f"random pairs: mean r {statistics.fmean(r['random_r'] for r in rows):.4f}, "
               f"lengthscales {[np.round(r['random_lengthscales'], 3).tolist() for r in rows]}")
+    if args.graded:
+        for row, m in zip(rows, models, strict=True):
+            assert isinstance(m, uupl.PreferenceModel)
+            P, C = m.points, m.comparisons
+            g = uupl.PreferenceModel(bounds=task.bounds, likelihood="graded", gmm=m.gmm)
+            g.add_many(P[C[:, 0]], P[C[:, 1]], C[:, 2])
+            gls = np.atleast_1d(g.kernel.lengthscale)
+            row["graded_lengthscales"], row["graded_r"] = gls.tolist(), pearson_r(g, grid, truth)
+            row["paper_at_graded_r"] = pearson_r(refit(m, uupl.RBF(lengthscale=gls)), grid, truth)
+        print(f"graded fit of the same answers: mean r "
+              f"{statistics.fmean(r['graded_r'] for r in rows):.4f}, the paper's model at "
+              f"its lengthscales {statistics.fmean(r['paper_at_graded_r'] for r in rows):.4f}, "
+              f"lengthscales {[np.round(r['graded_lengthscales'], 3).tolist() for r in rows]}")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"task": args.task, "queries": queries, "rows": rows}, fh, indent=1)

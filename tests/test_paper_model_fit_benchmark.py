@@ -19,7 +19,7 @@ BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "paper_model_fit.py
 def test_paper_model_fit_rows(tmp_path: Path) -> None:
     out = tmp_path / "fit.json"
     subprocess.run([sys.executable, str(BENCH), "--trials", "2", "--queries", "12",
-                    "--random", "--json", str(out)],
+                    "--random", "--graded", "--json", str(out)],
                    capture_output=True, text=True, timeout=300, check=True)
     doc = json.loads(out.read_text())
     assert doc["task"] == "thermal" and doc["queries"] == 12 and len(doc["rows"]) == 2
@@ -34,6 +34,8 @@ def test_paper_model_fit_rows(tmp_path: Path) -> None:
                                                                 row["random_r"]])
         assert all(z < 0 for z in row["scan_log_evidence"])  # a probability below 1
         assert len(row["lengthscales"]) == len(row["random_lengthscales"]) == 1
+        assert len(row["graded_lengthscales"]) == 1 and min(row["graded_lengthscales"]) > 0
+        assert -1.0 <= row["graded_r"] <= 1.0 and -1.0 <= row["paper_at_graded_r"] <= 1.0
 
 
 def test_paper_model_fit_refuses_bad_arguments() -> None:

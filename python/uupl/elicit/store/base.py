@@ -70,6 +70,7 @@ from uupl.elicit.errors import (
     UnknownSessionError,
     WrongPhaseError,
 )
+from uupl.elicit.store.parts import PartCache, Split, join_model, split_model
 from uupl.elicit.store.records import (
     Calibration,
     CalibrationPair,
@@ -88,7 +89,7 @@ SESSION_RE = re.compile(r"^[A-Za-z0-9_-]{1,40}-[0-9]{1,6}$")
 #: What a session token looks like (:func:`new_token`: 32 URL-safe characters).
 TOKEN_RE = re.compile(r"^[A-Za-z0-9_-]{32}$")
 #: The schema version this uupl writes.
-SCHEMA_VERSION = 6
+SCHEMA_VERSION = 7
 
 #: The schema of :data:`SCHEMA_VERSION`; ``{blob}`` is the binary column type of the
 #: database. Types are ones both databases read alike (SQLite's affinities take
@@ -167,12 +168,18 @@ CREATE TABLE IF NOT EXISTS queries (
     watched_b_at TEXT,
     PRIMARY KEY (session_id, idx)
 );
+CREATE TABLE IF NOT EXISTS model_parts (
+    digest TEXT PRIMARY KEY,
+    body TEXT NOT NULL,
+    created_at TEXT NOT NULL
+);
 CREATE TABLE IF NOT EXISTS snapshots (
     session_id TEXT NOT NULL REFERENCES sessions(id),
     n_answers INTEGER NOT NULL,
     model_json TEXT NOT NULL,
     created_at TEXT NOT NULL,
     trial INTEGER NOT NULL DEFAULT 0,
+    model_part TEXT REFERENCES model_parts(digest),
     PRIMARY KEY (session_id, n_answers)
 );
 CREATE TABLE IF NOT EXISTS trials (
@@ -186,6 +193,7 @@ CREATE TABLE IF NOT EXISTS trials (
     finished_at TEXT,
     result_json TEXT,
     model_json TEXT,
+    model_part TEXT REFERENCES model_parts(digest),
     PRIMARY KEY (session_id, trial)
 );
 CREATE TABLE IF NOT EXISTS responses (
@@ -220,6 +228,15 @@ CREATE TABLE IF NOT EXISTS files (
     PRIMARY KEY (session_id, name)
 );
 """
+
+def schema_statement(table: str, blob: str = "BLOB") -> str:
+    """The ``CREATE TABLE`` statement of ``table`` in :data:`SCHEMA` (``blob``: the
+    database's binary column type)."""
+    for statement in SCHEMA.format(blob=blob).split(";"):
+        if f"CREATE TABLE IF NOT EXISTS {table} (" in statement:
+            return statement
+    raise KeyError(table)
+
 
 def now() -> str:
     """The current UTC time as ISO 8601 with milliseconds."""
@@ -259,6 +276,10 @@ class Store:
     data_dir: Path | None = None
     #: The SQL type of binary columns.
     blob_type = "BLOB"
+
+    def __init__(self) -> None:
+        #: What this store knows of ``model_parts`` (:mod:`.parts`).
+        self._parts = PartCache()
 
     # ------------------------------------------------------------------ backend
     @contextmanager
@@ -712,19 +733,83 @@ class Store:
                      trial: int = 0) -> None:
         """Stores the model of ``trial`` once the session has ``n_answers`` learned answers
         (counted over all its trials, so the key is unique; no-op if it exists)."""
-        with self.write() as c:
+        part = split_model(model_json)
+        new = part.digest is not None and not self._parts.is_stored(part.digest)
+        with self.transaction() if new else self.write() as c:
+            self._put_part(c, part)
             c.execute("INSERT INTO snapshots (session_id, n_answers, model_json, created_at,"
-                      " trial) VALUES (?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
-                      (session_id, n_answers, model_json, now(), trial))
+                      " trial, model_part) VALUES (?, ?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
+                      (session_id, n_answers, part.text, now(), trial, part.digest))
+        self._part_stored(part)
 
     def latest_snapshot(self, session_id: str, at_most: int,
                         trial: int = 0) -> tuple[int, str] | None:
-        """The newest snapshot of ``trial`` with at most ``at_most`` answers."""
+        """The newest snapshot of ``trial`` with at most ``at_most`` answers: its answer
+        count and its model JSON, whole (its prior put back, see :meth:`_model_text`)."""
         with self.connect() as c:
-            r = c.execute("SELECT n_answers, model_json FROM snapshots WHERE session_id = ?"
-                          " AND n_answers <= ? AND trial = ? ORDER BY n_answers DESC LIMIT 1",
-                          (session_id, at_most, trial)).fetchone()
-        return None if r is None else (int(r["n_answers"]), str(r["model_json"]))
+            r = c.execute("SELECT n_answers, model_json, model_part FROM snapshots WHERE"
+                          " session_id = ? AND n_answers <= ? AND trial = ? ORDER BY"
+                          " n_answers DESC LIMIT 1", (session_id, at_most, trial)).fetchone()
+            if r is None:
+                return None
+            return int(r["n_answers"]), self._model_text(c, str(r["model_json"]),
+                                                         r["model_part"])
+
+    # ------------------------------------------------------------------ model parts
+    def _put_part(self, c: Any, part: Split) -> None:
+        """Stores ``part``'s prior in ``model_parts`` inside ``c`` unless this store knows
+        it is there; two workers or hosts storing it at once store it once."""
+        if part.digest is not None and not self._parts.is_stored(part.digest):
+            c.execute("INSERT INTO model_parts (digest, body, created_at) VALUES (?, ?, ?)"
+                      " ON CONFLICT DO NOTHING", (part.digest, part.body, now()))
+
+    def _part_stored(self, part: Split) -> None:
+        """Records, once the statement that stored ``part`` committed, that it is."""
+        if part.digest is not None and part.body is not None:
+            self._parts.stored(part.digest, part.body)
+
+    def _model_text(self, c: Any, text: str, digest: str | None) -> str:
+        """A stored model's whole JSON: ``text`` with the prior it names (``digest``)
+        put back, the same bytes as were stored (:func:`.parts.join_model`)."""
+        if digest is None:
+            return text
+        body = self._parts.body(digest)
+        if body is None:
+            r = c.execute("SELECT body FROM model_parts WHERE digest = ?",
+                          (digest,)).fetchone()
+            if r is None:
+                raise ElicitError(f"{self.describe()}: model part {digest} is not stored")
+            body = str(r["body"])
+        out = join_model(text, digest, body)
+        self._parts.stored(digest, body)
+        return out
+
+    def model_parts(self) -> dict[str, int]:
+        """The stored model parts: each digest with the number of bytes of its body."""
+        with self.connect() as c:
+            return {str(r["digest"]): int(r["n"]) for r in c.execute(
+                "SELECT digest, LENGTH(body) AS n FROM model_parts ORDER BY digest"
+            ).fetchall()}
+
+    def _pack_models(self, c: Any) -> None:
+        """The migration to schema 7 inside transaction ``c``: each snapshot's and each
+        trial's model with a population prior rewritten to name its prior in
+        ``model_parts`` (stored once), row by row (never every model in memory)."""
+        for table, key in (("snapshots", "n_answers"), ("trials", "trial")):
+            keys = [(r["session_id"], r[key]) for r in c.execute(
+                f"SELECT session_id, {key} FROM {table} WHERE model_part IS NULL AND"
+                f" model_json LIKE ? ORDER BY session_id, {key}",
+                ('%"population"%',)).fetchall()]
+            for sid, k in keys:
+                r = c.execute(f"SELECT model_json FROM {table} WHERE session_id = ? AND"
+                              f" {key} = ?", (sid, k)).fetchone()
+                part = split_model(str(r["model_json"]))
+                if part.digest is None:
+                    continue
+                c.execute("INSERT INTO model_parts (digest, body, created_at) VALUES"
+                          " (?, ?, ?) ON CONFLICT DO NOTHING", (part.digest, part.body, now()))
+                c.execute(f"UPDATE {table} SET model_json = ?, model_part = ? WHERE"
+                          f" session_id = ? AND {key} = ?", (part.text, part.digest, sid, k))
 
     def snapshot_count(self, session_id: str) -> int:
         """Number of model snapshots stored for a session."""
@@ -837,12 +922,14 @@ class Store:
         with self.connect() as c:
             rows = c.execute("SELECT * FROM trials WHERE session_id = ? ORDER BY trial",
                              (session_id,)).fetchall()
+            models = [None if r["model_json"] is None else
+                      self._model_text(c, str(r["model_json"]), r["model_part"]) for r in rows]
         return [TrialRecord(trial=int(r["trial"]), step=int(r["step"]),
                             condition=str(r["condition_name"]),
                             repetition=int(r["repetition"]), seed=int(r["seed"]) % 2**64,
                             started_at=str(r["started_at"]), finished_at=r["finished_at"],
-                            result=_json_or_none(r["result_json"]), model_json=r["model_json"])
-                for r in rows]
+                            result=_json_or_none(r["result_json"]), model_json=model)
+                for r, model in zip(rows, models, strict=True)]
 
     def responses(self, session_id: str) -> list[ResponseRecord]:
         """A session's answers to its questions pages, by step and question."""
@@ -868,6 +955,7 @@ class Store:
         result), in one transaction under the session row's lock, unless a query is
         pending or the session left that step already (another worker or host moved it).
         Returns whether this call ended the trial."""
+        part = split_model(model_json)
         with self.transaction() as c:
             row = c.execute(f"SELECT phase, step, plan_json FROM sessions WHERE id = ?"
                             f"{self._for_update}", (session_id,)).fetchone()
@@ -876,11 +964,14 @@ class Store:
             if c.execute("SELECT 1 FROM queries WHERE session_id = ? AND choice IS NULL",
                          (session_id,)).fetchone() is not None:
                 return False
-            c.execute("UPDATE trials SET finished_at = ?, result_json = ?, model_json = ?"
-                      " WHERE session_id = ? AND trial = ? AND finished_at IS NULL",
-                      (now(), json.dumps(result), model_json, session_id, trial))
+            self._put_part(c, part)
+            c.execute("UPDATE trials SET finished_at = ?, result_json = ?, model_json = ?,"
+                      " model_part = ? WHERE session_id = ? AND trial = ? AND finished_at IS"
+                      " NULL", (now(), json.dumps(result), part.text, part.digest,
+                                session_id, trial))
             self._next_step(c, session_id, json.loads(row["plan_json"]), step, final)
-            return True
+        self._part_stored(part)
+        return True
 
     def answer_questions(self, session_id: str, step: int, values: dict[str, Any],
                          final: dict[str, Any] | None) -> bool:
@@ -989,6 +1080,7 @@ class Store:
             for table, order in (("meta", "key"), ("participants", "id"),
                                  ("sessions", "id"), ("calibration_pairs", "session_id, idx"),
                                  ("queries", "session_id, idx"),
+                                 ("model_parts", "digest"),
                                  ("snapshots", "session_id, n_answers"),
                                  ("trials", "session_id, trial"),
                                  ("responses", "session_id, step, question"),

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from uupl.elicit.errors import ElicitError
-from uupl.elicit.store.base import SCHEMA_VERSION, Store
+from uupl.elicit.store.base import SCHEMA_VERSION, Store, schema_statement
 from uupl.elicit.store.records import PHASES
 
 
@@ -45,6 +45,7 @@ class PostgresStore(Store):
         except ImportError as e:
             raise ElicitError("PostgreSQL needs psycopg 3 and psycopg-pool: pip install "
                               "'uupl[postgres]'") from e
+        super().__init__()
         self.dsn = dsn
         self.data_dir = None if data_dir is None else Path(data_dir).resolve()
         try:
@@ -102,9 +103,16 @@ class PostgresStore(Store):
                 c.execute("ALTER TABLE queries ADD COLUMN IF NOT EXISTS watched_b_at TEXT")
                 c.execute("ALTER TABLE IF EXISTS populations ALTER COLUMN models_json"
                           " DROP NOT NULL")
+            if exists and version < 7:  # version 6: a model's prior stored once
+                c.execute(schema_statement("model_parts"))
+                for table in ("snapshots", "trials"):  # `trials` is new in version 4
+                    c.execute(f"ALTER TABLE IF EXISTS {table} ADD COLUMN IF NOT EXISTS"
+                              " model_part TEXT REFERENCES model_parts(digest)")
             self._create(c)
             if exists and version < 6:  # each snapshot's models stored once per session
                 self._move_population_models(c)
+            if exists and version < 7:  # each snapshot's and trial's prior stored once
+                self._pack_models(c)
 
     @contextmanager
     def connect(self) -> Iterator[_PgConnection]:

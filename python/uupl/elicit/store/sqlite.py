@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from uupl.elicit.errors import SchemaError
-from uupl.elicit.store.base import SCHEMA, SCHEMA_VERSION, Store
+from uupl.elicit.store.base import SCHEMA_VERSION, Store, schema_statement
 
 #: File name of the SQLite database inside the data folder.
 DB_NAME = "uupl.sqlite3"
@@ -30,6 +30,7 @@ class SqliteStore(Store):
     threads or processes may share one folder."""
 
     def __init__(self, data_dir: str | Path) -> None:
+        super().__init__()
         self._pool: queue.LifoQueue[sqlite3.Connection] = queue.LifoQueue(SQLITE_POOL)
         self._write_lock = threading.Lock()
         self.data_dir = Path(data_dir).resolve()
@@ -50,7 +51,9 @@ class SqliteStore(Store):
         :data:`SCHEMA_VERSION` (see :mod:`.base`), in one transaction. Foreign keys are
         off on this connection meanwhile: version 4 rebuilds ``sessions`` (SQLite cannot
         change a CHECK in place), and the rows that refer to it must not be touched;
-        version 6 rebuilds ``populations`` (its ``models_json`` may be NULL)."""
+        version 6 rebuilds ``populations`` (its ``models_json`` may be NULL). The
+        references are checked before the commit (version 7's ``model_part`` columns
+        name ``model_parts``)."""
         with self._write_lock, self.connect() as c:
             c.execute("PRAGMA foreign_keys=OFF")
             c.execute("BEGIN IMMEDIATE")
@@ -76,7 +79,7 @@ class SqliteStore(Store):
         if old is not None and "'tie'" not in str(old["sql"]):
             # version 1: rebuild `queries` with the wider CHECK, copying every row
             c.execute("ALTER TABLE queries RENAME TO queries_v1")
-            c.execute(_statement("queries"))
+            c.execute(schema_statement("queries"))
             cols = ("session_id, idx, seed, za_json, zb_json, item_a, item_b, shown_at,"
                     " choice, level, answered_at, variance_drop")
             c.execute(f"INSERT INTO queries ({cols}) SELECT {cols} FROM queries_v1")
@@ -94,15 +97,21 @@ class SqliteStore(Store):
                                         "replays INTEGER NOT NULL DEFAULT 0"))
             _add_columns(c, "snapshots", ("trial INTEGER NOT NULL DEFAULT 0",))
             _rebuild(c, "sessions")
-        populations = c.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND "
-                                "name = 'populations'").fetchone() is not None
+        populations = _has_table(c, "populations")
         if old is not None and version < 6:  # version 5: when options were watched
             _add_columns(c, "queries", ("watched_a_at TEXT", "watched_b_at TEXT"))
         if populations and version < 6:  # version 5: `models_json` may be NULL now
             _rebuild(c, "populations")
+        if old is not None and version < 7:  # version 6: a model's prior stored once
+            c.execute(schema_statement("model_parts"))
+            _add_columns(c, "snapshots", ("model_part TEXT REFERENCES model_parts(digest)",))
+            if _has_table(c, "trials"):
+                _add_columns(c, "trials", ("model_part TEXT REFERENCES model_parts(digest)",))
         self._create(c)
         if version < 6:  # each snapshot's models stored once per session
             self._move_population_models(c)
+        if version < 7:  # each snapshot's and trial's prior stored once
+            self._pack_models(c)
         c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
 
     @contextmanager
@@ -152,23 +161,21 @@ class SqliteStore(Store):
                 return
 
 
-def _statement(table: str) -> str:
-    for statement in SCHEMA.split(";"):
-        if f"CREATE TABLE IF NOT EXISTS {table} (" in statement:
-            return statement
-    raise KeyError(table)
-
-
 def _rebuild(c: sqlite3.Connection, table: str) -> None:
     """``table`` made again from :data:`SCHEMA` (SQLite's way to change a constraint),
     with every row and every column both versions have."""
     have = [r["name"] for r in c.execute(f"PRAGMA table_info({table})").fetchall()]
-    c.execute(_statement(table).replace(f"EXISTS {table} (", f"EXISTS {table}_new ("))
+    c.execute(schema_statement(table).replace(f"EXISTS {table} (", f"EXISTS {table}_new ("))
     want = {r["name"] for r in c.execute(f"PRAGMA table_info({table}_new)").fetchall()}
     cols = ", ".join(n for n in have if n in want)
     c.execute(f"INSERT INTO {table}_new ({cols}) SELECT {cols} FROM {table}")
     c.execute(f"DROP TABLE {table}")
     c.execute(f"ALTER TABLE {table}_new RENAME TO {table}")
+
+
+def _has_table(c: sqlite3.Connection, table: str) -> bool:
+    return c.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?",
+                     (table,)).fetchone() is not None
 
 
 def _add_columns(c: sqlite3.Connection, table: str, columns: tuple[str, ...]) -> None:

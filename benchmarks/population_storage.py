@@ -12,9 +12,13 @@ first snapshot at 10 and then one every 3: 11 snapshots (10 refreshes).
 
 Printed: the snapshots, the bytes their rows hold (the sum of the lengths of every
 text column of ``populations``, and of ``population_models`` where the store has one),
-the share of those bytes that are models, and the SQLite file's size after
-``VACUUM``. The same script runs on any uupl with ``[population]`` (the store's own
-tables are read), so it compares one version's storage with another's::
+the share of those bytes that are models; the model snapshots (table ``snapshots``, one
+per answer), how many start from a prior, the bytes they hold as stored (with schema 7,
+their ``model_json`` plus the prior's rows in ``model_parts``) and the bytes of the same
+models whole (what schema 6 and older stored: each row's model with its prior, so the
+two numbers are equal on those); and the SQLite file's size after ``VACUUM``. The same
+script runs on any uupl with ``[population]`` (the store's own tables are read), so it
+compares one version's storage with another's::
 
     python benchmarks/population_storage.py [--sessions 40] [--queries 10]
 
@@ -62,6 +66,30 @@ def model_bytes(c: sqlite3.Connection) -> int:
     return out
 
 
+#: Characters of the reference a stored model has in place of its prior
+#: (``"$model_part":"<64 hex digits>"``).
+REFERENCE = len('"$model_part":""') + 64
+
+
+def snapshot_bytes(c: sqlite3.Connection) -> tuple[int, int, int, int, int]:
+    """``(rows, rows with a prior, bytes as stored, bytes of the models whole, priors
+    stored)`` of the model snapshots."""
+    cols = {r[1] for r in c.execute("PRAGMA table_info(snapshots)")}
+    n, stored = c.execute("SELECT COUNT(*), COALESCE(SUM(LENGTH(model_json)), 0) FROM"
+                          " snapshots").fetchone()
+    if "model_part" not in cols:  # schema 6 or older: every model whole
+        warm = c.execute("SELECT COUNT(*) FROM snapshots WHERE model_json LIKE"
+                         " '%\"kind\":\"population\"%'").fetchone()[0]
+        return int(n), int(warm), int(stored), int(stored), 0
+    warm, extra = c.execute(
+        "SELECT COUNT(*), COALESCE(SUM(LENGTH(p.body) - 2 - ?), 0) FROM snapshots s JOIN"
+        " model_parts p ON p.digest = s.model_part", (REFERENCE,)).fetchone()
+    n_parts, parts = c.execute("SELECT COUNT(*), COALESCE(SUM(LENGTH(digest) + LENGTH(body)"
+                               " + LENGTH(created_at)), 0) FROM model_parts").fetchone()
+    return (int(n), int(warm), int(stored) + int(parts), int(stored) + int(extra),
+            int(n_parts))
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--sessions", type=int, default=40, help="finished sessions (40)")
@@ -91,6 +119,7 @@ def main() -> None:
             snaps, pop_bytes = table_bytes(c, "populations")
             models, models_table = table_bytes(c, "population_models")
             in_models = model_bytes(c)
+            n_snap, warm, snap_stored, snap_whole, n_parts = snapshot_bytes(c)
         c = sqlite3.connect(path, isolation_level=None)
         c.execute("VACUUM")
         c.close()
@@ -99,6 +128,10 @@ def main() -> None:
               f"{snaps} snapshots, {models} rows in population_models")
         print(f"population storage: {total} bytes ({total / 1e6:.2f} MB), of which models "
               f"{in_models} bytes ({100 * in_models / max(total, 1):.1f}%)")
+        print(f"model snapshots: {n_snap} rows, {warm} with a prior ({n_parts} priors in"
+              f" model_parts); stored {snap_stored}"
+              f" bytes ({snap_stored / 1e6:.2f} MB), whole {snap_whole} bytes"
+              f" ({snap_whole / 1e6:.2f} MB): {snap_whole / max(snap_stored, 1):.1f}x")
         print(f"SQLite file after VACUUM: {path.stat().st_size} bytes; run {seconds:.0f} s")
 
 

@@ -14,7 +14,9 @@ timestamps: ``choice`` is ``'a'``, ``'b'`` or ``'tie'``; ``kind`` is ``'model'``
 query the model learns from, ``'repeat'`` for a consistency check that asks the earlier
 query ``check_of`` again with its sides swapped, ``'dominated'`` for an attention check
 whose one option dominates the other); ``snapshots`` (the model's versioned
-JSON after every answer); ``files`` (a finished session's output files); ``populations``
+JSON after every answer; a model with a population prior names the prior in
+``model_part`` instead of holding it); ``model_parts`` (each distinct population prior
+of a stored model, once, keyed by its digest: :mod:`.parts`); ``files`` (a finished session's output files); ``populations``
 (each population snapshot a study with ``[population]`` built: the sessions it was fitted
 from, in order, and what the fit found); ``population_models`` (each finished session's
 cold model, stored once per scope the first time a snapshot uses it and never changed,
@@ -35,7 +37,10 @@ snapshot's ``models_json`` (which grew as sessions times snapshots): the migrati
 moves each snapshot's models there and clears its ``models_json``, keeping it only in
 a snapshot whose model of some session differs from the one stored (never written by
 uupl, which reused a session's model in every later snapshot; kept so that no snapshot
-rebuilds to another prior). An older database is migrated in place, in one
+rebuilds to another prior); 7 stores the prior of each snapshot's and trial's model
+once, in ``model_parts``, instead of in every row (a column ``model_part`` on
+``snapshots`` and ``trials``; the migration rewrites every row whose model has one,
+row by row, and each reads back the same bytes). An older database is migrated in place, in one
 transaction, the first time it is opened (every row is kept; sessions without a token
 get a new one). A database written by a newer uupl is refused with an error that
 names both versions.

@@ -16,9 +16,10 @@ query ``check_of`` again with its sides swapped, ``'dominated'`` for an attentio
 whose one option dominates the other); ``snapshots`` (the model's versioned
 JSON after every answer; a model with a population prior names the prior in
 ``model_part`` instead of holding it); ``model_parts`` (each distinct population prior
-of a stored model, once, keyed by its digest: :mod:`.parts`); ``files`` (a finished session's output files); ``populations``
-(each population snapshot a study with ``[population]`` built: the sessions it was fitted
-from, in order, and what the fit found); ``population_models`` (each finished session's
+of a stored model, once, keyed by its digest: :mod:`.parts`); ``files`` (a finished
+session's output files); ``populations`` (each population snapshot a study with
+``[population]`` built: the sessions it was fitted from, in order, and what the fit
+found); ``population_models`` (each finished session's
 cold model, stored once per scope the first time a snapshot uses it and never changed,
 so every snapshot that names the session rebuilds from the same model); ``meta`` (the
 schema version and the study's admin token).

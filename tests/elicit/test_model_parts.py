@@ -9,7 +9,6 @@ from __future__ import annotations
 import hashlib
 import json
 import sqlite3
-import subprocess
 import threading
 from pathlib import Path
 from typing import Any
@@ -32,9 +31,6 @@ from uupl.elicit.store.parts import (
     split_model,
 )
 
-REPO = Path(__file__).resolve().parents[2]
-#: The last commit whose store wrote schema 6.
-V6_COMMIT = "add3eeda78c0cff29ed4894f479bdd23002880f9"
 CONFIG = SessionConfig(queries=5, calibration="skip")
 SETTINGS = PopulationSettings(min_sessions=2, refresh=1, timeout=120)
 #: The tables of schema 6, children before parents.
@@ -328,12 +324,12 @@ def test_a_missing_part_is_an_error_not_another_model(data_dir: Path) -> None:
 
 # ---------------------------------------------------------------------- schema 6
 def v6_schema(blob: str) -> str:
-    """The schema as schema 6 wrote it."""
-    text = subprocess.run(["git", "show", f"{V6_COMMIT}:python/uupl/elicit/store/base.py"],
-                          cwd=REPO, capture_output=True, text=True, check=True).stdout
-    assert "SCHEMA_VERSION = 6\n" in text
-    schema = text[text.index('SCHEMA = """') + 12:]
-    return schema[:schema.index('"""')].format(blob=blob)
+    """The schema as schema 6 wrote it (``data/schema-6.sql.in``: the SQL of
+    ``base.py`` at commit ``add3eed``, kept as a file so that a clone without history
+    runs this test too)."""
+    text = (Path(__file__).parent / "data" / "schema-6.sql.in").read_text()
+    assert "CREATE TABLE IF NOT EXISTS population_models" in text
+    return text.format(blob=blob)
 
 
 def as_version_6(store: Store, kind: str) -> tuple[Any, dict[str, list[dict[str, Any]]]]:
@@ -341,10 +337,7 @@ def as_version_6(store: Store, kind: str) -> tuple[Any, dict[str, list[dict[str,
     held them (every model whole, no ``model_parts``); closes the store. Returns
     ``(reopen, rows)``: ``reopen()`` opens it with this uupl; ``rows`` is every table's
     rows as written."""
-    try:
-        schema = v6_schema("BLOB" if kind == "sqlite" else "BYTEA")
-    except (subprocess.CalledProcessError, FileNotFoundError, ValueError):
-        pytest.skip("the version-6 schema is not in this checkout's history")
+    schema = v6_schema("BLOB" if kind == "sqlite" else "BYTEA")
     rows = {t: raw_rows(store, t) for t in V6_TABLES}
     for table in ("snapshots", "trials"):
         for r in rows[table]:

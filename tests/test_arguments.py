@@ -232,6 +232,10 @@ ROWS: list[tuple[str, str, Callable[[Any], Any]]] = [
     ("calibrate.kernel", "kernel", lambda v: uupl.calibrate(CAL_GAPS, CAL_LEVELS, 1.0, kernel=v)),
     ("calibrate.branch", "option",
      lambda v: uupl.calibrate(CAL_GAPS, CAL_LEVELS, 1.0, kernel=K, branch=v)),
+    ("calibrate_graded.gaps", "vector", lambda v: uupl.calibrate_graded(v, CAL_LEVELS, 1.0)),
+    ("calibrate_graded.levels", "vector", lambda v: uupl.calibrate_graded(CAL_GAPS, v, 1.0)),
+    ("calibrate_graded.f_range", "finite",
+     lambda v: uupl.calibrate_graded(CAL_GAPS, CAL_LEVELS, v)),
     ("delta_f_lap.u", "finite", lambda v: uupl.delta_f_lap(v, 0.5)),
     ("delta_f_lap.k12", "finite", lambda v: uupl.delta_f_lap(0.5, v)),
     ("delta_f_lap.variance", "finite", lambda v: uupl.delta_f_lap(0.5, 0.5, variance=v)),
@@ -260,6 +264,10 @@ ROWS: list[tuple[str, str, Callable[[Any], Any]]] = [
     ("PreferenceModel.likelihood", "option", lambda v: uupl.PreferenceModel(K, likelihood=v)),
     ("PreferenceModel.tie_band", "finite",
      lambda v: uupl.PreferenceModel(K, likelihood="ordered_probit", tie_band=v)),
+    ("PreferenceModel.graded_cuts", "vector",
+     lambda v: uupl.PreferenceModel(K, likelihood="graded", graded_cuts=v)),
+    ("PreferenceModel.graded_width", "finite",
+     lambda v: uupl.PreferenceModel(bounds=[[0, 1]], graded_width=v)),
     ("PreferenceModel.solver", "option", lambda v: uupl.PreferenceModel(K, solver=v)),
     ("PreferenceModel.inducing", "count", lambda v: uupl.PreferenceModel(K, inducing=v)),
     ("PreferenceModel.answer_noise", "finite", lambda v: uupl.PreferenceModel(K, answer_noise=v)),
@@ -403,8 +411,10 @@ def _public_callables() -> set[str]:
 
 #: Public callables not in the table: without arguments of their own to get wrong, the
 #: argparse plumbing of ``uupl robot``, and a figure of a result dict the library made
-#: (its numbers were checked when it was made).
-NO_ARGUMENTS = {"sim.variance_study", "sim.Tabletop", "robot.add_commands", "robot.plot_delivery"}
+#: (its numbers were checked when it was made), and ``GradedCalibration``, which only
+#: ``calibrate_graded`` makes.
+NO_ARGUMENTS = {"sim.variance_study", "sim.Tabletop", "robot.add_commands", "robot.plot_delivery",
+                "GradedCalibration"}
 
 
 def test_the_table_covers_the_public_api() -> None:

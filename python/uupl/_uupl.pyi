@@ -20,6 +20,7 @@ __all__ = [
     "ActiveLoop",
     "AdaptiveStop",
     "GmmScaling",
+    "GradedCalibration",
     "calibration_study",
     "GMM_WIDTH_RANGE",
     "MAX_CELLS",
@@ -35,6 +36,7 @@ __all__ = [
     "Space",
     "UncertaintyLevels",
     "calibrate",
+    "calibrate_graded",
     "delta_f_lap",
     "learned_function",
     "pearson",
@@ -184,6 +186,8 @@ class PreferenceModel:
         variance: str | None = None,
         space: Space | None = None,
         population: Population | None = None,
+        graded_cuts: tuple[float, float, float] | list[float] | ArrayLike | None = None,
+        graded_width: float | None = None,
     ) -> PreferenceModel: ...
     @property
     def goal(self) -> str: ...
@@ -259,6 +263,10 @@ class PreferenceModel:
     @property
     def tie_band(self) -> float | None: ...
     @property
+    def graded_cuts(self) -> tuple[float, float, float] | None: ...
+    @property
+    def graded_width(self) -> float | None: ...
+    @property
     def latent_mode(self) -> _F: ...
     @property
     def kernel(self) -> _Kernel: ...
@@ -307,6 +315,21 @@ def calibrate(
     branch: str = "rising",
     defaults: UncertaintyLevels | None = None,
 ) -> UncertaintyLevels: ...
+
+@final
+class GradedCalibration:
+    @property
+    def cuts(self) -> tuple[float, float, float]: ...
+    @property
+    def width(self) -> float: ...
+    @property
+    def counts(self) -> tuple[int, int, int, int]: ...
+    @property
+    def log_likelihood(self) -> float: ...
+    def to_dict(self) -> dict[str, Any]: ...
+    def __eq__(self, value: object, /) -> bool: ...
+
+def calibrate_graded(gaps: ArrayLike, levels: ArrayLike, f_range: float) -> GradedCalibration: ...
 def delta_f_lap(u: float, k12: float, variance: float = 1.0) -> float: ...
 
 @final

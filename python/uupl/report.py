@@ -6,7 +6,10 @@ and per condition.
 - ``trials.csv``: one row per finished trial (:data:`TRIAL_COLUMNS`);
 - ``ratings.csv``: every answer to every questions page, in long format
   (:data:`RATING_COLUMNS`);
-- ``participants.csv``: one row per session, finished or not (:data:`PARTICIPANT_COLUMNS`);
+- ``participants.csv``: one row per session, finished or not (:data:`PARTICIPANT_COLUMNS`):
+  the calibrated levels ``u1..u4`` and, for a session whose likelihood is graded, the
+  graded cuts and width its calibration fitted (``graded_c0..graded_c2``,
+  ``graded_width``; empty when skipped or failed);
 - ``comparison.csv``: the within-participant comparison of the conditions
   (:data:`COMPARISON_COLUMNS`, :func:`compare_conditions`);
 - ``figures/``: accuracy and each numeric question per condition, in the style of the
@@ -73,6 +76,7 @@ RATING_COLUMNS = ("participant", "session", "study_version", "condition", "trial
                   "question", "kind", "value", "score")
 #: The columns of ``participants.csv``.
 PARTICIPANT_COLUMNS = ("participant", "session", "study_version", "u1", "u2", "u3", "u4",
+                       "graded_c0", "graded_c1", "graded_c2", "graded_width",
                        "calibration_mode", "started_at", "finished_at", "duration_seconds",
                        "phase", "finished", "trials_finished", "trials_planned", "pilot",
                        "excluded", "consented")
@@ -449,10 +453,17 @@ def _score(q: dict[str, Any], value: Any) -> float | None:
 
 def _participant_row(rec: SessionRecord, trials: list[_Trial]) -> dict[str, Any]:
     levels = list(rec.levels or [])
+    # the graded cuts a calibration fitted (a session with a graded likelihood); empty
+    # when the session did not calibrate them or their fit failed
+    graded = (rec.calibration_report or {}).get("graded")
+    cuts = list(graded["cuts"]) if isinstance(graded, dict) and "cuts" in graded else []
+    width = graded.get("width") if isinstance(graded, dict) and cuts else None
     planned = sum(1 for s in rec.plan or [] if s.get("kind") == "trial") if rec.plan else 1
     return {"participant": rec.participant, "session": rec.id,
             "study_version": rec.study_version,
             **{f"u{k + 1}": float(levels[k]) if k < len(levels) else None for k in range(4)},
+            **{f"graded_c{k}": float(cuts[k]) if k < len(cuts) else None for k in range(3)},
+            "graded_width": None if width is None else float(width),
             "calibration_mode": rec.calibration_mode, "started_at": rec.created_at,
             "finished_at": rec.finished_at,
             "duration_seconds": _seconds(rec.created_at, rec.finished_at),

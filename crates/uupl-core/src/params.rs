@@ -110,6 +110,7 @@ pub struct ModelParams<K: Kernel = Rbf> {
     levels: Option<UncertaintyLevels>,
     likelihood: Option<AnyLikelihood>,
     tie_band: Option<f64>,
+    graded: Option<crate::Graded>,
     gmm: Option<GmmScaling>,
     schedule: Option<FitSchedule>,
     initial_random: Option<usize>,
@@ -151,6 +152,7 @@ impl<K: Kernel> ModelParams<K> {
             levels: None,
             likelihood: None,
             tie_band: None,
+            graded: None,
             gmm: Some(GmmScaling::default()),
             schedule: None,
             initial_random: None,
@@ -197,6 +199,14 @@ impl<K: Kernel> ModelParams<K> {
     /// ([`AnyLikelihood::with_tie_band`]); with no likelihood set, the probit's.
     pub fn tie_band(mut self, band: f64) -> Self {
         self.tie_band = Some(band);
+        self
+    }
+
+    /// The cuts and answer noise of a graded likelihood
+    /// ([`AnyLikelihood::with_graded`], e.g. a person's from
+    /// [`crate::calibrate_graded`]); with no likelihood set, the graded one.
+    pub fn graded(mut self, graded: crate::Graded) -> Self {
+        self.graded = Some(graded);
         self
     }
 
@@ -276,12 +286,14 @@ impl<K: Kernel> ModelParams<K> {
         };
         let probit_asked =
             self.levels.is_some() || self.tie_band.is_some() || self.answer_noise.asks_for_probit();
-        let likelihood = match self.likelihood {
-            Some(l) => l,
-            None if self.width == Width::Centred && !probit_asked => {
+        let likelihood = match (self.likelihood, self.graded) {
+            (Some(l), Some(g)) => l.with_graded(g)?,
+            (None, Some(g)) => AnyLikelihood::Graded(g),
+            (Some(l), None) => l,
+            (None, None) if self.width == Width::Centred && !probit_asked => {
                 AnyLikelihood::Graded(crate::Graded::default())
             }
-            None => AnyLikelihood::Probit,
+            (None, None) => AnyLikelihood::Probit,
         };
         let likelihood = match self.tie_band {
             Some(band) => likelihood.with_tie_band(band)?,

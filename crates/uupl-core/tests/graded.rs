@@ -356,3 +356,40 @@ fn levels_that_are_not_one_common_scale_are_refused_with_graded_answers() {
         .to_string();
     assert!(e.contains("levels") && e.contains("graded"), "{e}");
 }
+
+#[test]
+fn a_persons_graded_cuts_survive_the_model_file_and_bad_ones_are_refused() {
+    use uupl_core::ModelParams;
+    let person = Graded::new([0.9, 0.5, 0.2], 0.15).unwrap();
+    let mut m = ModelParams::default()
+        .bounds(&[(0.0, 1.0)])
+        .graded(person)
+        .build()
+        .unwrap();
+    m.add(&[0.1], &[0.9], Level::Confident).unwrap();
+    assert_eq!(m.likelihood().graded(), Some(person));
+    let back = PreferenceModel::<Rbf>::from_json(&m.to_json()).unwrap();
+    assert_eq!(back.likelihood().graded(), Some(person));
+    assert_eq!(back.to_json(), m.to_json());
+    // cuts written out of order (or a width outside its range) are refused on load
+    let text = m.to_json();
+    for (from, to) in [
+        ("0.9,0.5,0.2", "0.5,0.9,0.2"),
+        ("\"width\":0.15", "\"width\":-1.0"),
+    ] {
+        assert!(text.contains(from), "{text}");
+        let e = PreferenceModel::<Rbf>::from_json(&text.replace(from, to))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("likelihood"), "{e}");
+    }
+    // graded cuts need the graded likelihood
+    let e = ModelParams::default()
+        .bounds(&[(0.0, 1.0)])
+        .likelihood(AnyLikelihood::Probit)
+        .graded(person)
+        .check()
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("graded_cuts"), "{e}");
+}

@@ -1,4 +1,5 @@
-//! `uupl.UncertaintyLevels`, `uupl.GmmScaling`, `uupl.calibrate`, `uupl.delta_f_lap`.
+//! `uupl.UncertaintyLevels`, `uupl.GmmScaling`, `uupl.calibrate`, `uupl.calibrate_graded`,
+//! `uupl.delta_f_lap`.
 
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -307,4 +308,186 @@ pub fn calibrate(
 #[pyo3(signature = (u, k12, variance=Real(1.0)), text_signature = "(u, k12, variance=1.0)")]
 pub fn delta_f_lap(py: Python<'_>, u: Real, k12: Real, variance: Real) -> PyResult<f64> {
     detached(py, || uupl_core::delta_f_lap(u.0, k12.0, variance.0))
+}
+
+/// A person's graded cuts and answer noise, from their calibration answers
+/// (``uupl.calibrate_graded``). Build a model with them by
+/// ``PreferenceModel(..., graded_cuts=cal.cuts, graded_width=cal.width)``.
+///
+/// Attributes
+/// ----------
+/// cuts : tuple of 3 floats
+///     ``c0 > c1 > c2 > 0``, in the graded likelihood's units (prior standard deviations
+///     of ``f`` with unit levels).
+/// width : float
+///     The answer noise ``w``.
+/// counts : tuple of 4 ints
+///     Calibration answers per level (1 very confident .. 4 very uncertain).
+/// log_likelihood : float
+///     The log-likelihood of the calibration answers under ``cuts`` and ``width``.
+#[pyclass(name = "GradedCalibration", module = "uupl", frozen)]
+pub struct PyGradedCalibration {
+    inner: uupl_core::GradedCalibration,
+}
+
+#[pymethods]
+impl PyGradedCalibration {
+    /// ``c0 > c1 > c2``.
+    #[getter]
+    fn cuts(&self) -> (f64, f64, f64) {
+        let [a, b, c] = self.inner.graded.cuts();
+        (a, b, c)
+    }
+
+    /// The answer noise ``w``.
+    #[getter]
+    fn width(&self) -> f64 {
+        self.inner.graded.width()
+    }
+
+    /// Calibration answers per level.
+    #[getter]
+    fn counts(&self) -> (usize, usize, usize, usize) {
+        let [a, b, c, d] = self.inner.counts;
+        (a, b, c, d)
+    }
+
+    /// The log-likelihood of the calibration answers at the result.
+    #[getter]
+    fn log_likelihood(&self) -> f64 {
+        self.inner.log_likelihood
+    }
+
+    /// ``{"cuts": [c0, c1, c2], "width": w, "counts": [...], "log_likelihood": ll}``
+    /// (what a study session stores).
+    fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        d.set_item("cuts", self.inner.graded.cuts().to_vec())?;
+        d.set_item("width", self.inner.graded.width())?;
+        d.set_item("counts", self.inner.counts.to_vec())?;
+        d.set_item("log_likelihood", self.inner.log_likelihood)?;
+        Ok(d)
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "GradedCalibration(cuts={:?}, width={}, counts={:?}, log_likelihood={})",
+            self.inner.graded.cuts(),
+            self.inner.graded.width(),
+            self.inner.counts,
+            self.inner.log_likelihood
+        )
+    }
+
+    fn __eq__(&self, other: &Self) -> bool {
+        self.inner == other.inner
+    }
+
+    /// Pickle and copy: every field, exact as floats.
+    fn __reduce__<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> convert::Reduced<'py, (Vec<f64>, f64, Vec<usize>, f64)> {
+        Ok((
+            py.get_type::<PyGradedCalibration>()
+                .getattr("_from_state")?,
+            (
+                self.inner.graded.cuts().to_vec(),
+                self.inner.graded.width(),
+                self.inner.counts.to_vec(),
+                self.inner.log_likelihood,
+            ),
+        ))
+    }
+
+    /// Rebuilds a pickled calibration (see ``__reduce__``).
+    #[staticmethod]
+    fn _from_state(
+        cuts: Vec<f64>,
+        width: f64,
+        counts: Vec<usize>,
+        log_likelihood: f64,
+    ) -> PyResult<Self> {
+        let cuts: [f64; 3] = cuts
+            .try_into()
+            .map_err(|_| invalid("a pickled graded calibration needs 3 cuts".into()))?;
+        let counts: [usize; 4] = counts
+            .try_into()
+            .map_err(|_| invalid("a pickled graded calibration needs 4 counts".into()))?;
+        Ok(Self {
+            inner: uupl_core::GradedCalibration {
+                graded: uupl_core::Graded::new(cuts, width).py()?,
+                counts,
+                log_likelihood,
+            },
+        })
+    }
+}
+
+/// The graded likelihood's cuts and answer noise for one person, from the same
+/// calibration answers as ``calibrate`` (paper Algorithm 1's data).
+///
+/// Each gap is put in the graded likelihood's units as ``(gap / f_range) d_max`` (the
+/// whole range is the level design's largest gap ``d_max = 0.61``), and the cuts and
+/// width are the maximum a posteriori of the chosen levels under the graded model (either
+/// side: only ``|gap|`` is known), with a log-normal prior of sd 1 around the default cuts
+/// (0.51, 0.305, 0.10) and width 0.10: a level never or rarely chosen keeps about its
+/// default, well-answered levels follow the data.
+///
+/// Parameters
+/// ----------
+/// gaps : array_like (n,)
+///     ``|f_calib(x1) - f_calib(x2)|`` of each calibration pair (finite, in
+///     ``[0, f_range]``).
+/// levels : array_like of int (n,)
+///     The level (1..4) the person chose for each pair.
+/// f_range : float
+///     ``max f_calib - min f_calib`` (positive).
+///
+/// Returns
+/// -------
+/// GradedCalibration
+///     ``cuts``, ``width``, ``counts``, ``log_likelihood``; build a model with
+///     ``PreferenceModel(..., graded_cuts=cal.cuts, graded_width=cal.width)``.
+///
+/// Raises
+/// ------
+/// InvalidInputError
+///     No answers, gaps and levels of different lengths, a gap that is not finite or lies
+///     outside ``[0, f_range]``, a level outside 1..4, or ``f_range <= 0``.
+///
+/// Examples
+/// --------
+/// >>> import uupl
+/// >>> cal = uupl.calibrate_graded([0.9, 0.7, 0.5, 0.45, 0.3, 0.2, 0.1, 0.05],
+/// ...                             [1, 1, 2, 2, 3, 3, 4, 4], 1.0)
+/// >>> c0, c1, c2 = cal.cuts
+/// >>> bool(c0 > c1 > c2 > 0)
+/// True
+/// >>> m = uupl.PreferenceModel(bounds=[[0, 1]], graded_cuts=cal.cuts, graded_width=cal.width)
+/// >>> m.graded_cuts == cal.cuts
+/// True
+#[pyfunction]
+pub fn calibrate_graded(
+    py: Python<'_>,
+    gaps: &Bound<'_, PyAny>,
+    levels: &Bound<'_, PyAny>,
+    f_range: Real,
+) -> PyResult<PyGradedCalibration> {
+    let Real(f_range) = f_range;
+    let g = convert::vector("gaps", gaps)?;
+    // checked before the levels' dtype: an empty list reads as an array of floats
+    if g.is_empty() && levels.len().is_ok_and(|n| n == 0) {
+        return Err(invalid(
+            "calibrate_graded needs at least one answer (gaps and levels are empty); \
+             without answers use the default cuts"
+                .into(),
+        ));
+    }
+    let lv: Vec<Level> = convert::integers("levels", levels, 1, 4)?
+        .into_iter()
+        .map(level)
+        .collect::<PyResult<_>>()?;
+    let inner = detached(py, || uupl_core::calibrate_graded(&g, &lv, f_range))?;
+    Ok(PyGradedCalibration { inner })
 }

@@ -27,7 +27,9 @@ fn _uupl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<population::PyPopulation>()?;
     m.add_class::<space::PySpace>()?;
     m.add_class::<stopping::PyAdaptiveStop>()?;
+    m.add_class::<levels::PyGradedCalibration>()?;
     m.add_function(wrap_pyfunction!(levels::calibrate, m)?)?;
+    m.add_function(wrap_pyfunction!(levels::calibrate_graded, m)?)?;
     m.add_function(wrap_pyfunction!(levels::delta_f_lap, m)?)?;
     m.add("MODEL_FORMAT_VERSION", uupl_core::MODEL_VERSION)?;
     m.add("SCALE_RANGE", uupl_core::SCALE_RANGE)?;

@@ -100,6 +100,14 @@ use crate::space::{decoded, encode_point, encode_points, PySpace};
 ///     Its answer noise is its width, so ``answer_noise`` must stay ``"auto"`` or
 ///     ``"fixed"``. Not the paper's likelihood; why it is the default is in
 ///     ``docs/decisions/2026-12-18-graded-default.md``.
+/// graded_cuts : sequence of 3 floats, optional
+///     The graded likelihood's cuts ``c0 > c1 > c2 > 0`` in place of the default
+///     (0.51, 0.305, 0.10), e.g. a person's from ``uupl.calibrate_graded``. Giving them
+///     (or ``graded_width``) makes the likelihood the graded one; with another
+///     ``likelihood`` they raise ``InvalidInputError``.
+/// graded_width : float, optional
+///     The graded likelihood's answer noise ``w`` (default 0.10, within 1e-3 .. 10).
+///     Both are stored in the model file.
 ///
 /// variance : {"auto", "fixed"}, optional
 ///     Whether a fitting model also fits the kernel's variance. ``"auto"`` (default):
@@ -570,10 +578,35 @@ fn model_text(py: Python<'_>, s: &Bound<'_, PyAny>) -> PyResult<String> {
     })
 }
 
+/// The graded cuts and width of the constructor (either may be left at its default);
+/// `None` when neither is given.
+fn graded_arg(
+    cuts: Option<&Bound<'_, PyAny>>,
+    width: Option<Real>,
+) -> PyResult<Option<uupl_core::Graded>> {
+    if cuts.is_none() && width.is_none() {
+        return Ok(None);
+    }
+    let cuts = match cuts {
+        Some(c) => {
+            let v = convert::vector("graded_cuts", c)?;
+            let n = v.len();
+            v.try_into().map_err(|_| {
+                invalid(format!(
+                    "graded_cuts must have 3 entries (c0 > c1 > c2 > 0), got {n}"
+                ))
+            })?
+        }
+        None => uupl_core::likelihood::DEFAULT_GRADED_CUTS,
+    };
+    let width = width.map_or(uupl_core::likelihood::DEFAULT_GRADED_WIDTH, |w| w.0);
+    uupl_core::Graded::new(cuts, width).py().map(Some)
+}
+
 #[pymethods]
 impl PyModel {
     #[new]
-    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=Real(uupl_core::laplace::DEFAULT_TOLERANCE), max_iterations=None, likelihood=None, tie_band=None, solver="auto", inducing=None, answer_noise=None, variance=None, space=None, population=None))]
+    #[pyo3(signature = (kernel=None, levels=None, gmm=Some(PyGmm { inner: uupl_core::GmmScaling::default() }), bounds=None, hyperparameters=None, initial_random=None, acquisition_u=None, acquisition_level=None, tolerance=Real(uupl_core::laplace::DEFAULT_TOLERANCE), max_iterations=None, likelihood=None, tie_band=None, solver="auto", inducing=None, answer_noise=None, variance=None, space=None, population=None, graded_cuts=None, graded_width=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         kernel: Option<&Bound<'_, PyAny>>,
@@ -594,6 +627,8 @@ impl PyModel {
         variance: Option<&Bound<'_, PyAny>>,
         space: Option<&Bound<'_, PyAny>>,
         population: Option<&Bound<'_, PyAny>>,
+        graded_cuts: Option<&Bound<'_, PyAny>>,
+        graded_width: Option<Real>,
     ) -> PyResult<Self> {
         // every argument converted here; every default and rule lives in ModelParams
         let (kernel, given) = match kernel {
@@ -651,6 +686,9 @@ impl PyModel {
         }
         if let Some(band) = tie_band {
             params = params.tie_band(band.0);
+        }
+        if let Some(g) = graded_arg(graded_cuts, graded_width)? {
+            params = params.graded(g);
         }
         if let Some(h) = hyperparameters {
             params = params.hyperparameters(schedule_arg(h)?);
@@ -1256,6 +1294,23 @@ impl PyModel {
     fn likelihood(&self, py: Python<'_>) -> PyResult<&'static str> {
         use uupl_core::Likelihood;
         self.view(py, |m| m.likelihood().name())
+    }
+
+    /// The cuts ``(c0, c1, c2)`` of a ``"graded"`` likelihood (``None`` for the others).
+    #[getter]
+    fn graded_cuts(&self, py: Python<'_>) -> PyResult<Option<(f64, f64, f64)>> {
+        self.view(py, |m| {
+            m.likelihood().graded().map(|g| {
+                let [a, b, c] = g.cuts();
+                (a, b, c)
+            })
+        })
+    }
+
+    /// The answer noise (width) of a ``"graded"`` likelihood (``None`` for the others).
+    #[getter]
+    fn graded_width(&self, py: Python<'_>) -> PyResult<Option<f64>> {
+        self.view(py, |m| m.likelihood().graded().map(|g| g.width()))
     }
 
     /// The tie band of an ``"ordered_probit"`` likelihood (noise standard deviations),

@@ -515,6 +515,11 @@ class PilotResult:
     pages: list[dict[str, int]] = field(default_factory=list)
     #: The study's conditions, in the file's order (``[""]`` without conditions).
     conditions: list[str] = field(default_factory=list)
+    #: What each session's calibration produced, in session order: ``participant``,
+    #: ``session``, ``style``, the participant's hidden ``cuts``, ``mode``, the levels
+    #: ``u`` and, for a graded session, ``graded`` (the calibrated cuts, width, counts and
+    #: log-likelihood, or the error and the cuts used instead; ``None`` when not fitted).
+    calibrations: list[dict[str, Any]] = field(default_factory=list)
 
     def by_condition(self) -> dict[str, dict[str, float]]:
         """Mean accuracy, its sd and mean answers per condition (the file's order)."""
@@ -714,9 +719,10 @@ def run_pilot(study_path: str | Path, participants: int, out_dir: str | Path,
                              "accuracy": _accuracy(s.model().to_json(), Z, truth),
                              "simulated": True})
             if log is not None:
+                cal = _calibration(store, p, s.id)
                 log(f"{p.id} ({p.style}, cuts {list(p.cuts)}): session {s.id} done, "
                     f"{sum(run.pages.values())} pages, mean accuracy "
-                    f"{np.mean([r['accuracy'] for r in mine]):.3f}")
+                    f"{np.mean([r['accuracy'] for r in mine]):.3f}{_describe(cal)}")
             return mine, dict(run.pages)
 
         if workers == 1:
@@ -725,24 +731,48 @@ def run_pilot(study_path: str | Path, participants: int, out_dir: str | Path,
             with ThreadPoolExecutor(max_workers=workers) as pool:
                 done = list(pool.map(one, range(len(people))))
         rows = [r for mine, _ in done for r in mine]
+        calibrations = [_calibration(store, p, s.id)
+                        for p, s in zip(people, sessions, strict=True)]
         pages = [pg for _, pg in done]
         seconds = time.perf_counter() - t0
         out.mkdir(parents=True, exist_ok=True)
         (out / "truth.json").write_text(json.dumps(rows, indent=1) + "\n", encoding="utf-8")
         meta = {"simulated": True, "study": str(study_path), "study_version": study.version,
                 "quick": quick, "seed": seed, "utility": source, "seconds": round(seconds, 3),
-                "participants": [{**p.as_dict(), "session": s.id}
-                                 for p, s in zip(people, sessions, strict=True)]}
+                "participants": [{**p.as_dict(), "session": s.id,
+                                  "calibration": {k: c[k] for k in ("mode", "u", "graded")}}
+                                 for p, s, c in zip(people, sessions, calibrations,
+                                                    strict=True)]}
         (out / "pilot.json").write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
         result = PilotResult(out_dir=out, database=store.path, participants=people,
                              sessions=[s.id for s in sessions], truth=rows, seconds=seconds,
                              pages=pages, conditions=[""] if study.design is None else
-                             [c.name for c in study.design.conditions])
+                             [c.name for c in study.design.conditions],
+                             calibrations=calibrations)
         if report:
             _report(store, result)
         return result
     finally:
         store.close()
+
+
+def _calibration(store: SqliteStore, p: SimulatedParticipant, session: str) -> dict[str, Any]:
+    """What session ``session``'s calibration produced (see :attr:`PilotResult.calibrations`)."""
+    row = store.session(session)
+    report = row.calibration_report or {}
+    return {"participant": p.id, "session": session, "style": p.style, "cuts": list(p.cuts),
+            "mode": row.calibration_mode, "u": row.levels, "graded": report.get("graded")}
+
+
+def _describe(cal: dict[str, Any]) -> str:
+    """``cal``'s graded cuts for a log line (empty when none were fitted)."""
+    g = cal.get("graded")
+    if not isinstance(g, dict):
+        return ""
+    if "cuts" not in g:
+        return f"; graded calibration failed ({g.get('error')}), {g.get('used')}"
+    cuts = ", ".join(f"{c:.3f}" for c in g["cuts"])
+    return f"; calibrated graded cuts [{cuts}], width {g['width']:.3f}"
 
 
 def _report(store: SqliteStore, result: PilotResult) -> None:
@@ -821,6 +851,12 @@ def run_command(args: argparse.Namespace) -> int:
     for name, c in table.items():
         print(f"{name or '-':<{w}}  {int(c['trials']):>6}  {c['accuracy']:>8.3f} +- "
               f"{c['sd']:.3f}       {c['answers']:>6.1f}")
+    graded = [c for c in result.calibrations if isinstance(c.get("graded"), dict)]
+    if graded:
+        print("calibrated graded cuts (c0 > c1 > c2 and width, in prior sd of f: the score "
+              "range is 0.61) per participant (hidden cuts on |gap| / range):")
+        for c in graded:
+            print(f"  {c['participant']} ({c['style']}, hidden cuts {c['cuts']}){_describe(c)}")
     print(f"accuracies: {result.out_dir / 'truth.json'}; every rating is simulated "
           f"(docs/pilot.md)")
     if result.report is not None:

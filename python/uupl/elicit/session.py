@@ -421,6 +421,28 @@ class ElicitationSession:
         levels = self.levels()
         return (designed if levels is None else levels), cfg.gmm
 
+    def uses_graded(self) -> bool:
+        """Whether the session or one of its plan's trials reads answers with the graded
+        likelihood (then its calibration also fits graded cuts)."""
+        if self.config.likelihood == "graded":
+            return True
+        return any(st["kind"] == "trial" and self._config_of(st).likelihood == "graded"
+                   for st in self._row.plan or [])
+
+    def graded_cuts(self, st: dict[str, Any] | None = None
+                    ) -> tuple[tuple[float, float, float], float] | None:
+        """The calibrated graded cuts and width of plan step ``st`` (``None``: a session
+        of one trial), or ``None`` for the default ones: a step with ``levels =
+        "designed"``, a session not (yet) calibrated, calibration skipped, or a graded
+        calibration that failed (its report says why)."""
+        if st is not None and st.get("levels") == "designed":
+            return None
+        g = (self._row.calibration_report or {}).get("graded")
+        if not isinstance(g, dict) or "cuts" not in g:
+            return None
+        c0, c1, c2 = (float(c) for c in g["cuts"])
+        return (c0, c1, c2), float(g["width"])
+
     def _monotone(self, trial: int) -> tuple[tuple[str, str], ...]:
         """The monotone features of ``trial``'s configuration."""
         for st in self._row.plan or []:
@@ -553,9 +575,18 @@ class ElicitationSession:
         if cfg.population is not None and not cold:
             scope = "" if st is None else str(st["condition"])
             pop = population_of(self.store, scope, cfg.population)
-        model = self.task.new_model(levels, gmm=gmm, ties=cfg.allow_ties,
-                                    likelihood=cfg.likelihood, gamma=cfg.kernel_gamma,
-                                    population=pop)
+        likelihood, graded, model_levels = cfg.likelihood, None, levels
+        if likelihood == "graded":
+            if st is not None and st.get("answers") == "binary":
+                # a choice alone has no level to read as the size of the gap: the
+                # no-uncertainty baseline stays the probit with flat levels
+                likelihood = "probit"
+            else:
+                # the graded likelihood's own unit levels, with the person's cuts
+                model_levels, graded = None, self.graded_cuts(st)
+        model = self.task.new_model(model_levels, gmm=gmm, ties=cfg.allow_ties,
+                                    likelihood=likelihood, gamma=cfg.kernel_gamma,
+                                    population=pop, graded=graded)
         if cfg.goal != "learn":
             model.goal = cfg.goal
         return model
@@ -924,6 +955,16 @@ class ElicitationSession:
             except uupl.UuplError as e:  # e.g. every gap zero: fall back, and say so
                 u = self.task.designed_levels(self.config.design).u
                 report = {"error": str(e), "used": "the designed levels"}
+            if self.uses_graded():
+                # a graded model reads a level as the size of the gap: its cuts and width
+                # are calibrated from the same answers (stored here, so a restart builds
+                # the same model)
+                try:
+                    report = {**(report or {}), "graded": uupl.calibrate_graded(
+                        gaps, levels, SCORE_RANGE).to_dict()}
+                except uupl.UuplError as e:
+                    report = {**(report or {}),
+                              "graded": {"error": str(e), "used": "the default cuts"}}
         else:
             u = self.task.designed_levels(self.config.design).u
         moved = self.store.settle_levels(self.id, from_phase, mode, source,

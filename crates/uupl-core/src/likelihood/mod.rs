@@ -143,6 +143,39 @@ impl AnyLikelihood {
         }
     }
 
+    /// The same likelihood with graded cuts `c_0 > c_1 > c_2 > 0` and answer noise
+    /// `width` ([`Graded::new`], e.g. a person's from [`crate::calibrate_graded`]); an
+    /// error for a likelihood without cuts.
+    ///
+    /// ```
+    /// use uupl_core::{AnyLikelihood, Graded};
+    /// let l = AnyLikelihood::from_name("graded")?.with_graded(Graded::new([0.8, 0.4, 0.1], 0.2)?)?;
+    /// assert_eq!(l.graded().map(|g| g.cuts()), Some([0.8, 0.4, 0.1]));
+    /// assert!(AnyLikelihood::from_name("probit")?.with_graded(Graded::default()).is_err());
+    /// # Ok::<(), uupl_core::UuplError>(())
+    /// ```
+    pub fn with_graded(self, graded: Graded) -> Result<Self> {
+        match self {
+            Self::Graded(_) => Ok(Self::Graded(graded)),
+            other => Err(UuplError::InvalidParameter {
+                name: "graded_cuts",
+                reason: format!(
+                    "the {} likelihood has no graded cuts (they need likelihood \"graded\")",
+                    other.name()
+                ),
+            }),
+        }
+    }
+
+    /// The graded likelihood's cuts and width, for the graded likelihood.
+    #[must_use]
+    pub fn graded(&self) -> Option<Graded> {
+        match self {
+            Self::Graded(g) => Some(*g),
+            _ => None,
+        }
+    }
+
     /// One of each kind with its default parameters (what the tests run on).
     #[must_use]
     pub fn all_defaults() -> Vec<Self> {

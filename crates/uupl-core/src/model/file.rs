@@ -181,6 +181,11 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
         if let AnyLikelihood::OrderedProbit(o) = likelihood {
             crate::likelihood::OrderedProbit::new(o.band()).map_err(field("likelihood"))?;
         }
+        if let AnyLikelihood::Graded(g) = likelihood {
+            // the cuts and width are stored since version 4; a file's are checked as the
+            // constructor checks them
+            crate::Graded::new(g.cuts(), g.width()).map_err(field("likelihood"))?;
+        }
         let mut tie = vec![false; f.comparisons.len()];
         for &i in f.ties.iter().flatten() {
             match tie.get_mut(i) {

@@ -214,28 +214,36 @@ class ElicitTask(ABC):
         """The uncalibrated levels: the level design for this task's kernel."""
         return uupl.UncertaintyLevels.design(self.kernel(), branch=branch)
 
-    def new_model(self, levels: uupl.UncertaintyLevels, gmm: bool = True,
+    def new_model(self, levels: uupl.UncertaintyLevels | None, gmm: bool = True,
                   ties: bool = False, likelihood: str | None = None,
                   gamma: float | None = None,
-                  population: uupl.Population | None = None) -> uupl.PreferenceModel:
+                  population: uupl.Population | None = None,
+                  graded: tuple[tuple[float, float, float], float] | None = None,
+                  ) -> uupl.PreferenceModel:
         """An empty :class:`uupl.PreferenceModel` for this task (fitted in the task's box,
         or the fixed kernel); with ``ties``, the ordered-probit likelihood, which explains
         "no preference" answers; ``likelihood`` names another one and ``gamma`` fixes
         ``RBF(gamma)`` in the model's coordinates (a study condition's own).
         ``population`` starts it from a population prior (``docs/population.md``): the
         kernel is then the population's, fitted from the earlier participants' models
-        of this task, whichever of the above they used."""
+        of this task, whichever of the above they used. ``graded`` gives a graded
+        likelihood's cuts and width (a person's calibrated ones; ``levels`` is then
+        ``None``, the graded likelihood's unit levels)."""
         g = self.gmm() if gmm else None
         if likelihood is None:
             likelihood = "ordered_probit" if ties else "probit"
+        cuts, width = (None, None) if graded is None else graded
         if gamma is not None:
             return uupl.PreferenceModel(uupl.RBF(gamma=gamma), levels=levels, gmm=g,
-                                        likelihood=likelihood, population=population)
+                                        likelihood=likelihood, population=population,
+                                        graded_cuts=cuts, graded_width=width)
         if self.fitted:
             return uupl.PreferenceModel(levels=levels, gmm=g, bounds=self.model_bounds,
-                                        likelihood=likelihood, population=population)
+                                        likelihood=likelihood, population=population,
+                                        graded_cuts=cuts, graded_width=width)
         return uupl.PreferenceModel(self.kernel(), levels=levels, gmm=g, likelihood=likelihood,
-                                    population=population)
+                                    population=population, graded_cuts=cuts,
+                                    graded_width=width)
 
     # ---------------------------------------------------------------- queries
     @abstractmethod

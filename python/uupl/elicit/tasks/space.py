@@ -200,10 +200,12 @@ class SpaceTask(ElicitTask):
         return f"{text} {unit}" if unit else text
 
     # ---------------------------------------------------------------- the model
-    def new_model(self, levels: uupl.UncertaintyLevels, gmm: bool = True,
+    def new_model(self, levels: uupl.UncertaintyLevels | None, gmm: bool = True,
                   ties: bool = False, likelihood: str | None = None,
                   gamma: float | None = None,
-                  population: uupl.Population | None = None) -> uupl.PreferenceModel:
+                  population: uupl.Population | None = None,
+                  graded: tuple[tuple[float, float, float], float] | None = None,
+                  ) -> uupl.PreferenceModel:
         """An empty ``uupl.PreferenceModel(space=...)`` (the mixed kernel, fitted); with
         ``gamma``, the fixed ``RBF(gamma)`` in the space's coordinates. A typed space
         cannot start from a population prior yet (:class:`ElicitError`)."""
@@ -214,8 +216,10 @@ class SpaceTask(ElicitTask):
         if likelihood is None:
             likelihood = "ordered_probit" if ties else "probit"
         kernel = None if gamma is None else uupl.RBF(gamma=gamma)
+        cuts, width = (None, None) if graded is None else graded
         return uupl.PreferenceModel(kernel, levels=levels, gmm=g, space=self.space,
-                                    likelihood=likelihood)
+                                    likelihood=likelihood, graded_cuts=cuts,
+                                    graded_width=width)
 
     # ---------------------------------------------------------------- queries
     def propose(self, model: uupl.PreferenceModel, q: int, seed: int) -> Proposal:

@@ -18,7 +18,6 @@ import uupl
 from uupl.elicit import SessionConfig, SessionManager, pilot, tasks
 from uupl.elicit.session import SCORE_RANGE
 from uupl.elicit.store import SqliteStore, Store
-from uupl.elicit.study import load_study
 
 DEFAULT_CUTS = (0.51, 0.305, 0.10)
 

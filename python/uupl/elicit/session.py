@@ -575,7 +575,8 @@ class ElicitationSession:
         if cfg.population is not None and not cold:
             scope = "" if st is None else str(st["condition"])
             pop = population_of(self.store, scope, cfg.population)
-        likelihood, graded, model_levels = cfg.likelihood, None, levels
+        likelihood, graded = cfg.likelihood, None
+        model_levels: uupl.UncertaintyLevels | None = levels
         if likelihood == "graded":
             if st is not None and st.get("answers") == "binary":
                 # a choice alone has no level to read as the size of the gap: the

@@ -20,7 +20,9 @@ Every task's model works in the features' own units and fits its kernel:
 ``uupl.PreferenceModel(bounds=..., levels=..., likelihood=...)`` (ARD RBF, lengthscales
 fitted after every answer, the task's box as the prior's unit cube; for items, the items'
 bounding box) with the paper's probit likelihood and the session's designed or calibrated
-levels (a calibration calibrates probit scales), not the library's graded default. The built-in
+levels (a calibration calibrates probit scales), not the library's graded default; a
+session with ``likelihood = "graded"`` gets the graded likelihood's unit levels and the
+participant's calibrated (or the default) cuts instead (``new_model(graded=...)``). The built-in
 tasks keep the simulation study's hand-tuned widths (RBF ``gamma`` 0.4 / 0.3) only as
 ``gamma``, for comparison. ``--gamma`` (``from_bounds(..., gamma=g)``) restores the
 earlier fixed kernel: features mapped linearly to ``[0, 10]`` (``z = 10 (x - lo) /

@@ -152,6 +152,19 @@ def test_questions_check_their_answers() -> None:
         check_response(text, "hello!")
 
 
+def test_an_integer_too_large_for_a_float_is_refused_not_a_crash() -> None:
+    """Regression: JSON integers have no limit on digits, and ``math.isfinite`` of one
+    beyond a float's range raised OverflowError (a 500 from ``POST .../responses``)."""
+    for q in (Question("n", "age", kind="number").public(),
+              Question("n2", "age", kind="number", integer=True).public(),
+              Question("r", "rate").public()):
+        for bad in (10**400, -(10**400)):
+            with pytest.raises(InvalidAnswerError, match="takes a number"):
+                check_response(q, bad)
+    # a large integer a float holds is still a number
+    assert check_response(Question("n", "big", kind="number").public(), 10**300) == 10**300
+
+
 @pytest.mark.parametrize(("edit", "message"), [
     ('[[conditions]]\nnmae = "X"\n', "unknown key 'conditions\\[2\\].nmae'"),
     ('[[conditions]]\nanswers = "levels"\n', "conditions\\[2\\] needs a name"),
@@ -169,6 +182,12 @@ def test_questions_check_their_answers() -> None:
     ('[[questions]]\nid = "q"\ntext = "t"\nkind = "choice"\noptions = ["one"]\n',
      "at least two distinct"),
     ('[[questions]]\nid = "q"\ntext = "t"\nmin = 5\nmax = 2\n', "min < max"),
+    # regression: inf made int() raise OverflowError, nan passed every comparison
+    ('[[questions]]\nid = "q"\ntext = "t"\nmin = inf\n', "min must be a finite number"),
+    ('[[questions]]\nid = "q"\ntext = "t"\nkind = "number"\nmax = nan\n',
+     "max must be a finite number"),
+    ('[[questions]]\nid = "q"\ntext = "t"\nkind = "number"\nmin = -inf\n',
+     "min must be a finite number"),
     ('[[questions]]\nid = "q"\ntext = "t"\nwhen = "start"\nshow = "learned"\n',
      "needs a page after a trial"),
 ])

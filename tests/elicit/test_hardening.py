@@ -230,3 +230,27 @@ def test_a_reply_before_the_next_question_says_so(serve: Any, rows: Any, store: 
     status, again = client.post(f"/api/sessions/{token}/answers",
                                 {"query": q, "choice": "a", "level": 2}, ready=False)
     assert status == 200 and again["answers"] == 1
+
+
+@pytest.mark.parametrize("body", [
+    b'{"participant": "s1", "external": {"STUDY_ID": "a\\ud800b"}}',
+    b'{"participant": "s1", "external": {"SESSION_ID": "\\udfff"}}',
+    b'{"participant": "s1", "x": ["\\ud83d"]}',
+])
+def test_a_lone_surrogate_is_refused_before_it_reaches_the_exports(
+        serve: Any, rows: Any, body: bytes) -> None:
+    """Regression: ``"\\ud800"`` is valid JSON but no text. Stored with a session (a
+    Prolific id), it made every study export (``export.csv``, ``report.zip``) a 500."""
+    client = serve(tasks.builtin("tabletop"), SessionConfig(queries=1, calibration="skip"))
+    before = rows()
+    status, raw, _ = client.raw("POST", "/api/sessions", body)
+    assert status == 400, raw
+    assert json.loads(raw)["error"]["code"] == "bad_request"
+    assert "lone surrogate" in json.loads(raw)["error"]["message"]
+    assert rows() == before
+    # a surrogate pair (an emoji) is text, and the exports stay readable
+    status, st = client.post("/api/sessions", {"participant": "s2",
+                                               "external": {"STUDY_ID": "\U0001f600"}})
+    assert status == 200, st
+    for path in ("/api/admin/export.csv", "/api/admin/report.zip"):
+        assert client.raw("GET", path, headers=client.admin())[0] == 200

@@ -253,6 +253,11 @@ def _one(table: str, extra: str = "") -> str:
      "'dist'\\): a continuous feature takes no 'choices'"),
     (_one('name = "gaze"\ntype = "binary"\nlabels = ["on"]'),
      "'gaze'\\): labels must be 2 different strings"),
+    # regression: a label that is a list or table raised TypeError (unhashable)
+    (_one('name = "gaze"\ntype = "binary"\nlabels = [[], "on"]'),
+     "'gaze'\\): labels must be 2 different strings"),
+    (_one('name = "v"\ntype = "ordinal"\nchoices = ["a", "b"]\nlabels = [{}, 1]'),
+     "'v'\\): labels must be 2 different strings, one per choice"),
     (_one('name = "v"\ntype = "ordinal"\nchoices = ["a", "b", "c"]\nlabels = ["x", "y"]'),
      "'v'\\): labels must be 3 different strings, one per choice"),
     (_one('name = "dist"\ntype = "continuous"\nlo = 0\nhi = 1\nlabels = ["a", "b"]'),

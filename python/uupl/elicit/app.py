@@ -478,6 +478,11 @@ class ElicitApp:
             raise BadRequestError("request body is not valid JSON") from None
         if not isinstance(data, dict):
             raise BadRequestError("request body must be a JSON object")
+        try:  # a lone surrogate ("\\ud800") is valid JSON but no text: no file could hold it
+            json.dumps(data, ensure_ascii=False).encode("utf-8")
+        except UnicodeEncodeError:
+            raise BadRequestError("request body holds a lone surrogate escape (\\ud800 .. "
+                                  "\\udfff without its pair), which is not text") from None
         return data
 
     # ------------------------------------------------------------------ plumbing

@@ -52,6 +52,15 @@ LIKERT = ("Strongly disagree", "Disagree", "Neither agree nor disagree", "Agree"
 TEXT_MAX = 2000
 
 
+def finite_number(value: float) -> bool:
+    """Whether a JSON number is finite; an integer too large for a float (JSON has no
+    limit on digits) is not."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
 @dataclass(frozen=True)
 class Condition:
     """One condition: its name (never shown), how answers are given, where the levels
@@ -118,6 +127,10 @@ class Question:
                               f"(when = 'after_trial' or 'after_condition')")
         if not self.text.strip():
             raise ElicitError(f"{where}: text is empty")
+        for key in ("min", "max"):
+            v = getattr(self, key)
+            if v is not None and not finite_number(v):
+                raise ElicitError(f"{where}: {key} must be a finite number, got {v!r}")
         if self.kind == "scale":
             lo = 1.0 if self.min is None else self.min
             hi = 10.0 if self.max is None else self.max
@@ -175,7 +188,7 @@ def check_response(q: dict[str, Any], value: object) -> Any:
         return None
     if kind in ("scale", "number"):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or \
-                not math.isfinite(value):
+                not finite_number(value):
             raise InvalidAnswerError(f"question {qid!r} takes a number, got "
                                      f"{str(value)[:40]!r}")
         if kind == "scale" or q.get("integer"):

@@ -409,7 +409,9 @@ def space_task(tables: Sequence[dict[str, Any]],
             if kind in ("continuous", "integer"):
                 raise ElicitError(f"{where}: a {kind} feature takes no labels (they name "
                                   "the values of binary, ordinal and categorical features)")
-            if len(labels) != n or len(set(labels)) != n:
+            if not isinstance(labels, (list, tuple)) or not all(
+                    isinstance(v, str) for v in labels) or len(labels) != n or \
+                    len(set(labels)) != n:
                 raise ElicitError(f"{where}: labels must be {n} different strings, one per "
                                   f"{'value (off, on)' if kind == 'binary' else 'choice'}, "
                                   f"got {labels!r}")

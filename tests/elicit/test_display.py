@@ -107,6 +107,12 @@ def test_a_study_checks_its_stimuli_when_loaded(tmp_path: Path) -> None:
     bad = '[stimulus]\nkind = "audio"\nsrc = "clips/{colour}.wav"\n'
     with pytest.raises(StudyFileError, match="'colour'.*fields: speed, gaze"):
         load_study(study_folder(tmp_path / "d", bad))
+    # regression: an attribute or index of a field raised AttributeError / TypeError
+    for k, field in enumerate(("{speed.foo}", "{index[0]}", "{index.real.x}")):
+        (tmp_path / f"d{k}").mkdir()
+        bad = f'[stimulus]\nkind = "audio"\nsrc = "clips/{field}.wav"\n'
+        with pytest.raises(StudyFileError, match="stimulus template.*fields: speed, gaze"):
+            load_study(study_folder(tmp_path / f"d{k}", bad))
     (tmp_path / "e").mkdir()
     with pytest.raises(StudyFileError, match="no feature 'sped'"):
         load_study(study_folder(tmp_path / "e", '[[features]]\nname = "sped"\n'))

@@ -207,7 +207,8 @@ class Display:
             fields = {k: _Escaped(v) for k, v in fields.items()}
         try:
             return template.format(**fields)
-        except (KeyError, IndexError, ValueError) as e:
+        except (KeyError, IndexError, ValueError, AttributeError, TypeError) as e:
+            # AttributeError, TypeError: "{x.foo}", "{x[0]}" (a field is a plain name)
             known = ", ".join(self.values(task, x, item))
             raise ElicitError(f"stimulus template {template[:60]!r}: {e} (fields: "
                               f"{known})") from None

@@ -190,6 +190,51 @@ def test_a_failed_or_slow_build_leaves_sessions_cold(store: Store, monkeypatch: 
     assert store.session(s.id).config["population"] is None
 
 
+def test_a_session_excluded_after_a_snapshot_leaves_the_next_prior(store: Store) -> None:
+    """Regression: each snapshot carried every session of the one before it, so a session
+    the experimenter excluded once it was in a snapshot stayed in every later prior. Its
+    exclusion now makes a new snapshot due without it (with at least ``min_sessions``
+    left), and a new session starts from that one."""
+    manager = SessionManager(store, tasks.builtin("tabletop"), CONFIG,
+                             population=PopulationSettings(min_sessions=2, refresh=5))
+    builder = manager.populations
+    assert builder is not None
+
+    def finish(pid: str, choice: str) -> str:
+        s = manager.start(pid)
+        while s.phase == "learning":
+            s.answer(s.state()["pending"]["index"], choice, 1)
+        return s.id
+
+    good = [finish("g0", "a"), finish("g1", "a"), finish("g2", "a")]
+    assert builder.refresh() == 1
+    bad = finish("x0", "b")  # then excluded: it must not shape anyone's prior
+    assert builder.refresh() is None  # one new session, refresh = 5: not due yet
+    store.set_excluded(bad, True)
+    assert builder.refresh() is None  # it was never in a snapshot: nothing to remove
+    store.set_excluded(bad, False)
+    for k in range(4):
+        finish(f"g{3 + k}", "a")
+    assert builder.refresh() == 2
+    snap2 = store.population("", 2)
+    assert snap2 is not None and bad in snap2.sessions
+    store.set_excluded(bad, True)
+    assert builder.refresh() == 3
+    snap3 = store.population("", 3)
+    assert snap3 is not None and bad not in snap3.sessions
+    assert snap3.sessions == [s for s in snap2.sessions if s != bad]
+    assert snap3.models == [m for s, m in zip(snap2.sessions, snap2.models or [], strict=True)
+                            if s != bad]
+    assert builder.refresh() is None  # nothing more to do
+    assert store.session(manager.start("n1").id).config["population"] == 3
+    # excluding until fewer than min_sessions remain leaves no prior at all
+    for sid in snap3.sessions[1:]:
+        store.set_excluded(sid, True)
+    assert builder.refresh() is None and builder.current() is None
+    assert store.session(manager.start("n2").id).config["population"] is None
+    del good
+
+
 def test_a_condition_study_fits_and_serves_one_condition(store: Store) -> None:
     """With [[conditions]], the snapshot is fitted to one condition's trials and only
     that condition's trials of a new session start from it."""

@@ -693,6 +693,8 @@ class ElicitApp:
         if not isinstance(excluded, bool):
             raise BadRequestError(f"excluded must be true or false, got {excluded!r}")
         self.store.set_excluded(p["sid"], excluded)
+        if self.manager.populations is not None:  # a snapshot without it may be due
+            self.manager.populations.poke()
         return {"session": p["sid"], "excluded": excluded}
 
     def learned_map(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:

@@ -168,11 +168,20 @@ class PopulationBuilder:
 
     def current(self) -> int | None:
         """The newest stored snapshot's version (what a new session starts from), or
-        ``None``: not enough finished sessions yet, or disabled."""
+        ``None``: not enough finished sessions yet, or disabled. A snapshot fitted to a
+        session the experimenter has since excluded is passed over (the next build
+        leaves that session out, :meth:`due`): the newest one without it, else none."""
         if not self.settings.enabled:
             return None
         rec = self.store.population(self.settings.scope, models=False)
-        return None if rec is None else rec.version
+        if rec is None:
+            return None
+        excluded = self.store.excluded_sessions()
+        if not excluded & set(rec.sessions):
+            return rec.version
+        clean = [r.version for r in self.store.populations()
+                 if r.scope == self.settings.scope and not excluded & set(r.sessions)]
+        return max(clean, default=None)
 
     def poke(self) -> None:
         """Checks, on the builder's thread, whether a new snapshot is due and builds it
@@ -251,10 +260,15 @@ class PopulationBuilder:
             if len(sources) < self.settings.min_sessions:
                 return None
             return sources, 1
-        new = [s for s in sources if s not in set(latest.sessions)]
-        if len(new) < self.settings.refresh:
+        # a session excluded since the latest snapshot leaves the next one (due now)
+        eligible, had = set(sources), set(latest.sessions)
+        kept = [s for s in latest.sessions if s in eligible]
+        new = [s for s in sources if s not in had]
+        if len(new) < self.settings.refresh and len(kept) == len(latest.sessions):
             return None
-        return [*latest.sessions, *new], latest.version + 1
+        if len(kept) + len(new) < self.settings.min_sessions:
+            return None
+        return [*kept, *new], latest.version + 1
 
     def refresh(self) -> int | None:
         """Builds and stores the next snapshot if one is due (time-boxed by the

@@ -948,6 +948,12 @@ class Store:
                          (int(excluded), check_session_id(session_id))).rowcount != 1:
                 raise UnknownSessionError(f"no session {session_id!r}")
 
+    def excluded_sessions(self) -> set[str]:
+        """The ids of the sessions the experimenter excluded."""
+        with self.connect() as c:
+            return {str(r["id"]) for r in c.execute(
+                "SELECT id FROM sessions WHERE excluded <> 0").fetchall()}
+
     def study_versions(self) -> list[tuple[str | None, str | None, int]]:
         """The ``(version, hash, sessions)`` of every study file sessions were started
         under (``None``: before versions were stored)."""

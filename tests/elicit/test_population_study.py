@@ -206,7 +206,8 @@ def test_a_session_excluded_after_a_snapshot_leaves_the_next_prior(store: Store)
             s.answer(s.state()["pending"]["index"], choice, 1)
         return s.id
 
-    good = [finish("g0", "a"), finish("g1", "a"), finish("g2", "a")]
+    for pid in ("g0", "g1", "g2"):
+        finish(pid, "a")
     assert builder.refresh() == 1
     bad = finish("x0", "b")  # then excluded: it must not shape anyone's prior
     assert builder.refresh() is None  # one new session, refresh = 5: not due yet
@@ -232,7 +233,6 @@ def test_a_session_excluded_after_a_snapshot_leaves_the_next_prior(store: Store)
         store.set_excluded(sid, True)
     assert builder.refresh() is None and builder.current() is None
     assert store.session(manager.start("n2").id).config["population"] is None
-    del good
 
 
 def test_a_condition_study_fits_and_serves_one_condition(store: Store) -> None:

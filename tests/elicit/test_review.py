@@ -229,6 +229,34 @@ def test_a_study_without_consent_text_has_nothing_to_decline(tmp_path: Path) -> 
     assert store.dump() == before
 
 
+@pytest.mark.parametrize("calibration", ["skip", "run"])
+def test_a_declined_consent_is_final(serve: Any, rows: Any, calibration: str) -> None:
+    """Regression: consent after a decline was recorded (the first consent "won"), and
+    the declined session then took answers to its pending query or calibration pair:
+    data of a person who said no. Now the consent after a decline is a 409, and so is
+    every answer; nothing is stored."""
+    from uupl.elicit import tasks
+
+    client = serve(tasks.builtin("tabletop"),
+                   SessionConfig(queries=2, calibration=calibration, calibration_pairs=3),
+                   consent="Do you agree?")
+    status, st = client.post("/api/sessions", {"participant": "d1"})
+    assert status == 200 and st["pending"]["kind"] in ("query", "calibration"), st
+    token, pending = st["token"], st["pending"]["index"]
+    assert client.post(f"/api/sessions/{token}/decline", {})[1]["phase"] == "declined"
+    before = rows()
+    status, body = client.post(f"/api/sessions/{token}/consent", {})
+    assert status == 409 and body["error"]["code"] == "wrong_phase", body
+    for path, answer in (("answers", {"query": pending, "choice": "a", "level": 1}),
+                         ("calibration/answers", {"index": pending, "level": 1}),
+                         ("calibration/finish", {})):
+        status, body = client.post(f"/api/sessions/{token}/{path}", answer)
+        assert status == 409 and body["error"]["code"] == "wrong_phase", (path, body)
+    assert rows() == before
+    st = client.get(f"/api/sessions/{token}")[1]
+    assert st["phase"] == "declined" and not st["consented"]
+
+
 def test_the_map_after_a_trial_shows_that_trial(tmp_path: Path) -> None:
     """On the page after trial 2 (and at the end), the learned-function view (``/map``)
     is trial 2's model, not trial 1's rebuilt with the session's own levels."""

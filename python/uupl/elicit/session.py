@@ -486,14 +486,19 @@ class ElicitationSession:
 
     def consent(self) -> None:
         """Records the participant's agreement to the consent text (the first time wins;
-        sent again, it changes nothing)."""
+        sent again, it changes nothing). After a decline it is :class:`WrongPhaseError`:
+        the session has ended, and nothing more of it is recorded."""
         self.store.consent(self.id)
         self._refresh()
+        if self.phase == "declined":
+            raise WrongPhaseError("the consent was declined: this session has ended")
 
     def check_consent(self) -> None:
         """:class:`ConsentRequiredError` unless the participant agreed, where the study
-        asks for it: every answer and choice checks this first."""
-        if self.needs_consent and not self.consented:
+        asks for it: every answer and choice checks this first. A declined session is
+        :class:`WrongPhaseError`, also one an older version let consent after its
+        decline."""
+        if self.needs_consent and (not self.consented or self.phase == "declined"):
             self._refresh()  # consent only ever comes in: only a "no" may be out of date
             if self.phase == "declined":
                 raise WrongPhaseError("the consent was declined: this session has ended")

@@ -464,11 +464,12 @@ class Store:
             return _unfinished(c, participant, task_spec)
 
     def consent(self, session_id: str) -> bool:
-        """Records the participant's consent once (the first time wins); returns whether
-        this call recorded it."""
+        """Records the participant's consent once (the first time wins; never in a
+        session they declined: a "no" is final); returns whether this call recorded it."""
         with self.write() as c:
             return int(c.execute("UPDATE sessions SET consented_at = ? WHERE id = ? AND "
-                                 "consented_at IS NULL", (now(), session_id)).rowcount) == 1
+                                 "consented_at IS NULL AND phase <> 'declined'",
+                                 (now(), session_id)).rowcount) == 1
 
     def begin_calibration(self, session_id: str) -> bool:
         """``calibration-choice`` -> ``calibration`` (the wizard), in one conditional

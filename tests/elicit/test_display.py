@@ -121,6 +121,23 @@ def test_a_study_checks_its_stimuli_when_loaded(tmp_path: Path) -> None:
         load_study(study_folder(tmp_path / "f", '[stimulus]\nkind = "audio"\nsrcs = "x"\n'))
 
 
+def test_a_box_study_checks_its_stimulus_type_when_loaded(tmp_path: Path) -> None:
+    """Regression: a box's template was checked for its folder only, so a study whose
+    template has no file type of its kind loaded, and then every stimulus request
+    failed."""
+    (tmp_path / "clips").mkdir()
+    text = ('title = "t"\n[task]\nbuiltin = "tabletop"\n[session]\ncalibration = "skip"\n'
+            '[stimulus]\nkind = "video"\nsrc = "clips/{index}%s"\n')
+    for suffix, ok in ((".webm", True), (".WEBM", True), ("", False), (".wav", False)):
+        path = tmp_path / "study.toml"
+        path.write_text(text % suffix, encoding="utf-8")
+        if ok:
+            assert load_study(path).display is not None
+        else:
+            with pytest.raises(StudyFileError, match="a video must be one of .mp4"):
+                load_study(path)
+
+
 def run_state(tmp_path: Path, stimulus: str, hidden: bool = False) -> tuple[Any, Any]:
     path = study_folder(tmp_path, stimulus)
     if hidden:

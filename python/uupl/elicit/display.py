@@ -272,6 +272,10 @@ class Display:
         rel = self.fill(s.src, task, centre, None)
         folder = (self.folder / rel).parent
         confined(self.folder, str(Path(rel).parent / "_"), s.kind, must_exist=False)
+        types = STIMULUS_TYPES[s.kind]
+        if Path(rel).suffix.lower() not in types:  # else every request for a file fails
+            raise ElicitError(f"stimulus {rel[:80]!r}: a {s.kind} must be one of "
+                              f"{', '.join(types)}")
         if not folder.is_dir():
             raise ElicitError(f"stimulus: the folder of {rel!r} ({folder}) does not exist")
 

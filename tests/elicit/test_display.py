@@ -138,6 +138,20 @@ def test_a_box_study_checks_its_stimulus_type_when_loaded(tmp_path: Path) -> Non
                 load_study(path)
 
 
+@pytest.mark.parametrize("name", ["index", "item"])
+def test_a_feature_named_like_a_template_field_is_refused(tmp_path: Path, name: str) -> None:
+    """Regression: a feature named ``index`` or ``item`` was hidden by the template field
+    of that name, so ``src = "clips/{index}.webm"`` gave every option of a box the same
+    file (``clips/-1.webm``): participants compared two copies of one video."""
+    (tmp_path / "clips").mkdir()
+    path = tmp_path / "study.toml"
+    path.write_text(f'title = "t"\n[task]\nbounds = "0:3,0:1"\nnames = "{name},care"\n'
+                    '[session]\ncalibration = "skip"\n[stimulus]\nkind = "video"\n'
+                    f'src = "clips/{{{name}}}.webm"\n', encoding="utf-8")
+    with pytest.raises(StudyFileError, match=f"a feature named '{name}' is hidden"):
+        load_study(path)
+
+
 def run_state(tmp_path: Path, stimulus: str, hidden: bool = False) -> tuple[Any, Any]:
     path = study_folder(tmp_path, stimulus)
     if hidden:

@@ -240,6 +240,12 @@ class Display:
         if s.kind == "trajectory":
             _check_behaviours(task)
             return
+        taken = sorted(set(task.feature_names) & {"index", "item"})
+        if taken:  # its template field would be the option's index or item, not its value
+            raise ElicitError(f"stimulus: a feature named {taken[0]!r} is hidden by the "
+                              f"template field {{{taken[0]}}} (the option's "
+                              f"{'item number' if taken[0] == 'index' else 'item name'}); "
+                              "rename the feature")
         if task.items:
             for k, it in enumerate(task.items):
                 try:

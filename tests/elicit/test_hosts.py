@@ -170,3 +170,41 @@ def test_answers_on_two_hosts(two_hosts: Any, store: Any) -> None:
     answered = [r for r in store.queries(sid) if r.choice is not None]
     assert st["phase"] == "done" and len(answered) == 4
     assert len({r.idx for r in answered}) == 4
+
+
+def test_consent_racing_a_decline_on_another_host(two_hosts: Any, store: Any) -> None:
+    """ "I agree" to host A, "I do not agree" to host B, at once: one of them is
+    acknowledged, the other is a 409, and the session is either consented or declined,
+    never both (the consent after a decline was recorded, and the declined session then
+    took answers)."""
+    a, b = two_hosts(SessionConfig(queries=2, calibration="skip"), consent="Agree?")
+    for trial in range(8):
+        status, st = a.post("/api/sessions", {"participant": f"d{trial}"})
+        assert status == 200, st
+        token = st["token"]
+        (sa, ra), (sb, rb) = at_once((a, f"/api/sessions/{token}/consent", {}),
+                                     (b, f"/api/sessions/{token}/decline", {}))
+        assert sorted((sa, sb)) == [200, 409], (ra, rb)
+        row = store.session(st["session"])
+        assert (row.phase == "declined") == (sb == 200), (sa, sb, row.phase)
+        assert (row.consented_at is not None) == (sa == 200)
+
+
+def test_a_questions_page_answered_on_two_hosts(two_hosts: Any, store: Any) -> None:
+    """The same questions page answered differently on both hosts at once: one set of
+    answers is stored, the other is a 409."""
+    from uupl.elicit.plan import Condition, Design, Question
+
+    design = Design((Condition("A"),), trials=1,
+                    questions=(Question("age", "Your age", kind="number", when="start"),))
+    a, b = two_hosts(SessionConfig(queries=2, calibration="skip"), design=design,
+                     file_hash="h", version="1")
+    for trial in range(6):
+        status, st = a.post("/api/sessions", {"participant": f"p{trial}"})
+        assert status == 200 and st["phase"] == "questions", st
+        path = f"/api/sessions/{st['token']}/responses"
+        (sa, ra), (sb, rb) = at_once((a, path, {"step": 0, "answers": {"age": 30}}),
+                                     (b, path, {"step": 0, "answers": {"age": 40}}))
+        assert sorted((sa, sb)) == [200, 409], (ra, rb)
+        [stored] = store.responses(st["session"])
+        assert stored.value == (30 if sa == 200 else 40)

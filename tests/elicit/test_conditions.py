@@ -165,6 +165,16 @@ def test_an_integer_too_large_for_a_float_is_refused_not_a_crash() -> None:
     assert check_response(Question("n", "big", kind="number").public(), 10**300) == 10**300
 
 
+def test_a_text_answer_that_is_not_text_is_refused() -> None:
+    """Regression: the terminal reads undecodable bytes as lone surrogates ("\\udcff");
+    stored as a text answer, one made every study export fail."""
+    text = Question("t", "say", kind="text").public()
+    assert check_response(text, "caf\u00e9 \U0001f600") == "caf\u00e9 \U0001f600"
+    for bad in ("caf\udce9", "\ud800", "x\udfff"):
+        with pytest.raises(InvalidAnswerError, match="'t': the answer is not valid text"):
+            check_response(text, bad)
+
+
 @pytest.mark.parametrize(("edit", "message"), [
     ('[[conditions]]\nnmae = "X"\n', "unknown key 'conditions\\[2\\].nmae'"),
     ('[[conditions]]\nanswers = "levels"\n', "conditions\\[2\\] needs a name"),

@@ -208,6 +208,11 @@ def check_response(q: dict[str, Any], value: object) -> Any:
             raise InvalidAnswerError(f"question {qid!r}: {value[:40]!r} is not one of its "
                                      "options")
         return value
+    try:  # a lone surrogate (a terminal's undecodable byte, "\\udcff") is no text
+        value.encode("utf-8")
+    except UnicodeEncodeError:
+        raise InvalidAnswerError(f"question {qid!r}: the answer is not valid text (an "
+                                 "undecodable byte or a lone surrogate)") from None
     if len(value) > int(q["max_length"]):
         raise InvalidAnswerError(f"question {qid!r} takes at most {q['max_length']} "
                                  "characters")

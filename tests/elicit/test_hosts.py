@@ -208,3 +208,26 @@ def test_a_questions_page_answered_on_two_hosts(two_hosts: Any, store: Any) -> N
         assert sorted((sa, sb)) == [200, 409], (ra, rb)
         [stored] = store.responses(st["session"])
         assert stored.value == (30 if sa == 200 else 40)
+
+
+def test_the_same_answer_on_two_hosts_at_once_is_stored_once(two_hosts: Any,
+                                                             store: Any) -> None:
+    """The same answer (a double click, a retried request) to both hosts at once: both
+    are acknowledged, it is stored once, and the session asks the same next query on
+    both."""
+    a, b = two_hosts(SessionConfig(queries=3, calibration="skip"))
+    status, st = a.post("/api/sessions", {"participant": "s1"})
+    token, sid = st["token"], st["session"]
+    ans = f"/api/sessions/{token}/answers"
+    while st["phase"] == "learning":
+        q = st["pending"]["index"]
+        body = {"query": q, "choice": "b", "level": 2}
+        (sa, ra), (sb, rb) = at_once((a, ans, body), (b, ans, body))
+        assert sa == sb == 200, (ra, rb)
+        assert [r.choice for r in store.queries(sid) if r.idx == q] == ["b"]
+        st_a = ready(a, a.get(f"/api/sessions/{token}")[1] | {"token": token})
+        st_b = ready(b, b.get(f"/api/sessions/{token}")[1] | {"token": token})
+        assert st_a["pending"] == st_b["pending"] and st_a["phase"] == st_b["phase"]
+        st = st_a
+    assert st["phase"] == "done"
+    assert sorted(r.idx for r in store.queries(sid)) == [0, 1, 2]

@@ -231,3 +231,36 @@ def test_the_same_answer_on_two_hosts_at_once_is_stored_once(two_hosts: Any,
         st = st_a
     assert st["phase"] == "done"
     assert sorted(r.idx for r in store.queries(sid)) == [0, 1, 2]
+
+
+def test_an_answer_racing_a_replay_on_two_hosts(two_hosts: Any, store: Any) -> None:
+    """A robot study: the answer to host A, "Show both again" to host B, at once. Either
+    the answer is stored (the replay then changes nothing) or the replay is (the answer is
+    a 409 ``robot_pending``); an answered query always has both options performed."""
+    from uupl.elicit.robot import RobotSettings
+
+    a, b = two_hosts(SessionConfig(queries=8, calibration="skip"), robot=RobotSettings())
+    bot = {"Authorization": f"Bearer {store.robot_token()}"}
+    status, st = a.post("/api/sessions", {"participant": "s1"})
+    token, sid = st["token"], st["session"]
+    while st["phase"] == "learning":
+        q = st["pending"]["index"]
+        for side in ("a", "b"):
+            assert a.post(f"/api/robot/sessions/{sid}/queries/{q}/performed",
+                          {"option": side}, headers=bot)[0] == 200
+        (sa, ra), (sb, rb) = at_once(
+            (a, f"/api/sessions/{token}/answers", {"query": q, "choice": "a", "level": 3}),
+            (b, f"/api/sessions/{token}/replay", {"query": q}))
+        [row] = [r for r in store.queries(sid) if r.idx == q]
+        if sa == 200:
+            assert row.choice == "a" and row.performed_a_at and row.performed_b_at, row
+        else:
+            assert sa == 409 and ra["error"]["code"] == "robot_pending", ra
+            assert sb == 200 and row.choice is None and row.replays == 1, (rb, row)
+            for side in ("a", "b"):
+                a.post(f"/api/robot/sessions/{sid}/queries/{q}/performed",
+                       {"option": side}, headers=bot)
+            assert a.post(f"/api/sessions/{token}/answers",
+                          {"query": q, "choice": "a", "level": 3})[0] == 200
+        st = ready(a, a.get(f"/api/sessions/{token}")[1] | {"token": token})
+    assert all(r.performed_a_at and r.performed_b_at for r in store.queries(sid))

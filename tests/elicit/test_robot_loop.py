@@ -155,3 +155,76 @@ def test_the_robot_gets_a_typed_options_values_hidden_ones_too(serve: Any) -> No
         assert v["voice"] in ("calm", "cheerful", "curt") and isinstance(v["gaze"], bool)
         assert 0.2 <= v["speed"] <= 1.5
         assert job[side]["x"][2] == ("calm", "cheerful", "curt").index(v["voice"])
+
+
+def test_a_replay_between_the_robot_check_and_the_commit_stores_no_answer(
+        serve: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Regression: the answer checked "the robot performed both" on a read, then stored
+    in a separate statement; a "Show both again" landing in between (another host, say)
+    left an answered query whose performances were reset, so the record said it was
+    answered before the robot showed it. Now the check is part of the storing statement:
+    the answer is a 409 ``robot_pending`` and the replay stands."""
+    client, bot, st = start(serve)
+    token, q = st["token"], st["pending"]["index"]
+    for side in ("a", "b"):
+        bot.performed("r1-1", q, side)
+    store = client.app.state.elicit.store
+    real = store.answer_query
+
+    def replay_first(*args: Any, **kwargs: Any) -> Any:
+        store.request_replay("r1-1", q)  # the other host's "Show both again"
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(store, "answer_query", replay_first)
+    status, body = client.post(f"/api/sessions/{token}/answers",
+                               {"query": q, "choice": "a", "level": 1})
+    assert status == 409 and body["error"]["code"] == "robot_pending", body
+    [row] = [r for r in store.queries("r1-1") if r.idx == q]
+    assert row.choice is None and row.replays == 1
+    assert row.performed_a_at is None and row.performed_b_at is None
+
+
+def test_a_report_sent_twice_or_out_of_order(serve: Any) -> None:
+    """Regression: a second report of an option (a retried request, a second robot)
+    moved its time, so option A could be stored as performed after B; B before A was
+    taken although the page said the robot was showing A. Now the first report's time is
+    kept and B before A is a 409 ``robot_order`` that changes nothing."""
+    client, bot, st = start(serve)
+    q = st["pending"]["index"]
+    store = client.app.state.elicit.store
+
+    def row() -> Any:
+        return next(r for r in store.queries("r1-1") if r.idx == q)
+
+    with pytest.raises(RobotClientError, match="409.*option A"):
+        bot.performed("r1-1", q, "b")
+    assert row().performed_a_at is None and row().performed_b_at is None
+    bot.performed("r1-1", q, "a")
+    first = row().performed_a_at
+    time.sleep(0.01)
+    bot.performed("r1-1", q, "a")
+    assert row().performed_a_at == first
+    bot.performed("r1-1", q, "b")
+    b_at = row().performed_b_at
+    time.sleep(0.01)
+    bot.performed("r1-1", q, "a")
+    bot.performed("r1-1", q, "b")
+    assert (row().performed_a_at, row().performed_b_at) == (first, b_at)
+    assert first <= b_at  # type: ignore[operator]
+
+
+def test_a_report_for_a_declined_session_is_refused(serve: Any) -> None:
+    """Regression: a declined session keeps its pending query, and a robot's report of
+    it was taken (200) although nothing will ever answer it. Now it is a 409, as for an
+    answered query, and nothing is stored."""
+    client = serve(config=SessionConfig(queries=3, calibration="skip"),
+                   robot=RobotSettings(), consent="Do you agree?")
+    bot = RobotClient(client.base, client.app.state.elicit.store.robot_token(), timeout=30)
+    st = client.ready("/api/sessions", client.post("/api/sessions", {"participant": "r1"})[1])
+    token, q = st["token"], st["pending"]["index"]
+    assert client.post(f"/api/sessions/{token}/decline", {})[1]["phase"] == "declined"
+    with pytest.raises(RobotClientError, match="409"):
+        bot.performed("r1-1", q, "a")
+    [row] = client.app.state.elicit.store.queries("r1-1")
+    assert row.performed_a_at is None
+    assert bot.pending(0) == []

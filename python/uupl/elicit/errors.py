@@ -78,6 +78,13 @@ class RobotPendingError(ElicitError):
     code = "robot_pending"
 
 
+class RobotOrderError(ElicitError):
+    """A robot's report of option B before it reported option A of the query (the page
+    shows A first)."""
+
+    code = "robot_order"
+
+
 class NotWatchedError(ElicitError):
     """An answer before the page reported both options of the query watched to the end
     (a study whose stimulus has ``must_watch``)."""
@@ -132,6 +139,7 @@ __all__ = [
     "NotFoundError",
     "NotWatchedError",
     "QueryNotAskedError",
+    "RobotOrderError",
     "RobotPendingError",
     "TaskFileError",
     "UnknownSessionError",

@@ -14,8 +14,9 @@ routes and nothing else:
   shown or a replay was asked for, oldest first; ``a`` and ``b`` are the options in the
   study's raw units (``x``, and ``item``/``name`` for items).
 - ``POST /api/robot/sessions/<session>/queries/<query>/performed`` with ``{"option":
-  "a"}`` (then ``"b"``) records that the robot performed it (409 once the query is
-  answered).
+  "a"}`` (then ``"b"``) records that the robot performed it (B before A is a 409
+  ``robot_order``; sent again, the first report's time is kept; 409 once the query is
+  answered or its session has ended).
 
 Nothing is lost when a robot disconnects or restarts: what it has performed is stored,
 and the next ``pending`` call hands it the rest. A query not performed within ``timeout``

@@ -1002,7 +1002,8 @@ class ElicitationSession:
         # while its session is learning): no lock of this process is needed, so an
         # answer never waits for what is being prepared
         try:
-            return self.store.answer_query(self.id, index, choice, level)
+            return self.store.answer_query(self.id, index, choice, level,
+                                           performed=robot_required)
         except (QueryNotAskedError, AlreadyAnsweredError):
             phase = self.store.session(self.id).phase
             if phase != "learning":

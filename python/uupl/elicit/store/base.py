@@ -65,6 +65,8 @@ from uupl.elicit.errors import (
     BadRequestError,
     ElicitError,
     QueryNotAskedError,
+    RobotOrderError,
+    RobotPendingError,
     SchemaError,
     SessionExistsError,
     UnknownSessionError,
@@ -622,17 +624,22 @@ class Store:
                 " q.session_id = ? AND q.choice IS NULL)",
                 (now(), json.dumps(result), session_id, session_id)).rowcount) == 1
 
-    def answer_query(self, session_id: str, idx: int, choice: str, level: int | None) -> bool:
+    def answer_query(self, session_id: str, idx: int, choice: str, level: int | None,
+                     performed: bool = False) -> bool:
         """Stores the answer to query ``idx`` in one conditional statement; returns
         ``True`` if stored, ``False`` if the query has this answer already (the same answer
         sent again, its reply lost: stored once, fine). :class:`QueryNotAskedError` if it
         was not asked, :class:`AlreadyAnsweredError` if it has another answer (nothing
-        changes). A query is pending only while its session is learning (a session ends
-        only with none pending), so the statement needs no phase check."""
+        changes). With ``performed`` (a study whose robot is required), the same statement
+        needs both options performed (:class:`RobotPendingError` if not, e.g. after a
+        replay asked for on another host since the caller looked). A query is pending only
+        while its session is learning (a session ends only with none pending), so the
+        statement needs no phase check."""
+        robot = " AND performed_a_at IS NOT NULL AND performed_b_at IS NOT NULL"
         with self.write() as c:
             done = c.execute(
                 "UPDATE queries SET choice = ?, level = ?, answered_at = ? WHERE session_id = ?"
-                " AND idx = ? AND choice IS NULL",
+                " AND idx = ? AND choice IS NULL" + (robot if performed else ""),
                 (choice, level, now(), session_id, idx)).rowcount
         if done == 1:
             return True
@@ -641,6 +648,8 @@ class Store:
                             "idx = ?", (session_id, idx)).fetchone()
         if row is None:
             raise QueryNotAskedError(f"query {idx} was not asked in session {session_id}")
+        if row["choice"] is None:  # pending: only the robot's condition held it back
+            raise RobotPendingError("wait until the robot has shown both options")
         if (row["choice"], row["level"]) == (choice, level):
             return False
         raise AlreadyAnsweredError(f"query {idx} of session {session_id} already has "
@@ -674,13 +683,29 @@ class Store:
 
     def mark_performed(self, session_id: str, idx: int, side: str) -> bool:
         """Records that a robot performed option ``side`` (``"a"`` or ``"b"``) of pending
-        query ``idx``; returns whether the query was pending (``False``: answered, or not
-        asked)."""
+        query ``idx`` of a learning session (the first report's time is kept, until a
+        replay clears both); returns whether the query was pending (``False``: answered,
+        not asked, or its session ended). Option B before A is :class:`RobotOrderError`
+        and changes nothing."""
         col = {"a": "performed_a_at", "b": "performed_b_at"}[side]
+        order = " AND performed_a_at IS NOT NULL" if side == "b" else ""
         with self.write() as c:
-            return int(c.execute(f"UPDATE queries SET {col} = ? WHERE session_id = ? AND"
-                                 " idx = ? AND choice IS NULL",
-                                 (now(), session_id, idx)).rowcount) == 1
+            done = int(c.execute(
+                f"UPDATE queries SET {col} = COALESCE({col}, ?) WHERE session_id = ? AND"
+                " idx = ? AND choice IS NULL" + order + " AND EXISTS (SELECT 1 FROM"
+                " sessions s WHERE s.id = ? AND s.phase = 'learning')",
+                (now(), session_id, idx, session_id)).rowcount) == 1
+        if done or side == "a":
+            return done
+        with self.connect() as c:
+            row = c.execute(
+                "SELECT q.performed_a_at AS a_at FROM queries q JOIN sessions s ON s.id ="
+                " q.session_id WHERE q.session_id = ? AND q.idx = ? AND q.choice IS NULL"
+                " AND s.phase = 'learning'", (session_id, idx)).fetchone()
+        if row is not None and row["a_at"] is None:
+            raise RobotOrderError(f"query {idx} of session {session_id}: report option A "
+                                  "before option B (the page shows A first)")
+        return False
 
     def mark_watched(self, session_id: str, idx: int, side: str) -> bool:
         """Records that the page played option ``side`` (``"a"`` or ``"b"``) of pending

@@ -228,3 +228,24 @@ def test_a_report_for_a_declined_session_is_refused(serve: Any) -> None:
     [row] = client.app.state.elicit.store.queries("r1-1")
     assert row.performed_a_at is None
     assert bot.pending(0) == []
+
+
+def test_the_robot_waits_for_the_participants_consent(serve: Any) -> None:
+    """Regression: the first query is prepared while the consent text is still on the
+    page, and the robot was handed it and its reports were taken: the robot performed in
+    front of a person who had not agreed, and the answer was then open at once. Now a
+    session that needs consent gives the robot nothing until the participant agrees (a
+    report before is a 409 ``consent_required``)."""
+    client = serve(config=SessionConfig(queries=3, calibration="skip"),
+                   robot=RobotSettings(), consent="Do you agree?")
+    bot = RobotClient(client.base, client.app.state.elicit.store.robot_token(), timeout=30)
+    st = client.ready("/api/sessions", client.post("/api/sessions", {"participant": "r1"})[1])
+    token, q = st["token"], st["pending"]["index"]
+    assert bot.pending(0) == []
+    with pytest.raises(RobotClientError, match="409.*consent"):
+        bot.performed("r1-1", q, "a")
+    [row] = client.app.state.elicit.store.queries("r1-1")
+    assert row.performed_a_at is None
+    assert client.post(f"/api/sessions/{token}/consent", {})[0] == 200
+    assert [(j["session"], j["query"]) for j in bot.pending(0)] == [("r1-1", q)]
+    bot.performed("r1-1", q, "a")

@@ -651,7 +651,8 @@ class ElicitApp:
 
     def _robot_jobs(self) -> list[dict[str, Any]]:
         jobs = []
-        for sid, query in self.store.robot_pending():
+        # nothing is performed in front of a person who has not agreed to the study
+        for sid, query in self.store.robot_pending(consented=self.manager.needs_consent):
             s = self.manager.get(sid, recover=False)
             late = s._robot_state(query)["late"]
             if late:
@@ -685,6 +686,7 @@ class ElicitApp:
         if not 0 <= index <= MAX_INDEX:  # no query, and more than the database binds
             raise NotFoundError(f"no query {p['query'][:20]!r}")
         s = self.manager.get(p["sid"], recover=False)
+        s.check_consent()
         if not self.store.mark_performed(s.id, index, str(option)):
             raise AlreadyAnsweredError(f"query {index} of session {s.id} is not waiting "
                                        "(answered, or not asked)")

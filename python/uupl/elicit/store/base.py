@@ -665,15 +665,17 @@ class Store:
             row = c.execute("SELECT value FROM meta WHERE key = 'robot_token'").fetchone()
         return str(row["value"])
 
-    def robot_pending(self) -> list[tuple[str, QueryRecord]]:
-        """Every pending query (of a learning session) whose options a robot has not
-        both performed since it was shown or a replay was asked for, oldest first."""
+    def robot_pending(self, consented: bool = False) -> list[tuple[str, QueryRecord]]:
+        """Every pending query (of a learning session; with ``consented``, only of a
+        session whose participant agreed) whose options a robot has not both performed
+        since it was shown or a replay was asked for, oldest first."""
         with self.connect() as c:
             rows = c.execute(
                 "SELECT q.session_id AS sid, q.idx AS idx FROM queries q JOIN sessions s ON"
                 " s.id = q.session_id WHERE q.choice IS NULL AND s.phase = 'learning' AND"
                 " (q.performed_a_at IS NULL OR q.performed_b_at IS NULL)"
-                " ORDER BY q.shown_at, q.session_id").fetchall()
+                + (" AND s.consented_at IS NOT NULL" if consented else "")
+                + " ORDER BY q.shown_at, q.session_id").fetchall()
         out = []
         for r in rows:
             q = next((q for q in self.queries(str(r["sid"])) if q.idx == int(r["idx"])), None)

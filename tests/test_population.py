@@ -119,6 +119,14 @@ def test_bad_populations_raise_naming_the_problem(population: uupl.Population) -
         uupl.Population.from_models([answered(shared, 3), three])
     with pytest.raises(uupl.InvalidInputError, match="split"):
         uupl.Population.from_models([answered(shared, 3)], split=0.0)
+    # regression: a Matern model among RBF ones was taken and read as an RBF one
+    matern = uupl.PreferenceModel(kernel=uupl.Matern(nu=2.5), bounds=BOUNDS)
+    matern.add([0.1, 0.1], [0.5, 0.5], level=1)
+    for models in ([answered(shared, 3), matern], [matern, answered(shared, 3)]):
+        before = [m.to_json() for m in models]
+        with pytest.raises(uupl.InvalidInputError, match="kernel family"):
+            uupl.Population.from_models(models)
+        assert [m.to_json() for m in models] == before
     with pytest.raises(uupl.InvalidInputError):
         population.summary(np.array([[np.nan, 0.5]]))
     with pytest.raises(uupl.InvalidInputError, match=r"\(n, 2\)"):

@@ -41,7 +41,7 @@ impl Population {
     /// kernels and bounds; see the [module docs](crate::population)).
     ///
     /// Refused, with the argument named: an empty list, a model without answers, models
-    /// of different dimensions, bounds or likelihoods, models with a typed space or a
+    /// of different dimensions, kernel families (RBF, each Matern), bounds or likelihoods, models with a typed space or a
     /// population prior of their own, and `options.inducing == 0` or a split outside
     /// `(0, 1)`.
     pub fn from_models(
@@ -89,6 +89,19 @@ impl Population {
                     format!(
                         "model {i} has a {} kernel; a population is fitted from RBF or Matern models",
                         m.kernel().kind()
+                    ),
+                ));
+            }
+            // the unit kernels are model 0's family with the averaged lengthscales: a
+            // model of another family would be read as if it were of model 0's
+            if m.kernel().kind() != first.kernel().kind() {
+                return Err(invalid(
+                    "models",
+                    format!(
+                        "model {i} has a {} kernel, model 0 a {} kernel; a population pools \
+                         models of one kernel family",
+                        m.kernel().kind(),
+                        first.kernel().kind()
                     ),
                 ));
             }
@@ -550,7 +563,7 @@ impl<K: Kernel> PreferenceModel<K> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernel::Rbf;
+    use crate::kernel::{Matern, Nu, Rbf};
     use crate::population::PopulationOptions;
 
     const BOUNDS: [(f64, f64); 2] = [(0.0, 1.0), (0.0, 1.0)];
@@ -1059,6 +1072,22 @@ mod tests {
         let err =
             Population::from_models(&[&a, &three], &PopulationOptions::default()).unwrap_err();
         assert!(err.to_string().contains("dimension"), "{err}");
+        // regression: a Matern model among RBF ones was read as an RBF one (the family
+        // was model 0's, so the list's order decided it)
+        let k: AnyKernel = Matern::new(Nu::FiveHalves, 0.4).unwrap().into();
+        let mut matern =
+            PreferenceModel::new(k, UncertaintyLevels::new([0.2, 0.4, 0.8, 1.6]).unwrap())
+                .with_likelihood(AnyLikelihood::Probit)
+                .unwrap()
+                .with_bounds(&BOUNDS)
+                .unwrap();
+        matern
+            .add(&[0.1, 0.1], &[0.5, 0.5], Level::Confident)
+            .unwrap();
+        for models in [[&a, &matern], [&matern, &a]] {
+            let err = Population::from_models(&models, &PopulationOptions::default()).unwrap_err();
+            assert!(err.to_string().contains("kernel family"), "{err}");
+        }
         let bad = PopulationOptions {
             split: 1.5,
             ..PopulationOptions::default()

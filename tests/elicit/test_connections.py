@@ -191,3 +191,78 @@ def test_silent_sockets_do_not_take_a_low_limit_server_offline(tmp_path: Path) -
         out = proc.communicate(timeout=60)[0]
     assert "Too many open files" not in out, out[-2000:]
     assert len(out.splitlines()) <= 4, out[-2000:]
+
+
+def response(sock: socket.socket) -> bytes:
+    """One whole response (headers and a ``content-length`` body) read from ``sock``."""
+    sock.settimeout(10)
+    got = b""
+    while b"\r\n\r\n" not in got:
+        got += sock.recv(65536)
+    head, _, body = got.partition(b"\r\n\r\n")
+    size = int(re.search(rb"content-length: (\d+)", head, re.I).group(1))  # type: ignore[union-attr]
+    while len(body) < size:
+        body += sock.recv(65536)
+    return head + b"\r\n\r\n" + body
+
+
+def trickle(sock: socket.socket, seconds: float) -> tuple[float | None, bytes]:
+    """Sends one body byte every 0.1 s for up to ``seconds``, reading what comes back;
+    returns when the server closed the connection (seconds from the start, ``None``: it
+    did not) and what it sent."""
+    sock.settimeout(0.1)
+    got, t0 = b"", time.monotonic()
+    while time.monotonic() - t0 < seconds:
+        try:
+            sock.sendall(b"x")
+            chunk = sock.recv(65536)
+            if not chunk:
+                return time.monotonic() - t0, got
+            got += chunk
+        except TimeoutError:
+            continue
+        except (ConnectionResetError, BrokenPipeError):
+            return time.monotonic() - t0, got
+    return None, got
+
+
+@pytest.mark.parametrize("path", ["GET /api/config", "POST /api/sessions"])
+def test_a_body_trickled_after_the_reply_does_not_hold_the_connection(
+        serve: Any, monkeypatch: pytest.MonkeyPatch, path: str) -> None:
+    """Regression: a request whose body the server does not read (a GET, or a POST it
+    answered early: too slow, too large) left the connection open as long as the client
+    kept sending a byte now and then, since each byte stopped the keep-alive timer and
+    a connection in a request is never idle for the cap: a few hundred such clients
+    filled the cap, and everyone else got 503s. Now the rest of the body gets
+    ``KEEP_ALIVE`` seconds after the reply, then the connection is closed."""
+    from uupl.elicit import app as app_module
+
+    monkeypatch.setattr(server_module, "KEEP_ALIVE", 1)
+    monkeypatch.setattr(app_module, "BODY_TIMEOUT", 1.0)
+    client = serve()
+    sock = connect(client.base)
+    sock.sendall(path.encode() + b" HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: "
+                 b"application/json\r\nContent-Length: 1000000\r\n\r\n")
+    closed, got = trickle(sock, 8.0)
+    sock.close()
+    assert got.startswith(b"HTTP/1.1 200 " if path.startswith("GET") else b"HTTP/1.1 413 "), got
+    assert closed is not None and closed < 5.0, (closed, got[:200])
+    # a body that stays under the size, too slow: the body deadline, then the same
+    sock = connect(client.base)
+    sock.sendall(b"POST /api/sessions HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: "
+                 b"application/json\r\nContent-Length: 60000\r\n\r\n")
+    closed, got = trickle(sock, 8.0)
+    sock.close()
+    assert got.startswith(b"HTTP/1.1 408 "), got
+    assert closed is not None and closed < 5.0, (closed, got[:200])
+    assert client.get("/api/config")[0] == 200
+    # a body that does come in full after the reply keeps the connection for the next
+    sock = connect(client.base)
+    sock.sendall(b"GET /api/config HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 5\r\n\r\n")
+    assert response(sock).startswith(b"HTTP/1.1 200 ")
+    time.sleep(0.2)
+    sock.sendall(b"hello" + b"GET /api/config HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+    assert response(sock).startswith(b"HTTP/1.1 200 ")
+    closed, _ = closed_by_server(sock, 8.0)  # then idle: closed at the deadlines
+    sock.close()
+    assert closed

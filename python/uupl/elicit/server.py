@@ -9,6 +9,8 @@ connections after :data:`KEEP_ALIVE` seconds. What it leaves open, and
   connection (a client that sends nothing is closed then) or, on a kept-alive one, from
   a request's first byte, to its last header line; then ``408`` and the connection
   closed;
+* a deadline on a body the app does not read (a GET's, or one answered early):
+  :data:`KEEP_ALIVE` seconds after the reply, then the connection is closed;
 * a cap on open connections per process (:func:`connection_cap`: at most
   :data:`MAX_CONNECTIONS`, and well inside the file-descriptor limit): a connection
   beyond it first closes the longest idle one (silent, or kept alive between requests),
@@ -133,6 +135,7 @@ class DeadlineH11Protocol(H11Protocol):
     (see the module)."""
 
     _header_timer: Any = None
+    _linger_timer: Any = None
     #: Since when the connection has had no request in progress (loop time).
     idle_since = 0.0
     #: Whether the connection has sent any byte.
@@ -178,17 +181,38 @@ class DeadlineH11Protocol(H11Protocol):
         elif not waiting and self._header_timer is not None:
             self._header_timer.cancel()
             self._header_timer = None
+        if self._linger_timer is not None and self.conn.their_state is not h11.SEND_BODY:
+            # the unread body is in, and the next request may follow: from here it has
+            # the header deadline, as from accept
+            self._linger_timer.cancel()
+            self._linger_timer = None
+            if self._header_timer is None:
+                self._header_timer = self.loop.call_later(HEADER_TIMEOUT, self._headers_late)
 
     def on_response_complete(self) -> None:
-        """Marks the connection idle from now on."""
+        """Marks the connection idle from now on; if the request's body is still coming
+        (a body the app did not read: a GET's, or one answered early), gives the rest
+        :data:`KEEP_ALIVE` seconds and then closes the connection (each byte of it stops
+        uvicorn's keep-alive timer, and a connection in a request is never idle for the
+        cap, so a trickle held it open for good)."""
         self.idle_since = self.loop.time()
         super().on_response_complete()
+        if (self.conn.their_state is h11.SEND_BODY and not self.transport.is_closing()
+                and self._linger_timer is None):
+            self._linger_timer = self.loop.call_later(KEEP_ALIVE, self._body_late)
+
+    def _body_late(self) -> None:
+        self._linger_timer = None
+        if self.conn.their_state is h11.SEND_BODY and not self.transport.is_closing():
+            self.transport.close()
 
     def connection_lost(self, exc: Exception | None) -> None:
-        """Stops the deadline with the connection."""
-        if self._header_timer is not None:
-            self._header_timer.cancel()
-            self._header_timer = None
+        """Stops the deadlines with the connection."""
+        for name in ("_header_timer", "_linger_timer"):
+            timer = getattr(self, name)
+            if timer is not None:
+                timer.cancel()
+                setattr(self, name, None)
         super().connection_lost(exc)
 
     def _headers_late(self) -> None:

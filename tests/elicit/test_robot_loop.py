@@ -249,3 +249,28 @@ def test_the_robot_waits_for_the_participants_consent(serve: Any) -> None:
     assert client.post(f"/api/sessions/{token}/consent", {})[0] == 200
     assert [(j["session"], j["query"]) for j in bot.pending(0)] == [("r1-1", q)]
     bot.performed("r1-1", q, "a")
+
+
+def test_waiting_robot_requests_hold_no_worker_thread(serve: Any) -> None:
+    """Regression: ``GET /api/robot/pending?wait=S`` slept in a worker thread of the
+    server's pool (40), so 40 waiting requests (a controller that gives up on its
+    requests early and asks again leaves them waiting on the server) stopped every
+    participant's request until they ended. Now the wait is on the event loop."""
+    client, bot, _ = start(serve)
+    store = client.app.state.elicit.store
+    status, st = client.post("/api/sessions", {"participant": "r2"})
+    for job in bot.pending(0):  # nothing left to hand out: every poll waits
+        for side in ("a", "b"):
+            bot.performed(job["session"], job["query"], side)
+    assert bot.pending(0) == []
+    threads = [threading.Thread(target=lambda: RobotClient(
+        client.base, store.robot_token(), timeout=30).pending(3.0)) for _ in range(45)]
+    for t in threads:
+        t.start()
+    time.sleep(0.5)
+    t0 = time.monotonic()
+    assert client.get("/api/config")[0] == 200
+    took = time.monotonic() - t0
+    for t in threads:
+        t.join(30)
+    assert took < 1.5, took

@@ -356,6 +356,28 @@ class Then:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+@dataclass
+class Poll:
+    """A handler's result: a long poll, ``fetch()`` (in a worker thread) until it returns
+    something or ``wait`` seconds pass, sleeping between tries on the event loop, so a
+    waiting request holds no worker thread; the reply is ``{key: what fetch returned}``."""
+
+    fetch: Callable[[], list[Any]]
+    wait: float
+    key: str
+    every: float = 0.2
+
+    async def run(self) -> dict[str, Any]:
+        """The poll's reply."""
+        end = asyncio.get_running_loop().time() + self.wait
+        while True:
+            got = await run_in_threadpool(self.fetch)
+            left = end - asyncio.get_running_loop().time()
+            if got or left <= 0:
+                return {self.key: got}
+            await asyncio.sleep(min(self.every, left))
+
+
 class ElicitApp:
     """The routes of one study over one repository (see the module's docstring)."""
 
@@ -507,6 +529,8 @@ class ElicitApp:
                     self.check_robot(request)
                 result = await run_in_threadpool(handler, dict(request.path_params), body,
                                                  dict(request.query_params))
+                if isinstance(result, Poll):
+                    result = await result.run()
                 if raw or isinstance(result, Response):
                     return result  # type: ignore[no-any-return]
                 if isinstance(result, Then):
@@ -670,7 +694,8 @@ class ElicitApp:
                       q: dict[str, str]) -> Any:
         if self.study.robot is None:
             raise NotFoundError("this study has no robot ([robot] in the study file)")
-        return {"pending": robot.poll(self._robot_jobs, robot.wait_seconds(q.get("wait", 0)))}
+        # the wait is on the event loop: a waiting robot holds no worker thread
+        return Poll(self._robot_jobs, robot.wait_seconds(q.get("wait", 0)), "pending")
 
     def robot_performed(self, p: dict[str, Any], body: dict[str, Any],
                         q: dict[str, str]) -> Any:

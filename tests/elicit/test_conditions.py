@@ -152,6 +152,29 @@ def test_questions_check_their_answers() -> None:
         check_response(text, "hello!")
 
 
+def test_an_integer_too_large_for_a_float_is_refused_not_a_crash() -> None:
+    """Regression: JSON integers have no limit on digits, and ``math.isfinite`` of one
+    beyond a float's range raised OverflowError (a 500 from ``POST .../responses``)."""
+    for q in (Question("n", "age", kind="number").public(),
+              Question("n2", "age", kind="number", integer=True).public(),
+              Question("r", "rate").public()):
+        for bad in (10**400, -(10**400)):
+            with pytest.raises(InvalidAnswerError, match="takes a number"):
+                check_response(q, bad)
+    # a large integer a float holds is still a number
+    assert check_response(Question("n", "big", kind="number").public(), 10**300) == 10**300
+
+
+def test_a_text_answer_that_is_not_text_is_refused() -> None:
+    """Regression: the terminal reads undecodable bytes as lone surrogates ("\\udcff");
+    stored as a text answer, one made every study export fail."""
+    text = Question("t", "say", kind="text").public()
+    assert check_response(text, "caf\u00e9 \U0001f600") == "caf\u00e9 \U0001f600"
+    for bad in ("caf\udce9", "\ud800", "x\udfff"):
+        with pytest.raises(InvalidAnswerError, match="'t': the answer is not valid text"):
+            check_response(text, bad)
+
+
 @pytest.mark.parametrize(("edit", "message"), [
     ('[[conditions]]\nnmae = "X"\n', "unknown key 'conditions\\[2\\].nmae'"),
     ('[[conditions]]\nanswers = "levels"\n', "conditions\\[2\\] needs a name"),
@@ -169,6 +192,12 @@ def test_questions_check_their_answers() -> None:
     ('[[questions]]\nid = "q"\ntext = "t"\nkind = "choice"\noptions = ["one"]\n',
      "at least two distinct"),
     ('[[questions]]\nid = "q"\ntext = "t"\nmin = 5\nmax = 2\n', "min < max"),
+    # regression: inf made int() raise OverflowError, nan passed every comparison
+    ('[[questions]]\nid = "q"\ntext = "t"\nmin = inf\n', "min must be a finite number"),
+    ('[[questions]]\nid = "q"\ntext = "t"\nkind = "number"\nmax = nan\n',
+     "max must be a finite number"),
+    ('[[questions]]\nid = "q"\ntext = "t"\nkind = "number"\nmin = -inf\n',
+     "min must be a finite number"),
     ('[[questions]]\nid = "q"\ntext = "t"\nwhen = "start"\nshow = "learned"\n',
      "needs a page after a trial"),
 ])

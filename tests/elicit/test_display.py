@@ -107,12 +107,49 @@ def test_a_study_checks_its_stimuli_when_loaded(tmp_path: Path) -> None:
     bad = '[stimulus]\nkind = "audio"\nsrc = "clips/{colour}.wav"\n'
     with pytest.raises(StudyFileError, match="'colour'.*fields: speed, gaze"):
         load_study(study_folder(tmp_path / "d", bad))
+    # regression: an attribute or index of a field raised AttributeError / TypeError
+    for k, field in enumerate(("{speed.foo}", "{index[0]}", "{index.real.x}")):
+        (tmp_path / f"d{k}").mkdir()
+        bad = f'[stimulus]\nkind = "audio"\nsrc = "clips/{field}.wav"\n'
+        with pytest.raises(StudyFileError, match="stimulus template.*fields: speed, gaze"):
+            load_study(study_folder(tmp_path / f"d{k}", bad))
     (tmp_path / "e").mkdir()
     with pytest.raises(StudyFileError, match="no feature 'sped'"):
         load_study(study_folder(tmp_path / "e", '[[features]]\nname = "sped"\n'))
     (tmp_path / "f").mkdir()
     with pytest.raises(StudyFileError, match="unknown key 'stimulus.srcs'"):
         load_study(study_folder(tmp_path / "f", '[stimulus]\nkind = "audio"\nsrcs = "x"\n'))
+
+
+def test_a_box_study_checks_its_stimulus_type_when_loaded(tmp_path: Path) -> None:
+    """Regression: a box's template was checked for its folder only, so a study whose
+    template has no file type of its kind loaded, and then every stimulus request
+    failed."""
+    (tmp_path / "clips").mkdir()
+    text = ('title = "t"\n[task]\nbuiltin = "tabletop"\n[session]\ncalibration = "skip"\n'
+            '[stimulus]\nkind = "video"\nsrc = "clips/{index}%s"\n')
+    for suffix, ok in ((".webm", True), (".WEBM", True), ("", False), (".wav", False)):
+        path = tmp_path / "study.toml"
+        path.write_text(text % suffix, encoding="utf-8")
+        if ok:
+            assert load_study(path).display is not None
+        else:
+            with pytest.raises(StudyFileError, match="a video must be one of .mp4"):
+                load_study(path)
+
+
+@pytest.mark.parametrize("name", ["index", "item"])
+def test_a_feature_named_like_a_template_field_is_refused(tmp_path: Path, name: str) -> None:
+    """Regression: a feature named ``index`` or ``item`` was hidden by the template field
+    of that name, so ``src = "clips/{index}.webm"`` gave every option of a box the same
+    file (``clips/-1.webm``): participants compared two copies of one video."""
+    (tmp_path / "clips").mkdir()
+    path = tmp_path / "study.toml"
+    path.write_text(f'title = "t"\n[task]\nbounds = "0:3,0:1"\nnames = "{name},care"\n'
+                    '[session]\ncalibration = "skip"\n[stimulus]\nkind = "video"\n'
+                    f'src = "clips/{{{name}}}.webm"\n', encoding="utf-8")
+    with pytest.raises(StudyFileError, match=f"a feature named '{name}' is hidden"):
+        load_study(path)
 
 
 def run_state(tmp_path: Path, stimulus: str, hidden: bool = False) -> tuple[Any, Any]:

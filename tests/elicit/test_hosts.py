@@ -170,3 +170,97 @@ def test_answers_on_two_hosts(two_hosts: Any, store: Any) -> None:
     answered = [r for r in store.queries(sid) if r.choice is not None]
     assert st["phase"] == "done" and len(answered) == 4
     assert len({r.idx for r in answered}) == 4
+
+
+def test_consent_racing_a_decline_on_another_host(two_hosts: Any, store: Any) -> None:
+    """ "I agree" to host A, "I do not agree" to host B, at once: one of them is
+    acknowledged, the other is a 409, and the session is either consented or declined,
+    never both (the consent after a decline was recorded, and the declined session then
+    took answers)."""
+    a, b = two_hosts(SessionConfig(queries=2, calibration="skip"), consent="Agree?")
+    for trial in range(8):
+        status, st = a.post("/api/sessions", {"participant": f"d{trial}"})
+        assert status == 200, st
+        token = st["token"]
+        (sa, ra), (sb, rb) = at_once((a, f"/api/sessions/{token}/consent", {}),
+                                     (b, f"/api/sessions/{token}/decline", {}))
+        assert sorted((sa, sb)) == [200, 409], (ra, rb)
+        row = store.session(st["session"])
+        assert (row.phase == "declined") == (sb == 200), (sa, sb, row.phase)
+        assert (row.consented_at is not None) == (sa == 200)
+
+
+def test_a_questions_page_answered_on_two_hosts(two_hosts: Any, store: Any) -> None:
+    """The same questions page answered differently on both hosts at once: one set of
+    answers is stored, the other is a 409."""
+    from uupl.elicit.plan import Condition, Design, Question
+
+    design = Design((Condition("A"),), trials=1,
+                    questions=(Question("age", "Your age", kind="number", when="start"),))
+    a, b = two_hosts(SessionConfig(queries=2, calibration="skip"), design=design,
+                     file_hash="h", version="1")
+    for trial in range(6):
+        status, st = a.post("/api/sessions", {"participant": f"p{trial}"})
+        assert status == 200 and st["phase"] == "questions", st
+        path = f"/api/sessions/{st['token']}/responses"
+        (sa, ra), (sb, rb) = at_once((a, path, {"step": 0, "answers": {"age": 30}}),
+                                     (b, path, {"step": 0, "answers": {"age": 40}}))
+        assert sorted((sa, sb)) == [200, 409], (ra, rb)
+        [stored] = store.responses(st["session"])
+        assert stored.value == (30 if sa == 200 else 40)
+
+
+def test_the_same_answer_on_two_hosts_at_once_is_stored_once(two_hosts: Any,
+                                                             store: Any) -> None:
+    """The same answer (a double click, a retried request) to both hosts at once: both
+    are acknowledged, it is stored once, and the session asks the same next query on
+    both."""
+    a, b = two_hosts(SessionConfig(queries=3, calibration="skip"))
+    status, st = a.post("/api/sessions", {"participant": "s1"})
+    token, sid = st["token"], st["session"]
+    ans = f"/api/sessions/{token}/answers"
+    while st["phase"] == "learning":
+        q = st["pending"]["index"]
+        body = {"query": q, "choice": "b", "level": 2}
+        (sa, ra), (sb, rb) = at_once((a, ans, body), (b, ans, body))
+        assert sa == sb == 200, (ra, rb)
+        assert [r.choice for r in store.queries(sid) if r.idx == q] == ["b"]
+        st_a = ready(a, a.get(f"/api/sessions/{token}")[1] | {"token": token})
+        st_b = ready(b, b.get(f"/api/sessions/{token}")[1] | {"token": token})
+        assert st_a["pending"] == st_b["pending"] and st_a["phase"] == st_b["phase"]
+        st = st_a
+    assert st["phase"] == "done"
+    assert sorted(r.idx for r in store.queries(sid)) == [0, 1, 2]
+
+
+def test_an_answer_racing_a_replay_on_two_hosts(two_hosts: Any, store: Any) -> None:
+    """A robot study: the answer to host A, "Show both again" to host B, at once. Either
+    the answer is stored (the replay then changes nothing) or the replay is (the answer is
+    a 409 ``robot_pending``); an answered query always has both options performed."""
+    from uupl.elicit.robot import RobotSettings
+
+    a, b = two_hosts(SessionConfig(queries=8, calibration="skip"), robot=RobotSettings())
+    bot = {"Authorization": f"Bearer {store.robot_token()}"}
+    status, st = a.post("/api/sessions", {"participant": "s1"})
+    token, sid = st["token"], st["session"]
+    while st["phase"] == "learning":
+        q = st["pending"]["index"]
+        for side in ("a", "b"):
+            assert a.post(f"/api/robot/sessions/{sid}/queries/{q}/performed",
+                          {"option": side}, headers=bot)[0] == 200
+        (sa, ra), (sb, rb) = at_once(
+            (a, f"/api/sessions/{token}/answers", {"query": q, "choice": "a", "level": 3}),
+            (b, f"/api/sessions/{token}/replay", {"query": q}))
+        [row] = [r for r in store.queries(sid) if r.idx == q]
+        if sa == 200:
+            assert row.choice == "a" and row.performed_a_at and row.performed_b_at, row
+        else:
+            assert sa == 409 and ra["error"]["code"] == "robot_pending", ra
+            assert sb == 200 and row.choice is None and row.replays == 1, (rb, row)
+            for side in ("a", "b"):
+                a.post(f"/api/robot/sessions/{sid}/queries/{q}/performed",
+                       {"option": side}, headers=bot)
+            assert a.post(f"/api/sessions/{token}/answers",
+                          {"query": q, "choice": "a", "level": 3})[0] == 200
+        st = ready(a, a.get(f"/api/sessions/{token}")[1] | {"token": token})
+    assert all(r.performed_a_at and r.performed_b_at for r in store.queries(sid))

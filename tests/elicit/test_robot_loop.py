@@ -155,3 +155,122 @@ def test_the_robot_gets_a_typed_options_values_hidden_ones_too(serve: Any) -> No
         assert v["voice"] in ("calm", "cheerful", "curt") and isinstance(v["gaze"], bool)
         assert 0.2 <= v["speed"] <= 1.5
         assert job[side]["x"][2] == ("calm", "cheerful", "curt").index(v["voice"])
+
+
+def test_a_replay_between_the_robot_check_and_the_commit_stores_no_answer(
+        serve: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Regression: the answer checked "the robot performed both" on a read, then stored
+    in a separate statement; a "Show both again" landing in between (another host, say)
+    left an answered query whose performances were reset, so the record said it was
+    answered before the robot showed it. Now the check is part of the storing statement:
+    the answer is a 409 ``robot_pending`` and the replay stands."""
+    client, bot, st = start(serve)
+    token, q = st["token"], st["pending"]["index"]
+    for side in ("a", "b"):
+        bot.performed("r1-1", q, side)
+    store = client.app.state.elicit.store
+    real = store.answer_query
+
+    def replay_first(*args: Any, **kwargs: Any) -> Any:
+        store.request_replay("r1-1", q)  # the other host's "Show both again"
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(store, "answer_query", replay_first)
+    status, body = client.post(f"/api/sessions/{token}/answers",
+                               {"query": q, "choice": "a", "level": 1})
+    assert status == 409 and body["error"]["code"] == "robot_pending", body
+    [row] = [r for r in store.queries("r1-1") if r.idx == q]
+    assert row.choice is None and row.replays == 1
+    assert row.performed_a_at is None and row.performed_b_at is None
+
+
+def test_a_report_sent_twice_or_out_of_order(serve: Any) -> None:
+    """Regression: a second report of an option (a retried request, a second robot)
+    moved its time, so option A could be stored as performed after B; B before A was
+    taken although the page said the robot was showing A. Now the first report's time is
+    kept and B before A is a 409 ``robot_order`` that changes nothing."""
+    client, bot, st = start(serve)
+    q = st["pending"]["index"]
+    store = client.app.state.elicit.store
+
+    def row() -> Any:
+        return next(r for r in store.queries("r1-1") if r.idx == q)
+
+    with pytest.raises(RobotClientError, match="409.*option A"):
+        bot.performed("r1-1", q, "b")
+    assert row().performed_a_at is None and row().performed_b_at is None
+    bot.performed("r1-1", q, "a")
+    first = row().performed_a_at
+    time.sleep(0.01)
+    bot.performed("r1-1", q, "a")
+    assert row().performed_a_at == first
+    bot.performed("r1-1", q, "b")
+    b_at = row().performed_b_at
+    time.sleep(0.01)
+    bot.performed("r1-1", q, "a")
+    bot.performed("r1-1", q, "b")
+    assert (row().performed_a_at, row().performed_b_at) == (first, b_at)
+    assert first <= b_at  # type: ignore[operator]
+
+
+def test_a_report_for_a_declined_session_is_refused(serve: Any) -> None:
+    """Regression: a declined session keeps its pending query, and a robot's report of
+    it was taken (200) although nothing will ever answer it. Now it is a 409, as for an
+    answered query, and nothing is stored."""
+    client = serve(config=SessionConfig(queries=3, calibration="skip"),
+                   robot=RobotSettings(), consent="Do you agree?")
+    bot = RobotClient(client.base, client.app.state.elicit.store.robot_token(), timeout=30)
+    st = client.ready("/api/sessions", client.post("/api/sessions", {"participant": "r1"})[1])
+    token, q = st["token"], st["pending"]["index"]
+    assert client.post(f"/api/sessions/{token}/decline", {})[1]["phase"] == "declined"
+    with pytest.raises(RobotClientError, match="409"):
+        bot.performed("r1-1", q, "a")
+    [row] = client.app.state.elicit.store.queries("r1-1")
+    assert row.performed_a_at is None
+    assert bot.pending(0) == []
+
+
+def test_the_robot_waits_for_the_participants_consent(serve: Any) -> None:
+    """Regression: the first query is prepared while the consent text is still on the
+    page, and the robot was handed it and its reports were taken: the robot performed in
+    front of a person who had not agreed, and the answer was then open at once. Now a
+    session that needs consent gives the robot nothing until the participant agrees (a
+    report before is a 409 ``consent_required``)."""
+    client = serve(config=SessionConfig(queries=3, calibration="skip"),
+                   robot=RobotSettings(), consent="Do you agree?")
+    bot = RobotClient(client.base, client.app.state.elicit.store.robot_token(), timeout=30)
+    st = client.ready("/api/sessions", client.post("/api/sessions", {"participant": "r1"})[1])
+    token, q = st["token"], st["pending"]["index"]
+    assert bot.pending(0) == []
+    with pytest.raises(RobotClientError, match="409.*consent"):
+        bot.performed("r1-1", q, "a")
+    [row] = client.app.state.elicit.store.queries("r1-1")
+    assert row.performed_a_at is None
+    assert client.post(f"/api/sessions/{token}/consent", {})[0] == 200
+    assert [(j["session"], j["query"]) for j in bot.pending(0)] == [("r1-1", q)]
+    bot.performed("r1-1", q, "a")
+
+
+def test_waiting_robot_requests_hold_no_worker_thread(serve: Any) -> None:
+    """Regression: ``GET /api/robot/pending?wait=S`` slept in a worker thread of the
+    server's pool (40), so 40 waiting requests (a controller that gives up on its
+    requests early and asks again leaves them waiting on the server) stopped every
+    participant's request until they ended. Now the wait is on the event loop."""
+    client, bot, _ = start(serve)
+    store = client.app.state.elicit.store
+    status, st = client.post("/api/sessions", {"participant": "r2"})
+    for job in bot.pending(0):  # nothing left to hand out: every poll waits
+        for side in ("a", "b"):
+            bot.performed(job["session"], job["query"], side)
+    assert bot.pending(0) == []
+    threads = [threading.Thread(target=lambda: RobotClient(
+        client.base, store.robot_token(), timeout=30).pending(3.0)) for _ in range(45)]
+    for t in threads:
+        t.start()
+    time.sleep(0.5)
+    t0 = time.monotonic()
+    assert client.get("/api/config")[0] == 200
+    took = time.monotonic() - t0
+    for t in threads:
+        t.join(30)
+    assert took < 1.5, took

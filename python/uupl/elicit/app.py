@@ -92,6 +92,7 @@ from uupl.elicit.errors import (
     NotFoundError,
     NotWatchedError,
     QueryNotAskedError,
+    RobotOrderError,
     RobotPendingError,
     SchemaError,
     SessionExistsError,
@@ -196,6 +197,7 @@ HTTP_STATUS: dict[type[ElicitError], int] = {
     CrossSiteError: 403,
     AdminAuthError: 401,
     RobotAuthError: 401,
+    RobotOrderError: 409,
     RobotPendingError: 409,
     NotWatchedError: 409,
     RequestTimeoutError: 408,
@@ -354,6 +356,28 @@ class Then:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+@dataclass
+class Poll:
+    """A handler's result: a long poll, ``fetch()`` (in a worker thread) until it returns
+    something or ``wait`` seconds pass, sleeping between tries on the event loop, so a
+    waiting request holds no worker thread; the reply is ``{key: what fetch returned}``."""
+
+    fetch: Callable[[], list[Any]]
+    wait: float
+    key: str
+    every: float = 0.2
+
+    async def run(self) -> dict[str, Any]:
+        """The poll's reply."""
+        end = asyncio.get_running_loop().time() + self.wait
+        while True:
+            got = await run_in_threadpool(self.fetch)
+            left = end - asyncio.get_running_loop().time()
+            if got or left <= 0:
+                return {self.key: got}
+            await asyncio.sleep(min(self.every, left))
+
+
 class ElicitApp:
     """The routes of one study over one repository (see the module's docstring)."""
 
@@ -478,6 +502,11 @@ class ElicitApp:
             raise BadRequestError("request body is not valid JSON") from None
         if not isinstance(data, dict):
             raise BadRequestError("request body must be a JSON object")
+        try:  # a lone surrogate ("\\ud800") is valid JSON but no text: no file could hold it
+            json.dumps(data, ensure_ascii=False).encode("utf-8")
+        except UnicodeEncodeError:
+            raise BadRequestError("request body holds a lone surrogate escape (\\ud800 .. "
+                                  "\\udfff without its pair), which is not text") from None
         return data
 
     # ------------------------------------------------------------------ plumbing
@@ -500,6 +529,8 @@ class ElicitApp:
                     self.check_robot(request)
                 result = await run_in_threadpool(handler, dict(request.path_params), body,
                                                  dict(request.query_params))
+                if isinstance(result, Poll):
+                    result = await result.run()
                 if raw or isinstance(result, Response):
                     return result  # type: ignore[no-any-return]
                 if isinstance(result, Then):
@@ -644,7 +675,8 @@ class ElicitApp:
 
     def _robot_jobs(self) -> list[dict[str, Any]]:
         jobs = []
-        for sid, query in self.store.robot_pending():
+        # nothing is performed in front of a person who has not agreed to the study
+        for sid, query in self.store.robot_pending(consented=self.manager.needs_consent):
             s = self.manager.get(sid, recover=False)
             late = s._robot_state(query)["late"]
             if late:
@@ -662,7 +694,8 @@ class ElicitApp:
                       q: dict[str, str]) -> Any:
         if self.study.robot is None:
             raise NotFoundError("this study has no robot ([robot] in the study file)")
-        return {"pending": robot.poll(self._robot_jobs, robot.wait_seconds(q.get("wait", 0)))}
+        # the wait is on the event loop: a waiting robot holds no worker thread
+        return Poll(self._robot_jobs, robot.wait_seconds(q.get("wait", 0)), "pending")
 
     def robot_performed(self, p: dict[str, Any], body: dict[str, Any],
                         q: dict[str, str]) -> Any:
@@ -678,6 +711,7 @@ class ElicitApp:
         if not 0 <= index <= MAX_INDEX:  # no query, and more than the database binds
             raise NotFoundError(f"no query {p['query'][:20]!r}")
         s = self.manager.get(p["sid"], recover=False)
+        s.check_consent()
         if not self.store.mark_performed(s.id, index, str(option)):
             raise AlreadyAnsweredError(f"query {index} of session {s.id} is not waiting "
                                        "(answered, or not asked)")
@@ -688,6 +722,8 @@ class ElicitApp:
         if not isinstance(excluded, bool):
             raise BadRequestError(f"excluded must be true or false, got {excluded!r}")
         self.store.set_excluded(p["sid"], excluded)
+        if self.manager.populations is not None:  # a snapshot without it may be due
+            self.manager.populations.poke()
         return {"session": p["sid"], "excluded": excluded}
 
     def learned_map(self, p: dict[str, Any], body: dict[str, Any], q: dict[str, str]) -> Any:

@@ -207,7 +207,8 @@ class Display:
             fields = {k: _Escaped(v) for k, v in fields.items()}
         try:
             return template.format(**fields)
-        except (KeyError, IndexError, ValueError) as e:
+        except (KeyError, IndexError, ValueError, AttributeError, TypeError) as e:
+            # AttributeError, TypeError: "{x.foo}", "{x[0]}" (a field is a plain name)
             known = ", ".join(self.values(task, x, item))
             raise ElicitError(f"stimulus template {template[:60]!r}: {e} (fields: "
                               f"{known})") from None
@@ -239,6 +240,12 @@ class Display:
         if s.kind == "trajectory":
             _check_behaviours(task)
             return
+        taken = sorted(set(task.feature_names) & {"index", "item"})
+        if taken:  # its template field would be the option's index or item, not its value
+            raise ElicitError(f"stimulus: a feature named {taken[0]!r} is hidden by the "
+                              f"template field {{{taken[0]}}} (the option's "
+                              f"{'item number' if taken[0] == 'index' else 'item name'}); "
+                              "rename the feature")
         if task.items:
             for k, it in enumerate(task.items):
                 try:
@@ -271,6 +278,10 @@ class Display:
         rel = self.fill(s.src, task, centre, None)
         folder = (self.folder / rel).parent
         confined(self.folder, str(Path(rel).parent / "_"), s.kind, must_exist=False)
+        types = STIMULUS_TYPES[s.kind]
+        if Path(rel).suffix.lower() not in types:  # else every request for a file fails
+            raise ElicitError(f"stimulus {rel[:80]!r}: a {s.kind} must be one of "
+                              f"{', '.join(types)}")
         if not folder.is_dir():
             raise ElicitError(f"stimulus: the folder of {rel!r} ({folder}) does not exist")
 

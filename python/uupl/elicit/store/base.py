@@ -71,6 +71,8 @@ from uupl.elicit.errors import (
     BadRequestError,
     ElicitError,
     QueryNotAskedError,
+    RobotOrderError,
+    RobotPendingError,
     SchemaError,
     SessionExistsError,
     UnknownSessionError,
@@ -491,11 +493,12 @@ class Store:
             return _unfinished(c, participant, task_spec)
 
     def consent(self, session_id: str) -> bool:
-        """Records the participant's consent once (the first time wins); returns whether
-        this call recorded it."""
+        """Records the participant's consent once (the first time wins; never in a
+        session they declined: a "no" is final); returns whether this call recorded it."""
         with self.write() as c:
             return int(c.execute("UPDATE sessions SET consented_at = ? WHERE id = ? AND "
-                                 "consented_at IS NULL", (now(), session_id)).rowcount) == 1
+                                 "consented_at IS NULL AND phase <> 'declined'",
+                                 (now(), session_id)).rowcount) == 1
 
     def begin_calibration(self, session_id: str) -> bool:
         """``calibration-choice`` -> ``calibration`` (the wizard), in one conditional
@@ -648,17 +651,22 @@ class Store:
                 " q.session_id = ? AND q.choice IS NULL)",
                 (now(), json.dumps(result), session_id, session_id)).rowcount) == 1
 
-    def answer_query(self, session_id: str, idx: int, choice: str, level: int | None) -> bool:
+    def answer_query(self, session_id: str, idx: int, choice: str, level: int | None,
+                     performed: bool = False) -> bool:
         """Stores the answer to query ``idx`` in one conditional statement; returns
         ``True`` if stored, ``False`` if the query has this answer already (the same answer
         sent again, its reply lost: stored once, fine). :class:`QueryNotAskedError` if it
         was not asked, :class:`AlreadyAnsweredError` if it has another answer (nothing
-        changes). A query is pending only while its session is learning (a session ends
-        only with none pending), so the statement needs no phase check."""
+        changes). With ``performed`` (a study whose robot is required), the same statement
+        needs both options performed (:class:`RobotPendingError` if not, e.g. after a
+        replay asked for on another host since the caller looked). A query is pending only
+        while its session is learning (a session ends only with none pending), so the
+        statement needs no phase check."""
+        robot = " AND performed_a_at IS NOT NULL AND performed_b_at IS NOT NULL"
         with self.write() as c:
             done = c.execute(
                 "UPDATE queries SET choice = ?, level = ?, answered_at = ? WHERE session_id = ?"
-                " AND idx = ? AND choice IS NULL",
+                " AND idx = ? AND choice IS NULL" + (robot if performed else ""),
                 (choice, level, now(), session_id, idx)).rowcount
         if done == 1:
             return True
@@ -667,6 +675,8 @@ class Store:
                             "idx = ?", (session_id, idx)).fetchone()
         if row is None:
             raise QueryNotAskedError(f"query {idx} was not asked in session {session_id}")
+        if row["choice"] is None:  # pending: only the robot's condition held it back
+            raise RobotPendingError("wait until the robot has shown both options")
         if (row["choice"], row["level"]) == (choice, level):
             return False
         raise AlreadyAnsweredError(f"query {idx} of session {session_id} already has "
@@ -682,15 +692,17 @@ class Store:
             row = c.execute("SELECT value FROM meta WHERE key = 'robot_token'").fetchone()
         return str(row["value"])
 
-    def robot_pending(self) -> list[tuple[str, QueryRecord]]:
-        """Every pending query (of a learning session) whose options a robot has not
-        both performed since it was shown or a replay was asked for, oldest first."""
+    def robot_pending(self, consented: bool = False) -> list[tuple[str, QueryRecord]]:
+        """Every pending query (of a learning session; with ``consented``, only of a
+        session whose participant agreed) whose options a robot has not both performed
+        since it was shown or a replay was asked for, oldest first."""
         with self.connect() as c:
             rows = c.execute(
                 "SELECT q.session_id AS sid, q.idx AS idx FROM queries q JOIN sessions s ON"
                 " s.id = q.session_id WHERE q.choice IS NULL AND s.phase = 'learning' AND"
                 " (q.performed_a_at IS NULL OR q.performed_b_at IS NULL)"
-                " ORDER BY q.shown_at, q.session_id").fetchall()
+                + (" AND s.consented_at IS NOT NULL" if consented else "")
+                + " ORDER BY q.shown_at, q.session_id").fetchall()
         out = []
         for r in rows:
             q = next((q for q in self.queries(str(r["sid"])) if q.idx == int(r["idx"])), None)
@@ -700,13 +712,29 @@ class Store:
 
     def mark_performed(self, session_id: str, idx: int, side: str) -> bool:
         """Records that a robot performed option ``side`` (``"a"`` or ``"b"``) of pending
-        query ``idx``; returns whether the query was pending (``False``: answered, or not
-        asked)."""
+        query ``idx`` of a learning session (the first report's time is kept, until a
+        replay clears both); returns whether the query was pending (``False``: answered,
+        not asked, or its session ended). Option B before A is :class:`RobotOrderError`
+        and changes nothing."""
         col = {"a": "performed_a_at", "b": "performed_b_at"}[side]
+        order = " AND performed_a_at IS NOT NULL" if side == "b" else ""
         with self.write() as c:
-            return int(c.execute(f"UPDATE queries SET {col} = ? WHERE session_id = ? AND"
-                                 " idx = ? AND choice IS NULL",
-                                 (now(), session_id, idx)).rowcount) == 1
+            done = int(c.execute(
+                f"UPDATE queries SET {col} = COALESCE({col}, ?) WHERE session_id = ? AND"
+                " idx = ? AND choice IS NULL" + order + " AND EXISTS (SELECT 1 FROM"
+                " sessions s WHERE s.id = ? AND s.phase = 'learning')",
+                (now(), session_id, idx, session_id)).rowcount) == 1
+        if done or side == "a":
+            return done
+        with self.connect() as c:
+            row = c.execute(
+                "SELECT q.performed_a_at AS a_at FROM queries q JOIN sessions s ON s.id ="
+                " q.session_id WHERE q.session_id = ? AND q.idx = ? AND q.choice IS NULL"
+                " AND s.phase = 'learning'", (session_id, idx)).fetchone()
+        if row is not None and row["a_at"] is None:
+            raise RobotOrderError(f"query {idx} of session {session_id}: report option A "
+                                  "before option B (the page shows A first)")
+        return False
 
     def mark_watched(self, session_id: str, idx: int, side: str) -> bool:
         """Records that the page played option ``side`` (``"a"`` or ``"b"``) of pending
@@ -1044,6 +1072,12 @@ class Store:
             if c.execute("UPDATE sessions SET excluded = ? WHERE id = ?",
                          (int(excluded), check_session_id(session_id))).rowcount != 1:
                 raise UnknownSessionError(f"no session {session_id!r}")
+
+    def excluded_sessions(self) -> set[str]:
+        """The ids of the sessions the experimenter excluded."""
+        with self.connect() as c:
+            return {str(r["id"]) for r in c.execute(
+                "SELECT id FROM sessions WHERE excluded <> 0").fetchall()}
 
     def study_versions(self) -> list[tuple[str | None, str | None, int]]:
         """The ``(version, hash, sessions)`` of every study file sessions were started

@@ -70,6 +70,7 @@ mod points;
 pub mod population;
 pub mod space;
 pub mod stopping;
+mod vexp;
 
 pub use acquisition::{
     expected_best_utility, information_gain, AcquisitionScale, QueryGoal, QueryOptions,

@@ -194,6 +194,57 @@ impl<K: Kernel> PreferenceModel<K> {
         })
     }
 
+    /// [`project_with`](Self::project_with) (with `G`) for the query screening: for a
+    /// kernel of the form `v exp(-sum_i w_i d_i^2)` ([`Kernel::gaussian_weights`]) in a
+    /// pair- or point-space state, each point's kernel and GMM columns take their
+    /// exponentials over the whole column at once ([`crate::vexp`], within 1 ulp of
+    /// libm's); any other kernel or state takes `project_with`.
+    pub(super) fn project_for_scores(&self, xs: &[&[f64]]) -> (Vec<f64>, Mat<f64>, Vec<f64>) {
+        let dim = self.store.dim;
+        let (Some(state), Some(w)) = (&self.state, self.kernel.gaussian_weights(dim)) else {
+            return self.project_with(xs, true);
+        };
+        if self.sparse_factor().is_some() || dim == 0 {
+            return self.project_with(xs, true);
+        }
+        let npts = self.store.len();
+        let store = &self.store.coords[..npts * dim];
+        let weights = &self.mean_weights[..npts];
+        let gmm = self.gmm_terms(dim);
+        let mass = if gmm.is_some() {
+            &self.gmm_mass[..npts]
+        } else {
+            &[][..]
+        };
+        let variance = self.kernel.variance();
+        let mut dens = vec![0.0; mass.len()];
+        let by_axis = by_axis(store, dim);
+        self.project_dense(state, xs, true, |col, kx| {
+            neg_weighted_sq_dists(xs[col], &by_axis, &w, kx);
+            if let Some((s2, _)) = gmm {
+                // the GMM's exponent -r^2 / (2 s^2), r^2 = 2 q in lengthscales
+                for (e, k) in dens.iter_mut().zip(kx.iter()) {
+                    *e = (2.0 * k) / s2;
+                }
+                crate::vexp::exp_in_place(&mut dens);
+            }
+            crate::vexp::exp_in_place(kx);
+            let mut mean = 0.0;
+            for (k, wm) in kx.iter_mut().zip(weights) {
+                *k *= variance;
+                mean += *k * wm;
+            }
+            let g = match gmm {
+                Some((_, norm)) => {
+                    let sum: f64 = mass.iter().zip(&dens).map(|(m, e)| m * e).sum();
+                    1.0 + (norm * sum).min(crate::gmm::MAX_GMM_NORM)
+                }
+                None => 1.0,
+            };
+            (mean, g)
+        })
+    }
+
     /// The dense (pair or point space) half of [`project_with`](Self::project_with):
     /// `fill(col, k_x)` writes the kernel column `k(x_col, stored points)` into `k_x` and
     /// returns `(sum_m k_m w_m, G(x_col))` (`G` = 1 without GMM); the prior mean, `V` and
@@ -593,6 +644,27 @@ mod tests {
             assert!(m
                 .axis_factors(&Points::new(&grid[..100], 2).unwrap(), true)
                 .is_none());
+        }
+    }
+}
+
+/// The coordinates of `points` (`dim` each, one point after another) axis by axis: one
+/// contiguous row of every point's coordinate `i` per axis `i`.
+pub(super) fn by_axis(points: &[f64], dim: usize) -> Vec<Vec<f64>> {
+    (0..dim)
+        .map(|i| points.chunks_exact(dim).map(|p| p[i]).collect())
+        .collect()
+}
+
+/// `out[m] = -sum_i w_i (x_i - p_mi)^2` for each point `p_m` whose coordinates are
+/// `axes[i][m]` ([`by_axis`]): the exponents of a Gaussian kernel's column, summed over
+/// the axes in order (`-(a + b)` as `-a - b`, the same value), a contiguous pass per axis.
+pub(super) fn neg_weighted_sq_dists(x: &[f64], axes: &[Vec<f64>], w: &[f64], out: &mut [f64]) {
+    out.fill(0.0);
+    for ((xi, wi), axis) in x.iter().zip(w).zip(axes) {
+        for (o, p) in out.iter_mut().zip(axis) {
+            let d = xi - p;
+            *o -= wi * d * d;
         }
     }
 }

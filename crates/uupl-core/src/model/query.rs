@@ -137,7 +137,10 @@ impl<K: Kernel> PreferenceModel<K> {
             let ia = slot(a);
             idx.push((ia, slot(b)));
         }
-        let (means, v, gs) = self.project_with(&uniq, true);
+        let (means, v, gs) = self.project_for_scores(&uniq);
+        // a Gaussian kernel's exponentials are taken a column at a time (crate::vexp),
+        // and its k(x, x) is its variance (libm's exp(0) is 1: the same bits)
+        let gauss = self.kernel.gaussian_weights(self.store.dim);
         // unified variances of the points
         let var: Vec<f64> = uniq
             .iter()
@@ -148,7 +151,12 @@ impl<K: Kernel> PreferenceModel<K> {
                 for r in 0..v.nrows() {
                     red += c[r] * c[r];
                 }
-                (self.kernel.eval(x, x) - red).max(0.0) / (gs[i] * gs[i])
+                let kxx = if gauss.is_some() {
+                    self.kernel.variance()
+                } else {
+                    self.kernel.eval(x, x)
+                };
+                (kxx - red).max(0.0) / (gs[i] * gs[i])
             })
             .collect();
         // unified Cov(f_r, f_x) of every reference point and point, up to the factor
@@ -158,10 +166,30 @@ impl<K: Kernel> PreferenceModel<K> {
         let ref_cov = sc.reference.as_ref().map(|r| {
             let cross = linalg::product(r.v.transpose(), v.as_ref());
             let mut w = Mat::<f64>::zeros(r.points.len(), uniq.len());
+            let axes = match gauss {
+                Some(_) => {
+                    let flat: Vec<f64> = r.points.iter().flat_map(|p| p.iter().copied()).collect();
+                    super::predict::by_axis(&flat, self.store.dim)
+                }
+                None => Vec::new(),
+            };
+            let variance = self.kernel.variance();
             for (i, (x, g)) in uniq.iter().zip(&gs).enumerate() {
                 let out = w.col_as_slice_mut(i);
-                for ((o, p), c) in out.iter_mut().zip(&r.points).zip(cross.col_as_slice(i)) {
-                    *o = (self.kernel.eval(p, x) - c) / g;
+                match &gauss {
+                    Some(wts) if !x.is_empty() => {
+                        super::predict::neg_weighted_sq_dists(x, &axes, wts, out);
+                        crate::vexp::exp_in_place(out);
+                        for (o, c) in out.iter_mut().zip(cross.col_as_slice(i)) {
+                            *o = (variance * *o - c) / g;
+                        }
+                    }
+                    _ => {
+                        for ((o, p), c) in out.iter_mut().zip(&r.points).zip(cross.col_as_slice(i))
+                        {
+                            *o = (self.kernel.eval(p, x) - c) / g;
+                        }
+                    }
                 }
             }
             w

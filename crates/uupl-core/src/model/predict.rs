@@ -601,6 +601,27 @@ impl std::hash::Hasher for BitsHash {
     }
 }
 
+/// The coordinates of `points` (`dim` each, one point after another) axis by axis: one
+/// contiguous row of every point's coordinate `i` per axis `i`.
+pub(super) fn by_axis(points: &[f64], dim: usize) -> Vec<Vec<f64>> {
+    (0..dim)
+        .map(|i| points.chunks_exact(dim).map(|p| p[i]).collect())
+        .collect()
+}
+
+/// `out[m] = -sum_i w_i (x_i - p_mi)^2` for each point `p_m` whose coordinates are
+/// `axes[i][m]` ([`by_axis`]): the exponents of a Gaussian kernel's column, summed over
+/// the axes in order (`-(a + b)` as `-a - b`, the same value), a contiguous pass per axis.
+pub(super) fn neg_weighted_sq_dists(x: &[f64], axes: &[Vec<f64>], w: &[f64], out: &mut [f64]) {
+    out.fill(0.0);
+    for ((xi, wi), axis) in x.iter().zip(w).zip(axes) {
+        for (o, p) in out.iter_mut().zip(axis) {
+            let d = xi - p;
+            *o -= wi * d * d;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -644,27 +665,6 @@ mod tests {
             assert!(m
                 .axis_factors(&Points::new(&grid[..100], 2).unwrap(), true)
                 .is_none());
-        }
-    }
-}
-
-/// The coordinates of `points` (`dim` each, one point after another) axis by axis: one
-/// contiguous row of every point's coordinate `i` per axis `i`.
-pub(super) fn by_axis(points: &[f64], dim: usize) -> Vec<Vec<f64>> {
-    (0..dim)
-        .map(|i| points.chunks_exact(dim).map(|p| p[i]).collect())
-        .collect()
-}
-
-/// `out[m] = -sum_i w_i (x_i - p_mi)^2` for each point `p_m` whose coordinates are
-/// `axes[i][m]` ([`by_axis`]): the exponents of a Gaussian kernel's column, summed over
-/// the axes in order (`-(a + b)` as `-a - b`, the same value), a contiguous pass per axis.
-pub(super) fn neg_weighted_sq_dists(x: &[f64], axes: &[Vec<f64>], w: &[f64], out: &mut [f64]) {
-    out.fill(0.0);
-    for ((xi, wi), axis) in x.iter().zip(w).zip(axes) {
-        for (o, p) in out.iter_mut().zip(axis) {
-            let d = xi - p;
-            *o -= wi * d * d;
         }
     }
 }

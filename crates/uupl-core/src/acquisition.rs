@@ -396,6 +396,13 @@ fn default_reference_points() -> usize {
 /// 0.931 with 2048 and 0.940 with 1024, thermal 0.984 both; four `functions.py`
 /// functions, 10 seeds, 0.728 and 0.737).
 pub const DEFAULT_SCREENING_PAIRS: usize = 1024;
+/// Most [`QueryOptions::screening_pairs`]: a query screens `screening_pairs x 2 d`
+/// coordinates, at most [`MAX_CELLS`](crate::MAX_CELLS), so a larger count could never be
+/// used, even in one dimension.
+pub const MAX_SCREENING_PAIRS: usize = crate::MAX_CELLS / 2;
+/// Most [`QueryOptions::reference_points`]: a query projects them on at least 512 rows
+/// (twice the prediction block), at most [`MAX_CELLS`](crate::MAX_CELLS) cells.
+pub const MAX_REFERENCE_POINTS: usize = crate::MAX_CELLS / 512;
 /// Default number of refined starts.
 pub const DEFAULT_REFINE_STARTS: usize = 6;
 /// Default pattern-search sweeps per start.
@@ -428,6 +435,32 @@ impl QueryOptions {
             return Err(crate::UuplError::InvalidParameter {
                 name: "screening_pairs",
                 reason: "must be at least 1".into(),
+            });
+        }
+        // the caps that next_query enforces in one dimension (the least it can be): a
+        // larger count is refused by every query, so it is refused here, with its own
+        // number (a product of it would saturate)
+        if self.screening_pairs > MAX_SCREENING_PAIRS {
+            return Err(crate::UuplError::InvalidParameter {
+                name: "screening_pairs",
+                reason: format!(
+                    "{} is above {MAX_SCREENING_PAIRS}, the most a query screens (its pairs x \
+                     2 coordinates must fit in MAX_CELLS = {})",
+                    self.screening_pairs,
+                    crate::MAX_CELLS
+                ),
+            });
+        }
+        if self.reference_points > MAX_REFERENCE_POINTS {
+            return Err(crate::UuplError::InvalidParameter {
+                name: "reference_points",
+                reason: format!(
+                    "{} is above {MAX_REFERENCE_POINTS}, the most a query uses (its points x \
+                     at least {} rows must fit in MAX_CELLS = {})",
+                    self.reference_points,
+                    crate::MAX_CELLS / MAX_REFERENCE_POINTS,
+                    crate::MAX_CELLS
+                ),
             });
         }
         Ok(())

@@ -146,6 +146,26 @@ pub enum UuplError {
         /// Which values the feature takes, and what was given.
         reason: String,
     },
+    /// A point of an answer outside the model's bounds (a model with bounds and no typed
+    /// space; a space refuses its own with [`UuplError::OutsideSpace`]). Only answers are
+    /// checked: predictions, [`best`](crate::PreferenceModel::best) among candidates and
+    /// the information scores take any finite point.
+    #[error(
+        "{what}: feature {feature} is {value:?}, outside the model's bounds [{lo:?}, {hi:?}] \
+         (answers must lie in the bounds)"
+    )]
+    OutsideBounds {
+        /// Which point (`"winner"`, `"losers[3]"`, ...).
+        what: String,
+        /// The feature's index (0-based).
+        feature: usize,
+        /// The value that was given.
+        value: f64,
+        /// The feature's lower bound.
+        lo: f64,
+        /// The feature's upper bound.
+        hi: f64,
+    },
     /// A value of the wrong kind for its feature: a number for a categorical feature, a
     /// choice for a continuous one, a boolean for a number (the Python bindings raise a
     /// `TypeError`).

@@ -107,7 +107,7 @@ pub use model::{
     SCHEDULED_EP_WORK_LIMIT,
 };
 pub use params::{AnswerNoise, ModelParams, ValidModelParams};
-pub use points::{check_bounds, Points};
+pub use points::{check_bounds, Points, BOUNDS_TOLERANCE_ULPS};
 pub use population::{
     Population, PopulationKernel, PopulationOptions, PopulationReport, PopulationSummary,
 };

@@ -27,6 +27,21 @@ pub fn check_bounds(bounds: &[(f64, f64)]) -> Result<()> {
     Ok(())
 }
 
+/// How many ulps beyond a bound a coordinate of an answer may lie and still be inside: the
+/// rounding of a point computed inside the box (`lo + (hi - lo) * t`, a rescaling of
+/// the user's units) is a few ulps of the box's coordinates.
+pub const BOUNDS_TOLERANCE_ULPS: f64 = 4.0;
+
+/// Whether `x` lies outside `[lo, hi]` by more than the tolerance:
+/// [`BOUNDS_TOLERANCE_ULPS`] times `f64::EPSILON` times the largest of the width
+/// `hi - lo`, `|lo|` and `|hi|` (relative to the width alone, a box far from 0, such as
+/// `[1e6, 1e6 + 1e-9]`, would refuse the rounding of its own points).
+pub(crate) fn outside_bounds(x: f64, (lo, hi): (f64, f64)) -> bool {
+    let scale = (hi - lo).max(lo.abs()).max(hi.abs());
+    let tolerance = BOUNDS_TOLERANCE_ULPS * f64::EPSILON * scale;
+    !(x >= lo - tolerance && x <= hi + tolerance)
+}
+
 /// A borrowed batch of `n` points of dimension `dim`, stored row by row.
 ///
 /// ```

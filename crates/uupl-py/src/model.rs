@@ -556,7 +556,16 @@ impl PyModel {
 /// The JSON text of ``from_json``'s argument: the text itself, or a file's content.
 fn model_text(py: Python<'_>, s: &Bound<'_, PyAny>) -> PyResult<String> {
     let path: String = if let Ok(text) = s.extract::<String>() {
-        if text.trim_start().starts_with('{') || text.trim().is_empty() {
+        let t = text.trim_start();
+        if t.starts_with('{') || t.is_empty() {
+            return Ok(text);
+        }
+        // JSON that is not an object, and names no file: the core refuses it as "not a
+        // model file (a JSON object)" (a ValueError), rather than "no such file"
+        let json_like = t.starts_with(['[', '"', '-'])
+            || t.starts_with(|c: char| c.is_ascii_digit())
+            || ["true", "false", "null"].iter().any(|w| t.starts_with(w));
+        if json_like && !std::path::Path::new(&text).is_file() {
             return Ok(text);
         }
         text
@@ -1402,6 +1411,10 @@ impl PyModel {
     /// Reads a model written by ``to_json``: the JSON text, or the path of a file that
     /// holds it (a ``str`` not starting with ``{``, or any ``os.PathLike``);
     /// ``FormatVersionError`` for unknown versions, ``OSError`` for an unreadable file.
+    /// A ``str`` that names no file and reads as other JSON (``"[1, 2]"``, ``"3"``), or a
+    /// file that holds it, raises ``FormatError`` (a ``ValueError``): not a model file.
+    /// Stored answers are kept as they are, even outside the model's bounds (a file
+    /// written before answers were checked against them).
     #[staticmethod]
     pub(crate) fn from_json(py: Python<'_>, s: &Bound<'_, PyAny>) -> PyResult<Self> {
         let text = model_text(py, s)?;

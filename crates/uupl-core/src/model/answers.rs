@@ -119,6 +119,8 @@ impl<K: Kernel> PreferenceModel<K> {
         let dim = self.check_dims(&[("winners", winners.dim()), ("losers", losers.dim())])?;
         self.check_in_space("winners", &winners)?;
         self.check_in_space("losers", &losers)?;
+        self.check_in_bounds("winner", &winners)?;
+        self.check_in_bounds("loser", &losers)?;
         if let Some(index) = (0..n).find(|&i| same_point(winners.row(i), losers.row(i))) {
             return Err(UuplError::SelfComparison { index });
         }
@@ -146,6 +148,37 @@ impl<K: Kernel> PreferenceModel<K> {
             m.scheduled_fit(before);
             Ok(m.fit_report())
         })
+    }
+
+    /// Refuses, naming the row, the feature, the value and the bounds, a row of `x` (the
+    /// winners or the losers of one call: `name`, or `{name}s[i]` in a batch) with a coordinate
+    /// outside the model's bounds; nothing to check without bounds. A point on the
+    /// boundary is inside, and so is one within [`BOUNDS_TOLERANCE_ULPS`](crate::BOUNDS_TOLERANCE_ULPS) ulps of it
+    /// (see [`outside_bounds`](crate::points::outside_bounds)). Only answers go through this check: predictions and
+    /// queries take any finite point (extrapolation is legitimate), and a model file's
+    /// stored answers load as they are.
+    pub(crate) fn check_in_bounds(&self, name: &str, x: &Points<'_>) -> Result<()> {
+        let Some(bounds) = &self.bounds else {
+            return Ok(());
+        };
+        for i in 0..x.len() {
+            let row = x.row(i);
+            if let Some(feature) = (0..row.len()).find(|&k| outside_bounds(row[k], bounds[k])) {
+                let (lo, hi) = bounds[feature];
+                return Err(UuplError::OutsideBounds {
+                    what: if x.len() == 1 {
+                        name.to_string()
+                    } else {
+                        format!("{name}s[{i}]")
+                    },
+                    feature,
+                    value: row[feature],
+                    lo,
+                    hi,
+                });
+            }
+        }
+        Ok(())
     }
 
     /// The dimension rule for one call's point sets `(name, dimension)`: each must have

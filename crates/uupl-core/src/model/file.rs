@@ -134,10 +134,34 @@ impl<K: Kernel + Serialize + DeserializeOwned> PreferenceModel<K> {
 
     /// Reads a model written by [`to_json`](Self::to_json) (version 2, restored as it
     /// was) or by an earlier build (version 1, refitted from its mode), validating
-    /// every field. Bad content is a [`UuplError::Format`] naming the field; a version
-    /// this build does not know is [`UuplError::UnknownVersion`].
+    /// every field. Bad content is a [`UuplError::Format`] naming the field (JSON that is
+    /// not an object: "not a model file"); a version this build does not know is
+    /// [`UuplError::UnknownVersion`].
+    ///
+    /// Stored answers are loaded as they are: points outside the file's bounds (written
+    /// before [`add`](Self::add) checked answers against the bounds) load and stay, and
+    /// only new answers are checked.
+    ///
+    /// ```
+    /// use uupl_core::{PreferenceModel, Rbf};
+    /// let err = PreferenceModel::<Rbf>::from_json("[1, 2]").unwrap_err();
+    /// assert!(err.to_string().contains("not a model file (a JSON object)"), "{err}");
+    /// ```
     pub fn from_json(s: &str) -> Result<Self> {
         let value: serde_json::Value = serde_json::from_str(s).map_err(|e| bad(e.to_string()))?;
+        let kind = match &value {
+            serde_json::Value::Object(_) => None,
+            serde_json::Value::Array(_) => Some("an array"),
+            serde_json::Value::String(_) => Some("a string"),
+            serde_json::Value::Number(_) => Some("a number"),
+            serde_json::Value::Bool(_) => Some("a boolean"),
+            serde_json::Value::Null => Some("null"),
+        };
+        if let Some(kind) = kind {
+            return Err(bad(format!(
+                "the text is not a model file (a JSON object): it is {kind}"
+            )));
+        }
         let format = value.get("format").and_then(|v| v.as_str());
         if format != Some(MODEL_FORMAT) {
             return Err(bad(format!(

@@ -38,7 +38,7 @@ use crate::levels::{check_answer_noise, Level, UncertaintyLevels};
 use crate::likelihood::{AnyLikelihood, Likelihood, Outcome, PairAnswers};
 use crate::linalg;
 use crate::normal::gaussian_norm;
-use crate::points::{check_bounds, same_point, PointStore, Points};
+use crate::points::{check_bounds, outside_bounds, same_point, PointStore, Points};
 use crate::space::Space;
 
 mod answers;

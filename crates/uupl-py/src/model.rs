@@ -720,7 +720,9 @@ impl PyModel {
     /// Records "``winner`` is preferred to ``loser`` with confidence ``level``" (1 very
     /// confident .. 4 very uncertain) and refits; with ``tie=True``, "no preference
     /// between the two" (needs ``likelihood="ordered_probit"``). Bad input raises and
-    /// changes nothing.
+    /// changes nothing; in a model with ``bounds``, a point outside them (beyond a few
+    /// ulps of rounding) raises ``InvalidInputError`` naming the point, the feature's
+    /// index, the value and the bounds (a model with a space names the feature).
     #[pyo3(signature = (winner, loser, level, tie=false))]
     fn add(
         &self,
@@ -744,7 +746,9 @@ impl PyModel {
 
     /// Records a batch: row ``i`` of ``winners`` (n, d) beat row ``i`` of ``losers`` with
     /// ``levels[i]`` (or, where ``ties[i]`` is true, neither was preferred); one refit.
-    /// All rows are checked before anything changes.
+    /// All rows are checked before anything changes: a row outside the model's
+    /// ``bounds`` raises ``InvalidInputError`` naming it (``"losers[3]"``), the feature's
+    /// index, the value and the bounds.
     #[pyo3(signature = (winners, losers, levels, ties=None))]
     fn add_many(
         &self,
@@ -788,7 +792,8 @@ impl PyModel {
     }
 
     /// Posterior mean and variance at the rows of ``X`` (n, d); the unified variance
-    /// ``Var / G^2`` unless ``unified=False``.
+    /// ``Var / G^2`` unless ``unified=False``. Points outside the model's ``bounds`` are
+    /// predicted too (extrapolation; only answers must lie in the bounds).
     #[pyo3(signature = (X, unified=true))]
     #[allow(non_snake_case)]
     fn predict<'py>(
@@ -868,7 +873,8 @@ impl PyModel {
         ))
     }
 
-    /// Information gain in bits (paper Eq. 15-18) of each pair ``(XA[i], XB[i])``.
+    /// Information gain in bits (paper Eq. 15-18) of each pair ``(XA[i], XB[i])``, also
+    /// of pairs outside the model's ``bounds`` (as for every pair score).
     #[allow(non_snake_case)]
     fn information_gain<'py>(
         &self,
@@ -1096,7 +1102,8 @@ impl PyModel {
     /// with a space; else ``None``), ``index`` (the row among ``candidates``, else
     /// ``None``), ``mean``, ``sd`` (unified), ``probability`` (the share of 1000 joint
     /// posterior draws in which it is the largest among the ``competitors`` best points
-    /// scored) and ``competitors``. Deterministic for ``seed``.
+    /// scored) and ``competitors``. Deterministic for ``seed``. ``candidates`` and the box
+    /// ``bounds`` may lie outside the model's own bounds (extrapolation).
     #[pyo3(signature = (goal="mean", seed=None, bounds=None, candidates=None))]
     fn best<'py>(
         &self,

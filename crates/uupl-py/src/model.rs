@@ -556,7 +556,16 @@ impl PyModel {
 /// The JSON text of ``from_json``'s argument: the text itself, or a file's content.
 fn model_text(py: Python<'_>, s: &Bound<'_, PyAny>) -> PyResult<String> {
     let path: String = if let Ok(text) = s.extract::<String>() {
-        if text.trim_start().starts_with('{') || text.trim().is_empty() {
+        let t = text.trim_start();
+        if t.starts_with('{') || t.is_empty() {
+            return Ok(text);
+        }
+        // JSON that is not an object, and names no file: the core refuses it as "not a
+        // model file (a JSON object)" (a ValueError), rather than "no such file"
+        let json_like = t.starts_with(['[', '"', '-'])
+            || t.starts_with(|c: char| c.is_ascii_digit())
+            || ["true", "false", "null"].iter().any(|w| t.starts_with(w));
+        if json_like && !std::path::Path::new(&text).is_file() {
             return Ok(text);
         }
         text
@@ -711,7 +720,9 @@ impl PyModel {
     /// Records "``winner`` is preferred to ``loser`` with confidence ``level``" (1 very
     /// confident .. 4 very uncertain) and refits; with ``tie=True``, "no preference
     /// between the two" (needs ``likelihood="ordered_probit"``). Bad input raises and
-    /// changes nothing.
+    /// changes nothing; in a model with ``bounds``, a point outside them (beyond a few
+    /// ulps of rounding) raises ``InvalidInputError`` naming the point, the feature's
+    /// index, the value and the bounds (a model with a space names the feature).
     #[pyo3(signature = (winner, loser, level, tie=false))]
     fn add(
         &self,
@@ -735,7 +746,9 @@ impl PyModel {
 
     /// Records a batch: row ``i`` of ``winners`` (n, d) beat row ``i`` of ``losers`` with
     /// ``levels[i]`` (or, where ``ties[i]`` is true, neither was preferred); one refit.
-    /// All rows are checked before anything changes.
+    /// All rows are checked before anything changes: a row outside the model's
+    /// ``bounds`` raises ``InvalidInputError`` naming it (``"losers[3]"``), the feature's
+    /// index, the value and the bounds.
     #[pyo3(signature = (winners, losers, levels, ties=None))]
     fn add_many(
         &self,
@@ -779,7 +792,8 @@ impl PyModel {
     }
 
     /// Posterior mean and variance at the rows of ``X`` (n, d); the unified variance
-    /// ``Var / G^2`` unless ``unified=False``.
+    /// ``Var / G^2`` unless ``unified=False``. Points outside the model's ``bounds`` are
+    /// predicted too (extrapolation; only answers must lie in the bounds).
     #[pyo3(signature = (X, unified=true))]
     #[allow(non_snake_case)]
     fn predict<'py>(
@@ -859,7 +873,8 @@ impl PyModel {
         ))
     }
 
-    /// Information gain in bits (paper Eq. 15-18) of each pair ``(XA[i], XB[i])``.
+    /// Information gain in bits (paper Eq. 15-18) of each pair ``(XA[i], XB[i])``, also
+    /// of pairs outside the model's ``bounds`` (as for every pair score).
     #[allow(non_snake_case)]
     fn information_gain<'py>(
         &self,
@@ -1087,7 +1102,8 @@ impl PyModel {
     /// with a space; else ``None``), ``index`` (the row among ``candidates``, else
     /// ``None``), ``mean``, ``sd`` (unified), ``probability`` (the share of 1000 joint
     /// posterior draws in which it is the largest among the ``competitors`` best points
-    /// scored) and ``competitors``. Deterministic for ``seed``.
+    /// scored) and ``competitors``. Deterministic for ``seed``. ``candidates`` and the box
+    /// ``bounds`` may lie outside the model's own bounds (extrapolation).
     #[pyo3(signature = (goal="mean", seed=None, bounds=None, candidates=None))]
     fn best<'py>(
         &self,
@@ -1402,6 +1418,10 @@ impl PyModel {
     /// Reads a model written by ``to_json``: the JSON text, or the path of a file that
     /// holds it (a ``str`` not starting with ``{``, or any ``os.PathLike``);
     /// ``FormatVersionError`` for unknown versions, ``OSError`` for an unreadable file.
+    /// A ``str`` that names no file and reads as other JSON (``"[1, 2]"``, ``"3"``), or a
+    /// file that holds it, raises ``FormatError`` (a ``ValueError``): not a model file.
+    /// Stored answers are kept as they are, even outside the model's bounds (a file
+    /// written before answers were checked against them).
     #[staticmethod]
     pub(crate) fn from_json(py: Python<'_>, s: &Bound<'_, PyAny>) -> PyResult<Self> {
         let text = model_text(py, s)?;

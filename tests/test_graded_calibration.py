@@ -14,8 +14,6 @@ import pickle
 
 import numpy as np
 import pytest
-from scipy.optimize import minimize_scalar
-from scipy.stats import norm
 
 import uupl
 
@@ -25,7 +23,9 @@ DEFAULT_WIDTH = 0.10
 
 def _d_max() -> float:
     """The largest posterior gap one answer gives in the paper's level design (RBF
-    reference pair, ``k12 = e^-1``, unit variance), found here by a scalar search."""
+    reference pair, ``k12 = e^-1``, unit variance), found here by a scalar search
+    (scipy: the tests that need it skip in an environment without it, as the wheel's)."""
+    minimize_scalar = pytest.importorskip("scipy.optimize").minimize_scalar
     res = minimize_scalar(lambda lu: -uupl.delta_f_lap(math.exp(lu), math.exp(-1.0)),
                           bounds=(-8.0, 4.0), method="bounded", options={"xatol": 1e-10})
     return float(-res.fun)
@@ -33,6 +33,7 @@ def _d_max() -> float:
 
 def _level_probs(z: np.ndarray, cuts: tuple[float, float, float], w: float) -> np.ndarray:
     """``P(level l | |gap| = z)`` under the graded model, either side, shape (n, 4)."""
+    norm = pytest.importorskip("scipy.stats").norm
     edges = [math.inf, *cuts, 0.0]
     out = np.empty((len(z), 4))
     for level in range(4):
